@@ -1,0 +1,130 @@
+"""Pose errors and localization summaries (DESIGN.md section 6).
+
+    TE = |t_est - t_gt|                                   metres
+    RE = arccos(clip((trace(R_gt^T R_est) - 1) / 2, -1, 1))   radians, the full geodesic angle
+
+The paper's public code reports half of that angle (it uses the quaternion angle without the
+factor 2), which doubles the apparent rotation accuracy; we use the full angle throughout.
+A query succeeds when TE < te_m and RE < re_rad (paper: 0.6 m, 0.3 rad).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from simgen.errors import UserError
+
+
+@dataclass(frozen=True)
+class SuccessThresholds:
+    te_m: float = 0.6
+    re_rad: float = 0.3
+
+    def __post_init__(self):
+        if not (self.te_m > 0 and self.re_rad > 0):
+            raise UserError(f"success thresholds must be > 0, got te_m={self.te_m}, "
+                            f"re_rad={self.re_rad}")
+
+
+DEFAULT_THRESHOLDS = SuccessThresholds()
+
+
+def translation_error(pose_est: np.ndarray, pose_gt: np.ndarray) -> float:
+    return float(np.linalg.norm(np.asarray(pose_est)[:3, 3] - np.asarray(pose_gt)[:3, 3]))
+
+
+def rotation_error(rot_est: np.ndarray, rot_gt: np.ndarray) -> float:
+    """Full geodesic angle between two rotations (3x3, or the rotation blocks of 4x4 poses)."""
+    r_est = np.asarray(rot_est, dtype=np.float64)[:3, :3]
+    r_gt = np.asarray(rot_gt, dtype=np.float64)[:3, :3]
+    cos = (np.trace(r_gt.T @ r_est) - 1.0) / 2.0
+    return float(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def pose_errors(pose_est: np.ndarray, pose_gt: np.ndarray) -> tuple[float, float]:
+    """(TE in metres, RE in radians) of two 4x4 camera-to-world poses."""
+    return translation_error(pose_est, pose_gt), rotation_error(pose_est, pose_gt)
+
+
+def is_success(te: float, re: float, thresholds: SuccessThresholds = DEFAULT_THRESHOLDS) -> bool:
+    return bool(te < thresholds.te_m and re < thresholds.re_rad)
+
+
+def summarize(records: list[dict], thresholds: SuccessThresholds = DEFAULT_THRESHOLDS) -> dict:
+    """Summary of per-query records with keys status, te, re (te/re None without a pose).
+
+    The success rate is over ALL queries: a query that produced no pose (too few objects,
+    registration failed) counts as a failure. Error statistics are over queries with a pose.
+    failures_by_reason counts the unsuccessful queries by status; a query that produced a pose
+    outside the thresholds is counted as "pose_error". Latency statistics use the key "time_s"
+    when present."""
+    n = len(records)
+    with_pose = [r for r in records if r.get("te") is not None and r.get("re") is not None]
+    te = np.array([r["te"] for r in with_pose], dtype=float)
+    re = np.array([r["re"] for r in with_pose], dtype=float)
+    ok = [is_success(r["te"], r["re"], thresholds) for r in with_pose]
+    n_success = int(sum(ok))
+    reasons: Counter[str] = Counter()
+    for r in records:
+        if r.get("te") is None or r.get("re") is None:
+            reasons[str(r.get("status", "no_pose"))] += 1
+        elif not is_success(r["te"], r["re"], thresholds):
+            reasons["pose_error"] += 1
+    times = np.array([r["time_s"] for r in records if r.get("time_s") is not None], dtype=float)
+
+    def stat(a: np.ndarray, fn) -> float | None:
+        return float(fn(a)) if a.size else None
+
+    return {
+        "count": n,
+        "count_with_pose": len(with_pose),
+        "success_count": n_success,
+        "success_rate": 100.0 * n_success / n if n else 0.0,
+        "te_mean": stat(te, np.mean), "te_median": stat(te, np.median),
+        "re_mean": stat(re, np.mean), "re_median": stat(re, np.median),
+        "time_median_s": stat(times, np.median),
+        "time_p95_s": stat(times, lambda a: np.percentile(a, 95)),
+        "failures_by_reason": dict(sorted(reasons.items())),
+        "thresholds": {"te_m": thresholds.te_m, "re_rad": thresholds.re_rad},
+    }
+
+
+def plot_error_cdf(series: dict[str, list[dict]], path: Path,
+                   thresholds: SuccessThresholds = DEFAULT_THRESHOLDS) -> None:
+    """PNG with two panels, the CDFs of TE and RE, one curve per named record list.
+
+    Queries without a pose count as infinite error, so each curve ends at its pose rate and the
+    height at the threshold line is that series' share of queries under that threshold."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, key, limit, unit in ((axes[0], "te", thresholds.te_m, "m"),
+                                 (axes[1], "re", thresholds.re_rad, "rad")):
+        for name, records in series.items():
+            n = len(records)
+            vals = np.sort([r[key] for r in records if r.get(key) is not None])
+            if n == 0:
+                continue
+            if vals.size:
+                ax.step(np.concatenate([[0.0], vals]), np.arange(vals.size + 1) / n,
+                        where="post", label=name)
+        ax.axvline(limit, color="k", linestyle="--", linewidth=0.8)
+        ax.set_xscale("symlog", linthresh=limit / 10)
+        ax.set_xlabel(f"{key.upper()} ({unit})")
+        ax.set_ylabel("fraction of queries")
+        ax.set_ylim(0, 1)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(path)
