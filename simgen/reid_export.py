@@ -1,0 +1,846 @@
+"""`simgen reid DATASET... --out R`: a Market-1501 style ReID set from built scenes (DESIGN.md 4).
+
+Identities are object instances, global across scenes: pid 1, 2, ... in the order the scenes are
+given and, inside a scene, by instance id (pid 0 is Market-1501's "distractor" label, so it is
+never used). Every visible instance of every n-th frame gives one crop: the instance mask's bounding
+box padded by a margin, as a colour, a 16-bit depth and an 8-bit mask crop of the same box.
+
+    R/bounding_box_train/  R/query/  R/bounding_box_test/   crops (names: simgen.reid_format)
+    R/triplets.csv   anchor,positive,negative (train split, hard negatives first)
+    R/crops.csv      one row per crop: split, source frame, box, pixel count, lighting
+    R/meta.json      counts, identities per split, pid map, resolved config, sources
+
+Train and test identities are disjoint (instances are split, stratified by class). A test identity's
+query crops come from the query sequences and its gallery crops from the others, so they differ in
+viewpoint and lighting; one seen on one side only goes to the gallery as a distractor.
+
+Before it writes anything, the export checks the headers of every sampled frame image (present,
+complete, right size and bit depth). It writes into a hidden sibling folder and renames that to R
+at the end, so an interrupted export never leaves a folder that looks complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import shutil
+import struct
+import tempfile
+import time
+from collections import Counter, defaultdict
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from simgen.dataset import SceneDataset, Sequence, open_scene, open_sequence
+from simgen.errors import UserError
+from simgen.reid_format import SPLITS, CropKey
+
+TRAIN, QUERY, GALLERY = SPLITS
+STAGING = "_staging"
+MAX_PID = 99_999  # five digits in the crop name
+# Corners closer than this to the camera plane (metres) cannot be projected: the instance's box
+# reaches behind the camera, so the view necessarily cuts it.
+NEAR_PLANE_M = 1e-3
+
+
+@dataclass(frozen=True)
+class ReidExportConfig:
+    """Every knob of the export; the resolved values are recorded in meta.json."""
+
+    margin: float = 0.1  # padding on each side, as a fraction of the mask box's width / height
+    min_pixels: int = 400  # fewer visible instance pixels than this: no crop
+    # Fraction of the instance's projected 3-D box (world AABB) that lies outside the image;
+    # above this the instance is cut off by the image border and gives no crop.
+    max_border_cut: float = 0.25
+    frame_step: int = 5  # use frames 0, n, 2n, ... of each sequence
+    test_fraction: float = 0.5  # share of each class's instances that become test identities
+    query_sequences: tuple[str, ...] = ("seq_01",)  # test crops from these are queries
+    mask_depth: bool = False  # zero depth pixels outside the instance mask (0 = no reading)
+    write_masks: bool = True  # also write {stem}_mask.png (8-bit, 255 = instance)
+    triplets_per_anchor: int = 1
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "query_sequences", tuple(self.query_sequences))
+        _check_range("margin", self.margin, 0.0, 2.0)
+        _check_range("min-pixels", self.min_pixels, 1, None, integer=True)
+        _check_range("max-border-cut", self.max_border_cut, 0.0, 1.0)
+        _check_range("frame-step", self.frame_step, 1, None, integer=True)
+        _check_range("triplets-per-anchor", self.triplets_per_anchor, 0, None, integer=True)
+        if not 0.0 < self.test_fraction < 1.0:
+            raise UserError(f"--test-fraction must be in (0, 1), got {self.test_fraction}")
+        if not self.query_sequences:
+            raise UserError("--query-seq: at least one query sequence is needed (e.g. seq_01)")
+        for name in self.query_sequences:
+            sequence_number(name)
+
+
+def _check_range(flag: str, value: float, low: float, high: float | None, *,
+                 integer: bool = False) -> None:
+    allowed = f"[{low}, {high}]" if high is not None else f">= {low}"
+    if integer and (isinstance(value, bool) or not isinstance(value, int | np.integer)):
+        raise UserError(f"--{flag} must be an integer {allowed}, got {value!r}")
+    if not (low <= value and (high is None or value <= high)):
+        raise UserError(f"--{flag} must be {allowed}, got {value}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Identities
+
+
+@dataclass(frozen=True)
+class Identity:
+    pid: int
+    scene: int  # index of the dataset in the order given
+    instance_id: int
+    object_class: str
+    model: str
+    material: str
+
+
+def sequence_number(name: str) -> int:
+    """'seq_01' -> 1: the Market-1501 "camera" of the crops from that sequence."""
+    prefix, _, digits = name.partition("_")
+    if prefix != "seq" or not digits.isdigit() or int(digits) > 99:
+        raise UserError(f"sequence name must be seq_00 ... seq_99, got {name!r}")
+    return int(digits)
+
+
+def scene_identities(scene: dict, scene_index: int, first_pid: int, source: Path
+                     ) -> list[Identity]:
+    """The identities of one scene.json, pids from first_pid on, by instance id."""
+    instances = scene.get("instances")
+    if not isinstance(instances, list):
+        raise UserError(f"corrupt scene.json in {source}: 'instances' is not a list")
+    seen: set[int] = set()
+    rows = []
+    for n, inst in enumerate(instances):
+        where = f"scene.json in {source}: instance #{n}"
+        if not isinstance(inst, dict):
+            raise UserError(f"{where} is not an object")
+        iid = inst.get("id")
+        if isinstance(iid, bool) or not isinstance(iid, int) or iid < 1:
+            raise UserError(f"{where} has 'id' {iid!r}, expected an integer >= 1")
+        if iid in seen:
+            raise UserError(f"{where} repeats id {iid}")
+        seen.add(iid)
+        for field_name in ("class", "model"):
+            if not isinstance(inst.get(field_name), str) or not inst[field_name]:
+                raise UserError(f"{where} (id {iid}) has no '{field_name}' string")
+        parse_aabb(inst.get("aabb"), f"{where} (id {iid})")
+        rows.append(inst)
+    rows.sort(key=lambda inst: inst["id"])
+    return [Identity(pid=first_pid + n, scene=scene_index, instance_id=inst["id"],
+                     object_class=inst["class"], model=inst["model"],
+                     material=str(inst.get("material", "")))
+            for n, inst in enumerate(rows)]
+
+
+def parse_aabb(value: object, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """A world AABB as [[min xyz], [max xyz]], [6 numbers] or {"min": ..., "max": ...}."""
+    try:
+        if isinstance(value, dict):
+            lo, hi = value["min"], value["max"]
+        else:
+            flat = np.asarray(value, dtype=float).reshape(-1)
+            lo, hi = flat[:3], flat[3:]
+        lo, hi = np.asarray(lo, dtype=float).reshape(3), np.asarray(hi, dtype=float).reshape(3)
+    except (KeyError, TypeError, ValueError):
+        raise UserError(f"{where} has no valid 'aabb' (expected [[min x,y,z], [max x,y,z]])"
+                        ) from None
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo <= hi)):
+        raise UserError(f"{where} has an 'aabb' with min > max or non-finite values")
+    return lo, hi
+
+
+# ---------------------------------------------------------------------------------------------
+# Boxes and crop rules (pure functions of arrays)
+
+
+@dataclass(frozen=True)
+class Box:
+    """Pixel box, half-open: columns x0 .. x1-1, rows y0 .. y1-1."""
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+
+    @property
+    def width(self) -> int:
+        return self.x1 - self.x0
+
+    @property
+    def height(self) -> int:
+        return self.y1 - self.y0
+
+
+@dataclass(frozen=True)
+class MaskBox:
+    instance_id: int
+    box: Box
+    pixels: int
+
+
+def mask_boxes(instance_mask: np.ndarray) -> list[MaskBox]:
+    """Bounding box and pixel count of every non-zero id in an instance mask, by id."""
+    ys, xs = np.nonzero(instance_mask)
+    if len(ys) == 0:
+        return []
+    labels = instance_mask[ys, xs]
+    order = np.argsort(labels, kind="stable")
+    labels, ys, xs = labels[order], ys[order], xs[order]
+    ids, starts, counts = np.unique(labels, return_index=True, return_counts=True)
+    x0, x1 = np.minimum.reduceat(xs, starts), np.maximum.reduceat(xs, starts) + 1
+    y0, y1 = np.minimum.reduceat(ys, starts), np.maximum.reduceat(ys, starts) + 1
+    return [MaskBox(int(i), Box(int(a), int(b), int(c), int(d)), int(n))
+            for i, a, b, c, d, n in zip(ids, x0, y0, x1, y1, counts, strict=True)]
+
+
+def padded_box(box: Box, margin: float, width: int, height: int) -> Box:
+    """The box grown by `margin` x its size on each side (rounded half up), clipped to the image."""
+    pad_x, pad_y = int(margin * box.width + 0.5), int(margin * box.height + 0.5)
+    return Box(max(0, box.x0 - pad_x), max(0, box.y0 - pad_y),
+               min(width, box.x1 + pad_x), min(height, box.y1 + pad_y))
+
+
+def projected_aabb(aabb_min: np.ndarray, aabb_max: np.ndarray, pose: np.ndarray,
+                   k: np.ndarray) -> tuple[float, float, float, float] | None:
+    """Image extent (u0, v0, u1, v1) of a world AABB seen from a camera-to-world pose (OpenCV
+    frame; pixel centres at integer coordinates), or None when the box reaches behind the camera."""
+    corners = np.array([[x, y, z] for x in (aabb_min[0], aabb_max[0])
+                        for y in (aabb_min[1], aabb_max[1]) for z in (aabb_min[2], aabb_max[2])])
+    cam = (corners - pose[:3, 3]) @ pose[:3, :3]
+    if np.any(cam[:, 2] < NEAR_PLANE_M):
+        return None
+    u = k[0, 0] * cam[:, 0] / cam[:, 2] + k[0, 2]
+    v = k[1, 1] * cam[:, 1] / cam[:, 2] + k[1, 2]
+    return float(u.min()), float(v.min()), float(u.max()), float(v.max())
+
+
+def border_cut_fraction(extent: tuple[float, float, float, float] | None, width: int,
+                        height: int) -> float:
+    """Share of a projected extent outside the image ([-0.5, W-0.5] x [-0.5, H-0.5])."""
+    if extent is None:
+        return 1.0
+    u0, v0, u1, v1 = extent
+    area = max(u1 - u0, 1e-9) * max(v1 - v0, 1e-9)
+    inside_u = max(0.0, min(u1, width - 0.5) - max(u0, -0.5))
+    inside_v = max(0.0, min(v1, height - 0.5) - max(v0, -0.5))
+    return float(np.clip(1.0 - inside_u * inside_v / area, 0.0, 1.0))
+
+
+# ---------------------------------------------------------------------------------------------
+# Input checks that need no decoding
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
+_PNG_GRAY, _PNG_RGB, _PNG_RGBA = 0, 2, 6
+
+
+@dataclass(frozen=True)
+class PngHeader:
+    width: int
+    height: int
+    bit_depth: int
+    colour_type: int
+
+
+def read_png_header(path: Path) -> PngHeader:
+    """IHDR of a PNG, after checking that the file is complete (ends with IEND)."""
+    if not path.is_file():
+        raise UserError(f"missing frame image: {path}")
+    with open(path, "rb") as f:
+        head = f.read(33)
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        f.seek(max(0, size - len(_PNG_IEND)))
+        tail = f.read()
+    if len(head) < 33 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        raise UserError(f"corrupt frame image (not a PNG): {path}")
+    if tail != _PNG_IEND:
+        raise UserError(f"corrupt frame image (truncated PNG): {path}")
+    width, height, bit_depth, colour_type = struct.unpack(">IIBB", head[16:26])
+    return PngHeader(width, height, bit_depth, colour_type)
+
+
+def check_frame_image(path: Path, kind: str, width: int, height: int) -> None:
+    header = read_png_header(path)
+    if (header.width, header.height) != (width, height):
+        raise UserError(f"frame image is {header.width}x{header.height}, camera.json says "
+                        f"{width}x{height}: {path}")
+    if kind == "rgb":
+        if header.bit_depth != 8 or header.colour_type not in (_PNG_RGB, _PNG_RGBA):
+            raise UserError(f"colour image is not 8-bit RGB (bit depth {header.bit_depth}, "
+                            f"colour type {header.colour_type}): {path}")
+    elif header.bit_depth != 16 or header.colour_type != _PNG_GRAY:
+        raise UserError(f"{kind} image is not 16-bit grayscale (bit depth {header.bit_depth}, "
+                        f"colour type {header.colour_type}): {path}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Sources: the datasets, their sequences and the frames to sample
+
+
+@dataclass(frozen=True)
+class FrameRef:
+    position: int  # row in rgb.txt
+    index: int  # frame number (frames.jsonl "index"), used in the crop name
+    rgb: Path
+    depth: Path
+    instance: Path
+    pose: np.ndarray
+    lighting: object
+
+
+@dataclass(frozen=True)
+class SequenceSource:
+    scene: int
+    name: str
+    number: int
+    width: int
+    height: int
+    k: np.ndarray
+    frames: tuple[FrameRef, ...]  # the sampled frames only
+
+
+@dataclass(frozen=True)
+class SceneSource:
+    index: int
+    dataset: SceneDataset
+    identities: tuple[Identity, ...]
+    aabbs: dict[int, tuple[np.ndarray, np.ndarray]]  # instance id -> world AABB
+    sequences: tuple[SequenceSource, ...]
+
+
+def open_sequence_checked(dataset: SceneDataset, name: str) -> Sequence:
+    try:
+        seq = open_sequence(dataset.folder / name)
+    except json.JSONDecodeError:
+        raise UserError(f"corrupt frames.jsonl in {dataset.folder / name}") from None
+    if not (seq.folder / "frames.jsonl").is_file():
+        raise UserError(f"missing frames.jsonl in {seq.folder} (not a simgen sequence?)")
+    if len(seq.frames) != len(seq):
+        raise UserError(f"frames.jsonl lists {len(seq.frames)} frames, rgb.txt {len(seq)}: "
+                        f"{seq.folder}")
+    return seq
+
+
+def sample_sequence(seq: Sequence, scene_index: int, frame_step: int) -> SequenceSource:
+    frames = []
+    for i in range(0, len(seq), frame_step):
+        record = seq.frames[i]
+        index = int(record.get("index", i))
+        frames.append(FrameRef(
+            position=i, index=index, rgb=seq.folder / seq.rgb_files[i],
+            depth=seq.folder / seq.depth_files[i],
+            instance=seq.folder / "instance" / Path(seq.rgb_files[i]).name,
+            pose=seq.poses[i], lighting=record.get("lighting")))
+    if frames and frames[-1].index > 999_999:
+        raise UserError(f"frame index {frames[-1].index} does not fit the crop name: {seq.folder}")
+    cam = seq.camera
+    return SequenceSource(scene=scene_index, name=seq.name, number=sequence_number(seq.name),
+                          width=cam.width, height=cam.height, k=cam.k, frames=tuple(frames))
+
+
+def open_sources(datasets: list[Path], config: ReidExportConfig) -> list[SceneSource]:
+    """Open and check every dataset (scene.json, sequences, sampled frame headers); no decoding."""
+    if not datasets:
+        raise UserError("no dataset given")
+    if len(datasets) > 10_000:
+        raise UserError(f"at most 10000 datasets fit the crop name, got {len(datasets)}")
+    resolved = [Path(d).resolve() for d in datasets]
+    for n, path in enumerate(resolved):
+        if path in resolved[:n]:
+            raise UserError(f"dataset given twice: {datasets[n]}")
+    sources, next_pid = [], 1
+    for scene_index, folder in enumerate(resolved):
+        dataset = open_scene(folder)
+        identities = scene_identities(dataset.scene, scene_index, next_pid, folder)
+        next_pid += len(identities)
+        if next_pid - 1 > MAX_PID:
+            raise UserError(f"more than {MAX_PID} instances in all: the pid has five digits")
+        aabbs = {inst["id"]: parse_aabb(inst["aabb"], f"instance {inst['id']} in {folder}")
+                 for inst in dataset.scene["instances"]}
+        sequences = []
+        for name in dataset.sequence_names:
+            sequence_number(name)
+            seq = sample_sequence(open_sequence_checked(dataset, name), scene_index,
+                                  config.frame_step)
+            for frame in seq.frames:
+                check_frame_image(frame.rgb, "rgb", seq.width, seq.height)
+                check_frame_image(frame.depth, "depth", seq.width, seq.height)
+                check_frame_image(frame.instance, "instance", seq.width, seq.height)
+            sequences.append(seq)
+        sources.append(SceneSource(scene_index, dataset, tuple(identities), aabbs,
+                                   tuple(sequences)))
+    if not any(seq.name in config.query_sequences for src in sources for seq in src.sequences):
+        have = sorted({seq.name for src in sources for seq in src.sequences})
+        raise UserError(f"no dataset has a query sequence {', '.join(config.query_sequences)} "
+                        f"(have: {', '.join(have)}); choose others with --query-seq")
+    return sources
+
+
+# ---------------------------------------------------------------------------------------------
+# Crops
+
+
+@dataclass(frozen=True)
+class Crop:
+    key: CropKey
+    instance_id: int
+    sequence: str
+    box: Box
+    pixels: int
+    border_cut: float
+    lighting: object
+
+
+def read_image(path: Path, flags: int, dtype: type) -> np.ndarray:
+    import cv2
+
+    image = cv2.imread(str(path), flags)
+    if image is None:
+        raise UserError(f"corrupt frame image (cannot decode): {path}")
+    if image.dtype != dtype:
+        raise UserError(f"frame image has {image.dtype} pixels, expected {np.dtype(dtype)}: {path}")
+    return image
+
+
+def frame_crops(mask: np.ndarray, frame: FrameRef, seq: SequenceSource, pids: dict[int, int],
+                aabbs: dict[int, tuple[np.ndarray, np.ndarray]], config: ReidExportConfig,
+                dropped: Counter) -> list[Crop]:
+    """The crops one frame gives, after the min-pixel and border rules (counted in `dropped`)."""
+    crops = []
+    for found in mask_boxes(mask):
+        if found.instance_id not in pids:
+            raise UserError(f"instance mask has id {found.instance_id}, which scene.json does "
+                            f"not list: {frame.instance}")
+        if found.pixels < config.min_pixels:
+            dropped["min_pixels"] += 1
+            continue
+        extent = projected_aabb(*aabbs[found.instance_id], frame.pose, seq.k)
+        cut = border_cut_fraction(extent, seq.width, seq.height)
+        if cut > config.max_border_cut:
+            dropped["border_cut"] += 1
+            continue
+        # One crop per instance and frame, so k is always 0 (the name field exists for exports
+        # that take several crops of one view).
+        key = CropKey(pid=pids[found.instance_id], seq=seq.number, scene=seq.scene,
+                      frame=frame.index, k=0)
+        crops.append(Crop(key, found.instance_id, seq.name,
+                          padded_box(found.box, config.margin, seq.width, seq.height),
+                          found.pixels, round(cut, 4), frame.lighting))
+    return crops
+
+
+def write_crop_images(folder: Path, crop: Crop, rgb_bgr: np.ndarray, depth_raw: np.ndarray,
+                      mask: np.ndarray, config: ReidExportConfig) -> None:
+    import cv2
+
+    b = crop.box
+    inside = mask[b.y0:b.y1, b.x0:b.x1] == crop.instance_id
+    depth = depth_raw[b.y0:b.y1, b.x0:b.x1]
+    if config.mask_depth:
+        depth = np.where(inside, depth, 0).astype(np.uint16)
+    images = [(crop.key.rgb_name(), rgb_bgr[b.y0:b.y1, b.x0:b.x1]),
+              (crop.key.depth_name(), depth)]
+    if config.write_masks:
+        images.append((mask_name(crop.key), inside.astype(np.uint8) * 255))
+    for name, image in images:
+        if not cv2.imwrite(str(folder / name), np.ascontiguousarray(image),
+                           [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+            raise OSError(f"could not write {folder / name}")
+
+
+def mask_name(key: CropKey) -> str:
+    return key.stem() + "_mask.png"
+
+
+def extract_crops(sources: list[SceneSource], staging: Path, config: ReidExportConfig,
+                  progress: bool) -> tuple[list[Crop], Counter]:
+    """Cut every kept crop of every sampled frame into `staging`; returns them in source order."""
+    import cv2
+    from tqdm import tqdm
+
+    crops: list[Crop] = []
+    dropped: Counter = Counter()
+    for src in sources:
+        pids = {ident.instance_id: ident.pid for ident in src.identities}
+        for seq in src.sequences:
+            label = f"reid {src.dataset.folder.name}/{seq.name}"
+            for frame in tqdm(seq.frames, desc=label, unit="frame", disable=not progress):
+                mask = read_image(frame.instance, cv2.IMREAD_UNCHANGED, np.uint16)
+                kept = frame_crops(mask, frame, seq, pids, src.aabbs, config, dropped)
+                if not kept:
+                    continue
+                rgb = read_image(frame.rgb, cv2.IMREAD_COLOR, np.uint8)
+                depth = read_image(frame.depth, cv2.IMREAD_UNCHANGED, np.uint16)
+                for crop in kept:
+                    write_crop_images(staging, crop, rgb, depth, mask, config)
+                crops.extend(kept)
+    return crops, dropped
+
+
+# ---------------------------------------------------------------------------------------------
+# Splits and triplets (pure functions of identities, crops and an rng)
+
+
+def split_identities(identities: list[Identity], test_fraction: float,
+                     rng: np.random.Generator) -> frozenset[int]:
+    """Test pids: per class, round(test_fraction x n) random instances, at least one and at most
+    n - 1, so both sides have every class that has two or more instances."""
+    by_class: dict[str, list[int]] = defaultdict(list)
+    for ident in sorted(identities, key=lambda i: i.pid):
+        by_class[ident.object_class].append(ident.pid)
+    test: list[int] = []
+    for object_class in sorted(by_class):
+        pids = by_class[object_class]
+        if len(pids) == 1:
+            n_test = int(rng.random() < test_fraction)
+        else:
+            n_test = min(max(int(np.floor(test_fraction * len(pids) + 0.5)), 1), len(pids) - 1)
+        test.extend(int(p) for p in rng.permutation(pids)[:n_test])
+    return frozenset(test)
+
+
+def assign_test_views(crops: list[Crop], query_sequences: tuple[str, ...]
+                      ) -> tuple[list[Crop], list[Crop]]:
+    """(query, gallery) crops of one test identity: queries from the query sequences, gallery from
+    the others; an identity seen on one side only goes to the gallery whole, as a distractor."""
+    query = [c for c in crops if c.sequence in query_sequences]
+    gallery = [c for c in crops if c.sequence not in query_sequences]
+    if not query or not gallery:
+        return [], list(crops)
+    return query, gallery
+
+
+@dataclass(frozen=True)
+class Triplet:
+    anchor: Crop
+    positive: Crop
+    negative: Crop
+    tier: str  # how hard the negative is: model+material, model, class or any
+
+
+NEGATIVE_TIERS = ("model+material", "model", "class", "any")
+
+
+def negative_tier(anchor: Identity, candidates: list[Identity]) -> tuple[str, list[int]]:
+    """The hardest non-empty group of other identities: same model and material, same model,
+    same class, any."""
+    tests = (
+        lambda o: o.model == anchor.model and o.material == anchor.material,
+        lambda o: o.model == anchor.model,
+        lambda o: o.object_class == anchor.object_class,
+        lambda o: True,
+    )
+    others = [o for o in candidates if o.pid != anchor.pid]
+    for tier, test in zip(NEGATIVE_TIERS, tests, strict=True):
+        pids = [o.pid for o in others if test(o)]
+        if pids:
+            return tier, pids
+    return "any", []
+
+
+def make_triplets(train_crops: list[Crop], identities: dict[int, Identity], per_anchor: int,
+                  rng: np.random.Generator) -> list[Triplet]:
+    """`per_anchor` triplets for every train crop whose identity has another crop."""
+    by_pid: dict[int, list[Crop]] = defaultdict(list)
+    for crop in sorted(train_crops, key=lambda c: c.key):
+        by_pid[crop.key.pid].append(crop)
+    present = [identities[p] for p in sorted(by_pid)]
+    tiers = {ident.pid: negative_tier(ident, present) for ident in present}
+    triplets = []
+    for pid, crops in by_pid.items():
+        tier, negatives = tiers[pid]
+        if len(crops) < 2 or not negatives:
+            continue
+        for n, anchor in enumerate(crops):
+            others = crops[:n] + crops[n + 1:]
+            for _ in range(per_anchor):
+                positive = others[rng.integers(len(others))]
+                negative_crops = by_pid[negatives[rng.integers(len(negatives))]]
+                negative = negative_crops[rng.integers(len(negative_crops))]
+                triplets.append(Triplet(anchor, positive, negative, tier))
+    return triplets
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing the set
+
+
+def lighting_profile(lighting: object) -> str:
+    """The named lighting profile of a frame's lighting state, '' when it has none."""
+    if isinstance(lighting, str):
+        return lighting
+    if isinstance(lighting, dict):
+        for key in ("profile", "name", "preset"):
+            if isinstance(lighting.get(key), str):
+                return lighting[key]
+    return ""
+
+
+def rel_path(split: str, crop: Crop) -> str:
+    return f"{split}/{crop.key.rgb_name()}"
+
+
+def write_crops_csv(path: Path, split_crops: dict[str, list[Crop]],
+                    identities: dict[int, Identity]) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(["file", "split", "pid", "scene", "seq", "frame", "k", "instance_id",
+                         "class", "model", "material", "x0", "y0", "x1", "y1", "pixels",
+                         "border_cut", "lighting_profile", "lighting"])
+        for split in SPLITS:
+            for crop in split_crops[split]:
+                ident, k, b = identities[crop.key.pid], crop.key, crop.box
+                writer.writerow([
+                    rel_path(split, crop), split, k.pid, k.scene, crop.sequence, k.frame, k.k,
+                    crop.instance_id, ident.object_class, ident.model, ident.material,
+                    b.x0, b.y0, b.x1, b.y1, crop.pixels, crop.border_cut,
+                    lighting_profile(crop.lighting),
+                    json.dumps(crop.lighting, sort_keys=True, separators=(",", ":"))])
+
+
+def write_triplets_csv(path: Path, triplets: list[Triplet]) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(["anchor", "positive", "negative"])
+        for t in triplets:
+            writer.writerow([rel_path(TRAIN, t.anchor), rel_path(TRAIN, t.positive),
+                             rel_path(TRAIN, t.negative)])
+
+
+def split_counts(split_crops: dict[str, list[Crop]], identities: dict[int, Identity]) -> dict:
+    counts: dict = {split: {"identities": len({c.key.pid for c in crops}), "crops": len(crops)}
+                    for split, crops in split_crops.items()}
+    per_class: dict = {}
+    for split, crops in split_crops.items():
+        for crop in crops:
+            entry = per_class.setdefault(identities[crop.key.pid].object_class, {
+                s: {"identities": set(), "crops": 0} for s in SPLITS})
+            entry[split]["identities"].add(crop.key.pid)
+            entry[split]["crops"] += 1
+    for entry in per_class.values():
+        for split in SPLITS:
+            entry[split]["identities"] = len(entry[split]["identities"])
+    return {"splits": counts, "per_class": dict(sorted(per_class.items()))}
+
+
+def build_meta(sources: list[SceneSource], config: ReidExportConfig, seed: int,
+               split_crops: dict[str, list[Crop]], identities: dict[int, Identity],
+               distractors: list[int], dropped: Counter, triplets: list[Triplet]) -> dict:
+    from simgen import __version__
+
+    split_of = {c.key.pid: split for split in (TRAIN, GALLERY) for c in split_crops[split]}
+    lighting = {split: dict(sorted(Counter(lighting_profile(c.lighting) for c in crops).items()))
+                for split, crops in split_crops.items()}
+    return {
+        "format": "simgen-reid",
+        "format_version": 1,
+        "simgen_version": __version__,
+        "config": asdict(config),
+        "seed": seed,
+        "sources": [{"scene": src.index, "path": str(src.dataset.folder),
+                     "scene_seed": src.dataset.scene.get("seed"),
+                     "sequences": [seq.name for seq in src.sequences]} for src in sources],
+        "counts": split_counts(split_crops, identities),
+        "identities": {TRAIN: sorted({c.key.pid for c in split_crops[TRAIN]}),
+                       QUERY: sorted({c.key.pid for c in split_crops[QUERY]}),
+                       GALLERY: sorted({c.key.pid for c in split_crops[GALLERY]}),
+                       "distractors": sorted(distractors)},
+        "pids": {str(pid): {"scene": identities[pid].scene,
+                            "instance_id": identities[pid].instance_id,
+                            "class": identities[pid].object_class,
+                            "model": identities[pid].model,
+                            "material": identities[pid].material,
+                            "split": "train" if split_of[pid] == TRAIN else "test"}
+                 for pid in sorted(split_of)},
+        "dropped": {"min_pixels": dropped["min_pixels"], "border_cut": dropped["border_cut"]},
+        "lighting_profiles": lighting,
+        "triplets": {"file": "triplets.csv", "count": len(triplets),
+                     "negative_tiers": {tier: sum(t.tier == tier for t in triplets)
+                                        for tier in NEGATIVE_TIERS}},
+        "crops_file": "crops.csv",
+        "masks": config.write_masks,
+    }
+
+
+def check_output(out: Path, datasets: list[Path], overwrite: bool) -> None:
+    resolved = out.resolve()
+    for dataset in datasets:
+        ds = Path(dataset).resolve()
+        if resolved == ds or resolved in ds.parents:
+            raise UserError(f"output {out} would contain or replace the input dataset {dataset}")
+    if out.exists() or out.is_symlink():
+        if not overwrite:
+            raise UserError(f"output exists: {out} (use --overwrite to replace it)")
+        if not out.is_dir() or not ((out / "meta.json").is_file() or not any(out.iterdir())):
+            raise UserError(f"refusing to overwrite {out}: it is not a ReID set (no meta.json)")
+
+
+def replace_folder(tmp: Path, out: Path) -> None:
+    """Move the finished `tmp` to `out`; an existing `out` goes only once `tmp` is in place."""
+    if not out.exists():
+        os.replace(tmp, out)
+        return
+    backup = out.with_name(f".{out.name}.old-{os.getpid()}")
+    if backup.exists():
+        shutil.rmtree(backup)
+    os.replace(out, backup)
+    try:
+        os.replace(tmp, out)
+    except OSError:
+        os.replace(backup, out)
+        raise
+    shutil.rmtree(backup)
+
+
+def export_reid(datasets: list[Path], out: Path, config: ReidExportConfig, *, seed: int = 0,
+                overwrite: bool = False, progress: bool = True) -> dict:
+    """Write the ReID set of `datasets` to `out`; returns the summary (counts, seconds)."""
+    started = time.perf_counter()
+    out = Path(out)
+    check_output(out, datasets, overwrite)
+    sources = open_sources([Path(d) for d in datasets], config)
+    identities = {i.pid: i for src in sources for i in src.identities}
+    split_rng, triplet_rng = (np.random.default_rng(s)
+                              for s in np.random.SeedSequence(seed).spawn(2))
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        staging = tmp / STAGING
+        staging.mkdir()
+        crops, dropped = extract_crops(sources, staging, config, progress)
+
+        crops_by_pid: dict[int, list[Crop]] = defaultdict(list)
+        for crop in crops:
+            crops_by_pid[crop.key.pid].append(crop)
+        seen = [identities[pid] for pid in sorted(crops_by_pid)]
+        test_pids = split_identities(seen, config.test_fraction, split_rng)
+        split_crops: dict[str, list[Crop]] = {split: [] for split in SPLITS}
+        distractors = []
+        for pid in sorted(crops_by_pid):
+            if pid not in test_pids:
+                split_crops[TRAIN].extend(crops_by_pid[pid])
+                continue
+            query, gallery = assign_test_views(crops_by_pid[pid], config.query_sequences)
+            if not query:
+                distractors.append(pid)
+            split_crops[QUERY].extend(query)
+            split_crops[GALLERY].extend(gallery)
+        for split, split_list in split_crops.items():
+            split_list.sort(key=lambda c: c.key)
+            (tmp / split).mkdir()
+            for crop in split_list:
+                names = [crop.key.rgb_name(), crop.key.depth_name()]
+                names += [mask_name(crop.key)] if config.write_masks else []
+                for name in names:
+                    os.replace(staging / name, tmp / split / name)
+        staging.rmdir()
+
+        triplets = make_triplets(split_crops[TRAIN], identities, config.triplets_per_anchor,
+                                 triplet_rng)
+        write_triplets_csv(tmp / "triplets.csv", triplets)
+        write_crops_csv(tmp / "crops.csv", split_crops, identities)
+        meta = build_meta(sources, config, seed, split_crops, identities, distractors, dropped,
+                          triplets)
+        # meta.json last: a folder with it is a finished set.
+        (tmp / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+        replace_folder(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return {
+        "out": str(out),
+        "splits": meta["counts"]["splits"],
+        "distractors": len(distractors),
+        "triplets": len(triplets),
+        "dropped": meta["dropped"],
+        "seconds": round(time.perf_counter() - started, 2),
+    }
+
+
+def format_summary(summary: dict) -> str:
+    s = summary["splits"]
+    return (f"ReID set {summary['out']}: "
+            + ", ".join(f"{name} {s[split]['identities']} identities / {s[split]['crops']} crops"
+                        for name, split in (("train", TRAIN), ("query", QUERY),
+                                            ("gallery", GALLERY)))
+            + f" ({summary['distractors']} distractors); {summary['triplets']} triplets; "
+            f"dropped {summary['dropped']['min_pixels']} small and "
+            f"{summary['dropped']['border_cut']} border-cut views; {summary['seconds']} s")
+
+
+# ---------------------------------------------------------------------------------------------
+# CLI glue (simgen/cli.py wires these into `simgen reid`)
+
+
+def add_reid_arguments(parser: argparse.ArgumentParser) -> None:
+    d = {f.name: f.default for f in fields(ReidExportConfig)}
+    parser.add_argument("datasets", nargs="+", type=Path, metavar="DATASET",
+                        help="built scene folders (simgen build); pids follow this order")
+    parser.add_argument("--out", type=Path, required=True, help="ReID set folder to write")
+    parser.add_argument("--margin", type=float, default=d["margin"],
+                        help="box padding per side, fraction of the mask box (default %(default)s)")
+    parser.add_argument("--min-pixels", type=int, default=d["min_pixels"],
+                        help="skip views with fewer visible pixels (default %(default)s)")
+    parser.add_argument("--max-border-cut", type=float, default=d["max_border_cut"],
+                        help="skip views whose projected 3-D box is more than this fraction "
+                             "outside the image (default %(default)s)")
+    parser.add_argument("--frame-step", type=int, default=d["frame_step"],
+                        help="use every n-th frame (default %(default)s)")
+    parser.add_argument("--test-fraction", type=float, default=d["test_fraction"],
+                        help="share of each class's instances used as test identities "
+                             "(default %(default)s)")
+    parser.add_argument("--query-seq", action="append", dest="query_sequences", metavar="SEQ",
+                        help="sequence whose test crops are queries; repeatable "
+                             f"(default {' '.join(d['query_sequences'])})")
+    parser.add_argument("--mask-depth", action="store_true",
+                        help="zero depth outside the instance mask (default: keep)")
+    parser.add_argument("--no-masks", action="store_true", help="do not write _mask.png crops")
+    parser.add_argument("--triplets-per-anchor", type=int, default=d["triplets_per_anchor"],
+                        help="triplets per train crop (default %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="split and triplet seed (default 0)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing ReID set")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def config_from_args(args: argparse.Namespace) -> ReidExportConfig:
+    default = ReidExportConfig()
+    return ReidExportConfig(
+        margin=args.margin, min_pixels=args.min_pixels, max_border_cut=args.max_border_cut,
+        frame_step=args.frame_step, test_fraction=args.test_fraction,
+        query_sequences=tuple(args.query_sequences or default.query_sequences),
+        mask_depth=args.mask_depth, write_masks=not args.no_masks,
+        triplets_per_anchor=args.triplets_per_anchor)
+
+
+def run_reid(args: argparse.Namespace) -> int:
+    """`simgen reid`: raises UserError on bad input (the CLI prints it and exits 2)."""
+    summary = export_reid(args.datasets, args.out, config_from_args(args), seed=args.seed,
+                          overwrite=args.overwrite, progress=not args.no_progress)
+    print(format_summary(summary))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m simgen.reid_export ...`, for use before `simgen reid` is wired in."""
+    import sys
+
+    parser = argparse.ArgumentParser(prog="simgen reid", description=__doc__.splitlines()[0])
+    add_reid_arguments(parser)
+    try:
+        return run_reid(parser.parse_args(argv))
+    except UserError as exc:
+        print(f"simgen reid: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,441 @@
+"""The ReID exporter on a tiny synthetic scene: rectangles with known ids, depth and lighting."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from simgen.dataset import CameraModel, SequenceWriter
+from simgen.errors import UserError
+from simgen.reid_export import (
+    Box,
+    Crop,
+    Identity,
+    ReidExportConfig,
+    add_reid_arguments,
+    assign_test_views,
+    border_cut_fraction,
+    config_from_args,
+    export_reid,
+    make_triplets,
+    mask_boxes,
+    padded_box,
+    projected_aabb,
+    run_reid,
+    split_identities,
+)
+from simgen.reid_format import SPLITS, CropKey, list_split, parse_crop_name, read_meta
+
+WIDTH, HEIGHT, F = 160, 120, 100.0
+CAMERA = CameraModel(fx=F, fy=F, cx=(WIDTH - 1) / 2, cy=(HEIGHT - 1) / 2, width=WIDTH,
+                     height=HEIGHT)
+FRAMES = 10
+TEST_CONFIG = ReidExportConfig(min_pixels=50, frame_step=2)
+LIGHTING = {"seq_00": {"profile": "day", "intensity": 1.0},
+            "seq_01": {"profile": "evening", "intensity": 0.6}}
+
+# id: (class, model, material, pixel rect x0, y0, x1, y1 (inclusive) seen from the origin, depth m)
+INSTANCES = {
+    1: ("chair", "chair/ladder_back", "oak", 10, 8, 29, 32, 2.0),
+    2: ("chair", "chair/ladder_back", "oak", 45, 8, 64, 32, 2.0),
+    3: ("chair", "chair/ladder_back", "walnut", 80, 8, 99, 32, 2.0),
+    4: ("chair", "chair/ladder_back", "walnut", 115, 8, 134, 32, 2.0),
+    5: ("chair", "chair/stool", "black", 10, 46, 29, 70, 2.5),
+    6: ("chair", "chair/stool", "black", 45, 46, 64, 70, 2.5),
+    7: ("table", "table/round", "oak", 80, 46, 99, 70, 2.5),
+    8: ("table", "table/round", "oak", 115, 46, 134, 70, 2.5),
+    9: ("table", "table/round", "white", 10, 84, 29, 108, 3.0),
+    10: ("lamp", "lamp/floor", "brass", 45, 84, 64, 108, 3.0),
+    11: ("lamp", "lamp/floor", "brass", 80, 84, 99, 108, 3.0),
+    12: ("lamp", "lamp/desk", "brass", 115, 84, 134, 108, 3.0),
+    13: ("cup", "cup/mug", "white", 140, 2, 143, 5, 1.5),  # 16 pixels: below min_pixels
+    14: ("box", "box/crate", "pine", 150, 76, 169, 100, 1.8),  # half outside the image
+}
+SMALL_ID, EDGE_ID = 13, 14
+
+
+def world_aabb(x0: int, y0: int, x1: int, y1: int, z: float) -> list[list[float]]:
+    """The thin world box whose front face covers pixels x0..x1, y0..y1 from the origin."""
+    def to_world(u: float, c: float) -> float:
+        return (u - c) * z / F
+    return [[to_world(x0 - 0.5, CAMERA.cx), to_world(y0 - 0.5, CAMERA.cy), z],
+            [to_world(x1 + 0.5, CAMERA.cx), to_world(y1 + 0.5, CAMERA.cy), z + 1e-3]]
+
+
+def camera_pose(seq: int, i: int) -> np.ndarray:
+    pose = np.eye(4)
+    pose[:3, 3] = [0.004 * i + 0.03 * seq, 0.02 * seq, 0.0]
+    return pose
+
+
+def render(pose: np.ndarray, gain: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Painter's algorithm over the thin boxes: (rgb, depth m, instance ids)."""
+    rgb = np.full((HEIGHT, WIDTH, 3), 30, np.uint8)
+    depth = np.full((HEIGHT, WIDTH), 5.0, np.float32)
+    ids = np.zeros((HEIGHT, WIDTH), np.uint16)
+    for iid, (*_, x0, y0, x1, y1, z) in sorted(INSTANCES.items(), key=lambda kv: -kv[1][-1]):
+        lo, hi = (np.array(v) for v in world_aabb(x0, y0, x1, y1, z))
+        u0, v0, u1, v1 = projected_aabb(lo, hi, pose, CAMERA.k)
+        cols = slice(max(0, int(np.ceil(u0))), max(0, int(np.ceil(u1))))
+        rows = slice(max(0, int(np.ceil(v0))), max(0, int(np.ceil(v1))))
+        colour = np.array([(37 * iid) % 200 + 40, (91 * iid) % 200 + 40, (53 * iid) % 200 + 40])
+        rgb[rows, cols] = np.clip(colour * gain, 0, 255).astype(np.uint8)
+        depth[rows, cols] = z
+        ids[rows, cols] = iid
+    return rgb, depth, ids
+
+
+def make_scene(folder: Path, seed: int = 0) -> Path:
+    folder.mkdir(parents=True)
+    instances = [{"id": iid, "class": c, "model": m, "material": mat, "variation": {},
+                  "room": 0, "pose": np.eye(4).tolist(), "aabb": world_aabb(x0, y0, x1, y1, z)}
+                 for iid, (c, m, mat, x0, y0, x1, y1, z) in INSTANCES.items()]
+    (folder / "scene.json").write_text(json.dumps(
+        {"seed": seed, "config": {}, "instances": instances}))
+    for seq in (0, 1):
+        name = f"seq_{seq:02d}"
+        writer = SequenceWriter(folder / name, CAMERA)
+        for i in range(FRAMES):
+            pose = camera_pose(seq, i)
+            rgb, depth, ids = render(pose, LIGHTING[name]["intensity"])
+            counts = np.bincount(ids.ravel())
+            visible = {str(k): int(n) for k, n in enumerate(counts) if k and n}
+            writer.write_frame(i, i / 30.0, rgb, depth, ids, pose,
+                               {"lighting": LIGHTING[name], "visible": visible})
+        writer.finish()
+    return folder
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory) -> Path:
+    return make_scene(tmp_path_factory.mktemp("data") / "scene_a")
+
+
+@pytest.fixture(scope="module")
+def exported(scene, tmp_path_factory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("reid") / "R"
+    summary = export_reid([scene], out, TEST_CONFIG, seed=0, progress=False)
+    return out, summary
+
+
+def read_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def all_files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file()}
+
+
+# --- pure functions ------------------------------------------------------------------------
+
+
+def test_mask_boxes_and_padding():
+    mask = np.zeros((20, 30), np.uint16)
+    mask[2:7, 3:13] = 4  # 10 wide, 5 high
+    mask[15:20, 25:30] = 9
+    found = mask_boxes(mask)
+    assert [(m.instance_id, m.box, m.pixels) for m in found] == [
+        (4, Box(3, 2, 13, 7), 50), (9, Box(25, 15, 30, 20), 25)]
+    assert padded_box(found[0].box, 0.2, 30, 20) == Box(1, 1, 15, 8)
+    assert padded_box(found[1].box, 0.5, 30, 20) == Box(22, 12, 30, 20)  # clipped
+    assert mask_boxes(np.zeros((4, 4), np.uint16)) == []
+
+
+def test_border_cut_fraction():
+    assert border_cut_fraction((-0.5, -0.5, 9.5, 9.5), 10, 10) == 0.0
+    assert border_cut_fraction((4.5, 0.0, 14.5, 5.0), 10, 10) == pytest.approx(0.5)
+    assert border_cut_fraction((20.0, 0.0, 30.0, 5.0), 10, 10) == 1.0
+    assert border_cut_fraction(None, 10, 10) == 1.0  # reaches behind the camera
+
+
+def test_projected_aabb_behind_camera():
+    lo, hi = np.array([-1.0, -1.0, -0.5]), np.array([1.0, 1.0, 2.0])
+    assert projected_aabb(lo, hi, np.eye(4), CAMERA.k) is None
+
+
+def test_assign_test_views_distractor():
+    def crop(seq: str, frame: int) -> Crop:
+        return Crop(CropKey(1, int(seq[-2:]), 0, frame, 0), 1, seq, Box(0, 0, 1, 1), 1, 0.0, None)
+    both = [crop("seq_00", 0), crop("seq_01", 0), crop("seq_01", 5)]
+    query, gallery = assign_test_views(both, ("seq_01",))
+    assert {c.sequence for c in query} == {"seq_01"} and {c.sequence for c in gallery} == {"seq_00"}
+    only_query_side = [crop("seq_01", 0), crop("seq_01", 5)]
+    assert assign_test_views(only_query_side, ("seq_01",)) == ([], only_query_side)
+
+
+def test_split_is_stratified_and_seeded():
+    idents = [Identity(pid, 0, pid, cls, f"{cls}/m", "") for pid, cls in
+              enumerate(["chair"] * 5 + ["table"] * 2 + ["lamp"] * 3, start=1)]
+    test = split_identities(idents, 0.5, np.random.default_rng(3))
+    assert test == split_identities(idents, 0.5, np.random.default_rng(3))
+    for cls, n_test in (("chair", 3), ("table", 1), ("lamp", 2)):
+        assert sum(i.pid in test for i in idents if i.object_class == cls) == n_test
+    assert split_identities(idents, 0.01, np.random.default_rng(0)) != frozenset()
+
+
+def test_make_triplets_prefers_twins():
+    idents = {1: Identity(1, 0, 1, "chair", "chair/a", "oak"),
+              2: Identity(2, 0, 2, "chair", "chair/a", "oak"),  # 1's twin
+              3: Identity(3, 0, 3, "chair", "chair/a", "walnut"),
+              4: Identity(4, 0, 4, "chair", "chair/b", "oak"),
+              5: Identity(5, 0, 5, "table", "table/a", "oak")}
+    crops = [Crop(CropKey(pid, 0, 0, frame, 0), pid, "seq_00", Box(0, 0, 1, 1), 1, 0.0, None)
+             for pid in idents for frame in (0, 5, 10)]
+    triplets = make_triplets(crops, idents, 2, np.random.default_rng(0))
+    assert len(triplets) == 2 * len(crops)
+    expected = {1: ({2}, "model+material"), 2: ({1}, "model+material"), 3: ({1, 2}, "model"),
+                4: ({1, 2, 3}, "class"), 5: ({1, 2, 3, 4}, "any")}
+    for t in triplets:
+        negatives, tier = expected[t.anchor.key.pid]
+        assert t.negative.key.pid in negatives and t.tier == tier
+        assert t.positive.key.pid == t.anchor.key.pid and t.positive != t.anchor
+
+
+def test_config_rejects_out_of_range():
+    with pytest.raises(UserError, match=r"--margin must be \[0.0, 2.0\], got -0.1"):
+        ReidExportConfig(margin=-0.1)
+    with pytest.raises(UserError, match="--test-fraction must be in"):
+        ReidExportConfig(test_fraction=1.0)
+    with pytest.raises(UserError, match="--frame-step must be >= 1"):
+        ReidExportConfig(frame_step=0)
+
+
+# --- the exported set ----------------------------------------------------------------------
+
+
+def test_names_parse_and_depth_pairs(exported):
+    out, _ = exported
+    for split in SPLITS:
+        for path in (out / split).iterdir():
+            stem = path.name.rsplit("_", 1)[0]
+            assert parse_crop_name(stem + "_rgb.png") is not None, path.name
+        for record in list_split(out, split):
+            rgb = cv2.imread(str(record.rgb_path), cv2.IMREAD_UNCHANGED)
+            depth = cv2.imread(str(record.depth_path), cv2.IMREAD_UNCHANGED)
+            assert rgb.dtype == np.uint8 and rgb.ndim == 3
+            assert depth.dtype == np.uint16 and depth.shape == rgb.shape[:2]
+
+
+def test_crop_box_is_mask_box_plus_margin(exported, scene):
+    out, _ = exported
+    meta = read_meta(out)
+    pid = next(int(p) for p, v in meta["pids"].items() if v["instance_id"] == 1)
+    key = CropKey(pid=pid, seq=0, scene=0, frame=0, k=0)
+    split = "bounding_box_train" if meta["pids"][str(pid)]["split"] == "train" else \
+        "bounding_box_test"
+    rgb = cv2.imread(str(out / split / key.rgb_name()), cv2.IMREAD_COLOR)
+    # Instance 1 covers columns 10..29 (20) and rows 8..32 (25) in frame 0 of seq_00; margin 0.1
+    # pads 2.0 -> 2 columns and 2.5 -> 3 rows per side.
+    assert rgb.shape[:2] == (25 + 6, 20 + 4)
+    row = next(r for r in read_csv(out / "crops.csv") if r["file"].endswith(key.rgb_name()))
+    assert (int(row["x0"]), int(row["y0"]), int(row["x1"]), int(row["y1"])) == (8, 5, 32, 36)
+    assert int(row["pixels"]) == 20 * 25
+    source = cv2.imread(str(scene / "seq_00" / "depth" / "000000.png"), cv2.IMREAD_UNCHANGED)
+    depth = cv2.imread(str(out / split / key.depth_name()), cv2.IMREAD_UNCHANGED)
+    assert np.array_equal(depth, source[5:36, 8:32])  # same 16-bit scale, background kept
+
+
+def test_train_test_disjoint_and_query_gallery_sequences(exported):
+    out, _ = exported
+    keys = {split: [r.key for r in list_split(out, split)] for split in SPLITS}
+    train = {k.pid for k in keys["bounding_box_train"]}
+    test = {k.pid for k in keys["query"]} | {k.pid for k in keys["bounding_box_test"]}
+    assert train and test and not train & test
+    assert {k.seq for k in keys["query"]} == {1}
+    for pid in {k.pid for k in keys["query"]}:
+        assert {k.seq for k in keys["bounding_box_test"] if k.pid == pid} == {0}
+    meta = read_meta(out)
+    classes = {v["class"] for v in meta["pids"].values()}
+    for side in ("train", "test"):
+        assert {v["class"] for v in meta["pids"].values() if v["split"] == side} == classes
+
+
+def test_min_pixel_and_border_rules(exported, scene, tmp_path):
+    out, _ = exported
+    meta = read_meta(out)
+    instance_ids = {v["instance_id"] for v in meta["pids"].values()}
+    assert instance_ids == set(INSTANCES) - {SMALL_ID, EDGE_ID}
+    sampled_views = 2 * len(range(0, FRAMES, TEST_CONFIG.frame_step))
+    assert meta["dropped"] == {"min_pixels": sampled_views, "border_cut": sampled_views}
+    assert meta["config"]["min_pixels"] == 50 and meta["config"]["max_border_cut"] == 0.25
+
+    lenient = ReidExportConfig(min_pixels=10, max_border_cut=0.6, frame_step=2)
+    export_reid([scene], tmp_path / "R2", lenient, progress=False)
+    meta2 = read_meta(tmp_path / "R2")
+    assert {v["instance_id"] for v in meta2["pids"].values()} == set(INSTANCES)
+    assert meta2["dropped"] == {"min_pixels": 0, "border_cut": 0}
+
+
+def test_triplets_hard_negatives(exported):
+    out, _ = exported
+    meta = read_meta(out)
+    train = {int(p): v for p, v in meta["pids"].items() if v["split"] == "train"}
+    rows = read_csv(out / "triplets.csv")
+    assert rows and list(rows[0]) == ["anchor", "positive", "negative"]
+    for row in rows:
+        a, p, n = (parse_crop_name(Path(row[c]).name) for c in ("anchor", "positive", "negative"))
+        assert all((out / row[c]).is_file() and row[c].startswith("bounding_box_train/")
+                   for c in row)
+        assert a.pid == p.pid != n.pid and a != p
+        anchor, negative = train[a.pid], train[n.pid]
+        twins = [q for q, v in train.items() if q != a.pid and v["model"] == anchor["model"]
+                 and v["material"] == anchor["material"]]
+        same_model = [q for q, v in train.items() if q != a.pid and v["model"] == anchor["model"]]
+        if twins:
+            assert n.pid in twins
+        elif same_model:
+            assert n.pid in same_model
+        elif any(v["class"] == anchor["class"] for q, v in train.items() if q != a.pid):
+            assert negative["class"] == anchor["class"]
+    assert meta["triplets"]["count"] == len(rows)
+
+
+def test_meta_counts_match_files(exported):
+    out, summary = exported
+    meta = read_meta(out)
+    rows = read_csv(out / "crops.csv")
+    for split in SPLITS:
+        rgb = sorted((out / split).glob("*_rgb.png"))
+        counts = meta["counts"]["splits"][split]
+        assert counts["crops"] == len(rgb) == len(list((out / split).glob("*_depth.png")))
+        assert counts["crops"] == len(list((out / split).glob("*_mask.png")))
+        assert counts["identities"] == len({parse_crop_name(p.name).pid for p in rgb})
+        assert meta["identities"][split] == sorted({parse_crop_name(p.name).pid for p in rgb})
+        assert sum(c[split]["crops"] for c in meta["counts"]["per_class"].values()) == len(rgb)
+        assert sorted(r["file"] for r in rows if r["split"] == split) == \
+            [f"{split}/{p.name}" for p in rgb]
+        assert summary["splits"][split] == counts
+    profiles = {r["lighting_profile"] for r in rows if r["split"] == "query"}
+    assert profiles == {"evening"}
+    assert json.loads(rows[0]["lighting"])["profile"] in ("day", "evening")
+
+
+def test_deterministic(scene, exported, tmp_path):
+    out, _ = exported
+    export_reid([scene], tmp_path / "again", TEST_CONFIG, seed=0, progress=False)
+    assert all_files(tmp_path / "again") == all_files(out)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp left
+
+
+def test_mask_depth_zeroes_background(scene, tmp_path):
+    out = tmp_path / "R"
+    export_reid([scene], out, ReidExportConfig(min_pixels=50, frame_step=5, mask_depth=True),
+                progress=False)
+    record = list_split(out, "bounding_box_train")[0]
+    depth = cv2.imread(str(record.depth_path), cv2.IMREAD_UNCHANGED)
+    mask = cv2.imread(str(record.rgb_path).replace("_rgb.png", "_mask.png"), cv2.IMREAD_UNCHANGED)
+    assert np.all(depth[mask == 0] == 0) and np.all(depth[mask == 255] > 0)
+
+
+def test_two_scenes_global_pids(scene, tmp_path):
+    other = make_scene(tmp_path / "scene_b", seed=1)
+    out = tmp_path / "R"
+    export_reid([scene, other], out, ReidExportConfig(min_pixels=50, frame_step=5),
+                progress=False)
+    meta = read_meta(out)
+    by_scene = {(v["scene"], v["instance_id"]): int(p) for p, v in meta["pids"].items()}
+    assert by_scene[(0, 1)] == 1 and by_scene[(1, 1)] == len(INSTANCES) + 1
+    assert {k.scene for s in SPLITS for k in (r.key for r in list_split(out, s))} == {0, 1}
+
+
+def test_cli_glue(scene, tmp_path, capsys):
+    parser = argparse.ArgumentParser()
+    add_reid_arguments(parser)
+    args = parser.parse_args([str(scene), "--out", str(tmp_path / "R"), "--margin", "0.2",
+                              "--min-pixels", "50", "--frame-step", "5", "--query-seq",
+                              "seq_00", "--no-progress"])
+    config = config_from_args(args)
+    assert config.margin == 0.2 and config.query_sequences == ("seq_00",)
+    assert run_reid(args) == 0
+    assert "ReID set" in capsys.readouterr().out
+    assert {k.seq for k in (r.key for r in list_split(tmp_path / "R", "query"))} == {0}
+
+
+# --- bad input -----------------------------------------------------------------------------
+
+
+def broken_copy(scene: Path, tmp_path: Path) -> Path:
+    copy = tmp_path / "broken"
+    shutil.copytree(scene, copy)
+    return copy
+
+
+def existing_output(tmp_path: Path) -> tuple[Path, dict[str, bytes]]:
+    out = tmp_path / "R"
+    out.mkdir()
+    (out / "meta.json").write_text("{}")
+    (out / "keep.txt").write_text("old set")
+    return out, all_files(out)
+
+
+def expect_user_error(datasets, out: Path, match: str, before: dict[str, bytes]) -> None:
+    with pytest.raises(UserError, match=match) as info:
+        export_reid(datasets, out, TEST_CONFIG, overwrite=True, progress=False)
+    assert "\n" not in str(info.value)
+    assert all_files(out) == before  # nothing lost
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")]
+
+
+def test_not_a_dataset(tmp_path):
+    out, before = existing_output(tmp_path)
+    (tmp_path / "empty").mkdir()
+    expect_user_error([tmp_path / "empty"], out, "not a simgen dataset", before)
+    expect_user_error([tmp_path / "missing"], out, "does not exist", before)
+
+
+def test_truncated_png(scene, tmp_path):
+    broken = broken_copy(scene, tmp_path)
+    path = broken / "seq_00" / "depth" / "000002.png"
+    path.write_bytes(path.read_bytes()[:200])
+    out, before = existing_output(tmp_path)
+    expect_user_error([broken], out, r"truncated PNG.*seq_00/depth/000002\.png", before)
+
+
+def test_undecodable_png(scene, tmp_path):
+    broken = broken_copy(scene, tmp_path)
+    path = broken / "seq_01" / "rgb" / "000004.png"
+    data = bytearray(path.read_bytes())
+    data[60:-20] = bytes(len(data) - 80)  # IDAT zeroed, header and IEND intact
+    path.write_bytes(bytes(data))
+    out, before = existing_output(tmp_path)
+    expect_user_error([broken], out, r"cannot decode.*seq_01/rgb/000004\.png", before)
+
+
+def test_wrong_bit_depth_and_missing_frame(scene, tmp_path):
+    broken = broken_copy(scene, tmp_path)
+    eight_bit = np.zeros((HEIGHT, WIDTH), np.uint8)
+    cv2.imwrite(str(broken / "seq_01" / "depth" / "000000.png"), eight_bit)
+    out, before = existing_output(tmp_path)
+    expect_user_error([broken], out, r"depth image is not 16-bit.*000000\.png", before)
+    (broken / "seq_01" / "depth" / "000000.png").unlink()
+    expect_user_error([broken], out, r"missing frame image: .*seq_01/depth/000000\.png", before)
+
+
+def test_existing_output(scene, tmp_path):
+    out, before = existing_output(tmp_path)
+    with pytest.raises(UserError, match=r"output exists: .*R \(use --overwrite"):
+        export_reid([scene], out, TEST_CONFIG, progress=False)
+    assert all_files(out) == before
+    export_reid([scene], out, TEST_CONFIG, overwrite=True, progress=False)
+    assert not (out / "keep.txt").exists() and read_meta(out)["format"] == "simgen-reid"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["R"]
+
+
+def test_refuses_to_overwrite_other_folders(scene, tmp_path):
+    other = tmp_path / "not_reid"
+    other.mkdir()
+    (other / "precious.txt").write_text("x")
+    with pytest.raises(UserError, match="not a ReID set"):
+        export_reid([scene], other, TEST_CONFIG, overwrite=True, progress=False)
+    with pytest.raises(UserError, match="would contain or replace the input dataset"):
+        export_reid([scene], scene.parent, TEST_CONFIG, overwrite=True, progress=False)
+    assert (other / "precious.txt").read_text() == "x"
