@@ -304,6 +304,7 @@ class SequenceSource:
     width: int
     height: int
     k: np.ndarray
+    depth_scale: float
     frames: tuple[FrameRef, ...]  # the sampled frames only
 
 
@@ -343,7 +344,8 @@ def sample_sequence(seq: Sequence, scene_index: int, frame_step: int) -> Sequenc
         raise UserError(f"frame index {frames[-1].index} does not fit the crop name: {seq.folder}")
     cam = seq.camera
     return SequenceSource(scene=scene_index, name=seq.name, number=sequence_number(seq.name),
-                          width=cam.width, height=cam.height, k=cam.k, frames=tuple(frames))
+                          width=cam.width, height=cam.height, k=cam.k,
+                          depth_scale=cam.depth_scale, frames=tuple(frames))
 
 
 def open_sources(datasets: list[Path], config: ReidExportConfig) -> list[SceneSource]:
@@ -377,6 +379,11 @@ def open_sources(datasets: list[Path], config: ReidExportConfig) -> list[SceneSo
             sequences.append(seq)
         sources.append(SceneSource(scene_index, dataset, tuple(identities), aabbs,
                                    tuple(sequences)))
+    scales = sorted({seq.depth_scale for src in sources for seq in src.sequences})
+    if len(scales) > 1:
+        # Depth crops keep the raw 16-bit values, so one set needs one scale.
+        raise UserError(f"datasets disagree in depth_scale ({', '.join(map(str, scales))}); "
+                        "export them separately")
     if not any(seq.name in config.query_sequences for src in sources for seq in src.sequences):
         have = sorted({seq.name for src in sources for seq in src.sequences})
         raise UserError(f"no dataset has a query sequence {', '.join(config.query_sequences)} "
@@ -648,6 +655,7 @@ def build_meta(sources: list[SceneSource], config: ReidExportConfig, seed: int,
         "sources": [{"scene": src.index, "path": str(src.dataset.folder),
                      "scene_seed": src.dataset.scene.get("seed"),
                      "sequences": [seq.name for seq in src.sequences]} for src in sources],
+        "depth_scale": sources[0].sequences[0].depth_scale,
         "counts": split_counts(split_crops, identities),
         "identities": {TRAIN: sorted({c.key.pid for c in split_crops[TRAIN]}),
                        QUERY: sorted({c.key.pid for c in split_crops[QUERY]}),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import importlib.util
 import json
 import shutil
 from pathlib import Path
@@ -33,6 +34,7 @@ from simgen.reid_export import (
 )
 from simgen.reid_format import SPLITS, CropKey, list_split, parse_crop_name, read_meta
 
+ROOT = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT, F = 160, 120, 100.0
 CAMERA = CameraModel(fx=F, fy=F, cx=(WIDTH - 1) / 2, cy=(HEIGHT - 1) / 2, width=WIDTH,
                      height=HEIGHT)
@@ -358,6 +360,19 @@ def test_cli_glue(scene, tmp_path, capsys):
     assert run_reid(args) == 0
     assert "ReID set" in capsys.readouterr().out
     assert {k.seq for k in (r.key for r in list_split(tmp_path / "R", "query"))} == {0}
+
+
+def test_bench_colorhist(exported, tmp_path):
+    pytest.importorskip("eval.embedders")
+    spec = importlib.util.spec_from_file_location("reid_baselines",
+                                                  ROOT / "bench" / "reid_baselines.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out, _ = exported
+    report = tmp_path / "baselines.md"
+    assert bench.main([str(out), "--out", str(report), "--embedders", "colorhist"]) == 0
+    row = next(line for line in report.read_text().splitlines() if line.startswith("| colorhist"))
+    assert 0.0 < float(row.split("|")[2]) <= 100.0  # mAP
 
 
 # --- bad input -----------------------------------------------------------------------------

@@ -1,0 +1,138 @@
+"""Simple ReID baselines on an exported ReID set, Market-1501 protocol, as a Markdown table.
+
+    python bench/reid_baselines.py R --out FILE.md [--embedders colorhist random-vit] [--seed 0]
+
+Queries are R/query/, the gallery R/bounding_box_test/; camid = the crop's sequence, so a gallery
+view of the query's own identity from the query's own sequence is not counted (eval.reid_metrics).
+colorhist uses the instance mask crops (_mask.png) when the set has them, else the whole crop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from simgen.dataset import DEPTH_SCALE
+from simgen.errors import UserError
+from simgen.reid_format import CropRecord, list_split, read_meta
+
+DEFAULT_EMBEDDERS = ("colorhist", "random-vit")
+
+
+@dataclass(frozen=True)
+class SplitViews:
+    observations: list  # eval.perception.ObjectObservation, one per crop
+    pids: np.ndarray
+    camids: np.ndarray
+    masked: bool  # every crop came with its mask
+
+
+def load_observation(record: CropRecord, depth_scale: float):
+    import cv2
+
+    from eval.perception import ObjectObservation
+
+    bgr = cv2.imread(str(record.rgb_path), cv2.IMREAD_COLOR)
+    depth = cv2.imread(str(record.depth_path), cv2.IMREAD_UNCHANGED)
+    if bgr is None or depth is None or depth.dtype != np.uint16:
+        raise UserError(f"unreadable crop (or its depth crop): {record.rgb_path}")
+    mask_path = record.rgb_path.with_name(record.key.stem() + "_mask.png")
+    mask = cv2.imread(str(mask_path), cv2.IMREAD_UNCHANGED) if mask_path.is_file() else None
+    has_mask = mask is not None
+    mask = mask > 0 if has_mask else np.ones(depth.shape, bool)
+    h, w = depth.shape
+    obs = ObjectObservation(
+        instance_id=record.key.pid, frame=record.key.frame, sequence=f"seq_{record.key.seq:02d}",
+        bbox=(0, 0, w, h), rgb=np.ascontiguousarray(bgr[..., ::-1]),
+        depth=depth.astype(np.float32) / depth_scale, mask=mask,
+        points=np.zeros((0, 3)), colors=np.zeros((0, 3), np.float32),
+        pixel_count=int(mask.sum()))
+    return obs, has_mask
+
+
+def load_split(root: Path, split: str, depth_scale: float) -> SplitViews:
+    records = list_split(root, split)
+    if not records:
+        raise UserError(f"ReID set has no crops in {split}/: {root}")
+    loaded = [load_observation(r, depth_scale) for r in records]
+    return SplitViews(observations=[obs for obs, _ in loaded],
+                      pids=np.array([r.key.pid for r in records]),
+                      camids=np.array([r.key.seq for r in records]),
+                      masked=all(has_mask for _, has_mask in loaded))
+
+
+def evaluate_embedder(name: str, query: SplitViews, gallery: SplitViews, seed: int) -> dict:
+    from eval.embedders import make_embedder
+    from eval.reid_metrics import evaluate_embeddings
+
+    started = time.perf_counter()
+    embedder = make_embedder(name, seed=seed)
+    q_feats = embedder.embed(query.observations)
+    g_feats = embedder.embed(gallery.observations)
+    result = evaluate_embeddings(q_feats, g_feats, query.pids, gallery.pids, query.camids,
+                                 gallery.camids, metric="cosine")
+    return {**result, "seconds": time.perf_counter() - started}
+
+
+def markdown_report(root: Path, meta: dict, query: SplitViews, gallery: SplitViews,
+                    results: dict[str, dict], seed: int) -> str:
+    identities = meta.get("identities", {})
+    lines = [
+        f"# ReID baselines on `{root}`",
+        "",
+        f"Market-1501 protocol (eval.reid_metrics): {len(query.pids)} queries of "
+        f"{len(set(query.pids.tolist()))} identities against a gallery of {len(gallery.pids)} "
+        f"crops of {len(set(gallery.pids.tolist()))} identities "
+        f"({len(identities.get('distractors', []))} distractor identities); "
+        "same identity in the query's own sequence excluded; cosine distance; seed "
+        f"{seed}. colorhist on {'masked' if query.masked and gallery.masked else 'whole'} crops.",
+        "",
+        "| embedder | mAP | rank-1 | rank-5 | mINP | valid queries | seconds |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, r in results.items():
+        lines.append(f"| {name} | {r['mAP']:.2f} | {r['rank1']:.2f} | {r['rank5']:.2f} | "
+                     f"{r['mINP']:.2f} | {r['num_valid_queries']} | {r['seconds']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("reid_set", type=Path, help="a ReID set written by `simgen reid`")
+    parser.add_argument("--out", type=Path, required=True, help="Markdown file to write")
+    parser.add_argument("--embedders", nargs="+", default=list(DEFAULT_EMBEDDERS),
+                        help="embedder names (eval.embedders; default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="embedder seed (default 0)")
+    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+    args = parser.parse_args(argv)
+    try:
+        meta = read_meta(args.reid_set)
+        scale = float(meta.get("depth_scale", DEPTH_SCALE))
+        query = load_split(args.reid_set, "query", scale)
+        gallery = load_split(args.reid_set, "bounding_box_test", scale)
+        if any(name != "colorhist" for name in args.embedders):
+            import torch
+
+            torch.set_num_threads(args.threads)
+        results = {}
+        for name in args.embedders:
+            results[name] = evaluate_embedder(name, query, gallery, args.seed)
+            print(f"{name}: mAP {results[name]['mAP']:.2f} rank-1 {results[name]['rank1']:.2f} "
+                  f"({results[name]['seconds']:.1f} s)", file=sys.stderr)
+    except UserError as exc:
+        print(f"reid_baselines: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    report = markdown_report(args.reid_set, meta, query, gallery, results, args.seed)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(report)
+    print(report, end="")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
