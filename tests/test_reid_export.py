@@ -7,6 +7,7 @@ import csv
 import importlib.util
 import json
 import shutil
+import sys
 from pathlib import Path
 
 import cv2
@@ -362,11 +363,12 @@ def test_cli_glue(scene, tmp_path, capsys):
     assert {k.seq for k in (r.key for r in list_split(tmp_path / "R", "query"))} == {0}
 
 
-def test_bench_colorhist(exported, tmp_path):
+def test_bench_colorhist(exported, tmp_path, monkeypatch):
     pytest.importorskip("eval.embedders")
     spec = importlib.util.spec_from_file_location("reid_baselines",
                                                   ROOT / "bench" / "reid_baselines.py")
     bench = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, bench)  # dataclasses look their module up there
     spec.loader.exec_module(bench)
     out, _ = exported
     report = tmp_path / "baselines.md"
