@@ -1,0 +1,135 @@
+"""The `simgen` command: build, reid, train, localize, bench.
+
+Heavy modules (GL, pybullet, torch, open3d) are imported only by the subcommand that runs, so
+`simgen --help` is instant and works without a GL stack. Bad input exits 2 with one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from simgen.errors import UserError
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line naming the problem (exit 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
+
+
+def add_build_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rooms", type=_int, default=None,
+                   help="number of rooms, 1 to 32 (default: the preset's)")
+    p.add_argument("--seed", type=_int, default=0, help="random seed (default 0)")
+    p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out/)")
+    p.add_argument("--preset", default="default",
+                   help="preset name in scenes/ or a path to a .toml file (default: default)")
+    p.add_argument("--sequences", type=_positive_int, default=2,
+                   help="posed RGB-D sequences per scene (default 2)")
+    p.add_argument("--frames", type=_positive_int, default=300,
+                   help="frames per sequence (default 300)")
+    p.add_argument("--size", default="640x480", help="image size WIDTHxHEIGHT (default 640x480)")
+    p.add_argument("--workers", type=_positive_int, default=None,
+                   help="processes rendering sequences in parallel (default: min(sequences, CPUs))")
+    p.add_argument("--resume", action="store_true", help="finish an interrupted build")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing output folder (only once the new one is complete)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def run_build(args: argparse.Namespace) -> int:
+    from simgen.config import MAX_ROOMS, BuildOptions, load_preset, parse_size
+
+    width, height = parse_size(args.size)
+    preset = load_preset(args.preset)
+    rooms = preset.rooms if args.rooms is None else args.rooms
+    if not 1 <= rooms <= MAX_ROOMS:
+        raise UserError(f"--rooms: {rooms} is outside 1..{MAX_ROOMS}")
+    if args.frames < 2:
+        raise UserError(f"--frames: {args.frames} must be >= 2")
+    workers = args.workers or min(args.sequences, os.cpu_count() or 1)
+    options = BuildOptions(rooms=rooms, seed=args.seed, sequences=args.sequences,
+                           frames=args.frames, width=width, height=height, workers=workers)
+    from simgen.build import build
+
+    build(preset, options, args.out, resume=args.resume, overwrite=args.overwrite,
+          progress=not args.quiet)
+    return 0
+
+
+def _optional_command(sub, name: str, help_text: str, module: str, add: str, run: str) -> None:
+    """Register a subcommand implemented in another module, if that module is present."""
+    import importlib
+
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name != module:
+            raise
+        return
+    p = sub.add_parser(name, help=help_text, description=help_text)
+    getattr(mod, add)(p)
+    p.set_defaults(func=getattr(mod, run))
+
+
+def make_parser() -> argparse.ArgumentParser:
+    from simgen import __version__
+
+    parser = OneLineParser(prog="simgen", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"simgen {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
+    b = sub.add_parser("build", help="generate a scene and render its RGB-D sequences",
+                       description="Generate a multi-room scene with repeated furniture and "
+                                   "render posed RGB-D sequences (TUM layout) with instance masks.")
+    add_build_arguments(b)
+    b.set_defaults(func=run_build)
+    _optional_command(sub, "reid", "export a ReID set (Market-1501 layout) from built scenes",
+                      "simgen.reid_export", "add_reid_arguments", "run_reid")
+    _optional_command(sub, "train", "train DATOR on a ReID set", "dator.cli",
+                      "add_train_arguments", "run_train")
+    _optional_command(sub, "localize", "object-map global localization benchmark on a scene",
+                      "eval.localize_cmd", "add_localize_arguments", "run_localize")
+    _optional_command(sub, "bench", "regression suites (localization, ReID)", "eval.bench",
+                      "add_bench_arguments", "run_bench")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = make_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        print(f"simgen {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"simgen {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,193 @@
+"""Stage 1: the floor plan. Rooms are axis-aligned rectangles grown one at a time against a
+wall of an existing room (so the door graph is connected by construction), then extra doors
+are opened between other neighbours, and walls are cut around the door openings."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from simgen.config import Preset, RoomProgram
+from simgen.scene import Door, FloorPlan, Rect, Room, WallBox
+
+MIN_SHARED_EDGE_MARGIN = 0.35  # metres of wall kept either side of a door
+EPS = 1e-6
+
+
+def choose_room_programs(preset: Preset, n_rooms: int, rng: np.random.Generator
+                         ) -> list[RoomProgram]:
+    by_type = {rp.type: rp for rp in preset.room_programs}
+    chosen = [by_type[t] for t in preset.first_rooms[:n_rooms]]
+    weights = np.array([rp.weight for rp in preset.room_programs])
+    while len(chosen) < n_rooms:
+        chosen.append(preset.room_programs[rng.choice(len(weights), p=weights / weights.sum())])
+    return chosen
+
+
+def _sample_size(rp: RoomProgram, rng: np.random.Generator) -> tuple[float, float]:
+    (xa, xb), (ya, yb) = rp.size
+    w = round(float(rng.uniform(xa, xb)), 1)
+    d = round(float(rng.uniform(ya, yb)), 1)
+    if rp.type == "corridor" or rng.random() < 0.5:  # orientation: swap half the time
+        return (w, d) if rp.type != "corridor" else (max(w, d), min(w, d))
+    return d, w
+
+
+def _attach(parent: Rect, size: tuple[float, float], side: int, need: float,
+            rng: np.random.Generator) -> Rect | None:
+    """A rectangle of `size` sharing a wall of at least `need` metres with `parent` on `side`
+    (0 = +x, 1 = -x, 2 = +y, 3 = -y), or None if the sizes do not allow it."""
+    w, d = size
+    if side in (0, 1):
+        lo, hi = parent.y0 - d + need, parent.y1 - need
+        if hi < lo:
+            return None
+        y0 = round(float(rng.uniform(lo, hi)), 1)
+        x0 = parent.x1 if side == 0 else parent.x0 - w
+        return Rect(x0, y0, x0 + w, y0 + d)
+    lo, hi = parent.x0 - w + need, parent.x1 - need
+    if hi < lo:
+        return None
+    x0 = round(float(rng.uniform(lo, hi)), 1)
+    y0 = parent.y1 if side == 2 else parent.y0 - d
+    return Rect(x0, y0, x0 + w, y0 + d)
+
+
+def shared_edge(a: Rect, b: Rect) -> tuple[str, float, float, float] | None:
+    """(axis, wall coordinate, start, end) of the wall two rectangles share, if any."""
+    for axis, a_hi, a_lo, b_lo, b_hi in (("x", a.x1, a.x0, b.x0, b.x1), ("y", a.y1, a.y0, b.y0, b.y1)):
+        if abs(a_hi - b_lo) < EPS or abs(a_lo - b_hi) < EPS:
+            c = a_hi if abs(a_hi - b_lo) < EPS else a_lo
+            if axis == "x":
+                s, e = max(a.y0, b.y0), min(a.y1, b.y1)
+            else:
+                s, e = max(a.x0, b.x0), min(a.x1, b.x1)
+            if e - s > EPS:
+                return axis, c, s, e
+    return None
+
+
+def _door_on_edge(door_id: int, rooms: tuple[int, int], edge: tuple[str, float, float, float],
+                  preset: Preset, rng: np.random.Generator) -> Door:
+    axis, c, s, e = edge
+    half = preset.door_width / 2
+    lo, hi = s + half + MIN_SHARED_EDGE_MARGIN, e - half - MIN_SHARED_EDGE_MARGIN
+    t = round(float(rng.uniform(lo, hi)), 2) if hi > lo else (s + e) / 2
+    centre = (c, t) if axis == "x" else (t, c)
+    return Door(door_id, rooms, centre, axis, preset.door_width, preset.door_height)
+
+
+def place_rooms(programs: list[RoomProgram], preset: Preset, rng: np.random.Generator
+                ) -> tuple[list[Room], list[tuple[int, int]]]:
+    """Rooms and the parent-child pairs of the spanning tree that connects them."""
+    need = preset.door_width + 2 * MIN_SHARED_EDGE_MARGIN
+    heights = [round(float(rng.uniform(*preset.wall_height)), 2) for _ in programs]
+    rects = [Rect(0.0, 0.0, *_sample_size(programs[0], rng))]
+    tree: list[tuple[int, int]] = []
+    for i in range(1, len(programs)):
+        for attempt in range(400):
+            # Prefer corridors as parents: they make plausible hubs.
+            parents = np.arange(len(rects))
+            weights = np.array([3.0 if programs[j].type == "corridor" else 1.0 for j in parents])
+            parent = int(rng.choice(parents, p=weights / weights.sum()))
+            size = _sample_size(programs[i], rng)
+            if attempt > 200:  # shrink towards the minimum if the plan is crowded
+                size = (max(size[0] * 0.8, need + 0.2), max(size[1] * 0.8, need + 0.2))
+            cand = _attach(rects[parent], size, int(rng.integers(4)), need, rng)
+            if cand is not None and all(cand.overlap_area(r) < EPS for r in rects):
+                rects.append(cand)
+                tree.append((parent, i))
+                break
+        else:
+            raise RuntimeError(f"could not place room {i} after 400 attempts")
+    rooms = [Room(i, programs[i].type, r, heights[i]) for i, r in enumerate(rects)]
+    return rooms, tree
+
+
+def make_doors(rooms: list[Room], tree: list[tuple[int, int]], preset: Preset,
+               rng: np.random.Generator) -> list[Door]:
+    need = preset.door_width + 2 * MIN_SHARED_EDGE_MARGIN
+    doors = []
+    tree_pairs = set(tree)
+    for a, b in tree:
+        edge = shared_edge(rooms[a].rect, rooms[b].rect)
+        doors.append(_door_on_edge(len(doors), (a, b), edge, preset, rng))
+    for a in range(len(rooms)):
+        for b in range(a + 1, len(rooms)):
+            if (a, b) in tree_pairs or (b, a) in tree_pairs:
+                continue
+            edge = shared_edge(rooms[a].rect, rooms[b].rect)
+            if edge and edge[3] - edge[2] >= need and rng.random() < preset.extra_door_prob:
+                doors.append(_door_on_edge(len(doors), (a, b), edge, preset, rng))
+    return doors
+
+
+def _openings_on_side(room: Room, doors: list[Door], axis: str, coord: float
+                      ) -> list[tuple[float, float, float]]:
+    """(start, end, top) of the door openings in one wall of a room."""
+    out = []
+    for d in doors:
+        if room.id in d.rooms and d.axis == axis:
+            c = d.centre[0] if axis == "x" else d.centre[1]
+            if abs(c - coord) < EPS:
+                t = d.centre[1] if axis == "x" else d.centre[0]
+                out.append((t - d.width / 2, t + d.width / 2, d.height))
+    return sorted(out)
+
+
+def make_walls(rooms: list[Room], doors: list[Door], thickness: float) -> list[WallBox]:
+    """Each room owns a band of half the wall thickness inside its own rectangle, so two rooms'
+    bands meet at their shared wall without overlapping."""
+    half = thickness / 2
+    boxes: list[WallBox] = []
+    for room in rooms:
+        r, h = room.rect, room.height
+        sides = [  # (axis of walking through, wall coordinate, band lo/hi across, run start/end)
+            ("x", r.x0, (r.x0, r.x0 + half), (r.y0, r.y1)),
+            ("x", r.x1, (r.x1 - half, r.x1), (r.y0, r.y1)),
+            ("y", r.y0, (r.y0, r.y0 + half), (r.x0 + half, r.x1 - half)),
+            ("y", r.y1, (r.y1 - half, r.y1), (r.x0 + half, r.x1 - half)),
+        ]
+        for axis, coord, (b0, b1), (s, e) in sides:
+            cursor = s
+            pieces = []
+            for o0, o1, top in _openings_on_side(room, doors, axis, coord):
+                pieces.append((cursor, o0, 0.0, h))
+                pieces.append((o0, o1, top, h))  # lintel
+                cursor = o1
+            pieces.append((cursor, e, 0.0, h))
+            for p0, p1, z0, z1 in pieces:
+                if p1 - p0 < EPS or z1 - z0 < EPS:
+                    continue
+                if axis == "x":
+                    boxes.append(WallBox(room.id, (b0, p0, z0), (b1, p1, z1)))
+                else:
+                    boxes.append(WallBox(room.id, (p0, b0, z0), (p1, b1, z1)))
+    return boxes
+
+
+def make_floor_plan(preset: Preset, n_rooms: int, rng: np.random.Generator) -> FloorPlan:
+    programs = choose_room_programs(preset, n_rooms, rng)
+    rooms, tree = place_rooms(programs, preset, rng)
+    doors = make_doors(rooms, tree, preset, rng)
+    walls = make_walls(rooms, doors, preset.wall_thickness)
+    return FloorPlan(tuple(rooms), tuple(doors), tuple(walls), preset.wall_thickness)
+
+
+def door_graph(plan: FloorPlan) -> dict[int, set[int]]:
+    graph: dict[int, set[int]] = {r.id: set() for r in plan.rooms}
+    for d in plan.doors:
+        a, b = d.rooms
+        graph[a].add(b)
+        graph[b].add(a)
+    return graph
+
+
+def is_connected(plan: FloorPlan) -> bool:
+    graph = door_graph(plan)
+    seen, stack = {0}, [0]
+    while stack:
+        for n in graph[stack.pop()]:
+            if n not in seen:
+                seen.add(n)
+                stack.append(n)
+    return len(seen) == len(plan.rooms)

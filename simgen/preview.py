@@ -1,0 +1,115 @@
+"""preview.png: the floor plan (rooms, walls, doors, instances coloured by class, trajectories)
+beside a strip of sample colour / depth / instance frames."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+ROOM_FILL = {
+    "office": "#e8eef7", "lab": "#e6f2ef", "meeting_room": "#f3ece2", "kitchen": "#f5f5e6",
+    "living_room": "#f7ebe6", "bedroom": "#efe8f5", "corridor": "#eeeeee", "storage": "#e9e9e3",
+}
+TRAJ_COLOURS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
+
+
+def mask_colours(ids: np.ndarray) -> np.ndarray:
+    """A stable random colour per instance id, black for background."""
+    palette = np.random.default_rng(7).uniform(0.15, 1.0, (int(ids.max()) + 1, 3))
+    palette[0] = 0
+    return palette[ids]
+
+
+def _draw_plan(ax, scene: dict, paths: list[np.ndarray]) -> None:
+    from matplotlib.patches import Polygon, Rectangle
+
+    for room in scene["rooms"]:
+        poly = np.array(room["polygon"])
+        ax.add_patch(Polygon(poly, closed=True, fc=ROOM_FILL.get(room["type"], "#eee"),
+                             ec="none", zorder=0))
+        cx, cy = poly.mean(axis=0)
+        ax.text(cx, cy, f"{room['id']}: {room['type'].replace('_', ' ')}", ha="center",
+                va="center", fontsize=7, color="#555", zorder=5,
+                bbox={"fc": "white", "ec": "none", "alpha": 0.6, "pad": 1})
+    for w in scene["walls"]:
+        if w["min"][2] > 0.01:
+            continue  # lintels above doors
+        (x0, y0, _), (x1, y1, _) = w["min"], w["max"]
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fc="#333", ec="none", zorder=2))
+    for d in scene["doors"]:
+        (ax_, ay), (bx, by) = _door_segment(d)
+        ax.plot([ax_, bx], [ay, by], color="#f0a020", lw=3, solid_capstyle="butt", zorder=3)
+    seen_classes = {}
+    for inst in sorted(scene["instances"], key=lambda i: i["support"] is not None):
+        (x0, y0, _), (x1, y1, _) = inst["aabb"]
+        on_top = inst["support"] is not None
+        patch = Rectangle((x0, y0), x1 - x0, y1 - y0, fc=inst["colour"], ec="black",
+                          lw=0.6 if on_top else 0.3, alpha=0.95 if on_top else 0.8,
+                          zorder=4 if on_top else 3)
+        ax.add_patch(patch)
+        seen_classes.setdefault(inst["class"], patch)
+    for k, path in enumerate(paths):
+        c = TRAJ_COLOURS[k % len(TRAJ_COLOURS)]
+        ax.plot(path[:, 0], path[:, 1], color=c, lw=1.4, zorder=6, label=f"seq_{k:02d}")
+        ax.plot(*path[0], marker="o", color=c, ms=5, zorder=7)
+        ax.plot(*path[-1], marker="s", color=c, ms=5, zorder=7)
+    counts = {}
+    for inst in scene["instances"]:
+        counts[inst["class"]] = counts.get(inst["class"], 0) + 1
+    handles = [h for h in ax.get_lines() if h.get_label().startswith("seq_")]
+    handles += [seen_classes[c] for c in sorted(seen_classes)]
+    labels = [h.get_label() for h in handles if h.get_label().startswith("seq_")]
+    labels += [f"{c} ({counts[c]})" for c in sorted(seen_classes)]
+    ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7,
+              frameon=False)
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"floor plan: {len(scene['rooms'])} rooms, {len(scene['instances'])} instances",
+                 fontsize=9)
+
+
+def _door_segment(d: dict):
+    x, y = d["centre"]
+    h = d["width"] / 2
+    return ((x, y - h), (x, y + h)) if d["axis"] == "x" else ((x - h, y), (x + h, y))
+
+
+def make_preview(folder: Path, scene: dict, paths: list[np.ndarray], out_path: Path,
+                 n_samples: int = 3) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from simgen.dataset import open_sequence
+
+    seq = open_sequence(Path(folder) / "seq_00")
+    picks = np.linspace(0, len(seq) - 1, n_samples + 2)[1:-1].round().astype(int)
+    fig = plt.figure(figsize=(16, 7.5), dpi=110)
+    grid = fig.add_gridspec(n_samples, 5, width_ratios=[2.2, 0.6, 1, 1, 1], wspace=0.05,
+                            hspace=0.12)
+    _draw_plan(fig.add_subplot(grid[:, 0]), scene, paths)
+    for row, i in enumerate(picks):
+        depth = seq.depth(i)
+        ids = seq.instance(i)
+        panels = [(seq.rgb(i), "colour"), (depth, "depth (m)"), (mask_colours(ids), "instances")]
+        for col, (img, title) in enumerate(panels):
+            ax = fig.add_subplot(grid[row, 2 + col])
+            if title.startswith("depth"):
+                im = ax.imshow(np.where(depth > 0, depth, np.nan), cmap="turbo", vmin=0,
+                               vmax=max(float(np.percentile(depth[depth > 0], 99)), 1.0)
+                               if (depth > 0).any() else 1.0)
+                fig.colorbar(im, ax=ax, fraction=0.035, pad=0.01)
+            else:
+                ax.imshow(img)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            n_vis = len(np.unique(ids)) - (1 if (ids == 0).any() else 0)
+            label = f"{title}" + (f"  seq_00 frame {i}" if col == 0 else "")
+            label += f"  ({n_vis} objects)" if col == 2 else ""
+            ax.set_title(label, fontsize=8)
+    fig.savefig(out_path, bbox_inches="tight")
+    plt.close(fig)

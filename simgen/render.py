@@ -1,0 +1,210 @@
+"""Stage 6: rendering with pyrender, headless through EGL (Mesa llvmpipe on CPU machines).
+
+Per frame: a colour pass, and a segmentation pass that yields the exact instance ids (24-bit
+colour codes) and the depth. Depth comes from the SEG pass because pyrender always renders colour
+with 4x MSAA, whose depth is not sampled at pixel centres (errors of metres at object edges).
+
+Speed (DESIGN.md section 7): cost grows with what is in the scene graph, so every instance is
+one mesh with per-face colours, rooms the camera cannot see through doors (2-D portal culling)
+are hidden, and only the few ceiling lights nearest the camera among the visible rooms are on.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from simgen.dataset import CameraModel
+from simgen.geometry import CV_TO_GL
+from simgen.light import CeilingLight
+from simgen.scene import FloorPlan, Instance, Room, WallBox
+
+MAX_LIGHTS = 4  # pyrender shades at most 4 point lights per mesh without per-node sorting
+STRUCTURE_ID = 0
+CEILING_COLOUR = (0.93, 0.93, 0.91)
+SLAB = 0.05  # floor and ceiling slab thickness
+
+
+def _import_pyrender():
+    # Must be set before the first OpenGL import anywhere in the process.
+    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+    import pyrender
+
+    return pyrender
+
+
+def _box_mesh(lo, hi, colour):
+    import trimesh
+
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    m = trimesh.creation.box(extents=hi - lo)
+    m.apply_translation((lo + hi) / 2)
+    m.visual.face_colors = np.tile(np.r_[np.asarray(colour) * 255, 255].astype(np.uint8),
+                                   (len(m.faces), 1))
+    return m
+
+
+def room_structure_mesh(room: Room, walls: list[WallBox], floor_colour, wall_colour):
+    """Floor slab, ceiling slab and wall pieces of one room, merged into one coloured mesh."""
+    import trimesh
+
+    r = room.rect
+    parts = [_box_mesh((r.x0, r.y0, -SLAB), (r.x1, r.y1, 0.0), floor_colour),
+             _box_mesh((r.x0, r.y0, room.height), (r.x1, r.y1, room.height + SLAB),
+                       CEILING_COLOUR)]
+    parts += [_box_mesh(w.lo, w.hi, wall_colour) for w in walls if w.room == room.id]
+    return trimesh.util.concatenate(parts)
+
+
+def instance_mesh(inst: Instance):
+    from simgen import catalog
+
+    return catalog.build_mesh(catalog.get_model(inst.model), inst.material,
+                              catalog.Variation.from_dict(inst.variation))
+
+
+def id_to_colour(instance_id: int) -> np.ndarray:
+    return np.array([instance_id & 255, (instance_id >> 8) & 255, (instance_id >> 16) & 255],
+                    dtype=np.uint8)
+
+
+def colour_to_id(seg: np.ndarray) -> np.ndarray:
+    s = seg.astype(np.uint32)
+    return (s[..., 0] | (s[..., 1] << 8) | (s[..., 2] << 16)).astype(np.uint32)
+
+
+def _angle(v: np.ndarray) -> float:
+    return float(np.arctan2(v[1], v[0]))
+
+
+def _wrap(a: float) -> float:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def visible_rooms(plan: FloorPlan, xy: np.ndarray, yaw: float, half_fov: float,
+                  max_depth: int = 6) -> set[int]:
+    """Rooms the camera can see: its own, and those seen through doors inside the view wedge,
+    narrowing the wedge at every door (portal culling in the floor plane; conservative)."""
+    here = [r.id for r in plan.rooms if r.rect.contains(*xy)]
+    seen = set(here)
+    stack = [(rid, -half_fov, half_fov, 0, ()) for rid in here]
+    while stack:
+        rid, lo, hi, depth, through = stack.pop()
+        if depth >= max_depth:
+            continue
+        for door in plan.doors_of(rid):
+            if door.id in through:
+                continue
+            other = door.rooms[1] if door.rooms[0] == rid else door.rooms[0]
+            a, b = (np.asarray(p) - xy for p in door.segment())
+            if min(np.linalg.norm(a), np.linalg.norm(b)) < 0.3 or _point_seg_dist(a, b) < 0.3:
+                dlo, dhi = -np.pi, np.pi  # standing in the doorway: it does not narrow the view
+            else:
+                aa, ab = _wrap(_angle(a) - yaw), _wrap(_angle(b) - yaw)
+                dlo, dhi = min(aa, ab), max(aa, ab)
+                if dhi - dlo > np.pi:  # the segment straddles the backward direction
+                    continue
+            nlo, nhi = max(lo, dlo), min(hi, dhi)
+            if nlo < nhi:
+                seen.add(other)
+                stack.append((other, nlo, nhi, depth + 1, through + (door.id,)))
+    return seen
+
+
+def _point_seg_dist(a: np.ndarray, b: np.ndarray) -> float:
+    """Distance from the origin to segment ab."""
+    ab = b - a
+    t = np.clip(-a @ ab / max(ab @ ab, 1e-12), 0.0, 1.0)
+    return float(np.linalg.norm(a + t * ab))
+
+
+@dataclass
+class RenderedFrame:
+    rgb: np.ndarray  # (H, W, 3) uint8
+    depth: np.ndarray  # (H, W) float32 metres, 0 = nothing
+    instance: np.ndarray  # (H, W) uint16
+    visible: dict[int, int]  # instance id -> pixel count
+    rooms_drawn: tuple[int, ...]
+
+
+class SceneRenderer:
+    """Holds a pyrender scene for one built scene; `render` draws one posed frame."""
+
+    def __init__(self, plan: FloorPlan, instances: list[Instance], room_colours: dict,
+                 lights: list[CeilingLight], camera: CameraModel, hfov_deg: float | None = None):
+        pyrender = _import_pyrender()
+        self.pyrender = pyrender
+        self.plan = plan
+        self.camera = camera
+        self.lights = lights
+        diag = np.hypot(camera.width / 2, camera.height / 2)
+        self.half_fov = float(np.arctan(diag / camera.fx)) + np.radians(5)
+        self.scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[0.3] * 3)
+        material = pyrender.MetallicRoughnessMaterial(
+            metallicFactor=0.0, roughnessFactor=0.85, alphaMode="OPAQUE",
+            baseColorFactor=[1.0, 1.0, 1.0, 1.0])
+        self.room_nodes: dict[int, list] = {r.id: [] for r in plan.rooms}
+        self.seg_map = {}
+        for room in plan.rooms:
+            floor_c, wall_c = room_colours[room.type]
+            mesh = room_structure_mesh(room, list(plan.walls), floor_c, wall_c)
+            node = self.scene.add(pyrender.Mesh.from_trimesh(mesh, material=material,
+                                                             smooth=False))
+            self.room_nodes[room.id].append(node)
+            self.seg_map[node] = id_to_colour(STRUCTURE_ID)
+        for inst in instances:
+            mesh = pyrender.Mesh.from_trimesh(instance_mesh(inst), material=material, smooth=False)
+            node = self.scene.add(mesh, pose=inst.pose)
+            self.room_nodes[inst.room].append(node)
+            self.seg_map[node] = id_to_colour(inst.id)
+        cam = pyrender.IntrinsicsCamera(camera.fx, camera.fy, camera.cx + 0.5, camera.cy + 0.5,
+                                        znear=0.05, zfar=60.0)
+        self.cam_node = self.scene.add(cam, pose=np.eye(4))
+        self.light_nodes = [self.scene.add(pyrender.PointLight(color=np.ones(3), intensity=0.0),
+                                           pose=np.eye(4)) for _ in range(MAX_LIGHTS)]
+        self.renderer = pyrender.OffscreenRenderer(camera.width, camera.height)
+
+    def close(self) -> None:
+        self.renderer.delete()
+
+    def _set_visibility(self, rooms: set[int]) -> None:
+        for rid, nodes in self.room_nodes.items():
+            for node in nodes:
+                node.mesh.is_visible = rid in rooms
+
+    def _set_lights(self, rooms: set[int], xy: np.ndarray, lighting: dict) -> None:
+        cands = [lt for lt in self.lights if lt.room in rooms
+                 and lighting["lights"].get(lt.id, lighting["lights"].get(str(lt.id), 0)) > 0]
+        cands.sort(key=lambda lt: float(np.hypot(lt.position[0] - xy[0], lt.position[1] - xy[1])))
+        colour = np.asarray(lighting["colour"], dtype=float)
+        for k, node in enumerate(self.light_nodes):
+            if k < len(cands):
+                lt = cands[k]
+                level = lighting["lights"].get(lt.id, lighting["lights"].get(str(lt.id)))
+                pose = np.eye(4)
+                pose[:3, 3] = lt.position
+                self.scene.set_pose(node, pose)
+                node.light.intensity = float(level)
+                node.light.color = colour
+            else:
+                node.light.intensity = 0.0
+        self.scene.ambient_light = colour * lighting["ambient"]
+
+    def render(self, pose: np.ndarray, lighting: dict) -> RenderedFrame:
+        pyrender = self.pyrender
+        xy = pose[:2, 3]
+        forward = pose[:3, 2]
+        rooms = visible_rooms(self.plan, xy, _angle(forward[:2]), self.half_fov)
+        self._set_visibility(rooms)
+        self._set_lights(rooms, xy, lighting)
+        self.scene.set_pose(self.cam_node, pose @ CV_TO_GL)
+        rgb, _ = self.renderer.render(self.scene, flags=pyrender.RenderFlags.NONE)
+        seg, depth = self.renderer.render(self.scene, flags=pyrender.RenderFlags.SEG,
+                                          seg_node_map=self.seg_map)
+        ids = colour_to_id(seg)
+        counts = np.bincount(ids.ravel(), minlength=1)
+        visible = {int(i): int(c) for i, c in enumerate(counts) if i and c}
+        return RenderedFrame(np.ascontiguousarray(rgb[..., :3]), depth.astype(np.float32),
+                             ids.astype(np.uint16), visible, tuple(sorted(rooms)))

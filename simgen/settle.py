@@ -1,0 +1,108 @@
+"""Stage 3: physics. Objects placed on supports are dropped and simulated with pybullet until
+every one is at rest (linear and angular speed norms below a threshold for a number of steps).
+Supports and floor are static; dynamic bodies are convex hulls of their meshes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from simgen import catalog
+from simgen.geometry import make_pose, matrix_from_quat, quat_from_matrix
+from simgen.scene import Instance
+
+TIME_STEP = 1.0 / 240.0
+
+
+@dataclass(frozen=True)
+class SettleConfig:
+    speed_threshold: float = 0.01  # m/s and rad/s, by norm
+    rest_steps: int = 24  # consecutive steps below the threshold
+    max_steps: int = 2400  # 10 s of simulated time
+    fell_tolerance: float = 0.05  # an object whose base ends this far below its support is dropped
+
+
+@dataclass(frozen=True)
+class SettleReport:
+    steps: int
+    settled: bool
+    dropped: tuple[int, ...]  # ids of objects that fell off their support
+
+
+def _add_static_box(p, client: int, lo, hi) -> int:
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=((hi - lo) / 2).tolist(),
+                                   physicsClientId=client)
+    return p.createMultiBody(0, shape, basePosition=((hi + lo) / 2).tolist(),
+                             physicsClientId=client)
+
+
+def _instance_mesh(inst: Instance):
+    return catalog.build_mesh(catalog.get_model(inst.model), inst.material,
+                              catalog.Variation.from_dict(inst.variation))
+
+
+def settle(instances: list[Instance], config: SettleConfig = SettleConfig()
+           ) -> tuple[list[Instance], SettleReport]:
+    """Final poses of the dynamic instances (those with a support); others are unchanged."""
+    import pybullet as p
+
+    dynamic = [i for i in instances if i.support is not None]
+    if not dynamic:
+        return instances, SettleReport(0, True, ())
+    client = p.connect(p.DIRECT)
+    try:
+        p.setGravity(0, 0, -9.81, physicsClientId=client)
+        p.setTimeStep(TIME_STEP, physicsClientId=client)
+        _add_static_box(p, client, (-1e3, -1e3, -0.1), (1e3, 1e3, 0.0))  # floor
+        # A support's box is its world AABB: only its top is ever touched by what falls.
+        support_ids = {d.support for d in dynamic}
+        for inst in instances:
+            if inst.support is None and inst.id in support_ids:
+                _add_static_box(p, client, inst.aabb[0], inst.aabb[1])
+        bodies = {}
+        for inst in dynamic:
+            mesh = _instance_mesh(inst)
+            com = mesh.vertices.mean(axis=0)
+            shape = p.createCollisionShape(p.GEOM_MESH, vertices=(mesh.vertices - com).tolist(),
+                                           physicsClientId=client)
+            start = inst.pose @ make_pose(np.eye(3), com)
+            quat = quat_from_matrix(start[:3, :3])
+            body = p.createMultiBody(catalog.get_model(inst.model).mass, shape,
+                                     basePosition=start[:3, 3].tolist(),
+                                     baseOrientation=quat.tolist(), physicsClientId=client)
+            p.changeDynamics(body, -1, lateralFriction=0.8, rollingFriction=0.001,
+                             physicsClientId=client)
+            bodies[inst.id] = (body, com)
+        calm, steps = 0, 0
+        while steps < config.max_steps and calm < config.rest_steps:
+            p.stepSimulation(physicsClientId=client)
+            steps += 1
+            fastest = 0.0
+            for body, _ in bodies.values():
+                lin, ang = p.getBaseVelocity(body, physicsClientId=client)
+                fastest = max(fastest, float(np.linalg.norm(lin)), float(np.linalg.norm(ang)))
+            calm = calm + 1 if fastest < config.speed_threshold else 0
+        by_id = {i.id: i for i in instances}
+        out, dropped = [], []
+        for inst in instances:
+            if inst.id not in bodies:
+                out.append(inst)
+                continue
+            body, com = bodies[inst.id]
+            pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=client)
+            com_pose = make_pose(matrix_from_quat(np.array(quat)), np.array(pos))
+            pose = com_pose @ make_pose(np.eye(3), -com)
+            support_top = by_id[inst.support].aabb[1][2]
+            if pose[2, 3] < support_top - config.fell_tolerance:
+                dropped.append(inst.id)
+                continue
+            mesh = _instance_mesh(inst)
+            v = mesh.vertices @ pose[:3, :3].T + pose[:3, 3]
+            aabb = (tuple(map(float, v.min(0))), tuple(map(float, v.max(0))))
+            out.append(Instance(inst.id, inst.cls, inst.model, inst.material, inst.variation,
+                                inst.room, pose, aabb, inst.support, inst.colour))
+        return out, SettleReport(steps, calm >= config.rest_steps, tuple(dropped))
+    finally:
+        p.disconnect(client)

@@ -1,0 +1,253 @@
+"""Stage 5: camera trajectories. A clearance map of the floor (walls, door openings and
+furniture rasterised at 5 cm) gives a graph of cells at least a safety margin from everything;
+a tour visits every room in depth-first order through the doors along shortest paths, is
+smoothed (never below the margin) and sampled at constant speed with a look-around yaw."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from simgen.config import TrajectoryConfig
+from simgen.geometry import camera_pose_look
+from simgen.scene import FloorPlan, Instance
+
+CELL = 0.05  # metres per grid cell
+
+
+@dataclass(frozen=True)
+class Grid:
+    origin: tuple[float, float]  # world xy of cell (0, 0)'s centre
+    clearance: np.ndarray  # (H, W) metres to the nearest wall or furniture, 0 = blocked
+    room_ids: np.ndarray  # (H, W) room index of the cell, -1 outside rooms
+
+    def to_cell(self, xy: np.ndarray) -> np.ndarray:
+        return np.round((np.asarray(xy) - self.origin) / CELL).astype(int)[..., ::-1]  # (row, col)
+
+    def to_world(self, rc: np.ndarray) -> np.ndarray:
+        return np.asarray(rc)[..., ::-1] * CELL + self.origin
+
+    def clearance_at(self, xy: np.ndarray) -> np.ndarray:
+        from scipy.ndimage import map_coordinates
+
+        rc = ((np.asarray(xy) - self.origin) / CELL)[..., ::-1]
+        return map_coordinates(self.clearance, rc.T, order=1, mode="constant", cval=0.0)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    poses: np.ndarray  # (N, 4, 4) camera-to-world, OpenCV camera frame
+    path_xy: np.ndarray  # (M, 2) the smoothed path
+    rooms_visited: tuple[int, ...]
+    min_clearance: float
+
+
+def _fill_polygon(mask: np.ndarray, origin, poly_xy: np.ndarray, value: int) -> None:
+    import cv2
+
+    pts = np.round((np.asarray(poly_xy) - origin) / CELL).astype(np.int32)
+    cv2.fillPoly(mask, [pts], value)
+
+
+def aabb_footprint(inst: Instance) -> np.ndarray:
+    """The instance's world box seen from above: conservative for objects turned off-axis."""
+    (x0, y0, _), (x1, y1, _) = inst.aabb
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+
+
+def clearance_grid(plan: FloorPlan, instances: list[Instance]) -> Grid:
+    from scipy.ndimage import distance_transform_edt
+
+    xs = [v for r in plan.rooms for v in (r.rect.x0, r.rect.x1)]
+    ys = [v for r in plan.rooms for v in (r.rect.y0, r.rect.y1)]
+    origin = (min(xs) - 0.5, min(ys) - 0.5)
+    shape = (int(np.ceil((max(ys) - min(ys) + 1) / CELL)) + 1,
+             int(np.ceil((max(xs) - min(xs) + 1) / CELL)) + 1)
+    room_ids = np.full(shape, -1, dtype=np.int32)
+    free = np.zeros(shape, dtype=np.uint8)
+    half = plan.wall_thickness / 2
+    for room in plan.rooms:
+        inner = room.rect.inset(half)
+        _fill_polygon(free, origin, np.array(inner.polygon()), 1)
+        ids = np.zeros(shape, dtype=np.uint8)
+        _fill_polygon(ids, origin, np.array(room.rect.polygon()), 1)
+        room_ids[(ids == 1) & (room_ids < 0)] = room.id
+    for d in plan.doors:
+        (ax, ay), (bx, by) = d.segment()
+        if d.axis == "x":
+            poly = [[ax - half - CELL, ay], [ax + half + CELL, ay], [bx + half + CELL, by],
+                    [bx - half - CELL, by]]
+        else:
+            poly = [[ax, ay - half - CELL], [bx, by - half - CELL], [bx, by + half + CELL],
+                    [ax, ay + half + CELL]]
+        _fill_polygon(free, origin, np.array(poly), 1)
+    for inst in instances:
+        if inst.support is None:
+            _fill_polygon(free, origin, aabb_footprint(inst), 0)
+    clearance = distance_transform_edt(free) * CELL
+    return Grid(origin, clearance.astype(np.float32), room_ids)
+
+
+def _cell_graph(grid: Grid, min_clear: float):
+    """Sparse 8-connected graph over the cells with enough clearance; edge cost favours
+    clearance so paths keep to the middle of passages."""
+    from scipy.sparse import coo_matrix
+
+    ok = grid.clearance >= min_clear
+    h, w = ok.shape
+    index = -np.ones((h, w), dtype=np.int64)
+    index[ok] = np.arange(int(ok.sum()))
+    rows, cols, costs = [], [], []
+    penalty = 1.0 + 0.5 / np.maximum(grid.clearance, CELL)
+    r0, c0 = np.nonzero(ok)
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        r1, c1 = r0 + dr, c0 + dc
+        inside = (r1 >= 0) & (r1 < h) & (c1 >= 0) & (c1 < w)
+        a_r, a_c, b_r, b_c = r0[inside], c0[inside], r1[inside], c1[inside]
+        both = ok[b_r, b_c]
+        a_r, a_c, b_r, b_c = a_r[both], a_c[both], b_r[both], b_c[both]
+        cost = CELL * np.hypot(dr, dc) * 0.5 * (penalty[a_r, a_c] + penalty[b_r, b_c])
+        rows.append(index[a_r, a_c])
+        cols.append(index[b_r, b_c])
+        costs.append(cost)
+    rows, cols, costs = map(np.concatenate, (rows, cols, costs))
+    n = int(ok.sum())
+    graph = coo_matrix((costs, (rows, cols)), shape=(n, n)).tocsr()
+    return graph, index
+
+
+def _room_waypoints(grid: Grid, index: np.ndarray, component: np.ndarray, start_comp: int,
+                    room_id: int, extra: bool, rng: np.random.Generator) -> list[int]:
+    """Node ids to visit in one room: its most open reachable cell, plus a random open one in
+    large rooms."""
+    in_room = (grid.room_ids == room_id) & (index >= 0)
+    cand = np.nonzero(in_room)
+    if cand[0].size == 0:
+        return []
+    nodes = index[cand]
+    reach = component[nodes] == start_comp
+    if not reach.any():
+        return []
+    nodes, rr, cc = nodes[reach], cand[0][reach], cand[1][reach]
+    clear = grid.clearance[rr, cc]
+    picks = [int(nodes[np.argmax(clear + rng.uniform(0, 0.05, clear.size))])]
+    if extra:
+        open_enough = np.nonzero(clear >= np.quantile(clear, 0.6))[0]
+        picks.append(int(nodes[rng.choice(open_enough)]))
+        rng.shuffle(picks)
+    return picks
+
+
+def _tour_order(graph_rooms: dict[int, set[int]], start: int, rng: np.random.Generator
+                ) -> list[int]:
+    order, seen, stack = [], set(), [start]
+    while stack:
+        r = stack.pop()
+        if r in seen:
+            continue
+        seen.add(r)
+        order.append(r)
+        nbrs = sorted(graph_rooms[r] - seen)
+        rng.shuffle(nbrs)
+        stack.extend(nbrs)
+    return order
+
+
+def _shortest_path(graph, src: int, dst: int) -> list[int]:
+    from scipy.sparse.csgraph import dijkstra
+
+    _, pred = dijkstra(graph, directed=False, indices=src, return_predecessors=True)
+    path, node = [], dst
+    while node != src:
+        if node < 0:
+            raise RuntimeError("waypoint not reachable")
+        path.append(node)
+        node = pred[node]
+    path.append(src)
+    return path[::-1]
+
+
+def _resample(points: np.ndarray, step: float) -> np.ndarray:
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    keep = np.concatenate([[True], seg > 1e-9])
+    points, s = points[keep], s[keep]
+    n = max(int(s[-1] / step) + 1, 2)
+    t = np.linspace(0.0, s[-1], n)
+    return np.stack([np.interp(t, s, points[:, 0]), np.interp(t, s, points[:, 1])], axis=1)
+
+
+def smooth_path(path: np.ndarray, grid: Grid, margin: float) -> np.ndarray:
+    """Gaussian smoothing over arc length, as strong as the margin allows."""
+    from scipy.ndimage import gaussian_filter1d
+
+    dense = _resample(path, CELL)
+    for sigma_m in (0.6, 0.4, 0.25, 0.12, 0.0):
+        if sigma_m == 0.0:
+            return dense
+        sm = gaussian_filter1d(dense, sigma_m / CELL, axis=0, mode="nearest")
+        if grid.clearance_at(sm).min() >= margin:
+            return sm
+    return dense
+
+
+def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryConfig,
+                    n_frames: int, start_room: int, rng: np.random.Generator,
+                    grid: Grid | None = None) -> Trajectory:
+    from scipy.sparse.csgraph import connected_components
+
+    from simgen.layout import door_graph
+
+    grid = grid or clearance_grid(plan, instances)
+    # Plan one cell further from obstacles than promised: clearance is measured between cell
+    # centres, so the true distance can be up to one cell less.
+    graph, index = _cell_graph(grid, cfg.safety_margin + CELL)
+    _, component = connected_components(graph, directed=False)
+    order = _tour_order(door_graph(plan), start_room, rng)
+    start_nodes = _room_waypoints(grid, index, component, -1, start_room, False, rng) or []
+    if not start_nodes:
+        # No big enough free cell in the start room: start from the most open cell anywhere.
+        start_nodes = [int(index[np.unravel_index(np.argmax(np.where(index >= 0,
+                                                                       grid.clearance, -1)),
+                                                   index.shape)])]
+    start_comp = component[start_nodes[0]]
+    waypoints, visited = [], []
+    for room_id in order:
+        big = plan.rooms[room_id].rect.area > 24
+        wps = _room_waypoints(grid, index, component, start_comp, room_id, big, rng)
+        if wps:
+            waypoints += wps
+            visited.append(room_id)
+    if len(waypoints) < 2:
+        raise RuntimeError("the floor plan leaves no room to move the camera")
+    cells = np.argwhere(index >= 0)
+    node_rc = np.empty((len(cells), 2), dtype=int)
+    node_rc[index[cells[:, 0], cells[:, 1]]] = cells
+    route = [waypoints[0]]
+    for a, b in zip(waypoints[:-1], waypoints[1:]):
+        route += _shortest_path(graph, a, b)[1:]
+    path = grid.to_world(node_rc[route]).astype(float)
+    smooth = smooth_path(path, grid, cfg.safety_margin)
+    poses = sample_poses(smooth, cfg, n_frames, rng)
+    return Trajectory(poses, smooth, tuple(visited), float(grid.clearance_at(smooth).min()))
+
+
+def sample_poses(path: np.ndarray, cfg: TrajectoryConfig, n_frames: int,
+                 rng: np.random.Generator) -> np.ndarray:
+    from scipy.ndimage import gaussian_filter1d
+
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    tangent = np.gradient(path, axis=0)
+    heading = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
+    heading = gaussian_filter1d(heading, 0.5 / CELL, mode="nearest")
+    t = np.linspace(0.0, s[-1], n_frames)
+    xy = np.stack([np.interp(t, s, path[:, 0]), np.interp(t, s, path[:, 1])], axis=1)
+    yaw = np.interp(t, s, heading)
+    phase = float(rng.uniform(0, 2 * np.pi))
+    yaw = yaw + cfg.look_around * np.sin(2 * np.pi * t / cfg.look_period + phase)
+    z = cfg.camera_height + 0.02 * np.sin(2 * np.pi * t / 1.3)
+    pitch = cfg.pitch + 0.05 * np.sin(2 * np.pi * t / 5.0 + phase)
+    return np.stack([camera_pose_look(np.array([x, y, zz]), a, p)
+                     for (x, y), zz, a, p in zip(xy, z, yaw, pitch)])

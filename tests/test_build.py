@@ -1,0 +1,210 @@
+"""End-to-end checks of `simgen build` on small scenes: geometry against poses, masks, TUM files,
+scene invariants, determinism, atomic output and --resume."""
+
+import json
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from simgen import build as build_mod
+from simgen import catalog
+from simgen.build import build, generate_scene
+from simgen.config import BuildOptions, load_preset
+from simgen.dataset import open_scene
+from simgen.furnish import footprint_of
+from simgen.geometry import backproject
+from simgen.layout import is_connected
+
+SMALL = BuildOptions(rooms=2, seed=3, sequences=2, frames=16, width=160, height=120, workers=1)
+
+
+@pytest.fixture(scope="module")
+def small_scene(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("build") / "scene"
+    build(load_preset("default"), SMALL, out, progress=False, log=lambda s: None)
+    return out
+
+
+def test_output_layout(small_scene):
+    for name in ("scene.json", "scene.glb", "preview.png"):
+        assert (small_scene / name).is_file()
+    for seq in ("seq_00", "seq_01"):
+        for name in ("rgb.txt", "depth.txt", "groundtruth.txt", "camera.json", "frames.jsonl"):
+            assert (small_scene / seq / name).is_file()
+        assert len(list((small_scene / seq / "rgb").glob("*.png"))) == SMALL.frames
+    assert not (small_scene.parent / ".scene.partial").exists()
+
+
+def test_masked_depth_backprojects_into_instance_boxes(small_scene):
+    ds = open_scene(small_scene)
+    boxes = {i["id"]: (np.array(i["aabb"][0]), np.array(i["aabb"][1]))
+             for i in ds.scene["instances"]}
+    checked = 0
+    for name in ds.sequence_names:
+        seq = ds.sequence(name)
+        for i in range(0, len(seq), 3):
+            depth, ids = seq.depth(i), seq.instance(i)
+            for inst_id in np.unique(ids[ids > 0]):
+                pts = backproject(depth, ids == inst_id, seq.camera.k, seq.poses[i])
+                lo, hi = boxes[int(inst_id)]
+                inside = np.all((pts >= lo - 0.01) & (pts <= hi + 0.01), axis=1)
+                assert inside.mean() >= 0.99, (name, i, inst_id, inside.mean())
+                checked += 1
+    assert checked > 10
+
+
+def test_masks_name_real_instances_and_match_visibility(small_scene):
+    ds = open_scene(small_scene)
+    known = set(ds.instances())
+    seq = ds.sequence("seq_00")
+    for i, rec in enumerate(seq.frames):
+        ids = seq.instance(i)
+        present = set(np.unique(ids).tolist()) - {0}
+        assert present <= known
+        visible = {int(k): v for k, v in rec["visible"].items()}
+        assert set(visible) == present
+        for k, count in visible.items():
+            assert count == int((ids == k).sum()) > 0
+
+
+def test_tum_files_parse_with_a_plain_reader(small_scene):
+    for seq in ("seq_00", "seq_01"):
+        folder = small_scene / seq
+        for name in ("rgb.txt", "depth.txt", "groundtruth.txt"):
+            rows = [ln.split() for ln in (folder / name).read_text().splitlines()
+                    if ln and not ln.startswith("#")]
+            stamps = [float(r[0]) for r in rows]
+            assert len(rows) == SMALL.frames and np.all(np.diff(stamps) > 0)
+            if name == "groundtruth.txt":
+                q = np.array([[float(v) for v in r[4:8]] for r in rows])
+                np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-6)
+            else:
+                assert all((folder / r[1]).is_file() for r in rows)
+        cam = json.loads((folder / "camera.json").read_text())
+        assert {"fx", "fy", "cx", "cy", "width", "height", "depth_scale"} <= set(cam)
+        assert (cam["width"], cam["height"], cam["depth_scale"]) == (160, 120, 5000.0)
+
+
+def test_frames_record_lighting_and_sequences_differ(small_scene):
+    ds = open_scene(small_scene)
+    profiles = [s["profile"]["name"] for s in ds.scene["sequences"]]
+    assert profiles[0] != profiles[1]
+    seq0, seq1 = ds.sequence("seq_00"), ds.sequence("seq_01")
+    assert seq0.frames[0]["lighting"]["profile"] == profiles[0]
+    levels = [sum(f["lighting"]["lights"].values()) for f in seq0.frames]
+    assert np.ptp(levels) > 0  # per-frame variation
+    assert not np.allclose(seq0.poses[:, :3, 3], seq1.poses[:, :3, 3])
+
+
+@pytest.fixture(scope="module")
+def default_scene():
+    return generate_scene(load_preset("default"), BuildOptions(rooms=4, seed=0, frames=60))
+
+
+def test_default_scene_has_repeated_furniture(default_scene):
+    insts = default_scene.instances
+    assert len({i.cls for i in insts}) >= 8
+    per_model = Counter((i.cls, i.model) for i in insts)
+    big_classes = {cls for (cls, _), n in per_model.items() if n >= 4}
+    assert len(big_classes) >= 3, per_model
+
+
+def test_default_scene_is_connected_and_visited(default_scene):
+    assert is_connected(default_scene.plan)
+    for seq, poses in zip(default_scene.sequences, default_scene.poses):
+        assert sorted(seq["rooms_visited"]) == [r.id for r in default_scene.plan.rooms]
+        rooms_seen = {default_scene.plan.room_of_point(*p[:2, 3]) for p in poses}
+        assert rooms_seen >= {r.id for r in default_scene.plan.rooms}
+
+
+def _rect_distance(xy, lo, hi):
+    d = np.maximum(np.maximum(lo - xy, xy - hi), 0.0)
+    return float(np.hypot(*d))
+
+
+def test_trajectories_keep_the_safety_margin(default_scene):
+    margin = load_preset("default").trajectory.safety_margin
+    obstacles = [(np.array(i.aabb[0][:2]), np.array(i.aabb[1][:2]))
+                 for i in default_scene.instances if i.support is None]
+    obstacles += [(np.array(w.lo[:2]), np.array(w.hi[:2])) for w in default_scene.plan.walls
+                  if w.lo[2] < 2.0]
+    for poses in default_scene.poses:
+        for p in poses:
+            xy = p[:2, 3]
+            nearest = min(_rect_distance(xy, lo, hi) for lo, hi in obstacles)
+            assert nearest >= margin - 0.01
+
+
+def test_no_two_instances_interpenetrate(default_scene):
+    meshes = {i.id: catalog.build_mesh(catalog.get_model(i.model), i.material,
+                                       catalog.Variation.from_dict(i.variation))
+              for i in default_scene.instances}
+    shapes = {i.id: footprint_of(meshes[i.id], i.pose) for i in default_scene.instances}
+    tilted = {i.id for i in default_scene.instances if abs(i.pose[2, 2] - 1) > 1e-6}
+    insts = default_scene.instances
+    for a_i, a in enumerate(insts):
+        for b in insts[a_i + 1:]:
+            if a.id in tilted or b.id in tilted:  # settled objects: compare world boxes
+                lo = np.maximum(a.aabb[0], b.aabb[0])
+                hi = np.minimum(a.aabb[1], b.aabb[1])
+                overlap = np.clip(hi - lo, 0, None)
+                assert overlap.min() < 0.005, (a.id, b.id)
+                continue
+            (fa, za0, za1), (fb, zb0, zb1) = shapes[a.id], shapes[b.id]
+            z_overlap = min(za1, zb1) - max(za0, zb0)
+            if z_overlap > 0.005:
+                assert fa.intersection(fb).area < 1e-4, (a.cls, a.id, b.cls, b.id)
+
+
+def test_settled_objects_rest_on_their_support(default_scene):
+    by_id = {i.id: i for i in default_scene.instances}
+    on_top = [i for i in default_scene.instances if i.support is not None]
+    assert on_top, "the default scene puts monitors on desks"
+    assert default_scene.settle_report["settled"]
+    for inst in on_top:
+        top = by_id[inst.support].aabb[1][2]
+        assert abs(inst.aabb[0][2] - top) < 0.01, (inst.cls, inst.aabb[0][2], top)
+
+
+def test_same_seed_same_bytes_other_seed_differs(tmp_path):
+    opts = BuildOptions(rooms=2, seed=5, sequences=1, frames=4, width=96, height=72, workers=1)
+    outs = []
+    for k, seed in enumerate((5, 5, 6)):
+        out = tmp_path / f"b{k}"
+        build(load_preset("default"), BuildOptions(**{**opts.__dict__, "seed": seed}), out,
+              progress=False, log=lambda s: None)
+        outs.append(out)
+    a, b, c = outs
+    assert (a / "scene.json").read_bytes() == (b / "scene.json").read_bytes()
+    for sub in ("rgb", "depth", "instance"):
+        for f in sorted((a / "seq_00" / sub).glob("*.png")):
+            assert f.read_bytes() == (b / "seq_00" / sub / f.name).read_bytes()
+    assert (a / "scene.json").read_bytes() != (c / "scene.json").read_bytes()
+
+
+def test_interrupted_build_leaves_nothing_complete_and_resume_finishes(tmp_path, monkeypatch):
+    opts = BuildOptions(rooms=2, seed=1, sequences=1, frames=6, width=96, height=72, workers=1)
+    out = tmp_path / "scene"
+    real_write = build_mod.SequenceWriter.write_frame
+
+    def crash_at_frame_3(self, index, *a, **k):
+        if index == 3:
+            raise KeyboardInterrupt
+        return real_write(self, index, *a, **k)
+
+    monkeypatch.setattr(build_mod.SequenceWriter, "write_frame", crash_at_frame_3)
+    with pytest.raises(KeyboardInterrupt):
+        build(load_preset("default"), opts, out, progress=False, log=lambda s: None)
+    assert not out.exists()
+    assert (tmp_path / ".scene.partial" / "seq_00" / "rgb" / "000002.png").is_file()
+    monkeypatch.setattr(build_mod.SequenceWriter, "write_frame", real_write)
+    summary = build(load_preset("default"), opts, out, resume=True, progress=False,
+                    log=lambda s: None)
+    assert summary["frames_rendered"] == 3
+    ref = tmp_path / "ref"
+    build(load_preset("default"), opts, ref, progress=False, log=lambda s: None)
+    for f in sorted((ref / "seq_00" / "rgb").glob("*.png")):
+        assert f.read_bytes() == (out / "seq_00" / "rgb" / f.name).read_bytes()
+    assert (ref / "seq_00/groundtruth.txt").read_text() == (out / "seq_00/groundtruth.txt").read_text()

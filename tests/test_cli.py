@@ -1,0 +1,79 @@
+"""Bad input: one line naming the problem, exit code 2, nothing created or changed."""
+
+import subprocess
+import sys
+
+import pytest
+
+from simgen.cli import main
+
+
+def run_cli(args, cwd):
+    return subprocess.run([sys.executable, "-m", "simgen.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--rooms", "0"], "--rooms: 0 is outside 1..32"),
+    (["--rooms", "33"], "--rooms: 33 is outside 1..32"),
+    (["--rooms", "abc"], "invalid integer 'abc'"),
+    (["--size", "10x10"], "--size: 10x10 is outside 64x48"),
+    (["--size", "big"], "--size: 'big' is not WIDTHxHEIGHT"),
+    (["--preset", "nosuch"], "unknown preset 'nosuch'"),
+    (["--frames", "0"], "argument --frames: 0 must be >= 1"),
+    (["--bogus"], "unrecognized arguments: --bogus"),
+])
+def test_bad_build_flags(tmp_path, args, message):
+    proc = run_cli(["build", "--out", str(tmp_path / "out"), *args], tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], proc.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("toml, message", [
+    ("rooms = 'four'\n", "preset 'bad'.rooms: expected an integer"),
+    ("colour = 3\n", "unknown key 'colour'"),
+    ("this is not toml", "malformed preset"),
+    ("[[room_programs]]\ntype = 'dungeon'\n", "unknown room type 'dungeon'"),
+    ("twin_variation = 2.0\n[[room_programs]]\ntype = 'office'\n",
+     "twin_variation: 2.0 is outside [0.0, 1.0]"),
+    ("[[room_programs]]\ntype = 'office'\nfurniture = [{cls = 'piano'}]\n", "unknown class 'piano'"),
+])
+def test_bad_presets(tmp_path, capsys, toml, message):
+    preset = tmp_path / "bad.toml"
+    preset.write_text(toml)
+    rc = main(["build", "--preset", str(preset), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert len(err) == 1 and message in err[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
+
+
+def test_existing_output_is_refused_and_untouched(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    rc = main(["build", "--out", str(out), "--frames", "2"])
+    assert rc == 2
+    assert "output folder exists" in capsys.readouterr().err
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+
+
+def test_interrupted_build_needs_resume_or_overwrite(tmp_path, capsys):
+    (tmp_path / ".out.partial").mkdir()
+    rc = main(["build", "--out", str(tmp_path / "out"), "--frames", "2"])
+    assert rc == 2
+    assert "pass --resume" in capsys.readouterr().err
+    rc = main(["build", "--out", str(tmp_path / "other"), "--resume"])
+    assert rc == 2
+    assert "nothing to resume" in capsys.readouterr().err
+
+
+def test_help_is_instant_and_needs_no_gl(tmp_path):
+    code = ("import sys, simgen.cli\n"
+            "try:\n    simgen.cli.main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "heavy = {'pyrender', 'OpenGL', 'pybullet', 'torch', 'open3d'} & set(sys.modules)\n"
+            "print(sorted(heavy))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert proc.stdout.strip().endswith("[]"), proc.stdout

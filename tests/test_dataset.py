@@ -1,0 +1,71 @@
+import json
+
+import numpy as np
+import pytest
+
+from simgen.dataset import CameraModel, SequenceWriter, encode_depth, open_sequence
+from simgen.errors import UserError
+from simgen.geometry import camera_pose_look
+
+
+def write_sequence(folder, n=4, size=(32, 24)):
+    cam = CameraModel.from_fov(*size, 60.0)
+    w = SequenceWriter(folder, cam)
+    rng = np.random.default_rng(0)
+    poses = []
+    for i in range(n):
+        pose = camera_pose_look(rng.normal(size=3), float(rng.uniform(-3, 3)), 0.1)
+        poses.append(pose)
+        rgb = rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)
+        depth = rng.uniform(0.5, 5.0, (size[1], size[0])).astype(np.float32)
+        inst = rng.integers(0, 5, (size[1], size[0])).astype(np.uint16)
+        w.write_frame(i, i / 30, rgb, depth, inst, pose, {"lighting": {"profile": "dim"}})
+    w.finish()
+    return cam, poses
+
+
+def test_round_trip(tmp_path):
+    cam, poses = write_sequence(tmp_path / "seq_00")
+    seq = open_sequence(tmp_path / "seq_00")
+    assert seq.camera == cam
+    assert len(seq) == 4
+    np.testing.assert_allclose(seq.poses, np.stack(poses), atol=1e-8)
+    assert np.all(np.diff(seq.timestamps) > 0)
+    assert seq.depth(0).dtype == np.float32 and seq.instance(0).dtype == np.uint16
+    assert seq.frames[2]["lighting"]["profile"] == "dim"
+
+
+def test_groundtruth_parses_with_a_plain_reader(tmp_path):
+    write_sequence(tmp_path / "s")
+    rows = [line.split() for line in (tmp_path / "s/groundtruth.txt").read_text().splitlines()
+            if not line.startswith("#")]
+    assert len(rows) == 4 and all(len(r) == 8 for r in rows)
+    q = np.array([[float(v) for v in r[4:]] for r in rows])
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-8)
+
+
+def test_depth_encoding_is_tum():
+    raw = encode_depth(np.array([[0.0, 1.0, 2.5, 20.0]]))
+    assert raw.tolist() == [[0, 5000, 12500, 0]]  # beyond 13.1 m -> no reading
+
+
+def test_completed_frames_drops_torn_tail(tmp_path):
+    cam, _ = write_sequence(tmp_path / "s", n=3)
+    (tmp_path / "s/rgb/000002.png").unlink()
+    with open(tmp_path / "s/frames.jsonl", "a") as f:
+        f.write('{"index": 3, "trunc')
+    kept = SequenceWriter(tmp_path / "s", cam).completed_frames()
+    assert [r["index"] for r in kept] == [0, 1]
+
+
+def test_corrupt_inputs_name_the_problem(tmp_path):
+    with pytest.raises(UserError, match="does not exist"):
+        open_sequence(tmp_path / "nope")
+    write_sequence(tmp_path / "s")
+    (tmp_path / "s/depth/000001.png").write_bytes(b"not a png")
+    seq = open_sequence(tmp_path / "s")
+    with pytest.raises(UserError, match="missing or corrupt image"):
+        seq.depth(1)
+    (tmp_path / "s/camera.json").write_text(json.dumps({"fx": 1}))
+    with pytest.raises(UserError, match="corrupt camera.json"):
+        open_sequence(tmp_path / "s")
