@@ -1,0 +1,185 @@
+"""Localize one query RGB-D frame against an object memory (paper section 3.2).
+
+1. the query's objects (eval.perception, camera frame) and their embeddings;
+2. embedding distances to every memory object; for each detection keep only its top_m nearest
+   memory objects (pruning before enumeration);
+3. candidate assignments: subsets of >= min_objects detections (of the max_detections largest),
+   each detection paired with one of its top_m memory objects, no memory object used twice.
+   Score = product of the embedding distances, computed in log space and normalised by the
+   subset size (the geometric mean), so subsets of different sizes compare; for one size this
+   orders exactly as the product. Lower is better; ties prefer larger subsets, then more
+   detected pixels (more points to register). At most
+   max_candidates assignments are enumerated;
+4. the k_best assignments (skipping one whose pairs are a subset of an already chosen one: it
+   adds no new hypothesis) are registered (eval.registration), best score first; registration
+   stops early once one reaches accept_fitness;
+5. the pose of the assignment with the best overlap (fitness, then lower RMSE) is returned.
+   (The reference code returned the pose from the means of the LAST assignment tried.)
+
+Frames with fewer than min_objects detections are returned with status "too_few_objects".
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from eval.memory import Memory, MemoryConfig
+from eval.perception import ObjectObservation
+from eval.registration import PreparedObject, RegistrationConfig, prepare_object, register
+from simgen.errors import UserError
+
+
+@dataclass(frozen=True)
+class LocalizerConfig:
+    min_objects: int = 3  # paper: subsets of at least 3 detections
+    max_detections: int = 8  # the largest detections (by pixel count) considered
+    max_subset_size: int = 5
+    top_m: int = 3  # memory candidates kept per detection
+    max_candidates: int = 50_000  # cap on enumerated assignments
+    k_best: int = 5  # assignments registered (paper: the k lowest scores)
+    accept_fitness: float | None = 0.9  # stop registering once a pose reaches this; None = all k
+    min_fitness: float = 0.3  # a best fitness below this gives status "low_fitness"
+    distance_floor: float = 1e-3  # distances are clipped here before the log
+    min_pixels: int = 200  # detections smaller than this are ignored
+    memory: MemoryConfig = field(default_factory=MemoryConfig)
+    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
+
+    def __post_init__(self):
+        if self.min_objects < 3:
+            raise UserError(f"min_objects must be >= 3 (a rigid pose needs 3), got "
+                            f"{self.min_objects}")
+        if self.max_subset_size < self.min_objects or self.max_detections < self.min_objects:
+            raise UserError("max_subset_size and max_detections must be >= min_objects")
+        if self.top_m < 1 or self.k_best < 1 or self.max_candidates < 1:
+            raise UserError("top_m, k_best and max_candidates must be >= 1")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    score: float  # mean log distance
+    detections: tuple[int, ...]  # indices into the query's detections
+    memory: tuple[int, ...]  # indices into memory.objects
+
+
+@dataclass
+class LocalizationResult:
+    status: str  # ok | low_fitness | too_few_objects | no_candidates
+    pose: np.ndarray | None  # 4x4 camera-to-world estimate
+    fitness: float | None = None
+    inlier_rmse: float | None = None
+    candidate: Candidate | None = None
+    num_detections: int = 0
+    num_registered: int = 0
+    time_s: float = 0.0
+    tried: list[dict] = field(default_factory=list)
+
+
+def enumerate_candidates(dist: np.ndarray, cfg: LocalizerConfig,
+                         sizes: np.ndarray | None = None) -> list[Candidate]:
+    """All pruned injective assignments, best first (see the module doc).
+
+    dist: (n_detections, n_memory) embedding distances; sizes: pixel counts used to keep the
+    max_detections largest detections (all kept when None)."""
+    n_det, n_mem = dist.shape
+    dets = np.arange(n_det)
+    if sizes is not None and n_det > cfg.max_detections:
+        dets = np.sort(np.argsort(-np.asarray(sizes), kind="stable")[:cfg.max_detections])
+    elif n_det > cfg.max_detections:
+        dets = dets[:cfg.max_detections]
+    m = min(cfg.top_m, n_mem)
+    logd = np.log(np.maximum(dist, cfg.distance_floor))
+    top = np.argsort(dist, axis=1, kind="stable")[:, :m]  # (n_det, m)
+    top_log = np.take_along_axis(logd, top, axis=1)
+    pix = np.zeros(n_det) if sizes is None else np.asarray(sizes, dtype=float)
+    out: list[tuple[float, int, float, tuple, tuple]] = []
+    total = 0
+    max_size = min(len(dets), cfg.max_subset_size, n_mem)
+    for size in range(max_size, cfg.min_objects - 1, -1):
+        grid = np.array(list(itertools.product(range(m), repeat=size)), dtype=np.int64)
+        for subset in itertools.combinations(dets.tolist(), size):
+            if total >= cfg.max_candidates:
+                break
+            sub = np.array(subset)
+            mem = top[sub][np.arange(size), grid]  # (m^size, size) memory indices
+            scores = top_log[sub][np.arange(size), grid].mean(axis=1)
+            srt = np.sort(mem, axis=1)
+            injective = (srt[:, 1:] != srt[:, :-1]).all(axis=1)
+            mem, scores = mem[injective], scores[injective]
+            take = min(len(mem), cfg.max_candidates - total)
+            total += take
+            neg_pix = -float(pix[sub].sum())
+            for row in range(take):
+                out.append((float(scores[row]), -size, neg_pix, subset,
+                            tuple(int(v) for v in mem[row])))
+    out.sort()
+    return [Candidate(s, d, mm) for s, _, _, d, mm in out]
+
+
+def select_candidates(cands: list[Candidate], k: int) -> list[Candidate]:
+    """The first k candidates, skipping those whose pairs are a subset of a chosen one's."""
+    chosen: list[Candidate] = []
+    pair_sets: list[set] = []
+    for c in cands:
+        pairs = set(zip(c.detections, c.memory, strict=True))
+        if any(pairs <= p for p in pair_sets):
+            continue
+        chosen.append(c)
+        pair_sets.append(pairs)
+        if len(chosen) >= k:
+            break
+    return chosen
+
+
+def prepared_memory(memory: Memory, index: int, cfg: RegistrationConfig) -> PreparedObject:
+    """Memory object `index` prepared for registration, cached on the memory per config."""
+    cache = memory.cache.setdefault(("prepared", cfg), {})
+    if index not in cache:
+        o = memory.objects[index]
+        cache[index] = prepare_object(o.points, o.colors, cfg)
+    return cache[index]
+
+
+def localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: Memory,
+             cfg: LocalizerConfig = LocalizerConfig(), seed: int = 0) -> LocalizationResult:
+    """Camera-to-world pose of a query frame from its camera-frame object observations."""
+    t0 = time.perf_counter()
+    if len(embeddings) != len(objects):
+        raise ValueError(f"{len(objects)} objects but {len(embeddings)} embeddings")
+    keep = [i for i, o in enumerate(objects) if o.pixel_count >= cfg.min_pixels]
+    objects = [objects[i] for i in keep]
+    emb = np.asarray(embeddings)[keep]
+    if len(objects) < cfg.min_objects:
+        return LocalizationResult("too_few_objects", None, num_detections=len(objects),
+                                  time_s=time.perf_counter() - t0)
+    dist = memory.distances(emb)
+    cands = enumerate_candidates(dist, cfg, np.array([o.pixel_count for o in objects]))
+    chosen = select_candidates(cands, cfg.k_best)
+    if not chosen:
+        return LocalizationResult("no_candidates", None, num_detections=len(objects),
+                                  time_s=time.perf_counter() - t0)
+    rcfg = cfg.registration
+    det_prep: dict[int, PreparedObject] = {}
+    best = None
+    tried = []
+    for c in chosen:
+        for d in c.detections:
+            if d not in det_prep:
+                det_prep[d] = prepare_object(objects[d].points, objects[d].colors, rcfg,
+                                             viewpoint=np.zeros(3))
+        res = register([det_prep[d] for d in c.detections],
+                       [prepared_memory(memory, a, rcfg) for a in c.memory], rcfg, seed=seed)
+        tried.append({"score": c.score, "fitness": res.fitness, "rmse": res.inlier_rmse,
+                      "detections": list(c.detections), "memory": list(c.memory)})
+        if best is None or (res.fitness, -res.inlier_rmse) > (best[1].fitness,
+                                                                -best[1].inlier_rmse):
+            best = (c, res)
+        if cfg.accept_fitness is not None and res.fitness >= cfg.accept_fitness:
+            break
+    c, res = best
+    status = "ok" if res.fitness >= cfg.min_fitness else "low_fitness"
+    return LocalizationResult(status, res.transform, res.fitness, res.inlier_rmse, c,
+                              len(objects), len(tried), time.perf_counter() - t0, tried)

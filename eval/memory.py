@@ -1,0 +1,234 @@
+"""Object memory from a posed sequence, and its consolidation (paper Algorithm 1).
+
+Memory formation: every `every`-th frame (paper: 30) of the mapping sequence, each visible
+instance's mask (ground truth, optionally degraded by eval.perception.PerceptionNoise) is
+back-projected to world points with the intrinsics and the frame's pose, and its crop embedded.
+Each observation becomes one memory object (points, colours, [embedding]).
+
+Consolidation, in three stages as in Algorithm 1:
+
+1. agglomerative clustering of all objects on the distance 1 - IoU of their 3-D axis-aligned
+   boxes, cut at eps_iou = 0.25: objects whose boxes overlap with IoU >= 0.75 are merged. (The
+   reference code inverts this distance twice, so it clusters on IoU itself and merges boxes that
+   do NOT overlap; here the distance is 1 - IoU, small for overlapping boxes.)
+2. agglomerative clustering of the merged objects on the L2 distance of their mean embeddings
+   (unit vectors), cut at eps_emb = 0.5: the semantic groups, across the whole map.
+3. DBSCAN inside each semantic group, on space: two objects are neighbours when their clouds come
+   within dbscan_eps metres of each other; with min_samples = 1 the clusters are the connected
+   components of that relation (the same partition as point-level DBSCAN with min_points = 1,
+   computed per object). Identical-looking instances in different places therefore stay apart,
+   while views of one object (which overlap in space) join.
+
+Merging concatenates point clouds (then voxel-downsampled to `voxel`) and KEEPS ALL embeddings
+(capped at max_embeddings, evenly subsampled); a detection's distance to a memory object is the
+minimum over that object's embeddings (its nearest view), or their mean direction with
+embedding_distance="mean".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from eval.cloud import aabb, aabb_iou_matrix, voxel_down
+from eval.perception import NO_NOISE, ObjectObservation, PerceptionNoise, sequence_frame_objects
+from simgen.errors import UserError
+
+
+@dataclass(frozen=True)
+class MemoryConfig:
+    every: int = 30  # map frame stride (paper: 30)
+    offset: int = 0
+    min_pixels: int = 200
+    voxel: float = 0.01  # metres, memory clouds after merging
+    iou_eps: float = 0.25  # cut on 1 - IoU
+    embedding_eps: float = 0.5  # cut on L2 distance of unit mean embeddings
+    dbscan_eps: float = 0.05  # metres between clouds
+    linkage: str = "average"
+    max_embeddings: int = 64
+    embedding_distance: str = "min"  # "min" over an object's embeddings, or "mean"
+
+    def __post_init__(self):
+        if self.every < 1 or self.offset < 0:
+            raise UserError(f"map frame stride must be >= 1 and offset >= 0, got every="
+                            f"{self.every}, offset={self.offset}")
+        if self.linkage not in ("average", "single", "complete"):
+            raise UserError(f"linkage must be average, single or complete, got {self.linkage!r}")
+        if self.embedding_distance not in ("min", "mean"):
+            raise UserError(f"embedding_distance must be min or mean, got "
+                            f"{self.embedding_distance!r}")
+        if not (self.voxel >= 0 and self.iou_eps > 0 and self.embedding_eps > 0
+                and self.dbscan_eps > 0):
+            raise UserError("memory voxel must be >= 0 and the eps values > 0")
+
+
+@dataclass(eq=False)
+class MemoryObject:
+    points: np.ndarray  # (N, 3) world
+    colors: np.ndarray  # (N, 3) float32 [0, 1]
+    embeddings: np.ndarray  # (M, E) unit rows
+    instance_ids: tuple[int, ...]  # ground truth of the merged observations (diagnostics only)
+    frames: tuple[int, ...]
+
+    @property
+    def box(self) -> np.ndarray:
+        return aabb(self.points)
+
+    @property
+    def mean_embedding(self) -> np.ndarray:
+        m = self.embeddings.mean(axis=0)
+        return m / max(float(np.linalg.norm(m)), 1e-12)
+
+    @property
+    def majority_id(self) -> int:
+        ids, counts = np.unique(self.instance_ids, return_counts=True)
+        return int(ids[np.argmax(counts)])
+
+
+def object_from_observation(obs: ObjectObservation, embedding: np.ndarray, voxel: float
+                            ) -> MemoryObject:
+    pts, cols = voxel_down(obs.points, obs.colors, voxel)
+    return MemoryObject(pts, cols, np.asarray(embedding, np.float32).reshape(1, -1),
+                        (obs.instance_id,), (obs.frame,))
+
+
+def merge_objects(objs: list[MemoryObject], voxel: float, max_embeddings: int) -> MemoryObject:
+    if len(objs) == 1:
+        return objs[0]
+    pts, cols = voxel_down(np.concatenate([o.points for o in objs]),
+                           np.concatenate([o.colors for o in objs]), voxel)
+    emb = np.concatenate([o.embeddings for o in objs])
+    if len(emb) > max_embeddings:
+        emb = emb[np.linspace(0, len(emb) - 1, max_embeddings).round().astype(int)]
+    return MemoryObject(pts, cols, emb, sum((o.instance_ids for o in objs), ()),
+                        sum((o.frames for o in objs), ()))
+
+
+def _agglomerative(dist: np.ndarray, eps: float, linkage: str) -> np.ndarray:
+    """Flat cluster labels (0..k-1) cutting the dendrogram at distance eps (merge while <= eps)."""
+    from scipy.cluster.hierarchy import fcluster
+    from scipy.cluster.hierarchy import linkage as scipy_linkage
+    from scipy.spatial.distance import squareform
+
+    n = dist.shape[0]
+    if n == 1:
+        return np.zeros(1, dtype=int)
+    d = np.clip((dist + dist.T) / 2, 0.0, None)
+    np.fill_diagonal(d, 0.0)
+    z = scipy_linkage(squareform(d, checks=False), method=linkage)
+    labels = fcluster(z, t=eps, criterion="distance")
+    return np.unique(labels, return_inverse=True)[1]
+
+
+def _spatial_components(objs: list[MemoryObject], eps: float) -> np.ndarray:
+    """Labels of the connected components of 'clouds within eps' (DBSCAN, min_samples=1)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    n = len(objs)
+    if n == 1:
+        return np.zeros(1, dtype=int)
+    boxes = np.stack([o.box for o in objs])
+    trees: dict[int, cKDTree] = {}
+    rows, cols = [], []
+    for i in range(n):
+        for j in range(i + 1, n):
+            if np.any(boxes[i, 0] - eps > boxes[j, 1]) or np.any(boxes[j, 0] - eps > boxes[i, 1]):
+                continue  # boxes further apart than eps: clouds cannot be within eps
+            if i not in trees:
+                trees[i] = cKDTree(objs[i].points)
+            d, _ = trees[i].query(objs[j].points, k=1, distance_upper_bound=eps)
+            if np.isfinite(d).any():
+                rows.append(i)
+                cols.append(j)
+    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def _merge_by_labels(objs: list[MemoryObject], labels: np.ndarray, cfg: MemoryConfig
+                     ) -> list[MemoryObject]:
+    return [merge_objects([o for o, lab in zip(objs, labels, strict=True) if lab == k],
+                          cfg.voxel, cfg.max_embeddings) for k in np.unique(labels)]
+
+
+def consolidate(objects: list[MemoryObject], cfg: MemoryConfig = MemoryConfig()
+                ) -> list[MemoryObject]:
+    """Algorithm 1: IoU grouping, then embedding grouping, then spatial DBSCAN per group."""
+    if len(objects) <= 1:
+        return list(objects)
+    boxes = np.stack([o.box for o in objects])
+    stage1 = _merge_by_labels(objects, _agglomerative(1.0 - aabb_iou_matrix(boxes), cfg.iou_eps,
+                                                      cfg.linkage), cfg)
+    if len(stage1) == 1:
+        return stage1
+    means = np.stack([o.mean_embedding for o in stage1])
+    emb_dist = np.sqrt(np.maximum(2.0 - 2.0 * means @ means.T, 0.0))
+    semantic = _agglomerative(emb_dist, cfg.embedding_eps, cfg.linkage)
+    out = []
+    for k in np.unique(semantic):
+        group = [o for o, lab in zip(stage1, semantic, strict=True) if lab == k]
+        out.extend(_merge_by_labels(group, _spatial_components(group, cfg.dbscan_eps), cfg))
+    return out
+
+
+@dataclass(eq=False)
+class Memory:
+    """A consolidated object map plus per-object caches used by the registration."""
+
+    objects: list[MemoryObject]
+    config: MemoryConfig
+    frames: tuple[int, ...] = ()
+    num_observations: int = 0
+    cache: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.objects)
+
+    def distances(self, query_embeddings: np.ndarray) -> np.ndarray:
+        """(n_query, n_objects) L2 distances between unit embeddings (min over each object's
+        views, or to its mean embedding; see MemoryConfig.embedding_distance)."""
+        q = np.asarray(query_embeddings, np.float32)
+        if self.config.embedding_distance == "mean":
+            means = np.stack([o.mean_embedding for o in self.objects])
+            return np.sqrt(np.maximum(2.0 - 2.0 * q @ means.T, 0.0))
+        if "stacked" not in self.cache:
+            self.cache["stacked"] = (np.concatenate([o.embeddings for o in self.objects]),
+                                     np.concatenate([np.full(len(o.embeddings), i)
+                                                     for i, o in enumerate(self.objects)]))
+        emb, owner = self.cache["stacked"]
+        d = np.sqrt(np.maximum(2.0 - 2.0 * q @ emb.T, 0.0))
+        out = np.full((len(q), len(self.objects)), np.inf, dtype=np.float32)
+        for i in range(len(self.objects)):
+            out[:, i] = d[:, owner == i].min(axis=1)
+        return out
+
+
+def map_frames(num_frames: int, every: int, offset: int) -> list[int]:
+    return list(range(offset, num_frames, every))
+
+
+def build_memory(seq, embedder, cfg: MemoryConfig = MemoryConfig(),
+                 noise: PerceptionNoise = NO_NOISE, rng: np.random.Generator | None = None,
+                 observations: dict[int, list[ObjectObservation]] | None = None) -> Memory:
+    """Memory of a simgen.dataset.Sequence with `embedder` (see the module doc).
+
+    observations: precomputed world-frame observations per frame (shared between embedders);
+    extracted here when None."""
+    frames = map_frames(len(seq), cfg.every, cfg.offset)
+    if not frames:
+        raise UserError(f"no map frames in {seq.name}: {len(seq)} frames, offset {cfg.offset}")
+    objs: list[MemoryObject] = []
+    for f in frames:
+        obs = (observations[f] if observations is not None else
+               sequence_frame_objects(seq, f, world=True, min_pixels=cfg.min_pixels,
+                                      noise=noise, rng=rng))
+        if not obs:
+            continue
+        emb = embedder.embed(obs)
+        objs.extend(object_from_observation(o, e, cfg.voxel) for o, e in zip(obs, emb,
+                                                                              strict=True))
+    if not objs:
+        raise UserError(f"no objects seen in the map frames of {seq.name}")
+    return Memory(consolidate(objs, cfg), cfg, tuple(frames), len(objs))

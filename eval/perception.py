@@ -1,0 +1,193 @@
+"""Object observations from one RGB-D frame with instance masks, and a perception-noise model.
+
+The simulator's instance masks stand in for the paper's RAM + Grounding DINO + SAM detector.
+`PerceptionNoise` degrades them (erode / dilate, drop, merge neighbours) so a benchmark can show
+robustness to imperfect detections without running a detector. The default is no noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from simgen.errors import UserError
+from simgen.geometry import backproject
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectObservation:
+    """One detected object in one frame.
+
+    points are world coordinates when the frame's pose was given (memory), camera coordinates
+    (OpenCV frame) when it was not (queries). instance_id is the ground-truth id; only the oracle
+    embedder and the diagnostics may look at it."""
+
+    instance_id: int
+    frame: int
+    sequence: str
+    bbox: tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive) in the full image
+    rgb: np.ndarray  # (h, w, 3) uint8 crop of the bbox
+    depth: np.ndarray  # (h, w) float32 metres, 0 = no reading
+    mask: np.ndarray  # (h, w) bool
+    points: np.ndarray  # (N, 3) float64
+    colors: np.ndarray  # (N, 3) float32 in [0, 1], the RGB of each point
+    pixel_count: int  # mask pixels (with or without depth)
+
+
+@dataclass(frozen=True)
+class PerceptionNoise:
+    """Mask degradation; applied in this order: drop, erode/dilate, merge.
+
+    drop_prob: each object is missed with this probability.
+    erode_px / dilate_px: morphological erosion then dilation of each mask (square kernel of
+        2 * px + 1); a dilated mask only grows into background or its own pixels' depth.
+    merge_prob: each pair of objects whose masks lie within merge_px pixels of each other is
+        merged into one detection with this probability (the larger object's id is kept).
+    """
+
+    drop_prob: float = 0.0
+    erode_px: int = 0
+    dilate_px: int = 0
+    merge_prob: float = 0.0
+    merge_px: int = 3
+
+    def __post_init__(self):
+        for name in ("drop_prob", "merge_prob"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise UserError(f"noise {name} must be in [0, 1], got {v}")
+        for name in ("erode_px", "dilate_px", "merge_px"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and 0 <= v <= 50):
+                raise UserError(f"noise {name} must be an integer in [0, 50], got {v}")
+
+    @property
+    def is_noiseless(self) -> bool:
+        return (self.drop_prob == 0 and self.erode_px == 0 and self.dilate_px == 0
+                and self.merge_prob == 0)
+
+    @classmethod
+    def parse(cls, spec: str | None) -> PerceptionNoise:
+        """'drop=0.1,erode=2,dilate=0,merge=0.2,merge_px=3' (any subset); '' or 'none' = none."""
+        if spec is None or spec.strip().lower() in ("", "none"):
+            return cls()
+        names = {"drop": "drop_prob", "erode": "erode_px", "dilate": "dilate_px",
+                 "merge": "merge_prob", "merge_px": "merge_px"}
+        kwargs: dict = {}
+        for item in spec.split(","):
+            key, sep, value = item.partition("=")
+            key = key.strip()
+            if not sep or key not in names:
+                raise UserError(f"bad --noise item {item!r} (use key=value with keys "
+                                f"{', '.join(names)})")
+            field = names[key]
+            try:
+                kwargs[field] = int(value) if field.endswith("_px") else float(value)
+            except ValueError:
+                raise UserError(f"bad --noise value {item!r}: not a number") from None
+        return cls(**kwargs)
+
+
+NO_NOISE = PerceptionNoise()
+
+
+def _instance_masks(instance: np.ndarray, min_pixels: int) -> dict[int, np.ndarray]:
+    """Full-image boolean mask per instance id (> 0) with at least min_pixels pixels."""
+    ids, counts = np.unique(instance, return_counts=True)
+    return {int(i): instance == i for i, c in zip(ids, counts, strict=True)
+            if i != 0 and c >= min_pixels}
+
+
+def _apply_noise(masks: dict[int, np.ndarray], noise: PerceptionNoise,
+                 rng: np.random.Generator) -> dict[int, np.ndarray]:
+    import cv2
+
+    ids = sorted(masks)
+    if noise.drop_prob > 0:
+        keep = rng.random(len(ids)) >= noise.drop_prob
+        ids = [i for i, k in zip(ids, keep, strict=True) if k]
+    out = {i: masks[i] for i in ids}
+    if noise.erode_px or noise.dilate_px:
+        for i in ids:
+            m = out[i].astype(np.uint8)
+            if noise.erode_px:
+                m = cv2.erode(m, np.ones((2 * noise.erode_px + 1,) * 2, np.uint8))
+            if noise.dilate_px:
+                m = cv2.dilate(m, np.ones((2 * noise.dilate_px + 1,) * 2, np.uint8))
+            out[i] = m.astype(bool)
+    if noise.merge_prob > 0 and len(ids) > 1:
+        kernel = np.ones((2 * noise.merge_px + 1,) * 2, np.uint8)
+        grown = {i: cv2.dilate(out[i].astype(np.uint8), kernel).astype(bool) for i in ids}
+        parent = {i: i for i in ids}
+
+        def find(i: int) -> int:
+            while parent[i] != i:
+                i = parent[i]
+            return i
+
+        for a_idx, a in enumerate(ids):
+            for b in ids[a_idx + 1:]:
+                if (grown[a] & out[b]).any() and rng.random() < noise.merge_prob:
+                    ra, rb = find(a), find(b)
+                    if ra != rb:
+                        parent[max(ra, rb)] = min(ra, rb)
+        groups: dict[int, list[int]] = {}
+        for i in ids:
+            groups.setdefault(find(i), []).append(i)
+        merged = {}
+        for members in groups.values():
+            main = max(members, key=lambda i: (int(masks[i].sum()), -i))
+            merged[main] = np.logical_or.reduce([out[i] for i in members])
+        out = merged
+    return out
+
+
+def extract_objects(rgb: np.ndarray, depth: np.ndarray, instance: np.ndarray, k: np.ndarray,
+                    pose: np.ndarray | None = None, *, frame: int = -1, sequence: str = "",
+                    min_pixels: int = 200, min_points: int = 50,
+                    noise: PerceptionNoise = NO_NOISE, rng: np.random.Generator | None = None,
+                    ) -> list[ObjectObservation]:
+    """Observations of the visible instances of one frame, sorted by instance id.
+
+    pose: camera-to-world; None gives camera-frame points (queries). Instance 0 (structure,
+    background) is ignored, as are masks under min_pixels pixels (before noise and after it)
+    and objects with fewer than min_points depth readings. rng is required when noise is on."""
+    if rgb.shape[:2] != depth.shape or depth.shape != instance.shape:
+        raise UserError(f"frame {frame}: rgb {rgb.shape[:2]}, depth {depth.shape} and instance "
+                        f"{instance.shape} sizes differ")
+    masks = _instance_masks(instance, min_pixels)
+    if not noise.is_noiseless:
+        if rng is None:
+            raise UserError("a perception-noise model needs an rng (np.random.Generator)")
+        masks = _apply_noise(masks, noise, rng)
+    cam_pose = np.eye(4) if pose is None else np.asarray(pose, dtype=np.float64)
+    out = []
+    for iid in sorted(masks):
+        mask = masks[iid]
+        n_pix = int(mask.sum())
+        if n_pix < min_pixels:
+            continue
+        valid = mask & (depth > 0)
+        if int(valid.sum()) < min_points:
+            continue
+        ys, xs = np.nonzero(mask)
+        x0, x1, y0, y1 = int(xs.min()), int(xs.max()) + 1, int(ys.min()), int(ys.max()) + 1
+        points = backproject(depth, mask, k, cam_pose)
+        colors = rgb[valid].astype(np.float32) / 255.0  # same row-major order as backproject
+        out.append(ObjectObservation(
+            instance_id=iid, frame=frame, sequence=sequence, bbox=(x0, y0, x1, y1),
+            rgb=rgb[y0:y1, x0:x1].copy(), depth=depth[y0:y1, x0:x1].copy(),
+            mask=mask[y0:y1, x0:x1].copy(), points=points, colors=colors, pixel_count=n_pix))
+    return out
+
+
+def sequence_frame_objects(seq, index: int, *, world: bool, min_pixels: int = 200,
+                           noise: PerceptionNoise = NO_NOISE,
+                           rng: np.random.Generator | None = None) -> list[ObjectObservation]:
+    """`extract_objects` for frame `index` of a simgen.dataset.Sequence."""
+    if not 0 <= index < len(seq):
+        raise UserError(f"frame {index} out of range for {seq.name} ({len(seq)} frames)")
+    return extract_objects(seq.rgb(index), seq.depth(index), seq.instance(index), seq.camera.k,
+                           seq.poses[index] if world else None, frame=index, sequence=seq.name,
+                           min_pixels=min_pixels, noise=noise, rng=rng)

@@ -1,0 +1,233 @@
+"""Registration of detected objects (camera frame) against their assigned memory objects (world).
+
+Pipeline (paper section 3.2, with the costs fixed that made the reference code take ~15 min a
+query, DESIGN.md section 7):
+
+1. per object, once: voxel-downsample to `feature_voxel` (5 cm), estimate normals, FPFH;
+   and denser copies (icp_voxels) with normals for the refinement. Memory objects are prepared
+   once per map and cached; detections once per query, shared by every candidate assignment.
+2. per candidate assignment (detection i <-> memory object a_i): FPFH features extended by a
+   one-hot code of the pair index i, scaled so that cross-pair feature distances exceed any
+   FPFH distance: the nearest-feature matches of RANSAC can only pair points of the same
+   assigned pair. RANSAC (open3d registration_ransac_based_on_feature_matching) on the
+   downsampled clouds.
+3. multi-scale coloured ICP (open3d registration_colored_icp) from the RANSAC pose on the denser
+   clouds; point-to-plane ICP where a level has too little colour or too few points.
+4. overlap: fitness (share of detected points within `fitness_distance` of the assigned memory
+   points) and inlier RMSE at the final pose.
+
+The returned transform maps camera-frame points to the world: it is the camera-to-world pose.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from eval.cloud import voxel_down
+
+FPFH_DIM = 33
+# FPFH of open3d is three 11-bin histograms, each summing to 100: two FPFH vectors are at most
+# sqrt(3 * 2 * 100^2) ~ 245 apart. A one-hot pair code scaled by ONEHOT_SCALE puts any two points
+# of different pairs at least ONEHOT_SCALE * sqrt(2) apart, beyond every same-pair distance.
+ONEHOT_SCALE = 1000.0
+
+
+@dataclass(frozen=True)
+class RegistrationConfig:
+    feature_voxel: float = 0.05  # metres: FPFH + RANSAC resolution
+    normal_radius_factor: float = 2.0  # x voxel
+    fpfh_radius_factor: float = 5.0  # x voxel
+    fpfh_max_nn: int = 100
+    ransac_distance_factor: float = 1.5  # x feature_voxel
+    ransac_edge_length: float = 0.9
+    ransac_max_iterations: int = 100_000
+    ransac_confidence: float = 0.999
+    ransac_first_iterations: int = 10_000  # first stage (the minimum), see _ransac
+    mutual_filter: bool = False
+    icp_voxels: tuple[float, ...] = (0.04, 0.02)
+    icp_iterations: tuple[int, ...] = (30, 20)
+    icp_distance_factor: float = 1.5  # x level voxel: max correspondence distance
+    fitness_distance: float = 0.03  # metres: overlap threshold of the final score
+
+    def __post_init__(self):
+        from simgen.errors import UserError
+
+        if not self.icp_voxels or len(self.icp_voxels) != len(self.icp_iterations):
+            raise UserError("icp_voxels and icp_iterations must be non-empty and equally long")
+        if self.feature_voxel <= 0 or any(v <= 0 for v in self.icp_voxels):
+            raise UserError("registration voxel sizes must be > 0")
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedObject:
+    """An object cloud ready for registration: sparse (features) and dense (ICP) levels."""
+
+    points: np.ndarray  # (n, 3) at feature_voxel
+    normals: np.ndarray
+    fpfh: np.ndarray  # (n, 33)
+    levels: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]  # (points, colors, normals)
+
+
+@dataclass(frozen=True)
+class RegistrationResult:
+    transform: np.ndarray  # 4x4, camera -> world (the camera pose)
+    fitness: float  # share of detected points with a memory point within fitness_distance
+    inlier_rmse: float
+    ransac_fitness: float
+    ransac_transform: np.ndarray
+    num_points: int  # detected points at the feature level
+    time_s: float
+
+
+def _cloud(points, normals=None, colors=None):
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
+    if normals is not None:
+        pcd.normals = o3d.utility.Vector3dVector(np.asarray(normals, np.float64))
+    if colors is not None:
+        pcd.colors = o3d.utility.Vector3dVector(np.asarray(colors, np.float64))
+    return pcd
+
+
+def _normals(points: np.ndarray, radius: float, viewpoint: np.ndarray | None) -> np.ndarray:
+    """Normals by local PCA, oriented towards `viewpoint` (a detection: the camera), or away
+    from the cloud's box centre (a memory object seen from all around)."""
+    import open3d as o3d
+
+    pcd = _cloud(points)
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=30))
+    n = np.asarray(pcd.normals)
+    if viewpoint is not None:
+        ref = np.asarray(viewpoint, float)[None, :] - points
+    else:
+        ref = points - (points.min(0) + points.max(0)) / 2
+    flip = (n * ref).sum(1) < 0
+    n[flip] *= -1
+    return n
+
+
+def prepare_object(points: np.ndarray, colors: np.ndarray, cfg: RegistrationConfig,
+                   viewpoint: np.ndarray | None = None) -> PreparedObject:
+    import open3d as o3d
+
+    v = cfg.feature_voxel
+    sparse, _ = voxel_down(points, colors, v)
+    normals = _normals(sparse, cfg.normal_radius_factor * v, viewpoint)
+    pcd = _cloud(sparse, normals)
+    fpfh = o3d.pipelines.registration.compute_fpfh_feature(
+        pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.fpfh_radius_factor * v,
+                                                  max_nn=cfg.fpfh_max_nn))
+    levels = []
+    for lv in cfg.icp_voxels:
+        p, c = voxel_down(points, colors, lv)
+        levels.append((p, c, _normals(p, cfg.normal_radius_factor * lv, viewpoint)))
+    return PreparedObject(sparse, normals, np.asarray(fpfh.data).T.copy(), tuple(levels))
+
+
+def _stack_features(objs: list[PreparedObject]):
+    import open3d as o3d
+
+    n_pairs = len(objs)
+    feats = []
+    for i, o in enumerate(objs):
+        onehot = np.zeros((len(o.points), n_pairs))
+        onehot[:, i] = ONEHOT_SCALE
+        feats.append(np.concatenate([o.fpfh, onehot], axis=1))
+    f = o3d.pipelines.registration.Feature()
+    f.data = np.concatenate(feats).T.astype(np.float64)
+    pcd = _cloud(np.concatenate([o.points for o in objs]),
+                 np.concatenate([o.normals for o in objs]))
+    return pcd, f
+
+
+def _level(objs: list[PreparedObject], k: int):
+    return _cloud(np.concatenate([o.levels[k][0] for o in objs]),
+                  np.concatenate([o.levels[k][2] for o in objs]),
+                  np.concatenate([o.levels[k][1] for o in objs]))
+
+
+def _ransac(src, dst, src_f, dst_f, dist: float, cfg: RegistrationConfig, seed: int):
+    """Feature-matching RANSAC with an adaptive iteration count.
+
+    open3d 0.19 runs (nearly) all max_iteration iterations whatever the confidence, which costs
+    ~1 s per call at 100k. So we run it in stages, starting at ransac_first_iterations, and stop
+    once the iterations done reach the classic bound log(1 - confidence) / log(1 - w^3), w being
+    the inlier share of the best hypothesis so far; the cap stays ransac_max_iterations. The
+    first stage is not cut short: on box-like furniture a wrong pose that lays faces on faces
+    can hold half the correspondences, so the bound alone stops too early (measured: 1k
+    iterations left 0.3 m errors that ICP could not recover, 10k did not)."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    checkers = [reg.CorrespondenceCheckerBasedOnEdgeLength(cfg.ransac_edge_length),
+                reg.CorrespondenceCheckerBasedOnDistance(dist)]
+    best, done, stage = None, 0, 0
+    iters = min(cfg.ransac_first_iterations, cfg.ransac_max_iterations)
+    while True:
+        # open3d's RANSAC draws from a process-global generator: seeding it right before each
+        # call is the only way to make a run reproducible (a shared generator is not
+        # thread-safe either, so do not register in parallel threads).
+        o3d.utility.random.seed(int(seed) * 1009 + stage)
+        res = reg.registration_ransac_based_on_feature_matching(
+            src, dst, src_f, dst_f, cfg.mutual_filter, dist,
+            reg.TransformationEstimationPointToPoint(False), 3, checkers,
+            reg.RANSACConvergenceCriteria(iters, cfg.ransac_confidence))
+        if best is None or (res.fitness, -res.inlier_rmse) > (best.fitness, -best.inlier_rmse):
+            best = res
+        done += iters
+        stage += 1
+        w = len(best.correspondence_set) / max(len(src.points), 1)
+        if w >= 1.0:
+            break
+        needed = (np.log(1 - cfg.ransac_confidence) / np.log(1 - w ** 3) if w > 0
+                  else float("inf"))
+        if done >= needed or done >= cfg.ransac_max_iterations:
+            break
+        iters = int(min(cfg.ransac_max_iterations - done, max(done * 4, needed - done)))
+    return best
+
+
+def register(detected: list[PreparedObject], memory: list[PreparedObject],
+             cfg: RegistrationConfig = RegistrationConfig(), seed: int = 0,
+             init: np.ndarray | None = None) -> RegistrationResult:
+    """Pose aligning detected[i] with memory[i] for all i (see the module doc).
+
+    init: skip RANSAC and start ICP from this transform (tests, tracking)."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    t0 = time.perf_counter()
+    if len(detected) != len(memory) or not detected:
+        raise ValueError("register needs equally many (>= 1) detected and memory objects")
+    src, src_f = _stack_features(detected)
+    dst, dst_f = _stack_features(memory)
+    dist = cfg.ransac_distance_factor * cfg.feature_voxel
+    if init is None:
+        ransac = _ransac(src, dst, src_f, dst_f, dist, cfg, seed)
+        current = np.asarray(ransac.transformation).copy()
+        ransac_fitness = float(ransac.fitness)
+    else:
+        current = np.asarray(init, dtype=np.float64).copy()
+        ransac_fitness = float("nan")
+    ransac_transform = current.copy()
+    for k, (lv, iters) in enumerate(zip(cfg.icp_voxels, cfg.icp_iterations, strict=True)):
+        s, t = _level(detected, k), _level(memory, k)
+        radius = cfg.icp_distance_factor * lv
+        crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
+                                          max_iteration=iters)
+        try:
+            res = reg.registration_colored_icp(
+                s, t, radius, current, reg.TransformationEstimationForColoredICP(), crit)
+        except RuntimeError:
+            res = reg.registration_icp(s, t, radius, current,
+                                       reg.TransformationEstimationPointToPlane(), crit)
+        if res.fitness > 0 and np.isfinite(np.asarray(res.transformation)).all():
+            current = np.asarray(res.transformation).copy()
+    s, t = _level(detected, len(cfg.icp_voxels) - 1), _level(memory, len(cfg.icp_voxels) - 1)
+    ev = reg.evaluate_registration(s, t, cfg.fitness_distance, current)
+    return RegistrationResult(current, float(ev.fitness), float(ev.inlier_rmse), ransac_fitness,
+                              ransac_transform, len(src.points), time.perf_counter() - t0)

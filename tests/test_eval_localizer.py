@@ -1,0 +1,249 @@
+"""Perception, embedders, memory consolidation, registration and the localizer on ray-cast boxes."""
+
+import numpy as np
+import pytest
+
+from eval.embedders import KNOWN, make_embedder
+from eval.localizer import (
+    Candidate,
+    LocalizerConfig,
+    enumerate_candidates,
+    localize,
+    select_candidates,
+)
+from eval.memory import MemoryConfig, MemoryObject, consolidate, object_from_observation
+from eval.perception import PerceptionNoise, extract_objects
+from eval.pose_metrics import pose_errors
+from eval.registration import RegistrationConfig, prepare_object, register
+from eval.synthetic import default_boxes, orbit_poses, render_boxes
+from simgen.dataset import CameraModel
+from simgen.errors import UserError
+from simgen.geometry import transform_points
+
+CAM = CameraModel.from_fov(240, 180, 70.0)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """Map observations (world) from 10 orbit views, and one query view (camera frame)."""
+    boxes = default_boxes()
+    map_obs = []
+    for i, pose in enumerate(orbit_poses(10)):
+        map_obs += extract_objects(*render_boxes(boxes, CAM, pose), CAM.k, pose, frame=i)
+    q_pose = orbit_poses(1, radius=3.6, height=1.3, phase=0.45)[0]
+    query = extract_objects(*render_boxes(boxes, CAM, q_pose), CAM.k, None, frame=100)
+    return boxes, map_obs, q_pose, query
+
+
+def _memory(map_obs, embedder="oracle"):
+    from eval.memory import Memory
+
+    emb = make_embedder(embedder).embed(map_obs)
+    objs = [object_from_observation(o, e, 0.01) for o, e in zip(map_obs, emb, strict=True)]
+    return Memory(consolidate(objs), MemoryConfig())
+
+
+# ---------------------------------------------------------------- perception
+
+
+def test_observations_are_consistent_with_the_pose(scene):
+    boxes, _, q_pose, query = scene
+    rgb, depth, inst = render_boxes(boxes, CAM, q_pose)
+    world = extract_objects(rgb, depth, inst, CAM.k, q_pose)
+    assert [o.instance_id for o in query] == sorted(o.instance_id for o in query)
+    assert 0 not in [o.instance_id for o in query]
+    for oc, ow in zip(query, world, strict=True):
+        assert np.allclose(transform_points(q_pose, oc.points), ow.points, atol=1e-9)
+        assert oc.mask.sum() == oc.pixel_count and oc.rgb.shape[:2] == oc.mask.shape
+        assert len(oc.points) == len(oc.colors)
+        # every world point lies on (inside a mm of) its own box
+        box = next(b for b in boxes if b.instance_id == oc.instance_id)
+        local = transform_points(np.linalg.inv(box.pose), ow.points)
+        assert (np.abs(local) <= np.asarray(box.size) / 2 + 1e-3).all()
+    big = extract_objects(rgb, depth, inst, CAM.k, min_pixels=10**6)
+    assert big == []
+
+
+def test_noise_model(scene):
+    boxes, _, q_pose, query = scene
+    frame = render_boxes(boxes, CAM, q_pose)
+    rng = np.random.default_rng(0)
+    assert extract_objects(*frame, CAM.k, noise=PerceptionNoise(drop_prob=1.0), rng=rng) == []
+    eroded = extract_objects(*frame, CAM.k, noise=PerceptionNoise(erode_px=2), rng=rng,
+                             min_pixels=1)
+    by_id = {o.instance_id: o.pixel_count for o in query}
+    assert all(o.pixel_count < by_id[o.instance_id] for o in eroded)
+    # Boxes 1 and 6 overlap in this view: with merge_prob 1 every touching pair is merged.
+    merged = extract_objects(*frame, CAM.k, noise=PerceptionNoise(merge_prob=1.0), rng=rng)
+    assert len(merged) < len(query)
+    assert sum(o.pixel_count for o in merged) == sum(o.pixel_count for o in query)
+    with pytest.raises(UserError, match="needs an rng"):
+        extract_objects(*frame, CAM.k, noise=PerceptionNoise(drop_prob=0.5))
+    assert PerceptionNoise.parse("drop=0.1,erode=2") == PerceptionNoise(drop_prob=0.1, erode_px=2)
+    assert PerceptionNoise.parse("none").is_noiseless
+    with pytest.raises(UserError, match="noise drop_prob must be in"):
+        PerceptionNoise.parse("drop=1.5")
+    with pytest.raises(UserError, match="bad --noise item"):
+        PerceptionNoise.parse("blur=3")
+
+
+# ---------------------------------------------------------------- embedders
+
+
+def test_embedders(scene):
+    _, map_obs, _, query = scene
+    for name in ("oracle", "random", "colorhist"):
+        e = make_embedder(name).embed(query)
+        assert e.dtype == np.float32 and e.shape[0] == len(query)
+        assert np.allclose(np.linalg.norm(e, axis=1), 1.0, atol=1e-5)
+        assert make_embedder(name).embed([]).shape[0] == 0
+    ids = np.array([o.instance_id for o in map_obs])
+    oracle = make_embedder("oracle").embed(map_obs)
+    d = np.linalg.norm(oracle[:, None] - oracle[None], axis=-1)
+    same = ids[:, None] == ids[None]
+    assert d[same].max() < 1e-6 and d[~same].min() > 1.2
+    rnd = make_embedder("random", seed=1).embed(map_obs)
+    assert np.allclose(rnd, make_embedder("random", seed=1).embed(map_obs))
+    assert not np.allclose(rnd, make_embedder("random", seed=2).embed(map_obs))
+    # colorhist: boxes 1 and 7 are identical copies, box 2 another colour
+    hist = make_embedder("colorhist").embed(map_obs)
+    i1, i7, i2 = (int(np.flatnonzero(ids == k)[0]) for k in (1, 7, 2))
+    assert np.linalg.norm(hist[i1] - hist[i7]) < 0.5 < np.linalg.norm(hist[i1] - hist[i2])
+    with pytest.raises(UserError, match="unknown embedder 'clip'.*oracle, random, colorhist"):
+        make_embedder("clip")
+    assert "dator:CKPT" in KNOWN
+    with pytest.raises(UserError, match="checkpoint not found"):
+        make_embedder("dator:/nonexistent/model.pt")
+
+
+@pytest.mark.slow  # two ViT-S initialisations, ~10 s each on our CPUs
+def test_random_vit_is_seeded_and_leaves_global_rng(scene):
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("dator.vit")
+    _, _, _, query = scene
+    state = torch.random.get_rng_state()
+    a = make_embedder("random-vit", seed=3).embed(query[:2])
+    assert torch.equal(state, torch.random.get_rng_state())
+    from eval.embedders import _random_vit
+
+    _random_vit.cache_clear()  # rebuild from the seed, not from the cache
+    b = make_embedder("random-vit", seed=3).embed(query[:2])
+    assert a.shape == (2, 384) and np.allclose(a, b, atol=1e-5)
+    c = make_embedder("random-vit", seed=4).embed(query[:2])
+    assert not np.allclose(a, c, atol=1e-3)
+    assert np.allclose(np.linalg.norm(a, axis=1), 1.0, atol=1e-5)
+
+
+# ---------------------------------------------------------------- memory
+
+
+def test_one_instance_from_several_frames_is_one_memory_object(scene):
+    _, map_obs, _, _ = scene
+    mem = _memory(map_obs)
+    seen = {o.instance_id for o in map_obs}
+    assert len(map_obs) > 3 * len(seen)  # many observations per instance
+    assert len(mem) == len(seen)
+    assert sorted(o.majority_id for o in mem.objects) == sorted(seen)
+    for o in mem.objects:
+        assert len(set(o.instance_ids)) == 1  # never two instances in one object
+        assert len(o.embeddings) == len(o.instance_ids)  # all embeddings kept
+
+
+def _blob(center, emb, iid, rng):
+    pts = np.asarray(center) + rng.uniform(-0.2, 0.2, size=(500, 3))
+    return MemoryObject(pts, np.full((500, 3), 0.5, np.float32), emb[None].astype(np.float32),
+                        (iid,), (0,))
+
+
+def test_identical_instances_in_different_places_stay_two():
+    rng = np.random.default_rng(0)
+    e = np.zeros(8)
+    e[0] = 1.0
+    objs = [_blob((0, 0, 0), e, 1, rng), _blob((0.02, 0, 0), e, 1, rng),  # one object, twice
+            _blob((3, 0, 0), e, 2, rng)]  # an identical copy elsewhere
+    out = consolidate(objs)
+    assert sorted(len(o.instance_ids) for o in out) == [1, 2]
+    assert sorted(o.majority_id for o in out) == [1, 2]
+
+
+def test_clustering_distance_sense():
+    # Far-apart objects with different embeddings must never merge (clustering on IoU instead
+    # of 1 - IoU, the reference code's double inversion, merges exactly these).
+    rng = np.random.default_rng(1)
+    embs = np.eye(4)
+    objs = [_blob((3.0 * i, 0, 0), embs[i], i + 1, rng) for i in range(4)]
+    assert len(consolidate(objs)) == 4
+    # Same place, different embeddings (e.g. an overlapping chair and table): stage 1 merges
+    # boxes with IoU >= 0.75 whatever they look like, as Algorithm 1 does.
+    a, b = _blob((0, 0, 0), embs[0], 1, rng), _blob((0, 0, 0), embs[1], 2, rng)
+    assert len(consolidate([a, b])) == 1
+    # Overlapping boxes with IoU < 0.75 and different embeddings stay apart.
+    c = _blob((0.25, 0, 0), embs[1], 2, rng)
+    assert len(consolidate([a, c])) == 2
+    with pytest.raises(UserError, match="linkage"):
+        MemoryConfig(linkage="ward")
+
+
+# ---------------------------------------------------------------- registration
+
+
+def test_registration_recovers_known_transform(scene):
+    _, _, q_pose, query = scene
+    mem = _memory(scene[1])
+    by_id = {o.majority_id: o for o in mem.objects}
+    cfg = RegistrationConfig()
+    det = [prepare_object(o.points, o.colors, cfg, viewpoint=np.zeros(3)) for o in query]
+    tgt = [prepare_object(by_id[o.instance_id].points, by_id[o.instance_id].colors, cfg)
+           for o in query]
+    res = register(det, tgt, cfg, seed=0)
+    te, re = pose_errors(res.transform, q_pose)
+    assert te < 0.01 and np.degrees(re) < 1.0
+    assert res.fitness > 0.9
+    again = register(det, tgt, cfg, seed=0)
+    assert np.allclose(again.transform, res.transform)
+
+
+# ---------------------------------------------------------------- localizer
+
+
+def test_enumerate_candidates_by_hand():
+    dist = np.array([[0.1, 0.9, 0.8, 1.0],
+                     [0.9, 0.2, 0.7, 1.0],
+                     [0.8, 0.9, 0.3, 1.0],
+                     [0.1, 1.0, 1.0, 1.0]])  # detection 3 looks like memory 0 too
+    cfg = LocalizerConfig(top_m=2, max_subset_size=4)
+    cands = enumerate_candidates(dist, cfg)
+    best = cands[0]
+    # best: detections 1, 2, 3 -> memory 1, 2, 0 (geometric mean of 0.2, 0.3, 0.1)
+    assert best.detections == (1, 2, 3) and best.memory == (1, 2, 0)
+    assert best.score == pytest.approx(np.log([0.2, 0.3, 0.1]).mean())
+    for c in cands:
+        assert len(set(c.memory)) == len(c.memory)  # injective
+        assert len(c.detections) >= 3
+        for d, m in zip(c.detections, c.memory, strict=True):
+            assert m in np.argsort(dist[d], kind="stable")[:2]  # top-m pruning
+    scores = [c.score for c in cands]
+    assert scores == sorted(scores)
+    # 4 subsets of 3 with 2^3 choices, 1 of 4 with 2^4, minus the non-injective ones
+    assert len(cands) < 4 * 8 + 16
+    capped = enumerate_candidates(dist, LocalizerConfig(top_m=2, max_candidates=5))
+    assert len(capped) == 5
+    sel = select_candidates([Candidate(0.0, (0, 1, 2, 3), (0, 1, 2, 3)),
+                             Candidate(0.1, (0, 1, 2), (0, 1, 2)),
+                             Candidate(0.2, (0, 1, 3), (0, 1, 2))], 5)
+    assert [c.score for c in sel] == [0.0, 0.2]  # the sub-assignment is skipped
+
+
+def test_localize_oracle_and_failure_statuses(scene):
+    _, map_obs, q_pose, query = scene
+    mem = _memory(map_obs)
+    emb = make_embedder("oracle")
+    res = localize(query, emb.embed(query), mem, LocalizerConfig())
+    assert res.status == "ok"
+    te, re = pose_errors(res.pose, q_pose)
+    assert te < 0.02 and re < 0.01
+    assert res.num_registered == 1  # the correct assignment is scored first and accepted
+    few = localize(query[:2], emb.embed(query[:2]), mem)
+    assert few.status == "too_few_objects" and few.pose is None
+    with pytest.raises(UserError, match="min_objects must be >= 3"):
+        LocalizerConfig(min_objects=2)
