@@ -1,0 +1,269 @@
+"""DATOR configurations: frozen dataclasses split by concern (model, data, training).
+
+Two presets: `paper` (the paper's recipe, ViT-B/16 at 256x128) and `tiny` (trains on two CPU
+cores in minutes). `get_config(name)` returns one; `config_from_dict` rebuilds a config stored
+in a checkpoint. Every field is validated on construction with a one-line UserError.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import asdict, dataclass, field
+
+from simgen.errors import UserError
+
+
+def _check(ok: bool, message: str) -> None:
+    if not ok:
+        raise UserError(message)
+
+
+def _check_probability(name: str, value: float) -> None:
+    _check(0.0 <= value <= 1.0, f"{name} = {value} is out of range (0 <= {name} <= 1)")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Two ViT backbones (RGB, depth), LoRA on the last blocks, deformable fusion, weighing net."""
+
+    patch_size: int = 16
+    embed_dim: int = 128
+    depth: int = 4  # encoder blocks per backbone
+    num_heads: int = 4
+    mlp_ratio: float = 4.0
+    train_backbone: bool = True  # False: only LoRA (and the layers after the ViTs) train
+    lora_blocks: int = 2  # LoRA on the last this-many encoder blocks
+    lora_rank: int = 4
+    lora_alpha: float = 8.0  # LoRA output scale = alpha / rank
+    lora_targets: tuple[str, ...] = ("qkv", "proj")
+    deform_points: int = 4  # K sampled positions per query and head
+    deform_heads: int = 4
+    weighing_hidden: int = 64  # channels of the weighing CNN
+
+    def __post_init__(self) -> None:
+        _check(self.patch_size >= 1, f"model.patch_size = {self.patch_size} must be >= 1")
+        _check(self.depth >= 1, f"model.depth = {self.depth} must be >= 1")
+        _check(
+            self.embed_dim % self.num_heads == 0,
+            f"model.embed_dim = {self.embed_dim} must be a multiple of "
+            f"num_heads = {self.num_heads}",
+        )
+        _check(
+            self.embed_dim % self.deform_heads == 0,
+            f"model.embed_dim = {self.embed_dim} must be a multiple of "
+            f"deform_heads = {self.deform_heads}",
+        )
+        _check(
+            0 <= self.lora_blocks <= self.depth,
+            f"model.lora_blocks = {self.lora_blocks} is out of range (0..depth = {self.depth})",
+        )
+        _check(self.lora_rank >= 1, f"model.lora_rank = {self.lora_rank} must be >= 1")
+        _check(
+            set(self.lora_targets) <= {"qkv", "proj"} and len(self.lora_targets) > 0,
+            f"model.lora_targets = {self.lora_targets} must be a non-empty subset of (qkv, proj)",
+        )
+        _check(self.deform_points >= 1, f"model.deform_points = {self.deform_points} must be >= 1")
+        _check(self.weighing_hidden >= 1, "model.weighing_hidden must be >= 1")
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Input size, depth normalisation and training augmentations."""
+
+    height: int = 128
+    width: int = 64
+    # Depth is normalised per crop: (metres - median of valid pixels) / depth_scale_m, clipped to
+    # +-depth_clip, and pixels without a reading are 0. Subtracting the median removes the
+    # object's distance from the camera (an identity-irrelevant nuisance) and keeps its shape.
+    depth_scale_m: float = 0.5
+    depth_clip: float = 4.0
+    flip_p: float = 0.5  # horizontal flip, same for both modalities
+    pad: int = 8  # pad-crop: pad by this many pixels, then crop back at a random offset
+    erase_p: float = 0.5  # random erasing, same rectangle in both modalities (an occluder)
+    erase_area: tuple[float, float] = (0.02, 0.3)
+    brightness: float = 0.3  # colour jitter, colour only: factors in 1 +- value
+    contrast: float = 0.3
+    saturation: float = 0.3
+    depth_noise_m: float = 0.01  # Gaussian noise on valid depth, std in metres
+    depth_holes_p: float = 0.5  # probability of punching random holes (no reading) in depth
+    depth_holes_max: int = 4  # at most this many rectangular holes per crop
+
+    def __post_init__(self) -> None:
+        _check(self.height >= 8, f"data.height = {self.height} must be >= 8")
+        _check(self.width >= 8, f"data.width = {self.width} must be >= 8")
+        _check(self.depth_scale_m > 0, f"data.depth_scale_m = {self.depth_scale_m} must be > 0")
+        _check(self.depth_clip > 0, f"data.depth_clip = {self.depth_clip} must be > 0")
+        for name in ("flip_p", "erase_p", "depth_holes_p"):
+            _check_probability(f"data.{name}", getattr(self, name))
+        _check(self.pad >= 0, f"data.pad = {self.pad} must be >= 0")
+        low, high = self.erase_area
+        _check(
+            0 < low <= high < 1, f"data.erase_area = {self.erase_area} needs 0 < low <= high < 1"
+        )
+        for name in ("brightness", "contrast", "saturation"):
+            value = getattr(self, name)
+            _check(0 <= value < 1, f"data.{name} = {value} is out of range (0 <= {name} < 1)")
+        _check(self.depth_noise_m >= 0, "data.depth_noise_m must be >= 0")
+        _check(self.depth_holes_max >= 0, "data.depth_holes_max must be >= 0")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimiser, schedule, PK sampling, losses and modality dropout."""
+
+    optimizer: str = "sgd"  # sgd | adamw
+    lr: float = 0.008
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    epochs: int = 240
+    warmup_epochs: float = 5.0  # linear warm-up from lr * warmup_factor, then cosine to 0
+    warmup_factor: float = 0.01
+    ids_per_batch: int = 16  # P
+    views_per_id: int = 4  # K
+    label_smoothing: float = 0.1
+    triplet_margin: float = 0.3
+    p_rgb_drop: float = 0.15  # per sample: zero the colour input with this probability ...
+    p_depth_drop: float = 0.15  # ... or the depth input with this one (never both)
+    bf16: bool = False  # bf16 autocast for the forward pass
+
+    @property
+    def batch_size(self) -> int:
+        return self.ids_per_batch * self.views_per_id
+
+    def __post_init__(self) -> None:
+        _check(self.optimizer in ("sgd", "adamw"), f"train.optimizer = {self.optimizer!r} "
+               "is not one of (sgd, adamw)")
+        _check(self.lr > 0, f"train.lr = {self.lr} must be > 0")
+        _check(self.epochs >= 1, f"train.epochs = {self.epochs} must be >= 1")
+        _check(self.warmup_epochs >= 0, "train.warmup_epochs must be >= 0")
+        _check(self.ids_per_batch >= 2, f"train.ids_per_batch = {self.ids_per_batch} must be >= 2")
+        _check(self.views_per_id >= 2, f"train.views_per_id = {self.views_per_id} must be >= 2")
+        _check(0 <= self.label_smoothing < 1, "train.label_smoothing must be in [0, 1)")
+        _check(self.triplet_margin >= 0, "train.triplet_margin must be >= 0")
+        _check_probability("train.p_rgb_drop", self.p_rgb_drop)
+        _check_probability("train.p_depth_drop", self.p_depth_drop)
+        _check(
+            self.p_rgb_drop + self.p_depth_drop <= 1,
+            f"train.p_rgb_drop + train.p_depth_drop = {self.p_rgb_drop + self.p_depth_drop} "
+            "must be <= 1",
+        )
+
+
+@dataclass(frozen=True)
+class DatorConfig:
+    name: str
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        for side, size in (("height", self.data.height), ("width", self.data.width)):
+            _check(
+                size % self.model.patch_size == 0,
+                f"data.{side} = {size} must be a multiple of model.patch_size = "
+                f"{self.model.patch_size}",
+            )
+
+    @property
+    def grid(self) -> tuple[int, int]:
+        return self.data.height // self.model.patch_size, self.data.width // self.model.patch_size
+
+    def replace(self, **sections) -> DatorConfig:
+        """A copy with some fields changed: replace(name=..., train={"epochs": 3}, ...)."""
+        changes = {}
+        for key, value in sections.items():
+            if isinstance(value, dict):
+                changes[key] = dataclasses.replace(getattr(self, key), **value)
+            else:
+                changes[key] = value
+        return dataclasses.replace(self, **changes)
+
+
+PAPER = DatorConfig(
+    name="paper",
+    model=ModelConfig(
+        patch_size=16,
+        embed_dim=768,
+        depth=12,
+        num_heads=12,
+        train_backbone=False,  # the paper adapts pretrained ViTs with LoRA; pass --backbone-weights
+        lora_rank=8,
+        lora_alpha=16.0,
+        deform_points=4,
+        deform_heads=8,
+        weighing_hidden=256,
+    ),
+    data=DataConfig(height=256, width=128, pad=10),
+    train=TrainConfig(
+        optimizer="sgd",
+        lr=0.008,
+        momentum=0.9,
+        weight_decay=1e-4,
+        epochs=240,
+        warmup_epochs=5.0,
+        ids_per_batch=16,
+        views_per_id=4,
+    ),
+)
+
+TINY = DatorConfig(
+    name="tiny",
+    model=ModelConfig(
+        patch_size=16,
+        embed_dim=128,
+        depth=4,
+        num_heads=4,
+        train_backbone=True,  # trained from scratch: no pretrained weights on our machines
+        lora_rank=4,
+        lora_alpha=8.0,
+        deform_points=4,
+        deform_heads=4,
+        weighing_hidden=64,
+    ),
+    data=DataConfig(height=128, width=64, pad=8),
+    train=TrainConfig(
+        optimizer="adamw",
+        lr=1e-3,
+        weight_decay=0.05,
+        epochs=12,
+        warmup_epochs=1.0,
+        ids_per_batch=8,
+        views_per_id=4,
+    ),
+)
+
+CONFIGS: dict[str, DatorConfig] = {c.name: c for c in (PAPER, TINY)}
+
+
+def get_config(config: str | DatorConfig) -> DatorConfig:
+    if isinstance(config, DatorConfig):
+        return config
+    if config not in CONFIGS:
+        raise UserError(f"unknown DATOR config {config!r} (known: {', '.join(CONFIGS)})")
+    return CONFIGS[config]
+
+
+def config_to_dict(config: DatorConfig) -> dict:
+    return asdict(config)
+
+
+def config_from_dict(data: dict) -> DatorConfig:
+    """Inverse of config_to_dict; tuples come back as tuples (asdict keeps them, JSON may not)."""
+
+    def build(cls, values: dict):
+        kwargs = {}
+        for f in dataclasses.fields(cls):
+            if f.name in values:
+                value = values[f.name]
+                kwargs[f.name] = tuple(value) if isinstance(value, list) else value
+        return cls(**kwargs)
+
+    try:
+        return DatorConfig(
+            name=data["name"],
+            model=build(ModelConfig, data.get("model", {})),
+            data=build(DataConfig, data.get("data", {})),
+            train=build(TrainConfig, data.get("train", {})),
+        )
+    except (KeyError, TypeError) as exc:
+        raise UserError(f"malformed DATOR config in checkpoint: {exc}") from None

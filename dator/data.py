@@ -1,0 +1,305 @@
+"""Training and evaluation data: crop cache, PK sampler, augmentations, modality dropout.
+
+Crops are decoded once with cv2, resized to the config's input size and kept in memory
+(colour uint8 RGB, depth uint16 in the set's units), so an epoch costs no decoding.
+
+Every random draw comes from a numpy Generator derived from (seed, epoch) for the sampler and
+(seed, epoch, step, sample) for augmentation and modality dropout. Training state therefore holds
+no mutable RNG: a resumed run, or a run on any number of DDP ranks, draws the same numbers.
+
+Input normalisation: colour with the ImageNet mean / std (what timm's pretrained ViTs expect);
+depth per crop as (metres - median of valid pixels) / depth_scale_m, clipped, 0 where there is no
+reading (see DataConfig). "Zeroing a modality" means zeroing these normalised arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dator.config import DataConfig, TrainConfig
+from simgen.errors import UserError
+from simgen.reid_format import CropRecord, list_split, read_meta
+
+RGB_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+RGB_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+DEFAULT_DEPTH_UNITS_PER_M = 5000.0
+
+
+# ---------------------------------------------------------------- decoding and the crop cache
+
+
+@dataclass(frozen=True)
+class CropSet:
+    """One split, decoded and resized: rgb (N, H, W, 3) uint8 RGB, depth (N, H, W) uint16."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    pids: np.ndarray  # (N,) int64 identity
+    seqs: np.ndarray  # (N,) int64 sequence ("camera" in the Market-1501 protocol)
+    depth_units_per_m: float
+
+    def __len__(self) -> int:
+        return len(self.pids)
+
+    def depth_metres(self, indices: np.ndarray) -> np.ndarray:
+        return self.depth[indices].astype(np.float32) / self.depth_units_per_m
+
+
+def resize_rgb(rgb: np.ndarray, height: int, width: int) -> np.ndarray:
+    shrink = rgb.shape[0] > height or rgb.shape[1] > width
+    interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+    return cv2.resize(rgb, (width, height), interpolation=interp)
+
+
+def resize_depth(depth: np.ndarray, height: int, width: int) -> np.ndarray:
+    # Nearest neighbour: interpolating would blend "no reading" zeros and object/background depth.
+    return cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
+
+
+def read_crop(record: CropRecord, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    bgr = cv2.imread(str(record.rgb_path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise UserError(f"cannot decode colour crop: {record.rgb_path}")
+    depth = cv2.imread(str(record.depth_path), cv2.IMREAD_UNCHANGED)
+    if depth is None or depth.ndim != 2 or depth.dtype != np.uint16:
+        raise UserError(f"depth crop is not a 16-bit single-channel PNG: {record.depth_path}")
+    rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return resize_rgb(rgb, height, width), resize_depth(depth, height, width)
+
+
+def depth_units_per_metre(root: Path) -> float:
+    meta = read_meta(root)
+    return float(meta.get("depth_scale", DEFAULT_DEPTH_UNITS_PER_M))
+
+
+def load_split(
+    root: Path, split: str, data: DataConfig, *, progress: bool = False, required: bool = True
+) -> CropSet:
+    records = list_split(root, split)
+    if required and not records:
+        raise UserError(f"ReID set has no crops in {split}/: {root}")
+    units = depth_units_per_metre(root)
+    rgb = np.zeros((len(records), data.height, data.width, 3), dtype=np.uint8)
+    depth = np.zeros((len(records), data.height, data.width), dtype=np.uint16)
+    iterator = records
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(records, desc=f"load {split}", unit="crop", leave=False)
+    for i, record in enumerate(iterator):
+        rgb[i], depth[i] = read_crop(record, data.height, data.width)
+    pids = np.array([r.key.pid for r in records], dtype=np.int64)
+    seqs = np.array([r.key.seq for r in records], dtype=np.int64)
+    return CropSet(rgb, depth, pids, seqs, units)
+
+
+# ---------------------------------------------------------------- normalisation
+
+
+def normalize_rgb(rgb01: np.ndarray) -> np.ndarray:
+    """(..., H, W, 3) float in [0, 1] -> (..., 3, H, W) float32 ImageNet-normalised."""
+    out = (rgb01.astype(np.float32) - RGB_MEAN) / RGB_STD
+    return np.moveaxis(out, -1, -3)
+
+
+def normalize_depth(depth_m: np.ndarray, data: DataConfig) -> np.ndarray:
+    """(H, W) metres, 0 = no reading -> (H, W) float32, see the module docstring."""
+    valid = depth_m > 0
+    out = np.zeros(depth_m.shape, dtype=np.float32)
+    if valid.any():
+        values = depth_m[valid]
+        out[valid] = np.clip(
+            (values - np.median(values)) / data.depth_scale_m, -data.depth_clip, data.depth_clip
+        )
+    return out
+
+
+def prepare_inputs(
+    rgb_crops: list[np.ndarray], depth_crops_m: list[np.ndarray], data: DataConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Unaugmented model inputs from raw crops: (N, 3, H, W) and (N, 1, H, W) float32."""
+    if len(rgb_crops) != len(depth_crops_m):
+        raise ValueError(f"{len(rgb_crops)} colour crops but {len(depth_crops_m)} depth crops")
+    rgb = np.stack([resize_rgb(np.asarray(c), data.height, data.width) for c in rgb_crops])
+    depth = np.stack(
+        [
+            normalize_depth(resize_depth(np.asarray(d, np.float32), data.height, data.width), data)
+            for d in depth_crops_m
+        ]
+    )
+    return normalize_rgb(rgb / 255.0), depth[:, None]
+
+
+def eval_inputs(crops: CropSet, indices: np.ndarray, data: DataConfig):
+    depth_m = crops.depth_metres(indices)
+    depth = np.stack([normalize_depth(d, data) for d in depth_m])[:, None]
+    return normalize_rgb(crops.rgb[indices] / 255.0), depth
+
+
+# ---------------------------------------------------------------- PK sampling
+
+
+def pk_epoch_batches(
+    pids: np.ndarray, ids_per_batch: int, views_per_id: int, seed: int, epoch: int
+) -> list[np.ndarray]:
+    """One epoch of PK batches, each (P * K,) crop indices in K-long runs per identity.
+
+    torchreid's RandomIdentitySampler: every identity's crops are shuffled and cut into chunks of
+    K (an identity with fewer than K crops is sampled with replacement up to K); batches take one
+    chunk from each of P distinct random identities until fewer than P identities have chunks.
+    """
+    rng = np.random.default_rng([seed, epoch, 0x5A4D])
+    chunks: dict[int, list[np.ndarray]] = {}
+    for pid in np.unique(pids):
+        members = np.flatnonzero(pids == pid)
+        if len(members) < views_per_id:
+            members = rng.choice(members, size=views_per_id, replace=True)
+        members = rng.permutation(members)
+        usable = len(members) // views_per_id * views_per_id
+        chunks[int(pid)] = list(members[:usable].reshape(-1, views_per_id))
+    batches = []
+    while True:
+        available = sorted(pid for pid, c in chunks.items() if c)
+        if len(available) < ids_per_batch:
+            break
+        chosen = rng.choice(available, size=ids_per_batch, replace=False)
+        batches.append(np.concatenate([chunks[int(pid)].pop(0) for pid in chosen]))
+    return batches
+
+
+def shard_batch(batch: np.ndarray, views_per_id: int, rank: int, world: int) -> np.ndarray:
+    """This rank's identities of a PK batch (whole K-runs, so batch-hard mining still works)."""
+    runs = batch.reshape(-1, views_per_id)
+    if len(runs) % world:
+        raise ValueError(f"{len(runs)} identities per batch do not split over {world} ranks")
+    per_rank = len(runs) // world
+    return runs[rank * per_rank : (rank + 1) * per_rank].reshape(-1)
+
+
+# ---------------------------------------------------------------- augmentation
+
+
+def sample_rng(seed: int, epoch: int, step: int, position: int) -> np.random.Generator:
+    """The generator of one training sample: position = its index in the global batch."""
+    return np.random.default_rng([seed, epoch, step, position])
+
+
+def draw_modality_keep(rng: np.random.Generator, p_rgb: float, p_depth: float):
+    """(keep_rgb, keep_depth): drop colour with p_rgb, else depth with p_depth, never both."""
+    u = rng.random()
+    if u < p_rgb:
+        return False, True
+    if u < p_rgb + p_depth:
+        return True, False
+    return True, True
+
+
+def _flip_and_pad_crop(rgb, depth, data: DataConfig, rng: np.random.Generator):
+    if rng.random() < data.flip_p:
+        rgb, depth = rgb[:, ::-1], depth[:, ::-1]
+    if data.pad > 0:
+        p = data.pad
+        rgb = np.pad(rgb, ((p, p), (p, p), (0, 0)))
+        depth = np.pad(depth, ((p, p), (p, p)))  # 0 = no reading
+        top, left = rng.integers(0, 2 * p + 1, size=2)
+        rgb = rgb[top : top + data.height, left : left + data.width]
+        depth = depth[top : top + data.height, left : left + data.width]
+    return rgb, depth
+
+
+def _colour_jitter(rgb01: np.ndarray, data: DataConfig, rng: np.random.Generator) -> np.ndarray:
+    brightness, contrast, saturation = rng.uniform(-1, 1, size=3)
+    out = rgb01 * (1 + data.brightness * brightness)
+    grey = out @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+    out = grey.mean() + (out - grey.mean()) * (1 + data.contrast * contrast)
+    grey = out @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+    out = grey[..., None] + (out - grey[..., None]) * (1 + data.saturation * saturation)
+    return np.clip(out, 0, 1)
+
+
+def _random_box(height: int, width: int, area: tuple[float, float], rng: np.random.Generator):
+    """(top, left, h, w) of a rectangle with area fraction in `area`, aspect in [0.3, 3.3]."""
+    target = rng.uniform(*area) * height * width
+    aspect = np.exp(rng.uniform(np.log(0.3), np.log(3.3)))
+    h = int(min(height, max(1, round(np.sqrt(target * aspect)))))
+    w = int(min(width, max(1, round(np.sqrt(target / aspect)))))
+    top = int(rng.integers(0, height - h + 1))
+    left = int(rng.integers(0, width - w + 1))
+    return top, left, h, w
+
+
+def _depth_noise_and_holes(depth_m: np.ndarray, data: DataConfig, rng: np.random.Generator):
+    valid = depth_m > 0
+    noise = rng.normal(0.0, data.depth_noise_m, size=depth_m.shape).astype(np.float32)
+    depth_m = np.where(valid, np.maximum(depth_m + noise, 1e-3), 0.0).astype(np.float32)
+    if data.depth_holes_max > 0 and rng.random() < data.depth_holes_p:
+        for _ in range(int(rng.integers(1, data.depth_holes_max + 1))):
+            top, left, h, w = _random_box(*depth_m.shape, (0.01, 0.06), rng)
+            depth_m[top : top + h, left : left + w] = 0.0
+    return depth_m
+
+
+def augment_sample(
+    rgb: np.ndarray, depth_m: np.ndarray, data: DataConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cached crop (H, W, 3) uint8, (H, W) metres -> normalised (3, H, W), (1, H, W) float32.
+
+    Geometry (flip, pad-crop) is shared by both modalities; colour jitter is colour only; noise
+    and holes are depth only; random erasing hides the same rectangle in both (an occluder):
+    colour gets Gaussian noise there, depth "no reading".
+    """
+    rgb, depth_m = _flip_and_pad_crop(rgb, depth_m, data, rng)
+    rgb01 = _colour_jitter(rgb.astype(np.float32) / 255.0, data, rng)
+    depth_m = _depth_noise_and_holes(np.ascontiguousarray(depth_m, np.float32), data, rng)
+    rgb_n = normalize_rgb(rgb01)
+    depth_n = normalize_depth(depth_m, data)
+    if rng.random() < data.erase_p:
+        top, left, h, w = _random_box(data.height, data.width, data.erase_area, rng)
+        rgb_n[:, top : top + h, left : left + w] = rng.normal(size=(3, h, w))
+        depth_n[top : top + h, left : left + w] = 0.0
+    return rgb_n, depth_n[None]
+
+
+@dataclass(frozen=True)
+class TrainBatch:
+    rgb: np.ndarray  # (B, 3, H, W) float32, normalised, before modality dropout
+    depth: np.ndarray  # (B, 1, H, W)
+    labels: np.ndarray  # (B,) int64 class index
+    keep_rgb: np.ndarray  # (B,) bool
+    keep_depth: np.ndarray  # (B,) bool
+
+
+def make_train_batch(
+    crops: CropSet,
+    indices: np.ndarray,
+    positions: np.ndarray,
+    labels: np.ndarray,
+    *,
+    data: DataConfig,
+    train: TrainConfig,
+    seed: int,
+    epoch: int,
+    step: int,
+) -> TrainBatch:
+    """Augmented batch for `indices` (crop rows); positions = their places in the global batch."""
+    rgb, depth, keep_rgb, keep_depth = [], [], [], []
+    depth_m = crops.depth_metres(indices)
+    for row, (index, position) in enumerate(zip(indices, positions, strict=True)):
+        rng = sample_rng(seed, epoch, step, int(position))
+        keep = draw_modality_keep(rng, train.p_rgb_drop, train.p_depth_drop)
+        r, d = augment_sample(crops.rgb[index], depth_m[row], data, rng)
+        rgb.append(r)
+        depth.append(d)
+        keep_rgb.append(keep[0])
+        keep_depth.append(keep[1])
+    return TrainBatch(
+        np.stack(rgb),
+        np.stack(depth),
+        labels[indices],
+        np.array(keep_rgb),
+        np.array(keep_depth),
+    )

@@ -1,0 +1,92 @@
+"""The embedding API: `dator.load(checkpoint).embed(rgb_crops, depth_crops, mode)`.
+
+The embedding is the BN-necked pooled feature (see dator.model), L2-normalised, so cosine
+distance = 1 - dot product.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dator.checkpoint import check_same_config, checkpoint_config, read_checkpoint
+from dator.config import DatorConfig, get_config
+from dator.data import prepare_inputs
+from dator.model import MODES, Dator
+from simgen.errors import UserError
+
+EMBED_BATCH = 64
+
+
+@torch.no_grad()
+def embed_arrays(
+    model: Dator,
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    mode: str = "full",
+    device: torch.device | str = "cpu",
+    batch_size: int = EMBED_BATCH,
+) -> np.ndarray:
+    """Normalised inputs (N, 3, H, W), (N, 1, H, W) -> (N, E) float32 unit rows."""
+    was_training = model.training
+    model.eval()
+    out = []
+    try:
+        for start in range(0, len(rgb), batch_size):
+            r = torch.from_numpy(np.ascontiguousarray(rgb[start : start + batch_size])).to(device)
+            d = torch.from_numpy(np.ascontiguousarray(depth[start : start + batch_size])).to(device)
+            feats = model(r, d, mode=mode).bn_feat.float()
+            out.append(torch.nn.functional.normalize(feats, dim=1).cpu().numpy())
+    finally:
+        model.train(was_training)
+    if not out:
+        return np.zeros((0, model.embed_dim), dtype=np.float32)
+    return np.concatenate(out).astype(np.float32)
+
+
+class Embedder:
+    """A trained DATOR model in eval mode with its preprocessing."""
+
+    def __init__(self, model: Dator, config: DatorConfig, device: torch.device | str = "cpu"):
+        self.model = model.to(device).eval()
+        self.config = config
+        self.device = torch.device(device)
+        self.dim = model.embed_dim
+
+    def embed(
+        self,
+        rgb_crops: list[np.ndarray],
+        depth_crops: list[np.ndarray],
+        mode: str = "full",
+    ) -> np.ndarray:
+        """rgb_crops: (h, w, 3) uint8 in RGB order; depth_crops: (h, w) float32 metres, 0 = no
+        reading; any sizes (resized here). Returns (N, E) float32, unit L2 norm per row."""
+        if mode not in MODES:
+            raise UserError(f"unknown embedding mode {mode!r} (one of {', '.join(MODES)})")
+        if not rgb_crops and not depth_crops:
+            return np.zeros((0, self.dim), dtype=np.float32)
+        rgb, depth = prepare_inputs(rgb_crops, depth_crops, self.config.data)
+        return embed_arrays(self.model, rgb, depth, mode, self.device)
+
+
+def load(
+    path: str | Path, config: str | DatorConfig | None = None, device: str = "cpu"
+) -> Embedder:
+    """Embedder from a training checkpoint (last.pt / best.pt).
+
+    With `config`, a checkpoint made with another config is a UserError.
+    """
+    path = Path(path)
+    state = read_checkpoint(path)
+    stored = checkpoint_config(state)
+    if config is not None:
+        check_same_config(state, get_config(config), path)
+    model = Dator(stored, int(state["num_classes"]))
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise UserError(f"checkpoint {path} does not match its own config: {first}") from None
+    return Embedder(model, stored, device)

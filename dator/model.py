@@ -1,0 +1,291 @@
+"""The DATOR dual-path RGB-D transformer (paper section 3.1).
+
+    f_rgb_enc, f_depth_enc = ViT_rgb(rgb), ViT_depth(depth)           (B, N, E) patch tokens
+    q_R, v_R = Wq_R f_rgb_enc, Wv_R f_rgb_enc;  q_D, v_D likewise on depth
+    f_R = f_rgb_enc   + Attn_R2R(q_R, v_R) + Attn_D2R(q_D, v_R)
+    f_D = f_depth_enc + Attn_D2D(q_D, v_D) + Attn_R2D(q_R, v_D)
+    alpha = sigmoid(CNN([f_rgb_enc, f_depth_enc]))                    (B, 1, H, W)
+    f = alpha * f_R + (1 - alpha) * f_D;  feat = mean over positions  (B, E)
+    BNNeck: bn_feat = BatchNorm1d(feat) (bias frozen); logits = Linear(bn_feat)
+
+Attn_X2Y(q_X, v_Y) is deformable attention: each query position of path X predicts K offsets
+around its own grid position and samples path Y's value map there, so the output lands on
+path Y (whose residual it joins) with the sampling steered by path X.
+
+The inference embedding is the BN-necked feature (as in BNNeck / TransReID): it is the one the
+classifier was trained on, and its per-channel normalisation suits cosine distance; the pre-BN
+feature is the one the triplet loss shapes. Single-modality inference ("rgb" / "depth") zeroes
+the other modality's (normalised) input, exactly what modality dropout does in training.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from dator.config import DatorConfig, ModelConfig
+from dator.lora import LoRALinear, add_lora, is_lora_parameter
+from dator.vit import VisionTransformer
+
+MODES = ("full", "rgb", "depth")
+
+
+def reference_points(grid: tuple[int, int], device: torch.device) -> torch.Tensor:
+    """(N, 2) x, y of every grid cell centre in cell units, row-major like the ViT's patches."""
+    ys, xs = torch.meshgrid(
+        torch.arange(grid[0], device=device, dtype=torch.float32),
+        torch.arange(grid[1], device=device, dtype=torch.float32),
+        indexing="ij",
+    )
+    return torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=-1)
+
+
+class DeformableAttention(nn.Module):
+    """Single-scale multi-head deformable attention (Zhu et al., Deformable DETR).
+
+    Offsets (in grid cells) and attention weights (softmax over the K points) are linear
+    functions of the query feature; values are bilinearly sampled with grid_sample.
+    """
+
+    def __init__(self, dim: int, heads: int, points: int) -> None:
+        super().__init__()
+        self.heads = heads
+        self.points = points
+        self.sampling_offsets = nn.Linear(dim, heads * points * 2)
+        self.attention_weights = nn.Linear(dim, heads * points)
+        self.output_proj = nn.Linear(dim, dim)
+
+    def init_weights(self, generator: torch.Generator) -> None:
+        # Deformable DETR's init: zero offset weights, biases that spread each head's K points
+        # along its own direction at growing distances (0.5, 1, 1.5, ... cells).
+        nn.init.zeros_(self.sampling_offsets.weight)
+        angles = torch.arange(self.heads, dtype=torch.float32) * (2 * math.pi / self.heads)
+        directions = torch.stack([angles.cos(), angles.sin()], dim=-1)
+        directions = directions / directions.abs().max(dim=-1, keepdim=True).values
+        distances = 0.5 * torch.arange(1, self.points + 1, dtype=torch.float32)
+        bias = directions[:, None, :] * distances[None, :, None]  # (heads, K, 2)
+        with torch.no_grad():
+            self.sampling_offsets.bias.copy_(bias.reshape(-1))
+        nn.init.zeros_(self.attention_weights.weight)
+        nn.init.zeros_(self.attention_weights.bias)
+        nn.init.xavier_uniform_(self.output_proj.weight, generator=generator)
+        nn.init.zeros_(self.output_proj.bias)
+
+    def forward(self, query: torch.Tensor, value: torch.Tensor, grid: tuple[int, int]):
+        """query (B, N, E) from the steering path, value (B, N, E) of the sampled path."""
+        batch, tokens, dim = query.shape
+        heads, points = self.heads, self.points
+        offsets = self.sampling_offsets(query).view(batch, tokens, heads, points, 2)
+        weights = self.attention_weights(query).view(batch, tokens, heads, points).softmax(-1)
+
+        locations = reference_points(grid, query.device)[None, :, None, None, :] + offsets
+        size = torch.tensor([grid[1], grid[0]], device=query.device, dtype=locations.dtype)
+        sample_grid = (locations + 0.5) / size * 2 - 1  # cell centres -> align_corners=False
+        sample_grid = sample_grid.permute(0, 2, 1, 3, 4).reshape(batch * heads, tokens, points, 2)
+
+        value_map = value.transpose(1, 2).reshape(batch * heads, dim // heads, grid[0], grid[1])
+        sampled = F.grid_sample(
+            value_map, sample_grid.to(value_map.dtype), mode="bilinear",
+            padding_mode="zeros", align_corners=False,
+        )  # (B * heads, E / heads, N, K)
+        weights = weights.permute(0, 2, 1, 3).reshape(batch * heads, 1, tokens, points)
+        out = (sampled * weights.to(sampled.dtype)).sum(-1)  # (B * heads, E / heads, N)
+        out = out.view(batch, dim, tokens).transpose(1, 2)
+        return self.output_proj(out)
+
+
+class DualPathFusion(nn.Module):
+    """The four deformable modules and the per-path query / value projections they share."""
+
+    def __init__(self, dim: int, heads: int, points: int) -> None:
+        super().__init__()
+        self.query_rgb = nn.Linear(dim, dim)
+        self.value_rgb = nn.Linear(dim, dim)
+        self.query_depth = nn.Linear(dim, dim)
+        self.value_depth = nn.Linear(dim, dim)
+        self.r2r = DeformableAttention(dim, heads, points)
+        self.d2r = DeformableAttention(dim, heads, points)
+        self.d2d = DeformableAttention(dim, heads, points)
+        self.r2d = DeformableAttention(dim, heads, points)
+
+    def init_weights(self, generator: torch.Generator) -> None:
+        for proj in (self.query_rgb, self.value_rgb, self.query_depth, self.value_depth):
+            nn.init.xavier_uniform_(proj.weight, generator=generator)
+            nn.init.zeros_(proj.bias)
+        for attn in (self.r2r, self.d2r, self.d2d, self.r2d):
+            attn.init_weights(generator)
+
+    def forward(self, f_rgb: torch.Tensor, f_depth: torch.Tensor, grid: tuple[int, int]):
+        q_r, v_r = self.query_rgb(f_rgb), self.value_rgb(f_rgb)
+        q_d, v_d = self.query_depth(f_depth), self.value_depth(f_depth)
+        f_r = f_rgb + self.r2r(q_r, v_r, grid) + self.d2r(q_d, v_r, grid)
+        f_d = f_depth + self.d2d(q_d, v_d, grid) + self.r2d(q_r, v_d, grid)
+        return f_r, f_d
+
+
+class WeighingNet(nn.Module):
+    """A small CNN on the concatenated encoder maps -> per-position alpha in (0, 1)."""
+
+    def __init__(self, dim: int, hidden: int) -> None:
+        super().__init__()
+        self.layers = nn.Sequential(
+            nn.Conv2d(2 * dim, hidden, kernel_size=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(hidden, hidden, kernel_size=3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(hidden, 1, kernel_size=1),
+        )
+
+    def init_weights(self, generator: torch.Generator) -> None:
+        for conv in self.layers:
+            if isinstance(conv, nn.Conv2d):
+                nn.init.kaiming_normal_(conv.weight, nonlinearity="relu", generator=generator)
+                nn.init.zeros_(conv.bias)
+        nn.init.normal_(self.layers[-1].weight, std=0.01, generator=generator)  # alpha ~ 0.5
+
+    def forward(self, f_rgb: torch.Tensor, f_depth: torch.Tensor, grid: tuple[int, int]):
+        maps = torch.cat([f_rgb, f_depth], dim=-1).transpose(1, 2)
+        maps = maps.reshape(maps.shape[0], maps.shape[1], grid[0], grid[1])
+        alpha = torch.sigmoid(self.layers(maps))  # (B, 1, H, W)
+        return alpha.flatten(2).transpose(1, 2)  # (B, N, 1)
+
+
+class BNNeckHead(nn.Module):
+    def __init__(self, dim: int, num_classes: int) -> None:
+        super().__init__()
+        self.bnneck = nn.BatchNorm1d(dim)
+        self.bnneck.bias.requires_grad_(False)  # BNNeck: no shift, so the BN feature stays centred
+        self.classifier = nn.Linear(dim, num_classes, bias=False)
+
+    def init_weights(self, generator: torch.Generator) -> None:
+        nn.init.ones_(self.bnneck.weight)
+        nn.init.zeros_(self.bnneck.bias)
+        nn.init.normal_(self.classifier.weight, std=0.001, generator=generator)
+
+
+class DatorOutput(NamedTuple):
+    feat: torch.Tensor  # (B, E) pooled fused feature, pre-BN: the triplet loss acts here
+    bn_feat: torch.Tensor  # (B, E) after BNNeck: the inference embedding
+    logits: torch.Tensor  # (B, num_classes)
+    alpha: torch.Tensor  # (B, N, 1) weighing-network map
+
+
+def _make_backbone(config: DatorConfig, in_chans: int) -> VisionTransformer:
+    m = config.model
+    vit = VisionTransformer(
+        img_size=(config.data.height, config.data.width),
+        patch_size=m.patch_size,
+        in_chans=in_chans,
+        embed_dim=m.embed_dim,
+        depth=m.depth,
+        num_heads=m.num_heads,
+        mlp_ratio=m.mlp_ratio,
+    )
+    add_lora(vit, m.lora_blocks, m.lora_rank, m.lora_alpha, m.lora_targets)
+    return vit
+
+
+def zero_modalities(rgb, depth, keep_rgb: torch.Tensor, keep_depth: torch.Tensor):
+    """Per-sample zeroing of normalised inputs; keep_* are (B,) bool."""
+    rgb = rgb * keep_rgb.to(rgb.dtype).view(-1, 1, 1, 1)
+    depth = depth * keep_depth.to(depth.dtype).view(-1, 1, 1, 1)
+    return rgb, depth
+
+
+class Dator(nn.Module):
+    def __init__(self, config: DatorConfig, num_classes: int) -> None:
+        super().__init__()
+        m: ModelConfig = config.model
+        self.grid = config.grid
+        self.embed_dim = m.embed_dim
+        self.num_classes = num_classes
+        self.rgb_backbone = _make_backbone(config, in_chans=3)
+        self.depth_backbone = _make_backbone(config, in_chans=1)
+        self.fusion = DualPathFusion(m.embed_dim, m.deform_heads, m.deform_points)
+        self.weighing = WeighingNet(m.embed_dim, m.weighing_hidden)
+        self.head = BNNeckHead(m.embed_dim, num_classes)
+        self.set_trainable(train_backbone=m.train_backbone)
+
+    def init_weights(self, generator: torch.Generator) -> None:
+        for backbone in (self.rgb_backbone, self.depth_backbone):
+            backbone.init_weights(generator)
+            for module in backbone.modules():
+                if isinstance(module, LoRALinear):
+                    module.init_lora(generator)
+        self.fusion.init_weights(generator)
+        self.weighing.init_weights(generator)
+        self.head.init_weights(generator)
+
+    def set_trainable(self, train_backbone: bool) -> None:
+        for backbone in (self.rgb_backbone, self.depth_backbone):
+            for name, param in backbone.named_parameters():
+                param.requires_grad_(train_backbone or is_lora_parameter(name))
+        self.head.bnneck.bias.requires_grad_(False)
+
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor, mode: str = "full") -> DatorOutput:
+        """rgb (B, 3, H, W) and depth (B, 1, H, W), both normalised; mode full | rgb | depth."""
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if mode == "rgb":
+            depth = torch.zeros_like(depth)
+        elif mode == "depth":
+            rgb = torch.zeros_like(rgb)
+        grid = (rgb.shape[-2] // self.rgb_backbone.patch_size,
+                rgb.shape[-1] // self.rgb_backbone.patch_size)
+        f_rgb = self.rgb_backbone.forward_features(rgb)[:, 1:]
+        f_depth = self.depth_backbone.forward_features(depth)[:, 1:]
+        f_r, f_d = self.fusion(f_rgb, f_depth, grid)
+        alpha = self.weighing(f_rgb, f_depth, grid)
+        fused = alpha * f_r + (1 - alpha) * f_d
+        feat = fused.mean(dim=1)
+        bn_feat = self.head.bnneck(feat.float())
+        logits = self.head.classifier(bn_feat)
+        return DatorOutput(feat.float(), bn_feat, logits, alpha)
+
+
+def build_model(config: DatorConfig, num_classes: int, seed: int = 0) -> Dator:
+    """A DATOR model initialised deterministically from `seed` (an explicit generator)."""
+    model = Dator(config, num_classes)
+    model.init_weights(torch.Generator().manual_seed(seed))
+    return model
+
+
+PARTS = ("rgb backbone", "depth backbone", "lora", "deformable modules", "weighing net", "head")
+
+
+def part_of(name: str) -> str:
+    if is_lora_parameter(name):
+        return "lora"
+    prefix = name.split(".", 1)[0]
+    return {
+        "rgb_backbone": "rgb backbone",
+        "depth_backbone": "depth backbone",
+        "fusion": "deformable modules",
+        "weighing": "weighing net",
+        "head": "head",
+    }[prefix]
+
+
+def parameter_counts(model: nn.Module) -> dict[str, tuple[int, int]]:
+    """Per part: (total, trainable) parameter counts."""
+    counts = {part: [0, 0] for part in PARTS}
+    for name, param in model.named_parameters():
+        entry = counts[part_of(name)]
+        entry[0] += param.numel()
+        entry[1] += param.numel() if param.requires_grad else 0
+    return {part: (total, trainable) for part, (total, trainable) in counts.items()}
+
+
+def format_parameter_summary(model: nn.Module) -> str:
+    counts = parameter_counts(model)
+    lines = [f"{'part':<20}{'params':>14}{'trainable':>14}"]
+    for part, (total, trainable) in counts.items():
+        lines.append(f"{part:<20}{total:>14,}{trainable:>14,}")
+    total = sum(c[0] for c in counts.values())
+    trainable = sum(c[1] for c in counts.values())
+    lines.append(f"{'total':<20}{total:>14,}{trainable:>14,}")
+    return "\n".join(lines)
