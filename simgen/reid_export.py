@@ -153,6 +153,9 @@ def parse_aabb(value: object, where: str) -> tuple[np.ndarray, np.ndarray]:
                         ) from None
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo <= hi)):
         raise UserError(f"{where} has an 'aabb' with min > max or non-finite values")
+    if np.all(lo == hi):
+        # A point box would make every view look cut off by the border.
+        raise UserError(f"{where} has an empty 'aabb' (min == max)")
     return lo, hi
 
 

@@ -447,6 +447,18 @@ def test_existing_output(scene, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["R"]
 
 
+def test_bad_scene_json(scene, tmp_path):
+    broken = broken_copy(scene, tmp_path)
+    data = json.loads((broken / "scene.json").read_text())
+    data["instances"][2]["aabb"] = [[0, 0, 0], [0, 0, 0]]
+    (broken / "scene.json").write_text(json.dumps(data))
+    out, before = existing_output(tmp_path)
+    expect_user_error([broken], out, r"instance #2 \(id 3\) has an empty 'aabb'", before)
+    del data["instances"][2]["model"]
+    (broken / "scene.json").write_text(json.dumps(data))
+    expect_user_error([broken], out, r"instance #2 \(id 3\) has no 'model' string", before)
+
+
 def test_refuses_to_overwrite_other_folders(scene, tmp_path):
     other = tmp_path / "not_reid"
     other.mkdir()
