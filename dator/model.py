@@ -60,9 +60,11 @@ class DeformableAttention(nn.Module):
         self.output_proj = nn.Linear(dim, dim)
 
     def init_weights(self, generator: torch.Generator) -> None:
-        # Deformable DETR's init: zero offset weights, biases that spread each head's K points
-        # along its own direction at growing distances (0.5, 1, 1.5, ... cells).
-        nn.init.zeros_(self.sampling_offsets.weight)
+        # Deformable DETR's init, biases that spread each head's K points along its own
+        # direction at growing distances (0.5, 1, 1.5, ... cells), except that the offset and
+        # attention weight matrices are small rather than zero: at zero, the query projections
+        # would get no gradient at the first step.
+        nn.init.normal_(self.sampling_offsets.weight, std=1e-3, generator=generator)
         angles = torch.arange(self.heads, dtype=torch.float32) * (2 * math.pi / self.heads)
         directions = torch.stack([angles.cos(), angles.sin()], dim=-1)
         directions = directions / directions.abs().max(dim=-1, keepdim=True).values
@@ -70,7 +72,7 @@ class DeformableAttention(nn.Module):
         bias = directions[:, None, :] * distances[None, :, None]  # (heads, K, 2)
         with torch.no_grad():
             self.sampling_offsets.bias.copy_(bias.reshape(-1))
-        nn.init.zeros_(self.attention_weights.weight)
+        nn.init.normal_(self.attention_weights.weight, std=1e-3, generator=generator)
         nn.init.zeros_(self.attention_weights.bias)
         nn.init.xavier_uniform_(self.output_proj.weight, generator=generator)
         nn.init.zeros_(self.output_proj.bias)

@@ -81,3 +81,17 @@ def make_toy_reid_set(
     (root / "meta.json").write_text(json.dumps(meta) + "\n")
     (root / "triplets.csv").write_text("anchor,positive,negative\n")
     return root
+
+
+def toy_config():
+    """A very small DATOR config for tests on the toy set (seconds per epoch on one core)."""
+    from dator.config import TINY
+
+    return TINY.replace(
+        name="toy",
+        model={"patch_size": 8, "embed_dim": 32, "depth": 2, "num_heads": 2, "lora_rank": 2,
+               "lora_alpha": 4.0, "deform_heads": 2, "weighing_hidden": 8},
+        data={"height": 32, "width": 16, "pad": 2},
+        train={"ids_per_batch": 4, "views_per_id": 2, "epochs": 4, "warmup_epochs": 0.5,
+               "lr": 3e-3},
+    )

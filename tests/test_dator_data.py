@@ -1,0 +1,171 @@
+"""DATOR data pipeline: PK sampling, augmentations, modality dropout, depth normalisation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dator.config import DataConfig
+from dator.data import (
+    augment_sample,
+    draw_modality_keep,
+    load_split,
+    make_train_batch,
+    normalize_depth,
+    normalize_rgb,
+    pk_epoch_batches,
+    prepare_inputs,
+    sample_rng,
+    shard_batch,
+)
+from dator.toyset import make_toy_reid_set, toy_config
+from simgen.errors import UserError
+
+
+@pytest.fixture(scope="module")
+def toy_root(tmp_path_factory):
+    return make_toy_reid_set(tmp_path_factory.mktemp("toy_reid"))
+
+
+def test_load_split_caches_resized_crops(toy_root):
+    data = toy_config().data
+    crops = load_split(toy_root, "bounding_box_train", data)
+    assert crops.rgb.shape == (48, data.height, data.width, 3) and crops.rgb.dtype == np.uint8
+    assert crops.depth.shape == (48, data.height, data.width) and crops.depth.dtype == np.uint16
+    assert sorted(set(crops.pids.tolist())) == list(range(1, 9))
+    metres = crops.depth_metres(np.arange(3))
+    assert 0.5 < np.median(metres[metres > 0]) < 3.5
+
+
+def test_load_split_errors(tmp_path):
+    with pytest.raises(UserError, match="not a ReID set"):
+        load_split(tmp_path, "bounding_box_train", DataConfig())
+    (tmp_path / "bounding_box_train").mkdir()
+    (tmp_path / "meta.json").write_text("{}")
+    with pytest.raises(UserError, match="no crops in bounding_box_train"):
+        load_split(tmp_path, "bounding_box_train", DataConfig())
+
+
+def test_pk_batches_are_deterministic_and_well_formed():
+    pids = np.repeat(np.arange(10), [1, 2, 3, 4, 5, 6, 7, 8, 9, 10])
+    batches = pk_epoch_batches(pids, ids_per_batch=4, views_per_id=3, seed=7, epoch=2)
+    again = pk_epoch_batches(pids, ids_per_batch=4, views_per_id=3, seed=7, epoch=2)
+    other = pk_epoch_batches(pids, ids_per_batch=4, views_per_id=3, seed=7, epoch=3)
+    assert len(batches) >= 3
+    assert all(np.array_equal(a, b) for a, b in zip(batches, again, strict=True))
+    assert not all(np.array_equal(a, b) for a, b in zip(batches, other, strict=False))
+    for batch in batches:
+        runs = pids[batch].reshape(4, 3)
+        assert (runs == runs[:, :1]).all()  # K consecutive views of one identity
+        assert len(set(runs[:, 0].tolist())) == 4  # P distinct identities
+    # An identity with a single crop is sampled with replacement up to K.
+    single = [b.reshape(4, 3) for b in batches if 0 in pids[b]]
+    assert all((run == np.flatnonzero(pids == 0)[0]).all() for b in single for run in b
+               if pids[run[0]] == 0)
+
+
+def test_shard_batch_splits_whole_identities():
+    batch = np.arange(16)  # 4 identities x 4 views
+    shards = [shard_batch(batch, 4, rank, 2) for rank in range(2)]
+    assert np.array_equal(np.concatenate(shards), batch)
+    assert np.array_equal(shards[1], np.arange(8, 16))
+    with pytest.raises(ValueError):
+        shard_batch(batch, 4, 0, 3)
+
+
+def test_modality_dropout_statistics():
+    p_rgb, p_depth, n = 0.2, 0.3, 20000
+    rng = np.random.default_rng(0)
+    draws = np.array([draw_modality_keep(rng, p_rgb, p_depth) for _ in range(n)])
+    keep_rgb, keep_depth = draws[:, 0], draws[:, 1]
+    assert (keep_rgb | keep_depth).all()  # never both zeroed
+    assert abs((~keep_rgb).mean() - p_rgb) < 0.015
+    assert abs((~keep_depth).mean() - p_depth) < 0.015
+
+
+def test_modality_dropout_in_training_batches(toy_root):
+    config = toy_config().replace(train={"p_rgb_drop": 0.25, "p_depth_drop": 0.25})
+    crops = load_split(toy_root, "bounding_box_train", config.data)
+    labels = crops.pids - 1
+    indices = np.arange(len(crops))
+    keep_rgb, keep_depth = [], []
+    for step in range(12):
+        batch = make_train_batch(crops, indices, indices, labels, data=config.data,
+                                 train=config.train, seed=0, epoch=0, step=step)
+        keep_rgb.append(batch.keep_rgb)
+        keep_depth.append(batch.keep_depth)
+    keep_rgb, keep_depth = np.concatenate(keep_rgb), np.concatenate(keep_depth)
+    assert (keep_rgb | keep_depth).all()
+    assert abs((~keep_rgb).mean() - 0.25) < 0.07  # 576 samples: 3.5 standard deviations
+    assert abs((~keep_depth).mean() - 0.25) < 0.07
+
+
+def _plain(**changes) -> DataConfig:
+    values = dict(height=16, width=8, flip_p=0.0, pad=0, erase_p=0.0, brightness=0.0,
+                  contrast=0.0, saturation=0.0, depth_noise_m=0.0, depth_holes_p=0.0)
+    values.update(changes)
+    return DataConfig(**values)
+
+
+def _pattern():
+    rgb = np.zeros((16, 8, 3), np.uint8)
+    rgb[:, :3] = (200, 30, 30)
+    depth = np.full((16, 8), 2.0, np.float32)
+    depth[:, :3] = 1.5
+    return rgb, depth
+
+
+def test_flip_is_shared_by_both_modalities():
+    rgb, depth = _pattern()
+    plain_rgb, plain_depth = augment_sample(rgb, depth, _plain(), np.random.default_rng(0))
+    assert np.allclose(plain_rgb, normalize_rgb(rgb / 255.0))
+    assert np.allclose(plain_depth[0], normalize_depth(depth, _plain()))
+    flip_rgb, flip_depth = augment_sample(rgb, depth, _plain(flip_p=1.0), np.random.default_rng(0))
+    assert np.allclose(flip_rgb, plain_rgb[:, :, ::-1])
+    assert np.allclose(flip_depth, plain_depth[:, :, ::-1])
+
+
+def test_colour_jitter_leaves_depth_and_depth_noise_leaves_colour():
+    rgb, depth = _pattern()
+    plain_rgb, plain_depth = augment_sample(rgb, depth, _plain(), np.random.default_rng(0))
+    jit_rgb, jit_depth = augment_sample(rgb, depth, _plain(brightness=0.5, contrast=0.5),
+                                        np.random.default_rng(1))
+    assert not np.allclose(jit_rgb, plain_rgb) and np.allclose(jit_depth, plain_depth)
+    noisy_rgb, noisy_depth = augment_sample(
+        rgb, depth, _plain(depth_noise_m=0.05, depth_holes_p=1.0), np.random.default_rng(1)
+    )
+    assert np.allclose(noisy_rgb, plain_rgb) and not np.allclose(noisy_depth, plain_depth)
+
+
+def test_training_augmentation_is_applied_and_reproducible(toy_root):
+    config = toy_config()
+    crops = load_split(toy_root, "bounding_box_train", config.data)
+    labels = crops.pids - 1
+    indices = np.arange(8)
+
+    def batch(step, seed=0):
+        return make_train_batch(crops, indices, indices, labels, data=config.data,
+                                train=config.train, seed=seed, epoch=0, step=step)
+
+    a, b, c = batch(0), batch(0), batch(1)
+    assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth)
+    assert not np.allclose(a.rgb, c.rgb)
+    plain_rgb, _ = prepare_inputs(list(crops.rgb[indices]), list(crops.depth_metres(indices)),
+                                  config.data)
+    assert not np.allclose(a.rgb, plain_rgb)
+    assert a.rgb.dtype == np.float32 and a.rgb.shape == (8, 3, config.data.height,
+                                                         config.data.width)
+    assert np.array_equal(a.labels, labels[indices])
+    assert sample_rng(0, 1, 2, 3).random() == sample_rng(0, 1, 2, 3).random()
+
+
+def test_depth_normalisation_is_per_crop_median_and_scale():
+    data = DataConfig(depth_scale_m=0.5, depth_clip=4.0)
+    depth = np.array([[0.0, 1.0, 1.5], [2.0, 2.5, 9.0]], np.float32)
+    out = normalize_depth(depth, data)
+    assert out[0, 0] == 0.0  # no reading
+    assert np.allclose(out[0, 1:], [(1.0 - 2.0) / 0.5, (1.5 - 2.0) / 0.5])
+    assert out[1, 2] == 4.0  # clipped
+    shifted = normalize_depth(np.where(depth > 0, depth + 3.0, 0), data)
+    assert np.allclose(out[:, :2], shifted[:, :2])  # distance to the camera is removed
+    assert not normalize_depth(np.zeros((4, 4), np.float32), data).any()

@@ -1,0 +1,181 @@
+"""DATOR training: loss goes down, exact resume, checkpoints, errors, the embedding API, DDP."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import dator
+from dator.checkpoint import read_checkpoint
+from dator.toyset import make_toy_reid_set, toy_config
+from dator.train import train
+from simgen.errors import UserError
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """One intra-op thread: the 2-core test machine is shared, and oversubscribed OpenMP threads
+    made these tests 4x slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def toy_root(tmp_path_factory):
+    return make_toy_reid_set(tmp_path_factory.mktemp("toy_reid"))
+
+
+@pytest.fixture(scope="module")
+def trained(toy_root, tmp_path_factory):
+    """A toy model trained for 2 epochs with evaluation: (out_dir, result)."""
+    out = tmp_path_factory.mktemp("trained")
+    result = train(toy_root, toy_config(), out, epochs=2, progress=False)
+    return out, result
+
+
+def _log(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+
+
+def test_training_lowers_the_loss(toy_root, tmp_path):
+    config = toy_config().replace(
+        data={"erase_p": 0.0, "depth_holes_p": 0.0}, train={"p_rgb_drop": 0.0, "p_depth_drop": 0.0}
+    )
+    train(toy_root, config, tmp_path, epochs=5, eval_every=0, progress=False)
+    losses = [r["loss"] for r in _log(tmp_path)]
+    assert len(losses) == 5
+    assert losses[-1] < 0.8 * losses[0], losses
+
+
+def test_outputs_log_and_best_checkpoint(trained):
+    out, result = trained
+    records = _log(out)
+    assert [r["epoch"] for r in records] == [1, 2]
+    for record in records:
+        assert {"loss", "ce", "triplet", "lr", "images_per_s"} <= set(record)
+        assert set(record["eval"]) == {"full", "rgb", "depth"}
+        assert {"mAP", "rank1"} <= set(record["eval"]["full"])
+    assert (out / "last.pt").is_file() and (out / "best.pt").is_file()
+    state = read_checkpoint(out / "last.pt")
+    assert state["config_name"] == "toy" and state["config"]["model"]["embed_dim"] == 32
+    assert state["epoch"] == 2 and state["step_in_epoch"] == 0
+    assert {"model", "optimizer", "scheduler", "global_step", "seed", "rng"} <= set(state)
+    assert result["best_mAP"] == max(r["eval"]["full"]["mAP"] for r in records)
+    assert not list(out.glob(".*tmp*"))  # temporary names were renamed away
+
+
+def test_resume_takes_the_same_next_step(toy_root, tmp_path):
+    config = toy_config()  # 5 steps per epoch: stopping at 4 interrupts the first epoch
+    straight, first, resumed = tmp_path / "straight", tmp_path / "part", tmp_path / "part"
+    train(toy_root, config, straight, epochs=2, max_steps=8, eval_every=0, progress=False)
+    train(toy_root, config, first, epochs=2, max_steps=4, eval_every=0, progress=False)
+    mid = read_checkpoint(first / "last.pt")
+    assert (mid["epoch"], mid["step_in_epoch"], mid["global_step"]) == (0, 4, 4)
+    train(toy_root, config, resumed, max_steps=8, eval_every=0, resume=True, progress=False)
+
+    a, b = read_checkpoint(straight / "last.pt"), read_checkpoint(resumed / "last.pt")
+    assert a["global_step"] == b["global_step"] == 8
+    for key, value in a["model"].items():
+        assert torch.equal(value, b["model"][key]), key
+    for key, value in a["optimizer"]["state"].items():
+        for name, tensor in value.items():
+            assert torch.equal(torch.as_tensor(tensor), torch.as_tensor(
+                b["optimizer"]["state"][key][name])), (key, name)
+    assert a["scheduler"] == b["scheduler"]
+    # The loss of the second epoch's steps is the same in both runs.
+    assert _log(straight)[-1]["loss"] == _log(resumed)[-1]["loss"]
+
+
+def test_existing_checkpoints_need_resume_or_overwrite(trained, toy_root, tmp_path):
+    out, _ = trained
+    before = (out / "last.pt").read_bytes()
+    with pytest.raises(UserError, match="already holds checkpoints.*--resume.*--overwrite"):
+        train(toy_root, toy_config(), out, epochs=1, progress=False)
+    assert (out / "last.pt").read_bytes() == before
+    with pytest.raises(UserError, match="nothing to resume"):
+        train(toy_root, toy_config(), tmp_path, resume=True, progress=False)
+
+
+def test_resume_with_another_config_is_refused(trained, toy_root):
+    out, _ = trained
+    with pytest.raises(UserError, match="is from config 'toy', not 'tiny'"):
+        train(toy_root, "tiny", out, resume=True, progress=False)
+    wider = toy_config().replace(model={"lora_rank": 3})
+    with pytest.raises(UserError, match="different 'toy' config.*model.lora_rank"):
+        train(toy_root, wider, out, resume=True, progress=False)
+
+
+def test_bad_inputs(tmp_path, toy_root):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(UserError, match="not a ReID set"):
+        train(empty, toy_config(), tmp_path / "out", progress=False)
+    with pytest.raises(UserError, match=r"unknown DATOR config 'big' \(known: paper, tiny\)"):
+        train(toy_root, "big", tmp_path / "out", progress=False)
+    with pytest.raises(UserError, match="backbone weights file not found"):
+        train(toy_root, toy_config(), tmp_path / "out", backbone_weights=tmp_path / "no.pth",
+              progress=False)
+    assert not (tmp_path / "out").exists()  # nothing written on a refused start
+
+
+def test_load_and_embed(trained):
+    out, _ = trained
+    embedder = dator.load(out / "best.pt")
+    rng = np.random.default_rng(0)
+    sizes = [(40, 20), (73, 31), (16, 16)]
+    rgb = [rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8) for h, w in sizes]
+    depth = [rng.uniform(0.5, 3, size=(h, w)).astype(np.float32) for h, w in sizes]
+    for mode in ("full", "rgb", "depth"):
+        emb = embedder.embed(rgb, depth, mode=mode)
+        assert emb.shape == (3, 32) and emb.dtype == np.float32
+        assert np.allclose(np.linalg.norm(emb, axis=1), 1.0, atol=1e-5)
+    assert np.array_equal(embedder.embed(rgb, depth), embedder.embed(rgb, depth))
+    assert embedder.embed([], []).shape == (0, 32)
+    with pytest.raises(UserError, match="unknown embedding mode"):
+        embedder.embed(rgb, depth, mode="both")
+
+
+def test_load_errors(trained, tmp_path):
+    out, _ = trained
+    with pytest.raises(UserError, match="is from config 'toy', not 'tiny'"):
+        dator.load(out / "last.pt", config="tiny")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"\x00not a checkpoint")
+    with pytest.raises(UserError, match="not a DATOR checkpoint"):
+        dator.load(junk)
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "other.pt")
+    with pytest.raises(UserError, match="not a DATOR checkpoint"):
+        dator.load(tmp_path / "other.pt")
+    with pytest.raises(UserError, match="not found"):
+        dator.load(tmp_path / "missing.pt")
+
+
+def test_import_dator_is_cheap():
+    code = "import sys, dator, dator.cli; assert 'torch' not in sys.modules, 'torch imported'"
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes(toy_root, tmp_path):
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+           "--master_port", "29517", "-m", "dator.train", str(toy_root), "--config", "tiny",
+           "--out", str(out), "--max-steps", "3", "--eval-every", "0", "--no-progress"]
+    done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    state = read_checkpoint(out / "last.pt")
+    assert state["global_step"] == 3
+    records = _log(out)
+    assert len(records) == 1 and records[0]["steps"] == 3  # rank 0 alone writes the log
