@@ -177,5 +177,35 @@ def test_ddp_two_cpu_processes(toy_root, tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     state = read_checkpoint(out / "last.pt")
     assert state["global_step"] == 3
-    records = _log(out)
-    assert len(records) == 1 and records[0]["steps"] == 3  # rank 0 alone writes the log
+    # The toy set makes one PK batch per epoch (8 identities, P = 8, 4 per rank); rank 0 alone
+    # writes the log, so each epoch appears once.
+    assert [r["epoch"] for r in _log(out)] == [1, 2, 3]
+
+
+def test_results_table(toy_root, tmp_path):
+    from dator.table import make_table
+
+    out = tmp_path / "table.md"
+    text = make_table(toy_root, toy_config(), out, epochs=1, baselines=["colorhist"],
+                      progress=False)
+    assert out.read_text() == text
+    for row in ("colour histogram", "DATOR, RGB-D", "colour-only", "depth-only"):
+        assert row in text
+    dator_lines = [line for line in text.splitlines() if line.startswith("| DATOR")]
+    assert len(dator_lines) == 3 and all(line.count("|") == 5 for line in dator_lines)
+
+
+def test_cli_glue(toy_root, tmp_path):
+    import argparse
+
+    from dator.cli import add_train_arguments, run_train
+
+    parser = argparse.ArgumentParser()
+    add_train_arguments(parser)
+    args = parser.parse_args([str(toy_root), "--config", "tiny", "--out", str(tmp_path / "c"),
+                              "--max-steps", "1", "--eval-every", "0", "--no-progress"])
+    assert run_train(args) == 0
+    assert read_checkpoint(tmp_path / "c" / "last.pt")["config_name"] == "tiny"
+    args = parser.parse_args([str(toy_root), "--config", "nope", "--out", str(tmp_path / "d")])
+    with pytest.raises(UserError, match="unknown DATOR config"):
+        run_train(args)

@@ -1,0 +1,212 @@
+"""The paper's Table 3 on one of our ReID sets: DATOR full / colour-only / depth-only inference.
+
+    python -m dator.table R --config tiny --out table.md [--epochs N] [--checkpoint CKPT]
+
+Trains the config on R (or takes --checkpoint), evaluates query vs bounding_box_test with the
+Market-1501 protocol, and writes a markdown table of mAP and rank-1. Baseline rows (colour
+histogram, random ViT) come from eval/embedders.py when it is importable; they are skipped
+otherwise, or with --baselines none.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from simgen.errors import UserError
+
+if TYPE_CHECKING:
+    from dator.config import DatorConfig
+
+BASELINES = {"colorhist": "colour histogram (HSV)", "random-vit": "random ViT-S/16 (colour)"}
+DATOR_ROWS = {"full": "DATOR, RGB-D", "rgb": "DATOR, colour-only inference",
+              "depth": "DATOR, depth-only inference"}
+
+
+@dataclass(frozen=True)
+class Row:
+    method: str
+    map_pct: float | None
+    rank1_pct: float | None
+    note: str = ""
+
+
+def _read_raw_crops(root: Path, split: str):
+    """Crops at their own size for the baselines: rgb uint8 RGB, depth metres, mask bool, keys."""
+    import cv2
+
+    from dator.data import depth_units_per_metre
+    from simgen.reid_format import list_split
+
+    units = depth_units_per_metre(root)
+    records = list_split(root, split)
+    crops = []
+    for record in records:
+        rgb = cv2.cvtColor(cv2.imread(str(record.rgb_path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        depth = cv2.imread(str(record.depth_path), cv2.IMREAD_UNCHANGED).astype(np.float32) / units
+        mask_path = record.rgb_path.with_name(record.key.stem() + "_mask.png")
+        mask = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE) if mask_path.is_file() else None
+        mask = np.ones(depth.shape, bool) if mask is None else mask > 0
+        crops.append((record.key, rgb, depth, mask))
+    return crops
+
+
+def _observations(crops):
+    from eval.perception import ObjectObservation
+
+    observations = []
+    for key, rgb, depth, mask in crops:
+        height, width = depth.shape
+        observations.append(ObjectObservation(
+            instance_id=key.pid, frame=key.frame, sequence=f"seq_{key.seq:02d}",
+            bbox=(0, 0, width, height), rgb=rgb, depth=depth, mask=mask,
+            points=np.zeros((0, 3)), colors=np.zeros((0, 3), np.float32),
+            pixel_count=int(mask.sum()),
+        ))
+    return observations
+
+
+def _metrics(query_emb, gallery_emb, query_keys, gallery_keys) -> tuple[float, float]:
+    from eval.reid_metrics import evaluate
+
+    q_pids = np.array([k.pid for k in query_keys])
+    g_pids = np.array([k.pid for k in gallery_keys])
+    q_seqs = np.array([k.seq for k in query_keys])
+    g_seqs = np.array([k.seq for k in gallery_keys])
+    result = evaluate(1.0 - query_emb @ gallery_emb.T, q_pids, g_pids, q_seqs, g_seqs)
+    return float(result["mAP"]), float(result["rank1"])
+
+
+def baseline_rows(root: Path, names: list[str], progress: bool = False) -> list[Row]:
+    """Rows for eval's baseline embedders; a missing or failing embedder gives a noted row."""
+    if not names:
+        return []
+    try:
+        from eval.embedders import make_embedder
+
+        query, gallery = _read_raw_crops(root, "query"), _read_raw_crops(root, "bounding_box_test")
+        q_obs, g_obs = _observations(query), _observations(gallery)
+    except ImportError as exc:
+        return [Row(BASELINES.get(n, n), None, None, f"unavailable: {exc}") for n in names]
+    rows = []
+    for name in names:
+        label = BASELINES.get(name, name)
+        try:
+            embedder = make_embedder(name)
+            if progress:
+                print(f"embedding with baseline {name} ...", file=sys.stderr)
+            q_emb, g_emb = embedder.embed(q_obs), embedder.embed(g_obs)
+        except (ImportError, UserError) as exc:
+            rows.append(Row(label, None, None, f"unavailable: {exc}"))
+            continue
+        rows.append(Row(label, *_metrics(q_emb, g_emb, [c[0] for c in query],
+                                         [c[0] for c in gallery])))
+    return rows
+
+
+def dator_rows(root: Path, checkpoint: Path) -> list[Row]:
+    from dator.data import eval_inputs, load_split
+    from dator.embed import embed_arrays, load
+    from simgen.reid_format import list_split
+
+    embedder = load(checkpoint)
+    data = embedder.config.data
+    query, gallery = load_split(root, "query", data), load_split(root, "bounding_box_test", data)
+    q_keys = [r.key for r in list_split(root, "query")]
+    g_keys = [r.key for r in list_split(root, "bounding_box_test")]
+    q_in = eval_inputs(query, np.arange(len(query)), data)
+    g_in = eval_inputs(gallery, np.arange(len(gallery)), data)
+    rows = []
+    for mode, label in DATOR_ROWS.items():
+        q_emb = embed_arrays(embedder.model, *q_in, mode=mode, device=embedder.device)
+        g_emb = embed_arrays(embedder.model, *g_in, mode=mode, device=embedder.device)
+        rows.append(Row(label, *_metrics(q_emb, g_emb, q_keys, g_keys)))
+    return rows
+
+
+def format_table(rows: list[Row], title: str) -> str:
+    lines = [f"## {title}", "", "| method | mAP (%) | rank-1 (%) | note |",
+             "| --- | ---: | ---: | --- |"]
+    for row in rows:
+        m = "-" if row.map_pct is None else f"{row.map_pct:.1f}"
+        r1 = "-" if row.rank1_pct is None else f"{row.rank1_pct:.1f}"
+        lines.append(f"| {row.method} | {m} | {r1} | {row.note} |")
+    return "\n".join(lines) + "\n"
+
+
+def make_table(
+    reid_root: Path,
+    config: str | DatorConfig = "tiny",
+    out: Path | None = None,
+    *,
+    epochs: int | None = None,
+    checkpoint: Path | None = None,
+    ckpt_dir: Path | None = None,
+    baselines: list[str] | None = None,
+    seed: int = 0,
+    progress: bool = True,
+) -> str:
+    """Markdown table for `reid_root`; trains `config` unless `checkpoint` is given."""
+    from dator.checkpoint import BEST, LAST
+
+    reid_root = Path(reid_root)
+    baselines = list(BASELINES) if baselines is None else baselines
+    with tempfile.TemporaryDirectory(prefix="dator_table_") as scratch:
+        if checkpoint is None:
+            from dator.train import train
+
+            train_dir = Path(ckpt_dir) if ckpt_dir is not None else Path(scratch)
+            result = train(reid_root, config, train_dir, epochs=epochs, seed=seed,
+                           progress=progress)
+            best = train_dir / BEST
+            checkpoint = best if best.is_file() else train_dir / LAST
+            name = config if isinstance(config, str) else config.name
+            detail = f"config {name}, {result['epochs_done']} epochs, seed {seed}"
+        else:
+            detail = f"checkpoint {checkpoint}"
+        rows = baseline_rows(reid_root, baselines, progress) + dator_rows(reid_root, checkpoint)
+    text = format_table(rows, f"Object ReID on {reid_root.name} ({detail})")
+    if out is not None:
+        out = Path(out)
+        tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
+        tmp.write_text(text)
+        os.replace(tmp, out)
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m dator.table", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument("reid_root", type=Path, metavar="R")
+    parser.add_argument("--config", default="tiny")
+    parser.add_argument("--out", type=Path, required=True, metavar="FILE")
+    parser.add_argument("--epochs", type=int, default=None)
+    parser.add_argument("--checkpoint", type=Path, default=None, help="evaluate this, no training")
+    parser.add_argument("--ckpt-dir", type=Path, default=None, help="keep the trained checkpoints")
+    known = ",".join(BASELINES)
+    parser.add_argument("--baselines", default=known,
+                        help=f"comma list of eval embedders, or none (default {known})")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    names = [] if args.baselines == "none" else [n for n in args.baselines.split(",") if n]
+    try:
+        text = make_table(args.reid_root, args.config, args.out, epochs=args.epochs,
+                          checkpoint=args.checkpoint, ckpt_dir=args.ckpt_dir, baselines=names,
+                          seed=args.seed)
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
