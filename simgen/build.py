@@ -36,7 +36,7 @@ class GeneratedScene:
 def stage_rngs(seed: int) -> dict[str, np.random.Generator]:
     """One generator per stage, so changing one stage leaves the others' draws unchanged."""
     children = np.random.SeedSequence(seed).spawn(len(STAGES))
-    return {name: np.random.default_rng(s) for name, s in zip(STAGES, children)}
+    return {name: np.random.default_rng(s) for name, s in zip(STAGES, children, strict=False)}
 
 
 def camera_for(options: BuildOptions, hfov_deg: float) -> CameraModel:

@@ -128,7 +128,8 @@ def _coerce(value: Any, annotation: str, where: str) -> Any:
         parts = _split_top(ann[len("tuple["): -1])
         if not isinstance(value, list) or len(value) != len(parts):
             raise _fail(where, f"expected a list of {len(parts)} values, got {value!r}")
-        return tuple(_coerce(v, p, f"{where}[{i}]") for i, (v, p) in enumerate(zip(value, parts)))
+        pairs = enumerate(zip(value, parts, strict=True))
+        return tuple(_coerce(v, p, f"{where}[{i}]") for i, (v, p) in pairs)
     cls = _DATACLASSES.get(ann)
     if cls is not None:
         if not isinstance(value, dict):
@@ -209,7 +210,7 @@ def validate_preset(p: Preset) -> Preset:
             raise _fail(f"{rw}.type", f"unknown room type {rp.type!r} (known: {', '.join(ROOM_TYPES)})")
         if rp.weight <= 0:
             raise _fail(f"{rw}.weight", f"{rp.weight} must be > 0")
-        for axis, (a, b) in zip("xy", rp.size):
+        for axis, (a, b) in zip("xy", rp.size, strict=False):
             if not 1.5 <= a <= b <= 30:
                 raise _fail(f"{rw}.size", f"{axis} range {[a, b]} must satisfy 1.5 <= min <= max <= 30")
         classes_here = {r.cls for r in rp.furniture}

@@ -149,7 +149,7 @@ class SequenceWriter:
 
     def finish(self) -> None:
         records = self.completed_frames()
-        header = "# simgen sequence {}\n# timestamp filename\n".format(self.folder.name)
+        header = f"# simgen sequence {self.folder.name}\n# timestamp filename\n"
         rgb = "".join(f"{r['timestamp']:.6f} rgb/{frame_name(r['index'])}\n" for r in records)
         depth = "".join(f"{r['timestamp']:.6f} depth/{frame_name(r['index'])}\n" for r in records)
         gt = "".join(pose_to_tum(r["timestamp"], np.array(r["pose"])) + "\n" for r in records)

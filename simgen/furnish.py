@@ -281,9 +281,8 @@ class RoomFurnisher:
         spec = catalog.get_model(support.instance.model)
         if spec.support_height is None:
             return None
-        top = support.z1 if spec.support_height is None else (
-            support.instance.pose[2, 3] + spec.support_height
-            * (support.local_bounds[1, 2] / max(spec.size[2], 1e-6)))
+        top = support.instance.pose[2, 3] + catalog.instance_support_height(
+            spec, catalog.Variation.from_dict(support.instance.variation))
         mesh, variation = self.make_candidate(model, material)
         (ox0, oy0, _), (ox1, oy1, _) = mesh.bounds
         (sx0, sy0, _), (sx1, sy1, _) = support.local_bounds

@@ -86,7 +86,7 @@ def frame_lighting(profile: LightingProfile, lights: list[CeilingLight], frame: 
         frng = np.random.default_rng([profile.flicker_seed, frame])
         flicker = np.where(frng.random(len(lights)) < 0.15, frng.uniform(0.2, 0.7, len(lights)), 1.0)
     states = {}
-    for light, phase, fl in zip(lights, profile.phases, flicker):
+    for light, phase, fl in zip(lights, profile.phases, flicker, strict=False):
         on = light.room not in profile.off_rooms
         level = profile.intensity * (1 + profile.drift * np.sin(2 * np.pi * 3 * t + phase)) * fl
         states[light.id] = round(float(level) if on else 0.0, 5)

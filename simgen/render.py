@@ -120,6 +120,36 @@ def _point_seg_dist(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(a + t * ab))
 
 
+def _index_hashed_node_class(pyrender):
+    class IndexHashedNode(pyrender.Node):
+        def __init__(self, index: int, **kwargs):
+            super().__init__(**kwargs)
+            self._index = index
+
+        def __hash__(self) -> int:
+            return self._index
+
+    return IndexHashedNode
+
+
+def _deterministic_node_order(scene) -> list:
+    cam = scene.get_pose(scene.main_camera_node)[:3, 3]
+    nodes = [n for n in scene.mesh_nodes if n.mesh.is_visible]
+    return sorted(nodes, key=lambda n: (n.mesh.is_transparent,
+                                        -float(np.linalg.norm(scene.get_pose(n)[:3, 3] - cam)),
+                                        n.name))
+
+
+def _coloured_mesh(pyrender, mesh, material):
+    """A pyrender mesh keeping the per-face colours. pyrender drops them when a material is
+    passed, and its own default material is alpha-blended (drawn in the slower transparent
+    pass), so the opaque material is swapped in afterwards."""
+    out = pyrender.Mesh.from_trimesh(mesh, smooth=False)
+    for prim in out.primitives:
+        prim.material = material
+    return out
+
+
 @dataclass
 class RenderedFrame:
     rgb: np.ndarray  # (H, W, 3) uint8
@@ -150,21 +180,31 @@ class SceneRenderer:
         for room in plan.rooms:
             floor_c, wall_c = room_colours[room.type]
             mesh = room_structure_mesh(room, list(plan.walls), floor_c, wall_c)
-            node = self.scene.add(pyrender.Mesh.from_trimesh(mesh, material=material,
-                                                             smooth=False))
+            node = self.scene.add(_coloured_mesh(pyrender, mesh, material),
+                                  name=f"room_{room.id:04d}")
             self.room_nodes[room.id].append(node)
             self.seg_map[node] = id_to_colour(STRUCTURE_ID)
         for inst in instances:
-            mesh = pyrender.Mesh.from_trimesh(instance_mesh(inst), material=material, smooth=False)
-            node = self.scene.add(mesh, pose=inst.pose)
+            node = self.scene.add(_coloured_mesh(pyrender, instance_mesh(inst), material),
+                                  name=f"instance_{inst.id:06d}", pose=inst.pose)
             self.room_nodes[inst.room].append(node)
             self.seg_map[node] = id_to_colour(inst.id)
         cam = pyrender.IntrinsicsCamera(camera.fx, camera.fy, camera.cx + 0.5, camera.cy + 0.5,
                                         znear=0.05, zfar=60.0)
         self.cam_node = self.scene.add(cam, pose=np.eye(4))
-        self.light_nodes = [self.scene.add(pyrender.PointLight(color=np.ones(3), intensity=0.0),
-                                           pose=np.eye(4)) for _ in range(MAX_LIGHTS)]
+        # pyrender sums the lights in the iteration order of a set of nodes; nodes hashed by a
+        # fixed index make that order, and so the float rounding of every pixel, repeatable.
+        self.light_nodes = []
+        index_hashed_node = _index_hashed_node_class(pyrender)
+        for k in range(MAX_LIGHTS):
+            node = index_hashed_node(k, light=pyrender.PointLight(color=np.ones(3), intensity=0.0))
+            self.scene.add_node(node)
+            self.light_nodes.append(node)
         self.renderer = pyrender.OffscreenRenderer(camera.width, camera.height)
+        # pyrender draws nodes sorted by distance to the camera with ties left in the order of
+        # a set, which varies between runs and changes anti-aliased edge pixels. Breaking ties
+        # by node name makes frames byte-identical for the same seed.
+        self.renderer._renderer._sorted_mesh_nodes = _deterministic_node_order
 
     def close(self) -> None:
         self.renderer.delete()

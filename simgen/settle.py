@@ -38,6 +38,13 @@ def _add_static_box(p, client: int, lo, hi) -> int:
                              physicsClientId=client)
 
 
+def support_top(inst: Instance) -> float:
+    """World z of the surface that objects stand on (supports stand upright on the floor)."""
+    spec = catalog.get_model(inst.model)
+    return float(inst.pose[2, 3] + catalog.instance_support_height(
+        spec, catalog.Variation.from_dict(inst.variation)))
+
+
 def _instance_mesh(inst: Instance):
     return catalog.build_mesh(catalog.get_model(inst.model), inst.material,
                               catalog.Variation.from_dict(inst.variation))
@@ -56,11 +63,14 @@ def settle(instances: list[Instance], config: SettleConfig = SettleConfig()
         p.setGravity(0, 0, -9.81, physicsClientId=client)
         p.setTimeStep(TIME_STEP, physicsClientId=client)
         _add_static_box(p, client, (-1e3, -1e3, -0.1), (1e3, 1e3, 0.0))  # floor
-        # A support's box is its world AABB: only its top is ever touched by what falls.
+        # A support is a static box up to its top surface: only the top is ever touched by
+        # what falls (its accessories, a mug or a book, are ignored by physics).
         support_ids = {d.support for d in dynamic}
+        tops = {}
         for inst in instances:
             if inst.support is None and inst.id in support_ids:
-                _add_static_box(p, client, inst.aabb[0], inst.aabb[1])
+                tops[inst.id] = support_top(inst)
+                _add_static_box(p, client, inst.aabb[0], (*inst.aabb[1][:2], tops[inst.id]))
         bodies = {}
         for inst in dynamic:
             mesh = _instance_mesh(inst)
@@ -84,7 +94,6 @@ def settle(instances: list[Instance], config: SettleConfig = SettleConfig()
                 lin, ang = p.getBaseVelocity(body, physicsClientId=client)
                 fastest = max(fastest, float(np.linalg.norm(lin)), float(np.linalg.norm(ang)))
             calm = calm + 1 if fastest < config.speed_threshold else 0
-        by_id = {i.id: i for i in instances}
         out, dropped = [], []
         for inst in instances:
             if inst.id not in bodies:
@@ -94,8 +103,7 @@ def settle(instances: list[Instance], config: SettleConfig = SettleConfig()
             pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=client)
             com_pose = make_pose(matrix_from_quat(np.array(quat)), np.array(pos))
             pose = com_pose @ make_pose(np.eye(3), -com)
-            support_top = by_id[inst.support].aabb[1][2]
-            if pose[2, 3] < support_top - config.fell_tolerance:
+            if pose[2, 3] < tops[inst.support] - config.fell_tolerance:
                 dropped.append(inst.id)
                 continue
             mesh = _instance_mesh(inst)

@@ -57,6 +57,7 @@ def aabb_footprint(inst: Instance) -> np.ndarray:
 
 
 def clearance_grid(plan: FloorPlan, instances: list[Instance]) -> Grid:
+    import cv2
     from scipy.ndimage import distance_transform_edt
 
     xs = [v for r in plan.rooms for v in (r.rect.x0, r.rect.x1)]
@@ -85,6 +86,9 @@ def clearance_grid(plan: FloorPlan, instances: list[Instance]) -> Grid:
     for inst in instances:
         if inst.support is None:
             _fill_polygon(free, origin, aabb_footprint(inst), 0)
+    # fillPoly rounds vertices to cells and includes boundary cells, so the free area can
+    # overshoot the true one by about a cell: erode once to keep the clearance conservative.
+    free = cv2.erode(free, np.ones((3, 3), np.uint8))
     clearance = distance_transform_edt(free) * CELL
     return Grid(origin, clearance.astype(np.float32), room_ids)
 
@@ -225,16 +229,47 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
     node_rc = np.empty((len(cells), 2), dtype=int)
     node_rc[index[cells[:, 0], cells[:, 1]]] = cells
     route = [waypoints[0]]
-    for a, b in zip(waypoints[:-1], waypoints[1:]):
+    for a, b in zip(waypoints[:-1], waypoints[1:], strict=False):
         route += _shortest_path(graph, a, b)[1:]
     path = grid.to_world(node_rc[route]).astype(float)
-    smooth = smooth_path(path, grid, cfg.safety_margin)
-    poses = sample_poses(smooth, cfg, n_frames, rng)
+    smooth = smooth_path(path, grid, cfg.safety_margin + CELL)
+    poses = sample_poses(smooth, cfg, n_frames, rng, room_focus(plan, instances), plan)
     return Trajectory(poses, smooth, tuple(visited), float(grid.clearance_at(smooth).min()))
 
 
+def room_focus(plan: FloorPlan, instances: list[Instance]) -> dict[int, np.ndarray]:
+    """Where the camera should tend to look in each room: the centroid of its furniture (the
+    room centre when empty)."""
+    focus = {}
+    for room in plan.rooms:
+        pts = [np.mean([i.aabb[0][:2], i.aabb[1][:2]], axis=0) for i in instances
+               if i.room == room.id]
+        focus[room.id] = np.mean(pts, axis=0) if pts else np.array(room.rect.centre)
+    return focus
+
+
+def _yaw_towards_focus(xy: np.ndarray, heading: np.ndarray, plan: FloorPlan | None,
+                       focus: dict[int, np.ndarray]) -> np.ndarray:
+    """Turn the heading part of the way towards the focus of the current room, so the camera
+    looks at furniture rather than along walls."""
+    if not focus:
+        return np.zeros_like(heading)
+    turn = np.zeros_like(heading)
+    for k, (p, h) in enumerate(zip(xy, heading, strict=False)):
+        room = plan.room_of_point(*p)
+        if room is None:
+            continue
+        d = focus[room] - p
+        if np.hypot(*d) < 0.5:
+            continue
+        delta = (np.arctan2(d[1], d[0]) - h + np.pi) % (2 * np.pi) - np.pi
+        turn[k] = 0.6 * np.clip(delta, -1.2, 1.2)
+    return turn
+
+
 def sample_poses(path: np.ndarray, cfg: TrajectoryConfig, n_frames: int,
-                 rng: np.random.Generator) -> np.ndarray:
+                 rng: np.random.Generator, focus: dict[int, np.ndarray] | None = None,
+                 plan: FloorPlan | None = None) -> np.ndarray:
     from scipy.ndimage import gaussian_filter1d
 
     seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
@@ -242,6 +277,9 @@ def sample_poses(path: np.ndarray, cfg: TrajectoryConfig, n_frames: int,
     tangent = np.gradient(path, axis=0)
     heading = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
     heading = gaussian_filter1d(heading, 0.5 / CELL, mode="nearest")
+    if focus and plan is not None:
+        turn = _yaw_towards_focus(path, heading, plan, focus)
+        heading = heading + gaussian_filter1d(turn, 0.6 / CELL, mode="nearest")
     t = np.linspace(0.0, s[-1], n_frames)
     xy = np.stack([np.interp(t, s, path[:, 0]), np.interp(t, s, path[:, 1])], axis=1)
     yaw = np.interp(t, s, heading)
@@ -250,4 +288,4 @@ def sample_poses(path: np.ndarray, cfg: TrajectoryConfig, n_frames: int,
     z = cfg.camera_height + 0.02 * np.sin(2 * np.pi * t / 1.3)
     pitch = cfg.pitch + 0.05 * np.sin(2 * np.pi * t / 5.0 + phase)
     return np.stack([camera_pose_look(np.array([x, y, zz]), a, p)
-                     for (x, y), zz, a, p in zip(xy, z, yaw, pitch)])
+                     for (x, y), zz, a, p in zip(xy, z, yaw, pitch, strict=False)])

@@ -16,6 +16,7 @@ from simgen.dataset import open_scene
 from simgen.furnish import footprint_of
 from simgen.geometry import backproject
 from simgen.layout import is_connected
+from simgen.settle import support_top
 
 SMALL = BuildOptions(rooms=2, seed=3, sequences=2, frames=16, width=160, height=120, workers=1)
 
@@ -113,7 +114,7 @@ def test_default_scene_has_repeated_furniture(default_scene):
 
 def test_default_scene_is_connected_and_visited(default_scene):
     assert is_connected(default_scene.plan)
-    for seq, poses in zip(default_scene.sequences, default_scene.poses):
+    for seq, poses in zip(default_scene.sequences, default_scene.poses, strict=False):
         assert sorted(seq["rooms_visited"]) == [r.id for r in default_scene.plan.rooms]
         rooms_seen = {default_scene.plan.room_of_point(*p[:2, 3]) for p in poses}
         assert rooms_seen >= {r.id for r in default_scene.plan.rooms}
@@ -164,7 +165,7 @@ def test_settled_objects_rest_on_their_support(default_scene):
     assert on_top, "the default scene puts monitors on desks"
     assert default_scene.settle_report["settled"]
     for inst in on_top:
-        top = by_id[inst.support].aabb[1][2]
+        top = support_top(by_id[inst.support])
         assert abs(inst.aabb[0][2] - top) < 0.01, (inst.cls, inst.aabb[0][2], top)
 
 
