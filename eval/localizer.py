@@ -41,7 +41,7 @@ class LocalizerConfig:
     top_m: int = 3  # memory candidates kept per detection
     max_candidates: int = 50_000  # cap on enumerated assignments
     k_best: int = 5  # assignments registered (paper: the k lowest scores)
-    accept_fitness: float | None = 0.9  # stop registering once a pose reaches this; None = all k
+    accept_fitness: float | None = 0.8  # stop registering once a pose reaches this; None = all k
     min_fitness: float = 0.3  # a best fitness below this gives status "low_fitness"
     distance_floor: float = 1e-3  # distances are clipped here before the log
     min_pixels: int = 200  # detections smaller than this are ignored

@@ -60,8 +60,9 @@ def summarize(records: list[dict], thresholds: SuccessThresholds = DEFAULT_THRES
     The success rate is over ALL queries: a query that produced no pose (too few objects,
     registration failed) counts as a failure. Error statistics are over queries with a pose.
     failures_by_reason counts the unsuccessful queries by status; a query that produced a pose
-    outside the thresholds is counted as "pose_error". Latency statistics use the key "time_s"
-    when present."""
+    outside the thresholds is counted as "pose_error". success_rate_localizable is over the
+    queries that saw enough objects to try (status other than "too_few_objects"). Latency
+    statistics use the key "time_s" when present."""
     n = len(records)
     with_pose = [r for r in records if r.get("te") is not None and r.get("re") is not None]
     te = np.array([r["te"] for r in with_pose], dtype=float)
@@ -74,6 +75,7 @@ def summarize(records: list[dict], thresholds: SuccessThresholds = DEFAULT_THRES
             reasons[str(r.get("status", "no_pose"))] += 1
         elif not is_success(r["te"], r["re"], thresholds):
             reasons["pose_error"] += 1
+    localizable = [r for r in records if r.get("status") != "too_few_objects"]
     times = np.array([r["time_s"] for r in records if r.get("time_s") is not None], dtype=float)
 
     def stat(a: np.ndarray, fn) -> float | None:
@@ -84,6 +86,10 @@ def summarize(records: list[dict], thresholds: SuccessThresholds = DEFAULT_THRES
         "count_with_pose": len(with_pose),
         "success_count": n_success,
         "success_rate": 100.0 * n_success / n if n else 0.0,
+        # among queries that saw enough objects to try (status other than too_few_objects)
+        "count_localizable": len(localizable),
+        "success_rate_localizable": (100.0 * n_success / len(localizable) if localizable
+                                     else 0.0),
         "te_mean": stat(te, np.mean), "te_median": stat(te, np.median),
         "re_mean": stat(re, np.mean), "re_median": stat(re, np.median),
         "time_median_s": stat(times, np.median),

@@ -46,6 +46,7 @@ class RegistrationConfig:
     ransac_max_iterations: int = 100_000
     ransac_confidence: float = 0.999
     ransac_first_iterations: int = 10_000  # first stage (the minimum), see _ransac
+    ransac_hopeless_share: float = 0.05  # stop after the first stage below this inlier share
     mutual_filter: bool = False
     icp_voxels: tuple[float, ...] = (0.04, 0.02)
     icp_iterations: tuple[int, ...] = (30, 20)
@@ -159,7 +160,10 @@ def _ransac(src, dst, src_f, dst_f, dist: float, cfg: RegistrationConfig, seed: 
     the inlier share of the best hypothesis so far; the cap stays ransac_max_iterations. The
     first stage is not cut short: on box-like furniture a wrong pose that lays faces on faces
     can hold half the correspondences, so the bound alone stops too early (measured: 1k
-    iterations left 0.3 m errors that ICP could not recover, 10k did not)."""
+    iterations left 0.3 m errors that ICP could not recover, 10k did not). And when the first
+    stage's best inlier share is under ransac_hopeless_share the assignment is almost surely
+    wrong (a right one shows far more): going on to the cap would cost ~1 s per such candidate
+    and rescue nothing, so we stop there."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -186,6 +190,8 @@ def _ransac(src, dst, src_f, dst_f, dist: float, cfg: RegistrationConfig, seed: 
         needed = (np.log(1 - cfg.ransac_confidence) / np.log(1 - w ** 3) if w > 0
                   else float("inf"))
         if done >= needed or done >= cfg.ransac_max_iterations:
+            break
+        if stage == 1 and w < cfg.ransac_hopeless_share:
             break
         iters = int(min(cfg.ransac_max_iterations - done, max(done * 4, needed - done)))
     return best

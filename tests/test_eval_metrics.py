@@ -145,6 +145,7 @@ def test_summary_counts_failures_by_reason(tmp_path):
     s = summarize(records)
     assert s["count"] == 4 and s["count_with_pose"] == 3 and s["success_count"] == 2
     assert s["success_rate"] == 50.0
+    assert s["count_localizable"] == 3 and s["success_rate_localizable"] == pytest.approx(200 / 3)
     assert s["te_mean"] == pytest.approx(0.8) and s["te_median"] == pytest.approx(0.3)
     assert s["re_median"] == pytest.approx(0.05)
     assert s["failures_by_reason"] == {"pose_error": 1, "too_few_objects": 1}

@@ -1,0 +1,111 @@
+"""`simgen localize` (eval.localize_cmd) end to end on a small ray-cast box dataset, and on a
+built scene (slow)."""
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from eval.localize_cmd import add_localize_arguments, run_localize
+from eval.synthetic import write_box_dataset
+from simgen.dataset import CameraModel
+from simgen.errors import UserError
+
+
+@pytest.fixture(scope="module")
+def boxds(tmp_path_factory):
+    return write_box_dataset(tmp_path_factory.mktemp("boxds") / "scene", frames=24,
+                             camera=CameraModel.from_fov(200, 150, 70.0))
+
+
+def _args(*argv):
+    p = argparse.ArgumentParser()
+    add_localize_arguments(p)
+    return p.parse_args([str(a) for a in argv])
+
+
+def test_localize_writes_results_table_and_plot(boxds, tmp_path, capsys):
+    out = tmp_path / "loc"
+    argv = [boxds, "--embedder", "oracle", "random", "--protocol", "both", "--map-every", "4",
+            "--query-every", "8", "--query-offset", "2", "--k-best", "2", "--out", out,
+            "--quiet"]
+    assert run_localize(_args(*argv)) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert len(res["queries"]) == 2 * 2 * 3  # embedders x protocols x frames 2, 10, 18
+    assert {(q["protocol"], q["query_seq"]) for q in res["queries"]} == {
+        ("same", "seq_00"), ("cross", "seq_01")}
+    assert [q["frame"] for q in res["queries"][:3]] == [2, 10, 18]
+    summ = {(s["embedder"], s["protocol"]): s for s in res["summaries"]}
+    for proto in ("same", "cross"):
+        assert summ[("oracle", proto)]["success_rate"] == 100.0
+        assert summ[("random", proto)]["success_rate"] < 100.0
+    oracle = [q for q in res["queries"] if q["embedder"] == "oracle"]
+    assert all(q["assignment_correct"] and q["te"] < 0.05 for q in oracle)
+    assert res["config"]["localizer"]["memory"]["every"] == 4
+    table = (out / "table.md").read_text()
+    assert table.count("| oracle |") == 2 and table.count("| random |") == 2
+    assert "Success (%)" in table and "p95 latency" in table
+    assert (out / "cdf.png").read_bytes()[:4] == b"\x89PNG"
+    assert "| oracle | same (seq_00 -> seq_00) | 3 | 100.0 | 100.0 (3) |" in capsys.readouterr().out
+    with pytest.raises(UserError, match="already holds results"):
+        run_localize(_args(*argv))
+
+
+def test_localize_errors(boxds, tmp_path):
+    out = ["--out", tmp_path / "o", "--quiet"]
+    with pytest.raises(UserError, match="unknown embedder 'sift'"):
+        run_localize(_args(boxds, "--embedder", "sift", *out))
+    with pytest.raises(UserError, match="unknown sequence 'seq_07'.*seq_00, seq_01"):
+        run_localize(_args(boxds, "--embedder", "oracle", "--query-seq", "seq_07", *out))
+    with pytest.raises(UserError, match="no query frames"):
+        run_localize(_args(boxds, "--embedder", "oracle", "--query-offset", "500", *out))
+    with pytest.raises(UserError, match="--map-every must be >= 1"):
+        run_localize(_args(boxds, "--embedder", "oracle", "--map-every", "0", *out))
+    with pytest.raises(UserError, match="bad --noise item"):
+        run_localize(_args(boxds, "--embedder", "oracle", "--noise", "fog=1", *out))
+    with pytest.raises(UserError, match="not a simgen dataset"):
+        run_localize(_args(tmp_path, "--embedder", "oracle", *out))
+    broken = tmp_path / "broken"
+    shutil.copytree(boxds, broken)
+    shutil.rmtree(broken / "seq_00" / "instance")
+    with pytest.raises(UserError, match="seq_00 has no instance masks"):
+        run_localize(_args(broken, "--embedder", "oracle", *out))
+    (broken / "seq_01" / "groundtruth.txt").unlink()
+    with pytest.raises(UserError, match="seq_01 has no poses"):
+        run_localize(_args(broken, "--embedder", "oracle", "--map-seq", "seq_01", *out))
+    assert not (tmp_path / "o").exists()  # nothing written on error
+
+
+def test_localize_cli_exit_code(boxds, tmp_path):
+    from simgen import cli
+
+    parser = cli.make_parser()
+    if "localize" not in parser.format_help():
+        pytest.skip("simgen.cli does not wire `localize` yet")
+    code = cli.main(["localize", str(boxds), "--embedder", "nope", "--out",
+                     str(tmp_path / "o")])
+    assert code == 2
+
+
+@pytest.mark.slow
+def test_built_scene_oracle_beats_random(tmp_path):
+    """A real `simgen build` scene: the oracle localizes >= 90% of the paper-protocol queries,
+    the random embedder clearly fewer (a benchmark that cannot tell them apart is broken)."""
+    scene = tmp_path / "scene"
+    build = subprocess.run([sys.executable, "-m", "simgen.cli", "build", "--rooms", "2",
+                            "--frames", "240", "--size", "320x240", "--out", str(scene),
+                            "--quiet"], capture_output=True, text=True, timeout=1200)
+    assert build.returncode == 0, build.stderr[-2000:]
+    out = tmp_path / "loc"
+    assert run_localize(_args(scene, "--embedder", "oracle", "random", "--protocol", "same",
+                              "--out", out, "--quiet")) == 0
+    summ = {s["embedder"]: s for s in json.loads((out / "results.json").read_text())["summaries"]}
+    # Frames that see fewer than 3 objects (walls, corridors) cannot be localized by any
+    # embedder; the bar is on the others.
+    assert summ["oracle"]["count_localizable"] >= 8
+    assert summ["oracle"]["success_rate_localizable"] >= 90.0
+    assert (summ["random"]["success_rate_localizable"]
+            <= summ["oracle"]["success_rate_localizable"] - 30.0)
