@@ -39,6 +39,8 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backbone-weights", type=Path, default=None, metavar="PATH",
                         help="local timm-style ViT state dict for both backbones")
     parser.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: cuda if any)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch CPU threads (default torch's; 1 is fastest on a busy machine)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -59,6 +61,7 @@ def run_train(args: argparse.Namespace) -> int:
         backbone_weights=args.backbone_weights,
         progress=not getattr(args, "no_progress", False),
         device=getattr(args, "device", None),
+        threads=getattr(args, "threads", None),
     )
     if result.get("is_main", True):
         summary = {k: result[k] for k in ("out_dir", "config", "epochs_done", "global_step",

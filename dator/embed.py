@@ -12,8 +12,8 @@ import numpy as np
 import torch
 
 from dator.checkpoint import check_same_config, checkpoint_config, read_checkpoint
-from dator.config import DatorConfig, get_config
-from dator.data import prepare_inputs
+from dator.config import DataConfig, DatorConfig, get_config
+from dator.data import CropSet, eval_inputs, prepare_inputs
 from dator.model import MODES, Dator
 from simgen.errors import UserError
 
@@ -21,6 +21,24 @@ EMBED_BATCH = 64
 
 
 @torch.no_grad()
+def _embed_batches(model: Dator, batches, mode: str, device) -> np.ndarray:
+    """batches: iterable of normalised (rgb, depth) numpy pairs -> (N, E) float32 unit rows."""
+    was_training = model.training
+    model.eval()
+    out = []
+    try:
+        for rgb, depth in batches:
+            r = torch.from_numpy(np.ascontiguousarray(rgb)).to(device)
+            d = torch.from_numpy(np.ascontiguousarray(depth)).to(device)
+            feats = model(r, d, mode=mode).bn_feat.float()
+            out.append(torch.nn.functional.normalize(feats, dim=1).cpu().numpy())
+    finally:
+        model.train(was_training)
+    if not out:
+        return np.zeros((0, model.embed_dim), dtype=np.float32)
+    return np.concatenate(out).astype(np.float32)
+
+
 def embed_arrays(
     model: Dator,
     rgb: np.ndarray,
@@ -30,20 +48,24 @@ def embed_arrays(
     batch_size: int = EMBED_BATCH,
 ) -> np.ndarray:
     """Normalised inputs (N, 3, H, W), (N, 1, H, W) -> (N, E) float32 unit rows."""
-    was_training = model.training
-    model.eval()
-    out = []
-    try:
-        for start in range(0, len(rgb), batch_size):
-            r = torch.from_numpy(np.ascontiguousarray(rgb[start : start + batch_size])).to(device)
-            d = torch.from_numpy(np.ascontiguousarray(depth[start : start + batch_size])).to(device)
-            feats = model(r, d, mode=mode).bn_feat.float()
-            out.append(torch.nn.functional.normalize(feats, dim=1).cpu().numpy())
-    finally:
-        model.train(was_training)
-    if not out:
-        return np.zeros((0, model.embed_dim), dtype=np.float32)
-    return np.concatenate(out).astype(np.float32)
+    starts = range(0, len(rgb), batch_size)
+    batches = ((rgb[i : i + batch_size], depth[i : i + batch_size]) for i in starts)
+    return _embed_batches(model, batches, mode, device)
+
+
+def embed_crop_set(
+    model: Dator,
+    crops: CropSet,
+    data: DataConfig,
+    mode: str = "full",
+    device: torch.device | str = "cpu",
+    batch_size: int = EMBED_BATCH,
+) -> np.ndarray:
+    """A cached split -> (N, E); inputs are normalised batch by batch, never all at once."""
+    starts = range(0, len(crops), batch_size)
+    batches = (eval_inputs(crops, np.arange(i, min(i + batch_size, len(crops))), data)
+               for i in starts)
+    return _embed_batches(model, batches, mode, device)
 
 
 class Embedder:

@@ -291,3 +291,28 @@ def format_parameter_summary(model: nn.Module) -> str:
     trainable = sum(c[1] for c in counts.values())
     lines.append(f"{'total':<20}{total:>14,}{trainable:>14,}")
     return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m dator.model CONFIG [NUM_CLASSES]`: print the parameter summary."""
+    import sys
+
+    from dator.config import get_config
+    from simgen.errors import UserError
+
+    args = sys.argv[1:] if argv is None else argv
+    try:
+        config = get_config(args[0] if args else "tiny")
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    num_classes = int(args[1]) if len(args) > 1 else 100
+    model = Dator(config, num_classes)
+    print(f"DATOR config {config.name!r}, {num_classes} classes, input "
+          f"{config.data.height}x{config.data.width}, grid {config.grid[0]}x{config.grid[1]}")
+    print(format_parameter_summary(model))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -112,8 +112,8 @@ def baseline_rows(root: Path, names: list[str], progress: bool = False) -> list[
 
 
 def dator_rows(root: Path, checkpoint: Path) -> list[Row]:
-    from dator.data import eval_inputs, load_split
-    from dator.embed import embed_arrays, load
+    from dator.data import load_split
+    from dator.embed import embed_crop_set, load
     from simgen.reid_format import list_split
 
     embedder = load(checkpoint)
@@ -121,12 +121,10 @@ def dator_rows(root: Path, checkpoint: Path) -> list[Row]:
     query, gallery = load_split(root, "query", data), load_split(root, "bounding_box_test", data)
     q_keys = [r.key for r in list_split(root, "query")]
     g_keys = [r.key for r in list_split(root, "bounding_box_test")]
-    q_in = eval_inputs(query, np.arange(len(query)), data)
-    g_in = eval_inputs(gallery, np.arange(len(gallery)), data)
     rows = []
     for mode, label in DATOR_ROWS.items():
-        q_emb = embed_arrays(embedder.model, *q_in, mode=mode, device=embedder.device)
-        g_emb = embed_arrays(embedder.model, *g_in, mode=mode, device=embedder.device)
+        q_emb = embed_crop_set(embedder.model, query, data, mode, embedder.device)
+        g_emb = embed_crop_set(embedder.model, gallery, data, mode, embedder.device)
         rows.append(Row(label, *_metrics(q_emb, g_emb, q_keys, g_keys)))
     return rows
 

@@ -41,9 +41,9 @@ from dator.checkpoint import (
     save_atomic,
 )
 from dator.config import DatorConfig, config_to_dict, get_config
-from dator.data import CropSet, eval_inputs, load_split, make_train_batch, pk_epoch_batches
+from dator.data import CropSet, load_split, make_train_batch, pk_epoch_batches
 from dator.data import shard_batch as shard_pk_batch
-from dator.embed import embed_arrays
+from dator.embed import embed_crop_set
 from dator.losses import reid_loss
 from dator.model import MODES, Dator, build_model, format_parameter_summary, parameter_counts
 from dator.vit import load_timm_weights
@@ -136,12 +136,10 @@ def evaluate_model(model: Dator, sets: EvalSets, config: DatorConfig, device) ->
     """mAP / rank-1 / ... (Market-1501 protocol, cosine distance) for the three modes."""
     from eval.reid_metrics import evaluate
 
-    q_rgb, q_depth = eval_inputs(sets.query, np.arange(len(sets.query)), config.data)
-    g_rgb, g_depth = eval_inputs(sets.gallery, np.arange(len(sets.gallery)), config.data)
     results = {}
     for mode in MODES:
-        q = embed_arrays(model, q_rgb, q_depth, mode, device)
-        g = embed_arrays(model, g_rgb, g_depth, mode, device)
+        q = embed_crop_set(model, sets.query, config.data, mode, device)
+        g = embed_crop_set(model, sets.gallery, config.data, mode, device)
         metrics = evaluate(
             1.0 - q @ g.T, sets.query.pids, sets.gallery.pids, sets.query.seqs, sets.gallery.seqs
         )
@@ -269,12 +267,15 @@ def train(
     backbone_weights: Path | None = None,
     progress: bool = True,
     device: str | None = None,
+    threads: int | None = None,
 ) -> dict:
     """Train DATOR on a ReID set; returns a summary (see the module docstring for outputs).
 
     epochs: override the config's epoch count (the LR schedule spans it); max_steps: stop after
     this many optimiser steps in total (a stop, not a shorter schedule); eval_every: evaluate on
-    query vs bounding_box_test every this many epochs (0 = never).
+    query vs bounding_box_test every this many epochs (0 = never); threads: torch intra-op
+    threads (on a shared 2-core machine 1 was 6x faster than 2: 130 vs 21 images/s for tiny).
+    Runs are bit-reproducible for a fixed seed and thread count.
     """
     reid_root, out_dir = Path(reid_root), Path(out_dir)
     config = get_config(config)
@@ -288,6 +289,10 @@ def train(
         raise UserError(f"--eval-every must be >= 0, got {eval_every}")
     if backbone_weights is not None and not Path(backbone_weights).is_file():
         raise UserError(f"backbone weights file not found: {backbone_weights}")
+    if threads is not None:
+        if threads < 1:
+            raise UserError(f"--threads must be >= 1, got {threads}")
+        torch.set_num_threads(threads)
     ctx = setup_distributed(device)
     if ctx.device.type == "cpu":
         # Near-zero weights and Adam moments produce subnormal floats, which the CPU computes
