@@ -123,7 +123,14 @@ def prepare_inputs(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Unaugmented model inputs from raw crops: (N, 3, H, W) and (N, 1, H, W) float32."""
     if len(rgb_crops) != len(depth_crops_m):
-        raise ValueError(f"{len(rgb_crops)} colour crops but {len(depth_crops_m)} depth crops")
+        raise UserError(f"{len(rgb_crops)} colour crops but {len(depth_crops_m)} depth crops")
+    for i, (rgb, depth) in enumerate(zip(rgb_crops, depth_crops_m, strict=True)):
+        rgb, depth = np.asarray(rgb), np.asarray(depth)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise UserError(f"colour crop {i} must be (h, w, 3) uint8, got {rgb.shape} {rgb.dtype}")
+        if depth.shape != rgb.shape[:2]:
+            raise UserError(f"depth crop {i} has shape {depth.shape}, its colour crop "
+                            f"{rgb.shape[:2]}")
     rgb = np.stack([resize_rgb(np.asarray(c), data.height, data.width) for c in rgb_crops])
     depth = np.stack(
         [

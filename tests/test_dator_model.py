@@ -235,3 +235,50 @@ def test_parameter_summary_covers_all_parts():
     text = format_parameter_summary(model)
     for part in PARTS:
         assert part in text
+
+
+def _fixed_offset_attention(dx: float, dy: float):
+    from dator.model import DeformableAttention
+
+    attn = DeformableAttention(dim=4, heads=2, points=3)
+    attn.init_weights(torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        attn.sampling_offsets.weight.zero_()
+        attn.sampling_offsets.bias.copy_(torch.tensor([dx, dy]).repeat(2 * 3))
+        attn.output_proj.weight.copy_(torch.eye(4))
+        attn.output_proj.bias.zero_()
+    return attn
+
+
+def test_deformable_attention_samples_at_reference_plus_offset():
+    grid = (3, 4)
+    value = torch.randn(2, 12, 4, generator=torch.Generator().manual_seed(1))
+    query = torch.randn(2, 12, 4, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        # Zero offsets: every point samples the query's own cell, whatever the weights.
+        assert torch.allclose(_fixed_offset_attention(0, 0)(query, value, grid), value, atol=1e-6)
+        # One cell to the right: the right neighbour's value, zero past the border.
+        right = _fixed_offset_attention(1, 0)(query, value, grid).view(2, 3, 4, 4)
+        cells = value.view(2, 3, 4, 4)
+        assert torch.allclose(right[:, :, :3], cells[:, :, 1:], atol=1e-6)
+        assert torch.allclose(right[:, :, 3], torch.zeros_like(right[:, :, 3]), atol=1e-6)
+        # Half a cell down: the mean of a cell and the one below (bilinear).
+        down = _fixed_offset_attention(0, 0.5)(query, value, grid).view(2, 3, 4, 4)
+        assert torch.allclose(down[:, :2], (cells[:, :2] + cells[:, 1:]) / 2, atol=1e-6)
+
+
+def test_cross_path_modules_sample_the_receiving_path():
+    """f_R = f_rgb + R2R(q_R, v_R) + D2R(q_D, v_R): depth steers, colour values are sampled."""
+    from dator.model import DualPathFusion
+
+    fusion = DualPathFusion(dim=8, heads=2, points=2)
+    fusion.init_weights(torch.Generator().manual_seed(0))
+    grid = (2, 2)
+    f_rgb = torch.randn(1, 4, 8, generator=torch.Generator().manual_seed(1))
+    f_depth = torch.randn(1, 4, 8, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        fusion.value_depth.weight.zero_()
+        fusion.value_depth.bias.zero_()
+        f_r, f_d = fusion(f_rgb, f_depth, grid)
+    assert torch.allclose(f_d, f_depth)  # depth values are zero: D2D and R2D add nothing
+    assert not torch.allclose(f_r, f_rgb)

@@ -144,6 +144,10 @@ def test_load_and_embed(trained):
     assert embedder.embed([], []).shape == (0, 32)
     with pytest.raises(UserError, match="unknown embedding mode"):
         embedder.embed(rgb, depth, mode="both")
+    with pytest.raises(UserError, match="must be \\(h, w, 3\\) uint8"):
+        embedder.embed([rgb[0].astype(np.float32)], depth[:1])
+    with pytest.raises(UserError, match="depth crop 0 has shape"):
+        embedder.embed(rgb[:1], depth[1:2])
 
 
 def test_load_errors(trained, tmp_path):
