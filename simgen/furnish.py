@@ -172,25 +172,45 @@ class RoomFurnisher:
             yield pose_from_xy_yaw(cx + float(self.rng.normal(0, s)),
                                    cy + float(self.rng.normal(0, s)), 0.0, base_yaw)
 
-    def row_poses(self, model: catalog.ModelSpec, count: int) -> list[np.ndarray]:
-        """A grid of desks all facing the same way, with a chair zone and an aisle per row."""
+    def row_grid(self, model: catalog.ModelSpec, along_x: bool, flip: bool) -> list[np.ndarray]:
+        """Desk slots in rows all facing the same way. Each row leaves room for its chairs and
+        an aisle behind them, and the rows stop short of the walls so the aisles connect."""
         w, d, _ = model.size
-        r = self.inner.inset(0.5)
-        along_x = r.width >= r.depth
+        end_gap, chair_and_aisle = 1.0, 1.9
+        r = self.inner
         length, span = (r.width, r.depth) if along_x else (r.depth, r.width)
-        pitch_row = d + 1.6  # desk, chair, aisle
-        per_row = max(int((length + 0.05) // (w + 0.05)), 1)
-        rows = max(int(span // pitch_row), 1)
+        usable = length - 2 * end_gap
+        per_row = max(int((usable + 0.05) // (w + 0.05)), 1)
+        pitch_row = d + chair_and_aisle
+        rows = max(int((span - 0.3) // pitch_row), 1)
         poses = []
         for j in range(rows):
             for i in range(per_row):
-                a = (i + 0.5) * (length / per_row)
-                b = 0.2 + d / 2 + j * pitch_row
-                if along_x:
-                    poses.append(pose_from_xy_yaw(r.x0 + a, r.y0 + b, 0.0, 0.0))
+                a = end_gap + (i + 0.5) * (usable / per_row)
+                b = 0.3 + d / 2 + j * pitch_row
+                if along_x:  # desks face +y (or -y when flipped, rows from the far wall)
+                    y, yaw = (r.y1 - b, np.pi) if flip else (r.y0 + b, 0.0)
+                    poses.append(pose_from_xy_yaw(r.x0 + a, y, 0.0, yaw))
                 else:
-                    poses.append(pose_from_xy_yaw(r.x1 - b, r.y0 + a, 0.0, np.pi / 2))
-        return poses[:count] if count <= len(poses) else poses
+                    x, yaw = (r.x0 + b, -np.pi / 2) if flip else (r.x1 - b, np.pi / 2)
+                    poses.append(pose_from_xy_yaw(x, r.y0 + a, 0.0, yaw))
+        return poses
+
+    def row_poses(self, model: catalog.ModelSpec) -> list[np.ndarray]:
+        """The row grid (of four orientations) with the most slots clear of doors and walls."""
+        w, d, h = model.size
+
+        def free_slots(poses):
+            ok = 0
+            for pose in poses:
+                corners = np.array([[-w / 2, -d / 2 - 0.0, 0, 1], [w / 2, -d / 2, 0, 1],
+                                    [w / 2, d / 2 + 0.9, 0, 1], [-w / 2, d / 2 + 0.9, 0, 1]])
+                fp = Polygon((corners @ pose.T)[:, :2])  # desk plus its chair zone
+                ok += self.fits_floor(fp, 0.0, h)
+            return ok
+
+        grids = [self.row_grid(model, ax, fl) for ax in (True, False) for fl in (False, True)]
+        return max(grids, key=free_slots)
 
     # --- rules ----------------------------------------------------------------------------
 
@@ -217,9 +237,12 @@ class RoomFurnisher:
             arrangement = {"wall": "wall", "table": "centre", "desk": "rows" if count >= 3
                            else "wall"}.get(placement, "free")
         if arrangement == "rows":
-            for k, pose in enumerate(self.row_poses(choices[0][0], count)):
-                model, material = choices[k % len(choices)]
-                self.try_poses(model, material, [pose])
+            placed = 0
+            for pose in self.row_poses(choices[0][0]):
+                if placed == count:
+                    break
+                model, material = choices[placed % len(choices)]
+                placed += self.try_poses(model, material, [pose]) is not None
             return
         for k in range(count):
             model, material = choices[k % len(choices)]
@@ -335,10 +358,48 @@ def furnish_room(room: Room, program: RoomProgram, plan: FloorPlan, preset: Pres
     return [p.instance for p in f.placed]
 
 
+def _without(instances: list[Instance], removed: Instance) -> list[Instance]:
+    """Drop one floor instance and whatever stands on it."""
+    return [i for i in instances if i.id != removed.id and i.support != removed.id]
+
+
+def keep_doors_reachable(plan: FloorPlan, instances: list[Instance], min_clear: float
+                         ) -> list[Instance]:
+    """Remove furniture (latest placed first) until every door can be reached from every other
+    with `min_clear` of clearance, so that a trajectory can visit every room."""
+    from simgen.freespace import disconnected_probes, door_probes
+
+    probes = door_probes(plan)
+    bad = disconnected_probes(plan, instances, min_clear)
+    while bad:
+        rooms = {probes[i][0] for i in bad}
+        for cand in reversed([i for i in instances if i.room in rooms and i.support is None]):
+            trial = _without(instances, cand)
+            still_bad = disconnected_probes(plan, trial, min_clear)
+            if len(still_bad) < len(bad):
+                instances, bad = trial, still_bad
+                break
+        else:
+            break  # nothing removable helps: the plan itself is too tight; trajectories say so
+    return instances
+
+
+def renumber(instances: list[Instance]) -> list[Instance]:
+    """Ids 1..N in placement order, supports remapped."""
+    new_id = {inst.id: k + 1 for k, inst in enumerate(instances)}
+    for inst in instances:
+        inst.id = new_id[inst.id]
+        inst.support = None if inst.support is None else new_id[inst.support]
+    return instances
+
+
 def furnish(plan: FloorPlan, preset: Preset, rng: np.random.Generator) -> list[Instance]:
+    from simgen.freespace import CELL
+
     programs = {rp.type: rp for rp in preset.room_programs}
     instances: list[Instance] = []
     for room in plan.rooms:
         instances += furnish_room(room, programs[room.type], plan, preset, rng,
                                   next_id=len(instances) + 1)
-    return instances
+    instances = keep_doors_reachable(plan, instances, preset.trajectory.safety_margin + 2 * CELL)
+    return renumber(instances)

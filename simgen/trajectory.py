@@ -10,29 +10,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from simgen.config import TrajectoryConfig
+from simgen.freespace import CELL, Grid, cell_graph, clearance_grid
 from simgen.geometry import camera_pose_look
 from simgen.scene import FloorPlan, Instance
-
-CELL = 0.05  # metres per grid cell
-
-
-@dataclass(frozen=True)
-class Grid:
-    origin: tuple[float, float]  # world xy of cell (0, 0)'s centre
-    clearance: np.ndarray  # (H, W) metres to the nearest wall or furniture, 0 = blocked
-    room_ids: np.ndarray  # (H, W) room index of the cell, -1 outside rooms
-
-    def to_cell(self, xy: np.ndarray) -> np.ndarray:
-        return np.round((np.asarray(xy) - self.origin) / CELL).astype(int)[..., ::-1]  # (row, col)
-
-    def to_world(self, rc: np.ndarray) -> np.ndarray:
-        return np.asarray(rc)[..., ::-1] * CELL + self.origin
-
-    def clearance_at(self, xy: np.ndarray) -> np.ndarray:
-        from scipy.ndimage import map_coordinates
-
-        rc = ((np.asarray(xy) - self.origin) / CELL)[..., ::-1]
-        return map_coordinates(self.clearance, rc.T, order=1, mode="constant", cval=0.0)
 
 
 @dataclass(frozen=True)
@@ -41,84 +21,6 @@ class Trajectory:
     path_xy: np.ndarray  # (M, 2) the smoothed path
     rooms_visited: tuple[int, ...]
     min_clearance: float
-
-
-def _fill_polygon(mask: np.ndarray, origin, poly_xy: np.ndarray, value: int) -> None:
-    import cv2
-
-    pts = np.round((np.asarray(poly_xy) - origin) / CELL).astype(np.int32)
-    cv2.fillPoly(mask, [pts], value)
-
-
-def aabb_footprint(inst: Instance) -> np.ndarray:
-    """The instance's world box seen from above: conservative for objects turned off-axis."""
-    (x0, y0, _), (x1, y1, _) = inst.aabb
-    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
-
-
-def clearance_grid(plan: FloorPlan, instances: list[Instance]) -> Grid:
-    import cv2
-    from scipy.ndimage import distance_transform_edt
-
-    xs = [v for r in plan.rooms for v in (r.rect.x0, r.rect.x1)]
-    ys = [v for r in plan.rooms for v in (r.rect.y0, r.rect.y1)]
-    origin = (min(xs) - 0.5, min(ys) - 0.5)
-    shape = (int(np.ceil((max(ys) - min(ys) + 1) / CELL)) + 1,
-             int(np.ceil((max(xs) - min(xs) + 1) / CELL)) + 1)
-    room_ids = np.full(shape, -1, dtype=np.int32)
-    free = np.zeros(shape, dtype=np.uint8)
-    half = plan.wall_thickness / 2
-    for room in plan.rooms:
-        inner = room.rect.inset(half)
-        _fill_polygon(free, origin, np.array(inner.polygon()), 1)
-        ids = np.zeros(shape, dtype=np.uint8)
-        _fill_polygon(ids, origin, np.array(room.rect.polygon()), 1)
-        room_ids[(ids == 1) & (room_ids < 0)] = room.id
-    for d in plan.doors:
-        (ax, ay), (bx, by) = d.segment()
-        if d.axis == "x":
-            poly = [[ax - half - CELL, ay], [ax + half + CELL, ay], [bx + half + CELL, by],
-                    [bx - half - CELL, by]]
-        else:
-            poly = [[ax, ay - half - CELL], [bx, by - half - CELL], [bx, by + half + CELL],
-                    [ax, ay + half + CELL]]
-        _fill_polygon(free, origin, np.array(poly), 1)
-    for inst in instances:
-        if inst.support is None:
-            _fill_polygon(free, origin, aabb_footprint(inst), 0)
-    # fillPoly rounds vertices to cells and includes boundary cells, so the free area can
-    # overshoot the true one by about a cell: erode once to keep the clearance conservative.
-    free = cv2.erode(free, np.ones((3, 3), np.uint8))
-    clearance = distance_transform_edt(free) * CELL
-    return Grid(origin, clearance.astype(np.float32), room_ids)
-
-
-def _cell_graph(grid: Grid, min_clear: float):
-    """Sparse 8-connected graph over the cells with enough clearance; edge cost favours
-    clearance so paths keep to the middle of passages."""
-    from scipy.sparse import coo_matrix
-
-    ok = grid.clearance >= min_clear
-    h, w = ok.shape
-    index = -np.ones((h, w), dtype=np.int64)
-    index[ok] = np.arange(int(ok.sum()))
-    rows, cols, costs = [], [], []
-    penalty = 1.0 + 0.5 / np.maximum(grid.clearance, CELL)
-    r0, c0 = np.nonzero(ok)
-    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        r1, c1 = r0 + dr, c0 + dc
-        inside = (r1 >= 0) & (r1 < h) & (c1 >= 0) & (c1 < w)
-        a_r, a_c, b_r, b_c = r0[inside], c0[inside], r1[inside], c1[inside]
-        both = ok[b_r, b_c]
-        a_r, a_c, b_r, b_c = a_r[both], a_c[both], b_r[both], b_c[both]
-        cost = CELL * np.hypot(dr, dc) * 0.5 * (penalty[a_r, a_c] + penalty[b_r, b_c])
-        rows.append(index[a_r, a_c])
-        cols.append(index[b_r, b_c])
-        costs.append(cost)
-    rows, cols, costs = map(np.concatenate, (rows, cols, costs))
-    n = int(ok.sum())
-    graph = coo_matrix((costs, (rows, cols)), shape=(n, n)).tocsr()
-    return graph, index
 
 
 def _room_waypoints(grid: Grid, index: np.ndarray, component: np.ndarray, start_comp: int,
@@ -206,16 +108,14 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
     grid = grid or clearance_grid(plan, instances)
     # Plan one cell further from obstacles than promised: clearance is measured between cell
     # centres, so the true distance can be up to one cell less.
-    graph, index = _cell_graph(grid, cfg.safety_margin + CELL)
+    graph, index = cell_graph(grid, cfg.safety_margin + CELL)
     _, component = connected_components(graph, directed=False)
     order = _tour_order(door_graph(plan), start_room, rng)
-    start_nodes = _room_waypoints(grid, index, component, -1, start_room, False, rng) or []
+    # The tour lives in the largest free region (furnishing keeps every door reachable).
+    start_comp = int(np.bincount(component).argmax())
+    start_nodes = _room_waypoints(grid, index, component, start_comp, start_room, False, rng)
     if not start_nodes:
-        # No big enough free cell in the start room: start from the most open cell anywhere.
-        start_nodes = [int(index[np.unravel_index(np.argmax(np.where(index >= 0,
-                                                                       grid.clearance, -1)),
-                                                   index.shape)])]
-    start_comp = component[start_nodes[0]]
+        raise RuntimeError(f"the camera cannot move in room {start_room}: no free floor")
     waypoints, visited = [], []
     for room_id in order:
         big = plan.rooms[room_id].rect.area > 24

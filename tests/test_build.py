@@ -104,8 +104,10 @@ def default_scene():
     return generate_scene(load_preset("default"), BuildOptions(rooms=4, seed=0, frames=60))
 
 
-def test_default_scene_has_repeated_furniture(default_scene):
-    insts = default_scene.instances
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_default_scene_has_repeated_furniture(seed):
+    insts = generate_scene(load_preset("default"),
+                           BuildOptions(rooms=4, seed=seed, frames=10)).instances
     assert len({i.cls for i in insts}) >= 8
     per_model = Counter((i.cls, i.model) for i in insts)
     big_classes = {cls for (cls, _), n in per_model.items() if n >= 4}
