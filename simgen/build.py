@@ -85,7 +85,10 @@ def scene_to_dict(gen: GeneratedScene, preset: Preset, options: BuildOptions) ->
         "format": "simgen-scene/1",
         "version": __version__,
         "seed": options.seed,
-        "config": {"preset": to_dict(preset), "options": to_dict(options)},
+        # --workers changes how the frames are made, not what they are: left out so that
+        # scene.json and --resume do not depend on it.
+        "config": {"preset": to_dict(preset),
+                   "options": {k: v for k, v in to_dict(options).items() if k != "workers"}},
         "rooms": [r.to_dict() for r in gen.plan.rooms],
         "doors": [d.to_dict() for d in gen.plan.doors],
         "walls": [w.to_dict() for w in gen.plan.walls],
@@ -116,12 +119,14 @@ def lights_from_dict(scene: dict) -> list:
     return [CeilingLight(d["id"], d["room"], tuple(d["position"])) for d in scene["lights"]]
 
 
-def make_renderer(scene: dict, camera: CameraModel):
+def make_renderer(scene: dict, camera: CameraModel, antialias: bool | None = None):
     from simgen.render import SceneRenderer
 
+    if antialias is None:
+        antialias = scene["config"]["options"].get("antialias", False)
     colours = {t: (tuple(fc), tuple(wc)) for t, (fc, wc) in scene["room_colours"].items()}
     return SceneRenderer(plan_from_dict(scene), instances_from_dict(scene), colours,
-                         lights_from_dict(scene), camera)
+                         lights_from_dict(scene), camera, antialias=antialias)
 
 
 def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,

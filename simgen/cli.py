@@ -52,6 +52,8 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--size", default="640x480", help="image size WIDTHxHEIGHT (default 640x480)")
     p.add_argument("--workers", type=_positive_int, default=None,
                    help="processes rendering sequences in parallel (default: min(sequences, CPUs))")
+    p.add_argument("--antialias", action="store_true",
+                   help="4x MSAA on the colour images (smoother edges, about 40%% slower)")
     p.add_argument("--resume", action="store_true", help="finish an interrupted build")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing output folder (only once the new one is complete)")
@@ -70,7 +72,8 @@ def run_build(args: argparse.Namespace) -> int:
         raise UserError(f"--frames: {args.frames} must be >= 2")
     workers = args.workers or min(args.sequences, os.cpu_count() or 1)
     options = BuildOptions(rooms=rooms, seed=args.seed, sequences=args.sequences,
-                           frames=args.frames, width=width, height=height, workers=workers)
+                           frames=args.frames, width=width, height=height, workers=workers,
+                           antialias=args.antialias)
     from simgen.build import build
 
     build(preset, options, args.out, resume=args.resume, overwrite=args.overwrite,

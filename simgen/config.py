@@ -93,6 +93,7 @@ class BuildOptions:
     width: int = 640
     height: int = 480
     workers: int = 1
+    antialias: bool = False  # 4x MSAA on the colour pass: smoother edges, ~40% slower
 
 
 # --- generic dict -> dataclass with validation -------------------------------------------------

@@ -27,11 +27,26 @@ CEILING_COLOUR = (0.93, 0.93, 0.91)
 SLAB = 0.05  # floor and ceiling slab thickness
 
 
+_MSAA_SAMPLES = {"samples": 4}
+
+
 def _import_pyrender():
     # Must be set before the first OpenGL import anywhere in the process.
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     import pyrender
+    import pyrender.renderer as pyrender_renderer
 
+    if not hasattr(pyrender_renderer, "_simgen_original_ms_storage"):
+        # pyrender hard-codes 4x MSAA for its framebuffer. On llvmpipe that costs about 40% of
+        # the colour pass, so the sample count is made a choice (read when a renderer creates
+        # its framebuffer, i.e. on its first frame).
+        original = pyrender_renderer.glRenderbufferStorageMultisample
+        pyrender_renderer._simgen_original_ms_storage = original
+
+        def storage(target, samples, fmt, width, height):
+            return original(target, _MSAA_SAMPLES["samples"], fmt, width, height)
+
+        pyrender_renderer.glRenderbufferStorageMultisample = storage
     return pyrender
 
 
@@ -163,7 +178,7 @@ class SceneRenderer:
     """Holds a pyrender scene for one built scene; `render` draws one posed frame."""
 
     def __init__(self, plan: FloorPlan, instances: list[Instance], room_colours: dict,
-                 lights: list[CeilingLight], camera: CameraModel, hfov_deg: float | None = None):
+                 lights: list[CeilingLight], camera: CameraModel, antialias: bool = False):
         pyrender = _import_pyrender()
         self.pyrender = pyrender
         self.plan = plan
@@ -205,6 +220,8 @@ class SceneRenderer:
         # a set, which varies between runs and changes anti-aliased edge pixels. Breaking ties
         # by node name makes frames byte-identical for the same seed.
         self.renderer._renderer._sorted_mesh_nodes = _deterministic_node_order
+        _MSAA_SAMPLES["samples"] = 4 if antialias else 0
+        self.renderer.render(self.scene, flags=pyrender.RenderFlags.DEPTH_ONLY)  # framebuffer
 
     def close(self) -> None:
         self.renderer.delete()
