@@ -274,7 +274,8 @@ def train(
     epochs: override the config's epoch count (the LR schedule spans it); max_steps: stop after
     this many optimiser steps in total (a stop, not a shorter schedule); eval_every: evaluate on
     query vs bounding_box_test every this many epochs (0 = never); threads: torch intra-op
-    threads (on a shared 2-core machine 1 was 6x faster than 2: 130 vs 21 images/s for tiny).
+    threads (on our shared, busy 2-core machines 1 thread trained tiny at ~125 images/s, 2 threads
+    at 8-21: oversubscribed OpenMP threads wait on each other).
     Runs are bit-reproducible for a fixed seed and thread count.
     """
     reid_root, out_dir = Path(reid_root), Path(out_dir)
@@ -319,10 +320,10 @@ def train(
     num_classes = len(class_of_pid)
     t = config.train
     ids_per_batch = min(t.ids_per_batch, num_classes) // ctx.world * ctx.world
-    if ids_per_batch < 2:
+    if ids_per_batch < 2 * ctx.world:  # batch-hard mining needs a negative on every rank
         raise UserError(
             f"ReID set has {num_classes} training identities: too few for PK batches over "
-            f"{ctx.world} process(es) (need >= 2 per process)"
+            f"{ctx.world} process(es) (need >= {2 * ctx.world})"
         )
     if ids_per_batch != t.ids_per_batch:
         _log(f"only {num_classes} training identities: P = {ids_per_batch}", ctx, progress)
