@@ -177,11 +177,15 @@ class DatorEmbedder(Embedder):
             raise UserError(f"DATOR checkpoint not found: {checkpoint}")
         try:
             import dator
+
+            load = getattr(dator, "load", None)
+            if load is None:
+                # An editable install made before dator/__init__.py existed maps `dator` as a
+                # namespace package (no `load`); its submodule still has the API.
+                from dator.embed import load
         except ImportError as exc:
             raise UserError(f"embedder dator:CKPT needs the dator package ({exc})") from None
-        if not hasattr(dator, "load"):
-            raise UserError("embedder dator:CKPT needs dator.load (not implemented yet)")
-        self.model = dator.load(checkpoint)
+        self.model = load(checkpoint)
         self.name = f"dator:{checkpoint}"
         self.dim = 0
 

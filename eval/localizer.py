@@ -8,7 +8,9 @@
    Score = product of the embedding distances, computed in log space and normalised by the
    subset size (the geometric mean), so subsets of different sizes compare; for one size this
    orders exactly as the product. Lower is better; ties prefer larger subsets, then more
-   detected pixels (more points to register). At most
+   detected pixels (more points to register). Pairs farther apart than max_distance (when
+   set; the paper has no such gate) are never used, so a frame whose objects are all unknown
+   to the map ends with status "no_candidates" instead of a forced guess. At most
    max_candidates assignments are enumerated;
 4. the k_best assignments (skipping one whose pairs are a subset of an already chosen one: it
    adds no new hypothesis) are registered (eval.registration), best score first; registration
@@ -44,6 +46,7 @@ class LocalizerConfig:
     accept_fitness: float | None = 0.8  # stop registering once a pose reaches this; None = all k
     min_fitness: float = 0.3  # a best fitness below this gives status "low_fitness"
     distance_floor: float = 1e-3  # distances are clipped here before the log
+    max_distance: float | None = None  # pairs farther apart in embedding space are never used
     min_pixels: int = 200  # detections smaller than this are ignored
     memory: MemoryConfig = field(default_factory=MemoryConfig)
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
@@ -94,6 +97,8 @@ def enumerate_candidates(dist: np.ndarray, cfg: LocalizerConfig,
     logd = np.log(np.maximum(dist, cfg.distance_floor))
     top = np.argsort(dist, axis=1, kind="stable")[:, :m]  # (n_det, m)
     top_log = np.take_along_axis(logd, top, axis=1)
+    top_ok = (np.ones_like(top, dtype=bool) if cfg.max_distance is None
+              else np.take_along_axis(dist, top, axis=1) <= cfg.max_distance)
     pix = np.zeros(n_det) if sizes is None else np.asarray(sizes, dtype=float)
     out: list[tuple[float, int, float, tuple, tuple]] = []
     total = 0
@@ -108,6 +113,7 @@ def enumerate_candidates(dist: np.ndarray, cfg: LocalizerConfig,
             scores = top_log[sub][np.arange(size), grid].mean(axis=1)
             srt = np.sort(mem, axis=1)
             injective = (srt[:, 1:] != srt[:, :-1]).all(axis=1)
+            injective &= top_ok[sub][np.arange(size), grid].all(axis=1)
             mem, scores = mem[injective], scores[injective]
             take = min(len(mem), cfg.max_candidates - total)
             total += take

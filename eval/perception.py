@@ -41,7 +41,8 @@ class PerceptionNoise:
 
     drop_prob: each object is missed with this probability.
     erode_px / dilate_px: morphological erosion then dilation of each mask (square kernel of
-        2 * px + 1); a dilated mask only grows into background or its own pixels' depth.
+        2 * px + 1); a dilated mask bleeds into whatever surrounds it (background structure
+        or a neighbour, whose pixels it may then share), as a detector's masks do.
     merge_prob: each pair of objects whose masks lie within merge_px pixels of each other is
         merged into one detection with this probability (the larger object's id is kept).
     """

@@ -207,14 +207,15 @@ def test_registration_recovers_known_transform(scene):
 
 
 def test_enumerate_candidates_by_hand():
-    dist = np.array([[0.1, 0.9, 0.8, 1.0],
+    dist = np.array([[0.15, 0.9, 0.8, 1.0],
                      [0.9, 0.2, 0.7, 1.0],
                      [0.8, 0.9, 0.3, 1.0],
                      [0.1, 1.0, 1.0, 1.0]])  # detection 3 looks like memory 0 too
     cfg = LocalizerConfig(top_m=2, max_subset_size=4)
     cands = enumerate_candidates(dist, cfg)
     best = cands[0]
-    # best: detections 1, 2, 3 -> memory 1, 2, 0 (geometric mean of 0.2, 0.3, 0.1)
+    # best: detections 1, 2, 3 -> memory 1, 2, 0 (geometric mean of 0.2, 0.3, 0.1, below
+    # 0.15, 0.2, 0.3 of detections 0, 1, 2 -> memory 0, 1, 2)
     assert best.detections == (1, 2, 3) and best.memory == (1, 2, 0)
     assert best.score == pytest.approx(np.log([0.2, 0.3, 0.1]).mean())
     for c in cands:
@@ -226,6 +227,11 @@ def test_enumerate_candidates_by_hand():
     assert scores == sorted(scores)
     # 4 subsets of 3 with 2^3 choices, 1 of 4 with 2^4, minus the non-injective ones
     assert len(cands) < 4 * 8 + 16
+    gated = enumerate_candidates(dist, LocalizerConfig(top_m=2, max_distance=0.5))
+    # only the pairs under 0.5 survive: (0,0) (1,1) (2,2) (3,0)
+    assert {(c.detections, c.memory) for c in gated} == {((0, 1, 2), (0, 1, 2)),
+                                                         ((1, 2, 3), (1, 2, 0))}
+    assert enumerate_candidates(dist, LocalizerConfig(max_distance=0.05)) == []
     capped = enumerate_candidates(dist, LocalizerConfig(top_m=2, max_candidates=5))
     assert len(capped) == 5
     sel = select_candidates([Candidate(0.0, (0, 1, 2, 3), (0, 1, 2, 3)),
@@ -247,3 +253,24 @@ def test_localize_oracle_and_failure_statuses(scene):
     assert few.status == "too_few_objects" and few.pose is None
     with pytest.raises(UserError, match="min_objects must be >= 3"):
         LocalizerConfig(min_objects=2)
+
+
+def test_dator_embedder_delegates(scene, tmp_path, monkeypatch):
+    import dator
+
+    calls = {}
+
+    class Fake:
+        def embed(self, rgb, depth):
+            calls["n"] = (len(rgb), len(depth), rgb[0].dtype, depth[0].dtype)
+            return np.arange(len(rgb) * 4, dtype=np.float64).reshape(len(rgb), 4) + 1.0
+
+    ckpt = tmp_path / "model.pt"
+    ckpt.write_bytes(b"x")
+    monkeypatch.setattr(dator, "load", lambda path: calls.setdefault("path", path) and Fake())
+    _, _, _, query = scene
+    e = make_embedder(f"dator:{ckpt}").embed(query)
+    assert calls["path"] == str(ckpt)
+    assert calls["n"] == (len(query), len(query), np.uint8, np.float32)
+    assert e.shape == (len(query), 4) and e.dtype == np.float32
+    assert np.allclose(np.linalg.norm(e, axis=1), 1.0)
