@@ -166,6 +166,16 @@ def _render_job(args) -> int:
     return render_sequence(*args)
 
 
+def _init_worker() -> None:
+    import threading
+
+    from tqdm import tqdm
+
+    # tqdm's default lock is a multiprocessing semaphore that a pool worker never releases,
+    # which the resource tracker reports as leaked at exit; a thread lock is all a worker needs.
+    tqdm.set_lock(threading.RLock())
+
+
 def export_glb(gen: GeneratedScene, scene: dict, path: Path) -> None:
     import trimesh
 
@@ -269,7 +279,7 @@ def _run_jobs(jobs: list[tuple], workers: int) -> int:
     import multiprocessing as mp
 
     # spawn, not fork: an EGL context must not be shared with a forked child.
-    with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+    with mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_init_worker) as pool:
         return sum(pool.map(_render_job, jobs))
 
 

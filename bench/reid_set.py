@@ -1,0 +1,55 @@
+"""The ReID benchmark set, end to end: build several scenes from scenes/reid.toml, export them
+with `simgen reid`, and evaluate the simple baselines (colour histogram, random ViT) on it.
+
+    python bench/reid_set.py [--scenes 3] [--frames 300] [--size 640x480] [--work out/reid_bench]
+
+Writes WORK/scene_XX/ (built scenes, reused when present), WORK/reid/ (the ReID set) and
+bench/results/reid_baselines.md. `simgen train WORK/reid --config tiny` trains DATOR on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def run(cmd: list[str]) -> None:
+    print("$", " ".join(cmd), flush=True)
+    subprocess.run(cmd, check=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", type=int, default=3, help="scenes (seeds 0..N-1), default 3")
+    ap.add_argument("--frames", type=int, default=300, help="frames per sequence (default 300)")
+    ap.add_argument("--size", default="640x480")
+    ap.add_argument("--work", type=Path, default=Path("out/reid_bench"))
+    ap.add_argument("--out", type=Path, default=RESULTS / "reid_baselines.md")
+    args = ap.parse_args(argv)
+    simgen = [sys.executable, "-m", "simgen.cli"]
+    t0 = time.perf_counter()
+    scenes = []
+    for seed in range(args.scenes):
+        out = args.work / f"scene_{seed:02d}"
+        if not out.exists():
+            run([*simgen, "build", "--preset", "reid", "--seed", str(seed), "--frames",
+                 str(args.frames), "--size", args.size, "--out", str(out), "--quiet"])
+        scenes.append(str(out))
+    t_build = time.perf_counter() - t0
+    reid = args.work / "reid"
+    run([*simgen, "reid", *scenes, "--out", str(reid), "--overwrite", "--no-progress"])
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    run([sys.executable, str(Path(__file__).with_name("reid_baselines.py")), str(reid),
+         "--out", str(args.out)])
+    print(f"scenes built in {t_build:.0f} s, total {time.perf_counter() - t0:.0f} s; "
+          f"table in {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
