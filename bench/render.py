@@ -34,12 +34,10 @@ def time_simgen(scene: dict, camera, poses, profile, lights) -> dict:
     renderer = make_renderer(scene, camera)
     renderer.render(poses[0], frame_lighting(profile, lights, 0, len(poses)))  # warm-up
     t = time.perf_counter()
-    tris = 0
     for i, pose in enumerate(poses):
         renderer.render(pose, frame_lighting(profile, lights, i, len(poses)))
     dt = time.perf_counter() - t
     renderer.close()
-    del tris
     return {"fps": len(poses) / dt, "seconds": dt}
 
 

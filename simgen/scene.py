@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -139,7 +139,6 @@ class Instance:
     aabb: tuple[tuple[float, float, float], tuple[float, float, float]] = ((0, 0, 0), (0, 0, 0))
     support: int | None = None  # instance id this object stands on
     colour: tuple[float, float, float] = (0.5, 0.5, 0.5)  # class display colour for previews
-    extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {
