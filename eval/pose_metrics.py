@@ -110,20 +110,24 @@ def plot_error_cdf(series: dict[str, list[dict]], path: Path,
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    floor = 1e-4  # log axis: smaller errors are drawn at the floor
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for ax, key, limit, unit in ((axes[0], "te", thresholds.te_m, "m"),
                                  (axes[1], "re", thresholds.re_rad, "rad")):
+        top = limit * 10
         for name, records in series.items():
             n = len(records)
-            vals = np.sort([r[key] for r in records if r.get(key) is not None])
-            if n == 0:
+            vals = np.sort([max(r[key], floor) for r in records if r.get(key) is not None])
+            if n == 0 or vals.size == 0:
                 continue
-            if vals.size:
-                ax.step(np.concatenate([[0.0], vals]), np.arange(vals.size + 1) / n,
-                        where="post", label=name)
+            top = max(top, float(vals[-1]) * 1.5)
+            ax.step(np.concatenate([[floor], vals, [1e9]]),
+                    np.concatenate([[0.0], np.arange(1, vals.size + 1), [vals.size]]) / n,
+                    where="post", label=name)
         ax.axvline(limit, color="k", linestyle="--", linewidth=0.8)
-        ax.set_xscale("symlog", linthresh=limit / 10)
-        ax.set_xlabel(f"{key.upper()} ({unit})")
+        ax.set_xscale("log")
+        ax.set_xlim(floor, top)
+        ax.set_xlabel(f"{key.upper()} ({unit}), log scale")
         ax.set_ylabel("fraction of queries")
         ax.set_ylim(0, 1)
         ax.grid(True, alpha=0.3)
