@@ -43,13 +43,18 @@ def _attach(parent: Rect, size: tuple[float, float], side: int, need: float,
             return None
         y0 = round(float(rng.uniform(lo, hi)), 1)
         x0 = parent.x1 if side == 0 else parent.x0 - w
-        return Rect(x0, y0, x0 + w, y0 + d)
+        return _rounded_rect(x0, y0, w, d)
     lo, hi = parent.x0 - w + need, parent.x1 - need
     if hi < lo:
         return None
     x0 = round(float(rng.uniform(lo, hi)), 1)
     y0 = parent.y1 if side == 2 else parent.y0 - d
-    return Rect(x0, y0, x0 + w, y0 + d)
+    return _rounded_rect(x0, y0, w, d)
+
+
+def _rounded_rect(x0: float, y0: float, w: float, d: float) -> Rect:
+    """Rooms on a 1 mm grid, so shared walls compare equal despite float sums."""
+    return Rect(round(x0, 3), round(y0, 3), round(x0 + w, 3), round(y0 + d, 3))
 
 
 def shared_edge(a: Rect, b: Rect) -> tuple[str, float, float, float] | None:
