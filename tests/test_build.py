@@ -3,6 +3,7 @@ scene invariants, determinism, atomic output and --resume."""
 
 import json
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -172,18 +173,20 @@ def test_settled_objects_rest_on_their_support(default_scene):
 
 
 def test_same_seed_same_bytes_other_seed_differs(tmp_path):
-    opts = BuildOptions(rooms=2, seed=5, sequences=1, frames=4, width=96, height=72, workers=1)
+    """Also across --workers: the second build renders its two sequences in two processes."""
+    opts = BuildOptions(rooms=2, seed=5, sequences=2, frames=4, width=96, height=72, workers=1)
     outs = []
-    for k, seed in enumerate((5, 5, 6)):
+    for k, (seed, workers) in enumerate(((5, 1), (5, 2), (6, 1))):
         out = tmp_path / f"b{k}"
-        build(load_preset("default"), BuildOptions(**{**opts.__dict__, "seed": seed}), out,
+        build(load_preset("default"), replace(opts, seed=seed, workers=workers), out,
               progress=False, log=lambda s: None)
         outs.append(out)
     a, b, c = outs
     assert (a / "scene.json").read_bytes() == (b / "scene.json").read_bytes()
-    for sub in ("rgb", "depth", "instance"):
-        for f in sorted((a / "seq_00" / sub).glob("*.png")):
-            assert f.read_bytes() == (b / "seq_00" / sub / f.name).read_bytes()
+    for seq in ("seq_00", "seq_01"):
+        for sub in ("rgb", "depth", "instance"):
+            for f in sorted((a / seq / sub).glob("*.png")):
+                assert f.read_bytes() == (b / seq / sub / f.name).read_bytes()
     assert (a / "scene.json").read_bytes() != (c / "scene.json").read_bytes()
 
 
