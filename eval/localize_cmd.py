@@ -169,6 +169,8 @@ def run_localize(args: argparse.Namespace) -> int:
             t0 = time.perf_counter()
             memory = build_memory(mseq, emb, cfg.memory, observations=map_obs)
             map_time = time.perf_counter() - t0
+            # Ground-truth ids the map holds (diagnostics only: the localizer never sees them).
+            mapped_ids = {i for o in memory.objects for i in o.instance_ids}
             rows = []
             for f in q_frames:
                 obs, t_perc = observations(query_seq, f, False)
@@ -195,6 +197,8 @@ def run_localize(args: argparse.Namespace) -> int:
                     "time_s": t_perc + (t2 - t1) + res.time_s,
                     "time_embed_s": t2 - t1, "time_localize_s": res.time_s,
                     "num_detections": res.num_detections, "num_registered": res.num_registered,
+                    "num_mapped": sum(o.instance_id in mapped_ids for o in obs
+                                      if o.pixel_count >= cfg.min_pixels),
                     "fitness": res.fitness, "inlier_rmse": res.inlier_rmse,
                     "assignment": assignment,
                     "assignment_correct": (bool(assignment) and all(
@@ -203,6 +207,10 @@ def run_localize(args: argparse.Namespace) -> int:
                 })
                 bar.update(1)
             summary = summarize(rows)
+            mappable = [r for r in rows if r["num_mapped"] >= cfg.min_objects]
+            summary["count_mappable"] = len(mappable)
+            summary["success_rate_mappable"] = (
+                100.0 * sum(r["success"] for r in mappable) / len(mappable) if mappable else 0.0)
             summary.update({"embedder": spec, "protocol": proto, "map_seq": map_seq,
                             "query_seq": query_seq, "memory_objects": len(memory),
                             "memory_observations": memory.num_observations,
@@ -241,22 +249,24 @@ def _fmt(v, digits: int = 3) -> str:
 def markdown_table(summaries: list[dict]) -> str:
     """One row per embedder x protocol: success rate, mean/median TE and RE, latency."""
     lines = ["| Embedder | Protocol | Queries | Success (%) | Success, >= 3 objects (%) "
-             "| Avg TE / RE (m, rad) | Median TE / RE (m, rad) | Median latency (s) "
-             "| p95 latency (s) |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "| Success, >= 3 mapped (%) | Avg TE / RE (m, rad) | Median TE / RE (m, rad) "
+             "| Median latency (s) | p95 latency (s) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for s in summaries:
         lines.append(
             f"| {s['embedder']} | {s['protocol']} ({s['map_seq']} -> {s['query_seq']}) "
             f"| {s['count']} | {s['success_rate']:.1f} "
             f"| {s['success_rate_localizable']:.1f} ({s['count_localizable']}) "
+            f"| {s['success_rate_mappable']:.1f} ({s['count_mappable']}) "
             f"| {_fmt(s['te_mean'], 2)} / {_fmt(s['re_mean'])} "
             f"| {_fmt(s['te_median'], 2)} / {_fmt(s['re_median'])} "
             f"| {_fmt(s['time_median_s'], 2)} | {_fmt(s['time_p95_s'], 2)} |")
     th = summaries[0]["thresholds"] if summaries else {"te_m": 0.6, "re_rad": 0.3}
     lines.append("")
     lines.append(f"Success: TE < {th['te_m']} m and RE < {th['re_rad']} rad (full geodesic "
-                 f"angle). Success counts every query (one without a pose fails); the next column "
-                 f"only those that saw >= 3 objects (their number in brackets).")
+                 f"angle). Success counts every query (one without a pose fails); the next columns "
+                 f"only those that saw >= 3 objects, and >= 3 objects that the map holds "
+                 f"(by ground truth; their number in brackets).")
     return "\n".join(lines) + "\n"
 
 

@@ -12,7 +12,8 @@ query, DESIGN.md section 7):
    assigned pair. RANSAC (open3d registration_ransac_based_on_feature_matching) on the
    downsampled clouds.
 3. multi-scale coloured ICP (open3d registration_colored_icp) from the RANSAC pose on the denser
-   clouds; point-to-plane ICP where a level has too little colour or too few points.
+   clouds; point-to-plane ICP where coloured ICP finds no correspondences. Skipped when the
+   RANSAC pose overlaps the memory by less than icp_min_overlap (a wrong assignment).
 4. overlap: fitness (share of detected points within `fitness_distance` of the assigned memory
    points) and inlier RMSE at the final pose.
 
@@ -48,9 +49,11 @@ class RegistrationConfig:
     ransac_first_iterations: int = 10_000  # first stage (the minimum), see _ransac
     ransac_hopeless_share: float = 0.05  # stop after the first stage below this inlier share
     mutual_filter: bool = False
-    icp_voxels: tuple[float, ...] = (0.04, 0.02)
-    icp_iterations: tuple[int, ...] = (30, 20)
+    icp_voxels: tuple[float, ...] = (0.05, 0.025)
+    icp_iterations: tuple[int, ...] = (20, 15)
     icp_distance_factor: float = 1.5  # x level voxel: max correspondence distance
+    icp_min_overlap: float = 0.05  # skip ICP when fewer detected points than this share lie
+    #                                within the coarse ICP radius at the RANSAC pose
     fitness_distance: float = 0.03  # metres: overlap threshold of the final score
 
     def __post_init__(self):
@@ -220,10 +223,17 @@ def register(detected: list[PreparedObject], memory: list[PreparedObject],
         current = np.asarray(init, dtype=np.float64).copy()
         ransac_fitness = float("nan")
     ransac_transform = current.copy()
+    levels = [(_level(detected, k), _level(memory, k)) for k in range(len(cfg.icp_voxels))]
+    coarse = reg.evaluate_registration(*levels[0], cfg.icp_distance_factor * cfg.icp_voxels[0],
+                                       current)
+    # A pose this far off is a wrong assignment; ICP (~0.2 s a level) would not rescue it.
+    run_icp = coarse.fitness >= cfg.icp_min_overlap
     for k, (lv, iters) in enumerate(zip(cfg.icp_voxels, cfg.icp_iterations, strict=True)):
-        s, t = _level(detected, k), _level(memory, k)
+        if not run_icp:
+            break
+        s, t = levels[k]
         radius = cfg.icp_distance_factor * lv
-        crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
+        crit = reg.ICPConvergenceCriteria(relative_fitness=1e-5, relative_rmse=1e-5,
                                           max_iteration=iters)
         try:
             res = reg.registration_colored_icp(
@@ -233,7 +243,6 @@ def register(detected: list[PreparedObject], memory: list[PreparedObject],
                                        reg.TransformationEstimationPointToPlane(), crit)
         if res.fitness > 0 and np.isfinite(np.asarray(res.transformation)).all():
             current = np.asarray(res.transformation).copy()
-    s, t = _level(detected, len(cfg.icp_voxels) - 1), _level(memory, len(cfg.icp_voxels) - 1)
-    ev = reg.evaluate_registration(s, t, cfg.fitness_distance, current)
+    ev = reg.evaluate_registration(*levels[-1], cfg.fitness_distance, current)
     return RegistrationResult(current, float(ev.fitness), float(ev.inlier_rmse), ransac_fitness,
                               ransac_transform, len(src.points), time.perf_counter() - t0)
