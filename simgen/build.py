@@ -279,8 +279,16 @@ def _run_jobs(jobs: list[tuple], workers: int) -> int:
     import multiprocessing as mp
 
     # spawn, not fork: an EGL context must not be shared with a forked child.
-    with mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_init_worker) as pool:
-        return sum(pool.map(_render_job, jobs))
+    pool = mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_init_worker)
+    try:
+        rendered = sum(pool.map(_render_job, jobs))
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+    return rendered
 
 
 def format_summary(s: dict) -> str:
