@@ -89,7 +89,7 @@ def make_preview(folder: Path, scene: dict, paths: list[np.ndarray], out_path: P
     seq = open_sequence(Path(folder) / "seq_00")
     picks = np.linspace(0, len(seq) - 1, n_samples + 2)[1:-1].round().astype(int)
     fig = plt.figure(figsize=(16, 7.5), dpi=110)
-    grid = fig.add_gridspec(n_samples, 5, width_ratios=[2.2, 0.6, 1, 1, 1], wspace=0.05,
+    grid = fig.add_gridspec(n_samples, 5, width_ratios=[2.2, 0.6, 1, 1.12, 1], wspace=0.12,
                             hspace=0.12)
     _draw_plan(fig.add_subplot(grid[:, 0]), scene, paths)
     for row, i in enumerate(picks):
@@ -102,7 +102,8 @@ def make_preview(folder: Path, scene: dict, paths: list[np.ndarray], out_path: P
                 im = ax.imshow(np.where(depth > 0, depth, np.nan), cmap="turbo", vmin=0,
                                vmax=max(float(np.percentile(depth[depth > 0], 99)), 1.0)
                                if (depth > 0).any() else 1.0)
-                fig.colorbar(im, ax=ax, fraction=0.035, pad=0.01)
+                bar = fig.colorbar(im, ax=ax, fraction=0.035, pad=0.01)
+                bar.ax.tick_params(labelsize=6)
             else:
                 ax.imshow(img)
             ax.set_xticks([])
