@@ -8,7 +8,8 @@ Protocols (paper section 4, DATOR-synth):
 
 Writes OUT/results.json (resolved config, one summary per embedder x protocol, one record per
 query), OUT/table.md (the paper's Table 2 layout plus latency) and OUT/cdf.png (error CDFs).
-Latency per query = perception + embedding + localization, on this machine.
+Latency per query = perception + embedding + localization, wall clock on this machine
+(results.json also has the CPU time of embedding + localization, all threads).
 """
 
 from __future__ import annotations
@@ -174,10 +175,12 @@ def run_localize(args: argparse.Namespace) -> int:
             rows = []
             for f in q_frames:
                 obs, t_perc = observations(query_seq, f, False)
+                c1 = time.process_time()
                 t1 = time.perf_counter()
                 q_emb = emb.embed(obs)
                 t2 = time.perf_counter()
                 res = localize(obs, q_emb, memory, cfg, seed=args.seed)
+                cpu = time.process_time() - c1
                 gt = seqs[query_seq].poses[f]
                 te = re = None
                 if res.pose is not None:
@@ -196,7 +199,9 @@ def run_localize(args: argparse.Namespace) -> int:
                     "success": bool(te is not None and is_success(te, re)),
                     "time_s": t_perc + (t2 - t1) + res.time_s,
                     "time_embed_s": t2 - t1, "time_localize_s": res.time_s,
+                    "cpu_s": cpu,  # all threads; with the wall time, shows CPU contention
                     "num_detections": res.num_detections, "num_registered": res.num_registered,
+                    "num_refined": res.num_refined,
                     "num_mapped": sum(o.instance_id in mapped_ids for o in obs
                                       if o.pixel_count >= cfg.min_pixels),
                     "fitness": res.fitness, "inlier_rmse": res.inlier_rmse,
@@ -209,6 +214,7 @@ def run_localize(args: argparse.Namespace) -> int:
             summary = summarize(rows)
             mappable = [r for r in rows if r["num_mapped"] >= cfg.min_objects]
             summary["count_mappable"] = len(mappable)
+            summary["cpu_median_s"] = float(np.median([r["cpu_s"] for r in rows]))
             summary["success_rate_mappable"] = (
                 100.0 * sum(r["success"] for r in mappable) / len(mappable) if mappable else 0.0)
             summary.update({"embedder": spec, "protocol": proto, "map_seq": map_seq,

@@ -13,8 +13,12 @@
    to the map ends with status "no_candidates" instead of a forced guess. At most
    max_candidates assignments are enumerated;
 4. the k_best assignments (skipping one whose pairs are a subset of an already chosen one: it
-   adds no new hypothesis) are registered (eval.registration), best score first; registration
-   stops early once one reaches accept_fitness;
+   adds no new hypothesis) are aligned by RANSAC (eval.registration.coarse_align), best score
+   first. One whose RANSAC pose already overlaps the map by accept_fitness is refined by
+   coloured ICP at once, and the search ends if the refined pose keeps that overlap. Otherwise,
+   of the rest, those whose RANSAC pose overlaps the map most are refined, refine_top
+   refinements in all (ICP is ~80% of a registration's cost, and a pose that RANSAC could not
+   lay onto the map does not win after ICP);
 5. the pose of the assignment with the best overlap (fitness, then lower RMSE) is returned.
    (The reference code returned the pose from the means of the LAST assignment tried.)
 
@@ -31,7 +35,13 @@ import numpy as np
 
 from eval.memory import Memory, MemoryConfig
 from eval.perception import ObjectObservation
-from eval.registration import PreparedObject, RegistrationConfig, prepare_object, register
+from eval.registration import (
+    PreparedObject,
+    RegistrationConfig,
+    coarse_align,
+    prepare_object,
+    refine,
+)
 from simgen.errors import UserError
 
 
@@ -43,7 +53,8 @@ class LocalizerConfig:
     top_m: int = 3  # memory candidates kept per detection
     max_candidates: int = 50_000  # cap on enumerated assignments
     k_best: int = 5  # assignments registered (paper: the k lowest scores)
-    accept_fitness: float | None = 0.8  # stop registering once a pose reaches this; None = all k
+    refine_top: int = 3  # of those, the ones with the best RANSAC overlap get ICP
+    accept_fitness: float | None = 0.8  # stop refining once a pose reaches this; None = all
     min_fitness: float = 0.3  # a best fitness below this gives status "low_fitness"
     distance_floor: float = 1e-3  # distances are clipped here before the log
     max_distance: float | None = None  # pairs farther apart in embedding space are never used
@@ -57,8 +68,8 @@ class LocalizerConfig:
                             f"{self.min_objects}")
         if self.max_subset_size < self.min_objects or self.max_detections < self.min_objects:
             raise UserError("max_subset_size and max_detections must be >= min_objects")
-        if self.top_m < 1 or self.k_best < 1 or self.max_candidates < 1:
-            raise UserError("top_m, k_best and max_candidates must be >= 1")
+        if min(self.top_m, self.k_best, self.refine_top, self.max_candidates) < 1:
+            raise UserError("top_m, k_best, refine_top and max_candidates must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -76,7 +87,8 @@ class LocalizationResult:
     inlier_rmse: float | None = None
     candidate: Candidate | None = None
     num_detections: int = 0
-    num_registered: int = 0
+    num_registered: int = 0  # assignments aligned by RANSAC
+    num_refined: int = 0  # of those, refined by ICP
     time_s: float = 0.0
     tried: list[dict] = field(default_factory=list)
 
@@ -169,23 +181,52 @@ def localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: M
                                   time_s=time.perf_counter() - t0)
     rcfg = cfg.registration
     det_prep: dict[int, PreparedObject] = {}
-    best = None
-    tried = []
-    for c in chosen:
+
+    def pairs(c: Candidate):
         for d in c.detections:
             if d not in det_prep:
                 det_prep[d] = prepare_object(objects[d].points, objects[d].colors, rcfg,
                                              viewpoint=np.zeros(3))
-        res = register([det_prep[d] for d in c.detections],
-                       [prepared_memory(memory, a, rcfg) for a in c.memory], rcfg, seed=seed)
-        tried.append({"score": c.score, "fitness": res.fitness, "rmse": res.inlier_rmse,
-                      "detections": list(c.detections), "memory": list(c.memory)})
+        return [det_prep[d] for d in c.detections], [prepared_memory(memory, a, rcfg)
+                                                     for a in c.memory]
+
+    # In score order: RANSAC (cheap); a pose that already overlaps the map well is refined at
+    # once and may end the search. Afterwards the best-overlapping of the rest get ICP, up to
+    # refine_top refinements in all.
+    coarse: list = []
+    refined: dict[int, object] = {}
+    best = None
+    tried = []
+
+    def do_refine(i: int) -> bool:
+        nonlocal best
+        res = refine(*pairs(chosen[i]), coarse[i], rcfg)
+        refined[i] = res
+        tried[i].update(fitness=res.fitness, rmse=res.inlier_rmse)
         if best is None or (res.fitness, -res.inlier_rmse) > (best[1].fitness,
                                                                 -best[1].inlier_rmse):
-            best = (c, res)
-        if cfg.accept_fitness is not None and res.fitness >= cfg.accept_fitness:
+            best = (chosen[i], res)
+        return cfg.accept_fitness is not None and res.fitness >= cfg.accept_fitness
+
+    accept = cfg.accept_fitness if cfg.accept_fitness is not None else float("inf")
+    done = False
+    for i, c in enumerate(chosen):
+        coarse.append(coarse_align(*pairs(c), rcfg, seed=seed))
+        tried.append({"score": c.score, "detections": list(c.detections),
+                      "memory": list(c.memory), "ransac_overlap": coarse[i].overlap})
+        if coarse[i].overlap >= accept and len(refined) < cfg.refine_top and do_refine(i):
+            done = True
             break
+    if not done:
+        rest = sorted((i for i in range(len(coarse)) if i not in refined),
+                      key=lambda i: -coarse[i].overlap)
+        for i in rest[:max(cfg.refine_top - len(refined), 0)]:
+            if do_refine(i):
+                break
+    if best is None:  # refine_top used up early: keep the best RANSAC pose refined
+        do_refine(max(range(len(coarse)), key=lambda i: coarse[i].overlap))
     c, res = best
     status = "ok" if res.fitness >= cfg.min_fitness else "low_fitness"
     return LocalizationResult(status, res.transform, res.fitness, res.inlier_rmse, c,
-                              len(objects), len(tried), time.perf_counter() - t0, tried)
+                              len(objects), len(coarse), len(refined),
+                              time.perf_counter() - t0, tried)

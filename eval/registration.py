@@ -200,34 +200,59 @@ def _ransac(src, dst, src_f, dst_f, dist: float, cfg: RegistrationConfig, seed: 
     return best
 
 
-def register(detected: list[PreparedObject], memory: list[PreparedObject],
-             cfg: RegistrationConfig = RegistrationConfig(), seed: int = 0,
-             init: np.ndarray | None = None) -> RegistrationResult:
-    """Pose aligning detected[i] with memory[i] for all i (see the module doc).
+@dataclass(frozen=True)
+class CoarseResult:
+    transform: np.ndarray  # RANSAC pose (or the given init)
+    ransac_fitness: float
+    overlap: float  # share of detected points within the coarse ICP radius at that pose
+    num_points: int
+    time_s: float
 
-    init: skip RANSAC and start ICP from this transform (tests, tracking)."""
+
+def _check_pairs(detected, memory) -> None:
+    if len(detected) != len(memory) or not detected:
+        raise ValueError("registration needs equally many (>= 1) detected and memory objects")
+
+
+def coarse_align(detected: list[PreparedObject], memory: list[PreparedObject],
+                 cfg: RegistrationConfig = RegistrationConfig(), seed: int = 0,
+                 init: np.ndarray | None = None) -> CoarseResult:
+    """Step 2 of the module doc: RANSAC on pair-coded FPFH features, and the overlap of its pose
+    at the coarse ICP level (a cheap score to decide which candidates deserve ICP)."""
+    import open3d as o3d
+
+    t0 = time.perf_counter()
+    _check_pairs(detected, memory)
+    src, src_f = _stack_features(detected)
+    if init is None:
+        dst, dst_f = _stack_features(memory)
+        dist = cfg.ransac_distance_factor * cfg.feature_voxel
+        ransac = _ransac(src, dst, src_f, dst_f, dist, cfg, seed)
+        transform = np.asarray(ransac.transformation).copy()
+        ransac_fitness = float(ransac.fitness)
+    else:
+        transform = np.asarray(init, dtype=np.float64).copy()
+        ransac_fitness = float("nan")
+    overlap = o3d.pipelines.registration.evaluate_registration(
+        _level(detected, 0), _level(memory, 0), cfg.icp_distance_factor * cfg.icp_voxels[0],
+        transform).fitness
+    return CoarseResult(transform, ransac_fitness, float(overlap), len(src.points),
+                        time.perf_counter() - t0)
+
+
+def refine(detected: list[PreparedObject], memory: list[PreparedObject], coarse: CoarseResult,
+           cfg: RegistrationConfig = RegistrationConfig()) -> RegistrationResult:
+    """Steps 3-4 of the module doc: multi-scale coloured ICP from the coarse pose, then the
+    final overlap (fitness) and inlier RMSE."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
     t0 = time.perf_counter()
-    if len(detected) != len(memory) or not detected:
-        raise ValueError("register needs equally many (>= 1) detected and memory objects")
-    src, src_f = _stack_features(detected)
-    dst, dst_f = _stack_features(memory)
-    dist = cfg.ransac_distance_factor * cfg.feature_voxel
-    if init is None:
-        ransac = _ransac(src, dst, src_f, dst_f, dist, cfg, seed)
-        current = np.asarray(ransac.transformation).copy()
-        ransac_fitness = float(ransac.fitness)
-    else:
-        current = np.asarray(init, dtype=np.float64).copy()
-        ransac_fitness = float("nan")
-    ransac_transform = current.copy()
+    _check_pairs(detected, memory)
+    current = coarse.transform.copy()
+    # A pose this far off is a wrong assignment; ICP (~0.1-0.2 s a level) would not rescue it.
+    run_icp = coarse.overlap >= cfg.icp_min_overlap
     levels = [(_level(detected, k), _level(memory, k)) for k in range(len(cfg.icp_voxels))]
-    coarse = reg.evaluate_registration(*levels[0], cfg.icp_distance_factor * cfg.icp_voxels[0],
-                                       current)
-    # A pose this far off is a wrong assignment; ICP (~0.2 s a level) would not rescue it.
-    run_icp = coarse.fitness >= cfg.icp_min_overlap
     for k, (lv, iters) in enumerate(zip(cfg.icp_voxels, cfg.icp_iterations, strict=True)):
         if not run_icp:
             break
@@ -238,11 +263,21 @@ def register(detected: list[PreparedObject], memory: list[PreparedObject],
         try:
             res = reg.registration_colored_icp(
                 s, t, radius, current, reg.TransformationEstimationForColoredICP(), crit)
-        except RuntimeError:
+        except RuntimeError:  # no correspondences with colour: fall back to geometry only
             res = reg.registration_icp(s, t, radius, current,
                                        reg.TransformationEstimationPointToPlane(), crit)
         if res.fitness > 0 and np.isfinite(np.asarray(res.transformation)).all():
             current = np.asarray(res.transformation).copy()
     ev = reg.evaluate_registration(*levels[-1], cfg.fitness_distance, current)
-    return RegistrationResult(current, float(ev.fitness), float(ev.inlier_rmse), ransac_fitness,
-                              ransac_transform, len(src.points), time.perf_counter() - t0)
+    return RegistrationResult(current, float(ev.fitness), float(ev.inlier_rmse),
+                              coarse.ransac_fitness, coarse.transform, coarse.num_points,
+                              coarse.time_s + time.perf_counter() - t0)
+
+
+def register(detected: list[PreparedObject], memory: list[PreparedObject],
+             cfg: RegistrationConfig = RegistrationConfig(), seed: int = 0,
+             init: np.ndarray | None = None) -> RegistrationResult:
+    """Pose aligning detected[i] with memory[i] for all i: coarse_align, then refine.
+
+    init: skip RANSAC and start ICP from this transform (tests, tracking)."""
+    return refine(detected, memory, coarse_align(detected, memory, cfg, seed, init), cfg)

@@ -248,9 +248,14 @@ def test_localize_oracle_and_failure_statuses(scene):
     assert res.status == "ok"
     te, re = pose_errors(res.pose, q_pose)
     assert te < 0.02 and re < 0.01
-    assert res.num_registered == 1  # the correct assignment is scored first and accepted
+    assert res.num_refined == 1  # the correct assignment overlaps best and is accepted
     few = localize(query[:2], emb.embed(query[:2]), mem)
     assert few.status == "too_few_objects" and few.pose is None
+    from eval.memory import Memory
+
+    small = Memory(mem.objects[:2], mem.config)  # a map of two objects cannot give 3 pairs
+    none = localize(query, emb.embed(query), small)
+    assert none.status == "no_candidates" and none.pose is None
     with pytest.raises(UserError, match="min_objects must be >= 3"):
         LocalizerConfig(min_objects=2)
 
