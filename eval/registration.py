@@ -55,6 +55,7 @@ class RegistrationConfig:
     icp_min_overlap: float = 0.05  # skip ICP when fewer detected points than this share lie
     #                                within the coarse ICP radius at the RANSAC pose
     fitness_distance: float = 0.03  # metres: overlap threshold of the final score
+    threads: int | None = 1  # open3d's OpenMP threads (see set_open3d_threads); None = as is
 
     def __post_init__(self):
         from simgen.errors import UserError
@@ -63,6 +64,27 @@ class RegistrationConfig:
             raise UserError("icp_voxels and icp_iterations must be non-empty and equally long")
         if self.feature_voxel <= 0 or any(v <= 0 for v in self.icp_voxels):
             raise UserError("registration voxel sizes must be > 0")
+        if self.threads is not None and self.threads < 1:
+            raise UserError(f"registration threads must be >= 1, got {self.threads}")
+
+
+def set_open3d_threads(n: int) -> bool:
+    """Set the OpenMP thread count of open3d's parallel loops (RANSAC, ICP, normals).
+
+    open3d exposes no such setting and reads OMP_NUM_THREADS only when loaded, so we call
+    omp_set_num_threads of the libgomp it links (the system one; torch ships its own copy, which
+    this leaves alone). One thread makes RANSAC independent of thread scheduling (with two, a
+    seeded run could differ in rare queries) and, measured on our shared 2-core machines under
+    load, made localization ~1.6x faster than two spinning OpenMP threads. Returns False where
+    libgomp is not found (then nothing changes)."""
+    import ctypes
+
+    try:
+        gomp = ctypes.CDLL("libgomp.so.1")
+    except OSError:
+        return False
+    gomp.omp_set_num_threads(int(n))
+    return True
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,6 +140,8 @@ def prepare_object(points: np.ndarray, colors: np.ndarray, cfg: RegistrationConf
                    viewpoint: np.ndarray | None = None) -> PreparedObject:
     import open3d as o3d
 
+    if cfg.threads is not None:
+        set_open3d_threads(cfg.threads)
     v = cfg.feature_voxel
     sparse, _ = voxel_down(points, colors, v)
     normals = _normals(sparse, cfg.normal_radius_factor * v, viewpoint)
@@ -223,6 +247,8 @@ def coarse_align(detected: list[PreparedObject], memory: list[PreparedObject],
 
     t0 = time.perf_counter()
     _check_pairs(detected, memory)
+    if cfg.threads is not None:
+        set_open3d_threads(cfg.threads)
     src, src_f = _stack_features(detected)
     if init is None:
         dst, dst_f = _stack_features(memory)
@@ -249,6 +275,8 @@ def refine(detected: list[PreparedObject], memory: list[PreparedObject], coarse:
     reg = o3d.pipelines.registration
     t0 = time.perf_counter()
     _check_pairs(detected, memory)
+    if cfg.threads is not None:
+        set_open3d_threads(cfg.threads)
     current = coarse.transform.copy()
     # A pose this far off is a wrong assignment; ICP (~0.1-0.2 s a level) would not rescue it.
     run_icp = coarse.overlap >= cfg.icp_min_overlap

@@ -279,3 +279,15 @@ def test_dator_embedder_delegates(scene, tmp_path, monkeypatch):
     assert calls["n"] == (len(query), len(query), np.uint8, np.float32)
     assert e.shape == (len(query), 4) and e.dtype == np.float32
     assert np.allclose(np.linalg.norm(e, axis=1), 1.0)
+
+
+def test_localize_is_deterministic(scene):
+    # The random embedder makes the localizer try (and mostly fail) several assignments: the
+    # seeded, single-threaded RANSAC must still give the same pose twice.
+    _, map_obs, _, query = scene
+    mem = _memory(map_obs, "random")
+    emb = make_embedder("random").embed(query)
+    cfg = LocalizerConfig(k_best=3)
+    a, b = localize(query, emb, mem, cfg, seed=5), localize(query, emb, mem, cfg, seed=5)
+    assert a.num_registered == 3
+    assert np.array_equal(a.pose, b.pose) and a.fitness == b.fitness
