@@ -292,8 +292,9 @@ class Suite:
         return tuple(sorted(names))
 
     def digest(self) -> str:
-        """Short hash of the resolved definition (name and description excluded)."""
-        data = {k: v for k, v in _jsonable(self).items() if k not in ("name", "description")}
+        """Short hash of what determines the figures (not the name, description or tolerances)."""
+        data = {k: v for k, v in _jsonable(self).items()
+                if k not in ("name", "description", "tolerance")}
         return _hash(data)[:16]
 
 
@@ -776,14 +777,16 @@ def localize_stage(scene: Path, spec: LocalizeSpec, fault: Fault, checkpoint: Pa
              for name in spec.embedders}
     if "dator" in specs and checkpoint is None:
         raise UserError("embedder 'dator' needs a trained checkpoint")
-    results = localize_scene(dataset, spec, list(specs.values()), folder, progress)
-    return rename_embedders(results, {v: k for k, v in specs.items()})
+    return suite_embedder_names(localize_scene(dataset, spec, list(specs.values()), folder,
+                                               progress))
 
 
-def rename_embedders(results: dict, names: dict[str, str]) -> dict:
-    """results.json with embedder specs ('dator:/long/path.pt') replaced by suite names."""
+def suite_embedder_names(results: dict) -> dict:
+    """results.json with the embedder spec 'dator:PATH' replaced by the suite's name 'dator'
+    (PATH depends on where the output folder is, which the figures must not)."""
     def fix(row: dict) -> dict:
-        return {**row, "embedder": names.get(row["embedder"], row["embedder"])}
+        name = "dator" if row["embedder"].startswith("dator:") else row["embedder"]
+        return {**row, "embedder": name}
 
     return {**results, "summaries": [fix(s) for s in results["summaries"]],
             "queries": [fix(q) for q in results["queries"]]}
@@ -882,9 +885,8 @@ def run_suite(suite: Suite, cache_root: Path, *, progress: bool = True,
             f"localize-s{seed}", config, eval_code,
             lambda folder, seed=seed: localize_stage(scenes[seed], suite.localize, suite.fault,
                                                      checkpoint, folder, progress))
-        results = json.loads((folder / "results.json").read_text())
-        names = {f"dator:{checkpoint}": "dator"} if checkpoint is not None else {}
-        localize_results[seed] = rename_embedders(results, names)
+        localize_results[seed] = suite_embedder_names(
+            json.loads((folder / "results.json").read_text()))
     queries = [q for seed in suite.localized_seeds() for q in localize_results[seed]["queries"]]
     figures.update(localize_figures(queries, suite.localize))
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from simgen.errors import UserError
 
-CHUNK = 512  # queries per block: 512 x 10,000 floats is 20 MB (the stable sort dominates)
+CHUNK = 512  # queries per block: 512 x 10,000 floats is 20 MB
 
 
 def _check_ids(name: str, ids, n: int) -> np.ndarray:
@@ -36,6 +36,45 @@ def _check_ids(name: str, ids, n: int) -> np.ndarray:
     if arr.ndim != 1 or arr.shape[0] != n:
         raise UserError(f"{name} must be a 1-D array of length {n}, got shape {arr.shape}")
     return arr
+
+
+def _same_pid_ranks(dist: np.ndarray, qp: np.ndarray, gp: np.ndarray, groups: np.ndarray,
+                    group_start: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each query row, the gallery items with its pid: (row, 0-based rank in the stable
+    distance order, gallery index), sorted by row then rank.
+
+    Only these items enter the metrics, so rather than sorting whole rows we count, for each of
+    them, the items ahead of it: rank(j) = #{i: d_i < d_j} + #{i < j: d_i == d_j}, which is
+    exactly its position in a stable sort. That costs (pid group size) x (gallery) comparisons
+    a query instead of a sort, ~5x less for ReID-sized groups; rows with big groups fall back
+    to the sort."""
+    c, ng = dist.shape
+    sizes = group_start[qp + 1] - group_start[qp]
+    m = int(sizes.max()) if c else 0
+    if m == 0:
+        return (np.zeros(0, np.int64),) * 3
+    if m > 64:  # few identities, many views: sorting is cheaper
+        order = np.argsort(dist, axis=1, kind="stable")
+        rows, pos = np.nonzero(gp[order] == qp[:, None])
+        return rows, pos, order[rows, pos]
+    slot = np.arange(m)
+    valid = slot[None, :] < sizes[:, None]  # (c, m)
+    idx = np.where(valid, group_start[qp][:, None] + slot[None, :], 0)
+    gal = np.where(valid, groups[np.minimum(idx, len(groups) - 1)], 0)  # (c, m) gallery ids
+    vals = np.take_along_axis(dist, gal, axis=1)
+    ranks = np.empty((c, m), dtype=np.int64)
+    step = max(1, (1 << 25) // max(m * ng, 1))  # keep the (rows, m, ng) temporaries ~32 MB
+    col = np.arange(ng)
+    for a in range(0, c, step):
+        b = min(c, a + step)
+        d = dist[a:b, None, :]
+        v = vals[a:b, :, None]
+        ranks[a:b] = ((d < v).sum(-1) + ((d == v) & (col[None, None, :] < gal[a:b, :, None]))
+                      .sum(-1))
+    rows = np.repeat(np.arange(c), sizes)
+    rank_v, gal_v = ranks[valid], gal[valid]
+    key = np.lexsort((rank_v, rows))
+    return rows[key], rank_v[key], gal_v[key]
 
 
 def _evaluate_blocks(block_dist: Callable[[int, int], np.ndarray], nq: int, ng: int,
@@ -49,41 +88,58 @@ def _evaluate_blocks(block_dist: Callable[[int, int], np.ndarray], nq: int, ng: 
     q_camids = _check_ids("q_camids", q_camids, nq)
     g_camids = _check_ids("g_camids", g_camids, ng)
 
-    ranks_out = sorted({1, 5, 10, max_rank})
-    cmc_hits = np.zeros(max(ranks_out), dtype=np.int64)
+    # Small dense codes: the per-block gathers on int32 are cheaper than on arbitrary ids.
+    pid_values, pid_code = np.unique(np.concatenate([q_pids, g_pids]), return_inverse=True)
+    qp, gp = pid_code[:nq].astype(np.int32), pid_code[nq:].astype(np.int32)
+    cam_values, cam_code = np.unique(np.concatenate([q_camids, g_camids]), return_inverse=True)
+    qc, gc = cam_code[:nq].astype(np.int32), cam_code[nq:].astype(np.int32)
+
+    # gallery indices grouped by pid code: group k is groups[group_start[k]:group_start[k+1]]
+    groups = np.argsort(gp, kind="stable")
+    group_start = np.searchsorted(gp[groups], np.arange(len(pid_values) + 1))
+
+    n_cmc = max(10, max_rank)
+    cmc_hits = np.zeros(n_cmc, dtype=np.int64)
     ap_sum = inp_sum = 0.0
     n_valid = 0
     for start in range(0, nq, CHUNK):
         stop = min(start + CHUNK, nq)
         dist = np.asarray(block_dist(start, stop))  # float32 sorts ~20% faster than float64
-        order = np.argsort(dist, axis=1, kind="stable")
-        same_pid = g_pids[order] == q_pids[start:stop, None]
-        same_cam = g_camids[order] == q_camids[start:stop, None]
-        keep = ~(same_pid & same_cam)
-        match = same_pid & keep
-        # 1-based rank among kept items (at kept positions), and matches seen so far.
-        kept_rank = np.cumsum(keep, axis=1, dtype=np.int32)
-        cum_match = np.cumsum(match, axis=1, dtype=np.int32)
-        n_rel = cum_match[:, -1]
-        valid = n_rel > 0
-        if not valid.any():
+        c = stop - start
+        if np.isnan(dist).any():
+            raise UserError(f"distance matrix has NaN entries (queries {start}..{stop - 1})")
+        rows, pos, gal = _same_pid_ranks(dist, qp[start:stop], gp, groups, group_start)
+        if rows.size == 0:
             continue
-        match, kept_rank = match[valid], kept_rank[valid]
-        cum_match, n_rel = cum_match[valid], n_rel[valid]
-        rows = np.arange(match.shape[0])
-        n_valid += match.shape[0]
+        excluded = gc[gal] == qc[start + rows]
+        # excluded items ranked before each item of the same row
+        ex_before = np.cumsum(excluded) - excluded
+        first_of_row = np.r_[0, np.flatnonzero(np.diff(rows)) + 1]
+        row_len = np.diff(np.r_[first_of_row, rows.size])
+        ex_before = ex_before - np.repeat(ex_before[first_of_row], row_len)
+        keep = ~excluded
+        m_rows = rows[keep]
+        if m_rows.size == 0:
+            continue
+        kept_rank = (pos[keep] + 1 - ex_before[keep]).astype(np.float64)  # 1-based, filtered
+        n_rel = np.bincount(m_rows, minlength=c)
+        # 1-based index of each match among its row's matches
+        m_first = np.r_[0, np.flatnonzero(np.diff(m_rows)) + 1]
+        m_len = np.diff(np.r_[m_first, m_rows.size])
+        match_idx = np.arange(m_rows.size) - np.repeat(m_first, m_len) + 1
+        valid = n_rel > 0
+        n_valid += int(valid.sum())
         # AP: precision at each true match, averaged over the true matches.
-        precision = np.where(match, cum_match / np.maximum(kept_rank, 1), 0.0)
-        ap_sum += float((precision.sum(axis=1) / n_rel).sum())
-        # CMC: rank of the first true match.
-        first = kept_rank[rows, np.argmax(match, axis=1)]
-        for k in range(cmc_hits.shape[0]):
-            cmc_hits[k] += int((first <= k + 1).sum())
-        # INP: the hardest (last) true match.
-        last_pos = match.shape[1] - 1 - np.argmax(match[:, ::-1], axis=1)
-        inp_sum += float((n_rel / kept_rank[rows, last_pos]).sum())
+        ap = np.bincount(m_rows, weights=match_idx / kept_rank, minlength=c)
+        ap_sum += float((ap[valid] / n_rel[valid]).sum())
+        # CMC: rank of the first true match; INP: of the last (the hardest).
+        first = kept_rank[m_first]
+        last = kept_rank[m_first + m_len - 1]
+        cmc_hits += (first[:, None] <= np.arange(1, n_cmc + 1)[None, :]).sum(axis=0)
+        inp_sum += float((m_len / last).sum())
     if n_valid == 0:
         raise UserError("no query has a valid gallery match (same pid in another sequence)")
+    del pid_values, cam_values
     cmc = 100.0 * cmc_hits / n_valid
     out = {
         "mAP": 100.0 * ap_sum / n_valid,

@@ -77,6 +77,42 @@ def test_no_valid_query_is_user_error():
         evaluate(np.zeros((2, 2)), [1], [1, 2], [0, 0], [0, 1])
 
 
+def _reference(dist, q_pids, g_pids, q_cams, g_cams):
+    """Plain per-query loops, straight from the definitions."""
+    aps, inps, first = [], [], []
+    for i in range(dist.shape[0]):
+        order = sorted(range(dist.shape[1]), key=lambda j: (dist[i, j], j))
+        kept = [j for j in order if not (g_pids[j] == q_pids[i] and g_cams[j] == q_cams[i])]
+        hits = [r + 1 for r, j in enumerate(kept) if g_pids[j] == q_pids[i]]
+        if not hits:
+            continue
+        aps.append(np.mean([(n + 1) / r for n, r in enumerate(hits)]))
+        inps.append(len(hits) / hits[-1])
+        first.append(hits[0])
+    first = np.array(first)
+    return {"mAP": 100 * np.mean(aps), "mINP": 100 * np.mean(inps),
+            "rank1": 100 * np.mean(first <= 1), "rank5": 100 * np.mean(first <= 5),
+            "num_valid_queries": len(aps)}
+
+
+@pytest.mark.parametrize("n_pids", [40, 2])  # small pid groups (counting) and big ones (sort)
+def test_matches_reference_with_ties(n_pids):
+    rng = np.random.default_rng(n_pids)
+    nq, ng = 30, 200
+    dist = rng.integers(0, 8, size=(nq, ng)).astype(np.float32) / 8  # many exact ties
+    q_pids, g_pids = rng.integers(0, n_pids, nq), rng.integers(0, n_pids, ng)
+    q_cams, g_cams = rng.integers(0, 2, nq), rng.integers(0, 3, ng)
+    got = evaluate(dist, q_pids, g_pids, q_cams, g_cams)
+    want = _reference(dist, q_pids, g_pids, q_cams, g_cams)
+    for key, value in want.items():
+        assert got[key] == pytest.approx(value), key
+
+
+def test_nan_distance_is_user_error():
+    with pytest.raises(UserError, match="NaN"):
+        evaluate(np.array([[np.nan, 0.1]]), [1], [1, 1], [0], [1, 1])
+
+
 def test_embeddings_match_distmat_and_are_fast():
     rng = np.random.default_rng(0)
     nq, ng, e = 2000, 3000, 64
