@@ -51,6 +51,10 @@ def add_localize_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--k-best", type=int, default=None, help="assignments registered per query")
     p.add_argument("--top-m", type=int, default=None,
                    help="memory candidates kept per detection")
+    p.add_argument("--te-threshold", type=float, default=0.6,
+                   help="success: translation error below this, metres (default 0.6)")
+    p.add_argument("--re-threshold", type=float, default=0.3,
+                   help="success: rotation error below this, radians (default 0.3)")
     p.add_argument("--out", type=Path, default=Path("out/localize"),
                    help="output folder (default out/localize)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -101,10 +105,17 @@ def run_localize(args: argparse.Namespace) -> int:
     from eval.localizer import LocalizerConfig, localize
     from eval.memory import MemoryConfig, build_memory
     from eval.perception import PerceptionNoise, sequence_frame_objects
-    from eval.pose_metrics import is_success, plot_error_cdf, pose_errors, summarize
+    from eval.pose_metrics import (
+        SuccessThresholds,
+        is_success,
+        plot_error_cdf,
+        pose_errors,
+        summarize,
+    )
     from simgen.dataset import open_scene
 
     _validate(args)
+    thresholds = SuccessThresholds(te_m=args.te_threshold, re_rad=args.re_threshold)
     noise = PerceptionNoise.parse(args.noise)
     ds = open_scene(args.dataset)
     embedders = [make_embedder(spec, seed=args.seed) for spec in args.embedder]  # fail early
@@ -196,7 +207,7 @@ def run_localize(args: argparse.Namespace) -> int:
                     "embedder": spec, "protocol": proto, "map_seq": map_seq,
                     "query_seq": query_seq, "frame": f, "status": res.status,
                     "te": te, "re": re,
-                    "success": bool(te is not None and is_success(te, re)),
+                    "success": bool(te is not None and is_success(te, re, thresholds)),
                     "time_s": t_perc + (t2 - t1) + res.time_s,
                     "time_embed_s": t2 - t1, "time_localize_s": res.time_s,
                     "cpu_s": cpu,  # all threads; with the wall time, shows CPU contention
@@ -211,7 +222,7 @@ def run_localize(args: argparse.Namespace) -> int:
                     "pose_est": None if res.pose is None else np.round(res.pose, 6).tolist(),
                 })
                 bar.update(1)
-            summary = summarize(rows)
+            summary = summarize(rows, thresholds)
             mappable = [r for r in rows if r["num_mapped"] >= cfg.min_objects]
             summary["count_mappable"] = len(mappable)
             summary["cpu_median_s"] = float(np.median([r["cpu_s"] for r in rows]))
@@ -231,12 +242,13 @@ def run_localize(args: argparse.Namespace) -> int:
               "protocols": [list(p) for p in plan], "map_every": args.map_every,
               "map_offset": args.map_offset, "query_every": args.query_every,
               "query_offset": args.query_offset, "max_queries": args.max_queries,
-              "noise": asdict(noise), "seed": args.seed, "localizer": asdict(cfg)}
+              "noise": asdict(noise), "seed": args.seed, "thresholds": asdict(thresholds),
+              "localizer": asdict(cfg)}
     _write_text(out / "results.json", json.dumps(
         {"config": config, "summaries": summaries, "queries": records}, indent=1) + "\n")
     table = markdown_table(summaries)
     _write_text(out / "table.md", table)
-    plot_error_cdf(series, out / "cdf.png")
+    plot_error_cdf(series, out / "cdf.png", thresholds)
     print(table, end="")
     print(f"wrote {out / 'results.json'}, {out / 'table.md'}, {out / 'cdf.png'}")
     return 0

@@ -65,6 +65,8 @@ def test_localize_errors(boxds, tmp_path):
         run_localize(_args(boxds, "--embedder", "oracle", "--query-offset", "500", *out))
     with pytest.raises(UserError, match="--map-every must be >= 1"):
         run_localize(_args(boxds, "--embedder", "oracle", "--map-every", "0", *out))
+    with pytest.raises(UserError, match="success thresholds must be > 0"):
+        run_localize(_args(boxds, "--embedder", "oracle", "--te-threshold", "0", *out))
     with pytest.raises(UserError, match="bad --noise item"):
         run_localize(_args(boxds, "--embedder", "oracle", "--noise", "fog=1", *out))
     with pytest.raises(UserError, match="not a simgen dataset"):
