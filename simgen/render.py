@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -21,6 +22,8 @@ from simgen.geometry import CV_TO_GL
 from simgen.light import CeilingLight
 from simgen.scene import FloorPlan, Instance, Room, WallBox
 
+SHADER_DIR = Path(__file__).resolve().parent / "shaders"
+SHADINGS = ("lambert", "pbr")  # simgen's fast shader, pyrender's own
 MAX_LIGHTS = 4  # pyrender shades at most 4 point lights per mesh without per-node sorting
 STRUCTURE_ID = 0
 CEILING_COLOUR = (0.93, 0.93, 0.91)
@@ -148,11 +151,27 @@ def _index_hashed_node_class(pyrender):
 
 
 def _deterministic_node_order(scene) -> list:
+    """Visible opaque nodes near to far (so the depth test rejects hidden fragments before
+    they are shaded), instances before room structure, ties broken by name."""
     cam = scene.get_pose(scene.main_camera_node)[:3, 3]
     nodes = [n for n in scene.mesh_nodes if n.mesh.is_visible]
-    return sorted(nodes, key=lambda n: (n.mesh.is_transparent,
-                                        -float(np.linalg.norm(scene.get_pose(n)[:3, 3] - cam)),
+    return sorted(nodes, key=lambda n: (n.mesh.is_transparent, n.name.startswith("room_"),
+                                        float(np.linalg.norm(scene.get_pose(n)[:3, 3] - cam)),
                                         n.name))
+
+
+def _shader_cache(pyrender, shading: str):
+    """pyrender's shader cache with simgen's Lambert colour shader in place of its PBR one."""
+    from pyrender.shader_program import ShaderProgramCache
+
+    class LambertShaderCache(ShaderProgramCache):
+        def get_program(self, vertex_shader, fragment_shader, geometry_shader=None,
+                        defines=None):
+            if fragment_shader == "mesh.frag":
+                fragment_shader = str(SHADER_DIR / "mesh_lambert.frag")
+            return super().get_program(vertex_shader, fragment_shader, geometry_shader, defines)
+
+    return LambertShaderCache() if shading == "lambert" else ShaderProgramCache()
 
 
 def _coloured_mesh(pyrender, mesh, material):
@@ -175,10 +194,22 @@ class RenderedFrame:
 
 
 class SceneRenderer:
-    """Holds a pyrender scene for one built scene; `render` draws one posed frame."""
+    """Holds the pyrender scene of one built scene; `render` draws one posed frame.
+
+    The scene holds every room twice: for the colour pass, one merged mesh per room (structure
+    and furniture); for the segmentation pass, the structure and one node per instance. Each
+    pass shows only its own nodes of the rooms in view. pyrender's per-node cost is Python
+    (uniform binding, lighting), so the colour pass draws a handful of nodes instead of one per
+    instance; one scene (not two) keeps every mesh uploaded in the one GL context.
+    """
 
     def __init__(self, plan: FloorPlan, instances: list[Instance], room_colours: dict,
-                 lights: list[CeilingLight], camera: CameraModel, antialias: bool = False):
+                 lights: list[CeilingLight], camera: CameraModel, antialias: bool = False,
+                 shading: str = "lambert"):
+        import trimesh
+
+        if shading not in SHADINGS:
+            raise ValueError(f"shading must be one of {SHADINGS}, got {shading!r}")
         pyrender = _import_pyrender()
         self.pyrender = pyrender
         self.plan = plan
@@ -190,19 +221,26 @@ class SceneRenderer:
         material = pyrender.MetallicRoughnessMaterial(
             metallicFactor=0.0, roughnessFactor=0.85, alphaMode="OPAQUE",
             baseColorFactor=[1.0, 1.0, 1.0, 1.0])
-        self.room_nodes: dict[int, list] = {r.id: [] for r in plan.rooms}
+        self.colour_nodes: dict[int, list] = {r.id: [] for r in plan.rooms}
+        self.seg_nodes: dict[int, list] = {r.id: [] for r in plan.rooms}
         self.seg_map = {}
+        meshes = {inst.id: instance_mesh(inst) for inst in instances}
         for room in plan.rooms:
             floor_c, wall_c = room_colours[room.type]
-            mesh = room_structure_mesh(room, list(plan.walls), floor_c, wall_c)
-            node = self.scene.add(_coloured_mesh(pyrender, mesh, material),
+            structure = room_structure_mesh(room, list(plan.walls), floor_c, wall_c)
+            furniture = [meshes[i.id].copy().apply_transform(i.pose) for i in instances
+                         if i.room == room.id]
+            merged = trimesh.util.concatenate([structure, *furniture])
+            self.colour_nodes[room.id].append(self.scene.add(
+                _coloured_mesh(pyrender, merged, material), name=f"merged_{room.id:04d}"))
+            node = self.scene.add(_coloured_mesh(pyrender, structure, material),
                                   name=f"room_{room.id:04d}")
-            self.room_nodes[room.id].append(node)
+            self.seg_nodes[room.id].append(node)
             self.seg_map[node] = id_to_colour(STRUCTURE_ID)
         for inst in instances:
-            node = self.scene.add(_coloured_mesh(pyrender, instance_mesh(inst), material),
+            node = self.scene.add(_coloured_mesh(pyrender, meshes[inst.id], material),
                                   name=f"instance_{inst.id:06d}", pose=inst.pose)
-            self.room_nodes[inst.room].append(node)
+            self.seg_nodes[inst.room].append(node)
             self.seg_map[node] = id_to_colour(inst.id)
         cam = pyrender.IntrinsicsCamera(camera.fx, camera.fy, camera.cx + 0.5, camera.cy + 0.5,
                                         znear=0.05, zfar=60.0)
@@ -220,16 +258,20 @@ class SceneRenderer:
         # a set, which varies between runs and changes anti-aliased edge pixels. Breaking ties
         # by node name makes frames byte-identical for the same seed.
         self.renderer._renderer._sorted_mesh_nodes = _deterministic_node_order
+        self.renderer._renderer._program_cache = _shader_cache(pyrender, shading)
         _MSAA_SAMPLES["samples"] = 4 if antialias else 0
         self.renderer.render(self.scene, flags=pyrender.RenderFlags.DEPTH_ONLY)  # framebuffer
 
     def close(self) -> None:
         self.renderer.delete()
 
-    def _set_visibility(self, rooms: set[int]) -> None:
-        for rid, nodes in self.room_nodes.items():
-            for node in nodes:
-                node.mesh.is_visible = rid in rooms
+    def _show(self, nodes: dict[int, list], rooms: set[int]) -> None:
+        """Show exactly the given pass's nodes of the given rooms."""
+        for group in (self.colour_nodes, self.seg_nodes):
+            for rid, room_nodes in group.items():
+                visible = group is nodes and rid in rooms
+                for node in room_nodes:
+                    node.mesh.is_visible = visible
 
     def _set_lights(self, rooms: set[int], xy: np.ndarray, lighting: dict) -> None:
         cands = [lt for lt in self.lights if lt.room in rooms
@@ -254,10 +296,11 @@ class SceneRenderer:
         xy = pose[:2, 3]
         forward = pose[:3, 2]
         rooms = visible_rooms(self.plan, xy, _angle(forward[:2]), self.half_fov)
-        self._set_visibility(rooms)
         self._set_lights(rooms, xy, lighting)
         self.scene.set_pose(self.cam_node, pose @ CV_TO_GL)
+        self._show(self.colour_nodes, rooms)
         rgb, _ = self.renderer.render(self.scene, flags=pyrender.RenderFlags.NONE)
+        self._show(self.seg_nodes, rooms)
         seg, depth = self.renderer.render(self.scene, flags=pyrender.RenderFlags.SEG,
                                           seg_node_map=self.seg_map)
         ids = colour_to_id(seg)
