@@ -1,0 +1,45 @@
+"""Localization benchmark on the default scene: per-query latency (median, p95) and success
+rate for every embedder, same-sequence and cross-sequence protocols.
+
+    python bench/localize.py [--scene out/bench_default] [--dator CKPT]
+
+Builds the default `simgen build --rooms 4` scene when missing, runs `simgen localize` and writes
+bench/results/localize.md (the table) and bench/results/localize.json (its results.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", type=Path, default=Path("out/bench_default"))
+    ap.add_argument("--out", type=Path, default=Path("out/bench_localize"))
+    ap.add_argument("--dator", type=Path, default=None, help="a DATOR checkpoint to include")
+    args = ap.parse_args(argv)
+    simgen = [sys.executable, "-m", "simgen.cli"]
+    if not args.scene.exists():
+        subprocess.run([*simgen, "build", "--rooms", "4", "--out", str(args.scene), "--quiet"],
+                       check=True)
+    embedders = ["oracle", "random", "colorhist", "random-vit"]
+    if args.dator is not None:
+        embedders.append(f"dator:{args.dator}")
+    subprocess.run([*simgen, "localize", str(args.scene), "--embedder", *embedders,
+                    "--protocol", "both", "--out", str(args.out), "--overwrite", "--quiet"],
+                   check=True)
+    RESULTS.mkdir(exist_ok=True)
+    shutil.copy(args.out / "table.md", RESULTS / "localize.md")
+    shutil.copy(args.out / "results.json", RESULTS / "localize.json")
+    print((RESULTS / "localize.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
