@@ -651,11 +651,13 @@ def _hash(data: object) -> str:
 
 def code_fingerprint(*parts: str) -> str:
     """Hash of the source files under the given repository folders, so that a cached stage is
-    redone when the code that produced it changes (bench.py itself is excluded: it only reports)."""
+    redone when the code that produced it changes. bench.py and the suite files are left out:
+    what they pass to a stage is part of the stage's configuration already."""
     digest = hashlib.sha256()
     for part in parts:
         for path in sorted((REPO_ROOT / part).rglob("*")):
-            if path.suffix not in (".py", ".toml") or path == Path(__file__).resolve():
+            if path.suffix not in (".py", ".toml") or path == Path(__file__).resolve() or \
+                    SUITE_DIR in path.parents:
                 continue
             digest.update(str(path.relative_to(REPO_ROOT)).encode())
             digest.update(path.read_bytes())
@@ -874,6 +876,12 @@ def run_suite(suite: Suite, cache_root: Path, *, progress: bool = True,
                                lambda folder: train_dator(suite.dator, reid_root, folder, progress))
             checkpoint = folder / "last.pt"
 
+    if suite.uses_dator() and suite.dator.threads is not None:
+        import torch
+
+        # Inference with the thread count of training, also when training came from the cache:
+        # a different count changes the embeddings' last bits, and with them, rarely, a figure.
+        torch.set_num_threads(suite.dator.threads)
     figures: dict[str, float | None] = {}
     localize_results = {}
     eval_code = code_fingerprint("eval", "dator", "simgen")
@@ -892,9 +900,13 @@ def run_suite(suite: Suite, cache_root: Path, *, progress: bool = True,
 
     reid_rows: list[dict] = []
     if suite.reid is not None and suite.reid.evaluate:
-        log("reid evaluation: running")
+        log("reid-eval: running")
+        eval_started = time.perf_counter()
         reid_fig, reid_rows = reid_figures(reid_root, suite.reid.evaluate, checkpoint)
         figures.update(reid_fig)
+        cache.records.append(StageRecord("reid-eval", reid_root, False,
+                                         time.perf_counter() - eval_started))
+        log(f"reid-eval: done in {cache.records[-1].seconds:.1f} s")
     rounded = {name: round_figure(value) for name, value in sorted(figures.items())}
     return SuiteRun(rounded, localize_results, reid_rows, list(cache.records),
                     time.perf_counter() - started)
