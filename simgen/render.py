@@ -89,8 +89,11 @@ def id_to_colour(instance_id: int) -> np.ndarray:
 
 
 def colour_to_id(seg: np.ndarray) -> np.ndarray:
-    s = seg.astype(np.uint32)
-    return (s[..., 0] | (s[..., 1] << 8) | (s[..., 2] << 16)).astype(np.uint32)
+    """Instance ids from the 24-bit seg colours, as uint16 (masks are 16-bit PNGs; a scene with
+    more than 65535 instances is refused when it is built)."""
+    if seg[..., 2].any():
+        raise ValueError("instance id above 65535 in a segmentation image")
+    return seg[..., 0].astype(np.uint16) | (seg[..., 1].astype(np.uint16) << 8)
 
 
 def _angle(v: np.ndarray) -> float:
@@ -303,8 +306,8 @@ class SceneRenderer:
         self._show(self.seg_nodes, rooms)
         seg, depth = self.renderer.render(self.scene, flags=pyrender.RenderFlags.SEG,
                                           seg_node_map=self.seg_map)
-        ids = colour_to_id(seg)
+        ids = colour_to_id(np.ascontiguousarray(seg))
         counts = np.bincount(ids.ravel(), minlength=1)
         visible = {int(i): int(c) for i, c in enumerate(counts) if i and c}
         return RenderedFrame(np.ascontiguousarray(rgb[..., :3]), depth.astype(np.float32),
-                             ids.astype(np.uint16), visible, tuple(sorted(rooms)))
+                             ids, visible, tuple(sorted(rooms)))

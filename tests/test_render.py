@@ -57,9 +57,11 @@ def test_floor_depth_matches_the_ray_plane_intersection(renderer):
 
 
 def test_seg_ids_round_trip():
-    ids = np.array([0, 1, 255, 256, 65535, 70000])
+    ids = np.array([0, 1, 255, 256, 4097, 65535])
     colours = np.stack([id_to_colour(int(i)) for i in ids])
     assert colour_to_id(colours[None]).ravel().tolist() == ids.tolist()
+    with pytest.raises(ValueError, match="above 65535"):
+        colour_to_id(id_to_colour(70000)[None, None])
 
 
 def test_portal_culling():
