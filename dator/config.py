@@ -22,6 +22,9 @@ def _check_probability(name: str, value: float) -> None:
     _check(0.0 <= value <= 1.0, f"{name} = {value} is out of range (0 <= {name} <= 1)")
 
 
+RGB_NORMS = ("imagenet", "exposure", "grey_world")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Two ViT backbones (RGB, depth), LoRA on the last blocks, deformable fusion, weighing net."""
@@ -84,6 +87,15 @@ class DataConfig:
     brightness: float = 0.3  # colour jitter, colour only: factors in 1 +- value
     contrast: float = 0.3
     saturation: float = 0.3
+    # Lighting augmentation, colour only (0 = off): a per-channel gain in 1 +- channel_gain (a
+    # colour cast: warm / cool light) and a gamma exp(U(-gamma, gamma)) (a different exposure
+    # curve), on top of the jitter above.
+    channel_gain: float = 0.0
+    gamma: float = 0.0
+    # Colour normalisation before the ImageNet mean / std: "imagenet" (none), "exposure" (scale
+    # each crop so its mean grey level is 0.45: a brighter or dimmer light cancels) or
+    # "grey_world" (scale each channel so its crop mean is 0.45: a colour cast cancels too).
+    rgb_norm: str = "imagenet"
     depth_noise_m: float = 0.01  # Gaussian noise on valid depth, std in metres
     depth_holes_p: float = 0.5  # probability of punching random holes (no reading) in depth
     depth_holes_max: int = 4  # at most this many rectangular holes per crop
@@ -100,9 +112,12 @@ class DataConfig:
         _check(
             0 < low <= high < 1, f"data.erase_area = {self.erase_area} needs 0 < low <= high < 1"
         )
-        for name in ("brightness", "contrast", "saturation"):
+        for name in ("brightness", "contrast", "saturation", "channel_gain"):
             value = getattr(self, name)
             _check(0 <= value < 1, f"data.{name} = {value} is out of range (0 <= {name} < 1)")
+        _check(self.rgb_norm in RGB_NORMS, f"data.rgb_norm = {self.rgb_norm!r} is not one of "
+               f"({', '.join(RGB_NORMS)})")
+        _check(0 <= self.gamma <= 1, f"data.gamma = {self.gamma} is out of range (0 <= gamma <= 1)")
         _check(self.depth_noise_m >= 0, "data.depth_noise_m must be >= 0")
         _check(self.depth_holes_max >= 0, "data.depth_holes_max must be >= 0")
 
@@ -122,8 +137,14 @@ class TrainConfig:
     views_per_id: int = 4  # K
     label_smoothing: float = 0.1
     triplet_margin: float = 0.3
-    p_rgb_drop: float = 0.15  # per sample: zero the colour input with this probability ...
-    p_depth_drop: float = 0.15  # ... or the depth input with this one (never both)
+    # Modality dropout (paper eq.): per sample, zero the colour encoder features f_RGB^enc with
+    # p_rgb_drop, or else the depth encoder features with p_depth_drop (never both).
+    p_rgb_drop: float = 0.15
+    p_depth_drop: float = 0.15
+    # Auxiliary per-path ID losses (not in the paper; 0 = off): CE + triplet on the pooled f_R and
+    # f_D, each through its own BNNeck classifier, added with this weight (a common ReID trick
+    # that keeps both paths discriminative on their own). The aux heads are not used at inference.
+    path_loss_weight: float = 0.0
     bf16: bool = False  # bf16 autocast for the forward pass
 
     @property
@@ -138,6 +159,7 @@ class TrainConfig:
         _check(self.warmup_epochs >= 0, "train.warmup_epochs must be >= 0")
         _check(self.ids_per_batch >= 2, f"train.ids_per_batch = {self.ids_per_batch} must be >= 2")
         _check(self.views_per_id >= 2, f"train.views_per_id = {self.views_per_id} must be >= 2")
+        _check(self.path_loss_weight >= 0, "train.path_loss_weight must be >= 0")
         _check(0 <= self.label_smoothing < 1, "train.label_smoothing must be in [0, 1)")
         _check(self.triplet_margin >= 0, "train.triplet_margin must be >= 0")
         _check_probability("train.p_rgb_drop", self.p_rgb_drop)
@@ -220,15 +242,29 @@ TINY = DatorConfig(
         deform_heads=4,
         weighing_hidden=64,
     ),
-    data=DataConfig(height=128, width=64, pad=8),
+    # Query and gallery come from sequences under other lights (dim / warm / cool / flicker /
+    # a room switched off): grey-world colour normalisation cancels a light's brightness and
+    # colour cast per crop, and the lighting augmentation covers what it leaves (clipped
+    # highlights, another exposure curve). Without it the colour path learnt nothing that
+    # transferred (colour-only mAP 7 on bench/reid_set.py's set, 33 with it at 12 epochs).
+    data=DataConfig(
+        height=128, width=64, pad=8,
+        brightness=0.4, channel_gain=0.15, gamma=0.3, rgb_norm="grey_world",
+        depth_scale_m=1.0,  # +-4 m around the median after clipping: more of the room behind
+    ),
     train=TrainConfig(
         optimizer="adamw",
         lr=1e-3,
         weight_decay=0.05,
-        epochs=12,
+        epochs=36,  # about 4-6 minutes on one busy CPU core
         warmup_epochs=1.0,
         ids_per_batch=8,
         views_per_id=4,
+        # Colour is the stronger modality here once normalised; dropping it more often keeps
+        # the depth path learning (the collapse modality dropout is there to prevent).
+        p_rgb_drop=0.3,
+        p_depth_drop=0.15,
+        path_loss_weight=0.5,  # auxiliary per-path ID losses (not in the paper's recipe)
     ),
 )
 

@@ -7,9 +7,11 @@ Every random draw comes from a numpy Generator derived from (seed, epoch) for th
 (seed, epoch, step, sample) for augmentation and modality dropout. Training state therefore holds
 no mutable RNG: a resumed run, or a run on any number of DDP ranks, draws the same numbers.
 
-Input normalisation: colour with the ImageNet mean / std (what timm's pretrained ViTs expect);
+Input normalisation: colour with the ImageNet mean / std (what timm's pretrained ViTs expect),
+optionally after a per-crop exposure / grey-world scaling (DataConfig.rgb_norm);
 depth per crop as (metres - median of valid pixels) / depth_scale_m, clipped, 0 where there is no
-reading (see DataConfig). "Zeroing a modality" means zeroing these normalised arrays.
+reading (see DataConfig). Modality dropout only draws the per-sample keep flags here; the model
+zeroes the dropped modality's encoder features (dator.model).
 """
 
 from __future__ import annotations
@@ -100,9 +102,32 @@ def load_split(
 # ---------------------------------------------------------------- normalisation
 
 
-def normalize_rgb(rgb01: np.ndarray) -> np.ndarray:
-    """(..., H, W, 3) float in [0, 1] -> (..., 3, H, W) float32 ImageNet-normalised."""
-    out = (rgb01.astype(np.float32) - RGB_MEAN) / RGB_STD
+RGB_NORM_LEVEL = 0.45  # the crop mean that "exposure" / "grey_world" normalisation scales to
+
+
+def crop_colour_gains(rgb01: np.ndarray, data: DataConfig | None) -> np.ndarray:
+    """(..., H, W, 3) -> (..., 1, 1, 3) factors of data.rgb_norm (ones for "imagenet")."""
+    shape = rgb01.shape[:-3] + (1, 1, 3)
+    if data is None or data.rgb_norm == "imagenet":
+        return np.ones(shape, np.float32)
+    mean = rgb01.astype(np.float32).mean(axis=(-3, -2), keepdims=True)  # (..., 1, 1, 3)
+    if data.rgb_norm == "exposure":
+        mean = np.broadcast_to(mean.mean(axis=-1, keepdims=True), shape)
+    return (RGB_NORM_LEVEL / np.maximum(mean, 0.02)).astype(np.float32)
+
+
+def normalize_rgb(
+    rgb01: np.ndarray, data: DataConfig | None = None, gains: np.ndarray | None = None
+) -> np.ndarray:
+    """(..., H, W, 3) float in [0, 1] -> (..., 3, H, W) float32 ImageNet-normalised.
+
+    With `data`, the crop is first scaled by its data.rgb_norm gains (computed here unless
+    given: training computes them before padding the crop).
+    """
+    rgb01 = rgb01.astype(np.float32)
+    if gains is None:
+        gains = crop_colour_gains(rgb01, data)
+    out = (rgb01 * gains - RGB_MEAN) / RGB_STD
     return np.moveaxis(out, -1, -3)
 
 
@@ -138,13 +163,13 @@ def prepare_inputs(
             for d in depth_crops_m
         ]
     )
-    return normalize_rgb(rgb / 255.0), depth[:, None]
+    return normalize_rgb(rgb / 255.0, data), depth[:, None]
 
 
 def eval_inputs(crops: CropSet, indices: np.ndarray, data: DataConfig):
     depth_m = crops.depth_metres(indices)
     depth = np.stack([normalize_depth(d, data) for d in depth_m])[:, None]
-    return normalize_rgb(crops.rgb[indices] / 255.0), depth
+    return normalize_rgb(crops.rgb[indices] / 255.0, data), depth
 
 
 # ---------------------------------------------------------------- PK sampling
@@ -225,7 +250,13 @@ def _colour_jitter(rgb01: np.ndarray, data: DataConfig, rng: np.random.Generator
     out = grey.mean() + (out - grey.mean()) * (1 + data.contrast * contrast)
     grey = out @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
     out = grey[..., None] + (out - grey[..., None]) * (1 + data.saturation * saturation)
-    return np.clip(out, 0, 1)
+    out = np.clip(out, 0, 1)
+    if data.channel_gain > 0:  # colour cast of the light (warm / cool)
+        gains = 1 + data.channel_gain * rng.uniform(-1, 1, size=3)
+        out = np.clip(out * gains.astype(np.float32), 0, 1)
+    if data.gamma > 0:  # another exposure curve
+        out = out ** np.float32(np.exp(rng.uniform(-data.gamma, data.gamma)))
+    return out
 
 
 def _random_box(height: int, width: int, area: tuple[float, float], rng: np.random.Generator):
@@ -259,10 +290,11 @@ def augment_sample(
     and holes are depth only; random erasing hides the same rectangle in both (an occluder):
     colour gets Gaussian noise there, depth "no reading".
     """
-    rgb, depth_m = _flip_and_pad_crop(rgb, depth_m, data, rng)
     rgb01 = _colour_jitter(rgb.astype(np.float32) / 255.0, data, rng)
+    gains = crop_colour_gains(rgb01, data)  # of the whole crop, before padding
+    rgb01, depth_m = _flip_and_pad_crop(rgb01, depth_m, data, rng)
     depth_m = _depth_noise_and_holes(np.ascontiguousarray(depth_m, np.float32), data, rng)
-    rgb_n = normalize_rgb(rgb01)
+    rgb_n = normalize_rgb(rgb01, gains=gains)
     depth_n = normalize_depth(depth_m, data)
     if rng.random() < data.erase_p:
         top, left, h, w = _random_box(data.height, data.width, data.erase_area, rng)

@@ -1,4 +1,5 @@
-"""Losses: label-smoothed cross-entropy (through the BNNeck classifier) + batch-hard triplet."""
+"""Losses: label-smoothed cross-entropy (through the BNNeck classifier) + batch-hard triplet,
+and the optional auxiliary per-path version of both (see dator.model)."""
 
 from __future__ import annotations
 
@@ -36,3 +37,27 @@ def reid_loss(
     ce = F.cross_entropy(logits.float(), labels, label_smoothing=label_smoothing)
     triplet = batch_hard_triplet_loss(features.float(), labels, margin)
     return ce + triplet, ce, triplet
+
+
+def path_loss(
+    logits: torch.Tensor,
+    features: torch.Tensor,
+    labels: torch.Tensor,
+    keep: torch.Tensor,
+    *,
+    label_smoothing: float,
+    margin: float,
+) -> torch.Tensor:
+    """CE + triplet of one path's auxiliary head over the samples whose modality was kept.
+
+    A sample whose modality was dropped carries no information on this path, so it adds nothing
+    (every row still goes through the head, so all its parameters join the graph, as DDP needs).
+    """
+    keep = keep.to(torch.bool)
+    per_sample = F.cross_entropy(logits.float(), labels, label_smoothing=label_smoothing,
+                                 reduction="none")
+    ce = (per_sample * keep).sum() / keep.sum().clamp_min(1)
+    if int(keep.sum()) < 2:  # no pair to mine
+        return ce + features.float().sum() * 0.0
+    triplet = batch_hard_triplet_loss(features.float()[keep], labels[keep], margin)
+    return ce + triplet

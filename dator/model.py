@@ -14,8 +14,15 @@ path Y (whose residual it joins) with the sampling steered by path X.
 
 The inference embedding is the BN-necked feature (as in BNNeck / TransReID): it is the one the
 classifier was trained on, and its per-channel normalisation suits cosine distance; the pre-BN
-feature is the one the triplet loss shapes. Single-modality inference ("rgb" / "depth") zeroes
-the other modality's (normalised) input, exactly what modality dropout does in training.
+feature is the one the triplet loss shapes.
+
+Modality dropout follows the paper's equation: it zeroes a sample's *encoder features*
+f_RGB^enc or f_depth^enc (keep_rgb / keep_depth masks), not its input image (a zero image still
+gives a ViT a non-zero feature map: position embeddings, biases). Single-modality inference
+("rgb" / "depth") does exactly the same for every sample, and skips the unused backbone.
+
+Optional auxiliary per-path heads (train.path_loss_weight > 0, not in the paper): pooled f_R and
+f_D each get their own BNNeck classifier for an extra ID loss in training; inference ignores them.
 """
 
 from __future__ import annotations
@@ -174,6 +181,9 @@ class DatorOutput(NamedTuple):
     bn_feat: torch.Tensor  # (B, E) after BNNeck: the inference embedding
     logits: torch.Tensor  # (B, num_classes)
     alpha: torch.Tensor  # (B, N, 1) weighing-network map
+    # Auxiliary per-path outputs ((rgb, depth) pairs) when the model has path heads, else None:
+    path_feats: tuple[torch.Tensor, torch.Tensor] | None = None  # pooled f_R, f_D (B, E)
+    path_logits: tuple[torch.Tensor, torch.Tensor] | None = None  # (B, num_classes) each
 
 
 def _make_backbone(config: DatorConfig, in_chans: int) -> VisionTransformer:
@@ -191,11 +201,11 @@ def _make_backbone(config: DatorConfig, in_chans: int) -> VisionTransformer:
     return vit
 
 
-def zero_modalities(rgb, depth, keep_rgb: torch.Tensor, keep_depth: torch.Tensor):
-    """Per-sample zeroing of normalised inputs; keep_* are (B,) bool."""
-    rgb = rgb * keep_rgb.to(rgb.dtype).view(-1, 1, 1, 1)
-    depth = depth * keep_depth.to(depth.dtype).view(-1, 1, 1, 1)
-    return rgb, depth
+def zero_modalities(f_rgb, f_depth, keep_rgb: torch.Tensor, keep_depth: torch.Tensor):
+    """Per-sample zeroing of (B, N, E) encoder features (modality dropout); keep_* are (B,) bool."""
+    f_rgb = f_rgb * keep_rgb.to(f_rgb.dtype).view(-1, 1, 1)
+    f_depth = f_depth * keep_depth.to(f_depth.dtype).view(-1, 1, 1)
+    return f_rgb, f_depth
 
 
 class Dator(nn.Module):
@@ -210,6 +220,11 @@ class Dator(nn.Module):
         self.fusion = DualPathFusion(m.embed_dim, m.deform_heads, m.deform_points)
         self.weighing = WeighingNet(m.embed_dim, m.weighing_hidden)
         self.head = BNNeckHead(m.embed_dim, num_classes)
+        self.path_heads = None
+        if config.train.path_loss_weight > 0:
+            self.path_heads = nn.ModuleList(
+                [BNNeckHead(m.embed_dim, num_classes), BNNeckHead(m.embed_dim, num_classes)]
+            )
         self.set_trainable(train_backbone=m.train_backbone)
 
     def init_weights(self, generator: torch.Generator) -> None:
@@ -221,32 +236,64 @@ class Dator(nn.Module):
         self.fusion.init_weights(generator)
         self.weighing.init_weights(generator)
         self.head.init_weights(generator)
+        if self.path_heads is not None:
+            for head in self.path_heads:
+                head.init_weights(generator)
 
     def set_trainable(self, train_backbone: bool) -> None:
         for backbone in (self.rgb_backbone, self.depth_backbone):
             for name, param in backbone.named_parameters():
                 param.requires_grad_(train_backbone or is_lora_parameter(name))
         self.head.bnneck.bias.requires_grad_(False)
+        if self.path_heads is not None:
+            for head in self.path_heads:
+                head.bnneck.bias.requires_grad_(False)
 
-    def forward(self, rgb: torch.Tensor, depth: torch.Tensor, mode: str = "full") -> DatorOutput:
-        """rgb (B, 3, H, W) and depth (B, 1, H, W), both normalised; mode full | rgb | depth."""
+    def forward(
+        self,
+        rgb: torch.Tensor,
+        depth: torch.Tensor,
+        mode: str = "full",
+        keep_rgb: torch.Tensor | None = None,
+        keep_depth: torch.Tensor | None = None,
+    ) -> DatorOutput:
+        """rgb (B, 3, H, W) and depth (B, 1, H, W), both normalised; mode full | rgb | depth.
+
+        keep_rgb / keep_depth (B,) bool: modality dropout, zeroing those samples' encoder
+        features (training); mode rgb / depth zeroes one modality's features for all samples.
+        """
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-        if mode == "rgb":
-            depth = torch.zeros_like(depth)
-        elif mode == "depth":
-            rgb = torch.zeros_like(rgb)
         grid = (rgb.shape[-2] // self.rgb_backbone.patch_size,
                 rgb.shape[-1] // self.rgb_backbone.patch_size)
-        f_rgb = self.rgb_backbone.forward_features(rgb)[:, 1:]
-        f_depth = self.depth_backbone.forward_features(depth)[:, 1:]
+        f_rgb = f_depth = None
+        if mode != "depth":
+            f_rgb = self.rgb_backbone.forward_features(rgb)[:, 1:]
+        if mode != "rgb":
+            f_depth = self.depth_backbone.forward_features(depth)[:, 1:]
+        f_rgb = torch.zeros_like(f_depth) if f_rgb is None else f_rgb
+        f_depth = torch.zeros_like(f_rgb) if f_depth is None else f_depth
+        if keep_rgb is not None or keep_depth is not None:
+            ones = torch.ones(f_rgb.shape[0], dtype=torch.bool, device=f_rgb.device)
+            f_rgb, f_depth = zero_modalities(
+                f_rgb, f_depth,
+                ones if keep_rgb is None else keep_rgb,
+                ones if keep_depth is None else keep_depth,
+            )
         f_r, f_d = self.fusion(f_rgb, f_depth, grid)
         alpha = self.weighing(f_rgb, f_depth, grid)
         fused = alpha * f_r + (1 - alpha) * f_d
         feat = fused.mean(dim=1)
         bn_feat = self.head.bnneck(feat.float())
         logits = self.head.classifier(bn_feat)
-        return DatorOutput(feat.float(), bn_feat, logits, alpha)
+        path_feats = path_logits = None
+        if self.path_heads is not None:
+            path_feats = (f_r.mean(dim=1).float(), f_d.mean(dim=1).float())
+            path_logits = tuple(
+                head.classifier(head.bnneck(f))
+                for head, f in zip(self.path_heads, path_feats, strict=True)
+            )
+        return DatorOutput(feat.float(), bn_feat, logits, alpha, path_feats, path_logits)
 
 
 def build_model(config: DatorConfig, num_classes: int, seed: int = 0) -> Dator:
@@ -269,6 +316,7 @@ def part_of(name: str) -> str:
         "fusion": "deformable modules",
         "weighing": "weighing net",
         "head": "head",
+        "path_heads": "head",
     }[prefix]
 
 

@@ -5,7 +5,8 @@
 Trains the config on R (or takes --checkpoint), evaluates query vs bounding_box_test with the
 Market-1501 protocol, and writes a markdown table of mAP and rank-1. Baseline rows (colour
 histogram, random ViT) come from eval/embedders.py when it is importable; they are skipped
-otherwise, or with --baselines none.
+otherwise, or with --baselines none. Training evaluates nothing on the way and the table takes
+the last checkpoint: no epoch is chosen on the test split.
 """
 
 from __future__ import annotations
@@ -152,7 +153,7 @@ def make_table(
     progress: bool = True,
 ) -> str:
     """Markdown table for `reid_root`; trains `config` unless `checkpoint` is given."""
-    from dator.checkpoint import BEST, LAST
+    from dator.checkpoint import LAST
 
     reid_root = Path(reid_root)
     baselines = list(BASELINES) if baselines is None else baselines
@@ -161,10 +162,11 @@ def make_table(
             from dator.train import train
 
             train_dir = Path(ckpt_dir) if ckpt_dir is not None else Path(scratch)
+            # eval_every=0 and last.pt: no checkpoint selection on the query / gallery split
+            # (picking the epoch with the best test mAP would tune on the test set).
             result = train(reid_root, config, train_dir, epochs=epochs, seed=seed,
-                           progress=progress)
-            best = train_dir / BEST
-            checkpoint = best if best.is_file() else train_dir / LAST
+                           eval_every=0, overwrite=True, progress=progress)
+            checkpoint = train_dir / LAST
             name = config if isinstance(config, str) else config.name
             detail = f"config {name}, {result['epochs_done']} epochs, seed {seed}"
         else:

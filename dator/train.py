@@ -44,7 +44,7 @@ from dator.config import DatorConfig, config_to_dict, get_config
 from dator.data import CropSet, load_split, make_train_batch, pk_epoch_batches
 from dator.data import shard_batch as shard_pk_batch
 from dator.embed import embed_crop_set
-from dator.losses import reid_loss
+from dator.losses import path_loss, reid_loss
 from dator.model import MODES, Dator, build_model, format_parameter_summary, parameter_counts
 from dator.vit import load_timm_weights
 from simgen.errors import UserError
@@ -188,25 +188,25 @@ def _train_step(model, batch, optimizer, scheduler, config: DatorConfig, device)
     keep_rgb = torch.from_numpy(batch.keep_rgb).to(device)
     keep_depth = torch.from_numpy(batch.keep_depth).to(device)
     labels = torch.from_numpy(batch.labels).to(device)
-    rgb = rgb * keep_rgb.to(rgb.dtype).view(-1, 1, 1, 1)  # modality dropout
-    depth = depth * keep_depth.to(depth.dtype).view(-1, 1, 1, 1)
-    autocast = (
-        torch.autocast(device.type, dtype=torch.bfloat16) if config.train.bf16 else nullcontext()
-    )
+    t = config.train
+    autocast = torch.autocast(device.type, dtype=torch.bfloat16) if t.bf16 else nullcontext()
     with autocast:
-        out = model(rgb, depth)
+        out = model(rgb, depth, keep_rgb=keep_rgb, keep_depth=keep_depth)  # modality dropout
     loss, ce, triplet = reid_loss(
-        out.logits,
-        out.feat,
-        labels,
-        label_smoothing=config.train.label_smoothing,
-        margin=config.train.triplet_margin,
+        out.logits, out.feat, labels, label_smoothing=t.label_smoothing, margin=t.triplet_margin
     )
+    aux = torch.zeros((), device=loss.device)
+    if out.path_logits is not None and t.path_loss_weight > 0:
+        for logits, feat, keep in zip(out.path_logits, out.path_feats, (keep_rgb, keep_depth),
+                                      strict=True):
+            aux = aux + path_loss(logits, feat, labels, keep,
+                                  label_smoothing=t.label_smoothing, margin=t.triplet_margin)
+        loss = loss + t.path_loss_weight * aux
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()
     scheduler.step()
-    return [loss.item(), ce.item(), triplet.item()]
+    return [loss.item(), ce.item(), triplet.item(), aux.item()]
 
 
 def _checkpoint_state(model, optimizer, scheduler, config, num_classes, progress, seed) -> dict:
@@ -379,7 +379,7 @@ def train(
     while progress_state.epoch < t.epochs and not reached_max_steps:
         epoch = progress_state.epoch
         batches = pk_epoch_batches(train_set.pids, ids_per_batch, t.views_per_id, seed, epoch)
-        sums, done_steps, started = [0.0, 0.0, 0.0], 0, time.perf_counter()
+        sums, done_steps, started = [0.0, 0.0, 0.0, 0.0], 0, time.perf_counter()
         steps = range(progress_state.step_in_epoch, len(batches))
         bar = None
         if ctx.is_main and progress:
@@ -427,6 +427,7 @@ def train(
                 "loss": mean_losses[0],
                 "ce": mean_losses[1],
                 "triplet": mean_losses[2],
+                "path_loss": mean_losses[3],
                 "lr": optimizer.param_groups[0]["lr"],
                 "images_per_s": images_per_s,
                 "seconds": seconds,

@@ -137,6 +137,35 @@ def test_colour_jitter_leaves_depth_and_depth_noise_leaves_colour():
     assert np.allclose(noisy_rgb, plain_rgb) and not np.allclose(noisy_depth, plain_depth)
 
 
+def test_lighting_augmentation_changes_colour_only():
+    rgb, depth = _pattern()
+    plain_rgb, plain_depth = augment_sample(rgb, depth, _plain(), np.random.default_rng(0))
+    for changes in ({"channel_gain": 0.3}, {"gamma": 0.4}):
+        lit_rgb, lit_depth = augment_sample(rgb, depth, _plain(**changes), np.random.default_rng(1))
+        assert not np.allclose(lit_rgb, plain_rgb) and np.allclose(lit_depth, plain_depth)
+        assert np.isfinite(lit_rgb).all()
+    with pytest.raises(UserError, match="data.channel_gain"):
+        DataConfig(channel_gain=1.0)
+    with pytest.raises(UserError, match="data.gamma"):
+        DataConfig(gamma=-0.1)
+
+
+def test_crop_colour_normalisation_cancels_the_light():
+    rgb = np.random.default_rng(0).uniform(0.1, 0.6, size=(2, 16, 8, 3)).astype(np.float32)
+    dimmer, tinted = rgb * 0.5, rgb * np.array([1.1, 1.0, 0.8], np.float32)
+    imagenet = _plain()
+    assert np.allclose(normalize_rgb(rgb, imagenet), normalize_rgb(rgb))
+    exposure, grey_world = _plain(rgb_norm="exposure"), _plain(rgb_norm="grey_world")
+    assert np.allclose(normalize_rgb(dimmer, exposure), normalize_rgb(rgb, exposure), atol=1e-5)
+    assert not np.allclose(normalize_rgb(tinted, exposure), normalize_rgb(rgb, exposure))
+    assert np.allclose(normalize_rgb(tinted, grey_world), normalize_rgb(rgb, grey_world),
+                       atol=1e-5)
+    # Per crop: each crop of a batch gets its own factors, as it would alone.
+    assert np.allclose(normalize_rgb(rgb, grey_world)[1], normalize_rgb(rgb[1], grey_world))
+    with pytest.raises(UserError, match="data.rgb_norm"):
+        DataConfig(rgb_norm="lab")
+
+
 def test_training_augmentation_is_applied_and_reproducible(toy_root):
     config = toy_config()
     crops = load_split(toy_root, "bounding_box_train", config.data)

@@ -69,11 +69,58 @@ def test_single_modality_modes_ignore_the_other_input():
         model(rgb, depth, mode="both")
 
 
+def test_modality_dropout_zeroes_encoder_features():
+    """keep_rgb / keep_depth zero that sample's encoder features (the paper's equation), which
+    is exactly what single-modality inference does for every sample."""
+    config = toy_config()
+    model = build_model(config, NUM_CLASSES).eval()
+    rgb, depth = _inputs(config, batch=3)
+    keep_rgb = torch.tensor([True, False, True])
+    keep_depth = torch.tensor([True, True, False])
+    with torch.no_grad():
+        out = model(rgb, depth, keep_rgb=keep_rgb, keep_depth=keep_depth)
+        full, rgb_only, depth_only = (model(rgb, depth, mode=m).bn_feat
+                                      for m in ("full", "rgb", "depth"))
+    assert torch.allclose(out.bn_feat[0], full[0], atol=1e-5)
+    assert torch.allclose(out.bn_feat[1], depth_only[1], atol=1e-5)
+    assert torch.allclose(out.bn_feat[2], rgb_only[2], atol=1e-5)
+    assert not torch.allclose(full[1], depth_only[1], atol=1e-3)
+
+
+def test_path_heads_only_with_a_path_loss():
+    from dator.losses import path_loss
+
+    config = toy_config()
+    paper_like = build_model(config.replace(train={"path_loss_weight": 0.0}), NUM_CLASSES)
+    assert paper_like.path_heads is None
+    out = paper_like(*_inputs(config))
+    assert out.path_feats is None and out.path_logits is None
+    model = build_model(config.replace(train={"path_loss_weight": 0.5}), NUM_CLASSES)
+    out = model(*_inputs(config, batch=6))
+    assert len(out.path_logits) == 2 and out.path_feats[0].shape == (6, config.model.embed_dim)
+    labels = torch.tensor([0, 0, 1, 1, 2, 2])
+    keep = torch.tensor([True, True, True, True, False, False])
+    loss = path_loss(out.path_logits[0], out.path_feats[0], labels, keep,
+                     label_smoothing=0.1, margin=0.3)
+    # Dropped samples add nothing: changing their logits and features leaves the loss as it is.
+    logits, feats = out.path_logits[0].clone(), out.path_feats[0].clone()
+    logits[4:] += 5.0
+    feats[4:] -= 3.0
+    assert torch.allclose(loss, path_loss(logits, feats, labels, keep, label_smoothing=0.1,
+                                          margin=0.3))
+    none_kept = path_loss(logits, feats, labels, torch.zeros(6, dtype=torch.bool),
+                          label_smoothing=0.1, margin=0.3)
+    assert torch.isfinite(none_kept) and none_kept == 0
+
+
 def _backward(model, config, seed=0):
     rgb, depth = _inputs(config, batch=6, seed=seed)
     labels = torch.tensor([0, 0, 1, 1, 2, 2])
     out = model(rgb, depth)
     loss = torch.nn.functional.cross_entropy(out.logits, labels) + out.feat.pow(2).mean()
+    if out.path_logits is not None:  # auxiliary per-path heads
+        for logits, feat in zip(out.path_logits, out.path_feats, strict=True):
+            loss = loss + torch.nn.functional.cross_entropy(logits, labels) + feat.pow(2).mean()
     model.zero_grad(set_to_none=True)
     loss.backward()
 
@@ -231,7 +278,9 @@ def test_parameter_summary_covers_all_parts():
     assert tuple(counts) == PARTS
     assert sum(c[0] for c in counts.values()) == sum(p.numel() for p in model.parameters())
     assert counts["lora"][0] == counts["lora"][1] > 0
-    assert counts["head"][1] == counts["head"][0] - toy_config().model.embed_dim  # frozen bias
+    heads = 1 if model.path_heads is None else 3  # main BNNeck (+ the two per-path aux heads)
+    frozen_bias = heads * toy_config().model.embed_dim
+    assert counts["head"][1] == counts["head"][0] - frozen_bias
     text = format_parameter_summary(model)
     for part in PARTS:
         assert part in text

@@ -52,9 +52,10 @@ def test_training_lowers_the_loss(toy_root, tmp_path):
     config = toy_config().replace(
         data={"erase_p": 0.0, "depth_holes_p": 0.0}, train={"p_rgb_drop": 0.0, "p_depth_drop": 0.0}
     )
-    train(toy_root, config, tmp_path, epochs=5, eval_every=0, progress=False)
+    # 8 epochs: the tiny recipe's auxiliary per-path losses (part of "loss") fall more slowly.
+    train(toy_root, config, tmp_path, epochs=8, eval_every=0, progress=False)
     losses = [r["loss"] for r in _log(tmp_path)]
-    assert len(losses) == 5
+    assert len(losses) == 8
     assert losses[-1] < 0.8 * losses[0], losses
 
 
