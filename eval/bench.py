@@ -34,11 +34,11 @@ import platform
 import shutil
 import sys
 import time
-import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from simgen.config import read_named_toml
 from simgen.errors import UserError
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -416,18 +416,7 @@ def available_suites() -> list[str]:
 
 def load_suite(name_or_path: str) -> Suite:
     """A suite by name (eval/suites/NAME.toml) or by path to a .toml file."""
-    path = Path(name_or_path)
-    if path.suffix != ".toml":
-        path = SUITE_DIR / f"{name_or_path}.toml"
-        if not path.is_file():
-            raise UserError(f"unknown suite {name_or_path!r} "
-                            f"(available: {', '.join(available_suites()) or 'none'})")
-    elif not path.is_file():
-        raise UserError(f"suite file does not exist: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"malformed suite {path}: {exc}") from None
+    data, path = read_named_toml(name_or_path, SUITE_DIR, "suite")
     try:
         return parse_suite(data, path.stem)
     except UserError as exc:

@@ -249,20 +249,26 @@ def available_presets() -> list[str]:
     return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
 
 
-def load_preset(name_or_path: str) -> Preset:
-    """A preset by name (scenes/NAME.toml) or by path to a TOML file."""
+def read_named_toml(name_or_path: str, folder: Path, kind: str) -> tuple[dict, Path]:
+    """Parse `folder/NAME.toml`, or the file itself when given a path ending in .toml; a
+    missing, unknown or malformed one raises UserError naming it (`kind`: "preset", "suite")."""
     path = Path(name_or_path)
     if path.suffix != ".toml":
-        path = PRESET_DIR / f"{name_or_path}.toml"
+        path = folder / f"{name_or_path}.toml"
         if not path.is_file():
-            raise UserError(f"unknown preset {name_or_path!r} "
-                            f"(available: {', '.join(available_presets())})")
+            known = ", ".join(sorted(p.stem for p in folder.glob("*.toml"))) or "none"
+            raise UserError(f"unknown {kind} {name_or_path!r} (available: {known})")
     elif not path.is_file():
-        raise UserError(f"preset file does not exist: {path}")
+        raise UserError(f"{kind} file does not exist: {path}")
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text()), path
     except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"malformed preset {path}: {exc}") from None
+        raise UserError(f"malformed {kind} {path}: {exc}") from None
+
+
+def load_preset(name_or_path: str) -> Preset:
+    """A preset by name (scenes/NAME.toml) or by path to a TOML file."""
+    data, path = read_named_toml(name_or_path, PRESET_DIR, "preset")
     data.setdefault("name", path.stem)
     return validate_preset(from_dict(Preset, data, f"preset {path.stem!r}"))
 
