@@ -177,6 +177,54 @@ def _shader_cache(pyrender, shading: str):
     return LambertShaderCache() if shading == "lambert" else ShaderProgramCache()
 
 
+def _framebuffer_reader(renderer):
+    """pyrender's framebuffer read-back, except that depth is read only when a pass needs it
+    (the mask pass): for the colour pass the depth blit, float read and conversion to metres
+    would be thrown away. Same values as pyrender's (tested against it)."""
+    from OpenGL.GL import (
+        GL_COLOR_BUFFER_BIT,
+        GL_DEPTH_BUFFER_BIT,
+        GL_DEPTH_COMPONENT,
+        GL_DRAW_FRAMEBUFFER,
+        GL_FLOAT,
+        GL_LINEAR,
+        GL_NEAREST,
+        GL_READ_FRAMEBUFFER,
+        GL_RGB,
+        GL_UNSIGNED_BYTE,
+        glBindFramebuffer,
+        glBlitFramebuffer,
+        glReadPixels,
+    )
+    from pyrender.constants import RenderFlags
+
+    def read(scene, flags):
+        w, h = renderer._main_fb_dims
+        want_depth = bool(flags & (RenderFlags.SEG | RenderFlags.DEPTH_ONLY))
+        glBindFramebuffer(GL_READ_FRAMEBUFFER, renderer._main_fb_ms)
+        glBindFramebuffer(GL_DRAW_FRAMEBUFFER, renderer._main_fb)
+        glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL_COLOR_BUFFER_BIT, GL_LINEAR)
+        if want_depth:
+            glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL_DEPTH_BUFFER_BIT, GL_NEAREST)
+        glBindFramebuffer(GL_READ_FRAMEBUFFER, renderer._main_fb)
+        depth = None
+        if want_depth:
+            z = np.frombuffer(glReadPixels(0, 0, w, h, GL_DEPTH_COMPONENT, GL_FLOAT),
+                              dtype=np.float32).reshape(h, w)[::-1]
+            cam = scene.main_camera_node.camera
+            near, far = cam.znear, cam.zfar
+            ndc = 2.0 * z - 1.0  # the perspective inversion pyrender applies
+            depth = np.where(z < 1.0, (2.0 * near * far) / (far + near - ndc * (far - near)),
+                             0.0).astype(np.float32)
+            if flags & RenderFlags.DEPTH_ONLY:
+                return depth
+        colour = np.frombuffer(glReadPixels(0, 0, w, h, GL_RGB, GL_UNSIGNED_BYTE),
+                               dtype=np.uint8).reshape(h, w, 3)[::-1]
+        return colour, depth
+
+    return read
+
+
 def _coloured_mesh(pyrender, mesh, material):
     """A pyrender mesh keeping the per-face colours. pyrender drops them when a material is
     passed, and its own default material is alpha-blended (drawn in the slower transparent
@@ -262,6 +310,8 @@ class SceneRenderer:
         # by node name makes frames byte-identical for the same seed.
         self.renderer._renderer._sorted_mesh_nodes = _deterministic_node_order
         self.renderer._renderer._program_cache = _shader_cache(pyrender, shading)
+        self.renderer._renderer._read_main_framebuffer = _framebuffer_reader(
+            self.renderer._renderer)
         _MSAA_SAMPLES["samples"] = 4 if antialias else 0
         self.renderer.render(self.scene, flags=pyrender.RenderFlags.DEPTH_ONLY)  # framebuffer
 

@@ -72,3 +72,24 @@ def test_portal_culling():
     assert visible_rooms(plan, np.array([2.0, 2.0]), np.pi, np.radians(40)) == {0}
     # Facing the wall beside the door, the door outside the view wedge.
     assert visible_rooms(plan, np.array([4.0, 0.5]), -np.pi / 2, np.radians(30)) == {0}
+
+
+def test_read_back_matches_pyrenders_own(renderer):
+    """simgen reads depth only in the mask pass; its values must equal pyrender's read-back."""
+    import types
+
+    import pyrender
+
+    pose = camera_pose_look(np.array([2.0, 1.5, 1.2]), yaw=0.3, pitch=-0.3)
+    ours = renderer.render(pose, LIGHTING)
+    inner = renderer.renderer._renderer
+    replaced = inner._read_main_framebuffer
+    inner._read_main_framebuffer = types.MethodType(pyrender.renderer.Renderer._read_main_framebuffer,
+                                                    inner)
+    try:
+        theirs = renderer.render(pose, LIGHTING)
+    finally:
+        inner._read_main_framebuffer = replaced
+    assert np.array_equal(ours.rgb, theirs.rgb)
+    assert np.array_equal(ours.instance, theirs.instance)
+    np.testing.assert_array_equal(ours.depth, theirs.depth)
