@@ -17,14 +17,7 @@ from simgen.errors import UserError
 NUM_CLASSES = 5
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """One intra-op thread: the 2-core test machine is shared, and oversubscribed OpenMP threads
-    made these tests 4x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _inputs(config, batch=4, seed=0):
