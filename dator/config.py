@@ -23,6 +23,7 @@ def _check_probability(name: str, value: float) -> None:
 
 
 RGB_NORMS = ("imagenet", "exposure", "grey_world")
+DEPTH_ENCODINGS = ("relative", "xyz")
 
 
 @dataclass(frozen=True)
@@ -80,6 +81,12 @@ class DataConfig:
     # object's distance from the camera (an identity-irrelevant nuisance) and keeps its shape.
     depth_scale_m: float = 0.5
     depth_clip: float = 4.0
+    # "relative": one channel, the normalised depth above. "xyz": three channels, each pixel's
+    # back-projected point relative to the crop's centre ray and median depth, (X, Y, Z - median)
+    # / depth_scale_m: metric size and shape, which resizing the crop to height x width otherwise
+    # throws away (a near object and a far one fill the same input). Needs the camera's focal
+    # lengths (meta.json of the ReID set; `focal_px` of the embedding API).
+    depth_encoding: str = "relative"
     flip_p: float = 0.5  # horizontal flip, same for both modalities
     pad: int = 8  # pad-crop: pad by this many pixels, then crop back at a random offset
     erase_p: float = 0.5  # random erasing, same rectangle in both modalities (an occluder)
@@ -105,6 +112,9 @@ class DataConfig:
         _check(self.width >= 8, f"data.width = {self.width} must be >= 8")
         _check(self.depth_scale_m > 0, f"data.depth_scale_m = {self.depth_scale_m} must be > 0")
         _check(self.depth_clip > 0, f"data.depth_clip = {self.depth_clip} must be > 0")
+        _check(self.depth_encoding in DEPTH_ENCODINGS,
+               f"data.depth_encoding = {self.depth_encoding!r} is not one of "
+               f"({', '.join(DEPTH_ENCODINGS)})")
         for name in ("flip_p", "erase_p", "depth_holes_p"):
             _check_probability(f"data.{name}", getattr(self, name))
         _check(self.pad >= 0, f"data.pad = {self.pad} must be >= 0")
@@ -120,6 +130,10 @@ class DataConfig:
         _check(0 <= self.gamma <= 1, f"data.gamma = {self.gamma} is out of range (0 <= gamma <= 1)")
         _check(self.depth_noise_m >= 0, "data.depth_noise_m must be >= 0")
         _check(self.depth_holes_max >= 0, "data.depth_holes_max must be >= 0")
+
+    @property
+    def depth_channels(self) -> int:
+        return 3 if self.depth_encoding == "xyz" else 1
 
 
 @dataclass(frozen=True)

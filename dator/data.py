@@ -10,8 +10,10 @@ no mutable RNG: a resumed run, or a run on any number of DDP ranks, draws the sa
 Input normalisation: colour with the ImageNet mean / std (what timm's pretrained ViTs expect),
 optionally after a per-crop exposure / grey-world scaling (DataConfig.rgb_norm);
 depth per crop as (metres - median of valid pixels) / depth_scale_m, clipped, 0 where there is no
-reading (see DataConfig). Modality dropout only draws the per-sample keep flags here; the model
-zeroes the dropped modality's encoder features (dator.model).
+reading, and with DataConfig.depth_encoding "xyz" also the pixel's lateral offsets X, Y from the
+crop's centre ray in the same units (see encode_depth). Modality dropout only draws the
+per-sample keep flags here; the model zeroes the dropped modality's encoder features
+(dator.model).
 """
 
 from __future__ import annotations
@@ -43,6 +45,9 @@ class CropSet:
     pids: np.ndarray  # (N,) int64 identity
     seqs: np.ndarray  # (N,) int64 sequence ("camera" in the Market-1501 protocol)
     depth_units_per_m: float
+    # (N, 2) float32 x, y: lateral metres per input pixel per metre of depth (the crop's original
+    # width / (input width * fx), likewise y); None when the set records no camera intrinsics.
+    ray_steps: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.pids)
@@ -62,20 +67,66 @@ def resize_depth(depth: np.ndarray, height: int, width: int) -> np.ndarray:
     return cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
 
 
-def read_crop(record: CropRecord, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+def ray_step(crop_width: int, crop_height: int, focal_px: tuple[float, float], data: DataConfig
+             ) -> tuple[float, float]:
+    """Lateral metres per input pixel per metre of depth once a crop is resized to the input."""
+    fx, fy = focal_px
+    return crop_width / (data.width * fx), crop_height / (data.height * fy)
+
+
+def read_crop(record: CropRecord, height: int, width: int
+              ) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """Resized colour (RGB) and depth crops, and the crop's own (width, height)."""
     bgr = cv2.imread(str(record.rgb_path), cv2.IMREAD_COLOR)
     if bgr is None:
         raise UserError(f"cannot decode colour crop: {record.rgb_path}")
     depth = cv2.imread(str(record.depth_path), cv2.IMREAD_UNCHANGED)
     if depth is None or depth.ndim != 2 or depth.dtype != np.uint16:
         raise UserError(f"depth crop is not a 16-bit single-channel PNG: {record.depth_path}")
+    if depth.shape != bgr.shape[:2]:
+        raise UserError(f"depth crop is {depth.shape[1]}x{depth.shape[0]}, its colour crop "
+                        f"{bgr.shape[1]}x{bgr.shape[0]}: {record.depth_path}")
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    return resize_rgb(rgb, height, width), resize_depth(depth, height, width)
+    size = (rgb.shape[1], rgb.shape[0])
+    return resize_rgb(rgb, height, width), resize_depth(depth, height, width), size
 
 
 def depth_units_per_metre(root: Path) -> float:
     meta = read_meta(root)
     return float(meta.get("depth_scale", DEFAULT_DEPTH_UNITS_PER_M))
+
+
+def focal_lengths(meta: dict) -> dict[tuple[int, int], tuple[float, float]]:
+    """(scene, sequence number) -> (fx, fy) from meta.json's sources (empty if not recorded)."""
+    out = {}
+    for source in meta.get("sources", []):
+        for name, camera in (source.get("cameras") or {}).items():
+            try:
+                seq = int(str(name).rsplit("_", 1)[-1])
+                out[(int(source["scene"]), seq)] = (float(camera["fx"]), float(camera["fy"]))
+            except (KeyError, TypeError, ValueError):
+                raise UserError(f"malformed camera entry {name!r} in meta.json") from None
+    return out
+
+
+def crop_ray_steps(records: list[CropRecord], sizes: np.ndarray, meta: dict, data: DataConfig,
+                   root: Path) -> np.ndarray | None:
+    """(N, 2) ray steps of a split's crops; None if meta.json has no intrinsics and the depth
+    encoding does not need them."""
+    focal = focal_lengths(meta)
+    if not focal:
+        if data.depth_encoding == "xyz":
+            raise UserError(f"ReID set has no camera intrinsics in meta.json (depth encoding "
+                            f"'xyz' needs them; export it again with this simgen): {root}")
+        return None
+    steps = np.zeros((len(records), 2), np.float32)
+    for i, record in enumerate(records):
+        key = (record.key.scene, record.key.seq)
+        if key not in focal:
+            raise UserError(f"meta.json has no camera for scene {key[0]} sequence {key[1]}: "
+                            f"{record.rgb_path}")
+        steps[i] = ray_step(int(sizes[i, 0]), int(sizes[i, 1]), focal[key], data)
+    return steps
 
 
 def load_split(
@@ -84,19 +135,22 @@ def load_split(
     records = list_split(root, split)
     if required and not records:
         raise UserError(f"ReID set has no crops in {split}/: {root}")
-    units = depth_units_per_metre(root)
+    meta = read_meta(root)
+    units = float(meta.get("depth_scale", DEFAULT_DEPTH_UNITS_PER_M))
     rgb = np.zeros((len(records), data.height, data.width, 3), dtype=np.uint8)
     depth = np.zeros((len(records), data.height, data.width), dtype=np.uint16)
+    sizes = np.zeros((len(records), 2), dtype=np.int64)
     iterator = records
     if progress:
         from tqdm import tqdm
 
         iterator = tqdm(records, desc=f"load {split}", unit="crop", leave=False)
     for i, record in enumerate(iterator):
-        rgb[i], depth[i] = read_crop(record, data.height, data.width)
+        rgb[i], depth[i], sizes[i] = read_crop(record, data.height, data.width)
     pids = np.array([r.key.pid for r in records], dtype=np.int64)
     seqs = np.array([r.key.seq for r in records], dtype=np.int64)
-    return CropSet(rgb, depth, pids, seqs, units)
+    steps = crop_ray_steps(records, sizes, meta, data, root)
+    return CropSet(rgb, depth, pids, seqs, units, steps)
 
 
 # ---------------------------------------------------------------- normalisation
@@ -143,12 +197,57 @@ def normalize_depth(depth_m: np.ndarray, data: DataConfig) -> np.ndarray:
     return out
 
 
+def encode_depth(depth_m: np.ndarray, data: DataConfig,
+                 step: tuple[float, float] | np.ndarray | None = None) -> np.ndarray:
+    """(H, W) metres, 0 = no reading -> (C, H, W) float32 model input (DataConfig.depth_encoding).
+
+    "relative": normalize_depth. "xyz": (X, Y, Z - median) / depth_scale_m, clipped, where
+    X = (column + 0.5 - W / 2) * step_x * depth is the pixel's offset from the crop's centre ray
+    in metres (Y likewise with rows), and every channel is 0 where there is no reading.
+    """
+    relative = normalize_depth(depth_m, data)
+    if data.depth_encoding == "relative":
+        return relative[None]
+    if step is None:
+        raise UserError("depth encoding 'xyz' needs the crop's focal length (focal_px)")
+    height, width = depth_m.shape
+    valid = depth_m > 0
+    u = (np.arange(width, dtype=np.float32) + 0.5 - width / 2) * np.float32(step[0])
+    v = (np.arange(height, dtype=np.float32) + 0.5 - height / 2) * np.float32(step[1])
+    scale, clip = np.float32(data.depth_scale_m), data.depth_clip
+    x = np.where(valid, np.clip(u[None, :] * depth_m / scale, -clip, clip), 0.0)
+    y = np.where(valid, np.clip(v[:, None] * depth_m / scale, -clip, clip), 0.0)
+    return np.stack([x, y, relative]).astype(np.float32)
+
+
+def focal_per_crop(focal_px, count: int) -> list[tuple[float, float]] | None:
+    """None, one (fx, fy) pair / one number for every crop, or one pair per crop."""
+    if focal_px is None:
+        return None
+    values = np.asarray(focal_px, dtype=np.float64)
+    if values.ndim == 0:
+        values = np.full((count, 2), float(values))
+    elif values.shape == (2,):
+        values = np.broadcast_to(values, (count, 2))
+    if values.shape != (count, 2) or not np.all(np.isfinite(values)) or np.any(values <= 0):
+        raise UserError(f"focal_px must be fx, (fx, fy) or one (fx, fy) per crop with positive "
+                        f"values; got shape {np.asarray(focal_px).shape} for {count} crops")
+    return [(float(fx), float(fy)) for fx, fy in values]
+
+
 def prepare_inputs(
-    rgb_crops: list[np.ndarray], depth_crops_m: list[np.ndarray], data: DataConfig
+    rgb_crops: list[np.ndarray], depth_crops_m: list[np.ndarray], data: DataConfig,
+    focal_px=None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Unaugmented model inputs from raw crops: (N, 3, H, W) and (N, 1, H, W) float32."""
+    """Unaugmented model inputs from raw crops: (N, 3, H, W) and (N, C, H, W) float32.
+
+    focal_px (see focal_per_crop) is needed by the "xyz" depth encoding, ignored otherwise."""
     if len(rgb_crops) != len(depth_crops_m):
         raise UserError(f"{len(rgb_crops)} colour crops but {len(depth_crops_m)} depth crops")
+    focal = focal_per_crop(focal_px, len(rgb_crops))
+    if data.depth_encoding == "xyz" and focal is None:
+        raise UserError("this model encodes depth as 'xyz' points: pass focal_px (the camera's "
+                        "fx, fy in pixels)")
     for i, (rgb, depth) in enumerate(zip(rgb_crops, depth_crops_m, strict=True)):
         rgb, depth = np.asarray(rgb), np.asarray(depth)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
@@ -157,18 +256,24 @@ def prepare_inputs(
             raise UserError(f"depth crop {i} has shape {depth.shape}, its colour crop "
                             f"{rgb.shape[:2]}")
     rgb = np.stack([resize_rgb(np.asarray(c), data.height, data.width) for c in rgb_crops])
-    depth = np.stack(
-        [
-            normalize_depth(resize_depth(np.asarray(d, np.float32), data.height, data.width), data)
-            for d in depth_crops_m
-        ]
-    )
-    return normalize_rgb(rgb / 255.0, data), depth[:, None]
+    depth = []
+    for i, crop in enumerate(depth_crops_m):
+        crop = np.asarray(crop, np.float32)
+        step = None if focal is None else ray_step(crop.shape[1], crop.shape[0], focal[i], data)
+        depth.append(encode_depth(resize_depth(crop, data.height, data.width), data, step))
+    return normalize_rgb(rgb / 255.0, data), np.stack(depth)
+
+
+def _steps(crops: CropSet, indices) -> list:
+    if crops.ray_steps is None:
+        return [None] * len(indices)
+    return list(crops.ray_steps[indices])
 
 
 def eval_inputs(crops: CropSet, indices: np.ndarray, data: DataConfig):
     depth_m = crops.depth_metres(indices)
-    depth = np.stack([normalize_depth(d, data) for d in depth_m])[:, None]
+    depth = np.stack([encode_depth(d, data, s)
+                      for d, s in zip(depth_m, _steps(crops, indices), strict=True)])
     return normalize_rgb(crops.rgb[indices] / 255.0, data), depth
 
 
@@ -282,9 +387,10 @@ def _depth_noise_and_holes(depth_m: np.ndarray, data: DataConfig, rng: np.random
 
 
 def augment_sample(
-    rgb: np.ndarray, depth_m: np.ndarray, data: DataConfig, rng: np.random.Generator
+    rgb: np.ndarray, depth_m: np.ndarray, data: DataConfig, rng: np.random.Generator,
+    step: tuple[float, float] | np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Cached crop (H, W, 3) uint8, (H, W) metres -> normalised (3, H, W), (1, H, W) float32.
+    """Cached crop (H, W, 3) uint8, (H, W) metres -> normalised (3, H, W), (C, H, W) float32.
 
     Geometry (flip, pad-crop) is shared by both modalities; colour jitter is colour only; noise
     and holes are depth only; random erasing hides the same rectangle in both (an occluder):
@@ -295,12 +401,12 @@ def augment_sample(
     rgb01, depth_m = _flip_and_pad_crop(rgb01, depth_m, data, rng)
     depth_m = _depth_noise_and_holes(np.ascontiguousarray(depth_m, np.float32), data, rng)
     rgb_n = normalize_rgb(rgb01, gains=gains)
-    depth_n = normalize_depth(depth_m, data)
+    depth_n = encode_depth(depth_m, data, step)
     if rng.random() < data.erase_p:
         top, left, h, w = _random_box(data.height, data.width, data.erase_area, rng)
         rgb_n[:, top : top + h, left : left + w] = rng.normal(size=(3, h, w))
-        depth_n[top : top + h, left : left + w] = 0.0
-    return rgb_n, depth_n[None]
+        depth_n[:, top : top + h, left : left + w] = 0.0
+    return rgb_n, depth_n
 
 
 @dataclass(frozen=True)
@@ -327,10 +433,11 @@ def make_train_batch(
     """Augmented batch for `indices` (crop rows); positions = their places in the global batch."""
     rgb, depth, keep_rgb, keep_depth = [], [], [], []
     depth_m = crops.depth_metres(indices)
+    steps = _steps(crops, indices)
     for row, (index, position) in enumerate(zip(indices, positions, strict=True)):
         rng = sample_rng(seed, epoch, step, int(position))
         keep = draw_modality_keep(rng, train.p_rgb_drop, train.p_depth_drop)
-        r, d = augment_sample(crops.rgb[index], depth_m[row], data, rng)
+        r, d = augment_sample(crops.rgb[index], depth_m[row], data, rng, steps[row])
         rgb.append(r)
         depth.append(d)
         keep_rgb.append(keep[0])

@@ -77,19 +77,27 @@ class Embedder:
         self.device = torch.device(device)
         self.dim = model.embed_dim
 
+    @property
+    def needs_focal(self) -> bool:
+        """Whether embed() needs focal_px (the depth path sees metric X, Y, Z)."""
+        return self.config.data.depth_encoding == "xyz"
+
     def embed(
         self,
         rgb_crops: list[np.ndarray],
         depth_crops: list[np.ndarray],
         mode: str = "full",
+        focal_px=None,
     ) -> np.ndarray:
         """rgb_crops: (h, w, 3) uint8 in RGB order; depth_crops: (h, w) float32 metres, 0 = no
-        reading; any sizes (resized here). Returns (N, E) float32, unit L2 norm per row."""
+        reading; any sizes (resized here). focal_px: the camera's focal length in pixels (fx,
+        (fx, fy), or one (fx, fy) per crop), needed when the model's depth encoding is "xyz"
+        (`needs_focal`). Returns (N, E) float32, unit L2 norm per row."""
         if mode not in MODES:
             raise UserError(f"unknown embedding mode {mode!r} (one of {', '.join(MODES)})")
         if not rgb_crops and not depth_crops:
             return np.zeros((0, self.dim), dtype=np.float32)
-        rgb, depth = prepare_inputs(rgb_crops, depth_crops, self.config.data)
+        rgb, depth = prepare_inputs(rgb_crops, depth_crops, self.config.data, focal_px)
         return embed_arrays(self.model, rgb, depth, mode, self.device)
 
 

@@ -216,7 +216,7 @@ class Dator(nn.Module):
         self.embed_dim = m.embed_dim
         self.num_classes = num_classes
         self.rgb_backbone = _make_backbone(config, in_chans=3)
-        self.depth_backbone = _make_backbone(config, in_chans=1)
+        self.depth_backbone = _make_backbone(config, in_chans=config.data.depth_channels)
         self.fusion = DualPathFusion(m.embed_dim, m.deform_heads, m.deform_points)
         self.weighing = WeighingNet(m.embed_dim, m.weighing_hidden)
         self.head = BNNeckHead(m.embed_dim, num_classes)

@@ -15,6 +15,7 @@ import numpy as np
 from simgen.reid_format import CropKey
 
 DEPTH_UNITS_PER_M = 5000.0
+TOY_FOCAL_PX = 300.0  # the focal length meta.json records for every toy sequence
 
 
 def _identity_crop(pid: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -77,7 +78,9 @@ def make_toy_reid_set(
         for k in range(max(1, crops_per_id - 1)):
             key = CropKey(pid, seq=2 + k % 2, scene=0, frame=k + 1, k=0)
             _write_crop(folders["bounding_box_test"], key, rng)
-    meta = {"format": "simgen-reid", "format_version": 1, "toy": True, "seed": seed}
+    cameras = {f"seq_{seq:02d}": {"fx": TOY_FOCAL_PX, "fy": TOY_FOCAL_PX} for seq in (1, 2, 3)}
+    meta = {"format": "simgen-reid", "format_version": 1, "toy": True, "seed": seed,
+            "sources": [{"scene": 0, "cameras": cameras}]}
     (root / "meta.json").write_text(json.dumps(meta) + "\n")
     (root / "triplets.csv").write_text("anchor,positive,negative\n")
     return root

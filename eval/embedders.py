@@ -192,7 +192,13 @@ class DatorEmbedder(Embedder):
     def embed(self, objects):
         if not objects:
             return np.zeros((0, max(self.dim, 1)), dtype=np.float32)
-        feats = self.model.embed([o.rgb for o in objects], [o.depth for o in objects])
+        focal = None
+        if getattr(self.model, "needs_focal", False):
+            if any(o.focal_px is None for o in objects):
+                raise UserError(f"{self.name} needs each object's camera focal length (focal_px)")
+            focal = [o.focal_px for o in objects]
+        feats = self.model.embed([o.rgb for o in objects], [o.depth for o in objects],
+                                 focal_px=focal)
         if hasattr(feats, "detach"):
             feats = feats.detach().cpu().numpy()
         feats = np.asarray(feats, dtype=np.float32)

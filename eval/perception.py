@@ -33,6 +33,7 @@ class ObjectObservation:
     points: np.ndarray  # (N, 3) float64
     colors: np.ndarray  # (N, 3) float32 in [0, 1], the RGB of each point
     pixel_count: int  # mask pixels (with or without depth)
+    focal_px: tuple[float, float] | None = None  # the camera's (fx, fy): metric size of the crop
 
 
 @dataclass(frozen=True)
@@ -179,7 +180,8 @@ def extract_objects(rgb: np.ndarray, depth: np.ndarray, instance: np.ndarray, k:
         out.append(ObjectObservation(
             instance_id=iid, frame=frame, sequence=sequence, bbox=(x0, y0, x1, y1),
             rgb=rgb[y0:y1, x0:x1].copy(), depth=depth[y0:y1, x0:x1].copy(),
-            mask=mask[y0:y1, x0:x1].copy(), points=points, colors=colors, pixel_count=n_pix))
+            mask=mask[y0:y1, x0:x1].copy(), points=points, colors=colors, pixel_count=n_pix,
+            focal_px=(float(k[0, 0]), float(k[1, 1]))))
     return out
 
 

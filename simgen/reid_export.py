@@ -8,7 +8,8 @@ box padded by a margin, as a colour, a 16-bit depth and an 8-bit mask crop of th
     R/bounding_box_train/  R/query/  R/bounding_box_test/   crops (names: simgen.reid_format)
     R/triplets.csv   anchor,positive,negative (train split, hard negatives first)
     R/crops.csv      one row per crop: split, source frame, box, pixel count, lighting
-    R/meta.json      counts, identities per split, pid map, resolved config, sources
+    R/meta.json      counts, identities per split, pid map, resolved config, sources (with
+                     each sequence's camera intrinsics)
 
 Train and test identities are disjoint (instances are split, stratified by class). A test identity's
 query crops come from the query sequences and its gallery crops from the others, so they differ in
@@ -641,6 +642,13 @@ def split_counts(split_crops: dict[str, list[Crop]], identities: dict[int, Ident
     return {"splits": counts, "per_class": dict(sorted(per_class.items()))}
 
 
+def camera_entry(seq: SequenceSource) -> dict:
+    """The pinhole intrinsics a crop's pixels need to be back-projected (OpenCV K, pixels)."""
+    k = np.asarray(seq.k, dtype=np.float64)
+    return {"fx": float(k[0, 0]), "fy": float(k[1, 1]), "cx": float(k[0, 2]),
+            "cy": float(k[1, 2]), "width": seq.width, "height": seq.height}
+
+
 def build_meta(sources: list[SceneSource], config: ReidExportConfig, seed: int,
                split_crops: dict[str, list[Crop]], identities: dict[int, Identity],
                distractors: list[int], dropped: Counter, triplets: list[Triplet]) -> dict:
@@ -657,7 +665,9 @@ def build_meta(sources: list[SceneSource], config: ReidExportConfig, seed: int,
         "seed": seed,
         "sources": [{"scene": src.index, "path": str(src.dataset.folder),
                      "scene_seed": src.dataset.scene.get("seed"),
-                     "sequences": [seq.name for seq in src.sequences]} for src in sources],
+                     "sequences": [seq.name for seq in src.sequences],
+                     "cameras": {seq.name: camera_entry(seq) for seq in src.sequences}}
+                    for src in sources],
         "depth_scale": sources[0].sequences[0].depth_scale,
         "counts": split_counts(split_crops, identities),
         "identities": {TRAIN: sorted({c.key.pid for c in split_crops[TRAIN]}),

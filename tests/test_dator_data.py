@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import shutil
+
+import cv2
 import numpy as np
 import pytest
 
@@ -9,17 +13,20 @@ from dator.config import DataConfig
 from dator.data import (
     augment_sample,
     draw_modality_keep,
+    encode_depth,
     load_split,
     make_train_batch,
     normalize_depth,
     normalize_rgb,
     pk_epoch_batches,
     prepare_inputs,
+    ray_step,
     sample_rng,
     shard_batch,
 )
-from dator.toyset import make_toy_reid_set, toy_config
+from dator.toyset import TOY_FOCAL_PX, make_toy_reid_set, toy_config
 from simgen.errors import UserError
+from simgen.reid_format import list_split
 
 
 @pytest.fixture(scope="module")
@@ -198,3 +205,72 @@ def test_depth_normalisation_is_per_crop_median_and_scale():
     shifted = normalize_depth(np.where(depth > 0, depth + 3.0, 0), data)
     assert np.allclose(out[:, :2], shifted[:, :2])  # distance to the camera is removed
     assert not normalize_depth(np.zeros((4, 4), np.float32), data).any()
+
+
+def test_xyz_depth_encoding_is_metric_geometry():
+    # A wall 2 m away seen in a 200 x 100 px crop by a camera with fx = fy = 500 px: the crop
+    # spans 200 * 2 / 500 = 0.8 m across and 0.4 m down, whatever size the input is.
+    data = _plain(depth_encoding="xyz", depth_scale_m=0.5, height=16, width=8)
+    step = ray_step(100, 200, (500.0, 500.0), data)
+    assert np.allclose(step, (100 / (8 * 500), 200 / (16 * 500)))
+    depth = np.full((16, 8), 2.0, np.float32)
+    depth[0, 0] = 0.0  # no reading
+    out = encode_depth(depth, data, step)
+    assert out.shape == (3, 16, 8)
+    x_m, y_m = out[0] * 0.5, out[1] * 0.5
+    assert np.isclose(x_m[5, -1] - x_m[5, 0], 0.4 * 7 / 8)  # outer pixel centres, metres
+    assert np.isclose(y_m[-1, 3] - y_m[0, 3], 0.8 * 15 / 16)
+    assert np.isclose(x_m[5, 3], -x_m[5, 4])  # centred on the crop's middle
+    assert np.allclose(out[2][depth > 0], 0.0)  # a flat wall: every pixel at the median
+    assert (out[:, 0, 0] == 0).all()
+    assert np.allclose(out[2], normalize_depth(depth, data))
+    # twice as far, half the pixels: the same metres
+    assert np.allclose(encode_depth(depth * 2, data, ray_step(50, 100, (500.0, 500.0), data))[:2],
+                       out[:2])
+    with pytest.raises(UserError, match="needs the crop's focal length"):
+        encode_depth(depth, data)
+
+
+def test_xyz_flip_mirrors_the_lateral_channel():
+    rgb, depth = _pattern()
+    data = _plain(depth_encoding="xyz")
+    step = (0.004, 0.004)
+    _, plain = augment_sample(rgb, depth, data, np.random.default_rng(0), step)
+    _, flipped = augment_sample(rgb, depth, _plain(depth_encoding="xyz", flip_p=1.0),
+                                np.random.default_rng(0), step)
+    assert plain.shape == (3, 16, 8)
+    assert np.allclose(flipped[0], -plain[0][:, ::-1])  # X changes sign with the mirror image
+    assert np.allclose(flipped[1:], plain[1:, :, ::-1])
+
+
+def test_xyz_ray_steps_come_from_meta_cameras(toy_root, tmp_path):
+    data = toy_config().replace(data={"depth_encoding": "xyz"}).data
+    crops = load_split(toy_root, "query", data)
+    assert crops.ray_steps is not None and crops.ray_steps.shape == (len(crops), 2)
+    records = list_split(toy_root, "query")
+    width = cv2.imread(str(records[0].rgb_path)).shape[1]
+    assert np.isclose(crops.ray_steps[0, 0], width / (data.width * TOY_FOCAL_PX))
+    # a set without intrinsics (exported before they were recorded): a one-line error
+    for split in ("query",):
+        shutil.copytree(toy_root / split, tmp_path / split)
+    meta = json.loads((toy_root / "meta.json").read_text())
+    del meta["sources"]
+    (tmp_path / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(UserError, match="no camera intrinsics in meta.json"):
+        load_split(tmp_path, "query", data)
+    assert load_split(tmp_path, "query", toy_config().data).ray_steps is None
+
+
+def test_prepare_inputs_needs_focal_for_xyz():
+    data = _plain(depth_encoding="xyz")
+    rgb, depth = _pattern()
+    with pytest.raises(UserError, match="pass focal_px"):
+        prepare_inputs([rgb], [depth], data)
+    with pytest.raises(UserError, match="focal_px must be"):
+        prepare_inputs([rgb], [depth], data, focal_px=[(500.0, 500.0)] * 2)
+    _, one = prepare_inputs([rgb], [depth], data, focal_px=500.0)
+    _, pair = prepare_inputs([rgb], [depth], data, focal_px=[(500.0, 500.0)])
+    assert one.shape == (1, 3, 16, 8) and np.array_equal(one, pair)
+    assert np.allclose(one[0], encode_depth(depth, data, ray_step(8, 16, (500.0, 500.0), data)))
+    _, relative = prepare_inputs([rgb], [depth], _plain())
+    assert relative.shape == (1, 1, 16, 8)

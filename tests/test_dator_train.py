@@ -144,6 +144,22 @@ def test_load_and_embed(trained):
         embedder.embed(rgb[:1], depth[1:2])
 
 
+def test_xyz_depth_model_trains_and_embeds_with_focal(toy_root, tmp_path):
+    config = toy_config().replace(name="toy-xyz", data={"depth_encoding": "xyz"})
+    train(toy_root, config, tmp_path, epochs=1, eval_every=1, progress=False)
+    embedder = dator.load(tmp_path / "last.pt")
+    assert embedder.needs_focal
+    assert embedder.model.depth_backbone.patch_embed.proj.in_channels == 3
+    rng = np.random.default_rng(1)
+    rgb = [rng.integers(0, 256, size=(40, 20, 3), dtype=np.uint8) for _ in range(2)]
+    depth = [rng.uniform(0.5, 3, size=(40, 20)).astype(np.float32) for _ in range(2)]
+    with pytest.raises(UserError, match="pass focal_px"):
+        embedder.embed(rgb, depth)
+    near = embedder.embed(rgb, depth, mode="depth", focal_px=300.0)
+    far = embedder.embed(rgb, depth, mode="depth", focal_px=[(600.0, 600.0)] * 2)
+    assert near.shape == (2, 32) and not np.allclose(near, far)  # metric size is seen
+
+
 def test_load_errors(trained, tmp_path):
     out, _ = trained
     with pytest.raises(UserError, match="is from config 'toy', not 'tiny'"):

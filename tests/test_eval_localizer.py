@@ -1,5 +1,7 @@
 """Perception, embedders, memory consolidation, registration and the localizer on ray-cast boxes."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -266,8 +268,11 @@ def test_dator_embedder_delegates(scene, tmp_path, monkeypatch):
     calls = {}
 
     class Fake:
-        def embed(self, rgb, depth):
+        needs_focal = False
+
+        def embed(self, rgb, depth, focal_px=None):
             calls["n"] = (len(rgb), len(depth), rgb[0].dtype, depth[0].dtype)
+            calls["focal"] = focal_px
             return np.arange(len(rgb) * 4, dtype=np.float64).reshape(len(rgb), 4) + 1.0
 
     ckpt = tmp_path / "model.pt"
@@ -277,8 +282,15 @@ def test_dator_embedder_delegates(scene, tmp_path, monkeypatch):
     e = make_embedder(f"dator:{ckpt}").embed(query)
     assert calls["path"] == str(ckpt)
     assert calls["n"] == (len(query), len(query), np.uint8, np.float32)
+    assert calls["focal"] is None
     assert e.shape == (len(query), 4) and e.dtype == np.float32
     assert np.allclose(np.linalg.norm(e, axis=1), 1.0)
+    # A model with the "xyz" depth encoding gets each crop's focal length from its frame.
+    Fake.needs_focal = True
+    make_embedder(f"dator:{ckpt}").embed(query)
+    assert calls["focal"] == [(CAM.k[0, 0], CAM.k[1, 1])] * len(query)
+    with pytest.raises(UserError, match="needs each object's camera focal length"):
+        make_embedder(f"dator:{ckpt}").embed([dataclasses.replace(query[0], focal_px=None)])
 
 
 def test_localize_is_deterministic(scene):

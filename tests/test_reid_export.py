@@ -317,6 +317,11 @@ def test_meta_counts_match_files(exported):
         assert sorted(r["file"] for r in rows if r["split"] == split) == \
             [f"{split}/{p.name}" for p in rgb]
         assert summary["splits"][split] == counts
+    cameras = meta["sources"][0]["cameras"]
+    assert sorted(cameras) == meta["sources"][0]["sequences"]
+    for camera in cameras.values():  # what a crop's pixels need to be back-projected
+        assert camera == {"fx": F, "fy": F, "cx": CAMERA.cx, "cy": CAMERA.cy, "width": WIDTH,
+                          "height": HEIGHT}
     profiles = {r["lighting_profile"] for r in rows if r["split"] == "query"}
     assert profiles == {"evening"}
     assert json.loads(rows[0]["lighting"])["profile"] in ("day", "evening")
