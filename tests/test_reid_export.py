@@ -382,6 +382,26 @@ def test_bench_colorhist(exported, tmp_path, monkeypatch):
     assert 0.0 < float(row.split("|")[2]) <= 100.0  # mAP
 
 
+def test_validation_split_holds_out_training_identities(exported, tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("reid_val_split",
+                                                  ROOT / "bench" / "reid_val_split.py")
+    split_script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(split_script)
+    out, _ = exported
+    val = tmp_path / "val"
+    assert split_script.main([str(out), "--out", str(val), "--fraction", "0.5"]) == 0
+    train_keys = {r.key for r in list_split(out, "bounding_box_train")}
+    parts = {split: {r.key for r in list_split(val, split)} for split in SPLITS}
+    assert set().union(*parts.values()) == train_keys  # every training crop, nothing else
+    val_train = {k.pid for k in parts["bounding_box_train"]}
+    held = {k.pid for k in parts["query"] | parts["bounding_box_test"]}
+    assert held and val_train and not held & val_train
+    assert {k.seq for k in parts["query"]} <= {1}  # seq_01 is the query sequence
+    assert read_meta(val)["validation"]["held_out_pids"] == sorted(held)
+    assert split_script.main([str(out), "--out", str(val)]) == 2  # never overwrites
+    assert "output exists" in capsys.readouterr().err
+
+
 # --- bad input -----------------------------------------------------------------------------
 
 
