@@ -265,12 +265,19 @@ TINY = DatorConfig(
         height=128, width=64, pad=8,
         brightness=0.4, channel_gain=0.15, gamma=0.3, rgb_norm="grey_world",
         depth_scale_m=1.0,  # +-4 m around the median after clipping: more of the room behind
+        # Metric X, Y, Z - median instead of relative depth alone. On a validation split held
+        # out of the benchmark set's training identities (bench/reid_val_split.py, 36 epochs,
+        # seeds 0 and 1) depth-only mAP went from 39.7 / 39.6 to 48.0 / 43.9 and RGB-D from
+        # 53.2 / 53.3 to 56.3 / 54.9.
+        depth_encoding="xyz",
     ),
     train=TrainConfig(
         optimizer="adamw",
         lr=1e-3,
         weight_decay=0.05,
-        epochs=36,  # about 4-6 minutes on one busy CPU core
+        # 36 -> 60 epochs raised validation RGB-D mAP from 56.3 / 54.9 to 61.8 / 60.3 (90: 63.0);
+        # about 6 minutes on one CPU core for the benchmark set.
+        epochs=60,
         warmup_epochs=1.0,
         ids_per_batch=8,
         views_per_id=4,

@@ -187,10 +187,11 @@ def test_training_augmentation_is_applied_and_reproducible(toy_root):
     assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth)
     assert not np.allclose(a.rgb, c.rgb)
     plain_rgb, _ = prepare_inputs(list(crops.rgb[indices]), list(crops.depth_metres(indices)),
-                                  config.data)
+                                  config.data, focal_px=TOY_FOCAL_PX)
     assert not np.allclose(a.rgb, plain_rgb)
     assert a.rgb.dtype == np.float32 and a.rgb.shape == (8, 3, config.data.height,
                                                          config.data.width)
+    assert a.depth.shape == (8, config.data.depth_channels, config.data.height, config.data.width)
     assert np.array_equal(a.labels, labels[indices])
     assert sample_rng(0, 1, 2, 3).random() == sample_rng(0, 1, 2, 3).random()
 
@@ -258,7 +259,8 @@ def test_xyz_ray_steps_come_from_meta_cameras(toy_root, tmp_path):
     (tmp_path / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(UserError, match="no camera intrinsics in meta.json"):
         load_split(tmp_path, "query", data)
-    assert load_split(tmp_path, "query", toy_config().data).ray_steps is None
+    relative = toy_config().replace(data={"depth_encoding": "relative"}).data
+    assert load_split(tmp_path, "query", relative).ray_steps is None
 
 
 def test_prepare_inputs_needs_focal_for_xyz():

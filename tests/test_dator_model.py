@@ -23,7 +23,8 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 def _inputs(config, batch=4, seed=0):
     g = torch.Generator().manual_seed(seed)
     h, w = config.data.height, config.data.width
-    return torch.randn(batch, 3, h, w, generator=g), torch.randn(batch, 1, h, w, generator=g)
+    depth = torch.randn(batch, config.data.depth_channels, h, w, generator=g)
+    return torch.randn(batch, 3, h, w, generator=g), depth
 
 
 def _vit(seed: int, img_size=(32, 32), in_chans=3) -> VisionTransformer:

@@ -14,7 +14,7 @@ import torch
 
 import dator
 from dator.checkpoint import read_checkpoint
-from dator.toyset import make_toy_reid_set, toy_config
+from dator.toyset import TOY_FOCAL_PX, make_toy_reid_set, toy_config
 from dator.train import train
 from simgen.errors import UserError
 
@@ -126,28 +126,29 @@ def test_bad_inputs(tmp_path, toy_root):
 def test_load_and_embed(trained):
     out, _ = trained
     embedder = dator.load(out / "best.pt")
+    F = TOY_FOCAL_PX  # the toy config inherits tiny's "xyz" depth encoding
     rng = np.random.default_rng(0)
     sizes = [(40, 20), (73, 31), (16, 16)]
     rgb = [rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8) for h, w in sizes]
     depth = [rng.uniform(0.5, 3, size=(h, w)).astype(np.float32) for h, w in sizes]
     for mode in ("full", "rgb", "depth"):
-        emb = embedder.embed(rgb, depth, mode=mode)
+        emb = embedder.embed(rgb, depth, mode=mode, focal_px=F)
         assert emb.shape == (3, 32) and emb.dtype == np.float32
         assert np.allclose(np.linalg.norm(emb, axis=1), 1.0, atol=1e-5)
-    assert np.array_equal(embedder.embed(rgb, depth), embedder.embed(rgb, depth))
+    assert np.array_equal(embedder.embed(rgb, depth, focal_px=F),
+                          embedder.embed(rgb, depth, focal_px=F))
     assert embedder.embed([], []).shape == (0, 32)
     with pytest.raises(UserError, match="unknown embedding mode"):
-        embedder.embed(rgb, depth, mode="both")
+        embedder.embed(rgb, depth, mode="both", focal_px=F)
     with pytest.raises(UserError, match="must be \\(h, w, 3\\) uint8"):
-        embedder.embed([rgb[0].astype(np.float32)], depth[:1])
+        embedder.embed([rgb[0].astype(np.float32)], depth[:1], focal_px=F)
     with pytest.raises(UserError, match="depth crop 0 has shape"):
-        embedder.embed(rgb[:1], depth[1:2])
+        embedder.embed(rgb[:1], depth[1:2], focal_px=F)
 
 
-def test_xyz_depth_model_trains_and_embeds_with_focal(toy_root, tmp_path):
-    config = toy_config().replace(name="toy-xyz", data={"depth_encoding": "xyz"})
-    train(toy_root, config, tmp_path, epochs=1, eval_every=1, progress=False)
-    embedder = dator.load(tmp_path / "last.pt")
+def test_xyz_depth_model_embeds_with_focal(trained):
+    out, _ = trained
+    embedder = dator.load(out / "last.pt")
     assert embedder.needs_focal
     assert embedder.model.depth_backbone.patch_embed.proj.in_channels == 3
     rng = np.random.default_rng(1)
