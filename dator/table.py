@@ -15,6 +15,7 @@ import argparse
 import os
 import sys
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -112,7 +113,8 @@ def baseline_rows(root: Path, names: list[str], progress: bool = False) -> list[
     return rows
 
 
-def dator_rows(root: Path, checkpoint: Path) -> list[Row]:
+def dator_rows(root: Path, checkpoint: Path) -> tuple[list[Row], float]:
+    """The three inference modes' rows, and the full mode's embedding rate (crops per second)."""
     from dator.data import load_split
     from dator.embed import embed_crop_set, load
     from simgen.reid_format import list_split
@@ -122,21 +124,26 @@ def dator_rows(root: Path, checkpoint: Path) -> list[Row]:
     query, gallery = load_split(root, "query", data), load_split(root, "bounding_box_test", data)
     q_keys = [r.key for r in list_split(root, "query")]
     g_keys = [r.key for r in list_split(root, "bounding_box_test")]
-    rows = []
+    rows, full_rate = [], 0.0
     for mode, label in DATOR_ROWS.items():
+        start = time.perf_counter()
         q_emb = embed_crop_set(embedder.model, query, data, mode, embedder.device)
         g_emb = embed_crop_set(embedder.model, gallery, data, mode, embedder.device)
+        if mode == "full":
+            full_rate = (len(query) + len(gallery)) / (time.perf_counter() - start)
         rows.append(Row(label, *_metrics(q_emb, g_emb, q_keys, g_keys)))
-    return rows
+    return rows, full_rate
 
 
-def format_table(rows: list[Row], title: str) -> str:
+def format_table(rows: list[Row], title: str, notes: list[str] = ()) -> str:
     lines = [f"## {title}", "", "| method | mAP (%) | rank-1 (%) | note |",
              "| --- | ---: | ---: | --- |"]
     for row in rows:
         m = "-" if row.map_pct is None else f"{row.map_pct:.1f}"
         r1 = "-" if row.rank1_pct is None else f"{row.rank1_pct:.1f}"
         lines.append(f"| {row.method} | {m} | {r1} | {row.note} |")
+    if notes:
+        lines += [""] + list(notes)
     return "\n".join(lines) + "\n"
 
 
@@ -153,10 +160,13 @@ def make_table(
     progress: bool = True,
 ) -> str:
     """Markdown table for `reid_root`; trains `config` unless `checkpoint` is given."""
+    import torch
+
     from dator.checkpoint import LAST
 
     reid_root = Path(reid_root)
     baselines = list(BASELINES) if baselines is None else baselines
+    notes = []
     with tempfile.TemporaryDirectory(prefix="dator_table_") as scratch:
         if checkpoint is None:
             from dator.train import train
@@ -164,15 +174,23 @@ def make_table(
             train_dir = Path(ckpt_dir) if ckpt_dir is not None else Path(scratch)
             # eval_every=0 and last.pt: no checkpoint selection on the query / gallery split
             # (picking the epoch with the best test mAP would tune on the test set).
+            start = time.perf_counter()
             result = train(reid_root, config, train_dir, epochs=epochs, seed=seed,
                            eval_every=0, overwrite=True, progress=progress)
+            seconds = time.perf_counter() - start
             checkpoint = train_dir / LAST
             name = config if isinstance(config, str) else config.name
             detail = f"config {name}, {result['epochs_done']} epochs, seed {seed}"
+            notes.append(f"Training: {result['global_step']} steps in {seconds / 60:.1f} min "
+                         f"({result['images_per_s']:.0f} images/s in the last epoch).")
         else:
             detail = f"checkpoint {checkpoint}"
-        rows = baseline_rows(reid_root, baselines, progress) + dator_rows(reid_root, checkpoint)
-    text = format_table(rows, f"Object ReID on {reid_root.name} ({detail})")
+        rows = baseline_rows(reid_root, baselines, progress)
+        model_rows, rate = dator_rows(reid_root, checkpoint)
+        notes.append(f"Inference (RGB-D, batch 64): {rate:.0f} crop pairs/s. "
+                     f"{torch.get_num_threads()} torch thread(s).")
+        rows += model_rows
+    text = format_table(rows, f"Object ReID on {reid_root.name} ({detail})", notes)
     if out is not None:
         out = Path(out)
         tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")

@@ -813,7 +813,8 @@ def reid_figures(reid_root: Path, embedders: tuple[str, ...], checkpoint: Path |
         if name == "dator":
             if checkpoint is None:
                 raise UserError("ReID figure of 'dator' needs a trained checkpoint")
-            row = next(r for r in dator_rows(reid_root, checkpoint) if r.method == DATOR_ROWS["full"])
+            row = next(r for r in dator_rows(reid_root, checkpoint)[0]
+                       if r.method == DATOR_ROWS["full"])
         else:
             (row,) = baseline_rows(reid_root, [name])
         figures[f"reid.{name}.mAP"] = row.map_pct

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -208,6 +209,8 @@ def test_results_table(toy_root, tmp_path):
         assert row in text
     dator_lines = [line for line in text.splitlines() if line.startswith("| DATOR")]
     assert len(dator_lines) == 3 and all(line.count("|") == 5 for line in dator_lines)
+    assert re.search(r"^Training: \d+ steps in [\d.]+ min \(\d+ images/s", text, re.M)
+    assert re.search(r"^Inference \(RGB-D, batch 64\): \d+ crop pairs/s", text, re.M)
 
 
 def test_cli_glue(toy_root, tmp_path):
