@@ -13,6 +13,7 @@ import numpy as np
 
 from simgen.errors import UserError
 from simgen.geometry import backproject
+from simgen.reid_export import CROP_MARGIN, Box, padded_box
 
 
 @dataclass(frozen=True, eq=False)
@@ -26,10 +27,10 @@ class ObjectObservation:
     instance_id: int
     frame: int
     sequence: str
-    bbox: tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive) in the full image
-    rgb: np.ndarray  # (h, w, 3) uint8 crop of the bbox
-    depth: np.ndarray  # (h, w) float32 metres, 0 = no reading
-    mask: np.ndarray  # (h, w) bool
+    bbox: tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive) of the mask in the full image
+    rgb: np.ndarray  # (h, w, 3) uint8 crop of the bbox padded by the crop margin (clipped)
+    depth: np.ndarray  # (h, w) float32 metres, 0 = no reading: the same crop
+    mask: np.ndarray  # (h, w) bool, the object's pixels in the same crop
     points: np.ndarray  # (N, 3) float64
     colors: np.ndarray  # (N, 3) float32 in [0, 1], the RGB of each point
     pixel_count: int  # mask pixels (with or without depth)
@@ -149,8 +150,10 @@ def extract_objects(rgb: np.ndarray, depth: np.ndarray, instance: np.ndarray, k:
                     pose: np.ndarray | None = None, *, frame: int = -1, sequence: str = "",
                     min_pixels: int = 200, min_points: int = 50,
                     noise: PerceptionNoise = NO_NOISE, rng: np.random.Generator | None = None,
-                    ) -> list[ObjectObservation]:
+                    crop_margin: float = CROP_MARGIN) -> list[ObjectObservation]:
     """Observations of the visible instances of one frame, sorted by instance id.
+
+    Crops are the mask's box padded by crop_margin x its size per side, like the ReID export's.
 
     pose: camera-to-world; None gives camera-frame points (queries). Instance 0 (structure,
     background) is ignored, as are masks under min_pixels pixels (before noise and after it)
@@ -175,12 +178,14 @@ def extract_objects(rgb: np.ndarray, depth: np.ndarray, instance: np.ndarray, k:
             continue
         ys, xs = np.nonzero(mask)
         x0, x1, y0, y1 = int(xs.min()), int(xs.max()) + 1, int(ys.min()), int(ys.max()) + 1
+        crop = padded_box(Box(x0, y0, x1, y1), crop_margin, depth.shape[1], depth.shape[0])
+        rows, cols = slice(crop.y0, crop.y1), slice(crop.x0, crop.x1)
         points = backproject(depth, mask, k, cam_pose)
         colors = rgb[valid].astype(np.float32) / 255.0  # same row-major order as backproject
         out.append(ObjectObservation(
             instance_id=iid, frame=frame, sequence=sequence, bbox=(x0, y0, x1, y1),
-            rgb=rgb[y0:y1, x0:x1].copy(), depth=depth[y0:y1, x0:x1].copy(),
-            mask=mask[y0:y1, x0:x1].copy(), points=points, colors=colors, pixel_count=n_pix,
+            rgb=rgb[rows, cols].copy(), depth=depth[rows, cols].copy(),
+            mask=mask[rows, cols].copy(), points=points, colors=colors, pixel_count=n_pix,
             focal_px=(float(k[0, 0]), float(k[1, 1]))))
     return out
 

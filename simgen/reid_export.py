@@ -48,11 +48,17 @@ MAX_PID = 99_999  # five digits in the crop name
 NEAR_PLANE_M = 1e-3
 
 
+# Context around an object's mask box in a crop, per side as a fraction of the box's size: the
+# ReID export's default, and what the localizer's perception crops with, so a model sees objects
+# framed the same way in training and in localization.
+CROP_MARGIN = 0.1
+
+
 @dataclass(frozen=True)
 class ReidExportConfig:
     """Every knob of the export; the resolved values are recorded in meta.json."""
 
-    margin: float = 0.1  # padding on each side, as a fraction of the mask box's width / height
+    margin: float = CROP_MARGIN  # padding per side, as a fraction of the mask box's width / height
     min_pixels: int = 400  # fewer visible instance pixels than this: no crop
     # Fraction of the instance's projected 3-D box (world AABB) that lies outside the image;
     # above this the instance is cut off by the image border and gives no crop.

@@ -21,6 +21,7 @@ from eval.synthetic import default_boxes, orbit_poses, render_boxes
 from simgen.dataset import CameraModel
 from simgen.errors import UserError
 from simgen.geometry import transform_points
+from simgen.reid_export import CROP_MARGIN, ReidExportConfig
 
 CAM = CameraModel.from_fov(240, 180, 70.0)
 
@@ -64,6 +65,27 @@ def test_observations_are_consistent_with_the_pose(scene):
         assert (np.abs(local) <= np.asarray(box.size) / 2 + 1e-3).all()
     big = extract_objects(rgb, depth, inst, CAM.k, min_pixels=10**6)
     assert big == []
+
+
+def test_crops_are_framed_like_the_reid_export(scene):
+    boxes, _, q_pose, _ = scene
+    rgb, depth, inst = render_boxes(boxes, CAM, q_pose)
+    tight = extract_objects(rgb, depth, inst, CAM.k, crop_margin=0.0)
+    padded = extract_objects(rgb, depth, inst, CAM.k)  # CROP_MARGIN, the export's default
+    assert CROP_MARGIN == ReidExportConfig().margin
+    for t, o in zip(tight, padded, strict=True):
+        x0, y0, x1, y1 = t.bbox
+        assert t.rgb.shape[:2] == (y1 - y0, x1 - x0) and o.bbox == t.bbox
+        ys, xs = np.nonzero(inst == o.instance_id)
+        assert (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1) == (x0, y0, x1, y1)
+        pad_x, pad_y = int(0.1 * (x1 - x0) + 0.5), int(0.1 * (y1 - y0) + 0.5)
+        cx0, cy0 = max(0, x0 - pad_x), max(0, y0 - pad_y)
+        cx1, cy1 = min(CAM.width, x1 + pad_x), min(CAM.height, y1 + pad_y)
+        assert o.rgb.shape[:2] == o.depth.shape == o.mask.shape == (cy1 - cy0, cx1 - cx0)
+        assert np.array_equal(o.rgb, rgb[cy0:cy1, cx0:cx1])
+        assert np.array_equal(o.mask, inst[cy0:cy1, cx0:cx1] == o.instance_id)
+        assert o.mask.sum() == o.pixel_count == t.pixel_count
+        assert np.array_equal(o.points, t.points)  # the crop frames the object, nothing else
 
 
 def test_noise_model(scene):
