@@ -2,9 +2,12 @@
 with `simgen reid`, and evaluate the simple baselines (colour histogram, random ViT) on it.
 
     python bench/reid_set.py [--scenes 3] [--frames 300] [--size 640x480] [--work out/reid_bench]
+                             [--dator-table]
 
 Writes WORK/scene_XX/ (built scenes, reused when present), WORK/reid/ (the ReID set) and
-bench/results/reid_baselines.md. `simgen train WORK/reid --config tiny` trains DATOR on it.
+bench/results/reid_baselines.md. `simgen train WORK/reid --config tiny` trains DATOR on it;
+--dator-table also trains `tiny` there and writes the paper's Table 3 (dator.table) to
+bench/results/dator_table.md, checkpoints in WORK/dator_tiny/.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--work", type=Path, default=Path("out/reid_bench"))
     ap.add_argument("--out", type=Path, default=RESULTS / "reid_baselines.md")
+    ap.add_argument("--dator-table", action="store_true",
+                    help="also train DATOR tiny and write bench/results/dator_table.md")
     args = ap.parse_args(argv)
     simgen = [sys.executable, "-m", "simgen.cli"]
     t0 = time.perf_counter()
@@ -46,6 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     run([sys.executable, str(Path(__file__).with_name("reid_baselines.py")), str(reid),
          "--out", str(args.out)])
+    if args.dator_table:
+        run([sys.executable, "-m", "dator.table", str(reid), "--config", "tiny", "--out",
+             str(RESULTS / "dator_table.md"), "--ckpt-dir", str(args.work / "dator_tiny")])
     print(f"scenes built in {t_build:.0f} s, total {time.perf_counter() - t0:.0f} s; "
           f"table in {args.out}")
     return 0
