@@ -261,6 +261,14 @@ def test_xyz_ray_steps_come_from_meta_cameras(toy_root, tmp_path):
         load_split(tmp_path, "query", data)
     relative = toy_config().replace(data={"depth_encoding": "relative"}).data
     assert load_split(tmp_path, "query", relative).ray_steps is None
+    meta["sources"] = [{"scene": 0, "cameras": {"seq_01": {"fx": 300.0}}}]  # no fy
+    (tmp_path / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(UserError, match="malformed camera entry 'seq_01' in meta.json"):
+        load_split(tmp_path, "query", data)
+    meta["sources"] = [{"scene": 0, "cameras": {"seq_07": {"fx": 300.0, "fy": 300.0}}}]
+    (tmp_path / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(UserError, match="no camera for scene 0 sequence 1"):
+        load_split(tmp_path, "query", data)
 
 
 def test_prepare_inputs_needs_focal_for_xyz():
