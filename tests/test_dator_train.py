@@ -15,6 +15,7 @@ import torch
 
 import dator
 from dator.checkpoint import read_checkpoint
+from dator.config import TINY
 from dator.toyset import TOY_FOCAL_PX, make_toy_reid_set, toy_config
 from dator.train import train
 from simgen.errors import UserError
@@ -227,3 +228,33 @@ def test_cli_glue(toy_root, tmp_path):
     args = parser.parse_args([str(toy_root), "--config", "nope", "--out", str(tmp_path / "d")])
     with pytest.raises(UserError, match="unknown DATOR config"):
         run_train(args)
+
+
+def _bench_script(name: str):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "bench" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_variant_driver_overrides_and_errors(toy_root, tmp_path, capsys):
+    variant = _bench_script("dator_variant")
+    assert variant.parse_override("train.epochs=60") == ("train", "epochs", 60)
+    assert variant.parse_override("data.depth_encoding=relative") == \
+        ("data", "depth_encoding", "relative")
+    config = variant.variant_config("tiny", ["data.depth_encoding=relative", "train.epochs=2"])
+    assert config.data.depth_encoding == "relative" and config.train.epochs == 2
+    assert config.model == TINY.model  # nothing else changes
+    with pytest.raises(UserError, match="expected SECTION.FIELD=VALUE"):
+        variant.parse_override("epochs=3")
+    with pytest.raises(UserError, match="train has no field 'epoch'"):
+        variant.variant_config("tiny", ["train.epoch=3"])
+    with pytest.raises(UserError, match="data.depth_encoding = 'rgb' is not one of"):
+        variant.variant_config("tiny", ["data.depth_encoding=rgb"])
+    out = tmp_path / "variant.md"
+    assert variant.main([str(toy_root), "--set", "train.epochs=1", "--out", str(out)]) == 0
+    assert "tiny[train.epochs=1], 1 epochs" in out.read_text()
+    assert variant.main([str(toy_root), "--set", "train.epochs=x"]) == 2
+    assert "--set 'train.epochs=x': expected a value like 60" in capsys.readouterr().err
