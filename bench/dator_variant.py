@@ -40,8 +40,8 @@ def check_type(text: str, current: object, value: object) -> None:
     """The new value must have the field's kind: bool, number, string or list."""
     if isinstance(current, bool):
         ok = isinstance(value, bool)
-    elif isinstance(current, (int, float)):
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif isinstance(current, int | float):
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
         ok = ok and (isinstance(current, float) or float(value).is_integer())
     elif isinstance(current, tuple):
         ok = isinstance(value, list)
