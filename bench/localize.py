@@ -1,10 +1,11 @@
 """Localization benchmark on the default scene: per-query latency (median, p95) and success
 rate for every embedder, same-sequence and cross-sequence protocols.
 
-    python bench/localize.py [--scene out/bench_default] [--dator CKPT]
+    python bench/localize.py [--scene out/bench_default] [--preset default] [--seed 0]
+                             [--dator CKPT] [--name localize]
 
-Builds the default `simgen build --rooms 4` scene when missing, runs `simgen localize` and writes
-bench/results/localize.md (the table) and bench/results/localize.json (its results.json).
+Builds the `simgen build --rooms 4 --preset P --seed S` scene when missing, runs `simgen localize`
+and writes bench/results/NAME.md (the table) and bench/results/NAME.json (its results.json).
 """
 
 from __future__ import annotations
@@ -22,12 +23,15 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", type=Path, default=Path("out/bench_default"))
     ap.add_argument("--out", type=Path, default=Path("out/bench_localize"))
+    ap.add_argument("--preset", default="default", help="preset of a scene built here")
+    ap.add_argument("--seed", type=int, default=0, help="seed of a scene built here")
     ap.add_argument("--dator", type=Path, default=None, help="a DATOR checkpoint to include")
+    ap.add_argument("--name", default="localize", help="results file stem in bench/results/")
     args = ap.parse_args(argv)
     simgen = [sys.executable, "-m", "simgen.cli"]
     if not args.scene.exists():
-        subprocess.run([*simgen, "build", "--rooms", "4", "--out", str(args.scene), "--quiet"],
-                       check=True)
+        subprocess.run([*simgen, "build", "--rooms", "4", "--preset", args.preset, "--seed",
+                        str(args.seed), "--out", str(args.scene), "--quiet"], check=True)
     embedders = ["oracle", "random", "colorhist", "random-vit"]
     if args.dator is not None:
         embedders.append(f"dator:{args.dator}")
@@ -35,9 +39,9 @@ def main(argv: list[str] | None = None) -> int:
                     "--protocol", "both", "--out", str(args.out), "--overwrite", "--quiet"],
                    check=True)
     RESULTS.mkdir(exist_ok=True)
-    shutil.copy(args.out / "table.md", RESULTS / "localize.md")
-    shutil.copy(args.out / "results.json", RESULTS / "localize.json")
-    print((RESULTS / "localize.md").read_text())
+    shutil.copy(args.out / "table.md", RESULTS / f"{args.name}.md")
+    shutil.copy(args.out / "results.json", RESULTS / f"{args.name}.json")
+    print((RESULTS / f"{args.name}.md").read_text())
     return 0
 
 
