@@ -291,9 +291,14 @@ def _run_jobs(jobs: list[tuple], workers: int) -> int:
     return rendered
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
 def format_summary(s: dict) -> str:
     classes = ", ".join(f"{k} {v}" for k, v in s["instances_per_class"].items())
     fps = s["frames_rendered"] / s["seconds_render"] if s["seconds_render"] > 0 else 0.0
-    return (f"built {s['out']}: {s['rooms']} rooms, {s['doors']} doors, {s['instances']} "
-            f"instances ({classes}); {s['sequences']} sequences, {s['frames']} frames "
+    return (f"built {s['out']}: {_count(s['rooms'], 'room')}, {_count(s['doors'], 'door')}, "
+            f"{_count(s['instances'], 'instance')} ({classes}); "
+            f"{_count(s['sequences'], 'sequence')}, {s['frames']} frames "
             f"({s['frames_rendered']} rendered at {fps:.1f} fps); {s['seconds_total']:.1f} s")

@@ -4,6 +4,8 @@ Supports and floor are static; dynamic bodies are convex hulls of their meshes."
 
 from __future__ import annotations
 
+import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,10 +52,28 @@ def _instance_mesh(inst: Instance):
                               catalog.Variation.from_dict(inst.variation))
 
 
+def import_pybullet():
+    """pybullet, imported with stderr pointed at /dev/null: its import prints a "pybullet build
+    time" line there (from C, so sys.stderr cannot catch it), into every `simgen build` output."""
+    if "pybullet" in sys.modules:
+        return sys.modules["pybullet"]
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        import pybullet
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+    return pybullet
+
+
 def settle(instances: list[Instance], config: SettleConfig = SettleConfig()
            ) -> tuple[list[Instance], SettleReport]:
     """Final poses of the dynamic instances (those with a support); others are unchanged."""
-    import pybullet as p
+    p = import_pybullet()
 
     dynamic = [i for i in instances if i.support is not None]
     if not dynamic:

@@ -77,3 +77,23 @@ def test_help_is_instant_and_needs_no_gl(tmp_path):
             "print(sorted(heavy))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
     assert proc.stdout.strip().endswith("[]"), proc.stdout
+
+
+def test_pybullet_import_prints_nothing(tmp_path):
+    code = ("from simgen.settle import import_pybullet; p = import_pybullet(); "
+            "print('connected' if p.connect(p.DIRECT) >= 0 else 'failed')")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == "connected\n"
+    assert "pybullet build time" not in proc.stderr
+
+
+def test_build_summary_reads_as_english():
+    from simgen.build import format_summary
+
+    summary = {"out": "o", "rooms": 1, "doors": 0, "instances": 1,
+               "instances_per_class": {"desk": 1}, "sequences": 1, "frames": 2,
+               "frames_rendered": 2, "seconds_render": 1.0, "seconds_total": 1.5}
+    assert format_summary(summary) == ("built o: 1 room, 0 doors, 1 instance (desk 1); "
+                                       "1 sequence, 2 frames (2 rendered at 2.0 fps); 1.5 s")
