@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from simgen.errors import UserError
-from simgen.reid_export import sequence_number
+from simgen.reid_export import held_out_count, sequence_number
 from simgen.reid_format import CropRecord, list_split, read_meta
 
 
@@ -37,7 +37,7 @@ def held_out_pids(records: list[CropRecord], pid_class: dict[int, str], fraction
         pids = by_class[name]
         if len(pids) < 2:
             continue
-        n = min(max(int(np.floor(fraction * len(pids) + 0.5)), 1), len(pids) - 1)
+        n = held_out_count(len(pids), fraction)
         held.update(int(p) for p in rng.permutation(pids)[:n])
     return held
 
@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         splits = split_validation(records, held, query_seqs)
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_code
     link_crops(args.out, splits)
     meta = dict(meta, validation_of=str(args.reid_root.resolve()),
                 validation={"fraction": args.fraction, "seed": args.seed,

@@ -26,6 +26,7 @@ import numpy as np
 
 from dator.config import DataConfig, TrainConfig
 from simgen.errors import UserError
+from simgen.reid_export import sequence_number
 from simgen.reid_format import CropRecord, list_split, read_meta
 
 RGB_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
@@ -91,8 +92,8 @@ def read_crop(record: CropRecord, height: int, width: int
     return resize_rgb(rgb, height, width), resize_depth(depth, height, width), size
 
 
-def depth_units_per_metre(root: Path) -> float:
-    meta = read_meta(root)
+def depth_units_per_metre(meta: dict) -> float:
+    """Depth PNG units per metre of a ReID set (its meta.json's depth_scale)."""
     return float(meta.get("depth_scale", DEFAULT_DEPTH_UNITS_PER_M))
 
 
@@ -101,8 +102,8 @@ def focal_lengths(meta: dict) -> dict[tuple[int, int], tuple[float, float]]:
     out = {}
     for source in meta.get("sources", []):
         for name, camera in (source.get("cameras") or {}).items():
+            seq = sequence_number(str(name))
             try:
-                seq = int(str(name).rsplit("_", 1)[-1])
                 out[(int(source["scene"]), seq)] = (float(camera["fx"]), float(camera["fy"]))
             except (KeyError, TypeError, ValueError):
                 raise UserError(f"malformed camera entry {name!r} in meta.json") from None
@@ -136,7 +137,7 @@ def load_split(
     if required and not records:
         raise UserError(f"ReID set has no crops in {split}/: {root}")
     meta = read_meta(root)
-    units = float(meta.get("depth_scale", DEFAULT_DEPTH_UNITS_PER_M))
+    units = depth_units_per_metre(meta)
     rgb = np.zeros((len(records), data.height, data.width, 3), dtype=np.uint8)
     depth = np.zeros((len(records), data.height, data.width), dtype=np.uint16)
     sizes = np.zeros((len(records), 2), dtype=np.int64)

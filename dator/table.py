@@ -45,9 +45,9 @@ def _read_raw_crops(root: Path, split: str):
     import cv2
 
     from dator.data import depth_units_per_metre
-    from simgen.reid_format import list_split
+    from simgen.reid_format import list_split, read_meta
 
-    units = depth_units_per_metre(root)
+    units = depth_units_per_metre(read_meta(root))
     records = list_split(root, split)
     crops = []
     for record in records:

@@ -506,6 +506,12 @@ def extract_crops(sources: list[SceneSource], staging: Path, config: ReidExportC
 # Splits and triplets (pure functions of identities, crops and an rng)
 
 
+def held_out_count(n: int, fraction: float) -> int:
+    """How many of a class's n >= 2 identities go to the held-out side: round(fraction x n),
+    at least one and at most n - 1, so both sides have the class."""
+    return min(max(int(np.floor(fraction * n + 0.5)), 1), n - 1)
+
+
 def split_identities(identities: list[Identity], test_fraction: float,
                      rng: np.random.Generator) -> frozenset[int]:
     """Test pids: per class, round(test_fraction x n) random instances, at least one and at most
@@ -519,7 +525,7 @@ def split_identities(identities: list[Identity], test_fraction: float,
         if len(pids) == 1:
             n_test = int(rng.random() < test_fraction)
         else:
-            n_test = min(max(int(np.floor(test_fraction * len(pids) + 0.5)), 1), len(pids) - 1)
+            n_test = held_out_count(len(pids), test_fraction)
         test.extend(int(p) for p in rng.permutation(pids)[:n_test])
     return frozenset(test)
 
