@@ -6,7 +6,7 @@ validation set (bench/reid_val_split.py) rather than on the test split.
 
 Each --set SECTION.FIELD=VALUE changes one field of the config (VALUE is read as JSON, else as a
 string). Trains on R_val/bounding_box_train with one torch thread and prints the table
-(dator.table); --out also writes it.
+(eval.reid_table); --out also writes it.
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     import torch
 
-    from dator.table import make_table
+    from eval.reid_table import make_table
 
     torch.set_num_threads(1)
     try:

@@ -3,7 +3,7 @@
     python bench/reid_baselines.py R --out FILE.md [--embedders colorhist random-vit] [--seed 0]
 
 Queries are R/query/, the gallery R/bounding_box_test/; camid = the crop's sequence, so a gallery
-view of the query's own identity from the query's own sequence is not counted (eval.reid_metrics).
+view of the query's own identity from the query's own sequence is not counted (simgen.reid_metrics).
 colorhist uses the instance mask crops (_mask.png) when the set has them, else the whole crop.
 """
 
@@ -68,7 +68,7 @@ def load_split(root: Path, split: str, depth_scale: float) -> SplitViews:
 
 def evaluate_embedder(name: str, query: SplitViews, gallery: SplitViews, seed: int) -> dict:
     from eval.embedders import make_embedder
-    from eval.reid_metrics import evaluate_embeddings
+    from simgen.reid_metrics import evaluate_embeddings
 
     started = time.perf_counter()
     embedder = make_embedder(name, seed=seed)
@@ -85,7 +85,7 @@ def markdown_report(root: Path, meta: dict, query: SplitViews, gallery: SplitVie
     lines = [
         f"# ReID baselines on `{root}`",
         "",
-        f"Market-1501 protocol (eval.reid_metrics): {len(query.pids)} queries of "
+        f"Market-1501 protocol (simgen.reid_metrics): {len(query.pids)} queries of "
         f"{len(set(query.pids.tolist()))} identities against a gallery of {len(gallery.pids)} "
         f"crops of {len(set(gallery.pids.tolist()))} identities "
         f"({len(identities.get('distractors', []))} distractor identities); "

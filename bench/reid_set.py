@@ -6,7 +6,7 @@ with `simgen reid`, and evaluate the simple baselines (colour histogram, random 
 
 Writes WORK/scene_XX/ (built scenes, reused when present), WORK/reid/ (the ReID set) and
 bench/results/reid_baselines.md. `simgen train WORK/reid --config tiny` trains DATOR on it;
---dator-table also trains `tiny` there and writes the paper's Table 3 (dator.table) to
+--dator-table also trains `tiny` there and writes the paper's Table 3 (eval.reid_table) to
 bench/results/dator_table.md, checkpoints in WORK/dator_tiny/.
 """
 
@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     run([sys.executable, str(Path(__file__).with_name("reid_baselines.py")), str(reid),
          "--out", str(args.out)])
     if args.dator_table:
-        run([sys.executable, "-m", "dator.table", str(reid), "--config", "tiny", "--out",
+        run([sys.executable, "-m", "eval.reid_table", str(reid), "--config", "tiny", "--out",
              str(RESULTS / "dator_table.md"), "--ckpt-dir", str(args.work / "dator_tiny")])
     print(f"scenes built in {t_build:.0f} s, total {time.perf_counter() - t0:.0f} s; "
           f"table in {args.out}")

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from simgen.errors import UserError
-from simgen.reid_export import held_out_count, sequence_number
+from simgen.reid_crops import sequence_number
+from simgen.reid_export import held_out_count
 from simgen.reid_format import CropRecord, list_split, read_meta
 
 

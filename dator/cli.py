@@ -1,4 +1,4 @@
-"""Command-line glue for `simgen train` (wired into simgen/cli.py by the lead engineer).
+"""Command-line glue for `simgen train`, and `python -m dator.cli` / `torchrun -m dator.cli`.
 
     simgen train R --config tiny --out CKPT_DIR [--epochs N] [--max-steps N] [--resume]
                    [--overwrite] [--seed S] [--backbone-weights PATH] [--eval-every N]
@@ -68,3 +68,28 @@ def run_train(args: argparse.Namespace) -> int:
                                           "best_mAP", "images_per_s")}
         print(json.dumps(summary), file=sys.stdout)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m dator.cli` / `torchrun -m dator.cli`: same flags as `simgen train`."""
+    import torch.distributed as dist
+
+    from simgen.errors import UserError
+
+    parser = argparse.ArgumentParser(
+        prog="python -m dator.cli", description="Train DATOR on a ReID set."
+    )
+    add_train_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run_train(args)
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

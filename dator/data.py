@@ -26,7 +26,7 @@ import numpy as np
 
 from dator.config import DataConfig, TrainConfig
 from simgen.errors import UserError
-from simgen.reid_export import sequence_number
+from simgen.reid_crops import sequence_number
 from simgen.reid_format import CropRecord, list_split, read_meta
 
 RGB_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)

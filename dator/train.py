@@ -1,7 +1,7 @@
 """DATOR training: PK batches, CE + batch-hard triplet, modality dropout, evaluation, checkpoints.
 
     train(reid_root, "tiny", out_dir)          one process (CPU or one GPU)
-    torchrun --nproc_per_node N -m dator.train R --config tiny --out DIR     DDP (gloo / nccl)
+    torchrun --nproc_per_node N -m dator.cli R --config tiny --out DIR     DDP (gloo / nccl)
 
 Determinism and resume: every random draw of the data pipeline derives from (seed, epoch, step,
 sample) (see dator.data) and the model has no dropout, so last.pt (model, optimizer, scheduler,
@@ -134,7 +134,7 @@ class EvalSets:
 
 def evaluate_model(model: Dator, sets: EvalSets, config: DatorConfig, device) -> dict:
     """mAP / rank-1 / ... (Market-1501 protocol, cosine distance) for the three modes."""
-    from eval.reid_metrics import evaluate
+    from simgen.reid_metrics import evaluate
 
     results = {}
     for mode in MODES:
@@ -463,28 +463,3 @@ def train(
         "images_per_s": images_per_s,
         "parameters": counts,
     }
-
-
-def main(argv: list[str] | None = None) -> int:
-    """`python -m dator.train` / `torchrun -m dator.train`: same flags as `simgen train`."""
-    import argparse
-
-    from dator.cli import add_train_arguments, run_train
-
-    parser = argparse.ArgumentParser(
-        prog="python -m dator.train", description=__doc__.split("\n")[0]
-    )
-    add_train_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run_train(args)
-    except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    finally:
-        if dist.is_initialized():
-            dist.destroy_process_group()
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,6 +1,5 @@
-"""Evaluation: ReID metrics, pose metrics, embedders, and the object-map localizer (DESIGN.md 6).
+"""Evaluation: pose metrics, embedders, and the object-map localizer (DESIGN.md 6).
 
-    reid_metrics   Market-1501 evaluator: mAP, CMC rank-k, mINP (evaluate, evaluate_embeddings)
     pose_metrics   TE / RE (full geodesic angle), success, summaries, error-CDF plot
     perception     object observations from a frame's instance masks; PerceptionNoise
     embedders      oracle | random | colorhist | random-vit | dator:CKPT (make_embedder)
@@ -8,6 +7,7 @@
     registration   FPFH + one-hot pair codes, RANSAC, multi-scale coloured ICP
     localizer      candidate assignments, registration, best-overlap pose (localize)
     localize_cmd   `simgen localize` (same / cross protocols, results.json, table.md, cdf.png)
+    reid_table     Table 3: DATOR (RGB-D, colour-only, depth-only) beside the baselines
     synthetic      a ray-cast box scene in the dataset layout, for tests and trials
     cloud          point-cloud helpers
 

@@ -806,7 +806,7 @@ def reid_figures(reid_root: Path, embedders: tuple[str, ...], checkpoint: Path |
                  ) -> tuple[dict[str, float | None], list[dict]]:
     """mAP per embedder on the ReID set's query vs gallery (Market-1501 protocol), and rows
     (embedder, mAP, rank-1) for the report."""
-    from dator.table import DATOR_ROWS, baseline_rows, dator_rows
+    from eval.reid_table import DATOR_ROWS, baseline_rows, dator_rows
 
     figures, rows = {}, []
     for name in embedders:

@@ -13,7 +13,7 @@ import numpy as np
 
 from simgen.errors import UserError
 from simgen.geometry import backproject
-from simgen.reid_export import CROP_MARGIN, Box, padded_box
+from simgen.reid_crops import CROP_MARGIN, Box, padded_box
 
 
 @dataclass(frozen=True, eq=False)

@@ -188,7 +188,7 @@ def test_ddp_two_cpu_processes(toy_root, tmp_path):
     out = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-           "--master_port", "29517", "-m", "dator.train", str(toy_root), "--config", "tiny",
+           "--master_port", "29517", "-m", "dator.cli", str(toy_root), "--config", "tiny",
            "--out", str(out), "--max-steps", "3", "--eval-every", "0", "--no-progress"]
     done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -200,7 +200,7 @@ def test_ddp_two_cpu_processes(toy_root, tmp_path):
 
 
 def test_results_table(toy_root, tmp_path):
-    from dator.table import make_table
+    from eval.reid_table import make_table
 
     out = tmp_path / "table.md"
     text = make_table(toy_root, toy_config(), out, epochs=1, baselines=["colorhist"],

@@ -21,7 +21,8 @@ from eval.synthetic import default_boxes, orbit_poses, render_boxes
 from simgen.dataset import CameraModel
 from simgen.errors import UserError
 from simgen.geometry import transform_points
-from simgen.reid_export import CROP_MARGIN, ReidExportConfig
+from simgen.reid_crops import CROP_MARGIN
+from simgen.reid_export import ReidExportConfig
 
 CAM = CameraModel.from_fov(240, 180, 70.0)
 

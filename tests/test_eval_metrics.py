@@ -1,4 +1,4 @@
-"""Hand-computed cases for eval.reid_metrics and eval.pose_metrics."""
+"""Hand-computed cases for simgen.reid_metrics and eval.pose_metrics."""
 
 import time
 
@@ -13,9 +13,9 @@ from eval.pose_metrics import (
     rotation_error,
     summarize,
 )
-from eval.reid_metrics import evaluate, evaluate_embeddings
 from simgen.errors import UserError
 from simgen.geometry import make_pose
+from simgen.reid_metrics import evaluate, evaluate_embeddings
 
 
 def rot_x(a):

@@ -16,20 +16,16 @@ import pytest
 
 from simgen.dataset import CameraModel, SequenceWriter
 from simgen.errors import UserError
+from simgen.reid_crops import Box, border_cut_fraction, mask_boxes, padded_box, projected_aabb
 from simgen.reid_export import (
-    Box,
     Crop,
     Identity,
     ReidExportConfig,
     add_reid_arguments,
     assign_test_views,
-    border_cut_fraction,
     config_from_args,
     export_reid,
     make_triplets,
-    mask_boxes,
-    padded_box,
-    projected_aabb,
     run_reid,
     split_identities,
 )

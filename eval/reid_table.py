@@ -1,6 +1,6 @@
 """The paper's Table 3 on one of our ReID sets: DATOR full / colour-only / depth-only inference.
 
-    python -m dator.table R --config tiny --out table.md [--epochs N] [--checkpoint CKPT]
+    python -m eval.reid_table R --config tiny --out table.md [--epochs N] [--checkpoint CKPT]
 
 Trains the config on R (or takes --checkpoint), evaluates query vs bounding_box_test with the
 Market-1501 protocol, and writes a markdown table of mAP and rank-1. Baseline rows (colour
@@ -76,7 +76,7 @@ def _observations(crops):
 
 
 def _metrics(query_emb, gallery_emb, query_keys, gallery_keys) -> tuple[float, float]:
-    from eval.reid_metrics import evaluate
+    from simgen.reid_metrics import evaluate
 
     q_pids = np.array([k.pid for k in query_keys])
     g_pids = np.array([k.pid for k in gallery_keys])
@@ -201,7 +201,7 @@ def make_table(
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m dator.table", description=__doc__.split("\n")[0]
+        prog="python -m eval.reid_table", description=__doc__.split("\n")[0]
     )
     parser.add_argument("reid_root", type=Path, metavar="R")
     parser.add_argument("--config", default="tiny")
