@@ -115,6 +115,10 @@ def make_parser() -> argparse.ArgumentParser:
                       "eval.localize_cmd", "add_localize_arguments", "run_localize")
     _optional_command(sub, "bench", "regression suites (localization, ReID)", "eval.bench",
                       "add_bench_arguments", "run_bench")
+    _optional_command(sub, "export", "export a built scene to other tools' formats (COCO)",
+                      "simgen.coco", "add_export_arguments", "run_export")
+    _optional_command(sub, "view", "write a rerun recording (.rrd) of a built scene",
+                      "simgen.viewer", "add_view_arguments", "run_view")
     return parser
 
 
