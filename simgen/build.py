@@ -1,10 +1,14 @@
 """`simgen build`: the pipeline layout -> furnish -> settle -> light -> trajectory -> render ->
-write, with atomic output (a hidden staging folder renamed when complete) and --resume."""
+write, with atomic output (a hidden staging folder renamed when complete), a lock on the staging
+folder, --resume and an --overwrite that only replaces folders simgen built."""
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import shutil
+import sys
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -16,10 +20,16 @@ from simgen import __version__
 from simgen.config import BuildOptions, Preset, to_dict
 from simgen.dataset import FRAME_RATE_HZ, CameraModel, SequenceWriter
 from simgen.errors import UserError
+from simgen.limits import BUILD_LIMITS
 from simgen.scene import Door, FloorPlan, Instance, Room, WallBox
 
 STAGES = ("layout", "furnish", "light", "trajectory", "lighting")
 COMPLETE_MARKER = ".complete"
+BUILD_MARKER = ".simgen-build"  # in every staging and output folder: "simgen built this"
+BUILD_MARKER_TEXT = "simgen-build/1\n"
+LOCK_NAME = ".lock"  # in the staging folder, flock-ed by the build writing it; holds its pid
+# glTF is +Y-up; the world frame is z-up: (x, y, z) -> (x, z, -y), a -90 degree turn about x.
+Z_UP_TO_Y_UP = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
 
 
 @dataclass
@@ -31,6 +41,14 @@ class GeneratedScene:
     poses: list[np.ndarray]  # per sequence (N, 4, 4)
     paths: list[np.ndarray]  # per sequence, smoothed path xy for the preview
     settle_report: dict
+
+
+def validate_options(options: BuildOptions) -> None:
+    """Every numeric build option within its documented range, before any work."""
+    for name, (lo, hi) in BUILD_LIMITS.items():
+        value = getattr(options, name)
+        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+            raise UserError(f"--{name}: {value!r} is outside {lo}..{hi}")
 
 
 def stage_rngs(seed: int) -> dict[str, np.random.Generator]:
@@ -140,7 +158,7 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
 
     lights = lights_from_dict(scene)
     writer = SequenceWriter(folder, camera)
-    done = len(writer.completed_frames())
+    done = len(writer.completed_frames(limit=len(poses)))
     todo = range(done, len(poses))
     if todo:
         renderer = make_renderer(scene, camera)
@@ -157,39 +175,85 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
                                               "rooms_drawn": list(frame.rooms_drawn)})
         finally:
             renderer.close()
-    writer.finish()
+    writer.finish(limit=len(poses))
     (folder / COMPLETE_MARKER).write_text("")
     return len(todo)
+
+
+def frames_on_disk(folder: Path, camera: CameraModel, total: int) -> int:
+    """How many leading frames of a staged sequence are complete. Repairs the folder to that
+    prefix (frames.jsonl truncated, the TUM lists and the complete marker rewritten or
+    removed), so a sequence another writer or an interruption left inconsistent is finished
+    from where it is consistent."""
+    if not folder.is_dir():
+        return 0
+    writer = SequenceWriter(folder, camera)
+    done = len(writer.completed_frames(limit=total))
+    marker = folder / COMPLETE_MARKER
+    if done == total:
+        writer.finish(limit=total)
+        marker.write_text("")
+    else:
+        marker.unlink(missing_ok=True)
+    return done
 
 
 def _render_job(args) -> int:
     return render_sequence(*args)
 
 
-def _init_worker() -> None:
+def _die_with_parent(parent_pid: int) -> None:
+    """A render worker must not outlive the build that started it: after a SIGKILL of the main
+    process it would go on appending frames that a --resume is also writing."""
+    import signal
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0)
+    else:
+        import threading
+
+        def watch() -> None:
+            while os.getppid() == parent_pid:
+                time.sleep(0.5)
+            os._exit(1)
+
+        threading.Thread(target=watch, daemon=True).start()
+    if os.getppid() != parent_pid:  # the parent died before the death signal was armed
+        os._exit(1)
+
+
+def _init_worker(parent_pid: int) -> None:
     import threading
 
     from tqdm import tqdm
 
+    _die_with_parent(parent_pid)
     # tqdm's default lock is a multiprocessing semaphore that a pool worker never releases,
     # which the resource tracker reports as leaked at exit; a thread lock is all a worker needs.
     tqdm.set_lock(threading.RLock())
 
 
 def export_glb(gen: GeneratedScene, scene: dict, path: Path) -> None:
+    """scene.glb in glTF's +Y-up frame: every node hangs under a root node `z_up_world` that
+    turns the z-up world into y-up, so viewers show the building upright and a reader recovers
+    world coordinates by undoing that one rotation."""
     import trimesh
 
     from simgen.render import instance_mesh, room_structure_mesh
 
     tm = trimesh.Scene()
+    tm.graph.update(frame_from=tm.graph.base_frame, frame_to="z_up_world", matrix=Z_UP_TO_Y_UP)
     colours = scene["room_colours"]
     for room in gen.plan.rooms:
         fc, wc = colours[room.type]
         tm.add_geometry(room_structure_mesh(room, list(gen.plan.walls), fc, wc),
-                        node_name=f"room_{room.id}")
+                        node_name=f"room_{room.id}", parent_node_name="z_up_world")
     for inst in gen.instances:
         tm.add_geometry(instance_mesh(inst), node_name=f"instance_{inst.id}_{inst.cls}",
-                        transform=inst.pose)
+                        transform=inst.pose, parent_node_name="z_up_world")
     tmp = path.with_suffix(".tmp.glb")
     tm.export(tmp)
     tmp.rename(path)
@@ -199,18 +263,132 @@ def staging_dir(out: Path) -> Path:
     return out.parent / f".{out.name}.partial"
 
 
-def check_output(out: Path, resume: bool, overwrite: bool) -> None:
-    """Refuse to touch existing output unless asked; raises before anything is written."""
+def is_simgen_build(folder: Path) -> bool:
+    """True for a folder simgen built: it holds simgen's marker file, or (builds made before the
+    marker existed) a scene.json in simgen's scene format."""
+    marker = folder / BUILD_MARKER
+    if marker.is_file():
+        return marker.read_bytes() == BUILD_MARKER_TEXT.encode()
+    try:
+        scene = json.loads((folder / "scene.json").read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return isinstance(scene, dict) and str(scene.get("format", "")).startswith("simgen-scene/")
+
+
+def _is_simgen_stage(stage: Path) -> bool:
+    """A staging folder simgen made: marked, or holding only its lock (a build killed at once)."""
+    names = {p.name for p in stage.iterdir()}
+    return is_simgen_build(stage) or names <= {LOCK_NAME}
+
+
+def _lock_pid(path: Path) -> str:
+    try:
+        text = path.read_text().strip()
+    except (OSError, UnicodeDecodeError):
+        return "unknown"
+    return text if text.isdigit() else "unknown"
+
+
+def lock_holder(stage: Path) -> str | None:
+    """The pid of the live process holding the staging folder's lock, or None when no process
+    holds it (a lock file left by a process that died holds nothing: flock dies with it)."""
+    import fcntl
+
+    path = stage / LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except FileNotFoundError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return _lock_pid(path)
+    finally:
+        os.close(fd)  # closing also drops the probe's shared lock
+    return None
+
+
+def _busy(stage: Path, pid: str) -> UserError:
+    return UserError(f"another simgen build (pid {pid}) is writing {stage}: wait for it to "
+                     "finish, or give this build another --out")
+
+
+class StageLock:
+    """An exclusive flock on the staging folder's lock file, held for the whole build. The kernel
+    drops it when the process dies, so a build killed by any signal leaves no stale lock."""
+
+    def __init__(self, path: Path, fd: int):
+        self.path, self.fd = path, fd
+
+    @classmethod
+    def acquire(cls, stage: Path, attempts: int = 20) -> StageLock:
+        import fcntl
+
+        path = stage / LOCK_NAME
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        for _ in range(attempts):  # retries ride out another build's momentary probe
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                time.sleep(0.05)
+        else:
+            os.close(fd)
+            raise _busy(stage, _lock_pid(path))
+        try:
+            same_file = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same_file = False
+        if not same_file:  # the holder finished and moved the folder while we waited
+            os.close(fd)
+            raise _busy(stage, _lock_pid(path))
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        return cls(path, fd)
+
+    def release(self) -> None:
+        os.close(self.fd)
+
+
+def _check_out_location(out: Path) -> None:
+    """--out must be creatable: its nearest existing ancestor a writable folder."""
+    ancestor = out.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise UserError(f"--out: {out} is under a file, not a folder: {ancestor}")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise UserError(f"--out: cannot write under {ancestor} (read-only or no permission)")
+
+
+def check_output(out: Path, resume: bool, overwrite: bool, stage_exists: bool | None = None) -> None:
+    """Refuse to touch existing output unless asked; raises before anything is written.
+    `stage_exists` overrides the look at the staging folder (once this build has made it)."""
     stage = staging_dir(out)
-    if out.exists() and not overwrite:
-        raise UserError(f"output folder exists: {out} (pass --overwrite to replace it)")
-    if stage.exists() and not (resume or overwrite):
-        raise UserError(f"an interrupted build exists at {stage}: pass --resume to finish it "
-                        "or --overwrite to start over")
-    if resume and not stage.exists() and not out.exists():
-        raise UserError(f"nothing to resume: no interrupted build at {stage}")
+    _check_out_location(out)
+    if stage_exists is None:
+        holder = lock_holder(stage) if stage.is_dir() else None
+        if holder is not None:
+            raise _busy(stage, holder)
+        stage_exists = stage.exists()
     if out.exists() and not out.is_dir():
         raise UserError(f"output path exists and is not a folder: {out}")
+    if out.exists() and not overwrite:
+        raise UserError(f"output folder exists: {out} (pass --overwrite to replace it)")
+    if out.exists() and not is_simgen_build(out):
+        raise UserError(f"--overwrite: {out} is not a folder simgen built (no {BUILD_MARKER} "
+                        "or simgen scene.json): refusing to replace it")
+    if stage_exists and not stage.is_dir():
+        raise UserError(f"staging path exists and is not a folder: {stage}")
+    if stage_exists and not (resume or overwrite):
+        raise UserError(f"an interrupted build exists at {stage}: pass --resume to finish it "
+                        "or --overwrite to start over")
+    if stage_exists and not _is_simgen_stage(stage):
+        raise UserError(f"{stage} is not a staging folder simgen made (no {BUILD_MARKER}): "
+                        "refusing to resume into or replace it")
+    if resume and not stage_exists and not out.exists():
+        raise UserError(f"nothing to resume: no interrupted build at {stage}")
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
@@ -219,23 +397,103 @@ def write_json_atomic(path: Path, data: dict) -> None:
     tmp.rename(path)
 
 
+def _staged_config(stage: Path):
+    """The config of the interrupted build's scene.json (None when it never got written)."""
+    path = stage / "scene.json"
+    if not path.is_file():
+        return None
+    try:
+        old = json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError:
+        raise UserError(f"{path}: not UTF-8 text: pass --overwrite to start over") from None
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{path}: corrupt JSON at line {exc.lineno}: pass --overwrite to start "
+                        "over") from None
+    if not isinstance(old, dict) or not isinstance(old.get("config"), dict):
+        raise UserError(f"{path}: no 'config' object: pass --overwrite to start over")
+    return old["config"]
+
+
+def _clear_stage(stage: Path) -> None:
+    """--overwrite without --resume: start over, keeping the lock this build holds."""
+    for item in stage.iterdir():
+        if item.name == LOCK_NAME:
+            continue
+        if item.is_dir() and not item.is_symlink():
+            shutil.rmtree(item)
+        else:
+            item.unlink()
+
+
+def _prepare_stage(stage: Path, scene: dict, resume: bool, existed: bool) -> None:
+    if existed and resume:
+        old = _staged_config(stage)
+        if old is not None and old != scene["config"]:
+            raise UserError(f"the interrupted build at {stage} used other options or another "
+                            "preset: rerun with the same flags, or pass --overwrite")
+    elif existed:
+        _clear_stage(stage)
+    (stage / BUILD_MARKER).write_text(BUILD_MARKER_TEXT)
+    write_json_atomic(stage / "scene.json", scene)
+
+
+def _publish(stage: Path, out: Path) -> None:
+    """Move the complete staging folder into place; an old build is swapped out only now."""
+    if out.exists():
+        trash = out.parent / f".{out.name}.old"
+        shutil.rmtree(trash, ignore_errors=True)
+        out.rename(trash)
+        stage.rename(out)
+        shutil.rmtree(trash)
+    else:
+        stage.rename(out)
+    (out / LOCK_NAME).unlink(missing_ok=True)
+
+
+def disk_error(exc: OSError, stage: Path) -> UserError:
+    """A one-line message for a disk fault during a build; the staging folder is kept."""
+    where = exc.filename or stage
+    reason = exc.strerror or str(exc)
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return UserError(f"disk full writing {where}: the build so far is kept in {stage}; "
+                         "free some space and rerun with --resume")
+    return UserError(f"cannot write {where}: {reason}")
+
+
 def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = False,
           overwrite: bool = False, progress: bool = True, log=print) -> dict:
     out = Path(out)
+    validate_options(options)
     check_output(out, resume, overwrite)
     t0 = time.perf_counter()
     gen = generate_scene(preset, options)
     scene = scene_to_dict(gen, preset, options)
     stage = staging_dir(out)
-    if stage.exists() and resume:
-        old = stage / "scene.json"
-        if old.is_file() and json.loads(old.read_text()).get("config") != scene["config"]:
-            raise UserError(f"the interrupted build at {stage} used other options or another "
-                            "preset: rerun with the same flags, or pass --overwrite")
-    elif stage.exists():
-        shutil.rmtree(stage)  # --overwrite without --resume: start over
-    stage.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(stage / "scene.json", scene)
+    try:
+        existed = stage.exists()
+        stage.mkdir(parents=True, exist_ok=True)
+        lock = StageLock.acquire(stage)
+    except OSError as exc:
+        raise disk_error(exc, stage) from None
+    try:
+        try:
+            check_output(out, resume, overwrite, stage_exists=existed)
+            _prepare_stage(stage, scene, resume, existed)
+        except UserError:
+            if not existed:  # leave nothing behind: this build made the folder a moment ago
+                shutil.rmtree(stage, ignore_errors=True)
+            raise
+        summary = _build_in_stage(gen, scene, preset, options, stage, out, progress, t0)
+    except OSError as exc:
+        raise disk_error(exc, stage) from None
+    finally:
+        lock.release()
+    log(format_summary(summary))
+    return summary
+
+
+def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: BuildOptions,
+                    stage: Path, out: Path, progress: bool, t0: float) -> dict:
     if not (stage / "scene.glb").exists():
         export_glb(gen, scene, stage / "scene.glb")
     t_gen = time.perf_counter() - t0
@@ -243,7 +501,7 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
     jobs = []
     for k, seq in enumerate(gen.sequences):
         folder = stage / seq["name"]
-        if (folder / COMPLETE_MARKER).exists():
+        if frames_on_disk(folder, camera, len(gen.poses[k])) == len(gen.poses[k]):
             continue
         jobs.append((scene, k, gen.poses[k], seq["_profile"], camera, folder, progress, k))
     t1 = time.perf_counter()
@@ -252,16 +510,9 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
     from simgen.preview import make_preview
 
     make_preview(stage, scene, gen.paths, stage / "preview.png")
-    if out.exists():  # --overwrite: swap only now that the new build is complete
-        trash = out.parent / f".{out.name}.old"
-        shutil.rmtree(trash, ignore_errors=True)
-        out.rename(trash)
-        stage.rename(out)
-        shutil.rmtree(trash)
-    else:
-        stage.rename(out)
+    _publish(stage, out)
     per_class = Counter(i.cls for i in gen.instances)
-    summary = {
+    return {
         "out": str(out), "rooms": len(gen.plan.rooms), "doors": len(gen.plan.doors),
         "instances": len(gen.instances), "instances_per_class": dict(sorted(per_class.items())),
         "sequences": len(gen.sequences), "frames": options.frames * len(gen.sequences),
@@ -269,8 +520,6 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
         "seconds_render": round(t_render, 2),
         "seconds_total": round(time.perf_counter() - t0, 2),
     }
-    log(format_summary(summary))
-    return summary
 
 
 def _run_jobs(jobs: list[tuple], workers: int) -> int:
@@ -279,7 +528,8 @@ def _run_jobs(jobs: list[tuple], workers: int) -> int:
     import multiprocessing as mp
 
     # spawn, not fork: an EGL context must not be shared with a forked child.
-    pool = mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_init_worker)
+    pool = mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_init_worker,
+                                        initargs=(os.getpid(),))
     try:
         rendered = sum(pool.map(_render_job, jobs))
         pool.close()
@@ -298,7 +548,11 @@ def _count(n: int, noun: str) -> str:
 def format_summary(s: dict) -> str:
     classes = ", ".join(f"{k} {v}" for k, v in s["instances_per_class"].items())
     fps = s["frames_rendered"] / s["seconds_render"] if s["seconds_render"] > 0 else 0.0
-    return (f"built {s['out']}: {_count(s['rooms'], 'room')}, {_count(s['doors'], 'door')}, "
+    text = (f"built {s['out']}: {_count(s['rooms'], 'room')}, {_count(s['doors'], 'door')}, "
             f"{_count(s['instances'], 'instance')} ({classes}); "
             f"{_count(s['sequences'], 'sequence')}, {s['frames']} frames "
             f"({s['frames_rendered']} rendered at {fps:.1f} fps); {s['seconds_total']:.1f} s")
+    if s["instances"] == 0:
+        text += ("\nwarning: the scene has 0 instances: every instance mask is 0, and "
+                 "`simgen reid` and `simgen localize` have nothing to work with")
+    return text

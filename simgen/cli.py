@@ -1,7 +1,9 @@
 """The `simgen` command: build, reid, train, localize, bench.
 
 Heavy modules (GL, pybullet, torch, open3d) are imported only by the subcommand that runs, so
-`simgen --help` is instant and works without a GL stack. Bad input exits 2 with one line.
+`simgen --help` is instant and works without a GL stack. Exit codes: 0 done, 1 a regression
+(`simgen bench`) or an internal error, 2 bad input or a disk problem (one line on stderr naming the
+flag, file or path), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import sys
 from pathlib import Path
 
 from simgen.errors import UserError
+from simgen.limits import BUILD_LIMITS
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -21,16 +24,6 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
-    return value
-
-
 def _int(text: str) -> int:
     try:
         return int(text)
@@ -38,25 +31,48 @@ def _int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
 
 
+def _bounded_int(option: str):
+    """An argparse type: an integer within BUILD_LIMITS[option], checked as the flag is read."""
+    lo, hi = BUILD_LIMITS[option]
+
+    def parse(text: str) -> int:
+        value = _int(text)
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{value} is outside {lo}..{hi}")
+        return value
+
+    parse.__name__ = option  # argparse names the type in some messages
+    return parse
+
+
+def _limits(option: str) -> str:
+    lo, hi = BUILD_LIMITS[option]
+    return f"{lo} to {hi}"
+
+
 def add_build_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rooms", type=_int, default=None,
-                   help="number of rooms, 1 to 32 (default: the preset's)")
-    p.add_argument("--seed", type=_int, default=0, help="random seed (default 0)")
+                   help=f"number of rooms, {_limits('rooms')} (default: the preset's)")
+    p.add_argument("--seed", type=_bounded_int("seed"), default=0,
+                   help=f"random seed, {_limits('seed')} (default 0)")
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out/)")
     p.add_argument("--preset", default="default",
                    help="preset name in scenes/ or a path to a .toml file (default: default)")
-    p.add_argument("--sequences", type=_positive_int, default=2,
-                   help="posed RGB-D sequences per scene (default 2)")
-    p.add_argument("--frames", type=_positive_int, default=300,
-                   help="frames per sequence (default 300)")
-    p.add_argument("--size", default="640x480", help="image size WIDTHxHEIGHT (default 640x480)")
-    p.add_argument("--workers", type=_positive_int, default=None,
-                   help="processes rendering sequences in parallel (default: min(sequences, CPUs))")
+    p.add_argument("--sequences", type=_bounded_int("sequences"), default=2,
+                   help=f"posed RGB-D sequences per scene, {_limits('sequences')} (default 2)")
+    p.add_argument("--frames", type=_bounded_int("frames"), default=300,
+                   help=f"frames per sequence, {_limits('frames')} (default 300)")
+    p.add_argument("--size", default="640x480",
+                   help="image size WIDTHxHEIGHT, 64x48 to 4096x4096 (default 640x480)")
+    p.add_argument("--workers", type=_bounded_int("workers"), default=None,
+                   help=f"processes rendering sequences in parallel, {_limits('workers')} "
+                        "(default: min(sequences, CPUs))")
     p.add_argument("--antialias", action="store_true",
                    help="4x MSAA on the colour images (smoother edges, about 40%% slower)")
     p.add_argument("--resume", action="store_true", help="finish an interrupted build")
     p.add_argument("--overwrite", action="store_true",
-                   help="replace an existing output folder (only once the new one is complete)")
+                   help="replace an existing output folder that simgen built (only once the new "
+                        "one is complete; any other folder is refused)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -68,9 +84,7 @@ def run_build(args: argparse.Namespace) -> int:
     rooms = preset.rooms if args.rooms is None else args.rooms
     if not 1 <= rooms <= MAX_ROOMS:
         raise UserError(f"--rooms: {rooms} is outside 1..{MAX_ROOMS}")
-    if args.frames < 2:
-        raise UserError(f"--frames: {args.frames} must be >= 2")
-    workers = args.workers or min(args.sequences, os.cpu_count() or 1)
+    workers = args.workers or min(args.sequences, os.cpu_count() or 1, BUILD_LIMITS["workers"][1])
     options = BuildOptions(rooms=rooms, seed=args.seed, sequences=args.sequences,
                            frames=args.frames, width=width, height=height, workers=workers,
                            antialias=args.antialias)
@@ -136,6 +150,15 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"simgen {args.command}: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # a disk or permission problem, not a bug: one line naming the path
+        print(f"simgen {args.command}: error: {describe_os_error(exc)}", file=sys.stderr)
+        return 2
+
+
+def describe_os_error(exc: OSError) -> str:
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    paths = [p for p in (exc.filename, exc.filename2) if p is not None]
+    return f"{reason}: {' -> '.join(map(str, paths))}" if paths else reason
 
 
 if __name__ == "__main__":

@@ -1,17 +1,22 @@
-"""Readers and writers of a built scene folder (DESIGN.md section 4): a leaf everyone may use.
+"""Readers and writers of a built scene folder (every file and field: docs/formats.md); a leaf
+everyone may use.
 
     scene.json, scene.glb, preview.png
     seq_XX/ rgb/ depth/ instance/ rgb.txt depth.txt groundtruth.txt camera.json frames.jsonl
 
 Depth is 16-bit PNG, value / depth_scale = metres, 0 = no reading (TUM convention). Instance masks
 are 16-bit PNG, 0 = structure or background. Poses are camera-to-world, quaternions scalar-last.
+The readers refuse what they cannot trust with a one-line UserError naming the file, the line and
+the field: non-finite or out-of-range numbers, text that is not UTF-8, malformed rows, and list
+entries that point outside the sequence folder.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
-from pathlib import Path
+import math
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 
@@ -44,11 +49,77 @@ class CameraModel:
                    width=width, height=height)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """camera.json: simgen's keys plus open3d's PinholeCameraIntrinsic keys (width, height
+        and intrinsic_matrix, the 3x3 K column-major), so open3d.io.read_pinhole_camera_intrinsic
+        reads the same calibration."""
+        k_column_major = [self.fx, 0.0, 0.0, 0.0, self.fy, 0.0, self.cx, self.cy, 1.0]
+        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy, "width": self.width,
+                "height": self.height, "depth_scale": self.depth_scale,
+                "intrinsic_matrix": k_column_major}
 
     @classmethod
-    def from_dict(cls, d: dict) -> CameraModel:
-        return cls(**{k: d[k] for k in ("fx", "fy", "cx", "cy", "width", "height", "depth_scale")})
+    def from_dict(cls, d: dict, where: str = "camera.json") -> CameraModel:
+        """Checked: every field present, a finite number in its range (CAMERA_RANGES)."""
+        if not isinstance(d, dict):
+            raise UserError(f"{where}: expected a JSON object, got {type(d).__name__}")
+        values = {}
+        for name, (kind, lo, hi) in CAMERA_RANGES.items():
+            if name not in d:
+                raise UserError(f"{where}: missing field {name!r}")
+            values[name] = _checked_number(d[name], kind, lo, hi, f"{where}: {name}")
+        matrix = d.get("intrinsic_matrix")
+        if matrix is not None and not (isinstance(matrix, list) and len(matrix) == 9):
+            raise UserError(f"{where}: intrinsic_matrix: expected 9 numbers (column-major K)")
+        for j, v in enumerate(matrix or []):
+            _checked_number(v, float, -math.inf, math.inf, f"{where}: intrinsic_matrix[{j}]")
+        return cls(**values)
+
+
+# camera.json fields: (type, lowest, highest); fx, fy and depth_scale must also be > 0.
+CAMERA_RANGES = {"fx": (float, 0.0, 1e6), "fy": (float, 0.0, 1e6), "cx": (float, -1e6, 1e6),
+                 "cy": (float, -1e6, 1e6), "width": (int, 1, 65535), "height": (int, 1, 65535),
+                 "depth_scale": (float, 0.0, 1e6)}
+_POSITIVE = {"fx", "fy", "depth_scale"}
+
+
+def _checked_number(value, kind: type, lo: float, hi: float, where: str):
+    """A finite JSON number of the kind asked for, inside [lo, hi] (> lo when lo is 0)."""
+    is_number = isinstance(value, int | float) and not isinstance(value, bool)
+    if is_number and isinstance(value, float) and not math.isfinite(value):
+        raise UserError(f"{where}: {value!r} is not finite")
+    if not is_number or (kind is int and isinstance(value, float) and not value.is_integer()):
+        expected = "an integer" if kind is int else "a number"
+        raise UserError(f"{where}: {value!r} is not {expected}")
+    if not (lo <= value <= hi) or (lo == 0 and value <= 0):
+        bound = f"(0, {hi:g}]" if lo == 0 else f"[{lo:g}, {hi:g}]"
+        raise UserError(f"{where}: {value!r} is outside {bound}")
+    return kind(value)
+
+
+def _reject_constant(token: str):
+    raise ValueError(f"non-finite number {token}")
+
+
+def read_text(path: Path) -> str:
+    """A UTF-8 text file, or a one-line UserError naming it."""
+    try:
+        return Path(path).read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise UserError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+
+
+def loads_json(text: str, where: str):
+    """JSON without NaN / Infinity (Python's json accepts them; they are not JSON)."""
+    try:
+        return json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{where}: malformed JSON at line {exc.lineno} ({exc.msg})") from None
+    except ValueError as exc:
+        raise UserError(f"{where}: {exc}") from None
+
+
+def read_json(path: Path):
+    return loads_json(read_text(path), str(path))
 
 
 def frame_name(index: int) -> str:
@@ -90,16 +161,99 @@ def tum_to_pose(fields: list[str]) -> tuple[float, np.ndarray]:
     return values[0], make_pose(matrix_from_quat(np.array(values[4:8])), np.array(values[1:4]))
 
 
-def read_tum_list(path: Path) -> list[list[str]]:
-    """Non-comment lines of a TUM text file, split on whitespace."""
+GROUNDTRUTH_FIELDS = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
+
+
+def read_tum_rows(path: Path) -> list[tuple[int, list[str]]]:
+    """(line number, fields) of the non-comment lines of a TUM text file."""
     if not path.is_file():
         raise UserError(f"missing file: {path}")
     rows = []
-    for line in path.read_text().splitlines():
+    for number, line in enumerate(read_text(path).splitlines(), start=1):
         line = line.strip()
         if line and not line.startswith("#"):
-            rows.append(line.split())
+            rows.append((number, line.split()))
     return rows
+
+
+def read_tum_list(path: Path) -> list[list[str]]:
+    """Non-comment lines of a TUM text file, split on whitespace."""
+    return [fields for _, fields in read_tum_rows(path)]
+
+
+def _finite_field(text: str, where: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise UserError(f"{where}: {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise UserError(f"{where}: {text!r} is not finite")
+    return value
+
+
+def read_groundtruth(path: Path) -> list[tuple[float, np.ndarray]]:
+    """groundtruth.txt rows as (timestamp, camera-to-world pose); every value finite, every
+    quaternion of non-zero length."""
+    parsed = []
+    for number, fields in read_tum_rows(path):
+        if len(fields) != len(GROUNDTRUTH_FIELDS):
+            raise UserError(f"{path} line {number}: expected 8 fields "
+                            f"({' '.join(GROUNDTRUTH_FIELDS)}), got {len(fields)}")
+        values = [_finite_field(text, f"{path} line {number}: {name}")
+                  for name, text in zip(GROUNDTRUTH_FIELDS, fields, strict=True)]
+        q = np.array(values[4:8])
+        if np.linalg.norm(q) < 1e-6:
+            raise UserError(f"{path} line {number}: qx qy qz qw: the quaternion has zero length")
+        parsed.append((values[0], make_pose(matrix_from_quat(q / np.linalg.norm(q)),
+                                            np.array(values[1:4]))))
+    return parsed
+
+
+def read_image_list(path: Path) -> list[tuple[float, str]]:
+    """rgb.txt / depth.txt rows as (timestamp, filename relative to the sequence folder);
+    names that could point outside it (absolute, or with a '..' part) are refused."""
+    rows = []
+    for number, fields in read_tum_rows(path):
+        if len(fields) < 2:
+            raise UserError(f"{path} line {number}: expected 'timestamp filename'")
+        stamp = _finite_field(fields[0], f"{path} line {number}: timestamp")
+        name = fields[1]
+        parts = PurePosixPath(name.replace("\\", "/")).parts
+        if name.startswith(("/", "\\")) or ".." in parts or (parts and ":" in parts[0]):
+            raise UserError(f"{path} line {number}: filename {name!r} points outside the "
+                            "sequence folder")
+        rows.append((stamp, name))
+    return rows
+
+
+def read_frames_jsonl(path: Path) -> list[dict]:
+    """frames.jsonl records: one JSON object per line with an integer 'index'."""
+    records = []
+    for number, line in enumerate(read_text(path).splitlines(), start=1):
+        where = f"{path} line {number}"
+        record = loads_json(line, where)
+        if not isinstance(record, dict):
+            raise UserError(f"{where}: expected a JSON object, got {type(record).__name__}")
+        index = record.get("index")
+        if isinstance(index, bool) or not isinstance(index, int) or index != len(records):
+            raise UserError(f"{where}: index: {index!r}, expected {len(records)}")
+        records.append(record)
+    return records
+
+
+def _is_complete_record(record, position: int) -> bool:
+    """A frames.jsonl record a writer finished: the expected index, a finite timestamp and a
+    finite 4x4 pose."""
+    if not isinstance(record, dict) or record.get("index") != position:
+        return False
+    stamp, pose = record.get("timestamp"), record.get("pose")
+    if not isinstance(stamp, float) or not math.isfinite(stamp):
+        return False
+    try:
+        matrix = np.array(pose, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return matrix.shape == (4, 4) and bool(np.isfinite(matrix).all())
 
 
 class SequenceWriter:
@@ -116,24 +270,30 @@ class SequenceWriter:
             (self.folder / sub).mkdir(parents=True, exist_ok=True)
         (self.folder / "camera.json").write_text(json.dumps(camera.to_dict(), indent=2) + "\n")
 
-    def completed_frames(self) -> list[dict]:
+    def completed_frames(self, limit: int | None = None) -> list[dict]:
+        """The consistent prefix of frames.jsonl: records 0, 1, 2, ... in order, each complete
+        and with its three images on disk, at most `limit` of them. Anything after it (a torn
+        last line, a duplicate from a second writer, a frame past the end) is cut, and the file
+        rewritten to match when it differs."""
         path = self.folder / "frames.jsonl"
         if not path.exists():
             return []
-        records = []
-        for line in path.read_text().splitlines():
+        raw = path.read_bytes()
+        lines = raw.decode("utf-8", errors="replace").splitlines()
+        kept: list[dict] = []
+        for line in lines[:limit]:
             try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError:
+                record = json.loads(line, parse_constant=_reject_constant)
+            except ValueError:
                 break  # a torn last line from an interruption
-        # Keep only the prefix whose images all exist, and rewrite the file to match.
-        kept = []
-        for rec in records:
-            name = frame_name(rec["index"])
-            if not all((self.folder / sub / name).is_file() for sub in ("rgb", "depth", "instance")):
+            name = frame_name(len(kept))
+            if not _is_complete_record(record, len(kept)) or not all(
+                    (self.folder / sub / name).is_file() for sub in ("rgb", "depth", "instance")):
                 break
-            kept.append(rec)
-        path.write_text("".join(json.dumps(r) + "\n" for r in kept))
+            kept.append(record)
+        text = "".join(json.dumps(r) + "\n" for r in kept)
+        if text.encode() != raw:
+            path.write_text(text)
         return kept
 
     def write_frame(self, index: int, timestamp: float, rgb: np.ndarray, depth_m: np.ndarray,
@@ -147,8 +307,8 @@ class SequenceWriter:
         with open(self.folder / "frames.jsonl", "a") as f:
             f.write(json.dumps(record) + "\n")
 
-    def finish(self) -> None:
-        records = self.completed_frames()
+    def finish(self, limit: int | None = None) -> None:
+        records = self.completed_frames(limit)
         header = f"# simgen sequence {self.folder.name}\n# timestamp filename\n"
         rgb = "".join(f"{r['timestamp']:.6f} rgb/{frame_name(r['index'])}\n" for r in records)
         depth = "".join(f"{r['timestamp']:.6f} depth/{frame_name(r['index'])}\n" for r in records)
@@ -213,31 +373,24 @@ def open_sequence(folder: Path) -> Sequence:
     cam_path = folder / "camera.json"
     if not cam_path.is_file():
         raise UserError(f"missing camera.json in {folder}")
-    try:
-        camera = CameraModel.from_dict(json.loads(cam_path.read_text()))
-    except (json.JSONDecodeError, KeyError, TypeError) as exc:
-        raise UserError(f"corrupt camera.json in {folder}: {exc}") from None
-    rgb_rows = read_tum_list(folder / "rgb.txt")
-    depth_rows = read_tum_list(folder / "depth.txt")
-    gt_rows = read_tum_list(folder / "groundtruth.txt")
-    if not (len(rgb_rows) == len(depth_rows) == len(gt_rows)):
-        raise UserError(f"rgb.txt, depth.txt and groundtruth.txt disagree in length in {folder}")
-    if not gt_rows:
+    camera = CameraModel.from_dict(read_json(cam_path), str(cam_path))
+    rgb_rows = read_image_list(folder / "rgb.txt")
+    depth_rows = read_image_list(folder / "depth.txt")
+    parsed = read_groundtruth(folder / "groundtruth.txt")
+    if not (len(rgb_rows) == len(depth_rows) == len(parsed)):
+        raise UserError(f"rgb.txt, depth.txt and groundtruth.txt disagree in length in {folder} "
+                        f"({len(rgb_rows)}, {len(depth_rows)} and {len(parsed)} rows)")
+    if not parsed:
         raise UserError(f"sequence has no frames: {folder}")
-    try:
-        parsed = [tum_to_pose(r) for r in gt_rows]
-    except (ValueError, IndexError):
-        raise UserError(f"malformed groundtruth.txt in {folder}") from None
-    frames = []
-    if (folder / "frames.jsonl").is_file():
-        frames = [json.loads(line) for line in (folder / "frames.jsonl").read_text().splitlines()]
+    frames_path = folder / "frames.jsonl"
+    frames = read_frames_jsonl(frames_path) if frames_path.is_file() else []
     return Sequence(
         folder=folder,
         camera=camera,
         timestamps=np.array([t for t, _ in parsed]),
         poses=np.stack([p for _, p in parsed]),
-        rgb_files=[r[1] for r in rgb_rows],
-        depth_files=[r[1] for r in depth_rows],
+        rgb_files=[name for _, name in rgb_rows],
+        depth_files=[name for _, name in depth_rows],
         frames=frames,
     )
 
@@ -267,11 +420,13 @@ def open_scene(folder: Path) -> SceneDataset:
     scene_path = folder / "scene.json"
     if not scene_path.is_file():
         raise UserError(f"not a simgen dataset (no scene.json): {folder}")
-    try:
-        scene = json.loads(scene_path.read_text())
-        scene["instances"]  # noqa: B018  (presence check)
-    except (json.JSONDecodeError, KeyError, TypeError):
-        raise UserError(f"corrupt scene.json in {folder}") from None
+    scene = read_json(scene_path)
+    if not isinstance(scene, dict):
+        raise UserError(f"{scene_path}: expected a JSON object, got {type(scene).__name__}")
+    instances = scene.get("instances")
+    if not isinstance(instances, list) or not all(
+            isinstance(i, dict) and isinstance(i.get("id"), int) for i in instances):
+        raise UserError(f"{scene_path}: instances: expected a list of objects with an integer id")
     names = sorted(p.name for p in folder.glob("seq_*") if p.is_dir())
     if not names:
         raise UserError(f"dataset has no seq_* folders: {folder}")

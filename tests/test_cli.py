@@ -20,7 +20,13 @@ def run_cli(args, cwd):
     (["--size", "10x10"], "--size: 10x10 is outside 64x48"),
     (["--size", "big"], "--size: 'big' is not WIDTHxHEIGHT"),
     (["--preset", "nosuch"], "unknown preset 'nosuch'"),
-    (["--frames", "0"], "argument --frames: 0 must be >= 1"),
+    (["--frames", "0"], "argument --frames: 0 is outside 2..100000"),
+    (["--frames", "10000000000"], "argument --frames: 10000000000 is outside 2..100000"),
+    (["--seed", "-1"], "argument --seed: -1 is outside 0..4294967295"),
+    (["--seed", str(2**32)], "argument --seed: 4294967296 is outside 0..4294967295"),
+    (["--sequences", "65"], "argument --sequences: 65 is outside 1..64"),
+    (["--workers", "0"], "argument --workers: 0 is outside 1..64"),
+    (["--size", "100000x100000"], "--size: 100000x100000 is outside 64x48 .. 4096x4096"),
     (["--bogus"], "unrecognized arguments: --bogus"),
 ])
 def test_bad_build_flags(tmp_path, args, message):

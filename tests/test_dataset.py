@@ -67,5 +67,5 @@ def test_corrupt_inputs_name_the_problem(tmp_path):
     with pytest.raises(UserError, match="missing or corrupt image"):
         seq.depth(1)
     (tmp_path / "s/camera.json").write_text(json.dumps({"fx": 1}))
-    with pytest.raises(UserError, match="corrupt camera.json"):
+    with pytest.raises(UserError, match="camera.json: missing field .fy."):
         open_sequence(tmp_path / "s")
