@@ -1,4 +1,6 @@
-"""`simgen reid DATASET... --out R`: a Market-1501 style ReID set from built scenes (DESIGN.md 4).
+"""`simgen reid DATASET... --out R`: a Market-1501 style ReID set from built scenes.
+
+docs/formats.md ("ReID set") describes every file and field.
 
 Identities are object instances, global across scenes: pid 1, 2, ... in the order the scenes are
 given and, inside a scene, by instance id (pid 0 is Market-1501's "distractor" label, so it is
@@ -10,6 +12,8 @@ box padded by a margin, as a colour, a 16-bit depth and an 8-bit mask crop of th
     R/crops.csv      one row per crop: split, source frame, box, pixel count, lighting
     R/meta.json      counts, identities per split, pid map, resolved config, sources (with
                      each sequence's camera intrinsics)
+    R/market1501/Market-1501-v15.09.15/   with --format market: the colour crops as .jpg in
+                     Market-1501's own layout and names (pid <= 1501, cameras c1 ... c6)
 
 Train and test identities are disjoint (instances are split, stratified by class). A test identity's
 query crops come from the query sequences and its gallery crops from the others, so they differ in
@@ -17,15 +21,18 @@ viewpoint and lighting; one seen on one side only goes to the gallery as a distr
 
 Before it writes anything, the export checks the headers of every sampled frame image (present,
 complete, right size and bit depth). It writes into a hidden sibling folder and renames that to R
-at the end, so an interrupted export never leaves a folder that looks complete.
+at the end, so an interrupted export never leaves a folder that looks complete; the hidden folders
+of an export that was killed are removed by the next export to the same place.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import glob
 import json
 import os
+import re
 import shutil
 import struct
 import tempfile
@@ -47,11 +54,14 @@ from simgen.reid_crops import (
     projected_aabb,
     sequence_number,
 )
-from simgen.reid_format import SPLITS, CropKey
+from simgen.reid_format import MARKET_DIR, MARKET_MAX_CAMERA, MARKET_MAX_PID, SPLITS, CropKey
 
 TRAIN, QUERY, GALLERY = SPLITS
 STAGING = "_staging"
 MAX_PID = 99_999  # five digits in the crop name
+FORMAT_VERSION = 2  # 2: 1-based camera numbers in the names (c1 = seq_00)
+FORMATS = ("simgen", "market")
+JPEG_QUALITY = 95
 
 
 @dataclass(frozen=True)
@@ -69,6 +79,7 @@ class ReidExportConfig:
     mask_depth: bool = False  # zero depth pixels outside the instance mask (0 = no reading)
     write_masks: bool = True  # also write {stem}_mask.png (8-bit, 255 = instance)
     triplets_per_anchor: int = 1
+    market: bool = False  # also write the colour crops in Market-1501's layout (.jpg)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "query_sequences", tuple(self.query_sequences))
@@ -309,11 +320,27 @@ def open_sources(datasets: list[Path], config: ReidExportConfig) -> list[SceneSo
         # Depth crops keep the raw 16-bit values, so one set needs one scale.
         raise UserError(f"datasets disagree in depth_scale ({', '.join(map(str, scales))}); "
                         "export them separately")
+    if config.market:
+        check_market_limits(sources)
     if not any(seq.name in config.query_sequences for src in sources for seq in src.sequences):
         have = sorted({seq.name for src in sources for seq in src.sequences})
         raise UserError(f"no dataset has a query sequence {', '.join(config.query_sequences)} "
                         f"(have: {', '.join(have)}); choose others with --query-seq")
     return sources
+
+
+def check_market_limits(sources: list[SceneSource]) -> None:
+    """Market-1501's loaders accept pids 0..1501 and cameras c1..c6 only."""
+    for src in sources:
+        for seq in src.sequences:
+            if seq.number + 1 > MARKET_MAX_CAMERA:
+                raise UserError(f"--format market: {seq.name} in {src.dataset.folder} would be camera "
+                                f"c{seq.number + 1}, but Market-1501 has cameras c1..c{MARKET_MAX_CAMERA} "
+                                f"(seq_00..seq_{MARKET_MAX_CAMERA - 1:02d}); export without --format market")
+    pids = [ident.pid for src in sources for ident in src.identities]
+    if pids and max(pids) > MARKET_MAX_PID:
+        raise UserError(f"--format market: {max(pids)} identities in all, but Market-1501 pids are "
+                        f"1..{MARKET_MAX_PID}; export fewer datasets at once")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -382,9 +409,12 @@ def write_crop_images(folder: Path, crop: Crop, rgb_bgr: np.ndarray, depth_raw: 
               (crop.key.depth_name(), depth)]
     if config.write_masks:
         images.append((mask_name(crop.key), inside.astype(np.uint8) * 255))
+    if config.market:
+        images.append((crop.key.market_name(), rgb_bgr[b.y0:b.y1, b.x0:b.x1]))
     for name, image in images:
-        if not cv2.imwrite(str(folder / name), np.ascontiguousarray(image),
-                           [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+        params = ([cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY] if name.endswith(".jpg")
+                  else [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        if not cv2.imwrite(str(folder / name), np.ascontiguousarray(image), params):
             raise OSError(f"could not write {folder / name}")
 
 
@@ -586,7 +616,7 @@ def build_meta(sources: list[SceneSource], config: ReidExportConfig, seed: int,
                 for split, crops in split_crops.items()}
     return {
         "format": "simgen-reid",
-        "format_version": 1,
+        "format_version": FORMAT_VERSION,
         "simgen_version": __version__,
         "config": asdict(config),
         "seed": seed,
@@ -615,6 +645,9 @@ def build_meta(sources: list[SceneSource], config: ReidExportConfig, seed: int,
                                         for tier in NEGATIVE_TIERS}},
         "crops_file": "crops.csv",
         "masks": config.write_masks,
+        "market": ({"folder": MARKET_DIR.as_posix(),
+                    "images": {split: len(crops) for split, crops in split_crops.items()}}
+                   if config.market else None),
     }
 
 
@@ -648,48 +681,124 @@ def replace_folder(tmp: Path, out: Path) -> None:
     shutil.rmtree(backup)
 
 
+_OWNED = re.compile(r"^\.(?P<name>.+)\.(?P<kind>partial|old)-(?P<pid>\d+)(?:-.*)?$")
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process `pid` runs (a zombie, killed but not yet reaped, counts as dead)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rpartition(")")[2].split()[:1] != ["Z"]
+
+
+def clean_stale(out: Path) -> list[Path]:
+    """Remove the hidden folders that killed exports to `out` left: `.R.partial-PID-*` (half a
+    set) and `.R.old-PID` (the previous set, moved aside for the swap: put back if `out` is
+    gone). Folders of running processes are left alone. Returns what was removed or restored."""
+    if not out.parent.is_dir():
+        return []
+    done = []
+    for path in sorted(out.parent.glob(f".{glob.escape(out.name)}.*")):
+        m = _OWNED.match(path.name)
+        if m is None or m["name"] != out.name or not path.is_dir():
+            continue
+        if process_alive(int(m["pid"])):
+            continue
+        if m["kind"] == "old" and not out.exists() and (path / "meta.json").is_file():
+            os.replace(path, out)
+        else:
+            shutil.rmtree(path)
+        done.append(path)
+    return done
+
+
+def make_parents(folder: Path) -> list[Path]:
+    """mkdir -p `folder`; returns the folders it created, outermost first."""
+    created = []
+    for parent in reversed([folder, *folder.parents]):
+        if not parent.exists():
+            created.append(parent)
+    folder.mkdir(parents=True, exist_ok=True)
+    return created
+
+
+def no_crops_message(dropped: Counter) -> str:
+    return (f"no crops: every sampled view was dropped ({dropped['min_pixels']} below "
+            f"--min-pixels, {dropped['border_cut']} beyond --max-border-cut); lower them, or use "
+            "more frames (--frame-step) or other datasets")
+
+
+def move_crops(staging: Path, tmp: Path, split_crops: dict[str, list[Crop]],
+               config: ReidExportConfig) -> None:
+    """Move every crop's files from `staging` to its split folder (and the Market copy)."""
+    for split, split_list in split_crops.items():
+        (tmp / split).mkdir()
+        if config.market:
+            (tmp / MARKET_DIR / split).mkdir(parents=True)
+        for crop in split_list:
+            names = [crop.key.rgb_name(), crop.key.depth_name()]
+            names += [mask_name(crop.key)] if config.write_masks else []
+            for name in names:
+                os.replace(staging / name, tmp / split / name)
+            if config.market:
+                name = crop.key.market_name()
+                os.replace(staging / name, tmp / MARKET_DIR / split / name)
+
+
+def split_crops_of(crops: list[Crop], identities: dict[int, Identity], config: ReidExportConfig,
+                   rng: np.random.Generator) -> tuple[dict[str, list[Crop]], list[int]]:
+    """Crops by split (sorted by key) and the distractor pids."""
+    crops_by_pid: dict[int, list[Crop]] = defaultdict(list)
+    for crop in crops:
+        crops_by_pid[crop.key.pid].append(crop)
+    seen = [identities[pid] for pid in sorted(crops_by_pid)]
+    test_pids = split_identities(seen, config.test_fraction, rng)
+    split_crops: dict[str, list[Crop]] = {split: [] for split in SPLITS}
+    distractors = []
+    for pid in sorted(crops_by_pid):
+        if pid not in test_pids:
+            split_crops[TRAIN].extend(crops_by_pid[pid])
+            continue
+        query, gallery = assign_test_views(crops_by_pid[pid], config.query_sequences)
+        if not query:
+            distractors.append(pid)
+        split_crops[QUERY].extend(query)
+        split_crops[GALLERY].extend(gallery)
+    for split_list in split_crops.values():
+        split_list.sort(key=lambda c: c.key)
+    return split_crops, distractors
+
+
 def export_reid(datasets: list[Path], out: Path, config: ReidExportConfig, *, seed: int = 0,
                 overwrite: bool = False, progress: bool = True) -> dict:
     """Write the ReID set of `datasets` to `out`; returns the summary (counts, seconds)."""
     started = time.perf_counter()
     out = Path(out)
+    clean_stale(out)
     check_output(out, datasets, overwrite)
     sources = open_sources([Path(d) for d in datasets], config)
     identities = {i.pid: i for src in sources for i in src.identities}
     split_rng, triplet_rng = (np.random.default_rng(s)
                               for s in np.random.SeedSequence(seed).spawn(2))
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    created = make_parents(out.parent)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-{os.getpid()}-", dir=out.parent))
     try:
         staging = tmp / STAGING
         staging.mkdir()
         crops, dropped = extract_crops(sources, staging, config, progress)
-
-        crops_by_pid: dict[int, list[Crop]] = defaultdict(list)
-        for crop in crops:
-            crops_by_pid[crop.key.pid].append(crop)
-        seen = [identities[pid] for pid in sorted(crops_by_pid)]
-        test_pids = split_identities(seen, config.test_fraction, split_rng)
-        split_crops: dict[str, list[Crop]] = {split: [] for split in SPLITS}
-        distractors = []
-        for pid in sorted(crops_by_pid):
-            if pid not in test_pids:
-                split_crops[TRAIN].extend(crops_by_pid[pid])
-                continue
-            query, gallery = assign_test_views(crops_by_pid[pid], config.query_sequences)
-            if not query:
-                distractors.append(pid)
-            split_crops[QUERY].extend(query)
-            split_crops[GALLERY].extend(gallery)
-        for split, split_list in split_crops.items():
-            split_list.sort(key=lambda c: c.key)
-            (tmp / split).mkdir()
-            for crop in split_list:
-                names = [crop.key.rgb_name(), crop.key.depth_name()]
-                names += [mask_name(crop.key)] if config.write_masks else []
-                for name in names:
-                    os.replace(staging / name, tmp / split / name)
+        if not crops:
+            raise UserError(no_crops_message(dropped))
+        split_crops, distractors = split_crops_of(crops, identities, config, split_rng)
+        move_crops(staging, tmp, split_crops, config)
         staging.rmdir()
 
         triplets = make_triplets(split_crops[TRAIN], identities, config.triplets_per_anchor,
@@ -703,6 +812,11 @@ def export_reid(datasets: list[Path], out: Path, config: ReidExportConfig, *, se
         replace_folder(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        for folder in reversed(created):
+            try:
+                folder.rmdir()
+            except OSError:
+                break
         raise
     return {
         "out": str(out),
@@ -710,6 +824,7 @@ def export_reid(datasets: list[Path], out: Path, config: ReidExportConfig, *, se
         "distractors": len(distractors),
         "triplets": len(triplets),
         "dropped": meta["dropped"],
+        "market": MARKET_DIR.as_posix() if config.market else None,
         "seconds": round(time.perf_counter() - started, 2),
     }
 
@@ -722,7 +837,9 @@ def format_summary(summary: dict) -> str:
                                             ("gallery", GALLERY)))
             + f" ({summary['distractors']} distractors); {summary['triplets']} triplets; "
             f"dropped {summary['dropped']['min_pixels']} small and "
-            f"{summary['dropped']['border_cut']} border-cut views; {summary['seconds']} s")
+            f"{summary['dropped']['border_cut']} border-cut views"
+            + (f"; Market-1501 copy in {summary['market']}/" if summary.get("market") else "")
+            + f"; {summary['seconds']} s")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -755,8 +872,14 @@ def add_reid_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--triplets-per-anchor", type=int, default=d["triplets_per_anchor"],
                         help="triplets per train crop (default %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="split and triplet seed (default 0)")
+    parser.add_argument("--format", choices=FORMATS, default="simgen",
+                        help="'market' also writes the colour crops as .jpg in Market-1501's own "
+                             "layout (R/market1501/Market-1501-v15.09.15/) for torchreid and "
+                             "fast-reid; needs pids <= 1501 and sequences seq_00..seq_05 "
+                             "(default %(default)s)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing ReID set")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--no-progress", action="store_true", dest="quiet", help=argparse.SUPPRESS)
 
 
 def config_from_args(args: argparse.Namespace) -> ReidExportConfig:
@@ -766,13 +889,13 @@ def config_from_args(args: argparse.Namespace) -> ReidExportConfig:
         frame_step=args.frame_step, test_fraction=args.test_fraction,
         query_sequences=tuple(args.query_sequences or default.query_sequences),
         mask_depth=args.mask_depth, write_masks=not args.no_masks,
-        triplets_per_anchor=args.triplets_per_anchor)
+        triplets_per_anchor=args.triplets_per_anchor, market=args.format == "market")
 
 
 def run_reid(args: argparse.Namespace) -> int:
     """`simgen reid`: raises UserError on bad input (the CLI prints it and exits 2)."""
     summary = export_reid(args.datasets, args.out, config_from_args(args), seed=args.seed,
-                          overwrite=args.overwrite, progress=not args.no_progress)
+                          overwrite=args.overwrite, progress=not args.quiet)
     print(format_summary(summary))
     return 0
 

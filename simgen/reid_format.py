@@ -1,14 +1,20 @@
-"""The ReID set layout (Market-1501 style, DESIGN.md section 4): names, parsing and reading.
+"""The ReID set layout (Market-1501 style; docs/formats.md, "ReID set"): names, parsing, reading.
 
-    R/bounding_box_train/  R/query/  R/bounding_box_test/  R/triplets.csv  R/meta.json
-    {pid:05d}_c{seq:02d}s{scene:04d}_{frame:06d}_{k:02d}_rgb.png   (+ matching _depth.png)
+    R/bounding_box_train/  R/query/  R/bounding_box_test/  R/triplets.csv  R/crops.csv  R/meta.json
+    {pid:05d}_c{cam}s{scene:04d}_{frame:06d}_{k:02d}_rgb.png   (+ _depth.png, _mask.png)
 
-The depth crop is 16-bit PNG with the dataset's depth scale (value / 5000 = metres).
+`cam` is Market-1501's 1-based camera number: sequence seq_00 is c1, seq_01 c2, ... (no leading
+zeros, so the stock Market-1501 regex `([-\\d]+)_c(\\d)` reads cameras c1 ... c9 right). The depth
+crop is a 16-bit PNG with the dataset's depth scale (value / depth_scale = metres, 0 = no reading).
+
+`simgen reid --format market` also writes R/market1501/Market-1501-v15.09.15/ with the colour
+crops as .jpg named exactly like Market-1501's: {pid:04d}_c{cam}s{scene + 1}_{frame:06d}_{k:02d}.jpg.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,19 +22,33 @@ from pathlib import Path
 from simgen.errors import UserError
 
 SPLITS = ("bounding_box_train", "query", "bounding_box_test")
-CROP_NAME_RE = re.compile(r"^(\d{5})_c(\d{2})s(\d{4})_(\d{6})_(\d{2})_rgb\.png$")
+MAX_CAMERA = 100  # seq_00 ... seq_99
+CROP_NAME_RE = re.compile(r"^(\d{5})_c([1-9]\d{0,2})s(\d{4})_(\d{6})_(\d{2})_rgb\.png$")
+# Names of format_version 1 (0-based, zero-padded cameras c00, c01, ...): refused, not misread.
+OLD_CROP_NAME_RE = re.compile(r"^\d{5}_c\d{2}s\d{4}_\d{6}_\d{2}_rgb\.png$")
+
+# Market-1501's own layout, as torchreid's and fast-reid's Market1501 loaders read it.
+MARKET_DIR = Path("market1501") / "Market-1501-v15.09.15"
+MARKET_MAX_PID = 1501  # the loaders assert 0 <= pid <= 1501
+MARKET_MAX_CAMERA = 6  # ... and 1 <= camid <= 6
+MARKET_NAME_RE = re.compile(r"([-\d]+)_c(\d)")  # the loaders' regex, searched in the path
 
 
 @dataclass(frozen=True, order=True)
 class CropKey:
     pid: int  # identity: one object instance, global across scenes
-    seq: int  # "camera" in Market-1501 terms: the sequence the crop comes from
+    seq: int  # the sequence number (seq_XX) the crop comes from; its Market camera is seq + 1
     scene: int
     frame: int
     k: int  # crop index within the frame (disambiguates repeated names)
 
+    @property
+    def cam(self) -> int:
+        """Market-1501 camera number, 1-based."""
+        return self.seq + 1
+
     def stem(self) -> str:
-        return f"{self.pid:05d}_c{self.seq:02d}s{self.scene:04d}_{self.frame:06d}_{self.k:02d}"
+        return f"{self.pid:05d}_c{self.cam}s{self.scene:04d}_{self.frame:06d}_{self.k:02d}"
 
     def rgb_name(self) -> str:
         return self.stem() + "_rgb.png"
@@ -36,12 +56,19 @@ class CropKey:
     def depth_name(self) -> str:
         return self.stem() + "_depth.png"
 
+    def market_name(self) -> str:
+        """The exact Market-1501 file name of the colour crop (pid <= 1501, camera <= 6)."""
+        return f"{self.pid:04d}_c{self.cam}s{self.scene + 1}_{self.frame:06d}_{self.k:02d}.jpg"
+
 
 def parse_crop_name(name: str) -> CropKey | None:
     m = CROP_NAME_RE.match(name)
     if m is None:
         return None
-    return CropKey(*(int(g) for g in m.groups()))
+    pid, cam, scene, frame, k = (int(g) for g in m.groups())
+    if cam > MAX_CAMERA:
+        return None
+    return CropKey(pid, cam - 1, scene, frame, k)
 
 
 @dataclass(frozen=True)
@@ -62,19 +89,55 @@ def list_split(root: Path, split: str) -> list[CropRecord]:
     for path in sorted(folder.glob("*_rgb.png")):
         key = parse_crop_name(path.name)
         if key is None:
+            if OLD_CROP_NAME_RE.match(path.name):
+                raise UserError(f"ReID set written by an older simgen (0-based camera numbers "
+                                f"in its names): export it again with simgen reid: {root}")
             raise UserError(f"malformed crop name in ReID set: {path}")
         depth_path = path.with_name(key.depth_name())
         if not depth_path.is_file():
             raise UserError(f"colour crop without its depth crop: {path}")
         records.append(CropRecord(key, path, depth_path))
-    return records
+    return sorted(records, key=lambda r: r.key)
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"non-finite number {name}")
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"non-finite number {text}")
+    return value
 
 
 def read_meta(root: Path) -> dict:
+    """meta.json of a ReID set, checked: an object, finite numbers, a positive depth_scale."""
     path = Path(root) / "meta.json"
     if not path.is_file():
         raise UserError(f"not a ReID set (no meta.json): {root}")
     try:
-        return json.loads(path.read_text())
+        meta = json.loads(path.read_text(encoding="utf-8"), parse_constant=_reject_constant,
+                          parse_float=_finite_float)
+    except UnicodeDecodeError:
+        raise UserError(f"corrupt meta.json in ReID set (not UTF-8): {root}") from None
     except json.JSONDecodeError:
         raise UserError(f"corrupt meta.json in ReID set: {root}") from None
+    except ValueError as exc:
+        raise UserError(f"corrupt meta.json in ReID set ({exc}): {root}") from None
+    if not isinstance(meta, dict):
+        raise UserError(f"corrupt meta.json in ReID set (expected an object, got "
+                        f"{type(meta).__name__}): {root}")
+    if "depth_scale" in meta:
+        scale = meta["depth_scale"]
+        if (isinstance(scale, bool) or not isinstance(scale, int | float)
+                or not math.isfinite(scale) or not 0 < scale <= 1e6):
+            raise UserError(f"meta.json: depth_scale must be a number in (0, 1e6] (depth units "
+                            f"per metre), got {scale!r}: {root}")
+    if "sources" in meta and not isinstance(meta["sources"], list):
+        raise UserError(f"meta.json: sources must be a list: {root}")
+    for n, source in enumerate(meta.get("sources", [])):
+        if not isinstance(source, dict) or not isinstance(source.get("cameras", {}), dict):
+            raise UserError(f"meta.json: sources[{n}] must be an object with a 'cameras' "
+                            f"object: {root}")
+    return meta
