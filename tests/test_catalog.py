@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -15,13 +17,17 @@ from simgen.catalog import (
     all_models,
     build_mesh,
     build_parts,
+    design_size,
     get_model,
+    list_models,
     models_of,
     sample_variation,
 )
+from simgen.catalog.palette import mat
+from simgen.catalog.shapes import Assembly, box
 
-MODELS = all_models()
-MODEL_IDS = [m.name for m in MODELS]
+MODEL_IDS = list(list_models())
+MODELS = tuple(get_model(name) for name in MODEL_IDS)
 FACE_BUDGET = 3000
 DECORATION_ROLES = {"wear", "sticker", "accessory"}
 # Outward direction a sticker site's name promises (frame: front +y, back -y, x to the side).
@@ -95,6 +101,56 @@ def test_catalog_has_the_classes_models_and_materials_it_promises():
     assert set(catalog.all_models()) == {get_model(n) for n in MODEL_IDS}  # hashable specs
 
 
+def test_list_models_filters_by_class_and_placement():
+    assert list_models() == tuple(m.name for m in all_models())
+    for cls in CLASSES:
+        assert list_models(cls) == tuple(m.name for m in models_of(cls))
+    seats = list_models(placement="seat")
+    assert seats and all(get_model(n).placement == "seat" for n in seats)
+    assert set(list_models("desk", placement="desk")) == set(list_models("desk"))
+    assert list_models("desk", placement="seat") == ()
+    with pytest.raises(ValueError, match="sofaa.*chair"):
+        list_models("sofaa")
+    with pytest.raises(ValueError, match="ceiling.*surface"):
+        list_models(placement="ceiling")
+
+
+def _builder() -> Assembly:
+    return Assembly((box("body", (0.4, 0.3, 0.2), (0.0, 0.0, 0.1)),), {})
+
+
+@pytest.mark.parametrize("name, kwargs, message", [
+    ("chair/four_leg", {}, "registered twice"),
+    ("chair", {}, "'<class>/<model>'"),
+    ("chair/a/b", {}, "'<class>/<model>'"),
+    ("crate/wooden", {"placement": "ceiling"}, "placement 'ceiling'"),
+    ("crate/wooden", {"mass": 0.0}, "mass"),
+    ("crate/wooden", {"mass": float("nan")}, "mass"),
+    ("crate/wooden", {"materials": ()}, "materials"),
+    ("crate/wooden", {"materials": (mat("pine", body=(0.8, 0.7, 0.5)),) * 2}, "materials"),
+])
+def test_registering_a_bad_model_fails_and_registers_nothing(name, kwargs, message):
+    args = {"placement": "free", "mass": 2.0, "materials": (mat("pine", body=(0.8, 0.7, 0.5)),),
+            "stickers": (), "accessories": ()} | kwargs
+    before = list_models()
+    with pytest.raises(ValueError, match=message):
+        catalog.model(name, **args)(_builder)
+    assert list_models() == before
+
+
+def test_design_size_rounds_the_extent_to_the_millimetre():
+    assembly = Assembly((box("body", (0.4004, 0.2, 0.3), (0.3, -1.0, 0.15)),
+                         box("body", (0.1, 0.1, 0.1), (0.3, -0.8, 0.3496))), {})
+    assert design_size(assembly) == (0.4, 0.35, 0.4)
+
+
+def test_importing_the_catalog_builds_no_geometry():
+    code = ("from simgen import catalog; n = catalog.nominal.cache_info().currsize; "
+            "catalog.get_model('desk/straight'); print(n, catalog.nominal.cache_info().currsize)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.split() == ["0", "1"]
+
+
 def test_materials_of_a_model_look_different():
     for m in MODELS:
         colours = [mesh_arrays(build_mesh(m, mat.name, Variation()))[2] for mat in m.materials]
@@ -137,12 +193,15 @@ def test_identity_mesh_fits_its_size_on_the_floor_centred(model):
 
 
 @pytest.mark.parametrize("model", MODELS, ids=MODEL_IDS)
-def test_design_is_not_stretched_to_reach_its_size(model):
-    """The nominal design already has the declared size; the exact fit only rounds it."""
-    shapes = catalog._nominal(model.name).shapes
+def test_size_is_the_designs_own_extent_to_the_millimetre(model):
+    """No size is written down: it is the builder's bounding box, and the fit only rounds it."""
+    shapes = catalog.nominal(model.name).shapes
     stacked = np.concatenate([s.vertices for s in shapes])
     extent = stacked.max(axis=0) - stacked.min(axis=0)
-    assert extent == pytest.approx(model.size, rel=0.01)
+    assert np.abs(extent - np.asarray(model.size)).max() <= 0.0005 + 1e-12
+    assert all(round(s, 3) == s for s in model.size)
+    if model.support_height is not None:
+        assert model.support_height == model.size[2]
 
 
 def test_scale_variation_sets_the_body_extent_exactly():
@@ -266,7 +325,7 @@ def test_stickers_lie_on_the_named_face_just_off_the_surface(model):
 
 @pytest.mark.parametrize("model", MODELS, ids=MODEL_IDS)
 def test_every_decoration_panel_lies_on_the_body(model):
-    nominal = catalog._nominal(model.name)
+    nominal = catalog.nominal(model.name)
     vertices = np.concatenate([s.vertices for s in nominal.shapes])
     offsets = np.cumsum([0] + [len(s.vertices) for s in nominal.shapes[:-1]])
     faces = np.concatenate([s.faces + o for s, o in zip(nominal.shapes, offsets, strict=True)])
@@ -359,7 +418,7 @@ def test_build_is_deterministic(model):
     sampled = sample_variation(np.random.default_rng(len(model.name)), 1.0, model)
     for v in (sampled, all_sites_variation(model, 1)):
         first = mesh_arrays(build_mesh(model, model.materials[1].name, v))
-        catalog._nominal.cache_clear()  # rebuilds the design from scratch too
+        catalog.nominal.cache_clear()  # rebuilds the design from scratch too
         second = mesh_arrays(build_mesh(model, model.materials[1].name, Variation.from_dict(
             v.to_dict())))
         for x, y in zip(first, second, strict=True):
