@@ -412,7 +412,10 @@ def write_crop_images(folder: Path, crop: Crop, rgb_bgr: np.ndarray, depth_raw: 
     if config.market:
         images.append((crop.key.market_name(), rgb_bgr[b.y0:b.y1, b.x0:b.x1]))
     for name, image in images:
-        params = ([cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY] if name.endswith(".jpg")
+        # Full-resolution chroma (4:4:4): small crops with sharp colour edges lose too much
+        # to the default 4:2:0 subsampling.
+        params = ([cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY, cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
+                   cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444] if name.endswith(".jpg")
                   else [cv2.IMWRITE_PNG_COMPRESSION, 1])
         if not cv2.imwrite(str(folder / name), np.ascontiguousarray(image), params):
             raise OSError(f"could not write {folder / name}")
@@ -732,8 +735,8 @@ def make_parents(folder: Path) -> list[Path]:
 
 def no_crops_message(dropped: Counter) -> str:
     return (f"no crops: every sampled view was dropped ({dropped['min_pixels']} below "
-            f"--min-pixels, {dropped['border_cut']} beyond --max-border-cut); lower them, or use "
-            "more frames (--frame-step) or other datasets")
+            f"--min-pixels, {dropped['border_cut']} beyond --max-border-cut); lower them, use a "
+            "smaller --frame-step or other datasets")
 
 
 def move_crops(staging: Path, tmp: Path, split_crops: dict[str, list[Crop]],

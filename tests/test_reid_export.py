@@ -489,3 +489,107 @@ def test_refuses_to_overwrite_other_folders(scene, tmp_path):
     with pytest.raises(UserError, match="would contain or replace the input dataset"):
         export_reid([scene], scene.parent, TEST_CONFIG, overwrite=True, progress=False)
     assert (other / "precious.txt").read_text() == "x"
+
+
+# --- Market-1501 names and layout ----------------------------------------------------------
+
+
+def test_names_have_one_based_cameras(exported):
+    out, _ = exported
+    names = {p.name for split in SPLITS for p in (out / split).glob("*_rgb.png")}
+    assert names and all("_c1s" in n or "_c2s" in n for n in names)  # seq_00 -> c1, seq_01 -> c2
+    query = {p.name for p in (out / "query").glob("*_rgb.png")}
+    assert all("_c2s0000_" in n for n in query)  # the query sequence seq_01 is camera 2
+    key = CropKey(pid=7, seq=0, scene=3, frame=12, k=0)
+    assert key.rgb_name() == "00007_c1s0003_000012_00_rgb.png"
+    assert parse_crop_name(key.rgb_name()) == key
+    assert parse_crop_name("00007_c10s0003_000012_00_rgb.png").seq == 9
+    assert parse_crop_name("00007_c01s0003_000012_00_rgb.png") is None  # format 1 names
+    assert parse_crop_name("00007_c0s0003_000012_00_rgb.png") is None
+    assert read_meta(out)["format_version"] == 2
+
+
+def test_old_names_are_refused_not_misread(exported, tmp_path):
+    out, _ = exported
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    path = next((old / "query").glob("*_rgb.png"))
+    path.rename(path.with_name(path.name.replace("_c2s", "_c01s")))
+    with pytest.raises(UserError, match="older simgen"):
+        list_split(old, "query")
+
+
+def torchreid_market1501():
+    """torchreid 0.2.5's own Market1501 class, executed from its source file. The package
+    imports torchvision at import time, so the class is run with a minimal base that has the
+    three methods Market1501 calls (their torchreid versions need torch/torchvision)."""
+    import ast
+    import glob
+    import os.path as osp
+    import re
+    import warnings
+
+    spec = importlib.util.find_spec("torchreid")
+    if spec is None:
+        pytest.skip("torchreid is not installed (pip install --no-deps torchreid==0.2.5)")
+    source = Path(spec.submodule_search_locations[0]) / "reid/data/datasets/image/market1501.py"
+    tree = ast.parse(source.read_text())
+    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Market1501")
+
+    class ImageDataset:
+        def __init__(self, train, query, gallery, **kwargs):
+            self.train, self.query, self.gallery = train, query, gallery
+
+        def download_dataset(self, dataset_dir, dataset_url):
+            assert osp.exists(dataset_dir), "torchreid would download Market-1501"
+
+        def check_before_run(self, required_files):
+            for path in required_files:
+                if not osp.exists(path):
+                    raise RuntimeError(f'"{path}" is not found')
+
+    namespace = {"ImageDataset": ImageDataset, "re": re, "glob": glob, "osp": osp,
+                 "warnings": warnings}
+    exec(compile(ast.Module([cls], []), str(source), "exec"), namespace)
+    return namespace["Market1501"]
+
+
+def test_market_format_reads_with_torchreid(scene, tmp_path):
+    market1501 = torchreid_market1501()
+    out = tmp_path / "R"
+    config = ReidExportConfig(min_pixels=50, frame_step=2, market=True)
+    export_reid([scene], out, config, progress=False)
+    dataset = market1501(root=str(out))
+    meta = read_meta(out)
+    assert meta["market"]["folder"] == "market1501/Market-1501-v15.09.15"
+    for split, items in (("bounding_box_train", dataset.train), ("query", dataset.query),
+                         ("bounding_box_test", dataset.gallery)):
+        records = list_split(out, split)
+        assert len(items) == len(records) == meta["market"]["images"][split] > 0
+        if split != "bounding_box_train":  # torchreid relabels training pids 0..n-1
+            got = sorted((pid, camid, Path(p).name) for p, pid, camid in items)
+            want = sorted((r.key.pid, r.key.seq, r.key.market_name()) for r in records)
+            assert got == want  # torchreid's camid is 0-based: our sequence number
+        for path, *_ in items:
+            record = next(r for r in records if r.key.market_name() == Path(path).name)
+            jpg = cv2.imread(path, cv2.IMREAD_COLOR)
+            png = cv2.imread(str(record.rgb_path), cv2.IMREAD_COLOR)
+            assert jpg.shape == png.shape
+            assert np.abs(jpg.astype(int) - png.astype(int)).mean() < 4  # JPEG quality 95
+    train_pids = {r.key.pid for r in list_split(out, "bounding_box_train")}
+    assert sorted({pid for _, pid, _ in dataset.train}) == list(range(len(train_pids)))
+
+
+def test_market_format_limits(scene, tmp_path):
+    many = tmp_path / "many"
+    shutil.copytree(scene, many)
+    shutil.copytree(many / "seq_01", many / "seq_06")
+    config = ReidExportConfig(min_pixels=50, frame_step=2, market=True)
+    with pytest.raises(UserError, match=r"--format market: seq_06 .* camera c7, but Market-1501 "
+                                        r"has cameras c1\.\.c6") as info:
+        export_reid([many], tmp_path / "R", config, progress=False)
+    assert "\n" not in str(info.value)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["many"]
+    export_reid([many], tmp_path / "R", ReidExportConfig(min_pixels=50, frame_step=2),
+                progress=False)  # the own layout has no such limit
+    assert {r.key.cam for r in list_split(tmp_path / "R", "bounding_box_test")} >= {7}
