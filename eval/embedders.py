@@ -1,18 +1,22 @@
-"""Interchangeable object embedders behind one interface (DESIGN.md section 6).
+"""Interchangeable object embedders behind one interface, and their registry.
 
     oracle        ground-truth identity: the upper bound that isolates registration
     random        a fresh random unit vector per observation: the lower bound
-    colorhist     joint HSV histogram of the masked colour pixels
+    colorhist     smoothed joint HSV histogram of the masked colour pixels
     random-vit    a randomly initialised ViT-S/16 (dator.vit) on the colour crop, CLS token
     dator:CKPT    a trained DATOR checkpoint, via dator.load(CKPT).embed(rgb, depth)
 
 Every embedder returns (N, E) float32 rows of unit L2 norm, deterministic for a given seed.
+Each class is registered with `@register_embedder` next to its implementation; `make_embedder`,
+the `simgen localize` help, the bench suites' lists and the ReID table all read the registry
+(`list_embedders`, `embedder_info`), so a new embedder is one decorated class.
 """
 
 from __future__ import annotations
 
 import functools
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +24,73 @@ import numpy as np
 from eval.perception import ObjectObservation
 from simgen.errors import UserError
 
-KNOWN = ("oracle", "random", "colorhist", "random-vit", "dator:CKPT")
+
+@dataclass(frozen=True)
+class EmbedderInfo:
+    """A registry entry: how an embedder is named, described and built.
+
+    name: the command-line name (with `argument`, the spec is NAME:ARGUMENT, e.g. dator:CKPT).
+    label: the row label in ReID tables. summary: one line for help texts.
+    ground_truth: it reads ground-truth identities (the oracle): no ReID figure for it.
+    table_baseline: a row of the ReID table (Table 3) by default."""
+
+    name: str
+    label: str
+    summary: str
+    create: Callable[[str | None, int], Embedder]  # (argument, seed) -> embedder
+    argument: str | None = None
+    ground_truth: bool = False
+    table_baseline: bool = False
+
+    @property
+    def spec(self) -> str:
+        return f"{self.name}:{self.argument}" if self.argument else self.name
+
+
+_REGISTRY: dict[str, EmbedderInfo] = {}
+
+
+def register_embedder(name: str, *, label: str, summary: str, argument: str | None = None,
+                      ground_truth: bool = False, table_baseline: bool = False):
+    """Class decorator: register an Embedder subclass under `name`; the class builds itself with
+    `cls.create(argument, seed)`."""
+
+    def decorate(cls):
+        if name in _REGISTRY:
+            raise ValueError(f"embedder {name!r} registered twice")
+        _REGISTRY[name] = EmbedderInfo(name=name, label=label, summary=summary,
+                                       create=cls.create, argument=argument,
+                                       ground_truth=ground_truth, table_baseline=table_baseline)
+        return cls
+
+    return decorate
+
+
+def list_embedders() -> tuple[str, ...]:
+    """Registered embedder names, in registration order."""
+    return tuple(_REGISTRY)
+
+
+def registered_embedders() -> tuple[EmbedderInfo, ...]:
+    """Every registry entry, in registration order."""
+    return tuple(_REGISTRY.values())
+
+
+def embedder_specs() -> tuple[str, ...]:
+    """How each embedder is written on the command line: oracle, ..., dator:CKPT."""
+    return tuple(info.spec for info in _REGISTRY.values())
+
+
+def embedder_info(name: str) -> EmbedderInfo:
+    """The registry entry of a name (without its :ARGUMENT); a miss lists the valid names."""
+    if name not in _REGISTRY:
+        raise UserError(f"unknown embedder {name!r} (known: {', '.join(embedder_specs())})")
+    return _REGISTRY[name]
+
+
+def embedder_help() -> str:
+    """One line per embedder, for --help texts."""
+    return "; ".join(f"{info.spec}: {info.summary}" for info in _REGISTRY.values())
 
 
 def _normalize(x: np.ndarray) -> np.ndarray:
@@ -34,6 +104,11 @@ class Embedder:
     name: str = "?"
     dim: int = 0
 
+    @classmethod
+    def create(cls, argument: str | None, seed: int) -> Embedder:
+        """The embedder for a command-line spec's argument (NAME:ARGUMENT) and a seed."""
+        return cls(seed=seed)
+
     def embed(self, objects: list[ObjectObservation]) -> np.ndarray:
         raise NotImplementedError
 
@@ -41,6 +116,8 @@ class Embedder:
         return np.zeros((0, self.dim), dtype=np.float32)
 
 
+@register_embedder("oracle", label="oracle (ground-truth identity)",
+                   summary="ground-truth identity, the upper bound", ground_truth=True)
 @dataclass
 class OracleEmbedder(Embedder):
     """A pseudo-random code per ground-truth id (seeded by (seed, id)): the same id always gives
@@ -59,6 +136,8 @@ class OracleEmbedder(Embedder):
         return _normalize(np.stack(codes))
 
 
+@register_embedder("random", label="random vectors", summary="a random vector per view, "
+                   "the lower bound")
 @dataclass
 class RandomEmbedder(Embedder):
     """A random unit vector per observation, keyed by (seed, sequence, frame, id) so the result
@@ -79,32 +158,62 @@ class RandomEmbedder(Embedder):
         return _normalize(np.stack(rows))
 
 
+@register_embedder("colorhist", label="colour histogram (HSV)",
+                   summary="smoothed HSV histogram of the masked colour pixels",
+                   table_baseline=True)
 @dataclass
 class ColorHistEmbedder(Embedder):
-    """Joint HSV histogram (h_bins x s_bins x v_bins) of the masked colour pixels, square-rooted
-    (Hellinger, so L2 distances behave like a histogram distance) and L2-normalised."""
+    """Joint HSV histogram (h_bins x s_bins x v_bins) of the masked colour pixels, smoothed
+    across bins by a Gaussian of `smooth` bins (circular in hue), square-rooted and
+    L2-normalised.
+
+    The cosine distance of two such rows is 1 - BC, BC the Bhattacharyya coefficient of the two
+    smoothed histograms (and their L2 distance the Hellinger distance, times sqrt 2). Smoothing
+    makes it continuous: colours in neighbouring bins count as similar, and the kernel (radius
+    4 sigma) reaches every bin from every other, so two non-empty histograms never have BC = 0
+    and distances rarely tie. smooth = 0 is the hard histogram, where any two crops without a
+    shared bin are at distance exactly 1."""
 
     h_bins: int = 12
     s_bins: int = 4
     v_bins: int = 4
+    smooth: float = 1.0
     name: str = "colorhist"
+
+    def __post_init__(self) -> None:
+        for key in ("h_bins", "s_bins", "v_bins"):
+            if not 1 <= getattr(self, key) <= 64:
+                raise UserError(f"colorhist {key}: {getattr(self, key)} must be in 1..64")
+        if not (np.isfinite(self.smooth) and 0.0 <= self.smooth <= 8.0):
+            raise UserError(f"colorhist smooth: {self.smooth} must be in [0, 8] bins")
+
+    @classmethod
+    def create(cls, argument, seed):
+        return cls()
 
     @property
     def dim(self) -> int:  # type: ignore[override]
         return self.h_bins * self.s_bins * self.v_bins
 
-    def embed(self, objects):
+    def histogram(self, obs: ObjectObservation) -> np.ndarray:
+        """The (smoothed) histogram of one observation, summing to 1 (0 for an empty mask)."""
         import cv2
 
+        hsv = cv2.cvtColor(np.ascontiguousarray(obs.rgb), cv2.COLOR_RGB2HSV)
+        hist = cv2.calcHist([hsv], [0, 1, 2], obs.mask.astype(np.uint8),
+                            [self.h_bins, self.s_bins, self.v_bins], [0, 180, 0, 256, 0, 256])
+        hist = hist.astype(np.float64)
+        if self.smooth > 0:
+            from scipy.ndimage import gaussian_filter
+
+            hist = gaussian_filter(hist, self.smooth, mode=("wrap", "reflect", "reflect"),
+                                   truncate=4.0)
+        return hist.ravel() / max(float(hist.sum()), 1e-12)
+
+    def embed(self, objects):
         if not objects:
             return self._empty()
-        rows = []
-        for o in objects:
-            hsv = cv2.cvtColor(np.ascontiguousarray(o.rgb), cv2.COLOR_RGB2HSV)
-            hist = cv2.calcHist([hsv], [0, 1, 2], o.mask.astype(np.uint8),
-                                [self.h_bins, self.s_bins, self.v_bins], [0, 180, 0, 256, 0, 256])
-            rows.append(np.sqrt(hist.ravel() / max(float(hist.sum()), 1.0)))
-        return _normalize(np.stack(rows))
+        return _normalize(np.stack([np.sqrt(self.histogram(o)) for o in objects]))
 
 
 def _resize_crops(objects: list[ObjectObservation], size: tuple[int, int], depth: bool = False
@@ -135,6 +244,8 @@ def _random_vit(seed: int, img_size: tuple[int, int]):
     return model.eval()
 
 
+@register_embedder("random-vit", label="random ViT-S/16 (colour)",
+                   summary="CLS token of a randomly initialised ViT-S/16", table_baseline=True)
 class RandomViTEmbedder(Embedder):
     """CLS token of a randomly initialised ViT-S/16 (dator.vit.VisionTransformer) on the colour
     crop resized to img_size, ImageNet-normalised. Weights come from torch.manual_seed(seed)
@@ -164,6 +275,8 @@ class RandomViTEmbedder(Embedder):
         return _normalize(np.concatenate(out))
 
 
+@register_embedder("dator", label="DATOR", summary="a trained DATOR checkpoint",
+                   argument="CKPT")
 class DatorEmbedder(Embedder):
     """A trained DATOR checkpoint: dator.load(ckpt).embed(rgb_crops, depth_crops).
 
@@ -189,6 +302,10 @@ class DatorEmbedder(Embedder):
         self.name = f"dator:{checkpoint}"
         self.dim = 0
 
+    @classmethod
+    def create(cls, argument, seed):
+        return cls(argument)
+
     def embed(self, objects):
         if not objects:
             return np.zeros((0, max(self.dim, 1)), dtype=np.float32)
@@ -208,16 +325,21 @@ class DatorEmbedder(Embedder):
         return _normalize(feats)
 
 
+def split_spec(spec: str) -> tuple[str, str | None]:
+    """'dator:CKPT' -> ('dator', 'CKPT'); 'oracle' -> ('oracle', None)."""
+    name, sep, argument = spec.partition(":")
+    return name, (argument if sep else None)
+
+
 def make_embedder(spec: str, seed: int = 0) -> Embedder:
-    """Embedder from its command-line name; unknown names are a UserError listing known ones."""
-    if spec == "oracle":
-        return OracleEmbedder(seed=seed)
-    if spec == "random":
-        return RandomEmbedder(seed=seed)
-    if spec == "colorhist":
-        return ColorHistEmbedder()
-    if spec == "random-vit":
-        return RandomViTEmbedder(seed=seed)
-    if spec.startswith("dator:") and len(spec) > len("dator:"):
-        return DatorEmbedder(spec[len("dator:"):])
-    raise UserError(f"unknown embedder {spec!r} (known: {', '.join(KNOWN)})")
+    """Embedder from its command-line spec; a miss is a UserError listing the known ones."""
+    name, argument = split_spec(spec)
+    info = embedder_info(name)
+    if info.argument is not None and not argument:
+        raise UserError(f"embedder {name!r} is written {info.spec}")
+    if info.argument is None and argument is not None:
+        raise UserError(f"unknown embedder {spec!r} (known: {', '.join(embedder_specs())})")
+    return info.create(argument, seed)
+
+
+KNOWN = embedder_specs()  # every spec form, for messages and help texts

@@ -6,6 +6,10 @@ Protocols (paper section 4, DATOR-synth):
     cross  map from --map-seq, queries from another sequence (default: the first other one),
            same query sampling: other trajectory, other lighting.
 
+The options are one typed dataclass, `LocalizeOptions`, shared by the command line (its fields
+as flags), the bench suites (as the keys of [localize]) and Python callers
+(`localize_dataset(dataset, LocalizeOptions(...), out)`).
+
 Writes OUT/results.json (resolved config, one summary per embedder x protocol, one record per
 query), OUT/table.md (the paper's Table 2 layout plus latency) and OUT/cdf.png (error CDFs).
 Latency per query = perception + embedding + localization, wall clock on this machine
@@ -16,50 +20,183 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import zlib
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from simgen.errors import UserError
 
-PROTOCOLS = ("same", "cross", "both")
+PROTOCOLS = ("same", "cross")
+PROTOCOL_CHOICES = (*PROTOCOLS, "both")  # --protocol; both = same and cross
+MAX_COUNT = 10**6  # strides, offsets and query caps
+MAX_PIXELS = 10**8
+MAX_TE_M = 1000.0
+
+
+class OptionError(UserError):
+    """A bad option value, naming its field; callers say it as a flag or as a suite key."""
+
+    def __init__(self, name: str, detail: str):
+        super().__init__(f"{name}: {detail}")
+        self.field = name
+        self.detail = detail
+
+
+def flag_of(name: str) -> str:
+    """The command-line flag of a LocalizeOptions field."""
+    return {"embedders": "--embedder", "protocols": "--protocol"}.get(
+        name, "--" + name.replace("_", "-"))
+
+
+def _check_int(name: str, value: object, low: int, high: int | None) -> None:
+    allowed = f"in {low}..{high}" if high is not None else f">= {low}"
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise OptionError(name, f"{value!r} must be an integer {allowed}")
+    if value < low or (high is not None and value > high):
+        raise OptionError(name, f"{value} must be {allowed}")
+
+
+def _check_positive(name: str, value: object, high: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float) or \
+            not (math.isfinite(value) and 0 < value <= high):
+        raise OptionError(name, f"{value!r} must be a finite number in (0, {high:g}]")
+
+
+@dataclass(frozen=True)
+class LocalizeOptions:
+    """What `simgen localize` computes: flags --embedder, --protocol (same, cross, both) and the
+    other field names with dashes; the bench suites' [localize] keys are the field names."""
+
+    embedders: tuple[str, ...] = ("oracle", "random", "colorhist")  # specs, e.g. dator:CKPT
+    protocols: tuple[str, ...] = ("same",)
+    map_seq: str = "seq_00"
+    query_seq: str | None = None  # None: map_seq for same, the first other sequence for cross
+    map_every: int = 30
+    map_offset: int = 0
+    query_every: int = 30
+    query_offset: int = 15
+    max_queries: int = 0  # per protocol, evenly spread; 0 = all
+    noise: str = "none"  # eval.perception.PerceptionNoise.parse
+    min_pixels: int = 200
+    k_best: int | None = None  # None: the localizer's default
+    top_m: int | None = None
+    te_threshold: float = 0.6  # success: TE below this, metres
+    re_threshold: float = 0.3  # success: RE below this, radians
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        from eval.embedders import embedder_info, split_spec
+        from eval.perception import PerceptionNoise
+
+        object.__setattr__(self, "embedders", tuple(self.embedders))
+        object.__setattr__(self, "protocols", tuple(self.protocols))
+        if not self.embedders or len(set(self.embedders)) != len(self.embedders):
+            raise OptionError("embedders", f"{list(self.embedders)} must be non-empty and "
+                                           "without duplicates")
+        for spec in self.embedders:
+            if not isinstance(spec, str):
+                raise OptionError("embedders", f"{spec!r} is not an embedder name")
+            try:
+                embedder_info(split_spec(spec)[0])
+            except UserError as exc:
+                raise OptionError("embedders", str(exc)) from None
+        if not self.protocols or not set(self.protocols) <= set(PROTOCOLS) or \
+                len(set(self.protocols)) != len(self.protocols):
+            raise OptionError("protocols", f"{list(self.protocols)} must be a non-empty subset "
+                                           f"of {', '.join(PROTOCOLS)}")
+        for name in ("map_every", "query_every"):
+            _check_int(name, getattr(self, name), 1, MAX_COUNT)
+        for name in ("map_offset", "query_offset", "max_queries"):
+            _check_int(name, getattr(self, name), 0, MAX_COUNT)
+        _check_int("min_pixels", self.min_pixels, 0, MAX_PIXELS)
+        for name in ("k_best", "top_m"):
+            if getattr(self, name) is not None:
+                _check_int(name, getattr(self, name), 1, 1000)
+        _check_positive("te_threshold", self.te_threshold, MAX_TE_M)
+        _check_positive("re_threshold", self.re_threshold, math.pi)
+        _check_int("seed", self.seed, 0, 2**32 - 1)
+        try:
+            PerceptionNoise.parse(self.noise)
+        except UserError as exc:
+            raise OptionError("noise", str(exc)) from None
+
+    def thresholds(self):
+        from eval.pose_metrics import SuccessThresholds
+
+        return SuccessThresholds(te_m=self.te_threshold, re_rad=self.re_threshold)
+
+
+DEFAULTS = LocalizeOptions()
 
 
 def add_localize_arguments(p: argparse.ArgumentParser) -> None:
+    from eval.embedders import embedder_help
+
+    d = DEFAULTS
     p.add_argument("dataset", type=Path, help="a built scene folder (simgen build --out)")
-    p.add_argument("--embedder", nargs="+", default=["oracle", "random", "colorhist"],
-                   metavar="E", help="oracle | random | colorhist | random-vit | dator:CKPT "
-                   "(default: oracle random colorhist)")
-    p.add_argument("--map-seq", default="seq_00", help="mapping sequence (default seq_00)")
-    p.add_argument("--query-seq", default=None,
+    p.add_argument("--embedder", nargs="+", default=list(d.embedders), metavar="E",
+                   help=f"one or more of {embedder_help()} (default: {' '.join(d.embedders)})")
+    p.add_argument("--map-seq", default=d.map_seq, help=f"mapping sequence (default {d.map_seq})")
+    p.add_argument("--query-seq", default=d.query_seq,
                    help="query sequence (default: the map sequence for 'same', the first other "
                         "sequence for 'cross')")
-    p.add_argument("--protocol", choices=PROTOCOLS, default="same",
+    p.add_argument("--protocol", choices=PROTOCOL_CHOICES, default="same",
                    help="same: the paper's protocol; cross: map and queries from different "
                         "sequences; both (default same)")
-    p.add_argument("--map-every", type=int, default=30, help="map frame stride (default 30)")
-    p.add_argument("--map-offset", type=int, default=0, help="first map frame (default 0)")
-    p.add_argument("--query-every", type=int, default=30, help="query frame stride (default 30)")
-    p.add_argument("--query-offset", type=int, default=15, help="first query frame (default 15)")
-    p.add_argument("--max-queries", type=int, default=0,
+    p.add_argument("--map-every", type=int, default=d.map_every,
+                   help=f"map frame stride (default {d.map_every})")
+    p.add_argument("--map-offset", type=int, default=d.map_offset,
+                   help=f"first map frame (default {d.map_offset})")
+    p.add_argument("--query-every", type=int, default=d.query_every,
+                   help=f"query frame stride (default {d.query_every})")
+    p.add_argument("--query-offset", type=int, default=d.query_offset,
+                   help=f"first query frame (default {d.query_offset})")
+    p.add_argument("--max-queries", type=int, default=d.max_queries,
                    help="at most this many queries per protocol, evenly spread (0 = all)")
-    p.add_argument("--noise", default="none",
+    p.add_argument("--noise", default=d.noise,
                    help="perception noise, e.g. 'drop=0.1,erode=2,dilate=0,merge=0.2' "
                         "(default none)")
-    p.add_argument("--min-pixels", type=int, default=200,
-                   help="ignore masks smaller than this (default 200)")
-    p.add_argument("--k-best", type=int, default=None, help="assignments registered per query")
-    p.add_argument("--top-m", type=int, default=None,
+    p.add_argument("--min-pixels", type=int, default=d.min_pixels,
+                   help=f"ignore masks smaller than this (default {d.min_pixels})")
+    p.add_argument("--k-best", type=int, default=d.k_best, help="assignments registered per query")
+    p.add_argument("--top-m", type=int, default=d.top_m,
                    help="memory candidates kept per detection")
-    p.add_argument("--te-threshold", type=float, default=0.6,
-                   help="success: translation error below this, metres (default 0.6)")
-    p.add_argument("--re-threshold", type=float, default=0.3,
-                   help="success: rotation error below this, radians (default 0.3)")
+    p.add_argument("--te-threshold", type=float, default=d.te_threshold,
+                   help=f"success: translation error below this, metres (default {d.te_threshold})")
+    p.add_argument("--re-threshold", type=float, default=d.re_threshold,
+                   help=f"success: rotation error below this, radians (default {d.re_threshold})")
     p.add_argument("--out", type=Path, default=Path("out/localize"),
                    help="output folder (default out/localize)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=int, default=d.seed, help=f"random seed (default {d.seed})")
     p.add_argument("--overwrite", action="store_true", help="replace existing results in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def options_from_args(args: argparse.Namespace) -> LocalizeOptions:
+    """LocalizeOptions from parsed flags; a bad value is a one-line error naming its flag."""
+    values = {f.name: getattr(args, f.name) for f in fields(LocalizeOptions)
+              if f.name not in ("embedders", "protocols")}
+    protocols = PROTOCOLS if args.protocol == "both" else (args.protocol,)
+    try:
+        return LocalizeOptions(embedders=tuple(args.embedder), protocols=protocols, **values)
+    except OptionError as exc:
+        raise UserError(f"{flag_of(exc.field)}: {exc.detail}") from None
+
+
+def check_out(out: Path, overwrite: bool) -> None:
+    """--out must be a folder (or not exist yet, under folders), without results unless
+    overwrite; checked before any work."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out: {out} is a file, not a folder")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise UserError(f"--out: {parent} is a file, not a folder")
+            break
+    if (out / "results.json").exists() and not overwrite:
+        raise UserError(f"{out} already holds results (use --overwrite to replace them)")
 
 
 def _check_sequence(ds, name: str):
@@ -78,6 +215,15 @@ def _check_sequence(ds, name: str):
     return seq
 
 
+def _check_poses(folder: Path, seq, frames: list[int]) -> None:
+    """Every pose the run uses is finite (a NaN pose would give NaN points and errors)."""
+    import numpy as np
+
+    for f in frames:
+        if not np.isfinite(seq.poses[f]).all():
+            raise UserError(f"{folder / 'groundtruth.txt'}: the pose of frame {f} is not finite")
+
+
 def _frames(n: int, every: int, offset: int, cap: int = 0) -> list[int]:
     frames = list(range(offset, n, every))
     if cap and len(frames) > cap:
@@ -87,16 +233,35 @@ def _frames(n: int, every: int, offset: int, cap: int = 0) -> list[int]:
     return frames
 
 
-def _validate(args) -> None:
-    for name in ("map_every", "query_every"):
-        if getattr(args, name) < 1:
-            raise UserError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
-    for name in ("map_offset", "query_offset", "max_queries", "min_pixels"):
-        if getattr(args, name) < 0:
-            raise UserError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+def _plan(ds, options: LocalizeOptions) -> list[tuple[str, str, str]]:
+    """(protocol, map sequence, query sequence) per protocol."""
+    plan = []
+    for proto in options.protocols:
+        query_seq = options.query_seq
+        if query_seq is None:
+            if proto == "same":
+                query_seq = options.map_seq
+            else:
+                others = [s for s in ds.sequence_names if s != options.map_seq]
+                if not others:
+                    raise UserError(f"protocol cross needs a second sequence besides "
+                                    f"{options.map_seq} in {ds.folder}")
+                query_seq = others[0]
+        plan.append((proto, options.map_seq, query_seq))
+    return plan
 
 
 def run_localize(args: argparse.Namespace) -> int:
+    options = options_from_args(args)
+    localize_dataset(args.dataset, options, args.out, overwrite=args.overwrite,
+                     progress=not args.quiet)
+    return 0
+
+
+def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
+                     overwrite: bool = False, progress: bool = True, echo: bool = True) -> dict:
+    """Localize in one built scene with the given options; writes out/results.json, table.md and
+    cdf.png and returns the results document. Bad input raises UserError before any work."""
     import time
 
     import numpy as np
@@ -105,44 +270,23 @@ def run_localize(args: argparse.Namespace) -> int:
     from eval.localizer import LocalizerConfig, localize
     from eval.memory import MemoryConfig, build_memory
     from eval.perception import PerceptionNoise, sequence_frame_objects
-    from eval.pose_metrics import (
-        SuccessThresholds,
-        is_success,
-        plot_error_cdf,
-        pose_errors,
-        summarize,
-    )
+    from eval.pose_metrics import is_success, plot_error_cdf, query_errors, summarize
     from simgen.dataset import open_scene
 
-    _validate(args)
-    thresholds = SuccessThresholds(te_m=args.te_threshold, re_rad=args.re_threshold)
-    noise = PerceptionNoise.parse(args.noise)
-    ds = open_scene(args.dataset)
-    embedders = [make_embedder(spec, seed=args.seed) for spec in args.embedder]  # fail early
-    protocols = ["same", "cross"] if args.protocol == "both" else [args.protocol]
-    plan = []
-    for proto in protocols:
-        query_seq = args.query_seq
-        if query_seq is None:
-            if proto == "same":
-                query_seq = args.map_seq
-            else:
-                others = [s for s in ds.sequence_names if s != args.map_seq]
-                if not others:
-                    raise UserError(f"protocol cross needs a second sequence besides "
-                                    f"{args.map_seq} in {ds.folder}")
-                query_seq = others[0]
-        plan.append((proto, args.map_seq, query_seq))
+    out = Path(out)
+    check_out(out, overwrite)
+    thresholds = options.thresholds()
+    noise = PerceptionNoise.parse(options.noise)
+    ds = open_scene(dataset)
+    embedders = [make_embedder(spec, seed=options.seed) for spec in options.embedders]
+    plan = _plan(ds, options)
     seqs = {name: _check_sequence(ds, name) for _, m, q in plan for name in (m, q)}
 
-    out = Path(args.out)
-    if (out / "results.json").exists() and not args.overwrite:
-        raise UserError(f"{out} already holds results (use --overwrite to replace them)")
-
-    kwargs = {k: v for k, v in (("k_best", args.k_best), ("top_m", args.top_m)) if v is not None}
-    cfg = LocalizerConfig(min_pixels=args.min_pixels,
-                          memory=MemoryConfig(every=args.map_every, offset=args.map_offset,
-                                              min_pixels=args.min_pixels), **kwargs)
+    kwargs = {k: v for k, v in (("k_best", options.k_best), ("top_m", options.top_m))
+              if v is not None}
+    cfg = LocalizerConfig(min_pixels=options.min_pixels,
+                          memory=MemoryConfig(every=options.map_every, offset=options.map_offset,
+                                              min_pixels=options.min_pixels), **kwargs)
 
     obs_cache: dict[tuple, tuple[list, float]] = {}
 
@@ -151,33 +295,35 @@ def run_localize(args: argparse.Namespace) -> int:
         if key not in obs_cache:
             # One generator per (seed, sequence, frame, frame kind): every embedder sees the
             # same degraded masks, whatever the order of the work.
-            rng = np.random.default_rng([args.seed, zlib.crc32(seq_name.encode()), frame,
+            rng = np.random.default_rng([options.seed, zlib.crc32(seq_name.encode()), frame,
                                          int(world)])
             t0 = time.perf_counter()
             obs = sequence_frame_objects(seqs[seq_name], frame, world=world,
-                                         min_pixels=args.min_pixels, noise=noise, rng=rng)
+                                         min_pixels=options.min_pixels, noise=noise, rng=rng)
             obs_cache[key] = (obs, time.perf_counter() - t0)
         return obs_cache[key]
 
     jobs = []
     for proto, map_seq, query_seq in plan:
-        q_frames = _frames(len(seqs[query_seq]), args.query_every, args.query_offset,
-                           args.max_queries)
+        q_frames = _frames(len(seqs[query_seq]), options.query_every, options.query_offset,
+                           options.max_queries)
         if not q_frames:
             raise UserError(f"no query frames in {query_seq} ({len(seqs[query_seq])} frames, "
-                            f"offset {args.query_offset})")
-        jobs.append((proto, map_seq, query_seq, q_frames))
+                            f"offset {options.query_offset})")
+        m_frames = _frames(len(seqs[map_seq]), options.map_every, options.map_offset)
+        _check_poses(ds.folder / map_seq, seqs[map_seq], m_frames)
+        _check_poses(ds.folder / query_seq, seqs[query_seq], q_frames)
+        jobs.append((proto, map_seq, query_seq, m_frames, q_frames))
 
     from tqdm import tqdm
 
-    total = len(embedders) * sum(len(j[3]) for j in jobs)
-    bar = tqdm(total=total, desc="localize", unit="query", disable=args.quiet)
+    total = len(embedders) * sum(len(j[4]) for j in jobs)
+    bar = tqdm(total=total, desc="localize", unit="query", disable=not progress)
     records, summaries, series = [], [], {}
-    for spec, emb in zip(args.embedder, embedders, strict=True):
-        for proto, map_seq, query_seq, q_frames in jobs:
+    for spec, emb in zip(options.embedders, embedders, strict=True):
+        for proto, map_seq, query_seq, m_frames, q_frames in jobs:
             mseq = seqs[map_seq]
-            map_obs = {f: observations(map_seq, f, True)[0]
-                       for f in _frames(len(mseq), args.map_every, args.map_offset)}
+            map_obs = {f: observations(map_seq, f, True)[0] for f in m_frames}
             t0 = time.perf_counter()
             memory = build_memory(mseq, emb, cfg.memory, observations=map_obs)
             map_time = time.perf_counter() - t0
@@ -190,12 +336,12 @@ def run_localize(args: argparse.Namespace) -> int:
                 t1 = time.perf_counter()
                 q_emb = emb.embed(obs)
                 t2 = time.perf_counter()
-                res = localize(obs, q_emb, memory, cfg, seed=args.seed)
+                res = localize(obs, q_emb, memory, cfg, seed=options.seed)
                 cpu = time.process_time() - c1
-                gt = seqs[query_seq].poses[f]
-                te = re = None
-                if res.pose is not None:
-                    te, re = pose_errors(res.pose, gt)
+                te, re = query_errors(res.pose, seqs[query_seq].poses[f])
+                status = res.status
+                if res.pose is not None and te is None:
+                    status = "non_finite_pose"  # counted as a failure, never as an error
                 assignment = []
                 if res.candidate is not None:
                     det_objs = [o for o in obs if o.pixel_count >= cfg.min_pixels]
@@ -203,9 +349,11 @@ def run_localize(args: argparse.Namespace) -> int:
                         assignment.append({"detection_id": det_objs[d].instance_id,
                                            "memory_object": m,
                                            "memory_id": memory.objects[m].majority_id})
+                correct_pairs = sum(a["detection_id"] == a["memory_id"] for a in assignment)
+                pose_ok = res.pose is not None and te is not None
                 rows.append({
                     "embedder": spec, "protocol": proto, "map_seq": map_seq,
-                    "query_seq": query_seq, "frame": f, "status": res.status,
+                    "query_seq": query_seq, "frame": f, "status": status,
                     "te": te, "re": re,
                     "success": bool(te is not None and is_success(te, re, thresholds)),
                     "time_s": t_perc + (t2 - t1) + res.time_s,
@@ -217,9 +365,9 @@ def run_localize(args: argparse.Namespace) -> int:
                                       if o.pixel_count >= cfg.min_pixels),
                     "fitness": res.fitness, "inlier_rmse": res.inlier_rmse,
                     "assignment": assignment,
-                    "assignment_correct": (bool(assignment) and all(
-                        a["detection_id"] == a["memory_id"] for a in assignment)),
-                    "pose_est": None if res.pose is None else np.round(res.pose, 6).tolist(),
+                    "correct_pairs": correct_pairs,
+                    "assignment_correct": bool(assignment) and correct_pairs == len(assignment),
+                    "pose_est": np.round(res.pose, 6).tolist() if pose_ok else None,
                 })
                 bar.update(1)
             summary = summarize(rows, thresholds)
@@ -238,20 +386,21 @@ def run_localize(args: argparse.Namespace) -> int:
     bar.close()
 
     out.mkdir(parents=True, exist_ok=True)
-    config = {"dataset": str(args.dataset), "embedders": list(args.embedder),
-              "protocols": [list(p) for p in plan], "map_every": args.map_every,
-              "map_offset": args.map_offset, "query_every": args.query_every,
-              "query_offset": args.query_offset, "max_queries": args.max_queries,
-              "noise": asdict(noise), "seed": args.seed, "thresholds": asdict(thresholds),
+    config = {"dataset": str(dataset), "embedders": list(options.embedders),
+              "protocols": [list(p) for p in plan], "map_every": options.map_every,
+              "map_offset": options.map_offset, "query_every": options.query_every,
+              "query_offset": options.query_offset, "max_queries": options.max_queries,
+              "noise": asdict(noise), "seed": options.seed, "thresholds": asdict(thresholds),
               "localizer": asdict(cfg)}
-    _write_text(out / "results.json", json.dumps(
-        {"config": config, "summaries": summaries, "queries": records}, indent=1) + "\n")
+    doc = {"config": config, "summaries": summaries, "queries": records}
+    _write_text(out / "results.json", json.dumps(doc, indent=1) + "\n")
     table = markdown_table(summaries)
     _write_text(out / "table.md", table)
     plot_error_cdf(series, out / "cdf.png", thresholds)
-    print(table, end="")
-    print(f"wrote {out / 'results.json'}, {out / 'table.md'}, {out / 'cdf.png'}")
-    return 0
+    if echo:
+        print(table, end="")
+        print(f"wrote {out / 'results.json'}, {out / 'table.md'}, {out / 'cdf.png'}")
+    return doc
 
 
 def _write_text(path: Path, text: str) -> None:

@@ -5,11 +5,13 @@
 
 The paper's public code reports half of that angle (it uses the quaternion angle without the
 factor 2), which doubles the apparent rotation accuracy; we use the full angle throughout.
-A query succeeds when TE < te_m and RE < re_rad (paper: 0.6 m, 0.3 rad).
+A query succeeds when TE < te_m and RE < re_rad (paper: 0.6 m, 0.3 rad). A non-finite
+estimate is no pose (a failure); a non-finite ground-truth pose is bad input (UserError).
 """
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,8 +27,9 @@ class SuccessThresholds:
     re_rad: float = 0.3
 
     def __post_init__(self):
-        if not (self.te_m > 0 and self.re_rad > 0):
-            raise UserError(f"success thresholds must be > 0, got te_m={self.te_m}, "
+        if not (math.isfinite(self.te_m) and math.isfinite(self.re_rad) and self.te_m > 0
+                and self.re_rad > 0):
+            raise UserError(f"success thresholds must be finite and > 0, got te_m={self.te_m}, "
                             f"re_rad={self.re_rad}")
 
 
@@ -50,6 +53,27 @@ def pose_errors(pose_est: np.ndarray, pose_gt: np.ndarray) -> tuple[float, float
     return translation_error(pose_est, pose_gt), rotation_error(pose_est, pose_gt)
 
 
+def query_errors(pose_est: np.ndarray | None, pose_gt: np.ndarray
+                 ) -> tuple[float | None, float | None]:
+    """(TE, RE) of one query, or (None, None) when it has no usable estimate (none, or one with
+    a non-finite entry): such a query fails. A non-finite ground truth is a UserError."""
+    gt = np.asarray(pose_gt, dtype=np.float64)
+    if gt.shape != (4, 4) or not np.isfinite(gt).all():
+        raise UserError("ground-truth pose is not a finite 4x4 matrix")
+    if pose_est is None:
+        return None, None
+    est = np.asarray(pose_est, dtype=np.float64)
+    if est.shape != (4, 4) or not np.isfinite(est).all():
+        return None, None
+    return pose_errors(est, gt)
+
+
+def _has_pose(record: dict) -> bool:
+    """A record with finite te and re (a non-finite one counts as a failure without a pose)."""
+    te, re = record.get("te"), record.get("re")
+    return te is not None and re is not None and math.isfinite(te) and math.isfinite(re)
+
+
 def is_success(te: float, re: float, thresholds: SuccessThresholds = DEFAULT_THRESHOLDS) -> bool:
     return bool(te < thresholds.te_m and re < thresholds.re_rad)
 
@@ -61,17 +85,21 @@ def summarize(records: list[dict], thresholds: SuccessThresholds = DEFAULT_THRES
     registration failed) counts as a failure. Error statistics are over queries with a pose.
     failures_by_reason counts the unsuccessful queries by status; a query that produced a pose
     outside the thresholds is counted as "pose_error". success_rate_localizable is over the
-    queries that saw enough objects to try (status other than "too_few_objects"). Latency
-    statistics use the key "time_s" when present."""
+    queries that saw enough objects to try (status other than "too_few_objects"). A te or re
+    that is not finite counts as no pose (reason "non_finite_pose" unless the status says
+    more). Latency statistics use the key "time_s" when present."""
     n = len(records)
-    with_pose = [r for r in records if r.get("te") is not None and r.get("re") is not None]
+    with_pose = [r for r in records if _has_pose(r)]
     te = np.array([r["te"] for r in with_pose], dtype=float)
     re = np.array([r["re"] for r in with_pose], dtype=float)
     ok = [is_success(r["te"], r["re"], thresholds) for r in with_pose]
     n_success = int(sum(ok))
     reasons: Counter[str] = Counter()
     for r in records:
-        if r.get("te") is None or r.get("re") is None:
+        if r.get("te") is not None and r.get("re") is not None and not _has_pose(r):
+            status = r.get("status", "ok")
+            reasons["non_finite_pose" if status == "ok" else str(status)] += 1
+        elif not _has_pose(r):
             reasons[str(r.get("status", "no_pose"))] += 1
         elif not is_success(r["te"], r["re"], thresholds):
             reasons["pose_error"] += 1
@@ -117,7 +145,7 @@ def plot_error_cdf(series: dict[str, list[dict]], path: Path,
         top = limit * 10
         for name, records in series.items():
             n = len(records)
-            vals = np.sort([max(r[key], floor) for r in records if r.get(key) is not None])
+            vals = np.sort([max(r[key], floor) for r in records if _has_pose(r)])
             if n == 0 or vals.size == 0:
                 continue
             top = max(top, float(vals[-1]) * 1.5)

@@ -3,10 +3,10 @@
     python -m eval.reid_table R --config tiny --out table.md [--epochs N] [--checkpoint CKPT]
 
 Trains the config on R (or takes --checkpoint), evaluates query vs bounding_box_test with the
-Market-1501 protocol, and writes a markdown table of mAP and rank-1. Baseline rows (colour
-histogram, random ViT) come from eval/embedders.py when it is importable; they are skipped
-otherwise, or with --baselines none. Training evaluates nothing on the way and the table takes
-the last checkpoint: no epoch is chosen on the test split.
+Market-1501 protocol, and writes a markdown table of mAP and rank-1. Baseline rows come from
+the embedder registry (eval/embedders.py): by default those marked as table baselines (colour
+histogram, random ViT); --baselines names others, or none. Training evaluates nothing on the way
+and the table takes the last checkpoint: no epoch is chosen on the test split.
 """
 
 from __future__ import annotations
@@ -22,12 +22,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from eval.embedders import embedder_info, registered_embedders
 from simgen.errors import UserError
 
 if TYPE_CHECKING:
     from dator.config import DatorConfig
 
-BASELINES = {"colorhist": "colour histogram (HSV)", "random-vit": "random ViT-S/16 (colour)"}
+# Default baseline rows, label by embedder name, from the registry.
+BASELINES = {info.name: info.label for info in registered_embedders() if info.table_baseline}
 DATOR_ROWS = {"full": "DATOR, RGB-D", "rgb": "DATOR, colour-only inference",
               "depth": "DATOR, depth-only inference"}
 
@@ -86,20 +88,29 @@ def _metrics(query_emb, gallery_emb, query_keys, gallery_keys) -> tuple[float, f
     return float(result["mAP"]), float(result["rank1"])
 
 
+def check_baselines(names: list[str]) -> None:
+    """Each name a registered embedder that needs no argument and no ground truth; a miss
+    lists the valid names."""
+    valid = [info.name for info in registered_embedders()
+             if info.argument is None and not info.ground_truth]
+    for name in names:
+        if name not in valid:
+            raise UserError(f"--baselines: {name!r} is not a baseline embedder "
+                            f"(valid: {', '.join(valid)}, or none)")
+
+
 def baseline_rows(root: Path, names: list[str], progress: bool = False) -> list[Row]:
-    """Rows for eval's baseline embedders; a missing or failing embedder gives a noted row."""
+    """Rows for eval's baseline embedders; an embedder that cannot run gives a noted row."""
+    check_baselines(names)
     if not names:
         return []
-    try:
-        from eval.embedders import make_embedder
+    from eval.embedders import make_embedder
 
-        query, gallery = _read_raw_crops(root, "query"), _read_raw_crops(root, "bounding_box_test")
-        q_obs, g_obs = _observations(query), _observations(gallery)
-    except ImportError as exc:
-        return [Row(BASELINES.get(n, n), None, None, f"unavailable: {exc}") for n in names]
+    query, gallery = _read_raw_crops(root, "query"), _read_raw_crops(root, "bounding_box_test")
+    q_obs, g_obs = _observations(query), _observations(gallery)
     rows = []
     for name in names:
-        label = BASELINES.get(name, name)
+        label = embedder_info(name).label
         try:
             embedder = make_embedder(name)
             if progress:
@@ -166,6 +177,7 @@ def make_table(
 
     reid_root = Path(reid_root)
     baselines = list(BASELINES) if baselines is None else baselines
+    check_baselines(baselines)
     notes = []
     with tempfile.TemporaryDirectory(prefix="dator_table_") as scratch:
         if checkpoint is None:
@@ -215,15 +227,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     names = [] if args.baselines == "none" else [n for n in args.baselines.split(",") if n]
-    try:
-        text = make_table(args.reid_root, args.config, args.out, epochs=args.epochs,
-                          checkpoint=args.checkpoint, ckpt_dir=args.ckpt_dir, baselines=names,
-                          seed=args.seed)
-    except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    print(text)
-    return 0
+
+    def run() -> int:
+        print(make_table(args.reid_root, args.config, args.out, epochs=args.epochs,
+                         checkpoint=args.checkpoint, ckpt_dir=args.ckpt_dir, baselines=names,
+                         seed=args.seed))
+        return 0
+
+    from eval.entry import report_user_errors
+
+    return report_user_errors("python -m eval.reid_table", run)
 
 
 if __name__ == "__main__":

@@ -63,10 +63,16 @@ def test_localize_errors(boxds, tmp_path):
         run_localize(_args(boxds, "--embedder", "oracle", "--query-seq", "seq_07", *out))
     with pytest.raises(UserError, match="no query frames"):
         run_localize(_args(boxds, "--embedder", "oracle", "--query-offset", "500", *out))
-    with pytest.raises(UserError, match="--map-every must be >= 1"):
+    with pytest.raises(UserError, match=r"--map-every: 0 must be in 1\.\.1000000"):
         run_localize(_args(boxds, "--embedder", "oracle", "--map-every", "0", *out))
-    with pytest.raises(UserError, match="success thresholds must be > 0"):
+    with pytest.raises(UserError, match=r"--te-threshold: 0\.0 must be a finite number in \(0, "):
         run_localize(_args(boxds, "--embedder", "oracle", "--te-threshold", "0", *out))
+    with pytest.raises(UserError, match=r"--re-threshold: nan must be a finite number"):
+        run_localize(_args(boxds, "--embedder", "oracle", "--re-threshold", "nan", *out))
+    with pytest.raises(UserError, match=r"--seed: -1 must be in 0\.\."):
+        run_localize(_args(boxds, "--embedder", "oracle", "--seed", "-1", *out))
+    with pytest.raises(UserError, match=r"--embedder: unknown embedder 'sift' \(known: oracle, "):
+        run_localize(_args(boxds, "--embedder", "oracle", "sift", *out))
     with pytest.raises(UserError, match="bad --noise item"):
         run_localize(_args(boxds, "--embedder", "oracle", "--noise", "fog=1", *out))
     with pytest.raises(UserError, match="not a simgen dataset"):
