@@ -1,0 +1,185 @@
+"""Sensor models as data: what a real RGB-D camera does to a rendered frame.
+
+    model = get_sensor("kinect_v1")                 # or sensor_from_config({...}) for a preset
+    state = None
+    for i, frame in enumerate(frames):
+        rgb, depth, state = apply_sensor(model, frame.rgb, frame.depth, camera.k,
+                                         frame_rng(seed, seq, i), state, dt=1 / fps,
+                                         velocity=camera_velocity(poses[i - 1], poses[i + 1], 2 / fps))
+
+`apply_sensor` is pure given its inputs: the random draws come from the generator passed in, and
+what adapts over frames (auto-exposure, white balance) is the returned state, passed to the next
+frame. `ideal` is the identity. The models and their sources are in simgen.sensors.depth and
+simgen.sensors.colour; `SensorModel.to_dict()` is what camera.json records.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from simgen.errors import UserError
+from simgen.sensors._params import check_range
+from simgen.sensors.colour import ColourSensor, ColourState
+from simgen.sensors.depth import ActiveStereoDepth, StructuredLightDepth
+
+DEPTH_KINDS = {c.KIND: c for c in (StructuredLightDepth, ActiveStereoDepth)}
+SENSOR_STREAM = 0x5E45  # mixed into the seed so sensor draws never collide with the build stages'
+
+__all__ = ["ColourSensor", "ColourState", "SensorModel", "StructuredLightDepth", "ActiveStereoDepth",
+           "apply_sensor", "camera_velocity", "frame_rng", "get_sensor", "list_sensors",
+           "register_sensor", "sensor_from_config"]
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """A named camera: a depth model and a colour model (None = that stream is exact)."""
+
+    name: str
+    depth: StructuredLightDepth | ActiveStereoDepth | None = None
+    colour: ColourSensor | None = None
+
+    @property
+    def is_ideal(self) -> bool:
+        return self.depth is None and self.colour is None
+
+    def to_dict(self) -> dict:
+        return {"name": self.name,
+                "depth": self.depth.to_dict() if self.depth is not None else None,
+                "colour": self.colour.to_dict() if self.colour is not None else None}
+
+
+_SENSORS: dict[str, Callable[[], SensorModel]] = {}
+
+
+def register_sensor(name: str):
+    """Decorator: `name` makes the SensorModel the decorated function returns."""
+    def add(factory: Callable[[], SensorModel]) -> Callable[[], SensorModel]:
+        _SENSORS[name] = factory
+        return factory
+    return add
+
+
+@register_sensor("ideal")
+def ideal() -> SensorModel:
+    """The renderer's exact output (the default)."""
+    return SensorModel("ideal")
+
+
+@register_sensor("kinect_v1")
+def kinect_v1() -> SensorModel:
+    """Microsoft Kinect v1, the TUM RGB-D camera: structured-light depth, a noisy, slow colour
+    camera (about 20 ms exposure indoors)."""
+    return SensorModel("kinect_v1", StructuredLightDepth(),
+                       ColourSensor(full_well_e=1000.0, read_noise=0.002, exposure_time_s=0.02,
+                                    vignetting=0.6))
+
+
+@register_sensor("realsense_d435")
+def realsense_d435() -> SensorModel:
+    """Intel RealSense D435: active-stereo depth, a cleaner colour camera with shorter exposure."""
+    return SensorModel("realsense_d435", ActiveStereoDepth(),
+                       ColourSensor(full_well_e=4000.0, read_noise=0.001, exposure_time_s=0.01,
+                                    vignetting=0.4))
+
+
+def list_sensors() -> tuple[str, ...]:
+    return tuple(_SENSORS)
+
+
+def get_sensor(name: str) -> SensorModel:
+    if name not in _SENSORS:
+        raise UserError(f"--sensor: unknown sensor {name!r}; valid: {', '.join(_SENSORS)}")
+    return _SENSORS[name]()
+
+
+def sensor_from_config(section: dict) -> SensorModel:
+    """A preset's [sensor] table: `name` (a registered sensor) and optional `depth` and `colour`
+    tables overriding that sensor's parameters, e.g. {"name": "kinect_v1", "depth":
+    {"max_range_m": 4.0}}. Unknown keys and out-of-range values fail with one line."""
+    unknown = sorted(set(section) - {"name", "depth", "colour"})
+    if unknown:
+        raise UserError(f"sensor: unknown field {unknown[0]!r}; valid: name, depth, colour")
+    base = get_sensor(section.get("name", "ideal"))
+    parts = {}
+    for part in ("depth", "colour"):
+        overrides = section.get(part) or {}
+        if not isinstance(overrides, dict):
+            raise UserError(f"sensor.{part}: expected a table of parameters, got {overrides!r}")
+        current = getattr(base, part)
+        if overrides and current is None:
+            raise UserError(f"sensor.{part}: sensor {base.name!r} has no {part} model to adjust")
+        parts[part] = type(current).from_dict(overrides, current) if overrides else current
+    return SensorModel(base.name, parts["depth"], parts["colour"])
+
+
+def sensor_from_dict(d: dict) -> SensorModel:
+    """Inverse of SensorModel.to_dict (e.g. read back from camera.json)."""
+    depth = None
+    if d.get("depth") is not None:
+        params = dict(d["depth"])
+        kind = params.pop("kind", None)
+        if kind not in DEPTH_KINDS:
+            raise UserError(f"sensor.depth.kind: {kind!r} is not one of {', '.join(DEPTH_KINDS)}")
+        depth = DEPTH_KINDS[kind].from_dict(params)
+    colour = ColourSensor.from_dict(d["colour"]) if d.get("colour") is not None else None
+    return SensorModel(str(d["name"]), depth, colour)
+
+
+def frame_rng(seed: int, sequence: int, frame: int) -> np.random.Generator:
+    """The generator for one frame's sensor noise: a function of (seed, sequence, frame) only, so
+    a resumed or parallel build draws the same noise for the same frame."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), SENSOR_STREAM, int(sequence),
+                                                         int(frame)]))
+
+
+def camera_velocity(pose_a: np.ndarray, pose_b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mean linear (m/s) and angular (rad/s) velocity, in camera axes, of a camera going from
+    camera-to-world pose_a to pose_b in dt seconds (pass the neighbours of a frame and 2 dt for a
+    central difference)."""
+    check_range("dt", dt, 1e-6, 1e3)
+    rel = np.linalg.inv(np.asarray(pose_a, dtype=np.float64)) @ np.asarray(pose_b, dtype=np.float64)
+    rotvec, _ = cv2.Rodrigues(rel[:3, :3])
+    return rel[:3, 3] / dt, rotvec.ravel() / dt
+
+
+def _check_inputs(rgb, depth_m, k, dt, velocity) -> None:
+    if not (isinstance(rgb, np.ndarray) and rgb.dtype == np.uint8 and rgb.ndim == 3 and rgb.shape[2] == 3):
+        raise UserError(f"rgb: expected a uint8 HxWx3 image, got {getattr(rgb, 'dtype', type(rgb))} "
+                        f"{getattr(rgb, 'shape', '')}")
+    if not (isinstance(depth_m, np.ndarray) and depth_m.shape == rgb.shape[:2]
+            and np.issubdtype(depth_m.dtype, np.floating)):
+        raise UserError(f"depth_m: expected float metres of shape {rgb.shape[:2]}, got "
+                        f"{getattr(depth_m, 'dtype', type(depth_m))} {getattr(depth_m, 'shape', '')}")
+    if not np.all(np.isfinite(depth_m)) or np.any(depth_m < 0):
+        raise UserError("depth_m: every value must be finite and >= 0 (0 = no reading)")
+    k = np.asarray(k, dtype=np.float64)
+    if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
+        raise UserError("k: expected a finite 3x3 intrinsic matrix with fx, fy > 0")
+    check_range("dt", dt, 1e-6, 10.0)
+    if velocity is not None:
+        parts = [np.asarray(v, dtype=np.float64) for v in velocity]
+        if len(parts) != 2 or any(p.shape != (3,) or not np.all(np.isfinite(p)) for p in parts):
+            raise UserError("velocity: expected (linear m/s, angular rad/s), two finite 3-vectors")
+
+
+def apply_sensor(sensor: str | SensorModel, rgb: np.ndarray, depth_m: np.ndarray, k: np.ndarray,
+                 rng: np.random.Generator, state: ColourState | None = None, *, dt: float = 1 / 30,
+                 velocity: tuple[np.ndarray, np.ndarray] | None = None):
+    """One frame through a sensor: returns (rgb uint8, depth float32 metres with 0 = no reading,
+    state for the next frame). `velocity` is the camera's (linear, angular) velocity in camera
+    axes, for motion blur; `dt` the time since the previous frame, for the adapting controllers.
+    The depth model draws first, then the colour model, all from `rng`."""
+    model = get_sensor(sensor) if isinstance(sensor, str) else sensor
+    _check_inputs(rgb, depth_m, k, dt, velocity)
+    if model.is_ideal:
+        return rgb, depth_m.astype(np.float32, copy=False), state
+    k = np.asarray(k, dtype=np.float64)
+    depth_out = model.depth.apply(depth_m, k, rng) if model.depth is not None else depth_m
+    if model.colour is not None:
+        velocity = None if velocity is None else tuple(np.asarray(v, dtype=np.float64) for v in velocity)
+        rgb, state = model.colour.apply(rgb, depth_m, k, rng, state, dt, velocity)
+    return rgb, depth_out.astype(np.float32, copy=False), state

@@ -1,0 +1,258 @@
+"""Depth sensor models: a structured-light camera (Kinect v1) and an active-stereo camera
+(RealSense D435), each a frozen parameter set and small pure functions over a metric depth map
+(float metres, 0 = no reading).
+
+Geometry that lives in the image (projector and second-imager shadows, blur, edge bands) uses the
+image's own intrinsics `k`; the disparity physics (quantization, noise) uses the sensor's native
+focal length `focal_px` and baseline, so a model means the same thing at any rendered size.
+
+A lookup-based alternative is habitat-sim's RedwoodDepthNoiseModel, which distorts depth with a
+table measured on a real structured-light camera (Choi, Zhou, Koltun, "Robust reconstruction of
+indoor scenes", CVPR 2015); the models here are parametric so that every term has a formula to
+test against.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import cv2
+import numpy as np
+
+from simgen.errors import UserError
+from simgen.sensors._params import Ranged
+
+
+def disparity_px(depth_m: np.ndarray, focal_baseline: float) -> np.ndarray:
+    """Disparity f b / z in pixels (float64), 0 where there is no reading."""
+    z = depth_m.astype(np.float64)
+    out = np.zeros_like(z)
+    np.divide(focal_baseline, z, out=out, where=z > 0)
+    return out
+
+
+def depth_from_disparity(disp: np.ndarray, focal_baseline: float) -> np.ndarray:
+    """Depth f b / d in metres (float64), 0 where the disparity is not positive."""
+    out = np.zeros_like(disp, dtype=np.float64)
+    np.divide(focal_baseline, disp, out=out, where=disp > 0)
+    return out
+
+
+def quantize_disparity(disp: np.ndarray, steps_per_px: float) -> np.ndarray:
+    """Disparity rounded to 1/steps_per_px of a pixel (the Kinect v1 reports 1/8 px)."""
+    return np.round(disp * steps_per_px) / steps_per_px
+
+
+def quantization_step_m(z: float | np.ndarray, focal_baseline: float, steps_per_px: float):
+    """Spacing of the depth values a disparity quantizer can report near z: z^2 / (f b s)."""
+    return np.square(z) / (focal_baseline * steps_per_px)
+
+
+def kinect_axial_sigma_m(z: float | np.ndarray, a: float, b: float, z0: float):
+    """Nguyen, Izadi, Lovell 2012 (3DIMPVT, "Modeling Kinect sensor noise for improved 3D
+    reconstruction and tracking"), axial noise of a Kinect v1: sigma_z = a + b (z - z0)^2 with
+    a = 0.0012 m, b = 0.0019 /m, z0 = 0.4 m, for surfaces up to about 60 degrees off-axis."""
+    return a + b * np.square(np.asarray(z, dtype=np.float64) - z0)
+
+
+def jitter_pixels(depth_m: np.ndarray, sigma_px: float, rng: np.random.Generator,
+                  where: np.ndarray | None = None) -> np.ndarray:
+    """Lateral noise: a pixel reads the depth of a neighbour at a Gaussian offset (sigma_px per
+    axis, rounded to whole pixels). Only pixels in `where` move (all if None): on smooth surfaces
+    the shift changes almost nothing, at depth edges it makes the ragged, wandering boundaries of
+    a real sensor (Nguyen et al. 2012 measure a lateral sigma of about 0.8-1 px; Handa et al. 2014
+    shift pixels the same way)."""
+    if sigma_px == 0:
+        return depth_m
+    h, w = depth_m.shape
+    ys, xs = np.nonzero(np.ones((h, w), bool) if where is None else where)
+    offsets = np.rint(rng.standard_normal((2, ys.size), dtype=np.float32) * sigma_px).astype(np.intp)
+    out = depth_m.copy()
+    out[ys, xs] = depth_m[np.clip(ys + offsets[0], 0, h - 1), np.clip(xs + offsets[1], 0, w - 1)]
+    return out
+
+
+def near(mask: np.ndarray, radius_px: int) -> np.ndarray:
+    """Pixels within `radius_px` (a square window) of a True pixel of mask."""
+    if radius_px <= 0:
+        return mask
+    return cv2.dilate(mask.astype(np.uint8), np.ones((2 * radius_px + 1,) * 2, np.uint8)).astype(bool)
+
+
+def offset_shadow(depth_m: np.ndarray, fx: float, offset_m: float) -> np.ndarray:
+    """Pixels whose surface point a second device offset by `offset_m` along the camera's x axis
+    cannot see (the IR projector of a structured-light camera, the second imager of a stereo
+    pair): True where the point is occluded from there.
+
+    In the offset device's rectified view a pixel at column u with disparity d = fx |b| / z lands
+    at u - d (device on +x). Along a row, the point is hidden when some pixel between it and the
+    device lands at or before it: for a device on +x, when u - d >= min over u' > u of (u' - d').
+    So a device on +x shadows the background just left of a nearer object, over
+    fx |b| (1/z_near - 1/z_far) pixels. Pixels with no reading neither cast nor receive shadow."""
+    if offset_m == 0:
+        return np.zeros(depth_m.shape, dtype=bool)
+    if offset_m < 0:
+        return offset_shadow(depth_m[:, ::-1], fx, -offset_m)[:, ::-1]
+    valid = depth_m > 0
+    w = depth_m.shape[1]
+    landed = np.where(valid, np.arange(w)[None, :] - disparity_px(depth_m, fx * offset_m), np.inf)
+    right_min = np.minimum.accumulate(landed[:, ::-1], axis=1)[:, ::-1]
+    beyond = np.full_like(landed, np.inf)
+    beyond[:, :-1] = right_min[:, 1:]
+    return valid & (landed >= beyond)
+
+
+def disparity_jumps(disp: np.ndarray, radius_px: int) -> np.ndarray:
+    """Per pixel, the range (max - min) of the valid disparities in its (2r+1)^2 window."""
+    if radius_px == 0:
+        return np.zeros(disp.shape)
+    kernel = np.ones((2 * radius_px + 1,) * 2, np.uint8)
+    valid = disp > 0
+    hi = cv2.dilate(np.where(valid, disp, 0.0).astype(np.float32), kernel)
+    lo = cv2.erode(np.where(valid, disp, np.inf).astype(np.float32), kernel)
+    return np.where(valid, hi - lo, 0.0)
+
+
+@dataclass(frozen=True)
+class StructuredLightDepth(Ranged):
+    """Kinect v1 (the TUM RGB-D camera), structured light.
+
+    - Depth is triangulated from a disparity quantized to 1/8 px between the IR camera and the IR
+      projector (baseline 0.075 m, IR focal length about 580 px): Khoshelham and Elberink 2012
+      (Sensors 12(2), "Accuracy and resolution of Kinect depth data for indoor mapping
+      applications"), whose depth resolution grows as z^2 / (f b) / 8; the same 1/8-px
+      quantization of a noisy disparity is the ICL-NUIM model (Handa, Whelan, McDonald, Davison
+      2014, ICRA, "A benchmark for RGB-D visual odometry, 3D reconstruction and SLAM").
+    - Axial noise sigma_z = 0.0012 + 0.0019 (z - 0.4)^2 m (Nguyen, Izadi, Lovell 2012). The curve is
+      a real sensor's total error, quantization included, so the Gaussian disparity noise carries
+      the variance the quantizer does not add (Sheppard: a quantizer of step q adds q^2 / 12).
+    - Lateral noise: pixel jitter of `lateral_sigma_px` within 3 sigma of depth discontinuities
+      (Nguyen et al. 2012).
+    - No reading outside 0.5-4.5 m (Khoshelham and Elberink report 0.5-5 m with the error
+      unusable beyond about 4-5 m), where the correlation window straddles a depth discontinuity
+      (a disparity range above `edge_disparity_px` within `edge_radius_px`), and in the shadow of
+      the IR projector, which sits `projector_offset_m` along the camera's x axis (+0.075: on the
+      camera's right as it looks out; the shadow falls left of near objects).
+    """
+
+    focal_px: float = 580.0
+    baseline_m: float = 0.075
+    subpixel_steps: float = 8.0
+    axial_a_m: float = 0.0012
+    axial_b_per_m: float = 0.0019
+    axial_z0_m: float = 0.4
+    lateral_sigma_px: float = 0.8
+    min_range_m: float = 0.5
+    max_range_m: float = 4.5
+    edge_disparity_px: float = 2.0
+    edge_radius_px: int = 1
+    projector_offset_m: float = 0.075
+
+    KIND: ClassVar[str] = "structured_light"
+    SECTION: ClassVar[str] = "sensor.depth"
+    INTEGERS: ClassVar[tuple] = ("edge_radius_px",)
+    RANGES: ClassVar[dict] = {
+        "focal_px": (50.0, 5000.0), "baseline_m": (0.005, 1.0), "subpixel_steps": (1.0, 64.0),
+        "axial_a_m": (0.0, 0.1), "axial_b_per_m": (0.0, 0.1), "axial_z0_m": (0.0, 2.0),
+        "lateral_sigma_px": (0.0, 5.0), "min_range_m": (0.0, 10.0), "max_range_m": (0.1, 20.0),
+        "edge_disparity_px": (0.1, 1000.0), "edge_radius_px": (0, 5), "projector_offset_m": (-1.0, 1.0),
+    }
+
+    def check(self) -> None:
+        if self.min_range_m >= self.max_range_m:
+            raise UserError(f"{self.SECTION}.min_range_m: {self.min_range_m:g} must be below "
+                            f"max_range_m ({self.max_range_m:g})")
+
+    def to_dict(self) -> dict:
+        return {"kind": self.KIND, **super().to_dict()}
+
+    def gaussian_sigma_m(self, z: np.ndarray) -> np.ndarray:
+        """The Gaussian part of the axial noise: the Nguyen curve less the quantizer's share."""
+        total = kinect_axial_sigma_m(z, self.axial_a_m, self.axial_b_per_m, self.axial_z0_m)
+        step = quantization_step_m(z, self.focal_px * self.baseline_m, self.subpixel_steps)
+        return np.sqrt(np.maximum(np.square(total) - np.square(step) / 12.0, 0.0))
+
+    def apply(self, depth_m: np.ndarray, k: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        fb = self.focal_px * self.baseline_m
+        keep = (depth_m > 0) & ~offset_shadow(depth_m, float(k[0, 0]), self.projector_offset_m)
+        jumps = disparity_jumps(disparity_px(depth_m, fb), max(self.edge_radius_px, 1))
+        edges = jumps > self.edge_disparity_px
+        if self.edge_radius_px > 0:
+            keep &= ~edges
+        band = near(edges, int(np.ceil(3 * self.lateral_sigma_px)))
+        z = jitter_pixels(depth_m, self.lateral_sigma_px, rng, band).astype(np.float64)
+        disp = disparity_px(z, fb)
+        sigma_d = self.gaussian_sigma_m(z) * disp / np.maximum(z, 1e-9)  # d(disp)/dz = fb / z^2
+        noise = rng.standard_normal(z.shape, dtype=np.float32)
+        measured = depth_from_disparity(quantize_disparity(disp + sigma_d * noise, self.subpixel_steps), fb)
+        keep &= (measured >= self.min_range_m) & (measured <= self.max_range_m)
+        return np.where(keep, measured, 0.0).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class ActiveStereoDepth(Ranged):
+    """Intel RealSense D435, active stereo (two IR imagers 0.05 m apart and a pattern projector).
+
+    - Depth error: Grunnet-Jepsen, Sweetser, Woodfill, "Best-known-methods for tuning Intel
+      RealSense D400 depth cameras for best performance" (Intel white paper, 2018): the RMS depth
+      error is z^2 * (sub-pixel disparity error) / (f b), with a sub-pixel error of about 0.08 px
+      on well-textured scenes; disparity noise of `subpixel_sigma_px` gives exactly that to first
+      order. Focal length about 430 px (848x480 depth mode, 87 degree horizontal field of view).
+    - Depth is reported in 1 mm units (the D4xx default depth unit).
+    - Edge fattening: block matching gives pixels near a depth discontinuity the disparity of the
+      nearer surface; the foreground grows by `fattening_px` (about half the matching window)
+      wherever the window's disparity range exceeds `edge_disparity_px`.
+    - No reading where the second imager (at `second_imager_offset_m` along x, +0.05) cannot see
+      the point (the left-right check fails there), and outside `min_range_m`-`max_range_m`
+      (about 0.28 m minimum at 848x480; Intel quotes about 10 m as the practical maximum).
+    """
+
+    focal_px: float = 430.0
+    baseline_m: float = 0.05
+    subpixel_sigma_px: float = 0.08
+    depth_unit_m: float = 0.001
+    fattening_px: int = 2
+    edge_disparity_px: float = 1.0
+    min_range_m: float = 0.28
+    max_range_m: float = 10.0
+    second_imager_offset_m: float = 0.05
+
+    KIND: ClassVar[str] = "active_stereo"
+    SECTION: ClassVar[str] = "sensor.depth"
+    INTEGERS: ClassVar[tuple] = ("fattening_px",)
+    RANGES: ClassVar[dict] = {
+        "focal_px": (50.0, 5000.0), "baseline_m": (0.005, 1.0), "subpixel_sigma_px": (0.0, 2.0),
+        "depth_unit_m": (0.0, 0.1), "fattening_px": (0, 10), "edge_disparity_px": (0.1, 1000.0),
+        "min_range_m": (0.0, 10.0), "max_range_m": (0.1, 65.0), "second_imager_offset_m": (-1.0, 1.0),
+    }
+
+    def check(self) -> None:
+        if self.min_range_m >= self.max_range_m:
+            raise UserError(f"{self.SECTION}.min_range_m: {self.min_range_m:g} must be below "
+                            f"max_range_m ({self.max_range_m:g})")
+
+    def to_dict(self) -> dict:
+        return {"kind": self.KIND, **super().to_dict()}
+
+    def sigma_m(self, z: float | np.ndarray):
+        """The model's RMS depth error at z: z^2 * subpixel / (f b)."""
+        return np.square(z) * self.subpixel_sigma_px / (self.focal_px * self.baseline_m)
+
+    def apply(self, depth_m: np.ndarray, k: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        fb = self.focal_px * self.baseline_m
+        valid = depth_m > 0
+        disp = disparity_px(depth_m, fb)
+        fattened = np.zeros_like(valid)
+        if self.fattening_px > 0:
+            kernel = np.ones((2 * self.fattening_px + 1,) * 2, np.uint8)
+            near = cv2.dilate(disp.astype(np.float32), kernel).astype(np.float64)
+            fattened = valid & (near - disp > self.edge_disparity_px)
+            disp = np.where(fattened, near, disp)
+        hidden = offset_shadow(depth_m, float(k[0, 0]), self.second_imager_offset_m) & ~fattened
+        noise = rng.standard_normal(depth_m.shape, dtype=np.float32)
+        measured = depth_from_disparity(disp + self.subpixel_sigma_px * noise * (disp > 0), fb)
+        if self.depth_unit_m > 0:
+            measured = np.round(measured / self.depth_unit_m) * self.depth_unit_m
+        keep = valid & ~hidden & (measured >= self.min_range_m) & (measured <= self.max_range_m)
+        return np.where(keep, measured, 0.0).astype(np.float32)
