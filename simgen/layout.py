@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from simgen.config import Preset, RoomProgram
+from simgen.config import DOOR_SIDE_MARGIN, Preset, RoomProgram
+from simgen.errors import UserError
 from simgen.scene import Door, FloorPlan, Rect, Room, WallBox
 
-MIN_SHARED_EDGE_MARGIN = 0.35  # metres of wall kept either side of a door
+MIN_SHARED_EDGE_MARGIN = DOOR_SIDE_MARGIN  # metres of wall kept either side of a door
+PLACE_ATTEMPTS = 400
 EPS = 1e-6
 
 
@@ -89,13 +91,13 @@ def place_rooms(programs: list[RoomProgram], preset: Preset, rng: np.random.Gene
     rects = [Rect(0.0, 0.0, *_sample_size(programs[0], rng))]
     tree: list[tuple[int, int]] = []
     for i in range(1, len(programs)):
-        for attempt in range(400):
+        for attempt in range(PLACE_ATTEMPTS):
             # Prefer corridors as parents: they make plausible hubs.
             parents = np.arange(len(rects))
             weights = np.array([3.0 if programs[j].type == "corridor" else 1.0 for j in parents])
             parent = int(rng.choice(parents, p=weights / weights.sum()))
             size = _sample_size(programs[i], rng)
-            if attempt > 200:  # shrink towards the minimum if the plan is crowded
+            if attempt > PLACE_ATTEMPTS // 2:  # shrink towards the minimum if the plan is crowded
                 size = (max(size[0] * 0.8, need + 0.2), max(size[1] * 0.8, need + 0.2))
             cand = _attach(rects[parent], size, int(rng.integers(4)), need, rng)
             if cand is not None and all(cand.overlap_area(r) < EPS for r in rects):
@@ -103,9 +105,18 @@ def place_rooms(programs: list[RoomProgram], preset: Preset, rng: np.random.Gene
                 tree.append((parent, i))
                 break
         else:
-            raise RuntimeError(f"could not place room {i} after 400 attempts")
+            raise UserError(_unplaceable(preset, programs[i], i, need))
     rooms = [Room(i, programs[i].type, r, heights[i]) for i, r in enumerate(rects)]
     return rooms, tree
+
+
+def _unplaceable(preset: Preset, program: RoomProgram, index: int, need: float) -> str:
+    k = preset.room_programs.index(program)
+    return (f"preset {preset.name!r}: room_programs[{k}] ({program.type}, size "
+            f"{[list(a) for a in program.size]}): room {index} found no free wall of "
+            f"{need:.2f} m (door_width + {2 * MIN_SHARED_EDGE_MARGIN:.2f}) next to the rooms placed "
+            f"before it in {PLACE_ATTEMPTS} attempts; give it or its neighbours larger sizes, "
+            "or ask for fewer rooms")
 
 
 def make_doors(rooms: list[Room], tree: list[tuple[int, int]], preset: Preset,

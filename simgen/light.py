@@ -1,6 +1,7 @@
 """Stage 4: lighting. Ceiling lights on a grid in every room plus ambient light; each sequence
-draws a lighting profile (bright, dim, warm, cool, a room switched off, flicker) and every frame
-varies around it. The per-frame state is what frames.jsonl records."""
+draws a lighting profile from the registry `PROFILES` (bright, dim, warm, cool, a room switched
+off, flicker; `register_profile` adds one) and every frame varies around it. The per-frame state
+is what frames.jsonl records."""
 
 from __future__ import annotations
 
@@ -11,14 +12,59 @@ import numpy as np
 from simgen.config import LightingConfig
 from simgen.scene import FloorPlan
 
-PROFILE_BASE = {  # intensity scale, colour, ambient scale
-    "bright": (1.3, (1.0, 1.0, 1.0), 1.2),
-    "dim": (0.45, (1.0, 0.97, 0.92), 0.5),
-    "warm": (0.9, (1.0, 0.82, 0.6), 0.9),
-    "cool": (1.0, (0.72, 0.84, 1.0), 1.0),
-    "room_off": (1.0, (1.0, 0.98, 0.95), 0.8),
-    "flicker": (0.9, (1.0, 0.95, 0.9), 0.9),
-}
+
+@dataclass(frozen=True)
+class ProfileKind:
+    """One lighting profile a sequence can draw: its base levels and what else it does.
+
+    `intensity` scales the preset's ceiling-light intensity, `ambient` its ambient level;
+    `switches_off_a_room`: one room's lights are off for the whole sequence; `flickers`: each
+    frame some lights dip to 20-70 %.
+    """
+
+    name: str
+    help: str
+    intensity: float
+    colour: tuple[float, float, float]
+    ambient: float
+    switches_off_a_room: bool = False
+    flickers: bool = False
+
+
+PROFILES: dict[str, ProfileKind] = {}
+
+
+def register_profile(kind: ProfileKind) -> ProfileKind:
+    if kind.name in PROFILES:
+        raise ValueError(f"lighting profile {kind.name!r} is registered twice")
+    PROFILES[kind.name] = kind
+    return kind
+
+
+def profile_names() -> tuple[str, ...]:
+    """Every registered lighting profile, in registration order."""
+    return tuple(PROFILES)
+
+
+def get_profile(name: str) -> ProfileKind:
+    try:
+        return PROFILES[name]
+    except KeyError:
+        raise ValueError(f"unknown lighting profile {name!r} "
+                         f"(known: {', '.join(PROFILES)})") from None
+
+
+for _kind in (
+    ProfileKind("bright", "all lights on, strong and white", 1.3, (1.0, 1.0, 1.0), 1.2),
+    ProfileKind("dim", "all lights on at under half strength", 0.45, (1.0, 0.97, 0.92), 0.5),
+    ProfileKind("warm", "yellowish light", 0.9, (1.0, 0.82, 0.6), 0.9),
+    ProfileKind("cool", "bluish light", 1.0, (0.72, 0.84, 1.0), 1.0),
+    ProfileKind("room_off", "one room's lights switched off", 1.0, (1.0, 0.98, 0.95), 0.8,
+                switches_off_a_room=True),
+    ProfileKind("flicker", "lights dip to 20-70 % at random frames", 0.9, (1.0, 0.95, 0.9), 0.9,
+                flickers=True),
+):
+    register_profile(_kind)
 
 
 @dataclass(frozen=True)
@@ -65,12 +111,13 @@ def place_lights(plan: FloorPlan, cfg: LightingConfig) -> list[CeilingLight]:
 
 def make_profile(name: str, plan: FloorPlan, lights: list[CeilingLight], cfg: LightingConfig,
                  rng: np.random.Generator) -> LightingProfile:
-    scale, colour, ambient = PROFILE_BASE[name]
+    kind = get_profile(name)
     # Jitter so that two sequences with the same profile still differ.
-    scale *= float(rng.uniform(0.9, 1.1))
-    colour = tuple(float(np.clip(c * rng.uniform(0.96, 1.04), 0, 1)) for c in colour)
+    scale = kind.intensity * float(rng.uniform(0.9, 1.1))
+    colour = tuple(float(np.clip(c * rng.uniform(0.96, 1.04), 0, 1)) for c in kind.colour)
+    ambient = kind.ambient
     off = ()
-    if name == "room_off" and len(plan.rooms) > 1:
+    if kind.switches_off_a_room and len(plan.rooms) > 1:
         off = (int(rng.integers(len(plan.rooms))),)
     return LightingProfile(name, scale * cfg.intensity, colour, ambient * cfg.ambient, off,
                            cfg.drift, tuple(float(v) for v in rng.uniform(0, 2 * np.pi, len(lights))),
@@ -82,7 +129,7 @@ def frame_lighting(profile: LightingProfile, lights: list[CeilingLight], frame: 
     """The lighting state of one frame: ambient level and each light's intensity and colour."""
     t = frame / max(n_frames, 1)
     flicker = np.ones(len(lights))
-    if profile.name == "flicker":
+    if get_profile(profile.name).flickers:
         frng = np.random.default_rng([profile.flicker_seed, frame])
         flicker = np.where(frng.random(len(lights)) < 0.15, frng.uniform(0.2, 0.7, len(lights)), 1.0)
     states = {}

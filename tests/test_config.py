@@ -8,7 +8,10 @@ from typing import Literal
 
 import pytest
 
+from simgen import config
+from simgen.config import BuildOptions, Preset, RoomProgram, check_build_options, load_preset
 from simgen.errors import UserError
+from simgen.light import profile_names
 from simgen.options import (
     OptionError,
     allowed_range,
@@ -27,7 +30,7 @@ def _names() -> tuple[str, ...]:
 @dataclass(frozen=True)
 class Inner:
     period: float = option(4.0, range=(0.5, 100.0), help="metres per sweep")
-    colours: tuple[str, ...] = option(("red",), choices=_names, length=(1, 3))
+    colours: tuple[str, ...] = option(("red",), choices=_names, kind="colour", length=(1, 3))
 
 
 @dataclass(frozen=True)
@@ -94,7 +97,7 @@ def test_round_trip_through_a_dict():
     ({"size": [3.0, 2.0]}, "size: [3.0, 2.0] must satisfy min <= max"),
     ({"inner": {"colours": []}}, "inner.colours: has 0 entries, allowed 1 to 3"),
     ({"inner": {"colours": ["red", "blue"]}},
-     "inner.colours[1]: unknown value 'blue' (known: red, green)"),
+     "inner.colours[1]: unknown colour 'blue' (known: red, green)"),
     ({"inner": 3}, "inner: expected a table, got 3"),
     ({"weights": {"a": 2.0}}, "weights.a: 2.0 is outside [0.0, 1.0]"),
     ({"inner": {"perod": 1.0}},
@@ -148,3 +151,121 @@ def test_metadata_helpers():
     assert allowed_range(Outer, "frames") == (2, 1000)
     with pytest.raises(TypeError):
         option([1, 2])
+
+
+# --- presets and build options -----------------------------------------------------------------
+
+OFFICE = "[[room_programs]]\ntype = 'office'\n"
+
+
+def _preset_error(tmp_path, text: str | bytes) -> str:
+    path = tmp_path / "bad.toml"
+    if isinstance(text, bytes):
+        path.write_bytes(text)
+    else:
+        path.write_text(text)
+    with pytest.raises(UserError) as info:
+        load_preset(str(path))
+    message = str(info.value)
+    assert "\n" not in message
+    return message
+
+
+@pytest.mark.parametrize("name", config.available_presets())
+def test_shipped_presets_load_and_round_trip(name):
+    preset = load_preset(name)
+    assert preset.name == name
+    again = config.load_options(Preset, config.to_dict(preset))
+    assert again == preset
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[trajectory]\nlook_period = 0\n" + OFFICE,
+     "preset 'bad': trajectory.look_period: 0.0 is outside [0.5, 100.0]"),
+    ("[lighting]\nambient = nan\n" + OFFICE, "preset 'bad': lighting.ambient: nan is not a finite number"),
+    ("[lighting]\nintensity = inf\n" + OFFICE,
+     "preset 'bad': lighting.intensity: inf is not a finite number"),
+    ("[lighting]\nlights_per_area = 1e9\n" + OFFICE,
+     "preset 'bad': lighting.lights_per_area: 1000000000.0 is outside [0.0, 0.5]"),
+    ("[lighting]\nprofiles = []\n" + OFFICE, "preset 'bad': lighting.profiles: has 0 entries"),
+    ("rooms = 'four'\n" + OFFICE, "preset 'bad': rooms: expected an integer, got 'four'"),
+    ("rooms = 33\n" + OFFICE, "preset 'bad': rooms: 33 is outside [1, 32]"),
+    ("rooms = true\n" + OFFICE, "preset 'bad': rooms: expected an integer, got true"),
+    ("wall_height = [3.0, 2.5]\n" + OFFICE, "preset 'bad': wall_height: [3.0, 2.5] must satisfy min <= max"),
+    ("door_height = 2.7\nwall_height = [2.6, 3.0]\n" + OFFICE,
+     "preset 'bad': door_height: 2.7 must be below wall_height's min (2.6)"),
+    ("", "preset 'bad': room_programs: has 0 entries, allowed 1 to 64"),
+    ("first_rooms = ['kitchen']\n" + OFFICE,
+     "preset 'bad': first_rooms: room type 'kitchen' has no room program"),
+    (OFFICE + "weight = 0\n", "preset 'bad': room_programs[0].weight: 0.0 is outside [0.001, 1000.0]"),
+    (OFFICE + "size = [[5.0, 4.0], [4.0, 5.0]]\n",
+     "preset 'bad': room_programs[0].size: x range [5.0, 4.0] must satisfy min <= max"),
+    (OFFICE + "floor_colour = [0.5, 0.5, 1.5]\n",
+     "preset 'bad': room_programs[0].floor_colour[2]: 1.5 is outside [0.0, 1.0]"),
+    (OFFICE + "furniture = [{cls = 'desk', count = [3, 1]}]\n",
+     "preset 'bad': room_programs[0].furniture[0].count: [3, 1] must satisfy min <= max"),
+    (OFFICE + "furniture = [{cls = 'chair', per = 'desk'}]\n",
+     "preset 'bad': room_programs[0].furniture[0].per: refers to class 'desk', which this room"),
+    (OFFICE + "furniture = [{cls = 'desk', arrangement = 'circle'}]\n",
+     "preset 'bad': room_programs[0].furniture[0].arrangement: unknown arrangement 'circle'"),
+    ("this is not toml", "malformed preset"),
+])
+def test_bad_presets_give_one_line_naming_the_field(tmp_path, text, message):
+    assert message in _preset_error(tmp_path, text)
+
+
+def test_unknown_profile_lists_the_registered_ones(tmp_path):
+    message = _preset_error(tmp_path, "[lighting]\nprofiles = ['disco']\n" + OFFICE)
+    assert message == ("preset 'bad': lighting.profiles[0]: unknown lighting profile 'disco' "
+                       f"(known: {', '.join(profile_names())})")
+
+
+def test_rooms_too_small_for_a_door_are_refused_naming_the_room_program(tmp_path):
+    message = _preset_error(tmp_path, "door_width = 1.1\n" + OFFICE + "size = [[1.5, 1.6], [4, 5]]\n")
+    assert message == ("preset 'bad': room_programs[0].size: office: x min 1.5 m is too small for a "
+                       "door: rooms need at least door_width + 0.7 = 1.8 m")
+
+
+def test_preset_that_is_not_utf8(tmp_path):
+    message = _preset_error(tmp_path, b"description = '\xff\xfe'\n")
+    assert message.startswith("preset ") and message.endswith("is not UTF-8 text (byte 15)")
+
+
+def test_bad_preset_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys):
+    from simgen.cli import main
+
+    path = tmp_path / "bad.toml"
+    path.write_text("[trajectory]\nlook_period = 0\n" + OFFICE)
+    rc = main(["build", "--preset", str(path), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "trajectory.look_period: 0.0 is outside" in err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
+
+
+def test_validate_preset_checks_presets_built_in_python():
+    good = Preset(name="p", room_programs=(RoomProgram("office"),))
+    assert config.validate_preset(good) == good
+    bad = Preset(name="p", room_programs=(RoomProgram("office", weight=math.nan),))
+    with pytest.raises(UserError, match=r"^preset 'p': room_programs\[0\]\.weight: nan is not a finite"):
+        config.validate_preset(bad)
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"frames": 10_000_000_000}, "--frames: 10000000000 is outside [2, 100000]"),
+    ({"frames": 1}, "--frames: 1 is outside [2, 100000]"),
+    ({"seed": -1}, "--seed: -1 is outside [0, 4294967295]"),
+    ({"rooms": 0}, "--rooms: 0 is outside [1, 32]"),
+    ({"sequences": 100}, "--sequences: 100 is outside [1, 99]"),
+    ({"width": 5000}, "--size: 5000 is outside [64, 4096]"),
+    ({"workers": 0}, "--workers: 0 is outside [1, 256]"),
+    ({"antialias": 1}, "--antialias: expected true or false, got 1"),
+])
+def test_build_options_have_bounds_named_by_flag(changes, message):
+    with pytest.raises(UserError) as info:
+        check_build_options(BuildOptions(**{"rooms": 2, **changes}))
+    assert str(info.value) == message
+
+
+def test_build_options_in_range_pass_unchanged():
+    options = BuildOptions(rooms=4, seed=3, sequences=2, frames=600, width=640, height=480)
+    assert check_build_options(options) == options

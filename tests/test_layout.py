@@ -1,8 +1,9 @@
 import numpy as np
 import pytest
 
-from simgen.config import Preset, RoomProgram
-from simgen.layout import is_connected, make_floor_plan, shared_edge
+from simgen.config import Preset, RoomProgram, validate_preset
+from simgen.errors import UserError
+from simgen.layout import choose_room_programs, is_connected, make_floor_plan, shared_edge
 from simgen.scene import Rect
 
 PRESET = Preset(name="t", door_width=1.1, room_programs=(
@@ -61,3 +62,37 @@ def test_same_seed_same_plan():
     c = make_floor_plan(PRESET, 5, np.random.default_rng(12))
     assert a == b
     assert a != c
+
+
+def test_first_rooms_come_first_then_programs_by_weight():
+    preset = Preset(name="w", first_rooms=("corridor",), room_programs=(
+        RoomProgram("office", weight=3.0), RoomProgram("corridor", weight=1.0)))
+    chosen = choose_room_programs(preset, 400, np.random.default_rng(0))
+    assert chosen[0].type == "corridor"
+    offices = sum(rp.type == "office" for rp in chosen[1:]) / 399
+    assert 0.68 < offices < 0.82  # weight 3 of 4
+    assert [rp.type for rp in choose_room_programs(preset, 1, np.random.default_rng(0))] == ["corridor"]
+
+
+def test_walls_are_half_bands_that_meet_at_shared_walls():
+    plan = make_floor_plan(PRESET, 2, np.random.default_rng(0))
+    half = plan.wall_thickness / 2
+    for w in plan.walls:
+        thin = min(w.hi[0] - w.lo[0], w.hi[1] - w.lo[1])
+        assert thin == pytest.approx(half)
+        assert w.hi[2] == pytest.approx(plan.rooms[w.room].height)
+
+
+def test_rooms_too_small_for_a_door_raise_a_user_error_naming_the_program():
+    # Built in Python, so the preset check (which refuses this) is skipped: the layout still
+    # gives a one-line error rather than a traceback.
+    tiny = Preset(name="tiny", door_width=1.1, room_programs=(
+        RoomProgram("bedroom", size=((1.5, 1.5), (1.5, 1.5))),))
+    with pytest.raises(UserError) as info:
+        make_floor_plan(tiny, 2, np.random.default_rng(0))
+    message = str(info.value)
+    assert message.startswith("preset 'tiny': room_programs[0] (bedroom, size [[1.5, 1.5], [1.5, 1.5]])")
+    assert "1.80 m" in message and "\n" not in message
+    with pytest.raises(UserError, match="room_programs\\[0\\].size: bedroom: x min 1.5 m is too small"):
+        validate_preset(tiny)
+    assert len(make_floor_plan(tiny, 1, np.random.default_rng(0)).rooms) == 1  # one room needs no door
