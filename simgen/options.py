@@ -24,7 +24,8 @@ never numbers; every float must be finite. Lists become tuples, tables become ne
 Field metadata (via `option(...)` or `dataclasses.field(metadata=...)`):
 - `range=(lo, hi)`: inclusive bounds for a number, or for every number inside a tuple / dict;
 - `choices`: allowed strings (a tuple, or a zero-argument callable returning names, so a registry
-  that imports this module can be read lazily); applies to each element of a tuple;
+  that imports this module can be read lazily); applies to each element of a tuple; `kind` names
+  what they are in messages (`unknown room type 'dungeon' (known: ...)`);
 - `length=(lo, hi)`: how many elements a variable-length tuple or a dict may have;
 - `flag`: the command-line flag that sets the field, used in messages when `flags=True`;
 - `help`: one line for `--help` and for docs.
@@ -66,11 +67,12 @@ class OptionError(UserError):
 
 def option(default: Any = _MISSING, *, range: tuple[float, float] | None = None,  # noqa: A002
            choices: tuple[str, ...] | Callable[[], Any] | None = None,
-           length: tuple[int, int] | None = None, flag: str | None = None,
-           help: str | None = None) -> Any:  # noqa: A002
+           kind: str | None = None, length: tuple[int, int] | None = None,
+           flag: str | None = None, help: str | None = None) -> Any:  # noqa: A002
     """A dataclass field with its validation rules (see the module docstring)."""
-    metadata = {k: v for k, v in (("range", range), ("choices", choices), ("length", length),
-                                   ("flag", flag), ("help", help)) if v is not None}
+    metadata = {k: v for k, v in (("range", range), ("choices", choices), ("kind", kind),
+                                   ("length", length), ("flag", flag), ("help", help))
+                if v is not None}
     if isinstance(default, list | dict | set):
         raise TypeError("use a tuple (or default_factory) for a mutable default")
     if dataclasses.is_dataclass(default):
@@ -247,7 +249,8 @@ def _check_field(value: Any, meta: Mapping[str, Any], where: str) -> None:
         allowed = tuple(choices() if callable(choices) else choices)
         for sub, x in _strings(value, where):
             if x not in allowed:
-                raise OptionError(sub, f"unknown value {_show(x)} (known: {', '.join(allowed)})")
+                raise OptionError(sub, f"unknown {meta.get('kind', 'value')} {_show(x)} "
+                                       f"(known: {', '.join(allowed)})")
 
 
 def _numbers(value: Any, where: str) -> list[tuple[str, float]]:
