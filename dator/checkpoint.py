@@ -4,7 +4,10 @@ A checkpoint is a torch.save'd dict (loaded with weights_only=True):
 
     format "dator-checkpoint", format_version, config_name, config (full dict), num_classes,
     model (state dict), optimizer, scheduler, epoch (0-based epoch in progress), step_in_epoch,
-    global_step, seed, best_map, rng (how the data randomness is derived: nothing mutable)
+    global_step, seed, best_map, rng (how the data randomness is derived: nothing mutable),
+    and since they were added (older checkpoints lack them and still load):
+    backbone (dator.backbone.BackboneWeights as a dict), run (the run's other options:
+    eval_every, random_backbone) and schedule (total_steps, warmup_steps of the LR schedule).
 """
 
 from __future__ import annotations
@@ -42,7 +45,29 @@ def copy_atomic(source: Path, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def read_checkpoint(path: Path) -> dict:
+# What reading a checkpoint needs: for inference, and for resuming its training.
+INFERENCE_KEYS = {"config": dict, "num_classes": int, "model": dict}
+RESUME_KEYS = {**INFERENCE_KEYS, "optimizer": dict, "scheduler": dict, "epoch": int,
+               "step_in_epoch": int, "global_step": int, "best_map": float, "seed": int}
+
+
+def check_keys(state: dict, required: dict[str, type], path: Path) -> None:
+    """UserError naming the first missing or mistyped entry of a checkpoint."""
+    missing = [key for key in required if key not in state]
+    if missing:
+        raise UserError(f"checkpoint {path} lacks {', '.join(repr(k) for k in missing)}: "
+                        "not a complete DATOR checkpoint")
+    for key, kind in required.items():
+        value = state[key]
+        ok = isinstance(value, kind) and not (kind is int and isinstance(value, bool))
+        if kind is float:
+            ok = isinstance(value, int | float) and not isinstance(value, bool)
+        if not ok:
+            raise UserError(f"checkpoint {path}: {key!r} is a {type(value).__name__}, "
+                            f"not a {kind.__name__}")
+
+
+def read_checkpoint(path: Path, required: dict[str, type] = INFERENCE_KEYS) -> dict:
     path = Path(path)
     if not path.is_file():
         raise UserError(f"DATOR checkpoint not found: {path}")
@@ -58,6 +83,7 @@ def read_checkpoint(path: Path) -> dict:
             f"DATOR checkpoint format version {state.get('format_version')} is not supported "
             f"(expected {FORMAT_VERSION}): {path}"
         )
+    check_keys(state, required, path)
     return state
 
 
@@ -65,21 +91,27 @@ def checkpoint_config(state: dict) -> DatorConfig:
     return config_from_dict(state["config"])
 
 
-def _without_epochs(config: DatorConfig) -> dict:
+# Fields a run sets besides its config: the epoch count (a run option of its own, --epochs) and
+# the colour statistics (from the backbone weights' family).
+RUN_FIELDS = (("train", "epochs"), ("data", "rgb_mean"), ("data", "rgb_std"))
+
+
+def _without_run_fields(config: DatorConfig) -> dict:
     data = config_to_dict(config)
-    data["train"].pop("epochs")
+    for section, key in RUN_FIELDS:
+        data[section].pop(key)
     return data
 
 
 def check_same_config(state: dict, config: DatorConfig, path: Path) -> None:
-    """UserError unless the checkpoint was made with `config` (the epoch count may differ)."""
+    """UserError unless the checkpoint was made with `config` (RUN_FIELDS aside)."""
     stored = checkpoint_config(state)
     if stored.name != config.name:
         raise UserError(
             f"checkpoint {path} is from config {stored.name!r}, not {config.name!r}"
         )
-    if _without_epochs(stored) != _without_epochs(config):
-        stored_dict, wanted = _without_epochs(stored), _without_epochs(config)
+    if _without_run_fields(stored) != _without_run_fields(config):
+        stored_dict, wanted = _without_run_fields(stored), _without_run_fields(config)
         changed = [
             f"{section}.{key}"
             for section in ("model", "data", "train")

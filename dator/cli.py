@@ -1,7 +1,8 @@
 """Command-line glue for `simgen train`, and `python -m dator.cli` / `torchrun -m dator.cli`.
 
     simgen train R --config tiny --out CKPT_DIR [--epochs N] [--max-steps N] [--resume]
-                   [--overwrite] [--seed S] [--backbone-weights PATH] [--eval-every N]
+                   [--overwrite] [--seed S] [--backbone-weights PATH [--backbone-family F]]
+                   [--random-backbone] [--eval-every N] [--device D] [--threads N] [--quiet]
 
 Kept free of torch imports so that `simgen --help` stays instant.
 """
@@ -13,35 +14,52 @@ import json
 import sys
 from pathlib import Path
 
-DEFAULT_CONFIG = "tiny"
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
 
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> None:
-    from dator.config import CONFIGS
+    from dator.backbone import DEFAULT_FAMILY, FAMILIES
+    from dator.config import CONFIGS, DEFAULT_CONFIG
 
     parser.add_argument("reid_root", type=Path, metavar="R", help="ReID set folder (simgen reid)")
     parser.add_argument(
-        "--config", default=DEFAULT_CONFIG,
-        help=f"model / training preset: {', '.join(CONFIGS)} (default {DEFAULT_CONFIG})",
+        "--config", default=None,
+        help=f"model / training preset: {', '.join(CONFIGS)} (default {DEFAULT_CONFIG}; on "
+             "--resume the checkpoint's)",
     )
     parser.add_argument("--out", type=Path, required=True, metavar="CKPT_DIR",
                         help="output folder: last.pt, best.pt, log.jsonl")
-    parser.add_argument("--epochs", type=int, default=None,
+    parser.add_argument("--epochs", type=_int, default=None,
                         help="override the config's epoch count (the LR schedule spans it)")
-    parser.add_argument("--max-steps", type=int, default=None,
+    parser.add_argument("--max-steps", type=_int, default=None,
                         help="stop after this many optimiser steps in total")
-    parser.add_argument("--eval-every", type=int, default=1, metavar="N",
+    parser.add_argument("--eval-every", type=_int, default=None, metavar="N",
                         help="evaluate query vs gallery every N epochs (0 = never; default 1)")
-    parser.add_argument("--resume", action="store_true", help="continue from CKPT_DIR/last.pt")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from CKPT_DIR/last.pt with the options it was started with")
     parser.add_argument("--overwrite", action="store_true",
-                        help="replace existing checkpoints in CKPT_DIR")
-    parser.add_argument("--seed", type=int, default=0, help="initialisation and data seed")
+                        help="replace existing checkpoints in CKPT_DIR (kept until the new run "
+                             "has written its first one)")
+    parser.add_argument("--seed", type=_int, default=None,
+                        help="initialisation and data seed (default 0)")
     parser.add_argument("--backbone-weights", type=Path, default=None, metavar="PATH",
                         help="local timm-style ViT state dict for both backbones")
+    parser.add_argument("--backbone-family", choices=tuple(FAMILIES), default=None,
+                        help="what the weights are, which sets the colour normalisation "
+                             f"(default {DEFAULT_FAMILY}: mean = std = 0.5, TransReID's ViT-B/16)")
+    parser.add_argument("--random-backbone", action="store_true",
+                        help="let a config with frozen backbones (paper) train on random ViTs")
     parser.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: cuda if any)")
-    parser.add_argument("--threads", type=int, default=None,
+    parser.add_argument("--threads", type=_int, default=None,
                         help="torch CPU threads (default torch's; 1 is fastest on a busy machine)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--no-progress", action="store_true", dest="quiet",
+                        help=argparse.SUPPRESS)  # the old spelling of --quiet
 
 
 def run_train(args: argparse.Namespace) -> int:
@@ -59,7 +77,9 @@ def run_train(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         seed=args.seed,
         backbone_weights=args.backbone_weights,
-        progress=not getattr(args, "no_progress", False),
+        backbone_family=args.backbone_family,
+        random_backbone=args.random_backbone,
+        progress=not args.quiet,
         device=getattr(args, "device", None),
         threads=getattr(args, "threads", None),
     )

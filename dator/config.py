@@ -8,6 +8,7 @@ in a checkpoint. Every field is validated on construction with a one-line UserEr
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import asdict, dataclass, field
 
 from simgen.errors import UserError
@@ -18,12 +19,27 @@ def _check(ok: bool, message: str) -> None:
         raise UserError(message)
 
 
+def _check_finite(section: str, config) -> None:
+    """Every float (and float in a tuple) of a config section is finite."""
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        values = value if isinstance(value, tuple) else (value,)
+        for v in values:
+            if isinstance(v, float) and not math.isfinite(v):
+                raise UserError(f"{section}.{f.name} = {value} is not a finite number")
+
+
 def _check_probability(name: str, value: float) -> None:
     _check(0.0 <= value <= 1.0, f"{name} = {value} is out of range (0 <= {name} <= 1)")
 
 
 RGB_NORMS = ("imagenet", "exposure", "grey_world")
 DEPTH_ENCODINGS = ("relative", "xyz")
+RETRIEVAL_FEATURES = ("bn", "pre_bn")
+# ImageNet colour statistics: the normalisation of a backbone trained from scratch here, and of
+# every checkpoint made before the normalisation was recorded (see dator.backbone).
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 @dataclass(frozen=True)
@@ -43,8 +59,15 @@ class ModelConfig:
     deform_points: int = 4  # K sampled positions per query and head
     deform_heads: int = 4
     weighing_hidden: int = 64  # channels of the weighing CNN
+    # The retrieval embedding: "bn" the BNNeck output (what the classifier sees), "pre_bn" the
+    # pooled fused feature itself (the paper's GAP embedding, the one the triplet loss shapes).
+    retrieval_feature: str = "bn"
 
     def __post_init__(self) -> None:
+        _check_finite("model", self)
+        _check(self.retrieval_feature in RETRIEVAL_FEATURES,
+               f"model.retrieval_feature = {self.retrieval_feature!r} is not one of "
+               f"({', '.join(RETRIEVAL_FEATURES)})")
         _check(self.patch_size >= 1, f"model.patch_size = {self.patch_size} must be >= 1")
         _check(self.depth >= 1, f"model.depth = {self.depth} must be >= 1")
         _check(
@@ -99,15 +122,27 @@ class DataConfig:
     # curve), on top of the jitter above.
     channel_gain: float = 0.0
     gamma: float = 0.0
-    # Colour normalisation before the ImageNet mean / std: "imagenet" (none), "exposure" (scale
+    # Colour normalisation before the backbone's mean / std: "imagenet" (none), "exposure" (scale
     # each crop so its mean grey level is 0.45: a brighter or dimmer light cancels) or
     # "grey_world" (scale each channel so its crop mean is 0.45: a colour cast cancels too).
     rgb_norm: str = "imagenet"
+    # The backbone's input statistics, (rgb - mean) / std per channel: set by training from the
+    # backbone weights' family (dator.backbone), so a checkpoint carries them to inference.
+    rgb_mean: tuple[float, float, float] = IMAGENET_MEAN
+    rgb_std: tuple[float, float, float] = IMAGENET_STD
     depth_noise_m: float = 0.01  # Gaussian noise on valid depth, std in metres
     depth_holes_p: float = 0.5  # probability of punching random holes (no reading) in depth
     depth_holes_max: int = 4  # at most this many rectangular holes per crop
 
     def __post_init__(self) -> None:
+        _check_finite("data", self)
+        for name in ("rgb_mean", "rgb_std"):
+            value = getattr(self, name)
+            _check(len(value) == 3 and all(isinstance(v, int | float) for v in value),
+                   f"data.{name} = {value} must be three numbers (R, G, B)")
+        _check(all(0 <= v <= 1 for v in self.rgb_mean),
+               f"data.rgb_mean = {self.rgb_mean} is out of range (0 <= mean <= 1)")
+        _check(all(v > 0 for v in self.rgb_std), f"data.rgb_std = {self.rgb_std} must be > 0")
         _check(self.height >= 8, f"data.height = {self.height} must be >= 8")
         _check(self.width >= 8, f"data.width = {self.width} must be >= 8")
         _check(self.depth_scale_m > 0, f"data.depth_scale_m = {self.depth_scale_m} must be > 0")
@@ -151,10 +186,12 @@ class TrainConfig:
     views_per_id: int = 4  # K
     label_smoothing: float = 0.1
     triplet_margin: float = 0.3
-    # Modality dropout (paper eq.): per sample, zero the colour encoder features f_RGB^enc with
-    # p_rgb_drop, or else the depth encoder features with p_depth_drop (never both).
-    p_rgb_drop: float = 0.15
-    p_depth_drop: float = 0.15
+    # Modality dropout, named as in the paper's equation: per sample, keep only the colour
+    # features, (f_RGB^enc, 0), with p_rgb; keep only the depth features, (0, f_depth^enc), with
+    # p_depth; both with 1 - p_rgb - p_depth. (Checkpoints made before these names stored
+    # p_rgb_drop = "colour zeroed" = p_depth and p_depth_drop = p_rgb; they still load.)
+    p_rgb: float = 0.15
+    p_depth: float = 0.15
     # Auxiliary per-path ID losses (not in the paper; 0 = off): CE + triplet on the pooled f_R and
     # f_D, each through its own BNNeck classifier, added with this weight (a common ReID trick
     # that keeps both paths discriminative on their own). The aux heads are not used at inference.
@@ -166,6 +203,7 @@ class TrainConfig:
         return self.ids_per_batch * self.views_per_id
 
     def __post_init__(self) -> None:
+        _check_finite("train", self)
         _check(self.optimizer in ("sgd", "adamw"), f"train.optimizer = {self.optimizer!r} "
                "is not one of (sgd, adamw)")
         _check(self.lr > 0, f"train.lr = {self.lr} must be > 0")
@@ -176,12 +214,11 @@ class TrainConfig:
         _check(self.path_loss_weight >= 0, "train.path_loss_weight must be >= 0")
         _check(0 <= self.label_smoothing < 1, "train.label_smoothing must be in [0, 1)")
         _check(self.triplet_margin >= 0, "train.triplet_margin must be >= 0")
-        _check_probability("train.p_rgb_drop", self.p_rgb_drop)
-        _check_probability("train.p_depth_drop", self.p_depth_drop)
+        _check_probability("train.p_rgb", self.p_rgb)
+        _check_probability("train.p_depth", self.p_depth)
         _check(
-            self.p_rgb_drop + self.p_depth_drop <= 1,
-            f"train.p_rgb_drop + train.p_depth_drop = {self.p_rgb_drop + self.p_depth_drop} "
-            "must be <= 1",
+            self.p_rgb + self.p_depth <= 1,
+            f"train.p_rgb + train.p_depth = {self.p_rgb + self.p_depth} must be <= 1",
         )
 
 
@@ -209,7 +246,8 @@ class DatorConfig:
         changes = {}
         for key, value in sections.items():
             if isinstance(value, dict):
-                changes[key] = dataclasses.replace(getattr(self, key), **value)
+                changes[key] = dataclasses.replace(getattr(self, key),
+                                                   **upgrade_section(key, value))
             else:
                 changes[key] = value
         return dataclasses.replace(self, **changes)
@@ -228,6 +266,7 @@ PAPER = DatorConfig(
         deform_points=4,
         deform_heads=8,
         weighing_hidden=256,
+        retrieval_feature="pre_bn",  # the paper's embedding is the GAP feature
     ),
     data=DataConfig(height=256, width=128, pad=10),
     train=TrainConfig(
@@ -239,6 +278,7 @@ PAPER = DatorConfig(
         warmup_epochs=5.0,
         ids_per_batch=16,
         views_per_id=4,
+        label_smoothing=0.0,  # the paper's loss is plain cross-entropy + triplet
     ),
 )
 
@@ -281,15 +321,16 @@ TINY = DatorConfig(
         warmup_epochs=1.0,
         ids_per_batch=8,
         views_per_id=4,
-        # Colour is the stronger modality here once normalised; dropping it more often keeps
-        # the depth path learning (the collapse modality dropout is there to prevent).
-        p_rgb_drop=0.3,
-        p_depth_drop=0.15,
+        # Colour is the stronger modality here once normalised; keeping only depth more often
+        # keeps the depth path learning (the collapse modality dropout is there to prevent).
+        p_rgb=0.15,
+        p_depth=0.3,
         path_loss_weight=0.5,  # auxiliary per-path ID losses (not in the paper's recipe)
     ),
 )
 
 CONFIGS: dict[str, DatorConfig] = {c.name: c for c in (PAPER, TINY)}
+DEFAULT_CONFIG = "tiny"
 
 
 def get_config(config: str | DatorConfig) -> DatorConfig:
@@ -304,8 +345,27 @@ def config_to_dict(config: DatorConfig) -> dict:
     return asdict(config)
 
 
+# Fields renamed since checkpoints were first written: section -> {old name: new name}.
+RENAMED_FIELDS = {"train": {"p_rgb_drop": "p_depth", "p_depth_drop": "p_rgb"}}
+
+
+def upgrade_section(section: str, values: dict) -> dict:
+    """A stored config section with its old field names replaced by the current ones."""
+    renames = RENAMED_FIELDS.get(section, {})
+    if not any(old in values for old in renames):
+        return values
+    out = {k: v for k, v in values.items() if k not in renames}
+    for old, new in renames.items():
+        if old in values and new not in values:
+            out[new] = values[old]
+    return out
+
+
 def config_from_dict(data: dict) -> DatorConfig:
-    """Inverse of config_to_dict; tuples come back as tuples (asdict keeps them, JSON may not)."""
+    """Inverse of config_to_dict; tuples come back as tuples (asdict keeps them, JSON may not).
+
+    Old field names (RENAMED_FIELDS) are read under their new names; missing fields take their
+    defaults, which are what checkpoints made before those fields existed did."""
 
     def build(cls, values: dict):
         kwargs = {}
@@ -318,9 +378,9 @@ def config_from_dict(data: dict) -> DatorConfig:
     try:
         return DatorConfig(
             name=data["name"],
-            model=build(ModelConfig, data.get("model", {})),
-            data=build(DataConfig, data.get("data", {})),
-            train=build(TrainConfig, data.get("train", {})),
+            model=build(ModelConfig, upgrade_section("model", data.get("model", {}))),
+            data=build(DataConfig, upgrade_section("data", data.get("data", {}))),
+            train=build(TrainConfig, upgrade_section("train", data.get("train", {}))),
         )
-    except (KeyError, TypeError) as exc:
+    except (KeyError, TypeError, AttributeError) as exc:
         raise UserError(f"malformed DATOR config in checkpoint: {exc}") from None

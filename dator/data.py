@@ -7,8 +7,9 @@ Every random draw comes from a numpy Generator derived from (seed, epoch) for th
 (seed, epoch, step, sample) for augmentation and modality dropout. Training state therefore holds
 no mutable RNG: a resumed run, or a run on any number of DDP ranks, draws the same numbers.
 
-Input normalisation: colour with the ImageNet mean / std (what timm's pretrained ViTs expect),
-optionally after a per-crop exposure / grey-world scaling (DataConfig.rgb_norm);
+Input normalisation: colour with the backbone's mean / std (DataConfig.rgb_mean / rgb_std, set
+from the backbone weights' family, see dator.backbone; ImageNet's for a backbone trained from
+scratch), optionally after a per-crop exposure / grey-world scaling (DataConfig.rgb_norm);
 depth per crop as (metres - median of valid pixels) / depth_scale_m, clipped, 0 where there is no
 reading, and with DataConfig.depth_encoding "xyz" also the pixel's lateral offsets X, Y from the
 crop's centre ray in the same units (see encode_depth). Modality dropout only draws the
@@ -29,8 +30,6 @@ from simgen.errors import UserError
 from simgen.reid_crops import sequence_number
 from simgen.reid_format import CropRecord, list_split, read_meta
 
-RGB_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
-RGB_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 DEFAULT_DEPTH_UNITS_PER_M = 5000.0
 
 
@@ -172,17 +171,20 @@ def crop_colour_gains(rgb01: np.ndarray, data: DataConfig | None) -> np.ndarray:
 
 
 def normalize_rgb(
-    rgb01: np.ndarray, data: DataConfig | None = None, gains: np.ndarray | None = None
+    rgb01: np.ndarray, data: DataConfig, gains: np.ndarray | None = None
 ) -> np.ndarray:
-    """(..., H, W, 3) float in [0, 1] -> (..., 3, H, W) float32 ImageNet-normalised.
+    """(..., H, W, 3) float in [0, 1] -> (..., 3, H, W) float32, (rgb - mean) / std with the
+    backbone's data.rgb_mean / data.rgb_std.
 
-    With `data`, the crop is first scaled by its data.rgb_norm gains (computed here unless
-    given: training computes them before padding the crop).
+    The crop is first scaled by its data.rgb_norm gains (computed here unless given: training
+    computes them before padding the crop).
     """
     rgb01 = rgb01.astype(np.float32)
     if gains is None:
         gains = crop_colour_gains(rgb01, data)
-    out = (rgb01 * gains - RGB_MEAN) / RGB_STD
+    mean = np.asarray(data.rgb_mean, dtype=np.float32)
+    std = np.asarray(data.rgb_std, dtype=np.float32)
+    out = (rgb01 * gains - mean) / std
     return np.moveaxis(out, -1, -3)
 
 
@@ -327,11 +329,12 @@ def sample_rng(seed: int, epoch: int, step: int, position: int) -> np.random.Gen
 
 
 def draw_modality_keep(rng: np.random.Generator, p_rgb: float, p_depth: float):
-    """(keep_rgb, keep_depth): drop colour with p_rgb, else depth with p_depth, never both."""
+    """(keep_rgb, keep_depth) of the paper's modality dropout: colour only, (f_RGB, 0), with
+    p_rgb; depth only, (0, f_depth), with p_depth; both otherwise (never neither)."""
     u = rng.random()
-    if u < p_rgb:
+    if u < p_depth:  # drawn first: the order every checkpoint so far was trained with
         return False, True
-    if u < p_rgb + p_depth:
+    if u < p_depth + p_rgb:
         return True, False
     return True, True
 
@@ -401,7 +404,7 @@ def augment_sample(
     gains = crop_colour_gains(rgb01, data)  # of the whole crop, before padding
     rgb01, depth_m = _flip_and_pad_crop(rgb01, depth_m, data, rng)
     depth_m = _depth_noise_and_holes(np.ascontiguousarray(depth_m, np.float32), data, rng)
-    rgb_n = normalize_rgb(rgb01, gains=gains)
+    rgb_n = normalize_rgb(rgb01, data, gains=gains)
     depth_n = encode_depth(depth_m, data, step)
     if rng.random() < data.erase_p:
         top, left, h, w = _random_box(data.height, data.width, data.erase_area, rng)
@@ -437,7 +440,7 @@ def make_train_batch(
     steps = _steps(crops, indices)
     for row, (index, position) in enumerate(zip(indices, positions, strict=True)):
         rng = sample_rng(seed, epoch, step, int(position))
-        keep = draw_modality_keep(rng, train.p_rgb_drop, train.p_depth_drop)
+        keep = draw_modality_keep(rng, train.p_rgb, train.p_depth)
         r, d = augment_sample(crops.rgb[index], depth_m[row], data, rng, steps[row])
         rgb.append(r)
         depth.append(d)

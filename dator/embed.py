@@ -1,7 +1,8 @@
 """The embedding API: `dator.load(checkpoint).embed(rgb_crops, depth_crops, mode)`.
 
-The embedding is the BN-necked pooled feature (see dator.model), L2-normalised, so cosine
-distance = 1 - dot product.
+The embedding is the config's retrieval feature (model.retrieval_feature: the pooled fused
+feature, or its BNNeck output; see dator.model), L2-normalised, so cosine distance = 1 - dot
+product.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import torch
 from dator.checkpoint import check_same_config, checkpoint_config, read_checkpoint
 from dator.config import DataConfig, DatorConfig, get_config
 from dator.data import CropSet, eval_inputs, prepare_inputs
-from dator.model import MODES, Dator
+from dator.model import MODES, Dator, retrieval_embedding
 from simgen.errors import UserError
 
 EMBED_BATCH = 64
@@ -30,7 +31,7 @@ def _embed_batches(model: Dator, batches, mode: str, device) -> np.ndarray:
         for rgb, depth in batches:
             r = torch.from_numpy(np.ascontiguousarray(rgb)).to(device)
             d = torch.from_numpy(np.ascontiguousarray(depth)).to(device)
-            feats = model(r, d, mode=mode).bn_feat.float()
+            feats = retrieval_embedding(model, model(r, d, mode=mode)).float()
             out.append(torch.nn.functional.normalize(feats, dim=1).cpu().numpy())
     finally:
         model.train(was_training)
@@ -113,10 +114,10 @@ def load(
     stored = checkpoint_config(state)
     if config is not None:
         check_same_config(state, get_config(config), path)
-    model = Dator(stored, int(state["num_classes"]))
+    model = Dator(stored, state["num_classes"])
     try:
         model.load_state_dict(state["model"])
-    except RuntimeError as exc:
+    except (RuntimeError, TypeError, AttributeError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise UserError(f"checkpoint {path} does not match its own config: {first}") from None
     return Embedder(model, stored, device)

@@ -12,9 +12,9 @@ Attn_X2Y(q_X, v_Y) is deformable attention: each query position of path X predic
 around its own grid position and samples path Y's value map there, so the output lands on
 path Y (whose residual it joins) with the sampling steered by path X.
 
-The inference embedding is the BN-necked feature (as in BNNeck / TransReID): it is the one the
-classifier was trained on, and its per-channel normalisation suits cosine distance; the pre-BN
-feature is the one the triplet loss shapes.
+The retrieval embedding is a config field (model.retrieval_feature): "pre_bn", the pooled fused
+feature itself (the paper's GAP embedding, the one the triplet loss shapes; TransReID tests with
+it too), or "bn", the BN-necked feature the classifier was trained on (per-channel normalised).
 
 Modality dropout follows the paper's equation: it zeroes a sample's *encoder features*
 f_RGB^enc or f_depth^enc (keep_rgb / keep_depth masks), not its input image (a zero image still
@@ -178,7 +178,7 @@ class BNNeckHead(nn.Module):
 
 class DatorOutput(NamedTuple):
     feat: torch.Tensor  # (B, E) pooled fused feature, pre-BN: the triplet loss acts here
-    bn_feat: torch.Tensor  # (B, E) after BNNeck: the inference embedding
+    bn_feat: torch.Tensor  # (B, E) after BNNeck: the classifier's input
     logits: torch.Tensor  # (B, num_classes)
     alpha: torch.Tensor  # (B, N, 1) weighing-network map
     # Auxiliary per-path outputs ((rgb, depth) pairs) when the model has path heads, else None:
@@ -215,6 +215,7 @@ class Dator(nn.Module):
         self.grid = config.grid
         self.embed_dim = m.embed_dim
         self.num_classes = num_classes
+        self.retrieval_feature = m.retrieval_feature
         self.rgb_backbone = _make_backbone(config, in_chans=3)
         self.depth_backbone = _make_backbone(config, in_chans=config.data.depth_channels)
         self.fusion = DualPathFusion(m.embed_dim, m.deform_heads, m.deform_points)
@@ -294,6 +295,11 @@ class Dator(nn.Module):
                 for head, f in zip(self.path_heads, path_feats, strict=True)
             )
         return DatorOutput(feat.float(), bn_feat, logits, alpha, path_feats, path_logits)
+
+
+def retrieval_embedding(model: Dator, out: DatorOutput) -> torch.Tensor:
+    """The (B, E) feature retrieval compares (model.retrieval_feature), not yet L2-normalised."""
+    return out.feat if model.retrieval_feature == "pre_bn" else out.bn_feat
 
 
 def build_model(config: DatorConfig, num_classes: int, seed: int = 0) -> Dator:

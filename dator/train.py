@@ -7,11 +7,13 @@ Determinism and resume: every random draw of the data pipeline derives from (see
 sample) (see dator.data) and the model has no dropout, so last.pt (model, optimizer, scheduler,
 epoch, step) is all the state there is; a resumed run takes exactly the step an uninterrupted
 one would. Under DDP all ranks build the same global PK batch and each takes its own identities.
-The LR schedule spans `epochs` (never `max_steps`, which only stops early), so stopping and
-resuming does not change it.
+The LR schedule (warm-up, then cosine to 0) spans the steps the PK sampler really yields in
+`epochs` epochs (never `max_steps`, which only stops early); it is recorded in the checkpoint, so
+stopping and resuming does not change it. A resume takes every run option from the checkpoint.
 
 Outputs in out_dir: log.jsonl (one line per epoch, rank 0), last.pt (every epoch and when
-stopping), best.pt (copy of last.pt at the best full-mode mAP).
+stopping), best.pt (copy of last.pt at the best full-mode mAP). With overwrite, the old ones are
+kept until the new run has written its first checkpoint, and put back if it ends before.
 """
 
 from __future__ import annotations
@@ -29,18 +31,21 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from dator.backbone import BackboneWeights, backbone_from_state, describe_backbone, file_sha256
 from dator.checkpoint import (
     BEST,
     FORMAT,
     FORMAT_VERSION,
     LAST,
     LOG,
+    RESUME_KEYS,
     check_same_config,
+    checkpoint_config,
     copy_atomic,
     read_checkpoint,
     save_atomic,
 )
-from dator.config import DatorConfig, config_to_dict, get_config
+from dator.config import DEFAULT_CONFIG, DatorConfig, config_to_dict, get_config
 from dator.data import CropSet, load_split, make_train_batch, pk_epoch_batches
 from dator.data import shard_batch as shard_pk_batch
 from dator.embed import embed_crop_set
@@ -118,7 +123,8 @@ def make_optimizer(model: Dator, config: DatorConfig) -> torch.optim.Optimizer:
 
 
 def nominal_steps_per_epoch(pids: np.ndarray, ids_per_batch: int, views_per_id: int) -> int:
-    """PK batches per epoch if no identity ran out early: the LR schedule's unit."""
+    """PK batches per epoch if no identity ran out early: the schedule's unit in checkpoints made
+    before the schedule was recorded (a resume of one keeps it)."""
     chunks = sum(max(1, int((pids == pid).sum()) // views_per_id) for pid in np.unique(pids))
     return max(1, chunks // ids_per_batch)
 
@@ -147,11 +153,45 @@ def evaluate_model(model: Dator, sets: EvalSets, config: DatorConfig, device) ->
     return results
 
 
-# ---------------------------------------------------------------- output folder
+# ---------------------------------------------------------------- run options and checks
+
+
+def resolve_device(device: str | None) -> str | None:
+    """--device checked against this torch: UserError for a bogus name or a missing GPU."""
+    if device is None:
+        return None
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise UserError(f"--device {device!r} is not a torch device (cpu, cuda, cuda:N)") from None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            why = "a CPU-only build" if torch.version.cuda is None else "no GPU visible"
+            raise UserError(f"--device {device}: this torch has no CUDA ({why}); use --device cpu")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise UserError(f"--device {device}: only {torch.cuda.device_count()} GPU(s) "
+                            f"(cuda:0..cuda:{torch.cuda.device_count() - 1})")
+    elif dev.type != "cpu":
+        raise UserError(f"--device {device!r}: only cpu and cuda[:N] are supported")
+    return device
+
+
+def check_out_dir(out_dir: Path) -> None:
+    """--out must be a folder, or a path under a writable folder (UserError otherwise)."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UserError(f"--out {out_dir} is a file, not a folder")
+    parent = out_dir
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UserError(f"--out {out_dir} is under {parent}, which is a file")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UserError(f"--out {out_dir}: {parent} is not writable")
 
 
 def prepare_out_dir(out_dir: Path, resume: bool, overwrite: bool) -> Path | None:
     """The checkpoint to resume from, or None; raises before anything on disk is touched."""
+    check_out_dir(out_dir)
     last = out_dir / LAST
     existing = [p for p in (out_dir / LAST, out_dir / BEST) if p.exists()]
     if resume:
@@ -166,9 +206,148 @@ def prepare_out_dir(out_dir: Path, resume: bool, overwrite: bool) -> Path | None
     return None
 
 
-def clear_outputs(out_dir: Path) -> None:
-    for name in (LAST, BEST, LOG):
-        (out_dir / name).unlink(missing_ok=True)
+@dataclass(frozen=True)
+class RunOptions:
+    """Everything a run is made of besides the data: what a resume takes from the checkpoint."""
+
+    config: DatorConfig  # with train.epochs and the backbone's colour statistics applied
+    seed: int
+    eval_every: int
+    backbone: BackboneWeights
+    random_backbone: bool
+
+    def to_dict(self) -> dict:
+        return {"eval_every": self.eval_every, "random_backbone": self.random_backbone}
+
+
+DEFAULT_SEED = 0
+DEFAULT_EVAL_EVERY = 1
+
+
+def fresh_run(config: str | DatorConfig | None, epochs: int | None, seed: int | None,
+              eval_every: int | None, weights: Path | None, family: str | None,
+              random_backbone: bool) -> RunOptions:
+    """The options of a new run, with the paper's frozen backbone refused without weights."""
+    config = get_config(DEFAULT_CONFIG if config is None else config)
+    if epochs is not None:
+        config = config.replace(train={"epochs": epochs})
+    if random_backbone and weights is not None:
+        raise UserError("--random-backbone and --backbone-weights contradict each other")
+    backbone = describe_backbone(weights, family, config.data)
+    if not config.model.train_backbone and backbone.is_random and not random_backbone:
+        raise UserError(
+            f"config {config.name!r} freezes its backbones (model.train_backbone = false): pass "
+            "--backbone-weights PATH (a local timm-style ViT state dict), or --random-backbone "
+            "to train only LoRA and the fusion layers on a frozen random ViT"
+        )
+    config = config.replace(data=backbone.data_changes())
+    return RunOptions(config, DEFAULT_SEED if seed is None else seed,
+                      DEFAULT_EVAL_EVERY if eval_every is None else eval_every, backbone,
+                      random_backbone)
+
+
+def _differs(flag: str, given, stored, path: Path) -> UserError:
+    return UserError(f"{flag} {given} differs from the checkpoint's {stored} ({path}); a resumed "
+                     f"run takes its options from the checkpoint: leave {flag} out")
+
+
+def resumed_run(state: dict, path: Path, config: str | DatorConfig | None, epochs: int | None,
+                seed: int | None, eval_every: int | None, weights: Path | None,
+                family: str | None, random_backbone: bool) -> RunOptions:
+    """The options stored in `state`; an explicit option that differs is a UserError naming it."""
+    stored = checkpoint_config(state)
+    if config is not None:
+        check_same_config(state, get_config(config), path)
+    stored_epochs = stored.train.epochs
+    if epochs is not None and epochs != stored_epochs:
+        raise _differs("--epochs", epochs, stored_epochs, path)
+    if seed is not None and seed != state["seed"]:
+        raise _differs("--seed", seed, state["seed"], path)
+    run = state.get("run") or {}
+    stored_eval = int(run.get("eval_every", DEFAULT_EVAL_EVERY))
+    if eval_every is not None and eval_every != stored_eval:
+        raise _differs("--eval-every", eval_every, stored_eval, path)
+    backbone = backbone_from_state(state, stored.data)
+    if family is not None and family != backbone.family:
+        raise _differs("--backbone-family", family, backbone.family, path)
+    if weights is not None:
+        if not Path(weights).is_file():
+            raise UserError(f"backbone weights file not found: {weights}")
+        if file_sha256(Path(weights)) != backbone.sha256:
+            was = "a random backbone" if backbone.is_random else f"weights {backbone.file}"
+            raise UserError(f"--backbone-weights {weights} are not what the checkpoint started "
+                            f"from ({was}, {path}): leave --backbone-weights out")
+    stored_random = bool(run.get("random_backbone", False))
+    if random_backbone and not stored_random:
+        raise _differs("--random-backbone", True, False, path)
+    return RunOptions(stored, int(state["seed"]), stored_eval, backbone, stored_random)
+
+
+# ---------------------------------------------------------------- the LR schedule's length
+
+
+def epoch_step_counts(pids: np.ndarray, ids_per_batch: int, views_per_id: int, seed: int,
+                      epochs: int) -> list[int]:
+    """The PK batches the sampler really yields in each epoch (it ends an epoch once fewer than
+    P identities have crops left, so epochs differ and fall short of the nominal count)."""
+    return [len(pk_epoch_batches(pids, ids_per_batch, views_per_id, seed, epoch))
+            for epoch in range(epochs)]
+
+
+def schedule_steps(counts: list[int], warmup_epochs: float) -> tuple[int, int]:
+    """(total_steps, warmup_steps) of the LR schedule over epochs of `counts` steps."""
+    total = max(1, sum(counts))
+    whole = min(int(warmup_epochs), len(counts))
+    warmup = sum(counts[:whole])
+    if whole < len(counts):
+        warmup += round((warmup_epochs - whole) * counts[whole])
+    return total, min(warmup, total)
+
+
+# ---------------------------------------------------------------- --overwrite without loss
+
+
+class OverwriteGuard:
+    """`--overwrite` that loses nothing: the old last.pt, best.pt and log.jsonl are set aside
+    under hidden names, deleted once the new run has written its first checkpoint (commit), and
+    put back if the run ends before that (an error, Ctrl-C)."""
+
+    NAMES = (LAST, BEST, LOG)
+
+    def __init__(self, out_dir: Path, active: bool) -> None:
+        self.out_dir = out_dir
+        self.active = active
+        self.aside: list[tuple[Path, Path]] = []
+
+    def _aside_name(self, path: Path) -> Path:
+        return path.with_name(f".{path.name}.overwritten-{os.getpid()}")
+
+    def __enter__(self) -> OverwriteGuard:
+        if not self.active:
+            return self
+        for name in self.NAMES:
+            path = self.out_dir / name
+            if path.exists():
+                aside = self._aside_name(path)
+                os.replace(path, aside)
+                self.aside.append((path, aside))
+        return self
+
+    def commit(self) -> None:
+        for _, aside in self.aside:
+            aside.unlink(missing_ok=True)
+        self.aside = []
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+            return
+        if self.aside:
+            for name in self.NAMES:
+                (self.out_dir / name).unlink(missing_ok=True)
+            for path, aside in self.aside:
+                os.replace(aside, path)
+            self.aside = []
 
 
 # ---------------------------------------------------------------- the loop
@@ -209,7 +388,8 @@ def _train_step(model, batch, optimizer, scheduler, config: DatorConfig, device)
     return [loss.item(), ce.item(), triplet.item(), aux.item()]
 
 
-def _checkpoint_state(model, optimizer, scheduler, config, num_classes, progress, seed) -> dict:
+def _checkpoint_state(model, optimizer, scheduler, config, num_classes, progress, run: RunOptions,
+                      schedule: dict) -> dict:
     return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -223,7 +403,10 @@ def _checkpoint_state(model, optimizer, scheduler, config, num_classes, progress
         "step_in_epoch": progress.step_in_epoch,
         "global_step": progress.global_step,
         "best_map": progress.best_map,
-        "seed": seed,
+        "seed": run.seed,
+        "backbone": run.backbone.to_dict(),
+        "run": run.to_dict(),
+        "schedule": dict(schedule),
         "rng": {"scheme": "numpy default_rng([seed, epoch, step, sample]); no mutable state"},
     }
 
@@ -253,60 +436,178 @@ def _epoch_summary(record: dict, metrics: dict | None) -> str:
     return text
 
 
+@dataclass
+class TrainLoop:
+    """The epochs of one run (rank 0 writes log.jsonl, last.pt and best.pt)."""
+
+    train_model: torch.nn.Module  # the model, or its DDP wrapper
+    model: Dator
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+    config: DatorConfig
+    train_set: CropSet
+    labels: np.ndarray
+    eval_sets: EvalSets | None
+    ids_per_batch: int
+    ctx: DistContext
+    out_dir: Path
+    num_classes: int
+    run_options: RunOptions
+    schedule: dict
+    max_steps: int | None
+    progress: bool
+
+    def run(self, state: Progress, guard: OverwriteGuard) -> tuple[dict | None, float]:
+        """Train until the last epoch or max_steps; returns (last evaluation, images/s)."""
+        t, ctx = self.config.train, self.ctx
+        seed = self.run_options.seed
+        batch_size = self.ids_per_batch * t.views_per_id
+        last_eval, images_per_s = None, 0.0
+        reached_max_steps = False
+        while state.epoch < t.epochs and not reached_max_steps:
+            epoch = state.epoch
+            batches = pk_epoch_batches(self.train_set.pids, self.ids_per_batch, t.views_per_id,
+                                       seed, epoch)
+            sums, done_steps, started = [0.0, 0.0, 0.0, 0.0], 0, time.perf_counter()
+            steps = range(state.step_in_epoch, len(batches))
+            bar = None
+            if ctx.is_main and self.progress:
+                from tqdm import tqdm
+
+                bar = tqdm(steps, desc=f"epoch {epoch + 1}/{t.epochs}", unit="step", leave=False)
+            self.train_model.train()
+            for step in bar if bar is not None else steps:
+                local = shard_pk_batch(batches[step], t.views_per_id, ctx.rank, ctx.world)
+                positions = np.arange(len(local)) + ctx.rank * len(local)
+                batch = make_train_batch(
+                    self.train_set, local, positions, self.labels, data=self.config.data,
+                    train=t, seed=seed, epoch=epoch, step=step,
+                )
+                losses = _train_step(self.train_model, batch, self.optimizer, self.scheduler,
+                                     self.config, ctx.device)
+                sums = [s + v for s, v in zip(sums, losses, strict=True)]
+                done_steps += 1
+                state.step_in_epoch = step + 1
+                state.global_step += 1
+                if bar is not None:
+                    bar.set_postfix(loss=f"{losses[0]:.3f}")
+                if self.max_steps is not None and state.global_step >= self.max_steps:
+                    reached_max_steps = True
+                    break
+            if bar is not None:
+                bar.close()
+            seconds = time.perf_counter() - started
+            images_per_s = done_steps * batch_size / max(seconds, 1e-9)
+            mean_losses = [s / ctx.world / max(1, done_steps) for s in _reduce_sums(sums, ctx)]
+            epoch_complete = state.step_in_epoch >= len(batches)
+            if epoch_complete:
+                state.epoch += 1
+                state.step_in_epoch = 0
+            last_round = reached_max_steps or state.epoch >= t.epochs
+            evaluate_now = self.eval_sets is not None and (
+                (epoch_complete and (epoch + 1) % self.run_options.eval_every == 0) or last_round
+            )
+            if ctx.is_main:
+                record = {
+                    "epoch": epoch + 1,
+                    "steps": done_steps,
+                    "global_step": state.global_step,
+                    "complete": epoch_complete,
+                    "loss": mean_losses[0],
+                    "ce": mean_losses[1],
+                    "triplet": mean_losses[2],
+                    "path_loss": mean_losses[3],
+                    "lr": self.optimizer.param_groups[0]["lr"],
+                    "images_per_s": images_per_s,
+                    "seconds": seconds,
+                }
+                if evaluate_now:
+                    last_eval = evaluate_model(self.model, self.eval_sets, self.config,
+                                               ctx.device)
+                    record["eval"] = {m: {k: r[k] for k in ("mAP", "rank1")}
+                                      for m, r in last_eval.items()}
+                self._write(record, last_eval if evaluate_now else None, state, guard)
+            _barrier(ctx)
+        return last_eval, images_per_s
+
+    def _write(self, record: dict, metrics: dict | None, state: Progress,
+               guard: OverwriteGuard) -> None:
+        improved = metrics is not None and metrics["full"]["mAP"] > state.best_map
+        if improved:
+            state.best_map = metrics["full"]["mAP"]
+        out_dir = self.out_dir
+        with open(out_dir / LOG, "a") as log:
+            log.write(json.dumps(record) + "\n")
+        save_atomic(
+            _checkpoint_state(self.model, self.optimizer, self.scheduler, self.config,
+                              self.num_classes, state, self.run_options, self.schedule),
+            out_dir / LAST,
+        )
+        if improved:
+            copy_atomic(out_dir / LAST, out_dir / BEST)
+        guard.commit()  # the new run has a checkpoint: the overwritten one may go
+        _log(_epoch_summary(record, metrics), self.ctx, self.progress)
+
+
 def train(
     reid_root: Path,
-    config: str | DatorConfig,
+    config: str | DatorConfig | None,
     out_dir: Path,
     *,
     epochs: int | None = None,
     max_steps: int | None = None,
-    eval_every: int = 1,
+    eval_every: int | None = None,
     resume: bool = False,
     overwrite: bool = False,
-    seed: int = 0,
+    seed: int | None = None,
     backbone_weights: Path | None = None,
+    backbone_family: str | None = None,
+    random_backbone: bool = False,
     progress: bool = True,
     device: str | None = None,
     threads: int | None = None,
 ) -> dict:
     """Train DATOR on a ReID set; returns a summary (see the module docstring for outputs).
 
+    config: a preset name or a DatorConfig (None: tiny, or the checkpoint's on resume);
     epochs: override the config's epoch count (the LR schedule spans it); max_steps: stop after
     this many optimiser steps in total (a stop, not a shorter schedule); eval_every: evaluate on
-    query vs bounding_box_test every this many epochs (0 = never); threads: torch intra-op
-    threads (on our shared, busy 2-core machines 1 thread trained tiny at ~125 images/s, 2 threads
-    at 8-21: oversubscribed OpenMP threads wait on each other).
-    Runs are bit-reproducible for a fixed seed and thread count.
+    query vs bounding_box_test every this many epochs (0 = never; default 1); seed: default 0;
+    backbone_weights / backbone_family: a local timm-style ViT state dict for both backbones and
+    its family (dator.backbone, default google-vit), which sets the colour normalisation;
+    random_backbone: accept a frozen backbone (the paper config) without weights. A resume takes
+    config, epochs, seed, eval_every and the backbone from the checkpoint; one given explicitly
+    that differs is a UserError. threads: torch intra-op threads (on our shared, busy 2-core
+    machines 1 thread trained tiny at ~125 images/s, 2 threads at 8-21: oversubscribed OpenMP
+    threads wait on each other). Runs are bit-reproducible for a fixed seed and thread count.
     """
     reid_root, out_dir = Path(reid_root), Path(out_dir)
-    config = get_config(config)
-    if epochs is not None:
-        if epochs < 1:
-            raise UserError(f"--epochs must be >= 1, got {epochs}")
-        config = config.replace(train={"epochs": epochs})
+    if epochs is not None and epochs < 1:
+        raise UserError(f"--epochs must be >= 1, got {epochs}")
     if max_steps is not None and max_steps < 1:
         raise UserError(f"--max-steps must be >= 1, got {max_steps}")
-    if eval_every < 0:
+    if eval_every is not None and eval_every < 0:
         raise UserError(f"--eval-every must be >= 0, got {eval_every}")
-    if backbone_weights is not None and not Path(backbone_weights).is_file():
-        raise UserError(f"backbone weights file not found: {backbone_weights}")
+    if threads is not None and threads < 1:
+        raise UserError(f"--threads must be >= 1, got {threads}")
+    device = resolve_device(device)
+    resume_from = prepare_out_dir(out_dir, resume, overwrite)
+    state = None
+    if resume_from is not None:
+        state = read_checkpoint(resume_from, RESUME_KEYS)
+        run = resumed_run(state, resume_from, config, epochs, seed, eval_every,
+                          backbone_weights, backbone_family, random_backbone)
+    else:
+        run = fresh_run(config, epochs, seed, eval_every, backbone_weights, backbone_family,
+                        random_backbone)
+    config, seed, eval_every = run.config, run.seed, run.eval_every
     if threads is not None:
-        if threads < 1:
-            raise UserError(f"--threads must be >= 1, got {threads}")
         torch.set_num_threads(threads)
     ctx = setup_distributed(device)
     if ctx.device.type == "cpu":
         # Near-zero weights and Adam moments produce subnormal floats, which the CPU computes
         # 20-50x slower (steps went from 0.15 s to 6 s on our machines). Flushing them is harmless.
         torch.set_flush_denormal(True)
-
-    resume_from = prepare_out_dir(out_dir, resume, overwrite)
-    state = None
-    if resume_from is not None:
-        state = read_checkpoint(resume_from)
-        if epochs is None:
-            config = config.replace(train={"epochs": state["config"]["train"]["epochs"]})
-        check_same_config(state, config, resume_from)
 
     train_set = load_split(reid_root, "bounding_box_train", config.data, progress=progress)
     eval_sets = None
@@ -339,118 +640,53 @@ def train(
             missing = load_timm_weights(backbone, Path(backbone_weights))
             if missing:
                 _log(f"backbone weights lack {len(missing)} keys: {missing[:4]}", ctx, progress)
-    elif not config.model.train_backbone and state is None:
-        _log("warning: frozen random backbone (no --backbone-weights): only LoRA and the "
-             "fusion layers learn", ctx, progress)
     model.to(ctx.device)
     optimizer = make_optimizer(model, config)
-    steps_per_epoch = nominal_steps_per_epoch(train_set.pids, ids_per_batch, t.views_per_id)
-    total_steps = t.epochs * steps_per_epoch
-    warmup_steps = round(t.warmup_epochs * steps_per_epoch)
+    if state is not None and "schedule" in state:
+        total_steps = int(state["schedule"]["total_steps"])
+        warmup_steps = int(state["schedule"]["warmup_steps"])
+    elif state is not None:  # a checkpoint from before the schedule was recorded
+        nominal = nominal_steps_per_epoch(train_set.pids, ids_per_batch, t.views_per_id)
+        total_steps, warmup_steps = t.epochs * nominal, round(t.warmup_epochs * nominal)
+    else:
+        counts = epoch_step_counts(train_set.pids, ids_per_batch, t.views_per_id, seed, t.epochs)
+        total_steps, warmup_steps = schedule_steps(counts, t.warmup_epochs)
+    schedule = {"total_steps": total_steps, "warmup_steps": warmup_steps}
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda s: lr_factor(s, total_steps, warmup_steps, t.warmup_factor)
     )
     progress_state = Progress()
     if state is not None:
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
+        try:
+            model.load_state_dict(state["model"])
+            optimizer.load_state_dict(state["optimizer"])
+            scheduler.load_state_dict(state["scheduler"])
+        except (RuntimeError, ValueError, KeyError, TypeError) as exc:
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise UserError(f"checkpoint {resume_from} does not match its own config: "
+                            f"{first}") from None
         progress_state = Progress(
             state["epoch"], state["step_in_epoch"], state["global_step"], state["best_map"]
         )
     elif ctx.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
-        clear_outputs(out_dir)
     _barrier(ctx)
 
     counts = parameter_counts(model)
     _log(f"DATOR config {config.name!r}, {num_classes} identities, {len(train_set)} crops, "
-         f"{steps_per_epoch} steps/epoch, world {ctx.world}\n{format_parameter_summary(model)}",
-         ctx, progress)
+         f"{total_steps} steps in {t.epochs} epochs, world {ctx.world}\n"
+         f"{format_parameter_summary(model)}", ctx, progress)
 
     train_model = model
     if ctx.distributed:
         train_model = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None
         )
-    batch_size = ids_per_batch * t.views_per_id
-    last_eval, images_per_s = None, 0.0
-    reached_max_steps = False
-    while progress_state.epoch < t.epochs and not reached_max_steps:
-        epoch = progress_state.epoch
-        batches = pk_epoch_batches(train_set.pids, ids_per_batch, t.views_per_id, seed, epoch)
-        sums, done_steps, started = [0.0, 0.0, 0.0, 0.0], 0, time.perf_counter()
-        steps = range(progress_state.step_in_epoch, len(batches))
-        bar = None
-        if ctx.is_main and progress:
-            from tqdm import tqdm
-
-            bar = tqdm(steps, desc=f"epoch {epoch + 1}/{t.epochs}", unit="step", leave=False)
-        train_model.train()
-        for step in bar if bar is not None else steps:
-            local = shard_pk_batch(batches[step], t.views_per_id, ctx.rank, ctx.world)
-            positions = np.arange(len(local)) + ctx.rank * len(local)
-            batch = make_train_batch(
-                train_set, local, positions, labels, data=config.data, train=t,
-                seed=seed, epoch=epoch, step=step,
-            )
-            losses = _train_step(train_model, batch, optimizer, scheduler, config, ctx.device)
-            sums = [s + v for s, v in zip(sums, losses, strict=True)]
-            done_steps += 1
-            progress_state.step_in_epoch = step + 1
-            progress_state.global_step += 1
-            if bar is not None:
-                bar.set_postfix(loss=f"{losses[0]:.3f}")
-            if max_steps is not None and progress_state.global_step >= max_steps:
-                reached_max_steps = True
-                break
-        if bar is not None:
-            bar.close()
-        seconds = time.perf_counter() - started
-        images_per_s = done_steps * batch_size / max(seconds, 1e-9)
-        mean_losses = [s / ctx.world / max(1, done_steps) for s in _reduce_sums(sums, ctx)]
-        epoch_complete = progress_state.step_in_epoch >= len(batches)
-        if epoch_complete:
-            progress_state.epoch += 1
-            progress_state.step_in_epoch = 0
-        last_round = reached_max_steps or progress_state.epoch >= t.epochs
-        evaluate_now = eval_sets is not None and (
-            (epoch_complete and (epoch + 1) % eval_every == 0) or last_round
-        )
-
-        if ctx.is_main:
-            record = {
-                "epoch": epoch + 1,
-                "steps": done_steps,
-                "global_step": progress_state.global_step,
-                "complete": epoch_complete,
-                "loss": mean_losses[0],
-                "ce": mean_losses[1],
-                "triplet": mean_losses[2],
-                "path_loss": mean_losses[3],
-                "lr": optimizer.param_groups[0]["lr"],
-                "images_per_s": images_per_s,
-                "seconds": seconds,
-            }
-            improved = False
-            if evaluate_now:
-                last_eval = evaluate_model(model, eval_sets, config, ctx.device)
-                record["eval"] = {m: {k: r[k] for k in ("mAP", "rank1")}
-                                  for m, r in last_eval.items()}
-                improved = last_eval["full"]["mAP"] > progress_state.best_map
-                if improved:
-                    progress_state.best_map = last_eval["full"]["mAP"]
-            with open(out_dir / LOG, "a") as log:
-                log.write(json.dumps(record) + "\n")
-            save_atomic(
-                _checkpoint_state(model, optimizer, scheduler, config, num_classes,
-                                  progress_state, seed),
-                out_dir / LAST,
-            )
-            if improved:
-                copy_atomic(out_dir / LAST, out_dir / BEST)
-            _log(_epoch_summary(record, last_eval if evaluate_now else None), ctx, progress)
-        _barrier(ctx)
+    loop = TrainLoop(train_model, model, optimizer, scheduler, config, train_set, labels,
+                     eval_sets, ids_per_batch, ctx, out_dir, num_classes, run, schedule,
+                     max_steps, progress)
+    with OverwriteGuard(out_dir, active=state is None and ctx.is_main) as guard:
+        last_eval, images_per_s = loop.run(progress_state, guard)
 
     return {
         "out_dir": str(out_dir),
@@ -462,4 +698,5 @@ def train(
         "last_eval": last_eval,
         "images_per_s": images_per_s,
         "parameters": counts,
+        "total_steps": total_steps,
     }

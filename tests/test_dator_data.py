@@ -81,17 +81,19 @@ def test_shard_batch_splits_whole_identities():
 
 
 def test_modality_dropout_statistics():
+    # The paper's names: p_rgb is the probability of (f_RGB, 0), colour only; p_depth of
+    # (0, f_depth), depth only.
     p_rgb, p_depth, n = 0.2, 0.3, 20000
     rng = np.random.default_rng(0)
     draws = np.array([draw_modality_keep(rng, p_rgb, p_depth) for _ in range(n)])
     keep_rgb, keep_depth = draws[:, 0], draws[:, 1]
     assert (keep_rgb | keep_depth).all()  # never both zeroed
-    assert abs((~keep_rgb).mean() - p_rgb) < 0.015
-    assert abs((~keep_depth).mean() - p_depth) < 0.015
+    assert abs((keep_rgb & ~keep_depth).mean() - p_rgb) < 0.015
+    assert abs((~keep_rgb & keep_depth).mean() - p_depth) < 0.015
 
 
 def test_modality_dropout_in_training_batches(toy_root):
-    config = toy_config().replace(train={"p_rgb_drop": 0.25, "p_depth_drop": 0.25})
+    config = toy_config().replace(train={"p_rgb": 0.25, "p_depth": 0.25})
     crops = load_split(toy_root, "bounding_box_train", config.data)
     labels = crops.pids - 1
     indices = np.arange(len(crops))
@@ -125,7 +127,7 @@ def _pattern():
 def test_flip_is_shared_by_both_modalities():
     rgb, depth = _pattern()
     plain_rgb, plain_depth = augment_sample(rgb, depth, _plain(), np.random.default_rng(0))
-    assert np.allclose(plain_rgb, normalize_rgb(rgb / 255.0))
+    assert np.allclose(plain_rgb, normalize_rgb(rgb / 255.0, _plain()))
     assert np.allclose(plain_depth[0], normalize_depth(depth, _plain()))
     flip_rgb, flip_depth = augment_sample(rgb, depth, _plain(flip_p=1.0), np.random.default_rng(0))
     assert np.allclose(flip_rgb, plain_rgb[:, :, ::-1])
@@ -161,7 +163,9 @@ def test_crop_colour_normalisation_cancels_the_light():
     rgb = np.random.default_rng(0).uniform(0.1, 0.6, size=(2, 16, 8, 3)).astype(np.float32)
     dimmer, tinted = rgb * 0.5, rgb * np.array([1.1, 1.0, 0.8], np.float32)
     imagenet = _plain()
-    assert np.allclose(normalize_rgb(rgb, imagenet), normalize_rgb(rgb))
+    mean, std = np.array(imagenet.rgb_mean), np.array(imagenet.rgb_std)
+    assert np.allclose(normalize_rgb(rgb, imagenet), np.moveaxis((rgb - mean) / std, -1, -3),
+                       atol=1e-6)
     exposure, grey_world = _plain(rgb_norm="exposure"), _plain(rgb_norm="grey_world")
     assert np.allclose(normalize_rgb(dimmer, exposure), normalize_rgb(rgb, exposure), atol=1e-5)
     assert not np.allclose(normalize_rgb(tinted, exposure), normalize_rgb(rgb, exposure))

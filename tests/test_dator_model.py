@@ -260,8 +260,8 @@ def test_config_lookup_and_round_trip():
 
 
 def test_config_validation_names_the_field():
-    with pytest.raises(UserError, match="p_rgb_drop \\+ train.p_depth_drop"):
-        get_config("tiny").replace(train={"p_rgb_drop": 0.7, "p_depth_drop": 0.5})
+    with pytest.raises(UserError, match="train.p_rgb \\+ train.p_depth = 1.2 must be <= 1"):
+        get_config("tiny").replace(train={"p_rgb": 0.7, "p_depth": 0.5})
     with pytest.raises(UserError, match="data.height = 100 must be a multiple"):
         get_config("tiny").replace(data={"height": 100})
 

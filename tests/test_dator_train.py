@@ -45,7 +45,7 @@ def _log(out: Path) -> list[dict]:
 
 def test_training_lowers_the_loss(toy_root, tmp_path):
     config = toy_config().replace(
-        data={"erase_p": 0.0, "depth_holes_p": 0.0}, train={"p_rgb_drop": 0.0, "p_depth_drop": 0.0}
+        data={"erase_p": 0.0, "depth_holes_p": 0.0}, train={"p_rgb": 0.0, "p_depth": 0.0}
     )
     # 8 epochs: the tiny recipe's auxiliary per-path losses (part of "loss") fall more slowly.
     train(toy_root, config, tmp_path, epochs=8, eval_every=0, progress=False)
