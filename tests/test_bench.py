@@ -1,5 +1,6 @@
-"""`simgen bench` (eval.bench): suite files, figure files, the comparison and its exit codes, the
-stage cache, and a deliberately broken localizer (a wrong fx) that the comparison must flag."""
+"""`simgen bench` (the eval.bench package): suite files, figure files, the comparison and its exit
+codes, the stage cache, and a deliberately broken localizer (a wrong fx) that the comparison must
+flag."""
 
 import argparse
 import json
@@ -19,7 +20,7 @@ from eval.bench import (
     OK,
     REGRESSION,
     Fault,
-    LocalizeSpec,
+    LocalizeOptions,
     StageCache,
     Tolerances,
     compare,
@@ -261,7 +262,7 @@ def test_existing_output_needs_overwrite(suite_file, tmp_path, monkeypatch):
     def must_not_run(*args, **kwargs):
         raise AssertionError("the suite ran")
 
-    monkeypatch.setattr(bench, "run_suite", must_not_run)
+    monkeypatch.setattr(bench.stages, "run_suite", must_not_run)
     with pytest.raises(UserError, match="already exists.*--overwrite") as exc:
         bench.run_bench(_args("--suite", suite_file, "--baseline", baseline, "--out", out))
     _one_line(exc)
@@ -280,12 +281,13 @@ def test_cli_exit_codes(suite_file, tmp_path):
 
 
 @pytest.mark.parametrize("edit, message", [
-    (("rooms = 1", "rooms = 0"), r"\[scenes\] rooms: 0 is outside 1\.\.32"),
+    (("rooms = 1", "rooms = 0"), r"\[scenes\] rooms: 0 must be in 1\.\.32"),
     (('size = "160x120"', 'size = "big"'), r"\[scenes\] size: --size: 'big'"),
     (("frames = 40", 'frames = "many"'), r"\[scenes\]\.frames: expected an integer"),
     (('preset = "default"', 'preset = "castle"'), "unknown preset 'castle'"),
-    (("query_every = 10", "query_every = 0"), r"\[localize\] query_every: 0 must be >= 1"),
-    (('embedders = ["oracle", "colorhist"]', 'embedders = ["sift"]'), "unknown 'sift'"),
+    (("query_every = 10", "query_every = 0"), r"\[localize\] query_every: 0 must be in 1\.\."),
+    (('embedders = ["oracle", "colorhist"]', 'embedders = ["sift"]'),
+     r"\[localize\] embedders: unknown embedder 'sift' \(known: oracle, random, colorhist"),
     (('embedders = ["oracle", "colorhist"]', 'embedders = ["dator"]'), r"needs a \[dator\]"),
     (('protocols = ["same", "cross"]', 'protocols = ["other"]'), "protocols"),
     (("sequences = 2", "sequences = 1"), "cross needs"),
@@ -398,8 +400,8 @@ def test_faulted_view_scales_fx_and_links_the_rest(box_scene, tmp_path):
 def test_wrong_intrinsic_makes_the_comparison_fail(box_scene, tmp_path):
     """The bench's own localization stage, run healthy and with fx off by 30 %: the faulted
     figures, compared with the healthy ones as the baseline, are a regression."""
-    spec = LocalizeSpec(embedders=("oracle",), protocols=("same",), map_every=4, query_every=8,
-                        query_offset=2, k_best=2)
+    spec = LocalizeOptions(embedders=("oracle",), protocols=("same",), map_every=4,
+                           query_every=8, query_offset=2, k_best=2)
     figures = {}
     for name, fault in (("healthy", Fault()), ("broken", Fault(fx_scale=1.3))):
         results = bench.localize_stage(box_scene, spec, fault, None, tmp_path / name, False)

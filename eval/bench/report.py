@@ -1,0 +1,152 @@
+"""What a suite run leaves behind: report.md, results.json, success.png and cdf.png, and the
+baseline document (byte-stable: no timestamps, sorted keys, rounded figures)."""
+
+from __future__ import annotations
+
+import json
+import platform
+from pathlib import Path
+
+from eval.bench.figures import (
+    COMPARISON_HEADER,
+    FigureComparison,
+    FigureFile,
+    Figures,
+    comparison_rows,
+    fmt_value,
+    format_markdown_table,
+    jsonable,
+    round_figure,
+    verdict,
+    write_json,
+)
+from eval.bench.stages import SuiteRun
+from eval.bench.suite import Suite
+from eval.localize_cmd import LocalizeOptions
+
+ENV_PACKAGES = ("numpy", "scipy", "torch", "open3d", "opencv-python-headless", "pyrender",
+                "trimesh", "pybullet")
+
+
+def environment() -> dict:
+    """Where figures were measured: interpreter, platform and package versions (no dates)."""
+    from importlib import metadata
+
+    versions = {}
+    for name in ENV_PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return {"python": platform.python_version(), "system": platform.system(),
+            "machine": platform.machine(), "packages": versions}
+
+
+def baseline_document(suite: Suite, figures: Figures) -> dict:
+    from simgen import __version__
+
+    return {"suite": suite.name, "suite_digest": suite.digest(), "simgen_version": __version__,
+            "environment": environment(),
+            "figures": {name: round_figure(figures[name]) for name in sorted(figures)}}
+
+
+def success_plot(figures: Figures, baseline: Figures, options: LocalizeOptions,
+                 path: Path) -> None:
+    """Bar chart: success rate per embedder, one bar per protocol, baseline values as ticks."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    embedders, protocols = options.embedders, options.protocols
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.6 * len(embedders) + 1), 3.5))
+    width = 0.8 / len(protocols)
+    x = np.arange(len(embedders))
+    for i, protocol in enumerate(protocols):
+        names = [f"localize.{protocol}.{e}.success_rate" for e in embedders]
+        values = [figures.get(n) or 0.0 for n in names]
+        offset = x - 0.4 + width * (i + 0.5)
+        ax.bar(offset, values, width, label=protocol)
+        marks = [(o, baseline[n]) for o, n in zip(offset, names, strict=True)
+                 if baseline.get(n) is not None]
+        if marks:
+            ax.scatter(*zip(*marks, strict=True), marker="_", s=400, color="k", zorder=3,
+                       label="baseline" if i == 0 else None)
+    ax.set_xticks(x, embedders)
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 105)
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def report_markdown(suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, ...],
+                    baseline_path: Path, baseline: FigureFile | None) -> str:
+    from eval.localize_cmd import markdown_table
+
+    lines = [f"# simgen bench: suite `{suite.name}`", ""]
+    if suite.description:
+        lines += [suite.description, ""]
+    lines += [f"**{verdict(rows)}**", ""]
+    if baseline is None:
+        lines += [f"No baseline yet ({baseline_path}): every figure is new.", ""]
+    else:
+        lines += [f"Baseline: `{baseline_path}` (simgen {baseline.simgen_version})."]
+        if baseline.suite_digest != suite.digest():
+            lines += ["The baseline was made with another definition of this suite: "
+                      "differences may come from the definition, not from the code."]
+        lines += [""]
+    if suite.fault.active:
+        lines += [f"Deliberate fault injected: `{suite.fault}`.", ""]
+    lines += ["## Figures", "", format_markdown_table(COMPARISON_HEADER, comparison_rows(rows)),
+              "Tolerances are absolute; a move beyond one in the good direction is an improvement, "
+              "in the bad direction a regression.", "",
+              "![success rate](success.png)", "", "![error CDF](cdf.png)", ""]
+    for seed, results in run.localize.items():
+        lines += [f"## Localization, scene seed {seed}", "", markdown_table(results["summaries"])]
+    if run.reid:
+        lines += ["## ReID (query vs gallery, Market-1501 protocol)", "",
+                  "| embedder | mAP (%) | rank-1 (%) | note |", "|---|---:|---:|---|"]
+        lines += [f"| {r['embedder']} | {fmt_value(r['mAP'], 'mAP')} | "
+                  f"{fmt_value(r['rank1'], 'mAP')} | {r['note']} |" for r in run.reid]
+        lines += [""]
+    lines += ["## Stages", "", "| stage | cached | seconds | folder |", "|---|---|---:|---|"]
+    lines += [f"| {s.name} | {'yes' if s.cached else 'no'} | {s.seconds:.1f} | `{s.folder}` |"
+              for s in run.stages]
+    lines += ["", f"Total: {run.seconds:.1f} s.", "", "## Environment", "", "```",
+              json.dumps(environment(), indent=2, sort_keys=True), "```", ""]
+    return "\n".join(lines)
+
+
+def write_outputs(out: Path, suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, ...],
+                  baseline_path: Path, baseline: FigureFile | None) -> None:
+    from eval.pose_metrics import plot_error_cdf
+
+    out.mkdir(parents=True, exist_ok=True)
+    series = {}
+    for protocol in suite.localize.protocols:
+        for embedder in suite.localize.embedders:
+            series[f"{embedder} / {protocol}"] = [
+                q for results in run.localize.values() for q in results["queries"]
+                if q["protocol"] == protocol and q["embedder"] == embedder]
+    plot_error_cdf(series, out / "cdf.png", suite.localize.thresholds())
+    success_plot(run.figures, baseline.figures if baseline else {}, suite.localize,
+                 out / "success.png")
+    doc = {**baseline_document(suite, run.figures),
+           "verdict": verdict(rows),
+           "comparison": [{**jsonable(r), "delta": r.delta} for r in rows],
+           "suite_definition": jsonable(suite),
+           "localize_summaries": {str(seed): r["summaries"] for seed, r in run.localize.items()},
+           "reid": run.reid,
+           "stages": [{**jsonable(s), "seconds": round(s.seconds, 2)} for s in run.stages],
+           "seconds": round(run.seconds, 2)}
+    write_json(out / "results.json", doc)
+    text = report_markdown(suite, run, rows, baseline_path, baseline)
+    tmp = out / ".report.md.tmp"
+    tmp.write_text(text)
+    tmp.replace(out / "report.md")
