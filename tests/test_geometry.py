@@ -28,6 +28,53 @@ def test_quaternion_of_half_turn_about_z_is_scalar_last():
     np.testing.assert_allclose(np.abs(quat_from_matrix(rot_z(np.pi))), [0, 0, 1, 0], atol=1e-12)
 
 
+H = np.sqrt(0.5)
+ROT_X_90 = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # y -> z
+ROT_Y_90 = np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])  # z -> x
+
+
+@pytest.mark.parametrize("matrix, quat", [
+    (np.eye(3), [0, 0, 0, 1]),
+    (rot_z(np.pi / 2), [0, 0, H, H]),
+    (rot_z(-np.pi / 2), [0, 0, -H, H]),
+    (ROT_X_90, [H, 0, 0, H]),
+    (ROT_Y_90, [0, H, 0, H]),
+    (np.diag([1.0, -1, -1]), [1, 0, 0, 0]),  # half turn about x: w = 0
+    (rot_z(3 * np.pi / 2), [0, 0, -H, H]),  # 270 deg left = 90 deg right: w >= 0 picks this one
+])
+def test_quaternions_of_hand_made_rotations(matrix, quat):
+    np.testing.assert_allclose(quat_from_matrix(matrix), quat, atol=1e-12)
+    np.testing.assert_allclose(matrix_from_quat(np.array(quat, dtype=float)), matrix, atol=1e-12)
+
+
+def test_the_sign_rule_gives_w_non_negative_for_both_signs_of_a_quaternion():
+    q = np.array([0.1, -0.7, 0.3, -0.6])
+    q /= np.linalg.norm(q)
+    for signed in (q, -q):
+        np.testing.assert_allclose(quat_from_matrix(matrix_from_quat(signed)), -q, atol=1e-12)
+
+
+def test_matrix_from_quat_normalises_and_matches_the_textbook_formula():
+    np.testing.assert_allclose(matrix_from_quat(np.array([0.0, 0, 0, 2.0])), np.eye(3), atol=1e-15)
+    x, y, z, w = q = np.array([0.2, 0.4, -0.1, 0.8]) / np.linalg.norm([0.2, 0.4, -0.1, 0.8])
+    textbook = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+    np.testing.assert_allclose(matrix_from_quat(3 * q), textbook, atol=1e-15)
+
+
+def test_batches_convert_like_single_rotations():
+    rng = np.random.default_rng(4)
+    mats = np.stack([random_rotation(rng) for _ in range(50)])
+    quats = quat_from_matrix(mats)
+    assert quats.shape == (50, 4) and np.all(quats[:, 3] >= 0)
+    for m, q in zip(mats, quats, strict=True):
+        np.testing.assert_array_equal(quat_from_matrix(m), q)
+    np.testing.assert_allclose(matrix_from_quat(quats), mats, atol=1e-12)
+
+
 def test_camera_looks_along_yaw_with_opencv_axes():
     pose = camera_pose_look(np.array([1.0, 2.0, 1.5]), yaw=np.pi / 2, pitch=0.0)
     r = pose[:3, :3]
