@@ -12,13 +12,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from simgen.errors import UserError
+from simgen.limits import BUILD_LIMITS
 from simgen.options import OptionError, check_options, load_options, option, options_to_dict
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "scenes"
-MAX_ROOMS = 32
-MAX_FRAMES = 100_000  # per sequence: about 55 min at 30 fps
-MAX_SEQUENCES = 99  # seq_00 .. seq_98
-MAX_SEED = 2**32 - 1
+MAX_ROOMS = BUILD_LIMITS["rooms"][1]
 ROOM_TYPES = ("office", "lab", "meeting_room", "kitchen", "living_room", "bedroom", "corridor",
               "storage")
 ARRANGEMENTS = ("auto", "rows", "wall", "centre", "free")
@@ -154,13 +152,14 @@ class Preset:
 
 @dataclass(frozen=True)
 class BuildOptions:
-    rooms: int = option(range=(1, MAX_ROOMS), flag="--rooms")
-    seed: int = option(0, range=(0, MAX_SEED), flag="--seed")
-    sequences: int = option(2, range=(1, MAX_SEQUENCES), flag="--sequences")
-    frames: int = option(300, range=(2, MAX_FRAMES), flag="--frames", help="frames per sequence")
-    width: int = option(640, range=(64, 4096), flag="--size")
-    height: int = option(480, range=(48, 4096), flag="--size")
-    workers: int = option(1, range=(1, 256), flag="--workers")
+    rooms: int = option(range=BUILD_LIMITS["rooms"], flag="--rooms")
+    seed: int = option(0, range=BUILD_LIMITS["seed"], flag="--seed")
+    sequences: int = option(2, range=BUILD_LIMITS["sequences"], flag="--sequences")
+    frames: int = option(300, range=BUILD_LIMITS["frames"], flag="--frames",
+                         help="frames per sequence")
+    width: int = option(640, range=BUILD_LIMITS["width"], flag="--size")
+    height: int = option(480, range=BUILD_LIMITS["height"], flag="--size")
+    workers: int = option(1, range=BUILD_LIMITS["workers"], flag="--workers")
     antialias: bool = option(False, flag="--antialias",
                              help="4x MSAA on the colour pass: smoother edges, ~40% slower")
 

@@ -255,9 +255,9 @@ def test_validate_preset_checks_presets_built_in_python():
     ({"frames": 1}, "--frames: 1 is outside [2, 100000]"),
     ({"seed": -1}, "--seed: -1 is outside [0, 4294967295]"),
     ({"rooms": 0}, "--rooms: 0 is outside [1, 32]"),
-    ({"sequences": 100}, "--sequences: 100 is outside [1, 99]"),
+    ({"sequences": 65}, "--sequences: 65 is outside [1, 64]"),
     ({"width": 5000}, "--size: 5000 is outside [64, 4096]"),
-    ({"workers": 0}, "--workers: 0 is outside [1, 256]"),
+    ({"workers": 0}, "--workers: 0 is outside [1, 64]"),
     ({"antialias": 1}, "--antialias: expected true or false, got 1"),
 ])
 def test_build_options_have_bounds_named_by_flag(changes, message):
