@@ -282,6 +282,14 @@ def _is_simgen_stage(stage: Path) -> bool:
     return is_simgen_build(stage) or names <= {LOCK_NAME}
 
 
+def _stage_in_use(stage: Path) -> bool:
+    """A staging folder with anything but its lock in it. An empty one is what a build holds
+    for an instant before it takes the lock, or what one killed at that instant left."""
+    if not stage.is_dir():
+        return stage.exists()
+    return any(p.name != LOCK_NAME for p in stage.iterdir())
+
+
 def _lock_pid(path: Path) -> str:
     try:
         text = path.read_text().strip()
@@ -371,7 +379,7 @@ def check_output(out: Path, resume: bool, overwrite: bool, stage_exists: bool | 
         holder = lock_holder(stage) if stage.is_dir() else None
         if holder is not None:
             raise _busy(stage, holder)
-        stage_exists = stage.exists()
+        stage_exists = _stage_in_use(stage)
     if out.exists() and not out.is_dir():
         raise UserError(f"output path exists and is not a folder: {out}")
     if out.exists() and not overwrite:
@@ -470,7 +478,7 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
     scene = scene_to_dict(gen, preset, options)
     stage = staging_dir(out)
     try:
-        existed = stage.exists()
+        existed = _stage_in_use(stage)
         stage.mkdir(parents=True, exist_ok=True)
         lock = StageLock.acquire(stage)
     except OSError as exc:

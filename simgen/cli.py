@@ -76,7 +76,10 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def run_build(args: argparse.Namespace) -> int:
+def build_request(args: argparse.Namespace):
+    """The preset and the checked BuildOptions the build flags ask for; UserError when a flag
+    is out of range. Nothing is generated or written."""
+    from simgen.build import validate_options
     from simgen.config import MAX_ROOMS, BuildOptions, load_preset, parse_size
 
     width, height = parse_size(args.size)
@@ -88,8 +91,14 @@ def run_build(args: argparse.Namespace) -> int:
     options = BuildOptions(rooms=rooms, seed=args.seed, sequences=args.sequences,
                            frames=args.frames, width=width, height=height, workers=workers,
                            antialias=args.antialias)
+    validate_options(options)
+    return preset, options
+
+
+def run_build(args: argparse.Namespace) -> int:
     from simgen.build import build
 
+    preset, options = build_request(args)
     build(preset, options, args.out, resume=args.resume, overwrite=args.overwrite,
           progress=not args.quiet)
     return 0

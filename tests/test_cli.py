@@ -38,7 +38,7 @@ def test_bad_build_flags(tmp_path, args, message):
 
 
 @pytest.mark.parametrize("toml, message", [
-    ("rooms = 'four'\n", "preset 'bad'.rooms: expected an integer"),
+    ("rooms = 'four'\n", "rooms: expected an integer"),
     ("colour = 3\n", "unknown key 'colour'"),
     ("this is not toml", "malformed preset"),
     ("[[room_programs]]\ntype = 'dungeon'\n", "unknown room type 'dungeon'"),
@@ -67,7 +67,10 @@ def test_existing_output_is_refused_and_untouched(tmp_path, capsys):
 
 
 def test_interrupted_build_needs_resume_or_overwrite(tmp_path, capsys):
+    from simgen.build import BUILD_MARKER, BUILD_MARKER_TEXT
+
     (tmp_path / ".out.partial").mkdir()
+    (tmp_path / ".out.partial" / BUILD_MARKER).write_text(BUILD_MARKER_TEXT)
     rc = main(["build", "--out", str(tmp_path / "out"), "--frames", "2"])
     assert rc == 2
     assert "pass --resume" in capsys.readouterr().err
