@@ -7,6 +7,7 @@ before anything is written. The field meanings are in docs/formats.md and README
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +21,9 @@ MAX_ROOMS = BUILD_LIMITS["rooms"][1]
 ROOM_TYPES = ("office", "lab", "meeting_room", "kitchen", "living_room", "bedroom", "corridor",
               "storage")
 ARRANGEMENTS = ("auto", "rows", "wall", "centre", "free")
+# The TUM RGB-D / PrimeSense default camera: fx = fy = 525 px at 640x480, as a field of view
+# (fx = 525 exactly at 640, 320 and 160 px wide, in proportion at other widths).
+TUM_HFOV_DEG = math.degrees(2 * math.atan(320 / 525))
 DOOR_SIDE_MARGIN = 0.35  # metres of wall kept either side of a door (simgen.layout uses it)
 
 to_dict = options_to_dict
@@ -110,7 +114,8 @@ class TrajectoryConfig:
     safety_margin: float = option(0.35, range=(0.1, 0.45), help="metres from walls and furniture")
     look_around: float = option(0.6, range=(0.0, 1.5), help="radians amplitude of the yaw sweep")
     look_period: float = option(4.0, range=(0.5, 100.0), help="metres of path per sweep")
-    hfov_deg: float = option(62.4, range=(30.0, 120.0), help="horizontal field of view, degrees")
+    hfov_deg: float = option(TUM_HFOV_DEG, range=(30.0, 120.0),
+                             help="horizontal field of view, degrees (default: fx = 525 at 640 px)")
 
 
 @dataclass(frozen=True)

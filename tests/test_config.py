@@ -269,3 +269,12 @@ def test_build_options_have_bounds_named_by_flag(changes, message):
 def test_build_options_in_range_pass_unchanged():
     options = BuildOptions(rooms=4, seed=3, sequences=2, frames=600, width=640, height=480)
     assert check_build_options(options) == options
+
+
+@pytest.mark.parametrize("width, height, fx", [(640, 480, 525.0), (320, 240, 262.5), (160, 120, 131.25)])
+def test_default_camera_is_the_tum_primesense_one(width, height, fx):
+    from simgen.dataset import CameraModel
+
+    camera = CameraModel.from_fov(width, height, load_preset("default").trajectory.hfov_deg)
+    assert camera.fx == camera.fy == fx
+    assert (camera.cx, camera.cy) == ((width - 1) / 2, (height - 1) / 2)
