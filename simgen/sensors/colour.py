@@ -93,12 +93,19 @@ def motion_blur(image: np.ndarray, du: np.ndarray, dv: np.ndarray, exposure_s: f
         return image
     n = min(MAX_BLUR_SAMPLES, math.ceil(length) + 1)
     h, w = image.shape[:2]
-    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    # sample j at time (j + 1/2) / n - 1/2 of the exposure: start at the first, step by 1/n
+    t0, dt = np.float32(-0.5 * exposure_s * (1 - 1 / n)), np.float32(exposure_s / n)
+    map_x = np.arange(w, dtype=np.float32)[None, :] - du * t0
+    map_y = np.arange(h, dtype=np.float32)[:, None] - dv * t0
+    step_x, step_y = -du * dt, -dv * dt
     total = np.zeros(image.shape, dtype=np.float32)
-    for t in ((np.arange(n) + 0.5) / n - 0.5) * exposure_s:
-        total += cv2.remap(image, gx - du * t, gy - dv * t, cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_REPLICATE)
-    return total / n
+    for j in range(n):
+        if j:
+            map_x += step_x
+            map_y += step_y
+        total += cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    total *= np.float32(1 / n)
+    return total
 
 
 def shot_read_noise(linear: np.ndarray, full_well_e: float, read_noise: float,

@@ -25,23 +25,22 @@ from simgen.sensors._params import Ranged
 
 
 def disparity_px(depth_m: np.ndarray, focal_baseline: float) -> np.ndarray:
-    """Disparity f b / z in pixels (float64), 0 where there is no reading."""
-    z = depth_m.astype(np.float64)
-    out = np.zeros_like(z)
-    np.divide(focal_baseline, z, out=out, where=z > 0)
+    """Disparity f b / z in pixels (float32, ample for 1/8-px steps), 0 where there is no reading."""
+    out = np.zeros(depth_m.shape, dtype=np.float32)
+    np.divide(np.float32(focal_baseline), depth_m, out=out, where=depth_m > 0)
     return out
 
 
 def depth_from_disparity(disp: np.ndarray, focal_baseline: float) -> np.ndarray:
-    """Depth f b / d in metres (float64), 0 where the disparity is not positive."""
-    out = np.zeros_like(disp, dtype=np.float64)
-    np.divide(focal_baseline, disp, out=out, where=disp > 0)
+    """Depth f b / d in metres (float32), 0 where the disparity is not positive."""
+    out = np.zeros(disp.shape, dtype=np.float32)
+    np.divide(np.float32(focal_baseline), disp, out=out, where=disp > 0)
     return out
 
 
 def quantize_disparity(disp: np.ndarray, steps_per_px: float) -> np.ndarray:
     """Disparity rounded to 1/steps_per_px of a pixel (the Kinect v1 reports 1/8 px)."""
-    return np.round(disp * steps_per_px) / steps_per_px
+    return np.round(disp * np.float32(steps_per_px)) / np.float32(steps_per_px)
 
 
 def quantization_step_m(z: float | np.ndarray, focal_baseline: float, steps_per_px: float):
@@ -53,7 +52,7 @@ def kinect_axial_sigma_m(z: float | np.ndarray, a: float, b: float, z0: float):
     """Nguyen, Izadi, Lovell 2012 (3DIMPVT, "Modeling Kinect sensor noise for improved 3D
     reconstruction and tracking"), axial noise of a Kinect v1: sigma_z = a + b (z - z0)^2 with
     a = 0.0012 m, b = 0.0019 /m, z0 = 0.4 m, for surfaces up to about 60 degrees off-axis."""
-    return a + b * np.square(np.asarray(z, dtype=np.float64) - z0)
+    return a + b * np.square(np.asarray(z) - z0)  # keeps a float32 map float32
 
 
 def jitter_pixels(depth_m: np.ndarray, sigma_px: float, rng: np.random.Generator,
@@ -96,7 +95,8 @@ def offset_shadow(depth_m: np.ndarray, fx: float, offset_m: float) -> np.ndarray
         return offset_shadow(depth_m[:, ::-1], fx, -offset_m)[:, ::-1]
     valid = depth_m > 0
     w = depth_m.shape[1]
-    landed = np.where(valid, np.arange(w)[None, :] - disparity_px(depth_m, fx * offset_m), np.inf)
+    columns = np.arange(w, dtype=np.float32)[None, :]
+    landed = np.where(valid, columns - disparity_px(depth_m, fx * offset_m), np.float32(np.inf))
     right_min = np.minimum.accumulate(landed[:, ::-1], axis=1)[:, ::-1]
     beyond = np.full_like(landed, np.inf)
     beyond[:, :-1] = right_min[:, 1:]
@@ -109,9 +109,9 @@ def disparity_jumps(disp: np.ndarray, radius_px: int) -> np.ndarray:
         return np.zeros(disp.shape)
     kernel = np.ones((2 * radius_px + 1,) * 2, np.uint8)
     valid = disp > 0
-    hi = cv2.dilate(np.where(valid, disp, 0.0).astype(np.float32), kernel)
-    lo = cv2.erode(np.where(valid, disp, np.inf).astype(np.float32), kernel)
-    return np.where(valid, hi - lo, 0.0)
+    hi = cv2.dilate(np.where(valid, disp, np.float32(0)), kernel)
+    lo = cv2.erode(np.where(valid, disp, np.float32(np.inf)), kernel)
+    return np.where(valid, hi - lo, np.float32(0))
 
 
 @dataclass(frozen=True)
@@ -169,6 +169,7 @@ class StructuredLightDepth(Ranged):
 
     def gaussian_sigma_m(self, z: np.ndarray) -> np.ndarray:
         """The Gaussian part of the axial noise: the Nguyen curve less the quantizer's share."""
+        z = np.asarray(z, dtype=np.float32)
         total = kinect_axial_sigma_m(z, self.axial_a_m, self.axial_b_per_m, self.axial_z0_m)
         step = quantization_step_m(z, self.focal_px * self.baseline_m, self.subpixel_steps)
         return np.sqrt(np.maximum(np.square(total) - np.square(step) / 12.0, 0.0))
@@ -181,11 +182,12 @@ class StructuredLightDepth(Ranged):
         if self.edge_radius_px > 0:
             keep &= ~edges
         band = near(edges, int(np.ceil(3 * self.lateral_sigma_px)))
-        z = jitter_pixels(depth_m, self.lateral_sigma_px, rng, band).astype(np.float64)
+        z = jitter_pixels(depth_m.astype(np.float32, copy=False), self.lateral_sigma_px, rng, band)
         disp = disparity_px(z, fb)
-        sigma_d = self.gaussian_sigma_m(z) * disp / np.maximum(z, 1e-9)  # d(disp)/dz = fb / z^2
-        noise = rng.standard_normal(z.shape, dtype=np.float32)
-        measured = depth_from_disparity(quantize_disparity(disp + sigma_d * noise, self.subpixel_steps), fb)
+        # d(disp)/dz = fb / z^2 = disp^2 / fb
+        sigma_d = (self.gaussian_sigma_m(z) * (np.square(disp) / fb)).astype(np.float32)
+        sigma_d *= rng.standard_normal(z.shape, dtype=np.float32)
+        measured = depth_from_disparity(quantize_disparity(disp + sigma_d, self.subpixel_steps), fb)
         keep &= (measured >= self.min_range_m) & (measured <= self.max_range_m)
         return np.where(keep, measured, 0.0).astype(np.float32)
 
@@ -246,13 +248,15 @@ class ActiveStereoDepth(Ranged):
         fattened = np.zeros_like(valid)
         if self.fattening_px > 0:
             kernel = np.ones((2 * self.fattening_px + 1,) * 2, np.uint8)
-            near = cv2.dilate(disp.astype(np.float32), kernel).astype(np.float64)
+            near = cv2.dilate(disp, kernel)
             fattened = valid & (near - disp > self.edge_disparity_px)
             disp = np.where(fattened, near, disp)
         hidden = offset_shadow(depth_m, float(k[0, 0]), self.second_imager_offset_m) & ~fattened
         noise = rng.standard_normal(depth_m.shape, dtype=np.float32)
-        measured = depth_from_disparity(disp + self.subpixel_sigma_px * noise * (disp > 0), fb)
+        noise *= np.float32(self.subpixel_sigma_px)
+        measured = depth_from_disparity(np.where(disp > 0, disp + noise, np.float32(0)), fb)
         if self.depth_unit_m > 0:
-            measured = np.round(measured / self.depth_unit_m) * self.depth_unit_m
+            unit = np.float32(self.depth_unit_m)
+            measured = np.round(measured / unit) * unit
         keep = valid & ~hidden & (measured >= self.min_range_m) & (measured <= self.max_range_m)
         return np.where(keep, measured, 0.0).astype(np.float32)
