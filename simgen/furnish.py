@@ -358,30 +358,36 @@ def furnish_room(room: Room, program: RoomProgram, plan: FloorPlan, preset: Pres
     return [p.instance for p in f.placed]
 
 
-def _without(instances: list[Instance], removed: Instance) -> list[Instance]:
-    """Drop one floor instance and whatever stands on it."""
-    return [i for i in instances if i.id != removed.id and i.support != removed.id]
-
-
 def keep_doors_reachable(plan: FloorPlan, instances: list[Instance], min_clear: float
                          ) -> list[Instance]:
     """Remove furniture (latest placed first) until every door can be reached from every other
-    with `min_clear` of clearance, so that a trajectory can visit every room."""
-    from simgen.freespace import disconnected_probes, door_probes
+    with `min_clear` of clearance, so that a trajectory can visit every room. A removal takes
+    whatever stands on the item with it. Each trial updates the reachability around the item
+    only, so the cost grows with the rooms, not with their square."""
+    from simgen.freespace import DoorReachability
 
-    probes = door_probes(plan)
-    bad = disconnected_probes(plan, instances, min_clear)
+    state = DoorReachability(plan, instances, min_clear)
+    floor_by_room: dict[int, list[tuple[int, Instance]]] = {}
+    for k, inst in enumerate(instances):
+        if inst.support is None:
+            floor_by_room.setdefault(inst.room, []).append((k, inst))
+    removed: set[int] = set()
+    bad = state.disconnected()
     while bad:
-        rooms = {probes[i][0] for i in bad}
-        for cand in reversed([i for i in instances if i.room in rooms and i.support is None]):
-            trial = _without(instances, cand)
-            still_bad = disconnected_probes(plan, trial, min_clear)
+        rooms = {state.probes[i][0] for i in bad}
+        candidates = sorted((ki for r in rooms for ki in floor_by_room.get(r, [])
+                             if ki[1].id not in removed), key=lambda ki: ki[0], reverse=True)
+        for _, cand in candidates:
+            state.remove(cand)
+            still_bad = state.disconnected()
             if len(still_bad) < len(bad):
-                instances, bad = trial, still_bad
+                removed.add(cand.id)
+                bad = still_bad
                 break
+            state.undo()
         else:
             break  # nothing removable helps: the plan itself is too tight; trajectories say so
-    return instances
+    return [i for i in instances if i.id not in removed and i.support not in removed]
 
 
 def renumber(instances: list[Instance]) -> list[Instance]:

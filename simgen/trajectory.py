@@ -10,9 +10,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from simgen.config import TrajectoryConfig
-from simgen.freespace import CELL, Grid, cell_graph, clearance_grid
+from simgen.freespace import CELL, Grid, cell_graph, clearance_grid, room_box
 from simgen.geometry import camera_pose_look
-from simgen.scene import FloorPlan, Instance
+from simgen.scene import FloorPlan, Instance, Room
 
 
 @dataclass(frozen=True)
@@ -24,18 +24,21 @@ class Trajectory:
 
 
 def _room_waypoints(grid: Grid, index: np.ndarray, component: np.ndarray, start_comp: int,
-                    room_id: int, extra: bool, rng: np.random.Generator) -> list[int]:
+                    room: Room, extra: bool, rng: np.random.Generator) -> list[int]:
     """Node ids to visit in one room: its most open reachable cell, plus a random open one in
-    large rooms."""
-    in_room = (grid.room_ids == room_id) & (index >= 0)
-    cand = np.nonzero(in_room)
-    if cand[0].size == 0:
+    large rooms. Only the room's own window of the grid is read."""
+    r0, r1, c0, c1 = room_box(grid.origin, room.rect, grid.room_ids.shape)
+    window = (slice(r0, r1), slice(c0, c1))
+    in_room = (grid.room_ids[window] == room.id) & (index[window] >= 0)
+    rr, cc = np.nonzero(in_room)
+    if rr.size == 0:
         return []
-    nodes = index[cand]
+    rr, cc = rr + r0, cc + c0
+    nodes = index[rr, cc]
     reach = component[nodes] == start_comp
     if not reach.any():
         return []
-    nodes, rr, cc = nodes[reach], cand[0][reach], cand[1][reach]
+    nodes, rr, cc = nodes[reach], rr[reach], cc[reach]
     clear = grid.clearance[rr, cc]
     picks = [int(nodes[np.argmax(clear + rng.uniform(0, 0.05, clear.size))])]
     if extra:
@@ -60,15 +63,29 @@ def _tour_order(graph_rooms: dict[int, set[int]], start: int, rng: np.random.Gen
     return order
 
 
-def _shortest_path(graph, src: int, dst: int) -> list[int]:
+def shortest_path(graph, node_xy: np.ndarray, src: int, dst: int) -> list[int]:
+    """Nodes of the cheapest path from src to dst on a symmetric graph whose edge costs are at
+    least the distance between the nodes' `node_xy`. Dijkstra stops at a cost limit that starts
+    at a few times the straight line and doubles until dst is reached, so a leg costs as much as
+    the floor around it, not the whole building's."""
     from scipy.sparse.csgraph import dijkstra
 
-    _, pred = dijkstra(graph, directed=False, indices=src, return_predecessors=True)
+    if src == dst:
+        return [src]
+    limit = 3.0 * float(np.hypot(*(node_xy[dst] - node_xy[src]))) + 4 * CELL
+    reached = 0
+    while True:
+        dist, pred = dijkstra(graph, directed=True, indices=src, return_predecessors=True,
+                              limit=limit)
+        if np.isfinite(dist[dst]):
+            break
+        now = int(np.isfinite(dist).sum())
+        if now == reached:  # the limit grew and nothing new came in: dst is elsewhere
+            raise RuntimeError("waypoint not reachable")
+        reached, limit = now, limit * 2.0
     path, node = [], dst
     while node != src:
-        if node < 0:
-            raise RuntimeError("waypoint not reachable")
-        path.append(node)
+        path.append(int(node))
         node = pred[node]
     path.append(src)
     return path[::-1]
@@ -108,18 +125,21 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
     grid = grid or clearance_grid(plan, instances)
     # Plan one cell further from obstacles than promised: clearance is measured between cell
     # centres, so the true distance can be up to one cell less.
-    graph, index = cell_graph(grid, cfg.safety_margin + CELL)
+    half_graph, index = cell_graph(grid, cfg.safety_margin + CELL)
+    graph = (half_graph + half_graph.T).tocsr()
     _, component = connected_components(graph, directed=False)
     order = _tour_order(door_graph(plan), start_room, rng)
     # The tour lives in the largest free region (furnishing keeps every door reachable).
     start_comp = int(np.bincount(component).argmax())
-    start_nodes = _room_waypoints(grid, index, component, start_comp, start_room, False, rng)
+    start_nodes = _room_waypoints(grid, index, component, start_comp, plan.rooms[start_room],
+                                  False, rng)
     if not start_nodes:
         raise RuntimeError(f"the camera cannot move in room {start_room}: no free floor")
     waypoints, visited = [], []
     for room_id in order:
         big = plan.rooms[room_id].rect.area > 24
-        wps = _room_waypoints(grid, index, component, start_comp, room_id, big, rng)
+        wps = _room_waypoints(grid, index, component, start_comp, plan.rooms[room_id], big,
+                              rng)
         if wps:
             waypoints += wps
             visited.append(room_id)
@@ -128,9 +148,10 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
     cells = np.argwhere(index >= 0)
     node_rc = np.empty((len(cells), 2), dtype=int)
     node_rc[index[cells[:, 0], cells[:, 1]]] = cells
+    node_xy = grid.to_world(node_rc)
     route = [waypoints[0]]
     for a, b in zip(waypoints[:-1], waypoints[1:], strict=False):
-        route += _shortest_path(graph, a, b)[1:]
+        route += shortest_path(graph, node_xy, a, b)[1:]
     path = grid.to_world(node_rc[route]).astype(float)
     smooth = smooth_path(path, grid, cfg.safety_margin + CELL)
     poses = sample_poses(smooth, cfg, n_frames, rng, room_focus(plan, instances), plan)
@@ -140,12 +161,22 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
 def room_focus(plan: FloorPlan, instances: list[Instance]) -> dict[int, np.ndarray]:
     """Where the camera should tend to look in each room: the centroid of its furniture (the
     room centre when empty)."""
-    focus = {}
-    for room in plan.rooms:
-        pts = [np.mean([i.aabb[0][:2], i.aabb[1][:2]], axis=0) for i in instances
-               if i.room == room.id]
-        focus[room.id] = np.mean(pts, axis=0) if pts else np.array(room.rect.centre)
-    return focus
+    centres: dict[int, list[np.ndarray]] = {}
+    for i in instances:
+        centres.setdefault(i.room, []).append(np.mean([i.aabb[0][:2], i.aabb[1][:2]], axis=0))
+    return {room.id: np.mean(centres[room.id], axis=0) if room.id in centres
+            else np.array(room.rect.centre) for room in plan.rooms}
+
+
+def rooms_of_points(plan: FloorPlan, xy: np.ndarray) -> np.ndarray:
+    """`plan.room_of_point` for many points at once: the first room whose rectangle holds each
+    point, -1 for none."""
+    out = np.full(len(xy), -1, dtype=int)
+    for room in reversed(plan.rooms):
+        r = room.rect
+        inside = (r.x0 <= xy[:, 0]) & (xy[:, 0] <= r.x1) & (r.y0 <= xy[:, 1]) & (xy[:, 1] <= r.y1)
+        out[inside] = room.id
+    return out
 
 
 def _yaw_towards_focus(xy: np.ndarray, heading: np.ndarray, plan: FloorPlan | None,
@@ -155,9 +186,8 @@ def _yaw_towards_focus(xy: np.ndarray, heading: np.ndarray, plan: FloorPlan | No
     if not focus:
         return np.zeros_like(heading)
     turn = np.zeros_like(heading)
-    for k, (p, h) in enumerate(zip(xy, heading, strict=False)):
-        room = plan.room_of_point(*p)
-        if room is None:
+    for k, (p, h, room) in enumerate(zip(xy, heading, rooms_of_points(plan, xy), strict=True)):
+        if room < 0:
             continue
         d = focus[room] - p
         if np.hypot(*d) < 0.5:
