@@ -67,8 +67,12 @@ def _draw_plan(ax, scene: dict, paths: list[np.ndarray]) -> None:
     ax.autoscale_view()
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"floor plan: {len(scene['rooms'])} rooms, {len(scene['instances'])} instances",
-                 fontsize=9)
+    ax.set_title(f"floor plan: {_count(len(scene['rooms']), 'room')}, "
+                 f"{_count(len(scene['instances']), 'instance')}", fontsize=9)
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
 
 
 def _door_segment(d: dict):

@@ -214,3 +214,23 @@ def test_interrupted_build_leaves_nothing_complete_and_resume_finishes(tmp_path,
     for f in sorted((ref / "seq_00" / "rgb").glob("*.png")):
         assert f.read_bytes() == (out / "seq_00" / "rgb" / f.name).read_bytes()
     assert (ref / "seq_00/groundtruth.txt").read_text() == (out / "seq_00/groundtruth.txt").read_text()
+
+
+def test_glb_is_y_up_and_converts_back_to_the_scene_boxes(small_scene):
+    """glTF is +Y-up: trimesh reads scene.glb with the building upright (height along +y), and
+    undoing the root rotation gives every instance node back its scene.json box."""
+    import trimesh
+
+    glb = trimesh.load(small_scene / "scene.glb", force="scene")
+    scene = json.loads((small_scene / "scene.json").read_text())
+    lo, hi = glb.bounds
+    assert lo[1] > -0.2 and 2.0 < hi[1] < 4.0  # floor at y = 0, ceiling a few metres up
+    y_up_to_z_up = np.linalg.inv(build_mod.Z_UP_TO_Y_UP)
+    names = set(glb.graph.nodes_geometry)
+    assert {f"room_{r['id']}" for r in scene["rooms"]} <= names
+    for inst in scene["instances"]:
+        node = f"instance_{inst['id']}_{inst['class']}"
+        transform, geometry = glb.graph[node]
+        mesh = glb.geometry[geometry].copy()
+        mesh.apply_transform(y_up_to_z_up @ transform)
+        np.testing.assert_allclose(mesh.bounds, np.array(inst["aabb"]), atol=1e-4, err_msg=node)

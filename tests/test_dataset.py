@@ -69,3 +69,28 @@ def test_corrupt_inputs_name_the_problem(tmp_path):
     (tmp_path / "s/camera.json").write_text(json.dumps({"fx": 1}))
     with pytest.raises(UserError, match="camera.json: missing field .fy."):
         open_sequence(tmp_path / "s")
+
+
+def test_open3d_reads_camera_json(tmp_path):
+    import open3d as o3d
+
+    cam = CameraModel(fx=525.0, fy=524.0, cx=319.5, cy=239.5, width=640, height=480)
+    SequenceWriter(tmp_path / "s", cam)
+    intrinsic = o3d.io.read_pinhole_camera_intrinsic(str(tmp_path / "s" / "camera.json"))
+    assert (intrinsic.width, intrinsic.height) == (640, 480)
+    assert intrinsic.get_focal_length() == (525.0, 524.0)
+    assert intrinsic.get_principal_point() == (319.5, 239.5)
+    np.testing.assert_array_equal(intrinsic.intrinsic_matrix, cam.k)
+    assert CameraModel.from_dict(json.loads((tmp_path / "s/camera.json").read_text())) == cam
+
+
+def test_completed_frames_cuts_duplicates_and_frames_past_the_end(tmp_path):
+    cam, _ = write_sequence(tmp_path / "s", n=4)
+    path = tmp_path / "s/frames.jsonl"
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[:2] + lines[:1] + lines[2:]))  # a second writer's record 0
+    assert [r["index"] for r in SequenceWriter(tmp_path / "s", cam).completed_frames()] == [0, 1]
+    assert path.read_text() == "".join(lines[:2])
+    path.write_text("".join(lines))
+    assert len(SequenceWriter(tmp_path / "s", cam).completed_frames(limit=3)) == 3
+    assert path.read_text() == "".join(lines[:3])

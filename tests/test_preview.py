@@ -1,0 +1,113 @@
+"""preview.png: the floor plan draws rooms, instances and trajectories where scene.json puts them,
+and the whole preview is an image of the documented layout."""
+
+import numpy as np
+import pytest
+
+from simgen.dataset import CameraModel, SequenceWriter
+from simgen.preview import ROOM_FILL, _draw_plan, make_preview, mask_colours
+
+SCENE = {
+    "rooms": [{"id": 0, "type": "office", "polygon": [[0, 0], [6, 0], [6, 4], [0, 4]]}],
+    "walls": [{"min": [-0.1, -0.1, 0.0], "max": [6.1, 0.0, 2.8]},
+              {"min": [2.0, 3.9, 2.1], "max": [3.0, 4.0, 2.8]}],  # a lintel: not drawn
+    "doors": [{"centre": [6.0, 2.0], "width": 1.0, "axis": "x"}],
+    "instances": [
+        {"id": 1, "class": "desk", "colour": "#8040c0", "support": None,
+         "aabb": [[1.0, 1.0, 0.0], [2.6, 1.8, 0.75]]},
+        {"id": 2, "class": "monitor", "colour": "#20a040", "support": 1,
+         "aabb": [[1.6, 1.2, 0.75], [2.0, 1.4, 1.2]]},
+        {"id": 3, "class": "desk", "colour": "#8040c0", "support": None,
+         "aabb": [[4.0, 2.5, 0.0], [5.6, 3.3, 0.75]]},
+    ],
+}
+PATH = np.array([[0.5, 0.5], [3.0, 3.0], [5.0, 1.0]])
+
+
+@pytest.fixture
+def plan_axes():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    _draw_plan(ax, SCENE, [PATH])
+    fig.canvas.draw()
+    yield fig, ax
+    plt.close(fig)
+
+
+def _pixel(fig, ax, x: float, y: float) -> np.ndarray:
+    rgba = np.asarray(fig.canvas.buffer_rgba())
+    px, py = ax.transData.transform((x, y))
+    return rgba[int(round(rgba.shape[0] - py)), int(round(px)), :3].astype(float) / 255
+
+
+def _hex(colour: str) -> np.ndarray:
+    return np.array([int(colour[i:i + 2], 16) for i in (1, 3, 5)]) / 255
+
+
+def test_plan_draws_each_instance_box_where_scene_json_says(plan_axes):
+    from matplotlib.patches import Rectangle
+
+    _, ax = plan_axes
+    boxes = {(round(p.get_x(), 6), round(p.get_y(), 6), round(p.get_width(), 6),
+              round(p.get_height(), 6)) for p in ax.patches if isinstance(p, Rectangle)}
+    for inst in SCENE["instances"]:
+        (x0, y0, _), (x1, y1, _) = inst["aabb"]
+        assert (x0, y0, round(x1 - x0, 6), round(y1 - y0, 6)) in boxes, inst["id"]
+    assert (-0.1, -0.1, 6.2, 0.1) in boxes  # the floor-level wall
+    assert not any(abs(b[1] - 3.9) < 1e-6 for b in boxes)  # the lintel is left out
+
+
+def test_plan_pixels_show_instances_over_the_room_fill(plan_axes):
+    fig, ax = plan_axes
+    room = _hex(ROOM_FILL["office"])
+    # A floor instance is drawn at alpha 0.8 over the room fill; the monitor on it at 0.95.
+    desk = 0.8 * _hex("#8040c0") + 0.2 * room
+    np.testing.assert_allclose(_pixel(fig, ax, 4.3, 2.7), desk, atol=3 / 255)
+    monitor = 0.95 * _hex("#20a040") + 0.05 * desk
+    np.testing.assert_allclose(_pixel(fig, ax, 1.8, 1.3), monitor, atol=3 / 255)
+    np.testing.assert_allclose(_pixel(fig, ax, 0.6, 3.5), room, atol=3 / 255)  # empty floor
+
+
+def test_plan_legend_counts_classes_and_names_the_trajectory(plan_axes):
+    _, ax = plan_axes
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["seq_00", "desk (2)", "monitor (1)"]
+    assert ax.get_title() == "floor plan: 1 room, 3 instances"
+    line = next(h for h in ax.get_lines() if h.get_label() == "seq_00")
+    np.testing.assert_array_equal(np.column_stack(line.get_data()), PATH)
+
+
+def test_mask_colours_are_stable_per_id_and_black_for_background():
+    ids = np.array([[0, 1, 2], [2, 1, 0]])
+    colours = mask_colours(ids)
+    assert colours.shape == (2, 3, 3)
+    np.testing.assert_array_equal(colours[0, 0], 0.0)
+    np.testing.assert_array_equal(colours[0, 1], colours[1, 1])
+    assert not np.allclose(colours[0, 1], colours[0, 2])
+    np.testing.assert_array_equal(mask_colours(np.array([[1, 2]]))[0], colours[0, 1:])
+
+
+def test_preview_image_holds_the_plan_and_the_sample_frames(tmp_path):
+    import cv2
+
+    camera = CameraModel.from_fov(64, 48, 60.0)
+    writer = SequenceWriter(tmp_path / "seq_00", camera)
+    rng = np.random.default_rng(1)
+    for i in range(5):
+        ids = np.zeros((48, 64), np.uint16)
+        ids[10:30, 5 + i:40] = 1
+        writer.write_frame(i, i / 30, rng.integers(0, 255, (48, 64, 3), dtype=np.uint8),
+                           np.full((48, 64), 1.0 + i), ids, np.eye(4), {"lighting": {}})
+    writer.finish()
+    out = tmp_path / "preview.png"
+    make_preview(tmp_path, SCENE, [PATH], out)
+    image = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)
+    assert image is not None and image.ndim == 3 and image.dtype == np.uint8
+    height, width = image.shape[:2]
+    # A 16 x 7.5 inch figure at 110 dpi, cropped to its content.
+    assert 1200 <= width <= 1900 and 500 <= height <= 900, (width, height)
+    assert 1.6 < width / height < 2.8
