@@ -83,15 +83,16 @@ def main(argv: list[str] | None = None) -> int:
     from eval.reid_table import make_table
 
     torch.set_num_threads(1)
-    try:
+
+    def run() -> int:
         config = variant_config(args.config, args.overrides)
-        text = make_table(args.reid_root, config, args.out, baselines=[], seed=args.seed,
-                          progress=False)
-    except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    print(text)
-    return 0
+        print(make_table(args.reid_root, config, args.out, baselines=[], seed=args.seed,
+                         progress=False))
+        return 0
+
+    from eval.entry import report_user_errors
+
+    return report_user_errors("dator_variant", run)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,12 @@ from simgen.dataset import DEPTH_SCALE
 from simgen.errors import UserError
 from simgen.reid_format import CropRecord, list_split, read_meta
 
-DEFAULT_EMBEDDERS = ("colorhist", "random-vit")
+
+def default_embedders() -> list[str]:
+    """The ReID table's baselines, from the embedder registry."""
+    from eval.embedders import registered_embedders
+
+    return [e.name for e in registered_embedders() if e.table_baseline]
 
 
 @dataclass(frozen=True)
@@ -105,12 +110,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("reid_set", type=Path, help="a ReID set written by `simgen reid`")
     parser.add_argument("--out", type=Path, required=True, help="Markdown file to write")
-    parser.add_argument("--embedders", nargs="+", default=list(DEFAULT_EMBEDDERS),
+    parser.add_argument("--embedders", nargs="+", default=default_embedders(),
                         help="embedder names (eval.embedders; default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="embedder seed (default 0)")
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     args = parser.parse_args(argv)
-    try:
+
+    def run() -> int:
         meta = read_meta(args.reid_set)
         scale = float(meta.get("depth_scale", DEPTH_SCALE))
         query = load_split(args.reid_set, "query", scale)
@@ -124,14 +130,15 @@ def main(argv: list[str] | None = None) -> int:
             results[name] = evaluate_embedder(name, query, gallery, args.seed)
             print(f"{name}: mAP {results[name]['mAP']:.2f} rank-1 {results[name]['rank1']:.2f} "
                   f"({results[name]['seconds']:.1f} s)", file=sys.stderr)
-    except UserError as exc:
-        print(f"reid_baselines: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    report = markdown_report(args.reid_set, meta, query, gallery, results, args.seed)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(report)
-    print(report, end="")
-    return 0
+        report = markdown_report(args.reid_set, meta, query, gallery, results, args.seed)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(report)
+        print(report, end="")
+        return 0
+
+    from eval.entry import report_user_errors
+
+    return report_user_errors("reid_baselines", run)
 
 
 if __name__ == "__main__":

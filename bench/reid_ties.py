@@ -44,8 +44,9 @@ def map_over_orders(dist: np.ndarray, q_pids, g_pids, q_cams, g_cams, orders: in
 
 
 def measure(root: Path, smooth: float, orders: int, seed: int) -> dict:
-    from eval.embedders import ColorHistEmbedder
     from reid_baselines import load_split
+
+    from eval.embedders import ColorHistEmbedder
     from simgen.reid_metrics import pairwise_distance
 
     scale = float(read_meta(root).get("depth_scale", DEPTH_SCALE))

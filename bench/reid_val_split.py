@@ -82,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fraction", type=float, default=0.3)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    try:
+
+    def run() -> int:
         if args.out.exists():
             raise UserError(f"output exists: {args.out}")
         if not 0 < args.fraction < 1:
@@ -93,17 +94,18 @@ def main(argv: list[str] | None = None) -> int:
         query_seqs = {sequence_number(name) for name in meta["config"]["query_sequences"]}
         held = held_out_pids(records, pid_class, args.fraction, args.seed)
         splits = split_validation(records, held, query_seqs)
-    except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    link_crops(args.out, splits)
-    meta = dict(meta, validation_of=str(args.reid_root.resolve()),
-                validation={"fraction": args.fraction, "seed": args.seed,
-                            "counts": {s: len(c) for s, c in splits.items()},
-                            "held_out_pids": sorted(held)})
-    (args.out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
-    print(f"{args.out}: " + ", ".join(f"{s} {len(c)} crops" for s, c in splits.items()))
-    return 0
+        link_crops(args.out, splits)
+        doc = dict(meta, validation_of=str(args.reid_root.resolve()),
+                   validation={"fraction": args.fraction, "seed": args.seed,
+                               "counts": {s: len(c) for s, c in splits.items()},
+                               "held_out_pids": sorted(held)})
+        (args.out / "meta.json").write_text(json.dumps(doc, indent=2) + "\n")
+        print(f"{args.out}: " + ", ".join(f"{s} {len(c)} crops" for s, c in splits.items()))
+        return 0
+
+    from eval.entry import report_user_errors
+
+    return report_user_errors("reid_val_split", run)
 
 
 if __name__ == "__main__":

@@ -293,7 +293,7 @@ def test_cli_exit_codes(suite_file, tmp_path):
     (("sequences = 2", "sequences = 1"), "cross needs"),
     (("mAP = 3.0", "speed = 3.0"), "unknown metric 'speed'"),
     (("mAP = 3.0", ""), "missing 'mAP'"),
-    (("mAP = 3.0", "mAP = -1.0"), "must be a number >= 0"),
+    (("mAP = 3.0", "mAP = -1.0"), "must be a finite number in \\[0, "),
     (('"localize.cross.colorhist.median_te"', '"reid.dator.mAP"'),
      "'reid.dator.mAP' is not a figure of this suite"),
     (("[localize]", "colour = 1\n[localize]"), "unknown key 'colour'"),

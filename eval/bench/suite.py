@@ -130,8 +130,8 @@ class Tolerances:
         for name, value in (*self.by_metric, *self.by_figure):
             if not (isinstance(value, int | float) and not isinstance(value, bool)
                     and math.isfinite(value) and 0 <= value <= MAX_TOLERANCE):
-                raise UserError(f"[tolerance] {name}: {value!r} must be a number >= 0 "
-                                f"(at most {MAX_TOLERANCE:g})")
+                raise UserError(f"[tolerance] {name}: {value!r} must be a finite number in "
+                                f"[0, {MAX_TOLERANCE:g}]")
         for name, _ in self.by_figure:
             metric_of(name)  # a figure name with a known metric
 
