@@ -46,6 +46,11 @@ def profile_names() -> tuple[str, ...]:
     return tuple(PROFILES)
 
 
+def profiles_help() -> str:
+    """One line naming every profile with its help text, for --help texts and docs."""
+    return "; ".join(f"{k.name}: {k.help}" for k in PROFILES.values())
+
+
 def get_profile(name: str) -> ProfileKind:
     try:
         return PROFILES[name]

@@ -278,3 +278,78 @@ def test_default_camera_is_the_tum_primesense_one(width, height, fx):
     camera = CameraModel.from_fov(width, height, load_preset("default").trajectory.hfov_deg)
     assert camera.fx == camera.fy == fx
     assert (camera.cx, camera.cy) == ((width - 1) / 2, (height - 1) / 2)
+
+
+# --- fuzzing: any mapping gives a checked preset or one line ----------------------------------
+
+
+def _leaf_paths(data, prefix=()):
+    """Every path into a preset mapping (tables, lists and their elements)."""
+    out = [prefix] if prefix else []
+    if isinstance(data, dict):
+        for k, v in data.items():
+            out += _leaf_paths(v, (*prefix, k))
+    elif isinstance(data, list):
+        for i, v in enumerate(data):
+            out += _leaf_paths(v, (*prefix, i))
+    return out
+
+
+def _replace(data, path, value):
+    import copy
+
+    data = copy.deepcopy(data)
+    node = data
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    return data
+
+
+def _finite_numbers(obj) -> bool:
+    data = config.to_dict(obj)
+    stack = [data]
+    while stack:
+        v = stack.pop()
+        if isinstance(v, dict):
+            stack += list(v.values())
+        elif isinstance(v, list):
+            stack += v
+        elif isinstance(v, float) and not math.isfinite(v):
+            return False
+    return True
+
+
+def test_presets_fuzzed_load_checked_or_fail_in_one_line():
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    base = config.to_dict(load_preset("default"))
+    paths = _leaf_paths(base)
+    value = st.one_of(
+        st.none(), st.booleans(), st.text(max_size=5), st.integers(-(2**70), 2**70),
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.lists(st.one_of(st.integers(-3, 70), st.floats(-1e12, 1e12), st.text(max_size=3)),
+                 max_size=3),
+        st.dictionaries(st.text(max_size=4), st.integers(-3, 3), max_size=2),
+        st.sampled_from(["office", "desk", "bright", "rows", "chair"]))
+
+    @settings(max_examples=300, derandomize=True, deadline=None,
+              suppress_health_check=[HealthCheck.too_slow])
+    @given(edits=st.lists(st.tuples(st.sampled_from(paths), value), min_size=1, max_size=3))
+    def check(edits):
+        data = base
+        for path, v in edits:
+            try:
+                data = _replace(data, path, v)
+            except (KeyError, IndexError, TypeError):  # an earlier edit removed the parent
+                continue
+        try:
+            preset = config.load_options(Preset, data, where="preset 'fuzz'")
+        except UserError as exc:
+            assert "\n" not in str(exc) and str(exc).startswith("preset 'fuzz': ")
+            return
+        assert _finite_numbers(preset)
+        assert config.validate_preset(preset) == preset
+
+    check()

@@ -14,6 +14,7 @@ from simgen.light import (
     make_profile,
     place_lights,
     profile_names,
+    profiles_help,
     register_profile,
 )
 from simgen.scene import FloorPlan, Rect, Room
@@ -34,6 +35,8 @@ def test_registry_lists_the_profiles_in_order_with_help():
     assert all(PROFILES[n].help for n in profile_names())
     assert [n for n in profile_names() if PROFILES[n].switches_off_a_room] == ["room_off"]
     assert [n for n in profile_names() if PROFILES[n].flickers] == ["flicker"]
+    assert profiles_help().startswith("bright: all lights on, strong and white; dim: ")
+    assert profiles_help().count(";") == len(PROFILES) - 1
 
 
 def test_registering_a_name_twice_or_asking_for_an_unknown_one_fails():
