@@ -360,7 +360,10 @@ class StageLock:
 
 
 def _check_out_location(out: Path) -> None:
-    """--out must be creatable: its nearest existing ancestor a writable folder."""
+    """--out must be creatable: a named folder whose nearest existing ancestor is a writable
+    folder."""
+    if out.name in ("", ".", ".."):
+        raise UserError(f"--out: {str(out)!r} does not name a folder (give e.g. --out out/)")
     ancestor = out.parent
     while not ancestor.exists() and ancestor != ancestor.parent:
         ancestor = ancestor.parent

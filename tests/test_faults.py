@@ -271,6 +271,17 @@ def test_out_under_a_file(tmp_path, capsys):
     assert tree_digest(tmp_path) == before
 
 
+@pytest.mark.parametrize("out", [".", "..", "sub/.."])
+def test_out_must_name_a_folder(tmp_path, capsys, monkeypatch, out):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sub").mkdir()
+    before = tree_digest(tmp_path)
+    rc = main(["build", *TINY, "--out", out, "--overwrite"])
+    assert rc == 2
+    assert f"--out: {out!r} does not name a folder" in one_error_line(capsys)
+    assert tree_digest(tmp_path) == before
+
+
 def _read_only_folder(tmp_path: Path) -> Path:
     folder = tmp_path / "ro"
     folder.mkdir()
