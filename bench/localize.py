@@ -5,7 +5,8 @@ rate for every embedder, same-sequence and cross-sequence protocols.
                              [--dator CKPT] [--name localize]
 
 Builds the `simgen build --rooms 4 --preset P --seed S` scene when missing, runs `simgen localize`
-and writes bench/results/NAME.md (the table) and bench/results/NAME.json (its results.json).
+with every registered embedder that needs no checkpoint (and --dator's) and writes
+bench/results/NAME.md (the table) and bench/results/NAME.json (its results.json).
 """
 
 from __future__ import annotations
@@ -32,7 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args.scene.exists():
         subprocess.run([*simgen, "build", "--rooms", "4", "--preset", args.preset, "--seed",
                         str(args.seed), "--out", str(args.scene), "--quiet"], check=True)
-    embedders = ["oracle", "random", "colorhist", "random-vit"]
+    from eval.embedders import registered_embedders
+
+    embedders = [e.name for e in registered_embedders() if e.argument is None]
     if args.dator is not None:
         embedders.append(f"dator:{args.dator}")
     subprocess.run([*simgen, "localize", str(args.scene), "--embedder", *embedders,

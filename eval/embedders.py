@@ -169,10 +169,10 @@ class ColorHistEmbedder(Embedder):
 
     The cosine distance of two such rows is 1 - BC, BC the Bhattacharyya coefficient of the two
     smoothed histograms (and their L2 distance the Hellinger distance, times sqrt 2). Smoothing
-    makes it continuous: colours in neighbouring bins count as similar, and the kernel (radius
-    4 sigma) reaches every bin from every other, so two non-empty histograms never have BC = 0
-    and distances rarely tie. smooth = 0 is the hard histogram, where any two crops without a
-    shared bin are at distance exactly 1."""
+    makes it continuous: colours in neighbouring bins count as similar, and with smooth >= 1 the
+    kernel (radius 4 sigma) spreads every bin over at least 4 bins each way, so two non-empty
+    histograms always overlap (BC > 0: distances below 1) and distances rarely tie. smooth = 0
+    is the hard histogram, where any two crops without a shared bin are at distance exactly 1."""
 
     h_bins: int = 12
     s_bins: int = 4

@@ -1,4 +1,4 @@
-"""Pose errors and localization summaries (DESIGN.md section 6).
+"""Pose errors and localization summaries (conventions: docs/formats.md; poses camera-to-world).
 
     TE = |t_est - t_gt|                                   metres
     RE = arccos(clip((trace(R_gt^T R_est) - 1) / 2, -1, 1))   radians, the full geodesic angle

@@ -8,10 +8,15 @@ Protocol (as in fast-reid / torchreid):
   items with the same camid but another pid stay (they are valid distractors);
 - a query with no remaining true match is skipped; if no query is valid a UserError is raised.
 
-Ties: the gallery is sorted with a stable sort, so items at equal distance keep their gallery
-order (lower gallery index first). The result is therefore deterministic, and a tie between a
-match and a non-match is resolved by gallery order, not in the query's favour. Callers who want a
-pessimistic tie rule can order their gallery accordingly.
+Tie rule: the gallery is ranked with a stable sort, so items at exactly equal distance keep
+their gallery order (lower gallery index first): rank(j) = #{i: d_i < d_j} + #{i < j: d_i = d_j}.
+The result is deterministic for a given gallery order, and a tie between a match and a non-match
+goes to whichever comes first in the gallery, neither in the query's favour nor against it. So
+with ties, mAP and CMC depend on the gallery order; without ties they do not. A distance that
+saturates (e.g. 1 - cosine of hard histograms with no bin in common, exactly 1.0) ties often:
+eval.embedders' colour histogram is smoothed for that reason, and `python bench/reid_ties.py R`
+counts the ties and the mAP spread over gallery orders. Callers who want a pessimistic rule can
+order their gallery so that non-matches come first.
 
 Definitions, per valid query, over the filtered ranking (ranks 1-based):
     AP  = mean over true matches j of (matches within ranks <= r_j) / r_j
