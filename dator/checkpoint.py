@@ -63,8 +63,8 @@ def check_keys(state: dict, required: dict[str, type], path: Path) -> None:
         if kind is float:
             ok = isinstance(value, int | float) and not isinstance(value, bool)
         if not ok:
-            raise UserError(f"checkpoint {path}: {key!r} is a {type(value).__name__}, "
-                            f"not a {kind.__name__}")
+            raise UserError(f"checkpoint {path}: {key!r} should be {kind.__name__}, got "
+                            f"{type(value).__name__}")
 
 
 def read_checkpoint(path: Path, required: dict[str, type] = INFERENCE_KEYS) -> dict:
@@ -85,6 +85,36 @@ def read_checkpoint(path: Path, required: dict[str, type] = INFERENCE_KEYS) -> d
         )
     check_keys(state, required, path)
     return state
+
+
+def _first_detail(exc: Exception) -> str:
+    """The first informative line of a torch loading error (its first line is a header)."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return (lines[1] if len(lines) > 1 else lines[0]) if lines else type(exc).__name__
+
+
+def load_model_state(model: torch.nn.Module, weights: dict, path: Path) -> None:
+    """model.load_state_dict(weights), or a UserError naming the first key that does not fit."""
+    try:
+        result = model.load_state_dict(weights, strict=False)
+    except (RuntimeError, TypeError, AttributeError, ValueError) as exc:
+        raise UserError(f"checkpoint {path} does not match its own config: "
+                        f"{_first_detail(exc)}") from None
+    problems = [f"missing {k}" for k in result.missing_keys]
+    problems += [f"unexpected {k}" for k in result.unexpected_keys]
+    if problems:
+        raise UserError(f"checkpoint {path} does not match its own config: {problems[0]} "
+                        f"({len(problems)} key(s) in all)")
+
+
+def load_training_state(optimizer, scheduler, state: dict, path: Path) -> None:
+    """Optimizer and scheduler state from a checkpoint, or a one-line UserError."""
+    try:
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+    except (RuntimeError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise UserError(f"checkpoint {path}: its optimizer / scheduler state does not fit the "
+                        f"model: {_first_detail(exc)}") from None
 
 
 def checkpoint_config(state: dict) -> DatorConfig:

@@ -12,7 +12,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dator.checkpoint import check_same_config, checkpoint_config, read_checkpoint
+from dator.checkpoint import (
+    check_same_config,
+    checkpoint_config,
+    load_model_state,
+    read_checkpoint,
+)
 from dator.config import DataConfig, DatorConfig, get_config
 from dator.data import CropSet, eval_inputs, prepare_inputs
 from dator.model import MODES, Dator, retrieval_embedding
@@ -115,9 +120,5 @@ def load(
     if config is not None:
         check_same_config(state, get_config(config), path)
     model = Dator(stored, state["num_classes"])
-    try:
-        model.load_state_dict(state["model"])
-    except (RuntimeError, TypeError, AttributeError) as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise UserError(f"checkpoint {path} does not match its own config: {first}") from None
+    load_model_state(model, state["model"], path)
     return Embedder(model, stored, device)

@@ -42,6 +42,8 @@ from dator.checkpoint import (
     check_same_config,
     checkpoint_config,
     copy_atomic,
+    load_model_state,
+    load_training_state,
     read_checkpoint,
     save_atomic,
 )
@@ -279,7 +281,8 @@ def resumed_run(state: dict, path: Path, config: str | DatorConfig | None, epoch
                             f"from ({was}, {path}): leave --backbone-weights out")
     stored_random = bool(run.get("random_backbone", False))
     if random_backbone and not stored_random:
-        raise _differs("--random-backbone", True, False, path)
+        raise UserError(f"--random-backbone: the checkpoint's run did not use it ({path}); a "
+                        "resumed run takes its options from the checkpoint: leave it out")
     return RunOptions(stored, int(state["seed"]), stored_eval, backbone, stored_random)
 
 
@@ -325,13 +328,23 @@ class OverwriteGuard:
     def __enter__(self) -> OverwriteGuard:
         if not self.active:
             return self
-        for name in self.NAMES:
-            path = self.out_dir / name
-            if path.exists():
-                aside = self._aside_name(path)
-                os.replace(path, aside)
-                self.aside.append((path, aside))
+        try:
+            for name in self.NAMES:
+                path = self.out_dir / name
+                if path.exists():
+                    aside = self._aside_name(path)
+                    os.replace(path, aside)
+                    self.aside.append((path, aside))
+        except BaseException:  # an interrupt half way: put back what was set aside
+            self._restore()
+            raise
         return self
+
+    def _restore(self) -> None:
+        for path, aside in self.aside:
+            path.unlink(missing_ok=True)
+            os.replace(aside, path)
+        self.aside = []
 
     def commit(self) -> None:
         for _, aside in self.aside:
@@ -342,12 +355,10 @@ class OverwriteGuard:
         if exc_type is None:
             self.commit()
             return
-        if self.aside:
+        if self.aside:  # no new checkpoint yet: drop the new run's files, put the old ones back
             for name in self.NAMES:
                 (self.out_dir / name).unlink(missing_ok=True)
-            for path, aside in self.aside:
-                os.replace(aside, path)
-            self.aside = []
+            self._restore()
 
 
 # ---------------------------------------------------------------- the loop
@@ -657,14 +668,8 @@ def train(
     )
     progress_state = Progress()
     if state is not None:
-        try:
-            model.load_state_dict(state["model"])
-            optimizer.load_state_dict(state["optimizer"])
-            scheduler.load_state_dict(state["scheduler"])
-        except (RuntimeError, ValueError, KeyError, TypeError) as exc:
-            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise UserError(f"checkpoint {resume_from} does not match its own config: "
-                            f"{first}") from None
+        load_model_state(model, state["model"], resume_from)
+        load_training_state(optimizer, scheduler, state, resume_from)
         progress_state = Progress(
             state["epoch"], state["step_in_epoch"], state["global_step"], state["best_map"]
         )

@@ -1,0 +1,218 @@
+"""`simgen train` under bad input, faults and interruptions: exit code, one line, and what is
+on disk is exactly what was there before."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from dator.checkpoint import read_checkpoint
+from dator.cli import main as train_main
+from dator.toyset import make_toy_reid_set
+
+REPO = Path(__file__).resolve().parents[1]
+OUTPUTS = ("last.pt", "best.pt", "log.jsonl")
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.fixture(scope="module")
+def toy_root(tmp_path_factory):
+    return make_toy_reid_set(tmp_path_factory.mktemp("toy_reid"))
+
+
+def _train(*args: str) -> int:
+    return train_main([*map(str, args), "--quiet"])
+
+
+@pytest.fixture(scope="module")
+def trained(toy_root, tmp_path_factory):
+    """A finished 2-step tiny run with evaluation, seed 3: last.pt, best.pt, log.jsonl."""
+    out = tmp_path_factory.mktemp("trained")
+    assert _train(toy_root, "--out", out, "--max-steps", "2", "--seed", "3") == 0
+    return out
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def _one_line_error(capsys, *fragments: str) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "Traceback" not in err
+    for fragment in fragments:
+        assert fragment in err, err
+    return err
+
+
+def test_out_naming_a_file_or_under_a_file(toy_root, tmp_path, capsys):
+    target = tmp_path / "notes.txt"
+    target.write_text("keep me\n")
+    assert _train(toy_root, "--out", target, "--max-steps", "1") == 2
+    _one_line_error(capsys, f"--out {target} is a file, not a folder")
+    assert _train(toy_root, "--out", target / "ckpt", "--max-steps", "1") == 2
+    _one_line_error(capsys, f"is under {target}, which is a file")
+    assert target.read_text() == "keep me\n" and sorted(tmp_path.iterdir()) == [target]
+
+
+def test_bad_devices(toy_root, tmp_path, capsys):
+    out = tmp_path / "ckpt"
+    assert _train(toy_root, "--out", out, "--device", "bogus") == 2
+    _one_line_error(capsys, "--device 'bogus' is not a torch device (cpu, cuda, cuda:N)")
+    assert _train(toy_root, "--out", out, "--device", "mps") == 2
+    _one_line_error(capsys, "--device 'mps': only cpu and cuda[:N] are supported")
+    if not torch.cuda.is_available():
+        assert _train(toy_root, "--out", out, "--device", "cuda") == 2
+        _one_line_error(capsys, "--device cuda: this torch has no CUDA", "use --device cpu")
+    assert not out.exists()
+
+
+def test_paper_config_refuses_a_frozen_random_backbone(toy_root, tmp_path, capsys):
+    out = tmp_path / "ckpt"
+    assert _train(toy_root, "--config", "paper", "--out", out) == 2
+    _one_line_error(capsys, "config 'paper' freezes its backbones", "--backbone-weights PATH",
+                    "--random-backbone")
+    assert _train(toy_root, "--out", out, "--backbone-family", "clip") == 2
+    _one_line_error(capsys, "--backbone-family needs --backbone-weights")
+    weights = tmp_path / "vit.pth"
+    weights.write_bytes(b"x")
+    assert _train(toy_root, "--config", "paper", "--out", out, "--random-backbone",
+                  "--backbone-weights", weights) == 2
+    _one_line_error(capsys, "--random-backbone and --backbone-weights contradict each other")
+    assert not out.exists()
+
+
+def test_resume_takes_the_options_from_the_checkpoint(toy_root, trained, tmp_path):
+    """The issue's case: a run started with --seed 3, resumed without --seed, must go on with
+    seed 3 and end where the uninterrupted run ends."""
+    part, straight = tmp_path / "part", tmp_path / "straight"
+    assert _train(toy_root, "--out", part, "--max-steps", "1", "--seed", "3",
+                  "--eval-every", "0") == 0
+    assert _train(toy_root, "--out", part, "--max-steps", "2", "--resume") == 0
+    assert _train(toy_root, "--out", straight, "--max-steps", "2", "--seed", "3",
+                  "--eval-every", "0") == 0
+    a, b = read_checkpoint(part / "last.pt"), read_checkpoint(straight / "last.pt")
+    assert a["seed"] == b["seed"] == 3 and a["run"]["eval_every"] == 0
+    assert a["global_step"] == b["global_step"] == 2
+    for key, value in b["model"].items():
+        assert torch.equal(value, a["model"][key]), key
+    assert "eval" not in (part / "log.jsonl").read_text()  # --eval-every 0 came back too
+
+
+@pytest.mark.parametrize("flags, message", [
+    (("--seed", "0"), "--seed 0 differs from the checkpoint's 3"),
+    (("--epochs", "5"), "--epochs 5 differs from the checkpoint's 60"),
+    (("--eval-every", "2"), "--eval-every 2 differs from the checkpoint's 1"),
+    (("--config", "paper"), "is from config 'tiny', not 'paper'"),
+    (("--random-backbone",), "--random-backbone: the checkpoint's run did not use it"),
+])
+def test_resume_with_a_differing_option_is_refused(toy_root, trained, capsys, flags, message):
+    before = _snapshot(trained)
+    assert _train(toy_root, "--out", trained, "--max-steps", "3", "--resume", *flags) == 2
+    _one_line_error(capsys, message)
+    assert _snapshot(trained) == before
+
+
+@pytest.mark.parametrize("drop", ["optimizer", "num_classes", "model", "seed"])
+def test_checkpoint_with_missing_keys(toy_root, trained, tmp_path, capsys, drop):
+    import dator
+    from simgen.errors import UserError
+
+    state = torch.load(trained / "last.pt", weights_only=True)
+    del state[drop]
+    broken = tmp_path / "ckpt"
+    broken.mkdir()
+    torch.save(state, broken / "last.pt")
+    before = _snapshot(broken)
+    assert _train(toy_root, "--out", broken, "--resume") == 2
+    _one_line_error(capsys, f"lacks '{drop}'", "not a complete DATOR checkpoint")
+    assert _snapshot(broken) == before
+    if drop in ("model", "num_classes"):  # what inference needs
+        with pytest.raises(UserError, match=f"lacks '{drop}'"):
+            dator.load(broken / "last.pt")
+    else:
+        assert dator.load(broken / "last.pt").dim == 128
+
+
+def test_checkpoint_with_a_mistyped_or_foreign_model(toy_root, trained, tmp_path, capsys):
+    state = torch.load(trained / "last.pt", weights_only=True)
+    broken = tmp_path / "ckpt"
+    broken.mkdir()
+    torch.save({**state, "epoch": "1"}, broken / "last.pt")
+    assert _train(toy_root, "--out", broken, "--resume") == 2
+    _one_line_error(capsys, "'epoch' should be int, got str")
+    model = dict(state["model"])
+    model.pop(next(k for k in model if k.startswith("fusion.")))
+    torch.save({**state, "model": model}, broken / "last.pt")
+    before = _snapshot(broken)
+    assert _train(toy_root, "--out", broken, "--resume") == 2
+    _one_line_error(capsys, "does not match its own config: missing fusion.")
+    assert _snapshot(broken) == before
+
+
+def test_overwrite_replaces_only_after_the_first_checkpoint(toy_root, trained, tmp_path):
+    out = tmp_path / "ckpt"
+    out.mkdir()
+    for name in OUTPUTS:
+        (out / name).write_bytes((trained / name).read_bytes())
+    assert _train(toy_root, "--out", out, "--max-steps", "1", "--overwrite",
+                  "--eval-every", "0") == 0
+    # The new run evaluates nothing, so no best.pt; nothing of the old run is left, hidden or not.
+    assert sorted(p.name for p in out.iterdir()) == ["last.pt", "log.jsonl"]
+    assert read_checkpoint(out / "last.pt")["global_step"] == 1
+    assert len((out / "log.jsonl").read_text().splitlines()) == 1
+
+
+def test_interrupted_overwrite_keeps_the_old_checkpoints(trained, tmp_path):
+    """Ctrl-C during the new run's first epoch: exit 130, the old files back byte for byte."""
+    big = make_toy_reid_set(tmp_path / "big", crops_per_id=300)  # a first epoch of ~75 steps
+    out = tmp_path / "ckpt"
+    out.mkdir()
+    for name in OUTPUTS:
+        (out / name).write_bytes((trained / name).read_bytes())
+    before = _snapshot(out)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "simgen.cli", "train", str(big), "--out", str(out), "--overwrite",
+         "--quiet", "--threads", "1"],
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while len(list(out.glob(".*.overwritten-*"))) < len(OUTPUTS):  # training has begun
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "training did not start"
+            time.sleep(0.02)
+        assert not (out / "last.pt").exists()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "simgen train: interrupted"
+    assert _snapshot(out) == before  # nothing new, nothing hidden left behind
+
+
+def test_quiet_and_its_old_spelling(toy_root, tmp_path, capsys):
+    import argparse
+
+    from dator.cli import add_train_arguments
+
+    parser = argparse.ArgumentParser()
+    add_train_arguments(parser)
+    for flag in ("--quiet", "--no-progress"):
+        assert parser.parse_args([str(toy_root), "--out", "x", flag]).quiet is True
+    assert parser.parse_args([str(toy_root), "--out", "x"]).quiet is False
+    text = parser.format_help()
+    assert "--quiet" in text and "--no-progress" not in text
+    assert train_main([str(toy_root), "--out", str(tmp_path / "c"), "--max-steps", "1",
+                       "--eval-every", "0", "--no-progress"]) == 0
+    assert capsys.readouterr().err == ""  # no bars, no log lines
