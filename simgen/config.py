@@ -77,9 +77,11 @@ class RoomProgram:
     weight: float = option(1.0, range=(0.001, 1000.0), help="relative frequency of this room")
     size: tuple[tuple[float, float], tuple[float, float]] = option(
         ((4.0, 6.0), (4.0, 6.0)), range=(1.5, 30.0), help="[[x min, x max], [y min, y max]] metres")
-    furniture: tuple[FurnitureRule, ...] = option((), length=(0, 64))
-    floor_colour: tuple[float, float, float] = option((0.55, 0.5, 0.45), range=(0.0, 1.0))
-    wall_colour: tuple[float, float, float] = option((0.85, 0.84, 0.8), range=(0.0, 1.0))
+    furniture: tuple[FurnitureRule, ...] = option((), length=(0, 64), help="furniture rules")
+    floor_colour: tuple[float, float, float] = option((0.55, 0.5, 0.45), range=(0.0, 1.0),
+                                                      help="linear RGB")
+    wall_colour: tuple[float, float, float] = option((0.85, 0.84, 0.8), range=(0.0, 1.0),
+                                                     help="linear RGB")
 
     def check(self) -> None:
         for axis, pair in zip("xy", self.size, strict=True):
@@ -120,17 +122,19 @@ class TrajectoryConfig:
 
 @dataclass(frozen=True)
 class Preset:
-    name: str
-    description: str = ""
+    name: str = option(help="the preset's name (default: the file name)")
+    description: str = option("", help="one line for listings")
     rooms: int = option(4, range=(1, MAX_ROOMS), help="rooms when --rooms is not given")
     twin_variation: float = option(0.3, range=(0.0, 1.0), help="0 = twins are identical copies")
     wall_height: tuple[float, float] = option((2.6, 3.0), range=(2.2, 5.0), help="min, max metres")
-    wall_thickness: float = option(0.12, range=(0.02, 0.5))
-    door_width: float = option(1.1, range=(0.8, 2.0))
-    door_height: float = option(2.1, range=(1.9, 5.0), help="below wall_height's min")
+    wall_thickness: float = option(0.12, range=(0.02, 0.5), help="metres")
+    door_width: float = option(1.1, range=(0.8, 2.0),
+                               help="metres; every room side must be at least door_width + 0.7")
+    door_height: float = option(2.1, range=(1.9, 5.0), help="metres, below wall_height's min")
     extra_door_prob: float = option(0.3, range=(0.0, 1.0),
                                     help="chance of a door between two other neighbours")
-    room_programs: tuple[RoomProgram, ...] = option((), length=(1, 64))
+    room_programs: tuple[RoomProgram, ...] = option((), length=(1, 64),
+                                                    help="the kinds of room ([[room_programs]])")
     first_rooms: tuple[str, ...] = option((), choices=ROOM_TYPES, kind="room type", length=(0, MAX_ROOMS),
                                           help="room types forced for the first rooms, in order")
     lighting: LightingConfig = option(LightingConfig())
@@ -157,14 +161,16 @@ class Preset:
 
 @dataclass(frozen=True)
 class BuildOptions:
-    rooms: int = option(range=BUILD_LIMITS["rooms"], flag="--rooms")
-    seed: int = option(0, range=BUILD_LIMITS["seed"], flag="--seed")
-    sequences: int = option(2, range=BUILD_LIMITS["sequences"], flag="--sequences")
+    rooms: int = option(range=BUILD_LIMITS["rooms"], flag="--rooms", help="rooms in the scene")
+    seed: int = option(0, range=BUILD_LIMITS["seed"], flag="--seed", help="random seed")
+    sequences: int = option(2, range=BUILD_LIMITS["sequences"], flag="--sequences",
+                            help="posed RGB-D sequences")
     frames: int = option(300, range=BUILD_LIMITS["frames"], flag="--frames",
                          help="frames per sequence")
-    width: int = option(640, range=BUILD_LIMITS["width"], flag="--size")
-    height: int = option(480, range=BUILD_LIMITS["height"], flag="--size")
-    workers: int = option(1, range=BUILD_LIMITS["workers"], flag="--workers")
+    width: int = option(640, range=BUILD_LIMITS["width"], flag="--size", help="image width, px")
+    height: int = option(480, range=BUILD_LIMITS["height"], flag="--size", help="image height, px")
+    workers: int = option(1, range=BUILD_LIMITS["workers"], flag="--workers",
+                          help="render processes (the frames do not depend on it)")
     antialias: bool = option(False, flag="--antialias",
                              help="4x MSAA on the colour pass: smoother edges, ~40% slower")
 

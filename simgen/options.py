@@ -15,6 +15,7 @@ Declare the options as a frozen dataclass and put each field's rules next to it:
     cfg = load_options(TrajectoryConfig, tomllib.loads(text)["trajectory"], where="preset 'lab'")
     cfg = check_options(TrajectoryConfig(frames=10))     # validate one built in Python
     data = options_to_dict(cfg)                          # JSON-able again (tuples -> lists)
+    print(options_table(TrajectoryConfig))               # Markdown reference of every field
 
 Supported field types: `str`, `int`, `float`, `bool`, `X | None`, `Literal[...]`, `tuple[X, ...]`,
 fixed tuples `tuple[X, Y]`, `dict[str, X]` and nested dataclasses. The loader is strict: a bool is
@@ -111,6 +112,67 @@ def options_to_dict(obj: Any) -> Any:
 def field_help(cls: type) -> dict[str, str]:
     """Each field's `help` text (fields without one are left out)."""
     return {f.name: f.metadata["help"] for f in dataclasses.fields(cls) if "help" in f.metadata}
+
+
+def options_table(cls: type) -> str:
+    """A Markdown table of every field (nested ones as `lighting.ambient`, `room_programs[].type`)
+    with its type, default, allowed values and help text: the reference for docs and --help."""
+    rows = ["| field | type | default | allowed | meaning |", "|---|---|---|---|---|"]
+    rows += [f"| `{path}` | {kind} | {default} | {allowed} | {meaning} |"
+             for path, kind, default, allowed, meaning in _describe(cls, "")]
+    return "\n".join(rows) + "\n"
+
+
+def _describe(cls: type, prefix: str) -> list[tuple[str, str, str, str, str]]:
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        tp, path = hints[f.name], _join(prefix, f.name)
+        inner = _nested_dataclass(tp)
+        if inner is not None:
+            out += _describe(inner, path + ("[]" if inner is not tp else ""))
+            continue
+        meta = f.metadata
+        default = ("required" if f.default is _MISSING and f.default_factory is _MISSING
+                   else json.dumps(options_to_dict(f.default)) if f.default is not _MISSING else "")
+        allowed = []
+        if "range" in meta:
+            allowed.append(f"{_num(meta['range'][0])} to {_num(meta['range'][1])}")
+        if "choices" in meta:
+            choices = meta["choices"]
+            allowed.append(", ".join(choices() if callable(choices) else choices))
+        if typing.get_origin(tp) is Literal:
+            allowed.append(", ".join(map(str, typing.get_args(tp))))
+        if "length" in meta:
+            allowed.append(f"{meta['length'][0]} to {meta['length'][1]} entries")
+        out.append((path, _type_name(tp), default.replace("|", "\\|"), "; ".join(allowed),
+                    meta.get("help", "")))
+    return out
+
+
+def _nested_dataclass(tp: Any) -> type | None:
+    if dataclasses.is_dataclass(tp):
+        return tp
+    args = typing.get_args(tp)
+    if typing.get_origin(tp) is tuple and len(args) == 2 and args[1] is Ellipsis:
+        return args[0] if dataclasses.is_dataclass(args[0]) else None
+    return None
+
+
+def _type_name(tp: Any) -> str:
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in args)
+    if origin is Literal:
+        return "str"
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"list of {_type_name(args[0])}"
+        return "[" + ", ".join(_type_name(a) for a in args) + "]"
+    if origin is dict:
+        return f"table of {_type_name(args[1])}"
+    return {type(None): "none", bool: "bool", int: "int", float: "float", str: "str"}.get(
+        tp, getattr(tp, "__name__", str(tp)))
 
 
 def allowed_range(cls: type, name: str) -> tuple[float, float]:

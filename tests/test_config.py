@@ -19,6 +19,7 @@ from simgen.options import (
     field_help,
     load_options,
     option,
+    options_table,
     options_to_dict,
 )
 
@@ -144,6 +145,20 @@ def test_check_options_validates_objects_built_in_python():
         check_options(Outer(inner=Inner(period=math.nan)))
     with pytest.raises(UserError, match=r"^--frames: 0 is outside \[2, 1000\]$"):
         check_options(Outer(frames=0), flags=True)
+
+
+def test_options_table_documents_every_field_with_its_rules():
+    table = options_table(Outer).splitlines()
+    assert table[0] == "| field | type | default | allowed | meaning |"
+    assert "| `frames` | int | 300 | 2 to 1000 |  |" in table
+    assert "| `inner.period` | float | 4.0 | 0.5 to 100.0 | metres per sweep |" in table
+    assert "| `inner.colours` | list of str | [\"red\"] | red, green; 1 to 3 entries |  |" in table
+    assert "| `mode` | str | \"fast\" | fast, exact |  |" in table
+    assert "| `label` | str or none | null |  |  |" in table
+    assert len(table) == 2 + 8  # seven fields, `inner` replaced by its two
+    preset = options_table(Preset)
+    assert "| `room_programs[].furniture[].count` | [int, int] | [1, 1] | 0 to 64 |" in preset
+    assert f"| {', '.join(profile_names())}; 1 to 64 entries |" in preset
 
 
 def test_metadata_helpers():
