@@ -31,7 +31,6 @@ OLD_CROP_NAME_RE = re.compile(r"^\d{5}_c\d{2}s\d{4}_\d{6}_\d{2}_rgb\.png$")
 MARKET_DIR = Path("market1501") / "Market-1501-v15.09.15"
 MARKET_MAX_PID = 1501  # the loaders assert 0 <= pid <= 1501
 MARKET_MAX_CAMERA = 6  # ... and 1 <= camid <= 6
-MARKET_NAME_RE = re.compile(r"([-\d]+)_c(\d)")  # the loaders' regex, searched in the path
 
 
 @dataclass(frozen=True, order=True)
