@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from simgen.dataset import DEPTH_SCALE, encode_depth
 from simgen.errors import UserError
 from simgen.sensors import (
     ActiveStereoDepth,
@@ -34,7 +35,7 @@ from simgen.sensors.colour import (
     srgb_to_linear,
     vignetting_map,
 )
-from simgen.sensors.depth import kinect_axial_sigma_m, offset_shadow
+from simgen.sensors.depth import incidence_cos, jitter_pixels, kinect_axial_sigma_m, offset_shadow
 
 H, W = 480, 640
 FX = 525.0  # TUM's colour camera
@@ -85,6 +86,66 @@ def test_kinect_depths_are_quantized_disparities(z):
     near_z = values[np.argsort(np.abs(values - z))[:3]]
     gaps = np.diff(np.sort(near_z))
     np.testing.assert_allclose(gaps, z ** 2 / fb / p.subpixel_steps, rtol=0.05)
+    # the steps survive the TUM encoding (0.2 mm units)
+    stored = np.unique(encode_depth(depth)).astype(np.float64) / DEPTH_SCALE
+    stored = stored[stored > 0]
+    assert len(stored) == len(values)
+    np.testing.assert_allclose(np.diff(np.sort(stored[np.argsort(np.abs(stored - z))[:3]])),
+                               z ** 2 / fb / p.subpixel_steps, rtol=0.1)
+
+
+def tilted_plane(alpha: float, z_centre: float) -> tuple[np.ndarray, np.ndarray]:
+    """A plane through (0, 0, z_centre) turned by alpha about the camera's y axis: its depth map
+    and the analytic |cos| of each ray's incidence angle."""
+    x = ((np.arange(W) - K[0, 2]) / FX)[None, :].repeat(H, 0)
+    y = ((np.arange(H) - K[1, 2]) / FX)[:, None].repeat(W, 1)
+    denom = 1 + x * math.tan(alpha)
+    depth = np.where(denom > 0.25, z_centre / np.maximum(denom, 0.25), 0.0).astype(np.float32)
+    cos = np.abs(x * math.sin(alpha) + math.cos(alpha)) / np.sqrt(x ** 2 + y ** 2 + 1)
+    return depth, cos
+
+
+def test_incidence_angle_from_the_depth_map_matches_the_plane():
+    depth, cos = tilted_plane(math.radians(60), 2.0)
+    inner = np.zeros_like(depth, bool)
+    inner[1:-1, 1:-1] = depth[1:-1, 1:-1] > 0
+    inner[:, :260] = False  # away from where the plane leaves the image
+    np.testing.assert_allclose(incidence_cos(depth, K)[inner], cos[inner], atol=2e-3)
+    np.testing.assert_allclose(incidence_cos(wall(1.0), K)[1:-1, 1:-1],
+                               1 / np.sqrt(1 + ((np.arange(1, W - 1) - K[0, 2]) / FX)[None] ** 2
+                                           + ((np.arange(1, H - 1) - K[1, 2]) / FX)[:, None] ** 2),
+                               atol=1e-5)
+
+
+def test_kinect_noise_grows_toward_grazing_incidence_as_nguyen_model():
+    alpha, zc = math.radians(75), 1.5
+    depth, cos = tilted_plane(alpha, zc)
+    p = StructuredLightDepth()
+    _, out, _ = apply_sensor(depth_only(p), GREY, depth, K, np.random.default_rng(12))
+    cols = slice(int(K[0, 2]) - 5, int(K[0, 2]) + 6)
+    valid = out[:, cols] > 0
+    assert valid.mean() > 0.99
+    sigma = p.axial_sigma_m(depth[:, cols], np.arccos(cos[:, cols]))
+    assert float(p.axial_sigma_m(zc, alpha)) > 1.4 * float(p.axial_sigma_m(zc))  # the angle term counts
+    z_err = (out[:, cols] - depth[:, cols]) / sigma
+    assert z_err[valid].std() == pytest.approx(1.0, rel=0.1)
+
+
+def test_lateral_jitter_moves_an_edge_by_a_rounded_gaussian():
+    from scipy.stats import norm
+
+    depth = np.full((4000, 16), 2.0, np.float32)
+    depth[:, 8:] = 1.0
+    out = jitter_pixels(depth, 0.8, np.random.default_rng(13))
+    for col, shift in ((7, 1), (6, 2), (8, -1), (9, -2)):
+        reads_other = (out[:, col] != depth[0, col]).mean()
+        expected = 1 - norm.cdf((abs(shift) - 0.5) / 0.8)  # P(offset rounds to reach across)
+        assert reads_other == pytest.approx(expected, abs=0.02)
+    band = np.zeros_like(depth, bool)
+    band[:, 6:10] = True
+    out = jitter_pixels(depth, 2.0, np.random.default_rng(13), where=band)
+    assert (out[:, :6] == 2.0).all() and (out[:, 10:] == 1.0).all()  # only pixels in `where` move
+    assert (out[:, 6:8] == 1.0).mean() > 0.1
 
 
 @pytest.mark.parametrize("z, valid_fraction", [(0.4, 0.0), (0.6, 1.0), (4.3, 1.0), (4.8, 0.0)])

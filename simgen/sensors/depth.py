@@ -48,25 +48,62 @@ def quantization_step_m(z: float | np.ndarray, focal_baseline: float, steps_per_
     return np.square(z) / (focal_baseline * steps_per_px)
 
 
-def kinect_axial_sigma_m(z: float | np.ndarray, a: float, b: float, z0: float):
+def angle_factor(theta: float | np.ndarray):
+    """theta / (pi/2 - theta), the growth of Nguyen et al.'s noise terms toward grazing incidence."""
+    return theta / (np.float32(np.pi / 2) - theta)
+
+
+def kinect_axial_sigma_m(z: float | np.ndarray, a: float, b: float, z0: float,
+                         theta: float | np.ndarray = 0.0, c: float = 0.0):
     """Nguyen, Izadi, Lovell 2012 (3DIMPVT, "Modeling Kinect sensor noise for improved 3D
-    reconstruction and tracking"), axial noise of a Kinect v1: sigma_z = a + b (z - z0)^2 with
-    a = 0.0012 m, b = 0.0019 /m, z0 = 0.4 m, for surfaces up to about 60 degrees off-axis."""
-    return a + b * np.square(np.asarray(z) - z0)  # keeps a float32 map float32
+    reconstruction and tracking"), axial noise of a Kinect v1 at depth z and incidence angle theta:
+    sigma_z = a + b (z - z0)^2 + c / sqrt(z) * (theta / (pi/2 - theta))^2, with a = 0.0012 m,
+    b = 0.0019 /m, z0 = 0.4 m, c = 0.0001 m^1.5; the last term matters only near grazing."""
+    z = np.asarray(z)
+    out = a + b * np.square(z - z0)  # keeps a float32 map float32
+    if c:
+        out = out + c / np.sqrt(np.maximum(z, 1e-3)) * np.square(angle_factor(theta))
+    return out
 
 
-def jitter_pixels(depth_m: np.ndarray, sigma_px: float, rng: np.random.Generator,
+def incidence_cos(depth_m: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """|cos| of the angle between each pixel's ray and its surface normal, the normal from central
+    differences of the back-projected points (1 where a neighbour has no reading)."""
+    h, w = depth_m.shape
+    x = ((np.arange(w, dtype=np.float32) - k[0, 2]) / k[0, 0])[None, :]
+    y = ((np.arange(h, dtype=np.float32) - k[1, 2]) / k[1, 1])[:, None]
+    z = depth_m.astype(np.float32, copy=False)
+    points = (x * z, y * z, z)
+
+    def d_u(a):
+        return np.concatenate([a[:, 1:2] - a[:, :1], a[:, 2:] - a[:, :-2], a[:, -1:] - a[:, -2:-1]], 1)
+
+    def d_v(a):
+        return np.concatenate([a[1:2] - a[:1], a[2:] - a[:-2], a[-1:] - a[-2:-1]], 0)
+
+    (ux, uy, uz), (vx, vy, vz) = (d_u(c) for c in points), (d_v(c) for c in points)
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    norm = np.sqrt((nx * nx + ny * ny + nz * nz) * (x * x + y * y + 1))
+    cos = np.ones_like(z)
+    inside = cv2.erode((depth_m > 0).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & (norm > 0)
+    np.divide(np.abs(nx * x + ny * y + nz), norm, out=cos, where=inside)
+    return np.minimum(cos, 1.0)
+
+
+def jitter_pixels(depth_m: np.ndarray, sigma_px: float | np.ndarray, rng: np.random.Generator,
                   where: np.ndarray | None = None) -> np.ndarray:
     """Lateral noise: a pixel reads the depth of a neighbour at a Gaussian offset (sigma_px per
-    axis, rounded to whole pixels). Only pixels in `where` move (all if None): on smooth surfaces
+    axis, a number or a per-pixel map, rounded to whole pixels). Only pixels in `where` move (all
+    if None): on smooth surfaces
     the shift changes almost nothing, at depth edges it makes the ragged, wandering boundaries of
     a real sensor (Nguyen et al. 2012 measure a lateral sigma of about 0.8-1 px; Handa et al. 2014
     shift pixels the same way)."""
-    if sigma_px == 0:
+    if not np.any(sigma_px):
         return depth_m
     h, w = depth_m.shape
     ys, xs = np.nonzero(np.ones((h, w), bool) if where is None else where)
-    offsets = np.rint(rng.standard_normal((2, ys.size), dtype=np.float32) * sigma_px).astype(np.intp)
+    sigma = sigma_px[ys, xs] if isinstance(sigma_px, np.ndarray) else np.float32(sigma_px)
+    offsets = np.rint(rng.standard_normal((2, ys.size), dtype=np.float32) * sigma).astype(np.intp)
     out = depth_m.copy()
     out[ys, xs] = depth_m[np.clip(ys + offsets[0], 0, h - 1), np.clip(xs + offsets[1], 0, w - 1)]
     return out
@@ -124,14 +161,16 @@ class StructuredLightDepth(Ranged):
       applications"), whose depth resolution grows as z^2 / (f b) / 8; the same 1/8-px
       quantization of a noisy disparity is the ICL-NUIM model (Handa, Whelan, McDonald, Davison
       2014, ICRA, "A benchmark for RGB-D visual odometry, 3D reconstruction and SLAM").
-    - Axial noise sigma_z = 0.0012 + 0.0019 (z - 0.4)^2 m (Nguyen, Izadi, Lovell 2012). The curve is
-      a real sensor's total error, quantization included, so the Gaussian disparity noise carries
-      the variance the quantizer does not add (Sheppard: a quantizer of step q adds q^2 / 12).
-    - Lateral noise: pixel jitter of `lateral_sigma_px` within 3 sigma of depth discontinuities
-      (Nguyen et al. 2012).
+    - Axial noise sigma_z = 0.0012 + 0.0019 (z - 0.4)^2 + 0.0001 / sqrt(z) (theta / (pi/2 - theta))^2
+      m, theta the incidence angle (Nguyen, Izadi, Lovell 2012). The curve is a real sensor's
+      total error, quantization included, so the Gaussian disparity noise carries the variance
+      the quantizer does not add (Sheppard: a quantizer of step q adds q^2 / 12).
+    - Lateral noise: pixel jitter of sigma_L = 0.8 + 0.035 theta / (pi/2 - theta) px (Nguyen et
+      al. 2012) within 3 sigma of depth discontinuities, the only place it shows.
     - No reading outside 0.5-4.5 m (Khoshelham and Elberink report 0.5-5 m with the error
       unusable beyond about 4-5 m), where the correlation window straddles a depth discontinuity
-      (a disparity range above `edge_disparity_px` within `edge_radius_px`), and in the shadow of
+      (a disparity range above `edge_disparity_px` within `edge_radius_px`), at incidence beyond
+      `max_incidence_deg` (the pattern is too foreshortened to match), and in the shadow of
       the IR projector, which sits `projector_offset_m` along the camera's x axis (+0.075: on the
       camera's right as it looks out; the shadow falls left of near objects).
     """
@@ -142,7 +181,10 @@ class StructuredLightDepth(Ranged):
     axial_a_m: float = 0.0012
     axial_b_per_m: float = 0.0019
     axial_z0_m: float = 0.4
+    axial_angle_m: float = 0.0001
     lateral_sigma_px: float = 0.8
+    lateral_angle_px: float = 0.035
+    max_incidence_deg: float = 85.0
     min_range_m: float = 0.5
     max_range_m: float = 4.5
     edge_disparity_px: float = 2.0
@@ -155,7 +197,8 @@ class StructuredLightDepth(Ranged):
     RANGES: ClassVar[dict] = {
         "focal_px": (50.0, 5000.0), "baseline_m": (0.005, 1.0), "subpixel_steps": (1.0, 64.0),
         "axial_a_m": (0.0, 0.1), "axial_b_per_m": (0.0, 0.1), "axial_z0_m": (0.0, 2.0),
-        "lateral_sigma_px": (0.0, 5.0), "min_range_m": (0.0, 10.0), "max_range_m": (0.1, 20.0),
+        "axial_angle_m": (0.0, 0.1), "lateral_sigma_px": (0.0, 5.0), "lateral_angle_px": (0.0, 1.0),
+        "max_incidence_deg": (1.0, 89.0), "min_range_m": (0.0, 10.0), "max_range_m": (0.1, 20.0),
         "edge_disparity_px": (0.1, 1000.0), "edge_radius_px": (0, 5), "projector_offset_m": (-1.0, 1.0),
     }
 
@@ -167,25 +210,35 @@ class StructuredLightDepth(Ranged):
     def to_dict(self) -> dict:
         return {"kind": self.KIND, **super().to_dict()}
 
-    def gaussian_sigma_m(self, z: np.ndarray) -> np.ndarray:
+    def axial_sigma_m(self, z, theta=0.0):
+        """The model's total axial noise at depth z and incidence theta (radians)."""
+        return kinect_axial_sigma_m(z, self.axial_a_m, self.axial_b_per_m, self.axial_z0_m, theta,
+                                    self.axial_angle_m)
+
+    def gaussian_sigma_m(self, z: np.ndarray, theta: float | np.ndarray = 0.0) -> np.ndarray:
         """The Gaussian part of the axial noise: the Nguyen curve less the quantizer's share."""
         z = np.asarray(z, dtype=np.float32)
-        total = kinect_axial_sigma_m(z, self.axial_a_m, self.axial_b_per_m, self.axial_z0_m)
+        total = self.axial_sigma_m(z, theta)
         step = quantization_step_m(z, self.focal_px * self.baseline_m, self.subpixel_steps)
         return np.sqrt(np.maximum(np.square(total) - np.square(step) / 12.0, 0.0))
 
     def apply(self, depth_m: np.ndarray, k: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         fb = self.focal_px * self.baseline_m
         keep = (depth_m > 0) & ~offset_shadow(depth_m, float(k[0, 0]), self.projector_offset_m)
+        theta = np.arccos(incidence_cos(depth_m, k))
+        theta_max = np.float32(np.radians(self.max_incidence_deg))
+        keep &= theta <= theta_max
+        theta = np.minimum(theta, theta_max)
         jumps = disparity_jumps(disparity_px(depth_m, fb), max(self.edge_radius_px, 1))
         edges = jumps > self.edge_disparity_px
         if self.edge_radius_px > 0:
             keep &= ~edges
+        lateral = self.lateral_sigma_px + self.lateral_angle_px * angle_factor(theta)
         band = near(edges, int(np.ceil(3 * self.lateral_sigma_px)))
-        z = jitter_pixels(depth_m.astype(np.float32, copy=False), self.lateral_sigma_px, rng, band)
+        z = jitter_pixels(depth_m.astype(np.float32, copy=False), lateral, rng, band)
         disp = disparity_px(z, fb)
         # d(disp)/dz = fb / z^2 = disp^2 / fb
-        sigma_d = (self.gaussian_sigma_m(z) * (np.square(disp) / fb)).astype(np.float32)
+        sigma_d = (self.gaussian_sigma_m(z, theta) * (np.square(disp) / fb)).astype(np.float32)
         sigma_d *= rng.standard_normal(z.shape, dtype=np.float32)
         measured = depth_from_disparity(quantize_disparity(disp + sigma_d, self.subpixel_steps), fb)
         keep &= (measured >= self.min_range_m) & (measured <= self.max_range_m)
