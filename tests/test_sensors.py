@@ -21,6 +21,7 @@ from simgen.sensors import (
     apply_sensor,
     camera_velocity,
     frame_rng,
+    frame_velocity,
     get_sensor,
     list_sensors,
     sensor_from_config,
@@ -252,6 +253,16 @@ def test_pixel_flow_and_camera_velocity_match_a_finite_difference():
     np.testing.assert_allclose(dv[vs, us], flow[:, 1], rtol=2e-3, atol=0.05)
 
 
+def test_frame_velocity_is_a_central_difference_of_the_neighbours():
+    poses = np.repeat(np.eye(4)[None], 5, 0)
+    poses[:, 0, 3] = [0.0, 0.1, 0.3, 0.6, 1.0]  # moving along world x = camera x
+    dt = 0.5
+    np.testing.assert_allclose(frame_velocity(poses, 2, dt)[0], [(0.6 - 0.1) / (2 * dt), 0, 0])
+    np.testing.assert_allclose(frame_velocity(poses, 0, dt)[0], [0.1 / dt, 0, 0])
+    np.testing.assert_allclose(frame_velocity(poses, 4, dt)[0], [0.4 / dt, 0, 0])
+    assert not np.any(frame_velocity(poses[:1], 0, dt)[0])
+
+
 @pytest.mark.parametrize("length_px", [6.0, 12.0, 24.0])
 def test_blur_spreads_a_point_over_pixel_speed_times_exposure(length_px):
     image = np.zeros((64, 96, 3), np.float32)
@@ -407,6 +418,8 @@ def test_bad_names_and_parameters_get_one_line_errors():
     assert "'kinect'" in msg and "ideal, kinect_v1, realsense_d435" in msg
     msg = one_line_error(apply_sensor, "d435", GREY, wall(1.0), K, np.random.default_rng(0))
     assert "kinect_v1" in msg
+    msg = one_line_error(sensor_from_config, {"name": "kinect2"})
+    assert msg.startswith("sensor.name:") and "realsense_d435" in msg
     msg = one_line_error(sensor_from_config, {"name": "kinect_v1", "depth": {"max_range_m": -1}})
     assert "sensor.depth.max_range_m" in msg and "0.1..20" in msg
     msg = one_line_error(sensor_from_config, {"name": "kinect_v1", "depth": {"axial_a_m": float("nan")}})

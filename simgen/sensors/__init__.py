@@ -5,7 +5,7 @@
     for i, frame in enumerate(frames):
         rgb, depth, state = apply_sensor(model, frame.rgb, frame.depth, camera.k,
                                          frame_rng(seed, seq, i), state, dt=1 / fps,
-                                         velocity=camera_velocity(poses[i - 1], poses[i + 1], 2 / fps))
+                                         velocity=frame_velocity(poses, i, 1 / fps))
 
 `apply_sensor` is pure given its inputs: the random draws come from the generator passed in, and
 what adapts over frames (auto-exposure, white balance) is the returned state, passed to the next
@@ -30,8 +30,8 @@ DEPTH_KINDS = {c.KIND: c for c in (StructuredLightDepth, ActiveStereoDepth)}
 SENSOR_STREAM = 0x5E45  # mixed into the seed so sensor draws never collide with the build stages'
 
 __all__ = ["ColourSensor", "ColourState", "SensorModel", "StructuredLightDepth", "ActiveStereoDepth",
-           "apply_sensor", "camera_velocity", "frame_rng", "get_sensor", "list_sensors",
-           "register_sensor", "sensor_from_config"]
+           "apply_sensor", "camera_velocity", "frame_rng", "frame_velocity", "get_sensor", "list_sensors",
+           "register_sensor", "sensor_from_config", "sensor_from_dict"]
 
 
 @dataclass(frozen=True)
@@ -90,9 +90,11 @@ def list_sensors() -> tuple[str, ...]:
     return tuple(_SENSORS)
 
 
-def get_sensor(name: str) -> SensorModel:
-    if name not in _SENSORS:
-        raise UserError(f"--sensor: unknown sensor {name!r}; valid: {', '.join(_SENSORS)}")
+def get_sensor(name: str, where: str = "--sensor") -> SensorModel:
+    """The registered sensor `name` with its default parameters; `where` names the flag or field
+    in the error for an unknown name."""
+    if not isinstance(name, str) or name not in _SENSORS:
+        raise UserError(f"{where}: unknown sensor {name!r}; valid: {', '.join(_SENSORS)}")
     return _SENSORS[name]()
 
 
@@ -103,7 +105,7 @@ def sensor_from_config(section: dict) -> SensorModel:
     unknown = sorted(set(section) - {"name", "depth", "colour"})
     if unknown:
         raise UserError(f"sensor: unknown field {unknown[0]!r}; valid: name, depth, colour")
-    base = get_sensor(section.get("name", "ideal"))
+    base = get_sensor(section.get("name", "ideal"), "sensor.name")
     parts = {}
     for part in ("depth", "colour"):
         overrides = section.get(part) or {}
@@ -144,6 +146,15 @@ def camera_velocity(pose_a: np.ndarray, pose_b: np.ndarray, dt: float) -> tuple[
     rel = np.linalg.inv(np.asarray(pose_a, dtype=np.float64)) @ np.asarray(pose_b, dtype=np.float64)
     rotvec, _ = cv2.Rodrigues(rel[:3, :3])
     return rel[:3, 3] / dt, rotvec.ravel() / dt
+
+
+def frame_velocity(poses: np.ndarray, i: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Camera velocity at frame i of a pose sequence whose entries are dt seconds apart: a central
+    difference of its neighbours, one-sided at the ends, zero for a single pose."""
+    a, b = max(i - 1, 0), min(i + 1, len(poses) - 1)
+    if a == b:
+        return np.zeros(3), np.zeros(3)
+    return camera_velocity(poses[a], poses[b], (b - a) * dt)
 
 
 def _check_inputs(rgb, depth_m, k, dt, velocity) -> None:
