@@ -505,6 +505,8 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
 
 def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: BuildOptions,
                     stage: Path, out: Path, progress: bool, t0: float) -> dict:
+    for torn in ("scene.tmp.glb", "scene.json.tmp"):  # half-written by an interrupted build
+        (stage / torn).unlink(missing_ok=True)
     if not (stage / "scene.glb").exists():
         export_glb(gen, scene, stage / "scene.glb")
     t_gen = time.perf_counter() - t0

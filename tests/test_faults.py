@@ -436,3 +436,17 @@ def test_readers_refuse_bad_files_in_one_line(scene_copy, tmp_path, capsys, case
     assert rc == 2
     assert message in line, line
     assert tree_digest(tmp_path) == before
+
+
+@pytest.mark.parametrize("case", ["frames.jsonl torn", "groundtruth nan", "camera fx 0",
+                                  "rgb.txt escapes"])
+def test_localize_refuses_bad_files_in_one_line(scene_copy, tmp_path, capsys, case):
+    corrupt, message = READER_FAULTS[case]
+    corrupt(scene_copy)
+    before = tree_digest(tmp_path)
+    rc = main(["localize", str(scene_copy), "--embedder", "oracle", "--out",
+               str(tmp_path / "loc"), "--quiet"])
+    line = one_error_line(capsys)
+    assert rc == 2
+    assert message in line, line
+    assert tree_digest(tmp_path) == before
