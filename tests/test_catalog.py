@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+import trimesh
 
 from simgen import catalog
 from simgen.catalog import (
@@ -24,8 +25,10 @@ from simgen.catalog import (
     sample_variation,
 )
 from simgen.catalog.palette import mat
-from simgen.catalog.shapes import Assembly, box
+from simgen.catalog.shapes import Assembly, box, pillow, tube
 
+FURNITURE_CLASSES = {"chair", "office_chair", "table", "desk", "sofa", "bed", "bookshelf", "cabinet",
+                     "monitor", "lamp", "plant", "bin", "whiteboard"}
 MODEL_IDS = list(list_models())
 MODELS = tuple(get_model(name) for name in MODEL_IDS)
 FACE_BUDGET = 3000
@@ -72,16 +75,15 @@ def all_sites_variation(model, k: int) -> Variation:
     return Variation(colour_shift=(0.05, -0.05, 0.02), scale=(1.03, 0.97, 1.02), wear=5,
                      sticker=model.sticker_sites[k % len(model.sticker_sites)],
                      sticker_colour=(1.0, 0.0, 1.0),
-                     accessory=model.accessories[k % len(model.accessories)], pattern_seed=k)
+                     accessory=model.accessories[k % len(model.accessories)] if model.accessories
+                     else None, pattern_seed=k)
 
 
 # ---------------------------------------------------------------------------- registry
 
 
 def test_catalog_has_the_classes_models_and_materials_it_promises():
-    required = {"chair", "office_chair", "table", "desk", "sofa", "bed", "bookshelf", "cabinet",
-                "monitor", "lamp", "plant", "bin"}
-    assert required <= set(CLASSES)
+    assert FURNITURE_CLASSES <= set(CLASSES)
     assert len(CLASSES) >= 12
     assert len(set(MODEL_IDS)) == len(MODEL_IDS)
     for cls in CLASSES:
@@ -95,7 +97,8 @@ def test_catalog_has_the_classes_models_and_materials_it_promises():
         assert m.mass > 0
         assert len(m.materials) >= 2
         assert len({mat.name for mat in m.materials}) == len(m.materials)
-        assert m.sticker_sites and m.accessories
+        assert m.sticker_sites
+        assert m.accessories or m.cls not in FURNITURE_CLASSES
         assert all(0.0 <= c <= 1.0 for mat in m.materials for rgb in mat.colours.values()
                    for c in rgb)
     assert set(catalog.all_models()) == {get_model(n) for n in MODEL_IDS}  # hashable specs
@@ -128,6 +131,9 @@ def _builder() -> Assembly:
     ("crate/wooden", {"mass": float("nan")}, "mass"),
     ("crate/wooden", {"materials": ()}, "materials"),
     ("crate/wooden", {"materials": (mat("pine", body=(0.8, 0.7, 0.5)),) * 2}, "materials"),
+    ("crate/wooden", {"placement": "wall_mounted"}, "mount height"),
+    ("crate/wooden", {"mount_height": 1.5}, "mount height"),
+    ("crate/wooden", {"placement": "wall_mounted", "mount_height": -1.0}, "mount height"),
 ])
 def test_registering_a_bad_model_fails_and_registers_nothing(name, kwargs, message):
     args = {"placement": "free", "mass": 2.0, "materials": (mat("pine", body=(0.8, 0.7, 0.5)),),
@@ -136,6 +142,75 @@ def test_registering_a_bad_model_fails_and_registers_nothing(name, kwargs, messa
     with pytest.raises(ValueError, match=message):
         catalog.model(name, **args)(_builder)
     assert list_models() == before
+
+
+def test_clutter_classes_have_models_materials_and_a_placement():
+    clutter = [cls for cls in CLASSES if cls not in FURNITURE_CLASSES]
+    assert len(clutter) >= 15
+    for cls in clutter:
+        models = models_of(cls)
+        assert len(models) >= 2, cls
+        for m in models:
+            assert m.placement in ("surface", "free", "wall_mounted"), m.name
+            assert len(m.materials) >= 2 and m.sticker_sites, m.name
+            assert 0.0 < m.mass < 12.0, m.name
+    placements = {get_model(n).placement for cls in clutter for n in list_models(cls)}
+    assert placements == {"surface", "free", "wall_mounted"}
+    # Clutter comes after the furniture, so furniture draws and error lists keep their order.
+    furniture = [n for n in MODEL_IDS if get_model(n).cls in FURNITURE_CLASSES]
+    assert MODEL_IDS[:len(furniture)] == furniture
+
+
+@pytest.mark.parametrize("model", [m for m in MODELS if m.placement == "wall_mounted"],
+                         ids=lambda m: m.name)
+def test_wall_mounted_models_hang_flat_against_the_wall_at_a_plausible_height(model):
+    vertices = np.asarray(build_mesh(model, model.materials[0].name, Variation()).vertices)
+    back = vertices[vertices[:, 1] < vertices[:, 1].min() + 1e-9]
+    assert vertices[:, 1].min() == pytest.approx(-model.size[1] / 2)
+    assert np.ptp(back[:, 0]) > 0.8 * model.size[0] and np.ptp(back[:, 2]) > 0.8 * model.size[2]
+    assert model.size[1] < 0.1  # a thin object, not furniture against a wall
+    assert 1.0 <= model.mount_height and model.mount_height + model.size[2] <= 2.3
+    assert all(m.mount_height is None for m in MODELS if m.placement != "wall_mounted")
+
+
+@pytest.mark.parametrize("model", MODELS, ids=MODEL_IDS)
+def test_every_part_is_a_closed_mesh_without_degenerate_faces(model):
+    """Each shape is a closed surface (wear patches are flat fans by design), so physics hulls,
+    ray tests and renders see solid objects."""
+    for material, variation in ((model.materials[0].name, Variation()),
+                                (model.materials[-1].name, all_sites_variation(model, 0))):
+        for part in build_parts(model, material, variation):
+            tri = part.vertices[part.faces]
+            areas = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1) / 2
+            assert areas.min() > 1e-10, (part.role, areas.min())
+            if part.role != "wear":
+                mesh = trimesh.Trimesh(part.vertices, part.faces, process=False)
+                assert mesh.is_watertight and mesh.is_winding_consistent, part.role
+                assert mesh.volume > 0.0, part.role  # outward normals
+
+
+def test_pillow_has_a_flat_bottom_and_squares_its_footprint():
+    round_ = pillow("fabric", (0.2, 0.2, 0.06), (0.0, 0.0, 0.036), floor=-0.6)
+    square = pillow("fabric", (0.2, 0.2, 0.06), (0.0, 0.0, 0.036), squareness=0.8, floor=-0.6)
+    for shape in (round_, square):
+        z = shape.vertices[:, 2]
+        assert z.min() == pytest.approx(0.0, abs=1e-12)
+        bottom = shape.vertices[z < 1e-12]
+        assert np.ptp(bottom[:, 0]) > 0.5 * 0.4  # a resting patch, not a point
+        assert np.abs(shape.vertices[:, :2]).max() <= 0.2 + 1e-12
+    diagonal = [np.abs(s.vertices[:, 0] + s.vertices[:, 1]).max() for s in (round_, square)]
+    assert diagonal[1] > 1.2 * diagonal[0]
+
+
+def test_tube_is_open_so_the_inside_shows():
+    ring = tube("body", 0.12, 0.13, 0.0, 0.3)
+    mesh = trimesh.Trimesh(ring.vertices, ring.faces, process=False)
+    radial = np.hypot(ring.vertices[:, 0], ring.vertices[:, 1])
+    assert radial.min() == pytest.approx(0.12) and radial.max() == pytest.approx(0.13)
+    # A ray straight down the middle meets nothing.
+    assert len(ray_hits(ring.vertices, ring.faces, (0.0, 0.0, 1.0), (0, 0, -1))) == 0
+    assert mesh.is_watertight and mesh.volume == pytest.approx(np.pi * (0.13**2 - 0.12**2) * 0.3,
+                                                                 rel=0.05)
 
 
 def test_design_size_rounds_the_extent_to_the_millimetre():

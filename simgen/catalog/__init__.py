@@ -17,11 +17,13 @@ Per-instance variation (colour shift, wear patches, a sticker, a scale change, a
 geometry with face colours, seeded only by `Variation.pattern_seed`: the same inputs give the
 same arrays, and the identity variation gives the same mesh for every instance.
 
-One module per family registers its models on import: seating, tables, beds, storage, devices,
-decor.
+One module per family registers its models on import. Furniture: seating, tables, beds, storage,
+devices, decor. Clutter (small and mid-size objects for supports, floors and walls): desk_devices,
+tableware, shelf_items, small_decor, soft_goods, floor_items.
 """
 
-from simgen.catalog import beds, decor, devices, seating, storage, tables  # noqa: F401  (register)
+import importlib
+
 from simgen.catalog.build import (
     UNSHIFTED_ROLES,
     build_mesh,
@@ -48,12 +50,18 @@ from simgen.catalog.variation import (
     sample_variation,
 )
 
+# The family modules, in registration order (the order of `list_models()` and `CLASSES`).
+FAMILIES = ("seating", "tables", "beds", "storage", "devices", "decor",
+            "desk_devices", "tableware", "shelf_items", "small_decor", "soft_goods", "floor_items")
+for _family in FAMILIES:
+    importlib.import_module(f"{__name__}.{_family}")
+
 CLASSES: tuple[str, ...] = classes()
 
 __all__ = [
-    "CLASSES", "KIND_PROBABILITY", "MAX_COLOUR_SHIFT", "MAX_SCALE_CHANGE", "MAX_WEAR_PATCHES",
-    "PLACEMENTS", "RGB", "UNSHIFTED_ROLES", "Material", "ModelSpec", "Part", "Variation", "Vec3",
-    "all_models", "build_mesh", "build_parts", "classes", "design_size", "get_model",
-    "instance_size", "instance_support_height", "list_models", "model", "models_of", "nominal",
-    "sample_variation",
+    "CLASSES", "FAMILIES", "KIND_PROBABILITY", "MAX_COLOUR_SHIFT", "MAX_SCALE_CHANGE",
+    "MAX_WEAR_PATCHES", "PLACEMENTS", "RGB", "UNSHIFTED_ROLES", "Material", "ModelSpec", "Part",
+    "Variation", "Vec3", "all_models", "build_mesh", "build_parts", "classes", "design_size",
+    "get_model", "instance_size", "instance_support_height", "list_models", "model", "models_of",
+    "nominal", "sample_variation",
 ]

@@ -164,3 +164,27 @@ def marker_on(rest: Rest, rng: np.random.Generator) -> list[Shape]:
         rod("accessory", (x + length / 3, y, z), (x + length / 2, y, z), radius, rgb=colour),
     ]
 
+
+
+NOTE_COLOURS: tuple[RGB, ...] = (
+    (0.99, 0.93, 0.35), (0.98, 0.62, 0.75), (0.55, 0.85, 0.95), (0.70, 0.92, 0.45))
+PAPER = (0.96, 0.96, 0.94)
+
+
+def note_on(rest: Rest, rng: np.random.Generator) -> list[Shape]:
+    """A sticky note lying flat."""
+    side = min(rng.uniform(0.045, 0.076), 1.6 * min(rest.half))
+    yaw = rng.uniform(-0.3, 0.3)
+    x, y = spot_in(rest, rng, *yawed_extent(side, side, yaw))
+    return [box("accessory", (side, side, 0.001), (x, y, rest.centre[2] + 0.0005),
+                rotation=rot_z(yaw), rgb=pick(rng, NOTE_COLOURS))]
+
+
+def paper_on(rest: Rest, rng: np.random.Generator) -> list[Shape]:
+    """A few sheets of paper, A4 where they fit."""
+    size_x, size_y = min(0.21, 1.6 * rest.half[0]), min(0.297, 1.6 * rest.half[1])
+    thickness = rng.uniform(0.001, 0.008)
+    yaw = rng.uniform(-0.15, 0.15)
+    x, y = spot_in(rest, rng, *yawed_extent(size_x, size_y, yaw))
+    return [box("accessory", (size_x, size_y, thickness), (x, y, rest.centre[2] + thickness / 2),
+                rotation=rot_z(yaw), rgb=PAPER)]

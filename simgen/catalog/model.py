@@ -12,7 +12,9 @@ import numpy as np
 Vec3 = tuple[float, float, float]
 RGB = tuple[float, float, float]
 
-PLACEMENTS = ("wall", "free", "table", "desk", "seat", "surface")
+# "wall": stands on the floor with its back to a wall; "wall_mounted": hangs on a wall, its back
+# at -y, its bottom `ModelSpec.mount_height` above the floor; "surface": stands on a support.
+PLACEMENTS = ("wall", "free", "table", "desk", "seat", "surface", "wall_mounted")
 
 
 @dataclass(frozen=True)
@@ -36,6 +38,7 @@ class ModelSpec:
     mass: float = 1.0  # kg
     sticker_sites: tuple[str, ...] = ()  # values `Variation.sticker` may take for this model
     accessories: tuple[str, ...] = ()  # values `Variation.accessory` may take for this model
+    mount_height: float | None = None  # z of the bottom of a wall-mounted model, else None
 
     def material(self, name: str) -> Material:
         for material in self.materials:

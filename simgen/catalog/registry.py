@@ -35,13 +35,15 @@ class _Entry:
     sticker_sites: tuple[str, ...]
     accessories: tuple[str, ...]
     support: bool
+    mount_height: float | None
     builder: Builder
 
 
 _ENTRIES: dict[str, _Entry] = {}
 
 
-def _check_entry(name: str, placement: str, mass: float, materials: Sequence[Material]) -> str:
+def _check_entry(name: str, placement: str, mass: float, materials: Sequence[Material],
+                 mount_height: float | None) -> str:
     cls, slash, model_name = name.partition("/")
     if not (cls and slash and model_name) or "/" in model_name:
         raise ValueError(f"model name {name!r} must be '<class>/<model>'")
@@ -55,19 +57,24 @@ def _check_entry(name: str, placement: str, mass: float, materials: Sequence[Mat
     names = [m.name for m in materials]
     if not names or len(set(names)) != len(names):
         raise ValueError(f"model {name!r}: materials must be distinct and at least one, got {names}")
+    if (placement == "wall_mounted") != (mount_height is not None):
+        raise ValueError(f"model {name!r}: a mount height is given exactly for wall_mounted models")
+    if mount_height is not None and not (math.isfinite(mount_height) and mount_height > 0.0):
+        raise ValueError(f"model {name!r}: mount height must be positive metres, got {mount_height!r}")
     return cls
 
 
 def model(name: str, *, placement: str, mass: float, materials: tuple[Material, ...],
-          stickers: tuple[str, ...], accessories: tuple[str, ...], support: bool = False
-          ) -> Callable[[Builder], Builder]:
+          stickers: tuple[str, ...], accessories: tuple[str, ...], support: bool = False,
+          mount_height: float | None = None) -> Callable[[Builder], Builder]:
     """Register the decorated builder as model `name` ("<class>/<model>"). `support` says that
-    others may stand on its top (the top of its bounding box)."""
+    others may stand on its top (the top of its bounding box); `mount_height` is where the bottom
+    of a wall-mounted model hangs above the floor."""
 
     def register(builder: Builder) -> Builder:
-        cls = _check_entry(name, placement, mass, materials)
+        cls = _check_entry(name, placement, mass, materials, mount_height)
         _ENTRIES[name] = _Entry(name, cls, placement, float(mass), tuple(materials),
-                                tuple(stickers), tuple(accessories), support, builder)
+                                tuple(stickers), tuple(accessories), support, mount_height, builder)
         return builder
 
     return register
@@ -107,7 +114,8 @@ def _spec(name: str) -> ModelSpec:
     return ModelSpec(name=name, cls=entry.cls, size=size, placement=entry.placement,
                      materials=entry.materials, support_height=size[2] if entry.support else None,
                      dynamic=entry.placement == "surface", mass=entry.mass,
-                     sticker_sites=entry.sticker_sites, accessories=entry.accessories)
+                     sticker_sites=entry.sticker_sites, accessories=entry.accessories,
+                     mount_height=entry.mount_height)
 
 
 def is_registered(name: str) -> bool:

@@ -57,6 +57,11 @@ def rot_x(angle: float) -> np.ndarray:
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
+def rot_y(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
 def rot_z(angle: float) -> np.ndarray:
     c, s = math.cos(angle), math.sin(angle)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -119,6 +124,41 @@ def ellipsoid(role: str, radii: Sequence[float], centre: Sequence[float], *,
               rgb: RGB | None = None) -> Shape:
     template, faces = unit_primitive("sphere", subdivisions)
     return Shape(role, placed(template, radii, rotation, centre), faces, shade, rgb)
+
+
+@cache
+def _cushion_sphere(subdivisions: int, squareness: float, floor: float) -> tuple[np.ndarray, np.ndarray]:
+    """Unit icosphere pushed towards a square footprint (0 = round, 1 = square corners) and
+    flattened below z = `floor` (a resting bottom)."""
+    vertices, faces = unit_primitive("sphere", subdivisions)
+    out = vertices.copy()
+    radial = np.hypot(out[:, 0], out[:, 1])
+    longest = np.abs(out[:, :2]).max(axis=1)
+    stretch = np.ones_like(radial)
+    off_axis = longest > 1e-12
+    stretch[off_axis] = (radial[off_axis] / longest[off_axis]) ** squareness
+    out[:, :2] *= stretch[:, None]
+    out[:, 2] = np.maximum(out[:, 2], floor)
+    out.setflags(write=False)
+    return out, faces
+
+
+def pillow(role: str, radii: Sequence[float], centre: Sequence[float], *, squareness: float = 0.0,
+           floor: float = -1.0, subdivisions: int = 2, shade: float = 1.0,
+           rgb: RGB | None = None) -> Shape:
+    """An ellipsoid with a squarer footprint and a flat bottom at `floor` (in units of the z
+    radius below the centre: -1 keeps the whole ellipsoid, 0 cuts at the equator)."""
+    template, faces = _cushion_sphere(subdivisions, squareness, floor)
+    return Shape(role, placed(template, radii, None, centre), faces, shade, rgb)
+
+
+def tube(role: str, r_inner: float, r_outer: float, z0: float, z1: float,
+         xy: Sequence[float] = (0.0, 0.0), *, sections: int = ROUND_SECTIONS, shade: float = 1.0,
+         rgb: RGB | None = None) -> Shape:
+    """A vertical open-ended tube (the wall of a basket or a rim), closed as a solid ring."""
+    ring = trimesh.creation.annulus(r_min=r_inner, r_max=r_outer, height=z1 - z0, sections=sections)
+    vertices = np.array(ring.vertices, dtype=np.float64) + (xy[0], xy[1], (z0 + z1) / 2)
+    return Shape(role, vertices, np.array(ring.faces, dtype=np.int64), shade, rgb)
 
 
 def cone(role: str, radius: float, height: float, base: Sequence[float],
