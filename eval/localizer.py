@@ -10,8 +10,10 @@
    orders exactly as the product. Lower is better; ties prefer larger subsets, then more
    detected pixels (more points to register). Pairs farther apart than max_distance (when
    set; the paper has no such gate) are never used, so a frame whose objects are all unknown
-   to the map ends with status "no_candidates" instead of a forced guess. At most
-   max_candidates assignments are enumerated;
+   to the map ends with status "no_candidates" instead of a forced guess. Assignments are
+   enumerated best first (a priority queue over each detection's candidate ranks, across all
+   subsets and sizes), lazily, until step 4 has its k_best; at most max_candidates, so a cap
+   drops only the worst;
 4. the k_best assignments (skipping one whose pairs are a subset of an already chosen one: it
    adds no new hypothesis) are aligned by RANSAC (eval.registration.coarse_align), best score
    first. One whose RANSAC pose already overlaps the map by accept_fitness is refined by
@@ -22,13 +24,19 @@
 5. the pose of the assignment with the best overlap (fitness, then lower RMSE) is returned.
    (The reference code returned the pose from the means of the LAST assignment tried.)
 
+For the evaluation, the result counts how many pairs of the chosen assignment are right
+(num_correct_pairs: the detection's ground-truth id is the memory object's majority id). It is
+computed after the decision and nothing above reads it.
+
 Frames with fewer than min_objects detections are returned with status "too_few_objects".
 """
 
 from __future__ import annotations
 
+import heapq
 import itertools
 import time
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -91,14 +99,32 @@ class LocalizationResult:
     num_refined: int = 0  # of those, refined by ICP
     time_s: float = 0.0
     tried: list[dict] = field(default_factory=list)
+    # Pairs of the chosen assignment whose detection is the memory object's instance (ground
+    # truth, evaluation only), of num_pairs; None without a chosen assignment.
+    num_correct_pairs: int | None = None
+    num_pairs: int = 0
 
 
-def enumerate_candidates(dist: np.ndarray, cfg: LocalizerConfig,
-                         sizes: np.ndarray | None = None) -> list[Candidate]:
-    """All pruned injective assignments, best first (see the module doc).
+@dataclass(frozen=True)
+class _Subset:
+    """One subset of detections with each detection's usable memory candidates, nearest first."""
 
-    dist: (n_detections, n_memory) embedding distances; sizes: pixel counts used to keep the
-    max_detections largest detections (all kept when None)."""
+    detections: tuple[int, ...]
+    memory: tuple[tuple[int, ...], ...]  # per detection: memory indices by rank
+    logd: tuple[tuple[float, ...], ...]  # per detection: log distances by rank (non-decreasing)
+    neg_pixels: float
+
+    def score(self, ranks: tuple[int, ...]) -> float:
+        """Mean log distance: the log of the geometric mean of the pairs' distances."""
+        return sum(self.logd[i][r] for i, r in enumerate(ranks)) / len(ranks)
+
+    def assignment(self, ranks: tuple[int, ...]) -> tuple[int, ...]:
+        return tuple(self.memory[i][r] for i, r in enumerate(ranks))
+
+
+def _subsets(dist: np.ndarray, cfg: LocalizerConfig, sizes: np.ndarray | None) -> list[_Subset]:
+    """Every subset of min_objects..max_subset_size of the kept detections whose detections all
+    have a memory candidate (its top_m nearest, within max_distance when set)."""
     n_det, n_mem = dist.shape
     dets = np.arange(n_det)
     if sizes is not None and n_det > cfg.max_detections:
@@ -107,37 +133,64 @@ def enumerate_candidates(dist: np.ndarray, cfg: LocalizerConfig,
         dets = dets[:cfg.max_detections]
     m = min(cfg.top_m, n_mem)
     logd = np.log(np.maximum(dist, cfg.distance_floor))
-    top = np.argsort(dist, axis=1, kind="stable")[:, :m]  # (n_det, m)
-    top_log = np.take_along_axis(logd, top, axis=1)
-    top_ok = (np.ones_like(top, dtype=bool) if cfg.max_distance is None
-              else np.take_along_axis(dist, top, axis=1) <= cfg.max_distance)
+    top = np.argsort(dist, axis=1, kind="stable")[:, :m]  # (n_det, m), nearest first
+    usable = np.full(n_det, m)
+    if cfg.max_distance is not None:  # a prefix of each row: ranks are sorted by distance
+        usable = (np.take_along_axis(dist, top, axis=1) <= cfg.max_distance).sum(axis=1)
     pix = np.zeros(n_det) if sizes is None else np.asarray(sizes, dtype=float)
-    out: list[tuple[float, int, float, tuple, tuple]] = []
-    total = 0
-    max_size = min(len(dets), cfg.max_subset_size, n_mem)
-    for size in range(max_size, cfg.min_objects - 1, -1):
-        grid = np.array(list(itertools.product(range(m), repeat=size)), dtype=np.int64)
-        for subset in itertools.combinations(dets.tolist(), size):
-            if total >= cfg.max_candidates:
-                break
-            sub = np.array(subset)
-            mem = top[sub][np.arange(size), grid]  # (m^size, size) memory indices
-            scores = top_log[sub][np.arange(size), grid].mean(axis=1)
-            srt = np.sort(mem, axis=1)
-            injective = (srt[:, 1:] != srt[:, :-1]).all(axis=1)
-            injective &= top_ok[sub][np.arange(size), grid].all(axis=1)
-            mem, scores = mem[injective], scores[injective]
-            take = min(len(mem), cfg.max_candidates - total)
-            total += take
-            neg_pix = -float(pix[sub].sum())
-            for row in range(take):
-                out.append((float(scores[row]), -size, neg_pix, subset,
-                            tuple(int(v) for v in mem[row])))
-    out.sort()
-    return [Candidate(s, d, mm) for s, _, _, d, mm in out]
+    ok = [int(d) for d in dets if usable[d] > 0]
+    out = []
+    for size in range(min(len(ok), cfg.max_subset_size, n_mem), cfg.min_objects - 1, -1):
+        for subset in itertools.combinations(ok, size):
+            rows = [top[d, :usable[d]] for d in subset]
+            out.append(_Subset(
+                subset, tuple(tuple(int(v) for v in r) for r in rows),
+                tuple(tuple(float(v) for v in logd[d, r]) for d, r in zip(subset, rows,
+                                                                          strict=True)),
+                -float(pix[list(subset)].sum())))
+    return out
 
 
-def select_candidates(cands: list[Candidate], k: int) -> list[Candidate]:
+def iter_candidates(dist: np.ndarray, cfg: LocalizerConfig,
+                    sizes: np.ndarray | None = None) -> Iterator[Candidate]:
+    """Injective pruned assignments best first, at most max_candidates (see the module doc).
+
+    Best-first enumeration: a priority queue holds, per subset, rank vectors (which of each
+    detection's candidates it takes); popping the lowest score and pushing its successors
+    (one rank one step further, on the last raised coordinate or a later one, so each vector is
+    reached once) yields assignments in non-decreasing score over all subsets and sizes, so the
+    cap drops only the worst. Ties: larger subsets, then more detected pixels, first."""
+    subsets = _subsets(dist, cfg, sizes)
+    heap: list[tuple] = []
+    for k, sub in enumerate(subsets):
+        ranks = (0,) * len(sub.detections)
+        heap.append((sub.score(ranks), -len(ranks), sub.neg_pixels, sub.detections,
+                     sub.assignment(ranks), k, ranks, 0))
+    heapq.heapify(heap)
+    emitted = 0
+    while heap and emitted < cfg.max_candidates:
+        score, _, _, detections, memory, k, ranks, last = heapq.heappop(heap)
+        sub = subsets[k]
+        for j in range(last, len(ranks)):
+            if ranks[j] + 1 < len(sub.memory[j]):
+                nxt = ranks[:j] + (ranks[j] + 1,) + ranks[j + 1:]
+                heapq.heappush(heap, (sub.score(nxt), -len(nxt), sub.neg_pixels, detections,
+                                      sub.assignment(nxt), k, nxt, j))
+        if len(set(memory)) == len(memory):  # injective: no memory object used twice
+            emitted += 1
+            yield Candidate(score, detections, memory)
+
+
+def enumerate_candidates(dist: np.ndarray, cfg: LocalizerConfig,
+                         sizes: np.ndarray | None = None) -> list[Candidate]:
+    """All pruned injective assignments, best first, at most max_candidates (iter_candidates).
+
+    dist: (n_detections, n_memory) embedding distances; sizes: pixel counts used to keep the
+    max_detections largest detections (all kept when None)."""
+    return list(iter_candidates(dist, cfg, sizes))
+
+
+def select_candidates(cands: Iterable[Candidate], k: int) -> list[Candidate]:
     """The first k candidates, skipping those whose pairs are a subset of a chosen one's."""
     chosen: list[Candidate] = []
     pair_sets: list[set] = []
@@ -150,6 +203,13 @@ def select_candidates(cands: list[Candidate], k: int) -> list[Candidate]:
         if len(chosen) >= k:
             break
     return chosen
+
+
+def correct_pairs(candidate: Candidate, objects: list[ObjectObservation], memory: Memory) -> int:
+    """Pairs of `candidate` whose detection's ground-truth id is its memory object's majority id
+    (objects: the detections the candidate indexes). Evaluation only: never a decision input."""
+    return sum(objects[d].instance_id == memory.objects[m].majority_id
+               for d, m in zip(candidate.detections, candidate.memory, strict=True))
 
 
 def prepared_memory(memory: Memory, index: int, cfg: RegistrationConfig) -> PreparedObject:
@@ -174,7 +234,8 @@ def localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: M
         return LocalizationResult("too_few_objects", None, num_detections=len(objects),
                                   time_s=time.perf_counter() - t0)
     dist = memory.distances(emb)
-    cands = enumerate_candidates(dist, cfg, np.array([o.pixel_count for o in objects]))
+    # Lazily, best first: enumeration stops once k_best assignments are chosen.
+    cands = iter_candidates(dist, cfg, np.array([o.pixel_count for o in objects]))
     chosen = select_candidates(cands, cfg.k_best)
     if not chosen:
         return LocalizationResult("no_candidates", None, num_detections=len(objects),
@@ -227,6 +288,8 @@ def localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: M
         do_refine(max(range(len(coarse)), key=lambda i: coarse[i].overlap))
     c, res = best
     status = "ok" if res.fitness >= cfg.min_fitness else "low_fitness"
+    elapsed = time.perf_counter() - t0
     return LocalizationResult(status, res.transform, res.fitness, res.inlier_rmse, c,
-                              len(objects), len(coarse), len(refined),
-                              time.perf_counter() - t0, tried)
+                              len(objects), len(coarse), len(refined), elapsed, tried,
+                              num_correct_pairs=correct_pairs(c, objects, memory),
+                              num_pairs=len(c.detections))

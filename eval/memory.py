@@ -8,9 +8,9 @@ Each observation becomes one memory object (points, colours, [embedding]).
 Consolidation, in three stages as in Algorithm 1:
 
 1. agglomerative clustering of all objects on the distance 1 - IoU of their 3-D axis-aligned
-   boxes, cut at eps_iou = 0.25: objects whose boxes overlap with IoU >= 0.75 are merged. (The
-   reference code inverts this distance twice, so it clusters on IoU itself and merges boxes that
-   do NOT overlap; here the distance is 1 - IoU, small for overlapping boxes.)
+   boxes, merging while it is below 1 - eps_iou = 0.75: objects (clusters, with the linkage's
+   average distance) whose boxes overlap with IoU > eps_iou = 0.25 are merged, the paper's
+   threshold and its public code's.
 2. agglomerative clustering of the merged objects on the L2 distance of their mean embeddings
    (unit vectors), cut at eps_emb = 0.5: the semantic groups, across the whole map.
 3. DBSCAN inside each semantic group, on space: two objects are neighbours when their clouds come
@@ -42,7 +42,7 @@ class MemoryConfig:
     offset: int = 0
     min_pixels: int = 200
     voxel: float = 0.01  # metres, memory clouds after merging
-    iou_eps: float = 0.25  # cut on 1 - IoU
+    iou_eps: float = 0.25  # stage 1 merges boxes overlapping with IoU > iou_eps (paper: 0.25)
     embedding_eps: float = 0.5  # cut on L2 distance of unit mean embeddings
     dbscan_eps: float = 0.05  # metres between clouds
     linkage: str = "average"
@@ -58,9 +58,10 @@ class MemoryConfig:
         if self.embedding_distance not in ("min", "mean"):
             raise UserError(f"embedding_distance must be min or mean, got "
                             f"{self.embedding_distance!r}")
-        if not (self.voxel >= 0 and self.iou_eps > 0 and self.embedding_eps > 0
-                and self.dbscan_eps > 0):
+        if not (self.voxel >= 0 and self.embedding_eps > 0 and self.dbscan_eps > 0):
             raise UserError("memory voxel must be >= 0 and the eps values > 0")
+        if not 0 < self.iou_eps < 1:
+            raise UserError(f"memory iou_eps = {self.iou_eps} is out of range (0 < iou_eps < 1)")
 
 
 @dataclass(eq=False)
@@ -159,7 +160,8 @@ def consolidate(objects: list[MemoryObject], cfg: MemoryConfig = MemoryConfig()
     if len(objects) <= 1:
         return list(objects)
     boxes = np.stack([o.box for o in objects])
-    stage1 = _merge_by_labels(objects, _agglomerative(1.0 - aabb_iou_matrix(boxes), cfg.iou_eps,
+    below = np.nextafter(1.0 - cfg.iou_eps, -np.inf)  # merge while 1 - IoU < 1 - iou_eps
+    stage1 = _merge_by_labels(objects, _agglomerative(1.0 - aabb_iou_matrix(boxes), below,
                                                       cfg.linkage), cfg)
     if len(stage1) == 1:
         return stage1

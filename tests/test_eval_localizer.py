@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from eval.cloud import aabb_iou_matrix
 from eval.embedders import KNOWN, make_embedder
 from eval.localizer import (
     Candidate,
@@ -198,13 +199,15 @@ def test_clustering_distance_sense():
     embs = np.eye(4)
     objs = [_blob((3.0 * i, 0, 0), embs[i], i + 1, rng) for i in range(4)]
     assert len(consolidate(objs)) == 4
-    # Same place, different embeddings (e.g. an overlapping chair and table): stage 1 merges
-    # boxes with IoU >= 0.75 whatever they look like, as Algorithm 1 does.
-    a, b = _blob((0, 0, 0), embs[0], 1, rng), _blob((0, 0, 0), embs[1], 2, rng)
-    assert len(consolidate([a, b])) == 1
-    # Overlapping boxes with IoU < 0.75 and different embeddings stay apart.
-    c = _blob((0.25, 0, 0), embs[1], 2, rng)
-    assert len(consolidate([a, c])) == 2
+    # Overlapping boxes, different embeddings (e.g. a chair under a table): stage 1 merges
+    # boxes with IoU > 0.25 whatever they look like, as Algorithm 1 does (1 - IoU < 0.75).
+    a = _blob((0, 0, 0), embs[0], 1, rng)
+    for shift, iou, merged in ((0.0, 1.0, True), (0.2, 1 / 3, True), (0.25, 0.23, False)):
+        b = _blob((shift, 0, 0), embs[1], 2, rng)  # boxes of about 0.4 m, shifted along x
+        assert abs(aabb_iou_matrix(np.stack([a.box, b.box]))[0, 1] - iou) < 0.03
+        assert len(consolidate([a, b])) == (1 if merged else 2), shift
+    with pytest.raises(UserError, match=r"iou_eps = 1.0 is out of range \(0 < iou_eps < 1\)"):
+        MemoryConfig(iou_eps=1.0)
     with pytest.raises(UserError, match="linkage"):
         MemoryConfig(linkage="ward")
 
@@ -274,6 +277,8 @@ def test_localize_oracle_and_failure_statuses(scene):
     te, re = pose_errors(res.pose, q_pose)
     assert te < 0.02 and re < 0.01
     assert res.num_refined == 1  # the correct assignment overlaps best and is accepted
+    assert res.num_pairs == len(res.candidate.detections) >= 3
+    assert res.num_correct_pairs == res.num_pairs  # the oracle's assignment is all right
     few = localize(query[:2], emb.embed(query[:2]), mem)
     assert few.status == "too_few_objects" and few.pose is None
     from eval.memory import Memory
@@ -326,3 +331,9 @@ def test_localize_is_deterministic(scene):
     a, b = localize(query, emb, mem, cfg, seed=5), localize(query, emb, mem, cfg, seed=5)
     assert a.num_registered == 3
     assert np.array_equal(a.pose, b.pose) and a.fitness == b.fitness
+    # The right pairs of the chosen assignment, counted from the ground truth after the fact.
+    by_id = {o.majority_id: i for i, o in enumerate(mem.objects)}
+    kept = [o for o in query if o.pixel_count >= cfg.min_pixels]
+    right = sum(by_id.get(kept[d].instance_id) == m
+                for d, m in zip(a.candidate.detections, a.candidate.memory, strict=True))
+    assert a.num_correct_pairs == right and a.num_pairs == len(a.candidate.detections)
