@@ -26,96 +26,57 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from simgen.errors import UserError
+from simgen.options import OptionError, check_options, load_options, option
 
 PROTOCOLS = ("same", "cross")
 PROTOCOL_CHOICES = (*PROTOCOLS, "both")  # --protocol; both = same and cross
-MAX_COUNT = 10**6  # strides, offsets and query caps
-MAX_PIXELS = 10**8
-MAX_TE_M = 1000.0
-
-
-class OptionError(UserError):
-    """A bad option value, naming its field; callers say it as a flag or as a suite key."""
-
-    def __init__(self, name: str, detail: str):
-        super().__init__(f"{name}: {detail}")
-        self.field = name
-        self.detail = detail
-
-
-def flag_of(name: str) -> str:
-    """The command-line flag of a LocalizeOptions field."""
-    return {"embedders": "--embedder", "protocols": "--protocol"}.get(
-        name, "--" + name.replace("_", "-"))
-
-
-def _check_int(name: str, value: object, low: int, high: int | None) -> None:
-    allowed = f"in {low}..{high}" if high is not None else f">= {low}"
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise OptionError(name, f"{value!r} must be an integer {allowed}")
-    if value < low or (high is not None and value > high):
-        raise OptionError(name, f"{value} must be {allowed}")
-
-
-def _check_positive(name: str, value: object, high: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | float) or \
-            not (math.isfinite(value) and 0 < value <= high):
-        raise OptionError(name, f"{value!r} must be a finite number in (0, {high:g}]")
+MAX_COUNT = 1_000_000  # strides, offsets and query caps
+SEED_RANGE = (0, 2**32 - 1)
 
 
 @dataclass(frozen=True)
 class LocalizeOptions:
-    """What `simgen localize` computes: flags --embedder, --protocol (same, cross, both) and the
-    other field names with dashes; the bench suites' [localize] keys are the field names."""
+    """What `simgen localize` computes. Validated by simgen.options (`load_options`,
+    `check_options`): on the command line the fields are the flags named below, in the bench
+    suites the keys of [localize]."""
 
-    embedders: tuple[str, ...] = ("oracle", "random", "colorhist")  # specs, e.g. dator:CKPT
-    protocols: tuple[str, ...] = ("same",)
-    map_seq: str = "seq_00"
-    query_seq: str | None = None  # None: map_seq for same, the first other sequence for cross
-    map_every: int = 30
-    map_offset: int = 0
-    query_every: int = 30
-    query_offset: int = 15
-    max_queries: int = 0  # per protocol, evenly spread; 0 = all
-    noise: str = "none"  # eval.perception.PerceptionNoise.parse
-    min_pixels: int = 200
-    k_best: int | None = None  # None: the localizer's default
-    top_m: int | None = None
-    te_threshold: float = 0.6  # success: TE below this, metres
-    re_threshold: float = 0.3  # success: RE below this, radians
-    seed: int = 0
+    embedders: tuple[str, ...] = option(("oracle", "random", "colorhist"), length=(1, 16),
+                                        flag="--embedder", help="embedder specs, e.g. dator:CKPT")
+    protocols: tuple[str, ...] = option(("same",), choices=PROTOCOLS, kind="protocol",
+                                        length=(1, 2), flag="--protocol")
+    map_seq: str = option("seq_00", flag="--map-seq", help="mapping sequence")
+    query_seq: str | None = option(None, flag="--query-seq",
+                                   help="None: map_seq for same, the first other one for cross")
+    map_every: int = option(30, range=(1, MAX_COUNT), flag="--map-every")
+    map_offset: int = option(0, range=(0, MAX_COUNT), flag="--map-offset")
+    query_every: int = option(30, range=(1, MAX_COUNT), flag="--query-every")
+    query_offset: int = option(15, range=(0, MAX_COUNT), flag="--query-offset")
+    max_queries: int = option(0, range=(0, MAX_COUNT), flag="--max-queries",
+                              help="per protocol, evenly spread; 0 = all")
+    noise: str = option("none", flag="--noise", help="eval.perception.PerceptionNoise.parse")
+    min_pixels: int = option(200, range=(0, 100_000_000), flag="--min-pixels")
+    k_best: int | None = option(None, range=(1, 1000), flag="--k-best",
+                                help="None: the localizer's default")
+    top_m: int | None = option(None, range=(1, 1000), flag="--top-m")
+    te_threshold: float = option(0.6, range=(1e-6, 1000.0), flag="--te-threshold",
+                                 help="success: TE below this, metres")
+    re_threshold: float = option(0.3, range=(1e-6, math.pi), flag="--re-threshold",
+                                 help="success: RE below this, radians")
+    seed: int = option(0, range=SEED_RANGE, flag="--seed")
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
         from eval.embedders import embedder_info, split_spec
         from eval.perception import PerceptionNoise
 
-        object.__setattr__(self, "embedders", tuple(self.embedders))
-        object.__setattr__(self, "protocols", tuple(self.protocols))
-        if not self.embedders or len(set(self.embedders)) != len(self.embedders):
-            raise OptionError("embedders", f"{list(self.embedders)} must be non-empty and "
-                                           "without duplicates")
+        if len(set(self.embedders)) != len(self.embedders):
+            raise OptionError("embedders", f"{list(self.embedders)} has duplicates")
         for spec in self.embedders:
-            if not isinstance(spec, str):
-                raise OptionError("embedders", f"{spec!r} is not an embedder name")
             try:
                 embedder_info(split_spec(spec)[0])
             except UserError as exc:
                 raise OptionError("embedders", str(exc)) from None
-        if not self.protocols or not set(self.protocols) <= set(PROTOCOLS) or \
-                len(set(self.protocols)) != len(self.protocols):
-            raise OptionError("protocols", f"{list(self.protocols)} must be a non-empty subset "
-                                           f"of {', '.join(PROTOCOLS)}")
-        for name in ("map_every", "query_every"):
-            _check_int(name, getattr(self, name), 1, MAX_COUNT)
-        for name in ("map_offset", "query_offset", "max_queries"):
-            _check_int(name, getattr(self, name), 0, MAX_COUNT)
-        _check_int("min_pixels", self.min_pixels, 0, MAX_PIXELS)
-        for name in ("k_best", "top_m"):
-            if getattr(self, name) is not None:
-                _check_int(name, getattr(self, name), 1, 1000)
-        _check_positive("te_threshold", self.te_threshold, MAX_TE_M)
-        _check_positive("re_threshold", self.re_threshold, math.pi)
-        _check_int("seed", self.seed, 0, 2**32 - 1)
+        if len(set(self.protocols)) != len(self.protocols):
+            raise OptionError("protocols", f"{list(self.protocols)} has duplicates")
         try:
             PerceptionNoise.parse(self.noise)
         except UserError as exc:
@@ -177,11 +138,9 @@ def options_from_args(args: argparse.Namespace) -> LocalizeOptions:
     """LocalizeOptions from parsed flags; a bad value is a one-line error naming its flag."""
     values = {f.name: getattr(args, f.name) for f in fields(LocalizeOptions)
               if f.name not in ("embedders", "protocols")}
-    protocols = PROTOCOLS if args.protocol == "both" else (args.protocol,)
-    try:
-        return LocalizeOptions(embedders=tuple(args.embedder), protocols=protocols, **values)
-    except OptionError as exc:
-        raise UserError(f"{flag_of(exc.field)}: {exc.detail}") from None
+    values["embedders"] = list(args.embedder)
+    values["protocols"] = list(PROTOCOLS if args.protocol == "both" else (args.protocol,))
+    return load_options(LocalizeOptions, values, flags=True)
 
 
 def check_out(out: Path, overwrite: bool) -> None:
@@ -275,6 +234,7 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
 
     out = Path(out)
     check_out(out, overwrite)
+    options = check_options(options)
     thresholds = options.thresholds()
     noise = PerceptionNoise.parse(options.noise)
     ds = open_scene(dataset)

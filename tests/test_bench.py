@@ -281,13 +281,13 @@ def test_cli_exit_codes(suite_file, tmp_path):
 
 
 @pytest.mark.parametrize("edit, message", [
-    (("rooms = 1", "rooms = 0"), r"\[scenes\] rooms: 0 must be in 1\.\.32"),
-    (('size = "160x120"', 'size = "big"'), r"\[scenes\] size: --size: 'big'"),
-    (("frames = 40", 'frames = "many"'), r"\[scenes\]\.frames: expected an integer"),
+    (("rooms = 1", "rooms = 0"), r"scenes\.rooms: 0 is outside \[1, 32\]"),
+    (('size = "160x120"', 'size = "big"'), r"scenes\.size: --size: 'big'"),
+    (("frames = 40", 'frames = "many"'), r"scenes\.frames: expected an integer, got 'many'"),
     (('preset = "default"', 'preset = "castle"'), "unknown preset 'castle'"),
-    (("query_every = 10", "query_every = 0"), r"\[localize\] query_every: 0 must be in 1\.\."),
+    (("query_every = 10", "query_every = 0"), r"localize\.query_every: 0 is outside \[1, 1000000\]"),
     (('embedders = ["oracle", "colorhist"]', 'embedders = ["sift"]'),
-     r"\[localize\] embedders: unknown embedder 'sift' \(known: oracle, random, colorhist"),
+     r"localize\.embedders: unknown embedder 'sift' \(known: oracle, random, colorhist"),
     (('embedders = ["oracle", "colorhist"]', 'embedders = ["dator"]'), r"needs a \[dator\]"),
     (('protocols = ["same", "cross"]', 'protocols = ["other"]'), "protocols"),
     (("sequences = 2", "sequences = 1"), "cross needs"),
@@ -297,7 +297,7 @@ def test_cli_exit_codes(suite_file, tmp_path):
     (('"localize.cross.colorhist.median_te"', '"reid.dator.mAP"'),
      "'reid.dator.mAP' is not a figure of this suite"),
     (("[localize]", "colour = 1\n[localize]"), "unknown key 'colour'"),
-    (("map_every = 10", "map_every = 10\nwhatever = 1"), r"\[localize\]: unknown key 'whatever'"),
+    (("map_every = 10", "map_every = 10\nwhatever = 1"), r"localize: unknown key 'whatever'"),
     (('description = "test suite"', 'fault = "fy_scale=2"'), "fault: bad item 'fy_scale=2'"),
     (("[scenes]", "[scenes\n"), "malformed suite"),
 ])

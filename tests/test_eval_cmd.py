@@ -63,13 +63,13 @@ def test_localize_errors(boxds, tmp_path):
         run_localize(_args(boxds, "--embedder", "oracle", "--query-seq", "seq_07", *out))
     with pytest.raises(UserError, match="no query frames"):
         run_localize(_args(boxds, "--embedder", "oracle", "--query-offset", "500", *out))
-    with pytest.raises(UserError, match=r"--map-every: 0 must be in 1\.\.1000000"):
+    with pytest.raises(UserError, match=r"--map-every: 0 is outside \[1, 1000000\]"):
         run_localize(_args(boxds, "--embedder", "oracle", "--map-every", "0", *out))
-    with pytest.raises(UserError, match=r"--te-threshold: 0\.0 must be a finite number in \(0, "):
+    with pytest.raises(UserError, match=r"--te-threshold: 0\.0 is outside \[1e-06, 1000\.0\]"):
         run_localize(_args(boxds, "--embedder", "oracle", "--te-threshold", "0", *out))
-    with pytest.raises(UserError, match=r"--re-threshold: nan must be a finite number"):
+    with pytest.raises(UserError, match=r"--re-threshold: nan is not a finite number"):
         run_localize(_args(boxds, "--embedder", "oracle", "--re-threshold", "nan", *out))
-    with pytest.raises(UserError, match=r"--seed: -1 must be in 0\.\."):
+    with pytest.raises(UserError, match=r"--seed: -1 is outside \[0, 4294967295\]"):
         run_localize(_args(boxds, "--embedder", "oracle", "--seed", "-1", *out))
     with pytest.raises(UserError, match=r"--embedder: unknown embedder 'sift' \(known: oracle, "):
         run_localize(_args(boxds, "--embedder", "oracle", "sift", *out))

@@ -104,21 +104,21 @@ def test_nan_baseline_is_refused_even_with_update_baseline_off(suite_file, tmp_p
     (("median_te = 0.05", "median_te = inf"), r"\[tolerance\] median_te: inf must be a finite"),
     (("mAP = 3.0", "mAP = 1e300"), r"\[tolerance\] mAP: 1e\+300 must be a finite number in"),
     (("query_offset = 5", "query_offset = 5\nte_threshold = nan"),
-     r"\[localize\]\.te_threshold: nan is not a finite number"),
+     r"localize\.te_threshold: nan is not a finite number"),
     (("query_offset = 5", "query_offset = 5\nre_threshold = 4.0"),
-     r"\[localize\] re_threshold: 4\.0 must be a finite number in \(0, 3\.14159"),
-    (("query_offset = 5", "query_offset = 5\nseed = -1"), r"\[localize\] seed: -1 must be in 0\.\."),
-    (("map_every = 10", "map_every = 10000000"), r"\[localize\] map_every: 10000000 must be in 1\.\."),
-    (("frames = 40", "frames = 1000000000"), r"\[scenes\] frames: 1000000000 must be in 2\.\.100000"),
-    (("seeds = [0]", "seeds = [-3]"), r"\[scenes\] seeds: -3 must be in 0\.\."),
-    (("sequences = 2", "sequences = 1000"), r"\[scenes\] sequences: 1000 must be in 1\.\.16"),
+     r"localize\.re_threshold: 4\.0 is outside \[1e-06, 3\.14159"),
+    (("query_offset = 5", "query_offset = 5\nseed = -1"), r"localize\.seed: -1 is outside \[0, 4294967295\]"),
+    (("map_every = 10", "map_every = 10000000"), r"localize\.map_every: 10000000 is outside \[1, 1000000\]"),
+    (("frames = 40", "frames = 1000000000"), r"scenes\.frames: 1000000000 is outside \[2, 100000\]"),
+    (("seeds = [0]", "seeds = [-3]"), r"scenes\.seeds\[0\]: -3 is outside \[0, "),
+    (("sequences = 2", "sequences = 1000"), r"scenes\.sequences: 1000 is outside \[1, 16\]"),
     (('description = "fault suite"', 'fault = "fx_scale=inf"'), r"fault: fx_scale = inf must be in"),
     (('description = "fault suite"', 'fault = "fx_scale=nan"'), r"fault: fx_scale = nan must be in"),
-    (("[localize]", "[reid]\nmargin = nan\n[localize]"), r"\[reid\]\.margin: nan is not a finite"),
+    (("[localize]", "[reid]\nmargin = nan\n[localize]"), r"reid\.margin: nan is not a finite number"),
     (("[localize]", "[reid]\nseed = -2\nevaluate = [\"colorhist\"]\n[localize]"),
-     r"\[reid\] seed: -2 must be in 0\.\."),
+     r"reid\.seed: -2 is outside \[0, "),
     (("[localize]", "[reid]\nevaluate = [\"oracle\"]\n[localize]"),
-     r"\[reid\] evaluate: unknown embedder 'oracle' \(known: random, colorhist, random-vit, dator"),
+     r"reid\.evaluate\[0\]: unknown embedder 'oracle' \(known: random, colorhist, random-vit, dator"),
 ])
 def test_bad_suite_numbers_exit_2_before_any_work(tmp_path, capsys, edit, message):
     import re
@@ -266,3 +266,31 @@ def test_summarize_counts_non_finite_errors_as_failures():
     assert all(v is None or math.isfinite(v) for k, v in s.items()
                if isinstance(v, float))
     assert s["failures_by_reason"] == {"non_finite_pose": 2, "too_few_objects": 1}
+
+
+def test_python_options_are_checked_like_the_flags(boxds, tmp_path):
+    """LocalizeOptions built in Python go through the same loader: a bad field is a one-line
+    error naming it, before anything is written."""
+    from eval.localize_cmd import LocalizeOptions, localize_dataset
+
+    out = tmp_path / "api"
+    for options, message in ((LocalizeOptions(map_every=0), "map_every: 0 is outside [1, "),
+                             (LocalizeOptions(te_threshold=math.inf),
+                              "te_threshold: inf is not a finite number"),
+                             (LocalizeOptions(embedders=("oracle", "oracle")),
+                              "embedders: ['oracle', 'oracle'] has duplicates")):
+        with pytest.raises(UserError) as exc:
+            localize_dataset(boxds, options, out, progress=False, echo=False)
+        assert message in str(exc.value) and "\n" not in str(exc.value)
+    assert not out.exists()
+
+
+def test_script_mains_share_one_error_tail(capsys):
+    from eval.entry import report_user_errors
+
+    def bad() -> int:
+        raise UserError("--fraction must be in (0, 1), got 2.0")
+
+    assert report_user_errors("reid_val_split", bad) == 2
+    assert _error_line(capsys) == "reid_val_split: error: --fraction must be in (0, 1), got 2.0"
+    assert report_user_errors("x", lambda: None) == 0

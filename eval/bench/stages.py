@@ -176,13 +176,14 @@ def run_suite(suite: Suite, cache_root: Path, *, progress: bool = True,
     reid_root = checkpoint = dator_config = None
     if suite.reid is not None:
         reid_config = {"scenes": [scene_configs[s] for s in suite.scenes.seeds],
-                       "export": jsonable(suite.reid.export), "seed": suite.reid.seed}
+                       "export": jsonable(suite.reid.export_config()),
+                       "seed": suite.reid.seed}
 
         def export(folder: Path) -> None:
             from simgen.reid_export import export_reid, format_summary
 
             summary = export_reid([scenes[s] for s in suite.scenes.seeds], folder,
-                                  suite.reid.export, seed=suite.reid.seed,
+                                  suite.reid.export_config(), seed=suite.reid.seed,
                                   overwrite=True, progress=progress)
             log(format_summary(summary))
 

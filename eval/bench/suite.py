@@ -1,10 +1,11 @@
 """Suite definitions: the TOML files in eval/suites/ as typed, validated dataclasses.
 
 A suite has [scenes] (SceneSpec), optionally [reid] (ReidSpec: simgen.reid_export's
-ReidExportConfig plus the embedders whose mAP is a figure) and [dator] (DatorSpec), [localize]
-(eval.localize_cmd.LocalizeOptions, the options of `simgen localize`, plus `scenes`: the seeds
-to localize in), [tolerance] and an optional `fault`. Every problem is a one-line UserError
-naming the section and key.
+ReidExportConfig plus the export seed and the embedders whose mAP is a figure) and [dator]
+(DatorSpec), [localize] (SuiteLocalize: eval.localize_cmd.LocalizeOptions, the options of
+`simgen localize`, plus `scenes`, the seeds to localize in), [tolerance] and an optional `fault`.
+The option tables are loaded by simgen.options; every problem is a one-line UserError naming the
+key (`localize.query_every: 0 is outside [1, 1000000]`).
 """
 
 from __future__ import annotations
@@ -15,22 +16,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from eval.bench.figures import LOCALIZE_METRICS, METRICS, digest_of, jsonable, metric_of
-from eval.localize_cmd import LocalizeOptions, OptionError
+from eval.localize_cmd import SEED_RANGE, LocalizeOptions
 from simgen.config import read_named_toml
 from simgen.errors import UserError
+from simgen.options import OptionError, load_options, option
 from simgen.reid_export import ReidExportConfig
 
 SUITE_DIR = Path(__file__).resolve().parent.parent / "suites"
 SECTIONS = ("description", "scenes", "reid", "dator", "localize", "tolerance", "fault")
-MAX_SEEDS = 64
-MAX_SEQUENCES = 16
-MAX_FRAMES = 100_000
 MAX_TOLERANCE = 1e6
-
-
-def _check_int(where: str, value: int | None, low: int, high: int) -> None:
-    if value is not None and not low <= value <= high:
-        raise UserError(f"{where}: {value} must be in {low}..{high}")
 
 
 def reid_embedders() -> tuple[str, ...]:
@@ -40,57 +34,54 @@ def reid_embedders() -> tuple[str, ...]:
     return tuple(e.name for e in registered_embedders() if not e.ground_truth)
 
 
+def _max_rooms() -> int:
+    from simgen.config import MAX_ROOMS
+
+    return MAX_ROOMS
+
+
 @dataclass(frozen=True)
 class SceneSpec:
     """The scenes: one build per seed, all with the same preset and sizes."""
 
-    preset: str = "default"
-    rooms: int | None = None  # None: the preset's
-    seeds: tuple[int, ...] = (0,)
-    sequences: int = 2
-    frames: int = 200
-    size: str = "320x240"
-    workers: int | None = None  # render processes; not part of the cache key (same output)
+    preset: str = option("default", help="preset name in scenes/ or a path to a .toml file")
+    rooms: int | None = option(None, help="1 to simgen.config.MAX_ROOMS; None: the preset's")
+    seeds: tuple[int, ...] = option((0,), range=SEED_RANGE, length=(1, 64))
+    sequences: int = option(2, range=(1, 16))
+    frames: int = option(200, range=(2, 100_000))
+    size: str = option("320x240", help="WIDTHxHEIGHT")
+    workers: int | None = option(None, range=(1, 256),
+                                 help="render processes; not part of the cache key (same output)")
 
-    def __post_init__(self) -> None:
-        from simgen.config import MAX_ROOMS, parse_size
+    def check(self) -> None:
+        from simgen.config import parse_size
 
-        if not self.seeds:
-            raise UserError("[scenes] seeds: give at least one seed")
-        if len(self.seeds) > MAX_SEEDS:
-            raise UserError(f"[scenes] seeds: {len(self.seeds)} seeds, at most {MAX_SEEDS}")
         if len(set(self.seeds)) != len(self.seeds):
-            raise UserError(f"[scenes] seeds: {list(self.seeds)} has duplicates")
-        for seed in self.seeds:
-            _check_int("[scenes] seeds", seed, 0, 2**32 - 1)
-        _check_int("[scenes] rooms", self.rooms, 1, MAX_ROOMS)
-        _check_int("[scenes] sequences", self.sequences, 1, MAX_SEQUENCES)
-        _check_int("[scenes] frames", self.frames, 2, MAX_FRAMES)
-        _check_int("[scenes] workers", self.workers, 1, 256)
+            raise OptionError("seeds", f"{list(self.seeds)} has duplicates")
+        if self.rooms is not None and not 1 <= self.rooms <= _max_rooms():
+            raise OptionError("rooms", f"{self.rooms} is outside [1, {_max_rooms()}]")
         try:
             parse_size(self.size)
         except UserError as exc:
-            raise UserError(f"[scenes] size: {exc}") from None
+            raise OptionError("size", str(exc)) from None
 
 
 @dataclass(frozen=True)
-class ReidSpec:
-    """The ReID export (its options and defaults are simgen.reid_export.ReidExportConfig's) and
-    the embedders whose mAP is a figure."""
+class ReidSpec(ReidExportConfig):
+    """The ReID export: simgen.reid_export.ReidExportConfig's options, with its defaults and
+    checks, plus the export's seed and the embedders whose mAP is a figure."""
 
-    export: ReidExportConfig = field(default_factory=ReidExportConfig)
-    seed: int = 0
-    evaluate: tuple[str, ...] = ("colorhist", "dator")
+    seed: int = option(0, range=SEED_RANGE)
+    evaluate: tuple[str, ...] = option(("colorhist", "dator"), choices=reid_embedders,
+                                       kind="embedder", length=(0, 16))
 
-    def __post_init__(self) -> None:
-        _check_int("[reid] seed", self.seed, 0, 2**32 - 1)
-        known = reid_embedders()
-        for name in self.evaluate:
-            if name not in known:
-                raise UserError(f"[reid] evaluate: unknown embedder {name!r} "
-                                f"(known: {', '.join(known)})")
+    def check(self) -> None:
         if len(set(self.evaluate)) != len(self.evaluate):
-            raise UserError(f"[reid] evaluate: {list(self.evaluate)} has duplicates")
+            raise OptionError("evaluate", f"{list(self.evaluate)} has duplicates")
+
+    def export_config(self) -> ReidExportConfig:
+        names = [f.name for f in dataclasses.fields(ReidExportConfig)]
+        return ReidExportConfig(**{name: getattr(self, name) for name in names})
 
 
 @dataclass(frozen=True)
@@ -98,17 +89,39 @@ class DatorSpec:
     """DATOR training on the suite's ReID set; the last checkpoint is the embedder `dator`.
     The config name is checked against dator's configs by the stages (eval.bench.stages)."""
 
-    config: str = "tiny"
-    epochs: int | None = None  # None: the config's (the LR schedule spans it)
-    max_steps: int | None = None  # stop after this many optimiser steps
-    seed: int = 0
-    threads: int | None = 1  # torch CPU threads; results are bit-reproducible per thread count
+    config: str = option("tiny")
+    epochs: int | None = option(None, range=(1, 10_000),
+                                help="None: the config's (the LR schedule spans it)")
+    max_steps: int | None = option(None, range=(1, 100_000_000),
+                                   help="stop after this many optimiser steps")
+    seed: int = option(0, range=SEED_RANGE)
+    threads: int | None = option(1, range=(1, 256), help="torch CPU threads; results are "
+                                                         "bit-reproducible per thread count")
 
-    def __post_init__(self) -> None:
-        _check_int("[dator] epochs", self.epochs, 1, 10_000)
-        _check_int("[dator] max_steps", self.max_steps, 1, 10**8)
-        _check_int("[dator] threads", self.threads, 1, 256)
-        _check_int("[dator] seed", self.seed, 0, 2**32 - 1)
+
+@dataclass(frozen=True)
+class SuiteLocalize(LocalizeOptions):
+    """`simgen localize`'s options, embedders by name (`dator`: the checkpoint the suite
+    trains), plus the seeds of the scenes to localize in (empty: every scene)."""
+
+    scenes: tuple[int, ...] = option((), range=SEED_RANGE, length=(0, 64))
+
+    def check(self) -> None:
+        super().check()
+        for name in self.embedders:
+            if ":" in name:
+                raise OptionError("embedders", f"{name!r}: a suite names embedders without "
+                                               "arguments ('dator' is the checkpoint it trains)")
+
+
+@dataclass(frozen=True)
+class SuiteSections:
+    """The option tables of a suite file, loaded in one go by simgen.options."""
+
+    scenes: SceneSpec
+    localize: SuiteLocalize
+    reid: ReidSpec | None = None
+    dator: DatorSpec | None = None
 
 
 @dataclass(frozen=True)
@@ -180,9 +193,8 @@ class Fault:
 class Suite:
     name: str
     scenes: SceneSpec
-    localize: LocalizeOptions  # embedder names; `dator` is the checkpoint the suite trains
+    localize: SuiteLocalize
     tolerance: Tolerances
-    localize_scenes: tuple[int, ...] = ()  # seeds of the scenes to localize in; () = every one
     reid: ReidSpec | None = None
     dator: DatorSpec | None = None
     description: str = ""
@@ -193,7 +205,7 @@ class Suite:
             self.reid is not None and "dator" in self.reid.evaluate)
 
     def localized_seeds(self) -> tuple[int, ...]:
-        return self.localize_scenes or self.scenes.seeds
+        return self.localize.scenes or self.scenes.seeds
 
     def expected_figures(self) -> tuple[str, ...]:
         names = [f"localize.{protocol}.{embedder}.{metric}" for protocol in self.localize.protocols
@@ -212,78 +224,10 @@ class Suite:
 # ---------------------------------------------------------------------------- TOML -> Suite
 
 
-def _coerce(value: object, annotation: str, where: str) -> object:
-    """A TOML value checked against a dataclass field annotation (a string, by name)."""
-    ann = annotation.replace(" ", "")
-    if ann.endswith("|None"):
-        return _coerce(value, ann[: -len("|None")], where)  # TOML has no null: absent = None
-    if ann == "bool":
-        if not isinstance(value, bool):
-            raise UserError(f"{where}: expected true or false, got {value!r}")
-        return value
-    if ann in ("int", "float"):
-        if isinstance(value, bool) or not isinstance(value, int | float) or (
-                ann == "int" and not isinstance(value, int)):
-            raise UserError(f"{where}: expected {'an integer' if ann == 'int' else 'a number'}, "
-                            f"got {value!r}")
-        if not math.isfinite(value):
-            raise UserError(f"{where}: {value} is not a finite number")
-        return float(value) if ann == "float" else value
-    if ann == "str":
-        if not isinstance(value, str):
-            raise UserError(f"{where}: expected a string, got {value!r}")
-        return value
-    if ann.startswith("tuple[") and ann.endswith(",...]"):
-        if not isinstance(value, list):
-            raise UserError(f"{where}: expected a list, got {value!r}")
-        inner = ann[len("tuple["): -len(",...]")]
-        return tuple(_coerce(v, inner, f"{where}[{i}]") for i, v in enumerate(value))
-    raise TypeError(f"unsupported annotation {annotation}")
-
-
-def _table_values(data: object, cls: type, where: str, extra: dict[str, str] | None = None
-                  ) -> dict:
-    """The keys of a TOML table, coerced to the annotations of cls's fields (plus `extra`
-    name -> annotation); an unknown key or a value of the wrong type is a UserError."""
-    if not isinstance(data, dict):
-        raise UserError(f"{where}: expected a table, got {data!r}")
-    annotations = {f.name: str(f.type) for f in dataclasses.fields(cls)}
-    annotations.update(extra or {})
-    unknown = sorted(set(data) - set(annotations))
-    if unknown:
-        raise UserError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(annotations)})")
-    return {name: _coerce(value, annotations[name], f"{where}.{name}")
-            for name, value in data.items()}
-
-
-def _read_table(data: object, cls: type, where: str):
-    return cls(**_table_values(data, cls, where))
-
-
-def _read_reid(data: object) -> ReidSpec:
-    """[reid]: ReidExportConfig's keys plus seed and evaluate."""
-    own = {"seed": "int", "evaluate": "tuple[str,...]"}
-    values = _table_values(data, ReidExportConfig, "[reid]", own)
-    spec_values = {k: values.pop(k) for k in own if k in values}
-    try:
-        export = ReidExportConfig(**values)
-    except UserError as exc:
-        raise UserError(f"[reid] {exc}") from None
-    return ReidSpec(export=export, **spec_values)
-
-
-def _read_localize(data: object) -> tuple[LocalizeOptions, tuple[int, ...]]:
-    """[localize]: LocalizeOptions' keys (embedders by name) plus scenes."""
-    values = _table_values(data, LocalizeOptions, "[localize]", {"scenes": "tuple[int,...]"})
-    scenes = values.pop("scenes", ())
-    for name in values.get("embedders", ()):
-        if ":" in name:
-            raise UserError(f"[localize] embedders: {name!r}: a suite names embedders without "
-                            "arguments ('dator' is the checkpoint the suite trains)")
-    try:
-        return LocalizeOptions(**values), scenes
-    except OptionError as exc:
-        raise UserError(f"[localize] {exc.field}: {exc.detail}") from None
+def _coerce_str(value: object, where: str) -> str:
+    if not isinstance(value, str):
+        raise UserError(f"{where}: expected a string, got {value!r}")
+    return value
 
 
 def _read_tolerances(data: object) -> Tolerances:
@@ -297,24 +241,21 @@ def _read_tolerances(data: object) -> Tolerances:
 
 
 def parse_suite(data: dict, name: str) -> Suite:
-    """A validated Suite from parsed TOML; every problem is a one-line UserError."""
+    """A validated Suite from parsed TOML; every problem is a one-line UserError naming the
+    key (localize.query_every, scenes.rooms, ...)."""
     unknown = sorted(set(data) - set(SECTIONS))
     if unknown:
         raise UserError(f"unknown key {unknown[0]!r} (known: {', '.join(sorted(SECTIONS))})")
     for required in ("scenes", "localize", "tolerance"):
         if required not in data:
             raise UserError(f"missing section [{required}]")
-    description = _coerce(data.get("description", ""), "str", "description")
-    fault = Fault.parse(_coerce(data.get("fault", ""), "str", "fault"))
-    localize, localize_scenes = _read_localize(data["localize"])
-    suite = Suite(
-        name=name, description=description,
-        scenes=_read_table(data["scenes"], SceneSpec, "[scenes]"),
-        localize=localize, localize_scenes=localize_scenes,
-        tolerance=_read_tolerances(data["tolerance"]),
-        reid=_read_reid(data["reid"]) if "reid" in data else None,
-        dator=_read_table(data["dator"], DatorSpec, "[dator]") if "dator" in data else None,
-        fault=fault)
+    description = _coerce_str(data.get("description", ""), "description")
+    fault = Fault.parse(_coerce_str(data.get("fault", ""), "fault"))
+    sections = load_options(SuiteSections, {k: data[k] for k in ("scenes", "localize", "reid",
+                                                                  "dator") if k in data})
+    suite = Suite(name=name, description=description, scenes=sections.scenes,
+                  localize=sections.localize, tolerance=_read_tolerances(data["tolerance"]),
+                  reid=sections.reid, dator=sections.dator, fault=fault)
     check_suite(suite)
     return suite
 
@@ -331,15 +272,15 @@ def check_suite(suite: Suite) -> None:
             raise UserError(f"[localize] {key}: {value!r} is not one of the scenes' "
                             f"sequences ({', '.join(sequences)})")
     if "cross" in suite.localize.protocols and suite.scenes.sequences < 2:
-        raise UserError("[localize] protocols: cross needs [scenes] sequences >= 2")
-    stray = sorted(set(suite.localize_scenes) - set(suite.scenes.seeds))
+        raise UserError("localize.protocols: cross needs scenes.sequences >= 2")
+    stray = sorted(set(suite.localize.scenes) - set(suite.scenes.seeds))
     if stray:
-        raise UserError(f"[localize] scenes: seed {stray[0]} is not in [scenes] seeds "
+        raise UserError(f"localize.scenes: seed {stray[0]} is not in scenes.seeds "
                         f"{list(suite.scenes.seeds)}")
     if suite.reid is not None:
-        for name in suite.reid.export.query_sequences:
+        for name in suite.reid.query_sequences:
             if name not in sequences:
-                raise UserError(f"[reid] query_sequences: {name!r} is not one of the scenes' "
+                raise UserError(f"reid.query_sequences: {name!r} is not one of the scenes' "
                                 f"sequences ({', '.join(sequences)})")
     if suite.dator is not None and suite.reid is None:
         raise UserError("[dator] trains on the suite's ReID set: add a [reid] section")
