@@ -94,6 +94,7 @@ def main() -> int:
         run = cases(k)
         times: dict[str, list[float]] = {"render (colour + depth + mask)": []}
         times.update({name: [] for name in run})
+        cpu: dict[str, list[float]] = {name: [] for name in times}
         lighting = [f["lighting"] for f in seq.frames]  # as the build rendered each frame
         for i, (rgb, depth) in enumerate(frames):  # warm up every path once
             renderer.render(seq.poses[i], lighting[i])
@@ -101,13 +102,15 @@ def main() -> int:
                 fn(rgb, depth, i)
         for _ in range(args.repeats):
             for i, (rgb, depth) in enumerate(frames):
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 renderer.render(seq.poses[i], lighting[i])
                 times["render (colour + depth + mask)"].append(time.perf_counter() - t)
+                cpu["render (colour + depth + mask)"].append(time.process_time() - c)
                 for name, fn in run.items():
-                    t = time.perf_counter()
+                    t, c = time.perf_counter(), time.process_time()
                     fn(rgb, depth, i)
                     times[name].append(time.perf_counter() - t)
+                    cpu[name].append(time.process_time() - c)
         renderer.close()
         blur_px = {n: blur_length_px(frames[0][1], k, get_sensor(n).colour.exposure_time_s)
                    for n in ("kinect_v1", "realsense_d435")}
@@ -122,7 +125,9 @@ def main() -> int:
         "median_blur_length_px": blur_px,
         "cases": {name: {"ms_median": 1000 * float(np.median(ts)),
                          "ms_p90": 1000 * float(np.percentile(ts, 90)),
-                         "fps": 1.0 / float(np.median(ts))} for name, ts in times.items()},
+                         "fps": 1.0 / float(np.median(ts)),
+                         "cpu_ms_median": 1000 * float(np.median(cpu[name]))}
+                  for name, ts in times.items()},
     }
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{args.name}.json").write_text(json.dumps(results, indent=2) + "\n")
@@ -133,16 +138,18 @@ def main() -> int:
 
 def to_markdown(r: dict) -> str:
     w, h = r["size"]
-    lines = ["| case | ms per frame (median) | p90 ms | frames/s |", "|---|---:|---:|---:|"]
-    lines += [f"| {name} | {c['ms_median']:.1f} | {c['ms_p90']:.1f} | {c['fps']:.1f} |"
-              for name, c in r["cases"].items()]
+    lines = ["| case | wall ms per frame (median) | p90 ms | frames/s | CPU ms per frame (median) |",
+             "|---|---:|---:|---:|---:|"]
+    lines += [f"| {name} | {c['ms_median']:.1f} | {c['ms_p90']:.1f} | {c['fps']:.1f} | "
+              f"{c['cpu_ms_median']:.1f} |" for name, c in r["cases"].items()]
     m = r["machine"]
     blur = ", ".join(f"{n} {v:.1f} px" for n, v in r["median_blur_length_px"].items())
     lines += ["", f"{w}x{h}, {r['frames']} rendered frames of a 2-room default scene x {r['repeats']} "
               f"passes, every case interleaved frame by frame; one process, {m['cpus']} CPUs, "
               f"Python {m['python']}. The machine was shared with other jobs (1-min load average "
               f"{m['load_average_1min_start']:.1f} at the start, {m['load_average_1min_end']:.1f} at "
-              "the end), so the figures are upper bounds.",
+              "the end), so the wall-clock figures are upper bounds; CPU time (all threads of this "
+              "process) is less sensitive to the other jobs.",
               f"Moving: 0.5 m/s forward and 45 deg/s yaw; median blur length {blur}.", ""]
     return "\n".join(lines)
 

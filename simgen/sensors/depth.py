@@ -67,26 +67,24 @@ def kinect_axial_sigma_m(z: float | np.ndarray, a: float, b: float, z0: float,
 
 
 def incidence_cos(depth_m: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """|cos| of the angle between each pixel's ray and its surface normal, the normal from central
-    differences of the back-projected points (1 where a neighbour has no reading)."""
+    """|cos| of the angle between each pixel's ray and its surface normal (1 where a neighbour
+    has no reading).
+
+    With P = z (x, y, 1) and x = (u - cx) / fx, the cross product of dP/du and dP/dv is parallel
+    to n = (-gu, -gv, gu x + gv y + z) with gu = fx dz/du, gv = fy dz/dv, and n . (x, y, 1) = z,
+    so cos = z / (|n| |(x, y, 1)|), from the depth map's central differences alone."""
     h, w = depth_m.shape
     x = ((np.arange(w, dtype=np.float32) - k[0, 2]) / k[0, 0])[None, :]
     y = ((np.arange(h, dtype=np.float32) - k[1, 2]) / k[1, 1])[:, None]
     z = depth_m.astype(np.float32, copy=False)
-    points = (x * z, y * z, z)
-
-    def d_u(a):
-        return np.concatenate([a[:, 1:2] - a[:, :1], a[:, 2:] - a[:, :-2], a[:, -1:] - a[:, -2:-1]], 1)
-
-    def d_v(a):
-        return np.concatenate([a[1:2] - a[:1], a[2:] - a[:-2], a[-1:] - a[-2:-1]], 0)
-
-    (ux, uy, uz), (vx, vy, vz) = (d_u(c) for c in points), (d_v(c) for c in points)
-    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-    norm = np.sqrt((nx * nx + ny * ny + nz * nz) * (x * x + y * y + 1))
+    gv, gu = np.gradient(z)
+    gu *= np.float32(k[0, 0])
+    gv *= np.float32(k[1, 1])
+    n3 = gu * x + gv * y + z
+    norm = np.sqrt((gu * gu + gv * gv + n3 * n3) * (x * x + y * y + 1))
     cos = np.ones_like(z)
     inside = cv2.erode((depth_m > 0).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & (norm > 0)
-    np.divide(np.abs(nx * x + ny * y + nz), norm, out=cos, where=inside)
+    np.divide(z, norm, out=cos, where=inside)
     return np.minimum(cos, 1.0)
 
 
