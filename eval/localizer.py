@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -78,6 +79,13 @@ class LocalizerConfig:
             raise UserError("max_subset_size and max_detections must be >= min_objects")
         if min(self.top_m, self.k_best, self.refine_top, self.max_candidates) < 1:
             raise UserError("top_m, k_best, refine_top and max_candidates must be >= 1")
+        for name in ("accept_fitness", "min_fitness", "distance_floor", "max_distance"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise UserError(f"localizer {name} = {value} must be a finite number >= 0")
+        if self.distance_floor <= 0:
+            raise UserError(f"localizer distance_floor = {self.distance_floor} must be > 0 (the "
+                            "log of a distance is taken)")
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
 """Registration of detected objects (camera frame) against their assigned memory objects (world).
 
 Pipeline (paper section 3.2, with the costs fixed that made the reference code take ~15 min a
-query, DESIGN.md section 7):
+query: it computed FPFH and matched features on full-resolution object clouds for every
+candidate assignment):
 
 1. per object, once: voxel-downsample to `feature_voxel` (5 cm), estimate normals, FPFH;
    and denser copies (icp_voxels) with normals for the refinement. Memory objects are prepared

@@ -30,7 +30,7 @@ to_dict = options_to_dict
 
 
 def _lighting_profiles() -> tuple[str, ...]:
-    from simgen.light import profile_names
+    from simgen.light_profiles import profile_names
 
     return profile_names()
 

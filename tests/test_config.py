@@ -343,9 +343,9 @@ def test_presets_fuzzed_load_checked_or_fail_in_one_line():
     paths = _leaf_paths(base)
     value = st.one_of(
         st.none(), st.booleans(), st.text(max_size=5), st.integers(-(2**70), 2**70),
-        st.floats(allow_nan=True, allow_infinity=True),
-        st.lists(st.one_of(st.integers(-3, 70), st.floats(-1e12, 1e12), st.text(max_size=3)),
-                 max_size=3),
+        st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=False),
+        st.lists(st.one_of(st.integers(-3, 70), st.floats(-1e12, 1e12, allow_subnormal=False),
+                           st.text(max_size=3)), max_size=3),
         st.dictionaries(st.text(max_size=4), st.integers(-3, 3), max_size=2),
         st.sampled_from(["office", "desk", "bright", "rows", "chair"]))
 

@@ -18,17 +18,19 @@ from simgen.dataset import CAMERA_RANGES, CameraModel, SequenceWriter, open_sequ
 from simgen.errors import UserError
 from simgen.limits import BUILD_LIMITS
 
+# Floats without subnormals: an imported extension sets flush-to-zero, where hypothesis cannot
+# make them.
 FUZZ = settings(max_examples=150, derandomize=True, deadline=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 any_json_value = st.one_of(
     st.none(), st.booleans(), st.text(max_size=6),
     st.integers(min_value=-(2**70), max_value=2**70),
-    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=False),
     st.lists(st.integers(-3, 3), max_size=3),
 )
-camera_value = st.one_of(st.floats(min_value=-2e6, max_value=2e6), st.integers(-10, 70000),
-                         any_json_value)
+camera_value = st.one_of(st.floats(min_value=-2e6, max_value=2e6, allow_subnormal=False),
+                         st.integers(-10, 70000), any_json_value)
 
 
 @pytest.fixture(scope="module")
