@@ -192,33 +192,43 @@ def passable_window(free: np.ndarray, window: Box, box: Box, min_clear: float) -
     return (dist * CELL).astype(np.float32) >= min_clear
 
 
-def cell_graph(grid: Grid, min_clear: float):
-    """Sparse 8-connected graph over the cells with enough clearance; edge cost favours
-    clearance so paths keep to the middle of passages. Each edge is stored once (from the cell
-    earlier in raster order); use it as an undirected graph."""
+def cell_graph(clearance: np.ndarray, ok: np.ndarray):
+    """`graph_of_cells` over every `ok` cell of a clearance map (or of a window of it), and the
+    node of each cell (`index`, -1 where not ok)."""
+    index = -np.ones(ok.shape, dtype=np.int64)
+    index[ok] = np.arange(int(ok.sum()))
+    return graph_of_cells(clearance, *np.nonzero(ok)), index
+
+
+def graph_of_cells(clearance: np.ndarray, rr: np.ndarray, cc: np.ndarray):
+    """Sparse 8-connected graph over the given cells (node k = the k-th cell; the cells must be
+    in raster order); edge cost is the step length times the mean of the two cells' penalties
+    1 + 0.5 m / clearance, so paths keep to the middle of passages and no edge costs less than
+    its length. Each edge is stored once, from the cell earlier in raster order: use it as an
+    undirected graph."""
     from scipy.sparse import coo_matrix
 
-    ok = grid.clearance >= min_clear
-    h, w = ok.shape
-    index = -np.ones((h, w), dtype=np.int64)
-    index[ok] = np.arange(int(ok.sum()))
+    h, w = clearance.shape
+    m = len(rr)
+    flat = rr.astype(np.int64) * w + cc
+    penalty = path_penalty(clearance[rr, cc])
     rows, cols, costs = [], [], []
-    penalty = 1.0 + 0.5 / np.maximum(grid.clearance, CELL)
-    r0, c0 = np.nonzero(ok)
     for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        r1, c1 = r0 + dr, c0 + dc
-        inside = (r1 >= 0) & (r1 < h) & (c1 >= 0) & (c1 < w)
-        a_r, a_c, b_r, b_c = r0[inside], c0[inside], r1[inside], c1[inside]
-        both = ok[b_r, b_c]
-        a_r, a_c, b_r, b_c = a_r[both], a_c[both], b_r[both], b_c[both]
-        cost = CELL * np.hypot(dr, dc) * 0.5 * (penalty[a_r, a_c] + penalty[b_r, b_c])
-        rows.append(index[a_r, a_c])
-        cols.append(index[b_r, b_c])
-        costs.append(cost)
+        r1, c1 = rr + dr, cc + dc
+        beside = r1 * w + c1
+        pos = np.minimum(np.searchsorted(flat, beside), max(m - 1, 0))
+        hit = (r1 < h) & (c1 >= 0) & (c1 < w) & (flat[pos] == beside) if m else pos > 0
+        a, b = np.nonzero(hit)[0], pos[hit]
+        rows.append(a)
+        cols.append(b)
+        costs.append(CELL * np.hypot(dr, dc) * 0.5 * (penalty[a] + penalty[b]))
     rows, cols, costs = map(np.concatenate, (rows, cols, costs))
-    n = int(ok.sum())
-    graph = coo_matrix((costs, (rows, cols)), shape=(n, n)).tocsr()
-    return graph, index
+    return coo_matrix((costs, (rows, cols)), shape=(m, m)).tocsr()
+
+
+def path_penalty(clearance: np.ndarray) -> np.ndarray:
+    """Cost per metre of walking through each cell (at least 1)."""
+    return 1.0 + 0.5 / np.maximum(clearance, CELL)
 
 
 # --- door reachability -------------------------------------------------------------------------
