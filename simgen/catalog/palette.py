@@ -1,4 +1,5 @@
-"""Named colours and the material constructor shared by the family modules."""
+"""Named colours and the material constructor shared by the family modules, and the texture kind
+of every part (`texture_kind`: wood, fabric, metal, ... from its colour or role)."""
 
 from __future__ import annotations
 
@@ -25,3 +26,41 @@ SOIL, WARM_LIGHT = (0.24, 0.17, 0.11), (1.0, 0.95, 0.8)
 
 def clip_rgb(rgb: np.ndarray) -> RGB:
     return tuple(float(c) for c in np.clip(rgb, 0.0, 1.0))  # type: ignore[return-value]
+
+
+# --------------------------------------------------------------------------------------------
+# Texture kinds (simgen.textures draws them; docs/materials.md shows them)
+
+TEXTURE_KINDS = ("plain", "wood", "fabric", "carpet", "tiles", "plaster", "metal")
+# Metres of surface one texture tile covers, per kind (the UV scale: uv = metres / tile).
+TILE_METRES = {"plain": 1.0, "wood": 0.8, "fabric": 0.15, "carpet": 0.6, "tiles": 1.2,
+               "plaster": 2.0, "metal": 0.5}
+# A part's kind comes from its material colour when that is a named finish ...
+COLOUR_KINDS: dict[RGB, str] = {
+    OAK: "wood", WALNUT: "wood", BEECH: "wood", RUSH: "fabric",
+    GREY_FABRIC: "fabric", BLUE_FABRIC: "fabric",
+    CHROME: "metal", BRASS: "metal",
+    BROWN_LEATHER: "plain", BLACK_LEATHER: "plain", SCREEN: "plain", WARM_LIGHT: "plain",
+}
+# ... else from its role (upholstery is cloth whatever its colour), else it is plain.
+ROLE_KINDS = {role: "fabric" for role in (
+    "seat", "cushion", "bedding", "pillow", "mattress", "fabric")}
+# Room structure: floors by room type, walls and ceilings painted plaster.
+FLOOR_KINDS = {"office": "carpet", "meeting_room": "carpet", "lab": "tiles", "kitchen": "tiles",
+               "corridor": "tiles", "storage": "plaster", "living_room": "wood",
+               "bedroom": "wood"}
+WALL_KIND = "plaster"
+CEILING_KIND = "plaster"
+
+
+def texture_kind(material: Material, role: str) -> str:
+    """The texture kind of a part of `role` in `material` (decorations and roles the material
+    does not colour are plain)."""
+    colour = material.colours.get(role)
+    if colour is not None and tuple(colour) in COLOUR_KINDS:
+        return COLOUR_KINDS[tuple(colour)]
+    return ROLE_KINDS.get(role, "plain")
+
+
+def floor_kind(room_type: str) -> str:
+    return FLOOR_KINDS.get(room_type, "wood")

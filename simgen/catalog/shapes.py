@@ -1,5 +1,6 @@
 """Geometry for model builders: coloured shapes from cached unit primitives, the panels where
-wear and stickers may go, the rests where accessories may lie, and the assembly of all three.
+wear and stickers may go, the rests where accessories may lie, and the assembly of all three;
+and the texture coordinates of any part (`box_uv`).
 
 Shapes are in a model's design frame (metres, z up, front +y); the build fits the assembly to
 the model's size afterwards, so a builder states each dimension once, in its own numbers.
@@ -167,6 +168,35 @@ def cone(role: str, radius: float, height: float, base: Sequence[float],
     template, faces = unit_primitive("cone", sections)
     vertices = placed(template, (radius, radius, height), frame_with_z(unit(direction)), base)
     return Shape(role, vertices, faces, shade, rgb)
+
+
+def box_uv(vertices: np.ndarray, faces: np.ndarray, tile: float,
+           shift: Sequence[float] = (0.0, 0.0)) -> np.ndarray:
+    """Texture coordinates (F, 3, 2) of every face corner by box projection, in texture tiles.
+
+    Each face is projected along the axis its normal is closest to, onto the other two axes,
+    measured from the part's bounding-box corner in metres / `tile`, plus `shift`; u follows the
+    longer of the two in the part's extent (so wood grain runs along a board). So a corner's UV
+    lies in [shift, shift + extent / tile] and distances along a face are kept exactly on faces
+    square to an axis (tilted faces are foreshortened by their tilt, as box projection does).
+    """
+    if not tile > 0 or not math.isfinite(tile):
+        raise ValueError(f"texture tile must be a positive number of metres, got {tile!r}")
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    lo = vertices.min(axis=0)
+    extent = vertices.max(axis=0) - lo
+    corners = vertices[faces] - lo  # (F, 3, 3)
+    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    axis = np.argmax(np.abs(normals), axis=1)
+    in_plane = np.array([[1, 2], [0, 2], [0, 1]])[axis]  # (F, 2) the other two axes
+    longer_second = extent[in_plane[:, 1]] > extent[in_plane[:, 0]]
+    u_axis = np.where(longer_second, in_plane[:, 1], in_plane[:, 0])
+    v_axis = np.where(longer_second, in_plane[:, 0], in_plane[:, 1])
+    rows = np.arange(len(faces))[:, None]
+    uv = np.stack([corners[rows, np.arange(3)[None, :], u_axis[:, None]],
+                   corners[rows, np.arange(3)[None, :], v_axis[:, None]]], axis=-1)
+    return uv / tile + np.asarray(shift, dtype=np.float64)
 
 
 # --------------------------------------------------------------------------------------------

@@ -3,11 +3,18 @@ instance (wear patches, a sticker, an accessory), each seeded only by `Variation
 
 A variation is geometry with face colours: the same inputs give the same arrays, and the
 identity variation gives the same mesh for every instance.
+
+On textured models (simgen.textures) a variation also places the texture: `texture_shift` moves
+it by a fraction of a tile (so twins show different grain, weave and tile joints) and
+`texture_wear` sets the worn fraction of the surface from the wear count. Both are functions of
+the variation alone; the identity variation gives no shift and no wear.
 """
 
 from __future__ import annotations
 
 import colorsys
+import hashlib
+import json
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -50,6 +57,8 @@ def sample_variation(rng: np.random.Generator, strength: float, model: ModelSpec
         chosen.discard("sticker")
     if not model.accessories:
         chosen.discard("accessory")
+    if not model.wear:
+        chosen.discard("wear")
     if not chosen:
         chosen = {"colour"}
     fields: dict[str, Any] = {}
@@ -69,6 +78,32 @@ def sample_variation(rng: np.random.Generator, strength: float, model: ModelSpec
     if chosen & {"wear", "sticker", "accessory"}:
         fields["pattern_seed"] = int(rng.integers(0, 2**31 - 1))
     return Variation(**fields)
+
+
+def texture_seed(variation: Variation) -> int:
+    """A seed from the whole variation (0 for the identity): equal variations give equal seeds,
+    in every process (a hash of its JSON, not Python's salted hash)."""
+    if variation.is_identity():
+        return 0
+    text = json.dumps(variation.to_dict(), sort_keys=True)
+    return 1 + int.from_bytes(hashlib.sha256(text.encode()).digest()[:7], "big")
+
+
+def texture_shift(variation: Variation) -> tuple[float, float]:
+    """(du, dv) in [0, 1) tiles: where the instance's textures start (0, 0 for the identity)."""
+    seed = texture_seed(variation)
+    if seed == 0:
+        return (0.0, 0.0)
+    du, dv = np.random.default_rng(seed).uniform(0.0, 1.0, size=2)
+    return (float(du), float(dv))
+
+
+def texture_wear(variation: Variation, amount: float) -> float:
+    """Fraction of the instance's textured surface drawn worn: `amount` (the preset's
+    materials.wear, in [0, 1]) times the wear count over MAX_WEAR_PATCHES."""
+    if not 0.0 <= amount <= 1.0:
+        raise ValueError(f"wear amount must be in [0, 1], got {amount!r}")
+    return amount * min(variation.wear, MAX_WEAR_PATCHES) / MAX_WEAR_PATCHES
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,237 @@
+"""Procedural material textures: small seamless tiles, one per texture kind, seeded.
+
+A texture is an (S, S, 4) uint8 image that repeats seamlessly (every pattern is built on the
+tile's own period: FFT-filtered noise, integer counts of rings, threads and tiles). Its RGB is a
+*detail multiplier* around 1 (value / 128: 128 leaves the part's colour as it is), so the
+palette colour and the twin colour shift of an instance survive texturing; its alpha is a wear
+field with a uniform histogram, so a wear amount w in [0, 1] marks the fraction w of a surface
+worn (alpha < 255 w). The renderer multiplies, per fragment, the face colour by 2 * rgb / 255
+and blends the worn part towards a scuffed tone (docs/materials.md).
+
+Kinds (the registry `GENERATORS`, names shared with `simgen.catalog.palette.TEXTURE_KINDS`):
+
+- `wood`: growth rings running along u (the long axis of a board), warped by low-frequency
+  noise, with fine fibres along u; strongly anisotropic (power at low u-frequencies).
+- `fabric`: a plain weave, threads along u and v crossing over and under every thread period.
+- `carpet`: isotropic fine pile noise over a faint low-frequency mottle.
+- `tiles`: square tiles (`TILES_PER_TEXTURE` a side) with darker grout lines and per-tile shade.
+- `plaster`: faint low-frequency isotropic mottle (painted walls and ceilings).
+- `metal`: brushed streaks, long along u, fine across v.
+- `plain`: no texture (uniform 128); smooth plastic, glass and paint are drawn as before.
+
+Each texture is a pure function of (kind, seed, size) and cached per process.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from functools import cache
+
+import numpy as np
+
+DEFAULT_SIZE = 128
+SIZES = (32, 512)  # allowed texture sizes (powers of two in this range)
+TILES_PER_TEXTURE = 4
+WEAVE_THREADS = 32  # threads per texture side (a thread period of size / 32 px)
+WOOD_RINGS = 9  # growth rings across one texture along v
+NEUTRAL = 128  # the detail value that leaves a colour unchanged
+
+Generator = Callable[[np.random.Generator, int], np.ndarray]
+GENERATORS: dict[str, Generator] = {}
+
+
+def generator(kind: str) -> Callable[[Generator], Generator]:
+    def register(fn: Generator) -> Generator:
+        if kind in GENERATORS:
+            raise ValueError(f"texture kind {kind!r} registered twice")
+        GENERATORS[kind] = fn
+        return fn
+
+    return register
+
+
+def texture_kinds() -> tuple[str, ...]:
+    return tuple(GENERATORS)
+
+
+def periodic_noise(rng: np.random.Generator, size: int, cycles_u: float,
+                   cycles_v: float) -> np.ndarray:
+    """Seamless Gaussian noise of zero mean and unit variance: white noise low-passed in the
+    frequency domain by a Gaussian of standard deviation `cycles_u` (along u, axis 1) and
+    `cycles_v` (along v, axis 0) cycles per tile. Periodic on the tile by construction."""
+    white = rng.standard_normal((size, size))
+    fv = np.fft.fftfreq(size) * size  # cycles per tile
+    fu = np.fft.rfftfreq(size) * size
+    gain = np.exp(-0.5 * ((fv[:, None] / cycles_v) ** 2 + (fu[None, :] / cycles_u) ** 2))
+    gain[0, 0] = 0.0
+    field = np.fft.irfft2(np.fft.rfft2(white) * gain, s=(size, size))
+    return (field - field.mean()) / max(float(field.std()), 1e-12)
+
+
+def _grid(size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) pixel-centre coordinates in [0, 1) of a tile (u along axis 1, v along axis 0)."""
+    t = (np.arange(size) + 0.5) / size
+    v, u = np.meshgrid(t, t, indexing="ij")
+    return u, v
+
+
+@generator("plain")
+def plain(rng: np.random.Generator, size: int) -> np.ndarray:
+    return np.zeros((size, size))
+
+
+@generator("wood")
+def wood(rng: np.random.Generator, size: int) -> np.ndarray:
+    u, v = _grid(size)
+    warp = periodic_noise(rng, size, 1.5, 1.5)
+    phase = 2 * np.pi * (WOOD_RINGS * v + 0.35 * warp)
+    rings = np.abs(np.sin(phase)) ** 3  # narrow dark latewood between wide earlywood
+    fibres = periodic_noise(rng, size, 1.0, size / 6)
+    return -0.22 * (rings - rings.mean()) + 0.05 * fibres
+
+
+@generator("fabric")
+def fabric(rng: np.random.Generator, size: int) -> np.ndarray:
+    u, v = _grid(size)
+    iu, iv = np.floor(u * WEAVE_THREADS), np.floor(v * WEAVE_THREADS)
+    fu, fv = u * WEAVE_THREADS - iu, v * WEAVE_THREADS - iv
+    over = (iu + iv) % 2 == 0  # the warp thread (along v) is on top
+    across = np.where(over, np.sin(np.pi * fu), np.sin(np.pi * fv))  # thread's rounded profile
+    pattern = across - across.mean()
+    return 0.25 * pattern + 0.04 * periodic_noise(rng, size, size / 4, size / 4)
+
+
+@generator("carpet")
+def carpet(rng: np.random.Generator, size: int) -> np.ndarray:
+    pile = periodic_noise(rng, size, size / 5, size / 5)
+    mottle = periodic_noise(rng, size, 3.0, 3.0)
+    return 0.14 * pile + 0.05 * mottle
+
+
+@generator("tiles")
+def tiles(rng: np.random.Generator, size: int) -> np.ndarray:
+    u, v = _grid(size)
+    n = TILES_PER_TEXTURE
+    width = max(2.0 / size, 0.04 / n)  # grout: at least 2 px, else 4% of a tile
+    du = np.abs(u * n - np.round(u * n)) / n  # distance to the nearest grout line, in tiles
+    dv = np.abs(v * n - np.round(v * n)) / n
+    grout = (np.minimum(du, dv) < width / 2).astype(float)
+    shade = rng.normal(0.0, 0.05, size=(n, n))
+    tile_shade = shade[np.minimum((v * n).astype(int), n - 1), np.minimum((u * n).astype(int), n - 1)]
+    glaze = 0.015 * periodic_noise(rng, size, size / 8, size / 8)
+    return np.where(grout > 0, -0.45, tile_shade + glaze)
+
+
+@generator("plaster")
+def plaster(rng: np.random.Generator, size: int) -> np.ndarray:
+    return 0.04 * periodic_noise(rng, size, 4.0, 4.0) + 0.015 * periodic_noise(
+        rng, size, size / 4, size / 4)
+
+
+@generator("metal")
+def metal(rng: np.random.Generator, size: int) -> np.ndarray:
+    return 0.09 * periodic_noise(rng, size, 0.7, size / 3)
+
+
+def wear_field(rng: np.random.Generator, size: int) -> np.ndarray:
+    """(size, size) uint8 with a uniform histogram over 0..255 (ranks of seamless blotchy
+    noise): thresholding it at 255 w marks the fraction w of the tile."""
+    noise = periodic_noise(rng, size, 3.0, 3.0) + 0.35 * periodic_noise(rng, size, 10.0, 10.0)
+    ranks = np.argsort(np.argsort(noise, axis=None, kind="stable"), kind="stable")
+    return (ranks * 256 // ranks.size).reshape(size, size).astype(np.uint8)
+
+
+def check_size(size: int) -> int:
+    if int(size) != size or not SIZES[0] <= size <= SIZES[1] or size & (size - 1):
+        raise ValueError(f"texture size must be a power of two in {SIZES[0]}..{SIZES[1]}, "
+                         f"got {size!r}")
+    return int(size)
+
+
+@cache
+def texture(kind: str, seed: int = 0, size: int = DEFAULT_SIZE) -> np.ndarray:
+    """The (size, size, 4) uint8 tile of `kind` (RGB detail, alpha wear field); read-only."""
+    if kind not in GENERATORS:
+        raise ValueError(f"unknown texture kind {kind!r}; known: {', '.join(GENERATORS)}")
+    size = check_size(size)
+    index = tuple(GENERATORS).index(kind)
+    detail_seq, wear_seq = np.random.SeedSequence([int(seed), index]).spawn(2)
+    detail = GENERATORS[kind](np.random.default_rng(detail_seq), size)
+    detail = detail - detail.mean()  # the tile's mean leaves the colour as it is
+    grey = np.clip(np.round(NEUTRAL * (1.0 + detail)), 0, 255).astype(np.uint8)
+    out = np.empty((size, size, 4), dtype=np.uint8)
+    out[..., :3] = grey[..., None]
+    out[..., 3] = wear_field(np.random.default_rng(wear_seq), size)
+    out.setflags(write=False)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Textured surfaces: what the colour pass draws (flat-shaded triangles with UVs and a kind)
+
+
+@dataclass(frozen=True, eq=False)
+class Surface:
+    """Flat-shaded triangles, three corners each: corner positions, the face normal and face
+    colour at each corner, texture coordinates (tiles), the wear amount (fraction of the
+    surface worn, per corner) and each face's texture kind (index into `texture_kinds()`)."""
+
+    positions: np.ndarray  # (3F, 3) float64
+    normals: np.ndarray  # (3F, 3) float64, unit
+    colours: np.ndarray  # (3F, 4) uint8, alpha 255
+    uv: np.ndarray  # (3F, 2) float64
+    wear: np.ndarray  # (3F,) float64 in [0, 1]
+    kinds: np.ndarray  # (F,) int64
+
+    def __len__(self) -> int:
+        return len(self.kinds)
+
+    def transformed(self, pose: np.ndarray) -> Surface:
+        pose = np.asarray(pose, dtype=np.float64)
+        rot = pose[:3, :3]
+        normals = self.normals @ np.linalg.inv(rot)  # (R^-T n)^T = n^T R^-1
+        norms = np.linalg.norm(normals, axis=1, keepdims=True)
+        return replace(self, positions=self.positions @ rot.T + pose[:3, 3],
+                       normals=normals / np.where(norms > 0, norms, 1.0))
+
+    def select(self, faces: np.ndarray) -> Surface:
+        corners = (3 * np.asarray(faces)[:, None] + np.arange(3)).ravel()
+        return Surface(self.positions[corners], self.normals[corners], self.colours[corners],
+                       self.uv[corners], self.wear[corners], self.kinds[faces])
+
+    def by_kind(self) -> dict[str, Surface]:
+        """The faces of each kind present, in `texture_kinds()` order."""
+        names = texture_kinds()
+        return {names[k]: self.select(np.flatnonzero(self.kinds == k))
+                for k in np.unique(self.kinds)}
+
+
+def concatenate(surfaces: list[Surface]) -> Surface:
+    if not surfaces:
+        raise ValueError("no surfaces to concatenate")
+    return Surface(*(np.concatenate([getattr(s, f) for s in surfaces])
+                     for f in ("positions", "normals", "colours", "uv", "wear", "kinds")))
+
+
+def surface(vertices: np.ndarray, faces: np.ndarray, rgb, kind: str, tile: float,
+            shift=(0.0, 0.0), wear: float = 0.0) -> Surface:
+    """One part as a Surface: a single colour and kind, box-projected UVs of `tile` metres per
+    texture (simgen.catalog.shapes.box_uv), shifted by `shift` tiles."""
+    from simgen.catalog.shapes import box_uv
+
+    if kind not in GENERATORS:
+        raise ValueError(f"unknown texture kind {kind!r}; known: {', '.join(GENERATORS)}")
+    if not 0.0 <= wear <= 1.0:
+        raise ValueError(f"wear must be in [0, 1], got {wear!r}")
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    corners = vertices[faces]
+    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    norms = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = np.repeat(normals / np.where(norms > 0, norms, 1.0), 3, axis=0)
+    rgba = np.round(np.array((*rgb, 1.0)) * 255.0).astype(np.uint8)
+    n = 3 * len(faces)
+    return Surface(corners.reshape(-1, 3), normals, np.tile(rgba, (n, 1)),
+                   box_uv(vertices, faces, tile, shift).reshape(-1, 2), np.full(n, float(wear)),
+                   np.full(len(faces), texture_kinds().index(kind), dtype=np.int64))
