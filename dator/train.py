@@ -249,6 +249,8 @@ def fresh_run(config: str | DatorConfig | None, epochs: int | None, seed: int | 
 
 
 def _differs(flag: str, given, stored, path: Path) -> UserError:
+    if isinstance(given, str):
+        given, stored = repr(given), repr(stored)
     return UserError(f"{flag} {given} differs from the checkpoint's {stored} ({path}); a resumed "
                      f"run takes its options from the checkpoint: leave {flag} out")
 
@@ -266,9 +268,12 @@ def resumed_run(state: dict, path: Path, config: str | DatorConfig | None, epoch
     if seed is not None and seed != state["seed"]:
         raise _differs("--seed", seed, state["seed"], path)
     run = state.get("run") or {}
-    stored_eval = int(run.get("eval_every", DEFAULT_EVAL_EVERY))
-    if eval_every is not None and eval_every != stored_eval:
-        raise _differs("--eval-every", eval_every, stored_eval, path)
+    if "eval_every" in run:
+        stored_eval = int(run["eval_every"])
+        if eval_every is not None and eval_every != stored_eval:
+            raise _differs("--eval-every", eval_every, stored_eval, path)
+    else:  # a checkpoint from before run options were recorded: nothing to differ from
+        stored_eval = DEFAULT_EVAL_EVERY if eval_every is None else eval_every
     backbone = backbone_from_state(state, stored.data)
     if family is not None and family != backbone.family:
         raise _differs("--backbone-family", family, backbone.family, path)
@@ -279,7 +284,7 @@ def resumed_run(state: dict, path: Path, config: str | DatorConfig | None, epoch
             was = "a random backbone" if backbone.is_random else f"weights {backbone.file}"
             raise UserError(f"--backbone-weights {weights} are not what the checkpoint started "
                             f"from ({was}, {path}): leave --backbone-weights out")
-    stored_random = bool(run.get("random_backbone", False))
+    stored_random = bool(run.get("random_backbone", random_backbone))
     if random_backbone and not stored_random:
         raise UserError(f"--random-backbone: the checkpoint's run did not use it ({path}); a "
                         "resumed run takes its options from the checkpoint: leave it out")
@@ -303,7 +308,8 @@ def schedule_steps(counts: list[int], warmup_epochs: float) -> tuple[int, int]:
     whole = min(int(warmup_epochs), len(counts))
     warmup = sum(counts[:whole])
     if whole < len(counts):
-        warmup += round((warmup_epochs - whole) * counts[whole])
+        # Half up (Python's round() takes 2.5 steps to 2 but 3.5 to 4).
+        warmup += math.floor((warmup_epochs - whole) * counts[whole] + 0.5)
     return total, min(warmup, total)
 
 
@@ -658,6 +664,7 @@ def train(
         warmup_steps = int(state["schedule"]["warmup_steps"])
     elif state is not None:  # a checkpoint from before the schedule was recorded
         nominal = nominal_steps_per_epoch(train_set.pids, ids_per_batch, t.views_per_id)
+        # round() as those runs computed it when they started
         total_steps, warmup_steps = t.epochs * nominal, round(t.warmup_epochs * nominal)
     else:
         counts = epoch_step_counts(train_set.pids, ids_per_batch, t.views_per_id, seed, t.epochs)

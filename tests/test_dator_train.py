@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -15,7 +16,7 @@ import torch
 
 import dator
 from dator.checkpoint import read_checkpoint
-from dator.config import TINY
+from dator.config import TINY, get_config
 from dator.toyset import TOY_FOCAL_PX, make_toy_reid_set, toy_config
 from dator.train import train
 from simgen.errors import UserError
@@ -258,3 +259,165 @@ def test_variant_driver_overrides_and_errors(toy_root, tmp_path, capsys):
     assert "tiny[train.epochs=1], 1 epochs" in out.read_text()
     assert variant.main([str(toy_root), "--set", "train.epochs=x"]) == 2
     assert "--set 'train.epochs=x': expected a value like 60" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- faithful to the paper
+
+
+def test_schedule_spans_the_steps_the_sampler_yields(toy_root, trained):
+    from dator.data import pk_epoch_batches
+    from dator.train import epoch_step_counts, nominal_steps_per_epoch, schedule_steps
+
+    out, _ = trained
+    pids = np.repeat(np.arange(1, 9), 6)  # the toy set: 8 identities x 6 crops
+    counts = epoch_step_counts(pids, 4, 2, seed=0, epochs=2)
+    assert counts == [len(pk_epoch_batches(pids, 4, 2, 0, e)) for e in range(2)] == [5, 5]
+    assert sum(counts) < 2 * nominal_steps_per_epoch(pids, 4, 2)  # epochs end early
+    assert schedule_steps([5, 5, 6], 0.5) == (16, 3) and schedule_steps([5, 5], 1.5) == (10, 8)
+    state = read_checkpoint(out / "last.pt")
+    assert state["schedule"] == {"total_steps": 10, "warmup_steps": 3} == {
+        "total_steps": state["global_step"], "warmup_steps": 3}
+    records = _log(out)
+    assert records[-1]["lr"] == 0.0  # the cosine reaches 0 at the last step, not 5% short of it
+    assert records[0]["lr"] > 0.5 * toy_config().train.lr
+
+
+def _timm_weights(path: Path) -> Path:
+    from dator.vit import VisionTransformer
+
+    config = toy_config()
+    vit = VisionTransformer(img_size=(config.data.height, config.data.width), patch_size=8,
+                            embed_dim=32, depth=2, num_heads=2)
+    vit.init_weights(torch.Generator().manual_seed(5))
+    torch.save(vit.state_dict(), path)
+    return path
+
+
+def test_backbone_weights_set_and_record_the_normalisation(toy_root, tmp_path):
+    import hashlib
+
+    from dator.data import normalize_rgb
+
+    weights = _timm_weights(tmp_path / "vit.pth")
+    out = tmp_path / "google"
+    train(toy_root, toy_config(), out, max_steps=1, eval_every=0, backbone_weights=weights,
+          progress=False)
+    state = read_checkpoint(out / "last.pt")
+    assert state["backbone"] == {"family": "google-vit", "mean": (0.5, 0.5, 0.5),
+                                 "std": (0.5, 0.5, 0.5), "file": "vit.pth",
+                                 "sha256": hashlib.sha256(weights.read_bytes()).hexdigest()}
+    embedder = dator.load(out / "last.pt")
+    assert embedder.config.data.rgb_mean == (0.5, 0.5, 0.5)
+    rgb = np.full((1, 4, 4, 3), 0.75, np.float32)
+    plain = dataclasses.replace(embedder.config.data, rgb_norm="imagenet")
+    assert np.allclose(normalize_rgb(rgb, plain), 0.5)  # (0.75 - 0.5) / 0.5
+    # tiny's grey-world gains scale the crop mean to 0.45 first: (0.45 - 0.5) / 0.5
+    assert np.allclose(normalize_rgb(rgb, embedder.config.data), -0.1)
+    train(toy_root, toy_config(), tmp_path / "deit", max_steps=1, eval_every=0,
+          backbone_weights=weights, backbone_family="imagenet", progress=False)
+    deit = read_checkpoint(tmp_path / "deit" / "last.pt")
+    assert deit["backbone"]["family"] == "imagenet"
+    assert tuple(deit["config"]["data"]["rgb_std"]) == (0.229, 0.224, 0.225)
+    random = read_checkpoint(_trained_random(toy_root, tmp_path / "random") / "last.pt")
+    assert random["backbone"]["family"] == "random" and random["backbone"]["file"] is None
+    other = _timm_weights(tmp_path / "other.pth")
+    with torch.no_grad():  # different bytes
+        state = torch.load(other, weights_only=True)
+        state["norm.bias"] += 1.0
+        torch.save(state, other)
+    with pytest.raises(UserError, match="are not what the checkpoint started from"):
+        train(toy_root, None, out, max_steps=2, resume=True, backbone_weights=other,
+              progress=False)
+    with pytest.raises(UserError, match="--backbone-family 'imagenet' differs"):
+        train(toy_root, None, out, max_steps=2, resume=True, backbone_family="imagenet",
+              progress=False)
+    train(toy_root, None, out, max_steps=2, resume=True, backbone_weights=weights,
+          progress=False)  # the same weights again are fine
+    assert read_checkpoint(out / "last.pt")["global_step"] == 2
+
+
+def _trained_random(toy_root, out: Path) -> Path:
+    train(toy_root, toy_config(), out, max_steps=1, eval_every=0, progress=False)
+    return out
+
+
+def test_retrieval_feature_is_a_config_field(trained):
+    from dator.embed import embed_arrays
+
+    out, _ = trained
+    assert get_config("paper").model.retrieval_feature == "pre_bn"
+    assert get_config("tiny").model.retrieval_feature == "bn"
+    embedder = dator.load(out / "last.pt")
+    model = embedder.model
+    rng = np.random.default_rng(3)
+    config = embedder.config
+    rgb = rng.normal(size=(3, 3, config.data.height, config.data.width)).astype(np.float32)
+    depth = rng.normal(size=(3, 3, config.data.height, config.data.width)).astype(np.float32)
+    with torch.no_grad():
+        raw = model.eval()(torch.from_numpy(rgb), torch.from_numpy(depth))
+    unit = torch.nn.functional.normalize
+    bn = embed_arrays(model, rgb, depth)
+    assert np.allclose(bn, unit(raw.bn_feat, dim=1).numpy(), atol=1e-5)
+    model.retrieval_feature = "pre_bn"
+    pre = embed_arrays(model, rgb, depth)
+    assert np.allclose(pre, unit(raw.feat, dim=1).numpy(), atol=1e-5)
+    assert not np.allclose(pre, bn, atol=1e-3)
+    with pytest.raises(UserError, match="model.retrieval_feature = 'gap' is not one of"):
+        get_config("tiny").replace(model={"retrieval_feature": "gap"})
+
+
+def test_paper_loss_and_modality_dropout_names():
+    paper, tiny = get_config("paper"), get_config("tiny")
+    assert paper.train.label_smoothing == 0.0  # L = L_CE + L_triplet
+    # p_rgb: probability of (f_RGB, 0), colour only; tiny keeps only depth more often.
+    assert (tiny.train.p_rgb, tiny.train.p_depth) == (0.15, 0.3)
+    old_names = tiny.replace(train={"p_rgb_drop": 0.4, "p_depth_drop": 0.1})
+    assert (old_names.train.p_depth, old_names.train.p_rgb) == (0.4, 0.1)
+    with pytest.raises(UserError, match="train.lr = nan is not a finite number"):
+        tiny.replace(train={"lr": float("nan")})
+    with pytest.raises(UserError, match="data.rgb_std = \\(0.5, 0.0, 0.5\\) must be > 0"):
+        tiny.replace(data={"rgb_std": (0.5, 0.0, 0.5)})
+
+
+def _as_old_checkpoint(state: dict) -> dict:
+    """A checkpoint as the first format wrote it: old modality-dropout names, no normalisation,
+    retrieval feature, backbone, run or schedule records."""
+    old = {k: v for k, v in state.items() if k not in ("backbone", "run", "schedule")}
+    config = {section: dict(values) if isinstance(values, dict) else values
+              for section, values in state["config"].items()}
+    train_section = config["train"]
+    train_section["p_rgb_drop"] = train_section.pop("p_depth")
+    train_section["p_depth_drop"] = train_section.pop("p_rgb")
+    for key in ("rgb_mean", "rgb_std"):
+        config["data"].pop(key)
+    config["model"].pop("retrieval_feature")
+    old["config"] = config
+    return old
+
+
+def test_old_checkpoints_still_load_and_resume(trained, toy_root, tmp_path):
+    out, _ = trained
+    state = read_checkpoint(out / "last.pt")
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    torch.save(_as_old_checkpoint(state), legacy / "last.pt")
+    old, new = dator.load(legacy / "last.pt"), dator.load(out / "last.pt")
+    assert old.config == new.config  # names mapped, the missing fields' defaults are the old ways
+    assert (old.config.train.p_rgb, old.config.train.p_depth) == (0.15, 0.3)
+    assert old.config.data.rgb_mean == (0.485, 0.456, 0.406)
+    rng = np.random.default_rng(0)
+    rgb = [rng.integers(0, 256, size=(40, 20, 3), dtype=np.uint8)]
+    depth = [rng.uniform(0.5, 3, size=(40, 20)).astype(np.float32)]
+    assert np.array_equal(old.embed(rgb, depth, focal_px=TOY_FOCAL_PX),
+                          new.embed(rgb, depth, focal_px=TOY_FOCAL_PX))
+    # Resume an old checkpoint stopped mid-run (the fixture's run is complete): it records no
+    # eval_every, so an explicit one cannot differ from it.
+    partial = tmp_path / "partial"
+    train(toy_root, toy_config(), partial, epochs=2, max_steps=2, eval_every=0, progress=False)
+    torch.save(_as_old_checkpoint(read_checkpoint(partial / "last.pt")), partial / "last.pt")
+    train(toy_root, None, partial, max_steps=3, eval_every=0, resume=True, progress=False)
+    resumed = read_checkpoint(partial / "last.pt")
+    assert resumed["global_step"] == 3 and resumed["seed"] == state["seed"]
+    assert resumed["run"] == {"eval_every": 0, "random_backbone": False}
+    # The schedule of a checkpoint without one is the one it was started with (nominal steps).
+    assert resumed["schedule"] == {"total_steps": 2 * 6, "warmup_steps": 3}
