@@ -39,6 +39,7 @@ class ModelSpec:
     sticker_sites: tuple[str, ...] = ()  # values `Variation.sticker` may take for this model
     accessories: tuple[str, ...] = ()  # values `Variation.accessory` may take for this model
     mount_height: float | None = None  # z of the bottom of a wall-mounted model, else None
+    wear: bool = True  # wear patches may be drawn (False: the model has no panels)
 
     def material(self, name: str) -> Material:
         for material in self.materials:

@@ -37,6 +37,7 @@ class _Entry:
     support: bool
     mount_height: float | None
     builder: Builder
+    wear: bool = True
 
 
 _ENTRIES: dict[str, _Entry] = {}
@@ -66,15 +67,17 @@ def _check_entry(name: str, placement: str, mass: float, materials: Sequence[Mat
 
 def model(name: str, *, placement: str, mass: float, materials: tuple[Material, ...],
           stickers: tuple[str, ...], accessories: tuple[str, ...], support: bool = False,
-          mount_height: float | None = None) -> Callable[[Builder], Builder]:
+          mount_height: float | None = None, wear: bool = True) -> Callable[[Builder], Builder]:
     """Register the decorated builder as model `name` ("<class>/<model>"). `support` says that
     others may stand on its top (the top of its bounding box); `mount_height` is where the bottom
-    of a wall-mounted model hangs above the floor."""
+    of a wall-mounted model hangs above the floor; `wear` says that wear patches may be drawn
+    (False for a model without panels, such as a loaded mesh)."""
 
     def register(builder: Builder) -> Builder:
         cls = _check_entry(name, placement, mass, materials, mount_height)
         _ENTRIES[name] = _Entry(name, cls, placement, float(mass), tuple(materials),
-                                tuple(stickers), tuple(accessories), support, mount_height, builder)
+                                tuple(stickers), tuple(accessories), support, mount_height, builder,
+                                wear)
         return builder
 
     return register
@@ -115,7 +118,16 @@ def _spec(name: str) -> ModelSpec:
                      materials=entry.materials, support_height=size[2] if entry.support else None,
                      dynamic=entry.placement == "surface", mass=entry.mass,
                      sticker_sites=entry.sticker_sites, accessories=entry.accessories,
-                     mount_height=entry.mount_height)
+                     mount_height=entry.mount_height, wear=entry.wear)
+
+
+def unregister(name: str) -> None:
+    """Remove model `name` (user models loaded from files are replaced this way when another
+    asset folder is loaded); the lookup caches are cleared so that no stale spec remains."""
+    _entry(name)
+    del _ENTRIES[name]
+    nominal.cache_clear()
+    _spec.cache_clear()
 
 
 def is_registered(name: str) -> bool:
