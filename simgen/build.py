@@ -62,6 +62,7 @@ def camera_for(options: BuildOptions, hfov_deg: float) -> CameraModel:
 
 
 def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
+    from simgen.assets import furnishing_preset
     from simgen.furnish import furnish
     from simgen.layout import make_floor_plan
     from simgen.light import make_profile, place_lights
@@ -70,7 +71,7 @@ def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
 
     rngs = stage_rngs(options.seed)
     plan = make_floor_plan(preset, options.rooms, rngs["layout"])
-    placed = furnish(plan, preset, rngs["furnish"])
+    placed = furnish(plan, furnishing_preset(preset), rngs["furnish"])
     instances, report = settle(placed)
     lights = place_lights(plan, preset.lighting)
     grid = clearance_grid(plan, instances)
@@ -97,6 +98,8 @@ def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
 
 
 def scene_to_dict(gen: GeneratedScene, preset: Preset, options: BuildOptions) -> dict:
+    from simgen.assets import scene_record
+
     room_colours = {rp.type: [list(rp.floor_colour), list(rp.wall_colour)]
                     for rp in preset.room_programs}
     return {
@@ -117,6 +120,7 @@ def scene_to_dict(gen: GeneratedScene, preset: Preset, options: BuildOptions) ->
         "sequences": [{k: v for k, v in s.items() if not k.startswith("_")}
                       for s in gen.sequences],
         "settle": gen.settle_report,
+        **scene_record(preset),  # user assets: folder, files and their sha256 (none: no key)
     }
 
 
@@ -138,8 +142,10 @@ def lights_from_dict(scene: dict) -> list:
 
 
 def make_renderer(scene: dict, camera: CameraModel, antialias: bool | None = None):
+    from simgen.assets import activate_recorded
     from simgen.render import SceneRenderer
 
+    activate_recorded(scene)  # a render worker registers the scene's user assets itself
     if antialias is None:
         antialias = scene["config"]["options"].get("antialias", False)
     colours = {t: (tuple(fc), tuple(wc)) for t, (fc, wc) in scene["room_colours"].items()}

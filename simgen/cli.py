@@ -69,6 +69,9 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
                         "(default: min(sequences, CPUs))")
     p.add_argument("--antialias", action="store_true",
                    help="4x MSAA on the colour images (smoother edges, about 40%% slower)")
+    p.add_argument("--assets", type=Path, default=None, metavar="DIR",
+                   help="folder of your own meshes with an assets.toml manifest, joining the "
+                        "catalog (default: the preset's assets key, if any; docs/assets.md)")
     p.add_argument("--resume", action="store_true", help="finish an interrupted build")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing output folder that simgen built (only once the new "
@@ -88,6 +91,12 @@ def build_request(args: argparse.Namespace):
     if not 1 <= rooms <= MAX_ROOMS:
         raise UserError(f"--rooms: {rooms} is outside 1..{MAX_ROOMS}")
     workers = args.workers or min(args.sequences, os.cpu_count() or 1, BUILD_LIMITS["workers"][1])
+    if getattr(args, "assets", None) is not None:  # checked now: a bad manifest writes nothing
+        from dataclasses import replace
+
+        from simgen.assets import use_assets
+
+        preset = replace(preset, assets=str(use_assets(args.assets).folder))
     options = BuildOptions(rooms=rooms, seed=args.seed, sequences=args.sequences,
                            frames=args.frames, width=width, height=height, workers=workers,
                            antialias=args.antialias)

@@ -38,7 +38,7 @@ def _lighting_profiles() -> tuple[str, ...]:
 def _furniture_classes() -> tuple[str, ...]:
     from simgen import catalog
 
-    return tuple(catalog.CLASSES)
+    return catalog.classes()  # read now: user assets (simgen.assets) may have joined
 
 
 def _arrangements() -> tuple[str, ...]:
@@ -139,6 +139,8 @@ class Preset:
                                           help="room types forced for the first rooms, in order")
     lighting: LightingConfig = option(LightingConfig())
     trajectory: TrajectoryConfig = option(TrajectoryConfig())
+    assets: str | None = option(None, help="folder of user meshes with an assets.toml manifest "
+                                           "(relative to the preset file; docs/assets.md)")
 
     def check(self) -> None:
         _check_min_max("wall_height", self.wall_height)
@@ -218,6 +220,11 @@ def load_preset(name_or_path: str) -> Preset:
     """A preset by name (scenes/NAME.toml) or by path to a TOML file."""
     data, path = read_named_toml(name_or_path, PRESET_DIR, "preset")
     data.setdefault("name", path.stem)
+    if isinstance(data.get("assets"), str):  # registered first: its classes may have rules here
+        from simgen.assets import use_assets
+
+        data["assets"] = str((path.parent / data["assets"]).resolve())
+        use_assets(data["assets"])
     return load_options(Preset, data, where=f"preset {path.stem!r}")
 
 
