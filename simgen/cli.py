@@ -151,6 +151,8 @@ def make_parser() -> argparse.ArgumentParser:
                       "simgen.coco", "add_export_arguments", "run_export")
     _optional_command(sub, "view", "write a rerun recording (.rrd) of a built scene",
                       "simgen.viewer", "add_view_arguments", "run_view")
+    _optional_command(sub, "stats", "dataset statistics of built scenes or corpora (Table 1)",
+                      "simgen.stats", "add_stats_arguments", "run_stats")
     return parser
 
 
