@@ -235,3 +235,102 @@ def surface(vertices: np.ndarray, faces: np.ndarray, rgb, kind: str, tile: float
     return Surface(corners.reshape(-1, 3), normals, np.tile(rgba, (n, 1)),
                    box_uv(vertices, faces, tile, shift).reshape(-1, 2), np.full(n, float(wear)),
                    np.full(len(faces), texture_kinds().index(kind), dtype=np.int64))
+
+
+# --------------------------------------------------------------------------------------------
+# Scene surfaces: instances and room structure as textured Surfaces, and as pyrender meshes
+
+CEILING_COLOUR = (0.93, 0.93, 0.91)  # as simgen.render draws the untextured ceiling
+SLAB = 0.05  # floor and ceiling slab thickness (simgen.render's)
+
+
+def instance_surface(inst, wear: float = 0.0) -> Surface:
+    """A scene instance (simgen.scene.Instance) as a textured Surface in its model frame."""
+    from simgen import catalog
+
+    return model_surface(catalog.get_model(inst.model), inst.material,
+                         catalog.Variation.from_dict(inst.variation), wear)
+
+
+def model_surface(model, material_name: str, var, wear: float = 0.0) -> Surface:
+    """A catalog model (ModelSpec) in a material with a Variation as a textured Surface: the
+    faces of simgen.catalog.build_mesh in its order and colours; each part's texture kind from
+    its material and role, box-projected UVs shifted by the variation's `texture_shift`, and the
+    worn fraction `texture_wear(variation, wear)` on its textured parts."""
+    from simgen import catalog
+    from simgen.catalog import palette, variation
+
+    material = model.material(material_name)
+    shift = variation.texture_shift(var)
+    worn = variation.texture_wear(var, wear)
+    parts = []
+    for part in catalog.build_parts(model, material_name, var):
+        kind = palette.texture_kind(material, part.role)
+        parts.append(surface(part.vertices, part.faces, part.rgb, kind, palette.TILE_METRES[kind],
+                             shift, 0.0 if kind == "plain" else worn))
+    return concatenate(parts)
+
+
+def _box(lo, hi) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    m = trimesh.creation.box(extents=hi - lo)
+    return np.asarray(m.vertices) + (lo + hi) / 2, np.asarray(m.faces)
+
+
+def structure_surface(room, walls, floor_colour, wall_colour) -> Surface:
+    """A room's floor slab, ceiling slab and wall pieces (simgen.scene Room and WallBoxes, as
+    simgen.render.room_structure_mesh builds them) as a textured Surface in world coordinates:
+    the floor of the room type's kind (palette.floor_kind), walls and ceiling plaster."""
+    from simgen.catalog import palette
+
+    r = room.rect
+    boxes = [((r.x0, r.y0, -SLAB), (r.x1, r.y1, 0.0), floor_colour, palette.floor_kind(room.type)),
+             ((r.x0, r.y0, room.height), (r.x1, r.y1, room.height + SLAB), CEILING_COLOUR,
+              palette.CEILING_KIND)]
+    boxes += [(w.lo, w.hi, wall_colour, palette.WALL_KIND) for w in walls if w.room == room.id]
+    parts = []
+    for lo, hi, colour, kind in boxes:
+        vertices, faces = _box(lo, hi)
+        parts.append(surface(vertices, faces, colour, kind, palette.TILE_METRES[kind]))
+    return concatenate(parts)
+
+
+def pyrender_materials(size: int = DEFAULT_SIZE) -> dict:
+    """One opaque pyrender material per texture kind, sharing this module's tiles (repeated,
+    mip-mapped). Its base colour factor 255/128 makes the texture's 128 a factor of exactly 1,
+    so renderers that multiply colour by texture keep the palette colour on average; plain has
+    no texture and factor 1."""
+    import pyrender
+    from OpenGL.GL import GL_LINEAR, GL_LINEAR_MIPMAP_LINEAR, GL_REPEAT
+
+    out = {}
+    for kind in texture_kinds():
+        tex, gain = None, 1.0
+        if kind != "plain":
+            sampler = pyrender.Sampler(magFilter=GL_LINEAR, minFilter=GL_LINEAR_MIPMAP_LINEAR,
+                                       wrapS=GL_REPEAT, wrapT=GL_REPEAT)
+            tex = pyrender.Texture(source=np.array(texture(kind, 0, size)),
+                                   source_channels="RGBA", sampler=sampler)
+            gain = 255.0 / NEUTRAL
+        out[kind] = pyrender.MetallicRoughnessMaterial(
+            metallicFactor=0.0, roughnessFactor=0.85, alphaMode="OPAQUE",
+            baseColorFactor=[gain, gain, gain, 1.0], baseColorTexture=tex)
+    return out
+
+
+def pyrender_mesh(surf: Surface, materials: dict):
+    """A pyrender mesh with one primitive per texture kind: corner positions, face normals, face
+    colours whose alpha byte carries the wear (alpha = 255 (1 - wear)) and, on textured kinds,
+    the UVs (texcoord_0)."""
+    import pyrender
+
+    primitives = []
+    for kind, part in surf.by_kind().items():
+        colours = part.colours.copy()
+        colours[:, 3] = np.round(255.0 * (1.0 - part.wear)).astype(np.uint8)
+        primitives.append(pyrender.Primitive(
+            positions=part.positions, normals=part.normals, color_0=colours,
+            texcoord_0=None if kind == "plain" else part.uv, material=materials[kind]))
+    return pyrender.Mesh(primitives)

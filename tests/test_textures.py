@@ -1,0 +1,285 @@
+"""Procedural textures, UVs, texture kinds and twin texture variation (simgen.textures,
+simgen.catalog.shapes.box_uv, palette.texture_kind, variation.texture_shift/texture_wear)."""
+
+import numpy as np
+import pytest
+
+from simgen import catalog, textures
+from simgen.catalog import palette, variation
+from simgen.catalog.shapes import box, box_uv
+from simgen.textures import TILES_PER_TEXTURE, WEAVE_THREADS, texture, texture_kinds
+
+SIZE = 128
+PATTERNED = [k for k in texture_kinds() if k != "plain"]
+
+
+def grey(kind: str, seed: int = 0, size: int = SIZE) -> np.ndarray:
+    return texture(kind, seed, size)[..., 0].astype(np.float64)
+
+
+def power(image: np.ndarray) -> np.ndarray:
+    return np.abs(np.fft.fft2(image - image.mean())) ** 2
+
+
+def anisotropy(image: np.ndarray) -> float:
+    """Spectral power near the v-frequency axis (patterns that vary along v: lines along u)
+    over the power near the u-frequency axis."""
+    p = power(image)
+    along_v = p[1:, :2].sum() + p[1:, -1].sum()
+    along_u = p[:2, 1:].sum() + p[-1, 1:].sum()
+    return along_v / along_u
+
+
+def test_kinds_match_the_palette_and_every_kind_has_a_tile_size():
+    assert texture_kinds() == palette.TEXTURE_KINDS
+    assert set(palette.TILE_METRES) == set(texture_kinds())
+    assert set(palette.FLOOR_KINDS.values()) <= set(texture_kinds())
+
+
+@pytest.mark.parametrize("kind", texture_kinds())
+def test_texture_is_deterministic_per_seed_and_read_only(kind):
+    a = texture(kind, 3, 64)
+    texture.cache_clear()
+    b = texture(kind, 3, 64)
+    assert a is not b and np.array_equal(a, b)
+    assert a.shape == (64, 64, 4) and a.dtype == np.uint8 and not a.flags.writeable
+    if kind != "plain":
+        assert not np.array_equal(texture(kind, 4, 64)[..., :3], a[..., :3])
+
+
+def test_kinds_are_distinct_images():
+    images = {k: texture(k, 0, SIZE)[..., 0] for k in texture_kinds()}
+    for i, a in enumerate(texture_kinds()):
+        for b in texture_kinds()[i + 1:]:
+            assert not np.array_equal(images[a], images[b]), (a, b)
+
+
+@pytest.mark.parametrize("kind", texture_kinds())
+def test_detail_is_grey_around_the_neutral_value(kind):
+    t = texture(kind, 0, SIZE)
+    assert (t[..., 0] == t[..., 1]).all() and (t[..., 1] == t[..., 2]).all()
+    assert abs(t[..., 0].mean() - textures.NEUTRAL) < 1.0  # the palette colour on average
+    if kind == "plain":
+        assert (t[..., 0] == textures.NEUTRAL).all()
+
+
+@pytest.mark.parametrize("kind", PATTERNED)
+def test_textures_tile_seamlessly(kind):
+    """The step across the tile's wrap-around edge is like any step inside it."""
+    g = grey(kind)
+    for axis in (0, 1):
+        inner = np.abs(np.diff(g, axis=axis)).mean()
+        first = np.take(g, 0, axis=axis)
+        last = np.take(g, -1, axis=axis)
+        assert np.abs(first - last).mean() < 2.0 * inner + 1.0, (kind, axis)
+
+
+def test_wood_and_brushed_metal_run_along_u_carpet_and_plaster_are_isotropic():
+    assert anisotropy(grey("wood")) > 8.0
+    assert anisotropy(grey("metal")) > 20.0
+    for kind in ("carpet", "plaster", "fabric", "tiles"):
+        assert 0.5 < anisotropy(grey(kind)) < 2.0, kind
+
+
+def test_wood_rings_have_the_ring_count():
+    """|sin|^3 rings: the strongest v-frequency is twice the ring count (warp spreads it a
+    little)."""
+    p = power(grey("wood"))
+    column = p[: SIZE // 2, 0]
+    assert abs(int(np.argmax(column)) - 2 * textures.WOOD_RINGS) <= 2
+
+
+def test_fabric_weave_peaks_at_the_thread_frequency():
+    p = power(grey("fabric"))
+    fv, fu = np.unravel_index(np.argmax(p), p.shape)
+    freqs = sorted((min(fv, SIZE - fv), min(fu, SIZE - fu)))
+    assert freqs == [0, WEAVE_THREADS]
+
+
+def test_tile_grout_repeats_at_the_tile_period():
+    g = grey("tiles")
+    rows = g.mean(axis=1) - g.mean()
+    lags = np.arange(SIZE // 8, 3 * SIZE // 8)  # one period of 4 in the window
+    auto = [np.dot(rows, np.roll(rows, lag)) for lag in lags]
+    assert lags[int(np.argmax(auto))] == SIZE // TILES_PER_TEXTURE
+    grout_rows = np.flatnonzero(rows < rows.min() / 2)  # the darkest rows are grout
+    period = SIZE // TILES_PER_TEXTURE
+    assert np.all(np.abs(((grout_rows + period // 2) % period) - period // 2) <= 2)
+
+
+def test_plaster_is_faint_and_carpet_is_fine():
+    assert grey("plaster").std() < 0.5 * grey("carpet").std()
+    high = lambda g: power(g)[SIZE // 8: SIZE - SIZE // 8].sum() / power(g).sum()  # noqa: E731
+    assert high(grey("carpet")) > 5 * high(grey("plaster"))
+
+
+@pytest.mark.parametrize("kind", texture_kinds())
+def test_wear_field_is_uniform_so_a_threshold_marks_that_fraction(kind):
+    alpha = texture(kind, 0, SIZE)[..., 3]
+    counts = np.bincount(alpha.ravel(), minlength=256)
+    assert (counts == SIZE * SIZE // 256).all()
+    for w in (0.1, 0.5, 0.9):
+        assert (alpha < 255 * w).mean() == pytest.approx(w, abs=1 / 255 + 1e-9)
+
+
+def test_bad_kind_and_size_are_refused():
+    with pytest.raises(ValueError, match="unknown texture kind 'marble'; known: plain, wood"):
+        texture("marble")
+    with pytest.raises(ValueError, match="power of two in 32..512, got 100"):
+        texture("wood", 0, 100)
+
+
+# --------------------------------------------------------------------------------------------
+# UVs
+
+
+def test_box_uv_keeps_distances_and_puts_u_along_the_longer_side():
+    b = box("x", (2.0, 0.5, 0.1), (1.0, 0.0, 0.0))
+    uv = box_uv(b.vertices, b.faces, 0.5, shift=(0.25, 0.5))
+    corners = b.vertices[b.faces]
+    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    for f in range(len(b.faces)):
+        axis = int(np.argmax(np.abs(normals[f])))
+        rel = corners[f] - b.vertices.min(axis=0)
+        if axis == 2:  # top and bottom: u along x (2 m), v along y (0.5 m)
+            np.testing.assert_allclose(uv[f], rel[:, [0, 1]] / 0.5 + (0.25, 0.5))
+        elif axis == 1:  # front and back: u along x, v along z
+            np.testing.assert_allclose(uv[f], rel[:, [0, 2]] / 0.5 + (0.25, 0.5))
+        else:  # the ends: u along y (0.5 m, longer than z's 0.1 m)
+            np.testing.assert_allclose(uv[f], rel[:, [1, 2]] / 0.5 + (0.25, 0.5))
+    assert uv.min() == pytest.approx(0.25) and uv.max() == pytest.approx(0.25 + 2.0 / 0.5)
+    with pytest.raises(ValueError, match="positive number of metres"):
+        box_uv(b.vertices, b.faces, 0.0)
+
+
+@pytest.mark.parametrize("name", catalog.list_models())
+def test_every_catalog_model_has_uvs_in_range(name):
+    model = catalog.get_model(name)
+    rng = np.random.default_rng(7)
+    for material in model.materials:
+        for var in (catalog.Variation(), catalog.sample_variation(rng, 1.0, model)):
+            surf = textures.model_surface(model, material.name, var, wear=0.5)
+            mesh = catalog.build_mesh(model, material.name, var)
+            assert len(surf) == len(mesh.faces)
+            np.testing.assert_array_equal(surf.colours[::3], mesh.visual.face_colors)
+            np.testing.assert_allclose(surf.positions.reshape(-1, 3, 3),
+                                       np.asarray(mesh.vertices)[mesh.faces])
+            assert np.isfinite(surf.uv).all()
+            extent = float(np.max(mesh.bounds[1] - mesh.bounds[0]))
+            tiles = np.array([palette.TILE_METRES[texture_kinds()[k]] for k in surf.kinds])
+            upper = 1.0 + extent / np.repeat(tiles, 3) + 1e-9
+            assert (surf.uv >= -1e-12).all() and (surf.uv <= upper[:, None]).all()
+            np.testing.assert_allclose(np.linalg.norm(surf.normals, axis=1), 1.0, atol=1e-6)
+            assert ((surf.wear >= 0) & (surf.wear <= 0.5)).all()
+
+
+# --------------------------------------------------------------------------------------------
+# Texture kinds of parts
+
+
+def test_texture_kind_from_colour_then_role():
+    chair = catalog.get_model("chair/four_leg")
+    oak = chair.material("oak_burgundy")
+    assert palette.texture_kind(oak, "frame") == "wood"  # OAK
+    assert palette.texture_kind(oak, "seat") == "fabric"  # upholstery, whatever its colour
+    stool = catalog.get_model("chair/stool_back")
+    assert palette.texture_kind(stool.material("black_oak"), "seat") == "wood"  # OAK seat
+    assert palette.texture_kind(stool.material("chrome_red"), "frame") == "metal"
+    assert palette.texture_kind(oak, "sticker") == "plain"
+    executive = catalog.get_model("office_chair/executive")
+    assert palette.texture_kind(executive.material("black_leather"), "seat") == "plain"
+    assert palette.floor_kind("office") == "carpet" and palette.floor_kind("kitchen") == "tiles"
+
+
+def test_catalog_draws_every_patterned_kind_except_the_floor_ones():
+    kinds = set()
+    for model in catalog.all_models():
+        for material in model.materials:
+            surf = textures.model_surface(model, material.name, catalog.Variation())
+            kinds |= {texture_kinds()[k] for k in np.unique(surf.kinds)}
+    assert {"plain", "wood", "fabric", "metal"} <= kinds
+
+
+# --------------------------------------------------------------------------------------------
+# Twins
+
+
+def test_twins_share_texture_kinds_but_differ_by_shift_and_wear():
+    model = catalog.get_model("desk/straight")
+    material = model.materials[0].name
+    rng = np.random.default_rng(0)
+    twins = [catalog.sample_variation(rng, 0.3, model) for _ in range(6)]
+    shifts = {variation.texture_shift(v) for v in twins}
+    assert len(shifts) == len(twins)  # every twin starts its grain elsewhere
+    bodies = []
+    for v in twins:
+        surf = textures.model_surface(model, material, v, wear=0.8)
+        du, dv = variation.texture_shift(v)
+        assert 0.0 <= du < 1.0 and 0.0 <= dv < 1.0
+        bodies.append(surf)
+        expected = 0.8 * v.wear / catalog.MAX_WEAR_PATCHES
+        patterned = surf.kinds != texture_kinds().index("plain")
+        np.testing.assert_allclose(np.repeat(patterned, 3) * expected, surf.wear)
+    # Same body faces, same kinds: the first faces are the body parts in design order.
+    n = min(len(b) for b in bodies)
+    for b in bodies[1:]:
+        np.testing.assert_array_equal(b.kinds[:n], bodies[0].kinds[:n])
+
+
+def test_shift_moves_every_body_uv_by_the_same_amount():
+    model = catalog.get_model("table/dining_rect")
+    material = model.materials[0].name
+    plain = catalog.Variation()
+    shifted = catalog.Variation(colour_shift=(0.01, 0.0, -0.02))
+    a = textures.model_surface(model, material, plain)
+    b = textures.model_surface(model, material, shifted)
+    np.testing.assert_array_equal(a.kinds, b.kinds)
+    np.testing.assert_allclose(b.uv - a.uv, np.tile(variation.texture_shift(shifted),
+                                                    (len(a.uv), 1)), atol=1e-9)
+
+
+def test_identity_twins_are_identical_and_carry_no_wear():
+    model = catalog.get_model("chair/four_leg")
+    rng = np.random.default_rng(1)
+    a, b = (catalog.sample_variation(rng, 0.0, model) for _ in range(2))
+    assert variation.texture_shift(a) == (0.0, 0.0) and variation.texture_wear(a, 1.0) == 0.0
+    sa = textures.model_surface(model, "oak_burgundy", a, wear=1.0)
+    sb = textures.model_surface(model, "oak_burgundy", b, wear=1.0)
+    for field in ("positions", "colours", "uv", "wear", "kinds"):
+        np.testing.assert_array_equal(getattr(sa, field), getattr(sb, field))
+    assert not sa.wear.any()
+
+
+def test_texture_seed_is_stable_and_wear_amount_is_checked():
+    v = catalog.Variation(colour_shift=(0.05, 0.0, 0.0), wear=2, pattern_seed=11)
+    assert variation.texture_seed(v) == variation.texture_seed(catalog.Variation.from_dict(
+        v.to_dict()))
+    assert variation.texture_seed(v) != variation.texture_seed(
+        catalog.Variation(colour_shift=(0.05, 0.0, 0.0), wear=2, pattern_seed=12))
+    assert variation.texture_wear(v, 0.5) == pytest.approx(0.5 * 2 / catalog.MAX_WEAR_PATCHES)
+    with pytest.raises(ValueError, match=r"wear amount must be in \[0, 1\]"):
+        variation.texture_wear(v, 1.5)
+
+
+# --------------------------------------------------------------------------------------------
+# Surfaces
+
+
+def test_surface_transform_and_split_by_kind():
+    b = box("x", (1.0, 2.0, 3.0), (0.0, 0.0, 0.0))
+    surf = textures.surface(b.vertices, b.faces, (0.2, 0.4, 0.6), "wood", 0.8, wear=0.25)
+    pose = np.eye(4)
+    pose[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
+    pose[:3, 3] = (5.0, 1.0, 0.0)
+    moved = surf.transformed(pose)
+    np.testing.assert_allclose(moved.positions, surf.positions @ pose[:3, :3].T + pose[:3, 3])
+    np.testing.assert_allclose(moved.normals, surf.normals @ pose[:3, :3].T, atol=1e-12)
+    np.testing.assert_array_equal(moved.uv, surf.uv)  # texture stays on the object
+    other = textures.surface(b.vertices, b.faces, (1.0, 1.0, 1.0), "plain", 1.0)
+    both = textures.concatenate([surf, other])
+    parts = both.by_kind()
+    assert list(parts) == ["plain", "wood"]
+    np.testing.assert_array_equal(parts["wood"].positions, surf.positions)
+    assert (parts["wood"].colours[:, :3] == np.round(np.array([0.2, 0.4, 0.6]) * 255)).all()
+    with pytest.raises(ValueError, match=r"wear must be in \[0, 1\]"):
+        textures.surface(b.vertices, b.faces, (1, 1, 1), "wood", 1.0, wear=2.0)
