@@ -161,12 +161,22 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
     from tqdm import tqdm
 
     from simgen.light import frame_lighting
+    from simgen.sensors.stream import SensorStream, sensor_of_scene
 
     lights = lights_from_dict(scene)
-    writer = SequenceWriter(folder, camera)
-    done = len(writer.completed_frames(limit=len(poses)))
+    sensor = sensor_of_scene(scene)
+    writer = SequenceWriter(folder, camera, None if sensor.is_ideal else sensor.to_dict(),
+                            depth_gt=not sensor.is_ideal)
+    records = writer.completed_frames(limit=len(poses))
+    done = len(records)
     todo = range(done, len(poses))
     if todo:
+        # the sensor stage after rendering (not for ideal: its output is the renderer's, byte for
+        # byte); depth_gt/ keeps the exact depth, the masks stay exact
+        stream = None if sensor.is_ideal else SensorStream(sensor, scene["seed"], seq_index,
+                                                           camera.k, 1 / FRAME_RATE_HZ)
+        if stream is not None:
+            stream.resume_from(records[-1] if records else None, str(folder / "frames.jsonl"))
         renderer = make_renderer(scene, camera)
         try:
             bar = tqdm(todo, desc=folder.name, unit="frame", position=position, leave=True,
@@ -174,11 +184,15 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
             for i in bar:
                 lighting = frame_lighting(profile, lights, i, len(poses))
                 frame = renderer.render(poses[i], lighting)
-                writer.write_frame(i, i / FRAME_RATE_HZ, frame.rgb, frame.depth, frame.instance,
+                rgb, depth, sensed = frame.rgb, frame.depth, {}
+                if stream is not None:
+                    rgb, depth, sensed = stream.apply(i, frame.rgb, frame.depth, poses)
+                writer.write_frame(i, i / FRAME_RATE_HZ, rgb, depth, frame.instance,
                                    poses[i], {"lighting": lighting,
                                               "visible": {str(k): v for k, v in
                                                           frame.visible.items()},
-                                              "rooms_drawn": list(frame.rooms_drawn)})
+                                              "rooms_drawn": list(frame.rooms_drawn), **sensed},
+                                   depth_gt=None if stream is None else frame.depth)
         finally:
             renderer.close()
     writer.finish(limit=len(poses))
@@ -186,14 +200,15 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
     return len(todo)
 
 
-def frames_on_disk(folder: Path, camera: CameraModel, total: int) -> int:
+def frames_on_disk(folder: Path, camera: CameraModel, total: int, sensor=None) -> int:
     """How many leading frames of a staged sequence are complete. Repairs the folder to that
     prefix (frames.jsonl truncated, the TUM lists and the complete marker rewritten or
     removed), so a sequence another writer or an interruption left inconsistent is finished
-    from where it is consistent."""
+    from where it is consistent. `sensor`: the scene's simgen.sensors.SensorModel (None: ideal)."""
     if not folder.is_dir():
         return 0
-    writer = SequenceWriter(folder, camera)
+    noisy = sensor is not None and not sensor.is_ideal
+    writer = SequenceWriter(folder, camera, sensor.to_dict() if noisy else None, depth_gt=noisy)
     done = len(writer.completed_frames(limit=total))
     marker = folder / COMPLETE_MARKER
     if done == total:
@@ -517,10 +532,11 @@ def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: B
         export_glb(gen, scene, stage / "scene.glb")
     t_gen = time.perf_counter() - t0
     camera = camera_for(options, preset.trajectory.hfov_deg)
+    sensor = preset.sensor.model()
     jobs = []
     for k, seq in enumerate(gen.sequences):
         folder = stage / seq["name"]
-        if frames_on_disk(folder, camera, len(gen.poses[k])) == len(gen.poses[k]):
+        if frames_on_disk(folder, camera, len(gen.poses[k]), sensor) == len(gen.poses[k]):
             continue
         jobs.append((scene, k, gen.poses[k], seq["_profile"], camera, folder, progress, k))
     t1 = time.perf_counter()

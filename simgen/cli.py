@@ -67,6 +67,11 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=_bounded_int("workers"), default=None,
                    help=f"processes rendering sequences in parallel, {_limits('workers')} "
                         "(default: min(sequences, CPUs))")
+    from simgen.sensors import list_sensors, sensor_help
+
+    p.add_argument("--sensor", choices=list_sensors(), default=None, metavar="NAME",
+                   help=f"camera sensor model: {sensor_help()} (default: the preset's [sensor], "
+                        "ideal unless it says otherwise)")
     p.add_argument("--antialias", action="store_true",
                    help="4x MSAA on the colour images (smoother edges, about 40%% slower)")
     p.add_argument("--assets", type=Path, default=None, metavar="DIR",
@@ -91,6 +96,13 @@ def build_request(args: argparse.Namespace):
     if not 1 <= rooms <= MAX_ROOMS:
         raise UserError(f"--rooms: {rooms} is outside 1..{MAX_ROOMS}")
     workers = args.workers or min(args.sequences, os.cpu_count() or 1, BUILD_LIMITS["workers"][1])
+    sensor = getattr(args, "sensor", None)
+    if sensor is not None and sensor != preset.sensor.name:  # the preset's own keeps its overrides
+        from dataclasses import replace
+
+        from simgen.config import SensorConfig
+
+        preset = replace(preset, sensor=SensorConfig(name=sensor))
     if getattr(args, "assets", None) is not None:  # checked now: a bad manifest writes nothing
         from dataclasses import replace
 

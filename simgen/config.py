@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from simgen.errors import UserError
@@ -120,6 +120,39 @@ class TrajectoryConfig:
                              help="horizontal field of view, degrees (default: fx = 525 at 640 px)")
 
 
+def _sensor_names() -> tuple[str, ...]:
+    from simgen.sensors import list_sensors
+
+    return list_sensors()
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """The camera's sensor model ([sensor]): a registered model (simgen.sensors) and overrides of
+    its depth and colour parameters, e.g. depth = {max_range_m = 4.0}. docs/sensors.md lists them."""
+
+    name: str = option("ideal", choices=_sensor_names, kind="sensor", flag="--sensor",
+                       help="sensor model; ideal = the renderer's exact output")
+    depth: dict[str, float] = field(default_factory=dict, metadata={
+        "length": (0, 64), "help": "depth-model parameters replacing the model's defaults"})
+    colour: dict[str, float] = field(default_factory=dict, metadata={
+        "length": (0, 64), "help": "colour-model parameters replacing the model's defaults"})
+
+    def check(self) -> None:
+        self.model()
+
+    def model(self):
+        """The simgen.sensors.SensorModel this section names (parameters checked)."""
+        from simgen.sensors import sensor_from_config
+
+        try:
+            return sensor_from_config({"name": self.name, "depth": dict(self.depth),
+                                       "colour": dict(self.colour)})
+        except UserError as exc:  # "sensor.depth.x: ..." -> the path below [sensor]
+            where, _, message = str(exc).partition(": ")
+            raise OptionError(where.removeprefix("sensor").lstrip("."), message) from None
+
+
 @dataclass(frozen=True)
 class Preset:
     name: str = option(help="the preset's name (default: the file name)")
@@ -139,6 +172,7 @@ class Preset:
                                           help="room types forced for the first rooms, in order")
     lighting: LightingConfig = option(LightingConfig())
     trajectory: TrajectoryConfig = option(TrajectoryConfig())
+    sensor: SensorConfig = option(SensorConfig())
     assets: str | None = option(None, help="folder of user meshes with an assets.toml manifest "
                                            "(relative to the preset file; docs/assets.md)")
 

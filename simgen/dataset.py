@@ -261,14 +261,21 @@ class SequenceWriter:
 
     frames.jsonl is appended after each frame's images are on disk, so after an interruption it
     lists exactly the frames that are complete; `completed_frames` reads it back for --resume.
+    `sensor` (simgen.sensors.SensorModel.to_dict(); None for the ideal sensor, whose camera.json
+    has no "sensor") goes into camera.json as "sensor";
+    `depth_gt=True` adds the depth_gt/ stream (the exact depth beside a sensor's) and its
+    depth_gt.txt list.
     """
 
-    def __init__(self, folder: Path, camera: CameraModel):
+    def __init__(self, folder: Path, camera: CameraModel, sensor: dict | None = None,
+                 depth_gt: bool = False):
         self.folder = Path(folder)
         self.camera = camera
-        for sub in ("rgb", "depth", "instance"):
+        self.streams = ("rgb", "depth", "instance") + (("depth_gt",) if depth_gt else ())
+        for sub in self.streams:
             (self.folder / sub).mkdir(parents=True, exist_ok=True)
-        (self.folder / "camera.json").write_text(json.dumps(camera.to_dict(), indent=2) + "\n")
+        record = camera.to_dict() if sensor is None else {**camera.to_dict(), "sensor": sensor}
+        (self.folder / "camera.json").write_text(json.dumps(record, indent=2) + "\n")
 
     def completed_frames(self, limit: int | None = None) -> list[dict]:
         """The consistent prefix of frames.jsonl: records 0, 1, 2, ... in order, each complete
@@ -288,7 +295,7 @@ class SequenceWriter:
                 break  # a torn last line from an interruption
             name = frame_name(len(kept))
             if not _is_complete_record(record, len(kept)) or not all(
-                    (self.folder / sub / name).is_file() for sub in ("rgb", "depth", "instance")):
+                    (self.folder / sub / name).is_file() for sub in self.streams):
                 break
             kept.append(record)
         text = "".join(json.dumps(r) + "\n" for r in kept)
@@ -297,8 +304,13 @@ class SequenceWriter:
         return kept
 
     def write_frame(self, index: int, timestamp: float, rgb: np.ndarray, depth_m: np.ndarray,
-                    instance: np.ndarray, pose: np.ndarray, info: dict) -> None:
+                    instance: np.ndarray, pose: np.ndarray, info: dict,
+                    depth_gt: np.ndarray | None = None) -> None:
         name = frame_name(index)
+        if (depth_gt is not None) != ("depth_gt" in self.streams):
+            raise ValueError("depth_gt must be given exactly when the writer has the depth_gt stream")
+        if depth_gt is not None:
+            _imwrite(self.folder / "depth_gt" / name, encode_depth(depth_gt, self.camera.depth_scale))
         _imwrite(self.folder / "rgb" / name, np.ascontiguousarray(rgb[..., ::-1]))
         _imwrite(self.folder / "depth" / name, encode_depth(depth_m, self.camera.depth_scale))
         _imwrite(self.folder / "instance" / name, instance.astype(np.uint16))
@@ -315,6 +327,10 @@ class SequenceWriter:
         gt = "".join(pose_to_tum(r["timestamp"], np.array(r["pose"])) + "\n" for r in records)
         (self.folder / "rgb.txt").write_text(header + rgb)
         (self.folder / "depth.txt").write_text(header + depth)
+        if "depth_gt" in self.streams:
+            exact = "".join(f"{r['timestamp']:.6f} depth_gt/{frame_name(r['index'])}\n"
+                            for r in records)
+            (self.folder / "depth_gt.txt").write_text(header + exact)
         (self.folder / "groundtruth.txt").write_text(
             "# simgen ground truth, camera-to-world\n# timestamp tx ty tz qx qy qz qw\n" + gt)
 
@@ -330,6 +346,7 @@ class Sequence:
     rgb_files: list[str]
     depth_files: list[str]
     frames: list[dict]  # frames.jsonl records (lighting, visible instances)
+    sensor: dict | None = None  # camera.json's "sensor" (simgen.sensors.SensorModel.to_dict())
 
     @property
     def name(self) -> str:
@@ -353,6 +370,25 @@ class Sequence:
             raise UserError(f"depth image is not 16-bit: {self.folder / self.depth_files[i]}")
         return raw.astype(np.float32) / self.camera.depth_scale
 
+    @property
+    def has_depth_gt(self) -> bool:
+        """True when the sequence keeps the exact depth beside a sensor model's (depth_gt/)."""
+        return (self.folder / "depth_gt").is_dir()
+
+    def depth_gt(self, i: int) -> np.ndarray:
+        """(H, W) float32 metres, the renderer's exact depth (sequences of a sensor model that is
+        not `ideal`; an ideal sequence's depth() is exact already)."""
+        import cv2
+
+        path = self.folder / "depth_gt" / Path(self.depth_files[i]).name
+        if not path.is_file():
+            raise UserError(f"missing exact depth: {path} (built with the ideal sensor? its "
+                            "depth/ is exact)")
+        raw = _imread(path, cv2.IMREAD_UNCHANGED)
+        if raw.dtype != np.uint16:
+            raise UserError(f"depth image is not 16-bit: {path}")
+        return raw.astype(np.float32) / self.camera.depth_scale
+
     def instance(self, i: int) -> np.ndarray:
         """(H, W) uint16 instance ids, 0 = structure or background."""
         import cv2
@@ -373,7 +409,11 @@ def open_sequence(folder: Path) -> Sequence:
     cam_path = folder / "camera.json"
     if not cam_path.is_file():
         raise UserError(f"missing camera.json in {folder}")
-    camera = CameraModel.from_dict(read_json(cam_path), str(cam_path))
+    camera_doc = read_json(cam_path)
+    camera = CameraModel.from_dict(camera_doc, str(cam_path))
+    sensor = camera_doc.get("sensor")
+    if sensor is not None and not (isinstance(sensor, dict) and isinstance(sensor.get("name"), str)):
+        raise UserError(f"{cam_path}: sensor: expected an object with a 'name', got {sensor!r}")
     rgb_rows = read_image_list(folder / "rgb.txt")
     depth_rows = read_image_list(folder / "depth.txt")
     parsed = read_groundtruth(folder / "groundtruth.txt")
@@ -392,6 +432,7 @@ def open_sequence(folder: Path) -> Sequence:
         rgb_files=[name for _, name in rgb_rows],
         depth_files=[name for _, name in depth_rows],
         frames=frames,
+        sensor=sensor,
     )
 
 

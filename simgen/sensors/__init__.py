@@ -31,7 +31,7 @@ SENSOR_STREAM = 0x5E45  # mixed into the seed so sensor draws never collide with
 
 __all__ = ["ColourSensor", "ColourState", "SensorModel", "StructuredLightDepth", "ActiveStereoDepth",
            "apply_sensor", "camera_velocity", "frame_rng", "frame_velocity", "get_sensor", "list_sensors",
-           "register_sensor", "sensor_from_config", "sensor_from_dict"]
+           "register_sensor", "sensor_from_config", "sensor_from_dict", "sensor_help"]
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,7 @@ def register_sensor(name: str):
 
 @register_sensor("ideal")
 def ideal() -> SensorModel:
-    """The renderer's exact output (the default)."""
+    """exact: the renderer's output unchanged (the default)."""
     return SensorModel("ideal")
 
 
@@ -88,6 +88,15 @@ def realsense_d435() -> SensorModel:
 
 def list_sensors() -> tuple[str, ...]:
     return tuple(_SENSORS)
+
+
+def sensor_help() -> str:
+    """'name (first line of its docstring); ...' for every registered sensor, for --help."""
+    def first_sentence(factory) -> str:
+        doc = " ".join((factory.__doc__ or "").split())
+        return doc.split(": ")[0].split(". ")[0].rstrip(".")
+
+    return "; ".join(f"{name} ({first_sentence(f)})" for name, f in _SENSORS.items())
 
 
 def get_sensor(name: str, where: str = "--sensor") -> SensorModel:
