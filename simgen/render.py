@@ -1,16 +1,24 @@
-"""Stage 6: rendering with pyrender, headless through EGL (Mesa llvmpipe on CPU machines).
+"""Stage 6: rendering, headless through EGL (Mesa llvmpipe on CPU machines), in one geometry pass.
 
-Per frame: a colour pass, and a segmentation pass that yields the exact instance ids (24-bit
-colour codes) and the depth. Depth comes from the SEG pass because pyrender always renders colour
-with 4x MSAA, whose depth is not sampled at pixel centres (errors of metres at object edges).
+Each frame is one pass that writes three render targets from the same fragments: colour (RGBA8),
+the instance id (R16UI, from a per-vertex id: 0 = room structure or background) and metric depth
+(R32F, the fragment's z in the camera frame, computed by the shader, so no depth-buffer inversion
+and no read-back of the depth buffer). Masks therefore agree with colour and depth pixel for pixel.
 
-Speed (DESIGN.md section 7): cost grows with what is in the scene graph, so every instance is
-one mesh with per-face colours, rooms the camera cannot see through doors (2-D portal culling)
-are hidden, and only the few ceiling lights nearest the camera among the visible rooms are on.
+Speed on a software rasteriser: each room is one vertex buffer per material (its structure and
+furniture in world coordinates, with per-vertex colour, normal and instance id), laid out so that
+every instance is one contiguous range. Per frame, rooms the camera cannot see through doors are
+skipped (2-D portal culling), instances outside the view frustum are dropped by their bounding
+boxes, and the visible ranges of a room go out in one multi-draw call, near to far, after one
+program bind and one upload of the camera and the few ceiling lights nearest the camera among the
+visible rooms. The projection puts the image's top row at window row 0, so the read-back needs no
+flip. With --antialias the colour comes from a separate 4x MSAA pass (ids and depth never do:
+resolving samples would blend them).
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,38 +26,31 @@ from pathlib import Path
 import numpy as np
 
 from simgen.dataset import CameraModel
-from simgen.geometry import CV_TO_GL
 from simgen.light import CeilingLight
 from simgen.scene import FloorPlan, Instance, Room, WallBox
 
 SHADER_DIR = Path(__file__).resolve().parent / "shaders"
-SHADINGS = ("lambert", "pbr")  # simgen's fast shader, pyrender's own
-MAX_LIGHTS = 4  # pyrender shades at most 4 point lights per mesh without per-node sorting
+VERTEX_SHADER = SHADER_DIR / "frame.vert"
+FRAGMENT_SHADER = SHADER_DIR / "mesh_lambert.frag"
+MAX_LIGHTS = 4  # point lights shaded per frame: the nearest lit ones in the visible rooms
 STRUCTURE_ID = 0
+MAX_INSTANCE_ID = 65535  # masks are 16-bit PNGs
 CEILING_COLOUR = (0.93, 0.93, 0.91)
 SLAB = 0.05  # floor and ceiling slab thickness
-
-
-_MSAA_SAMPLES = {"samples": 4}
+ZNEAR, ZFAR = 0.05, 60.0
+MSAA_SAMPLES = 4
+# One vertex: world position, world normal, RGBA colour (normalised bytes), instance id;
+# textured materials add their texture coordinates.
+VERTEX = np.dtype([("position", "<f4", 3), ("normal", "<f4", 3), ("colour", "u1", 4),
+                   ("id", "<u2"), ("pad", "<u2")])
+TEXTURED_VERTEX = np.dtype(VERTEX.descr + [("uv", "<f4", 2)])
 
 
 def _import_pyrender():
     # Must be set before the first OpenGL import anywhere in the process.
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     import pyrender
-    import pyrender.renderer as pyrender_renderer
 
-    if not hasattr(pyrender_renderer, "_simgen_original_ms_storage"):
-        # pyrender hard-codes 4x MSAA for its framebuffer. On llvmpipe that costs about 40% of
-        # the colour pass, so the sample count is made a choice (read when a renderer creates
-        # its framebuffer, i.e. on its first frame).
-        original = pyrender_renderer.glRenderbufferStorageMultisample
-        pyrender_renderer._simgen_original_ms_storage = original
-
-        def storage(target, samples, fmt, width, height):
-            return original(target, _MSAA_SAMPLES["samples"], fmt, width, height)
-
-        pyrender_renderer.glRenderbufferStorageMultisample = storage
     return pyrender
 
 
@@ -81,19 +82,6 @@ def instance_mesh(inst: Instance):
 
     return catalog.build_mesh(catalog.get_model(inst.model), inst.material,
                               catalog.Variation.from_dict(inst.variation))
-
-
-def id_to_colour(instance_id: int) -> np.ndarray:
-    return np.array([instance_id & 255, (instance_id >> 8) & 255, (instance_id >> 16) & 255],
-                    dtype=np.uint8)
-
-
-def colour_to_id(seg: np.ndarray) -> np.ndarray:
-    """Instance ids from the 24-bit seg colours, as uint16 (masks are 16-bit PNGs; a scene with
-    more than 65535 instances is refused when it is built)."""
-    if seg[..., 2].any():
-        raise ValueError("instance id above 65535 in a segmentation image")
-    return seg[..., 0].astype(np.uint16) | (seg[..., 1].astype(np.uint16) << 8)
 
 
 def _angle(v: np.ndarray) -> float:
@@ -141,88 +129,48 @@ def _point_seg_dist(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(a + t * ab))
 
 
-def _index_hashed_node_class(pyrender):
-    class IndexHashedNode(pyrender.Node):
-        def __init__(self, index: int, **kwargs):
-            super().__init__(**kwargs)
-            self._index = index
+def projection_matrix(camera: CameraModel, znear: float = ZNEAR, zfar: float = ZFAR) -> np.ndarray:
+    """Clip coordinates from the OpenCV camera frame (x right, y down, z forward).
 
-        def __hash__(self) -> int:
-            return self._index
-
-    return IndexHashedNode
-
-
-def _deterministic_node_order(scene) -> list:
-    """Visible opaque nodes near to far (so the depth test rejects hidden fragments before
-    they are shaded), instances before room structure, ties broken by name."""
-    cam = scene.get_pose(scene.main_camera_node)[:3, 3]
-    nodes = [n for n in scene.mesh_nodes if n.mesh.is_visible]
-    return sorted(nodes, key=lambda n: (n.mesh.is_transparent, n.name.startswith("room_"),
-                                        float(np.linalg.norm(scene.get_pose(n)[:3, 3] - cam)),
-                                        n.name))
+    Pixel (u, v) of the image, centre at integer coordinates as in K, lands on the centre of
+    window pixel (u, v): window row 0 is the image's top row, so glReadPixels returns the image
+    top row first. Clip w is the camera z; z in [near, far] maps to NDC [-1, 1].
+    """
+    w, h = camera.width, camera.height
+    p = np.zeros((4, 4))
+    p[0, 0] = 2.0 * camera.fx / w
+    p[0, 2] = 2.0 * (camera.cx + 0.5) / w - 1.0
+    p[1, 1] = 2.0 * camera.fy / h
+    p[1, 2] = 2.0 * (camera.cy + 0.5) / h - 1.0
+    p[2, 2] = (zfar + znear) / (zfar - znear)
+    p[2, 3] = -2.0 * zfar * znear / (zfar - znear)
+    p[3, 2] = 1.0
+    return p
 
 
-def _shader_cache(pyrender, shading: str):
-    """pyrender's shader cache with simgen's Lambert colour shader in place of its PBR one."""
-    from pyrender.shader_program import ShaderProgramCache
-
-    class LambertShaderCache(ShaderProgramCache):
-        def get_program(self, vertex_shader, fragment_shader, geometry_shader=None,
-                        defines=None):
-            if fragment_shader == "mesh.frag":
-                fragment_shader = str(SHADER_DIR / "mesh_lambert.frag")
-            return super().get_program(vertex_shader, fragment_shader, geometry_shader, defines)
-
-    return LambertShaderCache() if shading == "lambert" else ShaderProgramCache()
+def world_to_camera(pose: np.ndarray) -> np.ndarray:
+    """The inverse of a rigid camera-to-world pose."""
+    v = np.eye(4)
+    r = pose[:3, :3]
+    v[:3, :3] = r.T
+    v[:3, 3] = -r.T @ pose[:3, 3]
+    return v
 
 
-def _framebuffer_reader(renderer):
-    """pyrender's framebuffer read-back, except that depth is read only when a pass needs it
-    (the mask pass): for the colour pass the depth blit, float read and conversion to metres
-    would be thrown away. Same values as pyrender's (tested against it)."""
-    from OpenGL.GL import (
-        GL_COLOR_BUFFER_BIT,
-        GL_DEPTH_BUFFER_BIT,
-        GL_DEPTH_COMPONENT,
-        GL_DRAW_FRAMEBUFFER,
-        GL_FLOAT,
-        GL_LINEAR,
-        GL_NEAREST,
-        GL_READ_FRAMEBUFFER,
-        GL_RGB,
-        GL_UNSIGNED_BYTE,
-        glBindFramebuffer,
-        glBlitFramebuffer,
-        glReadPixels,
-    )
-    from pyrender.constants import RenderFlags
+def frustum_planes(clip: np.ndarray) -> np.ndarray:
+    """(6, 4) planes (n, d) of the view frustum of a world-to-clip matrix: a world point p is
+    inside when n . p + d >= 0 for every row (Gribb and Hartmann)."""
+    r = clip
+    return np.stack([r[3] + r[0], r[3] - r[0], r[3] + r[1], r[3] - r[1], r[3] + r[2],
+                     r[3] - r[2]])
 
-    def read(scene, flags):
-        w, h = renderer._main_fb_dims
-        want_depth = bool(flags & (RenderFlags.SEG | RenderFlags.DEPTH_ONLY))
-        glBindFramebuffer(GL_READ_FRAMEBUFFER, renderer._main_fb_ms)
-        glBindFramebuffer(GL_DRAW_FRAMEBUFFER, renderer._main_fb)
-        glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL_COLOR_BUFFER_BIT, GL_LINEAR)
-        if want_depth:
-            glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL_DEPTH_BUFFER_BIT, GL_NEAREST)
-        glBindFramebuffer(GL_READ_FRAMEBUFFER, renderer._main_fb)
-        depth = None
-        if want_depth:
-            z = np.frombuffer(glReadPixels(0, 0, w, h, GL_DEPTH_COMPONENT, GL_FLOAT),
-                              dtype=np.float32).reshape(h, w)[::-1]
-            cam = scene.main_camera_node.camera
-            near, far = cam.znear, cam.zfar
-            ndc = 2.0 * z - 1.0  # the perspective inversion pyrender applies
-            depth = np.where(z < 1.0, (2.0 * near * far) / (far + near - ndc * (far - near)),
-                             0.0).astype(np.float32)
-            if flags & RenderFlags.DEPTH_ONLY:
-                return depth
-        colour = np.frombuffer(glReadPixels(0, 0, w, h, GL_RGB, GL_UNSIGNED_BYTE),
-                               dtype=np.uint8).reshape(h, w, 3)[::-1]
-        return colour, depth
 
-    return read
+def boxes_in_view(planes: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(N,) True for the axis-aligned boxes (lo, hi: (N, 3)) not entirely outside one plane of
+    the frustum (conservative: a box near a frustum corner may be kept)."""
+    n, d = planes[:, :3], planes[:, 3]
+    corner = np.where(n[None] > 0, hi[:, None], lo[:, None])  # (N, 6, 3), farthest along n
+    return ((corner * n[None]).sum(-1) + d[None] >= 0).all(axis=1)
 
 
 def _coloured_mesh(pyrender, mesh, material):
@@ -242,122 +190,426 @@ class RenderedFrame:
     instance: np.ndarray  # (H, W) uint16
     visible: dict[int, int]  # instance id -> pixel count
     rooms_drawn: tuple[int, ...]
+    pieces_drawn: int = 0  # instances and room structures that passed culling
+
+
+def _colour_bytes(colour: np.ndarray | None, n: int) -> np.ndarray:
+    if colour is None:
+        return np.full((n, 4), 255, dtype=np.uint8)
+    colour = np.asarray(colour)
+    if colour.dtype == np.uint8:
+        return colour[:, :4]
+    return np.round(np.clip(colour[:, :4], 0.0, 1.0) * 255).astype(np.uint8)
+
+
+def _primitive_vertices(prim, pose: np.ndarray, piece_id: int, textured: bool) -> np.ndarray:
+    """One pyrender primitive as world-space vertices, three per triangle."""
+    order = None if prim.indices is None else np.asarray(prim.indices).reshape(-1)
+    take = (lambda a: a) if order is None else (lambda a: np.asarray(a)[order])
+    positions = take(prim.positions)
+    out = np.zeros(len(positions), dtype=TEXTURED_VERTEX if textured else VERTEX)
+    out["position"] = positions @ pose[:3, :3].T + pose[:3, 3]
+    if prim.normals is not None:
+        normal_matrix = np.linalg.inv(pose[:3, :3]).T
+        normals = take(prim.normals) @ normal_matrix.T
+        out["normal"] = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True),
+                                             1e-12)
+    else:  # flat normals of the triangles
+        tri = out["position"].reshape(-1, 3, 3)
+        face = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        face /= np.maximum(np.linalg.norm(face, axis=1, keepdims=True), 1e-12)
+        out["normal"] = np.repeat(face, 3, axis=0)
+    out["colour"] = _colour_bytes(None if prim.color_0 is None else take(prim.color_0),
+                                  len(positions))
+    out["id"] = piece_id
+    if textured:
+        out["uv"] = take(prim.texcoord_0)
+    return out
+
+
+def _is_textured(material) -> bool:
+    return getattr(material, "baseColorTexture", None) is not None
+
+
+@dataclass
+class _Batch:
+    """The triangles of one room drawn with one material, as ranges of one vertex buffer: one
+    range (piece) per instance or room structure."""
+
+    room: int
+    material: object  # a pyrender material: base colour factor, optional base colour texture
+    vertices: np.ndarray
+    first: np.ndarray  # (P,) int32 first vertex of each piece
+    count: np.ndarray  # (P,) int32 vertices of each piece
+    lo: np.ndarray  # (P, 3) world bounding box of each piece
+    hi: np.ndarray
+    structure: np.ndarray  # (P,) bool: room structure (drawn after the furniture)
+    vao: int | None = None
+    vbo: int | None = None
+
+
+def room_batches(room_id: int, pieces: list[tuple[object, np.ndarray, int]]) -> list[_Batch]:
+    """Batches of one room from (pyrender mesh, object-to-world pose, id) pieces, grouped by
+    material in first-seen order."""
+    groups: dict[int, list] = {}
+    for mesh, pose, piece_id in pieces:
+        for prim in mesh.primitives:
+            key = id(prim.material)
+            if key not in groups:
+                groups[key] = [prim.material, []]
+            textured = _is_textured(prim.material)
+            groups[key][1].append((piece_id, _primitive_vertices(prim, pose, piece_id, textured)))
+    batches = []
+    for material, parts in groups.values():
+        counts = np.array([len(v) for _, v in parts], dtype=np.int32)
+        first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
+        lo = np.array([v["position"].min(axis=0) for _, v in parts])
+        hi = np.array([v["position"].max(axis=0) for _, v in parts])
+        batches.append(_Batch(room_id, material, np.concatenate([v for _, v in parts]), first,
+                              counts, lo, hi, np.array([i == STRUCTURE_ID for i, _ in parts])))
+    return batches
+
+
+def _make_platform(width: int, height: int):
+    """pyrender's headless GL platform (EGL, or OSMesa when PYOPENGL_PLATFORM says so)."""
+    _import_pyrender()
+    if os.environ.get("PYOPENGL_PLATFORM") == "osmesa":
+        from pyrender.platforms.osmesa import OSMesaPlatform
+
+        platform = OSMesaPlatform(width, height)
+    else:
+        from pyrender.platforms import egl
+
+        device = egl.get_device_by_index(int(os.environ.get("EGL_DEVICE_ID", "0")))
+        platform = egl.EGLPlatform(width, height, device=device)
+    platform.init_context()
+    platform.make_current()
+    return platform
+
+
+def _compile_program(textured: bool) -> int:
+    from OpenGL.GL import GL_FRAGMENT_SHADER, GL_VERTEX_SHADER
+    from OpenGL.GL.shaders import compileProgram, compileShader
+
+    defines = f"#define MAX_POINT_LIGHTS {MAX_LIGHTS}\n"
+    if textured:
+        defines += "#define HAS_BASE_COLOR_TEX 1\n"
+
+    def source(path: Path) -> str:
+        version, rest = path.read_text().split("\n", 1)
+        return f"{version}\n{defines}{rest}"
+
+    return compileProgram(compileShader(source(VERTEX_SHADER), GL_VERTEX_SHADER),
+                          compileShader(source(FRAGMENT_SHADER), GL_FRAGMENT_SHADER),
+                          validate=False)
+
+
+class _Program:
+    """A compiled frame shader and its uniform locations."""
+
+    def __init__(self, textured: bool):
+        from OpenGL.GL import glGetUniformLocation
+
+        self.id = _compile_program(textured)
+        names = ["PV", "depth_row", "ambient_light", "n_point_lights",
+                 "material.base_color_factor"]
+        for k in range(MAX_LIGHTS):
+            names += [f"point_lights[{k}].{f}" for f in ("color", "intensity", "position")]
+        if textured:
+            names.append("material.base_color_texture")
+        self.loc = {n: glGetUniformLocation(self.id, n) for n in names}
+
+
+class _Targets:
+    """The frame's framebuffer: colour RGBA8, instance id R16UI and depth R32F render targets
+    and a depth buffer; with `samples` > 1, a colour-only multisampled framebuffer beside it."""
+
+    def __init__(self, width: int, height: int, samples: int = 0):
+        from OpenGL import GL
+
+        self.width, self.height = width, height
+        self.fbo = GL.glGenFramebuffers(1)
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo)
+        self.buffers = list(GL.glGenRenderbuffers(4))
+        formats = (GL.GL_RGBA8, GL.GL_R16UI, GL.GL_R32F, GL.GL_DEPTH_COMPONENT24)
+        attachments = (GL.GL_COLOR_ATTACHMENT0, GL.GL_COLOR_ATTACHMENT1, GL.GL_COLOR_ATTACHMENT2,
+                       GL.GL_DEPTH_ATTACHMENT)
+        for rb, fmt, att in zip(self.buffers, formats, attachments, strict=True):
+            GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, rb)
+            GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, fmt, width, height)
+            GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, att, GL.GL_RENDERBUFFER, rb)
+        self._check()
+        self.ms_fbo = None
+        if samples > 1:
+            self.ms_fbo = GL.glGenFramebuffers(1)
+            GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.ms_fbo)
+            ms = list(GL.glGenRenderbuffers(2))
+            for rb, fmt, att in zip(ms, (GL.GL_RGBA8, GL.GL_DEPTH_COMPONENT24),
+                                    (GL.GL_COLOR_ATTACHMENT0, GL.GL_DEPTH_ATTACHMENT),
+                                    strict=True):
+                GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, rb)
+                GL.glRenderbufferStorageMultisample(GL.GL_RENDERBUFFER, samples, fmt, width,
+                                                    height)
+                GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, att, GL.GL_RENDERBUFFER, rb)
+            self.buffers += ms
+            self._check()
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
+
+    @staticmethod
+    def _check() -> None:
+        from OpenGL import GL
+
+        status = GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER)
+        if status != GL.GL_FRAMEBUFFER_COMPLETE:
+            raise RuntimeError(f"incomplete framebuffer (status 0x{int(status):x})")
+
+    def delete(self) -> None:
+        from OpenGL import GL
+
+        GL.glDeleteFramebuffers(2 if self.ms_fbo else 1,
+                                [f for f in (self.fbo, self.ms_fbo) if f])
+        GL.glDeleteRenderbuffers(len(self.buffers), self.buffers)
+
+
+def _upload(batch: _Batch) -> None:
+    from OpenGL import GL
+
+    batch.vao = GL.glGenVertexArrays(1)
+    GL.glBindVertexArray(batch.vao)
+    batch.vbo = GL.glGenBuffers(1)
+    GL.glBindBuffer(GL.GL_ARRAY_BUFFER, batch.vbo)
+    data = np.ascontiguousarray(batch.vertices)
+    GL.glBufferData(GL.GL_ARRAY_BUFFER, data.nbytes, data, GL.GL_STATIC_DRAW)
+    dtype = data.dtype
+    stride = dtype.itemsize
+
+    def offset(name: str):
+        return ctypes.c_void_p(dtype.fields[name][1])
+
+    GL.glEnableVertexAttribArray(0)
+    GL.glVertexAttribPointer(0, 3, GL.GL_FLOAT, False, stride, offset("position"))
+    GL.glEnableVertexAttribArray(1)
+    GL.glVertexAttribPointer(1, 3, GL.GL_FLOAT, False, stride, offset("normal"))
+    GL.glEnableVertexAttribArray(2)
+    GL.glVertexAttribPointer(2, 4, GL.GL_UNSIGNED_BYTE, True, stride, offset("colour"))
+    GL.glEnableVertexAttribArray(3)
+    GL.glVertexAttribIPointer(3, 1, GL.GL_UNSIGNED_SHORT, stride, offset("id"))
+    if "uv" in dtype.names:
+        GL.glEnableVertexAttribArray(4)
+        GL.glVertexAttribPointer(4, 2, GL.GL_FLOAT, False, stride, offset("uv"))
+    GL.glBindVertexArray(0)
+    GL.glBindBuffer(GL.GL_ARRAY_BUFFER, 0)
+    batch.vertices = None  # on the GL side now
 
 
 class SceneRenderer:
-    """Holds the pyrender scene of one built scene; `render` draws one posed frame.
+    """The GL resources of one built scene; `render` draws one posed frame.
 
-    The scene holds every room twice: for the colour pass, one merged mesh per room (structure
-    and furniture); for the segmentation pass, the structure and one node per instance. Each
-    pass shows only its own nodes of the rooms in view. pyrender's per-node cost is Python
-    (uniform binding, lighting), so the colour pass draws a handful of nodes instead of one per
-    instance; one scene (not two) keeps every mesh uploaded in the one GL context.
+    `cull=False` draws every piece of the visible rooms (frames are the same: tested); it exists
+    to check the per-instance culling.
     """
 
     def __init__(self, plan: FloorPlan, instances: list[Instance], room_colours: dict,
                  lights: list[CeilingLight], camera: CameraModel, antialias: bool = False,
-                 shading: str = "lambert"):
-        import trimesh
-
-        if shading not in SHADINGS:
-            raise ValueError(f"shading must be one of {SHADINGS}, got {shading!r}")
+                 cull: bool = True):
+        too_big = [i.id for i in instances if not 0 < i.id <= MAX_INSTANCE_ID]
+        if too_big:
+            raise ValueError(f"instance id {too_big[0]} outside 1..{MAX_INSTANCE_ID}")
         pyrender = _import_pyrender()
-        self.pyrender = pyrender
         self.plan = plan
         self.camera = camera
         self.lights = lights
+        self.cull = cull
         diag = np.hypot(camera.width / 2, camera.height / 2)
         self.half_fov = float(np.arctan(diag / camera.fx)) + np.radians(5)
-        self.scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[0.3] * 3)
+        self.projection = projection_matrix(camera)
         material = pyrender.MetallicRoughnessMaterial(
             metallicFactor=0.0, roughnessFactor=0.85, alphaMode="OPAQUE",
             baseColorFactor=[1.0, 1.0, 1.0, 1.0])
-        self.colour_nodes: dict[int, list] = {r.id: [] for r in plan.rooms}
-        self.seg_nodes: dict[int, list] = {r.id: [] for r in plan.rooms}
-        self.seg_map = {}
         meshes = {inst.id: instance_mesh(inst) for inst in instances}
+        self.batches: list[_Batch] = []
         for room in plan.rooms:
             floor_c, wall_c = room_colours[room.type]
             structure = room_structure_mesh(room, list(plan.walls), floor_c, wall_c)
-            furniture = [meshes[i.id].copy().apply_transform(i.pose) for i in instances
-                         if i.room == room.id]
-            merged = trimesh.util.concatenate([structure, *furniture])
-            self.colour_nodes[room.id].append(self.scene.add(
-                _coloured_mesh(pyrender, merged, material), name=f"merged_{room.id:04d}"))
-            node = self.scene.add(_coloured_mesh(pyrender, structure, material),
-                                  name=f"room_{room.id:04d}")
-            self.seg_nodes[room.id].append(node)
-            self.seg_map[node] = id_to_colour(STRUCTURE_ID)
-        for inst in instances:
-            node = self.scene.add(_coloured_mesh(pyrender, meshes[inst.id], material),
-                                  name=f"instance_{inst.id:06d}", pose=inst.pose)
-            self.seg_nodes[inst.room].append(node)
-            self.seg_map[node] = id_to_colour(inst.id)
-        cam = pyrender.IntrinsicsCamera(camera.fx, camera.fy, camera.cx + 0.5, camera.cy + 0.5,
-                                        znear=0.05, zfar=60.0)
-        self.cam_node = self.scene.add(cam, pose=np.eye(4))
-        # pyrender sums the lights in the iteration order of a set of nodes; nodes hashed by a
-        # fixed index make that order, and so the float rounding of every pixel, repeatable.
-        self.light_nodes = []
-        index_hashed_node = _index_hashed_node_class(pyrender)
-        for k in range(MAX_LIGHTS):
-            node = index_hashed_node(k, light=pyrender.PointLight(color=np.ones(3), intensity=0.0))
-            self.scene.add_node(node)
-            self.light_nodes.append(node)
-        self.renderer = pyrender.OffscreenRenderer(camera.width, camera.height)
-        # pyrender draws nodes sorted by distance to the camera with ties left in the order of
-        # a set, which varies between runs and changes anti-aliased edge pixels. Breaking ties
-        # by node name makes frames byte-identical for the same seed.
-        self.renderer._renderer._sorted_mesh_nodes = _deterministic_node_order
-        self.renderer._renderer._program_cache = _shader_cache(pyrender, shading)
-        self.renderer._renderer._read_main_framebuffer = _framebuffer_reader(
-            self.renderer._renderer)
-        _MSAA_SAMPLES["samples"] = 4 if antialias else 0
-        self.renderer.render(self.scene, flags=pyrender.RenderFlags.DEPTH_ONLY)  # framebuffer
+            pieces = [(_coloured_mesh(pyrender, structure, material), np.eye(4), STRUCTURE_ID)]
+            pieces += [(_coloured_mesh(pyrender, meshes[i.id], material), i.pose, i.id)
+                       for i in instances if i.room == room.id]
+            self.batches += room_batches(room.id, pieces)
+        self.room_centres = {r.id: np.array(r.rect.centre) for r in plan.rooms}
+        self.platform = _make_platform(camera.width, camera.height)
+        try:
+            self._init_gl(antialias)
+        except BaseException:
+            self.platform.delete_context()
+            raise
+
+    def _init_gl(self, antialias: bool) -> None:
+        from OpenGL import GL
+
+        self.programs = {t: _Program(t) for t in {_is_textured(b.material) for b in self.batches}
+                         | {False}}
+        self.textures = []
+        for batch in self.batches:
+            _upload(batch)
+            tex = getattr(batch.material, "baseColorTexture", None)
+            if tex is not None and tex not in self.textures:
+                tex._add_to_context()
+                self.textures.append(tex)
+        self.targets = _Targets(self.camera.width, self.camera.height,
+                                MSAA_SAMPLES if antialias else 0)
+        GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
 
     def close(self) -> None:
-        self.renderer.delete()
+        from OpenGL import GL
 
-    def _show(self, nodes: dict[int, list], rooms: set[int]) -> None:
-        """Show exactly the given pass's nodes of the given rooms."""
-        for group in (self.colour_nodes, self.seg_nodes):
-            for rid, room_nodes in group.items():
-                visible = group is nodes and rid in rooms
-                for node in room_nodes:
-                    node.mesh.is_visible = visible
+        if self.platform is None:
+            return
+        self.platform.make_current()
+        for batch in self.batches:
+            GL.glDeleteBuffers(1, [batch.vbo])
+            GL.glDeleteVertexArrays(1, [batch.vao])
+        for tex in self.textures:
+            tex.delete()
+        for program in self.programs.values():
+            GL.glDeleteProgram(program.id)
+        self.targets.delete()
+        self.platform.delete_context()
+        self.platform = None
 
-    def _set_lights(self, rooms: set[int], xy: np.ndarray, lighting: dict) -> None:
+    def _lights(self, rooms: set[int], xy: np.ndarray, lighting: dict) -> list[tuple]:
+        """(position, intensity) of the lit ceiling lights nearest the camera in the visible
+        rooms, at most MAX_LIGHTS."""
+        levels = lighting["lights"]
         cands = [lt for lt in self.lights if lt.room in rooms
-                 and lighting["lights"].get(lt.id, lighting["lights"].get(str(lt.id), 0)) > 0]
+                 and levels.get(lt.id, levels.get(str(lt.id), 0)) > 0]
         cands.sort(key=lambda lt: float(np.hypot(lt.position[0] - xy[0], lt.position[1] - xy[1])))
-        colour = np.asarray(lighting["colour"], dtype=float)
-        for k, node in enumerate(self.light_nodes):
-            if k < len(cands):
-                lt = cands[k]
-                level = lighting["lights"].get(lt.id, lighting["lights"].get(str(lt.id)))
-                pose = np.eye(4)
-                pose[:3, 3] = lt.position
-                self.scene.set_pose(node, pose)
-                node.light.intensity = float(level)
-                node.light.color = colour
-            else:
-                node.light.intensity = 0.0
-        self.scene.ambient_light = colour * lighting["ambient"]
+        return [(np.asarray(lt.position, dtype=np.float32),
+                 float(levels.get(lt.id, levels.get(str(lt.id))))) for lt in cands[:MAX_LIGHTS]]
+
+    def _set_frame_uniforms(self, program: _Program, clip: np.ndarray, depth_row: np.ndarray,
+                            lights: list[tuple], lighting: dict) -> None:
+        from OpenGL import GL
+
+        loc = program.loc
+        GL.glUseProgram(program.id)
+        GL.glUniformMatrix4fv(loc["PV"], 1, GL.GL_TRUE, clip.astype(np.float32))
+        GL.glUniform4fv(loc["depth_row"], 1, depth_row.astype(np.float32))
+        colour = np.asarray(lighting["colour"], dtype=np.float32)
+        GL.glUniform3fv(loc["ambient_light"], 1, colour * np.float32(lighting["ambient"]))
+        GL.glUniform1i(loc["n_point_lights"], len(lights))
+        for k, (position, intensity) in enumerate(lights):
+            GL.glUniform3fv(loc[f"point_lights[{k}].color"], 1, colour)
+            GL.glUniform1f(loc[f"point_lights[{k}].intensity"], intensity)
+            GL.glUniform3fv(loc[f"point_lights[{k}].position"], 1, position)
+
+    def _draw_list(self, rooms: set[int], planes: np.ndarray, cam: np.ndarray) -> list[tuple]:
+        """(batch, first, count) to draw: the visible rooms nearest first; in each, the pieces in
+        the frustum, furniture near to far, then the structure."""
+        out = []
+        order = sorted((b for b in self.batches if b.room in rooms),
+                       key=lambda b: (float(np.linalg.norm(self.room_centres[b.room] - cam[:2])),
+                                      b.room))
+        for batch in order:
+            keep = (boxes_in_view(planes, batch.lo, batch.hi) if self.cull
+                    else np.ones(len(batch.first), dtype=bool))
+            idx = np.flatnonzero(keep)
+            if not len(idx):
+                continue
+            dist = np.linalg.norm((batch.lo[idx] + batch.hi[idx]) / 2 - cam, axis=1)
+            idx = idx[np.lexsort((idx, dist, batch.structure[idx]))]
+            out.append((batch, np.ascontiguousarray(batch.first[idx]),
+                        np.ascontiguousarray(batch.count[idx])))
+        return out
+
+    def _draw(self, draws: list[tuple], uniforms) -> None:
+        from OpenGL import GL
+
+        GL.glEnable(GL.GL_DEPTH_TEST)
+        GL.glDepthFunc(GL.GL_LESS)
+        GL.glEnable(GL.GL_CULL_FACE)
+        GL.glCullFace(GL.GL_BACK)
+        GL.glFrontFace(GL.GL_CW)  # the y-down projection mirrors the window: CCW faces turn CW
+        bound = None
+        for batch, first, count in draws:
+            program = self.programs[_is_textured(batch.material)]
+            if program is not bound:
+                uniforms(program)
+                bound = program
+            GL.glUniform4fv(program.loc["material.base_color_factor"], 1,
+                            np.asarray(batch.material.baseColorFactor, dtype=np.float32))
+            tex = getattr(batch.material, "baseColorTexture", None)
+            if tex is not None:
+                GL.glActiveTexture(GL.GL_TEXTURE0)
+                tex._bind()
+                GL.glUniform1i(program.loc["material.base_color_texture"], 0)
+            GL.glBindVertexArray(batch.vao)
+            GL.glMultiDrawArrays(GL.GL_TRIANGLES, first, count, len(first))
+        GL.glBindVertexArray(0)
+
+    def _clear(self, colour: bool, ids: bool) -> None:
+        from OpenGL import GL
+
+        zero_f = np.zeros(4, dtype=np.float32)
+        if colour:
+            GL.glClearBufferfv(GL.GL_COLOR, 0, zero_f)
+        if ids:
+            GL.glClearBufferuiv(GL.GL_COLOR, 1, np.zeros(4, dtype=np.uint32))
+            GL.glClearBufferfv(GL.GL_COLOR, 2, zero_f)
+        GL.glClearBufferfv(GL.GL_DEPTH, 0, np.ones(1, dtype=np.float32))
+
+    def _read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        from OpenGL import GL
+
+        w, h = self.camera.width, self.camera.height
+        rgb = np.empty((h, w, 3), dtype=np.uint8)
+        ids = np.empty((h, w), dtype=np.uint16)
+        depth = np.empty((h, w), dtype=np.float32)
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self.targets.fbo)
+        for att, fmt, kind, out in ((GL.GL_COLOR_ATTACHMENT0, GL.GL_RGB, GL.GL_UNSIGNED_BYTE, rgb),
+                                    (GL.GL_COLOR_ATTACHMENT1, GL.GL_RED_INTEGER,
+                                     GL.GL_UNSIGNED_SHORT, ids),
+                                    (GL.GL_COLOR_ATTACHMENT2, GL.GL_RED, GL.GL_FLOAT, depth)):
+            GL.glReadBuffer(att)
+            GL.glReadPixels(0, 0, w, h, fmt, kind, out.ctypes.data)
+        return rgb, ids, depth
 
     def render(self, pose: np.ndarray, lighting: dict) -> RenderedFrame:
-        pyrender = self.pyrender
+        from OpenGL import GL
+
         xy = pose[:2, 3]
         forward = pose[:3, 2]
         rooms = visible_rooms(self.plan, xy, _angle(forward[:2]), self.half_fov)
-        self._set_lights(rooms, xy, lighting)
-        self.scene.set_pose(self.cam_node, pose @ CV_TO_GL)
-        self._show(self.colour_nodes, rooms)
-        rgb, _ = self.renderer.render(self.scene, flags=pyrender.RenderFlags.NONE)
-        self._show(self.seg_nodes, rooms)
-        seg, depth = self.renderer.render(self.scene, flags=pyrender.RenderFlags.SEG,
-                                          seg_node_map=self.seg_map)
-        ids = colour_to_id(np.ascontiguousarray(seg))
+        view = world_to_camera(pose)
+        clip = self.projection @ view
+        draws = self._draw_list(rooms, frustum_planes(clip), pose[:3, 3])
+        lights = self._lights(rooms, xy, lighting)
+
+        def uniforms(program):
+            self._set_frame_uniforms(program, clip, view[2], lights, lighting)
+
+        self.platform.make_current()
+        w, h = self.camera.width, self.camera.height
+        GL.glViewport(0, 0, w, h)
+        all_targets = [GL.GL_COLOR_ATTACHMENT0, GL.GL_COLOR_ATTACHMENT1, GL.GL_COLOR_ATTACHMENT2]
+        if self.targets.ms_fbo is None:
+            GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self.targets.fbo)
+            GL.glDrawBuffers(3, all_targets)
+            self._clear(colour=True, ids=True)
+            self._draw(draws, uniforms)
+        else:  # colour through MSAA, resolved; then ids and depth without it
+            GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self.targets.ms_fbo)
+            GL.glDrawBuffers(1, all_targets[:1])
+            self._clear(colour=True, ids=False)
+            self._draw(draws, uniforms)
+            GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self.targets.ms_fbo)
+            GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self.targets.fbo)
+            GL.glDrawBuffers(1, all_targets[:1])
+            GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
+            GL.glDrawBuffers(3, [GL.GL_NONE, *all_targets[1:]])
+            self._clear(colour=False, ids=True)
+            self._draw(draws, uniforms)
+        rgb, ids, depth = self._read()
         counts = np.bincount(ids.ravel(), minlength=1)
-        visible = {int(i): int(c) for i, c in enumerate(counts) if i and c}
-        return RenderedFrame(np.ascontiguousarray(rgb[..., :3]), depth.astype(np.float32),
-                             ids, visible, tuple(sorted(rooms)))
+        visible = {int(i): int(c) for i in np.flatnonzero(counts) if i for c in (counts[i],)}
+        return RenderedFrame(rgb, depth, ids, visible, tuple(sorted(rooms)),
+                             sum(len(f) for _, f, _ in draws))

@@ -1,11 +1,18 @@
-"""The renderer against hand-computed geometry: a camera facing a known wall, portal culling."""
+"""The renderer against hand-computed geometry: a camera facing a known wall, the floor plane, the
+projection of known points, frustum and portal culling."""
 
 import numpy as np
 import pytest
 
 from simgen.dataset import CameraModel
 from simgen.geometry import camera_pose_look
-from simgen.render import colour_to_id, id_to_colour, visible_rooms
+from simgen.render import (
+    boxes_in_view,
+    frustum_planes,
+    projection_matrix,
+    visible_rooms,
+    world_to_camera,
+)
 from simgen.scene import Door, FloorPlan, Rect, Room
 
 LIGHTING = {"profile": "bright", "ambient": 0.4, "colour": [1, 1, 1], "lights": {0: 5.0}}
@@ -56,12 +63,36 @@ def test_floor_depth_matches_the_ray_plane_intersection(renderer):
     assert frame.depth[v, u] == pytest.approx(t, abs=2e-3)
 
 
-def test_seg_ids_round_trip():
-    ids = np.array([0, 1, 255, 256, 4097, 65535])
-    colours = np.stack([id_to_colour(int(i)) for i in ids])
-    assert colour_to_id(colours[None]).ravel().tolist() == ids.tolist()
-    with pytest.raises(ValueError, match="above 65535"):
-        colour_to_id(id_to_colour(70000)[None, None])
+def test_projection_puts_points_on_their_pixels():
+    """A camera-frame point lands on the pixel K gives it, with image row 0 at window row 0
+    (what glReadPixels returns first), and its clip w is its depth."""
+    cam = CameraModel(fx=200.0, fy=180.0, cx=79.5, cy=59.5, width=160, height=120)
+    p = projection_matrix(cam, 0.05, 60.0)
+    for x, y, z in [(0.0, 0.0, 2.0), (0.3, -0.2, 1.5), (-1.1, 0.7, 4.0)]:
+        clip = p @ np.array([x, y, z, 1.0])
+        ndc = clip[:3] / clip[3]
+        window = (ndc[:2] + 1) / 2 * [cam.width, cam.height]  # pixel centres at k + 0.5
+        u, v = cam.fx * x / z + cam.cx, cam.fy * y / z + cam.cy
+        np.testing.assert_allclose(window - 0.5, [u, v], atol=1e-9)
+        assert clip[3] == pytest.approx(z)
+    for z, expected in ((0.05, -1.0), (60.0, 1.0)):
+        clip = p @ np.array([0.0, 0.0, z, 1.0])
+        assert clip[2] / clip[3] == pytest.approx(expected)
+
+
+def test_frustum_keeps_boxes_in_view_and_drops_the_others():
+    cam = CameraModel.from_fov(160, 120, 60.0)
+    pose = camera_pose_look(np.array([0.0, 0.0, 1.0]), yaw=0.0, pitch=0.0)  # looking along +x
+    np.testing.assert_allclose(world_to_camera(pose) @ pose, np.eye(4), atol=1e-12)
+    planes = frustum_planes(projection_matrix(cam) @ world_to_camera(pose))
+    lo = np.array([[2.0, -0.2, 0.8],    # ahead
+                   [-3.0, -0.2, 0.8],   # behind
+                   [1.0, 5.0, 0.8],     # far to the left, outside the 60 degree view
+                   [1.0, 0.2, 0.8],     # straddles the view's left edge (y = x tan 30 deg)
+                   [70.0, -0.2, 0.8],   # beyond the far plane
+                   [0.5, -0.1, 6.0]])   # above the view
+    hi = lo + [0.5, 0.5, 0.4]
+    assert boxes_in_view(planes, lo, hi).tolist() == [True, False, False, True, False, False]
 
 
 def test_portal_culling():
@@ -74,22 +105,14 @@ def test_portal_culling():
     assert visible_rooms(plan, np.array([4.0, 0.5]), -np.pi / 2, np.radians(30)) == {0}
 
 
-def test_read_back_matches_pyrenders_own(renderer):
-    """simgen reads depth only in the mask pass; its values must equal pyrender's read-back."""
-    import types
-
-    import pyrender
-
+def test_one_pass_outputs_agree(renderer):
+    """Colour, ids and depth come from the same fragments: background (nothing drawn) is black
+    with depth 0 and id 0 everywhere, and every drawn pixel has a depth inside the room."""
     pose = camera_pose_look(np.array([2.0, 1.5, 1.2]), yaw=0.3, pitch=-0.3)
-    ours = renderer.render(pose, LIGHTING)
-    inner = renderer.renderer._renderer
-    replaced = inner._read_main_framebuffer
-    inner._read_main_framebuffer = types.MethodType(pyrender.renderer.Renderer._read_main_framebuffer,
-                                                    inner)
-    try:
-        theirs = renderer.render(pose, LIGHTING)
-    finally:
-        inner._read_main_framebuffer = replaced
-    assert np.array_equal(ours.rgb, theirs.rgb)
-    assert np.array_equal(ours.instance, theirs.instance)
-    np.testing.assert_array_equal(ours.depth, theirs.depth)
+    frame = renderer.render(pose, LIGHTING)
+    assert frame.rgb.shape == (120, 160, 3) and frame.depth.dtype == np.float32
+    assert frame.instance.dtype == np.uint16 and (frame.instance == 0).all()
+    assert (frame.depth > 0).all() and frame.depth.max() < np.hypot(9.0, 4.0)
+    outside = camera_pose_look(np.array([2.0, 20.0, 1.2]), yaw=np.pi / 2, pitch=0.0)
+    empty = renderer.render(outside, LIGHTING)  # outside the building, looking away from it
+    assert empty.pieces_drawn == 0 and not empty.rgb.any() and not empty.depth.any()

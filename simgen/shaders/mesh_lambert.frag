@@ -1,21 +1,21 @@
 #version 330 core
-// simgen's colour shader: Lambert diffuse from point lights, ambient light and per-vertex
-// colour (matte surfaces; a specular term cost a fifth of the frame for highlights of 4%). It replaces pyrender's full PBR shader (mesh.frag),
-// whose per-light BRDF dominates frame time on a software rasteriser (llvmpipe); it reads the
-// same inputs and uniforms that pyrender's mesh.vert and renderer provide.
+// simgen's frame shader: three render targets from one fragment. Colour: Lambert diffuse from
+// point lights, ambient light and per-vertex colour times the material's base colour (and its
+// texture, when it has one); matte surfaces (a specular term cost a fifth of the frame for
+// highlights of 4%), cheap on a software rasteriser (llvmpipe). Instance id and metric depth come
+// from the vertex shader unchanged, so they never depend on materials or lights.
 
 struct PointLight {
     vec3 color;
     float intensity;
-    float range;
     vec3 position;
 };
 
 struct Material {
-    vec3 emissive_factor;
     vec4 base_color_factor;
-    float metallic_factor;
-    float roughness_factor;
+#ifdef HAS_BASE_COLOR_TEX
+    sampler2D base_color_texture;
+#endif
 };
 
 uniform Material material;
@@ -24,28 +24,29 @@ uniform int n_point_lights;
 uniform vec3 ambient_light;
 
 in vec3 frag_position;
-#ifdef NORMAL_LOC
 in vec3 frag_normal;
-#endif
-#ifdef COLOR_0_LOC
 in vec4 color_multiplier;
+flat in uint frag_instance;
+in float frag_depth;
+#ifdef HAS_BASE_COLOR_TEX
+in vec2 uv_0;
 #endif
 
-out vec4 frag_color;
+layout(location = 0) out vec4 frag_color;
+layout(location = 1) out uint out_instance;
+layout(location = 2) out float out_depth;
 
 const float PI = 3.141592653589793;
 
 void main()
 {
-    vec4 base_color = material.base_color_factor;
-#ifdef COLOR_0_LOC
-    base_color *= color_multiplier;
+    out_instance = frag_instance;
+    out_depth = frag_depth;
+    vec4 base_color = material.base_color_factor * color_multiplier;
+#ifdef HAS_BASE_COLOR_TEX
+    base_color *= texture(material.base_color_texture, uv_0);
 #endif
-#ifdef NORMAL_LOC
     vec3 n = normalize(frag_normal);
-#else
-    vec3 n = normalize(cross(dFdx(frag_position), dFdy(frag_position)));
-#endif
     vec3 color = base_color.rgb * ambient_light;
     for (int i = 0; i < n_point_lights; i++) {
         vec3 to_light = point_lights[i].position - frag_position;
