@@ -188,11 +188,23 @@ def _check_classes(manifest: AssetManifest, path: Path) -> None:
                 raise UserError(f"{where}.{key}: differs from models[{j}] of the same class "
                                 f"{m.cls!r} ({getattr(m, key)!r} vs "
                                 f"{getattr(manifest.models[j], key)!r})")
+    procedural = _procedural_classes()
+    for i, m in enumerate(manifest.models):
+        if m.cls in procedural and m.rooms:
+            raise UserError(f"{path}: models[{i}].rooms: {m.cls!r} is a catalog class: its models "
+                            "join it wherever the preset places it (leave rooms out)")
     known = set(catalog.classes()) | {m.cls for m in manifest.models}
     for i, m in enumerate(manifest.models):
         if m.on is not None and m.on not in known:
             raise UserError(f"{path}: models[{i}].on: unknown class {m.on!r} (known: "
                             f"{', '.join(sorted(known))})")
+
+
+def _procedural_classes() -> set[str]:
+    from simgen import catalog
+
+    return {c for c in catalog.classes()
+            if any(not _is_user_model(n) for n in catalog.list_models(c))}
 
 
 def _axis(text: str) -> np.ndarray:
@@ -245,7 +257,7 @@ def read_mesh(path: Path) -> list[tuple[np.ndarray, np.ndarray, tuple[float, flo
     except Exception as exc:  # trimesh raises many kinds for a broken file
         raise ValueError(f"{type(exc).__name__}: {exc}".splitlines()[0]) from None
     parts = []
-    for node in scene.graph.nodes_geometry:
+    for node in sorted(scene.graph.nodes_geometry):  # by name: the same part order every run
         transform, geometry = scene.graph[node]
         mesh = scene.geometry[geometry]
         if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
@@ -287,8 +299,6 @@ def to_model_frame(parts, entry: AssetModel, suffix: str):
 
 def load_library(folder: Path) -> AssetLibrary:
     """Read and check the manifest and every mesh of an assets folder (nothing is registered)."""
-    from simgen import catalog
-
     folder = Path(folder).resolve()
     manifest, manifest_sha = read_manifest(folder)
     path = folder / MANIFEST_NAME
@@ -307,8 +317,7 @@ def load_library(folder: Path) -> AssetLibrary:
         except ValueError as exc:
             raise UserError(f"{where}: cannot use {entry.file!r} as a mesh: {exc}") from None
         loaded.append(LoadedAsset(entry, sha, parts))
-    procedural = {c for c in catalog.classes()
-                  if any(not _is_user_model(n) for n in catalog.list_models(c))}
+    procedural = _procedural_classes()
     new = tuple(dict.fromkeys(m.cls for m in manifest.models if m.cls not in procedural))
     return AssetLibrary(folder, manifest_sha, tuple(loaded), new)
 
@@ -408,15 +417,20 @@ def asset_rules(library: AssetLibrary, room_type: str, furnished: set[str]):
     (`furnished`: the classes its program already places, which a surface class needs)."""
     from simgen.config import FurnitureRule
 
+    furnished = set(furnished)
+    heads = {cls: [a.entry for a in library.assets if a.entry.cls == cls]
+             for cls in library.new_classes}
+    # floor and wall classes first, so that a surface class may stand on a user class
+    order = sorted(heads, key=lambda cls: heads[cls][0].on is not None)
     rules = []
-    for cls in library.new_classes:
-        models = [a.entry for a in library.assets if a.entry.cls == cls]
-        head = models[0]
+    for cls in order:
+        head = heads[cls][0]
         if room_type not in head.rooms or cls in furnished:
             continue
         if head.on is not None and head.on not in furnished:
             continue
-        rules.append(FurnitureRule(cls=cls, count=head.count, on=head.on, models=len(models)))
+        rules.append(FurnitureRule(cls=cls, count=head.count, on=head.on, models=len(heads[cls])))
+        furnished.add(cls)
     return tuple(rules)
 
 

@@ -185,6 +185,8 @@ BAD = [
      "models[1].count: differs from models[0] of the same class 'crate'"),
     (BOX.replace('cls = "crate"\nmodel = "red"', 'cls = "chair"\nmodel = "four_leg"'),
      "models[0].model: 'chair/four_leg' is a procedural catalog model"),
+    (BOX.replace('cls = "crate"', 'cls = "chair"'),
+     "models[0].rooms: 'chair' is a catalog class: its models join it wherever the preset"),
     (BOX.replace('model = "red"', 'model = "a/b"'), "models[0].model: 'a/b' must be a non-empty"),
 ]
 
@@ -351,3 +353,31 @@ mass = 20.0
     assert table.support_height == table.size[2] and table.size == (0.8, 0.8, 0.8)
     gen = generate_scene(preset_with(folder), TINY)
     assert {"pb_mug", "pb_duck"} <= {i.cls for i in gen.instances}
+
+
+def test_a_surface_class_may_stand_on_a_user_class(folder):
+    (folder / "assets.toml").write_text(
+        VASE.replace('on = "desk"', 'on = "crate"').replace("size = [0.1, 0.1, 0.3]",
+                                                            "size = [0.08, 0.08, 0.2]")
+        + BOX.replace("mass = 2.0", "mass = 2.0\nsupport = true\nscale = 2.0"))
+    library = assets.use_assets(folder)
+    rules = assets.asset_rules(library, "office", {"desk"})
+    assert [(r.cls, r.on) for r in rules] == [("crate", None), ("vase", "crate")]
+    gen = generate_scene(preset_with(folder), TINY)
+    by_id = {i.id: i for i in gen.instances}
+    vases = [i for i in gen.instances if i.cls == "vase"]
+    assert vases and all(by_id[v.support].cls == "crate" for v in vases)
+    for v in vases:
+        top = by_id[v.support].aabb[1][2]
+        assert abs(v.aabb[0][2] - top) < 0.01
+
+
+def test_a_model_of_a_catalog_class_joins_its_models(folder):
+    (folder / "assets.toml").write_text(
+        BOX.replace('cls = "crate"\nmodel = "red"', 'cls = "chair"\nmodel = "cube"')
+        .replace('rooms = ["office"]\n', "").replace("mass = 2.0", 'mass = 2.0\nplacement = "seat"')
+        + VASE)
+    library = assets.use_assets(folder)
+    assert library.new_classes == ("vase",)
+    assert "chair/cube" in [m.name for m in catalog.models_of("chair")]
+    assert [r.cls for r in assets.asset_rules(library, "office", {"desk"})] == ["vase"]
