@@ -254,11 +254,8 @@ def load_preset(name_or_path: str) -> Preset:
     """A preset by name (scenes/NAME.toml) or by path to a TOML file."""
     data, path = read_named_toml(name_or_path, PRESET_DIR, "preset")
     data.setdefault("name", path.stem)
-    if isinstance(data.get("assets"), str):  # registered first: its classes may have rules here
-        from simgen.assets import use_assets
-
+    if isinstance(data.get("assets"), str):  # relative to the preset file; simgen.assets loads it
         data["assets"] = str((path.parent / data["assets"]).resolve())
-        use_assets(data["assets"])
     return load_options(Preset, data, where=f"preset {path.stem!r}")
 
 

@@ -8,6 +8,7 @@ import json
 import shutil
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -279,7 +280,7 @@ def test_renderer_reloads_recorded_assets_and_refuses_changed_files(folder):
         assets.activate_recorded(record)
 
 
-def test_preset_key_is_relative_to_the_preset_and_its_rules_may_name_asset_classes(folder):
+def test_preset_key_is_relative_to_the_preset_file(folder):
     path = folder.parent / "mine.toml"
     path.write_text('''assets = "assets"
 rooms = 1
@@ -287,20 +288,17 @@ rooms = 1
 [[room_programs]]
 type = "office"
 size = [[5.0, 6.0], [5.0, 6.0]]
-furniture = [
-    { cls = "desk", count = [1, 1] },
-    { cls = "crate", count = [1, 1] },
-]
+furniture = [{ cls = "desk", count = [2, 2] }]
 ''')
     preset = load_preset(str(path))
     assert preset.assets == str(folder.resolve())
-    office = next(rp for rp in preset.room_programs if rp.type == "office")
-    assert office.furniture[-1].cls == "crate"
-    # the preset places crates itself: the manifest adds no second rule for them
+    assert "crate" not in catalog.classes()  # loaded by the build, not by the preset loader
     placed = assets.furnishing_preset(preset)
-    office = next(rp for rp in placed.room_programs if rp.type == "office")
-    assert [r.cls for r in office.furniture].count("crate") == 1
-    assert [r.cls for r in office.furniture].count("vase") == 1
+    office = placed.room_programs[0]
+    assert [(r.cls, r.count, r.on) for r in office.furniture] == [
+        ("desk", (2, 2), None), ("crate", (2, 2), None), ("vase", (1, 1), "desk")]
+    gen = generate_scene(preset, TINY)
+    assert Counter(i.cls for i in gen.instances)["crate"] == 2
 
 
 # --- pybullet_data's models ----------------------------------------------------------------------------
