@@ -149,8 +149,13 @@ def make_renderer(scene: dict, camera: CameraModel, antialias: bool | None = Non
     if antialias is None:
         antialias = scene["config"]["options"].get("antialias", False)
     colours = {t: (tuple(fc), tuple(wc)) for t, (fc, wc) in scene["room_colours"].items()}
+    # [materials] (absent from scenes built before it: flat colours, as they were drawn)
+    looks = scene["config"]["preset"].get("materials") or {}
     return SceneRenderer(plan_from_dict(scene), instances_from_dict(scene), colours,
-                         lights_from_dict(scene), camera, antialias=antialias)
+                         lights_from_dict(scene), camera, antialias=antialias,
+                         textured=bool(looks.get("textures", False)),
+                         wear=float(looks.get("wear", 0.0)),
+                         texture_size=int(looks.get("texture_size", 128)))
 
 
 def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,

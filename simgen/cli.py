@@ -74,6 +74,9 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
                         "ideal unless it says otherwise)")
     p.add_argument("--antialias", action="store_true",
                    help="4x MSAA on the colour images (smoother edges, about 40%% slower)")
+    p.add_argument("--textures", action=argparse.BooleanOptionalAction, default=None,
+                   help="procedural textures with wear on every surface, or flat colours "
+                        "(default: the preset's [materials] textures; docs/materials.md)")
     p.add_argument("--assets", type=Path, default=None, metavar="DIR",
                    help="folder of your own meshes with an assets.toml manifest, joining the "
                         "catalog (default: the preset's assets key, if any; docs/assets.md)")
@@ -103,6 +106,11 @@ def build_request(args: argparse.Namespace):
         from simgen.config import SensorConfig
 
         preset = replace(preset, sensor=SensorConfig(name=sensor))
+    textures = getattr(args, "textures", None)
+    if textures is not None:
+        from dataclasses import replace
+
+        preset = replace(preset, materials=replace(preset.materials, textures=textures))
     if getattr(args, "assets", None) is not None:  # checked now: a bad manifest writes nothing
         from dataclasses import replace
 

@@ -153,6 +153,28 @@ class SensorConfig:
             raise OptionError(where.removeprefix("sensor").lstrip("."), message) from None
 
 
+def _check_texture_size(size: int) -> None:
+    if size & (size - 1):
+        raise OptionError("texture_size", f"{size} must be a power of two")
+
+
+@dataclass(frozen=True)
+class MaterialsConfig:
+    """Surface materials ([materials]): procedural textures (simgen.textures: wood, fabric,
+    carpet, tiles, plaster, brushed metal) with per-instance wear. They change the colour images
+    only. docs/materials.md shows them."""
+
+    textures: bool = option(False, flag="--textures",
+                            help="draw procedural textures (false: one flat colour per face)")
+    wear: float = option(0.5, range=(0.0, 1.0),
+                         help="worn fraction of a textured surface at the highest wear count")
+    texture_size: int = option(128, range=(32, 512),
+                               help="texels a side of each texture tile (a power of two)")
+
+    def check(self) -> None:
+        _check_texture_size(self.texture_size)
+
+
 @dataclass(frozen=True)
 class Preset:
     name: str = option(help="the preset's name (default: the file name)")
@@ -173,6 +195,7 @@ class Preset:
     lighting: LightingConfig = option(LightingConfig())
     trajectory: TrajectoryConfig = option(TrajectoryConfig())
     sensor: SensorConfig = option(SensorConfig())
+    materials: MaterialsConfig = option(MaterialsConfig())
     assets: str | None = option(None, help="folder of user meshes with an assets.toml manifest "
                                            "(relative to the preset file; docs/assets.md)")
 

@@ -84,6 +84,19 @@ def instance_mesh(inst: Instance):
                               catalog.Variation.from_dict(inst.variation))
 
 
+def textured_pieces(room: Room, walls: list[WallBox], floor_colour, wall_colour,
+                    instances: list[Instance], wear: float, materials: dict) -> list[tuple]:
+    """A room's (pyrender mesh, pose, id) pieces with simgen.textures' materials: the same
+    triangles as the flat pieces, one primitive per texture kind, UVs and per-instance wear."""
+    from simgen import textures
+
+    structure = textures.structure_surface(room, walls, floor_colour, wall_colour)
+    pieces = [(textures.pyrender_mesh(structure, materials), np.eye(4), STRUCTURE_ID)]
+    pieces += [(textures.pyrender_mesh(textures.instance_surface(i, wear), materials), i.pose, i.id)
+               for i in instances]
+    return pieces
+
+
 def _angle(v: np.ndarray) -> float:
     return float(np.arctan2(v[1], v[0]))
 
@@ -411,7 +424,10 @@ class SceneRenderer:
 
     def __init__(self, plan: FloorPlan, instances: list[Instance], room_colours: dict,
                  lights: list[CeilingLight], camera: CameraModel, antialias: bool = False,
-                 cull: bool = True):
+                 cull: bool = True, textured: bool = False, wear: float = 0.0,
+                 texture_size: int = 128):
+        """`textured`: draw simgen.textures' materials, `wear` being the preset's
+        materials.wear (colour only: ids and depth come from the same triangles)."""
         too_big = [i.id for i in instances if not 0 < i.id <= MAX_INSTANCE_ID]
         if too_big:
             raise ValueError(f"instance id {too_big[0]} outside 1..{MAX_INSTANCE_ID}")
@@ -426,10 +442,19 @@ class SceneRenderer:
         material = pyrender.MetallicRoughnessMaterial(
             metallicFactor=0.0, roughnessFactor=0.85, alphaMode="OPAQUE",
             baseColorFactor=[1.0, 1.0, 1.0, 1.0])
-        meshes = {inst.id: instance_mesh(inst) for inst in instances}
+        meshes = {} if textured else {inst.id: instance_mesh(inst) for inst in instances}
+        if textured:
+            from simgen.textures import pyrender_materials
+
+            looks = pyrender_materials(texture_size)
         self.batches: list[_Batch] = []
         for room in plan.rooms:
             floor_c, wall_c = room_colours[room.type]
+            if textured:
+                self.batches += room_batches(room.id, textured_pieces(
+                    room, list(plan.walls), floor_c, wall_c,
+                    [i for i in instances if i.room == room.id], wear, looks))
+                continue
             structure = room_structure_mesh(room, list(plan.walls), floor_c, wall_c)
             pieces = [(_coloured_mesh(pyrender, structure, material), np.eye(4), STRUCTURE_ID)]
             pieces += [(_coloured_mesh(pyrender, meshes[i.id], material), i.pose, i.id)

@@ -125,7 +125,7 @@ def tiles(rng: np.random.Generator, size: int) -> np.ndarray:
 
 @generator("plaster")
 def plaster(rng: np.random.Generator, size: int) -> np.ndarray:
-    return 0.04 * periodic_noise(rng, size, 4.0, 4.0) + 0.015 * periodic_noise(
+    return 0.016 * periodic_noise(rng, size, 5.0, 5.0) + 0.005 * periodic_noise(
         rng, size, size / 4, size / 4)
 
 

@@ -1,6 +1,8 @@
 """Procedural textures, UVs, texture kinds and twin texture variation (simgen.textures,
 simgen.catalog.shapes.box_uv, palette.texture_kind, variation.texture_shift/texture_wear)."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -283,3 +285,168 @@ def test_surface_transform_and_split_by_kind():
     assert (parts["wood"].colours[:, :3] == np.round(np.array([0.2, 0.4, 0.6]) * 255)).all()
     with pytest.raises(ValueError, match=r"wear must be in \[0, 1\]"):
         textures.surface(b.vertices, b.faces, (1, 1, 1), "wood", 1.0, wear=2.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Rendering: textures reach the colour only
+
+
+LIGHTING = {"profile": "bright", "ambient": 0.4, "colour": [1, 1, 1], "lights": {0: 5.0}}
+
+
+def one_room_renderers(**looks):
+    from simgen.dataset import CameraModel
+    from simgen.layout import make_walls
+    from simgen.light import CeilingLight
+    from simgen.render import SceneRenderer
+    from simgen.scene import FloorPlan, Instance, Rect, Room
+
+    rooms = [Room(0, "office", Rect(0, 0, 5, 4), 2.8)]
+    plan = FloorPlan(tuple(rooms), (), tuple(make_walls(rooms, [], 0.1)), 0.1)
+    model = catalog.get_model("desk/straight")
+    pose = np.eye(4)
+    pose[:3, 3] = (2.5, 2.0, 0.0)
+    var = catalog.Variation(colour_shift=(0.02, 0.0, -0.01), wear=3, pattern_seed=5)
+    desk = Instance(1, "desk", model.name, "oak_black", var.to_dict(), 0, pose)
+    colours = {"office": ((0.5, 0.5, 0.5), (0.8, 0.8, 0.8))}
+    lights = [CeilingLight(0, 0, (2.5, 2.0, 2.65))]
+    cam = CameraModel.from_fov(160, 120, 60.0)
+    return SceneRenderer(plan, [desk], colours, lights, cam, **looks)
+
+
+@pytest.fixture(scope="module")
+def flat_and_textured():
+    from simgen.geometry import camera_pose_look
+
+    poses = [camera_pose_look(np.array([0.8, 2.0, 1.3]), yaw=0.0, pitch=-0.35),
+             camera_pose_look(np.array([4.2, 0.8, 1.5]), yaw=2.4, pitch=-0.6)]
+    frames = {}
+    for name, looks in (("flat", {}), ("textured", {"textured": True, "wear": 1.0})):
+        r = one_room_renderers(**looks)
+        frames[name] = [r.render(p, LIGHTING) for p in poses]
+        r.close()
+    return frames
+
+
+def test_textures_change_colour_only(flat_and_textured):
+    for flat, tex in zip(flat_and_textured["flat"], flat_and_textured["textured"], strict=True):
+        np.testing.assert_array_equal(flat.instance, tex.instance)
+        np.testing.assert_array_equal(flat.depth, tex.depth)
+        assert flat.visible == tex.visible
+        assert not np.array_equal(flat.rgb, tex.rgb)
+
+
+def _pairs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Horizontally and vertically adjacent pixel pairs with both pixels in `mask`."""
+    h, w = mask.shape
+    idx = np.arange(h * w).reshape(h, w)
+    a = np.concatenate([idx[:, :-1][mask[:, :-1] & mask[:, 1:]], idx[:-1][mask[:-1] & mask[1:]]])
+    b = np.concatenate([idx[:, 1:][mask[:, :-1] & mask[:, 1:]], idx[1:][mask[:-1] & mask[1:]]])
+    return a, b
+
+
+def test_textured_surfaces_vary_where_flat_ones_are_smooth(flat_and_textured):
+    """Mean squared step between neighbouring pixels inside a face: ~0 on a flat colour (its
+    Lambert shading changes slowly), clearly not 0 on a textured one. Pairs straddling a face
+    edge (a jump in the flat image) are left out of both."""
+    flat, tex = flat_and_textured["flat"][1], flat_and_textured["textured"][1]
+    floor = (flat.instance == 0) & (flat.depth > 0)
+    floor[: floor.shape[0] // 2] = False  # well below the camera: floor
+    desk = flat.instance == 1
+    g_flat = flat.rgb.astype(np.float64).mean(axis=2).ravel()
+    g_tex = tex.rgb.astype(np.float64).mean(axis=2).ravel()
+    for mask, least in ((floor, 500), (desk, 200)):
+        assert mask.sum() > least
+        a, b = _pairs(mask)
+        inside = np.abs(g_flat[a] - g_flat[b]) <= 2  # the flat image is smooth here
+        assert inside.mean() > 0.8
+        flat_var = np.mean((g_flat[a] - g_flat[b])[inside] ** 2)
+        tex_var = np.mean((g_tex[a] - g_tex[b])[inside] ** 2)
+        assert flat_var < 1.0
+        assert tex_var > 3.0 and tex_var > 5 * flat_var
+
+
+def test_texturing_keeps_the_mean_colour(flat_and_textured):
+    """The detail factor averages 1, so a textured surface keeps its palette colour on average
+    (the worn fraction moves it towards grey: compare unworn structure)."""
+    flat, tex = flat_and_textured["flat"][0], flat_and_textured["textured"][0]
+    walls = (flat.instance == 0) & (flat.depth > 0)
+    diff = tex.rgb[walls].astype(float).mean(axis=0) - flat.rgb[walls].astype(float).mean(axis=0)
+    assert np.abs(diff).max() < 4.0
+
+
+def test_wear_shows_on_the_worn_fraction():
+    """Full wear (the highest wear count, materials.wear = 1) against none on the same instance:
+    the worn part of the desk's oak top moves towards grey; the structure does not change."""
+    from simgen.geometry import camera_pose_look
+
+    pose = camera_pose_look(np.array([2.5, 0.9, 1.6]), yaw=np.pi / 2, pitch=-0.9)
+    frames = []
+    for wear in (0.0, 1.0):
+        r = one_room_renderers(textured=True, wear=wear)
+        frames.append(r.render(pose, LIGHTING))
+        r.close()
+    unworn, worn = frames
+    desk = unworn.instance == 1
+    changed = np.abs(worn.rgb.astype(int) - unworn.rgb.astype(int)).max(axis=2) > 3
+    share = changed[desk].mean()
+    expected = 3 / catalog.MAX_WEAR_PATCHES  # wear 3 of 5 at materials.wear = 1
+    assert 0.25 * expected < share < 1.2 * expected
+    assert not changed[unworn.instance == 0].any()
+
+
+# --------------------------------------------------------------------------------------------
+# Preset and flags
+
+
+def test_materials_preset_section_and_bad_values():
+    from simgen.config import MaterialsConfig, load_preset, validate_preset
+    from simgen.errors import UserError
+
+    preset = load_preset("default")
+    assert preset.materials == MaterialsConfig()
+    from dataclasses import replace
+
+    for field, value, message in (("texture_size", 100, "materials.texture_size: 100 must be a "
+                                                        "power of two"),
+                                  ("wear", 1.5, "materials.wear"),
+                                  ("wear", float("nan"), "materials.wear")):
+        bad = replace(preset, materials=replace(preset.materials, **{field: value}))
+        with pytest.raises(UserError, match=message.replace(".", r"\.")) as err:
+            validate_preset(bad)
+        assert "\n" not in str(err.value)
+
+
+def test_textures_flag_overrides_the_preset():
+    from simgen.cli import build_request, make_parser
+
+    parser = make_parser()
+    base = ["build", "--rooms", "1", "--frames", "4", "--size", "64x48"]
+    for flags, want in (([], False), (["--textures"], True), (["--no-textures"], False)):
+        preset, _ = build_request(parser.parse_args(base + flags))
+        assert preset.materials.textures is want
+
+
+def test_tiny_textured_build_changes_rgb_only(tmp_path):
+    from dataclasses import replace
+
+    from simgen.build import build
+    from simgen.config import BuildOptions, load_preset
+
+    opts = BuildOptions(rooms=1, seed=2, sequences=1, frames=4, width=64, height=48)
+    preset = load_preset("default")
+    outs = {}
+    for textured in (False, True):
+        out = tmp_path / f"t{int(textured)}"
+        build(replace(preset, materials=replace(preset.materials, textures=textured)), opts, out,
+              progress=False, log=lambda s: None)
+        outs[textured] = out
+    flat, tex = outs[False] / "seq_00", outs[True] / "seq_00"
+    scene = json.loads((outs[True] / "scene.json").read_text())
+    assert scene["config"]["preset"]["materials"]["textures"] is True
+    rgb_differs = 0
+    for f in sorted((flat / "rgb").glob("*.png")):
+        for sub in ("depth", "instance"):
+            assert (flat / sub / f.name).read_bytes() == (tex / sub / f.name).read_bytes()
+        rgb_differs += f.read_bytes() != (tex / "rgb" / f.name).read_bytes()
+    assert rgb_differs == 4

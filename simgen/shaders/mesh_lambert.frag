@@ -44,7 +44,14 @@ void main()
     out_depth = frag_depth;
     vec4 base_color = material.base_color_factor * color_multiplier;
 #ifdef HAS_BASE_COLOR_TEX
-    base_color *= texture(material.base_color_texture, uv_0);
+    vec4 detail = texture(material.base_color_texture, uv_0);
+    base_color *= detail;
+    // simgen.textures: the colour's alpha byte is 1 - the instance's worn fraction w and the
+    // texture's alpha a uniform wear field, so the fraction w of the surface (a < w) is drawn
+    // scuffed towards grey.
+    float wear = 1.0 - color_multiplier.a;
+    float worn = wear > 0.0 ? clamp((wear - detail.a) * 16.0, 0.0, 1.0) : 0.0;
+    base_color.rgb = mix(base_color.rgb, mix(base_color.rgb, vec3(0.5), 0.45) * 0.9, worn);
 #endif
     vec3 n = normalize(frag_normal);
     vec3 color = base_color.rgb * ambient_light;
