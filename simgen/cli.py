@@ -111,12 +111,13 @@ def build_request(args: argparse.Namespace):
         from dataclasses import replace
 
         preset = replace(preset, materials=replace(preset.materials, textures=textures))
-    if getattr(args, "assets", None) is not None:  # checked now: a bad manifest writes nothing
+    assets = getattr(args, "assets", None) or preset.assets
+    if assets is not None:  # loaded and checked now: a bad manifest or mesh writes nothing
         from dataclasses import replace
 
         from simgen.assets import use_assets
 
-        preset = replace(preset, assets=str(use_assets(args.assets).folder))
+        preset = replace(preset, assets=str(use_assets(assets).folder))
     options = BuildOptions(rooms=rooms, seed=args.seed, sequences=args.sequences,
                            frames=args.frames, width=width, height=height, workers=workers,
                            antialias=args.antialias)

@@ -33,6 +33,7 @@ SHADER_DIR = Path(__file__).resolve().parent / "shaders"
 VERTEX_SHADER = SHADER_DIR / "frame.vert"
 FRAGMENT_SHADER = SHADER_DIR / "mesh_lambert.frag"
 MAX_LIGHTS = 4  # point lights shaded per frame: the nearest lit ones in the visible rooms
+UNUSED_LIGHT_HEIGHT = 1e4  # metres: where an unused light slot sits
 STRUCTURE_ID = 0
 MAX_INSTANCE_ID = 65535  # masks are 16-bit PNGs
 CEILING_COLOUR = (0.93, 0.93, 0.91)
@@ -240,6 +241,16 @@ def _primitive_vertices(prim, pose: np.ndarray, piece_id: int, textured: bool) -
     return out
 
 
+def light_slots(lights: list[tuple]) -> np.ndarray:
+    """(MAX_LIGHTS, 4) float32 shader slots from (position, intensity) pairs: xyz position, w
+    intensity; an unused slot has intensity 0 and sits far above, so that it adds exactly 0."""
+    slots = np.zeros((MAX_LIGHTS, 4), dtype=np.float32)
+    slots[:, 2] = UNUSED_LIGHT_HEIGHT
+    for k, (position, intensity) in enumerate(lights[:MAX_LIGHTS]):
+        slots[k, :3], slots[k, 3] = position, intensity
+    return slots
+
+
 def _is_textured(material) -> bool:
     return getattr(material, "baseColorTexture", None) is not None
 
@@ -324,10 +335,8 @@ class _Program:
         from OpenGL.GL import glGetUniformLocation
 
         self.id = _compile_program(textured)
-        names = ["PV", "depth_row", "ambient_light", "n_point_lights",
+        names = ["PV", "depth_row", "ambient_light", "light_color", "point_lights",
                  "material.base_color_factor"]
-        for k in range(MAX_LIGHTS):
-            names += [f"point_lights[{k}].{f}" for f in ("color", "intensity", "position")]
         if textured:
             names.append("material.base_color_texture")
         self.loc = {n: glGetUniformLocation(self.id, n) for n in names}
@@ -521,11 +530,8 @@ class SceneRenderer:
         GL.glUniform4fv(loc["depth_row"], 1, depth_row.astype(np.float32))
         colour = np.asarray(lighting["colour"], dtype=np.float32)
         GL.glUniform3fv(loc["ambient_light"], 1, colour * np.float32(lighting["ambient"]))
-        GL.glUniform1i(loc["n_point_lights"], len(lights))
-        for k, (position, intensity) in enumerate(lights):
-            GL.glUniform3fv(loc[f"point_lights[{k}].color"], 1, colour)
-            GL.glUniform1f(loc[f"point_lights[{k}].intensity"], intensity)
-            GL.glUniform3fv(loc[f"point_lights[{k}].position"], 1, position)
+        GL.glUniform3fv(loc["light_color"], 1, colour)
+        GL.glUniform4fv(loc["point_lights"], MAX_LIGHTS, light_slots(lights))
 
     def _draw_list(self, rooms: set[int], planes: np.ndarray, cam: np.ndarray) -> list[tuple]:
         """(batch, first, count) to draw: the visible rooms nearest first; in each, the pieces in

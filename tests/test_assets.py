@@ -379,3 +379,37 @@ def test_a_model_of_a_catalog_class_joins_its_models(folder):
     assert library.new_classes == ("vase",)
     assert "chair/cube" in [m.name for m in catalog.models_of("chair")]
     assert [r.cls for r in assets.asset_rules(library, "office", {"desk"})] == ["vase"]
+
+
+def test_gltf_with_external_buffers(tmp_path):
+    folder = tmp_path / "gltf"
+    folder.mkdir()
+    box = trimesh.creation.box(extents=(0.2, 0.3, 0.4))  # glTF: +y up, so 0.3 m is the height
+    box.visual.face_colors = [0, 255, 0, 255]
+    for name, data in trimesh.Scene(box).export(file_type="gltf").items():
+        (folder / name).write_bytes(data)
+    (folder / "assets.toml").write_text(BOX.replace('file = "box.obj"', 'file = "model.gltf"'))
+    assets.use_assets(folder)
+    crate = catalog.get_model("crate/red")
+    assert crate.size == (0.2, 0.4, 0.3)  # file z (front, +z) -> model y; file y (up) -> z
+    assert np.allclose(crate.materials[0].colours["part0"], (0.0, 1.0, 0.0))
+    assets.deactivate()
+    next(folder.glob("*.bin")).unlink()
+    with pytest.raises(UserError, match=r"models\[0\].file: cannot use 'model.gltf' as a mesh"):
+        assets.load_library(folder)
+
+
+def test_cli_bad_preset_assets_exit_2_and_write_nothing(folder, tmp_path):
+    (folder / "vase.glb").write_bytes(b"not a mesh at all")
+    preset = tmp_path / "mine.toml"
+    preset.write_text('assets = "assets"\n' + (Path(__file__).resolve().parent.parent / "scenes" /
+                                               "default.toml").read_text())
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "simgen.cli", "build", "--rooms", "1",
+                           "--frames", "4", "--size", "64x48", "--preset", str(preset),
+                           "--out", str(out), "--quiet"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "assets.toml: models[1].file: cannot use 'vase.glb'" in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["assets", "mine.toml"]

@@ -17,8 +17,8 @@ uniform mat4 PV;         // world to clip
 uniform vec4 depth_row;  // world to camera z: the third row of the world-to-camera matrix
 
 out vec3 frag_position;
-out vec3 frag_normal;
-out vec4 color_multiplier;
+flat out vec3 frag_normal;
+flat out vec4 color_multiplier;
 flat out uint frag_instance;
 out float frag_depth;
 

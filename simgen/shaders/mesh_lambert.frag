@@ -5,12 +5,6 @@
 // highlights of 4%), cheap on a software rasteriser (llvmpipe). Instance id and metric depth come
 // from the vertex shader unchanged, so they never depend on materials or lights.
 
-struct PointLight {
-    vec3 color;
-    float intensity;
-    vec3 position;
-};
-
 struct Material {
     vec4 base_color_factor;
 #ifdef HAS_BASE_COLOR_TEX
@@ -19,13 +13,16 @@ struct Material {
 };
 
 uniform Material material;
-uniform PointLight point_lights[MAX_POINT_LIGHTS];
-uniform int n_point_lights;
+// xyz: position, w: intensity (unused slots: 0, far away). A constant loop bound lets the
+// compiler unroll the loop, so every light is a direct uniform read (a dynamic index makes
+// llvmpipe gather per pixel: a third of the frame).
+uniform vec4 point_lights[MAX_POINT_LIGHTS];
 uniform vec3 ambient_light;
+uniform vec3 light_color;  // every light's colour
 
 in vec3 frag_position;
-in vec3 frag_normal;
-in vec4 color_multiplier;
+flat in vec3 frag_normal;  // flat shading: the triangle's normal, unit length
+flat in vec4 color_multiplier;
 flat in uint frag_instance;
 in float frag_depth;
 #ifdef HAS_BASE_COLOR_TEX
@@ -53,16 +50,15 @@ void main()
     float worn = wear > 0.0 ? clamp((wear - detail.a) * 16.0, 0.0, 1.0) : 0.0;
     base_color.rgb = mix(base_color.rgb, mix(base_color.rgb, vec3(0.5), 0.45) * 0.9, worn);
 #endif
-    vec3 n = normalize(frag_normal);
-    vec3 color = base_color.rgb * ambient_light;
-    for (int i = 0; i < n_point_lights; i++) {
-        vec3 to_light = point_lights[i].position - frag_position;
-        float dist2 = dot(to_light, to_light);
-        vec3 l = to_light * inversesqrt(dist2);
-        float nl = max(dot(n, l), 0.0);
-        vec3 radiance = point_lights[i].color * (point_lights[i].intensity / dist2);
-        color += base_color.rgb * (1.0 / PI) * nl * radiance;
+    // Lambert: sum over lights of intensity * max(n . d, 0) / |d|^3 (d: to the light; the
+    // cosine is n . d / |d|, the falloff 1 / |d|^2), the lights sharing one colour.
+    float irradiance = 0.0;
+    for (int i = 0; i < MAX_POINT_LIGHTS; i++) {
+        vec3 d = point_lights[i].xyz - frag_position;
+        float inv = inversesqrt(dot(d, d));
+        irradiance += point_lights[i].w * max(dot(frag_normal, d), 0.0) * (inv * inv * inv);
     }
+    vec3 color = base_color.rgb * (ambient_light + light_color * (irradiance / PI));
     // Display gamma 2.0 (sqrt) rather than 2.2 (pow): indistinguishable here, cheaper per pixel.
     frag_color = clamp(vec4(sqrt(color), base_color.a), 0.0, 1.0);
 }
