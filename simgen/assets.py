@@ -390,9 +390,24 @@ def deactivate() -> None:
     _ACTIVE["library"] = None
 
 
+def _unchanged(library: AssetLibrary, folder: Path) -> bool:
+    """True when `folder` is the library's and its manifest and mesh files hash as they did."""
+    try:
+        return (library.folder == folder
+                and _sha256(folder / MANIFEST_NAME) == library.manifest_sha256
+                and all(_sha256(folder / a.entry.file) == a.sha256 for a in library.assets))
+    except OSError:
+        return False
+
+
 def use_assets(folder: str | Path) -> AssetLibrary:
-    """Load the assets folder and register its models (the library itself if already active)."""
-    return activate(load_library(Path(folder)))
+    """Load the assets folder and register its models. The active library is kept as it is when
+    its files are unchanged (hashed, not parsed again): a build asks several times."""
+    folder = Path(folder).resolve()
+    active = _ACTIVE["library"]
+    if active is not None and _unchanged(active, folder):
+        return active
+    return activate(load_library(folder))
 
 
 def activate_recorded(scene: dict) -> None:

@@ -413,3 +413,11 @@ def test_cli_bad_preset_assets_exit_2_and_write_nothing(folder, tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "assets.toml: models[1].file: cannot use 'vase.glb'" in lines[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["assets", "mine.toml"]
+
+
+def test_use_assets_parses_again_only_when_a_file_changed(folder):
+    first = assets.use_assets(folder)
+    assert assets.use_assets(folder) is first
+    trimesh.creation.box(extents=(0.5, 0.2, 0.1)).export(folder / "box.obj")
+    second = assets.use_assets(folder)
+    assert second is not first and catalog.get_model("crate/red").size == (0.5, 0.2, 0.1)
