@@ -45,6 +45,15 @@ def _bounded_int(option: str):
     return parse
 
 
+def _scene_count(text: str) -> int:
+    from simgen.corpus import MAX_SCENES
+
+    value = _int(text)
+    if not 1 <= value <= MAX_SCENES:
+        raise argparse.ArgumentTypeError(f"{value} is outside 1..{MAX_SCENES}")
+    return value
+
+
 def _limits(option: str) -> str:
     lo, hi = BUILD_LIMITS[option]
     return f"{lo} to {hi}"
@@ -85,6 +94,17 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
                    help="replace an existing output folder that simgen built (only once the new "
                         "one is complete; any other folder is refused)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    from simgen.executors import executor_names
+
+    p.add_argument("--scenes", type=_scene_count, default=None, metavar="N",
+                   help="build a corpus: N scenes, seeds --seed .. --seed+N-1, in OUT/scene_0000/ "
+                        "... with OUT/manifest.jsonl; --resume finishes one (docs/scale.md)")
+    p.add_argument("--executor", choices=executor_names(), default=None,
+                   help="where a corpus's scenes are built: local (a process pool, the default) or "
+                        "ray (one Ray task per scene; pip install -e .[ray])")
+    p.add_argument("--ray-address", default=None, metavar="ADDRESS",
+                   help="with --executor ray: join this Ray cluster ('auto': the one this machine "
+                        "belongs to; default: a Ray of this machine's CPUs)")
 
 
 def build_request(args: argparse.Namespace):
@@ -128,7 +148,17 @@ def build_request(args: argparse.Namespace):
 def run_build(args: argparse.Namespace) -> int:
     from simgen.build import build
 
+    scenes = getattr(args, "scenes", None)
+    if scenes is None and (getattr(args, "executor", None) or getattr(args, "ray_address", None)):
+        raise UserError("--executor and --ray-address build corpora: add --scenes N")
     preset, options = build_request(args)
+    if scenes is not None:
+        from simgen.corpus import build_corpus
+
+        build_corpus(preset, options, args.out, scenes, executor=args.executor or "local",
+                     ray_address=args.ray_address, resume=args.resume, overwrite=args.overwrite,
+                     progress=not args.quiet)
+        return 0
     build(preset, options, args.out, resume=args.resume, overwrite=args.overwrite,
           progress=not args.quiet)
     return 0

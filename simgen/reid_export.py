@@ -4,8 +4,10 @@ docs/formats.md ("ReID set") describes every file and field.
 
 Identities are object instances, global across scenes: pid 1, 2, ... in the order the scenes are
 given and, inside a scene, by instance id (pid 0 is Market-1501's "distractor" label, so it is
-never used). Every visible instance of every n-th frame gives one crop: the instance mask's bounding
-box padded by a margin, as a colour, a 16-bit depth and an 8-bit mask crop of the same box.
+never used). A corpus folder (simgen build --scenes) stands for its scenes in order, so instances
+of different scenes are different identities, even twins of one model and material. Every
+visible instance of every n-th frame gives one crop: the instance mask's bounding box padded by a
+margin, as a colour, a 16-bit depth and an 8-bit mask crop of the same box.
 
     R/bounding_box_train/  R/query/  R/bounding_box_test/   crops (names: simgen.reid_format)
     R/triplets.csv   anchor,positive,negative (train split, hard negatives first)
@@ -43,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from simgen.corpus import expand_corpora
 from simgen.errors import UserError
 from simgen.reid_crops import (
     CROP_MARGIN,
@@ -567,7 +570,7 @@ def export_reid(datasets: list[Path], out: Path, config: ReidExportConfig, *, se
     out = Path(out)
     clean_stale(out)
     check_output(out, datasets, overwrite)
-    sources = open_sources([Path(d) for d in datasets], config)
+    sources = open_sources(expand_corpora([Path(d) for d in datasets]), config)
     identities = {i.pid: i for src in sources for i in src.identities}
     split_rng, triplet_rng = (np.random.default_rng(s)
                               for s in np.random.SeedSequence(seed).spawn(2))
@@ -632,7 +635,8 @@ def format_summary(summary: dict) -> str:
 def add_reid_arguments(parser: argparse.ArgumentParser) -> None:
     d = {f.name: f.default for f in fields(ReidExportConfig)}
     parser.add_argument("datasets", nargs="+", type=Path, metavar="DATASET",
-                        help="built scene folders (simgen build); pids follow this order")
+                        help="built scene folders (simgen build) or corpora (simgen build "
+                             "--scenes: all their scenes, in order); pids follow this order")
     parser.add_argument("--out", type=Path, required=True, help="ReID set folder to write")
     parser.add_argument("--margin", type=float, default=d["margin"],
                         help="box padding per side, fraction of the mask box (default %(default)s)")

@@ -1,0 +1,127 @@
+"""`simgen build --scenes N --executor ray`: scenes byte-identical to a local build; the issue's
+target (8 scenes on a 2-CPU Ray, one worker killed mid-run) as a slow test. Skipped without the
+`ray` extra (`pip install -e .[ray]`)."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ray = pytest.importorskip("ray")
+
+from simgen.corpus import MANIFEST, read_manifest, scene_folders  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--rooms", "1", "--frames", "3", "--size", "64x48", "--sequences", "2", "--workers", "1"]
+
+
+def simgen(*args: str, timeout: float = 900) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "simgen.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=ROOT)
+
+
+def tree(root: Path) -> dict[str, str]:
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file() and p.name != MANIFEST}
+
+
+def without_seconds(path: Path) -> list[dict]:
+    return [{k: v for k, v in e.items() if k != "seconds"} for e in read_manifest(path)]
+
+
+def test_ray_scenes_are_byte_identical_to_local(tmp_path):
+    local, on_ray = tmp_path / "local", tmp_path / "ray"
+    r = simgen("build", "--scenes", "2", "--seed", "11", *TINY, "--out", str(local), "--quiet")
+    assert r.returncode == 0, r.stderr
+    # no --ray-address: the build starts a Ray of this machine's CPUs and stops it at the end
+    r = simgen("build", "--scenes", "2", "--seed", "11", *TINY, "--out", str(on_ray), "--quiet",
+               "--executor", "ray")
+    assert r.returncode == 0, r.stderr
+    assert "2 built on ray" in r.stdout
+    assert [p.name for p in scene_folders(on_ray)] == ["scene_0000", "scene_0001"]
+    assert tree(on_ray) == tree(local)
+    assert without_seconds(on_ray / MANIFEST) == without_seconds(local / MANIFEST)
+
+
+def _children() -> dict[int, list[int]]:
+    kids: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                ppid = int((entry / "stat").read_text().rpartition(")")[2].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            kids.setdefault(ppid, []).append(int(entry.name))
+    return kids
+
+
+def _descendants(pid: int) -> list[int]:
+    kids, out, todo = _children(), [], [pid]
+    while todo:
+        for child in kids.get(todo.pop(), []):
+            out.append(child)
+            todo.append(child)
+    return out
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+@pytest.mark.slow
+def test_target_eight_scenes_on_two_cpus_survive_a_killed_worker(tmp_path):
+    """The issue's target: `simgen build --scenes 8 --rooms 2 --frames 30 --size 320x240
+    --executor ray` on ray.init(num_cpus=2); one Ray worker is SIGKILLed while it writes a scene,
+    Ray runs that scene again, and the corpus ends with 8 complete scenes; the killed scene is
+    byte-identical to a local build of its seed."""
+    out = tmp_path / "corpus"
+    flags = ["--rooms", "2", "--frames", "30", "--size", "320x240"]
+    ray.init(num_cpus=2, include_dashboard=False)  # this process's Ray: its workers are ours
+    try:
+        address = ray.get_runtime_context().gcs_address
+        proc = subprocess.Popen([sys.executable, "-m", "simgen.cli", "build", "--scenes", "8",
+                                 *flags, "--out", str(out), "--quiet", "--executor", "ray",
+                                 "--ray-address", address],
+                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+        victim, killed_scene = None, None
+        deadline = time.monotonic() + 600
+        while victim is None and time.monotonic() < deadline and proc.poll() is None:
+            staged = [p for p in out.glob(".scene_*.partial") if any(p.glob("seq_*/rgb/*.png"))]
+            workers = [p for p in _descendants(os.getpid())
+                       if _cmdline(p).startswith("ray::run_scene")]
+            if len(staged) == 1 and len(workers) == 1:  # one scene at a time (2 CPUs each)
+                victim, killed_scene = workers[0], staged[0].name[1:-len(".partial")]
+                os.kill(victim, signal.SIGKILL)
+            time.sleep(0.05)
+        assert victim is not None, "no Ray worker was seen writing a scene"
+        stdout, stderr = proc.communicate(timeout=3000)
+        assert proc.returncode == 0, stderr
+        assert "8 scenes (seeds 0..7; 8 built on ray)" in stdout
+    finally:
+        ray.shutdown()
+    entries = read_manifest(out / MANIFEST)
+    assert [e["scene"] for e in entries] == [f"scene_{k:04d}" for k in range(8)]
+    assert [p.name for p in scene_folders(out)] == [e["scene"] for e in entries]
+    assert not list(out.glob(".*.partial"))
+    for entry in entries:
+        scene_json = out / entry["scene"] / "scene.json"
+        assert hashlib.sha256(scene_json.read_bytes()).hexdigest() == entry["scene_sha256"]
+        assert entry["seed"] == int(entry["scene"][-4:]) and 0 < entry["frames"] <= 60
+        assert all((out / entry["scene"] / seq / ".complete").is_file()
+                   for seq in ("seq_00", "seq_01"))
+    single = tmp_path / "single"
+    r = simgen("build", "--seed", str(int(killed_scene[-4:])), *flags, "--out", str(single),
+               "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert tree(single) == tree(out / killed_scene)
