@@ -18,7 +18,7 @@ import numpy as np
 
 from simgen import __version__
 from simgen.config import BuildOptions, Preset, to_dict
-from simgen.dataset import FRAME_RATE_HZ, CameraModel, SequenceWriter
+from simgen.dataset import FRAME_RATE_HZ, CameraModel, SequenceWriter, frame_timestamp
 from simgen.errors import UserError
 from simgen.limits import BUILD_LIMITS
 from simgen.scene import Door, FloorPlan, Instance, Room, WallBox
@@ -47,6 +47,8 @@ def validate_options(options: BuildOptions) -> None:
     """Every numeric build option within its documented range, before any work."""
     for name, (lo, hi) in BUILD_LIMITS.items():
         value = getattr(options, name)
+        if value is None and name in ("frames", "stride"):  # the whole tour, the preset's stride
+            continue
         if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
             raise UserError(f"--{name}: {value!r} is outside {lo}..{hi}")
 
@@ -82,13 +84,17 @@ def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
         # Sequences start in different rooms and cycle through the profiles, so two sequences
         # always differ in path and lighting.
         start_room = (k * max(1, len(plan.rooms) // max(options.sequences, 1))) % len(plan.rooms)
-        traj = plan_trajectory(plan, instances, preset.trajectory, options.frames, start_room,
-                               rngs["trajectory"], grid=grid)
+        traj = plan_trajectory(plan, instances, preset.trajectory, start_room,
+                               rngs["trajectory"], grid=grid, fps=options.fps,
+                               stride=options.stride, max_frames=options.frames)
         profile = make_profile(profiles[(first + k) % len(profiles)], plan, lights,
                                preset.lighting, rngs["lighting"])
         sequences.append({"name": f"seq_{k:02d}", "start_room": start_room,
                           "rooms_visited": list(traj.rooms_visited),
                           "min_clearance": round(traj.min_clearance, 4),
+                          "fps": options.fps, "stride": options.stride or preset.trajectory.stride,
+                          "frames": len(traj.poses), "tour_seconds": round(traj.duration, 3),
+                          "tour_sensor_frames": traj.sensor_frames,
                           "profile": profile.to_dict(), "_profile": profile})
         poses.append(traj.poses)
         paths.append(traj.path_xy)
@@ -192,8 +198,8 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
                 rgb, depth, sensed = frame.rgb, frame.depth, {}
                 if stream is not None:
                     rgb, depth, sensed = stream.apply(i, frame.rgb, frame.depth, poses)
-                writer.write_frame(i, i / FRAME_RATE_HZ, rgb, depth, frame.instance,
-                                   poses[i], {"lighting": lighting,
+                writer.write_frame(i, frame_time(scene["sequences"][seq_index], i), rgb, depth,
+                                   frame.instance, poses[i], {"lighting": lighting,
                                               "visible": {str(k): v for k, v in
                                                           frame.visible.items()},
                                               "rooms_drawn": list(frame.rooms_drawn), **sensed},
@@ -203,6 +209,11 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
     writer.finish(limit=len(poses))
     (folder / COMPLETE_MARKER).write_text("")
     return len(todo)
+
+
+def frame_time(sequence: dict, i: int) -> float:
+    """Timestamp of saved frame i of a scene.json sequence on its sensor clock."""
+    return frame_timestamp(i, sequence.get("fps", FRAME_RATE_HZ), sequence.get("stride", 1))
 
 
 def frames_on_disk(folder: Path, camera: CameraModel, total: int, sensor=None) -> int:
@@ -555,7 +566,7 @@ def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: B
     return {
         "out": str(out), "rooms": len(gen.plan.rooms), "doors": len(gen.plan.doors),
         "instances": len(gen.instances), "instances_per_class": dict(sorted(per_class.items())),
-        "sequences": len(gen.sequences), "frames": options.frames * len(gen.sequences),
+        "sequences": len(gen.sequences), "frames": sum(len(p) for p in gen.poses),
         "frames_rendered": rendered, "seconds_generate": round(t_gen, 2),
         "seconds_render": round(t_render, 2),
         "seconds_total": round(time.perf_counter() - t0, 2),

@@ -69,8 +69,14 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
                    help="preset name in scenes/ or a path to a .toml file (default: default)")
     p.add_argument("--sequences", type=_bounded_int("sequences"), default=2,
                    help=f"posed RGB-D sequences per scene, {_limits('sequences')} (default 2)")
-    p.add_argument("--frames", type=_bounded_int("frames"), default=300,
-                   help=f"frames per sequence, {_limits('frames')} (default 300)")
+    p.add_argument("--frames", type=_bounded_int("frames"), default=None,
+                   help=f"stop each sequence after N saved frames, {_limits('frames')} "
+                        "(default: the whole tour)")
+    p.add_argument("--fps", type=_bounded_int("fps"), default=30,
+                   help=f"sensor clock in frames per second, {_limits('fps')} (default 30, TUM's)")
+    p.add_argument("--stride", type=_bounded_int("stride"), default=None,
+                   help=f"save every K-th sensor frame, {_limits('stride')} "
+                        "(default: the preset's trajectory.stride)")
     p.add_argument("--size", default="640x480",
                    help="image size WIDTHxHEIGHT, 64x48 to 4096x4096 (default 640x480)")
     p.add_argument("--workers", type=_bounded_int("workers"), default=None,
@@ -139,8 +145,8 @@ def build_request(args: argparse.Namespace):
 
         preset = replace(preset, assets=str(use_assets(assets).folder))
     options = BuildOptions(rooms=rooms, seed=args.seed, sequences=args.sequences,
-                           frames=args.frames, width=width, height=height, workers=workers,
-                           antialias=args.antialias)
+                           frames=args.frames, fps=args.fps, stride=args.stride, width=width,
+                           height=height, workers=workers, antialias=args.antialias)
     validate_options(options)
     return preset, options
 

@@ -118,6 +118,27 @@ class TrajectoryConfig:
     look_period: float = option(4.0, range=(0.5, 100.0), help="metres of path per sweep")
     hfov_deg: float = option(TUM_HFOV_DEG, range=(30.0, 120.0),
                              help="horizontal field of view, degrees (default: fx = 525 at 640 px)")
+    cruise_speed: float = option(0.5, range=(0.05, 2.0),
+                                 help="m/s on the open path (slower where the view turns fast)")
+    max_speed: float = option(1.0, range=(0.05, 3.0), help="m/s never exceeded, shake included")
+    acceleration: float = option(0.5, range=(0.05, 5.0), help="m/s^2 at most, speeding up or slowing")
+    yaw_rate_deg: float = option(45.0, range=(5.0, 180.0),
+                                 help="deg/s the camera turns at most while planned (yaw and pitch)")
+    max_angular_rate_deg: float = option(90.0, range=(5.0, 360.0),
+                                         help="deg/s never exceeded, shake included")
+    stride: int = option(6, range=BUILD_LIMITS["stride"],
+                         help="save every stride-th sensor frame (--stride overrides)")
+    shake: float = option(0.0, range=(0.0, 3.0),
+                          help="hand-held shake: 0 off, 1 = 3 mm and 0.5 deg per axis (std)")
+    shake_hz: float = option(2.0, range=(0.2, 10.0), help="shake frequency cut-off, Hz")
+
+    def check(self) -> None:
+        if self.cruise_speed > self.max_speed:
+            raise OptionError("cruise_speed", f"{self.cruise_speed} must not exceed max_speed "
+                                              f"({self.max_speed})")
+        if self.yaw_rate_deg > self.max_angular_rate_deg:
+            raise OptionError("yaw_rate_deg", f"{self.yaw_rate_deg} must not exceed "
+                                              f"max_angular_rate_deg ({self.max_angular_rate_deg})")
 
 
 def _sensor_names() -> tuple[str, ...]:
@@ -224,8 +245,12 @@ class BuildOptions:
     seed: int = option(0, range=BUILD_LIMITS["seed"], flag="--seed", help="random seed")
     sequences: int = option(2, range=BUILD_LIMITS["sequences"], flag="--sequences",
                             help="posed RGB-D sequences")
-    frames: int = option(300, range=BUILD_LIMITS["frames"], flag="--frames",
-                         help="frames per sequence")
+    frames: int | None = option(None, range=BUILD_LIMITS["frames"], flag="--frames",
+                                help="saved frames per sequence, at most (default: the whole tour)")
+    fps: int = option(30, range=BUILD_LIMITS["fps"], flag="--fps",
+                      help="sensor clock, frames per second (timestamps are k * stride / fps)")
+    stride: int | None = option(None, range=BUILD_LIMITS["stride"], flag="--stride",
+                                help="save every K-th sensor frame (default: trajectory.stride)")
     width: int = option(640, range=BUILD_LIMITS["width"], flag="--size", help="image width, px")
     height: int = option(480, range=BUILD_LIMITS["height"], flag="--size", help="image height, px")
     workers: int = option(1, range=BUILD_LIMITS["workers"], flag="--workers",

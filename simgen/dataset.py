@@ -150,6 +150,12 @@ def _imread(path: Path, flags: int) -> np.ndarray:
     return image
 
 
+def frame_timestamp(index: int, fps: float = FRAME_RATE_HZ, stride: int = 1) -> float:
+    """Seconds on the sensor clock of saved frame `index` when every `stride`-th frame of an
+    `fps` clock is kept: index * stride / fps (frame 0 at 0)."""
+    return index * stride / fps
+
+
 def pose_to_tum(timestamp: float, pose: np.ndarray) -> str:
     t = pose[:3, 3]
     q = quat_from_matrix(pose[:3, :3])

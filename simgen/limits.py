@@ -10,6 +10,8 @@ BUILD_LIMITS: dict[str, tuple[int, int]] = {
     "seed": (0, SEED_MAX),
     "sequences": (1, 64),
     "frames": (2, 100_000),
+    "fps": (1, 240),
+    "stride": (1, 1000),
     "width": (64, 4096),
     "height": (48, 4096),
     "workers": (1, 64),

@@ -1,7 +1,10 @@
 """Stage 5: camera trajectories. A clearance map of the floor (walls, door openings and
 furniture rasterised at 5 cm) gives a graph of cells at least a safety margin from everything;
-a tour visits every room in depth-first order through the doors along shortest paths, is
-smoothed (never below the margin) and sampled at constant speed with a look-around yaw."""
+a tour visits every room in depth-first order through the doors along shortest paths and is
+smoothed (never below the margin). The camera then moves along it like a robot carrying it:
+a look-around yaw, a speed profile at the preset's cruise speed that slows where the view turns
+fast, with bounded acceleration and at rest at both ends (a continuous-time `Motion`), sampled
+on the sensor clock (`fps`), every `stride`-th frame kept, with optional hand-held shake."""
 
 from __future__ import annotations
 
@@ -10,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from simgen.config import TrajectoryConfig
+from simgen.errors import UserError
 from simgen.freespace import CELL, Grid, cell_graph, clearance_grid, graph_of_cells, path_penalty, room_box
 from simgen.geometry import camera_pose_look
 from simgen.scene import FloorPlan, Instance, Room
@@ -17,10 +21,57 @@ from simgen.scene import FloorPlan, Instance, Room
 
 @dataclass(frozen=True)
 class Trajectory:
-    poses: np.ndarray  # (N, 4, 4) camera-to-world, OpenCV camera frame
+    poses: np.ndarray  # (N, 4, 4) camera-to-world, OpenCV camera frame, of the saved frames
+    timestamps: np.ndarray  # (N,) seconds on the sensor clock: k * stride / fps
     path_xy: np.ndarray  # (M, 2) the smoothed path
-    rooms_visited: tuple[int, ...]
+    rooms_visited: tuple[int, ...]  # rooms the saved frames stand in, in order of first entry
     min_clearance: float
+    duration: float  # seconds the whole tour takes
+    sensor_frames: int  # frames of the whole tour on the sensor clock
+
+
+@dataclass(frozen=True)
+class Motion:
+    """The camera as a function of time: knots at times `t` (s, from 0, increasing) and arc
+    lengths `s` (m) with speeds `v` (m/s), camera centres `xyz`, headings `yaw` about world z
+    (unwrapped) and `pitch`. Between two knots the camera accelerates uniformly from one speed
+    to the other along the straight segment, turning in proportion to the distance covered (a
+    segment of no length turns uniformly in time), so speed, acceleration and turn rate are
+    those the knots promise at every instant, not only at the knots. The centre follows a cubic
+    spline through the knots over arc length, so the direction of travel has no kinks."""
+
+    t: np.ndarray  # (M,)
+    s: np.ndarray  # (M,)
+    v: np.ndarray  # (M,)
+    xyz: np.ndarray  # (M, 3)
+    yaw: np.ndarray  # (M,)
+    pitch: np.ndarray  # (M,)
+
+    def fraction(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For each time (clamped to the motion's span): its segment and how far along it
+        (0..1) the camera is."""
+        times = np.clip(np.asarray(times, dtype=float), self.t[0], self.t[-1])
+        seg = np.clip(np.searchsorted(self.t, times, side="right") - 1, 0, len(self.t) - 2)
+        tau, dt = times - self.t[seg], self.t[seg + 1] - self.t[seg]
+        ds = self.s[seg + 1] - self.s[seg]
+        safe_dt = np.where(dt > 0, dt, 1.0)
+        accel = (self.v[seg + 1] - self.v[seg]) / safe_dt
+        moved = self.v[seg] * tau + 0.5 * accel * tau ** 2
+        u = np.where(ds > 0, moved / np.where(ds > 0, ds, 1.0), tau / safe_dt)
+        return seg, np.clip(np.where(dt > 0, u, 1.0), 0.0, 1.0)
+
+    def poses_at(self, times: np.ndarray) -> np.ndarray:
+        """(N, 4, 4) camera-to-world poses at `times` (seconds)."""
+        seg, u = self.fraction(times)
+
+        def lerp(a: np.ndarray) -> np.ndarray:
+            w = u.reshape((-1,) + (1,) * (a.ndim - 1))
+            return a[seg] * (1 - w) + a[seg + 1] * w
+
+        spline = centre_spline(self.s, self.xyz)
+        xyz = lerp(self.xyz) if spline is None else spline(self.s[seg] + u * np.diff(self.s)[seg])
+        yaw, pitch = lerp(self.yaw), lerp(self.pitch)
+        return np.stack([camera_pose_look(p, a, b) for p, a, b in zip(xyz, yaw, pitch, strict=True)])
 
 
 def _room_waypoints(grid: Grid, component: np.ndarray, start_comp: int, room: Room,
@@ -197,27 +248,53 @@ def _resample(points: np.ndarray, step: float) -> np.ndarray:
     return np.stack([np.interp(t, s, points[:, 0]), np.interp(t, s, points[:, 1])], axis=1)
 
 
+SMOOTHING_M = (0.0, 0.12, 0.25, 0.4, 0.6)  # Gaussian widths over arc length, weakest first
+
+
 def smooth_path(path: np.ndarray, grid: Grid, margin: float) -> np.ndarray:
-    """Gaussian smoothing over arc length, as strong as the margin allows."""
-    from scipy.ndimage import gaussian_filter1d
+    """Gaussian smoothing over arc length, at each place as strong as the margin allows there:
+    each point takes the widest of SMOOTHING_M whose curve keeps the margin over that width
+    around it, and neighbouring points blend between widths (over 0.3 m), so one tight
+    passage does not leave the whole path with the grid's 45-degree corners. Where a blend
+    would come closer than the margin the widths step down there; the result never does."""
+    from scipy.ndimage import gaussian_filter1d, minimum_filter1d
 
     dense = _resample(path, CELL)
-    for sigma_m in (0.6, 0.4, 0.25, 0.12, 0.0):
-        if sigma_m == 0.0:
-            return dense
-        sm = gaussian_filter1d(dense, sigma_m / CELL, axis=0, mode="nearest")
-        if grid.clearance_at(sm).min() >= margin:
-            return sm
+    curves = [dense] + [gaussian_filter1d(dense, w / CELL, axis=0, mode="nearest")
+                        for w in SMOOTHING_M[1:]]
+    level = np.zeros(len(dense))
+    for k, w in enumerate(SMOOTHING_M[1:], start=1):
+        safe = grid.clearance_at(curves[k]) >= margin
+        level[minimum_filter1d(safe, 2 * int(np.ceil(w / CELL)) + 1, mode="nearest")] = k
+    for _ in range(8):
+        f = np.clip(gaussian_filter1d(minimum_filter1d(level, 2 * int(0.3 / CELL) + 1),
+                                      0.1 / CELL, mode="nearest"), 0, len(curves) - 1)
+        lo = np.floor(f).astype(int)
+        hi = np.minimum(lo + 1, len(curves) - 1)
+        stack = np.stack(curves)
+        frac = (f - lo)[:, None]
+        idx = np.arange(len(dense))
+        out = stack[lo, idx] * (1 - frac) + stack[hi, idx] * frac
+        bad = grid.clearance_at(out) < margin
+        if not bad.any():
+            return out
+        level[minimum_filter1d(~bad, 2 * int(0.3 / CELL) + 1, mode="nearest") == 0] -= 1
+        level = np.maximum(level, 0)
     return dense
 
 
 def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryConfig,
-                    n_frames: int, start_room: int, rng: np.random.Generator,
-                    grid: Grid | None = None) -> Trajectory:
+                    start_room: int, rng: np.random.Generator, grid: Grid | None = None, *,
+                    fps: int = 30, stride: int | None = None, max_frames: int | None = None
+                    ) -> Trajectory:
+    """A tour from `start_room` through every room it can reach, timed under the preset's
+    kinematic limits and sampled on a sensor clock of `fps`: every `stride`-th sensor frame is
+    kept (default: the preset's `stride`), at most `max_frames` of them (default: all)."""
     from scipy.ndimage import label
 
     from simgen.layout import door_graph
 
+    stride = cfg.stride if stride is None else stride
     grid = grid or clearance_grid(plan, instances)
     # Plan one cell further from obstacles than promised: clearance is measured between cell
     # centres, so the true distance can be up to one cell less.
@@ -230,13 +307,10 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
     start_comp = int(np.bincount(component.ravel())[1:].argmax()) + 1
     if not _room_waypoints(grid, component, start_comp, plan.rooms[start_room], False, rng):
         raise RuntimeError(f"the camera cannot move in room {start_room}: no free floor")
-    waypoints, visited = [], []
+    waypoints = []
     for room_id in order:
         big = plan.rooms[room_id].rect.area > 24
-        wps = _room_waypoints(grid, component, start_comp, plan.rooms[room_id], big, rng)
-        if wps:
-            waypoints += wps
-            visited.append(room_id)
+        waypoints += _room_waypoints(grid, component, start_comp, plan.rooms[room_id], big, rng)
     if len(waypoints) < 2:
         raise RuntimeError("the floor plan leaves no room to move the camera")
     route = [waypoints[0]]
@@ -244,8 +318,16 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
         route += route_path(grid, ok, plan, a, b)[1:]
     path = grid.to_world(np.array(route)).astype(float)
     smooth = smooth_path(path, grid, cfg.safety_margin + CELL)
-    poses = sample_poses(smooth, cfg, n_frames, rng, room_focus(plan, instances), plan)
-    return Trajectory(poses, smooth, tuple(visited), float(grid.clearance_at(smooth).min()))
+    motion = timed_motion(smooth, cfg, rng, room_focus(plan, instances), plan)
+    times = np.arange(int(np.floor(motion.t[-1] * fps + 1e-9)) + 1) / fps
+    poses = add_shake(motion.poses_at(times), cfg, fps, rng)
+    keep = np.arange(0, len(times), stride)[:max_frames]
+    if len(keep) < 2:
+        raise UserError(f"--stride: {stride} keeps {len(keep)} of the tour's {len(times)} sensor "
+                        f"frames at {fps} fps; at least 2 are needed")
+    poses = poses[keep]
+    return Trajectory(poses, times[keep], smooth, rooms_in_order(plan, poses[:, :2, 3]),
+                      float(grid.clearance_at(smooth).min()), float(motion.t[-1]), len(times))
 
 
 def room_focus(plan: FloorPlan, instances: list[Instance]) -> dict[int, np.ndarray]:
@@ -286,9 +368,12 @@ def _yaw_towards_focus(xy: np.ndarray, heading: np.ndarray, plan: FloorPlan | No
     return turn
 
 
-def sample_poses(path: np.ndarray, cfg: TrajectoryConfig, n_frames: int,
-                 rng: np.random.Generator, focus: dict[int, np.ndarray] | None = None,
-                 plan: FloorPlan | None = None) -> np.ndarray:
+def path_orientation(path: np.ndarray, cfg: TrajectoryConfig, rng: np.random.Generator,
+                     focus: dict[int, np.ndarray] | None = None, plan: FloorPlan | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Height, yaw and pitch at each point of a path: the heading along it turned part of the way
+    towards each room's furniture, plus the look-around sweep (`look_around` radians every
+    `look_period` metres of path), a slight pitch sway and a 2 cm bob per 1.3 m."""
     from scipy.ndimage import gaussian_filter1d
 
     seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
@@ -299,12 +384,136 @@ def sample_poses(path: np.ndarray, cfg: TrajectoryConfig, n_frames: int,
     if focus and plan is not None:
         turn = _yaw_towards_focus(path, heading, plan, focus)
         heading = heading + gaussian_filter1d(turn, 0.6 / CELL, mode="nearest")
-    t = np.linspace(0.0, s[-1], n_frames)
-    xy = np.stack([np.interp(t, s, path[:, 0]), np.interp(t, s, path[:, 1])], axis=1)
-    yaw = np.interp(t, s, heading)
     phase = float(rng.uniform(0, 2 * np.pi))
-    yaw = yaw + cfg.look_around * np.sin(2 * np.pi * t / cfg.look_period + phase)
-    z = cfg.camera_height + 0.02 * np.sin(2 * np.pi * t / 1.3)
-    pitch = cfg.pitch + 0.05 * np.sin(2 * np.pi * t / 5.0 + phase)
-    return np.stack([camera_pose_look(np.array([x, y, zz]), a, p)
-                     for (x, y), zz, a, p in zip(xy, z, yaw, pitch, strict=False)])
+    yaw = heading + cfg.look_around * np.sin(2 * np.pi * s / cfg.look_period + phase)
+    z = cfg.camera_height + 0.02 * np.sin(2 * np.pi * s / 1.3)
+    pitch = cfg.pitch + 0.05 * np.sin(2 * np.pi * s / 5.0 + phase)
+    return z, yaw, pitch
+
+
+def speed_profile(ds: np.ndarray, dtheta: np.ndarray, cruise: float, turn_rate: float,
+                  accel: float, curvature: np.ndarray | None = None) -> np.ndarray:
+    """Speed (m/s) at each knot of a path with segment lengths `ds` (m), camera turns `dtheta`
+    (rad) and the path's largest `curvature` (1/m) on each segment: at rest at both ends, never
+    above `cruise`, slow enough on each segment that the camera turns at most `turn_rate`
+    (rad/s) and the centripetal acceleration v^2 * curvature stays within `accel`, and changing
+    by at most `accel` (m/s^2) along the path: the largest such profile (forward and backward
+    passes of v^2 <= v0^2 + 2 a ds)."""
+    with np.errstate(divide="ignore"):
+        seg_limit = np.where(dtheta > 0, turn_rate * ds / np.maximum(dtheta, 1e-300), np.inf)
+        if curvature is not None:
+            seg_limit = np.minimum(seg_limit, np.where(
+                curvature > 0, np.sqrt(accel / np.maximum(curvature, 1e-300)), np.inf))
+    seg_limit = np.minimum(seg_limit, cruise)
+    v = np.minimum(np.concatenate([[0.0], seg_limit]), np.concatenate([seg_limit, [0.0]]))
+    for k in range(1, len(v)):
+        v[k] = min(v[k], np.sqrt(v[k - 1] ** 2 + 2 * accel * ds[k - 1]))
+    for k in range(len(v) - 2, -1, -1):
+        v[k] = min(v[k], np.sqrt(v[k + 1] ** 2 + 2 * accel * ds[k]))
+    return v
+
+
+def knot_times(ds: np.ndarray, dtheta: np.ndarray, v: np.ndarray, turn_rate: float
+               ) -> np.ndarray:
+    """Time (s) at each knot: each segment at the mean of its end speeds (exact under constant
+    acceleration), and never shorter than its turn takes at `turn_rate` (turning on the spot)."""
+    mean_v = 0.5 * (v[:-1] + v[1:])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dt = np.where(mean_v > 0, ds / np.where(mean_v > 0, mean_v, 1.0), 0.0)
+    dt = np.maximum(dt, dtheta / turn_rate)
+    return np.concatenate([[0.0], np.cumsum(dt)])
+
+
+def timed_motion(path: np.ndarray, cfg: TrajectoryConfig, rng: np.random.Generator,
+                 focus: dict[int, np.ndarray] | None = None, plan: FloorPlan | None = None
+                 ) -> Motion:
+    """The path with its orientation (`path_orientation`) timed by `speed_profile`: cruise speed
+    on the open path, slower where the view turns fast, bounded acceleration, at rest at both
+    ends."""
+    z, yaw, pitch = path_orientation(path, cfg, rng, focus, plan)
+    xyz = np.column_stack([path, z])
+    ds = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+    dtheta = np.hypot(np.diff(yaw), np.diff(pitch))
+    turn_rate = np.radians(cfg.yaw_rate_deg)
+    s = np.concatenate([[0.0], np.cumsum(ds)])
+    v = speed_profile(ds, dtheta, cfg.cruise_speed, turn_rate, cfg.acceleration,
+                      segment_curvature(s, xyz))
+    return Motion(knot_times(ds, dtheta, v, turn_rate), s, v, xyz, yaw, pitch)
+
+
+def centre_spline(s: np.ndarray, xyz: np.ndarray):
+    """The cubic spline over arc length through the knots the camera centre follows (None when
+    fewer than three knots are apart)."""
+    from scipy.interpolate import CubicSpline
+
+    distinct = np.concatenate([[True], np.diff(s) > 1e-9])
+    return CubicSpline(s[distinct], xyz[distinct]) if distinct.sum() >= 3 else None
+
+
+def segment_curvature(s: np.ndarray, xyz: np.ndarray, samples: int = 5) -> np.ndarray:
+    """The largest curvature (1/m) of the centre's spline on each segment between knots,
+    sampled at `samples` points along it (ends included)."""
+    spline = centre_spline(s, xyz)
+    if spline is None:
+        return np.zeros(len(s) - 1)
+    at = s[:-1, None] + np.diff(s)[:, None] * np.linspace(0.0, 1.0, samples)[None, :]
+    d1, d2 = spline(at, 1), spline(at, 2)
+    speed = np.linalg.norm(d1, axis=-1)
+    kappa = np.linalg.norm(np.cross(d1, d2), axis=-1) / np.maximum(speed, 1e-9) ** 3
+    return kappa.max(axis=1)
+
+
+def frame_rates(poses: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Speed (m/s) and angular rate (rad/s) between consecutive poses `dt` seconds apart."""
+    from scipy.spatial.transform import Rotation
+
+    speed = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1) / dt
+    rel = np.einsum("nji,njk->nik", poses[:-1, :3, :3], poses[1:, :3, :3])
+    return speed, Rotation.from_matrix(rel).magnitude() / dt
+
+
+def shake_offsets(n: int, fps: int, hz: float, rng: np.random.Generator
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Hand-held shake at the sensor clock: (n, 3) camera translations and (n, 3) rotation
+    vectors, Gaussian-filtered white noise (cut-off about `hz`) with unit standard deviation
+    per axis, to be scaled by SHAKE_POSITION_M and SHAKE_ROTATION_RAD."""
+    from scipy.ndimage import gaussian_filter1d
+
+    sigma = fps / (2 * np.pi * hz)  # the filter's time constant, in frames
+    noise = rng.standard_normal((n, 6))
+    smooth = gaussian_filter1d(noise, sigma, axis=0, mode="reflect") if sigma > 0.3 else noise
+    smooth = smooth / np.maximum(smooth.std(axis=0), 1e-12)
+    return smooth[:, :3], smooth[:, 3:]
+
+
+SHAKE_POSITION_M = 0.003  # shake = 1: 3 mm standard deviation per axis ...
+SHAKE_ROTATION_RAD = np.radians(0.5)  # ... and 0.5 degrees about each axis
+
+
+def add_shake(poses: np.ndarray, cfg: TrajectoryConfig, fps: int, rng: np.random.Generator
+              ) -> np.ndarray:
+    """`poses` with hand-held shake of strength `cfg.shake` (0: unchanged, no random draws),
+    halved until the shaken motion keeps to `max_speed` and `max_angular_rate_deg`."""
+    from scipy.spatial.transform import Rotation
+
+    if cfg.shake == 0 or len(poses) < 2:
+        return poses
+    d_pos, d_rot = shake_offsets(len(poses), fps, cfg.shake_hz, rng)
+    scale = cfg.shake
+    while scale > 1e-3 * cfg.shake:
+        out = poses.copy()
+        out[:, :3, 3] += np.einsum("nij,nj->ni", poses[:, :3, :3], scale * SHAKE_POSITION_M * d_pos)
+        shake_r = Rotation.from_rotvec(scale * SHAKE_ROTATION_RAD * d_rot).as_matrix()
+        out[:, :3, :3] = poses[:, :3, :3] @ shake_r
+        speed, rate = frame_rates(out, 1.0 / fps)
+        if speed.max() <= cfg.max_speed and rate.max() <= np.radians(cfg.max_angular_rate_deg):
+            return out
+        scale /= 2
+    return poses
+
+
+def rooms_in_order(plan: FloorPlan, xy: np.ndarray) -> tuple[int, ...]:
+    """The rooms the points stand in, in order of first entry."""
+    rooms = rooms_of_points(plan, xy)
+    _, first = np.unique(rooms, return_index=True)
+    return tuple(int(rooms[k]) for k in sorted(first) if rooms[k] >= 0)

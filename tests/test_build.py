@@ -102,7 +102,7 @@ def test_frames_record_lighting_and_sequences_differ(small_scene):
 
 @pytest.fixture(scope="module")
 def default_scene():
-    return generate_scene(load_preset("default"), BuildOptions(rooms=4, seed=0, frames=60))
+    return generate_scene(load_preset("default"), BuildOptions(rooms=4, seed=0))  # whole tours
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
