@@ -85,6 +85,49 @@ def success_plot(figures: Figures, baseline: Figures, options: LocalizeOptions,
     tmp.replace(path)
 
 
+def family_rows(suite: Suite, figures: Figures) -> list[list[str]]:
+    """Per family figure: [figure, ideal value, family value, change], the ideal value being the
+    suite's figure of the same name (for dator-family: the suite's dator, trained and tested on
+    ideal data)."""
+    from eval.bench.figures import metric_of
+    from eval.bench.suite import FAMILY_EMBEDDER
+
+    rows = []
+    for family in suite.families:
+        prefix = family.prefix()
+        for name in sorted(n for n in figures if n.startswith(prefix)):
+            rest = name[len(prefix):]
+            ideal = figures.get(rest.replace(f".{FAMILY_EMBEDDER}.", ".dator."))
+            value, metric = figures[name], metric_of(name)
+            change = None if ideal is None or value is None else value - ideal
+            rows.append([f"{family.name}: {rest}", fmt_value(ideal, metric),
+                         fmt_value(value, metric), fmt_value(change, metric, signed=True)])
+    return rows
+
+
+def family_markdown(suite: Suite, run: SuiteRun) -> list[str]:
+    """The families' section of report.md: their figures beside the ideal ones, then their
+    per-scene localization tables."""
+    from eval.localize_cmd import markdown_table
+
+    if not suite.families:
+        return []
+    lines = ["## Scene families (the same scenes through another sensor)", "",
+             "Each family renders the suite's scenes again through a sensor model "
+             "(`simgen build --sensor`) and runs the same ReID export and localization on them. "
+             "`dator` is the suite's DATOR, trained on the ideal scenes; `dator-family` one "
+             "trained the same way on the family's own data (its ideal column: `dator`).", "",
+             format_markdown_table(["figure", "ideal", "family", "change"],
+                                   family_rows(suite, run.figures)).replace(
+                 "|---|---:|---|---|", "|---|---:|---:|---:|")]
+    for family in suite.families:
+        done = run.families.get(family.name, {})
+        for seed, results in done.get("localize", {}).items():
+            lines += [f"### {family.name} ({family.sensor}): localization, scene seed {seed}", "",
+                      markdown_table(results["summaries"])]
+    return lines
+
+
 def report_markdown(suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, ...],
                     baseline_path: Path, baseline: FigureFile | None) -> str:
     from eval.localize_cmd import markdown_table
@@ -115,6 +158,7 @@ def report_markdown(suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, .
         lines += [f"| {r['embedder']} | {fmt_value(r['mAP'], 'mAP')} | "
                   f"{fmt_value(r['rank1'], 'mAP')} | {r['note']} |" for r in run.reid]
         lines += [""]
+    lines += family_markdown(suite, run)
     lines += ["## Stages", "", "| stage | cached | seconds | folder |", "|---|---|---:|---|"]
     lines += [f"| {s.name} | {'yes' if s.cached else 'no'} | {s.seconds:.1f} | `{s.folder}` |"
               for s in run.stages]
@@ -143,6 +187,10 @@ def write_outputs(out: Path, suite: Suite, run: SuiteRun, rows: tuple[FigureComp
            "suite_definition": jsonable(suite),
            "localize_summaries": {str(seed): r["summaries"] for seed, r in run.localize.items()},
            "reid": run.reid,
+           "families": {name: {"sensor": f["sensor"], "reid": f["reid"],
+                               "localize_summaries": {str(seed): r["summaries"]
+                                                      for seed, r in f["localize"].items()}}
+                        for name, f in run.families.items()},
            "stages": [{**jsonable(s), "seconds": round(s.seconds, 2)} for s in run.stages],
            "seconds": round(run.seconds, 2)}
     write_json(out / "results.json", doc)

@@ -1,6 +1,7 @@
 """Suite definitions: the TOML files in eval/suites/ as typed, validated dataclasses.
 
-A suite has [scenes] (SceneSpec), optionally [reid] (ReidSpec: simgen.reid_export's
+A suite has [scenes] (SceneSpec), optionally [[families]] (FamilySpec: the same scenes through
+another sensor model, figures `family.<name>.<figure>`), [reid] (ReidSpec: simgen.reid_export's
 ReidExportConfig plus the export seed and the embedders whose mAP is a figure) and [dator]
 (DatorSpec), [localize] (SuiteLocalize: eval.localize_cmd.LocalizeOptions, the options of
 `simgen localize`, plus `scenes`, the seeds to localize in), [tolerance] and an optional `fault`.
@@ -23,7 +24,8 @@ from simgen.options import OptionError, load_options, option
 from simgen.reid_export import ReidExportConfig
 
 SUITE_DIR = Path(__file__).resolve().parent.parent / "suites"
-SECTIONS = ("description", "scenes", "reid", "dator", "localize", "tolerance", "fault")
+SECTIONS = ("description", "scenes", "families", "reid", "dator", "localize", "tolerance", "fault")
+FAMILY_EMBEDDER = "dator-family"  # DATOR trained on a family's own ReID set
 MAX_TOLERANCE = 1e6
 
 
@@ -64,6 +66,34 @@ class SceneSpec:
             parse_size(self.size)
         except UserError as exc:
             raise OptionError("size", str(exc)) from None
+
+
+def _sensor_names() -> tuple[str, ...]:
+    from simgen.sensors import list_sensors
+
+    return list_sensors()
+
+
+@dataclass(frozen=True)
+class FamilySpec:
+    """A scene family: the suite's scenes (same preset, seeds, sizes, trajectories, lighting) seen
+    through another sensor model, with the suite's ReID export and localization run on them and
+    their figures named `family.<name>.<figure>` beside the ideal ones. `dator` there is the
+    suite's DATOR (trained on the ideal scenes); with `train_dator` a second one is trained the
+    same way on the family's own ReID set, embedder `dator-family`."""
+
+    name: str = option(help="figure prefix family.<name>; lower-case letters, digits, _")
+    sensor: str = option(choices=_sensor_names, kind="sensor", help="simgen.sensors model")
+    train_dator: bool = option(False, help="also train DATOR on the family's ReID set")
+
+    def check(self) -> None:
+        if not (self.name and self.name[0].isalpha() and self.name.isascii()
+                and all(c.islower() or c.isdigit() or c == "_" for c in self.name)):
+            raise OptionError("name", f"{self.name!r} is not lower-case letters, digits and _ "
+                                      "(starting with a letter)")
+
+    def prefix(self) -> str:
+        return f"family.{self.name}."
 
 
 @dataclass(frozen=True)
@@ -122,6 +152,7 @@ class SuiteSections:
     localize: SuiteLocalize
     reid: ReidSpec | None = None
     dator: DatorSpec | None = None
+    families: tuple[FamilySpec, ...] = option((), length=(0, 8))
 
 
 @dataclass(frozen=True)
@@ -199,6 +230,7 @@ class Suite:
     dator: DatorSpec | None = None
     description: str = ""
     fault: Fault = field(default_factory=Fault)
+    families: tuple[FamilySpec, ...] = ()
 
     def uses_dator(self) -> bool:
         return "dator" in self.localize.embedders or (
@@ -207,17 +239,31 @@ class Suite:
     def localized_seeds(self) -> tuple[int, ...]:
         return self.localize.scenes or self.scenes.seeds
 
+    def family_embedders(self, family: FamilySpec, names: tuple[str, ...]) -> tuple[str, ...]:
+        """`names` (the suite's localize or ReID embedders) as a family runs them: the suite's
+        list, plus dator-family where the family trains its own DATOR and the suite uses one."""
+        extra = (FAMILY_EMBEDDER,) if family.train_dator and "dator" in names else ()
+        return (*names, *extra)
+
     def expected_figures(self) -> tuple[str, ...]:
-        names = [f"localize.{protocol}.{embedder}.{metric}" for protocol in self.localize.protocols
-                 for embedder in self.localize.embedders for metric in LOCALIZE_METRICS]
-        if self.reid is not None:
-            names += [f"reid.{embedder}.mAP" for embedder in self.reid.evaluate]
+        def figures(prefix: str, localize: tuple[str, ...], reid: tuple[str, ...]) -> list[str]:
+            out = [f"{prefix}localize.{protocol}.{embedder}.{metric}"
+                   for protocol in self.localize.protocols for embedder in localize
+                   for metric in LOCALIZE_METRICS]
+            return out + [f"{prefix}reid.{embedder}.mAP" for embedder in reid]
+
+        reid = self.reid.evaluate if self.reid is not None else ()
+        names = figures("", self.localize.embedders, reid)
+        for family in self.families:
+            names += figures(family.prefix(), self.family_embedders(family, self.localize.embedders),
+                             self.family_embedders(family, reid))
         return tuple(sorted(names))
 
     def digest(self) -> str:
         """Short hash of what determines the figures (not the name, description or tolerances)."""
         data = {k: v for k, v in jsonable(self).items()
-                if k not in ("name", "description", "tolerance")}
+                if k not in ("name", "description", "tolerance")
+                and not (k == "families" and not v)}  # no families: the digest of before them
         return digest_of(data)[:16]
 
 
@@ -252,10 +298,11 @@ def parse_suite(data: dict, name: str) -> Suite:
     description = _coerce_str(data.get("description", ""), "description")
     fault = Fault.parse(_coerce_str(data.get("fault", ""), "fault"))
     sections = load_options(SuiteSections, {k: data[k] for k in ("scenes", "localize", "reid",
-                                                                  "dator") if k in data})
+                                                                  "dator", "families") if k in data})
     suite = Suite(name=name, description=description, scenes=sections.scenes,
                   localize=sections.localize, tolerance=_read_tolerances(data["tolerance"]),
-                  reid=sections.reid, dator=sections.dator, fault=fault)
+                  reid=sections.reid, dator=sections.dator, fault=fault,
+                  families=sections.families)
     check_suite(suite)
     return suite
 
@@ -286,6 +333,12 @@ def check_suite(suite: Suite) -> None:
         raise UserError("[dator] trains on the suite's ReID set: add a [reid] section")
     if suite.uses_dator() and suite.dator is None:
         raise UserError("embedder 'dator' needs a [dator] section (what to train)")
+    names = [family.name for family in suite.families]
+    for j, family in enumerate(suite.families):
+        if names.index(family.name) != j:
+            raise UserError(f"families[{j}].name: {family.name!r} is used twice")
+        if family.train_dator and not suite.uses_dator():
+            raise UserError(f"families[{j}].train_dator: the suite uses no 'dator' embedder")
     expected = set(suite.expected_figures())
     for figure, _ in suite.tolerance.by_figure:
         if figure not in expected:
