@@ -5,7 +5,8 @@ twin. A table on stdout, or JSON with `--json`.
 
 Each OUT is one dataset (one row): a built scene (a folder holding scene.json) or a corpus (a
 folder whose subfolders hold scene.json: `simgen build --scenes N`; hidden folders, such as an
-interrupted build's staging folder, are skipped). With several OUTs a last row sums them all.
+interrupted build's staging folder, are skipped). With several OUTs a last row covers them all
+(a scene two OUTs share counts once).
 
 Definitions (every count is read from scene.json and each sequence's frames.jsonl):
 - sequences: seq_* folders; mean length: frames per sequence (frames.jsonl records);
@@ -139,11 +140,17 @@ def combine(path: str, counts: list[SceneCounts]) -> DatasetStats:
 
 def dataset_stats(paths: list[Path], min_pixels: int = MIN_PIXELS,
                   min_objects: int = MIN_OBJECTS) -> tuple[list[DatasetStats], DatasetStats | None]:
-    """One row per path, and a row over all of them when there are several (None otherwise)."""
-    per_path = [[scene_counts(s, min_pixels, min_objects) for s in scene_folders(p)]
-                for p in paths]
-    rows = [combine(str(p), c) for p, c in zip(paths, per_path, strict=True)]
-    total = combine("all", [c for cs in per_path for c in cs]) if len(paths) > 1 else None
+    """One row per path, and a row over all of them when there are several (None otherwise; a
+    scene that two paths share, a corpus and one of its scenes, counts once there)."""
+    counted: dict[Path, SceneCounts] = {}
+    rows = []
+    for path in paths:
+        folders = [f.resolve() for f in scene_folders(path)]
+        for f in folders:
+            if f not in counted:
+                counted[f] = scene_counts(f, min_pixels, min_objects)
+        rows.append(combine(str(path), [counted[f] for f in folders]))
+    total = combine("all", list(counted.values())) if len(paths) > 1 else None
     return rows, total
 
 

@@ -95,6 +95,12 @@ def test_several_outs_get_a_total_row(scene_a, corpus):
     assert total.share_twins == pytest.approx((5 + 5 + 2) / 18)
 
 
+def test_the_total_counts_a_shared_scene_once(corpus):
+    rows, total = stats.dataset_stats([corpus, corpus / "scene_0001"])
+    assert [r.instances for r in rows] == [11, 4]
+    assert (total.scenes, total.instances, total.frames) == (2, 11, 6)
+
+
 def run_cli(*args):
     return subprocess.run([sys.executable, "-m", "simgen.cli", "stats", *map(str, args)],
                           capture_output=True, text=True, timeout=60)
