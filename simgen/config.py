@@ -12,6 +12,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from simgen.arrangements import arrangement_names, arrangements_help, get_arrangement
 from simgen.errors import UserError
 from simgen.limits import BUILD_LIMITS
 from simgen.options import OptionError, check_options, load_options, option, options_to_dict
@@ -20,7 +21,6 @@ PRESET_DIR = Path(__file__).resolve().parent.parent / "scenes"
 MAX_ROOMS = BUILD_LIMITS["rooms"][1]
 ROOM_TYPES = ("office", "lab", "meeting_room", "kitchen", "living_room", "bedroom", "corridor",
               "storage")
-ARRANGEMENTS = ("auto", "rows", "wall", "centre", "free")
 # The TUM RGB-D / PrimeSense default camera: fx = fy = 525 px at 640x480, as a field of view
 # (fx = 525 exactly at 640, 320 and 160 px wide, in proportion at other widths).
 TUM_HFOV_DEG = math.degrees(2 * math.atan(320 / 525))
@@ -42,7 +42,7 @@ def _furniture_classes() -> tuple[str, ...]:
 
 
 def _arrangements() -> tuple[str, ...]:
-    return ARRANGEMENTS
+    return arrangement_names()
 
 
 def _check_min_max(name: str, pair: tuple[float, float]) -> None:
@@ -65,10 +65,18 @@ class FurnitureRule:
     on: str | None = option(None, help="stand on instances of this class")
     models: int = option(1, range=(1, 64), help="distinct models of the class in the room")
     arrangement: str = option("auto", choices=_arrangements, kind="arrangement",
-                              help="how the instances are placed")
+                              help=f"how the instances are placed ({arrangements_help()})")
 
     def check(self) -> None:
         _check_min_max("count", self.count)
+        arrangement = get_arrangement(self.arrangement)
+        if arrangement.needs_anchor == "per" and self.per is None:
+            raise OptionError("arrangement", f"{self.arrangement!r} places next to each instance "
+                                             "of a class: give it as `per`")
+        if (arrangement.kind == "surface" and arrangement.needs_anchor is None
+                and self.on is None):
+            raise OptionError("arrangement", f"{self.arrangement!r} places on a support: give "
+                                             "its class as `on`")
 
 
 @dataclass(frozen=True)
@@ -78,6 +86,14 @@ class RoomProgram:
     size: tuple[tuple[float, float], tuple[float, float]] = option(
         ((4.0, 6.0), (4.0, 6.0)), range=(1.5, 30.0), help="[[x min, x max], [y min, y max]] metres")
     furniture: tuple[FurnitureRule, ...] = option((), length=(0, 64), help="furniture rules")
+    clutter: tuple[FurnitureRule, ...] = option(
+        (), length=(0, 64), help="rules for small objects, placed after the furniture (on its "
+                                 "supports, walls and floor); their counts scale with "
+                                 "clutter_density")
+    clutter_density: float = option(1.0, range=(0.0, 4.0),
+                                    help="scales the clutter counts in this room type (0 = no "
+                                         "clutter; rules placed next to each `per` instance "
+                                         "keep their count per instance)")
     floor_colour: tuple[float, float, float] = option((0.55, 0.5, 0.45), range=(0.0, 1.0),
                                                       help="linear RGB")
     wall_colour: tuple[float, float, float] = option((0.85, 0.84, 0.8), range=(0.0, 1.0),
@@ -87,12 +103,14 @@ class RoomProgram:
         for axis, pair in zip("xy", self.size, strict=True):
             if pair[0] > pair[1]:
                 raise OptionError("size", f"{axis} range {list(pair)} must satisfy min <= max")
-        classes_here = {r.cls for r in self.furniture}
-        for j, rule in enumerate(self.furniture):
-            for key, ref in (("per", rule.per), ("on", rule.on)):
-                if ref is not None and ref not in classes_here:
-                    raise OptionError(f"furniture[{j}].{key}",
-                                      f"refers to class {ref!r}, which this room does not furnish")
+        classes_here = {r.cls for r in (*self.furniture, *self.clutter)}
+        for section, rules in (("furniture", self.furniture), ("clutter", self.clutter)):
+            for j, rule in enumerate(rules):
+                for key, ref in (("per", rule.per), ("on", rule.on)):
+                    if ref is not None and ref not in classes_here:
+                        raise OptionError(f"{section}[{j}].{key}",
+                                          f"refers to class {ref!r}, which this room does not "
+                                          "furnish")
 
 
 @dataclass(frozen=True)

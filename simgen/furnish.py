@@ -1,23 +1,38 @@
-"""Stage 2: furniture. Rule-based placement per room (rows of desks, chairs at tables and desks,
-storage against walls, small objects on surfaces), with a 2-D footprint + height-interval
-collision check so that no two instances interpenetrate. Small objects placed `on` a support
-are left a few centimetres above it; the settle stage drops them with pybullet."""
+"""Stage 2: furniture and clutter. Rule-based placement per room (rows of desks, chairs at
+tables and desks, storage against walls), then the room's clutter (keyboards in front of
+monitors, mugs near seats, books on shelves and cabinets, frames and clocks on walls, baskets and
+bags on the floor), each rule laid out by an arrangement from simgen.arrangements. A 2-D
+footprint + height-interval check keeps floor and wall objects apart; objects on supports keep
+clear world boxes (simgen.clutter) and start a few centimetres above their support, for the
+settle stage to drop them with pybullet."""
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 import trimesh
 from shapely.geometry import Polygon, box
 from shapely.ops import unary_union
 
+from simgen import arrangements as arr
 from simgen import catalog
+from simgen.clutter import (
+    Placed,
+    Surface,
+    collides,
+    fits_on_wall,
+    footprint_of,
+    place_on_surface,
+    surfaces_of,
+    wall_mounted_height,
+    world_aabb,
+)
 from simgen.config import FurnitureRule, Preset, RoomProgram
 from simgen.geometry import pose_from_xy_yaw
 from simgen.scene import Door, FloorPlan, Instance, Rect, Room
 
-DROP_HEIGHT = 0.03  # metres above the support at which small objects start to fall
+__all__ = ["Placed", "RoomFurnisher", "collides", "footprint_of", "furnish", "furnish_room",
+           "keep_doors_reachable", "renumber", "world_aabb"]
+
 DOOR_KEEPOUT_DEPTH = 1.0  # free floor in front of each door, metres
 WALL_GAP = 0.02
 MAX_TRIES = 60
@@ -28,34 +43,7 @@ CLASS_COLOURS = {  # preview colours, stable per class
     "bookshelf": (0.89, 0.47, 0.76), "cabinet": (0.5, 0.5, 0.5), "monitor": (0.74, 0.74, 0.13),
     "lamp": (0.09, 0.75, 0.81), "plant": (0.2, 0.8, 0.3), "bin": (0.3, 0.3, 0.3),
 }
-
-
-@dataclass
-class Placed:
-    instance: Instance
-    footprint: Polygon
-    z0: float
-    z1: float
-    local_bounds: np.ndarray  # (2, 3) mesh bounds in the object frame
-
-
-def footprint_of(mesh: trimesh.Trimesh, pose: np.ndarray) -> tuple[Polygon, float, float]:
-    """Oriented 2-D footprint (the local bounding box turned by the pose) and world z range."""
-    (x0, y0, z0), (x1, y1, z1) = mesh.bounds
-    corners = np.array([[x0, y0, 0, 1], [x1, y0, 0, 1], [x1, y1, 0, 1], [x0, y1, 0, 1]]) @ pose.T
-    return Polygon(corners[:, :2]), float(pose[2, 3] + z0), float(pose[2, 3] + z1)
-
-
-def world_aabb(mesh: trimesh.Trimesh, pose: np.ndarray) -> tuple[tuple, tuple]:
-    v = mesh.vertices @ pose[:3, :3].T + pose[:3, 3]
-    return tuple(map(float, v.min(0))), tuple(map(float, v.max(0)))
-
-
-def collides(fp: Polygon, z0: float, z1: float, placed: list[Placed], tol: float = 1e-4) -> bool:
-    for p in placed:
-        if z0 < p.z1 - tol and p.z0 < z1 - tol and fp.intersection(p.footprint).area > tol:
-            return True
-    return False
+CLUTTER_COLOUR = (0.62, 0.55, 0.45)  # preview colour of every other class
 
 
 def door_keepouts(room: Room, doors: list[Door]) -> list[Polygon]:
@@ -73,8 +61,16 @@ def door_keepouts(room: Room, doors: list[Door]) -> list[Polygon]:
     return zones
 
 
+def _upright_box(pose: np.ndarray, size: tuple[float, float, float]) -> Polygon:
+    w, d, _ = size
+    corners = np.array([[-w / 2, -d / 2, 0, 1], [w / 2, -d / 2, 0, 1], [w / 2, d / 2, 0, 1],
+                        [-w / 2, d / 2, 0, 1]]) @ pose.T
+    return Polygon(corners[:, :2])
+
+
 class RoomFurnisher:
-    """Places the furniture of one room; holds the partial state while the rules run."""
+    """Places the furniture and clutter of one room; holds the partial state while the rules
+    run."""
 
     def __init__(self, room: Room, plan: FloorPlan, preset: Preset, rng: np.random.Generator,
                  next_id: int):
@@ -82,18 +78,31 @@ class RoomFurnisher:
         self.preset = preset
         self.rng = rng
         self.next_id = next_id
+        self.walls: Rect = room.rect.inset(plan.wall_thickness / 2)
+        self.walls_poly = box(self.walls.x0, self.walls.y0, self.walls.x1, self.walls.y1)
         self.inner: Rect = room.rect.inset(plan.wall_thickness / 2 + WALL_GAP)
         self.inner_poly = box(self.inner.x0, self.inner.y0, self.inner.x1, self.inner.y1)
         self.keepout = unary_union(door_keepouts(room, list(plan.doors)))
         self.placed: list[Placed] = []
         self.by_class: dict[str, list[Placed]] = {}
+        self.by_id: dict[int, Placed] = {}
+        self.seat_target: dict[int, Placed] = {}  # seat id -> the table or desk it faces
+        self.site = arr.FloorSite(rng, self.inner, self._fits_box)
 
     # --- model choice ---------------------------------------------------------------------
 
     def choose_models(self, rule: FurnitureRule) -> list[tuple[catalog.ModelSpec, str]]:
         models = list(catalog.models_of(rule.cls))
-        want_surface = rule.on is not None
-        fitting = [m for m in models if (m.placement == "surface") == want_surface] or models
+        kind = arr.get_arrangement(rule.arrangement).kind
+        if rule.on is not None or kind == "surface":
+            fitting = [m for m in models if m.placement == "surface"]
+        elif kind == "wall":
+            fitting = [m for m in models if m.placement == "wall_mounted"]
+        elif kind == "floor":
+            fitting = [m for m in models if m.placement not in ("surface", "wall_mounted")]
+        else:
+            fitting = [m for m in models if m.placement != "surface"]
+        fitting = fitting or models
         n = min(rule.models, len(fitting))
         picks = self.rng.choice(len(fitting), size=n, replace=False)
         out = []
@@ -113,16 +122,20 @@ class RoomFurnisher:
         return (self.inner_poly.contains(fp) and fp.intersection(self.keepout).area < 1e-6
                 and not collides(fp, z0, z1, self.placed))
 
+    def _fits_box(self, pose: np.ndarray, size: tuple[float, float, float]) -> bool:
+        return self.fits_floor(_upright_box(pose, size), 0.0, size[2])
+
     def accept(self, model: catalog.ModelSpec, material: str, mesh: trimesh.Trimesh,
                variation: dict, pose: np.ndarray, support: int | None = None) -> Placed:
         fp, z0, z1 = footprint_of(mesh, pose)
         inst = Instance(self.next_id, model.cls, model.name, material, variation, self.room.id,
                         pose, world_aabb(mesh, pose), support,
-                        CLASS_COLOURS.get(model.cls, (0.5, 0.5, 0.5)))
+                        CLASS_COLOURS.get(model.cls, CLUTTER_COLOUR))
         self.next_id += 1
-        placed = Placed(inst, fp, z0, z1, mesh.bounds.copy())
+        placed = Placed(inst, fp, z0, z1, mesh.bounds.copy(), surfaces_of(inst, mesh))
         self.placed.append(placed)
         self.by_class.setdefault(model.cls, []).append(placed)
+        self.by_id[inst.id] = placed
         return placed
 
     def try_poses(self, model, material, poses) -> Placed | None:
@@ -134,111 +147,49 @@ class RoomFurnisher:
                 return self.accept(model, material, mesh, variation, pose)
         return None
 
-    # --- pose generators ------------------------------------------------------------------
-
-    def wall_poses(self, model: catalog.ModelSpec, n: int):
-        """Back against a random wall (front, +y in the object frame, faces the room)."""
-        r = self.inner
-        _, depth, _ = model.size
-        for _ in range(n):
-            side = int(self.rng.integers(4))
-            u = float(self.rng.uniform(0.0, 1.0))
-            off = depth / 2 + 0.005
-            if side == 0:
-                yield pose_from_xy_yaw(r.x0 + u * r.width, r.y0 + off, 0.0, 0.0)
-            elif side == 1:
-                yield pose_from_xy_yaw(r.x0 + u * r.width, r.y1 - off, 0.0, np.pi)
-            elif side == 2:
-                yield pose_from_xy_yaw(r.x1 - off, r.y0 + u * r.depth, 0.0, np.pi / 2)
-            else:
-                yield pose_from_xy_yaw(r.x0 + off, r.y0 + u * r.depth, 0.0, -np.pi / 2)
-
-    def free_poses(self, n: int, corner_bias: float = 0.6):
-        r = self.inner
-        for _ in range(n):
-            if self.rng.random() < corner_bias:
-                cx = r.x0 + 0.4 if self.rng.random() < 0.5 else r.x1 - 0.4
-                cy = r.y0 + 0.4 if self.rng.random() < 0.5 else r.y1 - 0.4
-                x, y = cx + self.rng.normal(0, 0.3), cy + self.rng.normal(0, 0.3)
-            else:
-                x, y = self.rng.uniform(r.x0, r.x1), self.rng.uniform(r.y0, r.y1)
-            yield pose_from_xy_yaw(float(x), float(y), 0.0, float(self.rng.uniform(-np.pi, np.pi)))
-
-    def centre_poses(self, n: int):
-        cx, cy = self.inner.centre
-        base_yaw = 0.0 if self.inner.width >= self.inner.depth else np.pi / 2
-        for i in range(n):
-            s = 0.0 if i == 0 else 0.4
-            yield pose_from_xy_yaw(cx + float(self.rng.normal(0, s)),
-                                   cy + float(self.rng.normal(0, s)), 0.0, base_yaw)
-
-    def row_grid(self, model: catalog.ModelSpec, along_x: bool, flip: bool) -> list[np.ndarray]:
-        """Desk slots in rows all facing the same way. Each row leaves room for its chairs and
-        an aisle behind them, and the rows stop short of the walls so the aisles connect."""
-        w, d, _ = model.size
-        end_gap, chair_and_aisle = 1.0, 1.9
-        r = self.inner
-        length, span = (r.width, r.depth) if along_x else (r.depth, r.width)
-        usable = length - 2 * end_gap
-        per_row = max(int((usable + 0.05) // (w + 0.05)), 1)
-        pitch_row = d + chair_and_aisle
-        rows = max(int((span - 0.3) // pitch_row), 1)
-        poses = []
-        for j in range(rows):
-            for i in range(per_row):
-                a = end_gap + (i + 0.5) * (usable / per_row)
-                b = 0.3 + d / 2 + j * pitch_row
-                if along_x:  # desks face +y (or -y when flipped, rows from the far wall)
-                    y, yaw = (r.y1 - b, np.pi) if flip else (r.y0 + b, 0.0)
-                    poses.append(pose_from_xy_yaw(r.x0 + a, y, 0.0, yaw))
-                else:
-                    x, yaw = (r.x0 + b, -np.pi / 2) if flip else (r.x1 - b, np.pi / 2)
-                    poses.append(pose_from_xy_yaw(x, r.y0 + a, 0.0, yaw))
-        return poses
-
-    def row_poses(self, model: catalog.ModelSpec) -> list[np.ndarray]:
-        """The row grid (of four orientations) with the most slots clear of doors and walls."""
-        w, d, h = model.size
-
-        def free_slots(poses):
-            ok = 0
-            for pose in poses:
-                corners = np.array([[-w / 2, -d / 2 - 0.0, 0, 1], [w / 2, -d / 2, 0, 1],
-                                    [w / 2, d / 2 + 0.9, 0, 1], [-w / 2, d / 2 + 0.9, 0, 1]])
-                fp = Polygon((corners @ pose.T)[:, :2])  # desk plus its chair zone
-                ok += self.fits_floor(fp, 0.0, h)
-            return ok
-
-        grids = [self.row_grid(model, ax, fl) for ax in (True, False) for fl in (False, True)]
-        return max(grids, key=free_slots)
-
     # --- rules ----------------------------------------------------------------------------
 
-    def apply(self, rule: FurnitureRule) -> None:
+    def apply(self, rule: FurnitureRule, density: float = 1.0) -> None:
         choices = self.choose_models(rule)
-        if rule.on is not None:
-            self.apply_on(rule, choices)
-        elif rule.per is not None and choices[0][0].placement == "seat":
+        placement = choices[0][0].placement
+        if rule.arrangement == "auto" and rule.on is not None:
+            arrangement = arr.get_arrangement("scatter")
+        elif rule.arrangement == "auto" and rule.per is not None and placement == "seat":
             self.apply_seats(rule, choices)
+            return
+        elif (rule.arrangement == "auto"
+              and arr.get_arrangement(arr.resolve_auto(placement, 0)).kind == "floor"):
+            count = self.count_for(rule, density)  # three or more desks stand in rows
+            self.apply_floor(choices, arr.get_arrangement(arr.resolve_auto(placement, count)),
+                             count)
+            return
         else:
-            self.apply_floor(rule, choices)
+            arrangement = arr.get_arrangement(arr.resolve_auto(placement, 0)
+                                              if rule.arrangement == "auto" else rule.arrangement)
+        if arrangement.kind == "surface":
+            self.apply_on(rule, choices, arrangement, density)
+        elif arrangement.kind == "wall":
+            self.apply_wall_mounted(rule, choices, arrangement, density)
+        else:
+            self.apply_floor(choices, arrangement, self.count_for(rule, density))
 
-    def count_for(self, rule: FurnitureRule) -> int:
+    def draw_count(self, rule: FurnitureRule, density: float = 1.0) -> int:
+        """One draw of the rule's count, scaled by `density` (rounded at random, unbiased)."""
         n = int(self.rng.integers(rule.count[0], rule.count[1] + 1))
+        if density != 1.0:
+            n = int(np.floor(n * density + self.rng.random()))
+        return n
+
+    def count_for(self, rule: FurnitureRule, density: float = 1.0) -> int:
+        n = self.draw_count(rule, density)
         if rule.per is not None:
             return n * len(self.by_class.get(rule.per, []))
         return n
 
-    def apply_floor(self, rule: FurnitureRule, choices) -> None:
-        count = self.count_for(rule)
-        arrangement = rule.arrangement
-        if arrangement == "auto":
-            placement = choices[0][0].placement
-            arrangement = {"wall": "wall", "table": "centre", "desk": "rows" if count >= 3
-                           else "wall"}.get(placement, "free")
-        if arrangement == "rows":
+    def apply_floor(self, choices, arrangement: arr.Arrangement, count: int) -> None:
+        if arrangement.slots:
             placed = 0
-            for pose in self.row_poses(choices[0][0]):
+            for pose in arrangement.poses(self.site, choices[0][0].size, MAX_TRIES):
                 if placed == count:
                     break
                 model, material = choices[placed % len(choices)]
@@ -246,13 +197,7 @@ class RoomFurnisher:
             return
         for k in range(count):
             model, material = choices[k % len(choices)]
-            if arrangement == "wall":
-                poses = self.wall_poses(model, MAX_TRIES)
-            elif arrangement == "centre":
-                poses = self.centre_poses(MAX_TRIES)
-            else:
-                poses = self.free_poses(MAX_TRIES)
-            self.try_poses(model, material, poses)
+            self.try_poses(model, material, arrangement.poses(self.site, model.size, MAX_TRIES))
 
     def apply_seats(self, rule: FurnitureRule, choices) -> None:
         """Chairs facing their table or desk: in front of a desk, around a table."""
@@ -283,51 +228,85 @@ class RoomFurnisher:
                     pose[2, 3] = 0.0
                     fp, z0, z1 = footprint_of(mesh, pose)
                     if self.fits_floor(fp, z0, z1):
-                        self.accept(model, material, mesh, variation, pose)
+                        seat = self.accept(model, material, mesh, variation, pose)
+                        self.seat_target[seat.instance.id] = target
                         break
 
-    def apply_on(self, rule: FurnitureRule, choices) -> None:
-        supports = list(self.by_class.get(rule.on, []))
+    def surface_targets(self, rule: FurnitureRule, arrangement: arr.Arrangement, density: float
+                        ) -> list[tuple[Surface, arr.Anchor | None]]:
+        """(surface, anchor) for every instance the rule asks for, in order."""
+        out: list[tuple[Surface, arr.Anchor | None]] = []
+        if arrangement.needs_anchor == "per":
+            for anchor in list(self.by_class.get(rule.per or "", [])):
+                if anchor.instance.support is not None:
+                    holder = self.by_id.get(anchor.instance.support)
+                else:
+                    holder = self.seat_target.get(anchor.instance.id)
+                if holder is None or (rule.on is not None and holder.instance.cls != rule.on):
+                    continue
+                surface = holder.surfaces.get("top")
+                if surface is None:
+                    continue
+                x, y, yaw = surface.to_local(anchor.instance.pose)
+                a = arr.Anchor(x, y, yaw, tuple(float(v) for v in np.max(
+                    np.abs(anchor.local_bounds[:, :2]), axis=0)))
+                out += [(surface, a)] * self.draw_count(rule)  # anchored: density aside
+            return out
+        supports = [p for p in self.by_class.get(rule.on or "", []) if "top" in p.surfaces]
         if not supports:
-            return
+            return out
         if rule.per is not None:
-            per = int(self.rng.integers(rule.count[0], rule.count[1] + 1))
-            targets = [s for s in supports for _ in range(per)]
+            for s in supports:
+                out += [(s.surfaces["top"], None)] * self.draw_count(rule, density)
         else:
-            n = int(self.rng.integers(rule.count[0], rule.count[1] + 1))
-            targets = [supports[int(self.rng.integers(len(supports)))] for _ in range(n)]
-        for k, support in enumerate(targets):
-            model, material = choices[k % len(choices)]
-            self.place_on(model, material, support)
+            n = self.draw_count(rule, density)
+            out = [(supports[int(self.rng.integers(len(supports)))].surfaces["top"], None)
+                   for _ in range(n)]
+        return out
 
-    def place_on(self, model, material, support: Placed) -> Placed | None:
-        spec = catalog.get_model(support.instance.model)
-        if spec.support_height is None:
-            return None
-        top = support.instance.pose[2, 3] + catalog.instance_support_height(
-            spec, catalog.Variation.from_dict(support.instance.variation))
-        mesh, variation = self.make_candidate(model, material)
-        (ox0, oy0, _), (ox1, oy1, _) = mesh.bounds
-        (sx0, sy0, _), (sx1, sy1, _) = support.local_bounds
-        margin = 0.03
-        for attempt in range(MAX_TRIES):
-            hx = max((sx1 - sx0) / 2 - (ox1 - ox0) / 2 - margin, 0.0)
-            hy = max((sy1 - sy0) / 2 - (oy1 - oy0) / 2 - margin, 0.0)
-            lx = (sx0 + sx1) / 2 + float(self.rng.uniform(-hx, hx))
-            if model.cls == "monitor" and attempt < MAX_TRIES // 2:
-                ly = (sy0 + sy1) / 2 - hy * float(self.rng.uniform(0.5, 1.0))  # back of the desk
-                yaw = float(self.rng.normal(0, 0.1))
-            else:
-                ly = (sy0 + sy1) / 2 + float(self.rng.uniform(-hy, hy))
-                yaw = float(self.rng.uniform(-np.pi, np.pi))
-            pose = support.instance.pose @ pose_from_xy_yaw(lx, ly, 0.0, yaw)
-            pose[2, 3] = top + DROP_HEIGHT
-            fp, z0, z1 = footprint_of(mesh, pose)
-            if support.footprint.buffer(1e-6).contains(fp) and not collides(fp, z0, z1,
-                                                                            self.placed):
-                return self.accept(model, material, mesh, variation, pose,
-                                   support=support.instance.id)
-        return None
+    def apply_on(self, rule: FurnitureRule, choices, arrangement: arr.Arrangement,
+                 density: float) -> None:
+        for k, (surface, anchor) in enumerate(self.surface_targets(rule, arrangement, density)):
+            surface = self.without_accessory(self.by_id[surface.support]).surfaces[surface.name]
+            model, material = choices[k % len(choices)]
+            mesh, variation = self.make_candidate(model, material)
+            site = arr.SurfaceSite(self.rng, surface.rect, anchor)
+            half = tuple(float(v) for v in np.max(np.abs(mesh.bounds[:, :2]), axis=0))
+            pose = place_on_surface(surface, mesh, arrangement.poses(site, half, MAX_TRIES),
+                                    self.placed)
+            if pose is not None:
+                self.accept(model, material, mesh, variation, pose, support=surface.support)
+
+    def without_accessory(self, support: Placed) -> Placed:
+        """A support that carries objects loses its own accessory (a mug or book modelled as
+        part of it, which physics ignores): what stands on it is real instances."""
+        inst = support.instance
+        if inst.variation.get("accessory") is None:
+            return support
+        inst.variation = {**inst.variation, "accessory": None}
+        spec = catalog.get_model(inst.model)
+        mesh = catalog.build_mesh(spec, inst.material, catalog.Variation.from_dict(inst.variation))
+        support.footprint, support.z0, support.z1 = footprint_of(mesh, inst.pose)
+        support.local_bounds = mesh.bounds.copy()
+        support.surfaces = surfaces_of(inst, mesh)
+        inst.aabb = world_aabb(mesh, inst.pose)
+        return support
+
+    def apply_wall_mounted(self, rule: FurnitureRule, choices, arrangement: arr.Arrangement,
+                           density: float) -> None:
+        site = arr.FloorSite(self.rng, self.walls, self._fits_box)
+        for k in range(self.count_for(rule, density)):
+            model, material = choices[k % len(choices)]
+            if model.mount_height is None:
+                continue
+            mesh, variation = self.make_candidate(model, material)
+            for pose in arrangement.poses(site, model.size, MAX_TRIES):
+                pose[2, 3] = wall_mounted_height(model, self.rng)
+                fp, z0, z1 = footprint_of(mesh, pose)
+                if fits_on_wall(fp, z0, z1, self.walls_poly, self.keepout, self.room.height,
+                                self.placed):
+                    self.accept(model, material, mesh, variation, pose)
+                    break
 
 
 def _table_slots(x0, x1, y0, y1, n):
@@ -355,6 +334,8 @@ def furnish_room(room: Room, program: RoomProgram, plan: FloorPlan, preset: Pres
     f = RoomFurnisher(room, plan, preset, rng, next_id)
     for rule in program.furniture:
         f.apply(rule)
+    for rule in program.clutter:
+        f.apply(rule, program.clutter_density)
     return [p.instance for p in f.placed]
 
 
@@ -386,7 +367,14 @@ def keep_doors_reachable(plan: FloorPlan, instances: list[Instance], min_clear: 
                 break
             state.undo()
         else:
-            break  # nothing removable helps: the plan itself is too tight; trajectories say so
+            # No single removal helps: two items pinch the way in two places. Remove the latest
+            # placed item standing on the floor (clutter before furniture) and try again.
+            standing = [c for _, c in candidates if c.pose[2, 3] < 0.05]
+            if not standing:
+                break  # nothing removable helps: the plan itself is too tight
+            state.remove(standing[0])
+            removed.add(standing[0].id)
+            bad = state.disconnected()
     return [i for i in instances if i.id not in removed and i.support not in removed]
 
 

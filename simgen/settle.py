@@ -1,5 +1,5 @@
 """Stage 3: physics. Objects placed on supports are dropped and simulated with pybullet until
-every one is at rest (linear and angular speed norms below a threshold for a number of steps).
+every one is at rest (mean linear and angular speeds over a window of steps below a threshold).
 Supports and floor are static; dynamic bodies are convex hulls of their meshes."""
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ TIME_STEP = 1.0 / 240.0
 
 @dataclass(frozen=True)
 class SettleConfig:
-    speed_threshold: float = 0.01  # m/s and rad/s, by norm
-    rest_steps: int = 24  # consecutive steps below the threshold
+    speed_threshold: float = 0.01  # m/s and rad/s, by norm, mean over a window of rest_steps
+    rest_steps: int = 24  # steps per window; at rest after two windows of mean speeds below
     max_steps: int = 2400  # 10 s of simulated time
     fell_tolerance: float = 0.05  # an object whose base ends this far below its support is dropped
 
@@ -70,6 +70,33 @@ def import_pybullet():
     return pybullet
 
 
+def centre_of_mass(mesh) -> np.ndarray:
+    """Over the middle of the object's base (catalog models are designed to stand: a desk lamp
+    has a heavy base, a mug's weight is in its body, not its handle), at the height of the
+    convex hull's centroid. A vertex mean leans towards detailed parts and tips them over."""
+    v = mesh.vertices
+    base = v[v[:, 2] < v[:, 2].min() + 1e-3, :2]
+    x, y = (base.min(axis=0) + base.max(axis=0)) / 2
+    return np.array([x, y, mesh.convex_hull.center_mass[2]])
+
+
+def _body_states(p, client: int, bodies: dict) -> np.ndarray:
+    """(N, 7) positions and unit quaternions of the dynamic bodies."""
+    return np.array([[*pos, *quat] for pos, quat in (
+        p.getBasePositionAndOrientation(body, physicsClientId=client)
+        for body, _ in bodies.values())], dtype=float)
+
+
+def _mean_speed(before: np.ndarray, after: np.ndarray, seconds: float) -> float:
+    """The largest mean linear (m/s) or angular (rad/s) speed of any body between two states.
+    Means over a window, not the speeds of one step: the contact solver's single-step jitter
+    (a few cm/s for one step, a fraction of a millimetre) is not motion."""
+    linear = np.linalg.norm(after[:, :3] - before[:, :3], axis=1)
+    dots = np.clip(np.abs(np.sum(after[:, 3:] * before[:, 3:], axis=1)), 0.0, 1.0)
+    angular = 2.0 * np.arccos(dots)
+    return float(max(linear.max(), angular.max()) / seconds)
+
+
 def settle(instances: list[Instance], config: SettleConfig = SettleConfig()
            ) -> tuple[list[Instance], SettleReport]:
     """Final poses of the dynamic instances (those with a support); others are unchanged."""
@@ -94,7 +121,7 @@ def settle(instances: list[Instance], config: SettleConfig = SettleConfig()
         bodies = {}
         for inst in dynamic:
             mesh = _instance_mesh(inst)
-            com = mesh.vertices.mean(axis=0)
+            com = centre_of_mass(mesh)
             shape = p.createCollisionShape(p.GEOM_MESH, vertices=(mesh.vertices - com).tolist(),
                                            physicsClientId=client)
             start = inst.pose @ make_pose(np.eye(3), com)
@@ -105,15 +132,18 @@ def settle(instances: list[Instance], config: SettleConfig = SettleConfig()
             p.changeDynamics(body, -1, lateralFriction=0.8, rollingFriction=0.001,
                              physicsClientId=client)
             bodies[inst.id] = (body, com)
-        calm, steps = 0, 0
-        while steps < config.max_steps and calm < config.rest_steps:
-            p.stepSimulation(physicsClientId=client)
-            steps += 1
-            fastest = 0.0
-            for body, _ in bodies.values():
-                lin, ang = p.getBaseVelocity(body, physicsClientId=client)
-                fastest = max(fastest, float(np.linalg.norm(lin)), float(np.linalg.norm(ang)))
-            calm = calm + 1 if fastest < config.speed_threshold else 0
+        steps, calm_windows = 0, 0
+        previous = _body_states(p, client, bodies)
+        while steps < config.max_steps and calm_windows < 2:  # two calm windows in a row
+            for _ in range(config.rest_steps):
+                p.stepSimulation(physicsClientId=client)
+            steps += config.rest_steps
+            current = _body_states(p, client, bodies)
+            calm = _mean_speed(previous, current, config.rest_steps * TIME_STEP) \
+                < config.speed_threshold
+            calm_windows = calm_windows + 1 if calm else 0
+            previous = current
+        settled = calm_windows >= 2
         out, dropped = [], []
         for inst in instances:
             if inst.id not in bodies:
@@ -131,6 +161,6 @@ def settle(instances: list[Instance], config: SettleConfig = SettleConfig()
             aabb = (tuple(map(float, v.min(0))), tuple(map(float, v.max(0))))
             out.append(Instance(inst.id, inst.cls, inst.model, inst.material, inst.variation,
                                 inst.room, pose, aabb, inst.support, inst.colour))
-        return out, SettleReport(steps, calm >= config.rest_steps, tuple(dropped))
+        return out, SettleReport(steps, settled, tuple(dropped))
     finally:
         p.disconnect(client)
