@@ -3,6 +3,12 @@ default scene, beside the cost of rendering those frames, interleaved frame by f
 from other processes hits all of them alike. Writes bench/results/<name>.{json,md}.
 
     python bench/sensors.py [--scene BUILT_SCENE] [--repeats 5] [--name sensors]
+    python bench/sensors.py --walls        # only the depth statistics on rendered walls
+
+--walls renders a flat wall head-on at 1 to 4 m (640x480, the real renderer), runs each depth model
+over it with several seeds and compares the standard deviation of the depth error, and the
+spacing of the depth values it reports, with the model's own curves; the figures join the
+results file beside the cost table.
 
 Without --scene it builds `simgen build --rooms 2 --frames 8 --sequences 1 --size 640x480` into a
 temporary folder. "Moving" cases blur with the camera at robot speed (0.5 m/s forward, yawing
@@ -68,6 +74,101 @@ def cases(k: np.ndarray) -> dict[str, Callable]:
     return out
 
 
+WALL_DISTANCES = (1.0, 1.5, 2.0, 2.5, 3.0, 4.0)
+
+
+def render_wall(z: float, size=(640, 480)):
+    """A camera head-on to a rendered wall z metres away: (exact depth, rgb, K)."""
+    from simgen.dataset import CameraModel
+    from simgen.geometry import camera_pose_look
+    from simgen.layout import make_walls
+    from simgen.light import CeilingLight
+    from simgen.render import SceneRenderer
+    from simgen.scene import FloorPlan, Rect, Room
+
+    rooms = [Room(0, "office", Rect(0, 0, 6, 6), 3.0)]
+    plan = FloorPlan(tuple(rooms), (), tuple(make_walls(rooms, [], 0.1)), 0.1)
+    camera = CameraModel.from_fov(*size, 40.0)
+    renderer = SceneRenderer(plan, [], {"office": ((0.5, 0.5, 0.5), (0.8, 0.8, 0.8))},
+                             [CeilingLight(0, 0, (3.0, 3.0, 2.85))], camera)
+    try:  # the west wall's inner face is at x = 0.05
+        pose = camera_pose_look(np.array([0.05 + z, 3.0, 1.5]), yaw=np.pi, pitch=0.0)
+        frame = renderer.render(pose, {"profile": "bright", "ambient": 0.4, "colour": [1, 1, 1],
+                                       "lights": {0: 5.0}})
+    finally:
+        renderer.close()
+    return frame.depth, frame.rgb, camera.k
+
+
+def wall_statistics(seeds: int = 4) -> list[dict]:
+    """Per depth model and distance: measured std of (sensor - exact) depth over the central
+    half of the wall, the model's sigma, the median spacing of the reported depth levels and the
+    model's quantization step, the share of pixels with a reading."""
+    from simgen.sensors.depth import quantization_step_m
+
+    rows = []
+    for z in WALL_DISTANCES:
+        exact, rgb, k = render_wall(z)
+        h, w = exact.shape
+        crop = (slice(h // 4, 3 * h // 4), slice(w // 4, 3 * w // 4))
+        for name in ("kinect_v1", "realsense_d435"):
+            depth_model = get_sensor(name).depth
+            model = SensorModel(name, depth_model, None)
+            errors, gaps, valid = [], [], []
+            for seed in range(seeds):
+                _, depth, _ = apply_sensor(model, rgb, exact, k, frame_rng(seed, 0, 0))
+                reading = depth[crop]
+                valid.append(float((reading > 0).mean()))
+                errors.append((reading - exact[crop])[reading > 0])
+                gaps.append(float(np.median(np.diff(np.unique(reading[reading > 0])))))
+            fb = depth_model.focal_px * depth_model.baseline_m
+            if name == "kinect_v1":
+                sigma, step = float(depth_model.axial_sigma_m(z)), float(
+                    quantization_step_m(z, fb, depth_model.subpixel_steps))
+            else:
+                sigma, step = float(depth_model.sigma_m(z)), depth_model.depth_unit_m
+            std = float(np.std(np.concatenate(errors)))
+            rows.append({"sensor": name, "z_m": z, "exact_depth_m": float(np.median(exact[crop])),
+                         "std_mm": 1000 * std, "model_sigma_mm": 1000 * sigma,
+                         "std_over_model": std / sigma,
+                         "level_spacing_mm": 1000 * float(np.median(gaps)),
+                         "model_step_mm": 1000 * step, "valid_fraction": float(np.mean(valid)),
+                         "pixels": int(sum(e.size for e in errors))})
+    return rows
+
+
+def walls_markdown(rows: list[dict], load: tuple[float, float]) -> list[str]:
+    lines = ["## Depth noise on a rendered wall, head-on", "",
+             "| sensor | z (m) | std of error (mm) | model sigma (mm) | std / model | "
+             "level spacing (mm) | model step (mm) | with a reading |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines += [f"| {r['sensor']} | {r['z_m']:.1f} | {r['std_mm']:.2f} | {r['model_sigma_mm']:.2f} | "
+              f"{r['std_over_model']:.3f} | {r['level_spacing_mm']:.2f} | {r['model_step_mm']:.2f} | "
+              f"{100 * r['valid_fraction']:.1f}% |"
+              for r in sorted(rows, key=lambda r: (r['sensor'], r['z_m']))]
+    lines += ["", "640x480, 40 degree field of view, the central half of the image (a flat "
+              "wall only), 4 noise seeds per distance, error against the renderer's exact depth. "
+              "Model sigma: kinect_v1 0.0012 + 0.0019 (z - 0.4)^2 m (Nguyen et al. 2012), "
+              "realsense_d435 z^2 0.08 / (f b). Model step: kinect_v1 the depth between two "
+              "1/8-px disparities, z^2 / (8 f b); realsense_d435 its 1 mm depth unit. Target "
+              "(issue 13): kinect_v1 std within 25% of the model at 1, 2 and 3 m. Timing-free, so "
+              f"the machine load ({load[0]:.1f} / {load[1]:.1f}) does not matter here.", ""]
+    return lines
+
+
+def run_walls(name: str) -> int:
+    load_start = os.getloadavg()[0]
+    rows = wall_statistics()
+    path = RESULTS / f"{name}.json"
+    results = json.loads(path.read_text()) if path.is_file() else {}
+    results["walls"] = {"rows": rows, "load_average_1min": [load_start, os.getloadavg()[0]]}
+    RESULTS.mkdir(exist_ok=True)
+    path.write_text(json.dumps(results, indent=2) + "\n")
+    (RESULTS / f"{name}.md").write_text(to_markdown(results))
+    print(to_markdown(results))
+    return 0
+
+
 def blur_length_px(depth: np.ndarray, k: np.ndarray, exposure_s: float) -> float:
     du, dv = pixel_flow(depth, k, *ROBOT_VELOCITY)
     return float(np.median(np.hypot(du, dv)) * exposure_s)
@@ -78,7 +179,11 @@ def main() -> int:
     ap.add_argument("--scene", type=Path, help="a built scene (default: build a small one)")
     ap.add_argument("--repeats", type=int, default=5, help="passes over the frames")
     ap.add_argument("--name", default="sensors", help="results file stem under bench/results/")
+    ap.add_argument("--walls", action="store_true",
+                    help="only the depth statistics on rendered walls (kept beside the timings)")
     args = ap.parse_args()
+    if args.walls:
+        return run_walls(args.name)
     load_start = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.scene
@@ -130,18 +235,30 @@ def main() -> int:
                   for name, ts in times.items()},
     }
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"{args.name}.json").write_text(json.dumps(results, indent=2) + "\n")
+    path = RESULTS / f"{args.name}.json"
+    if path.is_file() and "walls" in json.loads(path.read_text()):  # measured by --walls
+        results["walls"] = json.loads(path.read_text())["walls"]
+    path.write_text(json.dumps(results, indent=2) + "\n")
     (RESULTS / f"{args.name}.md").write_text(to_markdown(results))
     print(to_markdown(results))
     return 0
 
 
 def to_markdown(r: dict) -> str:
+    lines = cost_markdown(r) if "cases" in r else []
+    if "walls" in r:
+        lines += walls_markdown(r["walls"]["rows"], tuple(r["walls"]["load_average_1min"]))
+    return "\n".join(lines)
+
+
+def cost_markdown(r: dict) -> list[str]:
     w, h = r["size"]
-    lines = ["| case | wall ms per frame (median) | p90 ms | frames/s | CPU ms per frame (median) |",
+    lines = ["## Cost per frame", "",
+             "| case | wall ms per frame (median) | p90 ms | frames/s | CPU ms per frame (median) |",
              "|---|---:|---:|---:|---:|"]
     lines += [f"| {name} | {c['ms_median']:.1f} | {c['ms_p90']:.1f} | {c['fps']:.1f} | "
-              f"{c['cpu_ms_median']:.1f} |" for name, c in r["cases"].items()]
+              + (f"{c['cpu_ms_median']:.1f} |" if "cpu_ms_median" in c else "- |")
+              for name, c in r["cases"].items()]
     m = r["machine"]
     blur = ", ".join(f"{n} {v:.1f} px" for n, v in r["median_blur_length_px"].items())
     lines += ["", f"{w}x{h}, {r['frames']} rendered frames of a 2-room default scene x {r['repeats']} "
@@ -151,7 +268,7 @@ def to_markdown(r: dict) -> str:
               "the end), so the wall-clock figures are upper bounds; CPU time (all threads of this "
               "process) is less sensitive to the other jobs.",
               f"Moving: 0.5 m/s forward and 45 deg/s yaw; median blur length {blur}.", ""]
-    return "\n".join(lines)
+    return lines
 
 
 if __name__ == "__main__":
