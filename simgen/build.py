@@ -94,7 +94,7 @@ def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
                           "min_clearance": round(traj.min_clearance, 4),
                           "fps": options.fps, "stride": options.stride or preset.trajectory.stride,
                           "frames": len(traj.poses), "tour_seconds": round(traj.duration, 3),
-                          "tour_sensor_frames": traj.sensor_frames,
+                          "tour_sensor_frames": traj.sensor_frames, "tour_legs": traj.legs,
                           "profile": profile.to_dict(), "_profile": profile})
         poses.append(traj.poses)
         paths.append(traj.path_xy)

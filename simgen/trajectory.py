@@ -26,8 +26,9 @@ class Trajectory:
     path_xy: np.ndarray  # (M, 2) the smoothed path
     rooms_visited: tuple[int, ...]  # rooms the saved frames stand in, in order of first entry
     min_clearance: float
-    duration: float  # seconds the whole tour takes
-    sensor_frames: int  # frames of the whole tour on the sensor clock
+    duration: float  # seconds the camera moves: the tour (times `legs`)
+    sensor_frames: int  # frames of that motion on the sensor clock
+    legs: int = 1  # > 1 when more frames were asked for than one tour holds: back and forth
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,8 @@ class Motion:
     to the other along the straight segment, turning in proportion to the distance covered (a
     segment of no length turns uniformly in time), so speed, acceleration and turn rate are
     those the knots promise at every instant, not only at the knots. The centre follows a cubic
-    spline through the knots over arc length, so the direction of travel has no kinks."""
+    spline through the knots over arc length, so the direction of travel has no kinks; a new
+    spline starts at each of `breaks` (knot indices where the camera stood still and turned)."""
 
     t: np.ndarray  # (M,)
     s: np.ndarray  # (M,)
@@ -46,6 +48,7 @@ class Motion:
     xyz: np.ndarray  # (M, 3)
     yaw: np.ndarray  # (M,)
     pitch: np.ndarray  # (M,)
+    breaks: tuple[int, ...] = ()
 
     def fraction(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For each time (clamped to the motion's span): its segment and how far along it
@@ -68,8 +71,14 @@ class Motion:
             w = u.reshape((-1,) + (1,) * (a.ndim - 1))
             return a[seg] * (1 - w) + a[seg + 1] * w
 
-        spline = centre_spline(self.s, self.xyz)
-        xyz = lerp(self.xyz) if spline is None else spline(self.s[seg] + u * np.diff(self.s)[seg])
+        xyz = lerp(self.xyz)
+        at = self.s[seg] + u * np.diff(self.s)[seg]
+        bounds = [0, *self.breaks, len(self.t)]
+        for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+            spline = centre_spline(self.s[lo:hi], self.xyz[lo:hi])
+            here = (seg >= lo) & (seg < hi - 1)
+            if spline is not None and here.any():
+                xyz[here] = spline(at[here])
         yaw, pitch = lerp(self.yaw), lerp(self.pitch)
         return np.stack([camera_pose_look(p, a, b) for p, a, b in zip(xyz, yaw, pitch, strict=True)])
 
@@ -318,7 +327,16 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
         route += route_path(grid, ok, plan, a, b)[1:]
     path = grid.to_world(np.array(route)).astype(float)
     smooth = smooth_path(path, grid, cfg.safety_margin + CELL)
-    motion = timed_motion(smooth, cfg, rng, room_focus(plan, instances), plan)
+    phase, focus = float(rng.uniform(0, 2 * np.pi)), room_focus(plan, instances)
+    motion, legs = timed_motion(smooth, cfg, phase, focus, plan), 1
+    if max_frames is not None and motion.t[-1] * fps + 1e-9 < (max_frames - 1) * stride:
+        # more frames asked for than one tour holds: patrol back and forth along it, turning
+        # about on the spot at each end
+        there, back = motion, timed_motion(smooth[::-1], cfg, phase, focus, plan)
+        while motion.t[-1] * fps + 1e-9 < (max_frames - 1) * stride:
+            legs += 1
+            motion = patrol([back if k % 2 else there for k in range(legs)],
+                            np.radians(cfg.yaw_rate_deg))
     times = np.arange(int(np.floor(motion.t[-1] * fps + 1e-9)) + 1) / fps
     poses = add_shake(motion.poses_at(times), cfg, fps, rng)
     keep = np.arange(0, len(times), stride)[:max_frames]
@@ -327,7 +345,7 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
                         f"frames at {fps} fps; at least 2 are needed")
     poses = poses[keep]
     return Trajectory(poses, times[keep], smooth, rooms_in_order(plan, poses[:, :2, 3]),
-                      float(grid.clearance_at(smooth).min()), float(motion.t[-1]), len(times))
+                      float(grid.clearance_at(smooth).min()), float(motion.t[-1]), len(times), legs)
 
 
 def room_focus(plan: FloorPlan, instances: list[Instance]) -> dict[int, np.ndarray]:
@@ -368,23 +386,25 @@ def _yaw_towards_focus(xy: np.ndarray, heading: np.ndarray, plan: FloorPlan | No
     return turn
 
 
-def path_orientation(path: np.ndarray, cfg: TrajectoryConfig, rng: np.random.Generator,
+def path_orientation(path: np.ndarray, cfg: TrajectoryConfig, phase: float,
                      focus: dict[int, np.ndarray] | None = None, plan: FloorPlan | None = None
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Height, yaw and pitch at each point of a path: the heading along it turned part of the way
     towards each room's furniture, plus the look-around sweep (`look_around` radians every
-    `look_period` metres of path), a slight pitch sway and a 2 cm bob per 1.3 m."""
+    `look_period` metres of path, from `phase`), a slight pitch sway and a 2 cm bob per 1.3 m.
+    Where the path turns back on itself the heading turns about on the spot."""
     from scipy.ndimage import gaussian_filter1d
 
     seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     tangent = np.gradient(path, axis=0)
+    still = np.nonzero(np.hypot(tangent[:, 0], tangent[:, 1]) < 1e-9)[0]  # a turning-back point
+    tangent[still] = path[np.minimum(still + 1, len(path) - 1)] - path[still]
     heading = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
     heading = gaussian_filter1d(heading, 0.5 / CELL, mode="nearest")
     if focus and plan is not None:
         turn = _yaw_towards_focus(path, heading, plan, focus)
         heading = heading + gaussian_filter1d(turn, 0.6 / CELL, mode="nearest")
-    phase = float(rng.uniform(0, 2 * np.pi))
     yaw = heading + cfg.look_around * np.sin(2 * np.pi * s / cfg.look_period + phase)
     z = cfg.camera_height + 0.02 * np.sin(2 * np.pi * s / 1.3)
     pitch = cfg.pitch + 0.05 * np.sin(2 * np.pi * s / 5.0 + phase)
@@ -424,13 +444,13 @@ def knot_times(ds: np.ndarray, dtheta: np.ndarray, v: np.ndarray, turn_rate: flo
     return np.concatenate([[0.0], np.cumsum(dt)])
 
 
-def timed_motion(path: np.ndarray, cfg: TrajectoryConfig, rng: np.random.Generator,
+def timed_motion(path: np.ndarray, cfg: TrajectoryConfig, phase: float = 0.0,
                  focus: dict[int, np.ndarray] | None = None, plan: FloorPlan | None = None
                  ) -> Motion:
     """The path with its orientation (`path_orientation`) timed by `speed_profile`: cruise speed
     on the open path, slower where the view turns fast, bounded acceleration, at rest at both
     ends."""
-    z, yaw, pitch = path_orientation(path, cfg, rng, focus, plan)
+    z, yaw, pitch = path_orientation(path, cfg, phase, focus, plan)
     xyz = np.column_stack([path, z])
     ds = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
     dtheta = np.hypot(np.diff(yaw), np.diff(pitch))
@@ -439,6 +459,26 @@ def timed_motion(path: np.ndarray, cfg: TrajectoryConfig, rng: np.random.Generat
     v = speed_profile(ds, dtheta, cfg.cruise_speed, turn_rate, cfg.acceleration,
                       segment_curvature(s, xyz))
     return Motion(knot_times(ds, dtheta, v, turn_rate), s, v, xyz, yaw, pitch)
+
+
+def patrol(legs: list[Motion], turn_rate: float) -> Motion:
+    """The legs one after the other, each starting where the one before stopped (at rest),
+    with a turn on the spot at `turn_rate` between them; the yaw stays unwrapped across."""
+    parts: list[Motion] = []
+    breaks = []
+    for leg in legs:
+        t0 = s0 = 0.0
+        yaw = leg.yaw
+        if parts:
+            last = parts[-1]
+            yaw = yaw + 2 * np.pi * np.round((last.yaw[-1] - yaw[0]) / (2 * np.pi))
+            turn = float(np.hypot(yaw[0] - last.yaw[-1], leg.pitch[0] - last.pitch[-1]))
+            t0, s0 = last.t[-1] + max(turn / turn_rate, 1e-6), last.s[-1]
+            breaks.append(sum(len(m.t) for m in parts))
+        parts.append(Motion(leg.t + t0, leg.s + s0, leg.v, leg.xyz, yaw, leg.pitch))
+    cat = [np.concatenate([getattr(m, key) for m in parts])
+           for key in ("t", "s", "v", "xyz", "yaw", "pitch")]
+    return Motion(*cat, breaks=tuple(breaks))
 
 
 def centre_spline(s: np.ndarray, xyz: np.ndarray):

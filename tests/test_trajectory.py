@@ -166,6 +166,24 @@ def test_stride_keeps_every_kth_sensor_frame_and_frames_cut_the_tour(tours):
     assert len(faster.poses[0]) == int(np.floor(seconds * 60 + 1e-9)) + 1
 
 
+def test_more_frames_than_a_tour_holds_patrol_back_and_forth():
+    preset = load_preset("default")
+    one = generate_scene(preset, BuildOptions(rooms=1, seed=0, sequences=1, stride=1))
+    tour = len(one.poses[0])
+    n = 3 * tour  # there, back (and the turns about) and part of the way there again
+    gen = generate_scene(preset, BuildOptions(rooms=1, seed=0, sequences=1, stride=1, frames=n))
+    seq, poses = gen.sequences[0], gen.poses[0]
+    assert len(poses) == n and seq["tour_legs"] >= 2 and seq["frames"] == n
+    np.testing.assert_array_equal(poses[:tour], one.poses[0])  # the first leg is the tour
+    # out to the tour's end, a turn about on the spot, and most of the way back
+    away = np.linalg.norm(poses[:, :2, 3] - poses[0, :2, 3], axis=1)
+    end = np.linalg.norm(one.poses[0][-1, :2, 3] - poses[0, :2, 3])
+    assert away.max() == pytest.approx(end, abs=0.01) and away[-1] < 0.5 * end
+    speed, rate = frame_rates(poses, 1 / 30)
+    assert speed.max() <= 1.01 * CFG.cruise_speed and np.degrees(rate.max()) <= 1.01 * CFG.yaw_rate_deg
+    assert seq["min_clearance"] >= CFG.safety_margin + CELL - 1e-4
+
+
 def test_same_seed_same_poses_other_seed_other_poses(tours):
     again = generate_scene(load_preset("default"), BuildOptions(rooms=2, seed=2, sequences=2, stride=1))
     for a, b in zip(tours[2].poses, again.poses, strict=True):
