@@ -161,7 +161,8 @@ def make_renderer(scene: dict, camera: CameraModel, antialias: bool | None = Non
                          lights_from_dict(scene), camera, antialias=antialias,
                          textured=bool(looks.get("textures", False)),
                          wear=float(looks.get("wear", 0.0)),
-                         texture_size=int(looks.get("texture_size", 128)))
+                         texture_size=int(looks.get("texture_size", 128)),
+                         shadows=bool(looks.get("shadows", False)))
 
 
 def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,

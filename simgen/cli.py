@@ -92,6 +92,9 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--textures", action=argparse.BooleanOptionalAction, default=None,
                    help="procedural textures with wear on every surface, or flat colours "
                         "(default: the preset's [materials] textures; docs/materials.md)")
+    p.add_argument("--shadows", action=argparse.BooleanOptionalAction, default=None,
+                   help="shadows from the ceiling lights (default: the preset's [materials] "
+                        "shadows)")
     p.add_argument("--assets", type=Path, default=None, metavar="DIR",
                    help="folder of your own meshes with an assets.toml manifest, joining the "
                         "catalog (default: the preset's assets key, if any; docs/assets.md)")
@@ -132,11 +135,12 @@ def build_request(args: argparse.Namespace):
         from simgen.config import SensorConfig
 
         preset = replace(preset, sensor=SensorConfig(name=sensor))
-    textures = getattr(args, "textures", None)
-    if textures is not None:
+    looks = {name: getattr(args, name, None) for name in ("textures", "shadows")}
+    looks = {name: value for name, value in looks.items() if value is not None}
+    if looks:
         from dataclasses import replace
 
-        preset = replace(preset, materials=replace(preset.materials, textures=textures))
+        preset = replace(preset, materials=replace(preset.materials, **looks))
     assets = getattr(args, "assets", None) or preset.assets
     if assets is not None:  # loaded and checked now: a bad manifest or mesh writes nothing
         from dataclasses import replace

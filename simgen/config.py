@@ -200,13 +200,14 @@ def _check_texture_size(size: int) -> None:
 @dataclass(frozen=True)
 class MaterialsConfig:
     """Surface materials ([materials]): procedural textures (simgen.textures: wood, fabric,
-    carpet, tiles, plaster, brushed metal) with per-instance wear. They change the colour images
-    only. docs/materials.md shows them."""
+    carpet, tiles, plaster, brushed metal) with per-instance wear, and shadows from the ceiling
+    lights. They change the colour images only. docs/materials.md shows them."""
 
     textures: bool = option(False, flag="--textures",
                             help="draw procedural textures (false: one flat colour per face)")
     wear: float = option(0.5, range=(0.0, 1.0),
                          help="worn fraction of a textured surface at the highest wear count")
+    shadows: bool = option(False, flag="--shadows", help="the ceiling lights cast shadows")
     texture_size: int = option(128, range=(32, 512),
                                help="texels a side of each texture tile (a power of two)")
 

@@ -297,40 +297,70 @@ def structure_surface(room, walls, floor_colour, wall_colour) -> Surface:
     return concatenate(parts)
 
 
-def pyrender_materials(size: int = DEFAULT_SIZE) -> dict:
-    """One opaque pyrender material per texture kind, sharing this module's tiles (repeated,
-    mip-mapped). Its base colour factor 255/128 makes the texture's 128 a factor of exactly 1,
-    so renderers that multiply colour by texture keep the palette colour on average; plain has
-    no texture and factor 1."""
-    import pyrender
-    from OpenGL.GL import GL_LINEAR, GL_LINEAR_MIPMAP_LINEAR, GL_REPEAT
+# The atlas: every kind's tile in one texture, so that a room stays one vertex buffer drawn in
+# the flat renderer's triangle order (its ids and depth then come out the same pixel for pixel).
+# Kind k sits in cell (k % ATLAS_COLUMNS, k // ATLAS_COLUMNS), its tile surrounded by a gutter
+# of ATLAS_GUTTER tiles of its own wrapped texels so that filtering never reaches a neighbour
+# (up to mip level log2(ATLAS_GUTTER * size)). A vertex's u carries its kind: u = local u +
+# kind * KIND_STRIDE, the local (u, v) of each triangle starting in [0, 1). The frame shader
+# (shaders/mesh_lambert.frag) holds the same constants.
+ATLAS_COLUMNS = 4
+ATLAS_ROWS = 2
+ATLAS_GUTTER = 0.125
+KIND_STRIDE = 256.0
 
-    out = {}
-    for kind in texture_kinds():
-        tex, gain = None, 1.0
-        if kind != "plain":
-            sampler = pyrender.Sampler(magFilter=GL_LINEAR, minFilter=GL_LINEAR_MIPMAP_LINEAR,
-                                       wrapS=GL_REPEAT, wrapT=GL_REPEAT)
-            tex = pyrender.Texture(source=np.array(texture(kind, 0, size)),
-                                   source_channels="RGBA", sampler=sampler)
-            gain = 255.0 / NEUTRAL
-        out[kind] = pyrender.MetallicRoughnessMaterial(
-            metallicFactor=0.0, roughnessFactor=0.85, alphaMode="OPAQUE",
-            baseColorFactor=[gain, gain, gain, 1.0], baseColorTexture=tex)
+
+def atlas(size: int = DEFAULT_SIZE) -> np.ndarray:
+    """(ATLAS_ROWS * pitch, ATLAS_COLUMNS * pitch, 4) uint8, pitch = size (1 + 2 gutter)."""
+    size = check_size(size)
+    gutter = int(round(ATLAS_GUTTER * size))
+    pitch = size + 2 * gutter
+    out = np.zeros((ATLAS_ROWS * pitch, ATLAS_COLUMNS * pitch, 4), dtype=np.uint8)
+    for k, kind in enumerate(texture_kinds()):
+        row, col = divmod(k, ATLAS_COLUMNS)
+        cell = np.pad(texture(kind, 0, size), ((gutter, gutter), (gutter, gutter), (0, 0)),
+                      mode="wrap")
+        out[row * pitch:(row + 1) * pitch, col * pitch:(col + 1) * pitch] = cell
     return out
 
 
-def pyrender_mesh(surf: Surface, materials: dict):
-    """A pyrender mesh with one primitive per texture kind: corner positions, face normals, face
-    colours whose alpha byte carries the wear (alpha = 255 (1 - wear)) and, on textured kinds,
-    the UVs (texcoord_0)."""
+def encode_uv(surf: Surface) -> np.ndarray:
+    """(3F, 2) float32 texture coordinates for the atlas: each triangle's UVs moved by whole
+    tiles so that its smallest u and v lie in [0, 1) (the texture repeats, so nothing moves on
+    the surface), then u offset by kind * KIND_STRIDE."""
+    uv = surf.uv.reshape(-1, 3, 2)
+    local = uv - np.floor(uv.min(axis=1, keepdims=True))
+    if local.max(initial=0.0) >= KIND_STRIDE - 1:
+        raise ValueError(f"a triangle spans {local.max():.0f} texture tiles; at most "
+                         f"{KIND_STRIDE - 1:.0f} fit the atlas coordinates")
+    local[..., 0] += surf.kinds[:, None] * KIND_STRIDE
+    return local.reshape(-1, 2).astype(np.float32)
+
+
+def pyrender_material(size: int = DEFAULT_SIZE):
+    """The opaque pyrender material of every textured surface: the atlas as base colour texture
+    (clamped at its edges, mip-mapped) and a base colour factor of 255/128, which makes a
+    texel of 128 a factor of exactly 1 (the plain kind's whole tile)."""
+    import pyrender
+    from OpenGL.GL import GL_CLAMP_TO_EDGE, GL_LINEAR, GL_LINEAR_MIPMAP_LINEAR
+
+    sampler = pyrender.Sampler(magFilter=GL_LINEAR, minFilter=GL_LINEAR_MIPMAP_LINEAR,
+                               wrapS=GL_CLAMP_TO_EDGE, wrapT=GL_CLAMP_TO_EDGE)
+    tex = pyrender.Texture(source=atlas(size), source_channels="RGBA", sampler=sampler)
+    gain = 255.0 / NEUTRAL
+    return pyrender.MetallicRoughnessMaterial(
+        metallicFactor=0.0, roughnessFactor=0.85, alphaMode="OPAQUE",
+        baseColorFactor=[gain, gain, gain, 1.0], baseColorTexture=tex)
+
+
+def pyrender_mesh(surf: Surface, material):
+    """A pyrender mesh of one primitive, the Surface's triangles in their order: corner
+    positions, face normals, face colours whose alpha byte carries the wear (alpha =
+    255 (1 - wear)) and the atlas coordinates (`encode_uv`)."""
     import pyrender
 
-    primitives = []
-    for kind, part in surf.by_kind().items():
-        colours = part.colours.copy()
-        colours[:, 3] = np.round(255.0 * (1.0 - part.wear)).astype(np.uint8)
-        primitives.append(pyrender.Primitive(
-            positions=part.positions, normals=part.normals, color_0=colours,
-            texcoord_0=None if kind == "plain" else part.uv, material=materials[kind]))
-    return pyrender.Mesh(primitives)
+    colours = surf.colours.copy()
+    colours[:, 3] = np.round(255.0 * (1.0 - surf.wear)).astype(np.uint8)
+    return pyrender.Mesh([pyrender.Primitive(
+        positions=surf.positions, normals=surf.normals, color_0=colours,
+        texcoord_0=encode_uv(surf), material=material)])

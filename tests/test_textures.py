@@ -294,7 +294,7 @@ def test_surface_transform_and_split_by_kind():
 LIGHTING = {"profile": "bright", "ambient": 0.4, "colour": [1, 1, 1], "lights": {0: 5.0}}
 
 
-def one_room_renderers(**looks):
+def one_room_renderers(light=(2.5, 2.0, 2.65), **looks):
     from simgen.dataset import CameraModel
     from simgen.layout import make_walls
     from simgen.light import CeilingLight
@@ -309,7 +309,7 @@ def one_room_renderers(**looks):
     var = catalog.Variation(colour_shift=(0.02, 0.0, -0.01), wear=3, pattern_seed=5)
     desk = Instance(1, "desk", model.name, "oak_black", var.to_dict(), 0, pose)
     colours = {"office": ((0.5, 0.5, 0.5), (0.8, 0.8, 0.8))}
-    lights = [CeilingLight(0, 0, (2.5, 2.0, 2.65))]
+    lights = [CeilingLight(0, 0, tuple(light))]
     cam = CameraModel.from_fov(160, 120, 60.0)
     return SceneRenderer(plan, [desk], colours, lights, cam, **looks)
 
@@ -395,6 +395,56 @@ def test_wear_shows_on_the_worn_fraction():
     assert not changed[unworn.instance == 0].any()
 
 
+def test_light_view_projection_looks_down_from_the_light():
+    from simgen.render import SHADOW_HALF_ANGLE, light_view_projection
+
+    light = np.array([2.0, 1.0, 2.6])
+    clip = light_view_projection(light)
+
+    def ndc(p):
+        q = clip @ np.r_[p, 1.0]
+        return q[:3] / q[3]
+
+    np.testing.assert_allclose(ndc([2.0, 1.0, 0.0])[:2], 0.0, atol=1e-12)  # straight below
+    edge = light + np.array([2.6 * np.tan(SHADOW_HALF_ANGLE), 0.0, -2.6])  # on the cone's edge
+    assert ndc(edge)[0] == pytest.approx(1.0)
+    assert ndc([2.0, 3.0, 0.0])[1] > 0  # world +y is the map's +y
+    assert ndc([2.0, 1.0, 0.0])[2] > ndc([2.0, 1.0, 1.0])[2]  # farther below is deeper
+
+
+def test_shadows_darken_the_floor_behind_the_desk_and_nothing_else():
+    """A light at (1, 2, 2.65) west of the desk (x 1.8..3.2, y 1.65..2.35, top at 0.74 m): its
+    top throws a shadow on the floor up to x = 1 + 2.2 * 2.65 / 1.91 = 4.05 beyond the desk.
+    With shadows that floor gets ambient light only (0.05 against about 0.35 from the light);
+    floor beside it keeps its light; ids and depth are unchanged."""
+    from simgen.dataset import CameraModel
+    from simgen.geometry import camera_pose_look
+
+    pose = camera_pose_look(np.array([4.6, 2.0, 1.5]), yaw=np.pi, pitch=-0.9)
+    frames = {}
+    for shadows in (False, True):
+        r = one_room_renderers(light=(1.0, 2.0, 2.65), textured=True, shadows=shadows)
+        frames[shadows] = r.render(pose, dict(LIGHTING, ambient=0.05, lights={0: 20.0}))
+        r.close()
+    lit, shaded = frames[False], frames[True]
+    np.testing.assert_array_equal(lit.instance, shaded.instance)
+    np.testing.assert_array_equal(lit.depth, shaded.depth)
+    camera = CameraModel.from_fov(160, 120, 60.0)
+    v, u = np.mgrid[0:camera.height, 0:camera.width]
+    rays = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy,
+                     np.ones(u.shape)], axis=-1)
+    points = (rays * lit.depth[..., None]) @ pose[:3, :3].T + pose[:3, 3]
+    x, y = points[..., 0], np.abs(points[..., 1] - 2.0)
+    floor = (lit.instance == 0) & (lit.depth > 0) & (np.abs(points[..., 2]) < 1e-3)
+    behind = floor & (x > 3.35) & (x < 3.9)
+    shadow = behind & (y < 0.3)  # inside the shadow of the top (half width 0.35 * 1.39)
+    beside = behind & (y > 0.8) & (y < 1.5)
+    assert shadow.sum() > 30 and beside.sum() > 30
+    grey = lambda f, m: f.rgb[m].astype(float).mean()  # noqa: E731
+    assert grey(shaded, shadow) < 0.6 * grey(lit, shadow)  # ambient only: sqrt(0.05 / 0.4)
+    assert abs(grey(shaded, beside) - grey(lit, beside)) < 1.5
+
+
 # --------------------------------------------------------------------------------------------
 # Preset and flags
 
@@ -425,6 +475,9 @@ def test_textures_flag_overrides_the_preset():
     for flags, want in (([], False), (["--textures"], True), (["--no-textures"], False)):
         preset, _ = build_request(parser.parse_args(base + flags))
         assert preset.materials.textures is want
+        assert preset.materials.shadows is False
+    preset, _ = build_request(parser.parse_args(base + ["--textures", "--shadows"]))
+    assert preset.materials.textures and preset.materials.shadows
 
 
 def test_tiny_textured_build_changes_rgb_only(tmp_path):

@@ -1,0 +1,6 @@
+#version 330 core
+// simgen --shadows: depth only (the depth buffer is the light's map).
+
+void main()
+{
+}
