@@ -2,7 +2,8 @@
 
     simgen train R --config tiny --out CKPT_DIR [--epochs N] [--max-steps N] [--resume]
                    [--overwrite] [--seed S] [--backbone-weights PATH [--backbone-family F]]
-                   [--random-backbone] [--eval-every N] [--device D] [--threads N] [--quiet]
+                   [--random-backbone] [--eval-every N] [--device D] [--threads N]
+                   [--path-threads 1|2] [--quiet]
 
 Kept free of torch imports so that `simgen --help` stays instant.
 """
@@ -56,7 +57,12 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
                         help="let a config with frozen backbones (paper) train on random ViTs")
     parser.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: cuda if any)")
     parser.add_argument("--threads", type=_int, default=None,
-                        help="torch CPU threads (default torch's; 1 is fastest on a busy machine)")
+                        help="torch intra-op CPU threads (default: 1 with --path-threads 2, "
+                             "else torch's)")
+    parser.add_argument("--path-threads", type=_int, choices=(1, 2), default=None,
+                        help="2: the RGB and depth encoders in two threads, the next batch built "
+                             "meanwhile (default on a CPU with >= 2 cores); 1: one after the "
+                             "other; same results either way")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--no-progress", action="store_true", dest="quiet",
                         help=argparse.SUPPRESS)  # the old spelling of --quiet
@@ -82,6 +88,7 @@ def run_train(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         device=getattr(args, "device", None),
         threads=getattr(args, "threads", None),
+        path_threads=getattr(args, "path_threads", None),
     )
     if result.get("is_main", True):
         summary = {k: result[k] for k in ("out_dir", "config", "epochs_done", "global_step",

@@ -265,13 +265,33 @@ class Dator(nn.Module):
         """
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-        grid = (rgb.shape[-2] // self.rgb_backbone.patch_size,
+        f_rgb = None if mode == "depth" else self.encode_rgb(rgb)
+        f_depth = None if mode == "rgb" else self.encode_depth(depth)
+        return self.fuse(f_rgb, f_depth, self.grid_of(rgb), keep_rgb, keep_depth)
+
+    def grid_of(self, rgb: torch.Tensor) -> tuple[int, int]:
+        return (rgb.shape[-2] // self.rgb_backbone.patch_size,
                 rgb.shape[-1] // self.rgb_backbone.patch_size)
-        f_rgb = f_depth = None
-        if mode != "depth":
-            f_rgb = self.rgb_backbone.forward_features(rgb)[:, 1:]
-        if mode != "rgb":
-            f_depth = self.depth_backbone.forward_features(depth)[:, 1:]
+
+    def encode_rgb(self, rgb: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) -> f_rgb^enc (B, N, E), the RGB backbone's patch tokens."""
+        return self.rgb_backbone.forward_features(rgb)[:, 1:]
+
+    def encode_depth(self, depth: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) -> f_depth^enc (B, N, E), the depth backbone's patch tokens."""
+        return self.depth_backbone.forward_features(depth)[:, 1:]
+
+    def fuse(
+        self,
+        f_rgb: torch.Tensor | None,
+        f_depth: torch.Tensor | None,
+        grid: tuple[int, int],
+        keep_rgb: torch.Tensor | None = None,
+        keep_depth: torch.Tensor | None = None,
+    ) -> DatorOutput:
+        """Everything after the backbones: modality dropout, fusion, weighing, pooling, heads
+        (a None modality is all zeros). The two encoders share nothing, so training may run them
+        in two threads (dator.step) and call this on their outputs."""
         f_rgb = torch.zeros_like(f_depth) if f_rgb is None else f_rgb
         f_depth = torch.zeros_like(f_rgb) if f_depth is None else f_depth
         if keep_rgb is not None or keep_depth is not None:

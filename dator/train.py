@@ -25,6 +25,7 @@ import sys
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -51,8 +52,8 @@ from dator.config import DEFAULT_CONFIG, DatorConfig, config_to_dict, get_config
 from dator.data import CropSet, load_split, make_train_batch, pk_epoch_batches
 from dator.data import shard_batch as shard_pk_batch
 from dator.embed import embed_crop_set
-from dator.losses import path_loss, reid_loss
 from dator.model import MODES, Dator, build_model, format_parameter_summary, parameter_counts
+from dator.step import PathThreads, as_batch, cpu_has_bf16, serial_step
 from dator.vit import load_timm_weights
 from simgen.errors import UserError
 
@@ -378,33 +379,6 @@ class Progress:
     best_map: float = -1.0
 
 
-def _train_step(model, batch, optimizer, scheduler, config: DatorConfig, device) -> list[float]:
-    rgb = torch.from_numpy(batch.rgb).to(device, non_blocking=True)
-    depth = torch.from_numpy(batch.depth).to(device, non_blocking=True)
-    keep_rgb = torch.from_numpy(batch.keep_rgb).to(device)
-    keep_depth = torch.from_numpy(batch.keep_depth).to(device)
-    labels = torch.from_numpy(batch.labels).to(device)
-    t = config.train
-    autocast = torch.autocast(device.type, dtype=torch.bfloat16) if t.bf16 else nullcontext()
-    with autocast:
-        out = model(rgb, depth, keep_rgb=keep_rgb, keep_depth=keep_depth)  # modality dropout
-    loss, ce, triplet = reid_loss(
-        out.logits, out.feat, labels, label_smoothing=t.label_smoothing, margin=t.triplet_margin
-    )
-    aux = torch.zeros((), device=loss.device)
-    if out.path_logits is not None and t.path_loss_weight > 0:
-        for logits, feat, keep in zip(out.path_logits, out.path_feats, (keep_rgb, keep_depth),
-                                      strict=True):
-            aux = aux + path_loss(logits, feat, labels, keep,
-                                  label_smoothing=t.label_smoothing, margin=t.triplet_margin)
-        loss = loss + t.path_loss_weight * aux
-    optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    optimizer.step()
-    scheduler.step()
-    return [loss.item(), ce.item(), triplet.item(), aux.item()]
-
-
 def _checkpoint_state(model, optimizer, scheduler, config, num_classes, progress, run: RunOptions,
                       schedule: dict) -> dict:
     return {
@@ -473,6 +447,7 @@ class TrainLoop:
     schedule: dict
     max_steps: int | None
     progress: bool
+    paths: PathThreads | None = None  # the encoders in two threads (dator.step), else serial
 
     def run(self, state: Progress, guard: OverwriteGuard) -> tuple[dict | None, float]:
         """Train until the last epoch or max_steps; returns (last evaluation, images/s)."""
@@ -493,15 +468,27 @@ class TrainLoop:
 
                 bar = tqdm(steps, desc=f"epoch {epoch + 1}/{t.epochs}", unit="step", leave=False)
             self.train_model.train()
-            for step in bar if bar is not None else steps:
+
+            def make_batch(step: int, epoch=epoch, batches=batches):
                 local = shard_pk_batch(batches[step], t.views_per_id, ctx.rank, ctx.world)
                 positions = np.arange(len(local)) + ctx.rank * len(local)
-                batch = make_train_batch(
+                return make_train_batch(
                     self.train_set, local, positions, self.labels, data=self.config.data,
                     train=t, seed=seed, epoch=epoch, step=step,
                 )
-                losses = _train_step(self.train_model, batch, self.optimizer, self.scheduler,
-                                     self.config, ctx.device)
+
+            upcoming = None
+            for step in bar if bar is not None else steps:
+                batch = make_batch(step) if upcoming is None else as_batch(upcoming)
+                if self.paths is None:
+                    losses = serial_step(self.train_model, batch, self.optimizer,
+                                         self.scheduler, self.config, ctx.device)
+                else:
+                    last = step + 1 >= len(batches) or (
+                        self.max_steps is not None and state.global_step + 1 >= self.max_steps)
+                    losses, upcoming = self.paths.step(
+                        self.model, batch, self.optimizer, self.scheduler, self.config,
+                        ctx.device, None if last else partial(make_batch, step + 1))
                 sums = [s + v for s, v in zip(sums, losses, strict=True)]
                 done_steps += 1
                 state.step_in_epoch = step + 1
@@ -583,6 +570,7 @@ def train(
     progress: bool = True,
     device: str | None = None,
     threads: int | None = None,
+    path_threads: int | None = None,
 ) -> dict:
     """Train DATOR on a ReID set; returns a summary (see the module docstring for outputs).
 
@@ -596,7 +584,11 @@ def train(
     config, epochs, seed, eval_every and the backbone from the checkpoint; one given explicitly
     that differs is a UserError. threads: torch intra-op threads (on our shared, busy 2-core
     machines 1 thread trained tiny at ~125 images/s, 2 threads at 8-21: oversubscribed OpenMP
-    threads wait on each other). Runs are bit-reproducible for a fixed seed and thread count.
+    threads wait on each other). path_threads: 2 runs the RGB and the depth encoder in two
+    threads (dator.step; the next batch is built meanwhile), 1 one after the other; default 2 for
+    a single CPU process on a machine with >= 2 cores, with one intra-op thread each unless
+    `threads` says otherwise. Runs are bit-reproducible for a fixed seed and intra-op thread
+    count, and give the same bits with 1 or 2 path threads.
     """
     reid_root, out_dir = Path(reid_root), Path(out_dir)
     if epochs is not None and epochs < 1:
@@ -607,6 +599,8 @@ def train(
         raise UserError(f"--eval-every must be >= 0, got {eval_every}")
     if threads is not None and threads < 1:
         raise UserError(f"--threads must be >= 1, got {threads}")
+    if path_threads is not None and path_threads not in (1, 2):
+        raise UserError(f"--path-threads must be 1 or 2, got {path_threads}")
     device = resolve_device(device)
     resume_from = prepare_out_dir(out_dir, resume, overwrite)
     state = None
@@ -618,9 +612,20 @@ def train(
         run = fresh_run(config, epochs, seed, eval_every, backbone_weights, backbone_family,
                         random_backbone)
     config, seed, eval_every = run.config, run.seed, run.eval_every
+    ctx = setup_distributed(device)
+    if path_threads is None:
+        path_threads = 2 if (ctx.device.type == "cpu" and not ctx.distributed
+                             and (os.cpu_count() or 1) >= 2) else 1
+    if path_threads == 2 and (ctx.device.type != "cpu" or ctx.distributed):
+        raise UserError("--path-threads 2 needs a single CPU process (one device queue, no DDP)")
+    if config.train.bf16 and ctx.device.type == "cpu" and not cpu_has_bf16():
+        raise UserError(f"config {config.name!r} sets train.bf16, but this CPU has no bf16 "
+                        "instructions (avx512_bf16 / AMX): autocast would emulate them, slower "
+                        "than fp32; set train.bf16 = false")
+    if threads is None and path_threads == 2:
+        threads = 1  # two threads in all on two cores, no OpenMP team waiting on itself
     if threads is not None:
         torch.set_num_threads(threads)
-    ctx = setup_distributed(device)
     if ctx.device.type == "cpu":
         # Near-zero weights and Adam moments produce subnormal floats, which the CPU computes
         # 20-50x slower (steps went from 0.15 s to 6 s on our machines). Flushing them is harmless.
@@ -697,7 +702,9 @@ def train(
     loop = TrainLoop(train_model, model, optimizer, scheduler, config, train_set, labels,
                      eval_sets, ids_per_batch, ctx, out_dir, num_classes, run, schedule,
                      max_steps, progress)
-    with OverwriteGuard(out_dir, active=state is None and ctx.is_main) as guard:
+    paths = PathThreads() if path_threads == 2 else nullcontext()
+    with OverwriteGuard(out_dir, active=state is None and ctx.is_main) as guard, paths:
+        loop.paths = paths if isinstance(paths, PathThreads) else None
         last_eval, images_per_s = loop.run(progress_state, guard)
 
     return {

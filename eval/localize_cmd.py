@@ -13,7 +13,9 @@ as flags), the bench suites (as the keys of [localize]) and Python callers
 Writes OUT/results.json (resolved config, one summary per embedder x protocol, one record per
 query), OUT/table.md (the paper's Table 2 layout plus latency) and OUT/cdf.png (error CDFs).
 Latency per query = perception + embedding + localization, wall clock on this machine
-(results.json also has the CPU time of embedding + localization, all threads).
+(results.json also has the CPU time of embedding + localization, all threads, and each query's
+time_split_s: perception, embedding, candidates, fpfh, ransac, icp). Memory objects' registration
+features are computed with the map (its map_time_s), once.
 """
 
 from __future__ import annotations
@@ -226,7 +228,7 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     import numpy as np
 
     from eval.embedders import make_embedder
-    from eval.localizer import LocalizerConfig, localize
+    from eval.localizer import LocalizerConfig, localize, prepare_memory
     from eval.memory import MemoryConfig, build_memory
     from eval.perception import PerceptionNoise, sequence_frame_objects
     from eval.pose_metrics import is_success, plot_error_cdf, query_errors, summarize
@@ -286,6 +288,7 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
             map_obs = {f: observations(map_seq, f, True)[0] for f in m_frames}
             t0 = time.perf_counter()
             memory = build_memory(mseq, emb, cfg.memory, observations=map_obs)
+            prepare_memory(memory, cfg.registration)  # features once per memory object
             map_time = time.perf_counter() - t0
             # Ground-truth ids the map holds (diagnostics only: the localizer never sees them).
             mapped_ids = {i for o in memory.objects for i in o.instance_ids}
@@ -318,6 +321,8 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
                     "success": bool(te is not None and is_success(te, re, thresholds)),
                     "time_s": t_perc + (t2 - t1) + res.time_s,
                     "time_embed_s": t2 - t1, "time_localize_s": res.time_s,
+                    "time_split_s": {"perception": t_perc, "embedding": t2 - t1,
+                                     **res.timings},
                     "cpu_s": cpu,  # all threads; with the wall time, shows CPU contention
                     "num_detections": res.num_detections, "num_registered": res.num_registered,
                     "num_refined": res.num_refined,

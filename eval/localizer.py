@@ -111,6 +111,25 @@ class LocalizationResult:
     # truth, evaluation only), of num_pairs; None without a chosen assignment.
     num_correct_pairs: int | None = None
     num_pairs: int = 0
+    # Wall seconds per step (TIME_STEPS): candidate scoring (distances, enumeration, selection),
+    # FPFH (preparing clouds: the detections, and memory objects not prepared before), RANSAC,
+    # ICP (with the final overlap). Their sum is time_s up to bookkeeping.
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+TIME_STEPS = ("candidates", "fpfh", "ransac", "icp")
+
+
+class _Clock:
+    """Wall time accumulated per step."""
+
+    def __init__(self) -> None:
+        self.seconds = dict.fromkeys(TIME_STEPS, 0.0)
+
+    def add(self, step: str, since: float) -> float:
+        now = time.perf_counter()
+        self.seconds[step] += now - since
+        return now
 
 
 @dataclass(frozen=True)
@@ -229,35 +248,48 @@ def prepared_memory(memory: Memory, index: int, cfg: RegistrationConfig) -> Prep
     return cache[index]
 
 
+def prepare_memory(memory: Memory, cfg: RegistrationConfig) -> None:
+    """Every memory object's registration features, computed once with the map (so a query
+    pays only for its own detections)."""
+    for index in range(len(memory)):
+        prepared_memory(memory, index, cfg)
+
+
 def localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: Memory,
              cfg: LocalizerConfig = LocalizerConfig(), seed: int = 0) -> LocalizationResult:
     """Camera-to-world pose of a query frame from its camera-frame object observations."""
     t0 = time.perf_counter()
+    clock = _Clock()
     if len(embeddings) != len(objects):
         raise ValueError(f"{len(objects)} objects but {len(embeddings)} embeddings")
     keep = [i for i, o in enumerate(objects) if o.pixel_count >= cfg.min_pixels]
     objects = [objects[i] for i in keep]
     emb = np.asarray(embeddings)[keep]
     if len(objects) < cfg.min_objects:
+        clock.add("candidates", t0)
         return LocalizationResult("too_few_objects", None, num_detections=len(objects),
-                                  time_s=time.perf_counter() - t0)
+                                  time_s=time.perf_counter() - t0, timings=clock.seconds)
     dist = memory.distances(emb)
     # Lazily, best first: enumeration stops once k_best assignments are chosen.
     cands = iter_candidates(dist, cfg, np.array([o.pixel_count for o in objects]))
     chosen = select_candidates(cands, cfg.k_best)
+    clock.add("candidates", t0)
     if not chosen:
         return LocalizationResult("no_candidates", None, num_detections=len(objects),
-                                  time_s=time.perf_counter() - t0)
+                                  time_s=time.perf_counter() - t0, timings=clock.seconds)
     rcfg = cfg.registration
     det_prep: dict[int, PreparedObject] = {}
 
     def pairs(c: Candidate):
+        since = time.perf_counter()
         for d in c.detections:
             if d not in det_prep:
                 det_prep[d] = prepare_object(objects[d].points, objects[d].colors, rcfg,
                                              viewpoint=np.zeros(3))
-        return [det_prep[d] for d in c.detections], [prepared_memory(memory, a, rcfg)
-                                                     for a in c.memory]
+        prepared = ([det_prep[d] for d in c.detections],
+                    [prepared_memory(memory, a, rcfg) for a in c.memory])
+        clock.add("fpfh", since)
+        return prepared
 
     # In score order: RANSAC (cheap); a pose that already overlaps the map well is refined at
     # once and may end the search. Afterwards the best-overlapping of the rest get ICP, up to
@@ -269,7 +301,10 @@ def localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: M
 
     def do_refine(i: int) -> bool:
         nonlocal best
-        res = refine(*pairs(chosen[i]), coarse[i], rcfg)
+        prepared = pairs(chosen[i])
+        since = time.perf_counter()
+        res = refine(*prepared, coarse[i], rcfg)
+        clock.add("icp", since)
         refined[i] = res
         tried[i].update(fitness=res.fitness, rmse=res.inlier_rmse)
         if best is None or (res.fitness, -res.inlier_rmse) > (best[1].fitness,
@@ -280,7 +315,10 @@ def localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: M
     accept = cfg.accept_fitness if cfg.accept_fitness is not None else float("inf")
     done = False
     for i, c in enumerate(chosen):
-        coarse.append(coarse_align(*pairs(c), rcfg, seed=seed))
+        prepared = pairs(c)
+        since = time.perf_counter()
+        coarse.append(coarse_align(*prepared, rcfg, seed=seed))
+        clock.add("ransac", since)
         tried.append({"score": c.score, "detections": list(c.detections),
                       "memory": list(c.memory), "ransac_overlap": coarse[i].overlap})
         if coarse[i].overlap >= accept and len(refined) < cfg.refine_top and do_refine(i):
@@ -300,4 +338,4 @@ def localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: M
     return LocalizationResult(status, res.transform, res.fitness, res.inlier_rmse, c,
                               len(objects), len(coarse), len(refined), elapsed, tried,
                               num_correct_pairs=correct_pairs(c, objects, memory),
-                              num_pairs=len(c.detections))
+                              num_pairs=len(c.detections), timings=clock.seconds)

@@ -205,13 +205,21 @@ def _uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
 
 
 def scatter_poses(site: SurfaceSite, half: tuple[float, float], tries: int) -> Iterator:
-    """Anywhere on the surface, at any yaw (the object's bounding circle kept inside)."""
+    """Anywhere on the surface: every other try square to its edges (a small turn), the others
+    at any yaw (the object's bounding circle kept inside)."""
     x0, y0, x1, y1 = site.rect
     radius = float(np.hypot(*half))
-    for _ in range(tries):
-        yield (_uniform(site.rng, x0 + radius, x1 - radius),
-               _uniform(site.rng, y0 + radius, y1 - radius),
-               float(site.rng.uniform(-np.pi, np.pi)))
+    for k in range(tries):
+        if k % 2 == 0:  # square to the support's edges, as most things are put down
+            quarter = int(site.rng.integers(4))
+            hx, hy = (half if quarter % 2 == 0 else half[::-1])
+            hx, hy = hx + 0.1 * hy, hy + 0.1 * hx  # the small turn below
+            yield (_uniform(site.rng, x0 + hx, x1 - hx), _uniform(site.rng, y0 + hy, y1 - hy),
+                   quarter * np.pi / 2 + float(site.rng.normal(0, 0.05)))
+        else:
+            yield (_uniform(site.rng, x0 + radius, x1 - radius),
+                   _uniform(site.rng, y0 + radius, y1 - radius),
+                   float(site.rng.uniform(-np.pi, np.pi)))
 
 
 def back_poses(site: SurfaceSite, half: tuple[float, float], tries: int) -> Iterator:
@@ -230,9 +238,9 @@ def front_poses(site: SurfaceSite, half: tuple[float, float], tries: int) -> Ite
     """Near the front edge (+y), facing the user: a laptop, a book, a phone."""
     x0, y0, x1, y1 = site.rect
     slack = float(np.hypot(*half)) - min(half)  # room for the turn
-    for _ in range(tries):
+    for k in range(tries):
         yield (_uniform(site.rng, x0 + half[0] + slack, x1 - half[0] - slack),
-               y1 - half[1] - slack - _uniform(site.rng, 0.0, 0.12),
+               y1 - half[1] - slack - _uniform(site.rng, 0.0, 0.12 + 0.01 * k),
                float(site.rng.normal(0, 0.2)))
 
 

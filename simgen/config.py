@@ -91,9 +91,8 @@ class RoomProgram:
                                  "supports, walls and floor); their counts scale with "
                                  "clutter_density")
     clutter_density: float = option(1.0, range=(0.0, 4.0),
-                                    help="scales the clutter counts in this room type (0 = no "
-                                         "clutter; rules placed next to each `per` instance "
-                                         "keep their count per instance)")
+                                    help="scales the room-level clutter counts in this room "
+                                         "type (rules with `per` keep their count per instance)")
     floor_colour: tuple[float, float, float] = option((0.55, 0.5, 0.45), range=(0.0, 1.0),
                                                       help="linear RGB")
     wall_colour: tuple[float, float, float] = option((0.85, 0.84, 0.8), range=(0.0, 1.0),

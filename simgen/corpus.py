@@ -198,12 +198,12 @@ def write_manifest(out: Path, entries: dict[int, dict]) -> None:
 def check_corpus_output(out: Path, request: dict, resume: bool, overwrite: bool) -> None:
     """Refuse, before anything is written, what the flags do not allow; same rules as one
     scene's build (nothing existing is touched without --resume or --overwrite)."""
-    from simgen.build import _check_out_location
+    from simgen.build import LOCK_NAME, _check_out_location
 
     _check_out_location(out)
     if out.exists() and not out.is_dir():
         raise UserError(f"output path exists and is not a folder: {out}")
-    if not out.exists() or not any(out.iterdir()):
+    if not out.exists() or not any(p.name != LOCK_NAME for p in out.iterdir()):
         if resume and not overwrite:
             raise UserError(f"nothing to resume: no corpus at {out}")
         return
@@ -252,7 +252,7 @@ def build_corpus(preset, options, out: Path, scenes: int, *, executor: str = "lo
     """Build (or finish) the corpus of `scenes` seeds from options.seed; returns its summary."""
     from tqdm import tqdm
 
-    from simgen.build import is_simgen_build, validate_options
+    from simgen.build import LOCK_NAME, StageLock, is_simgen_build, validate_options
     from simgen.executors import get_executor, run_jobs
 
     out = Path(out)
@@ -271,9 +271,11 @@ def build_corpus(preset, options, out: Path, scenes: int, *, executor: str = "lo
     jobs, finished = plan_corpus(out, preset, options, scenes, overwrite)
     kept = len(finished)
     bars: list = []
+    locks: list[StageLock] = []
 
     def start() -> None:  # the executor is ready (Ray joined): only now is anything written
         out.mkdir(parents=True, exist_ok=True)
+        locks.append(StageLock.acquire(out))  # OUT/.lock: one corpus build at a time in OUT
         write_text_atomic(out / CORPUS_FILE, json.dumps(request, indent=1) + "\n")
         write_manifest(out, finished)
         bars.append(tqdm(total=scenes, initial=kept, unit="scene", desc=f"corpus {out.name}",
@@ -294,9 +296,12 @@ def build_corpus(preset, options, out: Path, scenes: int, *, executor: str = "lo
                      on_done=done, address=ray_address, label=lambda job: scene_name(job.index))
         else:
             start()
+        (out / LOCK_NAME).unlink(missing_ok=True)
     finally:
         for bar in bars:
             bar.close()
+        for lock in locks:
+            lock.release()
     if overwrite:  # scenes of an older, larger corpus are not part of this one
         for extra in scene_folders(out):
             m = SCENE_NAME.match(extra.name)

@@ -3,9 +3,10 @@ text and the error for an unknown name all read one list.
 
     local   a pool of processes on this machine (the default): one fresh process per scene,
             as many at once as the CPUs allow at --workers CPUs per scene
-    ray     each scene a Ray task asking for --workers CPUs, on a local Ray or on the cluster
-            --ray-address names ('auto': the one this machine belongs to); a scene whose worker
-            is lost is retried (an interrupted scene resumes from its staging folder)
+    ray     each scene a Ray task asking for --workers CPUs (a fresh worker process each), on a
+            local Ray or on the cluster --ray-address names ('auto': the one this machine
+            belongs to); a scene whose worker is lost is retried (an interrupted scene resumes
+            from its staging folder)
 
 An executor gets ready (Ray: started or joined, its CPUs checked), calls `on_start()`, then runs
 `task(job)` for every job and calls `on_done(job, result)` in this process as each one finishes,
@@ -193,8 +194,9 @@ def run_ray(task, jobs, *, cpus_per_task, on_start, on_done, address=None, label
             raise UserError(f"--workers {cpus_per_task}: each scene asks Ray for that many CPUs, "
                             f"but its largest node has {most:g}; give fewer --workers")
         on_start()
+        # max_calls=1: a fresh worker process per scene, as in the local pool
         remote = ray.remote(num_cpus=cpus_per_task, max_retries=RAY_MAX_RETRIES,
-                            retry_exceptions=False)(task)
+                            retry_exceptions=False, max_calls=1)(task)
         pending = {remote.remote(job): job for job in jobs}
         failure: BaseException | None = None
         try:

@@ -174,17 +174,18 @@ class RoomFurnisher:
             self.apply_floor(choices, arrangement, self.count_for(rule, density))
 
     def draw_count(self, rule: FurnitureRule, density: float = 1.0) -> int:
-        """One draw of the rule's count, scaled by `density` (rounded at random, unbiased)."""
+        """One draw of the rule's count; a room-level count (no `per`) is scaled by `density`
+        (rounded at random, unbiased). A count per instance is never scaled: it is how many
+        each desk or seat gets."""
         n = int(self.rng.integers(rule.count[0], rule.count[1] + 1))
-        if density != 1.0:
+        if density != 1.0 and rule.per is None:
             n = int(np.floor(n * density + self.rng.random()))
         return n
 
     def count_for(self, rule: FurnitureRule, density: float = 1.0) -> int:
-        n = self.draw_count(rule, density)
         if rule.per is not None:
-            return n * len(self.by_class.get(rule.per, []))
-        return n
+            return sum(self.draw_count(rule) for _ in self.by_class.get(rule.per, []))
+        return self.draw_count(rule, density)
 
     def apply_floor(self, choices, arrangement: arr.Arrangement, count: int) -> None:
         if arrangement.slots:
@@ -250,14 +251,14 @@ class RoomFurnisher:
                 x, y, yaw = surface.to_local(anchor.instance.pose)
                 a = arr.Anchor(x, y, yaw, tuple(float(v) for v in np.max(
                     np.abs(anchor.local_bounds[:, :2]), axis=0)))
-                out += [(surface, a)] * self.draw_count(rule)  # anchored: density aside
+                out += [(surface, a)] * self.draw_count(rule)
             return out
         supports = [p for p in self.by_class.get(rule.on or "", []) if "top" in p.surfaces]
         if not supports:
             return out
         if rule.per is not None:
             for s in supports:
-                out += [(s.surfaces["top"], None)] * self.draw_count(rule, density)
+                out += [(s.surfaces["top"], None)] * self.draw_count(rule)
         else:
             n = self.draw_count(rule, density)
             out = [(supports[int(self.rng.integers(len(supports)))].surfaces["top"], None)

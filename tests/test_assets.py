@@ -421,3 +421,28 @@ def test_use_assets_parses_again_only_when_a_file_changed(folder):
     trimesh.creation.box(extents=(0.5, 0.2, 0.1)).export(folder / "box.obj")
     second = assets.use_assets(folder)
     assert second is not first and catalog.get_model("crate/red").size == (0.5, 0.2, 0.1)
+
+
+def test_wall_mounted_assets_hang_on_a_wall_at_their_mount_height(folder):
+    (folder / "assets.toml").write_text('''
+[[models]]
+cls = "poster"
+model = "flat"
+file = "box.obj"
+size = [0.6, 0.02, 0.4]
+placement = "wall_mounted"
+mount_height = 1.4
+rooms = ["office"]
+count = [2, 2]
+''')
+    gen = generate_scene(preset_with(folder), TINY)
+    posters = [i for i in gen.instances if i.cls == "poster"]
+    assert len(posters) == 2
+    room = gen.plan.rooms[0].rect
+    inner = gen.plan.wall_thickness / 2
+    for p in posters:
+        (x0, y0, z0), (x1, y1, z1) = p.aabb
+        assert 1.4 - 0.05 - 1e-9 <= z0 <= 1.4 + 0.05 + 1e-9 and z1 - z0 == pytest.approx(0.4)
+        gaps = (x0 - room.x0, room.x1 - x1, y0 - room.y0, room.y1 - y1)
+        assert min(gaps) < inner + 0.03  # its back against one of the walls
+        assert p.support is None

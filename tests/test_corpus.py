@@ -212,3 +212,18 @@ def test_reid_over_a_corpus_keeps_scenes_apart(corpus, tmp_path):
                    ((pid, v["scene"]) for pid, v in meta["pids"].items()))
     assert [scene for _, scene in order] == sorted(scene for _, scene in order)
     assert (out / "market1501" / "Market-1501-v15.09.15" / "query").is_dir()
+
+
+def test_one_corpus_build_at_a_time(tmp_path, capsys):
+    from simgen.build import StageLock
+
+    out = tmp_path / "busy"
+    out.mkdir()
+    held = StageLock.acquire(out)  # as a running corpus build holds OUT/.lock
+    try:
+        assert main(["build", "--scenes", "1", *TINY, "--out", str(out), "--quiet"]) == 2
+    finally:
+        held.release()
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"another simgen build (pid {os.getpid()}) is writing" in err
+    assert sorted(p.name for p in out.iterdir()) == [".lock"]  # nothing else written

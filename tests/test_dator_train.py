@@ -421,3 +421,40 @@ def test_old_checkpoints_still_load_and_resume(trained, toy_root, tmp_path):
     assert resumed["run"] == {"eval_every": 0, "random_backbone": False}
     # The schedule of a checkpoint without one is the one it was started with (nominal steps).
     assert resumed["schedule"] == {"total_steps": 2 * 6, "warmup_steps": 3}
+
+
+# ---------------------------------------------------------------- speed without other results
+
+
+def test_two_path_threads_give_the_same_bits_as_one(toy_root, tmp_path):
+    config = toy_config()
+    runs = {}
+    for n in (1, 2):
+        out = tmp_path / f"paths{n}"
+        result = train(toy_root, config, out, epochs=2, max_steps=7, eval_every=0,
+                       progress=False, path_threads=n, threads=1)
+        assert result["global_step"] == 7
+        runs[n] = read_checkpoint(out / "last.pt")
+        runs[n]["log"] = [{k: r[k] for k in ("loss", "ce", "triplet", "lr")} for r in _log(out)]
+    one, two = runs[1], runs[2]
+    assert one["log"] == two["log"]
+    assert one["model"].keys() == two["model"].keys()
+    for key, value in one["model"].items():
+        assert torch.equal(value, two["model"][key]), key
+    moved = [k for k, v in one["model"].items()
+             if v.is_floating_point() and "rgb_backbone" in k and "lora" not in k]
+    initial = dator.model.build_model(config, 8, seed=0).state_dict()
+    assert any(not torch.equal(one["model"][k], initial[k]) for k in moved)  # it trained
+    with pytest.raises(UserError, match="--path-threads must be 1 or 2, got 3"):
+        train(toy_root, config, tmp_path / "bad", path_threads=3, progress=False)
+
+
+def test_bf16_refused_on_a_cpu_without_it(toy_root, tmp_path, monkeypatch):
+    import dator.train as train_module
+
+    config = toy_config().replace(train={"bf16": True})
+    monkeypatch.setattr(train_module, "cpu_has_bf16", lambda: False)
+    with pytest.raises(UserError, match="sets train.bf16, but this CPU has no bf16 instructions"):
+        train(toy_root, config, tmp_path / "bf16", max_steps=1, eval_every=0, progress=False,
+              device="cpu")
+    assert not (tmp_path / "bf16").exists()  # refused before anything was written

@@ -337,3 +337,56 @@ def test_localize_is_deterministic(scene):
     right = sum(by_id.get(kept[d].instance_id) == m
                 for d, m in zip(a.candidate.detections, a.candidate.memory, strict=True))
     assert a.num_correct_pairs == right and a.num_pairs == len(a.candidate.detections)
+
+
+# ---------------------------------------------------------------- time split
+
+
+def test_time_split_and_memory_features_once(scene):
+    from eval.localizer import TIME_STEPS, prepare_memory
+
+    _, map_obs, _, query = scene
+    emb = make_embedder("random").embed(query)
+    cfg = LocalizerConfig(k_best=3)
+    lazy = _memory(map_obs, "random")
+    a = localize(query, emb, lazy, cfg, seed=5)
+    prepared = _memory(map_obs, "random")
+    prepare_memory(prepared, cfg.registration)
+    cache = prepared.cache[("prepared", cfg.registration)]
+    assert sorted(cache) == list(range(len(prepared)))  # every object, before any query
+    before = dict(cache)
+    b = localize(query, emb, prepared, cfg, seed=5)
+    assert all(cache[k] is before[k] for k in before) and len(cache) == len(before)
+    assert np.array_equal(a.pose, b.pose) and a.fitness == b.fitness  # same result
+    for res in (a, b):
+        assert tuple(res.timings) == TIME_STEPS
+        assert all(v >= 0 for v in res.timings.values())
+        assert res.num_registered == 3 and res.timings["ransac"] > 0 and res.timings["icp"] > 0
+        assert sum(res.timings.values()) <= res.time_s
+    few = localize(query[:2], emb[:2], prepared, cfg)
+    assert few.status == "too_few_objects"
+    assert few.timings["candidates"] > 0
+    assert few.timings["fpfh"] == few.timings["ransac"] == few.timings["icp"] == 0.0
+
+
+def test_results_json_has_the_time_split(tmp_path):
+    import json
+
+    from eval.localize_cmd import LocalizeOptions, localize_dataset
+    from eval.synthetic import write_box_dataset
+
+    data = write_box_dataset(tmp_path / "scene", frames=12,
+                             camera=CameraModel.from_fov(160, 120, 70.0))
+    options = LocalizeOptions(embedders=("oracle",), protocols=("same",), map_every=4,
+                              query_every=8, query_offset=2, k_best=2)
+    localize_dataset(data, options, tmp_path / "loc", progress=False, echo=False)
+    queries = json.loads((tmp_path / "loc" / "results.json").read_text())["queries"]
+    assert len(queries) == 2
+    for q in queries:
+        split = q["time_split_s"]
+        assert list(split) == ["perception", "embedding", "candidates", "fpfh", "ransac", "icp"]
+        assert split["embedding"] == q["time_embed_s"]
+        assert split["perception"] + split["embedding"] + q["time_localize_s"] == pytest.approx(
+            q["time_s"])
+        assert sum(split.values()) <= q["time_s"] + 1e-9
+        assert q["status"] == "ok" and split["ransac"] > 0

@@ -1,0 +1,191 @@
+"""Generation cost against building size: `simgen build --rooms R --frames 60 --sequences 1
+--workers 1` for R = 1, 2, 4, 8, 16, 32, one process per build. Per build: generation seconds
+(everything before the first rendered frame: layout, furnishing, settling, lights, trajectories,
+scene.glb), render frames per second, peak memory (the process's maximum resident set), instances.
+Writes bench/results/<name>.{json,md}.
+
+    python bench/scale.py [--rooms 1,2,4,8,16,32] [--current REV] [--baseline REV] [--name scale]
+
+The builds use the work tree's code, or with --current REV the code of git revision REV;
+--baseline REV runs the same builds with the code of revision REV too (revisions are extracted
+with `git archive` into a temporary folder: nothing in the work tree changes), interleaved room
+count by room count, so that load from other processes hits both alike: the table puts the two side by
+side. The issue's target: generation at 32 rooms <= 8x that at 4 rooms (same seed), and the
+32-room build under 45 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "bench" / "results"
+DEFAULT_ROOMS = (1, 2, 4, 8, 16, 32)
+
+# Runs `simgen build` in this process and prints its summary with the peak memory. The build's
+# summary is taken from simgen.build.build's return value (the CLI prints only a line).
+PROBE = """
+import json, resource, sys
+import simgen.build as b
+summary = {}
+def recorded(*args, **kwargs):
+    summary.update(real(*args, **kwargs))
+    return summary
+real, b.build = b.build, recorded
+from simgen.cli import main
+code = main(sys.argv[1:])
+peak = max(resource.getrusage(r).ru_maxrss for r in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+print(json.dumps({"code": code, "summary": summary, "peak_kib": peak}))
+"""
+
+
+def load() -> float:
+    return os.getloadavg()[0]
+
+
+def run_build(code_root: Path, rooms: int, args: argparse.Namespace, out: Path) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(code_root), PYOPENGL_PLATFORM="egl")
+    cmd = [sys.executable, "-c", PROBE, "build", "--rooms", str(rooms), "--seed", str(args.seed),
+           "--frames", str(args.frames), "--sequences", "1", "--workers", "1", "--size", args.size,
+           "--preset", args.preset, "--out", str(out), "--quiet"]
+    started, load_before = time.perf_counter(), load()
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=code_root, env=env)
+    wall = time.perf_counter() - started
+    lines = proc.stdout.strip().splitlines()
+    if proc.returncode != 0 or not lines:
+        raise SystemExit(f"build --rooms {rooms} in {code_root} failed: "
+                         f"{(proc.stderr.strip().splitlines() or ['?'])[-1]}")
+    result = json.loads(lines[-1])
+    s = result["summary"]
+    return {"rooms": rooms, "instances": s["instances"], "generate_s": s["seconds_generate"],
+            "render_fps": round(s["frames_rendered"] / s["seconds_render"], 2)
+            if s["seconds_render"] > 0 else None,
+            "frames": s["frames_rendered"], "total_s": round(wall, 2),
+            "peak_mib": round(result["peak_kib"] / 1024, 1),
+            "load_1min": [round(load_before, 2), round(load(), 2)]}
+
+
+def resolve(rev: str) -> str:
+    """`rev` with its short commit hash, e.g. 'HEAD (3cb95dd)'."""
+    proc = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise SystemExit(f"{rev}: not a git revision here")
+    short = proc.stdout.strip()
+    return rev if short == rev else f"{rev} ({short})"
+
+
+def extract(rev: str, folder: Path) -> Path:
+    """The tree of git revision `rev` in `folder` (git archive: the work tree is left alone)."""
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", rev],
+                             capture_output=True)
+    if archive.returncode != 0:
+        raise SystemExit(f"--baseline {rev}: {archive.stderr.decode().strip()}")
+    folder.mkdir(parents=True)
+    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive.stdout, check=True)
+    return folder
+
+
+def ratio(rows: list[dict], hi: int, lo: int) -> float | None:
+    by = {r["rooms"]: r["generate_s"] for r in rows}
+    return round(by[hi] / by[lo], 2) if hi in by and lo in by and by[lo] > 0 else None
+
+
+def markdown(report: dict) -> str:
+    current, baseline = report["current"], report.get("baseline")
+    head = "| rooms | instances | generation s | frames | render fps | peak MiB | build s |"
+    rule = "|---:|---:|---:|---:|---:|---:|---:|"
+    if baseline:
+        head += " baseline: generation s | frames | render fps | build s |"
+        rule += "---:|---:|---:|---:|"
+    lines = [head, rule]
+    base = {r["rooms"]: r for r in baseline or []}
+    for r in current:
+        row = (f"| {r['rooms']} | {r['instances']} | {r['generate_s']:.2f} | {r['frames']} | "
+               f"{r['render_fps']} | {r['peak_mib']:.0f} | {r['total_s']:.1f} |")
+        if baseline:
+            b = base.get(r["rooms"])
+            row += (f" {b['generate_s']:.2f} | {b['frames']} | {b['render_fps']} | "
+                    f"{b['total_s']:.1f} |" if b else " - | - | - | - |")
+        lines.append(row)
+    m = report["meta"]
+    code = f"Code of {m['current_rev']}" if m.get("current_rev") else "The work tree's code"
+    if baseline:
+        code += f", baseline: code of {report['baseline_rev']}"
+    lines += ["", f"{code}; `simgen build --rooms R --seed {m['seed']} --frames {m['frames']} --sequences 1 "
+              f"--workers 1 --size {m['size']} --preset {m['preset']}`, one process per build, "
+              f"rooms in the order {', '.join(map(str, m['rooms']))}"
+              + (", each room count built by both codes one after the other" if baseline else "")
+              + f"; Python {m['python']}, {m['cpus']} CPUs. 1-min load average "
+              f"{m['load_start']} at the start, {m['load_end']} at the end (the machine is shared:"
+              " figures under load are upper bounds).",
+              "",
+              "frames: frames rendered (--frames caps the sequence; a tour shorter than that "
+              "saves fewer). build s: the whole build process, start to exit.",
+              "",
+              f"Generation at 32 rooms / at 4 rooms: {report['ratio_32_4']} "
+              "(target <= 8)"
+              + (f"; {report['baseline_rev']}: {report['baseline_ratio_32_4']}" if baseline else "")
+              + "."]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rooms", default=",".join(map(str, DEFAULT_ROOMS)),
+                    help="room counts, comma-separated (default 1,2,4,8,16,32)")
+    ap.add_argument("--frames", type=int, default=60, help="frames of the one sequence (60)")
+    ap.add_argument("--size", default="640x480", help="image size (640x480)")
+    ap.add_argument("--seed", type=int, default=0, help="scene seed (0)")
+    ap.add_argument("--preset", default="default", help="preset (default)")
+    ap.add_argument("--current", metavar="REV", help="build with this git revision's code "
+                    "(default: the work tree)")
+    ap.add_argument("--baseline", metavar="REV", help="also build with the code of this git revision")
+    ap.add_argument("--name", default="scale", help="results file stem under bench/results/")
+    args = ap.parse_args()
+    try:
+        rooms = [int(r) for r in args.rooms.split(",")]
+    except ValueError:
+        ap.error(f"--rooms: {args.rooms!r} is not a comma-separated list of integers")
+    report = {"meta": {"rooms": rooms, "frames": args.frames, "size": args.size, "seed": args.seed,
+                       "preset": args.preset, "python": platform.python_version(),
+                       "cpus": os.cpu_count(), "load_start": round(load(), 2)},
+              "current": []}
+    with tempfile.TemporaryDirectory(prefix="simgen-scale-") as tmp:
+        tmp = Path(tmp)
+        code_root, base_root = ROOT, None
+        if args.current:
+            code_root = extract(args.current, tmp / "current")
+            report["meta"]["current_rev"] = resolve(args.current)
+        if args.baseline:
+            base_root = extract(args.baseline, tmp / "baseline")
+            report["baseline_rev"], report["baseline"] = resolve(args.baseline), []
+        for r in rooms:
+            row = run_build(code_root, r, args, tmp / f"current_{r}")
+            report["current"].append(row)
+            print(json.dumps({"code": "current", **row}), flush=True)
+            if base_root is not None:
+                row = run_build(base_root, r, args, tmp / f"baseline_{r}")
+                report["baseline"].append(row)
+                print(json.dumps({"code": report["baseline_rev"], **row}), flush=True)
+    report["meta"]["load_end"] = round(load(), 2)
+    report["ratio_32_4"] = ratio(report["current"], 32, 4)
+    if args.baseline:
+        report["baseline_ratio_32_4"] = ratio(report["baseline"], 32, 4)
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{args.name}.json").write_text(json.dumps(report, indent=1) + "\n")
+    (RESULTS / f"{args.name}.md").write_text(markdown(report))
+    print(markdown(report))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,168 @@
+"""One optimiser step of DATOR training, serial or with the two encoders in two threads.
+
+    serial_step(model, batch, optimizer, scheduler, config, device)       one thread (and DDP)
+    with PathThreads() as paths:
+        losses, next_batch = paths.step(model, batch, optimizer, scheduler, config, device,
+                                        prefetch=lambda: make_batch(step + 1))
+
+The RGB and depth backbones share nothing until the fusion, and they are most of a step's work
+(the tiny config: ~3/4). PathThreads runs one of them in a worker thread, forward and backward,
+while the calling thread runs the other; the fusion, heads and losses run in between on the
+calling thread, and meanwhile the worker builds the next batch (prefetch). So two threads keep
+two cores busy with one torch intra-op thread each: no OpenMP team waiting on itself (two
+intra-op threads on our busy 2-core machines were 3x slower than one).
+
+The backward is cut at the encoders' outputs: the loss is back-propagated to detached copies of
+f_rgb^enc and f_depth^enc, then each encoder's graph from its copy's gradient. The cut is made in
+serial_step too, and every tensor is computed by the same operations in the same order in either
+case, so a run gives the same bits with one thread or two (tests/test_dator_train.py checks it).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import nullcontext
+
+import torch
+
+from dator.config import DatorConfig
+from dator.data import TrainBatch
+from dator.losses import path_loss, reid_loss
+
+
+def cpu_has_bf16() -> bool:
+    """Whether this CPU computes bf16 natively (avx512_bf16 / AMX, as oneDNN reports it);
+    without, autocast emulates it, far slower than fp32."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def _tensors(batch: TrainBatch, device):
+    return (torch.from_numpy(batch.rgb).to(device, non_blocking=True),
+            torch.from_numpy(batch.depth).to(device, non_blocking=True),
+            torch.from_numpy(batch.keep_rgb).to(device),
+            torch.from_numpy(batch.keep_depth).to(device),
+            torch.from_numpy(batch.labels).to(device))
+
+
+def _autocast(config: DatorConfig, device):
+    if config.train.bf16:
+        return torch.autocast(device.type, dtype=torch.bfloat16)
+    return nullcontext()
+
+
+def total_loss(out, labels, keep_rgb, keep_depth, config: DatorConfig):
+    """(loss, ce, triplet, aux): CE + batch-hard triplet, plus the auxiliary per-path losses."""
+    t = config.train
+    loss, ce, triplet = reid_loss(
+        out.logits, out.feat, labels, label_smoothing=t.label_smoothing, margin=t.triplet_margin
+    )
+    aux = torch.zeros((), device=loss.device)
+    if out.path_logits is not None and t.path_loss_weight > 0:
+        for logits, feat, keep in zip(out.path_logits, out.path_feats, (keep_rgb, keep_depth),
+                                      strict=True):
+            aux = aux + path_loss(logits, feat, labels, keep,
+                                  label_smoothing=t.label_smoothing, margin=t.triplet_margin)
+        loss = loss + t.path_loss_weight * aux
+    return loss, ce, triplet, aux
+
+
+def _cut(features: torch.Tensor) -> torch.Tensor:
+    """A leaf copy of an encoder's output: the loss's backward stops there."""
+    return features.detach().requires_grad_(features.requires_grad)
+
+
+def _encoder_backward(features: torch.Tensor, leaf: torch.Tensor) -> None:
+    if features.requires_grad and leaf.grad is not None:
+        torch.autograd.backward(features, leaf.grad)
+
+
+def _finish(out, tensors, config) -> tuple[list[float], torch.Tensor]:
+    _, _, keep_rgb, keep_depth, labels = tensors
+    loss, ce, triplet, aux = total_loss(out, labels, keep_rgb, keep_depth, config)
+    return [loss.item(), ce.item(), triplet.item(), aux.item()], loss
+
+
+def serial_step(model, batch: TrainBatch, optimizer, scheduler, config: DatorConfig, device,
+                cut: bool | None = None) -> list[float]:
+    """One step on the calling thread. cut: back-propagate through the encoders' cut (the bits
+    PathThreads gives); default yes, except for a DDP wrapper, whose gradient hooks need the
+    whole forward and backward to go through it."""
+    tensors = _tensors(batch, device)
+    rgb, depth, keep_rgb, keep_depth, _ = tensors
+    optimizer.zero_grad(set_to_none=True)
+    if cut is None:
+        cut = not isinstance(model, torch.nn.parallel.DistributedDataParallel)
+    if not cut:
+        with _autocast(config, device):
+            out = model(rgb, depth, keep_rgb=keep_rgb, keep_depth=keep_depth)
+        losses, loss = _finish(out, tensors, config)
+        loss.backward()
+    else:
+        with _autocast(config, device):
+            f_rgb, f_depth = model.encode_rgb(rgb), model.encode_depth(depth)
+            leaves = _cut(f_rgb), _cut(f_depth)
+            out = model.fuse(*leaves, model.grid_of(rgb), keep_rgb, keep_depth)
+        losses, loss = _finish(out, tensors, config)
+        loss.backward()
+        _encoder_backward(f_rgb, leaves[0])
+        _encoder_backward(f_depth, leaves[1])
+    optimizer.step()
+    scheduler.step()
+    return losses
+
+
+class PathThreads:
+    """A worker thread for the RGB encoder and the next batch (see the module doc)."""
+
+    def __init__(self) -> None:
+        self.pool: ThreadPoolExecutor | None = None
+
+    def __enter__(self) -> PathThreads:
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dator-rgb")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        assert self.pool is not None
+        self.pool.shutdown(wait=True, cancel_futures=True)
+        self.pool = None
+
+    def submit(self, fn: Callable, *args) -> Future:
+        assert self.pool is not None, "use PathThreads as a context manager"
+        return self.pool.submit(fn, *args)
+
+    def step(self, model, batch: TrainBatch, optimizer, scheduler, config: DatorConfig, device,
+             prefetch: Callable[[], TrainBatch] | None = None
+             ) -> tuple[list[float], Future | None]:
+        """serial_step's result, computed in two threads; and the future of prefetch()."""
+        tensors = _tensors(batch, device)
+        rgb, depth, keep_rgb, keep_depth, _ = tensors
+        optimizer.zero_grad(set_to_none=True)
+
+        def encode_rgb():  # autocast and grad mode are per thread: set them here too
+            with torch.enable_grad(), _autocast(config, device):
+                return model.encode_rgb(rgb)
+
+        rgb_future = self.submit(encode_rgb)
+        with _autocast(config, device):
+            f_depth = model.encode_depth(depth)
+        f_rgb = rgb_future.result()
+        upcoming = self.submit(prefetch) if prefetch is not None else None
+        with _autocast(config, device):
+            leaves = _cut(f_rgb), _cut(f_depth)
+            out = model.fuse(*leaves, model.grid_of(rgb), keep_rgb, keep_depth)
+        losses, loss = _finish(out, tensors, config)
+        loss.backward()
+        rgb_backward = self.submit(_encoder_backward, f_rgb, leaves[0])
+        _encoder_backward(f_depth, leaves[1])
+        rgb_backward.result()
+        optimizer.step()
+        scheduler.step()
+        return losses, upcoming
+
+
+def as_batch(value: TrainBatch | Future) -> TrainBatch:
+    return value.result() if isinstance(value, Future) else value
