@@ -24,6 +24,9 @@ from simgen.limits import BUILD_LIMITS
 from simgen.scene import Door, FloorPlan, Instance, Room, WallBox
 
 STAGES = ("layout", "furnish", "light", "trajectory", "lighting")
+FRAME_STEPS = ("render", "sensor", "encode", "write", "wait")  # per-frame seconds, summed
+WRITER_THREADS = 2  # frames encoded and written at once, beside the rendering
+WRITER_BACKLOG = 4  # rendered frames held in memory before the renderer waits for the writer
 COMPLETE_MARKER = ".complete"
 BUILD_MARKER = ".simgen-build"  # in every staging and output folder: "simgen built this"
 BUILD_MARKER_TEXT = "simgen-build/1\n"
@@ -165,17 +168,70 @@ def make_renderer(scene: dict, camera: CameraModel, antialias: bool | None = Non
                          shadows=bool(looks.get("shadows", False)))
 
 
+class ThreadedFrameWriter:
+    """A SequenceWriter's frames written on a thread pool while the next frames render: a thread
+    encodes and writes one frame's PNGs, and frames.jsonl gets each frame's record in frame order
+    once its images are on disk, so after an interruption it still lists exactly the complete
+    frames, in order (--resume). At most `backlog` frames wait; a writing error (a full disk)
+    comes up in the rendering thread at a later write_frame or at close. Adds to `seconds`:
+    encode and write (thread time), wait (the renderer blocked on the writer)."""
+
+    def __init__(self, writer: SequenceWriter, seconds: dict, threads: int = WRITER_THREADS,
+                 backlog: int = WRITER_BACKLOG):
+        from collections import deque
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.writer, self.seconds, self.backlog = writer, seconds, backlog
+        self.pool = ThreadPoolExecutor(threads, thread_name_prefix="simgen-writer")
+        self.pending: deque = deque()
+
+    def write_frame(self, index: int, timestamp: float, rgb: np.ndarray, depth_m: np.ndarray,
+                    instance: np.ndarray, pose: np.ndarray, info: dict,
+                    depth_gt: np.ndarray | None = None) -> None:
+        future = self.pool.submit(self.writer.write_frame, index, timestamp, rgb, depth_m,
+                                  instance, pose, info, depth_gt=depth_gt, record=False)
+        self.pending.append((future, index, timestamp, pose, info))
+        while self.pending and (len(self.pending) > self.backlog or self.pending[0][0].done()):
+            self._record_first()
+
+    def _record_first(self) -> None:
+        future, index, timestamp, pose, info = self.pending[0]
+        t = time.perf_counter()
+        spent = future.result()
+        self.seconds["wait"] += time.perf_counter() - t
+        self.pending.popleft()
+        for step, sec in spent.items():
+            self.seconds[step] += sec
+        t = time.perf_counter()
+        self.writer.append_record(index, timestamp, pose, info)
+        self.seconds["write"] += time.perf_counter() - t
+
+    def close(self) -> None:
+        """Wait for every frame and record it."""
+        while self.pending:
+            self._record_first()
+        self.pool.shutdown()
+
+    def abort(self) -> None:
+        """After an error or an interrupt: drop the frames not started, let the running ones
+        finish, record none of them (a --resume renders them again)."""
+        self.pool.shutdown(wait=True, cancel_futures=True)
+        self.pending.clear()
+
+
 def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
                     camera: CameraModel, folder: Path, progress: bool = True,
-                    position: int = 0) -> int:
+                    position: int = 0, timings: dict | None = None) -> int:
     """Render and write the frames of one sequence that are not on disk yet; returns how many
-    were rendered. Runs in a worker process when --workers > 1."""
+    were rendered, and adds the seconds per FRAME_STEPS to `timings`. Runs in a worker process
+    when --workers > 1."""
     from tqdm import tqdm
 
     from simgen.light import frame_lighting
     from simgen.sensors.stream import SensorStream, sensor_of_scene
 
     lights = lights_from_dict(scene)
+    steps = dict.fromkeys(FRAME_STEPS, 0.0)
     sensor = sensor_of_scene(scene)
     writer = SequenceWriter(folder, camera, None if sensor.is_ideal else sensor.to_dict(),
                             depth_gt=not sensor.is_ideal)
@@ -190,25 +246,35 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
         if stream is not None:
             stream.resume_from(records[-1] if records else None, str(folder / "frames.jsonl"))
         renderer = make_renderer(scene, camera)
+        queued = ThreadedFrameWriter(writer, steps)
         try:
             bar = tqdm(todo, desc=folder.name, unit="frame", position=position, leave=True,
                        disable=not progress, initial=done, total=len(poses))
             for i in bar:
                 lighting = frame_lighting(profile, lights, i, len(poses))
+                t = time.perf_counter()
                 frame = renderer.render(poses[i], lighting)
+                steps["render"] += time.perf_counter() - t
                 rgb, depth, sensed = frame.rgb, frame.depth, {}
                 if stream is not None:
+                    t = time.perf_counter()
                     rgb, depth, sensed = stream.apply(i, frame.rgb, frame.depth, poses)
-                writer.write_frame(i, frame_time(scene["sequences"][seq_index], i), rgb, depth,
+                    steps["sensor"] += time.perf_counter() - t
+                queued.write_frame(i, frame_time(scene["sequences"][seq_index], i), rgb, depth,
                                    frame.instance, poses[i], {"lighting": lighting,
                                               "visible": {str(k): v for k, v in
                                                           frame.visible.items()},
                                               "rooms_drawn": list(frame.rooms_drawn), **sensed},
                                    depth_gt=None if stream is None else frame.depth)
+            queued.close()
         finally:
+            queued.abort()  # nothing left to do after close
             renderer.close()
     writer.finish(limit=len(poses))
     (folder / COMPLETE_MARKER).write_text("")
+    if timings is not None:
+        for step, sec in steps.items():
+            timings[step] = timings.get(step, 0.0) + sec
     return len(todo)
 
 
@@ -236,8 +302,9 @@ def frames_on_disk(folder: Path, camera: CameraModel, total: int, sensor=None) -
     return done
 
 
-def _render_job(args) -> int:
-    return render_sequence(*args)
+def _render_job(args) -> tuple[int, dict]:
+    timings: dict = {}
+    return render_sequence(*args, timings=timings), timings
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -557,11 +624,13 @@ def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: B
             continue
         jobs.append((scene, k, gen.poses[k], seq["_profile"], camera, folder, progress, k))
     t1 = time.perf_counter()
-    rendered = _run_jobs(jobs, options.workers)
+    rendered, steps = _run_jobs(jobs, options.workers)
     t_render = time.perf_counter() - t1
     from simgen.preview import make_preview
 
+    t2 = time.perf_counter()
     make_preview(stage, scene, gen.paths, stage / "preview.png")
+    steps = {"generate": t_gen, **steps, "preview": time.perf_counter() - t2}
     _publish(stage, out)
     per_class = Counter(i.cls for i in gen.instances)
     return {
@@ -570,20 +639,32 @@ def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: B
         "sequences": len(gen.sequences), "frames": sum(len(p) for p in gen.poses),
         "frames_rendered": rendered, "seconds_generate": round(t_gen, 2),
         "seconds_render": round(t_render, 2),
+        # per step; with --workers > 1 the frame steps are summed over the workers, and encode
+        # and write are writer-thread time beside the rendering
+        "seconds_steps": {step: round(sec, 3) for step, sec in steps.items()},
         "seconds_total": round(time.perf_counter() - t0, 2),
     }
 
 
-def _run_jobs(jobs: list[tuple], workers: int) -> int:
+def _sum_jobs(results: list[tuple[int, dict]]) -> tuple[int, dict]:
+    """Frames rendered and seconds per FRAME_STEPS over the sequences."""
+    timings = dict.fromkeys(FRAME_STEPS, 0.0)
+    for _, t in results:
+        for step, sec in t.items():
+            timings[step] += sec
+    return sum(n for n, _ in results), timings
+
+
+def _run_jobs(jobs: list[tuple], workers: int) -> tuple[int, dict]:
     if workers <= 1 or len(jobs) <= 1:
-        return sum(_render_job(j) for j in jobs)
+        return _sum_jobs([_render_job(j) for j in jobs])
     import multiprocessing as mp
 
     # spawn, not fork: an EGL context must not be shared with a forked child.
     pool = mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_init_worker,
                                         initargs=(os.getpid(),))
     try:
-        rendered = sum(pool.map(_render_job, jobs))
+        rendered = _sum_jobs(pool.map(_render_job, jobs))
         pool.close()
     except BaseException:
         pool.terminate()

@@ -15,6 +15,9 @@ from __future__ import annotations
 
 import json
 import math
+import struct
+import time
+import zlib
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
@@ -127,18 +130,50 @@ def frame_name(index: int) -> str:
 
 
 def encode_depth(depth_m: np.ndarray, scale: float = DEPTH_SCALE) -> np.ndarray:
-    """Metres -> uint16 TUM depth; readings beyond the 16-bit range become 0 (no reading)."""
-    raw = np.round(np.nan_to_num(depth_m, nan=0.0) * scale)
-    raw[(raw < 0) | (raw > 65535)] = 0
+    """Metres -> uint16 TUM depth; readings beyond the 16-bit range (and NaN) become 0 (no
+    reading)."""
+    raw = np.multiply(depth_m, scale)
+    np.rint(raw, out=raw)
+    raw[~((raw >= 0) & (raw <= 65535))] = 0
     return raw.astype(np.uint16)
 
 
-def _imwrite(path: Path, image: np.ndarray) -> None:
-    import cv2
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_UP = 2  # the filter type: each byte minus the byte above it
 
-    ok = cv2.imwrite(str(path), image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    if not ok:
-        raise OSError(f"could not write {path}")
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def encode_png(image: np.ndarray, level: int = 1, strategy: int = zlib.Z_DEFAULT_STRATEGY) -> bytes:
+    """A PNG file of an (H, W) grey or (H, W, 3) RGB image, 8- or 16-bit: every row Up-filtered
+    (numpy), then deflated at `level`/`strategy` (zlib). Measured on rendered frames, this is
+    half the CPU time of OpenCV's libpng at its fastest level (whose per-row filter search
+    dominates) for files of about the same size; zlib and numpy release the GIL, so frames
+    encode in parallel on threads."""
+    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
+        raise ValueError(f"encode_png: expected (H, W) or (H, W, 3), got {image.shape}")
+    if image.dtype not in (np.uint8, np.uint16):
+        raise ValueError(f"encode_png: expected uint8 or uint16, got {image.dtype}")
+    h, w = image.shape[:2]
+    bits = 8 * image.dtype.itemsize
+    rows = np.ascontiguousarray(image, dtype=">u2" if bits == 16 else np.uint8)
+    rows = rows.reshape(h, -1).view(np.uint8)
+    raw = np.empty((h, rows.shape[1] + 1), dtype=np.uint8)
+    raw[:, 0] = _PNG_UP
+    raw[0, 1:] = rows[0]
+    np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])  # modulo 256, as the filter is defined
+    deflate = zlib.compressobj(level, zlib.DEFLATED, 15, 9, strategy)
+    data = deflate.compress(raw) + deflate.flush()
+    header = struct.pack(">IIBBBBB", w, h, bits, 0 if image.ndim == 2 else 2, 0, 0, 0)
+    return (_PNG_SIGNATURE + _png_chunk(b"IHDR", header) + _png_chunk(b"IDAT", data)
+            + _png_chunk(b"IEND", b""))
+
+
+def _imwrite(path: Path, data: bytes) -> None:
+    with open(path, "wb") as f:
+        f.write(data)
 
 
 def _imread(path: Path, flags: int) -> np.ndarray:
@@ -311,15 +346,30 @@ class SequenceWriter:
 
     def write_frame(self, index: int, timestamp: float, rgb: np.ndarray, depth_m: np.ndarray,
                     instance: np.ndarray, pose: np.ndarray, info: dict,
-                    depth_gt: np.ndarray | None = None) -> None:
+                    depth_gt: np.ndarray | None = None, record: bool = True) -> dict:
+        """The frame's PNGs, then its frames.jsonl line. With `record=False` the line is left
+        to `append_record`, called in frame order once the images are on disk; frames may then
+        be written on several threads at once (each touches only its own files). Returns the
+        seconds spent {"encode": ..., "write": ...}."""
         name = frame_name(index)
         if (depth_gt is not None) != ("depth_gt" in self.streams):
             raise ValueError("depth_gt must be given exactly when the writer has the depth_gt stream")
+        scale = self.camera.depth_scale
+        t0 = time.perf_counter()
+        files = [("rgb", encode_png(np.asarray(rgb, dtype=np.uint8), 1, zlib.Z_RLE)),
+                 ("depth", encode_png(encode_depth(depth_m, scale))),
+                 ("instance", encode_png(np.asarray(instance, dtype=np.uint16)))]
         if depth_gt is not None:
-            _imwrite(self.folder / "depth_gt" / name, encode_depth(depth_gt, self.camera.depth_scale))
-        _imwrite(self.folder / "rgb" / name, np.ascontiguousarray(rgb[..., ::-1]))
-        _imwrite(self.folder / "depth" / name, encode_depth(depth_m, self.camera.depth_scale))
-        _imwrite(self.folder / "instance" / name, instance.astype(np.uint16))
+            files.insert(0, ("depth_gt", encode_png(encode_depth(depth_gt, scale))))
+        t1 = time.perf_counter()
+        for sub, data in files:
+            _imwrite(self.folder / sub / name, data)
+        if record:
+            self.append_record(index, timestamp, pose, info)
+        return {"encode": t1 - t0, "write": time.perf_counter() - t1}
+
+    def append_record(self, index: int, timestamp: float, pose: np.ndarray, info: dict) -> None:
+        """frames.jsonl's line for a frame whose images are on disk."""
         record = {"index": index, "timestamp": round(timestamp, 6),
                   "pose": np.round(pose, 9).tolist(), **info}
         with open(self.folder / "frames.jsonl", "a") as f:

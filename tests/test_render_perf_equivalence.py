@@ -115,3 +115,87 @@ def test_antialias_smooths_colour_and_leaves_ids_and_depth_exact(scene):
         assert np.array_equal(a.depth, b.depth)
         diff = np.abs(a.rgb.astype(int) - b.rgb.astype(int)).max(axis=2)
         assert 0 < (diff > 0).mean() < 0.2  # edges only
+
+
+# The frame writer: PNGs from simgen's encoder, written on threads.
+
+
+def test_png_encoder_round_trips_through_opencv(tmp_path):
+    import cv2
+
+    from simgen.dataset import encode_png
+
+    rng = np.random.default_rng(0)
+    images = [rng.integers(0, 256, (5, 7, 3), dtype=np.uint8),
+              rng.integers(0, 65536, (6, 3), dtype=np.uint16),
+              np.array([[0, 65535, 1], [256, 255, 32768]], dtype=np.uint16),
+              rng.integers(0, 256, (4, 9), dtype=np.uint8)]
+    for k, image in enumerate(images):
+        path = tmp_path / f"{k}.png"
+        path.write_bytes(encode_png(image))
+        back = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        assert back.dtype == image.dtype
+        np.testing.assert_array_equal(back[..., ::-1] if image.ndim == 3 else back, image)
+    with pytest.raises(ValueError, match="expected uint8 or uint16"):
+        encode_png(np.zeros((2, 2), dtype=np.float32))
+    with pytest.raises(ValueError, match=r"expected \(H, W\) or \(H, W, 3\)"):
+        encode_png(np.zeros((2, 2, 4), dtype=np.uint8))
+
+
+def test_depth_encoding_rounds_and_drops_out_of_range():
+    from simgen.dataset import encode_depth
+
+    depth = np.array([0.0, 1.0, 0.00009, 0.00011, 2.00002, 13.107, 13.1072, -0.5, np.nan, np.inf,
+                      -np.inf], dtype=np.float32)
+    # x 5000: 0, 5000, 0.45, 0.55, 10000.1, 65535, 65536 (past 16 bits: no reading), negative, ...
+    assert encode_depth(depth).tolist() == [0, 5000, 0, 1, 10000, 65535, 0, 0, 0, 0, 0]
+
+
+def _frames(n: int, shape=(12, 16)):
+    rng = np.random.default_rng(1)
+    for i in range(n):
+        rgb = rng.integers(0, 256, (*shape, 3), dtype=np.uint8)
+        depth = rng.uniform(0.3, 8.0, shape).astype(np.float32)
+        ids = rng.integers(0, 40, shape, dtype=np.uint16)
+        pose = np.eye(4)
+        pose[:3, 3] = (i, 0.5 * i, 1.2)
+        yield i, i / 30.0, rgb, depth, ids, pose, {"visible": {"1": int((ids == 1).sum())}}
+
+
+def test_threaded_writer_writes_what_the_plain_writer_writes(tmp_path):
+    from simgen.build import FRAME_STEPS, ThreadedFrameWriter
+    from simgen.dataset import CameraModel, SequenceWriter
+
+    cam = CameraModel.from_fov(16, 12, 60.0)
+    plain = SequenceWriter(tmp_path / "plain", cam)
+    for frame in _frames(7):
+        plain.write_frame(*frame)
+    seconds = dict.fromkeys(FRAME_STEPS, 0.0)
+    threaded = ThreadedFrameWriter(SequenceWriter(tmp_path / "threaded", cam), seconds,
+                                   threads=3, backlog=2)
+    for frame in _frames(7):
+        threaded.write_frame(*frame)
+    threaded.close()
+    for sub in ("rgb", "depth", "instance"):
+        for i in range(7):
+            name = f"{sub}/{i:06d}.png"
+            assert (tmp_path / "plain" / name).read_bytes() == \
+                (tmp_path / "threaded" / name).read_bytes()
+    assert (tmp_path / "plain/frames.jsonl").read_text() == \
+        (tmp_path / "threaded/frames.jsonl").read_text()
+    assert seconds["encode"] > 0 and seconds["write"] > 0
+
+
+def test_threaded_writer_records_only_the_frames_before_a_failed_one(tmp_path):
+    from simgen.build import FRAME_STEPS, ThreadedFrameWriter
+    from simgen.dataset import CameraModel, SequenceWriter
+
+    writer = SequenceWriter(tmp_path / "seq", CameraModel.from_fov(16, 12, 60.0))
+    (tmp_path / "seq/depth/000003.png").mkdir()  # frame 3's depth cannot be written
+    threaded = ThreadedFrameWriter(writer, dict.fromkeys(FRAME_STEPS, 0.0), threads=2, backlog=1)
+    with pytest.raises(IsADirectoryError):
+        for frame in _frames(6):
+            threaded.write_frame(*frame)
+        threaded.close()
+    threaded.abort()
+    assert [r["index"] for r in writer.completed_frames()] == [0, 1, 2]
