@@ -248,6 +248,18 @@ def load_preset(preset):
     return load(str(preset))
 
 
+def with_sensor(preset, sensor: str | None):
+    """`preset` with the sensor model `sensor` (as `--sensor`: naming the preset's own model keeps
+    its parameter overrides, another takes that model's defaults; None: unchanged)."""
+    from simgen.config import SensorConfig
+    from simgen.sensors import get_sensor
+
+    if sensor is None or sensor == preset.sensor.name:
+        return preset
+    get_sensor(sensor, "sensor")  # a one-line error naming the valid ones
+    return _replace(preset, sensor=SensorConfig(name=sensor))
+
+
 def generate_scene(preset="default", *, seed: int = 0, rooms: int | None = None,
                    sequences: int = 2, frames: int = 300,
                    size: tuple[int, int] = DEFAULT_SIZE, antialias: bool = False) -> Scene:
@@ -279,12 +291,14 @@ def load_scene(folder: str | Path) -> Scene:
 def build_dataset(preset="default", out: str | Path = "out", *, seed: int = 0,
                   rooms: int | None = None, sequences: int = 2, frames: int = 300,
                   size: tuple[int, int] = DEFAULT_SIZE, workers: int = 1, antialias: bool = False,
-                  resume: bool = False, overwrite: bool = False, progress: bool = False) -> dict:
+                  resume: bool = False, overwrite: bool = False, progress: bool = False,
+                  sensor: str | None = None) -> dict:
     """Build a dataset folder, exactly like `simgen build` (returns its summary). Named
-    build_dataset, not build: `simgen.build` is the module of the pipeline."""
+    build_dataset, not build: `simgen.build` is the module of the pipeline. `sensor`: as
+    `--sensor` (a simgen.sensors name; None: the preset's [sensor], ideal by default)."""
     from simgen.build import build
 
-    p = load_preset(preset)
+    p = with_sensor(load_preset(preset), sensor)
     options = build_options(p, seed=seed, rooms=rooms, sequences=sequences, frames=frames,
                             size=size, workers=workers, antialias=antialias)
     return build(p, options, Path(out), resume=resume, overwrite=overwrite,

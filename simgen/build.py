@@ -240,9 +240,11 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
     todo = range(done, len(poses))
     if todo:
         # the sensor stage after rendering (not for ideal: its output is the renderer's, byte for
-        # byte); depth_gt/ keeps the exact depth, the masks stay exact
-        stream = None if sensor.is_ideal else SensorStream(sensor, scene["seed"], seq_index,
-                                                           camera.k, 1 / FRAME_RATE_HZ)
+        # byte); depth_gt/ keeps the exact depth, the masks stay exact. Saved frames are
+        # frame_time(seq, 1) apart on the sensor clock (stride / fps): the blur velocity's and
+        # the exposure controller's time step.
+        stream = None if sensor.is_ideal else SensorStream(
+            sensor, scene["seed"], seq_index, camera.k, frame_time(scene["sequences"][seq_index], 1))
         if stream is not None:
             stream.resume_from(records[-1] if records else None, str(folder / "frames.jsonl"))
         renderer = make_renderer(scene, camera)

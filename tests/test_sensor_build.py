@@ -47,7 +47,7 @@ def test_exact_depth_and_masks_are_the_ideal_builds_byte_for_byte(builds, name):
     ideal, noisy = builds["ideal"], builds[name]
     for seq in ("seq_00", "seq_01"):
         frames = sorted((ideal / seq / "depth").glob("*.png"))
-        assert len(frames) == TINY.frames
+        assert len(frames) >= 3  # --frames 4 at the preset's stride: as many as the tour holds
         for f in frames:
             assert (noisy / seq / "depth_gt" / f.name).read_bytes() == f.read_bytes()
             assert (noisy / seq / "instance" / f.name).read_bytes() == \
@@ -58,7 +58,7 @@ def test_exact_depth_and_masks_are_the_ideal_builds_byte_for_byte(builds, name):
         assert exact == (ideal / seq / "depth.txt").read_text().replace(" depth/", " depth_gt/")
         assert not (ideal / seq / "depth_gt").exists()
         seq_ideal, seq_noisy = open_scene(ideal).sequence(seq), open_scene(noisy).sequence(seq)
-        for i in range(TINY.frames):
+        for i in range(len(seq_ideal)):
             np.testing.assert_array_equal(seq_noisy.depth_gt(i), seq_ideal.depth(i))
             assert not np.array_equal(seq_noisy.depth(i), seq_ideal.depth(i))
             assert not np.array_equal(seq_noisy.rgb(i), seq_ideal.rgb(i))
@@ -70,7 +70,7 @@ def test_sensor_depth_is_the_exact_depth_plus_the_models_noise(builds):
     seq = open_scene(builds["kinect_v1"]).sequence("seq_00")
     model = get_sensor("kinect_v1").depth
     errors, z_all = [], []
-    for i in range(TINY.frames):
+    for i in range(len(seq)):
         exact, noisy = seq.depth_gt(i), seq.depth(i)
         both = (exact > 0) & (noisy > 0)
         errors.append((noisy - exact)[both])
@@ -274,3 +274,18 @@ def test_kinect_v1_on_a_rendered_wall_follows_its_noise_curve_and_disparity_step
         assert np.median(gaps) == pytest.approx(step, rel=0.1)
     std = np.std(np.concatenate(errors))
     assert std == pytest.approx(model.depth.axial_sigma_m(z), rel=0.25)
+
+
+def test_python_api_takes_a_sensor(builds, tmp_path):
+    import simgen
+    from simgen.errors import UserError
+
+    out = tmp_path / "api"
+    simgen.build_dataset("default", out, seed=TINY.seed, rooms=1, sequences=2, frames=4,
+                         size=(64, 48), sensor="kinect_v1")
+    assert files(out) == files(builds["kinect_v1"])
+    with pytest.raises(UserError) as exc:
+        simgen.build_dataset("default", tmp_path / "bad", rooms=1, frames=4, size=(64, 48),
+                             sensor="kinect")
+    assert str(exc.value) == "sensor: unknown sensor 'kinect'; valid: ideal, kinect_v1, realsense_d435"
+    assert not (tmp_path / "bad").exists() and not (tmp_path / ".bad.partial").exists()
