@@ -780,6 +780,7 @@ class SceneRenderer:
             self._draw(draws, uniforms)
         rgb, ids, depth = self._read()
         counts = np.bincount(ids.ravel(), minlength=1)
-        visible = {int(i): int(c) for i in np.flatnonzero(counts) if i for c in (counts[i],)}
+        seen = np.flatnonzero(counts[1:]) + 1
+        visible = dict(zip(seen.tolist(), counts[seen].tolist(), strict=True))
         return RenderedFrame(rgb, depth, ids, visible, tuple(sorted(rooms)),
                              sum(len(f) for _, f, _ in draws))
