@@ -503,3 +503,61 @@ def test_tiny_textured_build_changes_rgb_only(tmp_path):
             assert (flat / sub / f.name).read_bytes() == (tex / sub / f.name).read_bytes()
         rgb_differs += f.read_bytes() != (tex / "rgb" / f.name).read_bytes()
     assert rgb_differs == 4
+
+
+def test_bad_materials_section_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys):
+    from simgen.cli import main
+    from simgen.config import PRESET_DIR
+
+    text = (PRESET_DIR / "default.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text + "\n[materials]\ntextures = true\nwear = 2.0\n")
+    out = tmp_path / "out"
+    rc = main(["build", "--preset", str(bad), "--out", str(out), "--rooms", "1", "--frames", "2",
+               "--size", "64x48", "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and not out.exists() and not list(tmp_path.glob(".out*"))
+    assert err.count("\n") == 0 and "materials.wear" in err and "2.0" in err
+
+
+# --------------------------------------------------------------------------------------------
+# The atlas the renderer samples
+
+
+def test_atlas_cells_hold_each_tile_inside_a_wrapped_gutter():
+    size = 64
+    image = textures.atlas(size)
+    gutter = int(textures.ATLAS_GUTTER * size)
+    pitch = size + 2 * gutter
+    assert image.shape == (textures.ATLAS_ROWS * pitch, textures.ATLAS_COLUMNS * pitch, 4)
+    assert len(texture_kinds()) <= textures.ATLAS_ROWS * textures.ATLAS_COLUMNS
+    for k, kind in enumerate(texture_kinds()):
+        row, col = divmod(k, textures.ATLAS_COLUMNS)
+        cell = image[row * pitch:(row + 1) * pitch, col * pitch:(col + 1) * pitch]
+        tile = texture(kind, 0, size)
+        np.testing.assert_array_equal(cell[gutter:gutter + size, gutter:gutter + size], tile)
+        np.testing.assert_array_equal(cell[:gutter, gutter:gutter + size], tile[-gutter:])
+        np.testing.assert_array_equal(cell[gutter:gutter + size, :gutter], tile[:, -gutter:])
+
+
+def test_encoded_uvs_decode_to_the_kind_and_the_same_place_on_the_tile():
+    model = catalog.get_model("sofa/two_seat")
+    var = catalog.Variation(colour_shift=(0.03, 0.0, 0.0), wear=1, pattern_seed=4)
+    surf = textures.model_surface(model, model.materials[0].name, var)
+    enc = textures.encode_uv(surf).astype(np.float64).reshape(-1, 3, 2)
+    kind = np.floor(enc[..., 0] / textures.KIND_STRIDE)
+    assert (kind == surf.kinds[:, None]).all()
+    local = enc - np.stack([kind * textures.KIND_STRIDE, np.zeros_like(kind)], axis=-1)
+    assert (local.min(axis=1) >= 0).all() and (local.min(axis=1) < 1).all()
+    # Moved by whole tiles, the same for a triangle's corners (float32 at u ~ 6 * 256: 2e-4).
+    moved = local - surf.uv.reshape(-1, 3, 2)
+    np.testing.assert_allclose(moved, np.round(moved), rtol=0, atol=1e-3)
+    np.testing.assert_allclose(moved, np.repeat(moved[:, :1], 3, axis=1), rtol=0, atol=1e-3)
+
+
+def test_shader_uses_the_atlas_constants():
+    from simgen.render import FRAGMENT_SHADER
+
+    source = FRAGMENT_SHADER.read_text()
+    for name in ("ATLAS_COLUMNS", "ATLAS_ROWS", "ATLAS_GUTTER", "KIND_STRIDE"):
+        assert f"const float {name} = {float(getattr(textures, name))};" in source, name
