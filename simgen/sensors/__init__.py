@@ -18,7 +18,6 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from simgen.errors import UserError
@@ -151,6 +150,8 @@ def camera_velocity(pose_a: np.ndarray, pose_b: np.ndarray, dt: float) -> tuple[
     """Mean linear (m/s) and angular (rad/s) velocity, in camera axes, of a camera going from
     camera-to-world pose_a to pose_b in dt seconds (pass the neighbours of a frame and 2 dt for a
     central difference)."""
+    import cv2
+
     check_range("dt", dt, 1e-6, 1e3)
     rel = np.linalg.inv(np.asarray(pose_a, dtype=np.float64)) @ np.asarray(pose_b, dtype=np.float64)
     rotvec, _ = cv2.Rodrigues(rel[:3, :3])

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import ClassVar
 
-import cv2
 import numpy as np
 
 from simgen.errors import UserError
@@ -88,6 +87,8 @@ def motion_blur(image: np.ndarray, du: np.ndarray, dv: np.ndarray, exposure_s: f
     """Average of the image over the exposure: each pixel integrates the scene along a line of
     length |flow| * exposure_s centred on it (the exposure is centred on the frame's timestamp),
     sampled at least once per pixel of length (up to MAX_BLUR_SAMPLES)."""
+    import cv2
+
     length = float(np.sqrt(np.max(du * du + dv * dv))) * exposure_s
     if length < 0.5:
         return image

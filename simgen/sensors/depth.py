@@ -17,7 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-import cv2
 import numpy as np
 
 from simgen.errors import UserError
@@ -73,6 +72,8 @@ def incidence_cos(depth_m: np.ndarray, k: np.ndarray) -> np.ndarray:
     With P = z (x, y, 1) and x = (u - cx) / fx, the cross product of dP/du and dP/dv is parallel
     to n = (-gu, -gv, gu x + gv y + z) with gu = fx dz/du, gv = fy dz/dv, and n . (x, y, 1) = z,
     so cos = z / (|n| |(x, y, 1)|), from the depth map's central differences alone."""
+    import cv2
+
     h, w = depth_m.shape
     x = ((np.arange(w, dtype=np.float32) - k[0, 2]) / k[0, 0])[None, :]
     y = ((np.arange(h, dtype=np.float32) - k[1, 2]) / k[1, 1])[:, None]
@@ -109,6 +110,8 @@ def jitter_pixels(depth_m: np.ndarray, sigma_px: float | np.ndarray, rng: np.ran
 
 def near(mask: np.ndarray, radius_px: int) -> np.ndarray:
     """Pixels within `radius_px` (a square window) of a True pixel of mask."""
+    import cv2
+
     if radius_px <= 0:
         return mask
     return cv2.dilate(mask.astype(np.uint8), np.ones((2 * radius_px + 1,) * 2, np.uint8)).astype(bool)
@@ -140,6 +143,8 @@ def offset_shadow(depth_m: np.ndarray, fx: float, offset_m: float) -> np.ndarray
 
 def disparity_jumps(disp: np.ndarray, radius_px: int) -> np.ndarray:
     """Per pixel, the range (max - min) of the valid disparities in its (2r+1)^2 window."""
+    import cv2
+
     if radius_px == 0:
         return np.zeros(disp.shape)
     kernel = np.ones((2 * radius_px + 1,) * 2, np.uint8)
@@ -293,6 +298,8 @@ class ActiveStereoDepth(Ranged):
         return np.square(z) * self.subpixel_sigma_px / (self.focal_px * self.baseline_m)
 
     def apply(self, depth_m: np.ndarray, k: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        import cv2
+
         fb = self.focal_px * self.baseline_m
         valid = depth_m > 0
         disp = disparity_px(depth_m, fb)
