@@ -125,6 +125,7 @@ class LoadedAsset:
     entry: AssetModel
     sha256: str
     parts: tuple[tuple[np.ndarray, np.ndarray, tuple[float, float, float]], ...]  # model frame
+    companions: tuple[tuple[str, str], ...] = ()  # (name, sha256) of the files the mesh read
 
 
 @dataclass(frozen=True)
@@ -137,7 +138,8 @@ class AssetLibrary:
     def record(self) -> dict:
         """The scene.json `assets` section: enough to load the same meshes again and check them."""
         return {"folder": str(self.folder), "manifest_sha256": self.manifest_sha256,
-                "models": {a.entry.name: {"file": a.entry.file, "sha256": a.sha256}
+                "models": {a.entry.name: {"file": a.entry.file, "sha256": a.sha256,
+                                          "companions": dict(a.companions)}
                            for a in self.assets}}
 
 
@@ -247,15 +249,38 @@ def _face_rgb(mesh) -> tuple[float, float, float]:
     return tuple(round(float(c) / 255.0, 4) for c in rgb)  # type: ignore[return-value]
 
 
-def read_mesh(path: Path) -> list[tuple[np.ndarray, np.ndarray, tuple[float, float, float]]]:
-    """(vertices, faces, rgb) of every triangle mesh in the file, node transforms applied (file
-    frame). ValueError, with the reason, when the file holds no readable triangles."""
+def _recording_resolver(folder: Path):
+    """A trimesh resolver that notes the sha256 of every file a mesh reads beside it (an OBJ's
+    .mtl and textures, a .gltf's buffers and images)."""
     import trimesh
 
+    class Recording(trimesh.resolvers.FilePathResolver):
+        def __init__(self, source: str):
+            super().__init__(source)
+            self.read: dict[str, str] = {}
+
+        def get(self, name: str):
+            data = super().get(name)
+            self.read[name.strip()] = hashlib.sha256(data).hexdigest()
+            return data
+
+    return Recording(str(folder))
+
+
+def read_mesh(path: Path, companions: dict[str, str] | None = None
+              ) -> list[tuple[np.ndarray, np.ndarray, tuple[float, float, float]]]:
+    """(vertices, faces, rgb) of every triangle mesh in the file, node transforms applied (file
+    frame). ValueError, with the reason, when the file holds no readable triangles. `companions`,
+    when given, receives name -> sha256 of the other files the mesh read."""
+    import trimesh
+
+    resolver = _recording_resolver(path.parent)
     try:
-        scene = trimesh.load(str(path), force="scene", process=False)
+        scene = trimesh.load(str(path), force="scene", process=False, resolver=resolver)
     except Exception as exc:  # trimesh raises many kinds for a broken file
         raise ValueError(f"{type(exc).__name__}: {exc}".splitlines()[0]) from None
+    if companions is not None:
+        companions.update(sorted(resolver.read.items()))
     parts = []
     for node in sorted(scene.graph.nodes_geometry):  # by name: the same part order every run
         transform, geometry = scene.graph[node]
@@ -312,11 +337,13 @@ def load_library(folder: Path) -> AssetLibrary:
             sha = _sha256(mesh_path)
         except OSError as exc:
             raise UserError(f"{where}: cannot read {entry.file!r}: {exc.strerror}") from None
+        companions: dict[str, str] = {}
         try:
-            parts = to_model_frame(read_mesh(mesh_path), entry, mesh_path.suffix.lower())
+            parts = to_model_frame(read_mesh(mesh_path, companions), entry,
+                                   mesh_path.suffix.lower())
         except ValueError as exc:
             raise UserError(f"{where}: cannot use {entry.file!r} as a mesh: {exc}") from None
-        loaded.append(LoadedAsset(entry, sha, parts))
+        loaded.append(LoadedAsset(entry, sha, parts, tuple(sorted(companions.items()))))
     procedural = _procedural_classes()
     new = tuple(dict.fromkeys(m.cls for m in manifest.models if m.cls not in procedural))
     return AssetLibrary(folder, manifest_sha, tuple(loaded), new)
@@ -395,7 +422,10 @@ def _unchanged(library: AssetLibrary, folder: Path) -> bool:
     try:
         return (library.folder == folder
                 and _sha256(folder / MANIFEST_NAME) == library.manifest_sha256
-                and all(_sha256(folder / a.entry.file) == a.sha256 for a in library.assets))
+                and all(_sha256(folder / a.entry.file) == a.sha256
+                        and all(_sha256((folder / a.entry.file).parent / name) == sha
+                                for name, sha in a.companions)
+                        for a in library.assets))
     except OSError:
         return False
 
@@ -419,9 +449,10 @@ def activate_recorded(scene: dict) -> None:
     library = use_assets(record["folder"])
     now = library.record()["models"]
     for name, source in record["models"].items():
-        if now.get(name, {}).get("sha256") != source["sha256"]:
-            raise UserError(f"scene.json: assets.models.{name}: {source['file']} in "
-                            f"{record['folder']} changed since the scene was built (sha256)")
+        if now.get(name) != source:
+            raise UserError(f"scene.json: assets.models.{name}: {source['file']} (or a file it "
+                            f"reads) in {record['folder']} changed since the scene was built "
+                            "(sha256)")
 
 
 # --- furnishing -----------------------------------------------------------------------------------

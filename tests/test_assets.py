@@ -258,7 +258,8 @@ def test_build_records_assets_and_is_byte_identical(folder, tmp_path):
     record = scene["assets"]
     assert record["folder"] == str(folder.resolve())
     assert record["models"]["crate/red"] == {
-        "file": "box.obj", "sha256": hashlib.sha256((folder / "box.obj").read_bytes()).hexdigest()}
+        "file": "box.obj", "sha256": hashlib.sha256((folder / "box.obj").read_bytes()).hexdigest(),
+        "companions": {}}
     assert record["manifest_sha256"] == hashlib.sha256(
         (folder / "assets.toml").read_bytes()).hexdigest()
     assert scene["config"]["preset"]["assets"] == str(folder)
@@ -276,7 +277,8 @@ def test_renderer_reloads_recorded_assets_and_refuses_changed_files(folder):
     assert catalog.get_model("vase/blue").size == (0.1, 0.1, 0.3)
     assets.deactivate()
     trimesh.creation.box(extents=(0.5, 0.2, 0.1)).export(folder / "box.obj")
-    with pytest.raises(UserError, match=r"assets.models.crate/red: box.obj .* changed"):
+    with pytest.raises(UserError, match=r"assets.models.crate/red: box.obj \(or a file it reads\)"
+                                        r" in .* changed since the scene was built"):
         assets.activate_recorded(record)
 
 
@@ -351,6 +353,14 @@ mass = 20.0
     assert table.support_height == table.size[2] and table.size == (0.8, 0.8, 0.8)
     gen = generate_scene(preset_with(folder), TINY)
     assert {"pb_mug", "pb_duck"} <= {i.cls for i in gen.instances}
+    # the duck's .mtl and texture are recorded with their sha256, and a changed one is refused
+    record = {"assets": assets.use_assets(folder).record()}
+    duck = record["assets"]["models"]["pb_duck/yellow"]["companions"]
+    assert duck == {name: hashlib.sha256((folder / name).read_bytes()).hexdigest()
+                    for name in ("duck.mtl", "duckCM.png")}
+    (folder / "duck.mtl").write_text((folder / "duck.mtl").read_text() + "\n# edited\n")
+    with pytest.raises(UserError, match="pb_duck/yellow: duck.obj \\(or a file it reads\\)"):
+        assets.activate_recorded(record)
 
 
 def test_a_surface_class_may_stand_on_a_user_class(folder):
@@ -393,6 +403,8 @@ def test_gltf_with_external_buffers(tmp_path):
     crate = catalog.get_model("crate/red")
     assert crate.size == (0.2, 0.4, 0.3)  # file z (front, +z) -> model y; file y (up) -> z
     assert np.allclose(crate.materials[0].colours["part0"], (0.0, 1.0, 0.0))
+    companions = assets.use_assets(folder).record()["models"]["crate/red"]["companions"]
+    assert sorted(companions) == sorted(p.name for p in folder.glob("*.bin"))
     assets.deactivate()
     next(folder.glob("*.bin")).unlink()
     with pytest.raises(UserError, match=r"models\[0\].file: cannot use 'model.gltf' as a mesh"):
