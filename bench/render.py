@@ -1,7 +1,10 @@
-"""Rendering benchmark: simgen's renderer (colour + metric depth + instance mask) against
-pyrender's stock PBR shading and pybullet's TinyRenderer and EGL plugin, on the same scene and
-poses, interleaved frame by frame so that load from other processes hits all of them alike;
-then the end-to-end throughput of `simgen build --rooms 4`. Writes bench/results/render.{json,md}.
+"""Rendering benchmark: simgen's renderer (colour + metric depth + instance mask in one pass)
+against pyrender's own pipeline (a colour pass and a segmentation pass, on the same meshes) and
+pybullet's TinyRenderer and EGL plugin (each returns colour, depth and a segmentation mask), on the
+same scene and poses, interleaved frame by frame so that load from other processes hits all of
+them alike; then `simgen build --rooms 4` end to end in a fresh process, its frame rate against
+simgen's render rate of the same run, and the share of its time per step. Writes
+bench/results/render.{json,md}.
 
     python bench/render.py [--frames 40] [--size 640x480] [--skip-build]
 """
@@ -34,16 +37,55 @@ from simgen.build import (  # noqa: E402
 from simgen.config import BuildOptions, load_preset  # noqa: E402
 from simgen.geometry import CV_TO_GL  # noqa: E402
 from simgen.light import frame_lighting  # noqa: E402
-from simgen.render import SceneRenderer, instance_mesh, room_structure_mesh  # noqa: E402
+from simgen.render import (  # noqa: E402
+    SceneRenderer,
+    _coloured_mesh,
+    instance_mesh,
+    room_structure_mesh,
+)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def simgen_renderer(scene: dict, camera, shading: str, profile, lights, n: int) -> Callable:
+def simgen_renderer(scene: dict, camera, profile, lights, n: int) -> Callable:
     colours = {t: (tuple(fc), tuple(wc)) for t, (fc, wc) in scene["room_colours"].items()}
     r = SceneRenderer(plan_from_dict(scene), instances_from_dict(scene), colours,
-                      lights_from_dict(scene), camera, shading=shading)
+                      lights_from_dict(scene), camera)
     return lambda i, pose: r.render(pose, frame_lighting(profile, lights, i, n))
+
+
+def pyrender_stock_renderer(gen, scene: dict, camera) -> Callable:
+    """pyrender's own pipeline on the same meshes and lights: one node per instance and room
+    structure, its PBR colour pass (its default 4x MSAA) and its segmentation pass for the ids
+    and depth (the colour pass's depth is not sampled at pixel centres under MSAA)."""
+    import pyrender
+
+    material = pyrender.MetallicRoughnessMaterial(metallicFactor=0.0, roughnessFactor=0.85,
+                                                  alphaMode="OPAQUE")
+    sc = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[0.3] * 3)
+    seg = {}
+    for room in gen.plan.rooms:
+        fc, wc = scene["room_colours"][room.type]
+        mesh = room_structure_mesh(room, list(gen.plan.walls), fc, wc)
+        seg[sc.add(_coloured_mesh(pyrender, mesh, material))] = (0, 0, 0)
+    for inst in gen.instances:
+        node = sc.add(_coloured_mesh(pyrender, instance_mesh(inst), material), pose=inst.pose)
+        seg[node] = (inst.id & 255, inst.id >> 8, 0)
+    for lt in gen.lights:
+        pose = np.eye(4)
+        pose[:3, 3] = lt.position
+        sc.add(pyrender.PointLight(color=np.ones(3), intensity=3.0), pose=pose)
+    cam = sc.add(pyrender.IntrinsicsCamera(camera.fx, camera.fy, camera.cx + 0.5,
+                                           camera.cy + 0.5, znear=0.05, zfar=60.0))
+    r = pyrender.OffscreenRenderer(camera.width, camera.height)
+
+    def render(i, pose):
+        sc.set_pose(cam, pose @ CV_TO_GL)
+        rgb, _ = r.render(sc)
+        ids, depth = r.render(sc, flags=pyrender.RenderFlags.SEG, seg_node_map=seg)
+        return rgb, ids, depth
+
+    return render
 
 
 def pybullet_scene(gen, scene: dict):
@@ -98,24 +140,42 @@ def time_interleaved(renderers: dict[str, Callable], poses) -> dict[str, dict]:
     return {name: {"fps": len(poses) / s, "seconds": s} for name, s in spent.items()}
 
 
+BUILD_SCRIPT = """
+import json, sys
+from pathlib import Path
+from simgen.build import build
+from simgen.config import BuildOptions, load_preset
+summary = build(load_preset("default"), BuildOptions(rooms=int(sys.argv[2])), Path(sys.argv[1]),
+                progress=False, log=lambda s: None)
+print(json.dumps(summary))
+"""
+
+
 def time_build(rooms: int) -> dict:
+    """`simgen build --rooms N` with every other option at its default, in a fresh interpreter
+    (imports included), timed from outside; the build's own per-step seconds come back in its
+    summary."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out"
         t = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "simgen.cli", "build", "--rooms", str(rooms),
-                               "--out", str(out), "--quiet"], capture_output=True, text=True)
+        proc = subprocess.run([sys.executable, "-c", BUILD_SCRIPT, str(out), str(rooms)],
+                              capture_output=True, text=True)
         dt = time.perf_counter() - t
         if proc.returncode != 0:
             raise RuntimeError(proc.stderr)
+        summary = json.loads(proc.stdout.strip().splitlines()[-1])
         scene = json.loads((out / "scene.json").read_text())
         frames = sum(len(list((out / s["name"] / "rgb").glob("*.png"))) for s in scene["sequences"])
+        steps = summary["seconds_steps"]
+        main = sum(sec for step, sec in steps.items() if step not in THREAD_STEPS)
         return {"seconds": dt, "frames": frames, "fps": frames / dt,
-                "instances": len(scene["instances"]), "summary": proc.stdout.strip()}
+                "instances": len(scene["instances"]), "seconds_steps": steps,
+                "seconds_other": dt - main}
 
 
 LABELS = {
-    "simgen": "simgen (pyrender EGL + Lambert shader, colour + depth + mask)",
-    "simgen_pbr": "simgen with pyrender's stock PBR shader",
+    "simgen": "simgen (one pass: colour + depth + mask, EGL)",
+    "pyrender_stock": "pyrender's own pipeline (PBR colour pass + segmentation pass)",
     "pybullet_tiny": "pybullet TinyRenderer",
     "pybullet_egl": "pybullet EGL plugin",
 }
@@ -136,8 +196,8 @@ def main() -> int:
     camera = camera_for(opts, preset.trajectory.hfov_deg)
     poses = gen.poses[0]
     profile = gen.sequences[0]["_profile"]
-    renderers = {name: simgen_renderer(scene, camera, shading, profile, gen.lights, len(poses))
-                 for name, shading in (("simgen", "lambert"), ("simgen_pbr", "pbr"))}
+    renderers = {"simgen": simgen_renderer(scene, camera, profile, gen.lights, len(poses)),
+                 "pyrender_stock": pyrender_stock_renderer(gen, scene, camera)}
     # Separate clients: once the EGL plugin is loaded it serves every getCameraImage call of
     # its client, TinyRenderer requests included.
     p, tiny_client, tris = pybullet_scene(gen, scene)
@@ -155,36 +215,80 @@ def main() -> int:
                                                       p.ER_BULLET_HARDWARE_OPENGL)
     except Exception as exc:  # optional: record why it is missing
         egl_error = str(exc)
+    load_before = os.getloadavg()[0]
     results = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                           "load_average_1min": os.getloadavg()[0]},
+                           "load_average_1min_before": load_before},
                "frames": len(poses), "size": [width, height], "instances": len(gen.instances),
                "triangles": tris, "renderers": time_interleaved(renderers, poses)}
+    results["machine"]["load_average_1min_after_render"] = os.getloadavg()[0]
     p.disconnect(tiny_client)
     p.disconnect(egl_client)
     if egl_error:
         results["renderers"]["pybullet_egl"] = {"error": egl_error}
     fps = {k: v.get("fps") for k, v in results["renderers"].items()}
     results["speedup_vs_tiny"] = fps["simgen"] / fps["pybullet_tiny"]
+    if fps.get("pybullet_egl"):
+        results["ratio_vs_pybullet_egl"] = fps["simgen"] / fps["pybullet_egl"]
     if not args.skip_build:
-        results["build_rooms_4"] = time_build(4)
+        build = time_build(4)
+        build["share_of_render_rate"] = build["fps"] / fps["simgen"]
+        results["build_rooms_4"] = build
+        results["machine"]["load_average_1min_after_build"] = os.getloadavg()[0]
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "render.json").write_text(json.dumps(results, indent=2) + "\n")
-    lines = ["| renderer | fps |", "|---|---:|"]
-    for name, r in results["renderers"].items():
-        lines.append(f"| {LABELS[name]} | " + (f"{r['fps']:.1f} |" if "fps" in r
-                                                 else f"unavailable: {r['error']} |"))
-    lines.append(f"\n{len(poses)} frames at {width}x{height} on the default 4-room scene "
-                 f"({tris} triangles, {results['instances']} instances), interleaved; "
-                 f"simgen / TinyRenderer = {results['speedup_vs_tiny']:.2f}x; "
-                 f"1-min load average at the end {os.getloadavg()[0]:.1f}")
-    if "build_rooms_4" in results:
-        b = results["build_rooms_4"]
-        lines.append(f"\n`simgen build --rooms 4`: {b['seconds']:.1f} s for {b['frames']} frames "
-                     f"({b['fps']:.1f} frames/s end to end: generation, rendering, writing, "
-                     "preview)")
+    lines = report(results)
     (RESULTS / "render.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
+
+
+STEP_LABELS = {"generate": "generation (layout, furnishing, physics, trajectories, scene.glb)",
+               "render": "rendering: colour, ids and depth (one pass, read back)",
+               "sensor": "sensor model (none in the default preset: ideal)",
+               "wait": "rendering waiting for the writer threads", "preview": "preview.png",
+               "encode": "PNG encoding",
+               "write": "writing the files (and the frames.jsonl lines, main thread)"}
+THREAD_STEPS = ("encode", "write")  # on the writer threads, beside the rendering
+
+
+def report(results: dict) -> list[str]:
+    fps = {k: v.get("fps") for k, v in results["renderers"].items()}
+    machine = results["machine"]
+    lines = ["| renderer | fps | simgen / it |", "|---|---:|---:|"]
+    for name, r in results["renderers"].items():
+        if "fps" in r:
+            lines.append(f"| {LABELS[name]} | {r['fps']:.1f} | {fps['simgen'] / r['fps']:.2f} |")
+        else:
+            lines.append(f"| {LABELS[name]} | unavailable: {r['error']} | |")
+    w, h = results["size"]
+    lines.append(f"\n{results['frames']} frames at {w}x{h} on the default 4-room scene "
+                 f"({results['triangles']} triangles, {results['instances']} instances), "
+                 f"interleaved frame by frame; {machine['cpus']} CPUs, 1-min load average "
+                 f"{machine['load_average_1min_before']:.1f} before and "
+                 f"{machine['load_average_1min_after_render']:.1f} after.")
+    if "build_rooms_4" in results:
+        b = results["build_rooms_4"]
+        lines.append(f"\n`simgen build --rooms 4` (defaults), fresh process: {b['seconds']:.1f} s "
+                     f"for {b['frames']} frames = {b['fps']:.1f} frames/s end to end, "
+                     f"{100 * b['share_of_render_rate']:.0f}% of simgen's render rate above "
+                     f"(1-min load average after it {machine['load_average_1min_after_build']:.1f}).")
+        lines += ["", "| build step (main thread) | seconds | share of the build |",
+                  "|---|---:|---:|"]
+        for step, sec in b["seconds_steps"].items():
+            if step not in THREAD_STEPS:
+                lines.append(f"| {STEP_LABELS.get(step, step)} | {sec:.2f} | "
+                             f"{100 * sec / b['seconds']:.0f}% |")
+        lines.append(f"| interpreter start-up, imports, renderer set-up, the rest | "
+                     f"{b['seconds_other']:.2f} | {100 * b['seconds_other'] / b['seconds']:.0f}% |")
+        lines += ["", "| writer threads (beside the rendering) | busy seconds | share of the build |",
+                  "|---|---:|---:|"]
+        for step in THREAD_STEPS:
+            sec = b["seconds_steps"][step]
+            lines.append(f"| {STEP_LABELS[step]} | {sec:.2f} | {100 * sec / b['seconds']:.0f}% |")
+        lines.append("\nBusy seconds are wall time inside the writer threads' work: they overlap "
+                     "the main thread's steps and one another (2 threads), and on a loaded "
+                     "machine they include the time the threads waited for a core.")
+    return lines
 
 
 if __name__ == "__main__":
