@@ -115,8 +115,9 @@ def scene_folders(path: Path) -> list[Path]:
         raise UserError(f"{path}: no such folder")
     if (path / "scene.json").is_file():
         return [path]
-    scenes = sorted(p for p in path.iterdir()
-                    if p.is_dir() and not p.name.startswith(".") and (p / "scene.json").is_file())
+    from simgen.corpus import scene_folders as corpus_scenes  # the one reading of a corpus
+
+    scenes = corpus_scenes(path)
     if not scenes:
         raise UserError(f"{path}: not a built scene (no scene.json) nor a corpus (no subfolder "
                         "holding a scene.json)")
