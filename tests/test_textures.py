@@ -396,7 +396,7 @@ def test_wear_shows_on_the_worn_fraction():
 
 
 def test_light_view_projection_looks_down_from_the_light():
-    from simgen.render import SHADOW_HALF_ANGLE, light_view_projection
+    from simgen.shadows import SHADOW_HALF_ANGLE, light_view_projection
 
     light = np.array([2.0, 1.0, 2.6])
     clip = light_view_projection(light)
