@@ -3,7 +3,8 @@ rate for every embedder, same-sequence and cross-sequence protocols; optionally 
 same benchmark run by earlier revisions of the code.
 
     python bench/localize.py [--scene out/bench_default] [--preset default] [--seed 0]
-                             [--dator CKPT] [--name localize] [--before REV ...]
+                             [--dator CKPT] [--name localize] [--embedders E ...]
+                             [--before REV ...]
 
 Builds the `simgen build --rooms 4 --preset P --seed S` scene when missing, runs `simgen localize`
 with every registered embedder that needs no checkpoint (and --dator's) and writes
@@ -41,6 +42,7 @@ def export_revision(rev: str, into: Path) -> Path:
     """The tree of git revision `rev` (of this repository, or $GIT_DIR) extracted under `into`."""
     from simgen.errors import UserError
 
+    into.mkdir(parents=True, exist_ok=True)
     archive = into / "tree.tar"
     with open(archive, "wb") as f:
         done = subprocess.run(["git", "archive", rev], cwd=REPO, stdout=f,
@@ -77,14 +79,19 @@ def _pairs(queries: list[dict]) -> str:
 def _row(label: str, doc: dict, embedder: str, proto: str) -> str:
     queries = [q for q in doc["queries"] if q["embedder"] == embedder and q["protocol"] == proto]
     times = np.array([q["time_s"] for q in queries])
+    cpu = np.array([q["cpu_s"] for q in queries])
     success = 100.0 * sum(q["success"] for q in queries) / max(1, len(queries))
     return (f"| {embedder} | {proto} | {label} | {np.median(times):.3f} | "
-            f"{np.percentile(times, 95):.3f} | {success:.0f} | {_pairs(queries)} |")
+            f"{np.percentile(times, 95):.3f} | {np.median(cpu):.3f} | "
+            f"{np.percentile(cpu, 95):.3f} | {success:.0f} | {_pairs(queries)} |")
 
 
 def compare_table(runs: list[tuple[str, dict, str]], embedders: list[str]) -> str:
-    lines = ["| embedder | protocol | code | median latency (s) | p95 latency (s) | success (%) "
-             "| right pairs of successes |", "|---|---|---|---:|---:|---:|---:|"]
+    """Latency (wall), CPU seconds of embedding + localization (all threads: on a busy machine
+    the steadier figure), success and right pairs, per embedder, protocol and code."""
+    lines = ["| embedder | protocol | code | median latency (s) | p95 latency (s) | median CPU "
+             "(s) | p95 CPU (s) | success (%) | right pairs of successes |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|"]
     for embedder in embedders:
         for proto in ("same", "cross"):
             lines += [_row(label, doc, embedder, proto) for label, doc, _ in runs]
@@ -93,10 +100,10 @@ def compare_table(runs: list[tuple[str, dict, str]], embedders: list[str]) -> st
     now = runs[-1][1]["queries"]
     split = [q["time_split_s"] for q in now if "time_split_s" in q]
     if split:
-        lines += ["", "Time split of this tree's queries (median s per query, all embedders): "
-                  + ", ".join(f"{s} {np.median([q[s] for q in split]):.3f}" for s in STEPS)
-                  + "; p95 of the whole: "
-                  + f"{np.percentile([q['time_s'] for q in now], 95):.3f} s."]
+        lines += ["", "Time split of this tree's queries (wall s per query, all embedders, "
+                  "median / mean): " + ", ".join(
+                      f"{s} {np.median([q[s] for q in split]):.3f} / "
+                      f"{np.mean([q[s] for q in split]):.3f}" for s in STEPS) + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -115,6 +122,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of a scene built here")
     ap.add_argument("--dator", type=Path, default=None, help="a DATOR checkpoint to include")
     ap.add_argument("--name", default="localize", help="results file stem in bench/results/")
+    ap.add_argument("--embedders", nargs="+", default=None, metavar="E",
+                    help="these embedders only (default: every one that needs no checkpoint, "
+                         "and --dator's)")
     ap.add_argument("--before", action="append", default=[], metavar="REV",
                     help="also run git revision REV's localizer, side by side (repeatable)")
     args = ap.parse_args(argv)
@@ -125,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     from eval.embedders import registered_embedders
 
     embedders = [e.name for e in registered_embedders() if e.argument is None]
+    if args.embedders is not None:
+        embedders = list(args.embedders)
     if args.dator is not None:
         embedders.append(f"dator:{args.dator}")
     RESULTS.mkdir(exist_ok=True)

@@ -6,7 +6,8 @@
                                         prefetch=lambda: make_batch(step + 1))
 
 The RGB and depth backbones share nothing until the fusion, and they are most of a step's work
-(the tiny config: ~3/4). PathThreads runs one of them in a worker thread, forward and backward,
+(tiny on one thread: 60% of its CPU time; fusion, heads and losses 21%, the batch 14%, the
+optimiser 5%). PathThreads runs one of them in a worker thread, forward and backward,
 while the calling thread runs the other; the fusion, heads and losses run in between on the
 calling thread, and meanwhile the worker builds the next batch (prefetch). So two threads keep
 two cores busy with one torch intra-op thread each: no OpenMP team waiting on itself (two

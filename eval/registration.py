@@ -144,7 +144,7 @@ def prepare_object(points: np.ndarray, colors: np.ndarray, cfg: RegistrationConf
     if cfg.threads is not None:
         set_open3d_threads(cfg.threads)
     v = cfg.feature_voxel
-    sparse, _ = voxel_down(points, colors, v)
+    sparse, sparse_colors = voxel_down(points, colors, v)
     normals = _normals(sparse, cfg.normal_radius_factor * v, viewpoint)
     pcd = _cloud(sparse, normals)
     fpfh = o3d.pipelines.registration.compute_fpfh_feature(
@@ -152,6 +152,9 @@ def prepare_object(points: np.ndarray, colors: np.ndarray, cfg: RegistrationConf
                                                   max_nn=cfg.fpfh_max_nn))
     levels = []
     for lv in cfg.icp_voxels:
+        if lv == v:  # the feature level itself (the default coarse ICP level): the same cloud
+            levels.append((sparse, sparse_colors, normals))
+            continue
         p, c = voxel_down(points, colors, lv)
         levels.append((p, c, _normals(p, cfg.normal_radius_factor * lv, viewpoint)))
     return PreparedObject(sparse, normals, np.asarray(fpfh.data).T.copy(), tuple(levels))

@@ -1,0 +1,38 @@
+"""Registration features: the coarse ICP level reuses the feature level's cloud exactly."""
+
+import numpy as np
+
+from eval.cloud import voxel_down
+from eval.registration import RegistrationConfig, _normals, prepare_object
+
+
+def _box_cloud(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Points on the faces of a 0.6 x 0.4 x 0.5 m box, with colours."""
+    faces = []
+    size = np.array([0.6, 0.4, 0.5])
+    for axis in range(3):
+        for side in (0.0, 1.0):
+            p = rng.random((1500, 3)) * size
+            p[:, axis] = side * size[axis]
+            faces.append(p)
+    points = np.concatenate(faces) + np.array([1.0, 2.0, 0.3])
+    return points, rng.random((len(points), 3)).astype(np.float32)
+
+
+def test_feature_level_is_the_coarse_icp_level():
+    points, colors = _box_cloud(np.random.default_rng(0))
+    cfg = RegistrationConfig()
+    assert cfg.icp_voxels[0] == cfg.feature_voxel
+    for viewpoint in (None, np.zeros(3)):
+        prepared = prepare_object(points, colors, cfg, viewpoint=viewpoint)
+        for k, voxel in enumerate(cfg.icp_voxels):  # what each level is, computed afresh
+            p, c = voxel_down(points, colors, voxel)
+            n = _normals(p, cfg.normal_radius_factor * voxel, viewpoint)
+            got = prepared.levels[k]
+            assert np.array_equal(got[0], p) and np.array_equal(got[1], c)
+            assert np.array_equal(got[2], n)
+        assert np.array_equal(prepared.points, prepared.levels[0][0])
+        assert len(prepared.levels[1][0]) > len(prepared.levels[0][0])  # the denser level
+        # normals point away from the box centre (memory) or towards the camera (detection)
+        ref = (prepared.points - points.mean(0)) if viewpoint is None else -prepared.points
+        assert np.mean((prepared.normals * ref).sum(1) > 0) > 0.99
