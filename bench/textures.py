@@ -1,0 +1,138 @@
+"""Cost of materials: simgen's renderer on the same scene and poses with flat colours, with
+procedural textures, and with textures and shadows from the ceiling lights, interleaved frame by
+frame so that load from other processes hits all three alike; optionally the end-to-end time of
+`simgen build --rooms 4` with and without textures (the 60 s budget of the default build).
+Writes bench/results/textures.{json,md}.
+
+    python bench/textures.py [--frames 40] [--size 640x480] [--rooms 4] [--builds]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+from simgen.build import (  # noqa: E402
+    camera_for,
+    generate_scene,
+    instances_from_dict,
+    lights_from_dict,
+    plan_from_dict,
+    scene_to_dict,
+)
+from simgen.config import BuildOptions, load_preset  # noqa: E402
+from simgen.light import frame_lighting  # noqa: E402
+from simgen.render import SceneRenderer  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+VARIANTS = {
+    "flat": {},
+    "textures": {"textured": True, "wear": 0.5},
+    "textures_shadows": {"textured": True, "wear": 0.5, "shadows": True},
+}
+LABELS = {"flat": "flat colours", "textures": "procedural textures",
+          "textures_shadows": "textures + shadows"}
+
+
+def load() -> str:
+    return " / ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def time_interleaved(renderers: dict, poses, lighting) -> dict[str, dict]:
+    for render in renderers.values():
+        render(poses[0], lighting[0])  # warm-up: shader compilation, uploads
+    spent = dict.fromkeys(renderers, 0.0)
+    for pose, light in zip(poses, lighting, strict=True):
+        for name, render in renderers.items():
+            t = time.perf_counter()
+            render(pose, light)
+            spent[name] += time.perf_counter() - t
+    return {name: {"fps": len(poses) / s, "seconds": s} for name, s in spent.items()}
+
+
+def time_build(rooms: int, flag: str) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out"
+        t = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "simgen.cli", "build", "--rooms", str(rooms),
+                               flag, "--out", str(out), "--quiet"], capture_output=True, text=True)
+        dt = time.perf_counter() - t
+        if proc.returncode != 0:
+            raise RuntimeError(proc.stderr)
+        scene = json.loads((out / "scene.json").read_text())
+        frames = sum(len(list((out / s["name"] / "rgb").glob("*.png"))) for s in scene["sequences"])
+        return {"seconds": dt, "frames": frames, "load_after": load()}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--size", default="640x480")
+    ap.add_argument("--rooms", type=int, default=4)
+    ap.add_argument("--builds", action="store_true",
+                    help="also time `simgen build --rooms 4` with --textures and --no-textures")
+    args = ap.parse_args()
+    width, height = (int(v) for v in args.size.split("x"))
+    preset = load_preset("default")
+    opts = BuildOptions(rooms=args.rooms, seed=0, sequences=1, frames=args.frames, width=width,
+                        height=height)
+    gen = generate_scene(preset, opts)
+    scene = scene_to_dict(gen, preset, opts)
+    camera = camera_for(opts, preset.trajectory.hfov_deg)
+    poses = gen.poses[0]
+    profile = gen.sequences[0]["_profile"]
+    lighting = [frame_lighting(profile, gen.lights, i, len(poses)) for i in range(len(poses))]
+    colours = {t: (tuple(fc), tuple(wc)) for t, (fc, wc) in scene["room_colours"].items()}
+    renderers, setup = {}, {}
+    for name, kwargs in VARIANTS.items():
+        t = time.perf_counter()
+        r = SceneRenderer(plan_from_dict(scene), instances_from_dict(scene), colours,
+                          lights_from_dict(scene), camera, **kwargs)
+        setup[name] = time.perf_counter() - t
+        renderers[name] = r
+    load_before = load()
+    timings = time_interleaved({n: r.render for n, r in renderers.items()}, poses, lighting)
+    # No close(): pyrender's EGL platform terminates the display shared by every context of the
+    # process when one renderer is deleted, so the others could not be closed after it.
+    results = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+               "load_average_before": load_before, "load_average_after": load(),
+               "frames": len(poses), "size": [width, height], "rooms": args.rooms,
+               "instances": len(gen.instances), "renderers": timings,
+               "setup_seconds": setup}
+    if args.builds:
+        results["build_rooms_4"] = {flag: time_build(4, flag)
+                                    for flag in ("--no-textures", "--textures")}
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "textures.json").write_text(json.dumps(results, indent=2) + "\n")
+    flat = timings["flat"]["fps"]
+    lines = ["| colour pass | fps | relative to flat | renderer set-up, s |",
+             "|---|---:|---:|---:|"]
+    for name, t in timings.items():
+        lines.append(f"| {LABELS[name]} | {t['fps']:.1f} | {t['fps'] / flat:.2f} | "
+                     f"{setup[name]:.2f} |")
+    lines.append(f"\n{len(poses)} frames at {width}x{height}, default preset, {args.rooms} rooms, "
+                 f"seed 0 ({len(gen.instances)} instances), the same poses and lighting, "
+                 f"interleaved frame by frame; each frame is colour + instance ids + depth. "
+                 f"Load average (1/5/15 min) {load_before} before, {results['load_average_after']} "
+                 f"after, on {os.cpu_count()} CPUs.")
+    if args.builds:
+        for flag, b in results["build_rooms_4"].items():
+            lines.append(f"\n`simgen build --rooms 4 {flag}`: {b['seconds']:.1f} s for "
+                         f"{b['frames']} frames (load after: {b['load_after']})")
+    lines.append("\nCommand: `python bench/textures.py " + " ".join(sys.argv[1:]) + "`")
+    (RESULTS / "textures.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
