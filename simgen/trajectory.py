@@ -298,7 +298,8 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
                     ) -> Trajectory:
     """A tour from `start_room` through every room it can reach, timed under the preset's
     kinematic limits and sampled on a sensor clock of `fps`: every `stride`-th sensor frame is
-    kept (default: the preset's `stride`), at most `max_frames` of them (default: all)."""
+    kept (default: the preset's `stride`), at most `max_frames` of them (default: all; more
+    than the tour holds and the camera patrols back and forth along it)."""
     from scipy.ndimage import label
 
     from simgen.layout import door_graph
@@ -333,6 +334,7 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
         # more frames asked for than one tour holds: patrol back and forth along it, turning
         # about on the spot at each end
         there, back = motion, timed_motion(smooth[::-1], cfg, phase, focus, plan)
+        legs = max(int(np.ceil((max_frames - 1) * stride / fps / there.t[-1])), 2) - 1
         while motion.t[-1] * fps + 1e-9 < (max_frames - 1) * stride:
             legs += 1
             motion = patrol([back if k % 2 else there for k in range(legs)],

@@ -169,16 +169,17 @@ def test_stride_keeps_every_kth_sensor_frame_and_frames_cut_the_tour(tours):
 def test_more_frames_than_a_tour_holds_patrol_back_and_forth():
     preset = load_preset("default")
     one = generate_scene(preset, BuildOptions(rooms=1, seed=0, sequences=1, stride=1))
-    tour = len(one.poses[0])
-    n = 3 * tour  # there, back (and the turns about) and part of the way there again
+    tour = one.poses[0]
+    n = 4 * len(tour) + 300  # there, back and there again, with the turns about (~4 s each)
     gen = generate_scene(preset, BuildOptions(rooms=1, seed=0, sequences=1, stride=1, frames=n))
     seq, poses = gen.sequences[0], gen.poses[0]
-    assert len(poses) == n and seq["tour_legs"] >= 2 and seq["frames"] == n
-    np.testing.assert_array_equal(poses[:tour], one.poses[0])  # the first leg is the tour
-    # out to the tour's end, a turn about on the spot, and most of the way back
-    away = np.linalg.norm(poses[:, :2, 3] - poses[0, :2, 3], axis=1)
-    end = np.linalg.norm(one.poses[0][-1, :2, 3] - poses[0, :2, 3])
-    assert away.max() == pytest.approx(end, abs=0.01) and away[-1] < 0.5 * end
+    assert len(poses) == n and seq["tour_legs"] >= 3 and seq["frames"] == n
+    np.testing.assert_array_equal(poses[:len(tour)], tour)  # the first leg is the tour
+    # every later position lies on the tour's path, and the camera gets back to the start
+    gaps = np.linalg.norm(poses[len(tour):, None, :2, 3] - tour[None, :, :2, 3], axis=2).min(axis=1)
+    assert gaps.max() < 0.02
+    home = np.linalg.norm(poses[len(tour):, :2, 3] - tour[0, :2, 3], axis=1)
+    assert home.min() < 0.02
     speed, rate = frame_rates(poses, 1 / 30)
     assert speed.max() <= 1.01 * CFG.cruise_speed and np.degrees(rate.max()) <= 1.01 * CFG.yaw_rate_deg
     assert seq["min_clearance"] >= CFG.safety_margin + CELL - 1e-4
