@@ -36,6 +36,7 @@ __all__ = ["Placed", "RoomFurnisher", "collides", "footprint_of", "furnish", "fu
 DOOR_KEEPOUT_DEPTH = 1.0  # free floor in front of each door, metres
 WALL_GAP = 0.02
 MAX_TRIES = 60
+WALL_CANDIDATES = 24  # candidate spots per wall item, the most open one wins
 
 CLASS_COLOURS = {  # preview colours, stable per class
     "chair": (0.12, 0.47, 0.71), "office_chair": (1.0, 0.5, 0.05), "table": (0.17, 0.63, 0.17),
@@ -295,19 +296,26 @@ class RoomFurnisher:
 
     def apply_wall_mounted(self, rule: FurnitureRule, choices, arrangement: arr.Arrangement,
                            density: float) -> None:
+        """Each item at the fitting candidate farthest from everything already placed (best of
+        WALL_CANDIDATES), so that wall items spread over the bare walls instead of clustering."""
         site = arr.FloorSite(self.rng, self.walls, self._fits_box)
         for k in range(self.count_for(rule, density)):
             model, material = choices[k % len(choices)]
             if model.mount_height is None:
                 continue
             mesh, variation = self.make_candidate(model, material)
-            for pose in arrangement.poses(site, model.size, MAX_TRIES):
+            others = unary_union([p.footprint for p in self.placed])
+            best, best_gap = None, -1.0
+            for pose in arrangement.poses(site, model.size, WALL_CANDIDATES):
                 pose[2, 3] = wall_mounted_height(model, self.rng)
                 fp, z0, z1 = footprint_of(mesh, pose)
                 if fits_on_wall(fp, z0, z1, self.walls_poly, self.keepout, self.room.height,
                                 self.placed):
-                    self.accept(model, material, mesh, variation, pose)
-                    break
+                    gap = fp.distance(others) if not others.is_empty else 0.0
+                    if gap > best_gap:
+                        best, best_gap = pose, gap
+            if best is not None:
+                self.accept(model, material, mesh, variation, best)
 
 
 def _table_slots(x0, x1, y0, y1, n):
