@@ -221,17 +221,20 @@ def _replace(options, **changes):
 
 
 def build_options(preset, *, seed: int = 0, rooms: int | None = None, sequences: int = 2,
-                  frames: int = 300, size: tuple[int, int] = DEFAULT_SIZE, workers: int = 1,
+                  frames: int | None = None, fps: int = 30, stride: int | None = None,
+                  size: tuple[int, int] = DEFAULT_SIZE, workers: int = 1,
                   antialias: bool = False):
-    """simgen.config.BuildOptions from keyword arguments (the same bounds as the CLI flags)."""
+    """simgen.config.BuildOptions from keyword arguments, with the CLI flags' defaults and bounds:
+    frames None = the whole tour, stride None = the preset's trajectory.stride."""
     from simgen.build import validate_options
     from simgen.config import BuildOptions
 
     if not (isinstance(size, list | tuple) and len(size) == 2):
         raise UserError(f"--size: expected (width, height), got {size!r}")
     options = BuildOptions(rooms=preset.rooms if rooms is None else rooms, seed=seed,
-                           sequences=sequences, frames=frames, width=size[0], height=size[1],
-                           workers=workers, antialias=bool(antialias))
+                           sequences=sequences, frames=frames, fps=fps, stride=stride,
+                           width=size[0], height=size[1], workers=workers,
+                           antialias=bool(antialias))
     validate_options(options)
     return options
 
@@ -261,16 +264,19 @@ def with_sensor(preset, sensor: str | None):
 
 
 def generate_scene(preset="default", *, seed: int = 0, rooms: int | None = None,
-                   sequences: int = 2, frames: int = 300,
-                   size: tuple[int, int] = DEFAULT_SIZE, antialias: bool = False) -> Scene:
+                   sequences: int = 2, frames: int | None = None, fps: int = 30,
+                   stride: int | None = None, size: tuple[int, int] = DEFAULT_SIZE,
+                   antialias: bool = False) -> Scene:
     """Generate a scene (layout, furniture, physics, lights, trajectories) without rendering or
-    writing anything: `simgen build`'s first stages, with the same seed giving the same scene."""
+    writing anything: `simgen build`'s first stages, with the same seed giving the same scene.
+    The keywords are `simgen build`'s flags (frames: at most this many saved frames, None = the
+    whole tour; fps: the sensor clock; stride: keep every K-th sensor frame)."""
     from simgen.build import camera_for, scene_to_dict
     from simgen.build import generate_scene as generate
 
     p = load_preset(preset)
     options = build_options(p, seed=seed, rooms=rooms, sequences=sequences, frames=frames,
-                            size=size, antialias=antialias)
+                            fps=fps, stride=stride, size=size, antialias=antialias)
     gen = generate(p, options)
     data = scene_to_dict(gen, p, options)
     return Scene(data=data, camera=camera_for(options, p.trajectory.hfov_deg), preset=p,
@@ -289,7 +295,8 @@ def load_scene(folder: str | Path) -> Scene:
 
 
 def build_dataset(preset="default", out: str | Path = "out", *, seed: int = 0,
-                  rooms: int | None = None, sequences: int = 2, frames: int = 300,
+                  rooms: int | None = None, sequences: int = 2, frames: int | None = None,
+                  fps: int = 30, stride: int | None = None,
                   size: tuple[int, int] = DEFAULT_SIZE, workers: int = 1, antialias: bool = False,
                   resume: bool = False, overwrite: bool = False, progress: bool = False,
                   sensor: str | None = None) -> dict:
@@ -300,7 +307,8 @@ def build_dataset(preset="default", out: str | Path = "out", *, seed: int = 0,
 
     p = with_sensor(load_preset(preset), sensor)
     options = build_options(p, seed=seed, rooms=rooms, sequences=sequences, frames=frames,
-                            size=size, workers=workers, antialias=antialias)
+                            fps=fps, stride=stride, size=size, workers=workers,
+                            antialias=antialias)
     return build(p, options, Path(out), resume=resume, overwrite=overwrite,
                          progress=progress, log=print if progress else _silent)
 

@@ -116,9 +116,23 @@ def test_bad_input_is_one_line(scene, call, match):
     assert "\n" not in str(info.value)
 
 
+def test_stride_keeps_every_kth_pose_of_the_same_motion(scene):
+    """stride 3 over 5 frames saves sensor frames 0, 3, ..., 12; the fixture's preset stride 6
+    over 3 frames saves 0, 6, 12: the same poses, the same scene."""
+    assert scene.data["sequences"][0]["stride"] == 6
+    finer = simgen.generate_scene("default", **{**KW, "frames": 5, "stride": 3})
+    assert finer.data["sequences"][0]["stride"] == 3 and finer.data["sequences"][0]["fps"] == 30
+    assert finer.data["instances"] == scene.data["instances"]
+    assert np.array_equal(finer.poses(0)[::2], scene.poses(0))
+
+
 def test_bad_options(tmp_path):
     with pytest.raises(UserError, match=r"--frames: 1 is outside 2\.\."):
         simgen.generate_scene("default", frames=1)
     with pytest.raises(UserError, match="--rooms"):
         simgen.build_dataset("default", tmp_path / "x", rooms=0)
+    with pytest.raises(UserError, match=r"--fps: 0 is outside 1\.\.240"):
+        simgen.build_dataset("default", tmp_path / "x", fps=0)
+    with pytest.raises(UserError, match=r"--stride: 1001 is outside 1\.\.1000"):
+        simgen.generate_scene("default", stride=1001)
     assert not any(tmp_path.iterdir())
