@@ -168,6 +168,26 @@ def make_renderer(scene: dict, camera: CameraModel, antialias: bool | None = Non
                          shadows=bool(looks.get("shadows", False)))
 
 
+class RendererCache:
+    """One renderer for the sequences a process renders in turn (same scene, same camera): the
+    scene's meshes are built and uploaded once, not once per sequence. Frames do not depend on
+    it (a renderer keeps no state between frames)."""
+
+    def __init__(self):
+        self.key, self.renderer = None, None
+
+    def get(self, scene: dict, camera: CameraModel):
+        if self.key != (id(scene), camera):
+            self.close()
+            self.renderer, self.key = make_renderer(scene, camera), (id(scene), camera)
+        return self.renderer
+
+    def close(self) -> None:
+        if self.renderer is not None:
+            self.renderer.close()
+        self.key, self.renderer = None, None
+
+
 class ThreadedFrameWriter:
     """A SequenceWriter's frames written on a thread pool while the next frames render: a thread
     encodes and writes one frame's PNGs, and frames.jsonl gets each frame's record in frame order
@@ -221,10 +241,11 @@ class ThreadedFrameWriter:
 
 def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
                     camera: CameraModel, folder: Path, progress: bool = True,
-                    position: int = 0, timings: dict | None = None) -> int:
+                    position: int = 0, timings: dict | None = None,
+                    renderers: RendererCache | None = None) -> int:
     """Render and write the frames of one sequence that are not on disk yet; returns how many
     were rendered, and adds the seconds per FRAME_STEPS to `timings`. Runs in a worker process
-    when --workers > 1."""
+    when --workers > 1. `renderers`: the process's RendererCache (None: a renderer of its own)."""
     from tqdm import tqdm
 
     from simgen.light import frame_lighting
@@ -247,7 +268,8 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
             sensor, scene["seed"], seq_index, camera.k, frame_time(scene["sequences"][seq_index], 1))
         if stream is not None:
             stream.resume_from(records[-1] if records else None, str(folder / "frames.jsonl"))
-        renderer = make_renderer(scene, camera)
+        renderer = make_renderer(scene, camera) if renderers is None else \
+            renderers.get(scene, camera)
         queued = ThreadedFrameWriter(writer, steps)
         try:
             bar = tqdm(todo, desc=folder.name, unit="frame", position=position, leave=True,
@@ -271,7 +293,8 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
             queued.close()
         finally:
             queued.abort()  # nothing left to do after close
-            renderer.close()
+            if renderers is None:
+                renderer.close()
     writer.finish(limit=len(poses))
     (folder / COMPLETE_MARKER).write_text("")
     if timings is not None:
@@ -304,9 +327,9 @@ def frames_on_disk(folder: Path, camera: CameraModel, total: int, sensor=None) -
     return done
 
 
-def _render_job(args) -> tuple[int, dict]:
+def _render_job(args, renderers: RendererCache | None = None) -> tuple[int, dict]:
     timings: dict = {}
-    return render_sequence(*args, timings=timings), timings
+    return render_sequence(*args, timings=timings, renderers=renderers), timings
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -659,7 +682,11 @@ def _sum_jobs(results: list[tuple[int, dict]]) -> tuple[int, dict]:
 
 def _run_jobs(jobs: list[tuple], workers: int) -> tuple[int, dict]:
     if workers <= 1 or len(jobs) <= 1:
-        return _sum_jobs([_render_job(j) for j in jobs])
+        renderers = RendererCache()
+        try:
+            return _sum_jobs([_render_job(j, renderers) for j in jobs])
+        finally:
+            renderers.close()
     import multiprocessing as mp
 
     # spawn, not fork: an EGL context must not be shared with a forked child.
