@@ -1,11 +1,15 @@
 """Property-based fuzzing (hypothesis, a fixed number of derandomized examples so CI runs the same
-cases every time) of camera.json and of `simgen build`'s numeric flags: never a traceback, only
-success or a one-line UserError, and never a non-finite number in what is written."""
+cases every time) of camera.json, suites, a ReID set's meta.json and the numeric flags of
+`simgen build` and `simgen localize` (presets: tests/test_config.py): never a traceback, only
+success or a one-line UserError, and never a non-finite number in what is read or written."""
 
+import copy
+import dataclasses
 import json
 import math
 import re
 import shutil
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -13,10 +17,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from eval.bench.suite import parse_suite
+from eval.localize_cmd import options_from_args
 from simgen.cli import build_request, main, make_parser
 from simgen.dataset import CAMERA_RANGES, CameraModel, SequenceWriter, open_sequence
 from simgen.errors import UserError
 from simgen.limits import BUILD_LIMITS
+from simgen.reid_format import read_meta
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # Floats without subnormals: an imported extension sets flush-to-zero, where hypothesis cannot
 # make them.
@@ -75,7 +84,7 @@ size_text = st.one_of(
 
 @FUZZ
 @given(flags=st.dictionaries(st.sampled_from(["--rooms", "--seed", "--sequences", "--frames",
-                                              "--workers", "--size"]),
+                                              "--fps", "--stride", "--workers", "--size"]),
                              flag_text, max_size=6),
        size=st.one_of(st.none(), size_text))
 def test_build_flags_are_accepted_in_range_or_refused_in_one_line(tmp_path, capsys, flags, size):
@@ -95,7 +104,11 @@ def test_build_flags_are_accepted_in_range_or_refused_in_one_line(tmp_path, caps
         assert "\n" not in str(exc) and re.match(r"^--(rooms|size)\b", str(exc)), str(exc)
         return
     for name, (lo, hi) in BUILD_LIMITS.items():
-        assert lo <= getattr(options, name) <= hi, (name, getattr(options, name))
+        value = getattr(options, name)
+        if value is None:  # --frames: the whole tour, --stride: the preset's; only when not given
+            assert name in ("frames", "stride") and f"--{name}" not in flags, name
+            continue
+        assert lo <= value <= hi, (name, value)
     assert not (tmp_path / "out").exists()
 
 
@@ -120,3 +133,125 @@ def test_tiny_builds_write_only_finite_numbers(tmp_path, capsys, seed, frames, w
             tokens: list[str] = []
             json.loads(text, parse_constant=tokens.append)
             assert tokens == [], path
+
+
+# --- suites, meta.json and `simgen localize`'s flags ---------------------------------------------
+
+
+def _paths_into(data, prefix=()):
+    """Every path into a parsed TOML / JSON value (tables, lists and their elements)."""
+    out = [prefix] if prefix else []
+    if isinstance(data, dict):
+        for key, value in data.items():
+            out += _paths_into(value, (*prefix, key))
+    elif isinstance(data, list):
+        for i, value in enumerate(data):
+            out += _paths_into(value, (*prefix, i))
+    return out
+
+
+def _edited(data, edits):
+    data = copy.deepcopy(data)
+    for path, value in edits:
+        node = data
+        try:
+            for key in path[:-1]:
+                node = node[key]
+            node[path[-1]] = value
+        except (KeyError, IndexError, TypeError):  # an earlier edit replaced a parent
+            continue
+    return data
+
+
+def _numbers(obj):
+    """Every int and float in a nest of dataclasses, dicts, lists and tuples."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        obj = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        for value in obj.values():
+            yield from _numbers(value)
+    elif isinstance(obj, list | tuple):
+        for value in obj:
+            yield from _numbers(value)
+    elif isinstance(obj, int | float) and not isinstance(obj, bool):
+        yield obj
+
+
+FULL_SUITE = tomllib.loads((ROOT / "eval" / "suites" / "full.toml").read_text())
+suite_value = st.one_of(any_json_value, st.integers(-3, 300), st.sampled_from(
+    ["seq_00", "seq_07", "oracle", "dator", "kinect_v1", "cross", "bogus", "320x240", "64x4"]))
+
+
+@FUZZ
+@given(edits=st.lists(st.tuples(st.sampled_from(_paths_into(FULL_SUITE)), suite_value),
+                      min_size=1, max_size=3))
+def test_suites_are_read_or_refused_in_one_line(edits):
+    """The full suite (every section, a family) with 1-3 fields replaced: parse_suite gives a
+    suite whose numbers are all finite and whose figures and digest can be computed, or one
+    line."""
+    data = _edited(FULL_SUITE, edits)
+    try:
+        suite = parse_suite(data, "fuzz")
+    except UserError as exc:
+        assert "\n" not in str(exc) and str(exc), repr(exc)
+        return
+    assert all(math.isfinite(v) for v in _numbers(suite)), suite
+    assert suite.expected_figures() and len(suite.digest()) > 8
+
+
+meta_value = st.one_of(any_json_value, st.floats(-1e7, 1e7, allow_subnormal=False),
+                       st.dictionaries(st.sampled_from(["cameras", "scene", "x"]),
+                                       st.one_of(st.dictionaries(st.text(max_size=3),
+                                                                 st.integers(-3, 3), max_size=2),
+                                                 any_json_value), max_size=2))
+meta_document = st.one_of(
+    st.dictionaries(st.sampled_from(["depth_scale", "sources", "format_version", "crops", "x"]),
+                    st.one_of(meta_value, st.lists(meta_value, max_size=3)), max_size=5),
+    any_json_value)
+
+
+@FUZZ
+@given(meta=meta_document)
+def test_reid_meta_json_is_read_or_refused_in_one_line(tmp_path_factory, meta):
+    root = tmp_path_factory.mktemp("meta")
+    (root / "meta.json").write_text(json.dumps(meta, allow_nan=True))  # NaN / Infinity tokens too
+    try:
+        read = read_meta(root)
+    except UserError as exc:
+        assert "\n" not in str(exc) and "meta.json" in str(exc), str(exc)
+        return
+    assert isinstance(read, dict)
+    assert all(math.isfinite(v) for v in _numbers(read)), read
+    if "depth_scale" in read:
+        assert 0 < read["depth_scale"] <= 1e6
+
+
+LOCALIZE_FLAGS = ["--map-every", "--map-offset", "--query-every", "--query-offset",
+                  "--max-queries", "--min-pixels", "--k-best", "--top-m", "--te-threshold",
+                  "--re-threshold", "--seed"]
+float_text = st.one_of(flag_text, st.floats(allow_nan=True, allow_infinity=True,
+                                            allow_subnormal=False).map(repr),
+                       st.sampled_from(["1e-9", "3.2", "0.0", "-0.5", "1e308", "NaN"]))
+
+
+@FUZZ
+@given(flags=st.dictionaries(st.sampled_from(LOCALIZE_FLAGS), float_text, min_size=1, max_size=6))
+def test_localize_flags_are_accepted_in_range_or_refused_in_one_line(tmp_path, capsys, flags):
+    """`simgen localize`'s flag parsing and options_from_args, which run before the dataset is
+    read: in-range, finite options or exit 2 with one line naming the flag."""
+    argv = ["localize", str(tmp_path / "scene"), "--out", str(tmp_path / "loc")]
+    argv += [f"{flag}={value}" for flag, value in flags.items()]
+    try:
+        options = options_from_args(make_parser().parse_args(argv))
+    except SystemExit as exc:
+        assert exc.code == 2
+        assert len(capsys.readouterr().err.strip().splitlines()) == 1
+        return
+    except UserError as exc:
+        assert "\n" not in str(exc) and re.match(r"^--[a-z-]+\b", str(exc)), str(exc)
+        assert str(exc).split(":")[0] in flags, (str(exc), flags)
+        return
+    assert all(math.isfinite(v) for v in _numbers(options)), options
+    assert options.map_every >= 1 and options.query_every >= 1
+    assert 0 < options.te_threshold <= 1000 and 0 < options.re_threshold <= math.pi
+    assert not (tmp_path / "loc").exists()
