@@ -294,3 +294,20 @@ def test_script_mains_share_one_error_tail(capsys):
     assert report_user_errors("reid_val_split", bad) == 2
     assert _error_line(capsys) == "reid_val_split: error: --fraction must be in (0, 1), got 2.0"
     assert report_user_errors("x", lambda: None) == 0
+
+
+def test_script_mains_exit_130_on_ctrl_c_and_2_on_a_disk_error(capsys, tmp_path):
+    from eval.entry import report_user_errors
+
+    def interrupted() -> int:
+        raise KeyboardInterrupt
+
+    def unwritable() -> int:
+        (tmp_path / "missing" / "out.md").write_text("x")
+        return 0
+
+    assert report_user_errors("bench/scale.py", interrupted) == 130
+    assert _error_line(capsys) == "bench/scale.py: interrupted"
+    assert report_user_errors("reid_ties", unwritable) == 2
+    assert _error_line(capsys) == (f"reid_ties: error: No such file or directory: "
+                                   f"{tmp_path / 'missing' / 'out.md'}")
