@@ -233,7 +233,7 @@ def export_coco(dataset_folder: Path, out: Path | None = None, *, overwrite: boo
 def add_export_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("format", choices=EXPORT_FORMATS, help="what to write: coco")
     parser.add_argument("dataset", type=Path, metavar="OUT", help="a built scene (simgen build)")
-    parser.add_argument("--out", type=Path, default=None,
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help="folder for seq_XX.json (default OUT/coco)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")

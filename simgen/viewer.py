@@ -242,14 +242,15 @@ def _int(text: str) -> int:
 
 def add_view_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", type=Path, metavar="OUT", help="a built scene (simgen build)")
-    parser.add_argument("--out", type=Path, required=True, help="recording to write (X.rrd)")
+    parser.add_argument("--out", type=Path, required=True, metavar="X.rrd",
+                        help="recording to write")
     parser.add_argument("--map", action="store_true",
                         help="also log the object map the localizer forms from a sequence")
-    parser.add_argument("--map-sequence", default=None,
+    parser.add_argument("--map-sequence", default=None, metavar="SEQ",
                         help="sequence the map is formed from (default: the first)")
-    parser.add_argument("--map-every", type=_int, default=MAP_EVERY,
+    parser.add_argument("--map-every", type=_int, default=MAP_EVERY, metavar="N",
                         help="map frame stride, 1 to 100000 (default %(default)s)")
-    parser.add_argument("--every", type=_int, default=1,
+    parser.add_argument("--every", type=_int, default=1, metavar="N",
                         help="log every n-th frame, 1 to 100000 (default 1)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing .rrd")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
