@@ -1,7 +1,8 @@
 """Cost of materials: simgen's renderer on the same scene and poses with flat colours, with
 procedural textures, and with textures and shadows from the ceiling lights, interleaved frame by
 frame so that load from other processes hits all three alike; optionally the end-to-end time of
-`simgen build --rooms 4` with and without textures (the 60 s budget of the default build).
+`simgen build --rooms 4` with and without textures (the 60 s budget of the default build), in
+wall-clock and CPU seconds (CPU time depends little on what else runs on the machine).
 Writes bench/results/textures.{json,md}.
 
     python bench/textures.py [--frames 40] [--size 640x480] [--rooms 4] [--builds]
@@ -13,6 +14,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import subprocess
 import sys
 import tempfile
@@ -62,15 +64,18 @@ def time_interleaved(renderers: dict, poses, lighting) -> dict[str, dict]:
 def time_build(rooms: int, flag: str) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out"
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
         proc = subprocess.run([sys.executable, "-m", "simgen.cli", "build", "--rooms", str(rooms),
                                flag, "--out", str(out), "--quiet"], capture_output=True, text=True)
         dt = time.perf_counter() - t
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
         if proc.returncode != 0:
             raise RuntimeError(proc.stderr)
         scene = json.loads((out / "scene.json").read_text())
         frames = sum(len(list((out / s["name"] / "rgb").glob("*.png"))) for s in scene["sequences"])
-        return {"seconds": dt, "frames": frames, "load_after": load()}
+        return {"seconds": dt, "cpu_seconds": cpu, "frames": frames, "load_after": load()}
 
 
 def main() -> int:
@@ -127,7 +132,8 @@ def main() -> int:
     if args.builds:
         for flag, b in results["build_rooms_4"].items():
             lines.append(f"\n`simgen build --rooms 4 {flag}`: {b['seconds']:.1f} s for "
-                         f"{b['frames']} frames (load after: {b['load_after']})")
+                         f"{b['frames']} frames, {b['cpu_seconds']:.1f} CPU-seconds (user + "
+                         f"system, the build and its workers; load after: {b['load_after']})")
     lines.append("\nCommand: `python bench/textures.py " + " ".join(sys.argv[1:]) + "`")
     (RESULTS / "textures.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
