@@ -123,10 +123,12 @@ def markdown(r: dict) -> str:
                 f"{x['load_1min']:.1f} |\n")
 
     o = r["options"]
+    frames = ("the whole camera path of each sequence" if o["frames"] is None
+              else f"at most {o['frames']} frames a sequence")
     body = "".join(row("default", x) for x in r["clutter"]) + row("no clutter", r["no_clutter"])
     return (f"# Clutter on the default scene\n\n`{r['command']}` at commit {r['commit']}: "
-            f"`simgen build` of the default preset, {o['rooms']} rooms, {o['frames']} frames a "
-            f"sequence as asked (trajectories may give fewer or more), {o['size']}, "
+            f"`simgen build` of the default preset, {o['rooms']} rooms, "
+            f"{frames}, {o['size']}, "
             f"{o['workers']} render workers, on a shared 2-core machine (its 1-minute load "
             "average before each build beside it). 'no clutter' is the same preset with every "
             "clutter rule removed, built in the same run.\n\n" + head + body)
