@@ -77,6 +77,9 @@ class FurnitureRule:
                 and self.on is None):
             raise OptionError("arrangement", f"{self.arrangement!r} places on a support: give "
                                              "its class as `on`")
+        if self.on is not None and arrangement.kind in ("floor", "wall"):
+            raise OptionError("arrangement", f"{self.arrangement!r} places on the {arrangement.kind}"
+                                             f", not on {self.on!r}: use a surface arrangement")
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,9 @@ def test_every_registered_arrangement_validates_and_is_in_the_help():
     for name in names:
         assert f"{name}:" in help_text
     for name in names:
-        rule = {"cls": "mug", "arrangement": name, "on": "desk", "per": "desk"}
+        kind = arr.get_arrangement(name).kind
+        rule = {"cls": "mug", "arrangement": name, "per": "desk",
+                **({"on": "desk"} if kind in ("surface", "any") else {})}
         _preset([{"cls": "desk"}, rule])  # accepted
 
 
@@ -53,6 +55,9 @@ def test_registering_a_name_twice_fails_and_unknown_names_are_listed():
      "clutter[0].arrangement: 'front_of' places next to each instance of a class: give it as `per`"),
     ({"cls": "mug", "arrangement": "scatter"},
      "clutter[0].arrangement: 'scatter' places on a support: give its class as `on`"),
+    ({"cls": "mug", "on": "desk", "arrangement": "wall"},
+     "clutter[0].arrangement: 'wall' places on the floor, not on 'desk': use a surface "
+     "arrangement"),
     ({"cls": "mug", "on": "table"},
      "clutter[0].on: refers to class 'table', which this room does not furnish"),
 ])
