@@ -134,6 +134,20 @@ def test_bad_suite_numbers_exit_2_before_any_work(tmp_path, capsys, edit, messag
     assert not out.exists()
 
 
+@pytest.mark.parametrize("text, message", [
+    (SUITE_TOML.encode() + b'# caf\xe9\n', f"is not UTF-8 text (byte {len(SUITE_TOML) + 5})"),
+    (b"[scenes\n", "malformed suite"),
+])
+def test_suite_not_utf8_or_not_toml_exits_2_before_any_work(tmp_path, capsys, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_bytes(text)
+    out = tmp_path / "out"
+    assert cli.main(["bench", "--suite", str(path), "--out", str(out), "--quiet"]) == 2
+    line = _error_line(capsys)
+    assert message in line and "bad.toml" in line, line
+    assert not out.exists()
+
+
 def test_bench_out_naming_a_file_exits_2(suite_file, tmp_path, capsys):
     base = tmp_path / "base.json"
     base.write_text(json.dumps({"suite": "t", "figures": FIGURES}))
