@@ -274,16 +274,15 @@ def test_small_build_is_byte_identical_and_frames_show_three_objects(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_default_scene_counts_and_frames(seed, tmp_path):
-    """The issue's targets on `simgen build --rooms 4`: >= 150 instances, >= 20 classes, >= 6
-    classes with >= 4 instances of one model; >= 90% of the first 60 frames of both sequences
-    show >= 3 instances of >= 400 px (100 px at 320x240)."""
+    """The issue's targets on `simgen build --rooms 4` (the default build: both sequences, whole
+    camera paths, 640x480): >= 150 instances, >= 20 classes, >= 6 classes with >= 4 instances of
+    one model; >= 90% of frames show >= 3 instances of >= 400 px. Minutes per seed."""
     out = tmp_path / "scene"
-    build(load_preset("default"), BuildOptions(rooms=4, seed=seed, frames=60, width=320,
-                                               height=240, workers=1),
-          out, progress=False, log=lambda s: None)
+    build(load_preset("default"), BuildOptions(rooms=4, seed=seed, workers=2), out,
+          progress=False, log=lambda s: None)
     insts = json.loads((out / "scene.json").read_text())["instances"]
     per_model = Counter((i["class"], i["model"]) for i in insts)
     assert len(insts) >= 150
     assert len({i["class"] for i in insts}) >= 20
     assert len({c for (c, _), n in per_model.items() if n >= 4}) >= 6
-    assert share_of_frames_with(out, 3, 100) >= 0.9
+    assert share_of_frames_with(out, 3, 400) >= 0.9
