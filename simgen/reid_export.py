@@ -47,6 +47,8 @@ import numpy as np
 
 from simgen.corpus import expand_corpora
 from simgen.errors import UserError
+from simgen.limits import BUILD_LIMITS, SEED_MAX
+from simgen.options import OptionError, check_options, load_options, option
 from simgen.reid_crops import (
     CROP_MARGIN,
     Box,
@@ -73,45 +75,67 @@ FORMATS = ("simgen", "market")
 JPEG_QUALITY = 95
 
 
+# Documented bounds of the export's numbers (also in --help and docs/reid.md).
+SEED_RANGE = (0, SEED_MAX)
+MAX_MIN_PIXELS = BUILD_LIMITS["width"][1] * BUILD_LIMITS["height"][1]  # the largest image
+MAX_FRAME_STEP = BUILD_LIMITS["frames"][1]  # the longest sequence
+MAX_TRIPLETS_PER_ANCHOR = 100
+MAX_QUERY_SEQUENCES = 100  # seq_00 ... seq_99
+
+
 @dataclass(frozen=True)
 class ReidExportConfig:
-    """Every knob of the export; the resolved values are recorded in meta.json."""
+    """Every knob of the export; the resolved values are recorded in meta.json.
 
-    margin: float = CROP_MARGIN  # padding per side, as a fraction of the mask box's width / height
-    min_pixels: int = 400  # fewer visible instance pixels than this: no crop
+    Validated by simgen.options (`load_options`, `check_options`): on the command line the fields
+    are the flags named below (`config_from_args`), in the bench suites the keys of [reid];
+    `export_reid` checks one built in Python."""
+
+    margin: float = option(CROP_MARGIN, range=(0.0, 2.0), flag="--margin",
+                           help="padding per side, fraction of the mask box's width / height")
+    min_pixels: int = option(400, range=(1, MAX_MIN_PIXELS), flag="--min-pixels",
+                             help="fewer visible instance pixels than this: no crop")
     # Fraction of the instance's projected 3-D box (world AABB) that lies outside the image;
     # above this the instance is cut off by the image border and gives no crop.
-    max_border_cut: float = 0.25
-    frame_step: int = 5  # use frames 0, n, 2n, ... of each sequence
-    test_fraction: float = 0.5  # share of each class's instances that become test identities
-    query_sequences: tuple[str, ...] = ("seq_01",)  # test crops from these are queries
-    mask_depth: bool = False  # zero depth pixels outside the instance mask (0 = no reading)
-    write_masks: bool = True  # also write {stem}_mask.png (8-bit, 255 = instance)
-    triplets_per_anchor: int = 1
-    market: bool = False  # also write the colour crops in Market-1501's layout (.jpg)
+    max_border_cut: float = option(0.25, range=(0.0, 1.0), flag="--max-border-cut",
+                                   help="largest fraction of the projected 3-D box outside the "
+                                        "image")
+    frame_step: int = option(5, range=(1, MAX_FRAME_STEP), flag="--frame-step",
+                             help="use frames 0, n, 2n, ... of each sequence")
+    test_fraction: float = option(0.5, range=(0.0, 1.0), flag="--test-fraction",
+                                  help="share of each class's instances that become test "
+                                       "identities, strictly between 0 and 1")
+    query_sequences: tuple[str, ...] = option(("seq_01",), length=(1, MAX_QUERY_SEQUENCES),
+                                              flag="--query-seq",
+                                              help="test crops from these sequences are queries")
+    mask_depth: bool = option(False, flag="--mask-depth",
+                              help="zero depth pixels outside the instance mask (0 = no reading)")
+    write_masks: bool = option(True, flag="--no-masks",
+                               help="also write {stem}_mask.png (8-bit, 255 = instance)")
+    triplets_per_anchor: int = option(1, range=(0, MAX_TRIPLETS_PER_ANCHOR),
+                                      flag="--triplets-per-anchor", help="triplets per train crop")
+    market: bool = option(False, flag="--format",
+                          help="also write the colour crops in Market-1501's layout (.jpg)")
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "query_sequences", tuple(self.query_sequences))
-        _check_range("margin", self.margin, 0.0, 2.0)
-        _check_range("min-pixels", self.min_pixels, 1, None, integer=True)
-        _check_range("max-border-cut", self.max_border_cut, 0.0, 1.0)
-        _check_range("frame-step", self.frame_step, 1, None, integer=True)
-        _check_range("triplets-per-anchor", self.triplets_per_anchor, 0, None, integer=True)
+    def check(self) -> None:
         if not 0.0 < self.test_fraction < 1.0:
-            raise UserError(f"--test-fraction must be in (0, 1), got {self.test_fraction}")
-        if not self.query_sequences:
-            raise UserError("--query-seq: at least one query sequence is needed (e.g. seq_01)")
+            raise OptionError("test_fraction", f"{self.test_fraction} is not strictly between "
+                                               "0 and 1")
         for name in self.query_sequences:
-            sequence_number(name)
+            try:
+                sequence_number(name)
+            except UserError as exc:
+                raise OptionError("query_sequences", str(exc)) from None
 
 
-def _check_range(flag: str, value: float, low: float, high: float | None, *,
-                 integer: bool = False) -> None:
-    allowed = f"[{low}, {high}]" if high is not None else f">= {low}"
-    if integer and (isinstance(value, bool) or not isinstance(value, int | np.integer)):
-        raise UserError(f"--{flag} must be an integer {allowed}, got {value!r}")
-    if not (low <= value and (high is None or value <= high)):
-        raise UserError(f"--{flag} must be {allowed}, got {value}")
+def check_seed(seed: object, name: str = "seed") -> int:
+    """The export seed, an integer in SEED_RANGE (UserError naming `name` otherwise)."""
+    lo, hi = SEED_RANGE
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise UserError(f"{name}: expected an integer {lo}..{hi}, got {seed!r}")
+    if not lo <= seed <= hi:
+        raise UserError(f"{name}: {seed} is outside {lo}..{hi}")
+    return seed
 
 
 def open_sources(datasets: list[Path], config: ReidExportConfig) -> list[SceneSource]:
@@ -565,8 +589,11 @@ def split_crops_of(crops: list[Crop], identities: dict[int, Identity], config: R
 
 def export_reid(datasets: list[Path], out: Path, config: ReidExportConfig, *, seed: int = 0,
                 overwrite: bool = False, progress: bool = True) -> dict:
-    """Write the ReID set of `datasets` to `out`; returns the summary (counts, seconds)."""
+    """Write the ReID set of `datasets` to `out`; returns the summary (counts, seconds).
+    `config` and `seed` are checked first (UserError naming the field), before any work."""
     started = time.perf_counter()
+    config = check_options(config)
+    seed = check_seed(seed)
     out = Path(out)
     clean_stale(out)
     check_output(out, datasets, overwrite)
@@ -632,6 +659,22 @@ def format_summary(summary: dict) -> str:
 # CLI glue (simgen/cli.py wires these into `simgen reid`)
 
 
+def _bounds(name: str) -> str:
+    lo, hi = next(f.metadata["range"] for f in fields(ReidExportConfig) if f.name == name)
+    return f"{lo} to {hi}"
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
+    lo, hi = SEED_RANGE
+    if not lo <= value <= hi:
+        raise argparse.ArgumentTypeError(f"{value} is outside {lo}..{hi}")
+    return value
+
+
 def add_reid_arguments(parser: argparse.ArgumentParser) -> None:
     d = {f.name: f.default for f in fields(ReidExportConfig)}
     parser.add_argument("datasets", nargs="+", type=Path, metavar="DATASET",
@@ -639,26 +682,33 @@ def add_reid_arguments(parser: argparse.ArgumentParser) -> None:
                              "--scenes: all their scenes, in order); pids follow this order")
     parser.add_argument("--out", type=Path, required=True, help="ReID set folder to write")
     parser.add_argument("--margin", type=float, default=d["margin"],
-                        help="box padding per side, fraction of the mask box (default %(default)s)")
+                        help="box padding per side, fraction of the mask box, "
+                             f"{_bounds('margin')} (default %(default)s)")
     parser.add_argument("--min-pixels", type=int, default=d["min_pixels"],
-                        help="skip views with fewer visible pixels (default %(default)s)")
+                        help="skip views with fewer visible pixels, "
+                             f"{_bounds('min_pixels')} (default %(default)s)")
     parser.add_argument("--max-border-cut", type=float, default=d["max_border_cut"],
                         help="skip views whose projected 3-D box is more than this fraction "
-                             "outside the image (default %(default)s)")
-    parser.add_argument("--frame-step", type=int, default=d["frame_step"],
-                        help="use every n-th frame (default %(default)s)")
-    parser.add_argument("--test-fraction", type=float, default=d["test_fraction"],
-                        help="share of each class's instances used as test identities "
+                             f"outside the image, {_bounds('max_border_cut')} "
                              "(default %(default)s)")
+    parser.add_argument("--frame-step", type=int, default=d["frame_step"],
+                        help=f"use every n-th frame, {_bounds('frame_step')} "
+                             "(default %(default)s)")
+    parser.add_argument("--test-fraction", type=float, default=d["test_fraction"],
+                        help="share of each class's instances used as test identities, "
+                             "strictly between 0 and 1 (default %(default)s)")
     parser.add_argument("--query-seq", action="append", dest="query_sequences", metavar="SEQ",
-                        help="sequence whose test crops are queries; repeatable "
-                             f"(default {' '.join(d['query_sequences'])})")
+                        help="sequence whose test crops are queries; repeatable, at most "
+                             f"{MAX_QUERY_SEQUENCES} (default {' '.join(d['query_sequences'])})")
     parser.add_argument("--mask-depth", action="store_true",
                         help="zero depth outside the instance mask (default: keep)")
     parser.add_argument("--no-masks", action="store_true", help="do not write _mask.png crops")
     parser.add_argument("--triplets-per-anchor", type=int, default=d["triplets_per_anchor"],
-                        help="triplets per train crop (default %(default)s)")
-    parser.add_argument("--seed", type=int, default=0, help="split and triplet seed (default 0)")
+                        help=f"triplets per train crop, {_bounds('triplets_per_anchor')} "
+                             "(default %(default)s)")
+    parser.add_argument("--seed", type=_seed, default=0,
+                        help=f"split and triplet seed, {SEED_RANGE[0]} to {SEED_RANGE[1]} "
+                             "(default 0)")
     parser.add_argument("--format", choices=FORMATS, default="simgen",
                         help="'market' also writes the colour crops as .jpg in Market-1501's own "
                              "layout (R/market1501/Market-1501-v15.09.15/) for torchreid and "
@@ -670,13 +720,15 @@ def add_reid_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace) -> ReidExportConfig:
-    default = ReidExportConfig()
-    return ReidExportConfig(
-        margin=args.margin, min_pixels=args.min_pixels, max_border_cut=args.max_border_cut,
-        frame_step=args.frame_step, test_fraction=args.test_fraction,
-        query_sequences=tuple(args.query_sequences or default.query_sequences),
-        mask_depth=args.mask_depth, write_masks=not args.no_masks,
-        triplets_per_anchor=args.triplets_per_anchor, market=args.format == "market")
+    """ReidExportConfig from parsed flags; a bad value is a one-line error naming its flag."""
+    values = {"margin": args.margin, "min_pixels": args.min_pixels,
+              "max_border_cut": args.max_border_cut, "frame_step": args.frame_step,
+              "test_fraction": args.test_fraction, "mask_depth": args.mask_depth,
+              "write_masks": not args.no_masks, "triplets_per_anchor": args.triplets_per_anchor,
+              "market": args.format == "market"}
+    if args.query_sequences:
+        values["query_sequences"] = list(args.query_sequences)
+    return load_options(ReidExportConfig, values, flags=True)
 
 
 def run_reid(args: argparse.Namespace) -> int:

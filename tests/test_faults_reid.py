@@ -167,3 +167,95 @@ def test_meta_of_a_real_set_reads(scene, tmp_path):
                   cwd=tmp_path).returncode == 0
     meta = read_meta(tmp_path / "R")
     assert meta["depth_scale"] == 5000.0 and json.loads((tmp_path / "R" / "meta.json").read_text())
+
+
+# ------------------------------------------------------------------ bounded options (issue 10.7)
+
+BAD_FLAGS = [
+    (["--seed", "-1"], "argument --seed: -1 is outside 0..4294967295"),
+    (["--seed", "99999999999999999999"], "argument --seed: 99999999999999999999 is outside"),
+    (["--triplets-per-anchor", "1000000000"],
+     "--triplets-per-anchor: 1000000000 is outside [0, 100]"),
+    (["--triplets-per-anchor", "-1"], "--triplets-per-anchor: -1 is outside [0, 100]"),
+    (["--min-pixels", "0"], "--min-pixels: 0 is outside [1, 16777216]"),
+    (["--min-pixels", "16777217"], "--min-pixels: 16777217 is outside [1, 16777216]"),
+    (["--frame-step", "100001"], "--frame-step: 100001 is outside [1, 100000]"),
+    (["--margin", "2.5"], "--margin: 2.5 is outside [0.0, 2.0]"),
+    (["--margin", "nan"], "--margin: nan is not a finite number"),
+    (["--max-border-cut", "inf"], "--max-border-cut: inf is not a finite number"),
+    (["--test-fraction", "1"], "--test-fraction: 1.0 is not strictly between 0 and 1"),
+    (["--test-fraction", "0"], "--test-fraction: 0.0 is not strictly between 0 and 1"),
+    (["--query-seq", "cam_1"], "--query-seq: sequence name must be seq_00 ... seq_99"),
+    ([a for _ in range(101) for a in ("--query-seq", "seq_01")],
+     "--query-seq: has 101 entries, allowed 1 to 100"),
+]
+
+
+@pytest.mark.parametrize(("flags", "match"), BAD_FLAGS, ids=lambda v: " ".join(v)[:40]
+                         if isinstance(v, list) else None)
+def test_numeric_flags_are_bounded_before_any_work(scene, tmp_path, capsys, flags, match):
+    from simgen import cli
+
+    (tmp_path / "R").mkdir()
+    (tmp_path / "R" / "keep.txt").write_text("mine\n")
+    before = all_files(tmp_path)
+    for out in (tmp_path / "R", tmp_path / "new" / "R"):
+        try:
+            code = cli.main(["reid", str(scene), "--out", str(out), "--overwrite", "--quiet",
+                             *flags])
+        except SystemExit as exc:  # a flag argparse itself refuses
+            code = exc.code
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and lines[0].startswith("simgen reid: error: ")
+        assert match in lines[0], lines[0]
+    assert all_files(tmp_path) == before and sorted(p.name for p in tmp_path.iterdir()) == ["R"]
+
+
+def test_the_bounds_themselves_are_accepted(scene, tmp_path, capsys):
+    from simgen import cli
+
+    code = cli.main(["reid", str(scene), "--out", str(tmp_path / "R"), "--quiet",
+                     "--min-pixels", "50", "--triplets-per-anchor", "100", "--seed", "4294967295"])
+    assert code == 0, capsys.readouterr().err
+    meta = read_meta(tmp_path / "R")
+    train = meta["counts"]["splits"]["bounding_box_train"]["crops"]
+    assert meta["seed"] == 4294967295 and meta["config"]["triplets_per_anchor"] == 100
+    # every train crop has a second view of its identity in this scene
+    assert meta["triplets"]["count"] == 100 * train > 0
+
+
+def test_python_api_checks_config_and_seed_naming_the_field(scene, tmp_path):
+    from simgen.reid_export import ReidExportConfig, export_reid
+
+    for config, seed, match in [(ReidExportConfig(triplets_per_anchor=10**9), 0,
+                                 r"^triplets_per_anchor: 1000000000 is outside \[0, 100\]$"),
+                                (ReidExportConfig(min_pixels=2.5), 0,
+                                 r"^min_pixels: expected an integer, got 2.5$"),
+                                (ReidExportConfig(query_sequences=()), 0,
+                                 r"^query_sequences: has 0 entries, allowed 1 to 100$"),
+                                (ReidExportConfig(), -1, r"^seed: -1 is outside 0\.\.4294967295$"),
+                                (ReidExportConfig(), True, r"^seed: expected an integer")]:
+        with pytest.raises(UserError, match=match):
+            export_reid([scene], tmp_path / "R", config, seed=seed, progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(("line", "match"), [
+    ("triplets_per_anchor = 1000", "reid.triplets_per_anchor: 1000 is outside [0, 100]"),
+    ("test_fraction = 1.0", "reid.test_fraction: 1.0 is not strictly between 0 and 1"),
+    ("min_pixels = nan", "reid.min_pixels: expected an integer, got nan"),
+    ("margin = inf", "reid.margin: inf is not a finite number"),
+    ('query_sequences = ["cam"]', "reid.query_sequences: sequence name must be seq_00"),
+])
+def test_suite_reid_section_is_checked_by_the_same_rules(line, match):
+    import tomllib
+
+    from eval.bench.suite import parse_suite
+
+    text = (ROOT / "eval" / "suites" / "ci.toml").read_text()
+    text = text.replace("[reid]\n", f"[reid]\n{line}\n", 1)
+    if line.startswith("query_sequences"):
+        text = text.replace('query_sequences = ["seq_01"]\n', "", 1)
+    with pytest.raises(UserError) as info:
+        parse_suite(tomllib.loads(text), "ci")
+    assert match in str(info.value) and "\n" not in str(info.value), str(info.value)

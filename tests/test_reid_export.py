@@ -16,6 +16,7 @@ import pytest
 
 from simgen.dataset import CameraModel, SequenceWriter
 from simgen.errors import UserError
+from simgen.options import check_options
 from simgen.reid_crops import Box, border_cut_fraction, mask_boxes, padded_box, projected_aabb
 from simgen.reid_export import (
     Crop,
@@ -200,12 +201,14 @@ def test_make_triplets_prefers_twins():
 
 
 def test_config_rejects_out_of_range():
-    with pytest.raises(UserError, match=r"--margin must be \[0.0, 2.0\], got -0.1"):
-        ReidExportConfig(margin=-0.1)
-    with pytest.raises(UserError, match="--test-fraction must be in"):
-        ReidExportConfig(test_fraction=1.0)
-    with pytest.raises(UserError, match="--frame-step must be >= 1"):
-        ReidExportConfig(frame_step=0)
+    with pytest.raises(UserError, match=r"^margin: -0.1 is outside \[0.0, 2.0\]$"):
+        check_options(ReidExportConfig(margin=-0.1))
+    with pytest.raises(UserError, match="^test_fraction: 1.0 is not strictly between 0 and 1$"):
+        check_options(ReidExportConfig(test_fraction=1.0))
+    with pytest.raises(UserError, match=r"^--frame-step: 0 is outside \[1, 100000\]$"):
+        check_options(ReidExportConfig(frame_step=0), flags=True)
+    assert check_options(ReidExportConfig(query_sequences=["seq_02"])).query_sequences == (
+        "seq_02",)
 
 
 # --- the exported set ----------------------------------------------------------------------

@@ -106,6 +106,7 @@ class ReidSpec(ReidExportConfig):
                                        kind="embedder", length=(0, 16))
 
     def check(self) -> None:
+        super().check()
         if len(set(self.evaluate)) != len(self.evaluate):
             raise OptionError("evaluate", f"{list(self.evaluate)} has duplicates")
 
