@@ -286,3 +286,14 @@ def test_default_scene_counts_and_frames(seed, tmp_path):
     assert len({i["class"] for i in insts}) >= 20
     assert len({c for (c, _), n in per_model.items() if n >= 4}) >= 6
     assert share_of_frames_with(out, 3, 400) >= 0.9
+
+
+@pytest.mark.parametrize("preset, classes, mean", [("synth", (9, 9), 5.0), ("lab", (19, 99), 10.0)])
+def test_presets_after_the_papers_table_1(preset, classes, mean):
+    """synth: DATOR-synth's 9 classes, >= 5 instances per class; lab: DATOR-lab's >= 19 classes,
+    >= 10 instances per class (scene generation only: no frames)."""
+    insts = generate_scene(load_preset(preset), BuildOptions(rooms=load_preset(preset).rooms,
+                                                             seed=0, frames=8)).instances
+    n_classes = len({i.cls for i in insts})
+    assert classes[0] <= n_classes <= classes[1]
+    assert len(insts) / n_classes >= mean
