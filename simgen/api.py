@@ -225,7 +225,8 @@ def build_options(preset, *, seed: int = 0, rooms: int | None = None, sequences:
                   size: tuple[int, int] = DEFAULT_SIZE, workers: int = 1,
                   antialias: bool = False):
     """simgen.config.BuildOptions from keyword arguments, with the CLI flags' defaults and bounds:
-    frames None = the whole tour, stride None = the preset's trajectory.stride."""
+    frames None = the whole tour, stride None = the preset's trajectory.stride. The one
+    constructor of build options: `simgen build` (simgen.cli.build_request) calls it too."""
     from simgen.build import validate_options
     from simgen.config import BuildOptions
 

@@ -1,4 +1,4 @@
-"""The `simgen` command: build, reid, train, localize, bench.
+"""The `simgen` command: build, reid, train, localize, bench, export, view, stats.
 
 Heavy modules (GL, pybullet, torch, open3d) are imported only by the subcommand that runs, so
 `simgen --help` is instant and works without a GL stack. Exit codes: 0 done, 1 a regression
@@ -119,15 +119,16 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
 def build_request(args: argparse.Namespace):
     """The preset and the checked BuildOptions the build flags ask for; UserError when a flag
     is out of range. Nothing is generated or written."""
-    from simgen.build import validate_options
-    from simgen.config import MAX_ROOMS, BuildOptions, load_preset, parse_size
+    from simgen.api import build_options
+    from simgen.config import load_preset, parse_size
 
     width, height = parse_size(args.size)
     preset = load_preset(args.preset)
-    rooms = preset.rooms if args.rooms is None else args.rooms
-    if not 1 <= rooms <= MAX_ROOMS:
-        raise UserError(f"--rooms: {rooms} is outside 1..{MAX_ROOMS}")
     workers = args.workers or min(args.sequences, os.cpu_count() or 1, BUILD_LIMITS["workers"][1])
+    # The Python API's constructor: one place turns build keywords into checked BuildOptions.
+    options = build_options(preset, seed=args.seed, rooms=args.rooms, sequences=args.sequences,
+                            frames=args.frames, fps=args.fps, stride=args.stride,
+                            size=(width, height), workers=workers, antialias=args.antialias)
     sensor = getattr(args, "sensor", None)
     if sensor is not None and sensor != preset.sensor.name:  # the preset's own keeps its overrides
         from dataclasses import replace
@@ -148,10 +149,6 @@ def build_request(args: argparse.Namespace):
         from simgen.assets import use_assets
 
         preset = replace(preset, assets=str(use_assets(assets).folder))
-    options = BuildOptions(rooms=rooms, seed=args.seed, sequences=args.sequences,
-                           frames=args.frames, fps=args.fps, stride=args.stride, width=width,
-                           height=height, workers=workers, antialias=args.antialias)
-    validate_options(options)
     return preset, options
 
 
@@ -214,6 +211,8 @@ def make_parser() -> argparse.ArgumentParser:
                       "simgen.viewer", "add_view_arguments", "run_view")
     _optional_command(sub, "stats", "dataset statistics of built scenes or corpora (Table 1)",
                       "simgen.stats", "add_stats_arguments", "run_stats")
+    # The first line lists every command registered above, so a new one cannot be left out.
+    parser.description = f"The `simgen` command: {', '.join(sub.choices)}."
     return parser
 
 

@@ -106,3 +106,40 @@ def test_build_summary_reads_as_english():
                "frames_rendered": 2, "seconds_render": 1.0, "seconds_total": 1.5}
     assert format_summary(summary) == ("built o: 1 room, 0 doors, 1 instance (desk 1); "
                                        "1 sequence, 2 frames (2 rendered at 2.0 fps); 1.5 s")
+
+
+def test_top_level_help_lists_every_command(capsys):
+    from simgen.cli import make_parser
+
+    parser = make_parser()
+    commands = next(a for a in parser._actions if a.dest == "command").choices
+    assert {"build", "reid", "train", "localize", "bench", "export", "view", "stats"} <= set(
+        commands)
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    first = text.split("positional arguments:")[0]
+    assert f"The `simgen` command: {', '.join(commands)}." in first
+
+
+def test_build_request_makes_its_options_with_the_api_constructor(monkeypatch):
+    import simgen.api
+    from simgen.cli import build_request, make_parser
+
+    calls = []
+    real = simgen.api.build_options
+
+    def spy(preset, **kw):
+        calls.append(kw)
+        return real(preset, **kw)
+
+    monkeypatch.setattr(simgen.api, "build_options", spy)
+    args = make_parser().parse_args(["build", "--rooms", "2", "--seed", "7", "--frames", "9",
+                                     "--fps", "15", "--stride", "3", "--size", "96x64",
+                                     "--workers", "1", "--antialias", "--sequences", "3"])
+    preset, options = build_request(args)
+    assert calls == [{"seed": 7, "rooms": 2, "sequences": 3, "frames": 9, "fps": 15,
+                      "stride": 3, "size": (96, 64), "workers": 1, "antialias": True}]
+    assert options == real(preset, seed=7, rooms=2, sequences=3, frames=9, fps=15, stride=3,
+                           size=(96, 64), workers=1, antialias=True)
+    assert (options.width, options.height, options.rooms) == (96, 64, 2)
