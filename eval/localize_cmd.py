@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from simgen.errors import UserError
-from simgen.options import OptionError, check_options, load_options, option
+from simgen.options import OptionError, allowed_range, check_options, load_options, option
 
 PROTOCOLS = ("same", "cross")
 PROTOCOL_CHOICES = (*PROTOCOLS, "both")  # --protocol; both = same and cross
@@ -93,10 +93,17 @@ class LocalizeOptions:
 DEFAULTS = LocalizeOptions()
 
 
+def _bounds(name: str) -> str:
+    """A field's documented range for --help: '1 to 1000000'."""
+    lo, hi = allowed_range(LocalizeOptions, name)
+    return f"{lo:g} to {hi:g}" if isinstance(lo, float) else f"{lo} to {hi}"
+
+
 def add_localize_arguments(p: argparse.ArgumentParser) -> None:
     from eval.embedders import embedder_help
+    from eval.localizer import LocalizerConfig
 
-    d = DEFAULTS
+    d, loc = DEFAULTS, LocalizerConfig()
     p.add_argument("dataset", type=Path, help="a built scene folder (simgen build --out)")
     p.add_argument("--embedder", nargs="+", default=list(d.embedders), metavar="E",
                    help=f"one or more of {embedder_help()} (default: {' '.join(d.embedders)})")
@@ -108,30 +115,40 @@ def add_localize_arguments(p: argparse.ArgumentParser) -> None:
                    help="same: the paper's protocol; cross: map and queries from different "
                         "sequences; both (default same)")
     p.add_argument("--map-every", type=int, default=d.map_every,
-                   help=f"map frame stride (default {d.map_every})")
+                   help=f"map frame stride, {_bounds('map_every')} (default {d.map_every})")
     p.add_argument("--map-offset", type=int, default=d.map_offset,
-                   help=f"first map frame (default {d.map_offset})")
+                   help=f"first map frame, {_bounds('map_offset')} (default {d.map_offset})")
     p.add_argument("--query-every", type=int, default=d.query_every,
-                   help=f"query frame stride (default {d.query_every})")
+                   help=f"query frame stride, {_bounds('query_every')} "
+                        f"(default {d.query_every})")
     p.add_argument("--query-offset", type=int, default=d.query_offset,
-                   help=f"first query frame (default {d.query_offset})")
+                   help=f"first query frame, {_bounds('query_offset')} "
+                        f"(default {d.query_offset})")
     p.add_argument("--max-queries", type=int, default=d.max_queries,
-                   help="at most this many queries per protocol, evenly spread (0 = all)")
+                   help="at most this many queries per protocol, evenly spread, "
+                        f"{_bounds('max_queries')} (0 = all; default {d.max_queries})")
     p.add_argument("--noise", default=d.noise,
                    help="perception noise, e.g. 'drop=0.1,erode=2,dilate=0,merge=0.2' "
                         "(default none)")
     p.add_argument("--min-pixels", type=int, default=d.min_pixels,
-                   help=f"ignore masks smaller than this (default {d.min_pixels})")
-    p.add_argument("--k-best", type=int, default=d.k_best, help="assignments registered per query")
+                   help=f"ignore masks smaller than this, {_bounds('min_pixels')} "
+                        f"(default {d.min_pixels})")
+    p.add_argument("--k-best", type=int, default=d.k_best,
+                   help=f"assignments registered per query, {_bounds('k_best')} "
+                        f"(default: the localizer's, {loc.k_best})")
     p.add_argument("--top-m", type=int, default=d.top_m,
-                   help="memory candidates kept per detection")
+                   help=f"memory candidates kept per detection, {_bounds('top_m')} "
+                        f"(default: the localizer's, {loc.top_m})")
     p.add_argument("--te-threshold", type=float, default=d.te_threshold,
-                   help=f"success: translation error below this, metres (default {d.te_threshold})")
+                   help="success: translation error below this, metres, "
+                        f"{_bounds('te_threshold')} (default {d.te_threshold})")
     p.add_argument("--re-threshold", type=float, default=d.re_threshold,
-                   help=f"success: rotation error below this, radians (default {d.re_threshold})")
+                   help="success: rotation error below this, radians, "
+                        f"{_bounds('re_threshold')} (default {d.re_threshold})")
     p.add_argument("--out", type=Path, default=Path("out/localize"),
                    help="output folder (default out/localize)")
-    p.add_argument("--seed", type=int, default=d.seed, help=f"random seed (default {d.seed})")
+    p.add_argument("--seed", type=int, default=d.seed,
+                   help=f"random seed, {_bounds('seed')} (default {d.seed})")
     p.add_argument("--overwrite", action="store_true", help="replace existing results in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 

@@ -119,3 +119,26 @@ def test_built_scene_oracle_beats_random(tmp_path):
     assert summ["oracle"]["success_rate_mappable"] >= 90.0
     assert (summ["random"]["success_rate_localizable"]
             <= summ["oracle"]["success_rate_localizable"] - 30.0)
+
+
+def test_localize_help_states_every_range_and_default():
+    import dataclasses
+
+    from eval.localize_cmd import LocalizeOptions
+    from eval.localizer import LocalizerConfig
+
+    parser = argparse.ArgumentParser()
+    add_localize_arguments(parser)
+    helps = {opt: a.help for a in parser._actions for opt in a.option_strings}
+    ranged = [f for f in dataclasses.fields(LocalizeOptions) if "range" in f.metadata]
+    assert len(ranged) >= 11
+    for f in ranged:
+        lo, hi = f.metadata["range"]
+        shown = f"{lo} to {hi}" if isinstance(lo, int) else f"{lo:g} to {hi:g}"
+        text = helps[f.metadata["flag"]]
+        assert shown in text and "default" in text, (f.name, text)
+    loc = LocalizerConfig()
+    assert f"(default: the localizer's, {loc.k_best})" in helps["--k-best"]
+    assert f"(default: the localizer's, {loc.top_m})" in helps["--top-m"]
+    assert "1 to 1000000 (default 30)" in helps["--map-every"]
+    assert "0 to 4294967295 (default 0)" in helps["--seed"]
