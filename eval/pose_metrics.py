@@ -159,7 +159,12 @@ def plot_error_cdf(series: dict[str, list[dict]], path: Path,
         ax.set_ylabel("fraction of queries")
         ax.set_ylim(0, 1)
         ax.grid(True, alpha=0.3)
-    axes[0].legend(fontsize=8)
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=8)
+    else:  # every query failed: say so instead of an empty legend (and matplotlib's warning)
+        for ax in axes:
+            ax.text(0.5, 0.5, "no query has a pose", transform=ax.transAxes, ha="center",
+                    va="center")
     fig.tight_layout()
     path = Path(path)
     tmp = path.with_name(path.stem + ".tmp.png")

@@ -189,3 +189,18 @@ def test_summary_counts_failures_by_reason(tmp_path):
     out = tmp_path / "cdf.png"
     plot_error_cdf({"a": records, "b": records[:2]}, out)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cdf_plot_of_queries_that_all_failed_warns_nothing(tmp_path):
+    import warnings
+
+    failed = [{"status": "too_few_objects", "te": None, "re": None, "time_s": 0.1},
+              {"status": "no_pose", "te": float("nan"), "re": 0.1, "time_s": 0.2}]
+    ok = [{"status": "ok", "te": 0.1, "re": 0.01, "time_s": 0.5}]
+    for n, series in enumerate(({"oracle": failed, "random": failed}, {}, {"a": failed, "b": ok})):
+        out = tmp_path / f"cdf{n}.png"
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            plot_error_cdf(series, out)
+        assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cdf0.png", "cdf1.png", "cdf2.png"]
