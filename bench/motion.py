@@ -92,11 +92,14 @@ def _stats(speed: np.ndarray, rate: np.ndarray) -> dict:
             "max_rate": float(rate.max())}
 
 
-def odometry(work: Path) -> dict:
+def odometry(work: Path, frames: int = 60, first: int = 0, sequences: int = 2) -> dict:
+    """open3d's RGB-D odometry between consecutive frames `first`.. of each sequence of
+    `simgen build --rooms 4 --fps 30 --stride 1 --frames FRAMES`."""
     import open3d as o3d
 
-    out = work / "odometry"
-    simgen_build("--rooms", "4", "--fps", "30", "--stride", "1", "--frames", "60", "--out", str(out))
+    out = work / f"odometry_{frames}"
+    simgen_build("--rooms", "4", "--fps", "30", "--stride", "1", "--frames", str(frames),
+                 "--sequences", str(sequences), "--out", str(out))
     te, re, ok, step_t, step_r = [], [], 0, [], []
     for folder in sorted(out.glob("seq_*")):
         seq = open_sequence(folder)
@@ -111,8 +114,8 @@ def odometry(work: Path) -> dict:
                 colour, depth, depth_scale=cam.depth_scale, depth_trunc=10.0,
                 convert_rgb_to_intensity=True)
 
-        prev = rgbd(0)
-        for i in range(1, len(seq)):
+        prev = rgbd(first)
+        for i in range(first + 1, len(seq)):
             cur = rgbd(i)
             success, est, _ = o3d.pipelines.odometry.compute_rgbd_odometry(
                 prev, cur, intr, np.eye(4), o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(),
@@ -125,7 +128,8 @@ def odometry(work: Path) -> dict:
             step_r.append(_angle_deg(gt[:3, :3]))
             ok += bool(success)
             prev = cur
-    return {"pairs": len(te), "converged": ok, "median_te_cm": 100 * float(np.median(te)),
+    return {"frames": frames, "first": first, "sequences": sequences, "pairs": len(te),
+            "converged": ok, "median_te_cm": 100 * float(np.median(te)),
             "median_re_deg": float(np.median(re)), "p90_te_cm": 100 * float(np.quantile(te, 0.9)),
             "p90_re_deg": float(np.quantile(re, 0.9)), "max_te_cm": 100 * float(max(te)),
             "median_step_cm": 100 * float(np.median(step_t)),
@@ -172,15 +176,22 @@ def report(res: dict) -> str:
         o = res["odometry"]
         lines += ["## Trackability (`simgen build --rooms 4 --fps 30 --stride 1 --frames 60`)", "",
                   "open3d `compute_rgbd_odometry`, default `OdometryOption` and hybrid Jacobian, "
-                  "between consecutive frames of both sequences (depth_scale 5000, depth_trunc 10 m).",
-                  "", "| pairs | converged | median error cm | median error deg | p90 cm | p90 deg "
-                  "| max cm | median true step cm | median true step deg |",
-                  "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-                  f"| {o['pairs']} | {o['converged']} | {o['median_te_cm']:.2f} | "
-                  f"{o['median_re_deg']:.3f} | {o['p90_te_cm']:.2f} | {o['p90_re_deg']:.3f} | "
-                  f"{o['max_te_cm']:.2f} | {o['median_step_cm']:.2f} | {o['median_step_deg']:.3f} |",
-                  "", f"Targets: median < 2 cm ({_verdict(o['median_te_cm'] < 2)}) and < 1 deg "
-                  f"({_verdict(o['median_re_deg'] < 1)}).", ""]
+                  "between consecutive frames (depth_scale 5000, depth_trunc 10 m). The target's "
+                  "60 frames are the tour's first 2 s (the camera starts at rest); the second row "
+                  "is 2 s in the middle of a tour (frames 300-359 of `--frames 360 --sequences 1`).",
+                  "", "| frames | pairs | converged | median error cm | median error deg | p90 cm "
+                  "| p90 deg | max cm | median true step cm | median true step deg |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for o in [res["odometry"], *([res["odometry_mid"]] if "odometry_mid" in res else [])]:
+            lines.append(
+                f"| {o['first']}-{o['frames'] - 1} x {o['sequences']} | {o['pairs']} | "
+                f"{o['converged']} | {o['median_te_cm']:.2f} | "
+                f"{o['median_re_deg']:.3f} | {o['p90_te_cm']:.2f} | {o['p90_re_deg']:.3f} | "
+                f"{o['max_te_cm']:.2f} | {o['median_step_cm']:.2f} | {o['median_step_deg']:.3f} |")
+        t = res["odometry"]
+        lines += ["", f"Targets, on the target's frames (first row): median < 2 cm "
+                  f"({_verdict(t['median_te_cm'] < 2)}) and < 1 deg ({_verdict(t['median_re_deg'] < 1)}).",
+                  ""]
     if "default_build" in res:
         d = res["default_build"]
         lines += ["## Default build (`simgen build --rooms 4`)", "",
@@ -213,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
         res["kinematics"] = kinematics(args.seeds, work)
         if not args.skip_odometry:
             res["odometry"] = odometry(work)
+            res["odometry_mid"] = odometry(work, frames=360, first=300, sequences=1)
         if not args.skip_default_build:
             res["default_build"] = default_build(work)
     RESULTS.mkdir(exist_ok=True)
