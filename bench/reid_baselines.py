@@ -1,6 +1,7 @@
 """Simple ReID baselines on an exported ReID set, Market-1501 protocol, as a Markdown table.
 
     python bench/reid_baselines.py R --out FILE.md [--embedders colorhist random-vit] [--seed 0]
+                                   [--threads 2] [--quiet]
 
 Queries are R/query/, the gallery R/bounding_box_test/; camid = the crop's sequence, so a gallery
 view of the query's own identity from the query's own sequence is not counted (simgen.reid_metrics).
@@ -19,7 +20,10 @@ import numpy as np
 
 from simgen.dataset import DEPTH_SCALE
 from simgen.errors import UserError
+from simgen.limits import SEED_MAX as MAX_SEED
 from simgen.reid_format import CropRecord, list_split, read_meta
+
+MAX_THREADS = 256
 
 
 def default_embedders() -> list[str]:
@@ -112,11 +116,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="Markdown file to write")
     parser.add_argument("--embedders", nargs="+", default=default_embedders(),
                         help="embedder names (eval.embedders; default: %(default)s)")
-    parser.add_argument("--seed", type=int, default=0, help="embedder seed (default 0)")
-    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help=f"embedder seed, 0 to {MAX_SEED} (default 0)")
+    parser.add_argument("--threads", type=int, default=2,
+                        help=f"torch CPU threads, 1 to {MAX_THREADS} (default 2)")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no line per embedder while it runs (only the table)")
     args = parser.parse_args(argv)
 
     def run() -> int:
+        if not 0 <= args.seed <= MAX_SEED:
+            raise UserError(f"--seed: {args.seed} is outside 0..{MAX_SEED}")
+        if not 1 <= args.threads <= MAX_THREADS:
+            raise UserError(f"--threads: {args.threads} is outside 1..{MAX_THREADS}")
         meta = read_meta(args.reid_set)
         scale = float(meta.get("depth_scale", DEPTH_SCALE))
         query = load_split(args.reid_set, "query", scale)
@@ -128,8 +140,10 @@ def main(argv: list[str] | None = None) -> int:
         results = {}
         for name in args.embedders:
             results[name] = evaluate_embedder(name, query, gallery, args.seed)
-            print(f"{name}: mAP {results[name]['mAP']:.2f} rank-1 {results[name]['rank1']:.2f} "
-                  f"({results[name]['seconds']:.1f} s)", file=sys.stderr)
+            if not args.quiet:
+                print(f"{name}: mAP {results[name]['mAP']:.2f} rank-1 "
+                      f"{results[name]['rank1']:.2f} ({results[name]['seconds']:.1f} s)",
+                      file=sys.stderr)
         report = markdown_report(args.reid_set, meta, query, gallery, results, args.seed)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(report)

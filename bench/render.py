@@ -26,6 +26,7 @@ import numpy as np
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
+from simgen.api import build_options  # noqa: E402
 from simgen.build import (  # noqa: E402
     camera_for,
     generate_scene,
@@ -34,7 +35,7 @@ from simgen.build import (  # noqa: E402
     plan_from_dict,
     scene_to_dict,
 )
-from simgen.config import BuildOptions, load_preset  # noqa: E402
+from simgen.config import load_preset, parse_size  # noqa: E402
 from simgen.geometry import CV_TO_GL  # noqa: E402
 from simgen.light import frame_lighting  # noqa: E402
 from simgen.render import (  # noqa: E402
@@ -181,16 +182,23 @@ LABELS = {
 }
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--skip-build", action="store_true")
-    args = ap.parse_args()
-    width, height = (int(v) for v in args.size.split("x"))
+    args = ap.parse_args(argv)
+    from eval.entry import report_user_errors
+
+    return report_user_errors("bench/render.py", lambda: measure(args))
+
+
+def measure(args: argparse.Namespace) -> int:
+    """The comparison; bad flags are a UserError before any work."""
+    width, height = parse_size(args.size)
     preset = load_preset("default")
-    opts = BuildOptions(rooms=4, seed=0, sequences=1, frames=args.frames, width=width,
-                        height=height)
+    opts = build_options(preset, rooms=4, seed=0, sequences=1, frames=args.frames,
+                         size=(width, height))
     gen = generate_scene(preset, opts)
     scene = scene_to_dict(gen, preset, opts)
     camera = camera_for(opts, preset.trajectory.hfov_deg)

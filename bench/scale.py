@@ -5,6 +5,7 @@ scene.glb), render frames per second, peak memory (the process's maximum residen
 Writes bench/results/<name>.{json,md}.
 
     python bench/scale.py [--rooms 1,2,4,8,16,32] [--current REV] [--baseline REV] [--name scale]
+                          [--quiet]
 
 The builds use the work tree's code, or with --current REV the code of git revision REV;
 --baseline REV runs the same builds with the code of revision REV too (revisions are extracted
@@ -25,6 +26,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from simgen.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
@@ -78,17 +81,17 @@ def resolve(rev: str) -> str:
     proc = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev],
                           capture_output=True, text=True)
     if proc.returncode != 0:
-        raise SystemExit(f"{rev}: not a git revision here")
+        raise UserError(f"{rev}: not a git revision here")
     short = proc.stdout.strip()
     return rev if short == rev else f"{rev} ({short})"
 
 
-def extract(rev: str, folder: Path) -> Path:
+def extract(rev: str, folder: Path, flag: str) -> Path:
     """The tree of git revision `rev` in `folder` (git archive: the work tree is left alone)."""
     archive = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", rev],
                              capture_output=True)
     if archive.returncode != 0:
-        raise SystemExit(f"--baseline {rev}: {archive.stderr.decode().strip()}")
+        raise UserError(f"{flag} {rev}: {archive.stderr.decode().strip()}")
     folder.mkdir(parents=True)
     subprocess.run(["tar", "-x", "-C", str(folder)], input=archive.stdout, check=True)
     return folder
@@ -138,7 +141,7 @@ def markdown(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rooms", default=",".join(map(str, DEFAULT_ROOMS)),
                     help="room counts, comma-separated (default 1,2,4,8,16,32)")
@@ -150,11 +153,46 @@ def main() -> int:
                     "(default: the work tree)")
     ap.add_argument("--baseline", metavar="REV", help="also build with the code of this git revision")
     ap.add_argument("--name", default="scale", help="results file stem under bench/results/")
-    args = ap.parse_args()
+    ap.add_argument("--quiet", action="store_true",
+                    help="no line per build while it runs (only the final table)")
+    args = ap.parse_args(argv)
+    from eval.entry import report_user_errors
+
+    return report_user_errors("bench/scale.py", lambda: measure(args))
+
+
+def room_counts(text: str) -> list[int]:
+    """--rooms: comma-separated room counts, each within simgen build's bounds."""
+    from simgen.limits import BUILD_LIMITS
+
     try:
-        rooms = [int(r) for r in args.rooms.split(",")]
+        rooms = [int(r) for r in text.split(",")]
     except ValueError:
-        ap.error(f"--rooms: {args.rooms!r} is not a comma-separated list of integers")
+        raise UserError(f"--rooms: {text!r} is not a comma-separated list of integers") from None
+    lo, hi = BUILD_LIMITS["rooms"]
+    for r in rooms:
+        if not lo <= r <= hi:
+            raise UserError(f"--rooms: {r} is outside {lo}..{hi}")
+    return rooms
+
+
+def check_args(args: argparse.Namespace) -> list[int]:
+    """Every flag in range before any build (UserError naming the flag); the room counts."""
+    from simgen.config import parse_size
+    from simgen.limits import BUILD_LIMITS
+
+    for name in ("frames", "seed"):
+        lo, hi = BUILD_LIMITS[name]
+        if not lo <= getattr(args, name) <= hi:
+            raise UserError(f"--{name}: {getattr(args, name)} is outside {lo}..{hi}")
+    parse_size(args.size)
+    if not args.name or "/" in args.name or args.name.startswith("."):
+        raise UserError(f"--name: {args.name!r} is not a file stem")
+    return room_counts(args.rooms)
+
+
+def measure(args: argparse.Namespace) -> int:
+    rooms = check_args(args)
     report = {"meta": {"rooms": rooms, "frames": args.frames, "size": args.size, "seed": args.seed,
                        "preset": args.preset, "python": platform.python_version(),
                        "cpus": os.cpu_count(), "load_start": round(load(), 2)},
@@ -163,19 +201,21 @@ def main() -> int:
         tmp = Path(tmp)
         code_root, base_root = ROOT, None
         if args.current:
-            code_root = extract(args.current, tmp / "current")
+            code_root = extract(args.current, tmp / "current", "--current")
             report["meta"]["current_rev"] = resolve(args.current)
         if args.baseline:
-            base_root = extract(args.baseline, tmp / "baseline")
+            base_root = extract(args.baseline, tmp / "baseline", "--baseline")
             report["baseline_rev"], report["baseline"] = resolve(args.baseline), []
         for r in rooms:
             row = run_build(code_root, r, args, tmp / f"current_{r}")
             report["current"].append(row)
-            print(json.dumps({"code": "current", **row}), flush=True)
+            if not args.quiet:
+                print(json.dumps({"code": "current", **row}), flush=True)
             if base_root is not None:
                 row = run_build(base_root, r, args, tmp / f"baseline_{r}")
                 report["baseline"].append(row)
-                print(json.dumps({"code": report["baseline_rev"], **row}), flush=True)
+                if not args.quiet:
+                    print(json.dumps({"code": report["baseline_rev"], **row}), flush=True)
     report["meta"]["load_end"] = round(load(), 2)
     report["ratio_32_4"] = ratio(report["current"], 32, 4)
     if args.baseline:

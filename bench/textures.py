@@ -23,6 +23,7 @@ from pathlib import Path
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
+from simgen.api import build_options  # noqa: E402
 from simgen.build import (  # noqa: E402
     camera_for,
     generate_scene,
@@ -31,7 +32,7 @@ from simgen.build import (  # noqa: E402
     plan_from_dict,
     scene_to_dict,
 )
-from simgen.config import BuildOptions, load_preset  # noqa: E402
+from simgen.config import load_preset, parse_size  # noqa: E402
 from simgen.light import frame_lighting  # noqa: E402
 from simgen.render import SceneRenderer  # noqa: E402
 
@@ -78,18 +79,25 @@ def time_build(rooms: int, flag: str) -> dict:
         return {"seconds": dt, "cpu_seconds": cpu, "frames": frames, "load_after": load()}
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--rooms", type=int, default=4)
     ap.add_argument("--builds", action="store_true",
                     help="also time `simgen build --rooms 4` with --textures and --no-textures")
-    args = ap.parse_args()
-    width, height = (int(v) for v in args.size.split("x"))
+    args = ap.parse_args(argv)
+    from eval.entry import report_user_errors
+
+    return report_user_errors("bench/textures.py", lambda: measure(args))
+
+
+def measure(args: argparse.Namespace) -> int:
+    """The comparison; bad flags are a UserError before any work."""
+    width, height = parse_size(args.size)
     preset = load_preset("default")
-    opts = BuildOptions(rooms=args.rooms, seed=0, sequences=1, frames=args.frames, width=width,
-                        height=height)
+    opts = build_options(preset, rooms=args.rooms, seed=0, sequences=1, frames=args.frames,
+                         size=(width, height))
     gen = generate_scene(preset, opts)
     scene = scene_to_dict(gen, preset, opts)
     camera = camera_for(opts, preset.trajectory.hfov_deg)

@@ -1,0 +1,110 @@
+"""The bench/*.py scripts as commands: bad flags are one line and exit 2 before any work, a failed
+step is its own one line (no traceback), and --quiet leaves only the result."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from test_reid_export import make_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_script(name: str, monkeypatch, results: Path):
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", ROOT / "bench" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, module)  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    if hasattr(module, "RESULTS"):
+        monkeypatch.setattr(module, "RESULTS", results)  # nothing may land in bench/results
+    return module
+
+
+def error_line(capsys, prog: str) -> str:
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"{prog}: error: "), captured.err
+    return lines[0]
+
+
+@pytest.mark.parametrize(("script", "argv", "match"), [
+    ("render", ["--size", "abc"], "--size: 'abc' is not WIDTHxHEIGHT"),
+    ("render", ["--frames", "0"], "--frames: 0 is outside 2..100000"),
+    ("render", ["--frames", "10000000000"], "--frames: 10000000000 is outside 2..100000"),
+    ("textures", ["--rooms", "0"], "--rooms: 0 is outside 1..32"),
+    ("textures", ["--size", "10x10"], "--size: 10x10 is outside 64x48"),
+    ("scale", ["--rooms", "1,x"], "--rooms: '1,x' is not a comma-separated list of integers"),
+    ("scale", ["--rooms", "4,33"], "--rooms: 33 is outside 1..32"),
+    ("scale", ["--frames", "1"], "--frames: 1 is outside 2..100000"),
+    ("scale", ["--seed", "-1"], "--seed: -1 is outside 0..4294967295"),
+    ("scale", ["--size", "big"], "--size: 'big' is not WIDTHxHEIGHT"),
+    ("scale", ["--name", "../x"], "--name: '../x' is not a file stem"),
+    ("scale", ["--rooms", "1", "--current", "no-such-rev-xyz"], "no-such-rev-xyz"),
+    ("reid_set", ["--scenes", "0"], "--scenes: 0 is outside 1.."),
+    ("reid_set", ["--frames", "1"], "--frames: 1 is outside 2..100000"),
+    ("reid_set", ["--size", "64x"], "--size: '64x' is not WIDTHxHEIGHT"),
+    ("reid_baselines", ["R", "--out", "x.md", "--threads", "100000"],
+     "--threads: 100000 is outside 1..256"),
+    ("reid_baselines", ["R", "--out", "x.md", "--seed", "-1"],
+     "--seed: -1 is outside 0..4294967295"),
+])
+def test_bad_flags_are_one_line_before_any_work(script, argv, match, tmp_path, monkeypatch,
+                                               capsys):
+    monkeypatch.chdir(tmp_path)
+    module = load_script(script, monkeypatch, tmp_path / "results")
+    extra = ["--work", str(tmp_path / "work")] if script == "reid_set" else []
+    assert module.main([*argv, *extra]) == 2
+    prog = script if script == "reid_baselines" else f"bench/{script}.py"
+    line = error_line(capsys, prog)
+    assert match in line, line
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_failed_step_is_its_own_one_line(tmp_path):
+    """A torn scene.json: `simgen reid` says so, and reid_set passes its line and exit code on,
+    without a traceback of its own."""
+    (tmp_path / "work" / "scene_00").mkdir(parents=True)
+    (tmp_path / "work" / "scene_00" / "scene.json").write_text('{"instances": [')
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "reid_set.py"), "--scenes", "1",
+                           "--work", str(tmp_path / "work"), "--out", str(tmp_path / "t.md"),
+                           "--quiet"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("simgen reid: error: "), proc.stderr
+    assert proc.stdout == "" and not (tmp_path / "t.md").exists()
+    assert "scene.json" in lines[0], lines[0]
+    assert sorted(p.name for p in (tmp_path / "work").iterdir()) == ["scene_00"]
+
+
+def test_reid_baselines_quiet_prints_only_the_table(tmp_path, monkeypatch, capsys):
+    from simgen.reid_export import ReidExportConfig, export_reid
+
+    scene = make_scene(tmp_path / "scene")
+    export_reid([scene], tmp_path / "R", ReidExportConfig(min_pixels=50, frame_step=2),
+                progress=False)
+    module = load_script("reid_baselines", monkeypatch, tmp_path / "results")
+    for quiet in (False, True):
+        out = tmp_path / f"table_{quiet}.md"
+        argv = [str(tmp_path / "R"), "--out", str(out), "--embedders", "colorhist"]
+        assert module.main(argv + (["--quiet"] if quiet else [])) == 0
+        captured = capsys.readouterr()
+        assert captured.out == out.read_text()
+        assert ("colorhist: mAP" in captured.err) is not quiet, captured.err
+        assert captured.err == "" if quiet else captured.err.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_scale_quiet_prints_only_the_table(tmp_path, monkeypatch, capsys):
+    module = load_script("scale", monkeypatch, tmp_path / "results")
+    assert module.main(["--rooms", "1", "--frames", "2", "--size", "64x48", "--quiet",
+                        "--name", "q"]) == 0
+    out = capsys.readouterr().out
+    assert out == (tmp_path / "results" / "q.md").read_text() + "\n"
+    assert out.startswith("| rooms |") and '"code"' not in out
