@@ -1,7 +1,8 @@
 """Property-based fuzzing (hypothesis, a fixed number of derandomized examples so CI runs the same
 cases every time) of camera.json, suites, a ReID set's meta.json and the numeric flags of
-`simgen build` and `simgen localize` (presets: tests/test_config.py): never a traceback, only
-success or a one-line UserError, and never a non-finite number in what is read or written."""
+`simgen build`, `simgen localize` and `simgen reid` (presets: tests/test_config.py): never a
+traceback, only success or a one-line UserError, and never a non-finite number in what is read or
+written."""
 
 import copy
 import dataclasses
@@ -255,3 +256,38 @@ def test_localize_flags_are_accepted_in_range_or_refused_in_one_line(tmp_path, c
     assert options.map_every >= 1 and options.query_every >= 1
     assert 0 < options.te_threshold <= 1000 and 0 < options.re_threshold <= math.pi
     assert not (tmp_path / "loc").exists()
+
+
+REID_FLAGS = ["--margin", "--min-pixels", "--max-border-cut", "--frame-step", "--test-fraction",
+              "--triplets-per-anchor", "--seed"]
+
+
+@FUZZ
+@given(flags=st.dictionaries(st.sampled_from(REID_FLAGS), float_text, min_size=1, max_size=5))
+def test_reid_flags_are_accepted_in_range_or_refused_in_one_line(tmp_path, capsys, flags):
+    """`simgen reid`'s flag parsing and config_from_args, which run before any dataset is read:
+    in-range, finite options within the documented bounds, or exit 2 with one line naming the
+    flag."""
+    from simgen.options import allowed_range
+    from simgen.reid_export import SEED_RANGE, ReidExportConfig, config_from_args
+
+    argv = ["reid", str(tmp_path / "scene"), "--out", str(tmp_path / "R")]
+    argv += [f"{flag}={value}" for flag, value in flags.items()]
+    try:
+        args = make_parser().parse_args(argv)
+        config = config_from_args(args)
+    except SystemExit as exc:
+        assert exc.code == 2
+        assert len(capsys.readouterr().err.strip().splitlines()) == 1
+        return
+    except UserError as exc:
+        assert "\n" not in str(exc) and re.match(r"^--[a-z-]+\b", str(exc)), str(exc)
+        assert str(exc).split(":")[0] in flags, (str(exc), flags)
+        return
+    assert all(math.isfinite(v) for v in _numbers(config)), config
+    for f in dataclasses.fields(ReidExportConfig):
+        if "range" in f.metadata:
+            lo, hi = allowed_range(ReidExportConfig, f.name)
+            assert lo <= getattr(config, f.name) <= hi, (f.name, config)
+    assert 0 < config.test_fraction < 1 and SEED_RANGE[0] <= args.seed <= SEED_RANGE[1]
+    assert not (tmp_path / "R").exists()
