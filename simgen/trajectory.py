@@ -26,8 +26,8 @@ class Trajectory:
     path_xy: np.ndarray  # (M, 2) the smoothed path
     rooms_visited: tuple[int, ...]  # rooms the saved frames stand in, in order of first entry
     min_clearance: float
-    duration: float  # seconds the camera moves: the tour (times `legs`)
-    sensor_frames: int  # frames of that motion on the sensor clock
+    duration: float  # seconds one tour takes (a patrol of `legs` > 1 takes longer)
+    sensor_frames: int  # frames of one tour on the sensor clock
     legs: int = 1  # > 1 when more frames were asked for than one tour holds: back and forth
 
 
@@ -330,6 +330,7 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
     smooth = smooth_path(path, grid, cfg.safety_margin + CELL)
     phase, focus = float(rng.uniform(0, 2 * np.pi)), room_focus(plan, instances)
     motion, legs = timed_motion(smooth, cfg, phase, focus, plan), 1
+    tour_seconds = float(motion.t[-1])
     if max_frames is not None and motion.t[-1] * fps + 1e-9 < (max_frames - 1) * stride:
         # more frames asked for than one tour holds: patrol back and forth along it, turning
         # about on the spot at each end
@@ -347,7 +348,8 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
                         f"frames at {fps} fps; at least 2 are needed")
     poses = poses[keep]
     return Trajectory(poses, times[keep], smooth, rooms_in_order(plan, poses[:, :2, 3]),
-                      float(grid.clearance_at(smooth).min()), float(motion.t[-1]), len(times), legs)
+                      float(grid.clearance_at(smooth).min()), tour_seconds,
+                      int(np.floor(tour_seconds * fps + 1e-9)) + 1, legs)
 
 
 def room_focus(plan: FloorPlan, instances: list[Instance]) -> dict[int, np.ndarray]:

@@ -174,6 +174,8 @@ def test_more_frames_than_a_tour_holds_patrol_back_and_forth():
     gen = generate_scene(preset, BuildOptions(rooms=1, seed=0, sequences=1, stride=1, frames=n))
     seq, poses = gen.sequences[0], gen.poses[0]
     assert len(poses) == n and seq["tour_legs"] >= 3 and seq["frames"] == n
+    assert seq["tour_seconds"] == one.sequences[0]["tour_seconds"]  # one tour's, not the patrol's
+    assert seq["tour_sensor_frames"] == len(tour)
     np.testing.assert_array_equal(poses[:len(tour)], tour)  # the first leg is the tour
     # every later position lies on the tour's path, and the camera gets back to the start
     gaps = np.linalg.norm(poses[len(tour):, None, :2, 3] - tour[None, :, :2, 3], axis=2).min(axis=1)
