@@ -220,12 +220,13 @@ def _replace(options, **changes):
     return replace(options, **changes)
 
 
-def build_options(preset, *, seed: int = 0, rooms: int | None = None, sequences: int = 2,
+def build_options(preset, *, seed: int = 0, rooms: int | None = None, sequences: int | None = None,
                   frames: int | None = None, fps: int = 30, stride: int | None = None,
                   size: tuple[int, int] = DEFAULT_SIZE, workers: int = 1,
                   antialias: bool = False):
     """simgen.config.BuildOptions from keyword arguments, with the CLI flags' defaults and bounds:
-    frames None = the whole tour, stride None = the preset's trajectory.stride. The one
+    rooms / sequences None = the preset's, frames None = the whole tour, stride None = the
+    preset's trajectory.stride. The one
     constructor of build options: `simgen build` (simgen.cli.build_request) calls it too."""
     from simgen.build import validate_options
     from simgen.config import BuildOptions
@@ -233,7 +234,8 @@ def build_options(preset, *, seed: int = 0, rooms: int | None = None, sequences:
     if not (isinstance(size, list | tuple) and len(size) == 2):
         raise UserError(f"--size: expected (width, height), got {size!r}")
     options = BuildOptions(rooms=preset.rooms if rooms is None else rooms, seed=seed,
-                           sequences=sequences, frames=frames, fps=fps, stride=stride,
+                           sequences=preset.sequences if sequences is None else sequences,
+                           frames=frames, fps=fps, stride=stride,
                            width=size[0], height=size[1], workers=workers,
                            antialias=bool(antialias))
     validate_options(options)
@@ -265,7 +267,7 @@ def with_sensor(preset, sensor: str | None):
 
 
 def generate_scene(preset="default", *, seed: int = 0, rooms: int | None = None,
-                   sequences: int = 2, frames: int | None = None, fps: int = 30,
+                   sequences: int | None = None, frames: int | None = None, fps: int = 30,
                    stride: int | None = None, size: tuple[int, int] = DEFAULT_SIZE,
                    antialias: bool = False) -> Scene:
     """Generate a scene (layout, furniture, physics, lights, trajectories) without rendering or
@@ -296,7 +298,7 @@ def load_scene(folder: str | Path) -> Scene:
 
 
 def build_dataset(preset="default", out: str | Path = "out", *, seed: int = 0,
-                  rooms: int | None = None, sequences: int = 2, frames: int | None = None,
+                  rooms: int | None = None, sequences: int | None = None, frames: int | None = None,
                   fps: int = 30, stride: int | None = None,
                   size: tuple[int, int] = DEFAULT_SIZE, workers: int = 1, antialias: bool = False,
                   resume: bool = False, overwrite: bool = False, progress: bool = False,

@@ -67,8 +67,9 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out/)")
     p.add_argument("--preset", default="default",
                    help="preset name in scenes/ or a path to a .toml file (default: default)")
-    p.add_argument("--sequences", type=_bounded_int("sequences"), default=2,
-                   help=f"posed RGB-D sequences per scene, {_limits('sequences')} (default 2)")
+    p.add_argument("--sequences", type=_bounded_int("sequences"), default=None,
+                   help=f"posed RGB-D sequences per scene, {_limits('sequences')} (default: the "
+                        "preset's, 2 unless it says otherwise)")
     p.add_argument("--frames", type=_bounded_int("frames"), default=None,
                    help=f"stop each sequence after N saved frames, {_limits('frames')} "
                         "(default: the whole tour)")
@@ -124,9 +125,10 @@ def build_request(args: argparse.Namespace):
 
     width, height = parse_size(args.size)
     preset = load_preset(args.preset)
-    workers = args.workers or min(args.sequences, os.cpu_count() or 1, BUILD_LIMITS["workers"][1])
+    sequences = preset.sequences if args.sequences is None else args.sequences
+    workers = args.workers or min(sequences, os.cpu_count() or 1, BUILD_LIMITS["workers"][1])
     # The Python API's constructor: one place turns build keywords into checked BuildOptions.
-    options = build_options(preset, seed=args.seed, rooms=args.rooms, sequences=args.sequences,
+    options = build_options(preset, seed=args.seed, rooms=args.rooms, sequences=sequences,
                             frames=args.frames, fps=args.fps, stride=args.stride,
                             size=(width, height), workers=workers, antialias=args.antialias)
     sensor = getattr(args, "sensor", None)

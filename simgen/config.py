@@ -222,6 +222,8 @@ class Preset:
     name: str = option(help="the preset's name (default: the file name)")
     description: str = option("", help="one line for listings")
     rooms: int = option(4, range=(1, MAX_ROOMS), help="rooms when --rooms is not given")
+    sequences: int = option(2, range=BUILD_LIMITS["sequences"],
+                            help="posed RGB-D sequences when --sequences is not given")
     twin_variation: float = option(0.3, range=(0.0, 1.0), help="0 = twins are identical copies")
     wall_height: tuple[float, float] = option((2.6, 3.0), range=(2.2, 5.0), help="min, max metres")
     wall_thickness: float = option(0.12, range=(0.02, 0.5), help="metres")

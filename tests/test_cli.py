@@ -6,6 +6,7 @@ import sys
 import pytest
 
 from simgen.cli import main
+from simgen.errors import UserError
 
 
 def run_cli(args, cwd):
@@ -143,3 +144,22 @@ def test_build_request_makes_its_options_with_the_api_constructor(monkeypatch):
     assert options == real(preset, seed=7, rooms=2, sequences=3, frames=9, fps=15, stride=3,
                            size=(96, 64), workers=1, antialias=True)
     assert (options.width, options.height, options.rooms) == (96, 64, 2)
+
+
+def test_sequences_default_to_the_presets(tmp_path):
+    from simgen.api import build_options
+    from simgen.cli import build_request, make_parser
+    from simgen.config import load_preset
+
+    def request(*flags):
+        return build_request(make_parser().parse_args(["build", *flags]))[1]
+
+    assert load_preset("synth").sequences == 6  # the paper's DATOR-synth has six
+    assert request("--preset", "synth").sequences == 6
+    assert request("--preset", "synth", "--sequences", "2").sequences == 2
+    assert request().sequences == 2  # default.toml says nothing: the field's default
+    assert build_options(load_preset("synth")).sequences == 6
+    bad = tmp_path / "bad.toml"
+    bad.write_text('sequences = 0\n')
+    with pytest.raises(UserError, match="sequences"):
+        load_preset(str(bad))
