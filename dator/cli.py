@@ -25,7 +25,8 @@ def _int(text: str) -> int:
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     from dator.backbone import DEFAULT_FAMILY, FAMILIES
-    from dator.config import CONFIGS, DEFAULT_CONFIG
+    from dator.config import CONFIGS, DEFAULT_CONFIG, DEFAULT_EVAL_EVERY, DEFAULT_SEED
+    from dator.config import option_range as bounds
 
     parser.add_argument("reid_root", type=Path, metavar="R", help="ReID set folder (simgen reid)")
     parser.add_argument(
@@ -36,18 +37,22 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, metavar="CKPT_DIR",
                         help="output folder: last.pt, best.pt, log.jsonl")
     parser.add_argument("--epochs", type=_int, default=None,
-                        help="override the config's epoch count (the LR schedule spans it)")
+                        help=f"override the config's epoch count, {bounds('epochs')} (the LR "
+                             "schedule spans it)")
     parser.add_argument("--max-steps", type=_int, default=None,
-                        help="stop after this many optimiser steps in total")
+                        help="stop after this many optimiser steps in total, "
+                             f"{bounds('max_steps')} (default: none)")
     parser.add_argument("--eval-every", type=_int, default=None, metavar="N",
-                        help="evaluate query vs gallery every N epochs (0 = never; default 1)")
+                        help=f"evaluate query vs gallery every N epochs, {bounds('eval_every')} "
+                             f"(0 = never; default {DEFAULT_EVAL_EVERY})")
     parser.add_argument("--resume", action="store_true",
                         help="continue from CKPT_DIR/last.pt with the options it was started with")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace existing checkpoints in CKPT_DIR (kept until the new run "
                              "has written its first one)")
     parser.add_argument("--seed", type=_int, default=None,
-                        help="initialisation and data seed (default 0)")
+                        help=f"initialisation and data seed, {bounds('seed')} "
+                             f"(default {DEFAULT_SEED})")
     parser.add_argument("--backbone-weights", type=Path, default=None, metavar="PATH",
                         help="local timm-style ViT state dict for both backbones")
     parser.add_argument("--backbone-family", choices=tuple(FAMILIES), default=None,
@@ -57,8 +62,8 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
                         help="let a config with frozen backbones (paper) train on random ViTs")
     parser.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: cuda if any)")
     parser.add_argument("--threads", type=_int, default=None,
-                        help="torch intra-op CPU threads (default: 1 with --path-threads 2, "
-                             "else torch's)")
+                        help=f"torch intra-op CPU threads, {bounds('threads')} (default: 1 with "
+                             "--path-threads 2, else torch's)")
     parser.add_argument("--path-threads", type=_int, choices=(1, 2), default=None,
                         help="2: the RGB and depth encoders in two threads, the next batch built "
                              "meanwhile (default on a CPU with >= 2 cores); 1: one after the "
@@ -68,27 +73,42 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
                         help=argparse.SUPPRESS)  # the old spelling of --quiet
 
 
+def options_from_args(args: argparse.Namespace):
+    """dator.config.TrainOptions from parsed flags; a bad value is one line naming its flag."""
+    from dataclasses import fields
+
+    from dator.config import TrainOptions
+    from simgen.options import load_options
+
+    values = {f.name: getattr(args, f.name, f.default) for f in fields(TrainOptions)}
+    if values["backbone_weights"] is not None:
+        values["backbone_weights"] = str(values["backbone_weights"])
+    return load_options(TrainOptions, values, flags=True)
+
+
 def run_train(args: argparse.Namespace) -> int:
     """Train; UserError propagates to the caller (the CLI prints it and exits 2)."""
+    options = options_from_args(args)  # before any work (and before torch is imported)
     from dator.train import train
 
     result = train(
         args.reid_root,
-        args.config,
+        options.config,
         args.out,
-        epochs=args.epochs,
-        max_steps=args.max_steps,
-        eval_every=args.eval_every,
-        resume=args.resume,
-        overwrite=args.overwrite,
-        seed=args.seed,
-        backbone_weights=args.backbone_weights,
-        backbone_family=args.backbone_family,
-        random_backbone=args.random_backbone,
-        progress=not args.quiet,
-        device=getattr(args, "device", None),
-        threads=getattr(args, "threads", None),
-        path_threads=getattr(args, "path_threads", None),
+        epochs=options.epochs,
+        max_steps=options.max_steps,
+        eval_every=options.eval_every,
+        resume=options.resume,
+        overwrite=options.overwrite,
+        seed=options.seed,
+        backbone_weights=None if options.backbone_weights is None else Path(
+            options.backbone_weights),
+        backbone_family=options.backbone_family,
+        random_backbone=options.random_backbone,
+        progress=not options.quiet,
+        device=options.device,
+        threads=options.threads,
+        path_threads=options.path_threads,
     )
     if result.get("is_main", True):
         summary = {k: result[k] for k in ("out_dir", "config", "epochs_done", "global_step",
@@ -101,11 +121,10 @@ def main(argv: list[str] | None = None) -> int:
     """`python -m dator.cli` / `torchrun -m dator.cli`: same flags as `simgen train`."""
     import torch.distributed as dist
 
+    from simgen.cli import OneLineParser
     from simgen.errors import UserError
 
-    parser = argparse.ArgumentParser(
-        prog="python -m dator.cli", description="Train DATOR on a ReID set."
-    )
+    parser = OneLineParser(prog="python -m dator.cli", description="Train DATOR on a ReID set.")
     add_train_arguments(parser)
     args = parser.parse_args(argv)
     try:

@@ -3,6 +3,9 @@
 Two presets: `paper` (the paper's recipe, ViT-B/16 at 256x128) and `tiny` (trains on two CPU
 cores in minutes). `get_config(name)` returns one; `config_from_dict` rebuilds a config stored
 in a checkpoint. Every field is validated on construction with a one-line UserError.
+
+`TrainOptions` is what one `simgen train` run is asked to do besides its config (the flags, on
+simgen.options' loader: every number bounded, a bad one is one line naming its flag).
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ import math
 from dataclasses import asdict, dataclass, field
 
 from simgen.errors import UserError
+from simgen.options import option
 
 
 def _check(ok: bool, message: str) -> None:
@@ -331,6 +335,55 @@ TINY = DatorConfig(
 
 CONFIGS: dict[str, DatorConfig] = {c.name: c for c in (PAPER, TINY)}
 DEFAULT_CONFIG = "tiny"
+DEFAULT_SEED = 0
+DEFAULT_EVAL_EVERY = 1
+SEED_RANGE = (0, 2**32 - 1)
+MAX_EPOCHS = 100_000
+MAX_STEPS = 100_000_000
+MAX_THREADS = 256  # torch.set_num_threads(100000) crashes the process (SIGSEGV)
+
+
+def config_names() -> tuple[str, ...]:
+    return tuple(CONFIGS)
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """The options of one training run besides the data (`simgen train`'s flags, named below;
+    dator.train.train's keywords). None means: the config's or the default, and on --resume the
+    checkpoint's. Validated by simgen.options (`load_options(..., flags=True)`) before any work."""
+
+    config: str | None = option(None, choices=config_names, kind="DATOR config", flag="--config",
+                                help=f"model / training preset (None: {DEFAULT_CONFIG})")
+    epochs: int | None = option(None, range=(1, MAX_EPOCHS), flag="--epochs",
+                                help="None: the config's (the LR schedule spans it)")
+    max_steps: int | None = option(None, range=(1, MAX_STEPS), flag="--max-steps",
+                                   help="stop after this many optimiser steps in total")
+    eval_every: int | None = option(None, range=(0, MAX_EPOCHS), flag="--eval-every",
+                                    help=f"evaluate every N epochs (0 = never; None: "
+                                         f"{DEFAULT_EVAL_EVERY})")
+    seed: int | None = option(None, range=SEED_RANGE, flag="--seed",
+                              help=f"initialisation and data seed (None: {DEFAULT_SEED})")
+    threads: int | None = option(None, range=(1, MAX_THREADS), flag="--threads",
+                                 help="torch intra-op CPU threads; results are bit-reproducible "
+                                      "per thread count")
+    path_threads: int | None = option(None, range=(1, 2), flag="--path-threads",
+                                      help="2: the RGB and depth encoders in two threads")
+    device: str | None = option(None, flag="--device", help="cpu, cuda, cuda:N")
+    backbone_weights: str | None = option(None, flag="--backbone-weights",
+                                          help="local timm-style ViT state dict")
+    backbone_family: str | None = option(None, flag="--backbone-family",
+                                         help="dator.backbone.FAMILIES")
+    random_backbone: bool = option(False, flag="--random-backbone")
+    resume: bool = option(False, flag="--resume")
+    overwrite: bool = option(False, flag="--overwrite")
+    quiet: bool = option(False, flag="--quiet")
+
+
+def option_range(name: str) -> str:
+    """A TrainOptions field's range for --help and docs: '1 to 100000'."""
+    lo, hi = {f.name: f.metadata for f in dataclasses.fields(TrainOptions)}[name]["range"]
+    return f"{lo} to {hi}"
 
 
 def get_config(config: str | DatorConfig) -> DatorConfig:

@@ -48,7 +48,15 @@ from dator.checkpoint import (
     read_checkpoint,
     save_atomic,
 )
-from dator.config import DEFAULT_CONFIG, DatorConfig, config_to_dict, get_config
+from dator.config import (
+    DEFAULT_CONFIG,
+    DEFAULT_EVAL_EVERY,
+    DEFAULT_SEED,
+    DatorConfig,
+    TrainOptions,
+    config_to_dict,
+    get_config,
+)
 from dator.data import CropSet, load_split, make_train_batch, pk_epoch_batches
 from dator.data import shard_batch as shard_pk_batch
 from dator.embed import embed_crop_set
@@ -56,6 +64,7 @@ from dator.model import MODES, Dator, build_model, format_parameter_summary, par
 from dator.step import PathThreads, as_batch, cpu_has_bf16, serial_step
 from dator.vit import load_timm_weights
 from simgen.errors import UserError
+from simgen.options import check_options
 
 # ---------------------------------------------------------------- distributed context
 
@@ -221,10 +230,6 @@ class RunOptions:
 
     def to_dict(self) -> dict:
         return {"eval_every": self.eval_every, "random_backbone": self.random_backbone}
-
-
-DEFAULT_SEED = 0
-DEFAULT_EVAL_EVERY = 1
 
 
 def fresh_run(config: str | DatorConfig | None, epochs: int | None, seed: int | None,
@@ -591,16 +596,12 @@ def train(
     count, and give the same bits with 1 or 2 path threads.
     """
     reid_root, out_dir = Path(reid_root), Path(out_dir)
-    if epochs is not None and epochs < 1:
-        raise UserError(f"--epochs must be >= 1, got {epochs}")
-    if max_steps is not None and max_steps < 1:
-        raise UserError(f"--max-steps must be >= 1, got {max_steps}")
-    if eval_every is not None and eval_every < 0:
-        raise UserError(f"--eval-every must be >= 0, got {eval_every}")
-    if threads is not None and threads < 1:
-        raise UserError(f"--threads must be >= 1, got {threads}")
-    if path_threads is not None and path_threads not in (1, 2):
-        raise UserError(f"--path-threads must be 1 or 2, got {path_threads}")
+    check_options(TrainOptions(
+        epochs=epochs, max_steps=max_steps, eval_every=eval_every, seed=seed, threads=threads,
+        path_threads=path_threads, device=device, random_backbone=random_backbone,
+        backbone_weights=None if backbone_weights is None else str(backbone_weights),
+        backbone_family=backbone_family, resume=resume, overwrite=overwrite,
+        quiet=not progress), flags=True)  # every number in its range, before any work
     device = resolve_device(device)
     resume_from = prepare_out_dir(out_dir, resume, overwrite)
     state = None

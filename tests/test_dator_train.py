@@ -445,7 +445,7 @@ def test_two_path_threads_give_the_same_bits_as_one(toy_root, tmp_path):
              if v.is_floating_point() and "rgb_backbone" in k and "lora" not in k]
     initial = dator.model.build_model(config, 8, seed=0).state_dict()
     assert any(not torch.equal(one["model"][k], initial[k]) for k in moved)  # it trained
-    with pytest.raises(UserError, match="--path-threads must be 1 or 2, got 3"):
+    with pytest.raises(UserError, match=r"^--path-threads: 3 is outside \[1, 2\]$"):
         train(toy_root, config, tmp_path / "bad", path_threads=3, progress=False)
 
 

@@ -3,6 +3,7 @@ on disk is exactly what was there before."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -216,3 +217,87 @@ def test_quiet_and_its_old_spelling(toy_root, tmp_path, capsys):
     assert train_main([str(toy_root), "--out", str(tmp_path / "c"), "--max-steps", "1",
                        "--eval-every", "0", "--no-progress"]) == 0
     assert capsys.readouterr().err == ""  # no bars, no log lines
+
+
+# ------------------------------------------------------------------ bounded options (audit G3)
+
+BAD_FLAGS = [
+    (["--threads", "100000"], "--threads: 100000 is outside [1, 256]"),  # was SIGSEGV
+    (["--threads", "0"], "--threads: 0 is outside [1, 256]"),
+    (["--seed", "-1"], "--seed: -1 is outside [0, 4294967295]"),  # was a traceback
+    (["--seed", "99999999999999999999"], "--seed: 99999999999999999999 is outside [0, "),
+    (["--seed", "4294967296"], "--seed: 4294967296 is outside [0, 4294967295]"),
+    (["--epochs", "1000000000000"], "--epochs: 1000000000000 is outside [1, 100000]"),  # ran
+    (["--epochs", "0"], "--epochs: 0 is outside [1, 100000]"),
+    (["--epochs", "1e12"], "argument --epochs: invalid integer '1e12'"),
+    (["--max-steps", "0"], "--max-steps: 0 is outside [1, 100000000]"),
+    (["--max-steps", "100000001"], "--max-steps: 100000001 is outside [1, 100000000]"),
+    (["--eval-every", "-1"], "--eval-every: -1 is outside [0, 100000]"),
+    (["--eval-every", "100001"], "--eval-every: 100001 is outside [0, 100000]"),
+    (["--path-threads", "3"], "argument --path-threads: invalid choice: 3"),
+    (["--config", "huge"], "--config: unknown DATOR config 'huge' (known: paper, tiny)"),
+]
+
+
+@pytest.mark.parametrize(("flags", "match"), BAD_FLAGS, ids=lambda v: " ".join(v)
+                         if isinstance(v, list) else None)
+def test_numeric_flags_are_bounded_before_any_work(tmp_path, capsys, flags, match):
+    """Checked before anything is read or written: the ReID set does not even exist, and an
+    --out holding a file of the user's keeps it."""
+    from simgen import cli
+
+    out = tmp_path / "ckpt"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine\n")
+    missing = tmp_path / "no_reid_set"
+    for run, prefix in ((cli.main, "simgen train: error: "),
+                        (train_main, ("python -m dator.cli: error: ", "error: "))):
+        for target in (out, tmp_path / "new" / "ckpt"):
+            args = [*(["train"] if run is cli.main else []), str(missing), "--out", str(target),
+                    "--quiet", *flags]
+            try:
+                code = run(args)
+            except SystemExit as exc:  # a flag argparse itself refuses
+                code = exc.code
+            err = _one_line_error(capsys, match)
+            assert code == 2 and err.startswith(prefix), err
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == [
+        Path("ckpt"), Path("ckpt/keep.txt")]
+
+
+def test_the_python_api_checks_the_same_bounds(toy_root, tmp_path):
+    from dator.train import train
+    from simgen.errors import UserError
+
+    for kwargs, match in [({"threads": 100000}, r"^--threads: 100000 is outside \[1, 256\]$"),
+                          ({"seed": -1}, r"^--seed: -1 is outside \[0, 4294967295\]$"),
+                          ({"seed": True}, r"^--seed: expected an integer, got true$"),
+                          ({"epochs": 2.0}, r"^--epochs: expected an integer, got 2.0$"),
+                          ({"path_threads": 3}, r"^--path-threads: 3 is outside \[1, 2\]$")]:
+        with pytest.raises(UserError, match=match):
+            train(toy_root, "tiny", tmp_path / "ckpt", progress=False, **kwargs)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_bounds_themselves_are_accepted(toy_root, tmp_path, capsys):
+    out = tmp_path / "ckpt"
+    assert _train(toy_root, "--out", out, "--seed", "4294967295", "--max-steps", "1",
+                  "--eval-every", "100000", "--threads", "1", "--path-threads", "1") == 0
+    state = read_checkpoint(out / "last.pt")
+    assert state["seed"] == 4294967295 and state["global_step"] == 1
+    assert state["run"]["eval_every"] == 100000
+    assert json.loads((out / "log.jsonl").read_text())["eval"]  # the last round evaluates
+
+
+def test_help_states_the_ranges():
+    import argparse
+
+    from dator.cli import add_train_arguments
+
+    parser = argparse.ArgumentParser()
+    add_train_arguments(parser)
+    text = " ".join(parser.format_help().split())
+    for fragment in ("--threads THREADS torch intra-op CPU threads, 1 to 256",
+                     "seed, 0 to 4294967295 (default 0)", "epoch count, 1 to 100000",
+                     "in total, 1 to 100000000", "every N epochs, 0 to 100000"):
+        assert fragment in text, fragment
