@@ -420,12 +420,18 @@ def _stage_in_use(stage: Path) -> bool:
     return any(p.name != LOCK_NAME for p in stage.iterdir())
 
 
-def _lock_pid(path: Path) -> str:
-    try:
-        text = path.read_text().strip()
-    except (OSError, UnicodeDecodeError):
-        return "unknown"
-    return text if text.isdigit() else "unknown"
+def _lock_pid(path: Path, wait_s: float = 1.0) -> str:
+    """The pid the lock's holder wrote. It writes it just after taking the lock, so an empty
+    file is read again for up to wait_s."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            text = path.read_text().strip()
+        except (OSError, UnicodeDecodeError):
+            return "unknown"
+        if text.isdigit() or time.monotonic() >= deadline:
+            return text if text.isdigit() else "unknown"
+        time.sleep(0.02)
 
 
 def lock_holder(stage: Path) -> str | None:
