@@ -15,12 +15,14 @@
    subsets and sizes), lazily, until step 4 has its k_best; at most max_candidates, so a cap
    drops only the worst;
 4. the k_best assignments (skipping one whose pairs are a subset of an already chosen one: it
-   adds no new hypothesis) are aligned by RANSAC (eval.registration.coarse_align), best score
-   first. One whose RANSAC pose already overlaps the map by accept_fitness is refined by
-   coloured ICP at once, and the search ends if the refined pose keeps that overlap. Otherwise,
-   of the rest, those whose RANSAC pose overlaps the map most are refined, refine_top
-   refinements in all (ICP is ~80% of a registration's cost, and a pose that RANSAC could not
-   lay onto the map does not win after ICP);
+   adds no new hypothesis) are checked for rigid consistency (rigid_consistent: a rigid motion
+   preserves the distances between the objects' centroids, up to the objects' own extents);
+   an assignment that fails is pruned, never registered. The others are aligned by RANSAC
+   (eval.registration.coarse_align), best score first. One whose RANSAC pose already overlaps
+   the map by accept_fitness is refined by coloured ICP at once, and the search ends if the
+   refined pose keeps that overlap. Otherwise, of the rest, those whose RANSAC pose overlaps
+   the map most are refined, refine_top refinements in all (ICP is ~80% of a registration's
+   cost, and a pose that RANSAC could not lay onto the map does not win after ICP);
 5. the pose of the assignment with the best overlap (fitness, then lower RMSE) is returned.
    (The reference code returned the pose from the means of the LAST assignment tried.)
 
@@ -48,6 +50,7 @@ from eval.registration import (
     PreparedObject,
     RegistrationConfig,
     coarse_align,
+    densify,
     prepare_object,
     refine,
 )
@@ -68,6 +71,9 @@ class LocalizerConfig:
     distance_floor: float = 1e-3  # distances are clipped here before the log
     max_distance: float | None = None  # pairs farther apart in embedding space are never used
     min_pixels: int = 200  # detections smaller than this are ignored
+    # Metres of slack beyond the objects' radii in the centroid-distance check (rigid_consistent)
+    # that prunes chosen assignments before registration; None = no check.
+    rigid_tolerance: float | None = None
     memory: MemoryConfig = field(default_factory=MemoryConfig)
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
 
@@ -79,7 +85,8 @@ class LocalizerConfig:
             raise UserError("max_subset_size and max_detections must be >= min_objects")
         if min(self.top_m, self.k_best, self.refine_top, self.max_candidates) < 1:
             raise UserError("top_m, k_best, refine_top and max_candidates must be >= 1")
-        for name in ("accept_fitness", "min_fitness", "distance_floor", "max_distance"):
+        for name in ("accept_fitness", "min_fitness", "distance_floor", "max_distance",
+                     "rigid_tolerance"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value >= 0):
                 raise UserError(f"localizer {name} = {value} must be a finite number >= 0")
@@ -111,6 +118,7 @@ class LocalizationResult:
     # truth, evaluation only), of num_pairs; None without a chosen assignment.
     num_correct_pairs: int | None = None
     num_pairs: int = 0
+    num_pruned: int = 0  # chosen assignments pruned by the rigid-consistency check
     # Wall seconds per step (TIME_STEPS): candidate scoring (distances, enumeration, selection),
     # FPFH (preparing clouds: the detections, and memory objects not prepared before), RANSAC,
     # ICP (with the final overlap). Their sum is time_s up to bookkeeping.
@@ -239,6 +247,80 @@ def correct_pairs(candidate: Candidate, objects: list[ObjectObservation], memory
                for d, m in zip(candidate.detections, candidate.memory, strict=True))
 
 
+def centroid_radius(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Mean point of a cloud and the largest distance of its points from it."""
+    pts = np.asarray(points, dtype=np.float64)
+    c = pts.mean(axis=0)
+    return c, float(np.sqrt(((pts - c) ** 2).sum(axis=1).max()))
+
+
+def rigid_violations(det_centroids: np.ndarray, det_radii: np.ndarray,
+                     mem_centroids: np.ndarray, mem_radii: np.ndarray, tolerance: float
+                     ) -> np.ndarray:
+    """(n, n) bool: which two pairs (detection i <-> memory object i) no one rigid motion can
+    relate, judged from the objects' centroids alone.
+
+    A rigid motion preserves distances. A right pair's detection cloud overlaps its memory
+    object at the true pose (registration needs that anyway), so the two centroids are at most
+    r_det + r_mem apart (a shared point is within each cloud's radius of its centroid). Hence
+    two right pairs i, j satisfy | |c_i - c_j| - |m_i - m_j| | <= s_i + s_j + tolerance, with
+    s = r_det + r_mem (tolerance: depth noise and mask bleed); where this fails, one of the
+    two pairs is wrong."""
+    c = np.asarray(det_centroids, dtype=np.float64)
+    m = np.asarray(mem_centroids, dtype=np.float64)
+    s = np.asarray(det_radii, dtype=np.float64) + np.asarray(mem_radii, dtype=np.float64)
+    dc = np.linalg.norm(c[:, None] - c[None, :], axis=-1)
+    dm = np.linalg.norm(m[:, None] - m[None, :], axis=-1)
+    return np.abs(dc - dm) > s[:, None] + s[None, :] + tolerance
+
+
+def consistent_core(violations: np.ndarray, cost: np.ndarray) -> list[int]:
+    """Indices of the pairs kept once inconsistent ones are dropped: repeatedly the pair that
+    breaks the check with the most others (ties: the higher cost, then the later index) goes,
+    until no two kept pairs violate it."""
+    keep = list(range(len(violations)))
+    while keep:
+        counts = violations[np.ix_(keep, keep)].sum(axis=1)
+        if counts.max() == 0:
+            break
+        worst = max(range(len(keep)), key=lambda k: (counts[k], cost[keep[k]], k))
+        keep.pop(worst)
+    return keep
+
+
+def prune_candidates(chosen: list[Candidate], violations: np.ndarray, dist: np.ndarray
+                     ) -> tuple[list[Candidate], int]:
+    """The chosen assignments with their rigidly inconsistent pairs dropped (consistent_core on
+    violations[detection, detection'] of the pairs, cost = embedding distance), in order;
+    one whose remaining pairs are a subset of an earlier one's adds no hypothesis and is
+    pruned. violations: (n_det * n_mem) x (n_det * n_mem) indexed by d * n_mem + m. Returns
+    (kept, number pruned)."""
+    n_mem = dist.shape[1]
+    kept: list[Candidate] = []
+    pair_sets: list[set] = []
+    for c in chosen:
+        idx = [d * n_mem + m for d, m in zip(c.detections, c.memory, strict=True)]
+        core = consistent_core(violations[np.ix_(idx, idx)],
+                               dist[list(c.detections), list(c.memory)])
+        reduced = Candidate(c.score, tuple(c.detections[k] for k in core),
+                            tuple(c.memory[k] for k in core))
+        pairs = set(zip(reduced.detections, reduced.memory, strict=True))
+        if not pairs or any(pairs <= p for p in pair_sets):
+            continue
+        kept.append(reduced)
+        pair_sets.append(pairs)
+    return kept, len(chosen) - len(kept)
+
+
+def memory_centroids(memory: Memory) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) centroids and (n,) radii of the memory objects, cached on the memory."""
+    if "centroids" not in memory.cache:
+        cr = [centroid_radius(o.points) for o in memory.objects]
+        memory.cache["centroids"] = (np.array([c for c, _ in cr]).reshape(-1, 3),
+                                     np.array([r for _, r in cr]))
+    return memory.cache["centroids"]
+
+
 def prepared_memory(memory: Memory, index: int, cfg: RegistrationConfig) -> PreparedObject:
     """Memory object `index` prepared for registration, cached on the memory per config."""
     cache = memory.cache.setdefault(("prepared", cfg), {})
@@ -253,6 +335,7 @@ def prepare_memory(memory: Memory, cfg: RegistrationConfig) -> None:
     pays only for its own detections)."""
     for index in range(len(memory)):
         prepared_memory(memory, index, cfg)
+    memory_centroids(memory)
 
 
 def localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: Memory,
@@ -277,15 +360,35 @@ def localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: M
     if not chosen:
         return LocalizationResult("no_candidates", None, num_detections=len(objects),
                                   time_s=time.perf_counter() - t0, timings=clock.seconds)
+    if cfg.rigid_tolerance is not None:
+        since = time.perf_counter()
+        det_cr = [centroid_radius(o.points) for o in objects]
+        det_c = np.repeat(np.array([c for c, _ in det_cr]), len(memory), axis=0)
+        det_r = np.repeat(np.array([r for _, r in det_cr]), len(memory))
+        mem_c, mem_r = memory_centroids(memory)
+        mem_c, mem_r = np.tile(mem_c, (len(objects), 1)), np.tile(mem_r, len(objects))
+        used = sorted({d * len(memory) + m for c in chosen
+                       for d, m in zip(c.detections, c.memory, strict=True)})
+        violations = np.zeros((len(det_c), len(det_c)), dtype=bool)
+        violations[np.ix_(used, used)] = rigid_violations(det_c[used], det_r[used], mem_c[used],
+                                                          mem_r[used], cfg.rigid_tolerance)
+        chosen, num_pruned = prune_candidates(chosen, violations, dist)
+        clock.add("candidates", since)
+    else:
+        num_pruned = 0
     rcfg = cfg.registration
     det_prep: dict[int, PreparedObject] = {}
 
-    def pairs(c: Candidate):
+    def pairs(c: Candidate, dense: bool = False):
+        """The candidate's prepared clouds; dense: with every ICP level (for refine)."""
         since = time.perf_counter()
         for d in c.detections:
             if d not in det_prep:
                 det_prep[d] = prepare_object(objects[d].points, objects[d].colors, rcfg,
-                                             viewpoint=np.zeros(3))
+                                             viewpoint=np.zeros(3), dense=False)
+            if dense:
+                det_prep[d] = densify(det_prep[d], objects[d].points, objects[d].colors, rcfg,
+                                      viewpoint=np.zeros(3))
         prepared = ([det_prep[d] for d in c.detections],
                     [prepared_memory(memory, a, rcfg) for a in c.memory])
         clock.add("fpfh", since)
@@ -301,7 +404,7 @@ def localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: M
 
     def do_refine(i: int) -> bool:
         nonlocal best
-        prepared = pairs(chosen[i])
+        prepared = pairs(chosen[i], dense=True)
         since = time.perf_counter()
         res = refine(*prepared, coarse[i], rcfg)
         clock.add("icp", since)
@@ -338,4 +441,5 @@ def localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: M
     return LocalizationResult(status, res.transform, res.fitness, res.inlier_rmse, c,
                               len(objects), len(coarse), len(refined), elapsed, tried,
                               num_correct_pairs=correct_pairs(c, objects, memory),
-                              num_pairs=len(c.detections), timings=clock.seconds)
+                              num_pairs=len(c.detections), timings=clock.seconds,
+                              num_pruned=num_pruned)

@@ -6,7 +6,9 @@ candidate assignment):
 
 1. per object, once: voxel-downsample to `feature_voxel` (5 cm), estimate normals, FPFH;
    and denser copies (icp_voxels) with normals for the refinement. Memory objects are prepared
-   once per map and cached; detections once per query, shared by every candidate assignment.
+   once per map and cached; detections once per query, shared by every candidate assignment,
+   their levels finer than the first ICP level only when an assignment using them is refined
+   (prepare_object(dense=False), then densify).
 2. per candidate assignment (detection i <-> memory object a_i): FPFH features extended by a
    one-hot code of the pair index i, scaled so that cross-pair feature distances exceed any
    FPFH distance: the nearest-feature matches of RANSAC can only pair points of the same
@@ -24,7 +26,7 @@ The returned transform maps camera-frame points to the world: it is the camera-t
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -95,7 +97,12 @@ class PreparedObject:
     points: np.ndarray  # (n, 3) at feature_voxel
     normals: np.ndarray
     fpfh: np.ndarray  # (n, 33)
-    levels: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]  # (points, colors, normals)
+    # (points, colors, normals) per icp_voxels level; None: not computed yet (dense=False)
+    levels: tuple[tuple[np.ndarray, np.ndarray, np.ndarray] | None, ...]
+
+    @property
+    def dense(self) -> bool:
+        return all(lv is not None for lv in self.levels)
 
 
 @dataclass(frozen=True)
@@ -137,8 +144,16 @@ def _normals(points: np.ndarray, radius: float, viewpoint: np.ndarray | None) ->
     return n
 
 
+def _icp_level(points: np.ndarray, colors: np.ndarray, voxel: float, cfg: RegistrationConfig,
+               viewpoint: np.ndarray | None):
+    p, c = voxel_down(points, colors, voxel)
+    return p, c, _normals(p, cfg.normal_radius_factor * voxel, viewpoint)
+
+
 def prepare_object(points: np.ndarray, colors: np.ndarray, cfg: RegistrationConfig,
-                   viewpoint: np.ndarray | None = None) -> PreparedObject:
+                   viewpoint: np.ndarray | None = None, dense: bool = True) -> PreparedObject:
+    """Features and ICP levels of one object cloud. dense=False computes the first ICP level
+    only (all that coarse_align needs); densify adds the others before refine."""
     import open3d as o3d
 
     if cfg.threads is not None:
@@ -151,13 +166,27 @@ def prepare_object(points: np.ndarray, colors: np.ndarray, cfg: RegistrationConf
         pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.fpfh_radius_factor * v,
                                                   max_nn=cfg.fpfh_max_nn))
     levels = []
-    for lv in cfg.icp_voxels:
+    for k, lv in enumerate(cfg.icp_voxels):
         if lv == v:  # the feature level itself (the default coarse ICP level): the same cloud
             levels.append((sparse, sparse_colors, normals))
-            continue
-        p, c = voxel_down(points, colors, lv)
-        levels.append((p, c, _normals(p, cfg.normal_radius_factor * lv, viewpoint)))
+        elif dense or k == 0:
+            levels.append(_icp_level(points, colors, lv, cfg, viewpoint))
+        else:
+            levels.append(None)
     return PreparedObject(sparse, normals, np.asarray(fpfh.data).T.copy(), tuple(levels))
+
+
+def densify(obj: PreparedObject, points: np.ndarray, colors: np.ndarray,
+            cfg: RegistrationConfig, viewpoint: np.ndarray | None = None) -> PreparedObject:
+    """`obj` (prepared from these points with dense=False) with every ICP level computed: the
+    same object prepare_object(dense=True) returns."""
+    if obj.dense:
+        return obj
+    if cfg.threads is not None:
+        set_open3d_threads(cfg.threads)
+    levels = tuple(lv if lv is not None else _icp_level(points, colors, voxel, cfg, viewpoint)
+                   for lv, voxel in zip(obj.levels, cfg.icp_voxels, strict=True))
+    return replace(obj, levels=levels)
 
 
 def _stack_features(objs: list[PreparedObject]):
@@ -237,9 +266,12 @@ class CoarseResult:
     time_s: float
 
 
-def _check_pairs(detected, memory) -> None:
+def _check_pairs(detected, memory, dense: bool = False) -> None:
     if len(detected) != len(memory) or not detected:
         raise ValueError("registration needs equally many (>= 1) detected and memory objects")
+    if dense and not all(o.dense for o in (*detected, *memory)):
+        raise ValueError("refine needs every ICP level: densify the objects prepared with "
+                         "dense=False")
 
 
 def coarse_align(detected: list[PreparedObject], memory: list[PreparedObject],
@@ -278,7 +310,7 @@ def refine(detected: list[PreparedObject], memory: list[PreparedObject], coarse:
 
     reg = o3d.pipelines.registration
     t0 = time.perf_counter()
-    _check_pairs(detected, memory)
+    _check_pairs(detected, memory, dense=True)
     if cfg.threads is not None:
         set_open3d_threads(cfg.threads)
     current = coarse.transform.copy()

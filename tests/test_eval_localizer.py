@@ -390,3 +390,21 @@ def test_results_json_has_the_time_split(tmp_path):
             q["time_s"])
         assert sum(split.values()) <= q["time_s"] + 1e-9
         assert q["status"] == "ok" and split["ransac"] > 0
+
+
+def test_rigid_pruning_keeps_right_assignments_and_is_deterministic(scene):
+    # Oracle assignments are right: the centroid check never drops their pairs, so the result
+    # is the unpruned one. With random embeddings (mostly wrong pairs) it is seeded like the rest.
+    _, map_obs, _, query = scene
+    mem = _memory(map_obs)
+    emb = make_embedder("oracle").embed(query)
+    plain = localize(query, emb, mem, LocalizerConfig(), seed=0)
+    pruned = localize(query, emb, mem, LocalizerConfig(rigid_tolerance=0.1), seed=0)
+    assert pruned.num_pruned == 0 and pruned.candidate == plain.candidate
+    assert np.array_equal(pruned.pose, plain.pose)
+    rmem = _memory(map_obs, "random")
+    remb = make_embedder("random").embed(query)
+    cfg = LocalizerConfig(k_best=3, rigid_tolerance=0.1)
+    a, b = localize(query, remb, rmem, cfg, seed=5), localize(query, remb, rmem, cfg, seed=5)
+    assert a.status == b.status and a.num_pruned == b.num_pruned
+    assert (a.pose is None and b.pose is None) or np.array_equal(a.pose, b.pose)

@@ -1,6 +1,7 @@
 """Registration features: the coarse ICP level reuses the feature level's cloud exactly."""
 
 import numpy as np
+import pytest
 
 from eval.cloud import voxel_down
 from eval.registration import RegistrationConfig, _normals, prepare_object
@@ -36,3 +37,24 @@ def test_feature_level_is_the_coarse_icp_level():
         # normals point away from the box centre (memory) or towards the camera (detection)
         ref = (prepared.points - points.mean(0)) if viewpoint is None else -prepared.points
         assert np.mean((prepared.normals * ref).sum(1) > 0) > 0.99
+
+
+def test_sparse_preparation_then_densify_equals_dense():
+    from eval.registration import coarse_align, densify, refine
+
+    points, colors = _box_cloud(np.random.default_rng(1))
+    cfg = RegistrationConfig()
+    dense = prepare_object(points, colors, cfg, viewpoint=np.zeros(3))
+    sparse = prepare_object(points, colors, cfg, viewpoint=np.zeros(3), dense=False)
+    assert dense.dense and not sparse.dense
+    assert sparse.levels[0] is not None and all(lv is None for lv in sparse.levels[1:])
+    assert np.array_equal(sparse.fpfh, dense.fpfh)
+    full = densify(sparse, points, colors, cfg, viewpoint=np.zeros(3))
+    assert full.dense and densify(full, points, colors, cfg) is full
+    for got, want in zip(full.levels, dense.levels, strict=True):
+        assert all(np.array_equal(g, w) for g, w in zip(got, want, strict=True))
+    memory = prepare_object(points, colors, cfg)
+    coarse = coarse_align([sparse], [memory], cfg, init=np.eye(4))  # the first level suffices
+    with pytest.raises(ValueError, match="densify"):
+        refine([sparse], [memory], coarse, cfg)
+    assert refine([full], [memory], coarse, cfg).fitness > 0.9
