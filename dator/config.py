@@ -2,7 +2,10 @@
 
 Two presets: `paper` (the paper's recipe, ViT-B/16 at 256x128) and `tiny` (trains on two CPU
 cores in minutes). `get_config(name)` returns one; `config_from_dict` rebuilds a config stored
-in a checkpoint. Every field is validated on construction with a one-line UserError.
+in a checkpoint. The sections are options dataclasses of simgen.options: each field's range or
+choices next to it, rules across fields in `check()`; `get_config`, `DatorConfig.replace` and
+`config_from_dict` validate through its loader, so a bad value is one line naming the field as
+bench/dator_variant.py's `--set` spells it (`train.lr: nan is not a finite number`).
 
 `TrainOptions` is what one `simgen train` run is asked to do besides its config (the flags, on
 simgen.options' loader: every number bounded, a bad one is one line naming its flag).
@@ -11,164 +14,122 @@ simgen.options' loader: every number bounded, a bad one is one line naming its f
 from __future__ import annotations
 
 import dataclasses
-import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
+from typing import Any
 
 from simgen.errors import UserError
-from simgen.options import option
-
-
-def _check(ok: bool, message: str) -> None:
-    if not ok:
-        raise UserError(message)
-
-
-def _check_finite(section: str, config) -> None:
-    """Every float (and float in a tuple) of a config section is finite."""
-    for f in dataclasses.fields(config):
-        value = getattr(config, f.name)
-        values = value if isinstance(value, tuple) else (value,)
-        for v in values:
-            if isinstance(v, float) and not math.isfinite(v):
-                raise UserError(f"{section}.{f.name} = {value} is not a finite number")
-
-
-def _check_probability(name: str, value: float) -> None:
-    _check(0.0 <= value <= 1.0, f"{name} = {value} is out of range (0 <= {name} <= 1)")
-
+from simgen.options import OptionError, check_options, load_options, option, options_to_dict
 
 RGB_NORMS = ("imagenet", "exposure", "grey_world")
 DEPTH_ENCODINGS = ("relative", "xyz")
 RETRIEVAL_FEATURES = ("bn", "pre_bn")
+OPTIMIZERS = ("sgd", "adamw")
+LORA_TARGETS = ("qkv", "proj")
 # ImageNet colour statistics: the normalisation of a backbone trained from scratch here, and of
 # every checkpoint made before the normalisation was recorded (see dator.backbone).
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
+MAX_EPOCHS = 100_000
+PROBABILITY = (0.0, 1.0)
+
+
+def _below_one(config: Any, *names: str) -> None:
+    """Fields whose range is [0, 1) (the loader's ranges are inclusive)."""
+    for name in names:
+        value = getattr(config, name)
+        if value >= 1.0:
+            raise OptionError(name, f"{value!r} must be below 1")
 
 
 @dataclass(frozen=True)
 class ModelConfig:
     """Two ViT backbones (RGB, depth), LoRA on the last blocks, deformable fusion, weighing net."""
 
-    patch_size: int = 16
-    embed_dim: int = 128
-    depth: int = 4  # encoder blocks per backbone
-    num_heads: int = 4
-    mlp_ratio: float = 4.0
-    train_backbone: bool = True  # False: only LoRA (and the layers after the ViTs) train
-    lora_blocks: int = 2  # LoRA on the last this-many encoder blocks
-    lora_rank: int = 4
-    lora_alpha: float = 8.0  # LoRA output scale = alpha / rank
-    lora_targets: tuple[str, ...] = ("qkv", "proj")
-    deform_points: int = 4  # K sampled positions per query and head
-    deform_heads: int = 4
-    weighing_hidden: int = 64  # channels of the weighing CNN
+    patch_size: int = option(16, range=(1, 256))
+    embed_dim: int = option(128, range=(1, 8192))
+    depth: int = option(4, range=(1, 128), help="encoder blocks per backbone")
+    num_heads: int = option(4, range=(1, 256))
+    mlp_ratio: float = option(4.0, range=(0.25, 16.0))
+    train_backbone: bool = option(True, help="false: only LoRA (and the layers after the ViTs) "
+                                             "train")
+    lora_blocks: int = option(2, range=(0, 128), help="LoRA on the last this-many encoder blocks "
+                                                      "(at most depth)")
+    lora_rank: int = option(4, range=(1, 4096))
+    lora_alpha: float = option(8.0, range=(0.0, 100_000.0), help="LoRA output scale = alpha / "
+                                                                  "rank")
+    lora_targets: tuple[str, ...] = option(LORA_TARGETS, choices=LORA_TARGETS, kind="LoRA target",
+                                           length=(1, 2))
+    deform_points: int = option(4, range=(1, 256), help="K sampled positions per query and head")
+    deform_heads: int = option(4, range=(1, 256))
+    weighing_hidden: int = option(64, range=(1, 8192), help="channels of the weighing CNN")
     # The retrieval embedding: "bn" the BNNeck output (what the classifier sees), "pre_bn" the
     # pooled fused feature itself (the paper's GAP embedding, the one the triplet loss shapes).
-    retrieval_feature: str = "bn"
+    retrieval_feature: str = option("bn", choices=RETRIEVAL_FEATURES, kind="retrieval feature")
 
-    def __post_init__(self) -> None:
-        _check_finite("model", self)
-        _check(self.retrieval_feature in RETRIEVAL_FEATURES,
-               f"model.retrieval_feature = {self.retrieval_feature!r} is not one of "
-               f"({', '.join(RETRIEVAL_FEATURES)})")
-        _check(self.patch_size >= 1, f"model.patch_size = {self.patch_size} must be >= 1")
-        _check(self.depth >= 1, f"model.depth = {self.depth} must be >= 1")
-        _check(
-            self.embed_dim % self.num_heads == 0,
-            f"model.embed_dim = {self.embed_dim} must be a multiple of "
-            f"num_heads = {self.num_heads}",
-        )
-        _check(
-            self.embed_dim % self.deform_heads == 0,
-            f"model.embed_dim = {self.embed_dim} must be a multiple of "
-            f"deform_heads = {self.deform_heads}",
-        )
-        _check(
-            0 <= self.lora_blocks <= self.depth,
-            f"model.lora_blocks = {self.lora_blocks} is out of range (0..depth = {self.depth})",
-        )
-        _check(self.lora_rank >= 1, f"model.lora_rank = {self.lora_rank} must be >= 1")
-        _check(
-            set(self.lora_targets) <= {"qkv", "proj"} and len(self.lora_targets) > 0,
-            f"model.lora_targets = {self.lora_targets} must be a non-empty subset of (qkv, proj)",
-        )
-        _check(self.deform_points >= 1, f"model.deform_points = {self.deform_points} must be >= 1")
-        _check(self.weighing_hidden >= 1, "model.weighing_hidden must be >= 1")
+    def check(self) -> None:
+        for heads in ("num_heads", "deform_heads"):
+            if self.embed_dim % getattr(self, heads):
+                raise OptionError("embed_dim", f"{self.embed_dim} must be a multiple of "
+                                               f"{heads} = {getattr(self, heads)}")
+        if self.lora_blocks > self.depth:
+            raise OptionError("lora_blocks", f"{self.lora_blocks} is more than depth = "
+                                             f"{self.depth}")
 
 
 @dataclass(frozen=True)
 class DataConfig:
     """Input size, depth normalisation and training augmentations."""
 
-    height: int = 128
-    width: int = 64
+    height: int = option(128, range=(8, 4096))
+    width: int = option(64, range=(8, 4096))
     # Depth is normalised per crop: (metres - median of valid pixels) / depth_scale_m, clipped to
     # +-depth_clip, and pixels without a reading are 0. Subtracting the median removes the
     # object's distance from the camera (an identity-irrelevant nuisance) and keeps its shape.
-    depth_scale_m: float = 0.5
-    depth_clip: float = 4.0
+    depth_scale_m: float = option(0.5, range=(1e-6, 1000.0))
+    depth_clip: float = option(4.0, range=(1e-6, 1000.0))
     # "relative": one channel, the normalised depth above. "xyz": three channels, each pixel's
     # back-projected point relative to the crop's centre ray and median depth, (X, Y, Z - median)
     # / depth_scale_m: metric size and shape, which resizing the crop to height x width otherwise
     # throws away (a near object and a far one fill the same input). Needs the camera's focal
     # lengths (meta.json of the ReID set; `focal_px` of the embedding API).
-    depth_encoding: str = "relative"
-    flip_p: float = 0.5  # horizontal flip, same for both modalities
-    pad: int = 8  # pad-crop: pad by this many pixels, then crop back at a random offset
-    erase_p: float = 0.5  # random erasing, same rectangle in both modalities (an occluder)
-    erase_area: tuple[float, float] = (0.02, 0.3)
-    brightness: float = 0.3  # colour jitter, colour only: factors in 1 +- value
-    contrast: float = 0.3
-    saturation: float = 0.3
+    depth_encoding: str = option("relative", choices=DEPTH_ENCODINGS, kind="depth encoding")
+    flip_p: float = option(0.5, range=PROBABILITY, help="horizontal flip, both modalities")
+    pad: int = option(8, range=(0, 1024), help="pad-crop: pad by this many pixels, then crop back "
+                                               "at a random offset")
+    erase_p: float = option(0.5, range=PROBABILITY, help="random erasing, same rectangle in both "
+                                                         "modalities (an occluder)")
+    erase_area: tuple[float, float] = option((0.02, 0.3), range=PROBABILITY,
+                                             help="erased fraction of the crop: 0 < low <= high "
+                                                  "< 1")
+    # Colour jitter, colour only: factors in 1 +- value; each in [0, 1).
+    brightness: float = option(0.3, range=PROBABILITY)
+    contrast: float = option(0.3, range=PROBABILITY)
+    saturation: float = option(0.3, range=PROBABILITY)
     # Lighting augmentation, colour only (0 = off): a per-channel gain in 1 +- channel_gain (a
     # colour cast: warm / cool light) and a gamma exp(U(-gamma, gamma)) (a different exposure
     # curve), on top of the jitter above.
-    channel_gain: float = 0.0
-    gamma: float = 0.0
+    channel_gain: float = option(0.0, range=PROBABILITY)
+    gamma: float = option(0.0, range=PROBABILITY)
     # Colour normalisation before the backbone's mean / std: "imagenet" (none), "exposure" (scale
     # each crop so its mean grey level is 0.45: a brighter or dimmer light cancels) or
     # "grey_world" (scale each channel so its crop mean is 0.45: a colour cast cancels too).
-    rgb_norm: str = "imagenet"
+    rgb_norm: str = option("imagenet", choices=RGB_NORMS, kind="colour normalisation")
     # The backbone's input statistics, (rgb - mean) / std per channel: set by training from the
     # backbone weights' family (dator.backbone), so a checkpoint carries them to inference.
-    rgb_mean: tuple[float, float, float] = IMAGENET_MEAN
-    rgb_std: tuple[float, float, float] = IMAGENET_STD
-    depth_noise_m: float = 0.01  # Gaussian noise on valid depth, std in metres
-    depth_holes_p: float = 0.5  # probability of punching random holes (no reading) in depth
-    depth_holes_max: int = 4  # at most this many rectangular holes per crop
+    rgb_mean: tuple[float, float, float] = option(IMAGENET_MEAN, range=PROBABILITY)
+    rgb_std: tuple[float, float, float] = option(IMAGENET_STD, range=(1e-6, 1000.0))
+    depth_noise_m: float = option(0.01, range=(0.0, 100.0), help="Gaussian noise on valid depth, "
+                                                                 "std in metres")
+    depth_holes_p: float = option(0.5, range=PROBABILITY, help="probability of punching random "
+                                                               "holes (no reading) in depth")
+    depth_holes_max: int = option(4, range=(0, 1000), help="at most this many rectangular holes "
+                                                           "per crop")
 
-    def __post_init__(self) -> None:
-        _check_finite("data", self)
-        for name in ("rgb_mean", "rgb_std"):
-            value = getattr(self, name)
-            _check(len(value) == 3 and all(isinstance(v, int | float) for v in value),
-                   f"data.{name} = {value} must be three numbers (R, G, B)")
-        _check(all(0 <= v <= 1 for v in self.rgb_mean),
-               f"data.rgb_mean = {self.rgb_mean} is out of range (0 <= mean <= 1)")
-        _check(all(v > 0 for v in self.rgb_std), f"data.rgb_std = {self.rgb_std} must be > 0")
-        _check(self.height >= 8, f"data.height = {self.height} must be >= 8")
-        _check(self.width >= 8, f"data.width = {self.width} must be >= 8")
-        _check(self.depth_scale_m > 0, f"data.depth_scale_m = {self.depth_scale_m} must be > 0")
-        _check(self.depth_clip > 0, f"data.depth_clip = {self.depth_clip} must be > 0")
-        _check(self.depth_encoding in DEPTH_ENCODINGS,
-               f"data.depth_encoding = {self.depth_encoding!r} is not one of "
-               f"({', '.join(DEPTH_ENCODINGS)})")
-        for name in ("flip_p", "erase_p", "depth_holes_p"):
-            _check_probability(f"data.{name}", getattr(self, name))
-        _check(self.pad >= 0, f"data.pad = {self.pad} must be >= 0")
+    def check(self) -> None:
         low, high = self.erase_area
-        _check(
-            0 < low <= high < 1, f"data.erase_area = {self.erase_area} needs 0 < low <= high < 1"
-        )
-        for name in ("brightness", "contrast", "saturation", "channel_gain"):
-            value = getattr(self, name)
-            _check(0 <= value < 1, f"data.{name} = {value} is out of range (0 <= {name} < 1)")
-        _check(self.rgb_norm in RGB_NORMS, f"data.rgb_norm = {self.rgb_norm!r} is not one of "
-               f"({', '.join(RGB_NORMS)})")
-        _check(0 <= self.gamma <= 1, f"data.gamma = {self.gamma} is out of range (0 <= gamma <= 1)")
-        _check(self.depth_noise_m >= 0, "data.depth_noise_m must be >= 0")
-        _check(self.depth_holes_max >= 0, "data.depth_holes_max must be >= 0")
+        if not 0 < low <= high < 1:
+            raise OptionError("erase_area", f"{list(self.erase_area)} needs 0 < low <= high < 1")
+        _below_one(self, "brightness", "contrast", "saturation", "channel_gain")
 
     @property
     def depth_channels(self) -> int:
@@ -179,82 +140,72 @@ class DataConfig:
 class TrainConfig:
     """Optimiser, schedule, PK sampling, losses and modality dropout."""
 
-    optimizer: str = "sgd"  # sgd | adamw
-    lr: float = 0.008
-    momentum: float = 0.9
-    weight_decay: float = 1e-4
-    epochs: int = 240
-    warmup_epochs: float = 5.0  # linear warm-up from lr * warmup_factor, then cosine to 0
-    warmup_factor: float = 0.01
-    ids_per_batch: int = 16  # P
-    views_per_id: int = 4  # K
-    label_smoothing: float = 0.1
-    triplet_margin: float = 0.3
+    optimizer: str = option("sgd", choices=OPTIMIZERS, kind="optimizer")
+    lr: float = option(0.008, range=(1e-12, 100.0))
+    momentum: float = option(0.9, range=PROBABILITY, help="SGD only")
+    weight_decay: float = option(1e-4, range=(0.0, 100.0))
+    epochs: int = option(240, range=(1, MAX_EPOCHS))
+    warmup_epochs: float = option(5.0, range=(0.0, float(MAX_EPOCHS)),
+                                  help="linear warm-up from lr * warmup_factor, then cosine to 0")
+    warmup_factor: float = option(0.01, range=PROBABILITY)
+    ids_per_batch: int = option(16, range=(2, 65_536), help="P")
+    views_per_id: int = option(4, range=(2, 65_536), help="K")
+    label_smoothing: float = option(0.1, range=PROBABILITY, help="in [0, 1)")
+    triplet_margin: float = option(0.3, range=(0.0, 1000.0))
     # Modality dropout, named as in the paper's equation: per sample, keep only the colour
     # features, (f_RGB^enc, 0), with p_rgb; keep only the depth features, (0, f_depth^enc), with
     # p_depth; both with 1 - p_rgb - p_depth. (Checkpoints made before these names stored
     # p_rgb_drop = "colour zeroed" = p_depth and p_depth_drop = p_rgb; they still load.)
-    p_rgb: float = 0.15
-    p_depth: float = 0.15
+    p_rgb: float = option(0.15, range=PROBABILITY)
+    p_depth: float = option(0.15, range=PROBABILITY)
     # Auxiliary per-path ID losses (not in the paper; 0 = off): CE + triplet on the pooled f_R and
     # f_D, each through its own BNNeck classifier, added with this weight (a common ReID trick
     # that keeps both paths discriminative on their own). The aux heads are not used at inference.
-    path_loss_weight: float = 0.0
-    bf16: bool = False  # bf16 autocast for the forward pass
+    path_loss_weight: float = option(0.0, range=(0.0, 1000.0))
+    bf16: bool = option(False, help="bf16 autocast for the forward pass")
 
     @property
     def batch_size(self) -> int:
         return self.ids_per_batch * self.views_per_id
 
-    def __post_init__(self) -> None:
-        _check_finite("train", self)
-        _check(self.optimizer in ("sgd", "adamw"), f"train.optimizer = {self.optimizer!r} "
-               "is not one of (sgd, adamw)")
-        _check(self.lr > 0, f"train.lr = {self.lr} must be > 0")
-        _check(self.epochs >= 1, f"train.epochs = {self.epochs} must be >= 1")
-        _check(self.warmup_epochs >= 0, "train.warmup_epochs must be >= 0")
-        _check(self.ids_per_batch >= 2, f"train.ids_per_batch = {self.ids_per_batch} must be >= 2")
-        _check(self.views_per_id >= 2, f"train.views_per_id = {self.views_per_id} must be >= 2")
-        _check(self.path_loss_weight >= 0, "train.path_loss_weight must be >= 0")
-        _check(0 <= self.label_smoothing < 1, "train.label_smoothing must be in [0, 1)")
-        _check(self.triplet_margin >= 0, "train.triplet_margin must be >= 0")
-        _check_probability("train.p_rgb", self.p_rgb)
-        _check_probability("train.p_depth", self.p_depth)
-        _check(
-            self.p_rgb + self.p_depth <= 1,
-            f"train.p_rgb + train.p_depth = {self.p_rgb + self.p_depth} must be <= 1",
-        )
+    def check(self) -> None:
+        _below_one(self, "label_smoothing")
+        if self.p_rgb + self.p_depth > 1:
+            raise OptionError("p_rgb", f"p_rgb + p_depth = {self.p_rgb + self.p_depth} must be "
+                                       "<= 1")
 
 
 @dataclass(frozen=True)
 class DatorConfig:
-    name: str
-    model: ModelConfig = field(default_factory=ModelConfig)
-    data: DataConfig = field(default_factory=DataConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
+    """A whole configuration. Build or change one with get_config / replace / config_from_dict,
+    which validate it (a DatorConfig(...) built by hand is checked when get_config meets it)."""
 
-    def __post_init__(self) -> None:
+    name: str
+    model: ModelConfig = option(ModelConfig())
+    data: DataConfig = option(DataConfig())
+    train: TrainConfig = option(TrainConfig())
+
+    def check(self) -> None:
         for side, size in (("height", self.data.height), ("width", self.data.width)):
-            _check(
-                size % self.model.patch_size == 0,
-                f"data.{side} = {size} must be a multiple of model.patch_size = "
-                f"{self.model.patch_size}",
-            )
+            if size % self.model.patch_size:
+                raise OptionError(f"data.{side}", f"{size} must be a multiple of "
+                                                  f"model.patch_size = {self.model.patch_size}")
 
     @property
     def grid(self) -> tuple[int, int]:
         return self.data.height // self.model.patch_size, self.data.width // self.model.patch_size
 
     def replace(self, **sections) -> DatorConfig:
-        """A copy with some fields changed: replace(name=..., train={"epochs": 3}, ...)."""
-        changes = {}
+        """A validated copy with some fields changed: replace(name=..., train={"epochs": 3}).
+        A section given as a dict changes those fields (old names read as the new ones); one
+        given as a section dataclass replaces it."""
+        data = options_to_dict(self)
         for key, value in sections.items():
-            if isinstance(value, dict):
-                changes[key] = dataclasses.replace(getattr(self, key),
-                                                   **upgrade_section(key, value))
+            if isinstance(value, dict) and isinstance(data.get(key), dict):
+                data[key] = {**data[key], **options_to_dict(upgrade_section(key, value))}
             else:
-                changes[key] = value
-        return dataclasses.replace(self, **changes)
+                data[key] = options_to_dict(value)
+        return load_options(DatorConfig, data)
 
 
 PAPER = DatorConfig(
@@ -338,7 +289,6 @@ DEFAULT_CONFIG = "tiny"
 DEFAULT_SEED = 0
 DEFAULT_EVAL_EVERY = 1
 SEED_RANGE = (0, 2**32 - 1)
-MAX_EPOCHS = 100_000
 MAX_STEPS = 100_000_000
 MAX_THREADS = 256  # torch.set_num_threads(100000) crashes the process (SIGSEGV)
 
@@ -380,6 +330,15 @@ class TrainOptions:
     quiet: bool = option(False, flag="--quiet")
 
 
+def train_option(name: str, default: Any = dataclasses.MISSING) -> Any:
+    """TrainOptions' field `name` (its range, choices and help) for an options dataclass that
+    takes some of them, as the bench suites' [dator] section does; optionally another default."""
+    f = {f.name: f for f in dataclasses.fields(TrainOptions)}[name]
+    meta = f.metadata
+    return option(f.default if default is dataclasses.MISSING else default,
+                  **{k: meta[k] for k in ("range", "choices", "kind", "help") if k in meta})
+
+
 def option_range(name: str) -> str:
     """A TrainOptions field's range for --help and docs: '1 to 100000'."""
     lo, hi = {f.name: f.metadata for f in dataclasses.fields(TrainOptions)}[name]["range"]
@@ -387,11 +346,12 @@ def option_range(name: str) -> str:
 
 
 def get_config(config: str | DatorConfig) -> DatorConfig:
+    """A preset by name, or a DatorConfig built in Python; validated either way."""
     if isinstance(config, DatorConfig):
-        return config
+        return check_options(config, where=f"DATOR config {config.name!r}")
     if config not in CONFIGS:
         raise UserError(f"unknown DATOR config {config!r} (known: {', '.join(CONFIGS)})")
-    return CONFIGS[config]
+    return check_options(CONFIGS[config], where=f"DATOR config {config!r}")
 
 
 def config_to_dict(config: DatorConfig) -> dict:
@@ -415,25 +375,22 @@ def upgrade_section(section: str, values: dict) -> dict:
 
 
 def config_from_dict(data: dict) -> DatorConfig:
-    """Inverse of config_to_dict; tuples come back as tuples (asdict keeps them, JSON may not).
+    """Inverse of config_to_dict, validated like any config (tuples may come back as lists).
 
     Old field names (RENAMED_FIELDS) are read under their new names; missing fields take their
-    defaults, which are what checkpoints made before those fields existed did."""
+    defaults, which are what checkpoints made before those fields existed did; stored fields this
+    version does not know are ignored."""
+    where = "malformed DATOR config in checkpoint"
+    if not isinstance(data, dict) or not isinstance(data.get("name"), str):
+        raise UserError(f"{where}: no config name")
+    values: dict[str, Any] = {"name": data["name"]}
+    for section in ("model", "data", "train"):
+        stored = data.get(section, {})
+        if not isinstance(stored, dict):
+            raise UserError(f"{where}: {section}: expected a table, got {stored!r}")
+        known = {f.name for f in dataclasses.fields(_SECTIONS[section])}
+        values[section] = {k: v for k, v in upgrade_section(section, stored).items() if k in known}
+    return load_options(DatorConfig, values, where=where)
 
-    def build(cls, values: dict):
-        kwargs = {}
-        for f in dataclasses.fields(cls):
-            if f.name in values:
-                value = values[f.name]
-                kwargs[f.name] = tuple(value) if isinstance(value, list) else value
-        return cls(**kwargs)
 
-    try:
-        return DatorConfig(
-            name=data["name"],
-            model=build(ModelConfig, upgrade_section("model", data.get("model", {}))),
-            data=build(DataConfig, upgrade_section("data", data.get("data", {}))),
-            train=build(TrainConfig, upgrade_section("train", data.get("train", {}))),
-        )
-    except (KeyError, TypeError, AttributeError) as exc:
-        raise UserError(f"malformed DATOR config in checkpoint: {exc}") from None
+_SECTIONS = {"model": ModelConfig, "data": DataConfig, "train": TrainConfig}

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from dator.config import DataConfig
+from dator.config import DataConfig, get_config
 from dator.data import (
     augment_sample,
     draw_modality_keep,
@@ -153,10 +153,10 @@ def test_lighting_augmentation_changes_colour_only():
         lit_rgb, lit_depth = augment_sample(rgb, depth, _plain(**changes), np.random.default_rng(1))
         assert not np.allclose(lit_rgb, plain_rgb) and np.allclose(lit_depth, plain_depth)
         assert np.isfinite(lit_rgb).all()
-    with pytest.raises(UserError, match="data.channel_gain"):
-        DataConfig(channel_gain=1.0)
-    with pytest.raises(UserError, match="data.gamma"):
-        DataConfig(gamma=-0.1)
+    with pytest.raises(UserError, match=r"^data.channel_gain: 1.0 must be below 1$"):
+        get_config("tiny").replace(data={"channel_gain": 1.0})
+    with pytest.raises(UserError, match=r"^data.gamma: -0.1 is outside \[0.0, 1.0\]$"):
+        get_config("tiny").replace(data={"gamma": -0.1})
 
 
 def test_crop_colour_normalisation_cancels_the_light():
@@ -173,8 +173,8 @@ def test_crop_colour_normalisation_cancels_the_light():
                        atol=1e-5)
     # Per crop: each crop of a batch gets its own factors, as it would alone.
     assert np.allclose(normalize_rgb(rgb, grey_world)[1], normalize_rgb(rgb[1], grey_world))
-    with pytest.raises(UserError, match="data.rgb_norm"):
-        DataConfig(rgb_norm="lab")
+    with pytest.raises(UserError, match=r"^data.rgb_norm: unknown colour normalisation 'lab'"):
+        get_config("tiny").replace(data={"rgb_norm": "lab"})
 
 
 def test_training_augmentation_is_applied_and_reproducible(toy_root):

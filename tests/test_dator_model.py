@@ -259,11 +259,55 @@ def test_config_lookup_and_round_trip():
         paper.name = "x"
 
 
-def test_config_validation_names_the_field():
-    with pytest.raises(UserError, match="train.p_rgb \\+ train.p_depth = 1.2 must be <= 1"):
-        get_config("tiny").replace(train={"p_rgb": 0.7, "p_depth": 0.5})
-    with pytest.raises(UserError, match="data.height = 100 must be a multiple"):
-        get_config("tiny").replace(data={"height": 100})
+@pytest.mark.parametrize(("changes", "message"), [
+    ({"train": {"p_rgb": 0.7, "p_depth": 0.5}},
+     "train.p_rgb: p_rgb + p_depth = 1.2 must be <= 1"),
+    ({"data": {"height": 100}}, "data.height: 100 must be a multiple of model.patch_size = 16"),
+    ({"train": {"lr": float("nan")}}, "train.lr: nan is not a finite number"),
+    ({"train": {"lr": 0.0}}, "train.lr: 0.0 is outside [1e-12, 100.0]"),
+    ({"train": {"epochs": 10**12}}, "train.epochs: 1000000000000 is outside [1, 100000]"),
+    ({"train": {"epochs": 3.5}}, "train.epochs: expected an integer, got 3.5"),
+    ({"train": {"optimizer": "adam"}}, "train.optimizer: unknown optimizer 'adam' (known: sgd, "
+                                       "adamw)"),
+    ({"train": {"label_smoothing": 1.0}}, "train.label_smoothing: 1.0 must be below 1"),
+    ({"train": {"bf16": 1}}, "train.bf16: expected true or false, got 1"),
+    ({"train": {"weight_decy": 0.1}}, "train: unknown key 'weight_decy', did you mean "
+                                      "'weight_decay'?"),
+    ({"model": {"embed_dim": 130}}, "model.embed_dim: 130 must be a multiple of num_heads = 4"),
+    ({"model": {"deform_heads": 0}}, "model.deform_heads: 0 is outside [1, 256]"),
+    ({"model": {"lora_blocks": 5}}, "model.lora_blocks: 5 is more than depth = 4"),
+    ({"model": {"lora_targets": ["qkv", "mlp"]}},
+     "model.lora_targets[1]: unknown LoRA target 'mlp' (known: qkv, proj)"),
+    ({"model": {"lora_targets": []}}, "model.lora_targets: has 0 entries, allowed 1 to 2"),
+    ({"data": {"erase_area": [0.3, 0.1]}},
+     "data.erase_area: [0.3, 0.1] needs 0 < low <= high < 1"),
+    ({"data": {"rgb_std": (0.5, 0.0, 0.5)}},
+     "data.rgb_std[1]: 0.0 is outside [1e-06, 1000.0]"),
+    ({"data": {"rgb_mean": (0.5, 0.5)}}, "data.rgb_mean: expected a list of 3 values"),
+    ({"data": {"depth_encoding": "disparity"}},
+     "data.depth_encoding: unknown depth encoding 'disparity' (known: relative, xyz)"),
+    ({"data": {"pad": -1}}, "data.pad: -1 is outside [0, 1024]"),
+])
+def test_config_validation_names_the_field(changes, message):
+    """Each message names the field as bench/dator_variant.py's --set SECTION.FIELD spells it."""
+    with pytest.raises(UserError) as info:
+        get_config("tiny").replace(**changes)
+    assert str(info.value).startswith(message), str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_configs_built_in_python_are_checked_where_they_are_used():
+    import dator.config as cfg
+
+    by_hand = cfg.DatorConfig("mine", model=cfg.ModelConfig(depth=2, lora_blocks=3))
+    with pytest.raises(UserError, match=r"^DATOR config 'mine': model.lora_blocks: 3 is more "
+                                        r"than depth = 2$"):
+        get_config(by_hand)
+    fine = cfg.DatorConfig("mine", model=cfg.ModelConfig(lora_alpha=2))
+    assert get_config(fine).model.lora_alpha == 2.0 and get_config(fine) == fine
+    with pytest.raises(UserError, match=r"^malformed DATOR config in checkpoint: train.p_rgb: "):
+        config_from_dict({**config_to_dict(get_config("tiny")),
+                          "train": {"p_rgb_drop": 0.6, "p_depth_drop": 0.6}})
 
 
 def test_parameter_summary_covers_all_parts():

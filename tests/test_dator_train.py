@@ -252,8 +252,13 @@ def test_variant_driver_overrides_and_errors(toy_root, tmp_path, capsys):
         variant.parse_override("epochs=3")
     with pytest.raises(UserError, match="train has no field 'epoch'"):
         variant.variant_config("tiny", ["train.epoch=3"])
-    with pytest.raises(UserError, match="data.depth_encoding = 'rgb' is not one of"):
+    with pytest.raises(UserError, match=r"^data.depth_encoding: unknown depth encoding 'rgb' "
+                                        r"\(known: relative, xyz\)$"):
         variant.variant_config("tiny", ["data.depth_encoding=rgb"])
+    with pytest.raises(UserError, match=r"^train.epochs: 1000000000000 is outside \[1, 100000\]$"):
+        variant.variant_config("tiny", ["train.epochs=1000000000000"])
+    with pytest.raises(UserError, match=r"^train.lr: 1000.0 is outside \[1e-12, 100.0\]$"):
+        variant.variant_config("tiny", ["train.lr=1e3"])
     out = tmp_path / "variant.md"
     assert variant.main([str(toy_root), "--set", "train.epochs=1", "--out", str(out)]) == 0
     assert "tiny[train.epochs=1], 1 epochs" in out.read_text()
@@ -362,7 +367,8 @@ def test_retrieval_feature_is_a_config_field(trained):
     pre = embed_arrays(model, rgb, depth)
     assert np.allclose(pre, unit(raw.feat, dim=1).numpy(), atol=1e-5)
     assert not np.allclose(pre, bn, atol=1e-3)
-    with pytest.raises(UserError, match="model.retrieval_feature = 'gap' is not one of"):
+    with pytest.raises(UserError, match=r"^model.retrieval_feature: unknown retrieval feature "
+                                        r"'gap' \(known: bn, pre_bn\)$"):
         get_config("tiny").replace(model={"retrieval_feature": "gap"})
 
 
@@ -373,9 +379,9 @@ def test_paper_loss_and_modality_dropout_names():
     assert (tiny.train.p_rgb, tiny.train.p_depth) == (0.15, 0.3)
     old_names = tiny.replace(train={"p_rgb_drop": 0.4, "p_depth_drop": 0.1})
     assert (old_names.train.p_depth, old_names.train.p_rgb) == (0.4, 0.1)
-    with pytest.raises(UserError, match="train.lr = nan is not a finite number"):
+    with pytest.raises(UserError, match=r"^train.lr: nan is not a finite number$"):
         tiny.replace(train={"lr": float("nan")})
-    with pytest.raises(UserError, match="data.rgb_std = \\(0.5, 0.0, 0.5\\) must be > 0"):
+    with pytest.raises(UserError, match=r"^data.rgb_std\[1\]: 0.0 is outside \[1e-06, 1000.0\]$"):
         tiny.replace(data={"rgb_std": (0.5, 0.0, 0.5)})
 
 

@@ -301,3 +301,44 @@ def test_help_states_the_ranges():
                      "seed, 0 to 4294967295 (default 0)", "epoch count, 1 to 100000",
                      "in total, 1 to 100000000", "every N epochs, 0 to 100000"):
         assert fragment in text, fragment
+
+
+@pytest.mark.parametrize(("line", "match"), [
+    ("epochs = 0", "dator.epochs: 0 is outside [1, 100000]"),
+    ("epochs = 1e12", "dator.epochs: expected an integer, got 1000000000000.0"),
+    ("max_steps = 0", "dator.max_steps: 0 is outside [1, 100000000]"),
+    ("threads = 100000", "dator.threads: 100000 is outside [1, 256]"),
+    ("seed = -1", "dator.seed: -1 is outside [0, 4294967295]"),
+    ('config = "huge"', "dator.config: unknown DATOR config 'huge' (known: paper, tiny)"),
+    ("eval_every = 2", "dator: unknown key 'eval_every'"),
+])
+def test_suite_dator_section_is_checked_by_the_train_rules(line, match):
+    import re
+    import tomllib
+
+    from eval.bench.suite import parse_suite
+    from simgen.errors import UserError
+
+    text = (REPO / "eval" / "suites" / "ci.toml").read_text()
+    key = line.split(" ")[0]
+    section = text.index("[dator]\n")
+    head, tail = text[:section], text[section:]
+    tail, n = re.subn(rf"^{key} = .*$", line, tail, count=1, flags=re.M)
+    if n == 0:
+        tail = tail.replace("[dator]\n", f"[dator]\n{line}\n", 1)
+    with pytest.raises(UserError) as info:
+        parse_suite(tomllib.loads(head + tail), "ci")
+    assert match in str(info.value) and "\n" not in str(info.value), str(info.value)
+
+
+def test_suite_dator_fields_are_the_train_options():
+    import dataclasses
+
+    from dator.config import TrainOptions
+    from eval.bench.suite import DatorSpec
+
+    train = {f.name: f.metadata for f in dataclasses.fields(TrainOptions)}
+    for f in dataclasses.fields(DatorSpec):
+        same = {k: v for k, v in train[f.name].items() if k != "flag"}
+        assert dict(f.metadata) == same, f.name
+    assert DatorSpec() == DatorSpec(config="tiny", epochs=None, max_steps=None, seed=0, threads=1)

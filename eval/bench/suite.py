@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from dator.config import train_option
 from eval.bench.figures import LOCALIZE_METRICS, METRICS, digest_of, jsonable, metric_of
 from eval.localize_cmd import SEED_RANGE, LocalizeOptions
 from simgen.config import read_named_toml
@@ -118,16 +119,14 @@ class ReidSpec(ReidExportConfig):
 @dataclass(frozen=True)
 class DatorSpec:
     """DATOR training on the suite's ReID set; the last checkpoint is the embedder `dator`.
-    The config name is checked against dator's configs by the stages (eval.bench.stages)."""
+    The fields are dator.config.TrainOptions' (`simgen train`'s options: same ranges, config
+    names and help), with the suite's own defaults."""
 
-    config: str = option("tiny")
-    epochs: int | None = option(None, range=(1, 10_000),
-                                help="None: the config's (the LR schedule spans it)")
-    max_steps: int | None = option(None, range=(1, 100_000_000),
-                                   help="stop after this many optimiser steps")
-    seed: int = option(0, range=SEED_RANGE)
-    threads: int | None = option(1, range=(1, 256), help="torch CPU threads; results are "
-                                                         "bit-reproducible per thread count")
+    config: str = train_option("config", "tiny")
+    epochs: int | None = train_option("epochs")
+    max_steps: int | None = train_option("max_steps")
+    seed: int = train_option("seed", 0)
+    threads: int | None = train_option("threads", 1)
 
 
 @dataclass(frozen=True)
