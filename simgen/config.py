@@ -205,7 +205,7 @@ class MaterialsConfig:
     carpet, tiles, plaster, brushed metal) with per-instance wear, and shadows from the ceiling
     lights. They change the colour images only. docs/materials.md shows them."""
 
-    textures: bool = option(False, flag="--textures",
+    textures: bool = option(True, flag="--textures",
                             help="draw procedural textures (false: one flat colour per face)")
     wear: float = option(0.5, range=(0.0, 1.0),
                          help="worn fraction of a textured surface at the highest wear count")

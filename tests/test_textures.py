@@ -472,7 +472,7 @@ def test_textures_flag_overrides_the_preset():
 
     parser = make_parser()
     base = ["build", "--rooms", "1", "--frames", "4", "--size", "64x48"]
-    for flags, want in (([], False), (["--textures"], True), (["--no-textures"], False)):
+    for flags, want in (([], True), (["--textures"], True), (["--no-textures"], False)):
         preset, _ = build_request(parser.parse_args(base + flags))
         assert preset.materials.textures is want
         assert preset.materials.shadows is False
