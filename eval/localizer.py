@@ -65,8 +65,11 @@ class LocalizerConfig:
     top_m: int = 3  # memory candidates kept per detection
     max_candidates: int = 50_000  # cap on enumerated assignments
     k_best: int = 5  # assignments registered (paper: the k lowest scores)
-    refine_top: int = 3  # of those, the ones with the best RANSAC overlap get ICP
-    accept_fitness: float | None = 0.8  # stop refining once a pose reaches this; None = all
+    refine_top: int = 2  # of those, the ones with the best RANSAC overlap get ICP (was 3: the
+    #                      same successes and right pairs on the default scene, fewer ICPs)
+    # stop refining once a pose reaches this; None = all. 0.5: on the default scene the same
+    # successes and right pairs as 0.8 with half the registrations (bench/results/localize_speed*)
+    accept_fitness: float | None = 0.5
     min_fitness: float = 0.3  # a best fitness below this gives status "low_fitness"
     distance_floor: float = 1e-3  # distances are clipped here before the log
     max_distance: float | None = None  # pairs farther apart in embedding space are never used
