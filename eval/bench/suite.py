@@ -51,7 +51,8 @@ class SceneSpec:
     rooms: int | None = option(None, help="1 to simgen.config.MAX_ROOMS; None: the preset's")
     seeds: tuple[int, ...] = option((0,), range=SEED_RANGE, length=(1, 64))
     sequences: int = option(2, range=(1, 16))
-    frames: int = option(200, range=(2, 100_000))
+    frames: int | None = option(None, range=(2, 100_000),
+                                help="saved frames per sequence; None: the whole tour")
     size: str = option("320x240", help="WIDTHxHEIGHT")
     workers: int | None = option(None, range=(1, 256),
                                  help="render processes; not part of the cache key (same output)")
