@@ -51,6 +51,7 @@ from eval.registration import (
     RegistrationConfig,
     coarse_align,
     densify,
+    open3d_threads,
     prepare_object,
     refine,
 )
@@ -336,14 +337,21 @@ def prepared_memory(memory: Memory, index: int, cfg: RegistrationConfig) -> Prep
 def prepare_memory(memory: Memory, cfg: RegistrationConfig) -> None:
     """Every memory object's registration features, computed once with the map (so a query
     pays only for its own detections)."""
-    for index in range(len(memory)):
-        prepared_memory(memory, index, cfg)
+    with open3d_threads(cfg.threads):
+        for index in range(len(memory)):
+            prepared_memory(memory, index, cfg)
     memory_centroids(memory)
 
 
 def localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: Memory,
              cfg: LocalizerConfig = LocalizerConfig(), seed: int = 0) -> LocalizationResult:
     """Camera-to-world pose of a query frame from its camera-frame object observations."""
+    with open3d_threads(cfg.registration.threads):
+        return _localize(objects, embeddings, memory, cfg, seed)
+
+
+def _localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: Memory,
+              cfg: LocalizerConfig, seed: int) -> LocalizationResult:
     t0 = time.perf_counter()
     clock = _Clock()
     if len(embeddings) != len(objects):

@@ -218,6 +218,9 @@ def build_memory(seq, embedder, cfg: MemoryConfig = MemoryConfig(),
 
     observations: precomputed world-frame observations per frame (shared between embedders);
     extracted here when None."""
+    from eval.registration import RegistrationConfig, load_open3d
+
+    load_open3d(RegistrationConfig().threads)  # before voxel_down's first use of open3d
     frames = map_frames(len(seq), cfg.every, cfg.offset)
     if not frames:
         raise UserError(f"no map frames in {seq.name}: {len(seq)} frames, offset {cfg.offset}")

@@ -25,7 +25,9 @@ The returned transform maps camera-frame points to the world: it is the camera-t
 
 from __future__ import annotations
 
+import os
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -88,6 +90,54 @@ def set_open3d_threads(n: int) -> bool:
         return False
     gomp.omp_set_num_threads(int(n))
     return True
+
+
+def load_open3d(threads: int | None = 1):
+    """open3d, imported (the first time) with OMP_NUM_THREADS=threads set for the import only.
+
+    open3d's normal and FPFH loops run on as many OpenMP threads as libgomp was loaded with,
+    whatever omp_set_num_threads says, unless OMP_NUM_THREADS is set both when libgomp loads
+    and during the call (measured: either alone changes nothing). On our loaded 2-core machines
+    the two-thread loops cost ~7 ms (normals) and ~14 ms (FPFH) for a 300-point detection
+    against 0.7 and 4.6 ms on one: see open3d_threads."""
+    import sys
+
+    if threads is None or "open3d" in sys.modules:
+        import open3d
+
+        return open3d
+    with _omp_variable(threads):
+        import open3d
+    return open3d
+
+
+@contextmanager
+def _omp_variable(threads: int):
+    old = os.environ.get("OMP_NUM_THREADS")
+    os.environ["OMP_NUM_THREADS"] = str(int(threads))
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("OMP_NUM_THREADS", None)
+        else:
+            os.environ["OMP_NUM_THREADS"] = old
+
+
+@contextmanager
+def open3d_threads(threads: int | None):
+    """Run open3d's loops on `threads` OpenMP threads inside the block (None: as they are):
+    OMP_NUM_THREADS is set for the block only (restored after, so that nothing else, torch
+    included, sees it), open3d loaded under it if not yet (load_open3d), and
+    set_open3d_threads for the loops that follow omp_set_num_threads (RANSAC, ICP). Results
+    are the same to the bit as without (one thread either way); only the loops' overhead goes."""
+    if threads is None:
+        yield
+        return
+    load_open3d(threads)
+    with _omp_variable(threads):
+        set_open3d_threads(threads)
+        yield
 
 
 @dataclass(frozen=True, eq=False)

@@ -58,3 +58,25 @@ def test_sparse_preparation_then_densify_equals_dense():
     with pytest.raises(ValueError, match="densify"):
         refine([sparse], [memory], coarse, cfg)
     assert refine([full], [memory], coarse, cfg).fitness > 0.9
+
+
+@pytest.mark.parametrize("before", [None, "3"])
+def test_open3d_threads_sets_the_variable_for_the_block_only(monkeypatch, before):
+    import os
+
+    from eval.registration import open3d_threads
+
+    if before is None:
+        monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    else:
+        monkeypatch.setenv("OMP_NUM_THREADS", before)
+    with open3d_threads(1):
+        assert os.environ["OMP_NUM_THREADS"] == "1"
+        points, colors = _box_cloud(np.random.default_rng(2))
+        inside = prepare_object(points, colors, RegistrationConfig(threads=None))
+    assert os.environ.get("OMP_NUM_THREADS") == before
+    with open3d_threads(None):
+        assert os.environ.get("OMP_NUM_THREADS") == before
+    outside = prepare_object(points, colors, RegistrationConfig(threads=None))
+    assert np.array_equal(inside.fpfh, outside.fpfh)  # one thread or two: the same features
+    assert np.array_equal(inside.normals, outside.normals)
