@@ -1,12 +1,15 @@
-"""Rendering benchmark: simgen's renderer (colour + metric depth + instance mask in one pass)
-against pyrender's own pipeline (a colour pass and a segmentation pass, on the same meshes) and
-pybullet's TinyRenderer and EGL plugin (each returns colour, depth and a segmentation mask), on the
-same scene and poses, interleaved frame by frame so that load from other processes hits all of
-them alike; then `simgen build --rooms 4` end to end in a fresh process, its frame rate against
-simgen's render rate of the same run, and the share of its time per step. Writes
+"""Rendering benchmark: simgen's renderer as the default build draws (colour + metric depth +
+instance mask in one pass, procedural textures) against pyrender's own pipeline (a colour pass and
+a segmentation pass, on the same meshes) and pybullet's TinyRenderer and EGL plugin (each returns
+colour, depth and a segmentation mask); beside them what materials and sensor models cost: simgen
+with flat colours (`--no-textures`), with shadows (`--shadows`), and the default render followed by
+each sensor model's per-frame work (`--sensor NAME`, the build's sensor stage; `ideal` has none).
+All on the same scene and poses, interleaved frame by frame so that load from other processes hits
+all of them alike; then `simgen build --rooms 4` end to end in a fresh process, its frame rate
+against simgen's render rate of the same run, and the share of its time per step. Writes
 bench/results/render.{json,md}.
 
-    python bench/render.py [--frames 40] [--size 640x480] [--skip-build]
+    python bench/render.py [--frames 40] [--size 640x480] [--rooms 4] [--skip-build]
 """
 
 from __future__ import annotations
@@ -20,39 +23,65 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-from simgen.api import build_options  # noqa: E402
+from simgen.api import build_options, with_sensor  # noqa: E402
 from simgen.build import (  # noqa: E402
     camera_for,
+    frame_time,
     generate_scene,
-    instances_from_dict,
-    lights_from_dict,
-    plan_from_dict,
+    make_renderer,
     scene_to_dict,
 )
 from simgen.config import load_preset, parse_size  # noqa: E402
 from simgen.geometry import CV_TO_GL  # noqa: E402
 from simgen.light import frame_lighting  # noqa: E402
-from simgen.render import (  # noqa: E402
-    SceneRenderer,
-    _coloured_mesh,
-    instance_mesh,
-    room_structure_mesh,
-)
+from simgen.render import _coloured_mesh, instance_mesh, room_structure_mesh  # noqa: E402
+from simgen.sensors import list_sensors  # noqa: E402
+from simgen.sensors.stream import SensorStream, sensor_of_scene  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
+# simgen beside its default (the preset's [materials]: textures on, no shadows): the flags' looks
+LOOKS = {"simgen_flat": {"textures": False}, "simgen_shadows": {"shadows": True}}
 
 
-def simgen_renderer(scene: dict, camera, profile, lights, n: int) -> Callable:
-    colours = {t: (tuple(fc), tuple(wc)) for t, (fc, wc) in scene["room_colours"].items()}
-    r = SceneRenderer(plan_from_dict(scene), instances_from_dict(scene), colours,
-                      lights_from_dict(scene), camera)
-    return lambda i, pose: r.render(pose, frame_lighting(profile, lights, i, n))
+def variant_scene(gen, preset, opts, sensor: str | None = None, **looks) -> dict:
+    """scene.json as `simgen build` records it with `--sensor sensor` and the [materials] fields
+    `looks` (textures=False: --no-textures, shadows=True: --shadows); the generated scene is the
+    same (materials and sensor change no generation stage)."""
+    preset = with_sensor(preset, sensor)
+    if looks:
+        preset = replace(preset, materials=replace(preset.materials, **looks))
+    return scene_to_dict(gen, preset, opts)
+
+
+def simgen_renderer(scene: dict, camera, profile, lights, n: int, latest: dict | None = None
+                    ) -> Callable:
+    """simgen's renderer as a build of `scene` makes it (simgen.build.make_renderer); the frame it
+    drew last goes into `latest["frame"]` when given, for the sensor stages."""
+    r = make_renderer(scene, camera)
+
+    def render(i, pose):
+        frame = r.render(pose, frame_lighting(profile, lights, i, n))
+        if latest is not None:
+            latest["frame"] = frame
+        return frame
+
+    return render
+
+
+def sensor_stage(scene: dict, camera, poses, latest: dict) -> Callable:
+    """The sensor stage of a build of `scene` (simgen.sensors.stream.SensorStream, as
+    simgen.build.render_sequence runs it on sequence 0) applied to the frame the default renderer
+    drew just before: its per-frame work alone."""
+    stream = SensorStream(sensor_of_scene(scene), scene["seed"], 0, camera.k,
+                          frame_time(scene["sequences"][0], 1))
+    return lambda i, pose: stream.apply(i, latest["frame"].rgb, latest["frame"].depth, poses)
 
 
 def pyrender_stock_renderer(gen, scene: dict, camera) -> Callable:
@@ -175,7 +204,9 @@ def time_build(rooms: int) -> dict:
 
 
 LABELS = {
-    "simgen": "simgen (one pass: colour + depth + mask, EGL)",
+    "simgen": "simgen as built by default (one pass: colour + depth + mask, EGL; textures)",
+    "simgen_flat": "simgen, flat colours (`--no-textures`)",
+    "simgen_shadows": "simgen, textures + shadows (`--shadows`)",
     "pyrender_stock": "pyrender's own pipeline (PBR colour pass + segmentation pass)",
     "pybullet_tiny": "pybullet TinyRenderer",
     "pybullet_egl": "pybullet EGL plugin",
@@ -186,6 +217,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--size", default="640x480")
+    ap.add_argument("--rooms", type=int, default=4,
+                    help="rooms of the rendered scene (the end-to-end build is always 4 rooms)")
     ap.add_argument("--skip-build", action="store_true")
     args = ap.parse_args(argv)
     from eval.entry import report_user_errors
@@ -197,15 +230,23 @@ def measure(args: argparse.Namespace) -> int:
     """The comparison; bad flags are a UserError before any work."""
     width, height = parse_size(args.size)
     preset = load_preset("default")
-    opts = build_options(preset, rooms=4, seed=0, sequences=1, frames=args.frames,
+    opts = build_options(preset, rooms=args.rooms, seed=0, sequences=1, frames=args.frames,
                          size=(width, height))
     gen = generate_scene(preset, opts)
     scene = scene_to_dict(gen, preset, opts)
     camera = camera_for(opts, preset.trajectory.hfov_deg)
     poses = gen.poses[0]
     profile = gen.sequences[0]["_profile"]
-    renderers = {"simgen": simgen_renderer(scene, camera, profile, gen.lights, len(poses)),
-                 "pyrender_stock": pyrender_stock_renderer(gen, scene, camera)}
+    latest: dict = {}
+    renderers = {"simgen": simgen_renderer(scene, camera, profile, gen.lights, len(poses), latest)}
+    for name in list_sensors():  # timed right after the render they work on
+        sensed = variant_scene(gen, preset, opts, name)
+        if not sensor_of_scene(sensed).is_ideal:
+            renderers[f"sensor_{name}"] = sensor_stage(sensed, camera, poses, latest)
+    for key, looks in LOOKS.items():
+        renderers[key] = simgen_renderer(variant_scene(gen, preset, opts, **looks), camera,
+                                         profile, gen.lights, len(poses))
+    renderers["pyrender_stock"] = pyrender_stock_renderer(gen, scene, camera)
     # Separate clients: once the EGL plugin is loaded it serves every getCameraImage call of
     # its client, TinyRenderer requests included.
     p, tiny_client, tris = pybullet_scene(gen, scene)
@@ -226,9 +267,12 @@ def measure(args: argparse.Namespace) -> int:
     load_before = os.getloadavg()[0]
     results = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                            "load_average_1min_before": load_before},
-               "frames": len(poses), "size": [width, height], "instances": len(gen.instances),
-               "triangles": tris, "renderers": time_interleaved(renderers, poses)}
+               "frames": len(poses), "size": [width, height], "rooms": args.rooms,
+               "default_materials": {k: getattr(preset.materials, k) for k in ("textures", "shadows")},
+               "instances": len(gen.instances), "triangles": tris,
+               "renderers": time_interleaved(renderers, poses)}
     results["machine"]["load_average_1min_after_render"] = os.getloadavg()[0]
+    results["sensors"] = sensor_costs(results["renderers"], list_sensors(), len(poses))
     p.disconnect(tiny_client)
     p.disconnect(egl_client)
     if egl_error:
@@ -250,6 +294,41 @@ def measure(args: argparse.Namespace) -> int:
     return 0
 
 
+def sensor_costs(timed: dict, sensors, frames: int) -> dict:
+    """Per sensor model: its per-frame work (popped from `timed`, the interleaved timings; none
+    for the models without one, ideal) and the frame rate of render + that work."""
+    render = timed["simgen"]["seconds"]
+    out = {}
+    for name in sensors:
+        work = timed.pop(f"sensor_{name}", {"seconds": 0.0})["seconds"]
+        out[name] = {"sensor_seconds": work, "sensor_ms_per_frame": 1000 * work / frames,
+                     "seconds": render + work, "fps": frames / (render + work)}
+    return out
+
+
+def cost_report(results: dict) -> list[str]:
+    """The cost of materials and sensor models beside the default build's renderer."""
+    fps = results["renderers"]["simgen"]["fps"]
+    looks = ", ".join(f"{k} = {str(v).lower()}" for k, v in results["default_materials"].items())
+    lines = ["", "| simgen, same poses, same run | fps | relative to the default | "
+             "sensor ms per frame |", "|---|---:|---:|---:|",
+             f"| default preset ({looks}), render only (`ideal` sensor) | {fps:.1f} | 1.00 "
+             "| 0.0 |"]
+    for key in LOOKS:
+        r = results["renderers"][key]
+        lines.append(f"| {LABELS[key].removeprefix('simgen, ')} | {r['fps']:.1f} | "
+                     f"{r['fps'] / fps:.2f} | |")
+    for name, s in results["sensors"].items():
+        if s["sensor_seconds"] > 0:
+            lines.append(f"| default render + `--sensor {name}` | {s['fps']:.1f} | "
+                         f"{s['fps'] / fps:.2f} | {s['sensor_ms_per_frame']:.1f} |")
+    lines.append("\nA sensor row is the default render plus that model's per-frame work as the "
+                 "build's sensor stage does it (depth and colour noise, exposure and white "
+                 "balance, motion blur from the poses' velocity), timed right after the render "
+                 "it works on; `ideal` has no such stage (the build writes the render as is).")
+    return lines
+
+
 STEP_LABELS = {"generate": "generation (layout, furnishing, physics, trajectories, scene.glb)",
                "render": "rendering: colour, ids and depth (one pass, read back)",
                "sensor": "sensor model (none in the default preset: ideal)",
@@ -264,16 +343,22 @@ def report(results: dict) -> list[str]:
     machine = results["machine"]
     lines = ["| renderer | fps | simgen / it |", "|---|---:|---:|"]
     for name, r in results["renderers"].items():
+        if name in LOOKS:  # in the cost table below
+            continue
         if "fps" in r:
             lines.append(f"| {LABELS[name]} | {r['fps']:.1f} | {fps['simgen'] / r['fps']:.2f} |")
         else:
             lines.append(f"| {LABELS[name]} | unavailable: {r['error']} | |")
     w, h = results["size"]
-    lines.append(f"\n{results['frames']} frames at {w}x{h} on the default 4-room scene "
+    lines.append(f"\n{results['frames']} frames at {w}x{h} on the default "
+                 f"{results.get('rooms', 4)}-room scene "
                  f"({results['triangles']} triangles, {results['instances']} instances), "
                  f"interleaved frame by frame; {machine['cpus']} CPUs, 1-min load average "
                  f"{machine['load_average_1min_before']:.1f} before and "
-                 f"{machine['load_average_1min_after_render']:.1f} after.")
+                 f"{machine['load_average_1min_after_render']:.1f} after. pyrender and pybullet "
+                 "draw flat colours: simgen's flat row below is the like-for-like one.")
+    if "sensors" in results:
+        lines += cost_report(results)
     if "build_rooms_4" in results:
         b = results["build_rooms_4"]
         lines.append(f"\n`simgen build --rooms 4` (defaults), fresh process: {b['seconds']:.1f} s "
