@@ -108,3 +108,68 @@ def test_scale_quiet_prints_only_the_table(tmp_path, monkeypatch, capsys):
     out = capsys.readouterr().out
     assert out == (tmp_path / "results" / "q.md").read_text() + "\n"
     assert out.startswith("| rooms |") and '"code"' not in out
+
+
+def test_render_bench_reports_materials_and_sensor_models(tmp_path, monkeypatch, capsys):
+    """bench/render.py on a tiny scene: the flat, shadowed and sensor rows sit beside the
+    renderers of the same run, finite, a sensor row being the default render plus that model's
+    own work; the variants draw the same poses (same depth and masks, other colours) and the
+    sensor stage is the build's (depth changed, exact masks untouched)."""
+    import json
+    import math
+
+    import numpy as np
+
+    module = load_script("render", monkeypatch, tmp_path / "results")
+    assert module.main(["--rooms", "1", "--frames", "2", "--size", "64x48", "--skip-build"]) == 0
+    results = json.loads((tmp_path / "results" / "render.json").read_text())
+    timed = results["renderers"]
+    assert {"simgen", "simgen_flat", "simgen_shadows", "pyrender_stock",
+            "pybullet_tiny"} <= set(timed)
+    assert not any(key.startswith("sensor_") for key in timed)
+    for row in timed.values():
+        if "fps" in row:
+            assert math.isfinite(row["fps"]) and row["fps"] > 0
+            assert math.isclose(row["fps"], 2 / row["seconds"])
+    sensors = results["sensors"]
+    assert list(sensors) == ["ideal", "kinect_v1", "realsense_d435"]
+    assert sensors["ideal"]["sensor_seconds"] == 0
+    assert sensors["ideal"]["fps"] == timed["simgen"]["fps"]
+    for name in ("kinect_v1", "realsense_d435"):
+        s = sensors[name]
+        assert math.isfinite(s["sensor_seconds"]) and s["sensor_seconds"] > 0
+        assert math.isclose(s["fps"], 2 / (timed["simgen"]["seconds"] + s["sensor_seconds"]))
+        assert math.isclose(s["sensor_ms_per_frame"], 500 * s["sensor_seconds"])
+    assert results["default_materials"] == {"textures": True, "shadows": False}
+    report = (tmp_path / "results" / "render.md").read_text()
+    for row in ("| flat colours (`--no-textures`) |", "| textures + shadows (`--shadows`) |",
+                "| default render + `--sensor kinect_v1` |",
+                "| default render + `--sensor realsense_d435` |"):
+        assert row in report
+    capsys.readouterr()
+
+    from simgen.build import camera_for, generate_scene
+    from simgen.config import load_preset
+
+    preset = load_preset("default")
+    opts = module.build_options(preset, rooms=1, seed=0, sequences=1, frames=2, size=(64, 48))
+    gen = generate_scene(preset, opts)
+    camera = camera_for(opts, preset.trajectory.hfov_deg)
+    poses, profile = gen.poses[0], gen.sequences[0]["_profile"]
+    scenes = {key: module.variant_scene(gen, preset, opts, **looks)
+              for key, looks in module.LOOKS.items()}
+    assert scenes["simgen_flat"]["config"]["preset"]["materials"]["textures"] is False
+    assert scenes["simgen_shadows"]["config"]["preset"]["materials"]["shadows"] is True
+    assert scenes["simgen_flat"]["instances"] == module.scene_to_dict(gen, preset, opts)["instances"]
+    latest: dict = {}
+    default = module.simgen_renderer(module.scene_to_dict(gen, preset, opts), camera, profile,
+                                     gen.lights, 2, latest)(1, poses[1])
+    flat = module.simgen_renderer(scenes["simgen_flat"], camera, profile, gen.lights, 2)(1, poses[1])
+    np.testing.assert_array_equal(flat.instance, default.instance)
+    np.testing.assert_array_equal(flat.depth, default.depth)
+    assert np.abs(flat.rgb.astype(int) - default.rgb.astype(int)).max() > 0
+    kinect = module.variant_scene(gen, preset, opts, "kinect_v1")
+    assert kinect["config"]["preset"]["sensor"]["name"] == "kinect_v1"
+    rgb, depth, info = module.sensor_stage(kinect, camera, poses, latest)(1, poses[1])
+    assert latest["frame"] is not None and depth.shape == default.depth.shape
+    assert np.abs(depth - default.depth).max() > 0 and "sensor_state" in info
