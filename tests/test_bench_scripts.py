@@ -36,6 +36,7 @@ def error_line(capsys, prog: str) -> str:
     ("render", ["--size", "abc"], "--size: 'abc' is not WIDTHxHEIGHT"),
     ("render", ["--frames", "0"], "--frames: 0 is outside 2..100000"),
     ("render", ["--frames", "10000000000"], "--frames: 10000000000 is outside 2..100000"),
+    ("render", ["--rooms", "0"], "--rooms: 0 is outside 1..32"),
     ("textures", ["--rooms", "0"], "--rooms: 0 is outside 1..32"),
     ("textures", ["--size", "10x10"], "--size: 10x10 is outside 64x48"),
     ("scale", ["--rooms", "1,x"], "--rooms: '1,x' is not a comma-separated list of integers"),
