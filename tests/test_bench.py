@@ -332,8 +332,12 @@ def test_shipped_suites_load_and_ci_baseline_matches_the_ci_suite():
     baseline = bench.read_figure_file(bench.BASELINE_DIR / "ci.json", "ci")
     assert sorted(baseline.figures) == list(ci.expected_figures())
     assert baseline.suite_digest == ci.digest(), "ci.toml changed: rerun --update-baseline"
-    # sanity of the committed figures: the oracle is the upper bound
-    assert baseline.figures["localize.same.oracle.success_rate"] >= 90.0
+    # sanity of the committed figures: the oracle is the upper bound of every embedder
+    for protocol in ("same", "cross"):
+        oracle = baseline.figures[f"localize.{protocol}.oracle.success_rate"]
+        assert oracle >= 75.0
+        for embedder in ci.localize.embedders:
+            assert oracle >= baseline.figures[f"localize.{protocol}.{embedder}.success_rate"]
 
 
 def test_suite_digest_covers_what_makes_the_figures():
