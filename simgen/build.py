@@ -522,6 +522,9 @@ def check_output(out: Path, resume: bool, overwrite: bool, stage_exists: bool | 
     if out.exists() and not out.is_dir():
         raise UserError(f"output path exists and is not a folder: {out}")
     if out.exists() and not overwrite:
+        if not is_simgen_build(out):  # --overwrite would not help: say what will
+            raise UserError(f"output folder exists and is not a simgen build: {out} (give "
+                            "another --out; simgen replaces only folders it built)")
         raise UserError(f"output folder exists: {out} (pass --overwrite to replace it)")
     if out.exists() and not is_simgen_build(out):
         raise UserError(f"--overwrite: {out} is not a folder simgen built (no {BUILD_MARKER} "

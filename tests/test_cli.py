@@ -63,7 +63,10 @@ def test_existing_output_is_refused_and_untouched(tmp_path, capsys):
     (out / "keep.txt").write_text("mine")
     rc = main(["build", "--out", str(out), "--frames", "2"])
     assert rc == 2
-    assert "output folder exists" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    # not a simgen build: --overwrite would refuse too, so the message says what will work
+    assert "output folder exists and is not a simgen build" in err and "another --out" in err
+    assert "--overwrite" not in err
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
 
 
