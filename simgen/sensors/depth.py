@@ -154,8 +154,24 @@ def disparity_jumps(disp: np.ndarray, radius_px: int) -> np.ndarray:
     return np.where(valid, hi - lo, np.float32(0))
 
 
+class RangedDepth(Ranged):
+    """A depth model's parameters: a reading range (min_range_m < max_range_m) and a recorded
+    kind."""
+
+    KIND: ClassVar[str] = ""
+    SECTION: ClassVar[str] = "sensor.depth"
+
+    def check(self) -> None:
+        if self.min_range_m >= self.max_range_m:
+            raise UserError(f"{self.SECTION}.min_range_m: {self.min_range_m:g} must be below "
+                            f"max_range_m ({self.max_range_m:g})")
+
+    def to_dict(self) -> dict:
+        return {"kind": self.KIND, **super().to_dict()}
+
+
 @dataclass(frozen=True)
-class StructuredLightDepth(Ranged):
+class StructuredLightDepth(RangedDepth):
     """Kinect v1 (the TUM RGB-D camera), structured light.
 
     - Depth is triangulated from a disparity quantized to 1/8 px between the IR camera and the IR
@@ -195,7 +211,6 @@ class StructuredLightDepth(Ranged):
     projector_offset_m: float = 0.075
 
     KIND: ClassVar[str] = "structured_light"
-    SECTION: ClassVar[str] = "sensor.depth"
     INTEGERS: ClassVar[tuple] = ("edge_radius_px",)
     RANGES: ClassVar[dict] = {
         "focal_px": (50.0, 5000.0), "baseline_m": (0.005, 1.0), "subpixel_steps": (1.0, 64.0),
@@ -204,14 +219,6 @@ class StructuredLightDepth(Ranged):
         "max_incidence_deg": (1.0, 89.0), "min_range_m": (0.0, 10.0), "max_range_m": (0.1, 20.0),
         "edge_disparity_px": (0.1, 1000.0), "edge_radius_px": (0, 5), "projector_offset_m": (-1.0, 1.0),
     }
-
-    def check(self) -> None:
-        if self.min_range_m >= self.max_range_m:
-            raise UserError(f"{self.SECTION}.min_range_m: {self.min_range_m:g} must be below "
-                            f"max_range_m ({self.max_range_m:g})")
-
-    def to_dict(self) -> dict:
-        return {"kind": self.KIND, **super().to_dict()}
 
     def axial_sigma_m(self, z, theta=0.0):
         """The model's total axial noise at depth z and incidence theta (radians)."""
@@ -249,7 +256,7 @@ class StructuredLightDepth(Ranged):
 
 
 @dataclass(frozen=True)
-class ActiveStereoDepth(Ranged):
+class ActiveStereoDepth(RangedDepth):
     """Intel RealSense D435, active stereo (two IR imagers 0.05 m apart and a pattern projector).
 
     - Depth error: Grunnet-Jepsen, Sweetser, Woodfill, "Best-known-methods for tuning Intel
@@ -277,21 +284,12 @@ class ActiveStereoDepth(Ranged):
     second_imager_offset_m: float = 0.05
 
     KIND: ClassVar[str] = "active_stereo"
-    SECTION: ClassVar[str] = "sensor.depth"
     INTEGERS: ClassVar[tuple] = ("fattening_px",)
     RANGES: ClassVar[dict] = {
         "focal_px": (50.0, 5000.0), "baseline_m": (0.005, 1.0), "subpixel_sigma_px": (0.0, 2.0),
         "depth_unit_m": (0.0, 0.1), "fattening_px": (0, 10), "edge_disparity_px": (0.1, 1000.0),
         "min_range_m": (0.0, 10.0), "max_range_m": (0.1, 65.0), "second_imager_offset_m": (-1.0, 1.0),
     }
-
-    def check(self) -> None:
-        if self.min_range_m >= self.max_range_m:
-            raise UserError(f"{self.SECTION}.min_range_m: {self.min_range_m:g} must be below "
-                            f"max_range_m ({self.max_range_m:g})")
-
-    def to_dict(self) -> dict:
-        return {"kind": self.KIND, **super().to_dict()}
 
     def sigma_m(self, z: float | np.ndarray):
         """The model's RMS depth error at z: z^2 * subpixel / (f b)."""
