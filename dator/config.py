@@ -280,6 +280,9 @@ TINY = DatorConfig(
         # keeps the depth path learning (the collapse modality dropout is there to prevent).
         p_rgb=0.15,
         p_depth=0.3,
+        # Label smoothing stays at the default 0.1: on the validation split (60 epochs, seeds
+        # 0 and 1) RGB-D / colour-only / depth-only mAP were 63.0 / 50.4 / 47.1 and 61.9 / 52.9 /
+        # 49.1 with it, 61.5 / 51.9 / 46.3 and 62.8 / 53.0 / 47.3 without: within seed noise.
         path_loss_weight=0.5,  # auxiliary per-path ID losses (not in the paper's recipe)
     ),
 )

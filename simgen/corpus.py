@@ -319,6 +319,8 @@ def build_corpus(preset, options, out: Path, scenes: int, *, executor: str = "lo
 def format_summary(s: dict) -> str:
     last = s["first_seed"] + s["scenes"] - 1
     kept = f", {s['kept']} already finished" if s["kept"] else ""
-    return (f"built corpus {s['out']}: {s['scenes']} scenes (seeds {s['first_seed']}..{last}; "
+    scenes = (f"1 scene (seed {last}" if s["scenes"] == 1 else
+              f"{s['scenes']} scenes (seeds {s['first_seed']}..{last}")
+    return (f"built corpus {s['out']}: {scenes}; "
             f"{s['built']} built on {s['executor']}{kept}), {s['instances']} instances, "
             f"{s['frames']} frames; {Path(s['out']) / MANIFEST}; {s['seconds']:.1f} s")

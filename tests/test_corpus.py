@@ -140,6 +140,32 @@ def test_resume_after_sigkill_is_byte_identical(corpus, tmp_path):
     assert (out / MANIFEST).read_bytes() == before
 
 
+def test_overwrite_replaces_the_corpus(corpus, tmp_path):
+    """--overwrite rebuilds every scene of the new request and drops the scenes of an older,
+    larger corpus; a file that is not simgen's is left alone."""
+    import shutil
+
+    out = tmp_path / "over"
+    shutil.copytree(corpus, out)
+    (out / "notes.txt").write_text("keep me\n")
+    r = simgen("build", "--scenes", "1", "--seed", str(SEED + 2), *TINY, "--out", str(out),
+               "--overwrite", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "1 scene (seed 7; 1 built on local)" in r.stdout
+    assert [p.name for p in scene_folders(out)] == ["scene_0000"]
+    assert json.loads((out / "scene_0000" / "scene.json").read_text())["seed"] == SEED + 2
+    assert [e["seed"] for e in read_manifest(out / MANIFEST)] == [SEED + 2]
+    assert json.loads((out / "corpus.json").read_text())["scenes"] == 1
+    assert (out / "notes.txt").read_text() == "keep me\n"
+    # and back: the same request as the reference gives the reference's scenes byte for byte
+    r = simgen("build", "--scenes", str(SCENES), "--seed", str(SEED), *TINY, "--out", str(out),
+               "--overwrite", "--quiet")
+    assert r.returncode == 0, r.stderr
+    mine, ref = tree(out), tree(corpus)
+    del mine[MANIFEST], ref[MANIFEST], mine["notes.txt"]
+    assert mine == ref
+
+
 @pytest.mark.parametrize("flags, message", [
     (["--scenes", "0"], "argument --scenes: 0 is outside 1..10000"),
     (["--scenes", "10001"], "argument --scenes: 10001 is outside 1..10000"),
