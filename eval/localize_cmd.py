@@ -237,9 +237,11 @@ def run_localize(args: argparse.Namespace) -> int:
 
 
 def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
-                     overwrite: bool = False, progress: bool = True, echo: bool = True) -> dict:
+                     overwrite: bool = False, progress: bool = True, echo: bool = True,
+                     memory_overrides: dict | None = None) -> dict:
     """Localize in one built scene with the given options; writes out/results.json, table.md and
-    cdf.png and returns the results document. Bad input raises UserError before any work."""
+    cdf.png and returns the results document. Bad input raises UserError before any work.
+    memory_overrides: MemoryConfig fields to change (ablations, e.g. {"iou_eps": 0.75})."""
     import time
 
     import numpy as np
@@ -265,7 +267,8 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
               if v is not None}
     cfg = LocalizerConfig(min_pixels=options.min_pixels,
                           memory=MemoryConfig(every=options.map_every, offset=options.map_offset,
-                                              min_pixels=options.min_pixels), **kwargs)
+                                              min_pixels=options.min_pixels,
+                                              **(memory_overrides or {})), **kwargs)
 
     obs_cache: dict[tuple, tuple[list, float]] = {}
 

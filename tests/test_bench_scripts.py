@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from test_reid_export import make_scene
 
@@ -174,3 +175,108 @@ def test_render_bench_reports_materials_and_sensor_models(tmp_path, monkeypatch,
     rgb, depth, info = module.sensor_stage(kinect, camera, poses, latest)(1, poses[1])
     assert latest["frame"] is not None and depth.shape == default.depth.shape
     assert np.abs(depth - default.depth).max() > 0 and "sensor_state" in info
+
+
+@pytest.mark.parametrize(("argv", "match"), [
+    (["--sizes", "0", "3"], "--sizes: every size must be >= 1"),
+    (["--sizes", "1", "2", "3", "4", "5", "6", "7", "8", "9"], "--sizes: give 1 to 8"),
+    (["--test-scenes", "0"], "--test-scenes: 0 is outside 1..100"),
+    (["--frames", "1"], "--frames: 1 is outside 2..100000"),
+    (["--steps", "0"], "--steps: 0 is outside 1..1000000"),
+    (["--size", "64x"], "--size: '64x' is not WIDTHxHEIGHT"),
+    (["--out", "table.txt"], "--out: table.txt must be a Markdown (.md) file"),
+])
+def test_data_scaling_bad_flags(argv, match, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    module = load_script("data_scaling", monkeypatch, tmp_path / "results")
+    assert module.main([*argv, "--work", str(tmp_path / "work")]) == 2
+    assert match in error_line(capsys, "bench/data_scaling.py")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.fixture(scope="module")
+def scaling_export(tmp_path_factory) -> tuple[Path, Path, Path]:
+    """One export of a 'test corpus' (1 scene) and a 'training corpus' (2 scenes), in that order,
+    as bench/data_scaling.py makes it."""
+    from test_reid_export import TEST_CONFIG
+
+    from simgen.reid_export import export_reid
+
+    root = tmp_path_factory.mktemp("scaling")
+    test = [make_scene(root / "test" / "scene_0000", seed=1000)]
+    train = [make_scene(root / "train" / f"scene_{k:04d}", seed=k) for k in range(2)]
+    export_reid([*test, *train], root / "reid_all", TEST_CONFIG, seed=0, progress=False)
+    return root / "reid_all", root / "test", root / "train"
+
+
+def test_data_scaling_views_train_on_n_scenes_and_test_on_the_held_out_ones(
+        scaling_export, tmp_path, monkeypatch):
+    from simgen.reid_format import list_split, read_meta
+
+    module = load_script("data_scaling", monkeypatch, tmp_path / "results")
+    export, test_corpus, train_corpus = scaling_export
+    meta = read_meta(export)
+    assert module.scene_indices(meta, test_corpus) == [0]
+    assert module.scene_indices(meta, train_corpus) == [1, 2]
+    all_crops = [r for s in ("bounding_box_train", "query", "bounding_box_test")
+                 for r in list_split(export, s)]
+    for n, scenes in ((1, {1}), (2, {1, 2})):
+        view = tmp_path / f"view_{n}"
+        counts = module.make_view(export, view, scenes, {0})
+        train = list_split(view, "bounding_box_train")
+        query, gallery = list_split(view, "query"), list_split(view, "bounding_box_test")
+        # every crop of the first n training scenes, whatever split the export gave it
+        assert sorted(r.key.stem() for r in train) == sorted(
+            r.key.stem() for r in all_crops if r.key.scene in scenes)
+        assert {r.key.scene for r in query + gallery} == {0}  # only the held-out scene is tested
+        assert len(query) + len(gallery) == sum(r.key.scene == 0 for r in all_crops)
+        assert {r.key.seq for r in query} == {1}  # seq_01's crops are the queries
+        assert counts == {"bounding_box_train": len(train), "query": len(query),
+                          "bounding_box_test": len(gallery)}
+        assert read_meta(view)["data_scaling"]["train_scenes"] == sorted(scenes)
+    # the same step budget on more data: fewer epochs, the warm-up the same share of them
+    from dator.config import get_config
+    from dator.train import nominal_steps_per_epoch
+
+    tiny = get_config("tiny").train
+    for n in (1, 2):
+        view = tmp_path / f"view_{n}"
+        config, ids = module.budget_config(view, 60)
+        pids = np.array([r.key.pid for r in list_split(view, "bounding_box_train")])
+        per_epoch = nominal_steps_per_epoch(pids, tiny.ids_per_batch, tiny.views_per_id)
+        assert config.train.epochs == max(1, round(60 / per_epoch))
+        assert config.train.warmup_epochs == pytest.approx(
+            tiny.warmup_epochs / tiny.epochs * config.train.epochs)
+        assert ids == len(set(pids.tolist()))
+
+
+def test_data_scaling_refuses_a_view_without_queries(scaling_export, tmp_path, monkeypatch):
+    from simgen.errors import UserError
+
+    module = load_script("data_scaling", monkeypatch, tmp_path / "results")
+    export = scaling_export[0]
+    with pytest.raises(UserError, match="the query split of view has no crops"):
+        module.make_view(export, tmp_path / "view", {1, 2}, set())
+
+
+def test_localizer_fixes_bound_and_pooling(tmp_path, monkeypatch):
+    from simgen.errors import UserError
+
+    module = load_script("localizer_fixes", monkeypatch, tmp_path / "results")
+    # 8 detections, 3 memory choices each, subsets of 3 to 5: C(8,3) 3^3 + C(8,4) 3^4 + C(8,5) 3^5
+    assert module.enumeration_bound(8, 3, 3, 5) == 56 * 27 + 70 * 81 + 56 * 243 == 20_790
+    assert module.enumeration_bound(8, 5, 3, 5) == 56 * 125 + 70 * 625 + 56 * 3125 > 50_000
+
+    def doc(successes, pairs):
+        queries = [{"embedder": "oracle", "protocol": "same", "success": s,
+                    "assignment": [{}] * n, "correct_pairs": c}
+                   for s, (n, c) in zip(successes, pairs, strict=True)]
+        return {"summaries": [{"embedder": "oracle", "protocol": "same", "memory_objects": 10}],
+                "queries": queries}
+
+    table = module.pooled([doc([True, False], [(3, 3), (3, 1)]), doc([True], [(4, 4)])])
+    assert table == {("oracle", "same"): {"queries": 3, "successes": 2, "pairs": 10,
+                                          "right_pairs": 8, "memory_objects": 20}}
+    (tmp_path / "cache").mkdir()
+    with pytest.raises(UserError, match="expected one finished stage scene-s0-KEY, found 0"):
+        module.stage_folder(tmp_path / "cache", "scene-s0")

@@ -392,6 +392,29 @@ def test_results_json_has_the_time_split(tmp_path):
         assert q["status"] == "ok" and split["ransac"] > 0
 
 
+def test_memory_overrides_reach_the_map(tmp_path):
+    """localize_dataset's memory_overrides (bench/localizer_fixes.py's ablation) change the
+    memory's configuration, recorded in results.json, and nothing else."""
+    import json
+
+    from eval.localize_cmd import LocalizeOptions, localize_dataset
+    from eval.synthetic import write_box_dataset
+
+    data = write_box_dataset(tmp_path / "scene", frames=12,
+                             camera=CameraModel.from_fov(160, 120, 70.0))
+    options = LocalizeOptions(embedders=("oracle",), protocols=("same",), map_every=4,
+                              query_every=8, query_offset=2, k_best=2)
+    docs = [localize_dataset(data, options, tmp_path / f"loc{k}", progress=False, echo=False,
+                             memory_overrides=over)
+            for k, over in enumerate((None, {"iou_eps": 0.75}))]
+    memories = [json.loads((tmp_path / f"loc{k}" / "results.json").read_text())["config"]
+                ["localizer"]["memory"] for k in range(2)]
+    assert memories[0]["iou_eps"] == 0.25 and memories[1]["iou_eps"] == 0.75
+    assert {k: v for k, v in memories[0].items() if k != "iou_eps"} == \
+        {k: v for k, v in memories[1].items() if k != "iou_eps"}
+    assert [q["success"] for q in docs[0]["queries"]] == [q["success"] for q in docs[1]["queries"]]
+
+
 def test_rigid_pruning_keeps_right_assignments_and_is_deterministic(scene):
     # Oracle assignments are right: the centroid check never drops their pairs, so the result
     # is the unpruned one. With random embeddings (mostly wrong pairs) it is seeded like the rest.
