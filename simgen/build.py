@@ -87,12 +87,16 @@ def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
         # Sequences start in different rooms and cycle through the profiles, so two sequences
         # always differ in path and lighting.
         start_room = (k * max(1, len(plan.rooms) // max(options.sequences, 1))) % len(plan.rooms)
+        mapping_run = preset.trajectory.survey_sweep_deg > 0 and \
+            k < preset.trajectory.survey_sequences
         traj = plan_trajectory(plan, instances, preset.trajectory, start_room,
                                rngs["trajectory"], grid=grid, fps=options.fps,
-                               stride=options.stride, max_frames=options.frames)
+                               stride=options.stride, max_frames=options.frames,
+                               survey=mapping_run)
         profile = make_profile(profiles[(first + k) % len(profiles)], plan, lights,
                                preset.lighting, rngs["lighting"])
         sequences.append({"name": f"seq_{k:02d}", "start_room": start_room,
+                          "mapping_run": mapping_run,
                           "rooms_visited": list(traj.rooms_visited),
                           "min_clearance": round(traj.min_clearance, 4),
                           "fps": options.fps, "stride": options.stride or preset.trajectory.stride,

@@ -151,6 +151,11 @@ class TrajectoryConfig:
     shake: float = option(0.0, range=(0.0, 3.0),
                           help="hand-held shake: 0 off, 1 = 3 mm and 0.5 deg per axis (std)")
     shake_hz: float = option(2.0, range=(0.2, 10.0), help="shake frequency cut-off, Hz")
+    survey_sweep_deg: float = option(0.0, range=(0.0, 90.0),
+                                     help="mapping runs stop in each room and look this far to "
+                                          "either side of its furniture; 0 = no stops")
+    survey_sequences: int = option(1, range=(0, 1000),
+                                   help="the first N sequences are mapping runs")
 
     def check(self) -> None:
         if self.cruise_speed > self.max_speed:

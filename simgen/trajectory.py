@@ -294,12 +294,14 @@ def smooth_path(path: np.ndarray, grid: Grid, margin: float) -> np.ndarray:
 
 def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryConfig,
                     start_room: int, rng: np.random.Generator, grid: Grid | None = None, *,
-                    fps: int = 30, stride: int | None = None, max_frames: int | None = None
-                    ) -> Trajectory:
+                    fps: int = 30, stride: int | None = None, max_frames: int | None = None,
+                    survey: bool = False) -> Trajectory:
     """A tour from `start_room` through every room it can reach, timed under the preset's
     kinematic limits and sampled on a sensor clock of `fps`: every `stride`-th sensor frame is
     kept (default: the preset's `stride`), at most `max_frames` of them (default: all; more
-    than the tour holds and the camera patrols back and forth along it)."""
+    than the tour holds and the camera patrols back and forth along it). `survey`: a mapping
+    run, which stops at each room's spot and sweeps its view over the furniture
+    (`survey_motion`, `cfg.survey_sweep_deg`)."""
     from scipy.ndimage import label
 
     from simgen.layout import door_graph
@@ -329,7 +331,12 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
     path = grid.to_world(np.array(route)).astype(float)
     smooth = smooth_path(path, grid, cfg.safety_margin + CELL)
     phase, focus = float(rng.uniform(0, 2 * np.pi)), room_focus(plan, instances)
-    motion, legs = timed_motion(smooth, cfg, phase, focus, plan), 1
+    if survey and cfg.survey_sweep_deg > 0:
+        stops = grid.to_world(np.array(waypoints)).astype(float)
+        motion = survey_motion(smooth, stops, cfg, phase, focus, plan)
+    else:
+        motion = timed_motion(smooth, cfg, phase, focus, plan)
+    legs = 1
     tour_seconds = float(motion.t[-1])
     if max_frames is not None and motion.t[-1] * fps + 1e-9 < (max_frames - 1) * stride:
         # more frames asked for than one tour holds: patrol back and forth along it, turning
@@ -391,16 +398,17 @@ def _yaw_towards_focus(xy: np.ndarray, heading: np.ndarray, plan: FloorPlan | No
 
 
 def path_orientation(path: np.ndarray, cfg: TrajectoryConfig, phase: float,
-                     focus: dict[int, np.ndarray] | None = None, plan: FloorPlan | None = None
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     focus: dict[int, np.ndarray] | None = None, plan: FloorPlan | None = None,
+                     s_offset: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Height, yaw and pitch at each point of a path: the heading along it turned part of the way
     towards each room's furniture, plus the look-around sweep (`look_around` radians every
     `look_period` metres of path, from `phase`), a slight pitch sway and a 2 cm bob per 1.3 m.
-    Where the path turns back on itself the heading turns about on the spot."""
+    Where the path turns back on itself the heading turns about on the spot. `s_offset`: the
+    arc length at the path's start (a piece of a longer path: sweep, sway and bob continue)."""
     from scipy.ndimage import gaussian_filter1d
 
     seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
+    s = s_offset + np.concatenate([[0.0], np.cumsum(seg)])
     tangent = np.gradient(path, axis=0)
     still = np.nonzero(np.hypot(tangent[:, 0], tangent[:, 1]) < 1e-9)[0]  # a turning-back point
     tangent[still] = path[np.minimum(still + 1, len(path) - 1)] - path[still]
@@ -449,12 +457,12 @@ def knot_times(ds: np.ndarray, dtheta: np.ndarray, v: np.ndarray, turn_rate: flo
 
 
 def timed_motion(path: np.ndarray, cfg: TrajectoryConfig, phase: float = 0.0,
-                 focus: dict[int, np.ndarray] | None = None, plan: FloorPlan | None = None
-                 ) -> Motion:
+                 focus: dict[int, np.ndarray] | None = None, plan: FloorPlan | None = None,
+                 s_offset: float = 0.0) -> Motion:
     """The path with its orientation (`path_orientation`) timed by `speed_profile`: cruise speed
     on the open path, slower where the view turns fast, bounded acceleration, at rest at both
     ends."""
-    z, yaw, pitch = path_orientation(path, cfg, phase, focus, plan)
+    z, yaw, pitch = path_orientation(path, cfg, phase, focus, plan, s_offset)
     xyz = np.column_stack([path, z])
     ds = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
     dtheta = np.hypot(np.diff(yaw), np.diff(pitch))
@@ -467,22 +475,78 @@ def timed_motion(path: np.ndarray, cfg: TrajectoryConfig, phase: float = 0.0,
 
 def patrol(legs: list[Motion], turn_rate: float) -> Motion:
     """The legs one after the other, each starting where the one before stopped (at rest),
-    with a turn on the spot at `turn_rate` between them; the yaw stays unwrapped across."""
+    with a turn on the spot at `turn_rate` between them (the shorter way round); the yaw stays
+    unwrapped across."""
     parts: list[Motion] = []
     breaks = []
     for leg in legs:
         t0 = s0 = 0.0
         yaw = leg.yaw
+        start = sum(len(m.t) for m in parts)
         if parts:
             last = parts[-1]
             yaw = yaw + 2 * np.pi * np.round((last.yaw[-1] - yaw[0]) / (2 * np.pi))
             turn = float(np.hypot(yaw[0] - last.yaw[-1], leg.pitch[0] - last.pitch[-1]))
             t0, s0 = last.t[-1] + max(turn / turn_rate, 1e-6), last.s[-1]
-            breaks.append(sum(len(m.t) for m in parts))
+            breaks.append(start)
+        breaks += [start + b for b in leg.breaks]  # a leg's own stops (a mapping run's)
         parts.append(Motion(leg.t + t0, leg.s + s0, leg.v, leg.xyz, yaw, leg.pitch))
     cat = [np.concatenate([getattr(m, key) for m in parts])
            for key in ("t", "s", "v", "xyz", "yaw", "pitch")]
     return Motion(*cat, breaks=tuple(breaks))
+
+
+def at_rest(motion: Motion, index: int, yaw: float | None = None) -> Motion:
+    """One knot of `motion`: the camera standing there (looking along `yaw` if given), a leg for
+    `patrol` to turn at."""
+    k = index % len(motion.t)
+    yaw_k = motion.yaw[k:k + 1] if yaw is None else np.array([yaw])
+    return Motion(np.zeros(1), np.zeros(1), np.zeros(1), motion.xyz[k:k + 1], yaw_k,
+                  motion.pitch[k:k + 1])
+
+
+def survey_stop(leg: Motion, index: int, sweep: float, focus: dict[int, np.ndarray],
+                plan: FloorPlan) -> list[Motion]:
+    """Where a mapping run stops (knot `index` of `leg`): standing, it turns to look `sweep`
+    radians to the left of the way to its room's furniture (the room's focus), then sweeps
+    through it to `sweep` radians right, so the furniture is seen from the stop whatever way
+    the tour came in. Where the stop is within 0.5 m of the focus (furniture all around) it
+    turns a full circle instead."""
+    k = index % len(leg.t)
+    xy = leg.xyz[k, :2]
+    room = int(rooms_of_points(plan, xy[None])[0])
+    if room < 0:
+        return []
+    to_focus = focus.get(room, xy) - xy
+    if np.hypot(*to_focus) < 0.5:
+        return [at_rest(leg, k, float(leg.yaw[k]) + a) for a in np.radians([120, 240, 360])]
+    towards = float(np.arctan2(to_focus[1], to_focus[0]))
+    # the middle knot makes the sweep pass through the furniture, not the other way round
+    return [at_rest(leg, k, towards + a) for a in (sweep, 0.0, -sweep)]
+
+
+def survey_motion(path: np.ndarray, stops: np.ndarray, cfg: TrajectoryConfig, phase: float,
+                  focus: dict[int, np.ndarray], plan: FloorPlan) -> Motion:
+    """The tour as a mapping run: the path is cut at its nearest point to each room's stop
+    (`stops`, world xy in tour order; no piece shorter than 0.5 m), each piece timed on its own
+    (at rest at both ends, the look-around sweep continuing over the cuts), and at every stop,
+    the start and the end too, the camera stands and sweeps its view over the room's furniture
+    (`survey_stop`), turning at `yaw_rate_deg`."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    cuts = [0]
+    for xy in stops[1:-1]:
+        k = cuts[-1] + int(np.argmin(np.linalg.norm(path[cuts[-1]:] - xy, axis=1)))
+        if s[k] - s[cuts[-1]] > 0.5 and s[-1] - s[k] > 0.5:  # no leg shorter than 0.5 m
+            cuts.append(k)
+    cuts.append(len(path) - 1)
+    legs = [timed_motion(path[a:b + 1], cfg, phase, focus, plan, s_offset=s[a])
+            for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+    sweep = np.radians(cfg.survey_sweep_deg)
+    parts = survey_stop(legs[0], 0, sweep, focus, plan)
+    for leg in legs:
+        parts += [leg, *survey_stop(leg, -1, sweep, focus, plan)]
+    return patrol(parts, np.radians(cfg.yaw_rate_deg))
 
 
 def centre_spline(s: np.ndarray, xyz: np.ndarray):

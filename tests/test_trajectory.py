@@ -114,7 +114,9 @@ def test_tours_keep_the_kinematic_limits(tours, seed):
         speed, rate = frame_rates(poses, 1 / 30)
         # the planned speed is the cruise speed; the 2 cm bob adds well under 1% to it
         assert speed.max() <= 1.01 * CFG.cruise_speed <= CFG.max_speed
-        assert np.median(speed) > 0.8 * CFG.cruise_speed
+        # on the move, mostly at cruise speed (a mapping run also stands at its stops)
+        moving = speed[speed > 1e-6] if seq["mapping_run"] else speed
+        assert np.median(moving) > 0.8 * CFG.cruise_speed
         assert np.degrees(rate.max()) <= CFG.yaw_rate_deg * 1.01
         # acceleration from second differences of the camera centre: along the path and across
         # it (each within the limit, so together within sqrt(2) of it), plus the bob's vertical
@@ -255,3 +257,73 @@ def test_bad_motion_fields_in_a_preset_are_one_line_errors(tmp_path, section, me
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], proc.stderr
     assert not (tmp_path / "scene").exists()
+
+
+def _standing_sweeps(poses: np.ndarray, fps: int = 30) -> list[tuple[int, int]]:
+    """(first, last) frame of each stretch where the camera stands still and turns."""
+    speed, rate = frame_rates(poses, 1 / fps)
+    standing = (speed < 1e-6) & (rate > 1e-6)
+    runs, start = [], None
+    for k, flag in enumerate(np.append(standing, False)):
+        if flag and start is None:
+            start = k
+        elif not flag and start is not None:
+            runs.append((start, k))
+            start = None
+    return runs
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_mapping_runs_stop_and_sweep_over_each_rooms_furniture(tours, seed):
+    from simgen.trajectory import room_focus, rooms_of_points
+
+    gen = tours[seed]
+    sweep = load_preset("default").trajectory.survey_sweep_deg
+    assert sweep > 0
+    assert [s["mapping_run"] for s in gen.sequences] == [True, False]  # survey_sequences = 1
+    assert _standing_sweeps(gen.poses[1]) == []  # the other sequence never stands and turns
+    focus = room_focus(gen.plan, gen.instances)
+    runs = _standing_sweeps(gen.poses[0])
+    stopped_in = set()
+    for first, last in runs:
+        stand = gen.poses[0][first:last + 1]
+        xy = stand[0, :2, 3]
+        np.testing.assert_allclose(stand[:, :2, 3], np.broadcast_to(xy, (len(stand), 2)),
+                                   atol=1e-9)
+        room = int(rooms_of_points(gen.plan, xy[None])[0])
+        towards = np.arctan2(*(focus[room] - xy)[::-1])
+        forward = stand[:, :3, 2]  # the optical axis (OpenCV camera frame: +z)
+        yaw = np.unwrap(np.arctan2(forward[:, 1], forward[:, 0]))
+        rel = yaw - towards
+        rel -= 2 * np.pi * np.round(np.median(rel) / (2 * np.pi))
+        # each stop sweeps from sweep degrees one side of the furniture to sweep the other side
+        # (the turns in from the way it came and out to the way on may go further; frames are
+        # 1.5 degrees apart), or turns a full circle when the furniture is all around it
+        if np.hypot(*(focus[room] - xy)) < 0.5:
+            assert np.degrees(np.ptp(yaw)) > 358.5
+            stopped_in.add(room)
+        elif np.degrees(np.ptp(rel)) > sweep:
+            stopped_in.add(room)
+            assert np.degrees(rel.max()) > sweep - 1.5 and np.degrees(rel.min()) < 1.5 - sweep
+    # every room of the tour has a stop
+    assert stopped_in == set(gen.sequences[0]["rooms_visited"])
+    speed, rate = frame_rates(gen.poses[0], 1 / 30)
+    assert np.degrees(rate.max()) <= CFG.yaw_rate_deg * 1.01  # the sweeps turn at the limit
+
+
+def test_mapping_runs_follow_the_preset():
+    preset = load_preset("default")
+    for sequences, sweep, expected in ((2, 90.0, [True, True]), (0, 90.0, [False, False]),
+                                       (1, 0.0, [False, False])):
+        cfg = replace(preset.trajectory, survey_sequences=sequences, survey_sweep_deg=sweep)
+        gen = generate_scene(replace(preset, trajectory=cfg),
+                             BuildOptions(rooms=1, seed=0, sequences=2, frames=20))
+        assert [s["mapping_run"] for s in gen.sequences] == expected
+    # no mapping run: the tour of a preset without stops, pose for pose
+    plain = replace(preset.trajectory, survey_sweep_deg=0.0)
+    a = generate_scene(replace(preset, trajectory=plain), BuildOptions(rooms=1, seed=0,
+                                                                       sequences=2, frames=20))
+    b = generate_scene(replace(preset, trajectory=replace(plain, survey_sequences=0)),
+                       BuildOptions(rooms=1, seed=0, sequences=2, frames=20))
+    for pa, pb in zip(a.poses, b.poses, strict=True):
+        np.testing.assert_array_equal(pa, pb)
