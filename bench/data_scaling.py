@@ -3,21 +3,23 @@ colour histogram) with DATOR trained on corpora of 3, 10 and 30 `reid`-preset sc
 tested on the same held-out scenes.
 
     python bench/data_scaling.py [--sizes 3 10 30] [--test-scenes 3] [--frames 300]
-                                 [--size 640x480] [--steps 1500] [--work out/data_scaling]
-                                 [--out bench/results/data_scaling.md] [--quiet]
+                                 [--size 640x480] [--steps 1500 | --epochs E]
+                                 [--work out/data_scaling] [--out bench/results/data_scaling.md]
+                                 [--quiet]
 
 1. Builds the training corpus (`simgen build --preset reid --scenes MAX(sizes) --seed 0`) and the
    test corpus (`--scenes T --seed 1000`), resuming either when it is there.
 2. Exports both with one `simgen reid TEST TRAIN`, so identities are numbered once (the test
-   scenes first).
+   scenes first); an export of the same scenes already in WORK is reused.
 3. Per size n, a view of that export (symbolic links): bounding_box_train holds every crop of the
    first n training scenes; query and bounding_box_test hold the test scenes' crops, split by
    sequence as `simgen reid` does (seq_01 the queries, the rest the gallery; an identity seen on
    one side only goes to the gallery whole). No test scene is ever trained on.
 4. Trains `tiny` on each view for about --steps optimiser steps: its epochs are --steps over the
    view's PK steps per epoch, so every size gets the same training compute (more data means fewer
-   passes over it), with the warm-up the same share of the schedule as in `tiny`. The table takes
-   the last checkpoint. The colour histogram learns nothing; it is evaluated once.
+   passes over it), with the warm-up the same share of the schedule as in `tiny`; --epochs E
+   trains every size E epochs instead (the same passes: more data, more compute). The table
+   takes the last checkpoint. The colour histogram learns nothing; it is evaluated once.
 
 Writes OUT (Markdown: the curve's table and the wall time of every step), OUT with .json, and
 OUT with .png (mAP against training scenes).
@@ -94,6 +96,8 @@ def check_args(args: argparse.Namespace) -> None:
         raise UserError(f"--frames: {args.frames} is outside {lo}..{hi}")
     if not 1 <= args.steps <= 1_000_000:
         raise UserError(f"--steps: {args.steps} is outside 1..1000000")
+    if args.epochs is not None and not 1 <= args.epochs <= 100_000:
+        raise UserError(f"--epochs: {args.epochs} is outside 1..100000")
     parse_size(args.size)
     if args.work.exists() and not args.work.is_dir():
         raise UserError(f"--work: {args.work} is a file, not a folder")
@@ -158,9 +162,9 @@ def make_view(export: Path, out: Path, train_scenes: set[int], test_scenes: set[
     return counts
 
 
-def budget_config(view: Path, steps: int):
-    """`tiny` with the epochs that give about `steps` PK steps on `view`, and its warm-up the same
-    share of the schedule as in `tiny`."""
+def budget_config(view: Path, steps: int, epochs: int | None = None):
+    """`tiny` with the epochs that give about `steps` PK steps on `view` (or `epochs`), and its
+    warm-up the same share of the schedule as in `tiny`."""
     import numpy as np
 
     from dator.config import get_config
@@ -171,18 +175,19 @@ def budget_config(view: Path, steps: int):
     t = tiny.train
     pids = np.array([r.key.pid for r in list_split(view, "bounding_box_train")])
     per_epoch = nominal_steps_per_epoch(pids, t.ids_per_batch, t.views_per_id)
-    epochs = max(1, round(steps / per_epoch))
+    epochs = epochs or max(1, round(steps / per_epoch))
     train = replace(t, epochs=epochs, warmup_epochs=t.warmup_epochs / t.epochs * epochs)
     return tiny.replace(name=f"tiny[{epochs} epochs]", train=train), len(np.unique(pids))
 
 
-def train_and_test(view: Path, scenes: int, steps: int, ckpt: Path, quiet: bool) -> SizeResult:
+def train_and_test(view: Path, scenes: int, steps: int, epochs: int | None, ckpt: Path,
+                   quiet: bool) -> SizeResult:
     from dator.checkpoint import LAST
     from dator.train import train
     from eval.reid_table import DATOR_ROWS, dator_rows
     from simgen.reid_format import list_split
 
-    config, train_ids = budget_config(view, steps)
+    config, train_ids = budget_config(view, steps, epochs)
     start = time.perf_counter()
     result = train(view, config, ckpt, eval_every=0, overwrite=True, seed=0, progress=not quiet)
     train_seconds = time.perf_counter() - start
@@ -211,8 +216,8 @@ def format_report(results: list[SizeResult], colorhist: tuple[float, float], tim
         f"{setup['size']}); test scenes: the same preset, seeds {TEST_SEED}.."
         f"{TEST_SEED + setup['test_scenes'] - 1}, "
         f"never trained on: query {setup['query']} crops, gallery {setup['gallery']}. Every size "
-        f"trains `tiny` for about {setup['steps']} steps of {setup['batch']} crops (the same "
-        "compute: more scenes, fewer passes), seed 0, the last checkpoint.",
+        f"trains `tiny` {setup['budget']} (batches of {setup['batch']} crops), seed 0, the last "
+        "checkpoint.",
         "",
         "| training scenes | identities | crops | epochs | steps | RGB-D mAP | colour-only mAP "
         "| depth-only mAP | RGB-D rank-1 | train (s) | test (s) |",
@@ -283,11 +288,16 @@ def measure(args: argparse.Namespace) -> int:
         f"build {plural(args.test_scenes, 'test scene')}": build_corpus(test_corpus, args.test_scenes,
                                                               TEST_SEED, args),
     }
-    export = args.work / "reid_all"
-    timings["export the ReID crops (simgen reid)"] = run(
-        [sys.executable, "-m", "simgen.cli", "reid", str(test_corpus), str(train_corpus), "--out",
-         str(export), "--overwrite", "--quiet"], args.quiet)
+    from simgen.corpus import expand_corpora
     from simgen.reid_format import read_meta
+
+    export = args.work / "reid_all"
+    sources = [str(p) for p in expand_corpora([test_corpus, train_corpus])]
+    if not (export / "meta.json").is_file() or \
+            [src["path"] for src in read_meta(export)["sources"]] != sources:
+        timings["export the ReID crops (simgen reid)"] = run(
+            [sys.executable, "-m", "simgen.cli", "reid", str(test_corpus), str(train_corpus),
+             "--out", str(export), "--overwrite", "--quiet"], args.quiet)
 
     meta = read_meta(export)
     test_scenes, train_scenes = scene_indices(meta, test_corpus), scene_indices(meta, train_corpus)
@@ -295,7 +305,8 @@ def measure(args: argparse.Namespace) -> int:
     for n in sorted(set(args.sizes)):
         view = args.work / f"view_{n:03d}"
         counts = make_view(export, view, set(train_scenes[:n]), set(test_scenes))
-        result = train_and_test(view, n, args.steps, args.work / f"dator_{n:03d}", args.quiet)
+        result = train_and_test(view, n, args.steps, args.epochs, args.work / f"dator_{n:03d}",
+                                args.quiet)
         timings[f"train on {plural(n, 'scene')} ({result.steps} steps)"] = result.train_seconds
         timings[f"test the {n}-scene model"] = result.eval_seconds
         results.append(result)
@@ -312,6 +323,10 @@ def measure(args: argparse.Namespace) -> int:
         "command": "python bench/data_scaling.py " + " ".join(sys.argv[1:]),
         "frames": args.frames, "size": args.size, "test_scenes": args.test_scenes,
         "query": counts["query"], "gallery": counts["bounding_box_test"], "steps": args.steps,
+        "epochs": args.epochs,
+        "budget": (f"for {args.epochs} epochs (the same passes: more scenes, more compute)"
+                   if args.epochs else f"for about {args.steps} steps (the same compute: more "
+                   "scenes, fewer passes)"),
         "batch": get_config("tiny").train.batch_size,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -332,8 +347,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--test-scenes", type=int, default=3, help="held-out scenes (default 3)")
     ap.add_argument("--frames", type=int, default=300, help="frames per sequence (default 300)")
     ap.add_argument("--size", default="640x480")
-    ap.add_argument("--steps", type=int, default=1500,
-                    help="training steps per size, about (default 1500)")
+    budget = ap.add_mutually_exclusive_group()
+    budget.add_argument("--steps", type=int, default=1500,
+                        help="training steps per size, about (default 1500)")
+    budget.add_argument("--epochs", type=int, default=None,
+                        help="train every size this many epochs instead")
     ap.add_argument("--work", type=Path, default=Path("out/data_scaling"))
     ap.add_argument("--out", type=Path, default=RESULTS / "data_scaling.md")
     ap.add_argument("--quiet", action="store_true", help="no commands echoed, no progress bars")

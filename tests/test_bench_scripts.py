@@ -183,6 +183,7 @@ def test_render_bench_reports_materials_and_sensor_models(tmp_path, monkeypatch,
     (["--test-scenes", "0"], "--test-scenes: 0 is outside 1..100"),
     (["--frames", "1"], "--frames: 1 is outside 2..100000"),
     (["--steps", "0"], "--steps: 0 is outside 1..1000000"),
+    (["--epochs", "0"], "--epochs: 0 is outside 1..100000"),
     (["--size", "64x"], "--size: '64x' is not WIDTHxHEIGHT"),
     (["--out", "table.txt"], "--out: table.txt must be a Markdown (.md) file"),
 ])
@@ -248,6 +249,9 @@ def test_data_scaling_views_train_on_n_scenes_and_test_on_the_held_out_ones(
         assert config.train.warmup_epochs == pytest.approx(
             tiny.warmup_epochs / tiny.epochs * config.train.epochs)
         assert ids == len(set(pids.tolist()))
+        fixed, _ = module.budget_config(view, 60, epochs=7)  # --epochs: the same passes
+        assert fixed.train.epochs == 7 and fixed.train.warmup_epochs == pytest.approx(
+            tiny.warmup_epochs / tiny.epochs * 7)
 
 
 def test_data_scaling_refuses_a_view_without_queries(scaling_export, tmp_path, monkeypatch):
