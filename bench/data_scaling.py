@@ -8,7 +8,8 @@ tested on the same held-out scenes.
                                  [--quiet]
 
 1. Builds the training corpus (`simgen build --preset reid --scenes MAX(sizes) --seed 0`) and the
-   test corpus (`--scenes T --seed 1000`), resuming either when it is there.
+   test corpus (`--scenes T --seed 1000`), resuming either when it is there (a finished one of
+   the same seeds, --frames and --size is kept as it is).
 2. Exports both with one `simgen reid TEST TRAIN`, so identities are numbered once (the test
    scenes first); an export of the same scenes already in WORK is reused.
 3. Per size n, a view of that export (symbolic links): bounding_box_train holds every crop of the
@@ -120,8 +121,31 @@ def run(cmd: list[str], quiet: bool) -> float:
     return time.perf_counter() - start
 
 
+def corpus_finished(out: Path, scenes: int, seed: int, args: argparse.Namespace) -> bool:
+    """True when `out` is a finished corpus of these seeds, the reid preset, --frames and --size
+    (an earlier run's, reused even when simgen has changed since: its scenes are what they are)."""
+    from simgen.config import parse_size
+    from simgen.corpus import CORPUS_FILE, MANIFEST, read_manifest
+
+    if not (out / CORPUS_FILE).is_file() or not (out / MANIFEST).is_file():
+        return False
+    request = json.loads((out / CORPUS_FILE).read_text())
+    options = request.get("config", {}).get("options", {})
+    width, height = parse_size(args.size)
+    entries = read_manifest(out / MANIFEST)
+    return (request.get("scenes") == scenes and request.get("first_seed") == seed
+            and request["config"].get("preset", {}).get("name") == "reid"
+            and options.get("frames") == args.frames
+            and (options.get("width"), options.get("height")) == (width, height)
+            and [e.get("seed") for e in entries] == list(range(seed, seed + scenes))
+            and all(e.get("status") == "complete" for e in entries))
+
+
 def build_corpus(out: Path, scenes: int, seed: int, args: argparse.Namespace) -> float:
-    """`simgen build --preset reid --scenes N`, resumed when the corpus is already there."""
+    """`simgen build --preset reid --scenes N`, resumed when the corpus is already there; a
+    finished one is kept (0 s)."""
+    if corpus_finished(out, scenes, seed, args):
+        return 0.0
     cmd = [sys.executable, "-m", "simgen.cli", "build", "--preset", "reid", "--scenes",
            str(scenes), "--seed", str(seed), "--frames", str(args.frames), "--size", args.size,
            "--out", str(out), "--quiet"]

@@ -284,3 +284,26 @@ def test_localizer_fixes_bound_and_pooling(tmp_path, monkeypatch):
     (tmp_path / "cache").mkdir()
     with pytest.raises(UserError, match="expected one finished stage scene-s0-KEY, found 0"):
         module.stage_folder(tmp_path / "cache", "scene-s0")
+
+
+def test_data_scaling_keeps_a_finished_corpus_of_the_same_request(tmp_path, monkeypatch):
+    import argparse
+    import json
+
+    module = load_script("data_scaling", monkeypatch, tmp_path / "results")
+    out = tmp_path / "train"
+    out.mkdir()
+    request = {"scenes": 2, "first_seed": 0, "config": {
+        "preset": {"name": "reid"}, "options": {"frames": 300, "width": 640, "height": 480}}}
+    (out / "corpus.json").write_text(json.dumps(request))
+    lines = [{"scene": f"scene_{k:04d}", "seed": k, "status": "complete"} for k in range(2)]
+    (out / "manifest.jsonl").write_text("".join(json.dumps(e) + "\n" for e in lines))
+    args = argparse.Namespace(frames=300, size="640x480")
+    assert module.corpus_finished(out, 2, 0, args)
+    assert not module.corpus_finished(out, 3, 0, args)  # more scenes asked for
+    assert not module.corpus_finished(out, 2, 5, args)  # other seeds
+    assert not module.corpus_finished(out, 2, 0, argparse.Namespace(frames=60, size="640x480"))
+    assert not module.corpus_finished(out, 2, 0, argparse.Namespace(frames=300, size="320x240"))
+    (out / "manifest.jsonl").write_text(json.dumps(lines[0]) + "\n")  # one scene unfinished
+    assert not module.corpus_finished(out, 2, 0, args)
+    assert not module.corpus_finished(tmp_path / "none", 2, 0, args)
