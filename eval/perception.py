@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from simgen.errors import UserError
-from simgen.geometry import backproject
+from simgen.geometry import backproject_pixels
 from simgen.reid_crops import CROP_MARGIN, Box, padded_box
 
 
@@ -102,6 +102,26 @@ def _instance_masks(instance: np.ndarray, min_pixels: int) -> dict[int, np.ndarr
             if i != 0 and c >= min_pixels}
 
 
+Window = tuple[tuple[int, int], np.ndarray]  # (row, column) of its top-left pixel, the mask
+
+
+def _instance_windows(instance: np.ndarray, min_pixels: int) -> dict[int, Window]:
+    """Per instance id (> 0) with at least min_pixels pixels, its mask within its bounding box:
+    one pass over the image for all boxes (`_instance_masks` compares the whole image once per
+    instance)."""
+    from scipy.ndimage import find_objects
+
+    counts = np.bincount(instance.ravel())
+    boxes = find_objects(instance)  # boxes[i - 1]: the slices of id i
+    windows = {}
+    for iid in np.flatnonzero(counts >= max(min_pixels, 1)):
+        if iid == 0:
+            continue
+        rows, cols = boxes[iid - 1]
+        windows[int(iid)] = ((rows.start, cols.start), instance[rows, cols] == iid)
+    return windows
+
+
 def _apply_noise(masks: dict[int, np.ndarray], noise: PerceptionNoise,
                  rng: np.random.Generator) -> dict[int, np.ndarray]:
     import cv2
@@ -161,32 +181,50 @@ def extract_objects(rgb: np.ndarray, depth: np.ndarray, instance: np.ndarray, k:
     if rgb.shape[:2] != depth.shape or depth.shape != instance.shape:
         raise UserError(f"frame {frame}: rgb {rgb.shape[:2]}, depth {depth.shape} and instance "
                         f"{instance.shape} sizes differ")
-    masks = _instance_masks(instance, min_pixels)
-    if not noise.is_noiseless:
+    if noise.is_noiseless:
+        windows = _instance_windows(instance, min_pixels)
+    else:
         if rng is None:
             raise UserError("a perception-noise model needs an rng (np.random.Generator)")
-        masks = _apply_noise(masks, noise, rng)
+        noisy = _apply_noise(_instance_masks(instance, min_pixels), noise, rng)
+        windows = {iid: ((0, 0), mask) for iid, mask in noisy.items()}
     cam_pose = np.eye(4) if pose is None else np.asarray(pose, dtype=np.float64)
     out = []
-    for iid in sorted(masks):
-        mask = masks[iid]
+    for iid in sorted(windows):
+        (top, left), mask = windows[iid]
         n_pix = int(mask.sum())
         if n_pix < min_pixels:
             continue
-        valid = mask & (depth > 0)
+        here = (slice(top, top + mask.shape[0]), slice(left, left + mask.shape[1]))
+        window_depth = depth[here]
+        valid = mask & (window_depth > 0)
         if int(valid.sum()) < min_points:
             continue
         ys, xs = np.nonzero(mask)
-        x0, x1, y0, y1 = int(xs.min()), int(xs.max()) + 1, int(ys.min()), int(ys.max()) + 1
+        x0, x1 = left + int(xs.min()), left + int(xs.max()) + 1
+        y0, y1 = top + int(ys.min()), top + int(ys.max()) + 1
         crop = padded_box(Box(x0, y0, x1, y1), crop_margin, depth.shape[1], depth.shape[0])
         rows, cols = slice(crop.y0, crop.y1), slice(crop.x0, crop.x1)
-        points = backproject(depth, mask, k, cam_pose)
-        colors = rgb[valid].astype(np.float32) / 255.0  # same row-major order as backproject
+        v, u = np.nonzero(valid)  # row-major, as over the whole image
+        points = backproject_pixels(v + top, u + left, window_depth[v, u], k, cam_pose)
+        colors = rgb[here][valid].astype(np.float32) / 255.0  # the same order as the points
         out.append(ObjectObservation(
             instance_id=iid, frame=frame, sequence=sequence, bbox=(x0, y0, x1, y1),
             rgb=rgb[rows, cols].copy(), depth=depth[rows, cols].copy(),
-            mask=mask[rows, cols].copy(), points=points, colors=colors, pixel_count=n_pix,
-            focal_px=(float(k[0, 0]), float(k[1, 1]))))
+            mask=_window_crop(mask, top, left, crop), points=points, colors=colors,
+            pixel_count=n_pix, focal_px=(float(k[0, 0]), float(k[1, 1]))))
+    return out
+
+
+def _window_crop(mask: np.ndarray, top: int, left: int, crop: Box) -> np.ndarray:
+    """The image-sized mask that `mask` (placed at row `top`, column `left`) stands for, cut to
+    `crop`."""
+    out = np.zeros((crop.y1 - crop.y0, crop.x1 - crop.x0), dtype=bool)
+    r0, r1 = max(crop.y0, top), min(crop.y1, top + mask.shape[0])
+    c0, c1 = max(crop.x0, left), min(crop.x1, left + mask.shape[1])
+    if r0 < r1 and c0 < c1:
+        out[r0 - crop.y0:r1 - crop.y0, c0 - crop.x0:c1 - crop.x0] = \
+            mask[r0 - top:r1 - top, c0 - left:c1 - left]
     return out
 
 

@@ -65,7 +65,12 @@ def backproject(depth_m: np.ndarray, mask: np.ndarray, k: np.ndarray, pose: np.n
     """World points (N, 3) of the pixels in `mask` with a depth reading (> 0)."""
     valid = mask & (depth_m > 0)
     v, u = np.nonzero(valid)
-    z = depth_m[v, u]
+    return backproject_pixels(v, u, depth_m[v, u], k, pose)
+
+
+def backproject_pixels(v: np.ndarray, u: np.ndarray, z: np.ndarray, k: np.ndarray,
+                       pose: np.ndarray) -> np.ndarray:
+    """World points (N, 3) of the pixels at rows `v` and columns `u` with depths `z` (metres)."""
     x = (u - k[0, 2]) * z / k[0, 0]
     y = (v - k[1, 2]) * z / k[1, 1]
     cam = np.stack([x, y, z], axis=1)

@@ -69,6 +69,59 @@ def test_observations_are_consistent_with_the_pose(scene):
     assert big == []
 
 
+def _full_image_objects(rgb, depth, inst, k, pose, min_pixels, min_points=50):
+    """extract_objects by its definition: one full-image mask per instance."""
+    from simgen.geometry import backproject
+    from simgen.reid_crops import Box, padded_box
+
+    out = []
+    for iid in sorted(int(i) for i in np.unique(inst) if i != 0):
+        mask = inst == iid
+        if mask.sum() < max(min_pixels, 1) or (mask & (depth > 0)).sum() < min_points:
+            continue
+        ys, xs = np.nonzero(mask)
+        crop = padded_box(Box(int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1),
+                          CROP_MARGIN, depth.shape[1], depth.shape[0])
+        rows, cols = slice(crop.y0, crop.y1), slice(crop.x0, crop.x1)
+        out.append((iid, (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1),
+                    backproject(depth, mask, k, pose), rgb[mask & (depth > 0)] / 255.0,
+                    mask[rows, cols], rgb[rows, cols], depth[rows, cols], int(mask.sum())))
+    return out
+
+
+@pytest.mark.parametrize("min_pixels", [0, 1, 200])
+def test_per_object_windows_give_what_full_image_masks_give(min_pixels):
+    """The one-pass windows of extract_objects: the same points (same order), colours, boxes,
+    crops and masks as comparing the whole image per instance, for objects cut by the image
+    border, with holes in the depth and ids that are missing."""
+    rng = np.random.default_rng(3)
+    h, w = 120, 160
+    inst = np.zeros((h, w), np.uint16)
+    inst[0:40, 0:50] = 3  # in the corner: the crop is clipped
+    inst[30:90, 100:160] = 7  # on the right border, overlapping 3's rows
+    inst[60:120, 20:70] = 12  # on the bottom border
+    inst[50:58, 75:80] = 9  # small: 40 pixels
+    blob = rng.random((h, w)) < 0.3
+    inst[blob & (inst == 12)] = 5  # scattered pixels of another id inside 12's box
+    depth = rng.uniform(0.5, 4.0, (h, w)).astype(np.float32)
+    depth[rng.random((h, w)) < 0.1] = 0.0  # holes
+    rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    pose = np.eye(4)
+    pose[:3, 3] = (1.0, 2.0, 0.5)
+    got = extract_objects(rgb, depth, inst, CAM.k, pose, min_pixels=min_pixels, min_points=1)
+    want = _full_image_objects(rgb, depth, inst, CAM.k, pose, min_pixels, min_points=1)
+    assert [o.instance_id for o in got] == [w_[0] for w_ in want]
+    assert {o.instance_id for o in got} >= ({3, 7, 12} if min_pixels == 200 else {3, 5, 7, 9, 12})
+    for o, (_, bbox, points, colors, mask, crop_rgb, crop_depth, n_pix) in zip(got, want,
+                                                                                 strict=True):
+        assert o.bbox == bbox and o.pixel_count == n_pix
+        np.testing.assert_array_equal(o.points, points)
+        np.testing.assert_array_equal(o.colors, colors.astype(np.float32))
+        np.testing.assert_array_equal(o.mask, mask)
+        np.testing.assert_array_equal(o.rgb, crop_rgb)
+        np.testing.assert_array_equal(o.depth, crop_depth)
+
+
 def test_crops_are_framed_like_the_reid_export(scene):
     boxes, _, q_pose, _ = scene
     rgb, depth, inst = render_boxes(boxes, CAM, q_pose)
