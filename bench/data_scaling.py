@@ -141,11 +141,11 @@ def corpus_finished(out: Path, scenes: int, seed: int, args: argparse.Namespace)
             and all(e.get("status") == "complete" for e in entries))
 
 
-def build_corpus(out: Path, scenes: int, seed: int, args: argparse.Namespace) -> float:
-    """`simgen build --preset reid --scenes N`, resumed when the corpus is already there; a
-    finished one is kept (0 s)."""
+def build_corpus(out: Path, scenes: int, seed: int, args: argparse.Namespace) -> float | None:
+    """`simgen build --preset reid --scenes N`, resumed when the corpus is already there; its
+    seconds, or None for a finished one, kept as it is."""
     if corpus_finished(out, scenes, seed, args):
-        return 0.0
+        return None
     cmd = [sys.executable, "-m", "simgen.cli", "build", "--preset", "reid", "--scenes",
            str(scenes), "--seed", str(seed), "--frames", str(args.frames), "--size", args.size,
            "--out", str(out), "--quiet"]
@@ -240,8 +240,8 @@ def format_report(results: list[SizeResult], colorhist: tuple[float, float], tim
         f"{setup['size']}); test scenes: the same preset, seeds {TEST_SEED}.."
         f"{TEST_SEED + setup['test_scenes'] - 1}, "
         f"never trained on: query {setup['query']} crops, gallery {setup['gallery']}. Every size "
-        f"trains `tiny` {setup['budget']} (batches of {setup['batch']} crops), seed 0, the last "
-        "checkpoint.",
+        f"trains `tiny` {setup['budget']}, in batches of {setup['batch']} crops, seed 0, and is "
+        "tested with its last checkpoint.",
         "",
         "| training scenes | identities | crops | epochs | steps | RGB-D mAP | colour-only mAP "
         "| depth-only mAP | RGB-D rank-1 | train (s) | test (s) |",
@@ -261,7 +261,8 @@ def format_report(results: list[SizeResult], colorhist: tuple[float, float], tim
         "",
         "| step | seconds |",
         "| --- | ---: |",
-        *[f"| {name} | {seconds:.0f} |" for name, seconds in timings.items()],
+        *[f"| {name} | " + ("kept from an earlier run" if seconds is None else f"{seconds:.0f}")
+          + " |" for name, seconds in timings.items()],
         "",
     ]
     return "\n".join(lines)
