@@ -67,17 +67,24 @@ def test_exact_depth_and_masks_are_the_ideal_builds_byte_for_byte(builds, name):
 def test_sensor_depth_is_the_exact_depth_plus_the_models_noise(builds):
     """kinect_v1's depth differs from the exact depth by about its noise curve where both read,
     and it reads nothing outside its range."""
+    from scipy.ndimage import maximum_filter, minimum_filter
+
     seq = open_scene(builds["kinect_v1"]).sequence("seq_00")
     model = get_sensor("kinect_v1").depth
     errors, z_all = [], []
     for i in range(len(seq)):
         exact, noisy = seq.depth_gt(i), seq.depth(i)
-        both = (exact > 0) & (noisy > 0)
+        # lateral jitter at edges moves pixels to another surface: judge the axial noise away
+        # from depth edges (no jump over 5 cm within a pixel, no missing reading next to it)
+        filled = np.where(exact > 0, exact, np.inf)
+        smooth = (maximum_filter(filled, size=3) - minimum_filter(filled, size=3)) < 0.05
+        both = (exact > 0) & (noisy > 0) & smooth
         errors.append((noisy - exact)[both])
         z_all.append(exact[both])
         assert np.all((noisy[noisy > 0] >= model.min_range_m) & (noisy[noisy > 0] <= model.max_range_m))
     err, z = np.concatenate(errors), np.concatenate(z_all)
-    # lateral jitter at edges moves some pixels to another surface: judge the bulk by the MAD
+    assert len(err) > 1000
+    # and the bulk by the MAD (a few pixels still jump)
     mad_sigma = 1.4826 * np.median(np.abs(err - np.median(err)))
     expected = np.median(model.axial_sigma_m(z))
     assert 0.5 * expected < mad_sigma < 2.0 * expected
