@@ -21,6 +21,8 @@ case, so a run gives the same bits with one thread or two (tests/test_dator_trai
 
 from __future__ import annotations
 
+import signal
+import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import nullcontext
@@ -117,19 +119,41 @@ def serial_step(model, batch: TrainBatch, optimizer, scheduler, config: DatorCon
 
 
 class PathThreads:
-    """A worker thread for the RGB encoder and the next batch (see the module doc)."""
+    """A worker thread for the RGB encoder and the next batch (see the module doc).
+
+    Ctrl-C is held while a step runs and raised as KeyboardInterrupt when the next one starts:
+    an interrupt inside the two threads' autograd work (the calling thread's backward beside
+    the worker's) could leave the worker waiting, and the exit waits for the worker."""
 
     def __init__(self) -> None:
         self.pool: ThreadPoolExecutor | None = None
+        self.interrupted = False
+        self._previous_handler = None
 
     def __enter__(self) -> PathThreads:
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dator-rgb")
+        if threading.current_thread() is threading.main_thread():
+            self._previous_handler = signal.signal(signal.SIGINT, self._hold_interrupt)
         return self
 
     def __exit__(self, *exc) -> None:
         assert self.pool is not None
+        if self._previous_handler is not None:
+            signal.signal(signal.SIGINT, self._previous_handler)
+            self._previous_handler = None
         self.pool.shutdown(wait=True, cancel_futures=True)
         self.pool = None
+        if exc[0] is None:
+            self.check_interrupt()  # Ctrl-C during the last step still ends in an interrupt
+
+    def _hold_interrupt(self, signum, frame) -> None:
+        self.interrupted = True
+
+    def check_interrupt(self) -> None:
+        """KeyboardInterrupt if Ctrl-C came since the last step began."""
+        if self.interrupted:
+            self.interrupted = False
+            raise KeyboardInterrupt
 
     def submit(self, fn: Callable, *args) -> Future:
         assert self.pool is not None, "use PathThreads as a context manager"
@@ -139,6 +163,7 @@ class PathThreads:
              prefetch: Callable[[], TrainBatch] | None = None
              ) -> tuple[list[float], Future | None]:
         """serial_step's result, computed in two threads; and the future of prefetch()."""
+        self.check_interrupt()
         tensors = _tensors(batch, device)
         rgb, depth, keep_rgb, keep_depth, _ = tensors
         optimizer.zero_grad(set_to_none=True)

@@ -342,3 +342,23 @@ def test_suite_dator_fields_are_the_train_options():
         same = {k: v for k, v in train[f.name].items() if k != "flag"}
         assert dict(f.metadata) == same, f.name
     assert DatorSpec() == DatorSpec(config="tiny", epochs=None, max_steps=None, seed=0, threads=1)
+
+
+def test_path_threads_hold_ctrl_c_until_the_next_step():
+    """Ctrl-C inside a two-thread step is raised when the next step begins (never inside the
+    threads' autograd work), and the previous SIGINT handler is back afterwards."""
+    from dator.step import PathThreads
+
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        with PathThreads() as paths:
+            os.kill(os.getpid(), signal.SIGINT)  # arrives "during a step": held
+            time.sleep(0.05)
+            assert paths.interrupted
+            paths.check_interrupt()  # what the next step does first
+    assert signal.getsignal(signal.SIGINT) is before
+    with pytest.raises(KeyboardInterrupt):  # held through the last step: raised at the end
+        with PathThreads():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+    assert signal.getsignal(signal.SIGINT) is before
