@@ -38,8 +38,10 @@ def enumeration_bound(max_detections: int, top_m: int, min_size: int, max_size: 
 
 def stage_folder(cache: Path, name: str) -> Path:
     """The finished stage folder cache/NAME-KEY (UserError when there is none, or several)."""
+    from eval.bench.cache import STAGE_MARKER
+
     found = [p for p in cache.glob(f"{name}-*")
-             if p.name[len(name) + 1:].isalnum() and (p / ".bench-stage.json").is_file()]
+             if p.name[len(name) + 1:].isalnum() and (p / STAGE_MARKER).is_file()]
     if len(found) != 1:
         raise UserError(f"{cache}: expected one finished stage {name}-KEY, found {len(found)} "
                         "(run simgen bench --suite SUITE --out RUN first)")

@@ -235,23 +235,32 @@ float_text = st.one_of(flag_text, st.floats(allow_nan=True, allow_infinity=True,
                        st.sampled_from(["1e-9", "3.2", "0.0", "-0.5", "1e308", "NaN"]))
 
 
+def _parsed_or_refused(argv: list[str], flags: dict, capsys, convert):
+    """(args, convert(args)) for `simgen ARGV FLAGS...`, or None once the refusal is checked:
+    exit 2 with one line on stderr, or a one-line UserError naming one of `flags`."""
+    argv = argv + [f"{flag}={value}" for flag, value in flags.items()]
+    try:
+        args = make_parser().parse_args(argv)
+        return args, convert(args)
+    except SystemExit as exc:
+        assert exc.code == 2
+        assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    except UserError as exc:
+        assert "\n" not in str(exc) and re.match(r"^--[a-z-]+\b", str(exc)), str(exc)
+        assert str(exc).split(":")[0] in flags, (str(exc), flags)
+    return None
+
+
 @FUZZ
 @given(flags=st.dictionaries(st.sampled_from(LOCALIZE_FLAGS), float_text, min_size=1, max_size=6))
 def test_localize_flags_are_accepted_in_range_or_refused_in_one_line(tmp_path, capsys, flags):
     """`simgen localize`'s flag parsing and options_from_args, which run before the dataset is
     read: in-range, finite options or exit 2 with one line naming the flag."""
     argv = ["localize", str(tmp_path / "scene"), "--out", str(tmp_path / "loc")]
-    argv += [f"{flag}={value}" for flag, value in flags.items()]
-    try:
-        options = options_from_args(make_parser().parse_args(argv))
-    except SystemExit as exc:
-        assert exc.code == 2
-        assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    parsed = _parsed_or_refused(argv, flags, capsys, options_from_args)
+    if parsed is None:
         return
-    except UserError as exc:
-        assert "\n" not in str(exc) and re.match(r"^--[a-z-]+\b", str(exc)), str(exc)
-        assert str(exc).split(":")[0] in flags, (str(exc), flags)
-        return
+    _, options = parsed
     assert all(math.isfinite(v) for v in _numbers(options)), options
     assert options.map_every >= 1 and options.query_every >= 1
     assert 0 < options.te_threshold <= 1000 and 0 < options.re_threshold <= math.pi
@@ -272,18 +281,10 @@ def test_reid_flags_are_accepted_in_range_or_refused_in_one_line(tmp_path, capsy
     from simgen.reid_export import SEED_RANGE, ReidExportConfig, config_from_args
 
     argv = ["reid", str(tmp_path / "scene"), "--out", str(tmp_path / "R")]
-    argv += [f"{flag}={value}" for flag, value in flags.items()]
-    try:
-        args = make_parser().parse_args(argv)
-        config = config_from_args(args)
-    except SystemExit as exc:
-        assert exc.code == 2
-        assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    parsed = _parsed_or_refused(argv, flags, capsys, config_from_args)
+    if parsed is None:
         return
-    except UserError as exc:
-        assert "\n" not in str(exc) and re.match(r"^--[a-z-]+\b", str(exc)), str(exc)
-        assert str(exc).split(":")[0] in flags, (str(exc), flags)
-        return
+    args, config = parsed
     assert all(math.isfinite(v) for v in _numbers(config)), config
     for f in dataclasses.fields(ReidExportConfig):
         if "range" in f.metadata:
