@@ -28,7 +28,6 @@ from simgen.scene import Instance
 DROP_HEIGHT = 0.03  # metres above the support at which small objects start to fall
 SURFACE_MARGIN = 0.02  # metres kept free along the edges of a top
 GAP = 0.01  # metres between the world boxes of neighbouring objects on supports
-SURFACE_NAMES = ("top",)
 
 
 @dataclass
@@ -99,6 +98,7 @@ class Surface:
     z: float
     pose: np.ndarray  # support object-to-world
     region: Polygon  # usable area, support frame
+    headroom: float = float("inf")  # free height above the surface (to the shelf board above)
 
     @property
     def rect(self) -> tuple[float, float, float, float]:
@@ -119,17 +119,49 @@ class Surface:
 
 
 def surfaces_of(inst: Instance, mesh: trimesh.Trimesh) -> dict[str, Surface]:
-    """The named surfaces of an instance (`mesh`: its mesh in its own frame); empty when others
-    cannot stand on it. Only instances standing on the floor carry others (settling keeps them
+    """The named surfaces of an instance (`mesh`: its mesh in its own frame): its top where the
+    model is a support, and the model's ledges (shelf boards, a seat); empty when others cannot
+    stand on it. Only instances standing on the floor carry others (settling keeps them
     static)."""
+    if inst.support is not None:
+        return {}
     spec = catalog.get_model(inst.model)
-    if spec.support_height is None or inst.support is not None:
-        return {}
-    height = catalog.instance_support_height(spec, catalog.Variation.from_dict(inst.variation))
-    region = top_polygon(mesh, height)
-    if region.is_empty:
-        return {}
-    return {"top": Surface(inst.id, "top", float(inst.pose[2, 3] + height), inst.pose, region)}
+    variation = catalog.Variation.from_dict(inst.variation)
+    out = {}
+    if spec.support_height is not None:
+        height = catalog.instance_support_height(spec, variation)
+        region = top_polygon(mesh, height)
+        if not region.is_empty:
+            out["top"] = Surface(inst.id, "top", float(inst.pose[2, 3] + height), inst.pose,
+                                 region)
+    for ledge in catalog.instance_ledges(spec, variation):
+        region = box(*ledge.rect).buffer(-SURFACE_MARGIN)
+        if not region.is_empty:
+            out[ledge.name] = Surface(inst.id, ledge.name, float(inst.pose[2, 3] + ledge.z),
+                                      inst.pose, region, ledge.headroom)
+    return out
+
+
+def surfaces_named(surfaces: dict[str, Surface], kind: str) -> list[Surface]:
+    """The surfaces of one kind: `kind` itself ("top", "seat") and its numbered ones ("shelf"
+    gives shelf_0, shelf_1, ...), in the model's order."""
+    return [s for name, s in surfaces.items()
+            if name == kind or (name.startswith(kind + "_") and name[len(kind) + 1:].isdigit())]
+
+
+def surface_height(support: Instance, name: str) -> float:
+    """World z of the named surface of a support (supports stand upright on the floor)."""
+    spec = catalog.get_model(support.model)
+    variation = catalog.Variation.from_dict(support.variation)
+    if name == "top":
+        height = catalog.instance_support_height(spec, variation)
+        if height is None:
+            raise ValueError(f"{support.model!r} has no top that others stand on")
+        return float(support.pose[2, 3] + height)
+    for ledge in catalog.instance_ledges(spec, variation):
+        if ledge.name == name:
+            return float(support.pose[2, 3] + ledge.z)
+    raise ValueError(f"{support.model!r} has no surface {name!r}")
 
 
 def local_footprint(mesh: trimesh.Trimesh, x: float, y: float, yaw: float) -> Polygon:
@@ -146,6 +178,8 @@ def place_on_surface(surface: Surface, mesh: trimesh.Trimesh, candidates: Iterab
     itself excepted: its top is below the drop height)."""
     others = [p for p in others if p.instance.id != surface.support]
     boxes = [p.instance.aabb for p in others]
+    if mesh.bounds[1, 2] - mesh.bounds[0, 2] + DROP_HEIGHT + GAP > surface.headroom:
+        return None  # too tall to be dropped in under the board above
     for x, y, yaw in candidates:
         if not surface.region.contains(local_footprint(mesh, x, y, yaw)):
             continue

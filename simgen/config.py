@@ -41,6 +41,23 @@ def _furniture_classes() -> tuple[str, ...]:
     return catalog.classes()  # read now: user assets (simgen.assets) may have joined
 
 
+def surface_kinds(cls: str) -> set[str]:
+    """The kinds of surface that models of class `cls` offer to others: "top" for supports and
+    each ledge's kind ("shelf" for shelf_0, shelf_1, ...; "seat")."""
+    from simgen import catalog
+
+    kinds: set[str] = set()
+    if cls not in catalog.classes():  # the room program's check names an unknown class
+        return kinds
+    for spec in catalog.models_of(cls):
+        if spec.support_height is not None:
+            kinds.add("top")
+        for ledge in catalog.nominal(spec.name).ledges:
+            stem, _, number = ledge.name.rpartition("_")
+            kinds.add(stem if stem and number.isdigit() else ledge.name)
+    return kinds
+
+
 def _arrangements() -> tuple[str, ...]:
     return arrangement_names()
 
@@ -63,6 +80,8 @@ class FurnitureRule:
     count: tuple[int, int] = option((1, 1), range=(0, 64), help="min and max count")
     per: str | None = option(None, help="the count is per instance of this class")
     on: str | None = option(None, help="stand on instances of this class")
+    surface: str = option("top", help="which surface of the `on` class: top, shelf (any shelf "
+                                      "board, as bookshelves have) or seat (a sofa's)")
     models: int = option(1, range=(1, 64), help="distinct models of the class in the room")
     arrangement: str = option("auto", choices=_arrangements, kind="arrangement",
                               help=f"how the instances are placed ({arrangements_help()})")
@@ -77,6 +96,13 @@ class FurnitureRule:
                 and self.on is None):
             raise OptionError("arrangement", f"{self.arrangement!r} places on a support: give "
                                              "its class as `on`")
+        if self.surface != "top" and self.on is None:
+            raise OptionError("surface", f"{self.surface!r} is a surface of the `on` class: give "
+                                         "`on` too")
+        offered = surface_kinds(self.on) if self.on is not None else set()
+        if offered and self.surface not in offered:
+            raise OptionError("surface", f"{self.on!r} models offer no {self.surface!r} surface "
+                                         f"(they offer: {', '.join(sorted(offered))})")
         if self.on is not None and arrangement.kind in ("floor", "wall"):
             raise OptionError("arrangement", f"{self.arrangement!r} places on the {arrangement.kind}"
                                              f", not on {self.on!r}: use a surface arrangement")

@@ -22,6 +22,7 @@ from simgen.clutter import (
     fits_on_wall,
     footprint_of,
     place_on_surface,
+    surfaces_named,
     surfaces_of,
     wall_mounted_height,
     world_aabb,
@@ -127,11 +128,12 @@ class RoomFurnisher:
         return self.fits_floor(_upright_box(pose, size), 0.0, size[2])
 
     def accept(self, model: catalog.ModelSpec, material: str, mesh: trimesh.Trimesh,
-               variation: dict, pose: np.ndarray, support: int | None = None) -> Placed:
+               variation: dict, pose: np.ndarray, on: Surface | None = None) -> Placed:
         fp, z0, z1 = footprint_of(mesh, pose)
         inst = Instance(self.next_id, model.cls, model.name, material, variation, self.room.id,
-                        pose, world_aabb(mesh, pose), support,
-                        CLASS_COLOURS.get(model.cls, CLUTTER_COLOUR))
+                        pose, world_aabb(mesh, pose), None if on is None else on.support,
+                        CLASS_COLOURS.get(model.cls, CLUTTER_COLOUR),
+                        None if on is None else on.name)
         self.next_id += 1
         placed = Placed(inst, fp, z0, z1, mesh.bounds.copy(), surfaces_of(inst, mesh))
         self.placed.append(placed)
@@ -246,24 +248,28 @@ class RoomFurnisher:
                     holder = self.seat_target.get(anchor.instance.id)
                 if holder is None or (rule.on is not None and holder.instance.cls != rule.on):
                     continue
-                surface = holder.surfaces.get("top")
-                if surface is None:
+                named = surfaces_named(holder.surfaces, rule.surface)
+                if not named:
                     continue
+                surface = named[0]
                 x, y, yaw = surface.to_local(anchor.instance.pose)
                 a = arr.Anchor(x, y, yaw, tuple(float(v) for v in np.max(
                     np.abs(anchor.local_bounds[:, :2]), axis=0)))
                 out += [(surface, a)] * self.draw_count(rule)
             return out
-        supports = [p for p in self.by_class.get(rule.on or "", []) if "top" in p.surfaces]
-        if not supports:
+        # Every surface of the rule's kind on every support, each drawn as often as the rest.
+        surfaces = [surface for p in self.by_class.get(rule.on or "", [])
+                    for surface in surfaces_named(p.surfaces, rule.surface)]
+        if not surfaces:
             return out
         if rule.per is not None:
-            for s in supports:
-                out += [(s.surfaces["top"], None)] * self.draw_count(rule)
+            for support in self.by_class.get(rule.on or "", []):
+                named = surfaces_named(support.surfaces, rule.surface)
+                out += [(named[int(self.rng.integers(len(named)))], None)
+                        for _ in range(self.draw_count(rule))] if named else []
         else:
             n = self.draw_count(rule, density)
-            out = [(supports[int(self.rng.integers(len(supports)))].surfaces["top"], None)
-                   for _ in range(n)]
+            out = [(surfaces[int(self.rng.integers(len(surfaces)))], None) for _ in range(n)]
         return out
 
     def apply_on(self, rule: FurnitureRule, choices, arrangement: arr.Arrangement,
@@ -277,7 +283,7 @@ class RoomFurnisher:
             pose = place_on_surface(surface, mesh, arrangement.poses(site, half, MAX_TRIES),
                                     self.placed)
             if pose is not None:
-                self.accept(model, material, mesh, variation, pose, support=surface.support)
+                self.accept(model, material, mesh, variation, pose, on=surface)
 
     def without_accessory(self, support: Placed) -> Placed:
         """A support that carries objects loses its own accessory (a mug or book modelled as

@@ -139,6 +139,7 @@ class Instance:
     aabb: tuple[tuple[float, float, float], tuple[float, float, float]] = ((0, 0, 0), (0, 0, 0))
     support: int | None = None  # instance id this object stands on
     colour: tuple[float, float, float] = (0.5, 0.5, 0.5)  # class display colour for previews
+    surface: str | None = None  # which surface of the support: "top", "shelf_<k>", "seat"
 
     def to_dict(self) -> dict:
         return {
@@ -146,7 +147,7 @@ class Instance:
             "variation": self.variation, "room": self.room,
             "pose": np.round(self.pose, 9).tolist(),
             "aabb": [list(map(float, self.aabb[0])), list(map(float, self.aabb[1]))],
-            "support": self.support, "colour": list(self.colour),
+            "support": self.support, "surface": self.surface, "colour": list(self.colour),
         }
 
     @classmethod
@@ -154,4 +155,5 @@ class Instance:
         return cls(d["id"], d["class"], d["model"], d["material"], d["variation"], d["room"],
                    np.array(d["pose"], dtype=float),
                    (tuple(d["aabb"][0]), tuple(d["aabb"][1])), d.get("support"),
-                   tuple(d.get("colour", (0.5, 0.5, 0.5))))
+                   tuple(d.get("colour", (0.5, 0.5, 0.5))),
+                   d.get("surface", None if d.get("support") is None else "top"))

@@ -1,6 +1,7 @@
 """Stage 3: physics. Objects placed on supports are dropped and simulated with pybullet until
-every one is at rest (mean linear and angular speeds over a window of steps below a threshold).
-Supports and floor are static; dynamic bodies are convex hulls of their meshes."""
+every one is at rest (mean linear and angular speeds over a window of steps below a threshold),
+one world per room. Supports (as the convex hulls of their parts) and the floor are static;
+dynamic bodies are convex hulls of their meshes."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from simgen import catalog
+from simgen.clutter import surface_height
 from simgen.geometry import make_pose, matrix_from_quat, quat_from_matrix
 from simgen.scene import Instance
 
@@ -38,13 +40,6 @@ def _add_static_box(p, client: int, lo, hi) -> int:
                                    physicsClientId=client)
     return p.createMultiBody(0, shape, basePosition=((hi + lo) / 2).tolist(),
                              physicsClientId=client)
-
-
-def support_top(inst: Instance) -> float:
-    """World z of the surface that objects stand on (supports stand upright on the floor)."""
-    spec = catalog.get_model(inst.model)
-    return float(inst.pose[2, 3] + catalog.instance_support_height(
-        spec, catalog.Variation.from_dict(inst.variation)))
 
 
 def _instance_mesh(inst: Instance):
@@ -97,27 +92,45 @@ def _mean_speed(before: np.ndarray, after: np.ndarray, seconds: float) -> float:
     return float(max(linear.max(), angular.max()) / seconds)
 
 
-def settle(instances: list[Instance], config: SettleConfig = SettleConfig()
-           ) -> tuple[list[Instance], SettleReport]:
-    """Final poses of the dynamic instances (those with a support); others are unchanged."""
-    p = import_pybullet()
+def _add_support(p, client: int, inst: Instance) -> None:
+    """A support as static convex hulls of its parts (boards, sides, the books of a bookshelf):
+    what stands inside it (on a shelf board, a sofa's seat) touches the parts it would touch."""
+    spec = catalog.get_model(inst.model)
+    parts = catalog.build_parts(spec, inst.material, catalog.Variation.from_dict(inst.variation))
+    quat = quat_from_matrix(inst.pose[:3, :3]).tolist()
+    for part in parts:
+        extent = part.vertices.max(axis=0) - part.vertices.min(axis=0)
+        if extent.min() < 1e-3:  # a sticker or wear patch: flat on a face, nothing to hold
+            continue
+        shape = p.createCollisionShape(p.GEOM_MESH, vertices=part.vertices.tolist(),
+                                       physicsClientId=client)
+        p.createMultiBody(0, shape, basePosition=inst.pose[:3, 3].tolist(),
+                          baseOrientation=quat, physicsClientId=client)
 
-    dynamic = [i for i in instances if i.support is not None]
-    if not dynamic:
-        return instances, SettleReport(0, True, ())
+
+def _room_groups(instances: list[Instance]) -> dict[int, list[Instance]]:
+    """The instances that settle together, by the room of their support: each room is its own
+    world, so the cost grows with the rooms (a contact never crosses a wall)."""
+    by_id = {i.id: i for i in instances}
+    groups: dict[int, list[Instance]] = {}
+    for inst in instances:
+        if inst.support is not None:
+            groups.setdefault(by_id[inst.support].room, []).append(inst)
+    return dict(sorted(groups.items()))
+
+
+def _settle_world(dynamic: list[Instance], supports: list[Instance], config: SettleConfig
+                  ) -> tuple[dict[int, np.ndarray], int, bool]:
+    """Final poses (by instance id) of `dynamic`, dropped onto `supports` and the floor in one
+    pybullet world; the steps taken and whether every body came to rest."""
+    p = import_pybullet()
     client = p.connect(p.DIRECT)
     try:
         p.setGravity(0, 0, -9.81, physicsClientId=client)
         p.setTimeStep(TIME_STEP, physicsClientId=client)
         _add_static_box(p, client, (-1e3, -1e3, -0.1), (1e3, 1e3, 0.0))  # floor
-        # A support is a static box up to its top surface: only the top is ever touched by
-        # what falls (its accessories, a mug or a book, are ignored by physics).
-        support_ids = {d.support for d in dynamic}
-        tops = {}
-        for inst in instances:
-            if inst.support is None and inst.id in support_ids:
-                tops[inst.id] = support_top(inst)
-                _add_static_box(p, client, inst.aabb[0], (*inst.aabb[1][:2], tops[inst.id]))
+        for inst in supports:
+            _add_support(p, client, inst)
         bodies = {}
         for inst in dynamic:
             mesh = _instance_mesh(inst)
@@ -143,24 +156,40 @@ def settle(instances: list[Instance], config: SettleConfig = SettleConfig()
                 < config.speed_threshold
             calm_windows = calm_windows + 1 if calm else 0
             previous = current
-        settled = calm_windows >= 2
-        out, dropped = [], []
-        for inst in instances:
-            if inst.id not in bodies:
-                out.append(inst)
-                continue
-            body, com = bodies[inst.id]
+        poses = {}
+        for inst_id, (body, com) in bodies.items():
             pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=client)
             com_pose = make_pose(matrix_from_quat(np.array(quat)), np.array(pos))
-            pose = com_pose @ make_pose(np.eye(3), -com)
-            if pose[2, 3] < tops[inst.support] - config.fell_tolerance:
-                dropped.append(inst.id)
-                continue
-            mesh = _instance_mesh(inst)
-            v = mesh.vertices @ pose[:3, :3].T + pose[:3, 3]
-            aabb = (tuple(map(float, v.min(0))), tuple(map(float, v.max(0))))
-            out.append(Instance(inst.id, inst.cls, inst.model, inst.material, inst.variation,
-                                inst.room, pose, aabb, inst.support, inst.colour))
-        return out, SettleReport(steps, settled, tuple(dropped))
+            poses[inst_id] = com_pose @ make_pose(np.eye(3), -com)
+        return poses, steps, calm_windows >= 2
     finally:
         p.disconnect(client)
+
+
+def settle(instances: list[Instance], config: SettleConfig = SettleConfig()
+           ) -> tuple[list[Instance], SettleReport]:
+    """Final poses of the dynamic instances (those with a support); others are unchanged.
+    Each room settles in its own world (SettleReport.steps: the most any room took)."""
+    by_id = {i.id: i for i in instances}
+    poses: dict[int, np.ndarray] = {}
+    steps, settled = 0, True
+    for group in _room_groups(instances).values():
+        supports = [by_id[k] for k in sorted({i.support for i in group})]
+        room_poses, room_steps, room_settled = _settle_world(group, supports, config)
+        poses.update(room_poses)
+        steps, settled = max(steps, room_steps), settled and room_settled
+    out, dropped = [], []
+    for inst in instances:
+        if inst.id not in poses:
+            out.append(inst)
+            continue
+        pose = poses[inst.id]
+        if pose[2, 3] < surface_height(by_id[inst.support], inst.surface or "top") \
+                - config.fell_tolerance:
+            dropped.append(inst.id)
+            continue
+        v = _instance_mesh(inst).vertices @ pose[:3, :3].T + pose[:3, 3]
+        aabb = (tuple(map(float, v.min(0))), tuple(map(float, v.max(0))))
+        out.append(Instance(inst.id, inst.cls, inst.model, inst.material, inst.variation,
+                            inst.room, pose, aabb, inst.support, inst.colour, inst.surface))
+    return out, SettleReport(steps, settled, tuple(dropped))

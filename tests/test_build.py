@@ -8,16 +8,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scene_checks import interpenetrations, resting_errors
 
 from simgen import build as build_mod
-from simgen import catalog
 from simgen.build import build, generate_scene
 from simgen.config import BuildOptions, load_preset
 from simgen.dataset import open_scene
-from simgen.furnish import footprint_of
 from simgen.geometry import backproject
 from simgen.layout import is_connected
-from simgen.settle import support_top
 
 SMALL = BuildOptions(rooms=2, seed=3, sequences=2, frames=16, width=160, height=120, workers=1)
 
@@ -142,34 +140,13 @@ def test_trajectories_keep_the_safety_margin(default_scene):
 
 
 def test_no_two_instances_interpenetrate(default_scene):
-    meshes = {i.id: catalog.build_mesh(catalog.get_model(i.model), i.material,
-                                       catalog.Variation.from_dict(i.variation))
-              for i in default_scene.instances}
-    shapes = {i.id: footprint_of(meshes[i.id], i.pose) for i in default_scene.instances}
-    tilted = {i.id for i in default_scene.instances if abs(i.pose[2, 2] - 1) > 1e-6}
-    insts = default_scene.instances
-    for a_i, a in enumerate(insts):
-        for b in insts[a_i + 1:]:
-            if a.id in tilted or b.id in tilted:  # settled objects: compare world boxes
-                lo = np.maximum(a.aabb[0], b.aabb[0])
-                hi = np.minimum(a.aabb[1], b.aabb[1])
-                overlap = np.clip(hi - lo, 0, None)
-                assert overlap.min() < 0.005, (a.id, b.id)
-                continue
-            (fa, za0, za1), (fb, zb0, zb1) = shapes[a.id], shapes[b.id]
-            z_overlap = min(za1, zb1) - max(za0, zb0)
-            if z_overlap > 0.005:
-                assert fa.intersection(fb).area < 1e-4, (a.cls, a.id, b.cls, b.id)
+    assert interpenetrations(default_scene.instances) == []
 
 
 def test_settled_objects_rest_on_their_support(default_scene):
-    by_id = {i.id: i for i in default_scene.instances}
-    on_top = [i for i in default_scene.instances if i.support is not None]
-    assert on_top, "the default scene puts monitors on desks"
+    assert any(i.support is not None for i in default_scene.instances), "monitors on desks"
     assert default_scene.settle_report["settled"]
-    for inst in on_top:
-        top = support_top(by_id[inst.support])
-        assert abs(inst.aabb[0][2] - top) < 0.01, (inst.cls, inst.aabb[0][2], top)
+    assert resting_errors(default_scene.instances) == []
 
 
 def test_same_seed_same_bytes_other_seed_differs(tmp_path):

@@ -12,15 +12,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from scene_checks import interpenetrations, resting_errors
 from shapely.geometry import Point, box
 
 from simgen import catalog
 from simgen.build import build, generate_scene
-from simgen.clutter import boxes_clear, footprint_of, surfaces_of, top_polygon
+from simgen.clutter import boxes_clear, surface_height, surfaces_of, top_polygon
 from simgen.config import BuildOptions, load_preset
 from simgen.furnish import door_keepouts
 from simgen.scene import Instance
-from simgen.settle import centre_of_mass, settle, support_top
+from simgen.settle import centre_of_mass, settle
 
 
 def _box_mesh(lo, hi) -> trimesh.Trimesh:
@@ -114,7 +115,7 @@ def test_dropped_objects_land_upright_on_the_top(model):
     inst = out[1]
     tilt = np.degrees(np.arccos(np.clip(inst.pose[2, 2], -1.0, 1.0)))
     assert tilt < 1.0, tilt
-    assert abs(inst.aabb[0][2] - support_top(out[0])) < 0.01
+    assert abs(inst.aabb[0][2] - surface_height(out[0], "top")) < 0.01
     assert np.hypot(*(inst.pose[:2, 3] - (0.2, 0.0))) < 0.01  # dropped straight down
 
 
@@ -144,9 +145,9 @@ def test_supported_objects_rest_on_their_support_inside_its_top(office):
     by_id = {i.id: i for i in office.instances}
     supported = [i for i in office.instances if i.support is not None]
     assert len(supported) >= 20
+    assert resting_errors(office.instances) == []
     for inst in supported:
         support = by_id[inst.support]
-        assert abs(inst.aabb[0][2] - support_top(support)) < 0.01, inst.model
         local = np.linalg.inv(support.pose) @ inst.pose
         spec = catalog.get_model(support.model)
         w, d, _ = catalog.instance_size(spec, catalog.Variation.from_dict(support.variation))
@@ -163,21 +164,7 @@ def test_every_instance_is_inside_its_room(office):
 
 
 def test_no_two_instances_interpenetrate(office):
-    """Oriented boxes of upright pairs, world boxes where one is tilted (as test_build checks)."""
-    meshes = {i.id: catalog.build_mesh(catalog.get_model(i.model), i.material,
-                                       catalog.Variation.from_dict(i.variation))
-              for i in office.instances}
-    shapes = {i.id: footprint_of(meshes[i.id], i.pose) for i in office.instances}
-    insts = office.instances
-    for k, a in enumerate(insts):
-        for b in insts[k + 1:]:
-            if abs(a.pose[2, 2] - 1) > 1e-6 or abs(b.pose[2, 2] - 1) > 1e-6:
-                overlap = np.minimum(a.aabb[1], b.aabb[1]) - np.maximum(a.aabb[0], b.aabb[0])
-                assert overlap.min() < 0.005, (a.model, b.model)
-                continue
-            (fa, za0, za1), (fb, zb0, zb1) = shapes[a.id], shapes[b.id]
-            if min(za1, zb1) - max(za0, zb0) > 0.005:
-                assert fa.intersection(fb).area < 1e-4, (a.model, a.id, b.model, b.id)
+    assert interpenetrations(office.instances) == []
 
 
 def test_wall_items_hang_flush_at_their_height_clear_of_doors(office):

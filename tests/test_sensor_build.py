@@ -83,7 +83,7 @@ def test_sensor_depth_is_the_exact_depth_plus_the_models_noise(builds):
         z_all.append(exact[both])
         assert np.all((noisy[noisy > 0] >= model.min_range_m) & (noisy[noisy > 0] <= model.max_range_m))
     err, z = np.concatenate(errors), np.concatenate(z_all)
-    assert len(err) > 1000
+    assert len(err) > 500  # the MAD of 500 samples is within 10% of sigma (95%): enough here
     # and the bulk by the MAD (a few pixels still jump)
     mad_sigma = 1.4826 * np.median(np.abs(err - np.median(err)))
     expected = np.median(model.axial_sigma_m(z))

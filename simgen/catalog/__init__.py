@@ -28,6 +28,7 @@ from simgen.catalog.build import (
     UNSHIFTED_ROLES,
     build_mesh,
     build_parts,
+    instance_ledges,
     instance_size,
     instance_support_height,
 )
@@ -62,6 +63,6 @@ __all__ = [
     "CLASSES", "FAMILIES", "KIND_PROBABILITY", "MAX_COLOUR_SHIFT", "MAX_SCALE_CHANGE",
     "MAX_WEAR_PATCHES", "PLACEMENTS", "RGB", "UNSHIFTED_ROLES", "Material", "ModelSpec", "Part",
     "Variation", "Vec3", "all_models", "build_mesh", "build_parts", "classes", "design_size",
-    "get_model", "instance_size", "instance_support_height", "list_models", "model", "models_of",
-    "nominal", "sample_variation",
+    "get_model", "instance_ledges", "instance_size", "instance_support_height", "list_models",
+    "model", "models_of", "nominal", "sample_variation",
 ]

@@ -9,7 +9,7 @@ import trimesh
 from simgen.catalog import registry
 from simgen.catalog.model import RGB, Material, ModelSpec, Part, Variation, Vec3
 from simgen.catalog.palette import clip_rgb
-from simgen.catalog.shapes import Assembly, Shape
+from simgen.catalog.shapes import Assembly, Ledge, Shape
 from simgen.catalog.variation import decorations
 
 # A screen is dark glass and a bulb is light: neither takes the instance's palette shift.
@@ -25,6 +25,20 @@ def instance_support_height(model: ModelSpec, variation: Variation) -> float | N
     if model.support_height is None:
         return None
     return model.support_height * variation.scale[2]
+
+
+def instance_ledges(model: ModelSpec, variation: Variation) -> tuple[Ledge, ...]:
+    """The model's inner surfaces (shelf boards, a seat) fitted to the instance's size, in its
+    frame."""
+    design = registry.nominal(model.name)
+    if not design.ledges:
+        return ()
+    (ox, oy, oz), (gx, gy, gz) = _fit(design, instance_size(model, variation))
+    return tuple(Ledge(ledge.name, float((ledge.z - oz) * gz),
+                       (float((ledge.rect[0] - ox) * gx), float((ledge.rect[1] - oy) * gy),
+                        float((ledge.rect[2] - ox) * gx), float((ledge.rect[3] - oy) * gy)),
+                       float(ledge.headroom * gz))
+                 for ledge in design.ledges)
 
 
 def _fit(design: Assembly, target: Vec3) -> tuple[np.ndarray, np.ndarray]:

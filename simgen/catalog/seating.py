@@ -36,6 +36,7 @@ from simgen.catalog.shapes import (
     PLUS_Y,
     PLUS_Z,
     Assembly,
+    Ledge,
     Rest,
     Shape,
     box,
@@ -269,8 +270,10 @@ def _sofa(w: float, seats: int) -> Assembly:
                      (cushion_w / 2 - 0.06, 0.12)),
     }
     rest = Rest((0, 0.12, 0.43), (inner / 2 - 0.08, 0.12))
+    seat = Ledge("seat", 0.43, (-inner / 2, back_front + 0.14, inner / 2, d / 2), h - 0.43)
     return Assembly(tuple(shapes), panels,
-                    {"cushion": partial(cushion_on, rest), "book": partial(book_on, rest)})
+                    {"cushion": partial(cushion_on, rest), "book": partial(book_on, rest)},
+                    (seat,))
 
 
 @model("sofa/armchair", placement="wall", mass=25.0, materials=SOFA_MATERIALS,

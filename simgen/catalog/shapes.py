@@ -234,11 +234,25 @@ class Rest:
 AccessoryMaker = Callable[[np.random.Generator], list[Shape]]
 
 
+@dataclass(frozen=True)
+class Ledge:
+    """A surface inside a model that others may stand on (a shelf board, a sofa's seat), besides
+    its top: `name` (unique in the model, "<kind>_<k>" or "<kind>"), the height z of the surface,
+    the free rectangle (x0, y0, x1, y1) on it that no part of the model covers, and the free
+    height above it (to the board above; the model's top where nothing is above)."""
+
+    name: str
+    z: float
+    rect: tuple[float, float, float, float]
+    headroom: float
+
+
 @dataclass(frozen=True, eq=False)
 class Assembly:
     shapes: tuple[Shape, ...]
     panels: Mapping[str, Panel]
     accessories: Mapping[str, AccessoryMaker] = field(default_factory=dict)
+    ledges: tuple[Ledge, ...] = ()
 
 
 def face(role: str, centre: Vec3, normal: Vec3, half: tuple[float, float],

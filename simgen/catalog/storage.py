@@ -22,7 +22,18 @@ from simgen.catalog.palette import (
     mat,
 )
 from simgen.catalog.registry import model
-from simgen.catalog.shapes import PLUS_X, PLUS_Y, PLUS_Z, Assembly, Rest, Shape, box, face, rod
+from simgen.catalog.shapes import (
+    PLUS_X,
+    PLUS_Y,
+    PLUS_Z,
+    Assembly,
+    Ledge,
+    Rest,
+    Shape,
+    box,
+    face,
+    rod,
+)
 
 BOOKSHELF_MATERIALS = (
     mat("white", frame=WHITE, back=OFF_WHITE),
@@ -84,15 +95,19 @@ def _bookshelf(w: float, d: float, h: float, levels: int, divider: bool) -> Asse
     gap_slots = [(len(bays) - 1, min(1, levels - 1)), (len(bays) - 1, levels - 1)]
     rng = np.random.default_rng(20240611)  # fixed: the books are part of the model design
     rests: list[Rest] = []
+    ledges: list[Ledge] = []
     for level, z in enumerate(level_z):
         for bay, (x0, x1) in enumerate(bays):
-            reserve = (x1 - x0) - 0.30 if (bay, level) in gap_slots else rng.uniform(0.7, 0.9) * (
+            reserve = (x1 - x0) - 0.30 if (bay, level) in gap_slots else rng.uniform(0.45, 0.75) * (
                 x1 - x0)
             fill_end = x0 + 0.005 + reserve
             shapes += _books_on_shelf(x0 + 0.005, fill_end, z, clearance, back_y, d - 0.06, rng)
             if (bay, level) in gap_slots:
                 rests.append(Rest(((fill_end + x1) / 2, -0.01, z),
                                   ((x1 - fill_end) / 2 - 0.02, (d - 0.02) / 2 - 0.03)))
+            # The board beside the books, from the back panel to the board's front edge.
+            ledges.append(Ledge(f"shelf_{len(ledges)}", z, (fill_end, back_y, x1, d / 2 - 0.02),
+                                clearance))
     panels = {
         "side": face("frame", (w / 2, 0, h / 2), PLUS_X, (d / 2 - 0.03, h / 2 - 0.1)),
         "plinth": face("frame", (0, d / 2 - 0.022, plinth / 2), PLUS_Y,
@@ -100,7 +115,8 @@ def _bookshelf(w: float, d: float, h: float, levels: int, divider: bool) -> Asse
         "top": face("frame", (0, 0, h), PLUS_Z, (inner_w / 2 - 0.02, d / 2 - 0.03)),
     }
     return Assembly(tuple(shapes), panels,
-                    {"book": partial(book_on, rests[0]), "mug": partial(mug_on, rests[-1])})
+                    {"book": partial(book_on, rests[0]), "mug": partial(mug_on, rests[-1])},
+                    tuple(ledges))
 
 
 @model("bookshelf/tall", placement="wall", mass=35.0, materials=BOOKSHELF_MATERIALS,
