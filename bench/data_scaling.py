@@ -32,25 +32,17 @@ import argparse
 import importlib.util
 import json
 import shutil
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from eval.entry import StepFailed, run_step
 from simgen.errors import UserError
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TEST_SEED = 1000
 MAX_SIZES = 8
-
-
-class StepFailed(UserError):
-    """A step's command failed; it has printed its own error, so this one prints nothing."""
-
-    def __init__(self, code: int) -> None:
-        super().__init__("")
-        self.exit_code = code
 
 
 @dataclass(frozen=True)
@@ -110,17 +102,6 @@ def plural(n: int, noun: str) -> str:
     return f"{n} {noun}" + ("" if n == 1 else "s")
 
 
-def run(cmd: list[str], quiet: bool) -> float:
-    """Run a step; its wall seconds."""
-    if not quiet:
-        print("$", " ".join(cmd), flush=True)
-    start = time.perf_counter()
-    code = subprocess.run(cmd).returncode
-    if code != 0:
-        raise StepFailed(code)
-    return time.perf_counter() - start
-
-
 def corpus_finished(out: Path, scenes: int, seed: int, args: argparse.Namespace) -> bool:
     """True when `out` is a finished corpus of these seeds, the reid preset, --frames and --size
     (an earlier run's, reused even when simgen has changed since: its scenes are what they are)."""
@@ -149,7 +130,7 @@ def build_corpus(out: Path, scenes: int, seed: int, args: argparse.Namespace) ->
     cmd = [sys.executable, "-m", "simgen.cli", "build", "--preset", "reid", "--scenes",
            str(scenes), "--seed", str(seed), "--frames", str(args.frames), "--size", args.size,
            "--out", str(out), "--quiet"]
-    return run(cmd + (["--resume"] if out.exists() else []), args.quiet)
+    return run_step(cmd + (["--resume"] if out.exists() else []), args.quiet)
 
 
 def scene_indices(meta: dict, corpus: Path) -> list[int]:
@@ -320,7 +301,7 @@ def measure(args: argparse.Namespace) -> int:
     sources = [str(p) for p in expand_corpora([test_corpus, train_corpus])]
     if not (export / "meta.json").is_file() or \
             [src["path"] for src in read_meta(export)["sources"]] != sources:
-        timings["export the ReID crops (simgen reid)"] = run(
+        timings["export the ReID crops (simgen reid)"] = run_step(
             [sys.executable, "-m", "simgen.cli", "reid", str(test_corpus), str(train_corpus),
              "--out", str(export), "--overwrite", "--quiet"], args.quiet)
 

@@ -13,30 +13,14 @@ bench/results/dator_table.md, checkpoints in WORK/dator_tiny/.
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import time
 from pathlib import Path
 
+from eval.entry import StepFailed, run_step
 from simgen.errors import UserError
 
 RESULTS = Path(__file__).resolve().parent / "results"
-
-
-class StepFailed(UserError):
-    """A step's command failed; it has printed its own error, so this one prints nothing."""
-
-    def __init__(self, code: int) -> None:
-        super().__init__("")
-        self.exit_code = code
-
-
-def run(cmd: list[str], quiet: bool) -> None:
-    if not quiet:
-        print("$", " ".join(cmd), flush=True)
-    code = subprocess.run(cmd).returncode
-    if code != 0:
-        raise StepFailed(code)
 
 
 def check_args(args: argparse.Namespace) -> None:
@@ -88,17 +72,17 @@ def make_set(args: argparse.Namespace) -> int:
     for seed in range(args.scenes):
         out = args.work / f"scene_{seed:02d}"
         if not out.exists():
-            run([*simgen, "build", "--preset", "reid", "--seed", str(seed), "--frames",
+            run_step([*simgen, "build", "--preset", "reid", "--seed", str(seed), "--frames",
                  str(args.frames), "--size", args.size, "--out", str(out), "--quiet"], args.quiet)
         scenes.append(str(out))
     t_build = time.perf_counter() - t0
     reid = args.work / "reid"
-    run([*simgen, "reid", *scenes, "--out", str(reid), "--overwrite", "--quiet"], args.quiet)
+    run_step([*simgen, "reid", *scenes, "--out", str(reid), "--overwrite", "--quiet"], args.quiet)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    run([sys.executable, str(Path(__file__).with_name("reid_baselines.py")), str(reid),
+    run_step([sys.executable, str(Path(__file__).with_name("reid_baselines.py")), str(reid),
          "--out", str(args.out), *(["--quiet"] if args.quiet else [])], args.quiet)
     if args.dator_table:
-        run([sys.executable, "-m", "eval.reid_table", str(reid), "--config", "tiny", "--out",
+        run_step([sys.executable, "-m", "eval.reid_table", str(reid), "--config", "tiny", "--out",
              str(RESULTS / "dator_table.md"), "--ckpt-dir", str(args.work / "dator_tiny")],
             args.quiet)
     print(f"scenes built in {t_build:.0f} s, total {time.perf_counter() - t0:.0f} s; "

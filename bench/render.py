@@ -30,15 +30,14 @@ import numpy as np
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-from simgen.api import build_options, with_sensor  # noqa: E402
+from simgen import api  # noqa: E402
+from simgen.api import with_sensor  # noqa: E402
 from simgen.build import (  # noqa: E402
-    camera_for,
     frame_time,
-    generate_scene,
     make_renderer,
     scene_to_dict,
 )
-from simgen.config import load_preset, parse_size  # noqa: E402
+from simgen.config import parse_size  # noqa: E402
 from simgen.geometry import CV_TO_GL  # noqa: E402
 from simgen.light import frame_lighting  # noqa: E402
 from simgen.render import _coloured_mesh, instance_mesh, room_structure_mesh  # noqa: E402
@@ -229,13 +228,10 @@ def main(argv: list[str] | None = None) -> int:
 def measure(args: argparse.Namespace) -> int:
     """The comparison; bad flags are a UserError before any work."""
     width, height = parse_size(args.size)
-    preset = load_preset("default")
-    opts = build_options(preset, rooms=args.rooms, seed=0, sequences=1, frames=args.frames,
-                         size=(width, height))
-    gen = generate_scene(preset, opts)
-    scene = scene_to_dict(gen, preset, opts)
-    camera = camera_for(opts, preset.trajectory.hfov_deg)
-    poses = gen.poses[0]
+    generated = api.generate_scene("default", rooms=args.rooms, seed=0, sequences=1,
+                                   frames=args.frames, size=(width, height))
+    preset, opts, gen = generated.preset, generated.options, generated.generated
+    scene, camera, poses = generated.data, generated.camera, gen.poses[0]
     profile = gen.sequences[0]["_profile"]
     latest: dict = {}
     renderers = {"simgen": simgen_renderer(scene, camera, profile, gen.lights, len(poses), latest)}

@@ -23,16 +23,13 @@ from pathlib import Path
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-from simgen.api import build_options  # noqa: E402
+from simgen import api  # noqa: E402
 from simgen.build import (  # noqa: E402
-    camera_for,
-    generate_scene,
     instances_from_dict,
     lights_from_dict,
     plan_from_dict,
-    scene_to_dict,
 )
-from simgen.config import load_preset, parse_size  # noqa: E402
+from simgen.config import parse_size  # noqa: E402
 from simgen.light import frame_lighting  # noqa: E402
 from simgen.render import SceneRenderer  # noqa: E402
 
@@ -95,13 +92,10 @@ def main(argv: list[str] | None = None) -> int:
 def measure(args: argparse.Namespace) -> int:
     """The comparison; bad flags are a UserError before any work."""
     width, height = parse_size(args.size)
-    preset = load_preset("default")
-    opts = build_options(preset, rooms=args.rooms, seed=0, sequences=1, frames=args.frames,
-                         size=(width, height))
-    gen = generate_scene(preset, opts)
-    scene = scene_to_dict(gen, preset, opts)
-    camera = camera_for(opts, preset.trajectory.hfov_deg)
-    poses = gen.poses[0]
+    generated = api.generate_scene("default", rooms=args.rooms, seed=0, sequences=1,
+                                   frames=args.frames, size=(width, height))
+    gen = generated.generated
+    scene, camera, poses = generated.data, generated.camera, gen.poses[0]
     profile = gen.sequences[0]["_profile"]
     lighting = [frame_lighting(profile, gen.lights, i, len(poses)) for i in range(len(poses))]
     colours = {t: (tuple(fc), tuple(wc)) for t, (fc, wc) in scene["room_colours"].items()}

@@ -1,11 +1,14 @@
-"""The tail every `main()` of a script shares: bad input is one line on stderr and its exit code.
+"""The tail every `main()` of a script shares: bad input is one line on stderr and its exit code;
+and the steps that scripts run as commands.
 
     return report_user_errors("reid_ties", lambda: run(args))
 """
 
 from __future__ import annotations
 
+import subprocess
 import sys
+import time
 from collections.abc import Callable
 
 from simgen.errors import UserError
@@ -28,3 +31,23 @@ def report_user_errors(prog: str, body: Callable[[], int | None]) -> int:
     except OSError as exc:
         print(f"{prog}: error: {describe_os_error(exc)}", file=sys.stderr)
         return 2
+
+
+class StepFailed(UserError):
+    """A step's command failed; it has printed its own error, so this one prints nothing."""
+
+    def __init__(self, code: int) -> None:
+        super().__init__("")
+        self.exit_code = code
+
+
+def run_step(cmd: list[str], quiet: bool) -> float:
+    """Run one step's command (echoed unless `quiet`); its wall seconds. StepFailed with the
+    command's exit code when it fails."""
+    if not quiet:
+        print("$", " ".join(cmd), flush=True)
+    start = time.perf_counter()
+    code = subprocess.run(cmd).returncode
+    if code != 0:
+        raise StepFailed(code)
+    return time.perf_counter() - start

@@ -150,13 +150,12 @@ def test_render_bench_reports_materials_and_sensor_models(tmp_path, monkeypatch,
         assert row in report
     capsys.readouterr()
 
-    from simgen.build import camera_for, generate_scene
-    from simgen.config import load_preset
+    from simgen import api
 
-    preset = load_preset("default")
-    opts = module.build_options(preset, rooms=1, seed=0, sequences=1, frames=2, size=(64, 48))
-    gen = generate_scene(preset, opts)
-    camera = camera_for(opts, preset.trajectory.hfov_deg)
+    generated = api.generate_scene("default", rooms=1, seed=0, sequences=1, frames=2,
+                                   size=(64, 48))
+    preset, opts, gen = generated.preset, generated.options, generated.generated
+    camera = generated.camera
     poses, profile = gen.poses[0], gen.sequences[0]["_profile"]
     scenes = {key: module.variant_scene(gen, preset, opts, **looks)
               for key, looks in module.LOOKS.items()}
