@@ -248,10 +248,11 @@ class RoomFurnisher:
                     holder = self.seat_target.get(anchor.instance.id)
                 if holder is None or (rule.on is not None and holder.instance.cls != rule.on):
                     continue
-                named = surfaces_named(holder.surfaces, rule.surface)
-                if not named:
+                # the surface the anchor stands on (a chair's table: its top), if of the kind
+                named = {s.name: s for s in surfaces_named(holder.surfaces, rule.surface)}
+                surface = named.get(anchor.instance.surface or "top")
+                if surface is None:
                     continue
-                surface = named[0]
                 x, y, yaw = surface.to_local(anchor.instance.pose)
                 a = arr.Anchor(x, y, yaw, tuple(float(v) for v in np.max(
                     np.abs(anchor.local_bounds[:, :2]), axis=0)))
@@ -265,8 +266,8 @@ class RoomFurnisher:
         if rule.per is not None:
             for support in self.by_class.get(rule.on or "", []):
                 named = surfaces_named(support.surfaces, rule.surface)
-                out += [(named[int(self.rng.integers(len(named)))], None)
-                        for _ in range(self.draw_count(rule))] if named else []
+                for _ in range(self.draw_count(rule) if named else 0):
+                    out.append((named[int(self.rng.integers(len(named)))], None))
         else:
             n = self.draw_count(rule, density)
             out = [(surfaces[int(self.rng.integers(len(surfaces)))], None) for _ in range(n)]
