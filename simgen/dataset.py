@@ -371,7 +371,7 @@ class SequenceWriter:
     def append_record(self, index: int, timestamp: float, pose: np.ndarray, info: dict) -> None:
         """frames.jsonl's line for a frame whose images are on disk."""
         record = {"index": index, "timestamp": round(timestamp, 6),
-                  "pose": np.round(pose, 9).tolist(), **info}
+                  "pose": pose.tolist(), **info}
         with open(self.folder / "frames.jsonl", "a") as f:
             f.write(json.dumps(record) + "\n")
 
@@ -480,11 +480,14 @@ def open_sequence(folder: Path) -> Sequence:
         raise UserError(f"sequence has no frames: {folder}")
     frames_path = folder / "frames.jsonl"
     frames = read_frames_jsonl(frames_path) if frames_path.is_file() else []
+    # frames.jsonl holds each pose exactly as rendered; groundtruth.txt the same to 9 decimals
+    poses = (np.array([f["pose"] for f in frames], dtype=float) if len(frames) == len(parsed)
+             else np.stack([p for _, p in parsed]))
     return Sequence(
         folder=folder,
         camera=camera,
         timestamps=np.array([t for t, _ in parsed]),
-        poses=np.stack([p for _, p in parsed]),
+        poses=poses,
         rgb_files=[name for _, name in rgb_rows],
         depth_files=[name for _, name in depth_rows],
         frames=frames,

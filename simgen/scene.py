@@ -145,7 +145,7 @@ class Instance:
         return {
             "id": self.id, "class": self.cls, "model": self.model, "material": self.material,
             "variation": self.variation, "room": self.room,
-            "pose": np.round(self.pose, 9).tolist(),
+            "pose": self.pose.tolist(),
             "aabb": [list(map(float, self.aabb[0])), list(map(float, self.aabb[1]))],
             "support": self.support, "surface": self.surface, "colour": list(self.colour),
         }

@@ -63,8 +63,24 @@ def test_generated_scene_renders_the_build_frames_byte_for_byte(scene, built):
 def test_loaded_scene_renders_its_own_frames(built):
     loaded = simgen.load_scene(built)
     assert loaded.sequence_names == ["seq_00"]
-    frame = loaded.render(loaded.poses(0)[1], loaded.lighting(0, 1))
-    assert_frame_equals_files(frame, built / "seq_00", 1)
+    for i in range(3):
+        frame = loaded.render(loaded.poses(0)[i], loaded.lighting(0, i))
+        assert_frame_equals_files(frame, built / "seq_00", i)
+
+
+def test_files_hold_the_poses_exactly_as_rendered(scene, built):
+    """frames.jsonl and scene.json keep every bit of the camera and instance poses (rounding
+    them had moved a pixel by one level when the scene was rendered again from the files);
+    groundtruth.txt holds the same poses to 9 decimals."""
+    loaded = simgen.load_scene(built)
+    np.testing.assert_array_equal(loaded.poses(0), scene.poses(0))
+    by_id = {i["id"]: np.array(i["pose"]) for i in loaded.data["instances"]}
+    for inst in scene.generated.instances:
+        np.testing.assert_array_equal(by_id[inst.id], inst.pose)
+    from simgen.dataset import read_groundtruth
+
+    tum = np.stack([p for _, p in read_groundtruth(built / "seq_00" / "groundtruth.txt")])
+    assert np.abs(tum - scene.poses(0)).max() < 1e-8
 
 
 def test_depth_of_a_wall_at_a_known_distance(scene):
