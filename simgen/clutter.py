@@ -145,8 +145,7 @@ def surfaces_of(inst: Instance, mesh: trimesh.Trimesh) -> dict[str, Surface]:
 def surfaces_named(surfaces: dict[str, Surface], kind: str) -> list[Surface]:
     """The surfaces of one kind: `kind` itself ("top", "seat") and its numbered ones ("shelf"
     gives shelf_0, shelf_1, ...), in the model's order."""
-    return [s for name, s in surfaces.items()
-            if name == kind or (name.startswith(kind + "_") and name[len(kind) + 1:].isdigit())]
+    return [s for name, s in surfaces.items() if catalog.surface_kind(name) == kind]
 
 
 def surface_height(support: Instance, name: str) -> float:

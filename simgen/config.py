@@ -52,9 +52,7 @@ def surface_kinds(cls: str) -> set[str]:
     for spec in catalog.models_of(cls):
         if spec.support_height is not None:
             kinds.add("top")
-        for ledge in catalog.nominal(spec.name).ledges:
-            stem, _, number = ledge.name.rpartition("_")
-            kinds.add(stem if stem and number.isdigit() else ledge.name)
+        kinds.update(catalog.surface_kind(ledge.name) for ledge in catalog.nominal(spec.name).ledges)
     return kinds
 
 

@@ -119,10 +119,11 @@ def _room_groups(instances: list[Instance]) -> dict[int, list[Instance]]:
     return dict(sorted(groups.items()))
 
 
-def _settle_world(dynamic: list[Instance], supports: list[Instance], config: SettleConfig
-                  ) -> tuple[dict[int, np.ndarray], int, bool]:
-    """Final poses (by instance id) of `dynamic`, dropped onto `supports` and the floor in one
-    pybullet world; the steps taken and whether every body came to rest."""
+def _settle_world(dynamic: list[Instance], meshes: dict, supports: list[Instance],
+                  config: SettleConfig) -> tuple[dict[int, np.ndarray], int, bool]:
+    """Final poses (by instance id) of `dynamic` (`meshes`: theirs, by id), dropped onto
+    `supports` and the floor in one pybullet world; the steps taken and whether every body came
+    to rest."""
     p = import_pybullet()
     client = p.connect(p.DIRECT)
     try:
@@ -133,7 +134,7 @@ def _settle_world(dynamic: list[Instance], supports: list[Instance], config: Set
             _add_support(p, client, inst)
         bodies = {}
         for inst in dynamic:
-            mesh = _instance_mesh(inst)
+            mesh = meshes[inst.id]
             com = centre_of_mass(mesh)
             shape = p.createCollisionShape(p.GEOM_MESH, vertices=(mesh.vertices - com).tolist(),
                                            physicsClientId=client)
@@ -171,11 +172,12 @@ def settle(instances: list[Instance], config: SettleConfig = SettleConfig()
     """Final poses of the dynamic instances (those with a support); others are unchanged.
     Each room settles in its own world (SettleReport.steps: the most any room took)."""
     by_id = {i.id: i for i in instances}
+    meshes = {i.id: _instance_mesh(i) for i in instances if i.support is not None}
     poses: dict[int, np.ndarray] = {}
     steps, settled = 0, True
     for group in _room_groups(instances).values():
         supports = [by_id[k] for k in sorted({i.support for i in group})]
-        room_poses, room_steps, room_settled = _settle_world(group, supports, config)
+        room_poses, room_steps, room_settled = _settle_world(group, meshes, supports, config)
         poses.update(room_poses)
         steps, settled = max(steps, room_steps), settled and room_settled
     out, dropped = [], []
@@ -188,7 +190,7 @@ def settle(instances: list[Instance], config: SettleConfig = SettleConfig()
                 - config.fell_tolerance:
             dropped.append(inst.id)
             continue
-        v = _instance_mesh(inst).vertices @ pose[:3, :3].T + pose[:3, 3]
+        v = meshes[inst.id].vertices @ pose[:3, :3].T + pose[:3, 3]
         aabb = (tuple(map(float, v.min(0))), tuple(map(float, v.max(0))))
         out.append(Instance(inst.id, inst.cls, inst.model, inst.material, inst.variation,
                             inst.room, pose, aabb, inst.support, inst.colour, inst.surface))

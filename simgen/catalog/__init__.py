@@ -43,6 +43,7 @@ from simgen.catalog.registry import (
     models_of,
     nominal,
 )
+from simgen.catalog.shapes import surface_kind
 from simgen.catalog.variation import (
     KIND_PROBABILITY,
     MAX_COLOUR_SHIFT,
@@ -64,5 +65,5 @@ __all__ = [
     "MAX_WEAR_PATCHES", "PLACEMENTS", "RGB", "UNSHIFTED_ROLES", "Material", "ModelSpec", "Part",
     "Variation", "Vec3", "all_models", "build_mesh", "build_parts", "classes", "design_size",
     "get_model", "instance_ledges", "instance_size", "instance_support_height", "list_models",
-    "model", "models_of", "nominal", "sample_variation",
+    "model", "models_of", "nominal", "sample_variation", "surface_kind",
 ]

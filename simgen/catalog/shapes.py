@@ -247,6 +247,13 @@ class Ledge:
     headroom: float
 
 
+def surface_kind(name: str) -> str:
+    """The kind of a named surface: "shelf" for shelf_0, shelf_1, ...; other names are their own
+    kind ("top", "seat")."""
+    stem, _, number = name.rpartition("_")
+    return stem if stem and number.isdigit() else name
+
+
 @dataclass(frozen=True, eq=False)
 class Assembly:
     shapes: tuple[Shape, ...]
