@@ -375,8 +375,9 @@ def report(results: dict) -> list[str]:
             sec = b["seconds_steps"][step]
             lines.append(f"| {STEP_LABELS[step]} | {sec:.2f} | {100 * sec / b['seconds']:.0f}% |")
         lines.append("\nBusy seconds are wall time inside the writer threads' work: they overlap "
-                     "the main thread's steps and one another (2 threads), and on a loaded "
-                     "machine they include the time the threads waited for a core.")
+                     "the main thread's steps and one another (2 threads). The writers run at "
+                     "the lowest CPU priority (nice 19), so these seconds include the time they "
+                     "waited for a core that the renderer's threads held.")
     return lines
 
 

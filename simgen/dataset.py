@@ -17,18 +17,18 @@ import json
 import math
 import struct
 import time
-import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
 import numpy as np
+from isal import isal_zlib
 
 from simgen.errors import UserError
 from simgen.geometry import make_pose, matrix_from_quat, quat_from_matrix
 
 DEPTH_SCALE = 5000.0
 FRAME_RATE_HZ = 30.0
-_PNG_FAST = None  # cv2 flags, filled on first write
 
 
 @dataclass(frozen=True)
@@ -143,15 +143,20 @@ _PNG_UP = 2  # the filter type: each byte minus the byte above it
 
 
 def _png_chunk(kind: bytes, data: bytes) -> bytes:
-    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    crc = isal_zlib.crc32(data, isal_zlib.crc32(kind))
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc)
 
 
-def encode_png(image: np.ndarray, level: int = 1, strategy: int = zlib.Z_DEFAULT_STRATEGY) -> bytes:
+def encode_png(image: np.ndarray, level: int = 1,
+               deflate: Callable[[np.ndarray], bytes] | None = None) -> bytes:
     """A PNG file of an (H, W) grey or (H, W, 3) RGB image, 8- or 16-bit: every row Up-filtered
-    (numpy), then deflated at `level`/`strategy` (zlib). Measured on rendered frames, this is
-    half the CPU time of OpenCV's libpng at its fastest level (whose per-row filter search
-    dominates) for files of about the same size; zlib and numpy release the GIL, so frames
-    encode in parallel on threads."""
+    (numpy), then deflated at ISA-L `level` (0-3; python-isal's zlib-compatible deflate). On
+    rendered frames ISA-L's level 1 takes a quarter of the CPU time of zlib's level 1 for files
+    4% smaller, and a seventh of OpenCV's libpng at its fastest level, whose per-row filter
+    search dominates (bench/encode.py). ISA-L and numpy release the GIL, so frames encode in
+    parallel on threads. `deflate` (the filtered rows -> a zlib stream) replaces ISA-L, for the
+    benchmark's alternatives. The same image gives the same bytes on every x86-64 machine with SSE4.2
+    (ISA-L's code paths agree from there up) and decodes to the same pixels everywhere."""
     if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
         raise ValueError(f"encode_png: expected (H, W) or (H, W, 3), got {image.shape}")
     if image.dtype not in (np.uint8, np.uint16):
@@ -164,8 +169,7 @@ def encode_png(image: np.ndarray, level: int = 1, strategy: int = zlib.Z_DEFAULT
     raw[:, 0] = _PNG_UP
     raw[0, 1:] = rows[0]
     np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])  # modulo 256, as the filter is defined
-    deflate = zlib.compressobj(level, zlib.DEFLATED, 15, 9, strategy)
-    data = deflate.compress(raw) + deflate.flush()
+    data = isal_zlib.compress(raw, level) if deflate is None else deflate(raw)
     header = struct.pack(">IIBBBBB", w, h, bits, 0 if image.ndim == 2 else 2, 0, 0, 0)
     return (_PNG_SIGNATURE + _png_chunk(b"IHDR", header) + _png_chunk(b"IDAT", data)
             + _png_chunk(b"IEND", b""))
@@ -317,12 +321,14 @@ class SequenceWriter:
             (self.folder / sub).mkdir(parents=True, exist_ok=True)
         record = camera.to_dict() if sensor is None else {**camera.to_dict(), "sensor": sensor}
         (self.folder / "camera.json").write_text(json.dumps(record, indent=2) + "\n")
+        self._records = None  # frames.jsonl, open for appending
 
     def completed_frames(self, limit: int | None = None) -> list[dict]:
         """The consistent prefix of frames.jsonl: records 0, 1, 2, ... in order, each complete
         and with its three images on disk, at most `limit` of them. Anything after it (a torn
         last line, a duplicate from a second writer, a frame past the end) is cut, and the file
         rewritten to match when it differs."""
+        self.close()
         path = self.folder / "frames.jsonl"
         if not path.exists():
             return []
@@ -356,7 +362,7 @@ class SequenceWriter:
             raise ValueError("depth_gt must be given exactly when the writer has the depth_gt stream")
         scale = self.camera.depth_scale
         t0 = time.perf_counter()
-        files = [("rgb", encode_png(np.asarray(rgb, dtype=np.uint8), 1, zlib.Z_RLE)),
+        files = [("rgb", encode_png(np.asarray(rgb, dtype=np.uint8))),
                  ("depth", encode_png(encode_depth(depth_m, scale))),
                  ("instance", encode_png(np.asarray(instance, dtype=np.uint16)))]
         if depth_gt is not None:
@@ -372,8 +378,16 @@ class SequenceWriter:
         """frames.jsonl's line for a frame whose images are on disk."""
         record = {"index": index, "timestamp": round(timestamp, 6),
                   "pose": pose.tolist(), **info}
-        with open(self.folder / "frames.jsonl", "a") as f:
-            f.write(json.dumps(record) + "\n")
+        if self._records is None:  # kept open: an open per frame cost a third of a millisecond
+            self._records = open(self.folder / "frames.jsonl", "a")
+        self._records.write(json.dumps(record) + "\n")
+        self._records.flush()  # on disk (in the OS's hands) before the next frame, as before
+
+    def close(self) -> None:
+        """Close frames.jsonl (append_record opens it again when needed)."""
+        if self._records is not None:
+            self._records.close()
+            self._records = None
 
     def finish(self, limit: int | None = None) -> None:
         records = self.completed_frames(limit)

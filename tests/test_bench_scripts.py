@@ -39,6 +39,9 @@ def error_line(capsys, prog: str) -> str:
     ("render", ["--frames", "10000000000"], "--frames: 10000000000 is outside 2..100000"),
     ("render", ["--rooms", "0"], "--rooms: 0 is outside 1..32"),
     ("textures", ["--rooms", "0"], "--rooms: 0 is outside 1..32"),
+    ("encode", ["--frames", "0"], "--frames: 0 is outside 2..100000"),
+    ("encode", ["--rounds", "0"], "--rounds: 0 is outside 1..100"),
+    ("encode", ["--size", "wide"], "--size: 'wide' is not WIDTHxHEIGHT"),
     ("textures", ["--size", "10x10"], "--size: 10x10 is outside 64x48"),
     ("scale", ["--rooms", "1,x"], "--rooms: '1,x' is not a comma-separated list of integers"),
     ("scale", ["--rooms", "4,33"], "--rooms: 33 is outside 1..32"),
@@ -110,6 +113,31 @@ def test_scale_quiet_prints_only_the_table(tmp_path, monkeypatch, capsys):
     out = capsys.readouterr().out
     assert out == (tmp_path / "results" / "q.md").read_text() + "\n"
     assert out.startswith("| rooms |") and '"code"' not in out
+
+
+def test_encode_bench_checks_every_encoder_against_the_pixels(tmp_path, monkeypatch, capsys):
+    """bench/encode.py on two tiny frames: every encoder's files decode to the frames' pixels,
+    simgen's row is the frame writer's own encoder, and the table lists each encoder once."""
+    import json
+    import math
+
+    module = load_script("encode", monkeypatch, tmp_path / "results")
+    assert module.main(["--frames", "2", "--size", "64x48", "--rounds", "1"]) == 0
+    results = json.loads((tmp_path / "results" / "encode.json").read_text())
+    assert results["frames"] == 2 and results["size"] == [64, 48]
+    assert set(results["encoders"]) == set(module.ENCODERS)
+    for row in results["encoders"].values():
+        for stream in ("rgb", "depth", "instance"):
+            assert row[stream]["lossless"] is True
+            assert math.isfinite(row[stream]["ms"]) and row[stream]["kib"] > 0
+        assert math.isclose(row["frame_ms"], sum(row[s]["ms"] for s in ("rgb", "depth",
+                                                                        "instance")))
+    frame = np.random.default_rng(0).integers(0, 256, (6, 5, 3), dtype=np.uint8)
+    from simgen.dataset import encode_png
+
+    assert module.ENCODERS["isal_1"][1](frame, "rgb") == encode_png(frame)
+    table = (tmp_path / "results" / "encode.md").read_text()
+    assert sum(line.startswith("| ") for line in table.splitlines()) == 1 + len(module.ENCODERS)
 
 
 def test_render_bench_reports_materials_and_sensor_models(tmp_path, monkeypatch, capsys):

@@ -2,6 +2,10 @@
 masks and depth as pyrender's segmentation pass, frames unchanged by per-instance culling, and
 --antialias changing colour only."""
 
+import sys
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -142,6 +146,35 @@ def test_png_encoder_round_trips_through_opencv(tmp_path):
         encode_png(np.zeros((2, 2, 4), dtype=np.uint8))
 
 
+def test_png_encoder_writes_standard_chunks_and_zlib_streams():
+    """Every chunk's CRC is zlib's CRC-32 of its type and data, and the image data is a zlib
+    stream that Python's own zlib inflates to the Up-filtered rows: the ISA-L encoder writes
+    what any PNG reader expects, not only what OpenCV tolerates."""
+    import struct
+    import zlib
+
+    from simgen.dataset import encode_png
+
+    image = np.random.default_rng(1).integers(0, 65536, (4, 5), dtype=np.uint16)
+    data = encode_png(image)
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    at, chunks = 8, {}
+    while at < len(data):
+        (n,) = struct.unpack(">I", data[at:at + 4])
+        kind, body = data[at + 4:at + 8], data[at + 8:at + 8 + n]
+        (crc,) = struct.unpack(">I", data[at + 8 + n:at + 12 + n])
+        assert crc == zlib.crc32(kind + body), kind
+        chunks[kind] = body
+        at += 12 + n
+    assert list(chunks) == [b"IHDR", b"IDAT", b"IEND"]
+    assert struct.unpack(">IIBBBBB", chunks[b"IHDR"]) == (5, 4, 16, 0, 0, 0, 0)
+    rows = np.frombuffer(zlib.decompress(chunks[b"IDAT"]), dtype=np.uint8).reshape(4, 11)
+    assert (rows[:, 0] == 2).all()  # the Up filter on every row
+    big_endian = image.astype(">u2").view(np.uint8).reshape(4, 10)
+    np.testing.assert_array_equal(rows[0, 1:], big_endian[0])
+    np.testing.assert_array_equal(rows[1:, 1:], big_endian[1:] - big_endian[:-1])
+
+
 def test_depth_encoding_rounds_and_drops_out_of_range():
     from simgen.dataset import encode_depth
 
@@ -184,6 +217,50 @@ def test_threaded_writer_writes_what_the_plain_writer_writes(tmp_path):
     assert (tmp_path / "plain/frames.jsonl").read_text() == \
         (tmp_path / "threaded/frames.jsonl").read_text()
     assert seconds["encode"] > 0 and seconds["write"] > 0
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice is Linux's")
+def test_writer_threads_run_at_the_lowest_priority_and_leave_the_caller_alone():
+    import os
+    import threading
+
+    from simgen.build import FRAME_STEPS, ThreadedFrameWriter
+    from simgen.dataset import CameraModel, SequenceWriter
+
+    class Probe(SequenceWriter):
+        def write_frame(self, *args, **kwargs):
+            seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+            return super().write_frame(*args, **kwargs)
+
+    seen: list[int] = []
+    before = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    with tempfile.TemporaryDirectory() as tmp:
+        threaded = ThreadedFrameWriter(Probe(Path(tmp), CameraModel.from_fov(16, 12, 60.0)),
+                                       dict.fromkeys(FRAME_STEPS, 0.0), threads=2, backlog=1)
+        for frame in _frames(3):
+            threaded.write_frame(*frame)
+        threaded.close()
+    assert seen == [19, 19, 19]
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == before
+
+
+def test_frames_jsonl_has_each_record_on_disk_before_the_next_frame(tmp_path):
+    """frames.jsonl stays open between frames, and each line is flushed as it is appended: a
+    reader (or a --resume after a crash) sees every frame recorded so far."""
+    import json
+
+    from simgen.dataset import CameraModel, SequenceWriter
+
+    writer = SequenceWriter(tmp_path / "seq", CameraModel.from_fov(16, 12, 60.0))
+    for k, frame in enumerate(_frames(3)):
+        writer.write_frame(*frame)
+        lines = (tmp_path / "seq/frames.jsonl").read_text().splitlines()
+        assert [json.loads(line)["index"] for line in lines] == list(range(k + 1))
+    assert [r["index"] for r in SequenceWriter(tmp_path / "seq", writer.camera)
+            .completed_frames()] == [0, 1, 2]
+    writer.finish()
+    assert writer._records is None
+    assert len((tmp_path / "seq/groundtruth.txt").read_text().splitlines()) == 2 + 3
 
 
 def test_threaded_writer_records_only_the_frames_before_a_failed_one(tmp_path):
