@@ -131,7 +131,10 @@ def make_optimizer(model: Dator, config: DatorConfig) -> torch.optim.Optimizer:
     ]
     if t.optimizer == "sgd":
         return torch.optim.SGD(groups, lr=t.lr, momentum=t.momentum)
-    return torch.optim.AdamW(groups, lr=t.lr)
+    # fused: one kernel per parameter rather than a dozen passes over it; the tiny config's step
+    # takes 5 ms instead of 12 (bench/dator_speed.py). A checkpoint keeps the setting, so a run
+    # resumed from one made before keeps the unfused step it began with.
+    return torch.optim.AdamW(groups, lr=t.lr, fused=True)
 
 
 def nominal_steps_per_epoch(pids: np.ndarray, ids_per_batch: int, views_per_id: int) -> int:

@@ -94,6 +94,36 @@ def test_resume_takes_the_same_next_step(toy_root, tmp_path):
     assert _log(straight)[-1]["loss"] == _log(resumed)[-1]["loss"]
 
 
+def test_adamw_is_fused_and_a_resumed_older_run_keeps_its_unfused_step():
+    """The AdamW step is torch's fused kernel; its update is AdamW's (one step from the same
+    state lands within float rounding of the unfused one), and an optimizer state saved before
+    the change (fused unset) loads as unfused, so a resumed run keeps the step it began with."""
+    from dator.model import build_model
+    from dator.train import make_optimizer
+
+    config = get_config("tiny")
+    models = [build_model(config, 5, seed=0) for _ in range(2)]
+    fused = make_optimizer(models[0], config)
+    assert all(g["fused"] is True for g in fused.param_groups)
+    old_state = fused.state_dict()
+    for group in old_state["param_groups"]:
+        group["fused"] = None  # what a checkpoint made with torch's default holds
+    unfused = make_optimizer(models[1], config)
+    unfused.load_state_dict(old_state)
+    assert all(g["fused"] is None for g in unfused.param_groups)
+    generator = torch.Generator().manual_seed(0)
+    for model in models:
+        for p in model.parameters():
+            p.grad = torch.randn(p.shape, generator=generator)
+        generator = torch.Generator().manual_seed(0)  # the same gradients for both
+    fused.step()
+    unfused.step()
+    pairs = list(zip(models[0].parameters(), models[1].parameters(), strict=True))
+    assert any(not torch.equal(a, b) for a, b in pairs)  # two kernels, not one
+    for a, b in pairs:
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
+
+
 def test_existing_checkpoints_need_resume_or_overwrite(trained, toy_root, tmp_path):
     out, _ = trained
     before = (out / "last.pt").read_bytes()
