@@ -13,7 +13,11 @@ the variants take turns for `rounds` rounds (a shared machine's load hits them a
                        run without --threads did
   now, 2 path threads  dator.step.PathThreads: the two encoders in two threads, one intra-op
                        thread each, the next batch built meanwhile (the default now)
+  now, unfused AdamW   the same with torch's per-parameter AdamW loop, as before the fused
+                       step (dator.train.make_optimizer)
   now, bf16 autocast   the same under bf16 autocast, where the CPU has bf16 instructions
+
+Every variant but "unfused AdamW" steps with the fused AdamW of dator.train.make_optimizer.
 
 Writes a markdown table (median and every round's images/s, load average before and after) to
 --out (default bench/results/dator_speed.md).
@@ -63,7 +67,7 @@ class Variant:
     """One way of stepping: a fresh model, optimiser and schedule from the same seed."""
 
     def __init__(self, name: str, config, train_set, labels, num_classes: int, *, threads: int,
-                 paths: bool, seed: int = 0) -> None:
+                 paths: bool, seed: int = 0, fused: bool = True) -> None:
         import torch
 
         from dator.model import build_model
@@ -74,6 +78,9 @@ class Variant:
         self.model = build_model(config, num_classes, seed=seed)
         self.model.train()
         self.optimizer = make_optimizer(self.model, config)
+        if not fused:  # torch's default step, the one before dator.train's fused one
+            for group in self.optimizer.param_groups:
+                group["fused"] = None
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda s: 1.0)
         self.rates: list[float] = []
         self.losses: list[float] = []
@@ -132,7 +139,9 @@ def markdown(rows: list[Variant], args, info: dict) -> str:
         "",
         "Same seed, same batches: 'now' gives the same losses with one path thread or two "
         "(tests/test_dator_train.py); against 'before' they differ only in the last digits "
-        "(the backward is cut at the encoders' outputs, see dator/step.py).",
+        "(the backward is cut at the encoders' outputs, see dator/step.py). Every row but "
+        "'unfused AdamW' steps with the fused AdamW (dator.train.make_optimizer); the unfused "
+        "row's losses drift from the fused ones in the last digits after the first step.",
     ]
     return "\n".join(lines) + "\n"
 
@@ -169,14 +178,16 @@ def main(argv: list[str] | None = None) -> int:
     flags = cpu_flags()
     bf16 = [f for f in BF16_FLAGS if f in flags]
     cores = os.cpu_count() or 1
-    specs = [("before, 1 thread", config, 1, False),
-             (f"before, {cores} threads (torch default)", config, cores, False),
-             ("now, 2 path threads", config, 1, True)]
+    specs = [("before, 1 thread", config, 1, False, True),
+             (f"before, {cores} threads (torch default)", config, cores, False, True),
+             ("now, 2 path threads", config, 1, True, True),
+             ("now, 2 path threads, unfused AdamW", config, 1, True, False)]
     if bf16:
         specs.append(("now, 2 path threads, bf16 autocast",
-                      config.replace(train={"bf16": True}), 1, True))
-    variants = [Variant(name, cfg, train_set, labels, len(classes), threads=threads, paths=paths)
-                for name, cfg, threads, paths in specs]
+                      config.replace(train={"bf16": True}), 1, True, True))
+    variants = [Variant(name, cfg, train_set, labels, len(classes), threads=threads, paths=paths,
+                        fused=fused)
+                for name, cfg, threads, paths, fused in specs]
     with PathThreads() as paths:
         for v in variants:
             v.run(batches, 2, paths)  # warm-up: first-call allocations, thread start
