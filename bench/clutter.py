@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 from collections import Counter
@@ -24,6 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from eval.entry import tree_commit  # noqa: E402
 from simgen.config import BuildOptions, load_preset, parse_size  # noqa: E402
 
 MIN_PIXELS = 400
@@ -65,14 +65,6 @@ def without_clutter(preset):
                                                for rp in preset.room_programs))
 
 
-def commit() -> str:
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                          text=True).stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
-                           capture_output=True, text=True).stdout.strip()
-    return head + (" (with uncommitted changes in the tree)" if dirty else "")
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0,1,2,3")
@@ -101,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     bare_seconds = timed_build(without_clutter(preset), replace(base, seed=seeds[0]), bare)
     bare_row = {"seed": seeds[0], "seconds": bare_seconds, "load_1min": load,
                 **scene_figures(bare)}
-    report = {"commit": commit(), "command": "bench/clutter.py " + " ".join(argv or sys.argv[1:]),
+    report = {"commit": tree_commit(ROOT),
+              "command": "bench/clutter.py " + " ".join(argv or sys.argv[1:]),
               "options": {"rooms": args.rooms, "frames": base.frames, "size": args.size,
                           "workers": base.workers},
               "clutter": rows, "no_clutter": bare_row}

@@ -11,10 +11,8 @@ bench/results/encode.{json,md}.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
-import subprocess
 import sys
 import time
 import zlib
@@ -25,6 +23,7 @@ import numpy as np
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
+from eval.entry import report_user_errors, tree_commit, write_results  # noqa: E402
 from simgen import api  # noqa: E402
 from simgen.build import make_renderer  # noqa: E402
 from simgen.config import parse_size  # noqa: E402
@@ -104,15 +103,6 @@ def measure(frames: list[dict], rounds: int = 3) -> dict:
     return out
 
 
-def git_commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, cwd=Path(__file__).resolve().parent, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return out.stdout.strip() or "unknown"
-
-
 def report(results: dict) -> list[str]:
     enc = results["encoders"]
     base = enc["isal_1"]["frame_ms"]
@@ -142,8 +132,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args(argv)
-    from eval.entry import report_user_errors
-
     return report_user_errors("bench/encode.py", lambda: run(args))
 
 
@@ -156,14 +144,11 @@ def run(args: argparse.Namespace) -> int:
     results = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                            "load_average_1min_before": os.getloadavg()[0]},
                "frames": len(frames), "size": list(size), "rounds": args.rounds,
-               "commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+               "commit": tree_commit(Path(__file__).resolve().parents[1]),
+               "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
     results["encoders"] = measure(frames, args.rounds)
     results["machine"]["load_average_1min_after"] = os.getloadavg()[0]
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "encode.json").write_text(json.dumps(results, indent=2) + "\n")
-    lines = report(results)
-    (RESULTS / "encode.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_results(RESULTS, "encode", results, report(results))
     return 0
 
 

@@ -30,6 +30,7 @@ import numpy as np
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
+from eval.entry import report_user_errors, write_results  # noqa: E402
 from simgen import api  # noqa: E402
 from simgen.api import with_sensor  # noqa: E402
 from simgen.build import (  # noqa: E402
@@ -220,8 +221,6 @@ def main(argv: list[str] | None = None) -> int:
                     help="rooms of the rendered scene (the end-to-end build is always 4 rooms)")
     ap.add_argument("--skip-build", action="store_true")
     args = ap.parse_args(argv)
-    from eval.entry import report_user_errors
-
     return report_user_errors("bench/render.py", lambda: measure(args))
 
 
@@ -282,11 +281,7 @@ def measure(args: argparse.Namespace) -> int:
         build["share_of_render_rate"] = build["fps"] / fps["simgen"]
         results["build_rooms_4"] = build
         results["machine"]["load_average_1min_after_build"] = os.getloadavg()[0]
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "render.json").write_text(json.dumps(results, indent=2) + "\n")
-    lines = report(results)
-    (RESULTS / "render.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_results(RESULTS, "render", results, report(results))
     return 0
 
 

@@ -1,15 +1,18 @@
 """The tail every `main()` of a script shares: bad input is one line on stderr and its exit code;
-and the steps that scripts run as commands.
+the steps that scripts run as commands; and what a benchmark records beside its figures (the
+commit it measured, its results files).
 
     return report_user_errors("reid_ties", lambda: run(args))
 """
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 from simgen.errors import UserError
 
@@ -51,3 +54,28 @@ def run_step(cmd: list[str], quiet: bool) -> float:
     if code != 0:
         raise StepFailed(code)
     return time.perf_counter() - start
+
+
+def tree_commit(root: Path) -> str:
+    """The short commit of the checkout at `root`, flagged when its tracked files differ from it;
+    "unknown" outside a git checkout."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True,
+                              timeout=30).stdout.strip()
+
+    try:
+        head = git("rev-parse", "--short", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if not head:
+        return "unknown"
+    return head + (" (with uncommitted changes in the tree)" if dirty else "")
+
+
+def write_results(folder: Path, name: str, results: dict, lines: list[str]) -> None:
+    """A benchmark's FOLDER/NAME.json (the figures) and NAME.md (`lines`, also printed)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"{name}.json").write_text(json.dumps(results, indent=2) + "\n")
+    (folder / f"{name}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))

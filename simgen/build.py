@@ -199,9 +199,9 @@ def lower_thread_priority() -> None:
     core stalls all of it (the default build takes about 15% less time). Elsewhere,
     or where a sandbox forbids it, it does nothing: the outputs are the same either way."""
     if sys.platform.startswith("linux"):
-        try:
-            import threading
+        import threading
 
+        try:
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
         except OSError:
             pass

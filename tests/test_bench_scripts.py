@@ -334,3 +334,21 @@ def test_data_scaling_keeps_a_finished_corpus_of_the_same_request(tmp_path, monk
     (out / "manifest.jsonl").write_text(json.dumps(lines[0]) + "\n")  # one scene unfinished
     assert not module.corpus_finished(out, 2, 0, args)
     assert not module.corpus_finished(tmp_path / "none", 2, 0, args)
+
+
+def test_tree_commit_names_the_commit_and_flags_a_changed_tree(tmp_path):
+    from eval.entry import tree_commit
+
+    assert tree_commit(tmp_path) == "unknown"  # not a checkout
+    env = {**os.environ, "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t",
+           "GIT_COMMITTER_NAME": "t", "GIT_COMMITTER_EMAIL": "t@t"}
+    (tmp_path / "a.txt").write_text("1\n")
+    for cmd in (["init", "-q"], ["add", "a.txt"], ["commit", "-q", "-m", "x"]):
+        subprocess.run(["git", *cmd], cwd=tmp_path, env=env, check=True)
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=tmp_path,
+                          capture_output=True, text=True).stdout.strip()
+    assert tree_commit(tmp_path) == head
+    (tmp_path / "new.txt").write_text("untracked files do not count\n")
+    assert tree_commit(tmp_path) == head
+    (tmp_path / "a.txt").write_text("2\n")
+    assert tree_commit(tmp_path) == f"{head} (with uncommitted changes in the tree)"
