@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
-from shapely.affinity import affine_transform
 from shapely.geometry import MultiPoint, Polygon, box
 from shapely.ops import unary_union
 
@@ -55,21 +54,28 @@ def world_aabb(mesh: trimesh.Trimesh, pose: np.ndarray) -> tuple[tuple, tuple]:
 def collides(fp: Polygon, z0: float, z1: float, placed: Iterable[Placed], tol: float = 1e-4
              ) -> bool:
     """True when the upright box (footprint, z0..z1) overlaps a placed instance's box."""
+    x0, y0, x1, y1 = fp.bounds
     for p in placed:
-        if z0 < p.z1 - tol and p.z0 < z1 - tol and fp.intersection(p.footprint).area > tol:
+        if not (z0 < p.z1 - tol and p.z0 < z1 - tol):
+            continue
+        px0, py0, px1, py1 = p.footprint.bounds
+        if px0 > x1 or x0 > px1 or py0 > y1 or y0 > py1:
+            continue  # apart in x or y: no common area (and no shapely call)
+        if fp.intersection(p.footprint).area > tol:
             return True
     return False
 
 
 def boxes_clear(aabb: tuple[tuple, tuple], others: Iterable[tuple[tuple, tuple]],
                 gap: float = GAP) -> bool:
-    """True when world box `aabb` keeps `gap` from every other box along at least one axis."""
-    lo, hi = np.asarray(aabb[0]), np.asarray(aabb[1])
-    for o_lo, o_hi in others:
-        overlap = np.minimum(hi, o_hi) - np.maximum(lo, o_lo)
-        if np.all(overlap > -gap):
-            return False
-    return True
+    """True when world box `aabb` keeps `gap` from every other box along at least one axis.
+    `others`: (lo, hi) pairs, or their (N, 2, 3) array."""
+    boxes = np.asarray(others if isinstance(others, np.ndarray) else list(others), dtype=float)
+    if not boxes.size:
+        return True
+    lo, hi = np.asarray(aabb, dtype=float)
+    overlap = np.minimum(hi, boxes[:, 1]) - np.maximum(lo, boxes[:, 0])
+    return not bool(np.any(np.all(overlap > -gap, axis=1)))
 
 
 def top_polygon(mesh: trimesh.Trimesh, top: float, margin: float = SURFACE_MARGIN):
@@ -167,7 +173,11 @@ def local_footprint(mesh: trimesh.Trimesh, x: float, y: float, yaw: float) -> Po
     """The object's bounding rectangle at (x, y, yaw) in the support's frame."""
     (x0, y0, _), (x1, y1, _) = mesh.bounds
     c, s = np.cos(yaw), np.sin(yaw)
-    return affine_transform(box(x0, y0, x1, y1), [c, -s, s, c, x, y])
+    # affine_transform(box(x0, y0, x1, y1), [c, -s, s, c, x, y]) to the last bit (the same
+    # products and sums, in box's corner order), without its two shapely round trips
+    bx = np.array([x1, x1, x0, x0, x1])
+    by = np.array([y0, y1, y1, y0, y0])
+    return Polygon(np.stack([c * bx + -s * by + x, s * bx + c * by + y]).T)
 
 
 def place_on_surface(surface: Surface, mesh: trimesh.Trimesh, candidates: Iterable,
@@ -176,14 +186,15 @@ def place_on_surface(surface: Surface, mesh: trimesh.Trimesh, candidates: Iterab
     lies inside the usable top and whose box keeps clear of every other instance (the support
     itself excepted: its top is below the drop height)."""
     others = [p for p in others if p.instance.id != surface.support]
-    boxes = [p.instance.aabb for p in others]
+    boxes = np.array([p.instance.aabb for p in others], dtype=float).reshape(-1, 2, 3)
     if mesh.bounds[1, 2] - mesh.bounds[0, 2] + DROP_HEIGHT + GAP > surface.headroom:
         return None  # too tall to be dropped in under the board above
     for x, y, yaw in candidates:
-        if not surface.region.contains(local_footprint(mesh, x, y, yaw)):
-            continue
+        # the cheap test first: a candidate must pass all three
         pose = surface.world_pose(x, y, yaw)
         if not boxes_clear(world_aabb(mesh, pose), boxes):
+            continue
+        if not surface.region.contains(local_footprint(mesh, x, y, yaw)):
             continue
         # The oriented boxes too (their corners can stand out of a round object's world box),
         # at the height the object will rest at.

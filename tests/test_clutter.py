@@ -79,6 +79,68 @@ def test_boxes_clear_needs_the_gap_along_one_axis():
     assert boxes_clear(a, [((0.5, 0.5, 1.02), (2.0, 2.0, 2.0))], gap=0.01)  # above it
 
 
+def test_boxes_clear_takes_an_array_and_agrees_with_box_by_box():
+    rng = np.random.default_rng(3)
+    lo = rng.uniform(0, 2, (200, 3))
+    others = [(tuple(a), tuple(a + s)) for a, s in zip(lo, rng.uniform(0.05, 0.5, (200, 3)),
+                                                        strict=True)]
+    box_a = ((0.9, 0.9, 0.9), (1.2, 1.3, 1.1))
+
+    def clear_of(o):
+        overlap = np.minimum(box_a[1], o[1]) - np.maximum(box_a[0], o[0])
+        return not np.all(overlap > -0.01)
+
+    for k in range(0, 200, 7):
+        subset = others[k:k + 7]
+        expected = all(clear_of(o) for o in subset)
+        assert boxes_clear(box_a, subset, gap=0.01) == expected
+        assert boxes_clear(box_a, np.array(subset), gap=0.01) == expected
+    assert boxes_clear(box_a, [], gap=0.01)
+    assert boxes_clear(box_a, np.zeros((0, 2, 3)), gap=0.01)
+
+
+def test_collides_agrees_with_the_shapely_test_of_every_pair():
+    from shapely.affinity import rotate
+    from shapely.geometry import box as rect
+
+    from simgen.clutter import Placed, collides
+
+    rng = np.random.default_rng(5)
+    placed = []
+    for k in range(60):
+        x, y = rng.uniform(0, 4, 2)
+        fp = rotate(rect(x, y, x + rng.uniform(0.1, 0.6), y + rng.uniform(0.1, 0.6)),
+                    rng.uniform(0, 90))
+        z0 = rng.uniform(0, 1)
+        inst = Instance(k + 1, "box", "m", "x", {}, 0, np.eye(4))
+        placed.append(Placed(inst, fp, z0, z0 + rng.uniform(0.05, 0.5), np.zeros((2, 3))))
+    hits = 0
+    for _ in range(200):
+        x, y = rng.uniform(0, 4, 2)
+        fp = rotate(rect(x, y, x + 0.3, y + 0.2), rng.uniform(0, 90))
+        z0 = rng.uniform(0, 1)
+        expected = any(z0 < p.z1 - 1e-4 and p.z0 < z0 + 0.3 - 1e-4
+                       and fp.intersection(p.footprint).area > 1e-4 for p in placed)
+        assert collides(fp, z0, z0 + 0.3, placed) == expected
+        hits += expected
+    assert 20 < hits < 180  # both outcomes are exercised
+
+
+def test_local_footprint_is_the_turned_box_to_the_bit():
+    from shapely.affinity import affine_transform
+    from shapely.geometry import box as rect
+
+    from simgen.clutter import local_footprint
+
+    mesh = trimesh.creation.box(extents=(0.3, 0.2, 0.1))
+    (x0, y0, _), (x1, y1, _) = mesh.bounds
+    for x, y, yaw in ((0.1, -0.2, 0.0), (0.37, 0.11, 1.234), (-0.5, 0.25, -2.9)):
+        c, s = np.cos(yaw), np.sin(yaw)
+        expected = affine_transform(rect(x0, y0, x1, y1), [c, -s, s, c, x, y])
+        np.testing.assert_array_equal(np.asarray(local_footprint(mesh, x, y, yaw).exterior.coords),
+                                      np.asarray(expected.exterior.coords))
+
+
 # --- physics ------------------------------------------------------------------------------------
 
 
