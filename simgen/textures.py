@@ -218,23 +218,51 @@ def surface(vertices: np.ndarray, faces: np.ndarray, rgb, kind: str, tile: float
             shift=(0.0, 0.0), wear: float = 0.0) -> Surface:
     """One part as a Surface: a single colour and kind, box-projected UVs of `tile` metres per
     texture (simgen.catalog.shapes.box_uv), shifted by `shift` tiles."""
-    from simgen.catalog.shapes import box_uv
+    return parts_surface([Part(vertices, faces, rgb, kind, tile, wear)], shift)
 
-    if kind not in GENERATORS:
-        raise ValueError(f"unknown texture kind {kind!r}; known: {', '.join(GENERATORS)}")
-    if not 0.0 <= wear <= 1.0:
-        raise ValueError(f"wear must be in [0, 1], got {wear!r}")
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    corners = vertices[faces]
+
+@dataclass(frozen=True)
+class Part:
+    """A part for parts_surface: its mesh, colour, texture kind, tile (metres per texture) and
+    worn fraction."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    rgb: tuple
+    kind: str
+    tile: float
+    wear: float = 0.0
+
+
+def parts_surface(parts: list[Part], shift=(0.0, 0.0)) -> Surface:
+    """concatenate([surface(...) for each part]) with every part shifted by `shift`, in one
+    numpy pass over all their faces (the same numbers: each step is elementwise or per part)."""
+    from simgen.catalog.shapes import parts_box_uv
+
+    if not parts:
+        raise ValueError("no surfaces to concatenate")
+    for p in parts:
+        if p.kind not in GENERATORS:
+            raise ValueError(f"unknown texture kind {p.kind!r}; known: {', '.join(GENERATORS)}")
+        if not 0.0 <= p.wear <= 1.0:
+            raise ValueError(f"wear must be in [0, 1], got {p.wear!r}")
+    vertices = [np.asarray(p.vertices, dtype=np.float64) for p in parts]
+    faces = [np.asarray(p.faces, dtype=np.int64) for p in parts]
+    offsets = np.cumsum([0] + [len(v) for v in vertices[:-1]])
+    corners = np.concatenate(vertices)[
+        np.concatenate([f + o for f, o in zip(faces, offsets, strict=True)])]
     normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     norms = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = np.repeat(normals / np.where(norms > 0, norms, 1.0), 3, axis=0)
-    rgba = np.round(np.array((*rgb, 1.0)) * 255.0).astype(np.uint8)
-    n = 3 * len(faces)
-    return Surface(corners.reshape(-1, 3), normals, np.tile(rgba, (n, 1)),
-                   box_uv(vertices, faces, tile, shift).reshape(-1, 2), np.full(n, float(wear)),
-                   np.full(len(faces), texture_kinds().index(kind), dtype=np.int64))
+    corner_counts = [3 * len(f) for f in faces]
+    rgba = np.round(np.array([(*p.rgb, 1.0) for p in parts]) * 255.0).astype(np.uint8)
+    kinds = texture_kinds()
+    uv = parts_box_uv(vertices, faces, [p.tile for p in parts], shift)
+    return Surface(corners.reshape(-1, 3), normals, np.repeat(rgba, corner_counts, axis=0),
+                   uv.reshape(-1, 2),
+                   np.repeat(np.array([float(p.wear) for p in parts]), corner_counts),
+                   np.repeat(np.array([kinds.index(p.kind) for p in parts], dtype=np.int64),
+                             [len(f) for f in faces]))
 
 
 # --------------------------------------------------------------------------------------------
@@ -266,9 +294,9 @@ def model_surface(model, material_name: str, var, wear: float = 0.0) -> Surface:
     parts = []
     for part in catalog.build_parts(model, material_name, var):
         kind = palette.texture_kind(material, part.role)
-        parts.append(surface(part.vertices, part.faces, part.rgb, kind, palette.TILE_METRES[kind],
-                             shift, 0.0 if kind == "plain" else worn))
-    return concatenate(parts)
+        parts.append(Part(part.vertices, part.faces, part.rgb, kind, palette.TILE_METRES[kind],
+                          0.0 if kind == "plain" else worn))
+    return parts_surface(parts, shift)
 
 
 def _box(lo, hi) -> tuple[np.ndarray, np.ndarray]:
@@ -290,11 +318,8 @@ def structure_surface(room, walls, floor_colour, wall_colour) -> Surface:
              ((r.x0, r.y0, room.height), (r.x1, r.y1, room.height + SLAB), CEILING_COLOUR,
               palette.CEILING_KIND)]
     boxes += [(w.lo, w.hi, wall_colour, palette.WALL_KIND) for w in walls if w.room == room.id]
-    parts = []
-    for lo, hi, colour, kind in boxes:
-        vertices, faces = _box(lo, hi)
-        parts.append(surface(vertices, faces, colour, kind, palette.TILE_METRES[kind]))
-    return concatenate(parts)
+    return parts_surface([Part(*_box(lo, hi), colour, kind, palette.TILE_METRES[kind])
+                          for lo, hi, colour, kind in boxes])
 
 
 # The atlas: every kind's tile in one texture, so that a room stays one vertex buffer drawn in

@@ -154,6 +154,22 @@ def test_box_uv_keeps_distances_and_puts_u_along_the_longer_side():
         box_uv(b.vertices, b.faces, 0.0)
 
 
+def test_parts_box_uv_is_box_uv_part_by_part_to_the_bit():
+    from simgen.catalog.shapes import parts_box_uv
+
+    model = catalog.get_model("desk/pedestal")
+    parts = list(catalog.build_parts(model, model.materials[0].name, catalog.Variation()))
+    tiles = [0.3 + 0.1 * (k % 4) for k in range(len(parts))]
+    expected = np.concatenate([box_uv(p.vertices, p.faces, t, shift=(0.125, 0.75))
+                               for p, t in zip(parts, tiles, strict=True)])
+    got = parts_box_uv([p.vertices for p in parts], [p.faces for p in parts], tiles,
+                       shift=(0.125, 0.75))
+    assert len(parts) > 3
+    np.testing.assert_array_equal(got, expected)
+    with pytest.raises(ValueError, match="positive number of metres, got nan"):
+        parts_box_uv([parts[0].vertices], [parts[0].faces], [float("nan")])
+
+
 @pytest.mark.parametrize("name", catalog.list_models())
 def test_every_catalog_model_has_uvs_in_range(name):
     model = catalog.get_model(name)
@@ -286,6 +302,22 @@ def test_surface_transform_and_split_by_kind():
     with pytest.raises(ValueError, match=r"wear must be in \[0, 1\]"):
         textures.surface(b.vertices, b.faces, (1, 1, 1), "wood", 1.0, wear=2.0)
 
+
+def test_parts_surface_is_the_concatenated_part_surfaces_to_the_bit():
+    a = box("x", (1.0, 2.0, 3.0), (0.0, 0.0, 0.0))
+    b = box("y", (0.4, 0.5, 0.1), (2.0, 0.0, 1.0))
+    specs = [(a, (0.2, 0.4, 0.6), "wood", 0.8, 0.25), (b, (1.0, 1.0, 1.0), "plain", 1.0, 0.0),
+             (a, (0.9, 0.1, 0.3), "fabric", 0.35, 0.5)]
+    shift = (0.3, 0.7)
+    expected = textures.concatenate([textures.surface(m.vertices, m.faces, rgb, kind, tile,
+                                                      shift, wear)
+                                     for m, rgb, kind, tile, wear in specs])
+    got = textures.parts_surface([textures.Part(m.vertices, m.faces, rgb, kind, tile, wear)
+                                  for m, rgb, kind, tile, wear in specs], shift)
+    for name in ("positions", "normals", "colours", "uv", "wear", "kinds"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(expected, name), err_msg=name)
+    with pytest.raises(ValueError, match="unknown texture kind 'velvet'"):
+        textures.parts_surface([textures.Part(a.vertices, a.faces, (1, 1, 1), "velvet", 1.0)])
 
 # --------------------------------------------------------------------------------------------
 # Rendering: textures reach the colour only

@@ -180,23 +180,39 @@ def box_uv(vertices: np.ndarray, faces: np.ndarray, tile: float,
     lies in [shift, shift + extent / tile] and distances along a face are kept exactly on faces
     square to an axis (tilted faces are foreshortened by their tilt, as box projection does).
     """
-    if not tile > 0 or not math.isfinite(tile):
-        raise ValueError(f"texture tile must be a positive number of metres, got {tile!r}")
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    lo = vertices.min(axis=0)
-    extent = vertices.max(axis=0) - lo
-    corners = vertices[faces] - lo  # (F, 3, 3)
+    return parts_box_uv([vertices], [faces], [tile], shift)
+
+
+_IN_PLANE = np.array([[1, 2], [0, 2], [0, 1]])  # by projection axis: the other two axes
+
+
+def parts_box_uv(vertices: Sequence[np.ndarray], faces: Sequence[np.ndarray],
+                 tiles: Sequence[float], shift: Sequence[float] = (0.0, 0.0)) -> np.ndarray:
+    """box_uv of several parts (each its own vertices, faces and tile) in one numpy pass, their
+    faces concatenated in order: the same numbers as part by part (every step is elementwise or
+    per part), for a model's hundreds of small parts at once."""
+    for tile in tiles:
+        if not tile > 0 or not math.isfinite(tile):
+            raise ValueError(f"texture tile must be a positive number of metres, got {tile!r}")
+    vertices = [np.asarray(v, dtype=np.float64) for v in vertices]
+    faces = [np.asarray(f, dtype=np.int64) for f in faces]
+    lo = np.array([v.min(axis=0) for v in vertices])
+    extent = np.array([v.max(axis=0) for v in vertices]) - lo
+    offsets = np.cumsum([0] + [len(v) for v in vertices[:-1]])
+    part = np.repeat(np.arange(len(faces)), [len(f) for f in faces])
+    all_faces = np.concatenate([f + o for f, o in zip(faces, offsets, strict=True)])
+    corners = np.concatenate(vertices)[all_faces] - lo[part][:, None, :]  # (F, 3, 3)
     normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    axis = np.argmax(np.abs(normals), axis=1)
-    in_plane = np.array([[1, 2], [0, 2], [0, 1]])[axis]  # (F, 2) the other two axes
-    longer_second = extent[in_plane[:, 1]] > extent[in_plane[:, 0]]
+    in_plane = _IN_PLANE[np.argmax(np.abs(normals), axis=1)]  # (F, 2)
+    rows = np.arange(len(all_faces))
+    face_extent = extent[part]
+    longer_second = face_extent[rows, in_plane[:, 1]] > face_extent[rows, in_plane[:, 0]]
     u_axis = np.where(longer_second, in_plane[:, 1], in_plane[:, 0])
     v_axis = np.where(longer_second, in_plane[:, 0], in_plane[:, 1])
-    rows = np.arange(len(faces))[:, None]
-    uv = np.stack([corners[rows, np.arange(3)[None, :], u_axis[:, None]],
-                   corners[rows, np.arange(3)[None, :], v_axis[:, None]]], axis=-1)
-    return uv / tile + np.asarray(shift, dtype=np.float64)
+    uv = np.stack([corners[rows[:, None], np.arange(3)[None, :], u_axis[:, None]],
+                   corners[rows[:, None], np.arange(3)[None, :], v_axis[:, None]]], axis=-1)
+    face_tile = np.asarray(tiles, dtype=np.float64)[part]
+    return uv / face_tile[:, None, None] + np.asarray(shift, dtype=np.float64)
 
 
 # --------------------------------------------------------------------------------------------
