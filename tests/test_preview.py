@@ -108,6 +108,6 @@ def test_preview_image_holds_the_plan_and_the_sample_frames(tmp_path):
     image = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)
     assert image is not None and image.ndim == 3 and image.dtype == np.uint8
     height, width = image.shape[:2]
-    # A 16 x 7.5 inch figure at 110 dpi, cropped to its content.
-    assert 1200 <= width <= 1900 and 500 <= height <= 900, (width, height)
+    # A 16 x 7.5 inch figure at 110 dpi (1760 x 825 pixels).
+    assert (width, height) == (1760, 825)
     assert 1.6 < width / height < 2.8
