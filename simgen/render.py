@@ -505,6 +505,7 @@ class SceneRenderer:
                 self.textures.append(tex)
         self.targets = _Targets(self.camera.width, self.camera.height,
                                 MSAA_SAMPLES if antialias else 0)
+        self._rgba = np.empty((self.camera.height, self.camera.width, 4), dtype=np.uint8)
         GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
 
     def close(self) -> None:
@@ -607,20 +608,24 @@ class SceneRenderer:
         GL.glClearBufferfv(GL.GL_DEPTH, 0, np.ones(1, dtype=np.float32))
 
     def _read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        import cv2
         from OpenGL import GL
 
         w, h = self.camera.width, self.camera.height
-        rgb = np.empty((h, w, 3), dtype=np.uint8)
+        # Colour is read as stored (RGBA) and its alpha dropped by OpenCV: Mesa's conversion to
+        # RGB inside glReadPixels took 0.5 ms a frame, this 0.1 ms (the same bytes).
+        rgba = self._rgba
         ids = np.empty((h, w), dtype=np.uint16)
         depth = np.empty((h, w), dtype=np.float32)
         GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self.targets.fbo)
-        for att, fmt, kind, out in ((GL.GL_COLOR_ATTACHMENT0, GL.GL_RGB, GL.GL_UNSIGNED_BYTE, rgb),
+        for att, fmt, kind, out in ((GL.GL_COLOR_ATTACHMENT0, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE,
+                                     rgba),
                                     (GL.GL_COLOR_ATTACHMENT1, GL.GL_RED_INTEGER,
                                      GL.GL_UNSIGNED_SHORT, ids),
                                     (GL.GL_COLOR_ATTACHMENT2, GL.GL_RED, GL.GL_FLOAT, depth)):
             GL.glReadBuffer(att)
             GL.glReadPixels(0, 0, w, h, fmt, kind, out.ctypes.data)
-        return rgb, ids, depth
+        return cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB), ids, depth
 
     def render(self, pose: np.ndarray, lighting: dict) -> RenderedFrame:
         from OpenGL import GL

@@ -121,6 +121,27 @@ def test_antialias_smooths_colour_and_leaves_ids_and_depth_exact(scene):
         assert 0 < (diff > 0).mean() < 0.2  # edges only
 
 
+def test_colour_read_as_rgba_is_the_rgb_readback_byte_for_byte(scene):
+    from OpenGL import GL
+
+    from simgen.render import SceneRenderer
+
+    _, camera, args, poses, lights = scene
+    r = SceneRenderer(*args)
+    try:
+        frame = r.render(poses[2], lights[2])
+        rgb = np.empty((camera.height, camera.width, 3), dtype=np.uint8)
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, r.targets.fbo)
+        GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0)
+        GL.glReadPixels(0, 0, camera.width, camera.height, GL.GL_RGB, GL.GL_UNSIGNED_BYTE,
+                        rgb.ctypes.data)
+    finally:
+        r.close()
+    assert frame.rgb.shape == rgb.shape and frame.rgb.flags.c_contiguous
+    assert frame.rgb.mean() > 10
+    np.testing.assert_array_equal(frame.rgb, rgb)
+
+
 # The frame writer: PNGs from simgen's encoder, written on threads.
 
 
