@@ -300,7 +300,7 @@ def test_mapping_runs_stop_and_sweep_over_each_rooms_furniture(tours, seed):
         # (the turns in from the way it came and out to the way on may go further; frames are
         # 1.5 degrees apart), or turns a full circle when the furniture is all around it
         if np.hypot(*(focus[room] - xy)) < 0.5:
-            assert np.degrees(np.ptp(yaw)) > 358.5
+            assert np.degrees(np.ptp(yaw)) > 358.5 - 1e-6  # 240 frames 1.5 degrees apart
             stopped_in.add(room)
         elif np.degrees(np.ptp(rel)) > sweep:
             stopped_in.add(room)
