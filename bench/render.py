@@ -170,26 +170,33 @@ def time_interleaved(renderers: dict[str, Callable], poses) -> dict[str, dict]:
     return {name: {"fps": len(poses) / s, "seconds": s} for name, s in spent.items()}
 
 
+# The command line's own parser and defaults (--workers included: one render process per
+# sequence, up to the CPU count), so that the build timed is the one `simgen build` runs.
+# The command line's own parser and defaults (--workers: one render process per sequence, up to
+# the CPU count), so that the build timed is the one `simgen build` runs; `extra` adds flags.
 BUILD_SCRIPT = """
 import json, sys
 from pathlib import Path
 from simgen.build import build
-from simgen.config import BuildOptions, load_preset
-summary = build(load_preset("default"), BuildOptions(rooms=int(sys.argv[2])), Path(sys.argv[1]),
-                progress=False, log=lambda s: None)
+from simgen.cli import build_request, make_parser
+args = make_parser().parse_args(["build", "--out", *sys.argv[1:]])
+preset, options = build_request(args)
+summary = build(preset, options, Path(sys.argv[1]), progress=False, log=lambda s: None)
+summary["workers"] = options.workers
 print(json.dumps(summary))
 """
 
 
-def time_build(rooms: int) -> dict:
-    """`simgen build --rooms N` with every other option at its default, in a fresh interpreter
-    (imports included), timed from outside; the build's own per-step seconds come back in its
-    summary."""
+def time_build(rooms: int, extra: tuple[str, ...] = ()) -> dict:
+    """`simgen build --rooms N [extra]` with every other option at its default, in a fresh
+    interpreter (imports included), timed from outside. The build's summary gives its wall-clock
+    phases (generation, rendering the sequences with the renderer's set-up, preview.png; the
+    rest is start-up and imports) and the per-frame steps summed over its render processes."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out"
         t = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-c", BUILD_SCRIPT, str(out), str(rooms)],
-                              capture_output=True, text=True)
+        proc = subprocess.run([sys.executable, "-c", BUILD_SCRIPT, str(out), "--rooms",
+                               str(rooms), *extra], capture_output=True, text=True)
         dt = time.perf_counter() - t
         if proc.returncode != 0:
             raise RuntimeError(proc.stderr)
@@ -197,10 +204,14 @@ def time_build(rooms: int) -> dict:
         scene = json.loads((out / "scene.json").read_text())
         frames = sum(len(list((out / s["name"] / "rgb").glob("*.png"))) for s in scene["sequences"])
         steps = summary["seconds_steps"]
-        main = sum(sec for step, sec in steps.items() if step not in THREAD_STEPS)
-        return {"seconds": dt, "frames": frames, "fps": frames / dt,
-                "instances": len(scene["instances"]), "seconds_steps": steps,
-                "seconds_other": dt - main}
+        phases = {"generate": summary["seconds_generate"], "sequences": summary["seconds_render"],
+                  "preview": steps["preview"]}
+        phases["other"] = dt - sum(phases.values())
+        return {"seconds": dt, "frames": frames, "fps": frames / dt, "rooms": rooms,
+                "flags": list(extra),
+                "instances": len(scene["instances"]), "workers": summary["workers"],
+                "seconds_phases": phases, "seconds_steps": steps,
+                "sequence_fps": frames / phases["sequences"]}
 
 
 LABELS = {
@@ -277,9 +288,10 @@ def measure(args: argparse.Namespace) -> int:
     if fps.get("pybullet_egl"):
         results["ratio_vs_pybullet_egl"] = fps["simgen"] / fps["pybullet_egl"]
     if not args.skip_build:
-        build = time_build(4)
-        build["share_of_render_rate"] = build["fps"] / fps["simgen"]
-        results["build_rooms_4"] = build
+        for key, extra in BUILDS.items():
+            build = time_build(4, extra)
+            build["share_of_render_rate"] = build["fps"] / fps["simgen"]
+            results[key] = build
         results["machine"]["load_average_1min_after_build"] = os.getloadavg()[0]
     write_results(RESULTS, "render", results, report(results))
     return 0
@@ -320,13 +332,17 @@ def cost_report(results: dict) -> list[str]:
     return lines
 
 
-STEP_LABELS = {"generate": "generation (layout, furnishing, physics, trajectories, scene.glb)",
-               "render": "rendering: colour, ids and depth (one pass, read back)",
+# the builds timed end to end: the command line's defaults, and one render process
+BUILDS = {"build_rooms_4": (), "build_rooms_4_workers_1": ("--workers", "1")}
+PHASE_LABELS = {"generate": "generation (layout, furnishing, physics, trajectories, scene.glb)",
+                "sequences": "rendering the sequences (renderer set-up, frames, writers)",
+                "preview": "preview.png",
+                "other": "interpreter start-up, imports, the rest"}
+STEP_LABELS = {"render": "rendering: colour, ids and depth (one pass, read back)",
                "sensor": "sensor model (none in the default preset: ideal)",
-               "wait": "rendering waiting for the writer threads", "preview": "preview.png",
-               "encode": "PNG encoding",
-               "write": "writing the files (and the frames.jsonl lines, main thread)"}
-THREAD_STEPS = ("encode", "write")  # on the writer threads, beside the rendering
+               "wait": "rendering waiting for the writer threads",
+               "encode": "PNG encoding (writer threads)",
+               "write": "writing the files (writer threads; the frames.jsonl lines)"}
 
 
 def report(results: dict) -> list[str]:
@@ -350,29 +366,33 @@ def report(results: dict) -> list[str]:
                  "draw flat colours: simgen's flat row below is the like-for-like one.")
     if "sensors" in results:
         lines += cost_report(results)
-    if "build_rooms_4" in results:
-        b = results["build_rooms_4"]
-        lines.append(f"\n`simgen build --rooms 4` (defaults), fresh process: {b['seconds']:.1f} s "
-                     f"for {b['frames']} frames = {b['fps']:.1f} frames/s end to end, "
-                     f"{100 * b['share_of_render_rate']:.0f}% of simgen's render rate above "
-                     f"(1-min load average after it {machine['load_average_1min_after_build']:.1f}).")
-        lines += ["", "| build step (main thread) | seconds | share of the build |",
-                  "|---|---:|---:|"]
-        for step, sec in b["seconds_steps"].items():
-            if step not in THREAD_STEPS:
-                lines.append(f"| {STEP_LABELS.get(step, step)} | {sec:.2f} | "
-                             f"{100 * sec / b['seconds']:.0f}% |")
-        lines.append(f"| interpreter start-up, imports, renderer set-up, the rest | "
-                     f"{b['seconds_other']:.2f} | {100 * b['seconds_other'] / b['seconds']:.0f}% |")
-        lines += ["", "| writer threads (beside the rendering) | busy seconds | share of the build |",
-                  "|---|---:|---:|"]
-        for step in THREAD_STEPS:
-            sec = b["seconds_steps"][step]
-            lines.append(f"| {STEP_LABELS[step]} | {sec:.2f} | {100 * sec / b['seconds']:.0f}% |")
-        lines.append("\nBusy seconds are wall time inside the writer threads' work: they overlap "
-                     "the main thread's steps and one another (2 threads). The writers run at "
-                     "the lowest CPU priority (nice 19), so these seconds include the time they "
-                     "waited for a core that the renderer's threads held.")
+    for key in BUILDS:
+        if key in results:
+            lines += build_report(results[key], results["machine"])
+    return lines
+
+
+def build_report(b: dict, machine: dict) -> list[str]:
+    flags = " ".join([f"--rooms {b['rooms']}", *b["flags"]])
+    lines = [f"\n`simgen build {flags}` (otherwise the defaults: {b['workers']} render "
+             f"process{'es' if b['workers'] > 1 else ''}), fresh process: {b['seconds']:.1f} s "
+             f"for {b['frames']} frames = {b['fps']:.1f} frames/s end to end, "
+             f"{100 * b['share_of_render_rate']:.0f}% of simgen's render rate above; the "
+             f"sequences alone (renderer set-up and writing included) {b['sequence_fps']:.1f} "
+             f"frames/s (1-min load average after the builds "
+             f"{machine['load_average_1min_after_build']:.1f}).",
+             "", "| build phase (wall clock) | seconds | share of the build |", "|---|---:|---:|"]
+    for phase, sec in b["seconds_phases"].items():
+        lines.append(f"| {PHASE_LABELS[phase]} | {sec:.2f} | {100 * sec / b['seconds']:.0f}% |")
+    over = f"summed over the {b['workers']} render processes" if b["workers"] > 1 else \
+        "in the render process"
+    lines += ["", f"| per-frame step ({over}) | seconds |", "|---|---:|"]
+    for step, label in STEP_LABELS.items():
+        lines.append(f"| {label} | {b['seconds_steps'][step]:.2f} |")
+    lines.append("\nThe writer threads' seconds are wall time inside their work: they overlap the "
+                 "rendering and one another (2 threads per render process). The writers run at "
+                 "the lowest CPU priority (nice 19), so these seconds include the time they "
+                 "waited for a core that the renderer's threads held.")
     return lines
 
 

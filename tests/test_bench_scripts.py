@@ -140,6 +140,32 @@ def test_encode_bench_checks_every_encoder_against_the_pixels(tmp_path, monkeypa
     assert sum(line.startswith("| ") for line in table.splitlines()) == 1 + len(module.ENCODERS)
 
 
+def test_render_bench_times_the_command_lines_build_by_its_phases(tmp_path, monkeypatch):
+    """bench/render.py's end-to-end build: the command line's parser and defaults (plus the
+    flags given), its wall-clock phases adding up to the time taken, the frames on disk counted,
+    and the report naming the flags, the render processes and every phase and step."""
+    import math
+
+    module = load_script("render", monkeypatch, tmp_path / "results")
+    extra = ("--frames", "3", "--sequences", "1", "--size", "64x48", "--workers", "1")
+    b = module.time_build(1, extra)
+    assert b["frames"] == 3 and b["workers"] == 1 and b["flags"] == list(extra)
+    phases = b["seconds_phases"]
+    assert list(phases) == list(module.PHASE_LABELS)
+    assert all(math.isfinite(v) and v > 0 for v in phases.values()), phases
+    assert math.isclose(sum(phases.values()), b["seconds"])
+    assert math.isclose(b["fps"], 3 / b["seconds"])
+    assert math.isclose(b["sequence_fps"], 3 / phases["sequences"])
+    assert b["seconds_steps"]["render"] > 0 and b["seconds_steps"]["sensor"] == 0
+    b["share_of_render_rate"] = 0.5
+    text = "\n".join(module.build_report(b, {"load_average_1min_after_build": 1.25}))
+    assert "`simgen build --rooms 1 --frames 3 --sequences 1 --size 64x48 --workers 1`" in text
+    assert "1 render process)" in text and "50% of simgen's render rate" in text
+    for label in [*module.PHASE_LABELS.values(), *module.STEP_LABELS.values()]:
+        assert f"| {label} |" in text
+    assert "(in the render process)" in text
+
+
 def test_render_bench_reports_materials_and_sensor_models(tmp_path, monkeypatch, capsys):
     """bench/render.py on a tiny scene: the flat, shadowed and sensor rows sit beside the
     renderers of the same run, finite, a sensor row being the default render plus that model's
