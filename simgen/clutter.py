@@ -210,9 +210,15 @@ def wall_mounted_height(spec: catalog.ModelSpec, rng: np.random.Generator) -> fl
     return float(spec.mount_height + rng.uniform(-0.05, 0.05))
 
 
-def fits_on_wall(fp: Polygon, z0: float, z1: float, walls: Polygon, keepout, ceiling: float,
+def fits_on_wall(fp: Polygon, z0: float, z1: float, inside: Polygon, keepout, ceiling: float,
                  placed: Iterable[Placed]) -> bool:
-    """A wall-mounted object fits when it lies inside the room's walls, clear of every door
-    zone, below the ceiling less 10 cm, and clear of every other instance."""
-    return (walls.buffer(1e-6).contains(fp) and fp.intersection(keepout).area < 1e-6
-            and z1 < ceiling - 0.1 and not collides(fp, z0, z1, placed))
+    """A wall-mounted object fits when it lies inside the room's walls (`inside`: their polygon
+    grown by 1e-6 against rounding, wall_reach), clear of every door zone, below the ceiling
+    less 10 cm, and clear of every other instance."""
+    return (z1 < ceiling - 0.1 and inside.contains(fp) and fp.intersection(keepout).area < 1e-6
+            and not collides(fp, z0, z1, placed))
+
+
+def wall_reach(walls: Polygon) -> Polygon:
+    """The region a wall-mounted footprint must lie in: the room's walls grown by 1e-6."""
+    return walls.buffer(1e-6)

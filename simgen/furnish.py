@@ -25,6 +25,7 @@ from simgen.clutter import (
     surfaces_named,
     surfaces_of,
     wall_mounted_height,
+    wall_reach,
     world_aabb,
 )
 from simgen.config import FurnitureRule, Preset, RoomProgram
@@ -82,6 +83,7 @@ class RoomFurnisher:
         self.next_id = next_id
         self.walls: Rect = room.rect.inset(plan.wall_thickness / 2)
         self.walls_poly = box(self.walls.x0, self.walls.y0, self.walls.x1, self.walls.y1)
+        self.wall_reach = wall_reach(self.walls_poly)
         self.inner: Rect = room.rect.inset(plan.wall_thickness / 2 + WALL_GAP)
         self.inner_poly = box(self.inner.x0, self.inner.y0, self.inner.x1, self.inner.y1)
         self.keepout = unary_union(door_keepouts(room, list(plan.doors)))
@@ -316,7 +318,7 @@ class RoomFurnisher:
             for pose in arrangement.poses(site, model.size, WALL_CANDIDATES):
                 pose[2, 3] = wall_mounted_height(model, self.rng)
                 fp, z0, z1 = footprint_of(mesh, pose)
-                if fits_on_wall(fp, z0, z1, self.walls_poly, self.keepout, self.room.height,
+                if fits_on_wall(fp, z0, z1, self.wall_reach, self.keepout, self.room.height,
                                 self.placed):
                     gap = fp.distance(others) if not others.is_empty else 0.0
                     if gap > best_gap:
