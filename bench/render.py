@@ -170,10 +170,8 @@ def time_interleaved(renderers: dict[str, Callable], poses) -> dict[str, dict]:
     return {name: {"fps": len(poses) / s, "seconds": s} for name, s in spent.items()}
 
 
-# The command line's own parser and defaults (--workers included: one render process per
-# sequence, up to the CPU count), so that the build timed is the one `simgen build` runs.
-# The command line's own parser and defaults (--workers: one render process per sequence, up to
-# the CPU count), so that the build timed is the one `simgen build` runs; `extra` adds flags.
+# The command line's own parser and defaults (--workers: one render process per 4 CPUs, at most
+# one per sequence), so that the build timed is the one `simgen build` runs; `extra` adds flags.
 BUILD_SCRIPT = """
 import json, sys
 from pathlib import Path
@@ -332,8 +330,8 @@ def cost_report(results: dict) -> list[str]:
     return lines
 
 
-# the builds timed end to end: the command line's defaults, and one render process
-BUILDS = {"build_rooms_4": (), "build_rooms_4_workers_1": ("--workers", "1")}
+# the builds timed end to end: the command line's defaults, and two render processes
+BUILDS = {"build_rooms_4": (), "build_rooms_4_workers_2": ("--workers", "2")}
 PHASE_LABELS = {"generate": "generation (layout, furnishing, physics, trajectories, scene.glb)",
                 "sequences": "rendering the sequences (renderer set-up, frames, writers)",
                 "preview": "preview.png",

@@ -82,7 +82,7 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
                    help="image size WIDTHxHEIGHT, 64x48 to 4096x4096 (default 640x480)")
     p.add_argument("--workers", type=_bounded_int("workers"), default=None,
                    help=f"processes rendering sequences in parallel, {_limits('workers')} "
-                        "(default: min(sequences, CPUs))")
+                        "(default: one per 4 CPUs, at most one per sequence)")
     from simgen.sensors import list_sensors, sensor_help
 
     p.add_argument("--sensor", choices=list_sensors(), default=None, metavar="NAME",
@@ -117,6 +117,18 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
                         "belongs to; default: a Ray of this machine's CPUs)")
 
 
+CPUS_PER_RENDER_PROCESS = 4
+
+
+def default_workers(sequences: int, cpus: int) -> int:
+    """--workers when not given: one render process per CPUS_PER_RENDER_PROCESS CPUs, at least
+    one, at most one per sequence. A process already spreads each frame over every core
+    (llvmpipe's rasteriser threads, beside its two writer threads), so on 2 CPUs a second one
+    only adds its start-up and renderer set-up: one process built the default scene faster in
+    4 of 4 interleaved pairs, and a 2-scene corpus 10-22% faster as two 1-process scenes."""
+    return max(1, min(sequences, cpus // CPUS_PER_RENDER_PROCESS, BUILD_LIMITS["workers"][1]))
+
+
 def build_request(args: argparse.Namespace):
     """The preset and the checked BuildOptions the build flags ask for; UserError when a flag
     is out of range. Nothing is generated or written."""
@@ -126,7 +138,7 @@ def build_request(args: argparse.Namespace):
     width, height = parse_size(args.size)
     preset = load_preset(args.preset)
     sequences = preset.sequences if args.sequences is None else args.sequences
-    workers = args.workers or min(sequences, os.cpu_count() or 1, BUILD_LIMITS["workers"][1])
+    workers = args.workers or default_workers(sequences, os.cpu_count() or 1)
     # The Python API's constructor: one place turns build keywords into checked BuildOptions.
     options = build_options(preset, seed=args.seed, rooms=args.rooms, sequences=sequences,
                             frames=args.frames, fps=args.fps, stride=args.stride,

@@ -166,3 +166,19 @@ def test_sequences_default_to_the_presets(tmp_path):
     bad.write_text('sequences = 0\n')
     with pytest.raises(UserError, match="sequences"):
         load_preset(str(bad))
+
+
+def test_default_workers_is_one_render_process_per_four_cpus_and_sequence(monkeypatch):
+    import simgen.cli
+    from simgen.cli import build_request, default_workers, make_parser
+
+    assert [default_workers(2, cpus) for cpus in (1, 2, 3, 4, 7, 8, 64)] == [1, 1, 1, 1, 1, 2, 2]
+    assert default_workers(6, 16) == 4 and default_workers(6, 1000) == 6
+    assert default_workers(200, 1000) == 64  # the --workers limit
+    monkeypatch.setattr(simgen.cli.os, "cpu_count", lambda: 12)
+    _, options = build_request(make_parser().parse_args(["build", "--sequences", "2"]))
+    assert options.workers == 2
+    _, options = build_request(make_parser().parse_args(["build", "--sequences", "3"]))
+    assert options.workers == 3
+    _, options = build_request(make_parser().parse_args(["build", "--workers", "1"]))
+    assert options.workers == 1
