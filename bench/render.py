@@ -5,11 +5,13 @@ colour, depth and a segmentation mask); beside them what materials and sensor mo
 with flat colours (`--no-textures`), with shadows (`--shadows`), and the default render followed by
 each sensor model's per-frame work (`--sensor NAME`, the build's sensor stage; `ideal` has none).
 All on the same scene and poses, interleaved frame by frame so that load from other processes hits
-all of them alike; then `simgen build --rooms 4` end to end in a fresh process, its frame rate
-against simgen's render rate of the same run, and the share of its time per step. Writes
+all of them alike; then `simgen build --rooms 4` end to end in a fresh process, as the command
+line runs it and with `--workers 2`, interleaved `--build-runs` times: the median run's frame rate
+against simgen's render rate of the same run, and its seconds per phase and step. Writes
 bench/results/render.{json,md}.
 
     python bench/render.py [--frames 40] [--size 640x480] [--rooms 4] [--skip-build]
+                           [--build-runs 3]
 """
 
 from __future__ import annotations
@@ -212,6 +214,13 @@ def time_build(rooms: int, extra: tuple[str, ...] = ()) -> dict:
                 "sequence_fps": frames / phases["sequences"]}
 
 
+def median_run(runs: list[dict]) -> dict:
+    """The run of median end-to-end time (the lower middle of an even count), with every run's
+    seconds beside it."""
+    ordered = sorted(runs, key=lambda r: r["seconds"])
+    return {**ordered[(len(ordered) - 1) // 2], "runs_seconds": [r["seconds"] for r in runs]}
+
+
 LABELS = {
     "simgen": "simgen as built by default (one pass: colour + depth + mask, EGL; textures)",
     "simgen_flat": "simgen, flat colours (`--no-textures`)",
@@ -229,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rooms", type=int, default=4,
                     help="rooms of the rendered scene (the end-to-end build is always 4 rooms)")
     ap.add_argument("--skip-build", action="store_true")
+    ap.add_argument("--build-runs", type=int, default=3,
+                    help="end-to-end builds of each kind, interleaved; the median is reported")
     args = ap.parse_args(argv)
     return report_user_errors("bench/render.py", lambda: measure(args))
 
@@ -286,10 +297,13 @@ def measure(args: argparse.Namespace) -> int:
     if fps.get("pybullet_egl"):
         results["ratio_vs_pybullet_egl"] = fps["simgen"] / fps["pybullet_egl"]
     if not args.skip_build:
-        for key, extra in BUILDS.items():
-            build = time_build(4, extra)
-            build["share_of_render_rate"] = build["fps"] / fps["simgen"]
-            results[key] = build
+        runs = {key: [] for key in BUILDS}
+        for _ in range(max(args.build_runs, 1)):  # interleaved: drifting load hits every kind
+            for key, extra in BUILDS.items():
+                runs[key].append(time_build(4, extra))
+        for key, timed in runs.items():
+            results[key] = median_run(timed)
+            results[key]["share_of_render_rate"] = results[key]["fps"] / fps["simgen"]
         results["machine"]["load_average_1min_after_build"] = os.getloadavg()[0]
     write_results(RESULTS, "render", results, report(results))
     return 0
@@ -372,8 +386,10 @@ def report(results: dict) -> list[str]:
 
 def build_report(b: dict, machine: dict) -> list[str]:
     flags = " ".join([f"--rooms {b['rooms']}", *b["flags"]])
+    runs = ", ".join(f"{sec:.1f}" for sec in b.get("runs_seconds", [b["seconds"]]))
     lines = [f"\n`simgen build {flags}` (otherwise the defaults: {b['workers']} render "
-             f"process{'es' if b['workers'] > 1 else ''}), fresh process: {b['seconds']:.1f} s "
+             f"process{'es' if b['workers'] > 1 else ''}), fresh process, the median of "
+             f"interleaved runs of {runs} s: {b['seconds']:.1f} s "
              f"for {b['frames']} frames = {b['fps']:.1f} frames/s end to end, "
              f"{100 * b['share_of_render_rate']:.0f}% of simgen's render rate above; the "
              f"sequences alone (renderer set-up and writing included) {b['sequence_fps']:.1f} "

@@ -157,10 +157,15 @@ def test_render_bench_times_the_command_lines_build_by_its_phases(tmp_path, monk
     assert math.isclose(b["fps"], 3 / b["seconds"])
     assert math.isclose(b["sequence_fps"], 3 / phases["sequences"])
     assert b["seconds_steps"]["render"] > 0 and b["seconds_steps"]["sensor"] == 0
-    b["share_of_render_rate"] = 0.5
+    runs = [{**b, "seconds": sec} for sec in (14.0, 12.5, 13.0, 20.0)]
+    median = module.median_run(runs)
+    assert median["seconds"] == 13.0 and median["runs_seconds"] == [14.0, 12.5, 13.0, 20.0]
+    assert module.median_run(runs[:3])["seconds"] == 13.0
+    b = {**median, "share_of_render_rate": 0.5}
     text = "\n".join(module.build_report(b, {"load_average_1min_after_build": 1.25}))
     assert "`simgen build --rooms 1 --frames 3 --sequences 1 --size 64x48 --workers 1`" in text
     assert "1 render process)" in text and "50% of simgen's render rate" in text
+    assert "interleaved runs of 14.0, 12.5, 13.0, 20.0 s: 13.0 s" in text
     for label in [*module.PHASE_LABELS.values(), *module.STEP_LABELS.values()]:
         assert f"| {label} |" in text
     assert "(in the render process)" in text
