@@ -444,3 +444,22 @@ def test_suite_with_wrong_intrinsic_fails_end_to_end(tmp_path, capsys):
     assert re.search(r"localize\.\w+\.oracle\.\w+ .*REGRESSION", out_text)
     report = (out / "report.md").read_text()
     assert "fx_scale=1.3" in report and "REGRESSION" in report
+
+
+def test_environment_names_every_package_version_and_the_processor():
+    import platform
+
+    import open3d
+    import torch
+
+    from eval.bench.report import environment, installed_version
+
+    env = environment()
+    assert env["packages"]["open3d"] == open3d.__version__  # installed as open3d-cpu
+    assert env["packages"]["torch"] == torch.__version__
+    assert all(v is not None for v in env["packages"].values()), env["packages"]
+    assert installed_version(("no-such-distribution", "numpy")) == env["packages"]["numpy"]
+    assert installed_version(("no-such-distribution",)) is None
+    assert isinstance(env["cpu"], str)
+    if platform.system() == "Linux":
+        assert env["cpu"] and env["cpu"] in open("/proc/cpuinfo").read()

@@ -24,22 +24,42 @@ from eval.bench.stages import SuiteRun
 from eval.bench.suite import Suite
 from eval.localize_cmd import LocalizeOptions
 
-ENV_PACKAGES = ("numpy", "scipy", "torch", "open3d", "opencv-python-headless", "pyrender",
-                "trimesh", "pybullet")
+# package -> the distributions that install it, first match wins (pyproject names open3d-cpu)
+ENV_PACKAGES = {"numpy": ("numpy",), "scipy": ("scipy",), "torch": ("torch",),
+                "open3d": ("open3d-cpu", "open3d"),
+                "opencv-python-headless": ("opencv-python-headless",),
+                "pyrender": ("pyrender",), "trimesh": ("trimesh",), "pybullet": ("pybullet",)}
+
+
+def installed_version(distributions: tuple[str, ...]) -> str | None:
+    from importlib import metadata
+
+    for name in distributions:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return None
+
+
+def cpu_model() -> str:
+    """The processor's model name (Linux: /proc/cpuinfo), "" where unknown: float results of
+    torch, open3d and llvmpipe may differ in their last bits between processor families."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
 
 
 def environment() -> dict:
-    """Where figures were measured: interpreter, platform and package versions (no dates)."""
-    from importlib import metadata
-
-    versions = {}
-    for name in ENV_PACKAGES:
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            versions[name] = None
+    """Where figures were measured: interpreter, platform, processor and package versions (no
+    dates)."""
     return {"python": platform.python_version(), "system": platform.system(),
-            "machine": platform.machine(), "packages": versions}
+            "machine": platform.machine(), "cpu": cpu_model(),
+            "packages": {name: installed_version(dists) for name, dists in ENV_PACKAGES.items()}}
 
 
 def baseline_document(suite: Suite, figures: Figures) -> dict:
