@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import sys
 import time
@@ -35,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from eval.entry import report_user_errors
+from eval.entry import cpu_model, report_user_errors
 from simgen.errors import UserError
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -51,16 +50,6 @@ def cpu_flags() -> set[str]:
         if line.startswith("flags"):
             return set(line.split(":", 1)[1].split())
     return set()
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 class Variant:
@@ -196,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
                 v.rates.append(v.run(batches, args.steps, paths))
                 print(f"round {r + 1}: {v.name}: {v.rates[-1]:.0f} images/s", flush=True)
     info = {"crops": len(train_set), "batch": len(batches[0]), "load_s": load_s,
-            "cpu": cpu_name(), "cores": cores, "torch": torch.__version__,
+            "cpu": cpu_model() or "unknown CPU", "cores": cores, "torch": torch.__version__,
             "bf16": ", ".join(bf16), "load_before": load_before,
             "load_after": " ".join(f"{x:.2f}" for x in os.getloadavg())}
     text = markdown(variants, args, info)

@@ -8,6 +8,7 @@ commit it measured, its results files).
 from __future__ import annotations
 
 import json
+import platform
 import subprocess
 import sys
 import time
@@ -54,6 +55,18 @@ def run_step(cmd: list[str], quiet: bool) -> float:
     if code != 0:
         raise StepFailed(code)
     return time.perf_counter() - start
+
+
+def cpu_model() -> str:
+    """The processor's model name (Linux: /proc/cpuinfo), "" where unknown: float results of
+    torch, open3d and llvmpipe may differ in their last bits between processor families."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
 
 
 def tree_commit(root: Path) -> str:

@@ -22,6 +22,7 @@ from eval.bench.figures import (
 )
 from eval.bench.stages import SuiteRun
 from eval.bench.suite import Suite
+from eval.entry import cpu_model
 from eval.localize_cmd import LocalizeOptions
 
 # package -> the distributions that install it, first match wins (pyproject names open3d-cpu)
@@ -40,18 +41,6 @@ def installed_version(distributions: tuple[str, ...]) -> str | None:
         except metadata.PackageNotFoundError:
             continue
     return None
-
-
-def cpu_model() -> str:
-    """The processor's model name (Linux: /proc/cpuinfo), "" where unknown: float results of
-    torch, open3d and llvmpipe may differ in their last bits between processor families."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def environment() -> dict:
