@@ -744,6 +744,9 @@ def format_summary(s: dict) -> str:
             f"{_count(s['instances'], 'instance')} ({classes}); "
             f"{_count(s['sequences'], 'sequence')}, {s['frames']} frames "
             f"({s['frames_rendered']} rendered at {fps:.1f} fps); {s['seconds_total']:.1f} s")
+    if "seconds_generate" in s:  # where the time went (bench/render.py has the details)
+        text += (f" (generation {s['seconds_generate']:.1f} s, frames {s['seconds_render']:.1f} s, "
+                 f"preview.png {s['seconds_steps']['preview']:.1f} s)")
     if s["instances"] == 0:
         text += ("\nwarning: the scene has 0 instances: every instance mask is 0, and "
                  "`simgen reid` and `simgen localize` have nothing to work with")
