@@ -9,6 +9,7 @@ flag, file or path), 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import sys
 from pathlib import Path
@@ -255,5 +256,15 @@ def describe_os_error(exc: OSError) -> str:
     return f"{reason}: {' -> '.join(map(str, paths))}" if paths else reason
 
 
+def run() -> None:
+    """The `simgen` command: main(), then exit with its code. The heap is frozen first (gc.freeze)
+    so that the interpreter's last collections at exit skip it: after a build they walked its
+    scene, meshes and geometries for 0.37 s, frozen 0.05 s. Objects still referenced are freed
+    as before; nothing is left to flush (every file is closed by then)."""
+    code = main()
+    gc.freeze()
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

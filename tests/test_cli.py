@@ -185,3 +185,18 @@ def test_default_workers_is_one_render_process_per_four_cpus_and_sequence(monkey
     assert options.workers == 3
     _, options = build_request(make_parser().parse_args(["build", "--workers", "1"]))
     assert options.workers == 1
+
+
+def test_the_command_exits_with_mains_code_and_the_heap_frozen(monkeypatch):
+    import gc
+
+    import simgen.cli
+
+    monkeypatch.setattr(simgen.cli, "main", lambda argv=None: 3)
+    try:
+        with pytest.raises(SystemExit) as exc:
+            simgen.cli.run()
+        assert exc.value.code == 3
+        assert gc.get_freeze_count() > 0
+    finally:
+        gc.unfreeze()
