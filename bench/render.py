@@ -178,12 +178,13 @@ BUILD_SCRIPT = """
 import json, sys
 from pathlib import Path
 from simgen.build import build
-from simgen.cli import build_request, make_parser
+from simgen.cli import build_request, exit_now, make_parser
 args = make_parser().parse_args(["build", "--out", *sys.argv[1:]])
 preset, options = build_request(args)
 summary = build(preset, options, Path(sys.argv[1]), progress=False, log=lambda s: None)
 summary["workers"] = options.workers
 print(json.dumps(summary))
+exit_now(0)
 """
 
 

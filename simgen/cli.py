@@ -257,11 +257,15 @@ def describe_os_error(exc: OSError) -> str:
 
 
 def run() -> None:
-    """The `simgen` command: main(), then exit with its code. The heap is frozen first (gc.freeze)
-    so that the interpreter's last collections at exit skip it: after a build they walked its
-    scene, meshes and geometries for 0.37 s, frozen 0.05 s. Objects still referenced are freed
-    as before; nothing is left to flush (every file is closed by then)."""
-    code = main()
+    """The `simgen` command: main(), then exit_now with its code."""
+    exit_now(main())
+
+
+def exit_now(code: int) -> None:
+    """Exit with `code`, the heap frozen first (gc.freeze) so that the interpreter's last
+    collections skip it: after a build they walked its scene, meshes and geometries for about
+    0.4 s, frozen 0.05 s. Objects still referenced are freed as before, atexit handlers run and
+    the standard streams are flushed; every file of ours is closed by then."""
     gc.freeze()
     sys.exit(code)
 
