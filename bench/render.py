@@ -387,7 +387,7 @@ def report(results: dict) -> list[str]:
 
 def build_report(b: dict, machine: dict) -> list[str]:
     flags = " ".join([f"--rooms {b['rooms']}", *b["flags"]])
-    runs = ", ".join(f"{sec:.1f}" for sec in b.get("runs_seconds", [b["seconds"]]))
+    runs = ", ".join(f"{sec:.1f}" for sec in b["runs_seconds"])
     lines = [f"\n`simgen build {flags}` (otherwise the defaults: {b['workers']} render "
              f"process{'es' if b['workers'] > 1 else ''}), fresh process, the median of "
              f"interleaved runs of {runs} s: {b['seconds']:.1f} s "

@@ -237,7 +237,7 @@ class Part:
 def parts_surface(parts: list[Part], shift=(0.0, 0.0)) -> Surface:
     """concatenate([surface(...) for each part]) with every part shifted by `shift`, in one
     numpy pass over all their faces (the same numbers: each step is elementwise or per part)."""
-    from simgen.catalog.shapes import parts_box_uv
+    from simgen.catalog.shapes import parts_box_uv, stack_parts
 
     if not parts:
         raise ValueError("no surfaces to concatenate")
@@ -246,23 +246,19 @@ def parts_surface(parts: list[Part], shift=(0.0, 0.0)) -> Surface:
             raise ValueError(f"unknown texture kind {p.kind!r}; known: {', '.join(GENERATORS)}")
         if not 0.0 <= p.wear <= 1.0:
             raise ValueError(f"wear must be in [0, 1], got {p.wear!r}")
-    vertices = [np.asarray(p.vertices, dtype=np.float64) for p in parts]
-    faces = [np.asarray(p.faces, dtype=np.int64) for p in parts]
-    offsets = np.cumsum([0] + [len(v) for v in vertices[:-1]])
-    corners = np.concatenate(vertices)[
-        np.concatenate([f + o for f, o in zip(faces, offsets, strict=True)])]
+    vertices, faces = [p.vertices for p in parts], [p.faces for p in parts]
+    all_vertices, all_faces, part = stack_parts(vertices, faces)
+    corners = all_vertices[all_faces]
     normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     norms = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = np.repeat(normals / np.where(norms > 0, norms, 1.0), 3, axis=0)
-    corner_counts = [3 * len(f) for f in faces]
+    corner_part = np.repeat(part, 3)
     rgba = np.round(np.array([(*p.rgb, 1.0) for p in parts]) * 255.0).astype(np.uint8)
     kinds = texture_kinds()
     uv = parts_box_uv(vertices, faces, [p.tile for p in parts], shift)
-    return Surface(corners.reshape(-1, 3), normals, np.repeat(rgba, corner_counts, axis=0),
-                   uv.reshape(-1, 2),
-                   np.repeat(np.array([float(p.wear) for p in parts]), corner_counts),
-                   np.repeat(np.array([kinds.index(p.kind) for p in parts], dtype=np.int64),
-                             [len(f) for f in faces]))
+    return Surface(corners.reshape(-1, 3), normals, rgba[corner_part], uv.reshape(-1, 2),
+                   np.array([float(p.wear) for p in parts])[corner_part],
+                   np.array([kinds.index(p.kind) for p in parts], dtype=np.int64)[part])
 
 
 # --------------------------------------------------------------------------------------------

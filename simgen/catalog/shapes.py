@@ -186,6 +186,18 @@ def box_uv(vertices: np.ndarray, faces: np.ndarray, tile: float,
 _IN_PLANE = np.array([[1, 2], [0, 2], [0, 1]])  # by projection axis: the other two axes
 
 
+def stack_parts(vertices: Sequence[np.ndarray], faces: Sequence[np.ndarray]
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Several parts as one mesh: their vertices (float64) and faces (int64, re-indexed into
+    them) concatenated in order, and the part of each face."""
+    vertices = [np.asarray(v, dtype=np.float64) for v in vertices]
+    faces = [np.asarray(f, dtype=np.int64) for f in faces]
+    offsets = np.cumsum([0] + [len(v) for v in vertices[:-1]])
+    part = np.repeat(np.arange(len(faces)), [len(f) for f in faces])
+    return (np.concatenate(vertices),
+            np.concatenate([f + o for f, o in zip(faces, offsets, strict=True)]), part)
+
+
 def parts_box_uv(vertices: Sequence[np.ndarray], faces: Sequence[np.ndarray],
                  tiles: Sequence[float], shift: Sequence[float] = (0.0, 0.0)) -> np.ndarray:
     """box_uv of several parts (each its own vertices, faces and tile) in one numpy pass, their
@@ -194,14 +206,10 @@ def parts_box_uv(vertices: Sequence[np.ndarray], faces: Sequence[np.ndarray],
     for tile in tiles:
         if not tile > 0 or not math.isfinite(tile):
             raise ValueError(f"texture tile must be a positive number of metres, got {tile!r}")
-    vertices = [np.asarray(v, dtype=np.float64) for v in vertices]
-    faces = [np.asarray(f, dtype=np.int64) for f in faces]
-    lo = np.array([v.min(axis=0) for v in vertices])
-    extent = np.array([v.max(axis=0) for v in vertices]) - lo
-    offsets = np.cumsum([0] + [len(v) for v in vertices[:-1]])
-    part = np.repeat(np.arange(len(faces)), [len(f) for f in faces])
-    all_faces = np.concatenate([f + o for f, o in zip(faces, offsets, strict=True)])
-    corners = np.concatenate(vertices)[all_faces] - lo[part][:, None, :]  # (F, 3, 3)
+    lo = np.array([np.asarray(v, dtype=np.float64).min(axis=0) for v in vertices])
+    extent = np.array([np.asarray(v, dtype=np.float64).max(axis=0) for v in vertices]) - lo
+    all_vertices, all_faces, part = stack_parts(vertices, faces)
+    corners = all_vertices[all_faces] - lo[part][:, None, :]  # (F, 3, 3)
     normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     in_plane = _IN_PLANE[np.argmax(np.abs(normals), axis=1)]  # (F, 2)
     rows = np.arange(len(all_faces))
