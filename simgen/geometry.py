@@ -29,14 +29,21 @@ def pose_from_xy_yaw(x: float, y: float, z: float, yaw: float) -> np.ndarray:
     return make_pose(rot_z(yaw), np.array([x, y, z]))
 
 
-def camera_pose_look(position: np.ndarray, yaw: float, pitch: float) -> np.ndarray:
+def camera_pose_look(position: np.ndarray, yaw, pitch) -> np.ndarray:
     """Camera-to-world pose (OpenCV camera frame) at `position`, heading `yaw` about world z
-    (0 = looking along +x), pitched by `pitch` (positive looks up)."""
-    forward = np.array([np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), np.sin(pitch)])
-    right = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
-    down = np.cross(forward, right)
-    rotation = np.stack([right, down, forward], axis=1)
-    return make_pose(rotation, np.asarray(position, dtype=float))
+    (0 = looking along +x), pitched by `pitch` (positive looks up). Broadcasts: positions
+    (N, 3) with N yaws and pitches give (N, 4, 4) poses, each the same bits as one at a time."""
+    yaw, pitch = np.asarray(yaw, dtype=float), np.asarray(pitch, dtype=float)
+    forward = np.stack([np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), np.sin(pitch)],
+                       axis=-1)
+    right = np.stack([np.sin(yaw), -np.cos(yaw), np.zeros_like(yaw)], axis=-1)
+    pose = np.zeros(yaw.shape + (4, 4))
+    pose[..., :3, 0] = right
+    pose[..., :3, 1] = np.cross(forward, right)  # down
+    pose[..., :3, 2] = forward
+    pose[..., :3, 3] = position
+    pose[..., 3, 3] = 1.0
+    return pose
 
 
 def quat_from_matrix(rotation: np.ndarray) -> np.ndarray:

@@ -80,7 +80,7 @@ class Motion:
             if spline is not None and here.any():
                 xyz[here] = spline(at[here])
         yaw, pitch = lerp(self.yaw), lerp(self.pitch)
-        return np.stack([camera_pose_look(p, a, b) for p, a, b in zip(xyz, yaw, pitch, strict=True)])
+        return camera_pose_look(xyz, yaw, pitch)
 
 
 def _room_waypoints(grid: Grid, component: np.ndarray, start_comp: int, room: Room,

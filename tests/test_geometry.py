@@ -92,3 +92,18 @@ def test_backproject_plane_at_known_distance():
     np.testing.assert_allclose(pts[:, 0], 2.0, atol=1e-9)  # camera looks along +x
     centre = pts[np.argmin(np.abs(pts[:, 1]) + np.abs(pts[:, 2] - 1.0))]
     np.testing.assert_allclose(centre, [2.0, 0.0, 1.0], atol=0.02)
+
+
+def test_camera_poses_at_once_are_the_bits_of_one_at_a_time():
+    """A trajectory's poses are made in one call: each must equal its own scalar call exactly,
+    so that frames do not depend on how many poses were asked for together."""
+    rng = np.random.default_rng(3)
+    xyz = rng.uniform(-20, 20, (500, 3))
+    yaw, pitch = rng.uniform(-7, 7, 500), rng.uniform(-0.6, 0.6, 500)
+    together = camera_pose_look(xyz, yaw, pitch)
+    assert together.shape == (500, 4, 4)
+    for k in range(500):
+        one = camera_pose_look(xyz[k], float(yaw[k]), float(pitch[k]))
+        assert np.array_equal(together[k], one)
+    assert np.allclose(together[:, :3, :3] @ together[:, :3, :3].transpose(0, 2, 1), np.eye(3))
+    assert np.allclose(np.linalg.det(together[:, :3, :3]), 1.0)
