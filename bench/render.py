@@ -174,14 +174,18 @@ def time_interleaved(renderers: dict[str, Callable], poses) -> dict[str, dict]:
 
 # The command line's own parser and defaults (--workers: one render process per 4 CPUs, at most
 # one per sequence), so that the build timed is the one `simgen build` runs; `extra` adds flags.
-BUILD_SCRIPT = """
+INLINE = "--scene-files-inline"  # not a simgen flag: build(second_process=False)
+BUILD_SCRIPT = f"""
 import json, sys
+INLINE = "{INLINE}"
 from pathlib import Path
 from simgen.build import build
 from simgen.cli import build_request, exit_now, make_parser
-args = make_parser().parse_args(["build", "--out", *sys.argv[1:]])
+flags = [a for a in sys.argv[1:] if a != INLINE]
+args = make_parser().parse_args(["build", "--out", *flags])
 preset, options = build_request(args)
-summary = build(preset, options, Path(sys.argv[1]), progress=False, log=lambda s: None)
+summary = build(preset, options, Path(sys.argv[1]), progress=False, log=lambda s: None,
+                second_process=False if INLINE in sys.argv else None)
 summary["workers"] = options.workers
 print(json.dumps(summary))
 exit_now(0)
@@ -206,7 +210,7 @@ def time_build(rooms: int, extra: tuple[str, ...] = ()) -> dict:
         frames = sum(len(list((out / s["name"] / "rgb").glob("*.png"))) for s in scene["sequences"])
         steps = summary["seconds_steps"]
         phases = {"generate": summary["seconds_generate"], "sequences": summary["seconds_render"],
-                  "preview": steps["preview"]}
+                  "scene_files": steps["scene_files"]}
         phases["other"] = dt - sum(phases.values())
         return {"seconds": dt, "frames": frames, "fps": frames / dt, "rooms": rooms,
                 "flags": list(extra),
@@ -346,10 +350,11 @@ def cost_report(results: dict) -> list[str]:
 
 
 # the builds timed end to end: the command line's defaults, and two render processes
-BUILDS = {"build_rooms_4": (), "build_rooms_4_workers_2": ("--workers", "2")}
-PHASE_LABELS = {"generate": "generation (layout, furnishing, physics, trajectories, scene.glb)",
+BUILDS = {"build_rooms_4": (), "build_rooms_4_scene_files_inline": (INLINE,),
+          "build_rooms_4_workers_2": ("--workers", "2")}
+PHASE_LABELS = {"generate": "generation (layout, furnishing, physics, trajectories)",
                 "sequences": "rendering the sequences (renderer set-up, frames, writers)",
-                "preview": "preview.png",
+                "scene_files": "scene.glb and preview.png, what the frames left of them",
                 "other": "interpreter start-up, imports, the rest"}
 STEP_LABELS = {"render": "rendering: colour, ids and depth (one pass, read back)",
                "sensor": "sensor model (none in the default preset: ideal)",
@@ -386,10 +391,13 @@ def report(results: dict) -> list[str]:
 
 
 def build_report(b: dict, machine: dict) -> list[str]:
-    flags = " ".join([f"--rooms {b['rooms']}", *b["flags"]])
+    inline = INLINE in b["flags"]
+    flags = " ".join([f"--rooms {b['rooms']}", *(f for f in b["flags"] if f != INLINE)])
     runs = ", ".join(f"{sec:.1f}" for sec in b["runs_seconds"])
+    files = ("; scene.glb and preview.png made in the build's own process, "
+             "`build(second_process=False)`" if inline else "")
     lines = [f"\n`simgen build {flags}` (otherwise the defaults: {b['workers']} render "
-             f"process{'es' if b['workers'] > 1 else ''}), fresh process, the median of "
+             f"process{'es' if b['workers'] > 1 else ''}{files}), fresh process, the median of "
              f"interleaved runs of {runs} s: {b['seconds']:.1f} s "
              f"for {b['frames']} frames = {b['fps']:.1f} frames/s end to end, "
              f"{100 * b['share_of_render_rate']:.0f}% of simgen's render rate above; the "

@@ -17,11 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from simgen import __version__
+from simgen.child_processes import die_with_parent
 from simgen.config import BuildOptions, Preset, to_dict
 from simgen.dataset import FRAME_RATE_HZ, CameraModel, SequenceWriter, frame_timestamp
 from simgen.errors import UserError
 from simgen.limits import BUILD_LIMITS
-from simgen.scene import Door, FloorPlan, Instance, Room, WallBox
+from simgen.scene import FloorPlan, Instance, instances_from_dict, plan_from_dict
 
 STAGES = ("layout", "furnish", "light", "trajectory", "lighting")
 FRAME_STEPS = ("render", "sensor", "encode", "write", "wait")  # per-frame seconds, summed
@@ -31,8 +32,6 @@ COMPLETE_MARKER = ".complete"
 BUILD_MARKER = ".simgen-build"  # in every staging and output folder: "simgen built this"
 BUILD_MARKER_TEXT = "simgen-build/1\n"
 LOCK_NAME = ".lock"  # in the staging folder, flock-ed by the build writing it; holds its pid
-# glTF is +Y-up; the world frame is z-up: (x, y, z) -> (x, z, -y), a -90 degree turn about x.
-Z_UP_TO_Y_UP = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
 
 
 @dataclass
@@ -135,17 +134,6 @@ def scene_to_dict(gen: GeneratedScene, preset: Preset, options: BuildOptions) ->
         "settle": gen.settle_report,
         **scene_record(preset),  # user assets: folder, files and their sha256 (none: no key)
     }
-
-
-def plan_from_dict(scene: dict) -> FloorPlan:
-    return FloorPlan(tuple(Room.from_dict(r) for r in scene["rooms"]),
-                     tuple(Door.from_dict(d) for d in scene["doors"]),
-                     tuple(WallBox.from_dict(w) for w in scene["walls"]),
-                     scene["wall_thickness"])
-
-
-def instances_from_dict(scene: dict) -> list[Instance]:
-    return [Instance.from_dict(d) for d in scene["instances"]]
 
 
 def lights_from_dict(scene: dict) -> list:
@@ -353,61 +341,15 @@ def _render_job(args, renderers: RendererCache | None = None) -> tuple[int, dict
     return render_sequence(*args, timings=timings, renderers=renderers), timings
 
 
-def _die_with_parent(parent_pid: int) -> None:
-    """A render worker must not outlive the build that started it: after a SIGKILL of the main
-    process it would go on appending frames that a --resume is also writing."""
-    import signal
-
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        pr_set_pdeathsig = 1
-        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0)
-    else:
-        import threading
-
-        def watch() -> None:
-            while os.getppid() == parent_pid:
-                time.sleep(0.5)
-            os._exit(1)
-
-        threading.Thread(target=watch, daemon=True).start()
-    if os.getppid() != parent_pid:  # the parent died before the death signal was armed
-        os._exit(1)
-
-
 def _init_worker(parent_pid: int) -> None:
     import threading
 
     from tqdm import tqdm
 
-    _die_with_parent(parent_pid)
+    die_with_parent(parent_pid)
     # tqdm's default lock is a multiprocessing semaphore that a pool worker never releases,
     # which the resource tracker reports as leaked at exit; a thread lock is all a worker needs.
     tqdm.set_lock(threading.RLock())
-
-
-def export_glb(gen: GeneratedScene, scene: dict, path: Path) -> None:
-    """scene.glb in glTF's +Y-up frame: every node hangs under a root node `z_up_world` that
-    turns the z-up world into y-up, so viewers show the building upright and a reader recovers
-    world coordinates by undoing that one rotation."""
-    import trimesh
-
-    from simgen.render import instance_mesh, room_structure_mesh
-
-    tm = trimesh.Scene()
-    tm.graph.update(frame_from=tm.graph.base_frame, frame_to="z_up_world", matrix=Z_UP_TO_Y_UP)
-    colours = scene["room_colours"]
-    for room in gen.plan.rooms:
-        fc, wc = colours[room.type]
-        tm.add_geometry(room_structure_mesh(room, list(gen.plan.walls), fc, wc),
-                        node_name=f"room_{room.id}", parent_node_name="z_up_world")
-    for inst in gen.instances:
-        tm.add_geometry(instance_mesh(inst), node_name=f"instance_{inst.id}_{inst.cls}",
-                        transform=inst.pose, parent_node_name="z_up_world")
-    tmp = path.with_suffix(".tmp.glb")
-    tm.export(tmp)
-    tmp.rename(path)
 
 
 def staging_dir(out: Path) -> Path:
@@ -632,43 +574,59 @@ def disk_error(exc: OSError, stage: Path) -> UserError:
 
 
 def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = False,
-          overwrite: bool = False, progress: bool = True, log=print) -> dict:
+          overwrite: bool = False, progress: bool = True, log=print,
+          second_process: bool | None = None) -> dict:
+    """Generate the scene and render its sequences into `out`. `second_process`: make scene.glb
+    and preview.png in a second process beside the frames (simgen.scene_files; by default when
+    this process may use two CPUs or more); the files are the same either way."""
+    from simgen.scene_files import SceneFiles, available_cpus, wants_second_process
+
     out = Path(out)
     validate_options(options)
     check_output(out, resume, overwrite)
     t0 = time.perf_counter()
-    gen = generate_scene(preset, options)
-    scene = scene_to_dict(gen, preset, options)
-    stage = staging_dir(out)
+    if second_process is None:  # before generation: without --frames, 100 a sequence is assumed
+        second_process = wants_second_process(available_cpus(),
+                                              options.sequences * (options.frames or 100),
+                                              options.width, options.height)
+    files = SceneFiles(second_process)
     try:
-        existed = _stage_in_use(stage)
-        stage.mkdir(parents=True, exist_ok=True)
-        lock = StageLock.acquire(stage)
-    except OSError as exc:
-        raise disk_error(exc, stage) from None
-    try:
+        gen = generate_scene(preset, options)
+        scene = scene_to_dict(gen, preset, options)
+        stage = staging_dir(out)
         try:
-            check_output(out, resume, overwrite, stage_exists=existed)
-            _prepare_stage(stage, scene, resume, existed)
-        except UserError:
-            if not existed:  # leave nothing behind: this build made the folder a moment ago
-                shutil.rmtree(stage, ignore_errors=True)
-            raise
-        summary = _build_in_stage(gen, scene, preset, options, stage, out, progress, t0)
-    except OSError as exc:
-        raise disk_error(exc, stage) from None
+            existed = _stage_in_use(stage)
+            stage.mkdir(parents=True, exist_ok=True)
+            lock = StageLock.acquire(stage)
+        except OSError as exc:
+            raise disk_error(exc, stage) from None
+        try:
+            try:
+                check_output(out, resume, overwrite, stage_exists=existed)
+                _prepare_stage(stage, scene, resume, existed)
+            except UserError:
+                if not existed:  # leave nothing behind: this build made the folder a moment ago
+                    shutil.rmtree(stage, ignore_errors=True)
+                raise
+            summary = _build_in_stage(gen, scene, preset, options, stage, out, progress, t0,
+                                      files)
+        except OSError as exc:
+            raise disk_error(exc, stage) from None
+        finally:
+            files.close()  # nothing is left writing in the stage
+            lock.release()
     finally:
-        lock.release()
+        files.close()
     log(format_summary(summary))
     return summary
 
 
 def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: BuildOptions,
-                    stage: Path, out: Path, progress: bool, t0: float) -> dict:
+                    stage: Path, out: Path, progress: bool, t0: float, files) -> dict:
     for torn in ("scene.tmp.glb", "scene.json.tmp"):  # half-written by an interrupted build
         (stage / torn).unlink(missing_ok=True)
     if not (stage / "scene.glb").exists():
-        export_glb(gen, scene, stage / "scene.glb")
+        files.export_glb(scene, stage / "scene.glb")
     t_gen = time.perf_counter() - t0
     camera = camera_for(options, preset.trajectory.hfov_deg)
     sensor = preset.sensor.model()
@@ -678,14 +636,20 @@ def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: B
         if frames_on_disk(folder, camera, len(gen.poses[k]), sensor) == len(gen.poses[k]):
             continue
         jobs.append((scene, k, gen.poses[k], seq["_profile"], camera, folder, progress, k))
-    t1 = time.perf_counter()
-    rendered, steps = _run_jobs(jobs, options.workers)
-    t_render = time.perf_counter() - t1
-    from simgen.preview import make_preview
+    files.preview(stage, scene, gen.paths, stage / "preview.png")
 
+    def sequence_done(k: int) -> None:  # the preview shows frames of seq_00
+        if k == 0:
+            files.frames_ready()
+
+    if all(job[1] != 0 for job in jobs):
+        sequence_done(0)
+    t1 = time.perf_counter()
+    rendered, steps = _run_jobs(jobs, options.workers, sequence_done)
+    t_render = time.perf_counter() - t1
     t2 = time.perf_counter()
-    make_preview(stage, scene, gen.paths, stage / "preview.png")
-    steps = {"generate": t_gen, **steps, "preview": time.perf_counter() - t2}
+    files.wait()
+    steps = {"generate": t_gen, **steps, "scene_files": time.perf_counter() - t2}
     _publish(stage, out)
     per_class = Counter(i.cls for i in gen.instances)
     return {
@@ -695,7 +659,8 @@ def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: B
         "frames_rendered": rendered, "seconds_generate": round(t_gen, 2),
         "seconds_render": round(t_render, 2),
         # per step; with --workers > 1 the frame steps are summed over the workers, and encode
-        # and write are writer-thread time beside the rendering
+        # and write are writer-thread time beside the rendering; scene_files is the time after
+        # the frames until scene.glb and preview.png were done
         "seconds_steps": {step: round(sec, 3) for step, sec in steps.items()},
         "seconds_total": round(time.perf_counter() - t0, 2),
     }
@@ -710,27 +675,34 @@ def _sum_jobs(results: list[tuple[int, dict]]) -> tuple[int, dict]:
     return sum(n for n, _ in results), timings
 
 
-def _run_jobs(jobs: list[tuple], workers: int) -> tuple[int, dict]:
+def _run_jobs(jobs: list[tuple], workers: int, sequence_done) -> tuple[int, dict]:
+    """Render the jobs, calling sequence_done(k) as each sequence k finishes, in job order."""
+    results = []
     if workers <= 1 or len(jobs) <= 1:
         renderers = RendererCache()
         try:
-            return _sum_jobs([_render_job(j, renderers) for j in jobs])
+            for job in jobs:
+                results.append(_render_job(job, renderers))
+                sequence_done(job[1])
         finally:
             renderers.close()
+        return _sum_jobs(results)
     import multiprocessing as mp
 
     # spawn, not fork: an EGL context must not be shared with a forked child.
     pool = mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_init_worker,
                                         initargs=(os.getpid(),))
     try:
-        rendered = _sum_jobs(pool.map(_render_job, jobs))
+        for job, result in zip(jobs, pool.imap(_render_job, jobs), strict=True):
+            results.append(result)
+            sequence_done(job[1])
         pool.close()
     except BaseException:
         pool.terminate()
         raise
     finally:
         pool.join()
-    return rendered
+    return _sum_jobs(results)
 
 
 def _count(n: int, noun: str) -> str:
@@ -746,7 +718,8 @@ def format_summary(s: dict) -> str:
             f"({s['frames_rendered']} rendered at {fps:.1f} fps); {s['seconds_total']:.1f} s")
     if "seconds_generate" in s:  # where the time went (bench/render.py has the details)
         text += (f" (generation {s['seconds_generate']:.1f} s, frames {s['seconds_render']:.1f} s, "
-                 f"preview.png {s['seconds_steps']['preview']:.1f} s)")
+                 f"scene.glb and preview.png after the frames "
+                 f"{s['seconds_steps']['scene_files']:.1f} s)")
     if s["instances"] == 0:
         text += ("\nwarning: the scene has 0 instances: every instance mask is 0, and "
                  "`simgen reid` and `simgen localize` have nothing to work with")

@@ -165,7 +165,7 @@ def run_scene(job: SceneJob) -> dict:
     resume = staged and (not job.overwrite or recorded_config(stage) in (None, want))
     started = time.perf_counter()
     build(job.preset, job.options, job.out, resume=resume, overwrite=job.overwrite,
-          progress=False, log=lambda _text: None)
+          progress=False, log=lambda _text: None, second_process=False)
     return manifest_entry(job.out, job.index, round(time.perf_counter() - started, 2))
 
 

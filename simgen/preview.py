@@ -82,7 +82,10 @@ def _door_segment(d: dict):
 
 
 def make_preview(folder: Path, scene: dict, paths: list[np.ndarray], out_path: Path,
-                 n_samples: int = 3) -> None:
+                 n_samples: int = 3, before_frames=lambda: True) -> None:
+    """preview.png of the built `folder` (its frames from seq_00). `before_frames()` is called
+    once the floor plan is drawn and before any frame is read; when it returns false, nothing is
+    written (simgen.scene_files draws the plan while seq_00 still renders)."""
     # matplotlib's Figure and Agg canvas without pyplot (its import is a third of the preview's
     # time), fixed margins rather than bbox_inches="tight" (which draws the figure twice), and
     # the frames' own PNG encoder rather than Pillow's: together half the time of the former
@@ -92,19 +95,22 @@ def make_preview(folder: Path, scene: dict, paths: list[np.ndarray], out_path: P
 
     from simgen.dataset import encode_png, open_sequence
 
-    seq = open_sequence(Path(folder) / "seq_00")
-    picks = np.linspace(0, len(seq) - 1, n_samples + 2)[1:-1].round().astype(int)
     fig = Figure(figsize=(16, 7.5), dpi=110)
     canvas = FigureCanvasAgg(fig)
     grid = fig.add_gridspec(n_samples, 5, width_ratios=[2.2, 0.6, 1, 1.12, 1], wspace=0.12,
                             hspace=0.12, left=0.045, right=0.985, bottom=0.07, top=0.95)
     _draw_plan(fig.add_subplot(grid[:, 0]), scene, paths)
+    axes = [[fig.add_subplot(grid[row, 2 + col]) for col in range(3)] for row in range(n_samples)]
+    if not before_frames():
+        return
+    seq = open_sequence(Path(folder) / "seq_00")
+    picks = np.linspace(0, len(seq) - 1, n_samples + 2)[1:-1].round().astype(int)
     for row, i in enumerate(picks):
         depth = seq.depth(i)
         ids = seq.instance(i)
         panels = [(seq.rgb(i), "colour"), (depth, "depth (m)"), (mask_colours(ids), "instances")]
         for col, (img, title) in enumerate(panels):
-            ax = fig.add_subplot(grid[row, 2 + col])
+            ax = axes[row][col]
             if title.startswith("depth"):
                 im = ax.imshow(np.where(depth > 0, depth, np.nan), cmap="turbo", vmin=0,
                                vmax=max(float(np.percentile(depth[depth > 0], 99)), 1.0)

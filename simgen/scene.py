@@ -157,3 +157,16 @@ class Instance:
                    (tuple(d["aabb"][0]), tuple(d["aabb"][1])), d.get("support"),
                    tuple(d.get("colour", (0.5, 0.5, 0.5))),
                    d.get("surface", None if d.get("support") is None else "top"))
+
+
+def plan_from_dict(scene: dict) -> FloorPlan:
+    """The floor plan of a scene.json (as a dict)."""
+    return FloorPlan(tuple(Room.from_dict(r) for r in scene["rooms"]),
+                     tuple(Door.from_dict(d) for d in scene["doors"]),
+                     tuple(WallBox.from_dict(w) for w in scene["walls"]),
+                     scene["wall_thickness"])
+
+
+def instances_from_dict(scene: dict) -> list[Instance]:
+    """The instances of a scene.json (as a dict), in its order."""
+    return [Instance.from_dict(d) for d in scene["instances"]]

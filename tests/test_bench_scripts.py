@@ -169,6 +169,12 @@ def test_render_bench_times_the_command_lines_build_by_its_phases(tmp_path, monk
     for label in [*module.PHASE_LABELS.values(), *module.STEP_LABELS.values()]:
         assert f"| {label} |" in text
     assert "(in the render process)" in text
+    inline = module.time_build(1, (*extra, module.INLINE))  # the script takes the pseudo-flag
+    assert inline["frames"] == 3 and inline["flags"] == [*extra, module.INLINE]
+    text = "\n".join(module.build_report({**b, "flags": inline["flags"]},
+                                         {"load_average_1min_after_build": 1.25}))
+    assert "`simgen build --rooms 1 --frames 3 --sequences 1 --size 64x48 --workers 1`" in text
+    assert "made in the build's own process, `build(second_process=False)`" in text
 
 
 def test_render_bench_reports_materials_and_sensor_models(tmp_path, monkeypatch, capsys):

@@ -16,6 +16,7 @@ from simgen.config import BuildOptions, load_preset
 from simgen.dataset import open_scene
 from simgen.geometry import backproject
 from simgen.layout import is_connected
+from simgen.scene_files import Z_UP_TO_Y_UP
 
 SMALL = BuildOptions(rooms=2, seed=3, sequences=2, frames=16, width=160, height=120, workers=1)
 
@@ -202,7 +203,7 @@ def test_glb_is_y_up_and_converts_back_to_the_scene_boxes(small_scene):
     scene = json.loads((small_scene / "scene.json").read_text())
     lo, hi = glb.bounds
     assert lo[1] > -0.2 and 2.0 < hi[1] < 4.0  # floor at y = 0, ceiling a few metres up
-    y_up_to_z_up = np.linalg.inv(build_mod.Z_UP_TO_Y_UP)
+    y_up_to_z_up = np.linalg.inv(Z_UP_TO_Y_UP)
     names = set(glb.graph.nodes_geometry)
     assert {f"room_{r['id']}" for r in scene["rooms"]} <= names
     for inst in scene["instances"]:

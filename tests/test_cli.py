@@ -110,9 +110,9 @@ def test_build_summary_reads_as_english():
                "frames_rendered": 2, "seconds_render": 1.0, "seconds_total": 1.5}
     assert format_summary(summary) == ("built o: 1 room, 0 doors, 1 instance (desk 1); "
                                        "1 sequence, 2 frames (2 rendered at 2.0 fps); 1.5 s")
-    summary.update(seconds_generate=0.34, seconds_steps={"preview": 0.16})
+    summary.update(seconds_generate=0.34, seconds_steps={"scene_files": 0.16})
     assert format_summary(summary).endswith(
-        "; 1.5 s (generation 0.3 s, frames 1.0 s, preview.png 0.2 s)")
+        "; 1.5 s (generation 0.3 s, frames 1.0 s, scene.glb and preview.png after the frames 0.2 s)")
 
 
 def test_top_level_help_lists_every_command(capsys):

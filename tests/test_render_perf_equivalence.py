@@ -9,16 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simgen.build import (
-    camera_for,
-    generate_scene,
-    instances_from_dict,
-    lights_from_dict,
-    plan_from_dict,
-    scene_to_dict,
-)
+from simgen.build import camera_for, generate_scene, lights_from_dict, scene_to_dict
 from simgen.config import BuildOptions, load_preset
 from simgen.light import frame_lighting
+from simgen.scene import instances_from_dict, plan_from_dict
 
 OPTS = BuildOptions(rooms=1, seed=1, sequences=1, frames=6, width=96, height=72)
 

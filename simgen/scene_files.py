@@ -1,0 +1,182 @@
+"""A build's scene-wide files, scene.glb and preview.png, made beside the frames.
+
+Generation and the renderer's set-up run on one thread, and the frames leave a core idle part of
+the time (llvmpipe's tile threads wait on the slowest tile; the writer threads do not fill every
+gap), so on a machine with a second CPU these files are made in a second process: it imports
+trimesh and matplotlib while the main process generates the scene, exports scene.glb while the
+renderer is set up, and draws preview.png once seq_00's frames are on disk. It runs at the lowest
+CPU priority (SCHED_IDLE), so it takes only time that the frames leave. The files are the same bytes
+either way: the same functions make them from the same scene.json, in either process.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import Future
+from pathlib import Path
+
+import numpy as np
+
+from simgen.errors import UserError
+
+# glTF is +Y-up; the world frame is z-up: (x, y, z) -> (x, z, -y), a -90 degree turn about x.
+Z_UP_TO_Y_UP = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
+
+
+def export_glb(scene: dict, path: Path) -> None:
+    """scene.glb in glTF's +Y-up frame: every node hangs under a root node `z_up_world` that
+    turns the z-up world into y-up, so viewers show the building upright and a reader recovers
+    world coordinates by undoing that one rotation."""
+    import trimesh
+
+    from simgen.assets import activate_recorded
+    from simgen.render import instance_mesh, room_structure_mesh
+    from simgen.scene import instances_from_dict, plan_from_dict
+
+    activate_recorded(scene)  # the second process registers the scene's user assets itself
+    plan = plan_from_dict(scene)
+    tm = trimesh.Scene()
+    tm.graph.update(frame_from=tm.graph.base_frame, frame_to="z_up_world", matrix=Z_UP_TO_Y_UP)
+    colours = scene["room_colours"]
+    for room in plan.rooms:
+        fc, wc = colours[room.type]
+        tm.add_geometry(room_structure_mesh(room, list(plan.walls), fc, wc),
+                        node_name=f"room_{room.id}", parent_node_name="z_up_world")
+    for inst in instances_from_dict(scene):
+        tm.add_geometry(instance_mesh(inst), node_name=f"instance_{inst.id}_{inst.cls}",
+                        transform=inst.pose, parent_node_name="z_up_world")
+    path = Path(path)
+    tmp = path.with_suffix(".tmp.glb")
+    tm.export(tmp)
+    tmp.rename(path)
+
+
+SECOND_PROCESS_MIN_PIXELS = 100 * 640 * 480  # frames x width x height
+
+
+def wants_second_process(cpus: int, frames: int, width: int, height: int) -> bool:
+    """Whether a build makes its scene files in a second process: where it may use two CPUs and
+    renders enough to hide the process's start (about a second of imports; 100 VGA frames take
+    1-2 s). A small build makes them inline, sooner than a second process would start."""
+    return cpus >= 2 and frames * width * height >= SECOND_PROCESS_MIN_PIXELS
+
+
+def available_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask where the platform has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+_FRAMES_READY = None  # in the second process: (seq_00's frames are on disk, the build gave up)
+
+
+def _init_process(parent_pid: int, frames_ready, abandoned) -> None:
+    global _FRAMES_READY
+    from simgen.child_processes import die_with_parent
+
+    die_with_parent(parent_pid)
+    _FRAMES_READY = (frames_ready, abandoned)
+    _lowest_priority()
+    # What the files need, imported now, while the main process generates the scene
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+    import trimesh  # noqa: F401
+
+    import simgen.preview  # noqa: F401
+    import simgen.render  # noqa: F401
+
+
+def _lowest_priority() -> None:
+    """Run only when a CPU would otherwise idle (Linux's SCHED_IDLE; nice 19 elsewhere)."""
+    try:
+        if hasattr(os, "SCHED_IDLE"):
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        else:
+            os.nice(19)
+    except OSError:  # a sandbox may forbid it: the files are the same either way
+        pass
+
+
+def _ready() -> None:
+    """The first call: it starts the process, whose initializer imports what the files need."""
+
+
+def _preview_when_ready(folder: Path, scene: dict, paths: list, out_path: Path) -> None:
+    """preview.png, its floor plan drawn at once, its frames once seq_00 is on disk."""
+    from simgen.preview import make_preview
+
+    frames_ready, abandoned = _FRAMES_READY
+
+    def wait() -> bool:
+        frames_ready.wait()
+        return not abandoned.is_set()
+
+    make_preview(folder, scene, paths, out_path, before_frames=wait)
+
+
+class SceneFiles:
+    """Makes scene.glb and preview.png in a second process (started now: it imports while the
+    caller generates the scene), or in the calling thread when `second_process` is false, where
+    no CPU is to spare. Call export_glb and preview, then frames_ready once seq_00's frames are
+    on disk, then wait; close in any case."""
+
+    def __init__(self, second_process: bool):
+        self.pool = None
+        self.futures: list[Future] = []
+        self.pending_preview: tuple | None = None
+        if not second_process:
+            return
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = mp.get_context("spawn")  # not fork: the caller may hold threads, later EGL
+        self._on_disk, self._abandoned = ctx.Event(), ctx.Event()
+        self.pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_process,
+                                        initargs=(os.getpid(), self._on_disk,
+                                                  self._abandoned))
+        self.futures.append(self.pool.submit(_ready))
+
+    def export_glb(self, scene: dict, path: Path) -> None:
+        if self.pool is None:
+            export_glb(scene, path)
+        else:
+            self.futures.append(self.pool.submit(export_glb, scene, path))
+
+    def preview(self, folder: Path, scene: dict, paths: list, out_path: Path) -> None:
+        """preview.png of `folder`: drawn once frames_ready is called (its plan before that,
+        in a second process)."""
+        if self.pool is None:
+            self.pending_preview = (folder, scene, paths, out_path)
+        else:
+            self.futures.append(self.pool.submit(_preview_when_ready, folder, scene, paths,
+                                                 out_path))
+
+    def frames_ready(self) -> None:
+        if self.pool is not None:
+            self._on_disk.set()
+
+    def wait(self) -> None:
+        """Until the files are made (inline: the preview is drawn now); their errors are raised
+        here, in the caller."""
+        from concurrent.futures.process import BrokenProcessPool
+
+        if self.pending_preview is not None:
+            from simgen.preview import make_preview
+
+            make_preview(*self.pending_preview)
+            self.pending_preview = None
+        for future in self.futures:
+            try:
+                future.result()
+            except BrokenProcessPool:
+                raise UserError("the process making scene.glb and preview.png died (killed, or "
+                                "out of memory?): rerun with --resume") from None
+
+    def close(self) -> None:
+        """Stop the second process; a preview not yet drawn is given up (after an error)."""
+        if self.pool is not None:
+            self._abandoned.set()
+            self._on_disk.set()
+            self.pool.shutdown(cancel_futures=True)

@@ -1,0 +1,105 @@
+"""scene.glb and preview.png made in a second process beside the frames (simgen.scene_files): the
+same bytes as made inline, errors raised in the build, nothing left running after a failure."""
+
+import json
+import threading
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from simgen.build import build
+from simgen.config import BuildOptions, load_preset
+from simgen.scene_files import SceneFiles, wants_second_process
+
+OPTS = BuildOptions(rooms=2, seed=4, sequences=2, frames=5, width=96, height=72, workers=1)
+
+
+@pytest.fixture(scope="module")
+def both_ways(tmp_path_factory):
+    """The same build with its scene files made inline and in a second process."""
+    root = tmp_path_factory.mktemp("scene_files")
+    summaries = {}
+    for second in (False, True):
+        out = root / f"second_{second}"
+        summaries[second] = build(load_preset("default"), OPTS, out, progress=False,
+                                  log=lambda s: None, second_process=second)
+    return root, summaries
+
+
+def test_a_second_process_makes_the_same_bytes(both_ways):
+    root, summaries = both_ways
+    for name in ("scene.glb", "preview.png", "scene.json", "seq_00/rgb/000002.png"):
+        inline = (root / "second_False" / name).read_bytes()
+        assert inline == (root / "second_True" / name).read_bytes(), name
+    for summary in summaries.values():
+        assert summary["seconds_steps"]["scene_files"] >= 0.0
+        assert not list((root / "second_True").glob("*.tmp*"))
+
+
+def test_a_failing_file_raises_in_the_caller(both_ways, tmp_path):
+    root, _ = both_ways
+    scene = json.loads((root / "second_True" / "scene.json").read_text())
+    for second in (False, True):
+        files = SceneFiles(second)
+        try:
+            with pytest.raises(FileNotFoundError, match="missing"):  # inline: at once
+                files.export_glb(scene, tmp_path / "missing" / "scene.glb")
+                files.wait()
+        finally:
+            files.close()
+
+
+def test_closing_gives_up_a_preview_still_waiting_for_frames(both_ways, tmp_path):
+    """After a failed build: the preview's process is waiting for seq_00, which never comes."""
+    root, _ = both_ways
+    scene = json.loads((root / "second_True" / "scene.json").read_text())
+    files = SceneFiles(True)
+    files.preview(tmp_path, scene, [np.zeros((2, 2))], tmp_path / "preview.png")
+    closing = threading.Thread(target=files.close)
+    closing.start()
+    closing.join(timeout=60)
+    assert not closing.is_alive()  # the process was told to give up, and has stopped
+    assert not (tmp_path / "preview.png").exists()
+
+
+def test_inline_preview_is_drawn_when_waited_for(both_ways, tmp_path):
+    root, _ = both_ways
+    folder = root / "second_False"
+    scene = json.loads((folder / "scene.json").read_text())
+    out = tmp_path / "preview.png"
+    files = SceneFiles(False)
+    files.preview(folder, scene, [np.zeros((2, 2))], out)
+    files.frames_ready()
+    assert not out.exists()  # not inside the frames' time
+    files.wait()
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(("cpus", "frames", "size", "expected"), [
+    (2, 672, (640, 480), True),
+    (2, 100, (640, 480), True),
+    (2, 99, (640, 480), False),
+    (1, 672, (640, 480), False),
+    (16, 400, (160, 120), False),
+    (16, 1600, (320, 240), True),
+])
+def test_a_second_process_only_where_it_pays(cpus, frames, size, expected):
+    assert wants_second_process(cpus, frames, *size) is expected
+
+
+def test_small_builds_make_their_files_inline(monkeypatch, tmp_path):
+    """The default decides by the build's size: a tiny build starts no process."""
+    import simgen.scene_files as scene_files
+
+    made = []
+    real = scene_files.SceneFiles.__init__
+
+    def record(self, second_process):
+        made.append(second_process)
+        real(self, second_process)
+
+    monkeypatch.setattr(scene_files.SceneFiles, "__init__", record)
+    build(load_preset("default"), replace(OPTS, sequences=1, frames=2), tmp_path / "b",
+          progress=False, log=lambda s: None)
+    assert made == [False]
