@@ -11,6 +11,7 @@ either way: the same functions make them from the same scene.json, in either pro
 
 from __future__ import annotations
 
+import gc
 import os
 from concurrent.futures import Future
 from pathlib import Path
@@ -86,6 +87,10 @@ def _init_process(parent_pid: int, frames_ready, abandoned) -> None:
 
     import simgen.preview  # noqa: F401
     import simgen.render  # noqa: F401
+
+    # The process's exit would otherwise walk those modules' objects in its last collections
+    # (about 0.3 s, which the build waits for); frozen, they are skipped (cf. simgen.cli.exit_now)
+    gc.freeze()
 
 
 def _lowest_priority() -> None:
