@@ -637,17 +637,11 @@ def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: B
             continue
         jobs.append((scene, k, gen.poses[k], seq["_profile"], camera, folder, progress, k))
     files.preview(stage, scene, gen.paths, stage / "preview.png")
-
-    def sequence_done(k: int) -> None:  # the preview shows frames of seq_00
-        if k == 0:
-            files.frames_ready()
-
-    if all(job[1] != 0 for job in jobs):
-        sequence_done(0)
     t1 = time.perf_counter()
-    rendered, steps = _run_jobs(jobs, options.workers, sequence_done)
+    rendered, steps = _run_jobs(jobs, options.workers)
     t_render = time.perf_counter() - t1
     t2 = time.perf_counter()
+    files.frames_ready()
     files.wait()
     steps = {"generate": t_gen, **steps, "scene_files": time.perf_counter() - t2}
     _publish(stage, out)
@@ -675,34 +669,27 @@ def _sum_jobs(results: list[tuple[int, dict]]) -> tuple[int, dict]:
     return sum(n for n, _ in results), timings
 
 
-def _run_jobs(jobs: list[tuple], workers: int, sequence_done) -> tuple[int, dict]:
-    """Render the jobs, calling sequence_done(k) as each sequence k finishes, in job order."""
-    results = []
+def _run_jobs(jobs: list[tuple], workers: int) -> tuple[int, dict]:
     if workers <= 1 or len(jobs) <= 1:
         renderers = RendererCache()
         try:
-            for job in jobs:
-                results.append(_render_job(job, renderers))
-                sequence_done(job[1])
+            return _sum_jobs([_render_job(j, renderers) for j in jobs])
         finally:
             renderers.close()
-        return _sum_jobs(results)
     import multiprocessing as mp
 
     # spawn, not fork: an EGL context must not be shared with a forked child.
     pool = mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_init_worker,
                                         initargs=(os.getpid(),))
     try:
-        for job, result in zip(jobs, pool.imap(_render_job, jobs), strict=True):
-            results.append(result)
-            sequence_done(job[1])
+        rendered = _sum_jobs(pool.map(_render_job, jobs))
         pool.close()
     except BaseException:
         pool.terminate()
         raise
     finally:
         pool.join()
-    return _sum_jobs(results)
+    return rendered
 
 
 def _count(n: int, noun: str) -> str:

@@ -83,9 +83,11 @@ def _door_segment(d: dict):
 
 def make_preview(folder: Path, scene: dict, paths: list[np.ndarray], out_path: Path,
                  n_samples: int = 3, before_frames=lambda: True) -> None:
-    """preview.png of the built `folder` (its frames from seq_00). `before_frames()` is called
-    once the floor plan is drawn and before any frame is read; when it returns false, nothing is
-    written (simgen.scene_files draws the plan while seq_00 still renders)."""
+    """preview.png of the built `folder` (its frames from seq_00), drawn in two passes: the floor
+    plan and the figure's frame first, then, once `before_frames()` has returned true, the
+    sample frames' panels over it (nothing is written if it returns false). The pixels are those
+    of one pass. simgen.scene_files runs the first pass while the renderer is set up and the
+    second after the last frame."""
     # matplotlib's Figure and Agg canvas without pyplot (its import is a third of the preview's
     # time), fixed margins rather than bbox_inches="tight" (which draws the figure twice), and
     # the frames' own PNG encoder rather than Pillow's: together half the time of the former
@@ -100,31 +102,36 @@ def make_preview(folder: Path, scene: dict, paths: list[np.ndarray], out_path: P
     grid = fig.add_gridspec(n_samples, 5, width_ratios=[2.2, 0.6, 1, 1.12, 1], wspace=0.12,
                             hspace=0.12, left=0.045, right=0.985, bottom=0.07, top=0.95)
     _draw_plan(fig.add_subplot(grid[:, 0]), scene, paths)
-    axes = [[fig.add_subplot(grid[row, 2 + col]) for col in range(3)] for row in range(n_samples)]
+    axes = [[fig.add_subplot(grid[row, 2 + col], xticks=[], yticks=[], visible=False)
+             for col in range(3)] for row in range(n_samples)]
+    canvas.draw()  # the first pass: the sample panels are hidden, their places left blank
     if not before_frames():
         return
     seq = open_sequence(Path(folder) / "seq_00")
     picks = np.linspace(0, len(seq) - 1, n_samples + 2)[1:-1].round().astype(int)
+    second_pass = []
     for row, i in enumerate(picks):
         depth = seq.depth(i)
         ids = seq.instance(i)
         panels = [(seq.rgb(i), "colour"), (depth, "depth (m)"), (mask_colours(ids), "instances")]
         for col, (img, title) in enumerate(panels):
             ax = axes[row][col]
+            ax.set_visible(True)
+            second_pass.append(ax)
             if title.startswith("depth"):
                 im = ax.imshow(np.where(depth > 0, depth, np.nan), cmap="turbo", vmin=0,
                                vmax=max(float(np.percentile(depth[depth > 0], 99)), 1.0)
                                if (depth > 0).any() else 1.0)
                 bar = fig.colorbar(im, ax=ax, fraction=0.035, pad=0.01)
                 bar.ax.tick_params(labelsize=6)
+                second_pass.append(bar.ax)
             else:
                 ax.imshow(img)
-            ax.set_xticks([])
-            ax.set_yticks([])
             n_vis = len(np.unique(ids)) - (1 if (ids == 0).any() else 0)
             label = f"{title}" + (f"  seq_00 frame {i}" if col == 0 else "")
             label += f"  ({n_vis} objects)" if col == 2 else ""
             ax.set_title(label, fontsize=8)
-    canvas.draw()
+    for ax in second_pass:  # onto the first pass's pixels (matplotlib's blitting)
+        fig.draw_artist(ax)
     image = np.asarray(canvas.buffer_rgba())[..., :3]
     Path(out_path).write_bytes(encode_png(image))

@@ -1,12 +1,14 @@
 """A build's scene-wide files, scene.glb and preview.png, made beside the frames.
 
-Generation and the renderer's set-up run on one thread, and the frames leave a core idle part of
-the time (llvmpipe's tile threads wait on the slowest tile; the writer threads do not fill every
-gap), so on a machine with a second CPU these files are made in a second process: it imports
-trimesh and matplotlib while the main process generates the scene, exports scene.glb while the
-renderer is set up, and draws preview.png once seq_00's frames are on disk. It runs at the lowest
-CPU priority (SCHED_IDLE), so it takes only time that the frames leave. The files are the same bytes
-either way: the same functions make them from the same scene.json, in either process.
+Generation and the renderer's set-up run on one thread, so on a machine with a second CPU these
+files are made in a second process: it imports trimesh and matplotlib while the main process
+generates the scene, then exports scene.glb and draws preview.png's first pass (the floor plan,
+the figure) while the renderer is set up. Only the preview's sample frames wait for the frames:
+they are drawn over the first pass once the last frame is written, so that nothing competes with
+the frames for the CPUs (their rasteriser threads and writer threads hold both cores of a 2-CPU
+machine, and a process at the lowest priority beside them still slowed them by about as much as
+it saved). The process runs at SCHED_IDLE. The files are the same bytes either way: the same
+functions make them from the same scene.json, in either process.
 """
 
 from __future__ import annotations
@@ -70,7 +72,7 @@ def available_cpus() -> int:
         return os.cpu_count() or 1
 
 
-_FRAMES_READY = None  # in the second process: (seq_00's frames are on disk, the build gave up)
+_FRAMES_READY = None  # in the second process: (the frames are on disk, the build gave up)
 
 
 def _init_process(parent_pid: int, frames_ready, abandoned) -> None:
@@ -109,7 +111,7 @@ def _ready() -> None:
 
 
 def _preview_when_ready(folder: Path, scene: dict, paths: list, out_path: Path) -> None:
-    """preview.png, its floor plan drawn at once, its frames once seq_00 is on disk."""
+    """preview.png, its first pass drawn at once, its sample frames once they are on disk."""
     from simgen.preview import make_preview
 
     frames_ready, abandoned = _FRAMES_READY
@@ -124,8 +126,8 @@ def _preview_when_ready(folder: Path, scene: dict, paths: list, out_path: Path) 
 class SceneFiles:
     """Makes scene.glb and preview.png in a second process (started now: it imports while the
     caller generates the scene), or in the calling thread when `second_process` is false, where
-    no CPU is to spare. Call export_glb and preview, then frames_ready once seq_00's frames are
-    on disk, then wait; close in any case."""
+    no CPU is to spare. Call export_glb and preview, then frames_ready once the frames are on
+    disk, then wait; close in any case."""
 
     def __init__(self, second_process: bool):
         self.pool = None
@@ -150,8 +152,8 @@ class SceneFiles:
             self.futures.append(self.pool.submit(export_glb, scene, path))
 
     def preview(self, folder: Path, scene: dict, paths: list, out_path: Path) -> None:
-        """preview.png of `folder`: drawn once frames_ready is called (its plan before that,
-        in a second process)."""
+        """preview.png of `folder`: finished once frames_ready is called (in a second process,
+        its first pass is drawn before that)."""
         if self.pool is None:
             self.pending_preview = (folder, scene, paths, out_path)
         else:

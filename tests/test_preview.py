@@ -111,3 +111,45 @@ def test_preview_image_holds_the_plan_and_the_sample_frames(tmp_path):
     # A 16 x 7.5 inch figure at 110 dpi (1760 x 825 pixels).
     assert (width, height) == (1760, 825)
     assert 1.6 < width / height < 2.8
+
+
+def _write_frames(folder, n=5):
+    camera = CameraModel.from_fov(64, 48, 60.0)
+    writer = SequenceWriter(folder / "seq_00", camera)
+    for i in range(n):
+        ids = np.zeros((48, 64), np.uint16)
+        ids[10:30, 5 + i:40] = 1
+        rgb = np.zeros((48, 64, 3), np.uint8)
+        rgb[..., 0] = 200  # a red frame: its panel cannot be the blank of the first pass
+        writer.write_frame(i, i / 30, rgb, np.full((48, 64), 1.0 + i), ids, np.eye(4),
+                           {"lighting": {}})
+    writer.finish()
+
+
+def test_sample_frames_are_read_only_after_the_first_pass(tmp_path):
+    """simgen.scene_files draws the plan while the frames render: make_preview must not touch
+    seq_00 before before_frames() returns, and must then show its frames."""
+    import cv2
+
+    out = tmp_path / "preview.png"
+    calls = []
+
+    def frames_now_exist() -> bool:
+        calls.append(1)
+        _write_frames(tmp_path)
+        return True
+
+    make_preview(tmp_path, SCENE, [PATH], out, before_frames=frames_now_exist)
+    assert calls == [1]
+    later = tmp_path / "later.png"
+    make_preview(tmp_path, SCENE, [PATH], later)  # the frames on disk from the start
+    assert out.read_bytes() == later.read_bytes()
+    image = cv2.imread(str(out))
+    red = (image[..., 2] > 180) & (image[..., 1] < 40) & (image[..., 0] < 40)
+    assert red.sum() > 3 * 1000  # three colour panels of the red frames
+
+
+def test_a_preview_given_up_before_its_frames_writes_nothing(tmp_path):
+    out = tmp_path / "preview.png"
+    make_preview(tmp_path, SCENE, [PATH], out, before_frames=lambda: False)
+    assert not out.exists()
