@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import gc
 import os
+import sys
+from collections.abc import Callable
 from concurrent.futures import Future
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from simgen.errors import UserError
 
 # glTF is +Y-up; the world frame is z-up: (x, y, z) -> (x, z, -y), a -90 degree turn about x.
 Z_UP_TO_Y_UP = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
@@ -123,42 +124,72 @@ def _preview_when_ready(folder: Path, scene: dict, paths: list, out_path: Path) 
     make_preview(folder, scene, paths, out_path, before_frames=wait)
 
 
+@dataclass
+class _Job:
+    inline: Callable  # what makes the file in the calling process
+    args: tuple
+    future: Future | None = None  # in the second process
+    done: bool = False
+
+
 class SceneFiles:
     """Makes scene.glb and preview.png in a second process (started now: it imports while the
     caller generates the scene), or in the calling thread when `second_process` is false, where
     no CPU is to spare. Call export_glb and preview, then frames_ready once the frames are on
-    disk, then wait; close in any case."""
+    disk, then wait; close in any case. If the second process cannot start or dies (killed, out
+    of memory), the files are made in the calling thread instead: they are the same bytes."""
 
     def __init__(self, second_process: bool):
         self.pool = None
-        self.futures: list[Future] = []
-        self.pending_preview: tuple | None = None
-        if not second_process:
-            return
+        self.jobs: list[_Job] = []
+        self.warned = False
+        if second_process:
+            self._start()
+
+    def _start(self) -> None:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
         ctx = mp.get_context("spawn")  # not fork: the caller may hold threads, later EGL
-        self._on_disk, self._abandoned = ctx.Event(), ctx.Event()
-        self.pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_process,
-                                        initargs=(os.getpid(), self._on_disk,
-                                                  self._abandoned))
-        self.futures.append(self.pool.submit(_ready))
+        try:
+            self._on_disk, self._abandoned = ctx.Event(), ctx.Event()
+            self.pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_process,
+                                            initargs=(os.getpid(), self._on_disk,
+                                                      self._abandoned))
+            self.pool.submit(_ready)
+        except OSError as exc:  # no process to be had (a limit): the files are made here
+            _warn(f"cannot start a process for scene.glb and preview.png ({exc})")
+            self.pool = None
+
+    def _submit(self, job: _Job, remote: Callable) -> None:
+        from concurrent.futures.process import BrokenProcessPool
+
+        if self.pool is not None:
+            try:
+                job.future = self.pool.submit(remote, *job.args)
+            except BrokenProcessPool:
+                self._lost()  # made here, in wait()
+        self.jobs.append(job)
+
+    def _lost(self) -> None:
+        if not self.warned:
+            _warn("the process making scene.glb and preview.png died (killed, or out of "
+                  "memory?): making them here")
+            self.warned = True
 
     def export_glb(self, scene: dict, path: Path) -> None:
+        job = _Job(export_glb, (scene, path))
         if self.pool is None:
             export_glb(scene, path)
-        else:
-            self.futures.append(self.pool.submit(export_glb, scene, path))
+            job.done = True
+        self._submit(job, export_glb)
 
     def preview(self, folder: Path, scene: dict, paths: list, out_path: Path) -> None:
         """preview.png of `folder`: finished once frames_ready is called (in a second process,
         its first pass is drawn before that)."""
-        if self.pool is None:
-            self.pending_preview = (folder, scene, paths, out_path)
-        else:
-            self.futures.append(self.pool.submit(_preview_when_ready, folder, scene, paths,
-                                                 out_path))
+        from simgen.preview import make_preview
+
+        self._submit(_Job(make_preview, (folder, scene, paths, out_path)), _preview_when_ready)
 
     def frames_ready(self) -> None:
         if self.pool is not None:
@@ -169,17 +200,18 @@ class SceneFiles:
         here, in the caller."""
         from concurrent.futures.process import BrokenProcessPool
 
-        if self.pending_preview is not None:
-            from simgen.preview import make_preview
-
-            make_preview(*self.pending_preview)
-            self.pending_preview = None
-        for future in self.futures:
-            try:
-                future.result()
-            except BrokenProcessPool:
-                raise UserError("the process making scene.glb and preview.png died (killed, or "
-                                "out of memory?): rerun with --resume") from None
+        for job in self.jobs:
+            if job.done:
+                continue
+            if job.future is not None:
+                try:
+                    job.future.result()
+                    job.done = True
+                    continue
+                except BrokenProcessPool:
+                    self._lost()
+            job.inline(*job.args)
+            job.done = True
 
     def close(self) -> None:
         """Stop the second process; a preview not yet drawn is given up (after an error)."""
@@ -187,3 +219,7 @@ class SceneFiles:
             self._abandoned.set()
             self._on_disk.set()
             self.pool.shutdown(cancel_futures=True)
+
+
+def _warn(text: str) -> None:
+    print(f"warning: {text}", file=sys.stderr)

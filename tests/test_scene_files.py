@@ -103,3 +103,39 @@ def test_small_builds_make_their_files_inline(monkeypatch, tmp_path):
     build(load_preset("default"), replace(OPTS, sequences=1, frames=2), tmp_path / "b",
           progress=False, log=lambda s: None)
     assert made == [False]
+
+
+def test_a_killed_second_process_leaves_the_files_to_the_build(both_ways, tmp_path, capsys):
+    """Killed (by the OOM killer, say) before or after the files were asked for: the build makes
+    them itself, the same bytes, and says so once."""
+    import os
+    import signal
+
+    root, _ = both_ways
+    built = root / "second_False"
+    scene = json.loads((built / "scene.json").read_text())
+    paths = [np.array([[0.5, 0.5], [2.0, 1.5]])]
+    reference = tmp_path / "reference.png"
+    inline = SceneFiles(False)
+    inline.preview(built, scene, paths, reference)
+    inline.wait()
+    for kill_first in (True, False):
+        out = tmp_path / f"kill_first_{kill_first}"
+        out.mkdir()
+        files = SceneFiles(True)
+        try:
+            pid = files.pool.submit(os.getpid).result()
+            if kill_first:
+                os.kill(pid, signal.SIGKILL)
+            files.export_glb(scene, out / "scene.glb")
+            files.preview(built, scene, paths, out / "preview.png")
+            if not kill_first:
+                os.kill(pid, signal.SIGKILL)
+            files.frames_ready()
+            files.wait()
+        finally:
+            files.close()
+        assert (out / "scene.glb").read_bytes() == (built / "scene.glb").read_bytes()
+        assert (out / "preview.png").read_bytes() == reference.read_bytes()
+        err = capsys.readouterr().err
+        assert err.count("making them here") == 1, err
