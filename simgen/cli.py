@@ -201,7 +201,27 @@ def _optional_command(sub, name: str, help_text: str, module: str, add: str, run
     p.set_defaults(func=getattr(mod, run))
 
 
-def make_parser() -> argparse.ArgumentParser:
+# The subcommands implemented in other modules: (name, help, module, add-arguments, run)
+COMMANDS = (
+    ("reid", "export a ReID set (Market-1501 layout) from built scenes",
+     "simgen.reid_export", "add_reid_arguments", "run_reid"),
+    ("train", "train DATOR on a ReID set", "dator.cli", "add_train_arguments", "run_train"),
+    ("localize", "object-map global localization benchmark on a scene",
+     "eval.localize_cmd", "add_localize_arguments", "run_localize"),
+    ("bench", "regression suites (localization, ReID)", "eval.bench", "add_bench_arguments",
+     "run_bench"),
+    ("export", "export a built scene to other tools' formats (COCO)", "simgen.coco",
+     "add_export_arguments", "run_export"),
+    ("view", "write a rerun recording (.rrd) of a built scene", "simgen.viewer",
+     "add_view_arguments", "run_view"),
+    ("stats", "dataset statistics of built scenes or corpora (Table 1)", "simgen.stats",
+     "add_stats_arguments", "run_stats"),
+)
+
+
+def make_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every command, or, given a `command` to run, of build and that one only:
+    the other commands' modules are not imported (a tenth of a second of start-up)."""
     from simgen import __version__
 
     parser = OneLineParser(prog="simgen", description=__doc__.splitlines()[0])
@@ -212,27 +232,19 @@ def make_parser() -> argparse.ArgumentParser:
                                    "render posed RGB-D sequences (TUM layout) with instance masks.")
     add_build_arguments(b)
     b.set_defaults(func=run_build)
-    _optional_command(sub, "reid", "export a ReID set (Market-1501 layout) from built scenes",
-                      "simgen.reid_export", "add_reid_arguments", "run_reid")
-    _optional_command(sub, "train", "train DATOR on a ReID set", "dator.cli",
-                      "add_train_arguments", "run_train")
-    _optional_command(sub, "localize", "object-map global localization benchmark on a scene",
-                      "eval.localize_cmd", "add_localize_arguments", "run_localize")
-    _optional_command(sub, "bench", "regression suites (localization, ReID)", "eval.bench",
-                      "add_bench_arguments", "run_bench")
-    _optional_command(sub, "export", "export a built scene to other tools' formats (COCO)",
-                      "simgen.coco", "add_export_arguments", "run_export")
-    _optional_command(sub, "view", "write a rerun recording (.rrd) of a built scene",
-                      "simgen.viewer", "add_view_arguments", "run_view")
-    _optional_command(sub, "stats", "dataset statistics of built scenes or corpora (Table 1)",
-                      "simgen.stats", "add_stats_arguments", "run_stats")
+    known = command == "build" or any(c[0] == command for c in COMMANDS)
+    for name, help_text, module, add, run_name in COMMANDS:
+        if known and name != command:
+            continue
+        _optional_command(sub, name, help_text, module, add, run_name)
     # The first line lists every command registered above, so a new one cannot be left out.
     parser.description = f"The `simgen` command: {', '.join(sub.choices)}."
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = make_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = make_parser(argv[0] if argv else None)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

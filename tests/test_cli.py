@@ -129,6 +129,27 @@ def test_top_level_help_lists_every_command(capsys):
     assert f"The `simgen` command: {', '.join(commands)}." in first
 
 
+def test_a_command_imports_only_its_own_module():
+    """`simgen build` registers build alone and `simgen stats` build and stats; a bare `simgen`,
+    --help or an unknown name registers them all (argparse then names every choice)."""
+    from simgen.cli import make_parser
+
+    def commands(name):
+        parser = make_parser(name)
+        return list(next(a for a in parser._actions if a.dest == "command").choices)
+
+    everything = commands(None)
+    assert commands("build") == ["build"]
+    assert commands("stats") == ["build", "stats"]
+    assert commands("--help") == commands("bogus") == everything
+    code = ("import sys; from simgen.cli import main; main(['build', '--rooms', '0']); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('eval', 'dator') "
+            "or m in ('simgen.stats', 'simgen.coco', 'simgen.viewer', 'simgen.reid_export')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+    assert out.stderr.strip() == "simgen build: error: --rooms: 0 is outside 1..32"
+
+
 def test_build_request_makes_its_options_with_the_api_constructor(monkeypatch):
     import simgen.api
     from simgen.cli import build_request, make_parser
