@@ -17,7 +17,6 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
-import trimesh
 from shapely.geometry import MultiPoint, Polygon, box
 from shapely.ops import unary_union
 
@@ -39,14 +38,14 @@ class Placed:
     surfaces: dict[str, Surface] = field(default_factory=dict)  # by name, for supports
 
 
-def footprint_of(mesh: trimesh.Trimesh, pose: np.ndarray) -> tuple[Polygon, float, float]:
+def footprint_of(mesh: catalog.Geometry, pose: np.ndarray) -> tuple[Polygon, float, float]:
     """Oriented 2-D footprint (the local bounding box turned by the pose) and world z range."""
     (x0, y0, z0), (x1, y1, z1) = mesh.bounds
     corners = np.array([[x0, y0, 0, 1], [x1, y0, 0, 1], [x1, y1, 0, 1], [x0, y1, 0, 1]]) @ pose.T
     return Polygon(corners[:, :2]), float(pose[2, 3] + z0), float(pose[2, 3] + z1)
 
 
-def world_aabb(mesh: trimesh.Trimesh, pose: np.ndarray) -> tuple[tuple, tuple]:
+def world_aabb(mesh: catalog.Geometry, pose: np.ndarray) -> tuple[tuple, tuple]:
     v = mesh.vertices @ pose[:3, :3].T + pose[:3, 3]
     return tuple(map(float, v.min(0))), tuple(map(float, v.max(0)))
 
@@ -78,7 +77,7 @@ def boxes_clear(aabb: tuple[tuple, tuple], others: Iterable[tuple[tuple, tuple]]
     return not bool(np.any(np.all(overlap > -gap, axis=1)))
 
 
-def top_polygon(mesh: trimesh.Trimesh, top: float, margin: float = SURFACE_MARGIN):
+def top_polygon(mesh: catalog.Geometry, top: float, margin: float = SURFACE_MARGIN):
     """The usable top of a support mesh (its frame): the upward faces at height `top`, shrunk by
     `margin`, less the region under anything that rises more than 3 mm above it."""
     tri = mesh.vertices[mesh.faces]
@@ -124,7 +123,7 @@ class Surface:
         return pose
 
 
-def surfaces_of(inst: Instance, mesh: trimesh.Trimesh) -> dict[str, Surface]:
+def surfaces_of(inst: Instance, mesh: catalog.Geometry) -> dict[str, Surface]:
     """The named surfaces of an instance (`mesh`: its mesh in its own frame): its top where the
     model is a support, and the model's ledges (shelf boards, a seat); empty when others cannot
     stand on it. Only instances standing on the floor carry others (settling keeps them
@@ -169,7 +168,7 @@ def surface_height(support: Instance, name: str) -> float:
     raise ValueError(f"{support.model!r} has no surface {name!r}")
 
 
-def local_footprint(mesh: trimesh.Trimesh, x: float, y: float, yaw: float) -> Polygon:
+def local_footprint(mesh: catalog.Geometry, x: float, y: float, yaw: float) -> Polygon:
     """The object's bounding rectangle at (x, y, yaw) in the support's frame."""
     (x0, y0, _), (x1, y1, _) = mesh.bounds
     c, s = np.cos(yaw), np.sin(yaw)
@@ -180,7 +179,7 @@ def local_footprint(mesh: trimesh.Trimesh, x: float, y: float, yaw: float) -> Po
     return Polygon(np.stack([c * bx + -s * by + x, s * bx + c * by + y]).T)
 
 
-def place_on_surface(surface: Surface, mesh: trimesh.Trimesh, candidates: Iterable,
+def place_on_surface(surface: Surface, mesh: catalog.Geometry, candidates: Iterable,
                      others: Iterable[Placed]) -> np.ndarray | None:
     """The world pose of the first candidate (x, y, yaw in the surface frame) whose footprint
     lies inside the usable top and whose box keeps clear of every other instance (the support

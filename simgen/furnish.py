@@ -9,7 +9,6 @@ settle stage to drop them with pybullet."""
 from __future__ import annotations
 
 import numpy as np
-import trimesh
 from shapely.geometry import Polygon, box
 from shapely.ops import unary_union
 
@@ -116,9 +115,9 @@ class RoomFurnisher:
         return out
 
     def make_candidate(self, model: catalog.ModelSpec, material: str
-                       ) -> tuple[trimesh.Trimesh, dict]:
+                       ) -> tuple[catalog.Geometry, dict]:
         variation = catalog.sample_variation(self.rng, self.preset.twin_variation, model)
-        return catalog.build_mesh(model, material, variation), variation.to_dict()
+        return catalog.build_geometry(model, material, variation), variation.to_dict()
 
     # --- acceptance -----------------------------------------------------------------------
 
@@ -129,7 +128,7 @@ class RoomFurnisher:
     def _fits_box(self, pose: np.ndarray, size: tuple[float, float, float]) -> bool:
         return self.fits_floor(_upright_box(pose, size), 0.0, size[2])
 
-    def accept(self, model: catalog.ModelSpec, material: str, mesh: trimesh.Trimesh,
+    def accept(self, model: catalog.ModelSpec, material: str, mesh: catalog.Geometry,
                variation: dict, pose: np.ndarray, on: Surface | None = None) -> Placed:
         fp, z0, z1 = footprint_of(mesh, pose)
         inst = Instance(self.next_id, model.cls, model.name, material, variation, self.room.id,
@@ -296,7 +295,8 @@ class RoomFurnisher:
             return support
         inst.variation = {**inst.variation, "accessory": None}
         spec = catalog.get_model(inst.model)
-        mesh = catalog.build_mesh(spec, inst.material, catalog.Variation.from_dict(inst.variation))
+        mesh = catalog.build_geometry(spec, inst.material,
+                                      catalog.Variation.from_dict(inst.variation))
         support.footprint, support.z0, support.z1 = footprint_of(mesh, inst.pose)
         support.local_bounds = mesh.bounds.copy()
         support.surfaces = surfaces_of(inst, mesh)

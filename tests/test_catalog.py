@@ -588,3 +588,19 @@ def test_returned_meshes_and_parts_are_fresh_copies():
     again = build_mesh(model, "oak", Variation())
     assert again.bounds[1] == pytest.approx((0.8, 0.45, 0.75))
     assert (again.visual.face_colors[:, 3] == 255).all()
+
+
+def test_geometry_is_the_meshs_triangles_and_bounds():
+    """Furnishing measures build_geometry instead of build_mesh's trimesh: the same vertices and
+    faces, and the bounds trimesh gives (of the vertices the faces use), for every model."""
+    from simgen.catalog import all_models, build_geometry, sample_variation
+
+    rng = np.random.default_rng(11)
+    for model in all_models():
+        for material in model.materials:
+            variation = sample_variation(rng, 1.0, model)
+            mesh = build_mesh(model, material.name, variation)
+            geometry = build_geometry(model, material.name, variation)
+            assert np.array_equal(geometry.vertices, mesh.vertices), model.name
+            assert np.array_equal(geometry.faces, mesh.faces), model.name
+            assert np.array_equal(geometry.bounds, mesh.bounds), model.name

@@ -26,6 +26,8 @@ import importlib
 
 from simgen.catalog.build import (
     UNSHIFTED_ROLES,
+    Geometry,
+    build_geometry,
     build_mesh,
     build_parts,
     instance_ledges,
@@ -62,8 +64,9 @@ CLASSES: tuple[str, ...] = classes()
 
 __all__ = [
     "CLASSES", "FAMILIES", "KIND_PROBABILITY", "MAX_COLOUR_SHIFT", "MAX_SCALE_CHANGE",
-    "MAX_WEAR_PATCHES", "PLACEMENTS", "RGB", "UNSHIFTED_ROLES", "Material", "ModelSpec", "Part",
-    "Variation", "Vec3", "all_models", "build_mesh", "build_parts", "classes", "design_size",
-    "get_model", "instance_ledges", "instance_size", "instance_support_height", "list_models",
-    "model", "models_of", "nominal", "sample_variation", "surface_kind",
+    "MAX_WEAR_PATCHES", "PLACEMENTS", "RGB", "UNSHIFTED_ROLES", "Geometry", "Material",
+    "ModelSpec", "Part", "Variation", "Vec3", "all_models", "build_geometry", "build_mesh",
+    "build_parts", "classes", "design_size", "get_model", "instance_ledges", "instance_size",
+    "instance_support_height", "list_models", "model", "models_of", "nominal",
+    "sample_variation", "surface_kind",
 ]

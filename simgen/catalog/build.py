@@ -3,6 +3,8 @@ coloured by a material and the variation's shift, plus the variation's decoratio
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import trimesh
 
@@ -77,12 +79,38 @@ def build_parts(model: ModelSpec, material: str, variation: Variation) -> tuple[
                  for shape, rgb in body + extra)
 
 
-def build_mesh(model: ModelSpec, material: str, variation: Variation) -> trimesh.Trimesh:
-    """The instance as one mesh with per-face RGBA colours (uint8, alpha 255)."""
-    parts = build_parts(model, material, variation)
+@dataclass(frozen=True)
+class Geometry:
+    """An instance's triangles in the model frame without their colours: what furnishing
+    measures. Cheaper to make than build_mesh's trimesh.Trimesh, which also checks its caches
+    on every read."""
+
+    vertices: np.ndarray  # (V, 3) float64
+    faces: np.ndarray  # (F, 3)
+    bounds: np.ndarray  # (2, 3) min and max of the vertices the faces use, as trimesh's bounds
+
+
+def _stacked(parts: tuple[Part, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The parts' vertices and faces as one mesh's."""
     offsets = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
     vertices = np.concatenate([p.vertices for p in parts])
     faces = np.concatenate([p.faces + offset for p, offset in zip(parts, offsets, strict=True)])
+    return vertices, faces
+
+
+def build_geometry(model: ModelSpec, material: str, variation: Variation) -> Geometry:
+    """The instance's triangles (build_mesh's vertices and faces, and its bounds)."""
+    vertices, faces = _stacked(build_parts(model, material, variation))
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces] = True
+    return Geometry(vertices, faces, np.array([vertices[used].min(axis=0),
+                                               vertices[used].max(axis=0)]))
+
+
+def build_mesh(model: ModelSpec, material: str, variation: Variation) -> trimesh.Trimesh:
+    """The instance as one mesh with per-face RGBA colours (uint8, alpha 255)."""
+    parts = build_parts(model, material, variation)
+    vertices, faces = _stacked(parts)
     rgba = [np.round(np.array((*p.rgb, 1.0)) * 255.0).astype(np.uint8) for p in parts]
     face_colours = np.concatenate([np.tile(c, (len(p.faces), 1))
                                    for p, c in zip(parts, rgba, strict=True)])
