@@ -182,7 +182,7 @@ from pathlib import Path
 from simgen.build import build
 from simgen.cli import build_request, exit_now, make_parser
 flags = [a for a in sys.argv[1:] if a != INLINE]
-args = make_parser().parse_args(["build", "--out", *flags])
+args = make_parser("build").parse_args(["build", "--out", *flags])
 preset, options = build_request(args)
 summary = build(preset, options, Path(sys.argv[1]), progress=False, log=lambda s: None,
                 second_process=False if INLINE in sys.argv else None)
