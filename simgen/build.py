@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from simgen import __version__
-from simgen.child_processes import die_with_parent
+from simgen.child_processes import die_with_parent, main_module_hidden
 from simgen.config import BuildOptions, Preset, to_dict
 from simgen.dataset import FRAME_RATE_HZ, CameraModel, SequenceWriter, frame_timestamp
 from simgen.errors import UserError
@@ -679,8 +679,9 @@ def _run_jobs(jobs: list[tuple], workers: int) -> tuple[int, dict]:
     import multiprocessing as mp
 
     # spawn, not fork: an EGL context must not be shared with a forked child.
-    pool = mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_init_worker,
-                                        initargs=(os.getpid(),))
+    with main_module_hidden():
+        pool = mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_init_worker,
+                                            initargs=(os.getpid(),))
     try:
         rendered = _sum_jobs(pool.map(_render_job, jobs))
         pool.close()

@@ -1,10 +1,29 @@
-"""What every child process of a build does first."""
+"""A build's child processes: started without the caller's main module, dying with their parent."""
 
 from __future__ import annotations
 
 import os
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+
+@contextmanager
+def main_module_hidden() -> Iterator[None]:
+    """Spawned children started inside this block do not run the caller's __main__. Python's
+    spawn runs the parent's main script in each child, so a user's script that calls
+    simgen.build_dataset without an `if __name__ == "__main__":` guard would build again in
+    every child (and fail there: a child may not start processes while it starts). Everything
+    a build's child runs lives in simgen's own modules."""
+    import types
+
+    main = sys.modules["__main__"]
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        sys.modules["__main__"] = main
 
 
 def die_with_parent(parent_pid: int) -> None:

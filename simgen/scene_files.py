@@ -150,13 +150,16 @@ class SceneFiles:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
+        from simgen.child_processes import main_module_hidden
+
         ctx = mp.get_context("spawn")  # not fork: the caller may hold threads, later EGL
         try:
             self._on_disk, self._abandoned = ctx.Event(), ctx.Event()
             self.pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_process,
                                             initargs=(os.getpid(), self._on_disk,
                                                       self._abandoned))
-            self.pool.submit(_ready)
+            with main_module_hidden():  # the first call starts the process
+                self.pool.submit(_ready)
         except OSError as exc:  # no process to be had (a limit): the files are made here
             _warn(f"cannot start a process for scene.glb and preview.png ({exc})")
             self.pool = None

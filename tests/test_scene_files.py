@@ -139,3 +139,31 @@ def test_a_killed_second_process_leaves_the_files_to_the_build(both_ways, tmp_pa
         assert (out / "preview.png").read_bytes() == reference.read_bytes()
         err = capsys.readouterr().err
         assert err.count("making them here") == 1, err
+
+
+def test_a_script_without_a_main_guard_runs_once(tmp_path):
+    """Python's spawn runs the parent's main script again in each child: a user's script that
+    builds at its top level, with no `if __name__ == "__main__":`, must not build again in the
+    scene-file process or in the render processes (it failed there, a child starting processes
+    while it starts)."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        "import os\n"
+        "from simgen.scene_files import SceneFiles\n"
+        "import simgen\n"
+        "print('top level', flush=True)\n"
+        "files = SceneFiles(True)\n"
+        "assert files.pool.submit(os.getpid).result() != os.getpid()\n"
+        "files.close()\n"
+        "simgen.build_dataset('default', 'out', seed=2, rooms=2, sequences=2, frames=3,\n"
+        "                     size=(64, 48), workers=2, progress=False)\n"
+        "print('built', flush=True)\n")
+    proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["top", "level", "built"], proc.stdout
+    assert "Traceback" not in proc.stderr and "warning" not in proc.stderr, proc.stderr
+    assert (tmp_path / "out" / "seq_01" / "rgb.txt").is_file()
