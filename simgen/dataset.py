@@ -156,7 +156,9 @@ def encode_png(image: np.ndarray, level: int = 1,
     search dominates (bench/encode.py). ISA-L and numpy release the GIL, so frames encode in
     parallel on threads. `deflate` (the filtered rows -> a zlib stream) replaces ISA-L, for the
     benchmark's alternatives. The same image gives the same bytes on every x86-64 machine with SSE4.2
-    (ISA-L's code paths agree from there up) and decodes to the same pixels everywhere."""
+    (ISA-L's code paths agree from there up) and decodes to the same pixels everywhere. One
+    exception was seen: a 1760 x 825 image (4.3 MB filtered) deflated differently in 1 of 8
+    fresh processes, so preview.png is deflated by zlib."""
     if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
         raise ValueError(f"encode_png: expected (H, W) or (H, W, 3), got {image.shape}")
     if image.dtype not in (np.uint8, np.uint16):

@@ -90,7 +90,7 @@ def make_preview(folder: Path, scene: dict, paths: list[np.ndarray], out_path: P
     second after the last frame."""
     # matplotlib's Figure and Agg canvas without pyplot (its import is a third of the preview's
     # time), fixed margins rather than bbox_inches="tight" (which draws the figure twice), and
-    # the frames' own PNG encoder rather than Pillow's: together half the time of the former
+    # the frames' own PNG writer rather than Pillow's: together half the time of the former
     # pyplot preview, with the same panels.
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -134,4 +134,13 @@ def make_preview(folder: Path, scene: dict, paths: list[np.ndarray], out_path: P
     for ax in second_pass:  # onto the first pass's pixels (matplotlib's blitting)
         fig.draw_artist(ax)
     image = np.asarray(canvas.buffer_rgba())[..., :3]
-    Path(out_path).write_bytes(encode_png(image))
+    Path(out_path).write_bytes(encode_png(image, deflate=deflate_preview))
+
+
+def deflate_preview(raw: np.ndarray) -> bytes:
+    """zlib at level 6, not the frames' ISA-L: for this 1760 x 825 image ISA-L's level 1 gave
+    another valid stream for the same pixels in 1 of 8 fresh processes, and zlib's stream
+    depends on its input alone (33 ms, 111 KB)."""
+    import zlib
+
+    return zlib.compress(raw, 6)

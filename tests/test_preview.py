@@ -153,3 +153,22 @@ def test_a_preview_given_up_before_its_frames_writes_nothing(tmp_path):
     out = tmp_path / "preview.png"
     make_preview(tmp_path, SCENE, [PATH], out, before_frames=lambda: False)
     assert not out.exists()
+
+
+def test_preview_png_is_deflated_by_zlib(tmp_path):
+    """preview.png's bytes must depend on its pixels alone (a corpus built on Ray and locally is
+    compared byte for byte): its IDAT is zlib's level-6 stream of the filtered rows."""
+    import struct
+    import zlib
+
+    _write_frames(tmp_path)
+    out = tmp_path / "preview.png"
+    make_preview(tmp_path, SCENE, [PATH], out)
+    data, i = out.read_bytes(), 8
+    idat = b""
+    while i < len(data):
+        n = struct.unpack(">I", data[i:i + 4])[0]
+        if data[i + 4:i + 8] == b"IDAT":
+            idat += data[i + 8:i + 8 + n]
+        i += 12 + n
+    assert idat == zlib.compress(zlib.decompress(idat), 6)
