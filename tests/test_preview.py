@@ -3,6 +3,7 @@ and the whole preview is an image of the documented layout."""
 
 import numpy as np
 import pytest
+from png_checks import png_chunks
 
 from simgen.dataset import CameraModel, SequenceWriter
 from simgen.preview import ROOM_FILL, _draw_plan, make_preview, mask_colours
@@ -94,15 +95,8 @@ def test_mask_colours_are_stable_per_id_and_black_for_background():
 def test_preview_image_holds_the_plan_and_the_sample_frames(tmp_path):
     import cv2
 
-    camera = CameraModel.from_fov(64, 48, 60.0)
-    writer = SequenceWriter(tmp_path / "seq_00", camera)
     rng = np.random.default_rng(1)
-    for i in range(5):
-        ids = np.zeros((48, 64), np.uint16)
-        ids[10:30, 5 + i:40] = 1
-        writer.write_frame(i, i / 30, rng.integers(0, 255, (48, 64, 3), dtype=np.uint8),
-                           np.full((48, 64), 1.0 + i), ids, np.eye(4), {"lighting": {}})
-    writer.finish()
+    _write_frames(tmp_path, lambda i: rng.integers(0, 255, (48, 64, 3), dtype=np.uint8))
     out = tmp_path / "preview.png"
     make_preview(tmp_path, SCENE, [PATH], out)
     image = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)
@@ -113,15 +107,20 @@ def test_preview_image_holds_the_plan_and_the_sample_frames(tmp_path):
     assert 1.6 < width / height < 2.8
 
 
-def _write_frames(folder, n=5):
+def _red(i: int) -> np.ndarray:
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    rgb[..., 0] = 200  # a red frame: its panel cannot be the blank of the first pass
+    return rgb
+
+
+def _write_frames(folder, rgb=_red, n=5):
+    """seq_00 of `n` 64x48 frames: colour rgb(i), depth 1 + i m, instance 1 in a moving box."""
     camera = CameraModel.from_fov(64, 48, 60.0)
     writer = SequenceWriter(folder / "seq_00", camera)
     for i in range(n):
         ids = np.zeros((48, 64), np.uint16)
         ids[10:30, 5 + i:40] = 1
-        rgb = np.zeros((48, 64, 3), np.uint8)
-        rgb[..., 0] = 200  # a red frame: its panel cannot be the blank of the first pass
-        writer.write_frame(i, i / 30, rgb, np.full((48, 64), 1.0 + i), ids, np.eye(4),
+        writer.write_frame(i, i / 30, rgb(i), np.full((48, 64), 1.0 + i), ids, np.eye(4),
                            {"lighting": {}})
     writer.finish()
 
@@ -158,17 +157,10 @@ def test_a_preview_given_up_before_its_frames_writes_nothing(tmp_path):
 def test_preview_png_is_deflated_by_zlib(tmp_path):
     """preview.png's bytes must depend on its pixels alone (a corpus built on Ray and locally is
     compared byte for byte): its IDAT is zlib's level-6 stream of the filtered rows."""
-    import struct
     import zlib
 
     _write_frames(tmp_path)
     out = tmp_path / "preview.png"
     make_preview(tmp_path, SCENE, [PATH], out)
-    data, i = out.read_bytes(), 8
-    idat = b""
-    while i < len(data):
-        n = struct.unpack(">I", data[i:i + 4])[0]
-        if data[i + 4:i + 8] == b"IDAT":
-            idat += data[i + 8:i + 8 + n]
-        i += 12 + n
+    idat = png_chunks(out.read_bytes())[b"IDAT"]
     assert idat == zlib.compress(zlib.decompress(idat), 6)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from png_checks import png_chunks
 
 from simgen.build import camera_for, generate_scene, lights_from_dict, scene_to_dict
 from simgen.config import BuildOptions, load_preset
@@ -172,15 +173,7 @@ def test_png_encoder_writes_standard_chunks_and_zlib_streams():
 
     image = np.random.default_rng(1).integers(0, 65536, (4, 5), dtype=np.uint16)
     data = encode_png(image)
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    at, chunks = 8, {}
-    while at < len(data):
-        (n,) = struct.unpack(">I", data[at:at + 4])
-        kind, body = data[at + 4:at + 8], data[at + 8:at + 8 + n]
-        (crc,) = struct.unpack(">I", data[at + 8 + n:at + 12 + n])
-        assert crc == zlib.crc32(kind + body), kind
-        chunks[kind] = body
-        at += 12 + n
+    chunks = png_chunks(data)
     assert list(chunks) == [b"IHDR", b"IDAT", b"IEND"]
     assert struct.unpack(">IIBBBBB", chunks[b"IHDR"]) == (5, 4, 16, 0, 0, 0, 0)
     rows = np.frombuffer(zlib.decompress(chunks[b"IDAT"]), dtype=np.uint8).reshape(4, 11)
