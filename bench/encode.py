@@ -1,9 +1,10 @@
-"""PNG encoding benchmark: the frame writer's encoder (rows Up-filtered in numpy, deflated by ISA-L
-at level 1) against the one it replaced (zlib level 1, run-length strategy for colour), ISA-L's
-other levels and OpenCV's libpng at its fastest level, on the colour, depth and instance images of
-rendered frames of the default 4-room scene. Per encoder and stream: milliseconds per image and
-KiB per file, and every file checked to decode to the frame's pixels. Writes
-bench/results/encode.{json,md}.
+"""PNG encoding benchmark: the frame writer's encoder (rows Up-filtered in numpy, deflated by
+libdeflate at level 1 for colour and depth and by zlib-ng at level 2 for instance ids) against
+libdeflate and zlib-ng alone, ISA-L's level 1 (the frame writer before; where the isal package is
+installed), zlib's level 1 (before ISA-L) and OpenCV's libpng at its fastest level, on the colour,
+depth and instance images of rendered frames of the default 4-room scene. Per encoder and
+stream: milliseconds per image and KiB per file, and every file checked to decode to the frame's
+pixels. Writes bench/results/encode.{json,md}.
 
     python bench/encode.py [--frames 40] [--size 640x480] [--rounds 3]
 """
@@ -27,7 +28,7 @@ from eval.entry import report_user_errors, tree_commit, write_results  # noqa: E
 from simgen import api  # noqa: E402
 from simgen.build import make_renderer  # noqa: E402
 from simgen.config import parse_size  # noqa: E402
-from simgen.dataset import encode_depth, encode_png  # noqa: E402
+from simgen.dataset import STREAM_DEFLATE, encode_depth, encode_png  # noqa: E402
 from simgen.errors import UserError  # noqa: E402
 from simgen.light import frame_lighting  # noqa: E402
 
@@ -52,12 +53,40 @@ def opencv_png(image: np.ndarray) -> bytes:
     return data.tobytes()
 
 
+def libdeflate_png(image: np.ndarray, level: int) -> bytes:
+    import deflate
+
+    return encode_png(image, lambda raw: deflate.zlib_compress(raw, level))
+
+
+def zlib_ng_png(image: np.ndarray, level: int) -> bytes:
+    from zlib_ng import zlib_ng
+
+    return encode_png(image, lambda raw: zlib_ng.compress(raw, level))
+
+
+def isal_png(image: np.ndarray, level: int = 1) -> bytes:
+    from isal import isal_zlib
+
+    return encode_png(image, lambda raw: isal_zlib.compress(raw, level))
+
+
+def isal_installed() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("isal") is not None
+
+
 ENCODERS: dict[str, tuple[str, Callable[[np.ndarray, str], bytes]]] = {
-    "isal_1": ("simgen: Up filter + ISA-L level 1 (the frame writer)", lambda im, s: encode_png(im)),
-    "isal_0": ("Up filter + ISA-L level 0", lambda im, s: encode_png(im, 0)),
-    "isal_2": ("Up filter + ISA-L level 2", lambda im, s: encode_png(im, 2)),
-    "isal_3": ("Up filter + ISA-L level 3", lambda im, s: encode_png(im, 3)),
-    "zlib_1": ("before: Up filter + zlib level 1 (run-length for colour)",
+    "simgen": ("simgen: Up filter + libdeflate level 1 (colour, depth), zlib-ng level 2 "
+               "(instance)", lambda im, s: encode_png(im, STREAM_DEFLATE[s])),
+    "libdeflate_1": ("Up filter + libdeflate level 1", lambda im, s: libdeflate_png(im, 1)),
+    "libdeflate_2": ("Up filter + libdeflate level 2", lambda im, s: libdeflate_png(im, 2)),
+    "zlib_ng_1": ("Up filter + zlib-ng level 1", lambda im, s: zlib_ng_png(im, 1)),
+    "zlib_ng_2": ("Up filter + zlib-ng level 2", lambda im, s: zlib_ng_png(im, 2)),
+    **({"isal_1": ("before: Up filter + ISA-L level 1 (bytes not a function of the pixels)",
+                   lambda im, s: isal_png(im))} if isal_installed() else {}),
+    "zlib_1": ("before ISA-L: Up filter + zlib level 1 (run-length for colour)",
                lambda im, s: zlib_png(im, 1, zlib.Z_RLE if s == "rgb" else zlib.Z_DEFAULT_STRATEGY)),
     "opencv_1": ("OpenCV libpng, compression 1", lambda im, s: opencv_png(im)),
 }
@@ -105,7 +134,7 @@ def measure(frames: list[dict], rounds: int = 3) -> dict:
 
 def report(results: dict) -> list[str]:
     enc = results["encoders"]
-    base = enc["isal_1"]["frame_ms"]
+    base = enc["simgen"]["frame_ms"]
     lines = [f"Run: `python bench/encode.py --frames {results['frames']}` at "
              f"{results['commit']} ({results['date']}).", "",
              "| encoder | colour ms | depth ms | instance ms | frame ms | frame KiB | "
@@ -122,7 +151,9 @@ def report(results: dict) -> list[str]:
                  f"of them, best of {results['rounds']} rounds, one thread; {m['cpus']} CPUs, "
                  f"1-min load average {m['load_average_1min_before']:.1f} before and "
                  f"{m['load_average_1min_after']:.1f} after. Lossless: every file decodes "
-                 "(OpenCV) to the frame's pixels.")
+                 "(OpenCV) to the frame's pixels."
+                 + ("" if "isal_1" in enc else " ISA-L's row is missing: the isal package is "
+                    "not installed."))
     return lines
 
 

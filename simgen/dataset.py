@@ -21,8 +21,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
+import deflate as libdeflate
 import numpy as np
-from isal import isal_zlib
+from zlib_ng import zlib_ng
 
 from simgen.errors import UserError
 from simgen.geometry import make_pose, matrix_from_quat, quat_from_matrix
@@ -143,22 +144,33 @@ _PNG_UP = 2  # the filter type: each byte minus the byte above it
 
 
 def _png_chunk(kind: bytes, data: bytes) -> bytes:
-    crc = isal_zlib.crc32(data, isal_zlib.crc32(kind))
+    crc = libdeflate.crc32(data, libdeflate.crc32(kind))
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc)
 
 
-def encode_png(image: np.ndarray, level: int = 1,
-               deflate: Callable[[np.ndarray], bytes] | None = None) -> bytes:
+def deflate_rows(raw: np.ndarray) -> bytes:
+    """libdeflate at level 1: the colour and depth frames' streams."""
+    return libdeflate.zlib_compress(raw, 1)
+
+
+def deflate_runs(raw: np.ndarray) -> bytes:
+    """zlib-ng at level 2: the instance masks' streams, mostly long runs of one id, which it
+    deflates 7x faster than libdeflate into files as small."""
+    return zlib_ng.compress(raw, 2)
+
+
+# Which deflate each stream's PNGs get (bench/encode.py measures the choice).
+STREAM_DEFLATE: dict[str, Callable[[np.ndarray], bytes]] = {
+    "rgb": deflate_rows, "depth": deflate_rows, "depth_gt": deflate_rows, "instance": deflate_runs}
+
+
+def encode_png(image: np.ndarray, deflate: Callable[[np.ndarray], bytes] = deflate_rows) -> bytes:
     """A PNG file of an (H, W) grey or (H, W, 3) RGB image, 8- or 16-bit: every row Up-filtered
-    (numpy), then deflated at ISA-L `level` (0-3; python-isal's zlib-compatible deflate). On
-    rendered frames ISA-L's level 1 takes a quarter of the CPU time of zlib's level 1 for files
-    4% smaller, and a seventh of OpenCV's libpng at its fastest level, whose per-row filter
-    search dominates (bench/encode.py). ISA-L and numpy release the GIL, so frames encode in
-    parallel on threads. `deflate` (the filtered rows -> a zlib stream) replaces ISA-L, for the
-    benchmark's alternatives. The same image gives the same bytes on every x86-64 machine with SSE4.2
-    (ISA-L's code paths agree from there up) and decodes to the same pixels everywhere. One
-    exception was seen: a 1760 x 825 image (4.3 MB filtered) deflated differently in 1 of 8
-    fresh processes, so preview.png is deflated by zlib."""
+    (numpy), then deflated by `deflate` (the filtered rows -> a zlib stream). Both deflaters
+    above give bytes that depend on the rows alone, so a seed's frames are the same files on
+    every machine with the same package versions; both release the GIL, so frames encode in
+    parallel on threads. ISA-L's level 1, used before, was about 2x faster, but its streams
+    were not a function of the rows alone (docs/rendering.md)."""
     if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
         raise ValueError(f"encode_png: expected (H, W) or (H, W, 3), got {image.shape}")
     if image.dtype not in (np.uint8, np.uint16):
@@ -171,7 +183,7 @@ def encode_png(image: np.ndarray, level: int = 1,
     raw[:, 0] = _PNG_UP
     raw[0, 1:] = rows[0]
     np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])  # modulo 256, as the filter is defined
-    data = isal_zlib.compress(raw, level) if deflate is None else deflate(raw)
+    data = deflate(raw)
     header = struct.pack(">IIBBBBB", w, h, bits, 0 if image.ndim == 2 else 2, 0, 0, 0)
     return (_PNG_SIGNATURE + _png_chunk(b"IHDR", header) + _png_chunk(b"IDAT", data)
             + _png_chunk(b"IEND", b""))
@@ -364,11 +376,11 @@ class SequenceWriter:
             raise ValueError("depth_gt must be given exactly when the writer has the depth_gt stream")
         scale = self.camera.depth_scale
         t0 = time.perf_counter()
-        files = [("rgb", encode_png(np.asarray(rgb, dtype=np.uint8))),
-                 ("depth", encode_png(encode_depth(depth_m, scale))),
-                 ("instance", encode_png(np.asarray(instance, dtype=np.uint16)))]
+        images = [("rgb", np.asarray(rgb, dtype=np.uint8)), ("depth", encode_depth(depth_m, scale)),
+                  ("instance", np.asarray(instance, dtype=np.uint16))]
         if depth_gt is not None:
-            files.insert(0, ("depth_gt", encode_png(encode_depth(depth_gt, scale))))
+            images.insert(0, ("depth_gt", encode_depth(depth_gt, scale)))
+        files = [(sub, encode_png(image, STREAM_DEFLATE[sub])) for sub, image in images]
         t1 = time.perf_counter()
         for sub, data in files:
             _imwrite(self.folder / sub / name, data)

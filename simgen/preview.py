@@ -138,9 +138,8 @@ def make_preview(folder: Path, scene: dict, paths: list[np.ndarray], out_path: P
 
 
 def deflate_preview(raw: np.ndarray) -> bytes:
-    """zlib at level 6, not the frames' ISA-L: for this 1760 x 825 image ISA-L's level 1 gave
-    another valid stream for the same pixels in 1 of 8 fresh processes, and zlib's stream
-    depends on its input alone (33 ms, 111 KB)."""
-    import zlib
+    """libdeflate at level 6: written once per build, so smaller rather than faster than the
+    frames' level 1 (30 ms, and 2% smaller than zlib's level 6 in 40% of its time)."""
+    import deflate
 
-    return zlib.compress(raw, 6)
+    return deflate.zlib_compress(raw, 6)

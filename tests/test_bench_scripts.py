@@ -42,6 +42,10 @@ def error_line(capsys, prog: str) -> str:
     ("encode", ["--frames", "0"], "--frames: 0 is outside 2..100000"),
     ("encode", ["--rounds", "0"], "--rounds: 0 is outside 1..100"),
     ("encode", ["--size", "wide"], "--size: 'wide' is not WIDTHxHEIGHT"),
+    ("frame_bytes", ["--builds", "1"], "--builds: 1 is outside 2..100"),
+    ("frame_bytes", ["--rooms", "40"], "--rooms: 40 is outside 1..32"),
+    ("frame_bytes", ["--", "--size", "1x1"], "--size: 1x1 is outside 64x48"),
+    ("frame_bytes", ["--", "--no-such-flag"], "unrecognized arguments: --no-such-flag"),
     ("textures", ["--size", "10x10"], "--size: 10x10 is outside 64x48"),
     ("scale", ["--rooms", "1,x"], "--rooms: '1,x' is not a comma-separated list of integers"),
     ("scale", ["--rooms", "4,33"], "--rooms: 33 is outside 1..32"),
@@ -68,6 +72,31 @@ def test_bad_flags_are_one_line_before_any_work(script, argv, match, tmp_path, m
     line = error_line(capsys, prog)
     assert match in line, line
     assert list(tmp_path.iterdir()) == []
+
+
+def test_frame_bytes_counts_other_bytes_and_other_pixels_apart(tmp_path, monkeypatch):
+    """bench/frame_bytes.py's comparison of a build with the first: a PNG re-deflated (other
+    bytes, the same pixels) and one with a pixel changed both differ; only the second has other
+    pixels."""
+    import zlib
+
+    from simgen.dataset import encode_png
+
+    module = load_script("frame_bytes", monkeypatch, tmp_path / "results")
+    image = np.arange(48 * 64, dtype=np.uint16).reshape(48, 64)
+    changed = image.copy()
+    changed[5, 5] += 1
+    first, other = tmp_path / "first", tmp_path / "other"
+    for folder, b in ((first, image), (other, changed)):
+        (folder / "seq_00").mkdir(parents=True)
+        (folder / "scene.json").write_text("{}")
+        (folder / "seq_00" / "a.png").write_bytes(encode_png(image))
+        (folder / "seq_00" / "b.png").write_bytes(encode_png(b))
+    (other / "seq_00" / "a.png").write_bytes(encode_png(image, lambda raw: zlib.compress(raw, 9)))
+    result = module.compare(first, other, module.file_digests(first))
+    assert result == {"files": 3, "differ": ["seq_00/a.png", "seq_00/b.png"], "num_differ": 2,
+                      "num_other_pixels": 1}
+    assert module.compare(first, first, module.file_digests(first))["num_differ"] == 0
 
 
 def test_a_failed_step_is_its_own_one_line(tmp_path):
@@ -135,7 +164,7 @@ def test_encode_bench_checks_every_encoder_against_the_pixels(tmp_path, monkeypa
     frame = np.random.default_rng(0).integers(0, 256, (6, 5, 3), dtype=np.uint8)
     from simgen.dataset import encode_png
 
-    assert module.ENCODERS["isal_1"][1](frame, "rgb") == encode_png(frame)
+    assert module.ENCODERS["simgen"][1](frame, "rgb") == encode_png(frame)
     table = (tmp_path / "results" / "encode.md").read_text()
     assert sum(line.startswith("| ") for line in table.splitlines()) == 1 + len(module.ENCODERS)
 

@@ -154,13 +154,15 @@ def test_a_preview_given_up_before_its_frames_writes_nothing(tmp_path):
     assert not out.exists()
 
 
-def test_preview_png_is_deflated_by_zlib(tmp_path):
+def test_preview_png_is_deflated_by_libdeflate(tmp_path):
     """preview.png's bytes must depend on its pixels alone (a corpus built on Ray and locally is
-    compared byte for byte): its IDAT is zlib's level-6 stream of the filtered rows."""
+    compared byte for byte): its IDAT is libdeflate's level-6 stream of the filtered rows."""
     import zlib
+
+    import deflate
 
     _write_frames(tmp_path)
     out = tmp_path / "preview.png"
     make_preview(tmp_path, SCENE, [PATH], out)
     idat = png_chunks(out.read_bytes())[b"IDAT"]
-    assert idat == zlib.compress(zlib.decompress(idat), 6)
+    assert idat == deflate.zlib_compress(zlib.decompress(idat), 6)

@@ -164,7 +164,7 @@ def test_png_encoder_round_trips_through_opencv(tmp_path):
 
 def test_png_encoder_writes_standard_chunks_and_zlib_streams():
     """Every chunk's CRC is zlib's CRC-32 of its type and data, and the image data is a zlib
-    stream that Python's own zlib inflates to the Up-filtered rows: the ISA-L encoder writes
+    stream that Python's own zlib inflates to the Up-filtered rows: simgen's encoder writes
     what any PNG reader expects, not only what OpenCV tolerates."""
     import struct
     import zlib
@@ -181,6 +181,31 @@ def test_png_encoder_writes_standard_chunks_and_zlib_streams():
     big_endian = image.astype(">u2").view(np.uint8).reshape(4, 10)
     np.testing.assert_array_equal(rows[0, 1:], big_endian[0])
     np.testing.assert_array_equal(rows[1:, 1:], big_endian[1:] - big_endian[:-1])
+
+
+def test_frame_pngs_are_deflated_by_their_streams_deflaters(tmp_path):
+    """A frame's bytes are a function of its pixels: colour and depth carry libdeflate's level-1
+    stream of their filtered rows, the instance mask zlib-ng's level-2 stream."""
+    import zlib
+
+    import deflate
+    from zlib_ng import zlib_ng
+
+    from simgen.dataset import CameraModel, SequenceWriter
+
+    rng = np.random.default_rng(2)
+    camera = CameraModel(fx=60.0, fy=60.0, cx=31.5, cy=23.5, width=64, height=48)
+    writer = SequenceWriter(tmp_path / "seq_00", camera)
+    instance = np.zeros((48, 64), dtype=np.uint16)
+    instance[10:30, 5:40] = 7
+    writer.write_frame(0, 0.0, rng.integers(0, 256, (48, 64, 3), dtype=np.uint8),
+                       rng.uniform(0.5, 4.0, (48, 64)), instance, np.eye(4), {})
+    expected = {"rgb": lambda raw: deflate.zlib_compress(raw, 1),
+                "depth": lambda raw: deflate.zlib_compress(raw, 1),
+                "instance": lambda raw: zlib_ng.compress(raw, 2)}
+    for stream, deflater in expected.items():
+        idat = png_chunks((tmp_path / "seq_00" / stream / "000000.png").read_bytes())[b"IDAT"]
+        assert idat == deflater(zlib.decompress(idat)), stream
 
 
 def test_depth_encoding_rounds_and_drops_out_of_range():
