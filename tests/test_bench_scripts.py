@@ -99,6 +99,25 @@ def test_frame_bytes_counts_other_bytes_and_other_pixels_apart(tmp_path, monkeyp
     assert module.compare(first, first, module.file_digests(first))["num_differ"] == 0
 
 
+def test_frame_bytes_builds_twice_and_reports_the_same_files(tmp_path, monkeypatch):
+    """bench/frame_bytes.py end to end on a tiny scene: two builds in fresh interpreters, every
+    file compared, the table written."""
+    import json
+
+    module = load_script("frame_bytes", monkeypatch, tmp_path / "results")
+    monkeypatch.setattr(module, "encoders", lambda: ["simgen"])
+    assert module.main(["--builds", "2", "--rooms", "1", "--", "--size", "64x48",
+                        "--frames", "3", "--sequences", "1"]) == 0
+    results = json.loads((tmp_path / "results" / "frame_bytes.json").read_text())
+    runs = results["encoders"]["simgen"]
+    assert len(runs) == 2 and runs[0]["files"] > 9  # scene files and 3 frames of 3 streams
+    assert runs[1]["num_differ"] == 0 and runs[0]["bytes"] == runs[1]["bytes"]
+    assert results["build_flags"] == ["--rooms", "1", "--size", "64x48", "--frames", "3",
+                                      "--sequences", "1"]
+    table = (tmp_path / "results" / "frame_bytes.md").read_text()
+    assert "| 0 of 1 |" in table and "simgen build --rooms 1 --size 64x48" in table
+
+
 def test_a_failed_step_is_its_own_one_line(tmp_path):
     """A torn scene.json: `simgen reid` says so, and reid_set passes its line and exit code on,
     without a traceback of its own."""

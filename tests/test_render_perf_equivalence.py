@@ -184,8 +184,9 @@ def test_png_encoder_writes_standard_chunks_and_zlib_streams():
 
 
 def test_frame_pngs_are_deflated_by_their_streams_deflaters(tmp_path):
-    """A frame's bytes are a function of its pixels: colour and depth carry libdeflate's level-1
-    stream of their filtered rows, the instance mask zlib-ng's level-2 stream."""
+    """A frame's bytes are a function of its pixels: colour and depth (the sensor's and the exact
+    one) carry libdeflate's level-1 stream of their filtered rows, the instance mask zlib-ng's
+    level-2 stream."""
     import zlib
 
     import deflate
@@ -195,13 +196,15 @@ def test_frame_pngs_are_deflated_by_their_streams_deflaters(tmp_path):
 
     rng = np.random.default_rng(2)
     camera = CameraModel(fx=60.0, fy=60.0, cx=31.5, cy=23.5, width=64, height=48)
-    writer = SequenceWriter(tmp_path / "seq_00", camera)
+    writer = SequenceWriter(tmp_path / "seq_00", camera, depth_gt=True)
     instance = np.zeros((48, 64), dtype=np.uint16)
     instance[10:30, 5:40] = 7
     writer.write_frame(0, 0.0, rng.integers(0, 256, (48, 64, 3), dtype=np.uint8),
-                       rng.uniform(0.5, 4.0, (48, 64)), instance, np.eye(4), {})
+                       rng.uniform(0.5, 4.0, (48, 64)), instance, np.eye(4), {},
+                       depth_gt=rng.uniform(0.5, 4.0, (48, 64)))
     expected = {"rgb": lambda raw: deflate.zlib_compress(raw, 1),
                 "depth": lambda raw: deflate.zlib_compress(raw, 1),
+                "depth_gt": lambda raw: deflate.zlib_compress(raw, 1),
                 "instance": lambda raw: zlib_ng.compress(raw, 2)}
     for stream, deflater in expected.items():
         idat = png_chunks((tmp_path / "seq_00" / stream / "000000.png").read_bytes())[b"IDAT"]
