@@ -449,6 +449,7 @@ def test_suite_with_wrong_intrinsic_fails_end_to_end(tmp_path, capsys):
 def test_environment_names_every_package_version_and_the_processor():
     import platform
 
+    import deflate
     import open3d
     import torch
 
@@ -457,6 +458,7 @@ def test_environment_names_every_package_version_and_the_processor():
     env = environment()
     assert env["packages"]["open3d"] == open3d.__version__  # installed as open3d-cpu
     assert env["packages"]["torch"] == torch.__version__
+    assert env["packages"]["deflate"] == deflate.__version__  # the frame PNGs' bytes
     assert all(v is not None for v in env["packages"].values()), env["packages"]
     assert installed_version(("no-such-distribution", "numpy")) == env["packages"]["numpy"]
     assert installed_version(("no-such-distribution",)) is None

@@ -25,11 +25,13 @@ from eval.bench.suite import Suite
 from eval.entry import cpu_model
 from eval.localize_cmd import LocalizeOptions
 
-# package -> the distributions that install it, first match wins (pyproject names open3d-cpu)
+# package -> the distributions that install it, first match wins (pyproject names open3d-cpu);
+# deflate and zlib-ng decide the frame PNGs' bytes
 ENV_PACKAGES = {"numpy": ("numpy",), "scipy": ("scipy",), "torch": ("torch",),
                 "open3d": ("open3d-cpu", "open3d"),
                 "opencv-python-headless": ("opencv-python-headless",),
-                "pyrender": ("pyrender",), "trimesh": ("trimesh",), "pybullet": ("pybullet",)}
+                "pyrender": ("pyrender",), "trimesh": ("trimesh",), "pybullet": ("pybullet",),
+                "deflate": ("deflate",), "zlib-ng": ("zlib-ng",)}
 
 
 def installed_version(distributions: tuple[str, ...]) -> str | None:
