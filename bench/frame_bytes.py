@@ -26,24 +26,19 @@ from simgen.errors import UserError
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
-# The child builds with every option at its default; ENCODER=isal_1 swaps every stream's
-# deflater for ISA-L's level 1 before the build starts.
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from render import BUILD_SCRIPT as TIMED_BUILD_SCRIPT  # noqa: E402
+
+# bench/render.py's timed build (the command line's parser and defaults, the summary printed),
+# with every stream's deflater swapped for ISA-L's level 1 first when ENCODER=isal_1.
 BUILD_SCRIPT = """
-import json, os, sys
-from pathlib import Path
+import os
 import simgen.dataset as dataset
 if os.environ["ENCODER"] == "isal_1":
     from isal import isal_zlib
     for stream in dataset.STREAM_DEFLATE:
         dataset.STREAM_DEFLATE[stream] = lambda raw: isal_zlib.compress(raw, 1)
-from simgen.build import build
-from simgen.cli import build_request, exit_now, make_parser
-args = make_parser("build").parse_args(["build", "--out", *sys.argv[1:]])
-preset, options = build_request(args)
-summary = build(preset, options, Path(sys.argv[1]), progress=False, log=lambda s: None)
-print(json.dumps(summary))
-exit_now(0)
-"""
+""" + TIMED_BUILD_SCRIPT
 
 
 def check_build_flags(flags: list[str]) -> None:
