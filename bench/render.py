@@ -1,7 +1,9 @@
 """Rendering benchmark: simgen's renderer as the default build draws (colour + metric depth +
 instance mask in one pass, procedural textures) against pyrender's own pipeline (a colour pass and
 a segmentation pass, on the same meshes) and pybullet's TinyRenderer and EGL plugin (each returns
-colour, depth and a segmentation mask); beside them what materials and sensor models cost: simgen
+colour, depth and a segmentation mask; the EGL plugin with flat colours and textured, each in its
+own process: bench/pybullet_scenes.py), every pybullet renderer checked to draw the scene (its
+depth against simgen's); beside them what materials and sensor models cost: simgen
 with flat colours (`--no-textures`), with shadows (`--shadows`), and the default render followed by
 each sensor model's per-frame work (`--sensor NAME`, the build's sensor stage; `ideal` has none).
 All on the same scene and poses, interleaved frame by frame so that load from other processes hits
@@ -46,6 +48,9 @@ from simgen.light import frame_lighting  # noqa: E402
 from simgen.render import _coloured_mesh, instance_mesh, room_structure_mesh  # noqa: E402
 from simgen.sensors import list_sensors  # noqa: E402
 from simgen.sensors.stream import SensorStream, sensor_of_scene  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import pybullet_scenes  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 # simgen beside its default (the preset's [materials]: textures on, no shadows): the flags' looks
@@ -120,55 +125,18 @@ def pyrender_stock_renderer(gen, scene: dict, camera) -> Callable:
     return render
 
 
-def pybullet_scene(gen, scene: dict):
-    """The same meshes as pybullet visual shapes (one colour per mesh: pybullet's visual
-    shapes take a single rgba, so per-face colours are averaged)."""
-    import pybullet as p
-
-    client = p.connect(p.DIRECT)
-    tris = 0
-    parts = []
-    for room in gen.plan.rooms:
-        fc, wc = scene["room_colours"][room.type]
-        parts.append((room_structure_mesh(room, list(gen.plan.walls), fc, wc), np.eye(4)))
-    for inst in gen.instances:
-        parts.append((instance_mesh(inst), inst.pose))
-    for mesh, pose in parts:
-        v = (mesh.vertices @ pose[:3, :3].T + pose[:3, 3]).tolist()
-        rgba = (mesh.visual.face_colors[:, :4].mean(axis=0) / 255).tolist()
-        shape = p.createVisualShape(p.GEOM_MESH, vertices=v, indices=mesh.faces.ravel().tolist(),
-                                    rgbaColor=rgba, physicsClientId=client)
-        p.createMultiBody(0, -1, shape, physicsClientId=client)
-        tris += len(mesh.faces)
-    return p, client, tris
-
-
-def pybullet_renderer(p, client, camera, renderer_flag) -> Callable:
-    """Colour, depth (converted to metres, as simgen returns it) and the segmentation mask."""
-    w, h = camera.width, camera.height
-    near, far = 0.05, 60.0
-    fov_y = float(np.degrees(2 * np.arctan(h / 2 / camera.fy)))
-    proj = p.computeProjectionMatrixFOV(fov_y, w / h, near, far)
-
-    def render(i, pose):
-        view = np.linalg.inv(pose @ CV_TO_GL).T.ravel().tolist()  # column-major world-to-camera
-        _, _, rgb, zbuf, seg = p.getCameraImage(w, h, view, proj, renderer=renderer_flag,
-                                                physicsClientId=client)
-        zbuf = np.asarray(zbuf, dtype=np.float32).reshape(h, w)
-        return far * near / (far - (far - near) * zbuf)
-
-    return render
-
-
 def time_interleaved(renderers: dict[str, Callable], poses) -> dict[str, dict]:
+    """Each renderer on each pose in turn. A renderer in another process (`self_timed`) returns
+    the seconds its frame took there, which count instead of the round trip."""
     for render in renderers.values():
         render(0, poses[0])  # warm-up: shader compilation, buffers
     spent = dict.fromkeys(renderers, 0.0)
     for i, pose in enumerate(poses):
         for name, render in renderers.items():
             t = time.perf_counter()
-            render(i, pose)
-            spent[name] += time.perf_counter() - t
+            out = render(i, pose)
+            elapsed = time.perf_counter() - t
+            spent[name] += out if getattr(render, "self_timed", False) else elapsed
     return {name: {"fps": len(poses) / s, "seconds": s} for name, s in spent.items()}
 
 
@@ -232,7 +200,8 @@ LABELS = {
     "simgen_shadows": "simgen, textures + shadows (`--shadows`)",
     "pyrender_stock": "pyrender's own pipeline (PBR colour pass + segmentation pass)",
     "pybullet_tiny": "pybullet TinyRenderer",
-    "pybullet_egl": "pybullet EGL plugin",
+    "pybullet_egl": "pybullet EGL plugin, flat colours",
+    "pybullet_egl_textured": "pybullet EGL plugin, textured (each kind's tile on its faces)",
 }
 
 
@@ -267,40 +236,19 @@ def measure(args: argparse.Namespace) -> int:
         renderers[key] = simgen_renderer(variant_scene(gen, preset, opts, **looks), camera,
                                          profile, gen.lights, len(poses))
     renderers["pyrender_stock"] = pyrender_stock_renderer(gen, scene, camera)
-    # Separate clients: once the EGL plugin is loaded it serves every getCameraImage call of
-    # its client, TinyRenderer requests included.
-    p, tiny_client, tris = pybullet_scene(gen, scene)
-    renderers["pybullet_tiny"] = pybullet_renderer(p, tiny_client, camera, p.ER_TINY_RENDERER)
-    _, egl_client, _ = pybullet_scene(gen, scene)
-    egl_error = None
-    try:
-        import pkgutil
-
-        plugin = p.loadPlugin(pkgutil.get_loader("eglRenderer").get_filename(),
-                              "_eglRendererPlugin", physicsClientId=egl_client)
-        if plugin < 0:
-            raise RuntimeError("the EGL plugin did not load")
-        renderers["pybullet_egl"] = pybullet_renderer(p, egl_client, camera,
-                                                      p.ER_BULLET_HARDWARE_OPENGL)
-    except Exception as exc:  # optional: record why it is missing
-        egl_error = str(exc)
-    load_before = os.getloadavg()[0]
-    results = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                           "load_average_1min_before": load_before},
-               "frames": len(poses), "size": [width, height], "rooms": args.rooms,
-               "default_materials": {k: getattr(preset.materials, k) for k in ("textures", "shadows")},
-               "instances": len(gen.instances), "triangles": tris,
-               "renderers": time_interleaved(renderers, poses)}
-    results["machine"]["load_average_1min_after_render"] = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        results = time_renderers(renderers, Path(tmp), gen, scene, camera, poses)
+    results.update({"frames": len(poses), "size": [width, height], "rooms": args.rooms,
+                    "default_materials": {k: getattr(preset.materials, k)
+                                          for k in ("textures", "shadows")},
+                    "instances": len(gen.instances)})
     results["sensors"] = sensor_costs(results["renderers"], list_sensors(), len(poses))
-    p.disconnect(tiny_client)
-    p.disconnect(egl_client)
-    if egl_error:
-        results["renderers"]["pybullet_egl"] = {"error": egl_error}
     fps = {k: v.get("fps") for k, v in results["renderers"].items()}
-    results["speedup_vs_tiny"] = fps["simgen"] / fps["pybullet_tiny"]
-    if fps.get("pybullet_egl"):
-        results["ratio_vs_pybullet_egl"] = fps["simgen"] / fps["pybullet_egl"]
+    if fps.get("pybullet_tiny"):
+        results["speedup_vs_tiny"] = fps["simgen"] / fps["pybullet_tiny"]
+    for key, (ours, theirs) in EGL_RATIOS.items():
+        if fps.get(theirs):
+            results[key] = fps[ours] / fps[theirs]
     if not args.skip_build:
         runs = {key: [] for key in BUILDS}
         for _ in range(max(args.build_runs, 1)):  # interleaved: drifting load hits every kind
@@ -312,6 +260,62 @@ def measure(args: argparse.Namespace) -> int:
         results["machine"]["load_average_1min_after_build"] = os.getloadavg()[0]
     write_results(RESULTS, "render", results, report(results))
     return 0
+
+
+# simgen's render beside pybullet's EGL plugin drawing the same looks
+EGL_RATIOS = {"ratio_vs_pybullet_egl_textured": ("simgen", "pybullet_egl_textured"),
+              "ratio_flat_vs_pybullet_egl": ("simgen_flat", "pybullet_egl")}
+# a pybullet renderer counts as drawing the scene when this share of simgen's drawn pixels of the
+# first pose has its depth within 5 cm (99-100% at 640x480; about 80% at 64x48, where pybullet's
+# image sits about half a pixel beside simgen's; 0 for one that draws nothing)
+DRAWN_SHARE_MIN = 0.75
+
+
+def time_renderers(renderers: dict, tmp: Path, gen, scene: dict, camera, poses) -> dict:
+    """`renderers` and pybullet's beside them, interleaved (time_interleaved): TinyRenderer in
+    this process, the EGL plugin with flat colours and textured, each in its own process
+    (bench/pybullet_scenes.py). Each pybullet renderer's depth of the first pose is checked
+    against simgen's (`drawn_share`); one that does not draw the scene, or whose process does
+    not start, is reported with the reason instead of a frame rate."""
+    import pybullet as p
+
+    reference = renderers["simgen"](0, poses[0]).depth
+    flat = json.loads(pybullet_scenes.write_scene(tmp / "flat", gen, scene, False, camera,
+                                                  poses).read_text())
+    tiny_client = p.connect(p.DIRECT)
+    triangles = pybullet_scenes.load_scene(p, tiny_client, flat)
+    tiny = pybullet_scenes.camera_render(p, tiny_client, flat, p.ER_TINY_RENDERER)
+    drawn = {"pybullet_tiny": pybullet_scenes.drawn_share(tiny(poses[0]), reference)}
+    renderers["pybullet_tiny"] = lambda i, pose: tiny(pose)
+    failed, egl = {}, {}
+    for key, textured in (("pybullet_egl", False), ("pybullet_egl_textured", True)):
+        try:
+            egl[key] = pybullet_scenes.EglProcess(pybullet_scenes.write_scene(
+                tmp / key, gen, scene, textured, camera, poses))
+        except Exception as exc:  # optional: record why it is missing
+            failed[key] = str(exc)
+            continue
+        drawn[key] = pybullet_scenes.drawn_share(egl[key].depth_0, reference)
+        renderers[key] = egl[key]
+    for key, share in drawn.items():
+        if share < DRAWN_SHARE_MIN:
+            failed[key] = (f"does not draw the scene (depth within 5 cm of simgen's on "
+                           f"{100 * share:.0f}% of its pixels)")
+            renderers.pop(key, None)
+    load_before = os.getloadavg()[0]
+    try:
+        timed = time_interleaved(renderers, poses)
+    finally:
+        for process in egl.values():
+            process.close()
+        p.disconnect(tiny_client)
+    timed.update({key: {"error": reason} for key, reason in failed.items()})
+    for key, share in drawn.items():
+        timed[key]["drawn_share"] = share
+    return {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                        "load_average_1min_before": load_before,
+                        "load_average_1min_after_render": os.getloadavg()[0]},
+            "triangles": triangles, "renderers": timed}
 
 
 def sensor_costs(timed: dict, sensors, frames: int) -> dict:
@@ -363,25 +367,43 @@ STEP_LABELS = {"render": "rendering: colour, ids and depth (one pass, read back)
                "write": "writing the files (writer threads; the frames.jsonl lines)"}
 
 
+# the simgen render that draws the same look as each other renderer
+SAME_LOOK = {"pyrender_stock": "simgen_flat", "pybullet_tiny": "simgen_flat",
+             "pybullet_egl": "simgen_flat", "pybullet_egl_textured": "simgen"}
+
+
 def report(results: dict) -> list[str]:
     fps = {k: v.get("fps") for k, v in results["renderers"].items()}
     machine = results["machine"]
-    lines = ["| renderer | fps | simgen / it |", "|---|---:|---:|"]
+    lines = ["| renderer | fps | simgen / it | simgen in the same look / it |",
+             "|---|---:|---:|---:|"]
     for name, r in results["renderers"].items():
         if name in LOOKS:  # in the cost table below
             continue
         if "fps" in r:
-            lines.append(f"| {LABELS[name]} | {r['fps']:.1f} | {fps['simgen'] / r['fps']:.2f} |")
+            same = fps[SAME_LOOK.get(name, "simgen")] / r["fps"]
+            lines.append(f"| {LABELS[name]} | {r['fps']:.1f} | {fps['simgen'] / r['fps']:.2f} "
+                         f"| {same:.2f} |")
         else:
-            lines.append(f"| {LABELS[name]} | unavailable: {r['error']} | |")
+            lines.append(f"| {LABELS[name]} | unavailable: {r['error']} | | |")
     w, h = results["size"]
+    drawn = ", ".join(f"{LABELS[k].removeprefix('pybullet ')} {100 * r['drawn_share']:.1f}%"
+                      for k, r in results["renderers"].items() if "drawn_share" in r)
     lines.append(f"\n{results['frames']} frames at {w}x{h} on the default "
                  f"{results.get('rooms', 4)}-room scene "
                  f"({results['triangles']} triangles, {results['instances']} instances), "
                  f"interleaved frame by frame; {machine['cpus']} CPUs, 1-min load average "
                  f"{machine['load_average_1min_before']:.1f} before and "
-                 f"{machine['load_average_1min_after_render']:.1f} after. pyrender and pybullet "
-                 "draw flat colours: simgen's flat row below is the like-for-like one.")
+                 f"{machine['load_average_1min_after_render']:.1f} after. simgen's default "
+                 "render is textured; pyrender, TinyRenderer and the first EGL row draw one flat "
+                 "colour per mesh, so the last column sets each beside simgen in the same look "
+                 "(`--no-textures` for the flat ones). The textured EGL scene has one shape per "
+                 "texture kind of each mesh, its faces' UVs and that kind's tile (pybullet "
+                 "multiplies texel and colour, so its image is darker; the work per pixel is "
+                 "the same). pybullet's EGL scenes render in their own processes (its plugin "
+                 "serves one client per process) and count the seconds each frame took there. "
+                 "Pixels of simgen's first frame where each pybullet renderer's depth lies "
+                 f"within 5 cm: {drawn}.")
     if "sensors" in results:
         lines += cost_report(results)
     for key in BUILDS:

@@ -239,9 +239,17 @@ def test_render_bench_reports_materials_and_sensor_models(tmp_path, monkeypatch,
     assert module.main(["--rooms", "1", "--frames", "2", "--size", "64x48", "--skip-build"]) == 0
     results = json.loads((tmp_path / "results" / "render.json").read_text())
     timed = results["renderers"]
-    assert {"simgen", "simgen_flat", "simgen_shadows", "pyrender_stock",
-            "pybullet_tiny"} <= set(timed)
+    assert {"simgen", "simgen_flat", "simgen_shadows", "pyrender_stock", "pybullet_tiny",
+            "pybullet_egl", "pybullet_egl_textured"} <= set(timed)
     assert not any(key.startswith("sensor_") for key in timed)
+    # every pybullet renderer timed draws the scene: its depth is simgen's on the first pose
+    for key in ("pybullet_tiny", "pybullet_egl", "pybullet_egl_textured"):
+        assert timed[key]["drawn_share"] >= module.DRAWN_SHARE_MIN, timed[key]
+        assert "fps" in timed[key], timed[key]
+    assert math.isclose(results["ratio_vs_pybullet_egl_textured"],
+                        timed["simgen"]["fps"] / timed["pybullet_egl_textured"]["fps"])
+    assert math.isclose(results["ratio_flat_vs_pybullet_egl"],
+                        timed["simgen_flat"]["fps"] / timed["pybullet_egl"]["fps"])
     for row in timed.values():
         if "fps" in row:
             assert math.isfinite(row["fps"]) and row["fps"] > 0
@@ -437,3 +445,88 @@ def test_tree_commit_names_the_commit_and_flags_a_changed_tree(tmp_path):
     assert tree_commit(tmp_path) == head
     (tmp_path / "a.txt").write_text("2\n")
     assert tree_commit(tmp_path) == f"{head} (with uncommitted changes in the tree)"
+
+
+def test_pybullet_scenes_draw_simgens_scene(tmp_path):
+    """bench/pybullet_scenes.py: the OBJ files hold the scene's meshes (trimesh reads back the
+    same triangles), and pybullet draws them where simgen does: TinyRenderer here, the EGL
+    plugin flat and textured in its own process (the EGL client the render bench had before
+    drew nothing: every depth pixel at the near plane)."""
+    import json
+
+    import pybullet as p
+    import trimesh
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    try:
+        import pybullet_scenes as ps
+    finally:
+        sys.path.remove(str(ROOT / "bench"))
+    from simgen import api
+    from simgen.build import make_renderer
+    from simgen.light import frame_lighting
+    from simgen.render import instance_mesh
+
+    g = api.generate_scene("default", rooms=1, seed=0, sequences=1, frames=3, size=(80, 60))
+    gen, scene, camera, poses = g.generated, g.data, g.camera, g.generated.poses[0]
+    ref = make_renderer(scene, camera).render(
+        poses[0], frame_lighting(gen.sequences[0]["_profile"], gen.lights, 0, 3)).depth
+    flat = ps.write_scene(tmp_path / "flat", gen, scene, False, camera, poses)
+    manifest = json.loads(flat.read_text())
+    assert len(manifest["shapes"]) == len(gen.plan.rooms) + len(gen.instances)
+    inst = gen.instances[0]
+    mesh = instance_mesh(inst)
+    back = trimesh.load(manifest["shapes"][len(gen.plan.rooms)]["obj"], process=False)
+    np.testing.assert_allclose(back.vertices, mesh.vertices @ inst.pose[:3, :3].T
+                               + inst.pose[:3, 3], atol=1e-6)
+    np.testing.assert_array_equal(back.faces, mesh.faces)
+    assert sum(s["triangles"] for s in manifest["shapes"]) == sum(
+        len(instance_mesh(i).faces) for i in gen.instances) + sum(
+        s["triangles"] for s in manifest["shapes"][:len(gen.plan.rooms)])
+
+    client = p.connect(p.DIRECT)
+    try:
+        ps.load_scene(p, client, manifest)
+        tiny = ps.camera_render(p, client, manifest, p.ER_TINY_RENDERER)(poses[0])
+    finally:
+        p.disconnect(client)
+    assert ps.drawn_share(tiny, ref) > 0.75  # 80x60: pybullet is ~half a pixel off
+
+    textured = ps.write_scene(tmp_path / "textured", gen, scene, True, camera, poses)
+    shapes = json.loads(textured.read_text())["shapes"]
+    assert all(Path(s["texture"]).is_file() for s in shapes)
+    assert sum(s["triangles"] for s in shapes) == sum(s["triangles"]
+                                                      for s in manifest["shapes"])
+    for path in (flat, textured):
+        egl = ps.EglProcess(path)
+        try:
+            assert ps.drawn_share(egl.depth_0, ref) > 0.75
+            seconds = egl(2, poses[2])
+            assert 0 < seconds < 60
+        finally:
+            egl.close()
+
+
+def test_drawn_share_counts_pixels_within_five_centimetres():
+    sys.path.insert(0, str(ROOT / "bench"))
+    try:
+        import pybullet_scenes as ps
+    finally:
+        sys.path.remove(str(ROOT / "bench"))
+    ref = np.array([[1.0, 2.0], [3.0, 0.0]])  # the last pixel: simgen drew nothing there
+    assert ps.drawn_share(ref.copy(), ref) == 1.0
+    assert ps.drawn_share(np.full((2, 2), 0.05), ref) == 0.0  # everything at the near plane
+    assert ps.drawn_share(np.array([[1.04, 2.06], [3.0, 9.0]]), ref) == 2 / 3
+    assert ps.drawn_share(ref, np.zeros((2, 2))) == 0.0
+
+
+def test_egl_process_that_cannot_start_says_why(tmp_path):
+    sys.path.insert(0, str(ROOT / "bench"))
+    try:
+        import pybullet_scenes as ps
+    finally:
+        sys.path.remove(str(ROOT / "bench"))
+    manifest = tmp_path / "scene.json"
+    manifest.write_text("{}")  # no poses, no shapes
+    with pytest.raises(RuntimeError, match="the EGL process did not start: .*"):
+        ps.EglProcess(manifest)
