@@ -125,19 +125,37 @@ def pyrender_stock_renderer(gen, scene: dict, camera) -> Callable:
     return render
 
 
-def time_interleaved(renderers: dict[str, Callable], poses) -> dict[str, dict]:
+def time_interleaved(renderers: dict[str, Callable], poses, alone: str | None = None,
+                     block: int = 10) -> tuple[dict[str, dict], dict | None]:
     """Each renderer on each pose in turn. A renderer in another process (`self_timed`) returns
-    the seconds its frame took there, which count instead of the round trip."""
+    the seconds its frame took there, which count instead of the round trip.
+
+    alone: that renderer is also timed on its own, as a build draws its frames: after each
+    block of `block` poses the same poses again with nothing between, so that both timings
+    share the machine's drift; with the CPU seconds of this process's threads meanwhile
+    (llvmpipe's rasteriser threads included). Returns (timings, that alone timing or None)."""
     for render in renderers.values():
         render(0, poses[0])  # warm-up: shader compilation, buffers
     spent = dict.fromkeys(renderers, 0.0)
-    for i, pose in enumerate(poses):
-        for name, render in renderers.items():
-            t = time.perf_counter()
-            out = render(i, pose)
-            elapsed = time.perf_counter() - t
-            spent[name] += out if getattr(render, "self_timed", False) else elapsed
-    return {name: {"fps": len(poses) / s, "seconds": s} for name, s in spent.items()}
+    alone_s = alone_cpu = 0.0
+    for start in range(0, len(poses), block):
+        for i in range(start, min(start + block, len(poses))):
+            for name, render in renderers.items():
+                t = time.perf_counter()
+                out = render(i, poses[i])
+                elapsed = time.perf_counter() - t
+                spent[name] += out if getattr(render, "self_timed", False) else elapsed
+        if alone is not None:
+            cpu, t = time.process_time(), time.perf_counter()
+            for i in range(start, min(start + block, len(poses))):
+                renderers[alone](i, poses[i])
+            alone_s += time.perf_counter() - t
+            alone_cpu += time.process_time() - cpu
+    timed = {name: {"fps": len(poses) / s, "seconds": s} for name, s in spent.items()}
+    if alone is None:
+        return timed, None
+    return timed, {"fps": len(poses) / alone_s, "seconds": alone_s, "cpu_seconds": alone_cpu,
+                   "cores_busy": alone_cpu / alone_s}
 
 
 # The command line's own parser and defaults (--workers: one render process per 4 CPUs, at most
@@ -257,6 +275,8 @@ def measure(args: argparse.Namespace) -> int:
         for key, timed in runs.items():
             results[key] = median_run(timed)
             results[key]["share_of_render_rate"] = results[key]["fps"] / fps["simgen"]
+            results[key]["share_of_alone_rate"] = (results[key]["fps"]
+                                                   / results["simgen_alone"]["fps"])
         results["machine"]["load_average_1min_after_build"] = os.getloadavg()[0]
     write_results(RESULTS, "render", results, report(results))
     return 0
@@ -304,7 +324,7 @@ def time_renderers(renderers: dict, tmp: Path, gen, scene: dict, camera, poses) 
             renderers.pop(key, None)
     load_before = os.getloadavg()[0]
     try:
-        timed = time_interleaved(renderers, poses)
+        timed, alone = time_interleaved(renderers, poses, alone="simgen")
     finally:
         for process in egl.values():
             process.close()
@@ -315,7 +335,7 @@ def time_renderers(renderers: dict, tmp: Path, gen, scene: dict, camera, poses) 
     return {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                         "load_average_1min_before": load_before,
                         "load_average_1min_after_render": os.getloadavg()[0]},
-            "triangles": triangles, "renderers": timed}
+            "triangles": triangles, "renderers": timed, "simgen_alone": alone}
 
 
 def sensor_costs(timed: dict, sensors, frames: int) -> dict:
@@ -404,6 +424,14 @@ def report(results: dict) -> list[str]:
                  "serves one client per process) and count the seconds each frame took there. "
                  "Pixels of simgen's first frame where each pybullet renderer's depth lies "
                  f"within 5 cm: {drawn}.")
+    if "simgen_alone" in results:
+        alone = results["simgen_alone"]
+        lines.append(f"\nsimgen's default render alone on the same poses (after each block "
+                     f"of 10 interleaved poses the same 10 again with nothing between, as a "
+                     f"build draws): {alone['fps']:.1f} fps, keeping "
+                     f"{alone['cores_busy']:.2f} cores busy ({alone['cpu_seconds']:.2f} s of CPU "
+                     f"in {alone['seconds']:.2f} s); interleaved, the other renderers take its "
+                     "caches.")
     if "sensors" in results:
         lines += cost_report(results)
     for key in BUILDS:
@@ -422,7 +450,9 @@ def build_report(b: dict, machine: dict) -> list[str]:
              f"process{'es' if b['workers'] > 1 else ''}{files}), fresh process, the median of "
              f"interleaved runs of {runs} s: {b['seconds']:.1f} s "
              f"for {b['frames']} frames = {b['fps']:.1f} frames/s end to end, "
-             f"{100 * b['share_of_render_rate']:.0f}% of simgen's render rate above; the "
+             f"{100 * b['share_of_render_rate']:.0f}% of simgen's render rate above"
+             + (f" ({100 * b['share_of_alone_rate']:.0f}% of its rate alone)"
+                if "share_of_alone_rate" in b else "") + "; the "
              f"sequences alone (renderer set-up and writing included) {b['sequence_fps']:.1f} "
              f"frames/s (1-min load average after the builds "
              f"{machine['load_average_1min_after_build']:.1f}).",

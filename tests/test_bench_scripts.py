@@ -209,10 +209,11 @@ def test_render_bench_times_the_command_lines_build_by_its_phases(tmp_path, monk
     median = module.median_run(runs)
     assert median["seconds"] == 13.0 and median["runs_seconds"] == [14.0, 12.5, 13.0, 20.0]
     assert module.median_run(runs[:3])["seconds"] == 13.0
-    b = {**median, "share_of_render_rate": 0.5}
+    b = {**median, "share_of_render_rate": 0.5, "share_of_alone_rate": 0.375}
     text = "\n".join(module.build_report(b, {"load_average_1min_after_build": 1.25}))
     assert "`simgen build --rooms 1 --frames 3 --sequences 1 --size 64x48 --workers 1`" in text
-    assert "1 render process)" in text and "50% of simgen's render rate" in text
+    assert "1 render process)" in text
+    assert "50% of simgen's render rate above (38% of its rate alone)" in text
     assert "interleaved runs of 14.0, 12.5, 13.0, 20.0 s: 13.0 s" in text
     for label in [*module.PHASE_LABELS.values(), *module.STEP_LABELS.values()]:
         assert f"| {label} |" in text
@@ -248,6 +249,12 @@ def test_render_bench_reports_materials_and_sensor_models(tmp_path, monkeypatch,
         assert "fps" in timed[key], timed[key]
     assert math.isclose(results["ratio_vs_pybullet_egl_textured"],
                         timed["simgen"]["fps"] / timed["pybullet_egl_textured"]["fps"])
+    alone = results["simgen_alone"]
+    assert math.isfinite(alone["fps"]) and math.isclose(alone["fps"], 2 / alone["seconds"])
+    assert math.isclose(alone["cores_busy"], alone["cpu_seconds"] / alone["seconds"])
+    assert alone["cpu_seconds"] > 0
+    assert "simgen's default render alone on the same poses" in (
+        tmp_path / "results" / "render.md").read_text()
     assert math.isclose(results["ratio_flat_vs_pybullet_egl"],
                         timed["simgen_flat"]["fps"] / timed["pybullet_egl"]["fps"])
     for row in timed.values():
@@ -530,3 +537,34 @@ def test_egl_process_that_cannot_start_says_why(tmp_path):
     manifest.write_text("{}")  # no poses, no shapes
     with pytest.raises(RuntimeError, match="the EGL process did not start: .*"):
         ps.EglProcess(manifest)
+
+
+def test_render_bench_interleaves_and_times_one_renderer_alone(tmp_path, monkeypatch):
+    """time_interleaved: every renderer once per pose in turn (after one warm-up call), a
+    self-timed one counted by the seconds it returns, and the `alone` one again on each block
+    of poses with nothing between."""
+    module = load_script("render", monkeypatch, tmp_path / "results")
+    calls = []
+
+    def plain(i, pose):
+        calls.append(("plain", i))
+
+    class Remote:
+        self_timed = True
+
+        def __call__(self, i, pose):
+            calls.append(("remote", i))
+            return 0.25
+
+    poses = [None] * 5
+    timed, alone = module.time_interleaved({"plain": plain, "remote": Remote()}, poses,
+                                           alone="plain", block=2)
+    assert calls[:2] == [("plain", 0), ("remote", 0)]  # the warm-up
+    order = [("plain", 0), ("remote", 0), ("plain", 1), ("remote", 1), ("plain", 0),
+             ("plain", 1), ("plain", 2), ("remote", 2), ("plain", 3), ("remote", 3),
+             ("plain", 2), ("plain", 3), ("plain", 4), ("remote", 4), ("plain", 4)]
+    assert calls[2:] == order
+    assert timed["remote"]["seconds"] == 1.25 and timed["remote"]["fps"] == 4.0
+    assert alone["fps"] == 5 / alone["seconds"]
+    assert alone["cores_busy"] == alone["cpu_seconds"] / alone["seconds"]
+    assert module.time_interleaved({"plain": plain}, poses)[1] is None
