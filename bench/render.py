@@ -9,8 +9,9 @@ each sensor model's per-frame work (`--sensor NAME`, the build's sensor stage; `
 All on the same scene and poses, interleaved frame by frame so that load from other processes hits
 all of them alike; then `simgen build --rooms 4` end to end in a fresh process, as the command
 line runs it and with `--workers 2`, interleaved `--build-runs` times: the median run's frame rate
-against simgen's render rate of the same run, and its seconds per phase and step. Writes
-bench/results/render.{json,md}.
+against simgen's render rate of the same run, its seconds per phase and step, and the CPU
+seconds of its processes with the floor they set (that CPU spread over every core: the shortest
+the build could take). Writes bench/results/render.{json,md}.
 
     python bench/render.py [--frames 40] [--size 640x480] [--rooms 4] [--skip-build]
                            [--build-runs 3]
@@ -22,6 +23,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import subprocess
 import sys
 import tempfile
@@ -46,6 +48,7 @@ from simgen.config import parse_size  # noqa: E402
 from simgen.geometry import CV_TO_GL  # noqa: E402
 from simgen.light import frame_lighting  # noqa: E402
 from simgen.render import _coloured_mesh, instance_mesh, room_structure_mesh  # noqa: E402
+from simgen.scene_files import available_cpus  # noqa: E402
 from simgen.sensors import list_sensors  # noqa: E402
 from simgen.sensors.stream import SensorStream, sensor_of_scene  # noqa: E402
 
@@ -185,10 +188,12 @@ def time_build(rooms: int, extra: tuple[str, ...] = ()) -> dict:
     rest is start-up and imports) and the per-frame steps summed over its render processes."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out"
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
         proc = subprocess.run([sys.executable, "-c", BUILD_SCRIPT, str(out), "--rooms",
                                str(rooms), *extra], capture_output=True, text=True)
         dt = time.perf_counter() - t
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
         if proc.returncode != 0:
             raise RuntimeError(proc.stderr)
         summary = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -202,7 +207,20 @@ def time_build(rooms: int, extra: tuple[str, ...] = ()) -> dict:
                 "flags": list(extra),
                 "instances": len(scene["instances"]), "workers": summary["workers"],
                 "seconds_phases": phases, "seconds_steps": steps,
-                "sequence_fps": frames / phases["sequences"]}
+                "sequence_fps": frames / phases["sequences"],
+                # user + system seconds of the build and every process it waited for (its
+                # render and scene-files processes)
+                "cpu_seconds": (after.ru_utime - before.ru_utime)
+                + (after.ru_stime - before.ru_stime)}
+
+
+def cpu_floor(cpu_seconds: float, cpus: int, frames: int, render_fps: float) -> dict:
+    """What a build's CPU time allows on `cpus` CPUs: it cannot take less than its CPU seconds
+    spread over every CPU all the time, so its frame rate cannot exceed frames / that, whatever
+    overlaps what."""
+    seconds = cpu_seconds / cpus
+    return {"cpus": cpus, "seconds": seconds, "fps": frames / seconds,
+            "share_of_render_rate": frames / seconds / render_fps}
 
 
 def median_run(runs: list[dict]) -> dict:
@@ -277,6 +295,8 @@ def measure(args: argparse.Namespace) -> int:
             results[key]["share_of_render_rate"] = results[key]["fps"] / fps["simgen"]
             results[key]["share_of_alone_rate"] = (results[key]["fps"]
                                                    / results["simgen_alone"]["fps"])
+            results[key]["cpu_floor"] = cpu_floor(results[key]["cpu_seconds"], available_cpus(),
+                                                  results[key]["frames"], fps["simgen"])
         results["machine"]["load_average_1min_after_build"] = os.getloadavg()[0]
     write_results(RESULTS, "render", results, report(results))
     return 0
@@ -455,8 +475,16 @@ def build_report(b: dict, machine: dict) -> list[str]:
                 if "share_of_alone_rate" in b else "") + "; the "
              f"sequences alone (renderer set-up and writing included) {b['sequence_fps']:.1f} "
              f"frames/s (1-min load average after the builds "
-             f"{machine['load_average_1min_after_build']:.1f}).",
-             "", "| build phase (wall clock) | seconds | share of the build |", "|---|---:|---:|"]
+             f"{machine['load_average_1min_after_build']:.1f})."]
+    if "cpu_floor" in b:
+        floor = b["cpu_floor"]
+        lines[-1] += (f" Its processes used {b['cpu_seconds']:.1f} s of CPU (user + system), "
+                      f"{b['cpu_seconds'] / b['seconds']:.2f} cores busy on average: on "
+                      f"{floor['cpus']} CPUs it cannot take less than {floor['seconds']:.1f} s, "
+                      f"at most {floor['fps']:.1f} frames/s = "
+                      f"{100 * floor['share_of_render_rate']:.0f}% of the render rate, "
+                      "whatever runs beside what.")
+    lines += ["", "| build phase (wall clock) | seconds | share of the build |", "|---|---:|---:|"]
     for phase, sec in b["seconds_phases"].items():
         lines.append(f"| {PHASE_LABELS[phase]} | {sec:.2f} | {100 * sec / b['seconds']:.0f}% |")
     over = f"summed over the {b['workers']} render processes" if b["workers"] > 1 else \

@@ -205,6 +205,9 @@ def test_render_bench_times_the_command_lines_build_by_its_phases(tmp_path, monk
     assert math.isclose(b["fps"], 3 / b["seconds"])
     assert math.isclose(b["sequence_fps"], 3 / phases["sequences"])
     assert b["seconds_steps"]["render"] > 0 and b["seconds_steps"]["sensor"] == 0
+    # the build's CPU (its render and scene-files processes included): at least the rendering
+    # thread's seconds, at most every CPU busy for the whole run
+    assert b["seconds_steps"]["render"] < b["cpu_seconds"] <= b["seconds"] * (os.cpu_count() or 1)
     runs = [{**b, "seconds": sec} for sec in (14.0, 12.5, 13.0, 20.0)]
     median = module.median_run(runs)
     assert median["seconds"] == 13.0 and median["runs_seconds"] == [14.0, 12.5, 13.0, 20.0]
@@ -218,6 +221,15 @@ def test_render_bench_times_the_command_lines_build_by_its_phases(tmp_path, monk
     for label in [*module.PHASE_LABELS.values(), *module.STEP_LABELS.values()]:
         assert f"| {label} |" in text
     assert "(in the render process)" in text
+    assert "Its processes used" not in text  # no CPU floor given, none reported
+    floor = module.cpu_floor(24.0, 2, 600, 60.0)  # 12 s at the least: 50 frames/s, 5/6 of 60
+    assert floor == {"cpus": 2, "seconds": 12.0, "fps": 50.0, "share_of_render_rate": 50 / 60}
+    text = "\n".join(module.build_report({**b, "seconds": 15.0, "cpu_seconds": 24.0,
+                                          "cpu_floor": floor},
+                                         {"load_average_1min_after_build": 1.25}))
+    assert ("Its processes used 24.0 s of CPU (user + system), 1.60 cores busy on average: on 2 "
+            "CPUs it cannot take less than 12.0 s, at most 50.0 frames/s = 83% of the render "
+            "rate") in text
     inline = module.time_build(1, (*extra, module.INLINE))  # the script takes the pseudo-flag
     assert inline["frames"] == 3 and inline["flags"] == [*extra, module.INLINE]
     text = "\n".join(module.build_report({**b, "flags": inline["flags"]},
