@@ -11,6 +11,7 @@ import shutil
 import sys
 import time
 from collections import Counter
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -195,6 +196,32 @@ def lower_thread_priority() -> None:
             pass
 
 
+def single_thread_blas():
+    """A context in which numpy's and scipy's OpenBLAS run on one thread. Generation's matrix
+    products are small; on two threads, OpenBLAS's second thread spin-waits after each one for
+    the next, at normal priority, on the core where the scene-files process (at SCHED_IDLE)
+    imports meanwhile: about 2% of a default build's CPU."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+@contextmanager
+def opencv_threads(n: int):
+    """OpenCV's thread count for the calls inside (restored after). An ideal sensor's frames
+    make one OpenCV call each (the colour read-back's RGBA -> RGB): on two threads, its worker
+    then spin-waits for the next job, at normal priority beside the nice-19 writer threads, and
+    took 2% of a default build's CPU; on one thread the call takes 0.02 ms longer."""
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(n)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
+
+
 class ThreadedFrameWriter:
     """A SequenceWriter's frames written on a thread pool while the next frames render: a thread
     encodes and writes one frame's PNGs, and frames.jsonl gets each frame's record in frame order
@@ -280,24 +307,26 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
             renderers.get(scene, camera)
         queued = ThreadedFrameWriter(writer, steps)
         try:
-            bar = tqdm(todo, desc=folder.name, unit="frame", position=position, leave=True,
-                       disable=not progress, initial=done, total=len(poses))
-            for i in bar:
-                lighting = frame_lighting(profile, lights, i, len(poses))
-                t = time.perf_counter()
-                frame = renderer.render(poses[i], lighting)
-                steps["render"] += time.perf_counter() - t
-                rgb, depth, sensed = frame.rgb, frame.depth, {}
-                if stream is not None:
+            # ideal: the renderer's one OpenCV call a frame on this thread (opencv_threads)
+            with opencv_threads(1) if stream is None else nullcontext():
+                bar = tqdm(todo, desc=folder.name, unit="frame", position=position, leave=True,
+                           disable=not progress, initial=done, total=len(poses))
+                for i in bar:
+                    lighting = frame_lighting(profile, lights, i, len(poses))
                     t = time.perf_counter()
-                    rgb, depth, sensed = stream.apply(i, frame.rgb, frame.depth, poses)
-                    steps["sensor"] += time.perf_counter() - t
-                queued.write_frame(i, frame_time(scene["sequences"][seq_index], i), rgb, depth,
-                                   frame.instance, poses[i], {"lighting": lighting,
-                                              "visible": {str(k): v for k, v in
-                                                          frame.visible.items()},
-                                              "rooms_drawn": list(frame.rooms_drawn), **sensed},
-                                   depth_gt=None if stream is None else frame.depth)
+                    frame = renderer.render(poses[i], lighting)
+                    steps["render"] += time.perf_counter() - t
+                    rgb, depth, sensed = frame.rgb, frame.depth, {}
+                    if stream is not None:
+                        t = time.perf_counter()
+                        rgb, depth, sensed = stream.apply(i, frame.rgb, frame.depth, poses)
+                        steps["sensor"] += time.perf_counter() - t
+                    info = {"lighting": lighting,
+                            "visible": {str(k): v for k, v in frame.visible.items()},
+                            "rooms_drawn": list(frame.rooms_drawn), **sensed}
+                    queued.write_frame(i, frame_time(scene["sequences"][seq_index], i), rgb,
+                                       depth, frame.instance, poses[i], info,
+                                       depth_gt=None if stream is None else frame.depth)
             queued.close()
         finally:
             queued.abort()  # nothing left to do after close
@@ -591,7 +620,8 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
                                               options.width, options.height)
     files = SceneFiles(second_process)
     try:
-        gen = generate_scene(preset, options)
+        with single_thread_blas():
+            gen = generate_scene(preset, options)
         scene = scene_to_dict(gen, preset, options)
         stage = staging_dir(out)
         try:

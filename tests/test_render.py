@@ -9,6 +9,7 @@ from simgen.geometry import camera_pose_look
 from simgen.render import (
     boxes_in_view,
     frustum_planes,
+    instance_pixel_counts,
     projection_matrix,
     visible_rooms,
     world_to_camera,
@@ -116,3 +117,19 @@ def test_one_pass_outputs_agree(renderer):
     outside = camera_pose_look(np.array([2.0, 20.0, 1.2]), yaw=np.pi / 2, pitch=0.0)
     empty = renderer.render(outside, LIGHTING)  # outside the building, looking away from it
     assert empty.pieces_drawn == 0 and not empty.rgb.any() and not empty.depth.any()
+
+
+def test_instance_pixel_counts_match_a_plain_count():
+    """Pixels per id (background left out) equal numpy's exact count, the largest id included;
+    an id absent from the frame is absent from the counts."""
+    rng = np.random.default_rng(3)
+    ids = rng.choice(np.array([0, 1, 7, 158, 65535], dtype=np.uint16), size=(480, 640),
+                     p=[0.5, 0.2, 0.2, 0.09, 0.01])
+    counts = instance_pixel_counts(ids, 65535)
+    assert counts == {k: int((ids == k).sum()) for k in (1, 7, 158, 65535)}
+    assert all(type(v) is int for v in counts.values())
+    assert instance_pixel_counts(ids[ids < 100].reshape(-1, 1), 158) == {
+        k: int((ids == k).sum()) for k in (1, 7)}
+    assert instance_pixel_counts(np.zeros((48, 64), np.uint16), 0) == {}
+    one = np.full((48, 64), 5, np.uint16)
+    assert instance_pixel_counts(one, 5) == {5: 48 * 64}
