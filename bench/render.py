@@ -282,9 +282,9 @@ def measure(args: argparse.Namespace) -> int:
     fps = {k: v.get("fps") for k, v in results["renderers"].items()}
     if fps.get("pybullet_tiny"):
         results["speedup_vs_tiny"] = fps["simgen"] / fps["pybullet_tiny"]
-    for key, (ours, theirs) in EGL_RATIOS.items():
+    for key, theirs in EGL_RATIOS.items():
         if fps.get(theirs):
-            results[key] = fps[ours] / fps[theirs]
+            results[key] = fps[SAME_LOOK[theirs]] / fps[theirs]
     if not args.skip_build:
         runs = {key: [] for key in BUILDS}
         for _ in range(max(args.build_runs, 1)):  # interleaved: drifting load hits every kind
@@ -302,9 +302,9 @@ def measure(args: argparse.Namespace) -> int:
     return 0
 
 
-# simgen's render beside pybullet's EGL plugin drawing the same looks
-EGL_RATIOS = {"ratio_vs_pybullet_egl_textured": ("simgen", "pybullet_egl_textured"),
-              "ratio_flat_vs_pybullet_egl": ("simgen_flat", "pybullet_egl")}
+# simgen's render beside pybullet's EGL plugin drawing the same look (SAME_LOOK)
+EGL_RATIOS = {"ratio_vs_pybullet_egl_textured": "pybullet_egl_textured",
+              "ratio_flat_vs_pybullet_egl": "pybullet_egl"}
 # a pybullet renderer counts as drawing the scene when this share of simgen's drawn pixels of the
 # first pose has its depth within 5 cm (99-100% at 640x480; about 80% at 64x48, where pybullet's
 # image sits about half a pixel beside simgen's; 0 for one that draws nothing)

@@ -466,7 +466,7 @@ def test_tree_commit_names_the_commit_and_flags_a_changed_tree(tmp_path):
     assert tree_commit(tmp_path) == f"{head} (with uncommitted changes in the tree)"
 
 
-def test_pybullet_scenes_draw_simgens_scene(tmp_path):
+def test_pybullet_scenes_draw_simgens_scene(tmp_path, monkeypatch):
     """bench/pybullet_scenes.py: the OBJ files hold the scene's meshes (trimesh reads back the
     same triangles), and pybullet draws them where simgen does: TinyRenderer here, the EGL
     plugin flat and textured in its own process (the EGL client the render bench had before
@@ -476,11 +476,7 @@ def test_pybullet_scenes_draw_simgens_scene(tmp_path):
     import pybullet as p
     import trimesh
 
-    sys.path.insert(0, str(ROOT / "bench"))
-    try:
-        import pybullet_scenes as ps
-    finally:
-        sys.path.remove(str(ROOT / "bench"))
+    ps = load_script("pybullet_scenes", monkeypatch, tmp_path)
     from simgen import api
     from simgen.build import make_renderer
     from simgen.light import frame_lighting
@@ -526,12 +522,8 @@ def test_pybullet_scenes_draw_simgens_scene(tmp_path):
             egl.close()
 
 
-def test_drawn_share_counts_pixels_within_five_centimetres():
-    sys.path.insert(0, str(ROOT / "bench"))
-    try:
-        import pybullet_scenes as ps
-    finally:
-        sys.path.remove(str(ROOT / "bench"))
+def test_drawn_share_counts_pixels_within_five_centimetres(tmp_path, monkeypatch):
+    ps = load_script("pybullet_scenes", monkeypatch, tmp_path)
     ref = np.array([[1.0, 2.0], [3.0, 0.0]])  # the last pixel: simgen drew nothing there
     assert ps.drawn_share(ref.copy(), ref) == 1.0
     assert ps.drawn_share(np.full((2, 2), 0.05), ref) == 0.0  # everything at the near plane
@@ -539,12 +531,8 @@ def test_drawn_share_counts_pixels_within_five_centimetres():
     assert ps.drawn_share(ref, np.zeros((2, 2))) == 0.0
 
 
-def test_egl_process_that_cannot_start_says_why(tmp_path):
-    sys.path.insert(0, str(ROOT / "bench"))
-    try:
-        import pybullet_scenes as ps
-    finally:
-        sys.path.remove(str(ROOT / "bench"))
+def test_egl_process_that_cannot_start_says_why(tmp_path, monkeypatch):
+    ps = load_script("pybullet_scenes", monkeypatch, tmp_path)
     manifest = tmp_path / "scene.json"
     manifest.write_text("{}")  # no poses, no shapes
     with pytest.raises(RuntimeError, match="the EGL process did not start: .*"):
