@@ -252,6 +252,7 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     from eval.perception import PerceptionNoise, sequence_frame_objects
     from eval.pose_metrics import is_success, plot_error_cdf, query_errors, summarize
     from simgen.dataset import open_scene
+    from simgen.threads import opencv_threads, single_thread_blas
 
     out = Path(out)
     check_out(out, overwrite)
@@ -302,72 +303,76 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     total = len(embedders) * sum(len(j[4]) for j in jobs)
     bar = tqdm(total=total, desc="localize", unit="query", disable=not progress)
     records, summaries, series = [], [], {}
-    for spec, emb in zip(options.embedders, embedders, strict=True):
-        for proto, map_seq, query_seq, m_frames, q_frames in jobs:
-            mseq = seqs[map_seq]
-            map_obs = {f: observations(map_seq, f, True)[0] for f in m_frames}
-            t0 = time.perf_counter()
-            memory = build_memory(mseq, emb, cfg.memory, observations=map_obs)
-            prepare_memory(memory, cfg.registration)  # features once per memory object
-            map_time = time.perf_counter() - t0
-            # Ground-truth ids the map holds (diagnostics only: the localizer never sees them).
-            mapped_ids = {i for o in memory.objects for i in o.instance_ids}
-            rows = []
-            for f in q_frames:
-                obs, t_perc = observations(query_seq, f, False)
-                c1 = time.process_time()
-                t1 = time.perf_counter()
-                q_emb = emb.embed(obs)
-                t2 = time.perf_counter()
-                res = localize(obs, q_emb, memory, cfg, seed=options.seed)
-                cpu = time.process_time() - c1
-                te, re = query_errors(res.pose, seqs[query_seq].poses[f])
-                status = res.status
-                if res.pose is not None and te is None:
-                    status = "non_finite_pose"  # counted as a failure, never as an error
-                assignment = []
-                if res.candidate is not None:
-                    det_objs = [o for o in obs if o.pixel_count >= cfg.min_pixels]
-                    for d, m in zip(res.candidate.detections, res.candidate.memory, strict=True):
-                        assignment.append({"detection_id": det_objs[d].instance_id,
-                                           "memory_object": m,
-                                           "memory_id": memory.objects[m].majority_id})
-                correct_pairs = sum(a["detection_id"] == a["memory_id"] for a in assignment)
-                pose_ok = res.pose is not None and te is not None
-                rows.append({
-                    "embedder": spec, "protocol": proto, "map_seq": map_seq,
-                    "query_seq": query_seq, "frame": f, "status": status,
-                    "te": te, "re": re,
-                    "success": bool(te is not None and is_success(te, re, thresholds)),
-                    "time_s": t_perc + (t2 - t1) + res.time_s,
-                    "time_embed_s": t2 - t1, "time_localize_s": res.time_s,
-                    "time_split_s": {"perception": t_perc, "embedding": t2 - t1,
-                                     **res.timings},
-                    "cpu_s": cpu,  # all threads; with the wall time, shows CPU contention
-                    "num_detections": res.num_detections, "num_registered": res.num_registered,
-                    "num_refined": res.num_refined,
-                    "num_mapped": sum(o.instance_id in mapped_ids for o in obs
-                                      if o.pixel_count >= cfg.min_pixels),
-                    "fitness": res.fitness, "inlier_rmse": res.inlier_rmse,
-                    "assignment": assignment,
-                    "correct_pairs": correct_pairs,
-                    "assignment_correct": bool(assignment) and correct_pairs == len(assignment),
-                    "pose_est": np.round(res.pose, 6).tolist() if pose_ok else None,
-                })
-                bar.update(1)
-            summary = summarize(rows, thresholds)
-            mappable = [r for r in rows if r["num_mapped"] >= cfg.min_objects]
-            summary["count_mappable"] = len(mappable)
-            summary["cpu_median_s"] = float(np.median([r["cpu_s"] for r in rows]))
-            summary["success_rate_mappable"] = (
-                100.0 * sum(r["success"] for r in mappable) / len(mappable) if mappable else 0.0)
-            summary.update({"embedder": spec, "protocol": proto, "map_seq": map_seq,
-                            "query_seq": query_seq, "memory_objects": len(memory),
-                            "memory_observations": memory.num_observations,
-                            "map_time_s": map_time})
-            summaries.append(summary)
-            series[f"{spec} / {proto}"] = rows
-            records.extend(rows)
+    # A query's matrix products and OpenCV calls are small: on two threads each library's
+    # second thread spin-waits after every call, keeping the other core busy. Same poses to
+    # the bit and about a third less CPU a query (docs/localization.md).
+    with single_thread_blas(), opencv_threads(1):
+        for spec, emb in zip(options.embedders, embedders, strict=True):
+            for proto, map_seq, query_seq, m_frames, q_frames in jobs:
+                mseq = seqs[map_seq]
+                map_obs = {f: observations(map_seq, f, True)[0] for f in m_frames}
+                t0 = time.perf_counter()
+                memory = build_memory(mseq, emb, cfg.memory, observations=map_obs)
+                prepare_memory(memory, cfg.registration)  # features once per memory object
+                map_time = time.perf_counter() - t0
+                # Ground-truth ids the map holds (diagnostics only: the localizer never sees them).
+                mapped_ids = {i for o in memory.objects for i in o.instance_ids}
+                rows = []
+                for f in q_frames:
+                    obs, t_perc = observations(query_seq, f, False)
+                    c1 = time.process_time()
+                    t1 = time.perf_counter()
+                    q_emb = emb.embed(obs)
+                    t2 = time.perf_counter()
+                    res = localize(obs, q_emb, memory, cfg, seed=options.seed)
+                    cpu = time.process_time() - c1
+                    te, re = query_errors(res.pose, seqs[query_seq].poses[f])
+                    status = res.status
+                    if res.pose is not None and te is None:
+                        status = "non_finite_pose"  # counted as a failure, never as an error
+                    assignment = []
+                    if res.candidate is not None:
+                        det_objs = [o for o in obs if o.pixel_count >= cfg.min_pixels]
+                        for d, m in zip(res.candidate.detections, res.candidate.memory, strict=True):
+                            assignment.append({"detection_id": det_objs[d].instance_id,
+                                               "memory_object": m,
+                                               "memory_id": memory.objects[m].majority_id})
+                    correct_pairs = sum(a["detection_id"] == a["memory_id"] for a in assignment)
+                    pose_ok = res.pose is not None and te is not None
+                    rows.append({
+                        "embedder": spec, "protocol": proto, "map_seq": map_seq,
+                        "query_seq": query_seq, "frame": f, "status": status,
+                        "te": te, "re": re,
+                        "success": bool(te is not None and is_success(te, re, thresholds)),
+                        "time_s": t_perc + (t2 - t1) + res.time_s,
+                        "time_embed_s": t2 - t1, "time_localize_s": res.time_s,
+                        "time_split_s": {"perception": t_perc, "embedding": t2 - t1,
+                                         **res.timings},
+                        "cpu_s": cpu,  # all threads; with the wall time, shows CPU contention
+                        "num_detections": res.num_detections, "num_registered": res.num_registered,
+                        "num_refined": res.num_refined,
+                        "num_mapped": sum(o.instance_id in mapped_ids for o in obs
+                                          if o.pixel_count >= cfg.min_pixels),
+                        "fitness": res.fitness, "inlier_rmse": res.inlier_rmse,
+                        "assignment": assignment,
+                        "correct_pairs": correct_pairs,
+                        "assignment_correct": bool(assignment) and correct_pairs == len(assignment),
+                        "pose_est": np.round(res.pose, 6).tolist() if pose_ok else None,
+                    })
+                    bar.update(1)
+                summary = summarize(rows, thresholds)
+                mappable = [r for r in rows if r["num_mapped"] >= cfg.min_objects]
+                summary["count_mappable"] = len(mappable)
+                summary["cpu_median_s"] = float(np.median([r["cpu_s"] for r in rows]))
+                summary["success_rate_mappable"] = (
+                    100.0 * sum(r["success"] for r in mappable) / len(mappable) if mappable else 0.0)
+                summary.update({"embedder": spec, "protocol": proto, "map_seq": map_seq,
+                                "query_seq": query_seq, "memory_objects": len(memory),
+                                "memory_observations": memory.num_observations,
+                                "map_time_s": map_time})
+                summaries.append(summary)
+                series[f"{spec} / {proto}"] = rows
+                records.extend(rows)
     bar.close()
 
     out.mkdir(parents=True, exist_ok=True)

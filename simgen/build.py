@@ -11,7 +11,7 @@ import shutil
 import sys
 import time
 from collections import Counter
-from contextlib import contextmanager, nullcontext
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +24,7 @@ from simgen.dataset import FRAME_RATE_HZ, CameraModel, SequenceWriter, frame_tim
 from simgen.errors import UserError
 from simgen.limits import BUILD_LIMITS
 from simgen.scene import FloorPlan, Instance, instances_from_dict, plan_from_dict
+from simgen.threads import opencv_threads, single_thread_blas
 
 STAGES = ("layout", "furnish", "light", "trajectory", "lighting")
 FRAME_STEPS = ("render", "sensor", "encode", "write", "wait")  # per-frame seconds, summed
@@ -196,32 +197,6 @@ def lower_thread_priority() -> None:
             pass
 
 
-def single_thread_blas():
-    """A context in which numpy's and scipy's OpenBLAS run on one thread. Generation's matrix
-    products are small; on two threads, OpenBLAS's second thread spin-waits after each one for
-    the next, at normal priority, on the core where the scene-files process (at SCHED_IDLE)
-    imports meanwhile: about 2% of a default build's CPU."""
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(limits=1, user_api="blas")
-
-
-@contextmanager
-def opencv_threads(n: int):
-    """OpenCV's thread count for the calls inside (restored after). An ideal sensor's frames
-    make one OpenCV call each (the colour read-back's RGBA -> RGB): on two threads, its worker
-    then spin-waits for the next job, at normal priority beside the nice-19 writer threads, and
-    took 2% of a default build's CPU; on one thread the call takes 0.02 ms longer."""
-    import cv2
-
-    before = cv2.getNumThreads()
-    cv2.setNumThreads(n)
-    try:
-        yield
-    finally:
-        cv2.setNumThreads(before)
-
-
 class ThreadedFrameWriter:
     """A SequenceWriter's frames written on a thread pool while the next frames render: a thread
     encodes and writes one frame's PNGs, and frames.jsonl gets each frame's record in frame order
@@ -307,7 +282,9 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
             renderers.get(scene, camera)
         queued = ThreadedFrameWriter(writer, steps)
         try:
-            # ideal: the renderer's one OpenCV call a frame on this thread (opencv_threads)
+            # ideal: the renderer's one OpenCV call a frame (RGBA -> RGB) on this thread. On
+            # two, OpenCV's worker spin-waits after each at normal priority beside the nice-19
+            # writer threads: 2% of a default build's CPU; on one the call takes 0.02 ms more.
             with opencv_threads(1) if stream is None else nullcontext():
                 bar = tqdm(todo, desc=folder.name, unit="frame", position=position, leave=True,
                            disable=not progress, initial=done, total=len(poses))
@@ -620,6 +597,9 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
                                               options.width, options.height)
     files = SceneFiles(second_process)
     try:
+        # Generation's matrix products are small: on two threads OpenBLAS's second thread
+        # spin-waits after each one, at normal priority, on the core where the scene-files
+        # process (at SCHED_IDLE) imports meanwhile: about 2% of a default build's CPU.
         with single_thread_blas():
             gen = generate_scene(preset, options)
         scene = scene_to_dict(gen, preset, options)

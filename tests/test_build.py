@@ -214,27 +214,3 @@ def test_glb_is_y_up_and_converts_back_to_the_scene_boxes(small_scene):
         np.testing.assert_allclose(mesh.bounds, np.array(inst["aabb"]), atol=1e-4, err_msg=node)
 
 
-def test_opencv_threads_are_set_inside_and_restored_after():
-    import cv2
-
-    before = cv2.getNumThreads()
-    with build_mod.opencv_threads(1):
-        assert cv2.getNumThreads() == 1
-    assert cv2.getNumThreads() == before
-    with pytest.raises(RuntimeError), build_mod.opencv_threads(1):
-        raise RuntimeError("inside")
-    assert cv2.getNumThreads() == before
-
-
-def test_generation_runs_blas_on_one_thread_and_gives_the_threads_back():
-    import scipy.linalg  # noqa: F401 - loads scipy's OpenBLAS beside numpy's
-    from threadpoolctl import threadpool_info
-
-    def blas_threads():
-        return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
-
-    before = blas_threads()
-    assert before
-    with build_mod.single_thread_blas():
-        assert blas_threads() == [1] * len(before)
-    assert blas_threads() == before

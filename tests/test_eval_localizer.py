@@ -484,3 +484,42 @@ def test_rigid_pruning_keeps_right_assignments_and_is_deterministic(scene):
     a, b = localize(query, remb, rmem, cfg, seed=5), localize(query, remb, rmem, cfg, seed=5)
     assert a.status == b.status and a.num_pruned == b.num_pruned
     assert (a.pose is None and b.pose is None) or np.array_equal(a.pose, b.pose)
+
+
+def test_queries_run_blas_and_opencv_on_one_thread_and_give_the_threads_back(tmp_path,
+                                                                            monkeypatch):
+    import cv2
+    from threadpoolctl import threadpool_info
+
+    import eval.embedders
+    from eval.localize_cmd import LocalizeOptions, localize_dataset
+    from eval.synthetic import write_box_dataset
+
+    def threads():
+        return ([lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"],
+                cv2.getNumThreads())
+
+    seen = []
+    real = eval.embedders.make_embedder
+
+    def recording(spec, **kw):
+        emb = real(spec, **kw)
+        embed = emb.embed
+
+        def embed_and_record(objects):
+            seen.append(threads())
+            return embed(objects)
+
+        emb.embed = embed_and_record
+        return emb
+
+    monkeypatch.setattr(eval.embedders, "make_embedder", recording)
+    data = write_box_dataset(tmp_path / "scene", frames=12,
+                             camera=CameraModel.from_fov(160, 120, 70.0))
+    cv2.setNumThreads(2)
+    before = threads()
+    options = LocalizeOptions(embedders=("oracle",), protocols=("same",), map_every=4,
+                              query_every=8, query_offset=2, k_best=2)
+    localize_dataset(data, options, tmp_path / "loc", progress=False, echo=False)
+    assert seen and all(blas == [1] * len(before[0]) and cv == 1 for blas, cv in seen)
+    assert threads() == before and before[1] == 2
