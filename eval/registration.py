@@ -49,7 +49,9 @@ class RegistrationConfig:
     fpfh_max_nn: int = 100
     ransac_distance_factor: float = 1.5  # x feature_voxel
     ransac_edge_length: float = 0.9
-    ransac_max_iterations: int = 100_000
+    # 10k iterations in one stage (see _ransac): a second stage changed no success on the
+    # release scenes and cost ~85 ms a call; above ransac_first_iterations, more in stages.
+    ransac_max_iterations: int = 10_000
     ransac_confidence: float = 0.999
     ransac_first_iterations: int = 10_000  # first stage (the minimum), see _ransac
     ransac_hopeless_share: float = 0.05  # stop after the first stage below this inlier share
@@ -57,8 +59,9 @@ class RegistrationConfig:
     icp_voxels: tuple[float, ...] = (0.05, 0.025)
     icp_iterations: tuple[int, ...] = (20, 15)
     icp_distance_factor: float = 1.5  # x level voxel: max correspondence distance
-    icp_min_overlap: float = 0.05  # skip ICP when fewer detected points than this share lie
-    #                                within the coarse ICP radius at the RANSAC pose
+    icp_min_overlap: float = 0.2  # skip ICP when fewer detected points than this share lie
+    #                               within the coarse ICP radius at the RANSAC pose (every
+    #                               success on the release scenes started from >= 0.217)
     fitness_distance: float = 0.03  # metres: overlap threshold of the final score
     threads: int | None = 1  # open3d's OpenMP threads (see set_open3d_threads); None = as is
 
@@ -273,7 +276,12 @@ def _ransac(src, dst, src_f, dst_f, dist: float, cfg: RegistrationConfig, seed: 
     iterations left 0.3 m errors that ICP could not recover, 10k did not). And when the first
     stage's best inlier share is under ransac_hopeless_share the assignment is almost surely
     wrong (a right one shows far more): going on to the cap would cost ~1 s per such candidate
-    and rescue nothing, so we stop there."""
+    and rescue nothing, so we stop there.
+
+    By default the cap is the first stage (10k): the second stage ran only where the first
+    stage's best inlier share lay between ransac_hopeless_share and the 8.8% at which 10k
+    iterations meet the bound, which on the release scenes were wrong assignments (no success
+    and no right pose moved without it, docs/localization.md), at ~85 ms a call."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration

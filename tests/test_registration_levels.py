@@ -80,3 +80,58 @@ def test_open3d_threads_sets_the_variable_for_the_block_only(monkeypatch, before
     outside = prepare_object(points, colors, RegistrationConfig(threads=None))
     assert np.array_equal(inside.fpfh, outside.fpfh)  # one thread or two: the same features
     assert np.array_equal(inside.normals, outside.normals)
+
+
+def _shifted(transform_x: float) -> np.ndarray:
+    t = np.eye(4)
+    t[0, 3] = transform_x
+    return t
+
+
+def test_icp_starts_only_from_poses_that_overlap_the_memory_enough():
+    from dataclasses import replace
+
+    from eval.registration import coarse_align, refine
+
+    points, colors = _box_cloud(np.random.default_rng(2))
+    cfg = RegistrationConfig()
+    assert cfg.icp_min_overlap == 0.2
+    detected = prepare_object(points, colors, cfg, viewpoint=np.zeros(3))
+    memory = prepare_object(points, colors, cfg)
+    near = coarse_align([detected], [memory], cfg, init=_shifted(0.03))
+    # 0.65 m along the 0.6 m side: one face lies on the far face (0.17 of the points), which
+    # the former minimum (0.05) would have refined
+    far = coarse_align([detected], [memory], cfg, init=_shifted(0.65))
+    assert near.overlap > 0.9 and 0.05 < far.overlap < cfg.icp_min_overlap
+    refined = refine([detected], [memory], near, cfg)  # ICP pulls the 3 cm offset back
+    assert abs(refined.transform[0, 3]) < 0.01 and refined.fitness > 0.9
+    kept = refine([detected], [memory], far, cfg)  # too far off: the coarse pose, evaluated
+    assert np.array_equal(kept.transform, far.transform)
+    moved = refine([detected], [memory], far, replace(cfg, icp_min_overlap=0.0))
+    assert not np.array_equal(moved.transform, far.transform)
+
+
+def test_ransac_runs_one_stage_of_ten_thousand_iterations_by_default(monkeypatch):
+    import open3d as o3d
+
+    from eval.registration import coarse_align
+
+    reg = o3d.pipelines.registration
+    real = reg.registration_ransac_based_on_feature_matching
+    asked = []
+
+    def recording(*args):
+        asked.append(args[-1].max_iteration)
+        return real(*args)
+
+    monkeypatch.setattr(reg, "registration_ransac_based_on_feature_matching", recording)
+    rng = np.random.default_rng(3)
+    points, colors = _box_cloud(rng)
+    cfg = RegistrationConfig()
+    detected = prepare_object(points, colors, cfg, viewpoint=np.zeros(3), dense=False)
+    box = prepare_object(points, colors, cfg)
+    noise = prepare_object(rng.random((3000, 3)) * 2.0, colors[:3000], cfg)  # no box at all
+    for memory in (box, noise):
+        asked.clear()
+        coarse_align([detected], [memory], cfg, seed=1)
+        assert asked == [10_000]
