@@ -250,7 +250,7 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     from eval.localizer import LocalizerConfig, localize, prepare_memory
     from eval.memory import MemoryConfig, build_memory
     from eval.perception import PerceptionNoise, sequence_frame_objects
-    from eval.pose_metrics import is_success, plot_error_cdf, query_errors, summarize
+    from eval.pose_metrics import plot_error_cdf
     from simgen.dataset import open_scene
     from simgen.threads import opencv_threads, single_thread_blas
 
@@ -326,46 +326,13 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
                     t2 = time.perf_counter()
                     res = localize(obs, q_emb, memory, cfg, seed=options.seed)
                     cpu = time.process_time() - c1
-                    te, re = query_errors(res.pose, seqs[query_seq].poses[f])
-                    status = res.status
-                    if res.pose is not None and te is None:
-                        status = "non_finite_pose"  # counted as a failure, never as an error
-                    assignment = []
-                    if res.candidate is not None:
-                        det_objs = [o for o in obs if o.pixel_count >= cfg.min_pixels]
-                        for d, m in zip(res.candidate.detections, res.candidate.memory, strict=True):
-                            assignment.append({"detection_id": det_objs[d].instance_id,
-                                               "memory_object": m,
-                                               "memory_id": memory.objects[m].majority_id})
-                    correct_pairs = sum(a["detection_id"] == a["memory_id"] for a in assignment)
-                    pose_ok = res.pose is not None and te is not None
-                    rows.append({
-                        "embedder": spec, "protocol": proto, "map_seq": map_seq,
-                        "query_seq": query_seq, "frame": f, "status": status,
-                        "te": te, "re": re,
-                        "success": bool(te is not None and is_success(te, re, thresholds)),
-                        "time_s": t_perc + (t2 - t1) + res.time_s,
-                        "time_embed_s": t2 - t1, "time_localize_s": res.time_s,
-                        "time_split_s": {"perception": t_perc, "embedding": t2 - t1,
-                                         **res.timings},
-                        "cpu_s": cpu,  # all threads; with the wall time, shows CPU contention
-                        "num_detections": res.num_detections, "num_registered": res.num_registered,
-                        "num_refined": res.num_refined,
-                        "num_mapped": sum(o.instance_id in mapped_ids for o in obs
-                                          if o.pixel_count >= cfg.min_pixels),
-                        "fitness": res.fitness, "inlier_rmse": res.inlier_rmse,
-                        "assignment": assignment,
-                        "correct_pairs": correct_pairs,
-                        "assignment_correct": bool(assignment) and correct_pairs == len(assignment),
-                        "pose_est": np.round(res.pose, 6).tolist() if pose_ok else None,
-                    })
+                    rows.append({"embedder": spec, "protocol": proto, "map_seq": map_seq,
+                                 "query_seq": query_seq, "frame": f,
+                                 **_query_record(res, obs, memory, cfg, seqs[query_seq].poses[f],
+                                                 thresholds, mapped_ids,
+                                                 (t_perc, t2 - t1, cpu))})
                     bar.update(1)
-                summary = summarize(rows, thresholds)
-                mappable = [r for r in rows if r["num_mapped"] >= cfg.min_objects]
-                summary["count_mappable"] = len(mappable)
-                summary["cpu_median_s"] = float(np.median([r["cpu_s"] for r in rows]))
-                summary["success_rate_mappable"] = (
-                    100.0 * sum(r["success"] for r in mappable) / len(mappable) if mappable else 0.0)
+                summary = _summary(rows, thresholds, cfg.min_objects)
                 summary.update({"embedder": spec, "protocol": proto, "map_seq": map_seq,
                                 "query_seq": query_seq, "memory_objects": len(memory),
                                 "memory_observations": memory.num_observations,
@@ -391,6 +358,62 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
         print(table, end="")
         print(f"wrote {out / 'results.json'}, {out / 'table.md'}, {out / 'cdf.png'}")
     return doc
+
+
+def _query_record(res, obs: list, memory, cfg, true_pose, thresholds, mapped_ids: set,
+                  seconds: tuple[float, float, float]) -> dict:
+    """results.json's record of one query after its frame's keys: the outcome, its errors,
+    times (seconds: perception, embedding, CPU of embedding and localization), the chosen
+    assignment and its right pairs (by ground truth, never a decision input)."""
+    import numpy as np
+
+    from eval.pose_metrics import is_success, query_errors
+
+    t_perc, t_embed, cpu = seconds
+    te, re = query_errors(res.pose, true_pose)
+    status = res.status
+    if res.pose is not None and te is None:
+        status = "non_finite_pose"  # counted as a failure, never as an error
+    used = [o for o in obs if o.pixel_count >= cfg.min_pixels]
+    assignment = []
+    if res.candidate is not None:
+        for d, m in zip(res.candidate.detections, res.candidate.memory, strict=True):
+            assignment.append({"detection_id": used[d].instance_id, "memory_object": m,
+                               "memory_id": memory.objects[m].majority_id})
+    correct_pairs = sum(a["detection_id"] == a["memory_id"] for a in assignment)
+    pose_ok = res.pose is not None and te is not None
+    return {
+        "status": status, "te": te, "re": re,
+        "success": bool(te is not None and is_success(te, re, thresholds)),
+        "time_s": t_perc + t_embed + res.time_s,
+        "time_embed_s": t_embed, "time_localize_s": res.time_s,
+        "time_split_s": {"perception": t_perc, "embedding": t_embed, **res.timings},
+        "cpu_s": cpu,  # all threads; with the wall time, shows CPU contention
+        "num_detections": res.num_detections, "num_registered": res.num_registered,
+        "num_refined": res.num_refined,
+        "num_mapped": sum(o.instance_id in mapped_ids for o in used),
+        "fitness": res.fitness, "inlier_rmse": res.inlier_rmse,
+        "assignment": assignment,
+        "correct_pairs": correct_pairs,
+        "assignment_correct": bool(assignment) and correct_pairs == len(assignment),
+        "pose_est": np.round(res.pose, 6).tolist() if pose_ok else None,
+    }
+
+
+def _summary(rows: list[dict], thresholds, min_objects: int) -> dict:
+    """summarize's figures of one embedder and protocol, with the share of the queries that saw
+    >= min_objects objects the map holds and the median CPU seconds."""
+    import numpy as np
+
+    from eval.pose_metrics import summarize
+
+    summary = summarize(rows, thresholds)
+    mappable = [r for r in rows if r["num_mapped"] >= min_objects]
+    summary["count_mappable"] = len(mappable)
+    summary["cpu_median_s"] = float(np.median([r["cpu_s"] for r in rows]))
+    summary["success_rate_mappable"] = (
+        100.0 * sum(r["success"] for r in mappable) / len(mappable) if mappable else 0.0)
+    return summary
 
 
 def _write_text(path: Path, text: str) -> None:
