@@ -568,3 +568,48 @@ def test_render_bench_interleaves_and_times_one_renderer_alone(tmp_path, monkeyp
     assert alone["fps"] == 5 / alone["seconds"]
     assert alone["cores_busy"] == alone["cpu_seconds"] / alone["seconds"]
     assert module.time_interleaved({"plain": plain}, poses)[1] is None
+
+
+@pytest.mark.parametrize(("argv", "match"), [
+    (["--setting", "=icp_min_overlap:0.1", "--setting", "b"], "does not start with a name"),
+    (["--setting", "a=no_such_field:1", "--setting", "b"], "'no_such_field:1' is not FIELD:VALUE"),
+    (["--setting", "a=icp_voxels:0.1", "--setting", "b"], "'icp_voxels:0.1' is not FIELD:VALUE"),
+    (["--setting", "a=icp_min_overlap:x", "--setting", "b"], "icp_min_overlap = 'x' is not a float"),
+    (["--setting", "a=icp_min_overlap:nan", "--setting", "b"], "icp_min_overlap = 'nan' is not finite"),
+    (["--setting", "a=threads:0", "--setting", "b"], "registration threads must be >= 1"),
+    (["--setting", "a"], "at least two differently named settings"),
+    (["--name", "../x"], "--name: '../x' is not a file stem"),
+    (["--scenes", "no/such/scene"], "--scenes: no/such/scene is not a built scene"),
+])
+def test_localize_settings_refuses_bad_flags_in_one_line(argv, match, tmp_path, monkeypatch,
+                                                        capsys):
+    module = load_script("localize_settings", monkeypatch, tmp_path / "results")
+    assert module.main(argv) == 2
+    assert match in error_line(capsys, "bench/localize_settings.py")
+    assert not (tmp_path / "results").exists()
+
+
+def test_localize_settings_compares_query_by_query(tmp_path, monkeypatch, capsys):
+    from eval.synthetic import write_box_dataset
+    from simgen.dataset import CameraModel
+
+    module = load_script("localize_settings", monkeypatch, tmp_path / "results")
+    monkeypatch.setattr(module, "PROTOCOL", {"map_every": 4, "query_every": 8, "query_offset": 2})
+    scene = write_box_dataset(tmp_path / "scene", frames=12,
+                              camera=CameraModel.from_fov(160, 120, 70.0))
+    argv = ["--scenes", str(scene), "--embedders", "oracle", "--setting", "a",
+            "--setting", "b", "--setting", "c=icp_min_overlap:1.01", "--quiet"]
+    assert module.main(argv) == 0
+    doc = __import__("json").loads((tmp_path / "results" / "localize_settings.json").read_text())
+    rows = {(r["protocol"], r["setting"]): r for r in doc["rows"]}
+    assert {p for p, _ in rows} == {"same", "cross"}
+    for proto in ("same", "cross"):
+        a, b, c = (rows[(proto, s)] for s in "abc")
+        assert a["queries"] == b["queries"] == c["queries"] == 2
+        assert a["same_pose"] == b["same_pose"] == 2  # the same settings: the same poses
+        assert c["icp_median_s"] < a["icp_median_s"]  # an overlap no pose reaches: no ICP
+        assert c["same_pose"] == 0  # so the RANSAC poses stay unrefined
+    order = [r["setting"] for r in doc["records"] if r["protocol"] == "same"]
+    assert order == ["a", "b", "c", "c", "b", "a"]  # the order alternates query by query
+    assert "| oracle | same | a | 2 |" in capsys.readouterr().out
+    assert (tmp_path / "results" / "localize_settings.md").read_text().startswith("Run: `python")
