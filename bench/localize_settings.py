@@ -26,7 +26,6 @@ import os
 import subprocess
 import sys
 import time
-import zlib
 from dataclasses import fields
 from pathlib import Path
 
@@ -78,18 +77,11 @@ def _pose_digest(pose: np.ndarray | None) -> str | None:
     return hashlib.sha1(np.round(pose, 6).astype(np.float64).tobytes()).hexdigest()[:16]
 
 
-def _observations(seq, frame: int, world: bool) -> list:
-    from eval.perception import sequence_frame_objects
-
-    rng = np.random.default_rng([0, zlib.crc32(seq.name.encode()), frame, int(world)])
-    return sequence_frame_objects(seq, frame, world=world, min_pixels=200, rng=rng)
-
-
 def compare_settings(scene: Path, embedders: list[str], settings: dict[str, dict]) -> list[dict]:
     """One record per query and setting: seconds (embedding + localization), success, the pose's
     digest and the RANSAC / ICP seconds. Settings alternate their order from query to query."""
     from eval.embedders import make_embedder
-    from eval.localize_cmd import LocalizeOptions, _frames
+    from eval.localize_cmd import LocalizeOptions, _frames, frame_objects
     from eval.localizer import LocalizerConfig, localize, prepare_memory
     from eval.memory import MemoryConfig, build_memory
     from eval.pose_metrics import is_success, query_errors
@@ -103,7 +95,7 @@ def compare_settings(scene: Path, embedders: list[str], settings: dict[str, dict
     memory_cfg = MemoryConfig(every=PROTOCOL["map_every"], offset=0, min_pixels=200)
     configs = {name: LocalizerConfig(memory=memory_cfg, registration=RegistrationConfig(**over))
                for name, over in settings.items()}
-    map_obs = {f: _observations(map_seq, f, True)
+    map_obs = {f: frame_objects(map_seq, f, world=True, seed=0, min_pixels=200)
                for f in _frames(len(map_seq), PROTOCOL["map_every"], 0)}
     records = []
     with single_thread_blas(), opencv_threads(1):
@@ -115,7 +107,7 @@ def compare_settings(scene: Path, embedders: list[str], settings: dict[str, dict
             for proto, seq in (("same", map_seq), ("cross", other)):
                 frames = _frames(len(seq), PROTOCOL["query_every"], PROTOCOL["query_offset"])
                 for k, f in enumerate(frames):
-                    objects = _observations(seq, f, False)
+                    objects = frame_objects(seq, f, world=False, seed=0, min_pixels=200)
                     names = list(configs) if k % 2 == 0 else list(configs)[::-1]
                     for name in names:
                         t0 = time.perf_counter()

@@ -236,6 +236,20 @@ def run_localize(args: argparse.Namespace) -> int:
     return 0
 
 
+def frame_objects(seq, frame: int, *, world: bool, seed: int, min_pixels: int,
+                  noise=None) -> list:
+    """The objects `simgen localize` perceives in one frame (eval.perception), world-frame for
+    a map frame. One generator per (seed, sequence, frame, frame kind): every embedder and
+    every setting sees the same degraded masks, whatever the order of the work."""
+    import numpy as np
+
+    from eval.perception import NO_NOISE, sequence_frame_objects
+
+    rng = np.random.default_rng([seed, zlib.crc32(seq.name.encode()), frame, int(world)])
+    return sequence_frame_objects(seq, frame, world=world, min_pixels=min_pixels,
+                                  noise=NO_NOISE if noise is None else noise, rng=rng)
+
+
 def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
                      overwrite: bool = False, progress: bool = True, echo: bool = True,
                      memory_overrides: dict | None = None) -> dict:
@@ -244,12 +258,10 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     memory_overrides: MemoryConfig fields to change (ablations, e.g. {"iou_eps": 0.75})."""
     import time
 
-    import numpy as np
-
     from eval.embedders import make_embedder
     from eval.localizer import LocalizerConfig, localize, prepare_memory
     from eval.memory import MemoryConfig, build_memory
-    from eval.perception import PerceptionNoise, sequence_frame_objects
+    from eval.perception import PerceptionNoise
     from eval.pose_metrics import plot_error_cdf
     from simgen.dataset import open_scene
     from simgen.threads import opencv_threads, single_thread_blas
@@ -276,13 +288,9 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     def observations(seq_name: str, frame: int, world: bool):
         key = (seq_name, frame, world)
         if key not in obs_cache:
-            # One generator per (seed, sequence, frame, frame kind): every embedder sees the
-            # same degraded masks, whatever the order of the work.
-            rng = np.random.default_rng([options.seed, zlib.crc32(seq_name.encode()), frame,
-                                         int(world)])
             t0 = time.perf_counter()
-            obs = sequence_frame_objects(seqs[seq_name], frame, world=world,
-                                         min_pixels=options.min_pixels, noise=noise, rng=rng)
+            obs = frame_objects(seqs[seq_name], frame, world=world, seed=options.seed,
+                                min_pixels=options.min_pixels, noise=noise)
             obs_cache[key] = (obs, time.perf_counter() - t0)
         return obs_cache[key]
 

@@ -212,5 +212,3 @@ def test_glb_is_y_up_and_converts_back_to_the_scene_boxes(small_scene):
         mesh = glb.geometry[geometry].copy()
         mesh.apply_transform(y_up_to_z_up @ transform)
         np.testing.assert_allclose(mesh.bounds, np.array(inst["aabb"]), atol=1e-4, err_msg=node)
-
-
