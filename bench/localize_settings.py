@@ -15,7 +15,7 @@ reference.
 Writes bench/results/NAME.md and NAME.json: per embedder, protocol and setting the median and
 p95 seconds a query (embedding and localization; the frame's perception is the same for every
 setting and left out), successes, poses identical to the reference's, queries faster than it,
-and the median seconds of RANSAC and ICP.
+and the median seconds of FPFH (with normals), RANSAC (with feature matching) and ICP.
 """
 
 from __future__ import annotations
@@ -38,11 +38,12 @@ RESULTS = ROOT / "bench" / "results"
 RELEASE_SEEDS = (0, 1, 2)
 FORMER = "former=icp_min_overlap:0.05,ransac_max_iterations:100000"
 PROTOCOL = {"map_every": 6, "query_every": 12, "query_offset": 3}  # eval/suites/full.toml's
+SWITCH = {"true": True, "1": True, "false": False, "0": False}
 
 
 def parse_setting(text: str) -> tuple[str, dict]:
     """'NAME=FIELD:VALUE,...' (or 'NAME' alone: the defaults) -> (NAME, RegistrationConfig
-    overrides), each value of its field's type and finite."""
+    overrides), each value of its field's type (true/false or 1/0 for a switch) and finite."""
     from eval.registration import RegistrationConfig
 
     name, _, rest = text.partition("=")
@@ -52,9 +53,14 @@ def parse_setting(text: str) -> tuple[str, dict]:
     overrides = {}
     for item in filter(None, rest.split(",")):
         key, sep, value = item.partition(":")
-        if not sep or key not in types or types[key] not in (int, float):
-            raise UserError(f"--setting {name}: {item!r} is not FIELD:VALUE of a numeric "
-                            "RegistrationConfig field")
+        if not sep or key not in types or types[key] not in (int, float, bool):
+            raise UserError(f"--setting {name}: {item!r} is not FIELD:VALUE of a numeric or "
+                            "true/false RegistrationConfig field")
+        if types[key] is bool:
+            if value.lower() not in SWITCH:
+                raise UserError(f"--setting {name}: {key} = {value!r} is not true or false")
+            overrides[key] = SWITCH[value.lower()]
+            continue
         try:
             number = types[key](value)
         except ValueError:
@@ -79,7 +85,7 @@ def _pose_digest(pose: np.ndarray | None) -> str | None:
 
 def compare_settings(scene: Path, embedders: list[str], settings: dict[str, dict]) -> list[dict]:
     """One record per query and setting: seconds (embedding + localization), success, the pose's
-    digest and the RANSAC / ICP seconds. Settings alternate their order from query to query."""
+    digest and the FPFH / RANSAC / ICP seconds. Settings alternate their order from query to query."""
     from eval.embedders import make_embedder
     from eval.localize_cmd import LocalizeOptions, _frames, frame_objects
     from eval.localizer import LocalizerConfig, localize, prepare_memory
@@ -119,7 +125,8 @@ def compare_settings(scene: Path, embedders: list[str], settings: dict[str, dict
                             "setting": name, "seconds": seconds,
                             "success": bool(te is not None and is_success(te, re, thresholds)),
                             "pose": _pose_digest(res.pose),
-                            "ransac_s": res.timings["ransac"], "icp_s": res.timings["icp"]})
+                            "fpfh_s": res.timings["fpfh"], "ransac_s": res.timings["ransac"],
+                            "icp_s": res.timings["icp"]})
     return records
 
 
@@ -141,6 +148,7 @@ def summarize_settings(records: list[dict], names: list[str]) -> list[dict]:
                 "successes": sum(r["success"] for r in q),
                 "same_pose": sum(a["pose"] == b["pose"] for a, b in zip(q, ref, strict=True)),
                 "faster": sum(a["seconds"] < b["seconds"] for a, b in zip(q, ref, strict=True)),
+                "fpfh_median_s": float(np.median([r["fpfh_s"] for r in q])),
                 "ransac_median_s": float(np.median([r["ransac_s"] for r in q])),
                 "icp_median_s": float(np.median([r["icp_s"] for r in q]))})
     return rows
@@ -153,12 +161,14 @@ def markdown(rows: list[dict], settings: dict[str, dict], meta: dict) -> str:
              "Settings: " + "; ".join(f"`{n}` {over or 'the defaults'}"
                                       for n, over in settings.items()) + ".", "",
              f"| embedder | protocol | setting | queries | median s | p95 s | successes | "
-             f"poses as `{ref}` | faster than `{ref}` | RANSAC median s | ICP median s |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             f"poses as `{ref}` | faster than `{ref}` | FPFH median s | RANSAC median s | "
+             "ICP median s |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['embedder']} | {r['protocol']} | {r['setting']} | {r['queries']} | "
                      f"{r['median_s']:.3f} | {r['p95_s']:.3f} | {r['successes']} | "
-                     f"{r['same_pose']} | {r['faster']} | {r['ransac_median_s']:.3f} | "
+                     f"{r['same_pose']} | {r['faster']} | {r['fpfh_median_s']:.3f} | "
+                     f"{r['ransac_median_s']:.3f} | "
                      f"{r['icp_median_s']:.3f} |")
     lines += ["", "Seconds a query: embedding and localization in one process, each query with "
               "every setting in turn (the order alternating), the frame's perception left out."]

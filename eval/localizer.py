@@ -47,6 +47,7 @@ import numpy as np
 from eval.memory import Memory, MemoryConfig
 from eval.perception import ObjectObservation
 from eval.registration import (
+    PairMatches,
     PreparedObject,
     RegistrationConfig,
     coarse_align,
@@ -389,6 +390,7 @@ def _localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: 
         num_pruned = 0
     rcfg = cfg.registration
     det_prep: dict[int, PreparedObject] = {}
+    matches = PairMatches()  # nearest features per pair, shared by the assignments
 
     def pairs(c: Candidate, dense: bool = False):
         """The candidate's prepared clouds; dense: with every ICP level (for refine)."""
@@ -431,7 +433,7 @@ def _localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: 
     for i, c in enumerate(chosen):
         prepared = pairs(c)
         since = time.perf_counter()
-        coarse.append(coarse_align(*prepared, rcfg, seed=seed))
+        coarse.append(coarse_align(*prepared, rcfg, seed=seed, matches=matches))
         clock.add("ransac", since)
         tried.append({"score": c.score, "detections": list(c.detections),
                       "memory": list(c.memory), "ransac_overlap": coarse[i].overlap})

@@ -9,11 +9,14 @@ candidate assignment):
    once per map and cached; detections once per query, shared by every candidate assignment,
    their levels finer than the first ICP level only when an assignment using them is refined
    (prepare_object(dense=False), then densify).
-2. per candidate assignment (detection i <-> memory object a_i): FPFH features extended by a
-   one-hot code of the pair index i, scaled so that cross-pair feature distances exceed any
-   FPFH distance: the nearest-feature matches of RANSAC can only pair points of the same
-   assigned pair. RANSAC (open3d registration_ransac_based_on_feature_matching) on the
-   downsampled clouds.
+2. per candidate assignment (detection i <-> memory object a_i): every detected point is matched
+   to the nearest FPFH feature of its own pair's memory object (PairMatches: once per pair and
+   query, shared by the assignments that use the pair), and RANSAC (open3d
+   registration_ransac_based_on_correspondence) runs on the downsampled clouds stacked pair by
+   pair. These are the matches open3d's feature matching finds over the stacked clouds when the
+   features carry a one-hot code of the pair index, scaled so that cross-pair feature distances
+   exceed any FPFH distance (the former path, still used with mutual_filter), which searched
+   every pair again for every assignment.
 3. multi-scale coloured ICP (open3d registration_colored_icp) from the RANSAC pose on the denser
    clouds; point-to-plane ICP where coloured ICP finds no correspondences. Skipped when the
    RANSAC pose overlaps the memory by less than icp_min_overlap (a wrong assignment).
@@ -64,6 +67,12 @@ class RegistrationConfig:
     #                               success on the release scenes started from >= 0.217)
     fitness_distance: float = 0.03  # metres: overlap threshold of the final score
     threads: int | None = 1  # open3d's OpenMP threads (see set_open3d_threads); None = as is
+    # OpenMP threads of the per-point loops of normals and FPFH, at most the CPUs
+    # this process may use: each point's result is computed alone, so they are the same to the
+    # bit on any count (RANSAC and ICP stay on `threads`); see feature_loops
+    feature_threads: int = 2
+    match_per_pair: bool = True  # False: match over the stacked pair-coded features (the
+    #                              former path: the same matches, searched per assignment)
 
     def __post_init__(self):
         from simgen.errors import UserError
@@ -74,6 +83,9 @@ class RegistrationConfig:
             raise UserError("registration voxel sizes must be > 0")
         if self.threads is not None and self.threads < 1:
             raise UserError(f"registration threads must be >= 1, got {self.threads}")
+        if self.feature_threads < 1:
+            raise UserError(f"registration feature_threads must be >= 1, got "
+                            f"{self.feature_threads}")
 
 
 def set_open3d_threads(n: int) -> bool:
@@ -143,6 +155,31 @@ def open3d_threads(threads: int | None):
         yield
 
 
+@contextmanager
+def feature_loops(cfg: RegistrationConfig):
+    """Run open3d's per-point loops inside the block (normals, FPFH) on
+    cfg.feature_threads OpenMP threads, at most the CPUs this process may use; RANSAC and ICP
+    get cfg.threads back afterwards. With cfg.threads None, nothing is changed.
+
+    Their results are the same to the bit on any thread count (each point is computed alone).
+    Two threads help where the second CPU is idle. simgen localize runs OpenBLAS and OpenCV on
+    one thread, so during a query it is idle, and the release scenes' feature time fell by about
+    a third. On a 2-core machine that is busy with something else, two threads are slower than
+    one (docs/localization.md)."""
+    if cfg.threads is None:
+        yield
+        return
+    from simgen.scene_files import available_cpus
+
+    n = max(1, min(cfg.feature_threads, available_cpus()))
+    with _omp_variable(n):
+        set_open3d_threads(n)
+        try:
+            yield
+        finally:
+            set_open3d_threads(cfg.threads)
+
+
 @dataclass(frozen=True, eq=False)
 class PreparedObject:
     """An object cloud ready for registration: sparse (features) and dense (ICP) levels."""
@@ -209,23 +246,22 @@ def prepare_object(points: np.ndarray, colors: np.ndarray, cfg: RegistrationConf
     only (all that coarse_align needs); densify adds the others before refine."""
     import open3d as o3d
 
-    if cfg.threads is not None:
-        set_open3d_threads(cfg.threads)
     v = cfg.feature_voxel
-    sparse, sparse_colors = voxel_down(points, colors, v)
-    normals = _normals(sparse, cfg.normal_radius_factor * v, viewpoint)
-    pcd = _cloud(sparse, normals)
-    fpfh = o3d.pipelines.registration.compute_fpfh_feature(
-        pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.fpfh_radius_factor * v,
-                                                  max_nn=cfg.fpfh_max_nn))
-    levels = []
-    for k, lv in enumerate(cfg.icp_voxels):
-        if lv == v:  # the feature level itself (the default coarse ICP level): the same cloud
-            levels.append((sparse, sparse_colors, normals))
-        elif dense or k == 0:
-            levels.append(_icp_level(points, colors, lv, cfg, viewpoint))
-        else:
-            levels.append(None)
+    with feature_loops(cfg):
+        sparse, sparse_colors = voxel_down(points, colors, v)
+        normals = _normals(sparse, cfg.normal_radius_factor * v, viewpoint)
+        pcd = _cloud(sparse, normals)
+        fpfh = o3d.pipelines.registration.compute_fpfh_feature(
+            pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.fpfh_radius_factor * v,
+                                                      max_nn=cfg.fpfh_max_nn))
+        levels = []
+        for k, lv in enumerate(cfg.icp_voxels):
+            if lv == v:  # the feature level itself (the default coarse ICP level): the same
+                levels.append((sparse, sparse_colors, normals))
+            elif dense or k == 0:
+                levels.append(_icp_level(points, colors, lv, cfg, viewpoint))
+            else:
+                levels.append(None)
     return PreparedObject(sparse, normals, np.asarray(fpfh.data).T.copy(), tuple(levels))
 
 
@@ -235,10 +271,9 @@ def densify(obj: PreparedObject, points: np.ndarray, colors: np.ndarray,
     same object prepare_object(dense=True) returns."""
     if obj.dense:
         return obj
-    if cfg.threads is not None:
-        set_open3d_threads(cfg.threads)
-    levels = tuple(lv if lv is not None else _icp_level(points, colors, voxel, cfg, viewpoint)
-                   for lv, voxel in zip(obj.levels, cfg.icp_voxels, strict=True))
+    with feature_loops(cfg):
+        levels = tuple(lv if lv is not None else _icp_level(points, colors, voxel, cfg, viewpoint)
+                       for lv, voxel in zip(obj.levels, cfg.icp_voxels, strict=True))
     return replace(obj, levels=levels)
 
 
@@ -258,14 +293,74 @@ def _stack_features(objs: list[PreparedObject]):
     return pcd, f
 
 
+def _pair_code_width(n_pairs: int) -> int:
+    """Zero columns that make a pair's own feature distances the stacked search's, bit for bit.
+
+    nanoflann (open3d's KD-tree) sums squared differences four dimensions at a time. In the
+    stacked search, the last FPFH dimension (32) is summed in a group with the pair code's
+    first dimensions, whose differences are 0 within a pair; padding each pair's features with
+    min(n_pairs, 3) zero columns makes the same groups, so every distance, and so every nearest
+    feature, is the same (unless two features are exactly equally near)."""
+    return min(n_pairs, 3)
+
+
+def _features(fpfh: np.ndarray, zero_columns: int):
+    import open3d as o3d
+
+    f = o3d.pipelines.registration.Feature()
+    data = np.zeros((fpfh.shape[1] + zero_columns, len(fpfh)))
+    data[:fpfh.shape[1]] = fpfh.T
+    f.data = data
+    return f
+
+
+class PairMatches:
+    """Nearest-feature matches of (detection, memory object) pairs, each pair searched once:
+    for every detected point, the index of the memory point with the nearest FPFH feature.
+    The assignments of one query share most of their pairs, so one PairMatches per query
+    (eval.localizer) searches a pair once instead of once per assignment. Keyed by the objects'
+    feature arrays, which it keeps alive."""
+
+    def __init__(self):
+        self._found: dict[tuple, tuple] = {}
+
+    def get(self, detected: PreparedObject, memory: PreparedObject, n_pairs: int) -> np.ndarray:
+        import open3d as o3d
+
+        width = _pair_code_width(n_pairs)
+        key = (id(detected.fpfh), id(memory.fpfh), width)
+        if key not in self._found:
+            # on cfg.threads: a pair's search is short, and on two threads the query was slower
+            found = o3d.pipelines.registration.correspondences_from_features(
+                _features(detected.fpfh, width), _features(memory.fpfh, width), False)
+            nearest = np.asarray(found)[:, 1].copy()
+            self._found[key] = (detected.fpfh, memory.fpfh, nearest)
+        return self._found[key][2]
+
+
+def stacked_matches(detected: list[PreparedObject], memory: list[PreparedObject],
+                    matches: PairMatches) -> np.ndarray:
+    """(n, 2) int32 matches (detected point, memory point) of the clouds stacked pair by pair,
+    in detected point order: the correspondences open3d's feature matching finds over the
+    stacked pair-coded features (_stack_features)."""
+    rows, src0, dst0 = [], 0, 0
+    for det, mem in zip(detected, memory, strict=True):
+        nearest = matches.get(det, mem, len(detected))
+        rows.append(np.stack([np.arange(src0, src0 + len(nearest)), dst0 + nearest], axis=1))
+        src0 += len(det.points)
+        dst0 += len(mem.points)
+    return np.concatenate(rows).astype(np.int32)
+
+
 def _level(objs: list[PreparedObject], k: int):
     return _cloud(np.concatenate([o.levels[k][0] for o in objs]),
                   np.concatenate([o.levels[k][2] for o in objs]),
                   np.concatenate([o.levels[k][1] for o in objs]))
 
 
-def _ransac(src, dst, src_f, dst_f, dist: float, cfg: RegistrationConfig, seed: int):
-    """Feature-matching RANSAC with an adaptive iteration count.
+def _ransac(src, ransac_call, dist: float, cfg: RegistrationConfig, seed: int):
+    """RANSAC with an adaptive iteration count; ransac_call(criteria) runs open3d's RANSAC on
+    the stacked clouds, from their matches or their features.
 
     open3d 0.19 runs (nearly) all max_iteration iterations whatever the confidence, which costs
     ~1 s per call at 100k. So we run it in stages, starting at ransac_first_iterations, and stop
@@ -285,8 +380,6 @@ def _ransac(src, dst, src_f, dst_f, dist: float, cfg: RegistrationConfig, seed: 
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    checkers = [reg.CorrespondenceCheckerBasedOnEdgeLength(cfg.ransac_edge_length),
-                reg.CorrespondenceCheckerBasedOnDistance(dist)]
     best, done, stage = None, 0, 0
     iters = min(cfg.ransac_first_iterations, cfg.ransac_max_iterations)
     while True:
@@ -294,10 +387,7 @@ def _ransac(src, dst, src_f, dst_f, dist: float, cfg: RegistrationConfig, seed: 
         # call is the only way to make a run reproducible (a shared generator is not
         # thread-safe either, so do not register in parallel threads).
         o3d.utility.random.seed(int(seed) * 1009 + stage)
-        res = reg.registration_ransac_based_on_feature_matching(
-            src, dst, src_f, dst_f, cfg.mutual_filter, dist,
-            reg.TransformationEstimationPointToPoint(False), 3, checkers,
-            reg.RANSACConvergenceCriteria(iters, cfg.ransac_confidence))
+        res = ransac_call(reg.RANSACConvergenceCriteria(iters, cfg.ransac_confidence))
         if best is None or (res.fitness, -res.inlier_rmse) > (best.fitness, -best.inlier_rmse):
             best = res
         done += iters
@@ -332,22 +422,49 @@ def _check_pairs(detected, memory, dense: bool = False) -> None:
                          "dense=False")
 
 
+def _ransac_call(detected: list[PreparedObject], memory: list[PreparedObject],
+                 cfg: RegistrationConfig, dist: float, matches: PairMatches | None):
+    """(source cloud, ransac_call) for _ransac: from the pairs' own matches by default, from
+    the stacked pair-coded features with mutual_filter or match_per_pair false."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    checkers = [reg.CorrespondenceCheckerBasedOnEdgeLength(cfg.ransac_edge_length),
+                reg.CorrespondenceCheckerBasedOnDistance(dist)]
+    estimation = reg.TransformationEstimationPointToPoint(False)
+    if cfg.mutual_filter or not cfg.match_per_pair:  # mutual: its fallback is global
+        src, src_f = _stack_features(detected)
+        dst, dst_f = _stack_features(memory)
+        return src, lambda criteria: reg.registration_ransac_based_on_feature_matching(
+            src, dst, src_f, dst_f, cfg.mutual_filter, dist, estimation, 3, checkers, criteria)
+    src = _cloud(np.concatenate([o.points for o in detected]),
+                 np.concatenate([o.normals for o in detected]))
+    dst = _cloud(np.concatenate([o.points for o in memory]),
+                 np.concatenate([o.normals for o in memory]))
+    found = o3d.utility.Vector2iVector(
+        stacked_matches(detected, memory, matches or PairMatches()))
+    return src, lambda criteria: reg.registration_ransac_based_on_correspondence(
+        src, dst, found, dist, estimation, 3, checkers, criteria)
+
+
 def coarse_align(detected: list[PreparedObject], memory: list[PreparedObject],
                  cfg: RegistrationConfig = RegistrationConfig(), seed: int = 0,
-                 init: np.ndarray | None = None) -> CoarseResult:
-    """Step 2 of the module doc: RANSAC on pair-coded FPFH features, and the overlap of its pose
-    at the coarse ICP level (a cheap score to decide which candidates deserve ICP)."""
+                 init: np.ndarray | None = None,
+                 matches: PairMatches | None = None) -> CoarseResult:
+    """Step 2 of the module doc: RANSAC on the pairs' nearest-feature matches, and the overlap
+    of its pose at the coarse ICP level (a cheap score to decide which candidates deserve ICP).
+    matches: the query's PairMatches, shared by its assignments (None: searched here)."""
     import open3d as o3d
 
     t0 = time.perf_counter()
     _check_pairs(detected, memory)
     if cfg.threads is not None:
         set_open3d_threads(cfg.threads)
-    src, src_f = _stack_features(detected)
+    num_points = sum(len(o.points) for o in detected)
     if init is None:
-        dst, dst_f = _stack_features(memory)
         dist = cfg.ransac_distance_factor * cfg.feature_voxel
-        ransac = _ransac(src, dst, src_f, dst_f, dist, cfg, seed)
+        src, call = _ransac_call(detected, memory, cfg, dist, matches)
+        ransac = _ransac(src, call, dist, cfg, seed)
         transform = np.asarray(ransac.transformation).copy()
         ransac_fitness = float(ransac.fitness)
     else:
@@ -356,7 +473,7 @@ def coarse_align(detected: list[PreparedObject], memory: list[PreparedObject],
     overlap = o3d.pipelines.registration.evaluate_registration(
         _level(detected, 0), _level(memory, 0), cfg.icp_distance_factor * cfg.icp_voxels[0],
         transform).fitness
-    return CoarseResult(transform, ransac_fitness, float(overlap), len(src.points),
+    return CoarseResult(transform, ransac_fitness, float(overlap), num_points,
                         time.perf_counter() - t0)
 
 

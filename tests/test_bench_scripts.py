@@ -577,6 +577,8 @@ def test_render_bench_interleaves_and_times_one_renderer_alone(tmp_path, monkeyp
     (["--setting", "a=icp_min_overlap:x", "--setting", "b"], "icp_min_overlap = 'x' is not a float"),
     (["--setting", "a=icp_min_overlap:nan", "--setting", "b"], "icp_min_overlap = 'nan' is not finite"),
     (["--setting", "a=threads:0", "--setting", "b"], "registration threads must be >= 1"),
+    (["--setting", "a=match_per_pair:maybe", "--setting", "b"],
+     "match_per_pair = 'maybe' is not true or false"),
     (["--setting", "a"], "at least two differently named settings"),
     (["--name", "../x"], "--name: '../x' is not a file stem"),
     (["--scenes", "no/such/scene"], "--scenes: no/such/scene is not a built scene"),
@@ -598,15 +600,17 @@ def test_localize_settings_compares_query_by_query(tmp_path, monkeypatch, capsys
     scene = write_box_dataset(tmp_path / "scene", frames=12,
                               camera=CameraModel.from_fov(160, 120, 70.0))
     argv = ["--scenes", str(scene), "--embedders", "oracle", "--setting", "a",
-            "--setting", "b", "--setting", "c=icp_min_overlap:1.01", "--quiet"]
+            "--setting", "b=match_per_pair:false,feature_threads:1",
+            "--setting", "c=icp_min_overlap:1.01", "--quiet"]
     assert module.main(argv) == 0
     doc = __import__("json").loads((tmp_path / "results" / "localize_settings.json").read_text())
     rows = {(r["protocol"], r["setting"]): r for r in doc["rows"]}
+    assert doc["settings"]["b"] == {"match_per_pair": False, "feature_threads": 1}
     assert {p for p, _ in rows} == {"same", "cross"}
     for proto in ("same", "cross"):
         a, b, c = (rows[(proto, s)] for s in "abc")
         assert a["queries"] == b["queries"] == c["queries"] == 2
-        assert a["same_pose"] == b["same_pose"] == 2  # the same settings: the same poses
+        assert a["same_pose"] == b["same_pose"] == 2  # the same matches: the same poses
         assert c["icp_median_s"] < a["icp_median_s"]  # an overlap no pose reaches: no ICP
         assert c["same_pose"] == 0  # so the RANSAC poses stay unrefined
     order = [r["setting"] for r in doc["records"] if r["protocol"] == "same"]

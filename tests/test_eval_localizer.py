@@ -392,6 +392,28 @@ def test_localize_is_deterministic(scene):
     assert a.num_correct_pairs == right and a.num_pairs == len(a.candidate.detections)
 
 
+def test_a_query_searches_each_pair_once(scene, monkeypatch):
+    # The random embedder's assignments share pairs: each (detection, memory object) pair is
+    # matched once per query, and the result is that of the former stacked search here.
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    real, searched = reg.correspondences_from_features, []
+    monkeypatch.setattr(reg, "correspondences_from_features",
+                        lambda *a: searched.append(1) or real(*a))
+    _, map_obs, _, query = scene
+    mem = _memory(map_obs, "random")
+    emb = make_embedder("random").embed(query)
+    cfg = LocalizerConfig(k_best=3)
+    res = localize(query, emb, mem, cfg, seed=5)
+    pairs = {(d, m) for t in res.tried for d, m in zip(t["detections"], t["memory"], strict=True)}
+    assert res.num_registered == 3 and len(searched) == len(pairs)
+    assert len(pairs) < sum(len(t["detections"]) for t in res.tried)  # shared pairs
+    stacked = dataclasses.replace(cfg, registration=RegistrationConfig(match_per_pair=False))
+    former = localize(query, emb, mem, stacked, seed=5)
+    assert np.array_equal(res.pose, former.pose) and res.fitness == former.fitness
+
+
 # ---------------------------------------------------------------- time split
 
 

@@ -1,5 +1,8 @@
 """Registration features: the coarse ICP level reuses the feature level's cloud exactly."""
 
+import itertools
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -117,21 +120,21 @@ def test_ransac_runs_one_stage_of_ten_thousand_iterations_by_default(monkeypatch
     from eval.registration import coarse_align
 
     reg = o3d.pipelines.registration
-    real = reg.registration_ransac_based_on_feature_matching
     asked = []
+    for name in ("registration_ransac_based_on_correspondence",
+                 "registration_ransac_based_on_feature_matching"):
+        def recording(*args, real=getattr(reg, name)):
+            asked.append(args[-1].max_iteration)
+            return real(*args)
 
-    def recording(*args):
-        asked.append(args[-1].max_iteration)
-        return real(*args)
-
-    monkeypatch.setattr(reg, "registration_ransac_based_on_feature_matching", recording)
+        monkeypatch.setattr(reg, name, recording)
     rng = np.random.default_rng(3)
     points, colors = _box_cloud(rng)
     cfg = RegistrationConfig()
     detected = prepare_object(points, colors, cfg, viewpoint=np.zeros(3), dense=False)
     box = prepare_object(points, colors, cfg)
     noise = prepare_object(rng.random((3000, 3)) * 2.0, colors[:3000], cfg)  # no box at all
-    for memory in (box, noise):
+    for memory, per_pair in itertools.product((box, noise), (True, False)):
         asked.clear()
-        coarse_align([detected], [memory], cfg, seed=1)
+        coarse_align([detected], [memory], replace(cfg, match_per_pair=per_pair), seed=1)
         assert asked == [10_000]
