@@ -288,9 +288,13 @@ def _stack_features(objs: list[PreparedObject]):
         feats.append(np.concatenate([o.fpfh, onehot], axis=1))
     f = o3d.pipelines.registration.Feature()
     f.data = np.concatenate(feats).T.astype(np.float64)
-    pcd = _cloud(np.concatenate([o.points for o in objs]),
-                 np.concatenate([o.normals for o in objs]))
-    return pcd, f
+    return _stacked_cloud(objs), f
+
+
+def _stacked_cloud(objs: list[PreparedObject]):
+    """The objects' feature-level points and normals, one cloud, pair by pair."""
+    return _cloud(np.concatenate([o.points for o in objs]),
+                  np.concatenate([o.normals for o in objs]))
 
 
 def _pair_code_width(n_pairs: int) -> int:
@@ -358,7 +362,7 @@ def _level(objs: list[PreparedObject], k: int):
                   np.concatenate([o.levels[k][1] for o in objs]))
 
 
-def _ransac(src, ransac_call, dist: float, cfg: RegistrationConfig, seed: int):
+def _ransac(src, ransac_call, cfg: RegistrationConfig, seed: int):
     """RANSAC with an adaptive iteration count; ransac_call(criteria) runs open3d's RANSAC on
     the stacked clouds, from their matches or their features.
 
@@ -437,12 +441,9 @@ def _ransac_call(detected: list[PreparedObject], memory: list[PreparedObject],
         dst, dst_f = _stack_features(memory)
         return src, lambda criteria: reg.registration_ransac_based_on_feature_matching(
             src, dst, src_f, dst_f, cfg.mutual_filter, dist, estimation, 3, checkers, criteria)
-    src = _cloud(np.concatenate([o.points for o in detected]),
-                 np.concatenate([o.normals for o in detected]))
-    dst = _cloud(np.concatenate([o.points for o in memory]),
-                 np.concatenate([o.normals for o in memory]))
-    found = o3d.utility.Vector2iVector(
-        stacked_matches(detected, memory, matches or PairMatches()))
+    src, dst = _stacked_cloud(detected), _stacked_cloud(memory)
+    found = o3d.utility.Vector2iVector(stacked_matches(
+        detected, memory, matches if matches is not None else PairMatches()))
     return src, lambda criteria: reg.registration_ransac_based_on_correspondence(
         src, dst, found, dist, estimation, 3, checkers, criteria)
 
@@ -464,7 +465,7 @@ def coarse_align(detected: list[PreparedObject], memory: list[PreparedObject],
     if init is None:
         dist = cfg.ransac_distance_factor * cfg.feature_voxel
         src, call = _ransac_call(detected, memory, cfg, dist, matches)
-        ransac = _ransac(src, call, dist, cfg, seed)
+        ransac = _ransac(src, call, cfg, seed)
         transform = np.asarray(ransac.transformation).copy()
         ransac_fitness = float(ransac.fitness)
     else:
