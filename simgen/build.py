@@ -278,14 +278,18 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
             sensor, scene["seed"], seq_index, camera.k, frame_time(scene["sequences"][seq_index], 1))
         if stream is not None:
             stream.resume_from(records[-1] if records else None, str(folder / "frames.jsonl"))
-        renderer = make_renderer(scene, camera) if renderers is None else \
-            renderers.get(scene, camera)
-        queued = ThreadedFrameWriter(writer, steps)
-        try:
-            # ideal: the renderer's one OpenCV call a frame (RGBA -> RGB) on this thread. On
-            # two, OpenCV's worker spin-waits after each at normal priority beside the nice-19
-            # writer threads: 2% of a default build's CPU; on one the call takes 0.02 ms more.
-            with opencv_threads(1) if stream is None else nullcontext():
+        # ideal: the renderer's own small calls on this thread, OpenBLAS's (the meshes' placement
+        # at set-up, a frame's camera matrices) and OpenCV's (one RGBA -> RGB a frame). On two,
+        # each library's worker spin-waits after every call at normal priority beside the
+        # nice-19 writer threads and the scene-files process: OpenCV's was 2% of a default
+        # build's CPU, numpy's and scipy's OpenBLAS 1.5% (perf); on one the calls take a few
+        # microseconds more.
+        with single_thread_blas() if stream is None else nullcontext(), \
+                opencv_threads(1) if stream is None else nullcontext():
+            renderer = make_renderer(scene, camera) if renderers is None else \
+                renderers.get(scene, camera)
+            queued = ThreadedFrameWriter(writer, steps)
+            try:
                 bar = tqdm(todo, desc=folder.name, unit="frame", position=position, leave=True,
                            disable=not progress, initial=done, total=len(poses))
                 for i in bar:
@@ -304,12 +308,12 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
                     queued.write_frame(i, frame_time(scene["sequences"][seq_index], i), rgb,
                                        depth, frame.instance, poses[i], info,
                                        depth_gt=None if stream is None else frame.depth)
-            queued.close()
-        finally:
-            queued.abort()  # nothing left to do after close
-            writer.close()
-            if renderers is None:
-                renderer.close()
+                queued.close()
+            finally:
+                queued.abort()  # nothing left to do after close
+                writer.close()
+                if renderers is None:
+                    renderer.close()
     writer.finish(limit=len(poses))
     (folder / COMPLETE_MARKER).write_text("")
     if timings is not None:
