@@ -60,6 +60,10 @@ class LocalizeOptions:
     k_best: int | None = option(None, range=(1, 1000), flag="--k-best",
                                 help="None: the localizer's default")
     top_m: int | None = option(None, range=(1, 1000), flag="--top-m")
+    # OpenMP threads of registration's normal and FPFH loops; the features, and so the figures,
+    # are the same on any count (eval.registration.feature_loops): only the speed changes
+    feature_threads: int | None = option(None, range=(1, 64), flag="--feature-threads",
+                                         help="None: the localizer's default")
     te_threshold: float = option(0.6, range=(1e-6, 1000.0), flag="--te-threshold",
                                  help="success: TE below this, metres")
     re_threshold: float = option(0.3, range=(1e-6, math.pi), flag="--re-threshold",
@@ -139,6 +143,11 @@ def add_localize_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--top-m", type=int, default=d.top_m,
                    help=f"memory candidates kept per detection, {_bounds('top_m')} "
                         f"(default: the localizer's, {loc.top_m})")
+    p.add_argument("--feature-threads", type=int, default=d.feature_threads,
+                   help=f"threads of the normal and FPFH loops, {_bounds('feature_threads')}, at "
+                        "most the CPUs (default: the localizer's, "
+                        f"{loc.registration.feature_threads}; 1 where something else keeps the "
+                        "other cores busy); the poses are the same on any count")
     p.add_argument("--te-threshold", type=float, default=d.te_threshold,
                    help="success: translation error below this, metres, "
                         f"{_bounds('te_threshold')} (default {d.te_threshold})")
@@ -263,6 +272,7 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     from eval.memory import MemoryConfig, build_memory
     from eval.perception import PerceptionNoise
     from eval.pose_metrics import plot_error_cdf
+    from eval.registration import RegistrationConfig
     from simgen.dataset import open_scene
     from simgen.threads import opencv_threads, single_thread_blas
 
@@ -278,6 +288,8 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
 
     kwargs = {k: v for k, v in (("k_best", options.k_best), ("top_m", options.top_m))
               if v is not None}
+    if options.feature_threads is not None:
+        kwargs["registration"] = RegistrationConfig(feature_threads=options.feature_threads)
     cfg = LocalizerConfig(min_pixels=options.min_pixels,
                           memory=MemoryConfig(every=options.map_every, offset=options.map_offset,
                                               min_pixels=options.min_pixels,

@@ -349,6 +349,10 @@ def test_suite_digest_covers_what_makes_the_figures():
     assert parse_suite({**data, "fault": "fx_scale=1.3"}, "t").digest() != digest
     fewer = {**data, "scenes": {**data["scenes"], "frames": 30}}
     assert parse_suite(fewer, "t").digest() != digest
+    # the localizer's feature threads change no figure (the features are the same on any count)
+    one = {**data, "localize": {**data["localize"], "feature_threads": 1}}
+    assert parse_suite(one, "t").localize.feature_threads == 1
+    assert parse_suite(one, "t").digest() == digest
 
 
 # ---------------------------------------------------------------------------- the stage cache

@@ -55,6 +55,20 @@ def test_localize_writes_results_table_and_plot(boxds, tmp_path, capsys):
         run_localize(_args(*argv))
 
 
+def test_feature_threads_reach_the_localizer_and_leave_the_poses_as_they_are(boxds, tmp_path):
+    argv = [boxds, "--embedder", "random", "--map-every", "4", "--query-every", "8",
+            "--query-offset", "2", "--k-best", "2", "--quiet"]
+    docs = {}
+    for threads in (None, 1):
+        flag = [] if threads is None else ["--feature-threads", threads]
+        assert run_localize(_args(*argv, *flag, "--out", tmp_path / f"t{threads}")) == 0
+        docs[threads] = json.loads((tmp_path / f"t{threads}" / "results.json").read_text())
+    registration = {t: d["config"]["localizer"]["registration"] for t, d in docs.items()}
+    assert registration[None]["feature_threads"] == 2 and registration[1]["feature_threads"] == 1
+    assert [(q["te"], q["re"]) for q in docs[None]["queries"]] == \
+        [(q["te"], q["re"]) for q in docs[1]["queries"]]
+
+
 def test_localize_errors(boxds, tmp_path):
     out = ["--out", tmp_path / "o", "--quiet"]
     with pytest.raises(UserError, match="unknown embedder 'sift'"):
@@ -71,6 +85,8 @@ def test_localize_errors(boxds, tmp_path):
         run_localize(_args(boxds, "--embedder", "oracle", "--re-threshold", "nan", *out))
     with pytest.raises(UserError, match=r"--seed: -1 is outside \[0, 4294967295\]"):
         run_localize(_args(boxds, "--embedder", "oracle", "--seed", "-1", *out))
+    with pytest.raises(UserError, match=r"--feature-threads: 0 is outside \[1, 64\]"):
+        run_localize(_args(boxds, "--embedder", "oracle", "--feature-threads", "0", *out))
     with pytest.raises(UserError, match=r"--embedder: unknown embedder 'sift' \(known: oracle, "):
         run_localize(_args(boxds, "--embedder", "oracle", "sift", *out))
     with pytest.raises(UserError, match="bad --noise item"):
@@ -140,5 +156,7 @@ def test_localize_help_states_every_range_and_default():
     loc = LocalizerConfig()
     assert f"(default: the localizer's, {loc.k_best})" in helps["--k-best"]
     assert f"(default: the localizer's, {loc.top_m})" in helps["--top-m"]
+    assert f"(default: the localizer's, {loc.registration.feature_threads};" in \
+        helps["--feature-threads"]
     assert "1 to 1000000 (default 30)" in helps["--map-every"]
     assert "0 to 4294967295 (default 0)" in helps["--seed"]
