@@ -93,7 +93,7 @@ def compare_settings(scene: Path, embedders: list[str], settings: dict[str, dict
     from eval.pose_metrics import is_success, query_errors
     from eval.registration import RegistrationConfig
     from simgen.dataset import open_scene
-    from simgen.threads import opencv_threads, single_thread_blas
+    from simgen.threads import one_library_thread
 
     thresholds = LocalizeOptions().thresholds()
     ds = open_scene(scene)
@@ -104,7 +104,7 @@ def compare_settings(scene: Path, embedders: list[str], settings: dict[str, dict
     map_obs = {f: frame_objects(map_seq, f, world=True, seed=0, min_pixels=200)
                for f in _frames(len(map_seq), PROTOCOL["map_every"], 0)}
     records = []
-    with single_thread_blas(), opencv_threads(1):
+    with one_library_thread():
         for spec in embedders:
             emb = make_embedder(spec, seed=0)
             memory = build_memory(map_seq, emb, memory_cfg, observations=map_obs)

@@ -48,9 +48,9 @@ from simgen.config import parse_size  # noqa: E402
 from simgen.geometry import CV_TO_GL  # noqa: E402
 from simgen.light import frame_lighting  # noqa: E402
 from simgen.render import _coloured_mesh, instance_mesh, room_structure_mesh  # noqa: E402
-from simgen.scene_files import available_cpus  # noqa: E402
 from simgen.sensors import list_sensors  # noqa: E402
 from simgen.sensors.stream import SensorStream, sensor_of_scene  # noqa: E402
+from simgen.threads import available_cpus  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import pybullet_scenes  # noqa: E402

@@ -63,7 +63,7 @@ class LocalizeOptions:
     # OpenMP threads of registration's normal and FPFH loops; the features, and so the figures,
     # are the same on any count (eval.registration.feature_loops): only the speed changes
     feature_threads: int | None = option(None, range=(1, 64), flag="--feature-threads",
-                                         help="None: the localizer's default")
+                                         help="None: the localizer's default", speed_only=True)
     te_threshold: float = option(0.6, range=(1e-6, 1000.0), flag="--te-threshold",
                                  help="success: TE below this, metres")
     re_threshold: float = option(0.3, range=(1e-6, math.pi), flag="--re-threshold",
@@ -274,7 +274,7 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     from eval.pose_metrics import plot_error_cdf
     from eval.registration import RegistrationConfig
     from simgen.dataset import open_scene
-    from simgen.threads import opencv_threads, single_thread_blas
+    from simgen.threads import one_library_thread
 
     out = Path(out)
     check_out(out, overwrite)
@@ -326,7 +326,7 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     # A query's matrix products and OpenCV calls are small: on two threads each library's
     # second thread spin-waits after every call, keeping the other core busy. Same poses to
     # the bit and about a third less CPU a query (docs/localization.md).
-    with single_thread_blas(), opencv_threads(1):
+    with one_library_thread():
         for spec, emb in zip(options.embedders, embedders, strict=True):
             for proto, map_seq, query_seq, m_frames, q_frames in jobs:
                 mseq = seqs[map_seq]

@@ -169,7 +169,7 @@ def feature_loops(cfg: RegistrationConfig):
     if cfg.threads is None:
         yield
         return
-    from simgen.scene_files import available_cpus
+    from simgen.threads import available_cpus
 
     n = max(1, min(cfg.feature_threads, available_cpus()))
     with _omp_variable(n):

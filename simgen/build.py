@@ -24,7 +24,7 @@ from simgen.dataset import FRAME_RATE_HZ, CameraModel, SequenceWriter, frame_tim
 from simgen.errors import UserError
 from simgen.limits import BUILD_LIMITS
 from simgen.scene import FloorPlan, Instance, instances_from_dict, plan_from_dict
-from simgen.threads import opencv_threads, single_thread_blas
+from simgen.threads import available_cpus, one_library_thread, single_thread_blas
 
 STAGES = ("layout", "furnish", "light", "trajectory", "lighting")
 FRAME_STEPS = ("render", "sensor", "encode", "write", "wait")  # per-frame seconds, summed
@@ -284,8 +284,7 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
         # nice-19 writer threads and the scene-files process: OpenCV's was 2% of a default
         # build's CPU, numpy's and scipy's OpenBLAS 1.5% (perf); on one the calls take a few
         # microseconds more.
-        with single_thread_blas() if stream is None else nullcontext(), \
-                opencv_threads(1) if stream is None else nullcontext():
+        with one_library_thread() if stream is None else nullcontext():
             renderer = make_renderer(scene, camera) if renderers is None else \
                 renderers.get(scene, camera)
             queued = ThreadedFrameWriter(writer, steps)
@@ -589,7 +588,7 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
     """Generate the scene and render its sequences into `out`. `second_process`: make scene.glb
     and preview.png in a second process beside the frames (simgen.scene_files; by default when
     this process may use two CPUs or more); the files are the same either way."""
-    from simgen.scene_files import SceneFiles, available_cpus, wants_second_process
+    from simgen.scene_files import SceneFiles, wants_second_process
 
     out = Path(out)
     validate_options(options)

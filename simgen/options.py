@@ -29,7 +29,9 @@ Field metadata (via `option(...)` or `dataclasses.field(metadata=...)`):
   what they are in messages (`unknown room type 'dungeon' (known: ...)`);
 - `length=(lo, hi)`: how many elements a variable-length tuple or a dict may have;
 - `flag`: the command-line flag that sets the field, used in messages when `flags=True`;
-- `help`: one line for `--help` and for docs.
+- `help`: one line for `--help` and for docs;
+- `speed_only=True`: the field changes how fast results come, never the results (thread counts),
+  so what identifies results (a bench suite's digest) leaves it out.
 
 Errors raise `simgen.errors.UserError` with one line naming where the value came from, the dotted
 TOML path (`trajectory.look_period`) or the flag (`--frames`), and what is allowed:
@@ -69,10 +71,12 @@ class OptionError(UserError):
 def option(default: Any = _MISSING, *, range: tuple[float, float] | None = None,  # noqa: A002
            choices: tuple[str, ...] | Callable[[], Any] | None = None,
            kind: str | None = None, length: tuple[int, int] | None = None,
-           flag: str | None = None, help: str | None = None) -> Any:  # noqa: A002
+           flag: str | None = None, help: str | None = None,  # noqa: A002
+           speed_only: bool = False) -> Any:
     """A dataclass field with its validation rules (see the module docstring)."""
     metadata = {k: v for k, v in (("range", range), ("choices", choices), ("kind", kind),
-                                   ("length", length), ("flag", flag), ("help", help))
+                                   ("length", length), ("flag", flag), ("help", help),
+                                   ("speed_only", speed_only or None))
                 if v is not None}
     if isinstance(default, list | dict | set):
         raise TypeError("use a tuple (or default_factory) for a mutable default")

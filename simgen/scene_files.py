@@ -65,14 +65,6 @@ def wants_second_process(cpus: int, frames: int, width: int, height: int) -> boo
     return cpus >= 2 and frames * width * height >= SECOND_PROCESS_MIN_PIXELS
 
 
-def available_cpus() -> int:
-    """The CPUs this process may run on (its affinity mask where the platform has one)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:
-        return os.cpu_count() or 1
-
-
 _FRAMES_READY = None  # in the second process: (the frames are on disk, the build gave up)
 
 

@@ -8,7 +8,8 @@ busy, and on a 2-core machine that core is the one the rest of the work needs.""
 
 from __future__ import annotations
 
-from contextlib import contextmanager
+import os
+from contextlib import ExitStack, contextmanager
 
 
 def single_thread_blas():
@@ -29,3 +30,21 @@ def opencv_threads(n: int):
         yield
     finally:
         cv2.setNumThreads(before)
+
+
+@contextmanager
+def one_library_thread():
+    """OpenBLAS and OpenCV both on one thread inside (single_thread_blas, opencv_threads(1)):
+    for work made of many small calls to both."""
+    with ExitStack() as stack:
+        stack.enter_context(single_thread_blas())
+        stack.enter_context(opencv_threads(1))
+        yield
+
+
+def available_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask where the platform has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1

@@ -120,9 +120,9 @@ def _omp_max_threads() -> int:
 @pytest.mark.parametrize("cpus, expected", [(1, "1"), (2, "2"), (8, "2")])
 def test_feature_loops_use_feature_threads_up_to_the_cpus_and_give_them_back(monkeypatch, cpus,
                                                                                expected):
-    import simgen.scene_files
+    import simgen.threads
 
-    monkeypatch.setattr(simgen.scene_files, "available_cpus", lambda: cpus)
+    monkeypatch.setattr(simgen.threads, "available_cpus", lambda: cpus)
     cfg = RegistrationConfig()
     with open3d_threads(cfg.threads):
         with feature_loops(cfg):
@@ -136,9 +136,9 @@ def test_feature_loops_use_feature_threads_up_to_the_cpus_and_give_them_back(mon
 
 
 def test_features_are_the_same_to_the_bit_on_one_or_two_threads(monkeypatch):
-    import simgen.scene_files
+    import simgen.threads
 
-    monkeypatch.setattr(simgen.scene_files, "available_cpus", lambda: 2)
+    monkeypatch.setattr(simgen.threads, "available_cpus", lambda: 2)
     points, colors = _object(np.random.default_rng(4), 6000, np.zeros(3))
     one, two = (prepare_object(points, colors, RegistrationConfig(feature_threads=n),
                                viewpoint=np.zeros(3)) for n in (1, 2))

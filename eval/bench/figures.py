@@ -108,12 +108,15 @@ def read_figure_file(path: Path, suite_name: str, what: str = "baseline") -> Fig
                       simgen_version=doc.get("simgen_version"))
 
 
-def jsonable(obj: object) -> object:
-    """Dataclasses, tuples and paths as JSON values."""
+def jsonable(obj: object, results_only: bool = False) -> object:
+    """Dataclasses, tuples and paths as JSON values; results_only: without the fields that
+    change only the speed (simgen.options' speed_only)."""
     if dataclasses.is_dataclass(obj):
-        return {f.name: jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {f.name: jsonable(getattr(obj, f.name), results_only)
+                for f in dataclasses.fields(obj)
+                if not (results_only and f.metadata.get("speed_only"))}
     if isinstance(obj, tuple | list):
-        return [jsonable(v) for v in obj]
+        return [jsonable(v, results_only) for v in obj]
     if isinstance(obj, Path):
         return str(obj)
     return obj

@@ -261,12 +261,11 @@ class Suite:
         return tuple(sorted(names))
 
     def digest(self) -> str:
-        """Short hash of what determines the figures (not the name, description or tolerances;
-        not the localizer's feature threads either: the features are the same on any count)."""
-        data = {k: v for k, v in jsonable(self).items()
+        """Short hash of what determines the figures (not the name, description or tolerances,
+        nor the options that change only the speed)."""
+        data = {k: v for k, v in jsonable(self, results_only=True).items()
                 if k not in ("name", "description", "tolerance")
                 and not (k == "families" and not v)}  # no families: the digest of before them
-        data["localize"].pop("feature_threads", None)
         return digest_of(data)[:16]
 
 
