@@ -15,6 +15,8 @@ the variants take turns for `rounds` rounds (a shared machine's load hits them a
                        thread each, the next batch built meanwhile (the default now)
   now, unfused AdamW   the same with torch's per-parameter AdamW loop, as before the fused
                        step (dator.train.make_optimizer)
+  now, channels-last   the same with train.channels_last: the convolutions' weights and the
+                       images in NHWC (dator.step.to_memory_format)
   now, bf16 autocast   the same under bf16 autocast, where the CPU has bf16 instructions
 
 Every variant but "unfused AdamW" steps with the fused AdamW of dator.train.make_optimizer.
@@ -60,11 +62,12 @@ class Variant:
         import torch
 
         from dator.model import build_model
+        from dator.step import to_memory_format
         from dator.train import make_optimizer
 
         self.name, self.config, self.threads, self.use_paths = name, config, threads, paths
         self.train_set, self.labels = train_set, labels
-        self.model = build_model(config, num_classes, seed=seed)
+        self.model = to_memory_format(build_model(config, num_classes, seed=seed), config)
         self.model.train()
         self.optimizer = make_optimizer(self.model, config)
         if not fused:  # torch's default step, the one before dator.train's fused one
@@ -130,7 +133,9 @@ def markdown(rows: list[Variant], args, info: dict) -> str:
         "(tests/test_dator_train.py); against 'before' they differ only in the last digits "
         "(the backward is cut at the encoders' outputs, see dator/step.py). Every row but "
         "'unfused AdamW' steps with the fused AdamW (dator.train.make_optimizer); the unfused "
-        "row's losses drift from the fused ones in the last digits after the first step.",
+        "row's losses drift from the fused ones in the last digits after the first step. "
+        "'channels-last' is the same arithmetic in another memory layout (its losses may "
+        "differ in the last digits).",
     ]
     return "\n".join(lines) + "\n"
 
@@ -170,7 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     specs = [("before, 1 thread", config, 1, False, True),
              (f"before, {cores} threads (torch default)", config, cores, False, True),
              ("now, 2 path threads", config, 1, True, True),
-             ("now, 2 path threads, unfused AdamW", config, 1, True, False)]
+             ("now, 2 path threads, unfused AdamW", config, 1, True, False),
+             ("now, 2 path threads, channels-last", config.replace(train={"channels_last": True}),
+              1, True, True)]
     if bf16:
         specs.append(("now, 2 path threads, bf16 autocast",
                       config.replace(train={"bf16": True}), 1, True, True))

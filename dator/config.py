@@ -163,6 +163,8 @@ class TrainConfig:
     # that keeps both paths discriminative on their own). The aux heads are not used at inference.
     path_loss_weight: float = option(0.0, range=(0.0, 1000.0))
     bf16: bool = option(False, help="bf16 autocast for the forward pass")
+    channels_last: bool = option(False, help="channels-last memory format for the "
+                                 "convolutions and their inputs")
 
     @property
     def batch_size(self) -> int:

@@ -43,9 +43,21 @@ def cpu_has_bf16() -> bool:
         return False
 
 
-def _tensors(batch: TrainBatch, device):
-    return (torch.from_numpy(batch.rgb).to(device, non_blocking=True),
-            torch.from_numpy(batch.depth).to(device, non_blocking=True),
+def memory_format(config: DatorConfig) -> torch.memory_format:
+    """train.channels_last: NHWC for the convolutions (the patch embeddings, the fusion head)."""
+    return torch.channels_last if config.train.channels_last else torch.contiguous_format
+
+
+def to_memory_format(model: torch.nn.Module, config: DatorConfig) -> torch.nn.Module:
+    """The model's 4-D weights in the configured memory format (in place; same values)."""
+    return model.to(memory_format=memory_format(config))
+
+
+def _tensors(batch: TrainBatch, device, config: DatorConfig):
+    images = (torch.from_numpy(batch.rgb).to(device, non_blocking=True),
+              torch.from_numpy(batch.depth).to(device, non_blocking=True))
+    rgb, depth = (x.contiguous(memory_format=memory_format(config)) for x in images)
+    return (rgb, depth,
             torch.from_numpy(batch.keep_rgb).to(device),
             torch.from_numpy(batch.keep_depth).to(device),
             torch.from_numpy(batch.labels).to(device))
@@ -94,7 +106,7 @@ def serial_step(model, batch: TrainBatch, optimizer, scheduler, config: DatorCon
     """One step on the calling thread. cut: back-propagate through the encoders' cut (the bits
     PathThreads gives); default yes, except for a DDP wrapper, whose gradient hooks need the
     whole forward and backward to go through it."""
-    tensors = _tensors(batch, device)
+    tensors = _tensors(batch, device, config)
     rgb, depth, keep_rgb, keep_depth, _ = tensors
     optimizer.zero_grad(set_to_none=True)
     if cut is None:
@@ -164,7 +176,7 @@ class PathThreads:
              ) -> tuple[list[float], Future | None]:
         """serial_step's result, computed in two threads; and the future of prefetch()."""
         self.check_interrupt()
-        tensors = _tensors(batch, device)
+        tensors = _tensors(batch, device, config)
         rgb, depth, keep_rgb, keep_depth, _ = tensors
         optimizer.zero_grad(set_to_none=True)
 

@@ -61,7 +61,7 @@ from dator.data import CropSet, load_split, make_train_batch, pk_epoch_batches
 from dator.data import shard_batch as shard_pk_batch
 from dator.embed import embed_crop_set
 from dator.model import MODES, Dator, build_model, format_parameter_summary, parameter_counts
-from dator.step import PathThreads, as_batch, cpu_has_bf16, serial_step
+from dator.step import PathThreads, as_batch, cpu_has_bf16, serial_step, to_memory_format
 from dator.vit import load_timm_weights
 from simgen.errors import UserError
 from simgen.options import check_options
@@ -666,7 +666,7 @@ def train(
             missing = load_timm_weights(backbone, Path(backbone_weights))
             if missing:
                 _log(f"backbone weights lack {len(missing)} keys: {missing[:4]}", ctx, progress)
-    model.to(ctx.device)
+    to_memory_format(model.to(ctx.device), config)
     optimizer = make_optimizer(model, config)
     if state is not None and "schedule" in state:
         total_steps = int(state["schedule"]["total_steps"])

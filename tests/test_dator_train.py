@@ -494,3 +494,54 @@ def test_bf16_refused_on_a_cpu_without_it(toy_root, tmp_path, monkeypatch):
         train(toy_root, config, tmp_path / "bf16", max_steps=1, eval_every=0, progress=False,
               device="cpu")
     assert not (tmp_path / "bf16").exists()  # refused before anything was written
+
+
+def test_channels_last_trains_the_same_model_in_nhwc(toy_root, tmp_path):
+    """train.channels_last keeps the convolutions' weights (and the images) in NHWC: the same
+    arithmetic in another layout, so the same losses and weights up to float rounding."""
+    runs = {}
+    for nhwc in (False, True):
+        out = tmp_path / f"nhwc_{nhwc}"
+        config = toy_config().replace(train={"channels_last": nhwc})
+        train(toy_root, config, out, epochs=2, max_steps=7, eval_every=0, progress=False,
+              threads=1)
+        runs[nhwc] = read_checkpoint(out / "last.pt")
+        runs[nhwc]["log"] = [r["loss"] for r in _log(out)]
+    plain, nhwc = runs[False], runs[True]
+    assert plain["config"]["train"]["channels_last"] is False
+    assert nhwc["config"]["train"]["channels_last"] is True
+    np.testing.assert_allclose(nhwc["log"], plain["log"], rtol=1e-4)
+    convs = [k for k, v in nhwc["model"].items() if v.dim() == 4]
+    assert any("patch_embed" in k for k in convs) and any("fusion" in k or "layers" in k
+                                                          for k in convs), convs
+    for key in convs:
+        assert nhwc["model"][key].is_contiguous(memory_format=torch.channels_last), key
+        if plain["model"][key].shape[-2:] != (1, 1):  # a 1x1 kernel is both layouts at once
+            assert not plain["model"][key].is_contiguous(memory_format=torch.channels_last), key
+    # AdamW scales each step by its own gradient's size, so near-zero gradients amplify the
+    # rounding: compare how far the two runs are apart with how far training moved the weights
+    initial = dator.model.build_model(toy_config(), 8, seed=0).state_dict()
+    floats = [k for k, v in plain["model"].items() if v.is_floating_point()]
+    apart = torch.cat([(nhwc["model"][k] - plain["model"][k]).flatten() for k in floats])
+    moved = torch.cat([(plain["model"][k] - initial[k]).flatten() for k in floats])
+    assert apart.norm() < 1e-3 * moved.norm(), (apart.norm(), moved.norm())
+
+
+def test_speed_bench_runs_every_variant_on_the_same_batches(toy_root, tmp_path):
+    """bench/dator_speed.py: one row per variant; those with the same arithmetic start from the
+    same losses (channels-last up to float rounding)."""
+    speed = _bench_script("dator_speed")
+    out = tmp_path / "speed.md"
+    assert speed.main([str(toy_root), "--steps", "1", "--rounds", "1", "--out", str(out)]) == 0
+    rows = {}
+    for line in out.read_text().splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) == 4 and cells[0].startswith(("before", "now")):
+            rows[cells[0]] = [float(x) for x in cells[3].split(", ")]
+    assert {"before, 1 thread", "now, 2 path threads", "now, 2 path threads, unfused AdamW",
+            "now, 2 path threads, channels-last"} <= set(rows)
+    assert rows["now, 2 path threads"] == rows["before, 1 thread"]
+    np.testing.assert_allclose(rows["now, 2 path threads, channels-last"],
+                               rows["now, 2 path threads"], rtol=1e-4)
+    with pytest.raises(UserError, match=r"^ReID set not found: .*missing"):
+        speed.main([str(tmp_path / "missing")])
