@@ -44,7 +44,7 @@ def cpu_has_bf16() -> bool:
 
 
 def memory_format(config: DatorConfig) -> torch.memory_format:
-    """train.channels_last: NHWC for the convolutions (the patch embeddings, the fusion head)."""
+    """train.channels_last: NHWC for the convolutions (the patch embeddings, the weighing net)."""
     return torch.channels_last if config.train.channels_last else torch.contiguous_format
 
 

@@ -512,8 +512,7 @@ def test_channels_last_trains_the_same_model_in_nhwc(toy_root, tmp_path):
     assert nhwc["config"]["train"]["channels_last"] is True
     np.testing.assert_allclose(nhwc["log"], plain["log"], rtol=1e-4)
     convs = [k for k, v in nhwc["model"].items() if v.dim() == 4]
-    assert any("patch_embed" in k for k in convs) and any("fusion" in k or "layers" in k
-                                                          for k in convs), convs
+    assert any("patch_embed" in k for k in convs) and any("weighing" in k for k in convs), convs
     for key in convs:
         assert nhwc["model"][key].is_contiguous(memory_format=torch.channels_last), key
         if plain["model"][key].shape[-2:] != (1, 1):  # a 1x1 kernel is both layouts at once
