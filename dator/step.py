@@ -43,20 +43,20 @@ def cpu_has_bf16() -> bool:
         return False
 
 
-def memory_format(config: DatorConfig) -> torch.memory_format:
-    """train.channels_last: NHWC for the convolutions (the patch embeddings, the weighing net)."""
-    return torch.channels_last if config.train.channels_last else torch.contiguous_format
-
-
 def to_memory_format(model: torch.nn.Module, config: DatorConfig) -> torch.nn.Module:
-    """The model's 4-D weights in the configured memory format (in place; same values)."""
-    return model.to(memory_format=memory_format(config))
+    """With train.channels_last, the model's 4-D weights (the patch embeddings, the weighing net)
+    in NHWC memory, in place, the same values; otherwise the model as it is."""
+    return model.to(memory_format=torch.channels_last) if config.train.channels_last else model
 
 
 def _tensors(batch: TrainBatch, device, config: DatorConfig):
-    images = (torch.from_numpy(batch.rgb).to(device, non_blocking=True),
-              torch.from_numpy(batch.depth).to(device, non_blocking=True))
-    rgb, depth = (x.contiguous(memory_format=memory_format(config)) for x in images)
+    rgb = torch.from_numpy(batch.rgb).to(device, non_blocking=True)
+    depth = torch.from_numpy(batch.depth).to(device, non_blocking=True)
+    if config.train.channels_last:
+        # Otherwise the layouts stay as the batch has them (the colour crops arrive in NHWC
+        # strides, being stacked from HWC images): making them contiguous changes which
+        # convolution kernel runs, and so the default run's last bits.
+        rgb, depth = (x.contiguous(memory_format=torch.channels_last) for x in (rgb, depth))
     return (rgb, depth,
             torch.from_numpy(batch.keep_rgb).to(device),
             torch.from_numpy(batch.keep_depth).to(device),

@@ -544,3 +544,26 @@ def test_speed_bench_runs_every_variant_on_the_same_batches(toy_root, tmp_path):
                                rows["now, 2 path threads"], rtol=1e-4)
     with pytest.raises(UserError, match=r"^ReID set not found: .*missing"):
         speed.main([str(tmp_path / "missing")])
+
+
+def test_the_default_step_keeps_the_batch_layouts(toy_root):
+    """Off, train.channels_last leaves the images as the batch has them (colour in NHWC strides,
+    stacked from HWC crops; depth NCHW): a copy to another layout changes which convolution
+    kernel runs, and with it the default run's bits. On, both are NHWC."""
+    from dator.data import load_split, make_train_batch
+    from dator.step import _tensors
+
+    config = toy_config()
+    crops = load_split(toy_root, "bounding_box_train", config.data)
+    labels = np.zeros(len(crops), dtype=np.int64)
+    batch = make_train_batch(crops, np.arange(4), np.arange(4), labels, data=config.data,
+                             train=config.train, seed=0, epoch=0, step=0)
+    rgb, depth, *_ = _tensors(batch, torch.device("cpu"), config)
+    assert rgb.stride() == tuple(s // batch.rgb.itemsize for s in batch.rgb.strides)
+    assert rgb.is_contiguous(memory_format=torch.channels_last) and depth.is_contiguous()
+    nhwc = config.replace(train={"channels_last": True})
+    for image in _tensors(batch, torch.device("cpu"), nhwc)[:2]:
+        assert image.is_contiguous(memory_format=torch.channels_last)
+    model = dator.model.build_model(config, 8, seed=0)
+    assert dator.step.to_memory_format(model, config) is model
+    assert model.rgb_backbone.patch_embed.proj.weight.is_contiguous()
