@@ -362,9 +362,9 @@ def _level(objs: list[PreparedObject], k: int):
                   np.concatenate([o.levels[k][1] for o in objs]))
 
 
-def _ransac(src, ransac_call, cfg: RegistrationConfig, seed: int):
+def _ransac(num_points: int, ransac_call, cfg: RegistrationConfig, seed: int):
     """RANSAC with an adaptive iteration count; ransac_call(criteria) runs open3d's RANSAC on
-    the stacked clouds, from their matches or their features.
+    the stacked clouds (num_points detected points), from their matches or their features.
 
     open3d 0.19 runs (nearly) all max_iteration iterations whatever the confidence, which costs
     ~1 s per call at 100k. So we run it in stages, starting at ransac_first_iterations, and stop
@@ -396,7 +396,7 @@ def _ransac(src, ransac_call, cfg: RegistrationConfig, seed: int):
             best = res
         done += iters
         stage += 1
-        w = len(best.correspondence_set) / max(len(src.points), 1)
+        w = len(best.correspondence_set) / max(num_points, 1)
         if w >= 1.0:
             break
         needed = (np.log(1 - cfg.ransac_confidence) / np.log(1 - w ** 3) if w > 0
@@ -428,8 +428,8 @@ def _check_pairs(detected, memory, dense: bool = False) -> None:
 
 def _ransac_call(detected: list[PreparedObject], memory: list[PreparedObject],
                  cfg: RegistrationConfig, dist: float, matches: PairMatches | None):
-    """(source cloud, ransac_call) for _ransac: from the pairs' own matches by default, from
-    the stacked pair-coded features with mutual_filter or match_per_pair false."""
+    """ransac_call for _ransac: from the pairs' own matches by default, from the stacked
+    pair-coded features with mutual_filter or match_per_pair false."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -439,12 +439,12 @@ def _ransac_call(detected: list[PreparedObject], memory: list[PreparedObject],
     if cfg.mutual_filter or not cfg.match_per_pair:  # mutual: its fallback is global
         src, src_f = _stack_features(detected)
         dst, dst_f = _stack_features(memory)
-        return src, lambda criteria: reg.registration_ransac_based_on_feature_matching(
+        return lambda criteria: reg.registration_ransac_based_on_feature_matching(
             src, dst, src_f, dst_f, cfg.mutual_filter, dist, estimation, 3, checkers, criteria)
     src, dst = _stacked_cloud(detected), _stacked_cloud(memory)
     found = o3d.utility.Vector2iVector(stacked_matches(
         detected, memory, matches if matches is not None else PairMatches()))
-    return src, lambda criteria: reg.registration_ransac_based_on_correspondence(
+    return lambda criteria: reg.registration_ransac_based_on_correspondence(
         src, dst, found, dist, estimation, 3, checkers, criteria)
 
 
@@ -464,8 +464,8 @@ def coarse_align(detected: list[PreparedObject], memory: list[PreparedObject],
     num_points = sum(len(o.points) for o in detected)
     if init is None:
         dist = cfg.ransac_distance_factor * cfg.feature_voxel
-        src, call = _ransac_call(detected, memory, cfg, dist, matches)
-        ransac = _ransac(src, call, cfg, seed)
+        ransac = _ransac(num_points, _ransac_call(detected, memory, cfg, dist, matches), cfg,
+                         seed)
         transform = np.asarray(ransac.transformation).copy()
         ransac_fitness = float(ransac.fitness)
     else:

@@ -9,7 +9,7 @@ busy, and on a 2-core machine that core is the one the rest of the work needs.""
 from __future__ import annotations
 
 import os
-from contextlib import ExitStack, contextmanager
+from contextlib import contextmanager
 
 
 def single_thread_blas():
@@ -36,9 +36,7 @@ def opencv_threads(n: int):
 def one_library_thread():
     """OpenBLAS and OpenCV both on one thread inside (single_thread_blas, opencv_threads(1)):
     for work made of many small calls to both."""
-    with ExitStack() as stack:
-        stack.enter_context(single_thread_blas())
-        stack.enter_context(opencv_threads(1))
+    with single_thread_blas(), opencv_threads(1):
         yield
 
 
