@@ -53,7 +53,7 @@ def scene_figures(folder: Path) -> dict:
 
 
 def timed_build(preset, options: BuildOptions, out: Path) -> float:
-    from simgen.build import build
+    from simgen.pipeline.build import build
 
     start = time.perf_counter()
     build(preset, options, out, overwrite=True, progress=False, log=lambda s: None)

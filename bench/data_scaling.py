@@ -71,8 +71,8 @@ def val_split_module():
 def check_args(args: argparse.Namespace) -> None:
     """Every flag in range before any build (UserError naming the flag)."""
     from simgen.config import parse_size
-    from simgen.corpus import MAX_SCENES
     from simgen.limits import BUILD_LIMITS
+    from simgen.pipeline.corpus import MAX_SCENES
 
     if not 1 <= len(args.sizes) <= MAX_SIZES:
         raise UserError(f"--sizes: give 1 to {MAX_SIZES} corpus sizes")
@@ -106,7 +106,7 @@ def corpus_finished(out: Path, scenes: int, seed: int, args: argparse.Namespace)
     """True when `out` is a finished corpus of these seeds, the reid preset, --frames and --size
     (an earlier run's, reused even when simgen has changed since: its scenes are what they are)."""
     from simgen.config import parse_size
-    from simgen.corpus import CORPUS_FILE, MANIFEST, read_manifest
+    from simgen.pipeline.corpus import CORPUS_FILE, MANIFEST, read_manifest
 
     if not (out / CORPUS_FILE).is_file() or not (out / MANIFEST).is_file():
         return False
@@ -141,8 +141,8 @@ def scene_indices(meta: dict, corpus: Path) -> list[int]:
 
 def make_view(export: Path, out: Path, train_scenes: set[int], test_scenes: set[int]) -> dict:
     """The ReID set for one corpus size (see the module docstring); its split counts."""
-    from simgen.reid_crops import sequence_number
-    from simgen.reid_format import list_split, read_meta
+    from simgen.export.reid_crops import sequence_number
+    from simgen.export.reid_format import list_split, read_meta
 
     split = val_split_module()
     meta = read_meta(export)
@@ -174,7 +174,7 @@ def budget_config(view: Path, steps: int, epochs: int | None = None):
 
     from dator.config import get_config
     from dator.train import nominal_steps_per_epoch
-    from simgen.reid_format import list_split
+    from simgen.export.reid_format import list_split
 
     tiny = get_config("tiny")
     t = tiny.train
@@ -190,7 +190,7 @@ def train_and_test(view: Path, scenes: int, steps: int, epochs: int | None, ckpt
     from dator.checkpoint import LAST
     from dator.train import train
     from eval.reid_table import DATOR_ROWS, dator_rows
-    from simgen.reid_format import list_split
+    from simgen.export.reid_format import list_split
 
     config, train_ids = budget_config(view, steps, epochs)
     start = time.perf_counter()
@@ -294,8 +294,8 @@ def measure(args: argparse.Namespace) -> int:
         f"build {plural(args.test_scenes, 'test scene')}": build_corpus(test_corpus, args.test_scenes,
                                                               TEST_SEED, args),
     }
-    from simgen.corpus import expand_corpora
-    from simgen.reid_format import read_meta
+    from simgen.export.reid_format import read_meta
+    from simgen.pipeline.corpus import expand_corpora
 
     export = args.work / "reid_all"
     sources = [str(p) for p in expand_corpora([test_corpus, train_corpus])]

@@ -26,11 +26,11 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 from eval.entry import report_user_errors, tree_commit, write_results  # noqa: E402
 from simgen import api  # noqa: E402
-from simgen.build import make_renderer  # noqa: E402
 from simgen.config import parse_size  # noqa: E402
-from simgen.dataset import STREAM_DEFLATE, encode_depth, encode_png  # noqa: E402
 from simgen.errors import UserError  # noqa: E402
-from simgen.light import frame_lighting  # noqa: E402
+from simgen.io.dataset import STREAM_DEFLATE, encode_depth, encode_png  # noqa: E402
+from simgen.pipeline.build import make_renderer  # noqa: E402
+from simgen.pipeline.light import frame_lighting  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

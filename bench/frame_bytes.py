@@ -33,7 +33,7 @@ from render import BUILD_SCRIPT as TIMED_BUILD_SCRIPT  # noqa: E402
 # with every stream's deflater swapped for ISA-L's level 1 first when ENCODER=isal_1.
 BUILD_SCRIPT = """
 import os
-import simgen.dataset as dataset
+import simgen.io.dataset as dataset
 if os.environ["ENCODER"] == "isal_1":
     from isal import isal_zlib
     for stream in dataset.STREAM_DEFLATE:

@@ -92,7 +92,7 @@ def compare_settings(scene: Path, embedders: list[str], settings: dict[str, dict
     from eval.memory import MemoryConfig, build_memory
     from eval.pose_metrics import is_success, query_errors
     from eval.registration import RegistrationConfig
-    from simgen.dataset import open_scene
+    from simgen.io.dataset import open_scene
     from simgen.threads import one_library_thread
 
     thresholds = LocalizeOptions().thresholds()

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simgen.dataset import open_sequence, read_groundtruth
+from simgen.io.dataset import open_sequence, read_groundtruth
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

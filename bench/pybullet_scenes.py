@@ -50,8 +50,8 @@ def write_scene(folder: Path, gen, scene: dict, textured: bool, camera, poses) -
     the EGL process read."""
     import cv2
 
-    from simgen.render import instance_mesh, room_structure_mesh
-    from simgen.textures import instance_surface, structure_surface, texture, texture_kinds
+    from simgen.render.renderer import instance_mesh, room_structure_mesh
+    from simgen.render.textures import instance_surface, structure_surface, texture, texture_kinds
 
     folder.mkdir(parents=True, exist_ok=True)
     colours = scene["room_colours"]

@@ -4,7 +4,7 @@
                                    [--threads 2] [--quiet]
 
 Queries are R/query/, the gallery R/bounding_box_test/; camid = the crop's sequence, so a gallery
-view of the query's own identity from the query's own sequence is not counted (simgen.reid_metrics).
+view of the query's own identity from the query's own sequence is not counted (dator.metrics).
 colorhist uses the instance mask crops (_mask.png) when the set has them, else the whole crop.
 """
 
@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from simgen.dataset import DEPTH_SCALE
 from simgen.errors import UserError
+from simgen.export.reid_format import CropRecord, list_split, read_meta
+from simgen.io.dataset import DEPTH_SCALE
 from simgen.limits import SEED_MAX as MAX_SEED
-from simgen.reid_format import CropRecord, list_split, read_meta
 
 MAX_THREADS = 256
 
@@ -76,8 +76,8 @@ def load_split(root: Path, split: str, depth_scale: float) -> SplitViews:
 
 
 def evaluate_embedder(name: str, query: SplitViews, gallery: SplitViews, seed: int) -> dict:
+    from dator.metrics import evaluate_embeddings
     from eval.embedders import make_embedder
-    from simgen.reid_metrics import evaluate_embeddings
 
     started = time.perf_counter()
     embedder = make_embedder(name, seed=seed)
@@ -94,7 +94,7 @@ def markdown_report(root: Path, meta: dict, query: SplitViews, gallery: SplitVie
     lines = [
         f"# ReID baselines on `{root}`",
         "",
-        f"Market-1501 protocol (simgen.reid_metrics): {len(query.pids)} queries of "
+        f"Market-1501 protocol (dator.metrics): {len(query.pids)} queries of "
         f"{len(set(query.pids.tolist()))} identities against a gallery of {len(gallery.pids)} "
         f"crops of {len(set(gallery.pids.tolist()))} identities "
         f"({len(identities.get('distractors', []))} distractor identities); "

@@ -26,8 +26,8 @@ RESULTS = Path(__file__).resolve().parent / "results"
 def check_args(args: argparse.Namespace) -> None:
     """Every flag in range before any build (UserError naming the flag)."""
     from simgen.config import parse_size
-    from simgen.corpus import MAX_SCENES
     from simgen.limits import BUILD_LIMITS
+    from simgen.pipeline.corpus import MAX_SCENES
 
     if not 1 <= args.scenes <= MAX_SCENES:
         raise UserError(f"--scenes: {args.scenes} is outside 1..{MAX_SCENES}")

@@ -5,7 +5,7 @@
 For each smoothing width (in histogram bins; 0 = the hard histogram) of eval.embedders'
 ColorHistEmbedder: the query x gallery cosine distances of R's query/ vs bounding_box_test/,
 how many are exactly 1.0 (no shared bin) and how many tie with another distance of the same
-query, and the Market-1501 mAP (simgen.reid_metrics, whose stable sort resolves ties by gallery
+query, and the Market-1501 mAP (dator.metrics, whose stable sort resolves ties by gallery
 order) over --orders random permutations of the gallery: min, max and spread.
 """
 
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from simgen.dataset import DEPTH_SCALE
-from simgen.reid_format import read_meta
+from simgen.export.reid_format import read_meta
+from simgen.io.dataset import DEPTH_SCALE
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -35,7 +35,7 @@ def tie_counts(dist: np.ndarray) -> tuple[int, int]:
 def map_over_orders(dist: np.ndarray, q_pids, g_pids, q_cams, g_cams, orders: int,
                     seed: int) -> list[float]:
     """mAP with the gallery as given, then under `orders` seeded random permutations of it."""
-    from simgen.reid_metrics import evaluate
+    from dator.metrics import evaluate
 
     rng = np.random.default_rng(seed)
     perms = [np.arange(dist.shape[1])] + [rng.permutation(dist.shape[1]) for _ in range(orders)]
@@ -46,8 +46,8 @@ def map_over_orders(dist: np.ndarray, q_pids, g_pids, q_cams, g_cams, orders: in
 def measure(root: Path, smooth: float, orders: int, seed: int) -> dict:
     from reid_baselines import load_split
 
+    from dator.metrics import pairwise_distance
     from eval.embedders import ColorHistEmbedder
-    from simgen.reid_metrics import pairwise_distance
 
     scale = float(read_meta(root).get("depth_scale", DEPTH_SCALE))
     query, gallery = load_split(root, "query", scale), load_split(root, "bounding_box_test", scale)

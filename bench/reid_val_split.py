@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from simgen.errors import UserError
-from simgen.reid_crops import sequence_number
-from simgen.reid_export import held_out_count
-from simgen.reid_format import CropRecord, list_split, read_meta
+from simgen.export.reid import held_out_count
+from simgen.export.reid_crops import sequence_number
+from simgen.export.reid_format import CropRecord, list_split, read_meta
 
 
 def held_out_pids(records: list[CropRecord], pid_class: dict[int, str], fraction: float,

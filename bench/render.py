@@ -39,15 +39,15 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 from eval.entry import report_user_errors, write_results  # noqa: E402
 from simgen import api  # noqa: E402
 from simgen.api import with_sensor  # noqa: E402
-from simgen.build import (  # noqa: E402
+from simgen.config import parse_size  # noqa: E402
+from simgen.geometry import CV_TO_GL  # noqa: E402
+from simgen.pipeline.build import (  # noqa: E402
     frame_time,
     make_renderer,
     scene_to_dict,
 )
-from simgen.config import parse_size  # noqa: E402
-from simgen.geometry import CV_TO_GL  # noqa: E402
-from simgen.light import frame_lighting  # noqa: E402
-from simgen.render import _coloured_mesh, instance_mesh, room_structure_mesh  # noqa: E402
+from simgen.pipeline.light import frame_lighting  # noqa: E402
+from simgen.render.renderer import _coloured_mesh, instance_mesh, room_structure_mesh  # noqa: E402
 from simgen.sensors import list_sensors  # noqa: E402
 from simgen.sensors.stream import SensorStream, sensor_of_scene  # noqa: E402
 from simgen.threads import available_cpus  # noqa: E402
@@ -72,7 +72,7 @@ def variant_scene(gen, preset, opts, sensor: str | None = None, **looks) -> dict
 
 def simgen_renderer(scene: dict, camera, profile, lights, n: int, latest: dict | None = None
                     ) -> Callable:
-    """simgen's renderer as a build of `scene` makes it (simgen.build.make_renderer); the frame it
+    """simgen's renderer as a build of `scene` makes it (simgen.pipeline.build.make_renderer); the frame it
     drew last goes into `latest["frame"]` when given, for the sensor stages."""
     r = make_renderer(scene, camera)
 
@@ -87,7 +87,7 @@ def simgen_renderer(scene: dict, camera, profile, lights, n: int, latest: dict |
 
 def sensor_stage(scene: dict, camera, poses, latest: dict) -> Callable:
     """The sensor stage of a build of `scene` (simgen.sensors.stream.SensorStream, as
-    simgen.build.render_sequence runs it on sequence 0) applied to the frame the default renderer
+    simgen.pipeline.build.render_sequence runs it on sequence 0) applied to the frame the default renderer
     drew just before: its per-frame work alone."""
     stream = SensorStream(sensor_of_scene(scene), scene["seed"], 0, camera.k,
                           frame_time(scene["sequences"][0], 1))
@@ -168,7 +168,7 @@ BUILD_SCRIPT = f"""
 import json, sys
 INLINE = "{INLINE}"
 from pathlib import Path
-from simgen.build import build
+from simgen.pipeline.build import build
 from simgen.cli import build_request, exit_now, make_parser
 flags = [a for a in sys.argv[1:] if a != INLINE]
 args = make_parser("build").parse_args(["build", "--out", *flags])

@@ -34,10 +34,10 @@ RESULTS = ROOT / "bench" / "results"
 DEFAULT_ROOMS = (1, 2, 4, 8, 16, 32)
 
 # Runs `simgen build` in this process and prints its summary with the peak memory. The build's
-# summary is taken from simgen.build.build's return value (the CLI prints only a line).
+# summary is taken from simgen.pipeline.build.build's return value (the CLI prints only a line).
 PROBE = """
 import json, resource, sys
-import simgen.build as b
+import simgen.pipeline.build as b
 summary = {}
 def recorded(*args, **kwargs):
     summary.update(real(*args, **kwargs))

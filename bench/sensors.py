@@ -32,8 +32,8 @@ import numpy as np
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-from simgen.build import make_renderer  # noqa: E402
-from simgen.dataset import open_scene  # noqa: E402
+from simgen.io.dataset import open_scene  # noqa: E402
+from simgen.pipeline.build import make_renderer  # noqa: E402
 from simgen.sensors import SensorModel, apply_sensor, frame_rng, get_sensor, list_sensors  # noqa: E402
 from simgen.sensors.colour import motion_blur, pixel_flow, srgb_to_linear  # noqa: E402
 
@@ -79,11 +79,11 @@ WALL_DISTANCES = (1.0, 1.5, 2.0, 2.5, 3.0, 4.0)
 
 def render_wall(z: float, size=(640, 480)):
     """A camera head-on to a rendered wall z metres away: (exact depth, rgb, K)."""
-    from simgen.dataset import CameraModel
     from simgen.geometry import camera_pose_look
-    from simgen.layout import make_walls
-    from simgen.light import CeilingLight
-    from simgen.render import SceneRenderer
+    from simgen.io.dataset import CameraModel
+    from simgen.pipeline.layout import make_walls
+    from simgen.pipeline.light import CeilingLight
+    from simgen.render.renderer import SceneRenderer
     from simgen.scene import FloorPlan, Rect, Room
 
     rooms = [Room(0, "office", Rect(0, 0, 6, 6), 3.0)]

@@ -24,10 +24,10 @@ from pathlib import Path
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 from simgen import api  # noqa: E402
-from simgen.build import lights_from_dict  # noqa: E402
 from simgen.config import parse_size  # noqa: E402
-from simgen.light import frame_lighting  # noqa: E402
-from simgen.render import SceneRenderer  # noqa: E402
+from simgen.pipeline.build import lights_from_dict  # noqa: E402
+from simgen.pipeline.light import frame_lighting  # noqa: E402
+from simgen.render.renderer import SceneRenderer  # noqa: E402
 from simgen.scene import instances_from_dict, plan_from_dict  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"

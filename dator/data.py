@@ -27,8 +27,8 @@ import numpy as np
 
 from dator.config import DataConfig, TrainConfig
 from simgen.errors import UserError
-from simgen.reid_crops import sequence_number
-from simgen.reid_format import CropRecord, list_split, read_meta
+from simgen.export.reid_crops import sequence_number
+from simgen.export.reid_format import CropRecord, list_split, read_meta
 
 DEFAULT_DEPTH_UNITS_PER_M = 5000.0
 

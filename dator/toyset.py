@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from simgen.reid_format import CropKey
+from simgen.export.reid_format import CropKey
 
 DEPTH_UNITS_PER_M = 5000.0
 TOY_FOCAL_PX = 300.0  # the focal length meta.json records for every toy sequence

@@ -155,7 +155,7 @@ class EvalSets:
 
 def evaluate_model(model: Dator, sets: EvalSets, config: DatorConfig, device) -> dict:
     """mAP / rank-1 / ... (Market-1501 protocol, cosine distance) for the three modes."""
-    from simgen.reid_metrics import evaluate
+    from dator.metrics import evaluate
 
     results = {}
     for mode in MODES:

@@ -273,7 +273,7 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     from eval.perception import PerceptionNoise
     from eval.pose_metrics import plot_error_cdf
     from eval.registration import RegistrationConfig
-    from simgen.dataset import open_scene
+    from simgen.io.dataset import open_scene
     from simgen.threads import one_library_thread
 
     out = Path(out)

@@ -214,7 +214,7 @@ def map_frames(num_frames: int, every: int, offset: int) -> list[int]:
 def build_memory(seq, embedder, cfg: MemoryConfig = MemoryConfig(),
                  noise: PerceptionNoise = NO_NOISE, rng: np.random.Generator | None = None,
                  observations: dict[int, list[ObjectObservation]] | None = None) -> Memory:
-    """Memory of a simgen.dataset.Sequence with `embedder` (see the module doc).
+    """Memory of a simgen.io.dataset.Sequence with `embedder` (see the module doc).
 
     observations: precomputed world-frame observations per frame (shared between embedders);
     extracted here when None."""

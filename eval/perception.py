@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from simgen.errors import UserError
+from simgen.export.reid_crops import CROP_MARGIN, Box, padded_box
 from simgen.geometry import backproject_pixels
-from simgen.reid_crops import CROP_MARGIN, Box, padded_box
 
 
 @dataclass(frozen=True, eq=False)
@@ -231,7 +231,7 @@ def _window_crop(mask: np.ndarray, top: int, left: int, crop: Box) -> np.ndarray
 def sequence_frame_objects(seq, index: int, *, world: bool, min_pixels: int = 200,
                            noise: PerceptionNoise = NO_NOISE,
                            rng: np.random.Generator | None = None) -> list[ObjectObservation]:
-    """`extract_objects` for frame `index` of a simgen.dataset.Sequence."""
+    """`extract_objects` for frame `index` of a simgen.io.dataset.Sequence."""
     if not 0 <= index < len(seq):
         raise UserError(f"frame {index} out of range for {seq.name} ({len(seq)} frames)")
     return extract_objects(seq.rgb(index), seq.depth(index), seq.instance(index), seq.camera.k,

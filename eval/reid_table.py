@@ -47,7 +47,7 @@ def _read_raw_crops(root: Path, split: str):
     import cv2
 
     from dator.data import depth_units_per_metre
-    from simgen.reid_format import list_split, read_meta
+    from simgen.export.reid_format import list_split, read_meta
 
     units = depth_units_per_metre(read_meta(root))
     records = list_split(root, split)
@@ -78,7 +78,7 @@ def _observations(crops):
 
 
 def _metrics(query_emb, gallery_emb, query_keys, gallery_keys) -> tuple[float, float]:
-    from simgen.reid_metrics import evaluate
+    from dator.metrics import evaluate
 
     q_pids = np.array([k.pid for k in query_keys])
     g_pids = np.array([k.pid for k in gallery_keys])
@@ -128,7 +128,7 @@ def dator_rows(root: Path, checkpoint: Path) -> tuple[list[Row], float]:
     """The three inference modes' rows, and the full mode's embedding rate (crops per second)."""
     from dator.data import load_split
     from dator.embed import embed_crop_set, load
-    from simgen.reid_format import list_split
+    from simgen.export.reid_format import list_split
 
     embedder = load(checkpoint)
     data = embedder.config.data

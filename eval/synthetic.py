@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from simgen.dataset import CameraModel, SequenceWriter
 from simgen.geometry import camera_pose_look, pose_from_xy_yaw
+from simgen.io.dataset import CameraModel, SequenceWriter
 
 
 @dataclass(frozen=True)

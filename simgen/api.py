@@ -1,6 +1,6 @@
 """The Python API: generate a scene, render any camera pose, write a dataset.
 
-Thin functions over the pipeline `simgen build` runs (simgen.build's generate_scene,
+Thin functions over the pipeline `simgen build` runs (simgen.pipeline.build's generate_scene,
 make_renderer and build), so what they return is what the command writes:
 
     import numpy as np
@@ -41,12 +41,12 @@ class Scene:
     (the generator, or a built folder's sequences)."""
 
     data: dict  # scene.json
-    camera: object  # simgen.dataset.CameraModel
+    camera: object  # simgen.io.dataset.CameraModel
     preset: object | None = None  # simgen.config.Preset (generated scenes)
     options: object | None = None  # simgen.config.BuildOptions (generated scenes)
-    generated: object | None = None  # simgen.build.GeneratedScene (generated scenes)
+    generated: object | None = None  # simgen.pipeline.build.GeneratedScene (generated scenes)
     folder: Path | None = None  # the built folder (loaded scenes)
-    _sequences: dict = field(default_factory=dict, repr=False)  # loaded simgen.dataset.Sequence
+    _sequences: dict = field(default_factory=dict, repr=False)  # loaded simgen.io.dataset.Sequence
 
     @property
     def sequence_names(self) -> list[str]:
@@ -63,7 +63,7 @@ class Scene:
         raise UserError(f"sequence: no sequence {sequence!r} (have: {', '.join(names)})")
 
     def _loaded(self, sequence: str | int):
-        from simgen.dataset import open_sequence
+        from simgen.io.dataset import open_sequence
 
         name = self.sequence_names[self._index(sequence)]
         if name not in self._sequences:
@@ -79,7 +79,7 @@ class Scene:
     def lighting(self, sequence: str | int, frame: int) -> dict:
         """The lighting state of one frame of a sequence (frames.jsonl's "lighting")."""
         if self.generated is not None:
-            from simgen.light import frame_lighting
+            from simgen.pipeline.light import frame_lighting
 
             k = self._index(sequence)
             n = len(self.generated.poses[k])
@@ -121,7 +121,7 @@ class Scene:
         if self.preset is None:
             raise UserError(f"write: this scene was loaded from {self.folder}, it is written "
                             "already")
-        from simgen.build import build
+        from simgen.pipeline.build import build
 
         options = _replace(self.options, workers=workers)
         return build(self.preset, options, Path(out), resume=resume, overwrite=overwrite,
@@ -133,14 +133,14 @@ class Renderer:
 
     def __init__(self, scene: Scene, camera, antialias: bool | None = None):
         os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-        from simgen.build import make_renderer
+        from simgen.pipeline.build import make_renderer
 
         self.scene = scene
         self.camera = camera
         self._renderer = make_renderer(scene.data, camera, antialias)
 
     def render(self, pose: np.ndarray, lighting: dict):
-        """A simgen.render.RenderedFrame: rgb (H, W, 3) uint8, depth (H, W) float32 metres
+        """A simgen.render.renderer.RenderedFrame: rgb (H, W, 3) uint8, depth (H, W) float32 metres
         (0 = nothing hit), instance (H, W) uint16 (0 = structure), visible {id: pixels}."""
         if self._renderer is None:
             raise UserError("render: the renderer is closed")
@@ -228,8 +228,8 @@ def build_options(preset, *, seed: int = 0, rooms: int | None = None, sequences:
     rooms / sequences None = the preset's, frames None = the whole tour, stride None = the
     preset's trajectory.stride. The one
     constructor of build options: `simgen build` (simgen.cli.build_request) calls it too."""
-    from simgen.build import validate_options
     from simgen.config import BuildOptions
+    from simgen.pipeline.build import validate_options
 
     if not (isinstance(size, list | tuple) and len(size) == 2):
         raise UserError(f"--size: expected (width, height), got {size!r}")
@@ -274,8 +274,8 @@ def generate_scene(preset="default", *, seed: int = 0, rooms: int | None = None,
     writing anything: `simgen build`'s first stages, with the same seed giving the same scene.
     The keywords are `simgen build`'s flags (frames: at most this many saved frames, None = the
     whole tour; fps: the sensor clock; stride: keep every K-th sensor frame)."""
-    from simgen.build import camera_for, scene_to_dict
-    from simgen.build import generate_scene as generate
+    from simgen.pipeline.build import camera_for, scene_to_dict
+    from simgen.pipeline.build import generate_scene as generate
 
     p = load_preset(preset)
     options = build_options(p, seed=seed, rooms=rooms, sequences=sequences, frames=frames,
@@ -288,7 +288,7 @@ def generate_scene(preset="default", *, seed: int = 0, rooms: int | None = None,
 
 def load_scene(folder: str | Path) -> Scene:
     """A built scene folder, to render any pose of it (its first sequence's camera)."""
-    from simgen.dataset import open_scene, open_sequence
+    from simgen.io.dataset import open_scene, open_sequence
 
     dataset = open_scene(Path(folder))
     first = open_sequence(dataset.folder / dataset.sequence_names[0])
@@ -304,9 +304,9 @@ def build_dataset(preset="default", out: str | Path = "out", *, seed: int = 0,
                   resume: bool = False, overwrite: bool = False, progress: bool = False,
                   sensor: str | None = None) -> dict:
     """Build a dataset folder, exactly like `simgen build` (returns its summary). Named
-    build_dataset, not build: `simgen.build` is the module of the pipeline. `sensor`: as
+    build_dataset, not build: `simgen.pipeline.build` is the module of the pipeline. `sensor`: as
     `--sensor` (a simgen.sensors name; None: the preset's [sensor], ideal by default)."""
-    from simgen.build import build
+    from simgen.pipeline.build import build
 
     p = with_sensor(load_preset(preset), sensor)
     options = build_options(p, seed=seed, rooms=rooms, sequences=sequences, frames=frames,
@@ -317,7 +317,7 @@ def build_dataset(preset="default", out: str | Path = "out", *, seed: int = 0,
 
 
 def open_dataset(folder: str | Path):
-    """The reader of a built folder (simgen.dataset.SceneDataset: scene.json, sequences)."""
-    from simgen.dataset import open_scene
+    """The reader of a built folder (simgen.io.dataset.SceneDataset: scene.json, sequences)."""
+    from simgen.io.dataset import open_scene
 
     return open_scene(Path(folder))

@@ -12,10 +12,10 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from simgen.arrangements import arrangement_names, arrangements_help, get_arrangement
 from simgen.errors import UserError
 from simgen.limits import BUILD_LIMITS
 from simgen.options import OptionError, check_options, load_options, option, options_to_dict
+from simgen.pipeline.arrangements import arrangement_names, arrangements_help, get_arrangement
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "scenes"
 MAX_ROOMS = BUILD_LIMITS["rooms"][1]
@@ -24,13 +24,13 @@ ROOM_TYPES = ("office", "lab", "meeting_room", "kitchen", "living_room", "bedroo
 # The TUM RGB-D / PrimeSense default camera: fx = fy = 525 px at 640x480, as a field of view
 # (fx = 525 exactly at 640, 320 and 160 px wide, in proportion at other widths).
 TUM_HFOV_DEG = math.degrees(2 * math.atan(320 / 525))
-DOOR_SIDE_MARGIN = 0.35  # metres of wall kept either side of a door (simgen.layout uses it)
+DOOR_SIDE_MARGIN = 0.35  # metres of wall kept either side of a door (simgen.pipeline.layout uses it)
 
 to_dict = options_to_dict
 
 
 def _lighting_profiles() -> tuple[str, ...]:
-    from simgen.light_profiles import profile_names
+    from simgen.pipeline.light_profiles import profile_names
 
     return profile_names()
 
@@ -38,7 +38,7 @@ def _lighting_profiles() -> tuple[str, ...]:
 def _furniture_classes() -> tuple[str, ...]:
     from simgen import catalog
 
-    return catalog.classes()  # read now: user assets (simgen.assets) may have joined
+    return catalog.classes()  # read now: user assets (simgen.catalog.assets) may have joined
 
 
 def surface_kinds(cls: str) -> set[str]:
@@ -230,7 +230,7 @@ def _check_texture_size(size: int) -> None:
 
 @dataclass(frozen=True)
 class MaterialsConfig:
-    """Surface materials ([materials]): procedural textures (simgen.textures: wood, fabric,
+    """Surface materials ([materials]): procedural textures (simgen.render.textures: wood, fabric,
     carpet, tiles, plaster, brushed metal) with per-instance wear, and shadows from the ceiling
     lights. They change the colour images only. docs/materials.md shows them."""
 
@@ -354,7 +354,7 @@ def load_preset(name_or_path: str) -> Preset:
     """A preset by name (scenes/NAME.toml) or by path to a TOML file."""
     data, path = read_named_toml(name_or_path, PRESET_DIR, "preset")
     data.setdefault("name", path.stem)
-    if isinstance(data.get("assets"), str):  # relative to the preset file; simgen.assets loads it
+    if isinstance(data.get("assets"), str):  # relative to the preset file; simgen.catalog.assets loads it
         data["assets"] = str((path.parent / data["assets"]).resolve())
     return load_options(Preset, data, where=f"preset {path.stem!r}")
 

@@ -1,5 +1,5 @@
 """Documented bounds of `simgen build`'s numeric options, checked before any work (by the CLI's
-flag parser and again by simgen.build.build). A leaf with no imports, so `simgen --help` stays
+flag parser and again by simgen.pipeline.build.build). A leaf with no imports, so `simgen --help` stays
 instant."""
 
 SEED_MAX = 2**32 - 1

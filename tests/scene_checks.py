@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from simgen import catalog
-from simgen.clutter import footprint_of, surface_height
+from simgen.pipeline.clutter import footprint_of, surface_height
 from simgen.scene import Instance
 
 TOUCH = 0.005  # metres: boxes may overlap this much along their thinnest overlap (resting contact)

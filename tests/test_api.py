@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 import simgen
-from simgen.dataset import encode_depth
 from simgen.errors import UserError
 from simgen.geometry import camera_pose_look
+from simgen.io.dataset import encode_depth
 
 ROOT = Path(__file__).resolve().parents[1]
 KW = {"seed": 3, "rooms": 1, "sequences": 1, "frames": 3, "size": (96, 72)}
@@ -77,7 +77,7 @@ def test_files_hold_the_poses_exactly_as_rendered(scene, built):
     by_id = {i["id"]: np.array(i["pose"]) for i in loaded.data["instances"]}
     for inst in scene.generated.instances:
         np.testing.assert_array_equal(by_id[inst.id], inst.pose)
-    from simgen.dataset import read_groundtruth
+    from simgen.io.dataset import read_groundtruth
 
     tum = np.stack([p for _, p in read_groundtruth(built / "seq_00" / "groundtruth.txt")])
     assert np.abs(tum - scene.poses(0)).max() < 1e-8

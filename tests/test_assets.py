@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from simgen import assets, catalog
-from simgen.build import build, generate_scene
+from simgen import catalog
+from simgen.catalog import assets
 from simgen.config import BuildOptions, load_preset
 from simgen.errors import UserError
+from simgen.pipeline.build import build, generate_scene
 
 TINY = BuildOptions(rooms=1, seed=0, sequences=1, frames=4, width=64, height=48, workers=1)
 

@@ -1,4 +1,4 @@
-"""`simgen bench` (the eval.bench package): suite files, figure files, the comparison and its exit
+"""`simgen bench` (the eval.regression package): suite files, figure files, the comparison and its exit
 codes, the stage cache, and a deliberately broken localizer (a wrong fx) that the comparison must
 flag."""
 
@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from eval import bench
-from eval.bench import (
+from eval import regression
+from eval.regression import (
     HIGHER,
     IMPROVEMENT,
     LOWER,
@@ -79,14 +79,14 @@ def _write(path: Path, figures: dict, suite: str = "t") -> Path:
 
 def _args(*argv) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
-    bench.add_bench_arguments(parser)
+    regression.add_bench_arguments(parser)
     return parser.parse_args([str(a) for a in argv])
 
 
 def _bench_on_files(suite_file, tmp_path, baseline: dict, current: dict, *extra):
     base = _write(tmp_path / "base.json", baseline)
     cur = _write(tmp_path / "cur.json", current)
-    return bench.run_bench(_args("--suite", suite_file, "--baseline", base, "--results", cur,
+    return regression.run_bench(_args("--suite", suite_file, "--baseline", base, "--results", cur,
                                  *extra))
 
 
@@ -196,9 +196,9 @@ def test_update_baseline_is_deterministic(suite_file, tmp_path, capsys):
     baseline = tmp_path / "baselines" / "t.json"
     argv = ["--suite", suite_file, "--baseline", baseline, "--results", results,
             "--update-baseline"]
-    assert bench.run_bench(_args(*argv)) == 0  # no baseline yet: every figure new
+    assert regression.run_bench(_args(*argv)) == 0  # no baseline yet: every figure new
     first = baseline.read_bytes()
-    assert bench.run_bench(_args(*argv)) == 0
+    assert regression.run_bench(_args(*argv)) == 0
     assert baseline.read_bytes() == first
     doc = json.loads(first)
     assert list(doc) == sorted(doc) and list(doc["figures"]) == sorted(doc["figures"])
@@ -210,11 +210,11 @@ def test_update_baseline_is_deterministic(suite_file, tmp_path, capsys):
     assert not re.search(rb"20\d\d-\d\d-\d\d|\d\d:\d\d:\d\d", first)  # no dates, no times
     assert first.endswith(b"\n")
     # the written file is a valid baseline, and matches its own figures
-    assert bench.run_bench(_args("--suite", suite_file, "--baseline", baseline,
+    assert regression.run_bench(_args("--suite", suite_file, "--baseline", baseline,
                                  "--results", results)) == 0
     # a malformed baseline may be replaced by --update-baseline
     baseline.write_text("{not json")
-    assert bench.run_bench(_args(*argv)) == 0
+    assert regression.run_bench(_args(*argv)) == 0
     assert baseline.read_bytes() == first
 
 
@@ -223,7 +223,7 @@ def test_update_baseline_is_deterministic(suite_file, tmp_path, capsys):
 
 def test_unknown_suite_is_a_one_line_user_error():
     with pytest.raises(UserError, match=r"unknown suite 'nope' \(available: .*ci.*full") as exc:
-        bench.run_bench(_args("--suite", "nope"))
+        regression.run_bench(_args("--suite", "nope"))
     _one_line(exc)
 
 
@@ -242,14 +242,14 @@ def test_malformed_baseline_is_a_one_line_user_error(suite_file, tmp_path, conte
     baseline.write_text(content)
     results = _write(tmp_path / "cur.json", FIGURES)
     with pytest.raises(UserError, match=re.escape(message)) as exc:
-        bench.run_bench(_args("--suite", suite_file, "--baseline", baseline, "--results",
+        regression.run_bench(_args("--suite", suite_file, "--baseline", baseline, "--results",
                               results))
     assert str(baseline) in _one_line(exc)
 
 
 def test_missing_baseline_says_how_to_make_one(suite_file, tmp_path):
     with pytest.raises(UserError, match="does not exist.*--update-baseline"):
-        bench.run_bench(_args("--suite", suite_file, "--baseline", tmp_path / "none.json",
+        regression.run_bench(_args("--suite", suite_file, "--baseline", tmp_path / "none.json",
                               "--results", _write(tmp_path / "cur.json", FIGURES)))
 
 
@@ -262,9 +262,9 @@ def test_existing_output_needs_overwrite(suite_file, tmp_path, monkeypatch):
     def must_not_run(*args, **kwargs):
         raise AssertionError("the suite ran")
 
-    monkeypatch.setattr(bench.stages, "run_suite", must_not_run)
+    monkeypatch.setattr(regression.stages, "run_suite", must_not_run)
     with pytest.raises(UserError, match="already exists.*--overwrite") as exc:
-        bench.run_bench(_args("--suite", suite_file, "--baseline", baseline, "--out", out))
+        regression.run_bench(_args("--suite", suite_file, "--baseline", baseline, "--out", out))
     _one_line(exc)
     assert (out / "report.md").read_text() == "old report\n"
 
@@ -329,7 +329,7 @@ def test_shipped_suites_load_and_ci_baseline_matches_the_ci_suite():
         assert set(suite.localize.protocols) == {"same", "cross"}
         assert "reid.dator.mAP" in suite.expected_figures()
     ci = load_suite("ci")
-    baseline = bench.read_figure_file(bench.BASELINE_DIR / "ci.json", "ci")
+    baseline = regression.read_figure_file(regression.BASELINE_DIR / "ci.json", "ci")
     assert sorted(baseline.figures) == list(ci.expected_figures())
     assert baseline.suite_digest == ci.digest(), "ci.toml changed: rerun --update-baseline"
     # sanity of the committed figures: the oracle is the upper bound of every embedder
@@ -375,7 +375,7 @@ def test_stage_cache_reuses_keyed_folders_and_drops_stale_ones(tmp_path):
     assert len({first, second, third}) == 3 and len(calls) == 3
     assert sorted(p.name for p in tmp_path.iterdir()) == [third.name]
     # a folder without its marker (an interrupted stage) is redone
-    (third / bench.STAGE_MARKER).unlink()
+    (third / regression.STAGE_MARKER).unlink()
     cache.run("scene-s0", {"frames": 41}, "code2", make)
     assert len(calls) == 4
 
@@ -386,16 +386,16 @@ def test_stage_cache_reuses_keyed_folders_and_drops_stale_ones(tmp_path):
 @pytest.fixture(scope="module")
 def box_scene(tmp_path_factory):
     from eval.synthetic import write_box_dataset
-    from simgen.dataset import CameraModel
+    from simgen.io.dataset import CameraModel
 
     return write_box_dataset(tmp_path_factory.mktemp("bench_boxes") / "scene", frames=24,
                              camera=CameraModel.from_fov(160, 120, 70.0))
 
 
 def test_faulted_view_scales_fx_and_links_the_rest(box_scene, tmp_path):
-    from simgen.dataset import open_scene
+    from simgen.io.dataset import open_scene
 
-    view = bench.faulted_view(box_scene, Fault(fx_scale=1.3), tmp_path / "view")
+    view = regression.faulted_view(box_scene, Fault(fx_scale=1.3), tmp_path / "view")
     for seq in ("seq_00", "seq_01"):
         good = json.loads((box_scene / seq / "camera.json").read_text())
         bad = json.loads((view / seq / "camera.json").read_text())
@@ -412,8 +412,8 @@ def test_wrong_intrinsic_makes_the_comparison_fail(box_scene, tmp_path):
                            query_every=8, query_offset=2, k_best=2)
     figures = {}
     for name, fault in (("healthy", Fault()), ("broken", Fault(fx_scale=1.3))):
-        results = bench.localize_stage(box_scene, spec, fault, None, tmp_path / name, False)
-        figures[name] = bench.localize_figures(results["queries"], spec)
+        results = regression.localize_stage(box_scene, spec, fault, None, tmp_path / name, False)
+        figures[name] = regression.localize_figures(results["queries"], spec)
     assert figures["healthy"]["localize.same.oracle.success_rate"] == 100.0
     tol = load_suite("ci").tolerance
     rows = {r.figure: r for r in compare(figures["healthy"], figures["broken"], tol)}
@@ -438,11 +438,11 @@ def test_suite_with_wrong_intrinsic_fails_end_to_end(tmp_path, capsys):
         path.write_text(extra + suite_toml)
     baseline, out = tmp_path / "tiny.json", tmp_path / "out"
     common = ["--baseline", baseline, "--out", out, "--quiet"]
-    assert bench.run_bench(_args("--suite", healthy, "--update-baseline", *common)) == 0
+    assert regression.run_bench(_args("--suite", healthy, "--update-baseline", *common)) == 0
     assert json.loads(baseline.read_text())["figures"]["localize.same.oracle.success_rate"] >= 80
     assert (out / "report.md").is_file() and (out / "cdf.png").is_file()
     capsys.readouterr()
-    assert bench.run_bench(_args("--suite", broken, "--overwrite", *common)) == 1
+    assert regression.run_bench(_args("--suite", broken, "--overwrite", *common)) == 1
     out_text = capsys.readouterr().out
     assert "scene-s0: cached" in out_text
     assert re.search(r"localize\.\w+\.oracle\.\w+ .*REGRESSION", out_text)
@@ -457,7 +457,7 @@ def test_environment_names_every_package_version_and_the_processor():
     import open3d
     import torch
 
-    from eval.bench.report import environment, installed_version
+    from eval.regression.report import environment, installed_version
 
     env = environment()
     assert env["packages"]["open3d"] == open3d.__version__  # installed as open3d-cpu

@@ -7,11 +7,11 @@ import tomllib
 
 import pytest
 
-from eval.bench import run_bench
-from eval.bench.cli import load_suite
-from eval.bench.report import family_rows
-from eval.bench.stages import suite_embedder_names
-from eval.bench.suite import parse_suite
+from eval.regression import run_bench
+from eval.regression.cli import load_suite
+from eval.regression.report import family_rows
+from eval.regression.stages import suite_embedder_names
+from eval.regression.suite import parse_suite
 from simgen.errors import UserError
 
 SUITE = """

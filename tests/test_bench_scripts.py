@@ -80,7 +80,7 @@ def test_frame_bytes_counts_other_bytes_and_other_pixels_apart(tmp_path, monkeyp
     pixels."""
     import zlib
 
-    from simgen.dataset import encode_png
+    from simgen.io.dataset import encode_png
 
     module = load_script("frame_bytes", monkeypatch, tmp_path / "results")
     image = np.arange(48 * 64, dtype=np.uint16).reshape(48, 64)
@@ -137,7 +137,7 @@ def test_a_failed_step_is_its_own_one_line(tmp_path):
 
 
 def test_reid_baselines_quiet_prints_only_the_table(tmp_path, monkeypatch, capsys):
-    from simgen.reid_export import ReidExportConfig, export_reid
+    from simgen.export.reid import ReidExportConfig, export_reid
 
     scene = make_scene(tmp_path / "scene")
     export_reid([scene], tmp_path / "R", ReidExportConfig(min_pixels=50, frame_step=2),
@@ -181,7 +181,7 @@ def test_encode_bench_checks_every_encoder_against_the_pixels(tmp_path, monkeypa
         assert math.isclose(row["frame_ms"], sum(row[s]["ms"] for s in ("rgb", "depth",
                                                                         "instance")))
     frame = np.random.default_rng(0).integers(0, 256, (6, 5, 3), dtype=np.uint8)
-    from simgen.dataset import encode_png
+    from simgen.io.dataset import encode_png
 
     assert module.ENCODERS["simgen"][1](frame, "rgb") == encode_png(frame)
     table = (tmp_path / "results" / "encode.md").read_text()
@@ -340,7 +340,7 @@ def scaling_export(tmp_path_factory) -> tuple[Path, Path, Path]:
     as bench/data_scaling.py makes it."""
     from test_reid_export import TEST_CONFIG
 
-    from simgen.reid_export import export_reid
+    from simgen.export.reid import export_reid
 
     root = tmp_path_factory.mktemp("scaling")
     test = [make_scene(root / "test" / "scene_0000", seed=1000)]
@@ -351,7 +351,7 @@ def scaling_export(tmp_path_factory) -> tuple[Path, Path, Path]:
 
 def test_data_scaling_views_train_on_n_scenes_and_test_on_the_held_out_ones(
         scaling_export, tmp_path, monkeypatch):
-    from simgen.reid_format import list_split, read_meta
+    from simgen.export.reid_format import list_split, read_meta
 
     module = load_script("data_scaling", monkeypatch, tmp_path / "results")
     export, test_corpus, train_corpus = scaling_export
@@ -478,9 +478,9 @@ def test_pybullet_scenes_draw_simgens_scene(tmp_path, monkeypatch):
 
     ps = load_script("pybullet_scenes", monkeypatch, tmp_path)
     from simgen import api
-    from simgen.build import make_renderer
-    from simgen.light import frame_lighting
-    from simgen.render import instance_mesh
+    from simgen.pipeline.build import make_renderer
+    from simgen.pipeline.light import frame_lighting
+    from simgen.render.renderer import instance_mesh
 
     g = api.generate_scene("default", rooms=1, seed=0, sequences=1, frames=3, size=(80, 60))
     gen, scene, camera, poses = g.generated, g.data, g.camera, g.generated.poses[0]
@@ -593,7 +593,7 @@ def test_localize_settings_refuses_bad_flags_in_one_line(argv, match, tmp_path, 
 
 def test_localize_settings_compares_query_by_query(tmp_path, monkeypatch, capsys):
     from eval.synthetic import write_box_dataset
-    from simgen.dataset import CameraModel
+    from simgen.io.dataset import CameraModel
 
     module = load_script("localize_settings", monkeypatch, tmp_path / "results")
     monkeypatch.setattr(module, "PROTOCOL", {"map_every": 4, "query_every": 8, "query_offset": 2})

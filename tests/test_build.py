@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 from scene_checks import interpenetrations, resting_errors
 
-from simgen import build as build_mod
-from simgen.build import build, generate_scene
 from simgen.config import BuildOptions, load_preset
-from simgen.dataset import open_scene
 from simgen.geometry import backproject
-from simgen.layout import is_connected
-from simgen.scene_files import Z_UP_TO_Y_UP
+from simgen.io.dataset import open_scene
+from simgen.io.scene_files import Z_UP_TO_Y_UP
+from simgen.pipeline import build as build_mod
+from simgen.pipeline.build import build, generate_scene
+from simgen.pipeline.layout import is_connected
 
 SMALL = BuildOptions(rooms=2, seed=3, sequences=2, frames=16, width=160, height=120, workers=1)
 

@@ -71,7 +71,7 @@ def test_existing_output_is_refused_and_untouched(tmp_path, capsys):
 
 
 def test_interrupted_build_needs_resume_or_overwrite(tmp_path, capsys):
-    from simgen.build import BUILD_MARKER, BUILD_MARKER_TEXT
+    from simgen.pipeline.build import BUILD_MARKER, BUILD_MARKER_TEXT
 
     (tmp_path / ".out.partial").mkdir()
     (tmp_path / ".out.partial" / BUILD_MARKER).write_text(BUILD_MARKER_TEXT)
@@ -93,7 +93,7 @@ def test_help_is_instant_and_needs_no_gl(tmp_path):
 
 
 def test_pybullet_import_prints_nothing(tmp_path):
-    code = ("from simgen.settle import import_pybullet; p = import_pybullet(); "
+    code = ("from simgen.pipeline.settle import import_pybullet; p = import_pybullet(); "
             "print('connected' if p.connect(p.DIRECT) >= 0 else 'failed')")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           cwd=tmp_path)
@@ -103,7 +103,7 @@ def test_pybullet_import_prints_nothing(tmp_path):
 
 
 def test_build_summary_reads_as_english():
-    from simgen.build import format_summary
+    from simgen.pipeline.build import format_summary
 
     summary = {"out": "o", "rooms": 1, "doors": 0, "instances": 1,
                "instances_per_class": {"desk": 1}, "sequences": 1, "frames": 2,
@@ -144,7 +144,8 @@ def test_a_command_imports_only_its_own_module():
     assert commands("--help") == commands("bogus") == everything
     code = ("import sys; from simgen.cli import main; main(['build', '--rooms', '0']); "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('eval', 'dator') "
-            "or m in ('simgen.stats', 'simgen.coco', 'simgen.viewer', 'simgen.reid_export')))")
+            "or m in ('simgen.io.stats', 'simgen.export.coco', 'simgen.export.viewer', "
+            "'simgen.export.reid')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
     assert out.stderr.strip() == "simgen build: error: --rooms: 0 is outside 1..32"

@@ -16,12 +16,12 @@ from scene_checks import interpenetrations, resting_errors
 from shapely.geometry import Point, box
 
 from simgen import catalog
-from simgen.build import build, generate_scene
-from simgen.clutter import boxes_clear, surface_height, surfaces_of, top_polygon
 from simgen.config import BuildOptions, load_preset
-from simgen.furnish import door_keepouts
+from simgen.pipeline.build import build, generate_scene
+from simgen.pipeline.clutter import boxes_clear, surface_height, surfaces_of, top_polygon
+from simgen.pipeline.furnish import door_keepouts
+from simgen.pipeline.settle import centre_of_mass, settle
 from simgen.scene import Instance
-from simgen.settle import centre_of_mass, settle
 
 
 def _box_mesh(lo, hi) -> trimesh.Trimesh:
@@ -103,7 +103,7 @@ def test_collides_agrees_with_the_shapely_test_of_every_pair():
     from shapely.affinity import rotate
     from shapely.geometry import box as rect
 
-    from simgen.clutter import Placed, collides
+    from simgen.pipeline.clutter import Placed, collides
 
     rng = np.random.default_rng(5)
     placed = []
@@ -130,7 +130,7 @@ def test_local_footprint_is_the_turned_box_to_the_bit():
     from shapely.affinity import affine_transform
     from shapely.geometry import box as rect
 
-    from simgen.clutter import local_footprint
+    from simgen.pipeline.clutter import local_footprint
 
     mesh = trimesh.creation.box(extents=(0.3, 0.2, 0.1))
     (x0, y0, _), (x1, y1, _) = mesh.bounds

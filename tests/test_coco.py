@@ -12,8 +12,15 @@ import numpy as np
 import pytest
 from test_reid_export import all_files, make_scene
 
-from simgen.coco import compress_runs, decode_mask, decompress_runs, encode_mask, export_coco, mask_runs
 from simgen.errors import UserError
+from simgen.export.coco import (
+    compress_runs,
+    decode_mask,
+    decompress_runs,
+    encode_mask,
+    export_coco,
+    mask_runs,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 

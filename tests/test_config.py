@@ -11,7 +11,6 @@ import pytest
 from simgen import config
 from simgen.config import BuildOptions, Preset, RoomProgram, check_build_options, load_preset
 from simgen.errors import UserError
-from simgen.light import profile_names
 from simgen.options import (
     OptionError,
     allowed_range,
@@ -22,6 +21,7 @@ from simgen.options import (
     options_table,
     options_to_dict,
 )
+from simgen.pipeline.light import profile_names
 
 
 def _names() -> tuple[str, ...]:
@@ -288,7 +288,7 @@ def test_build_options_in_range_pass_unchanged():
 
 @pytest.mark.parametrize("width, height, fx", [(640, 480, 525.0), (320, 240, 262.5), (160, 120, 131.25)])
 def test_default_camera_is_the_tum_primesense_one(width, height, fx):
-    from simgen.dataset import CameraModel
+    from simgen.io.dataset import CameraModel
 
     camera = CameraModel.from_fov(width, height, load_preset("default").trajectory.hfov_deg)
     assert camera.fx == camera.fy == fx

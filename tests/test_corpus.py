@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from simgen.cli import main
-from simgen.corpus import MANIFEST, expand_corpora, read_manifest, scene_config, scene_folders
+from simgen.pipeline.corpus import MANIFEST, expand_corpora, read_manifest, scene_config, scene_folders
 
 ROOT = Path(__file__).resolve().parents[1]
 # --workers 2 with 2 sequences: each scene renders on 2 CPUs, so the local pool of a 2-core
@@ -241,7 +241,7 @@ def test_reid_over_a_corpus_keeps_scenes_apart(corpus, tmp_path):
 
 
 def test_one_corpus_build_at_a_time(tmp_path, capsys):
-    from simgen.build import StageLock
+    from simgen.pipeline.build import StageLock
 
     out = tmp_path / "busy"
     out.mkdir()

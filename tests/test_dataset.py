@@ -3,9 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from simgen.dataset import CameraModel, SequenceWriter, encode_depth, open_sequence
 from simgen.errors import UserError
 from simgen.geometry import camera_pose_look
+from simgen.io.dataset import CameraModel, SequenceWriter, encode_depth, open_sequence
 
 
 def write_sequence(folder, n=4, size=(32, 24)):

@@ -26,7 +26,7 @@ from dator.data import (
 )
 from dator.toyset import TOY_FOCAL_PX, make_toy_reid_set, toy_config
 from simgen.errors import UserError
-from simgen.reid_format import list_split
+from simgen.export.reid_format import list_split
 
 
 @pytest.fixture(scope="module")

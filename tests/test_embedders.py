@@ -6,10 +6,10 @@ import argparse
 import numpy as np
 import pytest
 
+from dator.metrics import evaluate, pairwise_distance
 from eval import embedders as E
 from eval.perception import ObjectObservation
 from simgen.errors import UserError
-from simgen.reid_metrics import evaluate, pairwise_distance
 
 
 def _patch(rgb: tuple[int, int, int], size: int = 16, seed: int | None = None
@@ -65,8 +65,8 @@ def test_registering_a_name_twice_fails():
 
 
 def test_readers_of_the_registry():
-    from eval.bench.suite import reid_embedders
     from eval.localize_cmd import add_localize_arguments
+    from eval.regression.suite import reid_embedders
     from eval.reid_table import BASELINES, check_baselines
 
     parser = argparse.ArgumentParser()

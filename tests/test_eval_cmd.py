@@ -11,8 +11,8 @@ import pytest
 
 from eval.localize_cmd import add_localize_arguments, run_localize
 from eval.synthetic import write_box_dataset
-from simgen.dataset import CameraModel
 from simgen.errors import UserError
+from simgen.io.dataset import CameraModel
 
 
 @pytest.fixture(scope="module")

@@ -19,11 +19,11 @@ from eval.perception import PerceptionNoise, extract_objects
 from eval.pose_metrics import pose_errors
 from eval.registration import RegistrationConfig, prepare_object, register
 from eval.synthetic import default_boxes, orbit_poses, render_boxes
-from simgen.dataset import CameraModel
 from simgen.errors import UserError
+from simgen.export.reid import ReidExportConfig
+from simgen.export.reid_crops import CROP_MARGIN
 from simgen.geometry import transform_points
-from simgen.reid_crops import CROP_MARGIN
-from simgen.reid_export import ReidExportConfig
+from simgen.io.dataset import CameraModel
 
 CAM = CameraModel.from_fov(240, 180, 70.0)
 
@@ -71,8 +71,8 @@ def test_observations_are_consistent_with_the_pose(scene):
 
 def _full_image_objects(rgb, depth, inst, k, pose, min_pixels, min_points=50):
     """extract_objects by its definition: one full-image mask per instance."""
+    from simgen.export.reid_crops import Box, padded_box
     from simgen.geometry import backproject
-    from simgen.reid_crops import Box, padded_box
 
     out = []
     for iid in sorted(int(i) for i in np.unique(inst) if i != 0):

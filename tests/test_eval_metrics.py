@@ -1,10 +1,11 @@
-"""Hand-computed cases for simgen.reid_metrics and eval.pose_metrics."""
+"""Hand-computed cases for dator.metrics and eval.pose_metrics."""
 
 import time
 
 import numpy as np
 import pytest
 
+from dator.metrics import evaluate, evaluate_embeddings
 from eval.pose_metrics import (
     SuccessThresholds,
     is_success,
@@ -15,7 +16,6 @@ from eval.pose_metrics import (
 )
 from simgen.errors import UserError
 from simgen.geometry import make_pose
-from simgen.reid_metrics import evaluate, evaluate_embeddings
 
 
 def rot_x(a):

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from simgen import build as build_mod
-from simgen import dataset as dataset_mod
 from simgen.cli import main
+from simgen.io import dataset as dataset_mod
+from simgen.pipeline import build as build_mod
 
 TINY = ["--rooms", "2", "--frames", "4", "--size", "96x72", "--sequences", "2", "--workers", "1",
         "--seed", "5", "--quiet"]

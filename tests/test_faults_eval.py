@@ -168,7 +168,7 @@ def test_bench_out_naming_a_file_exits_2(suite_file, tmp_path, capsys):
 @pytest.fixture(scope="module")
 def boxds(tmp_path_factory):
     from eval.synthetic import write_box_dataset
-    from simgen.dataset import CameraModel
+    from simgen.io.dataset import CameraModel
 
     return write_box_dataset(tmp_path_factory.mktemp("faults_boxes") / "scene", frames=24,
                              camera=CameraModel.from_fov(160, 120, 70.0))
@@ -184,7 +184,7 @@ def test_localize_out_naming_a_file_fails_before_any_work(tmp_path, capsys, monk
     def must_not_open(*args, **kwargs):
         raise AssertionError("the dataset was opened")
 
-    monkeypatch.setattr("simgen.dataset.open_scene", must_not_open)
+    monkeypatch.setattr("simgen.io.dataset.open_scene", must_not_open)
     out = tmp_path / "results.json"
     out.write_text("{}\n")
     for target in (out, out / "deeper"):

@@ -17,8 +17,8 @@ import pytest
 from test_reid_export import all_files, make_scene
 
 from simgen.errors import UserError
-from simgen.reid_export import clean_stale, process_alive
-from simgen.reid_format import SPLITS, read_meta
+from simgen.export.reid import clean_stale, process_alive
+from simgen.export.reid_format import SPLITS, read_meta
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -225,7 +225,7 @@ def test_the_bounds_themselves_are_accepted(scene, tmp_path, capsys):
 
 
 def test_python_api_checks_config_and_seed_naming_the_field(scene, tmp_path):
-    from simgen.reid_export import ReidExportConfig, export_reid
+    from simgen.export.reid import ReidExportConfig, export_reid
 
     for config, seed, match in [(ReidExportConfig(triplets_per_anchor=10**9), 0,
                                  r"^triplets_per_anchor: 1000000000 is outside \[0, 100\]$"),
@@ -250,7 +250,7 @@ def test_python_api_checks_config_and_seed_naming_the_field(scene, tmp_path):
 def test_suite_reid_section_is_checked_by_the_same_rules(line, match):
     import tomllib
 
-    from eval.bench.suite import parse_suite
+    from eval.regression.suite import parse_suite
 
     text = (ROOT / "eval" / "suites" / "ci.toml").read_text()
     text = text.replace("[reid]\n", f"[reid]\n{line}\n", 1)

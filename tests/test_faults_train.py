@@ -316,7 +316,7 @@ def test_suite_dator_section_is_checked_by_the_train_rules(line, match):
     import re
     import tomllib
 
-    from eval.bench.suite import parse_suite
+    from eval.regression.suite import parse_suite
     from simgen.errors import UserError
 
     text = (REPO / "eval" / "suites" / "ci.toml").read_text()
@@ -335,7 +335,7 @@ def test_suite_dator_fields_are_the_train_options():
     import dataclasses
 
     from dator.config import TrainOptions
-    from eval.bench.suite import DatorSpec
+    from eval.regression.suite import DatorSpec
 
     train = {f.name: f.metadata for f in dataclasses.fields(TrainOptions)}
     for f in dataclasses.fields(DatorSpec):

@@ -1,10 +1,10 @@
-"""Direct tests of simgen.freespace: the clearance map against hand-measured rooms and doors, the
+"""Direct tests of simgen.pipeline.freespace: the clearance map against hand-measured rooms and doors, the
 cell graph's costs, the windowed passability against the whole map, and rasterising."""
 
 import numpy as np
 import pytest
 
-from simgen.freespace import (
+from simgen.pipeline.freespace import (
     CELL,
     cell_graph,
     clearance_grid,
@@ -91,7 +91,7 @@ def test_graph_of_cells_costs_length_times_mean_penalty():
 def test_passable_window_equals_thresholding_the_whole_map():
     from scipy.ndimage import distance_transform_edt
 
-    from simgen.freespace import _erode
+    from simgen.pipeline.freespace import _erode
 
     rng = np.random.default_rng(0)
     free = np.ones((80, 90), np.uint8)

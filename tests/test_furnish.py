@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from simgen import arrangements as arr
 from simgen.config import FurnitureRule, Preset, RoomProgram, load_preset
 from simgen.errors import UserError
-from simgen.furnish import RoomFurnisher
 from simgen.options import field_help, load_options
+from simgen.pipeline import arrangements as arr
+from simgen.pipeline.furnish import RoomFurnisher
 from simgen.scene import FloorPlan, Rect, Room
 
 OFFICE = {"type": "office", "size": [[6.0, 6.0], [5.0, 5.0]]}

@@ -18,13 +18,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from eval.bench.suite import parse_suite
 from eval.localize_cmd import options_from_args
+from eval.regression.suite import parse_suite
 from simgen.cli import build_request, main, make_parser
-from simgen.dataset import CAMERA_RANGES, CameraModel, SequenceWriter, open_sequence
 from simgen.errors import UserError
+from simgen.export.reid_format import read_meta
+from simgen.io.dataset import CAMERA_RANGES, CameraModel, SequenceWriter, open_sequence
 from simgen.limits import BUILD_LIMITS
-from simgen.reid_format import read_meta
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -277,8 +277,8 @@ def test_reid_flags_are_accepted_in_range_or_refused_in_one_line(tmp_path, capsy
     """`simgen reid`'s flag parsing and config_from_args, which run before any dataset is read:
     in-range, finite options within the documented bounds, or exit 2 with one line naming the
     flag."""
+    from simgen.export.reid import SEED_RANGE, ReidExportConfig, config_from_args
     from simgen.options import allowed_range
-    from simgen.reid_export import SEED_RANGE, ReidExportConfig, config_from_args
 
     argv = ["reid", str(tmp_path / "scene"), "--out", str(tmp_path / "R")]
     parsed = _parsed_or_refused(argv, flags, capsys, config_from_args)

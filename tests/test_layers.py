@@ -108,7 +108,7 @@ def test_no_circular_imports():
 @pytest.mark.parametrize("source, expected", [
     ("import dator.model\n", {"dator.model"}),
     ("from eval.memory import Memory\n", {"eval.memory"}),
-    ("def f():\n    from simgen import reid_crops\n", {"simgen", "simgen.reid_crops"}),
+    ("def f():\n    from simgen.export import reid_crops\n", {"simgen.export", "simgen.export.reid_crops"}),
     ("import numpy\n", set()),
 ])
 def test_imports_are_read_inside_functions_too(tmp_path, source, expected):

@@ -3,7 +3,7 @@ import pytest
 
 from simgen.config import Preset, RoomProgram, validate_preset
 from simgen.errors import UserError
-from simgen.layout import choose_room_programs, is_connected, make_floor_plan, shared_edge
+from simgen.pipeline.layout import choose_room_programs, is_connected, make_floor_plan, shared_edge
 from simgen.scene import Rect
 
 PRESET = Preset(name="t", door_width=1.1, room_programs=(

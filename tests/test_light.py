@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from simgen.config import LightingConfig
-from simgen.light import (
+from simgen.pipeline.light import (
     PROFILES,
     ProfileKind,
     frame_lighting,

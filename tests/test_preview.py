@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from png_checks import png_chunks
 
-from simgen.dataset import CameraModel, SequenceWriter
-from simgen.preview import ROOM_FILL, _draw_plan, make_preview, mask_colours
+from simgen.io.dataset import CameraModel, SequenceWriter
+from simgen.io.preview import ROOM_FILL, _draw_plan, make_preview, mask_colours
 
 SCENE = {
     "rooms": [{"id": 0, "type": "office", "polygon": [[0, 0], [6, 0], [6, 4], [0, 4]]}],
@@ -126,7 +126,7 @@ def _write_frames(folder, rgb=_red, n=5):
 
 
 def test_sample_frames_are_read_only_after_the_first_pass(tmp_path):
-    """simgen.scene_files draws the plan while the frames render: make_preview must not touch
+    """simgen.io.scene_files draws the plan while the frames render: make_preview must not touch
     seq_00 before before_frames() returns, and must then show its frames."""
     import cv2
 

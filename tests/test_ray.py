@@ -16,7 +16,7 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from simgen.corpus import MANIFEST, read_manifest, scene_folders  # noqa: E402
+from simgen.pipeline.corpus import MANIFEST, read_manifest, scene_folders  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--rooms", "1", "--frames", "3", "--size", "64x48", "--sequences", "2", "--workers", "1"]

@@ -14,11 +14,8 @@ import cv2
 import numpy as np
 import pytest
 
-from simgen.dataset import CameraModel, SequenceWriter
 from simgen.errors import UserError
-from simgen.options import check_options
-from simgen.reid_crops import Box, border_cut_fraction, mask_boxes, padded_box, projected_aabb
-from simgen.reid_export import (
+from simgen.export.reid import (
     Crop,
     Identity,
     ReidExportConfig,
@@ -30,7 +27,10 @@ from simgen.reid_export import (
     run_reid,
     split_identities,
 )
-from simgen.reid_format import SPLITS, CropKey, list_split, parse_crop_name, read_meta
+from simgen.export.reid_crops import Box, border_cut_fraction, mask_boxes, padded_box, projected_aabb
+from simgen.export.reid_format import SPLITS, CropKey, list_split, parse_crop_name, read_meta
+from simgen.io.dataset import CameraModel, SequenceWriter
+from simgen.options import check_options
 
 ROOT = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT, F = 160, 120, 100.0

@@ -4,9 +4,9 @@ projection of known points, frustum and portal culling."""
 import numpy as np
 import pytest
 
-from simgen.dataset import CameraModel
 from simgen.geometry import camera_pose_look
-from simgen.render import (
+from simgen.io.dataset import CameraModel
+from simgen.render.renderer import (
     boxes_in_view,
     frustum_planes,
     instance_pixel_counts,
@@ -20,7 +20,7 @@ LIGHTING = {"profile": "bright", "ambient": 0.4, "colour": [1, 1, 1], "lights": 
 
 
 def two_room_plan():
-    from simgen.layout import make_walls
+    from simgen.pipeline.layout import make_walls
 
     rooms = [Room(0, "office", Rect(0, 0, 5, 4), 2.8), Room(1, "office", Rect(5, 0, 9, 4), 2.8)]
     doors = [Door(0, (0, 1), (5.0, 2.0), "x", 1.0, 2.1)]
@@ -29,8 +29,8 @@ def two_room_plan():
 
 @pytest.fixture(scope="module")
 def renderer():
-    from simgen.light import CeilingLight
-    from simgen.render import SceneRenderer
+    from simgen.pipeline.light import CeilingLight
+    from simgen.render.renderer import SceneRenderer
 
     plan = two_room_plan()
     colours = {"office": ((0.5, 0.5, 0.5), (0.8, 0.8, 0.8))}

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from png_checks import png_chunks
 
-from simgen.build import camera_for, generate_scene, lights_from_dict, scene_to_dict
 from simgen.config import BuildOptions, load_preset
-from simgen.light import frame_lighting
+from simgen.pipeline.build import camera_for, generate_scene, lights_from_dict, scene_to_dict
+from simgen.pipeline.light import frame_lighting
 from simgen.scene import instances_from_dict, plan_from_dict
 
 OPTS = BuildOptions(rooms=1, seed=1, sequences=1, frames=6, width=96, height=72)
@@ -33,7 +33,7 @@ def scene():
 
 
 def render_all(args, poses, lights, **kwargs):
-    from simgen.render import SceneRenderer
+    from simgen.render.renderer import SceneRenderer
 
     r = SceneRenderer(*args, **kwargs)
     try:
@@ -48,7 +48,7 @@ def pyrender_reference(gen, camera, poses):
     import pyrender
 
     from simgen.geometry import CV_TO_GL
-    from simgen.render import _coloured_mesh, _import_pyrender, instance_mesh, room_structure_mesh
+    from simgen.render.renderer import _coloured_mesh, _import_pyrender, instance_mesh, room_structure_mesh
 
     _import_pyrender()
     material = pyrender.MetallicRoughnessMaterial(alphaMode="OPAQUE")
@@ -119,7 +119,7 @@ def test_antialias_smooths_colour_and_leaves_ids_and_depth_exact(scene):
 def test_colour_read_as_rgba_is_the_rgb_readback_byte_for_byte(scene):
     from OpenGL import GL
 
-    from simgen.render import SceneRenderer
+    from simgen.render.renderer import SceneRenderer
 
     _, camera, args, poses, lights = scene
     r = SceneRenderer(*args)
@@ -143,7 +143,7 @@ def test_colour_read_as_rgba_is_the_rgb_readback_byte_for_byte(scene):
 def test_png_encoder_round_trips_through_opencv(tmp_path):
     import cv2
 
-    from simgen.dataset import encode_png
+    from simgen.io.dataset import encode_png
 
     rng = np.random.default_rng(0)
     images = [rng.integers(0, 256, (5, 7, 3), dtype=np.uint8),
@@ -169,7 +169,7 @@ def test_png_encoder_writes_standard_chunks_and_zlib_streams():
     import struct
     import zlib
 
-    from simgen.dataset import encode_png
+    from simgen.io.dataset import encode_png
 
     image = np.random.default_rng(1).integers(0, 65536, (4, 5), dtype=np.uint16)
     data = encode_png(image)
@@ -192,7 +192,7 @@ def test_frame_pngs_are_deflated_by_their_streams_deflaters(tmp_path):
     import deflate
     from zlib_ng import zlib_ng
 
-    from simgen.dataset import CameraModel, SequenceWriter
+    from simgen.io.dataset import CameraModel, SequenceWriter
 
     rng = np.random.default_rng(2)
     camera = CameraModel(fx=60.0, fy=60.0, cx=31.5, cy=23.5, width=64, height=48)
@@ -212,7 +212,7 @@ def test_frame_pngs_are_deflated_by_their_streams_deflaters(tmp_path):
 
 
 def test_depth_encoding_rounds_and_drops_out_of_range():
-    from simgen.dataset import encode_depth
+    from simgen.io.dataset import encode_depth
 
     depth = np.array([0.0, 1.0, 0.00009, 0.00011, 2.00002, 13.107, 13.1072, -0.5, np.nan, np.inf,
                       -np.inf], dtype=np.float32)
@@ -232,8 +232,8 @@ def _frames(n: int, shape=(12, 16)):
 
 
 def test_threaded_writer_writes_what_the_plain_writer_writes(tmp_path):
-    from simgen.build import FRAME_STEPS, ThreadedFrameWriter
-    from simgen.dataset import CameraModel, SequenceWriter
+    from simgen.io.dataset import CameraModel, SequenceWriter
+    from simgen.pipeline.build import FRAME_STEPS, ThreadedFrameWriter
 
     cam = CameraModel.from_fov(16, 12, 60.0)
     plain = SequenceWriter(tmp_path / "plain", cam)
@@ -260,8 +260,8 @@ def test_writer_threads_run_at_the_lowest_priority_and_leave_the_caller_alone():
     import os
     import threading
 
-    from simgen.build import FRAME_STEPS, ThreadedFrameWriter
-    from simgen.dataset import CameraModel, SequenceWriter
+    from simgen.io.dataset import CameraModel, SequenceWriter
+    from simgen.pipeline.build import FRAME_STEPS, ThreadedFrameWriter
 
     class Probe(SequenceWriter):
         def write_frame(self, *args, **kwargs):
@@ -285,7 +285,7 @@ def test_frames_jsonl_has_each_record_on_disk_before_the_next_frame(tmp_path):
     reader (or a --resume after a crash) sees every frame recorded so far."""
     import json
 
-    from simgen.dataset import CameraModel, SequenceWriter
+    from simgen.io.dataset import CameraModel, SequenceWriter
 
     writer = SequenceWriter(tmp_path / "seq", CameraModel.from_fov(16, 12, 60.0))
     for k, frame in enumerate(_frames(3)):
@@ -300,8 +300,8 @@ def test_frames_jsonl_has_each_record_on_disk_before_the_next_frame(tmp_path):
 
 
 def test_threaded_writer_records_only_the_frames_before_a_failed_one(tmp_path):
-    from simgen.build import FRAME_STEPS, ThreadedFrameWriter
-    from simgen.dataset import CameraModel, SequenceWriter
+    from simgen.io.dataset import CameraModel, SequenceWriter
+    from simgen.pipeline.build import FRAME_STEPS, ThreadedFrameWriter
 
     writer = SequenceWriter(tmp_path / "seq", CameraModel.from_fov(16, 12, 60.0))
     (tmp_path / "seq/depth/000003.png").mkdir()  # frame 3's depth cannot be written

@@ -1,4 +1,4 @@
-"""scene.glb and preview.png made in a second process beside the frames (simgen.scene_files): the
+"""scene.glb and preview.png made in a second process beside the frames (simgen.io.scene_files): the
 same bytes as made inline, errors raised in the build, nothing left running after a failure."""
 
 import json
@@ -8,9 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from simgen.build import build
 from simgen.config import BuildOptions, load_preset
-from simgen.scene_files import SceneFiles, wants_second_process
+from simgen.io.scene_files import SceneFiles, wants_second_process
+from simgen.pipeline.build import build
 
 OPTS = BuildOptions(rooms=2, seed=4, sequences=2, frames=5, width=96, height=72, workers=1)
 
@@ -90,7 +90,7 @@ def test_a_second_process_only_where_it_pays(cpus, frames, size, expected):
 
 def test_small_builds_make_their_files_inline(monkeypatch, tmp_path):
     """The default decides by the build's size: a tiny build starts no process."""
-    import simgen.scene_files as scene_files
+    import simgen.io.scene_files as scene_files
 
     made = []
     real = scene_files.SceneFiles.__init__
@@ -152,7 +152,7 @@ def test_a_script_without_a_main_guard_runs_once(tmp_path):
     script = tmp_path / "unguarded.py"
     script.write_text(
         "import os\n"
-        "from simgen.scene_files import SceneFiles\n"
+        "from simgen.io.scene_files import SceneFiles\n"
         "import simgen\n"
         "print('top level', flush=True)\n"
         "files = SceneFiles(True)\n"

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simgen import build as build_mod
-from simgen.build import build
 from simgen.cli import main
 from simgen.config import BuildOptions, SensorConfig, load_preset
-from simgen.dataset import CameraModel, open_scene
+from simgen.io.dataset import CameraModel, open_scene
+from simgen.pipeline import build as build_mod
+from simgen.pipeline.build import build
 from simgen.sensors import get_sensor, sensor_from_dict
 from simgen.sensors.depth import quantization_step_m
 
@@ -239,9 +239,9 @@ WALL_X = 0.05  # the west wall's inner face (half of a 0.1 m wall inside the roo
 def render_wall(z: float, size=(320, 240)):
     """A camera head-on to a rendered wall at distance z: (exact depth, rgb, K)."""
     from simgen.geometry import camera_pose_look
-    from simgen.layout import make_walls
-    from simgen.light import CeilingLight
-    from simgen.render import SceneRenderer
+    from simgen.pipeline.layout import make_walls
+    from simgen.pipeline.light import CeilingLight
+    from simgen.render.renderer import SceneRenderer
     from simgen.scene import FloorPlan, Rect, Room
 
     rooms = [Room(0, "office", Rect(0, 0, 6, 6), 3.0)]

@@ -10,8 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from simgen.dataset import DEPTH_SCALE, encode_depth
 from simgen.errors import UserError
+from simgen.io.dataset import DEPTH_SCALE, encode_depth
 from simgen.sensors import (
     ActiveStereoDepth,
     ColourSensor,

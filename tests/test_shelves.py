@@ -12,13 +12,13 @@ import pytest
 from scene_checks import interpenetrations, resting_errors
 
 from simgen import catalog
-from simgen.build import generate_scene
-from simgen.clutter import DROP_HEIGHT, surface_height, surfaces_named, surfaces_of
 from simgen.config import BuildOptions, FurnitureRule, load_preset
 from simgen.errors import UserError
 from simgen.options import load_options
+from simgen.pipeline.build import generate_scene
+from simgen.pipeline.clutter import DROP_HEIGHT, surface_height, surfaces_named, surfaces_of
+from simgen.pipeline.settle import settle
 from simgen.scene import Instance
-from simgen.settle import settle
 
 
 def _part_boxes(model: str, variation=catalog.Variation()):
@@ -130,7 +130,7 @@ def test_surfaces_named_picks_a_kind_and_its_numbered_members():
 
 def test_too_tall_objects_are_not_put_on_a_shelf():
     """A fern fits under the next board; one 30% taller does not, wherever it would stand."""
-    from simgen.clutter import place_on_surface
+    from simgen.pipeline.clutter import place_on_surface
 
     shelfs = _support("bookshelf/tall")
     mesh = catalog.build_mesh(catalog.get_model(shelfs.model), shelfs.material,

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from simgen import stats
 from simgen.errors import UserError
+from simgen.io import stats
 
 
 def write_scene(folder: Path, rooms: int, models: list[str], sequences: list[list[dict]]) -> Path:
@@ -160,8 +160,8 @@ def test_bad_threshold_flag():
 
 
 def test_real_tiny_build_counted_independently(tmp_path):
-    from simgen.build import build
     from simgen.config import BuildOptions, load_preset
+    from simgen.pipeline.build import build
 
     out = tmp_path / "out"
     build(load_preset("default"), BuildOptions(rooms=1, seed=0, sequences=2, frames=4, width=64,

@@ -1,4 +1,4 @@
-"""Procedural textures, UVs, texture kinds and twin texture variation (simgen.textures,
+"""Procedural textures, UVs, texture kinds and twin texture variation (simgen.render.textures,
 simgen.catalog.shapes.box_uv, palette.texture_kind, variation.texture_shift/texture_wear)."""
 
 import json
@@ -6,10 +6,11 @@ import json
 import numpy as np
 import pytest
 
-from simgen import catalog, textures
+from simgen import catalog
 from simgen.catalog import palette, variation
 from simgen.catalog.shapes import box, box_uv
-from simgen.textures import TILES_PER_TEXTURE, WEAVE_THREADS, texture, texture_kinds
+from simgen.render import textures
+from simgen.render.textures import TILES_PER_TEXTURE, WEAVE_THREADS, texture, texture_kinds
 
 SIZE = 128
 PATTERNED = [k for k in texture_kinds() if k != "plain"]
@@ -327,10 +328,10 @@ LIGHTING = {"profile": "bright", "ambient": 0.4, "colour": [1, 1, 1], "lights": 
 
 
 def one_room_renderers(light=(2.5, 2.0, 2.65), **looks):
-    from simgen.dataset import CameraModel
-    from simgen.layout import make_walls
-    from simgen.light import CeilingLight
-    from simgen.render import SceneRenderer
+    from simgen.io.dataset import CameraModel
+    from simgen.pipeline.layout import make_walls
+    from simgen.pipeline.light import CeilingLight
+    from simgen.render.renderer import SceneRenderer
     from simgen.scene import FloorPlan, Instance, Rect, Room
 
     rooms = [Room(0, "office", Rect(0, 0, 5, 4), 2.8)]
@@ -428,7 +429,7 @@ def test_wear_shows_on_the_worn_fraction():
 
 
 def test_light_view_projection_looks_down_from_the_light():
-    from simgen.shadows import SHADOW_HALF_ANGLE, light_view_projection
+    from simgen.render.shadows import SHADOW_HALF_ANGLE, light_view_projection
 
     light = np.array([2.0, 1.0, 2.6])
     clip = light_view_projection(light)
@@ -449,8 +450,8 @@ def test_shadows_darken_the_floor_behind_the_desk_and_nothing_else():
     top throws a shadow on the floor up to x = 1 + 2.2 * 2.65 / 1.91 = 4.05 beyond the desk.
     With shadows that floor gets ambient light only (0.05 against about 0.35 from the light);
     floor beside it keeps its light; ids and depth are unchanged."""
-    from simgen.dataset import CameraModel
     from simgen.geometry import camera_pose_look
+    from simgen.io.dataset import CameraModel
 
     pose = camera_pose_look(np.array([4.6, 2.0, 1.5]), yaw=np.pi, pitch=-0.9)
     frames = {}
@@ -515,8 +516,8 @@ def test_textures_flag_overrides_the_preset():
 def test_tiny_textured_build_changes_rgb_only(tmp_path):
     from dataclasses import replace
 
-    from simgen.build import build
     from simgen.config import BuildOptions, load_preset
+    from simgen.pipeline.build import build
 
     opts = BuildOptions(rooms=1, seed=2, sequences=1, frames=4, width=64, height=48)
     preset = load_preset("default")
@@ -588,7 +589,7 @@ def test_encoded_uvs_decode_to_the_kind_and_the_same_place_on_the_tile():
 
 
 def test_shader_uses_the_atlas_constants():
-    from simgen.render import FRAGMENT_SHADER
+    from simgen.render.renderer import FRAGMENT_SHADER
 
     source = FRAGMENT_SHADER.read_text()
     for name in ("ATLAS_COLUMNS", "ATLAS_ROWS", "ATLAS_GUTTER", "KIND_STRIDE"):

@@ -45,7 +45,7 @@ def test_an_ideal_build_sets_up_and_renders_on_one_library_thread(tmp_path, monk
     frame, given back after; a sensor stage keeps the threads it had."""
     import cv2
 
-    import simgen.build as build_mod
+    import simgen.pipeline.build as build_mod
     from simgen.api import with_sensor
     from simgen.config import BuildOptions, load_preset
 

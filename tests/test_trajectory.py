@@ -1,4 +1,4 @@
-"""Direct tests of simgen.trajectory: the speed profile and timing against hand-computed cases,
+"""Direct tests of simgen.pipeline.trajectory: the speed profile and timing against hand-computed cases,
 kinematic limits of built tours (seeds 0-3), the sensor clock and strides, every room visited,
 shake, determinism, and bad --fps / --stride values."""
 
@@ -9,12 +9,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from simgen.build import build, generate_scene
 from simgen.config import BuildOptions, TrajectoryConfig, load_preset
-from simgen.dataset import open_sequence, read_groundtruth, read_image_list
-from simgen.freespace import CELL
 from simgen.geometry import camera_pose_look
-from simgen.trajectory import (
+from simgen.io.dataset import open_sequence, read_groundtruth, read_image_list
+from simgen.pipeline.build import build, generate_scene
+from simgen.pipeline.freespace import CELL
+from simgen.pipeline.trajectory import (
     SHAKE_POSITION_M,
     Motion,
     add_shake,
@@ -275,7 +275,7 @@ def _standing_sweeps(poses: np.ndarray, fps: int = 30) -> list[tuple[int, int]]:
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_mapping_runs_stop_and_sweep_over_each_rooms_furniture(tours, seed):
-    from simgen.trajectory import room_focus, rooms_of_points
+    from simgen.pipeline.trajectory import room_focus, rooms_of_points
 
     gen = tours[seed]
     sweep = load_preset("default").trajectory.survey_sweep_deg

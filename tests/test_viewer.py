@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from test_reid_export import INSTANCES, make_scene
 
-from simgen.dataset import open_scene
 from simgen.errors import UserError
-from simgen.viewer import backproject, voxel_down, write_recording
+from simgen.export.viewer import backproject, voxel_down, write_recording
+from simgen.io.dataset import open_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -29,7 +29,7 @@ def clip_rgb(rgb: np.ndarray) -> RGB:
 
 
 # --------------------------------------------------------------------------------------------
-# Texture kinds (simgen.textures draws them; docs/materials.md shows them)
+# Texture kinds (simgen.render.textures draws them; docs/materials.md shows them)
 
 TEXTURE_KINDS = ("plain", "wood", "fabric", "carpet", "tiles", "plaster", "metal")
 # Metres of surface one texture tile covers, per kind (the UV scale: uv = metres / tile).

@@ -4,7 +4,7 @@ instance (wear patches, a sticker, an accessory), each seeded only by `Variation
 A variation is geometry with face colours: the same inputs give the same arrays, and the
 identity variation gives the same mesh for every instance.
 
-On textured models (simgen.textures) a variation also places the texture: `texture_shift` moves
+On textured models (simgen.render.textures) a variation also places the texture: `texture_shift` moves
 it by a fraction of a tile (so twins show different grain, weave and tile joints) and
 `texture_wear` sets the worn fraction of the surface from the wear count. Both are functions of
 the variation alone; the identity variation gives no shift and no wear.

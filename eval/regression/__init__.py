@@ -1,0 +1,85 @@
+"""`simgen bench --suite NAME`: end-to-end regression suites against a committed baseline.
+
+A suite (TOML data in eval/suites/) builds fixed-seed scenes, exports a ReID set, trains DATOR for
+a bounded number of steps and runs the object-map localizer with each embedder in the same- and
+cross-sequence protocols. Its figures
+
+    localize.<protocol>.<embedder>.success_rate    % of queries, higher is better
+    localize.<protocol>.<embedder>.median_te       metres, lower is better
+    localize.<protocol>.<embedder>.median_re       radians, lower is better
+    reid.<embedder>.mAP                            %, higher is better
+
+are compared with eval/baselines/<suite>.json, each with the suite's absolute tolerance: a move in
+the bad direction beyond it is a regression (exit 1), one in the good direction an improvement
+(reported, exit 0). A figure of the baseline that the run does not produce fails; a figure the
+baseline lacks is reported as new. `--update-baseline` rewrites the baseline (byte-stable: no
+timestamps, sorted keys, rounded figures).
+
+Output folder (default out/bench/<suite>): report.md, results.json, success.png, cdf.png, and
+cache/ with one folder per stage, keyed by the stage's configuration and a fingerprint of the code
+it runs, so a rerun redoes only what changed; --fresh empties the cache first. A baseline or
+results file with a figure that is not a finite number (NaN, Infinity) is bad input (exit 2);
+"no value" is null.
+
+Modules, each using only those above it:
+    figures   metrics and directions, figure files, the comparison and its tables
+    suite     suite TOML -> typed, validated Suite (localize options: eval.localize_cmd)
+    cache     stage folders keyed by configuration and code fingerprint
+    stages    scenes, ReID export, DATOR training, localization, ReID evaluation (the only
+              module that imports dator and simgen's build)
+    report    report.md, results.json, plots, the baseline document
+    cli       `simgen bench` flags and run (add_bench_arguments, run_bench)
+"""
+
+from eval.localize_cmd import LocalizeOptions
+from eval.regression.cache import STAGE_MARKER, StageCache, StageRecord, code_fingerprint
+from eval.regression.cli import BASELINE_DIR, add_bench_arguments, load_suite, run_bench
+from eval.regression.figures import (
+    FAILING,
+    HIGHER,
+    IMPROVEMENT,
+    LOWER,
+    METRIC_DIRECTIONS,
+    METRICS,
+    MISSING,
+    NEW,
+    OK,
+    REGRESSION,
+    FigureComparison,
+    FigureFile,
+    compare,
+    judge,
+    metric_of,
+    read_figure_file,
+    round_figure,
+    verdict,
+)
+from eval.regression.stages import (
+    SuiteRun,
+    faulted_view,
+    localize_figures,
+    localize_stage,
+    run_suite,
+)
+from eval.regression.suite import (
+    SUITE_DIR,
+    DatorSpec,
+    Fault,
+    ReidSpec,
+    SceneSpec,
+    Suite,
+    Tolerances,
+    available_suites,
+    parse_suite,
+    reid_embedders,
+)
+
+__all__ = [
+    "BASELINE_DIR", "FAILING", "HIGHER", "IMPROVEMENT", "LOWER", "METRICS", "METRIC_DIRECTIONS",
+    "MISSING", "NEW", "OK", "REGRESSION", "STAGE_MARKER", "SUITE_DIR", "DatorSpec", "Fault",
+    "FigureComparison", "FigureFile", "LocalizeOptions", "ReidSpec", "SceneSpec", "StageCache",
+    "StageRecord", "Suite", "SuiteRun", "Tolerances", "add_bench_arguments", "available_suites",
+    "code_fingerprint", "compare", "faulted_view", "judge", "load_suite", "localize_figures",
+    "localize_stage", "metric_of", "parse_suite", "read_figure_file", "reid_embedders",
+    "round_figure", "run_bench", "run_suite", "verdict",
+]

@@ -1,0 +1,77 @@
+"""The stage cache: one folder per stage under OUT/cache/, keyed by the stage's configuration and
+a fingerprint of the code it runs, so a rerun redoes only what changed."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from eval.regression.figures import digest_of, write_json
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+BENCH_DIR = Path(__file__).resolve().parent
+SUITE_DIR = REPO_ROOT / "eval" / "suites"
+STAGE_MARKER = ".bench-stage.json"
+
+
+def code_fingerprint(*parts: str) -> str:
+    """Hash of the source files under the given repository folders, so that a cached stage is
+    redone when the code that produced it changes. eval/regression/ and the suite files are left out:
+    what they pass to a stage is part of the stage's configuration already."""
+    digest = hashlib.sha256()
+    for part in parts:
+        for path in sorted((REPO_ROOT / part).rglob("*")):
+            if path.suffix not in (".py", ".toml") or BENCH_DIR in path.parents or \
+                    SUITE_DIR in path.parents:
+                continue
+            digest.update(str(path.relative_to(REPO_ROOT)).encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class StageRecord:
+    name: str
+    folder: Path
+    cached: bool
+    seconds: float
+
+
+class StageCache:
+    """Stage folders under cache/, named NAME-KEY. A folder counts only with its marker, written
+    after the stage finished; folders of the same NAME with another key are removed."""
+
+    def __init__(self, root: Path, log: Callable[[str], None]):
+        self.root = Path(root)
+        self.log = log
+        self.records: list[StageRecord] = []
+
+    def run(self, name: str, config: dict, code: str, make: Callable[[Path], None]) -> Path:
+        from simgen import __version__
+
+        key = digest_of({"config": config, "code": code, "version": __version__})[:12]
+        folder = self.root / f"{name}-{key}"
+        marker = folder / STAGE_MARKER
+        for stale in self.root.glob(f"{name}-*"):
+            if stale != folder and stale.name[len(name) + 1:].isalnum():
+                shutil.rmtree(stale, ignore_errors=True)
+        started = time.perf_counter()
+        if marker.is_file() and json.loads(marker.read_text()).get("key") == key:
+            self.log(f"{name}: cached ({folder})")
+            self.records.append(StageRecord(name, folder, True, 0.0))
+            return folder
+        if folder.exists():
+            shutil.rmtree(folder)
+        self.log(f"{name}: running")
+        make(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        write_json(marker, {"key": key, "config": config, "code": code})
+        seconds = time.perf_counter() - started
+        self.log(f"{name}: done in {seconds:.1f} s")
+        self.records.append(StageRecord(name, folder, False, seconds))
+        return folder

@@ -1,0 +1,141 @@
+"""`simgen bench`: its flags and the run: load the suite and the baseline, run the suite (or read
+a results file), compare, write the report, exit 0 / 1 / 2."""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from eval.regression import stages
+from eval.regression.figures import (
+    COMPARISON_HEADER,
+    IMPROVEMENT,
+    FigureFile,
+    compare,
+    comparison_rows,
+    format_text_table,
+    read_figure_file,
+    verdict,
+    write_json,
+)
+from eval.regression.report import baseline_document, write_outputs
+from eval.regression.suite import Suite, available_suites, read_suite
+from simgen.errors import UserError
+
+BASELINE_DIR = Path(__file__).resolve().parents[1] / "baselines"
+
+
+def load_suite(name_or_path: str) -> Suite:
+    """A suite by name (eval/suites/NAME.toml) or path, checked as far as the stages can before
+    running anything."""
+    suite = read_suite(name_or_path)
+    try:
+        stages.check_stages(suite)
+    except UserError as exc:
+        raise UserError(f"suite {suite.name!r}: {exc}") from None
+    return suite
+
+
+def add_bench_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--suite", default="ci",
+                   help=f"suite name in eval/suites/ ({', '.join(available_suites())}) or a "
+                        "path to a .toml file (default ci)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output folder: report, plots, results.json, cache/ "
+                        "(default out/bench/SUITE)")
+    p.add_argument("--baseline", type=Path, default=None,
+                   help="baseline file (default eval/baselines/SUITE.json)")
+    p.add_argument("--update-baseline", action="store_true",
+                   help="write this run's figures to the baseline file (after an intended change)")
+    p.add_argument("--results", type=Path, default=None, metavar="FILE",
+                   help="compare the figures of this results file (e.g. an earlier "
+                        "OUT/results.json) instead of running the suite")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the report in an existing output folder (cached stages are "
+                        "reused)")
+    p.add_argument("--fresh", action="store_true",
+                   help="empty the stage cache first: rebuild scenes, re-export, retrain "
+                        "(implies --overwrite)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _log(suite_name: str) -> Callable[[str], None]:
+    def log(message: str) -> None:
+        print(f"[bench {suite_name}] {message}", flush=True)
+
+    return log
+
+
+def _read_baseline(path: Path, suite: Suite, update: bool, log) -> FigureFile | None:
+    """The baseline; None when there is none yet and we are about to write one."""
+    if not path.is_file():
+        if update:
+            return None
+        raise UserError(f"no baseline for suite {suite.name!r}: {path} does not exist "
+                        "(run with --update-baseline to create it)")
+    try:
+        return read_figure_file(path, suite.name)
+    except UserError as exc:
+        if not update:
+            raise
+        log(f"replacing the unreadable baseline ({exc})")
+        return None
+
+
+def _check_out(out: Path, overwrite: bool) -> None:
+    """A folder holding only cache/ is an interrupted run: carry on. Anything else is kept
+    unless asked."""
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise UserError(f"--out: {parent} is a file, not a folder")
+            break
+    held = sorted(p.name for p in out.iterdir() if p.name != "cache") if out.is_dir() else []
+    if (held or out.is_file()) and not overwrite:
+        raise UserError(f"{out} already exists and holds {held[0] if held else 'a file'} "
+                        "(use --overwrite to replace the report, reusing cached stages, or "
+                        "--fresh to redo everything)")
+    if out.is_file():
+        raise UserError(f"--out: {out} is a file, not a folder")
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    """0: every figure within tolerance (or improved, or new); 1: a regression or a missing
+    figure; bad input raises UserError before anything is written."""
+    suite = load_suite(args.suite)
+    log = _log(suite.name)
+    baseline_path = Path(args.baseline or BASELINE_DIR / f"{suite.name}.json")
+    baseline = _read_baseline(baseline_path, suite, args.update_baseline, log)
+    base_figures = baseline.figures if baseline else {}
+
+    if args.results is not None:
+        current = read_figure_file(args.results, suite.name, what="results").figures
+        rows = compare(base_figures, current, suite.tolerance)
+    else:
+        out = Path(args.out or Path("out") / "bench" / suite.name)
+        _check_out(out, args.overwrite or args.fresh)
+        if args.fresh and (out / "cache").exists():
+            shutil.rmtree(out / "cache")
+        log(f"{suite.description or 'suite ' + suite.name} -> {out}")
+        run = stages.run_suite(suite, out / "cache", progress=not args.quiet, log=log)
+        current = run.figures
+        rows = compare(base_figures, current, suite.tolerance)
+        write_outputs(out, suite, run, rows, baseline_path, baseline)
+        log(f"finished in {run.seconds:.1f} s; report {out / 'report.md'}")
+
+    if baseline is not None and baseline.suite_digest not in (None, suite.digest()):
+        print(f"note: {baseline_path} was made with another definition of suite {suite.name!r}",
+              file=sys.stderr)
+    print(format_text_table(COMPARISON_HEADER, comparison_rows(rows)), end="")
+    print(verdict(rows))
+    if args.update_baseline:
+        write_json(baseline_path, baseline_document(suite, current))
+        print(f"wrote baseline {baseline_path} ({len(current)} figures)")
+        return 0
+    if any(r.status == IMPROVEMENT for r in rows):
+        print("improvements beyond tolerance: after checking them, record them with "
+              "--update-baseline")
+    return 1 if any(r.failing for r in rows) else 0

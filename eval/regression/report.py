@@ -1,0 +1,211 @@
+"""What a suite run leaves behind: report.md, results.json, success.png and cdf.png, and the
+baseline document (byte-stable: no timestamps, sorted keys, rounded figures)."""
+
+from __future__ import annotations
+
+import json
+import platform
+from pathlib import Path
+
+from eval.entry import cpu_model
+from eval.localize_cmd import LocalizeOptions
+from eval.regression.figures import (
+    COMPARISON_HEADER,
+    FigureComparison,
+    FigureFile,
+    Figures,
+    comparison_rows,
+    fmt_value,
+    format_markdown_table,
+    jsonable,
+    round_figure,
+    verdict,
+    write_json,
+)
+from eval.regression.stages import SuiteRun
+from eval.regression.suite import Suite
+
+# package -> the distributions that install it, first match wins (pyproject names open3d-cpu);
+# deflate and zlib-ng decide the frame PNGs' bytes
+ENV_PACKAGES = {"numpy": ("numpy",), "scipy": ("scipy",), "torch": ("torch",),
+                "open3d": ("open3d-cpu", "open3d"),
+                "opencv-python-headless": ("opencv-python-headless",),
+                "pyrender": ("pyrender",), "trimesh": ("trimesh",), "pybullet": ("pybullet",),
+                "deflate": ("deflate",), "zlib-ng": ("zlib-ng",)}
+
+
+def installed_version(distributions: tuple[str, ...]) -> str | None:
+    from importlib import metadata
+
+    for name in distributions:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return None
+
+
+def environment() -> dict:
+    """Where figures were measured: interpreter, platform, processor and package versions (no
+    dates)."""
+    return {"python": platform.python_version(), "system": platform.system(),
+            "machine": platform.machine(), "cpu": cpu_model(),
+            "packages": {name: installed_version(dists) for name, dists in ENV_PACKAGES.items()}}
+
+
+def baseline_document(suite: Suite, figures: Figures) -> dict:
+    from simgen import __version__
+
+    return {"suite": suite.name, "suite_digest": suite.digest(), "simgen_version": __version__,
+            "environment": environment(),
+            "figures": {name: round_figure(figures[name]) for name in sorted(figures)}}
+
+
+def success_plot(figures: Figures, baseline: Figures, options: LocalizeOptions,
+                 path: Path) -> None:
+    """Bar chart: success rate per embedder, one bar per protocol, baseline values as ticks."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    embedders, protocols = options.embedders, options.protocols
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.6 * len(embedders) + 1), 3.5))
+    width = 0.8 / len(protocols)
+    x = np.arange(len(embedders))
+    for i, protocol in enumerate(protocols):
+        names = [f"localize.{protocol}.{e}.success_rate" for e in embedders]
+        values = [figures.get(n) or 0.0 for n in names]
+        offset = x - 0.4 + width * (i + 0.5)
+        ax.bar(offset, values, width, label=protocol)
+        marks = [(o, baseline[n]) for o, n in zip(offset, names, strict=True)
+                 if baseline.get(n) is not None]
+        if marks:
+            ax.scatter(*zip(*marks, strict=True), marker="_", s=400, color="k", zorder=3,
+                       label="baseline" if i == 0 else None)
+    ax.set_xticks(x, embedders)
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 105)
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def family_rows(suite: Suite, figures: Figures) -> list[list[str]]:
+    """Per family figure: [figure, ideal value, family value, change], the ideal value being the
+    suite's figure of the same name (for dator-family: the suite's dator, trained and tested on
+    ideal data)."""
+    from eval.regression.figures import metric_of
+    from eval.regression.suite import FAMILY_EMBEDDER
+
+    rows = []
+    for family in suite.families:
+        prefix = family.prefix()
+        for name in sorted(n for n in figures if n.startswith(prefix)):
+            rest = name[len(prefix):]
+            ideal = figures.get(rest.replace(f".{FAMILY_EMBEDDER}.", ".dator."))
+            value, metric = figures[name], metric_of(name)
+            change = None if ideal is None or value is None else value - ideal
+            rows.append([f"{family.name}: {rest}", fmt_value(ideal, metric),
+                         fmt_value(value, metric), fmt_value(change, metric, signed=True)])
+    return rows
+
+
+def family_markdown(suite: Suite, run: SuiteRun) -> list[str]:
+    """The families' section of report.md: their figures beside the ideal ones, then their
+    per-scene localization tables."""
+    from eval.localize_cmd import markdown_table
+
+    if not suite.families:
+        return []
+    lines = ["## Scene families (the same scenes through another sensor)", "",
+             "Each family renders the suite's scenes again through a sensor model "
+             "(`simgen build --sensor`) and runs the same ReID export and localization on them. "
+             "`dator` is the suite's DATOR, trained on the ideal scenes; `dator-family` one "
+             "trained the same way on the family's own data (its ideal column: `dator`).", "",
+             format_markdown_table(["figure", "ideal", "family", "change"],
+                                   family_rows(suite, run.figures)).replace(
+                 "|---|---:|---|---|", "|---|---:|---:|---:|")]
+    for family in suite.families:
+        done = run.families.get(family.name, {})
+        for seed, results in done.get("localize", {}).items():
+            lines += [f"### {family.name} ({family.sensor}): localization, scene seed {seed}", "",
+                      markdown_table(results["summaries"])]
+    return lines
+
+
+def report_markdown(suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, ...],
+                    baseline_path: Path, baseline: FigureFile | None) -> str:
+    from eval.localize_cmd import markdown_table
+
+    lines = [f"# simgen bench: suite `{suite.name}`", ""]
+    if suite.description:
+        lines += [suite.description, ""]
+    lines += [f"**{verdict(rows)}**", ""]
+    if baseline is None:
+        lines += [f"No baseline yet ({baseline_path}): every figure is new.", ""]
+    else:
+        lines += [f"Baseline: `{baseline_path}` (simgen {baseline.simgen_version})."]
+        if baseline.suite_digest != suite.digest():
+            lines += ["The baseline was made with another definition of this suite: "
+                      "differences may come from the definition, not from the code."]
+        lines += [""]
+    if suite.fault.active:
+        lines += [f"Deliberate fault injected: `{suite.fault}`.", ""]
+    lines += ["## Figures", "", format_markdown_table(COMPARISON_HEADER, comparison_rows(rows)),
+              "Tolerances are absolute; a move beyond one in the good direction is an improvement, "
+              "in the bad direction a regression.", "",
+              "![success rate](success.png)", "", "![error CDF](cdf.png)", ""]
+    for seed, results in run.localize.items():
+        lines += [f"## Localization, scene seed {seed}", "", markdown_table(results["summaries"])]
+    if run.reid:
+        lines += ["## ReID (query vs gallery, Market-1501 protocol)", "",
+                  "| embedder | mAP (%) | rank-1 (%) | note |", "|---|---:|---:|---|"]
+        lines += [f"| {r['embedder']} | {fmt_value(r['mAP'], 'mAP')} | "
+                  f"{fmt_value(r['rank1'], 'mAP')} | {r['note']} |" for r in run.reid]
+        lines += [""]
+    lines += family_markdown(suite, run)
+    lines += ["## Stages", "", "| stage | cached | seconds | folder |", "|---|---|---:|---|"]
+    lines += [f"| {s.name} | {'yes' if s.cached else 'no'} | {s.seconds:.1f} | `{s.folder}` |"
+              for s in run.stages]
+    lines += ["", f"Total: {run.seconds:.1f} s.", "", "## Environment", "", "```",
+              json.dumps(environment(), indent=2, sort_keys=True), "```", ""]
+    return "\n".join(lines)
+
+
+def write_outputs(out: Path, suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, ...],
+                  baseline_path: Path, baseline: FigureFile | None) -> None:
+    from eval.pose_metrics import plot_error_cdf
+
+    out.mkdir(parents=True, exist_ok=True)
+    series = {}
+    for protocol in suite.localize.protocols:
+        for embedder in suite.localize.embedders:
+            series[f"{embedder} / {protocol}"] = [
+                q for results in run.localize.values() for q in results["queries"]
+                if q["protocol"] == protocol and q["embedder"] == embedder]
+    plot_error_cdf(series, out / "cdf.png", suite.localize.thresholds())
+    success_plot(run.figures, baseline.figures if baseline else {}, suite.localize,
+                 out / "success.png")
+    doc = {**baseline_document(suite, run.figures),
+           "verdict": verdict(rows),
+           "comparison": [{**jsonable(r), "delta": r.delta} for r in rows],
+           "suite_definition": jsonable(suite),
+           "localize_summaries": {str(seed): r["summaries"] for seed, r in run.localize.items()},
+           "reid": run.reid,
+           "families": {name: {"sensor": f["sensor"], "reid": f["reid"],
+                               "localize_summaries": {str(seed): r["summaries"]
+                                                      for seed, r in f["localize"].items()}}
+                        for name, f in run.families.items()},
+           "stages": [{**jsonable(s), "seconds": round(s.seconds, 2)} for s in run.stages],
+           "seconds": round(run.seconds, 2)}
+    write_json(out / "results.json", doc)
+    text = report_markdown(suite, run, rows, baseline_path, baseline)
+    tmp = out / ".report.md.tmp"
+    tmp.write_text(text)
+    tmp.replace(out / "report.md")

@@ -1,0 +1,306 @@
+"""The stages of a suite: build the scenes, export the ReID set, train DATOR, localize in each
+scene, evaluate ReID; each through the stage cache. The only part of eval.regression that imports
+dator and simgen's build."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from eval.localize_cmd import LocalizeOptions
+from eval.regression.cache import StageCache, StageRecord, code_fingerprint
+from eval.regression.figures import jsonable, round_figure, write_json
+from eval.regression.suite import FAMILY_EMBEDDER, DatorSpec, FamilySpec, Fault, SceneSpec, Suite
+from simgen.errors import UserError
+
+
+def check_stages(suite: Suite) -> None:
+    """What the stages know and the suite file cannot: dator's config names."""
+    if suite.dator is None:
+        return
+    from dator.config import CONFIGS
+
+    if suite.dator.config not in CONFIGS:
+        raise UserError(f"[dator] config: unknown {suite.dator.config!r} "
+                        f"(known: {', '.join(CONFIGS)})")
+
+
+def build_scene(spec: SceneSpec, seed: int, folder: Path, progress: bool, log,
+                sensor: str | None = None) -> None:
+    """One scene of the suite; `sensor` (a family's) replaces the preset's sensor model."""
+    from simgen.config import BuildOptions, SensorConfig, load_preset, parse_size
+    from simgen.pipeline.build import build
+
+    preset = load_preset(spec.preset)
+    if sensor is not None:
+        preset = dataclasses.replace(preset, sensor=SensorConfig(name=sensor))
+    width, height = parse_size(spec.size)
+    workers = spec.workers or min(spec.sequences, os.cpu_count() or 1)
+    options = BuildOptions(rooms=preset.rooms if spec.rooms is None else spec.rooms, seed=seed,
+                           sequences=spec.sequences, frames=spec.frames, width=width,
+                           height=height, workers=workers)
+    build(preset, options, folder, resume=False, overwrite=True, progress=progress, log=log)
+
+
+def scene_stage_config(spec: SceneSpec, seed: int) -> dict:
+    from simgen.config import load_preset, to_dict
+
+    config = {k: v for k, v in jsonable(spec).items() if k not in ("seeds", "workers")}
+    return {**config, "seed": seed, "preset_resolved": to_dict(load_preset(spec.preset))}
+
+
+def train_dator(spec: DatorSpec, reid_root: Path, folder: Path, progress: bool) -> None:
+    from dator.train import train
+
+    # eval_every=0: no model selection on the test split; the figures use last.pt.
+    summary = train(reid_root, spec.config, folder, epochs=spec.epochs, max_steps=spec.max_steps,
+                    eval_every=0, overwrite=True, seed=spec.seed, progress=progress,
+                    threads=spec.threads)
+    write_json(folder / "train_summary.json",
+               {k: summary[k] for k in ("config", "epochs_done", "global_step", "images_per_s")})
+
+
+def faulted_view(scene: Path, fault: Fault, folder: Path) -> Path:
+    """A scene folder whose files are links to `scene`, except each sequence's camera.json,
+    rewritten with the fault (fx * fx_scale)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for item in sorted(scene.iterdir()):
+        target = folder / item.name
+        if item.is_dir() and item.name.startswith("seq_"):
+            target.mkdir()
+            for sub in sorted(item.iterdir()):
+                if sub.name == "camera.json":
+                    camera = json.loads(sub.read_text())
+                    camera["fx"] = camera["fx"] * fault.fx_scale
+                    (target / sub.name).write_text(json.dumps(camera, indent=2) + "\n")
+                else:
+                    (target / sub.name).symlink_to(sub.resolve())
+        else:
+            target.symlink_to(item.resolve())
+    return folder
+
+
+EMBEDDER_NAMES = "embedder_names.json"  # in a localize stage: embedder spec -> suite name
+
+
+def localize_stage(scene: Path, options: LocalizeOptions, fault: Fault,
+                   checkpoint: Path | dict[str, Path] | None, folder: Path, progress: bool) -> dict:
+    """Localize in one scene (through a faulted view when the suite has a fault); returns the
+    results.json of `simgen localize` with the embedder names of the suite. `checkpoint`: the
+    suite's DATOR (embedder 'dator'), or a mapping of suite embedder names (dator,
+    dator-family) to checkpoints."""
+    from eval.localize_cmd import localize_dataset
+
+    checkpoints = checkpoint if isinstance(checkpoint, dict) else \
+        ({} if checkpoint is None else {"dator": checkpoint})
+    dataset = faulted_view(scene, fault, folder / "faulted_scene") if fault.active else scene
+    for name in options.embedders:
+        if name in ("dator", FAMILY_EMBEDDER) and checkpoints.get(name) is None:
+            raise UserError(f"embedder {name!r} needs a trained checkpoint")
+    specs = tuple(f"dator:{checkpoints[name]}" if name in checkpoints else name
+                  for name in options.embedders)
+    # plain LocalizeOptions: a SuiteLocalize refuses the 'dator:PATH' specs it is given here
+    plain = LocalizeOptions(**{f.name: getattr(options, f.name)
+                               for f in dataclasses.fields(LocalizeOptions)})
+    results = localize_dataset(dataset, dataclasses.replace(plain, embedders=specs), folder,
+                               overwrite=True, progress=progress, echo=progress)
+    names = {spec: name for spec, name in zip(specs, options.embedders, strict=True)
+             if spec != name}
+    write_json(folder / EMBEDDER_NAMES, names)
+    return suite_embedder_names(results, names)
+
+
+def suite_embedder_names(results: dict, names: dict[str, str] | None = None) -> dict:
+    """results.json with each embedder spec 'dator:PATH' replaced by the suite's name for it
+    (`names`: spec -> name, as the stage recorded them; without it every 'dator:' spec is
+    'dator'): PATH depends on where the output folder is, which the figures must not."""
+    def fix(row: dict) -> dict:
+        name = row["embedder"]
+        if names is not None and name in names:
+            name = names[name]
+        elif name.startswith("dator:"):
+            name = "dator"
+        return {**row, "embedder": name}
+
+    return {**results, "summaries": [fix(s) for s in results["summaries"]],
+            "queries": [fix(q) for q in results["queries"]]}
+
+
+def localize_figures(query_records: list[dict], options: LocalizeOptions
+                     ) -> dict[str, float | None]:
+    """Success rate and median TE / RE per protocol x embedder, over the queries of all scenes."""
+    from eval.pose_metrics import summarize
+
+    figures: dict[str, float | None] = {}
+    for protocol in options.protocols:
+        for embedder in options.embedders:
+            rows = [q for q in query_records
+                    if q["protocol"] == protocol and q["embedder"] == embedder]
+            if not rows:
+                continue  # not produced: the comparison reports it as missing
+            s = summarize(rows, options.thresholds())
+            prefix = f"localize.{protocol}.{embedder}"
+            figures[f"{prefix}.success_rate"] = s["success_rate"]
+            figures[f"{prefix}.median_te"] = s["te_median"]
+            figures[f"{prefix}.median_re"] = s["re_median"]
+    return figures
+
+
+def reid_figures(reid_root: Path, embedders: tuple[str, ...],
+                 checkpoint: Path | dict[str, Path] | None
+                 ) -> tuple[dict[str, float | None], list[dict]]:
+    """mAP per embedder on the ReID set's query vs gallery (Market-1501 protocol), and rows
+    (embedder, mAP, rank-1) for the report. `checkpoint` as for localize_stage."""
+    from eval.reid_table import DATOR_ROWS, baseline_rows, dator_rows
+
+    checkpoints = checkpoint if isinstance(checkpoint, dict) else \
+        ({} if checkpoint is None else {"dator": checkpoint})
+    figures, rows = {}, []
+    for name in embedders:
+        if name in ("dator", FAMILY_EMBEDDER):
+            if checkpoints.get(name) is None:
+                raise UserError(f"ReID figure of {name!r} needs a trained checkpoint")
+            row = next(r for r in dator_rows(reid_root, checkpoints[name])[0]
+                       if r.method == DATOR_ROWS["full"])
+        else:
+            (row,) = baseline_rows(reid_root, [name])
+        figures[f"reid.{name}.mAP"] = row.map_pct
+        rows.append({"embedder": name, "mAP": row.map_pct, "rank1": row.rank1_pct,
+                     "note": row.note})
+    return figures, rows
+
+
+@dataclass(frozen=True)
+class SuiteRun:
+    figures: dict[str, float | None]
+    localize: dict[int, dict]  # seed -> results.json of `simgen localize` (suite embedder names)
+    reid: list[dict]
+    stages: list[StageRecord]
+    seconds: float
+    # family name -> {"localize": {seed: results.json}, "reid": rows}, figures family.<name>.*
+    families: dict[str, dict] = dataclasses.field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _SceneSetRun:
+    """The figures of one set of scenes (the suite's, or a family's), unprefixed."""
+
+    figures: dict[str, float | None]
+    localize: dict[int, dict]
+    reid: list[dict]
+    dators: dict[str, tuple[Path, dict]]  # suite embedder name -> (checkpoint, its stage config)
+
+
+def _run_scene_set(suite: Suite, cache: StageCache, family: FamilySpec | None,
+                   ideal_dators: dict[str, tuple[Path, dict]], progress: bool,
+                   log: Callable[[str], None]) -> _SceneSetRun:
+    """Scenes, ReID export, DATOR, localization and ReID evaluation for the suite's scenes
+    (family None) or a family's: the same scenes through the family's sensor, stage names
+    prefixed with the family's name, the suite's DATOR as `dator` and, with train_dator, one
+    trained on the family's ReID set as `dator-family`."""
+    prefix = "" if family is None else f"{family.name}-"
+    sensor = None if family is None else family.sensor
+    simgen_code = code_fingerprint("simgen", "scenes")
+    scenes, scene_configs = {}, {}
+    for seed in suite.scenes.seeds:
+        config = scene_stage_config(suite.scenes, seed)
+        if family is not None:
+            config = {**config, "sensor": family.sensor}
+        scene_configs[seed] = config
+        scenes[seed] = cache.run(
+            f"{prefix}scene-s{seed}", config, simgen_code,
+            lambda folder, seed=seed: build_scene(suite.scenes, seed, folder, progress, log, sensor))
+
+    reid_root = None
+    dators = dict(ideal_dators)
+    if suite.reid is not None:
+        reid_config = {"scenes": [scene_configs[s] for s in suite.scenes.seeds],
+                       "export": jsonable(suite.reid.export_config()),
+                       "seed": suite.reid.seed}
+
+        def export(folder: Path) -> None:
+            from simgen.export.reid import export_reid, format_summary
+
+            summary = export_reid([scenes[s] for s in suite.scenes.seeds], folder,
+                                  suite.reid.export_config(), seed=suite.reid.seed,
+                                  overwrite=True, progress=progress)
+            log(format_summary(summary))
+
+        reid_root = cache.run(f"{prefix}reid", reid_config, simgen_code, export)
+        trains = suite.dator is not None and (family is None or family.train_dator)
+        if trains:
+            dator_config = {"reid": reid_config, "dator": jsonable(suite.dator)}
+            folder = cache.run(f"{prefix}dator", dator_config, code_fingerprint("dator", "simgen"),
+                               lambda folder: train_dator(suite.dator, reid_root, folder, progress))
+            dators["dator" if family is None else FAMILY_EMBEDDER] = (folder / "last.pt",
+                                                                      dator_config)
+
+    if suite.uses_dator() and suite.dator.threads is not None:
+        import torch
+
+        # Inference with the thread count of training, also when training came from the cache:
+        # a different count changes the embeddings' last bits, and with them, rarely, a figure.
+        torch.set_num_threads(suite.dator.threads)
+    options = suite.localize
+    if family is not None:
+        options = dataclasses.replace(options, embedders=suite.family_embedders(
+            family, options.embedders))
+    checkpoints = {name: checkpoint for name, (checkpoint, _) in dators.items()}
+    localize_results = {}
+    eval_code = code_fingerprint("eval", "dator", "simgen")
+    for seed in suite.localized_seeds():
+        config = {"scene": scene_configs[seed], "localize": jsonable(suite.localize),
+                  "fault": str(suite.fault),
+                  "dator": dators["dator"][1] if "dator" in dators else None}
+        if family is not None:
+            config = {**config, "embedders": list(options.embedders),
+                      FAMILY_EMBEDDER: dators[FAMILY_EMBEDDER][1] if FAMILY_EMBEDDER in dators
+                      else None}
+        folder = cache.run(
+            f"{prefix}localize-s{seed}", config, eval_code,
+            lambda folder, seed=seed: localize_stage(scenes[seed], options, suite.fault,
+                                                     checkpoints, folder, progress))
+        names_file = folder / EMBEDDER_NAMES
+        names = json.loads(names_file.read_text()) if names_file.is_file() else None
+        localize_results[seed] = suite_embedder_names(
+            json.loads((folder / "results.json").read_text()), names)
+    queries = [q for seed in suite.localized_seeds() for q in localize_results[seed]["queries"]]
+    figures = localize_figures(queries, options)
+
+    reid_rows: list[dict] = []
+    if suite.reid is not None and suite.reid.evaluate:
+        evaluate = suite.reid.evaluate if family is None else \
+            suite.family_embedders(family, suite.reid.evaluate)
+        log(f"{prefix}reid-eval: running")
+        eval_started = time.perf_counter()
+        reid_fig, reid_rows = reid_figures(reid_root, evaluate, checkpoints)
+        figures.update(reid_fig)
+        cache.records.append(StageRecord(f"{prefix}reid-eval", reid_root, False,
+                                         time.perf_counter() - eval_started))
+        log(f"{prefix}reid-eval: done in {cache.records[-1].seconds:.1f} s")
+    return _SceneSetRun(figures, localize_results, reid_rows, dators)
+
+
+def run_suite(suite: Suite, cache_root: Path, *, progress: bool = True,
+              log: Callable[[str], None] = print) -> SuiteRun:
+    """Run every stage of the suite (reusing cached ones) and collect its figures: the suite's
+    scenes, then each family's (figures family.<name>.<figure>)."""
+    check_stages(suite)
+    started = time.perf_counter()
+    cache = StageCache(cache_root, log)
+    ideal = _run_scene_set(suite, cache, None, {}, progress, log)
+    figures = dict(ideal.figures)
+    families = {}
+    for family in suite.families:
+        run = _run_scene_set(suite, cache, family, ideal.dators, progress, log)
+        figures.update({family.prefix() + name: value for name, value in run.figures.items()})
+        families[family.name] = {"sensor": family.sensor, "localize": run.localize,
+                                 "reid": run.reid}
+    rounded = {name: round_figure(value) for name, value in sorted(figures.items())}
+    return SuiteRun(rounded, ideal.localize, ideal.reid, list(cache.records),
+                    time.perf_counter() - started, families)

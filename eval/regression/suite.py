@@ -1,0 +1,361 @@
+"""Suite definitions: the TOML files in eval/suites/ as typed, validated dataclasses.
+
+A suite has [scenes] (SceneSpec), optionally [[families]] (FamilySpec: the same scenes through
+another sensor model, figures `family.<name>.<figure>`), [reid] (ReidSpec: simgen.export.reid's
+ReidExportConfig plus the export seed and the embedders whose mAP is a figure) and [dator]
+(DatorSpec), [localize] (SuiteLocalize: eval.localize_cmd.LocalizeOptions, the options of
+`simgen localize`, plus `scenes`, the seeds to localize in), [tolerance] and an optional `fault`.
+The option tables are loaded by simgen.options; every problem is a one-line UserError naming the
+key (`localize.query_every: 0 is outside [1, 1000000]`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from dator.config import train_option
+from eval.localize_cmd import SEED_RANGE, LocalizeOptions
+from eval.regression.figures import LOCALIZE_METRICS, METRICS, digest_of, jsonable, metric_of
+from simgen.config import read_named_toml
+from simgen.errors import UserError
+from simgen.export.reid import ReidExportConfig
+from simgen.options import OptionError, load_options, option
+
+SUITE_DIR = Path(__file__).resolve().parent.parent / "suites"
+SECTIONS = ("description", "scenes", "families", "reid", "dator", "localize", "tolerance", "fault")
+FAMILY_EMBEDDER = "dator-family"  # DATOR trained on a family's own ReID set
+MAX_TOLERANCE = 1e6
+
+
+def reid_embedders() -> tuple[str, ...]:
+    """Embedders with a ReID figure: every registered one that does not read ground truth."""
+    from eval.embedders import registered_embedders
+
+    return tuple(e.name for e in registered_embedders() if not e.ground_truth)
+
+
+def _max_rooms() -> int:
+    from simgen.config import MAX_ROOMS
+
+    return MAX_ROOMS
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """The scenes: one build per seed, all with the same preset and sizes."""
+
+    preset: str = option("default", help="preset name in scenes/ or a path to a .toml file")
+    rooms: int | None = option(None, help="1 to simgen.config.MAX_ROOMS; None: the preset's")
+    seeds: tuple[int, ...] = option((0,), range=SEED_RANGE, length=(1, 64))
+    sequences: int = option(2, range=(1, 16))
+    frames: int | None = option(None, range=(2, 100_000),
+                                help="saved frames per sequence; None: the whole tour")
+    size: str = option("320x240", help="WIDTHxHEIGHT")
+    workers: int | None = option(None, range=(1, 256),
+                                 help="render processes; not part of the cache key (same output)")
+
+    def check(self) -> None:
+        from simgen.config import parse_size
+
+        if len(set(self.seeds)) != len(self.seeds):
+            raise OptionError("seeds", f"{list(self.seeds)} has duplicates")
+        if self.rooms is not None and not 1 <= self.rooms <= _max_rooms():
+            raise OptionError("rooms", f"{self.rooms} is outside [1, {_max_rooms()}]")
+        try:
+            parse_size(self.size)
+        except UserError as exc:
+            raise OptionError("size", str(exc)) from None
+
+
+def _sensor_names() -> tuple[str, ...]:
+    from simgen.sensors import list_sensors
+
+    return list_sensors()
+
+
+@dataclass(frozen=True)
+class FamilySpec:
+    """A scene family: the suite's scenes (same preset, seeds, sizes, trajectories, lighting) seen
+    through another sensor model, with the suite's ReID export and localization run on them and
+    their figures named `family.<name>.<figure>` beside the ideal ones. `dator` there is the
+    suite's DATOR (trained on the ideal scenes); with `train_dator` a second one is trained the
+    same way on the family's own ReID set, embedder `dator-family`."""
+
+    name: str = option(help="figure prefix family.<name>; lower-case letters, digits, _")
+    sensor: str = option(choices=_sensor_names, kind="sensor", help="simgen.sensors model")
+    train_dator: bool = option(False, help="also train DATOR on the family's ReID set")
+
+    def check(self) -> None:
+        if not (self.name and self.name[0].isalpha() and self.name.isascii()
+                and all(c.islower() or c.isdigit() or c == "_" for c in self.name)):
+            raise OptionError("name", f"{self.name!r} is not lower-case letters, digits and _ "
+                                      "(starting with a letter)")
+
+    def prefix(self) -> str:
+        return f"family.{self.name}."
+
+
+@dataclass(frozen=True)
+class ReidSpec(ReidExportConfig):
+    """The ReID export: simgen.export.reid.ReidExportConfig's options, with its defaults and
+    checks, plus the export's seed and the embedders whose mAP is a figure."""
+
+    seed: int = option(0, range=SEED_RANGE)
+    evaluate: tuple[str, ...] = option(("colorhist", "dator"), choices=reid_embedders,
+                                       kind="embedder", length=(0, 16))
+
+    def check(self) -> None:
+        super().check()
+        if len(set(self.evaluate)) != len(self.evaluate):
+            raise OptionError("evaluate", f"{list(self.evaluate)} has duplicates")
+
+    def export_config(self) -> ReidExportConfig:
+        names = [f.name for f in dataclasses.fields(ReidExportConfig)]
+        return ReidExportConfig(**{name: getattr(self, name) for name in names})
+
+
+@dataclass(frozen=True)
+class DatorSpec:
+    """DATOR training on the suite's ReID set; the last checkpoint is the embedder `dator`.
+    The fields are dator.config.TrainOptions' (`simgen train`'s options: same ranges, config
+    names and help), with the suite's own defaults."""
+
+    config: str = train_option("config", "tiny")
+    epochs: int | None = train_option("epochs")
+    max_steps: int | None = train_option("max_steps")
+    seed: int = train_option("seed", 0)
+    threads: int | None = train_option("threads", 1)
+
+
+@dataclass(frozen=True)
+class SuiteLocalize(LocalizeOptions):
+    """`simgen localize`'s options, embedders by name (`dator`: the checkpoint the suite
+    trains), plus the seeds of the scenes to localize in (empty: every scene)."""
+
+    scenes: tuple[int, ...] = option((), range=SEED_RANGE, length=(0, 64))
+
+    def check(self) -> None:
+        super().check()
+        for name in self.embedders:
+            if ":" in name:
+                raise OptionError("embedders", f"{name!r}: a suite names embedders without "
+                                               "arguments ('dator' is the checkpoint it trains)")
+
+
+@dataclass(frozen=True)
+class SuiteSections:
+    """The option tables of a suite file, loaded in one go by simgen.options."""
+
+    scenes: SceneSpec
+    localize: SuiteLocalize
+    reid: ReidSpec | None = None
+    dator: DatorSpec | None = None
+    families: tuple[FamilySpec, ...] = option((), length=(0, 8))
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Absolute tolerance per metric, optionally overridden for single figures."""
+
+    by_metric: tuple[tuple[str, float], ...]
+    by_figure: tuple[tuple[str, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        given = dict(self.by_metric)
+        unknown = sorted(set(given) - set(METRICS))
+        if unknown:
+            raise UserError(f"[tolerance] unknown metric {unknown[0]!r} "
+                            f"(known: {', '.join(METRICS)})")
+        for metric in METRICS:
+            if metric not in given:
+                raise UserError(f"[tolerance] missing {metric!r} (needed: {', '.join(METRICS)})")
+        for name, value in (*self.by_metric, *self.by_figure):
+            if not (isinstance(value, int | float) and not isinstance(value, bool)
+                    and math.isfinite(value) and 0 <= value <= MAX_TOLERANCE):
+                raise UserError(f"[tolerance] {name}: {value!r} must be a finite number in "
+                                f"[0, {MAX_TOLERANCE:g}]")
+        for name, _ in self.by_figure:
+            metric_of(name)  # a figure name with a known metric
+
+    def of(self, figure: str) -> float:
+        overrides = dict(self.by_figure)
+        if figure in overrides:
+            return float(overrides[figure])
+        return float(dict(self.by_metric)[metric_of(figure)])
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A deliberate defect, for testing that the suite catches it: `fx_scale` multiplies the fx
+    the localizer reads from every sequence's camera.json (a wrong intrinsic calibration)."""
+
+    fx_scale: float = 1.0
+
+    @property
+    def active(self) -> bool:
+        return self != Fault()
+
+    @classmethod
+    def parse(cls, text: str) -> Fault:
+        """'fx_scale=1.3' (comma-separated key=value items; '' = no fault)."""
+        values: dict[str, float] = {}
+        for item in filter(None, (part.strip() for part in text.split(","))):
+            key, sep, value = item.partition("=")
+            names = [f.name for f in dataclasses.fields(cls)]
+            if not sep or key not in names:
+                raise UserError(f"fault: bad item {item!r} (known: {', '.join(names)}, as key=value)")
+            try:
+                values[key] = float(value)
+            except ValueError:
+                raise UserError(f"fault: {key} = {value!r} is not a number") from None
+        fault = cls(**values)
+        if not (math.isfinite(fault.fx_scale) and 0 < fault.fx_scale <= 100):
+            raise UserError(f"fault: fx_scale = {fault.fx_scale} must be in (0, 100]")
+        return fault
+
+    def __str__(self) -> str:
+        return ",".join(f"{f.name}={getattr(self, f.name)}" for f in dataclasses.fields(self)
+                        if getattr(self, f.name) != f.default)
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    scenes: SceneSpec
+    localize: SuiteLocalize
+    tolerance: Tolerances
+    reid: ReidSpec | None = None
+    dator: DatorSpec | None = None
+    description: str = ""
+    fault: Fault = field(default_factory=Fault)
+    families: tuple[FamilySpec, ...] = ()
+
+    def uses_dator(self) -> bool:
+        return "dator" in self.localize.embedders or (
+            self.reid is not None and "dator" in self.reid.evaluate)
+
+    def localized_seeds(self) -> tuple[int, ...]:
+        return self.localize.scenes or self.scenes.seeds
+
+    def family_embedders(self, family: FamilySpec, names: tuple[str, ...]) -> tuple[str, ...]:
+        """`names` (the suite's localize or ReID embedders) as a family runs them: the suite's
+        list, plus dator-family where the family trains its own DATOR and the suite uses one."""
+        extra = (FAMILY_EMBEDDER,) if family.train_dator and "dator" in names else ()
+        return (*names, *extra)
+
+    def expected_figures(self) -> tuple[str, ...]:
+        def figures(prefix: str, localize: tuple[str, ...], reid: tuple[str, ...]) -> list[str]:
+            out = [f"{prefix}localize.{protocol}.{embedder}.{metric}"
+                   for protocol in self.localize.protocols for embedder in localize
+                   for metric in LOCALIZE_METRICS]
+            return out + [f"{prefix}reid.{embedder}.mAP" for embedder in reid]
+
+        reid = self.reid.evaluate if self.reid is not None else ()
+        names = figures("", self.localize.embedders, reid)
+        for family in self.families:
+            names += figures(family.prefix(), self.family_embedders(family, self.localize.embedders),
+                             self.family_embedders(family, reid))
+        return tuple(sorted(names))
+
+    def digest(self) -> str:
+        """Short hash of what determines the figures (not the name, description or tolerances,
+        nor the options that change only the speed)."""
+        data = {k: v for k, v in jsonable(self, results_only=True).items()
+                if k not in ("name", "description", "tolerance")
+                and not (k == "families" and not v)}  # no families: the digest of before them
+        return digest_of(data)[:16]
+
+
+# ---------------------------------------------------------------------------- TOML -> Suite
+
+
+def _coerce_str(value: object, where: str) -> str:
+    if not isinstance(value, str):
+        raise UserError(f"{where}: expected a string, got {value!r}")
+    return value
+
+
+def _read_tolerances(data: object) -> Tolerances:
+    if not isinstance(data, dict):
+        raise UserError("[tolerance]: expected a table of metric = tolerance")
+    figures = data.get("figures", {})
+    if not isinstance(figures, dict):
+        raise UserError("[tolerance.figures]: expected a table of \"figure\" = tolerance")
+    by_metric = tuple(sorted((k, v) for k, v in data.items() if k != "figures"))
+    return Tolerances(by_metric=by_metric, by_figure=tuple(sorted(figures.items())))
+
+
+def parse_suite(data: dict, name: str) -> Suite:
+    """A validated Suite from parsed TOML; every problem is a one-line UserError naming the
+    key (localize.query_every, scenes.rooms, ...)."""
+    unknown = sorted(set(data) - set(SECTIONS))
+    if unknown:
+        raise UserError(f"unknown key {unknown[0]!r} (known: {', '.join(sorted(SECTIONS))})")
+    for required in ("scenes", "localize", "tolerance"):
+        if required not in data:
+            raise UserError(f"missing section [{required}]")
+    description = _coerce_str(data.get("description", ""), "description")
+    fault = Fault.parse(_coerce_str(data.get("fault", ""), "fault"))
+    sections = load_options(SuiteSections, {k: data[k] for k in ("scenes", "localize", "reid",
+                                                                  "dator", "families") if k in data})
+    suite = Suite(name=name, description=description, scenes=sections.scenes,
+                  localize=sections.localize, tolerance=_read_tolerances(data["tolerance"]),
+                  reid=sections.reid, dator=sections.dator, fault=fault,
+                  families=sections.families)
+    check_suite(suite)
+    return suite
+
+
+def check_suite(suite: Suite) -> None:
+    """What no single section can check: names that refer to other sections."""
+    from simgen.config import load_preset
+
+    load_preset(suite.scenes.preset)
+    sequences = [f"seq_{i:02d}" for i in range(suite.scenes.sequences)]
+    for key in ("map_seq", "query_seq"):
+        value = getattr(suite.localize, key)
+        if value is not None and value not in sequences:
+            raise UserError(f"[localize] {key}: {value!r} is not one of the scenes' "
+                            f"sequences ({', '.join(sequences)})")
+    if "cross" in suite.localize.protocols and suite.scenes.sequences < 2:
+        raise UserError("localize.protocols: cross needs scenes.sequences >= 2")
+    stray = sorted(set(suite.localize.scenes) - set(suite.scenes.seeds))
+    if stray:
+        raise UserError(f"localize.scenes: seed {stray[0]} is not in scenes.seeds "
+                        f"{list(suite.scenes.seeds)}")
+    if suite.reid is not None:
+        for name in suite.reid.query_sequences:
+            if name not in sequences:
+                raise UserError(f"reid.query_sequences: {name!r} is not one of the scenes' "
+                                f"sequences ({', '.join(sequences)})")
+    if suite.dator is not None and suite.reid is None:
+        raise UserError("[dator] trains on the suite's ReID set: add a [reid] section")
+    if suite.uses_dator() and suite.dator is None:
+        raise UserError("embedder 'dator' needs a [dator] section (what to train)")
+    names = [family.name for family in suite.families]
+    for j, family in enumerate(suite.families):
+        if names.index(family.name) != j:
+            raise UserError(f"families[{j}].name: {family.name!r} is used twice")
+        if family.train_dator and not suite.uses_dator():
+            raise UserError(f"families[{j}].train_dator: the suite uses no 'dator' embedder")
+    expected = set(suite.expected_figures())
+    for figure, _ in suite.tolerance.by_figure:
+        if figure not in expected:
+            raise UserError(f"[tolerance.figures] {figure!r} is not a figure of this suite")
+
+
+def available_suites() -> list[str]:
+    return sorted(p.stem for p in SUITE_DIR.glob("*.toml"))
+
+
+def read_suite(name_or_path: str) -> Suite:
+    """A suite by name (eval/suites/NAME.toml) or by path to a .toml file."""
+    data, path = read_named_toml(name_or_path, SUITE_DIR, "suite")
+    try:
+        return parse_suite(data, path.stem)
+    except UserError as exc:
+        raise UserError(f"suite {path.stem!r} ({path}): {exc}") from None
+

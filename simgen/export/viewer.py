@@ -1,0 +1,268 @@
+"""`simgen view OUT --out X.rrd`: a rerun recording of a built scene (open it with `rerun X.rrd`).
+
+Needs the optional extra `pip install -e .[viz]` (rerun-sdk, numpy-1 build). The recording holds,
+in the world frame (z-up, metres; docs/formats.md):
+
+    world                        view coordinates (right-handed, z up); annotation context: one
+                                 label and colour per instance id, so masks show class and id
+    world/objects                scene.json's instance boxes (world AABBs), labelled "class #id"
+    world/seq_XX/trajectory      the camera path of the sequence (all its positions)
+    world/seq_XX/camera          the camera pose per frame (camera-to-world) and its pinhole
+                                 (camera.json's K, OpenCV axes: x right, y down, z forward)
+      .../camera/rgb             colour frame (the PNG itself)
+      .../camera/depth           depth frame (the 16-bit PNG, meter = depth_scale)
+      .../camera/instance        instance ids (segmentation image, 0 = structure)
+    world/map/object_IIII        with --map: the object map, one point cloud per object
+
+Timelines: `frame` (the frame index) and `sensor_time` (the timestamp of rgb.txt, seconds).
+
+The object map (--map) is the map the localizer forms from a sequence: every `--map-every`-th
+frame (default 30, as the localizer) of the map sequence, each visible instance's mask with at
+least 200 pixels is back-projected to world points with the depth and the pose, and the views of
+one instance are fused (what the localizer's consolidation does with the oracle embedder) and
+voxel-downsampled. It is computed here from the ground-truth masks, so simgen needs nothing from
+the localizer; `log_object_map` logs any other map (a list of MapObject) into a recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+
+from simgen.errors import UserError
+
+MAP_EVERY = 30
+MAP_MIN_PIXELS = 200
+MAP_VOXEL = 0.02  # metres
+INSTALL_HINT = "pip install -e .[viz]"
+
+
+@dataclass(frozen=True)
+class MapObject:
+    """One object of an object map: a label, an id and its world points (N, 3) metres."""
+
+    object_id: int
+    label: str
+    points: object  # np.ndarray (N, 3)
+    colour: tuple[int, int, int] = (200, 200, 200)
+
+
+def import_rerun():
+    """rerun, or a one-line error naming the extra that installs it."""
+    try:
+        import rerun
+    except ImportError:
+        raise UserError(f"simgen view needs the rerun SDK, an optional extra: {INSTALL_HINT}"
+                        ) from None
+    return rerun
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometry (pure functions of arrays)
+
+
+def backproject(mask, depth_m, k, pose):
+    """World points (N, 3) of the mask's pixels with a depth reading (OpenCV camera,
+    camera-to-world pose, pixel centres at integer coordinates)."""
+    import numpy as np
+
+    vs, us = np.nonzero(mask & (depth_m > 0))
+    z = depth_m[vs, us].astype(np.float64)
+    cam = np.stack([(us - k[0, 2]) * z / k[0, 0], (vs - k[1, 2]) * z / k[1, 1], z], axis=1)
+    return cam @ pose[:3, :3].T + pose[:3, 3]
+
+
+def voxel_down(points, voxel: float):
+    """One point per occupied voxel (the first in input order), in voxel order."""
+    import numpy as np
+
+    if len(points) == 0:
+        return points.reshape(0, 3)
+    cells = np.floor(points / voxel).astype(np.int64)
+    _, first = np.unique(cells, axis=0, return_index=True)
+    return points[np.sort(first)]
+
+
+def instance_colour(scene_instance: dict) -> tuple[int, int, int]:
+    colour = scene_instance.get("colour") or (0.6, 0.6, 0.6)
+    return tuple(int(round(255 * min(max(float(c), 0.0), 1.0))) for c in colour[:3])
+
+
+def oracle_object_map(dataset, sequence: str, every: int = MAP_EVERY,
+                      min_pixels: int = MAP_MIN_PIXELS, voxel: float = MAP_VOXEL
+                      ) -> list[MapObject]:
+    """The object map of `sequence` from its ground-truth masks (see the module docstring)."""
+    import numpy as np
+
+    seq = dataset.sequence(sequence)
+    instances = dataset.instances()
+    clouds: dict[int, list] = {}
+    for i in range(0, len(seq), every):
+        ids = seq.instance(i)
+        depth = seq.depth(i)
+        labels, counts = np.unique(ids[ids > 0], return_counts=True)
+        for iid, n in zip(labels.tolist(), counts.tolist(), strict=True):
+            if n >= min_pixels:
+                clouds.setdefault(iid, []).append(backproject(ids == iid, depth, seq.camera.k,
+                                                              seq.poses[i]))
+    objects = []
+    for iid in sorted(clouds):
+        inst = instances.get(iid, {})
+        points = voxel_down(np.concatenate(clouds[iid]), voxel)
+        objects.append(MapObject(iid, f"{inst.get('class', '?')} #{iid}", points,
+                                 instance_colour(inst)))
+    return objects
+
+
+# ---------------------------------------------------------------------------------------------
+# Logging
+
+
+def log_object_map(rec, objects: list[MapObject], root: str = "world/map") -> None:
+    """Log an object map (static) as one point cloud per object."""
+    rr = import_rerun()
+    import numpy as np
+
+    for obj in objects:
+        rec.log(f"{root}/object_{obj.object_id:04d}",
+                rr.Points3D(np.asarray(obj.points, dtype=np.float32), colors=[obj.colour],
+                            labels=[obj.label], radii=0.01), static=True)
+
+
+def log_scene(rec, scene: dict) -> None:
+    rr = import_rerun()
+    import numpy as np
+
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    instances = sorted(scene.get("instances", []), key=lambda i: i["id"])
+    rec.log("world", rr.AnnotationContext(
+        [(0, "structure", (90, 90, 90))]
+        + [(int(i["id"]), f"{i['class']} #{i['id']}", instance_colour(i)) for i in instances]),
+        static=True)
+    if instances:
+        lo = np.array([i["aabb"][0] for i in instances], dtype=np.float64)
+        hi = np.array([i["aabb"][1] for i in instances], dtype=np.float64)
+        rec.log("world/objects", rr.Boxes3D(
+            centers=(lo + hi) / 2, half_sizes=(hi - lo) / 2,
+            labels=[f"{i['class']} #{i['id']}" for i in instances],
+            colors=[instance_colour(i) for i in instances]), static=True)
+
+
+def log_sequence(rec, seq, every: int, progress: bool) -> int:
+    """Log one sequence: pinhole, trajectory, and per frame pose, colour, depth and masks."""
+    rr = import_rerun()
+    import numpy as np
+    from tqdm import tqdm
+
+    root = f"world/{seq.name}"
+    cam = seq.camera
+    rec.log(f"{root}/trajectory", rr.LineStrips3D([seq.poses[:, :3, 3]]), static=True)
+    rec.log(f"{root}/camera", rr.Pinhole(image_from_camera=cam.k, resolution=[cam.width, cam.height],
+                                         camera_xyz=rr.ViewCoordinates.RDF), static=True)
+    frames = range(0, len(seq), every)
+    for i in tqdm(frames, desc=f"view {seq.name}", unit="frame", disable=not progress):
+        record = seq.frames[i] if i < len(seq.frames) else {}
+        rec.set_time("frame", sequence=int(record.get("index", i)))
+        rec.set_time("sensor_time", duration=float(seq.timestamps[i]))
+        pose = seq.poses[i]
+        rec.log(f"{root}/camera", rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))
+        rec.log(f"{root}/camera/rgb", rr.EncodedImage(contents=(seq.folder / seq.rgb_files[i])
+                                                      .read_bytes(), media_type="image/png"))
+        rec.log(f"{root}/camera/depth", rr.EncodedDepthImage(
+            (seq.folder / seq.depth_files[i]).read_bytes(), media_type="image/png",
+            meter=float(cam.depth_scale)))
+        ids = seq.instance(i)
+        rec.log(f"{root}/camera/instance",
+                rr.SegmentationImage(ids.astype(np.uint8) if ids.max(initial=0) < 256 else ids))
+    return len(frames)
+
+
+def write_recording(folder: Path, out: Path, *, every: int = 1, with_map: bool = False,
+                    map_sequence: str | None = None, map_every: int = MAP_EVERY,
+                    overwrite: bool = False, progress: bool = True) -> dict:
+    """Write the recording of a built scene to `out` (.rrd); returns a summary."""
+    import os
+
+    from simgen.io.dataset import open_scene
+
+    rr = import_rerun()
+    out = Path(out)
+    for flag, value in (("--every", every), ("--map-every", map_every)):
+        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 100_000:
+            raise UserError(f"{flag}: {value!r} is outside 1..100000")
+    if out.suffix != ".rrd":
+        raise UserError(f"--out: {out} must end in .rrd")
+    if out.exists() and (out.is_dir() or not overwrite):
+        raise UserError(f"output exists: {out}"
+                        + ("" if out.is_dir() else " (use --overwrite to replace it)"))
+    if not out.parent.is_dir():
+        raise UserError(f"--out: folder {out.parent} does not exist")
+    dataset = open_scene(Path(folder))
+    sequences = [dataset.sequence(name) for name in dataset.sequence_names]
+    if with_map:
+        map_sequence = map_sequence or dataset.sequence_names[0]
+        if map_sequence not in dataset.sequence_names:
+            raise UserError(f"--map-sequence: no {map_sequence!r} in {dataset.folder} "
+                            f"(have: {', '.join(dataset.sequence_names)})")
+        objects = oracle_object_map(dataset, map_sequence, map_every)
+    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
+    rec = rr.RecordingStream("simgen", recording_id=f"simgen-{dataset.folder.name}",
+                             send_properties=False)
+    rec.set_log_time_enabled(False)
+    rec.set_log_tick_enabled(False)
+    try:
+        rec.save(tmp)
+        log_scene(rec, dataset.scene)
+        logged = {seq.name: log_sequence(rec, seq, every, progress) for seq in sequences}
+        if with_map:
+            log_object_map(rec, objects)
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, out)
+    except BaseException:
+        rec.disconnect()
+        tmp.unlink(missing_ok=True)
+        raise
+    return {"out": str(out), "frames": logged,
+            "map_objects": len(objects) if with_map else None, "map_sequence": map_sequence,
+            "bytes": out.stat().st_size}
+
+
+# ---------------------------------------------------------------------------------------------
+# CLI glue (simgen/cli.py wires these into `simgen view`)
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
+
+
+def add_view_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", type=Path, metavar="OUT", help="a built scene (simgen build)")
+    parser.add_argument("--out", type=Path, required=True, metavar="X.rrd",
+                        help="recording to write")
+    parser.add_argument("--map", action="store_true",
+                        help="also log the object map the localizer forms from a sequence")
+    parser.add_argument("--map-sequence", default=None, metavar="SEQ",
+                        help="sequence the map is formed from (default: the first)")
+    parser.add_argument("--map-every", type=_int, default=MAP_EVERY, metavar="N",
+                        help="map frame stride, 1 to 100000 (default %(default)s)")
+    parser.add_argument("--every", type=_int, default=1, metavar="N",
+                        help="log every n-th frame, 1 to 100000 (default 1)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing .rrd")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def run_view(args: argparse.Namespace) -> int:
+    summary = write_recording(args.dataset, args.out, every=args.every, with_map=args.map,
+                              map_sequence=args.map_sequence, map_every=args.map_every,
+                              overwrite=args.overwrite, progress=not args.quiet)
+    frames = ", ".join(f"{name} {n} frames" for name, n in summary["frames"].items())
+    extra = (f"; object map of {summary['map_sequence']}: {summary['map_objects']} objects"
+             if summary["map_objects"] is not None else "")
+    print(f"recording {summary['out']}: {frames}{extra}; {summary['bytes'] / 1e6:.1f} MB "
+          f"(open it with: rerun {summary['out']})")
+    return 0

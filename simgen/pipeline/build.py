@@ -1,0 +1,727 @@
+"""`simgen build`: the pipeline layout -> furnish -> settle -> light -> trajectory -> render ->
+write, with atomic output (a hidden staging folder renamed when complete), a lock on the staging
+folder, --resume and an --overwrite that only replaces folders simgen built."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import shutil
+import sys
+import time
+from collections import Counter
+from contextlib import nullcontext
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from simgen import __version__
+from simgen.config import BuildOptions, Preset, to_dict
+from simgen.errors import UserError
+from simgen.io.dataset import FRAME_RATE_HZ, CameraModel, SequenceWriter, frame_timestamp
+from simgen.limits import BUILD_LIMITS
+from simgen.pipeline.child_processes import die_with_parent, main_module_hidden
+from simgen.scene import FloorPlan, Instance, instances_from_dict, plan_from_dict
+from simgen.threads import available_cpus, one_library_thread, single_thread_blas
+
+STAGES = ("layout", "furnish", "light", "trajectory", "lighting")
+FRAME_STEPS = ("render", "sensor", "encode", "write", "wait")  # per-frame seconds, summed
+WRITER_THREADS = 2  # frames encoded and written at once, beside the rendering
+WRITER_BACKLOG = 4  # rendered frames held in memory before the renderer waits for the writer
+COMPLETE_MARKER = ".complete"
+BUILD_MARKER = ".simgen-build"  # in every staging and output folder: "simgen built this"
+BUILD_MARKER_TEXT = "simgen-build/1\n"
+LOCK_NAME = ".lock"  # in the staging folder, flock-ed by the build writing it; holds its pid
+
+
+@dataclass
+class GeneratedScene:
+    plan: FloorPlan
+    instances: list[Instance]
+    lights: list  # CeilingLight
+    sequences: list[dict]  # name, start_room, profile, rooms_visited, min_clearance
+    poses: list[np.ndarray]  # per sequence (N, 4, 4)
+    paths: list[np.ndarray]  # per sequence, smoothed path xy for the preview
+    settle_report: dict
+
+
+def validate_options(options: BuildOptions) -> None:
+    """Every numeric build option within its documented range, before any work."""
+    for name, (lo, hi) in BUILD_LIMITS.items():
+        value = getattr(options, name)
+        if value is None and name in ("frames", "stride"):  # the whole tour, the preset's stride
+            continue
+        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+            raise UserError(f"--{name}: {value!r} is outside {lo}..{hi}")
+
+
+def stage_rngs(seed: int) -> dict[str, np.random.Generator]:
+    """One generator per stage, so changing one stage leaves the others' draws unchanged."""
+    children = np.random.SeedSequence(seed).spawn(len(STAGES))
+    return {name: np.random.default_rng(s) for name, s in zip(STAGES, children, strict=False)}
+
+
+def camera_for(options: BuildOptions, hfov_deg: float) -> CameraModel:
+    return CameraModel.from_fov(options.width, options.height, hfov_deg)
+
+
+def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
+    from simgen.catalog.assets import furnishing_preset
+    from simgen.pipeline.furnish import furnish
+    from simgen.pipeline.layout import make_floor_plan
+    from simgen.pipeline.light import make_profile, place_lights
+    from simgen.pipeline.settle import settle
+    from simgen.pipeline.trajectory import clearance_grid, plan_trajectory
+
+    rngs = stage_rngs(options.seed)
+    plan = make_floor_plan(preset, options.rooms, rngs["layout"])
+    placed = furnish(plan, furnishing_preset(preset), rngs["furnish"])
+    instances, report = settle(placed)
+    lights = place_lights(plan, preset.lighting)
+    grid = clearance_grid(plan, instances)
+    sequences, poses, paths = [], [], []
+    profiles = list(preset.lighting.profiles)
+    first = int(rngs["lighting"].integers(len(profiles)))
+    for k in range(options.sequences):
+        # Sequences start in different rooms and cycle through the profiles, so two sequences
+        # always differ in path and lighting.
+        start_room = (k * max(1, len(plan.rooms) // max(options.sequences, 1))) % len(plan.rooms)
+        mapping_run = preset.trajectory.survey_sweep_deg > 0 and \
+            k < preset.trajectory.survey_sequences
+        traj = plan_trajectory(plan, instances, preset.trajectory, start_room,
+                               rngs["trajectory"], grid=grid, fps=options.fps,
+                               stride=options.stride, max_frames=options.frames,
+                               survey=mapping_run)
+        profile = make_profile(profiles[(first + k) % len(profiles)], plan, lights,
+                               preset.lighting, rngs["lighting"])
+        sequences.append({"name": f"seq_{k:02d}", "start_room": start_room,
+                          "mapping_run": mapping_run,
+                          "rooms_visited": list(traj.rooms_visited),
+                          "min_clearance": round(traj.min_clearance, 4),
+                          "fps": options.fps, "stride": options.stride or preset.trajectory.stride,
+                          "frames": len(traj.poses), "tour_seconds": round(traj.duration, 3),
+                          "tour_sensor_frames": traj.sensor_frames, "tour_legs": traj.legs,
+                          "profile": profile.to_dict(), "_profile": profile})
+        poses.append(traj.poses)
+        paths.append(traj.path_xy)
+    return GeneratedScene(plan, instances, lights, sequences, poses, paths,
+                          {"steps": report.steps, "settled": report.settled,
+                           "dropped": list(report.dropped)})
+
+
+def scene_to_dict(gen: GeneratedScene, preset: Preset, options: BuildOptions) -> dict:
+    from simgen.catalog.assets import scene_record
+
+    room_colours = {rp.type: [list(rp.floor_colour), list(rp.wall_colour)]
+                    for rp in preset.room_programs}
+    return {
+        "format": "simgen-scene/1",
+        "version": __version__,
+        "seed": options.seed,
+        # --workers changes how the frames are made, not what they are: left out so that
+        # scene.json and --resume do not depend on it.
+        "config": {"preset": to_dict(preset),
+                   "options": {k: v for k, v in to_dict(options).items() if k != "workers"}},
+        "rooms": [r.to_dict() for r in gen.plan.rooms],
+        "doors": [d.to_dict() for d in gen.plan.doors],
+        "walls": [w.to_dict() for w in gen.plan.walls],
+        "wall_thickness": gen.plan.wall_thickness,
+        "room_colours": room_colours,
+        "lights": [lt.to_dict() for lt in gen.lights],
+        "instances": [i.to_dict() for i in gen.instances],
+        "sequences": [{k: v for k, v in s.items() if not k.startswith("_")}
+                      for s in gen.sequences],
+        "settle": gen.settle_report,
+        **scene_record(preset),  # user assets: folder, files and their sha256 (none: no key)
+    }
+
+
+def lights_from_dict(scene: dict) -> list:
+    from simgen.pipeline.light import CeilingLight
+
+    return [CeilingLight(d["id"], d["room"], tuple(d["position"])) for d in scene["lights"]]
+
+
+def make_renderer(scene: dict, camera: CameraModel, antialias: bool | None = None):
+    from simgen.catalog.assets import activate_recorded
+    from simgen.render.renderer import SceneRenderer
+
+    activate_recorded(scene)  # a render worker registers the scene's user assets itself
+    if antialias is None:
+        antialias = scene["config"]["options"].get("antialias", False)
+    colours = {t: (tuple(fc), tuple(wc)) for t, (fc, wc) in scene["room_colours"].items()}
+    # [materials] (absent from scenes built before it: flat colours, as they were drawn)
+    looks = scene["config"]["preset"].get("materials") or {}
+    return SceneRenderer(plan_from_dict(scene), instances_from_dict(scene), colours,
+                         lights_from_dict(scene), camera, antialias=antialias,
+                         textured=bool(looks.get("textures", False)),
+                         wear=float(looks.get("wear", 0.0)),
+                         texture_size=int(looks.get("texture_size", 128)),
+                         shadows=bool(looks.get("shadows", False)))
+
+
+class RendererCache:
+    """One renderer for the sequences a process renders in turn (same scene, same camera): the
+    scene's meshes are built and uploaded once, not once per sequence. Frames do not depend on
+    it (a renderer keeps no state between frames)."""
+
+    def __init__(self):
+        self.key, self.renderer = None, None
+
+    def get(self, scene: dict, camera: CameraModel):
+        if self.key != (id(scene), camera):
+            self.close()
+            self.renderer, self.key = make_renderer(scene, camera), (id(scene), camera)
+        return self.renderer
+
+    def close(self) -> None:
+        if self.renderer is not None:
+            self.renderer.close()
+        self.key, self.renderer = None, None
+
+
+def lower_thread_priority() -> None:
+    """Give the calling thread the lowest CPU priority (Linux: nice 19 for this thread alone),
+    so that the work beside the rendering takes a core only when the renderer's threads leave it
+    idle: a frame's rasterisation waits on its slowest tile thread, and a writer holding that
+    core stalls all of it (the default build takes about 15% less time). Elsewhere,
+    or where a sandbox forbids it, it does nothing: the outputs are the same either way."""
+    if sys.platform.startswith("linux"):
+        import threading
+
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+        except OSError:
+            pass
+
+
+class ThreadedFrameWriter:
+    """A SequenceWriter's frames written on a thread pool while the next frames render: a thread
+    encodes and writes one frame's PNGs, and frames.jsonl gets each frame's record in frame order
+    once its images are on disk, so after an interruption it still lists exactly the complete
+    frames, in order (--resume). At most `backlog` frames wait; a writing error (a full disk)
+    comes up in the rendering thread at a later write_frame or at close. Adds to `seconds`:
+    encode and write (thread time), wait (the renderer blocked on the writer)."""
+
+    def __init__(self, writer: SequenceWriter, seconds: dict, threads: int = WRITER_THREADS,
+                 backlog: int = WRITER_BACKLOG):
+        from collections import deque
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.writer, self.seconds, self.backlog = writer, seconds, backlog
+        self.pool = ThreadPoolExecutor(threads, thread_name_prefix="simgen-writer",
+                                       initializer=lower_thread_priority)
+        self.pending: deque = deque()
+
+    def write_frame(self, index: int, timestamp: float, rgb: np.ndarray, depth_m: np.ndarray,
+                    instance: np.ndarray, pose: np.ndarray, info: dict,
+                    depth_gt: np.ndarray | None = None) -> None:
+        future = self.pool.submit(self.writer.write_frame, index, timestamp, rgb, depth_m,
+                                  instance, pose, info, depth_gt=depth_gt, record=False)
+        self.pending.append((future, index, timestamp, pose, info))
+        while self.pending and (len(self.pending) > self.backlog or self.pending[0][0].done()):
+            self._record_first()
+
+    def _record_first(self) -> None:
+        future, index, timestamp, pose, info = self.pending[0]
+        t = time.perf_counter()
+        spent = future.result()
+        self.seconds["wait"] += time.perf_counter() - t
+        self.pending.popleft()
+        for step, sec in spent.items():
+            self.seconds[step] += sec
+        t = time.perf_counter()
+        self.writer.append_record(index, timestamp, pose, info)
+        self.seconds["write"] += time.perf_counter() - t
+
+    def close(self) -> None:
+        """Wait for every frame and record it."""
+        while self.pending:
+            self._record_first()
+        self.pool.shutdown()
+
+    def abort(self) -> None:
+        """After an error or an interrupt: drop the frames not started, let the running ones
+        finish, record none of them (a --resume renders them again)."""
+        self.pool.shutdown(wait=True, cancel_futures=True)
+        self.pending.clear()
+
+
+def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
+                    camera: CameraModel, folder: Path, progress: bool = True,
+                    position: int = 0, timings: dict | None = None,
+                    renderers: RendererCache | None = None) -> int:
+    """Render and write the frames of one sequence that are not on disk yet; returns how many
+    were rendered, and adds the seconds per FRAME_STEPS to `timings`. Runs in a worker process
+    when --workers > 1. `renderers`: the process's RendererCache (None: a renderer of its own)."""
+    from tqdm import tqdm
+
+    from simgen.pipeline.light import frame_lighting
+    from simgen.sensors.stream import SensorStream, sensor_of_scene
+
+    lights = lights_from_dict(scene)
+    steps = dict.fromkeys(FRAME_STEPS, 0.0)
+    sensor = sensor_of_scene(scene)
+    writer = SequenceWriter(folder, camera, None if sensor.is_ideal else sensor.to_dict(),
+                            depth_gt=not sensor.is_ideal)
+    records = writer.completed_frames(limit=len(poses))
+    done = len(records)
+    todo = range(done, len(poses))
+    if todo:
+        # the sensor stage after rendering (not for ideal: its output is the renderer's, byte for
+        # byte); depth_gt/ keeps the exact depth, the masks stay exact. Saved frames are
+        # frame_time(seq, 1) apart on the sensor clock (stride / fps): the blur velocity's and
+        # the exposure controller's time step.
+        stream = None if sensor.is_ideal else SensorStream(
+            sensor, scene["seed"], seq_index, camera.k, frame_time(scene["sequences"][seq_index], 1))
+        if stream is not None:
+            stream.resume_from(records[-1] if records else None, str(folder / "frames.jsonl"))
+        # ideal: the renderer's own small calls on this thread, OpenBLAS's (the meshes' placement
+        # at set-up, a frame's camera matrices) and OpenCV's (one RGBA -> RGB a frame). On two,
+        # each library's worker spin-waits after every call at normal priority beside the
+        # nice-19 writer threads and the scene-files process: OpenCV's was 2% of a default
+        # build's CPU, numpy's and scipy's OpenBLAS 1.5% (perf); on one the calls take a few
+        # microseconds more.
+        with one_library_thread() if stream is None else nullcontext():
+            renderer = make_renderer(scene, camera) if renderers is None else \
+                renderers.get(scene, camera)
+            queued = ThreadedFrameWriter(writer, steps)
+            try:
+                bar = tqdm(todo, desc=folder.name, unit="frame", position=position, leave=True,
+                           disable=not progress, initial=done, total=len(poses))
+                for i in bar:
+                    lighting = frame_lighting(profile, lights, i, len(poses))
+                    t = time.perf_counter()
+                    frame = renderer.render(poses[i], lighting)
+                    steps["render"] += time.perf_counter() - t
+                    rgb, depth, sensed = frame.rgb, frame.depth, {}
+                    if stream is not None:
+                        t = time.perf_counter()
+                        rgb, depth, sensed = stream.apply(i, frame.rgb, frame.depth, poses)
+                        steps["sensor"] += time.perf_counter() - t
+                    info = {"lighting": lighting,
+                            "visible": {str(k): v for k, v in frame.visible.items()},
+                            "rooms_drawn": list(frame.rooms_drawn), **sensed}
+                    queued.write_frame(i, frame_time(scene["sequences"][seq_index], i), rgb,
+                                       depth, frame.instance, poses[i], info,
+                                       depth_gt=None if stream is None else frame.depth)
+                queued.close()
+            finally:
+                queued.abort()  # nothing left to do after close
+                writer.close()
+                if renderers is None:
+                    renderer.close()
+    writer.finish(limit=len(poses))
+    (folder / COMPLETE_MARKER).write_text("")
+    if timings is not None:
+        for step, sec in steps.items():
+            timings[step] = timings.get(step, 0.0) + sec
+    return len(todo)
+
+
+def frame_time(sequence: dict, i: int) -> float:
+    """Timestamp of saved frame i of a scene.json sequence on its sensor clock."""
+    return frame_timestamp(i, sequence.get("fps", FRAME_RATE_HZ), sequence.get("stride", 1))
+
+
+def frames_on_disk(folder: Path, camera: CameraModel, total: int, sensor=None) -> int:
+    """How many leading frames of a staged sequence are complete. Repairs the folder to that
+    prefix (frames.jsonl truncated, the TUM lists and the complete marker rewritten or
+    removed), so a sequence another writer or an interruption left inconsistent is finished
+    from where it is consistent. `sensor`: the scene's simgen.sensors.SensorModel (None: ideal)."""
+    if not folder.is_dir():
+        return 0
+    noisy = sensor is not None and not sensor.is_ideal
+    writer = SequenceWriter(folder, camera, sensor.to_dict() if noisy else None, depth_gt=noisy)
+    done = len(writer.completed_frames(limit=total))
+    marker = folder / COMPLETE_MARKER
+    if done == total:
+        writer.finish(limit=total)
+        marker.write_text("")
+    else:
+        marker.unlink(missing_ok=True)
+    return done
+
+
+def _render_job(args, renderers: RendererCache | None = None) -> tuple[int, dict]:
+    timings: dict = {}
+    return render_sequence(*args, timings=timings, renderers=renderers), timings
+
+
+def _init_worker(parent_pid: int) -> None:
+    import threading
+
+    from tqdm import tqdm
+
+    die_with_parent(parent_pid)
+    # tqdm's default lock is a multiprocessing semaphore that a pool worker never releases,
+    # which the resource tracker reports as leaked at exit; a thread lock is all a worker needs.
+    tqdm.set_lock(threading.RLock())
+
+
+def staging_dir(out: Path) -> Path:
+    return out.parent / f".{out.name}.partial"
+
+
+def is_simgen_build(folder: Path) -> bool:
+    """True for a folder simgen built: it holds simgen's marker file, or (builds made before the
+    marker existed) a scene.json in simgen's scene format."""
+    marker = folder / BUILD_MARKER
+    if marker.is_file():
+        return marker.read_bytes() == BUILD_MARKER_TEXT.encode()
+    try:
+        scene = json.loads((folder / "scene.json").read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return isinstance(scene, dict) and str(scene.get("format", "")).startswith("simgen-scene/")
+
+
+def _is_simgen_stage(stage: Path) -> bool:
+    """A staging folder simgen made: marked, or holding only its lock (a build killed at once)."""
+    names = {p.name for p in stage.iterdir()}
+    return is_simgen_build(stage) or names <= {LOCK_NAME}
+
+
+def _stage_in_use(stage: Path) -> bool:
+    """A staging folder with anything but its lock in it. An empty one is what a build holds
+    for an instant before it takes the lock, or what one killed at that instant left."""
+    if not stage.is_dir():
+        return stage.exists()
+    return any(p.name != LOCK_NAME for p in stage.iterdir())
+
+
+def _lock_pid(path: Path, wait_s: float = 1.0) -> str:
+    """The pid the lock's holder wrote. It writes it just after taking the lock, so an empty
+    file is read again for up to wait_s."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            text = path.read_text().strip()
+        except (OSError, UnicodeDecodeError):
+            return "unknown"
+        if text.isdigit() or time.monotonic() >= deadline:
+            return text if text.isdigit() else "unknown"
+        time.sleep(0.02)
+
+
+def lock_holder(stage: Path) -> str | None:
+    """The pid of the live process holding the staging folder's lock, or None when no process
+    holds it (a lock file left by a process that died holds nothing: flock dies with it)."""
+    import fcntl
+
+    path = stage / LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except FileNotFoundError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return _lock_pid(path)
+    finally:
+        os.close(fd)  # closing also drops the probe's shared lock
+    return None
+
+
+def _busy(stage: Path, pid: str) -> UserError:
+    return UserError(f"another simgen build (pid {pid}) is writing {stage}: wait for it to "
+                     "finish, or give this build another --out")
+
+
+class StageLock:
+    """An exclusive flock on the staging folder's lock file, held for the whole build. The kernel
+    drops it when the process dies, so a build killed by any signal leaves no stale lock."""
+
+    def __init__(self, path: Path, fd: int):
+        self.path, self.fd = path, fd
+
+    @classmethod
+    def acquire(cls, stage: Path, attempts: int = 20) -> StageLock:
+        import fcntl
+
+        path = stage / LOCK_NAME
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        for _ in range(attempts):  # retries ride out another build's momentary probe
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                time.sleep(0.05)
+        else:
+            os.close(fd)
+            raise _busy(stage, _lock_pid(path))
+        try:
+            same_file = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same_file = False
+        if not same_file:  # the holder finished and moved the folder while we waited
+            os.close(fd)
+            raise _busy(stage, _lock_pid(path))
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        return cls(path, fd)
+
+    def release(self) -> None:
+        os.close(self.fd)
+
+
+def _check_out_location(out: Path) -> None:
+    """--out must be creatable: a named folder whose nearest existing ancestor is a writable
+    folder."""
+    if out.name in ("", ".", ".."):
+        raise UserError(f"--out: {str(out)!r} does not name a folder (give e.g. --out out/)")
+    ancestor = out.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise UserError(f"--out: {out} is under a file, not a folder: {ancestor}")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise UserError(f"--out: cannot write under {ancestor} (read-only or no permission)")
+
+
+def check_output(out: Path, resume: bool, overwrite: bool, stage_exists: bool | None = None) -> None:
+    """Refuse to touch existing output unless asked; raises before anything is written.
+    `stage_exists` overrides the look at the staging folder (once this build has made it)."""
+    stage = staging_dir(out)
+    _check_out_location(out)
+    if stage_exists is None:
+        holder = lock_holder(stage) if stage.is_dir() else None
+        if holder is not None:
+            raise _busy(stage, holder)
+        stage_exists = _stage_in_use(stage)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"output path exists and is not a folder: {out}")
+    if out.exists() and not overwrite:
+        if not is_simgen_build(out):  # --overwrite would not help: say what will
+            raise UserError(f"output folder exists and is not a simgen build: {out} (give "
+                            "another --out; simgen replaces only folders it built)")
+        raise UserError(f"output folder exists: {out} (pass --overwrite to replace it)")
+    if out.exists() and not is_simgen_build(out):
+        raise UserError(f"--overwrite: {out} is not a folder simgen built (no {BUILD_MARKER} "
+                        "or simgen scene.json): refusing to replace it")
+    if stage_exists and not stage.is_dir():
+        raise UserError(f"staging path exists and is not a folder: {stage}")
+    if stage_exists and not (resume or overwrite):
+        raise UserError(f"an interrupted build exists at {stage}: pass --resume to finish it "
+                        "or --overwrite to start over")
+    if stage_exists and not _is_simgen_stage(stage):
+        raise UserError(f"{stage} is not a staging folder simgen made (no {BUILD_MARKER}): "
+                        "refusing to resume into or replace it")
+    if resume and not stage_exists and not out.exists():
+        raise UserError(f"nothing to resume: no interrupted build at {stage}")
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    tmp.rename(path)
+
+
+def _staged_config(stage: Path):
+    """The config of the interrupted build's scene.json (None when it never got written)."""
+    path = stage / "scene.json"
+    if not path.is_file():
+        return None
+    try:
+        old = json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError:
+        raise UserError(f"{path}: not UTF-8 text: pass --overwrite to start over") from None
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{path}: corrupt JSON at line {exc.lineno}: pass --overwrite to start "
+                        "over") from None
+    if not isinstance(old, dict) or not isinstance(old.get("config"), dict):
+        raise UserError(f"{path}: no 'config' object: pass --overwrite to start over")
+    return old["config"]
+
+
+def _clear_stage(stage: Path) -> None:
+    """--overwrite without --resume: start over, keeping the lock this build holds."""
+    for item in stage.iterdir():
+        if item.name == LOCK_NAME:
+            continue
+        if item.is_dir() and not item.is_symlink():
+            shutil.rmtree(item)
+        else:
+            item.unlink()
+
+
+def _prepare_stage(stage: Path, scene: dict, resume: bool, existed: bool) -> None:
+    if existed and resume:
+        old = _staged_config(stage)
+        if old is not None and old != scene["config"]:
+            raise UserError(f"the interrupted build at {stage} used other options or another "
+                            "preset: rerun with the same flags, or pass --overwrite")
+    elif existed:
+        _clear_stage(stage)
+    (stage / BUILD_MARKER).write_text(BUILD_MARKER_TEXT)
+    write_json_atomic(stage / "scene.json", scene)
+
+
+def _publish(stage: Path, out: Path) -> None:
+    """Move the complete staging folder into place; an old build is swapped out only now."""
+    if out.exists():
+        trash = out.parent / f".{out.name}.old"
+        shutil.rmtree(trash, ignore_errors=True)
+        out.rename(trash)
+        stage.rename(out)
+        shutil.rmtree(trash)
+    else:
+        stage.rename(out)
+    (out / LOCK_NAME).unlink(missing_ok=True)
+
+
+def disk_error(exc: OSError, stage: Path) -> UserError:
+    """A one-line message for a disk fault during a build; the staging folder is kept."""
+    where = exc.filename or stage
+    reason = exc.strerror or str(exc)
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return UserError(f"disk full writing {where}: the build so far is kept in {stage}; "
+                         "free some space and rerun with --resume")
+    return UserError(f"cannot write {where}: {reason}")
+
+
+def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = False,
+          overwrite: bool = False, progress: bool = True, log=print,
+          second_process: bool | None = None) -> dict:
+    """Generate the scene and render its sequences into `out`. `second_process`: make scene.glb
+    and preview.png in a second process beside the frames (simgen.io.scene_files; by default when
+    this process may use two CPUs or more); the files are the same either way."""
+    from simgen.io.scene_files import SceneFiles, wants_second_process
+
+    out = Path(out)
+    validate_options(options)
+    check_output(out, resume, overwrite)
+    t0 = time.perf_counter()
+    if second_process is None:  # before generation: without --frames, 100 a sequence is assumed
+        second_process = wants_second_process(available_cpus(),
+                                              options.sequences * (options.frames or 100),
+                                              options.width, options.height)
+    files = SceneFiles(second_process)
+    try:
+        # Generation's matrix products are small: on two threads OpenBLAS's second thread
+        # spin-waits after each one, at normal priority, on the core where the scene-files
+        # process (at SCHED_IDLE) imports meanwhile: about 2% of a default build's CPU.
+        with single_thread_blas():
+            gen = generate_scene(preset, options)
+        scene = scene_to_dict(gen, preset, options)
+        stage = staging_dir(out)
+        try:
+            existed = _stage_in_use(stage)
+            stage.mkdir(parents=True, exist_ok=True)
+            lock = StageLock.acquire(stage)
+        except OSError as exc:
+            raise disk_error(exc, stage) from None
+        try:
+            try:
+                check_output(out, resume, overwrite, stage_exists=existed)
+                _prepare_stage(stage, scene, resume, existed)
+            except UserError:
+                if not existed:  # leave nothing behind: this build made the folder a moment ago
+                    shutil.rmtree(stage, ignore_errors=True)
+                raise
+            summary = _build_in_stage(gen, scene, preset, options, stage, out, progress, t0,
+                                      files)
+        except OSError as exc:
+            raise disk_error(exc, stage) from None
+        finally:
+            files.close()  # nothing is left writing in the stage
+            lock.release()
+    finally:
+        files.close()
+    log(format_summary(summary))
+    return summary
+
+
+def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: BuildOptions,
+                    stage: Path, out: Path, progress: bool, t0: float, files) -> dict:
+    for torn in ("scene.tmp.glb", "scene.json.tmp"):  # half-written by an interrupted build
+        (stage / torn).unlink(missing_ok=True)
+    if not (stage / "scene.glb").exists():
+        files.export_glb(scene, stage / "scene.glb")
+    t_gen = time.perf_counter() - t0
+    camera = camera_for(options, preset.trajectory.hfov_deg)
+    sensor = preset.sensor.model()
+    jobs = []
+    for k, seq in enumerate(gen.sequences):
+        folder = stage / seq["name"]
+        if frames_on_disk(folder, camera, len(gen.poses[k]), sensor) == len(gen.poses[k]):
+            continue
+        jobs.append((scene, k, gen.poses[k], seq["_profile"], camera, folder, progress, k))
+    files.preview(stage, scene, gen.paths, stage / "preview.png")
+    t1 = time.perf_counter()
+    rendered, steps = _run_jobs(jobs, options.workers)
+    t_render = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    files.frames_ready()
+    files.wait()
+    steps = {"generate": t_gen, **steps, "scene_files": time.perf_counter() - t2}
+    _publish(stage, out)
+    per_class = Counter(i.cls for i in gen.instances)
+    return {
+        "out": str(out), "rooms": len(gen.plan.rooms), "doors": len(gen.plan.doors),
+        "instances": len(gen.instances), "instances_per_class": dict(sorted(per_class.items())),
+        "sequences": len(gen.sequences), "frames": sum(len(p) for p in gen.poses),
+        "frames_rendered": rendered, "seconds_generate": round(t_gen, 2),
+        "seconds_render": round(t_render, 2),
+        # per step; with --workers > 1 the frame steps are summed over the workers, and encode
+        # and write are writer-thread time beside the rendering; scene_files is the time after
+        # the frames until scene.glb and preview.png were done
+        "seconds_steps": {step: round(sec, 3) for step, sec in steps.items()},
+        "seconds_total": round(time.perf_counter() - t0, 2),
+    }
+
+
+def _sum_jobs(results: list[tuple[int, dict]]) -> tuple[int, dict]:
+    """Frames rendered and seconds per FRAME_STEPS over the sequences."""
+    timings = dict.fromkeys(FRAME_STEPS, 0.0)
+    for _, t in results:
+        for step, sec in t.items():
+            timings[step] += sec
+    return sum(n for n, _ in results), timings
+
+
+def _run_jobs(jobs: list[tuple], workers: int) -> tuple[int, dict]:
+    if workers <= 1 or len(jobs) <= 1:
+        renderers = RendererCache()
+        try:
+            return _sum_jobs([_render_job(j, renderers) for j in jobs])
+        finally:
+            renderers.close()
+    import multiprocessing as mp
+
+    # spawn, not fork: an EGL context must not be shared with a forked child.
+    with main_module_hidden():
+        pool = mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_init_worker,
+                                            initargs=(os.getpid(),))
+    try:
+        rendered = _sum_jobs(pool.map(_render_job, jobs))
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+    return rendered
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
+def format_summary(s: dict) -> str:
+    classes = ", ".join(f"{k} {v}" for k, v in s["instances_per_class"].items())
+    fps = s["frames_rendered"] / s["seconds_render"] if s["seconds_render"] > 0 else 0.0
+    text = (f"built {s['out']}: {_count(s['rooms'], 'room')}, {_count(s['doors'], 'door')}, "
+            f"{_count(s['instances'], 'instance')} ({classes}); "
+            f"{_count(s['sequences'], 'sequence')}, {s['frames']} frames "
+            f"({s['frames_rendered']} rendered at {fps:.1f} fps); {s['seconds_total']:.1f} s")
+    if "seconds_generate" in s:  # where the time went (bench/render.py has the details)
+        text += (f" (generation {s['seconds_generate']:.1f} s, frames {s['seconds_render']:.1f} s, "
+                 f"scene.glb and preview.png after the frames "
+                 f"{s['seconds_steps']['scene_files']:.1f} s)")
+    if s["instances"] == 0:
+        text += ("\nwarning: the scene has 0 instances: every instance mask is 0, and "
+                 "`simgen reid` and `simgen localize` have nothing to work with")
+    return text

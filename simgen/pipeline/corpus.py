@@ -1,0 +1,326 @@
+"""Corpora: `simgen build --scenes N` builds the scenes of seeds --seed .. --seed+N-1 into one
+folder (docs/formats.md, "Corpus"):
+
+    OUT/corpus.json        what was asked: the preset, the build options, the first seed, N
+    OUT/scene_0000/ ...    one built scene per seed (scene_K has seed --seed + K), each written
+                           by `simgen build` itself: staged in OUT/.scene_K.partial, locked,
+                           renamed into place when complete
+    OUT/manifest.jsonl     one line per finished scene, in scene order
+
+A reader takes every non-hidden subfolder holding a scene.json as a scene (`scene_folders`):
+they are complete by construction, and the manifest lists the same folders with the sha256 of
+their scene.json. The build is resumable per scene: `--resume` keeps the finished scenes, finishes
+the interrupted ones from their staging folders and builds the rest; a finished scene is never
+built twice. The scenes do not depend on the executor (simgen.pipeline.executors) nor on --workers: a scene
+built on Ray is byte-identical to the same seed built here.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import shutil
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from simgen.errors import UserError
+from simgen.limits import SEED_MAX
+
+MANIFEST = "manifest.jsonl"
+CORPUS_FILE = "corpus.json"
+CORPUS_FORMAT = "simgen-corpus/1"
+MAX_SCENES = 10_000  # scene_0000 .. scene_9999 (and the 4-digit scene field of ReID crop names)
+SCENE_NAME = re.compile(r"^scene_(\d{4})$")
+
+
+def scene_name(index: int) -> str:
+    return f"scene_{index:04d}"
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading a corpus (light: no build imports, for `simgen reid` and `simgen stats`)
+
+
+def is_corpus(folder: Path) -> bool:
+    """A folder `simgen build --scenes` made: it holds corpus.json or manifest.jsonl."""
+    folder = Path(folder)
+    return folder.is_dir() and ((folder / CORPUS_FILE).is_file() or (folder / MANIFEST).is_file())
+
+
+def scene_folders(folder: Path) -> list[Path]:
+    """The scenes of a corpus: its non-hidden subfolders holding a scene.json, sorted by name."""
+    folder = Path(folder)
+    return sorted(p for p in folder.iterdir()
+                  if p.is_dir() and not p.name.startswith(".") and (p / "scene.json").is_file())
+
+
+def expand_corpora(paths: list[Path]) -> list[Path]:
+    """Scene folders for `paths`, where a corpus folder (one with no scene.json of its own)
+    stands for its scenes in order; UserError for a corpus that has none yet."""
+    out: list[Path] = []
+    for path in map(Path, paths):
+        if (path / "scene.json").is_file() or not is_corpus(path):
+            out.append(path)
+            continue
+        scenes = scene_folders(path)
+        if not scenes:
+            raise UserError(f"corpus {path} has no finished scene yet (finish it with "
+                            "simgen build --scenes N --resume)")
+        out.extend(scenes)
+    return out
+
+
+def read_manifest(path: Path) -> list[dict]:
+    """manifest.jsonl's entries; UserError naming the line of a malformed one."""
+    entries = []
+    try:
+        text = Path(path).read_bytes().decode("utf-8")
+    except UnicodeDecodeError:
+        raise UserError(f"{path}: not UTF-8 text") from None
+    for number, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            entry = json.loads(line)
+        except json.JSONDecodeError:
+            raise UserError(f"{path} line {number}: not a JSON object") from None
+        if not isinstance(entry, dict) or not isinstance(entry.get("scene"), str):
+            raise UserError(f"{path} line {number}: no 'scene' name")
+        entries.append(entry)
+    return entries
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------
+# One scene: the task an executor runs (on this machine or a Ray worker)
+
+
+@dataclass(frozen=True)
+class SceneJob:
+    index: int
+    out: Path  # absolute: OUT/scene_K (on a shared folder when on a cluster)
+    preset: object  # simgen.config.Preset
+    options: object  # simgen.config.BuildOptions, seed already first seed + index
+    overwrite: bool = False
+
+
+def scene_config(preset, options) -> dict:
+    """The "config" object a build records in scene.json (build.scene_to_dict): the preset and
+    the options without --workers, which changes how the frames are made, not what they are."""
+    from simgen.config import to_dict
+
+    return {"preset": to_dict(preset),
+            "options": {k: v for k, v in to_dict(options).items() if k != "workers"}}
+
+
+def _json_form(value) -> object:
+    return json.loads(json.dumps(value))
+
+
+def recorded_config(folder: Path) -> object:
+    """scene.json's "config" in a scene or staging folder (None when there is none to read)."""
+    try:
+        scene = json.loads((folder / "scene.json").read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return scene.get("config") if isinstance(scene, dict) else None
+
+
+def manifest_entry(folder: Path, index: int, seconds: float | None) -> dict:
+    """The manifest line of a finished scene folder, read from what is on disk."""
+    from simgen.io.dataset import read_image_list
+
+    scene = json.loads((folder / "scene.json").read_bytes().decode("utf-8"))
+    sequences = [s["name"] for s in scene.get("sequences", [])]
+    frames = sum(len(read_image_list(folder / name / "rgb.txt")) for name in sequences)
+    return {"scene": folder.name, "index": index, "seed": scene["seed"],
+            "preset": scene["config"]["preset"]["name"], "rooms": len(scene["rooms"]),
+            "instances": len(scene["instances"]), "sequences": len(sequences), "frames": frames,
+            "status": "complete", "seconds": seconds,
+            "scene_sha256": file_sha256(folder / "scene.json")}
+
+
+def run_scene(job: SceneJob) -> dict:
+    """Build one scene of a corpus unless it is finished; returns its manifest line. Safe to run
+    again after a kill (a retried Ray task): a finished scene is kept, an interrupted one
+    resumes from its staging folder (a build of the same seed and options writes the same
+    bytes, so resuming it equals starting over)."""
+    from simgen.pipeline.build import LOCK_NAME, build, staging_dir
+
+    want = _json_form(scene_config(job.preset, job.options))
+    if job.out.is_dir() and not job.overwrite:
+        if recorded_config(job.out) != want:
+            raise UserError(f"{job.out} was built with other options or another preset: rerun "
+                            "with the same flags, or pass --overwrite")
+        return manifest_entry(job.out, job.index, None)
+    stage = staging_dir(job.out)
+    staged = stage.is_dir() and any(p.name != LOCK_NAME for p in stage.iterdir())
+    # An interrupted build of this scene is finished, unless --overwrite meets one made with
+    # other options (then it starts over); build() refuses one of other options otherwise.
+    resume = staged and (not job.overwrite or recorded_config(stage) in (None, want))
+    started = time.perf_counter()
+    build(job.preset, job.options, job.out, resume=resume, overwrite=job.overwrite,
+          progress=False, log=lambda _text: None, second_process=False)
+    return manifest_entry(job.out, job.index, round(time.perf_counter() - started, 2))
+
+
+# ---------------------------------------------------------------------------------------------
+# The corpus
+
+
+def corpus_request(preset, options, scenes: int) -> dict:
+    """corpus.json: what the corpus is made of (a --resume must ask for the same)."""
+    from simgen import __version__
+
+    config = scene_config(preset, options)
+    config["options"].pop("seed", None)
+    return {"format": CORPUS_FORMAT, "version": __version__, "scenes": scenes,
+            "first_seed": options.seed, "config": config}
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def write_manifest(out: Path, entries: dict[int, dict]) -> None:
+    """Rewrite manifest.jsonl (atomically) with the finished scenes, in scene order."""
+    write_text_atomic(out / MANIFEST, "".join(json.dumps(entries[k]) + "\n"
+                                              for k in sorted(entries)))
+
+
+def check_corpus_output(out: Path, request: dict, resume: bool, overwrite: bool) -> None:
+    """Refuse, before anything is written, what the flags do not allow; same rules as one
+    scene's build (nothing existing is touched without --resume or --overwrite)."""
+    from simgen.pipeline.build import LOCK_NAME, _check_out_location
+
+    _check_out_location(out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"output path exists and is not a folder: {out}")
+    if not out.exists() or not any(p.name != LOCK_NAME for p in out.iterdir()):
+        if resume and not overwrite:
+            raise UserError(f"nothing to resume: no corpus at {out}")
+        return
+    if not (out / CORPUS_FILE).is_file():
+        raise UserError(f"{out} is not a corpus simgen built (no {CORPUS_FILE}): refusing to "
+                        "build into it; give another --out")
+    if not (resume or overwrite):
+        raise UserError(f"corpus exists: {out} (pass --resume to finish it or --overwrite to "
+                        "rebuild it)")
+    if overwrite:
+        return
+    try:
+        old = json.loads((out / CORPUS_FILE).read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise UserError(f"{out / CORPUS_FILE}: corrupt: pass --overwrite to start over") from None
+    mine = _json_form({k: v for k, v in request.items() if k != "version"})
+    if not isinstance(old, dict) or {k: v for k, v in old.items() if k != "version"} != mine:
+        raise UserError(f"the corpus at {out} was asked with other --scenes, --seed, options or "
+                        "preset: rerun with the same flags, or pass --overwrite")
+
+
+def plan_corpus(out: Path, preset, options, scenes: int, overwrite: bool
+                ) -> tuple[list[SceneJob], dict[int, dict]]:
+    """The scenes still to build, and the manifest lines of those already finished."""
+    old = {}
+    if (out / MANIFEST).is_file():
+        old = {e["scene"]: e for e in read_manifest(out / MANIFEST)}
+    jobs, finished = [], {}
+    for k in range(scenes):
+        job = SceneJob(k, (out / scene_name(k)).resolve(), preset,
+                       replace(options, seed=options.seed + k), overwrite)
+        if not overwrite and job.out.is_dir():
+            entry = run_scene(job)  # a finished scene: checked and described, not rebuilt
+            previous = old.get(entry["scene"], {})
+            if previous.get("scene_sha256") == entry["scene_sha256"]:
+                entry["seconds"] = previous.get("seconds")
+            finished[k] = entry
+        else:
+            jobs.append(job)
+    return jobs, finished
+
+
+def build_corpus(preset, options, out: Path, scenes: int, *, executor: str = "local",
+                 ray_address: str | None = None, resume: bool = False, overwrite: bool = False,
+                 progress: bool = True, log=print) -> dict:
+    """Build (or finish) the corpus of `scenes` seeds from options.seed; returns its summary."""
+    from tqdm import tqdm
+
+    from simgen.pipeline.build import LOCK_NAME, StageLock, is_simgen_build, validate_options
+    from simgen.pipeline.executors import get_executor, run_jobs
+
+    out = Path(out)
+    validate_options(options)
+    get_executor(executor)
+    if ray_address is not None and executor != "ray":
+        raise UserError("--ray-address: only the ray executor joins a cluster (add --executor ray)")
+    if not 1 <= scenes <= MAX_SCENES:
+        raise UserError(f"--scenes: {scenes} is outside 1..{MAX_SCENES}")
+    if options.seed + scenes - 1 > SEED_MAX:
+        raise UserError(f"--scenes {scenes} from --seed {options.seed}: the last seed would be "
+                        f"past {SEED_MAX}")
+    started = time.perf_counter()
+    request = corpus_request(preset, options, scenes)
+    check_corpus_output(out, request, resume, overwrite)
+    jobs, finished = plan_corpus(out, preset, options, scenes, overwrite)
+    kept = len(finished)
+    bars: list = []
+    locks: list[StageLock] = []
+
+    def start() -> None:  # the executor is ready (Ray joined): only now is anything written
+        out.mkdir(parents=True, exist_ok=True)
+        locks.append(StageLock.acquire(out))  # OUT/.lock: one corpus build at a time in OUT
+        write_text_atomic(out / CORPUS_FILE, json.dumps(request, indent=1) + "\n")
+        write_manifest(out, finished)
+        bars.append(tqdm(total=scenes, initial=kept, unit="scene", desc=f"corpus {out.name}",
+                         disable=not progress))
+
+    def done(job: SceneJob, entry: dict) -> None:
+        finished[job.index] = entry
+        write_manifest(out, finished)
+        bars[0].update(1)
+        if progress:
+            bars[0].write(f"{entry['scene']} (seed {entry['seed']}): {entry['rooms']} rooms, "
+                          f"{entry['instances']} instances, {entry['frames']} frames, "
+                          f"{entry['seconds']} s")
+
+    try:
+        if jobs:
+            run_jobs(executor, run_scene, jobs, cpus_per_task=options.workers, on_start=start,
+                     on_done=done, address=ray_address, label=lambda job: scene_name(job.index))
+        else:
+            start()
+        (out / LOCK_NAME).unlink(missing_ok=True)
+    finally:
+        for bar in bars:
+            bar.close()
+        for lock in locks:
+            lock.release()
+    if overwrite:  # scenes of an older, larger corpus are not part of this one
+        for extra in scene_folders(out):
+            m = SCENE_NAME.match(extra.name)
+            if m and int(m[1]) >= scenes and is_simgen_build(extra):
+                shutil.rmtree(extra)
+    summary = {"out": str(out), "scenes": len(finished), "built": len(finished) - kept,
+               "kept": kept, "first_seed": options.seed, "executor": executor,
+               "instances": sum(e["instances"] for e in finished.values()),
+               "frames": sum(e["frames"] for e in finished.values()),
+               "seconds": round(time.perf_counter() - started, 2)}
+    log(format_summary(summary))
+    return summary
+
+
+def format_summary(s: dict) -> str:
+    last = s["first_seed"] + s["scenes"] - 1
+    kept = f", {s['kept']} already finished" if s["kept"] else ""
+    scenes = (f"1 scene (seed {last}" if s["scenes"] == 1 else
+              f"{s['scenes']} scenes (seeds {s['first_seed']}..{last}")
+    return (f"built corpus {s['out']}: {scenes}; "
+            f"{s['built']} built on {s['executor']}{kept}), {s['instances']} instances, "
+            f"{s['frames']} frames; {Path(s['out']) / MANIFEST}; {s['seconds']:.1f} s")

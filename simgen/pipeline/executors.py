@@ -1,0 +1,226 @@
+"""Executors: where the scenes of a corpus are built. A registry, so the CLI's choices, its help
+text and the error for an unknown name all read one list.
+
+    local   a pool of processes on this machine (the default): one fresh process per scene,
+            as many at once as the CPUs allow at --workers CPUs per scene
+    ray     each scene a Ray task asking for --workers CPUs (a fresh worker process each), on a
+            local Ray or on the cluster --ray-address names ('auto': the one this machine
+            belongs to); a scene whose worker is lost is retried (an interrupted scene resumes
+            from its staging folder)
+
+An executor gets ready (Ray: started or joined, its CPUs checked), calls `on_start()`, then runs
+`task(job)` for every job and calls `on_done(job, result)` in this process as each one finishes,
+in the order they finish; an executor that cannot start raises before `on_start`, so nothing has
+been written. `task` must be a module-level function (Ray and the
+process pool import it by name on the workers). When a task fails the executor starts no new
+ones and raises the first failure: the local pool lets the running ones finish first (their
+results still reach `on_done`); Ray cancels them (a cancelled scene keeps its staging folder, for
+--resume). Ray is imported only by the `ray` executor, so it stays an optional extra.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from simgen.errors import UserError
+
+RAY_EXTRA = "pip install -e .[ray]"
+RAY_MAX_RETRIES = 3  # a scene whose Ray worker dies is run again up to this many times
+
+
+@dataclass(frozen=True)
+class Executor:
+    name: str
+    help: str
+    run: Callable[..., None]  # run(task, jobs, *, cpus_per_task, on_start, on_done, address, label)
+
+
+EXECUTORS: dict[str, Executor] = {}
+
+
+def register_executor(name: str, help: str):  # noqa: A002
+    def register(run: Callable[..., None]) -> Callable[..., None]:
+        if name in EXECUTORS:
+            raise ValueError(f"executor {name!r} registered twice")
+        EXECUTORS[name] = Executor(name, help, run)
+        return run
+
+    return register
+
+
+def executor_names() -> tuple[str, ...]:
+    return tuple(EXECUTORS)
+
+
+def get_executor(name: str) -> Executor:
+    try:
+        return EXECUTORS[name]
+    except KeyError:
+        raise UserError(f"--executor: unknown executor {name!r} (known: "
+                        f"{', '.join(EXECUTORS)})") from None
+
+
+def run_jobs(name: str, task: Callable[[Any], Any], jobs: Sequence[Any], *, cpus_per_task: int,
+             on_done: Callable[[Any, Any], None], on_start: Callable[[], None] = lambda: None,
+             address: str | None = None, label: Callable[[Any], str] = str) -> None:
+    """Run `task` over `jobs` on the executor `name`; `label(job)` names a job in messages."""
+    get_executor(name).run(task, list(jobs), cpus_per_task=cpus_per_task, on_start=on_start,
+                           on_done=on_done, address=address, label=label)
+
+
+# ---------------------------------------------------------------------------------------------
+# local: a process pool
+
+
+def local_slots(jobs: int, cpus_per_task: int, cpus: int | None = None) -> int:
+    """How many tasks run at once: as many as fit the CPUs at `cpus_per_task` each, at least 1."""
+    cpus = cpus or os.cpu_count() or 1
+    return max(1, min(jobs, cpus // max(cpus_per_task, 1)))
+
+
+def _init_local_worker(parent_pid: int) -> None:
+    # The build's own pool initializer: die with the parent (a killed corpus build leaves no
+    # process writing into a scene that a --resume then finishes) and a thread lock for tqdm.
+    from simgen.pipeline.build import _init_worker
+
+    _init_worker(parent_pid)
+
+
+@register_executor("local", "a pool of processes on this machine, one fresh process per scene "
+                            "(default)")
+def run_local(task, jobs, *, cpus_per_task, on_start, on_done, address=None, label=str) -> None:
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    if address is not None:
+        raise UserError("--ray-address: only the ray executor joins a cluster (add --executor ray)")
+    on_start()
+    if not jobs:
+        return
+    # spawn, not fork: an EGL context must not be shared with a forked child; one scene per
+    # process (max_tasks_per_child=1) so that nothing one scene leaks reaches the next.
+    pool = ProcessPoolExecutor(local_slots(len(jobs), cpus_per_task),
+                               mp_context=mp.get_context("spawn"), max_tasks_per_child=1,
+                               initializer=_init_local_worker, initargs=(os.getpid(),))
+    pending = {pool.submit(task, job): job for job in jobs}
+    failure: BaseException | None = None
+    try:
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                job = pending.pop(future)
+                if future.cancelled():
+                    continue
+                try:
+                    result = future.result()
+                except BrokenProcessPool:
+                    raise UserError(f"{label(job)}: a build process died (killed, or out of "
+                                    "memory?); the finished scenes are kept: rerun with --resume"
+                                    ) from None
+                except Exception as exc:  # noqa: BLE001 - raised once the running ones finish
+                    if failure is None:
+                        failure = exc
+                        for other in pending:
+                            other.cancel()
+                    continue
+                on_done(job, result)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    if failure is not None:
+        raise failure
+
+
+# ---------------------------------------------------------------------------------------------
+# ray: one task per scene
+
+
+def import_ray():
+    try:
+        import ray
+    except ImportError:
+        raise UserError(f"--executor ray needs Ray, which is not installed: {RAY_EXTRA}") from None
+    return ray
+
+
+def _start_ray(ray, address: str | None) -> None:
+    import logging
+
+    try:
+        if address is None:  # a Ray of this machine's CPUs, for this build only
+            ray.init(include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+        else:
+            ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        where = f"--ray-address {address}" if address else "--executor ray"
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise UserError(f"{where}: cannot start or join Ray: {reason}") from None
+
+
+def largest_node_cpus(nodes: list[dict]) -> float:
+    """The most CPUs any live node of a Ray cluster offers (ray.nodes() entries)."""
+    return max((n.get("Resources", {}).get("CPU", 0.0) for n in nodes if n.get("Alive")),
+               default=0.0)
+
+
+def _task_failure(ray, exc: BaseException, job_label: str) -> BaseException:
+    """What a failed Ray task raises here: the task's own error (a UserError or a disk error
+    stays one line), or a one-line error when Ray lost the worker more often than it retries."""
+    if isinstance(exc, ray.exceptions.RayTaskError):
+        cause = getattr(exc, "cause", None)
+        return cause if isinstance(cause, BaseException) else exc
+    if isinstance(exc, ray.exceptions.RayError):
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        return UserError(f"{job_label}: Ray lost it {RAY_MAX_RETRIES + 1} times ({reason}); the "
+                         "finished scenes are kept: rerun with --resume")
+    return exc
+
+
+@register_executor("ray", "Ray tasks on a local Ray or on the cluster --ray-address names "
+                          f"(needs {RAY_EXTRA})")
+def run_ray(task, jobs, *, cpus_per_task, on_start, on_done, address=None, label=str) -> None:
+    ray = import_ray()
+    owned = not ray.is_initialized()
+    if owned:
+        _start_ray(ray, address)
+    try:
+        most = largest_node_cpus(ray.nodes())
+        if most < cpus_per_task:
+            raise UserError(f"--workers {cpus_per_task}: each scene asks Ray for that many CPUs, "
+                            f"but its largest node has {most:g}; give fewer --workers")
+        on_start()
+        # max_calls=1: a fresh worker process per scene, as in the local pool
+        remote = ray.remote(num_cpus=cpus_per_task, max_retries=RAY_MAX_RETRIES,
+                            retry_exceptions=False, max_calls=1)(task)
+        pending = {remote.remote(job): job for job in jobs}
+        failure: BaseException | None = None
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for ref in done:
+                    job = pending.pop(ref)
+                    try:
+                        result = ray.get(ref)
+                    except ray.exceptions.TaskCancelledError:
+                        continue
+                    except ray.exceptions.RayError as exc:
+                        if failure is None:
+                            failure = _task_failure(ray, exc, label(job))
+                            for other in pending:
+                                ray.cancel(other, force=False)
+                        continue
+                    on_done(job, result)
+        except BaseException:
+            for other in pending:
+                ray.cancel(other, force=True)
+            raise
+        if failure is not None:
+            raise failure
+    finally:
+        if owned:
+            ray.shutdown()

@@ -1,0 +1,1 @@
+"""Rendering: the EGL renderer (renderer), its shaders and shadow maps, procedural textures."""
