@@ -41,11 +41,8 @@ from simgen import api  # noqa: E402
 from simgen.api import with_sensor  # noqa: E402
 from simgen.config import parse_size  # noqa: E402
 from simgen.geometry import CV_TO_GL  # noqa: E402
-from simgen.pipeline.build import (  # noqa: E402
-    frame_time,
-    make_renderer,
-    scene_to_dict,
-)
+from simgen.pipeline.build import frame_time, make_renderer  # noqa: E402
+from simgen.pipeline.generate import scene_to_dict  # noqa: E402
 from simgen.pipeline.light import frame_lighting  # noqa: E402
 from simgen.render.renderer import _coloured_mesh, instance_mesh, room_structure_mesh  # noqa: E402
 from simgen.sensors import list_sensors  # noqa: E402

@@ -229,7 +229,7 @@ def build_options(preset, *, seed: int = 0, rooms: int | None = None, sequences:
     preset's trajectory.stride. The one
     constructor of build options: `simgen build` (simgen.cli.build_request) calls it too."""
     from simgen.config import BuildOptions
-    from simgen.pipeline.build import validate_options
+    from simgen.pipeline.generate import validate_options
 
     if not (isinstance(size, list | tuple) and len(size) == 2):
         raise UserError(f"--size: expected (width, height), got {size!r}")
@@ -274,8 +274,8 @@ def generate_scene(preset="default", *, seed: int = 0, rooms: int | None = None,
     writing anything: `simgen build`'s first stages, with the same seed giving the same scene.
     The keywords are `simgen build`'s flags (frames: at most this many saved frames, None = the
     whole tour; fps: the sensor clock; stride: keep every K-th sensor frame)."""
-    from simgen.pipeline.build import camera_for, scene_to_dict
-    from simgen.pipeline.build import generate_scene as generate
+    from simgen.pipeline.generate import camera_for, scene_to_dict
+    from simgen.pipeline.generate import generate_scene as generate
 
     p = load_preset(preset)
     options = build_options(p, seed=seed, rooms=rooms, sequences=sequences, frames=frames,

@@ -19,7 +19,8 @@ from simgen import catalog
 from simgen.catalog import assets
 from simgen.config import BuildOptions, load_preset
 from simgen.errors import UserError
-from simgen.pipeline.build import build, generate_scene
+from simgen.pipeline.build import build
+from simgen.pipeline.generate import generate_scene
 
 TINY = BuildOptions(rooms=1, seed=0, sequences=1, frames=4, width=64, height=48, workers=1)
 

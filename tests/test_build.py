@@ -15,7 +15,8 @@ from simgen.geometry import backproject
 from simgen.io.dataset import open_scene
 from simgen.io.scene_files import Z_UP_TO_Y_UP
 from simgen.pipeline import build as build_mod
-from simgen.pipeline.build import build, generate_scene
+from simgen.pipeline.build import build
+from simgen.pipeline.generate import generate_scene
 from simgen.pipeline.layout import is_connected
 
 SMALL = BuildOptions(rooms=2, seed=3, sequences=2, frames=16, width=160, height=120, workers=1)

@@ -71,7 +71,7 @@ def test_existing_output_is_refused_and_untouched(tmp_path, capsys):
 
 
 def test_interrupted_build_needs_resume_or_overwrite(tmp_path, capsys):
-    from simgen.pipeline.build import BUILD_MARKER, BUILD_MARKER_TEXT
+    from simgen.io.staging import BUILD_MARKER, BUILD_MARKER_TEXT
 
     (tmp_path / ".out.partial").mkdir()
     (tmp_path / ".out.partial" / BUILD_MARKER).write_text(BUILD_MARKER_TEXT)

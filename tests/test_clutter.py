@@ -17,9 +17,10 @@ from shapely.geometry import Point, box
 
 from simgen import catalog
 from simgen.config import BuildOptions, load_preset
-from simgen.pipeline.build import build, generate_scene
+from simgen.pipeline.build import build
 from simgen.pipeline.clutter import boxes_clear, surface_height, surfaces_of, top_polygon
 from simgen.pipeline.furnish import door_keepouts
+from simgen.pipeline.generate import generate_scene
 from simgen.pipeline.settle import centre_of_mass, settle
 from simgen.scene import Instance
 

@@ -241,7 +241,7 @@ def test_reid_over_a_corpus_keeps_scenes_apart(corpus, tmp_path):
 
 
 def test_one_corpus_build_at_a_time(tmp_path, capsys):
-    from simgen.pipeline.build import StageLock
+    from simgen.io.staging import StageLock
 
     out = tmp_path / "busy"
     out.mkdir()

@@ -17,6 +17,7 @@ import pytest
 
 from simgen.cli import main
 from simgen.io import dataset as dataset_mod
+from simgen.io import staging
 from simgen.pipeline import build as build_mod
 
 TINY = ["--rooms", "2", "--frames", "4", "--size", "96x72", "--sequences", "2", "--workers", "1",
@@ -106,7 +107,7 @@ def test_overwrite_refuses_a_foreign_staging_folder(tmp_path, capsys):
 def test_a_held_lock_refuses_a_second_writer_naming_its_pid(tmp_path, capsys):
     stage = tmp_path / ".out.partial"
     stage.mkdir()
-    (stage / build_mod.BUILD_MARKER).write_text(build_mod.BUILD_MARKER_TEXT)
+    (stage / staging.BUILD_MARKER).write_text(staging.BUILD_MARKER_TEXT)
     holder = subprocess.Popen(
         [sys.executable, "-c",
          "import fcntl, os, sys, time\n"
@@ -215,7 +216,7 @@ def test_resume_repairs_every_list_to_the_frames_on_disk(tmp_path, built, monkey
     monkeypatch.setattr(build_mod.SequenceWriter, "write_frame", real)
     stage = tmp_path / ".out.partial"
     done, partial = stage / "seq_00", stage / "seq_01"
-    assert (done / build_mod.COMPLETE_MARKER).exists()
+    assert (done / staging.COMPLETE_MARKER).exists()
     # What a second writer or a torn write leaves: duplicated records, lists out of step.
     lines = (done / "frames.jsonl").read_text().splitlines(keepends=True)
     (done / "frames.jsonl").write_text("".join(lines + lines[:2]))
@@ -236,7 +237,7 @@ def test_stale_lock_of_a_dead_build_is_taken_over(tmp_path, built, monkeypatch, 
     monkeypatch.setattr(build_mod.SequenceWriter, "write_frame", real)
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    (tmp_path / ".out.partial" / build_mod.LOCK_NAME).write_text(f"{dead.pid}\n")
+    (tmp_path / ".out.partial" / staging.LOCK_NAME).write_text(f"{dead.pid}\n")
     assert main(["build", *TINY, "--out", str(out), "--resume"]) == 0, capsys.readouterr().err
     assert tree_digest(out) == tree_digest(built)
 

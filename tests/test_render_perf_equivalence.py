@@ -11,7 +11,7 @@ import pytest
 from png_checks import png_chunks
 
 from simgen.config import BuildOptions, load_preset
-from simgen.pipeline.build import camera_for, generate_scene, lights_from_dict, scene_to_dict
+from simgen.pipeline.generate import camera_for, generate_scene, lights_from_dict, scene_to_dict
 from simgen.pipeline.light import frame_lighting
 from simgen.scene import instances_from_dict, plan_from_dict
 

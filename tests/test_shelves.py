@@ -15,8 +15,8 @@ from simgen import catalog
 from simgen.config import BuildOptions, FurnitureRule, load_preset
 from simgen.errors import UserError
 from simgen.options import load_options
-from simgen.pipeline.build import generate_scene
 from simgen.pipeline.clutter import DROP_HEIGHT, surface_height, surfaces_named, surfaces_of
+from simgen.pipeline.generate import generate_scene
 from simgen.pipeline.settle import settle
 from simgen.scene import Instance
 

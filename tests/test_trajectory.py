@@ -12,8 +12,9 @@ import pytest
 from simgen.config import BuildOptions, TrajectoryConfig, load_preset
 from simgen.geometry import camera_pose_look
 from simgen.io.dataset import open_sequence, read_groundtruth, read_image_list
-from simgen.pipeline.build import build, generate_scene
+from simgen.pipeline.build import build
 from simgen.pipeline.freespace import CELL
+from simgen.pipeline.generate import generate_scene
 from simgen.pipeline.trajectory import (
     SHAKE_POSITION_M,
     Motion,

@@ -1,147 +1,47 @@
-"""`simgen build`: the pipeline layout -> furnish -> settle -> light -> trajectory -> render ->
-write, with atomic output (a hidden staging folder renamed when complete), a lock on the staging
-folder, --resume and an --overwrite that only replaces folders simgen built."""
+"""`simgen build`: generate a scene (simgen.pipeline.generate), render its sequences and write
+them into a staging folder that is published when complete (simgen.io.staging: its lock,
+--resume and an --overwrite that only replaces folders simgen built)."""
 
 from __future__ import annotations
 
-import errno
-import json
 import os
 import shutil
 import sys
 import time
 from collections import Counter
 from contextlib import nullcontext
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from simgen import __version__
-from simgen.config import BuildOptions, Preset, to_dict
+from simgen.config import BuildOptions, Preset
 from simgen.errors import UserError
 from simgen.io.dataset import FRAME_RATE_HZ, CameraModel, SequenceWriter, frame_timestamp
-from simgen.limits import BUILD_LIMITS
+from simgen.io.staging import (
+    COMPLETE_MARKER,
+    StageLock,
+    check_output,
+    disk_error,
+    prepare_stage,
+    publish,
+    stage_in_use,
+    staging_dir,
+)
 from simgen.pipeline.child_processes import die_with_parent, main_module_hidden
-from simgen.scene import FloorPlan, Instance, instances_from_dict, plan_from_dict
+from simgen.pipeline.generate import (
+    GeneratedScene,
+    camera_for,
+    generate_scene,
+    lights_from_dict,
+    scene_to_dict,
+    validate_options,
+)
+from simgen.scene import instances_from_dict, plan_from_dict
 from simgen.threads import available_cpus, one_library_thread, single_thread_blas
 
-STAGES = ("layout", "furnish", "light", "trajectory", "lighting")
 FRAME_STEPS = ("render", "sensor", "encode", "write", "wait")  # per-frame seconds, summed
 WRITER_THREADS = 2  # frames encoded and written at once, beside the rendering
 WRITER_BACKLOG = 4  # rendered frames held in memory before the renderer waits for the writer
-COMPLETE_MARKER = ".complete"
-BUILD_MARKER = ".simgen-build"  # in every staging and output folder: "simgen built this"
-BUILD_MARKER_TEXT = "simgen-build/1\n"
-LOCK_NAME = ".lock"  # in the staging folder, flock-ed by the build writing it; holds its pid
-
-
-@dataclass
-class GeneratedScene:
-    plan: FloorPlan
-    instances: list[Instance]
-    lights: list  # CeilingLight
-    sequences: list[dict]  # name, start_room, profile, rooms_visited, min_clearance
-    poses: list[np.ndarray]  # per sequence (N, 4, 4)
-    paths: list[np.ndarray]  # per sequence, smoothed path xy for the preview
-    settle_report: dict
-
-
-def validate_options(options: BuildOptions) -> None:
-    """Every numeric build option within its documented range, before any work."""
-    for name, (lo, hi) in BUILD_LIMITS.items():
-        value = getattr(options, name)
-        if value is None and name in ("frames", "stride"):  # the whole tour, the preset's stride
-            continue
-        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-            raise UserError(f"--{name}: {value!r} is outside {lo}..{hi}")
-
-
-def stage_rngs(seed: int) -> dict[str, np.random.Generator]:
-    """One generator per stage, so changing one stage leaves the others' draws unchanged."""
-    children = np.random.SeedSequence(seed).spawn(len(STAGES))
-    return {name: np.random.default_rng(s) for name, s in zip(STAGES, children, strict=False)}
-
-
-def camera_for(options: BuildOptions, hfov_deg: float) -> CameraModel:
-    return CameraModel.from_fov(options.width, options.height, hfov_deg)
-
-
-def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
-    from simgen.catalog.assets import furnishing_preset
-    from simgen.pipeline.furnish import furnish
-    from simgen.pipeline.layout import make_floor_plan
-    from simgen.pipeline.light import make_profile, place_lights
-    from simgen.pipeline.settle import settle
-    from simgen.pipeline.trajectory import clearance_grid, plan_trajectory
-
-    rngs = stage_rngs(options.seed)
-    plan = make_floor_plan(preset, options.rooms, rngs["layout"])
-    placed = furnish(plan, furnishing_preset(preset), rngs["furnish"])
-    instances, report = settle(placed)
-    lights = place_lights(plan, preset.lighting)
-    grid = clearance_grid(plan, instances)
-    sequences, poses, paths = [], [], []
-    profiles = list(preset.lighting.profiles)
-    first = int(rngs["lighting"].integers(len(profiles)))
-    for k in range(options.sequences):
-        # Sequences start in different rooms and cycle through the profiles, so two sequences
-        # always differ in path and lighting.
-        start_room = (k * max(1, len(plan.rooms) // max(options.sequences, 1))) % len(plan.rooms)
-        mapping_run = preset.trajectory.survey_sweep_deg > 0 and \
-            k < preset.trajectory.survey_sequences
-        traj = plan_trajectory(plan, instances, preset.trajectory, start_room,
-                               rngs["trajectory"], grid=grid, fps=options.fps,
-                               stride=options.stride, max_frames=options.frames,
-                               survey=mapping_run)
-        profile = make_profile(profiles[(first + k) % len(profiles)], plan, lights,
-                               preset.lighting, rngs["lighting"])
-        sequences.append({"name": f"seq_{k:02d}", "start_room": start_room,
-                          "mapping_run": mapping_run,
-                          "rooms_visited": list(traj.rooms_visited),
-                          "min_clearance": round(traj.min_clearance, 4),
-                          "fps": options.fps, "stride": options.stride or preset.trajectory.stride,
-                          "frames": len(traj.poses), "tour_seconds": round(traj.duration, 3),
-                          "tour_sensor_frames": traj.sensor_frames, "tour_legs": traj.legs,
-                          "profile": profile.to_dict(), "_profile": profile})
-        poses.append(traj.poses)
-        paths.append(traj.path_xy)
-    return GeneratedScene(plan, instances, lights, sequences, poses, paths,
-                          {"steps": report.steps, "settled": report.settled,
-                           "dropped": list(report.dropped)})
-
-
-def scene_to_dict(gen: GeneratedScene, preset: Preset, options: BuildOptions) -> dict:
-    from simgen.catalog.assets import scene_record
-
-    room_colours = {rp.type: [list(rp.floor_colour), list(rp.wall_colour)]
-                    for rp in preset.room_programs}
-    return {
-        "format": "simgen-scene/1",
-        "version": __version__,
-        "seed": options.seed,
-        # --workers changes how the frames are made, not what they are: left out so that
-        # scene.json and --resume do not depend on it.
-        "config": {"preset": to_dict(preset),
-                   "options": {k: v for k, v in to_dict(options).items() if k != "workers"}},
-        "rooms": [r.to_dict() for r in gen.plan.rooms],
-        "doors": [d.to_dict() for d in gen.plan.doors],
-        "walls": [w.to_dict() for w in gen.plan.walls],
-        "wall_thickness": gen.plan.wall_thickness,
-        "room_colours": room_colours,
-        "lights": [lt.to_dict() for lt in gen.lights],
-        "instances": [i.to_dict() for i in gen.instances],
-        "sequences": [{k: v for k, v in s.items() if not k.startswith("_")}
-                      for s in gen.sequences],
-        "settle": gen.settle_report,
-        **scene_record(preset),  # user assets: folder, files and their sha256 (none: no key)
-    }
-
-
-def lights_from_dict(scene: dict) -> list:
-    from simgen.pipeline.light import CeilingLight
-
-    return [CeilingLight(d["id"], d["room"], tuple(d["position"])) for d in scene["lights"]]
 
 
 def make_renderer(scene: dict, camera: CameraModel, antialias: bool | None = None):
@@ -361,227 +261,6 @@ def _init_worker(parent_pid: int) -> None:
     tqdm.set_lock(threading.RLock())
 
 
-def staging_dir(out: Path) -> Path:
-    return out.parent / f".{out.name}.partial"
-
-
-def is_simgen_build(folder: Path) -> bool:
-    """True for a folder simgen built: it holds simgen's marker file, or (builds made before the
-    marker existed) a scene.json in simgen's scene format."""
-    marker = folder / BUILD_MARKER
-    if marker.is_file():
-        return marker.read_bytes() == BUILD_MARKER_TEXT.encode()
-    try:
-        scene = json.loads((folder / "scene.json").read_bytes().decode("utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return False
-    return isinstance(scene, dict) and str(scene.get("format", "")).startswith("simgen-scene/")
-
-
-def _is_simgen_stage(stage: Path) -> bool:
-    """A staging folder simgen made: marked, or holding only its lock (a build killed at once)."""
-    names = {p.name for p in stage.iterdir()}
-    return is_simgen_build(stage) or names <= {LOCK_NAME}
-
-
-def _stage_in_use(stage: Path) -> bool:
-    """A staging folder with anything but its lock in it. An empty one is what a build holds
-    for an instant before it takes the lock, or what one killed at that instant left."""
-    if not stage.is_dir():
-        return stage.exists()
-    return any(p.name != LOCK_NAME for p in stage.iterdir())
-
-
-def _lock_pid(path: Path, wait_s: float = 1.0) -> str:
-    """The pid the lock's holder wrote. It writes it just after taking the lock, so an empty
-    file is read again for up to wait_s."""
-    deadline = time.monotonic() + wait_s
-    while True:
-        try:
-            text = path.read_text().strip()
-        except (OSError, UnicodeDecodeError):
-            return "unknown"
-        if text.isdigit() or time.monotonic() >= deadline:
-            return text if text.isdigit() else "unknown"
-        time.sleep(0.02)
-
-
-def lock_holder(stage: Path) -> str | None:
-    """The pid of the live process holding the staging folder's lock, or None when no process
-    holds it (a lock file left by a process that died holds nothing: flock dies with it)."""
-    import fcntl
-
-    path = stage / LOCK_NAME
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except FileNotFoundError:
-        return None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-    except BlockingIOError:
-        return _lock_pid(path)
-    finally:
-        os.close(fd)  # closing also drops the probe's shared lock
-    return None
-
-
-def _busy(stage: Path, pid: str) -> UserError:
-    return UserError(f"another simgen build (pid {pid}) is writing {stage}: wait for it to "
-                     "finish, or give this build another --out")
-
-
-class StageLock:
-    """An exclusive flock on the staging folder's lock file, held for the whole build. The kernel
-    drops it when the process dies, so a build killed by any signal leaves no stale lock."""
-
-    def __init__(self, path: Path, fd: int):
-        self.path, self.fd = path, fd
-
-    @classmethod
-    def acquire(cls, stage: Path, attempts: int = 20) -> StageLock:
-        import fcntl
-
-        path = stage / LOCK_NAME
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-        for _ in range(attempts):  # retries ride out another build's momentary probe
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                time.sleep(0.05)
-        else:
-            os.close(fd)
-            raise _busy(stage, _lock_pid(path))
-        try:
-            same_file = os.stat(path).st_ino == os.fstat(fd).st_ino
-        except FileNotFoundError:
-            same_file = False
-        if not same_file:  # the holder finished and moved the folder while we waited
-            os.close(fd)
-            raise _busy(stage, _lock_pid(path))
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
-        return cls(path, fd)
-
-    def release(self) -> None:
-        os.close(self.fd)
-
-
-def _check_out_location(out: Path) -> None:
-    """--out must be creatable: a named folder whose nearest existing ancestor is a writable
-    folder."""
-    if out.name in ("", ".", ".."):
-        raise UserError(f"--out: {str(out)!r} does not name a folder (give e.g. --out out/)")
-    ancestor = out.parent
-    while not ancestor.exists() and ancestor != ancestor.parent:
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise UserError(f"--out: {out} is under a file, not a folder: {ancestor}")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise UserError(f"--out: cannot write under {ancestor} (read-only or no permission)")
-
-
-def check_output(out: Path, resume: bool, overwrite: bool, stage_exists: bool | None = None) -> None:
-    """Refuse to touch existing output unless asked; raises before anything is written.
-    `stage_exists` overrides the look at the staging folder (once this build has made it)."""
-    stage = staging_dir(out)
-    _check_out_location(out)
-    if stage_exists is None:
-        holder = lock_holder(stage) if stage.is_dir() else None
-        if holder is not None:
-            raise _busy(stage, holder)
-        stage_exists = _stage_in_use(stage)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"output path exists and is not a folder: {out}")
-    if out.exists() and not overwrite:
-        if not is_simgen_build(out):  # --overwrite would not help: say what will
-            raise UserError(f"output folder exists and is not a simgen build: {out} (give "
-                            "another --out; simgen replaces only folders it built)")
-        raise UserError(f"output folder exists: {out} (pass --overwrite to replace it)")
-    if out.exists() and not is_simgen_build(out):
-        raise UserError(f"--overwrite: {out} is not a folder simgen built (no {BUILD_MARKER} "
-                        "or simgen scene.json): refusing to replace it")
-    if stage_exists and not stage.is_dir():
-        raise UserError(f"staging path exists and is not a folder: {stage}")
-    if stage_exists and not (resume or overwrite):
-        raise UserError(f"an interrupted build exists at {stage}: pass --resume to finish it "
-                        "or --overwrite to start over")
-    if stage_exists and not _is_simgen_stage(stage):
-        raise UserError(f"{stage} is not a staging folder simgen made (no {BUILD_MARKER}): "
-                        "refusing to resume into or replace it")
-    if resume and not stage_exists and not out.exists():
-        raise UserError(f"nothing to resume: no interrupted build at {stage}")
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1) + "\n")
-    tmp.rename(path)
-
-
-def _staged_config(stage: Path):
-    """The config of the interrupted build's scene.json (None when it never got written)."""
-    path = stage / "scene.json"
-    if not path.is_file():
-        return None
-    try:
-        old = json.loads(path.read_bytes().decode("utf-8"))
-    except UnicodeDecodeError:
-        raise UserError(f"{path}: not UTF-8 text: pass --overwrite to start over") from None
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{path}: corrupt JSON at line {exc.lineno}: pass --overwrite to start "
-                        "over") from None
-    if not isinstance(old, dict) or not isinstance(old.get("config"), dict):
-        raise UserError(f"{path}: no 'config' object: pass --overwrite to start over")
-    return old["config"]
-
-
-def _clear_stage(stage: Path) -> None:
-    """--overwrite without --resume: start over, keeping the lock this build holds."""
-    for item in stage.iterdir():
-        if item.name == LOCK_NAME:
-            continue
-        if item.is_dir() and not item.is_symlink():
-            shutil.rmtree(item)
-        else:
-            item.unlink()
-
-
-def _prepare_stage(stage: Path, scene: dict, resume: bool, existed: bool) -> None:
-    if existed and resume:
-        old = _staged_config(stage)
-        if old is not None and old != scene["config"]:
-            raise UserError(f"the interrupted build at {stage} used other options or another "
-                            "preset: rerun with the same flags, or pass --overwrite")
-    elif existed:
-        _clear_stage(stage)
-    (stage / BUILD_MARKER).write_text(BUILD_MARKER_TEXT)
-    write_json_atomic(stage / "scene.json", scene)
-
-
-def _publish(stage: Path, out: Path) -> None:
-    """Move the complete staging folder into place; an old build is swapped out only now."""
-    if out.exists():
-        trash = out.parent / f".{out.name}.old"
-        shutil.rmtree(trash, ignore_errors=True)
-        out.rename(trash)
-        stage.rename(out)
-        shutil.rmtree(trash)
-    else:
-        stage.rename(out)
-    (out / LOCK_NAME).unlink(missing_ok=True)
-
-
-def disk_error(exc: OSError, stage: Path) -> UserError:
-    """A one-line message for a disk fault during a build; the staging folder is kept."""
-    where = exc.filename or stage
-    reason = exc.strerror or str(exc)
-    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-        return UserError(f"disk full writing {where}: the build so far is kept in {stage}; "
-                         "free some space and rerun with --resume")
-    return UserError(f"cannot write {where}: {reason}")
-
-
 def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = False,
           overwrite: bool = False, progress: bool = True, log=print,
           second_process: bool | None = None) -> dict:
@@ -608,7 +287,7 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
         scene = scene_to_dict(gen, preset, options)
         stage = staging_dir(out)
         try:
-            existed = _stage_in_use(stage)
+            existed = stage_in_use(stage)
             stage.mkdir(parents=True, exist_ok=True)
             lock = StageLock.acquire(stage)
         except OSError as exc:
@@ -616,7 +295,7 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
         try:
             try:
                 check_output(out, resume, overwrite, stage_exists=existed)
-                _prepare_stage(stage, scene, resume, existed)
+                prepare_stage(stage, scene, resume, existed)
             except UserError:
                 if not existed:  # leave nothing behind: this build made the folder a moment ago
                     shutil.rmtree(stage, ignore_errors=True)
@@ -636,7 +315,9 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
 
 def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: BuildOptions,
                     stage: Path, out: Path, progress: bool, t0: float, files) -> dict:
-    for torn in ("scene.tmp.glb", "scene.json.tmp"):  # half-written by an interrupted build
+    for torn in stage.glob(".scene.tmp*"):  # half-written by an interrupted build
+        torn.unlink()
+    for torn in ("scene.tmp.glb", "scene.json.tmp"):  # the temporary names of earlier versions
         (stage / torn).unlink(missing_ok=True)
     if not (stage / "scene.glb").exists():
         files.export_glb(scene, stage / "scene.glb")
@@ -657,7 +338,7 @@ def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: B
     files.frames_ready()
     files.wait()
     steps = {"generate": t_gen, **steps, "scene_files": time.perf_counter() - t2}
-    _publish(stage, out)
+    publish(stage, out)
     per_class = Counter(i.cls for i in gen.instances)
     return {
         "out": str(out), "rooms": len(gen.plan.rooms), "doors": len(gen.plan.doors),

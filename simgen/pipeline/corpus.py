@@ -150,7 +150,8 @@ def run_scene(job: SceneJob) -> dict:
     again after a kill (a retried Ray task): a finished scene is kept, an interrupted one
     resumes from its staging folder (a build of the same seed and options writes the same
     bytes, so resuming it equals starting over)."""
-    from simgen.pipeline.build import LOCK_NAME, build, staging_dir
+    from simgen.io.staging import LOCK_NAME, staging_dir
+    from simgen.pipeline.build import build
 
     want = _json_form(scene_config(job.preset, job.options))
     if job.out.is_dir() and not job.overwrite:
@@ -198,9 +199,9 @@ def write_manifest(out: Path, entries: dict[int, dict]) -> None:
 def check_corpus_output(out: Path, request: dict, resume: bool, overwrite: bool) -> None:
     """Refuse, before anything is written, what the flags do not allow; same rules as one
     scene's build (nothing existing is touched without --resume or --overwrite)."""
-    from simgen.pipeline.build import LOCK_NAME, _check_out_location
+    from simgen.io.staging import LOCK_NAME, check_out_location
 
-    _check_out_location(out)
+    check_out_location(out)
     if out.exists() and not out.is_dir():
         raise UserError(f"output path exists and is not a folder: {out}")
     if not out.exists() or not any(p.name != LOCK_NAME for p in out.iterdir()):
@@ -252,8 +253,9 @@ def build_corpus(preset, options, out: Path, scenes: int, *, executor: str = "lo
     """Build (or finish) the corpus of `scenes` seeds from options.seed; returns its summary."""
     from tqdm import tqdm
 
-    from simgen.pipeline.build import LOCK_NAME, StageLock, is_simgen_build, validate_options
+    from simgen.io.staging import LOCK_NAME, StageLock, is_simgen_build
     from simgen.pipeline.executors import get_executor, run_jobs
+    from simgen.pipeline.generate import validate_options
 
     out = Path(out)
     validate_options(options)

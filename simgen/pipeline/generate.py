@@ -1,0 +1,125 @@
+"""Generation: the stages layout -> furnish -> settle -> light -> trajectory, each with its own
+seeded generator, into a GeneratedScene and its scene.json record. No pixels here."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from simgen import __version__
+from simgen.config import BuildOptions, Preset, to_dict
+from simgen.errors import UserError
+from simgen.io.dataset import CameraModel
+from simgen.limits import BUILD_LIMITS
+from simgen.scene import FloorPlan, Instance
+
+STAGES = ("layout", "furnish", "light", "trajectory", "lighting")
+
+
+@dataclass
+class GeneratedScene:
+    plan: FloorPlan
+    instances: list[Instance]
+    lights: list  # CeilingLight
+    sequences: list[dict]  # name, start_room, profile, rooms_visited, min_clearance
+    poses: list[np.ndarray]  # per sequence (N, 4, 4)
+    paths: list[np.ndarray]  # per sequence, smoothed path xy for the preview
+    settle_report: dict
+
+
+def validate_options(options: BuildOptions) -> None:
+    """Every numeric build option within its documented range, before any work."""
+    for name, (lo, hi) in BUILD_LIMITS.items():
+        value = getattr(options, name)
+        if value is None and name in ("frames", "stride"):  # the whole tour, the preset's stride
+            continue
+        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+            raise UserError(f"--{name}: {value!r} is outside {lo}..{hi}")
+
+
+def stage_rngs(seed: int) -> dict[str, np.random.Generator]:
+    """One generator per stage, so changing one stage leaves the others' draws unchanged."""
+    children = np.random.SeedSequence(seed).spawn(len(STAGES))
+    return {name: np.random.default_rng(s) for name, s in zip(STAGES, children, strict=False)}
+
+
+def camera_for(options: BuildOptions, hfov_deg: float) -> CameraModel:
+    return CameraModel.from_fov(options.width, options.height, hfov_deg)
+
+
+def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
+    from simgen.catalog.assets import furnishing_preset
+    from simgen.pipeline.furnish import furnish
+    from simgen.pipeline.layout import make_floor_plan
+    from simgen.pipeline.light import make_profile, place_lights
+    from simgen.pipeline.settle import settle
+    from simgen.pipeline.trajectory import clearance_grid, plan_trajectory
+
+    rngs = stage_rngs(options.seed)
+    plan = make_floor_plan(preset, options.rooms, rngs["layout"])
+    placed = furnish(plan, furnishing_preset(preset), rngs["furnish"])
+    instances, report = settle(placed)
+    lights = place_lights(plan, preset.lighting)
+    grid = clearance_grid(plan, instances)
+    sequences, poses, paths = [], [], []
+    profiles = list(preset.lighting.profiles)
+    first = int(rngs["lighting"].integers(len(profiles)))
+    for k in range(options.sequences):
+        # Sequences start in different rooms and cycle through the profiles, so two sequences
+        # always differ in path and lighting.
+        start_room = (k * max(1, len(plan.rooms) // max(options.sequences, 1))) % len(plan.rooms)
+        mapping_run = preset.trajectory.survey_sweep_deg > 0 and \
+            k < preset.trajectory.survey_sequences
+        traj = plan_trajectory(plan, instances, preset.trajectory, start_room,
+                               rngs["trajectory"], grid=grid, fps=options.fps,
+                               stride=options.stride, max_frames=options.frames,
+                               survey=mapping_run)
+        profile = make_profile(profiles[(first + k) % len(profiles)], plan, lights,
+                               preset.lighting, rngs["lighting"])
+        sequences.append({"name": f"seq_{k:02d}", "start_room": start_room,
+                          "mapping_run": mapping_run,
+                          "rooms_visited": list(traj.rooms_visited),
+                          "min_clearance": round(traj.min_clearance, 4),
+                          "fps": options.fps, "stride": options.stride or preset.trajectory.stride,
+                          "frames": len(traj.poses), "tour_seconds": round(traj.duration, 3),
+                          "tour_sensor_frames": traj.sensor_frames, "tour_legs": traj.legs,
+                          "profile": profile.to_dict(), "_profile": profile})
+        poses.append(traj.poses)
+        paths.append(traj.path_xy)
+    return GeneratedScene(plan, instances, lights, sequences, poses, paths,
+                          {"steps": report.steps, "settled": report.settled,
+                           "dropped": list(report.dropped)})
+
+
+def scene_to_dict(gen: GeneratedScene, preset: Preset, options: BuildOptions) -> dict:
+    from simgen.catalog.assets import scene_record
+
+    room_colours = {rp.type: [list(rp.floor_colour), list(rp.wall_colour)]
+                    for rp in preset.room_programs}
+    return {
+        "format": "simgen-scene/1",
+        "version": __version__,
+        "seed": options.seed,
+        # --workers changes how the frames are made, not what they are: left out so that
+        # scene.json and --resume do not depend on it.
+        "config": {"preset": to_dict(preset),
+                   "options": {k: v for k, v in to_dict(options).items() if k != "workers"}},
+        "rooms": [r.to_dict() for r in gen.plan.rooms],
+        "doors": [d.to_dict() for d in gen.plan.doors],
+        "walls": [w.to_dict() for w in gen.plan.walls],
+        "wall_thickness": gen.plan.wall_thickness,
+        "room_colours": room_colours,
+        "lights": [lt.to_dict() for lt in gen.lights],
+        "instances": [i.to_dict() for i in gen.instances],
+        "sequences": [{k: v for k, v in s.items() if not k.startswith("_")}
+                      for s in gen.sequences],
+        "settle": gen.settle_report,
+        **scene_record(preset),  # user assets: folder, files and their sha256 (none: no key)
+    }
+
+
+def lights_from_dict(scene: dict) -> list:
+    from simgen.pipeline.light import CeilingLight
+
+    return [CeilingLight(d["id"], d["room"], tuple(d["position"])) for d in scene["lights"]]
