@@ -5,7 +5,8 @@
                    [--random-backbone] [--eval-every N] [--device D] [--threads N]
                    [--path-threads 1|2] [--quiet]
 
-Kept free of torch imports so that `simgen --help` stays instant.
+Kept free of torch imports so that `simgen --help` stays instant. `COMMAND` is what pyproject.toml
+registers as `simgen train` (entry-point group simgen.commands, read by simgen.cli).
 """
 
 from __future__ import annotations
@@ -15,12 +16,8 @@ import json
 import sys
 from pathlib import Path
 
-
-def _int(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
+from simgen.cli.common import OneLineParser, integer, report_errors
+from simgen.cli.registry import Command
 
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,13 +33,13 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", type=Path, required=True, metavar="CKPT_DIR",
                         help="output folder: last.pt, best.pt, log.jsonl")
-    parser.add_argument("--epochs", type=_int, default=None,
+    parser.add_argument("--epochs", type=integer, default=None,
                         help=f"override the config's epoch count, {bounds('epochs')} (the LR "
                              "schedule spans it)")
-    parser.add_argument("--max-steps", type=_int, default=None,
+    parser.add_argument("--max-steps", type=integer, default=None,
                         help="stop after this many optimiser steps in total, "
                              f"{bounds('max_steps')} (default: none)")
-    parser.add_argument("--eval-every", type=_int, default=None, metavar="N",
+    parser.add_argument("--eval-every", type=integer, default=None, metavar="N",
                         help=f"evaluate query vs gallery every N epochs, {bounds('eval_every')} "
                              f"(0 = never; default {DEFAULT_EVAL_EVERY})")
     parser.add_argument("--resume", action="store_true",
@@ -50,7 +47,7 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true",
                         help="replace existing checkpoints in CKPT_DIR (kept until the new run "
                              "has written its first one)")
-    parser.add_argument("--seed", type=_int, default=None,
+    parser.add_argument("--seed", type=integer, default=None,
                         help=f"initialisation and data seed, {bounds('seed')} "
                              f"(default {DEFAULT_SEED})")
     parser.add_argument("--backbone-weights", type=Path, default=None, metavar="PATH",
@@ -61,10 +58,10 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--random-backbone", action="store_true",
                         help="let a config with frozen backbones (paper) train on random ViTs")
     parser.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: cuda if any)")
-    parser.add_argument("--threads", type=_int, default=None,
+    parser.add_argument("--threads", type=integer, default=None,
                         help=f"torch intra-op CPU threads, {bounds('threads')} (default: 1 with "
                              "--path-threads 2, else torch's)")
-    parser.add_argument("--path-threads", type=_int, choices=(1, 2), default=None,
+    parser.add_argument("--path-threads", type=integer, choices=(1, 2), default=None,
                         help="2: the RGB and depth encoders in two threads, the next batch built "
                              "meanwhile (default on a CPU with >= 2 cores); 1: one after the "
                              "other; same results either way")
@@ -121,23 +118,18 @@ def main(argv: list[str] | None = None) -> int:
     """`python -m dator.cli` / `torchrun -m dator.cli`: same flags as `simgen train`."""
     import torch.distributed as dist
 
-    from simgen.cli import OneLineParser
-    from simgen.errors import UserError
-
     parser = OneLineParser(prog="python -m dator.cli", description="Train DATOR on a ReID set.")
     add_train_arguments(parser)
     args = parser.parse_args(argv)
     try:
-        return run_train(args)
-    except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+        return report_errors(parser.prog, lambda: run_train(args))
     finally:
         if dist.is_initialized():
             dist.destroy_process_group()
+
+
+COMMAND = Command(help="train DATOR on a ReID set", add_arguments=add_train_arguments,
+                  run=run_train)
 
 
 if __name__ == "__main__":

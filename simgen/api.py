@@ -25,14 +25,19 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 
+from simgen.config import BuildOptions
 from simgen.errors import UserError
 
-DEFAULT_SIZE = (640, 480)
+# The build defaults are BuildOptions' (simgen.config); `simgen build`'s flags take them from here.
+_BUILD_DEFAULTS = {f.name: f.default for f in fields(BuildOptions)}
+DEFAULT_SEED: int = _BUILD_DEFAULTS["seed"]
+DEFAULT_FPS: int = _BUILD_DEFAULTS["fps"]
+DEFAULT_SIZE: tuple[int, int] = (_BUILD_DEFAULTS["width"], _BUILD_DEFAULTS["height"])
 
 
 @dataclass
@@ -220,15 +225,15 @@ def _replace(options, **changes):
     return replace(options, **changes)
 
 
-def build_options(preset, *, seed: int = 0, rooms: int | None = None, sequences: int | None = None,
-                  frames: int | None = None, fps: int = 30, stride: int | None = None,
+def build_options(preset, *, seed: int = DEFAULT_SEED, rooms: int | None = None,
+                  sequences: int | None = None, frames: int | None = None,
+                  fps: int = DEFAULT_FPS, stride: int | None = None,
                   size: tuple[int, int] = DEFAULT_SIZE, workers: int = 1,
                   antialias: bool = False):
     """simgen.config.BuildOptions from keyword arguments, with the CLI flags' defaults and bounds:
     rooms / sequences None = the preset's, frames None = the whole tour, stride None = the
-    preset's trajectory.stride. The one
-    constructor of build options: `simgen build` (simgen.cli.build_request) calls it too."""
-    from simgen.config import BuildOptions
+    preset's trajectory.stride. The one constructor of build options: `simgen build`
+    (simgen.cli.build.build_request) calls it too."""
     from simgen.pipeline.generate import validate_options
 
     if not (isinstance(size, list | tuple) and len(size) == 2):
@@ -266,9 +271,10 @@ def with_sensor(preset, sensor: str | None):
     return _replace(preset, sensor=SensorConfig(name=sensor))
 
 
-def generate_scene(preset="default", *, seed: int = 0, rooms: int | None = None,
-                   sequences: int | None = None, frames: int | None = None, fps: int = 30,
-                   stride: int | None = None, size: tuple[int, int] = DEFAULT_SIZE,
+def generate_scene(preset="default", *, seed: int = DEFAULT_SEED, rooms: int | None = None,
+                   sequences: int | None = None, frames: int | None = None,
+                   fps: int = DEFAULT_FPS, stride: int | None = None,
+                   size: tuple[int, int] = DEFAULT_SIZE,
                    antialias: bool = False) -> Scene:
     """Generate a scene (layout, furniture, physics, lights, trajectories) without rendering or
     writing anything: `simgen build`'s first stages, with the same seed giving the same scene.
@@ -297,9 +303,9 @@ def load_scene(folder: str | Path) -> Scene:
     return scene
 
 
-def build_dataset(preset="default", out: str | Path = "out", *, seed: int = 0,
+def build_dataset(preset="default", out: str | Path = "out", *, seed: int = DEFAULT_SEED,
                   rooms: int | None = None, sequences: int | None = None, frames: int | None = None,
-                  fps: int = 30, stride: int | None = None,
+                  fps: int = DEFAULT_FPS, stride: int | None = None,
                   size: tuple[int, int] = DEFAULT_SIZE, workers: int = 1, antialias: bool = False,
                   resume: bool = False, overwrite: bool = False, progress: bool = False,
                   sensor: str | None = None) -> dict:

@@ -2,10 +2,12 @@
 
 import subprocess
 import sys
+from importlib.metadata import EntryPoint
 
 import pytest
 
 from simgen.cli import main
+from simgen.cli.registry import Command
 from simgen.errors import UserError
 
 
@@ -130,7 +132,7 @@ def test_top_level_help_lists_every_command(capsys):
 
 
 def test_a_command_imports_only_its_own_module():
-    """`simgen build` registers build alone and `simgen stats` build and stats; a bare `simgen`,
+    """`simgen build` registers build alone and `simgen stats` stats alone; a bare `simgen`,
     --help or an unknown name registers them all (argparse then names every choice)."""
     from simgen.cli import make_parser
 
@@ -140,12 +142,14 @@ def test_a_command_imports_only_its_own_module():
 
     everything = commands(None)
     assert commands("build") == ["build"]
-    assert commands("stats") == ["build", "stats"]
+    assert commands("stats") == ["stats"]
+    assert commands("train") == ["train"]
     assert commands("--help") == commands("bogus") == everything
     code = ("import sys; from simgen.cli import main; main(['build', '--rooms', '0']); "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('eval', 'dator') "
             "or m in ('simgen.io.stats', 'simgen.export.coco', 'simgen.export.viewer', "
-            "'simgen.export.reid')))")
+            "'simgen.export.reid', 'simgen.cli.reid', 'simgen.cli.export', 'simgen.cli.view', "
+            "'simgen.cli.stats')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
     assert out.stderr.strip() == "simgen build: error: --rooms: 0 is outside 1..32"
@@ -194,13 +198,13 @@ def test_sequences_default_to_the_presets(tmp_path):
 
 
 def test_default_workers_is_one_render_process_per_four_cpus_and_sequence(monkeypatch):
-    import simgen.cli
+    import simgen.cli.build
     from simgen.cli import build_request, default_workers, make_parser
 
     assert [default_workers(2, cpus) for cpus in (1, 2, 3, 4, 7, 8, 64)] == [1, 1, 1, 1, 1, 2, 2]
     assert default_workers(6, 16) == 4 and default_workers(6, 1000) == 6
     assert default_workers(200, 1000) == 64  # the --workers limit
-    monkeypatch.setattr(simgen.cli.os, "cpu_count", lambda: 12)
+    monkeypatch.setattr(simgen.cli.build.os, "cpu_count", lambda: 12)
     _, options = build_request(make_parser().parse_args(["build", "--sequences", "2"]))
     assert options.workers == 2
     _, options = build_request(make_parser().parse_args(["build", "--sequences", "3"]))
@@ -222,3 +226,103 @@ def test_the_command_exits_with_mains_code_and_the_heap_frozen(monkeypatch):
         assert gc.get_freeze_count() > 0
     finally:
         gc.unfreeze()
+
+
+def test_build_defaults_are_build_options_defaults(tmp_path):
+    """--seed, --fps and --size and the Python API's keywords take their defaults from
+    simgen.config.BuildOptions: other defaults there move them all."""
+    code = ("import dataclasses, inspect, simgen.config as config\n"
+            "@dataclasses.dataclass(frozen=True)\n"
+            "class Other(config.BuildOptions):\n"
+            "    seed: int = 5\n    fps: int = 12\n    width: int = 320\n    height: int = 240\n"
+            "config.BuildOptions = Other\n"
+            "import simgen.api as api\n"
+            "from simgen.cli import make_parser\n"
+            "args = make_parser('build').parse_args(['build'])\n"
+            "keywords = [inspect.signature(f).parameters for f in "
+            "(api.build_options, api.generate_scene, api.build_dataset)]\n"
+            "print(args.seed, args.fps, args.size, "
+            "sorted({(k['seed'].default, k['fps'].default, k['size'].default) for k in keywords}))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "5 12 320x240 [(5, 12, (320, 240))]"
+
+
+def test_build_help_lists_the_presets(capsys):
+    from simgen.config import available_presets
+
+    with pytest.raises(SystemExit):
+        main(["build", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    presets = available_presets()
+    assert len(presets) >= 2 and f"scenes/ ({', '.join(presets)})" in text
+
+
+def test_build_request_sets_the_sensor_with_the_apis_with_sensor(monkeypatch):
+    import simgen.api
+    from simgen.cli import build_request, make_parser
+
+    calls = []
+    real = simgen.api.with_sensor
+
+    def spy(preset, sensor):
+        calls.append(sensor)
+        return real(preset, sensor)
+
+    monkeypatch.setattr(simgen.api, "with_sensor", spy)
+    preset, _ = build_request(make_parser("build").parse_args(["build", "--sensor", "kinect_v1"]))
+    assert calls == ["kinect_v1"] and preset.sensor.name == "kinect_v1"
+
+
+def _toy_arguments(parser):
+    parser.add_argument("--times", type=int, default=1)
+
+
+def _run_toy(args):
+    print("toy " * args.times)
+    return 3
+
+
+TOY_COMMAND = Command(help="a command registered by a package of its own",
+                      add_arguments=_toy_arguments, run=_run_toy)
+
+
+@pytest.fixture
+def registered(monkeypatch):
+    """Entry points of simgen.commands as the installed ones and `extra` ones: a package that
+    registers a command, without installing one for the test."""
+    import simgen.cli.registry as registry
+
+    installed = list(registry.entry_points(group=registry.GROUP))
+
+    def register(**extra):
+        points = installed + [EntryPoint(name, value, registry.GROUP)
+                              for name, value in extra.items()]
+        monkeypatch.setattr(registry, "entry_points", lambda group: points)
+
+    return register
+
+
+def test_a_package_registers_a_command_with_an_entry_point(registered, capsys):
+    registered(toy=f"{__name__}:TOY_COMMAND", gone="no_such_package.cli:COMMAND")
+    assert main(["toy", "--times", "2"]) == 3
+    assert capsys.readouterr().out == "toy toy \n"
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert "a command registered by a package of its own" in out
+    assert "gone" not in out  # registered, but its package is not installed: left out
+
+
+def test_a_command_registered_twice_is_one_line(registered, capsys):
+    registered(build=f"{__name__}:TOY_COMMAND")
+    assert main(["build", "--help"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "command 'build' is registered twice" in err[0], err
+
+
+def test_a_registered_object_that_is_not_a_command_is_refused(registered, capsys):
+    registered(odd=f"{__name__}:_run_toy")
+    assert main(["odd"]) == 2
+    assert "is not a simgen.cli.registry.Command" in capsys.readouterr().err

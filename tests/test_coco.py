@@ -127,3 +127,16 @@ def test_mask_and_frames_jsonl_disagree(scene, tmp_path):
     with pytest.raises(UserError, match=r"disagrees with the instance mask of frame 4"):
         export_coco(broken, progress=False)
     assert not (broken / "coco").exists()
+
+
+def test_files_have_the_umasks_mode(exported):
+    """Written through simgen.io.atomic: readable like any other file simgen writes (a
+    temporary file's 0600 is not carried over)."""
+    import os
+    import stat
+
+    umask = os.umask(0)
+    os.umask(umask)
+    modes = {stat.S_IMODE(p.stat().st_mode) for p in exported.iterdir()}
+    assert modes == {0o666 & ~umask}
+    assert not [p for p in exported.iterdir() if p.name.startswith(".")]

@@ -277,7 +277,8 @@ def test_reid_flags_are_accepted_in_range_or_refused_in_one_line(tmp_path, capsy
     """`simgen reid`'s flag parsing and config_from_args, which run before any dataset is read:
     in-range, finite options within the documented bounds, or exit 2 with one line naming the
     flag."""
-    from simgen.export.reid import SEED_RANGE, ReidExportConfig, config_from_args
+    from simgen.cli.reid import config_from_args
+    from simgen.export.reid import SEED_RANGE, ReidExportConfig
     from simgen.options import allowed_range
 
     argv = ["reid", str(tmp_path / "scene"), "--out", str(tmp_path / "R")]

@@ -1,11 +1,19 @@
 """The package layers point one way: simgen <- dator <- eval <- bench (scripts on top).
 
 Every import is read from the source with `ast`, including the ones inside functions (a lazy
-import is still a dependency), so an upward or circular import fails here and not in review."""
+import is still a dependency), so an upward or circular import fails here and not in review.
+So is every string naming a project module where it is imported (importlib.import_module,
+__import__, importlib.util.find_spec) or registered (in a constant table, such as a command
+table): such a string is an import too. The commands of the layers above simgen register
+themselves in pyproject.toml's entry-point group simgen.commands, each from its own layer."""
 
 from __future__ import annotations
 
 import ast
+import importlib
+import re
+import tomllib
+from importlib.metadata import entry_points
 from pathlib import Path
 
 import pytest
@@ -46,6 +54,69 @@ def imported_modules(path: Path, known: set[str]) -> set[str]:
     return resolved
 
 
+# A string shaped like a module name: dotted, or "module:attribute".
+MODULE_STRING = re.compile(r"^[A-Za-z_]\w*(?:\.\w+)*(?::[\w.]+)?$")
+IMPORT_CALLS = {"import_module", "__import__", "find_spec"}
+CONSTANT_NAME = re.compile(r"^_?[A-Z][A-Z0-9_]*$")
+
+
+def named_module(text: str, known: set[str]) -> str | None:
+    """The project module a string names: "pkg.mod", "pkg.mod:attr", "pkg:attr" or
+    "pkg.mod.attr" (an attribute of a module inside a package); None for any other string."""
+    if not MODULE_STRING.match(text) or ("." not in text and ":" not in text):
+        return None
+    module, colon, _ = text.partition(":")
+    if module in known:
+        return module
+    parent = module.rpartition(".")[0]
+    return parent if not colon and "." in parent and parent in known else None
+
+
+def _docstrings(tree: ast.AST) -> set[int]:
+    """ids of the docstring nodes of a module and its classes and functions."""
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef):
+            first = node.body[0] if node.body else None
+            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant):
+                found.add(id(first.value))
+    return found
+
+
+def _strings(node: ast.AST) -> list[ast.Constant]:
+    return [n for n in ast.walk(node) if isinstance(n, ast.Constant) and isinstance(n.value, str)]
+
+
+def _call_name(call: ast.Call) -> str:
+    func = call.func
+    return func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", "")
+
+
+def string_imports(tree: ast.AST, known: set[str]) -> set[str]:
+    """Project modules named by a string that is imported (the first argument of an import
+    call) or registered (anywhere in the value of an UPPER_CASE constant: a table)."""
+    found: list[ast.Constant] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and _call_name(node) in IMPORT_CALLS and node.args:
+            found += _strings(node.args[0])
+        elif isinstance(node, ast.Assign | ast.AnnAssign) and node.value is not None:
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            if any(isinstance(t, ast.Name) and CONSTANT_NAME.match(t.id) for t in targets):
+                found += _strings(node.value)
+    return {m for m in (named_module(s.value, known) for s in found) if m is not None}
+
+
+def named_modules(tree: ast.AST, known: set[str]) -> set[str]:
+    """Project modules named by any string of the code, docstrings aside."""
+    skip = _docstrings(tree)
+    names = (named_module(s.value, known) for s in _strings(tree) if id(s) not in skip)
+    return {m for m in names if m is not None}
+
+
+def parsed(path: Path) -> ast.AST:
+    return ast.parse(path.read_text(), filename=str(path))
+
+
 def import_graph() -> dict[str, set[str]]:
     modules = project_modules()
     known = set(modules)
@@ -61,6 +132,78 @@ def test_no_import_runs_up_the_layers():
     upward = [f"{m} imports {d}" for m, deps in sorted(import_graph().items()) for d in sorted(deps)
               if layer(d) > layer(m)]
     assert upward == []
+
+
+def test_no_string_import_runs_up_the_layers():
+    modules = project_modules()
+    known = set(modules)
+    upward = [f"{m} names {d} (a string import)" for m, path in sorted(modules.items())
+              for d in sorted(string_imports(parsed(path), known)) if layer(d) > layer(m)]
+    assert upward == []
+
+
+def test_no_string_names_a_module_above_its_layer():
+    """Not even outside an import or a table: a layer knows nothing of the ones above it."""
+    modules = project_modules()
+    known = set(modules)
+    upward = [f"{m} names {d}" for m, path in sorted(modules.items())
+              for d in sorted(named_modules(parsed(path), known)) if layer(d) > layer(m)]
+    assert upward == []
+
+
+@pytest.mark.parametrize("source, expected", [
+    ("import importlib\nimportlib.import_module('eval.localize_cmd')\n", {"eval.localize_cmd"}),
+    ("def f():\n    return __import__('dator.cli')\n", {"dator.cli"}),
+    ("import importlib.util\nimportlib.util.find_spec('eval.regression.cli')\n",
+     {"eval.regression.cli"}),
+    ("COMMANDS = (('train', 'train DATOR', 'dator.cli', 'add', 'run'),)\n", {"dator.cli"}),
+    ("COMMANDS = {'bench': 'eval.regression.cli:COMMAND'}\n", {"eval.regression.cli"}),
+    ("_LOADERS: list = ['dator.cli.run_train', 'eval:LAYER']\n", {"dator.cli", "eval"}),
+    ("NOTE = 'see eval.localize_cmd for the flags'\n", set()),  # a sentence, not a name
+    ("FILES = ('eval.json', 'bench.md')\n", set()),  # file names
+    ("x = 'eval.localize_cmd'\n", set()),  # named, but neither imported nor registered
+])
+def test_string_imports_up_the_layers_are_caught(source, expected):
+    found = string_imports(ast.parse(source), set(project_modules()))
+    assert found == expected
+    assert all(layer(d) > layer("simgen.cli") for d in found)
+
+
+def test_any_string_naming_a_module_is_found_but_not_a_docstring():
+    tree = ast.parse('"""Module: dator.cli"""\nLABEL = "x"\n'
+                     'def f():\n    """eval.localize_cmd"""\n    return "eval.commands"\n')
+    assert named_modules(tree, set(project_modules())) == {"eval.commands"}
+
+
+def pyproject_commands() -> dict[str, str]:
+    with open(ROOT / "pyproject.toml", "rb") as f:
+        return tomllib.load(f)["project"]["entry-points"]["simgen.commands"]
+
+
+def test_registered_commands_come_from_the_layer_that_owns_them():
+    """Every entry point of simgen.commands names a Command in an existing module above simgen
+    (simgen lists its own in simgen.cli.registry.OWN_COMMANDS) whose functions are that module's
+    layer's: each layer registers its own commands, none another's."""
+    from simgen.cli.registry import OWN_COMMANDS, Command
+
+    modules = project_modules()
+    for name, value in pyproject_commands().items():
+        module, _, attribute = value.partition(":")
+        assert module in modules, f"{name}: no module {module}"
+        assert name not in OWN_COMMANDS and layer(module) > layer("simgen"), value
+        command = getattr(importlib.import_module(module), attribute)
+        assert isinstance(command, Command), value
+        owners = {layer(f.__module__) for f in (command.add_arguments, command.run)}
+        assert owners == {layer(module)}, f"{name}: {value} registers another layer's command"
+    for value in OWN_COMMANDS.values():
+        assert value.startswith("simgen.") and value.partition(":")[0] in modules, value
+
+
+def test_the_installed_metadata_has_pyprojects_commands():
+    """simgen reads the group from the installed metadata: after editing pyproject.toml's entry
+    points, `pip install --no-deps -e .` brings it up to date."""
+    installed = {p.name: p.value for p in entry_points(group="simgen.commands")}
+    assert installed == pyproject_commands()
 
 
 def strongly_connected(graph: dict[str, set[str]]) -> list[list[str]]:

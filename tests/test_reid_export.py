@@ -7,24 +7,21 @@ import csv
 import importlib.util
 import json
 import shutil
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
+from simgen.cli.reid import add_reid_arguments, config_from_args, run_reid
 from simgen.errors import UserError
 from simgen.export.reid import (
     Crop,
     Identity,
     ReidExportConfig,
-    add_reid_arguments,
     assign_test_views,
-    config_from_args,
     export_reid,
     make_triplets,
-    run_reid,
     split_identities,
 )
 from simgen.export.reid_crops import Box, border_cut_fraction, mask_boxes, padded_box, projected_aabb
@@ -369,11 +366,7 @@ def test_cli_glue(scene, tmp_path, capsys):
 
 def test_bench_colorhist(exported, tmp_path, monkeypatch):
     pytest.importorskip("eval.embedders")
-    spec = importlib.util.spec_from_file_location("reid_baselines",
-                                                  ROOT / "bench" / "reid_baselines.py")
-    bench = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, spec.name, bench)  # dataclasses look their module up there
-    spec.loader.exec_module(bench)
+    bench = importlib.import_module("bench.reid_baselines")
     out, _ = exported
     report = tmp_path / "baselines.md"
     assert bench.main([str(out), "--out", str(report), "--embedders", "colorhist"]) == 0
@@ -382,10 +375,7 @@ def test_bench_colorhist(exported, tmp_path, monkeypatch):
 
 
 def test_validation_split_holds_out_training_identities(exported, tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location("reid_val_split",
-                                                  ROOT / "bench" / "reid_val_split.py")
-    split_script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(split_script)
+    split_script = importlib.import_module("bench.reid_val_split")
     out, _ = exported
     val = tmp_path / "val"
     assert split_script.main([str(out), "--out", str(val), "--fraction", "0.5"]) == 0

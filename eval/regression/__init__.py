@@ -28,7 +28,7 @@ Modules, each using only those above it:
     stages    scenes, ReID export, DATOR training, localization, ReID evaluation (the only
               module that imports dator and simgen's build)
     report    report.md, results.json, plots, the baseline document
-    cli       `simgen bench` flags and run (add_bench_arguments, run_bench)
+    cli       `simgen bench` flags and run (add_bench_arguments, run_bench, COMMAND)
 """
 
 from eval.localize_cmd import LocalizeOptions

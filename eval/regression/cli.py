@@ -1,5 +1,6 @@
 """`simgen bench`: its flags and the run: load the suite and the baseline, run the suite (or read
-a results file), compare, write the report, exit 0 / 1 / 2."""
+a results file), compare, write the report, exit 0 / 1 / 2. `COMMAND` is what pyproject.toml
+registers as `simgen bench` (entry-point group simgen.commands, read by simgen.cli)."""
 
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from eval.regression.figures import (
 )
 from eval.regression.report import baseline_document, write_outputs
 from eval.regression.suite import Suite, available_suites, read_suite
+from simgen.cli.registry import Command
 from simgen.errors import UserError
 
 BASELINE_DIR = Path(__file__).resolve().parents[1] / "baselines"
@@ -139,3 +141,7 @@ def run_bench(args: argparse.Namespace) -> int:
         print("improvements beyond tolerance: after checking them, record them with "
               "--update-baseline")
     return 1 if any(r.failing for r in rows) else 0
+
+
+COMMAND = Command(help="regression suites (localization, ReID)", add_arguments=add_bench_arguments,
+                  run=run_bench)

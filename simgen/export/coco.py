@@ -15,13 +15,10 @@ pycocotools' 6-bit ASCII compression), so pycocotools is not needed to write the
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from simgen.errors import UserError
-
-EXPORT_FORMATS = ("coco",)
-
+from simgen.export import export_format
 
 # ---------------------------------------------------------------------------------------------
 # RLE (pure functions of arrays)
@@ -185,11 +182,9 @@ def sequence_coco(dataset, name: str, category_ids: dict[str, int], classes: dic
 def export_coco(dataset_folder: Path, out: Path | None = None, *, overwrite: bool = False,
                 progress: bool = True) -> dict:
     """Write OUT/coco/seq_XX.json (or `out`/seq_XX.json) for every sequence; returns a summary."""
-    import json
-    import os
     import shutil
-    import tempfile
 
+    from simgen.io.atomic import write_json_atomic
     from simgen.io.dataset import open_scene
 
     dataset = open_scene(Path(dataset_folder))
@@ -210,14 +205,8 @@ def export_coco(dataset_folder: Path, out: Path | None = None, *, overwrite: boo
     out.mkdir(parents=True, exist_ok=True)
     try:
         for path, data in files.items():
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=out)
-            with os.fdopen(fd, "w") as f:
-                json.dump(data, f, separators=(",", ":"))
-                f.write("\n")
-            os.replace(tmp, path)
+            write_json_atomic(path, data, separators=(",", ":"))
     except BaseException:
-        for tmp in out.glob(".seq_*.json.*"):
-            tmp.unlink(missing_ok=True)
         if created:
             shutil.rmtree(out, ignore_errors=True)
         raise
@@ -226,22 +215,10 @@ def export_coco(dataset_folder: Path, out: Path | None = None, *, overwrite: boo
             "annotations": sum(len(d["annotations"]) for d in files.values())}
 
 
-# ---------------------------------------------------------------------------------------------
-# CLI glue (simgen/cli.py wires these into `simgen export`)
-
-
-def add_export_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("format", choices=EXPORT_FORMATS, help="what to write: coco")
-    parser.add_argument("dataset", type=Path, metavar="OUT", help="a built scene (simgen build)")
-    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
-                        help="folder for seq_XX.json (default OUT/coco)")
-    parser.add_argument("--overwrite", action="store_true", help="replace existing files")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
-
-
-def run_export(args: argparse.Namespace) -> int:
-    summary = export_coco(args.dataset, args.out, overwrite=args.overwrite,
-                          progress=not args.quiet)
-    print(f"COCO annotations {summary['out']}: {', '.join(summary['files'])}; "
-          f"{summary['images']} images, {summary['annotations']} instance masks")
-    return 0
+@export_format("coco", help="COCO instance annotations, one JSON per sequence",
+               out_help="folder for seq_XX.json (default OUT/coco)")
+def write_coco(dataset: Path, out: Path | None, *, overwrite: bool, progress: bool) -> str:
+    """`simgen export coco`: export_coco, and the line it prints."""
+    summary = export_coco(dataset, out, overwrite=overwrite, progress=progress)
+    return (f"COCO annotations {summary['out']}: {', '.join(summary['files'])}; "
+            f"{summary['images']} images, {summary['annotations']} instance masks")

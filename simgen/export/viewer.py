@@ -26,7 +26,6 @@ the localizer; `log_object_map` logs any other map (a list of MapObject) into a 
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -182,8 +181,7 @@ def write_recording(folder: Path, out: Path, *, every: int = 1, with_map: bool =
                     map_sequence: str | None = None, map_every: int = MAP_EVERY,
                     overwrite: bool = False, progress: bool = True) -> dict:
     """Write the recording of a built scene to `out` (.rrd); returns a summary."""
-    import os
-
+    from simgen.io.atomic import atomic_path
     from simgen.io.dataset import open_scene
 
     rr = import_rerun()
@@ -206,63 +204,20 @@ def write_recording(folder: Path, out: Path, *, every: int = 1, with_map: bool =
             raise UserError(f"--map-sequence: no {map_sequence!r} in {dataset.folder} "
                             f"(have: {', '.join(dataset.sequence_names)})")
         objects = oracle_object_map(dataset, map_sequence, map_every)
-    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
     rec = rr.RecordingStream("simgen", recording_id=f"simgen-{dataset.folder.name}",
                              send_properties=False)
     rec.set_log_time_enabled(False)
     rec.set_log_tick_enabled(False)
-    try:
-        rec.save(tmp)
-        log_scene(rec, dataset.scene)
-        logged = {seq.name: log_sequence(rec, seq, every, progress) for seq in sequences}
-        if with_map:
-            log_object_map(rec, objects)
-        rec.flush()
-        rec.disconnect()
-        os.replace(tmp, out)
-    except BaseException:
-        rec.disconnect()
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_path(out) as tmp:
+        try:
+            rec.save(tmp)
+            log_scene(rec, dataset.scene)
+            logged = {seq.name: log_sequence(rec, seq, every, progress) for seq in sequences}
+            if with_map:
+                log_object_map(rec, objects)
+            rec.flush()
+        finally:
+            rec.disconnect()  # the file is complete and closed before it is renamed or removed
     return {"out": str(out), "frames": logged,
             "map_objects": len(objects) if with_map else None, "map_sequence": map_sequence,
             "bytes": out.stat().st_size}
-
-
-# ---------------------------------------------------------------------------------------------
-# CLI glue (simgen/cli.py wires these into `simgen view`)
-
-
-def _int(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
-
-
-def add_view_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", type=Path, metavar="OUT", help="a built scene (simgen build)")
-    parser.add_argument("--out", type=Path, required=True, metavar="X.rrd",
-                        help="recording to write")
-    parser.add_argument("--map", action="store_true",
-                        help="also log the object map the localizer forms from a sequence")
-    parser.add_argument("--map-sequence", default=None, metavar="SEQ",
-                        help="sequence the map is formed from (default: the first)")
-    parser.add_argument("--map-every", type=_int, default=MAP_EVERY, metavar="N",
-                        help="map frame stride, 1 to 100000 (default %(default)s)")
-    parser.add_argument("--every", type=_int, default=1, metavar="N",
-                        help="log every n-th frame, 1 to 100000 (default 1)")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing .rrd")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
-
-
-def run_view(args: argparse.Namespace) -> int:
-    summary = write_recording(args.dataset, args.out, every=args.every, with_map=args.map,
-                              map_sequence=args.map_sequence, map_every=args.map_every,
-                              overwrite=args.overwrite, progress=not args.quiet)
-    frames = ", ".join(f"{name} {n} frames" for name, n in summary["frames"].items())
-    extra = (f"; object map of {summary['map_sequence']}: {summary['map_objects']} objects"
-             if summary["map_objects"] is not None else "")
-    print(f"recording {summary['out']}: {frames}{extra}; {summary['bytes'] / 1e6:.1f} MB "
-          f"(open it with: rerun {summary['out']})")
-    return 0

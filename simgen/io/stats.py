@@ -19,9 +19,6 @@ Definitions (every count is read from scene.json and each sequence's frames.json
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 from collections import Counter
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -179,35 +176,11 @@ def format_table(rows: list[DatasetStats], min_objects: int, min_pixels: int) ->
     return "\n".join([line(headers), *(line(b) for b in body), note])
 
 
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
-    return value
-
-
-def add_stats_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("out", nargs="+", type=Path, metavar="OUT",
-                   help="a built scene folder or a corpus folder (several: one row each)")
-    p.add_argument("--json", action="store_true", help="JSON on stdout instead of a table")
-    p.add_argument("--min-pixels", type=_positive, default=MIN_PIXELS,
-                   help=f"pixels an instance needs to count as shown (default {MIN_PIXELS})")
-    p.add_argument("--min-objects", type=_positive, default=MIN_OBJECTS,
-                   help=f"objects a frame needs for the frames column (default {MIN_OBJECTS})")
-
-
-def run_stats(args: argparse.Namespace) -> int:
-    rows, total = dataset_stats(args.out, args.min_pixels, args.min_objects)
-    if args.json:
-        doc = {"min_pixels": args.min_pixels, "min_objects": args.min_objects,
-               "datasets": [asdict(r) for r in rows]}
-        if total is not None:
-            doc["total"] = asdict(total)
-        json.dump(doc, sys.stdout, indent=1)
-        sys.stdout.write("\n")
-    else:
-        print(format_table(rows + ([total] if total else []), args.min_objects, args.min_pixels))
-    return 0
+def stats_document(rows: list[DatasetStats], total: DatasetStats | None, min_pixels: int,
+                   min_objects: int) -> dict:
+    """The statistics as `simgen stats --json` prints them."""
+    doc = {"min_pixels": min_pixels, "min_objects": min_objects,
+           "datasets": [asdict(r) for r in rows]}
+    if total is not None:
+        doc["total"] = asdict(total)
+    return doc
