@@ -14,16 +14,25 @@ from pathlib import Path
 
 from simgen.errors import UserError
 from simgen.limits import BUILD_LIMITS
-from simgen.options import OptionError, check_options, load_options, option, options_to_dict
+from simgen.options import (
+    OptionError,
+    allowed_range,
+    check_options,
+    load_options,
+    option,
+    options_to_dict,
+)
 from simgen.pipeline.arrangements import arrangement_names, arrangements_help, get_arrangement
+from simgen.pipeline.rooms import room_type_names
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "scenes"
 MAX_ROOMS = BUILD_LIMITS["rooms"][1]
-ROOM_TYPES = ("office", "lab", "meeting_room", "kitchen", "living_room", "bedroom", "corridor",
-              "storage")
-# The TUM RGB-D / PrimeSense default camera: fx = fy = 525 px at 640x480, as a field of view
-# (fx = 525 exactly at 640, 320 and 160 px wide, in proportion at other widths).
-TUM_HFOV_DEG = math.degrees(2 * math.atan(320 / 525))
+# The default image: the TUM RGB-D / PrimeSense camera, fx = fy = 525 px at 640x480, kept as a
+# field of view (fx = 525 exactly at 640, 320 and 160 px wide, in proportion at other widths).
+# BuildOptions' width and height defaults and trajectory.hfov_deg's default are these.
+DEFAULT_WIDTH, DEFAULT_HEIGHT = 640, 480
+TUM_FOCAL_PX = 525
+TUM_HFOV_DEG = math.degrees(2 * math.atan(DEFAULT_WIDTH / 2 / TUM_FOCAL_PX))
 DOOR_SIDE_MARGIN = 0.35  # metres of wall kept either side of a door (simgen.pipeline.layout uses it)
 
 to_dict = options_to_dict
@@ -108,7 +117,7 @@ class FurnitureRule:
 
 @dataclass(frozen=True)
 class RoomProgram:
-    type: str = option(choices=ROOM_TYPES, kind="room type", help="room type")
+    type: str = option(choices=room_type_names, kind="room type", help="room type")
     weight: float = option(1.0, range=(0.001, 1000.0), help="relative frequency of this room")
     size: tuple[tuple[float, float], tuple[float, float]] = option(
         ((4.0, 6.0), (4.0, 6.0)), range=(1.5, 30.0), help="[[x min, x max], [y min, y max]] metres")
@@ -161,7 +170,8 @@ class TrajectoryConfig:
     look_around: float = option(0.6, range=(0.0, 1.5), help="radians amplitude of the yaw sweep")
     look_period: float = option(4.0, range=(0.5, 100.0), help="metres of path per sweep")
     hfov_deg: float = option(TUM_HFOV_DEG, range=(30.0, 120.0),
-                             help="horizontal field of view, degrees (default: fx = 525 at 640 px)")
+                             help=f"horizontal field of view, degrees (default: fx = {TUM_FOCAL_PX} at "
+                                  f"{DEFAULT_WIDTH} px)")
     cruise_speed: float = option(0.5, range=(0.05, 2.0),
                                  help="m/s on the open path (slower where the view turns fast)")
     max_speed: float = option(1.0, range=(0.05, 3.0), help="m/s never exceeded, shake included")
@@ -263,7 +273,8 @@ class Preset:
                                     help="chance of a door between two other neighbours")
     room_programs: tuple[RoomProgram, ...] = option((), length=(1, 64),
                                                     help="the kinds of room ([[room_programs]])")
-    first_rooms: tuple[str, ...] = option((), choices=ROOM_TYPES, kind="room type", length=(0, MAX_ROOMS),
+    first_rooms: tuple[str, ...] = option((), choices=room_type_names, kind="room type",
+                                          length=(0, MAX_ROOMS),
                                           help="room types forced for the first rooms, in order")
     lighting: LightingConfig = option(LightingConfig())
     trajectory: TrajectoryConfig = option(TrajectoryConfig())
@@ -303,8 +314,10 @@ class BuildOptions:
                       help="sensor clock, frames per second (timestamps are k * stride / fps)")
     stride: int | None = option(None, range=BUILD_LIMITS["stride"], flag="--stride",
                                 help="save every K-th sensor frame (default: trajectory.stride)")
-    width: int = option(640, range=BUILD_LIMITS["width"], flag="--size", help="image width, px")
-    height: int = option(480, range=BUILD_LIMITS["height"], flag="--size", help="image height, px")
+    width: int = option(DEFAULT_WIDTH, range=BUILD_LIMITS["width"], flag="--size",
+                        help="image width, px")
+    height: int = option(DEFAULT_HEIGHT, range=BUILD_LIMITS["height"], flag="--size",
+                         help="image height, px")
     workers: int = option(1, range=BUILD_LIMITS["workers"], flag="--workers",
                           help="render processes (the frames do not depend on it)")
     antialias: bool = option(False, flag="--antialias",
@@ -360,12 +373,15 @@ def load_preset(name_or_path: str) -> Preset:
 
 
 def parse_size(text: str) -> tuple[int, int]:
-    """'640x480' -> (640, 480); images from 64x48 to 4096x4096."""
+    """'640x480' -> (640, 480), within BuildOptions' width and height ranges (64x48 to
+    4096x4096)."""
     try:
         w_text, h_text = text.lower().split("x")
         w, h = int(w_text), int(h_text)
     except ValueError:
-        raise UserError(f"--size: {text!r} is not WIDTHxHEIGHT (e.g. 640x480)") from None
-    if not (64 <= w <= 4096 and 48 <= h <= 4096):
-        raise UserError(f"--size: {text} is outside 64x48 .. 4096x4096")
+        raise UserError(f"--size: {text!r} is not WIDTHxHEIGHT (e.g. {DEFAULT_WIDTH}x"
+                        f"{DEFAULT_HEIGHT})") from None
+    (w_lo, w_hi), (h_lo, h_hi) = allowed_range(BuildOptions, "width"), allowed_range(BuildOptions, "height")
+    if not (w_lo <= w <= w_hi and h_lo <= h <= h_hi):
+        raise UserError(f"--size: {text} is outside {w_lo}x{h_lo} .. {w_hi}x{h_hi}")
     return w, h

@@ -14,6 +14,7 @@ Declare the options as a frozen dataclass and put each field's rules next to it:
 
     cfg = load_options(TrajectoryConfig, tomllib.loads(text)["trajectory"], where="preset 'lab'")
     cfg = check_options(TrajectoryConfig(frames=10))     # validate one built in Python
+    check_fields(self, where="localizer")                # in a __post_init__: ranges only
     data = options_to_dict(cfg)                          # JSON-able again (tuples -> lists)
     print(options_table(TrajectoryConfig))               # Markdown reference of every field
 
@@ -85,21 +86,47 @@ def option(default: Any = _MISSING, *, range: tuple[float, float] | None = None,
     return dataclasses.field(default=default, metadata=metadata)
 
 
-def load_options(cls: type[T], data: Any, *, where: str = "", flags: bool = False) -> T:
+@dataclasses.dataclass(frozen=True)
+class _Style:
+    """How messages name a field (by its flag or its path) and spell a range."""
+
+    flags: bool
+    dotted: bool
+
+    def interval(self, lo: float, hi: float) -> str:
+        return f"{_num(lo)}..{_num(hi)}" if self.dotted else f"[{_num(lo)}, {_num(hi)}]"
+
+
+def load_options(cls: type[T], data: Any, *, where: str = "", flags: bool = False,
+                 dotted: bool = False) -> T:
     """Validate `data` (a mapping from TOML / JSON) against the options dataclass `cls`.
 
     `where` prefixes every message (`"preset 'lab'"`); with `flags=True` a field that declares a
-    `flag` is named by it (`--frames`) instead of its path, for options that came from the CLI.
+    `flag` is named by it (`--frames`) instead of its path, for options that came from the CLI;
+    `dotted=True` spells a range as the CLI's flag parsers do (`outside 2..100000`) rather than
+    as an interval (`outside [2, 100000]`).
     """
     try:
-        return _load_dataclass(cls, data, "", flags)
+        return _load_dataclass(cls, data, "", _Style(flags, dotted))
     except OptionError as exc:
         raise UserError(f"{where}: {exc}" if where else str(exc)) from None
 
 
-def check_options(obj: T, *, where: str = "", flags: bool = False) -> T:
+def check_options(obj: T, *, where: str = "", flags: bool = False, dotted: bool = False) -> T:
     """Validate an options dataclass built in Python; returns an equal, checked instance."""
-    return load_options(type(obj), options_to_dict(obj), where=where, flags=flags)
+    return load_options(type(obj), options_to_dict(obj), where=where, flags=flags, dotted=dotted)
+
+
+def check_fields(obj: Any, *, where: str = "", dotted: bool = False) -> None:
+    """Check the fields of a constructed options dataclass against their `range`, `choices` and
+    `length` in place (no copy, no type coercion, no `check()`): for a `__post_init__`, where
+    `check_options` (which builds a new instance) would recurse."""
+    style = _Style(False, dotted)
+    try:
+        for f in dataclasses.fields(obj):
+            _check_field(getattr(obj, f.name), f.metadata, f.name, style)
+    except OptionError as exc:
+        raise UserError(f"{where}: {exc}" if where else str(exc)) from None
 
 
 def options_to_dict(obj: Any) -> Any:
@@ -208,7 +235,7 @@ def _num(x: float) -> str:
     return str(x) if isinstance(x, int) else repr(float(x))
 
 
-def _load_dataclass(cls: type, data: Any, path: str, flags: bool) -> Any:
+def _load_dataclass(cls: type, data: Any, path: str, style: _Style) -> Any:
     if not isinstance(data, Mapping):
         raise OptionError(path, f"expected a table, got {_show(data)}")
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
@@ -219,15 +246,15 @@ def _load_dataclass(cls: type, data: Any, path: str, flags: bool) -> Any:
     hints = typing.get_type_hints(cls)
     kwargs = {}
     for name, f in fields.items():
-        where = f.metadata["flag"] if flags and "flag" in f.metadata else _join(path, name)
+        where = f.metadata["flag"] if style.flags and "flag" in f.metadata else _join(path, name)
         if name in data:
-            value = _coerce(data[name], hints[name], where, flags)
+            value = _coerce(data[name], hints[name], where, style)
         elif f.default is not _MISSING or f.default_factory is not _MISSING:
             default = f.default if f.default is not _MISSING else f.default_factory()
-            value = _coerce(options_to_dict(default), hints[name], where, flags)
+            value = _coerce(options_to_dict(default), hints[name], where, style)
         else:
             raise OptionError(path, f"missing required key {_show(name)}")
-        _check_field(value, f.metadata, where)
+        _check_field(value, f.metadata, where, style)
         kwargs[name] = value
     obj = cls(**kwargs)
     check = getattr(obj, "check", None)
@@ -236,7 +263,7 @@ def _load_dataclass(cls: type, data: Any, path: str, flags: bool) -> Any:
             check()
         except OptionError as exc:
             field = fields.get(exc.path)
-            if flags and field is not None and "flag" in field.metadata:
+            if style.flags and field is not None and "flag" in field.metadata:
                 raise OptionError(field.metadata["flag"], exc.message) from None
             raise OptionError(_join(path, exc.path), exc.message) from None
     return obj
@@ -247,7 +274,7 @@ def _suggest(key: str, fields: Mapping[str, Any]) -> str:
     return f", did you mean {_show(close[0])}?" if close else ""
 
 
-def _coerce(value: Any, tp: Any, where: str, flags: bool) -> Any:
+def _coerce(value: Any, tp: Any, where: str, style: _Style) -> Any:
     origin, args = typing.get_origin(tp), typing.get_args(tp)
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
@@ -255,7 +282,7 @@ def _coerce(value: Any, tp: Any, where: str, flags: bool) -> Any:
         rest = [a for a in args if a is not type(None)]
         if len(rest) != 1:
             raise TypeError(f"unsupported union {tp}")
-        return _coerce(value, rest[0], where, flags)
+        return _coerce(value, rest[0], where, style)
     if origin is Literal:
         if value not in args or type(value) is not type(next(a for a in args if a == value)):
             raise OptionError(where, f"{_show(value)} is not one of {', '.join(map(str, args))}")
@@ -264,17 +291,17 @@ def _coerce(value: Any, tp: Any, where: str, flags: bool) -> Any:
         if not isinstance(value, list | tuple):
             raise OptionError(where, f"expected a list, got {_show(value)}")
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, args[0], f"{where}[{i}]", flags) for i, v in enumerate(value))
+            return tuple(_coerce(v, args[0], f"{where}[{i}]", style) for i, v in enumerate(value))
         if len(value) != len(args):
             raise OptionError(where, f"expected a list of {len(args)} values, got {_show(value)}")
-        return tuple(_coerce(v, a, f"{where}[{i}]", flags)
+        return tuple(_coerce(v, a, f"{where}[{i}]", style)
                      for i, (v, a) in enumerate(zip(value, args, strict=True)))
     if origin is dict:
         if not isinstance(value, Mapping):
             raise OptionError(where, f"expected a table, got {_show(value)}")
-        return {str(k): _coerce(v, args[1], _join(where, str(k)), flags) for k, v in value.items()}
+        return {str(k): _coerce(v, args[1], _join(where, str(k)), style) for k, v in value.items()}
     if dataclasses.is_dataclass(tp):
-        return _load_dataclass(tp, value, where, flags)
+        return _load_dataclass(tp, value, where, style)
     return _scalar(value, tp, where)
 
 
@@ -300,7 +327,7 @@ def _scalar(value: Any, tp: Any, where: str) -> Any:
     raise TypeError(f"unsupported option type {tp!r} at {where}")
 
 
-def _check_field(value: Any, meta: Mapping[str, Any], where: str) -> None:
+def _check_field(value: Any, meta: Mapping[str, Any], where: str, style: _Style) -> None:
     if "length" in meta and value is not None:
         lo, hi = meta["length"]
         if not lo <= len(value) <= hi:
@@ -309,7 +336,7 @@ def _check_field(value: Any, meta: Mapping[str, Any], where: str) -> None:
         lo, hi = meta["range"]
         for sub, x in _numbers(value, where):
             if not lo <= x <= hi:
-                raise OptionError(sub, f"{_num(x)} is outside [{_num(lo)}, {_num(hi)}]")
+                raise OptionError(sub, f"{_num(x)} is outside {style.interval(lo, hi)}")
     if "choices" in meta:
         choices = meta["choices"]
         allowed = tuple(choices() if callable(choices) else choices)

@@ -604,3 +604,12 @@ def test_geometry_is_the_meshs_triangles_and_bounds():
             assert np.array_equal(geometry.vertices, mesh.vertices), model.name
             assert np.array_equal(geometry.faces, mesh.faces), model.name
             assert np.array_equal(geometry.bounds, mesh.bounds), model.name
+
+
+def test_families_are_every_module_of_the_two_folders_furniture_first():
+    from pathlib import Path
+
+    root = Path(catalog.__file__).parent
+    expected = [f"{folder}.{p.stem}" for folder in catalog.FAMILY_FOLDERS
+                for p in sorted((root / folder).glob("*.py")) if p.stem != "__init__"]
+    assert list(catalog.FAMILIES) == expected and len(expected) >= 12

@@ -14,6 +14,7 @@ from simgen.errors import UserError
 from simgen.options import (
     OptionError,
     allowed_range,
+    check_fields,
     check_options,
     field_help,
     load_options,
@@ -21,6 +22,7 @@ from simgen.options import (
     options_table,
     options_to_dict,
 )
+from simgen.pipeline.generate import validate_options
 from simgen.pipeline.light import profile_names
 
 
@@ -145,6 +147,36 @@ def test_check_options_validates_objects_built_in_python():
         check_options(Outer(inner=Inner(period=math.nan)))
     with pytest.raises(UserError, match=r"^--frames: 0 is outside \[2, 1000\]$"):
         check_options(Outer(frames=0), flags=True)
+
+
+def test_dotted_spells_ranges_as_the_cli_parsers_do():
+    assert _error({"frames": 1}, flags=True, dotted=True) == "--frames: 1 is outside 2..1000"
+    assert _error({"weights": {"a": 2.0}}, dotted=True) == "weights.a: 2.0 is outside 0.0..1.0"
+
+
+def test_check_fields_checks_a_constructed_instance_from_its_post_init():
+    @dataclass(frozen=True)
+    class Limits:
+        top_m: int = option(5, range=(1, math.inf))
+        linkage: str = option("average", choices=("average", "single"), kind="linkage")
+
+        def __post_init__(self) -> None:
+            check_fields(self, where="localizer")
+
+    assert Limits(top_m=3).top_m == 3
+    with pytest.raises(UserError, match=r"^localizer: top_m: 0 is outside \[1, inf\]$"):
+        Limits(top_m=0)
+    with pytest.raises(UserError, match=r"^localizer: linkage: unknown linkage 'x' \(known: "
+                                        r"average, single\)$"):
+        Limits(linkage="x")
+
+
+def test_validate_options_names_flags_and_spells_ranges_as_the_cli_does():
+    with pytest.raises(UserError, match=r"^--rooms: 0 is outside 1\.\.32$"):
+        validate_options(BuildOptions(rooms=0))
+    with pytest.raises(UserError, match=r"^--size: 10 is outside 64\.\.4096$"):
+        validate_options(BuildOptions(rooms=2, width=10))
+    validate_options(BuildOptions(rooms=2, frames=None, stride=None))
 
 
 def test_options_table_documents_every_field_with_its_rules():

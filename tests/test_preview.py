@@ -6,7 +6,7 @@ import pytest
 from png_checks import png_chunks
 
 from simgen.io.dataset import CameraModel, SequenceWriter
-from simgen.io.preview import ROOM_FILL, _draw_plan, make_preview, mask_colours
+from simgen.io.preview import _draw_plan, make_preview, mask_colours, room_fill
 
 SCENE = {
     "rooms": [{"id": 0, "type": "office", "polygon": [[0, 0], [6, 0], [6, 4], [0, 4]]}],
@@ -64,7 +64,7 @@ def test_plan_draws_each_instance_box_where_scene_json_says(plan_axes):
 
 def test_plan_pixels_show_instances_over_the_room_fill(plan_axes):
     fig, ax = plan_axes
-    room = _hex(ROOM_FILL["office"])
+    room = _hex(room_fill("office"))
     # A floor instance is drawn at alpha 0.8 over the room fill; the monitor on it at 0.95.
     desk = 0.8 * _hex("#8040c0") + 0.2 * room
     np.testing.assert_allclose(_pixel(fig, ax, 4.3, 2.7), desk, atol=3 / 255)

@@ -276,7 +276,7 @@ def _standing_sweeps(poses: np.ndarray, fps: int = 30) -> list[tuple[int, int]]:
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_mapping_runs_stop_and_sweep_over_each_rooms_furniture(tours, seed):
-    from simgen.pipeline.trajectory import room_focus, rooms_of_points
+    from simgen.pipeline.tour import room_focus, rooms_of_points
 
     gen = tours[seed]
     sweep = load_preset("default").trajectory.survey_sweep_deg

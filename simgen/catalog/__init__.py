@@ -17,12 +17,16 @@ Per-instance variation (colour shift, wear patches, a sticker, a scale change, a
 geometry with face colours, seeded only by `Variation.pattern_seed`: the same inputs give the
 same arrays, and the identity variation gives the same mesh for every instance.
 
-One module per family registers its models on import. Furniture: seating, tables, beds, storage,
-devices, decor. Clutter (small and mid-size objects for supports, floors and walls): desk_devices,
-tableware, shelf_items, small_decor, soft_goods, floor_items.
+A family is a module that registers its models on import: furniture families in
+simgen/catalog/furniture/ (seating, tables, ...), clutter families (small and mid-size objects
+for supports, floors and walls) in simgen/catalog/clutter/. They are found, not listed: every
+module of the two folders is imported, furniture first, each folder in name order. Adding a
+family is adding its module there (and a preset that uses its classes). User meshes join later
+(simgen.catalog.assets).
 """
 
 import importlib
+import pkgutil
 
 from simgen.catalog.build import (
     UNSHIFTED_ROLES,
@@ -54,12 +58,24 @@ from simgen.catalog.variation import (
     sample_variation,
 )
 
-# The family modules, in registration order (the order of `list_models()` and `CLASSES`).
-FAMILIES = ("seating", "tables", "beds", "storage", "devices", "decor",
-            "desk_devices", "tableware", "shelf_items", "small_decor", "soft_goods", "floor_items")
-for _family in FAMILIES:
-    importlib.import_module(f"{__name__}.{_family}")
+# Furniture registers first, so furniture lists and error messages come before the clutter.
+FAMILY_FOLDERS = ("furniture", "clutter")
 
+
+def _import_families() -> tuple[str, ...]:
+    """Import every family module (registering its models); their names, in registration order."""
+    names = []
+    for folder in FAMILY_FOLDERS:
+        package = importlib.import_module(f"{__name__}.{folder}")
+        for name in sorted(m.name for m in pkgutil.iter_modules(package.__path__)):
+            importlib.import_module(f"{package.__name__}.{name}")
+            names.append(f"{folder}.{name}")
+    return tuple(names)
+
+
+# The family modules ("furniture.seating", ...), in registration order (the order of
+# `list_models()` and `CLASSES`).
+FAMILIES: tuple[str, ...] = _import_families()
 CLASSES: tuple[str, ...] = classes()
 
 __all__ = [

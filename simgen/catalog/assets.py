@@ -29,6 +29,7 @@ import numpy as np
 
 from simgen.errors import UserError
 from simgen.options import OptionError, load_options, option
+from simgen.pipeline.rooms import room_type_names
 
 MANIFEST_NAME = "assets.toml"
 MESH_SUFFIXES = (".glb", ".gltf", ".obj")
@@ -39,12 +40,6 @@ DEFAULT_AXES = {".glb": ("+y", "+z"), ".gltf": ("+y", "+z"), ".obj": ("+z", "+y"
 DEFAULT_RGB = (0.6, 0.6, 0.6)  # a part whose file gives no colour
 SOURCE_MATERIAL = "source"  # the material that keeps the file's own colours
 MIN_EXTENT = 0.005  # metres: a model thinner than this on any axis is refused
-
-
-def _room_types() -> tuple[str, ...]:
-    from simgen.config import ROOM_TYPES
-
-    return ROOM_TYPES
 
 
 def _placements() -> tuple[str, ...]:
@@ -75,7 +70,7 @@ class AssetModel:
     support: bool = option(False, help="others may stand on its top")
     mount_height: float | None = option(None, range=(0.0, 5.0),
                                         help="metres from the floor to its bottom (wall_mounted)")
-    rooms: tuple[str, ...] = option((), choices=_room_types, kind="room type", length=(0, 8),
+    rooms: tuple[str, ...] = option((), choices=room_type_names, kind="room type", length=(0, 8),
                                     help="room types that get the class (a new class only)")
     count: tuple[int, int] = option((1, 2), range=(0, 64),
                                     help="min and max instances of the class per room")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from simgen.catalog.model import RGB, Material
+from simgen.pipeline.rooms import find_room_type
 
 
 def mat(name: str, **colours: RGB) -> Material:
@@ -45,10 +46,8 @@ COLOUR_KINDS: dict[RGB, str] = {
 # ... else from its role (upholstery is cloth whatever its colour), else it is plain.
 ROLE_KINDS = {role: "fabric" for role in (
     "seat", "cushion", "bedding", "pillow", "mattress", "fabric")}
-# Room structure: floors by room type, walls and ceilings painted plaster.
-FLOOR_KINDS = {"office": "carpet", "meeting_room": "carpet", "lab": "tiles", "kitchen": "tiles",
-               "corridor": "tiles", "storage": "plaster", "living_room": "wood",
-               "bedroom": "wood"}
+# Room structure: floors by room type (simgen.pipeline.rooms), walls and ceilings painted plaster.
+FALLBACK_FLOOR_KIND = "wood"  # a room type no longer registered (a scene read from a file)
 WALL_KIND = "plaster"
 CEILING_KIND = "plaster"
 
@@ -63,4 +62,6 @@ def texture_kind(material: Material, role: str) -> str:
 
 
 def floor_kind(room_type: str) -> str:
-    return FLOOR_KINDS.get(room_type, "wood")
+    """The texture kind of the floor of a room of `room_type`."""
+    registered = find_room_type(room_type)
+    return registered.floor_kind if registered is not None else FALLBACK_FLOOR_KIND

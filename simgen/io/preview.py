@@ -7,10 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOM_FILL = {
-    "office": "#e8eef7", "lab": "#e6f2ef", "meeting_room": "#f3ece2", "kitchen": "#f5f5e6",
-    "living_room": "#f7ebe6", "bedroom": "#efe8f5", "corridor": "#eeeeee", "storage": "#e9e9e3",
-}
+from simgen.pipeline.rooms import find_room_type
+
+FALLBACK_FILL = "#eee"  # a room type no longer registered (a scene read from a file)
 TRAJ_COLOURS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
 
 
@@ -21,12 +20,18 @@ def mask_colours(ids: np.ndarray) -> np.ndarray:
     return palette[ids]
 
 
+def room_fill(room_type: str) -> str:
+    """The floor-plan colour of a room of `room_type` (simgen.pipeline.rooms)."""
+    registered = find_room_type(room_type)
+    return registered.preview_fill if registered is not None else FALLBACK_FILL
+
+
 def _draw_plan(ax, scene: dict, paths: list[np.ndarray]) -> None:
     from matplotlib.patches import Polygon, Rectangle
 
     for room in scene["rooms"]:
         poly = np.array(room["polygon"])
-        ax.add_patch(Polygon(poly, closed=True, fc=ROOM_FILL.get(room["type"], "#eee"),
+        ax.add_patch(Polygon(poly, closed=True, fc=room_fill(room["type"]),
                              ec="none", zorder=0))
         cx, cy = poly.mean(axis=0)
         ax.text(cx, cy, f"{room['id']}: {room['type'].replace('_', ' ')}", ha="center",

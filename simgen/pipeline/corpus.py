@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from simgen.errors import UserError
+from simgen.io.atomic import write_text_atomic
 from simgen.limits import SEED_MAX
 
 MANIFEST = "manifest.jsonl"
@@ -182,12 +183,6 @@ def corpus_request(preset, options, scenes: int) -> dict:
     config["options"].pop("seed", None)
     return {"format": CORPUS_FORMAT, "version": __version__, "scenes": scenes,
             "first_seed": options.seed, "config": config}
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def write_manifest(out: Path, entries: dict[int, dict]) -> None:

@@ -9,9 +9,8 @@ import numpy as np
 
 from simgen import __version__
 from simgen.config import BuildOptions, Preset, to_dict
-from simgen.errors import UserError
 from simgen.io.dataset import CameraModel
-from simgen.limits import BUILD_LIMITS
+from simgen.options import check_options
 from simgen.scene import FloorPlan, Instance
 
 STAGES = ("layout", "furnish", "light", "trajectory", "lighting")
@@ -29,13 +28,9 @@ class GeneratedScene:
 
 
 def validate_options(options: BuildOptions) -> None:
-    """Every numeric build option within its documented range, before any work."""
-    for name, (lo, hi) in BUILD_LIMITS.items():
-        value = getattr(options, name)
-        if value is None and name in ("frames", "stride"):  # the whole tour, the preset's stride
-            continue
-        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-            raise UserError(f"--{name}: {value!r} is outside {lo}..{hi}")
+    """Every build option of its type and within its documented range (BuildOptions' option()
+    rules), before any work; named by its flag, ranges spelled as the CLI's parser does."""
+    check_options(options, flags=True, dotted=True)
 
 
 def stage_rngs(seed: int) -> dict[str, np.random.Generator]:
@@ -50,11 +45,12 @@ def camera_for(options: BuildOptions, hfov_deg: float) -> CameraModel:
 
 def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
     from simgen.catalog.assets import furnishing_preset
+    from simgen.pipeline.freespace import clearance_grid
     from simgen.pipeline.furnish import furnish
     from simgen.pipeline.layout import make_floor_plan
     from simgen.pipeline.light import make_profile, place_lights
     from simgen.pipeline.settle import settle
-    from simgen.pipeline.trajectory import clearance_grid, plan_trajectory
+    from simgen.pipeline.trajectory import plan_trajectory
 
     rngs = stage_rngs(options.seed)
     plan = make_floor_plan(preset, options.rooms, rngs["layout"])

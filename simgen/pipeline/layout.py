@@ -8,6 +8,7 @@ import numpy as np
 
 from simgen.config import DOOR_SIDE_MARGIN, Preset, RoomProgram
 from simgen.errors import UserError
+from simgen.pipeline.rooms import get_room_type
 from simgen.scene import Door, FloorPlan, Rect, Room, WallBox
 
 MIN_SHARED_EDGE_MARGIN = DOOR_SIDE_MARGIN  # metres of wall kept either side of a door
@@ -29,8 +30,10 @@ def _sample_size(rp: RoomProgram, rng: np.random.Generator) -> tuple[float, floa
     (xa, xb), (ya, yb) = rp.size
     w = round(float(rng.uniform(xa, xb)), 1)
     d = round(float(rng.uniform(ya, yb)), 1)
-    if rp.type == "corridor" or rng.random() < 0.5:  # orientation: swap half the time
-        return (w, d) if rp.type != "corridor" else (max(w, d), min(w, d))
+    if get_room_type(rp.type).lengthwise:  # the longer side along x, no draw
+        return max(w, d), min(w, d)
+    if rng.random() < 0.5:  # orientation: swap half the time
+        return w, d
     return d, w
 
 
@@ -92,9 +95,9 @@ def place_rooms(programs: list[RoomProgram], preset: Preset, rng: np.random.Gene
     tree: list[tuple[int, int]] = []
     for i in range(1, len(programs)):
         for attempt in range(PLACE_ATTEMPTS):
-            # Prefer corridors as parents: they make plausible hubs.
+            # Prefer hubs (corridors) as parents, by their room type's hub_weight.
             parents = np.arange(len(rects))
-            weights = np.array([3.0 if programs[j].type == "corridor" else 1.0 for j in parents])
+            weights = np.array([get_room_type(programs[j].type).hub_weight for j in parents])
             parent = int(rng.choice(parents, p=weights / weights.sum()))
             size = _sample_size(programs[i], rng)
             if attempt > PLACE_ATTEMPTS // 2:  # shrink towards the minimum if the plan is crowded
