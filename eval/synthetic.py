@@ -103,8 +103,11 @@ def orbit_poses(n: int, radius: float = 4.0, height: float = 1.4, pitch: float =
 
 
 def write_box_dataset(folder: Path, boxes: list[Box] | None = None, frames: int = 60,
-                      camera: CameraModel | None = None, sequences: int = 2) -> Path:
-    """A simgen-layout dataset: scene.json and seq_00.. orbits (each with its own phase)."""
+                      camera: CameraModel | None = None, sequences: int = 2,
+                      streams: tuple[str, ...] = ()) -> Path:
+    """A simgen-layout dataset: scene.json and seq_00.. orbits (each with its own phase). Its
+    frames go through simgen.render.streams like a build's: rgb, depth and instance, and the
+    optional streams named in `streams`."""
     folder = Path(folder)
     boxes = default_boxes() if boxes is None else boxes
     camera = camera or CameraModel.from_fov(160, 120, 70.0)
@@ -117,9 +120,10 @@ def write_box_dataset(folder: Path, boxes: list[Box] | None = None, frames: int 
                           "material": "paint", "variation": {}, "room": 0,
                           "pose": b.pose.tolist(),
                           "aabb": [world.min(0).tolist(), world.max(0).tolist()]})
-    (folder / "scene.json").write_text(json.dumps({"instances": instances}) + "\n")
+    scene = {"instances": instances}
+    (folder / "scene.json").write_text(json.dumps(scene) + "\n")
     for s in range(sequences):
-        writer = SequenceWriter(folder / f"seq_{s:02d}", camera)
+        writer = SequenceWriter(folder / f"seq_{s:02d}", camera, streams=streams, scene=scene)
         poses = orbit_poses(frames, radius=4.0 + 0.3 * s, phase=0.37 * s)
         for i, pose in enumerate(poses):
             rgb, depth, inst = render_boxes(boxes, camera, pose)

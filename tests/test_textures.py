@@ -9,6 +9,7 @@ import pytest
 from simgen import catalog
 from simgen.catalog import palette, variation
 from simgen.catalog.shapes import box, box_uv
+from simgen.pipeline.rooms import get_room_type, room_type_names
 from simgen.render import textures
 from simgen.render.textures import TILES_PER_TEXTURE, WEAVE_THREADS, texture, texture_kinds
 
@@ -36,7 +37,7 @@ def anisotropy(image: np.ndarray) -> float:
 def test_kinds_match_the_palette_and_every_kind_has_a_tile_size():
     assert texture_kinds() == palette.TEXTURE_KINDS
     assert set(palette.TILE_METRES) == set(texture_kinds())
-    assert set(palette.FLOOR_KINDS.values()) <= set(texture_kinds())
+    assert {get_room_type(n).floor_kind for n in room_type_names()} <= set(texture_kinds())
 
 
 @pytest.mark.parametrize("kind", texture_kinds())

@@ -15,20 +15,20 @@ from __future__ import annotations
 
 import json
 import math
-import struct
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
-import deflate as libdeflate
 import numpy as np
-from zlib_ng import zlib_ng
 
 from simgen.errors import UserError
 from simgen.geometry import make_pose, matrix_from_quat, quat_from_matrix
+from simgen.io.png import DEPTH_SCALE, encode_depth, encode_png  # noqa: F401 (re-exported)
+from simgen.io.png import deflate_rows as deflate_rows  # noqa: F401
+from simgen.io.png import deflate_runs as deflate_runs  # noqa: F401
+from simgen.render.streams import STREAM_DEFLATE as STREAM_DEFLATE  # noqa: F401
+from simgen.render.streams import FrameData, Stream, frame_streams, get_stream
 
-DEPTH_SCALE = 5000.0
 FRAME_RATE_HZ = 30.0
 
 
@@ -128,79 +128,6 @@ def read_json(path: Path):
 
 def frame_name(index: int) -> str:
     return f"{index:06d}.png"
-
-
-def encode_depth(depth_m: np.ndarray, scale: float = DEPTH_SCALE) -> np.ndarray:
-    """Metres -> uint16 TUM depth; readings beyond the 16-bit range (and NaN) become 0 (no
-    reading)."""
-    raw = np.multiply(depth_m, scale)
-    np.rint(raw, out=raw)
-    raw[~((raw >= 0) & (raw <= 65535))] = 0
-    return raw.astype(np.uint16)
-
-
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-_PNG_UP = 2  # the filter type: each byte minus the byte above it
-
-
-def _png_chunk(kind: bytes, data: bytes) -> bytes:
-    crc = libdeflate.crc32(data, libdeflate.crc32(kind))
-    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc)
-
-
-def deflate_rows(raw: np.ndarray) -> bytes:
-    """libdeflate at level 1: the colour and depth frames' streams."""
-    return libdeflate.zlib_compress(raw, 1)
-
-
-def deflate_runs(raw: np.ndarray) -> bytes:
-    """zlib-ng at level 2: the instance masks' streams, mostly long runs of one id, which it
-    deflates 7x faster than libdeflate into files as small."""
-    return zlib_ng.compress(raw, 2)
-
-
-# Which deflate each stream's PNGs get (bench/encode.py measures the choice).
-STREAM_DEFLATE: dict[str, Callable[[np.ndarray], bytes]] = {
-    "rgb": deflate_rows, "depth": deflate_rows, "depth_gt": deflate_rows, "instance": deflate_runs}
-
-
-def encode_png(image: np.ndarray, deflate: Callable[[np.ndarray], bytes] = deflate_rows) -> bytes:
-    """A PNG file of an (H, W) grey or (H, W, 3) RGB image, 8- or 16-bit: every row Up-filtered
-    (numpy), then deflated by `deflate` (the filtered rows -> a zlib stream). Both deflaters
-    above give bytes that depend on the rows alone, so a seed's frames are the same files on
-    every machine with the same package versions; both release the GIL, so frames encode in
-    parallel on threads. ISA-L's level 1, used before, was about 2x faster, but its streams
-    were not a function of the rows alone (docs/rendering.md)."""
-    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
-        raise ValueError(f"encode_png: expected (H, W) or (H, W, 3), got {image.shape}")
-    if image.dtype not in (np.uint8, np.uint16):
-        raise ValueError(f"encode_png: expected uint8 or uint16, got {image.dtype}")
-    h, w = image.shape[:2]
-    bits = 8 * image.dtype.itemsize
-    rows = np.ascontiguousarray(image, dtype=">u2" if bits == 16 else np.uint8)
-    rows = rows.reshape(h, -1).view(np.uint8)
-    raw = np.empty((h, rows.shape[1] + 1), dtype=np.uint8)
-    raw[:, 0] = _PNG_UP
-    raw[0, 1:] = rows[0]
-    np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])  # modulo 256, as the filter is defined
-    data = deflate(raw)
-    header = struct.pack(">IIBBBBB", w, h, bits, 0 if image.ndim == 2 else 2, 0, 0, 0)
-    return (_PNG_SIGNATURE + _png_chunk(b"IHDR", header) + _png_chunk(b"IDAT", data)
-            + _png_chunk(b"IEND", b""))
-
-
-def _imwrite(path: Path, data: bytes) -> None:
-    with open(path, "wb") as f:
-        f.write(data)
-
-
-def _imread(path: Path, flags: int) -> np.ndarray:
-    import cv2
-
-    image = cv2.imread(str(path), flags)
-    if image is None:
-        raise UserError(f"missing or corrupt image: {path}")
-    return image
 
 
 def frame_timestamp(index: int, fps: float = FRAME_RATE_HZ, stride: int = 1) -> float:
@@ -322,15 +249,19 @@ class SequenceWriter:
     lists exactly the frames that are complete; `completed_frames` reads it back for --resume.
     `sensor` (simgen.sensors.SensorModel.to_dict(); None for the ideal sensor, whose camera.json
     has no "sensor") goes into camera.json as "sensor";
-    `depth_gt=True` adds the depth_gt/ stream (the exact depth beside a sensor's) and its
-    depth_gt.txt list.
+    The frame files are simgen.render.streams' registry: `depth_gt=True` adds its "sensor"
+    streams (depth_gt/, the exact depth beside a sensor's, and its depth_gt.txt list), `streams`
+    names optional ones to add (an unknown name is a UserError); `scene` (scene.json's record) is
+    what a stream computed from the scene's instances reads.
     """
 
     def __init__(self, folder: Path, camera: CameraModel, sensor: dict | None = None,
-                 depth_gt: bool = False):
+                 depth_gt: bool = False, streams: tuple[str, ...] = (), scene: dict | None = None):
         self.folder = Path(folder)
         self.camera = camera
-        self.streams = ("rgb", "depth", "instance") + (("depth_gt",) if depth_gt else ())
+        self.scene = scene
+        self._streams: tuple[Stream, ...] = frame_streams(depth_gt, streams)
+        self.streams = tuple(s.name for s in self._streams)
         for sub in self.streams:
             (self.folder / sub).mkdir(parents=True, exist_ok=True)
         record = camera.to_dict() if sensor is None else {**camera.to_dict(), "sensor": sensor}
@@ -374,16 +305,14 @@ class SequenceWriter:
         name = frame_name(index)
         if (depth_gt is not None) != ("depth_gt" in self.streams):
             raise ValueError("depth_gt must be given exactly when the writer has the depth_gt stream")
-        scale = self.camera.depth_scale
         t0 = time.perf_counter()
-        images = [("rgb", np.asarray(rgb, dtype=np.uint8)), ("depth", encode_depth(depth_m, scale)),
-                  ("instance", np.asarray(instance, dtype=np.uint16))]
-        if depth_gt is not None:
-            images.insert(0, ("depth_gt", encode_depth(depth_gt, scale)))
-        files = [(sub, encode_png(image, STREAM_DEFLATE[sub])) for sub, image in images]
+        frame = FrameData(rgb, depth_m, depth_m if depth_gt is None else depth_gt, instance, pose,
+                          self.camera, self.scene)
+        files = [(s.folder, s.encode(s.compute(frame), self.camera)) for s in self._streams]
         t1 = time.perf_counter()
         for sub, data in files:
-            _imwrite(self.folder / sub / name, data)
+            with open(self.folder / sub / name, "wb") as f:
+                f.write(data)
         if record:
             self.append_record(index, timestamp, pose, info)
         return {"encode": t1 - t0, "write": time.perf_counter() - t1}
@@ -406,15 +335,12 @@ class SequenceWriter:
     def finish(self, limit: int | None = None) -> None:
         records = self.completed_frames(limit)
         header = f"# simgen sequence {self.folder.name}\n# timestamp filename\n"
-        rgb = "".join(f"{r['timestamp']:.6f} rgb/{frame_name(r['index'])}\n" for r in records)
-        depth = "".join(f"{r['timestamp']:.6f} depth/{frame_name(r['index'])}\n" for r in records)
+        for s in self._streams:
+            if s.listed:  # rgb.txt, depth.txt (TUM's), depth_gt.txt
+                rows = "".join(f"{r['timestamp']:.6f} {s.folder}/{frame_name(r['index'])}\n"
+                               for r in records)
+                (self.folder / f"{s.folder}.txt").write_text(header + rows)
         gt = "".join(pose_to_tum(r["timestamp"], np.array(r["pose"])) + "\n" for r in records)
-        (self.folder / "rgb.txt").write_text(header + rgb)
-        (self.folder / "depth.txt").write_text(header + depth)
-        if "depth_gt" in self.streams:
-            exact = "".join(f"{r['timestamp']:.6f} depth_gt/{frame_name(r['index'])}\n"
-                            for r in records)
-            (self.folder / "depth_gt.txt").write_text(header + exact)
         (self.folder / "groundtruth.txt").write_text(
             "# simgen ground truth, camera-to-world\n# timestamp tx ty tz qx qy qz qw\n" + gt)
 
@@ -439,51 +365,49 @@ class Sequence:
     def __len__(self) -> int:
         return len(self.timestamps)
 
+    def stream_path(self, name: str, i: int) -> Path:
+        """Frame i's file of the registered stream `name`: rgb and depth as rgb.txt and depth.txt
+        list them, the others in their folder under the name of the list they follow."""
+        stream = get_stream(name)
+        lists = {"rgb": self.rgb_files, "depth": self.depth_files}
+        if stream.name in lists:
+            return self.folder / lists[stream.name][i]
+        return self.folder / stream.folder / Path(lists[stream.named_after][i]).name
+
+    def stream(self, name: str, i: int) -> np.ndarray:
+        """Frame i of the registered stream `name`, read back to the values it was computed as
+        (simgen.render.streams); a missing or unreadable file is a one-line UserError."""
+        stream = get_stream(name)
+        path = self.stream_path(name, i)
+        if stream.missing and not path.is_file():
+            raise UserError(stream.missing.format(path=path))
+        return stream.read(path, self.camera)
+
+    def has_stream(self, name: str) -> bool:
+        """True when the sequence has the folder of the registered stream `name`."""
+        return (self.folder / get_stream(name).folder).is_dir()
+
     def rgb(self, i: int) -> np.ndarray:
         """(H, W, 3) uint8 RGB."""
-        import cv2
-
-        return np.ascontiguousarray(_imread(self.folder / self.rgb_files[i], cv2.IMREAD_COLOR)[..., ::-1])
+        return self.stream("rgb", i)
 
     def depth(self, i: int) -> np.ndarray:
         """(H, W) float32 metres, 0 = no reading."""
-        import cv2
-
-        raw = _imread(self.folder / self.depth_files[i], cv2.IMREAD_UNCHANGED)
-        if raw.dtype != np.uint16:
-            raise UserError(f"depth image is not 16-bit: {self.folder / self.depth_files[i]}")
-        return raw.astype(np.float32) / self.camera.depth_scale
+        return self.stream("depth", i)
 
     @property
     def has_depth_gt(self) -> bool:
         """True when the sequence keeps the exact depth beside a sensor model's (depth_gt/)."""
-        return (self.folder / "depth_gt").is_dir()
+        return self.has_stream("depth_gt")
 
     def depth_gt(self, i: int) -> np.ndarray:
         """(H, W) float32 metres, the renderer's exact depth (sequences of a sensor model that is
         not `ideal`; an ideal sequence's depth() is exact already)."""
-        import cv2
-
-        path = self.folder / "depth_gt" / Path(self.depth_files[i]).name
-        if not path.is_file():
-            raise UserError(f"missing exact depth: {path} (built with the ideal sensor? its "
-                            "depth/ is exact)")
-        raw = _imread(path, cv2.IMREAD_UNCHANGED)
-        if raw.dtype != np.uint16:
-            raise UserError(f"depth image is not 16-bit: {path}")
-        return raw.astype(np.float32) / self.camera.depth_scale
+        return self.stream("depth_gt", i)
 
     def instance(self, i: int) -> np.ndarray:
         """(H, W) uint16 instance ids, 0 = structure or background."""
-        import cv2
-
-        path = self.folder / "instance" / Path(self.rgb_files[i]).name
-        if not path.is_file():
-            raise UserError(f"missing instance mask: {path} (not a simgen dataset with masks?)")
-        raw = _imread(path, cv2.IMREAD_UNCHANGED)
-        if raw.dtype != np.uint16:
-            raise UserError(f"instance mask is not 16-bit: {path}")
-        return raw
+        return self.stream("instance", i)
 
 
 def open_sequence(folder: Path) -> Sequence:

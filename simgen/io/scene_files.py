@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from simgen.io.atomic import atomic_path
+
 # glTF is +Y-up; the world frame is z-up: (x, y, z) -> (x, z, -y), a -90 degree turn about x.
 Z_UP_TO_Y_UP = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
 
@@ -34,7 +36,7 @@ def export_glb(scene: dict, path: Path) -> None:
     import trimesh
 
     from simgen.catalog.assets import activate_recorded
-    from simgen.render.renderer import instance_mesh, room_structure_mesh
+    from simgen.render.meshes import instance_mesh, room_structure_mesh
     from simgen.scene import instances_from_dict, plan_from_dict
 
     activate_recorded(scene)  # the second process registers the scene's user assets itself
@@ -49,10 +51,8 @@ def export_glb(scene: dict, path: Path) -> None:
     for inst in instances_from_dict(scene):
         tm.add_geometry(instance_mesh(inst), node_name=f"instance_{inst.id}_{inst.cls}",
                         transform=inst.pose, parent_node_name="z_up_world")
-    path = Path(path)
-    tmp = path.with_suffix(".tmp.glb")
-    tm.export(tmp)
-    tmp.rename(path)
+    with atomic_path(Path(path)) as tmp:  # the extension kept: trimesh picks glb from it
+        tm.export(tmp)
 
 
 SECOND_PROCESS_MIN_PIXELS = 100 * 640 * 480  # frames x width x height
@@ -81,7 +81,7 @@ def _init_process(parent_pid: int, frames_ready, abandoned) -> None:
     import trimesh  # noqa: F401
 
     import simgen.io.preview  # noqa: F401
-    import simgen.render.renderer  # noqa: F401
+    import simgen.render.meshes  # noqa: F401
 
     # The process's exit would otherwise walk those modules' objects in its last collections
     # (about 0.3 s, which the build waits for); frozen, they are skipped (cf. simgen.cli.exit_now)

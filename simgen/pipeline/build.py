@@ -152,10 +152,11 @@ class ThreadedFrameWriter:
 def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
                     camera: CameraModel, folder: Path, progress: bool = True,
                     position: int = 0, timings: dict | None = None,
-                    renderers: RendererCache | None = None) -> int:
+                    renderers: RendererCache | None = None, streams: tuple[str, ...] = ()) -> int:
     """Render and write the frames of one sequence that are not on disk yet; returns how many
     were rendered, and adds the seconds per FRAME_STEPS to `timings`. Runs in a worker process
-    when --workers > 1. `renderers`: the process's RendererCache (None: a renderer of its own)."""
+    when --workers > 1. `renderers`: the process's RendererCache (None: a renderer of its own);
+    `streams`: optional simgen.render.streams to write beside the default ones."""
     from tqdm import tqdm
 
     from simgen.pipeline.light import frame_lighting
@@ -165,7 +166,7 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
     steps = dict.fromkeys(FRAME_STEPS, 0.0)
     sensor = sensor_of_scene(scene)
     writer = SequenceWriter(folder, camera, None if sensor.is_ideal else sensor.to_dict(),
-                            depth_gt=not sensor.is_ideal)
+                            depth_gt=not sensor.is_ideal, streams=streams, scene=scene)
     records = writer.completed_frames(limit=len(poses))
     done = len(records)
     todo = range(done, len(poses))
@@ -226,15 +227,18 @@ def frame_time(sequence: dict, i: int) -> float:
     return frame_timestamp(i, sequence.get("fps", FRAME_RATE_HZ), sequence.get("stride", 1))
 
 
-def frames_on_disk(folder: Path, camera: CameraModel, total: int, sensor=None) -> int:
+def frames_on_disk(folder: Path, camera: CameraModel, total: int, sensor=None,
+                   streams: tuple[str, ...] = ()) -> int:
     """How many leading frames of a staged sequence are complete. Repairs the folder to that
     prefix (frames.jsonl truncated, the TUM lists and the complete marker rewritten or
     removed), so a sequence another writer or an interruption left inconsistent is finished
-    from where it is consistent. `sensor`: the scene's simgen.sensors.SensorModel (None: ideal)."""
+    from where it is consistent. `sensor`: the scene's simgen.sensors.SensorModel (None: ideal);
+    `streams`: the optional streams every complete frame must have too."""
     if not folder.is_dir():
         return 0
     noisy = sensor is not None and not sensor.is_ideal
-    writer = SequenceWriter(folder, camera, sensor.to_dict() if noisy else None, depth_gt=noisy)
+    writer = SequenceWriter(folder, camera, sensor.to_dict() if noisy else None, depth_gt=noisy,
+                            streams=streams)
     done = len(writer.completed_frames(limit=total))
     marker = folder / COMPLETE_MARKER
     if done == total:
@@ -245,9 +249,12 @@ def frames_on_disk(folder: Path, camera: CameraModel, total: int, sensor=None) -
     return done
 
 
-def _render_job(args, renderers: RendererCache | None = None) -> tuple[int, dict]:
+def _render_job(job: tuple[tuple, tuple[str, ...]], renderers: RendererCache | None = None
+                ) -> tuple[int, dict]:
+    """One sequence: (render_sequence's positional arguments, the optional streams)."""
+    args, streams = job
     timings: dict = {}
-    return render_sequence(*args, timings=timings, renderers=renderers), timings
+    return render_sequence(*args, timings=timings, renderers=renderers, streams=streams), timings
 
 
 def _init_worker(parent_pid: int) -> None:
@@ -263,13 +270,21 @@ def _init_worker(parent_pid: int) -> None:
 
 def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = False,
           overwrite: bool = False, progress: bool = True, log=print,
-          second_process: bool | None = None) -> dict:
+          second_process: bool | None = None, streams: tuple[str, ...] = ()) -> dict:
     """Generate the scene and render its sequences into `out`. `second_process`: make scene.glb
     and preview.png in a second process beside the frames (simgen.io.scene_files; by default when
-    this process may use two CPUs or more); the files are the same either way."""
+    this process may use two CPUs or more); the files are the same either way.
+
+    `streams`: optional per-frame streams to write beside rgb, depth and instance (and depth_gt,
+    written whenever the sensor is not ideal), by their simgen.render.streams names, e.g.
+    ("normals",): each a folder of the sequence (seq_XX/normals/000000.png, ...), read back by
+    simgen.io.dataset.Sequence.stream(name, i). Off by default; naming a default stream changes
+    nothing, an unknown name is a UserError naming the known ones."""
     from simgen.io.scene_files import SceneFiles, wants_second_process
+    from simgen.render.streams import check_streams
 
     out = Path(out)
+    streams = check_streams(streams)
     validate_options(options)
     check_output(out, resume, overwrite)
     t0 = time.perf_counter()
@@ -301,7 +316,7 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
                     shutil.rmtree(stage, ignore_errors=True)
                 raise
             summary = _build_in_stage(gen, scene, preset, options, stage, out, progress, t0,
-                                      files)
+                                      files, streams)
         except OSError as exc:
             raise disk_error(exc, stage) from None
         finally:
@@ -314,7 +329,8 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
 
 
 def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: BuildOptions,
-                    stage: Path, out: Path, progress: bool, t0: float, files) -> dict:
+                    stage: Path, out: Path, progress: bool, t0: float, files,
+                    streams: tuple[str, ...] = ()) -> dict:
     for torn in stage.glob(".scene.tmp*"):  # half-written by an interrupted build
         torn.unlink()
     for torn in ("scene.tmp.glb", "scene.json.tmp"):  # the temporary names of earlier versions
@@ -327,9 +343,10 @@ def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: B
     jobs = []
     for k, seq in enumerate(gen.sequences):
         folder = stage / seq["name"]
-        if frames_on_disk(folder, camera, len(gen.poses[k]), sensor) == len(gen.poses[k]):
+        if frames_on_disk(folder, camera, len(gen.poses[k]), sensor, streams) == len(gen.poses[k]):
             continue
-        jobs.append((scene, k, gen.poses[k], seq["_profile"], camera, folder, progress, k))
+        jobs.append(((scene, k, gen.poses[k], seq["_profile"], camera, folder, progress, k),
+                     streams))
     files.preview(stage, scene, gen.paths, stage / "preview.png")
     t1 = time.perf_counter()
     rendered, steps = _run_jobs(jobs, options.workers)

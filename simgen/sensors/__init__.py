@@ -10,13 +10,12 @@
 `apply_sensor` is pure given its inputs: the random draws come from the generator passed in, and
 what adapts over frames (auto-exposure, white balance) is the returned state, passed to the next
 frame. `ideal` is the identity. The models and their sources are in simgen.sensors.depth and
-simgen.sensors.colour; `SensorModel.to_dict()` is what camera.json records.
+simgen.sensors.colour, registered there with simgen.sensors.registry (a new sensor is a new
+module of this package, found by the registry); `SensorModel.to_dict()` is what camera.json
+records.
 """
 
 from __future__ import annotations
-
-from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -24,86 +23,21 @@ from simgen.errors import UserError
 from simgen.sensors._params import check_range
 from simgen.sensors.colour import ColourSensor, ColourState
 from simgen.sensors.depth import ActiveStereoDepth, StructuredLightDepth
+from simgen.sensors.registry import (
+    SensorModel,
+    get_sensor,
+    list_sensors,
+    model_from_dict,
+    register_model,
+    register_sensor,
+    sensor_help,
+)
 
-DEPTH_KINDS = {c.KIND: c for c in (StructuredLightDepth, ActiveStereoDepth)}
 SENSOR_STREAM = 0x5E45  # mixed into the seed so sensor draws never collide with the build stages'
 
 __all__ = ["ColourSensor", "ColourState", "SensorModel", "StructuredLightDepth", "ActiveStereoDepth",
            "apply_sensor", "camera_velocity", "frame_rng", "frame_velocity", "get_sensor", "list_sensors",
-           "register_sensor", "sensor_from_config", "sensor_from_dict", "sensor_help"]
-
-
-@dataclass(frozen=True)
-class SensorModel:
-    """A named camera: a depth model and a colour model (None = that stream is exact)."""
-
-    name: str
-    depth: StructuredLightDepth | ActiveStereoDepth | None = None
-    colour: ColourSensor | None = None
-
-    @property
-    def is_ideal(self) -> bool:
-        return self.depth is None and self.colour is None
-
-    def to_dict(self) -> dict:
-        return {"name": self.name,
-                "depth": self.depth.to_dict() if self.depth is not None else None,
-                "colour": self.colour.to_dict() if self.colour is not None else None}
-
-
-_SENSORS: dict[str, Callable[[], SensorModel]] = {}
-
-
-def register_sensor(name: str):
-    """Decorator: `name` makes the SensorModel the decorated function returns."""
-    def add(factory: Callable[[], SensorModel]) -> Callable[[], SensorModel]:
-        _SENSORS[name] = factory
-        return factory
-    return add
-
-
-@register_sensor("ideal")
-def ideal() -> SensorModel:
-    """exact: the renderer's output unchanged (the default)."""
-    return SensorModel("ideal")
-
-
-@register_sensor("kinect_v1")
-def kinect_v1() -> SensorModel:
-    """Microsoft Kinect v1, the TUM RGB-D camera: structured-light depth, a noisy, slow colour
-    camera (about 20 ms exposure indoors)."""
-    return SensorModel("kinect_v1", StructuredLightDepth(),
-                       ColourSensor(full_well_e=1000.0, read_noise=0.002, exposure_time_s=0.02,
-                                    vignetting=0.6))
-
-
-@register_sensor("realsense_d435")
-def realsense_d435() -> SensorModel:
-    """Intel RealSense D435: active-stereo depth, a cleaner colour camera with shorter exposure."""
-    return SensorModel("realsense_d435", ActiveStereoDepth(),
-                       ColourSensor(full_well_e=4000.0, read_noise=0.001, exposure_time_s=0.01,
-                                    vignetting=0.4))
-
-
-def list_sensors() -> tuple[str, ...]:
-    return tuple(_SENSORS)
-
-
-def sensor_help() -> str:
-    """'name (first line of its docstring); ...' for every registered sensor, for --help."""
-    def first_sentence(factory) -> str:
-        doc = " ".join((factory.__doc__ or "").split())
-        return doc.split(": ")[0].split(". ")[0].rstrip(".")
-
-    return "; ".join(f"{name} ({first_sentence(f)})" for name, f in _SENSORS.items())
-
-
-def get_sensor(name: str, where: str = "--sensor") -> SensorModel:
-    """The registered sensor `name` with its default parameters; `where` names the flag or field
-    in the error for an unknown name."""
-    if not isinstance(name, str) or name not in _SENSORS:
-        raise UserError(f"{where}: unknown sensor {name!r}; valid: {', '.join(_SENSORS)}")
-    return _SENSORS[name]()
+           "register_model", "register_sensor", "sensor_from_config", "sensor_from_dict", "sensor_help"]
 
 
 def sensor_from_config(section: dict) -> SensorModel:
@@ -127,16 +61,11 @@ def sensor_from_config(section: dict) -> SensorModel:
 
 
 def sensor_from_dict(d: dict) -> SensorModel:
-    """Inverse of SensorModel.to_dict (e.g. read back from camera.json)."""
-    depth = None
-    if d.get("depth") is not None:
-        params = dict(d["depth"])
-        kind = params.pop("kind", None)
-        if kind not in DEPTH_KINDS:
-            raise UserError(f"sensor.depth.kind: {kind!r} is not one of {', '.join(DEPTH_KINDS)}")
-        depth = DEPTH_KINDS[kind].from_dict(params)
-    colour = ColourSensor.from_dict(d["colour"]) if d.get("colour") is not None else None
-    return SensorModel(str(d["name"]), depth, colour)
+    """Inverse of SensorModel.to_dict (e.g. read back from camera.json): each part's model is
+    the registered kind it recorded."""
+    parts = {part: None if d.get(part) is None else model_from_dict(part, d[part])
+             for part in ("depth", "colour")}
+    return SensorModel(str(d["name"]), parts["depth"], parts["colour"])
 
 
 def frame_rng(seed: int, sequence: int, frame: int) -> np.random.Generator:

@@ -1,5 +1,10 @@
-"""Validated, frozen parameter sets: every field has a documented range, checked on construction,
-so a bad preset value or override fails with one line that names the field and the range."""
+"""Validated, frozen parameter sets: every field is declared with simgen.options' `option(default,
+range=(lo, hi))`, the metadata every options dataclass carries, and checked on construction, so a
+bad preset value or override fails with one line that names the field and the range.
+
+This is a thin layer over that metadata, kept for the sensors' own messages
+(`sensor.depth.max_range_m: 99.0 is outside 0.1..20`) and their leniency: the values come from a
+preset's `[sensor]` tables as numbers, so a whole float is accepted for an integer field."""
 
 from __future__ import annotations
 
@@ -19,22 +24,24 @@ def check_range(where: str, value, lo: float, hi: float) -> float:
 
 
 class Ranged:
-    """Mixin for frozen dataclasses: RANGES maps each numeric field to its (lo, hi)."""
+    """Mixin for frozen dataclasses whose numeric fields carry option(range=...) metadata; a field
+    annotated `int` must hold a whole number."""
 
-    RANGES: ClassVar[dict[str, tuple[float, float]]] = {}
-    INTEGERS: ClassVar[tuple[str, ...]] = ()  # fields that must be whole numbers
     SECTION: ClassVar[str] = "sensor"
 
     def __post_init__(self) -> None:
-        for name, (lo, hi) in self.RANGES.items():
-            where = f"{self.SECTION}.{name}"
-            value = check_range(where, getattr(self, name), lo, hi)
-            if name in self.INTEGERS:
+        for f in fields(self):
+            if "range" not in f.metadata:
+                continue
+            lo, hi = f.metadata["range"]
+            where = f"{self.SECTION}.{f.name}"
+            value = check_range(where, getattr(self, f.name), lo, hi)
+            if f.type in ("int", int):
                 if value != int(value):
-                    raise UserError(f"{where}: {getattr(self, name)!r} is not a whole number in "
+                    raise UserError(f"{where}: {getattr(self, f.name)!r} is not a whole number in "
                                     f"{lo:g}..{hi:g}")
                 value = int(value)
-            object.__setattr__(self, name, value)
+            object.__setattr__(self, f.name, value)
         self.check()
 
     def check(self) -> None:

@@ -18,7 +18,9 @@ from typing import ClassVar
 import numpy as np
 
 from simgen.errors import UserError
+from simgen.options import option
 from simgen.sensors._params import Ranged
+from simgen.sensors.registry import DEFAULT_COLOUR_KIND, register_model
 
 _ENCODE_LEVELS = 16384  # linear -> sRGB through a table this fine (0.2 of an 8-bit step at black)
 MAX_BLUR_SAMPLES = 48
@@ -149,6 +151,7 @@ class ColourState:
         return cls(float(d["gain"]), tuple(float(g) for g in d["wb"]))
 
 
+@register_model("colour")
 @dataclass(frozen=True)
 class ColourSensor(Ranged):
     """An RGB camera's non-idealities.
@@ -164,24 +167,19 @@ class ColourSensor(Ranged):
     The defaults are plausible for each camera, not calibrated ones.
     """
 
-    full_well_e: float = 1000.0
-    read_noise: float = 0.002
-    exposure_time_s: float = 0.02
-    vignetting: float = 0.5
-    ae_target: float = 0.18
-    ae_time_constant_s: float = 0.5
-    gain_min: float = 0.25
-    gain_max: float = 8.0
-    awb_strength: float = 0.8
-    awb_time_constant_s: float = 1.0
+    full_well_e: float = option(1000.0, range=(10.0, 10000000.0))
+    read_noise: float = option(0.002, range=(0.0, 0.1))
+    exposure_time_s: float = option(0.02, range=(0.0, 0.2))
+    vignetting: float = option(0.5, range=(0.0, 1.0))
+    ae_target: float = option(0.18, range=(0.01, 0.9))
+    ae_time_constant_s: float = option(0.5, range=(0.001, 600.0))
+    gain_min: float = option(0.25, range=(0.01, 100.0))
+    gain_max: float = option(8.0, range=(0.01, 100.0))
+    awb_strength: float = option(0.8, range=(0.0, 1.0))
+    awb_time_constant_s: float = option(1.0, range=(0.001, 600.0))
 
+    KIND: ClassVar[str] = DEFAULT_COLOUR_KIND  # the default kind: recorded without a "kind"
     SECTION: ClassVar[str] = "sensor.colour"
-    RANGES: ClassVar[dict] = {
-        "full_well_e": (10.0, 1e7), "read_noise": (0.0, 0.1), "exposure_time_s": (0.0, 0.2),
-        "vignetting": (0.0, 1.0), "ae_target": (0.01, 0.9), "ae_time_constant_s": (0.001, 600.0),
-        "gain_min": (0.01, 100.0), "gain_max": (0.01, 100.0), "awb_strength": (0.0, 1.0),
-        "awb_time_constant_s": (0.001, 600.0),
-    }
 
     def check(self) -> None:
         if self.gain_min > self.gain_max:

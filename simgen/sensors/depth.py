@@ -1,6 +1,7 @@
 """Depth sensor models: a structured-light camera (Kinect v1) and an active-stereo camera
 (RealSense D435), each a frozen parameter set and small pure functions over a metric depth map
-(float metres, 0 = no reading).
+(float metres, 0 = no reading), registered with simgen.sensors.registry beside the named cameras
+(kinect_v1, realsense_d435) made of them.
 
 Geometry that lives in the image (projector and second-imager shadows, blur, edge bands) uses the
 image's own intrinsics `k`; the disparity physics (quantization, noise) uses the sensor's native
@@ -20,7 +21,10 @@ from typing import ClassVar
 import numpy as np
 
 from simgen.errors import UserError
+from simgen.options import option
 from simgen.sensors._params import Ranged
+from simgen.sensors.colour import ColourSensor
+from simgen.sensors.registry import SensorModel, register_model, register_sensor
 
 
 def disparity_px(depth_m: np.ndarray, focal_baseline: float) -> np.ndarray:
@@ -170,6 +174,7 @@ class RangedDepth(Ranged):
         return {"kind": self.KIND, **super().to_dict()}
 
 
+@register_model("depth")
 @dataclass(frozen=True)
 class StructuredLightDepth(RangedDepth):
     """Kinect v1 (the TUM RGB-D camera), structured light.
@@ -194,31 +199,23 @@ class StructuredLightDepth(RangedDepth):
       camera's right as it looks out; the shadow falls left of near objects).
     """
 
-    focal_px: float = 580.0
-    baseline_m: float = 0.075
-    subpixel_steps: float = 8.0
-    axial_a_m: float = 0.0012
-    axial_b_per_m: float = 0.0019
-    axial_z0_m: float = 0.4
-    axial_angle_m: float = 0.0001
-    lateral_sigma_px: float = 0.8
-    lateral_angle_px: float = 0.035
-    max_incidence_deg: float = 85.0
-    min_range_m: float = 0.5
-    max_range_m: float = 4.5
-    edge_disparity_px: float = 2.0
-    edge_radius_px: int = 1
-    projector_offset_m: float = 0.075
+    focal_px: float = option(580.0, range=(50.0, 5000.0))
+    baseline_m: float = option(0.075, range=(0.005, 1.0))
+    subpixel_steps: float = option(8.0, range=(1.0, 64.0))
+    axial_a_m: float = option(0.0012, range=(0.0, 0.1))
+    axial_b_per_m: float = option(0.0019, range=(0.0, 0.1))
+    axial_z0_m: float = option(0.4, range=(0.0, 2.0))
+    axial_angle_m: float = option(0.0001, range=(0.0, 0.1))
+    lateral_sigma_px: float = option(0.8, range=(0.0, 5.0))
+    lateral_angle_px: float = option(0.035, range=(0.0, 1.0))
+    max_incidence_deg: float = option(85.0, range=(1.0, 89.0))
+    min_range_m: float = option(0.5, range=(0.0, 10.0))
+    max_range_m: float = option(4.5, range=(0.1, 20.0))
+    edge_disparity_px: float = option(2.0, range=(0.1, 1000.0))
+    edge_radius_px: int = option(1, range=(0, 5))
+    projector_offset_m: float = option(0.075, range=(-1.0, 1.0))
 
     KIND: ClassVar[str] = "structured_light"
-    INTEGERS: ClassVar[tuple] = ("edge_radius_px",)
-    RANGES: ClassVar[dict] = {
-        "focal_px": (50.0, 5000.0), "baseline_m": (0.005, 1.0), "subpixel_steps": (1.0, 64.0),
-        "axial_a_m": (0.0, 0.1), "axial_b_per_m": (0.0, 0.1), "axial_z0_m": (0.0, 2.0),
-        "axial_angle_m": (0.0, 0.1), "lateral_sigma_px": (0.0, 5.0), "lateral_angle_px": (0.0, 1.0),
-        "max_incidence_deg": (1.0, 89.0), "min_range_m": (0.0, 10.0), "max_range_m": (0.1, 20.0),
-        "edge_disparity_px": (0.1, 1000.0), "edge_radius_px": (0, 5), "projector_offset_m": (-1.0, 1.0),
-    }
 
     def axial_sigma_m(self, z, theta=0.0):
         """The model's total axial noise at depth z and incidence theta (radians)."""
@@ -255,6 +252,16 @@ class StructuredLightDepth(RangedDepth):
         return np.where(keep, measured, 0.0).astype(np.float32)
 
 
+@register_sensor("kinect_v1")
+def kinect_v1() -> SensorModel:
+    """Microsoft Kinect v1, the TUM RGB-D camera: structured-light depth, a noisy, slow colour
+    camera (about 20 ms exposure indoors)."""
+    return SensorModel("kinect_v1", StructuredLightDepth(),
+                       ColourSensor(full_well_e=1000.0, read_noise=0.002, exposure_time_s=0.02,
+                                    vignetting=0.6))
+
+
+@register_model("depth")
 @dataclass(frozen=True)
 class ActiveStereoDepth(RangedDepth):
     """Intel RealSense D435, active stereo (two IR imagers 0.05 m apart and a pattern projector).
@@ -273,23 +280,17 @@ class ActiveStereoDepth(RangedDepth):
       (about 0.28 m minimum at 848x480; Intel quotes about 10 m as the practical maximum).
     """
 
-    focal_px: float = 430.0
-    baseline_m: float = 0.05
-    subpixel_sigma_px: float = 0.08
-    depth_unit_m: float = 0.001
-    fattening_px: int = 2
-    edge_disparity_px: float = 1.0
-    min_range_m: float = 0.28
-    max_range_m: float = 10.0
-    second_imager_offset_m: float = 0.05
+    focal_px: float = option(430.0, range=(50.0, 5000.0))
+    baseline_m: float = option(0.05, range=(0.005, 1.0))
+    subpixel_sigma_px: float = option(0.08, range=(0.0, 2.0))
+    depth_unit_m: float = option(0.001, range=(0.0, 0.1))
+    fattening_px: int = option(2, range=(0, 10))
+    edge_disparity_px: float = option(1.0, range=(0.1, 1000.0))
+    min_range_m: float = option(0.28, range=(0.0, 10.0))
+    max_range_m: float = option(10.0, range=(0.1, 65.0))
+    second_imager_offset_m: float = option(0.05, range=(-1.0, 1.0))
 
     KIND: ClassVar[str] = "active_stereo"
-    INTEGERS: ClassVar[tuple] = ("fattening_px",)
-    RANGES: ClassVar[dict] = {
-        "focal_px": (50.0, 5000.0), "baseline_m": (0.005, 1.0), "subpixel_sigma_px": (0.0, 2.0),
-        "depth_unit_m": (0.0, 0.1), "fattening_px": (0, 10), "edge_disparity_px": (0.1, 1000.0),
-        "min_range_m": (0.0, 10.0), "max_range_m": (0.1, 65.0), "second_imager_offset_m": (-1.0, 1.0),
-    }
 
     def sigma_m(self, z: float | np.ndarray):
         """The model's RMS depth error at z: z^2 * subpixel / (f b)."""
@@ -316,3 +317,11 @@ class ActiveStereoDepth(RangedDepth):
             measured = np.round(measured / unit) * unit
         keep = valid & ~hidden & (measured >= self.min_range_m) & (measured <= self.max_range_m)
         return np.where(keep, measured, 0.0).astype(np.float32)
+
+
+@register_sensor("realsense_d435")
+def realsense_d435() -> SensorModel:
+    """Intel RealSense D435: active-stereo depth, a cleaner colour camera with shorter exposure."""
+    return SensorModel("realsense_d435", ActiveStereoDepth(),
+                       ColourSensor(full_well_e=4000.0, read_noise=0.001, exposure_time_s=0.01,
+                                    vignetting=0.4))
