@@ -308,18 +308,19 @@ def build_dataset(preset="default", out: str | Path = "out", *, seed: int = DEFA
                   fps: int = DEFAULT_FPS, stride: int | None = None,
                   size: tuple[int, int] = DEFAULT_SIZE, workers: int = 1, antialias: bool = False,
                   resume: bool = False, overwrite: bool = False, progress: bool = False,
-                  sensor: str | None = None) -> dict:
+                  sensor: str | None = None, streams: tuple[str, ...] = ()) -> dict:
     """Build a dataset folder, exactly like `simgen build` (returns its summary). Named
     build_dataset, not build: `simgen.pipeline.build` is the module of the pipeline. `sensor`: as
-    `--sensor` (a simgen.sensors name; None: the preset's [sensor], ideal by default)."""
+    `--sensor` (a simgen.sensors name; None: the preset's [sensor], ideal by default); `streams`:
+    as `--streams`, optional per-frame outputs (simgen.render.streams, e.g. ("normals",))."""
     from simgen.pipeline.build import build
 
     p = with_sensor(load_preset(preset), sensor)
     options = build_options(p, seed=seed, rooms=rooms, sequences=sequences, frames=frames,
                             fps=fps, stride=stride, size=size, workers=workers,
                             antialias=antialias)
-    return build(p, options, Path(out), resume=resume, overwrite=overwrite,
-                         progress=progress, log=print if progress else _silent)
+    return build(p, options, Path(out), resume=resume, overwrite=overwrite, progress=progress,
+                 log=print if progress else _silent, streams=tuple(streams))
 
 
 def open_dataset(folder: str | Path):

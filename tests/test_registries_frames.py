@@ -112,6 +112,26 @@ def test_an_unknown_stream_is_one_line_naming_the_known_ones(tmp_path, toy_strea
     assert not (tmp_path / "scene").exists()
 
 
+def test_a_registered_stream_is_a_choice_of_the_command_line(tmp_path, capsys, toy_stream):
+    from simgen.cli import main, make_parser
+
+    with pytest.raises(SystemExit):
+        make_parser("build").parse_args(["build", "--help"])
+    assert f"{STREAM} (the surface point's world height" in " ".join(capsys.readouterr().out.split())
+    out = tmp_path / "scene"
+    assert main(["build", "--rooms", "1", "--sequences", "1", "--frames", "2", "--size", "64x48",
+                 "--streams", STREAM, "--out", str(out), "--quiet"]) == 0
+    assert sorted(p.name for p in (out / "seq_00" / STREAM).iterdir()) == ["000000.png",
+                                                                          "000001.png"]
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        main(["build", "--streams", "height", "--out", str(tmp_path / "other")])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "invalid choice: 'height'" in err and STREAM in err
+    assert not (tmp_path / "other").exists()
+
+
 def test_normals_of_a_tilted_plane_are_its_normal_facing_the_camera():
     from simgen.io.dataset import CameraModel
     from simgen.render.streams import camera_normals

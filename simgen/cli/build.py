@@ -41,10 +41,17 @@ def _size_help() -> str:
             f"(default {width}x{height})")
 
 
+def _optional_stream_help() -> str:
+    from simgen.render.streams import get_stream, optional_streams
+
+    return "; ".join(f"{name} ({get_stream(name).help})" for name in optional_streams())
+
+
 def add_build_arguments(p: argparse.ArgumentParser) -> None:
     """Every flag of `simgen build`."""
     from simgen.config import available_presets
     from simgen.pipeline.executors import executor_names
+    from simgen.render.streams import optional_streams
     from simgen.sensors import list_sensors, sensor_help
 
     p.add_argument("--rooms", type=integer, default=None,
@@ -74,6 +81,9 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sensor", choices=list_sensors(), default=None, metavar="NAME",
                    help=f"camera sensor model: {sensor_help()} (default: the preset's [sensor], "
                         "ideal unless it says otherwise)")
+    p.add_argument("--streams", nargs="+", choices=optional_streams(), default=[], metavar="NAME",
+                   help=f"optional per-frame outputs beside rgb, depth and instance, each a folder "
+                        f"of every sequence: {_optional_stream_help()} (default: none)")
     p.add_argument("--antialias", action="store_true",
                    help="4x MSAA on the colour images (smoother edges, about 40%% slower)")
     p.add_argument("--textures", action=argparse.BooleanOptionalAction, default=None,
@@ -150,6 +160,9 @@ def run_build(args: argparse.Namespace) -> int:
     scenes = getattr(args, "scenes", None)
     if scenes is None and (getattr(args, "executor", None) or getattr(args, "ray_address", None)):
         raise UserError("--executor and --ray-address build corpora: add --scenes N")
+    if scenes is not None and args.streams:
+        raise UserError("--streams: optional streams are written by single-scene builds; "
+                        "leave out --scenes")
     preset, options = build_request(args)
     if scenes is not None:
         from simgen.pipeline.corpus import build_corpus
@@ -161,7 +174,7 @@ def run_build(args: argparse.Namespace) -> int:
     from simgen.pipeline.build import build
 
     build(preset, options, args.out, resume=args.resume, overwrite=args.overwrite,
-          progress=not args.quiet)
+          progress=not args.quiet, streams=tuple(args.streams))
     return 0
 
 
