@@ -3,10 +3,11 @@ that show at least three instances of at least 400 px (read from frames.jsonl), 
 wall time beside the same build without clutter (the default preset with its clutter rules
 removed), in one run.
 
-    .venv/bin/python bench/clutter.py                    # seeds 0-3, full default build
-    .venv/bin/python bench/clutter.py --seeds 0 --frames 60 --size 320x240 --out /tmp/c
+    python -m bench.clutter                    # seeds 0-3, full default build
+    python -m bench.clutter --seeds 0 --frames 60 --size 320x240 --out /tmp/c
 
-Writes bench/results/clutter.md and clutter.json (or under --results).
+Builds under --out (default /tmp/bench_clutter); writes RESULTS/clutter.{json,md} (--results,
+default out/bench_results; --results bench/results for the tracked figures).
 """
 
 from __future__ import annotations
@@ -14,17 +15,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from collections import Counter
 from dataclasses import replace
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from eval.entry import tree_commit  # noqa: E402
-from simgen.config import BuildOptions, load_preset, parse_size  # noqa: E402
+from bench import common
+from simgen.config import BuildOptions, load_preset, parse_size
+from simgen.errors import UserError
 
 MIN_PIXELS = 400
 MIN_OBJECTS = 3
@@ -72,9 +70,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=None, help="default: the build's default")
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--out", type=Path, default=Path("/tmp/bench_clutter"))
-    ap.add_argument("--results", type=Path, default=ROOT / "bench" / "results")
+    common.results_flag(ap, "--results")
     args = ap.parse_args(argv)
-    seeds = [int(s) for s in args.seeds.split(",")]
+    return common.run_main("bench/clutter.py", lambda: measure(args, argv))
+
+
+def seed_list(text: str) -> list[int]:
+    """--seeds: comma-separated scene seeds."""
+    try:
+        return [int(s) for s in text.split(",")]
+    except ValueError:
+        raise UserError(f"--seeds: {text!r} is not a comma-separated list of integers") from None
+
+
+def measure(args: argparse.Namespace, argv: list[str] | None) -> int:
+    """The builds with clutter, one per seed, and the first seed's without."""
+    seeds = seed_list(args.seeds)
     width, height = parse_size(args.size)
     preset = load_preset("default")
     base = BuildOptions(rooms=args.rooms, seed=seeds[0], width=width, height=height,
@@ -84,24 +95,22 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for seed in seeds:
         out = args.out / f"seed_{seed}"
-        load = os.getloadavg()[0]
+        load = common.load_1min()
         seconds = timed_build(preset, replace(base, seed=seed), out)
         rows.append({"seed": seed, "seconds": seconds, "load_1min": load, **scene_figures(out)})
         print(json.dumps(rows[-1]), flush=True)
-    load = os.getloadavg()[0]
+    load = common.load_1min()
     bare = args.out / "no_clutter"
     bare_seconds = timed_build(without_clutter(preset), replace(base, seed=seeds[0]), bare)
     bare_row = {"seed": seeds[0], "seconds": bare_seconds, "load_1min": load,
                 **scene_figures(bare)}
-    report = {"commit": tree_commit(ROOT),
-              "command": "bench/clutter.py " + " ".join(argv or sys.argv[1:]),
+    report = {"commit": common.commit(), "command": common.command_line("clutter", argv),
               "options": {"rooms": args.rooms, "frames": base.frames, "size": args.size,
                           "workers": base.workers},
               "clutter": rows, "no_clutter": bare_row}
-    args.results.mkdir(parents=True, exist_ok=True)
-    (args.results / "clutter.json").write_text(json.dumps(report, indent=2) + "\n")
-    (args.results / "clutter.md").write_text(markdown(report))
-    print(markdown(report))
+    text = markdown(report)
+    common.write_result_files(args.results, "clutter", report, text)
+    print(text)
     return 0
 
 

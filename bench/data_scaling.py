@@ -2,10 +2,10 @@
 colour histogram) with DATOR trained on corpora of 3, 10 and 30 `reid`-preset scenes, always
 tested on the same held-out scenes.
 
-    python bench/data_scaling.py [--sizes 3 10 30] [--test-scenes 3] [--frames 300]
+    python -m bench.data_scaling [--sizes 3 10 30] [--test-scenes 3] [--frames 300]
                                  [--size 640x480] [--steps 1500 | --epochs E]
-                                 [--work out/data_scaling] [--out bench/results/data_scaling.md]
-                                 [--quiet]
+                                 [--work out/data_scaling]
+                                 [--out out/bench_results/data_scaling.md] [--quiet]
 
 1. Builds the training corpus (`simgen build --preset reid --scenes MAX(sizes) --seed 0`) and the
    test corpus (`--scenes T --seed 1000`), resuming either when it is there (a finished one of
@@ -23,13 +23,13 @@ tested on the same held-out scenes.
    takes the last checkpoint. The colour histogram learns nothing; it is evaluated once.
 
 Writes OUT (Markdown: the curve's table and the wall time of every step), OUT with .json, and
-OUT with .png (mAP against training scenes).
+OUT with .png (mAP against training scenes); --out bench/results/data_scaling.md for the tracked
+figures.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import shutil
 import sys
@@ -37,10 +37,10 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from eval.entry import StepFailed, run_step
+from bench import common, reid_val_split
+from eval.entry import run_step
 from simgen.errors import UserError
 
-RESULTS = Path(__file__).resolve().parent / "results"
 TEST_SEED = 1000
 MAX_SIZES = 8
 
@@ -57,15 +57,6 @@ class SizeResult:
     images_per_s: float
     map_pct: dict[str, float]  # by DATOR inference mode: full, rgb, depth
     rank1_pct: dict[str, float]
-
-
-def val_split_module():
-    """bench/reid_val_split.py's functions (the query / gallery split by sequence)."""
-    path = Path(__file__).with_name("reid_val_split.py")
-    spec = importlib.util.spec_from_file_location("bench_reid_val_split", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def check_args(args: argparse.Namespace) -> None:
@@ -127,10 +118,9 @@ def build_corpus(out: Path, scenes: int, seed: int, args: argparse.Namespace) ->
     seconds, or None for a finished one, kept as it is."""
     if corpus_finished(out, scenes, seed, args):
         return None
-    cmd = [sys.executable, "-m", "simgen.cli", "build", "--preset", "reid", "--scenes",
-           str(scenes), "--seed", str(seed), "--frames", str(args.frames), "--size", args.size,
-           "--out", str(out), "--quiet"]
-    return run_step(cmd + (["--resume"] if out.exists() else []), args.quiet)
+    flags = ["--preset", "reid", "--scenes", str(scenes), "--seed", str(seed), "--frames",
+             str(args.frames), "--size", args.size, *(["--resume"] if out.exists() else [])]
+    return run_step(common.build_command(out, *flags), args.quiet)
 
 
 def scene_indices(meta: dict, corpus: Path) -> list[int]:
@@ -144,21 +134,20 @@ def make_view(export: Path, out: Path, train_scenes: set[int], test_scenes: set[
     from simgen.export.reid_crops import sequence_number
     from simgen.export.reid_format import list_split, read_meta
 
-    split = val_split_module()
     meta = read_meta(export)
     records = [r for name in ("bounding_box_train", "query", "bounding_box_test")
                for r in list_split(export, name)]
     records = [r for r in records if r.key.scene in train_scenes | test_scenes]
     test_pids = {r.key.pid for r in records if r.key.scene in test_scenes}
     query_seqs = {sequence_number(name) for name in meta["config"]["query_sequences"]}
-    splits = split.split_validation(records, test_pids, query_seqs)
+    splits = reid_val_split.split_validation(records, test_pids, query_seqs)
     for name, crops in splits.items():
         if not crops:
             raise UserError(f"the {name} split of {out.name} has no crops: too few frames "
                             "(--frames) or test scenes (--test-scenes)")
     if out.exists():
         shutil.rmtree(out)
-    split.link_crops(out, splits)
+    reid_val_split.link_crops(out, splits)
     counts = {name: len(crops) for name, crops in splits.items()}
     doc = dict(meta, view_of=str(export.resolve()),
                data_scaling={"train_scenes": sorted(train_scenes),
@@ -326,7 +315,7 @@ def measure(args: argparse.Namespace) -> int:
         "date": time.strftime("%Y-%m-%d"), "load": load,
         "sizes": ", ".join(map(str, sorted(set(args.sizes)))),
         "machine": f"{os.cpu_count()} CPU cores ({platform.processor() or platform.machine()})",
-        "command": "python bench/data_scaling.py " + " ".join(sys.argv[1:]),
+        "command": common.command_line("data_scaling", args.argv),
         "frames": args.frames, "size": args.size, "test_scenes": args.test_scenes,
         "query": counts["query"], "gallery": counts["bounding_box_test"], "steps": args.steps,
         "epochs": args.epochs,
@@ -335,8 +324,7 @@ def measure(args: argparse.Namespace) -> int:
                    "scenes, fewer passes)"),
         "batch": get_config("tiny").train.batch_size,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(format_report(results, (hist.map_pct, hist.rank1_pct), timings, setup))
+    common.write_text(args.out, format_report(results, (hist.map_pct, hist.rank1_pct), timings, setup))
     args.out.with_suffix(".json").write_text(json.dumps({
         "setup": setup, "timings_s": timings,
         "colorhist": {"mAP": hist.map_pct, "rank1": hist.rank1_pct},
@@ -359,18 +347,12 @@ def main(argv: list[str] | None = None) -> int:
     budget.add_argument("--epochs", type=int, default=None,
                         help="train every size this many epochs instead")
     ap.add_argument("--work", type=Path, default=Path("out/data_scaling"))
-    ap.add_argument("--out", type=Path, default=RESULTS / "data_scaling.md")
+    ap.add_argument("--out", type=Path, default=common.results_file("data_scaling.md"),
+                    help="the Markdown report, its .json and .png beside it (default %(default)s)")
     ap.add_argument("--quiet", action="store_true", help="no commands echoed, no progress bars")
     args = ap.parse_args(argv)
-    from eval.entry import report_user_errors
-
-    def quiet_failure() -> int:
-        try:
-            return measure(args)
-        except StepFailed as exc:
-            return exc.exit_code
-
-    return report_user_errors("bench/data_scaling.py", quiet_failure)
+    args.argv = argv
+    return common.run_main("bench/data_scaling.py", lambda: measure(args))
 
 
 if __name__ == "__main__":

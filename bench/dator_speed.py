@@ -1,8 +1,8 @@
 """DATOR training speed (images/s) of the step before and after dator.step, in one run.
 
-    python bench/dator_speed.py [R] [--config tiny] [--steps 16] [--rounds 3] [--out FILE]
+    python -m bench.dator_speed [R] [--config tiny] [--steps 16] [--rounds 3] [--out FILE]
 
-R: a ReID set (default out/reid_bench/reid, bench/reid_set.py's). Its training split is decoded
+R: a ReID set (default out/reid_bench/reid, bench.reid_set's). Its training split is decoded
 once into memory (as training does; the time is reported), then each variant trains a fresh
 model from the same seed on the same PK batches, `steps` timed steps after 2 untimed ones, and
 the variants take turns for `rounds` rounds (a shared machine's load hits them alike):
@@ -22,7 +22,8 @@ the variants take turns for `rounds` rounds (a shared machine's load hits them a
 Every variant but "unfused AdamW" steps with the fused AdamW of dator.train.make_optimizer.
 
 Writes a markdown table (median and every round's images/s, load average before and after) to
---out (default bench/results/dator_speed.md).
+--out (default out/bench_results/dator_speed.md; bench/results/dator_speed.md for the tracked
+figures).
 """
 
 from __future__ import annotations
@@ -36,10 +37,10 @@ from pathlib import Path
 
 import numpy as np
 
+from bench import common
 from eval.entry import cpu_model, report_user_errors
 from simgen.errors import UserError
 
-RESULTS = Path(__file__).resolve().parent / "results"
 BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 
 
@@ -146,12 +147,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default="tiny")
     ap.add_argument("--steps", type=int, default=16, help="timed steps per round (default 16)")
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--out", type=Path, default=RESULTS / "dator_speed.md")
+    ap.add_argument("--out", type=Path, default=common.results_file("dator_speed.md"),
+                    help="the Markdown table (default %(default)s)")
     args = ap.parse_args(argv)
     if args.steps < 1 or args.rounds < 1:
         raise UserError("--steps and --rounds must be >= 1")
     if not args.reid.is_dir():
-        raise UserError(f"ReID set not found: {args.reid} (python bench/reid_set.py builds it)")
+        raise UserError(f"ReID set not found: {args.reid} (python -m bench.reid_set builds it)")
     import torch
 
     from dator.config import get_config
@@ -160,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_flush_denormal(True)
     config = get_config(args.config)
-    load_before = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    load_before = common.load_averages()
     t0 = time.perf_counter()
     train_set = load_split(args.reid, "bounding_box_train", config.data)
     load_s = time.perf_counter() - t0
@@ -194,10 +196,9 @@ def main(argv: list[str] | None = None) -> int:
     info = {"crops": len(train_set), "batch": len(batches[0]), "load_s": load_s,
             "cpu": cpu_model() or "unknown CPU", "cores": cores, "torch": torch.__version__,
             "bf16": ", ".join(bf16), "load_before": load_before,
-            "load_after": " ".join(f"{x:.2f}" for x in os.getloadavg())}
+            "load_after": common.load_averages()}
     text = markdown(variants, args, info)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
+    common.write_text(args.out, text)
     print(text)
     return 0
 

@@ -1,7 +1,7 @@
 """DATOR full / colour-only / depth-only mAP of one variant of a config, for ablations on a
-validation set (bench/reid_val_split.py) rather than on the test split.
+validation set (bench.reid_val_split) rather than on the test split.
 
-    python bench/dator_variant.py R_val --set data.depth_encoding=relative --set train.epochs=60 \
+    python -m bench.dator_variant R_val --set data.depth_encoding=relative --set train.epochs=60 \
         [--config tiny] [--seed 0] [--out FILE]
 
 Each --set SECTION.FIELD=VALUE changes one field of the config (VALUE is read as JSON, else as a
@@ -16,6 +16,7 @@ import json
 import sys
 from pathlib import Path
 
+from bench import common
 from simgen.errors import UserError
 
 SECTIONS = ("model", "data", "train")
@@ -90,9 +91,7 @@ def main(argv: list[str] | None = None) -> int:
                          progress=False))
         return 0
 
-    from eval.entry import report_user_errors
-
-    return report_user_errors("dator_variant", run)
+    return common.run_main("dator_variant", run)
 
 
 if __name__ == "__main__":

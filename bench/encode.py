@@ -4,35 +4,29 @@ libdeflate and zlib-ng alone, ISA-L's level 1 (the frame writer before; where th
 installed), zlib's level 1 (before ISA-L) and OpenCV's libpng at its fastest level, on the colour,
 depth and instance images of rendered frames of the default 4-room scene. Per encoder and
 stream: milliseconds per image and KiB per file, and every file checked to decode to the frame's
-pixels. Writes bench/results/encode.{json,md}.
+pixels. Writes OUT/encode.{json,md} (--out, default out/bench_results; --out bench/results for
+the tracked figures).
 
-    python bench/encode.py [--frames 40] [--size 640x480] [--rounds 3]
+    python -m bench.encode [--frames 40] [--size 640x480] [--rounds 3] [--out DIR]
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
 import time
 import zlib
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
-os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-
-from eval.entry import report_user_errors, tree_commit, write_results  # noqa: E402
-from simgen import api  # noqa: E402
-from simgen.config import parse_size  # noqa: E402
-from simgen.errors import UserError  # noqa: E402
-from simgen.io.dataset import STREAM_DEFLATE, encode_depth, encode_png  # noqa: E402
-from simgen.pipeline.build import make_renderer  # noqa: E402
-from simgen.pipeline.light import frame_lighting  # noqa: E402
-
-RESULTS = Path(__file__).resolve().parent / "results"
+from bench import common
+from simgen import api
+from simgen.config import parse_size
+from simgen.errors import UserError
+from simgen.io.dataset import STREAM_DEFLATE, encode_depth, encode_png
+from simgen.pipeline.build import make_renderer
+from simgen.pipeline.light import frame_lighting
 
 
 def zlib_png(image: np.ndarray, level: int = 1, strategy: int = zlib.Z_DEFAULT_STRATEGY) -> bytes:
@@ -135,7 +129,7 @@ def measure(frames: list[dict], rounds: int = 3) -> dict:
 def report(results: dict) -> list[str]:
     enc = results["encoders"]
     base = enc["simgen"]["frame_ms"]
-    lines = [f"Run: `python bench/encode.py --frames {results['frames']}` at "
+    lines = [f"Run: `{common.command_line('encode', ['--frames', str(results['frames'])])}` at "
              f"{results['commit']} ({results['date']}).", "",
              "| encoder | colour ms | depth ms | instance ms | frame ms | frame KiB | "
              "CPU time / simgen's | lossless |", "|---|---:|---:|---:|---:|---:|---:|---|"]
@@ -162,8 +156,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--rounds", type=int, default=3)
+    common.results_flag(ap)
     args = ap.parse_args(argv)
-    return report_user_errors("bench/encode.py", lambda: run(args))
+    return common.run_main("bench/encode.py", lambda: run(args))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -172,14 +167,12 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--rounds: {args.rounds} is outside 1..100")
     size = parse_size(args.size)
     frames = render_frames(args.frames, size)
-    results = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                           "load_average_1min_before": os.getloadavg()[0]},
+    results = {"machine": common.machine(load_average_1min_before=common.load_1min()),
                "frames": len(frames), "size": list(size), "rounds": args.rounds,
-               "commit": tree_commit(Path(__file__).resolve().parents[1]),
-               "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+               "commit": common.commit(), "date": common.utc_now()}
     results["encoders"] = measure(frames, args.rounds)
-    results["machine"]["load_average_1min_after"] = os.getloadavg()[0]
-    write_results(RESULTS, "encode", results, report(results))
+    results["machine"]["load_average_1min_after"] = common.load_1min()
+    common.write_report(args.out, "encode", results, report(results))
     return 0
 
 

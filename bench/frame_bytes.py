@@ -3,9 +3,10 @@ the frame writer's deflaters (libdeflate for colour and depth, zlib-ng for insta
 interleaved with them, with ISA-L's level 1 for every stream (the frame writer before; only where
 the isal package is installed). Per encoder: each build's wall time and total bytes, and the
 files whose bytes differ from its first build, with how many of them decode to other pixels.
-Writes bench/results/frame_bytes.{json,md}.
+Writes OUT/frame_bytes.{json,md} (--out, default out/bench_results; --out bench/results for the
+tracked figures).
 
-    python bench/frame_bytes.py [--builds 4] [--rooms 4] [-- EXTRA BUILD FLAGS]
+    python -m bench.frame_bytes [--builds 4] [--rooms 4] [--out DIR] [-- EXTRA BUILD FLAGS]
 """
 
 from __future__ import annotations
@@ -15,21 +16,15 @@ import hashlib
 import importlib.util
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-from eval.entry import report_user_errors, tree_commit, write_results
+from bench import common
+from bench.render import BUILD_SCRIPT as TIMED_BUILD_SCRIPT
 from simgen.errors import UserError
 
-RESULTS = Path(__file__).resolve().parent / "results"
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from render import BUILD_SCRIPT as TIMED_BUILD_SCRIPT  # noqa: E402
-
-# bench/render.py's timed build (the command line's parser and defaults, the summary printed),
+# bench.render's timed build (the command line's parser and defaults, the summary printed),
 # with every stream's deflater swapped for ISA-L's level 1 first when ENCODER=isal_1.
 BUILD_SCRIPT = """
 import os
@@ -75,14 +70,10 @@ def same_pixels(a: Path, b: Path) -> bool:
 
 
 def run_build(encoder: str, out: Path, flags: list[str]) -> dict:
-    t = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", BUILD_SCRIPT, str(out), *flags],
-                          capture_output=True, text=True, env={**os.environ, "ENCODER": encoder})
-    seconds = time.perf_counter() - t
-    if proc.returncode != 0:
-        raise UserError(f"build with {encoder} failed: {proc.stderr.strip().splitlines()[-1]}")
-    return {"seconds": seconds, "bytes": sum(p.stat().st_size for p in out.rglob("*")
-                                             if p.is_file())}
+    run = common.run_timed([sys.executable, "-c", BUILD_SCRIPT, str(out), *flags],
+                    f"build with {encoder}", env={**os.environ, "ENCODER": encoder})
+    return {"seconds": run.seconds, "bytes": sum(p.stat().st_size for p in out.rglob("*")
+                                                 if p.is_file())}
 
 
 def compare(first: Path, other: Path, first_digests: dict[str, str]) -> dict:
@@ -117,9 +108,9 @@ def measure(builds: int, flags: list[str], workdir: Path) -> dict:
 
 
 def report(results: dict) -> list[str]:
-    command = " ".join(["python bench/frame_bytes.py", "--builds", str(results["builds"]),
-                        "--rooms", str(results["rooms"])]
-                       + (["--", *results["extra_flags"]] if results["extra_flags"] else []))
+    command = common.command_line("frame_bytes", ["--builds", str(results["builds"]),
+                                           "--rooms", str(results["rooms"])]
+                           + (["--", *results["extra_flags"]] if results["extra_flags"] else []))
     lines = [f"Run: `{command}` at {results['commit']} ({results['date']}).", "",
              "| encoder | builds | build seconds | total MB per build | builds with other bytes "
              "than the first | files with other bytes (of each build's) | of them other pixels |",
@@ -155,9 +146,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--builds", type=int, default=4)
     ap.add_argument("--rooms", type=int, default=4)
+    common.results_flag(ap)
     ap.add_argument("extra", nargs="*", help="more `simgen build` flags, after --")
     args = ap.parse_args(argv)
-    return report_user_errors("bench/frame_bytes.py", lambda: run(args))
+    return common.run_main("bench/frame_bytes.py", lambda: run(args))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -167,15 +159,14 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.rooms <= 32:
         raise UserError(f"--rooms: {args.rooms} is outside 1..32")
     check_build_flags(["--rooms", str(args.rooms), *args.extra])
-    results = {"machine": {"cpus": os.cpu_count(), "load_average_1min_before": os.getloadavg()[0]},
+    results = {"machine": common.machine(load_average_1min_before=common.load_1min()),
                "builds": args.builds, "rooms": args.rooms, "extra_flags": args.extra,
                "build_flags": ["--rooms", str(args.rooms), *args.extra],
-               "commit": tree_commit(Path(__file__).resolve().parents[1]),
-               "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+               "commit": common.commit(), "date": common.utc_now()}
     with tempfile.TemporaryDirectory() as tmp:
         results["encoders"] = measure(args.builds, results["build_flags"], Path(tmp))
-    results["machine"]["load_average_1min_after"] = os.getloadavg()[0]
-    write_results(RESULTS, "frame_bytes", results, report(results))
+    results["machine"]["load_average_1min_after"] = common.load_1min()
+    common.write_report(args.out, "frame_bytes", results, report(results))
     return 0
 
 

@@ -2,17 +2,18 @@
 rate for every embedder, same-sequence and cross-sequence protocols; optionally beside the
 same benchmark run by earlier revisions of the code.
 
-    python bench/localize.py [--scene out/bench_default] [--preset default] [--seed 0]
+    python -m bench.localize [--scene out/bench_default] [--preset default] [--seed 0]
                              [--dator CKPT] [--name localize] [--embedders E ...]
-                             [--before REV ...]
+                             [--before REV ...] [--out out/bench_localize] [--results DIR]
 
 Builds the `simgen build --rooms 4 --preset P --seed S` scene when missing, runs `simgen localize`
-with every registered embedder that needs no checkpoint (and --dator's) and writes
-bench/results/NAME.md (the table) and bench/results/NAME.json (its results.json).
+with every registered embedder that needs no checkpoint (and --dator's) into --out and writes
+RESULTS/NAME.md (the table) and RESULTS/NAME.json (its results.json); RESULTS is --results,
+default out/bench_results (--results bench/results for the tracked figures).
 
 --before REV (repeatable): also run `simgen localize` of git revision REV (its tree exported with
 `git archive` into a temporary folder) on the same scene, embedder by embedder in turn with this
-tree's run (so the machine's load hits them alike), and write bench/results/NAME_compare.md:
+tree's run (so the machine's load hits them alike), and write RESULTS/NAME_compare.md:
 median and p95 latency, success rate and right pairs per embedder and protocol for each
 revision and this tree, with the load average; the per-step time split of this tree's queries
 (results.json's time_split_s) as medians. NAME.md and NAME.json are this tree's, the revisions'
@@ -27,46 +28,30 @@ import os
 import shutil
 import subprocess
 import sys
-import tarfile
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-RESULTS = Path(__file__).resolve().parent / "results"
-REPO = Path(__file__).resolve().parents[1]
+from bench import common
+from eval.entry import StepFailed, run_step
+
 STEPS = ("perception", "embedding", "candidates", "fpfh", "ransac", "icp")
 
 
-def export_revision(rev: str, into: Path) -> Path:
-    """The tree of git revision `rev` (of this repository, or $GIT_DIR) extracted under `into`."""
-    from simgen.errors import UserError
-
-    into.mkdir(parents=True, exist_ok=True)
-    archive = into / "tree.tar"
-    with open(archive, "wb") as f:
-        done = subprocess.run(["git", "archive", rev], cwd=REPO, stdout=f,
-                              stderr=subprocess.PIPE, text=False)
-    if done.returncode != 0:
-        raise UserError(f"--before {rev}: git archive failed: "
-                        f"{done.stderr.decode(errors='replace').strip().splitlines()[-1]}")
-    tree = into / "tree"
-    with tarfile.open(archive) as tar:
-        tar.extractall(tree, filter="data")
-    return tree
+def localize_command(scene: Path, embedders: list[str], out: Path) -> list[str]:
+    return [sys.executable, "-m", "simgen.cli", "localize", str(scene), "--embedder", *embedders,
+            "--protocol", "both", "--out", str(out), "--overwrite", "--quiet"]
 
 
 def localize(tree: Path, scene: Path, embedders: list[str], out: Path) -> dict:
     """`simgen localize` of the code in `tree` (cwd, so its packages are imported first)."""
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    subprocess.run([sys.executable, "-m", "simgen.cli", "localize", str(scene.resolve()),
-                    "--embedder", *embedders, "--protocol", "both", "--out", str(out.resolve()),
-                    "--overwrite", "--quiet"], check=True, cwd=tree, env=env)
+    cmd = localize_command(scene.resolve(), embedders, out.resolve())
+    code = subprocess.run(cmd, cwd=tree, env=env).returncode
+    if code != 0:
+        raise StepFailed(code)  # it printed its error
     return json.loads((out / "results.json").read_text())
-
-
-def _load() -> str:
-    return " ".join(f"{x:.1f}" for x in os.getloadavg())
 
 
 def _pairs(queries: list[dict]) -> str:
@@ -117,58 +102,66 @@ def _merge(docs: list[dict], embedders: list[str]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", type=Path, default=Path("out/bench_default"))
-    ap.add_argument("--out", type=Path, default=Path("out/bench_localize"))
+    ap.add_argument("--out", type=Path, default=Path("out/bench_localize"),
+                    help="folder of the `simgen localize` runs (default out/bench_localize)")
     ap.add_argument("--preset", default="default", help="preset of a scene built here")
     ap.add_argument("--seed", type=int, default=0, help="seed of a scene built here")
     ap.add_argument("--dator", type=Path, default=None, help="a DATOR checkpoint to include")
-    ap.add_argument("--name", default="localize", help="results file stem in bench/results/")
+    ap.add_argument("--name", default="localize", help="results file stem (default localize)")
     ap.add_argument("--embedders", nargs="+", default=None, metavar="E",
                     help="these embedders only (default: every one that needs no checkpoint, "
                          "and --dator's)")
     ap.add_argument("--before", action="append", default=[], metavar="REV",
                     help="also run git revision REV's localizer, side by side (repeatable)")
+    common.results_flag(ap, "--results")
     args = ap.parse_args(argv)
-    simgen = [sys.executable, "-m", "simgen.cli"]
-    if not args.scene.exists():
-        subprocess.run([*simgen, "build", "--rooms", "4", "--preset", args.preset, "--seed",
-                        str(args.seed), "--out", str(args.scene), "--quiet"], check=True)
+    return common.run_main("bench/localize.py", lambda: measure(args))
+
+
+def measure(args: argparse.Namespace) -> int:
+    """This tree's localizer on the scene (built when missing), or beside --before's."""
     from eval.embedders import registered_embedders
 
+    common.check_stem("--name", args.name)
+    if not args.scene.exists():
+        common.run_build(args.scene, "--rooms", "4", "--preset", args.preset, "--seed", str(args.seed))
     embedders = [e.name for e in registered_embedders() if e.argument is None]
     if args.embedders is not None:
         embedders = list(args.embedders)
     if args.dator is not None:
         embedders.append(f"dator:{args.dator}")
-    RESULTS.mkdir(exist_ok=True)
-    if not args.before:
-        subprocess.run([*simgen, "localize", str(args.scene), "--embedder", *embedders,
-                        "--protocol", "both", "--out", str(args.out), "--overwrite", "--quiet"],
-                       check=True)
-        shutil.copy(args.out / "table.md", RESULTS / f"{args.name}.md")
-        shutil.copy(args.out / "results.json", RESULTS / f"{args.name}.json")
-        print((RESULTS / f"{args.name}.md").read_text())
-        return 0
+    if args.before:
+        return compare_revisions(args, embedders)
+    run_step(localize_command(args.scene, embedders, args.out), quiet=True)
+    args.results.mkdir(parents=True, exist_ok=True)
+    shutil.copy(args.out / "table.md", args.results / f"{args.name}.md")
+    shutil.copy(args.out / "results.json", args.results / f"{args.name}.json")
+    print((args.results / f"{args.name}.md").read_text())
+    return 0
+
+
+def compare_revisions(args: argparse.Namespace, embedders: list[str]) -> int:
+    """Each --before revision's localizer and this tree's, embedder by embedder in turn."""
+    from eval.localize_cmd import markdown_table
+
     with tempfile.TemporaryDirectory(prefix="bench_localize_") as scratch:
-        trees = [(rev, export_revision(rev, Path(scratch) / f"rev{i}"))
+        trees = [(rev, common.revision_tree(rev, Path(scratch) / f"rev{i}", "--before"))
                  for i, rev in enumerate(args.before)]
-        trees.append(("this tree", REPO))
+        trees.append(("this tree", common.ROOT))
         docs: dict[str, list[dict]] = {label: [] for label, _ in trees}
         loads: dict[str, str] = {}
         for embedder in embedders:  # in turn, so that the load hits every tree alike
             for i, (label, tree) in enumerate(trees):
-                out = args.out / (f"before_{i}" if tree != REPO else "now") / embedder.replace(
+                out = args.out / (f"before_{i}" if tree != common.ROOT else "now") / embedder.replace(
                     ":", "_").replace("/", "_")
                 docs[label].append(localize(tree, args.scene, [embedder], out))
-                loads[label] = _load()
+                loads[label] = common.load_averages(digits=1)
         runs = [(label, _merge(docs[label], embedders), loads[label]) for label, _ in trees]
-    from eval.localize_cmd import markdown_table
-
     now = runs[-1][1]
-    (RESULTS / f"{args.name}.md").write_text(markdown_table(now["summaries"]))
-    (RESULTS / f"{args.name}.json").write_text(json.dumps(now, indent=1) + "\n")
+    common.write_result_files(args.results, args.name, now, markdown_table(now["summaries"]), indent=1)
     text = (f"## Localization on {args.scene.name}: {', '.join(args.before)} and this tree\n\n"
             + compare_table(runs, embedders))
-    (RESULTS / f"{args.name}_compare.md").write_text(text)
+    common.write_text(args.results / f"{args.name}_compare.md", text)
     print(text)
     return 0
 

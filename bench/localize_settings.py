@@ -2,8 +2,9 @@
 with each setting in turn in one process, the order alternating from query to query, so the
 machine's drift (up to 30% within minutes here) hits all settings alike.
 
-    python bench/localize_settings.py [--scenes DIR ...] [--embedders E ...]
+    python -m bench.localize_settings [--scenes DIR ...] [--embedders E ...]
                                       [--setting NAME=FIELD:VALUE,...] [--name localize_settings]
+                                      [--out DIR] [--quiet]
 
 Scenes: the three release scenes by default (`simgen build --rooms 4 --seed 0/1/2`, built under
 out/ when missing). Protocol: the release suite's (a map frame every 6th, queries every 12th from
@@ -12,7 +13,8 @@ one named set (repeatable); without any, `former` (icp_min_overlap 0.05, ransac_
 100000: the defaults before they changed) and `default` (today's). The first setting is the
 reference.
 
-Writes bench/results/NAME.md and NAME.json: per embedder, protocol and setting the median and
+Writes OUT/NAME.md and NAME.json (--out, default out/bench_results; --out bench/results for the
+tracked figures): per embedder, protocol and setting the median and
 p95 seconds a query (embedding and localization; the frame's perception is the same for every
 setting and left out), successes, poses identical to the reference's, queries faster than it,
 and the median seconds of FPFH (with normals), RANSAC (with feature matching) and ICP.
@@ -21,9 +23,7 @@ and the median seconds of FPFH (with normals), RANSAC (with feature matching) an
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import subprocess
 import sys
 import time
 from dataclasses import fields
@@ -31,10 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
+from bench import common
 from simgen.errors import UserError
 
-ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "bench" / "results"
 RELEASE_SEEDS = (0, 1, 2)
 FORMER = "former=icp_min_overlap:0.05,ransac_max_iterations:100000"
 PROTOCOL = {"map_every": 6, "query_every": 12, "query_offset": 3}  # eval/suites/full.toml's
@@ -45,6 +44,7 @@ def parse_setting(text: str) -> tuple[str, dict]:
     """'NAME=FIELD:VALUE,...' (or 'NAME' alone: the defaults) -> (NAME, RegistrationConfig
     overrides), each value of its field's type (true/false or 1/0 for a switch) and finite."""
     from eval.registration import RegistrationConfig
+    from simgen.options import check_options
 
     name, _, rest = text.partition("=")
     if not name or not name.isidentifier():
@@ -69,7 +69,7 @@ def parse_setting(text: str) -> tuple[str, dict]:
         if not np.isfinite(number):
             raise UserError(f"--setting {name}: {key} = {value!r} is not finite")
         overrides[key] = number
-    RegistrationConfig(**overrides)  # its own checks
+    check_options(RegistrationConfig(**overrides), where=f"--setting {name}")  # before any work
     return name, overrides
 
 
@@ -183,36 +183,31 @@ def _scenes(args: argparse.Namespace) -> list[Path]:
         return list(args.scenes)
     out = []
     for seed in RELEASE_SEEDS:
-        scene = ROOT / "out" / f"bench_release_s{seed}"
+        scene = common.ROOT / "out" / f"bench_release_s{seed}"
         if not (scene / "scene.json").is_file():
-            subprocess.run([sys.executable, "-m", "simgen.cli", "build", "--rooms", "4", "--seed",
-                            str(seed), "--out", str(scene), "--quiet"], check=True)
+            common.run_build(scene, "--rooms", "4", "--seed", str(seed))
         out.append(scene)
     return out
 
 
 def measure(args: argparse.Namespace) -> int:
-    if not args.name or "/" in args.name or args.name.startswith("."):
-        raise UserError(f"--name: {args.name!r} is not a file stem")
+    common.check_stem("--name", args.name)
     settings = dict(parse_setting(s) for s in (args.setting or [FORMER, "default"]))
     if len(settings) < 2:
         raise UserError("--setting: give at least two differently named settings")
     scenes = _scenes(args)
-    meta = {"command": " ".join(["python bench/localize_settings.py", *args.argv]),
-            "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-            "load_start": round(os.getloadavg()[0], 2), "cpus": os.cpu_count()}
+    meta = {"command": common.command_line("localize_settings", args.argv), "when": common.utc_now(),
+            "load_start": round(common.load_1min(), 2), "cpus": os.cpu_count()}
     records = []
     for scene in scenes:
         records += compare_settings(scene, list(args.embedders), settings)
         if not args.quiet:
             print(f"{scene}: done", flush=True)
-    meta["load_end"] = round(os.getloadavg()[0], 2)
+    meta["load_end"] = round(common.load_1min(), 2)
     rows = summarize_settings(records, list(settings))
-    RESULTS.mkdir(exist_ok=True)
     doc = {"meta": meta, "settings": settings, "rows": rows, "records": records}
-    (RESULTS / f"{args.name}.json").write_text(json.dumps(doc, indent=1) + "\n")
     text = markdown(rows, settings, meta)
-    (RESULTS / f"{args.name}.md").write_text(text)
+    common.write_result_files(args.out, args.name, doc, text, indent=1)
     print(text, end="")
     return 0
 
@@ -228,11 +223,10 @@ def main(argv: list[str] | None = None) -> int:
                          f"'{FORMER}' and 'default')")
     ap.add_argument("--name", default="localize_settings", help="results file stem")
     ap.add_argument("--quiet", action="store_true", help="no line per scene")
+    common.results_flag(ap)
     args = ap.parse_args(argv)
-    args.argv = list(sys.argv[1:] if argv is None else argv)
-    from eval.entry import report_user_errors
-
-    return report_user_errors("bench/localize_settings.py", lambda: measure(args))
+    args.argv = argv
+    return common.run_main("bench/localize_settings.py", lambda: measure(args))
 
 
 if __name__ == "__main__":

@@ -2,12 +2,13 @@
 and right pairs with stage 1 of Algorithm 1 merging at IoU > 0.25 (the paper; today's default)
 against IoU > 0.75 (what the code did before), everything else equal.
 
-    python bench/localizer_fixes.py RUN [--suite full] [--out bench/results/localizer_fixes.md]
+    python -m bench.localizer_fixes RUN [--suite full] [--out out/bench_results/localizer_fixes.md]
 
 RUN is the output folder of `simgen bench --suite SUITE` (its cache holds the built scenes and the
 trained DATOR). Every scene of the suite is localized twice with the suite's [localize] options
 (embedders, protocols, strides) in RUN/localizer_fixes/, and the figures are pooled over scenes
-as the suite pools them.
+as the suite pools them. Writes OUT and OUT with .json; --out bench/results/localizer_fixes.md for
+the tracked figures.
 
 The other localizer fix (candidates enumerated best-first, so that max_candidates only drops the
 worst) cannot change a run with the default top_m and max_detections: their enumeration never
@@ -23,9 +24,9 @@ import math
 import sys
 from pathlib import Path
 
+from bench import common
 from simgen.errors import UserError
 
-RESULTS = Path(__file__).resolve().parent / "results"
 # label -> stage 1's iou_eps: merged are boxes overlapping with IoU > iou_eps
 VARIANTS = {"before: IoU > 0.75": 0.75, "after: IoU > 0.25": 0.25}
 
@@ -71,7 +72,7 @@ def format_report(args, tables: dict[str, dict], bound: int, cap: int, scenes: l
     lines = [
         f"# Issue 17: the localizer fixes alone, on the {args.suite} suite",
         "",
-        f"`python bench/localizer_fixes.py {args.run} --suite {args.suite}`: the suite's "
+        f"`{common.command_line('localizer_fixes', [str(args.run), '--suite', args.suite])}`: the suite's "
         f"{len(scenes)} scene{'s' * (len(scenes) != 1)}, its [localize] options, the DATOR it "
         "trained; only stage 1's merge threshold differs (before: boxes merged at IoU > 0.75, "
         "after: at IoU > 0.25 as in the paper and its code).",
@@ -138,8 +139,7 @@ def measure(args: argparse.Namespace) -> int:
     bound = enumeration_bound(cfg.max_detections, options.top_m or cfg.top_m, cfg.min_objects,
                               cfg.max_subset_size)
     text = format_report(args, tables, bound, cfg.max_candidates, scenes)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
+    common.write_text(args.out, text)
     args.out.with_suffix(".json").write_text(json.dumps(
         {label: {f"{e}/{p}": row for (e, p), row in table.items()}
          for label, table in tables.items()}, indent=1) + "\n")
@@ -151,11 +151,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path, metavar="RUN", help="simgen bench --out folder")
     ap.add_argument("--suite", default="full")
-    ap.add_argument("--out", type=Path, default=RESULTS / "localizer_fixes.md")
+    ap.add_argument("--out", type=Path, default=common.results_file("localizer_fixes.md"),
+                    help="the Markdown report, its .json beside it (default %(default)s)")
     args = ap.parse_args(argv)
-    from eval.entry import report_user_errors
-
-    return report_user_errors("bench/localizer_fixes.py", lambda: measure(args))
+    return common.run_main("bench/localizer_fixes.py", lambda: measure(args))
 
 
 if __name__ == "__main__":

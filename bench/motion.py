@@ -1,6 +1,8 @@
-"""Camera motion targets, measured on built scenes. Writes bench/results/<name>.{json,md}.
+"""Camera motion targets, measured on built scenes. Writes OUT/NAME.{json,md} (--out, default
+out/bench_results; --out bench/results for the tracked figures).
 
-    python bench/motion.py [--seeds 0 1 2 3] [--name motion] [--skip-default-build]
+    python -m bench.motion [--seeds 0 1 2 3] [--name motion] [--skip-default-build]
+                           [--skip-odometry] [--out DIR]
 
 1. Kinematics: `simgen build --rooms 4 --seed S --size 64x48` for each seed (default stride, whole
    tours; the poses do not depend on the image size): speed and angular rate between consecutive
@@ -18,36 +20,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
+from bench import common
 from simgen.io.dataset import open_sequence, read_groundtruth
-
-RESULTS = Path(__file__).resolve().parent / "results"
-
-
-def simgen_build(*args: str) -> tuple[float, float]:
-    """Run `simgen build ARGS --quiet` in a subprocess: its wall time and its CPU time (user +
-    system of the build and of the render workers it waited for), in seconds."""
-    import resource
-
-    cmd = [sys.executable, "-m", "simgen.cli", "build", *args, "--quiet"]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    seconds = time.perf_counter() - t0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if proc.returncode != 0:
-        raise SystemExit(f"{' '.join(cmd)} failed: {proc.stderr.strip().splitlines()[-1:]}")
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return seconds, cpu
 
 
 def rates_of(groundtruth: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -67,7 +47,7 @@ def kinematics(seeds: list[int], work: Path) -> dict:
     per_seed, all_speed, all_rate = {}, [], []
     for seed in seeds:
         out = work / f"seed{seed}"
-        simgen_build("--rooms", "4", "--seed", str(seed), "--size", "64x48", "--out", str(out))
+        common.run_build(out, "--rooms", "4", "--seed", str(seed), "--size", "64x48")
         speeds, rates, frames = [], [], 0
         for gt in sorted(out.glob("seq_*/groundtruth.txt")):
             s, r = rates_of(gt)
@@ -98,8 +78,8 @@ def odometry(work: Path, frames: int = 60, first: int = 0, sequences: int = 2) -
     import open3d as o3d
 
     out = work / f"odometry_{frames}"
-    simgen_build("--rooms", "4", "--fps", "30", "--stride", "1", "--frames", str(frames),
-                 "--sequences", str(sequences), "--out", str(out))
+    common.run_build(out, "--rooms", "4", "--fps", "30", "--stride", "1", "--frames", str(frames),
+              "--sequences", str(sequences))
     te, re, ok, step_t, step_r = [], [], 0, [], []
     for folder in sorted(out.glob("seq_*")):
         seq = open_sequence(folder)
@@ -141,12 +121,13 @@ def _angle_deg(r: np.ndarray) -> float:
 
 
 def default_build(work: Path) -> dict:
-    load0 = os.getloadavg()[0]
+    load0 = common.load_1min()
     out = work / "default"
-    seconds, cpu = simgen_build("--rooms", "4", "--out", str(out))
-    load1 = os.getloadavg()[0]
+    run = common.run_build(out, "--rooms", "4")
+    load1 = common.load_1min()
     scene = json.loads((out / "scene.json").read_text())
-    return {"seconds": seconds, "cpu_seconds": cpu, "load_before": load0, "load_after": load1,
+    return {"seconds": run.seconds, "cpu_seconds": run.cpu_seconds, "load_before": load0,
+            "load_after": load1,
             "frames": sum(q["frames"] for q in scene["sequences"]),
             "rooms_visited": [q["rooms_visited"] for q in scene["sequences"]],
             "rooms": len(scene["rooms"])}
@@ -154,7 +135,7 @@ def default_build(work: Path) -> dict:
 
 def report(res: dict) -> str:
     lines = ["# Camera motion", "",
-             "Written by `python bench/motion.py`; "
+             "Written by `python -m bench.motion`; "
              f"{res['machine']}; {res['date']}.", ""]
     k = res["kinematics"]
     lines += ["## Kinematics (groundtruth.txt of `simgen build --rooms 4 --seed S --size 64x48`)",
@@ -213,12 +194,19 @@ def _verdict(ok: bool) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
-    p.add_argument("--name", default="motion")
+    p.add_argument("--name", default="motion", help="results file stem (default motion)")
     p.add_argument("--skip-default-build", action="store_true")
     p.add_argument("--skip-odometry", action="store_true")
+    common.results_flag(p)
     args = p.parse_args(argv)
-    res = {"machine": f"{os.cpu_count()} CPUs, Python {platform.python_version()}",
-           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    return common.run_main("bench/motion.py", lambda: measure(args))
+
+
+def measure(args: argparse.Namespace) -> int:
+    """The three measurements, each on scenes built for it in a temporary folder."""
+    common.check_stem("--name", args.name)
+    here = common.machine()
+    res = {"machine": f"{here['cpus']} CPUs, Python {here['python']}", "date": common.utc_now()}
     with tempfile.TemporaryDirectory(prefix="simgen-motion-") as tmp:
         work = Path(tmp)
         res["kinematics"] = kinematics(args.seeds, work)
@@ -227,10 +215,8 @@ def main(argv: list[str] | None = None) -> int:
             res["odometry_mid"] = odometry(work, frames=360, first=300, sequences=1)
         if not args.skip_default_build:
             res["default_build"] = default_build(work)
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"{args.name}.json").write_text(json.dumps(res, indent=1) + "\n")
     text = report(res)
-    (RESULTS / f"{args.name}.md").write_text(text + "\n")
+    common.write_result_files(args.out, args.name, res, text + "\n", indent=1)
     print(text)
     return 0
 

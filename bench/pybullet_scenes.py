@@ -1,4 +1,4 @@
-"""pybullet's renderers on simgen's scene, for bench/render.py.
+"""pybullet's renderers on simgen's scene, for bench.render.
 
 The scene goes to pybullet as Wavefront OBJ files, one visual shape per room structure and
 instance (flat: its faces' mean colour, as pybullet's visual shapes take one rgba), or one per
@@ -10,7 +10,7 @@ before the shapes are made, and it serves one client per process (a second clien
 the first drawing nothing), so each EGL scene renders in its own process (`EglProcess`), answering
 one frame index at a time with the seconds that frame took there.
 
-    python bench/pybullet_scenes.py MANIFEST   # the EGL process (EglProcess starts it)
+    python -m bench.pybullet_scenes MANIFEST   # the EGL process (EglProcess starts it)
 
 (An EGL process's own log, what pybullet prints, is egl.log beside its manifest.)
 """
@@ -25,6 +25,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from bench import common
 
 NEAR, FAR = 0.05, 60.0  # metres: pybullet's clip planes here (simgen's own: 0.05 .. 60)
 
@@ -172,9 +174,10 @@ class EglProcess:
     def __init__(self, manifest: Path):
         log = manifest.parent / "egl.log"
         with log.open("w") as err:
-            self._proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()),
+            self._proc = subprocess.Popen([sys.executable, "-m", "bench.pybullet_scenes",
                                            str(manifest)], stdin=subprocess.PIPE,
-                                          stdout=subprocess.PIPE, stderr=err, text=True)
+                                          stdout=subprocess.PIPE, stderr=err, text=True,
+                                          env=common.module_env())
         if self._proc.stdout.readline().strip() != "ready":
             self._proc.kill()
             self._proc.wait()
@@ -204,10 +207,16 @@ def drawn_share(depth: np.ndarray, reference: np.ndarray, tolerance: float = 0.0
     return float(np.mean(np.abs(depth[drawn] - reference[drawn]) < tolerance))
 
 
-if __name__ == "__main__":
+def main(argv: list[str] | None = None) -> int:
+    """The EGL process on the manifest named by its one argument."""
+    manifest = Path((sys.argv[1:] if argv is None else argv)[0])
     # Answers go to the stdout we were given; what pybullet and its plugin print (to the C
     # stdout) goes to stderr, the process's log.
     sys.__stdout__ = os.fdopen(os.dup(1), "w")
     os.dup2(2, 1)
-    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-    serve(Path(sys.argv[1]))
+    serve(manifest)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,6 +1,6 @@
 """Simple ReID baselines on an exported ReID set, Market-1501 protocol, as a Markdown table.
 
-    python bench/reid_baselines.py R --out FILE.md [--embedders colorhist random-vit] [--seed 0]
+    python -m bench.reid_baselines R --out FILE.md [--embedders colorhist random-vit] [--seed 0]
                                    [--threads 2] [--quiet]
 
 Queries are R/query/, the gallery R/bounding_box_test/; camid = the crop's sequence, so a gallery
@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench import common
 from simgen.errors import UserError
 from simgen.export.reid_format import CropRecord, list_split, read_meta
 from simgen.io.dataset import DEPTH_SCALE
@@ -145,14 +146,11 @@ def main(argv: list[str] | None = None) -> int:
                       f"{results[name]['rank1']:.2f} ({results[name]['seconds']:.1f} s)",
                       file=sys.stderr)
         report = markdown_report(args.reid_set, meta, query, gallery, results, args.seed)
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(report)
+        common.write_text(args.out, report)
         print(report, end="")
         return 0
 
-    from eval.entry import report_user_errors
-
-    return report_user_errors("reid_baselines", run)
+    return common.run_main("reid_baselines", run)
 
 
 if __name__ == "__main__":

@@ -1,13 +1,13 @@
 """The ReID benchmark set, end to end: build several scenes from scenes/reid.toml, export them
 with `simgen reid`, and evaluate the simple baselines (colour histogram, random ViT) on it.
 
-    python bench/reid_set.py [--scenes 3] [--frames 300] [--size 640x480] [--work out/reid_bench]
-                             [--dator-table] [--quiet]
+    python -m bench.reid_set [--scenes 3] [--frames 300] [--size 640x480] [--work out/reid_bench]
+                             [--out out/bench_results/reid_baselines.md] [--dator-table] [--quiet]
 
-Writes WORK/scene_XX/ (built scenes, reused when present), WORK/reid/ (the ReID set) and
-bench/results/reid_baselines.md. `simgen train WORK/reid --config tiny` trains DATOR on it;
---dator-table also trains `tiny` there and writes the paper's Table 3 (eval.reid_table) to
-bench/results/dator_table.md, checkpoints in WORK/dator_tiny/.
+Writes WORK/scene_XX/ (built scenes, reused when present), WORK/reid/ (the ReID set) and the
+baselines' table to --out (bench/results/reid_baselines.md for the tracked figures). `simgen train
+WORK/reid --config tiny` trains DATOR on it; --dator-table also trains `tiny` there and writes the
+paper's Table 3 (eval.reid_table) to dator_table.md beside --out, checkpoints in WORK/dator_tiny/.
 """
 
 from __future__ import annotations
@@ -17,10 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-from eval.entry import StepFailed, run_step
+from bench import common
+from eval.entry import run_step
 from simgen.errors import UserError
-
-RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def check_args(args: argparse.Namespace) -> None:
@@ -47,21 +46,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=300, help="frames per sequence (default 300)")
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--work", type=Path, default=Path("out/reid_bench"))
-    ap.add_argument("--out", type=Path, default=RESULTS / "reid_baselines.md")
+    ap.add_argument("--out", type=Path, default=common.results_file("reid_baselines.md"),
+                    help="the baselines' Markdown table (default %(default)s)")
     ap.add_argument("--dator-table", action="store_true",
-                    help="also train DATOR tiny and write bench/results/dator_table.md")
+                    help="also train DATOR tiny and write dator_table.md beside --out")
     ap.add_argument("--quiet", action="store_true",
                     help="do not echo the commands or the baselines' progress")
     args = ap.parse_args(argv)
-    from eval.entry import report_user_errors
-
-    def quiet_failure() -> int:
-        try:
-            return make_set(args)
-        except StepFailed as exc:
-            return exc.exit_code
-
-    return report_user_errors("bench/reid_set.py", quiet_failure)
+    return common.run_main("bench/reid_set.py", lambda: make_set(args))
 
 
 def make_set(args: argparse.Namespace) -> int:
@@ -72,19 +64,19 @@ def make_set(args: argparse.Namespace) -> int:
     for seed in range(args.scenes):
         out = args.work / f"scene_{seed:02d}"
         if not out.exists():
-            run_step([*simgen, "build", "--preset", "reid", "--seed", str(seed), "--frames",
-                 str(args.frames), "--size", args.size, "--out", str(out), "--quiet"], args.quiet)
+            run_step(common.build_command(out, "--preset", "reid", "--seed", str(seed), "--frames",
+                                   str(args.frames), "--size", args.size), args.quiet)
         scenes.append(str(out))
     t_build = time.perf_counter() - t0
     reid = args.work / "reid"
     run_step([*simgen, "reid", *scenes, "--out", str(reid), "--overwrite", "--quiet"], args.quiet)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    run_step([sys.executable, str(Path(__file__).with_name("reid_baselines.py")), str(reid),
-         "--out", str(args.out), *(["--quiet"] if args.quiet else [])], args.quiet)
+    run_step([sys.executable, "-m", "bench.reid_baselines", str(reid), "--out", str(args.out),
+              *(["--quiet"] if args.quiet else [])], args.quiet)
     if args.dator_table:
         run_step([sys.executable, "-m", "eval.reid_table", str(reid), "--config", "tiny", "--out",
-             str(RESULTS / "dator_table.md"), "--ckpt-dir", str(args.work / "dator_tiny")],
-            args.quiet)
+                  str(args.out.with_name("dator_table.md")), "--ckpt-dir",
+                  str(args.work / "dator_tiny")], args.quiet)
     print(f"scenes built in {t_build:.0f} s, total {time.perf_counter() - t0:.0f} s; "
           f"table in {args.out}")
     return 0

@@ -1,6 +1,6 @@
 """Ties in colour-histogram ReID distances, and how much they move mAP with gallery order.
 
-    python bench/reid_ties.py R [--smooth 0 1] [--orders 50] [--seed 0] [--out FILE.md]
+    python -m bench.reid_ties R [--smooth 0 1] [--orders 50] [--seed 0] [--out FILE.md]
 
 For each smoothing width (in histogram bins; 0 = the hard histogram) of eval.embedders'
 ColorHistEmbedder: the query x gallery cosine distances of R's query/ vs bounding_box_test/,
@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from bench import common
+from bench.reid_baselines import load_split
 from simgen.export.reid_format import read_meta
 from simgen.io.dataset import DEPTH_SCALE
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def tie_counts(dist: np.ndarray) -> tuple[int, int]:
@@ -44,8 +44,6 @@ def map_over_orders(dist: np.ndarray, q_pids, g_pids, q_cams, g_cams, orders: in
 
 
 def measure(root: Path, smooth: float, orders: int, seed: int) -> dict:
-    from reid_baselines import load_split
-
     from dator.metrics import pairwise_distance
     from eval.embedders import ColorHistEmbedder
 
@@ -74,8 +72,6 @@ def markdown(root: Path, rows: list[dict], orders: int, seed: int) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from eval.entry import report_user_errors
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("reid_set", type=Path, help="a ReID set written by `simgen reid`")
     parser.add_argument("--smooth", type=float, nargs="+", default=[0.0, 1.0],
@@ -89,12 +85,11 @@ def main(argv: list[str] | None = None) -> int:
         rows = [measure(args.reid_set, s, args.orders, args.seed) for s in args.smooth]
         text = markdown(args.reid_set, rows, args.orders, args.seed)
         if args.out is not None:
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(text)
+            common.write_text(args.out, text)
         print(text, end="")
         return 0
 
-    return report_user_errors("reid_ties", run)
+    return common.run_main("reid_ties", run)
 
 
 if __name__ == "__main__":

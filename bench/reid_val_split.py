@@ -1,7 +1,7 @@
 """A validation ReID set carved out of another set's training identities, for tuning DATOR
 without looking at the test split.
 
-    python bench/reid_val_split.py R --out R_val [--fraction 0.3] [--seed 0]
+    python -m bench.reid_val_split R --out R_val [--fraction 0.3] [--seed 0]
 
 Per class, `fraction` of R's training identities are held out: their crops from R's query
 sequences become R_val/query, the rest R_val/bounding_box_test (an identity seen on one side
@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench import common
 from simgen.errors import UserError
 from simgen.export.reid import held_out_count
 from simgen.export.reid_crops import sequence_number
@@ -103,9 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.out}: " + ", ".join(f"{s} {len(c)} crops" for s, c in splits.items()))
         return 0
 
-    from eval.entry import report_user_errors
-
-    return report_user_errors("reid_val_split", run)
+    return common.run_main("reid_val_split", run)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 instance mask in one pass, procedural textures) against pyrender's own pipeline (a colour pass and
 a segmentation pass, on the same meshes) and pybullet's TinyRenderer and EGL plugin (each returns
 colour, depth and a segmentation mask; the EGL plugin with flat colours and textured, each in its
-own process: bench/pybullet_scenes.py), every pybullet renderer checked to draw the scene (its
+own process: bench.pybullet_scenes), every pybullet renderer checked to draw the scene (its
 depth against simgen's); beside them what materials and sensor models cost: simgen
 with flat colours (`--no-textures`), with shadows (`--shadows`), and the default render followed by
 each sensor model's per-frame work (`--sensor NAME`, the build's sensor stage; `ideal` has none).
@@ -11,20 +11,17 @@ all of them alike; then `simgen build --rooms 4` end to end in a fresh process, 
 line runs it and with `--workers 2`, interleaved `--build-runs` times: the median run's frame rate
 against simgen's render rate of the same run, its seconds per phase and step, and the CPU
 seconds of its processes with the floor they set (that CPU spread over every core: the shortest
-the build could take). Writes bench/results/render.{json,md}.
+the build could take). Writes OUT/render.{json,md} (--out, default out/bench_results;
+--out bench/results for the tracked figures).
 
-    python bench/render.py [--frames 40] [--size 640x480] [--rooms 4] [--skip-build]
-                           [--build-runs 3]
+    python -m bench.render [--frames 40] [--size 640x480] [--rooms 4] [--skip-build]
+                           [--build-runs 3] [--out DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
-import resource
-import subprocess
 import sys
 import tempfile
 import time
@@ -34,25 +31,19 @@ from pathlib import Path
 
 import numpy as np
 
-os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+from bench import common, pybullet_scenes
+from simgen import api
+from simgen.api import with_sensor
+from simgen.config import parse_size
+from simgen.geometry import CV_TO_GL
+from simgen.pipeline.build import frame_time, make_renderer
+from simgen.pipeline.generate import scene_to_dict
+from simgen.pipeline.light import frame_lighting
+from simgen.render.renderer import _coloured_mesh, instance_mesh, room_structure_mesh
+from simgen.sensors import list_sensors
+from simgen.sensors.stream import SensorStream, sensor_of_scene
+from simgen.threads import available_cpus
 
-from eval.entry import report_user_errors, write_results  # noqa: E402
-from simgen import api  # noqa: E402
-from simgen.api import with_sensor  # noqa: E402
-from simgen.config import parse_size  # noqa: E402
-from simgen.geometry import CV_TO_GL  # noqa: E402
-from simgen.pipeline.build import frame_time, make_renderer  # noqa: E402
-from simgen.pipeline.generate import scene_to_dict  # noqa: E402
-from simgen.pipeline.light import frame_lighting  # noqa: E402
-from simgen.render.renderer import _coloured_mesh, instance_mesh, room_structure_mesh  # noqa: E402
-from simgen.sensors import list_sensors  # noqa: E402
-from simgen.sensors.stream import SensorStream, sensor_of_scene  # noqa: E402
-from simgen.threads import available_cpus  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import pybullet_scenes  # noqa: E402
-
-RESULTS = Path(__file__).resolve().parent / "results"
 # simgen beside its default (the preset's [materials]: textures on, no shadows): the flags' looks
 LOOKS = {"simgen_flat": {"textures": False}, "simgen_shadows": {"shadows": True}}
 
@@ -185,17 +176,12 @@ def time_build(rooms: int, extra: tuple[str, ...] = ()) -> dict:
     rest is start-up and imports) and the per-frame steps summed over its render processes."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out"
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        t = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-c", BUILD_SCRIPT, str(out), "--rooms",
-                               str(rooms), *extra], capture_output=True, text=True)
-        dt = time.perf_counter() - t
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        if proc.returncode != 0:
-            raise RuntimeError(proc.stderr)
-        summary = json.loads(proc.stdout.strip().splitlines()[-1])
+        run = common.run_timed([sys.executable, "-c", BUILD_SCRIPT, str(out), "--rooms", str(rooms),
+                         *extra], f"simgen build --rooms {rooms}")
+        dt = run.seconds
+        summary = json.loads(run.stdout.strip().splitlines()[-1])
         scene = json.loads((out / "scene.json").read_text())
-        frames = sum(len(list((out / s["name"] / "rgb").glob("*.png"))) for s in scene["sequences"])
+        frames = common.written_frames(out, scene)
         steps = summary["seconds_steps"]
         phases = {"generate": summary["seconds_generate"], "sequences": summary["seconds_render"],
                   "scene_files": steps["scene_files"]}
@@ -205,10 +191,8 @@ def time_build(rooms: int, extra: tuple[str, ...] = ()) -> dict:
                 "instances": len(scene["instances"]), "workers": summary["workers"],
                 "seconds_phases": phases, "seconds_steps": steps,
                 "sequence_fps": frames / phases["sequences"],
-                # user + system seconds of the build and every process it waited for (its
-                # render and scene-files processes)
-                "cpu_seconds": (after.ru_utime - before.ru_utime)
-                + (after.ru_stime - before.ru_stime)}
+                # the build's and every process it waited for (render, scene files)
+                "cpu_seconds": run.cpu_seconds}
 
 
 def cpu_floor(cpu_seconds: float, cpus: int, frames: int, render_fps: float) -> dict:
@@ -247,8 +231,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-build", action="store_true")
     ap.add_argument("--build-runs", type=int, default=3,
                     help="end-to-end builds of each kind, interleaved; the median is reported")
+    common.results_flag(ap)
     args = ap.parse_args(argv)
-    return report_user_errors("bench/render.py", lambda: measure(args))
+    return common.run_main("bench/render.py", lambda: measure(args))
 
 
 def measure(args: argparse.Namespace) -> int:
@@ -294,8 +279,8 @@ def measure(args: argparse.Namespace) -> int:
                                                    / results["simgen_alone"]["fps"])
             results[key]["cpu_floor"] = cpu_floor(results[key]["cpu_seconds"], available_cpus(),
                                                   results[key]["frames"], fps["simgen"])
-        results["machine"]["load_average_1min_after_build"] = os.getloadavg()[0]
-    write_results(RESULTS, "render", results, report(results))
+        results["machine"]["load_average_1min_after_build"] = common.load_1min()
+    common.write_report(args.out, "render", results, report(results))
     return 0
 
 
@@ -311,7 +296,7 @@ DRAWN_SHARE_MIN = 0.75
 def time_renderers(renderers: dict, tmp: Path, gen, scene: dict, camera, poses) -> dict:
     """`renderers` and pybullet's beside them, interleaved (time_interleaved): TinyRenderer in
     this process, the EGL plugin with flat colours and textured, each in its own process
-    (bench/pybullet_scenes.py). Each pybullet renderer's depth of the first pose is checked
+    (bench.pybullet_scenes). Each pybullet renderer's depth of the first pose is checked
     against simgen's (`drawn_share`); one that does not draw the scene, or whose process does
     not start, is reported with the reason instead of a frame rate."""
     import pybullet as p
@@ -339,7 +324,7 @@ def time_renderers(renderers: dict, tmp: Path, gen, scene: dict, camera, poses) 
             failed[key] = (f"does not draw the scene (depth within 5 cm of simgen's on "
                            f"{100 * share:.0f}% of its pixels)")
             renderers.pop(key, None)
-    load_before = os.getloadavg()[0]
+    load_before = common.load_1min()
     try:
         timed, alone = time_interleaved(renderers, poses, alone="simgen")
     finally:
@@ -349,9 +334,8 @@ def time_renderers(renderers: dict, tmp: Path, gen, scene: dict, camera, poses) 
     timed.update({key: {"error": reason} for key, reason in failed.items()})
     for key, share in drawn.items():
         timed[key]["drawn_share"] = share
-    return {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                        "load_average_1min_before": load_before,
-                        "load_average_1min_after_render": os.getloadavg()[0]},
+    return {"machine": common.machine(load_average_1min_before=load_before,
+                               load_average_1min_after_render=common.load_1min()),
             "triangles": triangles, "renderers": timed, "simgen_alone": alone}
 
 

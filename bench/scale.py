@@ -2,10 +2,11 @@
 --workers 1` for R = 1, 2, 4, 8, 16, 32, one process per build. Per build: generation seconds
 (everything before the first rendered frame: layout, furnishing, settling, lights, trajectories,
 scene.glb), render frames per second, peak memory (the process's maximum resident set), instances.
-Writes bench/results/<name>.{json,md}.
+Writes OUT/NAME.{json,md} (--out, default out/bench_results; --out bench/results for the tracked
+figures).
 
-    python bench/scale.py [--rooms 1,2,4,8,16,32] [--current REV] [--baseline REV] [--name scale]
-                          [--quiet]
+    python -m bench.scale [--rooms 1,2,4,8,16,32] [--current REV] [--baseline REV] [--name scale]
+                          [--out DIR] [--quiet]
 
 The builds use the work tree's code, or with --current REV the code of git revision REV;
 --baseline REV runs the same builds with the code of revision REV too (revisions are extracted
@@ -20,17 +21,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
+from bench import common
 from simgen.errors import UserError
 
-ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "bench" / "results"
 DEFAULT_ROOMS = (1, 2, 4, 8, 16, 32)
 
 # Runs `simgen build` in this process and prints its summary with the peak memory. The build's
@@ -50,51 +47,25 @@ print(json.dumps({"code": code, "summary": summary, "peak_kib": peak}))
 """
 
 
-def load() -> float:
-    return os.getloadavg()[0]
-
-
 def run_build(code_root: Path, rooms: int, args: argparse.Namespace, out: Path) -> dict:
     env = dict(os.environ, PYTHONPATH=str(code_root), PYOPENGL_PLATFORM="egl")
     cmd = [sys.executable, "-c", PROBE, "build", "--rooms", str(rooms), "--seed", str(args.seed),
            "--frames", str(args.frames), "--sequences", "1", "--workers", "1", "--size", args.size,
            "--preset", args.preset, "--out", str(out), "--quiet"]
-    started, load_before = time.perf_counter(), load()
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=code_root, env=env)
-    wall = time.perf_counter() - started
-    lines = proc.stdout.strip().splitlines()
-    if proc.returncode != 0 or not lines:
-        raise SystemExit(f"build --rooms {rooms} in {code_root} failed: "
-                         f"{(proc.stderr.strip().splitlines() or ['?'])[-1]}")
+    what = f"build --rooms {rooms} in {code_root}"
+    load_before = common.load_1min()
+    run = common.run_timed(cmd, what, cwd=code_root, env=env)
+    lines = run.stdout.strip().splitlines()
+    if not lines:
+        raise UserError(f"{what} failed: it printed no summary")
     result = json.loads(lines[-1])
     s = result["summary"]
     return {"rooms": rooms, "instances": s["instances"], "generate_s": s["seconds_generate"],
             "render_fps": round(s["frames_rendered"] / s["seconds_render"], 2)
             if s["seconds_render"] > 0 else None,
-            "frames": s["frames_rendered"], "total_s": round(wall, 2),
+            "frames": s["frames_rendered"], "total_s": round(run.seconds, 2),
             "peak_mib": round(result["peak_kib"] / 1024, 1),
-            "load_1min": [round(load_before, 2), round(load(), 2)]}
-
-
-def resolve(rev: str) -> str:
-    """`rev` with its short commit hash, e.g. 'HEAD (3cb95dd)'."""
-    proc = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev],
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise UserError(f"{rev}: not a git revision here")
-    short = proc.stdout.strip()
-    return rev if short == rev else f"{rev} ({short})"
-
-
-def extract(rev: str, folder: Path, flag: str) -> Path:
-    """The tree of git revision `rev` in `folder` (git archive: the work tree is left alone)."""
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", rev],
-                             capture_output=True)
-    if archive.returncode != 0:
-        raise UserError(f"{flag} {rev}: {archive.stderr.decode().strip()}")
-    folder.mkdir(parents=True)
-    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive.stdout, check=True)
-    return folder
+            "load_1min": [round(load_before, 2), round(common.load_1min(), 2)]}
 
 
 def ratio(rows: list[dict], hi: int, lo: int) -> float | None:
@@ -152,13 +123,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--current", metavar="REV", help="build with this git revision's code "
                     "(default: the work tree)")
     ap.add_argument("--baseline", metavar="REV", help="also build with the code of this git revision")
-    ap.add_argument("--name", default="scale", help="results file stem under bench/results/")
+    ap.add_argument("--name", default="scale", help="results file stem (default scale)")
+    common.results_flag(ap)
     ap.add_argument("--quiet", action="store_true",
                     help="no line per build while it runs (only the final table)")
     args = ap.parse_args(argv)
-    from eval.entry import report_user_errors
-
-    return report_user_errors("bench/scale.py", lambda: measure(args))
+    return common.run_main("bench/scale.py", lambda: measure(args))
 
 
 def room_counts(text: str) -> list[int]:
@@ -186,26 +156,26 @@ def check_args(args: argparse.Namespace) -> list[int]:
         if not lo <= getattr(args, name) <= hi:
             raise UserError(f"--{name}: {getattr(args, name)} is outside {lo}..{hi}")
     parse_size(args.size)
-    if not args.name or "/" in args.name or args.name.startswith("."):
-        raise UserError(f"--name: {args.name!r} is not a file stem")
+    common.check_stem("--name", args.name)
     return room_counts(args.rooms)
 
 
 def measure(args: argparse.Namespace) -> int:
     rooms = check_args(args)
+    here = common.machine()
     report = {"meta": {"rooms": rooms, "frames": args.frames, "size": args.size, "seed": args.seed,
-                       "preset": args.preset, "python": platform.python_version(),
-                       "cpus": os.cpu_count(), "load_start": round(load(), 2)},
+                       "preset": args.preset, "python": here["python"], "cpus": here["cpus"],
+                       "load_start": round(common.load_1min(), 2)},
               "current": []}
     with tempfile.TemporaryDirectory(prefix="simgen-scale-") as tmp:
         tmp = Path(tmp)
-        code_root, base_root = ROOT, None
+        code_root, base_root = common.ROOT, None
         if args.current:
-            code_root = extract(args.current, tmp / "current", "--current")
-            report["meta"]["current_rev"] = resolve(args.current)
+            code_root = common.revision_tree(args.current, tmp / "current", "--current")
+            report["meta"]["current_rev"] = common.describe_revision(args.current)
         if args.baseline:
-            base_root = extract(args.baseline, tmp / "baseline", "--baseline")
-            report["baseline_rev"], report["baseline"] = resolve(args.baseline), []
+            base_root = common.revision_tree(args.baseline, tmp / "baseline", "--baseline")
+            report["baseline_rev"], report["baseline"] = common.describe_revision(args.baseline), []
         for r in rooms:
             row = run_build(code_root, r, args, tmp / f"current_{r}")
             report["current"].append(row)
@@ -216,14 +186,13 @@ def measure(args: argparse.Namespace) -> int:
                 report["baseline"].append(row)
                 if not args.quiet:
                     print(json.dumps({"code": report["baseline_rev"], **row}), flush=True)
-    report["meta"]["load_end"] = round(load(), 2)
+    report["meta"]["load_end"] = round(common.load_1min(), 2)
     report["ratio_32_4"] = ratio(report["current"], 32, 4)
     if args.baseline:
         report["baseline_ratio_32_4"] = ratio(report["baseline"], 32, 4)
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"{args.name}.json").write_text(json.dumps(report, indent=1) + "\n")
-    (RESULTS / f"{args.name}.md").write_text(markdown(report))
-    print(markdown(report))
+    text = markdown(report)
+    common.write_result_files(args.out, args.name, report, text, indent=1)
+    print(text)
     return 0
 
 

@@ -1,9 +1,10 @@
 """Sensor-model cost per frame: each model of simgen.sensors on rendered 640x480 frames of a small
 default scene, beside the cost of rendering those frames, interleaved frame by frame so that load
-from other processes hits all of them alike. Writes bench/results/<name>.{json,md}.
+from other processes hits all of them alike. Writes OUT/NAME.{json,md} (--out, default
+out/bench_results; --out bench/results for the tracked figures).
 
-    python bench/sensors.py [--scene BUILT_SCENE] [--repeats 5] [--name sensors]
-    python bench/sensors.py --walls        # only the depth statistics on rendered walls
+    python -m bench.sensors [--scene BUILT_SCENE] [--repeats 5] [--name sensors] [--out DIR]
+    python -m bench.sensors --walls        # only the depth statistics on rendered walls
 
 --walls renders a flat wall head-on at 1 to 4 m (640x480, the real renderer), runs each depth model
 over it with several seeds and compares the standard deviation of the depth error, and the
@@ -19,10 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
-import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -30,23 +27,17 @@ from pathlib import Path
 
 import numpy as np
 
-os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+from bench import common
+from simgen.io.dataset import open_scene
+from simgen.pipeline.build import make_renderer
+from simgen.sensors import SensorModel, apply_sensor, frame_rng, get_sensor, list_sensors
+from simgen.sensors.colour import motion_blur, pixel_flow, srgb_to_linear
 
-from simgen.io.dataset import open_scene  # noqa: E402
-from simgen.pipeline.build import make_renderer  # noqa: E402
-from simgen.sensors import SensorModel, apply_sensor, frame_rng, get_sensor, list_sensors  # noqa: E402
-from simgen.sensors.colour import motion_blur, pixel_flow, srgb_to_linear  # noqa: E402
-
-RESULTS = Path(__file__).resolve().parent / "results"
 ROBOT_VELOCITY = (np.array([0.0, 0.0, 0.5]), np.array([0.0, np.radians(45.0), 0.0]))  # camera axes
 
 
 def build_scene(out: Path) -> None:
-    cmd = [sys.executable, "-m", "simgen.cli", "build", "--rooms", "2", "--frames", "8",
-           "--sequences", "1", "--size", "640x480", "--out", str(out)]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise SystemExit(f"scene build failed: {proc.stderr.strip().splitlines()[-1:]}")
+    common.run_build(out, "--rooms", "2", "--frames", "8", "--sequences", "1", "--size", "640x480")
 
 
 def cases(k: np.ndarray) -> dict[str, Callable]:
@@ -156,17 +147,26 @@ def walls_markdown(rows: list[dict], load: tuple[float, float]) -> list[str]:
     return lines
 
 
-def run_walls(name: str) -> int:
-    load_start = os.getloadavg()[0]
-    rows = wall_statistics()
-    path = RESULTS / f"{name}.json"
-    results = json.loads(path.read_text()) if path.is_file() else {}
-    results["walls"] = {"rows": rows, "load_average_1min": [load_start, os.getloadavg()[0]]}
-    RESULTS.mkdir(exist_ok=True)
-    path.write_text(json.dumps(results, indent=2) + "\n")
-    (RESULTS / f"{name}.md").write_text(to_markdown(results))
-    print(to_markdown(results))
+def earlier_results(args: argparse.Namespace) -> dict:
+    """The figures already in OUT/NAME.json: each mode keeps the other's (walls and timings)."""
+    path = args.out / f"{args.name}.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def publish(args: argparse.Namespace, results: dict) -> int:
+    """OUT/NAME.json and NAME.md of `results`, the Markdown printed."""
+    text = to_markdown(results)
+    common.write_result_files(args.out, args.name, results, text)
+    print(text)
     return 0
+
+
+def run_walls(args: argparse.Namespace) -> int:
+    load_start = common.load_1min()
+    rows = wall_statistics()
+    results = earlier_results(args)
+    results["walls"] = {"rows": rows, "load_average_1min": [load_start, common.load_1min()]}
+    return publish(args, results)
 
 
 def blur_length_px(depth: np.ndarray, k: np.ndarray, exposure_s: float) -> float:
@@ -174,17 +174,26 @@ def blur_length_px(depth: np.ndarray, k: np.ndarray, exposure_s: float) -> float
     return float(np.median(np.hypot(du, dv)) * exposure_s)
 
 
-def main() -> int:
+RENDER = "render (colour + depth + mask)"
+
+
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", type=Path, help="a built scene (default: build a small one)")
     ap.add_argument("--repeats", type=int, default=5, help="passes over the frames")
-    ap.add_argument("--name", default="sensors", help="results file stem under bench/results/")
+    ap.add_argument("--name", default="sensors", help="results file stem (default sensors)")
     ap.add_argument("--walls", action="store_true",
                     help="only the depth statistics on rendered walls (kept beside the timings)")
-    args = ap.parse_args()
+    common.results_flag(ap)
+    args = ap.parse_args(argv)
+    return common.run_main("bench/sensors.py", lambda: measure(args))
+
+
+def measure(args: argparse.Namespace) -> int:
+    common.check_stem("--name", args.name)
     if args.walls:
-        return run_walls(args.name)
-    load_start = os.getloadavg()[0]
+        return run_walls(args)
+    load_start = common.load_1min()
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.scene
         if folder is None:
@@ -192,37 +201,17 @@ def main() -> int:
             build_scene(folder)
         scene = open_scene(folder)
         seq = scene.sequence(scene.sequence_names[0])
-        scene_dict = json.loads((folder / "scene.json").read_text())
         frames = [(seq.rgb(i), seq.depth(i)) for i in range(len(seq))]
-        k = seq.camera.k
-        renderer = make_renderer(scene_dict, seq.camera)
-        run = cases(k)
-        times: dict[str, list[float]] = {"render (colour + depth + mask)": []}
-        times.update({name: [] for name in run})
-        cpu: dict[str, list[float]] = {name: [] for name in times}
-        lighting = [f["lighting"] for f in seq.frames]  # as the build rendered each frame
-        for i, (rgb, depth) in enumerate(frames):  # warm up every path once
-            renderer.render(seq.poses[i], lighting[i])
-            for fn in run.values():
-                fn(rgb, depth, i)
-        for _ in range(args.repeats):
-            for i, (rgb, depth) in enumerate(frames):
-                t, c = time.perf_counter(), time.process_time()
-                renderer.render(seq.poses[i], lighting[i])
-                times["render (colour + depth + mask)"].append(time.perf_counter() - t)
-                cpu["render (colour + depth + mask)"].append(time.process_time() - c)
-                for name, fn in run.items():
-                    t, c = time.perf_counter(), time.process_time()
-                    fn(rgb, depth, i)
-                    times[name].append(time.perf_counter() - t)
-                    cpu[name].append(time.process_time() - c)
+        renderer = make_renderer(json.loads((folder / "scene.json").read_text()), seq.camera)
+        times, cpu = time_cases(renderer, seq, frames, cases(seq.camera.k), args.repeats)
         renderer.close()
-        blur_px = {n: blur_length_px(frames[0][1], k, get_sensor(n).colour.exposure_time_s)
+        blur_px = {n: blur_length_px(frames[0][1], seq.camera.k,
+                                     get_sensor(n).colour.exposure_time_s)
                    for n in ("kinect_v1", "realsense_d435")}
     results = {
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                    "load_average_1min_start": load_start, "load_average_1min_end": os.getloadavg()[0],
-                    "note": "shared machine: other jobs ran during the measurement"},
+        "machine": common.machine(load_average_1min_start=load_start,
+                                  load_average_1min_end=common.load_1min(),
+                                  note="shared machine: other jobs ran during the measurement"),
         "size": [int(seq.camera.width), int(seq.camera.height)], "frames": len(frames),
         "repeats": args.repeats, "scene": "generated" if args.scene is None else str(args.scene),
         "robot_velocity": {"linear_m_s": ROBOT_VELOCITY[0].tolist(),
@@ -234,14 +223,36 @@ def main() -> int:
                          "cpu_ms_median": 1000 * float(np.median(cpu[name]))}
                   for name, ts in times.items()},
     }
-    RESULTS.mkdir(exist_ok=True)
-    path = RESULTS / f"{args.name}.json"
-    if path.is_file() and "walls" in json.loads(path.read_text()):  # measured by --walls
-        results["walls"] = json.loads(path.read_text())["walls"]
-    path.write_text(json.dumps(results, indent=2) + "\n")
-    (RESULTS / f"{args.name}.md").write_text(to_markdown(results))
-    print(to_markdown(results))
-    return 0
+    earlier = earlier_results(args)
+    if "walls" in earlier:  # measured by --walls
+        results["walls"] = earlier["walls"]
+    return publish(args, results)
+
+
+def time_cases(renderer, seq, frames: list, run: dict[str, Callable], repeats: int
+               ) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """Wall and CPU seconds of the render and of every case on every frame, `repeats` passes
+    after one warm-up pass, interleaved frame by frame."""
+    times: dict[str, list[float]] = {RENDER: []}
+    times.update({name: [] for name in run})
+    cpu: dict[str, list[float]] = {name: [] for name in times}
+    lighting = [f["lighting"] for f in seq.frames]  # as the build rendered each frame
+    for i, (rgb, depth) in enumerate(frames):  # warm up every path once
+        renderer.render(seq.poses[i], lighting[i])
+        for fn in run.values():
+            fn(rgb, depth, i)
+    for _ in range(repeats):
+        for i, (rgb, depth) in enumerate(frames):
+            t, c = time.perf_counter(), time.process_time()
+            renderer.render(seq.poses[i], lighting[i])
+            times[RENDER].append(time.perf_counter() - t)
+            cpu[RENDER].append(time.process_time() - c)
+            for name, fn in run.items():
+                t, c = time.perf_counter(), time.process_time()
+                fn(rgb, depth, i)
+                times[name].append(time.perf_counter() - t)
+                cpu[name].append(time.process_time() - c)
+    return times, cpu
 
 
 def to_markdown(r: dict) -> str:

@@ -3,34 +3,29 @@ procedural textures, and with textures and shadows from the ceiling lights, inte
 frame so that load from other processes hits all three alike; optionally the end-to-end time of
 `simgen build --rooms 4` with and without textures (the 60 s budget of the default build), in
 wall-clock and CPU seconds (CPU time depends little on what else runs on the machine).
-Writes bench/results/textures.{json,md}.
+Writes OUT/textures.{json,md} (--out, default out/bench_results; --out bench/results for the
+tracked figures).
 
-    python bench/textures.py [--frames 40] [--size 640x480] [--rooms 4] [--builds]
+    python -m bench.textures [--frames 40] [--size 640x480] [--rooms 4] [--builds] [--out DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
-import resource
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+from bench import common
+from simgen import api
+from simgen.config import parse_size
+from simgen.pipeline.build import lights_from_dict
+from simgen.pipeline.light import frame_lighting
+from simgen.render.renderer import SceneRenderer
+from simgen.scene import instances_from_dict, plan_from_dict
 
-from simgen import api  # noqa: E402
-from simgen.config import parse_size  # noqa: E402
-from simgen.pipeline.build import lights_from_dict  # noqa: E402
-from simgen.pipeline.light import frame_lighting  # noqa: E402
-from simgen.render.renderer import SceneRenderer  # noqa: E402
-from simgen.scene import instances_from_dict, plan_from_dict  # noqa: E402
-
-RESULTS = Path(__file__).resolve().parent / "results"
 VARIANTS = {
     "flat": {},
     "textures": {"textured": True, "wear": 0.5},
@@ -41,7 +36,8 @@ LABELS = {"flat": "flat colours", "textures": "procedural textures",
 
 
 def load() -> str:
-    return " / ".join(f"{x:.2f}" for x in os.getloadavg())
+    """The 1-, 5- and 15-minute load averages, as the table gives them."""
+    return common.load_averages(sep=" / ")
 
 
 def time_interleaved(renderers: dict, poses, lighting) -> dict[str, dict]:
@@ -57,20 +53,13 @@ def time_interleaved(renderers: dict, poses, lighting) -> dict[str, dict]:
 
 
 def time_build(rooms: int, flag: str) -> dict:
+    """`simgen build --rooms ROOMS FLAG` in a fresh process: its wall and CPU seconds."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out"
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        t = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "simgen.cli", "build", "--rooms", str(rooms),
-                               flag, "--out", str(out), "--quiet"], capture_output=True, text=True)
-        dt = time.perf_counter() - t
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-        if proc.returncode != 0:
-            raise RuntimeError(proc.stderr)
-        scene = json.loads((out / "scene.json").read_text())
-        frames = sum(len(list((out / s["name"] / "rgb").glob("*.png"))) for s in scene["sequences"])
-        return {"seconds": dt, "cpu_seconds": cpu, "frames": frames, "load_after": load()}
+        run = common.run_build(out, "--rooms", str(rooms), flag)
+        frames = common.written_frames(out, json.loads((out / "scene.json").read_text()))
+        return {"seconds": run.seconds, "cpu_seconds": run.cpu_seconds, "frames": frames,
+                "load_after": load()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,13 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rooms", type=int, default=4)
     ap.add_argument("--builds", action="store_true",
                     help="also time `simgen build --rooms 4` with --textures and --no-textures")
+    common.results_flag(ap)
     args = ap.parse_args(argv)
-    from eval.entry import report_user_errors
-
-    return report_user_errors("bench/textures.py", lambda: measure(args))
+    return common.run_main("bench/textures.py", lambda: measure(args, argv))
 
 
-def measure(args: argparse.Namespace) -> int:
+def measure(args: argparse.Namespace, argv: list[str] | None = None) -> int:
     """The comparison; bad flags are a UserError before any work."""
     width, height = parse_size(args.size)
     generated = api.generate_scene("default", rooms=args.rooms, seed=0, sequences=1,
@@ -107,7 +95,7 @@ def measure(args: argparse.Namespace) -> int:
     timings = time_interleaved({n: r.render for n, r in renderers.items()}, poses, lighting)
     # No close(): pyrender's EGL platform terminates the display shared by every context of the
     # process when one renderer is deleted, so the others could not be closed after it.
-    results = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+    results = {"machine": common.machine(),
                "load_average_before": load_before, "load_average_after": load(),
                "frames": len(poses), "size": [width, height], "rooms": args.rooms,
                "instances": len(gen.instances), "renderers": timings,
@@ -115,8 +103,6 @@ def measure(args: argparse.Namespace) -> int:
     if args.builds:
         results["build_rooms_4"] = {flag: time_build(4, flag)
                                     for flag in ("--no-textures", "--textures")}
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "textures.json").write_text(json.dumps(results, indent=2) + "\n")
     flat = timings["flat"]["fps"]
     lines = ["| colour pass | fps | relative to flat | renderer set-up, s |",
              "|---|---:|---:|---:|"]
@@ -127,15 +113,14 @@ def measure(args: argparse.Namespace) -> int:
                  f"seed 0 ({len(gen.instances)} instances), the same poses and lighting, "
                  f"interleaved frame by frame; each frame is colour + instance ids + depth. "
                  f"Load average (1/5/15 min) {load_before} before, {results['load_average_after']} "
-                 f"after, on {os.cpu_count()} CPUs.")
+                 f"after, on {results['machine']['cpus']} CPUs.")
     if args.builds:
         for flag, b in results["build_rooms_4"].items():
             lines.append(f"\n`simgen build --rooms 4 {flag}`: {b['seconds']:.1f} s for "
                          f"{b['frames']} frames, {b['cpu_seconds']:.1f} CPU-seconds (user + "
                          f"system, the build and its workers; load after: {b['load_after']})")
-    lines.append("\nCommand: `python bench/textures.py " + " ".join(sys.argv[1:]) + "`")
-    (RESULTS / "textures.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    lines.append(f"\nCommand: `{common.command_line('textures', argv)}`")
+    common.write_report(args.out, "textures", results, lines)
     return 0
 
 

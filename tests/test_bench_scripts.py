@@ -1,9 +1,9 @@
-"""The bench/*.py scripts as commands: bad flags are one line and exit 2 before any work, a failed
-step is its own one line (no traceback), and --quiet leaves only the result."""
+"""The bench scripts (python -m bench.NAME) as commands: bad flags are one line and exit 2 before
+any work, a failed step is its own one line (no traceback), and --quiet leaves only the result."""
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import os
 import subprocess
 import sys
@@ -17,13 +17,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def load_script(name: str, monkeypatch, results: Path):
-    spec = importlib.util.spec_from_file_location(f"bench_{name}", ROOT / "bench" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, spec.name, module)  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    if hasattr(module, "RESULTS"):
-        monkeypatch.setattr(module, "RESULTS", results)  # nothing may land in bench/results
-    return module
+    from bench import common
+
+    monkeypatch.setattr(common, "RESULTS", results)  # the scripts' default results folder
+    return importlib.import_module(f"bench.{name}")
 
 
 def error_line(capsys, prog: str) -> str:
@@ -124,7 +121,7 @@ def test_a_failed_step_is_its_own_one_line(tmp_path):
     (tmp_path / "work" / "scene_00").mkdir(parents=True)
     (tmp_path / "work" / "scene_00" / "scene.json").write_text('{"instances": [')
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "reid_set.py"), "--scenes", "1",
+    proc = subprocess.run([sys.executable, "-m", "bench.reid_set", "--scenes", "1",
                            "--work", str(tmp_path / "work"), "--out", str(tmp_path / "t.md"),
                            "--quiet"], cwd=tmp_path, env=env, capture_output=True, text=True,
                           timeout=300)

@@ -262,12 +262,9 @@ def test_cli_glue(toy_root, tmp_path):
 
 
 def _bench_script(name: str):
-    import importlib.util
+    import importlib
 
-    spec = importlib.util.spec_from_file_location(name, REPO / "bench" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return importlib.import_module(f"bench.{name}")
 
 
 def test_variant_driver_overrides_and_errors(toy_root, tmp_path, capsys):
