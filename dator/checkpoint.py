@@ -1,4 +1,4 @@
-"""DATOR checkpoint files: atomic writes, validated reads.
+"""DATOR checkpoint files: atomic writes, validated reads, and `--overwrite` that loses nothing.
 
 A checkpoint is a torch.save'd dict (loaded with weights_only=True):
 
@@ -20,6 +20,7 @@ import torch
 
 from dator.config import DatorConfig, config_from_dict, config_to_dict
 from simgen.errors import UserError
+from simgen.io.atomic import atomic_path
 
 FORMAT = "dator-checkpoint"
 FORMAT_VERSION = 1
@@ -28,21 +29,18 @@ BEST = "best.pt"
 LOG = "log.jsonl"
 
 
-def _temp_name(path: Path) -> Path:
-    return path.with_name(f".{path.name}.tmp{os.getpid()}")
-
-
 def save_atomic(state: dict, path: Path) -> None:
-    """torch.save to a temporary name, then rename: a crash never leaves a half file."""
-    tmp = _temp_name(path)
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    """torch.save to a temporary name, then rename: a crash never leaves a half file. The
+    temporary name keeps no extension of its own: torch.save records the file's name less its
+    last extension inside the file, so the bytes do not depend on the PID."""
+    with atomic_path(path, keep_extension=False) as tmp:
+        torch.save(state, tmp)
 
 
 def copy_atomic(source: Path, path: Path) -> None:
-    tmp = _temp_name(path)
-    shutil.copyfile(source, tmp)
-    os.replace(tmp, path)
+    """A byte copy of `source` at `path`, written atomically."""
+    with atomic_path(path) as tmp:
+        shutil.copyfile(source, tmp)
 
 
 # What reading a checkpoint needs: for inference, and for resuming its training.
@@ -152,3 +150,79 @@ def check_same_config(state: dict, config: DatorConfig, path: Path) -> None:
             f"checkpoint {path} is from a different {config.name!r} config "
             f"(differs in {', '.join(changed)})"
         )
+
+
+def checkpoint_state(model, optimizer, scheduler, config: DatorConfig, num_classes: int, progress,
+                     run, schedule: dict) -> dict:
+    """The checkpoint dict of a run (the format above): progress is dator.train.Progress, run
+    dator.run_options.RunOptions."""
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "config_name": config.name,
+        "config": config_to_dict(config),
+        "num_classes": num_classes,
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "epoch": progress.epoch,
+        "step_in_epoch": progress.step_in_epoch,
+        "global_step": progress.global_step,
+        "best_map": progress.best_map,
+        "seed": run.seed,
+        "backbone": run.backbone.to_dict(),
+        "run": run.to_dict(),
+        "schedule": dict(schedule),
+        "rng": {"scheme": "numpy default_rng([seed, epoch, step, sample]); no mutable state"},
+    }
+
+
+class OverwriteGuard:
+    """`--overwrite` that loses nothing: the old last.pt, best.pt and log.jsonl are set aside
+    under hidden names, deleted once the new run has written its first checkpoint (commit), and
+    put back if the run ends before that (an error, Ctrl-C)."""
+
+    NAMES = (LAST, BEST, LOG)
+
+    def __init__(self, out_dir: Path, active: bool) -> None:
+        self.out_dir = out_dir
+        self.active = active
+        self.aside: list[tuple[Path, Path]] = []
+
+    def _aside_name(self, path: Path) -> Path:
+        return path.with_name(f".{path.name}.overwritten-{os.getpid()}")
+
+    def __enter__(self) -> OverwriteGuard:
+        if not self.active:
+            return self
+        try:
+            for name in self.NAMES:
+                path = self.out_dir / name
+                if path.exists():
+                    aside = self._aside_name(path)
+                    os.replace(path, aside)
+                    self.aside.append((path, aside))
+        except BaseException:  # an interrupt half way: put back what was set aside
+            self._restore()
+            raise
+        return self
+
+    def _restore(self) -> None:
+        for path, aside in self.aside:
+            path.unlink(missing_ok=True)
+            os.replace(aside, path)
+        self.aside = []
+
+    def commit(self) -> None:
+        for _, aside in self.aside:
+            aside.unlink(missing_ok=True)
+        self.aside = []
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+            return
+        if self.aside:  # no new checkpoint yet: drop the new run's files, put the old ones back
+            for name in self.NAMES:
+                (self.out_dir / name).unlink(missing_ok=True)
+            self._restore()

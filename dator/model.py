@@ -34,7 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dator.config import DatorConfig, ModelConfig
+from dator.config import DEFAULT_CONFIG, DEFAULT_SEED, DatorConfig, ModelConfig
 from dator.lora import LoRALinear, add_lora, is_lora_parameter
 from dator.vit import VisionTransformer
 
@@ -322,7 +322,7 @@ def retrieval_embedding(model: Dator, out: DatorOutput) -> torch.Tensor:
     return out.feat if model.retrieval_feature == "pre_bn" else out.bn_feat
 
 
-def build_model(config: DatorConfig, num_classes: int, seed: int = 0) -> Dator:
+def build_model(config: DatorConfig, num_classes: int, seed: int = DEFAULT_SEED) -> Dator:
     """A DATOR model initialised deterministically from `seed` (an explicit generator)."""
     model = Dator(config, num_classes)
     model.init_weights(torch.Generator().manual_seed(seed))
@@ -376,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
 
     args = sys.argv[1:] if argv is None else argv
     try:
-        config = get_config(args[0] if args else "tiny")
+        config = get_config(args[0] if args else DEFAULT_CONFIG)
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code

@@ -9,11 +9,13 @@ epoch, step) is all the state there is; a resumed run takes exactly the step an 
 one would. Under DDP all ranks build the same global PK batch and each takes its own identities.
 The LR schedule (warm-up, then cosine to 0) spans the steps the PK sampler really yields in
 `epochs` epochs (never `max_steps`, which only stops early); it is recorded in the checkpoint, so
-stopping and resuming does not change it. A resume takes every run option from the checkpoint.
+stopping and resuming does not change it. A resume takes every run option from the checkpoint
+(dator.run_options resolves and checks them before any work).
 
 Outputs in out_dir: log.jsonl (one line per epoch, rank 0), last.pt (every epoch and when
 stopping), best.pt (copy of last.pt at the best full-mode mAP). With overwrite, the old ones are
-kept until the new run has written its first checkpoint, and put back if it ends before.
+kept until the new run has written its first checkpoint, and put back if it ends before
+(dator.checkpoint.OverwriteGuard).
 """
 
 from __future__ import annotations
@@ -32,35 +34,23 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from dator.backbone import BackboneWeights, backbone_from_state, describe_backbone, file_sha256
 from dator.checkpoint import (
     BEST,
-    FORMAT,
-    FORMAT_VERSION,
     LAST,
     LOG,
-    RESUME_KEYS,
-    check_same_config,
-    checkpoint_config,
+    OverwriteGuard,
+    checkpoint_state,
     copy_atomic,
     load_model_state,
     load_training_state,
-    read_checkpoint,
     save_atomic,
 )
-from dator.config import (
-    DEFAULT_CONFIG,
-    DEFAULT_EVAL_EVERY,
-    DEFAULT_SEED,
-    DatorConfig,
-    TrainOptions,
-    config_to_dict,
-    get_config,
-)
+from dator.config import DatorConfig, TrainOptions
 from dator.data import CropSet, load_split, make_train_batch, pk_epoch_batches
 from dator.data import shard_batch as shard_pk_batch
 from dator.embed import embed_crop_set
 from dator.model import MODES, Dator, build_model, format_parameter_summary, parameter_counts
+from dator.run_options import ResolvedRun, RunOptions, resolve_device, resolve_run
 from dator.step import PathThreads, as_batch, cpu_has_bf16, serial_step, to_memory_format
 from dator.vit import load_timm_weights
 from simgen.errors import UserError
@@ -168,138 +158,6 @@ def evaluate_model(model: Dator, sets: EvalSets, config: DatorConfig, device) ->
     return results
 
 
-# ---------------------------------------------------------------- run options and checks
-
-
-def resolve_device(device: str | None) -> str | None:
-    """--device checked against this torch: UserError for a bogus name or a missing GPU."""
-    if device is None:
-        return None
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, TypeError):
-        raise UserError(f"--device {device!r} is not a torch device (cpu, cuda, cuda:N)") from None
-    if dev.type == "cuda":
-        if not torch.cuda.is_available():
-            why = "a CPU-only build" if torch.version.cuda is None else "no GPU visible"
-            raise UserError(f"--device {device}: this torch has no CUDA ({why}); use --device cpu")
-        if dev.index is not None and dev.index >= torch.cuda.device_count():
-            raise UserError(f"--device {device}: only {torch.cuda.device_count()} GPU(s) "
-                            f"(cuda:0..cuda:{torch.cuda.device_count() - 1})")
-    elif dev.type != "cpu":
-        raise UserError(f"--device {device!r}: only cpu and cuda[:N] are supported")
-    return device
-
-
-def check_out_dir(out_dir: Path) -> None:
-    """--out must be a folder, or a path under a writable folder (UserError otherwise)."""
-    if out_dir.exists() and not out_dir.is_dir():
-        raise UserError(f"--out {out_dir} is a file, not a folder")
-    parent = out_dir
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise UserError(f"--out {out_dir} is under {parent}, which is a file")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise UserError(f"--out {out_dir}: {parent} is not writable")
-
-
-def prepare_out_dir(out_dir: Path, resume: bool, overwrite: bool) -> Path | None:
-    """The checkpoint to resume from, or None; raises before anything on disk is touched."""
-    check_out_dir(out_dir)
-    last = out_dir / LAST
-    existing = [p for p in (out_dir / LAST, out_dir / BEST) if p.exists()]
-    if resume:
-        if not last.is_file():
-            raise UserError(f"nothing to resume: no {LAST} in {out_dir}")
-        return last
-    if existing and not overwrite:
-        raise UserError(
-            f"{out_dir} already holds checkpoints ({', '.join(p.name for p in existing)}); "
-            "use --resume to continue or --overwrite to start again"
-        )
-    return None
-
-
-@dataclass(frozen=True)
-class RunOptions:
-    """Everything a run is made of besides the data: what a resume takes from the checkpoint."""
-
-    config: DatorConfig  # with train.epochs and the backbone's colour statistics applied
-    seed: int
-    eval_every: int
-    backbone: BackboneWeights
-    random_backbone: bool
-
-    def to_dict(self) -> dict:
-        return {"eval_every": self.eval_every, "random_backbone": self.random_backbone}
-
-
-def fresh_run(config: str | DatorConfig | None, epochs: int | None, seed: int | None,
-              eval_every: int | None, weights: Path | None, family: str | None,
-              random_backbone: bool) -> RunOptions:
-    """The options of a new run, with the paper's frozen backbone refused without weights."""
-    config = get_config(DEFAULT_CONFIG if config is None else config)
-    if epochs is not None:
-        config = config.replace(train={"epochs": epochs})
-    if random_backbone and weights is not None:
-        raise UserError("--random-backbone and --backbone-weights contradict each other")
-    backbone = describe_backbone(weights, family, config.data)
-    if not config.model.train_backbone and backbone.is_random and not random_backbone:
-        raise UserError(
-            f"config {config.name!r} freezes its backbones (model.train_backbone = false): pass "
-            "--backbone-weights PATH (a local timm-style ViT state dict), or --random-backbone "
-            "to train only LoRA and the fusion layers on a frozen random ViT"
-        )
-    config = config.replace(data=backbone.data_changes())
-    return RunOptions(config, DEFAULT_SEED if seed is None else seed,
-                      DEFAULT_EVAL_EVERY if eval_every is None else eval_every, backbone,
-                      random_backbone)
-
-
-def _differs(flag: str, given, stored, path: Path) -> UserError:
-    if isinstance(given, str):
-        given, stored = repr(given), repr(stored)
-    return UserError(f"{flag} {given} differs from the checkpoint's {stored} ({path}); a resumed "
-                     f"run takes its options from the checkpoint: leave {flag} out")
-
-
-def resumed_run(state: dict, path: Path, config: str | DatorConfig | None, epochs: int | None,
-                seed: int | None, eval_every: int | None, weights: Path | None,
-                family: str | None, random_backbone: bool) -> RunOptions:
-    """The options stored in `state`; an explicit option that differs is a UserError naming it."""
-    stored = checkpoint_config(state)
-    if config is not None:
-        check_same_config(state, get_config(config), path)
-    stored_epochs = stored.train.epochs
-    if epochs is not None and epochs != stored_epochs:
-        raise _differs("--epochs", epochs, stored_epochs, path)
-    if seed is not None and seed != state["seed"]:
-        raise _differs("--seed", seed, state["seed"], path)
-    run = state.get("run") or {}
-    if "eval_every" in run:
-        stored_eval = int(run["eval_every"])
-        if eval_every is not None and eval_every != stored_eval:
-            raise _differs("--eval-every", eval_every, stored_eval, path)
-    else:  # a checkpoint from before run options were recorded: nothing to differ from
-        stored_eval = DEFAULT_EVAL_EVERY if eval_every is None else eval_every
-    backbone = backbone_from_state(state, stored.data)
-    if family is not None and family != backbone.family:
-        raise _differs("--backbone-family", family, backbone.family, path)
-    if weights is not None:
-        if not Path(weights).is_file():
-            raise UserError(f"backbone weights file not found: {weights}")
-        if file_sha256(Path(weights)) != backbone.sha256:
-            was = "a random backbone" if backbone.is_random else f"weights {backbone.file}"
-            raise UserError(f"--backbone-weights {weights} are not what the checkpoint started "
-                            f"from ({was}, {path}): leave --backbone-weights out")
-    stored_random = bool(run.get("random_backbone", random_backbone))
-    if random_backbone and not stored_random:
-        raise UserError(f"--random-backbone: the checkpoint's run did not use it ({path}); a "
-                        "resumed run takes its options from the checkpoint: leave it out")
-    return RunOptions(stored, int(state["seed"]), stored_eval, backbone, stored_random)
-
-
 # ---------------------------------------------------------------- the LR schedule's length
 
 
@@ -322,60 +180,6 @@ def schedule_steps(counts: list[int], warmup_epochs: float) -> tuple[int, int]:
     return total, min(warmup, total)
 
 
-# ---------------------------------------------------------------- --overwrite without loss
-
-
-class OverwriteGuard:
-    """`--overwrite` that loses nothing: the old last.pt, best.pt and log.jsonl are set aside
-    under hidden names, deleted once the new run has written its first checkpoint (commit), and
-    put back if the run ends before that (an error, Ctrl-C)."""
-
-    NAMES = (LAST, BEST, LOG)
-
-    def __init__(self, out_dir: Path, active: bool) -> None:
-        self.out_dir = out_dir
-        self.active = active
-        self.aside: list[tuple[Path, Path]] = []
-
-    def _aside_name(self, path: Path) -> Path:
-        return path.with_name(f".{path.name}.overwritten-{os.getpid()}")
-
-    def __enter__(self) -> OverwriteGuard:
-        if not self.active:
-            return self
-        try:
-            for name in self.NAMES:
-                path = self.out_dir / name
-                if path.exists():
-                    aside = self._aside_name(path)
-                    os.replace(path, aside)
-                    self.aside.append((path, aside))
-        except BaseException:  # an interrupt half way: put back what was set aside
-            self._restore()
-            raise
-        return self
-
-    def _restore(self) -> None:
-        for path, aside in self.aside:
-            path.unlink(missing_ok=True)
-            os.replace(aside, path)
-        self.aside = []
-
-    def commit(self) -> None:
-        for _, aside in self.aside:
-            aside.unlink(missing_ok=True)
-        self.aside = []
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.commit()
-            return
-        if self.aside:  # no new checkpoint yet: drop the new run's files, put the old ones back
-            for name in self.NAMES:
-                (self.out_dir / name).unlink(missing_ok=True)
-            self._restore()
-
-
 # ---------------------------------------------------------------- the loop
 
 
@@ -385,29 +189,6 @@ class Progress:
     step_in_epoch: int = 0
     global_step: int = 0
     best_map: float = -1.0
-
-
-def _checkpoint_state(model, optimizer, scheduler, config, num_classes, progress, run: RunOptions,
-                      schedule: dict) -> dict:
-    return {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "config_name": config.name,
-        "config": config_to_dict(config),
-        "num_classes": num_classes,
-        "model": model.state_dict(),
-        "optimizer": optimizer.state_dict(),
-        "scheduler": scheduler.state_dict(),
-        "epoch": progress.epoch,
-        "step_in_epoch": progress.step_in_epoch,
-        "global_step": progress.global_step,
-        "best_map": progress.best_map,
-        "seed": run.seed,
-        "backbone": run.backbone.to_dict(),
-        "run": run.to_dict(),
-        "schedule": dict(schedule),
-        "rng": {"scheme": "numpy default_rng([seed, epoch, step, sample]); no mutable state"},
-    }
 
 
 def _reduce_sums(values: list[float], ctx: DistContext) -> list[float]:
@@ -423,6 +204,11 @@ def _log(message: str, ctx: DistContext, progress: bool) -> None:
         from tqdm import tqdm
 
         tqdm.write(message, file=sys.stderr)
+
+
+def _loss_fields(mean_losses: list[float]) -> dict:
+    """log.jsonl's loss entries: the total and its parts, averaged over the epoch's steps."""
+    return dict(zip(("loss", "ce", "triplet", "path_loss"), mean_losses, strict=True))
 
 
 def _epoch_summary(record: dict, metrics: dict | None) -> str:
@@ -460,54 +246,15 @@ class TrainLoop:
     def run(self, state: Progress, guard: OverwriteGuard) -> tuple[dict | None, float]:
         """Train until the last epoch or max_steps; returns (last evaluation, images/s)."""
         t, ctx = self.config.train, self.ctx
-        seed = self.run_options.seed
         batch_size = self.ids_per_batch * t.views_per_id
         last_eval, images_per_s = None, 0.0
         reached_max_steps = False
         while state.epoch < t.epochs and not reached_max_steps:
             epoch = state.epoch
             batches = pk_epoch_batches(self.train_set.pids, self.ids_per_batch, t.views_per_id,
-                                       seed, epoch)
-            sums, done_steps, started = [0.0, 0.0, 0.0, 0.0], 0, time.perf_counter()
-            steps = range(state.step_in_epoch, len(batches))
-            bar = None
-            if ctx.is_main and self.progress:
-                from tqdm import tqdm
-
-                bar = tqdm(steps, desc=f"epoch {epoch + 1}/{t.epochs}", unit="step", leave=False)
-            self.train_model.train()
-
-            def make_batch(step: int, epoch=epoch, batches=batches):
-                local = shard_pk_batch(batches[step], t.views_per_id, ctx.rank, ctx.world)
-                positions = np.arange(len(local)) + ctx.rank * len(local)
-                return make_train_batch(
-                    self.train_set, local, positions, self.labels, data=self.config.data,
-                    train=t, seed=seed, epoch=epoch, step=step,
-                )
-
-            upcoming = None
-            for step in bar if bar is not None else steps:
-                batch = make_batch(step) if upcoming is None else as_batch(upcoming)
-                if self.paths is None:
-                    losses = serial_step(self.train_model, batch, self.optimizer,
-                                         self.scheduler, self.config, ctx.device)
-                else:
-                    last = step + 1 >= len(batches) or (
-                        self.max_steps is not None and state.global_step + 1 >= self.max_steps)
-                    losses, upcoming = self.paths.step(
-                        self.model, batch, self.optimizer, self.scheduler, self.config,
-                        ctx.device, None if last else partial(make_batch, step + 1))
-                sums = [s + v for s, v in zip(sums, losses, strict=True)]
-                done_steps += 1
-                state.step_in_epoch = step + 1
-                state.global_step += 1
-                if bar is not None:
-                    bar.set_postfix(loss=f"{losses[0]:.3f}")
-                if self.max_steps is not None and state.global_step >= self.max_steps:
-                    reached_max_steps = True
-                    break
-            if bar is not None:
-                bar.close()
+                                       self.run_options.seed, epoch)
+            started = time.perf_counter()
+            sums, done_steps, reached_max_steps = self._train_epoch(state, epoch, batches)
             seconds = time.perf_counter() - started
             images_per_s = done_steps * batch_size / max(seconds, 1e-9)
             mean_losses = [s / ctx.world / max(1, done_steps) for s in _reduce_sums(sums, ctx)]
@@ -520,19 +267,11 @@ class TrainLoop:
                 (epoch_complete and (epoch + 1) % self.run_options.eval_every == 0) or last_round
             )
             if ctx.is_main:
-                record = {
-                    "epoch": epoch + 1,
-                    "steps": done_steps,
-                    "global_step": state.global_step,
-                    "complete": epoch_complete,
-                    "loss": mean_losses[0],
-                    "ce": mean_losses[1],
-                    "triplet": mean_losses[2],
-                    "path_loss": mean_losses[3],
-                    "lr": self.optimizer.param_groups[0]["lr"],
-                    "images_per_s": images_per_s,
-                    "seconds": seconds,
-                }
+                record = {"epoch": epoch + 1, "steps": done_steps,
+                          "global_step": state.global_step, "complete": epoch_complete,
+                          **_loss_fields(mean_losses),
+                          "lr": self.optimizer.param_groups[0]["lr"],
+                          "images_per_s": images_per_s, "seconds": seconds}
                 if evaluate_now:
                     last_eval = evaluate_model(self.model, self.eval_sets, self.config,
                                                ctx.device)
@@ -541,6 +280,56 @@ class TrainLoop:
                 self._write(record, last_eval if evaluate_now else None, state, guard)
             _barrier(ctx)
         return last_eval, images_per_s
+
+    def _train_epoch(self, state: Progress, epoch: int, batches: list
+                     ) -> tuple[list[float], int, bool]:
+        """The steps of one epoch from state.step_in_epoch on (state advances with each);
+        returns (the losses' sums, steps done, whether max_steps was reached)."""
+        steps = range(state.step_in_epoch, len(batches))
+        bar = None
+        if self.ctx.is_main and self.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(steps, desc=f"epoch {epoch + 1}/{self.config.train.epochs}", unit="step",
+                       leave=False)
+        self.train_model.train()
+        sums, done_steps, reached_max_steps = [0.0, 0.0, 0.0, 0.0], 0, False
+        upcoming = None  # the next batch, built by the path threads during this step
+        for step in bar if bar is not None else steps:
+            batch = self._make_batch(batches, epoch, step) if upcoming is None else as_batch(upcoming)
+            losses, upcoming = self._step(batch, batches, epoch, step, state)
+            sums = [s + v for s, v in zip(sums, losses, strict=True)]
+            done_steps += 1
+            state.step_in_epoch = step + 1
+            state.global_step += 1
+            if bar is not None:
+                bar.set_postfix(loss=f"{losses[0]:.3f}")
+            if self.max_steps is not None and state.global_step >= self.max_steps:
+                reached_max_steps = True
+                break
+        if bar is not None:
+            bar.close()
+        return sums, done_steps, reached_max_steps
+
+    def _make_batch(self, batches: list, epoch: int, step: int):
+        """This rank's share of PK batch `step` of `epoch`, augmented (dator.data)."""
+        t, ctx = self.config.train, self.ctx
+        local = shard_pk_batch(batches[step], t.views_per_id, ctx.rank, ctx.world)
+        positions = np.arange(len(local)) + ctx.rank * len(local)
+        return make_train_batch(self.train_set, local, positions, self.labels,
+                                data=self.config.data, train=t, seed=self.run_options.seed,
+                                epoch=epoch, step=step)
+
+    def _step(self, batch, batches: list, epoch: int, step: int, state: Progress):
+        """One optimiser step: (losses, the next batch when the path threads built it)."""
+        if self.paths is None:
+            return serial_step(self.train_model, batch, self.optimizer, self.scheduler,
+                               self.config, self.ctx.device), None
+        last = step + 1 >= len(batches) or (
+            self.max_steps is not None and state.global_step + 1 >= self.max_steps)
+        upcoming = None if last else partial(self._make_batch, batches, epoch, step + 1)
+        return self.paths.step(self.model, batch, self.optimizer, self.scheduler, self.config,
+                               self.ctx.device, upcoming)
 
     def _write(self, record: dict, metrics: dict | None, state: Progress,
                guard: OverwriteGuard) -> None:
@@ -551,14 +340,160 @@ class TrainLoop:
         with open(out_dir / LOG, "a") as log:
             log.write(json.dumps(record) + "\n")
         save_atomic(
-            _checkpoint_state(self.model, self.optimizer, self.scheduler, self.config,
-                              self.num_classes, state, self.run_options, self.schedule),
+            checkpoint_state(self.model, self.optimizer, self.scheduler, self.config,
+                             self.num_classes, state, self.run_options, self.schedule),
             out_dir / LAST,
         )
         if improved:
             copy_atomic(out_dir / LAST, out_dir / BEST)
         guard.commit()  # the new run has a checkpoint: the overwritten one may go
         _log(_epoch_summary(record, metrics), self.ctx, self.progress)
+
+
+# ---------------------------------------------------------------- the steps of train()
+
+
+def _summary(out_dir: Path, ctx: DistContext, config: DatorConfig, progress: Progress,
+             last_eval: dict | None, images_per_s: float, parameters: dict, schedule: dict
+             ) -> dict:
+    """What train() returns about the run it made."""
+    return {
+        "out_dir": str(out_dir),
+        "is_main": ctx.is_main,
+        "config": config.name,
+        "epochs_done": progress.epoch,
+        "global_step": progress.global_step,
+        "best_mAP": progress.best_map,
+        "last_eval": last_eval,
+        "images_per_s": images_per_s,
+        "parameters": parameters,
+        "total_steps": schedule["total_steps"],
+    }
+
+
+def _configure_torch(ctx: DistContext, config: DatorConfig, threads: int | None,
+                     path_threads: int | None) -> int:
+    """The path thread count (default 2 for a single CPU process on >= 2 cores, else 1), once
+    checked against the device; sets torch's intra-op threads and, on CPU, flushes subnormals."""
+    single_cpu_process = ctx.device.type == "cpu" and not ctx.distributed
+    if path_threads is None:
+        path_threads = 2 if single_cpu_process and (os.cpu_count() or 1) >= 2 else 1
+    if path_threads == 2 and not single_cpu_process:
+        raise UserError("--path-threads 2 needs a single CPU process (one device queue, no DDP)")
+    if config.train.bf16 and ctx.device.type == "cpu" and not cpu_has_bf16():
+        raise UserError(f"config {config.name!r} sets train.bf16, but this CPU has no bf16 "
+                        "instructions (avx512_bf16 / AMX): autocast would emulate them, slower "
+                        "than fp32; set train.bf16 = false")
+    if threads is None and path_threads == 2:
+        threads = 1  # two threads in all on two cores, no OpenMP team waiting on itself
+    if threads is not None:
+        torch.set_num_threads(threads)
+    if ctx.device.type == "cpu":
+        # Near-zero weights and Adam moments produce subnormal floats, which the CPU computes
+        # 20-50x slower (steps went from 0.15 s to 6 s on our machines). Flushing them is harmless.
+        torch.set_flush_denormal(True)
+    return path_threads
+
+
+def _load_sets(reid_root: Path, config: DatorConfig, eval_every: int, progress: bool
+               ) -> tuple[CropSet, EvalSets | None]:
+    """The training split, and the evaluation splits when the run evaluates."""
+    train_set = load_split(reid_root, "bounding_box_train", config.data, progress=progress)
+    if eval_every <= 0:
+        return train_set, None
+    return train_set, EvalSets(
+        load_split(reid_root, "query", config.data, progress=progress),
+        load_split(reid_root, "bounding_box_test", config.data, progress=progress),
+    )
+
+
+def _class_labels(pids: np.ndarray) -> tuple[np.ndarray, int]:
+    """Each crop's class index (its identity's rank among the sorted ids) and the class count."""
+    class_of_pid = {int(pid): i for i, pid in enumerate(np.unique(pids))}
+    return np.array([class_of_pid[int(p)] for p in pids], dtype=np.int64), len(class_of_pid)
+
+
+def _ids_per_batch(run: ResolvedRun, num_classes: int, ctx: DistContext, progress: bool) -> int:
+    """P of the PK batches: the config's, at most the identities, a multiple of the world size;
+    UserError when too few identities (or not the checkpoint's count) are there."""
+    wanted = run.options.config.train.ids_per_batch
+    ids_per_batch = min(wanted, num_classes) // ctx.world * ctx.world
+    if ids_per_batch < 2 * ctx.world:  # batch-hard mining needs a negative on every rank
+        raise UserError(
+            f"ReID set has {num_classes} training identities: too few for PK batches over "
+            f"{ctx.world} process(es) (need >= {2 * ctx.world})"
+        )
+    if ids_per_batch != wanted:
+        _log(f"only {num_classes} training identities: P = {ids_per_batch}", ctx, progress)
+    if run.state is not None and run.state["num_classes"] != num_classes:
+        raise UserError(
+            f"checkpoint {run.resume_from} was trained with {run.state['num_classes']} "
+            f"identities, this ReID set has {num_classes}"
+        )
+    return ids_per_batch
+
+
+def _build_model(config: DatorConfig, num_classes: int, seed: int, weights: Path | None,
+                 ctx: DistContext, progress: bool) -> Dator:
+    """The seeded model on the run's device; weights: a timm-style state dict for both
+    backbones (None: as built)."""
+    model = build_model(config, num_classes, seed=seed)
+    if weights is not None:
+        for backbone in (model.rgb_backbone, model.depth_backbone):
+            missing = load_timm_weights(backbone, Path(weights))
+            if missing:
+                _log(f"backbone weights lack {len(missing)} keys: {missing[:4]}", ctx, progress)
+    to_memory_format(model.to(ctx.device), config)
+    return model
+
+
+def _schedule(state: dict | None, pids: np.ndarray, ids_per_batch: int, t, seed: int) -> dict:
+    """total_steps and warmup_steps of the LR schedule: a resumed run's from its checkpoint,
+    a new run's from the steps the sampler yields in its epochs."""
+    if state is not None and "schedule" in state:
+        total_steps = int(state["schedule"]["total_steps"])
+        warmup_steps = int(state["schedule"]["warmup_steps"])
+    elif state is not None:  # a checkpoint from before the schedule was recorded
+        nominal = nominal_steps_per_epoch(pids, ids_per_batch, t.views_per_id)
+        # round() as those runs computed it when they started
+        total_steps, warmup_steps = t.epochs * nominal, round(t.warmup_epochs * nominal)
+    else:
+        counts = epoch_step_counts(pids, ids_per_batch, t.views_per_id, seed, t.epochs)
+        total_steps, warmup_steps = schedule_steps(counts, t.warmup_epochs)
+    return {"total_steps": total_steps, "warmup_steps": warmup_steps}
+
+
+def _lr_scheduler(optimizer: torch.optim.Optimizer, schedule: dict, warmup_factor: float
+                  ) -> torch.optim.lr_scheduler.LambdaLR:
+    # A lambda, not a callable object: LambdaLR's state dict stores an object's __dict__ and
+    # nothing for a function, and the checkpoint's stays what it was.
+    total_steps, warmup_steps = schedule["total_steps"], schedule["warmup_steps"]
+    return torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda s: lr_factor(s, total_steps, warmup_steps, warmup_factor)
+    )
+
+
+def _start_progress(model: Dator, optimizer, scheduler, run: ResolvedRun, out_dir: Path,
+                    ctx: DistContext) -> Progress:
+    """A resumed run's model, optimizer, scheduler and progress from its checkpoint; a new
+    run's output folder (rank 0) and progress from zero."""
+    if run.state is None:
+        if ctx.is_main:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        return Progress()
+    load_model_state(model, run.state["model"], run.resume_from)
+    load_training_state(optimizer, scheduler, run.state, run.resume_from)
+    return Progress(run.state["epoch"], run.state["step_in_epoch"], run.state["global_step"],
+                    run.state["best_map"])
+
+
+def _ddp_wrapped(model: Dator, ctx: DistContext) -> torch.nn.Module:
+    """The module the steps run: the model, or its DDP wrapper under torchrun."""
+    if not ctx.distributed:
+        return model
+    return torch.nn.parallel.DistributedDataParallel(
+        model, device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None
+    )
 
 
 def train(
@@ -606,120 +541,36 @@ def train(
         backbone_family=backbone_family, resume=resume, overwrite=overwrite,
         quiet=not progress), flags=True)  # every number in its range, before any work
     device = resolve_device(device)
-    resume_from = prepare_out_dir(out_dir, resume, overwrite)
-    state = None
-    if resume_from is not None:
-        state = read_checkpoint(resume_from, RESUME_KEYS)
-        run = resumed_run(state, resume_from, config, epochs, seed, eval_every,
-                          backbone_weights, backbone_family, random_backbone)
-    else:
-        run = fresh_run(config, epochs, seed, eval_every, backbone_weights, backbone_family,
-                        random_backbone)
-    config, seed, eval_every = run.config, run.seed, run.eval_every
+    resolved = resolve_run(out_dir, resume=resume, overwrite=overwrite, config=config,
+                           epochs=epochs, seed=seed, eval_every=eval_every,
+                           weights=backbone_weights, family=backbone_family,
+                           random_backbone=random_backbone)
+    run = resolved.options
+    config, t = run.config, run.config.train
     ctx = setup_distributed(device)
-    if path_threads is None:
-        path_threads = 2 if (ctx.device.type == "cpu" and not ctx.distributed
-                             and (os.cpu_count() or 1) >= 2) else 1
-    if path_threads == 2 and (ctx.device.type != "cpu" or ctx.distributed):
-        raise UserError("--path-threads 2 needs a single CPU process (one device queue, no DDP)")
-    if config.train.bf16 and ctx.device.type == "cpu" and not cpu_has_bf16():
-        raise UserError(f"config {config.name!r} sets train.bf16, but this CPU has no bf16 "
-                        "instructions (avx512_bf16 / AMX): autocast would emulate them, slower "
-                        "than fp32; set train.bf16 = false")
-    if threads is None and path_threads == 2:
-        threads = 1  # two threads in all on two cores, no OpenMP team waiting on itself
-    if threads is not None:
-        torch.set_num_threads(threads)
-    if ctx.device.type == "cpu":
-        # Near-zero weights and Adam moments produce subnormal floats, which the CPU computes
-        # 20-50x slower (steps went from 0.15 s to 6 s on our machines). Flushing them is harmless.
-        torch.set_flush_denormal(True)
-
-    train_set = load_split(reid_root, "bounding_box_train", config.data, progress=progress)
-    eval_sets = None
-    if eval_every > 0:
-        eval_sets = EvalSets(
-            load_split(reid_root, "query", config.data, progress=progress),
-            load_split(reid_root, "bounding_box_test", config.data, progress=progress),
-        )
-    class_of_pid = {int(pid): i for i, pid in enumerate(np.unique(train_set.pids))}
-    labels = np.array([class_of_pid[int(p)] for p in train_set.pids], dtype=np.int64)
-    num_classes = len(class_of_pid)
-    t = config.train
-    ids_per_batch = min(t.ids_per_batch, num_classes) // ctx.world * ctx.world
-    if ids_per_batch < 2 * ctx.world:  # batch-hard mining needs a negative on every rank
-        raise UserError(
-            f"ReID set has {num_classes} training identities: too few for PK batches over "
-            f"{ctx.world} process(es) (need >= {2 * ctx.world})"
-        )
-    if ids_per_batch != t.ids_per_batch:
-        _log(f"only {num_classes} training identities: P = {ids_per_batch}", ctx, progress)
-    if state is not None and state["num_classes"] != num_classes:
-        raise UserError(
-            f"checkpoint {resume_from} was trained with {state['num_classes']} identities, "
-            f"this ReID set has {num_classes}"
-        )
-
-    model = build_model(config, num_classes, seed=seed)
-    if backbone_weights is not None and state is None:
-        for backbone in (model.rgb_backbone, model.depth_backbone):
-            missing = load_timm_weights(backbone, Path(backbone_weights))
-            if missing:
-                _log(f"backbone weights lack {len(missing)} keys: {missing[:4]}", ctx, progress)
-    to_memory_format(model.to(ctx.device), config)
+    path_threads = _configure_torch(ctx, config, threads, path_threads)
+    train_set, eval_sets = _load_sets(reid_root, config, run.eval_every, progress)
+    labels, num_classes = _class_labels(train_set.pids)
+    ids_per_batch = _ids_per_batch(resolved, num_classes, ctx, progress)
+    model = _build_model(config, num_classes, run.seed,
+                         backbone_weights if resolved.state is None else None, ctx, progress)
     optimizer = make_optimizer(model, config)
-    if state is not None and "schedule" in state:
-        total_steps = int(state["schedule"]["total_steps"])
-        warmup_steps = int(state["schedule"]["warmup_steps"])
-    elif state is not None:  # a checkpoint from before the schedule was recorded
-        nominal = nominal_steps_per_epoch(train_set.pids, ids_per_batch, t.views_per_id)
-        # round() as those runs computed it when they started
-        total_steps, warmup_steps = t.epochs * nominal, round(t.warmup_epochs * nominal)
-    else:
-        counts = epoch_step_counts(train_set.pids, ids_per_batch, t.views_per_id, seed, t.epochs)
-        total_steps, warmup_steps = schedule_steps(counts, t.warmup_epochs)
-    schedule = {"total_steps": total_steps, "warmup_steps": warmup_steps}
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: lr_factor(s, total_steps, warmup_steps, t.warmup_factor)
-    )
-    progress_state = Progress()
-    if state is not None:
-        load_model_state(model, state["model"], resume_from)
-        load_training_state(optimizer, scheduler, state, resume_from)
-        progress_state = Progress(
-            state["epoch"], state["step_in_epoch"], state["global_step"], state["best_map"]
-        )
-    elif ctx.is_main:
-        out_dir.mkdir(parents=True, exist_ok=True)
+    schedule = _schedule(resolved.state, train_set.pids, ids_per_batch, t, run.seed)
+    scheduler = _lr_scheduler(optimizer, schedule, t.warmup_factor)
+    progress_state = _start_progress(model, optimizer, scheduler, resolved, out_dir, ctx)
     _barrier(ctx)
 
     counts = parameter_counts(model)
     _log(f"DATOR config {config.name!r}, {num_classes} identities, {len(train_set)} crops, "
-         f"{total_steps} steps in {t.epochs} epochs, world {ctx.world}\n"
+         f"{schedule['total_steps']} steps in {t.epochs} epochs, world {ctx.world}\n"
          f"{format_parameter_summary(model)}", ctx, progress)
-
-    train_model = model
-    if ctx.distributed:
-        train_model = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None
-        )
-    loop = TrainLoop(train_model, model, optimizer, scheduler, config, train_set, labels,
-                     eval_sets, ids_per_batch, ctx, out_dir, num_classes, run, schedule,
+    loop = TrainLoop(_ddp_wrapped(model, ctx), model, optimizer, scheduler, config, train_set,
+                     labels, eval_sets, ids_per_batch, ctx, out_dir, num_classes, run, schedule,
                      max_steps, progress)
     paths = PathThreads() if path_threads == 2 else nullcontext()
-    with OverwriteGuard(out_dir, active=state is None and ctx.is_main) as guard, paths:
+    with OverwriteGuard(out_dir, active=resolved.state is None and ctx.is_main) as guard, paths:
         loop.paths = paths if isinstance(paths, PathThreads) else None
         last_eval, images_per_s = loop.run(progress_state, guard)
 
-    return {
-        "out_dir": str(out_dir),
-        "is_main": ctx.is_main,
-        "config": config.name,
-        "epochs_done": progress_state.epoch,
-        "global_step": progress_state.global_step,
-        "best_mAP": progress_state.best_map,
-        "last_eval": last_eval,
-        "images_per_s": images_per_s,
-        "parameters": counts,
-        "total_steps": total_steps,
-    }
+    return _summary(out_dir, ctx, config, progress_state, last_eval, images_per_s, counts,
+                    schedule)

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from eval.defaults import SEED
 from eval.perception import ObjectObservation
 from simgen.errors import UserError
 
@@ -64,6 +65,11 @@ def register_embedder(name: str, *, label: str, summary: str, argument: str | No
         return cls
 
     return decorate
+
+
+def unregister_embedder(name: str) -> None:
+    """Remove `name` from the registry (a plugin's or a test's embedder); KeyError if absent."""
+    del _REGISTRY[name]
 
 
 def list_embedders() -> tuple[str, ...]:
@@ -124,7 +130,7 @@ class OracleEmbedder(Embedder):
     the same vector (distance 0), two ids give nearly orthogonal vectors (distance ~ sqrt 2,
     +- 0.05 at dim 1024)."""
 
-    seed: int = 0
+    seed: int = SEED
     dim: int = 1024
     name: str = "oracle"
 
@@ -143,7 +149,7 @@ class RandomEmbedder(Embedder):
     """A random unit vector per observation, keyed by (seed, sequence, frame, id) so the result
     does not depend on call order."""
 
-    seed: int = 0
+    seed: int = SEED
     dim: int = 128
     name: str = "random"
 
@@ -253,7 +259,7 @@ class RandomViTEmbedder(Embedder):
 
     name = "random-vit"
 
-    def __init__(self, seed: int = 0, img_size: tuple[int, int] = (256, 128), batch: int = 32):
+    def __init__(self, seed: int = SEED, img_size: tuple[int, int] = (256, 128), batch: int = 32):
         self.model = _random_vit(seed, tuple(img_size))
         self.img_size = img_size
         self.batch = batch
@@ -331,7 +337,7 @@ def split_spec(spec: str) -> tuple[str, str | None]:
     return name, (argument if sep else None)
 
 
-def make_embedder(spec: str, seed: int = 0) -> Embedder:
+def make_embedder(spec: str, seed: int = SEED) -> Embedder:
     """Embedder from its command-line spec; a miss is a UserError listing the known ones."""
     name, argument = split_spec(spec)
     info = embedder_info(name)

@@ -21,13 +21,15 @@ features are computed with the map (its map_time_s), once.
 from __future__ import annotations
 
 import argparse
-import json
 import math
+import time
 import zlib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
+from eval.defaults import MIN_PIXELS, SEED, SUCCESS_RE_RAD, SUCCESS_TE_M
 from simgen.errors import UserError
+from simgen.io.atomic import write_json_atomic, write_text_atomic
 from simgen.options import OptionError, allowed_range, check_options, load_options, option
 
 PROTOCOLS = ("same", "cross")
@@ -56,7 +58,7 @@ class LocalizeOptions:
     max_queries: int = option(0, range=(0, MAX_COUNT), flag="--max-queries",
                               help="per protocol, evenly spread; 0 = all")
     noise: str = option("none", flag="--noise", help="eval.perception.PerceptionNoise.parse")
-    min_pixels: int = option(200, range=(0, 100_000_000), flag="--min-pixels")
+    min_pixels: int = option(MIN_PIXELS, range=(0, 100_000_000), flag="--min-pixels")
     k_best: int | None = option(None, range=(1, 1000), flag="--k-best",
                                 help="None: the localizer's default")
     top_m: int | None = option(None, range=(1, 1000), flag="--top-m")
@@ -64,11 +66,11 @@ class LocalizeOptions:
     # are the same on any count (eval.registration.feature_loops): only the speed changes
     feature_threads: int | None = option(None, range=(1, 64), flag="--feature-threads",
                                          help="None: the localizer's default", speed_only=True)
-    te_threshold: float = option(0.6, range=(1e-6, 1000.0), flag="--te-threshold",
+    te_threshold: float = option(SUCCESS_TE_M, range=(1e-6, 1000.0), flag="--te-threshold",
                                  help="success: TE below this, metres")
-    re_threshold: float = option(0.3, range=(1e-6, math.pi), flag="--re-threshold",
+    re_threshold: float = option(SUCCESS_RE_RAD, range=(1e-6, math.pi), flag="--re-threshold",
                                  help="success: RE below this, radians")
-    seed: int = option(0, range=SEED_RANGE, flag="--seed")
+    seed: int = option(SEED, range=SEED_RANGE, flag="--seed")
 
     def check(self) -> None:
         from eval.embedders import embedder_info, split_spec
@@ -259,32 +261,12 @@ def frame_objects(seq, frame: int, *, world: bool, seed: int, min_pixels: int,
                                   noise=NO_NOISE if noise is None else noise, rng=rng)
 
 
-def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
-                     overwrite: bool = False, progress: bool = True, echo: bool = True,
-                     memory_overrides: dict | None = None) -> dict:
-    """Localize in one built scene with the given options; writes out/results.json, table.md and
-    cdf.png and returns the results document. Bad input raises UserError before any work.
-    memory_overrides: MemoryConfig fields to change (ablations, e.g. {"iou_eps": 0.75})."""
-    import time
-
-    from eval.embedders import make_embedder
-    from eval.localizer import LocalizerConfig, localize, prepare_memory
-    from eval.memory import MemoryConfig, build_memory
-    from eval.perception import PerceptionNoise
-    from eval.pose_metrics import plot_error_cdf
+def localizer_config(options: LocalizeOptions, memory_overrides: dict | None = None):
+    """The eval.localizer.LocalizerConfig of a run: the localizer's defaults, with the options'
+    k_best, top_m, feature_threads, min_pixels and map frames, and memory_overrides (checked)."""
+    from eval.localizer import LocalizerConfig
+    from eval.memory import MemoryConfig
     from eval.registration import RegistrationConfig
-    from simgen.io.dataset import open_scene
-    from simgen.threads import one_library_thread
-
-    out = Path(out)
-    check_out(out, overwrite)
-    options = check_options(options)
-    thresholds = options.thresholds()
-    noise = PerceptionNoise.parse(options.noise)
-    ds = open_scene(dataset)
-    embedders = [make_embedder(spec, seed=options.seed) for spec in options.embedders]
-    plan = _plan(ds, options)
-    seqs = {name: _check_sequence(ds, name) for _, m, q in plan for name in (m, q)}
 
     kwargs = {k: v for k, v in (("k_best", options.k_best), ("top_m", options.top_m))
               if v is not None}
@@ -294,18 +276,31 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
                           memory=MemoryConfig(every=options.map_every, offset=options.map_offset,
                                               min_pixels=options.min_pixels,
                                               **(memory_overrides or {})), **kwargs)
+    check_options(cfg, where="localizer")
+    return cfg
 
-    obs_cache: dict[tuple, tuple[list, float]] = {}
 
-    def observations(seq_name: str, frame: int, world: bool):
+class _Observations:
+    """Each frame's perceived objects (frame_objects) and the seconds perception took, computed
+    once and shared by every embedder."""
+
+    def __init__(self, seqs: dict, options: LocalizeOptions, noise) -> None:
+        self.seqs, self.options, self.noise = seqs, options, noise
+        self.cache: dict[tuple, tuple[list, float]] = {}
+
+    def __call__(self, seq_name: str, frame: int, world: bool) -> tuple[list, float]:
         key = (seq_name, frame, world)
-        if key not in obs_cache:
+        if key not in self.cache:
             t0 = time.perf_counter()
-            obs = frame_objects(seqs[seq_name], frame, world=world, seed=options.seed,
-                                min_pixels=options.min_pixels, noise=noise)
-            obs_cache[key] = (obs, time.perf_counter() - t0)
-        return obs_cache[key]
+            obs = frame_objects(self.seqs[seq_name], frame, world=world, seed=self.options.seed,
+                                min_pixels=self.options.min_pixels, noise=self.noise)
+            self.cache[key] = (obs, time.perf_counter() - t0)
+        return self.cache[key]
 
+
+def _jobs(ds, seqs: dict, plan: list[tuple[str, str, str]], options: LocalizeOptions) -> list:
+    """(protocol, map sequence, query sequence, map frames, query frames) per protocol, after
+    checking there are queries and that every pose used is finite."""
     jobs = []
     for proto, map_seq, query_seq in plan:
         q_frames = _frames(len(seqs[query_seq]), options.query_every, options.query_offset,
@@ -317,67 +312,118 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
         _check_poses(ds.folder / map_seq, seqs[map_seq], m_frames)
         _check_poses(ds.folder / query_seq, seqs[query_seq], q_frames)
         jobs.append((proto, map_seq, query_seq, m_frames, q_frames))
+    return jobs
 
+
+def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
+                     overwrite: bool = False, progress: bool = True, echo: bool = True,
+                     memory_overrides: dict | None = None) -> dict:
+    """Localize in one built scene with the given options; writes out/results.json, table.md and
+    cdf.png and returns the results document. Bad input raises UserError before any work.
+    memory_overrides: MemoryConfig fields to change (ablations, e.g. {"iou_eps": 0.75})."""
     from tqdm import tqdm
 
+    from eval.embedders import make_embedder
+    from eval.perception import PerceptionNoise
+    from simgen.io.dataset import open_scene
+    from simgen.threads import one_library_thread
+
+    out = Path(out)
+    check_out(out, overwrite)
+    options = check_options(options)
+    noise = PerceptionNoise.parse(options.noise)
+    ds = open_scene(dataset)
+    embedders = [make_embedder(spec, seed=options.seed) for spec in options.embedders]
+    plan = _plan(ds, options)
+    seqs = {name: _check_sequence(ds, name) for _, m, q in plan for name in (m, q)}
+    cfg = localizer_config(options, memory_overrides)
+    jobs = _jobs(ds, seqs, plan, options)
+    run = _Run(options, cfg, seqs, _Observations(seqs, options, noise))
     total = len(embedders) * sum(len(j[4]) for j in jobs)
-    bar = tqdm(total=total, desc="localize", unit="query", disable=not progress)
+    run.bar = tqdm(total=total, desc="localize", unit="query", disable=not progress)
     records, summaries, series = [], [], {}
     # A query's matrix products and OpenCV calls are small: on two threads each library's
     # second thread spin-waits after every call, keeping the other core busy. Same poses to
     # the bit and about a third less CPU a query (docs/localization.md).
     with one_library_thread():
         for spec, emb in zip(options.embedders, embedders, strict=True):
-            for proto, map_seq, query_seq, m_frames, q_frames in jobs:
-                mseq = seqs[map_seq]
-                map_obs = {f: observations(map_seq, f, True)[0] for f in m_frames}
-                t0 = time.perf_counter()
-                memory = build_memory(mseq, emb, cfg.memory, observations=map_obs)
-                prepare_memory(memory, cfg.registration)  # features once per memory object
-                map_time = time.perf_counter() - t0
-                # Ground-truth ids the map holds (diagnostics only: the localizer never sees them).
-                mapped_ids = {i for o in memory.objects for i in o.instance_ids}
-                rows = []
-                for f in q_frames:
-                    obs, t_perc = observations(query_seq, f, False)
-                    c1 = time.process_time()
-                    t1 = time.perf_counter()
-                    q_emb = emb.embed(obs)
-                    t2 = time.perf_counter()
-                    res = localize(obs, q_emb, memory, cfg, seed=options.seed)
-                    cpu = time.process_time() - c1
-                    rows.append({"embedder": spec, "protocol": proto, "map_seq": map_seq,
-                                 "query_seq": query_seq, "frame": f,
-                                 **_query_record(res, obs, memory, cfg, seqs[query_seq].poses[f],
-                                                 thresholds, mapped_ids,
-                                                 (t_perc, t2 - t1, cpu))})
-                    bar.update(1)
-                summary = _summary(rows, thresholds, cfg.min_objects)
-                summary.update({"embedder": spec, "protocol": proto, "map_seq": map_seq,
-                                "query_seq": query_seq, "memory_objects": len(memory),
-                                "memory_observations": memory.num_observations,
-                                "map_time_s": map_time})
+            for job in jobs:
+                rows, summary = run.job(spec, emb, *job)
                 summaries.append(summary)
-                series[f"{spec} / {proto}"] = rows
+                series[f"{spec} / {job[0]}"] = rows
                 records.extend(rows)
-    bar.close()
-
-    out.mkdir(parents=True, exist_ok=True)
+    run.bar.close()
     config = {"dataset": str(dataset), "embedders": list(options.embedders),
               "protocols": [list(p) for p in plan], "map_every": options.map_every,
               "map_offset": options.map_offset, "query_every": options.query_every,
               "query_offset": options.query_offset, "max_queries": options.max_queries,
-              "noise": asdict(noise), "seed": options.seed, "thresholds": asdict(thresholds),
-              "localizer": asdict(cfg)}
+              "noise": asdict(noise), "seed": options.seed,
+              "thresholds": asdict(run.thresholds), "localizer": asdict(cfg)}
     doc = {"config": config, "summaries": summaries, "queries": records}
-    _write_text(out / "results.json", json.dumps(doc, indent=1) + "\n")
-    table = markdown_table(summaries)
-    _write_text(out / "table.md", table)
+    _write_outputs(out, doc, series, run.thresholds, echo)
+    return doc
+
+
+class _Run:
+    """The map and the queries of one embedder and protocol after another."""
+
+    def __init__(self, options: LocalizeOptions, cfg, seqs: dict, observations: _Observations
+                 ) -> None:
+        self.options, self.cfg, self.seqs, self.observations = options, cfg, seqs, observations
+        self.thresholds = options.thresholds()
+        self.bar = None
+
+    def job(self, spec: str, emb, proto: str, map_seq: str, query_seq: str, m_frames: list[int],
+            q_frames: list[int]) -> tuple[list[dict], dict]:
+        """(the query records, the summary) of embedder `spec` under one protocol."""
+        from eval.localizer import prepare_memory
+        from eval.memory import build_memory
+
+        map_obs = {f: self.observations(map_seq, f, True)[0] for f in m_frames}
+        t0 = time.perf_counter()
+        memory = build_memory(self.seqs[map_seq], emb, self.cfg.memory, observations=map_obs)
+        prepare_memory(memory, self.cfg.registration)  # features once per memory object
+        map_time = time.perf_counter() - t0
+        # Ground-truth ids the map holds (diagnostics only: the localizer never sees them).
+        mapped_ids = {i for o in memory.objects for i in o.instance_ids}
+        frame_keys = {"embedder": spec, "protocol": proto, "map_seq": map_seq,
+                      "query_seq": query_seq}
+        rows = [{**frame_keys, "frame": f,
+                 **self.query(emb, memory, query_seq, f, mapped_ids)} for f in q_frames]
+        summary = _summary(rows, self.thresholds, self.cfg.min_objects)
+        summary.update({**frame_keys, "memory_objects": len(memory),
+                        "memory_observations": memory.num_observations, "map_time_s": map_time})
+        return rows, summary
+
+    def query(self, emb, memory, query_seq: str, frame: int, mapped_ids: set) -> dict:
+        """One query's record after its frame's keys (_query_record)."""
+        from eval.localizer import localize
+
+        obs, t_perc = self.observations(query_seq, frame, False)
+        c1 = time.process_time()
+        t1 = time.perf_counter()
+        q_emb = emb.embed(obs)
+        t2 = time.perf_counter()
+        res = localize(obs, q_emb, memory, self.cfg, seed=self.options.seed)
+        cpu = time.process_time() - c1
+        if self.bar is not None:
+            self.bar.update(1)
+        return _query_record(res, obs, memory, self.cfg, self.seqs[query_seq].poses[frame],
+                             self.thresholds, mapped_ids, (t_perc, t2 - t1, cpu))
+
+
+def _write_outputs(out: Path, doc: dict, series: dict, thresholds, echo: bool) -> None:
+    """results.json, table.md and cdf.png in out (each written atomically)."""
+    from eval.pose_metrics import plot_error_cdf
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "results.json", doc, indent=1)
+    table = markdown_table(doc["summaries"])
+    write_text_atomic(out / "table.md", table)
     plot_error_cdf(series, out / "cdf.png", thresholds)
     if echo:
         print(table, end="")
         print(f"wrote {out / 'results.json'}, {out / 'table.md'}, {out / 'cdf.png'}")
-    return doc
 
 
 def _query_record(res, obs: list, memory, cfg, true_pose, thresholds, mapped_ids: set,
@@ -436,12 +482,6 @@ def _summary(rows: list[dict], thresholds, min_objects: int) -> dict:
     return summary
 
 
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
 def _fmt(v, digits: int = 3) -> str:
     return "-" if v is None else f"{v:.{digits}f}"
 
@@ -461,7 +501,7 @@ def markdown_table(summaries: list[dict]) -> str:
             f"| {_fmt(s['te_mean'], 2)} / {_fmt(s['re_mean'])} "
             f"| {_fmt(s['te_median'], 2)} / {_fmt(s['re_median'])} "
             f"| {_fmt(s['time_median_s'], 2)} | {_fmt(s['time_p95_s'], 2)} |")
-    th = summaries[0]["thresholds"] if summaries else {"te_m": 0.6, "re_rad": 0.3}
+    th = summaries[0]["thresholds"] if summaries else {"te_m": SUCCESS_TE_M, "re_rad": SUCCESS_RE_RAD}
     lines.append("")
     lines.append(f"Success: TE < {th['te_m']} m and RE < {th['re_rad']} rad (full geodesic "
                  f"angle). Success counts every query (one without a pose fails); the next columns "

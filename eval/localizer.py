@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from eval.defaults import MIN_PIXELS, SEED
 from eval.memory import Memory, MemoryConfig
 from eval.perception import ObjectObservation
 from eval.registration import (
@@ -56,48 +57,54 @@ from eval.registration import (
     prepare_object,
     refine,
 )
-from simgen.errors import UserError
+from simgen.options import OptionError, check_options, option
+
+COUNT = (1, math.inf)
+NON_NEGATIVE = (0.0, math.inf)
 
 
 @dataclass(frozen=True)
 class LocalizerConfig:
-    min_objects: int = 3  # paper: subsets of at least 3 detections
-    max_detections: int = 8  # the largest detections (by pixel count) considered
-    max_subset_size: int = 5
-    top_m: int = 3  # memory candidates kept per detection
-    max_candidates: int = 50_000  # cap on enumerated assignments
-    k_best: int = 5  # assignments registered (paper: the k lowest scores)
-    refine_top: int = 2  # of those, the ones with the best RANSAC overlap get ICP (was 3: the
-    #                      same successes and right pairs on the default scene, fewer ICPs)
-    # stop refining once a pose reaches this; None = all. 0.5: on the default scene the same
+    """The localizer's settings (see the module docstring). Validated by simgen.options:
+    localize checks the config it is given (check_options)."""
+
+    min_objects: int = option(3, range=(3, math.inf), help="paper: subsets of at least 3 "
+                                                           "detections (a rigid pose needs 3)")
+    max_detections: int = option(8, range=COUNT, help="the largest detections (by pixel count) "
+                                                      "considered, >= min_objects")
+    max_subset_size: int = option(5, range=COUNT, help=">= min_objects")
+    top_m: int = option(3, range=COUNT, help="memory candidates kept per detection")
+    max_candidates: int = option(50_000, range=COUNT, help="cap on enumerated assignments")
+    k_best: int = option(5, range=COUNT, help="assignments registered (paper: the k lowest "
+                                              "scores)")
+    # Of those, the ones with the best RANSAC overlap get ICP (was 3: the same successes and
+    # right pairs on the default scene, fewer ICPs).
+    refine_top: int = option(2, range=COUNT)
+    # Stop refining once a pose reaches this; None = all. 0.5: on the default scene the same
     # successes and right pairs as 0.8 with half the registrations (bench/results/localize_speed*)
-    accept_fitness: float | None = 0.5
-    min_fitness: float = 0.3  # a best fitness below this gives status "low_fitness"
-    distance_floor: float = 1e-3  # distances are clipped here before the log
-    max_distance: float | None = None  # pairs farther apart in embedding space are never used
-    min_pixels: int = 200  # detections smaller than this are ignored
+    accept_fitness: float | None = option(0.5, range=NON_NEGATIVE)
+    min_fitness: float = option(0.3, range=NON_NEGATIVE, help="a best fitness below this gives "
+                                                              "status low_fitness")
+    distance_floor: float = option(1e-3, range=NON_NEGATIVE, help="distances are clipped here "
+                                                                  "before the log; > 0")
+    max_distance: float | None = option(None, range=NON_NEGATIVE,
+                                        help="pairs farther apart in embedding space are never "
+                                             "used")
+    min_pixels: int = option(MIN_PIXELS, help="detections smaller than this are ignored")
     # Metres of slack beyond the objects' radii in the centroid-distance check (rigid_consistent)
     # that prunes chosen assignments before registration; None = no check.
-    rigid_tolerance: float | None = None
+    rigid_tolerance: float | None = option(None, range=NON_NEGATIVE)
     memory: MemoryConfig = field(default_factory=MemoryConfig)
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
 
-    def __post_init__(self):
-        if self.min_objects < 3:
-            raise UserError(f"min_objects must be >= 3 (a rigid pose needs 3), got "
-                            f"{self.min_objects}")
-        if self.max_subset_size < self.min_objects or self.max_detections < self.min_objects:
-            raise UserError("max_subset_size and max_detections must be >= min_objects")
-        if min(self.top_m, self.k_best, self.refine_top, self.max_candidates) < 1:
-            raise UserError("top_m, k_best, refine_top and max_candidates must be >= 1")
-        for name in ("accept_fitness", "min_fitness", "distance_floor", "max_distance",
-                     "rigid_tolerance"):
-            value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and value >= 0):
-                raise UserError(f"localizer {name} = {value} must be a finite number >= 0")
-        if self.distance_floor <= 0:
-            raise UserError(f"localizer distance_floor = {self.distance_floor} must be > 0 (the "
-                            "log of a distance is taken)")
+    def check(self) -> None:
+        for name in ("max_subset_size", "max_detections"):
+            if getattr(self, name) < self.min_objects:
+                raise OptionError(name, f"{getattr(self, name)} is below min_objects = "
+                                        f"{self.min_objects}")
+        if not self.distance_floor > 0:
+            raise OptionError("distance_floor", f"{self.distance_floor!r} must be > 0 (the log "
+                                                "of a distance is taken)")
 
 
 @dataclass(frozen=True)
@@ -345,8 +352,10 @@ def prepare_memory(memory: Memory, cfg: RegistrationConfig) -> None:
 
 
 def localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: Memory,
-             cfg: LocalizerConfig = LocalizerConfig(), seed: int = 0) -> LocalizationResult:
-    """Camera-to-world pose of a query frame from its camera-frame object observations."""
+             cfg: LocalizerConfig = LocalizerConfig(), seed: int = SEED) -> LocalizationResult:
+    """Camera-to-world pose of a query frame from its camera-frame object observations; a bad
+    cfg is a UserError naming the field (check_options)."""
+    check_options(cfg, where="localizer")
     with open3d_threads(cfg.registration.threads):
         return _localize(objects, embeddings, memory, cfg, seed)
 
@@ -355,11 +364,7 @@ def _localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: 
               cfg: LocalizerConfig, seed: int) -> LocalizationResult:
     t0 = time.perf_counter()
     clock = _Clock()
-    if len(embeddings) != len(objects):
-        raise ValueError(f"{len(objects)} objects but {len(embeddings)} embeddings")
-    keep = [i for i, o in enumerate(objects) if o.pixel_count >= cfg.min_pixels]
-    objects = [objects[i] for i in keep]
-    emb = np.asarray(embeddings)[keep]
+    objects, emb = _kept_detections(objects, embeddings, cfg.min_pixels)
     if len(objects) < cfg.min_objects:
         clock.add("candidates", t0)
         return LocalizationResult("too_few_objects", None, num_detections=len(objects),
@@ -372,87 +377,118 @@ def _localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: 
     if not chosen:
         return LocalizationResult("no_candidates", None, num_detections=len(objects),
                                   time_s=time.perf_counter() - t0, timings=clock.seconds)
+    num_pruned = 0
     if cfg.rigid_tolerance is not None:
         since = time.perf_counter()
-        det_cr = [centroid_radius(o.points) for o in objects]
-        det_c = np.repeat(np.array([c for c, _ in det_cr]), len(memory), axis=0)
-        det_r = np.repeat(np.array([r for _, r in det_cr]), len(memory))
-        mem_c, mem_r = memory_centroids(memory)
-        mem_c, mem_r = np.tile(mem_c, (len(objects), 1)), np.tile(mem_r, len(objects))
-        used = sorted({d * len(memory) + m for c in chosen
-                       for d, m in zip(c.detections, c.memory, strict=True)})
-        violations = np.zeros((len(det_c), len(det_c)), dtype=bool)
-        violations[np.ix_(used, used)] = rigid_violations(det_c[used], det_r[used], mem_c[used],
-                                                          mem_r[used], cfg.rigid_tolerance)
-        chosen, num_pruned = prune_candidates(chosen, violations, dist)
+        chosen, num_pruned = _rigidly_pruned(chosen, objects, memory, dist, cfg.rigid_tolerance)
         clock.add("candidates", since)
-    else:
-        num_pruned = 0
-    rcfg = cfg.registration
-    det_prep: dict[int, PreparedObject] = {}
-    matches = PairMatches()  # nearest features per pair, shared by the assignments
-
-    def pairs(c: Candidate, dense: bool = False):
-        """The candidate's prepared clouds; dense: with every ICP level (for refine)."""
-        since = time.perf_counter()
-        for d in c.detections:
-            if d not in det_prep:
-                det_prep[d] = prepare_object(objects[d].points, objects[d].colors, rcfg,
-                                             viewpoint=np.zeros(3), dense=False)
-            if dense:
-                det_prep[d] = densify(det_prep[d], objects[d].points, objects[d].colors, rcfg,
-                                      viewpoint=np.zeros(3))
-        prepared = ([det_prep[d] for d in c.detections],
-                    [prepared_memory(memory, a, rcfg) for a in c.memory])
-        clock.add("fpfh", since)
-        return prepared
-
-    # In score order: RANSAC (cheap); a pose that already overlaps the map well is refined at
-    # once and may end the search. Afterwards the best-overlapping of the rest get ICP, up to
-    # refine_top refinements in all.
-    coarse: list = []
-    refined: dict[int, object] = {}
-    best = None
-    tried = []
-
-    def do_refine(i: int) -> bool:
-        nonlocal best
-        prepared = pairs(chosen[i], dense=True)
-        since = time.perf_counter()
-        res = refine(*prepared, coarse[i], rcfg)
-        clock.add("icp", since)
-        refined[i] = res
-        tried[i].update(fitness=res.fitness, rmse=res.inlier_rmse)
-        if best is None or (res.fitness, -res.inlier_rmse) > (best[1].fitness,
-                                                                -best[1].inlier_rmse):
-            best = (chosen[i], res)
-        return cfg.accept_fitness is not None and res.fitness >= cfg.accept_fitness
-
-    accept = cfg.accept_fitness if cfg.accept_fitness is not None else float("inf")
-    done = False
-    for i, c in enumerate(chosen):
-        prepared = pairs(c)
-        since = time.perf_counter()
-        coarse.append(coarse_align(*prepared, rcfg, seed=seed, matches=matches))
-        clock.add("ransac", since)
-        tried.append({"score": c.score, "detections": list(c.detections),
-                      "memory": list(c.memory), "ransac_overlap": coarse[i].overlap})
-        if coarse[i].overlap >= accept and len(refined) < cfg.refine_top and do_refine(i):
-            done = True
-            break
-    if not done:
-        rest = sorted((i for i in range(len(coarse)) if i not in refined),
-                      key=lambda i: -coarse[i].overlap)
-        for i in rest[:max(cfg.refine_top - len(refined), 0)]:
-            if do_refine(i):
-                break
-    if best is None:  # refine_top used up early: keep the best RANSAC pose refined
-        do_refine(max(range(len(coarse)), key=lambda i: coarse[i].overlap))
-    c, res = best
+    search = _PoseSearch(objects, memory, chosen, cfg, clock)
+    c, res = search.run(seed)
     status = "ok" if res.fitness >= cfg.min_fitness else "low_fitness"
     elapsed = time.perf_counter() - t0
     return LocalizationResult(status, res.transform, res.fitness, res.inlier_rmse, c,
-                              len(objects), len(coarse), len(refined), elapsed, tried,
-                              num_correct_pairs=correct_pairs(c, objects, memory),
+                              len(objects), len(search.coarse), len(search.refined), elapsed,
+                              search.tried, num_correct_pairs=correct_pairs(c, objects, memory),
                               num_pairs=len(c.detections), timings=clock.seconds,
                               num_pruned=num_pruned)
+
+
+def _kept_detections(objects: list[ObjectObservation], embeddings: np.ndarray, min_pixels: int
+                     ) -> tuple[list[ObjectObservation], np.ndarray]:
+    """The detections of at least min_pixels pixels, and their embeddings."""
+    if len(embeddings) != len(objects):
+        raise ValueError(f"{len(objects)} objects but {len(embeddings)} embeddings")
+    keep = [i for i, o in enumerate(objects) if o.pixel_count >= min_pixels]
+    return [objects[i] for i in keep], np.asarray(embeddings)[keep]
+
+
+def _rigidly_pruned(chosen: list[Candidate], objects: list[ObjectObservation], memory: Memory,
+                    dist: np.ndarray, tolerance: float) -> tuple[list[Candidate], int]:
+    """prune_candidates on the rigid violations among the pairs the chosen assignments use
+    (the others are never looked at): (kept, number pruned)."""
+    det_cr = [centroid_radius(o.points) for o in objects]
+    det_c = np.repeat(np.array([c for c, _ in det_cr]), len(memory), axis=0)
+    det_r = np.repeat(np.array([r for _, r in det_cr]), len(memory))
+    mem_c, mem_r = memory_centroids(memory)
+    mem_c, mem_r = np.tile(mem_c, (len(objects), 1)), np.tile(mem_r, len(objects))
+    used = sorted({d * len(memory) + m for c in chosen
+                   for d, m in zip(c.detections, c.memory, strict=True)})
+    violations = np.zeros((len(det_c), len(det_c)), dtype=bool)
+    violations[np.ix_(used, used)] = rigid_violations(det_c[used], det_r[used], mem_c[used],
+                                                      mem_r[used], tolerance)
+    return prune_candidates(chosen, violations, dist)
+
+
+class _PoseSearch:
+    """Steps 4 and 5 of the module docstring for one query: the chosen assignments aligned by
+    RANSAC in score order, a pose that already overlaps the map by accept_fitness refined at
+    once (and the search ends if the refined pose keeps it); afterwards the best-overlapping of
+    the rest get ICP, up to refine_top refinements in all."""
+
+    def __init__(self, objects: list[ObjectObservation], memory: Memory,
+                 chosen: list[Candidate], cfg: LocalizerConfig, clock: _Clock) -> None:
+        self.objects, self.memory, self.chosen = objects, memory, chosen
+        self.cfg, self.rcfg, self.clock = cfg, cfg.registration, clock
+        self.det_prep: dict[int, PreparedObject] = {}
+        self.matches = PairMatches()  # nearest features per pair, shared by the assignments
+        self.coarse: list = []
+        self.refined: dict[int, object] = {}
+        self.tried: list[dict] = []
+        self.best: tuple[Candidate, object] | None = None
+
+    def run(self, seed: int) -> tuple[Candidate, object]:
+        """(the chosen assignment, its refined registration) of the best overlap."""
+        cfg = self.cfg
+        accept = cfg.accept_fitness if cfg.accept_fitness is not None else float("inf")
+        for i, c in enumerate(self.chosen):
+            self._align(c, seed)
+            if (self.coarse[i].overlap >= accept and len(self.refined) < cfg.refine_top
+                    and self._refine(i)):
+                return self.best
+        rest = sorted((i for i in range(len(self.coarse)) if i not in self.refined),
+                      key=lambda i: -self.coarse[i].overlap)
+        for i in rest[:max(cfg.refine_top - len(self.refined), 0)]:
+            if self._refine(i):
+                break
+        if self.best is None:  # refine_top used up early: keep the best RANSAC pose refined
+            self._refine(max(range(len(self.coarse)), key=lambda i: self.coarse[i].overlap))
+        return self.best
+
+    def _prepared(self, c: Candidate, dense: bool = False):
+        """The candidate's prepared clouds; dense: with every ICP level (for refine)."""
+        since = time.perf_counter()
+        objects, rcfg = self.objects, self.rcfg
+        for d in c.detections:
+            if d not in self.det_prep:
+                self.det_prep[d] = prepare_object(objects[d].points, objects[d].colors, rcfg,
+                                                  viewpoint=np.zeros(3), dense=False)
+            if dense:
+                self.det_prep[d] = densify(self.det_prep[d], objects[d].points,
+                                           objects[d].colors, rcfg, viewpoint=np.zeros(3))
+        prepared = ([self.det_prep[d] for d in c.detections],
+                    [prepared_memory(self.memory, a, rcfg) for a in c.memory])
+        self.clock.add("fpfh", since)
+        return prepared
+
+    def _align(self, c: Candidate, seed: int) -> None:
+        prepared = self._prepared(c)
+        since = time.perf_counter()
+        coarse = coarse_align(*prepared, self.rcfg, seed=seed, matches=self.matches)
+        self.clock.add("ransac", since)
+        self.coarse.append(coarse)
+        self.tried.append({"score": c.score, "detections": list(c.detections),
+                           "memory": list(c.memory), "ransac_overlap": coarse.overlap})
+
+    def _refine(self, i: int) -> bool:
+        """ICP from assignment i's RANSAC pose; True when it reaches accept_fitness."""
+        prepared = self._prepared(self.chosen[i], dense=True)
+        since = time.perf_counter()
+        res = refine(*prepared, self.coarse[i], self.rcfg)
+        self.clock.add("icp", since)
+        self.refined[i] = res
+        self.tried[i].update(fitness=res.fitness, rmse=res.inlier_rmse)
+        best = self.best
+        if best is None or (res.fitness, -res.inlier_rmse) > (best[1].fitness,
+                                                                -best[1].inlier_rmse):
+            self.best = (self.chosen[i], res)
+        return self.cfg.accept_fitness is not None and res.fitness >= self.cfg.accept_fitness

@@ -27,41 +27,46 @@ embedding_distance="mean".
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from eval.cloud import aabb, aabb_iou_matrix, voxel_down
+from eval.defaults import MIN_PIXELS, OPEN3D_THREADS
 from eval.perception import NO_NOISE, ObjectObservation, PerceptionNoise, sequence_frame_objects
 from simgen.errors import UserError
+from simgen.options import OptionError, check_options, option
+
+LINKAGES = ("average", "single", "complete")
+EMBEDDING_DISTANCES = ("min", "mean")
 
 
 @dataclass(frozen=True)
 class MemoryConfig:
-    every: int = 30  # map frame stride (paper: 30)
-    offset: int = 0
-    min_pixels: int = 200
-    voxel: float = 0.01  # metres, memory clouds after merging
-    iou_eps: float = 0.25  # stage 1 merges boxes overlapping with IoU > iou_eps (paper: 0.25)
-    embedding_eps: float = 0.5  # cut on L2 distance of unit mean embeddings
-    dbscan_eps: float = 0.05  # metres between clouds
-    linkage: str = "average"
-    max_embeddings: int = 64
-    embedding_distance: str = "min"  # "min" over an object's embeddings, or "mean"
+    """How the memory is formed and consolidated. Validated by simgen.options (check_options;
+    build_memory checks the config it is given)."""
 
-    def __post_init__(self):
-        if self.every < 1 or self.offset < 0:
-            raise UserError(f"map frame stride must be >= 1 and offset >= 0, got every="
-                            f"{self.every}, offset={self.offset}")
-        if self.linkage not in ("average", "single", "complete"):
-            raise UserError(f"linkage must be average, single or complete, got {self.linkage!r}")
-        if self.embedding_distance not in ("min", "mean"):
-            raise UserError(f"embedding_distance must be min or mean, got "
-                            f"{self.embedding_distance!r}")
-        if not (self.voxel >= 0 and self.embedding_eps > 0 and self.dbscan_eps > 0):
-            raise UserError("memory voxel must be >= 0 and the eps values > 0")
+    every: int = option(30, range=(1, math.inf), help="map frame stride (paper: 30)")
+    offset: int = option(0, range=(0, math.inf))
+    min_pixels: int = MIN_PIXELS
+    voxel: float = option(0.01, range=(0.0, math.inf), help="metres, memory clouds after merging")
+    iou_eps: float = option(0.25, help="stage 1 merges boxes overlapping with IoU > iou_eps "
+                                       "(paper: 0.25); 0 < iou_eps < 1")
+    embedding_eps: float = option(0.5, help="cut on L2 distance of unit mean embeddings, > 0")
+    dbscan_eps: float = option(0.05, help="metres between clouds, > 0")
+    linkage: str = option("average", choices=LINKAGES, kind="linkage")
+    max_embeddings: int = 64
+    embedding_distance: str = option("min", choices=EMBEDDING_DISTANCES,
+                                     kind="embedding distance",
+                                     help="min over an object's embeddings, or their mean")
+
+    def check(self) -> None:
+        for name in ("embedding_eps", "dbscan_eps"):
+            if not getattr(self, name) > 0:
+                raise OptionError(name, f"{getattr(self, name)!r} must be > 0")
         if not 0 < self.iou_eps < 1:
-            raise UserError(f"memory iou_eps = {self.iou_eps} is out of range (0 < iou_eps < 1)")
+            raise OptionError("iou_eps", f"{self.iou_eps!r} is out of range (0 < iou_eps < 1)")
 
 
 @dataclass(eq=False)
@@ -218,9 +223,10 @@ def build_memory(seq, embedder, cfg: MemoryConfig = MemoryConfig(),
 
     observations: precomputed world-frame observations per frame (shared between embedders);
     extracted here when None."""
-    from eval.registration import RegistrationConfig, load_open3d
+    from eval.registration import load_open3d
 
-    load_open3d(RegistrationConfig().threads)  # before voxel_down's first use of open3d
+    check_options(cfg, where="memory")
+    load_open3d(OPEN3D_THREADS)  # before voxel_down's first use of open3d
     frames = map_frames(len(seq), cfg.every, cfg.offset)
     if not frames:
         raise UserError(f"no map frames in {seq.name}: {len(seq)} frames, offset {cfg.offset}")

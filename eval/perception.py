@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from eval.defaults import MIN_PIXELS
 from simgen.errors import UserError
 from simgen.export.reid_crops import CROP_MARGIN, Box, padded_box
 from simgen.geometry import backproject_pixels
@@ -168,7 +169,7 @@ def _apply_noise(masks: dict[int, np.ndarray], noise: PerceptionNoise,
 
 def extract_objects(rgb: np.ndarray, depth: np.ndarray, instance: np.ndarray, k: np.ndarray,
                     pose: np.ndarray | None = None, *, frame: int = -1, sequence: str = "",
-                    min_pixels: int = 200, min_points: int = 50,
+                    min_pixels: int = MIN_PIXELS, min_points: int = 50,
                     noise: PerceptionNoise = NO_NOISE, rng: np.random.Generator | None = None,
                     crop_margin: float = CROP_MARGIN) -> list[ObjectObservation]:
     """Observations of the visible instances of one frame, sorted by instance id.
@@ -228,7 +229,7 @@ def _window_crop(mask: np.ndarray, top: int, left: int, crop: Box) -> np.ndarray
     return out
 
 
-def sequence_frame_objects(seq, index: int, *, world: bool, min_pixels: int = 200,
+def sequence_frame_objects(seq, index: int, *, world: bool, min_pixels: int = MIN_PIXELS,
                            noise: PerceptionNoise = NO_NOISE,
                            rng: np.random.Generator | None = None) -> list[ObjectObservation]:
     """`extract_objects` for frame `index` of a simgen.io.dataset.Sequence."""

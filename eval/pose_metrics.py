@@ -18,13 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
+from eval.defaults import SUCCESS_RE_RAD, SUCCESS_TE_M
 from simgen.errors import UserError
+from simgen.io.atomic import atomic_path
 
 
 @dataclass(frozen=True)
 class SuccessThresholds:
-    te_m: float = 0.6
-    re_rad: float = 0.3
+    te_m: float = SUCCESS_TE_M
+    re_rad: float = SUCCESS_RE_RAD
 
     def __post_init__(self):
         if not (math.isfinite(self.te_m) and math.isfinite(self.re_rad) and self.te_m > 0
@@ -166,8 +168,6 @@ def plot_error_cdf(series: dict[str, list[dict]], path: Path,
             ax.text(0.5, 0.5, "no query has a pose", transform=ax.transAxes, ha="center",
                     va="center")
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
-    tmp.replace(path)

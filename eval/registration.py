@@ -28,6 +28,7 @@ The returned transform maps camera-frame points to the world: it is the camera-t
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from contextlib import contextmanager
@@ -36,6 +37,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from eval.cloud import voxel_down
+from eval.defaults import FEATURE_THREADS, OPEN3D_THREADS, SEED
+from simgen.options import OptionError, option
 
 FPFH_DIM = 33
 # FPFH of open3d is three 11-bin histograms, each summing to 100: two FPFH vectors are at most
@@ -44,48 +47,64 @@ FPFH_DIM = 33
 ONEHOT_SCALE = 1000.0
 
 
+COUNT = (1, math.inf)  # thread counts and iteration counts: at least one
+POSITIVE_LENGTH = (1, math.inf)  # a non-empty tuple
+
+
+def _positive(config, *names: str) -> None:
+    """Fields (or every value of a tuple field) that must be > 0 (the loader's ranges are
+    inclusive)."""
+    for name in names:
+        value = getattr(config, name)
+        for x in value if isinstance(value, tuple) else (value,):
+            if not x > 0:
+                raise OptionError(name, f"{x!r} must be > 0")
+
+
 @dataclass(frozen=True)
 class RegistrationConfig:
-    feature_voxel: float = 0.05  # metres: FPFH + RANSAC resolution
-    normal_radius_factor: float = 2.0  # x voxel
-    fpfh_radius_factor: float = 5.0  # x voxel
+    """How a detection is registered against its memory object. Validated by simgen.options
+    (check_options; eval.localizer.localize checks the config it is given)."""
+
+    feature_voxel: float = option(0.05, help="metres: FPFH + RANSAC resolution, > 0")
+    normal_radius_factor: float = option(2.0, help="x voxel")
+    fpfh_radius_factor: float = option(5.0, help="x voxel")
     fpfh_max_nn: int = 100
-    ransac_distance_factor: float = 1.5  # x feature_voxel
+    ransac_distance_factor: float = option(1.5, help="x feature_voxel")
     ransac_edge_length: float = 0.9
     # 10k iterations in one stage (see _ransac): a second stage changed no success on the
     # release scenes and cost ~85 ms a call; above ransac_first_iterations, more in stages.
     ransac_max_iterations: int = 10_000
     ransac_confidence: float = 0.999
-    ransac_first_iterations: int = 10_000  # first stage (the minimum), see _ransac
-    ransac_hopeless_share: float = 0.05  # stop after the first stage below this inlier share
+    ransac_first_iterations: int = option(10_000, help="first stage (the minimum), see _ransac")
+    ransac_hopeless_share: float = option(0.05, help="stop after the first stage below this "
+                                                     "inlier share")
     mutual_filter: bool = False
-    icp_voxels: tuple[float, ...] = (0.05, 0.025)
-    icp_iterations: tuple[int, ...] = (20, 15)
-    icp_distance_factor: float = 1.5  # x level voxel: max correspondence distance
-    icp_min_overlap: float = 0.2  # skip ICP when fewer detected points than this share lie
-    #                               within the coarse ICP radius at the RANSAC pose (every
-    #                               success on the release scenes started from >= 0.217)
-    fitness_distance: float = 0.03  # metres: overlap threshold of the final score
-    threads: int | None = 1  # open3d's OpenMP threads (see set_open3d_threads); None = as is
+    icp_voxels: tuple[float, ...] = option((0.05, 0.025), length=POSITIVE_LENGTH,
+                                           help="metres per ICP level, each > 0")
+    icp_iterations: tuple[int, ...] = option((20, 15), length=POSITIVE_LENGTH,
+                                             help="per ICP level (as many as icp_voxels)")
+    icp_distance_factor: float = option(1.5, help="x level voxel: max correspondence distance")
+    # Skip ICP when fewer detected points than this share lie within the coarse ICP radius at
+    # the RANSAC pose (every success on the release scenes started from >= 0.217).
+    icp_min_overlap: float = 0.2
+    fitness_distance: float = option(0.03, help="metres: overlap threshold of the final score")
+    threads: int | None = option(OPEN3D_THREADS, range=COUNT,
+                                 help="open3d's OpenMP threads (see set_open3d_threads); None: "
+                                      "as they are")
     # OpenMP threads of the per-point loops of normals and FPFH, at most the CPUs
     # this process may use: each point's result is computed alone, so they are the same to the
     # bit on any count (RANSAC and ICP stay on `threads`); see feature_loops
-    feature_threads: int = 2
-    match_per_pair: bool = True  # False: match over the stacked pair-coded features (the
-    #                              former path: the same matches, searched per assignment)
+    feature_threads: int = option(FEATURE_THREADS, range=COUNT)
+    # False: match over the stacked pair-coded features (the former path: the same matches,
+    # searched per assignment).
+    match_per_pair: bool = True
 
-    def __post_init__(self):
-        from simgen.errors import UserError
-
-        if not self.icp_voxels or len(self.icp_voxels) != len(self.icp_iterations):
-            raise UserError("icp_voxels and icp_iterations must be non-empty and equally long")
-        if self.feature_voxel <= 0 or any(v <= 0 for v in self.icp_voxels):
-            raise UserError("registration voxel sizes must be > 0")
-        if self.threads is not None and self.threads < 1:
-            raise UserError(f"registration threads must be >= 1, got {self.threads}")
-        if self.feature_threads < 1:
-            raise UserError(f"registration feature_threads must be >= 1, got "
-                            f"{self.feature_threads}")
+    def check(self) -> None:
+        _positive(self, "feature_voxel", "icp_voxels")
+        if len(self.icp_voxels) != len(self.icp_iterations):
+            raise OptionError("icp_iterations", f"has {len(self.icp_iterations)} entries, "
+                                                f"icp_voxels {len(self.icp_voxels)}: one per level")
 
 
 def set_open3d_threads(n: int) -> bool:
@@ -107,7 +126,7 @@ def set_open3d_threads(n: int) -> bool:
     return True
 
 
-def load_open3d(threads: int | None = 1):
+def load_open3d(threads: int | None = OPEN3D_THREADS):
     """open3d, imported (the first time) with OMP_NUM_THREADS=threads set for the import only.
 
     open3d's normal and FPFH loops run on as many OpenMP threads as libgomp was loaded with,
@@ -449,7 +468,7 @@ def _ransac_call(detected: list[PreparedObject], memory: list[PreparedObject],
 
 
 def coarse_align(detected: list[PreparedObject], memory: list[PreparedObject],
-                 cfg: RegistrationConfig = RegistrationConfig(), seed: int = 0,
+                 cfg: RegistrationConfig = RegistrationConfig(), seed: int = SEED,
                  init: np.ndarray | None = None,
                  matches: PairMatches | None = None) -> CoarseResult:
     """Step 2 of the module doc: RANSAC on the pairs' nearest-feature matches, and the overlap
@@ -515,7 +534,7 @@ def refine(detected: list[PreparedObject], memory: list[PreparedObject], coarse:
 
 
 def register(detected: list[PreparedObject], memory: list[PreparedObject],
-             cfg: RegistrationConfig = RegistrationConfig(), seed: int = 0,
+             cfg: RegistrationConfig = RegistrationConfig(), seed: int = SEED,
              init: np.ndarray | None = None) -> RegistrationResult:
     """Pose aligning detected[i] with memory[i] for all i: coarse_align, then refine.
 

@@ -12,21 +12,18 @@ and the table takes the last checkpoint: no epoch is chosen on the test split.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dator.config import DEFAULT_CONFIG, DEFAULT_SEED, DatorConfig
 from eval.embedders import embedder_info, registered_embedders
 from simgen.errors import UserError
-
-if TYPE_CHECKING:
-    from dator.config import DatorConfig
+from simgen.io.atomic import write_text_atomic
 
 # Default baseline rows, label by embedder name, from the registry.
 BASELINES = {info.name: info.label for info in registered_embedders() if info.table_baseline}
@@ -160,14 +157,14 @@ def format_table(rows: list[Row], title: str, notes: list[str] = ()) -> str:
 
 def make_table(
     reid_root: Path,
-    config: str | DatorConfig = "tiny",
+    config: str | DatorConfig = DEFAULT_CONFIG,
     out: Path | None = None,
     *,
     epochs: int | None = None,
     checkpoint: Path | None = None,
     ckpt_dir: Path | None = None,
     baselines: list[str] | None = None,
-    seed: int = 0,
+    seed: int = DEFAULT_SEED,
     progress: bool = True,
 ) -> str:
     """Markdown table for `reid_root`; trains `config` unless `checkpoint` is given."""
@@ -204,10 +201,7 @@ def make_table(
         rows += model_rows
     text = format_table(rows, f"Object ReID on {reid_root.name} ({detail})", notes)
     if out is not None:
-        out = Path(out)
-        tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-        tmp.write_text(text)
-        os.replace(tmp, out)
+        write_text_atomic(Path(out), text)
     return text
 
 
@@ -216,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m eval.reid_table", description=__doc__.split("\n")[0]
     )
     parser.add_argument("reid_root", type=Path, metavar="R")
-    parser.add_argument("--config", default="tiny")
+    parser.add_argument("--config", default=DEFAULT_CONFIG)
     parser.add_argument("--out", type=Path, required=True, metavar="FILE")
     parser.add_argument("--epochs", type=int, default=None)
     parser.add_argument("--checkpoint", type=Path, default=None, help="evaluate this, no training")
@@ -224,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     known = ",".join(BASELINES)
     parser.add_argument("--baselines", default=known,
                         help=f"comma list of eval embedders, or none (default {known})")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
     args = parser.parse_args(argv)
     names = [] if args.baselines == "none" else [n for n in args.baselines.split(",") if n]
 

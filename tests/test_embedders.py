@@ -155,3 +155,93 @@ def test_smoothing_removes_ties_and_the_gallery_order_dependence():
     ones_soft, maps_soft = run(1.0)
     assert ones_hard > 40 and len(maps_hard) > 1
     assert ones_soft == 0 and len(maps_soft) == 1
+
+
+# ---------------------------------------------------------------------------- a registered plugin
+
+TOY = "toy-mean-colour"
+
+
+class _MeanColourEmbedder(E.Embedder):
+    """The unit mean colour of an observation's points: distinct box colours, distinct codes."""
+
+    dim = 3
+    name = TOY
+
+    def __init__(self, seed: int) -> None:
+        self.seed = seed
+
+    @classmethod
+    def create(cls, argument, seed):
+        return cls(seed)
+
+    def embed(self, objects):
+        if not objects:
+            return self._empty()
+        means = np.stack([o.colors.mean(axis=0) for o in objects]).astype(np.float32)
+        return means / np.linalg.norm(means, axis=1, keepdims=True)
+
+
+@pytest.fixture
+def toy_embedder():
+    """The toy embedder registered for one test and removed after it (a leak would make the
+    next registration fail: 'registered twice')."""
+    E.register_embedder(TOY, label="toy mean colour",
+                        summary="the mean colour of tests/test_embedders.py")(_MeanColourEmbedder)
+    yield TOY
+    E.unregister_embedder(TOY)
+    assert TOY not in E.list_embedders()
+
+
+@pytest.fixture(scope="module")
+def box_scene(tmp_path_factory):
+    from eval.synthetic import write_box_dataset
+    from simgen.io.dataset import CameraModel
+
+    return write_box_dataset(tmp_path_factory.mktemp("boxes") / "scene", frames=24,
+                             camera=CameraModel.from_fov(200, 150, 70.0))
+
+
+def _localize_parser() -> argparse.ArgumentParser:
+    from eval.localize_cmd import add_localize_arguments
+
+    parser = argparse.ArgumentParser(prog="simgen localize")
+    add_localize_arguments(parser)
+    return parser
+
+
+def test_a_registered_embedder_is_in_localize_help(toy_embedder):
+    text = " ".join(_localize_parser().format_help().split())
+    assert f"{TOY}: the mean colour of tests/test_embedders.py" in text
+
+
+def test_an_unknown_embedder_names_the_registered_ones_in_one_line(toy_embedder, box_scene):
+    from eval.localize_cmd import options_from_args
+
+    args = _localize_parser().parse_args([str(box_scene), "--embedder", "oracle", "no-such"])
+    with pytest.raises(UserError) as err:
+        options_from_args(args)
+    message = str(err.value)
+    assert "\n" not in message and message.startswith("--embedder: unknown embedder 'no-such'")
+    known = message.split("(known: ")[1].rstrip(")").split(", ")
+    assert known == list(E.embedder_specs()) and TOY in known and "oracle" in known
+
+
+def test_a_registered_embedder_localizes_and_reports(toy_embedder, box_scene, tmp_path):
+    from eval.localize_cmd import run_localize
+
+    out = tmp_path / "loc"
+    args = _localize_parser().parse_args(
+        [str(box_scene), "--embedder", "random", TOY, "--map-every", "4", "--query-every", "8",
+         "--query-offset", "2", "--out", str(out), "--quiet"])
+    assert run_localize(args) == 0
+    doc = __import__("json").loads((out / "results.json").read_text())
+    assert doc["config"]["embedders"] == ["random", TOY]
+    toy = [q for q in doc["queries"] if q["embedder"] == TOY]
+    assert [q["frame"] for q in toy] == [2, 10, 18]
+    assert all(q["num_detections"] >= 3 and q["pose_est"] is not None for q in toy)
+    summary = {s["embedder"]: s for s in doc["summaries"]}[TOY]
+    assert summary["count"] == 3 and summary["memory_objects"] > 0
+    # Distinct colours make the mean colour an identity code: every query localizes.
+    assert summary["success_rate"] == 100.0
+    assert f"| {TOY} |" in (out / "table.md").read_text()

@@ -24,6 +24,7 @@ from simgen.export.reid import ReidExportConfig
 from simgen.export.reid_crops import CROP_MARGIN
 from simgen.geometry import transform_points
 from simgen.io.dataset import CameraModel
+from simgen.options import check_options
 
 CAM = CameraModel.from_fov(240, 180, 70.0)
 
@@ -259,10 +260,10 @@ def test_clustering_distance_sense():
         b = _blob((shift, 0, 0), embs[1], 2, rng)  # boxes of about 0.4 m, shifted along x
         assert abs(aabb_iou_matrix(np.stack([a.box, b.box]))[0, 1] - iou) < 0.03
         assert len(consolidate([a, b])) == (1 if merged else 2), shift
-    with pytest.raises(UserError, match=r"iou_eps = 1.0 is out of range \(0 < iou_eps < 1\)"):
-        MemoryConfig(iou_eps=1.0)
+    with pytest.raises(UserError, match=r"iou_eps: 1.0 is out of range \(0 < iou_eps < 1\)"):
+        check_options(MemoryConfig(iou_eps=1.0))
     with pytest.raises(UserError, match="linkage"):
-        MemoryConfig(linkage="ward")
+        check_options(MemoryConfig(linkage="ward"))
 
 
 # ---------------------------------------------------------------- registration
@@ -339,8 +340,10 @@ def test_localize_oracle_and_failure_statuses(scene):
     small = Memory(mem.objects[:2], mem.config)  # a map of two objects cannot give 3 pairs
     none = localize(query, emb.embed(query), small)
     assert none.status == "no_candidates" and none.pose is None
-    with pytest.raises(UserError, match="min_objects must be >= 3"):
-        LocalizerConfig(min_objects=2)
+    with pytest.raises(UserError, match=r"^localizer: min_objects: 2 is outside \[3, inf\]$"):
+        localize(query, emb.embed(query), mem, LocalizerConfig(min_objects=2))
+    with pytest.raises(UserError, match=r"max_subset_size: 2 is below min_objects = 3"):
+        check_options(LocalizerConfig(max_subset_size=2))
 
 
 def test_dator_embedder_delegates(scene, tmp_path, monkeypatch):

@@ -15,6 +15,7 @@ from eval.localizer import (
     rigid_violations,
 )
 from simgen.errors import UserError
+from simgen.options import check_options
 
 
 def _rigid(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -90,4 +91,4 @@ def test_prune_candidates_drops_pairs_and_duplicates():
 @pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf")])
 def test_rigid_tolerance_must_be_finite_and_non_negative(bad):
     with pytest.raises(UserError, match="rigid_tolerance"):
-        LocalizerConfig(rigid_tolerance=bad)
+        check_options(LocalizerConfig(rigid_tolerance=bad))

@@ -18,6 +18,7 @@ from eval.registration import (
     stacked_matches,
 )
 from simgen.errors import UserError
+from simgen.options import check_options
 
 
 def _object(rng: np.random.Generator, n: int, shift) -> tuple[np.ndarray, np.ndarray]:
@@ -148,5 +149,5 @@ def test_features_are_the_same_to_the_bit_on_one_or_two_threads(monkeypatch):
 
 
 def test_feature_threads_must_be_at_least_one():
-    with pytest.raises(UserError, match="feature_threads must be >= 1, got 0"):
-        RegistrationConfig(feature_threads=0)
+    with pytest.raises(UserError, match=r"^feature_threads: 0 is outside \[1, inf\]$"):
+        check_options(RegistrationConfig(feature_threads=0))

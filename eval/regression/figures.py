@@ -7,12 +7,12 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 from simgen.errors import UserError
+from simgen.io.atomic import write_json_atomic
 
 HIGHER, LOWER = "higher", "lower"
 
@@ -131,10 +131,7 @@ def write_json(path: Path, doc: dict) -> None:
     Non-finite numbers are refused (ValueError): JSON has none."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(doc, indent=2, sort_keys=True, allow_nan=False) + "\n"
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    tmp.replace(path)
+    write_json_atomic(path, doc, indent=2, sort_keys=True, allow_nan=False)
 
 
 # ---------------------------------------------------------------------------- comparison

@@ -24,6 +24,7 @@ from eval.regression.figures import (
 )
 from eval.regression.stages import SuiteRun
 from eval.regression.suite import Suite
+from simgen.io.atomic import atomic_path, write_text_atomic
 
 # package -> the distributions that install it, first match wins (pyproject names open3d-cpu);
 # deflate and zlib-ng decide the frame PNGs' bytes
@@ -90,10 +91,9 @@ def success_plot(figures: Figures, baseline: Figures, options: LocalizeOptions,
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
-    tmp.replace(path)
 
 
 def family_rows(suite: Suite, figures: Figures) -> list[list[str]]:
@@ -206,6 +206,4 @@ def write_outputs(out: Path, suite: Suite, run: SuiteRun, rows: tuple[FigureComp
            "seconds": round(run.seconds, 2)}
     write_json(out / "results.json", doc)
     text = report_markdown(suite, run, rows, baseline_path, baseline)
-    tmp = out / ".report.md.tmp"
-    tmp.write_text(text)
-    tmp.replace(out / "report.md")
+    write_text_atomic(out / "report.md", text)

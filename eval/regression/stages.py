@@ -204,42 +204,12 @@ def _run_scene_set(suite: Suite, cache: StageCache, family: FamilySpec | None,
     prefixed with the family's name, the suite's DATOR as `dator` and, with train_dator, one
     trained on the family's ReID set as `dator-family`."""
     prefix = "" if family is None else f"{family.name}-"
-    sensor = None if family is None else family.sensor
-    simgen_code = code_fingerprint("simgen", "scenes")
-    scenes, scene_configs = {}, {}
-    for seed in suite.scenes.seeds:
-        config = scene_stage_config(suite.scenes, seed)
-        if family is not None:
-            config = {**config, "sensor": family.sensor}
-        scene_configs[seed] = config
-        scenes[seed] = cache.run(
-            f"{prefix}scene-s{seed}", config, simgen_code,
-            lambda folder, seed=seed: build_scene(suite.scenes, seed, folder, progress, log, sensor))
-
-    reid_root = None
-    dators = dict(ideal_dators)
+    scenes, scene_configs = _scene_stages(suite, cache, family, prefix, progress, log)
+    reid_root, dators = None, dict(ideal_dators)
     if suite.reid is not None:
-        reid_config = {"scenes": [scene_configs[s] for s in suite.scenes.seeds],
-                       "export": jsonable(suite.reid.export_config()),
-                       "seed": suite.reid.seed}
-
-        def export(folder: Path) -> None:
-            from simgen.export.reid import export_reid, format_summary
-
-            summary = export_reid([scenes[s] for s in suite.scenes.seeds], folder,
-                                  suite.reid.export_config(), seed=suite.reid.seed,
-                                  overwrite=True, progress=progress)
-            log(format_summary(summary))
-
-        reid_root = cache.run(f"{prefix}reid", reid_config, simgen_code, export)
-        trains = suite.dator is not None and (family is None or family.train_dator)
-        if trains:
-            dator_config = {"reid": reid_config, "dator": jsonable(suite.dator)}
-            folder = cache.run(f"{prefix}dator", dator_config, code_fingerprint("dator", "simgen"),
-                               lambda folder: train_dator(suite.dator, reid_root, folder, progress))
-            dators["dator" if family is None else FAMILY_EMBEDDER] = (folder / "last.pt",
-                                                                      dator_config)
-
+        reid_root, trained = _reid_and_dator_stages(suite, cache, family, prefix, scenes,
+                                                    scene_configs, progress, log)
+        dators.update(trained)
     if suite.uses_dator() and suite.dator.threads is not None:
         import torch
 
@@ -251,8 +221,70 @@ def _run_scene_set(suite: Suite, cache: StageCache, family: FamilySpec | None,
         options = dataclasses.replace(options, embedders=suite.family_embedders(
             family, options.embedders))
     checkpoints = {name: checkpoint for name, (checkpoint, _) in dators.items()}
-    localize_results = {}
+    localize_results = _localize_stages(suite, cache, family, prefix, options, scenes,
+                                        scene_configs, dators, progress)
+    queries = [q for seed in suite.localized_seeds() for q in localize_results[seed]["queries"]]
+    figures = localize_figures(queries, options)
+    reid_rows: list[dict] = []
+    if suite.reid is not None and suite.reid.evaluate:
+        reid_fig, reid_rows = _reid_eval_stage(suite, cache, family, prefix, reid_root,
+                                               checkpoints, log)
+        figures.update(reid_fig)
+    return _SceneSetRun(figures, localize_results, reid_rows, dators)
+
+
+def _scene_stages(suite: Suite, cache: StageCache, family: FamilySpec | None, prefix: str,
+                  progress: bool, log: Callable[[str], None]) -> tuple[dict, dict]:
+    """The built scene folder and the stage config of each of the suite's seeds."""
+    sensor = None if family is None else family.sensor
+    simgen_code = code_fingerprint("simgen", "scenes")
+    scenes, scene_configs = {}, {}
+    for seed in suite.scenes.seeds:
+        config = scene_stage_config(suite.scenes, seed)
+        if family is not None:
+            config = {**config, "sensor": family.sensor}
+        scene_configs[seed] = config
+        scenes[seed] = cache.run(
+            f"{prefix}scene-s{seed}", config, simgen_code,
+            lambda folder, seed=seed: build_scene(suite.scenes, seed, folder, progress, log, sensor))
+    return scenes, scene_configs
+
+
+def _reid_and_dator_stages(suite: Suite, cache: StageCache, family: FamilySpec | None,
+                           prefix: str, scenes: dict, scene_configs: dict, progress: bool,
+                           log: Callable[[str], None]) -> tuple[Path, dict]:
+    """The ReID set exported from the scenes, and the DATOR trained on it when the suite (or
+    the family) trains one: (reid_root, {embedder name: (checkpoint, stage config)})."""
+    simgen_code = code_fingerprint("simgen", "scenes")
+    reid_config = {"scenes": [scene_configs[s] for s in suite.scenes.seeds],
+                   "export": jsonable(suite.reid.export_config()),
+                   "seed": suite.reid.seed}
+
+    def export(folder: Path) -> None:
+        from simgen.export.reid import export_reid, format_summary
+
+        summary = export_reid([scenes[s] for s in suite.scenes.seeds], folder,
+                              suite.reid.export_config(), seed=suite.reid.seed,
+                              overwrite=True, progress=progress)
+        log(format_summary(summary))
+
+    reid_root = cache.run(f"{prefix}reid", reid_config, simgen_code, export)
+    if suite.dator is None or (family is not None and not family.train_dator):
+        return reid_root, {}
+    dator_config = {"reid": reid_config, "dator": jsonable(suite.dator)}
+    folder = cache.run(f"{prefix}dator", dator_config, code_fingerprint("dator", "simgen"),
+                       lambda folder: train_dator(suite.dator, reid_root, folder, progress))
+    name = "dator" if family is None else FAMILY_EMBEDDER
+    return reid_root, {name: (folder / "last.pt", dator_config)}
+
+
+def _localize_stages(suite: Suite, cache: StageCache, family: FamilySpec | None, prefix: str,
+                     options, scenes: dict, scene_configs: dict,
+                     dators: dict[str, tuple[Path, dict]], progress: bool) -> dict[int, dict]:
+    """results.json of each localized seed, its embedders under the suite's names."""
+    checkpoints = {name: checkpoint for name, (checkpoint, _) in dators.items()}
     eval_code = code_fingerprint("eval", "dator", "simgen")
+    localize_results = {}
     for seed in suite.localized_seeds():
         config = {"scene": scene_configs[seed], "localize": jsonable(suite.localize),
                   "fault": str(suite.fault),
@@ -269,21 +301,23 @@ def _run_scene_set(suite: Suite, cache: StageCache, family: FamilySpec | None,
         names = json.loads(names_file.read_text()) if names_file.is_file() else None
         localize_results[seed] = suite_embedder_names(
             json.loads((folder / "results.json").read_text()), names)
-    queries = [q for seed in suite.localized_seeds() for q in localize_results[seed]["queries"]]
-    figures = localize_figures(queries, options)
+    return localize_results
 
-    reid_rows: list[dict] = []
-    if suite.reid is not None and suite.reid.evaluate:
-        evaluate = suite.reid.evaluate if family is None else \
-            suite.family_embedders(family, suite.reid.evaluate)
-        log(f"{prefix}reid-eval: running")
-        eval_started = time.perf_counter()
-        reid_fig, reid_rows = reid_figures(reid_root, evaluate, checkpoints)
-        figures.update(reid_fig)
-        cache.records.append(StageRecord(f"{prefix}reid-eval", reid_root, False,
-                                         time.perf_counter() - eval_started))
-        log(f"{prefix}reid-eval: done in {cache.records[-1].seconds:.1f} s")
-    return _SceneSetRun(figures, localize_results, reid_rows, dators)
+
+def _reid_eval_stage(suite: Suite, cache: StageCache, family: FamilySpec | None, prefix: str,
+                     reid_root: Path, checkpoints: dict[str, Path],
+                     log: Callable[[str], None]) -> tuple[dict, list[dict]]:
+    """The ReID figures and table rows of the suite's (or the family's) evaluated embedders,
+    timed as a stage of its own (never cached)."""
+    evaluate = suite.reid.evaluate if family is None else \
+        suite.family_embedders(family, suite.reid.evaluate)
+    log(f"{prefix}reid-eval: running")
+    eval_started = time.perf_counter()
+    reid_fig, reid_rows = reid_figures(reid_root, evaluate, checkpoints)
+    cache.records.append(StageRecord(f"{prefix}reid-eval", reid_root, False,
+                                     time.perf_counter() - eval_started))
+    log(f"{prefix}reid-eval: done in {cache.records[-1].seconds:.1f} s")
+    return reid_fig, reid_rows
 
 
 def run_suite(suite: Suite, cache_root: Path, *, progress: bool = True,

@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dator.config import train_option
+from dator.config import DEFAULT_CONFIG, DEFAULT_SEED, train_option
 from eval.localize_cmd import SEED_RANGE, LocalizeOptions
 from eval.regression.figures import LOCALIZE_METRICS, METRICS, digest_of, jsonable, metric_of
 from simgen.config import read_named_toml
@@ -123,10 +123,10 @@ class DatorSpec:
     The fields are dator.config.TrainOptions' (`simgen train`'s options: same ranges, config
     names and help), with the suite's own defaults."""
 
-    config: str = train_option("config", "tiny")
+    config: str = train_option("config", DEFAULT_CONFIG)
     epochs: int | None = train_option("epochs")
     max_steps: int | None = train_option("max_steps")
-    seed: int = train_option("seed", 0)
+    seed: int = train_option("seed", DEFAULT_SEED)
     threads: int | None = train_option("threads", 1)
 
 
