@@ -20,6 +20,8 @@ def test_temporary_name_is_hidden_per_process_and_keeps_the_extension(tmp_path):
     tmp = temporary_name(tmp_path / "scene.glb")
     assert tmp.parent == tmp_path
     assert tmp.name == f".scene.tmp{os.getpid()}.glb"
+    assert temporary_name(tmp_path / "last.pt", keep_extension=False).name == \
+        f".last.pt.tmp{os.getpid()}"
 
 
 def test_writers_replace_the_file_and_leave_nothing_else(tmp_path):

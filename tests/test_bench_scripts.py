@@ -573,7 +573,7 @@ def test_render_bench_interleaves_and_times_one_renderer_alone(tmp_path, monkeyp
     (["--setting", "a=icp_voxels:0.1", "--setting", "b"], "'icp_voxels:0.1' is not FIELD:VALUE"),
     (["--setting", "a=icp_min_overlap:x", "--setting", "b"], "icp_min_overlap = 'x' is not a float"),
     (["--setting", "a=icp_min_overlap:nan", "--setting", "b"], "icp_min_overlap = 'nan' is not finite"),
-    (["--setting", "a=threads:0", "--setting", "b"], "registration threads must be >= 1"),
+    (["--setting", "a=threads:0", "--setting", "b"], "--setting a: threads: 0 is outside [1, inf]"),
     (["--setting", "a=match_per_pair:maybe", "--setting", "b"],
      "match_per_pair = 'maybe' is not true or false"),
     (["--setting", "a"], "at least two differently named settings"),

@@ -10,19 +10,24 @@ from contextlib import contextmanager
 from pathlib import Path
 
 
-def temporary_name(path: Path) -> Path:
-    """`.NAME.tmpPID.EXT` beside `path`: hidden, this process's own, and with the extension kept
-    for writers that choose the format from it (trimesh, matplotlib)."""
+def temporary_name(path: Path, keep_extension: bool = True) -> Path:
+    """`.STEM.tmpPID.EXT` beside `path`: hidden, this process's own, and with the extension kept
+    for writers that choose the format from it (trimesh, matplotlib). keep_extension=False gives
+    `.NAME.tmpPID` instead, for writers that record their file's name less its last extension
+    (torch.save names its zip archive's folder so: `.last.pt` whatever the PID)."""
     path = Path(path)
+    if not keep_extension:
+        return path.with_name(f".{path.name}.tmp{os.getpid()}")
     return path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
 
 
 @contextmanager
-def atomic_path(path: Path) -> Iterator[Path]:
-    """A temporary path for the block to write; renamed onto `path` when the block ends, removed
-    when it raises (the file at `path`, if any, is then left as it was)."""
+def atomic_path(path: Path, keep_extension: bool = True) -> Iterator[Path]:
+    """A temporary path for the block to write (named by temporary_name); renamed onto `path`
+    when the block ends, removed when it raises (the file at `path`, if any, is then left as it
+    was)."""
     path = Path(path)
-    tmp = temporary_name(path)
+    tmp = temporary_name(path, keep_extension)
     try:
         yield tmp
         os.replace(tmp, path)
