@@ -130,6 +130,9 @@ def test_a_held_lock_refuses_a_second_writer_naming_its_pid(tmp_path, capsys):
 
 
 def test_two_builds_into_one_out_at_once(tmp_path):
+    """Whichever wins, and however fast it is: the loser either gives up while the winner still
+    holds the lock (naming its pid) or finds the folder it published, even when the winner
+    publishes while the loser waits for the lock."""
     args = ["build", *TINY, "--frames", "24", "--out", "out"]
     procs = [cli(args, cwd=tmp_path) for _ in range(2)]
     results = [(p, *p.communicate(timeout=300)) for p in procs]
@@ -139,14 +142,18 @@ def test_two_builds_into_one_out_at_once(tmp_path):
     (_, _, loser_err), = [r for r in results if r[0].returncode == 2]
     lines = loser_err.strip().splitlines()
     assert len(lines) == 1, loser_err
-    assert f"another simgen build (pid {winner.pid})" in lines[0] or "output folder exists" in lines[0]
+    assert lines[0].startswith((
+        f"simgen build: error: another simgen build (pid {winner.pid}) is writing .out.partial:",
+        "simgen build: error: output folder exists: out (")), lines[0]
     for seq in ("seq_00", "seq_01"):
         for name in ("rgb.txt", "depth.txt", "groundtruth.txt"):
             rows = [ln for ln in (tmp_path / "out" / seq / name).read_text().splitlines()
                     if not ln.startswith("#")]
             assert len(rows) == 24, (seq, name, len(rows))
         assert len((tmp_path / "out" / seq / "frames.jsonl").read_text().splitlines()) == 24
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no .partial, no .old
+    assert not (tmp_path / "out" / staging.LOCK_NAME).exists()
+    assert staging.is_simgen_build(tmp_path / "out")
 
 
 def _children(pid: int) -> list[int]:
@@ -304,34 +311,39 @@ def test_out_on_a_read_only_disk(tmp_path, capsys):
     assert tree_digest(tmp_path) == before
 
 
-def test_full_disk_keeps_a_resumable_staging_folder(tmp_path, built, monkeypatch, capsys):
-    out = tmp_path / "out"
-    real = dataset_mod._imwrite
+def _fail_frame_writes(monkeypatch, error, after: int = 0) -> None:
+    """Make the dataset writer's frame files (opened "wb") raise `error(path)` once `after` of
+    them are written; monkeypatch.undo() or the test's end restores open."""
     written = []
 
-    def imwrite_until_full(path, image):
-        if len(written) == 7:
-            raise OSError(errno.ENOSPC, "No space left on device", str(path))
-        written.append(path)
-        real(path, image)
+    def open_or_fail(path, mode="r", *args, **kwargs):
+        if mode == "wb" and str(path).endswith(".png"):
+            if len(written) == after:
+                raise error(path)
+            written.append(path)
+        return open(path, mode, *args, **kwargs)
 
-    monkeypatch.setattr(dataset_mod, "_imwrite", imwrite_until_full)
+    monkeypatch.setattr(dataset_mod, "open", open_or_fail, raising=False)
+
+
+def test_full_disk_keeps_a_resumable_staging_folder(tmp_path, built, monkeypatch, capsys):
+    out = tmp_path / "out"
+    _fail_frame_writes(monkeypatch, lambda path: OSError(errno.ENOSPC, "No space left on device",
+                                                         str(path)), after=7)
     rc = main(["build", *TINY, "--out", str(out)])
     line = one_error_line(capsys)
     stage = tmp_path / ".out.partial"
     assert rc == 2
     assert line.startswith("simgen build: error: disk full writing ") and str(stage) in line
     assert "rerun with --resume" in line
-    monkeypatch.setattr(dataset_mod, "_imwrite", real)
+    monkeypatch.undo()
     assert main(["build", *TINY, "--out", str(out), "--resume"]) == 0
     assert tree_digest(out) == tree_digest(built)
 
 
 def test_an_os_error_is_one_line_naming_the_path(tmp_path, monkeypatch, capsys):
-    def refuse(path, image):
-        raise PermissionError(errno.EACCES, "Permission denied", str(path))
-
-    monkeypatch.setattr(dataset_mod, "_imwrite", refuse)
+    _fail_frame_writes(monkeypatch, lambda path: PermissionError(errno.EACCES, "Permission denied",
+                                                                 str(path)))
     rc = main(["build", *TINY, "--out", str(tmp_path / "out")])
     line = one_error_line(capsys)
     assert rc == 2

@@ -1,5 +1,9 @@
 """Output folders a build owns: the hidden staging folder (`.OUT.partial`) a build writes into,
-its lock, the checks before anything is written, and the rename that publishes a complete build."""
+its lock, the checks before anything is written, and the rename that publishes a complete build.
+
+What these helpers delete is only what simgen made: a staging folder holding simgen's marker (or
+nothing but its lock), the lock this build holds, and the folder `publish` itself creates to move
+an old build aside. A symbolic link is never an output or staging folder: it is refused up front."""
 
 from __future__ import annotations
 
@@ -7,6 +11,7 @@ import errno
 import json
 import os
 import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -17,18 +22,34 @@ COMPLETE_MARKER = ".complete"
 BUILD_MARKER = ".simgen-build"  # in every staging and output folder: "simgen built this"
 BUILD_MARKER_TEXT = "simgen-build/1\n"
 LOCK_NAME = ".lock"  # in the staging folder, flock-ed by the build writing it; holds its pid
+STAGE_SUFFIX = ".partial"
 
 
 def staging_dir(out: Path) -> Path:
-    return out.parent / f".{out.name}.partial"
+    """The hidden folder beside `out` that a build of `out` writes into: `.OUT.partial`."""
+    return out.parent / f".{out.name}{STAGE_SUFFIX}"
+
+
+def _output_of(stage: Path) -> Path | None:
+    """The output folder a staging folder is published as (None for a folder of another name)."""
+    name = stage.name
+    if name.startswith(".") and name.endswith(STAGE_SUFFIX) and len(name) > len(STAGE_SUFFIX) + 1:
+        return stage.parent / name[1:-len(STAGE_SUFFIX)]
+    return None
+
+
+def _has_marker(folder: Path) -> bool:
+    """simgen's marker is there: a regular file (not a link) holding exactly the marker text."""
+    marker = folder / BUILD_MARKER
+    return (marker.is_file() and not marker.is_symlink()
+            and marker.read_bytes() == BUILD_MARKER_TEXT.encode())
 
 
 def is_simgen_build(folder: Path) -> bool:
     """True for a folder simgen built: it holds simgen's marker file, or (builds made before the
     marker existed) a scene.json in simgen's scene format."""
-    marker = folder / BUILD_MARKER
-    if marker.is_file():
-        return marker.read_bytes() == BUILD_MARKER_TEXT.encode()
+    if (folder / BUILD_MARKER).is_file():
+        return _has_marker(folder)
     try:
         scene = json.loads((folder / "scene.json").read_bytes().decode("utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError):
@@ -37,9 +58,11 @@ def is_simgen_build(folder: Path) -> bool:
 
 
 def _is_simgen_stage(stage: Path) -> bool:
-    """A staging folder simgen made: marked, or holding only its lock (a build killed at once)."""
-    names = {p.name for p in stage.iterdir()}
-    return is_simgen_build(stage) or names <= {LOCK_NAME}
+    """A staging folder simgen made: it holds simgen's marker, or nothing but its lock (a build
+    killed before it wrote the marker). A scene.json alone does not make it simgen's."""
+    if stage.is_symlink() or not stage.is_dir():
+        return False
+    return _has_marker(stage) or {p.name for p in stage.iterdir()} <= {LOCK_NAME}
 
 
 def stage_in_use(stage: Path) -> bool:
@@ -50,13 +73,14 @@ def stage_in_use(stage: Path) -> bool:
     return any(p.name != LOCK_NAME for p in stage.iterdir())
 
 
-def _lock_pid(path: Path, wait_s: float = 1.0) -> str:
-    """The pid the lock's holder wrote. It writes it just after taking the lock, so an empty
-    file is read again for up to wait_s."""
+def _lock_pid(fd: int, wait_s: float = 1.0) -> str:
+    """The pid the lock's holder wrote, read through an open descriptor of the lock file (so it is
+    the holder's file even once that is moved). The holder writes it just after taking the lock,
+    so an empty file is read again for up to wait_s."""
     deadline = time.monotonic() + wait_s
     while True:
         try:
-            text = path.read_text().strip()
+            text = os.pread(fd, 32, 0).decode("ascii").strip()
         except (OSError, UnicodeDecodeError):
             return "unknown"
         if text.isdigit() or time.monotonic() >= deadline:
@@ -69,15 +93,14 @@ def lock_holder(stage: Path) -> str | None:
     holds it (a lock file left by a process that died holds nothing: flock dies with it)."""
     import fcntl
 
-    path = stage / LOCK_NAME
     try:
-        fd = os.open(path, os.O_RDONLY)
+        fd = os.open(stage / LOCK_NAME, os.O_RDONLY)
     except FileNotFoundError:
         return None
     try:
         fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
     except BlockingIOError:
-        return _lock_pid(path)
+        return _lock_pid(fd)
     finally:
         os.close(fd)  # closing also drops the probe's shared lock
     return None
@@ -86,6 +109,40 @@ def lock_holder(stage: Path) -> str | None:
 def _busy(stage: Path, pid: str) -> UserError:
     return UserError(f"another simgen build (pid {pid}) is writing {stage}: wait for it to "
                      "finish, or give this build another --out")
+
+
+def _moved(stage: Path) -> UserError:
+    """The lock's folder was renamed away while this build waited for it: the build holding it
+    published it (or gave up and removed it)."""
+    out = _output_of(stage)
+    if out is not None and out.is_dir():
+        return UserError(f"output folder exists: {out} (written by another simgen build while "
+                         "this one waited: rerun with --overwrite to replace it)")
+    return UserError(f"{stage} was moved away while this build waited for its lock (another "
+                     "simgen build finished with it): rerun")
+
+
+def _same_file(path: Path, fd: int) -> bool:
+    """`path` still names the file open as `fd` (not moved away, removed or replaced)."""
+    try:
+        here, held = os.stat(path), os.fstat(fd)
+    except FileNotFoundError:
+        return False
+    return (here.st_dev, here.st_ino) == (held.st_dev, held.st_ino)
+
+
+def _flock(fd: int, attempts: int) -> bool:
+    """Take an exclusive flock, trying `attempts` times: retries ride out another build's
+    momentary probe. False when another process holds it throughout."""
+    import fcntl
+
+    for _ in range(attempts):
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except BlockingIOError:
+            time.sleep(0.05)
+    return False
 
 
 class StageLock:
@@ -97,26 +154,21 @@ class StageLock:
 
     @classmethod
     def acquire(cls, stage: Path, attempts: int = 20) -> StageLock:
-        import fcntl
-
+        """Lock `stage` (made by the caller); UserError naming the live holder's pid, or saying
+        the folder was published, when another build has it."""
         path = stage / LOCK_NAME
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-        for _ in range(attempts):  # retries ride out another build's momentary probe
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                time.sleep(0.05)
-        else:
-            os.close(fd)
-            raise _busy(stage, _lock_pid(path))
         try:
-            same_file = os.stat(path).st_ino == os.fstat(fd).st_ino
-        except FileNotFoundError:
-            same_file = False
-        if not same_file:  # the holder finished and moved the folder while we waited
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except FileNotFoundError:  # renamed away since the caller made it
+            raise _moved(stage) from None
+        locked = _flock(fd, attempts)
+        if not _same_file(path, fd):  # the holder finished and moved its folder meanwhile
             os.close(fd)
-            raise _busy(stage, _lock_pid(path))
+            raise _moved(stage)
+        if not locked:
+            pid = _lock_pid(fd)
+            os.close(fd)
+            raise _busy(stage, pid)
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
         return cls(path, fd)
@@ -139,11 +191,23 @@ def check_out_location(out: Path) -> None:
         raise UserError(f"--out: cannot write under {ancestor} (read-only or no permission)")
 
 
+def _check_not_links(out: Path, stage: Path) -> None:
+    """A build renames folders into place: a link as --out (or as its staging folder) would be
+    replaced by a folder, not written through, so it is refused."""
+    if out.is_symlink():
+        raise UserError(f"--out: {out} is a symbolic link (to {os.readlink(out)}): give the "
+                        "folder itself or another --out; simgen does not replace links")
+    if stage.is_symlink():
+        raise UserError(f"staging path is a symbolic link: {stage} (to {os.readlink(stage)}): "
+                        "refusing to build into it")
+
+
 def check_output(out: Path, resume: bool, overwrite: bool, stage_exists: bool | None = None) -> None:
     """Refuse to touch existing output unless asked; raises before anything is written.
     `stage_exists` overrides the look at the staging folder (once this build has made it)."""
     stage = staging_dir(out)
     check_out_location(out)
+    _check_not_links(out, stage)
     if stage_exists is None:
         holder = lock_holder(stage) if stage.is_dir() else None
         if holder is not None:
@@ -189,7 +253,11 @@ def _staged_config(stage: Path):
 
 
 def _clear_stage(stage: Path) -> None:
-    """--overwrite without --resume: start over, keeping the lock this build holds."""
+    """--overwrite without --resume: start over, keeping the lock this build holds. Only a
+    staging folder simgen made is cleared (check_output refused any other already)."""
+    if not _is_simgen_stage(stage):
+        raise UserError(f"{stage} is not a staging folder simgen made (no {BUILD_MARKER}): "
+                        "refusing to replace it")
     for item in stage.iterdir():
         if item.name == LOCK_NAME:
             continue
@@ -200,6 +268,8 @@ def _clear_stage(stage: Path) -> None:
 
 
 def prepare_stage(stage: Path, scene: dict, resume: bool, existed: bool) -> None:
+    """Make the locked staging folder ready: check an interrupted build's options (--resume) or
+    clear it (--overwrite), then write simgen's marker and scene.json."""
     if existed and resume:
         old = _staged_config(stage)
         if old is not None and old != scene["config"]:
@@ -211,17 +281,34 @@ def prepare_stage(stage: Path, scene: dict, resume: bool, existed: bool) -> None
     write_json_atomic(stage / "scene.json", scene, indent=1)
 
 
+def _swap_in(stage: Path, out: Path) -> None:
+    """Replace the old build at `out` by `stage`. The old one is moved into a folder this call
+    creates (a fresh name, `.OUT.old-PID-XXXX`, that mkdir guarantees did not exist), and only
+    that folder is deleted; if the new build cannot be moved in, the old one goes back."""
+    trash = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-{os.getpid()}-", dir=out.parent))
+    old = trash / out.name
+    try:
+        out.rename(old)
+    except OSError:
+        trash.rmdir()
+        raise
+    try:
+        stage.rename(out)
+    except OSError:
+        old.rename(out)
+        trash.rmdir()
+        raise
+    shutil.rmtree(trash)
+
+
 def publish(stage: Path, out: Path) -> None:
     """Move the complete staging folder into place; an old build is swapped out only now."""
+    _check_not_links(out, stage)  # checked up front too: a link is never replaced
     if out.exists():
-        trash = out.parent / f".{out.name}.old"
-        shutil.rmtree(trash, ignore_errors=True)
-        out.rename(trash)
-        stage.rename(out)
-        shutil.rmtree(trash)
+        _swap_in(stage, out)
     else:
         stage.rename(out)
-    (out / LOCK_NAME).unlink(missing_ok=True)
+    (out / LOCK_NAME).unlink(missing_ok=True)  # the lock this build holds, published with it
 
 
 def disk_error(exc: OSError, stage: Path) -> UserError:
