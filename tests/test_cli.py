@@ -326,3 +326,39 @@ def test_a_registered_object_that_is_not_a_command_is_refused(registered, capsys
     registered(odd=f"{__name__}:_run_toy")
     assert main(["odd"]) == 2
     assert "is not a simgen.cli.registry.Command" in capsys.readouterr().err
+
+
+def test_an_argument_that_is_not_utf8_is_one_line_and_writes_nothing(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "simgen.cli", "build", "--out", b"caf\xe9"],
+                          cwd=tmp_path, capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "'caf\\udce9' is not UTF-8 text" in proc.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_frames_that_cannot_fit_the_disk_are_refused_before_any_work(tmp_path, capsys):
+    from simgen.cli import main
+
+    out = tmp_path / "big"
+    assert main(["build", "--size", "4096x4096", "--frames", "100000", "--sequences", "64",
+                 "--rooms", "32", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "6400000 frames of 4096x4096 need at least" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_disk_estimate_is_frames_times_pixels_times_its_floor(tmp_path):
+    import shutil
+    from types import SimpleNamespace
+
+    from simgen.cli.build import FRAME_BYTES_PER_PIXEL_FLOOR, check_disk_space
+
+    free = shutil.disk_usage(tmp_path).free
+    frames_that_fit = int(free / (100 * 100 * FRAME_BYTES_PER_PIXEL_FLOOR))
+    fits = SimpleNamespace(frames=frames_that_fit // 8, sequences=2, width=100, height=100)
+    check_disk_space(tmp_path / "new" / "out", fits, scenes=2)  # a folder not made yet: its parent
+    too_many = SimpleNamespace(frames=frames_that_fit, sequences=2, width=100, height=100)
+    with pytest.raises(UserError, match="need at least"):
+        check_disk_space(tmp_path / "out", too_many)
+    check_disk_space(tmp_path / "out", SimpleNamespace(frames=None, sequences=64, width=4096,
+                                                       height=4096))  # a tour: known later

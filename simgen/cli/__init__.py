@@ -37,7 +37,13 @@ from __future__ import annotations
 
 import sys
 
-from simgen.cli.common import OneLineParser, describe_os_error, exit_now, report_errors
+from simgen.cli.common import (
+    OneLineParser,
+    check_utf8_arguments,
+    describe_os_error,
+    exit_now,
+    report_errors,
+)
 from simgen.cli.registry import command_sources, load_command
 from simgen.errors import UserError
 
@@ -81,8 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     """Parse `argv` (default: sys.argv[1:]) and run its command; returns the exit code."""
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
+        check_utf8_arguments(argv)
         parser = make_parser(argv[0] if argv else None)
-    except UserError as exc:  # a command registered twice
+    except UserError as exc:  # an undecodable argument, a command registered twice
         print(f"simgen: error: {exc}", file=sys.stderr)
         return exc.exit_code
     args = parser.parse_args(argv)

@@ -155,6 +155,37 @@ def build_request(args: argparse.Namespace):
     return _with_assets(_with_looks(preset, args), args), options
 
 
+# Bytes a frame's colour, depth and id PNGs take per pixel, at the least: a default textured build
+# writes about 0.87, flat colours less; the estimate errs low so that only a build that cannot fit
+# is refused.
+FRAME_BYTES_PER_PIXEL_FLOOR = 0.3
+
+
+def _existing_ancestor(path: Path) -> Path:
+    path = path.absolute()
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def check_disk_space(out: Path, options, scenes: int = 1) -> None:
+    """UserError before any work when the frames asked for (--frames, per sequence and scene)
+    cannot fit in the free space under `out`, at FRAME_BYTES_PER_PIXEL_FLOOR. Without --frames a
+    sequence is one tour, whose length is known only once the scene is generated."""
+    import shutil
+
+    if options.frames is None:
+        return
+    frames = scenes * options.sequences * options.frames
+    need = frames * options.width * options.height * FRAME_BYTES_PER_PIXEL_FLOOR
+    where = _existing_ancestor(out)
+    free = shutil.disk_usage(where).free
+    if need > free:
+        raise UserError(f"{frames} frames of {options.width}x{options.height} need at least "
+                        f"{need / 1e9:.1f} GB and {where} has {free / 1e9:.1f} GB free: ask for "
+                        "fewer --frames, --sequences or --scenes, a smaller --size, or another --out")
+
+
 def run_build(args: argparse.Namespace) -> int:
     """`simgen build`: one scene in --out, or a corpus of --scenes N."""
     scenes = getattr(args, "scenes", None)
@@ -164,6 +195,7 @@ def run_build(args: argparse.Namespace) -> int:
         raise UserError("--streams: optional streams are written by single-scene builds; "
                         "leave out --scenes")
     preset, options = build_request(args)
+    check_disk_space(args.out, options, scenes or 1)
     if scenes is not None:
         from simgen.pipeline.corpus import build_corpus
 

@@ -25,6 +25,18 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+def check_utf8_arguments(argv: list[str]) -> None:
+    """UserError for an argument that is not UTF-8 text: the OS hands such bytes to Python as
+    surrogate escapes, and OpenCV's readers and writers crash on those paths. simgen's own names
+    are ASCII, so a dataset path of UTF-8 names (café/) works; undecodable bytes are refused."""
+    for arg in argv:
+        try:
+            arg.encode("utf-8")
+        except UnicodeEncodeError:
+            raise UserError(f"argument {ascii(arg)} is not UTF-8 text: give paths whose names "
+                            "are UTF-8") from None
+
+
 def integer(text: str) -> int:
     """An argparse type: an integer ("invalid integer 'x'" otherwise)."""
     try:
