@@ -170,3 +170,21 @@ def plan_from_dict(scene: dict) -> FloorPlan:
 def instances_from_dict(scene: dict) -> list[Instance]:
     """The instances of a scene.json (as a dict), in its order."""
     return [Instance.from_dict(d) for d in scene["instances"]]
+
+
+# The semantic classes: the structure's kinds first, then the object classes by name.
+STRUCTURE_CLASSES = ("wall", "floor", "ceiling", "door")
+
+
+def class_table(object_classes) -> list[dict]:
+    """scene.json's "classes": [{"id": 1, "name": "wall"}, ...]: STRUCTURE_CLASSES as ids
+    1..4, then every object class once, sorted by name (0 is no surface: nothing drawn)."""
+    names = list(STRUCTURE_CLASSES) + sorted(set(object_classes) - set(STRUCTURE_CLASSES))
+    return [{"id": k, "name": name} for k, name in enumerate(names, start=1)]
+
+
+def class_ids(scene: dict) -> dict[str, int]:
+    """Class name -> id of a scene.json record: its "classes" table, or (a scene built before
+    the table) the table of its instances' classes."""
+    table = scene.get("classes") or class_table(i["class"] for i in scene["instances"])
+    return {c["name"]: c["id"] for c in table}

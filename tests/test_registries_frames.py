@@ -108,7 +108,7 @@ def test_an_unknown_stream_is_one_line_naming_the_known_ones(tmp_path, toy_strea
         tiny_build(tmp_path / "scene", streams=("height",))
     message = str(exc.value)
     assert "\n" not in message and "'height'" in message
-    assert f"rgb, depth, instance, depth_gt, normals, {STREAM}" in message
+    assert f"rgb, depth, instance, depth_gt, normals, semantic, flow, amodal, boxes, {STREAM}" in message
     assert not (tmp_path / "scene").exists()
 
 

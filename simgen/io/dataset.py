@@ -262,8 +262,9 @@ class SequenceWriter:
         self.scene = scene
         self._streams: tuple[Stream, ...] = frame_streams(depth_gt, streams)
         self.streams = tuple(s.name for s in self._streams)
-        for sub in self.streams:
-            (self.folder / sub).mkdir(parents=True, exist_ok=True)
+        self._files = tuple(s for s in self._streams if s.has_files)
+        for s in self._files:
+            (self.folder / s.folder).mkdir(parents=True, exist_ok=True)
         record = camera.to_dict() if sensor is None else {**camera.to_dict(), "sensor": sensor}
         (self.folder / "camera.json").write_text(json.dumps(record, indent=2) + "\n")
         self._records = None  # frames.jsonl, open for appending
@@ -287,7 +288,7 @@ class SequenceWriter:
                 break  # a torn last line from an interruption
             name = frame_name(len(kept))
             if not _is_complete_record(record, len(kept)) or not all(
-                    (self.folder / sub / name).is_file() for sub in self.streams):
+                    (self.folder / f.folder / name).is_file() for f in self._files):
                 break
             kept.append(record)
         text = "".join(json.dumps(r) + "\n" for r in kept)
@@ -297,18 +298,19 @@ class SequenceWriter:
 
     def write_frame(self, index: int, timestamp: float, rgb: np.ndarray, depth_m: np.ndarray,
                     instance: np.ndarray, pose: np.ndarray, info: dict,
-                    depth_gt: np.ndarray | None = None, record: bool = True) -> dict:
+                    depth_gt: np.ndarray | None = None, record: bool = True,
+                    extras: dict | None = None) -> dict:
         """The frame's PNGs, then its frames.jsonl line. With `record=False` the line is left
         to `append_record`, called in frame order once the images are on disk; frames may then
-        be written on several threads at once (each touches only its own files). Returns the
-        seconds spent {"encode": ..., "write": ...}."""
+        be written on several threads at once (each touches only its own files). `extras`: the
+        FrameData fields optional streams need (surface, next_pose, amodal, object_boxes).
+        Returns the seconds spent {"encode": ..., "write": ...}."""
         name = frame_name(index)
         if (depth_gt is not None) != ("depth_gt" in self.streams):
             raise ValueError("depth_gt must be given exactly when the writer has the depth_gt stream")
         t0 = time.perf_counter()
-        frame = FrameData(rgb, depth_m, depth_m if depth_gt is None else depth_gt, instance, pose,
-                          self.camera, self.scene)
-        files = [(s.folder, s.encode(s.compute(frame), self.camera)) for s in self._streams]
+        frame = self.frame_data(rgb, depth_m, instance, pose, depth_gt, extras)
+        files = [(s.folder, s.encode(s.compute(frame), self.camera)) for s in self._files]
         t1 = time.perf_counter()
         for sub, data in files:
             with open(self.folder / sub / name, "wb") as f:
@@ -316,6 +318,21 @@ class SequenceWriter:
         if record:
             self.append_record(index, timestamp, pose, info)
         return {"encode": t1 - t0, "write": time.perf_counter() - t1}
+
+    def frame_data(self, rgb: np.ndarray, depth_m: np.ndarray, instance: np.ndarray,
+                   pose: np.ndarray, depth_gt: np.ndarray | None = None,
+                   extras: dict | None = None) -> FrameData:
+        """What the streams of one frame are computed from."""
+        return FrameData(rgb, depth_m, depth_m if depth_gt is None else depth_gt, instance, pose,
+                         self.camera, self.scene, **(extras or {}))
+
+    def frame_record(self, frame: FrameData) -> dict:
+        """The frames.jsonl keys the writer's streams add (Stream.record) for one frame."""
+        out: dict = {}
+        for s in self._streams:
+            if s.record is not None:
+                out.update(s.record(frame))
+        return out
 
     def append_record(self, index: int, timestamp: float, pose: np.ndarray, info: dict) -> None:
         """frames.jsonl's line for a frame whose images are on disk."""
@@ -378,6 +395,9 @@ class Sequence:
         """Frame i of the registered stream `name`, read back to the values it was computed as
         (simgen.render.streams); a missing or unreadable file is a one-line UserError."""
         stream = get_stream(name)
+        if not stream.has_files:
+            raise UserError(f"stream {name!r} has no files: it is frames.jsonl's record "
+                            f"(sequence.frames[{i}])")
         path = self.stream_path(name, i)
         if stream.missing and not path.is_file():
             raise UserError(stream.missing.format(path=path))

@@ -44,7 +44,8 @@ WRITER_THREADS = 2  # frames encoded and written at once, beside the rendering
 WRITER_BACKLOG = 4  # rendered frames held in memory before the renderer waits for the writer
 
 
-def make_renderer(scene: dict, camera: CameraModel, antialias: bool | None = None):
+def make_renderer(scene: dict, camera: CameraModel, antialias: bool | None = None,
+                  surface_ids: bool = False):
     from simgen.catalog.assets import activate_recorded
     from simgen.render.renderer import SceneRenderer
 
@@ -59,7 +60,7 @@ def make_renderer(scene: dict, camera: CameraModel, antialias: bool | None = Non
                          textured=bool(looks.get("textures", False)),
                          wear=float(looks.get("wear", 0.0)),
                          texture_size=int(looks.get("texture_size", 128)),
-                         shadows=bool(looks.get("shadows", False)))
+                         shadows=bool(looks.get("shadows", False)), surface_ids=surface_ids)
 
 
 class RendererCache:
@@ -70,10 +71,12 @@ class RendererCache:
     def __init__(self):
         self.key, self.renderer = None, None
 
-    def get(self, scene: dict, camera: CameraModel):
-        if self.key != (id(scene), camera):
+    def get(self, scene: dict, camera: CameraModel, surface_ids: bool = False):
+        key = (id(scene), camera, surface_ids)
+        if self.key != key:
             self.close()
-            self.renderer, self.key = make_renderer(scene, camera), (id(scene), camera)
+            self.renderer = make_renderer(scene, camera, surface_ids=surface_ids)
+            self.key = key
         return self.renderer
 
     def close(self) -> None:
@@ -117,9 +120,10 @@ class ThreadedFrameWriter:
 
     def write_frame(self, index: int, timestamp: float, rgb: np.ndarray, depth_m: np.ndarray,
                     instance: np.ndarray, pose: np.ndarray, info: dict,
-                    depth_gt: np.ndarray | None = None) -> None:
+                    depth_gt: np.ndarray | None = None, extras: dict | None = None) -> None:
         future = self.pool.submit(self.writer.write_frame, index, timestamp, rgb, depth_m,
-                                  instance, pose, info, depth_gt=depth_gt, record=False)
+                                  instance, pose, info, depth_gt=depth_gt, record=False,
+                                  extras=extras)
         self.pending.append((future, index, timestamp, pose, info))
         while self.pending and (len(self.pending) > self.backlog or self.pending[0][0].done()):
             self._record_first()
@@ -160,9 +164,11 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
     from tqdm import tqdm
 
     from simgen.pipeline.light import frame_lighting
+    from simgen.render.streams import stream_needs
     from simgen.sensors.stream import SensorStream, sensor_of_scene
 
     lights = lights_from_dict(scene)
+    needs = stream_needs(streams)
     steps = dict.fromkeys(FRAME_STEPS, 0.0)
     sensor = sensor_of_scene(scene)
     writer = SequenceWriter(folder, camera, None if sensor.is_ideal else sensor.to_dict(),
@@ -186,8 +192,10 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
         # build's CPU, numpy's and scipy's OpenBLAS 1.5% (perf); on one the calls take a few
         # microseconds more.
         with one_library_thread() if stream is None else nullcontext():
-            renderer = make_renderer(scene, camera) if renderers is None else \
-                renderers.get(scene, camera)
+            surface_ids = "surface" in needs
+            renderer = make_renderer(scene, camera, surface_ids=surface_ids) \
+                if renderers is None else renderers.get(scene, camera, surface_ids)
+            boxes = object_boxes(scene) if "boxes" in needs else None
             queued = ThreadedFrameWriter(writer, steps)
             try:
                 bar = tqdm(todo, desc=folder.name, unit="frame", position=position, leave=True,
@@ -195,7 +203,7 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
                 for i in bar:
                     lighting = frame_lighting(profile, lights, i, len(poses))
                     t = time.perf_counter()
-                    frame = renderer.render(poses[i], lighting)
+                    frame = renderer.render(poses[i], lighting, amodal="amodal" in needs)
                     steps["render"] += time.perf_counter() - t
                     rgb, depth, sensed = frame.rgb, frame.depth, {}
                     if stream is not None:
@@ -205,9 +213,13 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
                     info = {"lighting": lighting,
                             "visible": {str(k): v for k, v in frame.visible.items()},
                             "rooms_drawn": list(frame.rooms_drawn), **sensed}
+                    extras = frame_extras(frame, poses, i, boxes)
+                    info.update(writer.frame_record(writer.frame_data(
+                        rgb, depth, frame.instance, poses[i], extras=extras)))
                     queued.write_frame(i, frame_time(scene["sequences"][seq_index], i), rgb,
                                        depth, frame.instance, poses[i], info,
-                                       depth_gt=None if stream is None else frame.depth)
+                                       depth_gt=None if stream is None else frame.depth,
+                                       extras=extras)
                 queued.close()
             finally:
                 queued.abort()  # nothing left to do after close
@@ -220,6 +232,19 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
         for step, sec in steps.items():
             timings[step] = timings.get(step, 0.0) + sec
     return len(todo)
+
+
+def object_boxes(scene: dict) -> dict:
+    """id -> (lo, hi): each instance mesh's bounds in its own frame (the boxes stream)."""
+    from simgen.render.meshes import object_box
+
+    return {inst.id: object_box(inst) for inst in instances_from_dict(scene)}
+
+
+def frame_extras(frame, poses: np.ndarray, i: int, boxes: dict | None) -> dict:
+    """The FrameData fields of frame i that optional streams read (None where not made)."""
+    return {"surface": frame.surface, "next_pose": poses[i + 1] if i + 1 < len(poses) else None,
+            "amodal": frame.amodal, "object_boxes": boxes}
 
 
 def frame_time(sequence: dict, i: int) -> float:

@@ -11,7 +11,7 @@ from simgen import __version__
 from simgen.config import BuildOptions, Preset, to_dict
 from simgen.io.dataset import CameraModel
 from simgen.options import check_options
-from simgen.scene import FloorPlan, Instance
+from simgen.scene import FloorPlan, Instance, class_table
 
 STAGES = ("layout", "furnish", "light", "trajectory", "lighting")
 
@@ -89,6 +89,7 @@ def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
 
 
 def scene_to_dict(gen: GeneratedScene, preset: Preset, options: BuildOptions) -> dict:
+    from simgen import catalog
     from simgen.catalog.assets import scene_record
 
     room_colours = {rp.type: [list(rp.floor_colour), list(rp.wall_colour)]
@@ -108,6 +109,8 @@ def scene_to_dict(gen: GeneratedScene, preset: Preset, options: BuildOptions) ->
         "room_colours": room_colours,
         "lights": [lt.to_dict() for lt in gen.lights],
         "instances": [i.to_dict() for i in gen.instances],
+        # the semantic stream's class ids: the catalog's classes and the scene's own (user assets)
+        "classes": class_table([*catalog.CLASSES, *(i.cls for i in gen.instances)]),
         "sequences": [{k: v for k, v in s.items() if not k.startswith("_")}
                       for s in gen.sequences],
         "settle": gen.settle_report,

@@ -31,7 +31,7 @@ from simgen.io.dataset import CameraModel
 from simgen.pipeline.light import CeilingLight
 from simgen.render.gl import FRAGMENT_SHADER as FRAGMENT_SHADER  # noqa: F401 (re-exported)
 from simgen.render.gl import MAX_LIGHTS, Program, Targets, make_platform, upload_batch
-from simgen.render.meshes import MAX_INSTANCE_ID, Batch, is_textured, scene_batches
+from simgen.render.meshes import FIRST_SURFACE_ID, MAX_INSTANCE_ID, Batch, is_textured, scene_batches
 from simgen.render.meshes import _coloured_mesh as _coloured_mesh  # noqa: F401
 from simgen.render.meshes import import_pyrender as _import_pyrender  # noqa: F401
 from simgen.render.meshes import instance_mesh as instance_mesh  # noqa: F401
@@ -58,6 +58,8 @@ class RenderedFrame:
     visible: dict[int, int]  # instance id -> pixel count
     rooms_drawn: tuple[int, ...]
     pieces_drawn: int = 0  # instances and room structures that passed culling
+    surface: np.ndarray | None = None  # (H, W) uint16 ids with the structure's SURFACE_IDS
+    amodal: dict | None = None  # id -> AmodalMask (simgen.render.amodal), when asked for
 
 
 
@@ -94,14 +96,18 @@ class SceneRenderer:
     def __init__(self, plan: FloorPlan, instances: list[Instance], room_colours: dict,
                  lights: list[CeilingLight], camera: CameraModel, antialias: bool = False,
                  cull: bool = True, textured: bool = False, wear: float = 0.0,
-                 texture_size: int = 128, shadows: bool = False):
+                 texture_size: int = 128, shadows: bool = False, surface_ids: bool = False):
         """`textured`: draw simgen.render.textures' materials, `wear` being the preset's
         materials.wear; `shadows`: the ceiling lights cast shadows (both colour only: ids and
-        depth come from the same triangles)."""
+        depth come from the same triangles); `surface_ids`: frames also carry `surface`, the
+        ids with the structure told apart (simgen.render.meshes.SURFACE_IDS; instance ids then
+        below FIRST_SURFACE_ID)."""
         self.shadows = shadows
-        too_big = [i.id for i in instances if not 0 < i.id <= MAX_INSTANCE_ID]
+        self.surface_ids = surface_ids
+        largest = FIRST_SURFACE_ID - 1 if surface_ids else MAX_INSTANCE_ID
+        too_big = [i.id for i in instances if not 0 < i.id <= largest]
         if too_big:
-            raise ValueError(f"instance id {too_big[0]} outside 1..{MAX_INSTANCE_ID}")
+            raise ValueError(f"instance id {too_big[0]} outside 1..{largest}")
         self.largest_id = max((i.id for i in instances), default=0)
         self.plan = plan
         self.camera = camera
@@ -111,7 +117,8 @@ class SceneRenderer:
         self.half_fov = float(np.arctan(diag / camera.fx)) + np.radians(5)
         self.projection = projection_matrix(camera)
         self.batches: list[Batch] = scene_batches(plan, instances, room_colours, textured, wear,
-                                                   texture_size)
+                                                   texture_size, surface_ids)
+        self._amodal = None  # simgen.render.amodal.AmodalPass, made on the first frame asking
         self.room_centres = {r.id: np.array(r.rect.centre) for r in plan.rooms}
         self.platform = make_platform(camera.width, camera.height)
         try:
@@ -159,6 +166,8 @@ class SceneRenderer:
             GL.glDeleteProgram(program.id)
         if self.shadow_maps is not None:
             self.shadow_maps.delete()
+        if self._amodal is not None:
+            self._amodal.delete()
         self.targets.delete()
         self.platform.delete_context()
         self.platform = None
@@ -263,7 +272,9 @@ class SceneRenderer:
             GL.glReadPixels(0, 0, w, h, fmt, kind, out.ctypes.data)
         return cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB), ids, depth
 
-    def render(self, pose: np.ndarray, lighting: dict) -> RenderedFrame:
+    def render(self, pose: np.ndarray, lighting: dict, amodal: bool = False) -> RenderedFrame:
+        """One frame at camera-to-world `pose` under `lighting`; `amodal`: also each instance
+        whose box is in the view frustum drawn alone (simgen.render.amodal)."""
         from OpenGL import GL
 
         xy = pose[:2, 3]
@@ -301,6 +312,16 @@ class SceneRenderer:
             self._clear(colour=False, ids=True)
             self._draw(draws, uniforms)
         rgb, ids, depth = self._read()
+        surface = None
+        if self.surface_ids:
+            surface, ids = ids, np.where(ids >= FIRST_SURFACE_ID, 0, ids).astype(np.uint16)
         visible = instance_pixel_counts(ids, self.largest_id)
-        return RenderedFrame(rgb, depth, ids, visible, tuple(sorted(rooms)),
-                             sum(len(f) for _, f, _ in draws))
+        frame = RenderedFrame(rgb, depth, ids, visible, tuple(sorted(rooms)),
+                              sum(len(f) for _, f, _ in draws), surface)
+        if amodal:
+            if self._amodal is None:
+                from simgen.render.amodal import AmodalPass
+
+                self._amodal = AmodalPass(self.camera)
+            frame.amodal = self._amodal.masks(self.batches, pose, ids, self._draw, uniforms)
+        return frame

@@ -11,6 +11,8 @@ A stream is one folder of the sequence (`seq_XX/<name>/000000.png`, ...) and dec
 - `read`: a file back to the values (`simgen.io.dataset.Sequence.stream(name, i)`);
 - `when`: "always" (rgb, depth, instance), "sensor" (depth_gt: whenever the sensor model is not
   ideal) or "asked" (optional: off unless a build asks for it by name, `build(..., streams=...)`);
+- `record`: keys it adds to the frame's frames.jsonl line (a stream may have these alone, with no
+  `compute`: then it has no folder and no files);
 - `listed`: whether a TUM list `<name>.txt` ("timestamp name/000000.png" rows) sits beside
   rgb.txt; `named_after`: which TUM list's file names a reader follows (rgb or depth).
 
@@ -44,6 +46,11 @@ class FrameData:
     pose: np.ndarray  # (4, 4) camera-to-world
     camera: Any  # simgen.io.dataset.CameraModel: k, depth_scale, width, height
     scene: dict | None = None  # scene.json's record (instances and their classes), when known
+    # what optional streams need, given when a build asks for them:
+    surface: np.ndarray | None = None  # (H, W) uint16 ids with simgen.render.meshes.SURFACE_IDS
+    next_pose: np.ndarray | None = None  # the next frame's camera-to-world (None: the last)
+    amodal: dict | None = None  # id -> simgen.render.amodal.AmodalMask
+    object_boxes: dict | None = None  # id -> (lo, hi) its mesh's bounds in its own frame
 
 
 def _same(values: np.ndarray, camera) -> np.ndarray:
@@ -56,18 +63,24 @@ class Stream:
 
     name: str
     help: str
-    compute: Callable[[FrameData], np.ndarray]
-    read: Callable[[Path, Any], np.ndarray]  # (file, camera) -> values
+    compute: Callable[[FrameData], np.ndarray] | None  # None: no files (`record` alone)
+    read: Callable[[Path, Any], np.ndarray] | None  # (file, camera) -> values
     pixels: Callable[[np.ndarray, Any], np.ndarray] = _same  # (values, camera) -> PNG pixels
     deflate: Callable[[np.ndarray], bytes] = deflate_rows
     when: Inclusion = "asked"
     listed: bool = False
     named_after: str = "rgb"
     missing: str = ""  # the message for a missing file, "{path}" filled in ("": the reader's)
+    record: Callable[[FrameData], dict] | None = None  # its frames.jsonl keys
+    needs: tuple[str, ...] = ()  # what the renderer must make: "surface", "amodal", "boxes"
 
     @property
     def folder(self) -> str:
         return self.name
+
+    @property
+    def has_files(self) -> bool:
+        return self.compute is not None
 
     @property
     def optional(self) -> bool:
@@ -135,6 +148,11 @@ def frame_streams(sensed: bool, asked: Iterable[str] = ()) -> tuple[Stream, ...]
     asked = set(check_streams(asked))
     return tuple(s for s in _STREAMS.values() if s.when == "always"
                  or (s.when == "sensor" and sensed) or (s.optional and s.name in asked))
+
+
+def stream_needs(asked: Iterable[str]) -> set[str]:
+    """What the asked-for streams need from the renderer and the build (Stream.needs)."""
+    return {need for name in check_streams(asked) for need in get_stream(name).needs}
 
 
 # --- the built-in streams -------------------------------------------------------------------------
@@ -213,3 +231,30 @@ register_stream(Stream("normals", "camera-frame unit surface normals from the ex
                                   "(n + 1) / 2 * 255, 0 = none",
                        lambda f: camera_normals(f.exact_depth, f.camera.k), _read_normals,
                        pixels=_normal_pixels))
+
+
+def _register_ground_truth() -> None:
+    """The optional ground-truth streams of simgen.render.frame_truth (docs/formats.md)."""
+    from simgen.render import frame_truth as truth
+
+    register_stream(Stream("semantic", "class ids, 16-bit: scene.json's classes (wall, floor, "
+                                       "ceiling, door, then objects), 0 = nothing",
+                           compute=truth.semantic_ids, deflate=deflate_runs,
+                           read=lambda path, camera: read_uint16(path, "semantic image"),
+                           needs=("surface",)))
+    register_stream(Stream("flow", "forward optical flow to the next frame from exact depth and "
+                                   "the two poses, KITTI's 16-bit RGB flow PNG",
+                           compute=lambda f: truth.optical_flow(f.exact_depth, f.camera.k, f.pose,
+                                                                f.next_pose),
+                           read=truth.read_flow, pixels=truth.flow_pixels))
+    register_stream(Stream("amodal", "in-frustum instances drawn alone: masks one below the "
+                                     "other, and frames.jsonl's amodal, visib_fract, truncation",
+                           compute=truth.amodal_stack, read=truth.read_amodal,
+                           pixels=truth.amodal_pixels, deflate=deflate_runs,
+                           record=truth.amodal_record, needs=("amodal",)))
+    register_stream(Stream("boxes", "frames.jsonl's boxes: in-frustum instances' oriented 3D "
+                                    "boxes in the camera frame (no files)",
+                           compute=None, read=None, record=truth.camera_boxes, needs=("boxes",)))
+
+
+_register_ground_truth()

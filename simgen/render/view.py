@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from simgen.io.dataset import CameraModel
 from simgen.scene import FloorPlan
 
 ZNEAR, ZFAR = 0.05, 60.0
@@ -57,8 +56,10 @@ def _point_seg_dist(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(a + t * ab))
 
 
-def projection_matrix(camera: CameraModel, znear: float = ZNEAR, zfar: float = ZFAR) -> np.ndarray:
-    """Clip coordinates from the OpenCV camera frame (x right, y down, z forward).
+def projection_matrix(camera, znear: float = ZNEAR, zfar: float = ZFAR) -> np.ndarray:
+    """Clip coordinates from the OpenCV camera frame (x right, y down, z forward) of a
+    simgen.io.dataset.CameraModel (fx, fy, cx, cy, width, height; not imported here, so that
+    the streams, which the dataset module reads, may use this module).
 
     Pixel (u, v) of the image, centre at integer coordinates as in K, lands on the centre of
     window pixel (u, v): window row 0 is the image's top row, so glReadPixels returns the image
