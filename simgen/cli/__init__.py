@@ -100,5 +100,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run() -> None:
-    """The `simgen` command: main(), then exit_now with its code."""
-    exit_now(main())
+    """The `simgen` command: main(), then exit_now with its code. A Ctrl-C before a command's
+    own handling starts (while its modules import) is the same one line and exit code 130."""
+    try:
+        code = main()
+    except KeyboardInterrupt:
+        print("simgen: interrupted", file=sys.stderr)
+        code = 130
+    exit_now(code)

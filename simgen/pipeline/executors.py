@@ -21,8 +21,10 @@ results still reach `on_done`); Ray cancels them (a cancelled scene keeps its st
 from __future__ import annotations
 
 import os
+import signal
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from multiprocessing.context import SpawnContext, SpawnProcess
 from typing import Any
 
 from simgen.errors import UserError
@@ -89,10 +91,38 @@ def _init_local_worker(parent_pid: int) -> None:
     _init_worker(parent_pid)
 
 
+class SigintBlockedProcess(SpawnProcess):
+    """A spawned process that starts with SIGINT blocked. A Ctrl-C goes to the whole process
+    group: a scene process interrupted while it imports dies with a traceback (or breaks the
+    pool), and the parent, which owns the interruption, then waits on it. Blocked at start (the
+    mask is inherited across exec; blocking works from the pool's manager thread too, where
+    signal.signal cannot be called), scene processes leave Ctrl-C to the parent, which stops
+    them."""
+
+    def start(self):
+        previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            super().start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+class SigintBlockedContext(SpawnContext):
+    Process = SigintBlockedProcess
+
+
+def _stop_pool(pool) -> None:
+    """Stop a process pool now: its running scenes are terminated (they keep their staging
+    folders, for --resume) and nothing more starts. ProcessPoolExecutor has no public call for
+    it before Python 3.14 (terminate_workers), hence its process table."""
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        process.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
 @register_executor("local", "a pool of processes on this machine, one fresh process per scene "
                             "(default)")
 def run_local(task, jobs, *, cpus_per_task, on_start, on_done, address=None, label=str) -> None:
-    import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
@@ -104,7 +134,7 @@ def run_local(task, jobs, *, cpus_per_task, on_start, on_done, address=None, lab
     # spawn, not fork: an EGL context must not be shared with a forked child; one scene per
     # process (max_tasks_per_child=1) so that nothing one scene leaks reaches the next.
     pool = ProcessPoolExecutor(local_slots(len(jobs), cpus_per_task),
-                               mp_context=mp.get_context("spawn"), max_tasks_per_child=1,
+                               mp_context=SigintBlockedContext(), max_tasks_per_child=1,
                                initializer=_init_local_worker, initargs=(os.getpid(),))
     pending = {pool.submit(task, job): job for job in jobs}
     failure: BaseException | None = None
@@ -129,7 +159,7 @@ def run_local(task, jobs, *, cpus_per_task, on_start, on_done, address=None, lab
                     continue
                 on_done(job, result)
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        _stop_pool(pool)
         raise
     pool.shutdown(wait=True)
     if failure is not None:
