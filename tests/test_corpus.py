@@ -253,3 +253,28 @@ def test_one_corpus_build_at_a_time(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"another simgen build (pid {os.getpid()}) is writing" in err
     assert sorted(p.name for p in out.iterdir()) == [".lock"]  # nothing else written
+
+
+@pytest.mark.parametrize("delay_s", [0.4, 1.2, 2.4])
+def test_ctrl_c_to_the_process_group_ends_a_corpus_build_in_one_line(tmp_path, delay_s):
+    """SIGINT to the whole group, as a terminal's Ctrl-C, at any moment of a corpus build: the
+    build ends (no process waits on another), with "interrupted" in one line and exit 130, or
+    it had finished (exit 0); no scene process prints a traceback."""
+    env = {**os.environ, "PYOPENGL_PLATFORM": "egl"}
+    proc = subprocess.Popen([sys.executable, "-m", "simgen.cli", "build", "--scenes", "2",
+                             "--rooms", "1", "--frames", "3", "--size", "64x48", "--quiet",
+                             "--out", str(tmp_path / "c")], cwd=tmp_path, env=env,
+                            start_new_session=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(delay_s)
+    os.killpg(proc.pid, signal.SIGINT)
+    try:
+        _, err = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        pytest.fail(f"a corpus build interrupted after {delay_s} s did not end")
+    assert "Traceback" not in err
+    assert proc.returncode in (0, 130), err
+    if proc.returncode == 130:
+        assert err.strip().splitlines()[-1].endswith("interrupted"), err
