@@ -125,3 +125,33 @@ def test_target_eight_scenes_on_two_cpus_survive_a_killed_worker(tmp_path):
                "--quiet")
     assert r.returncode == 0, r.stderr
     assert tree(single) == tree(out / killed_scene)
+
+
+def test_an_unreachable_ray_address_is_one_line_not_minutes_of_retries(tmp_path):
+    import socket
+
+    with socket.socket() as probe:  # a loopback port nobody listens on once this closes
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    proc = simgen("build", *TINY, "--scenes", "1", "--executor", "ray", "--ray-address",
+                  f"127.0.0.1:{port}", "--out", str(tmp_path / "c"), timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and f"127.0.0.1:{port}: nothing answers there" in proc.stderr
+    assert not (tmp_path / "c").exists()
+
+
+def test_a_listening_address_passes_the_reachability_check():
+    import socket
+
+    from simgen.errors import UserError
+    from simgen.pipeline.executors import check_reachable
+
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        port = server.getsockname()[1]
+        check_reachable(f"127.0.0.1:{port}")
+        check_reachable(f"ray://127.0.0.1:{port}")
+    check_reachable("auto")  # left to Ray
+    with pytest.raises(UserError, match="nothing answers there"):
+        check_reachable(f"127.0.0.1:{port}")

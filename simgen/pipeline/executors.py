@@ -178,8 +178,31 @@ def import_ray():
     return ray
 
 
+RAY_CONNECT_TIMEOUT_S = 5.0  # an unreachable --ray-address is refused after this long
+
+
+def check_reachable(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """UserError when a `HOST:PORT` (or `ray://HOST:PORT`) --ray-address accepts no connection
+    within timeout_s: ray.init would otherwise retry for minutes without a word. 'auto' and
+    other forms are left to Ray."""
+    import socket
+
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise UserError(f"--ray-address {address}: nothing answers there ({reason}); is the "
+                        "Ray head running? ('auto' joins this machine's cluster)") from None
+
+
 def _start_ray(ray, address: str | None) -> None:
     import logging
+
+    if address is not None:
+        check_reachable(address)
 
     try:
         if address is None:  # a Ray of this machine's CPUs, for this build only
