@@ -10,6 +10,10 @@ Every embedder returns (N, E) float32 rows of unit L2 norm, deterministic for a 
 Each class is registered with `@register_embedder` next to its implementation; `make_embedder`,
 the `simgen localize` help, the bench suites' lists and the ReID table all read the registry
 (`list_embedders`, `embedder_info`), so a new embedder is one decorated class.
+
+Specs the registry does not hold are tried as plugins (eval.embedder_plugins): the name of a
+`simgen.embedders` entry point, or MODULE:FACTORY[:ARG] of an importable module
+(docs/embedders.md).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from eval import embedder_plugins as plugins
 from eval.defaults import SEED
 from eval.perception import ObjectObservation
 from simgen.errors import UserError
@@ -82,9 +87,16 @@ def registered_embedders() -> tuple[EmbedderInfo, ...]:
     return tuple(_REGISTRY.values())
 
 
+def _entry_points() -> dict:
+    """The simgen.embedders entry points whose names the registry does not hold."""
+    return {name: entry for name, entry in plugins.entry_point_embedders().items()
+            if name not in _REGISTRY}
+
+
 def embedder_specs() -> tuple[str, ...]:
-    """How each embedder is written on the command line: oracle, ..., dator:CKPT."""
-    return tuple(info.spec for info in _REGISTRY.values())
+    """How each embedder is written on the command line: oracle, ..., dator:CKPT, then the
+    names of the installed simgen.embedders entry points."""
+    return (*(info.spec for info in _REGISTRY.values()), *_entry_points())
 
 
 def embedder_info(name: str) -> EmbedderInfo:
@@ -95,8 +107,13 @@ def embedder_info(name: str) -> EmbedderInfo:
 
 
 def embedder_help() -> str:
-    """One line per embedder, for --help texts."""
-    return "; ".join(f"{info.spec}: {info.summary}" for info in _REGISTRY.values())
+    """One line per embedder, for --help texts: the registered ones, the entry points, and the
+    MODULE:FACTORY[:ARG] form."""
+    lines = [f"{info.spec}: {info.summary}" for info in _REGISTRY.values()]
+    lines += [f"{name}: entry point {entry.value}" for name, entry in _entry_points().items()]
+    lines.append(f"{plugins.SPEC_FORM}: the embedder a class or function of an importable "
+                 "module returns (docs/embedders.md)")
+    return "; ".join(lines)
 
 
 def _normalize(x: np.ndarray) -> np.ndarray:
@@ -112,8 +129,10 @@ class Embedder:
 
     @classmethod
     def create(cls, argument: str | None, seed: int) -> Embedder:
-        """The embedder for a command-line spec's argument (NAME:ARGUMENT) and a seed."""
-        return cls(seed=seed)
+        """The embedder for a command-line spec's argument (NAME:ARGUMENT) and a seed: the
+        argument, when given, as the first argument of the class; the seed as `seed=` where the
+        class takes one."""
+        return plugins.construct(cls, argument, seed)
 
     def embed(self, objects: list[ObjectObservation]) -> np.ndarray:
         raise NotImplementedError
@@ -337,9 +356,48 @@ def split_spec(spec: str) -> tuple[str, str | None]:
     return name, (argument if sep else None)
 
 
+def _plugin(spec: str) -> plugins.PluginSpec:
+    """The plugin a spec outside the registry names; an unknown plain name lists the known."""
+    plugin = plugins.parse_plugin_spec(spec, _entry_points())
+    if plugin is None:
+        raise UserError(f"unknown embedder {spec!r} (known: {', '.join(embedder_specs())})")
+    return plugin
+
+
+def check_embedder(spec: str) -> None:
+    """A spec's name is registered, or its plugin's factory can be imported (nothing built)."""
+    name, _ = split_spec(spec)
+    if name in _REGISTRY:
+        embedder_info(name)
+    else:
+        plugins.load_factory(_plugin(spec))
+
+
+def _construct_plugin(factory, argument: str | None, seed: int):
+    if isinstance(factory, type) and issubclass(factory, Embedder):
+        return factory.create(argument, seed)
+    return plugins.construct(factory, argument, seed)
+
+
+def embedder_code_identity(spec: str) -> dict | None:
+    """What a cached result of a plugin embedder depends on besides simgen's code (its spec and
+    its version or source digest, eval.embedder_plugins.code_identity); None for a registered
+    embedder, whose code is simgen's."""
+    if split_spec(spec)[0] in _REGISTRY:
+        return None
+    plugin = _plugin(spec)
+    return plugins.code_identity(plugin, plugins.load_factory(plugin))
+
+
 def make_embedder(spec: str, seed: int = SEED) -> Embedder:
-    """Embedder from its command-line spec; a miss is a UserError listing the known ones."""
+    """Embedder from its command-line spec: a registered one, else a plugin
+    (eval.embedder_plugins); a miss is a UserError listing the known ones."""
     name, argument = split_spec(spec)
+    if name not in _REGISTRY:
+        plugin = _plugin(spec)
+        factory = plugins.load_factory(plugin)
+        return plugins.build_plugin(
+            plugin, lambda: _construct_plugin(factory, plugin.argument, seed))
     info = embedder_info(name)
     if info.argument is not None and not argument:
         raise UserError(f"embedder {name!r} is written {info.spec}")
@@ -348,4 +406,4 @@ def make_embedder(spec: str, seed: int = SEED) -> Embedder:
     return info.create(argument, seed)
 
 
-KNOWN = embedder_specs()  # every spec form, for messages and help texts
+KNOWN = tuple(info.spec for info in _REGISTRY.values())  # the built-in spec forms

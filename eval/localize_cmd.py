@@ -15,7 +15,9 @@ query), OUT/table.md (the paper's Table 2 layout plus latency) and OUT/cdf.png (
 Latency per query = perception + embedding + localization, wall clock on this machine
 (results.json also has the CPU time of embedding + localization, all threads, and each query's
 time_split_s: perception, embedding, candidates, fpfh, ransac, icp). Memory objects' registration
-features are computed with the map (its map_time_s), once.
+features are computed with the map (its map_time_s), once. OUT is --out, by default
+runs/localize/<dataset folder name> under the current folder, and never inside a simgen build
+(eval.runs).
 """
 
 from __future__ import annotations
@@ -73,14 +75,14 @@ class LocalizeOptions:
     seed: int = option(SEED, range=SEED_RANGE, flag="--seed")
 
     def check(self) -> None:
-        from eval.embedders import embedder_info, split_spec
+        from eval.embedders import check_embedder
         from eval.perception import PerceptionNoise
 
         if len(set(self.embedders)) != len(self.embedders):
             raise OptionError("embedders", f"{list(self.embedders)} has duplicates")
         for spec in self.embedders:
             try:
-                embedder_info(split_spec(spec)[0])
+                check_embedder(spec)
             except UserError as exc:
                 raise OptionError("embedders", str(exc)) from None
         if len(set(self.protocols)) != len(self.protocols):
@@ -156,8 +158,10 @@ def add_localize_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--re-threshold", type=float, default=d.re_threshold,
                    help="success: rotation error below this, radians, "
                         f"{_bounds('re_threshold')} (default {d.re_threshold})")
-    p.add_argument("--out", type=Path, default=Path("out/localize"),
-                   help="output folder (default out/localize)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output folder, not inside a simgen build folder (default "
+                        "runs/localize/DATASET under the current folder, DATASET the dataset "
+                        "folder's name)")
     p.add_argument("--seed", type=int, default=d.seed,
                    help=f"random seed, {_bounds('seed')} (default {d.seed})")
     p.add_argument("--overwrite", action="store_true", help="replace existing results in --out")
@@ -174,9 +178,12 @@ def options_from_args(args: argparse.Namespace) -> LocalizeOptions:
 
 
 def check_out(out: Path, overwrite: bool) -> None:
-    """--out must be a folder (or not exist yet, under folders), without results unless
-    overwrite; checked before any work."""
+    """--out must be a folder (or not exist yet, under folders) outside every simgen build,
+    without results unless overwrite; checked before any work."""
+    from eval.runs import check_outside_builds
+
     out = Path(out)
+    check_outside_builds(out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: {out} is a file, not a folder")
     for parent in out.parents:
@@ -242,7 +249,10 @@ def _plan(ds, options: LocalizeOptions) -> list[tuple[str, str, str]]:
 
 def run_localize(args: argparse.Namespace) -> int:
     options = options_from_args(args)
-    localize_dataset(args.dataset, options, args.out, overwrite=args.overwrite,
+    from eval.runs import default_localize_out
+
+    out = args.out if args.out is not None else default_localize_out(args.dataset)
+    localize_dataset(args.dataset, options, out, overwrite=args.overwrite,
                      progress=not args.quiet)
     return 0
 

@@ -269,6 +269,40 @@ def test_existing_output_needs_overwrite(suite_file, tmp_path, monkeypatch):
     assert (out / "report.md").read_text() == "old report\n"
 
 
+def test_output_defaults_to_runs_and_is_refused_inside_a_build(suite_file, tmp_path,
+                                                                  monkeypatch):
+    """Default runs/bench/SUITE under the current folder; an --out in a simgen build folder
+    (which `simgen build --overwrite` deletes, the stage cache with it) fails in one line
+    before the suite runs."""
+    from simgen.io.staging import BUILD_MARKER, BUILD_MARKER_TEXT
+
+    ran = []
+
+    def stop(suite, cache_root, **kwargs):
+        ran.append(cache_root)
+        raise UserError("stop here")
+
+    monkeypatch.setattr(regression.stages, "run_suite", stop)
+    monkeypatch.chdir(tmp_path)
+    baseline = _write(tmp_path / "base.json", FIGURES)
+    with pytest.raises(UserError, match="stop here"):
+        regression.run_bench(_args("--suite", suite_file, "--baseline", baseline))
+    assert ran == [Path("runs") / "bench" / "t" / "cache"]
+    build = tmp_path / "scene"
+    build.mkdir()
+    (build / BUILD_MARKER).write_text(BUILD_MARKER_TEXT)
+    for out in (build, build / "bench", build / "seq_00" / "bench"):
+        with pytest.raises(UserError, match=f"--out: {re.escape(str(out))} is .*the simgen "
+                                            "build .*simgen build --overwrite") as exc:
+            regression.run_bench(_args("--suite", suite_file, "--baseline", baseline,
+                                       "--out", out))
+        _one_line(exc)
+    assert len(ran) == 1 and sorted(p.name for p in build.iterdir()) == [BUILD_MARKER]
+    parser = argparse.ArgumentParser()
+    regression.add_bench_arguments(parser)
+    assert "runs/bench/SUITE" in " ".join(parser.format_help().split())
+
+
 def test_cli_exit_codes(suite_file, tmp_path):
     from simgen import cli
 

@@ -6,6 +6,7 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -21,10 +22,14 @@ def boxds(tmp_path_factory):
                              camera=CameraModel.from_fov(200, 150, 70.0))
 
 
-def _args(*argv):
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser()
     add_localize_arguments(p)
-    return p.parse_args([str(a) for a in argv])
+    return p
+
+
+def _args(*argv):
+    return _parser().parse_args([str(a) for a in argv])
 
 
 def test_localize_writes_results_table_and_plot(boxds, tmp_path, capsys):
@@ -160,3 +165,44 @@ def test_localize_help_states_every_range_and_default():
         helps["--feature-threads"]
     assert "1 to 1000000 (default 30)" in helps["--map-every"]
     assert "0 to 4294967295 (default 0)" in helps["--seed"]
+
+
+def test_results_default_outside_the_build_and_survive_a_rebuild(tmp_path, monkeypatch, capsys):
+    """`simgen build` (default --out out), `simgen localize out` with the default --out, then
+    `simgen build --overwrite`: the results, in runs/localize/out, are still there. An --out
+    inside the build is refused in one line before any work."""
+    from simgen import cli
+
+    monkeypatch.chdir(tmp_path)
+    build = ["build", "--rooms", "1", "--frames", "8", "--size", "80x60", "--sequences", "1",
+             "--quiet"]
+    assert cli.main(build) == 0
+    localize = ["localize", "out", "--embedder", "oracle", "--map-every", "2", "--query-every",
+                "4", "--query-offset", "1", "--quiet"]
+    assert cli.main(localize) == 0
+    results = tmp_path / "runs" / "localize" / "out" / "results.json"
+    written = results.read_bytes()
+    assert json.loads(written)["config"]["dataset"] == "out"
+    assert cli.main([*build, "--overwrite"]) == 0
+    assert results.read_bytes() == written
+    capsys.readouterr()
+    for out in ("out", "out/loc", "out/seq_00/loc"):
+        assert cli.main([*localize, "--out", out]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and f"--out: {out} is" in err and "simgen build" in err
+        assert str(tmp_path / "out") in err
+    assert not (tmp_path / "out" / "loc").exists()
+    assert not (tmp_path / "out" / "seq_00" / "loc").exists()
+
+
+def test_default_out_is_named_after_the_dataset_folder(tmp_path, monkeypatch):
+    from eval.runs import default_localize_out
+
+    monkeypatch.chdir(tmp_path)
+    assert default_localize_out(Path("data/scene_3")) == Path("runs/localize/scene_3")
+    assert default_localize_out(Path("data/scene_3/")) == Path("runs/localize/scene_3")
+    (tmp_path / "here").mkdir()
+    monkeypatch.chdir(tmp_path / "here")
+    assert default_localize_out(Path(".")) == Path("runs/localize/here")
+    helps = {opt: a.help for a in _parser()._actions for opt in a.option_strings}
+    assert "runs/localize/DATASET" in helps["--out"] and "simgen build" in helps["--out"]

@@ -15,9 +15,10 @@ the bad direction beyond it is a regression (exit 1), one in the good direction 
 baseline lacks is reported as new. `--update-baseline` rewrites the baseline (byte-stable: no
 timestamps, sorted keys, rounded figures).
 
-Output folder (default out/bench/<suite>): report.md, results.json, success.png, cdf.png, and
-cache/ with one folder per stage, keyed by the stage's configuration and a fingerprint of the code
-it runs, so a rerun redoes only what changed; --fresh empties the cache first. A baseline or
+Output folder (default runs/bench/<suite>; never inside a simgen build): report.md, results.json,
+success.png, cdf.png, and cache/ with one folder per stage, keyed by the stage's configuration
+and a fingerprint of the code it runs (for an embedder from outside simgen, its spec and its
+version or source digest), so a rerun redoes only what changed; --fresh empties the cache first. A baseline or
 results file with a figure that is not a finite number (NaN, Infinity) is bad input (exit 2);
 "no value" is null.
 

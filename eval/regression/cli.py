@@ -24,6 +24,7 @@ from eval.regression.figures import (
 )
 from eval.regression.report import baseline_document, write_outputs
 from eval.regression.suite import Suite, available_suites, read_suite
+from eval.runs import check_outside_builds, default_bench_out
 from simgen.cli.registry import Command
 from simgen.errors import UserError
 
@@ -46,8 +47,9 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"suite name in eval/suites/ ({', '.join(available_suites())}) or a "
                         "path to a .toml file (default ci)")
     p.add_argument("--out", type=Path, default=None,
-                   help="output folder: report, plots, results.json, cache/ "
-                        "(default out/bench/SUITE)")
+                   help="output folder: report, plots, results.json, cache/; not inside a "
+                        "simgen build folder (default runs/bench/SUITE under the current "
+                        "folder)")
     p.add_argument("--baseline", type=Path, default=None,
                    help="baseline file (default eval/baselines/SUITE.json)")
     p.add_argument("--update-baseline", action="store_true",
@@ -88,8 +90,9 @@ def _read_baseline(path: Path, suite: Suite, update: bool, log) -> FigureFile | 
 
 
 def _check_out(out: Path, overwrite: bool) -> None:
-    """A folder holding only cache/ is an interrupted run: carry on. Anything else is kept
-    unless asked."""
+    """Outside every simgen build. A folder holding only cache/ is an interrupted run: carry
+    on. Anything else is kept unless asked."""
+    check_outside_builds(out)
     for parent in out.parents:
         if parent.exists():
             if not parent.is_dir():
@@ -117,7 +120,7 @@ def run_bench(args: argparse.Namespace) -> int:
         current = read_figure_file(args.results, suite.name, what="results").figures
         rows = compare(base_figures, current, suite.tolerance)
     else:
-        out = Path(args.out or Path("out") / "bench" / suite.name)
+        out = Path(args.out or default_bench_out(suite.name))
         _check_out(out, args.overwrite or args.fresh)
         if args.fresh and (out / "cache").exists():
             shutil.rmtree(out / "cache")

@@ -284,6 +284,7 @@ def _localize_stages(suite: Suite, cache: StageCache, family: FamilySpec | None,
     """results.json of each localized seed, its embedders under the suite's names."""
     checkpoints = {name: checkpoint for name, (checkpoint, _) in dators.items()}
     eval_code = code_fingerprint("eval", "dator", "simgen")
+    plugin_code = plugin_code_identities(options.embedders)
     localize_results = {}
     for seed in suite.localized_seeds():
         config = {"scene": scene_configs[seed], "localize": jsonable(suite.localize),
@@ -293,6 +294,8 @@ def _localize_stages(suite: Suite, cache: StageCache, family: FamilySpec | None,
             config = {**config, "embedders": list(options.embedders),
                       FAMILY_EMBEDDER: dators[FAMILY_EMBEDDER][1] if FAMILY_EMBEDDER in dators
                       else None}
+        if plugin_code:
+            config = {**config, "embedder_code": plugin_code}
         folder = cache.run(
             f"{prefix}localize-s{seed}", config, eval_code,
             lambda folder, seed=seed: localize_stage(scenes[seed], options, suite.fault,
@@ -302,6 +305,16 @@ def _localize_stages(suite: Suite, cache: StageCache, family: FamilySpec | None,
         localize_results[seed] = suite_embedder_names(
             json.loads((folder / "results.json").read_text()), names)
     return localize_results
+
+
+def plugin_code_identities(embedders: tuple[str, ...]) -> list[dict]:
+    """The code identity (eval.embedders.embedder_code_identity) of each embedder from outside
+    simgen: a localize stage's key changes with their code. Empty for simgen's own, which
+    keeps the keys of suites without plugins as they were."""
+    from eval.embedders import embedder_code_identity
+
+    identities = (embedder_code_identity(name) for name in embedders if name != FAMILY_EMBEDDER)
+    return [identity for identity in identities if identity is not None]
 
 
 def _reid_eval_stage(suite: Suite, cache: StageCache, family: FamilySpec | None, prefix: str,

@@ -133,14 +133,17 @@ class DatorSpec:
 @dataclass(frozen=True)
 class SuiteLocalize(LocalizeOptions):
     """`simgen localize`'s options, embedders by name (`dator`: the checkpoint the suite
-    trains), plus the seeds of the scenes to localize in (empty: every scene)."""
+    trains; a plugin's spec, MODULE:FACTORY[:ARG] or an entry point's name, as written), plus
+    the seeds of the scenes to localize in (empty: every scene)."""
 
     scenes: tuple[int, ...] = option((), range=SEED_RANGE, length=(0, 64))
 
     def check(self) -> None:
+        from eval.embedders import list_embedders, split_spec
+
         super().check()
         for name in self.embedders:
-            if ":" in name:
+            if ":" in name and split_spec(name)[0] in list_embedders():
                 raise OptionError("embedders", f"{name!r}: a suite names embedders without "
                                                "arguments ('dator' is the checkpoint it trains)")
 
