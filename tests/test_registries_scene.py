@@ -88,3 +88,31 @@ def test_toy_room_and_class_reach_the_scene_its_floor_and_the_preview(toys):
     assert "toy_crate (2)" in labels
     fills = [p.get_facecolor()[:3] for p in ax.patches if p.get_zorder() == 0]
     assert fills == [pytest.approx(matplotlib.colors.to_rgb(TOY_ROOM.preview_fill))]
+
+
+def test_the_default_intrinsic_is_one_constant_in_one_file(tmp_path):
+    """Changing the default camera is one edit of simgen/config.py: a copy of the package with
+    TUM_FOCAL_PX = 600 builds frames whose camera.json has fx = fy = 600 at the default width."""
+    import json
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    package = Path(__file__).resolve().parents[1] / "simgen"
+    copy = tmp_path / "src" / "simgen"
+    shutil.copytree(package, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    config = copy / "config.py"
+    text = config.read_text()
+    assert text.count("TUM_FOCAL_PX = 525\n") == 1
+    config.write_text(text.replace("TUM_FOCAL_PX = 525\n", "TUM_FOCAL_PX = 600\n"))
+    env = {**os.environ, "PYTHONPATH": str(copy.parent), "PYOPENGL_PLATFORM": "egl"}
+    out = tmp_path / "scene"
+    proc = subprocess.run([sys.executable, "-m", "simgen.cli", "build", "--rooms", "1",
+                           "--sequences", "1", "--frames", "2", "--out", str(out), "--quiet"],
+                          env=env, cwd=tmp_path, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    camera = json.loads((out / "seq_00" / "camera.json").read_text())
+    assert (camera["width"], camera["height"]) == (640, 480)
+    assert abs(camera["fx"] - 600) < 1e-6 and abs(camera["fy"] - 600) < 1e-6
