@@ -17,6 +17,7 @@ import trimesh
 
 from simgen import catalog
 from simgen.catalog import assets
+from simgen.catalog.asset_meshes import _axis, frame_rotation
 from simgen.config import BuildOptions, load_preset
 from simgen.errors import UserError
 from simgen.pipeline.build import build
@@ -86,15 +87,15 @@ def preset_with(folder: Path):
 
 @pytest.mark.parametrize("up, front", [("+y", "+z"), ("+z", "+y"), ("-x", "+z"), ("+z", "-x")])
 def test_frame_rotation_maps_up_to_z_and_front_to_y(up, front):
-    r = assets.frame_rotation(up, front)
-    assert np.allclose(r @ assets._axis(up), (0, 0, 1))
-    assert np.allclose(r @ assets._axis(front), (0, 1, 0))
+    r = frame_rotation(up, front)
+    assert np.allclose(r @ _axis(up), (0, 0, 1))
+    assert np.allclose(r @ _axis(front), (0, 1, 0))
     assert np.isclose(np.linalg.det(r), 1.0)  # a turn, never a mirror
 
 
 def test_gltf_y_up_by_hand():
     # glTF: +y up, front +z. Then the file's x points left of the front: model x = -file x.
-    r = assets.frame_rotation("+y", "+z")
+    r = frame_rotation("+y", "+z")
     assert np.allclose(r @ (1, 2, 3), (-1, 3, 2))
 
 

@@ -13,8 +13,11 @@ A scene built with assets records them in scene.json (`assets`: the folder, and 
 file and the file's sha256), so the renderer's worker processes and later readers load the very
 same meshes, and a changed file is refused instead of silently rendered.
 
-Every problem with a manifest or a mesh is one UserError naming the file and the field; it is
-raised while the build request is checked, before anything is written.
+Every file the folder names, directly or from inside a mesh, keeps one path policy (inside the
+folder once resolved, a regular file, at most 256 MiB: simgen.catalog.asset_paths); meshes are
+read by simgen.catalog.asset_meshes. A model that fits no room that places its class is refused
+too (`check_fit`). Every problem with a manifest or a mesh is one UserError naming the file and
+the field; it is raised while the build request is checked, before anything is written.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from simgen.catalog.asset_meshes import MIN_EXTENT, read_mesh, to_model_frame
+from simgen.catalog.asset_paths import PathRefused, checked_file, checked_sha256
 from simgen.errors import UserError
 from simgen.options import OptionError, load_options, option
 from simgen.pipeline.rooms import room_type_names
@@ -34,12 +39,7 @@ from simgen.pipeline.rooms import room_type_names
 MANIFEST_NAME = "assets.toml"
 MESH_SUFFIXES = (".glb", ".gltf", ".obj")
 AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
-# The axes a format means when the manifest does not say: glTF is +Y up with its front along +Z;
-# OBJ has no convention, so simgen's own (z up, front +y, as URDF models use) is assumed.
-DEFAULT_AXES = {".glb": ("+y", "+z"), ".gltf": ("+y", "+z"), ".obj": ("+z", "+y")}
-DEFAULT_RGB = (0.6, 0.6, 0.6)  # a part whose file gives no colour
 SOURCE_MATERIAL = "source"  # the material that keeps the file's own colours
-MIN_EXTENT = 0.005  # metres: a model thinner than this on any axis is refused
 
 
 def _placements() -> tuple[str, ...]:
@@ -141,21 +141,20 @@ class AssetLibrary:
 # --- reading ------------------------------------------------------------------------------------
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def read_manifest(folder: Path) -> tuple[AssetManifest, str]:
     """The checked manifest of an assets folder and the sha256 of its bytes."""
     folder = Path(folder)
     if not folder.is_dir():
         raise UserError(f"assets folder {folder} does not exist or is not a folder")
     path = folder / MANIFEST_NAME
-    if not path.is_file():
-        raise UserError(f"assets folder {folder} has no {MANIFEST_NAME}")
     try:
-        raw = path.read_bytes()
+        manifest_file = checked_file(folder, folder, MANIFEST_NAME, missing_ok=True)
+        if manifest_file is None:
+            raise UserError(f"assets folder {folder} has no {MANIFEST_NAME}")
+        raw = manifest_file.read_bytes()
         data = tomllib.loads(raw.decode("utf-8"))
+    except PathRefused as exc:
+        raise UserError(f"{path}: {exc}") from None
     except OSError as exc:
         raise UserError(f"{path}: cannot read it: {exc.strerror}") from None
     except UnicodeDecodeError as exc:
@@ -204,144 +203,39 @@ def _procedural_classes() -> set[str]:
             if any(not _is_user_model(n) for n in catalog.list_models(c))}
 
 
-def _axis(text: str) -> np.ndarray:
-    v = np.zeros(3)
-    v["xyz".index(text[1])] = 1.0 if text[0] == "+" else -1.0
-    return v
-
-
-def frame_rotation(up: str, front: str) -> np.ndarray:
-    """The rotation R (p_model = R p_file) that turns file axis `up` to +z and `front` to +y."""
-    z, y = _axis(up), _axis(front)
-    if abs(float(z @ y)) > 0.5:
-        raise ValueError(f"up {up} and front {front} must be perpendicular")
-    return np.stack([np.cross(y, z), y, z])
-
-
-def _face_rgb(mesh) -> tuple[float, float, float]:
-    """One colour for a mesh of the file: the area-weighted mean of its face colours (a texture
-    is sampled at the vertices); DEFAULT_RGB when the file gives none."""
-    visual = mesh.visual
-    if visual is None or visual.kind is None:
-        return DEFAULT_RGB
+def _load_asset(folder: Path, entry: AssetModel, where: str) -> LoadedAsset:
+    """One model's mesh, read under the path policy and turned into the model frame."""
     try:
-        if visual.kind == "texture":  # sampled at the vertices, averaged over each face
-            vertex = np.asarray(visual.to_color().vertex_colors, dtype=np.float64)
-            colours = vertex[np.asarray(mesh.faces)].mean(axis=1)
-        else:
-            colours = visual.face_colors
-    except Exception:  # a texture trimesh cannot sample: fall back to the material's colour
-        colours = None
-    if colours is None or len(colours) != len(mesh.faces):
-        main = getattr(getattr(visual, "material", None), "main_color", None)
-        if main is None:
-            return DEFAULT_RGB
-        return tuple(round(float(c) / 255.0, 4) for c in np.asarray(main)[:3])  # type: ignore
-    weights = np.asarray(mesh.area_faces, dtype=np.float64)
-    if not weights.sum() > 0:
-        weights = np.ones(len(colours))
-    rgb = (np.asarray(colours, dtype=np.float64)[:, :3] * weights[:, None]).sum(0) / weights.sum()
-    return tuple(round(float(c) / 255.0, 4) for c in rgb)  # type: ignore[return-value]
-
-
-def _recording_resolver(folder: Path):
-    """A trimesh resolver that notes the sha256 of every file a mesh reads beside it (an OBJ's
-    .mtl and textures, a .gltf's buffers and images)."""
-    import trimesh
-
-    class Recording(trimesh.resolvers.FilePathResolver):
-        def __init__(self, source: str):
-            super().__init__(source)
-            self.read: dict[str, str] = {}
-
-        def get(self, name: str):
-            data = super().get(name)
-            self.read[name.strip()] = hashlib.sha256(data).hexdigest()
-            return data
-
-    return Recording(str(folder))
-
-
-def read_mesh(path: Path, companions: dict[str, str] | None = None
-              ) -> list[tuple[np.ndarray, np.ndarray, tuple[float, float, float]]]:
-    """(vertices, faces, rgb) of every triangle mesh in the file, node transforms applied (file
-    frame). ValueError, with the reason, when the file holds no readable triangles. `companions`,
-    when given, receives name -> sha256 of the other files the mesh read."""
-    import trimesh
-
-    resolver = _recording_resolver(path.parent)
+        mesh_path = checked_file(folder, folder, entry.file)
+        assert mesh_path is not None
+        data = mesh_path.read_bytes()
+    except PathRefused as exc:
+        raise UserError(f"{where}: {entry.file!r} {exc}") from None
+    except OSError as exc:
+        raise UserError(f"{where}: cannot read {entry.file!r}: {exc.strerror}") from None
+    companions: dict[str, str] = {}
     try:
-        scene = trimesh.load(str(path), force="scene", process=False, resolver=resolver)
-    except Exception as exc:  # trimesh raises many kinds for a broken file
-        raise ValueError(f"{type(exc).__name__}: {exc}".splitlines()[0]) from None
-    if companions is not None:
-        companions.update(sorted(resolver.read.items()))
-    parts = []
-    for node in sorted(scene.graph.nodes_geometry):  # by name: the same part order every run
-        transform, geometry = scene.graph[node]
-        mesh = scene.geometry[geometry]
-        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-            continue
-        vertices = np.asarray(mesh.vertices, dtype=np.float64)
-        vertices = vertices @ np.asarray(transform)[:3, :3].T + np.asarray(transform)[:3, 3]
-        faces = np.asarray(mesh.faces, dtype=np.int64)
-        if not np.isfinite(vertices).all():
-            raise ValueError("it has non-finite vertex coordinates")
-        if faces.min() < 0 or faces.max() >= len(vertices):
-            raise ValueError("a face refers to a vertex that does not exist")
-        parts.append((vertices, faces, _face_rgb(mesh)))
-    if not parts:
-        raise ValueError("it holds no triangles")
-    return parts
-
-
-def to_model_frame(parts, entry: AssetModel, suffix: str):
-    """The parts rotated into the model frame (z up, front +y) and scaled: by `scale`, or per
-    axis to exactly `size`. ValueError when the result is thinner than MIN_EXTENT on an axis."""
-    up_default, front_default = DEFAULT_AXES[suffix]
-    rotation = frame_rotation(entry.up or up_default, entry.front or front_default)
-    turned = [(v @ rotation.T, f, rgb) for v, f, rgb in parts]
-    stacked = np.concatenate([v for v, _, _ in turned])
-    extent = stacked.max(0) - stacked.min(0)
-    if entry.size is not None:
-        if (extent <= 0).any():
-            raise ValueError(f"it is flat (extent {extent.round(6).tolist()} after up/front)")
-        gain = np.asarray(entry.size) / extent
-    else:
-        gain = np.full(3, entry.scale if entry.scale is not None else 1.0)
-    out = [(v * gain, f, rgb) for v, f, rgb in turned]
-    size = extent * gain
-    if (size < MIN_EXTENT).any():
-        raise ValueError(f"its size is {np.round(size, 4).tolist()} m: under {MIN_EXTENT} m on an "
-                         "axis (give scale or size)")
-    return tuple(out)
+        parts = to_model_frame(read_mesh(mesh_path, companions, folder), entry,
+                               mesh_path.suffix.lower())
+    except PathRefused as exc:
+        raise UserError(f"{where}: {entry.file!r}: {exc}") from None
+    except ValueError as exc:
+        raise UserError(f"{where}: cannot use {entry.file!r} as a mesh: {exc}") from None
+    return LoadedAsset(entry, hashlib.sha256(data).hexdigest(), parts,
+                       tuple(sorted(companions.items())))
 
 
 def load_library(folder: Path) -> AssetLibrary:
-    """Read and check the manifest and every mesh of an assets folder (nothing is registered)."""
+    """Read and check the manifest and every mesh of an assets folder (nothing is registered).
+    Every file it reads keeps the path policy of simgen.catalog.asset_paths."""
     folder = Path(folder).resolve()
     manifest, manifest_sha = read_manifest(folder)
     path = folder / MANIFEST_NAME
-    loaded = []
-    for i, entry in enumerate(manifest.models):
-        where = f"{path}: models[{i}].file"
-        mesh_path = folder / entry.file
-        if not mesh_path.is_file():
-            raise UserError(f"{where}: {entry.file!r} does not exist in {folder}")
-        try:
-            sha = _sha256(mesh_path)
-        except OSError as exc:
-            raise UserError(f"{where}: cannot read {entry.file!r}: {exc.strerror}") from None
-        companions: dict[str, str] = {}
-        try:
-            parts = to_model_frame(read_mesh(mesh_path, companions), entry,
-                                   mesh_path.suffix.lower())
-        except ValueError as exc:
-            raise UserError(f"{where}: cannot use {entry.file!r} as a mesh: {exc}") from None
-        loaded.append(LoadedAsset(entry, sha, parts, tuple(sorted(companions.items()))))
+    loaded = tuple(_load_asset(folder, entry, f"{path}: models[{i}].file")
+                   for i, entry in enumerate(manifest.models))
     procedural = _procedural_classes()
     new = tuple(dict.fromkeys(m.cls for m in manifest.models if m.cls not in procedural))
-    return AssetLibrary(folder, manifest_sha, tuple(loaded), new)
+    return AssetLibrary(folder, manifest_sha, loaded, new)
 
 
 # --- registering ----------------------------------------------------------------------------------
@@ -414,14 +308,18 @@ def deactivate() -> None:
 
 def _unchanged(library: AssetLibrary, folder: Path) -> bool:
     """True when `folder` is the library's and its manifest and mesh files hash as they did."""
+    def unchanged(asset: LoadedAsset) -> bool:
+        mesh = checked_file(folder, folder, asset.entry.file)
+        assert mesh is not None
+        return (checked_sha256(folder, folder, asset.entry.file) == asset.sha256
+                and all(checked_sha256(folder, mesh.parent, name) == sha
+                        for name, sha in asset.companions))
+
     try:
         return (library.folder == folder
-                and _sha256(folder / MANIFEST_NAME) == library.manifest_sha256
-                and all(_sha256(folder / a.entry.file) == a.sha256
-                        and all(_sha256((folder / a.entry.file).parent / name) == sha
-                                for name, sha in a.companions)
-                        for a in library.assets))
-    except OSError:
+                and checked_sha256(folder, folder, MANIFEST_NAME) == library.manifest_sha256
+                and all(unchanged(a) for a in library.assets))
+    except (OSError, PathRefused):
         return False
 
 
@@ -488,7 +386,49 @@ def furnishing_preset(preset):
         furnished = {r.cls for r in rp.furniture}
         extra = asset_rules(library, rp.type, furnished)
         programs.append(dataclasses.replace(rp, furniture=rp.furniture + extra))
-    return validate_preset(dataclasses.replace(preset, room_programs=tuple(programs)))
+    furnishing = validate_preset(dataclasses.replace(preset, room_programs=tuple(programs)))
+    check_fit(library, furnishing)
+    return furnishing
+
+
+def _model_size(asset: LoadedAsset) -> np.ndarray:
+    vertices = np.concatenate([v for v, _, _ in asset.parts])
+    return vertices.max(0) - vertices.min(0)
+
+
+def _largest_room(programs) -> tuple[float, float]:
+    """The largest floor (sides, long first) the programs' size ranges allow."""
+    sides = [tuple(sorted((rp.size[0][1], rp.size[1][1]), reverse=True)) for rp in programs]
+    return max(sides, key=lambda s: s[0] * s[1])
+
+
+def check_fit(library: AssetLibrary, preset) -> None:
+    """UserError, before any work, for a model no room of `preset` that places its class could
+    hold at its smallest twin scale: a footprint larger than the largest such room allows, or a
+    height above the highest wall (a model that fits only some rooms is a furnishing warning)."""
+    from simgen.catalog import MAX_SCALE_CHANGE
+    from simgen.pipeline.furnish import footprint_fits
+
+    shrink = 1.0 - MAX_SCALE_CHANGE * preset.twin_variation
+    height = preset.wall_height[1]
+    path = library.folder / MANIFEST_NAME
+    for i, asset in enumerate(library.assets):
+        e = asset.entry
+        programs = [rp for rp in preset.room_programs
+                    if any(r.cls == e.cls for r in (*rp.furniture, *rp.clutter))]
+        if not programs:
+            continue  # no room places the class: nothing is asked of it
+        size = _model_size(asset)
+        smallest = size * shrink
+        if smallest[2] + (e.mount_height or 0.0) <= height and any(
+                footprint_fits(tuple(smallest[:2]), _largest_room([rp])) for rp in programs):
+            continue
+        w, d = _largest_room(programs)
+        field = "scale" if e.scale is not None else "size" if e.size is not None else "file"
+        extent = " x ".join(f"{v:.3g}" for v in size)
+        raise UserError(f"{path}: models[{i}].{field}: {e.name} is {extent} m: it fits in no room "
+                        f"that places {e.cls!r} (the largest is {w:g} x {d:g} m, walls up to "
+                        f"{height:g} m)")
 
 
 def scene_record(preset) -> dict:

@@ -393,6 +393,7 @@ def _build_in_stage(gen: GeneratedScene, scene: dict, preset: Preset, options: B
         # the frames until scene.glb and preview.png were done
         "seconds_steps": {step: round(sec, 3) for step, sec in steps.items()},
         "seconds_total": round(time.perf_counter() - t0, 2),
+        "shortfalls": [short.to_dict() | {"message": short.message()} for short in gen.shortfalls],
     }
 
 
@@ -444,6 +445,11 @@ def format_summary(s: dict) -> str:
         text += (f" (generation {s['seconds_generate']:.1f} s, frames {s['seconds_render']:.1f} s, "
                  f"scene.glb and preview.png after the frames "
                  f"{s['seconds_steps']['scene_files']:.1f} s)")
+    if s.get("shortfalls"):  # the preset asks for more than fits (the summary has the reasons)
+        text += (f"\nnote: {_count(len(s['shortfalls']), 'furnishing rule')} placed fewer than "
+                 "the preset's minimum: " + ", ".join(
+                     f"{x['class']} {x['placed']}/{x['minimum']} (room {x['room']})"
+                     for x in s["shortfalls"]))
     if s["instances"] == 0:
         text += ("\nwarning: the scene has 0 instances: every instance mask is 0, and "
                  "`simgen reid` and `simgen localize` have nothing to work with")

@@ -8,6 +8,8 @@ settle stage to drop them with pybullet."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from shapely.geometry import Polygon, box
 from shapely.ops import unary_union
@@ -31,7 +33,8 @@ from simgen.pipeline.clutter import (
 )
 from simgen.scene import Door, FloorPlan, Instance, Rect, Room
 
-__all__ = ["Placed", "RoomFurnisher", "collides", "footprint_of", "furnish", "furnish_room",
+__all__ = ["Asked", "Placed", "RoomFurnisher", "Shortfall", "collides", "footprint_fits",
+           "footprint_of", "furnish", "furnish_room", "furnish_with_shortfalls",
            "keep_doors_reachable", "renumber", "world_aabb"]
 
 DOOR_KEEPOUT_DEPTH = 1.0  # free floor in front of each door, metres
@@ -46,6 +49,53 @@ CLASS_COLOURS = {  # preview colours, stable per class
     "lamp": (0.09, 0.75, 0.81), "plant": (0.2, 0.8, 0.3), "bin": (0.3, 0.3, 0.3),
 }
 CLUTTER_COLOUR = (0.62, 0.55, 0.45)  # preview colour of every other class
+
+
+@dataclass(frozen=True)
+class Asked:
+    """What one rule asked of a room: `count` instances as drawn (None: nothing to place them
+    on, so no count was drawn), `minimum` the fewest its count range allows, and why an instance
+    that is missing found no place."""
+
+    count: int | None
+    minimum: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class Shortfall:
+    """A rule of one room that placed fewer instances than the least its count range allows (a
+    draw above the minimum that does not all fit is a scene the preset allows: not reported)."""
+
+    room: int
+    room_type: str
+    cls: str
+    asked: int | None
+    minimum: int
+    placed: int
+    reason: str
+
+    def message(self) -> str:
+        if self.asked is None:
+            asked = f"at least {self.minimum}"
+        elif self.asked != self.minimum:
+            asked = f"{self.asked} (at least {self.minimum})"
+        else:
+            asked = str(self.asked)
+        return (f"placed {self.placed} of {asked} {self.cls} in room {self.room} "
+                f"({self.room_type}): {self.reason}")
+
+    def to_dict(self) -> dict:
+        """The build summary's record: room, class, asked (null: none drawn), minimum, placed, why."""
+        return {"room": self.room, "class": self.cls, "asked": self.asked,
+                "minimum": self.minimum, "placed": self.placed, "reason": self.reason}
+
+
+def footprint_fits(size: tuple[float, float], area: tuple[float, float]) -> bool:
+    """False when a w x d footprint cannot fit in a W x D rectangle at any turn: its short side
+    is longer than the rectangle's, or its diagonal longer than the rectangle's diagonal (a
+    necessary test, not a sufficient one)."""
+    return min(size) <= min(area) and np.hypot(*size) <= np.hypot(*area)
 
 
 def door_keepouts(room: Room, doors: list[Door]) -> list[Polygon]:
@@ -153,29 +203,43 @@ class RoomFurnisher:
 
     # --- rules ----------------------------------------------------------------------------
 
-    def apply(self, rule: FurnitureRule, density: float = 1.0) -> None:
+    def apply(self, rule: FurnitureRule, density: float = 1.0) -> Asked:
+        """Place the rule's instances; how many it asked for and why a missing one is missing."""
         choices = self.choose_models(rule)
         placement = choices[0][0].placement
         if rule.arrangement == "auto" and rule.on is not None:
             arrangement = arr.get_arrangement("scatter")
         elif rule.arrangement == "auto" and rule.per is not None and placement == "seat":
-            self.apply_seats(rule, choices)
-            return
+            return Asked(*self.apply_seats(rule, choices), f"no free floor beside its {rule.per}")
         elif (rule.arrangement == "auto"
               and arr.get_arrangement(arr.resolve_auto(placement, 0)).kind == "floor"):
-            count = self.count_for(rule, density)  # three or more desks stand in rows
+            minimum, count = self.minimum_for(rule, density), self.count_for(rule, density)
+            # three or more desks stand in rows
             self.apply_floor(choices, arr.get_arrangement(arr.resolve_auto(placement, count)),
                              count)
-            return
+            return Asked(count, minimum, self.floor_reason(choices))
         else:
             arrangement = arr.get_arrangement(arr.resolve_auto(placement, 0)
                                               if rule.arrangement == "auto" else rule.arrangement)
         if arrangement.kind == "surface":
-            self.apply_on(rule, choices, arrangement, density)
-        elif arrangement.kind == "wall":
-            self.apply_wall_mounted(rule, choices, arrangement, density)
-        else:
-            self.apply_floor(choices, arrangement, self.count_for(rule, density))
+            return self.apply_on(rule, choices, arrangement, density)
+        minimum = self.minimum_for(rule, density)
+        if arrangement.kind == "wall":
+            return Asked(self.apply_wall_mounted(rule, choices, arrangement, density), minimum,
+                         "no free stretch of wall left")
+        count = self.count_for(rule, density)
+        self.apply_floor(choices, arrangement, count)
+        return Asked(count, minimum, self.floor_reason(choices))
+
+    def floor_reason(self, choices) -> str:
+        """Why a floor rule's instance found no spot: a model larger than the room's free floor,
+        or the floor taken."""
+        w, d = (self.inner.x1 - self.inner.x0), (self.inner.y1 - self.inner.y0)
+        for model, _ in choices:
+            if not footprint_fits(model.size[:2], (w, d)):
+                return (f"{model.name} ({model.size[0]:g} x {model.size[1]:g} m) is larger than "
+                        f"the room's free floor ({w:.2f} x {d:.2f} m)")
+        return "no more free floor"
 
     def draw_count(self, rule: FurnitureRule, density: float = 1.0) -> int:
         """One draw of the rule's count; a room-level count (no `per`) is scaled by `density`
@@ -185,6 +249,12 @@ class RoomFurnisher:
         if density != 1.0 and rule.per is None:
             n = int(np.floor(n * density + self.rng.random()))
         return n
+
+    def minimum_for(self, rule: FurnitureRule, density: float = 1.0) -> int:
+        """The fewest instances `count_for` can ask for now (it draws nothing)."""
+        if rule.per is not None:
+            return rule.count[0] * len(self.by_class.get(rule.per, []))
+        return rule.count[0] if density == 1.0 else int(np.floor(rule.count[0] * density))
 
     def count_for(self, rule: FurnitureRule, density: float = 1.0) -> int:
         if rule.per is not None:
@@ -204,10 +274,11 @@ class RoomFurnisher:
             model, material = choices[k % len(choices)]
             self.try_poses(model, material, arrangement.poses(self.site, model.size, MAX_TRIES))
 
-    def apply_seats(self, rule: FurnitureRule, choices) -> None:
-        """Chairs facing their table or desk: in front of a desk, around a table."""
+    def apply_seats(self, rule: FurnitureRule, choices) -> tuple[int, int]:
+        """Chairs facing their table or desk: in front of a desk, around a table. Returns how
+        many seats it tried to place (the slots it had) and the fewest the count allows there."""
         per_target = int(self.rng.integers(rule.count[0], rule.count[1] + 1))
-        k = 0
+        k = minimum = 0
         for target in list(self.by_class.get(rule.per, [])):
             (tx0, ty0, _), (tx1, ty1, _) = target.local_bounds
             is_desk = target.instance.cls == "desk"
@@ -216,6 +287,7 @@ class RoomFurnisher:
                 slots = [((tx0 + tx1) / 2, ty1, -np.pi / 2)]
             else:
                 slots = _table_slots(tx0, tx1, ty0, ty1, per_target)
+            minimum += min(rule.count[0], len(slots))
             for sx, sy, toward in slots[:per_target]:
                 model, material = choices[k % len(choices)]
                 k += 1
@@ -236,11 +308,14 @@ class RoomFurnisher:
                         seat = self.accept(model, material, mesh, variation, pose)
                         self.seat_target[seat.instance.id] = target
                         break
+        return k, minimum
 
     def surface_targets(self, rule: FurnitureRule, arrangement: arr.Arrangement, density: float
-                        ) -> list[tuple[Surface, arr.Anchor | None]]:
-        """(surface, anchor) for every instance the rule asks for, in order."""
+                        ) -> tuple[list[tuple[Surface, arr.Anchor | None]], int]:
+        """(surface, anchor) for every instance the rule asks for, in order, and the fewest
+        instances the rule's count allows on the surfaces it found."""
         out: list[tuple[Surface, arr.Anchor | None]] = []
+        groups = 0  # anchors or supports that each get a count of their own
         if arrangement.needs_anchor == "per":
             for anchor in list(self.by_class.get(rule.per or "", [])):
                 if anchor.instance.support is not None:
@@ -258,25 +333,33 @@ class RoomFurnisher:
                 a = arr.Anchor(x, y, yaw, tuple(float(v) for v in np.max(
                     np.abs(anchor.local_bounds[:, :2]), axis=0)))
                 out += [(surface, a)] * self.draw_count(rule)
-            return out
+                groups += 1
+            return out, rule.count[0] * groups
         # Every surface of the rule's kind on every support, each drawn as often as the rest.
         surfaces = [surface for p in self.by_class.get(rule.on or "", [])
                     for surface in surfaces_named(p.surfaces, rule.surface)]
         if not surfaces:
-            return out
+            return out, 0 if rule.per is not None else self.minimum_for(rule, density)
         if rule.per is not None:
             for support in self.by_class.get(rule.on or "", []):
                 named = surfaces_named(support.surfaces, rule.surface)
+                groups += bool(named)
                 for _ in range(self.draw_count(rule) if named else 0):
                     out.append((named[int(self.rng.integers(len(named)))], None))
-        else:
-            n = self.draw_count(rule, density)
-            out = [(surfaces[int(self.rng.integers(len(surfaces)))], None) for _ in range(n)]
-        return out
+            return out, rule.count[0] * groups
+        n = self.draw_count(rule, density)
+        out = [(surfaces[int(self.rng.integers(len(surfaces)))], None) for _ in range(n)]
+        return out, self.minimum_for(rule, density)
 
     def apply_on(self, rule: FurnitureRule, choices, arrangement: arr.Arrangement,
-                 density: float) -> None:
-        for k, (surface, anchor) in enumerate(self.surface_targets(rule, arrangement, density)):
+                 density: float) -> Asked:
+        targets, minimum = self.surface_targets(rule, arrangement, density)
+        on = rule.on or "support"
+        if not targets and minimum > 0:  # nothing to stand on, so no count was drawn
+            there = "stands in the room" if not self.by_class.get(rule.on or "") else \
+                f"in the room has a {rule.surface}"
+            return Asked(None, minimum, f"no {on} {there}")
+        for k, (surface, anchor) in enumerate(targets):
             surface = self.without_accessory(self.by_id[surface.support]).surfaces[surface.name]
             model, material = choices[k % len(choices)]
             mesh, variation = self.make_candidate(model, material)
@@ -286,6 +369,7 @@ class RoomFurnisher:
                                     self.placed)
             if pose is not None:
                 self.accept(model, material, mesh, variation, pose, on=surface)
+        return Asked(len(targets), minimum, f"no free spot on the {on}'s {rule.surface}")
 
     def without_accessory(self, support: Placed) -> Placed:
         """A support that carries objects loses its own accessory (a mug or book modelled as
@@ -304,11 +388,13 @@ class RoomFurnisher:
         return support
 
     def apply_wall_mounted(self, rule: FurnitureRule, choices, arrangement: arr.Arrangement,
-                           density: float) -> None:
+                           density: float) -> int:
         """Each item at the fitting candidate farthest from everything already placed (best of
-        WALL_CANDIDATES), so that wall items spread over the bare walls instead of clustering."""
+        WALL_CANDIDATES), so that wall items spread over the bare walls instead of clustering.
+        Returns how many it tried to place."""
         site = arr.FloorSite(self.rng, self.walls, self._fits_box)
-        for k in range(self.count_for(rule, density)):
+        count = self.count_for(rule, density)
+        for k in range(count):
             model, material = choices[k % len(choices)]
             if model.mount_height is None:
                 continue
@@ -325,6 +411,7 @@ class RoomFurnisher:
                         best, best_gap = pose, gap
             if best is not None:
                 self.accept(model, material, mesh, variation, best)
+        return count
 
 
 def _table_slots(x0, x1, y0, y1, n):
@@ -348,12 +435,20 @@ def _table_slots(x0, x1, y0, y1, n):
 
 
 def furnish_room(room: Room, program: RoomProgram, plan: FloorPlan, preset: Preset,
-                 rng: np.random.Generator, next_id: int) -> list[Instance]:
+                 rng: np.random.Generator, next_id: int,
+                 shortfalls: list[Shortfall] | None = None) -> list[Instance]:
+    """The room's furniture and clutter; every rule that placed fewer than its count's minimum
+    is appended to `shortfalls` (when given)."""
     f = RoomFurnisher(room, plan, preset, rng, next_id)
-    for rule in program.furniture:
-        f.apply(rule)
-    for rule in program.clutter:
-        f.apply(rule, program.clutter_density)
+    rules = [(rule, 1.0) for rule in program.furniture]
+    rules += [(rule, program.clutter_density) for rule in program.clutter]
+    for rule, density in rules:
+        before = len(f.placed)
+        asked = f.apply(rule, density)
+        placed = len(f.placed) - before
+        if placed < asked.minimum and shortfalls is not None:
+            shortfalls.append(Shortfall(room.id, room.type, rule.cls, asked.count, asked.minimum,
+                                        placed, asked.reason))
     return [p.instance for p in f.placed]
 
 
@@ -405,13 +500,22 @@ def renumber(instances: list[Instance]) -> list[Instance]:
     return instances
 
 
-def furnish(plan: FloorPlan, preset: Preset, rng: np.random.Generator) -> list[Instance]:
+def furnish_with_shortfalls(plan: FloorPlan, preset: Preset, rng: np.random.Generator
+                            ) -> tuple[list[Instance], list[Shortfall]]:
+    """Every room furnished (instances numbered 1..N), and the rules that placed fewer instances
+    than their count's minimum, room by room."""
     from simgen.pipeline.freespace import CELL
 
     programs = {rp.type: rp for rp in preset.room_programs}
     instances: list[Instance] = []
+    shortfalls: list[Shortfall] = []
     for room in plan.rooms:
         instances += furnish_room(room, programs[room.type], plan, preset, rng,
-                                  next_id=len(instances) + 1)
+                                  next_id=len(instances) + 1, shortfalls=shortfalls)
     instances = keep_doors_reachable(plan, instances, preset.trajectory.safety_margin + 2 * CELL)
-    return renumber(instances)
+    return renumber(instances), shortfalls
+
+
+def furnish(plan: FloorPlan, preset: Preset, rng: np.random.Generator) -> list[Instance]:
+    """Every room furnished (furnish_with_shortfalls without the shortfalls)."""
+    return furnish_with_shortfalls(plan, preset, rng)[0]

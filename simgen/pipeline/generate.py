@@ -3,7 +3,7 @@ seeded generator, into a GeneratedScene and its scene.json record. No pixels her
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -25,6 +25,8 @@ class GeneratedScene:
     poses: list[np.ndarray]  # per sequence (N, 4, 4)
     paths: list[np.ndarray]  # per sequence, smoothed path xy for the preview
     settle_report: dict
+    # furnishing rules that placed fewer instances than their count's minimum (furnish.Shortfall)
+    shortfalls: list = field(default_factory=list)
 
 
 def validate_options(options: BuildOptions) -> None:
@@ -46,7 +48,7 @@ def camera_for(options: BuildOptions, hfov_deg: float) -> CameraModel:
 def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
     from simgen.catalog.assets import furnishing_preset
     from simgen.pipeline.freespace import clearance_grid
-    from simgen.pipeline.furnish import furnish
+    from simgen.pipeline.furnish import furnish_with_shortfalls
     from simgen.pipeline.layout import make_floor_plan
     from simgen.pipeline.light import make_profile, place_lights
     from simgen.pipeline.settle import settle
@@ -54,7 +56,7 @@ def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
 
     rngs = stage_rngs(options.seed)
     plan = make_floor_plan(preset, options.rooms, rngs["layout"])
-    placed = furnish(plan, furnishing_preset(preset), rngs["furnish"])
+    placed, shortfalls = furnish_with_shortfalls(plan, furnishing_preset(preset), rngs["furnish"])
     instances, report = settle(placed)
     lights = place_lights(plan, preset.lighting)
     grid = clearance_grid(plan, instances)
@@ -85,7 +87,7 @@ def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
         paths.append(traj.path_xy)
     return GeneratedScene(plan, instances, lights, sequences, poses, paths,
                           {"steps": report.steps, "settled": report.settled,
-                           "dropped": list(report.dropped)})
+                           "dropped": list(report.dropped)}, shortfalls)
 
 
 def scene_to_dict(gen: GeneratedScene, preset: Preset, options: BuildOptions) -> dict:
