@@ -13,8 +13,9 @@ stopping and resuming does not change it. A resume takes every run option from t
 (dator.run_options resolves and checks them before any work).
 
 Outputs in out_dir: log.jsonl (one line per epoch, rank 0), last.pt (every epoch and when
-stopping), best.pt (copy of last.pt at the best full-mode mAP). With overwrite, the old ones are
-kept until the new run has written its first checkpoint, and put back if it ends before
+stopping), best.pt (copy of last.pt at the best full-mode mAP), loss.png (log.jsonl's losses,
+drawn when the run ends: dator.loss_plot). With overwrite, the old last.pt, best.pt and log.jsonl
+are kept until the new run has written its first checkpoint, and put back if it ends before
 (dator.checkpoint.OverwriteGuard).
 """
 
@@ -23,7 +24,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import sys
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -49,9 +49,11 @@ from dator.config import DatorConfig, TrainOptions
 from dator.data import CropSet, load_split, make_train_batch, pk_epoch_batches
 from dator.data import shard_batch as shard_pk_batch
 from dator.embed import embed_crop_set
+from dator.loss_plot import write_loss_plot
 from dator.model import MODES, Dator, build_model, format_parameter_summary, parameter_counts
 from dator.run_options import ResolvedRun, RunOptions, resolve_device, resolve_run
 from dator.step import PathThreads, as_batch, cpu_has_bf16, serial_step, to_memory_format
+from dator.train_progress import epoch_summary, log_line, run_bar, run_end
 from dator.vit import load_timm_weights
 from simgen.errors import UserError
 from simgen.options import check_options
@@ -199,26 +201,9 @@ def _reduce_sums(values: list[float], ctx: DistContext) -> list[float]:
     return tensor.tolist()
 
 
-def _log(message: str, ctx: DistContext, progress: bool) -> None:
-    if ctx.is_main and progress:
-        from tqdm import tqdm
-
-        tqdm.write(message, file=sys.stderr)
-
-
 def _loss_fields(mean_losses: list[float]) -> dict:
     """log.jsonl's loss entries: the total and its parts, averaged over the epoch's steps."""
     return dict(zip(("loss", "ce", "triplet", "path_loss"), mean_losses, strict=True))
-
-
-def _epoch_summary(record: dict, metrics: dict | None) -> str:
-    text = (f"epoch {record['epoch']}: loss {record['loss']:.4f} (ce {record['ce']:.3f}, "
-            f"triplet {record['triplet']:.3f}), {record['images_per_s']:.1f} img/s")
-    if metrics is not None:
-        text += "; " + ", ".join(
-            f"{m} mAP {r['mAP']:.1f} R1 {r['rank1']:.1f}" for m, r in metrics.items()
-        )
-    return text
 
 
 @dataclass
@@ -242,6 +227,7 @@ class TrainLoop:
     max_steps: int | None
     progress: bool
     paths: PathThreads | None = None  # the encoders in two threads (dator.step), else serial
+    bar: object | None = None  # the run's tqdm bar (rank 0, with progress)
 
     def run(self, state: Progress, guard: OverwriteGuard) -> tuple[dict | None, float]:
         """Train until the last epoch or max_steps; returns (last evaluation, images/s)."""
@@ -249,6 +235,8 @@ class TrainLoop:
         batch_size = self.ids_per_batch * t.views_per_id
         last_eval, images_per_s = None, 0.0
         reached_max_steps = False
+        self.bar = run_bar(self.schedule["total_steps"], self.max_steps, state.global_step,
+                           ctx.is_main and self.progress)
         while state.epoch < t.epochs and not reached_max_steps:
             epoch = state.epoch
             batches = pk_epoch_batches(self.train_set.pids, self.ids_per_batch, t.views_per_id,
@@ -277,8 +265,12 @@ class TrainLoop:
                                                ctx.device)
                     record["eval"] = {m: {k: r[k] for k in ("mAP", "rank1")}
                                       for m, r in last_eval.items()}
-                self._write(record, last_eval if evaluate_now else None, state, guard)
+                self._write(record, last_eval if evaluate_now else None, state, guard,
+                            len(batches))
             _barrier(ctx)
+        if self.bar is not None:
+            self.bar.close()
+        log_line(run_end(state, t.epochs), ctx, self.progress)
         return last_eval, images_per_s
 
     def _train_epoch(self, state: Progress, epoch: int, batches: list
@@ -286,16 +278,13 @@ class TrainLoop:
         """The steps of one epoch from state.step_in_epoch on (state advances with each);
         returns (the losses' sums, steps done, whether max_steps was reached)."""
         steps = range(state.step_in_epoch, len(batches))
-        bar = None
-        if self.ctx.is_main and self.progress:
-            from tqdm import tqdm
-
-            bar = tqdm(steps, desc=f"epoch {epoch + 1}/{self.config.train.epochs}", unit="step",
-                       leave=False)
+        bar = self.bar
+        if bar is not None:
+            bar.set_description(f"epoch {epoch + 1}/{self.config.train.epochs}", refresh=False)
         self.train_model.train()
         sums, done_steps, reached_max_steps = [0.0, 0.0, 0.0, 0.0], 0, False
         upcoming = None  # the next batch, built by the path threads during this step
-        for step in bar if bar is not None else steps:
+        for step in steps:
             batch = self._make_batch(batches, epoch, step) if upcoming is None else as_batch(upcoming)
             losses, upcoming = self._step(batch, batches, epoch, step, state)
             sums = [s + v for s, v in zip(sums, losses, strict=True)]
@@ -303,12 +292,11 @@ class TrainLoop:
             state.step_in_epoch = step + 1
             state.global_step += 1
             if bar is not None:
-                bar.set_postfix(loss=f"{losses[0]:.3f}")
+                bar.set_postfix(loss=f"{losses[0]:.3f}", refresh=False)
+                bar.update()
             if self.max_steps is not None and state.global_step >= self.max_steps:
                 reached_max_steps = True
                 break
-        if bar is not None:
-            bar.close()
         return sums, done_steps, reached_max_steps
 
     def _make_batch(self, batches: list, epoch: int, step: int):
@@ -332,7 +320,7 @@ class TrainLoop:
                                self.ctx.device, upcoming)
 
     def _write(self, record: dict, metrics: dict | None, state: Progress,
-               guard: OverwriteGuard) -> None:
+               guard: OverwriteGuard, epoch_steps: int) -> None:
         improved = metrics is not None and metrics["full"]["mAP"] > state.best_map
         if improved:
             state.best_map = metrics["full"]["mAP"]
@@ -347,7 +335,8 @@ class TrainLoop:
         if improved:
             copy_atomic(out_dir / LAST, out_dir / BEST)
         guard.commit()  # the new run has a checkpoint: the overwritten one may go
-        _log(_epoch_summary(record, metrics), self.ctx, self.progress)
+        log_line(epoch_summary(record, metrics, state.step_in_epoch, epoch_steps), self.ctx,
+                 self.progress)
 
 
 # ---------------------------------------------------------------- the steps of train()
@@ -361,7 +350,8 @@ def _summary(out_dir: Path, ctx: DistContext, config: DatorConfig, progress: Pro
         "out_dir": str(out_dir),
         "is_main": ctx.is_main,
         "config": config.name,
-        "epochs_done": progress.epoch,
+        "epochs_done": progress.epoch,  # complete epochs
+        "steps_in_epoch": progress.step_in_epoch,  # steps into the next one, after a stop in it
         "global_step": progress.global_step,
         "best_mAP": progress.best_map,
         "last_eval": last_eval,
@@ -424,7 +414,7 @@ def _ids_per_batch(run: ResolvedRun, num_classes: int, ctx: DistContext, progres
             f"{ctx.world} process(es) (need >= {2 * ctx.world})"
         )
     if ids_per_batch != wanted:
-        _log(f"only {num_classes} training identities: P = {ids_per_batch}", ctx, progress)
+        log_line(f"only {num_classes} training identities: P = {ids_per_batch}", ctx, progress)
     if run.state is not None and run.state["num_classes"] != num_classes:
         raise UserError(
             f"checkpoint {run.resume_from} was trained with {run.state['num_classes']} "
@@ -442,7 +432,7 @@ def _build_model(config: DatorConfig, num_classes: int, seed: int, weights: Path
         for backbone in (model.rgb_backbone, model.depth_backbone):
             missing = load_timm_weights(backbone, Path(weights))
             if missing:
-                _log(f"backbone weights lack {len(missing)} keys: {missing[:4]}", ctx, progress)
+                log_line(f"backbone weights lack {len(missing)} keys: {missing[:4]}", ctx, progress)
     to_memory_format(model.to(ctx.device), config)
     return model
 
@@ -561,9 +551,9 @@ def train(
     _barrier(ctx)
 
     counts = parameter_counts(model)
-    _log(f"DATOR config {config.name!r}, {num_classes} identities, {len(train_set)} crops, "
-         f"{schedule['total_steps']} steps in {t.epochs} epochs, world {ctx.world}\n"
-         f"{format_parameter_summary(model)}", ctx, progress)
+    log_line(f"DATOR config {config.name!r}, {num_classes} identities, {len(train_set)} crops, "
+             f"{schedule['total_steps']} steps in {t.epochs} epochs, world {ctx.world}\n"
+             f"{format_parameter_summary(model)}", ctx, progress)
     loop = TrainLoop(_ddp_wrapped(model, ctx), model, optimizer, scheduler, config, train_set,
                      labels, eval_sets, ids_per_batch, ctx, out_dir, num_classes, run, schedule,
                      max_steps, progress)
@@ -571,6 +561,8 @@ def train(
     with OverwriteGuard(out_dir, active=resolved.state is None and ctx.is_main) as guard, paths:
         loop.paths = paths if isinstance(paths, PathThreads) else None
         last_eval, images_per_s = loop.run(progress_state, guard)
+    if ctx.is_main:
+        write_loss_plot(out_dir, f"DATOR {config.name}: {progress_state.global_step} steps")
 
     return _summary(out_dir, ctx, config, progress_state, last_eval, images_per_s, counts,
                     schedule)

@@ -94,6 +94,35 @@ def test_resume_takes_the_same_next_step(toy_root, tmp_path):
     assert _log(straight)[-1]["loss"] == _log(resumed)[-1]["loss"]
 
 
+def test_progress_and_summary_agree_on_a_stop_inside_an_epoch(toy_root, tmp_path, capsys):
+    """5 steps per epoch, stopped at 7: the progress says epoch 2 stopped after 2 of its 5 steps
+    and that 1 epoch is complete, which is the summary's epochs_done; the run's bar counts the 7
+    steps of the whole run with its ETA."""
+    result = train(toy_root, toy_config(), tmp_path, epochs=3, max_steps=7, eval_every=0)
+    err = capsys.readouterr().err
+    assert "epoch 1: loss" in err and "epoch 2 (stopped after 2 of 5 steps): loss" in err
+    assert "1 of 3 epochs complete, stopped at step 2 of epoch 2 (7 steps in all)" in err
+    assert (result["epochs_done"], result["steps_in_epoch"], result["global_step"]) == (1, 2, 7)
+    assert [(r["epoch"], r["complete"]) for r in _log(tmp_path)] == [(1, True), (2, False)]
+    assert re.search(r"epoch 2/3: +\d+%\|.*\| 7/7 steps \[[\d:]+, ETA [\d:]+", err), err
+    assert "/5 steps" not in err  # no bar of one epoch alone
+
+
+def test_loss_plot_is_written_from_the_log(trained):
+    import cv2
+
+    from dator.loss_plot import loss_figure_png, read_log
+
+    out, _ = trained
+    image = cv2.imread(str(out / "loss.png"))
+    assert image is not None and image.shape == (400, 700, 3)
+    assert not list(out.glob(".loss*"))  # written through a temporary name, renamed
+    records = read_log(out / "log.jsonl")
+    assert (out / "loss.png").read_bytes() == loss_figure_png(records, "DATOR toy: 10 steps")
+    other = [{**r, "loss": 2 * r["loss"]} for r in records]
+    assert loss_figure_png(other, "DATOR toy: 10 steps") != (out / "loss.png").read_bytes()
+
+
 def test_adamw_is_fused_and_a_resumed_older_run_keeps_its_unfused_step():
     """The AdamW step is torch's fused kernel; its update is AdamW's (one step from the same
     state lands within float rounding of the unfused one), and an optimizer state saved before

@@ -6,7 +6,7 @@ import pytest
 from png_checks import png_chunks
 
 from simgen.io.dataset import CameraModel, SequenceWriter
-from simgen.io.preview import _draw_plan, make_preview, mask_colours, room_fill
+from simgen.io.preview import _draw_plan, class_colours, make_preview, mask_colours, room_fill
 
 SCENE = {
     "rooms": [{"id": 0, "type": "office", "polygon": [[0, 0], [6, 0], [6, 4], [0, 4]]}],
@@ -65,10 +65,11 @@ def test_plan_draws_each_instance_box_where_scene_json_says(plan_axes):
 def test_plan_pixels_show_instances_over_the_room_fill(plan_axes):
     fig, ax = plan_axes
     room = _hex(room_fill("office"))
+    fills = class_colours(["desk", "monitor"])  # instances are filled with their class's colour
     # A floor instance is drawn at alpha 0.8 over the room fill; the monitor on it at 0.95.
-    desk = 0.8 * _hex("#8040c0") + 0.2 * room
+    desk = 0.8 * np.array(fills["desk"]) + 0.2 * room
     np.testing.assert_allclose(_pixel(fig, ax, 4.3, 2.7), desk, atol=3 / 255)
-    monitor = 0.95 * _hex("#20a040") + 0.05 * desk
+    monitor = 0.95 * np.array(fills["monitor"]) + 0.05 * desk
     np.testing.assert_allclose(_pixel(fig, ax, 1.8, 1.3), monitor, atol=3 / 255)
     np.testing.assert_allclose(_pixel(fig, ax, 0.6, 3.5), room, atol=3 / 255)  # empty floor
 
@@ -80,6 +81,64 @@ def test_plan_legend_counts_classes_and_names_the_trajectory(plan_axes):
     assert ax.get_title() == "floor plan: 1 room, 3 instances"
     line = next(h for h in ax.get_lines() if h.get_label() == "seq_00")
     np.testing.assert_array_equal(np.column_stack(line.get_data()), PATH)
+
+
+def test_every_class_has_its_own_legend_colour():
+    """All the catalog's classes and two user classes in one plan: as many legend colours as
+    classes, the same for a class in another scene, and the boxes filled with them."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from simgen.catalog import CLASSES
+
+    classes = [*CLASSES, "zz_user_class", "crate"]
+    instances = [{"id": k + 1, "class": c, "colour": [0.5, 0.5, 0.5], "support": None,
+                  "aabb": [[k % 6, k // 6, 0.0], [k % 6 + 0.8, k // 6 + 0.8, 0.5]]}
+                 for k, c in enumerate(classes)]
+    fig, ax = plt.subplots()
+    _draw_plan(ax, {**SCENE, "instances": instances}, [PATH])
+    legend = ax.get_legend()
+    patches = {t.get_text().rsplit(" (", 1)[0]: h.get_facecolor()[:3]
+               for t, h in zip(legend.get_texts(), legend.legend_handles, strict=True)
+               if not t.get_text().startswith("seq_")}
+    plt.close(fig)
+    assert set(patches) == set(classes)
+    assert len({tuple(np.round(c, 4)) for c in patches.values()}) == len(classes)
+    assert class_colours(["desk"])["desk"] == class_colours(classes)["desk"]  # scene-independent
+    assert class_colours(["desk"])["desk"] == class_colours(["monitor", "desk"])["desk"]
+    np.testing.assert_allclose(patches["crate"], class_colours(classes)["crate"])
+
+
+def test_the_mapping_run_is_drawn_over_the_run_that_retraces_it():
+    """seq_01 retraces seq_00 exactly: both lines are drawn, in distinct styles, the mapping run
+    (scene.json's mapping_run) above, and its pixels show both colours."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scene = {**SCENE, "sequences": [{"name": "seq_00", "mapping_run": True},
+                                    {"name": "seq_01", "mapping_run": False}]}
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    _draw_plan(ax, scene, [PATH, PATH.copy()])
+    fig.canvas.draw()
+    lines = {h.get_label(): h for h in ax.get_lines() if h.get_label().startswith("seq_")}
+    assert set(lines) == {"seq_00", "seq_01"}
+    mapping, other = lines["seq_00"], lines["seq_01"]
+    np.testing.assert_array_equal(np.column_stack(other.get_data()), PATH)
+    assert mapping.get_zorder() > other.get_zorder()
+    assert other.get_linewidth() > mapping.get_linewidth() and other.get_linestyle() != "-"
+    # Across the segment (0.5, 0.5) -> (3, 3): the thin red line on top, blue on either side.
+    rgba = np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(int)
+    px, py = ax.transData.transform((1.75, 1.75))
+    row, col = int(round(rgba.shape[0] - py)), int(round(px))
+    around = rgba[row - 4:row + 5, col - 4:col + 5].reshape(-1, 3)
+    plt.close(fig)
+    red = (around[:, 0] > 180) & (around[:, 1] < 90) & (around[:, 2] < 90)
+    blue = (around[:, 2] > 150) & (around[:, 0] < 170)
+    assert red.any() and blue.any()
 
 
 def test_mask_colours_are_stable_per_id_and_black_for_background():

@@ -1,5 +1,6 @@
 """preview.png: the floor plan (rooms, walls, doors, instances coloured by class, trajectories)
-beside a strip of sample colour / depth / instance frames."""
+beside a strip of sample colour / depth / instance frames. Every class has its own colour
+(class_colours), and the mapping run is drawn over the runs that retrace it (path_style)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,9 @@ from simgen.pipeline.rooms import find_room_type
 
 FALLBACK_FILL = "#eee"  # a room type no longer registered (a scene read from a file)
 TRAJ_COLOURS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
+# matplotlib's qualitative maps, one after the other: 60 distinct colours for the classes.
+CLASS_COLOURMAPS = ("tab20", "tab20b", "tab20c")
+GOLDEN_RATIO = 0.618033988749895
 
 
 def mask_colours(ids: np.ndarray) -> np.ndarray:
@@ -18,6 +22,49 @@ def mask_colours(ids: np.ndarray) -> np.ndarray:
     palette = np.random.default_rng(7).uniform(0.15, 1.0, (int(ids.max()) + 1, 3))
     palette[0] = 0
     return palette[ids]
+
+
+def palette_colour(position: int) -> tuple[float, float, float]:
+    """The colour of a class at `position`: CLASS_COLOURMAPS' colours in order, then hues a
+    golden-ratio step apart."""
+    import colorsys
+
+    from matplotlib import colormaps
+
+    for name in CLASS_COLOURMAPS:
+        colours = colormaps[name].colors
+        if position < len(colours):
+            return tuple(float(c) for c in colours[position])
+        position -= len(colours)
+    return colorsys.hsv_to_rgb((position * GOLDEN_RATIO) % 1.0, 0.65, 0.85)
+
+
+def class_colours(classes) -> dict[str, tuple[float, float, float]]:
+    """A colour per class name, distinct and the same in every scene: a catalog class's is its
+    position among the catalog's built-in classes (simgen.catalog.CLASSES, fixed at import, so
+    user assets registered in one process and not another change nothing); other classes (user
+    assets) follow in name order."""
+    from simgen.catalog import CLASSES
+
+    names = set(classes)
+    order = {c: k for k, c in enumerate(CLASSES)}
+    others = sorted(names - set(order))
+    order.update({c: len(CLASSES) + k for k, c in enumerate(others)})
+    return {c: palette_colour(order[c]) for c in names}
+
+
+def path_style(mapping_run: bool) -> dict:
+    """Line options of a trajectory: the mapping run thin and solid on top, the others wider,
+    dashed and translucent below it, so that a run retracing it stays visible."""
+    if mapping_run:
+        return {"lw": 1.4, "zorder": 8}
+    return {"lw": 3.2, "alpha": 0.55, "ls": (0, (4, 2)), "zorder": 6}
+
+
+def _is_mapping_run(scene: dict, k: int) -> bool:
+    """scene.json's mapping_run of sequence k (a scene without the record: seq_00)."""
+    sequences = scene.get("sequences") or []
+    return bool(sequences[k].get("mapping_run")) if k < len(sequences) else k == 0
 
 
 def room_fill(room_type: str) -> str:
@@ -46,19 +93,21 @@ def _draw_plan(ax, scene: dict, paths: list[np.ndarray]) -> None:
         (ax_, ay), (bx, by) = _door_segment(d)
         ax.plot([ax_, bx], [ay, by], color="#f0a020", lw=3, solid_capstyle="butt", zorder=3)
     seen_classes = {}
+    fills = class_colours(i["class"] for i in scene["instances"])
     for inst in sorted(scene["instances"], key=lambda i: i["support"] is not None):
         (x0, y0, _), (x1, y1, _) = inst["aabb"]
         on_top = inst["support"] is not None
-        patch = Rectangle((x0, y0), x1 - x0, y1 - y0, fc=inst["colour"], ec="black",
+        patch = Rectangle((x0, y0), x1 - x0, y1 - y0, fc=fills[inst["class"]], ec="black",
                           lw=0.6 if on_top else 0.3, alpha=0.95 if on_top else 0.8,
                           zorder=4 if on_top else 3)
         ax.add_patch(patch)
         seen_classes.setdefault(inst["class"], patch)
     for k, path in enumerate(paths):
         c = TRAJ_COLOURS[k % len(TRAJ_COLOURS)]
-        ax.plot(path[:, 0], path[:, 1], color=c, lw=1.4, zorder=6, label=f"seq_{k:02d}")
-        ax.plot(*path[0], marker="o", color=c, ms=5, zorder=7)
-        ax.plot(*path[-1], marker="s", color=c, ms=5, zorder=7)
+        style = path_style(_is_mapping_run(scene, k))
+        ax.plot(path[:, 0], path[:, 1], color=c, label=f"seq_{k:02d}", **style)
+        ax.plot(*path[0], marker="o", color=c, ms=5, zorder=style["zorder"] + 1)
+        ax.plot(*path[-1], marker="s", color=c, ms=5, zorder=style["zorder"] + 1)
     counts = {}
     for inst in scene["instances"]:
         counts[inst["class"]] = counts.get(inst["class"], 0) + 1
