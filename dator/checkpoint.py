@@ -8,19 +8,26 @@ A checkpoint is a torch.save'd dict (loaded with weights_only=True):
     and since they were added (older checkpoints lack them and still load):
     backbone (dator.backbone.BackboneWeights as a dict), run (the run's other options:
     eval_every, random_backbone) and schedule (total_steps, warmup_steps of the LR schedule).
+
+Reads check every counter's range (FIELD_RANGES); a write that fails (a full disk) is a one-line
+error, not a traceback; and recover_checkpoints, run when a run opens its folder, clears what a
+killed run left: torn temporaries, and checkpoints an `--overwrite` run had set aside.
 """
 
 from __future__ import annotations
 
+import errno
 import os
+import re
 import shutil
 from pathlib import Path
 
 import torch
 
-from dator.config import DatorConfig, config_from_dict, config_to_dict
+from dator.config import MAX_EPOCHS, SEED_RANGE, DatorConfig, config_from_dict, config_to_dict
 from simgen.errors import UserError
 from simgen.io.atomic import atomic_path
+from simgen.io.staging import process_alive
 
 FORMAT = "dator-checkpoint"
 FORMAT_VERSION = 1
@@ -29,24 +36,80 @@ BEST = "best.pt"
 LOG = "log.jsonl"
 
 
+# What torch.save's archive writer says when it cannot write the file (a full disk, a quota, no
+# folder): a RuntimeError of its C++ writer, not the OSError underneath, worded by where it failed.
+TORCH_WRITE_FAILURES = ("PytorchStreamWriter failed", "file write failed", "unexpected pos",
+                        "iostream error", "Parent directory")
+
+
+def save_error(exc: BaseException, path: Path) -> UserError:
+    """The one-line UserError for a checkpoint that could not be written (the temporary is gone
+    by then and `path` is as it was)."""
+    path = Path(path)
+    if isinstance(exc, OSError):
+        full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
+        reason = exc.strerror or type(exc).__name__
+    else:
+        try:
+            full = os.statvfs(path.parent).f_bavail == 0
+        except OSError:
+            full = False
+        reason = "the write failed" if path.parent.is_dir() else "its folder does not exist"
+    hint = "disk full or over quota: free some space" if full else "check the disk and the folder"
+    return UserError(f"cannot write checkpoint {path} ({reason}): {hint}, then rerun with --resume "
+                     "(the checkpoint there, if any, is unchanged)")
+
+
+def _torch_write_failure(exc: RuntimeError) -> bool:
+    return any(text in str(exc) for text in TORCH_WRITE_FAILURES)
+
+
 def save_atomic(state: dict, path: Path) -> None:
     """torch.save to a temporary name, then rename: a crash never leaves a half file. The
     temporary name keeps no extension of its own: torch.save records the file's name less its
-    last extension inside the file, so the bytes do not depend on the PID."""
-    with atomic_path(path, keep_extension=False) as tmp:
-        torch.save(state, tmp)
+    last extension inside the file, so the bytes do not depend on the PID. A failed write (a full
+    disk, any OSError) is a one-line UserError naming `path`; the temporary is removed."""
+    try:
+        with atomic_path(path, keep_extension=False) as tmp:
+            torch.save(state, tmp)
+    except OSError as exc:
+        raise save_error(exc, path) from None
+    except RuntimeError as exc:
+        if not _torch_write_failure(exc):
+            raise
+        raise save_error(exc, path) from None
 
 
 def copy_atomic(source: Path, path: Path) -> None:
-    """A byte copy of `source` at `path`, written atomically."""
-    with atomic_path(path) as tmp:
-        shutil.copyfile(source, tmp)
+    """A byte copy of `source` at `path`, written atomically (a failure: as save_atomic)."""
+    try:
+        with atomic_path(path) as tmp:
+            shutil.copyfile(source, tmp)
+    except OSError as exc:
+        raise save_error(exc, path) from None
 
 
 # What reading a checkpoint needs: for inference, and for resuming its training.
 INFERENCE_KEYS = {"config": dict, "num_classes": int, "model": dict}
 RESUME_KEYS = {**INFERENCE_KEYS, "optimizer": dict, "scheduler": dict, "epoch": int,
                "step_in_epoch": int, "global_step": int, "best_map": float, "seed": int}
+
+
+# The ranges of a checkpoint's counters: a value outside is a damaged or foreign file.
+FIELD_RANGES = {"num_classes": (1, None), "epoch": (0, MAX_EPOCHS), "step_in_epoch": (0, None),
+                "global_step": (0, None), "seed": SEED_RANGE}
+
+
+def check_ranges(state: dict, required: dict[str, type], path: Path) -> None:
+    """UserError naming the first field of `required` (FIELD_RANGES) whose value is out of range."""
+    for key, (lo, hi) in FIELD_RANGES.items():
+        if key not in required:
+            continue
+        value = state[key]
+        if value < lo or (hi is not None and value > hi):
+            bounds = f"{lo}..{hi}" if hi is not None else f">= {lo}"
+            raise UserError(f"checkpoint {path}: {key!r} is {value}, outside {bounds}: not a "
+                            "usable DATOR checkpoint")
 
 
 def check_keys(state: dict, required: dict[str, type], path: Path) -> None:
@@ -82,6 +145,7 @@ def read_checkpoint(path: Path, required: dict[str, type] = INFERENCE_KEYS) -> d
             f"(expected {FORMAT_VERSION}): {path}"
         )
     check_keys(state, required, path)
+    check_ranges(state, required, path)
     return state
 
 
@@ -226,3 +290,68 @@ class OverwriteGuard:
             for name in self.NAMES:
                 (self.out_dir / name).unlink(missing_ok=True)
             self._restore()
+
+
+# ---------------------------------------------------------------- what killed runs left
+
+# The temporaries this module writes (simgen.io.atomic.temporary_name): save_atomic's of last.pt
+# and copy_atomic's of best.pt. Only names of exactly these forms are ever removed.
+TEMPORARY_NAMES = (
+    re.compile(rf"^\.{re.escape(LAST)}\.tmp(?P<pid>\d+)$"),
+    re.compile(rf"^\.{re.escape(Path(BEST).stem)}\.tmp(?P<pid>\d+){re.escape(Path(BEST).suffix)}$"),
+)
+ASIDE_NAME = re.compile(rf"^\.(?P<name>{'|'.join(re.escape(n) for n in OverwriteGuard.NAMES)})"
+                        r"\.overwritten-(?P<pid>\d+)$")
+
+
+def _of_dead_process(path: Path, pid: str) -> bool:
+    """`path` is a regular file (not a link) named for process `pid`, which no longer runs."""
+    return not path.is_symlink() and path.is_file() and not process_alive(int(pid))
+
+
+def clean_torn_temporaries(out_dir: Path) -> list[str]:
+    """Remove the checkpoint temporaries killed runs left in `out_dir` (TEMPORARY_NAMES, their
+    pid dead: a torch.save cut short); returns one line per file removed."""
+    notes = []
+    for path in sorted(Path(out_dir).iterdir()):
+        match = next((m for pattern in TEMPORARY_NAMES if (m := pattern.match(path.name))), None)
+        if match is not None and _of_dead_process(path, match["pid"]):
+            path.unlink(missing_ok=True)
+            notes.append(f"removed {path}: a checkpoint half written by a killed run "
+                         f"(pid {match['pid']})")
+    return notes
+
+
+def restore_overwritten(out_dir: Path) -> list[str]:
+    """Put back what a killed `--overwrite` run set aside (OverwriteGuard: `.NAME.overwritten-PID`,
+    its pid dead) where NAME is missing; where NAME exists too (the killed run's own) both are
+    kept and a line says so. Returns one line per file restored or kept."""
+    notes = []
+    for path in sorted(Path(out_dir).iterdir()):
+        match = ASIDE_NAME.match(path.name)
+        if match is None or not _of_dead_process(path, match["pid"]):
+            continue
+        target = path.with_name(match["name"])
+        try:
+            os.link(path, target)  # never replaces a file made meanwhile
+        except FileExistsError:
+            notes.append(f"kept {path}: the {match['name']} a killed --overwrite run (pid "
+                         f"{match['pid']}) set aside; {target} exists too (that run's): delete "
+                         "the one you do not want")
+            continue
+        except FileNotFoundError:  # restored by another process of this run meanwhile
+            continue
+        path.unlink(missing_ok=True)
+        notes.append(f"restored {target} from {path.name}: a killed --overwrite run (pid "
+                     f"{match['pid']}) had set it aside")
+    return notes
+
+
+def recover_checkpoints(out_dir: Path) -> list[str]:
+    """Before a run looks at the checkpoints in `out_dir`: remove killed runs' torn temporaries
+    and put back the checkpoints a killed --overwrite run set aside. Returns one line per thing
+    done, for the caller to print; nothing when `out_dir` is not a folder yet."""
+    out_dir = Path(out_dir)
+    if out_dir.is_symlink() or not out_dir.is_dir():
+        return []
+    return clean_torn_temporaries(out_dir) + restore_overwritten(out_dir)

@@ -9,13 +9,22 @@ touched.
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
 from dator.backbone import BackboneWeights, backbone_from_state, describe_backbone, file_sha256
-from dator.checkpoint import BEST, LAST, RESUME_KEYS, check_same_config, checkpoint_config, read_checkpoint
+from dator.checkpoint import (
+    BEST,
+    LAST,
+    RESUME_KEYS,
+    check_same_config,
+    checkpoint_config,
+    read_checkpoint,
+    recover_checkpoints,
+)
 from dator.config import DEFAULT_CONFIG, DEFAULT_EVAL_EVERY, DEFAULT_SEED, DatorConfig, get_config
 from simgen.errors import UserError
 
@@ -161,7 +170,11 @@ class ResolvedRun:
 def resolve_run(out_dir: Path, *, resume: bool, overwrite: bool, config: str | DatorConfig | None,
                 epochs: int | None, seed: int | None, eval_every: int | None,
                 weights: Path | None, family: str | None, random_backbone: bool) -> ResolvedRun:
-    """The run's options: from the checkpoint in out_dir on resume, else from the arguments."""
+    """The run's options: from the checkpoint in out_dir on resume, else from the arguments.
+    What a killed run left in out_dir (torn temporaries, checkpoints set aside by --overwrite) is
+    cleaned or put back first, one line on stderr each."""
+    for note in recover_checkpoints(out_dir):
+        print(note, file=sys.stderr)
     resume_from = prepare_out_dir(out_dir, resume, overwrite)
     if resume_from is None:
         return ResolvedRun(fresh_run(config, epochs, seed, eval_every, weights, family,

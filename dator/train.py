@@ -44,6 +44,7 @@ from dator.checkpoint import (
     load_model_state,
     load_training_state,
     save_atomic,
+    save_error,
 )
 from dator.config import DatorConfig, TrainOptions
 from dator.data import CropSet, load_split, make_train_batch, pk_epoch_batches
@@ -325,8 +326,11 @@ class TrainLoop:
         if improved:
             state.best_map = metrics["full"]["mAP"]
         out_dir = self.out_dir
-        with open(out_dir / LOG, "a") as log:
-            log.write(json.dumps(record) + "\n")
+        try:
+            with open(out_dir / LOG, "a") as log:
+                log.write(json.dumps(record) + "\n")
+        except OSError as exc:  # a full disk: one line, as for the checkpoints
+            raise save_error(exc, out_dir / LOG) from None
         save_atomic(
             checkpoint_state(self.model, self.optimizer, self.scheduler, self.config,
                              self.num_classes, state, self.run_options, self.schedule),
@@ -515,13 +519,12 @@ def train(
     its family (dator.backbone, default google-vit), which sets the colour normalisation;
     random_backbone: accept a frozen backbone (the paper config) without weights. A resume takes
     config, epochs, seed, eval_every and the backbone from the checkpoint; one given explicitly
-    that differs is a UserError. threads: torch intra-op threads (on our shared, busy 2-core
-    machines 1 thread trained tiny at ~125 images/s, 2 threads at 8-21: oversubscribed OpenMP
-    threads wait on each other). path_threads: 2 runs the RGB and the depth encoder in two
-    threads (dator.step; the next batch is built meanwhile), 1 one after the other; default 2 for
-    a single CPU process on a machine with >= 2 cores, with one intra-op thread each unless
-    `threads` says otherwise. Runs are bit-reproducible for a fixed seed and intra-op thread
-    count, and give the same bits with 1 or 2 path threads.
+    that differs is a UserError. threads: torch intra-op threads. path_threads: 2 runs the RGB
+    and the depth encoder in two threads (dator.step; the next batch is built meanwhile), 1 one
+    after the other; default 2 for a single CPU process on a machine with >= 2 cores, with one
+    intra-op thread each unless `threads` says otherwise (oversubscribed OpenMP threads wait on
+    each other). Runs are bit-reproducible for a fixed seed and intra-op thread count, and give
+    the same bits with 1 or 2 path threads.
     """
     reid_root, out_dir = Path(reid_root), Path(out_dir)
     check_options(TrainOptions(

@@ -18,6 +18,7 @@ from test_reid_export import all_files, make_scene
 
 from simgen.errors import UserError
 from simgen.export.reid import clean_stale, process_alive
+from simgen.export.reid_folders import REID_MARKER, REID_MARKER_TEXT
 from simgen.export.reid_format import SPLITS, read_meta
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,18 +63,20 @@ def test_quiet_and_hidden_no_progress(scene, tmp_path):
 
 
 def test_stale_partials_of_dead_processes_are_cleaned(scene, tmp_path):
-    dead = tmp_path / f".R.partial-{dead_pid()}-x1y2"
+    dead = tmp_path / ".R.partial"  # what an export killed mid-way leaves: marked, lock not held
     (dead / "_staging").mkdir(parents=True)
+    (dead / REID_MARKER).write_text(REID_MARKER_TEXT)
+    (dead / ".lock").write_text(f"{dead_pid()}\n")
     (dead / "_staging" / "half.png").write_bytes(b"x")
-    alive = tmp_path / f".R.partial-{os.getpid()}-a1b2"  # a running export: left alone
-    alive.mkdir()
-    other = tmp_path / f".S.partial-{dead_pid()}-c3"  # another set's: left alone
+    other = tmp_path / ".S.partial"  # another set's: left alone
     other.mkdir()
+    (other / REID_MARKER).write_text(REID_MARKER_TEXT)
     result = simgen("reid", str(scene), "--out", "R", "--min-pixels", "50", "--quiet",
                     cwd=tmp_path)
     assert result.returncode == 0, result.stderr
-    assert not dead.exists() and alive.is_dir() and other.is_dir()
+    assert not dead.exists() and other.is_dir()
     assert read_meta(tmp_path / "R")["format"] == "simgen-reid"
+    assert not (tmp_path / "R" / ".lock").exists() and not (tmp_path / "R" / "_staging").exists()
 
 
 def test_interrupted_swap_puts_the_old_set_back(scene, tmp_path):
@@ -100,7 +103,7 @@ def test_sigkilled_export_leaves_nothing_after_the_next_run(scene, tmp_path):
     deadline = time.monotonic() + 120
     partial = []
     while time.monotonic() < deadline and proc.poll() is None:
-        partial = [p for p in tmp_path.glob(".R.partial-*") if any(p.rglob("*.png"))]
+        partial = [p for p in tmp_path.glob(".R.partial") if any(p.rglob("*.png"))]
         if partial:
             break
         time.sleep(0.005)

@@ -403,7 +403,7 @@ def broken_copy(scene: Path, tmp_path: Path) -> Path:
 def existing_output(tmp_path: Path) -> tuple[Path, dict[str, bytes]]:
     out = tmp_path / "R"
     out.mkdir()
-    (out / "meta.json").write_text("{}")
+    (out / "meta.json").write_text('{"format": "simgen-reid", "format_version": 2}')
     (out / "keep.txt").write_text("old set")
     return out, all_files(out)
 

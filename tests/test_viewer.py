@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -135,3 +137,98 @@ def test_without_the_extra_one_line_naming_it(scene, tmp_path):
         "simgen view: error: simgen view needs the rerun SDK, an optional extra: "
         "pip install -e .[viz]"]
     assert not any(tmp_path.iterdir())
+
+
+# --- frames that are not what they should be: one line naming the file, no recording ------------
+
+
+def view_cli(scene: Path, out: Path) -> subprocess.CompletedProcess:
+    """`simgen view` in a child process whose memory is capped (a frame linked to /dev/zero must
+    not be read whole) and whose wait is bounded (a FIFO must not block it)."""
+    code = ("import resource, sys; resource.setrlimit(resource.RLIMIT_AS, (8 << 30, 8 << 30)); "
+            "from simgen.cli import main; "
+            f"sys.exit(main(['view', {str(scene)!r}, '--out', {str(out)!r}, '--quiet']))")
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                          timeout=120)
+
+
+def broken_frame(scene: Path, tmp_path: Path, kind: str = "rgb", frame: int = 3) -> tuple[Path, Path]:
+    copy = tmp_path / "scene"
+    shutil.copytree(scene, copy)
+    path = copy / "seq_01" / kind / f"{frame:06d}.png"
+    return copy, path
+
+
+def expect_one_line(result: subprocess.CompletedProcess, path: Path, match: str, out: Path) -> None:
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2, result.stderr
+    assert len(lines) == 1 and lines[0].startswith("simgen view: error: "), result.stderr
+    assert match in lines[0] and lines[0].endswith(str(path)), lines[0]
+    assert not out.exists() and not list(out.parent.glob(".*.rrd"))
+
+
+@pytest.mark.parametrize("kind, damage, match", [
+    ("rgb", lambda data: b"", "not a PNG"),
+    ("rgb", lambda data: data[:len(data) // 2], "truncated PNG"),
+    ("depth", lambda data: data[:-1], "truncated PNG"),
+    ("instance", lambda data: data[:40], "truncated PNG"),
+])
+def test_zero_byte_or_truncated_frames_are_refused(scene, tmp_path, kind, damage, match):
+    pytest.importorskip("rerun")
+    copy, path = broken_frame(scene, tmp_path, kind)
+    path.write_bytes(damage(path.read_bytes()))
+    out = tmp_path / "x.rrd"
+    expect_one_line(view_cli(copy, out), path, match, out)
+
+
+@pytest.mark.parametrize("kind, image, match", [
+    ("depth", np.zeros((120, 160), np.uint8), "it decodes to 120x160 uint8"),
+    ("rgb", np.zeros((120, 160), np.uint8), "it decodes to 120x160 uint8"),
+    ("instance", np.zeros((60, 160), np.uint16), "it is 160x60"),
+    ("rgb", np.zeros((120, 160, 3), np.uint16), "it decodes to 120x160x3 uint16"),
+])
+def test_frames_of_the_wrong_shape_or_dtype_are_refused(scene, tmp_path, kind, image, match):
+    pytest.importorskip("rerun")
+    copy, path = broken_frame(scene, tmp_path, kind)
+    assert cv2.imwrite(str(path), image)
+    out = tmp_path / "x.rrd"
+    with pytest.raises(UserError, match=match) as info:
+        write_recording(copy, out, with_map=kind == "instance", map_every=1, progress=False)
+    assert "\n" not in str(info.value) and str(info.value).endswith(str(path))
+    assert not out.exists()
+
+
+def test_a_frame_linked_to_dev_zero_is_refused_unread(scene, tmp_path):
+    pytest.importorskip("rerun")
+    copy, path = broken_frame(scene, tmp_path, "depth")
+    path.unlink()
+    path.symlink_to("/dev/zero")
+    out = tmp_path / "x.rrd"
+    expect_one_line(view_cli(copy, out), path, "links outside the dataset", out)
+
+
+def test_a_fifo_as_a_frame_does_not_block(scene, tmp_path):
+    pytest.importorskip("rerun")
+    copy, path = broken_frame(scene, tmp_path, "rgb", frame=0)
+    path.unlink()
+    os.mkfifo(path)
+    out = tmp_path / "x.rrd"
+    expect_one_line(view_cli(copy, out), path, "not a regular file", out)
+
+
+def test_a_frame_larger_than_any_frame_is_refused_unread(scene, tmp_path):
+    pytest.importorskip("rerun")
+    copy, path = broken_frame(scene, tmp_path, "instance")
+    with open(path, "r+b") as f:
+        f.truncate(24 << 30)  # sparse: 24 GB on paper, nothing on disk
+    out = tmp_path / "x.rrd"
+    expect_one_line(view_cli(copy, out), path, "more than a frame of this camera can be", out)
+
+
+def test_a_link_between_frames_inside_the_dataset_is_read(scene, tmp_path):
+    pytest.importorskip("rerun")
+    copy, path = broken_frame(scene, tmp_path, "rgb")
+    path.unlink()
+    path.symlink_to(copy / "seq_01" / "rgb" / "000004.png")
+    summary = write_recording(copy, tmp_path / "x.rrd", progress=False)
+    assert summary["frames"] == {"seq_00": 10, "seq_01": 10}

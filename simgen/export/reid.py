@@ -16,16 +16,18 @@ margin, as a colour, a 16-bit depth and an 8-bit mask crop of the same box.
                      each sequence's camera intrinsics)
     R/market1501/Market-1501-v15.09.15/   with --format market: the colour crops as .jpg in
                      Market-1501's own layout and names (pid <= 1501, cameras c1 ... c6)
+    R/.simgen-reid   simgen's marker ("simgen-reid-export/1"): this folder's export made it
 
 Train and test identities are disjoint (instances are split, stratified by class). A test identity's
 query crops come from the query sequences and its gallery crops from the others, so they differ in
 viewpoint and lighting; one seen on one side only goes to the gallery as a distractor.
 
 Before it writes anything, the export checks the headers of every sampled frame image (present,
-complete, right size and bit depth: simgen.export.reid_sources). It writes into a hidden sibling folder
-and renames that to R at the end, so an interrupted export never leaves a folder that looks
-complete; the hidden folders of an export that was killed are removed by the next export to the
-same place.
+complete, right size and bit depth: simgen.export.reid_sources). It writes into the hidden, locked
+sibling folder .R.partial and renames that to R at the end, so an interrupted export never leaves
+a folder that looks complete, and a second writer of R is refused naming the first; what a killed
+export left (marked simgen's: simgen.export.reid_folders) is cleared by the next export to the
+same place. A source rebuilt while the export reads it is an error, not a set mixing two builds.
 
 The export's modules, each using only those above it:
     reid_format    crop names, splits, reading a set
@@ -35,15 +37,12 @@ The export's modules, each using only those above it:
     reid_extract   cutting the crops into the staging folder, moving them to their split
     reid_splits    identity splits and triplets (pure functions)
     reid_tables    crops.csv, triplets.csv, meta.json's content
-    reid_folders   --out checks, the folder swap, cleaning up after killed exports
+    reid_folders   --out checks, the locked staging folder, the swap, killed exports
     reid           export_reid: the steps in order (this module)
 """
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 import time
 from collections import Counter
 from pathlib import Path
@@ -59,9 +58,24 @@ from simgen.export.reid_config import (
     check_seed,
 )
 from simgen.export.reid_extract import Crop, extract_crops, move_crops
-from simgen.export.reid_folders import check_output, clean_stale, make_parents, process_alive, replace_folder
+from simgen.export.reid_folders import (
+    check_output,
+    clean_stale,
+    make_parents,
+    open_stage,
+    process_alive,
+    publish,
+    remove_stage,
+)
 from simgen.export.reid_format import MARKET_DIR, SPLITS
-from simgen.export.reid_sources import Identity, SceneSource, check_market_limits, open_datasets
+from simgen.export.reid_sources import (
+    Identity,
+    SceneSource,
+    check_market_limits,
+    check_unchanged,
+    open_datasets,
+    source_snapshot,
+)
 from simgen.export.reid_splits import (
     assign_test_views,
     held_out_count,
@@ -104,6 +118,39 @@ def no_crops_message(dropped: Counter) -> str:
             "smaller --frame-step or other datasets")
 
 
+def _write_set(stage: Path, sources: list[SceneSource], config: ReidExportConfig, seed: int,
+               snapshot: dict, progress: bool) -> dict:
+    """Cut, split and describe the set in the locked `stage`; returns its meta.json content.
+    The sources are checked unchanged after the last crop is read (`snapshot`): a rebuild of
+    one of them meanwhile is a UserError, whatever else reading it raised."""
+    identities = {i.pid: i for src in sources for i in src.identities}
+    split_rng, triplet_rng = (np.random.default_rng(s)
+                              for s in np.random.SeedSequence(seed).spawn(2))
+    crops_dir = stage / STAGING
+    crops_dir.mkdir()
+    try:
+        crops, dropped = extract_crops(sources, crops_dir, config, progress)
+    except (UserError, OSError):
+        check_unchanged(snapshot)  # a build swapped in mid-read: say that, not its symptom
+        raise
+    check_unchanged(snapshot)
+    if not crops:
+        raise UserError(no_crops_message(dropped))
+    split_crops, distractors = split_crops_of(crops, identities, config, split_rng)
+    move_crops(crops_dir, stage, split_crops, config)
+    crops_dir.rmdir()
+
+    triplets = make_triplets(split_crops[TRAIN], identities, config.triplets_per_anchor,
+                             triplet_rng)
+    write_triplets_csv(stage / "triplets.csv", triplets)
+    write_crops_csv(stage / "crops.csv", split_crops, identities)
+    meta = build_meta(sources, config, seed, split_crops, identities, distractors, dropped,
+                      triplets)
+    # meta.json last: a folder with it is a finished set.
+    write_json_atomic(stage / "meta.json", meta, indent=2)
+    return meta
+
+
 def export_reid(datasets: list[Path], out: Path, config: ReidExportConfig, *, seed: int = 0,
                 overwrite: bool = False, progress: bool = True) -> dict:
     """Write the ReID set of `datasets` to `out`; returns the summary (counts, seconds).
@@ -114,49 +161,43 @@ def export_reid(datasets: list[Path], out: Path, config: ReidExportConfig, *, se
     out = Path(out)
     clean_stale(out)
     check_output(out, datasets, overwrite)
-    sources = open_sources(expand_corpora([Path(d) for d in datasets]), config)
-    identities = {i.pid: i for src in sources for i in src.identities}
-    split_rng, triplet_rng = (np.random.default_rng(s)
-                              for s in np.random.SeedSequence(seed).spawn(2))
+    scenes = expand_corpora([Path(d) for d in datasets])
+    snapshot = source_snapshot(scenes)
+    sources = open_sources(scenes, config)
 
     created = make_parents(out.parent)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-{os.getpid()}-", dir=out.parent))
     try:
-        staging = tmp / STAGING
-        staging.mkdir()
-        crops, dropped = extract_crops(sources, staging, config, progress)
-        if not crops:
-            raise UserError(no_crops_message(dropped))
-        split_crops, distractors = split_crops_of(crops, identities, config, split_rng)
-        move_crops(staging, tmp, split_crops, config)
-        staging.rmdir()
-
-        triplets = make_triplets(split_crops[TRAIN], identities, config.triplets_per_anchor,
-                                 triplet_rng)
-        write_triplets_csv(tmp / "triplets.csv", triplets)
-        write_crops_csv(tmp / "crops.csv", split_crops, identities)
-        meta = build_meta(sources, config, seed, split_crops, identities, distractors, dropped,
-                          triplets)
-        # meta.json last: a folder with it is a finished set.
-        write_json_atomic(tmp / "meta.json", meta, indent=2)
-        replace_folder(tmp, out)
+        stage, lock, _ = open_stage(out, datasets, overwrite)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        for folder in reversed(created):
-            try:
-                folder.rmdir()
-            except OSError:
-                break
+        remove_created(created)
         raise
+    try:
+        meta = _write_set(stage, sources, config, seed, snapshot, progress)
+        publish(stage, out)
+    except BaseException:
+        remove_stage(stage)
+        remove_created(created)
+        raise
+    finally:
+        lock.release()
     return {
         "out": str(out),
         "splits": meta["counts"]["splits"],
-        "distractors": len(distractors),
-        "triplets": len(triplets),
+        "distractors": len(meta["identities"]["distractors"]),
+        "triplets": meta["triplets"]["count"],
         "dropped": meta["dropped"],
         "market": MARKET_DIR.as_posix() if config.market else None,
         "seconds": round(time.perf_counter() - started, 2),
     }
+
+
+def remove_created(created: list[Path]) -> None:
+    """Remove the parent folders this export made (innermost first), as far as they are empty."""
+    for folder in reversed(created):
+        try:
+            folder.rmdir()
+        except OSError:
+            break
 
 
 def format_summary(summary: dict) -> str:

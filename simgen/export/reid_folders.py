@@ -1,20 +1,40 @@
-"""The export's folders: the checks on --out, the swap of the finished hidden folder into place,
-and the removal of what killed exports left (`.R.partial-PID-*`, `.R.old-PID`)."""
+"""The export's folders: the checks on --out, the locked staging folder it writes into, the swap of
+the finished set into place, and what is left after killed exports.
+
+An export of R writes into `.R.partial` beside it (simgen.io.staging.staging_dir, the name a build
+of R stages in), holding simgen.io.staging's flock on its `.lock` for the whole export: a second
+writer of R (an export or a build) is refused naming the first. An existing R is moved into a
+fresh `.R.old-PID-XXXXXXXX` only once the new set is complete. Every folder the export makes holds
+simgen's marker file (REID_MARKER with REID_MARKER_TEXT; it stays in the published set), and only
+marked folders of dead writers are ever deleted: a folder of another name, or of that name without
+the marker, is left as it is.
+"""
 
 from __future__ import annotations
 
-import glob
 import os
 import re
 import shutil
+import tempfile
 from pathlib import Path
 
 from simgen.errors import UserError
+from simgen.export.reid_format import is_reid_set
+from simgen.io.staging import LOCK_NAME, StageLock, process_alive, staging_dir
+
+REID_MARKER = ".simgen-reid"  # in every folder a ReID export makes: "simgen made this"
+REID_MARKER_TEXT = "simgen-reid-export/1\n"
+WRITER = "simgen reid export"  # how the lock's messages name this writer
+
+__all__ = ["REID_MARKER", "REID_MARKER_TEXT", "check_output", "clean_stale", "has_marker",
+           "make_parents", "open_stage", "process_alive", "publish", "remove_stage",
+           "write_marker"]
 
 
 def check_output(out: Path, datasets: list[Path], overwrite: bool) -> None:
     """UserError unless `out` may be written: not inside an input dataset, and new, or (with
-    `overwrite`) a ReID set or an empty folder."""
+    `overwrite`) a ReID set simgen wrote (simgen.export.reid_format.is_reid_set) or an empty
+    folder."""
     resolved = out.resolve()
     for dataset in datasets:
         ds = Path(dataset).resolve()
@@ -23,62 +43,141 @@ def check_output(out: Path, datasets: list[Path], overwrite: bool) -> None:
     if out.exists() or out.is_symlink():
         if not overwrite:
             raise UserError(f"output exists: {out} (use --overwrite to replace it)")
-        if not out.is_dir() or not ((out / "meta.json").is_file() or not any(out.iterdir())):
-            raise UserError(f"refusing to overwrite {out}: it is not a ReID set (no meta.json)")
+        if out.is_symlink() or not out.is_dir():
+            raise UserError(f"refusing to overwrite {out}: it is not a ReID set (not a folder)")
+        if not (is_reid_set(out) or not any(out.iterdir())):
+            raise UserError(f"refusing to overwrite {out}: it is not a ReID set simgen wrote (no "
+                            "meta.json of format simgen-reid)")
 
 
-def replace_folder(tmp: Path, out: Path) -> None:
-    """Move the finished `tmp` to `out`; an existing `out` goes only once `tmp` is in place."""
-    if not out.exists():
-        os.replace(tmp, out)
-        return
-    backup = out.with_name(f".{out.name}.old-{os.getpid()}")
-    if backup.exists():
-        shutil.rmtree(backup)
-    os.replace(out, backup)
+def has_marker(folder: Path) -> bool:
+    """simgen's marker is in `folder`: a regular file (not a link) holding exactly its text."""
+    marker = folder / REID_MARKER
     try:
-        os.replace(tmp, out)
+        return (not marker.is_symlink() and marker.is_file()
+                and marker.read_bytes() == REID_MARKER_TEXT.encode())
     except OSError:
-        os.replace(backup, out)
-        raise
-    shutil.rmtree(backup)
-
-
-_OWNED = re.compile(r"^\.(?P<name>.+)\.(?P<kind>partial|old)-(?P<pid>\d+)(?:-.*)?$")
-
-
-def process_alive(pid: int) -> bool:
-    """Whether process `pid` runs (a zombie, killed but not yet reaped, counts as dead)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
         return False
-    except PermissionError:
-        return True
+
+
+def write_marker(folder: Path) -> None:
+    (folder / REID_MARKER).write_text(REID_MARKER_TEXT)
+
+
+def _check_ours(stage: Path) -> list[Path]:
+    """What `stage` holds besides its lock; UserError unless it is empty so or marked simgen's."""
+    items = [p for p in stage.iterdir() if p.name != LOCK_NAME]
+    if items and not has_marker(stage):
+        raise UserError(f"{stage} exists and is not a staging folder of simgen reid (no "
+                        f"{REID_MARKER}): refusing to use or delete it; move it away or give "
+                        "another --out")
+    return items
+
+
+def _clear_killed_stage(stage: Path) -> None:
+    """Empty a staging folder this export now holds the lock of: one a killed export left (its
+    marker in it) or one with nothing but the lock; any other is not simgen's and is refused."""
+    for item in _check_ours(stage):
+        if item.is_dir() and not item.is_symlink():
+            shutil.rmtree(item)
+        else:
+            item.unlink()
+
+
+def open_stage(out: Path, datasets: list[Path], overwrite: bool) -> tuple[Path, StageLock, bool]:
+    """Make (or take over) `.OUT.partial`, lock it, empty it and mark it; returns it, its lock and
+    whether this call created the folder. Under the lock `out` is checked again: a writer that
+    finished while this one started has made it."""
+    stage = staging_dir(out)
+    if stage.is_symlink() or (stage.exists() and not stage.is_dir()):
+        raise UserError(f"staging path {stage} exists and is not a folder: refusing to use it")
     try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return True
-    return stat.rpartition(")")[2].split()[:1] != ["Z"]
+        stage.mkdir()
+        created = True
+    except FileExistsError:
+        created = False
+        if not (stage / LOCK_NAME).exists():  # refuse a foreign folder before adding a lock to it
+            _check_ours(stage)
+    lock = StageLock.acquire(stage, writer=WRITER)
+    try:
+        check_output(out, datasets, overwrite)
+        _clear_killed_stage(stage)
+        write_marker(stage)
+    except BaseException:
+        if created:
+            remove_stage(stage)
+        lock.release()
+        raise
+    return stage, lock, created
+
+
+def remove_stage(stage: Path) -> None:
+    """Delete a staging folder this export holds the lock of (its own: marked, or just made)."""
+    shutil.rmtree(stage, ignore_errors=True)
+
+
+def publish(stage: Path, out: Path) -> None:
+    """Move the finished, locked `stage` to `out` and drop its lock file (the lock itself is held
+    until the caller releases it). An existing `out` is moved into a fresh marked folder
+    `.OUT.old-PID-XXXXXXXX` first and deleted once the new set is in place; it goes back if the
+    new one cannot be moved in."""
+    if not out.exists():
+        os.replace(stage, out)
+    else:
+        trash = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-{os.getpid()}-", dir=out.parent))
+        write_marker(trash)
+        old = trash / out.name
+        os.replace(out, old)
+        try:
+            os.replace(stage, out)
+        except OSError:
+            os.replace(old, out)
+            shutil.rmtree(trash)
+            raise
+        shutil.rmtree(trash)
+    (out / LOCK_NAME).unlink(missing_ok=True)
+
+
+# `.R.old-PID-XXXXXXXX`: tempfile.mkdtemp's eight characters after the prefix publish gives it.
+_BACKUP = re.compile(r"^\.(?P<name>.+)\.old-(?P<pid>\d+)-[a-z0-9_]{8}$")
+# `.R.old-PID`: where exports before the marker moved the old set aside; only ever put back.
+_OLD_BACKUP = re.compile(r"^\.(?P<name>.+)\.old-(?P<pid>\d+)$")
+
+
+def _dead_backup(path: Path, out: Path, pattern: re.Pattern) -> bool:
+    """`path` is a folder of `pattern`'s name for `out`, made by a process no longer running."""
+    m = pattern.match(path.name)
+    return (m is not None and m["name"] == out.name and not path.is_symlink() and path.is_dir()
+            and not process_alive(int(m["pid"])))
+
+
+def _restore_or_remove(trash: Path, out: Path) -> None:
+    """A marked backup of a killed export: its set goes back to `out` if that is missing, and
+    the backup folder is deleted."""
+    old = trash / out.name
+    if not out.exists() and not out.is_symlink() and is_reid_set(old):
+        os.replace(old, out)
+    shutil.rmtree(trash)
 
 
 def clean_stale(out: Path) -> list[Path]:
-    """Remove the hidden folders that killed exports to `out` left: `.R.partial-PID-*` (half a
-    set) and `.R.old-PID` (the previous set, moved aside for the swap: put back if `out` is
-    gone). Folders of running processes are left alone. Returns what was removed or restored."""
+    """Deal with what killed exports to `out` left beside it: a marked `.R.old-PID-XXXXXXXX` of a
+    dead process (the previous set, moved aside for the swap) is put back if `out` is missing and
+    deleted otherwise; an unmarked `.R.old-PID` (older simgen) holding a ReID set is put back if
+    `out` is missing, never deleted. A killed export's `.R.partial` is emptied by the next export
+    that takes its lock (open_stage). Returns the folders restored or removed."""
     if not out.parent.is_dir():
         return []
     done = []
-    for path in sorted(out.parent.glob(f".{glob.escape(out.name)}.*")):
-        m = _OWNED.match(path.name)
-        if m is None or m["name"] != out.name or not path.is_dir():
-            continue
-        if process_alive(int(m["pid"])):
-            continue
-        if m["kind"] == "old" and not out.exists() and (path / "meta.json").is_file():
+    prefix = f".{out.name}.old-"
+    for path in sorted(p for p in out.parent.iterdir() if p.name.startswith(prefix)):
+        if _dead_backup(path, out, _BACKUP) and has_marker(path):
+            _restore_or_remove(path, out)
+        elif (_dead_backup(path, out, _OLD_BACKUP) and not out.exists() and not out.is_symlink()
+              and is_reid_set(path)):
             os.replace(path, out)
         else:
-            shutil.rmtree(path)
+            continue
         done.append(path)
     return done
 
@@ -91,4 +190,3 @@ def make_parents(folder: Path) -> list[Path]:
             created.append(parent)
     folder.mkdir(parents=True, exist_ok=True)
     return created
-

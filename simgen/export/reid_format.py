@@ -99,6 +99,26 @@ def list_split(root: Path, split: str) -> list[CropRecord]:
     return sorted(records, key=lambda r: r.key)
 
 
+REID_FORMAT = "simgen-reid"  # meta.json's "format" in every set simgen writes
+
+
+def is_reid_set(folder: Path) -> bool:
+    """True for a folder holding a ReID set simgen wrote: its meta.json (a regular file) parses
+    as a JSON object whose "format" is simgen's and whose format_version is a positive integer.
+    A meta.json of another program (any other content) does not make a folder simgen's."""
+    path = Path(folder) / "meta.json"
+    if path.is_symlink() or not path.is_file():
+        return False
+    try:
+        meta = json.loads(path.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    if not isinstance(meta, dict) or meta.get("format") != REID_FORMAT:
+        return False
+    version = meta.get("format_version")
+    return isinstance(version, int) and not isinstance(version, bool) and version >= 1
+
+
 def _reject_constant(name: str) -> float:
     raise ValueError(f"non-finite number {name}")
 

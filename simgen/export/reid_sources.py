@@ -7,6 +7,7 @@ PNG header checked (present, complete, right size and bit depth).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import struct
@@ -19,6 +20,7 @@ from simgen.errors import UserError
 from simgen.export.reid_crops import sequence_number
 from simgen.export.reid_format import MARKET_MAX_CAMERA, MARKET_MAX_PID
 from simgen.io.dataset import SceneDataset, Sequence, open_scene, open_sequence
+from simgen.io.staging import BUILD_MARKER
 
 MAX_PID = 99_999  # five digits in the crop name
 
@@ -92,6 +94,7 @@ def parse_aabb(value: object, where: str) -> tuple[np.ndarray, np.ndarray]:
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PNG_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
 _PNG_GRAY, _PNG_RGB, _PNG_RGBA = 0, 2, 6
+PNG_HEAD_BYTES = 33  # signature and IHDR chunk
 
 
 @dataclass(frozen=True)
@@ -107,14 +110,20 @@ def read_png_header(path: Path) -> PngHeader:
     if not path.is_file():
         raise UserError(f"missing frame image: {path}")
     with open(path, "rb") as f:
-        head = f.read(33)
+        head = f.read(PNG_HEAD_BYTES)
         f.seek(0, os.SEEK_END)
         size = f.tell()
         f.seek(max(0, size - len(_PNG_IEND)))
         tail = f.read()
-    if len(head) < 33 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+    return parse_png_header(head, tail, path)
+
+
+def parse_png_header(head: bytes, tail: bytes, path: Path) -> PngHeader:
+    """IHDR of a PNG from its first PNG_HEAD_BYTES and its last bytes (which must be the IEND
+    chunk: a truncated file is refused before any decoder sees it); UserError naming `path`."""
+    if len(head) < PNG_HEAD_BYTES or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
         raise UserError(f"corrupt frame image (not a PNG): {path}")
-    if tail != _PNG_IEND:
+    if tail[-len(_PNG_IEND):] != _PNG_IEND:
         raise UserError(f"corrupt frame image (truncated PNG): {path}")
     width, height, bit_depth, colour_type = struct.unpack(">IIBB", head[16:26])
     return PngHeader(width, height, bit_depth, colour_type)
@@ -252,3 +261,42 @@ def check_market_limits(sources: list[SceneSource]) -> None:
     if pids and max(pids) > MARKET_MAX_PID:
         raise UserError(f"--format market: {max(pids)} identities in all, but Market-1501 pids are "
                         f"1..{MARKET_MAX_PID}; export fewer datasets at once")
+
+
+# ---------------------------------------------------------------------------------------------
+# A consistent read: each scene's identity before the first read and after the last
+
+
+def _stat_key(path: Path) -> tuple[int, int, int, int] | None:
+    try:
+        st = os.stat(path, follow_symlinks=False)
+    except FileNotFoundError:
+        return None
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+
+
+def scene_identity(folder: Path) -> tuple:
+    """What tells one build of a scene folder from another: the folder itself (a build publishes
+    by renaming its staging folder onto it, so a rebuild, or one being published, is another
+    folder or none), its build marker's file and the sha256 of its scene.json."""
+    folder = Path(folder)
+    try:
+        digest = hashlib.sha256((folder / "scene.json").read_bytes()).hexdigest()
+    except OSError:
+        digest = None
+    inode = _stat_key(folder)
+    return (inode[:2] if inode else None, _stat_key(folder / BUILD_MARKER), digest)
+
+
+def source_snapshot(folders: list[Path]) -> dict[Path, tuple]:
+    """scene_identity of every scene folder, to compare before and after reading them."""
+    return {Path(folder): scene_identity(folder) for folder in folders}
+
+
+def check_unchanged(before: dict[Path, tuple]) -> None:
+    """UserError naming the first scene folder whose identity is not what `before` recorded: it
+    was rebuilt or replaced while the export read it, so the crops may mix two builds."""
+    for folder, identity in before.items():
+        if scene_identity(folder) != identity:
+            raise UserError(f"dataset {folder} changed while it was read (rebuilt or replaced "
+                            "meanwhile): nothing written; rerun once its build has finished")

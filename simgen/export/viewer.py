@@ -16,6 +16,11 @@ in the world frame (z-up, metres; docs/formats.md):
 
 Timelines: `frame` (the frame index) and `sensor_time` (the timestamp of rgb.txt, seconds).
 
+Every frame file is read checked (read_frame): a regular file inside the scene folder (a link out
+of it, a FIFO or a device is refused unopened), no larger than a frame of its camera can be, and a
+complete PNG that decodes to the camera's size and the stream's channels and dtype; anything else
+is a one-line error naming the file.
+
 The object map (--map) is the map the localizer forms from a sequence: every `--map-every`-th
 frame (default 30, as the localizer) of the map sequence, each visible instance's mask with at
 least 200 pixels is back-projected to world points with the depth and the pose, and the views of
@@ -26,10 +31,13 @@ the localizer; `log_object_map` logs any other map (a list of MapObject) into a 
 
 from __future__ import annotations
 
+import os
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
 from simgen.errors import UserError
+from simgen.export.reid_sources import PNG_HEAD_BYTES, parse_png_header
 
 MAP_EVERY = 30
 MAP_MIN_PIXELS = 200
@@ -55,6 +63,99 @@ def import_rerun():
         raise UserError(f"simgen view needs the rerun SDK, an optional extra: {INSTALL_HINT}"
                         ) from None
     return rerun
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading frames: regular files inside the dataset, bounded in size, decoding to their shape
+
+# kind -> (channel counts accepted, numpy dtype name, what the error calls it)
+FRAME_FORMATS = {"rgb": ((3, 4), "uint8", "8-bit colour"),
+                 "depth": ((1,), "uint16", "16-bit depth"),
+                 "instance": ((1,), "uint16", "16-bit instance")}
+FRAME_SLACK_BYTES = 1 << 20  # PNG chunks and deflate's worst case beyond the raw pixels
+
+
+def frame_byte_limit(width: int, height: int) -> int:
+    """The most bytes a frame file of a width x height camera may have: twice its largest raw
+    size (4 channels of 16 bits, a filter byte per row) and some slack. A file beyond it is not a
+    frame (a link to a device, a huge file), and is refused before it is read."""
+    return 2 * height * (width * 4 * 2 + 1) + FRAME_SLACK_BYTES
+
+
+def _inside(path: Path, root: Path) -> Path:
+    """`path` with its links resolved, or a UserError when that lies outside `root`."""
+    real = path.resolve()
+    if not real.is_relative_to(root.resolve()):
+        raise UserError(f"frame file links outside the dataset {root} (to {real}): {path}")
+    return real
+
+
+def _regular(status: os.stat_result, path: Path, limit: int) -> None:
+    if not stat.S_ISREG(status.st_mode):
+        raise UserError(f"frame file is not a regular file: {path}")
+    if status.st_size > limit:
+        raise UserError(f"frame file is {status.st_size} bytes, more than a frame of this "
+                        f"camera can be ({limit}): {path}")
+
+
+def read_frame_bytes(path: Path, root: Path, limit: int) -> bytes:
+    """The bytes of a frame file that is a regular file inside the dataset `root` and at most
+    `limit` bytes; a one-line UserError naming it otherwise. It is stat-ed before it is opened
+    (a FIFO or a device is never opened), opened without blocking and checked again on the
+    open file, so nothing swapped in between is read either."""
+    real = _inside(path, root)
+    try:
+        _regular(os.stat(real), path, limit)
+        fd = os.open(real, os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW)
+    except FileNotFoundError:
+        raise UserError(f"missing frame file: {path}") from None
+    except OSError as exc:
+        raise UserError(f"cannot read frame file ({exc.strerror}): {path}") from None
+    with os.fdopen(fd, "rb") as f:
+        _regular(os.fstat(f.fileno()), path, limit)
+        data = f.read(limit + 1)
+    if len(data) > limit:
+        raise UserError(f"frame file grew beyond {limit} bytes while it was read: {path}")
+    return data
+
+
+def decode_frame(data: bytes, path: Path, kind: str, width: int, height: int):
+    """The frame's pixels as stored ((H, W) or (H, W, C), BGR order for colour), or a one-line
+    UserError naming the file when it is not a complete PNG of that size, channels and dtype."""
+    import cv2
+    import numpy as np
+
+    header = parse_png_header(data[:PNG_HEAD_BYTES], data[-PNG_HEAD_BYTES:], path)
+    channels, dtype, what = FRAME_FORMATS[kind]
+    expected = f"a {width}x{height} {what} PNG"
+    if (header.width, header.height) != (width, height):
+        raise UserError(f"corrupt {kind} frame (expected {expected}, it is "
+                        f"{header.width}x{header.height}): {path}")
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise UserError(f"corrupt {kind} frame (cannot decode {expected}): {path}")
+    shapes = {(height, width)} if channels == (1,) else {(height, width, c) for c in channels}
+    if image.shape not in shapes or image.dtype != dtype:
+        raise UserError(f"corrupt {kind} frame (expected {expected}, it decodes to "
+                        f"{'x'.join(map(str, image.shape))} {image.dtype}): {path}")
+    return image
+
+
+def read_frame(seq, kind: str, i: int):
+    """Frame i's `kind` file of `seq` (rgb, depth, instance) checked (read_frame_bytes,
+    decode_frame): its bytes and its pixels as stored. The dataset is the sequence's folder's
+    parent, the scene folder."""
+    cam = seq.camera
+    path = seq.stream_path(kind, i)
+    data = read_frame_bytes(path, seq.folder.parent, frame_byte_limit(cam.width, cam.height))
+    return data, decode_frame(data, path, kind, cam.width, cam.height)
+
+
+def frame_depth_m(seq, i: int):
+    """Frame i's depth in metres (float32, 0 = no reading), from the checked file."""
+    import numpy as np
+
+    return read_frame(seq, "depth", i)[1].astype(np.float32) / seq.camera.depth_scale
 
 
 # ---------------------------------------------------------------------------------------------
@@ -98,8 +199,8 @@ def oracle_object_map(dataset, sequence: str, every: int = MAP_EVERY,
     instances = dataset.instances()
     clouds: dict[int, list] = {}
     for i in range(0, len(seq), every):
-        ids = seq.instance(i)
-        depth = seq.depth(i)
+        ids = read_frame(seq, "instance", i)[1]
+        depth = frame_depth_m(seq, i)
         labels, counts = np.unique(ids[ids > 0], return_counts=True)
         for iid, n in zip(labels.tolist(), counts.tolist(), strict=True):
             if n >= min_pixels:
@@ -166,12 +267,11 @@ def log_sequence(rec, seq, every: int, progress: bool) -> int:
         rec.set_time("sensor_time", duration=float(seq.timestamps[i]))
         pose = seq.poses[i]
         rec.log(f"{root}/camera", rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))
-        rec.log(f"{root}/camera/rgb", rr.EncodedImage(contents=(seq.folder / seq.rgb_files[i])
-                                                      .read_bytes(), media_type="image/png"))
+        rec.log(f"{root}/camera/rgb", rr.EncodedImage(contents=read_frame(seq, "rgb", i)[0],
+                                                      media_type="image/png"))
         rec.log(f"{root}/camera/depth", rr.EncodedDepthImage(
-            (seq.folder / seq.depth_files[i]).read_bytes(), media_type="image/png",
-            meter=float(cam.depth_scale)))
-        ids = seq.instance(i)
+            read_frame(seq, "depth", i)[0], media_type="image/png", meter=float(cam.depth_scale)))
+        ids = read_frame(seq, "instance", i)[1]
         rec.log(f"{root}/camera/instance",
                 rr.SegmentationImage(ids.astype(np.uint8) if ids.max(initial=0) < 256 else ids))
     return len(frames)

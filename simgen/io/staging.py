@@ -23,6 +23,7 @@ BUILD_MARKER = ".simgen-build"  # in every staging and output folder: "simgen bu
 BUILD_MARKER_TEXT = "simgen-build/1\n"
 LOCK_NAME = ".lock"  # in the staging folder, flock-ed by the build writing it; holds its pid
 STAGE_SUFFIX = ".partial"
+BUILD_WRITER = "simgen build"  # who writes a staging folder, as its messages name it
 
 
 def staging_dir(out: Path) -> Path:
@@ -73,6 +74,24 @@ def stage_in_use(stage: Path) -> bool:
     return any(p.name != LOCK_NAME for p in stage.iterdir())
 
 
+def process_alive(pid: int) -> bool:
+    """Whether process `pid` runs (a zombie, killed but not yet reaped, counts as dead): what
+    tells a leftover of a killed writer, named by its pid, from one still being written."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    except OverflowError:  # no pid is that large
+        return False
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rpartition(")")[2].split()[:1] != ["Z"]
+
+
 def _lock_pid(fd: int, wait_s: float = 1.0) -> str:
     """The pid the lock's holder wrote, read through an open descriptor of the lock file (so it is
     the holder's file even once that is moved). The holder writes it just after taking the lock,
@@ -106,20 +125,20 @@ def lock_holder(stage: Path) -> str | None:
     return None
 
 
-def _busy(stage: Path, pid: str) -> UserError:
-    return UserError(f"another simgen build (pid {pid}) is writing {stage}: wait for it to "
-                     "finish, or give this build another --out")
+def _busy(stage: Path, pid: str, writer: str = BUILD_WRITER) -> UserError:
+    return UserError(f"another {writer} (pid {pid}) is writing {stage}: wait for it to "
+                     f"finish, or give this {writer.split()[-1]} another --out")
 
 
-def _moved(stage: Path) -> UserError:
-    """The lock's folder was renamed away while this build waited for it: the build holding it
+def _moved(stage: Path, writer: str = BUILD_WRITER) -> UserError:
+    """The lock's folder was renamed away while this writer waited for it: the one holding it
     published it (or gave up and removed it)."""
     out = _output_of(stage)
     if out is not None and out.is_dir():
-        return UserError(f"output folder exists: {out} (written by another simgen build while "
+        return UserError(f"output folder exists: {out} (written by another {writer} while "
                          "this one waited: rerun with --overwrite to replace it)")
-    return UserError(f"{stage} was moved away while this build waited for its lock (another "
-                     "simgen build finished with it): rerun")
+    return UserError(f"{stage} was moved away while this {writer.split()[-1]} waited for its "
+                     f"lock (another {writer} finished with it): rerun")
 
 
 def _same_file(path: Path, fd: int) -> bool:
@@ -153,22 +172,23 @@ class StageLock:
         self.path, self.fd = path, fd
 
     @classmethod
-    def acquire(cls, stage: Path, attempts: int = 20) -> StageLock:
+    def acquire(cls, stage: Path, attempts: int = 20, writer: str = BUILD_WRITER) -> StageLock:
         """Lock `stage` (made by the caller); UserError naming the live holder's pid, or saying
-        the folder was published, when another build has it."""
+        the folder was published, when another writer has it. `writer` names the command in
+        those messages (the same lock guards a build's and a ReID export's output)."""
         path = stage / LOCK_NAME
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         except FileNotFoundError:  # renamed away since the caller made it
-            raise _moved(stage) from None
+            raise _moved(stage, writer) from None
         locked = _flock(fd, attempts)
         if not _same_file(path, fd):  # the holder finished and moved its folder meanwhile
             os.close(fd)
-            raise _moved(stage)
+            raise _moved(stage, writer)
         if not locked:
             pid = _lock_pid(fd)
             os.close(fd)
-            raise _busy(stage, pid)
+            raise _busy(stage, pid, writer)
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
         return cls(path, fd)
