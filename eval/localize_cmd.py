@@ -107,6 +107,17 @@ def _bounds(name: str) -> str:
     return f"{lo:g} to {hi:g}" if isinstance(lo, float) else f"{lo} to {hi}"
 
 
+def _add_ranged(p: argparse.ArgumentParser, name: str, what: str, tail: str | None = None) -> None:
+    """Field `name` of LocalizeOptions as its flag, typed as its range is; the help says `what`,
+    the range, then `tail` (by default ' (default VALUE)')."""
+    default = getattr(DEFAULTS, name)
+    kind = float if isinstance(allowed_range(LocalizeOptions, name)[0], float) else int
+    flag = {f.name: f.metadata["flag"] for f in fields(LocalizeOptions)}[name]
+    if tail is None:
+        tail = f" (default {default})"
+    p.add_argument(flag, type=kind, default=default, help=f"{what}, {_bounds(name)}{tail}")
+
+
 def add_localize_arguments(p: argparse.ArgumentParser) -> None:
     from eval.embedders import embedder_help
     from eval.localizer import LocalizerConfig
@@ -122,48 +133,31 @@ def add_localize_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--protocol", choices=PROTOCOL_CHOICES, default="same",
                    help="same: the paper's protocol; cross: map and queries from different "
                         "sequences; both (default same)")
-    p.add_argument("--map-every", type=int, default=d.map_every,
-                   help=f"map frame stride, {_bounds('map_every')} (default {d.map_every})")
-    p.add_argument("--map-offset", type=int, default=d.map_offset,
-                   help=f"first map frame, {_bounds('map_offset')} (default {d.map_offset})")
-    p.add_argument("--query-every", type=int, default=d.query_every,
-                   help=f"query frame stride, {_bounds('query_every')} "
-                        f"(default {d.query_every})")
-    p.add_argument("--query-offset", type=int, default=d.query_offset,
-                   help=f"first query frame, {_bounds('query_offset')} "
-                        f"(default {d.query_offset})")
-    p.add_argument("--max-queries", type=int, default=d.max_queries,
-                   help="at most this many queries per protocol, evenly spread, "
-                        f"{_bounds('max_queries')} (0 = all; default {d.max_queries})")
+    _add_ranged(p, "map_every", "map frame stride")
+    _add_ranged(p, "map_offset", "first map frame")
+    _add_ranged(p, "query_every", "query frame stride")
+    _add_ranged(p, "query_offset", "first query frame")
+    _add_ranged(p, "max_queries", "at most this many queries per protocol, evenly spread",
+                f" (0 = all; default {d.max_queries})")
     p.add_argument("--noise", default=d.noise,
                    help="perception noise, e.g. 'drop=0.1,erode=2,dilate=0,merge=0.2' "
                         "(default none)")
-    p.add_argument("--min-pixels", type=int, default=d.min_pixels,
-                   help=f"ignore masks smaller than this, {_bounds('min_pixels')} "
-                        f"(default {d.min_pixels})")
-    p.add_argument("--k-best", type=int, default=d.k_best,
-                   help=f"assignments registered per query, {_bounds('k_best')} "
-                        f"(default: the localizer's, {loc.k_best})")
-    p.add_argument("--top-m", type=int, default=d.top_m,
-                   help=f"memory candidates kept per detection, {_bounds('top_m')} "
-                        f"(default: the localizer's, {loc.top_m})")
-    p.add_argument("--feature-threads", type=int, default=d.feature_threads,
-                   help=f"threads of the normal and FPFH loops, {_bounds('feature_threads')}, at "
-                        "most the CPUs (default: the localizer's, "
-                        f"{loc.registration.feature_threads}; 1 where something else keeps the "
-                        "other cores busy); the poses are the same on any count")
-    p.add_argument("--te-threshold", type=float, default=d.te_threshold,
-                   help="success: translation error below this, metres, "
-                        f"{_bounds('te_threshold')} (default {d.te_threshold})")
-    p.add_argument("--re-threshold", type=float, default=d.re_threshold,
-                   help="success: rotation error below this, radians, "
-                        f"{_bounds('re_threshold')} (default {d.re_threshold})")
+    _add_ranged(p, "min_pixels", "ignore masks smaller than this")
+    _add_ranged(p, "k_best", "assignments registered per query",
+                f" (default: the localizer's, {loc.k_best})")
+    _add_ranged(p, "top_m", "memory candidates kept per detection",
+                f" (default: the localizer's, {loc.top_m})")
+    _add_ranged(p, "feature_threads", "threads of the normal and FPFH loops",
+                ", at most the CPUs (default: the localizer's, "
+                f"{loc.registration.feature_threads}; 1 where something else keeps the "
+                "other cores busy); the poses are the same on any count")
+    _add_ranged(p, "te_threshold", "success: translation error below this, metres")
+    _add_ranged(p, "re_threshold", "success: rotation error below this, radians")
     p.add_argument("--out", type=Path, default=None,
                    help="output folder, not inside a simgen build folder (default "
                         "runs/localize/DATASET under the current folder, DATASET the dataset "
                         "folder's name)")
-    p.add_argument("--seed", type=int, default=d.seed,
-                   help=f"random seed, {_bounds('seed')} (default {d.seed})")
+    _add_ranged(p, "seed", "random seed")
     p.add_argument("--overwrite", action="store_true", help="replace existing results in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 

@@ -430,13 +430,20 @@ class Sequence:
         return self.stream("instance", i)
 
 
+def _file_in_folder(folder: Path, what: str, name: str, missing: str) -> Path:
+    """folder / name, once the folder (a `what` folder) and the file are there; `missing` is the
+    error when the folder is there but the file is not."""
+    if not folder.is_dir():
+        raise UserError(f"{what} folder does not exist: {folder}")
+    path = folder / name
+    if not path.is_file():
+        raise UserError(missing)
+    return path
+
+
 def open_sequence(folder: Path) -> Sequence:
     folder = Path(folder)
-    if not folder.is_dir():
-        raise UserError(f"sequence folder does not exist: {folder}")
-    cam_path = folder / "camera.json"
-    if not cam_path.is_file():
-        raise UserError(f"missing camera.json in {folder}")
+    cam_path = _file_in_folder(folder, "sequence", "camera.json", f"missing camera.json in {folder}")
     camera_doc = read_json(cam_path)
     camera = CameraModel.from_dict(camera_doc, str(cam_path))
     sensor = camera_doc.get("sensor")
@@ -487,11 +494,8 @@ class SceneDataset:
 
 def open_scene(folder: Path) -> SceneDataset:
     folder = Path(folder)
-    if not folder.is_dir():
-        raise UserError(f"dataset folder does not exist: {folder}")
-    scene_path = folder / "scene.json"
-    if not scene_path.is_file():
-        raise UserError(f"not a simgen dataset (no scene.json): {folder}")
+    scene_path = _file_in_folder(folder, "dataset", "scene.json",
+                                 f"not a simgen dataset (no scene.json): {folder}")
     scene = read_json(scene_path)
     if not isinstance(scene, dict):
         raise UserError(f"{scene_path}: expected a JSON object, got {type(scene).__name__}")

@@ -28,6 +28,7 @@ from multiprocessing.context import SpawnContext, SpawnProcess
 from typing import Any
 
 from simgen.errors import UserError
+from simgen.pipeline.registry_base import add_entry, entry_named
 
 RAY_EXTRA = "pip install -e .[ray]"
 RAY_MAX_RETRIES = 3  # a scene whose Ray worker dies is run again up to this many times
@@ -45,9 +46,7 @@ EXECUTORS: dict[str, Executor] = {}
 
 def register_executor(name: str, help: str):  # noqa: A002
     def register(run: Callable[..., None]) -> Callable[..., None]:
-        if name in EXECUTORS:
-            raise ValueError(f"executor {name!r} registered twice")
-        EXECUTORS[name] = Executor(name, help, run)
+        add_entry(EXECUTORS, name, Executor(name, help, run), "executor")
         return run
 
     return register
@@ -58,11 +57,7 @@ def executor_names() -> tuple[str, ...]:
 
 
 def get_executor(name: str) -> Executor:
-    try:
-        return EXECUTORS[name]
-    except KeyError:
-        raise UserError(f"--executor: unknown executor {name!r} (known: "
-                        f"{', '.join(EXECUTORS)})") from None
+    return entry_named(EXECUTORS, name, "executor", UserError, where="--executor: ")
 
 
 def run_jobs(name: str, task: Callable[[Any], Any], jobs: Sequence[Any], *, cpus_per_task: int,

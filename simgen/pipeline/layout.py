@@ -42,18 +42,14 @@ def _attach(parent: Rect, size: tuple[float, float], side: int, need: float,
     """A rectangle of `size` sharing a wall of at least `need` metres with `parent` on `side`
     (0 = +x, 1 = -x, 2 = +y, 3 = -y), or None if the sizes do not allow it."""
     w, d = size
-    if side in (0, 1):
-        lo, hi = parent.y0 - d + need, parent.y1 - need
-        if hi < lo:
-            return None
-        y0 = round(float(rng.uniform(lo, hi)), 1)
-        x0 = parent.x1 if side == 0 else parent.x0 - w
-        return _rounded_rect(x0, y0, w, d)
-    lo, hi = parent.x0 - w + need, parent.x1 - need
+    beside_x = side in (0, 1)  # against the parent's x0 or x1 wall: the room slides along y
+    start, end, length = (parent.y0, parent.y1, d) if beside_x else (parent.x0, parent.x1, w)
+    lo, hi = start - length + need, end - need
     if hi < lo:
         return None
-    x0 = round(float(rng.uniform(lo, hi)), 1)
-    y0 = parent.y1 if side == 2 else parent.y0 - d
+    slide = round(float(rng.uniform(lo, hi)), 1)
+    against = (parent.x1, parent.x0 - w, parent.y1, parent.y0 - d)[side]
+    x0, y0 = (against, slide) if beside_x else (slide, against)
     return _rounded_rect(x0, y0, w, d)
 
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from simgen.pipeline.registry_base import add_entry, entry_named
+
 
 @dataclass(frozen=True)
 class ProfileKind:
@@ -29,10 +31,7 @@ PROFILES: dict[str, ProfileKind] = {}
 
 
 def register_profile(kind: ProfileKind) -> ProfileKind:
-    if kind.name in PROFILES:
-        raise ValueError(f"lighting profile {kind.name!r} is registered twice")
-    PROFILES[kind.name] = kind
-    return kind
+    return add_entry(PROFILES, kind.name, kind, "lighting profile")
 
 
 def profile_names() -> tuple[str, ...]:
@@ -46,11 +45,7 @@ def profiles_help() -> str:
 
 
 def get_profile(name: str) -> ProfileKind:
-    try:
-        return PROFILES[name]
-    except KeyError:
-        raise ValueError(f"unknown lighting profile {name!r} "
-                         f"(known: {', '.join(PROFILES)})") from None
+    return entry_named(PROFILES, name, "lighting profile")
 
 
 for _kind in (
