@@ -24,10 +24,11 @@ results file with a figure that is not a finite number (NaN, Infinity) is bad in
 
 Modules, each using only those above it:
     figures   metrics and directions, figure files, the comparison and its tables
-    suite     suite TOML -> typed, validated Suite (localize options: eval.localize_cmd)
+    suite     suite TOML -> typed, validated Suite (localize options: eval.localize_cmd; the
+              DATOR options and defaults: dator.config)
     cache     stage folders keyed by configuration and code fingerprint
-    stages    scenes, ReID export, DATOR training, localization, ReID evaluation (the only
-              module that imports dator and simgen's build)
+    stages    scenes, ReID export, DATOR training, localization, ReID evaluation (the one
+              module that trains DATOR and builds scenes)
     report    report.md, results.json, plots, the baseline document
     cli       `simgen bench` flags and run (add_bench_arguments, run_bench, COMMAND)
 """
