@@ -7,7 +7,8 @@ A checkpoint is a torch.save'd dict (loaded with weights_only=True):
     global_step, seed, best_map, rng (how the data randomness is derived: nothing mutable),
     and since they were added (older checkpoints lack them and still load):
     backbone (dator.backbone.BackboneWeights as a dict), run (the run's other options:
-    eval_every, random_backbone) and schedule (total_steps, warmup_steps of the LR schedule).
+    eval_every, random_backbone), schedule (total_steps, warmup_steps of the LR schedule) and
+    train_set (train_set_digest of the crops it learnt from: a resume must see the same ones).
 
 Reads check every counter's range (FIELD_RANGES); a write that fails (a full disk) is a one-line
 error, not a traceback; and recover_checkpoints, run when a run opens its folder, clears what a
@@ -216,10 +217,55 @@ def check_same_config(state: dict, config: DatorConfig, path: Path) -> None:
         )
 
 
+def train_set_digest(pids, rgb, depth) -> str:
+    """sha256 of a training split's identities and decoded crops, in order: what its classifier
+    rows mean (two sets of as many identities still differ here)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for array in (pids, rgb, depth):
+        digest.update(memoryview(array.tobytes()))
+    return digest.hexdigest()
+
+
+def check_same_train_set(state: dict, digest: str, path: Path) -> None:
+    """UserError when the checkpoint records another training set (older ones record none)."""
+    recorded = state.get("train_set")
+    if recorded is not None and recorded != digest:
+        raise UserError(f"checkpoint {path} was trained on another ReID set (its training crops "
+                        "or identities differ): resume with that set, or pass --overwrite")
+
+
+def trim_log(path: Path, global_step: int) -> int:
+    """Drop log.jsonl's lines past the checkpoint (global_step above its own: written by a run
+    killed before it saved the checkpoint), so a resume logs those steps once; returns how many
+    were dropped. Rewritten atomically, and only when there is something to drop."""
+    import json
+
+    from simgen.io.atomic import write_text_atomic
+
+    if not path.is_file():
+        return 0
+    lines = path.read_text().splitlines(keepends=True)
+
+    def past(line: str) -> bool:
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            return False
+        return isinstance(record, dict) and isinstance(record.get("global_step"), int) \
+            and record["global_step"] > global_step
+
+    kept = [line for line in lines if not past(line)]
+    if len(kept) != len(lines):
+        write_text_atomic(path, "".join(kept))
+    return len(lines) - len(kept)
+
+
 def checkpoint_state(model, optimizer, scheduler, config: DatorConfig, num_classes: int, progress,
-                     run, schedule: dict) -> dict:
+                     run, schedule: dict, train_set: str | None = None) -> dict:
     """The checkpoint dict of a run (the format above): progress is dator.train.Progress, run
-    dator.run_options.RunOptions."""
+    dator.run_options.RunOptions, train_set its train_set_digest (None: not recorded)."""
     return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -238,6 +284,7 @@ def checkpoint_state(model, optimizer, scheduler, config: DatorConfig, num_class
         "run": run.to_dict(),
         "schedule": dict(schedule),
         "rng": {"scheme": "numpy default_rng([seed, epoch, step, sample]); no mutable state"},
+        **({} if train_set is None else {"train_set": train_set}),
     }
 
 

@@ -39,12 +39,15 @@ from dator.checkpoint import (
     LAST,
     LOG,
     OverwriteGuard,
+    check_same_train_set,
     checkpoint_state,
     copy_atomic,
     load_model_state,
     load_training_state,
     save_atomic,
     save_error,
+    train_set_digest,
+    trim_log,
 )
 from dator.config import DatorConfig, TrainOptions
 from dator.data import CropSet, load_split, make_train_batch, pk_epoch_batches
@@ -229,6 +232,7 @@ class TrainLoop:
     progress: bool
     paths: PathThreads | None = None  # the encoders in two threads (dator.step), else serial
     bar: object | None = None  # the run's tqdm bar (rank 0, with progress)
+    train_set_digest: str | None = None  # recorded in each checkpoint (dator.checkpoint)
 
     def run(self, state: Progress, guard: OverwriteGuard) -> tuple[dict | None, float]:
         """Train until the last epoch or max_steps; returns (last evaluation, images/s)."""
@@ -333,7 +337,8 @@ class TrainLoop:
             raise save_error(exc, out_dir / LOG) from None
         save_atomic(
             checkpoint_state(self.model, self.optimizer, self.scheduler, self.config,
-                             self.num_classes, state, self.run_options, self.schedule),
+                             self.num_classes, state, self.run_options, self.schedule,
+                             self.train_set_digest),
             out_dir / LAST,
         )
         if improved:
@@ -477,6 +482,8 @@ def _start_progress(model: Dator, optimizer, scheduler, run: ResolvedRun, out_di
         return Progress()
     load_model_state(model, run.state["model"], run.resume_from)
     load_training_state(optimizer, scheduler, run.state, run.resume_from)
+    if ctx.is_main:
+        trim_log(out_dir / LOG, run.state["global_step"])
     return Progress(run.state["epoch"], run.state["step_in_epoch"], run.state["global_step"],
                     run.state["best_map"])
 
@@ -545,6 +552,9 @@ def train(
     train_set, eval_sets = _load_sets(reid_root, config, run.eval_every, progress)
     labels, num_classes = _class_labels(train_set.pids)
     ids_per_batch = _ids_per_batch(resolved, num_classes, ctx, progress)
+    digest = train_set_digest(train_set.pids, train_set.rgb, train_set.depth)
+    if resolved.state is not None:
+        check_same_train_set(resolved.state, digest, resolved.resume_from)
     model = _build_model(config, num_classes, run.seed,
                          backbone_weights if resolved.state is None else None, ctx, progress)
     optimizer = make_optimizer(model, config)
@@ -559,7 +569,7 @@ def train(
              f"{format_parameter_summary(model)}", ctx, progress)
     loop = TrainLoop(_ddp_wrapped(model, ctx), model, optimizer, scheduler, config, train_set,
                      labels, eval_sets, ids_per_batch, ctx, out_dir, num_classes, run, schedule,
-                     max_steps, progress)
+                     max_steps, progress, train_set_digest=digest)
     paths = PathThreads() if path_threads == 2 else nullcontext()
     with OverwriteGuard(out_dir, active=resolved.state is None and ctx.is_main) as guard, paths:
         loop.paths = paths if isinstance(paths, PathThreads) else None

@@ -255,8 +255,8 @@ def check_output(out: Path, resume: bool, overwrite: bool, stage_exists: bool | 
         raise UserError(f"nothing to resume: no interrupted build at {stage}")
 
 
-def _staged_config(stage: Path):
-    """The config of the interrupted build's scene.json (None when it never got written)."""
+def _staged_scene(stage: Path) -> dict | None:
+    """The interrupted build's scene.json (None when it never got written)."""
     path = stage / "scene.json"
     if not path.is_file():
         return None
@@ -269,7 +269,22 @@ def _staged_config(stage: Path):
                         "over") from None
     if not isinstance(old, dict) or not isinstance(old.get("config"), dict):
         raise UserError(f"{path}: no 'config' object: pass --overwrite to start over")
-    return old["config"]
+    return old
+
+
+def changed_asset(recorded: dict | None, current: dict | None) -> str | None:
+    """The first user asset (model name and mesh file) whose files or sha256 differ between two
+    scene.json `assets` records (simgen.catalog.assets.scene_record), or the manifest when that
+    changed; None when they are the same."""
+    recorded, current = recorded or {}, current or {}
+    if recorded == current:
+        return None
+    models, now = recorded.get("models", {}), current.get("models", {})
+    for name in sorted(set(models) | set(now)):
+        if models.get(name) != now.get(name):
+            file = (models.get(name) or now.get(name) or {}).get("file", "?")
+            return f"{name} ({file})"
+    return f"manifest in {current.get('folder') or recorded.get('folder')}"
 
 
 def _clear_stage(stage: Path) -> None:
@@ -291,10 +306,15 @@ def prepare_stage(stage: Path, scene: dict, resume: bool, existed: bool) -> None
     """Make the locked staging folder ready: check an interrupted build's options (--resume) or
     clear it (--overwrite), then write simgen's marker and scene.json."""
     if existed and resume:
-        old = _staged_config(stage)
-        if old is not None and old != scene["config"]:
+        old = _staged_scene(stage)
+        if old is not None and old["config"] != scene["config"]:
             raise UserError(f"the interrupted build at {stage} used other options or another "
                             "preset: rerun with the same flags, or pass --overwrite")
+        # its frames were drawn with the meshes it recorded: finishing it with others would mix
+        asset = None if old is None else changed_asset(old.get("assets"), scene.get("assets"))
+        if asset is not None:
+            raise UserError(f"the asset {asset} changed since the interrupted build at {stage}: "
+                            "pass --overwrite")
     elif existed:
         _clear_stage(stage)
     (stage / BUILD_MARKER).write_text(BUILD_MARKER_TEXT)
@@ -331,9 +351,10 @@ def publish(stage: Path, out: Path) -> None:
     (out / LOCK_NAME).unlink(missing_ok=True)  # the lock this build holds, published with it
 
 
-def disk_error(exc: OSError, stage: Path) -> UserError:
-    """A one-line message for a disk fault during a build; the staging folder is kept."""
-    where = exc.filename or stage
+def disk_error(exc: OSError, stage: Path, path: Path | None = None) -> UserError:
+    """A one-line message for a disk fault during a build; the staging folder is kept. It names
+    the file the error names, else `path` (what the caller was writing), else the stage."""
+    where = exc.filename or path or stage
     reason = exc.strerror or str(exc)
     if exc.errno in (errno.ENOSPC, errno.EDQUOT):
         return UserError(f"disk full writing {where}: the build so far is kept in {stage}; "

@@ -293,6 +293,33 @@ def _init_worker(parent_pid: int) -> None:
     tqdm.set_lock(threading.RLock())
 
 
+def finished_build(out: Path, preset: Preset, options: BuildOptions,
+                   streams: tuple[str, ...] = ()) -> bool:
+    """True when `out` is a complete simgen build of these options (the same scene.json config
+    and user assets, every sequence marked complete, the optional streams written) and no build
+    of it is staged: what a --resume has nothing to do for."""
+    import json
+
+    from simgen.catalog.assets import scene_record
+    from simgen.io.staging import is_simgen_build
+    from simgen.pipeline.corpus import recorded_scene, scene_config
+
+    if out.is_symlink() or not out.is_dir() or not is_simgen_build(out) \
+            or stage_in_use(staging_dir(out)):
+        return False
+    scene = recorded_scene(out)
+    want = json.loads(json.dumps({"config": scene_config(preset, options),
+                                  "assets": scene_record(preset).get("assets")}))
+    if scene is None or {"config": scene.get("config"), "assets": scene.get("assets")} != want:
+        return False
+    from simgen.render.streams import frame_streams
+
+    wanted = [s.folder for s in frame_streams(False, streams) if s.has_files]
+    folders = [out / str(seq.get("name")) for seq in scene.get("sequences", [])]
+    return all((f / COMPLETE_MARKER).is_file() and all((f / name).is_dir() for name in wanted)
+               for f in folders)
+
+
 def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = False,
           overwrite: bool = False, progress: bool = True, log=print,
           second_process: bool | None = None, streams: tuple[str, ...] = ()) -> dict:
@@ -311,6 +338,9 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
     out = Path(out)
     streams = check_streams(streams)
     validate_options(options)
+    if resume and not overwrite and finished_build(out, preset, options, streams):
+        log(f"nothing to resume: {out} is complete")
+        return {"out": str(out), "frames_rendered": 0, "complete": True}
     check_output(out, resume, overwrite)
     t0 = time.perf_counter()
     if second_process is None:  # before generation: without --frames, 100 a sequence is assumed

@@ -7,10 +7,14 @@ folder (docs/formats.md, "Corpus"):
                            renamed into place when complete
     OUT/manifest.jsonl     one line per finished scene, in scene order
 
-A reader takes every non-hidden subfolder holding a scene.json as a scene (`scene_folders`):
-they are complete by construction, and the manifest lists the same folders with the sha256 of
-their scene.json. The build is resumable per scene: `--resume` keeps the finished scenes, finishes
-the interrupted ones from their staging folders and builds the rest; a finished scene is never
+A reader (`scene_folders`) takes a corpus only whole: each of corpus.json's N scenes must be
+there, listed in the manifest with the sha256 of its scene.json and built with corpus.json's
+config and its seed; anything less (a build interrupted, or an --overwrite with other options
+killed midway, leaving scenes of the old corpus beside the new) is refused in one line, so a
+corpus of mixed scenes is never read as one. A folder without corpus.json (built before it)
+gives its non-hidden subfolders holding a scene.json. The build is resumable per scene: `--resume`
+keeps the finished scenes, rebuilds those an interrupted --overwrite left of the older corpus,
+finishes the interrupted ones from their staging folders and builds the rest; a finished scene is never
 built twice. The scenes do not depend on the executor (simgen.pipeline.executors) nor on --workers: a scene
 built on Ray is byte-identical to the same seed built here.
 """
@@ -22,6 +26,7 @@ import json
 import re
 import shutil
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -50,11 +55,53 @@ def is_corpus(folder: Path) -> bool:
     return folder.is_dir() and ((folder / CORPUS_FILE).is_file() or (folder / MANIFEST).is_file())
 
 
-def scene_folders(folder: Path) -> list[Path]:
-    """The scenes of a corpus: its non-hidden subfolders holding a scene.json, sorted by name."""
-    folder = Path(folder)
-    return sorted(p for p in folder.iterdir()
+def _subfolders_with_scene(folder: Path) -> list[Path]:
+    """The non-hidden subfolders of `folder` holding a scene.json, sorted by name."""
+    return sorted(p for p in Path(folder).iterdir()
                   if p.is_dir() and not p.name.startswith(".") and (p / "scene.json").is_file())
+
+
+def _read_request(path: Path) -> dict:
+    """corpus.json, checked enough to read the corpus by; UserError for a corrupt one."""
+    try:
+        request = json.loads(path.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise UserError(f"{path}: corrupt: rebuild the corpus with --overwrite") from None
+    if not (isinstance(request, dict) and isinstance(request.get("scenes"), int)
+            and isinstance(request.get("first_seed"), int)
+            and isinstance(request.get("config"), dict)):
+        raise UserError(f"{path}: no 'scenes', 'first_seed' and 'config': not a simgen corpus")
+    return request
+
+
+def _scene_of_request(folder: Path, request: dict, index: int, listed: dict) -> bool:
+    """Scene `index` of the corpus is in place: listed in the manifest with its scene.json's
+    sha256, and built with corpus.json's config and seed."""
+    entry = listed.get(scene_name(index))
+    path = folder / scene_name(index) / "scene.json"
+    if entry is None or not path.is_file() or entry.get("scene_sha256") != file_sha256(path):
+        return False
+    config = json.loads(json.dumps(request["config"]))
+    config.setdefault("options", {})["seed"] = request["first_seed"] + index
+    return recorded_config(folder / scene_name(index)) == config
+
+
+def scene_folders(folder: Path) -> list[Path]:
+    """The scenes of a corpus, in order: all N of corpus.json's, each as the module docstring
+    says; UserError naming how many are in place when any is not. A folder without corpus.json:
+    its non-hidden subfolders holding a scene.json, sorted by name."""
+    folder = Path(folder)
+    if not (folder / CORPUS_FILE).is_file():
+        return _subfolders_with_scene(folder)
+    request = _read_request(folder / CORPUS_FILE)
+    listed = {}
+    if (folder / MANIFEST).is_file():
+        listed = {e["scene"]: e for e in read_manifest(folder / MANIFEST)}
+    present = [k for k in range(request["scenes"]) if _scene_of_request(folder, request, k, listed)]
+    if len(present) < request["scenes"]:
+        raise UserError(f"corpus {folder} is incomplete: {len(present)} of {request['scenes']} "
+                        "scenes; --resume it (simgen build --scenes N --resume)")
+    return [folder / scene_name(k) for k in present]
 
 
 def expand_corpora(paths: list[Path]) -> list[Path]:
@@ -123,13 +170,19 @@ def _json_form(value) -> object:
     return json.loads(json.dumps(value))
 
 
-def recorded_config(folder: Path) -> object:
-    """scene.json's "config" in a scene or staging folder (None when there is none to read)."""
+def recorded_scene(folder: Path) -> dict | None:
+    """scene.json of a scene or staging folder (None when there is none to read)."""
     try:
         scene = json.loads((folder / "scene.json").read_bytes().decode("utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return None
-    return scene.get("config") if isinstance(scene, dict) else None
+    return scene if isinstance(scene, dict) else None
+
+
+def recorded_config(folder: Path) -> object:
+    """scene.json's "config" in a scene or staging folder (None when there is none to read)."""
+    scene = recorded_scene(folder)
+    return None if scene is None else scene.get("config")
 
 
 def manifest_entry(folder: Path, index: int, seconds: float | None) -> dict:
@@ -191,6 +244,18 @@ def write_manifest(out: Path, entries: dict[int, dict]) -> None:
                                               for k in sorted(entries)))
 
 
+@contextmanager
+def _disk_errors(path: Path, out: Path):
+    """An OSError while writing `path` of the corpus at `out` as one line naming the path (a
+    write's ENOSPC names no file of its own)."""
+    from simgen.io.staging import disk_error
+
+    try:
+        yield
+    except OSError as exc:
+        raise disk_error(exc, out, path) from None
+
+
 def check_corpus_output(out: Path, request: dict, resume: bool, overwrite: bool) -> None:
     """Refuse, before anything is written, what the flags do not allow; same rules as one
     scene's build (nothing existing is touched without --resume or --overwrite)."""
@@ -221,6 +286,19 @@ def check_corpus_output(out: Path, request: dict, resume: bool, overwrite: bool)
                         "preset: rerun with the same flags, or pass --overwrite")
 
 
+def _left_by_older_corpus(job: SceneJob, listed: dict | None) -> bool:
+    """The scene folder is a simgen build of other options that the manifest does not list as
+    this corpus's: a scene of the corpus an interrupted --overwrite was replacing, which a
+    --resume rebuilds (a listed scene of other options is still refused by run_scene)."""
+    from simgen.io.staging import is_simgen_build
+
+    if not (job.out / "scene.json").is_file() or not is_simgen_build(job.out):
+        return False
+    if listed is not None and listed.get("scene_sha256") == file_sha256(job.out / "scene.json"):
+        return False
+    return recorded_config(job.out) != _json_form(scene_config(job.preset, job.options))
+
+
 def plan_corpus(out: Path, preset, options, scenes: int, overwrite: bool
                 ) -> tuple[list[SceneJob], dict[int, dict]]:
     """The scenes still to build, and the manifest lines of those already finished."""
@@ -231,7 +309,9 @@ def plan_corpus(out: Path, preset, options, scenes: int, overwrite: bool
     for k in range(scenes):
         job = SceneJob(k, (out / scene_name(k)).resolve(), preset,
                        replace(options, seed=options.seed + k), overwrite)
-        if not overwrite and job.out.is_dir():
+        if not overwrite and _left_by_older_corpus(job, old.get(job.out.name)):
+            jobs.append(replace(job, overwrite=True))
+        elif not overwrite and job.out.is_dir():
             entry = run_scene(job)  # a finished scene: checked and described, not rebuilt
             previous = old.get(entry["scene"], {})
             if previous.get("scene_sha256") == entry["scene_sha256"]:
@@ -271,16 +351,20 @@ def build_corpus(preset, options, out: Path, scenes: int, *, executor: str = "lo
     locks: list[StageLock] = []
 
     def start() -> None:  # the executor is ready (Ray joined): only now is anything written
-        out.mkdir(parents=True, exist_ok=True)
-        locks.append(StageLock.acquire(out))  # OUT/.lock: one corpus build at a time in OUT
-        write_text_atomic(out / CORPUS_FILE, json.dumps(request, indent=1) + "\n")
-        write_manifest(out, finished)
+        with _disk_errors(out, out):
+            out.mkdir(parents=True, exist_ok=True)
+            locks.append(StageLock.acquire(out))  # OUT/.lock: one corpus build at a time in OUT
+        with _disk_errors(out / CORPUS_FILE, out):
+            write_text_atomic(out / CORPUS_FILE, json.dumps(request, indent=1) + "\n")
+        with _disk_errors(out / MANIFEST, out):
+            write_manifest(out, finished)
         bars.append(tqdm(total=scenes, initial=kept, unit="scene", desc=f"corpus {out.name}",
                          disable=not progress))
 
     def done(job: SceneJob, entry: dict) -> None:
         finished[job.index] = entry
-        write_manifest(out, finished)
+        with _disk_errors(out / MANIFEST, out):
+            write_manifest(out, finished)
         bars[0].update(1)
         if progress:
             bars[0].write(f"{entry['scene']} (seed {entry['seed']}): {entry['rooms']} rooms, "
@@ -300,7 +384,7 @@ def build_corpus(preset, options, out: Path, scenes: int, *, executor: str = "lo
         for lock in locks:
             lock.release()
     if overwrite:  # scenes of an older, larger corpus are not part of this one
-        for extra in scene_folders(out):
+        for extra in _subfolders_with_scene(out):
             m = SCENE_NAME.match(extra.name)
             if m and int(m[1]) >= scenes and is_simgen_build(extra):
                 shutil.rmtree(extra)
