@@ -350,6 +350,26 @@ class DatorEmbedder(Embedder):
         return _normalize(feats)
 
 
+def embedder_name(embedder) -> str:
+    """How messages name an embedder: its `name` (dator:CKPT names the checkpoint), else its
+    class (a plugin's embedder need not have a name)."""
+    return str(getattr(embedder, "name", "") or type(embedder).__name__)
+
+
+def check_finite_embeddings(rows, objects: list[ObjectObservation], name: str) -> np.ndarray:
+    """`rows` (an embedder's output for `objects`) as an array, or a one-line UserError naming
+    the embedder when any value is NaN or infinite: a NaN distance has no place in the map's
+    clustering nor in the matching (a checkpoint with NaN weights gives such rows)."""
+    rows = np.asarray(rows)
+    if rows.dtype.kind in "fc" and not np.isfinite(rows).all():
+        bad = [o for o, row in zip(objects, rows, strict=False) if not np.isfinite(row).all()]
+        where = f" (first: frame {bad[0].frame} of {bad[0].sequence})" if bad else ""
+        raise UserError(f"embedder {name} gave embeddings that are not finite (NaN or infinity) "
+                        f"for {len(bad)} of {len(objects)} objects{where}: its weights or "
+                        "inputs are broken")
+    return rows
+
+
 def split_spec(spec: str) -> tuple[str, str | None]:
     """'dator:CKPT' -> ('dator', 'CKPT'); 'oracle' -> ('oracle', None)."""
     name, sep, argument = spec.partition(":")

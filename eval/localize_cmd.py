@@ -168,7 +168,20 @@ def options_from_args(args: argparse.Namespace) -> LocalizeOptions:
               if f.name not in ("embedders", "protocols")}
     values["embedders"] = list(args.embedder)
     values["protocols"] = list(PROTOCOLS if args.protocol == "both" else (args.protocol,))
-    return load_options(LocalizeOptions, values, flags=True)
+    options = load_options(LocalizeOptions, values, flags=True)
+    check_feature_threads(options.feature_threads)
+    return options
+
+
+def check_feature_threads(threads: int | None) -> None:
+    """--feature-threads is at most the CPUs this process may use, as its help says (the
+    registration would use no more anyway: a larger count is a mistake, not a request)."""
+    from simgen.threads import available_cpus
+
+    cpus = available_cpus()
+    if threads is not None and threads > cpus:
+        raise UserError(f"--feature-threads: {threads} is more than the {cpus} CPUs this "
+                        "process may use")
 
 
 def check_out(out: Path, overwrite: bool) -> None:
@@ -191,6 +204,8 @@ def check_out(out: Path, overwrite: bool) -> None:
 
 def _check_sequence(ds, name: str):
     """The sequence, after checking it has poses and instance masks."""
+    from eval.perception import read_frame_stream
+
     if name not in ds.sequence_names:
         raise UserError(f"unknown sequence {name!r} in {ds.folder} "
                         f"(has: {', '.join(ds.sequence_names)})")
@@ -201,7 +216,7 @@ def _check_sequence(ds, name: str):
     if not (folder / "instance").is_dir():
         raise UserError(f"sequence {name} has no instance masks (no instance/ folder)")
     seq = ds.sequence(name)
-    seq.instance(0)  # a readable 16-bit mask, else a UserError naming the file
+    read_frame_stream(seq, "instance", 0)  # a readable 16-bit mask, else a UserError naming it
     return seq
 
 
@@ -329,6 +344,7 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
 
     from eval.embedders import make_embedder
     from eval.perception import PerceptionNoise
+    from eval.runs import output_lock
     from simgen.io.dataset import open_scene
     from simgen.threads import one_library_thread
 
@@ -343,28 +359,30 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     cfg = localizer_config(options, memory_overrides)
     jobs = _jobs(ds, seqs, plan, options)
     run = _Run(options, cfg, seqs, _Observations(seqs, options, noise))
-    total = len(embedders) * sum(len(j[4]) for j in jobs)
-    run.bar = tqdm(total=total, desc="localize", unit="query", disable=not progress)
-    records, summaries, series = [], [], {}
-    # A query's matrix products and OpenCV calls are small: on two threads each library's
-    # second thread spin-waits after every call, keeping the other core busy. Same poses to
-    # the bit and about a third less CPU a query (docs/localization.md).
-    with one_library_thread():
-        for spec, emb in zip(options.embedders, embedders, strict=True):
-            for job in jobs:
-                rows, summary = run.job(spec, emb, *job)
-                summaries.append(summary)
-                series[f"{spec} / {job[0]}"] = rows
-                records.extend(rows)
-    run.bar.close()
-    config = {"dataset": str(dataset), "embedders": list(options.embedders),
-              "protocols": [list(p) for p in plan], "map_every": options.map_every,
-              "map_offset": options.map_offset, "query_every": options.query_every,
-              "query_offset": options.query_offset, "max_queries": options.max_queries,
-              "noise": asdict(noise), "seed": options.seed,
-              "thresholds": asdict(run.thresholds), "localizer": asdict(cfg)}
-    doc = {"config": config, "summaries": summaries, "queries": records}
-    _write_outputs(out, doc, series, run.thresholds, echo)
+    with output_lock(out):
+        check_out(out, overwrite)  # again, under the lock: another writer may have finished
+        total = len(embedders) * sum(len(j[4]) for j in jobs)
+        run.bar = tqdm(total=total, desc="localize", unit="query", disable=not progress)
+        records, summaries, series = [], [], {}
+        # A query's matrix products and OpenCV calls are small: on two threads each library's
+        # second thread spin-waits after every call, keeping the other core busy. Same poses to
+        # the bit and about a third less CPU a query (docs/localization.md).
+        with one_library_thread():
+            for spec, emb in zip(options.embedders, embedders, strict=True):
+                for job in jobs:
+                    rows, summary = run.job(spec, emb, *job)
+                    summaries.append(summary)
+                    series[f"{spec} / {job[0]}"] = rows
+                    records.extend(rows)
+        run.bar.close()
+        config = {"dataset": str(dataset), "embedders": list(options.embedders),
+                  "protocols": [list(p) for p in plan], "map_every": options.map_every,
+                  "map_offset": options.map_offset, "query_every": options.query_every,
+                  "query_offset": options.query_offset, "max_queries": options.max_queries,
+                  "noise": asdict(noise), "seed": options.seed,
+                  "thresholds": asdict(run.thresholds), "localizer": asdict(cfg)}
+        doc = {"config": config, "summaries": summaries, "queries": records}
+        _write_outputs(out, doc, series, run.thresholds, echo)
     return doc
 
 
@@ -385,7 +403,8 @@ class _Run:
 
         map_obs = {f: self.observations(map_seq, f, True)[0] for f in m_frames}
         t0 = time.perf_counter()
-        memory = build_memory(self.seqs[map_seq], emb, self.cfg.memory, observations=map_obs)
+        memory = build_memory(self.seqs[map_seq], emb, self.cfg.memory, observations=map_obs,
+                              name=spec)
         prepare_memory(memory, self.cfg.registration)  # features once per memory object
         map_time = time.perf_counter() - t0
         # Ground-truth ids the map holds (diagnostics only: the localizer never sees them).
@@ -393,20 +412,22 @@ class _Run:
         frame_keys = {"embedder": spec, "protocol": proto, "map_seq": map_seq,
                       "query_seq": query_seq}
         rows = [{**frame_keys, "frame": f,
-                 **self.query(emb, memory, query_seq, f, mapped_ids)} for f in q_frames]
+                 **self.query(spec, emb, memory, query_seq, f, mapped_ids)} for f in q_frames]
         summary = _summary(rows, self.thresholds, self.cfg.min_objects)
         summary.update({**frame_keys, "memory_objects": len(memory),
                         "memory_observations": memory.num_observations, "map_time_s": map_time})
         return rows, summary
 
-    def query(self, emb, memory, query_seq: str, frame: int, mapped_ids: set) -> dict:
+    def query(self, spec: str, emb, memory, query_seq: str, frame: int, mapped_ids: set
+              ) -> dict:
         """One query's record after its frame's keys (_query_record)."""
+        from eval.embedders import check_finite_embeddings
         from eval.localizer import localize
 
         obs, t_perc = self.observations(query_seq, frame, False)
         c1 = time.process_time()
         t1 = time.perf_counter()
-        q_emb = emb.embed(obs)
+        q_emb = check_finite_embeddings(emb.embed(obs), obs, spec)
         t2 = time.perf_counter()
         res = localize(obs, q_emb, memory, self.cfg, seed=self.options.seed)
         cpu = time.process_time() - c1

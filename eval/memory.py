@@ -218,11 +218,14 @@ def map_frames(num_frames: int, every: int, offset: int) -> list[int]:
 
 def build_memory(seq, embedder, cfg: MemoryConfig = MemoryConfig(),
                  noise: PerceptionNoise = NO_NOISE, rng: np.random.Generator | None = None,
-                 observations: dict[int, list[ObjectObservation]] | None = None) -> Memory:
+                 observations: dict[int, list[ObjectObservation]] | None = None,
+                 name: str | None = None) -> Memory:
     """Memory of a simgen.io.dataset.Sequence with `embedder` (see the module doc).
 
     observations: precomputed world-frame observations per frame (shared between embedders);
-    extracted here when None."""
+    extracted here when None. name: the embedder as messages name it (a non-finite embedding is
+    a UserError before any clustering); by default eval.embedders.embedder_name."""
+    from eval.embedders import check_finite_embeddings, embedder_name
     from eval.registration import load_open3d
 
     check_options(cfg, where="memory")
@@ -237,7 +240,7 @@ def build_memory(seq, embedder, cfg: MemoryConfig = MemoryConfig(),
                                       noise=noise, rng=rng))
         if not obs:
             continue
-        emb = embedder.embed(obs)
+        emb = check_finite_embeddings(embedder.embed(obs), obs, name or embedder_name(embedder))
         objs.extend(object_from_observation(o, e, cfg.voxel) for o, e in zip(obs, emb,
                                                                               strict=True))
     if not objs:

@@ -7,7 +7,10 @@ robustness to imperfect detections without running a detector. The default is no
 
 from __future__ import annotations
 
+import os
+import stat
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -15,6 +18,8 @@ from eval.defaults import MIN_PIXELS
 from simgen.errors import UserError
 from simgen.export.reid_crops import CROP_MARGIN, Box, padded_box
 from simgen.geometry import backproject_pixels
+
+MAX_FRAME_BYTES = 64 * 2**20  # one frame file (a PNG) of a dataset; a 4K 16-bit PNG is ~16 MiB
 
 
 @dataclass(frozen=True, eq=False)
@@ -229,12 +234,49 @@ def _window_crop(mask: np.ndarray, top: int, left: int, crop: Box) -> np.ndarray
     return out
 
 
+def check_frame_file(path: Path, dataset: Path) -> None:
+    """Refuse, in one line naming the file, a frame file that is not a regular file inside the
+    `dataset` folder (after following links) of at most MAX_FRAME_BYTES: a FIFO would block the
+    read forever, a device (/dev/zero) never ends. A missing file is left to the reader, whose
+    message names it."""
+    if not os.path.lexists(path):
+        return
+    target = Path(os.path.realpath(path))
+    if not target.is_relative_to(os.path.realpath(dataset)):
+        raise UserError(f"frame file {path} leads outside the dataset {dataset} (to {target})")
+    try:
+        info = os.stat(target)
+    except FileNotFoundError:  # a dangling link: the reader says the file is missing
+        return
+    if not stat.S_ISREG(info.st_mode):
+        raise UserError(f"frame file {path} is a {_file_kind(info.st_mode)}, not a regular file")
+    if info.st_size > MAX_FRAME_BYTES:
+        raise UserError(f"frame file {path} is {info.st_size} bytes, more than a frame may be "
+                        f"({MAX_FRAME_BYTES})")
+
+
+def _file_kind(mode: int) -> str:
+    kinds = ((stat.S_ISDIR, "folder"), (stat.S_ISFIFO, "FIFO"), (stat.S_ISCHR, "character device"),
+             (stat.S_ISBLK, "block device"), (stat.S_ISSOCK, "socket"))
+    return next((name for test, name in kinds if test(mode)), "special file")
+
+
+def read_frame_stream(seq, name: str, index: int) -> np.ndarray:
+    """Frame `index` of stream `name` of a simgen.io.dataset.Sequence, once check_frame_file
+    passed (the sequence's dataset is the folder that holds it)."""
+    check_frame_file(seq.stream_path(name, index), seq.folder.parent)
+    return seq.stream(name, index)
+
+
 def sequence_frame_objects(seq, index: int, *, world: bool, min_pixels: int = MIN_PIXELS,
                            noise: PerceptionNoise = NO_NOISE,
                            rng: np.random.Generator | None = None) -> list[ObjectObservation]:
-    """`extract_objects` for frame `index` of a simgen.io.dataset.Sequence."""
+    """`extract_objects` for frame `index` of a simgen.io.dataset.Sequence (its files checked by
+    check_frame_file)."""
     if not 0 <= index < len(seq):
         raise UserError(f"frame {index} out of range for {seq.name} ({len(seq)} frames)")
-    return extract_objects(seq.rgb(index), seq.depth(index), seq.instance(index), seq.camera.k,
+    rgb, depth, instance = (read_frame_stream(seq, name, index)
+                            for name in ("rgb", "depth", "instance"))
+    return extract_objects(rgb, depth, instance, seq.camera.k,
                            seq.poses[index] if world else None, frame=index, sequence=seq.name,
                            min_pixels=min_pixels, noise=noise, rng=rng)
