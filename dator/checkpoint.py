@@ -35,6 +35,7 @@ FORMAT_VERSION = 1
 LAST = "last.pt"
 BEST = "best.pt"
 LOG = "log.jsonl"
+LOSS_PLOT = "loss.png"  # drawn from LOG when a run ends (dator.loss_plot)
 
 
 # What torch.save's archive writer says when it cannot write the file (a full disk, a quota, no
@@ -293,7 +294,7 @@ class OverwriteGuard:
     under hidden names, deleted once the new run has written its first checkpoint (commit), and
     put back if the run ends before that (an error, Ctrl-C)."""
 
-    NAMES = (LAST, BEST, LOG)
+    NAMES = (LAST, BEST, LOG)  # loss.png follows log.jsonl: drawn again when the new run ends
 
     def __init__(self, out_dir: Path, active: bool) -> None:
         self.out_dir = out_dir

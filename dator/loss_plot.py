@@ -9,10 +9,9 @@ import json
 import warnings
 from pathlib import Path
 
-from dator.checkpoint import LOG
+from dator.checkpoint import LOG, LOSS_PLOT
 from simgen.io.atomic import write_bytes_atomic
 
-LOSS_PLOT = "loss.png"
 LOSSES = ("loss", "ce", "triplet", "path_loss")  # log.jsonl's loss fields (dator.train)
 
 

@@ -167,7 +167,7 @@ def test_overwrite_replaces_only_after_the_first_checkpoint(toy_root, trained, t
     assert _train(toy_root, "--out", out, "--max-steps", "1", "--overwrite",
                   "--eval-every", "0") == 0
     # The new run evaluates nothing, so no best.pt; nothing of the old run is left, hidden or not.
-    assert sorted(p.name for p in out.iterdir()) == ["last.pt", "log.jsonl"]
+    assert sorted(p.name for p in out.iterdir()) == ["last.pt", "log.jsonl", "loss.png"]
     assert read_checkpoint(out / "last.pt")["global_step"] == 1
     assert len((out / "log.jsonl").read_text().splitlines()) == 1
 

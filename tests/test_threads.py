@@ -52,9 +52,9 @@ def test_an_ideal_build_sets_up_and_renders_on_one_library_thread(tmp_path, monk
     seen = []
     real = build_mod.make_renderer
 
-    def recording(scene, camera, antialias=None):
+    def recording(scene, camera, antialias=None, **kwargs):
         seen.append(("set-up", _library_threads()))
-        renderer = real(scene, camera, antialias)
+        renderer = real(scene, camera, antialias, **kwargs)
         render = renderer.render
 
         def render_and_record(pose, lighting):

@@ -174,8 +174,11 @@ def check_disk_space(out: Path, options, scenes: int = 1) -> None:
     sequence is one tour, whose length is known only once the scene is generated."""
     import shutil
 
+    from simgen.io.staging import check_out_location
+
     if options.frames is None:
         return
+    check_out_location(out)  # a folder that cannot be written is named as such first
     frames = scenes * options.sequences * options.frames
     need = frames * options.width * options.height * FRAME_BYTES_PER_PIXEL_FLOOR
     where = _existing_ancestor(out)

@@ -46,6 +46,15 @@ def _has_marker(folder: Path) -> bool:
             and marker.read_bytes() == BUILD_MARKER_TEXT.encode())
 
 
+def recorded_scene(folder: Path) -> dict | None:
+    """scene.json of a scene or staging folder (None when there is none to read)."""
+    try:
+        scene = json.loads((folder / "scene.json").read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return scene if isinstance(scene, dict) else None
+
+
 def is_simgen_build(folder: Path) -> bool:
     """True for a folder simgen built: it holds simgen's marker file, or (builds made before the
     marker existed) a scene.json in simgen's scene format."""

@@ -32,7 +32,9 @@ from pathlib import Path
 
 from simgen.errors import UserError
 from simgen.io.atomic import write_text_atomic
+from simgen.io.staging import recorded_scene
 from simgen.limits import SEED_MAX
+from simgen.pipeline.generate import scene_config
 
 MANIFEST = "manifest.jsonl"
 CORPUS_FILE = "corpus.json"
@@ -157,26 +159,8 @@ class SceneJob:
     overwrite: bool = False
 
 
-def scene_config(preset, options) -> dict:
-    """The "config" object a build records in scene.json (build.scene_to_dict): the preset and
-    the options without --workers, which changes how the frames are made, not what they are."""
-    from simgen.config import to_dict
-
-    return {"preset": to_dict(preset),
-            "options": {k: v for k, v in to_dict(options).items() if k != "workers"}}
-
-
 def _json_form(value) -> object:
     return json.loads(json.dumps(value))
-
-
-def recorded_scene(folder: Path) -> dict | None:
-    """scene.json of a scene or staging folder (None when there is none to read)."""
-    try:
-        scene = json.loads((folder / "scene.json").read_bytes().decode("utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return None
-    return scene if isinstance(scene, dict) else None
 
 
 def recorded_config(folder: Path) -> object:

@@ -90,6 +90,14 @@ def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
                            "dropped": list(report.dropped)}, shortfalls)
 
 
+def scene_config(preset: Preset, options: BuildOptions) -> dict:
+    """The "config" object a build records in scene.json: the preset and the options without
+    --workers, which changes how the frames are made, not what they are (so scene.json and
+    --resume do not depend on it)."""
+    return {"preset": to_dict(preset),
+            "options": {k: v for k, v in to_dict(options).items() if k != "workers"}}
+
+
 def scene_to_dict(gen: GeneratedScene, preset: Preset, options: BuildOptions) -> dict:
     from simgen import catalog
     from simgen.catalog.assets import scene_record
@@ -100,10 +108,7 @@ def scene_to_dict(gen: GeneratedScene, preset: Preset, options: BuildOptions) ->
         "format": "simgen-scene/1",
         "version": __version__,
         "seed": options.seed,
-        # --workers changes how the frames are made, not what they are: left out so that
-        # scene.json and --resume do not depend on it.
-        "config": {"preset": to_dict(preset),
-                   "options": {k: v for k, v in to_dict(options).items() if k != "workers"}},
+        "config": scene_config(preset, options),
         "rooms": [r.to_dict() for r in gen.plan.rooms],
         "doors": [d.to_dict() for d in gen.plan.doors],
         "walls": [w.to_dict() for w in gen.plan.walls],
