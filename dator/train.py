@@ -497,6 +497,14 @@ def _ddp_wrapped(model: Dator, ctx: DistContext) -> torch.nn.Module:
     )
 
 
+def _checked_train_set(resolved, train_set) -> str:
+    """The training set's digest; a resume refuses a set other than its checkpoint's."""
+    digest = train_set_digest(train_set.pids, train_set.rgb, train_set.depth)
+    if resolved.state is not None:
+        check_same_train_set(resolved.state, digest, resolved.resume_from)
+    return digest
+
+
 def train(
     reid_root: Path,
     config: str | DatorConfig | None,
@@ -552,9 +560,7 @@ def train(
     train_set, eval_sets = _load_sets(reid_root, config, run.eval_every, progress)
     labels, num_classes = _class_labels(train_set.pids)
     ids_per_batch = _ids_per_batch(resolved, num_classes, ctx, progress)
-    digest = train_set_digest(train_set.pids, train_set.rgb, train_set.depth)
-    if resolved.state is not None:
-        check_same_train_set(resolved.state, digest, resolved.resume_from)
+    digest = _checked_train_set(resolved, train_set)
     model = _build_model(config, num_classes, run.seed,
                          backbone_weights if resolved.state is None else None, ctx, progress)
     optimizer = make_optimizer(model, config)
