@@ -434,7 +434,8 @@ def test_faulted_view_scales_fx_and_links_the_rest(box_scene, tmp_path):
         good = json.loads((box_scene / seq / "camera.json").read_text())
         bad = json.loads((view / seq / "camera.json").read_text())
         assert bad == {**good, "fx": pytest.approx(good["fx"] * 1.3)}
-        assert (view / seq / "rgb").is_symlink()
+        frame = view / seq / "rgb" / "000000.png"  # a hard link: the same file, inside the view
+        assert not frame.is_symlink() and frame.samefile(box_scene / seq / "rgb" / "000000.png")
     assert open_scene(view).sequence_names == ["seq_00", "seq_01"]
     assert open_scene(view).sequence("seq_00").camera.fx == pytest.approx(good["fx"] * 1.3)
 

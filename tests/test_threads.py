@@ -57,9 +57,9 @@ def test_an_ideal_build_sets_up_and_renders_on_one_library_thread(tmp_path, monk
         renderer = real(scene, camera, antialias, **kwargs)
         render = renderer.render
 
-        def render_and_record(pose, lighting):
+        def render_and_record(pose, lighting, **kwargs):
             seen.append(("frame", _library_threads()))
-            return render(pose, lighting)
+            return render(pose, lighting, **kwargs)
 
         renderer.render = render_and_record
         return renderer

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -65,9 +66,18 @@ def train_dator(spec: DatorSpec, reid_root: Path, folder: Path, progress: bool) 
                {k: summary[k] for k in ("config", "epochs_done", "global_step", "images_per_s")})
 
 
+def _link_or_copy(source: str, target: str) -> None:
+    """A hard link (no bytes copied, and inside the view: a dataset's readers refuse symbolic
+    links that lead out of it), or a copy where the two folders are on different disks."""
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copy2(source, target)
+
+
 def faulted_view(scene: Path, fault: Fault, folder: Path) -> Path:
-    """A scene folder whose files are links to `scene`, except each sequence's camera.json,
-    rewritten with the fault (fx * fx_scale)."""
+    """A scene folder whose files are hard links to `scene`'s, except each sequence's
+    camera.json, rewritten with the fault (fx * fx_scale)."""
     folder.mkdir(parents=True, exist_ok=True)
     for item in sorted(scene.iterdir()):
         target = folder / item.name
@@ -78,10 +88,14 @@ def faulted_view(scene: Path, fault: Fault, folder: Path) -> Path:
                     camera = json.loads(sub.read_text())
                     camera["fx"] = camera["fx"] * fault.fx_scale
                     (target / sub.name).write_text(json.dumps(camera, indent=2) + "\n")
+                elif sub.is_dir():
+                    shutil.copytree(sub, target / sub.name, copy_function=_link_or_copy)
                 else:
-                    (target / sub.name).symlink_to(sub.resolve())
+                    _link_or_copy(sub, target / sub.name)
+        elif item.is_dir():
+            shutil.copytree(item, target, copy_function=_link_or_copy)
         else:
-            target.symlink_to(item.resolve())
+            _link_or_copy(item, target)
     return folder
 
 
