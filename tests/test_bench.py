@@ -508,3 +508,27 @@ def test_environment_names_every_package_version_and_the_processor():
     assert isinstance(env["cpu"], str)
     if platform.system() == "Linux":
         assert env["cpu"] and env["cpu"] in open("/proc/cpuinfo").read()
+
+
+def test_fresh_and_stale_cleaning_delete_only_stage_folders(tmp_path):
+    """`--fresh` once deleted OUT/cache whole, a user's files in it too; a stale key's cleaning
+    matched any name NAME-<letters>."""
+    from eval.regression.cache import StageCache, clear_cache
+
+    cache = tmp_path / "cache"
+    (cache / "scene-s0-3ca762ed9d78").mkdir(parents=True)
+    (cache / "kinect_v1-scene-s0-0123456789ab").mkdir()
+    (cache / "scene-s0-backup").mkdir()
+    (cache / "important.txt").write_text("x")
+    StageCache(cache, log=lambda _line: None).run(
+        "scene-s0", {"a": 1}, "code", lambda folder: folder.mkdir())
+    assert sorted(p.name for p in cache.iterdir() if not p.name.startswith("scene-s0-")) == [
+        "important.txt", "kinect_v1-scene-s0-0123456789ab"]
+    kept = sorted(p.name for p in cache.iterdir() if p.name.startswith("scene-s0-"))
+    assert "scene-s0-backup" in kept and "scene-s0-3ca762ed9d78" not in kept and len(kept) == 2
+    clear_cache(cache)
+    assert sorted(p.name for p in cache.iterdir()) == ["important.txt", "scene-s0-backup"]
+    (cache / "important.txt").unlink()
+    (cache / "scene-s0-backup").rmdir()
+    clear_cache(cache)
+    assert not cache.exists()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import shutil
 import time
 from collections.abc import Callable
@@ -17,6 +18,28 @@ REPO_ROOT = Path(__file__).resolve().parents[2]
 BENCH_DIR = Path(__file__).resolve().parent
 SUITE_DIR = REPO_ROOT / "eval" / "suites"
 STAGE_MARKER = ".bench-stage.json"
+STAGE_FOLDER = re.compile(r"(?P<name>[a-z0-9_-]+)-(?P<key>[0-9a-f]{12})")  # NAME-KEY, made by run()
+
+
+def is_stage_folder(path: Path, name: str | None = None) -> bool:
+    """A folder StageCache.run made (NAME-KEY, KEY twelve hex digits), of stage `name` if given:
+    the only entries of a cache folder that simgen deletes."""
+    match = STAGE_FOLDER.fullmatch(path.name)
+    return bool(match) and path.is_dir() and not path.is_symlink() and \
+        (name is None or match["name"] == name)
+
+
+def clear_cache(root: Path) -> None:
+    """`simgen bench --fresh`: remove the stage folders under `root`, and `root` if nothing else
+    is left; files and folders of any other name are not simgen's and stay."""
+    root = Path(root)
+    if not root.is_dir() or root.is_symlink():
+        return
+    for entry in root.iterdir():
+        if is_stage_folder(entry):
+            shutil.rmtree(entry)
+    if not any(root.iterdir()):
+        root.rmdir()
 
 
 def code_fingerprint(*parts: str) -> str:
@@ -58,7 +81,7 @@ class StageCache:
         folder = self.root / f"{name}-{key}"
         marker = folder / STAGE_MARKER
         for stale in self.root.glob(f"{name}-*"):
-            if stale != folder and stale.name[len(name) + 1:].isalnum():
+            if stale != folder and is_stage_folder(stale, name):
                 shutil.rmtree(stale, ignore_errors=True)
         started = time.perf_counter()
         if marker.is_file() and json.loads(marker.read_text()).get("key") == key:

@@ -5,12 +5,12 @@ registers as `simgen bench` (entry-point group simgen.commands, read by simgen.c
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
 from eval.regression import stages
+from eval.regression.cache import clear_cache
 from eval.regression.figures import (
     COMPARISON_HEADER,
     IMPROVEMENT,
@@ -122,8 +122,8 @@ def run_bench(args: argparse.Namespace) -> int:
     else:
         out = Path(args.out or default_bench_out(suite.name))
         _check_out(out, args.overwrite or args.fresh)
-        if args.fresh and (out / "cache").exists():
-            shutil.rmtree(out / "cache")
+        if args.fresh:
+            clear_cache(out / "cache")
         log(f"{suite.description or 'suite ' + suite.name} -> {out}")
         run = stages.run_suite(suite, out / "cache", progress=not args.quiet, log=log)
         current = run.figures
