@@ -532,3 +532,24 @@ def test_fresh_and_stale_cleaning_delete_only_stage_folders(tmp_path):
     (cache / "scene-s0-backup").rmdir()
     clear_cache(cache)
     assert not cache.exists()
+
+
+def test_update_baseline_says_what_it_records(suite_file, tmp_path, capsys):
+    results = _write(tmp_path / "cur.json", FIGURES)
+    baseline = tmp_path / "baselines" / "t.json"
+    argv = ["--suite", suite_file, "--baseline", baseline, "--results", results,
+            "--update-baseline"]
+    assert regression.run_bench(_args(*argv)) == 0
+    last = capsys.readouterr().out.strip().splitlines()
+    assert last[-2] == (f"baseline: {len(FIGURES)} figures recorded ({len(FIGURES)} new, "
+                        "0 changed beyond tolerance, 0 within tolerance)")
+    assert "OK:" not in "\n".join(last)
+
+
+def test_a_suite_file_keeps_its_baseline_beside_it(suite_file):
+    from eval.regression.cli import BASELINE_DIR, default_baseline
+
+    suite = load_suite(str(suite_file))
+    assert default_baseline(str(suite_file), suite) == suite_file.with_name(
+        f"{suite_file.stem}.baseline.json")
+    assert default_baseline("ci", load_suite("ci")) == BASELINE_DIR / "ci.json"

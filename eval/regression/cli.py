@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
@@ -14,6 +15,10 @@ from eval.regression.cache import clear_cache
 from eval.regression.figures import (
     COMPARISON_HEADER,
     IMPROVEMENT,
+    MISSING,
+    NEW,
+    OK,
+    REGRESSION,
     FigureFile,
     compare,
     comparison_rows,
@@ -51,7 +56,8 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
                         "simgen build folder (default runs/bench/SUITE under the current "
                         "folder)")
     p.add_argument("--baseline", type=Path, default=None,
-                   help="baseline file (default eval/baselines/SUITE.json)")
+                   help="baseline file (default: eval/baselines/SUITE.json for a suite named by "
+                        "name, SUITE.baseline.json beside a suite given as a .toml path)")
     p.add_argument("--update-baseline", action="store_true",
                    help="write this run's figures to the baseline file (after an intended change)")
     p.add_argument("--results", type=Path, default=None, metavar="FILE",
@@ -107,12 +113,30 @@ def _check_out(out: Path, overwrite: bool) -> None:
         raise UserError(f"--out: {out} is a file, not a folder")
 
 
+def default_baseline(suite_arg: str, suite: Suite) -> Path:
+    """Where a suite's baseline lives unless --baseline says: simgen's own suites' in
+    eval/baselines/, a suite file's beside it (never in the installed package's folder)."""
+    path = Path(suite_arg)
+    if path.suffix == ".toml":
+        return path.with_name(f"{path.stem}.baseline.json")
+    return BASELINE_DIR / f"{suite.name}.json"
+
+
+def baseline_verdict(rows) -> str:
+    """The line --update-baseline prints: what the new baseline records against the old one."""
+    counts = Counter(r.status for r in rows)
+    changed = counts[IMPROVEMENT] + counts[REGRESSION]
+    return (f"baseline: {len(rows) - counts[MISSING]} figures recorded ({counts[NEW]} new, "
+            f"{changed} changed beyond tolerance, {counts[OK]} within tolerance"
+            + (f", {counts[MISSING]} no longer measured" if counts[MISSING] else "") + ")")
+
+
 def run_bench(args: argparse.Namespace) -> int:
     """0: every figure within tolerance (or improved, or new); 1: a regression or a missing
     figure; bad input raises UserError before anything is written."""
     suite = load_suite(args.suite)
     log = _log(suite.name)
-    baseline_path = Path(args.baseline or BASELINE_DIR / f"{suite.name}.json")
+    baseline_path = Path(args.baseline or default_baseline(args.suite, suite))
     baseline = _read_baseline(baseline_path, suite, args.update_baseline, log)
     base_figures = baseline.figures if baseline else {}
 
@@ -135,7 +159,7 @@ def run_bench(args: argparse.Namespace) -> int:
         print(f"note: {baseline_path} was made with another definition of suite {suite.name!r}",
               file=sys.stderr)
     print(format_text_table(COMPARISON_HEADER, comparison_rows(rows)), end="")
-    print(verdict(rows))
+    print(baseline_verdict(rows) if args.update_baseline else verdict(rows))
     if args.update_baseline:
         write_json(baseline_path, baseline_document(suite, current))
         print(f"wrote baseline {baseline_path} ({len(current)} figures)")
