@@ -25,7 +25,7 @@ from simgen.options import (
 from simgen.pipeline.arrangements import arrangement_names, arrangements_help, get_arrangement
 from simgen.pipeline.rooms import room_type_names
 
-PRESET_DIR = Path(__file__).resolve().parent / "presets"  # scenes/, linked into the package
+PRESET_DIR = Path(__file__).resolve().parent / "presets"  # also at the top level as scenes/
 MAX_ROOMS = BUILD_LIMITS["rooms"][1]
 # The default image: the TUM RGB-D / PrimeSense camera, fx = fy = 525 px at 640x480, kept as a
 # field of view (fx = 525 exactly at 640, 320 and 160 px wide, in proportion at other widths).
