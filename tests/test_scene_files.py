@@ -167,3 +167,23 @@ def test_a_script_without_a_main_guard_runs_once(tmp_path):
     assert proc.stdout.split() == ["top", "level", "built"], proc.stdout
     assert "Traceback" not in proc.stderr and "warning" not in proc.stderr, proc.stderr
     assert (tmp_path / "out" / "seq_01" / "rgb.txt").is_file()
+
+
+def _scheduling() -> tuple[int, int]:
+    import os
+
+    return os.sched_getscheduler(0), os.nice(0)
+
+
+def test_the_second_process_is_nice_not_idle_class():
+    """At SCHED_IDLE the scene-files process got no CPU while other processes kept both cores
+    busy, and a build waited on it for as long as they ran; at nice 19 it still progresses."""
+    import os
+
+    files = SceneFiles(True)
+    try:
+        policy, niceness = files.pool.submit(_scheduling).result(timeout=120)
+    finally:
+        files.close()
+    assert policy == os.SCHED_OTHER
+    assert niceness == 19

@@ -7,8 +7,10 @@ the figure) while the renderer is set up. Only the preview's sample frames wait 
 they are drawn over the first pass once the last frame is written, so that nothing competes with
 the frames for the CPUs (their rasteriser threads and writer threads hold both cores of a 2-CPU
 machine, and a process at the lowest priority beside them still slowed them by about as much as
-it saved). The process runs at SCHED_IDLE. The files are the same bytes either way: the same
-functions make them from the same scene.json, in either process.
+it saved). The process runs at nice 19, not SCHED_IDLE: an idle-class process gets no CPU at
+all while other processes keep both cores busy, and the build then waits on it for as long as
+they do. The files are the same bytes either way: the same functions make them from the same
+scene.json, in either process.
 """
 
 from __future__ import annotations
@@ -89,12 +91,10 @@ def _init_process(parent_pid: int, frames_ready, abandoned) -> None:
 
 
 def _lowest_priority() -> None:
-    """Run only when a CPU would otherwise idle (Linux's SCHED_IDLE; nice 19 elsewhere)."""
+    """The lowest normal priority (nice 19): the frames' threads come first, and the process
+    still progresses on a machine that other work keeps busy."""
     try:
-        if hasattr(os, "SCHED_IDLE"):
-            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-        else:
-            os.nice(19)
+        os.nice(19)
     except OSError:  # a sandbox may forbid it: the files are the same either way
         pass
 

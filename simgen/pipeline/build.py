@@ -351,7 +351,7 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
     try:
         # Generation's matrix products are small: on two threads OpenBLAS's second thread
         # spin-waits after each one, at normal priority, on the core where the scene-files
-        # process (at SCHED_IDLE) imports meanwhile: about 2% of a default build's CPU.
+        # process (at nice 19) imports meanwhile: about 2% of a default build's CPU.
         with single_thread_blas():
             gen = generate_scene(preset, options)
         scene = scene_to_dict(gen, preset, options)
