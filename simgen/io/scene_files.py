@@ -25,36 +25,22 @@ from pathlib import Path
 
 import numpy as np
 
-from simgen.io.atomic import atomic_path
+from simgen.io.atomic import write_bytes_atomic
 
 # glTF is +Y-up; the world frame is z-up: (x, y, z) -> (x, z, -y), a -90 degree turn about x.
 Z_UP_TO_Y_UP = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
 
 
 def export_glb(scene: dict, path: Path) -> None:
-    """scene.glb in glTF's +Y-up frame: every node hangs under a root node `z_up_world` that
-    turns the z-up world into y-up, so viewers show the building upright and a reader recovers
-    world coordinates by undoing that one rotation."""
-    import trimesh
-
+    """scene.glb in glTF's +Y-up frame, with the frames' materials (simgen.io.scene_gltf):
+    every node hangs under a root node `z_up_world` that turns the z-up world into y-up, so
+    viewers show the building upright and a reader recovers world coordinates by undoing that
+    one rotation."""
     from simgen.catalog.assets import activate_recorded
-    from simgen.render.meshes import instance_mesh, room_structure_mesh
-    from simgen.scene import instances_from_dict, plan_from_dict
+    from simgen.io.scene_gltf import scene_glb
 
     activate_recorded(scene)  # the second process registers the scene's user assets itself
-    plan = plan_from_dict(scene)
-    tm = trimesh.Scene()
-    tm.graph.update(frame_from=tm.graph.base_frame, frame_to="z_up_world", matrix=Z_UP_TO_Y_UP)
-    colours = scene["room_colours"]
-    for room in plan.rooms:
-        fc, wc = colours[room.type]
-        tm.add_geometry(room_structure_mesh(room, list(plan.walls), fc, wc),
-                        node_name=f"room_{room.id}", parent_node_name="z_up_world")
-    for inst in instances_from_dict(scene):
-        tm.add_geometry(instance_mesh(inst), node_name=f"instance_{inst.id}_{inst.cls}",
-                        transform=inst.pose, parent_node_name="z_up_world")
-    with atomic_path(Path(path)) as tmp:  # the extension kept: trimesh picks glb from it
-        tm.export(tmp)
+    write_bytes_atomic(Path(path), scene_glb(scene, Z_UP_TO_Y_UP))
 
 
 SECOND_PROCESS_MIN_PIXELS = 100 * 640 * 480  # frames x width x height
@@ -83,7 +69,9 @@ def _init_process(parent_pid: int, frames_ready, abandoned) -> None:
     import trimesh  # noqa: F401
 
     import simgen.io.preview  # noqa: F401
+    import simgen.io.scene_gltf  # noqa: F401
     import simgen.render.meshes  # noqa: F401
+    import simgen.render.textures  # noqa: F401
 
     # The process's exit would otherwise walk those modules' objects in its last collections
     # (about 0.3 s, which the build waits for); frozen, they are skipped (cf. simgen.cli.exit_now)
