@@ -9,10 +9,13 @@ A checkpoint is a torch.save'd dict (loaded with weights_only=True):
     backbone (dator.backbone.BackboneWeights as a dict), run (the run's other options:
     eval_every, random_backbone), schedule (total_steps, warmup_steps of the LR schedule) and
     train_set (train_set_digest of the crops it learnt from: a resume must see the same ones).
+    best.pt holds one entry more when no evaluation chose it: best = BEST_IS_LAST["best"] (it is
+    then the run's last checkpoint; one chosen by the full-mode mAP is a byte copy of last.pt).
 
 Reads check every counter's range (FIELD_RANGES); a write that fails (a full disk) is a one-line
-error, not a traceback; and recover_checkpoints, run when a run opens its folder, clears what a
-killed run left: torn temporaries, and checkpoints an `--overwrite` run had set aside.
+error, not a traceback; and recover_checkpoints, run when a run opens its folder (holding its
+writer lock, simgen.io.staging.output_lock), clears what a killed run left: torn temporaries, and
+checkpoints an `--overwrite` run had set aside.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import torch
 from dator.config import MAX_EPOCHS, SEED_RANGE, DatorConfig, config_from_dict, config_to_dict
 from simgen.errors import UserError
 from simgen.io.atomic import atomic_path
-from simgen.io.staging import process_alive
+from simgen.io.staging import LOCK_NAME, lock_holder, process_alive
 
 FORMAT = "dator-checkpoint"
 FORMAT_VERSION = 1
@@ -289,6 +292,23 @@ def checkpoint_state(model, optimizer, scheduler, config: DatorConfig, num_class
     }
 
 
+# What best.pt records when no evaluation ran in its run (eval_every 0): it is the last checkpoint.
+BEST_IS_LAST = {"best": {"chosen_as": "last", "reason": "no evaluation ran"}}
+
+
+def save_best_as_last(state: dict, out_dir: Path) -> None:
+    """best.pt as the run's last checkpoint `state` (what last.pt holds), marked BEST_IS_LAST:
+    a finished run leaves a best.pt whether or not it evaluated."""
+    save_atomic({**state, **BEST_IS_LAST}, Path(out_dir) / BEST)
+
+
+def best_choice(best_map: float) -> str:
+    """The summary's line on how best.pt was chosen (best_map < 0: no evaluation gave one)."""
+    if best_map < 0:
+        return f"{BEST} = {LAST}: {BEST_IS_LAST['best']['reason']}"
+    return f"{BEST}: the checkpoint of the best full-mode mAP ({best_map:.2f})"
+
+
 class OverwriteGuard:
     """`--overwrite` that loses nothing: the old last.pt, best.pt and log.jsonl are set aside
     under hidden names, deleted once the new run has written its first checkpoint (commit), and
@@ -398,8 +418,13 @@ def restore_overwritten(out_dir: Path) -> list[str]:
 def recover_checkpoints(out_dir: Path) -> list[str]:
     """Before a run looks at the checkpoints in `out_dir`: remove killed runs' torn temporaries
     and put back the checkpoints a killed --overwrite run set aside. Returns one line per thing
-    done, for the caller to print; nothing when `out_dir` is not a folder yet."""
+    done, for the caller to print; nothing when `out_dir` is not a folder yet. The caller holds
+    OUT/.lock (or no one does): a UserError naming the pid when another live process holds it."""
     out_dir = Path(out_dir)
     if out_dir.is_symlink() or not out_dir.is_dir():
         return []
+    holder = lock_holder(out_dir)
+    if holder is not None and holder != str(os.getpid()):  # a live writer's files are not leftovers
+        raise UserError(f"another writer (pid {holder}) holds {out_dir / LOCK_NAME}: its "
+                        "checkpoints are not recovered while it runs")
     return clean_torn_temporaries(out_dir) + restore_overwritten(out_dir)

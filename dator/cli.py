@@ -32,7 +32,8 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
              "--resume the checkpoint's)",
     )
     parser.add_argument("--out", type=Path, required=True, metavar="CKPT_DIR",
-                        help="output folder: last.pt, best.pt, log.jsonl")
+                        help="output folder: last.pt, best.pt, log.jsonl (one run writes it at "
+                             "a time: OUT/.lock holds its pid)")
     parser.add_argument("--epochs", type=integer, default=None,
                         help=f"override the config's epoch count, {bounds('epochs')} (the LR "
                              "schedule spans it)")
@@ -109,7 +110,7 @@ def run_train(args: argparse.Namespace) -> int:
     )
     if result.get("is_main", True):
         summary = {k: result[k] for k in ("out_dir", "config", "epochs_done", "global_step",
-                                          "best_mAP", "images_per_s")}
+                                          "best_mAP", "best", "images_per_s")}
         print(json.dumps(summary), file=sys.stdout)
     return 0
 

@@ -3,13 +3,15 @@
 A new run takes them from the caller (with the defaults of dator.config); a resumed one from its
 checkpoint, and an option given explicitly that differs from the checkpoint's is a UserError
 naming it. The output folder and the device are checked here too, before anything on disk is
-touched.
+touched, and `hold_out_dir` makes the run the one writer of its output folder.
 """
 
 from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +29,9 @@ from dator.checkpoint import (
 )
 from dator.config import DEFAULT_CONFIG, DEFAULT_EVAL_EVERY, DEFAULT_SEED, DatorConfig, get_config
 from simgen.errors import UserError
+from simgen.io.staging import output_lock
+
+TRAIN_WRITER = "simgen train"  # how the output lock's messages name this writer
 
 
 def resolve_device(device: str | None) -> str | None:
@@ -60,6 +65,27 @@ def check_out_dir(out_dir: Path) -> None:
         raise UserError(f"--out {out_dir} is under {parent}, which is a file")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise UserError(f"--out {out_dir}: {parent} is not writable")
+
+
+def is_main_process() -> bool:
+    """The one process of a plain run, or rank 0 of a torchrun launch (read from the launcher's
+    environment: the process group is joined later)."""
+    return int(os.environ.get("WORLD_SIZE", "1")) <= 1 or int(os.environ.get("RANK", "0")) == 0
+
+
+@contextmanager
+def hold_out_dir(out_dir: Path, main: bool) -> Iterator[None]:
+    """Be the one writer of `out_dir` for the block (the whole run: recovery, resume or overwrite,
+    training, the last checkpoint): simgen.io.staging.output_lock on OUT/.lock, held by the main
+    process (`main`; under torchrun the other ranks write nothing). A second run into the same
+    folder is a one-line UserError naming the live writer's pid, before it touches anything; a
+    lock left by a killed run is taken over; the lock goes when the block ends, Ctrl-C too."""
+    check_out_dir(out_dir)
+    if not main:
+        yield
+        return
+    with output_lock(out_dir, writer=TRAIN_WRITER):
+        yield
 
 
 def prepare_out_dir(out_dir: Path, resume: bool, overwrite: bool) -> Path | None:
@@ -169,11 +195,13 @@ class ResolvedRun:
 
 def resolve_run(out_dir: Path, *, resume: bool, overwrite: bool, config: str | DatorConfig | None,
                 epochs: int | None, seed: int | None, eval_every: int | None,
-                weights: Path | None, family: str | None, random_backbone: bool) -> ResolvedRun:
+                weights: Path | None, family: str | None, random_backbone: bool,
+                recover: bool = True) -> ResolvedRun:
     """The run's options: from the checkpoint in out_dir on resume, else from the arguments.
-    What a killed run left in out_dir (torn temporaries, checkpoints set aside by --overwrite) is
-    cleaned or put back first, one line on stderr each."""
-    for note in recover_checkpoints(out_dir):
+    With `recover` (the process holding out_dir's lock: hold_out_dir), what a killed run left in
+    out_dir (torn temporaries, checkpoints set aside by --overwrite) is cleaned or put back
+    first, one line on stderr each."""
+    for note in recover_checkpoints(out_dir) if recover else []:
         print(note, file=sys.stderr)
     resume_from = prepare_out_dir(out_dir, resume, overwrite)
     if resume_from is None:

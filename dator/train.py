@@ -13,10 +13,12 @@ stopping and resuming does not change it. A resume takes every run option from t
 (dator.run_options resolves and checks them before any work).
 
 Outputs in out_dir: log.jsonl (one line per epoch, rank 0), last.pt (every epoch and when
-stopping), best.pt (copy of last.pt at the best full-mode mAP), loss.png (log.jsonl's losses,
+stopping), best.pt (copy of last.pt at the best full-mode mAP; when no evaluation ran, the last
+checkpoint, marked so: dator.checkpoint.save_best_as_last), loss.png (log.jsonl's losses,
 drawn when the run ends: dator.loss_plot). With overwrite, the old last.pt, best.pt and log.jsonl
 are kept until the new run has written its first checkpoint, and put back if it ends before
-(dator.checkpoint.OverwriteGuard).
+(dator.checkpoint.OverwriteGuard). The run holds out_dir's writer lock throughout
+(dator.run_options.hold_out_dir): a second run into it is refused, naming the first's pid.
 """
 
 from __future__ import annotations
@@ -39,12 +41,14 @@ from dator.checkpoint import (
     LAST,
     LOG,
     OverwriteGuard,
+    best_choice,
     check_same_train_set,
     checkpoint_state,
     copy_atomic,
     load_model_state,
     load_training_state,
     save_atomic,
+    save_best_as_last,
     save_error,
     train_set_digest,
     trim_log,
@@ -55,9 +59,16 @@ from dator.data import shard_batch as shard_pk_batch
 from dator.embed import embed_crop_set
 from dator.loss_plot import write_loss_plot
 from dator.model import MODES, Dator, build_model, format_parameter_summary, parameter_counts
-from dator.run_options import ResolvedRun, RunOptions, resolve_device, resolve_run
+from dator.run_options import (
+    ResolvedRun,
+    RunOptions,
+    hold_out_dir,
+    is_main_process,
+    resolve_device,
+    resolve_run,
+)
 from dator.step import PathThreads, as_batch, cpu_has_bf16, serial_step, to_memory_format
-from dator.train_progress import epoch_summary, log_line, run_bar, run_end
+from dator.train_progress import epoch_summary, log_line, run_bar, run_end, run_summary
 from dator.vit import load_timm_weights
 from simgen.errors import UserError
 from simgen.options import check_options
@@ -275,7 +286,10 @@ class TrainLoop:
             _barrier(ctx)
         if self.bar is not None:
             self.bar.close()
+        if ctx.is_main and state.best_map < 0:  # nothing evaluated: best.pt is the last checkpoint
+            save_best_as_last(self._checkpoint(state), self.out_dir)
         log_line(run_end(state, t.epochs), ctx, self.progress)
+        log_line(best_choice(state.best_map), ctx, self.progress)
         return last_eval, images_per_s
 
     def _train_epoch(self, state: Progress, epoch: int, batches: list
@@ -324,6 +338,11 @@ class TrainLoop:
         return self.paths.step(self.model, batch, self.optimizer, self.scheduler, self.config,
                                self.ctx.device, upcoming)
 
+    def _checkpoint(self, state: Progress) -> dict:
+        return checkpoint_state(self.model, self.optimizer, self.scheduler, self.config,
+                                self.num_classes, state, self.run_options, self.schedule,
+                                self.train_set_digest)
+
     def _write(self, record: dict, metrics: dict | None, state: Progress,
                guard: OverwriteGuard, epoch_steps: int) -> None:
         improved = metrics is not None and metrics["full"]["mAP"] > state.best_map
@@ -335,12 +354,7 @@ class TrainLoop:
                 log.write(json.dumps(record) + "\n")
         except OSError as exc:  # a full disk: one line, as for the checkpoints
             raise save_error(exc, out_dir / LOG) from None
-        save_atomic(
-            checkpoint_state(self.model, self.optimizer, self.scheduler, self.config,
-                             self.num_classes, state, self.run_options, self.schedule,
-                             self.train_set_digest),
-            out_dir / LAST,
-        )
+        save_atomic(self._checkpoint(state), out_dir / LAST)
         if improved:
             copy_atomic(out_dir / LAST, out_dir / BEST)
         guard.commit()  # the new run has a checkpoint: the overwritten one may go
@@ -349,25 +363,6 @@ class TrainLoop:
 
 
 # ---------------------------------------------------------------- the steps of train()
-
-
-def _summary(out_dir: Path, ctx: DistContext, config: DatorConfig, progress: Progress,
-             last_eval: dict | None, images_per_s: float, parameters: dict, schedule: dict
-             ) -> dict:
-    """What train() returns about the run it made."""
-    return {
-        "out_dir": str(out_dir),
-        "is_main": ctx.is_main,
-        "config": config.name,
-        "epochs_done": progress.epoch,  # complete epochs
-        "steps_in_epoch": progress.step_in_epoch,  # steps into the next one, after a stop in it
-        "global_step": progress.global_step,
-        "best_mAP": progress.best_map,
-        "last_eval": last_eval,
-        "images_per_s": images_per_s,
-        "parameters": parameters,
-        "total_steps": schedule["total_steps"],
-    }
 
 
 def _configure_torch(ctx: DistContext, config: DatorConfig, threads: int | None,
@@ -549,10 +544,20 @@ def train(
         backbone_family=backbone_family, resume=resume, overwrite=overwrite,
         quiet=not progress), flags=True)  # every number in its range, before any work
     device = resolve_device(device)
-    resolved = resolve_run(out_dir, resume=resume, overwrite=overwrite, config=config,
-                           epochs=epochs, seed=seed, eval_every=eval_every,
-                           weights=backbone_weights, family=backbone_family,
-                           random_backbone=random_backbone)
+    main = is_main_process()
+    with hold_out_dir(out_dir, main):  # the one writer of out_dir, from before its recovery on
+        resolved = resolve_run(out_dir, resume=resume, overwrite=overwrite, config=config,
+                               epochs=epochs, seed=seed, eval_every=eval_every,
+                               weights=backbone_weights, family=backbone_family,
+                               random_backbone=random_backbone, recover=main)
+        return _train_resolved(reid_root, out_dir, resolved, device, max_steps,
+                               backbone_weights, progress, threads, path_threads)
+
+
+def _train_resolved(reid_root: Path, out_dir: Path, resolved: ResolvedRun, device: str | None,
+                    max_steps: int | None, backbone_weights: Path | None, progress: bool,
+                    threads: int | None, path_threads: int | None) -> dict:
+    """train() once its options are resolved and it holds out_dir: data, model, the loop."""
     run = resolved.options
     config, t = run.config, run.config.train
     ctx = setup_distributed(device)
@@ -583,5 +588,5 @@ def train(
     if ctx.is_main:
         write_loss_plot(out_dir, f"DATOR {config.name}: {progress_state.global_step} steps")
 
-    return _summary(out_dir, ctx, config, progress_state, last_eval, images_per_s, counts,
-                    schedule)
+    return run_summary(out_dir, ctx, config, progress_state, last_eval, images_per_s, counts,
+                       schedule)

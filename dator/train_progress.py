@@ -53,3 +53,25 @@ def run_end(state, epochs: int) -> str:
     partial = (f", stopped at step {state.step_in_epoch} of epoch {state.epoch + 1}"
                if state.step_in_epoch else "")
     return f"{done}{partial} ({state.global_step} steps in all)"
+
+
+def run_summary(out_dir, ctx, config, progress, last_eval: dict | None, images_per_s: float,
+                parameters: dict, schedule: dict) -> dict:
+    """What train() returns about the run it made (`ctx`: dator.train.DistContext, `progress`:
+    dator.train.Progress); "best" says how best.pt was chosen (dator.checkpoint.best_choice)."""
+    from dator.checkpoint import best_choice
+
+    return {
+        "out_dir": str(out_dir),
+        "is_main": ctx.is_main,
+        "config": config.name,
+        "epochs_done": progress.epoch,  # complete epochs
+        "steps_in_epoch": progress.step_in_epoch,  # steps into the next one, after a stop in it
+        "global_step": progress.global_step,
+        "best_mAP": progress.best_map,
+        "best": best_choice(progress.best_map),
+        "last_eval": last_eval,
+        "images_per_s": images_per_s,
+        "parameters": parameters,
+        "total_steps": schedule["total_steps"],
+    }

@@ -6,8 +6,6 @@ write a results folder."""
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 from simgen.errors import UserError
@@ -39,36 +37,9 @@ def check_outside_builds(out: Path, flag: str = "--out") -> None:
                             "it (e.g. runs/)")
 
 
-def _acquire(out: Path, writer: str):
-    """StageLock.acquire on out; when it fails because the holder finished (and removed its lock
-    file) while this writer waited, once more: the caller then sees the holder's results."""
-    from simgen.io.staging import StageLock, lock_holder
+def output_lock(out: Path, writer: str = LOCALIZE_WRITER):
+    """simgen.io.staging.output_lock with localize's writer name as the default: one writer of
+    the results folder `out` at a time; a second gets a one-line error naming the first's pid."""
+    from simgen.io.staging import output_lock as lock
 
-    try:
-        return StageLock.acquire(out, writer=writer)
-    except UserError:
-        if lock_holder(out) is not None:
-            raise
-    return StageLock.acquire(out, writer=writer)
-
-
-@contextmanager
-def output_lock(out: Path, writer: str = LOCALIZE_WRITER) -> Iterator[None]:
-    """Hold an exclusive lock on the results folder `out` (made here if need be) for the block:
-    simgen.io.staging.StageLock on OUT/.lock, which holds the writer's pid. A second writer of
-    the same folder gets a one-line UserError naming the first's pid instead of overwriting its
-    results. The lock file is removed when the block ends, and `out` too when this call made it
-    and nothing was written into it."""
-    from simgen.io.staging import LOCK_NAME
-
-    out = Path(out)
-    made = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
-    lock = _acquire(out, writer)
-    try:
-        yield
-    finally:
-        (out / LOCK_NAME).unlink(missing_ok=True)
-        lock.release()
-        if made and not any(out.iterdir()):
-            out.rmdir()
+    return lock(out, writer)

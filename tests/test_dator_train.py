@@ -593,3 +593,45 @@ def test_the_default_step_keeps_the_batch_layouts(toy_root):
     model = dator.model.build_model(config, 8, seed=0)
     assert dator.step.to_memory_format(model, config) is model
     assert model.rgb_backbone.patch_embed.proj.weight.is_contiguous()
+
+
+def test_without_evaluation_best_is_the_last_checkpoint(toy_root, tmp_path, capsys):
+    """--eval-every 0 used to leave no best.pt, so `dator:OUT/best.pt` did not exist. Now a
+    finished run's best.pt is its last checkpoint, marked so, and the summary says it."""
+    from dator.checkpoint import BEST_IS_LAST
+    from eval.embedders import make_embedder
+
+    result = train(toy_root, toy_config(), tmp_path, epochs=2, max_steps=7, eval_every=0)
+    assert result["best"] == "best.pt = last.pt: no evaluation ran"
+    assert "best.pt = last.pt: no evaluation ran" in capsys.readouterr().err
+    best, last = read_checkpoint(tmp_path / "best.pt"), read_checkpoint(tmp_path / "last.pt")
+    assert best["best"] == BEST_IS_LAST["best"] == {"chosen_as": "last",
+                                                    "reason": "no evaluation ran"}
+    assert "best" not in last and best["global_step"] == last["global_step"] == 7
+    assert best["model"].keys() == last["model"].keys()
+    assert all(torch.equal(best["model"][k], last["model"][k]) for k in last["model"])
+    rng = np.random.default_rng(2)
+    rgb = [rng.integers(0, 256, size=(40, 20, 3), dtype=np.uint8) for _ in range(3)]
+    depth = [rng.uniform(0.5, 3, size=(40, 20)).astype(np.float32) for _ in range(3)]
+    embedded = dator.load(tmp_path / "best.pt").embed(rgb, depth, focal_px=TOY_FOCAL_PX)
+    assert np.array_equal(embedded, dator.load(tmp_path / "last.pt").embed(
+        rgb, depth, focal_px=TOY_FOCAL_PX))
+    assert make_embedder(f"dator:{tmp_path / 'best.pt'}").name == f"dator:{tmp_path / 'best.pt'}"
+
+    # Resumed with no evaluation still: best.pt follows the new last checkpoint.
+    train(toy_root, None, tmp_path, max_steps=9, resume=True, progress=False)
+    best = read_checkpoint(tmp_path / "best.pt")
+    assert best["global_step"] == 9 and best["best"] == BEST_IS_LAST["best"]
+
+
+def test_a_stop_before_the_first_scheduled_evaluation_evaluates_at_the_stop(toy_root, tmp_path):
+    """eval_every past the run's end, stopped by max_steps: the last round evaluates, so best.pt
+    is chosen by its mAP (a byte copy of last.pt, no BEST_IS_LAST mark)."""
+    result = train(toy_root, toy_config(), tmp_path, epochs=2, max_steps=3, eval_every=50,
+                   progress=False)
+    assert [("eval" in r) for r in _log(tmp_path)] == [True]
+    assert result["best_mAP"] >= 0
+    assert result["best"] == f"best.pt: the checkpoint of the best full-mode mAP " \
+                             f"({result['best_mAP']:.2f})"
+    assert (tmp_path / "best.pt").read_bytes() == (tmp_path / "last.pt").read_bytes()
+    assert "best" not in read_checkpoint(tmp_path / "best.pt")

@@ -166,9 +166,11 @@ def test_overwrite_replaces_only_after_the_first_checkpoint(toy_root, trained, t
         (out / name).write_bytes((trained / name).read_bytes())
     assert _train(toy_root, "--out", out, "--max-steps", "1", "--overwrite",
                   "--eval-every", "0") == 0
-    # The new run evaluates nothing, so no best.pt; nothing of the old run is left, hidden or not.
-    assert sorted(p.name for p in out.iterdir()) == ["last.pt", "log.jsonl", "loss.png"]
+    # The new run evaluates nothing, so its best.pt is its last checkpoint; nothing of the old
+    # run is left, hidden or not.
+    assert sorted(p.name for p in out.iterdir()) == ["best.pt", "last.pt", "log.jsonl", "loss.png"]
     assert read_checkpoint(out / "last.pt")["global_step"] == 1
+    assert read_checkpoint(out / "best.pt")["global_step"] == 1
     assert len((out / "log.jsonl").read_text().splitlines()) == 1
 
 

@@ -13,6 +13,8 @@ import os
 import shutil
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from simgen.errors import UserError
@@ -204,6 +206,50 @@ class StageLock:
 
     def release(self) -> None:
         os.close(self.fd)
+
+
+def _missing_folders(folder: Path) -> list[Path]:
+    """`folder` and each of its ancestors that does not exist yet, the deepest first."""
+    missing = []
+    while not folder.exists() and folder != folder.parent:
+        missing.append(folder)
+        folder = folder.parent
+    return missing
+
+
+def _lock_output(out: Path, writer: str) -> StageLock:
+    """StageLock.acquire on `out`; once more when it failed because the holder finished (and
+    removed its lock file) while this writer waited: the caller then finds what it wrote."""
+    try:
+        return StageLock.acquire(out, writer=writer)
+    except UserError:
+        if lock_holder(out) is not None:
+            raise
+    return StageLock.acquire(out, writer=writer)
+
+
+@contextmanager
+def output_lock(out: Path, writer: str) -> Iterator[None]:
+    """Be the one writer of the output folder `out` (made here if need be) for the block:
+    StageLock on OUT/.lock, which holds the writer's pid. A second writer gets a one-line
+    UserError naming the live holder's pid (or, when the holder finished while it waited, takes
+    the lock and finds the holder's output); a lock file left by a killed writer holds nothing
+    and is taken over. When the block ends the lock file goes, and so do the folders this call
+    made if nothing was written into them."""
+    out = Path(out)
+    made = _missing_folders(out)
+    out.mkdir(parents=True, exist_ok=True)
+    lock = _lock_output(out, writer)
+    try:
+        yield
+    finally:
+        (out / LOCK_NAME).unlink(missing_ok=True)
+        lock.release()
+        for folder in made:
+            try:
+                folder.rmdir()
+            except OSError:  # not empty: the output, or another process's, stays
+                break
 
 
 def check_out_location(out: Path) -> None:
