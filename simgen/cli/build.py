@@ -83,7 +83,8 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
                         "ideal unless it says otherwise)")
     p.add_argument("--streams", nargs="+", choices=optional_streams(), default=[], metavar="NAME",
                    help=f"optional per-frame outputs beside rgb, depth and instance, each a folder "
-                        f"of every sequence: {_optional_stream_help()} (default: none)")
+                        f"of every sequence (of every scene with --scenes): {_optional_stream_help()} "
+                        "(default: none)")
     p.add_argument("--antialias", action="store_true",
                    help="4x MSAA on the colour images (smoother edges, about 40%% slower)")
     p.add_argument("--textures", action=argparse.BooleanOptionalAction, default=None,
@@ -194,9 +195,6 @@ def run_build(args: argparse.Namespace) -> int:
     scenes = getattr(args, "scenes", None)
     if scenes is None and (getattr(args, "executor", None) or getattr(args, "ray_address", None)):
         raise UserError("--executor and --ray-address build corpora: add --scenes N")
-    if scenes is not None and args.streams:
-        raise UserError("--streams: optional streams are written by single-scene builds; "
-                        "leave out --scenes")
     preset, options = build_request(args)
     check_disk_space(args.out, options, scenes or 1)
     if scenes is not None:
@@ -204,7 +202,7 @@ def run_build(args: argparse.Namespace) -> int:
 
         build_corpus(preset, options, args.out, scenes, executor=args.executor or "local",
                      ray_address=args.ray_address, resume=args.resume, overwrite=args.overwrite,
-                     progress=not args.quiet)
+                     progress=not args.quiet, streams=tuple(args.streams))
         return 0
     from simgen.pipeline.build import build
 

@@ -1,7 +1,8 @@
 """Corpora: `simgen build --scenes N` builds the scenes of seeds --seed .. --seed+N-1 into one
 folder (docs/formats.md, "Corpus"):
 
-    OUT/corpus.json        what was asked: the preset, the build options, the first seed, N
+    OUT/corpus.json        what was asked: the preset, the build options, the first seed, N,
+                           and the optional per-frame streams (--streams) when any
     OUT/scene_0000/ ...    one built scene per seed (scene_K has seed --seed + K), each written
                            by `simgen build` itself: staged in OUT/.scene_K.partial, locked,
                            renamed into place when complete
@@ -9,14 +10,16 @@ folder (docs/formats.md, "Corpus"):
 
 A reader (`scene_folders`) takes a corpus only whole: each of corpus.json's N scenes must be
 there, listed in the manifest with the sha256 of its scene.json and built with corpus.json's
-config and its seed; anything less (a build interrupted, or an --overwrite with other options
-killed midway, leaving scenes of the old corpus beside the new) is refused in one line, so a
-corpus of mixed scenes is never read as one. A folder without corpus.json (built before it)
+config, its seed and its streams (every sequence holding exactly their folders); anything less
+(a build interrupted, or an --overwrite with other options or streams killed midway, leaving
+scenes of the old corpus beside the new) is refused in one line, so a corpus of mixed scenes is
+never read as one. A folder without corpus.json (built before it)
 gives its non-hidden subfolders holding a scene.json. The build is resumable per scene: `--resume`
 keeps the finished scenes, rebuilds those an interrupted --overwrite left of the older corpus,
 finishes the interrupted ones from their staging folders and builds the rest; a finished scene is never
 built twice. The scenes do not depend on the executor (simgen.pipeline.executors) nor on --workers: a scene
-built on Ray is byte-identical to the same seed built here.
+built on Ray is byte-identical to the same seed built here, and to `simgen build --seed S` of the
+same flags and --streams.
 """
 
 from __future__ import annotations
@@ -76,12 +79,55 @@ def _read_request(path: Path) -> dict:
     return request
 
 
+def request_streams(request: dict) -> list:
+    """The optional streams corpus.json (or a manifest line) records; none when it has no key."""
+    return request.get("streams", [])
+
+
+def _first_record(path: Path) -> dict:
+    """The first line of a frames.jsonl ({} when there is none to read)."""
+    try:
+        with open(path, "rb") as f:
+            record = json.loads(f.readline() or b"{}")
+    except (OSError, ValueError):
+        return {}
+    return record if isinstance(record, dict) else {}
+
+
+def holds_streams(folder: Path, streams, records: bool = False) -> bool:
+    """Every sequence folder of the scene (or staging) folder `folder` that exists holds the
+    folders of exactly the optional streams `streams` that have files (a sequence's writer makes
+    them all before its first frame). With `records`, also those with a frames.jsonl record
+    alone: present when their name is a key of its first line (boxes), where it has one."""
+    from simgen.render.streams import get_stream, optional_streams
+
+    scene = recorded_scene(folder) or {}
+    sequences = [folder / str(seq.get("name")) for seq in scene.get("sequences", [])]
+    for seq in (s for s in sequences if s.is_dir()):
+        first = _first_record(seq / "frames.jsonl") if records else {}
+        for name in optional_streams():
+            stream = get_stream(name)
+            if stream.has_files:
+                present = (seq / stream.folder).is_dir()
+            elif first:
+                present = name in first
+            else:
+                continue
+            if present != (name in streams):
+                return False
+    return True
+
+
 def _scene_of_request(folder: Path, request: dict, index: int, listed: dict) -> bool:
     """Scene `index` of the corpus is in place: listed in the manifest with its scene.json's
-    sha256, and built with corpus.json's config and seed."""
+    sha256 and corpus.json's streams, built with corpus.json's config and seed, and holding the
+    folders of those streams."""
     entry = listed.get(scene_name(index))
     path = folder / scene_name(index) / "scene.json"
     if entry is None or not path.is_file() or entry.get("scene_sha256") != file_sha256(path):
+        return False
+    streams = request_streams(request)
+    if request_streams(entry) != streams or not holds_streams(path.parent, streams):
         return False
     config = json.loads(json.dumps(request["config"]))
     config.setdefault("options", {})["seed"] = request["first_seed"] + index
@@ -157,6 +203,7 @@ class SceneJob:
     preset: object  # simgen.config.Preset
     options: object  # simgen.config.BuildOptions, seed already first seed + index
     overwrite: bool = False
+    streams: tuple[str, ...] = ()  # the optional per-frame streams (simgen.render.streams)
 
 
 def _json_form(value) -> object:
@@ -169,25 +216,29 @@ def recorded_config(folder: Path) -> object:
     return None if scene is None else scene.get("config")
 
 
-def manifest_entry(folder: Path, index: int, seconds: float | None) -> dict:
-    """The manifest line of a finished scene folder, read from what is on disk."""
+def manifest_entry(folder: Path, index: int, seconds: float | None,
+                   streams: tuple[str, ...] = ()) -> dict:
+    """The manifest line of a finished scene folder, read from what is on disk; `streams`: the
+    optional streams it was built with (recorded only when there are any)."""
     from simgen.io.dataset import read_image_list
 
     scene = json.loads((folder / "scene.json").read_bytes().decode("utf-8"))
     sequences = [s["name"] for s in scene.get("sequences", [])]
     frames = sum(len(read_image_list(folder / name / "rgb.txt")) for name in sequences)
-    return {"scene": folder.name, "index": index, "seed": scene["seed"],
-            "preset": scene["config"]["preset"]["name"], "rooms": len(scene["rooms"]),
-            "instances": len(scene["instances"]), "sequences": len(sequences), "frames": frames,
-            "status": "complete", "seconds": seconds,
-            "scene_sha256": file_sha256(folder / "scene.json")}
+    entry = {"scene": folder.name, "index": index, "seed": scene["seed"],
+             "preset": scene["config"]["preset"]["name"], "rooms": len(scene["rooms"]),
+             "instances": len(scene["instances"]), "sequences": len(sequences), "frames": frames,
+             "status": "complete", "seconds": seconds,
+             "scene_sha256": file_sha256(folder / "scene.json")}
+    return entry | ({"streams": list(streams)} if streams else {})
 
 
 def run_scene(job: SceneJob) -> dict:
     """Build one scene of a corpus unless it is finished; returns its manifest line. Safe to run
     again after a kill (a retried Ray task): a finished scene is kept, an interrupted one
     resumes from its staging folder (a build of the same seed and options writes the same
-    bytes, so resuming it equals starting over)."""
+    bytes, so resuming it equals starting over); one staged with other streams (an older
+    corpus's) starts over."""
     from simgen.io.staging import LOCK_NAME, staging_dir
     from simgen.pipeline.build import build
 
@@ -196,30 +247,38 @@ def run_scene(job: SceneJob) -> dict:
         if recorded_config(job.out) != want:
             raise UserError(f"{job.out} was built with other options or another preset: rerun "
                             "with the same flags, or pass --overwrite")
-        return manifest_entry(job.out, job.index, None)
+        return manifest_entry(job.out, job.index, None, job.streams)
     stage = staging_dir(job.out)
     staged = stage.is_dir() and any(p.name != LOCK_NAME for p in stage.iterdir())
     # An interrupted build of this scene is finished, unless --overwrite meets one made with
     # other options (then it starts over); build() refuses one of other options otherwise.
-    resume = staged and (not job.overwrite or recorded_config(stage) in (None, want))
+    # One of other streams would leave their files beside this corpus's: it starts over.
+    restart = staged and not holds_streams(stage, job.streams, records=True)
+    resume = staged and not restart and (not job.overwrite or recorded_config(stage) in (None, want))
     started = time.perf_counter()
-    build(job.preset, job.options, job.out, resume=resume, overwrite=job.overwrite,
-          progress=False, log=lambda _text: None, second_process=False)
-    return manifest_entry(job.out, job.index, round(time.perf_counter() - started, 2))
+    build(job.preset, job.options, job.out, resume=resume, overwrite=job.overwrite or restart,
+          progress=False, log=lambda _text: None, second_process=False, streams=job.streams)
+    return manifest_entry(job.out, job.index, round(time.perf_counter() - started, 2), job.streams)
 
 
 # ---------------------------------------------------------------------------------------------
 # The corpus
 
 
-def corpus_request(preset, options, scenes: int) -> dict:
-    """corpus.json: what the corpus is made of (a --resume must ask for the same)."""
+def corpus_request(preset, options, scenes: int, streams: tuple[str, ...] = ()) -> dict:
+    """corpus.json: what the corpus is made of (a --resume must ask for the same); "streams"
+    only when there are any, so a corpus without them reads as before they existed."""
     from simgen import __version__
 
     config = scene_config(preset, options)
     config["options"].pop("seed", None)
-    return {"format": CORPUS_FORMAT, "version": __version__, "scenes": scenes,
-            "first_seed": options.seed, "config": config}
+    request = {"format": CORPUS_FORMAT, "version": __version__, "scenes": scenes,
+               "first_seed": options.seed, "config": config}
+    return request | ({"streams": list(streams)} if streams else {})
+
+
+def _streams_flag(streams: list) -> str:
+    return f"--streams {' '.join(streams)}" if streams else "no --streams"
 
 
 def write_manifest(out: Path, entries: dict[int, dict]) -> None:
@@ -264,6 +323,10 @@ def check_corpus_output(out: Path, request: dict, resume: bool, overwrite: bool)
         old = json.loads((out / CORPUS_FILE).read_bytes().decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError):
         raise UserError(f"{out / CORPUS_FILE}: corrupt: pass --overwrite to start over") from None
+    if isinstance(old, dict) and request_streams(old) != request_streams(request):
+        raise UserError(f"the corpus at {out} was built with {_streams_flag(request_streams(old))}"
+                        f"; this build asks for {_streams_flag(request_streams(request))}: rerun "
+                        "with the same --streams, or pass --overwrite")
     mine = _json_form({k: v for k, v in request.items() if k != "version"})
     if not isinstance(old, dict) or {k: v for k, v in old.items() if k != "version"} != mine:
         raise UserError(f"the corpus at {out} was asked with other --scenes, --seed, options or "
@@ -271,20 +334,22 @@ def check_corpus_output(out: Path, request: dict, resume: bool, overwrite: bool)
 
 
 def _left_by_older_corpus(job: SceneJob, listed: dict | None) -> bool:
-    """The scene folder is a simgen build of other options that the manifest does not list as
-    this corpus's: a scene of the corpus an interrupted --overwrite was replacing, which a
-    --resume rebuilds (a listed scene of other options is still refused by run_scene)."""
+    """The scene folder is a simgen build of other options or streams that the manifest does
+    not list as this corpus's: a scene of the corpus an interrupted --overwrite was replacing,
+    which a --resume rebuilds (a listed scene of other options is still refused by run_scene).
+    A scene listed with other streams is one too: the manifest predates corpus.json."""
     from simgen.io.staging import is_simgen_build
 
     if not (job.out / "scene.json").is_file() or not is_simgen_build(job.out):
         return False
     if listed is not None and listed.get("scene_sha256") == file_sha256(job.out / "scene.json"):
-        return False
-    return recorded_config(job.out) != _json_form(scene_config(job.preset, job.options))
+        return request_streams(listed) != list(job.streams)
+    return (recorded_config(job.out) != _json_form(scene_config(job.preset, job.options))
+            or not holds_streams(job.out, job.streams, records=True))
 
 
-def plan_corpus(out: Path, preset, options, scenes: int, overwrite: bool
-                ) -> tuple[list[SceneJob], dict[int, dict]]:
+def plan_corpus(out: Path, preset, options, scenes: int, overwrite: bool,
+                streams: tuple[str, ...] = ()) -> tuple[list[SceneJob], dict[int, dict]]:
     """The scenes still to build, and the manifest lines of those already finished."""
     old = {}
     if (out / MANIFEST).is_file():
@@ -292,7 +357,7 @@ def plan_corpus(out: Path, preset, options, scenes: int, overwrite: bool
     jobs, finished = [], {}
     for k in range(scenes):
         job = SceneJob(k, (out / scene_name(k)).resolve(), preset,
-                       replace(options, seed=options.seed + k), overwrite)
+                       replace(options, seed=options.seed + k), overwrite, streams)
         if not overwrite and _left_by_older_corpus(job, old.get(job.out.name)):
             jobs.append(replace(job, overwrite=True))
         elif not overwrite and job.out.is_dir():
@@ -308,15 +373,18 @@ def plan_corpus(out: Path, preset, options, scenes: int, overwrite: bool
 
 def build_corpus(preset, options, out: Path, scenes: int, *, executor: str = "local",
                  ray_address: str | None = None, resume: bool = False, overwrite: bool = False,
-                 progress: bool = True, log=print) -> dict:
-    """Build (or finish) the corpus of `scenes` seeds from options.seed; returns its summary."""
+                 progress: bool = True, log=print, streams: tuple[str, ...] = ()) -> dict:
+    """Build (or finish) the corpus of `scenes` seeds from options.seed; returns its summary.
+    `streams`: optional per-frame streams every scene writes, as build()'s."""
     from tqdm import tqdm
 
     from simgen.io.staging import LOCK_NAME, StageLock, is_simgen_build
     from simgen.pipeline.executors import get_executor, run_jobs
     from simgen.pipeline.generate import validate_options
+    from simgen.render.streams import check_streams
 
     out = Path(out)
+    streams = check_streams(streams)
     validate_options(options)
     get_executor(executor)
     if ray_address is not None and executor != "ray":
@@ -327,9 +395,9 @@ def build_corpus(preset, options, out: Path, scenes: int, *, executor: str = "lo
         raise UserError(f"--scenes {scenes} from --seed {options.seed}: the last seed would be "
                         f"past {SEED_MAX}")
     started = time.perf_counter()
-    request = corpus_request(preset, options, scenes)
+    request = corpus_request(preset, options, scenes, streams)
     check_corpus_output(out, request, resume, overwrite)
-    jobs, finished = plan_corpus(out, preset, options, scenes, overwrite)
+    jobs, finished = plan_corpus(out, preset, options, scenes, overwrite, streams)
     kept = len(finished)
     bars: list = []
     locks: list[StageLock] = []
