@@ -34,7 +34,7 @@ class ModelSpec:
     placement: str  # one of PLACEMENTS
     materials: tuple[Material, ...]
     support_height: float | None = None  # z of the top others can stand on, None if no support
-    dynamic: bool = False  # small objects settled by physics (surface placements)
+    dynamic: bool = False  # settled by physics (surface placements unless the model says not)
     mass: float = 1.0  # kg
     sticker_sites: tuple[str, ...] = ()  # values `Variation.sticker` may take for this model
     accessories: tuple[str, ...] = ()  # values `Variation.accessory` may take for this model

@@ -38,6 +38,7 @@ class _Entry:
     mount_height: float | None
     builder: Builder
     wear: bool = True
+    settles: bool = True
 
 
 _ENTRIES: dict[str, _Entry] = {}
@@ -67,17 +68,20 @@ def _check_entry(name: str, placement: str, mass: float, materials: Sequence[Mat
 
 def model(name: str, *, placement: str, mass: float, materials: tuple[Material, ...],
           stickers: tuple[str, ...], accessories: tuple[str, ...], support: bool = False,
-          mount_height: float | None = None, wear: bool = True) -> Callable[[Builder], Builder]:
+          mount_height: float | None = None, wear: bool = True,
+          settles: bool = True) -> Callable[[Builder], Builder]:
     """Register the decorated builder as model `name` ("<class>/<model>"). `support` says that
     others may stand on its top (the top of its bounding box); `mount_height` is where the bottom
     of a wall-mounted model hangs above the floor; `wear` says that wear patches may be drawn
-    (False for a model without panels, such as a loaded mesh)."""
+    (False for a model without panels, such as a loaded mesh); `settles` False keeps a surface
+    model where it is placed (exactly on its surface, a static body for the others while they
+    settle) instead of dropping it with physics."""
 
     def register(builder: Builder) -> Builder:
         cls = _check_entry(name, placement, mass, materials, mount_height)
         _ENTRIES[name] = _Entry(name, cls, placement, float(mass), tuple(materials),
                                 tuple(stickers), tuple(accessories), support, mount_height, builder,
-                                wear)
+                                wear, settles)
         return builder
 
     return register
@@ -116,7 +120,7 @@ def _spec(name: str) -> ModelSpec:
     size = design_size(nominal(name))
     return ModelSpec(name=name, cls=entry.cls, size=size, placement=entry.placement,
                      materials=entry.materials, support_height=size[2] if entry.support else None,
-                     dynamic=entry.placement == "surface", mass=entry.mass,
+                     dynamic=entry.placement == "surface" and entry.settles, mass=entry.mass,
                      sticker_sites=entry.sticker_sites, accessories=entry.accessories,
                      mount_height=entry.mount_height, wear=entry.wear)
 

@@ -271,6 +271,20 @@ class Ledge:
     headroom: float
 
 
+@dataclass(frozen=True)
+class BookRow:
+    """A run of a shelf board kept for a row of upright books, which the scene fills with book
+    instances of their own (the model draws none): the board's ledge name `surface` (the books
+    stand on that board), its height z, the rectangle (x0, y0, x1, y1) the row may take (x0..x1
+    along the board, y0 at the back panel, y1 - y0 the deepest book) and the free height above
+    it."""
+
+    surface: str
+    z: float
+    rect: tuple[float, float, float, float]
+    headroom: float
+
+
 def surface_kind(name: str) -> str:
     """The kind of a named surface: "shelf" for shelf_0, shelf_1, ...; other names are their own
     kind ("top", "seat")."""
@@ -284,6 +298,7 @@ class Assembly:
     panels: Mapping[str, Panel]
     accessories: Mapping[str, AccessoryMaker] = field(default_factory=dict)
     ledges: tuple[Ledge, ...] = ()
+    book_rows: tuple[BookRow, ...] = ()
 
 
 def face(role: str, centre: Vec3, normal: Vec3, half: tuple[float, float],

@@ -1,7 +1,8 @@
 """Stage 2: furniture and clutter. Rule-based placement per room (rows of desks, chairs at
 tables and desks, storage against walls), then the room's clutter (keyboards in front of
 monitors, mugs near seats, books on shelves and cabinets, frames and clocks on walls, baskets and
-bags on the floor), each rule laid out by an arrangement from simgen.pipeline.arrangements. A 2-D
+bags on the floor), each rule laid out by an arrangement from simgen.pipeline.arrangements, after
+the rows of upright books in the bookshelves (simgen.pipeline.shelf_rows). A 2-D
 footprint + height-interval check keeps floor and wall objects apart; objects on supports keep
 clear world boxes (simgen.pipeline.clutter) and start a few centimetres above their support, for the
 settle stage to drop them with pybullet."""
@@ -30,6 +31,13 @@ from simgen.pipeline.clutter import (
     wall_mounted_height,
     wall_reach,
     world_aabb,
+)
+from simgen.pipeline.shelf_rows import (
+    UPRIGHT_BOOK,
+    RowBook,
+    book_variation,
+    instance_book_rows,
+    row_books,
 )
 from simgen.scene import Door, FloorPlan, Instance, Rect, Room
 
@@ -145,7 +153,7 @@ class RoomFurnisher:
     # --- model choice ---------------------------------------------------------------------
 
     def choose_models(self, rule: FurnitureRule) -> list[tuple[catalog.ModelSpec, str]]:
-        models = list(catalog.models_of(rule.cls))
+        models = [m for m in catalog.models_of(rule.cls) if m.name != UPRIGHT_BOOK]
         kind = arr.get_arrangement(rule.arrangement).kind
         if rule.on is not None or kind == "surface":
             fitting = [m for m in models if m.placement == "surface"]
@@ -363,13 +371,64 @@ class RoomFurnisher:
             surface = self.without_accessory(self.by_id[surface.support]).surfaces[surface.name]
             model, material = choices[k % len(choices)]
             mesh, variation = self.make_candidate(model, material)
-            site = arr.SurfaceSite(self.rng, surface.rect, anchor)
-            half = tuple(float(v) for v in np.max(np.abs(mesh.bounds[:, :2]), axis=0))
-            pose = place_on_surface(surface, mesh, arrangement.poses(site, half, MAX_TRIES),
-                                    self.placed)
-            if pose is not None:
-                self.accept(model, material, mesh, variation, pose, on=surface)
+            self.place_on(surface, model, material, mesh, variation,
+                          arrangement.poses(arr.SurfaceSite(self.rng, surface.rect, anchor),
+                                            _half_extent(mesh), MAX_TRIES))
         return Asked(len(targets), minimum, f"no free spot on the {on}'s {rule.surface}")
+
+    def place_on(self, surface: Surface, model: catalog.ModelSpec, material: str,
+                 mesh: catalog.Geometry, variation: dict, candidates) -> Placed | None:
+        """The instance at the first candidate spot on the surface that fits, if any."""
+        pose = place_on_surface(surface, mesh, candidates, self.placed)
+        if pose is None:
+            return None
+        return self.accept(model, material, mesh, variation, pose, on=surface)
+
+    # --- bookshelf rows -------------------------------------------------------------------
+
+    def fill_book_rows(self) -> None:
+        """Upright books in the book rows of every support of the room that has rows (the
+        bookshelves), and its accessory (a lying book or a mug its mesh would draw) made an
+        instance of its own on one of its shelves. Each support draws from a generator spawned
+        off the room's, so that no draw of the rules after it changes."""
+        for shelf in [p for p in self.placed if p.instance.support is None]:
+            inst = shelf.instance
+            rows = instance_book_rows(catalog.get_model(inst.model),
+                                      catalog.Variation.from_dict(inst.variation))
+            if not rows:
+                continue
+            rng = self.rng.spawn(1)[0]
+            accessory = inst.variation.get("accessory")
+            shelf = self.without_accessory(shelf)
+            for row in rows:
+                for book in row_books(row, rng):
+                    self.stand_book(shelf.surfaces[row.surface], book)
+            if accessory is not None:
+                self.realise_accessory(shelf, accessory, rng)
+
+    def stand_book(self, surface: Surface, book: RowBook) -> Placed:
+        spec = catalog.get_model(UPRIGHT_BOOK)
+        variation = book_variation(book)
+        mesh = catalog.build_geometry(spec, book.material, variation)
+        pose = surface.world_pose(book.x, book.y, 0.0, lift=0.0)
+        return self.accept(spec, book.material, mesh, variation.to_dict(), pose, on=surface)
+
+    def realise_accessory(self, shelf: Placed, cls: str, rng: np.random.Generator) -> None:
+        """An instance of class `cls` (a model that stands on supports) somewhere on the
+        shelf's boards beside the rows, or none where none fits."""
+        models = [m for m in catalog.models_of(cls) if m.placement == "surface"
+                  and m.name != UPRIGHT_BOOK] if cls in catalog.classes() else []
+        surfaces = surfaces_named(shelf.surfaces, "shelf")
+        if not models or not surfaces:
+            return
+        model = models[int(rng.integers(len(models)))]
+        material = model.materials[int(rng.integers(len(model.materials)))].name
+        variation = catalog.sample_variation(rng, self.preset.twin_variation, model)
+        mesh = catalog.build_geometry(model, material, variation)
+        surface = surfaces[int(rng.integers(len(surfaces)))]
+        poses = arr.get_arrangement("scatter").poses(arr.SurfaceSite(rng, surface.rect, None),
+                                                     _half_extent(mesh), MAX_TRIES)
+        self.place_on(surface, model, material, mesh, variation.to_dict(), poses)
 
     def without_accessory(self, support: Placed) -> Placed:
         """A support that carries objects loses its own accessory (a mug or book modelled as
@@ -414,6 +473,11 @@ class RoomFurnisher:
         return count
 
 
+def _half_extent(mesh: catalog.Geometry) -> tuple[float, float]:
+    """The largest |x| and |y| of a mesh's bounds (its half extent about its origin)."""
+    return tuple(float(v) for v in np.max(np.abs(mesh.bounds[:, :2]), axis=0))  # type: ignore
+
+
 def _table_slots(x0, x1, y0, y1, n):
     """Seat slots around a rectangular table, long sides first, evenly spaced."""
     long_is_x = (x1 - x0) >= (y1 - y0)
@@ -440,16 +504,27 @@ def furnish_room(room: Room, program: RoomProgram, plan: FloorPlan, preset: Pres
     """The room's furniture and clutter; every rule that placed fewer than its count's minimum
     is appended to `shortfalls` (when given)."""
     f = RoomFurnisher(room, plan, preset, rng, next_id)
-    rules = [(rule, 1.0) for rule in program.furniture]
-    rules += [(rule, program.clutter_density) for rule in program.clutter]
+    found: list[Shortfall] = []
+    _apply_rules(f, [(rule, 1.0) for rule in program.furniture], found)
+    if program.clutter_density > 0:
+        f.fill_book_rows()
+    _apply_rules(f, [(rule, program.clutter_density) for rule in program.clutter], found)
+    if shortfalls is not None:
+        shortfalls += found
+    return [p.instance for p in f.placed]
+
+
+def _apply_rules(f: RoomFurnisher, rules: list[tuple[FurnitureRule, float]],
+                 shortfalls: list[Shortfall]) -> None:
+    """Apply the rules (each with its density) in order; append every rule that placed fewer
+    than its count's minimum to `shortfalls`."""
     for rule, density in rules:
         before = len(f.placed)
         asked = f.apply(rule, density)
         placed = len(f.placed) - before
-        if placed < asked.minimum and shortfalls is not None:
-            shortfalls.append(Shortfall(room.id, room.type, rule.cls, asked.count, asked.minimum,
-                                        placed, asked.reason))
-    return [p.instance for p in f.placed]
+        if placed < asked.minimum:
+            shortfalls.append(Shortfall(f.room.id, f.room.type, rule.cls, asked.count,
+                                        asked.minimum, placed, asked.reason))
 
 
 def keep_doors_reachable(plan: FloorPlan, instances: list[Instance], min_clear: float

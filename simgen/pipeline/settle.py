@@ -108,6 +108,20 @@ def _add_support(p, client: int, inst: Instance) -> None:
                           baseOrientation=quat, physicsClientId=client)
 
 
+def _add_standing(p, client: int, inst: Instance, mesh) -> None:
+    """A supported instance whose model does not settle (a book in a bookshelf's row): a static
+    convex hull where it stands, for the others to rest against."""
+    shape = p.createCollisionShape(p.GEOM_MESH, vertices=mesh.vertices.tolist(),
+                                   physicsClientId=client)
+    p.createMultiBody(0, shape, basePosition=inst.pose[:3, 3].tolist(),
+                      baseOrientation=quat_from_matrix(inst.pose[:3, :3]).tolist(),
+                      physicsClientId=client)
+
+
+def _settles(inst: Instance) -> bool:
+    return inst.support is not None and catalog.get_model(inst.model).dynamic
+
+
 def _room_groups(instances: list[Instance]) -> dict[int, list[Instance]]:
     """The instances that settle together, by the room of their support: each room is its own
     world, so the cost grows with the rooms (a contact never crosses a wall)."""
@@ -119,11 +133,14 @@ def _room_groups(instances: list[Instance]) -> dict[int, list[Instance]]:
     return dict(sorted(groups.items()))
 
 
-def _settle_world(dynamic: list[Instance], meshes: dict, supports: list[Instance],
+def _settle_world(group: list[Instance], meshes: dict, supports: list[Instance],
                   config: SettleConfig) -> tuple[dict[int, np.ndarray], int, bool]:
-    """Final poses (by instance id) of `dynamic` (`meshes`: theirs, by id), dropped onto
-    `supports` and the floor in one pybullet world; the steps taken and whether every body came
-    to rest."""
+    """Final poses (by instance id) of the instances of `group` that settle (`meshes`: theirs,
+    by id), dropped onto `supports`, the group's standing instances and the floor in one
+    pybullet world; the steps taken and whether every body came to rest."""
+    dynamic = [inst for inst in group if _settles(inst)]
+    if not dynamic:
+        return {}, 0, True
     p = import_pybullet()
     client = p.connect(p.DIRECT)
     try:
@@ -132,6 +149,9 @@ def _settle_world(dynamic: list[Instance], meshes: dict, supports: list[Instance
         _add_static_box(p, client, (-1e3, -1e3, -0.1), (1e3, 1e3, 0.0))  # floor
         for inst in supports:
             _add_support(p, client, inst)
+        for inst in group:
+            if not _settles(inst):
+                _add_standing(p, client, inst, meshes[inst.id])
         bodies = {}
         for inst in dynamic:
             mesh = meshes[inst.id]

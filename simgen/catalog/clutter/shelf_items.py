@@ -1,5 +1,6 @@
-"""Shelf items: books lying flat, stacks of books and storage boxes. A lying book's spine is at
--x; a box's front (its label) is at +y."""
+"""Shelf items: books lying flat, books standing upright in a bookshelf's rows, stacks of books and
+storage boxes. A lying book's spine is at -x, an upright book's at +y (out of the shelf); a box's
+front (its label) is at +y."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from functools import partial
 
 import numpy as np
 
-from simgen.catalog.accessories import book_on, mug_on, pick
+from simgen.catalog.accessories import BOOK_COLOURS, book_on, mug_on, pick
 from simgen.catalog.model import RGB
 from simgen.catalog.palette import BLACK, DARK_GREY, GREY, WHITE, mat
 from simgen.catalog.registry import model
@@ -99,6 +100,31 @@ def _book_hardcover() -> Assembly:
        stickers=("top", "spine"), accessories=("bookmark",))
 def _book_paperback() -> Assembly:
     return _lying_book((0.13, 0.20, 0.022), 0.0012)
+
+
+# An upright book's colours: the bookshelf rows' cover colours, each a material.
+UPRIGHT_BOOK_MATERIALS = tuple(mat(f"cover_{k}", cover=rgb, pages=PAGES)
+                               for k, rgb in enumerate(BOOK_COLOURS))
+UPRIGHT_BOOK_SIZE = (0.03, 0.20, 0.24)  # thickness x, depth y, height z: rows scale it per book
+
+
+@model("book/upright", placement="surface", mass=0.5, materials=UPRIGHT_BOOK_MATERIALS,
+       stickers=("spine",), accessories=(), settles=False)
+def _book_upright() -> Assembly:
+    """A book standing on its bottom edge: covers at -x and +x, the spine at +y facing out of
+    the shelf, the pages set back from the other three edges."""
+    t, d, h = UPRIGHT_BOOK_SIZE
+    board = 0.002
+    inset = board + 0.002
+    pages_d = d - board - inset
+    shapes = (
+        *[box("cover", (board, d, h), (sx * (t / 2 - board / 2), 0, h / 2)) for sx in (-1, 1)],
+        box("cover", (t - 2 * board, board, h), (0, d / 2 - board / 2, h / 2)),
+        box("pages", (t - 2 * board, pages_d, h - 2 * inset),
+            (0, d / 2 - board - pages_d / 2, h / 2)),
+    )
+    panels = {"spine": face("cover", (0, d / 2, h / 2), PLUS_Y, (t / 2 - 0.004, h / 2 - 0.03))}
+    return Assembly(shapes, panels)
 
 
 def _book_stack(count: int, seed: int) -> Assembly:

@@ -1,4 +1,5 @@
-"""Storage: bookshelves (open to +y, books fixed by the design) and cabinets (doors and drawers at +y)."""
+"""Storage: bookshelves (open to +y, rows kept for books of their own) and cabinets (doors and
+drawers at +y)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from functools import partial
 
 import numpy as np
 
-from simgen.catalog.accessories import BOOK_COLOURS, book_on, mug_on
+from simgen.catalog.accessories import book_on, mug_on
 from simgen.catalog.palette import (
     BEIGE,
     BLACK,
@@ -27,9 +28,9 @@ from simgen.catalog.shapes import (
     PLUS_Y,
     PLUS_Z,
     Assembly,
+    BookRow,
     Ledge,
     Rest,
-    Shape,
     box,
     face,
     rod,
@@ -52,26 +53,10 @@ FILING_MATERIALS = (
 )
 
 
-def _books_on_shelf(x0: float, x1: float, z: float, clearance: float, back_y: float,
-                    max_depth: float, rng: np.random.Generator) -> list[Shape]:
-    """Upright books from x0 towards x1, left-aligned, backs against the back panel."""
-    shapes = []
-    x = x0
-    while True:
-        width = rng.uniform(0.02, 0.045)
-        if x + width > x1:
-            return shapes
-        height = min(rng.uniform(0.55, 0.88) * clearance, 0.32)
-        depth = rng.uniform(0.6, 1.0) * max_depth
-        colour = BOOK_COLOURS[int(rng.integers(len(BOOK_COLOURS)))]
-        shade = rng.uniform(0.85, 1.1)
-        shapes.append(box("books", (width, depth, height),
-                          (x + width / 2, back_y + depth / 2, z + height / 2), shade=shade,
-                          rgb=colour))
-        x += width + 0.002
-
-
 def _bookshelf(w: float, d: float, h: float, levels: int, divider: bool) -> Assembly:
+    """Boards, sides and back only: the books on its boards are instances of their own, stood
+    in the model's book rows by the scene (a row from the left of each compartment, the ledge
+    beside it free for clutter)."""
     t, plinth = 0.018, 0.07
     inner_w = w - 2 * t
     bottom = plinth + t  # top of the bottom board
@@ -93,21 +78,24 @@ def _bookshelf(w: float, d: float, h: float, levels: int, divider: bool) -> Asse
         bays = [(-inner_w / 2, -t / 2), (t / 2, inner_w / 2)]
     # Two compartments keep a gap for a lying book and a mug (the accessories).
     gap_slots = [(len(bays) - 1, min(1, levels - 1)), (len(bays) - 1, levels - 1)]
-    rng = np.random.default_rng(20240611)  # fixed: the books are part of the model design
+    rng = np.random.default_rng(20240611)  # fixed: how full each row is is the model's design
     rests: list[Rest] = []
     ledges: list[Ledge] = []
+    rows: list[BookRow] = []
     for level, z in enumerate(level_z):
         for bay, (x0, x1) in enumerate(bays):
-            reserve = (x1 - x0) - 0.30 if (bay, level) in gap_slots else rng.uniform(0.45, 0.75) * (
+            reserve = (x1 - x0) - 0.30 if (bay, level) in gap_slots else rng.uniform(0.45, 0.70) * (
                 x1 - x0)
             fill_end = x0 + 0.005 + reserve
-            shapes += _books_on_shelf(x0 + 0.005, fill_end, z, clearance, back_y, d - 0.06, rng)
+            name = f"shelf_{len(ledges)}"
+            # 3 mm off the back panel: books that touch it make settling them slow
+            rows.append(BookRow(name, z, (x0 + 0.005, back_y + 0.003, fill_end, back_y + d - 0.06),
+                                clearance))
             if (bay, level) in gap_slots:
                 rests.append(Rest(((fill_end + x1) / 2, -0.01, z),
                                   ((x1 - fill_end) / 2 - 0.02, (d - 0.02) / 2 - 0.03)))
             # The board beside the books, from the back panel to the board's front edge.
-            ledges.append(Ledge(f"shelf_{len(ledges)}", z, (fill_end, back_y, x1, d / 2 - 0.02),
-                                clearance))
+            ledges.append(Ledge(name, z, (fill_end, back_y, x1, d / 2 - 0.02), clearance))
     panels = {
         "side": face("frame", (w / 2, 0, h / 2), PLUS_X, (d / 2 - 0.03, h / 2 - 0.1)),
         "plinth": face("frame", (0, d / 2 - 0.022, plinth / 2), PLUS_Y,
@@ -116,7 +104,7 @@ def _bookshelf(w: float, d: float, h: float, levels: int, divider: bool) -> Asse
     }
     return Assembly(tuple(shapes), panels,
                     {"book": partial(book_on, rests[0]), "mug": partial(mug_on, rests[-1])},
-                    tuple(ledges))
+                    tuple(ledges), tuple(rows))
 
 
 @model("bookshelf/tall", placement="wall", mass=35.0, materials=BOOKSHELF_MATERIALS,
