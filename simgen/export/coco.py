@@ -11,6 +11,9 @@ docs/formats.md ("COCO export") has every field.
 
 The RLE encoder is COCO's own algorithm (column-major runs starting with background, then
 pycocotools' 6-bit ASCII compression), so pycocotools is not needed to write the files.
+
+A sequence folder or a frame file that links outside the dataset folder is refused in one line
+naming it, before anything is written (simgen.io.dataset_paths, the policy of every reader).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pathlib import Path
 
 from simgen.errors import UserError
 from simgen.export import export_format
+from simgen.io.dataset_paths import inside_dataset
 
 # ---------------------------------------------------------------------------------------------
 # RLE (pure functions of arrays)
@@ -134,9 +138,12 @@ def sequence_coco(dataset, name: str, category_ids: dict[str, int], classes: dic
     from simgen import __version__
     from simgen.export.reid_crops import mask_boxes
 
+    inside_dataset(dataset.folder / name, dataset.folder, "sequence folder")
     seq = dataset.sequence(name)
     images, annotations = [], []
     for i in tqdm(range(len(seq)), desc=f"coco {name}", unit="frame", disable=not progress):
+        for stream in ("rgb", "depth", "instance"):  # the files the annotations name
+            inside_dataset(seq.stream_path(stream, i), dataset.folder)
         record = seq.frames[i] if i < len(seq.frames) else {}
         index = int(record.get("index", i))
         ids = seq.instance(i)

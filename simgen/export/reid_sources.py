@@ -2,7 +2,9 @@
 
 A scene's identities (its instances, pids given in the order the scenes come), the world boxes of
 its instances, its sequences and the frames sampled from them, with every sampled frame image's
-PNG header checked (present, complete, right size and bit depth).
+PNG header checked (present, complete, right size and bit depth). Each sequence folder and each
+sampled frame file must lie inside its dataset folder once links are followed (the dataset path
+policy, simgen.io.dataset_paths, as `simgen view` and `simgen localize` apply it).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from simgen.errors import UserError
 from simgen.export.reid_crops import sequence_number
 from simgen.export.reid_format import MARKET_MAX_CAMERA, MARKET_MAX_PID
 from simgen.io.dataset import SceneDataset, Sequence, open_scene, open_sequence
+from simgen.io.dataset_paths import inside_dataset
 from simgen.io.staging import BUILD_MARKER
 
 MAX_PID = 99_999  # five digits in the crop name
@@ -180,6 +183,9 @@ class SceneSource:
 
 
 def open_sequence_checked(dataset: SceneDataset, name: str) -> Sequence:
+    """The sequence `name` of `dataset`, once its folder lies inside the dataset and its
+    frames.jsonl lists every frame of rgb.txt."""
+    inside_dataset(dataset.folder / name, dataset.folder, "sequence folder")
     try:
         seq = open_sequence(dataset.folder / name)
     except json.JSONDecodeError:
@@ -210,6 +216,14 @@ def sample_sequence(seq: Sequence, scene_index: int, frame_step: int) -> Sequenc
                           depth_scale=cam.depth_scale, frames=tuple(frames))
 
 
+def check_sampled_frames(seq: SequenceSource, root: Path) -> None:
+    """Every sampled frame file of `seq` inside the dataset `root`, with a sound PNG header."""
+    for frame in seq.frames:
+        for kind, path in (("rgb", frame.rgb), ("depth", frame.depth), ("instance", frame.instance)):
+            inside_dataset(path, root)
+            check_frame_image(path, kind, seq.width, seq.height)
+
+
 def open_datasets(datasets: list[Path], frame_step: int) -> list[SceneSource]:
     """Open and check every dataset (scene.json, sequences, the headers of the frames sampled every
     `frame_step`-th); no decoding. Identities get pids 1, 2, ... in the order given."""
@@ -234,10 +248,7 @@ def open_datasets(datasets: list[Path], frame_step: int) -> list[SceneSource]:
         for name in dataset.sequence_names:
             sequence_number(name)
             seq = sample_sequence(open_sequence_checked(dataset, name), scene_index, frame_step)
-            for frame in seq.frames:
-                check_frame_image(frame.rgb, "rgb", seq.width, seq.height)
-                check_frame_image(frame.depth, "depth", seq.width, seq.height)
-                check_frame_image(frame.instance, "instance", seq.width, seq.height)
+            check_sampled_frames(seq, folder)
             sequences.append(seq)
         sources.append(SceneSource(scene_index, dataset, tuple(identities), aabbs,
                                    tuple(sequences)))

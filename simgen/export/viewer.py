@@ -38,6 +38,7 @@ from pathlib import Path
 
 from simgen.errors import UserError
 from simgen.export.reid_sources import PNG_HEAD_BYTES, parse_png_header
+from simgen.io.dataset_paths import inside_dataset
 
 MAP_EVERY = 30
 MAP_MIN_PIXELS = 200
@@ -82,14 +83,6 @@ def frame_byte_limit(width: int, height: int) -> int:
     return 2 * height * (width * 4 * 2 + 1) + FRAME_SLACK_BYTES
 
 
-def _inside(path: Path, root: Path) -> Path:
-    """`path` with its links resolved, or a UserError when that lies outside `root`."""
-    real = path.resolve()
-    if not real.is_relative_to(root.resolve()):
-        raise UserError(f"frame file links outside the dataset {root} (to {real}): {path}")
-    return real
-
-
 def _regular(status: os.stat_result, path: Path, limit: int) -> None:
     if not stat.S_ISREG(status.st_mode):
         raise UserError(f"frame file is not a regular file: {path}")
@@ -103,7 +96,7 @@ def read_frame_bytes(path: Path, root: Path, limit: int) -> bytes:
     `limit` bytes; a one-line UserError naming it otherwise. It is stat-ed before it is opened
     (a FIFO or a device is never opened), opened without blocking and checked again on the
     open file, so nothing swapped in between is read either."""
-    real = _inside(path, root)
+    real = inside_dataset(path, root)
     try:
         _regular(os.stat(real), path, limit)
         fd = os.open(real, os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW)
