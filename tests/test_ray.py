@@ -155,3 +155,86 @@ def test_a_listening_address_passes_the_reachability_check():
     check_reachable("auto")  # left to Ray
     with pytest.raises(UserError, match="nothing answers there"):
         check_reachable(f"127.0.0.1:{port}")
+
+
+# --- a local Ray does not outlive the build that started it ----------------------------------
+
+MARK = "SIMGEN_TEST_RAY_BUILD"  # set by the test only: every process the build starts inherits it
+
+
+def _marked(token: str) -> list[int]:
+    """This user's processes whose environment carries MARK=token (the build's descendants,
+    reparented or not)."""
+    entry = f"{MARK}={token}".encode()
+    pids = []
+    for folder in Path("/proc").glob("[0-9]*"):
+        try:
+            if entry in (folder / "environ").read_bytes().split(b"\0"):
+                pids.append(int(folder.name))
+        except OSError:
+            continue
+    return pids
+
+
+def _start_marked_build(out: Path, token: str) -> subprocess.Popen:
+    env = {**os.environ, MARK: token, "PYOPENGL_PLATFORM": "egl"}
+    return subprocess.Popen([sys.executable, "-m", "simgen.cli", "build", "--scenes", "2",
+                             "--rooms", "1", "--frames", "300", "--size", "64x48",
+                             "--sequences", "2", "--workers", "1", "--quiet", "--executor", "ray",
+                             "--out", str(out)], cwd=ROOT, env=env, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+RAY_AGENTS = ("ray::DashboardAgent", "ray::RuntimeEnvAgent")  # what outlived a killed build
+
+
+def _agents_up(token: str) -> bool:
+    names = [_cmdline(pid) for pid in _marked(token)]
+    return all(any(name.startswith(agent) for name in names) for agent in RAY_AGENTS)
+
+
+def _wait_mid_run(out: Path, proc: subprocess.Popen, token: str, agents_s: float = 30.0) -> None:
+    """Until a scene has frames on disk and the raylet's agents run among the build's own
+    processes (the moment at which they outlived a killed build), or `agents_s` after the first
+    frame: a Ray beside this one (another test's) may hold the ports they need."""
+    deadline, first_frame = time.monotonic() + 600, None
+    while first_frame is None or not (_agents_up(token)
+                                      or time.monotonic() > first_frame + agents_s):
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() < deadline, "no scene frame written within 600 s"
+        if first_frame is None and any(out.glob(".scene_*.partial/seq_*/rgb/*.png")):
+            first_frame = time.monotonic()
+        time.sleep(0.05)
+
+
+def _assert_none_left(token: str, within_s: float = 30.0) -> None:
+    deadline = time.monotonic() + within_s
+    while (left := _marked(token)) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    names = [_cmdline(pid) for pid in left]
+    for pid in left:  # leave nothing behind for the next test either
+        os.kill(pid, signal.SIGKILL)
+    assert not left, names
+
+
+@pytest.mark.slow
+def test_a_sigkilled_build_leaves_no_ray_process(tmp_path):
+    token = f"{os.getpid()}-sigkill"
+    proc = _start_marked_build(tmp_path / "c", token)
+    _wait_mid_run(tmp_path / "c", proc, token)
+    proc.kill()  # the build alone, as `kill -9 PID` does: Ray's processes are not signalled
+    proc.communicate(timeout=60)
+    _assert_none_left(token)
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_local_ray_in_one_line(tmp_path):
+    token = f"{os.getpid()}-sigint"
+    proc = _start_marked_build(tmp_path / "c", token)
+    _wait_mid_run(tmp_path / "c", proc, token)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == "simgen build: interrupted"
+    _assert_none_left(token)

@@ -127,12 +127,13 @@ class SceneFiles:
             self._start()
 
     def _start(self) -> None:
-        import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        from simgen.pipeline.child_processes import main_module_hidden
+        from simgen.pipeline.child_processes import SigintBlockedContext, main_module_hidden
 
-        ctx = mp.get_context("spawn")  # not fork: the caller may hold threads, later EGL
+        # spawn, not fork (the caller may hold threads, later EGL), and SIGINT blocked in the
+        # child: a Ctrl-C to the process group is the build's to handle
+        ctx = SigintBlockedContext()
         try:
             self._on_disk, self._abandoned = ctx.Event(), ctx.Event()
             self.pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_process,

@@ -27,7 +27,12 @@ from simgen.io.staging import (
     stage_in_use,
     staging_dir,
 )
-from simgen.pipeline.child_processes import die_with_parent, main_module_hidden
+from simgen.pipeline.child_processes import (
+    SigintBlockedContext,
+    die_with_parent,
+    main_module_hidden,
+    sigint_blocked,
+)
 from simgen.pipeline.generate import (
     GeneratedScene,
     camera_for,
@@ -347,7 +352,9 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
         second_process = wants_second_process(available_cpus(),
                                               options.sequences * (options.frames or 100),
                                               options.width, options.height)
-    files = SceneFiles(second_process)
+    # its process leaves a Ctrl-C to this one (child_processes)
+    with sigint_blocked() if second_process else nullcontext():
+        files = SceneFiles(second_process)
     try:
         # Generation's matrix products are small: on two threads OpenBLAS's second thread
         # spin-waits after each one, at normal priority, on the core where the scene-files
@@ -443,12 +450,11 @@ def _run_jobs(jobs: list[tuple], workers: int) -> tuple[int, dict]:
             return _sum_jobs([_render_job(j, renderers) for j in jobs])
         finally:
             renderers.close()
-    import multiprocessing as mp
-
-    # spawn, not fork: an EGL context must not be shared with a forked child.
+    # spawn, not fork: an EGL context must not be shared with a forked child. The workers start
+    # with SIGINT blocked: a Ctrl-C interrupts this process, which terminates them.
     with main_module_hidden():
-        pool = mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_init_worker,
-                                            initargs=(os.getpid(),))
+        pool = SigintBlockedContext().Pool(min(workers, len(jobs)), initializer=_init_worker,
+                                           initargs=(os.getpid(),))
     try:
         rendered = _sum_jobs(pool.map(_render_job, jobs))
         pool.close()

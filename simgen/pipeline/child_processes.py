@@ -1,12 +1,23 @@
-"""A build's child processes: started without the caller's main module, dying with their parent."""
+"""A build's child processes: started without the caller's main module, with SIGINT blocked,
+dying with their parent.
+
+A Ctrl-C in a terminal sends SIGINT to the whole process group: to the build and to every process
+it started. The build owns the interruption (one "interrupted" line, exit 130, its children
+stopped, the staging folder kept for --resume); a child that took the signal too would die with a
+KeyboardInterrupt traceback of its own (or one logged by a pool's initializer). So every child is
+started with SIGINT blocked (the mask is inherited across fork and exec, and Python never
+unblocks it), and the parent stops it.
+"""
 
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from multiprocessing.context import SpawnContext, SpawnProcess
 
 
 @contextmanager
@@ -48,3 +59,40 @@ def die_with_parent(parent_pid: int) -> None:
         threading.Thread(target=watch, daemon=True).start()
     if os.getppid() != parent_pid:  # the parent died before the death signal was armed
         os._exit(1)
+
+
+@contextmanager
+def sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked in the calling thread inside the block, so that the processes and threads
+    started inside inherit it blocked; a SIGINT that comes meanwhile is delivered once the block
+    ends (the caller's KeyboardInterrupt, a moment later). Works in any thread, where
+    signal.signal could not be called.
+
+    multiprocessing's resource tracker is started first: starting it (at a process's first spawn
+    or semaphore) unblocks SIGINT in the calling thread afterwards, which would undo the block
+    for every child started after it."""
+    from multiprocessing import resource_tracker
+
+    resource_tracker.ensure_running()
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+class SigintBlockedProcess(SpawnProcess):
+    """A spawned process that starts with SIGINT blocked (module docstring): a Ctrl-C is left to
+    the parent, which stops it. Blocked at start, so also a process a pool starts from its
+    manager thread."""
+
+    def start(self):
+        with sigint_blocked():
+            super().start()
+
+
+class SigintBlockedContext(SpawnContext):
+    """The spawn context of a build's children: each process starts with SIGINT blocked; its
+    Pool's workers too, those a pool starts later to replace one included."""
+
+    Process = SigintBlockedProcess

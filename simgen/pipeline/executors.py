@@ -6,7 +6,8 @@ text and the error for an unknown name all read one list.
     ray     each scene a Ray task asking for --workers CPUs (a fresh worker process each), on a
             local Ray or on the cluster --ray-address names ('auto': the one this machine
             belongs to); a scene whose worker is lost is retried (an interrupted scene resumes
-            from its staging folder)
+            from its staging folder). A local Ray ends with the build, also when the build is
+            interrupted or killed (simgen.pipeline.ray_reaper); a cluster it joined is left be
 
 An executor gets ready (Ray: started or joined, its CPUs checked), calls `on_start()`, then runs
 `task(job)` for every job and calls `on_done(job, result)` in this process as each one finishes,
@@ -21,13 +22,12 @@ results still reach `on_done`); Ray cancels them (a cancelled scene keeps its st
 from __future__ import annotations
 
 import os
-import signal
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from multiprocessing.context import SpawnContext, SpawnProcess
 from typing import Any
 
 from simgen.errors import UserError
+from simgen.pipeline.child_processes import SigintBlockedContext
 from simgen.pipeline.registry_base import add_entry, entry_named
 
 RAY_EXTRA = "pip install -e .[ray]"
@@ -84,26 +84,6 @@ def _init_local_worker(parent_pid: int) -> None:
     from simgen.pipeline.build import _init_worker
 
     _init_worker(parent_pid)
-
-
-class SigintBlockedProcess(SpawnProcess):
-    """A spawned process that starts with SIGINT blocked. A Ctrl-C goes to the whole process
-    group: a scene process interrupted while it imports dies with a traceback (or breaks the
-    pool), and the parent, which owns the interruption, then waits on it. Blocked at start (the
-    mask is inherited across exec; blocking works from the pool's manager thread too, where
-    signal.signal cannot be called), scene processes leave Ctrl-C to the parent, which stops
-    them."""
-
-    def start(self):
-        previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-        try:
-            super().start()
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, previous)
-
-
-class SigintBlockedContext(SpawnContext):
-    Process = SigintBlockedProcess
 
 
 def _stop_pool(pool) -> None:
@@ -193,21 +173,33 @@ def check_reachable(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> N
                         "Ray head running? ('auto' joins this machine's cluster)") from None
 
 
-def _start_ray(ray, address: str | None) -> None:
+def _start_ray(ray, address: str | None):
+    """Start a local Ray (address None) or join the cluster `address`. A local one is started
+    with a reaper (simgen.pipeline.ray_reaper), returned, that stops whatever of it outlives
+    this process; joining a cluster returns None."""
     import logging
 
     if address is not None:
         check_reachable(address)
-
+    reaper = None
     try:
         if address is None:  # a Ray of this machine's CPUs, for this build only
-            ray.init(include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+            from simgen.pipeline.ray_reaper import RayReaper
+
+            reaper = RayReaper()
+            with reaper.marking():
+                ray.init(include_dashboard=False, log_to_driver=False,
+                         logging_level=logging.WARNING)
         else:
             ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
     except (ConnectionError, RuntimeError, ValueError) as exc:
         where = f"--ray-address {address}" if address else "--executor ray"
         reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise UserError(f"{where}: cannot start or join Ray: {reason}") from None
+    finally:
+        if reaper is not None and not ray.is_initialized():
+            reaper.close()
+    return reaper
 
 
 def largest_node_cpus(nodes: list[dict]) -> float:
@@ -234,8 +226,7 @@ def _task_failure(ray, exc: BaseException, job_label: str) -> BaseException:
 def run_ray(task, jobs, *, cpus_per_task, on_start, on_done, address=None, label=str) -> None:
     ray = import_ray()
     owned = not ray.is_initialized()
-    if owned:
-        _start_ray(ray, address)
+    reaper = _start_ray(ray, address) if owned else None
     try:
         most = largest_node_cpus(ray.nodes())
         if most < cpus_per_task:
@@ -272,3 +263,5 @@ def run_ray(task, jobs, *, cpus_per_task, on_start, on_done, address=None, label
     finally:
         if owned:
             ray.shutdown()
+        if reaper is not None:
+            reaper.close()
