@@ -33,7 +33,7 @@ def dataset(tmp_path) -> Path:
 
 
 def test_simgens_own_formats_and_a_registered_one_are_known():
-    assert FORMAT_MODULES == ("simgen.export.coco",)
+    assert FORMAT_MODULES == ("simgen.export.coco", "simgen.export.bop")
     formats = export_formats()
     assert list(formats) == sorted(formats) and {"coco", "toy"} <= set(formats)
     assert formats["toy"].write is write_toy

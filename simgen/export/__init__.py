@@ -1,4 +1,4 @@
-"""Exports of built scenes to other tools' formats: `simgen export FORMAT OUT` (COCO), and the two
+"""Exports of built scenes to other tools' formats: `simgen export FORMAT OUT` (COCO, BOP), and the two
 exports with commands of their own, the Market-1501-style ReID set (`simgen reid`,
 simgen.export.reid) and the rerun recording (`simgen view`, simgen.export.viewer).
 
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 # The modules whose import registers simgen's own export formats.
-FORMAT_MODULES = ("simgen.export.coco",)
+FORMAT_MODULES = ("simgen.export.coco", "simgen.export.bop")
 
 
 @dataclass(frozen=True)
