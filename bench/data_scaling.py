@@ -20,11 +20,14 @@ tested on the same held-out scenes.
    view's PK steps per epoch, so every size gets the same training compute (more data means fewer
    passes over it), with the warm-up the same share of the schedule as in `tiny`; --epochs E
    trains every size E epochs instead (the same passes: more data, more compute). The table
-   takes the last checkpoint. The colour histogram learns nothing; it is evaluated once.
+   takes the last checkpoint. The colour histogram learns nothing; it is evaluated once, and so
+   are the ceilings (eval.oracles: class-oracle, model-oracle, appearance-oracle, ground truth,
+   no pixels), which say what the test scenes' labels allow without instance cues. Each view
+   carries the export's crops.csv rows of its crops (their labels), filed under the view's splits.
 
-Writes OUT (Markdown: the curve's table and the wall time of every step), OUT with .json, and
-OUT with .png (mAP against training scenes); --out bench/results/data_scaling.md for the tracked
-figures.
+Writes OUT (Markdown: the curve's table, the ceilings and the wall time of every step), OUT with
+.json, and OUT with .png (mAP against training scenes, a dotted line per ceiling); --out
+bench/results/data_scaling.md for the tracked figures.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ from simgen.errors import UserError
 
 TEST_SEED = 1000
 MAX_SIZES = 8
+CEILINGS = ("class-oracle", "model-oracle", "appearance-oracle")  # eval.oracles, coarsest first
 
 
 @dataclass(frozen=True)
@@ -148,12 +152,65 @@ def make_view(export: Path, out: Path, train_scenes: set[int], test_scenes: set[
     if out.exists():
         shutil.rmtree(out)
     reid_val_split.link_crops(out, splits)
+    header, rows = view_crop_rows(export, splits)
+    if header:
+        write_crop_rows(out / "crops.csv", header, rows)
     counts = {name: len(crops) for name, crops in splits.items()}
     doc = dict(meta, view_of=str(export.resolve()),
                data_scaling={"train_scenes": sorted(train_scenes),
                              "test_scenes": sorted(test_scenes), "counts": counts})
     (out / "meta.json").write_text(json.dumps(doc, indent=2) + "\n")
     return counts
+
+
+def view_crop_rows(export: Path, splits: dict[str, list]) -> tuple[list[str], list[dict]]:
+    """The view's crops.csv: the export's row of every crop of `splits`, its file and split the
+    view's; ([], []) when the export has no crops.csv."""
+    import csv
+
+    path = export / "crops.csv"
+    if not path.is_file():
+        return [], []
+    with open(path, newline="", encoding="utf-8") as f:
+        reader = csv.DictReader(f)
+        by_file = {row["file"]: row for row in reader}
+        header = list(reader.fieldnames or ())
+    rows = []
+    for split, crops in splits.items():
+        for record in crops:
+            row = by_file.get(f"{record.rgb_path.parent.name}/{record.rgb_path.name}")
+            if row is not None:
+                rows.append({**row, "file": f"{split}/{record.rgb_path.name}",
+                             **({"split": split} if "split" in row else {})})
+    return header, rows
+
+
+def write_crop_rows(path: Path, header: list[str], rows: list[dict]) -> None:
+    import csv
+
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=header)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def ceiling_figures(view: Path) -> dict[str, dict[str, float | None]]:
+    """mAP and rank-1 of each ceiling (CEILINGS) on the view's test split; None where the view
+    has no labels (an export without crops.csv)."""
+    from eval.reid_table import embedder_rows
+
+    rows = embedder_rows(view, list(CEILINGS))
+    return {name: {"mAP": row.map_pct, "rank1": row.rank1_pct}
+            for name, row in zip(CEILINGS, rows, strict=True)}
+
+
+def ceilings_line(ceilings: dict[str, dict[str, float | None]]) -> str:
+    def figure(value: float | None) -> str:
+        return "-" if value is None else f"{value:.1f}"
+
+    return "Ceilings (ground truth) on the same test scenes: " + "; ".join(
+        f"{name} mAP {figure(v['mAP'])}, rank-1 {figure(v['rank1'])}"
+        for name, v in ceilings.items()) + "."
 
 
 def budget_config(view: Path, steps: int, epochs: int | None = None):
@@ -198,8 +255,8 @@ def train_and_test(view: Path, scenes: int, steps: int, epochs: int | None, ckpt
         rank1_pct={m: row.rank1_pct for m, row in zip(modes, rows, strict=True)})
 
 
-def format_report(results: list[SizeResult], colorhist: tuple[float, float], timings: dict,
-                  setup: dict) -> str:
+def format_report(results: list[SizeResult], colorhist: tuple[float, float],
+                  ceilings: dict[str, dict[str, float | None]], timings: dict, setup: dict) -> str:
     lines = [
         f"# What more data buys: DATOR tiny trained on {setup['sizes']} scenes",
         "",
@@ -227,6 +284,8 @@ def format_report(results: list[SizeResult], colorhist: tuple[float, float], tim
         f"Colour histogram (no training) on the same test scenes: mAP {colorhist[0]:.1f}, "
         f"rank-1 {colorhist[1]:.1f}.",
         "",
+        ceilings_line(ceilings),
+        "",
         "Wall time per step:",
         "",
         "| step | seconds |",
@@ -238,7 +297,10 @@ def format_report(results: list[SizeResult], colorhist: tuple[float, float], tim
     return "\n".join(lines)
 
 
-def plot_curve(path: Path, results: list[SizeResult], colorhist: float) -> None:
+def plot_curve(path: Path, results: list[SizeResult], colorhist: float,
+               ceilings: dict[str, float | None]) -> None:
+    """mAP against training scenes per DATOR mode, a dashed line for the colour histogram and
+    a dotted one per ceiling (name -> mAP; None: not drawn)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -249,6 +311,10 @@ def plot_curve(path: Path, results: list[SizeResult], colorhist: float) -> None:
     for mode, label in (("full", "DATOR RGB-D"), ("rgb", "colour-only"), ("depth", "depth-only")):
         ax.plot(xs, [r.map_pct[mode] for r in results], marker="o", label=label)
     ax.axhline(colorhist, color="grey", linestyle="--", label="colour histogram")
+    for (name, value), color in zip(ceilings.items(), ("tab:olive", "tab:cyan", "tab:purple"),
+                                    strict=False):
+        if value is not None:
+            ax.axhline(value, color=color, linestyle=":", label=f"{name} (ground truth)")
     ax.set_xscale("log")
     ax.set_xticks(xs, [str(x) for x in xs])
     ax.set_xlabel("training scenes")
@@ -311,6 +377,9 @@ def measure(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     (hist,) = baseline_rows(view, ["colorhist"])
     timings["colour histogram on the test scenes"] = time.perf_counter() - start
+    start = time.perf_counter()
+    ceilings = ceiling_figures(view)
+    timings["ceilings on the test scenes"] = time.perf_counter() - start
     setup = {
         "date": time.strftime("%Y-%m-%d"), "load": load,
         "sizes": ", ".join(map(str, sorted(set(args.sizes)))),
@@ -324,12 +393,14 @@ def measure(args: argparse.Namespace) -> int:
                    "scenes, fewer passes)"),
         "batch": get_config("tiny").train.batch_size,
     }
-    common.write_text(args.out, format_report(results, (hist.map_pct, hist.rank1_pct), timings, setup))
+    common.write_text(args.out, format_report(results, (hist.map_pct, hist.rank1_pct), ceilings,
+                                              timings, setup))
     args.out.with_suffix(".json").write_text(json.dumps({
         "setup": setup, "timings_s": timings,
-        "colorhist": {"mAP": hist.map_pct, "rank1": hist.rank1_pct},
+        "colorhist": {"mAP": hist.map_pct, "rank1": hist.rank1_pct}, "ceilings": ceilings,
         "sizes": [vars(r) for r in results]}, indent=2) + "\n")
-    plot_curve(args.out.with_suffix(".png"), results, hist.map_pct)
+    plot_curve(args.out.with_suffix(".png"), results, hist.map_pct,
+               {name: v["mAP"] for name, v in ceilings.items()})
     print(f"wrote {args.out}, {args.out.with_suffix('.json')}, {args.out.with_suffix('.png')}")
     return 0
 

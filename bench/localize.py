@@ -9,7 +9,14 @@ same benchmark run by earlier revisions of the code.
 Builds the `simgen build --rooms 4 --preset P --seed S` scene when missing, runs `simgen localize`
 with every registered embedder that needs no checkpoint (and --dator's) into --out and writes
 RESULTS/NAME.md (the table) and RESULTS/NAME.json (its results.json); RESULTS is --results,
-default out/bench_results (--results bench/results for the tracked figures).
+default out/bench_results (--results bench/results for the tracked figures). The embedders
+include the ground-truth ceilings (eval.oracles: class-oracle, model-oracle, appearance-oracle,
+labelled from the scene's scene.json, beside the instance oracle), so that every figure stands
+beside what the labels alone allow the localizer; they cost no more than the oracle. A
+detection's label-mates in the map tie at distance 0, and the localizer keeps the first top_m of
+them in map order (eval.localizer's stable sort), not a random draw; slots left over go to other
+labels in the order of their random codes. So, unlike in the ReID table, class <= model <=
+appearance <= oracle is not guaranteed there: the random codes, not only the labels, set the rest.
 
 --before REV (repeatable): also run `simgen localize` of git revision REV (its tree exported with
 `git archive` into a temporary folder) on the same scene, embedder by embedder in turn with this
@@ -125,7 +132,7 @@ def measure(args: argparse.Namespace) -> int:
     common.check_stem("--name", args.name)
     if not args.scene.exists():
         common.run_build(args.scene, "--rooms", "4", "--preset", args.preset, "--seed", str(args.seed))
-    embedders = [e.name for e in registered_embedders() if e.argument is None]
+    embedders = [e.name for e in registered_embedders() if e.argument is None]  # ceilings too
     if args.embedders is not None:
         embedders = list(args.embedders)
     if args.dator is not None:

@@ -18,6 +18,23 @@ eval.embedders' colour histogram is smoothed for that reason, and `python bench/
 counts the ties and the mAP spread over gallery orders. Callers who want a pessimistic rule can
 order their gallery so that non-matches come first.
 
+tie_seed: with an integer, ties are broken by a seeded random order of the gallery instead, one
+per query (`tie_priorities`: query i's is drawn from (tie_seed, i), so no figure depends on
+CHUNK): rank(j) = #{i: d_i < d_j} + #{i: d_i = d_j, p_i < p_j}, p that query's permutation. The
+figures are then what a uniformly random tie-break gives, on average over seeds, rather than
+whatever the gallery's order (a ReID set's: by pid) happens to favour; an order per query rather
+than one shared by all keeps one seed's figures close to that average (a shared order would put
+the same tied crop first for every query of a class). Embedders whose codes are equal by design
+need it: the ground-truth oracles of eval.oracles put every crop of a class (or model, or model +
+material) at distance exactly 0, where the gallery order would rank the lower pids first.
+
+Whether to use it for every embedder: without a tie it changes nothing, bit for bit (an item's
+rank counts only strictly nearer items, and the sums run in the same order), so eval's ReID
+tables (eval.reid_table, `simgen evaluate`) use it for every embedder, with TIE_SEED. The
+function's default stays the gallery order, so that every caller that has not asked for the
+random order (dator.train's evaluation, bench/reid_ties.py's "mAP (given order)" of the hard
+histogram's ties in bench/results/reid_ties.md) keeps its figures.
+
 Definitions, per valid query, over the filtered ranking (ranks 1-based):
     AP  = mean over true matches j of (matches within ranks <= r_j) / r_j
     CMC@k = 1 if the first true match has rank <= k
@@ -34,6 +51,15 @@ import numpy as np
 from simgen.errors import UserError
 
 CHUNK = 512  # queries per block: 512 x 10,000 floats is 20 MB
+TIE_SEED = 0  # the seed of the random gallery orders that break ties where a caller asks for them
+
+
+def tie_priorities(seed: int, queries: range, num_gallery: int) -> np.ndarray:
+    """(len(queries), num_gallery) int64: row r a random permutation of range(num_gallery), drawn
+    from (seed, query index), that ranks tied gallery items (lowest priority first)."""
+    rows = [np.random.default_rng([int(seed), 0x71E5, q]).permutation(num_gallery)
+            for q in queries]
+    return np.stack(rows) if rows else np.zeros((0, num_gallery), np.int64)
 
 
 def _check_ids(name: str, ids, n: int) -> np.ndarray:
@@ -44,7 +70,8 @@ def _check_ids(name: str, ids, n: int) -> np.ndarray:
 
 
 def _same_pid_ranks(dist: np.ndarray, qp: np.ndarray, gp: np.ndarray, groups: np.ndarray,
-                    group_start: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    group_start: np.ndarray, prio: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each query row, the gallery items with its pid: (row, 0-based rank in the stable
     distance order, gallery index), sorted by row then rank.
 
@@ -52,14 +79,15 @@ def _same_pid_ranks(dist: np.ndarray, qp: np.ndarray, gp: np.ndarray, groups: np
     them, the items ahead of it: rank(j) = #{i: d_i < d_j} + #{i < j: d_i == d_j}, which is
     exactly its position in a stable sort. That costs (pid group size) x (gallery) comparisons
     a query instead of a sort, ~5x less for ReID-sized groups; rows with big groups fall back
-    to the sort."""
+    to the sort. `prio` (rows x gallery), when given, replaces the gallery index in ties."""
     c, ng = dist.shape
     sizes = group_start[qp + 1] - group_start[qp]
     m = int(sizes.max()) if c else 0
     if m == 0:
         return (np.zeros(0, np.int64),) * 3
     if m > 64:  # few identities, many views: sorting is cheaper
-        order = np.argsort(dist, axis=1, kind="stable")
+        order = (np.argsort(dist, axis=1, kind="stable") if prio is None
+                 else np.lexsort((prio, dist), axis=1))
         rows, pos = np.nonzero(gp[order] == qp[:, None])
         return rows, pos, order[rows, pos]
     slot = np.arange(m)
@@ -74,8 +102,11 @@ def _same_pid_ranks(dist: np.ndarray, qp: np.ndarray, gp: np.ndarray, groups: np
         b = min(c, a + step)
         d = dist[a:b, None, :]
         v = vals[a:b, :, None]
-        ranks[a:b] = ((d < v).sum(-1) + ((d == v) & (col[None, None, :] < gal[a:b, :, None]))
-                      .sum(-1))
+        if prio is None:
+            ahead = col[None, None, :] < gal[a:b, :, None]
+        else:
+            ahead = prio[a:b, None, :] < np.take_along_axis(prio[a:b], gal[a:b], 1)[:, :, None]
+        ranks[a:b] = (d < v).sum(-1) + ((d == v) & ahead).sum(-1)
     rows = np.repeat(np.arange(c), sizes)
     rank_v, gal_v = ranks[valid], gal[valid]
     key = np.lexsort((rank_v, rows))
@@ -83,7 +114,8 @@ def _same_pid_ranks(dist: np.ndarray, qp: np.ndarray, gp: np.ndarray, groups: np
 
 
 def _evaluate_blocks(block_dist: Callable[[int, int], np.ndarray], nq: int, ng: int,
-                     q_pids, g_pids, q_camids, g_camids, max_rank: int) -> dict:
+                     q_pids, g_pids, q_camids, g_camids, max_rank: int,
+                     tie_seed: int | None = None) -> dict:
     if nq == 0 or ng == 0:
         raise UserError(f"ReID evaluation needs queries and a gallery (got {nq} x {ng})")
     if max_rank < 1:
@@ -113,7 +145,8 @@ def _evaluate_blocks(block_dist: Callable[[int, int], np.ndarray], nq: int, ng: 
         c = stop - start
         if np.isnan(dist).any():
             raise UserError(f"distance matrix has NaN entries (queries {start}..{stop - 1})")
-        rows, pos, gal = _same_pid_ranks(dist, qp[start:stop], gp, groups, group_start)
+        prio = None if tie_seed is None else tie_priorities(tie_seed, range(start, stop), ng)
+        rows, pos, gal = _same_pid_ranks(dist, qp[start:stop], gp, groups, group_start, prio)
         if rows.size == 0:
             continue
         excluded = gc[gal] == qc[start + rows]
@@ -157,9 +190,10 @@ def _evaluate_blocks(block_dist: Callable[[int, int], np.ndarray], nq: int, ng: 
     return out
 
 
-def evaluate(distmat: np.ndarray, q_pids, g_pids, q_camids, g_camids, max_rank: int = 10
-             ) -> dict:
-    """Metrics of a (num_query, num_gallery) distance matrix; see the module doc.
+def evaluate(distmat: np.ndarray, q_pids, g_pids, q_camids, g_camids, max_rank: int = 10,
+             tie_seed: int | None = None) -> dict:
+    """Metrics of a (num_query, num_gallery) distance matrix; see the module doc (tie_seed:
+    None ranks ties in gallery order, an integer in that seed's random gallery orders).
 
     Returns mAP, rank1, rank5, rank10, mINP (percent), num_valid_queries and cmc (the CMC curve
     up to max_rank, percent)."""
@@ -168,7 +202,7 @@ def evaluate(distmat: np.ndarray, q_pids, g_pids, q_camids, g_camids, max_rank: 
         raise UserError(f"distmat must be 2-D (queries x gallery), got shape {distmat.shape}")
     nq, ng = distmat.shape
     return _evaluate_blocks(lambda a, b: distmat[a:b], nq, ng, q_pids, g_pids, q_camids,
-                            g_camids, max_rank)
+                            g_camids, max_rank, tie_seed)
 
 
 def pairwise_distance(q: np.ndarray, g: np.ndarray, metric: str = "cosine") -> np.ndarray:
@@ -186,7 +220,8 @@ def pairwise_distance(q: np.ndarray, g: np.ndarray, metric: str = "cosine") -> n
 
 
 def evaluate_embeddings(q_feats: np.ndarray, g_feats: np.ndarray, q_pids, g_pids, q_camids,
-                        g_camids, metric: str = "cosine", max_rank: int = 10) -> dict:
+                        g_camids, metric: str = "cosine", max_rank: int = 10,
+                        tie_seed: int | None = None) -> dict:
     """`evaluate` on distances computed block by block from features (never the full matrix)."""
     q_feats = np.asarray(q_feats)
     g_feats = np.asarray(g_feats)
@@ -196,4 +231,4 @@ def evaluate_embeddings(q_feats: np.ndarray, g_feats: np.ndarray, q_pids, g_pids
     pairwise_distance(q_feats[:1], g_feats[:1], metric)  # validates the metric name up front
     return _evaluate_blocks(lambda a, b: pairwise_distance(q_feats[a:b], g_feats, metric),
                             q_feats.shape[0], g_feats.shape[0], q_pids, g_pids, q_camids,
-                            g_camids, max_rank)
+                            g_camids, max_rank, tie_seed)

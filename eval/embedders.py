@@ -5,6 +5,9 @@
     colorhist     smoothed joint HSV histogram of the masked colour pixels
     random-vit    a randomly initialised ViT-S/16 (dator.vit) on the colour crop, CLS token
     dator:CKPT    a trained DATOR checkpoint, via dator.load(CKPT).embed(rgb, depth)
+    class-oracle, model-oracle, appearance-oracle
+                  the ReID ceilings: a crop's ground-truth class, model, model + material
+                  (eval.oracles)
 
 Every embedder returns (N, E) float32 rows of unit L2 norm, deterministic for a given seed.
 Each class is registered with `@register_embedder` next to its implementation; `make_embedder`,
@@ -37,7 +40,8 @@ class EmbedderInfo:
 
     name: the command-line name (with `argument`, the spec is NAME:ARGUMENT, e.g. dator:CKPT).
     label: the row label in ReID tables. summary: one line for help texts.
-    ground_truth: it reads ground-truth identities (the oracle): no ReID figure for it.
+    ground_truth: it reads ground truth (the oracles): a ceiling, marked as ground truth in
+        ReID tables, never a baseline.
     table_baseline: a row of the ReID table (Table 3) by default."""
 
     name: str
@@ -425,5 +429,16 @@ def make_embedder(spec: str, seed: int = SEED) -> Embedder:
         raise UserError(f"unknown embedder {spec!r} (known: {', '.join(embedder_specs())})")
     return info.create(argument, seed)
 
+
+def _register_oracles() -> None:
+    """Register the ReID ceilings of eval.oracles as ground truth, after the built-in
+    embedders (eval.oracles imports nothing of this module, so either may be imported first)."""
+    from eval.oracles import ORACLES
+
+    for name, (cls, label, summary) in ORACLES.items():
+        register_embedder(name, label=label, summary=summary, ground_truth=True)(cls)
+
+
+_register_oracles()
 
 KNOWN = tuple(info.spec for info in _REGISTRY.values())  # the built-in spec forms

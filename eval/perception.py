@@ -1,14 +1,18 @@
 """Object observations from one RGB-D frame with instance masks, and a perception-noise model.
 
 The simulator's instance masks stand in for the paper's RAM + Grounding DINO + SAM detector.
+Each observation of a dataset's frame carries its instance's ground-truth labels (class, model,
+material, from scene.json) for the ground-truth embedders (eval.oracles); nothing else reads them.
 `PerceptionNoise` degrades them (erode / dilate, drop, merge neighbours) so a benchmark can show
 robustness to imperfect detections without running a detector. The default is no noise.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 import stat
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,13 +26,24 @@ from simgen.geometry import backproject_pixels
 MAX_FRAME_BYTES = 64 * 2**20  # one frame file (a PNG) of a dataset; a 4K 16-bit PNG is ~16 MiB
 
 
+@dataclass(frozen=True)
+class CropLabels:
+    """What the ground truth knows about an observed object besides its instance: a ReID set's
+    crops.csv columns class, model, material, or a dataset's scene.json instance fields."""
+
+    object_class: str
+    model: str
+    material: str
+
+
 @dataclass(frozen=True, eq=False)
 class ObjectObservation:
     """One detected object in one frame.
 
     points are world coordinates when the frame's pose was given (memory), camera coordinates
-    (OpenCV frame) when it was not (queries). instance_id is the ground-truth id; only the oracle
-    embedder and the diagnostics may look at it."""
+    (OpenCV frame) when it was not (queries). instance_id and labels are ground truth; only the
+    ground-truth embedders (oracle, eval.oracles) and the diagnostics may look at them. labels is
+    None where nothing records them."""
 
     instance_id: int
     frame: int
@@ -41,6 +56,7 @@ class ObjectObservation:
     colors: np.ndarray  # (N, 3) float32 in [0, 1], the RGB of each point
     pixel_count: int  # mask pixels (with or without depth)
     focal_px: tuple[float, float] | None = None  # the camera's (fx, fy): metric size of the crop
+    labels: CropLabels | None = None
 
 
 @dataclass(frozen=True)
@@ -176,10 +192,12 @@ def extract_objects(rgb: np.ndarray, depth: np.ndarray, instance: np.ndarray, k:
                     pose: np.ndarray | None = None, *, frame: int = -1, sequence: str = "",
                     min_pixels: int = MIN_PIXELS, min_points: int = 50,
                     noise: PerceptionNoise = NO_NOISE, rng: np.random.Generator | None = None,
-                    crop_margin: float = CROP_MARGIN) -> list[ObjectObservation]:
+                    crop_margin: float = CROP_MARGIN,
+                    labels: Mapping[int, CropLabels] | None = None) -> list[ObjectObservation]:
     """Observations of the visible instances of one frame, sorted by instance id.
 
     Crops are the mask's box padded by crop_margin x its size per side, like the ReID export's.
+    labels: each instance id's ground-truth labels (scene_labels), given to its observation.
 
     pose: camera-to-world; None gives camera-frame points (queries). Instance 0 (structure,
     background) is ignored, as are masks under min_pixels pixels (before noise and after it)
@@ -218,7 +236,8 @@ def extract_objects(rgb: np.ndarray, depth: np.ndarray, instance: np.ndarray, k:
             instance_id=iid, frame=frame, sequence=sequence, bbox=(x0, y0, x1, y1),
             rgb=rgb[rows, cols].copy(), depth=depth[rows, cols].copy(),
             mask=_window_crop(mask, top, left, crop), points=points, colors=colors,
-            pixel_count=n_pix, focal_px=(float(k[0, 0]), float(k[1, 1]))))
+            pixel_count=n_pix, focal_px=(float(k[0, 0]), float(k[1, 1])),
+            labels=None if labels is None else labels.get(iid)))
     return out
 
 
@@ -268,15 +287,52 @@ def read_frame_stream(seq, name: str, index: int) -> np.ndarray:
     return seq.stream(name, index)
 
 
+def labels_from_instances(instances: object) -> dict[int, CropLabels]:
+    """Instance id -> CropLabels of scene.json's `instances`, the fields the ReID export reads
+    (simgen.export.reid_sources.scene_identities: class, model, material or ''). An entry
+    without an integer id or class and model strings gets no labels: the ground-truth embedders
+    refuse its observations, the others never look."""
+    out = {}
+    for inst in instances if isinstance(instances, list) else ():
+        iid = inst.get("id") if isinstance(inst, dict) else None
+        if isinstance(iid, bool) or not isinstance(iid, int):
+            continue
+        if isinstance(inst.get("class"), str) and isinstance(inst.get("model"), str):
+            out[iid] = CropLabels(inst["class"], inst["model"], str(inst.get("material", "")))
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_scene_labels(path: str, mtime_ns: int, size: int) -> Mapping[int, CropLabels]:
+    from types import MappingProxyType
+
+    from simgen.io.dataset import read_json
+
+    scene = read_json(Path(path))
+    return MappingProxyType(labels_from_instances(
+        scene.get("instances") if isinstance(scene, dict) else None))
+
+
+def scene_labels(dataset: Path) -> Mapping[int, CropLabels]:
+    """The ground-truth labels of a dataset's instances (labels_from_instances of its
+    scene.json), read once per version of the file; empty without a scene.json."""
+    path = Path(dataset) / "scene.json"
+    if not path.is_file():
+        return {}
+    info = path.stat()
+    return _cached_scene_labels(os.path.realpath(path), info.st_mtime_ns, info.st_size)
+
+
 def sequence_frame_objects(seq, index: int, *, world: bool, min_pixels: int = MIN_PIXELS,
                            noise: PerceptionNoise = NO_NOISE,
                            rng: np.random.Generator | None = None) -> list[ObjectObservation]:
     """`extract_objects` for frame `index` of a simgen.io.dataset.Sequence (its files checked by
-    check_frame_file)."""
+    check_frame_file), each observation labelled from the dataset's scene.json (scene_labels)."""
     if not 0 <= index < len(seq):
         raise UserError(f"frame {index} out of range for {seq.name} ({len(seq)} frames)")
     rgb, depth, instance = (read_frame_stream(seq, name, index)
                             for name in ("rgb", "depth", "instance"))
     return extract_objects(rgb, depth, instance, seq.camera.k,
                            seq.poses[index] if world else None, frame=index, sequence=seq.name,
-                           min_pixels=min_pixels, noise=noise, rng=rng)
+                           min_pixels=min_pixels, noise=noise, rng=rng,
+                           labels=scene_labels(seq.folder.parent))

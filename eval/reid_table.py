@@ -5,8 +5,11 @@
 Trains the config on R (or takes --checkpoint), evaluates query vs bounding_box_test with the
 Market-1501 protocol, and writes a markdown table of mAP and rank-1. Baseline rows come from
 the embedder registry (eval/embedders.py): by default those marked as table baselines (colour
-histogram, random ViT); --baselines names others, or none. Training evaluates nothing on the way
-and the table takes the last checkpoint: no epoch is chosen on the test split.
+histogram, random ViT); --baselines names others, or none. After the DATOR rows come the ceilings,
+the ground-truth embedders (eval.oracles: class, model, model + material, instance), marked as
+ground truth; --ceilings names some, or none. Ties are broken by dator.metrics' seeded random
+gallery order (TIE_SEED; no figure without ties depends on it). Training evaluates nothing on the
+way and the table takes the last checkpoint: no epoch is chosen on the test split.
 """
 
 from __future__ import annotations
@@ -27,6 +30,10 @@ from simgen.io.atomic import write_text_atomic
 
 # Default baseline rows, label by embedder name, from the registry.
 BASELINES = {info.name: info.label for info in registered_embedders() if info.table_baseline}
+# The ceilings: every ground-truth embedder, coarsest label first, the instance oracle last.
+CEILINGS = tuple(sorted((info.name for info in registered_embedders() if info.ground_truth),
+                        key=lambda name: name == "oracle"))
+GROUND_TRUTH_NOTE = "ground truth (a ceiling, not a method)"
 DATOR_ROWS = {"full": "DATOR, RGB-D", "rgb": "DATOR, colour-only inference",
               "depth": "DATOR, depth-only inference"}
 
@@ -39,49 +46,97 @@ class Row:
     note: str = ""
 
 
-def _read_raw_crops(root: Path, split: str):
-    """Crops at their own size for the baselines: rgb uint8 RGB, depth metres, mask bool, keys."""
+@dataclass(frozen=True)
+class SplitCrops:
+    """One split of a ReID set as the embedders see it: the crops at their own size (with their
+    labels from crops.csv, when the set has it) and what the metrics need of each."""
+
+    keys: list  # CropKey per crop, in list_split's order
+    observations: list  # eval.perception.ObjectObservation per crop, labels from crops.csv
+    profiles: list[str]  # lighting profile per crop ('' when unknown)
+
+    @property
+    def pids(self) -> np.ndarray:
+        return np.array([k.pid for k in self.keys], dtype=np.int64)
+
+    @property
+    def cameras(self) -> np.ndarray:
+        return np.array([k.seq for k in self.keys], dtype=np.int64)
+
+
+def read_crop_table(root: Path) -> dict[str, tuple]:
+    """crops.csv of a ReID set: file (relative to R) -> (CropLabels, lighting profile); empty
+    when the set has no crops.csv (dator.toyset's)."""
+    import csv
+
+    from eval.perception import CropLabels
+
+    path = Path(root) / "crops.csv"
+    if not path.is_file():
+        return {}
+    with open(path, newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    missing = {"file", "class", "model", "material", "lighting_profile"} - set(rows[0] if rows else ())
+    if rows and missing:
+        raise UserError(f"crops.csv lacks the column(s) {', '.join(sorted(missing))}: {path}")
+    return {row["file"]: (CropLabels(row["class"], row["model"], row["material"]),
+                          row["lighting_profile"]) for row in rows}
+
+
+def _decode(path: Path, flags: int, digest) -> np.ndarray:
     import cv2
 
-    from dator.data import depth_units_per_metre
+    data = path.read_bytes()
+    if digest is not None:
+        digest.update(path.name.encode() + b"\0" + data)
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    if image is None:
+        raise UserError(f"cannot decode ReID crop: {path}")
+    return image
+
+
+def read_split(root: Path, split: str, digest=None) -> SplitCrops:
+    """The crops of one split (rgb uint8 RGB, depth metres, mask bool, focal length and labels
+    where the set records them); `digest` (a hashlib object) takes every file read."""
+    import cv2
+
+    from dator.data import depth_units_per_metre, focal_lengths
+    from eval.perception import ObjectObservation
     from simgen.export.reid_format import list_split, read_meta
 
-    units = depth_units_per_metre(read_meta(root))
-    records = list_split(root, split)
-    crops = []
-    for record in records:
-        rgb = cv2.cvtColor(cv2.imread(str(record.rgb_path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-        depth = cv2.imread(str(record.depth_path), cv2.IMREAD_UNCHANGED).astype(np.float32) / units
-        mask_path = record.rgb_path.with_name(record.key.stem() + "_mask.png")
-        mask = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE) if mask_path.is_file() else None
-        mask = np.ones(depth.shape, bool) if mask is None else mask > 0
-        crops.append((record.key, rgb, depth, mask))
-    return crops
-
-
-def _observations(crops):
-    from eval.perception import ObjectObservation
-
-    observations = []
-    for key, rgb, depth, mask in crops:
+    meta = read_meta(root)
+    units, focals = depth_units_per_metre(meta), focal_lengths(meta)
+    table = read_crop_table(root)
+    keys, observations, profiles = [], [], []
+    for record in list_split(root, split):
+        key = record.key
+        rgb = cv2.cvtColor(_decode(record.rgb_path, cv2.IMREAD_COLOR, digest), cv2.COLOR_BGR2RGB)
+        depth = _decode(record.depth_path, cv2.IMREAD_UNCHANGED, digest).astype(np.float32) / units
+        mask_path = record.rgb_path.with_name(key.stem() + "_mask.png")
+        mask = (_decode(mask_path, cv2.IMREAD_GRAYSCALE, digest) > 0 if mask_path.is_file()
+                else np.ones(depth.shape, bool))
+        labels, profile = table.get(f"{split}/{record.rgb_path.name}", (None, ""))
         height, width = depth.shape
         observations.append(ObjectObservation(
             instance_id=key.pid, frame=key.frame, sequence=f"seq_{key.seq:02d}",
             bbox=(0, 0, width, height), rgb=rgb, depth=depth, mask=mask,
             points=np.zeros((0, 3)), colors=np.zeros((0, 3), np.float32),
-            pixel_count=int(mask.sum()),
-        ))
-    return observations
+            pixel_count=int(mask.sum()), focal_px=focals.get((key.scene, key.seq)),
+            labels=labels))
+        keys.append(key)
+        profiles.append(profile)
+    return SplitCrops(keys, observations, profiles)
 
 
 def _metrics(query_emb, gallery_emb, query_keys, gallery_keys) -> tuple[float, float]:
-    from dator.metrics import evaluate
+    from dator.metrics import TIE_SEED, evaluate
 
     q_pids = np.array([k.pid for k in query_keys])
     g_pids = np.array([k.pid for k in gallery_keys])
     q_seqs = np.array([k.seq for k in query_keys])
     g_seqs = np.array([k.seq for k in gallery_keys])
-    result = evaluate(1.0 - query_emb @ gallery_emb.T, q_pids, g_pids, q_seqs, g_seqs)
+    result = evaluate(1.0 - query_emb @ gallery_emb.T, q_pids, g_pids, q_seqs, g_seqs,
+                      tie_seed=TIE_SEED)
     return float(result["mAP"]), float(result["rank1"])
 
 
@@ -96,29 +151,43 @@ def check_baselines(names: list[str]) -> None:
                             f"(valid: {', '.join(valid)}, or none)")
 
 
-def baseline_rows(root: Path, names: list[str], progress: bool = False) -> list[Row]:
-    """Rows for eval's baseline embedders; an embedder that cannot run gives a noted row."""
-    check_baselines(names)
+def check_ceilings(names: list[str]) -> None:
+    """Each name a ground-truth embedder (CEILINGS); a miss lists the valid names."""
+    for name in names:
+        if name not in CEILINGS:
+            raise UserError(f"--ceilings: {name!r} is not a ground-truth embedder "
+                            f"(valid: {', '.join(CEILINGS)}, or none)")
+
+
+def embedder_rows(root: Path, names: list[str], progress: bool = False) -> list[Row]:
+    """Rows of registered embedders that need no argument, baselines and ceilings alike (a
+    ceiling's row is marked ground truth); an embedder that cannot run gives a noted row."""
     if not names:
         return []
     from eval.embedders import make_embedder
 
-    query, gallery = _read_raw_crops(root, "query"), _read_raw_crops(root, "bounding_box_test")
-    q_obs, g_obs = _observations(query), _observations(gallery)
+    query, gallery = read_split(root, "query"), read_split(root, "bounding_box_test")
     rows = []
     for name in names:
-        label = embedder_info(name).label
+        info = embedder_info(name)
+        note = GROUND_TRUTH_NOTE if info.ground_truth else ""
         try:
             embedder = make_embedder(name)
             if progress:
-                print(f"embedding with baseline {name} ...", file=sys.stderr)
-            q_emb, g_emb = embedder.embed(q_obs), embedder.embed(g_obs)
+                print(f"embedding with {name} ...", file=sys.stderr)
+            q_emb = embedder.embed(query.observations)
+            g_emb = embedder.embed(gallery.observations)
         except (ImportError, UserError) as exc:
-            rows.append(Row(label, None, None, f"unavailable: {exc}"))
+            rows.append(Row(info.label, None, None, f"unavailable: {exc}"))
             continue
-        rows.append(Row(label, *_metrics(q_emb, g_emb, [c[0] for c in query],
-                                         [c[0] for c in gallery])))
+        rows.append(Row(info.label, *_metrics(q_emb, g_emb, query.keys, gallery.keys), note))
     return rows
+
+
+def baseline_rows(root: Path, names: list[str], progress: bool = False) -> list[Row]:
+    """Rows for eval's baseline embedders; an embedder that cannot run gives a noted row."""
+    check_baselines(names)
+    return embedder_rows(root, names, progress)
 
 
 def dator_rows(root: Path, checkpoint: Path) -> tuple[list[Row], float]:
@@ -164,6 +233,7 @@ def make_table(
     checkpoint: Path | None = None,
     ckpt_dir: Path | None = None,
     baselines: list[str] | None = None,
+    ceilings: list[str] | None = None,
     seed: int = DEFAULT_SEED,
     progress: bool = True,
 ) -> str:
@@ -174,7 +244,9 @@ def make_table(
 
     reid_root = Path(reid_root)
     baselines = list(BASELINES) if baselines is None else baselines
+    ceilings = list(CEILINGS) if ceilings is None else ceilings
     check_baselines(baselines)
+    check_ceilings(ceilings)
     notes = []
     with tempfile.TemporaryDirectory(prefix="dator_table_") as scratch:
         if checkpoint is None:
@@ -198,7 +270,7 @@ def make_table(
         model_rows, rate = dator_rows(reid_root, checkpoint)
         notes.append(f"Inference (RGB-D, batch 64): {rate:.0f} crop pairs/s. "
                      f"{torch.get_num_threads()} torch thread(s).")
-        rows += model_rows
+        rows += model_rows + embedder_rows(reid_root, ceilings, progress)
     text = format_table(rows, f"Object ReID on {reid_root.name} ({detail})", notes)
     if out is not None:
         write_text_atomic(Path(out), text)
@@ -218,13 +290,18 @@ def main(argv: list[str] | None = None) -> int:
     known = ",".join(BASELINES)
     parser.add_argument("--baselines", default=known,
                         help=f"comma list of eval embedders, or none (default {known})")
+    ceilings = ",".join(CEILINGS)
+    parser.add_argument("--ceilings", default=ceilings,
+                        help=f"comma list of ground-truth embedders, or none (default {ceilings})")
     parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
     args = parser.parse_args(argv)
     names = [] if args.baselines == "none" else [n for n in args.baselines.split(",") if n]
+    gt_names = [] if args.ceilings == "none" else [n for n in args.ceilings.split(",") if n]
 
     def run() -> int:
         print(make_table(args.reid_root, args.config, args.out, epochs=args.epochs,
                          checkpoint=args.checkpoint, ckpt_dir=args.ckpt_dir, baselines=names,
+                         ceilings=gt_names,
                          seed=args.seed))
         return 0
 

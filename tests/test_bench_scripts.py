@@ -390,6 +390,43 @@ def test_data_scaling_views_train_on_n_scenes_and_test_on_the_held_out_ones(
             tiny.warmup_epochs / tiny.epochs * 7)
 
 
+def test_data_scaling_reports_the_ceilings_on_the_test_scenes(scaling_export, tmp_path,
+                                                               monkeypatch):
+    """A view carries its crops' labels (the export's crops.csv rows under the view's splits), so
+    the ceilings have figures, ordered class <= model <= appearance, in the report's line and
+    the plot."""
+    from eval.reid_table import read_crop_table
+
+    module = load_script("data_scaling", monkeypatch, tmp_path / "results")
+    export = scaling_export[0]
+    view = tmp_path / "view"
+    module.make_view(export, view, {1}, {0})
+    exported = {Path(f).name: labels for f, (labels, _) in read_crop_table(export).items()}
+    table = read_crop_table(view)
+    assert table and all(labels == exported[Path(f).name] for f, (labels, _) in table.items())
+    for f in table:
+        assert (view / f).is_symlink()  # every row names a crop of the view, under its split
+    ceilings = module.ceiling_figures(view)
+    assert list(ceilings) == ["class-oracle", "model-oracle", "appearance-oracle"]
+    maps = [v["mAP"] for v in ceilings.values()]
+    assert None not in maps and maps == sorted(maps) and 0 < maps[0] <= 100
+    result = module.SizeResult(scenes=1, train_crops=10, train_ids=2, epochs=1, steps=5,
+                               train_seconds=1.0, eval_seconds=1.0, images_per_s=10.0,
+                               map_pct={"full": 20.0, "rgb": 15.0, "depth": 10.0},
+                               rank1_pct={"full": 30.0, "rgb": 20.0, "depth": 10.0})
+    setup = {"sizes": "1", "date": "today", "machine": "m", "load": "0.0", "command": "c",
+             "frames": 2, "size": "64x48", "test_scenes": 1, "query": 1, "gallery": 1,
+             "budget": "b", "batch": 8}
+    report = module.format_report([result], (5.0, 6.0), ceilings, {"step": 1.0}, setup)
+    c, m, a = (ceilings[n] for n in ("class-oracle", "model-oracle", "appearance-oracle"))
+    assert (f"Ceilings (ground truth) on the same test scenes: class-oracle mAP {c['mAP']:.1f}, "
+            f"rank-1 {c['rank1']:.1f}; model-oracle mAP {m['mAP']:.1f}, rank-1 {m['rank1']:.1f}; "
+            f"appearance-oracle mAP {a['mAP']:.1f}, rank-1 {a['rank1']:.1f}.") in report
+    module.plot_curve(tmp_path / "curve.png", [result], 5.0,
+                      {name: v["mAP"] for name, v in ceilings.items()})
+    assert (tmp_path / "curve.png").stat().st_size > 0
+
+
 def test_data_scaling_refuses_a_view_without_queries(scaling_export, tmp_path, monkeypatch):
     from simgen.errors import UserError
 

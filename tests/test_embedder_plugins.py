@@ -203,10 +203,12 @@ def _dist_info(site: Path) -> Path:
 def test_an_entry_point_is_accepted_and_listed(example_on_path, tmp_path, box_scene):
     example_on_path.syspath_prepend(str(_dist_info(tmp_path / "site")))
     assert E.embedder_specs()[-1] == "meancolour"
-    assert E.list_embedders() == ("oracle", "random", "colorhist", "random-vit", "dator")
+    assert E.list_embedders() == ("oracle", "random", "colorhist", "random-vit", "dator",
+                                  "class-oracle", "model-oracle", "appearance-oracle")
     help_text = " ".join(_localize_parser().format_help().split())
     assert f"meancolour: entry point {SPEC}" in help_text
     with pytest.raises(UserError, match=r"unknown embedder 'sift' \(known: oracle, .*dator:CKPT, "
+                                        r"class-oracle, model-oracle, appearance-oracle, "
                                         r"meancolour\)$"):
         E.make_embedder("sift")
     assert E.make_embedder("meancolour:opponent").name == "meancolour:opponent"

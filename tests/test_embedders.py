@@ -29,8 +29,10 @@ def _patch(rgb: tuple[int, int, int], size: int = 16, seed: int | None = None
 
 
 def test_registry_lists_every_embedder_once_in_order():
-    assert E.list_embedders() == ("oracle", "random", "colorhist", "random-vit", "dator")
-    assert E.KNOWN == ("oracle", "random", "colorhist", "random-vit", "dator:CKPT")
+    assert E.list_embedders() == ("oracle", "random", "colorhist", "random-vit", "dator",
+                                  "class-oracle", "model-oracle", "appearance-oracle")
+    assert E.KNOWN == ("oracle", "random", "colorhist", "random-vit", "dator:CKPT",
+                       "class-oracle", "model-oracle", "appearance-oracle")
     assert [i.name for i in E.registered_embedders()] == list(E.list_embedders())
     assert E.embedder_info("oracle").ground_truth
     assert {i.name for i in E.registered_embedders() if i.table_baseline} == {"colorhist",
@@ -47,7 +49,8 @@ def test_make_embedder_builds_each_registered_kind(name):
 
 
 @pytest.mark.parametrize("spec, message", [
-    ("clip", "unknown embedder 'clip' (known: oracle, random, colorhist, random-vit, dator:CKPT)"),
+    ("clip", "unknown embedder 'clip' (known: oracle, random, colorhist, random-vit, dator:CKPT, "
+             "class-oracle, model-oracle, appearance-oracle)"),
     ("oracle:x", "unknown embedder 'oracle:x' (known: oracle,"),
     ("dator", "embedder 'dator' is written dator:CKPT"),
     ("dator:", "embedder 'dator' is written dator:CKPT"),
@@ -74,7 +77,8 @@ def test_readers_of_the_registry():
     help_text = " ".join(parser.format_help().split())
     for info in E.registered_embedders():
         assert info.spec in help_text
-    assert reid_embedders() == ("random", "colorhist", "random-vit", "dator")  # no oracle
+    assert reid_embedders() == ("oracle", "random", "colorhist", "random-vit", "dator",
+                                "class-oracle", "model-oracle", "appearance-oracle")  # ceilings too
     assert BASELINES == {"colorhist": "colour histogram (HSV)",
                          "random-vit": "random ViT-S/16 (colour)"}
     check_baselines(["random", "colorhist"])

@@ -117,8 +117,9 @@ def test_nan_baseline_is_refused_even_with_update_baseline_off(suite_file, tmp_p
     (("[localize]", "[reid]\nmargin = nan\n[localize]"), r"reid\.margin: nan is not a finite number"),
     (("[localize]", "[reid]\nseed = -2\nevaluate = [\"colorhist\"]\n[localize]"),
      r"reid\.seed: -2 is outside \[0, "),
-    (("[localize]", "[reid]\nevaluate = [\"oracle\"]\n[localize]"),
-     r"reid\.evaluate\[0\]: unknown embedder 'oracle' \(known: random, colorhist, random-vit, dator"),
+    (("[localize]", "[reid]\nevaluate = [\"no-such\"]\n[localize]"),
+     r"reid\.evaluate\[0\]: unknown embedder 'no-such' \(known: oracle, random, colorhist, random-vit, "
+     r"dator, class-oracle, model-oracle, appearance-oracle\)"),
 ])
 def test_bad_suite_numbers_exit_2_before_any_work(tmp_path, capsys, edit, message):
     import re

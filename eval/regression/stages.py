@@ -170,19 +170,23 @@ def reid_figures(reid_root: Path, embedders: tuple[str, ...],
                  ) -> tuple[dict[str, float | None], list[dict]]:
     """mAP per embedder on the ReID set's query vs gallery (Market-1501 protocol), and rows
     (embedder, mAP, rank-1) for the report. `checkpoint` as for localize_stage."""
-    from eval.reid_table import DATOR_ROWS, baseline_rows, dator_rows
+    from eval.reid_table import DATOR_ROWS, dator_rows, embedder_rows
 
     checkpoints = checkpoint if isinstance(checkpoint, dict) else \
         ({} if checkpoint is None else {"dator": checkpoint})
+    dators = ("dator", FAMILY_EMBEDDER)
+    for name in embedders:
+        if name in dators and checkpoints.get(name) is None:
+            raise UserError(f"ReID figure of {name!r} needs a trained checkpoint")
+    others = [name for name in embedders if name not in dators]  # baselines and ceilings
+    other_rows = dict(zip(others, embedder_rows(reid_root, others), strict=True))
     figures, rows = {}, []
     for name in embedders:
-        if name in ("dator", FAMILY_EMBEDDER):
-            if checkpoints.get(name) is None:
-                raise UserError(f"ReID figure of {name!r} needs a trained checkpoint")
+        if name in dators:
             row = next(r for r in dator_rows(reid_root, checkpoints[name])[0]
                        if r.method == DATOR_ROWS["full"])
         else:
-            (row,) = baseline_rows(reid_root, [name])
+            row = other_rows[name]
         figures[f"reid.{name}.mAP"] = row.map_pct
         rows.append({"embedder": name, "mAP": row.map_pct, "rank1": row.rank1_pct,
                      "note": row.note})

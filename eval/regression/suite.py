@@ -31,10 +31,11 @@ MAX_TOLERANCE = 1e6
 
 
 def reid_embedders() -> tuple[str, ...]:
-    """Embedders with a ReID figure: every registered one that does not read ground truth."""
+    """Embedders with a ReID figure: every registered one, the ground-truth ceilings (oracle,
+    class-oracle, ...) too, so that a suite's figures can stand beside what the labels allow."""
     from eval.embedders import registered_embedders
 
-    return tuple(e.name for e in registered_embedders() if not e.ground_truth)
+    return tuple(e.name for e in registered_embedders())
 
 
 def _max_rooms() -> int:

@@ -1,0 +1,119 @@
+"""The figures of `simgen evaluate` (eval.evaluate): one embedder's Market-1501 metrics on a
+ReID set's query vs gallery, overall, per class and per lighting-profile pair, and table.md.
+
+    overall            every query against the whole gallery
+    per class          the queries of one class (the query crop's), against the whole gallery
+    per profile pair   the queries lit by profile A against the gallery crops lit by profile B
+                       (cross-lighting retrieval: the gallery holds only B's crops, distractors
+                       included); a pair without a query that has a match there is left out
+
+Each group is dator.metrics.evaluate on the rows and columns of one distance matrix, ties broken
+by the seeded random gallery order (tie_seed).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+METRICS = ("mAP", "rank1", "rank5", "rank10", "mINP")
+HEADERS = ("mAP (%)", "rank-1 (%)", "rank-5 (%)", "rank-10 (%)", "mINP (%)")
+PAIR_SEPARATOR = " -> "  # how a profile pair is named: "QUERY_PROFILE -> GALLERY_PROFILE"
+
+
+def has_valid_match(q_pids, q_cams, g_pids, g_cams) -> np.ndarray:
+    """(num_query,) bool: the query has a gallery view of its pid from another sequence (the
+    protocol's only countable matches)."""
+    same_pid = np.asarray(q_pids)[:, None] == np.asarray(g_pids)[None, :]
+    other_cam = np.asarray(q_cams)[:, None] != np.asarray(g_cams)[None, :]
+    return (same_pid & other_cam).any(axis=1)
+
+
+def group_metrics(dist: np.ndarray, q_pids, g_pids, q_cams, g_cams, tie_seed: int
+                  ) -> dict | None:
+    """mAP, rank1/5/10, mINP (percent) and num_valid_queries of one group; None when no query
+    of the group has a match in its gallery."""
+    from dator.metrics import evaluate
+
+    if dist.shape[0] == 0 or dist.shape[1] == 0 or not has_valid_match(
+            q_pids, q_cams, g_pids, g_cams).any():
+        return None
+    result = evaluate(dist, q_pids, g_pids, q_cams, g_cams, tie_seed=tie_seed)
+    return {**{key: float(result[key]) for key in METRICS},
+            "num_valid_queries": int(result["num_valid_queries"])}
+
+
+def breakdown(dist: np.ndarray, query, gallery, tie_seed: int) -> dict:
+    """The figures of one (num_query, num_gallery) distance matrix over two SplitCrops
+    (eval.reid_table): overall, per_class, per_profile_pair. Classes and profiles come from the
+    crops' labels; a set without crops.csv has neither breakdown."""
+    qp, gp, qc, gc = query.pids, gallery.pids, query.cameras, gallery.cameras
+    out = {"overall": group_metrics(dist, qp, gp, qc, gc, tie_seed), "per_class": {},
+           "per_profile_pair": {}}
+    classes = np.array([o.labels.object_class if o.labels else "" for o in query.observations])
+    for name in sorted(set(classes) - {""}):
+        rows = classes == name
+        figures = group_metrics(dist[rows], qp[rows], gp, qc[rows], gc, tie_seed)
+        if figures is not None:
+            out["per_class"][name] = figures
+    q_prof, g_prof = np.array(query.profiles), np.array(gallery.profiles)
+    for a in sorted(set(q_prof) - {""}):
+        for b in sorted(set(g_prof) - {""}):
+            rows, cols = q_prof == a, g_prof == b
+            figures = group_metrics(dist[rows][:, cols], qp[rows], gp[cols], qc[rows], gc[cols],
+                                    tie_seed)
+            if figures is not None:
+                out["per_profile_pair"][f"{a}{PAIR_SEPARATOR}{b}"] = figures
+    return out
+
+
+def _cells(figures: dict | None) -> list[str]:
+    if figures is None:
+        return ["-"] * len(METRICS) + ["0"]
+    return [f"{figures[key]:.1f}" for key in METRICS] + [str(figures["num_valid_queries"])]
+
+
+def _table(keys: tuple[str, ...], rows: list[tuple[list[str], dict | None]]) -> list[str]:
+    header = [*keys, *HEADERS, "queries"]
+    lines = ["| " + " | ".join(header) + " |",
+             "| " + " | ".join(["---"] * len(keys) + ["---:"] * (len(HEADERS) + 1)) + " |"]
+    lines += ["| " + " | ".join([*names, *_cells(figures)]) + " |" for names, figures in rows]
+    return lines
+
+
+def _embedder_cell(entry: dict) -> str:
+    return f"{entry['spec']} (ground truth)" if entry["ground_truth"] else entry["spec"]
+
+
+def set_section(entry: dict, embedders: list[dict]) -> list[str]:
+    """The Markdown of one set: its overall, per-class and per-profile-pair tables."""
+    results = entry["results"]
+    names = {e["spec"]: _embedder_cell(e) for e in embedders}
+    lines = [f"## {entry['name']}", "",
+             f"`{entry['path']}`: {entry['queries']} queries, {entry['gallery']} gallery crops; "
+             f"digest {entry['digest'][:16]}", ""]
+    lines += _table(("embedder",), [([names[s]], r["overall"]) for s, r in results.items()])
+    classes = sorted({c for r in results.values() for c in r["per_class"]})
+    pairs = sorted({p for r in results.values() for p in r["per_profile_pair"]})
+    if classes:
+        lines += ["", "### Per class (the query's)", ""]
+        lines += _table(("class", "embedder"), [([c, names[s]], r["per_class"].get(c))
+                                                for c in classes for s, r in results.items()])
+    if pairs:
+        lines += ["", "### Per lighting profile: query vs gallery", ""]
+        lines += _table(("query profile", "gallery profile", "embedder"), [
+            ([*p.split(PAIR_SEPARATOR), names[s]], r["per_profile_pair"].get(p))
+            for p in pairs for s, r in results.items()])
+    if not classes and not pairs:
+        lines += ["", "(no crops.csv: no per-class or per-profile figures)"]
+    return lines
+
+
+def format_report(doc: dict) -> str:
+    """table.md of a results.json document (eval.evaluate.evaluate_sets)."""
+    lines = ["# ReID evaluation", "",
+             f"Market-1501 protocol (dator.metrics), cosine distance; ties broken by a random "
+             f"gallery order, seed {doc['tie_seed']}; embedder seed {doc['seed']}. Rows marked "
+             "ground truth are ceilings (eval.oracles), not methods.", ""]
+    for entry in doc["sets"]:
+        lines += set_section(entry, doc["embedders"]) + [""]
+    return "\n".join(lines)
