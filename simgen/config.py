@@ -264,6 +264,10 @@ class Preset:
     sequences: int = option(2, range=BUILD_LIMITS["sequences"],
                             help="posed RGB-D sequences when --sequences is not given")
     twin_variation: float = option(0.3, range=(0.0, 1.0), help="0 = twins are identical copies")
+    book_rows: float = option(0.0, range=(0.0, 1.0),
+                              help="how full a bookshelf's rows of upright books are, each book "
+                                   "an instance of its own: 0 = none (its boards hold only "
+                                   "clutter), 1 = as long as the design's rows")
     wall_height: tuple[float, float] = option((2.6, 3.0), range=(2.2, 5.0), help="min, max metres")
     wall_thickness: float = option(0.12, range=(0.02, 0.5), help="metres")
     door_width: float = option(1.1, range=(0.8, 2.0),

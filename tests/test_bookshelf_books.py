@@ -61,11 +61,12 @@ def test_rules_of_class_book_never_pick_the_upright_book():
 
 @pytest.fixture(scope="module")
 def living_build(tmp_path_factory):
-    """The default preset's living room alone (it has a bookshelf), a few small frames."""
+    """The default preset's living room alone (it has a bookshelf) with full book rows, a few
+    small frames."""
     preset = load_preset("default")
     living = tuple(p for p in preset.room_programs if p.type == "living_room")
     out = tmp_path_factory.mktemp("living") / "scene"
-    build(replace(preset, room_programs=living, first_rooms=("living_room",)),
+    build(replace(preset, room_programs=living, first_rooms=("living_room",), book_rows=1.0),
           BuildOptions(rooms=1, seed=2, sequences=1, frames=16, width=160, height=120, workers=1),
           out, progress=False, log=lambda s: None)
     return open_scene(out)
@@ -146,3 +147,22 @@ def test_settling_keeps_row_books_where_they_stand(living_build):
     lifted[2, 3] += 0.02
     out, _ = settle([*(i for i in instances if i.id != book.id), replace(book, pose=lifted)])
     np.testing.assert_array_equal({i.id: i for i in out}[book.id].pose, lifted)
+
+
+def test_book_rows_sets_how_full_the_rows_are():
+    """The preset's `book_rows`: 0 stands no upright book (the default presets), 1 fills each
+    row as far as the design allows, 0.5 about half as far; nothing else in the scene moves."""
+    from simgen.pipeline.generate import generate_scene
+
+    preset = load_preset("default")
+    counts, others = {}, {}
+    for fill in (0.0, 0.5, 1.0):
+        scene = generate_scene(replace(preset, book_rows=fill), BuildOptions(rooms=4, seed=1))
+        counts[fill] = sum(i.model == UPRIGHT_BOOK for i in scene.instances)
+        others[fill] = sorted((i.model, tuple(np.round(i.pose[:3, 3], 6)))
+                              for i in scene.instances if i.model != UPRIGHT_BOOK
+                              and i.support is None)
+    assert counts[0.0] == 0 and counts[1.0] > 40
+    assert 0.3 * counts[1.0] < counts[0.5] < 0.7 * counts[1.0]
+    assert others[0.0] == others[0.5] == others[1.0]  # the furniture stands where it stood
+    assert load_preset("home").book_rows == 1.0 and preset.book_rows == 0.0

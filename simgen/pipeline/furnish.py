@@ -388,9 +388,10 @@ class RoomFurnisher:
 
     def fill_book_rows(self) -> None:
         """Upright books in the book rows of every support of the room that has rows (the
-        bookshelves), and its accessory (a lying book or a mug its mesh would draw) made an
-        instance of its own on one of its shelves. Each support draws from a generator spawned
-        off the room's, so that no draw of the rules after it changes."""
+        bookshelves), as full as the preset's `book_rows`, and its accessory (a lying book or a
+        mug its mesh would draw) made an instance of its own on one of its shelves. Each support
+        draws from a generator spawned off the room's, so that no draw of the rules after it
+        changes."""
         for shelf in [p for p in self.placed if p.instance.support is None]:
             inst = shelf.instance
             rows = instance_book_rows(catalog.get_model(inst.model),
@@ -401,7 +402,7 @@ class RoomFurnisher:
             accessory = inst.variation.get("accessory")
             shelf = self.without_accessory(shelf)
             for row in rows:
-                for book in row_books(row, rng):
+                for book in row_books(row, rng, self.preset.book_rows):
                     self.stand_book(shelf.surfaces[row.surface], book)
             if accessory is not None:
                 self.realise_accessory(shelf, accessory, rng)

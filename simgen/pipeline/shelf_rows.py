@@ -1,7 +1,8 @@
 """Books standing in a bookshelf's rows: the catalog's bookshelves draw no books, they keep rows
 of their boards for them (`BookRow`), and furnishing stands one `book/upright` instance per book
 there, each with a size and colour of its own, from the left of the row towards its end, 2 mm
-apart, the backs just off the back panel. Every book is then an instance (its own id, pose and mask)
+apart, the backs just off the back panel, as far along the row as the preset's `book_rows` says
+(0 by default: no books). Every book is then an instance (its own id, pose and mask)
 standing exactly on its board: the model does not settle (`settles=False`), so physics keeps it
 where it stands, as a static body for what settles beside it, and spends no steps on it."""
 
@@ -48,11 +49,13 @@ def instance_book_rows(spec: catalog.ModelSpec, variation: catalog.Variation
                  for row in design.book_rows)
 
 
-def row_books(row: BookRow, rng: np.random.Generator) -> list[RowBook]:
-    """The books of one row: widths of 2 to 4.5 cm until the next would pass the row's end,
-    heights of 55 to 88% of the headroom (at most 32 cm), depths of 60 to 100% of the row's."""
+def row_books(row: BookRow, rng: np.random.Generator, fill: float = 1.0) -> list[RowBook]:
+    """The books of one row: widths of 2 to 4.5 cm until the next would pass `fill` of the
+    row's length, heights of 55 to 88% of the headroom (at most 32 cm), depths of 60 to 100% of
+    the row's."""
     materials = catalog.get_model(UPRIGHT_BOOK).materials
     x0, y0, x1, y1 = row.rect
+    x1 = x0 + fill * (x1 - x0)
     books = []
     x = x0
     while True:
