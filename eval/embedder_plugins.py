@@ -124,22 +124,30 @@ def load_factory(plugin: PluginSpec) -> Callable:
     return factory
 
 
-def takes_seed(factory: Callable) -> bool:
-    """Whether calling `factory` accepts a `seed=` keyword (a named parameter, not **kwargs)."""
+def takes_keyword(factory: Callable, name: str) -> bool:
+    """Whether calling `factory` accepts the keyword `name` (a named parameter, not **kwargs)."""
     try:
         parameters = inspect.signature(factory).parameters
     except (TypeError, ValueError):  # some builtins have no signature
         return False
-    seed = parameters.get("seed")
-    return seed is not None and seed.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD,
-                                              inspect.Parameter.KEYWORD_ONLY)
+    parameter = parameters.get(name)
+    return parameter is not None and parameter.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD,
+                                                        inspect.Parameter.KEYWORD_ONLY)
 
 
-def construct(factory: Callable, argument: str | None, seed: int):
-    """factory(argument, seed=seed): the argument only when given, the seed only when the
-    factory takes one."""
+def takes_seed(factory: Callable) -> bool:
+    """Whether calling `factory` accepts a `seed=` keyword."""
+    return takes_keyword(factory, "seed")
+
+
+def construct(factory: Callable, argument: str | None, seed: int, device: str | None = None):
+    """factory(argument, seed=seed, device=device): the argument only when given, the seed and
+    the device (when asked for) only when the factory takes them."""
     args = () if argument is None else (argument,)
-    return factory(*args, **({"seed": seed} if takes_seed(factory) else {}))
+    keywords = {"seed": seed} if takes_seed(factory) else {}
+    if device is not None and takes_keyword(factory, "device"):
+        keywords["device"] = device
+    return factory(*args, **keywords)
 
 
 def build_plugin(plugin: PluginSpec, make: Callable[[], object]) -> object:

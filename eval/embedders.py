@@ -287,6 +287,12 @@ class RandomViTEmbedder(Embedder):
         self.img_size = img_size
         self.batch = batch
         self.dim = 384
+        self.device = "cpu"
+
+    def to_device(self, device: str) -> None:
+        """Run the ViT on a torch device (cpu, cuda, cuda:N)."""
+        self.model = self.model.to(device)
+        self.device = device
 
     def embed(self, objects):
         import torch
@@ -300,7 +306,8 @@ class RandomViTEmbedder(Embedder):
         out = []
         with torch.inference_mode():
             for i in range(0, len(x), self.batch):
-                out.append(self.model.forward_features(x[i:i + self.batch])[:, 0].float().numpy())
+                batch = x[i:i + self.batch].to(self.device)
+                out.append(self.model.forward_features(batch)[:, 0].float().cpu().numpy())
         return _normalize(np.concatenate(out))
 
 
@@ -328,8 +335,15 @@ class DatorEmbedder(Embedder):
         except ImportError as exc:
             raise UserError(f"embedder dator:CKPT needs the dator package ({exc})") from None
         self.model = load(checkpoint)
+        self.checkpoint = checkpoint
         self.name = f"dator:{checkpoint}"
         self.dim = 0
+
+    def to_device(self, device: str) -> None:
+        """Embed on a torch device (cpu, cuda, cuda:N): the checkpoint loaded onto it."""
+        from dator.embed import load
+
+        self.model = load(self.checkpoint, device=device)
 
     @classmethod
     def create(cls, argument, seed):
@@ -397,10 +411,13 @@ def check_embedder(spec: str) -> None:
         plugins.load_factory(_plugin(spec))
 
 
-def _construct_plugin(factory, argument: str | None, seed: int):
+def _construct_plugin(factory, argument: str | None, seed: int, device: str | None = None):
     if isinstance(factory, type) and issubclass(factory, Embedder):
-        return factory.create(argument, seed)
-    return plugins.construct(factory, argument, seed)
+        embedder = factory.create(argument, seed)
+        if device is not None and hasattr(embedder, "to_device"):
+            embedder.to_device(device)
+        return embedder
+    return plugins.construct(factory, argument, seed, device)
 
 
 def embedder_code_identity(spec: str) -> dict | None:
@@ -413,21 +430,26 @@ def embedder_code_identity(spec: str) -> dict | None:
     return plugins.code_identity(plugin, plugins.load_factory(plugin))
 
 
-def make_embedder(spec: str, seed: int = SEED) -> Embedder:
+def make_embedder(spec: str, seed: int = SEED, device: str | None = None) -> Embedder:
     """Embedder from its command-line spec: a registered one, else a plugin
-    (eval.embedder_plugins); a miss is a UserError listing the known ones."""
+    (eval.embedder_plugins); a miss is a UserError listing the known ones. `device` (a torch
+    device, checked by the caller): where the torch embedders (random-vit, dator:CKPT) run, and
+    passed as `device=` to a plugin factory that takes it; the others run on the CPU anyway."""
     name, argument = split_spec(spec)
     if name not in _REGISTRY:
         plugin = _plugin(spec)
         factory = plugins.load_factory(plugin)
         return plugins.build_plugin(
-            plugin, lambda: _construct_plugin(factory, plugin.argument, seed))
+            plugin, lambda: _construct_plugin(factory, plugin.argument, seed, device))
     info = embedder_info(name)
     if info.argument is not None and not argument:
         raise UserError(f"embedder {name!r} is written {info.spec}")
     if info.argument is None and argument is not None:
         raise UserError(f"unknown embedder {spec!r} (known: {', '.join(embedder_specs())})")
-    return info.create(argument, seed)
+    embedder = info.create(argument, seed)
+    if device is not None and hasattr(embedder, "to_device"):
+        embedder.to_device(device)
+    return embedder
 
 
 def _register_oracles() -> None:

@@ -55,6 +55,7 @@ def _seed(text: str) -> int:
 def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
     from dator.metrics import TIE_SEED
     from eval.embedders import embedder_help
+    from eval.localize_cmd import add_device_argument
     from eval.reid_table import BASELINES, CEILINGS
 
     defaults = ", ".join([*BASELINES, *CEILINGS])
@@ -70,6 +71,7 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tie-seed", type=_seed, default=TIE_SEED,
                    help="seed of the random gallery order that breaks distance ties "
                         f"(default {TIE_SEED})")
+    add_device_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
@@ -154,8 +156,10 @@ def evaluate_set(folder: Path, embedders: dict, tie_seed: int, log) -> dict:
 
 
 def evaluate_sets(sets: list[Path], specs: list[str], *, seed: int = SEED,
-                  tie_seed: int | None = None, log=lambda line: None) -> dict:
-    """The results.json document of `specs` on `sets` (each checked first, nothing written)."""
+                  tie_seed: int | None = None, log=lambda line: None,
+                  device: str | None = None) -> dict:
+    """The results.json document of `specs` on `sets` (each checked first, nothing written);
+    `device`: the torch device of the torch embedders."""
     from dator.metrics import TIE_SEED
     from eval.embedders import check_embedder, make_embedder
     from simgen import __version__
@@ -166,7 +170,7 @@ def evaluate_sets(sets: list[Path], specs: list[str], *, seed: int = SEED,
         check_set(folder)
     for spec in specs:
         check_embedder(spec)
-    embedders = {spec: make_embedder(spec, seed=seed) for spec in dict.fromkeys(specs)}
+    embedders = {spec: make_embedder(spec, seed=seed, device=device) for spec in dict.fromkeys(specs)}
     return {"command": EVALUATE_WRITER, "simgen_version": __version__, "seed": seed,
             "tie_seed": tie_seed, "metric": "cosine",
             "embedders": [embedder_identity(spec) for spec in embedders],
@@ -186,10 +190,12 @@ def write_results(out: Path, doc: dict) -> str:
 
 def run_evaluate(args: argparse.Namespace) -> int:
     """`simgen evaluate`: check everything, evaluate, write OUT under its lock."""
+    from dator.run_options import resolve_device
     from eval.reid_table import BASELINES, CEILINGS
     from eval.runs import output_lock
 
     specs = list(args.embedder) if args.embedder else [*BASELINES, *CEILINGS]
+    device = resolve_device(args.device)
     out = args.out if args.out is not None else default_evaluate_out(args.sets)
     check_out_folder(out, args.overwrite)
     for folder in args.sets:  # bad input fails before the lock makes OUT
@@ -198,7 +204,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
         (lambda line: print(f"simgen evaluate: {line}", file=sys.stderr, flush=True))
     with output_lock(out, EVALUATE_WRITER):
         check_out_folder(out, args.overwrite)  # again, under the lock: another writer may be done
-        doc = evaluate_sets(args.sets, specs, seed=args.seed, tie_seed=args.tie_seed, log=log)
+        doc = evaluate_sets(args.sets, specs, seed=args.seed, tie_seed=args.tie_seed, log=log,
+                            device=device)
         print(write_results(out, doc), end="")
     print(f"wrote {out / 'table.md'}, {out / 'results.json'}")
     return 0

@@ -158,8 +158,15 @@ def add_localize_arguments(p: argparse.ArgumentParser) -> None:
                         "runs/localize/DATASET under the current folder, DATASET the dataset "
                         "folder's name)")
     _add_ranged(p, "seed", "random seed")
+    add_device_argument(p)
     p.add_argument("--overwrite", action="store_true", help="replace existing results in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def add_device_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--device", default=None,
+                   help="torch device of the torch embedders (random-vit, dator:CKPT, plug-ins "
+                        "that take device=): cpu, cuda, cuda:N (default cpu)")
 
 
 def options_from_args(args: argparse.Namespace) -> LocalizeOptions:
@@ -258,11 +265,13 @@ def _plan(ds, options: LocalizeOptions) -> list[tuple[str, str, str]]:
 
 def run_localize(args: argparse.Namespace) -> int:
     options = options_from_args(args)
+    from dator.run_options import resolve_device
     from eval.runs import default_localize_out
 
+    device = resolve_device(args.device)
     out = args.out if args.out is not None else default_localize_out(args.dataset)
     localize_dataset(args.dataset, options, out, overwrite=args.overwrite,
-                     progress=not args.quiet)
+                     progress=not args.quiet, device=device)
     return 0
 
 
@@ -336,10 +345,11 @@ def _jobs(ds, seqs: dict, plan: list[tuple[str, str, str]], options: LocalizeOpt
 
 def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
                      overwrite: bool = False, progress: bool = True, echo: bool = True,
-                     memory_overrides: dict | None = None) -> dict:
+                     memory_overrides: dict | None = None, device: str | None = None) -> dict:
     """Localize in one built scene with the given options; writes out/results.json, table.md and
     cdf.png and returns the results document. Bad input raises UserError before any work.
-    memory_overrides: MemoryConfig fields to change (ablations, e.g. {"iou_eps": 0.75})."""
+    memory_overrides: MemoryConfig fields to change (ablations, e.g. {"iou_eps": 0.75}).
+    device: the torch device of the torch embedders (eval.embedders.make_embedder)."""
     from tqdm import tqdm
 
     from eval.embedders import make_embedder
@@ -353,7 +363,7 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     options = check_options(options)
     noise = PerceptionNoise.parse(options.noise)
     ds = open_scene(dataset)
-    embedders = [make_embedder(spec, seed=options.seed) for spec in options.embedders]
+    embedders = [make_embedder(spec, seed=options.seed, device=device) for spec in options.embedders]
     plan = _plan(ds, options)
     seqs = {name: _check_sequence(ds, name) for _, m, q in plan for name in (m, q)}
     cfg = localizer_config(options, memory_overrides)
