@@ -93,7 +93,9 @@ def test_catalog_has_the_classes_models_and_materials_it_promises():
     for m in MODELS:
         assert m.name.startswith(m.cls + "/") and m.cls in CLASSES
         assert m.placement in PLACEMENTS
-        assert m.dynamic == (m.placement == "surface")
+        # surface models settle with physics, except those registered with settles=False (the
+        # upright books of a bookshelf's rows, which stand exactly on their board)
+        assert m.dynamic == (m.placement == "surface" and m.name != "book/upright")
         assert m.mass > 0
         assert len(m.materials) >= 2
         assert len({mat.name for mat in m.materials}) == len(m.materials)

@@ -328,3 +328,20 @@ def test_mapping_runs_follow_the_preset():
                        BuildOptions(rooms=1, seed=0, sequences=2, frames=20))
     for pa, pb in zip(a.poses, b.poses, strict=True):
         np.testing.assert_array_equal(pa, pb)
+
+
+def test_a_tour_of_no_length_turns_about_instead_of_hanging():
+    """Default preset, one room, seed 7: the second sequence's waypoints fall on one spot (its
+    tour lasts 0 s). Asking for more frames than that tour holds once patrolled it with legs of
+    no length and no turn, adding 1 microsecond per leg forever; now each leg turns half round."""
+    from simgen.config import BuildOptions, load_preset
+    from simgen.pipeline.generate import generate_scene
+
+    scene = generate_scene(load_preset("default"),
+                           BuildOptions(rooms=1, seed=7, frames=3, width=64, height=48,
+                                        sequences=2))
+    assert [len(p) for p in scene.poses] == [3, 3]
+    still = scene.poses[1]
+    if np.ptp(still[:, :3, 3], axis=0).max() < 1e-6:  # the degenerate tour: it turns instead
+        headings = np.arctan2(still[:, 1, 0], still[:, 0, 0])
+        assert np.ptp(np.unwrap(headings)) > 0.1

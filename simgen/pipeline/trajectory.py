@@ -142,7 +142,13 @@ def plan_trajectory(plan: FloorPlan, instances: list[Instance], cfg: TrajectoryC
         # more frames asked for than one tour holds: patrol back and forth along it, turning
         # about on the spot at each end
         there, back = motion, timed_motion(smooth[::-1], cfg, phase, focus, plan)
-        legs = max(int(np.ceil((max_frames - 1) * stride / fps / there.t[-1])), 2) - 1
+        if there.t[-1] <= 0:
+            # a tour of no length (its waypoints fall on one spot): the camera turns about there,
+            # half a turn per leg, the legs counted up below
+            back = Motion(back.t, back.s, back.v, back.xyz, there.yaw + np.pi, back.pitch)
+            legs = 1
+        else:
+            legs = max(int(np.ceil((max_frames - 1) * stride / fps / there.t[-1])), 2) - 1
         while motion.t[-1] * fps + 1e-9 < (max_frames - 1) * stride:
             legs += 1
             motion = patrol([back if k % 2 else there for k in range(legs)],
