@@ -15,7 +15,8 @@ A checkpoint is a torch.save'd dict (loaded with weights_only=True):
 Reads check every counter's range (FIELD_RANGES); a write that fails (a full disk) is a one-line
 error, not a traceback; and recover_checkpoints, run when a run opens its folder (holding its
 writer lock, simgen.io.staging.output_lock), clears what a killed run left: torn temporaries, and
-checkpoints an `--overwrite` run had set aside.
+the files an `--overwrite` run had set aside (put back, or removed once it had saved its own
+first checkpoint: restore_overwritten).
 """
 
 from __future__ import annotations
@@ -302,6 +303,19 @@ def save_best_as_last(state: dict, out_dir: Path) -> None:
     save_atomic({**state, **BEST_IS_LAST}, Path(out_dir) / BEST)
 
 
+def complete_best(out_dir: Path, state: dict) -> str | None:
+    """best.pt again where a killed run left last.pt (`state`) without it though an evaluation
+    had chosen one (best_map >= 0): best.pt is copied right after the save of the checkpoint
+    that set best_map, so that checkpoint is last.pt. Returns a line saying so, or None (with
+    no evaluation yet best.pt is written when the run ends)."""
+    out_dir = Path(out_dir)
+    if (out_dir / BEST).exists() or state["best_map"] < 0:
+        return None
+    copy_atomic(out_dir / LAST, out_dir / BEST)
+    return (f"wrote {out_dir / BEST}: a copy of {LAST}, whose mAP {state['best_map']:.2f} is the "
+            "run's best (a killed run had not copied it yet)")
+
+
 def best_choice(best_map: float) -> str:
     """The summary's line on how best.pt was chosen (best_map < 0: no evaluation gave one)."""
     if best_map < 0:
@@ -310,11 +324,16 @@ def best_choice(best_map: float) -> str:
 
 
 class OverwriteGuard:
-    """`--overwrite` that loses nothing: the old last.pt, best.pt and log.jsonl are set aside
-    under hidden names, deleted once the new run has written its first checkpoint (commit), and
-    put back if the run ends before that (an error, Ctrl-C)."""
+    """`--overwrite` that loses nothing: the old run's files (SET_ASIDE) are set aside under
+    hidden names, deleted once the new run has written its first checkpoint (commit), and put
+    back if the run ends before that (an error, Ctrl-C). A run killed meanwhile leaves them to
+    restore_overwritten, which tells the two cases apart by the order kept here."""
 
-    NAMES = (LAST, BEST, LOG)  # loss.png follows log.jsonl: drawn again when the new run ends
+    NAMES = (LAST, BEST, LOG)  # the old run's checkpoints and log
+    # They and the figure drawn from the log, set aside in this order, last.pt first: once its
+    # aside exists, a last.pt is the new run's own first checkpoint. commit() deletes in the
+    # reverse order, last.pt's aside last: any aside left after that save includes last.pt's.
+    SET_ASIDE = (*NAMES, LOSS_PLOT)
 
     def __init__(self, out_dir: Path, active: bool) -> None:
         self.out_dir = out_dir
@@ -328,7 +347,7 @@ class OverwriteGuard:
         if not self.active:
             return self
         try:
-            for name in self.NAMES:
+            for name in self.SET_ASIDE:
                 path = self.out_dir / name
                 if path.exists():
                     aside = self._aside_name(path)
@@ -346,7 +365,7 @@ class OverwriteGuard:
         self.aside = []
 
     def commit(self) -> None:
-        for _, aside in self.aside:
+        for _, aside in reversed(self.aside):
             aside.unlink(missing_ok=True)
         self.aside = []
 
@@ -355,7 +374,7 @@ class OverwriteGuard:
             self.commit()
             return
         if self.aside:  # no new checkpoint yet: drop the new run's files, put the old ones back
-            for name in self.NAMES:
+            for name in self.SET_ASIDE:
                 (self.out_dir / name).unlink(missing_ok=True)
             self._restore()
 
@@ -368,7 +387,7 @@ TEMPORARY_NAMES = (
     re.compile(rf"^\.{re.escape(LAST)}\.tmp(?P<pid>\d+)$"),
     re.compile(rf"^\.{re.escape(Path(BEST).stem)}\.tmp(?P<pid>\d+){re.escape(Path(BEST).suffix)}$"),
 )
-ASIDE_NAME = re.compile(rf"^\.(?P<name>{'|'.join(re.escape(n) for n in OverwriteGuard.NAMES)})"
+ASIDE_NAME = re.compile(rf"^\.(?P<name>{'|'.join(map(re.escape, OverwriteGuard.SET_ASIDE))})"
                         r"\.overwritten-(?P<pid>\d+)$")
 
 
@@ -390,28 +409,49 @@ def clean_torn_temporaries(out_dir: Path) -> list[str]:
     return notes
 
 
-def restore_overwritten(out_dir: Path) -> list[str]:
-    """Put back what a killed `--overwrite` run set aside (OverwriteGuard: `.NAME.overwritten-PID`,
-    its pid dead) where NAME is missing; where NAME exists too (the killed run's own) both are
-    kept and a line says so. Returns one line per file restored or kept."""
-    notes = []
+def _asides_of_dead_runs(out_dir: Path) -> dict[str, dict[str, Path]]:
+    """pid -> {NAME: its `.NAME.overwritten-PID`} of the OverwriteGuard files in `out_dir` whose
+    run is dead (a live run's, or a link, is never touched)."""
+    found: dict[str, dict[str, Path]] = {}
     for path in sorted(Path(out_dir).iterdir()):
         match = ASIDE_NAME.match(path.name)
-        if match is None or not _of_dead_process(path, match["pid"]):
+        if match is not None and _of_dead_process(path, match["pid"]):
+            found.setdefault(match["pid"], {})[match["name"]] = path
+    return found
+
+
+def _replaced_by_killed_run(out_dir: Path, aside: dict[str, Path]) -> bool:
+    """Whether the killed --overwrite run that set the files `aside` had saved its first
+    checkpoint. It sets last.pt aside first and deletes that aside last, so a last.pt beside
+    last.pt's aside is its own. A last.pt beside no aside of it is the old run's (killed before
+    it set it aside), unless the old run had none: then a file of the killed run's own standing
+    where an old one was set aside (its log.jsonl) tells it had trained."""
+    if not (out_dir / LAST).exists():
+        return False
+    return LAST in aside or any((out_dir / name).exists() for name in aside)
+
+
+def restore_overwritten(out_dir: Path) -> list[str]:
+    """Settle what killed `--overwrite` runs set aside (OverwriteGuard: `.NAME.overwritten-PID`,
+    the pid dead). Killed before their first checkpoint was saved: every file set aside is put
+    back, replacing the one that run had begun (its log.jsonl), so the folder is the old run's
+    again. Killed after: the new run's checkpoint stands, as it would have once it committed,
+    and the old files set aside are removed. Returns one line per file restored or removed."""
+    out_dir = Path(out_dir)
+    notes = []
+    for pid, aside in _asides_of_dead_runs(out_dir).items():
+        run = f"a killed --overwrite run (pid {pid})"
+        if _replaced_by_killed_run(out_dir, aside):
+            for name, path in aside.items():
+                path.unlink(missing_ok=True)
+                notes.append(f"removed {path}: the old {name} {run} had set aside; that run "
+                             f"had saved its own {LAST}, which stands")
             continue
-        target = path.with_name(match["name"])
-        try:
-            os.link(path, target)  # never replaces a file made meanwhile
-        except FileExistsError:
-            notes.append(f"kept {path}: the {match['name']} a killed --overwrite run (pid "
-                         f"{match['pid']}) set aside; {target} exists too (that run's): delete "
-                         "the one you do not want")
-            continue
-        except FileNotFoundError:  # restored by another process of this run meanwhile
-            continue
-        path.unlink(missing_ok=True)
-        notes.append(f"restored {target} from {path.name}: a killed --overwrite run (pid "
-                     f"{match['pid']}) had set it aside")
+        for name, path in aside.items():
+            target = out_dir / name
+            begun = " (replacing the one that run had begun)" if target.exists() else ""
+            os.replace(path, target)
+            notes.append(f"restored {target} from {path.name}: {run} had set it aside{begun}")
     return notes
 
 

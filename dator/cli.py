@@ -38,13 +38,16 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"override the config's epoch count, {bounds('epochs')} (the LR "
                              "schedule spans it)")
     parser.add_argument("--max-steps", type=integer, default=None,
-                        help="stop after this many optimiser steps in total, "
-                             f"{bounds('max_steps')} (default: none)")
+                        help="stop once the run has taken this many optimiser steps in total, "
+                             f"{bounds('max_steps')}, counted from its start (a --resume already "
+                             "there trains nothing more; default: none, the end of the schedule)")
     parser.add_argument("--eval-every", type=integer, default=None, metavar="N",
                         help=f"evaluate query vs gallery every N epochs, {bounds('eval_every')} "
                              f"(0 = never; default {DEFAULT_EVAL_EVERY})")
     parser.add_argument("--resume", action="store_true",
-                        help="continue from CKPT_DIR/last.pt with the options it was started with")
+                        help="continue from CKPT_DIR/last.pt with the options it was started "
+                             "with (--max-steps, --device, --threads may change), to the end of "
+                             "its schedule or --max-steps")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace existing checkpoints in CKPT_DIR (kept until the new run "
                              "has written its first one)")

@@ -2,8 +2,10 @@
 
 A new run takes them from the caller (with the defaults of dator.config); a resumed one from its
 checkpoint, and an option given explicitly that differs from the checkpoint's is a UserError
-naming it. The output folder and the device are checked here too, before anything on disk is
-touched, and `hold_out_dir` makes the run the one writer of its output folder.
+naming it. Where a run stops (--max-steps, a global step counted from its start) is no run
+option: each resume may give its own, and nothing_to_train says when it leaves none to take.
+The output folder and the device are checked here too, before anything on disk is touched, and
+`hold_out_dir` makes the run the one writer of its output folder.
 """
 
 from __future__ import annotations
@@ -141,11 +143,16 @@ def fresh_run(config: str | DatorConfig | None, epochs: int | None, seed: int | 
                       random_backbone)
 
 
+# What a resume may give anew: where it stops, and how this process runs (none is recorded).
+RESUME_MAY_CHANGE = "--max-steps, --device, --threads, --path-threads, --quiet"
+
+
 def _differs(flag: str, given, stored, path: Path) -> UserError:
     if isinstance(given, str):
         given, stored = repr(given), repr(stored)
     return UserError(f"{flag} {given} differs from the checkpoint's {stored} ({path}); a resumed "
-                     f"run takes its options from the checkpoint: leave {flag} out")
+                     f"run takes its options from the checkpoint ({RESUME_MAY_CHANGE} aside): "
+                     f"leave {flag} out")
 
 
 def resumed_run(state: dict, path: Path, config: str | DatorConfig | None, epochs: int | None,
@@ -182,6 +189,20 @@ def resumed_run(state: dict, path: Path, config: str | DatorConfig | None, epoch
         raise UserError(f"--random-backbone: the checkpoint's run did not use it ({path}); a "
                         "resumed run takes its options from the checkpoint: leave it out")
     return RunOptions(stored, int(state["seed"]), stored_eval, backbone, stored_random)
+
+
+def nothing_to_train(state: dict, max_steps: int | None) -> str | None:
+    """Why a resume of checkpoint `state` has no step to take, or None when it has one.
+    --max-steps counts the run's steps from its start, not this resume's: at or past it, or at
+    the end of the schedule (its epochs; the resume's default stop), nothing is trained."""
+    step, epochs = state["global_step"], checkpoint_config(state).train.epochs
+    if max_steps is not None and step >= max_steps:
+        return (f"{LAST} is already at step {step} (--max-steps {max_steps} counts the run's "
+                "steps from its start): nothing more to train")
+    if state["epoch"] >= epochs:
+        return (f"{LAST} is already at step {step}, the end of its {epochs} epoch"
+                f"{'' if epochs == 1 else 's'}: nothing more to train")
+    return None
 
 
 @dataclass(frozen=True)

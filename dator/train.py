@@ -7,25 +7,28 @@ Determinism and resume: every random draw of the data pipeline derives from (see
 sample) (see dator.data) and the model has no dropout, so last.pt (model, optimizer, scheduler,
 epoch, step) is all the state there is; a resumed run takes exactly the step an uninterrupted
 one would. Under DDP all ranks build the same global PK batch and each takes its own identities.
-The LR schedule (warm-up, then cosine to 0) spans the steps the PK sampler really yields in
-`epochs` epochs (never `max_steps`, which only stops early); it is recorded in the checkpoint, so
-stopping and resuming does not change it. A resume takes every run option from the checkpoint
-(dator.run_options resolves and checks them before any work).
+The LR schedule (dator.schedule: warm-up, then cosine to 0) spans the steps the PK sampler really
+yields in `epochs` epochs (never `max_steps`, which only stops early); it is recorded in the
+checkpoint, so stopping and resuming does not change it. A resume takes every run option from the
+checkpoint (dator.run_options resolves and checks them before any work) and runs to the end of
+the schedule, or to global step `max_steps` (counted from the run's start, so a checkpoint
+already there trains nothing more: dator.run_options.nothing_to_train).
 
 Outputs in out_dir: log.jsonl (one line per epoch, rank 0), last.pt (every epoch and when
 stopping), best.pt (copy of last.pt at the best full-mode mAP; when no evaluation ran, the last
 checkpoint, marked so: dator.checkpoint.save_best_as_last), loss.png (log.jsonl's losses,
-drawn when the run ends: dator.loss_plot). With overwrite, the old last.pt, best.pt and log.jsonl
-are kept until the new run has written its first checkpoint, and put back if it ends before
-(dator.checkpoint.OverwriteGuard). The run holds out_dir's writer lock throughout
-(dator.run_options.hold_out_dir): a second run into it is refused, naming the first's pid.
+drawn when the run ends: dator.loss_plot). With overwrite, the old last.pt, best.pt, log.jsonl
+and loss.png are kept until the new run has written its first checkpoint, and put back if it ends
+before (dator.checkpoint.OverwriteGuard; after a kill, by the next run's recovery). The run holds
+out_dir's writer lock throughout (dator.run_options.hold_out_dir): a second run into it is
+refused, naming the first's pid.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
+import sys
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -44,6 +47,7 @@ from dator.checkpoint import (
     best_choice,
     check_same_train_set,
     checkpoint_state,
+    complete_best,
     copy_atomic,
     load_model_state,
     load_training_state,
@@ -64,9 +68,14 @@ from dator.run_options import (
     RunOptions,
     hold_out_dir,
     is_main_process,
+    nothing_to_train,
     resolve_device,
     resolve_run,
 )
+from dator.schedule import epoch_step_counts as epoch_step_counts  # re-exported, as the two below
+from dator.schedule import lr_scheduler, run_schedule
+from dator.schedule import nominal_steps_per_epoch as nominal_steps_per_epoch
+from dator.schedule import schedule_steps as schedule_steps
 from dator.step import PathThreads, as_batch, cpu_has_bf16, serial_step, to_memory_format
 from dator.train_progress import epoch_summary, log_line, run_bar, run_end, run_summary
 from dator.vit import load_timm_weights
@@ -112,15 +121,7 @@ def _barrier(ctx: DistContext) -> None:
         dist.barrier()
 
 
-# ---------------------------------------------------------------- optimiser and schedule
-
-
-def lr_factor(step: int, total_steps: int, warmup_steps: int, warmup_factor: float) -> float:
-    """Linear warm-up from warmup_factor to 1, then cosine from 1 to 0 at total_steps."""
-    if step < warmup_steps:
-        return warmup_factor + (1 - warmup_factor) * step / warmup_steps
-    progress = min(1.0, (step - warmup_steps) / max(1, total_steps - warmup_steps))
-    return 0.5 * (1 + math.cos(math.pi * progress))
+# ---------------------------------------------------------------- optimiser
 
 
 def make_optimizer(model: Dator, config: DatorConfig) -> torch.optim.Optimizer:
@@ -142,13 +143,6 @@ def make_optimizer(model: Dator, config: DatorConfig) -> torch.optim.Optimizer:
     # takes 5 ms instead of 12 (bench/dator_speed.py). A checkpoint keeps the setting, so a run
     # resumed from one made before keeps the unfused step it began with.
     return torch.optim.AdamW(groups, lr=t.lr, fused=True)
-
-
-def nominal_steps_per_epoch(pids: np.ndarray, ids_per_batch: int, views_per_id: int) -> int:
-    """PK batches per epoch if no identity ran out early: the schedule's unit in checkpoints made
-    before the schedule was recorded (a resume of one keeps it)."""
-    chunks = sum(max(1, int((pids == pid).sum()) // views_per_id) for pid in np.unique(pids))
-    return max(1, chunks // ids_per_batch)
 
 
 # ---------------------------------------------------------------- evaluation
@@ -173,28 +167,6 @@ def evaluate_model(model: Dator, sets: EvalSets, config: DatorConfig, device) ->
         )
         results[mode] = {k: float(metrics[k]) for k in ("mAP", "rank1", "rank5", "mINP")}
     return results
-
-
-# ---------------------------------------------------------------- the LR schedule's length
-
-
-def epoch_step_counts(pids: np.ndarray, ids_per_batch: int, views_per_id: int, seed: int,
-                      epochs: int) -> list[int]:
-    """The PK batches the sampler really yields in each epoch (it ends an epoch once fewer than
-    P identities have crops left, so epochs differ and fall short of the nominal count)."""
-    return [len(pk_epoch_batches(pids, ids_per_batch, views_per_id, seed, epoch))
-            for epoch in range(epochs)]
-
-
-def schedule_steps(counts: list[int], warmup_epochs: float) -> tuple[int, int]:
-    """(total_steps, warmup_steps) of the LR schedule over epochs of `counts` steps."""
-    total = max(1, sum(counts))
-    whole = min(int(warmup_epochs), len(counts))
-    warmup = sum(counts[:whole])
-    if whole < len(counts):
-        # Half up (Python's round() takes 2.5 steps to 2 but 3.5 to 4).
-        warmup += math.floor((warmup_epochs - whole) * counts[whole] + 0.5)
-    return total, min(warmup, total)
 
 
 # ---------------------------------------------------------------- the loop
@@ -441,32 +413,6 @@ def _build_model(config: DatorConfig, num_classes: int, seed: int, weights: Path
     return model
 
 
-def _schedule(state: dict | None, pids: np.ndarray, ids_per_batch: int, t, seed: int) -> dict:
-    """total_steps and warmup_steps of the LR schedule: a resumed run's from its checkpoint,
-    a new run's from the steps the sampler yields in its epochs."""
-    if state is not None and "schedule" in state:
-        total_steps = int(state["schedule"]["total_steps"])
-        warmup_steps = int(state["schedule"]["warmup_steps"])
-    elif state is not None:  # a checkpoint from before the schedule was recorded
-        nominal = nominal_steps_per_epoch(pids, ids_per_batch, t.views_per_id)
-        # round() as those runs computed it when they started
-        total_steps, warmup_steps = t.epochs * nominal, round(t.warmup_epochs * nominal)
-    else:
-        counts = epoch_step_counts(pids, ids_per_batch, t.views_per_id, seed, t.epochs)
-        total_steps, warmup_steps = schedule_steps(counts, t.warmup_epochs)
-    return {"total_steps": total_steps, "warmup_steps": warmup_steps}
-
-
-def _lr_scheduler(optimizer: torch.optim.Optimizer, schedule: dict, warmup_factor: float
-                  ) -> torch.optim.lr_scheduler.LambdaLR:
-    # A lambda, not a callable object: LambdaLR's state dict stores an object's __dict__ and
-    # nothing for a function, and the checkpoint's stays what it was.
-    total_steps, warmup_steps = schedule["total_steps"], schedule["warmup_steps"]
-    return torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: lr_factor(s, total_steps, warmup_steps, warmup_factor)
-    )
-
-
 def _start_progress(model: Dator, optimizer, scheduler, run: ResolvedRun, out_dir: Path,
                     ctx: DistContext) -> Progress:
     """A resumed run's model, optimizer, scheduler and progress from its checkpoint; a new
@@ -478,9 +424,40 @@ def _start_progress(model: Dator, optimizer, scheduler, run: ResolvedRun, out_di
     load_model_state(model, run.state["model"], run.resume_from)
     load_training_state(optimizer, scheduler, run.state, run.resume_from)
     if ctx.is_main:
-        trim_log(out_dir / LOG, run.state["global_step"])
-    return Progress(run.state["epoch"], run.state["step_in_epoch"], run.state["global_step"],
-                    run.state["best_map"])
+        _complete_stopped_run(out_dir, run.state)
+    return _progress_of(run.state)
+
+
+def _progress_of(state: dict) -> Progress:
+    return Progress(state["epoch"], state["step_in_epoch"], state["global_step"], state["best_map"])
+
+
+def _complete_stopped_run(out_dir: Path, state: dict) -> None:
+    """What a stopped or killed run may have left undone by its checkpoint `state` (last.pt):
+    log lines past it dropped (dator.checkpoint.trim_log), best.pt when an evaluation chose
+    it but it was not copied yet (dator.checkpoint.complete_best, whose line goes to stderr as
+    the recovery's do)."""
+    trim_log(out_dir / LOG, state["global_step"])
+    note = complete_best(out_dir, state)
+    if note is not None:
+        print(note, file=sys.stderr)
+
+
+def _finish_idle_resume(out_dir: Path, resolved: ResolvedRun, note: str, main: bool) -> dict:
+    """A resume with no step to take (dator.run_options.nothing_to_train, whose `note` it
+    prints): it trains nothing and writes only what the stopped run's end would have (the log
+    trimmed to last.pt, best.pt where missing, loss.png), then sums up the checkpoint."""
+    state, config = resolved.state, resolved.options.config
+    if main:
+        print(note, file=sys.stderr)
+        _complete_stopped_run(out_dir, state)
+        if state["best_map"] < 0 and not (out_dir / BEST).exists():
+            save_best_as_last(state, out_dir)
+        write_loss_plot(out_dir, f"DATOR {config.name}: {state['global_step']} steps")
+    with torch.device("meta"):  # parameter counts only: no weights made
+        counts = parameter_counts(Dator(config, state["num_classes"]))
+    schedule = state.get("schedule", {"total_steps": None})  # not recorded by older checkpoints
+    return run_summary(out_dir, main, config, _progress_of(state), None, 0.0, counts, schedule)
 
 
 def _ddp_wrapped(model: Dator, ctx: DistContext) -> torch.nn.Module:
@@ -522,8 +499,10 @@ def train(
     """Train DATOR on a ReID set; returns a summary (see the module docstring for outputs).
 
     config: a preset name or a DatorConfig (None: tiny, or the checkpoint's on resume);
-    epochs: override the config's epoch count (the LR schedule spans it); max_steps: stop after
-    this many optimiser steps in total (a stop, not a shorter schedule); eval_every: evaluate on
+    epochs: override the config's epoch count (the LR schedule spans it); max_steps: stop at
+    this global step, counted from the run's start on resume too (a stop, not a shorter
+    schedule; a resume already there trains nothing and returns the checkpoint's summary;
+    without it a resume runs to the end of the schedule); eval_every: evaluate on
     query vs bounding_box_test every this many epochs (0 = never; default 1); seed: default 0;
     backbone_weights / backbone_family: a local timm-style ViT state dict for both backbones and
     its family (dator.backbone, default google-vit), which sets the colour normalisation;
@@ -550,6 +529,9 @@ def train(
                                epochs=epochs, seed=seed, eval_every=eval_every,
                                weights=backbone_weights, family=backbone_family,
                                random_backbone=random_backbone, recover=main)
+        idle = None if resolved.state is None else nothing_to_train(resolved.state, max_steps)
+        if idle is not None:
+            return _finish_idle_resume(out_dir, resolved, idle, main)
         return _train_resolved(reid_root, out_dir, resolved, device, max_steps,
                                backbone_weights, progress, threads, path_threads)
 
@@ -569,8 +551,8 @@ def _train_resolved(reid_root: Path, out_dir: Path, resolved: ResolvedRun, devic
     model = _build_model(config, num_classes, run.seed,
                          backbone_weights if resolved.state is None else None, ctx, progress)
     optimizer = make_optimizer(model, config)
-    schedule = _schedule(resolved.state, train_set.pids, ids_per_batch, t, run.seed)
-    scheduler = _lr_scheduler(optimizer, schedule, t.warmup_factor)
+    schedule = run_schedule(resolved.state, train_set.pids, ids_per_batch, t, run.seed)
+    scheduler = lr_scheduler(optimizer, schedule, t.warmup_factor)
     progress_state = _start_progress(model, optimizer, scheduler, resolved, out_dir, ctx)
     _barrier(ctx)
 
@@ -588,5 +570,5 @@ def _train_resolved(reid_root: Path, out_dir: Path, resolved: ResolvedRun, devic
     if ctx.is_main:
         write_loss_plot(out_dir, f"DATOR {config.name}: {progress_state.global_step} steps")
 
-    return run_summary(out_dir, ctx, config, progress_state, last_eval, images_per_s, counts,
-                       schedule)
+    return run_summary(out_dir, ctx.is_main, config, progress_state, last_eval, images_per_s,
+                       counts, schedule)

@@ -55,15 +55,17 @@ def run_end(state, epochs: int) -> str:
     return f"{done}{partial} ({state.global_step} steps in all)"
 
 
-def run_summary(out_dir, ctx, config, progress, last_eval: dict | None, images_per_s: float,
-                parameters: dict, schedule: dict) -> dict:
-    """What train() returns about the run it made (`ctx`: dator.train.DistContext, `progress`:
-    dator.train.Progress); "best" says how best.pt was chosen (dator.checkpoint.best_choice)."""
+def run_summary(out_dir, is_main: bool, config, progress, last_eval: dict | None,
+                images_per_s: float, parameters: dict, schedule: dict) -> dict:
+    """What train() returns about the run it made (`is_main`: its process writes the outputs,
+    `progress`: dator.train.Progress); "best" says how best.pt was chosen
+    (dator.checkpoint.best_choice); total_steps is None for a checkpoint that did not record
+    its schedule, summed up without its data (a resume with nothing to train)."""
     from dator.checkpoint import best_choice
 
     return {
         "out_dir": str(out_dir),
-        "is_main": ctx.is_main,
+        "is_main": is_main,
         "config": config.name,
         "epochs_done": progress.epoch,  # complete epochs
         "steps_in_epoch": progress.step_in_epoch,  # steps into the next one, after a stop in it

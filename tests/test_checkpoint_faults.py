@@ -157,16 +157,16 @@ def test_checkpoints_set_aside_by_a_killed_overwrite_are_put_back(tmp_path):
     assert read_checkpoint(out / LAST, RESUME_KEYS)["global_step"] == 40
 
 
-def test_both_present_are_kept_and_reported(tmp_path):
+def test_a_log_the_killed_run_had_begun_is_replaced_by_the_old_one(tmp_path):
+    """The killed run had not saved its first checkpoint, so the old run's files, its log
+    included, all go back: no `.*.overwritten-*` copy is left beside a log the killed run began."""
     out = tmp_path / "run"
     pid, old = killed_overwrite(out)
     (out / LOG).write_text('{"epoch": 0, "new": true}\n')  # the killed run wrote its first line
     notes = recover_checkpoints(out)
-    kept = [n for n in notes if n.startswith("kept")]
-    assert len(kept) == 1 and f".{LOG}.overwritten-{pid}" in kept[0] and "exists too" in kept[0]
-    assert (out / f".{LOG}.overwritten-{pid}").read_bytes() == old[LOG]
-    assert (out / LOG).read_text() == '{"epoch": 0, "new": true}\n'
-    assert (out / LAST).read_bytes() == old[LAST] and (out / BEST).read_bytes() == old[BEST]
+    assert len(notes) == 3 and any("replacing the one that run had begun" in n for n in notes)
+    assert {name: (out / name).read_bytes() for name in OverwriteGuard.NAMES} == old
+    assert names(out) == sorted(OverwriteGuard.NAMES)
 
 
 def test_a_running_runs_files_set_aside_are_left_alone(tmp_path):
