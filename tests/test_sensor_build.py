@@ -64,12 +64,14 @@ def test_exact_depth_and_masks_are_the_ideal_builds_byte_for_byte(builds, name):
             assert not np.array_equal(seq_noisy.rgb(i), seq_ideal.rgb(i))
 
 
-def test_sensor_depth_is_the_exact_depth_plus_the_models_noise(builds):
+def test_sensor_depth_is_the_exact_depth_plus_the_models_noise(tmp_path):
     """kinect_v1's depth differs from the exact depth by about its noise curve where both read,
-    and it reads nothing outside its range."""
+    and it reads nothing outside its range. At 128x96 (not the fixtures' 64x48, where a view
+    holds a few hundred pixels away from depth edges, too few for the claim on some scenes)."""
     from scipy.ndimage import maximum_filter, minimum_filter
 
-    seq = open_scene(builds["kinect_v1"]).sequence("seq_00")
+    larger = replace(TINY, width=128, height=96)
+    seq = open_scene(run_build(tmp_path / "kinect", "kinect_v1", larger)).sequence("seq_00")
     model = get_sensor("kinect_v1").depth
     errors, z_all = [], []
     for i in range(len(seq)):
@@ -83,7 +85,7 @@ def test_sensor_depth_is_the_exact_depth_plus_the_models_noise(builds):
         z_all.append(exact[both])
         assert np.all((noisy[noisy > 0] >= model.min_range_m) & (noisy[noisy > 0] <= model.max_range_m))
     err, z = np.concatenate(errors), np.concatenate(z_all)
-    assert len(err) > 500  # the MAD of 500 samples is within 10% of sigma (95%): enough here
+    assert len(err) > 5000  # thousands of pixels of many surfaces and depths
     # and the bulk by the MAD (a few pixels still jump)
     mad_sigma = 1.4826 * np.median(np.abs(err - np.median(err)))
     expected = np.median(model.axial_sigma_m(z))
