@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 import zlib
 from dataclasses import asdict, dataclass, fields
@@ -217,7 +218,7 @@ def _check_sequence(ds, name: str):
         raise UserError(f"unknown sequence {name!r} in {ds.folder} "
                         f"(has: {', '.join(ds.sequence_names)})")
     folder = ds.folder / name
-    if not (folder / "groundtruth.txt").is_file():
+    if not os.path.lexists(folder / "groundtruth.txt"):  # a FIFO or a folder: the reader says so
         raise UserError(f"sequence {name} has no poses (no groundtruth.txt): localization needs "
                         f"a posed dataset")
     if not (folder / "instance").is_dir():

@@ -351,10 +351,12 @@ def read_named_toml(name_or_path: str, folder: Path, kind: str) -> tuple[dict, P
         if not path.is_file():
             known = ", ".join(sorted(p.stem for p in folder.glob("*.toml"))) or "none"
             raise UserError(f"unknown {kind} {name_or_path!r} (available: {known})")
-    elif not path.is_file():
+    elif not path.exists():
         raise UserError(f"{kind} file does not exist: {path}")
+    from simgen.io.dataset_paths import JSON_FILE_LIMIT, read_regular_bytes
+
     try:
-        raw = path.read_bytes()
+        raw = read_regular_bytes(path, JSON_FILE_LIMIT, f"{kind} file")  # a FIFO: one line
     except OSError as exc:
         raise UserError(f"cannot read {kind} {path}: {exc.strerror}") from None
     try:

@@ -57,12 +57,25 @@ def _face_rgb(mesh) -> tuple[float, float, float]:
     return tuple(round(float(c) / 255.0, 4) for c in rgb)  # type: ignore[return-value]
 
 
+def check_obj_text(data: bytes) -> None:
+    """ValueError unless an OBJ file's bytes are UTF-8 text (ASCII is): what trimesh reads an OBJ
+    as. Checked before trimesh, which otherwise guesses another encoding with chardet, an
+    optional package, and reports its absence instead of the file's fault."""
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"it is not a readable OBJ file (not UTF-8 text: byte {exc.start})"
+                         ) from None
+
+
 def _load_scene(path: Path, folder: Path, companions: dict[str, str] | None):
     """The trimesh scene of `path`, its references checked first and every file it reads beside
     it through the policy resolver. PathRefused for a reference the policy refuses."""
     import trimesh
 
     mesh_references(folder, path)
+    if path.suffix.lower() == ".obj":
+        check_obj_text(path.read_bytes())
     resolver = policy_resolver(folder, path.parent)
     try:
         scene = trimesh.load(str(path), force="scene", process=False, resolver=resolver)

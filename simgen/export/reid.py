@@ -84,7 +84,7 @@ from simgen.export.reid_splits import (
     split_identities,
 )
 from simgen.export.reid_tables import build_meta, write_crops_csv, write_triplets_csv
-from simgen.io.atomic import write_json_atomic
+from simgen.io.atomic import write_json_atomic, writing
 from simgen.options import check_options
 from simgen.pipeline.corpus import expand_corpora
 
@@ -142,8 +142,10 @@ def _write_set(stage: Path, sources: list[SceneSource], config: ReidExportConfig
 
     triplets = make_triplets(split_crops[TRAIN], identities, config.triplets_per_anchor,
                              triplet_rng)
-    write_triplets_csv(stage / "triplets.csv", triplets)
-    write_crops_csv(stage / "crops.csv", split_crops, identities)
+    with writing(stage / "triplets.csv"):
+        write_triplets_csv(stage / "triplets.csv", triplets)
+    with writing(stage / "crops.csv"):
+        write_crops_csv(stage / "crops.csv", split_crops, identities)
     meta = build_meta(sources, config, seed, split_crops, identities, distractors, dropped,
                       triplets)
     # meta.json last: a folder with it is a finished set.

@@ -16,6 +16,7 @@ from simgen.export.reid_config import ReidExportConfig
 from simgen.export.reid_crops import Box, border_cut_fraction, mask_boxes, padded_box, projected_aabb
 from simgen.export.reid_format import MARKET_DIR, CropKey
 from simgen.export.reid_sources import FrameRef, SceneSource, SequenceSource
+from simgen.io.png import write_image_file
 
 JPEG_QUALITY = 95
 
@@ -90,8 +91,7 @@ def write_crop_images(folder: Path, crop: Crop, rgb_bgr: np.ndarray, depth_raw: 
         params = ([cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY, cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
                    cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444] if name.endswith(".jpg")
                   else [cv2.IMWRITE_PNG_COMPRESSION, 1])
-        if not cv2.imwrite(str(folder / name), np.ascontiguousarray(image), params):
-            raise OSError(f"could not write {folder / name}")
+        write_image_file(folder / name, np.ascontiguousarray(image), params)
 
 
 def mask_name(key: CropKey) -> str:

@@ -20,6 +20,8 @@ from pathlib import Path
 
 from simgen.errors import UserError
 from simgen.export.reid_format import is_reid_set
+from simgen.io.atomic import writing
+from simgen.io.dataset_paths import read_regular_bytes
 from simgen.io.staging import LOCK_NAME, StageLock, process_alive, staging_dir
 
 REID_MARKER = ".simgen-reid"  # in every folder a ReID export makes: "simgen made this"
@@ -53,15 +55,17 @@ def check_output(out: Path, datasets: list[Path], overwrite: bool) -> None:
 def has_marker(folder: Path) -> bool:
     """simgen's marker is in `folder`: a regular file (not a link) holding exactly its text."""
     marker = folder / REID_MARKER
+    expected = REID_MARKER_TEXT.encode()
     try:
         return (not marker.is_symlink() and marker.is_file()
-                and marker.read_bytes() == REID_MARKER_TEXT.encode())
-    except OSError:
+                and read_regular_bytes(marker, len(expected), "marker") == expected)
+    except (OSError, UserError):  # gone meanwhile, or something else swapped in: not ours
         return False
 
 
 def write_marker(folder: Path) -> None:
-    (folder / REID_MARKER).write_text(REID_MARKER_TEXT)
+    with writing(folder / REID_MARKER):
+        (folder / REID_MARKER).write_text(REID_MARKER_TEXT)
 
 
 def _check_ours(stage: Path) -> list[Path]:

@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from simgen.errors import UserError
+from simgen.io.dataset_paths import JSON_FILE_LIMIT, read_regular_bytes
 
 SPLITS = ("bounding_box_train", "query", "bounding_box_test")
 MAX_CAMERA = 100  # seq_00 ... seq_99
@@ -110,8 +112,8 @@ def is_reid_set(folder: Path) -> bool:
     if path.is_symlink() or not path.is_file():
         return False
     try:
-        meta = json.loads(path.read_bytes().decode("utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError):
+        meta = json.loads(read_regular_bytes(path, JSON_FILE_LIMIT, "meta.json").decode("utf-8"))
+    except (UserError, UnicodeDecodeError, ValueError):
         return False
     if not isinstance(meta, dict) or meta.get("format") != REID_FORMAT:
         return False
@@ -133,10 +135,11 @@ def _finite_float(text: str) -> float:
 def read_meta(root: Path) -> dict:
     """meta.json of a ReID set, checked: an object, finite numbers, a positive depth_scale."""
     path = Path(root) / "meta.json"
-    if not path.is_file():
+    if not os.path.lexists(path):  # anything else in its place: the reader says what it is
         raise UserError(f"not a ReID set (no meta.json): {root}")
+    raw = read_regular_bytes(path, JSON_FILE_LIMIT, "meta.json")
     try:
-        meta = json.loads(path.read_text(encoding="utf-8"), parse_constant=_reject_constant,
+        meta = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant,
                           parse_float=_finite_float)
     except UnicodeDecodeError:
         raise UserError(f"corrupt meta.json in ReID set (not UTF-8): {root}") from None

@@ -291,9 +291,13 @@ def scene_identity(folder: Path) -> tuple:
     by renaming its staging folder onto it, so a rebuild, or one being published, is another
     folder or none), its build marker's file and the sha256 of its scene.json."""
     folder = Path(folder)
+    from simgen.errors import UserError
+    from simgen.io.dataset_paths import JSON_FILE_LIMIT, read_regular_bytes
+
     try:
-        digest = hashlib.sha256((folder / "scene.json").read_bytes()).hexdigest()
-    except OSError:
+        digest = hashlib.sha256(read_regular_bytes(folder / "scene.json", JSON_FILE_LIMIT,
+                                                   "scene.json")).hexdigest()
+    except (OSError, UserError):  # missing or not a regular file: open_scene says which
         digest = None
     inode = _stat_key(folder)
     return (inode[:2] if inode else None, _stat_key(folder / BUILD_MARKER), digest)

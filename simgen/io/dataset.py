@@ -8,13 +8,16 @@ Depth is 16-bit PNG, value / depth_scale = metres, 0 = no reading (TUM conventio
 are 16-bit PNG, 0 = structure or background. Poses are camera-to-world, quaternions scalar-last.
 The readers refuse what they cannot trust with a one-line UserError naming the file, the line and
 the field: non-finite or out-of-range numbers, text that is not UTF-8, malformed rows, and list
-entries that point outside the sequence folder.
+entries that point outside the sequence folder. Every file is read under the path policy of
+simgen.io.dataset_paths: a regular file of bounded size (a FIFO, a device or a folder in its place
+is refused before it is opened), inside the dataset folder when the reader knows that folder.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
@@ -23,6 +26,7 @@ import numpy as np
 
 from simgen.errors import UserError
 from simgen.geometry import make_pose, matrix_from_quat, quat_from_matrix
+from simgen.io.dataset_paths import JSON_FILE_LIMIT, TABLE_FILE_LIMIT, read_regular_bytes, read_regular_text
 from simgen.io.png import DEPTH_SCALE, encode_depth, encode_png  # noqa: F401 (re-exported)
 from simgen.io.png import deflate_rows as deflate_rows  # noqa: F401
 from simgen.io.png import deflate_runs as deflate_runs  # noqa: F401
@@ -104,12 +108,10 @@ def _reject_constant(token: str):
     raise ValueError(f"non-finite number {token}")
 
 
-def read_text(path: Path) -> str:
-    """A UTF-8 text file, or a one-line UserError naming it."""
-    try:
-        return Path(path).read_bytes().decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise UserError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+def read_text(path: Path, limit: int = TABLE_FILE_LIMIT, root: Path | None = None) -> str:
+    """A UTF-8 text file of at most `limit` bytes (inside the dataset folder `root`, when given),
+    or a one-line UserError naming it (simgen.io.dataset_paths.read_regular_text)."""
+    return read_regular_text(Path(path), limit, Path(path).name, root)
 
 
 def loads_json(text: str, where: str):
@@ -122,8 +124,9 @@ def loads_json(text: str, where: str):
         raise UserError(f"{where}: {exc}") from None
 
 
-def read_json(path: Path):
-    return loads_json(read_text(path), str(path))
+def read_json(path: Path, root: Path | None = None):
+    """A JSON document of at most JSON_FILE_LIMIT bytes, read as read_text reads."""
+    return loads_json(read_text(path, JSON_FILE_LIMIT, root), str(path))
 
 
 def frame_name(index: int) -> str:
@@ -150,12 +153,13 @@ def tum_to_pose(fields: list[str]) -> tuple[float, np.ndarray]:
 GROUNDTRUTH_FIELDS = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
 
 
-def read_tum_rows(path: Path) -> list[tuple[int, list[str]]]:
-    """(line number, fields) of the non-comment lines of a TUM text file."""
-    if not path.is_file():
+def read_tum_rows(path: Path, root: Path | None = None) -> list[tuple[int, list[str]]]:
+    """(line number, fields) of the non-comment lines of a TUM text file (read as read_text
+    reads)."""
+    if not os.path.lexists(path):
         raise UserError(f"missing file: {path}")
     rows = []
-    for number, line in enumerate(read_text(path).splitlines(), start=1):
+    for number, line in enumerate(read_text(path, root=root).splitlines(), start=1):
         line = line.strip()
         if line and not line.startswith("#"):
             rows.append((number, line.split()))
@@ -177,11 +181,11 @@ def _finite_field(text: str, where: str) -> float:
     return value
 
 
-def read_groundtruth(path: Path) -> list[tuple[float, np.ndarray]]:
+def read_groundtruth(path: Path, root: Path | None = None) -> list[tuple[float, np.ndarray]]:
     """groundtruth.txt rows as (timestamp, camera-to-world pose); every value finite, every
     quaternion of non-zero length."""
     parsed = []
-    for number, fields in read_tum_rows(path):
+    for number, fields in read_tum_rows(path, root):
         if len(fields) != len(GROUNDTRUTH_FIELDS):
             raise UserError(f"{path} line {number}: expected 8 fields "
                             f"({' '.join(GROUNDTRUTH_FIELDS)}), got {len(fields)}")
@@ -195,11 +199,11 @@ def read_groundtruth(path: Path) -> list[tuple[float, np.ndarray]]:
     return parsed
 
 
-def read_image_list(path: Path) -> list[tuple[float, str]]:
+def read_image_list(path: Path, root: Path | None = None) -> list[tuple[float, str]]:
     """rgb.txt / depth.txt rows as (timestamp, filename relative to the sequence folder);
     names that could point outside it (absolute, or with a '..' part) are refused."""
     rows = []
-    for number, fields in read_tum_rows(path):
+    for number, fields in read_tum_rows(path, root):
         if len(fields) < 2:
             raise UserError(f"{path} line {number}: expected 'timestamp filename'")
         stamp = _finite_field(fields[0], f"{path} line {number}: timestamp")
@@ -212,10 +216,10 @@ def read_image_list(path: Path) -> list[tuple[float, str]]:
     return rows
 
 
-def read_frames_jsonl(path: Path) -> list[dict]:
+def read_frames_jsonl(path: Path, root: Path | None = None) -> list[dict]:
     """frames.jsonl records: one JSON object per line with an integer 'index'."""
     records = []
-    for number, line in enumerate(read_text(path).splitlines(), start=1):
+    for number, line in enumerate(read_text(path, root=root).splitlines(), start=1):
         where = f"{path} line {number}"
         record = loads_json(line, where)
         if not isinstance(record, dict):
@@ -276,9 +280,9 @@ class SequenceWriter:
         rewritten to match when it differs."""
         self.close()
         path = self.folder / "frames.jsonl"
-        if not path.exists():
+        if not os.path.lexists(path):
             return []
-        raw = path.read_bytes()
+        raw = read_regular_bytes(path, TABLE_FILE_LIMIT, "frames.jsonl")
         lines = raw.decode("utf-8", errors="replace").splitlines()
         kept: list[dict] = []
         for line in lines[:limit]:
@@ -436,29 +440,32 @@ def _file_in_folder(folder: Path, what: str, name: str, missing: str) -> Path:
     if not folder.is_dir():
         raise UserError(f"{what} folder does not exist: {folder}")
     path = folder / name
-    if not path.is_file():
+    if not os.path.lexists(path):  # anything else in its place: the reader says what it is
         raise UserError(missing)
     return path
 
 
 def open_sequence(folder: Path) -> Sequence:
+    """The sequence in `folder`; its files are read inside the dataset that holds it (the folder
+    above: a file linked out of it is refused)."""
     folder = Path(folder)
+    root = folder.parent
     cam_path = _file_in_folder(folder, "sequence", "camera.json", f"missing camera.json in {folder}")
-    camera_doc = read_json(cam_path)
+    camera_doc = read_json(cam_path, root)
     camera = CameraModel.from_dict(camera_doc, str(cam_path))
     sensor = camera_doc.get("sensor")
     if sensor is not None and not (isinstance(sensor, dict) and isinstance(sensor.get("name"), str)):
         raise UserError(f"{cam_path}: sensor: expected an object with a 'name', got {sensor!r}")
-    rgb_rows = read_image_list(folder / "rgb.txt")
-    depth_rows = read_image_list(folder / "depth.txt")
-    parsed = read_groundtruth(folder / "groundtruth.txt")
+    rgb_rows = read_image_list(folder / "rgb.txt", root)
+    depth_rows = read_image_list(folder / "depth.txt", root)
+    parsed = read_groundtruth(folder / "groundtruth.txt", root)
     if not (len(rgb_rows) == len(depth_rows) == len(parsed)):
         raise UserError(f"rgb.txt, depth.txt and groundtruth.txt disagree in length in {folder} "
                         f"({len(rgb_rows)}, {len(depth_rows)} and {len(parsed)} rows)")
     if not parsed:
         raise UserError(f"sequence has no frames: {folder}")
     frames_path = folder / "frames.jsonl"
-    frames = read_frames_jsonl(frames_path) if frames_path.is_file() else []
+    frames = read_frames_jsonl(frames_path, root) if os.path.lexists(frames_path) else []
     # frames.jsonl holds each pose exactly as rendered; groundtruth.txt the same to 9 decimals
     poses = (np.array([f["pose"] for f in frames], dtype=float) if len(frames) == len(parsed)
              else np.stack([p for _, p in parsed]))
@@ -496,7 +503,7 @@ def open_scene(folder: Path) -> SceneDataset:
     folder = Path(folder)
     scene_path = _file_in_folder(folder, "dataset", "scene.json",
                                  f"not a simgen dataset (no scene.json): {folder}")
-    scene = read_json(scene_path)
+    scene = read_json(scene_path, folder)
     if not isinstance(scene, dict):
         raise UserError(f"{scene_path}: expected a JSON object, got {type(scene).__name__}")
     instances = scene.get("instances")

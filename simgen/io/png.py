@@ -1,6 +1,7 @@
 """The frame files' encoding: 16-bit TUM depth, and PNGs whose bytes are a function of their
 pixels (Up-filtered rows, then a deterministic deflater), plus the one image reader every stream
-uses. A leaf: simgen.render.streams and simgen.io.dataset build on it."""
+uses and cv2's encoders writing through simgen.io.atomic (the ReID crops). A leaf (but for
+simgen.io.atomic): simgen.render.streams and simgen.io.dataset build on it."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import numpy as np
 from zlib_ng import zlib_ng
 
 from simgen.errors import UserError
+from simgen.io.atomic import write_bytes_atomic
 
 DEPTH_SCALE = 5000.0
 
@@ -68,6 +70,24 @@ def encode_png(image: np.ndarray, deflate: Callable[[np.ndarray], bytes] = defla
     header = struct.pack(">IIBBBBB", w, h, bits, 0 if image.ndim == 2 else 2, 0, 0, 0)
     return (_PNG_SIGNATURE + _png_chunk(b"IHDR", header) + _png_chunk(b"IDAT", data)
             + _png_chunk(b"IEND", b""))
+
+
+def encode_image(image: np.ndarray, extension: str, params: list[int]) -> bytes:
+    """The bytes cv2.imwrite writes for `image` as an `extension` file (".png", ".jpg") with the
+    cv2.IMWRITE_* `params`, made in memory (the same bytes: one encoder)."""
+    import cv2
+
+    ok, encoded = cv2.imencode(extension, np.ascontiguousarray(image), params)
+    if not ok:
+        raise ValueError(f"cv2 cannot encode a {image.dtype} {image.shape} image as {extension}")
+    return encoded.tobytes()
+
+
+def write_image_file(path: Path, image: np.ndarray, params: list[int]) -> None:
+    """cv2.imwrite's file, its format the extension of `path`, encoded in memory and written
+    through simgen.io.atomic: a failing disk is one WriteError naming `path` (never a half file,
+    nor libpng's own "Write Error" on stderr, as when libpng writes the file itself)."""
+    write_bytes_atomic(Path(path), encode_image(image, Path(path).suffix, params))
 
 
 def read_image(path: Path, flags: int) -> np.ndarray:

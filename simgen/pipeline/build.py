@@ -373,8 +373,10 @@ def build(preset: Preset, options: BuildOptions, out: Path, *, resume: bool = Fa
             try:
                 check_output(out, resume, overwrite, stage_exists=existed)
                 prepare_stage(stage, scene, resume, existed)
-            except UserError:
-                if not existed:  # leave nothing behind: this build made the folder a moment ago
+            except UserError as exc:
+                # leave nothing behind: this build made the folder a moment ago (a disk error
+                # keeps it, and disk_error below says where)
+                if not existed and not isinstance(exc, OSError):
                     shutil.rmtree(stage, ignore_errors=True)
                 raise
             summary = _build_in_stage(gen, scene, preset, options, stage, out, progress, t0,
