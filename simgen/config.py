@@ -45,7 +45,10 @@ def _lighting_profiles() -> tuple[str, ...]:
 
 
 def _furniture_classes() -> tuple[str, ...]:
-    from simgen import catalog
+    from simgen.pipeline.child_processes import sigint_deferred
+
+    with sigint_deferred():  # trimesh's imports catch BaseException: a Ctrl-C would be lost
+        from simgen import catalog
 
     return catalog.classes()  # read now: user assets (simgen.catalog.assets) may have joined
 

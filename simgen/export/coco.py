@@ -14,6 +14,8 @@ pycocotools' 6-bit ASCII compression), so pycocotools is not needed to write the
 
 A sequence folder or a frame file that links outside the dataset folder is refused in one line
 naming it, before anything is written (simgen.io.dataset_paths, the policy of every reader).
+One export writes a folder at a time (OUT/.lock, simgen.io.staging.output_lock): another one
+meanwhile exits 2 naming the first's pid.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ from pathlib import Path
 from simgen.errors import UserError
 from simgen.export import export_format
 from simgen.io.dataset_paths import inside_dataset
+
+COCO_WRITER = "simgen coco export"  # how the output lock's messages name this writer
 
 # ---------------------------------------------------------------------------------------------
 # RLE (pure functions of arrays)
@@ -188,38 +192,50 @@ def sequence_coco(dataset, name: str, category_ids: dict[str, int], classes: dic
 
 def export_coco(dataset_folder: Path, out: Path | None = None, *, overwrite: bool = False,
                 progress: bool = True) -> dict:
-    """Write OUT/coco/seq_XX.json (or `out`/seq_XX.json) for every sequence; returns a summary."""
-    import shutil
-
-    from simgen.io.atomic import write_json_atomic
+    """Write OUT/coco/seq_XX.json (or `out`/seq_XX.json) for every sequence; returns a summary.
+    One writer of the folder at a time (simgen.io.staging.output_lock, OUT/.lock)."""
     from simgen.io.dataset import open_scene
+    from simgen.io.staging import output_lock
 
     dataset = open_scene(Path(dataset_folder))
     out = Path(out) if out is not None else dataset.folder / "coco"
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: {out} exists and is not a folder")
     targets = [out / f"{name}.json" for name in dataset.sequence_names]
+    _check_targets(targets, overwrite)
+    with output_lock(out, COCO_WRITER):
+        _check_targets(targets, overwrite)  # again: another writer may have finished meanwhile
+        cats = categories(dataset.scene)
+        category_ids = {c["name"]: c["id"] for c in cats}
+        classes = {int(i["id"]): str(i["class"]) for i in dataset.scene["instances"]}
+        # Everything is computed (and checked) before anything is written.
+        files = {path: sequence_coco(dataset, name, category_ids, classes, cats, progress)
+                 for path, name in zip(targets, dataset.sequence_names, strict=True)}
+        _write_files(files)
+    return {"out": str(out), "files": [p.name for p in files],
+            "images": sum(len(d["images"]) for d in files.values()),
+            "annotations": sum(len(d["annotations"]) for d in files.values())}
+
+
+def _check_targets(targets: list[Path], overwrite: bool) -> None:
     existing = [p for p in targets if p.exists()]
     if existing and not overwrite:
         raise UserError(f"output exists: {existing[0]} (use --overwrite to replace it)")
-    cats = categories(dataset.scene)
-    category_ids = {c["name"]: c["id"] for c in cats}
-    classes = {int(i["id"]): str(i["class"]) for i in dataset.scene["instances"]}
-    # Everything is computed (and checked) before anything is written.
-    files = {path: sequence_coco(dataset, name, category_ids, classes, cats, progress)
-             for path, name in zip(targets, dataset.sequence_names, strict=True)}
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
+
+
+def _write_files(files: dict[Path, dict]) -> None:
+    """Write each COCO file atomically; when one fails, those this call wrote new are removed
+    (a file it replaced is left replaced: the old one is gone)."""
+    from simgen.io.atomic import write_json_atomic
+
+    new = [path for path in files if not path.exists()]
     try:
         for path, data in files.items():
             write_json_atomic(path, data, separators=(",", ":"))
     except BaseException:
-        if created:
-            shutil.rmtree(out, ignore_errors=True)
+        for path in new:
+            path.unlink(missing_ok=True)
         raise
-    return {"out": str(out), "files": [p.name for p in files],
-            "images": sum(len(d["images"]) for d in files.values()),
-            "annotations": sum(len(d["annotations"]) for d in files.values())}
 
 
 @export_format("coco", help="COCO instance annotations, one JSON per sequence",

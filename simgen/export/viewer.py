@@ -27,10 +27,16 @@ least 200 pixels is back-projected to world points with the depth and the pose, 
 one instance are fused (what the localizer's consolidation does with the oracle embedder) and
 voxel-downsampled. It is computed here from the ground-truth masks, so simgen needs nothing from
 the localizer; `log_object_map` logs any other map (a list of MapObject) into a recording.
+
+One view writes a recording at a time (`.X.rrd.lock` beside it, simgen.io.staging's
+file_output_lock): another one meanwhile exits 2 naming the first's pid. The recording is
+written under a temporary name (simgen.io.atomic); those that views killed mid-write left are
+removed by the next view of the same --out.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import stat
 from dataclasses import dataclass
@@ -44,6 +50,7 @@ MAP_EVERY = 30
 MAP_MIN_PIXELS = 200
 MAP_VOXEL = 0.02  # metres
 INSTALL_HINT = "pip install -e .[viz]"
+VIEW_WRITER = "simgen view"  # how the output lock's messages name this writer
 
 
 @dataclass(frozen=True)
@@ -270,47 +277,75 @@ def log_sequence(rec, seq, every: int, progress: bool) -> int:
     return len(frames)
 
 
+def _check_out(out: Path, overwrite: bool) -> None:
+    """Refuse an --out that exists as a folder, or as a file without --overwrite."""
+    if out.exists() and (out.is_dir() or not overwrite):
+        raise UserError(f"output exists: {out}"
+                        + ("" if out.is_dir() else " (use --overwrite to replace it)"))
+
+
+def _record(dataset, out: Path, every: int, objects: list[MapObject] | None,
+            progress: bool) -> dict[str, int]:
+    """Write the recording of `dataset` to `out` atomically; the frames logged per sequence. The
+    recording is made in memory and its bytes written through simgen.io.atomic, so a full disk
+    is one line naming `out` (rerun's own file sink prints a traceback from its writer thread,
+    or blocks in flush)."""
+    from simgen.io.atomic import write_bytes_atomic
+
+    rr = import_rerun()
+    sequences = [dataset.sequence(name) for name in dataset.sequence_names]
+    rec = rr.RecordingStream("simgen", recording_id=f"simgen-{dataset.folder.name}",
+                             send_properties=False)
+    rec.set_log_time_enabled(False)
+    rec.set_log_tick_enabled(False)
+    stream = rec.binary_stream()
+    data = None
+    try:
+        log_scene(rec, dataset.scene)
+        logged = {seq.name: log_sequence(rec, seq, every, progress) for seq in sequences}
+        if objects is not None:
+            log_object_map(rec, objects)
+        data = stream.read()  # flushes first; read once (a second read is not a valid .rrd)
+    finally:
+        if data is None:  # an error on the way: drain, or rerun warns of data dropped unread
+            with contextlib.suppress(Exception):
+                stream.read()
+        rec.disconnect()
+    write_bytes_atomic(out, data)
+    return logged
+
+
 def write_recording(folder: Path, out: Path, *, every: int = 1, with_map: bool = False,
                     map_sequence: str | None = None, map_every: int = MAP_EVERY,
                     overwrite: bool = False, progress: bool = True) -> dict:
-    """Write the recording of a built scene to `out` (.rrd); returns a summary."""
-    from simgen.io.atomic import atomic_path
+    """Write the recording of a built scene to `out` (.rrd); returns a summary. One writer of
+    `out` at a time (simgen.io.staging.file_output_lock); the temporaries that writers of it
+    killed mid-write left are removed first."""
     from simgen.io.dataset import open_scene
+    from simgen.io.staging import file_output_lock, remove_dead_temporaries
 
-    rr = import_rerun()
+    import_rerun()
     out = Path(out)
     for flag, value in (("--every", every), ("--map-every", map_every)):
         if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 100_000:
             raise UserError(f"{flag}: {value!r} is outside 1..100000")
     if out.suffix != ".rrd":
         raise UserError(f"--out: {out} must end in .rrd")
-    if out.exists() and (out.is_dir() or not overwrite):
-        raise UserError(f"output exists: {out}"
-                        + ("" if out.is_dir() else " (use --overwrite to replace it)"))
+    _check_out(out, overwrite)
     if not out.parent.is_dir():
         raise UserError(f"--out: folder {out.parent} does not exist")
-    dataset = open_scene(Path(folder))
-    sequences = [dataset.sequence(name) for name in dataset.sequence_names]
-    if with_map:
-        map_sequence = map_sequence or dataset.sequence_names[0]
-        if map_sequence not in dataset.sequence_names:
-            raise UserError(f"--map-sequence: no {map_sequence!r} in {dataset.folder} "
-                            f"(have: {', '.join(dataset.sequence_names)})")
-        objects = oracle_object_map(dataset, map_sequence, map_every)
-    rec = rr.RecordingStream("simgen", recording_id=f"simgen-{dataset.folder.name}",
-                             send_properties=False)
-    rec.set_log_time_enabled(False)
-    rec.set_log_tick_enabled(False)
-    with atomic_path(out) as tmp:
-        try:
-            rec.save(tmp)
-            log_scene(rec, dataset.scene)
-            logged = {seq.name: log_sequence(rec, seq, every, progress) for seq in sequences}
-            if with_map:
-                log_object_map(rec, objects)
-            rec.flush()
-        finally:
-            rec.disconnect()  # the file is complete and closed before it is renamed or removed
+    with file_output_lock(out, VIEW_WRITER):
+        _check_out(out, overwrite)  # again: another writer may have finished it meanwhile
+        remove_dead_temporaries(out)
+        dataset = open_scene(Path(folder))
+        objects = None
+        if with_map:
+            map_sequence = map_sequence or dataset.sequence_names[0]
+            if map_sequence not in dataset.sequence_names:
+                raise UserError(f"--map-sequence: no {map_sequence!r} in {dataset.folder} "
+                                f"(have: {', '.join(dataset.sequence_names)})")
+            objects = oracle_object_map(dataset, map_sequence, map_every)
+        logged = _record(dataset, out, every, objects, progress)
     return {"out": str(out), "frames": logged,
             "map_objects": len(objects) if with_map else None, "map_sequence": map_sequence,
             "bytes": out.stat().st_size}

@@ -10,7 +10,9 @@ from __future__ import annotations
 import errno
 import json
 import os
+import re
 import shutil
+import stat
 import tempfile
 import time
 from collections.abc import Iterator
@@ -51,10 +53,17 @@ def _has_marker(folder: Path) -> bool:
 def recorded_scene(folder: Path) -> dict | None:
     """scene.json of a scene or staging folder (None when there is none to read)."""
     try:
-        scene = json.loads((folder / "scene.json").read_bytes().decode("utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        scene = json.loads(_scene_json_bytes(folder).decode("utf-8"))
+    except (OSError, UserError, UnicodeDecodeError, json.JSONDecodeError):
         return None
     return scene if isinstance(scene, dict) else None
+
+
+def _scene_json_bytes(folder: Path) -> bytes:
+    """A folder's scene.json, read only as a bounded regular file (a FIFO there never blocks)."""
+    from simgen.io.dataset_paths import JSON_FILE_LIMIT, read_regular_bytes
+
+    return read_regular_bytes(folder / "scene.json", JSON_FILE_LIMIT, "scene.json")
 
 
 def is_simgen_build(folder: Path) -> bool:
@@ -63,8 +72,8 @@ def is_simgen_build(folder: Path) -> bool:
     if (folder / BUILD_MARKER).is_file():
         return _has_marker(folder)
     try:
-        scene = json.loads((folder / "scene.json").read_bytes().decode("utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        scene = json.loads(_scene_json_bytes(folder).decode("utf-8"))
+    except (OSError, UserError, UnicodeDecodeError, json.JSONDecodeError):
         return False
     return isinstance(scene, dict) and str(scene.get("format", "")).startswith("simgen-scene/")
 
@@ -250,6 +259,95 @@ def output_lock(out: Path, writer: str) -> Iterator[None]:
                 folder.rmdir()
             except OSError:  # not empty: the output, or another process's, stays
                 break
+
+
+# ---------------------------------------------------------------------------------------------
+# One output file (a recording): its lock beside it, and what killed writers of it left
+
+
+def file_lock_path(out: Path) -> Path:
+    """The lock of the output file `out`: `.NAME.lock` beside it."""
+    return out.with_name(f".{out.name}.lock")
+
+
+def _open_lock_file(out: Path) -> int:
+    """Open (or make) the lock file of `out` itself: never what a link of its name points to,
+    nor anything but a regular file."""
+    path = file_lock_path(out)
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise UserError(f"{path} is a symbolic link, where simgen keeps the lock of "
+                            f"{out}: remove it") from None
+        raise UserError(f"cannot write {path}: {exc.strerror}") from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise UserError(f"{path} is not a regular file, where simgen keeps the lock of "
+                        f"{out}: remove it")
+    return fd
+
+
+def _lock_file_output(out: Path, writer: str, attempts: int = 20) -> StageLock:
+    """An exclusive flock on file_lock_path(out), with this process's pid written in it. A
+    holder removes its lock file as it finishes: one that did so while this writer waited for
+    it is followed by the next lock file, the one this writer then takes."""
+    path = file_lock_path(out)
+    for _ in range(3):
+        fd = _open_lock_file(out)
+        locked = _flock(fd, attempts)
+        same = _same_file(path, fd)
+        if locked and same:
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+            return StageLock(path, fd)
+        if same:  # held throughout by a live writer
+            pid = _lock_pid(fd)
+            os.close(fd)
+            raise _busy(out, pid, writer)
+        os.close(fd)
+    raise UserError(f"other {writer} runs keep taking and dropping {path} while this one "
+                    f"waits for it: rerun, or give this {writer.split()[-1]} another --out")
+
+
+@contextmanager
+def file_output_lock(out: Path, writer: str) -> Iterator[None]:
+    """Be the one writer of the output file `out` for the block: an flock on `.NAME.lock`
+    beside it, which holds the writer's pid and is removed when the block ends (one that a
+    killed writer left holds nothing and is taken over). A second writer gets a one-line
+    UserError naming the live holder's pid, or, when the holder finished while it waited,
+    takes the lock and finds the holder's output."""
+    lock = _lock_file_output(Path(out), writer)
+    try:
+        yield
+    finally:
+        lock.path.unlink(missing_ok=True)
+        lock.release()
+
+
+def _temporary_pattern(out: Path) -> re.Pattern:
+    """The names simgen.io.atomic.temporary_name gives the temporaries of the file `out`, for
+    any pid: `.STEM.tmpPID.EXT` (a pid has no leading zero)."""
+    stem, suffix = re.escape(out.stem), re.escape(out.suffix)
+    return re.compile(rf"^\.{stem}\.tmp(?P<pid>[1-9][0-9]*){suffix}$")
+
+
+def remove_dead_temporaries(out: Path) -> list[Path]:
+    """Remove the temporaries of the output file `out` that writers killed mid-write left:
+    regular files beside it named as simgen.io.atomic names them, for a pid that no longer
+    runs. A live writer's (this process's included), a link and any other name stay. Returns
+    what was removed."""
+    out = Path(out)
+    pattern = _temporary_pattern(out)
+    removed = []
+    for path in sorted(out.parent.iterdir()):
+        match = pattern.match(path.name)
+        if (match is None or int(match["pid"]) == os.getpid() or path.is_symlink()
+                or not path.is_file() or process_alive(int(match["pid"]))):
+            continue
+        path.unlink(missing_ok=True)
+        removed.append(path)
+    return removed
 
 
 def check_out_location(out: Path) -> None:

@@ -6,7 +6,8 @@ it started. The build owns the interruption (one "interrupted" line, exit 130, i
 stopped, the staging folder kept for --resume); a child that took the signal too would die with a
 KeyboardInterrupt traceback of its own (or one logged by a pool's initializer). So every child is
 started with SIGINT blocked (the mask is inherited across fork and exec, and Python never
-unblocks it), and the parent stops it.
+unblocks it), and the parent stops it. In the parent, the steps a KeyboardInterrupt must not cut
+in two run with it deferred to their end (sigint_deferred).
 """
 
 from __future__ import annotations
@@ -79,6 +80,32 @@ def sigint_blocked() -> Iterator[None]:
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+@contextmanager
+def sigint_deferred() -> Iterator[None]:
+    """A Ctrl-C (SIGINT) that comes inside the block is raised as KeyboardInterrupt once the
+    block ends, not inside it: for steps that a KeyboardInterrupt must not cut in two (a pool
+    starting a process and recording it; a library whose imports catch BaseException and so
+    would swallow it). The Python handler is swapped for one that notes the signal, so the
+    deferral holds whichever thread the kernel hands the signal to (blocking it in this thread
+    alone would not: a thread started earlier takes it instead). Python runs signal handlers
+    in the main thread only, so elsewhere no KeyboardInterrupt can come and nothing changes;
+    nor does it where SIGINT is not Python's to handle (ignored: a background job)."""
+    import threading
+
+    previous = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or not callable(previous):
+        yield
+        return
+    noted: list[int] = []
+    signal.signal(signal.SIGINT, lambda signum, _frame: noted.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if noted:
+            signal.raise_signal(signal.SIGINT)  # to the handler it had: KeyboardInterrupt here
 
 
 class SigintBlockedProcess(SpawnProcess):

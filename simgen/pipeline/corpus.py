@@ -379,6 +379,7 @@ def build_corpus(preset, options, out: Path, scenes: int, *, executor: str = "lo
     from tqdm import tqdm
 
     from simgen.io.staging import LOCK_NAME, StageLock, is_simgen_build
+    from simgen.pipeline.child_processes import sigint_deferred
     from simgen.pipeline.executors import get_executor, run_jobs
     from simgen.pipeline.generate import validate_options
     from simgen.render.streams import check_streams
@@ -403,15 +404,18 @@ def build_corpus(preset, options, out: Path, scenes: int, *, executor: str = "lo
     locks: list[StageLock] = []
 
     def start() -> None:  # the executor is ready (Ray joined): only now is anything written
-        with _disk_errors(out, out):
-            out.mkdir(parents=True, exist_ok=True)
-            locks.append(StageLock.acquire(out))  # OUT/.lock: one corpus build at a time in OUT
-        with _disk_errors(out / CORPUS_FILE, out):
-            write_text_atomic(out / CORPUS_FILE, json.dumps(request, indent=1) + "\n")
-        with _disk_errors(out / MANIFEST, out):
-            write_manifest(out, finished)
-        bars.append(tqdm(total=scenes, initial=kept, unit="scene", desc=f"corpus {out.name}",
-                         disable=not progress))
+        # a Ctrl-C meanwhile comes once the lock is held and the bar made (one cut short in
+        # its constructor fails again when it is collected, with a traceback)
+        with sigint_deferred():
+            with _disk_errors(out, out):
+                out.mkdir(parents=True, exist_ok=True)
+                locks.append(StageLock.acquire(out))  # OUT/.lock: one corpus build at a time
+            with _disk_errors(out / CORPUS_FILE, out):
+                write_text_atomic(out / CORPUS_FILE, json.dumps(request, indent=1) + "\n")
+            with _disk_errors(out / MANIFEST, out):
+                write_manifest(out, finished)
+            bars.append(tqdm(total=scenes, initial=kept, unit="scene",
+                             desc=f"corpus {out.name}", disable=not progress))
 
     def done(job: SceneJob, entry: dict) -> None:
         finished[job.index] = entry

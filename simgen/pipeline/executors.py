@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from simgen.errors import UserError
-from simgen.pipeline.child_processes import SigintBlockedContext
+from simgen.pipeline.child_processes import SigintBlockedContext, sigint_deferred
 from simgen.pipeline.registry_base import add_entry, entry_named
 
 RAY_EXTRA = "pip install -e .[ray]"
@@ -89,9 +89,11 @@ def _init_local_worker(parent_pid: int) -> None:
 def _stop_pool(pool) -> None:
     """Stop a process pool now: its running scenes are terminated (they keep their staging
     folders, for --resume) and nothing more starts. ProcessPoolExecutor has no public call for
-    it before Python 3.14 (terminate_workers), hence its process table."""
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
-        process.terminate()
+    it before Python 3.14 (terminate_workers), hence its process table, read under the lock
+    its manager thread holds while it starts a process and records it."""
+    with pool._shutdown_lock:
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.terminate()
     pool.shutdown(wait=True, cancel_futures=True)
 
 
@@ -111,9 +113,14 @@ def run_local(task, jobs, *, cpus_per_task, on_start, on_done, address=None, lab
     pool = ProcessPoolExecutor(local_slots(len(jobs), cpus_per_task),
                                mp_context=SigintBlockedContext(), max_tasks_per_child=1,
                                initializer=_init_local_worker, initargs=(os.getpid(),))
-    pending = {pool.submit(task, job): job for job in jobs}
+    pending: dict = {}
     failure: BaseException | None = None
     try:
+        # submit starts the pool's processes: a Ctrl-C between a start and the pool recording
+        # the process would leave one it neither stops nor knows (its manager thread then
+        # fails on the pid); it is raised once every process is recorded
+        with sigint_deferred():
+            pending.update((pool.submit(task, job), job) for job in jobs)
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:
