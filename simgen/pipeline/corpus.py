@@ -35,6 +35,7 @@ from pathlib import Path
 
 from simgen.errors import UserError
 from simgen.io.atomic import write_text_atomic
+from simgen.io.dataset_paths import JSON_FILE_LIMIT, TABLE_FILE_LIMIT
 from simgen.io.staging import recorded_scene
 from simgen.limits import SEED_MAX
 from simgen.pipeline.generate import scene_config
@@ -66,10 +67,17 @@ def _subfolders_with_scene(folder: Path) -> list[Path]:
                   if p.is_dir() and not p.name.startswith(".") and (p / "scene.json").is_file())
 
 
+def _bounded(path: Path, limit: int) -> bytes:
+    """A corpus file's bytes, read only as a bounded regular file (a FIFO there never blocks)."""
+    from simgen.io.dataset_paths import read_regular_bytes
+
+    return read_regular_bytes(path, limit, path.name)
+
+
 def _read_request(path: Path) -> dict:
     """corpus.json, checked enough to read the corpus by; UserError for a corrupt one."""
     try:
-        request = json.loads(path.read_bytes().decode("utf-8"))
+        request = json.loads(_bounded(path, JSON_FILE_LIMIT).decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError):
         raise UserError(f"{path}: corrupt: rebuild the corpus with --overwrite") from None
     if not (isinstance(request, dict) and isinstance(request.get("scenes"), int)
@@ -172,7 +180,7 @@ def read_manifest(path: Path) -> list[dict]:
     """manifest.jsonl's entries; UserError naming the line of a malformed one."""
     entries = []
     try:
-        text = Path(path).read_bytes().decode("utf-8")
+        text = _bounded(Path(path), TABLE_FILE_LIMIT).decode("utf-8")
     except UnicodeDecodeError:
         raise UserError(f"{path}: not UTF-8 text") from None
     for number, line in enumerate(text.splitlines(), 1):
@@ -222,7 +230,7 @@ def manifest_entry(folder: Path, index: int, seconds: float | None,
     optional streams it was built with (recorded only when there are any)."""
     from simgen.io.dataset import read_image_list
 
-    scene = json.loads((folder / "scene.json").read_bytes().decode("utf-8"))
+    scene = json.loads(_bounded(folder / "scene.json", JSON_FILE_LIMIT).decode("utf-8"))
     sequences = [s["name"] for s in scene.get("sequences", [])]
     frames = sum(len(read_image_list(folder / name / "rgb.txt")) for name in sequences)
     entry = {"scene": folder.name, "index": index, "seed": scene["seed"],
@@ -320,7 +328,7 @@ def check_corpus_output(out: Path, request: dict, resume: bool, overwrite: bool)
     if overwrite:
         return
     try:
-        old = json.loads((out / CORPUS_FILE).read_bytes().decode("utf-8"))
+        old = json.loads(_bounded(out / CORPUS_FILE, JSON_FILE_LIMIT).decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError):
         raise UserError(f"{out / CORPUS_FILE}: corrupt: pass --overwrite to start over") from None
     if isinstance(old, dict) and request_streams(old) != request_streams(request):
