@@ -161,7 +161,9 @@ def test_models_project_into_their_amodal_masks(bop):
         inside = (u >= 0) & (u < WIDTH) & (v >= 0) & (v < HEIGHT)
         mask = read_mask(scene_dir / "mask" / f"{im:06d}_{gt_id:06d}.png")
         near = cv2.dilate(mask.astype(np.uint8), dilate) > 0  # a vertex on an edge: a pixel off
-        assert near[v[inside], u[inside]].mean() > 0.97, (scene_dir, im, gt_id)
+        # > 0.9, not ~1: thin parts (a monitor's 5 mm cable) cover no pixel centre at 160x120,
+        # so their vertices land beside the mask; a wrong pose misses by far more
+        assert near[v[inside], u[inside]].mean() > 0.9, (scene_dir, im, gt_id)
         hits.append(mask[v[inside], u[inside]])
         checked += 1
     assert checked > 10 and np.concatenate(hits).mean() > 0.8

@@ -166,3 +166,20 @@ def test_an_obj_that_is_not_text_is_called_so(tmp_path):
     assert "chardet" not in message and "Module" not in message
     shutil.copy(EXAMPLE_ASSETS / "crate.obj", folder / "crate.obj")  # the real one still loads
     assert len(read_mesh(folder / "crate.obj")) >= 1
+
+
+def test_a_frames_jsonl_that_lost_records_is_refused_by_the_readers(boxds, tmp_path):
+    """A zero-byte (or truncated) frames.jsonl beside a full groundtruth.txt was read as 'no
+    records', and localize, view and coco went on with exit 0; the reader now refuses it."""
+    from simgen.io.dataset import open_sequence
+
+    seq = _copy(boxds, tmp_path) / "seq_00"
+    lines = (seq / "frames.jsonl").read_text().splitlines(keepends=True)
+    for kept in ([], lines[:-1]):
+        broken = tmp_path / f"broken{len(kept)}"
+        shutil.copytree(seq, broken)
+        (broken / "frames.jsonl").write_text("".join(kept))
+        with pytest.raises(UserError, match=rf"frames.jsonl holds {len(kept)} records for the "
+                                             rf"{len(lines)} frames of groundtruth.txt"):
+            open_sequence(broken)
+    assert len(open_sequence(seq).frames) == len(lines)

@@ -466,6 +466,9 @@ def open_sequence(folder: Path) -> Sequence:
         raise UserError(f"sequence has no frames: {folder}")
     frames_path = folder / "frames.jsonl"
     frames = read_frames_jsonl(frames_path, root) if os.path.lexists(frames_path) else []
+    if os.path.lexists(frames_path) and len(frames) != len(parsed):
+        raise UserError(f"frames.jsonl holds {len(frames)} records for the {len(parsed)} frames of "
+                        f"groundtruth.txt (truncated?): {frames_path}")
     # frames.jsonl holds each pose exactly as rendered; groundtruth.txt the same to 9 decimals
     poses = (np.array([f["pose"] for f in frames], dtype=float) if len(frames) == len(parsed)
              else np.stack([p for _, p in parsed]))
