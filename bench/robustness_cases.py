@@ -588,7 +588,7 @@ def probes() -> list[Probe]:
     found += [too_big_probe(f) for f in (("--size", "4096x4096", "--frames", "100000", "--sequences",
                                           "64", "--rooms", "32"),
                                          ("--size", "1024x768", "--frames", "100000", "--scenes",
-                                          "100000"))]
+                                          "10000"))]  # each flag in range: the estimate refuses
     found += [full_disk_probe(c) for c in FULL_DISK]
     found += [linked_sequence_probe(c) for c in ("reid", "localize", "coco", "view", "stats")]
     found += [linked_dataset_probe(c) for c in ("reid", "localize", "view")]

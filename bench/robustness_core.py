@@ -262,12 +262,18 @@ class Ctx:
     def wait_until(self, predicate: Callable[[], bool], run: Running, timeout: float = 60.0,
                    poll: float = 0.02) -> bool:
         """Poll `predicate` until it holds (True) or `run` ends or the timeout passes (False)."""
+        def holds() -> bool:
+            try:
+                return bool(predicate())
+            except OSError:  # what it looks at is being renamed or removed: not yet
+                return False
+
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if predicate():
+            if holds():
                 return True
             if not run.alive():
-                return predicate()
+                return holds()
             time.sleep(poll)
         return False
 
