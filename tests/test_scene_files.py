@@ -43,7 +43,8 @@ def test_a_failing_file_raises_in_the_caller(both_ways, tmp_path):
     for second in (False, True):
         files = SceneFiles(second)
         try:
-            with pytest.raises(FileNotFoundError, match="missing"):  # inline: at once
+            # inline: at once; one line naming the file (simgen.io.atomic.WriteError, an OSError)
+            with pytest.raises(OSError, match="cannot write .*missing/scene.glb: No such file"):
                 files.export_glb(scene, tmp_path / "missing" / "scene.glb")
                 files.wait()
         finally:

@@ -247,3 +247,24 @@ def test_two_builds_racing_into_one_out(tmp_path, reference):
     assert lines[0].startswith((busy, exists)), lines[0]
     assert tree_digest(tmp_path / "out") == tree_digest(reference)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_a_stage_killed_while_writing_its_marker_is_still_simgens(tmp_path):
+    """The marker is written atomically: a build killed mid-write leaves its lock and the
+    marker's temporary, which is simgen's own folder (resumable), while a folder holding anything
+    else without the marker is not; the next prepare_stage removes the temporary."""
+    from simgen.io.staging import BUILD_MARKER, LOCK_NAME, _is_simgen_stage, prepare_stage
+
+    stage = tmp_path / ".out.partial"
+    stage.mkdir()
+    (stage / LOCK_NAME).write_text("99999\n")
+    (stage / f".{BUILD_MARKER}.tmp99999").write_text("simgen-")
+    assert _is_simgen_stage(stage)
+    prepare_stage(stage, {"config": {}}, resume=True, existed=True)
+    assert sorted(p.name for p in stage.iterdir()) == sorted([BUILD_MARKER, LOCK_NAME,
+                                                              "scene.json"])
+    other = tmp_path / ".other.partial"
+    other.mkdir()
+    (other / LOCK_NAME).write_text("99999\n")
+    (other / "notes.txt").write_text("mine")
+    assert not _is_simgen_stage(other)

@@ -20,7 +20,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from simgen.errors import UserError
-from simgen.io.atomic import write_json_atomic
+from simgen.io.atomic import write_json_atomic, write_text_atomic
 
 COMPLETE_MARKER = ".complete"
 BUILD_MARKER = ".simgen-build"  # in every staging and output folder: "simgen built this"
@@ -83,7 +83,15 @@ def _is_simgen_stage(stage: Path) -> bool:
     killed before it wrote the marker). A scene.json alone does not make it simgen's."""
     if stage.is_symlink() or not stage.is_dir():
         return False
-    return _has_marker(stage) or {p.name for p in stage.iterdir()} <= {LOCK_NAME}
+    return _has_marker(stage) or all(p.name == LOCK_NAME or _is_marker_temporary(p.name)
+                                     for p in stage.iterdir())
+
+
+def _is_marker_temporary(name: str) -> bool:
+    """The temporary the marker is written under (simgen.io.atomic): a build killed while it
+    wrote the marker leaves one, and nothing else of its own yet."""
+    prefix = f".{BUILD_MARKER}.tmp"
+    return name.startswith(prefix) and name[len(prefix):].isdigit()
 
 
 def stage_in_use(stage: Path) -> bool:
@@ -470,7 +478,11 @@ def prepare_stage(stage: Path, scene: dict, resume: bool, existed: bool) -> None
                             "pass --overwrite")
     elif existed:
         _clear_stage(stage)
-    (stage / BUILD_MARKER).write_text(BUILD_MARKER_TEXT)
+    for leftover in stage.iterdir():  # a killed build's half-written marker
+        if _is_marker_temporary(leftover.name):
+            leftover.unlink()
+    # atomically: a build killed mid-write leaves no empty marker that reads as another's folder
+    write_text_atomic(stage / BUILD_MARKER, BUILD_MARKER_TEXT)
     write_json_atomic(stage / "scene.json", scene, indent=1)
 
 
