@@ -221,3 +221,20 @@ def test_a_scene_json_rewritten_during_the_read_is_an_error(scene, tmp_path, mon
     with pytest.raises(UserError, match="changed while it was read"):
         export_reid([source], existing, TEST_CONFIG, overwrite=True, progress=False)
     assert all_files(existing) == before and names(tmp_path) == ["R", "big"]
+
+
+def test_an_export_killed_while_writing_its_marker_leaves_a_stage_the_next_one_takes(tmp_path):
+    """The marker is written atomically: an export SIGKILLed mid-write leaves its lock and the
+    marker's temporary, which the next export clears and takes over; anything else unmarked is
+    still refused."""
+    from simgen.export.reid_folders import REID_MARKER, _check_ours
+    from simgen.io.staging import LOCK_NAME
+
+    stage = tmp_path / ".R.partial"
+    stage.mkdir()
+    (stage / LOCK_NAME).write_text("99999\n")
+    (stage / f".{REID_MARKER}.tmp99999").write_text("simgen-")
+    assert [p.name for p in _check_ours(stage)] == [f".{REID_MARKER}.tmp99999"]
+    (stage / "mine.txt").write_text("a user's file")
+    with pytest.raises(UserError, match="not a staging folder of simgen reid"):
+        _check_ours(stage)

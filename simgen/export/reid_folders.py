@@ -20,7 +20,7 @@ from pathlib import Path
 
 from simgen.errors import UserError
 from simgen.export.reid_format import is_reid_set
-from simgen.io.atomic import writing
+from simgen.io.atomic import write_text_atomic
 from simgen.io.dataset_paths import read_regular_bytes
 from simgen.io.staging import LOCK_NAME, StageLock, process_alive, staging_dir
 
@@ -64,14 +64,21 @@ def has_marker(folder: Path) -> bool:
 
 
 def write_marker(folder: Path) -> None:
-    with writing(folder / REID_MARKER):
-        (folder / REID_MARKER).write_text(REID_MARKER_TEXT)
+    """The marker, atomically: an export killed mid-write leaves no empty marker (which would
+    read as another's folder), only the marker's temporary."""
+    write_text_atomic(folder / REID_MARKER, REID_MARKER_TEXT)
+
+
+def _is_marker_temporary(name: str) -> bool:
+    prefix = f".{REID_MARKER}.tmp"
+    return name.startswith(prefix) and name[len(prefix):].isdigit()
 
 
 def _check_ours(stage: Path) -> list[Path]:
-    """What `stage` holds besides its lock; UserError unless it is empty so or marked simgen's."""
+    """What `stage` holds besides its lock; UserError unless it is empty so (but for a killed
+    export's half-written marker) or marked simgen's."""
     items = [p for p in stage.iterdir() if p.name != LOCK_NAME]
-    if items and not has_marker(stage):
+    if any(not _is_marker_temporary(p.name) for p in items) and not has_marker(stage):
         raise UserError(f"{stage} exists and is not a staging folder of simgen reid (no "
                         f"{REID_MARKER}): refusing to use or delete it; move it away or give "
                         "another --out")
