@@ -25,8 +25,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from eval.entry import StepFailed, report_user_errors, tree_commit
 from simgen.errors import UserError
+from simgen_eval.entry import StepFailed, report_user_errors, tree_commit
 
 ROOT = Path(__file__).resolve().parents[1]
 # Where results go by default: under the current directory and untracked (.gitignore's /out*/),
@@ -73,7 +73,7 @@ def write_report(folder: Path, name: str, doc: dict, lines: list[str]) -> None:
 
 
 def run_main(prog: str, body: Callable[[], int | None]) -> int:
-    """The tail of a script's main(): `body` under eval.entry.report_user_errors (bad input is
+    """The tail of a script's main(): `body` under simgen_eval.entry.report_user_errors (bad input is
     one line `PROG: error: ...` and exit 2), a failed step, which has printed its own error,
     just its exit code."""
     def quiet_failure() -> int | None:
@@ -91,7 +91,7 @@ def command_line(script: str, argv: list[str] | None = None) -> str:
 
 
 def commit() -> str:
-    """The commit of this checkout, flagged when its tracked files differ (eval.entry)."""
+    """The commit of this checkout, flagged when its tracked files differ (simgen_eval.entry)."""
     return tree_commit(ROOT)
 
 

@@ -21,7 +21,7 @@ tested on the same held-out scenes.
    passes over it), with the warm-up the same share of the schedule as in `tiny`; --epochs E
    trains every size E epochs instead (the same passes: more data, more compute). The table
    takes the last checkpoint. The colour histogram learns nothing; it is evaluated once, and so
-   are the ceilings (eval.oracles: class-oracle, model-oracle, appearance-oracle, ground truth,
+   are the ceilings (simgen_eval.oracles: class-oracle, model-oracle, appearance-oracle, ground truth,
    no pixels), which say what the test scenes' labels allow without instance cues. Each view
    carries the export's crops.csv rows of its crops (their labels), filed under the view's splits.
 
@@ -41,12 +41,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from bench import common, reid_val_split
-from eval.entry import run_step
 from simgen.errors import UserError
+from simgen_eval.entry import run_step
 
 TEST_SEED = 1000
 MAX_SIZES = 8
-CEILINGS = ("class-oracle", "model-oracle", "appearance-oracle")  # eval.oracles, coarsest first
+CEILINGS = ("class-oracle", "model-oracle", "appearance-oracle")  # simgen_eval.oracles, coarsest first
 
 
 @dataclass(frozen=True)
@@ -197,7 +197,7 @@ def write_crop_rows(path: Path, header: list[str], rows: list[dict]) -> None:
 def ceiling_figures(view: Path) -> dict[str, dict[str, float | None]]:
     """mAP and rank-1 of each ceiling (CEILINGS) on the view's test split; None where the view
     has no labels (an export without crops.csv)."""
-    from eval.reid_table import embedder_rows
+    from simgen_eval.reid_table import embedder_rows
 
     rows = embedder_rows(view, list(CEILINGS))
     return {name: {"mAP": row.map_pct, "rank1": row.rank1_pct}
@@ -218,9 +218,9 @@ def budget_config(view: Path, steps: int, epochs: int | None = None):
     warm-up the same share of the schedule as in `tiny`."""
     import numpy as np
 
-    from dator.config import get_config
-    from dator.train import nominal_steps_per_epoch
     from simgen.export.reid_format import list_split
+    from simgen_dator.config import get_config
+    from simgen_dator.train import nominal_steps_per_epoch
 
     tiny = get_config("tiny")
     t = tiny.train
@@ -233,10 +233,10 @@ def budget_config(view: Path, steps: int, epochs: int | None = None):
 
 def train_and_test(view: Path, scenes: int, steps: int, epochs: int | None, ckpt: Path,
                    quiet: bool) -> SizeResult:
-    from dator.checkpoint import LAST
-    from dator.train import train
-    from eval.reid_table import DATOR_ROWS, dator_rows
     from simgen.export.reid_format import list_split
+    from simgen_dator.checkpoint import LAST
+    from simgen_dator.train import train
+    from simgen_eval.reid_table import DATOR_ROWS, dator_rows
 
     config, train_ids = budget_config(view, steps, epochs)
     start = time.perf_counter()
@@ -333,8 +333,8 @@ def measure(args: argparse.Namespace) -> int:
 
     import torch
 
-    from dator.config import get_config
-    from eval.reid_table import baseline_rows
+    from simgen_dator.config import get_config
+    from simgen_eval.reid_table import baseline_rows
 
     check_args(args)
     # numpy's float limits warn once an extension has set flush-to-zero; harmless here

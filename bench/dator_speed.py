@@ -1,4 +1,4 @@
-"""DATOR training speed (images/s) of the step before and after dator.step, in one run.
+"""DATOR training speed (images/s) of the step before and after simgen_dator.step, in one run.
 
     python -m bench.dator_speed [R] [--config tiny] [--steps 16] [--rounds 3] [--out FILE]
 
@@ -11,15 +11,15 @@ the variants take turns for `rounds` rounds (a shared machine's load hits them a
                        model), one torch intra-op thread: what `--threads 1` did
   before, N threads    the same with torch's default intra-op threads (N = the cores): what a
                        run without --threads did
-  now, 2 path threads  dator.step.PathThreads: the two encoders in two threads, one intra-op
+  now, 2 path threads  simgen_dator.step.PathThreads: the two encoders in two threads, one intra-op
                        thread each, the next batch built meanwhile (the default now)
   now, unfused AdamW   the same with torch's per-parameter AdamW loop, as before the fused
-                       step (dator.train.make_optimizer)
+                       step (simgen_dator.train.make_optimizer)
   now, channels-last   the same with train.channels_last: the convolutions' weights and the
-                       images in NHWC (dator.step.to_memory_format)
+                       images in NHWC (simgen_dator.step.to_memory_format)
   now, bf16 autocast   the same under bf16 autocast, where the CPU has bf16 instructions
 
-Every variant but "unfused AdamW" steps with the fused AdamW of dator.train.make_optimizer.
+Every variant but "unfused AdamW" steps with the fused AdamW of simgen_dator.train.make_optimizer.
 
 Writes a markdown table (median and every round's images/s, load average before and after) to
 --out (default out/bench_results/dator_speed.md; bench/results/dator_speed.md for the tracked
@@ -38,8 +38,8 @@ from pathlib import Path
 import numpy as np
 
 from bench import common
-from eval.entry import cpu_model, report_user_errors
 from simgen.errors import UserError
+from simgen_eval.entry import cpu_model, report_user_errors
 
 BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 
@@ -62,16 +62,16 @@ class Variant:
                  paths: bool, seed: int = 0, fused: bool = True) -> None:
         import torch
 
-        from dator.model import build_model
-        from dator.step import to_memory_format
-        from dator.train import make_optimizer
+        from simgen_dator.model import build_model
+        from simgen_dator.step import to_memory_format
+        from simgen_dator.train import make_optimizer
 
         self.name, self.config, self.threads, self.use_paths = name, config, threads, paths
         self.train_set, self.labels = train_set, labels
         self.model = to_memory_format(build_model(config, num_classes, seed=seed), config)
         self.model.train()
         self.optimizer = make_optimizer(self.model, config)
-        if not fused:  # torch's default step, the one before dator.train's fused one
+        if not fused:  # torch's default step, the one before simgen_dator.train's fused one
             for group in self.optimizer.param_groups:
                 group["fused"] = None
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda s: 1.0)
@@ -80,7 +80,7 @@ class Variant:
         self.step_index = 0
 
     def batch(self, batches, step: int):
-        from dator.data import make_train_batch
+        from simgen_dator.data import make_train_batch
 
         b = batches[step % len(batches)]
         return make_train_batch(self.train_set, b, np.arange(len(b)), self.labels,
@@ -91,7 +91,7 @@ class Variant:
         """`count` steps from where the last call stopped; returns their images/s."""
         import torch
 
-        from dator.step import as_batch, serial_step
+        from simgen_dator.step import as_batch, serial_step
 
         torch.set_num_threads(self.threads)
         device = torch.device("cpu")
@@ -133,7 +133,7 @@ def markdown(rows: list[Variant], args, info: dict) -> str:
         "Same seed, same batches: 'now' gives the same losses with one path thread or two "
         "(tests/test_dator_train.py); against 'before' they differ only in the last digits "
         "(the backward is cut at the encoders' outputs, see dator/step.py). Every row but "
-        "'unfused AdamW' steps with the fused AdamW (dator.train.make_optimizer); the unfused "
+        "'unfused AdamW' steps with the fused AdamW (simgen_dator.train.make_optimizer); the unfused "
         "row's losses drift from the fused ones in the last digits after the first step. "
         "'channels-last' is the same arithmetic in another memory layout (its losses may "
         "differ in the last digits).",
@@ -156,9 +156,9 @@ def main(argv: list[str] | None = None) -> int:
         raise UserError(f"ReID set not found: {args.reid} (python -m bench.reid_set builds it)")
     import torch
 
-    from dator.config import get_config
-    from dator.data import load_split, pk_epoch_batches
-    from dator.step import PathThreads
+    from simgen_dator.config import get_config
+    from simgen_dator.data import load_split, pk_epoch_batches
+    from simgen_dator.step import PathThreads
 
     torch.set_flush_denormal(True)
     config = get_config(args.config)

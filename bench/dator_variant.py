@@ -6,7 +6,7 @@ validation set (bench.reid_val_split) rather than on the test split.
 
 Each --set SECTION.FIELD=VALUE changes one field of the config (VALUE is read as JSON, else as a
 string). Trains on R_val/bounding_box_train with one torch thread and prints the table
-(eval.reid_table); --out also writes it.
+(simgen_eval.reid_table); --out also writes it.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def check_type(text: str, current: object, value: object) -> None:
 def variant_config(base: str, overrides: list[str]):
     import dataclasses
 
-    from dator.config import get_config
+    from simgen_dator.config import get_config
 
     config = get_config(base)
     changes: dict[str, dict] = {}
@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     import torch
 
-    from eval.reid_table import make_table
+    from simgen_eval.reid_table import make_table
 
     torch.set_num_threads(1)
 

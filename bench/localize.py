@@ -10,11 +10,11 @@ Builds the `simgen build --rooms 4 --preset P --seed S` scene when missing, runs
 with every registered embedder that needs no checkpoint (and --dator's) into --out and writes
 RESULTS/NAME.md (the table) and RESULTS/NAME.json (its results.json); RESULTS is --results,
 default out/bench_results (--results bench/results for the tracked figures). The embedders
-include the ground-truth ceilings (eval.oracles: class-oracle, model-oracle, appearance-oracle,
+include the ground-truth ceilings (simgen_eval.oracles: class-oracle, model-oracle, appearance-oracle,
 labelled from the scene's scene.json, beside the instance oracle), so that every figure stands
 beside what the labels alone allow the localizer; they cost no more than the oracle. A
 detection's label-mates in the map tie at distance 0, and the localizer keeps the first top_m of
-them in map order (eval.localizer's stable sort), not a random draw; slots left over go to other
+them in map order (simgen_eval.localizer's stable sort), not a random draw; slots left over go to other
 labels in the order of their random codes. So, unlike in the ReID table, class <= model <=
 appearance <= oracle is not guaranteed there: the random codes, not only the labels, set the rest.
 
@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from bench import common
-from eval.entry import StepFailed, run_step
+from simgen_eval.entry import StepFailed, run_step
 
 STEPS = ("perception", "embedding", "candidates", "fpfh", "ransac", "icp")
 
@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def measure(args: argparse.Namespace) -> int:
     """This tree's localizer on the scene (built when missing), or beside --before's."""
-    from eval.embedders import registered_embedders
+    from simgen_eval.embedders import registered_embedders
 
     common.check_stem("--name", args.name)
     if not args.scene.exists():
@@ -149,7 +149,7 @@ def measure(args: argparse.Namespace) -> int:
 
 def compare_revisions(args: argparse.Namespace, embedders: list[str]) -> int:
     """Each --before revision's localizer and this tree's, embedder by embedder in turn."""
-    from eval.localize_cmd import markdown_table
+    from simgen_eval.localize_cmd import markdown_table
 
     with tempfile.TemporaryDirectory(prefix="bench_localize_") as scratch:
         trees = [(rev, common.revision_tree(rev, Path(scratch) / f"rev{i}", "--before"))

@@ -43,8 +43,8 @@ SWITCH = {"true": True, "1": True, "false": False, "0": False}
 def parse_setting(text: str) -> tuple[str, dict]:
     """'NAME=FIELD:VALUE,...' (or 'NAME' alone: the defaults) -> (NAME, RegistrationConfig
     overrides), each value of its field's type (true/false or 1/0 for a switch) and finite."""
-    from eval.registration import RegistrationConfig
     from simgen.options import check_options
+    from simgen_eval.registration import RegistrationConfig
 
     name, _, rest = text.partition("=")
     if not name or not name.isidentifier():
@@ -86,14 +86,14 @@ def _pose_digest(pose: np.ndarray | None) -> str | None:
 def compare_settings(scene: Path, embedders: list[str], settings: dict[str, dict]) -> list[dict]:
     """One record per query and setting: seconds (embedding + localization), success, the pose's
     digest and the FPFH / RANSAC / ICP seconds. Settings alternate their order from query to query."""
-    from eval.embedders import make_embedder
-    from eval.localize_cmd import LocalizeOptions, _frames, frame_objects
-    from eval.localizer import LocalizerConfig, localize, prepare_memory
-    from eval.memory import MemoryConfig, build_memory
-    from eval.pose_metrics import is_success, query_errors
-    from eval.registration import RegistrationConfig
     from simgen.io.dataset import open_scene
     from simgen.threads import one_library_thread
+    from simgen_eval.embedders import make_embedder
+    from simgen_eval.localize_cmd import LocalizeOptions, _frames, frame_objects
+    from simgen_eval.localizer import LocalizerConfig, localize, prepare_memory
+    from simgen_eval.memory import MemoryConfig, build_memory
+    from simgen_eval.pose_metrics import is_success, query_errors
+    from simgen_eval.registration import RegistrationConfig
 
     thresholds = LocalizeOptions().thresholds()
     ds = open_scene(scene)

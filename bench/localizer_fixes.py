@@ -39,7 +39,7 @@ def enumeration_bound(max_detections: int, top_m: int, min_size: int, max_size: 
 
 def stage_folder(cache: Path, name: str) -> Path:
     """The finished stage folder cache/NAME-KEY (UserError when there is none, or several)."""
-    from eval.regression.cache import STAGE_MARKER
+    from simgen_eval.regression.cache import STAGE_MARKER
 
     found = [p for p in cache.glob(f"{name}-*")
              if p.name[len(name) + 1:].isalnum() and (p / STAGE_MARKER).is_file()]
@@ -109,9 +109,9 @@ def format_report(args, tables: dict[str, dict], bound: int, cap: int, scenes: l
 def measure(args: argparse.Namespace) -> int:
     import warnings
 
-    from eval.localize_cmd import LocalizeOptions, localize_dataset
-    from eval.localizer import LocalizerConfig
-    from eval.regression.cli import load_suite
+    from simgen_eval.localize_cmd import LocalizeOptions, localize_dataset
+    from simgen_eval.localizer import LocalizerConfig
+    from simgen_eval.regression.cli import load_suite
 
     warnings.filterwarnings("ignore", message="The value of the smallest subnormal")
     suite = load_suite(args.suite)

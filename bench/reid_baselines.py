@@ -4,7 +4,7 @@
                                    [--threads 2] [--quiet]
 
 Queries are R/query/, the gallery R/bounding_box_test/; camid = the crop's sequence, so a gallery
-view of the query's own identity from the query's own sequence is not counted (dator.metrics).
+view of the query's own identity from the query's own sequence is not counted (simgen_dator.metrics).
 colorhist uses the instance mask crops (_mask.png) when the set has them, else the whole crop.
 """
 
@@ -29,14 +29,14 @@ MAX_THREADS = 256
 
 def default_embedders() -> list[str]:
     """The ReID table's baselines, from the embedder registry."""
-    from eval.embedders import registered_embedders
+    from simgen_eval.embedders import registered_embedders
 
     return [e.name for e in registered_embedders() if e.table_baseline]
 
 
 @dataclass(frozen=True)
 class SplitViews:
-    observations: list  # eval.perception.ObjectObservation, one per crop
+    observations: list  # simgen_eval.perception.ObjectObservation, one per crop
     pids: np.ndarray
     camids: np.ndarray
     masked: bool  # every crop came with its mask
@@ -45,7 +45,7 @@ class SplitViews:
 def load_observation(record: CropRecord, depth_scale: float):
     import cv2
 
-    from eval.perception import ObjectObservation
+    from simgen_eval.perception import ObjectObservation
 
     bgr = cv2.imread(str(record.rgb_path), cv2.IMREAD_COLOR)
     depth = cv2.imread(str(record.depth_path), cv2.IMREAD_UNCHANGED)
@@ -77,8 +77,8 @@ def load_split(root: Path, split: str, depth_scale: float) -> SplitViews:
 
 
 def evaluate_embedder(name: str, query: SplitViews, gallery: SplitViews, seed: int) -> dict:
-    from dator.metrics import evaluate_embeddings
-    from eval.embedders import make_embedder
+    from simgen_dator.metrics import evaluate_embeddings
+    from simgen_eval.embedders import make_embedder
 
     started = time.perf_counter()
     embedder = make_embedder(name, seed=seed)
@@ -95,7 +95,7 @@ def markdown_report(root: Path, meta: dict, query: SplitViews, gallery: SplitVie
     lines = [
         f"# ReID baselines on `{root}`",
         "",
-        f"Market-1501 protocol (dator.metrics): {len(query.pids)} queries of "
+        f"Market-1501 protocol (simgen_dator.metrics): {len(query.pids)} queries of "
         f"{len(set(query.pids.tolist()))} identities against a gallery of {len(gallery.pids)} "
         f"crops of {len(set(gallery.pids.tolist()))} identities "
         f"({len(identities.get('distractors', []))} distractor identities); "
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("reid_set", type=Path, help="a ReID set written by `simgen reid`")
     parser.add_argument("--out", type=Path, required=True, help="Markdown file to write")
     parser.add_argument("--embedders", nargs="+", default=default_embedders(),
-                        help="embedder names (eval.embedders; default: %(default)s)")
+                        help="embedder names (simgen_eval.embedders; default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0,
                         help=f"embedder seed, 0 to {MAX_SEED} (default 0)")
     parser.add_argument("--threads", type=int, default=2,

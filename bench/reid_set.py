@@ -7,7 +7,7 @@ with `simgen reid`, and evaluate the simple baselines (colour histogram, random 
 Writes WORK/scene_XX/ (built scenes, reused when present), WORK/reid/ (the ReID set) and the
 baselines' table to --out (bench/results/reid_baselines.md for the tracked figures). `simgen train
 WORK/reid --config tiny` trains DATOR on it; --dator-table also trains `tiny` there and writes the
-paper's Table 3 (eval.reid_table) to dator_table.md beside --out, checkpoints in WORK/dator_tiny/.
+paper's Table 3 (simgen_eval.reid_table) to dator_table.md beside --out, checkpoints in WORK/dator_tiny/.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ import time
 from pathlib import Path
 
 from bench import common
-from eval.entry import run_step
 from simgen.errors import UserError
+from simgen_eval.entry import run_step
 
 
 def check_args(args: argparse.Namespace) -> None:
@@ -74,7 +74,7 @@ def make_set(args: argparse.Namespace) -> int:
     run_step([sys.executable, "-m", "bench.reid_baselines", str(reid), "--out", str(args.out),
               *(["--quiet"] if args.quiet else [])], args.quiet)
     if args.dator_table:
-        run_step([sys.executable, "-m", "eval.reid_table", str(reid), "--config", "tiny", "--out",
+        run_step([sys.executable, "-m", "simgen_eval.reid_table", str(reid), "--config", "tiny", "--out",
                   str(args.out.with_name("dator_table.md")), "--ckpt-dir",
                   str(args.work / "dator_tiny")], args.quiet)
     print(f"scenes built in {t_build:.0f} s, total {time.perf_counter() - t0:.0f} s; "

@@ -2,10 +2,10 @@
 
     python -m bench.reid_ties R [--smooth 0 1] [--orders 50] [--seed 0] [--out FILE.md]
 
-For each smoothing width (in histogram bins; 0 = the hard histogram) of eval.embedders'
+For each smoothing width (in histogram bins; 0 = the hard histogram) of simgen_eval.embedders'
 ColorHistEmbedder: the query x gallery cosine distances of R's query/ vs bounding_box_test/,
 how many are exactly 1.0 (no shared bin) and how many tie with another distance of the same
-query, and the Market-1501 mAP (dator.metrics, whose stable sort resolves ties by gallery
+query, and the Market-1501 mAP (simgen_dator.metrics, whose stable sort resolves ties by gallery
 order) over --orders random permutations of the gallery: min, max and spread.
 """
 
@@ -35,7 +35,7 @@ def tie_counts(dist: np.ndarray) -> tuple[int, int]:
 def map_over_orders(dist: np.ndarray, q_pids, g_pids, q_cams, g_cams, orders: int,
                     seed: int) -> list[float]:
     """mAP with the gallery as given, then under `orders` seeded random permutations of it."""
-    from dator.metrics import evaluate
+    from simgen_dator.metrics import evaluate
 
     rng = np.random.default_rng(seed)
     perms = [np.arange(dist.shape[1])] + [rng.permutation(dist.shape[1]) for _ in range(orders)]
@@ -44,8 +44,8 @@ def map_over_orders(dist: np.ndarray, q_pids, g_pids, q_cams, g_cams, orders: in
 
 
 def measure(root: Path, smooth: float, orders: int, seed: int) -> dict:
-    from dator.metrics import pairwise_distance
-    from eval.embedders import ColorHistEmbedder
+    from simgen_dator.metrics import pairwise_distance
+    from simgen_eval.embedders import ColorHistEmbedder
 
     scale = float(read_meta(root).get("depth_scale", DEPTH_SCALE))
     query, gallery = load_split(root, "query", scale), load_split(root, "bounding_box_test", scale)

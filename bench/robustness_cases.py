@@ -195,6 +195,7 @@ def two_writers_probe(command: str, round_: int = 0) -> Probe:
 
 IGNORED_AFTER_S = 5.0  # a process that exits 0 this long after a Ctrl-C has ignored it
 BUILD_MOMENTS = {"staging": 0, "frame1": 1, "half": 12, "last": 22}
+LONG_BUILD = [str(int(a) * 5) if BUILD[i - 1] == "--frames" else a for i, a in enumerate(BUILD)]
 
 
 def build_kill_probe(sig: int, moment: str) -> Probe:
@@ -383,11 +384,13 @@ def reid_during_overwrite_probe(frames: int) -> Probe:
 
 
 def edited_asset_resume_probe(sig: int, edit: str) -> Probe:
-    """Defect 8: an interrupted build whose asset changed is refused on --resume."""
+    """Defect 8: an interrupted build whose asset changed is refused on --resume. The build is
+    five times BUILD's length, so that a Ctrl-C at its second frame comes long before its end
+    (BUILD's 12 frames can all be written within the Ctrl-C's way to the writer)."""
     def body(ctx: Ctx) -> None:
         folder = asset_folder(ctx)
         stage = ctx.path(".b.partial")
-        run = ctx.start("build", *BUILD, "--assets", folder, "--out", "b")
+        run = ctx.start("build", *LONG_BUILD, "--assets", folder, "--out", "b")
         ctx.wait_until(lambda: staged_frames(stage) >= 2, run)
         kill(ctx, run, sig)
         if not stage.is_dir():
@@ -398,7 +401,7 @@ def edited_asset_resume_probe(sig: int, edit: str) -> Probe:
         else:
             manifest = folder / "assets.toml"
             manifest.write_text(manifest.read_text().replace("mass = 4.0", "mass = 5.0"))
-        ctx.simgen("build", *BUILD, "--assets", folder, "--out", "b", "--resume", refuse=True,
+        ctx.simgen("build", *LONG_BUILD, "--assets", folder, "--out", "b", "--resume", refuse=True,
                    expect="crate" if edit == "mesh" else "assets")
 
     return Probe(f"resume-edited-asset-{edit}-{signal.Signals(sig).name}", "8", "kills", body, 6.0,

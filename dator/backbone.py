@@ -19,8 +19,8 @@ import hashlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from dator.config import IMAGENET_MEAN, IMAGENET_STD, DataConfig
 from simgen.errors import UserError
+from simgen_dator.config import IMAGENET_MEAN, IMAGENET_STD, DataConfig
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ A checkpoint is a torch.save'd dict (loaded with weights_only=True):
     model (state dict), optimizer, scheduler, epoch (0-based epoch in progress), step_in_epoch,
     global_step, seed, best_map, rng (how the data randomness is derived: nothing mutable),
     and since they were added (older checkpoints lack them and still load):
-    backbone (dator.backbone.BackboneWeights as a dict), run (the run's other options:
+    backbone (simgen_dator.backbone.BackboneWeights as a dict), run (the run's other options:
     eval_every, random_backbone), schedule (total_steps, warmup_steps of the LR schedule) and
     train_set (train_set_digest of the crops it learnt from: a resume must see the same ones).
     best.pt holds one entry more when no evaluation chose it: best = BEST_IS_LAST["best"] (it is
@@ -29,17 +29,17 @@ from pathlib import Path
 
 import torch
 
-from dator.config import MAX_EPOCHS, SEED_RANGE, DatorConfig, config_from_dict, config_to_dict
 from simgen.errors import UserError
 from simgen.io.atomic import atomic_path
 from simgen.io.staging import LOCK_NAME, lock_holder, process_alive
+from simgen_dator.config import MAX_EPOCHS, SEED_RANGE, DatorConfig, config_from_dict, config_to_dict
 
 FORMAT = "dator-checkpoint"
 FORMAT_VERSION = 1
 LAST = "last.pt"
 BEST = "best.pt"
 LOG = "log.jsonl"
-LOSS_PLOT = "loss.png"  # drawn from LOG when a run ends (dator.loss_plot)
+LOSS_PLOT = "loss.png"  # drawn from LOG when a run ends (simgen_dator.loss_plot)
 
 
 # What torch.save's archive writer says when it cannot write the file (a full disk, a quota, no
@@ -269,8 +269,8 @@ def trim_log(path: Path, global_step: int) -> int:
 
 def checkpoint_state(model, optimizer, scheduler, config: DatorConfig, num_classes: int, progress,
                      run, schedule: dict, train_set: str | None = None) -> dict:
-    """The checkpoint dict of a run (the format above): progress is dator.train.Progress, run
-    dator.run_options.RunOptions, train_set its train_set_digest (None: not recorded)."""
+    """The checkpoint dict of a run (the format above): progress is simgen_dator.train.Progress, run
+    simgen_dator.run_options.RunOptions, train_set its train_set_digest (None: not recorded)."""
     return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,

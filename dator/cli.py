@@ -1,4 +1,4 @@
-"""Command-line glue for `simgen train`, and `python -m dator.cli` / `torchrun -m dator.cli`.
+"""Command-line glue for `simgen train`, and `python -m simgen_dator.cli` / `torchrun -m simgen_dator.cli`.
 
     simgen train R --config tiny --out CKPT_DIR [--epochs N] [--max-steps N] [--resume]
                    [--overwrite] [--seed S] [--backbone-weights PATH [--backbone-family F]]
@@ -21,9 +21,9 @@ from simgen.cli.registry import Command
 
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> None:
-    from dator.backbone import DEFAULT_FAMILY, FAMILIES
-    from dator.config import CONFIGS, DEFAULT_CONFIG, DEFAULT_EVAL_EVERY, DEFAULT_SEED
-    from dator.config import option_range as bounds
+    from simgen_dator.backbone import DEFAULT_FAMILY, FAMILIES
+    from simgen_dator.config import CONFIGS, DEFAULT_CONFIG, DEFAULT_EVAL_EVERY, DEFAULT_SEED
+    from simgen_dator.config import option_range as bounds
 
     parser.add_argument("reid_root", type=Path, metavar="R", help="ReID set folder (simgen reid)")
     parser.add_argument(
@@ -75,11 +75,11 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def options_from_args(args: argparse.Namespace):
-    """dator.config.TrainOptions from parsed flags; a bad value is one line naming its flag."""
+    """simgen_dator.config.TrainOptions from parsed flags; a bad value is one line naming its flag."""
     from dataclasses import fields
 
-    from dator.config import TrainOptions
     from simgen.options import load_options
+    from simgen_dator.config import TrainOptions
 
     values = {f.name: getattr(args, f.name, f.default) for f in fields(TrainOptions)}
     if values["backbone_weights"] is not None:
@@ -90,7 +90,7 @@ def options_from_args(args: argparse.Namespace):
 def run_train(args: argparse.Namespace) -> int:
     """Train; UserError propagates to the caller (the CLI prints it and exits 2)."""
     options = options_from_args(args)  # before any work (and before torch is imported)
-    from dator.train import train
+    from simgen_dator.train import train
 
     result = train(
         args.reid_root,
@@ -119,10 +119,10 @@ def run_train(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m dator.cli` / `torchrun -m dator.cli`: same flags as `simgen train`."""
+    """`python -m simgen_dator.cli` / `torchrun -m simgen_dator.cli`: same flags as `simgen train`."""
     import torch.distributed as dist
 
-    parser = OneLineParser(prog="python -m dator.cli", description="Train DATOR on a ReID set.")
+    parser = OneLineParser(prog="python -m simgen_dator.cli", description="Train DATOR on a ReID set.")
     add_train_arguments(parser)
     args = parser.parse_args(argv)
     try:

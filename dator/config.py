@@ -26,7 +26,7 @@ RETRIEVAL_FEATURES = ("bn", "pre_bn")
 OPTIMIZERS = ("sgd", "adamw")
 LORA_TARGETS = ("qkv", "proj")
 # ImageNet colour statistics: the normalisation of a backbone trained from scratch here, and of
-# every checkpoint made before the normalisation was recorded (see dator.backbone).
+# every checkpoint made before the normalisation was recorded (see simgen_dator.backbone).
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 MAX_EPOCHS = 100_000
@@ -115,7 +115,7 @@ class DataConfig:
     # "grey_world" (scale each channel so its crop mean is 0.45: a colour cast cancels too).
     rgb_norm: str = option("imagenet", choices=RGB_NORMS, kind="colour normalisation")
     # The backbone's input statistics, (rgb - mean) / std per channel: set by training from the
-    # backbone weights' family (dator.backbone), so a checkpoint carries them to inference.
+    # backbone weights' family (simgen_dator.backbone), so a checkpoint carries them to inference.
     rgb_mean: tuple[float, float, float] = option(IMAGENET_MEAN, range=PROBABILITY)
     rgb_std: tuple[float, float, float] = option(IMAGENET_STD, range=(1e-6, 1000.0))
     depth_noise_m: float = option(0.01, range=(0.0, 100.0), help="Gaussian noise on valid depth, "
@@ -305,7 +305,7 @@ def config_names() -> tuple[str, ...]:
 @dataclass(frozen=True)
 class TrainOptions:
     """The options of one training run besides the data (`simgen train`'s flags, named below;
-    dator.train.train's keywords). None means: the config's or the default, and on --resume the
+    simgen_dator.train.train's keywords). None means: the config's or the default, and on --resume the
     checkpoint's. Validated by simgen.options (`load_options(..., flags=True)`) before any work."""
 
     config: str | None = option(None, choices=config_names, kind="DATOR config", flag="--config",
@@ -328,7 +328,7 @@ class TrainOptions:
     backbone_weights: str | None = option(None, flag="--backbone-weights",
                                           help="local timm-style ViT state dict")
     backbone_family: str | None = option(None, flag="--backbone-family",
-                                         help="dator.backbone.FAMILIES")
+                                         help="simgen_dator.backbone.FAMILIES")
     random_backbone: bool = option(False, flag="--random-backbone")
     resume: bool = option(False, flag="--resume")
     overwrite: bool = option(False, flag="--overwrite")

@@ -8,13 +8,13 @@ Every random draw comes from a numpy Generator derived from (seed, epoch) for th
 no mutable RNG: a resumed run, or a run on any number of DDP ranks, draws the same numbers.
 
 Input normalisation: colour with the backbone's mean / std (DataConfig.rgb_mean / rgb_std, set
-from the backbone weights' family, see dator.backbone; ImageNet's for a backbone trained from
+from the backbone weights' family, see simgen_dator.backbone; ImageNet's for a backbone trained from
 scratch), optionally after a per-crop exposure / grey-world scaling (DataConfig.rgb_norm);
 depth per crop as (metres - median of valid pixels) / depth_scale_m, clipped, 0 where there is no
 reading, and with DataConfig.depth_encoding "xyz" also the pixel's lateral offsets X, Y from the
 crop's centre ray in the same units (see encode_depth). Modality dropout only draws the
 per-sample keep flags here; the model zeroes the dropped modality's encoder features
-(dator.model).
+(simgen_dator.model).
 """
 
 from __future__ import annotations
@@ -25,10 +25,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from dator.config import DataConfig, TrainConfig
 from simgen.errors import UserError
 from simgen.export.reid_crops import sequence_number
 from simgen.export.reid_format import CropRecord, list_split, read_meta
+from simgen_dator.config import DataConfig, TrainConfig
 
 DEFAULT_DEPTH_UNITS_PER_M = 5000.0
 

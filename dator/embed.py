@@ -1,7 +1,7 @@
-"""The embedding API: `dator.load(checkpoint).embed(rgb_crops, depth_crops, mode)`.
+"""The embedding API: `simgen_dator.load(checkpoint).embed(rgb_crops, depth_crops, mode)`.
 
 The embedding is the config's retrieval feature (model.retrieval_feature: the pooled fused
-feature, or its BNNeck output; see dator.model), L2-normalised, so cosine distance = 1 - dot
+feature, or its BNNeck output; see simgen_dator.model), L2-normalised, so cosine distance = 1 - dot
 product.
 """
 
@@ -12,16 +12,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dator.checkpoint import (
+from simgen.errors import UserError
+from simgen_dator.checkpoint import (
     check_same_config,
     checkpoint_config,
     load_model_state,
     read_checkpoint,
 )
-from dator.config import DataConfig, DatorConfig, get_config
-from dator.data import CropSet, eval_inputs, prepare_inputs
-from dator.model import MODES, Dator, retrieval_embedding
-from simgen.errors import UserError
+from simgen_dator.config import DataConfig, DatorConfig, get_config
+from simgen_dator.data import CropSet, eval_inputs, prepare_inputs
+from simgen_dator.model import MODES, Dator, retrieval_embedding
 
 EMBED_BATCH = 64
 

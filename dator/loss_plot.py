@@ -9,10 +9,10 @@ import json
 import warnings
 from pathlib import Path
 
-from dator.checkpoint import LOG, LOSS_PLOT
 from simgen.io.atomic import write_bytes_atomic
+from simgen_dator.checkpoint import LOG, LOSS_PLOT
 
-LOSSES = ("loss", "ce", "triplet", "path_loss")  # log.jsonl's loss fields (dator.train)
+LOSSES = ("loss", "ce", "triplet", "path_loss")  # log.jsonl's loss fields (simgen_dator.train)
 
 
 def read_log(path: Path) -> list[dict]:
@@ -62,7 +62,7 @@ def write_loss_plot(out_dir: Path, title: str = "DATOR training") -> Path | None
         return None
     path = Path(out_dir) / LOSS_PLOT
     with warnings.catch_warnings():
-        # Training on a CPU flushes subnormals (dator.train), and numpy then warns, as matplotlib
+        # Training on a CPU flushes subnormals (simgen_dator.train), and numpy then warns, as matplotlib
         # first asks for float64's limits, that the smallest subnormal is zero.
         warnings.filterwarnings("ignore", message="The value of the smallest subnormal")
         png = loss_figure_png(records, title)

@@ -1,5 +1,5 @@
 """Losses: label-smoothed cross-entropy (through the BNNeck classifier) + batch-hard triplet,
-and the optional auxiliary per-path version of both (see dator.model)."""
+and the optional auxiliary per-path version of both (see simgen_dator.model)."""
 
 from __future__ import annotations
 

@@ -14,7 +14,7 @@ The result is deterministic for a given gallery order, and a tie between a match
 goes to whichever comes first in the gallery, neither in the query's favour nor against it. So
 with ties, mAP and CMC depend on the gallery order; without ties they do not. A distance that
 saturates (e.g. 1 - cosine of hard histograms with no bin in common, exactly 1.0) ties often:
-eval.embedders' colour histogram is smoothed for that reason, and `python bench/reid_ties.py R`
+simgen_eval.embedders' colour histogram is smoothed for that reason, and `python bench/reid_ties.py R`
 counts the ties and the mAP spread over gallery orders. Callers who want a pessimistic rule can
 order their gallery so that non-matches come first.
 
@@ -25,14 +25,14 @@ figures are then what a uniformly random tie-break gives, on average over seeds,
 whatever the gallery's order (a ReID set's: by pid) happens to favour; an order per query rather
 than one shared by all keeps one seed's figures close to that average (a shared order would put
 the same tied crop first for every query of a class). Embedders whose codes are equal by design
-need it: the ground-truth oracles of eval.oracles put every crop of a class (or model, or model +
+need it: the ground-truth oracles of simgen_eval.oracles put every crop of a class (or model, or model +
 material) at distance exactly 0, where the gallery order would rank the lower pids first.
 
 Whether to use it for every embedder: without a tie it changes nothing, bit for bit (an item's
 rank counts only strictly nearer items, and the sums run in the same order), so eval's ReID
-tables (eval.reid_table, `simgen evaluate`) use it for every embedder, with TIE_SEED. The
+tables (simgen_eval.reid_table, `simgen evaluate`) use it for every embedder, with TIE_SEED. The
 function's default stays the gallery order, so that every caller that has not asked for the
-random order (dator.train's evaluation, bench/reid_ties.py's "mAP (given order)" of the hard
+random order (simgen_dator.train's evaluation, bench/reid_ties.py's "mAP (given order)" of the hard
 histogram's ties in bench/results/reid_ties.md) keeps its figures.
 
 Definitions, per valid query, over the filtered ranking (ranks 1-based):

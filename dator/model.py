@@ -34,9 +34,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dator.config import DEFAULT_CONFIG, DEFAULT_SEED, DatorConfig, ModelConfig
-from dator.lora import LoRALinear, add_lora, is_lora_parameter
-from dator.vit import VisionTransformer
+from simgen_dator.config import DEFAULT_CONFIG, DEFAULT_SEED, DatorConfig, ModelConfig
+from simgen_dator.lora import LoRALinear, add_lora, is_lora_parameter
+from simgen_dator.vit import VisionTransformer
 
 MODES = ("full", "rgb", "depth")
 
@@ -291,7 +291,7 @@ class Dator(nn.Module):
     ) -> DatorOutput:
         """Everything after the backbones: modality dropout, fusion, weighing, pooling, heads
         (a None modality is all zeros). The two encoders share nothing, so training may run them
-        in two threads (dator.step) and call this on their outputs."""
+        in two threads (simgen_dator.step) and call this on their outputs."""
         f_rgb = torch.zeros_like(f_depth) if f_rgb is None else f_rgb
         f_depth = torch.zeros_like(f_rgb) if f_depth is None else f_depth
         if keep_rgb is not None or keep_depth is not None:
@@ -368,11 +368,11 @@ def format_parameter_summary(model: nn.Module) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m dator.model CONFIG [NUM_CLASSES]`: print the parameter summary."""
+    """`python -m simgen_dator.model CONFIG [NUM_CLASSES]`: print the parameter summary."""
     import sys
 
-    from dator.config import get_config
     from simgen.errors import UserError
+    from simgen_dator.config import get_config
 
     args = sys.argv[1:] if argv is None else argv
     try:

@@ -1,6 +1,6 @@
 """The options of a DATOR training run, resolved and checked before any work.
 
-A new run takes them from the caller (with the defaults of dator.config); a resumed one from its
+A new run takes them from the caller (with the defaults of simgen_dator.config); a resumed one from its
 checkpoint, and an option given explicitly that differs from the checkpoint's is a UserError
 naming it. Where a run stops (--max-steps, a global step counted from its start) is no run
 option: each resume may give its own, and nothing_to_train says when it leaves none to take.
@@ -19,8 +19,10 @@ from pathlib import Path
 
 import torch
 
-from dator.backbone import BackboneWeights, backbone_from_state, describe_backbone, file_sha256
-from dator.checkpoint import (
+from simgen.errors import UserError
+from simgen.io.staging import output_lock
+from simgen_dator.backbone import BackboneWeights, backbone_from_state, describe_backbone, file_sha256
+from simgen_dator.checkpoint import (
     BEST,
     LAST,
     RESUME_KEYS,
@@ -29,9 +31,7 @@ from dator.checkpoint import (
     read_checkpoint,
     recover_checkpoints,
 )
-from dator.config import DEFAULT_CONFIG, DEFAULT_EVAL_EVERY, DEFAULT_SEED, DatorConfig, get_config
-from simgen.errors import UserError
-from simgen.io.staging import output_lock
+from simgen_dator.config import DEFAULT_CONFIG, DEFAULT_EVAL_EVERY, DEFAULT_SEED, DatorConfig, get_config
 
 TRAIN_WRITER = "simgen train"  # how the output lock's messages name this writer
 

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import torch
 
-from dator.data import pk_epoch_batches
+from simgen_dator.data import pk_epoch_batches
 
 
 def lr_factor(step: int, total_steps: int, warmup_steps: int, warmup_factor: float) -> float:
@@ -49,7 +49,7 @@ def schedule_steps(counts: list[int], warmup_epochs: float) -> tuple[int, int]:
 def run_schedule(state: dict | None, pids: np.ndarray, ids_per_batch: int, t, seed: int) -> dict:
     """total_steps and warmup_steps of the LR schedule: a resumed run's from its checkpoint
     `state`, a new run's (state None) from the steps the sampler yields in its epochs (`t`:
-    the config's dator.config.TrainConfig)."""
+    the config's simgen_dator.config.TrainConfig)."""
     if state is not None and "schedule" in state:
         total_steps = int(state["schedule"]["total_steps"])
         warmup_steps = int(state["schedule"]["warmup_steps"])

@@ -29,9 +29,9 @@ from contextlib import nullcontext
 
 import torch
 
-from dator.config import DatorConfig
-from dator.data import TrainBatch
-from dator.losses import path_loss, reid_loss
+from simgen_dator.config import DatorConfig
+from simgen_dator.data import TrainBatch
+from simgen_dator.losses import path_loss, reid_loss
 
 
 def cpu_has_bf16() -> bool:

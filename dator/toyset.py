@@ -88,7 +88,7 @@ def make_toy_reid_set(
 
 def toy_config():
     """A very small DATOR config for tests on the toy set (seconds per epoch on one core)."""
-    from dator.config import TINY
+    from simgen_dator.config import TINY
 
     return TINY.replace(
         name="toy",

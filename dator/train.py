@@ -1,26 +1,26 @@
 """DATOR training: PK batches, CE + batch-hard triplet, modality dropout, evaluation, checkpoints.
 
     train(reid_root, "tiny", out_dir)          one process (CPU or one GPU)
-    torchrun --nproc_per_node N -m dator.cli R --config tiny --out DIR     DDP (gloo / nccl)
+    torchrun --nproc_per_node N -m simgen_dator.cli R --config tiny --out DIR     DDP (gloo / nccl)
 
 Determinism and resume: every random draw of the data pipeline derives from (seed, epoch, step,
-sample) (see dator.data) and the model has no dropout, so last.pt (model, optimizer, scheduler,
+sample) (see simgen_dator.data) and the model has no dropout, so last.pt (model, optimizer, scheduler,
 epoch, step) is all the state there is; a resumed run takes exactly the step an uninterrupted
 one would. Under DDP all ranks build the same global PK batch and each takes its own identities.
-The LR schedule (dator.schedule: warm-up, then cosine to 0) spans the steps the PK sampler really
+The LR schedule (simgen_dator.schedule: warm-up, then cosine to 0) spans the steps the PK sampler really
 yields in `epochs` epochs (never `max_steps`, which only stops early); it is recorded in the
 checkpoint, so stopping and resuming does not change it. A resume takes every run option from the
-checkpoint (dator.run_options resolves and checks them before any work) and runs to the end of
+checkpoint (simgen_dator.run_options resolves and checks them before any work) and runs to the end of
 the schedule, or to global step `max_steps` (counted from the run's start, so a checkpoint
-already there trains nothing more: dator.run_options.nothing_to_train).
+already there trains nothing more: simgen_dator.run_options.nothing_to_train).
 
 Outputs in out_dir: log.jsonl (one line per epoch, rank 0), last.pt (every epoch and when
 stopping), best.pt (copy of last.pt at the best full-mode mAP; when no evaluation ran, the last
-checkpoint, marked so: dator.checkpoint.save_best_as_last), loss.png (log.jsonl's losses,
-drawn when the run ends: dator.loss_plot). With overwrite, the old last.pt, best.pt, log.jsonl
+checkpoint, marked so: simgen_dator.checkpoint.save_best_as_last), loss.png (log.jsonl's losses,
+drawn when the run ends: simgen_dator.loss_plot). With overwrite, the old last.pt, best.pt, log.jsonl
 and loss.png are kept until the new run has written its first checkpoint, and put back if it ends
-before (dator.checkpoint.OverwriteGuard; after a kill, by the next run's recovery). The run holds
-out_dir's writer lock throughout (dator.run_options.hold_out_dir): a second run into it is
+before (simgen_dator.checkpoint.OverwriteGuard; after a kill, by the next run's recovery). The run holds
+out_dir's writer lock throughout (simgen_dator.run_options.hold_out_dir): a second run into it is
 refused, naming the first's pid.
 """
 
@@ -39,7 +39,9 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from dator.checkpoint import (
+from simgen.errors import UserError
+from simgen.options import check_options
+from simgen_dator.checkpoint import (
     BEST,
     LAST,
     LOG,
@@ -57,13 +59,13 @@ from dator.checkpoint import (
     train_set_digest,
     trim_log,
 )
-from dator.config import DatorConfig, TrainOptions
-from dator.data import CropSet, load_split, make_train_batch, pk_epoch_batches
-from dator.data import shard_batch as shard_pk_batch
-from dator.embed import embed_crop_set
-from dator.loss_plot import write_loss_plot
-from dator.model import MODES, Dator, build_model, format_parameter_summary, parameter_counts
-from dator.run_options import (
+from simgen_dator.config import DatorConfig, TrainOptions
+from simgen_dator.data import CropSet, load_split, make_train_batch, pk_epoch_batches
+from simgen_dator.data import shard_batch as shard_pk_batch
+from simgen_dator.embed import embed_crop_set
+from simgen_dator.loss_plot import write_loss_plot
+from simgen_dator.model import MODES, Dator, build_model, format_parameter_summary, parameter_counts
+from simgen_dator.run_options import (
     ResolvedRun,
     RunOptions,
     hold_out_dir,
@@ -72,15 +74,13 @@ from dator.run_options import (
     resolve_device,
     resolve_run,
 )
-from dator.schedule import epoch_step_counts as epoch_step_counts  # re-exported, as the two below
-from dator.schedule import lr_scheduler, run_schedule
-from dator.schedule import nominal_steps_per_epoch as nominal_steps_per_epoch
-from dator.schedule import schedule_steps as schedule_steps
-from dator.step import PathThreads, as_batch, cpu_has_bf16, serial_step, to_memory_format
-from dator.train_progress import epoch_summary, log_line, run_bar, run_end, run_summary
-from dator.vit import load_timm_weights
-from simgen.errors import UserError
-from simgen.options import check_options
+from simgen_dator.schedule import epoch_step_counts as epoch_step_counts  # re-exported, as the two below
+from simgen_dator.schedule import lr_scheduler, run_schedule
+from simgen_dator.schedule import nominal_steps_per_epoch as nominal_steps_per_epoch
+from simgen_dator.schedule import schedule_steps as schedule_steps
+from simgen_dator.step import PathThreads, as_batch, cpu_has_bf16, serial_step, to_memory_format
+from simgen_dator.train_progress import epoch_summary, log_line, run_bar, run_end, run_summary
+from simgen_dator.vit import load_timm_weights
 
 # ---------------------------------------------------------------- distributed context
 
@@ -156,7 +156,7 @@ class EvalSets:
 
 def evaluate_model(model: Dator, sets: EvalSets, config: DatorConfig, device) -> dict:
     """mAP / rank-1 / ... (Market-1501 protocol, cosine distance) for the three modes."""
-    from dator.metrics import evaluate
+    from simgen_dator.metrics import evaluate
 
     results = {}
     for mode in MODES:
@@ -213,9 +213,9 @@ class TrainLoop:
     schedule: dict
     max_steps: int | None
     progress: bool
-    paths: PathThreads | None = None  # the encoders in two threads (dator.step), else serial
+    paths: PathThreads | None = None  # the encoders in two threads (simgen_dator.step), else serial
     bar: object | None = None  # the run's tqdm bar (rank 0, with progress)
-    train_set_digest: str | None = None  # recorded in each checkpoint (dator.checkpoint)
+    train_set_digest: str | None = None  # recorded in each checkpoint (simgen_dator.checkpoint)
 
     def run(self, state: Progress, guard: OverwriteGuard) -> tuple[dict | None, float]:
         """Train until the last epoch or max_steps; returns (last evaluation, images/s)."""
@@ -291,7 +291,7 @@ class TrainLoop:
         return sums, done_steps, reached_max_steps
 
     def _make_batch(self, batches: list, epoch: int, step: int):
-        """This rank's share of PK batch `step` of `epoch`, augmented (dator.data)."""
+        """This rank's share of PK batch `step` of `epoch`, augmented (simgen_dator.data)."""
         t, ctx = self.config.train, self.ctx
         local = shard_pk_batch(batches[step], t.views_per_id, ctx.rank, ctx.world)
         positions = np.arange(len(local)) + ctx.rank * len(local)
@@ -434,8 +434,8 @@ def _progress_of(state: dict) -> Progress:
 
 def _complete_stopped_run(out_dir: Path, state: dict) -> None:
     """What a stopped or killed run may have left undone by its checkpoint `state` (last.pt):
-    log lines past it dropped (dator.checkpoint.trim_log), best.pt when an evaluation chose
-    it but it was not copied yet (dator.checkpoint.complete_best, whose line goes to stderr as
+    log lines past it dropped (simgen_dator.checkpoint.trim_log), best.pt when an evaluation chose
+    it but it was not copied yet (simgen_dator.checkpoint.complete_best, whose line goes to stderr as
     the recovery's do)."""
     trim_log(out_dir / LOG, state["global_step"])
     note = complete_best(out_dir, state)
@@ -444,7 +444,7 @@ def _complete_stopped_run(out_dir: Path, state: dict) -> None:
 
 
 def _finish_idle_resume(out_dir: Path, resolved: ResolvedRun, note: str, main: bool) -> dict:
-    """A resume with no step to take (dator.run_options.nothing_to_train, whose `note` it
+    """A resume with no step to take (simgen_dator.run_options.nothing_to_train, whose `note` it
     prints): it trains nothing and writes only what the stopped run's end would have (the log
     trimmed to last.pt, best.pt where missing, loss.png), then sums up the checkpoint."""
     state, config = resolved.state, resolved.options.config
@@ -505,11 +505,11 @@ def train(
     without it a resume runs to the end of the schedule); eval_every: evaluate on
     query vs bounding_box_test every this many epochs (0 = never; default 1); seed: default 0;
     backbone_weights / backbone_family: a local timm-style ViT state dict for both backbones and
-    its family (dator.backbone, default google-vit), which sets the colour normalisation;
+    its family (simgen_dator.backbone, default google-vit), which sets the colour normalisation;
     random_backbone: accept a frozen backbone (the paper config) without weights. A resume takes
     config, epochs, seed, eval_every and the backbone from the checkpoint; one given explicitly
     that differs is a UserError. threads: torch intra-op threads. path_threads: 2 runs the RGB
-    and the depth encoder in two threads (dator.step; the next batch is built meanwhile), 1 one
+    and the depth encoder in two threads (simgen_dator.step; the next batch is built meanwhile), 1 one
     after the other; default 2 for a single CPU process on a machine with >= 2 cores, with one
     intra-op thread each unless `threads` says otherwise (oversubscribed OpenMP threads wait on
     each other). Runs are bit-reproducible for a fixed seed and intra-op thread count, and give

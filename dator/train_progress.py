@@ -12,7 +12,7 @@ RUN_BAR_FORMAT = ("{desc}{percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} steps "
 
 
 def log_line(message: str, ctx, progress: bool) -> None:
-    """`message` on stderr above the bar, from rank 0 of `ctx` (dator.train.DistContext) when
+    """`message` on stderr above the bar, from rank 0 of `ctx` (simgen_dator.train.DistContext) when
     progress is shown."""
     if ctx.is_main and progress:
         from tqdm import tqdm
@@ -48,7 +48,7 @@ def epoch_summary(record: dict, metrics: dict | None, step_in_epoch: int, epoch_
 
 def run_end(state, epochs: int) -> str:
     """The last line: the epochs complete (the summary's epochs_done) and, after a stop inside
-    an epoch, how far into the next one (`state`: dator.train.Progress)."""
+    an epoch, how far into the next one (`state`: simgen_dator.train.Progress)."""
     done = f"{state.epoch} of {epochs} epoch{'' if epochs == 1 else 's'} complete"
     partial = (f", stopped at step {state.step_in_epoch} of epoch {state.epoch + 1}"
                if state.step_in_epoch else "")
@@ -58,10 +58,10 @@ def run_end(state, epochs: int) -> str:
 def run_summary(out_dir, is_main: bool, config, progress, last_eval: dict | None,
                 images_per_s: float, parameters: dict, schedule: dict) -> dict:
     """What train() returns about the run it made (`is_main`: its process writes the outputs,
-    `progress`: dator.train.Progress); "best" says how best.pt was chosen
-    (dator.checkpoint.best_choice); total_steps is None for a checkpoint that did not record
+    `progress`: simgen_dator.train.Progress); "best" says how best.pt was chosen
+    (simgen_dator.checkpoint.best_choice); total_steps is None for a checkpoint that did not record
     its schedule, summed up without its data (a resume with nothing to train)."""
-    from dator.checkpoint import best_choice
+    from simgen_dator.checkpoint import best_choice
 
     return {
         "out_dir": str(out_dir),

@@ -1,5 +1,5 @@
 """Evaluation: pose metrics, embedders, and the object-map localizer (README.md, "The rest of
-the system").
+the system"). The folder eval/ installs as the package simgen_eval.
 
     pose_metrics   TE / RE (full geodesic angle), success, summaries, error-CDF plot
     perception     object observations from a frame's instance masks (with their scene.json
@@ -23,5 +23,5 @@ the system").
     entry          the shared UserError tail of scripts' main()
 
 Heavy imports (open3d, torch, matplotlib) stay inside the functions that need them, so
-`import eval` and `simgen --help` stay cheap.
+`import simgen_eval` and `simgen --help` stay cheap.
 """

@@ -1,12 +1,12 @@
 """The `simgen` commands of the eval layer, registered in pyproject.toml's entry-point group
-simgen.commands: `simgen localize` (eval.localize_cmd) and `simgen evaluate` (eval.evaluate)
-here; `simgen bench` is eval.regression.cli's COMMAND."""
+simgen.commands: `simgen localize` (simgen_eval.localize_cmd) and `simgen evaluate` (simgen_eval.evaluate)
+here; `simgen bench` is simgen_eval.regression.cli's COMMAND."""
 
 from __future__ import annotations
 
-from eval.evaluate import add_evaluate_arguments, run_evaluate
-from eval.localize_cmd import add_localize_arguments, run_localize
 from simgen.cli.registry import Command
+from simgen_eval.evaluate import add_evaluate_arguments, run_evaluate
+from simgen_eval.localize_cmd import add_localize_arguments, run_localize
 
 LOCALIZE = Command(help="object-map global localization benchmark on a scene",
                    add_arguments=add_localize_arguments, run=run_localize)

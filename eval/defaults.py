@@ -1,6 +1,6 @@
 """Defaults that several eval modules share, each defined once here.
 
-Plain numbers and no imports: the command-line modules (eval.localize_cmd, the bench suites)
+Plain numbers and no imports: the command-line modules (simgen_eval.localize_cmd, the bench suites)
 read them for their options and --help without loading numpy or open3d.
 """
 
@@ -12,8 +12,8 @@ SEED = 0
 # error below SUCCESS_RE_RAD radians (the paper's thresholds).
 SUCCESS_TE_M = 0.6
 SUCCESS_RE_RAD = 0.3
-# open3d's OpenMP threads for RANSAC and ICP (eval.registration.set_open3d_threads).
+# open3d's OpenMP threads for RANSAC and ICP (simgen_eval.registration.set_open3d_threads).
 OPEN3D_THREADS = 1
-# OpenMP threads of registration's per-point normal and FPFH loops (eval.registration
+# OpenMP threads of registration's per-point normal and FPFH loops (simgen_eval.registration
 # .feature_loops), at most the CPUs the process may use.
 FEATURE_THREADS = 2

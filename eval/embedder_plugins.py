@@ -8,7 +8,7 @@ CKPT. An installed package may instead declare an entry point, `NAME = "pkg.modu
 the group simgen.embedders: then NAME (or NAME:ARG) is the spec. The seed of the run is passed
 as `seed=` only to a factory whose signature has a `seed` parameter.
 
-This module knows nothing of eval.embedders' registry: eval.embedders asks it for the specs
+This module knows nothing of simgen_eval.embedders' registry: simgen_eval.embedders asks it for the specs
 the registry does not hold. Every failure is a one-line UserError naming the spec.
 """
 

@@ -3,18 +3,18 @@
     oracle        ground-truth identity: the upper bound that isolates registration
     random        a fresh random unit vector per observation: the lower bound
     colorhist     smoothed joint HSV histogram of the masked colour pixels
-    random-vit    a randomly initialised ViT-S/16 (dator.vit) on the colour crop, CLS token
-    dator:CKPT    a trained DATOR checkpoint, via dator.load(CKPT).embed(rgb, depth)
+    random-vit    a randomly initialised ViT-S/16 (simgen_dator.vit) on the colour crop, CLS token
+    dator:CKPT    a trained DATOR checkpoint, via simgen_dator.load(CKPT).embed(rgb, depth)
     class-oracle, model-oracle, appearance-oracle
                   the ReID ceilings: a crop's ground-truth class, model, model + material
-                  (eval.oracles)
+                  (simgen_eval.oracles)
 
 Every embedder returns (N, E) float32 rows of unit L2 norm, deterministic for a given seed.
 Each class is registered with `@register_embedder` next to its implementation; `make_embedder`,
 the `simgen localize` help, the bench suites' lists and the ReID table all read the registry
 (`list_embedders`, `embedder_info`), so a new embedder is one decorated class.
 
-Specs the registry does not hold are tried as plugins (eval.embedder_plugins): the name of a
+Specs the registry does not hold are tried as plugins (simgen_eval.embedder_plugins): the name of a
 `simgen.embedders` entry point, or MODULE:FACTORY[:ARG] of an importable module
 (docs/embedders.md).
 """
@@ -28,10 +28,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eval import embedder_plugins as plugins
-from eval.defaults import SEED
-from eval.perception import ObjectObservation
 from simgen.errors import UserError
+from simgen_eval import embedder_plugins as plugins
+from simgen_eval.defaults import SEED
+from simgen_eval.perception import ObjectObservation
 
 
 @dataclass(frozen=True)
@@ -263,7 +263,7 @@ def _random_vit(seed: int, img_size: tuple[int, int]):
     import torch
 
     try:
-        from dator.vit import VisionTransformer
+        from simgen_dator.vit import VisionTransformer
     except ImportError as exc:
         raise UserError(f"embedder random-vit needs dator/vit.py ({exc})") from None
     with torch.random.fork_rng(devices=[]):  # leaves the caller's global torch RNG untouched
@@ -276,7 +276,7 @@ def _random_vit(seed: int, img_size: tuple[int, int]):
 @register_embedder("random-vit", label="random ViT-S/16 (colour)",
                    summary="CLS token of a randomly initialised ViT-S/16", table_baseline=True)
 class RandomViTEmbedder(Embedder):
-    """CLS token of a randomly initialised ViT-S/16 (dator.vit.VisionTransformer) on the colour
+    """CLS token of a randomly initialised ViT-S/16 (simgen_dator.vit.VisionTransformer) on the colour
     crop resized to img_size, ImageNet-normalised. Weights come from torch.manual_seed(seed)
     inside torch.random.fork_rng(), so the global torch RNG is left untouched."""
 
@@ -314,7 +314,7 @@ class RandomViTEmbedder(Embedder):
 @register_embedder("dator", label="DATOR", summary="a trained DATOR checkpoint",
                    argument="CKPT")
 class DatorEmbedder(Embedder):
-    """A trained DATOR checkpoint: dator.load(ckpt).embed(rgb_crops, depth_crops).
+    """A trained DATOR checkpoint: simgen_dator.load(ckpt).embed(rgb_crops, depth_crops).
 
     rgb_crops: list of (h, w, 3) uint8; depth_crops: list of (h, w) float32 metres (the model
     resizes and normalises them itself)."""
@@ -325,13 +325,13 @@ class DatorEmbedder(Embedder):
         if not Path(checkpoint).is_file():
             raise UserError(f"DATOR checkpoint not found: {checkpoint}")
         try:
-            import dator
+            import simgen_dator
 
-            load = getattr(dator, "load", None)
+            load = getattr(simgen_dator, "load", None)
             if load is None:
                 # An editable install made before dator/__init__.py existed maps `dator` as a
                 # namespace package (no `load`); its submodule still has the API.
-                from dator.embed import load
+                from simgen_dator.embed import load
         except ImportError as exc:
             raise UserError(f"embedder dator:CKPT needs the dator package ({exc})") from None
         self.model = load(checkpoint)
@@ -341,7 +341,7 @@ class DatorEmbedder(Embedder):
 
     def to_device(self, device: str) -> None:
         """Embed on a torch device (cpu, cuda, cuda:N): the checkpoint loaded onto it."""
-        from dator.embed import load
+        from simgen_dator.embed import load
 
         self.model = load(self.checkpoint, device=device)
 
@@ -422,7 +422,7 @@ def _construct_plugin(factory, argument: str | None, seed: int, device: str | No
 
 def embedder_code_identity(spec: str) -> dict | None:
     """What a cached result of a plugin embedder depends on besides simgen's code (its spec and
-    its version or source digest, eval.embedder_plugins.code_identity); None for a registered
+    its version or source digest, simgen_eval.embedder_plugins.code_identity); None for a registered
     embedder, whose code is simgen's."""
     if split_spec(spec)[0] in _REGISTRY:
         return None
@@ -432,7 +432,7 @@ def embedder_code_identity(spec: str) -> dict | None:
 
 def make_embedder(spec: str, seed: int = SEED, device: str | None = None) -> Embedder:
     """Embedder from its command-line spec: a registered one, else a plugin
-    (eval.embedder_plugins); a miss is a UserError listing the known ones. `device` (a torch
+    (simgen_eval.embedder_plugins); a miss is a UserError listing the known ones. `device` (a torch
     device, checked by the caller): where the torch embedders (random-vit, dator:CKPT) run, and
     passed as `device=` to a plugin factory that takes it; the others run on the CPU anyway."""
     name, argument = split_spec(spec)
@@ -453,9 +453,9 @@ def make_embedder(spec: str, seed: int = SEED, device: str | None = None) -> Emb
 
 
 def _register_oracles() -> None:
-    """Register the ReID ceilings of eval.oracles as ground truth, after the built-in
-    embedders (eval.oracles imports nothing of this module, so either may be imported first)."""
-    from eval.oracles import ORACLES
+    """Register the ReID ceilings of simgen_eval.oracles as ground truth, after the built-in
+    embedders (simgen_eval.oracles imports nothing of this module, so either may be imported first)."""
+    from simgen_eval.oracles import ORACLES
 
     for name, (cls, label, summary) in ORACLES.items():
         register_embedder(name, label=label, summary=summary, ground_truth=True)(cls)

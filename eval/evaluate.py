@@ -4,16 +4,16 @@ on any ReID set, without a bench script.
     simgen train A --config tiny --out ckpt          # train on one set ...
     simgen evaluate B C --embedder dator:ckpt/last.pt --embedder colorhist --embedder oracle
 
-Each embedder (a registered one, dator:CKPT, a plugin: eval.embedders) embeds each set's query
-and bounding_box_test crops; the Market-1501 metrics (dator.metrics: mAP, rank-1/5/10, mINP) come
-overall, per class and per lighting-profile pair (eval.evaluate_tables). OUT/table.md holds them
+Each embedder (a registered one, dator:CKPT, a plugin: simgen_eval.embedders) embeds each set's query
+and bounding_box_test crops; the Market-1501 metrics (simgen_dator.metrics: mAP, rank-1/5/10, mINP) come
+overall, per class and per lighting-profile pair (simgen_eval.evaluate_tables). OUT/table.md holds them
 as Markdown tables, OUT/results.json the same numbers with each set's path and content digest,
 each embedder's identity and the seeds.
 
 Several sets are evaluated one by one, never pooled: pids are numbered per export, so the same
 pid in two sets is two unrelated objects, and a union's figure would depend on which sets happen
 to be pooled. Default OUT: runs/evaluate/<set name> (names joined by '+'), never inside a simgen
-build or a ReID set; one writer at a time (eval.runs.output_lock).
+build or a ReID set; one writer at a time (simgen_eval.runs.output_lock).
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from eval.defaults import SEED
 from simgen.errors import UserError
+from simgen_eval.defaults import SEED
 
 EVALUATE_WRITER = "simgen evaluate"
 QUERY, GALLERY = "query", "bounding_box_test"
@@ -37,7 +37,7 @@ def default_evaluate_out(sets: list[Path]) -> Path:
     """runs/evaluate/<set name>, the names of several sets joined by '+'."""
     import os
 
-    from eval.runs import RUNS_DIR
+    from simgen_eval.runs import RUNS_DIR
 
     return RUNS_DIR / "evaluate" / "+".join(Path(os.path.abspath(s)).name for s in sets)
 
@@ -53,10 +53,10 @@ def _seed(text: str) -> int:
 
 
 def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
-    from dator.metrics import TIE_SEED
-    from eval.embedders import embedder_help
-    from eval.localize_cmd import add_device_argument
-    from eval.reid_table import BASELINES, CEILINGS
+    from simgen_dator.metrics import TIE_SEED
+    from simgen_eval.embedders import embedder_help
+    from simgen_eval.localize_cmd import add_device_argument
+    from simgen_eval.reid_table import BASELINES, CEILINGS
 
     defaults = ", ".join([*BASELINES, *CEILINGS])
     p.add_argument("sets", nargs="+", type=Path, metavar="SET", help="ReID sets (simgen reid)")
@@ -88,9 +88,9 @@ def check_set(folder: Path) -> None:
 
 def check_out_folder(out: Path, overwrite: bool) -> None:
     """--out outside every simgen build and ReID set, a folder, without results unless
-    overwrite (eval.localize_cmd.check_out)."""
-    from eval.localize_cmd import check_out
+    overwrite (simgen_eval.localize_cmd.check_out)."""
     from simgen.export.reid_format import is_reid_set
+    from simgen_eval.localize_cmd import check_out
 
     check_out(out, overwrite)
     folder = Path(out).resolve()
@@ -104,7 +104,7 @@ def check_out_folder(out: Path, overwrite: bool) -> None:
 def embedder_identity(spec: str) -> dict:
     """What a figure of `spec` depends on: its spec, registry label, whether it reads ground
     truth, a plugin's code identity, a checkpoint's path and digest."""
-    from eval.embedders import embedder_code_identity, embedder_info, list_embedders, split_spec
+    from simgen_eval.embedders import embedder_code_identity, embedder_info, list_embedders, split_spec
 
     name, argument = split_spec(spec)
     registered = name in list_embedders()
@@ -120,7 +120,7 @@ def embedder_identity(spec: str) -> dict:
 
 
 def _embed(embedder, spec: str, crops, log) -> np.ndarray:
-    from eval.embedders import check_finite_embeddings
+    from simgen_eval.embedders import check_finite_embeddings
 
     log(f"embedding {len(crops.observations)} crops with {spec}")
     rows = check_finite_embeddings(embedder.embed(crops.observations), crops.observations, spec)
@@ -133,9 +133,9 @@ def _embed(embedder, spec: str, crops, log) -> np.ndarray:
 
 def evaluate_set(folder: Path, embedders: dict, tie_seed: int, log) -> dict:
     """One set's entry of results.json: path, digest, sizes and each embedder's figures."""
-    from dator.metrics import pairwise_distance
-    from eval.evaluate_tables import breakdown
-    from eval.reid_table import read_split
+    from simgen_dator.metrics import pairwise_distance
+    from simgen_eval.evaluate_tables import breakdown
+    from simgen_eval.reid_table import read_split
 
     digest = hashlib.sha256()
     for name in ("meta.json", "crops.csv"):
@@ -160,9 +160,9 @@ def evaluate_sets(sets: list[Path], specs: list[str], *, seed: int = SEED,
                   device: str | None = None) -> dict:
     """The results.json document of `specs` on `sets` (each checked first, nothing written);
     `device`: the torch device of the torch embedders."""
-    from dator.metrics import TIE_SEED
-    from eval.embedders import check_embedder, make_embedder
     from simgen import __version__
+    from simgen_dator.metrics import TIE_SEED
+    from simgen_eval.embedders import check_embedder, make_embedder
 
     tie_seed = TIE_SEED if tie_seed is None else tie_seed
     sets = [Path(s) for s in sets]
@@ -179,8 +179,8 @@ def evaluate_sets(sets: list[Path], specs: list[str], *, seed: int = SEED,
 
 def write_results(out: Path, doc: dict) -> str:
     """OUT/results.json and OUT/table.md (each atomically); the table's text."""
-    from eval.evaluate_tables import format_report
     from simgen.io.atomic import write_json_atomic, write_text_atomic
+    from simgen_eval.evaluate_tables import format_report
 
     table = format_report(doc)
     write_json_atomic(out / "results.json", doc, indent=1)
@@ -190,9 +190,9 @@ def write_results(out: Path, doc: dict) -> str:
 
 def run_evaluate(args: argparse.Namespace) -> int:
     """`simgen evaluate`: check everything, evaluate, write OUT under its lock."""
-    from dator.run_options import resolve_device
-    from eval.reid_table import BASELINES, CEILINGS
-    from eval.runs import output_lock
+    from simgen_dator.run_options import resolve_device
+    from simgen_eval.reid_table import BASELINES, CEILINGS
+    from simgen_eval.runs import output_lock
 
     specs = list(args.embedder) if args.embedder else [*BASELINES, *CEILINGS]
     device = resolve_device(args.device)

@@ -1,4 +1,4 @@
-"""The figures of `simgen evaluate` (eval.evaluate): one embedder's Market-1501 metrics on a
+"""The figures of `simgen evaluate` (simgen_eval.evaluate): one embedder's Market-1501 metrics on a
 ReID set's query vs gallery, overall, per class and per lighting-profile pair, and table.md.
 
     overall            every query against the whole gallery
@@ -7,7 +7,7 @@ ReID set's query vs gallery, overall, per class and per lighting-profile pair, a
                        (cross-lighting retrieval: the gallery holds only B's crops, distractors
                        included); a pair without a query that has a match there is left out
 
-Each group is dator.metrics.evaluate on the rows and columns of one distance matrix, ties broken
+Each group is simgen_dator.metrics.evaluate on the rows and columns of one distance matrix, ties broken
 by the seeded random gallery order (tie_seed).
 """
 
@@ -32,7 +32,7 @@ def group_metrics(dist: np.ndarray, q_pids, g_pids, q_cams, g_cams, tie_seed: in
                   ) -> dict | None:
     """mAP, rank1/5/10, mINP (percent) and num_valid_queries of one group; None when no query
     of the group has a match in its gallery."""
-    from dator.metrics import evaluate
+    from simgen_dator.metrics import evaluate
 
     if dist.shape[0] == 0 or dist.shape[1] == 0 or not has_valid_match(
             q_pids, q_cams, g_pids, g_cams).any():
@@ -44,7 +44,7 @@ def group_metrics(dist: np.ndarray, q_pids, g_pids, q_cams, g_cams, tie_seed: in
 
 def breakdown(dist: np.ndarray, query, gallery, tie_seed: int) -> dict:
     """The figures of one (num_query, num_gallery) distance matrix over two SplitCrops
-    (eval.reid_table): overall, per_class, per_profile_pair. Classes and profiles come from the
+    (simgen_eval.reid_table): overall, per_class, per_profile_pair. Classes and profiles come from the
     crops' labels; a set without crops.csv has neither breakdown."""
     qp, gp, qc, gc = query.pids, gallery.pids, query.cameras, gallery.cameras
     out = {"overall": group_metrics(dist, qp, gp, qc, gc, tie_seed), "per_class": {},
@@ -109,11 +109,11 @@ def set_section(entry: dict, embedders: list[dict]) -> list[str]:
 
 
 def format_report(doc: dict) -> str:
-    """table.md of a results.json document (eval.evaluate.evaluate_sets)."""
+    """table.md of a results.json document (simgen_eval.evaluate.evaluate_sets)."""
     lines = ["# ReID evaluation", "",
-             f"Market-1501 protocol (dator.metrics), cosine distance; ties broken by a random "
+             f"Market-1501 protocol (simgen_dator.metrics), cosine distance; ties broken by a random "
              f"gallery order, seed {doc['tie_seed']}; embedder seed {doc['seed']}. Rows marked "
-             "ground truth are ceilings (eval.oracles), not methods.", ""]
+             "ground truth are ceilings (simgen_eval.oracles), not methods.", ""]
     for entry in doc["sets"]:
         lines += set_section(entry, doc["embedders"]) + [""]
     return "\n".join(lines)

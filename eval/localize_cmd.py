@@ -17,7 +17,7 @@ Latency per query = perception + embedding + localization, wall clock on this ma
 time_split_s: perception, embedding, candidates, fpfh, ransac, icp). Memory objects' registration
 features are computed with the map (its map_time_s), once. OUT is --out, by default
 runs/localize/<dataset folder name> under the current folder, and never inside a simgen build
-(eval.runs).
+(simgen_eval.runs).
 """
 
 from __future__ import annotations
@@ -30,10 +30,10 @@ import zlib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
-from eval.defaults import MIN_PIXELS, SEED, SUCCESS_RE_RAD, SUCCESS_TE_M
 from simgen.errors import UserError
 from simgen.io.atomic import write_json_atomic, write_text_atomic
 from simgen.options import OptionError, allowed_range, check_options, load_options, option
+from simgen_eval.defaults import MIN_PIXELS, SEED, SUCCESS_RE_RAD, SUCCESS_TE_M
 
 PROTOCOLS = ("same", "cross")
 PROTOCOL_CHOICES = (*PROTOCOLS, "both")  # --protocol; both = same and cross
@@ -60,13 +60,13 @@ class LocalizeOptions:
     query_offset: int = option(15, range=(0, MAX_COUNT), flag="--query-offset")
     max_queries: int = option(0, range=(0, MAX_COUNT), flag="--max-queries",
                               help="per protocol, evenly spread; 0 = all")
-    noise: str = option("none", flag="--noise", help="eval.perception.PerceptionNoise.parse")
+    noise: str = option("none", flag="--noise", help="simgen_eval.perception.PerceptionNoise.parse")
     min_pixels: int = option(MIN_PIXELS, range=(0, 100_000_000), flag="--min-pixels")
     k_best: int | None = option(None, range=(1, 1000), flag="--k-best",
                                 help="None: the localizer's default")
     top_m: int | None = option(None, range=(1, 1000), flag="--top-m")
     # OpenMP threads of registration's normal and FPFH loops; the features, and so the figures,
-    # are the same on any count (eval.registration.feature_loops): only the speed changes
+    # are the same on any count (simgen_eval.registration.feature_loops): only the speed changes
     feature_threads: int | None = option(None, range=(1, 64), flag="--feature-threads",
                                          help="None: the localizer's default", speed_only=True)
     te_threshold: float = option(SUCCESS_TE_M, range=(1e-6, 1000.0), flag="--te-threshold",
@@ -76,8 +76,8 @@ class LocalizeOptions:
     seed: int = option(SEED, range=SEED_RANGE, flag="--seed")
 
     def check(self) -> None:
-        from eval.embedders import check_embedder
-        from eval.perception import PerceptionNoise
+        from simgen_eval.embedders import check_embedder
+        from simgen_eval.perception import PerceptionNoise
 
         if len(set(self.embedders)) != len(self.embedders):
             raise OptionError("embedders", f"{list(self.embedders)} has duplicates")
@@ -94,7 +94,7 @@ class LocalizeOptions:
             raise OptionError("noise", str(exc)) from None
 
     def thresholds(self):
-        from eval.pose_metrics import SuccessThresholds
+        from simgen_eval.pose_metrics import SuccessThresholds
 
         return SuccessThresholds(te_m=self.te_threshold, re_rad=self.re_threshold)
 
@@ -120,8 +120,8 @@ def _add_ranged(p: argparse.ArgumentParser, name: str, what: str, tail: str | No
 
 
 def add_localize_arguments(p: argparse.ArgumentParser) -> None:
-    from eval.embedders import embedder_help
-    from eval.localizer import LocalizerConfig
+    from simgen_eval.embedders import embedder_help
+    from simgen_eval.localizer import LocalizerConfig
 
     d, loc = DEFAULTS, LocalizerConfig()
     p.add_argument("dataset", type=Path, help="a built scene folder (simgen build --out)")
@@ -195,7 +195,7 @@ def check_feature_threads(threads: int | None) -> None:
 def check_out(out: Path, overwrite: bool) -> None:
     """--out must be a folder (or not exist yet, under folders) outside every simgen build,
     without results unless overwrite; checked before any work."""
-    from eval.runs import check_outside_builds
+    from simgen_eval.runs import check_outside_builds
 
     out = Path(out)
     check_outside_builds(out)
@@ -212,7 +212,7 @@ def check_out(out: Path, overwrite: bool) -> None:
 
 def _check_sequence(ds, name: str):
     """The sequence, after checking it has poses and instance masks."""
-    from eval.perception import read_frame_stream
+    from simgen_eval.perception import read_frame_stream
 
     if name not in ds.sequence_names:
         raise UserError(f"unknown sequence {name!r} in {ds.folder} "
@@ -266,8 +266,8 @@ def _plan(ds, options: LocalizeOptions) -> list[tuple[str, str, str]]:
 
 def run_localize(args: argparse.Namespace) -> int:
     options = options_from_args(args)
-    from dator.run_options import resolve_device
-    from eval.runs import default_localize_out
+    from simgen_dator.run_options import resolve_device
+    from simgen_eval.runs import default_localize_out
 
     device = resolve_device(args.device)
     out = args.out if args.out is not None else default_localize_out(args.dataset)
@@ -278,12 +278,12 @@ def run_localize(args: argparse.Namespace) -> int:
 
 def frame_objects(seq, frame: int, *, world: bool, seed: int, min_pixels: int,
                   noise=None) -> list:
-    """The objects `simgen localize` perceives in one frame (eval.perception), world-frame for
+    """The objects `simgen localize` perceives in one frame (simgen_eval.perception), world-frame for
     a map frame. One generator per (seed, sequence, frame, frame kind): every embedder and
     every setting sees the same degraded masks, whatever the order of the work."""
     import numpy as np
 
-    from eval.perception import NO_NOISE, sequence_frame_objects
+    from simgen_eval.perception import NO_NOISE, sequence_frame_objects
 
     rng = np.random.default_rng([seed, zlib.crc32(seq.name.encode()), frame, int(world)])
     return sequence_frame_objects(seq, frame, world=world, min_pixels=min_pixels,
@@ -291,11 +291,11 @@ def frame_objects(seq, frame: int, *, world: bool, seed: int, min_pixels: int,
 
 
 def localizer_config(options: LocalizeOptions, memory_overrides: dict | None = None):
-    """The eval.localizer.LocalizerConfig of a run: the localizer's defaults, with the options'
+    """The simgen_eval.localizer.LocalizerConfig of a run: the localizer's defaults, with the options'
     k_best, top_m, feature_threads, min_pixels and map frames, and memory_overrides (checked)."""
-    from eval.localizer import LocalizerConfig
-    from eval.memory import MemoryConfig
-    from eval.registration import RegistrationConfig
+    from simgen_eval.localizer import LocalizerConfig
+    from simgen_eval.memory import MemoryConfig
+    from simgen_eval.registration import RegistrationConfig
 
     kwargs = {k: v for k, v in (("k_best", options.k_best), ("top_m", options.top_m))
               if v is not None}
@@ -350,14 +350,14 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     """Localize in one built scene with the given options; writes out/results.json, table.md and
     cdf.png and returns the results document. Bad input raises UserError before any work.
     memory_overrides: MemoryConfig fields to change (ablations, e.g. {"iou_eps": 0.75}).
-    device: the torch device of the torch embedders (eval.embedders.make_embedder)."""
+    device: the torch device of the torch embedders (simgen_eval.embedders.make_embedder)."""
     from tqdm import tqdm
 
-    from eval.embedders import make_embedder
-    from eval.perception import PerceptionNoise
-    from eval.runs import output_lock
     from simgen.io.dataset import open_scene
     from simgen.threads import one_library_thread
+    from simgen_eval.embedders import make_embedder
+    from simgen_eval.perception import PerceptionNoise
+    from simgen_eval.runs import output_lock
 
     out = Path(out)
     check_out(out, overwrite)
@@ -409,8 +409,8 @@ class _Run:
     def job(self, spec: str, emb, proto: str, map_seq: str, query_seq: str, m_frames: list[int],
             q_frames: list[int]) -> tuple[list[dict], dict]:
         """(the query records, the summary) of embedder `spec` under one protocol."""
-        from eval.localizer import prepare_memory
-        from eval.memory import build_memory
+        from simgen_eval.localizer import prepare_memory
+        from simgen_eval.memory import build_memory
 
         map_obs = {f: self.observations(map_seq, f, True)[0] for f in m_frames}
         t0 = time.perf_counter()
@@ -432,8 +432,8 @@ class _Run:
     def query(self, spec: str, emb, memory, query_seq: str, frame: int, mapped_ids: set
               ) -> dict:
         """One query's record after its frame's keys (_query_record)."""
-        from eval.embedders import check_finite_embeddings
-        from eval.localizer import localize
+        from simgen_eval.embedders import check_finite_embeddings
+        from simgen_eval.localizer import localize
 
         obs, t_perc = self.observations(query_seq, frame, False)
         c1 = time.process_time()
@@ -450,7 +450,7 @@ class _Run:
 
 def _write_outputs(out: Path, doc: dict, series: dict, thresholds, echo: bool) -> None:
     """results.json, table.md and cdf.png in out (each written atomically)."""
-    from eval.pose_metrics import plot_error_cdf
+    from simgen_eval.pose_metrics import plot_error_cdf
 
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "results.json", doc, indent=1)
@@ -469,7 +469,7 @@ def _query_record(res, obs: list, memory, cfg, true_pose, thresholds, mapped_ids
     assignment and its right pairs (by ground truth, never a decision input)."""
     import numpy as np
 
-    from eval.pose_metrics import is_success, query_errors
+    from simgen_eval.pose_metrics import is_success, query_errors
 
     t_perc, t_embed, cpu = seconds
     te, re = query_errors(res.pose, true_pose)
@@ -507,7 +507,7 @@ def _summary(rows: list[dict], thresholds, min_objects: int) -> dict:
     >= min_objects objects the map holds and the median CPU seconds."""
     import numpy as np
 
-    from eval.pose_metrics import summarize
+    from simgen_eval.pose_metrics import summarize
 
     summary = summarize(rows, thresholds)
     mappable = [r for r in rows if r["num_mapped"] >= min_objects]

@@ -1,6 +1,6 @@
 """Localize one query RGB-D frame against an object memory (paper section 3.2).
 
-1. the query's objects (eval.perception, camera frame) and their embeddings;
+1. the query's objects (simgen_eval.perception, camera frame) and their embeddings;
 2. embedding distances to every memory object; for each detection keep only its top_m nearest
    memory objects (pruning before enumeration);
 3. candidate assignments: subsets of >= min_objects detections (of the max_detections largest),
@@ -18,7 +18,7 @@
    adds no new hypothesis) are checked for rigid consistency (rigid_consistent: a rigid motion
    preserves the distances between the objects' centroids, up to the objects' own extents);
    an assignment that fails is pruned, never registered. The others are aligned by RANSAC
-   (eval.registration.coarse_align), best score first. One whose RANSAC pose already overlaps
+   (simgen_eval.registration.coarse_align), best score first. One whose RANSAC pose already overlaps
    the map by accept_fitness is refined by coloured ICP at once, and the search ends if the
    refined pose keeps that overlap. Otherwise, of the rest, those whose RANSAC pose overlaps
    the map most are refined, refine_top refinements in all (ICP is ~80% of a registration's
@@ -44,10 +44,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from eval.defaults import MIN_PIXELS, SEED
-from eval.memory import Memory, MemoryConfig
-from eval.perception import ObjectObservation
-from eval.registration import (
+from simgen.options import OptionError, check_options, option
+from simgen_eval.defaults import MIN_PIXELS, SEED
+from simgen_eval.memory import Memory, MemoryConfig
+from simgen_eval.perception import ObjectObservation
+from simgen_eval.registration import (
     PairMatches,
     PreparedObject,
     RegistrationConfig,
@@ -57,7 +58,6 @@ from eval.registration import (
     prepare_object,
     refine,
 )
-from simgen.options import OptionError, check_options, option
 
 COUNT = (1, math.inf)
 NON_NEGATIVE = (0.0, math.inf)

@@ -1,7 +1,7 @@
 """Object memory from a posed sequence, and its consolidation (paper Algorithm 1).
 
 Memory formation: every `every`-th frame (paper: 30) of the mapping sequence, each visible
-instance's mask (ground truth, optionally degraded by eval.perception.PerceptionNoise) is
+instance's mask (ground truth, optionally degraded by simgen_eval.perception.PerceptionNoise) is
 back-projected to world points with the intrinsics and the frame's pose, and its crop embedded.
 Each observation becomes one memory object (points, colours, [embedding]).
 
@@ -32,11 +32,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from eval.cloud import aabb, aabb_iou_matrix, voxel_down
-from eval.defaults import MIN_PIXELS, OPEN3D_THREADS
-from eval.perception import NO_NOISE, ObjectObservation, PerceptionNoise, sequence_frame_objects
 from simgen.errors import UserError
 from simgen.options import OptionError, check_options, option
+from simgen_eval.cloud import aabb, aabb_iou_matrix, voxel_down
+from simgen_eval.defaults import MIN_PIXELS, OPEN3D_THREADS
+from simgen_eval.perception import NO_NOISE, ObjectObservation, PerceptionNoise, sequence_frame_objects
 
 LINKAGES = ("average", "single", "complete")
 EMBEDDING_DISTANCES = ("min", "mean")
@@ -224,9 +224,9 @@ def build_memory(seq, embedder, cfg: MemoryConfig = MemoryConfig(),
 
     observations: precomputed world-frame observations per frame (shared between embedders);
     extracted here when None. name: the embedder as messages name it (a non-finite embedding is
-    a UserError before any clustering); by default eval.embedders.embedder_name."""
-    from eval.embedders import check_finite_embeddings, embedder_name
-    from eval.registration import load_open3d
+    a UserError before any clustering); by default simgen_eval.embedders.embedder_name."""
+    from simgen_eval.embedders import check_finite_embeddings, embedder_name
+    from simgen_eval.registration import load_open3d
 
     check_options(cfg, where="memory")
     load_open3d(OPEN3D_THREADS)  # before voxel_down's first use of open3d

@@ -3,22 +3,22 @@
     class-oracle       the object's class (desk, mug, ...)
     model-oracle       its model: the mesh (desk/pedestal), which fixes the class
     appearance-oracle  its model and material: everything a crop shows but which instance it is
-    oracle             (eval.embedders) the instance itself: 100 % by construction
+    oracle             (simgen_eval.embedders) the instance itself: 100 % by construction
 
 An oracle gives every crop with the same label exactly the same code, and different labels
 nearly orthogonal ones, so it ranks a query's label-mates first, in a tie at distance exactly 0,
 and everything else after them. Its mAP is what an embedder that perfectly knows that label (and
 nothing finer) can reach; the ReID metric breaks its ties by seeded random gallery orders, one
-per query (dator.metrics, tie_seed), not by pid. The levels share a seed's orders and each
+per query (simgen_dator.metrics, tie_seed), not by pid. The levels share a seed's orders and each
 level's tie group holds the next one's, so class <= model <= appearance <= oracle for any seed.
 The gap between appearance-oracle and oracle is the twins: instances of the same model and
 material, which no appearance cue can tell apart (only context, such as where they stand or what
 the crop margin shows, can; an embedder that sees pixels may therefore score above
 appearance-oracle: these are ceilings of the labels, not bounds on embedders).
 
-The labels are an observation's `labels` (eval.perception.CropLabels): a ReID crop's come from
-the set's crops.csv (eval.reid_table.read_split), a localizer frame's from the dataset's
-scene.json by instance id (eval.perception.sequence_frame_objects); one without them is refused.
+The labels are an observation's `labels` (simgen_eval.perception.CropLabels): a ReID crop's come from
+the set's crops.csv (simgen_eval.reid_table.read_split), a localizer frame's from the dataset's
+scene.json by instance id (simgen_eval.perception.sequence_frame_objects); one without them is refused.
 
 Codes: 1024 random signs +-1/32 per label, drawn from (seed, level, a digest of the label). Every
 product and partial sum of two such codes is a multiple of 2^-10 below 1 in magnitude, exact in
@@ -32,9 +32,9 @@ import hashlib
 
 import numpy as np
 
-from eval.defaults import SEED
-from eval.perception import ObjectObservation
 from simgen.errors import UserError
+from simgen_eval.defaults import SEED
+from simgen_eval.perception import ObjectObservation
 
 CODE_DIM = 1024  # a power of two: the codes' entries +-1/32 square to exactly 1/1024
 LEVELS = {"class": ("object_class",), "model": ("object_class", "model"),
@@ -63,7 +63,7 @@ def label_code(label: tuple[str, ...], level: str, seed: int) -> np.ndarray:
 
 class LabelOracle:
     """The oracle of one label level (LEVELS): the same code for equal labels. The embedder
-    interface of eval.embedders.Embedder, which registers the three levels (this module does
+    interface of simgen_eval.embedders.Embedder, which registers the three levels (this module does
     not import it, so either may be imported first)."""
 
     level = "class"
@@ -104,7 +104,7 @@ class AppearanceOracle(LabelOracle):
     level = "appearance"
 
 
-# name -> (class, table label, help summary), registered by eval.embedders as ground truth
+# name -> (class, table label, help summary), registered by simgen_eval.embedders as ground truth
 ORACLES = {
     "class-oracle": (ClassOracle, "class oracle (ground-truth class)",
                      "ground-truth class: the ceiling without model, material or instance cues"),

@@ -2,7 +2,7 @@
 
 The simulator's instance masks stand in for the paper's RAM + Grounding DINO + SAM detector.
 Each observation of a dataset's frame carries its instance's ground-truth labels (class, model,
-material, from scene.json) for the ground-truth embedders (eval.oracles); nothing else reads them.
+material, from scene.json) for the ground-truth embedders (simgen_eval.oracles); nothing else reads them.
 `PerceptionNoise` degrades them (erode / dilate, drop, merge neighbours) so a benchmark can show
 robustness to imperfect detections without running a detector. The default is no noise.
 """
@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from eval.defaults import MIN_PIXELS
 from simgen.errors import UserError
 from simgen.export.reid_crops import CROP_MARGIN, Box, padded_box
 from simgen.geometry import backproject_pixels
+from simgen_eval.defaults import MIN_PIXELS
 
 MAX_FRAME_BYTES = 64 * 2**20  # one frame file (a PNG) of a dataset; a 4K 16-bit PNG is ~16 MiB
 
@@ -42,7 +42,7 @@ class ObjectObservation:
 
     points are world coordinates when the frame's pose was given (memory), camera coordinates
     (OpenCV frame) when it was not (queries). instance_id and labels are ground truth; only the
-    ground-truth embedders (oracle, eval.oracles) and the diagnostics may look at them. labels is
+    ground-truth embedders (oracle, simgen_eval.oracles) and the diagnostics may look at them. labels is
     None where nothing records them."""
 
     instance_id: int

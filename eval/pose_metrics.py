@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from eval.defaults import SUCCESS_RE_RAD, SUCCESS_TE_M
 from simgen.errors import UserError
 from simgen.io.atomic import atomic_path
+from simgen_eval.defaults import SUCCESS_RE_RAD, SUCCESS_TE_M
 
 
 @dataclass(frozen=True)

@@ -36,9 +36,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from eval.cloud import voxel_down
-from eval.defaults import FEATURE_THREADS, OPEN3D_THREADS, SEED
 from simgen.options import OptionError, option
+from simgen_eval.cloud import voxel_down
+from simgen_eval.defaults import FEATURE_THREADS, OPEN3D_THREADS, SEED
 
 FPFH_DIM = 33
 # FPFH of open3d is three 11-bin histograms, each summing to 100: two FPFH vectors are at most
@@ -64,7 +64,7 @@ def _positive(config, *names: str) -> None:
 @dataclass(frozen=True)
 class RegistrationConfig:
     """How a detection is registered against its memory object. Validated by simgen.options
-    (check_options; eval.localizer.localize checks the config it is given)."""
+    (check_options; simgen_eval.localizer.localize checks the config it is given)."""
 
     feature_voxel: float = option(0.05, help="metres: FPFH + RANSAC resolution, > 0")
     normal_radius_factor: float = option(2.0, help="x voxel")
@@ -341,7 +341,7 @@ class PairMatches:
     """Nearest-feature matches of (detection, memory object) pairs, each pair searched once:
     for every detected point, the index of the memory point with the nearest FPFH feature.
     The assignments of one query share most of their pairs, so one PairMatches per query
-    (eval.localizer) searches a pair once instead of once per assignment. Keyed by the objects'
+    (simgen_eval.localizer) searches a pair once instead of once per assignment. Keyed by the objects'
     feature arrays, which it keeps alive."""
 
     def __init__(self):

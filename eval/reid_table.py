@@ -1,13 +1,13 @@
 """The paper's Table 3 on one of our ReID sets: DATOR full / colour-only / depth-only inference.
 
-    python -m eval.reid_table R --config tiny --out table.md [--epochs N] [--checkpoint CKPT]
+    python -m simgen_eval.reid_table R --config tiny --out table.md [--epochs N] [--checkpoint CKPT]
 
 Trains the config on R (or takes --checkpoint), evaluates query vs bounding_box_test with the
 Market-1501 protocol, and writes a markdown table of mAP and rank-1. Baseline rows come from
 the embedder registry (eval/embedders.py): by default those marked as table baselines (colour
 histogram, random ViT); --baselines names others, or none. After the DATOR rows come the ceilings,
-the ground-truth embedders (eval.oracles: class, model, model + material, instance), marked as
-ground truth; --ceilings names some, or none. Ties are broken by dator.metrics' seeded random
+the ground-truth embedders (simgen_eval.oracles: class, model, model + material, instance), marked as
+ground truth; --ceilings names some, or none. Ties are broken by simgen_dator.metrics' seeded random
 gallery order (TIE_SEED; no figure without ties depends on it). Training evaluates nothing on the
 way and the table takes the last checkpoint: no epoch is chosen on the test split.
 """
@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from dator.config import DEFAULT_CONFIG, DEFAULT_SEED, DatorConfig
-from eval.embedders import embedder_info, registered_embedders
 from simgen.errors import UserError
 from simgen.io.atomic import write_text_atomic
+from simgen_dator.config import DEFAULT_CONFIG, DEFAULT_SEED, DatorConfig
+from simgen_eval.embedders import embedder_info, registered_embedders
 
 # Default baseline rows, label by embedder name, from the registry.
 BASELINES = {info.name: info.label for info in registered_embedders() if info.table_baseline}
@@ -52,7 +52,7 @@ class SplitCrops:
     labels from crops.csv, when the set has it) and what the metrics need of each."""
 
     keys: list  # CropKey per crop, in list_split's order
-    observations: list  # eval.perception.ObjectObservation per crop, labels from crops.csv
+    observations: list  # simgen_eval.perception.ObjectObservation per crop, labels from crops.csv
     profiles: list[str]  # lighting profile per crop ('' when unknown)
 
     @property
@@ -66,10 +66,10 @@ class SplitCrops:
 
 def read_crop_table(root: Path) -> dict[str, tuple]:
     """crops.csv of a ReID set: file (relative to R) -> (CropLabels, lighting profile); empty
-    when the set has no crops.csv (dator.toyset's)."""
+    when the set has no crops.csv (simgen_dator.toyset's)."""
     import csv
 
-    from eval.perception import CropLabels
+    from simgen_eval.perception import CropLabels
 
     path = Path(root) / "crops.csv"
     if not path.is_file():
@@ -100,9 +100,9 @@ def read_split(root: Path, split: str, digest=None) -> SplitCrops:
     where the set records them); `digest` (a hashlib object) takes every file read."""
     import cv2
 
-    from dator.data import depth_units_per_metre, focal_lengths
-    from eval.perception import ObjectObservation
     from simgen.export.reid_format import list_split, read_meta
+    from simgen_dator.data import depth_units_per_metre, focal_lengths
+    from simgen_eval.perception import ObjectObservation
 
     meta = read_meta(root)
     units, focals = depth_units_per_metre(meta), focal_lengths(meta)
@@ -129,7 +129,7 @@ def read_split(root: Path, split: str, digest=None) -> SplitCrops:
 
 
 def _metrics(query_emb, gallery_emb, query_keys, gallery_keys) -> tuple[float, float]:
-    from dator.metrics import TIE_SEED, evaluate
+    from simgen_dator.metrics import TIE_SEED, evaluate
 
     q_pids = np.array([k.pid for k in query_keys])
     g_pids = np.array([k.pid for k in gallery_keys])
@@ -164,7 +164,7 @@ def embedder_rows(root: Path, names: list[str], progress: bool = False) -> list[
     ceiling's row is marked ground truth); an embedder that cannot run gives a noted row."""
     if not names:
         return []
-    from eval.embedders import make_embedder
+    from simgen_eval.embedders import make_embedder
 
     query, gallery = read_split(root, "query"), read_split(root, "bounding_box_test")
     rows = []
@@ -192,9 +192,9 @@ def baseline_rows(root: Path, names: list[str], progress: bool = False) -> list[
 
 def dator_rows(root: Path, checkpoint: Path) -> tuple[list[Row], float]:
     """The three inference modes' rows, and the full mode's embedding rate (crops per second)."""
-    from dator.data import load_split
-    from dator.embed import embed_crop_set, load
     from simgen.export.reid_format import list_split
+    from simgen_dator.data import load_split
+    from simgen_dator.embed import embed_crop_set, load
 
     embedder = load(checkpoint)
     data = embedder.config.data
@@ -240,7 +240,7 @@ def make_table(
     """Markdown table for `reid_root`; trains `config` unless `checkpoint` is given."""
     import torch
 
-    from dator.checkpoint import LAST
+    from simgen_dator.checkpoint import LAST
 
     reid_root = Path(reid_root)
     baselines = list(BASELINES) if baselines is None else baselines
@@ -250,7 +250,7 @@ def make_table(
     notes = []
     with tempfile.TemporaryDirectory(prefix="dator_table_") as scratch:
         if checkpoint is None:
-            from dator.train import train
+            from simgen_dator.train import train
 
             train_dir = Path(ckpt_dir) if ckpt_dir is not None else Path(scratch)
             # eval_every=0 and last.pt: no checkpoint selection on the query / gallery split
@@ -279,7 +279,7 @@ def make_table(
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m eval.reid_table", description=__doc__.split("\n")[0]
+        prog="python -m simgen_eval.reid_table", description=__doc__.split("\n")[0]
     )
     parser.add_argument("reid_root", type=Path, metavar="R")
     parser.add_argument("--config", default=DEFAULT_CONFIG)
@@ -305,9 +305,9 @@ def main(argv: list[str] | None = None) -> int:
                          seed=args.seed))
         return 0
 
-    from eval.entry import report_user_errors
+    from simgen_eval.entry import report_user_errors
 
-    return report_user_errors("python -m eval.reid_table", run)
+    return report_user_errors("python -m simgen_eval.reid_table", run)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""`simgen bench` (the eval.regression package): suite files, figure files, the comparison and its exit
+"""`simgen bench` (the simgen_eval.regression package): suite files, figure files, the comparison and its exit
 codes, the stage cache, and a deliberately broken localizer (a wrong fx) that the comparison must
 flag."""
 
@@ -10,8 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from eval import regression
-from eval.regression import (
+from simgen.errors import UserError
+from simgen_eval import regression
+from simgen_eval.regression import (
     HIGHER,
     IMPROVEMENT,
     LOWER,
@@ -28,7 +29,6 @@ from eval.regression import (
     load_suite,
     parse_suite,
 )
-from simgen.errors import UserError
 
 SUITE_TOML = """
 description = "test suite"
@@ -419,8 +419,8 @@ def test_stage_cache_reuses_keyed_folders_and_drops_stale_ones(tmp_path):
 
 @pytest.fixture(scope="module")
 def box_scene(tmp_path_factory):
-    from eval.synthetic import write_box_dataset
     from simgen.io.dataset import CameraModel
+    from simgen_eval.synthetic import write_box_dataset
 
     return write_box_dataset(tmp_path_factory.mktemp("bench_boxes") / "scene", frames=24,
                              camera=CameraModel.from_fov(160, 120, 70.0))
@@ -496,7 +496,7 @@ def test_environment_names_every_package_version_and_the_processor():
     import open3d
     import torch
 
-    from eval.regression.report import environment, installed_version
+    from simgen_eval.regression.report import environment, installed_version
 
     env = environment()
     assert env["packages"]["open3d"] == open3d.__version__  # installed as open3d-cpu
@@ -513,7 +513,7 @@ def test_environment_names_every_package_version_and_the_processor():
 def test_fresh_and_stale_cleaning_delete_only_stage_folders(tmp_path):
     """`--fresh` once deleted OUT/cache whole, a user's files in it too; a stale key's cleaning
     matched any name NAME-<letters>."""
-    from eval.regression.cache import StageCache, clear_cache
+    from simgen_eval.regression.cache import StageCache, clear_cache
 
     cache = tmp_path / "cache"
     (cache / "scene-s0-3ca762ed9d78").mkdir(parents=True)
@@ -547,7 +547,7 @@ def test_update_baseline_says_what_it_records(suite_file, tmp_path, capsys):
 
 
 def test_a_suite_file_keeps_its_baseline_beside_it(suite_file):
-    from eval.regression.cli import BASELINE_DIR, default_baseline
+    from simgen_eval.regression.cli import BASELINE_DIR, default_baseline
 
     suite = load_suite(str(suite_file))
     assert default_baseline(str(suite_file), suite) == suite_file.with_name(

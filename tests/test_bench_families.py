@@ -7,12 +7,12 @@ import tomllib
 
 import pytest
 
-from eval.regression import run_bench
-from eval.regression.cli import load_suite
-from eval.regression.report import family_rows
-from eval.regression.stages import suite_embedder_names
-from eval.regression.suite import parse_suite
 from simgen.errors import UserError
+from simgen_eval.regression import run_bench
+from simgen_eval.regression.cli import load_suite
+from simgen_eval.regression.report import family_rows
+from simgen_eval.regression.stages import suite_embedder_names
+from simgen_eval.regression.suite import parse_suite
 
 SUITE = """
 [scenes]

@@ -372,8 +372,8 @@ def test_data_scaling_views_train_on_n_scenes_and_test_on_the_held_out_ones(
                           "bounding_box_test": len(gallery)}
         assert read_meta(view)["data_scaling"]["train_scenes"] == sorted(scenes)
     # the same step budget on more data: fewer epochs, the warm-up the same share of them
-    from dator.config import get_config
-    from dator.train import nominal_steps_per_epoch
+    from simgen_dator.config import get_config
+    from simgen_dator.train import nominal_steps_per_epoch
 
     tiny = get_config("tiny").train
     for n in (1, 2):
@@ -395,7 +395,7 @@ def test_data_scaling_reports_the_ceilings_on_the_test_scenes(scaling_export, tm
     """A view carries its crops' labels (the export's crops.csv rows under the view's splits), so
     the ceilings have figures, ordered class <= model <= appearance, in the report's line and
     the plot."""
-    from eval.reid_table import read_crop_table
+    from simgen_eval.reid_table import read_crop_table
 
     module = load_script("data_scaling", monkeypatch, tmp_path / "results")
     export = scaling_export[0]
@@ -483,7 +483,7 @@ def test_data_scaling_keeps_a_finished_corpus_of_the_same_request(tmp_path, monk
 
 
 def test_tree_commit_names_the_commit_and_flags_a_changed_tree(tmp_path):
-    from eval.entry import tree_commit
+    from simgen_eval.entry import tree_commit
 
     assert tree_commit(tmp_path) == "unknown"  # not a checkout
     env = {**os.environ, "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t",
@@ -626,8 +626,8 @@ def test_localize_settings_refuses_bad_flags_in_one_line(argv, match, tmp_path, 
 
 
 def test_localize_settings_compares_query_by_query(tmp_path, monkeypatch, capsys):
-    from eval.synthetic import write_box_dataset
     from simgen.io.dataset import CameraModel
+    from simgen_eval.synthetic import write_box_dataset
 
     module = load_script("localize_settings", monkeypatch, tmp_path / "results")
     monkeypatch.setattr(module, "PROTOCOL", {"map_every": 4, "query_every": 8, "query_offset": 2})

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from dator.checkpoint import (
+from simgen.errors import UserError
+from simgen_dator.checkpoint import (
     BEST,
     FORMAT,
     FORMAT_VERSION,
@@ -25,8 +26,7 @@ from dator.checkpoint import (
     recover_checkpoints,
     save_atomic,
 )
-from dator.train import train
-from simgen.errors import UserError
+from simgen_dator.train import train
 
 
 def dead_pid() -> int:

@@ -9,8 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from dator.config import DataConfig, get_config
-from dator.data import (
+from simgen.errors import UserError
+from simgen.export.reid_format import list_split
+from simgen_dator.config import DataConfig, get_config
+from simgen_dator.data import (
     augment_sample,
     draw_modality_keep,
     encode_depth,
@@ -24,9 +26,7 @@ from dator.data import (
     sample_rng,
     shard_batch,
 )
-from dator.toyset import TOY_FOCAL_PX, make_toy_reid_set, toy_config
-from simgen.errors import UserError
-from simgen.export.reid_format import list_split
+from simgen_dator.toyset import TOY_FOCAL_PX, make_toy_reid_set, toy_config
 
 
 @pytest.fixture(scope="module")

@@ -7,12 +7,12 @@ import dataclasses
 import pytest
 import torch
 
-from dator.config import CONFIGS, config_from_dict, config_to_dict, get_config
-from dator.lora import LoRALinear, is_lora_parameter
-from dator.model import PARTS, build_model, format_parameter_summary, parameter_counts
-from dator.toyset import toy_config
-from dator.vit import VisionTransformer, interpolate_pos_embed, load_timm_weights
 from simgen.errors import UserError
+from simgen_dator.config import CONFIGS, config_from_dict, config_to_dict, get_config
+from simgen_dator.lora import LoRALinear, is_lora_parameter
+from simgen_dator.model import PARTS, build_model, format_parameter_summary, parameter_counts
+from simgen_dator.toyset import toy_config
+from simgen_dator.vit import VisionTransformer, interpolate_pos_embed, load_timm_weights
 
 NUM_CLASSES = 5
 
@@ -82,7 +82,7 @@ def test_modality_dropout_zeroes_encoder_features():
 
 
 def test_path_heads_only_with_a_path_loss():
-    from dator.losses import path_loss
+    from simgen_dator.losses import path_loss
 
     config = toy_config()
     paper_like = build_model(config.replace(train={"path_loss_weight": 0.0}), NUM_CLASSES)
@@ -297,7 +297,7 @@ def test_config_validation_names_the_field(changes, message):
 
 
 def test_configs_built_in_python_are_checked_where_they_are_used():
-    import dator.config as cfg
+    import simgen_dator.config as cfg
 
     by_hand = cfg.DatorConfig("mine", model=cfg.ModelConfig(depth=2, lora_blocks=3))
     with pytest.raises(UserError, match=r"^DATOR config 'mine': model.lora_blocks: 3 is more "
@@ -325,7 +325,7 @@ def test_parameter_summary_covers_all_parts():
 
 
 def _fixed_offset_attention(dx: float, dy: float):
-    from dator.model import DeformableAttention
+    from simgen_dator.model import DeformableAttention
 
     attn = DeformableAttention(dim=4, heads=2, points=3)
     attn.init_weights(torch.Generator().manual_seed(0))
@@ -356,7 +356,7 @@ def test_deformable_attention_samples_at_reference_plus_offset():
 
 def test_cross_path_modules_sample_the_receiving_path():
     """f_R = f_rgb + R2R(q_R, v_R) + D2R(q_D, v_R): depth steers, colour values are sampled."""
-    from dator.model import DualPathFusion
+    from simgen_dator.model import DualPathFusion
 
     fusion = DualPathFusion(dim=8, heads=2, points=2)
     fusion.init_weights(torch.Generator().manual_seed(0))

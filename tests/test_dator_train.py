@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 import torch
 
-import dator
-from dator.checkpoint import read_checkpoint
-from dator.config import TINY, get_config
-from dator.toyset import TOY_FOCAL_PX, make_toy_reid_set, toy_config
-from dator.train import train
+import simgen_dator
 from simgen.errors import UserError
+from simgen_dator.checkpoint import read_checkpoint
+from simgen_dator.config import TINY, get_config
+from simgen_dator.toyset import TOY_FOCAL_PX, make_toy_reid_set, toy_config
+from simgen_dator.train import train
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -111,7 +111,7 @@ def test_progress_and_summary_agree_on_a_stop_inside_an_epoch(toy_root, tmp_path
 def test_loss_plot_is_written_from_the_log(trained):
     import cv2
 
-    from dator.loss_plot import loss_figure_png, read_log
+    from simgen_dator.loss_plot import loss_figure_png, read_log
 
     out, _ = trained
     image = cv2.imread(str(out / "loss.png"))
@@ -127,8 +127,8 @@ def test_adamw_is_fused_and_a_resumed_older_run_keeps_its_unfused_step():
     """The AdamW step is torch's fused kernel; its update is AdamW's (one step from the same
     state lands within float rounding of the unfused one), and an optimizer state saved before
     the change (fused unset) loads as unfused, so a resumed run keeps the step it began with."""
-    from dator.model import build_model
-    from dator.train import make_optimizer
+    from simgen_dator.model import build_model
+    from simgen_dator.train import make_optimizer
 
     config = get_config("tiny")
     models = [build_model(config, 5, seed=0) for _ in range(2)]
@@ -187,7 +187,7 @@ def test_bad_inputs(tmp_path, toy_root):
 
 def test_load_and_embed(trained):
     out, _ = trained
-    embedder = dator.load(out / "best.pt")
+    embedder = simgen_dator.load(out / "best.pt")
     F = TOY_FOCAL_PX  # the toy config inherits tiny's "xyz" depth encoding
     rng = np.random.default_rng(0)
     sizes = [(40, 20), (73, 31), (16, 16)]
@@ -210,7 +210,7 @@ def test_load_and_embed(trained):
 
 def test_xyz_depth_model_embeds_with_focal(trained):
     out, _ = trained
-    embedder = dator.load(out / "last.pt")
+    embedder = simgen_dator.load(out / "last.pt")
     assert embedder.needs_focal
     assert embedder.model.depth_backbone.patch_embed.proj.in_channels == 3
     rng = np.random.default_rng(1)
@@ -226,20 +226,20 @@ def test_xyz_depth_model_embeds_with_focal(trained):
 def test_load_errors(trained, tmp_path):
     out, _ = trained
     with pytest.raises(UserError, match="is from config 'toy', not 'tiny'"):
-        dator.load(out / "last.pt", config="tiny")
+        simgen_dator.load(out / "last.pt", config="tiny")
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"\x00not a checkpoint")
     with pytest.raises(UserError, match="not a DATOR checkpoint"):
-        dator.load(junk)
+        simgen_dator.load(junk)
     torch.save({"weights": torch.zeros(2)}, tmp_path / "other.pt")
     with pytest.raises(UserError, match="not a DATOR checkpoint"):
-        dator.load(tmp_path / "other.pt")
+        simgen_dator.load(tmp_path / "other.pt")
     with pytest.raises(UserError, match="not found"):
-        dator.load(tmp_path / "missing.pt")
+        simgen_dator.load(tmp_path / "missing.pt")
 
 
 def test_import_dator_is_cheap():
-    code = "import sys, dator, dator.cli; assert 'torch' not in sys.modules, 'torch imported'"
+    code = "import sys, simgen_dator, simgen_dator.cli; assert 'torch' not in sys.modules, 'torch imported'"
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
 
 
@@ -247,8 +247,10 @@ def test_import_dator_is_cheap():
 def test_ddp_two_cpu_processes(toy_root, tmp_path):
     out = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-           "--master_port", "29517", "-m", "dator.cli", str(toy_root), "--config", "tiny",
+    # --standalone: a free port of torchrun's choosing, so that two runs of the suite on one
+    # machine do not meet on a fixed one
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           "-m", "simgen_dator.cli", str(toy_root), "--config", "tiny",
            "--out", str(out), "--max-steps", "3", "--eval-every", "0", "--no-progress"]
     done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -260,7 +262,7 @@ def test_ddp_two_cpu_processes(toy_root, tmp_path):
 
 
 def test_results_table(toy_root, tmp_path):
-    from eval.reid_table import make_table
+    from simgen_eval.reid_table import make_table
 
     out = tmp_path / "table.md"
     text = make_table(toy_root, toy_config(), out, epochs=1, baselines=["colorhist"],
@@ -277,7 +279,7 @@ def test_results_table(toy_root, tmp_path):
 def test_cli_glue(toy_root, tmp_path):
     import argparse
 
-    from dator.cli import add_train_arguments, run_train
+    from simgen_dator.cli import add_train_arguments, run_train
 
     parser = argparse.ArgumentParser()
     add_train_arguments(parser)
@@ -326,8 +328,8 @@ def test_variant_driver_overrides_and_errors(toy_root, tmp_path, capsys):
 
 
 def test_schedule_spans_the_steps_the_sampler_yields(toy_root, trained):
-    from dator.data import pk_epoch_batches
-    from dator.train import epoch_step_counts, nominal_steps_per_epoch, schedule_steps
+    from simgen_dator.data import pk_epoch_batches
+    from simgen_dator.train import epoch_step_counts, nominal_steps_per_epoch, schedule_steps
 
     out, _ = trained
     pids = np.repeat(np.arange(1, 9), 6)  # the toy set: 8 identities x 6 crops
@@ -344,7 +346,7 @@ def test_schedule_spans_the_steps_the_sampler_yields(toy_root, trained):
 
 
 def _timm_weights(path: Path) -> Path:
-    from dator.vit import VisionTransformer
+    from simgen_dator.vit import VisionTransformer
 
     config = toy_config()
     vit = VisionTransformer(img_size=(config.data.height, config.data.width), patch_size=8,
@@ -357,7 +359,7 @@ def _timm_weights(path: Path) -> Path:
 def test_backbone_weights_set_and_record_the_normalisation(toy_root, tmp_path):
     import hashlib
 
-    from dator.data import normalize_rgb
+    from simgen_dator.data import normalize_rgb
 
     weights = _timm_weights(tmp_path / "vit.pth")
     out = tmp_path / "google"
@@ -367,7 +369,7 @@ def test_backbone_weights_set_and_record_the_normalisation(toy_root, tmp_path):
     assert state["backbone"] == {"family": "google-vit", "mean": (0.5, 0.5, 0.5),
                                  "std": (0.5, 0.5, 0.5), "file": "vit.pth",
                                  "sha256": hashlib.sha256(weights.read_bytes()).hexdigest()}
-    embedder = dator.load(out / "last.pt")
+    embedder = simgen_dator.load(out / "last.pt")
     assert embedder.config.data.rgb_mean == (0.5, 0.5, 0.5)
     rgb = np.full((1, 4, 4, 3), 0.75, np.float32)
     plain = dataclasses.replace(embedder.config.data, rgb_norm="imagenet")
@@ -403,12 +405,12 @@ def _trained_random(toy_root, out: Path) -> Path:
 
 
 def test_retrieval_feature_is_a_config_field(trained):
-    from dator.embed import embed_arrays
+    from simgen_dator.embed import embed_arrays
 
     out, _ = trained
     assert get_config("paper").model.retrieval_feature == "pre_bn"
     assert get_config("tiny").model.retrieval_feature == "bn"
-    embedder = dator.load(out / "last.pt")
+    embedder = simgen_dator.load(out / "last.pt")
     model = embedder.model
     rng = np.random.default_rng(3)
     config = embedder.config
@@ -463,7 +465,7 @@ def test_old_checkpoints_still_load_and_resume(trained, toy_root, tmp_path):
     legacy = tmp_path / "legacy"
     legacy.mkdir()
     torch.save(_as_old_checkpoint(state), legacy / "last.pt")
-    old, new = dator.load(legacy / "last.pt"), dator.load(out / "last.pt")
+    old, new = simgen_dator.load(legacy / "last.pt"), simgen_dator.load(out / "last.pt")
     assert old.config == new.config  # names mapped, the missing fields' defaults are the old ways
     assert (old.config.train.p_rgb, old.config.train.p_depth) == (0.15, 0.3)
     assert old.config.data.rgb_mean == (0.485, 0.456, 0.406)
@@ -505,14 +507,14 @@ def test_two_path_threads_give_the_same_bits_as_one(toy_root, tmp_path):
         assert torch.equal(value, two["model"][key]), key
     moved = [k for k, v in one["model"].items()
              if v.is_floating_point() and "rgb_backbone" in k and "lora" not in k]
-    initial = dator.model.build_model(config, 8, seed=0).state_dict()
+    initial = simgen_dator.model.build_model(config, 8, seed=0).state_dict()
     assert any(not torch.equal(one["model"][k], initial[k]) for k in moved)  # it trained
     with pytest.raises(UserError, match=r"^--path-threads: 3 is outside \[1, 2\]$"):
         train(toy_root, config, tmp_path / "bad", path_threads=3, progress=False)
 
 
 def test_bf16_refused_on_a_cpu_without_it(toy_root, tmp_path, monkeypatch):
-    import dator.train as train_module
+    import simgen_dator.train as train_module
 
     config = toy_config().replace(train={"bf16": True})
     monkeypatch.setattr(train_module, "cpu_has_bf16", lambda: False)
@@ -545,7 +547,7 @@ def test_channels_last_trains_the_same_model_in_nhwc(toy_root, tmp_path):
             assert not plain["model"][key].is_contiguous(memory_format=torch.channels_last), key
     # AdamW scales each step by its own gradient's size, so near-zero gradients amplify the
     # rounding: compare how far the two runs are apart with how far training moved the weights
-    initial = dator.model.build_model(toy_config(), 8, seed=0).state_dict()
+    initial = simgen_dator.model.build_model(toy_config(), 8, seed=0).state_dict()
     floats = [k for k, v in plain["model"].items() if v.is_floating_point()]
     apart = torch.cat([(nhwc["model"][k] - plain["model"][k]).flatten() for k in floats])
     moved = torch.cat([(plain["model"][k] - initial[k]).flatten() for k in floats])
@@ -576,8 +578,8 @@ def test_the_default_step_keeps_the_batch_layouts(toy_root):
     """Off, train.channels_last leaves the images as the batch has them (colour in NHWC strides,
     stacked from HWC crops; depth NCHW): a copy to another layout changes which convolution
     kernel runs, and with it the default run's bits. On, both are NHWC."""
-    from dator.data import load_split, make_train_batch
-    from dator.step import _tensors
+    from simgen_dator.data import load_split, make_train_batch
+    from simgen_dator.step import _tensors
 
     config = toy_config()
     crops = load_split(toy_root, "bounding_box_train", config.data)
@@ -590,16 +592,16 @@ def test_the_default_step_keeps_the_batch_layouts(toy_root):
     nhwc = config.replace(train={"channels_last": True})
     for image in _tensors(batch, torch.device("cpu"), nhwc)[:2]:
         assert image.is_contiguous(memory_format=torch.channels_last)
-    model = dator.model.build_model(config, 8, seed=0)
-    assert dator.step.to_memory_format(model, config) is model
+    model = simgen_dator.model.build_model(config, 8, seed=0)
+    assert simgen_dator.step.to_memory_format(model, config) is model
     assert model.rgb_backbone.patch_embed.proj.weight.is_contiguous()
 
 
 def test_without_evaluation_best_is_the_last_checkpoint(toy_root, tmp_path, capsys):
     """--eval-every 0 used to leave no best.pt, so `dator:OUT/best.pt` did not exist. Now a
     finished run's best.pt is its last checkpoint, marked so, and the summary says it."""
-    from dator.checkpoint import BEST_IS_LAST
-    from eval.embedders import make_embedder
+    from simgen_dator.checkpoint import BEST_IS_LAST
+    from simgen_eval.embedders import make_embedder
 
     result = train(toy_root, toy_config(), tmp_path, epochs=2, max_steps=7, eval_every=0)
     assert result["best"] == "best.pt = last.pt: no evaluation ran"
@@ -613,8 +615,8 @@ def test_without_evaluation_best_is_the_last_checkpoint(toy_root, tmp_path, caps
     rng = np.random.default_rng(2)
     rgb = [rng.integers(0, 256, size=(40, 20, 3), dtype=np.uint8) for _ in range(3)]
     depth = [rng.uniform(0.5, 3, size=(40, 20)).astype(np.float32) for _ in range(3)]
-    embedded = dator.load(tmp_path / "best.pt").embed(rgb, depth, focal_px=TOY_FOCAL_PX)
-    assert np.array_equal(embedded, dator.load(tmp_path / "last.pt").embed(
+    embedded = simgen_dator.load(tmp_path / "best.pt").embed(rgb, depth, focal_px=TOY_FOCAL_PX)
+    assert np.array_equal(embedded, simgen_dator.load(tmp_path / "last.pt").embed(
         rgb, depth, focal_px=TOY_FOCAL_PX))
     assert make_embedder(f"dator:{tmp_path / 'best.pt'}").name == f"dator:{tmp_path / 'best.pt'}"
 

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import torch
 
-from dator.toyset import make_toy_reid_set, toy_config
-from dator.train import train
-from eval.embedder_plugins import construct
-from eval.embedders import make_embedder
-from eval.perception import ObjectObservation
+from simgen_dator.toyset import make_toy_reid_set, toy_config
+from simgen_dator.train import train
+from simgen_eval.embedder_plugins import construct
+from simgen_eval.embedders import make_embedder
+from simgen_eval.perception import ObjectObservation
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -1,4 +1,4 @@
-"""Embedders from outside simgen (eval.embedder_plugins): MODULE:FACTORY[:ARG] specs, the
+"""Embedders from outside simgen (simgen_eval.embedder_plugins): MODULE:FACTORY[:ARG] specs, the
 simgen.embedders entry-point group, the seed only for factories that take one, one-line errors,
 and the bench's stage cache keyed on a plugin's code (examples/meancolour_embedder)."""
 
@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eval import embedders as E
 from simgen.errors import UserError
+from simgen_eval import embedders as E
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "examples" / "meancolour_embedder"
@@ -24,8 +24,8 @@ LOCALIZE_FLAGS = ["--map-every", "4", "--query-every", "8", "--query-offset", "2
 
 @pytest.fixture(scope="module")
 def box_scene(tmp_path_factory):
-    from eval.synthetic import write_box_dataset
     from simgen.io.dataset import CameraModel
+    from simgen_eval.synthetic import write_box_dataset
 
     return write_box_dataset(tmp_path_factory.mktemp("plugin_boxes") / "scene", frames=24,
                              camera=CameraModel.from_fov(200, 150, 70.0))
@@ -102,7 +102,7 @@ def plugins_module(isolated_imports, tmp_path):
 
 
 def _localize_parser() -> argparse.ArgumentParser:
-    from eval.localize_cmd import add_localize_arguments
+    from simgen_eval.localize_cmd import add_localize_arguments
 
     parser = argparse.ArgumentParser(prog="simgen localize")
     add_localize_arguments(parser)
@@ -146,7 +146,7 @@ def test_the_current_folder_is_searched_for_the_module(example_on_path, monkeypa
 
 
 def test_the_example_embeds_mean_colours_as_unit_rows(example_on_path):
-    from eval.perception import ObjectObservation
+    from simgen_eval.perception import ObjectObservation
 
     def patch(rgb):
         img = np.zeros((8, 8, 3), np.uint8)
@@ -213,7 +213,7 @@ def test_an_entry_point_is_accepted_and_listed(example_on_path, tmp_path, box_sc
         E.make_embedder("sift")
     assert E.make_embedder("meancolour:opponent").name == "meancolour:opponent"
 
-    from eval.localize_cmd import run_localize
+    from simgen_eval.localize_cmd import run_localize
 
     out = tmp_path / "loc"
     args = _localize_parser().parse_args([str(box_scene), "--embedder", "meancolour",
@@ -299,7 +299,7 @@ def test_a_plugin_embedders_code_change_redoes_its_localize_stage(isolated_impor
                                                                   capsys):
     """A suite with the example embedder, from a copy: a rerun is served from the cache; after
     an edit of the copy's code the localize stage runs again (the scene stays cached)."""
-    from eval import regression
+    from simgen_eval import regression
 
     copy = tmp_path / "plugin"
     shutil.copytree(EXAMPLE, copy)

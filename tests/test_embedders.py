@@ -1,4 +1,4 @@
-"""The embedder registry (eval.embedders) and what reads it, and the smoothed colour histogram:
+"""The embedder registry (simgen_eval.embedders) and what reads it, and the smoothed colour histogram:
 continuous distances, so that ReID rankings rarely tie."""
 
 import argparse
@@ -6,10 +6,10 @@ import argparse
 import numpy as np
 import pytest
 
-from dator.metrics import evaluate, pairwise_distance
-from eval import embedders as E
-from eval.perception import ObjectObservation
 from simgen.errors import UserError
+from simgen_dator.metrics import evaluate, pairwise_distance
+from simgen_eval import embedders as E
+from simgen_eval.perception import ObjectObservation
 
 
 def _patch(rgb: tuple[int, int, int], size: int = 16, seed: int | None = None
@@ -68,9 +68,9 @@ def test_registering_a_name_twice_fails():
 
 
 def test_readers_of_the_registry():
-    from eval.localize_cmd import add_localize_arguments
-    from eval.regression.suite import reid_embedders
-    from eval.reid_table import BASELINES, check_baselines
+    from simgen_eval.localize_cmd import add_localize_arguments
+    from simgen_eval.regression.suite import reid_embedders
+    from simgen_eval.reid_table import BASELINES, check_baselines
 
     parser = argparse.ArgumentParser()
     add_localize_arguments(parser)
@@ -199,15 +199,15 @@ def toy_embedder():
 
 @pytest.fixture(scope="module")
 def box_scene(tmp_path_factory):
-    from eval.synthetic import write_box_dataset
     from simgen.io.dataset import CameraModel
+    from simgen_eval.synthetic import write_box_dataset
 
     return write_box_dataset(tmp_path_factory.mktemp("boxes") / "scene", frames=24,
                              camera=CameraModel.from_fov(200, 150, 70.0))
 
 
 def _localize_parser() -> argparse.ArgumentParser:
-    from eval.localize_cmd import add_localize_arguments
+    from simgen_eval.localize_cmd import add_localize_arguments
 
     parser = argparse.ArgumentParser(prog="simgen localize")
     add_localize_arguments(parser)
@@ -220,7 +220,7 @@ def test_a_registered_embedder_is_in_localize_help(toy_embedder):
 
 
 def test_an_unknown_embedder_names_the_registered_ones_in_one_line(toy_embedder, box_scene):
-    from eval.localize_cmd import options_from_args
+    from simgen_eval.localize_cmd import options_from_args
 
     args = _localize_parser().parse_args([str(box_scene), "--embedder", "oracle", "no-such"])
     with pytest.raises(UserError) as err:
@@ -232,7 +232,7 @@ def test_an_unknown_embedder_names_the_registered_ones_in_one_line(toy_embedder,
 
 
 def test_a_registered_embedder_localizes_and_reports(toy_embedder, box_scene, tmp_path):
-    from eval.localize_cmd import run_localize
+    from simgen_eval.localize_cmd import run_localize
 
     out = tmp_path / "loc"
     args = _localize_parser().parse_args(

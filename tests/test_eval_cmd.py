@@ -1,4 +1,4 @@
-"""`simgen localize` (eval.localize_cmd) end to end on a small ray-cast box dataset, and on a
+"""`simgen localize` (simgen_eval.localize_cmd) end to end on a small ray-cast box dataset, and on a
 built scene (slow)."""
 
 import argparse
@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from eval.localize_cmd import add_localize_arguments, run_localize
-from eval.synthetic import write_box_dataset
 from simgen.errors import UserError
 from simgen.io.dataset import CameraModel
+from simgen_eval.localize_cmd import add_localize_arguments, run_localize
+from simgen_eval.synthetic import write_box_dataset
 
 
 @pytest.fixture(scope="module")
@@ -145,8 +145,8 @@ def test_built_scene_oracle_beats_random(tmp_path):
 def test_localize_help_states_every_range_and_default():
     import dataclasses
 
-    from eval.localize_cmd import LocalizeOptions
-    from eval.localizer import LocalizerConfig
+    from simgen_eval.localize_cmd import LocalizeOptions
+    from simgen_eval.localizer import LocalizerConfig
 
     parser = argparse.ArgumentParser()
     add_localize_arguments(parser)
@@ -196,7 +196,7 @@ def test_results_default_outside_the_build_and_survive_a_rebuild(tmp_path, monke
 
 
 def test_default_out_is_named_after_the_dataset_folder(tmp_path, monkeypatch):
-    from eval.runs import default_localize_out
+    from simgen_eval.runs import default_localize_out
 
     monkeypatch.chdir(tmp_path)
     assert default_localize_out(Path("data/scene_3")) == Path("runs/localize/scene_3")

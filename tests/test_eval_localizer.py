@@ -5,26 +5,26 @@ import dataclasses
 import numpy as np
 import pytest
 
-from eval.cloud import aabb_iou_matrix
-from eval.embedders import KNOWN, make_embedder
-from eval.localizer import (
-    Candidate,
-    LocalizerConfig,
-    enumerate_candidates,
-    localize,
-    select_candidates,
-)
-from eval.memory import MemoryConfig, MemoryObject, consolidate, object_from_observation
-from eval.perception import PerceptionNoise, extract_objects
-from eval.pose_metrics import pose_errors
-from eval.registration import RegistrationConfig, prepare_object, register
-from eval.synthetic import default_boxes, orbit_poses, render_boxes
 from simgen.errors import UserError
 from simgen.export.reid import ReidExportConfig
 from simgen.export.reid_crops import CROP_MARGIN
 from simgen.geometry import transform_points
 from simgen.io.dataset import CameraModel
 from simgen.options import check_options
+from simgen_eval.cloud import aabb_iou_matrix
+from simgen_eval.embedders import KNOWN, make_embedder
+from simgen_eval.localizer import (
+    Candidate,
+    LocalizerConfig,
+    enumerate_candidates,
+    localize,
+    select_candidates,
+)
+from simgen_eval.memory import MemoryConfig, MemoryObject, consolidate, object_from_observation
+from simgen_eval.perception import PerceptionNoise, extract_objects
+from simgen_eval.pose_metrics import pose_errors
+from simgen_eval.registration import RegistrationConfig, prepare_object, register
+from simgen_eval.synthetic import default_boxes, orbit_poses, render_boxes
 
 CAM = CameraModel.from_fov(240, 180, 70.0)
 
@@ -42,7 +42,7 @@ def scene():
 
 
 def _memory(map_obs, embedder="oracle"):
-    from eval.memory import Memory
+    from simgen_eval.memory import Memory
 
     emb = make_embedder(embedder).embed(map_obs)
     objs = [object_from_observation(o, e, 0.01) for o, e in zip(map_obs, emb, strict=True)]
@@ -199,12 +199,12 @@ def test_embedders(scene):
 @pytest.mark.slow  # two ViT-S initialisations, ~10 s each on our CPUs
 def test_random_vit_is_seeded_and_leaves_global_rng(scene):
     torch = pytest.importorskip("torch")
-    pytest.importorskip("dator.vit")
+    pytest.importorskip("simgen_dator.vit")
     _, _, _, query = scene
     state = torch.random.get_rng_state()
     a = make_embedder("random-vit", seed=3).embed(query[:2])
     assert torch.equal(state, torch.random.get_rng_state())
-    from eval.embedders import _random_vit
+    from simgen_eval.embedders import _random_vit
 
     _random_vit.cache_clear()  # rebuild from the seed, not from the cache
     b = make_embedder("random-vit", seed=3).embed(query[:2])
@@ -335,7 +335,7 @@ def test_localize_oracle_and_failure_statuses(scene):
     assert res.num_correct_pairs == res.num_pairs  # the oracle's assignment is all right
     few = localize(query[:2], emb.embed(query[:2]), mem)
     assert few.status == "too_few_objects" and few.pose is None
-    from eval.memory import Memory
+    from simgen_eval.memory import Memory
 
     small = Memory(mem.objects[:2], mem.config)  # a map of two objects cannot give 3 pairs
     none = localize(query, emb.embed(query), small)
@@ -347,7 +347,7 @@ def test_localize_oracle_and_failure_statuses(scene):
 
 
 def test_dator_embedder_delegates(scene, tmp_path, monkeypatch):
-    import dator
+    import simgen_dator
 
     calls = {}
 
@@ -361,7 +361,7 @@ def test_dator_embedder_delegates(scene, tmp_path, monkeypatch):
 
     ckpt = tmp_path / "model.pt"
     ckpt.write_bytes(b"x")
-    monkeypatch.setattr(dator, "load", lambda path: calls.setdefault("path", path) and Fake())
+    monkeypatch.setattr(simgen_dator, "load", lambda path: calls.setdefault("path", path) and Fake())
     _, _, _, query = scene
     e = make_embedder(f"dator:{ckpt}").embed(query)
     assert calls["path"] == str(ckpt)
@@ -421,7 +421,7 @@ def test_a_query_searches_each_pair_once(scene, monkeypatch):
 
 
 def test_time_split_and_memory_features_once(scene):
-    from eval.localizer import TIME_STEPS, prepare_memory
+    from simgen_eval.localizer import TIME_STEPS, prepare_memory
 
     _, map_obs, _, query = scene
     emb = make_embedder("random").embed(query)
@@ -450,8 +450,8 @@ def test_time_split_and_memory_features_once(scene):
 def test_results_json_has_the_time_split(tmp_path):
     import json
 
-    from eval.localize_cmd import LocalizeOptions, localize_dataset
-    from eval.synthetic import write_box_dataset
+    from simgen_eval.localize_cmd import LocalizeOptions, localize_dataset
+    from simgen_eval.synthetic import write_box_dataset
 
     data = write_box_dataset(tmp_path / "scene", frames=12,
                              camera=CameraModel.from_fov(160, 120, 70.0))
@@ -475,8 +475,8 @@ def test_memory_overrides_reach_the_map(tmp_path):
     memory's configuration, recorded in results.json, and nothing else."""
     import json
 
-    from eval.localize_cmd import LocalizeOptions, localize_dataset
-    from eval.synthetic import write_box_dataset
+    from simgen_eval.localize_cmd import LocalizeOptions, localize_dataset
+    from simgen_eval.synthetic import write_box_dataset
 
     data = write_box_dataset(tmp_path / "scene", frames=12,
                              camera=CameraModel.from_fov(160, 120, 70.0))
@@ -516,16 +516,16 @@ def test_queries_run_blas_and_opencv_on_one_thread_and_give_the_threads_back(tmp
     import cv2
     from threadpoolctl import threadpool_info
 
-    import eval.embedders
-    from eval.localize_cmd import LocalizeOptions, localize_dataset
-    from eval.synthetic import write_box_dataset
+    import simgen_eval.embedders
+    from simgen_eval.localize_cmd import LocalizeOptions, localize_dataset
+    from simgen_eval.synthetic import write_box_dataset
 
     def threads():
         return ([lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"],
                 cv2.getNumThreads())
 
     seen = []
-    real = eval.embedders.make_embedder
+    real = simgen_eval.embedders.make_embedder
 
     def recording(spec, **kw):
         emb = real(spec, **kw)
@@ -538,7 +538,7 @@ def test_queries_run_blas_and_opencv_on_one_thread_and_give_the_threads_back(tmp
         emb.embed = embed_and_record
         return emb
 
-    monkeypatch.setattr(eval.embedders, "make_embedder", recording)
+    monkeypatch.setattr(simgen_eval.embedders, "make_embedder", recording)
     data = write_box_dataset(tmp_path / "scene", frames=12,
                              camera=CameraModel.from_fov(160, 120, 70.0))
     cv2.setNumThreads(2)

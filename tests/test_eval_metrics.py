@@ -1,12 +1,14 @@
-"""Hand-computed cases for dator.metrics and eval.pose_metrics."""
+"""Hand-computed cases for simgen_dator.metrics and simgen_eval.pose_metrics."""
 
 import time
 
 import numpy as np
 import pytest
 
-from dator.metrics import evaluate, evaluate_embeddings
-from eval.pose_metrics import (
+from simgen.errors import UserError
+from simgen.geometry import make_pose
+from simgen_dator.metrics import evaluate, evaluate_embeddings
+from simgen_eval.pose_metrics import (
     SuccessThresholds,
     is_success,
     plot_error_cdf,
@@ -14,8 +16,6 @@ from eval.pose_metrics import (
     rotation_error,
     summarize,
 )
-from simgen.errors import UserError
-from simgen.geometry import make_pose
 
 
 def rot_x(a):

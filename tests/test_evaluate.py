@@ -1,4 +1,4 @@
-"""`simgen evaluate` (eval.evaluate, eval.evaluate_tables): figures, outputs, errors."""
+"""`simgen evaluate` (simgen_eval.evaluate, simgen_eval.evaluate_tables): figures, outputs, errors."""
 
 from __future__ import annotations
 
@@ -10,13 +10,13 @@ import sys
 import numpy as np
 import pytest
 
-from eval.commands import EVALUATE
-from eval.evaluate_tables import METRICS, breakdown
-from eval.perception import CropLabels, ObjectObservation
-from eval.reid_table import SplitCrops
 from simgen import cli
 from simgen.cli.common import OneLineParser, report_errors
 from simgen.export.reid_format import CropKey
+from simgen_eval.commands import EVALUATE
+from simgen_eval.evaluate_tables import METRICS, breakdown
+from simgen_eval.perception import CropLabels, ObjectObservation
+from simgen_eval.reid_table import SplitCrops
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 CEILINGS = ["class-oracle", "model-oracle", "appearance-oracle", "oracle"]
@@ -50,8 +50,8 @@ def _evaluate(capsys, *args) -> tuple[int, str, str]:
 def test_registered_as_a_simgen_command():
     from simgen.cli.registry import command_sources, load_command
 
-    assert command_sources()["evaluate"] == "eval.commands:EVALUATE"
-    assert load_command("eval.commands:EVALUATE") is EVALUATE
+    assert command_sources()["evaluate"] == "simgen_eval.commands:EVALUATE"
+    assert load_command("simgen_eval.commands:EVALUATE") is EVALUATE
 
 
 # ---------------------------------------------------------------------------- hand-computed
@@ -170,8 +170,8 @@ def test_train_on_one_set_evaluate_a_checkpoint_on_two_others(reid_set, tmp_path
                                                                monkeypatch):
     """dator:CKPT trained on the toy set, evaluated on the real set and a copy of it, default
     --out runs/evaluate/R+R2; the copy has the same digest, evaluated on its own."""
-    from dator.toyset import make_toy_reid_set, toy_config
-    from dator.train import train
+    from simgen_dator.toyset import make_toy_reid_set, toy_config
+    from simgen_dator.train import train
 
     train(make_toy_reid_set(tmp_path / "toy"), toy_config(), tmp_path / "ckpt", epochs=1,
           eval_every=0, progress=False)

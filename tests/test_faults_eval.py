@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eval.pose_metrics import query_errors, summarize
 from simgen import cli
 from simgen.errors import UserError
+from simgen_eval.pose_metrics import query_errors, summarize
 
 SUITE_TOML = """
 description = "fault suite"
@@ -168,8 +168,8 @@ def test_bench_out_naming_a_file_exits_2(suite_file, tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def boxds(tmp_path_factory):
-    from eval.synthetic import write_box_dataset
     from simgen.io.dataset import CameraModel
+    from simgen_eval.synthetic import write_box_dataset
 
     return write_box_dataset(tmp_path_factory.mktemp("faults_boxes") / "scene", frames=24,
                              camera=CameraModel.from_fov(160, 120, 70.0))
@@ -180,7 +180,7 @@ LOCALIZE = ["--embedder", "oracle", "--map-every", "4", "--query-every", "8", "-
 
 
 def test_localize_out_naming_a_file_fails_before_any_work(tmp_path, capsys, monkeypatch):
-    import eval.localize_cmd as localize_cmd
+    import simgen_eval.localize_cmd as localize_cmd
 
     def must_not_open(*args, **kwargs):
         raise AssertionError("the dataset was opened")
@@ -223,7 +223,7 @@ def test_localize_non_finite_estimate_is_a_failure_not_a_nan_row(boxds, tmp_path
                                                                   capsys):
     """The localizer's pose made non-finite for one query: that query fails with status
     non_finite_pose, its te / re are null, and no figure or table cell is NaN."""
-    import eval.localizer as localizer
+    import simgen_eval.localizer as localizer
 
     real = localizer.localize
     calls = []
@@ -286,7 +286,7 @@ def test_summarize_counts_non_finite_errors_as_failures():
 def test_python_options_are_checked_like_the_flags(boxds, tmp_path):
     """LocalizeOptions built in Python go through the same loader: a bad field is a one-line
     error naming it, before anything is written."""
-    from eval.localize_cmd import LocalizeOptions, localize_dataset
+    from simgen_eval.localize_cmd import LocalizeOptions, localize_dataset
 
     out = tmp_path / "api"
     for options, message in ((LocalizeOptions(map_every=0), "map_every: 0 is outside [1, "),
@@ -301,7 +301,7 @@ def test_python_options_are_checked_like_the_flags(boxds, tmp_path):
 
 
 def test_script_mains_share_one_error_tail(capsys):
-    from eval.entry import report_user_errors
+    from simgen_eval.entry import report_user_errors
 
     def bad() -> int:
         raise UserError("--fraction must be in (0, 1), got 2.0")
@@ -312,7 +312,7 @@ def test_script_mains_share_one_error_tail(capsys):
 
 
 def test_script_mains_exit_130_on_ctrl_c_and_2_on_a_disk_error(capsys, tmp_path):
-    from eval.entry import report_user_errors
+    from simgen_eval.entry import report_user_errors
 
     def interrupted() -> int:
         raise KeyboardInterrupt

@@ -253,7 +253,7 @@ def test_python_api_checks_config_and_seed_naming_the_field(scene, tmp_path):
 def test_suite_reid_section_is_checked_by_the_same_rules(line, match):
     import tomllib
 
-    from eval.regression.suite import parse_suite
+    from simgen_eval.regression.suite import parse_suite
 
     text = (ROOT / "eval" / "suites" / "ci.toml").read_text()
     text = text.replace("[reid]\n", f"[reid]\n{line}\n", 1)

@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from dator.checkpoint import read_checkpoint
-from dator.cli import main as train_main
-from dator.toyset import make_toy_reid_set
+from simgen_dator.checkpoint import read_checkpoint
+from simgen_dator.cli import main as train_main
+from simgen_dator.toyset import make_toy_reid_set
 
 REPO = Path(__file__).resolve().parents[1]
 OUTPUTS = ("last.pt", "best.pt", "log.jsonl")
@@ -124,7 +124,7 @@ def test_resume_with_a_differing_option_is_refused(toy_root, trained, capsys, fl
 
 @pytest.mark.parametrize("drop", ["optimizer", "num_classes", "model", "seed"])
 def test_checkpoint_with_missing_keys(toy_root, trained, tmp_path, capsys, drop):
-    import dator
+    import simgen_dator
     from simgen.errors import UserError
 
     state = torch.load(trained / "last.pt", weights_only=True)
@@ -138,9 +138,9 @@ def test_checkpoint_with_missing_keys(toy_root, trained, tmp_path, capsys, drop)
     assert _snapshot(broken) == before
     if drop in ("model", "num_classes"):  # what inference needs
         with pytest.raises(UserError, match=f"lacks '{drop}'"):
-            dator.load(broken / "last.pt")
+            simgen_dator.load(broken / "last.pt")
     else:
-        assert dator.load(broken / "last.pt").dim == 128
+        assert simgen_dator.load(broken / "last.pt").dim == 128
 
 
 def test_checkpoint_with_a_mistyped_or_foreign_model(toy_root, trained, tmp_path, capsys):
@@ -207,7 +207,7 @@ def test_interrupted_overwrite_keeps_the_old_checkpoints(trained, tmp_path):
 def test_quiet_and_its_old_spelling(toy_root, tmp_path, capsys):
     import argparse
 
-    from dator.cli import add_train_arguments
+    from simgen_dator.cli import add_train_arguments
 
     parser = argparse.ArgumentParser()
     add_train_arguments(parser)
@@ -253,7 +253,7 @@ def test_numeric_flags_are_bounded_before_any_work(tmp_path, capsys, flags, matc
     (out / "keep.txt").write_text("mine\n")
     missing = tmp_path / "no_reid_set"
     for run, prefix in ((cli.main, "simgen train: error: "),
-                        (train_main, ("python -m dator.cli: error: ", "error: "))):
+                        (train_main, ("python -m simgen_dator.cli: error: ", "error: "))):
         for target in (out, tmp_path / "new" / "ckpt"):
             args = [*(["train"] if run is cli.main else []), str(missing), "--out", str(target),
                     "--quiet", *flags]
@@ -268,8 +268,8 @@ def test_numeric_flags_are_bounded_before_any_work(tmp_path, capsys, flags, matc
 
 
 def test_the_python_api_checks_the_same_bounds(toy_root, tmp_path):
-    from dator.train import train
     from simgen.errors import UserError
+    from simgen_dator.train import train
 
     for kwargs, match in [({"threads": 100000}, r"^--threads: 100000 is outside \[1, 256\]$"),
                           ({"seed": -1}, r"^--seed: -1 is outside \[0, 4294967295\]$"),
@@ -294,7 +294,7 @@ def test_the_bounds_themselves_are_accepted(toy_root, tmp_path, capsys):
 def test_help_states_the_ranges():
     import argparse
 
-    from dator.cli import add_train_arguments
+    from simgen_dator.cli import add_train_arguments
 
     parser = argparse.ArgumentParser()
     add_train_arguments(parser)
@@ -318,8 +318,8 @@ def test_suite_dator_section_is_checked_by_the_train_rules(line, match):
     import re
     import tomllib
 
-    from eval.regression.suite import parse_suite
     from simgen.errors import UserError
+    from simgen_eval.regression.suite import parse_suite
 
     text = (REPO / "eval" / "suites" / "ci.toml").read_text()
     key = line.split(" ")[0]
@@ -336,8 +336,8 @@ def test_suite_dator_section_is_checked_by_the_train_rules(line, match):
 def test_suite_dator_fields_are_the_train_options():
     import dataclasses
 
-    from dator.config import TrainOptions
-    from eval.regression.suite import DatorSpec
+    from simgen_dator.config import TrainOptions
+    from simgen_eval.regression.suite import DatorSpec
 
     train = {f.name: f.metadata for f in dataclasses.fields(TrainOptions)}
     for f in dataclasses.fields(DatorSpec):
@@ -349,7 +349,7 @@ def test_suite_dator_fields_are_the_train_options():
 def test_path_threads_hold_ctrl_c_until_the_next_step():
     """Ctrl-C inside a two-thread step is raised when the next step begins (never inside the
     threads' autograd work), and the previous SIGINT handler is back afterwards."""
-    from dator.step import PathThreads
+    from simgen_dator.step import PathThreads
 
     before = signal.getsignal(signal.SIGINT)
     with pytest.raises(KeyboardInterrupt):

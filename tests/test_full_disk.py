@@ -16,11 +16,11 @@ import cv2
 import numpy as np
 import pytest
 
-from eval.synthetic import write_box_dataset
 from simgen.errors import UserError
 from simgen.io.atomic import WriteError, atomic_path, write_bytes_atomic, writing
 from simgen.io.dataset import CameraModel
 from simgen.io.png import encode_image
+from simgen_eval.synthetic import write_box_dataset
 
 LOCALIZE = ["--embedder", "oracle", "--map-every", "2", "--map-offset", "0", "--query-every", "3",
             "--query-offset", "1", "--quiet"]

@@ -18,13 +18,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from eval.localize_cmd import options_from_args
-from eval.regression.suite import parse_suite
 from simgen.cli import build_request, main, make_parser
 from simgen.errors import UserError
 from simgen.export.reid_format import read_meta
 from simgen.io.dataset import CAMERA_RANGES, CameraModel, SequenceWriter, open_sequence
 from simgen.limits import BUILD_LIMITS
+from simgen_eval.localize_cmd import options_from_args
+from simgen_eval.regression.suite import parse_suite
 
 ROOT = Path(__file__).resolve().parents[1]
 

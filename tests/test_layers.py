@@ -19,18 +19,20 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-LAYERS = {"simgen": 0, "dator": 1, "eval": 2, "bench": 3}
+LAYERS = {"simgen": 0, "simgen_dator": 1, "simgen_eval": 2, "bench": 3}  # import names
+FOLDERS = {"simgen": "simgen", "simgen_dator": "dator", "simgen_eval": "eval", "bench": "bench"}
 
 
 def module_name(path: Path) -> str:
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    parts[0] = {folder: name for name, folder in FOLDERS.items()}[parts[0]]
     if parts[-1] == "__init__":
         parts = parts[:-1]
     return ".".join(parts)
 
 
 def project_modules() -> dict[str, Path]:
-    return {module_name(p): p for top in LAYERS for p in sorted((ROOT / top).rglob("*.py"))}
+    return {module_name(p): p for top in FOLDERS.values() for p in sorted((ROOT / top).rglob("*.py"))}
 
 
 def imported_modules(path: Path, known: set[str]) -> set[str]:
@@ -152,16 +154,17 @@ def test_no_string_names_a_module_above_its_layer():
 
 
 @pytest.mark.parametrize("source, expected", [
-    ("import importlib\nimportlib.import_module('eval.localize_cmd')\n", {"eval.localize_cmd"}),
-    ("def f():\n    return __import__('dator.cli')\n", {"dator.cli"}),
-    ("import importlib.util\nimportlib.util.find_spec('eval.regression.cli')\n",
-     {"eval.regression.cli"}),
-    ("COMMANDS = (('train', 'train DATOR', 'dator.cli', 'add', 'run'),)\n", {"dator.cli"}),
-    ("COMMANDS = {'bench': 'eval.regression.cli:COMMAND'}\n", {"eval.regression.cli"}),
-    ("_LOADERS: list = ['dator.cli.run_train', 'eval:LAYER']\n", {"dator.cli", "eval"}),
-    ("NOTE = 'see eval.localize_cmd for the flags'\n", set()),  # a sentence, not a name
+    ("import importlib\nimportlib.import_module('simgen_eval.localize_cmd')\n", {"simgen_eval.localize_cmd"}),
+    ("def f():\n    return __import__('simgen_dator.cli')\n", {"simgen_dator.cli"}),
+    ("import importlib.util\nimportlib.util.find_spec('simgen_eval.regression.cli')\n",
+     {"simgen_eval.regression.cli"}),
+    ("COMMANDS = (('train', 'train DATOR', 'simgen_dator.cli', 'add', 'run'),)\n", {"simgen_dator.cli"}),
+    ("COMMANDS = {'bench': 'simgen_eval.regression.cli:COMMAND'}\n", {"simgen_eval.regression.cli"}),
+    ("_LOADERS: list = ['simgen_dator.cli.run_train', 'simgen_eval:LAYER']\n",
+     {"simgen_dator.cli", "simgen_eval"}),
+    ("NOTE = 'see simgen_eval.localize_cmd for the flags'\n", set()),  # a sentence, not a name
     ("FILES = ('eval.json', 'bench.md')\n", set()),  # file names
-    ("x = 'eval.localize_cmd'\n", set()),  # named, but neither imported nor registered
+    ("x = 'simgen_eval.localize_cmd'\n", set()),  # named, but neither imported nor registered
 ])
 def test_string_imports_up_the_layers_are_caught(source, expected):
     found = string_imports(ast.parse(source), set(project_modules()))
@@ -170,9 +173,9 @@ def test_string_imports_up_the_layers_are_caught(source, expected):
 
 
 def test_any_string_naming_a_module_is_found_but_not_a_docstring():
-    tree = ast.parse('"""Module: dator.cli"""\nLABEL = "x"\n'
-                     'def f():\n    """eval.localize_cmd"""\n    return "eval.commands"\n')
-    assert named_modules(tree, set(project_modules())) == {"eval.commands"}
+    tree = ast.parse('"""Module: simgen_dator.cli"""\nLABEL = "x"\n'
+                     'def f():\n    """simgen_eval.localize_cmd"""\n    return "simgen_eval.commands"\n')
+    assert named_modules(tree, set(project_modules())) == {"simgen_eval.commands"}
 
 
 def pyproject_commands() -> dict[str, str]:
@@ -249,8 +252,8 @@ def test_no_circular_imports():
 
 
 @pytest.mark.parametrize("source, expected", [
-    ("import dator.model\n", {"dator.model"}),
-    ("from eval.memory import Memory\n", {"eval.memory"}),
+    ("import simgen_dator.model\n", {"simgen_dator.model"}),
+    ("from simgen_eval.memory import Memory\n", {"simgen_eval.memory"}),
     ("def f():\n    from simgen.export import reid_crops\n", {"simgen.export", "simgen.export.reid_crops"}),
     ("import numpy\n", set()),
 ])

@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eval import embedders as E
-from eval.synthetic import write_box_dataset
 from simgen import cli
 from simgen.errors import UserError
 from simgen.io.dataset import CameraModel
+from simgen_eval import embedders as E
+from simgen_eval.synthetic import write_box_dataset
 
 LOCALIZE = ["--map-every", "4", "--query-every", "8", "--query-offset", "2", "--k-best", "2",
             "--quiet"]
@@ -106,8 +106,8 @@ def test_a_writer_that_outwaits_the_holder_takes_the_lock(tmp_path):
     one takes a fresh lock instead of failing (it then finds the holder's results)."""
     import threading
 
-    from eval.runs import output_lock
     from simgen.io.staging import StageLock
+    from simgen_eval.runs import output_lock
 
     out = tmp_path / "loc"
     out.mkdir()
@@ -170,7 +170,7 @@ def test_a_frame_linked_outside_the_dataset_is_refused(boxds, tmp_path):
 
 
 def test_frame_files_must_be_regular_bounded_files_inside_the_dataset(tmp_path):
-    from eval.perception import MAX_FRAME_BYTES, check_frame_file
+    from simgen_eval.perception import MAX_FRAME_BYTES, check_frame_file
 
     dataset = tmp_path / "scene"
     (dataset / "seq_00" / "rgb").mkdir(parents=True)

@@ -8,7 +8,7 @@ import itertools
 import numpy as np
 import pytest
 
-from eval.localizer import (
+from simgen_eval.localizer import (
     Candidate,
     LocalizerConfig,
     enumerate_candidates,

@@ -6,7 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from eval.localizer import (
+from simgen.errors import UserError
+from simgen.options import check_options
+from simgen_eval.localizer import (
     Candidate,
     LocalizerConfig,
     centroid_radius,
@@ -14,8 +16,6 @@ from eval.localizer import (
     prune_candidates,
     rigid_violations,
 )
-from simgen.errors import UserError
-from simgen.options import check_options
 
 
 def _rigid(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

@@ -1,15 +1,15 @@
-"""The ReID ceilings (eval.oracles) and the metric's seeded random tie-break (dator.metrics)."""
+"""The ReID ceilings (simgen_eval.oracles) and the metric's seeded random tie-break (simgen_dator.metrics)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from dator.metrics import evaluate, pairwise_distance, tie_priorities
-from eval.embedders import embedder_info, make_embedder
-from eval.oracles import CODE_DIM
-from eval.perception import CropLabels, ObjectObservation
 from simgen.errors import UserError
+from simgen_dator.metrics import evaluate, pairwise_distance, tie_priorities
+from simgen_eval.embedders import embedder_info, make_embedder
+from simgen_eval.oracles import CODE_DIM
+from simgen_eval.perception import CropLabels, ObjectObservation
 
 LEVELS = ("class-oracle", "model-oracle", "appearance-oracle")
 
@@ -81,7 +81,7 @@ def test_random_ties_match_the_reference_on_both_paths(views):
 
 
 def test_without_ties_the_random_order_changes_nothing(monkeypatch):
-    import dator.metrics as metrics
+    import simgen_dator.metrics as metrics
 
     rng = np.random.default_rng(3)
     q, g = rng.normal(size=(40, 16)), rng.normal(size=(300, 16))
@@ -98,7 +98,7 @@ def test_without_ties_the_random_order_changes_nothing(monkeypatch):
 
 
 def _evaluate_in_one_block(dist, q_pids, g_pids, q_cams, g_cams, seed):
-    import dator.metrics as metrics
+    import simgen_dator.metrics as metrics
 
     chunk, metrics.CHUNK = metrics.CHUNK, 10_000
     try:
@@ -214,7 +214,7 @@ def oracle_suite(tmp_path_factory):
     scratch on a one-room build: (its run, its scene folder)."""
     import tomllib
 
-    from eval.regression import parse_suite, run_suite
+    from simgen_eval.regression import parse_suite, run_suite
 
     root = tmp_path_factory.mktemp("oracle_suite")
     suite = parse_suite(tomllib.loads(ORACLE_SUITE), "oracles")
@@ -245,8 +245,8 @@ def test_frame_observations_carry_their_instances_labels(oracle_suite):
     scene.json records them."""
     import json
 
-    from eval.perception import sequence_frame_objects
     from simgen.io.dataset import open_scene
+    from simgen_eval.perception import sequence_frame_objects
 
     _, scene = oracle_suite
     instances = {i["id"]: i for i in json.loads((scene / "scene.json").read_text())["instances"]}
@@ -263,9 +263,9 @@ def test_frame_observations_carry_their_instances_labels(oracle_suite):
 def test_a_frame_without_scene_json_has_no_labels_and_the_oracles_refuse_it(tmp_path):
     import shutil
 
-    from eval.perception import sequence_frame_objects
-    from eval.synthetic import write_box_dataset
     from simgen.io.dataset import open_scene, open_sequence
+    from simgen_eval.perception import sequence_frame_objects
+    from simgen_eval.synthetic import write_box_dataset
 
     data = write_box_dataset(tmp_path / "scene", frames=2, sequences=1)
     labelled = sequence_frame_objects(open_scene(data).sequence("seq_00"), 0, world=True)

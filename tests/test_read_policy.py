@@ -11,13 +11,13 @@ from pathlib import Path
 
 import pytest
 
-from eval.synthetic import write_box_dataset
 from simgen.catalog.asset_meshes import read_mesh
 from simgen.catalog.assets import load_library
 from simgen.errors import UserError
 from simgen.export.reid_format import is_reid_set, read_meta
 from simgen.io.dataset import CameraModel, open_scene
 from simgen.io.dataset_paths import JSON_FILE_LIMIT, read_regular_bytes, read_regular_text
+from simgen_eval.synthetic import write_box_dataset
 
 BLOCKED_S = 60  # a command still running then is blocked on a FIFO (a fixed one exits in seconds)
 EXAMPLE_ASSETS = Path(__file__).resolve().parents[1] / "examples" / "assets"

@@ -6,8 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from eval.cloud import voxel_down
-from eval.registration import RegistrationConfig, _normals, prepare_object
+from simgen_eval.cloud import voxel_down
+from simgen_eval.registration import RegistrationConfig, _normals, prepare_object
 
 
 def _box_cloud(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -43,7 +43,7 @@ def test_feature_level_is_the_coarse_icp_level():
 
 
 def test_sparse_preparation_then_densify_equals_dense():
-    from eval.registration import coarse_align, densify, refine
+    from simgen_eval.registration import coarse_align, densify, refine
 
     points, colors = _box_cloud(np.random.default_rng(1))
     cfg = RegistrationConfig()
@@ -67,7 +67,7 @@ def test_sparse_preparation_then_densify_equals_dense():
 def test_open3d_threads_sets_the_variable_for_the_block_only(monkeypatch, before):
     import os
 
-    from eval.registration import open3d_threads
+    from simgen_eval.registration import open3d_threads
 
     if before is None:
         monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
@@ -94,7 +94,7 @@ def _shifted(transform_x: float) -> np.ndarray:
 def test_icp_starts_only_from_poses_that_overlap_the_memory_enough():
     from dataclasses import replace
 
-    from eval.registration import coarse_align, refine
+    from simgen_eval.registration import coarse_align, refine
 
     points, colors = _box_cloud(np.random.default_rng(2))
     cfg = RegistrationConfig()
@@ -117,7 +117,7 @@ def test_icp_starts_only_from_poses_that_overlap_the_memory_enough():
 def test_ransac_runs_one_stage_of_ten_thousand_iterations_by_default(monkeypatch):
     import open3d as o3d
 
-    from eval.registration import coarse_align
+    from simgen_eval.registration import coarse_align
 
     reg = o3d.pipelines.registration
     asked = []

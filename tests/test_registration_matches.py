@@ -7,7 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from eval.registration import (
+from simgen.errors import UserError
+from simgen.options import check_options
+from simgen_eval.registration import (
     PairMatches,
     RegistrationConfig,
     _stack_features,
@@ -17,8 +19,6 @@ from eval.registration import (
     prepare_object,
     stacked_matches,
 )
-from simgen.errors import UserError
-from simgen.options import check_options
 
 
 def _object(rng: np.random.Generator, n: int, shift) -> tuple[np.ndarray, np.ndarray]:

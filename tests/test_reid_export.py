@@ -365,7 +365,7 @@ def test_cli_glue(scene, tmp_path, capsys):
 
 
 def test_bench_colorhist(exported, tmp_path, monkeypatch):
-    pytest.importorskip("eval.embedders")
+    pytest.importorskip("simgen_eval.embedders")
     bench = importlib.import_module("bench.reid_baselines")
     out, _ = exported
     report = tmp_path / "baselines.md"

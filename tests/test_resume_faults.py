@@ -138,14 +138,14 @@ def test_a_full_corpus_disk_names_the_path(tmp_path, monkeypatch):
 
 
 def _toy_run(tmp_path, seed: int):
-    from dator.toyset import make_toy_reid_set
+    from simgen_dator.toyset import make_toy_reid_set
 
     return make_toy_reid_set(tmp_path / f"toy{seed}", seed=seed)
 
 
 def test_train_resume_refuses_another_reid_set(tmp_path):
-    from dator.toyset import toy_config
-    from dator.train import train
+    from simgen_dator.toyset import toy_config
+    from simgen_dator.train import train
 
     first, other = _toy_run(tmp_path, 0), _toy_run(tmp_path, 1)
     run = tmp_path / "run"
@@ -156,8 +156,8 @@ def test_train_resume_refuses_another_reid_set(tmp_path):
 
 
 def test_train_resume_drops_log_lines_past_the_checkpoint(tmp_path):
-    from dator.toyset import toy_config
-    from dator.train import train
+    from simgen_dator.toyset import toy_config
+    from simgen_dator.train import train
 
     root, run = _toy_run(tmp_path, 0), tmp_path / "run"
     train(root, toy_config(), run, epochs=2, max_steps=1, eval_every=0, progress=False)

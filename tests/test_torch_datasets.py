@@ -136,7 +136,7 @@ def test_reid_crops_resized_collate(built):
 
 
 def test_reid_query_split_of_a_toy_set(tmp_path):
-    from dator.toyset import make_toy_reid_set
+    from simgen_dator.toyset import make_toy_reid_set
 
     root = make_toy_reid_set(tmp_path / "toy")
     query = ReIDDataset(root, "query")

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import pytest
 
-from dator.checkpoint import read_checkpoint
-from dator.cli import main as train_main
-from dator.toyset import make_toy_reid_set
 from simgen.io.staging import LOCK_NAME, StageLock
+from simgen_dator.checkpoint import read_checkpoint
+from simgen_dator.cli import main as train_main
+from simgen_dator.toyset import make_toy_reid_set
 
 REPO = Path(__file__).resolve().parents[1]
 BUSY = "another simgen train (pid {pid}) is writing {out}: wait for it to finish"
@@ -40,7 +40,7 @@ def finished(toy_root, tmp_path_factory):
 
 
 def _train(*args) -> int:
-    """`python -m dator.cli ARGS --quiet` in this process."""
+    """`python -m simgen_dator.cli ARGS --quiet` in this process."""
     return train_main([*map(str, args), "--quiet", "--threads", "1"])
 
 

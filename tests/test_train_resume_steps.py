@@ -21,10 +21,18 @@ from pathlib import Path
 import pytest
 import torch
 
-from dator.checkpoint import BEST, BEST_IS_LAST, LAST, LOG, LOSS_PLOT, read_checkpoint, recover_checkpoints
-from dator.cli import main as train_main
-from dator.toyset import make_toy_reid_set, toy_config
-from dator.train import train
+from simgen_dator.checkpoint import (
+    BEST,
+    BEST_IS_LAST,
+    LAST,
+    LOG,
+    LOSS_PLOT,
+    read_checkpoint,
+    recover_checkpoints,
+)
+from simgen_dator.cli import main as train_main
+from simgen_dator.toyset import make_toy_reid_set, toy_config
+from simgen_dator.train import train
 
 REPO = Path(__file__).resolve().parents[1]
 RUN_FILES = [BEST, LAST, LOG, LOSS_PLOT]

@@ -24,8 +24,8 @@ results file with a figure that is not a finite number (NaN, Infinity) is bad in
 
 Modules, each using only those above it:
     figures   metrics and directions, figure files, the comparison and its tables
-    suite     suite TOML -> typed, validated Suite (localize options: eval.localize_cmd; the
-              DATOR options and defaults: dator.config)
+    suite     suite TOML -> typed, validated Suite (localize options: simgen_eval.localize_cmd; the
+              DATOR options and defaults: simgen_dator.config)
     cache     stage folders keyed by configuration and code fingerprint
     stages    scenes, ReID export, DATOR training, localization, ReID evaluation (the one
               module that trains DATOR and builds scenes)
@@ -33,10 +33,10 @@ Modules, each using only those above it:
     cli       `simgen bench` flags and run (add_bench_arguments, run_bench, COMMAND)
 """
 
-from eval.localize_cmd import LocalizeOptions
-from eval.regression.cache import STAGE_MARKER, StageCache, StageRecord, code_fingerprint
-from eval.regression.cli import BASELINE_DIR, add_bench_arguments, load_suite, run_bench
-from eval.regression.figures import (
+from simgen_eval.localize_cmd import LocalizeOptions
+from simgen_eval.regression.cache import STAGE_MARKER, StageCache, StageRecord, code_fingerprint
+from simgen_eval.regression.cli import BASELINE_DIR, add_bench_arguments, load_suite, run_bench
+from simgen_eval.regression.figures import (
     FAILING,
     HIGHER,
     IMPROVEMENT,
@@ -56,14 +56,14 @@ from eval.regression.figures import (
     round_figure,
     verdict,
 )
-from eval.regression.stages import (
+from simgen_eval.regression.stages import (
     SuiteRun,
     faulted_view,
     localize_figures,
     localize_stage,
     run_suite,
 )
-from eval.regression.suite import (
+from simgen_eval.regression.suite import (
     SUITE_DIR,
     DatorSpec,
     Fault,

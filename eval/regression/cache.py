@@ -4,6 +4,7 @@ a fingerprint of the code it runs, so a rerun redoes only what changed."""
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 import re
 import shutil
@@ -12,11 +13,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from eval.regression.figures import digest_of, write_json
+from simgen_eval.regression.figures import digest_of, write_json
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
 BENCH_DIR = Path(__file__).resolve().parent
-SUITE_DIR = REPO_ROOT / "eval" / "suites"
+SUITE_DIR = BENCH_DIR.parent / "suites"
 STAGE_MARKER = ".bench-stage.json"
 STAGE_FOLDER = re.compile(r"(?P<name>[a-z0-9_-]+)-(?P<key>[0-9a-f]{12})")  # NAME-KEY, made by run()
 
@@ -42,17 +42,26 @@ def clear_cache(root: Path) -> None:
         root.rmdir()
 
 
-def code_fingerprint(*parts: str) -> str:
-    """Hash of the source files under the given repository folders, so that a cached stage is
-    redone when the code that produced it changes. eval/regression/ and the suite files are left out:
-    what they pass to a stage is part of the stage's configuration already."""
+def package_folder(name: str) -> Path:
+    """The folder of an installed package, found by its import name (a checkout's or a wheel's)."""
+    spec = importlib.util.find_spec(name)
+    if spec is None or not spec.submodule_search_locations:
+        raise ValueError(f"code_fingerprint: {name!r} is not an importable package")
+    return Path(next(iter(spec.submodule_search_locations))).resolve()
+
+
+def code_fingerprint(*packages: str) -> str:
+    """Hash of the source files of the given packages (import names), so that a cached stage is
+    redone when the code that produced it changes. simgen_eval.regression and the suite files are
+    left out: what they pass to a stage is part of the stage's configuration already."""
     digest = hashlib.sha256()
-    for part in parts:
-        for path in sorted((REPO_ROOT / part).rglob("*")):
+    for package in packages:
+        folder = package_folder(package)
+        for path in sorted(folder.rglob("*")):
             if path.suffix not in (".py", ".toml") or BENCH_DIR in path.parents or \
                     SUITE_DIR in path.parents:
                 continue
-            digest.update(str(path.relative_to(REPO_ROOT)).encode())
+            digest.update(f"{package}/{path.relative_to(folder)}".encode())
             digest.update(path.read_bytes())
     return digest.hexdigest()[:16]
 

@@ -10,9 +10,11 @@ from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
-from eval.regression import stages
-from eval.regression.cache import clear_cache
-from eval.regression.figures import (
+from simgen.cli.registry import Command
+from simgen.errors import UserError
+from simgen_eval.regression import stages
+from simgen_eval.regression.cache import clear_cache
+from simgen_eval.regression.figures import (
     COMPARISON_HEADER,
     IMPROVEMENT,
     MISSING,
@@ -27,11 +29,9 @@ from eval.regression.figures import (
     verdict,
     write_json,
 )
-from eval.regression.report import baseline_document, write_outputs
-from eval.regression.suite import Suite, available_suites, read_suite
-from eval.runs import check_outside_builds, default_bench_out
-from simgen.cli.registry import Command
-from simgen.errors import UserError
+from simgen_eval.regression.report import baseline_document, write_outputs
+from simgen_eval.regression.suite import Suite, available_suites, read_suite
+from simgen_eval.runs import check_outside_builds, default_bench_out
 
 BASELINE_DIR = Path(__file__).resolve().parents[1] / "baselines"
 

@@ -7,9 +7,10 @@ import json
 import platform
 from pathlib import Path
 
-from eval.entry import cpu_model
-from eval.localize_cmd import LocalizeOptions
-from eval.regression.figures import (
+from simgen.io.atomic import atomic_path, write_text_atomic
+from simgen_eval.entry import cpu_model
+from simgen_eval.localize_cmd import LocalizeOptions
+from simgen_eval.regression.figures import (
     COMPARISON_HEADER,
     FigureComparison,
     FigureFile,
@@ -22,9 +23,8 @@ from eval.regression.figures import (
     verdict,
     write_json,
 )
-from eval.regression.stages import SuiteRun
-from eval.regression.suite import Suite
-from simgen.io.atomic import atomic_path, write_text_atomic
+from simgen_eval.regression.stages import SuiteRun
+from simgen_eval.regression.suite import Suite
 
 # package -> the distributions that install it, first match wins (pyproject names open3d-cpu);
 # deflate and zlib-ng decide the frame PNGs' bytes
@@ -100,8 +100,8 @@ def family_rows(suite: Suite, figures: Figures) -> list[list[str]]:
     """Per family figure: [figure, ideal value, family value, change], the ideal value being the
     suite's figure of the same name (for dator-family: the suite's dator, trained and tested on
     ideal data)."""
-    from eval.regression.figures import metric_of
-    from eval.regression.suite import FAMILY_EMBEDDER
+    from simgen_eval.regression.figures import metric_of
+    from simgen_eval.regression.suite import FAMILY_EMBEDDER
 
     rows = []
     for family in suite.families:
@@ -119,7 +119,7 @@ def family_rows(suite: Suite, figures: Figures) -> list[list[str]]:
 def family_markdown(suite: Suite, run: SuiteRun) -> list[str]:
     """The families' section of report.md: their figures beside the ideal ones, then their
     per-scene localization tables."""
-    from eval.localize_cmd import markdown_table
+    from simgen_eval.localize_cmd import markdown_table
 
     if not suite.families:
         return []
@@ -141,7 +141,7 @@ def family_markdown(suite: Suite, run: SuiteRun) -> list[str]:
 
 def report_markdown(suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, ...],
                     baseline_path: Path, baseline: FigureFile | None) -> str:
-    from eval.localize_cmd import markdown_table
+    from simgen_eval.localize_cmd import markdown_table
 
     lines = [f"# simgen bench: suite `{suite.name}`", ""]
     if suite.description:
@@ -180,7 +180,7 @@ def report_markdown(suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, .
 
 def write_outputs(out: Path, suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, ...],
                   baseline_path: Path, baseline: FigureFile | None) -> None:
-    from eval.pose_metrics import plot_error_cdf
+    from simgen_eval.pose_metrics import plot_error_cdf
 
     out.mkdir(parents=True, exist_ok=True)
     series = {}

@@ -1,5 +1,5 @@
 """The stages of a suite: build the scenes, export the ReID set, train DATOR, localize in each
-scene, evaluate ReID; each through the stage cache. The only part of eval.regression that imports
+scene, evaluate ReID; each through the stage cache. The only part of simgen_eval.regression that imports
 dator and simgen's build."""
 
 from __future__ import annotations
@@ -13,18 +13,18 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from eval.localize_cmd import LocalizeOptions
-from eval.regression.cache import StageCache, StageRecord, code_fingerprint
-from eval.regression.figures import jsonable, round_figure, write_json
-from eval.regression.suite import FAMILY_EMBEDDER, DatorSpec, FamilySpec, Fault, SceneSpec, Suite
 from simgen.errors import UserError
+from simgen_eval.localize_cmd import LocalizeOptions
+from simgen_eval.regression.cache import StageCache, StageRecord, code_fingerprint
+from simgen_eval.regression.figures import jsonable, round_figure, write_json
+from simgen_eval.regression.suite import FAMILY_EMBEDDER, DatorSpec, FamilySpec, Fault, SceneSpec, Suite
 
 
 def check_stages(suite: Suite) -> None:
     """What the stages know and the suite file cannot: dator's config names."""
     if suite.dator is None:
         return
-    from dator.config import CONFIGS
+    from simgen_dator.config import CONFIGS
 
     if suite.dator.config not in CONFIGS:
         raise UserError(f"[dator] config: unknown {suite.dator.config!r} "
@@ -56,7 +56,7 @@ def scene_stage_config(spec: SceneSpec, seed: int) -> dict:
 
 
 def train_dator(spec: DatorSpec, reid_root: Path, folder: Path, progress: bool) -> None:
-    from dator.train import train
+    from simgen_dator.train import train
 
     # eval_every=0: no model selection on the test split; the figures use last.pt.
     summary = train(reid_root, spec.config, folder, epochs=spec.epochs, max_steps=spec.max_steps,
@@ -108,7 +108,7 @@ def localize_stage(scene: Path, options: LocalizeOptions, fault: Fault,
     results.json of `simgen localize` with the embedder names of the suite. `checkpoint`: the
     suite's DATOR (embedder 'dator'), or a mapping of suite embedder names (dator,
     dator-family) to checkpoints."""
-    from eval.localize_cmd import localize_dataset
+    from simgen_eval.localize_cmd import localize_dataset
 
     checkpoints = checkpoint if isinstance(checkpoint, dict) else \
         ({} if checkpoint is None else {"dator": checkpoint})
@@ -148,7 +148,7 @@ def suite_embedder_names(results: dict, names: dict[str, str] | None = None) -> 
 def localize_figures(query_records: list[dict], options: LocalizeOptions
                      ) -> dict[str, float | None]:
     """Success rate and median TE / RE per protocol x embedder, over the queries of all scenes."""
-    from eval.pose_metrics import summarize
+    from simgen_eval.pose_metrics import summarize
 
     figures: dict[str, float | None] = {}
     for protocol in options.protocols:
@@ -170,7 +170,7 @@ def reid_figures(reid_root: Path, embedders: tuple[str, ...],
                  ) -> tuple[dict[str, float | None], list[dict]]:
     """mAP per embedder on the ReID set's query vs gallery (Market-1501 protocol), and rows
     (embedder, mAP, rank-1) for the report. `checkpoint` as for localize_stage."""
-    from eval.reid_table import DATOR_ROWS, dator_rows, embedder_rows
+    from simgen_eval.reid_table import DATOR_ROWS, dator_rows, embedder_rows
 
     checkpoints = checkpoint if isinstance(checkpoint, dict) else \
         ({} if checkpoint is None else {"dator": checkpoint})
@@ -255,7 +255,7 @@ def _scene_stages(suite: Suite, cache: StageCache, family: FamilySpec | None, pr
                   progress: bool, log: Callable[[str], None]) -> tuple[dict, dict]:
     """The built scene folder and the stage config of each of the suite's seeds."""
     sensor = None if family is None else family.sensor
-    simgen_code = code_fingerprint("simgen", "scenes")
+    simgen_code = code_fingerprint("simgen")
     scenes, scene_configs = {}, {}
     for seed in suite.scenes.seeds:
         config = scene_stage_config(suite.scenes, seed)
@@ -273,7 +273,7 @@ def _reid_and_dator_stages(suite: Suite, cache: StageCache, family: FamilySpec |
                            log: Callable[[str], None]) -> tuple[Path, dict]:
     """The ReID set exported from the scenes, and the DATOR trained on it when the suite (or
     the family) trains one: (reid_root, {embedder name: (checkpoint, stage config)})."""
-    simgen_code = code_fingerprint("simgen", "scenes")
+    simgen_code = code_fingerprint("simgen")
     reid_config = {"scenes": [scene_configs[s] for s in suite.scenes.seeds],
                    "export": jsonable(suite.reid.export_config()),
                    "seed": suite.reid.seed}
@@ -290,7 +290,7 @@ def _reid_and_dator_stages(suite: Suite, cache: StageCache, family: FamilySpec |
     if suite.dator is None or (family is not None and not family.train_dator):
         return reid_root, {}
     dator_config = {"reid": reid_config, "dator": jsonable(suite.dator)}
-    folder = cache.run(f"{prefix}dator", dator_config, code_fingerprint("dator", "simgen"),
+    folder = cache.run(f"{prefix}dator", dator_config, code_fingerprint("simgen_dator", "simgen"),
                        lambda folder: train_dator(suite.dator, reid_root, folder, progress))
     name = "dator" if family is None else FAMILY_EMBEDDER
     return reid_root, {name: (folder / "last.pt", dator_config)}
@@ -301,7 +301,7 @@ def _localize_stages(suite: Suite, cache: StageCache, family: FamilySpec | None,
                      dators: dict[str, tuple[Path, dict]], progress: bool) -> dict[int, dict]:
     """results.json of each localized seed, its embedders under the suite's names."""
     checkpoints = {name: checkpoint for name, (checkpoint, _) in dators.items()}
-    eval_code = code_fingerprint("eval", "dator", "simgen")
+    eval_code = code_fingerprint("simgen_eval", "simgen_dator", "simgen")
     plugin_code = plugin_code_identities(options.embedders)
     localize_results = {}
     for seed in suite.localized_seeds():
@@ -326,10 +326,10 @@ def _localize_stages(suite: Suite, cache: StageCache, family: FamilySpec | None,
 
 
 def plugin_code_identities(embedders: tuple[str, ...]) -> list[dict]:
-    """The code identity (eval.embedders.embedder_code_identity) of each embedder from outside
+    """The code identity (simgen_eval.embedders.embedder_code_identity) of each embedder from outside
     simgen: a localize stage's key changes with their code. Empty for simgen's own, which
     keeps the keys of suites without plugins as they were."""
-    from eval.embedders import embedder_code_identity
+    from simgen_eval.embedders import embedder_code_identity
 
     identities = (embedder_code_identity(name) for name in embedders if name != FAMILY_EMBEDDER)
     return [identity for identity in identities if identity is not None]

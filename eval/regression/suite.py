@@ -3,7 +3,7 @@
 A suite has [scenes] (SceneSpec), optionally [[families]] (FamilySpec: the same scenes through
 another sensor model, figures `family.<name>.<figure>`), [reid] (ReidSpec: simgen.export.reid's
 ReidExportConfig plus the export seed and the embedders whose mAP is a figure) and [dator]
-(DatorSpec), [localize] (SuiteLocalize: eval.localize_cmd.LocalizeOptions, the options of
+(DatorSpec), [localize] (SuiteLocalize: simgen_eval.localize_cmd.LocalizeOptions, the options of
 `simgen localize`, plus `scenes`, the seeds to localize in), [tolerance] and an optional `fault`.
 The option tables are loaded by simgen.options; every problem is a one-line UserError naming the
 key (`localize.query_every: 0 is outside [1, 1000000]`).
@@ -16,13 +16,13 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dator.config import DEFAULT_CONFIG, DEFAULT_SEED, train_option
-from eval.localize_cmd import SEED_RANGE, LocalizeOptions
-from eval.regression.figures import LOCALIZE_METRICS, METRICS, digest_of, jsonable, metric_of
 from simgen.config import read_named_toml
 from simgen.errors import UserError
 from simgen.export.reid import ReidExportConfig
 from simgen.options import OptionError, load_options, option
+from simgen_dator.config import DEFAULT_CONFIG, DEFAULT_SEED, train_option
+from simgen_eval.localize_cmd import SEED_RANGE, LocalizeOptions
+from simgen_eval.regression.figures import LOCALIZE_METRICS, METRICS, digest_of, jsonable, metric_of
 
 SUITE_DIR = Path(__file__).resolve().parent.parent / "suites"
 SECTIONS = ("description", "scenes", "families", "reid", "dator", "localize", "tolerance", "fault")
@@ -33,7 +33,7 @@ MAX_TOLERANCE = 1e6
 def reid_embedders() -> tuple[str, ...]:
     """Embedders with a ReID figure: every registered one, the ground-truth ceilings (oracle,
     class-oracle, ...) too, so that a suite's figures can stand beside what the labels allow."""
-    from eval.embedders import registered_embedders
+    from simgen_eval.embedders import registered_embedders
 
     return tuple(e.name for e in registered_embedders())
 
@@ -121,7 +121,7 @@ class ReidSpec(ReidExportConfig):
 @dataclass(frozen=True)
 class DatorSpec:
     """DATOR training on the suite's ReID set; the last checkpoint is the embedder `dator`.
-    The fields are dator.config.TrainOptions' (`simgen train`'s options: same ranges, config
+    The fields are simgen_dator.config.TrainOptions' (`simgen train`'s options: same ranges, config
     names and help), with the suite's own defaults."""
 
     config: str = train_option("config", DEFAULT_CONFIG)
@@ -140,7 +140,7 @@ class SuiteLocalize(LocalizeOptions):
     scenes: tuple[int, ...] = option((), range=SEED_RANGE, length=(0, 64))
 
     def check(self) -> None:
-        from eval.embedders import list_embedders, split_spec
+        from simgen_eval.embedders import list_embedders, split_spec
 
         super().check()
         for name in self.embedders:

@@ -2,8 +2,8 @@
 flag types with bounds, the one-line report of bad input and disk problems with the project's exit
 codes, and the exit that skips the interpreter's last collections.
 
-`simgen` (simgen.cli), `python -m dator.cli` and the benchmark scripts (eval.entry) all use these,
-so a bad flag or a full disk reads the same from every entry point:
+`simgen` (simgen.cli), `python -m simgen_dator.cli` and the benchmark scripts (simgen_eval.entry) all
+use these, so a bad flag or a full disk reads the same from every entry point:
 
     exit codes: 0 done, 2 bad input or a disk problem (one line on stderr), 130 interrupted
 """
