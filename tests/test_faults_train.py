@@ -323,13 +323,13 @@ def test_suite_dator_section_is_checked_by_the_train_rules(line, match):
 
     text = (REPO / "eval" / "suites" / "ci.toml").read_text()
     key = line.split(" ")[0]
-    section = text.index("[dator]\n")
-    head, tail = text[:section], text[section:]
-    tail, n = re.subn(rf"^{key} = .*$", line, tail, count=1, flags=re.M)
+    start = text.index("[dator]\n")
+    end = text.index("\n[", start)  # the [dator] section only
+    section, n = re.subn(rf"^{key} = .*$", line, text[start:end], count=1, flags=re.M)
     if n == 0:
-        tail = tail.replace("[dator]\n", f"[dator]\n{line}\n", 1)
+        section = section.replace("[dator]\n", f"[dator]\n{line}\n", 1)
     with pytest.raises(UserError) as info:
-        parse_suite(tomllib.loads(head + tail), "ci")
+        parse_suite(tomllib.loads(text[:start] + section + text[end:]), "ci")
     assert match in str(info.value) and "\n" not in str(info.value), str(info.value)
 
 
@@ -341,6 +341,8 @@ def test_suite_dator_fields_are_the_train_options():
 
     train = {f.name: f.metadata for f in dataclasses.fields(TrainOptions)}
     for f in dataclasses.fields(DatorSpec):
+        if f.name == "seeds":  # the suite's own: one training per seed
+            continue
         same = {k: v for k, v in train[f.name].items() if k != "flag"}
         assert dict(f.metadata) == same, f.name
     assert DatorSpec() == DatorSpec(config="tiny", epochs=None, max_steps=None, seed=0, threads=1)

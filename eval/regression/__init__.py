@@ -9,7 +9,9 @@ cross-sequence protocols. Its figures
     localize.<protocol>.<embedder>.median_re       radians, lower is better
     reid.<embedder>.mAP                            %, higher is better
 
-are compared with eval/baselines/<suite>.json, each with the suite's absolute tolerance: a move in
+are compared with eval/baselines/<suite>.json, each with the suite's absolute tolerance (for a
+figure of DATOR trained with several [dator] seeds: their mean, its tolerance widened by the
+baseline seeds' spread, regression.seeds): a move in
 the bad direction beyond it is a regression (exit 1), one in the good direction an improvement
 (reported, exit 0). A figure of the baseline that the run does not produce fails; a figure the
 baseline lacks is reported as new. `--update-baseline` rewrites the baseline (byte-stable: no
@@ -27,6 +29,7 @@ Modules, each using only those above it:
     suite     suite TOML -> typed, validated Suite (localize options: simgen_eval.localize_cmd; the
               DATOR options and defaults: simgen_dator.config)
     cache     stage folders keyed by configuration and code fingerprint
+    seeds     DATOR per training seed (dator@SEED), mean figures, tolerances from their spread
     stages    scenes, ReID export, DATOR training, localization, ReID evaluation (the one
               module that trains DATOR and builds scenes)
     report    report.md, results.json, plots, the baseline document

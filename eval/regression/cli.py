@@ -30,6 +30,7 @@ from simgen_eval.regression.figures import (
     write_json,
 )
 from simgen_eval.regression.report import baseline_document, write_outputs
+from simgen_eval.regression.seeds import SeedTolerances
 from simgen_eval.regression.suite import Suite, available_suites, read_suite
 from simgen_eval.runs import check_outside_builds, default_bench_out
 
@@ -139,10 +140,13 @@ def run_bench(args: argparse.Namespace) -> int:
     baseline_path = Path(args.baseline or default_baseline(args.suite, suite))
     baseline = _read_baseline(baseline_path, suite, args.update_baseline, log)
     base_figures = baseline.figures if baseline else {}
+    # a figure averaged over training seeds: its tolerance grows with the baseline seeds' spread
+    tolerances = SeedTolerances(suite.tolerance, baseline.seed_figures if baseline else {})
 
     if args.results is not None:
-        current = read_figure_file(args.results, suite.name, what="results").figures
-        rows = compare(base_figures, current, suite.tolerance)
+        results = read_figure_file(args.results, suite.name, what="results")
+        current, seed_figures = results.figures, results.seed_figures
+        rows = compare(base_figures, current, tolerances)
     else:
         out = Path(args.out or default_bench_out(suite.name))
         _check_out(out, args.overwrite or args.fresh)
@@ -150,8 +154,8 @@ def run_bench(args: argparse.Namespace) -> int:
             clear_cache(out / "cache")
         log(f"{suite.description or 'suite ' + suite.name} -> {out}")
         run = stages.run_suite(suite, out / "cache", progress=not args.quiet, log=log)
-        current = run.figures
-        rows = compare(base_figures, current, suite.tolerance)
+        current, seed_figures = run.figures, run.seed_figures
+        rows = compare(base_figures, current, tolerances)
         write_outputs(out, suite, run, rows, baseline_path, baseline)
         log(f"finished in {run.seconds:.1f} s; report {out / 'report.md'}")
 
@@ -161,7 +165,7 @@ def run_bench(args: argparse.Namespace) -> int:
     print(format_text_table(COMPARISON_HEADER, comparison_rows(rows)), end="")
     print(baseline_verdict(rows) if args.update_baseline else verdict(rows))
     if args.update_baseline:
-        write_json(baseline_path, baseline_document(suite, current))
+        write_json(baseline_path, baseline_document(suite, current, seed_figures))
         print(f"wrote baseline {baseline_path} ({len(current)} figures)")
         return 0
     if any(r.status == IMPROVEMENT for r in rows):

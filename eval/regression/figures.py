@@ -54,6 +54,8 @@ class FigureFile:
     figures: dict[str, float | None]
     suite_digest: str | None = None
     simgen_version: str | None = None
+    # figure -> {training seed: value}: the seeds a mean figure comes from (regression.seeds)
+    seed_figures: dict[str, dict[int, float | None]] = dataclasses.field(default_factory=dict)
 
 
 def round_figure(value: float | None) -> float | None:
@@ -105,7 +107,29 @@ def read_figure_file(path: Path, suite_name: str, what: str = "baseline") -> Fig
     if suite != suite_name:
         raise UserError(f"{what} {path} is for suite {suite!r}, not {suite_name!r}")
     return FigureFile(suite=suite, figures=values, suite_digest=doc.get("suite_digest"),
-                      simgen_version=doc.get("simgen_version"))
+                      simgen_version=doc.get("simgen_version"),
+                      seed_figures=_seed_figures(doc.get("seed_figures", {}), f"{where}: seed_figures"))
+
+
+def _seed_figures(data: object, where: str) -> dict[str, dict[int, float | None]]:
+    """{figure: {"SEED": value}} as {figure: {SEED: value}}, each value checked as a figure's."""
+    if not isinstance(data, dict):
+        raise UserError(f"{where}: expected an object")
+    out = {}
+    for name, values in data.items():
+        if not isinstance(values, dict):
+            raise UserError(f"{where}: {name!r}: expected an object of seed: value")
+        try:
+            metric_of(name)
+        except UserError as exc:
+            raise UserError(f"{where}: {exc}") from None
+        seeds = {}
+        for seed, value in values.items():
+            if not (isinstance(seed, str) and seed.isdigit()):
+                raise UserError(f"{where}: {name!r}: seed {seed!r} is not a seed")
+            seeds[int(seed)] = _figure_value(value, name, where)
+        out[name] = seeds
+    return out
 
 
 def jsonable(obj: object, results_only: bool = False) -> object:

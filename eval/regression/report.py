@@ -19,10 +19,12 @@ from simgen_eval.regression.figures import (
     fmt_value,
     format_markdown_table,
     jsonable,
+    metric_of,
     round_figure,
     verdict,
     write_json,
 )
+from simgen_eval.regression.seeds import SeedFigures, expand, training_seeds
 from simgen_eval.regression.stages import SuiteRun
 from simgen_eval.regression.suite import Suite
 
@@ -54,12 +56,44 @@ def environment() -> dict:
             "packages": {name: installed_version(dists) for name, dists in ENV_PACKAGES.items()}}
 
 
-def baseline_document(suite: Suite, figures: Figures) -> dict:
+def baseline_document(suite: Suite, figures: Figures, seed_figures: SeedFigures | None = None
+                      ) -> dict:
+    """The figures, and for those that are means over training seeds, the seeds' values (a
+    baseline's seed spread widens their tolerance: simgen_eval.regression.seeds)."""
     from simgen import __version__
 
-    return {"suite": suite.name, "suite_digest": suite.digest(), "simgen_version": __version__,
-            "environment": environment(),
-            "figures": {name: round_figure(figures[name]) for name in sorted(figures)}}
+    doc = {"suite": suite.name, "suite_digest": suite.digest(), "simgen_version": __version__,
+           "environment": environment(),
+           "figures": {name: round_figure(figures[name]) for name in sorted(figures)}}
+    if seed_figures:
+        doc["seed_figures"] = {name: {str(seed): round_figure(v) for seed, v in values.items()}
+                               for name, values in sorted(seed_figures.items())}
+    return doc
+
+
+def seed_rows(run: SuiteRun, rows: tuple[FigureComparison, ...]) -> list[list[str]]:
+    """Per figure averaged over training seeds: [figure, mean, the seeds' values, tolerance]."""
+    tolerance = {r.figure: r.tolerance for r in rows}
+    out = []
+    for name, values in sorted(run.seed_figures.items()):
+        metric = metric_of(name)
+        seeds = ", ".join(f"{seed}: {fmt_value(v, metric)}" for seed, v in values.items())
+        out.append([name, fmt_value(run.figures.get(name), metric), seeds,
+                    fmt_value(tolerance.get(name), metric)])
+    return out
+
+
+def seed_markdown(suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, ...]) -> list[str]:
+    if not run.seed_figures:
+        return []
+    seeds = ", ".join(str(s) for s in training_seeds(suite.dator))
+    return ["## Trained figures over seeds", "",
+            f"DATOR was trained once per seed ({seeds}); each figure of `dator` above is the mean "
+            "of the seeds' figures. Its tolerance is the larger of the suite's and three "
+            "standard deviations of the difference of two such means, from the baseline's "
+            "seeds (simgen_eval.regression.seeds).", "",
+            "| figure | mean | per seed | tolerance |", "|---|---:|---|---:|",
+            *["| " + " | ".join(r) + " |" for r in seed_rows(run, rows)], ""]
 
 
 def success_plot(figures: Figures, baseline: Figures, options: LocalizeOptions,
@@ -169,6 +203,7 @@ def report_markdown(suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, .
         lines += [f"| {r['embedder']} | {fmt_value(r['mAP'], 'mAP')} | "
                   f"{fmt_value(r['rank1'], 'mAP')} | {r['note']} |" for r in run.reid]
         lines += [""]
+    lines += seed_markdown(suite, run, rows)
     lines += family_markdown(suite, run)
     lines += ["## Stages", "", "| stage | cached | seconds | folder |", "|---|---|---:|---|"]
     lines += [f"| {s.name} | {'yes' if s.cached else 'no'} | {s.seconds:.1f} | `{s.folder}` |"
@@ -185,14 +220,14 @@ def write_outputs(out: Path, suite: Suite, run: SuiteRun, rows: tuple[FigureComp
     out.mkdir(parents=True, exist_ok=True)
     series = {}
     for protocol in suite.localize.protocols:
-        for embedder in suite.localize.embedders:
+        for embedder in expand(suite.localize.embedders, training_seeds(suite.dator)):
             series[f"{embedder} / {protocol}"] = [
                 q for results in run.localize.values() for q in results["queries"]
                 if q["protocol"] == protocol and q["embedder"] == embedder]
     plot_error_cdf(series, out / "cdf.png", suite.localize.thresholds())
     success_plot(run.figures, baseline.figures if baseline else {}, suite.localize,
                  out / "success.png")
-    doc = {**baseline_document(suite, run.figures),
+    doc = {**baseline_document(suite, run.figures, run.seed_figures),
            "verdict": verdict(rows),
            "comparison": [{**jsonable(r), "delta": r.delta} for r in rows],
            "suite_definition": jsonable(suite),

@@ -17,6 +17,15 @@ from simgen.errors import UserError
 from simgen_eval.localize_cmd import LocalizeOptions
 from simgen_eval.regression.cache import StageCache, StageRecord, code_fingerprint
 from simgen_eval.regression.figures import jsonable, round_figure, write_json
+from simgen_eval.regression.seeds import (
+    expand,
+    mean_over_seeds,
+    seed_run,
+    seeded,
+    split_embedder,
+    training_config,
+    training_seeds,
+)
 from simgen_eval.regression.suite import FAMILY_EMBEDDER, DatorSpec, FamilySpec, Fault, SceneSpec, Suite
 
 
@@ -174,9 +183,10 @@ def reid_figures(reid_root: Path, embedders: tuple[str, ...],
 
     checkpoints = checkpoint if isinstance(checkpoint, dict) else \
         ({} if checkpoint is None else {"dator": checkpoint})
-    dators = ("dator", FAMILY_EMBEDDER)
-    for name in embedders:
-        if name in dators and checkpoints.get(name) is None:
+    dators = {name for name in embedders
+              if name in ("dator", FAMILY_EMBEDDER) or split_embedder(name) is not None}
+    for name in dators:
+        if checkpoints.get(name) is None:
             raise UserError(f"ReID figure of {name!r} needs a trained checkpoint")
     others = [name for name in embedders if name not in dators]  # baselines and ceilings
     other_rows = dict(zip(others, embedder_rows(reid_root, others), strict=True))
@@ -202,6 +212,8 @@ class SuiteRun:
     seconds: float
     # family name -> {"localize": {seed: results.json}, "reid": rows}, figures family.<name>.*
     families: dict[str, dict] = dataclasses.field(default_factory=dict)
+    # figure -> {training seed: value}, for the figures that are means over [dator] seeds
+    seed_figures: dict[str, dict[int, float | None]] = dataclasses.field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -235,9 +247,10 @@ def _run_scene_set(suite: Suite, cache: StageCache, family: FamilySpec | None,
         # a different count changes the embeddings' last bits, and with them, rarely, a figure.
         torch.set_num_threads(suite.dator.threads)
     options = suite.localize
-    if family is not None:
-        options = dataclasses.replace(options, embedders=suite.family_embedders(
-            family, options.embedders))
+    embedders = options.embedders if family is None else \
+        suite.family_embedders(family, options.embedders)
+    options = dataclasses.replace(options, embedders=expand(embedders,
+                                                            training_seeds(suite.dator)))
     checkpoints = {name: checkpoint for name, (checkpoint, _) in dators.items()}
     localize_results = _localize_stages(suite, cache, family, prefix, options, scenes,
                                         scene_configs, dators, progress)
@@ -289,11 +302,26 @@ def _reid_and_dator_stages(suite: Suite, cache: StageCache, family: FamilySpec |
     reid_root = cache.run(f"{prefix}reid", reid_config, simgen_code, export)
     if suite.dator is None or (family is not None and not family.train_dator):
         return reid_root, {}
-    dator_config = {"reid": reid_config, "dator": jsonable(suite.dator)}
-    folder = cache.run(f"{prefix}dator", dator_config, code_fingerprint("simgen_dator", "simgen"),
-                       lambda folder: train_dator(suite.dator, reid_root, folder, progress))
     name = "dator" if family is None else FAMILY_EMBEDDER
-    return reid_root, {name: (folder / "last.pt", dator_config)}
+    seeds, code = training_seeds(suite.dator), code_fingerprint("simgen_dator", "simgen")
+    trained = {}
+    for seed in seeds:
+        spec = suite.dator if len(seeds) == 1 else seed_run(suite.dator, seed)
+        dator_config = {"reid": reid_config, "dator": training_config(spec)}
+        stage = f"{prefix}dator" if len(seeds) == 1 else f"{prefix}dator-t{seed}"
+        folder = cache.run(stage, dator_config, code,
+                           lambda folder, spec=spec: train_dator(spec, reid_root, folder, progress))
+        trained[name if len(seeds) == 1 else seeded(name, seed)] = (folder / "last.pt", dator_config)
+    return reid_root, trained
+
+
+def _trained_config(dators: dict[str, tuple[Path, dict]], name: str) -> dict | list | None:
+    """The training stage config of embedder `name` (its seeds' in seed order), for a key."""
+    if name in dators:
+        return dators[name][1]
+    runs = sorted((split_embedder(n)[1], config) for n, (_, config) in dators.items()
+                  if split_embedder(n) is not None and split_embedder(n)[0] == name)
+    return [config for _, config in runs] or None
 
 
 def _localize_stages(suite: Suite, cache: StageCache, family: FamilySpec | None, prefix: str,
@@ -307,11 +335,10 @@ def _localize_stages(suite: Suite, cache: StageCache, family: FamilySpec | None,
     for seed in suite.localized_seeds():
         config = {"scene": scene_configs[seed], "localize": jsonable(suite.localize),
                   "fault": str(suite.fault),
-                  "dator": dators["dator"][1] if "dator" in dators else None}
+                  "dator": _trained_config(dators, "dator")}
         if family is not None:
             config = {**config, "embedders": list(options.embedders),
-                      FAMILY_EMBEDDER: dators[FAMILY_EMBEDDER][1] if FAMILY_EMBEDDER in dators
-                      else None}
+                      FAMILY_EMBEDDER: _trained_config(dators, FAMILY_EMBEDDER)}
         if plugin_code:
             config = {**config, "embedder_code": plugin_code}
         folder = cache.run(
@@ -331,7 +358,8 @@ def plugin_code_identities(embedders: tuple[str, ...]) -> list[dict]:
     keeps the keys of suites without plugins as they were."""
     from simgen_eval.embedders import embedder_code_identity
 
-    identities = (embedder_code_identity(name) for name in embedders if name != FAMILY_EMBEDDER)
+    identities = (embedder_code_identity(name) for name in embedders
+                  if name != FAMILY_EMBEDDER and split_embedder(name) is None)
     return [identity for identity in identities if identity is not None]
 
 
@@ -342,6 +370,7 @@ def _reid_eval_stage(suite: Suite, cache: StageCache, family: FamilySpec | None,
     timed as a stage of its own (never cached)."""
     evaluate = suite.reid.evaluate if family is None else \
         suite.family_embedders(family, suite.reid.evaluate)
+    evaluate = expand(evaluate, training_seeds(suite.dator))
     log(f"{prefix}reid-eval: running")
     eval_started = time.perf_counter()
     reid_fig, reid_rows = reid_figures(reid_root, evaluate, checkpoints)
@@ -366,6 +395,9 @@ def run_suite(suite: Suite, cache_root: Path, *, progress: bool = True,
         figures.update({family.prefix() + name: value for name, value in run.figures.items()})
         families[family.name] = {"sensor": family.sensor, "localize": run.localize,
                                  "reid": run.reid}
-    rounded = {name: round_figure(value) for name, value in sorted(figures.items())}
+    means, per_seed = mean_over_seeds(figures)
+    rounded = {name: round_figure(value) for name, value in sorted(means.items())}
+    seed_figures = {name: {seed: round_figure(v) for seed, v in values.items()}
+                    for name, values in per_seed.items()}
     return SuiteRun(rounded, ideal.localize, ideal.reid, list(cache.records),
-                    time.perf_counter() - started, families)
+                    time.perf_counter() - started, families, seed_figures)

@@ -129,6 +129,15 @@ class DatorSpec:
     max_steps: int | None = train_option("max_steps")
     seed: int = train_option("seed", DEFAULT_SEED)
     threads: int | None = train_option("threads", 1)
+    seeds: tuple[int, ...] = option((), range=SEED_RANGE, length=(0, 16),
+                                    help="train once per seed (instead of seed): each figure of "
+                                         "dator is their mean (simgen_eval.regression.seeds)")
+
+    def check(self) -> None:
+        if len(set(self.seeds)) != len(self.seeds):
+            raise OptionError("seeds", f"{list(self.seeds)} has duplicates")
+        if len(self.seeds) == 1:
+            raise OptionError("seeds", f"{list(self.seeds)} is one seed: give it as seed")
 
 
 @dataclass(frozen=True)
@@ -270,6 +279,8 @@ class Suite:
         data = {k: v for k, v in jsonable(self, results_only=True).items()
                 if k not in ("name", "description", "tolerance")
                 and not (k == "families" and not v)}  # no families: the digest of before them
+        if data.get("dator") and not data["dator"]["seeds"]:  # one seed: as before seeds
+            data["dator"] = {k: v for k, v in data["dator"].items() if k != "seeds"}
         return digest_of(data)[:16]
 
 
