@@ -364,9 +364,15 @@ def _configure_torch(ctx: DistContext, config: DatorConfig, threads: int | None,
 def _load_sets(reid_root: Path, config: DatorConfig, eval_every: int, progress: bool
                ) -> tuple[CropSet, EvalSets | None]:
     """The training split, and the evaluation splits when the run evaluates."""
+    from simgen.export.reid_format import list_split
+
     train_set = load_split(reid_root, "bounding_box_train", config.data, progress=progress)
     if eval_every <= 0:
         return train_set, None
+    for split in ("query", "bounding_box_test"):
+        if not list_split(reid_root, split):
+            raise UserError(f"ReID set has no crops in {split}/ to evaluate on: {reid_root} "
+                            "(a training set, --test-fraction 0: train with --eval-every 0)")
     return train_set, EvalSets(
         load_split(reid_root, "query", config.data, progress=progress),
         load_split(reid_root, "bounding_box_test", config.data, progress=progress),

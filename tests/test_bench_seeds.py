@@ -159,6 +159,10 @@ protocols = ["same"]
 map_every = 10
 query_every = 10
 query_offset = 5
+[[heldout]]
+name = "unseen"
+seeds = [5]
+evaluate = ["dator", "appearance-oracle"]
 [tolerance]
 success_rate = 10.0
 median_te = 0.05
@@ -168,6 +172,7 @@ mAP = 3.0
 
 
 def test_a_suite_trains_once_per_seed_and_reports_the_mean(tmp_path):
+    """Two seeds and a held-out set (simgen_eval.regression.stages._run_heldout)."""
     import argparse
 
     from simgen_eval.regression import run_bench
@@ -183,7 +188,9 @@ def test_a_suite_trains_once_per_seed_and_reports_the_mean(tmp_path):
     assert set(figures) == set(parse_suite(__import__("tomllib").loads(E2E), "seeds")
                                .expected_figures())
     assert set(seed_figures) == {"reid.dator.mAP", "localize.same.dator.success_rate",
-                                 "localize.same.dator.median_te", "localize.same.dator.median_re"}
+                                 "localize.same.dator.median_te", "localize.same.dator.median_re",
+                                 "heldout.unseen.reid.dator.mAP"}
+    assert figures["heldout.unseen.reid.appearance-oracle.mAP"] is not None
     values = seed_figures["reid.dator.mAP"]
     assert set(values) == {"0", "1"}
     assert figures["reid.dator.mAP"] == pytest.approx((values["0"] + values["1"]) / 2, abs=1e-4)
@@ -200,6 +207,71 @@ def test_a_suite_trains_once_per_seed_and_reports_the_mean(tmp_path):
     results = json.loads((out / "results.json").read_text())
     assert results["seed_figures"] == seed_figures
     assert {r["embedder"] for r in results["reid"]} == {"colorhist", "dator@0", "dator@1"}
+    assert [r["embedder"] for r in results["heldout"]["unseen"]] == \
+        ["dator@0", "dator@1", "appearance-oracle"]
+    # the held-out scene is seed 5's, of the suite's preset and size, exported for testing only
+    held = next((out / "cache").glob("heldout-unseen-reid-*"))
+    assert not list((held / "bounding_box_train").glob("*_rgb.png"))
+    assert list((held / "query").glob("*_rgb.png")) and (out / "heldout.png").is_file()
+    scene = next((out / "cache").glob("heldout-unseen-scene-s5-*"))
+    assert json.loads((scene / "scene.json").read_text())["seed"] == 5
     # the seeds' spread is the tolerance of their mean when compared against this baseline
     args.update_baseline, args.results = False, out / "results.json"
     assert run_bench(args) == 0
+
+
+HELDOUT = SUITE.replace("[localize]", """[[heldout]]
+name = "other"
+seeds = [3]
+{heldout}
+[localize]""")
+
+
+def heldout_suite(dator: str, heldout: str = "", reid: str = ""):
+    import tomllib
+
+    text = HELDOUT.format(dator=dator, heldout=heldout).replace(
+        "[reid]\n", f"[reid]\n{reid}\n")
+    return parse_suite(tomllib.loads(text), "t")
+
+
+def test_heldout_figures_and_their_scenes():
+    suite = heldout_suite("", 'preset = "default"\nrooms = 2')
+    assert {f for f in suite.expected_figures() if f.startswith("heldout.")} == {
+        f"heldout.other.reid.{e}.mAP" for e in ("colorhist", "dator", "class-oracle",
+                                                "model-oracle", "appearance-oracle")}
+    (spec,) = suite.heldout
+    scenes = spec.scenes(suite.scenes)
+    assert (scenes.preset, scenes.rooms, scenes.seeds, scenes.size) == ("default", 2, (3,),
+                                                                        suite.scenes.size)
+    assert suite_of("").digest() != suite.digest()
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("seeds = [3]", "seeds = [0]", r"heldout\[0\]\.seeds: seed 0 is a scene the suite trains on"),
+    ("seeds = [3]", 'seeds = [3]\nevaluate = ["dator-family"]', r"unknown embedder 'dator-family'"),
+    ('name = "other"', 'name = "Other"', r"name: 'Other' is not lower-case letters"),
+    ("seeds = [3]", 'seeds = [3]\nsensor = "nope"', r"unknown sensor 'nope'"),
+    ("seeds = [3]", 'seeds = [3]\n[[heldout]]\nname = "other"\nseeds = [4]',
+     r"heldout\[1\]\.name: 'other' is used twice"),
+    ("[reid]\n", "[reid]\ntest_fraction = 0.0\n", r"reid.evaluate: test_fraction 0 leaves no query"),
+])
+def test_bad_heldout_sets_are_one_line_errors(old, new, message):
+    import tomllib
+
+    text = HELDOUT.format(dator="", heldout="")
+    assert old in text
+    with pytest.raises(UserError, match=message) as info:
+        parse_suite(tomllib.loads(text.replace(old, new, 1)), "t")
+    assert "\n" not in str(info.value)
+
+
+def test_the_shipped_generalize_suite_holds_out_what_it_tests():
+    from simgen_eval.regression import load_suite
+
+    suite = load_suite("generalize")
+    assert suite.reid.test_fraction == 0.0 and suite.reid.evaluate == ()
+    assert {h.name for h in suite.heldout} == {"same_preset", "default_preset", "kinect_v1"}
+    for heldout in suite.heldout:
+        assert not set(heldout.scenes(suite.scenes).seeds) & set(suite.scenes.seeds)
+    assert training_seeds(suite.dator) == (0, 1)

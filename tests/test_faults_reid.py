@@ -186,8 +186,8 @@ BAD_FLAGS = [
     (["--margin", "2.5"], "--margin: 2.5 is outside [0.0, 2.0]"),
     (["--margin", "nan"], "--margin: nan is not a finite number"),
     (["--max-border-cut", "inf"], "--max-border-cut: inf is not a finite number"),
-    (["--test-fraction", "1"], "--test-fraction: 1.0 is not strictly between 0 and 1"),
-    (["--test-fraction", "0"], "--test-fraction: 0.0 is not strictly between 0 and 1"),
+    (["--test-fraction", "1.01"], "--test-fraction: 1.01 is outside [0.0, 1.0]"),
+    (["--test-fraction", "-0.1"], "--test-fraction: -0.1 is outside [0.0, 1.0]"),
     (["--query-seq", "cam_1"], "--query-seq: sequence name must be seq_00 ... seq_99"),
     ([a for _ in range(101) for a in ("--query-seq", "seq_01")],
      "--query-seq: has 101 entries, allowed 1 to 100"),
@@ -245,7 +245,7 @@ def test_python_api_checks_config_and_seed_naming_the_field(scene, tmp_path):
 
 @pytest.mark.parametrize(("line", "match"), [
     ("triplets_per_anchor = 1000", "reid.triplets_per_anchor: 1000 is outside [0, 100]"),
-    ("test_fraction = 1.0", "reid.test_fraction: 1.0 is not strictly between 0 and 1"),
+    ("test_fraction = 2.0", "reid.test_fraction: 2.0 is outside [0.0, 1.0]"),
     ("min_pixels = nan", "reid.min_pixels: expected an integer, got nan"),
     ("margin = inf", "reid.margin: inf is not a finite number"),
     ('query_sequences = ["cam"]', "reid.query_sequences: sequence name must be seq_00"),

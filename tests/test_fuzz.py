@@ -291,5 +291,5 @@ def test_reid_flags_are_accepted_in_range_or_refused_in_one_line(tmp_path, capsy
         if "range" in f.metadata:
             lo, hi = allowed_range(ReidExportConfig, f.name)
             assert lo <= getattr(config, f.name) <= hi, (f.name, config)
-    assert 0 < config.test_fraction < 1 and SEED_RANGE[0] <= args.seed <= SEED_RANGE[1]
+    assert 0 <= config.test_fraction <= 1 and SEED_RANGE[0] <= args.seed <= SEED_RANGE[1]
     assert not (tmp_path / "R").exists()

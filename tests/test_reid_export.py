@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import importlib.util
 import json
 import shutil
@@ -179,6 +180,30 @@ def test_split_is_stratified_and_seeded():
     assert split_identities(idents, 0.01, np.random.default_rng(0)) != frozenset()
 
 
+def test_test_fraction_one_tests_every_identity_and_zero_trains_every_one(scene, tmp_path):
+    idents = [Identity(pid, 0, pid, cls, f"{cls}/m", "") for pid, cls in
+              enumerate(["chair"] * 5 + ["table"] * 2 + ["lamp"], start=1)]
+    assert split_identities(idents, 1.0, np.random.default_rng(3)) == {i.pid for i in idents}
+    assert split_identities(idents, 0.0, np.random.default_rng(3)) == frozenset()
+    counts = {}
+    for fraction in (0.0, 1.0):
+        out = tmp_path / f"R{fraction}"
+        export_reid([scene], out, dataclasses.replace(TEST_CONFIG, test_fraction=fraction),
+                    seed=0, progress=False)
+        counts[fraction] = {split: len(list_split(out, split))
+                            for split in ("bounding_box_train", "query", "bounding_box_test")}
+    crops = counts[0.0]["bounding_box_train"]
+    assert crops > 0 and counts[0.0]["query"] == counts[0.0]["bounding_box_test"] == 0
+    assert counts[1.0]["bounding_box_train"] == 0
+    assert counts[1.0]["query"] + counts[1.0]["bounding_box_test"] == crops  # every crop tested
+    from simgen_dator.train import train
+
+    with pytest.raises(UserError, match=r"no crops in query/ to evaluate on: .* --eval-every 0"):
+        train(tmp_path / "R0.0", "tiny", tmp_path / "ckpt", max_steps=1, eval_every=1,
+              progress=False)
+    assert not (tmp_path / "ckpt" / "last.pt").exists()
+
+
 def test_make_triplets_prefers_twins():
     idents = {1: Identity(1, 0, 1, "chair", "chair/a", "oak"),
               2: Identity(2, 0, 2, "chair", "chair/a", "oak"),  # 1's twin
@@ -200,8 +225,8 @@ def test_make_triplets_prefers_twins():
 def test_config_rejects_out_of_range():
     with pytest.raises(UserError, match=r"^margin: -0.1 is outside \[0.0, 2.0\]$"):
         check_options(ReidExportConfig(margin=-0.1))
-    with pytest.raises(UserError, match="^test_fraction: 1.0 is not strictly between 0 and 1$"):
-        check_options(ReidExportConfig(test_fraction=1.0))
+    with pytest.raises(UserError, match=r"^test_fraction: 1.5 is outside \[0.0, 1.0\]$"):
+        check_options(ReidExportConfig(test_fraction=1.5))
     with pytest.raises(UserError, match=r"^--frame-step: 0 is outside \[1, 100000\]$"):
         check_options(ReidExportConfig(frame_step=0), flags=True)
     assert check_options(ReidExportConfig(query_sequences=["seq_02"])).query_sequences == (

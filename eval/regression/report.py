@@ -173,6 +173,60 @@ def family_markdown(suite: Suite, run: SuiteRun) -> list[str]:
     return lines
 
 
+def heldout_plot(suite: Suite, figures: Figures, path: Path) -> None:
+    """Grouped bars: mAP per held-out set and embedder (DATOR: the mean over its seeds); the
+    ground-truth ceilings hatched."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    embedders = list(dict.fromkeys(e for h in suite.heldout for e in h.evaluate))
+    fig, ax = plt.subplots(figsize=(max(4.5, 1.9 * len(suite.heldout) + 1.5), 3.6))
+    width = 0.8 / len(embedders)
+    x = np.arange(len(suite.heldout))
+    for i, embedder in enumerate(embedders):
+        values = [figures.get(f"{h.prefix()}reid.{embedder}.mAP") or 0.0 for h in suite.heldout]
+        seeds = len(training_seeds(suite.dator))
+        label = f"{embedder} (mean of {seeds} seeds)" if embedder == "dator" and seeds > 1 \
+            else embedder
+        ax.bar(x - 0.4 + width * (i + 0.5), values, width, label=label,
+               hatch="//" if "oracle" in embedder else None,
+               edgecolor="white" if "oracle" in embedder else None)
+    ax.set_xticks(x, [h.name for h in suite.heldout])
+    ax.set_ylabel("mAP on held-out scenes (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+
+
+def heldout_markdown(suite: Suite, run: SuiteRun) -> list[str]:
+    """The held-out sets' section of report.md: what each is, and its ReID rows."""
+    if not suite.heldout:
+        return []
+    lines = ["## Held-out scenes (never trained on)", "",
+             "Each set is built like the suite's scenes from seeds, a preset or a sensor the "
+             "training never saw, exported with every identity in query and gallery, and "
+             "evaluated with the suite's DATOR (each training seed: `dator@SEED`) beside the "
+             "baselines and the ground-truth ceilings.", "", "![held-out mAP](heldout.png)", ""]
+    for heldout in suite.heldout:
+        scenes = heldout.scenes(suite.scenes)
+        sensor = heldout.sensor or "the preset's sensor"
+        lines += [f"### {heldout.name}: {scenes.preset}, {scenes.rooms or 'preset'} rooms, "
+                  f"seeds {', '.join(map(str, scenes.seeds))}, {sensor}", "",
+                  "| embedder | mAP (%) | rank-1 (%) | note |", "|---|---:|---:|---|"]
+        lines += [f"| {r['embedder']} | {fmt_value(r['mAP'], 'mAP')} | "
+                  f"{fmt_value(r['rank1'], 'mAP')} | {r['note']} |"
+                  for r in run.heldout.get(heldout.name, [])]
+        lines += [""]
+    return lines
+
+
 def report_markdown(suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, ...],
                     baseline_path: Path, baseline: FigureFile | None) -> str:
     from simgen_eval.localize_cmd import markdown_table
@@ -203,6 +257,7 @@ def report_markdown(suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, .
         lines += [f"| {r['embedder']} | {fmt_value(r['mAP'], 'mAP')} | "
                   f"{fmt_value(r['rank1'], 'mAP')} | {r['note']} |" for r in run.reid]
         lines += [""]
+    lines += heldout_markdown(suite, run)
     lines += seed_markdown(suite, run, rows)
     lines += family_markdown(suite, run)
     lines += ["## Stages", "", "| stage | cached | seconds | folder |", "|---|---|---:|---|"]
@@ -227,12 +282,15 @@ def write_outputs(out: Path, suite: Suite, run: SuiteRun, rows: tuple[FigureComp
     plot_error_cdf(series, out / "cdf.png", suite.localize.thresholds())
     success_plot(run.figures, baseline.figures if baseline else {}, suite.localize,
                  out / "success.png")
+    if suite.heldout:
+        heldout_plot(suite, run.figures, out / "heldout.png")
     doc = {**baseline_document(suite, run.figures, run.seed_figures),
            "verdict": verdict(rows),
            "comparison": [{**jsonable(r), "delta": r.delta} for r in rows],
            "suite_definition": jsonable(suite),
            "localize_summaries": {str(seed): r["summaries"] for seed, r in run.localize.items()},
            "reid": run.reid,
+           "heldout": run.heldout,
            "families": {name: {"sensor": f["sensor"], "reid": f["reid"],
                                "localize_summaries": {str(seed): r["summaries"]
                                                       for seed, r in f["localize"].items()}}

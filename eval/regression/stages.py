@@ -1,6 +1,6 @@
 """The stages of a suite: build the scenes, export the ReID set, train DATOR, localize in each
-scene, evaluate ReID; each through the stage cache. The only part of simgen_eval.regression that imports
-dator and simgen's build."""
+scene, evaluate ReID, then the held-out sets; each through the stage cache. The only part of
+simgen_eval.regression that imports simgen_dator and simgen's build."""
 
 from __future__ import annotations
 
@@ -26,7 +26,15 @@ from simgen_eval.regression.seeds import (
     training_config,
     training_seeds,
 )
-from simgen_eval.regression.suite import FAMILY_EMBEDDER, DatorSpec, FamilySpec, Fault, SceneSpec, Suite
+from simgen_eval.regression.suite import (
+    FAMILY_EMBEDDER,
+    DatorSpec,
+    FamilySpec,
+    Fault,
+    HeldoutSpec,
+    SceneSpec,
+    Suite,
+)
 
 
 def check_stages(suite: Suite) -> None:
@@ -214,6 +222,7 @@ class SuiteRun:
     families: dict[str, dict] = dataclasses.field(default_factory=dict)
     # figure -> {training seed: value}, for the figures that are means over [dator] seeds
     seed_figures: dict[str, dict[int, float | None]] = dataclasses.field(default_factory=dict)
+    heldout: dict[str, list[dict]] = dataclasses.field(default_factory=dict)  # name -> ReID rows
 
 
 @dataclass(frozen=True)
@@ -380,6 +389,52 @@ def _reid_eval_stage(suite: Suite, cache: StageCache, family: FamilySpec | None,
     return reid_fig, reid_rows
 
 
+def _heldout_scenes(suite: Suite, heldout: HeldoutSpec, cache: StageCache, progress: bool,
+                    log: Callable[[str], None]) -> tuple[list[Path], list[dict]]:
+    """Each held-out scene built through the cache: (folders, stage configs), in seed order."""
+    spec, code = heldout.scenes(suite.scenes), code_fingerprint("simgen")
+    folders, configs = [], []
+    for seed in spec.seeds:
+        config = scene_stage_config(spec, seed)
+        if heldout.sensor is not None:
+            config = {**config, "sensor": heldout.sensor}
+        configs.append(config)
+        folders.append(cache.run(
+            f"heldout-{heldout.name}-scene-s{seed}", config, code,
+            lambda folder, seed=seed: build_scene(spec, seed, folder, progress, log,
+                                                  heldout.sensor)))
+    return folders, configs
+
+
+def _run_heldout(suite: Suite, heldout: HeldoutSpec, cache: StageCache,
+                 checkpoints: dict[str, Path], progress: bool, log: Callable[[str], None]
+                 ) -> tuple[dict[str, float | None], list[dict]]:
+    """A held-out set ([[heldout]]): its scenes, exported as a ReID set of query and gallery only
+    (the suite's [reid] options, every identity tested), and the ReID figures there
+    (reid.<embedder>.mAP, unprefixed) of its embedders, the suite's DATOR per training seed."""
+    folders, configs = _heldout_scenes(suite, heldout, cache, progress, log)
+    export_config = dataclasses.replace(suite.reid.export_config(), test_fraction=1.0)
+    reid_config = {"scenes": configs, "export": jsonable(export_config), "seed": suite.reid.seed}
+
+    def export(folder: Path) -> None:
+        from simgen.export.reid import export_reid, format_summary
+
+        summary = export_reid(folders, folder, export_config, seed=suite.reid.seed,
+                              overwrite=True, progress=progress)
+        log(format_summary(summary))
+
+    reid_root = cache.run(f"heldout-{heldout.name}-reid", reid_config,
+                          code_fingerprint("simgen"), export)
+    log(f"heldout-{heldout.name}-eval: running")
+    started = time.perf_counter()
+    figures, rows = reid_figures(reid_root, expand(heldout.evaluate, training_seeds(suite.dator)),
+                                 checkpoints)
+    cache.records.append(StageRecord(f"heldout-{heldout.name}-eval", reid_root, False,
+                                     time.perf_counter() - started))
+    log(f"heldout-{heldout.name}-eval: done in {cache.records[-1].seconds:.1f} s")
+    return figures, rows
+
+
 def run_suite(suite: Suite, cache_root: Path, *, progress: bool = True,
               log: Callable[[str], None] = print) -> SuiteRun:
     """Run every stage of the suite (reusing cached ones) and collect its figures: the suite's
@@ -395,9 +450,15 @@ def run_suite(suite: Suite, cache_root: Path, *, progress: bool = True,
         figures.update({family.prefix() + name: value for name, value in run.figures.items()})
         families[family.name] = {"sensor": family.sensor, "localize": run.localize,
                                  "reid": run.reid}
+    checkpoints = {name: checkpoint for name, (checkpoint, _) in ideal.dators.items()}
+    heldout = {}
+    for spec in suite.heldout:
+        found, rows = _run_heldout(suite, spec, cache, checkpoints, progress, log)
+        figures.update({spec.prefix() + name: value for name, value in found.items()})
+        heldout[spec.name] = rows
     means, per_seed = mean_over_seeds(figures)
     rounded = {name: round_figure(value) for name, value in sorted(means.items())}
     seed_figures = {name: {seed: round_figure(v) for seed, v in values.items()}
                     for name, values in per_seed.items()}
     return SuiteRun(rounded, ideal.localize, ideal.reid, list(cache.records),
-                    time.perf_counter() - started, families, seed_figures)
+                    time.perf_counter() - started, families, seed_figures, heldout)

@@ -1,7 +1,8 @@
 """Suite definitions: the TOML files in eval/suites/ as typed, validated dataclasses.
 
 A suite has [scenes] (SceneSpec), optionally [[families]] (FamilySpec: the same scenes through
-another sensor model, figures `family.<name>.<figure>`), [reid] (ReidSpec: simgen.export.reid's
+another sensor model, figures `family.<name>.<figure>`) and [[heldout]] (HeldoutSpec: scenes
+never trained on, figures `heldout.<name>.reid.<embedder>.mAP`), [reid] (ReidSpec: simgen.export.reid's
 ReidExportConfig plus the export seed and the embedders whose mAP is a figure) and [dator]
 (DatorSpec), [localize] (SuiteLocalize: simgen_eval.localize_cmd.LocalizeOptions, the options of
 `simgen localize`, plus `scenes`, the seeds to localize in), [tolerance] and an optional `fault`.
@@ -25,7 +26,8 @@ from simgen_eval.localize_cmd import SEED_RANGE, LocalizeOptions
 from simgen_eval.regression.figures import LOCALIZE_METRICS, METRICS, digest_of, jsonable, metric_of
 
 SUITE_DIR = Path(__file__).resolve().parent.parent / "suites"
-SECTIONS = ("description", "scenes", "families", "reid", "dator", "localize", "tolerance", "fault")
+SECTIONS = ("description", "scenes", "families", "heldout", "reid", "dator", "localize", "tolerance",
+            "fault")
 FAMILY_EMBEDDER = "dator-family"  # DATOR trained on a family's own ReID set
 MAX_TOLERANCE = 1e6
 
@@ -77,6 +79,14 @@ def _sensor_names() -> tuple[str, ...]:
     return list_sensors()
 
 
+def check_prefix_name(name: str) -> None:
+    """A family's or held-out set's name, part of its figures' names and stage folders."""
+    if not (name and name[0].isalpha() and name.isascii()
+            and all(c.islower() or c.isdigit() or c == "_" for c in name)):
+        raise OptionError("name", f"{name!r} is not lower-case letters, digits and _ "
+                                  "(starting with a letter)")
+
+
 @dataclass(frozen=True)
 class FamilySpec:
     """A scene family: the suite's scenes (same preset, seeds, sizes, trajectories, lighting) seen
@@ -90,13 +100,48 @@ class FamilySpec:
     train_dator: bool = option(False, help="also train DATOR on the family's ReID set")
 
     def check(self) -> None:
-        if not (self.name and self.name[0].isalpha() and self.name.isascii()
-                and all(c.islower() or c.isdigit() or c == "_" for c in self.name)):
-            raise OptionError("name", f"{self.name!r} is not lower-case letters, digits and _ "
-                                      "(starting with a letter)")
+        check_prefix_name(self.name)
 
     def prefix(self) -> str:
         return f"family.{self.name}."
+
+
+@dataclass(frozen=True)
+class HeldoutSpec:
+    """Held-out scenes: built as the suite's (its size, sequences, frames), of their own seeds,
+    preset, rooms and sensor, never trained on. Each is exported as a ReID set of query and
+    gallery only (the suite's [reid] options, every identity tested) and the DATOR the suite
+    trains is evaluated there beside the baselines and ceilings: figures
+    `heldout.<name>.reid.<embedder>.mAP`."""
+
+    name: str = option(help="figure prefix heldout.<name>; lower-case letters, digits, _")
+    seeds: tuple[int, ...] = option(range=SEED_RANGE, length=(1, 16))
+    preset: str | None = option(None, help="None: the suite's scenes.preset")
+    rooms: int | None = option(None, help="None: the suite's scenes.rooms")
+    sensor: str | None = option(None, choices=_sensor_names, kind="sensor",
+                                help="simgen.sensors model; None: the preset's")
+    evaluate: tuple[str, ...] = option(("colorhist", "dator", "class-oracle", "model-oracle",
+                                        "appearance-oracle"), choices=reid_embedders,
+                                       kind="embedder", length=(1, 16))
+
+    def check(self) -> None:
+        check_prefix_name(self.name)
+        if len(set(self.seeds)) != len(self.seeds):
+            raise OptionError("seeds", f"{list(self.seeds)} has duplicates")
+        if len(set(self.evaluate)) != len(self.evaluate):
+            raise OptionError("evaluate", f"{list(self.evaluate)} has duplicates")
+        if self.rooms is not None and not 1 <= self.rooms <= _max_rooms():
+            raise OptionError("rooms", f"{self.rooms} is outside [1, {_max_rooms()}]")
+
+    def prefix(self) -> str:
+        return f"heldout.{self.name}."
+
+    def scenes(self, suite_scenes: SceneSpec) -> SceneSpec:
+        """The SceneSpec its scenes are built with."""
+        return dataclasses.replace(
+            suite_scenes, seeds=self.seeds,
+            preset=suite_scenes.preset if self.preset is None else self.preset,
+            rooms=suite_scenes.rooms if self.rooms is None else self.rooms)
 
 
 @dataclass(frozen=True)
@@ -167,6 +212,7 @@ class SuiteSections:
     reid: ReidSpec | None = None
     dator: DatorSpec | None = None
     families: tuple[FamilySpec, ...] = option((), length=(0, 8))
+    heldout: tuple[HeldoutSpec, ...] = option((), length=(0, 8))
 
 
 @dataclass(frozen=True)
@@ -245,10 +291,12 @@ class Suite:
     description: str = ""
     fault: Fault = field(default_factory=Fault)
     families: tuple[FamilySpec, ...] = ()
+    heldout: tuple[HeldoutSpec, ...] = ()
 
     def uses_dator(self) -> bool:
         return "dator" in self.localize.embedders or (
-            self.reid is not None and "dator" in self.reid.evaluate)
+            self.reid is not None and "dator" in self.reid.evaluate) or any(
+            "dator" in h.evaluate for h in self.heldout)
 
     def localized_seeds(self) -> tuple[int, ...]:
         return self.localize.scenes or self.scenes.seeds
@@ -271,6 +319,8 @@ class Suite:
         for family in self.families:
             names += figures(family.prefix(), self.family_embedders(family, self.localize.embedders),
                              self.family_embedders(family, reid))
+        for heldout in self.heldout:
+            names += [f"{heldout.prefix()}reid.{embedder}.mAP" for embedder in heldout.evaluate]
         return tuple(sorted(names))
 
     def digest(self) -> str:
@@ -278,7 +328,7 @@ class Suite:
         nor the options that change only the speed)."""
         data = {k: v for k, v in jsonable(self, results_only=True).items()
                 if k not in ("name", "description", "tolerance")
-                and not (k == "families" and not v)}  # no families: the digest of before them
+                and not (k in ("families", "heldout") and not v)}  # none: as before them
         if data.get("dator") and not data["dator"]["seeds"]:  # one seed: as before seeds
             data["dator"] = {k: v for k, v in data["dator"].items() if k != "seeds"}
         return digest_of(data)[:16]
@@ -315,11 +365,12 @@ def parse_suite(data: dict, name: str) -> Suite:
     description = _coerce_str(data.get("description", ""), "description")
     fault = Fault.parse(_coerce_str(data.get("fault", ""), "fault"))
     sections = load_options(SuiteSections, {k: data[k] for k in ("scenes", "localize", "reid",
-                                                                  "dator", "families") if k in data})
+                                                                  "dator", "families", "heldout")
+                                                if k in data})
     suite = Suite(name=name, description=description, scenes=sections.scenes,
                   localize=sections.localize, tolerance=_read_tolerances(data["tolerance"]),
                   reid=sections.reid, dator=sections.dator, fault=fault,
-                  families=sections.families)
+                  families=sections.families, heldout=sections.heldout)
     check_suite(suite)
     return suite
 
@@ -346,6 +397,9 @@ def check_suite(suite: Suite) -> None:
             if name not in sequences:
                 raise UserError(f"reid.query_sequences: {name!r} is not one of the scenes' "
                                 f"sequences ({', '.join(sequences)})")
+    if suite.reid is not None and suite.reid.evaluate and suite.reid.test_fraction == 0.0:
+        raise UserError("reid.evaluate: test_fraction 0 leaves no query or gallery to evaluate on "
+                        "(evaluate = [], or held-out scenes: [[heldout]])")
     if suite.dator is not None and suite.reid is None:
         raise UserError("[dator] trains on the suite's ReID set: add a [reid] section")
     if suite.uses_dator() and suite.dator is None:
@@ -356,10 +410,30 @@ def check_suite(suite: Suite) -> None:
             raise UserError(f"families[{j}].name: {family.name!r} is used twice")
         if family.train_dator and not suite.uses_dator():
             raise UserError(f"families[{j}].train_dator: the suite uses no 'dator' embedder")
+    check_heldout(suite)
     expected = set(suite.expected_figures())
     for figure, _ in suite.tolerance.by_figure:
         if figure not in expected:
             raise UserError(f"[tolerance.figures] {figure!r} is not a figure of this suite")
+
+
+def check_heldout(suite: Suite) -> None:
+    """Held-out scenes that are held out: never one the suite trains on, of a known preset."""
+    from simgen.config import load_preset
+
+    names = [h.name for h in suite.heldout]
+    for j, heldout in enumerate(suite.heldout):
+        where = f"heldout[{j}]"
+        if names.index(heldout.name) != j:
+            raise UserError(f"{where}.name: {heldout.name!r} is used twice")
+        if suite.reid is None:
+            raise UserError(f"{where}: held-out scenes are exported with [reid]'s options: "
+                            "add a [reid] section")
+        scenes = heldout.scenes(suite.scenes)
+        load_preset(scenes.preset)
+        trained = sorted(set(scenes.seeds) & set(suite.scenes.seeds))
+        if trained and (scenes.preset, scenes.rooms) == (suite.scenes.preset, suite.scenes.rooms):
+            raise UserError(f"{where}.seeds: seed {trained[0]} is a scene the suite trains on")
 
 
 def available_suites() -> list[str]:

@@ -46,8 +46,9 @@ def add_reid_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"use every n-th frame, {_bounds('frame_step')} "
                              "(default %(default)s)")
     parser.add_argument("--test-fraction", type=float, default=d["test_fraction"],
-                        help="share of each class's instances used as test identities, "
-                             "strictly between 0 and 1 (default %(default)s)")
+                        help="share of each class's instances used as test identities, 0 to "
+                             "1: 1 makes an evaluation set (no training crops), 0 a training "
+                             "set (no query or gallery) (default %(default)s)")
     parser.add_argument("--query-seq", action="append", dest="query_sequences", metavar="SEQ",
                         help="sequence whose test crops are queries; repeatable, at most "
                              f"{MAX_QUERY_SEQUENCES} (default {' '.join(d['query_sequences'])})")

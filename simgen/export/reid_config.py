@@ -41,7 +41,8 @@ class ReidExportConfig:
                              help="use frames 0, n, 2n, ... of each sequence")
     test_fraction: float = option(0.5, range=(0.0, 1.0), flag="--test-fraction",
                                   help="share of each class's instances that become test "
-                                       "identities, strictly between 0 and 1")
+                                       "identities: 1 tests every one (an evaluation set), 0 "
+                                       "trains on every one")
     query_sequences: tuple[str, ...] = option(("seq_01",), length=(1, MAX_QUERY_SEQUENCES),
                                               flag="--query-seq",
                                               help="test crops from these sequences are queries")
@@ -55,9 +56,6 @@ class ReidExportConfig:
                           help="also write the colour crops in Market-1501's layout (.jpg)")
 
     def check(self) -> None:
-        if not 0.0 < self.test_fraction < 1.0:
-            raise OptionError("test_fraction", f"{self.test_fraction} is not strictly between "
-                                               "0 and 1")
         for name in self.query_sequences:
             try:
                 sequence_number(name)

@@ -20,14 +20,18 @@ TRAIN, QUERY, GALLERY = SPLITS
 
 def held_out_count(n: int, fraction: float) -> int:
     """How many of a class's n >= 2 identities go to the held-out side: round(fraction x n),
-    at least one and at most n - 1, so both sides have the class."""
+    at least one and at most n - 1, so both sides have the class; fraction 1: all of them (an
+    evaluation set), 0: none (a training set)."""
+    if fraction >= 1.0 or fraction <= 0.0:
+        return n if fraction >= 1.0 else 0
     return min(max(int(np.floor(fraction * n + 0.5)), 1), n - 1)
 
 
 def split_identities(identities: list[Identity], test_fraction: float,
                      rng: np.random.Generator) -> frozenset[int]:
     """Test pids: per class, round(test_fraction x n) random instances, at least one and at most
-    n - 1, so both sides have every class that has two or more instances."""
+    n - 1, so both sides have every class that has two or more instances (test_fraction 1:
+    every instance, 0: none)."""
     by_class: dict[str, list[int]] = defaultdict(list)
     for ident in sorted(identities, key=lambda i: i.pid):
         by_class[ident.object_class].append(ident.pid)
