@@ -6,7 +6,8 @@ on any ReID set, without a bench script.
 
 Each embedder (a registered one, dator:CKPT, a plugin: simgen_eval.embedders) embeds each set's query
 and bounding_box_test crops; the Market-1501 metrics (simgen_dator.metrics: mAP, rank-1/5/10, mINP) come
-overall, per class and per lighting-profile pair (simgen_eval.evaluate_tables). OUT/table.md holds them
+overall, per class, per lighting-profile pair and per crop size, and what each query ranks first
+(twin, same model, same class, other class: simgen_eval.evaluate_tables). OUT/table.md holds them
 as Markdown tables, OUT/results.json the same numbers with each set's path and content digest,
 each embedder's identity and the seeds.
 

@@ -6,6 +6,10 @@ ReID set's query vs gallery, overall, per class and per lighting-profile pair, a
     per profile pair   the queries lit by profile A against the gallery crops lit by profile B
                        (cross-lighting retrieval: the gallery holds only B's crops, distractors
                        included); a pair without a query that has a match there is left out
+    per size           the queries whose object shows SIZE_BINS visible pixels in the crop
+    rank-1 confusions  what each query with a match ranks first: its own identity (right), a
+                       twin (another instance of the same model and material), the same model
+                       in another material, another model of the class, or another class
 
 Each group is simgen_dator.metrics.evaluate on the rows and columns of one distance matrix, ties broken
 by the seeded random gallery order (tie_seed).
@@ -18,6 +22,55 @@ import numpy as np
 METRICS = ("mAP", "rank1", "rank5", "rank10", "mINP")
 HEADERS = ("mAP (%)", "rank-1 (%)", "rank-5 (%)", "rank-10 (%)", "mINP (%)")
 PAIR_SEPARATOR = " -> "  # how a profile pair is named: "QUERY_PROFILE -> GALLERY_PROFILE"
+SIZE_BINS = ((0, 1_000), (1_000, 4_000), (4_000, 16_000), (16_000, None))  # visible pixels
+CONFUSIONS = ("right", "twin", "same model", "same class", "other class")
+CONFUSION_HEADERS = ("right (%)", "twin (%)", "same model, other material (%)",
+                     "same class, other model (%)", "other class (%)")
+
+
+def size_label(low: int, high: int | None) -> str:
+    return f">= {low:,} px" if high is None else f"{low:,} - {high:,} px"
+
+
+def rank1_items(dist: np.ndarray, q_pids, g_pids, q_cams, g_cams, tie_seed: int) -> np.ndarray:
+    """The gallery index each query ranks first under the protocol: views of its own identity
+    from its own sequence left out, ties in simgen_dator.metrics' seeded random order."""
+    from simgen_dator.metrics import tie_priorities
+
+    q_pids, g_pids = np.asarray(q_pids), np.asarray(g_pids)
+    left_out = (q_pids[:, None] == g_pids[None, :]) & \
+        (np.asarray(q_cams)[:, None] == np.asarray(g_cams)[None, :])
+    d = np.where(left_out, np.inf, dist)
+    prio = tie_priorities(tie_seed, range(len(q_pids)), len(g_pids))
+    return np.array([np.lexsort((prio[i], d[i]))[0] for i in range(len(q_pids))], dtype=np.int64)
+
+
+def confusion_kind(query_labels, gallery_labels, right: bool) -> str:
+    """One of CONFUSIONS for a query's rank-1 gallery crop."""
+    if right:
+        return "right"
+    if query_labels.object_class != gallery_labels.object_class:
+        return "other class"
+    if query_labels.model != gallery_labels.model:
+        return "same class"
+    return "twin" if query_labels.material == gallery_labels.material else "same model"
+
+
+def rank1_confusions(dist: np.ndarray, query, gallery, tie_seed: int) -> dict | None:
+    """Counts of CONFUSIONS over the queries with a match (the rank-1 metric's queries), and
+    their number; None without labels."""
+    if any(o.labels is None for o in (*query.observations, *gallery.observations)):
+        return None
+    qp, gp, qc, gc = query.pids, gallery.pids, query.cameras, gallery.cameras
+    valid = np.flatnonzero(has_valid_match(qp, qc, gp, gc))
+    if valid.size == 0:
+        return None
+    first = rank1_items(dist[valid], qp[valid], gp, qc[valid], gc, tie_seed)
+    counts = dict.fromkeys(CONFUSIONS, 0)
+    for i, j in zip(valid, first, strict=True):
+        counts[confusion_kind(query.observations[i].labels, gallery.observations[j].labels,
+                              qp[i] == gp[j])] += 1
+    return {**counts, "queries": int(valid.size)}
 
 
 def has_valid_match(q_pids, q_cams, g_pids, g_cams) -> np.ndarray:
@@ -55,6 +108,14 @@ def breakdown(dist: np.ndarray, query, gallery, tie_seed: int) -> dict:
         figures = group_metrics(dist[rows], qp[rows], gp, qc[rows], gc, tie_seed)
         if figures is not None:
             out["per_class"][name] = figures
+    out["rank1_confusions"] = rank1_confusions(dist, query, gallery, tie_seed)
+    out["per_size"] = {}
+    pixels = np.array([int(o.mask.sum()) for o in query.observations])
+    for low, high in SIZE_BINS:
+        rows = (pixels >= low) & (pixels < (np.inf if high is None else high))
+        figures = group_metrics(dist[rows], qp[rows], gp, qc[rows], gc, tie_seed)
+        if figures is not None:
+            out["per_size"][size_label(low, high)] = figures
     q_prof, g_prof = np.array(query.profiles), np.array(gallery.profiles)
     for a in sorted(set(q_prof) - {""}):
         for b in sorted(set(g_prof) - {""}):
@@ -103,6 +164,21 @@ def set_section(entry: dict, embedders: list[dict]) -> list[str]:
         lines += _table(("query profile", "gallery profile", "embedder"), [
             ([*p.split(PAIR_SEPARATOR), names[s]], r["per_profile_pair"].get(p))
             for p in pairs for s, r in results.items()])
+    sizes = [size_label(*b) for b in SIZE_BINS
+             if any(size_label(*b) in r.get("per_size", {}) for r in results.values())]
+    if sizes:
+        lines += ["", "### Per size (the query object's visible pixels)", ""]
+        lines += _table(("size", "embedder"), [([z, names[s]], r["per_size"].get(z))
+                                               for z in sizes for s, r in results.items()])
+    confusions = [(names[s], r["rank1_confusions"]) for s, r in results.items()
+                  if r.get("rank1_confusions")]
+    if confusions:
+        lines += ["", "### What each query ranks first", "",
+                  "| embedder | " + " | ".join(CONFUSION_HEADERS) + " | queries |",
+                  "| --- | " + " | ".join(["---:"] * (len(CONFUSIONS) + 1)) + " |"]
+        lines += ["| " + " | ".join([name, *(f"{100 * c[k] / c['queries']:.1f}"
+                                           for k in CONFUSIONS), str(c["queries"])]) + " |"
+                  for name, c in confusions]
     if not classes and not pairs:
         lines += ["", "(no crops.csv: no per-class or per-profile figures)"]
     return lines

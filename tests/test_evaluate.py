@@ -14,7 +14,7 @@ from simgen import cli
 from simgen.cli.common import OneLineParser, report_errors
 from simgen.export.reid_format import CropKey
 from simgen_eval.commands import EVALUATE
-from simgen_eval.evaluate_tables import METRICS, breakdown
+from simgen_eval.evaluate_tables import CONFUSIONS, METRICS, breakdown, confusion_kind, rank1_items
 from simgen_eval.perception import CropLabels, ObjectObservation
 from simgen_eval.reid_table import SplitCrops
 
@@ -103,6 +103,54 @@ def test_a_group_without_a_countable_match_is_left_out():
     assert figures["overall"]["num_valid_queries"] == 2
 
 
+def test_rank1_confusions_by_hand():
+    """Each query's first gallery crop, by kind. Query pid 1 is model chair/a in oak. Gallery:
+    g0 its own view from its own sequence (left out by the protocol), g1 its twin (pid 2, same
+    model and material), g2 the same model in walnut (pid 3), g3 another chair model (pid 4), g4
+    a table (pid 5), g5 its own view from the other sequence. Each query row puts one of them
+    first; the last row ties g1 and g5, which the seeded order breaks."""
+    def crops(rows):
+        split = _crops([(pid, seq, cls, "day") for pid, seq, cls, _, _ in rows])
+        for o, (_, _, cls, model, material) in zip(split.observations, rows, strict=True):
+            object.__setattr__(o, "labels", CropLabels(cls, model, material))
+        return split
+
+    query = crops([(1, 0, "chair", "chair/a", "oak")] * 6)
+    gallery = crops([(1, 0, "chair", "chair/a", "oak"), (2, 1, "chair", "chair/a", "oak"),
+                     (3, 1, "chair", "chair/a", "walnut"), (4, 1, "chair", "chair/b", "oak"),
+                     (5, 1, "table", "table/a", "oak"), (1, 1, "chair", "chair/a", "oak")])
+    far = 0.9
+    dist = np.full((6, 6), far, np.float32)
+    for row, first in enumerate((1, 2, 3, 4, 5)):
+        dist[row, first] = 0.1
+    dist[:, 0] = 0.0  # the left-out own-sequence view, nearest of all
+    dist[5, [1, 5]] = 0.2  # a tie
+    firsts = rank1_items(dist, query.pids, gallery.pids, query.cameras, gallery.cameras, 0)
+    assert list(firsts[:5]) == [1, 2, 3, 4, 5] and firsts[5] in (1, 5)
+    kinds = [confusion_kind(query.observations[i].labels, gallery.observations[j].labels,
+                            query.pids[i] == gallery.pids[j]) for i, j in enumerate(firsts)]
+    assert kinds[:5] == ["twin", "same model", "same class", "other class", "right"]
+    figures = breakdown(dist, query, gallery, tie_seed=0)
+    confusions = figures["rank1_confusions"]
+    assert confusions["queries"] == 6 and sum(confusions[k] for k in CONFUSIONS) == 6
+    assert 100 * confusions["right"] / 6 == pytest.approx(figures["overall"]["rank1"])
+    # another tie seed may break the tie the other way; rank-1 and the count follow together
+    for seed in range(8):
+        other = breakdown(dist, query, gallery, tie_seed=seed)
+        assert 100 * other["rank1_confusions"]["right"] / 6 == pytest.approx(
+            other["overall"]["rank1"])
+
+
+def test_per_size_groups_queries_by_visible_pixels():
+    query = _crops([(1, 0, "a", "day"), (2, 0, "a", "day")])
+    object.__setattr__(query.observations[1], "mask", np.ones((80, 80), bool))  # 6,400 px
+    gallery = _crops([(1, 1, "a", "day"), (2, 1, "a", "day")])
+    figures = breakdown(np.array([[0.1, 0.2], [0.1, 0.2]], np.float32), query, gallery, 0)
+    assert figures["per_size"]["0 - 1,000 px"]["rank1"] == 100.0
+    assert figures["per_size"]["4,000 - 16,000 px"]["rank1"] == 0.0
+    assert sorted(figures["per_size"]) == ["0 - 1,000 px", "4,000 - 16,000 px"]
+
+
 # ---------------------------------------------------------------------------- the command
 
 
@@ -113,8 +161,11 @@ def _table_rows(text: str) -> dict[tuple[str, ...], list[str]]:
         if line.startswith("## "):
             set_name, section = line[3:], "overall"
         elif line.startswith("### "):
-            section = "class" if "class" in line else "profile"
-        elif line.startswith("| ") and "mAP (%)" not in line and not line.startswith("| ---"):
+            section = next(name for word, name in (("class", "class"), ("size", "size"),
+                                                    ("first", "first"), ("profile", "profile"))
+                           if word in line)
+        elif line.startswith("| ") and "mAP (%)" not in line and "right (%)" not in line \
+                and not line.startswith("| ---"):
             cells = [c.strip() for c in line.strip("|").split("|")]
             rows[(set_name, section, *cells[:-6])] = cells[-6:]
     return rows
@@ -148,6 +199,15 @@ def test_results_json_holds_table_md_numbers(reid_set, tmp_path, capsys):
         for pair, figures in result["per_profile_pair"].items():
             expected[(entry["name"], "profile", *pair.split(" -> "), shown)] = \
                 _json_cells(figures)
+        for size, figures in result["per_size"].items():
+            expected[(entry["name"], "size", size, shown)] = _json_cells(figures)
+        c = result["rank1_confusions"]
+        expected[(entry["name"], "first", shown)] = [
+            f"{100 * c[k] / c['queries']:.1f}" for k in CONFUSIONS] + [str(c["queries"])]
+        assert c["queries"] == result["overall"]["num_valid_queries"]
+        assert 100 * c["right"] / c["queries"] == pytest.approx(result["overall"]["rank1"])
+        assert sum(result["per_size"][z]["num_valid_queries"] for z in result["per_size"]) == \
+            c["queries"]
     assert _table_rows(text) == expected
     assert len([k for k in expected if k[1] == "class"]) >= 5 * 2
 
