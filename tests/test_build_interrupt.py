@@ -76,11 +76,18 @@ def check_interrupted(proc: subprocess.Popen, err: str) -> None:
 
 
 def check_resumes(out: Path, proc: subprocess.Popen) -> None:
-    """What the interrupted build left: no published folder, and a --resume that finishes it."""
+    """What the interrupted build left: no published folder, and a --resume that finishes it;
+    or, where the Ctrl-C came before it staged anything (how soon that is depends on the
+    machine and its load), nothing to resume: one line, exit 2."""
     if proc.returncode == 130:
         assert not out.exists()
+    staged = (out.parent / f".{out.name}.partial").exists()
     resumed = start_build(out, "--resume")
     _, err = resumed.communicate(timeout=600)
+    if proc.returncode == 130 and not staged:
+        assert resumed.returncode == 2 and "nothing to resume" in err, err
+        assert not out.exists()
+        return
     assert resumed.returncode == 0, err
     for seq in ("seq_00", "seq_01"):
         assert (out / seq / ".complete").is_file()

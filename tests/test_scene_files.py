@@ -13,6 +13,7 @@ from simgen.io.scene_files import SceneFiles, wants_second_process
 from simgen.pipeline.build import build
 
 OPTS = BuildOptions(rooms=2, seed=4, sequences=2, frames=5, width=96, height=72, workers=1)
+HANG_S = 900  # longer than any wait of a working close, however loaded the machine
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +60,9 @@ def test_closing_gives_up_a_preview_still_waiting_for_frames(both_ways, tmp_path
     files.preview(tmp_path, scene, [np.zeros((2, 2))], tmp_path / "preview.png")
     closing = threading.Thread(target=files.close)
     closing.start()
-    closing.join(timeout=60)
+    # A guard against a hang, not a time limit: the process runs at nice 19, so beside other
+    # work (two busy loops on two cores) it may take minutes of wall time to wake and stop.
+    closing.join(timeout=HANG_S)
     assert not closing.is_alive()  # the process was told to give up, and has stopped
     assert not (tmp_path / "preview.png").exists()
 

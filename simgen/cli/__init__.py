@@ -37,74 +37,36 @@ from __future__ import annotations
 
 import sys
 
-from simgen.cli.common import (
-    OneLineParser,
-    check_utf8_arguments,
-    describe_os_error,
-    exit_now,
-    report_errors,
-)
-from simgen.cli.registry import command_sources, load_command
-from simgen.errors import UserError
-
 __all__ = ["OneLineParser", "describe_os_error", "exit_now", "main", "make_parser", "run"]
 
-# `simgen build`'s functions, which scripts and tests import from here (loaded on first use).
-_BUILD_NAMES = ("add_build_arguments", "build_request", "default_workers", "run_build")
+# Loaded on first use, not with the package: the `simgen` command imports this package first,
+# and a Ctrl-C while the rest imports must reach run()'s handling (one line, exit 130), not
+# the interpreter's traceback.
+_LAZY = {"main": "simgen.cli.app", "make_parser": "simgen.cli.app",
+         "OneLineParser": "simgen.cli.common", "describe_os_error": "simgen.cli.common",
+         "exit_now": "simgen.cli.common",
+         # `simgen build`'s functions, which scripts and tests import from here
+         **dict.fromkeys(("add_build_arguments", "build_request", "default_workers", "run_build"),
+                         "simgen.cli.build")}
 
 
 def __getattr__(name: str):
-    if name in _BUILD_NAMES:
-        from simgen.cli import build
+    if name in _LAZY:
+        from importlib import import_module
 
-        return getattr(build, name)
+        return getattr(import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'simgen.cli' has no attribute {name!r}")
-
-
-def make_parser(command: str | None = None) -> OneLineParser:
-    """The parser of every command, or, given the name of a `command` to run, of that one only
-    (the other commands' modules are not imported)."""
-    from simgen import __version__
-
-    sources = command_sources()
-    chosen = [command] if command in sources else list(sources)
-    parser = OneLineParser(prog="simgen")
-    parser.add_argument("--version", action="version", version=f"simgen {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
-    for name in chosen:
-        loaded = load_command(sources[name])
-        if loaded is None:  # registered, but its package is not installed
-            continue
-        p = sub.add_parser(name, help=loaded.help, description=loaded.description or loaded.help)
-        loaded.add_arguments(p)
-        p.set_defaults(func=loaded.run)
-    # The first line lists every command registered above, so a new one cannot be left out.
-    parser.description = f"The `simgen` command: {', '.join(sub.choices)}."
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Parse `argv` (default: sys.argv[1:]) and run its command; returns the exit code."""
-    argv = sys.argv[1:] if argv is None else list(argv)
-    try:
-        check_utf8_arguments(argv)
-        parser = make_parser(argv[0] if argv else None)
-    except UserError as exc:  # an undecodable argument, a command registered twice
-        print(f"simgen: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 2
-    return report_errors(f"simgen {args.command}", lambda: args.func(args))
 
 
 def run() -> None:
     """The `simgen` command: main(), then exit_now with its code. A Ctrl-C before a command's
     own handling starts (while its modules import) is the same one line and exit code 130."""
     try:
+        from simgen.cli import main  # through __getattr__: simgen.cli.app's, unless replaced
+        from simgen.cli.common import exit_now
+
         code = main()
     except KeyboardInterrupt:
         print("simgen: interrupted", file=sys.stderr)
-        code = 130
+        sys.exit(130)
     exit_now(code)
