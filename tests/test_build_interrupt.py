@@ -7,13 +7,13 @@ staging folder it leaves is finished by --resume."""
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from interrupt_helpers import default_sigint, interrupt
 
 # The render workers (--workers 2: one process per sequence) and the scene-files process
 # (simgen.io.scene_files): a build this small would make scene.glb and preview.png inline, so the
@@ -23,13 +23,6 @@ ARGS = ["build", "--rooms", "1", "--seed", "5", "--size", "160x120", "--frames",
 WITH_SCENE_PROCESS = ("import sys; import simgen.io.scene_files as files; "
                       "files.wants_second_process = lambda *args: True; "
                       "from simgen.cli import run; sys.argv[0] = 'simgen'; run()")
-END_S = 120  # an interrupted build that has not ended by then waits on one of its processes
-GROUP_GONE_S = 30  # the build's processes that may outlive it a moment (the resource tracker)
-
-
-def _default_sigint() -> None:
-    # As in a terminal's foreground job: a shell's background job starts with SIGINT ignored.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def start_build(out: Path, *extra: str) -> subprocess.Popen:
@@ -37,34 +30,8 @@ def start_build(out: Path, *extra: str) -> subprocess.Popen:
     env = {**os.environ, "PYOPENGL_PLATFORM": "egl"}
     return subprocess.Popen([sys.executable, "-c", WITH_SCENE_PROCESS, *ARGS, "--out", str(out),
                              *extra], cwd=out.parent, env=env, start_new_session=True,
-                            preexec_fn=_default_sigint, stdout=subprocess.PIPE,
+                            preexec_fn=default_sigint, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-
-
-def group_alive(pgid: int) -> bool:
-    try:
-        os.killpg(pgid, 0)
-    except ProcessLookupError:
-        return False
-    return True
-
-
-def interrupt(proc: subprocess.Popen) -> str:
-    """SIGINT to the build's process group; its stderr, once it and its whole group are gone."""
-    os.killpg(proc.pid, signal.SIGINT)
-    try:
-        _, err = proc.communicate(timeout=END_S)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate()
-        pytest.fail(f"an interrupted build did not end within {END_S} s")
-    deadline = time.monotonic() + GROUP_GONE_S
-    while group_alive(proc.pid):
-        if time.monotonic() > deadline:
-            os.killpg(proc.pid, signal.SIGKILL)
-            pytest.fail("a process of the interrupted build outlived it")
-        time.sleep(0.05)
-    return err
 
 
 def check_interrupted(proc: subprocess.Popen, err: str) -> None:

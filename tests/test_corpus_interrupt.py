@@ -9,36 +9,30 @@ And simgen.pipeline.child_processes.sigint_deferred, which those rely on, in rea
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from interrupt_helpers import END_S, GROUP_GONE_S, default_sigint
+from interrupt_helpers import interrupt as interrupt_group
 from test_corpus import _session_pids as session_pids  # live ones: zombies have exited
 
 from simgen.pipeline.corpus import MANIFEST, read_manifest
 
 BUILD = ["build", "--size", "160x120", "--frames", "12", "--rooms", "1", "--stride", "15",
          "--scenes", "2", "--quiet", "--out", "corpus"]
-END_S = 120  # an interrupted build ends in a moment; one that ignored the Ctrl-C goes on
-GROUP_GONE_S = 30  # its processes that may outlive it a moment (the resource tracker)
 # after the start: the build still imports its modules (those of its meshes among them, whose
 # own imports catch BaseException: a KeyboardInterrupt there would be lost)
 EARLY_S = (0.3, 0.5, 0.7)
-
-
-def _default_sigint() -> None:
-    # As in a terminal's foreground job: a shell's background job starts with SIGINT ignored.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def start(root: Path, *extra: str) -> subprocess.Popen:
     """The corpus build in a session (and process group) of its own, as a terminal runs it."""
     env = {**os.environ, "PYOPENGL_PLATFORM": "egl"}
     return subprocess.Popen([sys.executable, "-m", "simgen.cli", *BUILD, *extra], cwd=root,
-                            env=env, start_new_session=True, preexec_fn=_default_sigint,
+                            env=env, start_new_session=True, preexec_fn=default_sigint,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -51,21 +45,7 @@ def wait_until(condition, proc: subprocess.Popen, what: str) -> None:
 
 
 def interrupt(proc: subprocess.Popen) -> str:
-    """SIGINT to the build's process group; its stderr, once it and its whole group are gone."""
-    os.killpg(proc.pid, signal.SIGINT)
-    try:
-        _, err = proc.communicate(timeout=END_S)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate()
-        pytest.fail(f"an interrupted corpus build did not end within {END_S} s")
-    deadline = time.monotonic() + GROUP_GONE_S
-    while session_pids(proc.pid):
-        if time.monotonic() > deadline:
-            os.killpg(proc.pid, signal.SIGKILL)
-            pytest.fail(f"processes of the interrupted build outlived it: {session_pids(proc.pid)}")
-        time.sleep(0.05)
-    return err
+    return interrupt_group(proc, session_pids, "corpus build")
 
 
 def check_interrupted(proc: subprocess.Popen, err: str) -> None:
@@ -144,7 +124,7 @@ print(signal.getsignal(signal.SIGINT) in (signal.default_int_handler, signal.SIG
 @pytest.mark.parametrize("how", ["process", "thread"])
 def test_a_sigint_inside_the_block_is_raised_once_it_ends(how):
     run = subprocess.run([sys.executable, "-c", DEFERRED, how], capture_output=True, text=True,
-                         timeout=60, preexec_fn=_default_sigint)
+                         timeout=60, preexec_fn=default_sigint)
     assert run.returncode == 0, run.stderr
     assert run.stdout.split() == ["inside", "KeyboardInterrupt", "True"]
 
@@ -185,7 +165,7 @@ def test_a_ctrl_c_while_the_pool_starts_a_process_stops_every_one(tmp_path):
     left one the pool neither stopped nor knew (its manager thread then failed on its pid)."""
     env = {**os.environ, "PYOPENGL_PLATFORM": "egl"}
     proc = subprocess.Popen([sys.executable, "-c", POOL_STARTING], cwd=tmp_path, env=env,
-                            start_new_session=True, preexec_fn=_default_sigint,
+                            start_new_session=True, preexec_fn=default_sigint,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     out, err = proc.communicate(timeout=END_S)
     deadline = time.monotonic() + GROUP_GONE_S
