@@ -392,6 +392,40 @@ def test_suite_digest_covers_what_makes_the_figures():
 # ---------------------------------------------------------------------------- the stage cache
 
 
+def test_stage_cache_runs_independent_stages_in_processes(tmp_path):
+    """run_parallel: the uncached stages' work in processes of their own, folders and records
+    in stage order, the cached ones reused; a failure is raised and leaves no marker."""
+    import functools
+    import os
+
+    from stage_makers import fail, write_pid
+
+    from simgen_eval.regression.cache import Stage
+
+    def stages(texts):
+        return [Stage(f"train-t{i}", {"text": t}, "code", functools.partial(write_pid, t))
+                for i, t in enumerate(texts)]
+
+    cache = StageCache(tmp_path, log=lambda message: None)
+    folders = cache.run_parallel(stages(["a", "b", "c"]), slots=2)
+    outputs = [(f / "out.txt").read_text().split() for f in folders]
+    assert [text for text, _ in outputs] == ["a", "b", "c"]
+    assert all(int(pid) != os.getpid() for _, pid in outputs)
+    assert [r.name for r in cache.records] == ["train-t0", "train-t1", "train-t2"]
+    assert all((f / regression.STAGE_MARKER).is_file() for f in folders)
+    # the second stage's config changes: only it runs again, here (one stage to run)
+    again = cache.run_parallel(stages(["a", "B", "c"]), slots=2)
+    assert [r.cached for r in cache.records[3:]] == [True, False, True]
+    assert (again[1] / "out.txt").read_text().split() == ["B", str(os.getpid())]
+    assert not folders[1].exists()  # the stale folder of that stage is gone
+    failing = [*stages(["a", "x", "y"])[1:],
+               Stage("train-t9", {}, "code", functools.partial(fail, "no good"))]
+    with pytest.raises(ValueError, match="no good"):
+        cache.run_parallel(failing, slots=2)
+    assert not (tmp_path / "train-t9").exists() and not list(tmp_path.glob("train-t9-*/"
+                                                                          + regression.STAGE_MARKER))
+
+
 def test_stage_cache_reuses_keyed_folders_and_drops_stale_ones(tmp_path):
     calls = []
 

@@ -6,10 +6,11 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import json
+import os
 import re
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -67,6 +68,14 @@ def code_fingerprint(*packages: str) -> str:
 
 
 @dataclass(frozen=True)
+class Stage:
+    name: str
+    config: dict
+    code: str
+    make: Callable[[Path], None]  # make(folder): the stage's work, writing into folder
+
+
+@dataclass(frozen=True)
 class StageRecord:
     name: str
     folder: Path
@@ -84,26 +93,94 @@ class StageCache:
         self.records: list[StageRecord] = []
 
     def run(self, name: str, config: dict, code: str, make: Callable[[Path], None]) -> Path:
+        folder, key = self._prepare(name, config, code)
+        if self._cached(name, folder, key):
+            return folder
+        started = time.perf_counter()
+        self.log(f"{name}: running")
+        make(folder)
+        self._finish(Stage(name, config, code, make), folder, key, started)
+        return folder
+
+    def run_parallel(self, stages: Sequence[Stage], slots: int) -> list[Path]:
+        """Stages that do not depend on each other: the uncached ones run `slots` at a time, each
+        in a process of its own (so each `make` must pickle: a module-level function or a
+        functools.partial of one), the cached ones are reused; their folders in stage order.
+        With one uncached stage, or one slot, they run here one after another as run() does."""
+        first_record = len(self.records)
+        prepared = [(stage, *self._prepare(stage.name, stage.config, stage.code))
+                    for stage in stages]
+        todo = [(stage, folder, key) for stage, folder, key in prepared
+                if not self._cached(stage.name, folder, key)]
+        if len(todo) <= 1 or slots <= 1:
+            for stage, folder, key in todo:
+                started = time.perf_counter()
+                self.log(f"{stage.name}: running")
+                stage.make(folder)
+                self._finish(stage, folder, key, started)
+        else:
+            self._run_in_processes(todo, slots)
+        order = {stage.name: i for i, stage in enumerate(stages)}
+        self.records[first_record:] = sorted(self.records[first_record:],
+                                             key=lambda record: order[record.name])
+        return [folder for _, folder, _ in prepared]
+
+    def _run_in_processes(self, todo: list[tuple[Stage, Path, str]], slots: int) -> None:
+        from concurrent.futures import ProcessPoolExecutor, wait
+
+        from simgen.pipeline.child_processes import (
+            SigintBlockedContext,
+            die_with_parent,
+            main_module_hidden,
+            sigint_deferred,
+            stop_pool,
+        )
+
+        started = time.perf_counter()
+        self.log(f"{', '.join(stage.name for stage, _, _ in todo)}: running, "
+                 f"{min(slots, len(todo))} at a time")
+        # spawned with SIGINT blocked and dying with this process: a Ctrl-C is this process's
+        # to handle, and a killed bench leaves no training writing into its cache
+        pool = ProcessPoolExecutor(min(slots, len(todo)), mp_context=SigintBlockedContext(),
+                                   initializer=die_with_parent, initargs=(os.getpid(),))
+        try:
+            with sigint_deferred(), main_module_hidden():  # submit starts the processes
+                futures = [pool.submit(stage.make, folder) for stage, folder, _ in todo]
+            wait(futures)
+            for future in futures:
+                future.result()  # the first failure, in stage order
+        except BaseException:
+            stop_pool(pool)
+            raise
+        pool.shutdown(wait=True)
+        for stage, folder, key in todo:
+            self._finish(stage, folder, key, started)
+
+    def _prepare(self, name: str, config: dict, code: str) -> tuple[Path, str]:
+        """The stage's folder and key; folders of the same stage with another key removed."""
         from simgen import __version__
 
         key = digest_of({"config": config, "code": code, "version": __version__})[:12]
         folder = self.root / f"{name}-{key}"
-        marker = folder / STAGE_MARKER
         for stale in self.root.glob(f"{name}-*"):
             if stale != folder and is_stage_folder(stale, name):
                 shutil.rmtree(stale, ignore_errors=True)
-        started = time.perf_counter()
+        return folder, key
+
+    def _cached(self, name: str, folder: Path, key: str) -> bool:
+        """Whether the folder holds the finished stage (recorded so); else it is cleared."""
+        marker = folder / STAGE_MARKER
         if marker.is_file() and json.loads(marker.read_text()).get("key") == key:
             self.log(f"{name}: cached ({folder})")
             self.records.append(StageRecord(name, folder, True, 0.0))
-            return folder
+            return True
         if folder.exists():
             shutil.rmtree(folder)
-        self.log(f"{name}: running")
-        make(folder)
+        return False
+
+    def _finish(self, stage: Stage, folder: Path, key: str, started: float) -> None:
         folder.mkdir(parents=True, exist_ok=True)
-        write_json(marker, {"key": key, "config": config, "code": code})
+        write_json(folder / STAGE_MARKER, {"key": key, "config": stage.config, "code": stage.code})
         seconds = time.perf_counter() - started
-        self.log(f"{name}: done in {seconds:.1f} s")
-        self.records.append(StageRecord(name, folder, False, seconds))
-        return folder
+        self.log(f"{stage.name}: done in {seconds:.1f} s")
+        self.records.append(StageRecord(stage.name, folder, False, seconds))

@@ -5,6 +5,7 @@ simgen_eval.regression that imports simgen_dator and simgen's build."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import shutil
@@ -14,8 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from simgen.errors import UserError
+from simgen.pipeline.executors import local_slots
 from simgen_eval.localize_cmd import LocalizeOptions
-from simgen_eval.regression.cache import StageCache, StageRecord, code_fingerprint
+from simgen_eval.regression.cache import Stage, StageCache, StageRecord, code_fingerprint
 from simgen_eval.regression.figures import jsonable, round_figure, write_json
 from simgen_eval.regression.seeds import (
     expand,
@@ -313,14 +315,17 @@ def _reid_and_dator_stages(suite: Suite, cache: StageCache, family: FamilySpec |
         return reid_root, {}
     name = "dator" if family is None else FAMILY_EMBEDDER
     seeds, code = training_seeds(suite.dator), code_fingerprint("simgen_dator", "simgen")
-    trained = {}
-    for seed in seeds:
-        spec = suite.dator if len(seeds) == 1 else seed_run(suite.dator, seed)
-        dator_config = {"reid": reid_config, "dator": training_config(spec)}
-        stage = f"{prefix}dator" if len(seeds) == 1 else f"{prefix}dator-t{seed}"
-        folder = cache.run(stage, dator_config, code,
-                           lambda folder, spec=spec: train_dator(spec, reid_root, folder, progress))
-        trained[name if len(seeds) == 1 else seeded(name, seed)] = (folder / "last.pt", dator_config)
+    specs = [suite.dator if len(seeds) == 1 else seed_run(suite.dator, seed) for seed in seeds]
+    # The seeds train at once where the CPUs allow it at their thread count, each in a process
+    # of its own (the same bytes as here; no progress bars from there).
+    slots = local_slots(len(specs), suite.dator.threads or os.cpu_count() or 1)
+    stages = [Stage(f"{prefix}dator" if len(seeds) == 1 else f"{prefix}dator-t{seed}",
+                    {"reid": reid_config, "dator": training_config(spec)}, code,
+                    functools.partial(train_dator, spec, reid_root, progress=progress and slots == 1))
+              for seed, spec in zip(seeds, specs, strict=True)]
+    folders = cache.run_parallel(stages, slots)
+    trained = {name if len(seeds) == 1 else seeded(name, seed): (folder / "last.pt", stage.config)
+               for seed, stage, folder in zip(seeds, stages, folders, strict=True)}
     return reid_root, trained
 
 

@@ -123,3 +123,14 @@ class SigintBlockedContext(SpawnContext):
     Pool's workers too, those a pool starts later to replace one included."""
 
     Process = SigintBlockedProcess
+
+
+def stop_pool(pool) -> None:
+    """Stop a process pool now: its running tasks are terminated (a build's scenes keep their
+    staging folders, for --resume) and nothing more starts. ProcessPoolExecutor has no public
+    call for it before Python 3.14 (terminate_workers), hence its process table, read under the
+    lock its manager thread holds while it starts a process and records it."""
+    with pool._shutdown_lock:
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)

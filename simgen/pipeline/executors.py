@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from simgen.errors import UserError
-from simgen.pipeline.child_processes import SigintBlockedContext, sigint_deferred
+from simgen.pipeline.child_processes import SigintBlockedContext, sigint_deferred, stop_pool
 from simgen.pipeline.registry_base import add_entry, entry_named
 
 RAY_EXTRA = "pip install -e .[ray]"
@@ -86,17 +86,6 @@ def _init_local_worker(parent_pid: int) -> None:
     _init_worker(parent_pid)
 
 
-def _stop_pool(pool) -> None:
-    """Stop a process pool now: its running scenes are terminated (they keep their staging
-    folders, for --resume) and nothing more starts. ProcessPoolExecutor has no public call for
-    it before Python 3.14 (terminate_workers), hence its process table, read under the lock
-    its manager thread holds while it starts a process and records it."""
-    with pool._shutdown_lock:
-        for process in list((getattr(pool, "_processes", None) or {}).values()):
-            process.terminate()
-    pool.shutdown(wait=True, cancel_futures=True)
-
-
 @register_executor("local", "a pool of processes on this machine, one fresh process per scene "
                             "(default)")
 def run_local(task, jobs, *, cpus_per_task, on_start, on_done, address=None, label=str) -> None:
@@ -141,7 +130,7 @@ def run_local(task, jobs, *, cpus_per_task, on_start, on_done, address=None, lab
                     continue
                 on_done(job, result)
     except BaseException:
-        _stop_pool(pool)
+        stop_pool(pool)
         raise
     pool.shutdown(wait=True)
     if failure is not None:
