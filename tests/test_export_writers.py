@@ -6,17 +6,13 @@ processes."""
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 from test_reid_export import make_scene
-
-END_S = 120  # an export of the test scene takes seconds
+from writer_race import END_S, one_line, second_while_first_holds, two_at_once
 
 
 @pytest.fixture(scope="module")
@@ -29,16 +25,6 @@ def export(scene: Path, out: Path, *extra: str) -> list[str]:
             "--quiet", *extra]
 
 
-def start(argv: list[str]) -> subprocess.Popen:
-    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def one_line(text: str) -> str:
-    lines = text.strip().splitlines()
-    assert len(lines) == 1, lines
-    return lines[0]
-
-
 def exported(out: Path) -> list[str]:
     """The files of the export folder; each sequence's file is complete COCO JSON."""
     names = sorted(p.name for p in out.iterdir())
@@ -48,23 +34,9 @@ def exported(out: Path) -> list[str]:
 
 
 def test_a_second_writer_exits_2_naming_the_one_writing(scene, tmp_path):
-    """The first is stopped while it holds the lock, so the second surely meets it."""
     out = tmp_path / "TT"
-    first = start(export(scene, out))
-    lock = out / ".lock"
-    deadline = time.monotonic() + END_S
-    try:
-        while not (lock.is_file() and lock.read_text().strip() == str(first.pid)):
-            assert first.poll() is None, f"the first ended (exit {first.returncode}) unlocked"
-            assert time.monotonic() < deadline
-            time.sleep(0.002)
-        os.kill(first.pid, signal.SIGSTOP)
-        second = subprocess.run(export(scene, out), capture_output=True, text=True,
-                                timeout=END_S)
-    finally:
-        if first.poll() is None:  # a stopped process has not exited
-            os.kill(first.pid, signal.SIGCONT)
-    _, err = first.communicate(timeout=END_S)
+    first, _, err, second = second_while_first_holds(export(scene, out), export(scene, out),
+                                                     out / ".lock")
     assert first.returncode == 0, err
     assert second.returncode == 2
     line = one_line(second.stderr)
@@ -75,17 +47,13 @@ def test_a_second_writer_exits_2_naming_the_one_writing(scene, tmp_path):
 
 def test_two_writers_at_once_one_wins_the_other_exits_2(scene, tmp_path):
     out = tmp_path / "TT"
-    procs = [start(export(scene, out)) for _ in range(2)]
-    results = [(p, *p.communicate(timeout=END_S)) for p in procs]
-    assert sorted(p.returncode for p in procs) == [0, 2]
-    (winner, won, _), = [r for r in results if r[0].returncode == 0]
-    (_, lost, lost_err), = [r for r in results if r[0].returncode == 2]
-    line = one_line(lost_err)
+    winner, won, lost, line = two_at_once(export(scene, out))
     # the loser met the winner's lock, or came once the winner had written its files
     assert (f"(pid {winner.pid}) is writing" in line
             or f"output exists: {out / 'seq_00.json'} (use --overwrite" in line), line
     assert f"COCO annotations {out}" in won and not lost
     assert exported(out) == ["seq_00.json", "seq_01.json"]
+
 
 
 def test_a_refused_export_leaves_no_folder_and_overwrite_replaces(scene, tmp_path):

@@ -6,7 +6,6 @@ nothing of another run is lost."""
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -14,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from writer_race import second_while_first_holds, two_at_once
 
 from simgen import cli
 from simgen.errors import UserError
@@ -50,31 +50,11 @@ def _queries(out: Path) -> int:
 # ---------------------------------------------------------------------------- one writer per --out
 
 
-def _wait_for_lock(out: Path, proc: subprocess.Popen) -> None:
-    """Until `proc` holds out/.lock (its pid written there)."""
-    deadline = time.monotonic() + 120
-    lock = out / ".lock"
-    while time.monotonic() < deadline and proc.poll() is None:
-        if lock.is_file() and lock.read_text().strip() == str(proc.pid):
-            return
-        time.sleep(0.005)
-    raise AssertionError(f"the first localize never held {lock} (exit {proc.poll()})")
-
-
 def test_a_second_writer_of_the_same_out_exits_2_naming_the_first(boxds, tmp_path):
-    """The first writer is paused while it holds the lock, so the second surely meets it."""
     out = tmp_path / "loc"
-    first = subprocess.Popen(_command(boxds, out, "oracle", "random", "colorhist"),
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        _wait_for_lock(out, first)
-        os.kill(first.pid, signal.SIGSTOP)
-        second = subprocess.run(_command(boxds, out), capture_output=True, text=True,
-                                timeout=HANG_S)
-    finally:
-        if first.poll() is None:  # a stopped process has not exited
-            os.kill(first.pid, signal.SIGCONT)
-    stdout, stderr = first.communicate(timeout=HANG_S)
+    first, stdout, stderr, second = second_while_first_holds(
+        _command(boxds, out, "oracle", "random", "colorhist"), _command(boxds, out),
+        out / ".lock")
     assert second.returncode == 2
     line = _one_line(second.stderr)
     assert f"another simgen localize (pid {first.pid}) is writing {out}" in line
@@ -87,13 +67,7 @@ def test_a_second_writer_of_the_same_out_exits_2_naming_the_first(boxds, tmp_pat
 
 def test_two_writers_at_once_one_wins_and_the_other_exits_2(boxds, tmp_path):
     out = tmp_path / "loc"
-    procs = [subprocess.Popen(_command(boxds, out), stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
-    results = [(p, *p.communicate(timeout=HANG_S)) for p in procs]
-    assert sorted(p.returncode for p in procs) == [0, 2]
-    (winner, won, _), = [r for r in results if r[0].returncode == 0]
-    (_, lost_out, lost_err), = [r for r in results if r[0].returncode == 2]
-    line = _one_line(lost_err)
+    winner, won, lost_out, line = two_at_once(_command(boxds, out))
     # the loser met the winner's lock, or came after it had written its results
     assert f"(pid {winner.pid}) is writing" in line or "already holds results" in line, line
     assert "wrote" in won and "wrote" not in lost_out

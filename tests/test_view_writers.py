@@ -4,7 +4,6 @@ run, only those: never a live writer's, never a name simgen did not make. Real p
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -13,11 +12,9 @@ from pathlib import Path
 
 import pytest
 from test_reid_export import make_scene
+from writer_race import END_S, one_line, second_while_first_holds, start, two_at_once
 
 pytest.importorskip("rerun")
-
-END_S = 120  # a view of the test scene takes seconds
-
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory) -> Path:
@@ -27,16 +24,6 @@ def scene(tmp_path_factory) -> Path:
 def view(scene: Path, out: Path, *extra: str) -> list[str]:
     return [sys.executable, "-m", "simgen.cli", "view", str(scene), "--out", str(out), "--quiet",
             *extra]
-
-
-def start(argv: list[str]) -> subprocess.Popen:
-    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def one_line(text: str) -> str:
-    lines = text.strip().splitlines()
-    assert len(lines) == 1, lines
-    return lines[0]
 
 
 def lock_of(out: Path) -> Path:
@@ -56,18 +43,9 @@ def hidden_names(folder: Path) -> list[str]:
 
 
 def test_a_second_writer_exits_2_naming_the_one_writing(scene, tmp_path):
-    """The first is stopped while it holds the lock, so the second surely meets it."""
     out = tmp_path / "TT.rrd"
-    first = start(view(scene, out))
-    try:
-        wait_for(lambda: lock_of(out).is_file()
-                 and lock_of(out).read_text().strip() == str(first.pid), first, "lock")
-        os.kill(first.pid, signal.SIGSTOP)
-        second = subprocess.run(view(scene, out), capture_output=True, text=True, timeout=END_S)
-    finally:
-        if first.poll() is None:  # a stopped process has not exited
-            os.kill(first.pid, signal.SIGCONT)
-    _, err = first.communicate(timeout=END_S)
+    first, _, err, second = second_while_first_holds(view(scene, out), view(scene, out),
+                                                     lock_of(out))
     assert first.returncode == 0, err
     assert second.returncode == 2
     line = one_line(second.stderr)
@@ -79,12 +57,7 @@ def test_a_second_writer_exits_2_naming_the_one_writing(scene, tmp_path):
 
 def test_two_writers_at_once_one_wins_the_other_exits_2(scene, tmp_path):
     out = tmp_path / "TT.rrd"
-    procs = [start(view(scene, out)) for _ in range(2)]
-    results = {p.pid: (p, *p.communicate(timeout=END_S)) for p in procs}
-    assert sorted(p.returncode for p in procs) == [0, 2]
-    (winner, won, _), = [r for r in results.values() if r[0].returncode == 0]
-    (_, lost, lost_err), = [r for r in results.values() if r[0].returncode == 2]
-    line = one_line(lost_err)
+    winner, won, lost, line = two_at_once(view(scene, out))
     # the loser met the winner's lock, or came once the winner had written the recording
     assert (f"(pid {winner.pid}) is writing" in line
             or f"output exists: {out} (use --overwrite" in line), line
