@@ -228,6 +228,51 @@ def test_the_command_exits_with_mains_code_and_the_heap_frozen(monkeypatch):
         gc.unfreeze()
 
 
+# A Ctrl-C (here raised by the process itself) that lands in Python code run from C through
+# PyRun_String, as some extension modules' imports run code: CPython then marks the
+# KeyboardInterrupt as unhandled although run() handles it, and would end by SIGINT, not 130.
+INTERRUPT_IN_PYRUN = """
+import ctypes, sys
+import simgen.cli
+def main(argv=None):
+    run = ctypes.pythonapi.PyRun_String
+    run.argtypes = [ctypes.c_char_p, ctypes.c_int, ctypes.py_object, ctypes.py_object]
+    run.restype = ctypes.py_object
+    run(b"import signal; signal.raise_signal(signal.SIGINT)", 257, {}, {})  # Py_file_input
+    return 0
+simgen.cli.main = main
+simgen.cli.run()
+"""
+
+
+def test_a_ctrl_c_inside_c_run_python_code_still_exits_130(tmp_path):
+    # run as `python -m`, as the `simgen` command is: `python -c` would exit through another path
+    (tmp_path / "pyrun_interrupt.py").write_text(INTERRUPT_IN_PYRUN)
+    proc = subprocess.run([sys.executable, "-m", "pyrun_interrupt"], capture_output=True,
+                          text=True, timeout=120, cwd=tmp_path)
+    assert (proc.returncode, proc.stderr) == (130, "simgen: interrupted\n")
+
+
+def test_a_ctrl_c_while_a_command_imports_is_raised_once_the_import_ends(tmp_path, monkeypatch):
+    """numpy's C extension turns a KeyboardInterrupt during its import into an ImportError; the
+    command's import runs with SIGINT deferred, so the Ctrl-C comes after it, as itself."""
+    from simgen.cli.registry import load_command
+
+    (tmp_path / "swallowing_command.py").write_text(
+        "import signal\n"
+        "try:\n"
+        "    signal.raise_signal(signal.SIGINT)\n"
+        "    imported = True\n"
+        "except BaseException:\n"
+        "    raise ImportError('the import failed') from None\n"
+        "from simgen.cli.registry import Command\n"
+        "COMMAND = Command(help='h', add_arguments=lambda p: None, run=lambda a: 0)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(KeyboardInterrupt):
+        load_command("swallowing_command:COMMAND")
+    assert sys.modules["swallowing_command"].imported
+
+
 def test_build_defaults_are_build_options_defaults(tmp_path):
     """--seed, --fps and --size and the Python API's keywords take their defaults from
     simgen.config.BuildOptions: other defaults there move them all."""

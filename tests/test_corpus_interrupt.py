@@ -9,6 +9,7 @@ And simgen.pipeline.child_processes.sigint_deferred, which those rely on, in rea
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -19,6 +20,7 @@ from interrupt_helpers import END_S, GROUP_GONE_S, default_sigint
 from interrupt_helpers import interrupt as interrupt_group
 from test_corpus import _session_pids as session_pids  # live ones: zombies have exited
 
+import simgen
 from simgen.pipeline.corpus import MANIFEST, read_manifest
 
 BUILD = ["build", "--size", "160x120", "--frames", "12", "--rooms", "1", "--stride", "15",
@@ -46,6 +48,22 @@ def wait_until(condition, proc: subprocess.Popen, what: str) -> None:
 
 def interrupt(proc: subprocess.Popen) -> str:
     return interrupt_group(proc, session_pids, "corpus build")
+
+
+def ended_in_python_start_up(proc: subprocess.Popen, err: str) -> bool:
+    """On a slow or loaded machine the Ctrl-C can come while the interpreter itself starts,
+    before any of simgen runs: before Python has installed its SIGINT handler (the signal's
+    default action ends it, silently), or in Python's own start-up code (`site` reading the
+    .pth files, an editable install's among them; runpy finding the module), where Python prints
+    the KeyboardInterrupt, with none of simgen's frames, and exits 1 or by the signal."""
+    if proc.returncode not in (1, -signal.SIGINT):
+        return False
+    if not err:
+        return proc.returncode == -signal.SIGINT
+    lines = err.strip().splitlines()
+    simgen_code = f"{Path(simgen.__file__).parent}{os.sep}"
+    return lines[0].startswith(("Traceback", "Fatal Python error: init_import_site")) and \
+        lines[-1] == "KeyboardInterrupt" and simgen_code not in err
 
 
 def check_interrupted(proc: subprocess.Popen, err: str) -> None:
@@ -87,6 +105,9 @@ def test_ctrl_c_while_the_build_starts_up(tmp_path, early_s):
     proc = start(tmp_path)
     time.sleep(early_s)
     err = interrupt(proc)
+    if ended_in_python_start_up(proc, err):
+        assert not (tmp_path / "corpus").exists()
+        return
     check_interrupted(proc, err)
     if (tmp_path / "corpus").exists():
         check_resumes(tmp_path)

@@ -68,5 +68,21 @@ def run() -> None:
         code = main()
     except KeyboardInterrupt:
         print("simgen: interrupted", file=sys.stderr)
+        _forget_keyboard_interrupt()
         sys.exit(130)
+    if code == 130:
+        _forget_keyboard_interrupt()
     exit_now(code)
+
+
+def _forget_keyboard_interrupt() -> None:
+    """A Ctrl-C that lands in Python code run from C through PyRun_* (some extension modules'
+    imports run such code) sets CPython's "unhandled KeyboardInterrupt" flag even though run()
+    handles it, and the interpreter would then end itself by SIGINT instead of exiting 130.
+    Cleared where this CPython keeps the flag as a global (3.11)."""
+    import ctypes
+
+    try:
+        ctypes.c_int.in_dll(ctypes.pythonapi, "_Py_UnhandledKeyboardInterrupt").value = 0
+    except ValueError:  # another CPython: no such symbol
+        pass

@@ -61,9 +61,13 @@ def _is_missing(exc: ModuleNotFoundError, module: str) -> bool:
 def load_command(source: str) -> Command | None:
     """The Command that `source` ("module:attribute") names; None when its module is not
     installed."""
+    from simgen.pipeline.child_processes import sigint_deferred
+
     module_name, _, attribute = source.partition(":")
     try:
-        module = importlib.import_module(module_name)
+        # a Ctrl-C while numpy's C extension imports becomes numpy's ImportError: raise it after
+        with sigint_deferred():
+            module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
         if not _is_missing(exc, module_name):
             raise
