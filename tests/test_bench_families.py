@@ -1,11 +1,11 @@
 """Scene families in `simgen bench` suites: the suite's scenes through another sensor model, their
 figures named family.<name>.<figure> beside the ideal ones."""
 
-import argparse
 import json
 import tomllib
 
 import pytest
+from suite_runs import bench_args
 
 from simgen.errors import UserError
 from simgen_eval.regression import run_bench
@@ -144,11 +144,8 @@ def test_the_release_suite_has_the_kinect_family_with_its_own_dator():
 def test_a_family_runs_end_to_end_on_the_sensors_scenes(tmp_path, capsys):
     """One 1-room scene, oracle only, ideal and kinect_v1: the family's scene is the same scene
     through the sensor (depth_gt equal to the ideal depth), and its figures are reported."""
-    path = tmp_path / "fam.toml"
-    path.write_text(SUITE)
-    out, baseline = tmp_path / "out", tmp_path / "fam.json"
-    args = argparse.Namespace(suite=str(path), out=out, baseline=baseline, update_baseline=True,
-                              results=None, overwrite=False, fresh=False, quiet=True)
+    args = bench_args(tmp_path, SUITE, "fam")
+    out, baseline = args.out, args.baseline
     assert run_bench(args) == 0
     figures = json.loads(baseline.read_text())["figures"]
     assert set(figures) == set(suite_of(SUITE).expected_figures())

@@ -7,6 +7,7 @@ import json
 import math
 
 import pytest
+from suite_runs import bench_args
 
 from simgen.errors import UserError
 from simgen_eval.regression.figures import IMPROVEMENT, OK, REGRESSION, compare, read_figure_file
@@ -173,15 +174,11 @@ mAP = 3.0
 
 def test_a_suite_trains_once_per_seed_and_reports_the_mean(tmp_path):
     """Two seeds and a held-out set (simgen_eval.regression.stages._run_heldout)."""
-    import argparse
 
     from simgen_eval.regression import run_bench
 
-    path = tmp_path / "seeds.toml"
-    path.write_text(E2E)
-    out, baseline = tmp_path / "out", tmp_path / "seeds.json"
-    args = argparse.Namespace(suite=str(path), out=out, baseline=baseline, update_baseline=True,
-                              results=None, overwrite=False, fresh=False, quiet=True)
+    args = bench_args(tmp_path, E2E, "seeds")
+    out, baseline = args.out, args.baseline
     assert run_bench(args) == 0
     doc = json.loads(baseline.read_text())
     figures, seed_figures = doc["figures"], doc["seed_figures"]

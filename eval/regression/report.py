@@ -26,7 +26,7 @@ from simgen_eval.regression.figures import (
 )
 from simgen_eval.regression.seeds import SeedFigures, expand, training_seeds
 from simgen_eval.regression.stages import SuiteRun
-from simgen_eval.regression.suite import Suite
+from simgen_eval.regression.suite import SCALING_EMBEDDER, Suite
 
 # package -> the distributions that install it, first match wins (pyproject names open3d-cpu);
 # deflate and zlib-ng decide the frame PNGs' bytes
@@ -227,6 +227,75 @@ def heldout_markdown(suite: Suite, run: SuiteRun) -> list[str]:
     return lines
 
 
+def scaling_points(suite: Suite, run: SuiteRun) -> list[tuple[int, str, str, int | None]]:
+    """The data-scaling curve's points: (training scenes, schedule, embedder, steps), the
+    suite's own DATOR last, as the point of both schedules on every scene."""
+    points = [(int(SCALING_EMBEDDER.fullmatch(name)["scenes"]),
+               SCALING_EMBEDDER.fullmatch(name)["schedule"], name, run.scaling_steps.get(name))
+              for name in suite.scaling.embedders()]
+    every = len(suite.scenes.seeds)
+    return points + [(every, schedule, "dator", suite.dator.max_steps)
+                     for schedule in suite.scaling.schedules]
+
+
+def scaling_plot(suite: Suite, run: SuiteRun, path: Path) -> None:
+    """mAP against training scenes, one panel per held-out set: a line per schedule, the
+    ground-truth ceilings dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    points = scaling_points(suite, run)
+    fig, axes = plt.subplots(1, len(suite.heldout), figsize=(3.4 * len(suite.heldout), 3.2),
+                             squeeze=False, sharey=True)
+    for ax, heldout in zip(axes[0], suite.heldout, strict=True):
+        for schedule in suite.scaling.schedules:
+            line = sorted((n, run.figures.get(f"{heldout.prefix()}reid.{name}.mAP"))
+                          for n, s, name, _ in points if s == schedule)
+            ax.plot([n for n, _ in line], [v or 0.0 for _, v in line], marker="o",
+                    label=f"DATOR, equal {schedule}")
+        for embedder in (e for e in heldout.evaluate if "oracle" in e):
+            value = run.figures.get(f"{heldout.prefix()}reid.{embedder}.mAP")
+            if value is not None:
+                ax.axhline(value, linestyle="--", linewidth=0.8, color="grey")
+                ax.annotate(embedder, (ax.get_xlim()[0], value), fontsize=6, va="bottom")
+        ax.set_title(heldout.name, fontsize=9)
+        ax.set_ylim(0, 100)
+        ax.set_xlabel("training scenes")
+        ax.set_xticks(sorted({n for n, *_ in points}))
+        ax.grid(True, alpha=0.3)
+    axes[0][0].set_ylabel("mAP on held-out scenes (%)")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+
+
+def scaling_markdown(suite: Suite, run: SuiteRun) -> list[str]:
+    """The data-scaling section of report.md: each point's mAP on each held-out set."""
+    if suite.scaling is None:
+        return []
+    points = scaling_points(suite, run)
+    header = [f"{n} scene{'s' * (n > 1)}, equal {schedule} ({steps} steps)"
+              for n, schedule, _, steps in points[:-len(suite.scaling.schedules)]]
+    header.append(f"{points[-1][0]} scenes ({suite.dator.max_steps} steps)")
+    lines = ["## Data scaling", "",
+             "DATOR trained again on the first N training scenes, for as many steps as the "
+             "suite's own training (equal steps) or for as many epochs (equal epochs), mAP (%) on "
+             "each held-out set; the last column is the suite's own DATOR.", "",
+             "![data scaling](scaling.png)", "",
+             "| held-out set | " + " | ".join(header) + " |",
+             "|---|" + "---:|" * len(header)]
+    names = [name for _, _, name, _ in points[:-len(suite.scaling.schedules)]] + ["dator"]
+    for heldout in suite.heldout:
+        values = [fmt_value(run.figures.get(f"{heldout.prefix()}reid.{name}.mAP"), "mAP")
+                  for name in names]
+        lines.append(f"| {heldout.name} | " + " | ".join(values) + " |")
+    return [*lines, ""]
+
+
 def report_markdown(suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, ...],
                     baseline_path: Path, baseline: FigureFile | None) -> str:
     from simgen_eval.localize_cmd import markdown_table
@@ -258,6 +327,7 @@ def report_markdown(suite: Suite, run: SuiteRun, rows: tuple[FigureComparison, .
                   f"{fmt_value(r['rank1'], 'mAP')} | {r['note']} |" for r in run.reid]
         lines += [""]
     lines += heldout_markdown(suite, run)
+    lines += scaling_markdown(suite, run)
     lines += seed_markdown(suite, run, rows)
     lines += family_markdown(suite, run)
     lines += ["## Stages", "", "| stage | cached | seconds | folder |", "|---|---|---:|---|"]
@@ -284,6 +354,8 @@ def write_outputs(out: Path, suite: Suite, run: SuiteRun, rows: tuple[FigureComp
                  out / "success.png")
     if suite.heldout:
         heldout_plot(suite, run.figures, out / "heldout.png")
+    if suite.scaling is not None:
+        scaling_plot(suite, run, out / "scaling.png")
     doc = {**baseline_document(suite, run.figures, run.seed_figures),
            "verdict": verdict(rows),
            "comparison": [{**jsonable(r), "delta": r.delta} for r in rows],
@@ -291,6 +363,7 @@ def write_outputs(out: Path, suite: Suite, run: SuiteRun, rows: tuple[FigureComp
            "localize_summaries": {str(seed): r["summaries"] for seed, r in run.localize.items()},
            "reid": run.reid,
            "heldout": run.heldout,
+           "scaling_steps": run.scaling_steps,
            "families": {name: {"sensor": f["sensor"], "reid": f["reid"],
                                "localize_summaries": {str(seed): r["summaries"]
                                                       for seed, r in f["localize"].items()}}

@@ -19,10 +19,9 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 from simgen_eval.regression.figures import jsonable
-from simgen_eval.regression.suite import FAMILY_EMBEDDER, DatorSpec, Tolerances
+from simgen_eval.regression.suite import DatorSpec, Tolerances, trained_embedder
 
 SEED_MARK = "@"
-TRAINED = ("dator", FAMILY_EMBEDDER)  # the embedders a suite trains
 SIGMAS = 3.0
 
 SeedFigures = Mapping[str, Mapping[int, float | None]]  # figure -> {seed: value}
@@ -46,13 +45,13 @@ def expand(names: Iterable[str], seeds: tuple[int, ...]) -> tuple[str, ...]:
     if len(seeds) < 2:
         return names
     return tuple(run for name in names
-                 for run in ([seeded(name, s) for s in seeds] if name in TRAINED else [name]))
+                 for run in ([seeded(name, s) for s in seeds] if trained_embedder(name) else [name]))
 
 
 def split_embedder(name: str) -> tuple[str, int] | None:
     """'dator@1' -> ('dator', 1); None for any other name."""
     base, mark, seed = name.partition(SEED_MARK)
-    return (base, int(seed)) if mark and base in TRAINED and seed.isdigit() else None
+    return (base, int(seed)) if mark and trained_embedder(base) and seed.isdigit() else None
 
 
 def split_seeded(figure: str) -> tuple[str, int] | None:

@@ -36,6 +36,7 @@ from simgen_eval.regression.suite import (
     HeldoutSpec,
     SceneSpec,
     Suite,
+    trained_embedder,
 )
 
 
@@ -194,7 +195,7 @@ def reid_figures(reid_root: Path, embedders: tuple[str, ...],
     checkpoints = checkpoint if isinstance(checkpoint, dict) else \
         ({} if checkpoint is None else {"dator": checkpoint})
     dators = {name for name in embedders
-              if name in ("dator", FAMILY_EMBEDDER) or split_embedder(name) is not None}
+              if trained_embedder(name) or split_embedder(name) is not None}
     for name in dators:
         if checkpoints.get(name) is None:
             raise UserError(f"ReID figure of {name!r} needs a trained checkpoint")
@@ -225,6 +226,8 @@ class SuiteRun:
     # figure -> {training seed: value}, for the figures that are means over [dator] seeds
     seed_figures: dict[str, dict[int, float | None]] = dataclasses.field(default_factory=dict)
     heldout: dict[str, list[dict]] = dataclasses.field(default_factory=dict)  # name -> ReID rows
+    # the data-scaling curve's points: embedder dator-n<N>-<schedule> -> its training steps
+    scaling_steps: dict[str, int] = dataclasses.field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -235,6 +238,9 @@ class _SceneSetRun:
     localize: dict[int, dict]
     reid: list[dict]
     dators: dict[str, tuple[Path, dict]]  # suite embedder name -> (checkpoint, its stage config)
+    scenes: dict[int, Path] = dataclasses.field(default_factory=dict)  # seed -> built scene
+    scene_configs: dict[int, dict] = dataclasses.field(default_factory=dict)
+    reid_root: Path | None = None
 
 
 def _run_scene_set(suite: Suite, cache: StageCache, family: FamilySpec | None,
@@ -272,7 +278,8 @@ def _run_scene_set(suite: Suite, cache: StageCache, family: FamilySpec | None,
         reid_fig, reid_rows = _reid_eval_stage(suite, cache, family, prefix, reid_root,
                                                checkpoints, log)
         figures.update(reid_fig)
-    return _SceneSetRun(figures, localize_results, reid_rows, dators)
+    return _SceneSetRun(figures, localize_results, reid_rows, dators, scenes, scene_configs,
+                        reid_root)
 
 
 def _scene_stages(suite: Suite, cache: StageCache, family: FamilySpec | None, prefix: str,
@@ -297,36 +304,97 @@ def _reid_and_dator_stages(suite: Suite, cache: StageCache, family: FamilySpec |
                            log: Callable[[str], None]) -> tuple[Path, dict]:
     """The ReID set exported from the scenes, and the DATOR trained on it when the suite (or
     the family) trains one: (reid_root, {embedder name: (checkpoint, stage config)})."""
-    simgen_code = code_fingerprint("simgen")
-    reid_config = {"scenes": [scene_configs[s] for s in suite.scenes.seeds],
+    reid_root, reid_config = _reid_stage(suite, cache, f"{prefix}reid", scenes, scene_configs,
+                                         suite.scenes.seeds, progress, log)
+    if suite.dator is None or (family is not None and not family.train_dator):
+        return reid_root, {}
+    name = "dator" if family is None else FAMILY_EMBEDDER
+    return reid_root, _train(suite, cache, [(f"{prefix}dator", name, reid_root, reid_config,
+                                             suite.dator.epochs, suite.dator.max_steps)],
+                             progress)
+
+
+def _reid_stage(suite: Suite, cache: StageCache, stage: str, scenes: dict, scene_configs: dict,
+                seeds: tuple[int, ...], progress: bool, log: Callable[[str], None]
+                ) -> tuple[Path, dict]:
+    """The ReID set of the scenes of `seeds`, with [reid]'s options: (its folder, its config)."""
+    reid_config = {"scenes": [scene_configs[s] for s in seeds],
                    "export": jsonable(suite.reid.export_config()),
                    "seed": suite.reid.seed}
 
     def export(folder: Path) -> None:
         from simgen.export.reid import export_reid, format_summary
 
-        summary = export_reid([scenes[s] for s in suite.scenes.seeds], folder,
-                              suite.reid.export_config(), seed=suite.reid.seed,
-                              overwrite=True, progress=progress)
+        summary = export_reid([scenes[s] for s in seeds], folder, suite.reid.export_config(),
+                              seed=suite.reid.seed, overwrite=True, progress=progress)
         log(format_summary(summary))
 
-    reid_root = cache.run(f"{prefix}reid", reid_config, simgen_code, export)
-    if suite.dator is None or (family is not None and not family.train_dator):
-        return reid_root, {}
-    name = "dator" if family is None else FAMILY_EMBEDDER
+    return cache.run(stage, reid_config, code_fingerprint("simgen"), export), reid_config
+
+
+# (stage name, embedder name, ReID set, its stage config, epochs, max_steps)
+Training = tuple[str, str, Path, dict, int | None, int | None]
+
+
+def _train(suite: Suite, cache: StageCache, trainings: list[Training], progress: bool
+           ) -> dict[str, tuple[Path, dict]]:
+    """Each training once per [dator] seed ({embedder name: (last checkpoint, stage config)},
+    `name@SEED` with several seeds). They run at once where the CPUs allow it at their thread
+    count, each in a process of its own (the same bytes as here; no progress bars from there)."""
     seeds, code = training_seeds(suite.dator), code_fingerprint("simgen_dator", "simgen")
-    specs = [suite.dator if len(seeds) == 1 else seed_run(suite.dator, seed) for seed in seeds]
-    # The seeds train at once where the CPUs allow it at their thread count, each in a process
-    # of its own (the same bytes as here; no progress bars from there).
-    slots = local_slots(len(specs), suite.dator.threads or os.cpu_count() or 1)
-    stages = [Stage(f"{prefix}dator" if len(seeds) == 1 else f"{prefix}dator-t{seed}",
-                    {"reid": reid_config, "dator": training_config(spec)}, code,
-                    functools.partial(train_dator, spec, reid_root, progress=progress and slots == 1))
-              for seed, spec in zip(seeds, specs, strict=True)]
-    folders = cache.run_parallel(stages, slots)
-    trained = {name if len(seeds) == 1 else seeded(name, seed): (folder / "last.pt", stage.config)
-               for seed, stage, folder in zip(seeds, stages, folders, strict=True)}
-    return reid_root, trained
+    slots = local_slots(len(trainings) * len(seeds), suite.dator.threads or os.cpu_count() or 1)
+    named = []
+    for stage, name, reid_root, reid_config, epochs, max_steps in trainings:
+        for seed in seeds:
+            spec = suite.dator if len(seeds) == 1 else seed_run(suite.dator, seed)
+            spec = dataclasses.replace(spec, epochs=epochs, max_steps=max_steps)
+            named.append((name if len(seeds) == 1 else seeded(name, seed), Stage(
+                stage if len(seeds) == 1 else f"{stage}-t{seed}",
+                {"reid": reid_config, "dator": training_config(spec)}, code,
+                functools.partial(train_dator, spec, reid_root,
+                                  progress=progress and slots == 1))))
+    folders = cache.run_parallel([stage for _, stage in named], slots)
+    return {name: (folder / "last.pt", stage.config)
+            for (name, stage), folder in zip(named, folders, strict=True)}
+
+
+def _scaling_stages(suite: Suite, cache: StageCache, ideal: _SceneSetRun, progress: bool,
+                    log: Callable[[str], None]) -> dict[str, tuple[Path, dict]]:
+    """The data-scaling curve's trainings ([scaling]) on the ReID set of the first N scenes.
+    [dator] trains E epochs of S PK batches (the suite's training split), cut at M steps; a
+    point's split has s batches an epoch. Equal steps: E S / s epochs (an LR schedule as many
+    steps long), cut at M. Equal epochs: E epochs, cut at M s / S (as much of the schedule)."""
+    if suite.scaling is None:
+        return {}
+    from simgen_dator.config import get_config
+
+    epochs = suite.dator.epochs or get_config(suite.dator.config).train.epochs
+    full = _steps_per_epoch(suite, ideal.reid_root)
+    trainings: list[Training] = []
+    for n in sorted(suite.scaling.scenes):
+        reid_root, reid_config = _reid_stage(suite, cache, f"scaling-n{n}-reid", ideal.scenes,
+                                             ideal.scene_configs, suite.scenes.seeds[:n],
+                                             progress, log)
+        ratio = _steps_per_epoch(suite, reid_root) / full
+        schedule_of = {"steps": (max(1, round(epochs / ratio)), suite.dator.max_steps),
+                       "epochs": (epochs, max(1, round(suite.dator.max_steps * ratio)))}
+        trainings += [(f"dator-n{n}-{schedule}", f"dator-n{n}-{schedule}", reid_root,
+                       reid_config, *schedule_of[schedule])
+                      for schedule in suite.scaling.schedules]
+    return _train(suite, cache, trainings, progress)
+
+
+def _steps_per_epoch(suite: Suite, reid_root: Path) -> int:
+    """The PK batches of an epoch of the ReID set's training split, with [dator]'s config."""
+    import numpy as np
+
+    from simgen.export.reid_format import list_split
+    from simgen_dator.config import get_config
+    from simgen_dator.schedule import nominal_steps_per_epoch
+
+    train = get_config(suite.dator.config).train
+    pids = np.array([r.key.pid for r in list_split(reid_root, "bounding_box_train")])
+    return nominal_steps_per_epoch(pids, train.ids_per_batch, train.views_per_id)
 
 
 def _trained_config(dators: dict[str, tuple[Path, dict]], name: str) -> dict | list | None:
@@ -432,8 +500,8 @@ def _run_heldout(suite: Suite, heldout: HeldoutSpec, cache: StageCache,
                           code_fingerprint("simgen"), export)
     log(f"heldout-{heldout.name}-eval: running")
     started = time.perf_counter()
-    figures, rows = reid_figures(reid_root, expand(heldout.evaluate, training_seeds(suite.dator)),
-                                 checkpoints)
+    figures, rows = reid_figures(reid_root, expand(suite.heldout_embedders(heldout),
+                                                   training_seeds(suite.dator)), checkpoints)
     cache.records.append(StageRecord(f"heldout-{heldout.name}-eval", reid_root, False,
                                      time.perf_counter() - started))
     log(f"heldout-{heldout.name}-eval: done in {cache.records[-1].seconds:.1f} s")
@@ -455,7 +523,11 @@ def run_suite(suite: Suite, cache_root: Path, *, progress: bool = True,
         figures.update({family.prefix() + name: value for name, value in run.figures.items()})
         families[family.name] = {"sensor": family.sensor, "localize": run.localize,
                                  "reid": run.reid}
-    checkpoints = {name: checkpoint for name, (checkpoint, _) in ideal.dators.items()}
+    scaling = _scaling_stages(suite, cache, ideal, progress, log)
+    scaling_steps = {(split_embedder(name) or (name,))[0]: config["dator"]["max_steps"]
+                     for name, (_, config) in scaling.items()}
+    checkpoints = {name: checkpoint for name, (checkpoint, _) in {**ideal.dators,
+                                                                  **scaling}.items()}
     heldout = {}
     for spec in suite.heldout:
         found, rows = _run_heldout(suite, spec, cache, checkpoints, progress, log)
@@ -466,4 +538,4 @@ def run_suite(suite: Suite, cache_root: Path, *, progress: bool = True,
     seed_figures = {name: {seed: round_figure(v) for seed, v in values.items()}
                     for name, values in per_seed.items()}
     return SuiteRun(rounded, ideal.localize, ideal.reid, list(cache.records),
-                    time.perf_counter() - started, families, seed_figures, heldout)
+                    time.perf_counter() - started, families, seed_figures, heldout, scaling_steps)

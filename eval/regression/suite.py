@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,9 +27,17 @@ from simgen_eval.localize_cmd import SEED_RANGE, LocalizeOptions
 from simgen_eval.regression.figures import LOCALIZE_METRICS, METRICS, digest_of, jsonable, metric_of
 
 SUITE_DIR = Path(__file__).resolve().parent.parent / "suites"
-SECTIONS = ("description", "scenes", "families", "heldout", "reid", "dator", "localize", "tolerance",
-            "fault")
+SECTIONS = ("description", "scenes", "families", "heldout", "scaling", "reid", "dator", "localize",
+            "tolerance", "fault")
 FAMILY_EMBEDDER = "dator-family"  # DATOR trained on a family's own ReID set
+SCALING_SCHEDULES = ("steps", "epochs")
+SCALING_EMBEDDER = re.compile(r"dator-n(?P<scenes>[1-9][0-9]*)-(?P<schedule>steps|epochs)")
+
+
+def trained_embedder(name: str) -> bool:
+    """Whether `name` is an embedder the suite trains: dator, dator-family, or a point of the
+    data-scaling curve (dator-n<N>-<schedule>)."""
+    return name in ("dator", FAMILY_EMBEDDER) or SCALING_EMBEDDER.fullmatch(name) is not None
 MAX_TOLERANCE = 1e6
 
 
@@ -144,6 +153,34 @@ class HeldoutSpec:
             rooms=suite_scenes.rooms if self.rooms is None else self.rooms)
 
 
+def _scaling_schedules() -> tuple[str, ...]:
+    return SCALING_SCHEDULES
+
+
+@dataclass(frozen=True)
+class ScalingSpec:
+    """The data-scaling curve: DATOR trained again on the first N of the suite's scenes, for
+    each N of `scenes` (all of them is [dator]'s own run), at equal steps ([dator]'s max_steps)
+    and at equal epochs (max_steps scaled by the training split's PK batches per epoch), each
+    evaluated on every held-out set as the embedder dator-n<N>-<schedule>: figures
+    `heldout.<name>.reid.dator-n<N>-<schedule>.mAP`."""
+
+    scenes: tuple[int, ...] = option(range=(1, 1024), length=(1, 16),
+                                     help="training-scene counts below the suite's")
+    schedules: tuple[str, ...] = option(SCALING_SCHEDULES, choices=_scaling_schedules,
+                                        kind="schedule", length=(1, 2))
+
+    def check(self) -> None:
+        for key in ("scenes", "schedules"):
+            values = getattr(self, key)
+            if len(set(values)) != len(values):
+                raise OptionError(key, f"{list(values)} has duplicates")
+
+    def embedders(self) -> tuple[str, ...]:
+        return tuple(f"dator-n{n}-{schedule}" for n in sorted(self.scenes)
+                     for schedule in self.schedules)
+
+
 @dataclass(frozen=True)
 class ReidSpec(ReidExportConfig):
     """The ReID export: simgen.export.reid.ReidExportConfig's options, with its defaults and
@@ -213,6 +250,7 @@ class SuiteSections:
     dator: DatorSpec | None = None
     families: tuple[FamilySpec, ...] = option((), length=(0, 8))
     heldout: tuple[HeldoutSpec, ...] = option((), length=(0, 8))
+    scaling: ScalingSpec | None = None
 
 
 @dataclass(frozen=True)
@@ -292,6 +330,11 @@ class Suite:
     fault: Fault = field(default_factory=Fault)
     families: tuple[FamilySpec, ...] = ()
     heldout: tuple[HeldoutSpec, ...] = ()
+    scaling: ScalingSpec | None = None
+
+    def heldout_embedders(self, heldout: HeldoutSpec) -> tuple[str, ...]:
+        """What a held-out set evaluates: its own list, then the data-scaling curve's points."""
+        return (*heldout.evaluate, *(self.scaling.embedders() if self.scaling else ()))
 
     def uses_dator(self) -> bool:
         return "dator" in self.localize.embedders or (
@@ -320,7 +363,8 @@ class Suite:
             names += figures(family.prefix(), self.family_embedders(family, self.localize.embedders),
                              self.family_embedders(family, reid))
         for heldout in self.heldout:
-            names += [f"{heldout.prefix()}reid.{embedder}.mAP" for embedder in heldout.evaluate]
+            names += [f"{heldout.prefix()}reid.{embedder}.mAP"
+                      for embedder in self.heldout_embedders(heldout)]
         return tuple(sorted(names))
 
     def digest(self) -> str:
@@ -328,7 +372,7 @@ class Suite:
         nor the options that change only the speed)."""
         data = {k: v for k, v in jsonable(self, results_only=True).items()
                 if k not in ("name", "description", "tolerance")
-                and not (k in ("families", "heldout") and not v)}  # none: as before them
+                and not (k in ("families", "heldout", "scaling") and not v)}  # none: as before
         if data.get("dator") and not data["dator"]["seeds"]:  # one seed: as before seeds
             data["dator"] = {k: v for k, v in data["dator"].items() if k != "seeds"}
         return digest_of(data)[:16]
@@ -365,12 +409,14 @@ def parse_suite(data: dict, name: str) -> Suite:
     description = _coerce_str(data.get("description", ""), "description")
     fault = Fault.parse(_coerce_str(data.get("fault", ""), "fault"))
     sections = load_options(SuiteSections, {k: data[k] for k in ("scenes", "localize", "reid",
-                                                                  "dator", "families", "heldout")
+                                                                  "dator", "families", "heldout",
+                                                                  "scaling")
                                                 if k in data})
     suite = Suite(name=name, description=description, scenes=sections.scenes,
                   localize=sections.localize, tolerance=_read_tolerances(data["tolerance"]),
                   reid=sections.reid, dator=sections.dator, fault=fault,
-                  families=sections.families, heldout=sections.heldout)
+                  families=sections.families, heldout=sections.heldout,
+                  scaling=sections.scaling)
     check_suite(suite)
     return suite
 
@@ -411,6 +457,7 @@ def check_suite(suite: Suite) -> None:
         if family.train_dator and not suite.uses_dator():
             raise UserError(f"families[{j}].train_dator: the suite uses no 'dator' embedder")
     check_heldout(suite)
+    check_scaling(suite)
     expected = set(suite.expected_figures())
     for figure, _ in suite.tolerance.by_figure:
         if figure not in expected:
@@ -434,6 +481,23 @@ def check_heldout(suite: Suite) -> None:
         trained = sorted(set(scenes.seeds) & set(suite.scenes.seeds))
         if trained and (scenes.preset, scenes.rooms) == (suite.scenes.preset, suite.scenes.rooms):
             raise UserError(f"{where}.seeds: seed {trained[0]} is a scene the suite trains on")
+
+
+def check_scaling(suite: Suite) -> None:
+    """A data-scaling curve needs a DATOR cut at max_steps, fewer scenes than the suite's, and
+    held-out sets to evaluate its points on."""
+    if suite.scaling is None:
+        return
+    if suite.dator is None or suite.dator.max_steps is None:
+        raise UserError("[scaling]: its points train as [dator] does, at its max_steps (equal "
+                        "steps) or scaled (equal epochs): give [dator] max_steps")
+    if not suite.heldout:
+        raise UserError("[scaling]: its points are evaluated on held-out scenes: add [[heldout]]")
+    count = len(suite.scenes.seeds)
+    too_many = [n for n in suite.scaling.scenes if n >= count]
+    if too_many:
+        raise UserError(f"scaling.scenes: {too_many[0]} is not below the suite's {count} "
+                        "training scenes (all of them is [dator]'s own run)")
 
 
 def available_suites() -> list[str]:
