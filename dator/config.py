@@ -162,6 +162,14 @@ class TrainConfig:
     # f_D, each through its own BNNeck classifier, added with this weight (a common ReID trick
     # that keeps both paths discriminative on their own). The aux heads are not used at inference.
     path_loss_weight: float = option(0.0, range=(0.0, 1000.0))
+    # Supervision only a generator has (0 = off; both need the ReID set's meta.json pids table).
+    # twin_groups: this fraction of each batch's P identities is drawn as groups of twins (same
+    # class, model and material), so batch-hard mining meets twins as negatives
+    # (simgen_dator.data.pk_epoch_batches). label_loss_weight: CE of three heads on the pooled
+    # fused feature, for the crop's class, model and model + material, added with this weight;
+    # like the path heads they are not used at inference.
+    twin_groups: float = option(0.0, range=PROBABILITY, help="fraction of P drawn as twins")
+    label_loss_weight: float = option(0.0, range=(0.0, 1000.0))
     bf16: bool = option(False, help="bf16 autocast for the forward pass")
     channels_last: bool = option(False, help="channels-last memory format for the "
                                  "convolutions and their inputs")

@@ -153,6 +153,38 @@ def load_split(
     return CropSet(rgb, depth, pids, seqs, units, steps)
 
 
+# What a generator knows of each identity (meta.json's pids table): its class, its model and its
+# model + material; identities sharing the last are twins.
+ATTRIBUTES = ("class", "model", "appearance")
+
+
+def identity_attributes(meta: dict, pids: np.ndarray) -> np.ndarray:
+    """(N, 3) int64: each crop's class, model and appearance (model + material) index, each
+    counted over the sorted distinct values among `pids`."""
+    table = meta.get("pids")
+    if not isinstance(table, dict):
+        raise UserError("ReID set's meta.json has no pids table (each identity's class, model "
+                        "and material)")
+    keys = []
+    for pid in pids:
+        entry = table.get(str(int(pid)))
+        if not isinstance(entry, dict) or not all(
+                isinstance(entry.get(k), str) for k in ("class", "model", "material")):
+            raise UserError(f"meta.json has no class, model and material for identity {pid}")
+        keys.append((entry["class"], entry["model"], entry["material"]))
+    columns = [[key[: i + 1] for key in keys] for i in range(len(ATTRIBUTES))]
+    out = np.zeros((len(keys), len(ATTRIBUTES)), dtype=np.int64)
+    for i, column in enumerate(columns):
+        index = {value: j for j, value in enumerate(sorted(set(column)))}
+        out[:, i] = [index[value] for value in column]
+    return out
+
+
+def load_attributes(root: Path, pids: np.ndarray) -> np.ndarray:
+    """identity_attributes of a ReID set's crops (`pids` of one of its splits)."""
+    return identity_attributes(read_meta(root), pids)
+
+
 # ---------------------------------------------------------------- normalisation
 
 
@@ -283,15 +315,55 @@ def eval_inputs(crops: CropSet, indices: np.ndarray, data: DataConfig):
 # ---------------------------------------------------------------- PK sampling
 
 
+def twin_picks(available: list[int], group_of: dict[int, int], count: int,
+               rng: np.random.Generator) -> list[int]:
+    """Up to `count` of the `available` identities, drawn as whole groups of twins (identities
+    of one group of `group_of`, at least two of a group, a random group at a time)."""
+    pools: dict[int, list[int]] = {}
+    for pid in available:
+        pools.setdefault(group_of[pid], []).append(pid)
+    chosen: list[int] = []
+    while count - len(chosen) >= 2:
+        eligible = sorted(g for g, members in pools.items() if len(members) >= 2)
+        if not eligible:
+            break
+        members = pools.pop(eligible[int(rng.integers(len(eligible)))])
+        take = min(len(members), count - len(chosen))
+        chosen.extend(int(p) for p in rng.choice(members, size=take, replace=False))
+    return chosen
+
+
+def choose_identities(available: list[int], ids_per_batch: int, rng: np.random.Generator,
+                      twin_groups: float = 0.0, group_of: dict[int, int] | None = None
+                      ) -> np.ndarray:
+    """The P identities of one batch: round(twin_groups * P) of them as groups of twins
+    (twin_picks), the rest uniformly among the others."""
+    if twin_groups <= 0 or group_of is None:
+        return rng.choice(available, size=ids_per_batch, replace=False)
+    twins = twin_picks(available, group_of, round(twin_groups * ids_per_batch), rng)
+    taken = set(twins)
+    others = [pid for pid in available if pid not in taken]
+    rest = rng.choice(others, size=ids_per_batch - len(twins), replace=False)
+    return np.concatenate([np.array(twins, dtype=np.int64), rest.astype(np.int64)])
+
+
 def pk_epoch_batches(
-    pids: np.ndarray, ids_per_batch: int, views_per_id: int, seed: int, epoch: int
+    pids: np.ndarray, ids_per_batch: int, views_per_id: int, seed: int, epoch: int,
+    twin_groups: float = 0.0, groups: np.ndarray | None = None,
 ) -> list[np.ndarray]:
     """One epoch of PK batches, each (P * K,) crop indices in K-long runs per identity.
 
     torchreid's RandomIdentitySampler: every identity's crops are shuffled and cut into chunks of
     K (an identity with fewer than K crops is sampled with replacement up to K); batches take one
     chunk from each of P distinct random identities until fewer than P identities have chunks.
+    With twin_groups > 0 and groups ((N,) each crop's twin group, see identity_attributes), that
+    fraction of each batch's identities comes in groups of twins (choose_identities), so that
+    batch-hard mining sees twins as negatives.
     """
+    if twin_groups > 0 and groups is None:
+        raise UserError("twin sampling needs each crop's twin group (groups)")
+    group_of = None if groups is None else {int(p): int(g) for p, g in zip(pids, groups,
+                                                                         strict=True)}
     rng = np.random.default_rng([seed, epoch, 0x5A4D])
     chunks: dict[int, list[np.ndarray]] = {}
     for pid in np.unique(pids):
@@ -306,7 +378,7 @@ def pk_epoch_batches(
         available = sorted(pid for pid, c in chunks.items() if c)
         if len(available) < ids_per_batch:
             break
-        chosen = rng.choice(available, size=ids_per_batch, replace=False)
+        chosen = choose_identities(available, ids_per_batch, rng, twin_groups, group_of)
         batches.append(np.concatenate([chunks[int(pid)].pop(0) for pid in chosen]))
     return batches
 
@@ -420,6 +492,7 @@ class TrainBatch:
     labels: np.ndarray  # (B,) int64 class index
     keep_rgb: np.ndarray  # (B,) bool
     keep_depth: np.ndarray  # (B,) bool
+    attributes: np.ndarray | None = None  # (B, 3) int64 class / model / appearance, label heads
 
 
 def make_train_batch(
@@ -433,8 +506,10 @@ def make_train_batch(
     seed: int,
     epoch: int,
     step: int,
+    attributes: np.ndarray | None = None,
 ) -> TrainBatch:
-    """Augmented batch for `indices` (crop rows); positions = their places in the global batch."""
+    """Augmented batch for `indices` (crop rows); positions = their places in the global batch;
+    attributes: (N, 3) of every crop (identity_attributes), for the label heads."""
     rgb, depth, keep_rgb, keep_depth = [], [], [], []
     depth_m = crops.depth_metres(indices)
     steps = _steps(crops, indices)
@@ -452,4 +527,5 @@ def make_train_batch(
         labels[indices],
         np.array(keep_rgb),
         np.array(keep_depth),
+        None if attributes is None else attributes[indices],
     )

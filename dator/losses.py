@@ -1,5 +1,6 @@
 """Losses: label-smoothed cross-entropy (through the BNNeck classifier) + batch-hard triplet,
-and the optional auxiliary per-path version of both (see simgen_dator.model)."""
+the optional auxiliary per-path version of both, and the label heads' cross-entropy (see
+simgen_dator.model)."""
 
 from __future__ import annotations
 
@@ -61,3 +62,10 @@ def path_loss(
         return ce + features.float().sum() * 0.0
     triplet = batch_hard_triplet_loss(features.float()[keep], labels[keep], margin)
     return ce + triplet
+
+
+def label_loss(logits: tuple[torch.Tensor, ...], attributes: torch.Tensor, *,
+               label_smoothing: float) -> torch.Tensor:
+    """The summed CE of the label heads: logits[i] against column i of attributes (B, heads)."""
+    return sum(F.cross_entropy(head.float(), attributes[:, i], label_smoothing=label_smoothing)
+               for i, head in enumerate(logits))

@@ -23,6 +23,8 @@ gives a ViT a non-zero feature map: position embeddings, biases). Single-modalit
 
 Optional auxiliary per-path heads (train.path_loss_weight > 0, not in the paper): pooled f_R and
 f_D each get their own BNNeck classifier for an extra ID loss in training; inference ignores them.
+Likewise the label heads (train.label_loss_weight > 0): three BNNeck classifiers on the pooled
+fused feature, for the crop's class, model and model + material (simgen_dator.data.ATTRIBUTES).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from simgen_dator.lora import LoRALinear, add_lora, is_lora_parameter
 from simgen_dator.vit import VisionTransformer
 
 MODES = ("full", "rgb", "depth")
+LABEL_HEADS = 3  # class, model, appearance: simgen_dator.data.ATTRIBUTES
 
 
 def reference_points(grid: tuple[int, int], device: torch.device) -> torch.Tensor:
@@ -184,6 +187,8 @@ class DatorOutput(NamedTuple):
     # Auxiliary per-path outputs ((rgb, depth) pairs) when the model has path heads, else None:
     path_feats: tuple[torch.Tensor, torch.Tensor] | None = None  # pooled f_R, f_D (B, E)
     path_logits: tuple[torch.Tensor, torch.Tensor] | None = None  # (B, num_classes) each
+    # Class, model and appearance logits when the model has label heads, else None:
+    label_logits: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
 
 def _make_backbone(config: DatorConfig, in_chans: int) -> VisionTransformer:
@@ -226,7 +231,18 @@ class Dator(nn.Module):
             self.path_heads = nn.ModuleList(
                 [BNNeckHead(m.embed_dim, num_classes), BNNeckHead(m.embed_dim, num_classes)]
             )
+        self.label_heads = None
+        if config.train.label_loss_weight > 0:
+            # As wide as the identity count, which bounds each label's count: the model, and so
+            # a checkpoint's shapes, stay a function of the config and num_classes alone.
+            self.label_heads = nn.ModuleList(
+                [BNNeckHead(m.embed_dim, num_classes) for _ in range(LABEL_HEADS)]
+            )
         self.set_trainable(train_backbone=m.train_backbone)
+
+    def aux_heads(self) -> list[BNNeckHead]:
+        """The training-only heads: per path, then per label."""
+        return [*(self.path_heads or ()), *(self.label_heads or ())]
 
     def init_weights(self, generator: torch.Generator) -> None:
         for backbone in (self.rgb_backbone, self.depth_backbone):
@@ -237,18 +253,15 @@ class Dator(nn.Module):
         self.fusion.init_weights(generator)
         self.weighing.init_weights(generator)
         self.head.init_weights(generator)
-        if self.path_heads is not None:
-            for head in self.path_heads:
-                head.init_weights(generator)
+        for head in self.aux_heads():
+            head.init_weights(generator)
 
     def set_trainable(self, train_backbone: bool) -> None:
         for backbone in (self.rgb_backbone, self.depth_backbone):
             for name, param in backbone.named_parameters():
                 param.requires_grad_(train_backbone or is_lora_parameter(name))
-        self.head.bnneck.bias.requires_grad_(False)
-        if self.path_heads is not None:
-            for head in self.path_heads:
-                head.bnneck.bias.requires_grad_(False)
+        for head in (self.head, *self.aux_heads()):
+            head.bnneck.bias.requires_grad_(False)
 
     def forward(
         self,
@@ -314,7 +327,12 @@ class Dator(nn.Module):
                 head.classifier(head.bnneck(f))
                 for head, f in zip(self.path_heads, path_feats, strict=True)
             )
-        return DatorOutput(feat.float(), bn_feat, logits, alpha, path_feats, path_logits)
+        label_logits = None
+        if self.label_heads is not None:
+            label_logits = tuple(head.classifier(head.bnneck(feat.float()))
+                                 for head in self.label_heads)
+        return DatorOutput(feat.float(), bn_feat, logits, alpha, path_feats, path_logits,
+                           label_logits)
 
 
 def retrieval_embedding(model: Dator, out: DatorOutput) -> torch.Tensor:
@@ -343,6 +361,7 @@ def part_of(name: str) -> str:
         "weighing": "weighing net",
         "head": "head",
         "path_heads": "head",
+        "label_heads": "head",
     }[prefix]
 
 

@@ -28,10 +28,12 @@ def nominal_steps_per_epoch(pids: np.ndarray, ids_per_batch: int, views_per_id: 
 
 
 def epoch_step_counts(pids: np.ndarray, ids_per_batch: int, views_per_id: int, seed: int,
-                      epochs: int) -> list[int]:
+                      epochs: int, twin_groups: float = 0.0, groups: np.ndarray | None = None
+                      ) -> list[int]:
     """The PK batches the sampler really yields in each epoch (it ends an epoch once fewer than
     P identities have crops left, so epochs differ and fall short of the nominal count)."""
-    return [len(pk_epoch_batches(pids, ids_per_batch, views_per_id, seed, epoch))
+    return [len(pk_epoch_batches(pids, ids_per_batch, views_per_id, seed, epoch, twin_groups,
+                                 groups))
             for epoch in range(epochs)]
 
 
@@ -46,10 +48,12 @@ def schedule_steps(counts: list[int], warmup_epochs: float) -> tuple[int, int]:
     return total, min(warmup, total)
 
 
-def run_schedule(state: dict | None, pids: np.ndarray, ids_per_batch: int, t, seed: int) -> dict:
+def run_schedule(state: dict | None, pids: np.ndarray, ids_per_batch: int, t, seed: int,
+                 groups: np.ndarray | None = None) -> dict:
     """total_steps and warmup_steps of the LR schedule: a resumed run's from its checkpoint
     `state`, a new run's (state None) from the steps the sampler yields in its epochs (`t`:
-    the config's simgen_dator.config.TrainConfig)."""
+    the config's simgen_dator.config.TrainConfig; groups: each crop's twin group, for
+    t.twin_groups)."""
     if state is not None and "schedule" in state:
         total_steps = int(state["schedule"]["total_steps"])
         warmup_steps = int(state["schedule"]["warmup_steps"])
@@ -58,7 +62,8 @@ def run_schedule(state: dict | None, pids: np.ndarray, ids_per_batch: int, t, se
         # round() as those runs computed it when they started
         total_steps, warmup_steps = t.epochs * nominal, round(t.warmup_epochs * nominal)
     else:
-        counts = epoch_step_counts(pids, ids_per_batch, t.views_per_id, seed, t.epochs)
+        counts = epoch_step_counts(pids, ids_per_batch, t.views_per_id, seed, t.epochs,
+                                   t.twin_groups, groups)
         total_steps, warmup_steps = schedule_steps(counts, t.warmup_epochs)
     return {"total_steps": total_steps, "warmup_steps": warmup_steps}
 

@@ -31,7 +31,7 @@ import torch
 
 from simgen_dator.config import DatorConfig
 from simgen_dator.data import TrainBatch
-from simgen_dator.losses import path_loss, reid_loss
+from simgen_dator.losses import label_loss, path_loss, reid_loss
 
 
 def cpu_has_bf16() -> bool:
@@ -57,10 +57,12 @@ def _tensors(batch: TrainBatch, device, config: DatorConfig):
         # strides, being stacked from HWC images): making them contiguous changes which
         # convolution kernel runs, and so the default run's last bits.
         rgb, depth = (x.contiguous(memory_format=torch.channels_last) for x in (rgb, depth))
+    attributes = None if batch.attributes is None else torch.from_numpy(batch.attributes)
     return (rgb, depth,
             torch.from_numpy(batch.keep_rgb).to(device),
             torch.from_numpy(batch.keep_depth).to(device),
-            torch.from_numpy(batch.labels).to(device))
+            torch.from_numpy(batch.labels).to(device),
+            None if attributes is None else attributes.to(device))
 
 
 def _autocast(config: DatorConfig, device):
@@ -69,8 +71,9 @@ def _autocast(config: DatorConfig, device):
     return nullcontext()
 
 
-def total_loss(out, labels, keep_rgb, keep_depth, config: DatorConfig):
-    """(loss, ce, triplet, aux): CE + batch-hard triplet, plus the auxiliary per-path losses."""
+def total_loss(out, labels, keep_rgb, keep_depth, config: DatorConfig, attributes=None):
+    """(loss, ce, triplet, aux, labelled): CE + batch-hard triplet, plus the auxiliary per-path
+    losses and the label heads' CE (against attributes, (B, 3)), each with its weight."""
     t = config.train
     loss, ce, triplet = reid_loss(
         out.logits, out.feat, labels, label_smoothing=t.label_smoothing, margin=t.triplet_margin
@@ -82,7 +85,13 @@ def total_loss(out, labels, keep_rgb, keep_depth, config: DatorConfig):
             aux = aux + path_loss(logits, feat, labels, keep,
                                   label_smoothing=t.label_smoothing, margin=t.triplet_margin)
         loss = loss + t.path_loss_weight * aux
-    return loss, ce, triplet, aux
+    labelled = torch.zeros((), device=loss.device)
+    if out.label_logits is not None and t.label_loss_weight > 0:
+        if attributes is None:
+            raise ValueError("the label heads need the batch's attributes")
+        labelled = label_loss(out.label_logits, attributes, label_smoothing=t.label_smoothing)
+        loss = loss + t.label_loss_weight * labelled
+    return loss, ce, triplet, aux, labelled
 
 
 def _cut(features: torch.Tensor) -> torch.Tensor:
@@ -96,9 +105,9 @@ def _encoder_backward(features: torch.Tensor, leaf: torch.Tensor) -> None:
 
 
 def _finish(out, tensors, config) -> tuple[list[float], torch.Tensor]:
-    _, _, keep_rgb, keep_depth, labels = tensors
-    loss, ce, triplet, aux = total_loss(out, labels, keep_rgb, keep_depth, config)
-    return [loss.item(), ce.item(), triplet.item(), aux.item()], loss
+    _, _, keep_rgb, keep_depth, labels, attributes = tensors
+    parts = total_loss(out, labels, keep_rgb, keep_depth, config, attributes)
+    return [part.item() for part in parts], parts[0]
 
 
 def serial_step(model, batch: TrainBatch, optimizer, scheduler, config: DatorConfig, device,
@@ -107,7 +116,7 @@ def serial_step(model, batch: TrainBatch, optimizer, scheduler, config: DatorCon
     PathThreads gives); default yes, except for a DDP wrapper, whose gradient hooks need the
     whole forward and backward to go through it."""
     tensors = _tensors(batch, device, config)
-    rgb, depth, keep_rgb, keep_depth, _ = tensors
+    rgb, depth, keep_rgb, keep_depth, *_ = tensors
     optimizer.zero_grad(set_to_none=True)
     if cut is None:
         cut = not isinstance(model, torch.nn.parallel.DistributedDataParallel)
@@ -177,7 +186,7 @@ class PathThreads:
         """serial_step's result, computed in two threads; and the future of prefetch()."""
         self.check_interrupt()
         tensors = _tensors(batch, device, config)
-        rgb, depth, keep_rgb, keep_depth, _ = tensors
+        rgb, depth, keep_rgb, keep_depth, *_ = tensors
         optimizer.zero_grad(set_to_none=True)
 
         def encode_rgb():  # autocast and grad mode are per thread: set them here too

@@ -60,7 +60,13 @@ from simgen_dator.checkpoint import (
     trim_log,
 )
 from simgen_dator.config import DatorConfig, TrainOptions
-from simgen_dator.data import CropSet, load_split, make_train_batch, pk_epoch_batches
+from simgen_dator.data import (
+    CropSet,
+    load_attributes,
+    load_split,
+    make_train_batch,
+    pk_epoch_batches,
+)
 from simgen_dator.data import shard_batch as shard_pk_batch
 from simgen_dator.embed import embed_crop_set
 from simgen_dator.loss_plot import write_loss_plot
@@ -188,9 +194,16 @@ def _reduce_sums(values: list[float], ctx: DistContext) -> list[float]:
     return tensor.tolist()
 
 
-def _loss_fields(mean_losses: list[float]) -> dict:
-    """log.jsonl's loss entries: the total and its parts, averaged over the epoch's steps."""
-    return dict(zip(("loss", "ce", "triplet", "path_loss"), mean_losses, strict=True))
+LOSS_FIELDS = ("loss", "ce", "triplet", "path_loss", "label_loss")
+
+
+def _loss_fields(mean_losses: list[float], config: DatorConfig) -> dict:
+    """log.jsonl's loss entries: the total and its parts, averaged over the epoch's steps
+    (label_loss only when the label heads train)."""
+    fields = dict(zip(LOSS_FIELDS, mean_losses, strict=True))
+    if config.train.label_loss_weight <= 0:
+        del fields["label_loss"]
+    return fields
 
 
 @dataclass
@@ -216,6 +229,14 @@ class TrainLoop:
     paths: PathThreads | None = None  # the encoders in two threads (simgen_dator.step), else serial
     bar: object | None = None  # the run's tqdm bar (rank 0, with progress)
     train_set_digest: str | None = None  # recorded in each checkpoint (simgen_dator.checkpoint)
+    # (N, 3) class / model / appearance index per training crop (simgen_dator.data.ATTRIBUTES),
+    # when twin sampling or the label heads need them
+    attributes: np.ndarray | None = None
+
+    @property
+    def twin_of(self) -> np.ndarray | None:
+        """Each training crop's twin group (its appearance index), or None."""
+        return None if self.attributes is None else self.attributes[:, 2]
 
     def run(self, state: Progress, guard: OverwriteGuard) -> tuple[dict | None, float]:
         """Train until the last epoch or max_steps; returns (last evaluation, images/s)."""
@@ -228,7 +249,7 @@ class TrainLoop:
         while state.epoch < t.epochs and not reached_max_steps:
             epoch = state.epoch
             batches = pk_epoch_batches(self.train_set.pids, self.ids_per_batch, t.views_per_id,
-                                       self.run_options.seed, epoch)
+                                       self.run_options.seed, epoch, t.twin_groups, self.twin_of)
             started = time.perf_counter()
             sums, done_steps, reached_max_steps = self._train_epoch(state, epoch, batches)
             seconds = time.perf_counter() - started
@@ -245,7 +266,7 @@ class TrainLoop:
             if ctx.is_main:
                 record = {"epoch": epoch + 1, "steps": done_steps,
                           "global_step": state.global_step, "complete": epoch_complete,
-                          **_loss_fields(mean_losses),
+                          **_loss_fields(mean_losses, self.config),
                           "lr": self.optimizer.param_groups[0]["lr"],
                           "images_per_s": images_per_s, "seconds": seconds}
                 if evaluate_now:
@@ -273,7 +294,7 @@ class TrainLoop:
         if bar is not None:
             bar.set_description(f"epoch {epoch + 1}/{self.config.train.epochs}", refresh=False)
         self.train_model.train()
-        sums, done_steps, reached_max_steps = [0.0, 0.0, 0.0, 0.0], 0, False
+        sums, done_steps, reached_max_steps = [0.0] * len(LOSS_FIELDS), 0, False
         upcoming = None  # the next batch, built by the path threads during this step
         for step in steps:
             batch = self._make_batch(batches, epoch, step) if upcoming is None else as_batch(upcoming)
@@ -297,7 +318,7 @@ class TrainLoop:
         positions = np.arange(len(local)) + ctx.rank * len(local)
         return make_train_batch(self.train_set, local, positions, self.labels,
                                 data=self.config.data, train=t, seed=self.run_options.seed,
-                                epoch=epoch, step=step)
+                                epoch=epoch, step=step, attributes=self.attributes)
 
     def _step(self, batch, batches: list, epoch: int, step: int, state: Progress):
         """One optimiser step: (losses, the next batch when the path threads built it)."""
@@ -383,6 +404,14 @@ def _class_labels(pids: np.ndarray) -> tuple[np.ndarray, int]:
     """Each crop's class index (its identity's rank among the sorted ids) and the class count."""
     class_of_pid = {int(pid): i for i, pid in enumerate(np.unique(pids))}
     return np.array([class_of_pid[int(p)] for p in pids], dtype=np.int64), len(class_of_pid)
+
+
+def _attributes(reid_root: Path, train_set: CropSet, config: DatorConfig) -> np.ndarray | None:
+    """The training crops' class / model / appearance indices when the config uses them."""
+    t = config.train
+    if t.twin_groups <= 0 and t.label_loss_weight <= 0:
+        return None
+    return load_attributes(reid_root, train_set.pids)
 
 
 def _ids_per_batch(run: ResolvedRun, num_classes: int, ctx: DistContext, progress: bool) -> int:
@@ -552,12 +581,14 @@ def _train_resolved(reid_root: Path, out_dir: Path, resolved: ResolvedRun, devic
     path_threads = _configure_torch(ctx, config, threads, path_threads)
     train_set, eval_sets = _load_sets(reid_root, config, run.eval_every, progress)
     labels, num_classes = _class_labels(train_set.pids)
+    attributes = _attributes(reid_root, train_set, config)
     ids_per_batch = _ids_per_batch(resolved, num_classes, ctx, progress)
     digest = _checked_train_set(resolved, train_set)
     model = _build_model(config, num_classes, run.seed,
                          backbone_weights if resolved.state is None else None, ctx, progress)
     optimizer = make_optimizer(model, config)
-    schedule = run_schedule(resolved.state, train_set.pids, ids_per_batch, t, run.seed)
+    schedule = run_schedule(resolved.state, train_set.pids, ids_per_batch, t, run.seed,
+                            None if attributes is None else attributes[:, 2])
     scheduler = lr_scheduler(optimizer, schedule, t.warmup_factor)
     progress_state = _start_progress(model, optimizer, scheduler, resolved, out_dir, ctx)
     _barrier(ctx)
@@ -568,7 +599,7 @@ def _train_resolved(reid_root: Path, out_dir: Path, resolved: ResolvedRun, devic
              f"{format_parameter_summary(model)}", ctx, progress)
     loop = TrainLoop(_ddp_wrapped(model, ctx), model, optimizer, scheduler, config, train_set,
                      labels, eval_sets, ids_per_batch, ctx, out_dir, num_classes, run, schedule,
-                     max_steps, progress, train_set_digest=digest)
+                     max_steps, progress, train_set_digest=digest, attributes=attributes)
     paths = PathThreads() if path_threads == 2 else nullcontext()
     with OverwriteGuard(out_dir, active=resolved.state is None and ctx.is_main) as guard, paths:
         loop.paths = paths if isinstance(paths, PathThreads) else None

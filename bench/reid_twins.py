@@ -1,0 +1,272 @@
+"""Twin-aware PK sampling and auxiliary label heads against DATOR tiny as it is, on a validation
+split (bench.reid_val_split), never on a test split.
+
+    python -m bench.reid_twins train R_val --variant twins --seed 0 [--steps 500] [--runs DIR]
+    python -m bench.reid_twins heldout H [--runs DIR]
+    python -m bench.reid_twins report [--runs DIR] [--out bench/results] [--name reid_twins]
+
+`train` runs one training (one torch thread, serial paths) and writes RUNS/VARIANT_sSEED.json:
+its RGB-D / colour-only / depth-only mAP and rank-1 on R_val's query vs gallery, and what each
+query ranks first (its own identity, a twin: another instance of the same model and material,
+...), and keeps its last.pt as RUNS/VARIANT_sSEED.pt. Every variant trains exactly --steps
+optimiser steps; its LR schedule spans the fewest whole epochs that reach them (twin sampling
+changes how many batches an epoch yields).
+`heldout` evaluates every kept checkpoint on the ReID set H too (an evaluation set of scenes no
+run trained on: a look at generalisation, not what the variants are chosen by). `report`
+collects RUNS/*.json into OUT/NAME.md and .json. One training per process, so that the runs can
+be made one at a time beside other work.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench import common
+from simgen.errors import UserError
+
+VARIANTS = {
+    "baseline": {},
+    "twins": {"twin_groups": 0.5},
+    "labels": {"label_loss_weight": 0.5},
+    "both": {"twin_groups": 0.5, "label_loss_weight": 0.5},
+}
+MODES = ("full", "rgb", "depth")
+DEFAULT_RUNS = Path("/tmp/reid_twins_runs")
+TIE_SEED = 0
+
+
+def variant_config(variant: str):
+    from simgen_dator.config import get_config
+
+    if variant not in VARIANTS:
+        raise UserError(f"unknown variant {variant!r} (one of {', '.join(VARIANTS)})")
+    config = get_config("tiny")
+    return config.replace(name=f"tiny[{variant}]", train=VARIANTS[variant])
+
+
+def epochs_for(pids: np.ndarray, groups: np.ndarray | None, config, seed: int,
+               steps: int) -> int:
+    """The fewest epochs whose PK batches reach `steps` (the sampler's real counts)."""
+    from simgen_dator.data import pk_epoch_batches
+
+    t, total = config.train, 0
+    ids = min(t.ids_per_batch, len(np.unique(pids)))
+    for epoch in range(t.epochs * 100):
+        total += len(pk_epoch_batches(pids, ids, t.views_per_id, seed, epoch, t.twin_groups,
+                                      groups))
+        if total >= steps:
+            return epoch + 1
+    raise UserError(f"{steps} steps need more than {t.epochs * 100} epochs")
+
+
+def confusion_counts(first: np.ndarray, valid: np.ndarray, q_pids, g_pids, q_attr, g_attr
+                     ) -> dict:
+    """simgen_eval.evaluate_tables.CONFUSIONS of each valid query's rank-1 gallery crop, from the
+    class / model / appearance indices (simgen_dator.data.identity_attributes)."""
+    from simgen_eval.evaluate_tables import CONFUSIONS
+
+    counts = dict.fromkeys(CONFUSIONS, 0)
+    for i, j in zip(valid, first, strict=True):
+        same = q_attr[i] == g_attr[j]
+        if q_pids[i] == g_pids[j]:
+            kind = "right"
+        elif not same[0]:
+            kind = "other class"
+        elif not same[1]:
+            kind = "same class"
+        else:
+            kind = "twin" if same[2] else "same model"
+        counts[kind] += 1
+    return {**counts, "queries": int(len(valid))}
+
+
+def evaluate_checkpoint(root: Path, checkpoint: Path) -> dict:
+    """Per mode: mAP, rank-1 (percent) and the rank-1 confusions on root's query vs gallery."""
+    from simgen.export.reid_format import read_meta
+    from simgen_dator.data import identity_attributes, load_split
+    from simgen_dator.embed import embed_crop_set, load
+    from simgen_dator.metrics import evaluate
+    from simgen_eval.evaluate_tables import has_valid_match, rank1_items
+
+    embedder = load(checkpoint)
+    data = embedder.config.data
+    query, gallery = load_split(root, "query", data), load_split(root, "bounding_box_test", data)
+    meta = read_meta(root)
+    both = identity_attributes(meta, np.concatenate([query.pids, gallery.pids]))
+    q_attr, g_attr = both[: len(query)], both[len(query):]
+    valid = np.flatnonzero(has_valid_match(query.pids, query.seqs, gallery.pids, gallery.seqs))
+    out = {}
+    for mode in MODES:
+        q = embed_crop_set(embedder.model, query, data, mode, embedder.device)
+        g = embed_crop_set(embedder.model, gallery, data, mode, embedder.device)
+        dist = 1.0 - q @ g.T
+        metrics = evaluate(dist, query.pids, gallery.pids, query.seqs, gallery.seqs,
+                           tie_seed=TIE_SEED)
+        first = rank1_items(dist[valid], query.pids[valid], gallery.pids, query.seqs[valid],
+                            gallery.seqs, TIE_SEED)
+        out[mode] = {"mAP": float(metrics["mAP"]), "rank1": float(metrics["rank1"]),
+                     "confusions": confusion_counts(first, valid, query.pids, gallery.pids,
+                                                    q_attr, g_attr)}
+    return out
+
+
+def train_one(root: Path, variant: str, seed: int, steps: int, runs: Path) -> dict:
+    from simgen_dator.data import load_attributes, load_split
+    from simgen_dator.train import train
+
+    config = variant_config(variant)
+    pids = load_split(root, "bounding_box_train", config.data).pids
+    groups = load_attributes(root, pids)[:, 2] if config.train.twin_groups > 0 else None
+    epochs = epochs_for(pids, groups, config, seed, steps)
+    started, load_start = common.utc_now(), common.load_averages()
+    with tempfile.TemporaryDirectory(prefix="reid_twins_") as scratch:
+        start = time.perf_counter()
+        result = train(root, config, Path(scratch), epochs=epochs, max_steps=steps, seed=seed,
+                       eval_every=0, overwrite=True, progress=False, threads=1, path_threads=1)
+        seconds = time.perf_counter() - start
+        metrics = evaluate_checkpoint(root, Path(scratch) / "last.pt")
+        runs.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(Path(scratch) / "last.pt", runs / f"{variant}_s{seed}.pt")
+    doc = {"variant": variant, "overrides": VARIANTS[variant], "seed": seed, "steps": steps,
+           "epochs": epochs, "global_step": result["global_step"], "train_seconds": seconds,
+           "started": started, "date": common.utc_now(), "load_start": load_start,
+           "load_end": common.load_averages(),
+           "metrics": metrics}
+    runs.mkdir(parents=True, exist_ok=True)
+    (runs / f"{variant}_s{seed}.json").write_text(json.dumps(doc, indent=2) + "\n")
+    return doc
+
+
+def evaluate_heldout(root: Path, runs: Path) -> list[str]:
+    """Each kept checkpoint's metrics on `root`, into its run file's "heldout"."""
+    done = []
+    for checkpoint in sorted(runs.glob("*_s*.pt")):
+        path = checkpoint.with_suffix(".json")
+        doc = json.loads(path.read_text())
+        doc.setdefault("heldout", {})[root.name] = evaluate_checkpoint(root, checkpoint)
+        path.write_text(json.dumps(doc, indent=2) + "\n")
+        done.append(checkpoint.stem)
+    return done
+
+
+def twin_rate(confusions: dict) -> float:
+    return 100 * confusions["twin"] / max(1, confusions["queries"])
+
+
+def _by_variant(docs: list[dict]) -> list[tuple[str, list[dict]]]:
+    groups: dict[str, list[dict]] = {}
+    for doc in docs:
+        groups.setdefault(doc["variant"], []).append(doc)
+    return [(v, sorted(groups[v], key=lambda d: d["seed"])) for v in VARIANTS if v in groups]
+
+
+def metric_rows(groups: list[tuple[str, list[dict]]], pick) -> list[str]:
+    """A table's rows, per run and each variant's mean; pick(doc) is a run's per-mode metrics."""
+    lines = ["| variant | seed | RGB-D mAP | colour-only mAP | depth-only mAP | RGB-D rank-1 | "
+             "RGB-D twin first (%) | steps (epochs) | train min |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for variant, runs in groups:
+        for doc in runs:
+            m = pick(doc)
+            lines.append(
+                f"| {variant} | {doc['seed']} | {m['full']['mAP']:.1f} | {m['rgb']['mAP']:.1f} | "
+                f"{m['depth']['mAP']:.1f} | {m['full']['rank1']:.1f} | "
+                f"{twin_rate(m['full']['confusions']):.1f} | {doc['global_step']} "
+                f"({doc['epochs']}) | {doc['train_seconds'] / 60:.1f} |")
+        mean = {mode: np.mean([pick(d)[mode]["mAP"] for d in runs]) for mode in MODES}
+        r1 = np.mean([pick(d)["full"]["rank1"] for d in runs])
+        twins = np.mean([twin_rate(pick(d)["full"]["confusions"]) for d in runs])
+        lines.append(f"| **{variant}** | mean | **{mean['full']:.1f}** | {mean['rgb']:.1f} | "
+                     f"{mean['depth']:.1f} | {r1:.1f} | {twins:.1f} | | |")
+    return lines
+
+
+def report_lines(docs: list[dict], runs: Path, notes: str = "") -> list[str]:
+    groups = _by_variant(docs)
+    first = min(docs, key=lambda d: d["date"])
+    last = max(docs, key=lambda d: d["date"])
+    steps = sorted({d["steps"] for d in docs})
+    seeds = sorted({d["seed"] for d in docs})
+    overrides = "; ".join(f"{v}: " + (", ".join(f"train.{k}={x}" for k, x in o.items()) or
+                                      "tiny as it is") for v, o in VARIANTS.items())
+    lines = ["# DATOR: twin-aware PK sampling and auxiliary label heads", "",
+             f"Runs from {first.get('started', first['date'])} to {last['date']}, "
+             f"{os.cpu_count()} CPU cores, one torch "
+             f"thread, serial encoder paths. Load average at the first run's start "
+             f"{first['load_start']}, at the last run's end {last['load_end']}.", "",
+             f"Schedule: config tiny, {', '.join(map(str, steps))} optimiser steps per run, its "
+             "LR schedule over the fewest whole epochs that reach them (the epochs column), "
+             f"seeds {', '.join(map(str, seeds))}. Variants: {overrides}.", "",
+             "## Validation split (what the variants are chosen by)", "",
+             *metric_rows(groups, lambda d: d["metrics"]), ""]
+    heldout = sorted({name for d in docs for name in d.get("heldout", {})})
+    for name in heldout:
+        held = [(v, [d for d in r if name in d.get("heldout", {})]) for v, r in groups]
+        lines += [f"## Held-out scenes: {name} (a look only)", "",
+                  *metric_rows([(v, r) for v, r in held if r], lambda d, n=name: d["heldout"][n]), ""]
+    if notes:
+        lines += [notes.rstrip(), ""]
+    lines += ["## Commands", "", "```",
+              *(f"python -m bench.reid_twins train R_val --variant {d['variant']} --seed "
+                f"{d['seed']} --steps {d['steps']} --runs {runs}" for _, r in groups for d in r),
+              *(f"python -m bench.reid_twins heldout {name} --runs {runs}" for name in heldout),
+              f"python -m bench.reid_twins report --runs {runs}", "```"]
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    one = sub.add_parser("train", help="one training and its evaluation")
+    one.add_argument("reid_root", type=Path, metavar="R_val")
+    one.add_argument("--variant", choices=tuple(VARIANTS), required=True)
+    one.add_argument("--seed", type=int, default=0)
+    one.add_argument("--steps", type=int, default=500)
+    one.add_argument("--runs", type=Path, default=DEFAULT_RUNS)
+    held = sub.add_parser("heldout", help="the kept checkpoints on an evaluation set")
+    held.add_argument("heldout_root", type=Path, metavar="H")
+    held.add_argument("--runs", type=Path, default=DEFAULT_RUNS)
+    rep = sub.add_parser("report", help="the table of RUNS/*.json")
+    rep.add_argument("--runs", type=Path, default=DEFAULT_RUNS)
+    rep.add_argument("--name", default="reid_twins")
+    rep.add_argument("--notes", type=Path, default=None, help="markdown to add before the "
+                                                               "commands")
+    common.results_flag(rep)
+    args = ap.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)
+
+    def run() -> int:
+        if args.command == "train":
+            doc = train_one(args.reid_root, args.variant, args.seed, args.steps, args.runs)
+            print(json.dumps({k: doc[k] for k in ("variant", "seed", "global_step",
+                                                  "train_seconds")}),
+                  {m: round(doc["metrics"][m]["mAP"], 1) for m in MODES})
+            return 0
+        if args.command == "heldout":
+            print(" ".join(evaluate_heldout(args.heldout_root, args.runs)))
+            return 0
+        docs = [json.loads(p.read_text()) for p in sorted(args.runs.glob("*_s*.json"))]
+        if not docs:
+            raise UserError(f"no runs in {args.runs}")
+        doc = {"runs": docs, "variants": VARIANTS, "machine": common.machine(),
+               "commit": common.commit(), "cpus": os.cpu_count()}
+        notes = "" if args.notes is None else args.notes.read_text()
+        common.write_report(args.out, args.name, doc, report_lines(docs, args.runs, notes))
+        return 0
+
+    return common.run_main("reid_twins", run)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
