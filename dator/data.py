@@ -185,6 +185,20 @@ def load_attributes(root: Path, pids: np.ndarray) -> np.ndarray:
     return identity_attributes(read_meta(root), pids)
 
 
+def training_attributes(root: Path, pids: np.ndarray, train: TrainConfig) -> np.ndarray | None:
+    """The training crops' class / model / appearance indices when twin sampling or the label
+    heads use them, else None."""
+    if train.twin_groups <= 0 and train.label_loss_weight <= 0:
+        return None
+    return load_attributes(root, pids)
+
+
+def class_labels(pids: np.ndarray) -> tuple[np.ndarray, int]:
+    """Each crop's class index (its identity's rank among the sorted ids) and the class count."""
+    class_of_pid = {int(pid): i for i, pid in enumerate(np.unique(pids))}
+    return np.array([class_of_pid[int(p)] for p in pids], dtype=np.int64), len(class_of_pid)
+
+
 # ---------------------------------------------------------------- normalisation
 
 

@@ -62,10 +62,11 @@ from simgen_dator.checkpoint import (
 from simgen_dator.config import DatorConfig, TrainOptions
 from simgen_dator.data import (
     CropSet,
-    load_attributes,
+    class_labels,
     load_split,
     make_train_batch,
     pk_epoch_batches,
+    training_attributes,
 )
 from simgen_dator.data import shard_batch as shard_pk_batch
 from simgen_dator.embed import embed_crop_set
@@ -400,20 +401,6 @@ def _load_sets(reid_root: Path, config: DatorConfig, eval_every: int, progress: 
     )
 
 
-def _class_labels(pids: np.ndarray) -> tuple[np.ndarray, int]:
-    """Each crop's class index (its identity's rank among the sorted ids) and the class count."""
-    class_of_pid = {int(pid): i for i, pid in enumerate(np.unique(pids))}
-    return np.array([class_of_pid[int(p)] for p in pids], dtype=np.int64), len(class_of_pid)
-
-
-def _attributes(reid_root: Path, train_set: CropSet, config: DatorConfig) -> np.ndarray | None:
-    """The training crops' class / model / appearance indices when the config uses them."""
-    t = config.train
-    if t.twin_groups <= 0 and t.label_loss_weight <= 0:
-        return None
-    return load_attributes(reid_root, train_set.pids)
-
-
 def _ids_per_batch(run: ResolvedRun, num_classes: int, ctx: DistContext, progress: bool) -> int:
     """P of the PK batches: the config's, at most the identities, a multiple of the world size;
     UserError when too few identities (or not the checkpoint's count) are there."""
@@ -580,8 +567,8 @@ def _train_resolved(reid_root: Path, out_dir: Path, resolved: ResolvedRun, devic
     ctx = setup_distributed(device)
     path_threads = _configure_torch(ctx, config, threads, path_threads)
     train_set, eval_sets = _load_sets(reid_root, config, run.eval_every, progress)
-    labels, num_classes = _class_labels(train_set.pids)
-    attributes = _attributes(reid_root, train_set, config)
+    labels, num_classes = class_labels(train_set.pids)
+    attributes = training_attributes(reid_root, train_set.pids, config.train)
     ids_per_batch = _ids_per_batch(resolved, num_classes, ctx, progress)
     digest = _checked_train_set(resolved, train_set)
     model = _build_model(config, num_classes, run.seed,
