@@ -1,5 +1,6 @@
 """Bad input: one line naming the problem, exit code 2, nothing created or changed."""
 
+import signal
 import subprocess
 import sys
 from importlib.metadata import EntryPoint
@@ -232,8 +233,9 @@ def test_the_command_exits_with_mains_code_and_the_heap_frozen(monkeypatch):
 # PyRun_String, as some extension modules' imports run code: CPython then marks the
 # KeyboardInterrupt as unhandled although run() handles it, and would end by SIGINT, not 130.
 INTERRUPT_IN_PYRUN = """
-import ctypes, sys
+import ctypes, signal, sys
 import simgen.cli
+signal.signal(signal.SIGINT, signal.default_int_handler)  # also where the test runs SIGINT-ignored
 def main(argv=None):
     run = ctypes.pythonapi.PyRun_String
     run.argtypes = [ctypes.c_char_p, ctypes.c_int, ctypes.py_object, ctypes.py_object]
@@ -268,8 +270,13 @@ def test_a_ctrl_c_while_a_command_imports_is_raised_once_the_import_ends(tmp_pat
         "from simgen.cli.registry import Command\n"
         "COMMAND = Command(help='h', add_arguments=lambda p: None, run=lambda a: 0)\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    with pytest.raises(KeyboardInterrupt):
-        load_command("swallowing_command:COMMAND")
+    # Python's own handler, as in a terminal (a background job's SIGINT is ignored)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            load_command("swallowing_command:COMMAND")
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert sys.modules["swallowing_command"].imported
 
 
