@@ -81,8 +81,9 @@ def is_floats(values, n: int) -> bool:
 
 
 def test_layout_and_schema(built, bop):
-    assert sorted(p.name for p in bop.iterdir()) == ["camera.json", "models", "simgen_ids.json",
-                                                     "train"]
+    assert sorted(p.name for p in bop.iterdir()) == [".simgen-bop", "camera.json", "models",
+                                                     "simgen_ids.json", "train"]
+    assert (bop / ".simgen-bop").read_text() == "simgen-bop-export/1\n"
     camera = load(bop / "camera.json")
     assert camera == {"cx": (WIDTH - 1) / 2, "cy": (HEIGHT - 1) / 2, "depth_scale": 0.2,
                       "fx": camera["fx"], "fy": camera["fy"], "height": HEIGHT, "width": WIDTH}

@@ -17,14 +17,20 @@ pixel in the image, fully occluded ones included), gt_id 0.. in ascending instan
 masks come from the build's amodal stream, so a build without it is refused (rebuild with
 `--streams amodal`). docs/formats.md ("BOP export") has every field and unit.
 
-The export is written into a hidden `.BOP.partialPID` folder beside BOP and renamed onto BOP
-when complete; an error leaves nothing. BOP that exists is replaced only with --overwrite, and
-only when it is a BOP export simgen wrote (its simgen_ids.json says so).
+The export is written into a hidden `.BOP.partialPID` folder beside BOP (marked as simgen's by
+STAGE_MARKER) and renamed onto BOP when complete; an error leaves nothing. BOP that exists is
+replaced only with --overwrite, and only when it is a BOP export simgen wrote (its
+simgen_ids.json says so): it is moved to `.BOP.oldPID` first and removed after. One writer of
+BOP at a time (simgen.io.staging.file_output_lock, `.BOP.lock` beside it): another one meanwhile
+exits 2 naming the first's pid. What a killed writer left is dealt with by the next one: its
+marked staging folder removed, and its old export put back where BOP is missing (it died
+between the two renames) or removed.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -40,6 +46,9 @@ SPLIT = "train"  # bop_toolkit's "train_pbr" means JPEG colour images; simgen's 
 MAPPING_FILE = "simgen_ids.json"
 MAPPING_FORMAT = "simgen-bop/1"
 NO_BOX = [-1, -1, -1, -1]  # bop_toolkit's box of an annotation with no visible pixel
+BOP_WRITER = "simgen bop export"  # how the output lock's messages name this writer
+STAGE_MARKER = ".simgen-bop"  # in every folder the export makes: "simgen made this"
+STAGE_MARKER_TEXT = "simgen-bop-export/1\n"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -129,19 +138,15 @@ def require_amodal(dataset) -> None:
 def read_amodal(seq, i: int, ids: list[int]) -> np.ndarray:
     """Frame i's amodal masks (K, H, W) bool, checked: K = len(ids), each mask's pixels equal to
     frames.jsonl's count."""
-    import cv2
     import numpy as np
 
-    from simgen.export.viewer import FRAME_SLACK_BYTES, read_frame_bytes
+    from simgen.export.viewer import FRAME_SLACK_BYTES, decode_frame, read_frame_bytes
 
     cam = seq.camera
     path = seq.stream_path("amodal", i)
     rows = max(len(ids), 1) * cam.height
     data = read_frame_bytes(path, seq.folder.parent, 2 * rows * (cam.width + 1) + FRAME_SLACK_BYTES)
-    grey = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if grey is None or grey.shape != (rows, cam.width) or grey.dtype != np.uint8:
-        raise UserError(f"corrupt amodal frame (expected a {cam.width}x{rows} 8-bit grey PNG for "
-                        f"{len(ids)} masks): {path}")
+    grey = decode_frame(data, path, "amodal", cam.width, rows)
     stack = (grey > 0).reshape(-1, cam.height, cam.width)[:len(ids)]
     counts = seq.frames[i]["amodal"]
     for k, inst_id in enumerate(ids):
@@ -281,6 +286,7 @@ def write_bop(dataset, stage: Path, progress: bool) -> dict:
     objects = scene_objects(list(instances.values()))
     obj_of = {inst_id: objects[object_key(inst)] for inst_id, inst in instances.items()}
     stage.mkdir()
+    (stage / STAGE_MARKER).write_text(STAGE_MARKER_TEXT)
     write_models(stage / "models", objects, instances)
     first = dataset.sequence(dataset.sequence_names[0]).camera
     write_json_atomic(stage / "camera.json", {
@@ -344,16 +350,64 @@ def publish(stage: Path, out: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+def _has_stage_marker(folder: Path) -> bool:
+    marker = folder / STAGE_MARKER
+    try:
+        return not marker.is_symlink() and marker.is_file() and marker.read_text() == STAGE_MARKER_TEXT
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
+def clean_leftovers(out: Path) -> list[Path]:
+    """What killed writers of `out` left beside it, dealt with (module docstring): folders named
+    `.OUT.partialPID` or `.OUT.oldPID` of a pid that no longer runs, the first holding
+    STAGE_MARKER, the second a BOP export simgen wrote. Any other name, a link, or a folder
+    without those marks stays. Returns the folders removed or put back."""
+    from simgen.io.staging import process_alive
+
+    pattern = re.compile(rf"^\.{re.escape(out.name)}\.(?P<kind>partial|old)(?P<pid>[1-9][0-9]*)$")
+    dealt = []
+    for path in sorted(out.parent.iterdir()):
+        match = pattern.match(path.name)
+        if (match is None or path.is_symlink() or not path.is_dir()
+                or int(match["pid"]) == os.getpid() or process_alive(int(match["pid"]))):
+            continue
+        if match["kind"] == "partial" and _has_stage_marker(path):
+            shutil.rmtree(path)
+        elif match["kind"] == "old" and is_bop_export(path):
+            if out.exists() or out.is_symlink():
+                shutil.rmtree(path)
+            else:
+                path.rename(out)
+        else:
+            continue
+        dealt.append(path)
+    return dealt
+
+
 def export_bop(dataset_folder: Path, out: Path | None = None, *, overwrite: bool = False,
                progress: bool = True) -> dict:
-    """Write the BOP export of a built scene to `out` (default DATASET/bop); returns a summary."""
+    """Write the BOP export of a built scene to `out` (default DATASET/bop); returns a summary.
+    One writer of `out` at a time (simgen.io.staging.file_output_lock)."""
     from simgen.io.dataset import open_scene
+    from simgen.io.staging import file_output_lock
 
     dataset = open_scene(Path(dataset_folder))
     out = Path(out) if out is not None else dataset.folder / "bop"
     check_out(out, dataset.folder, overwrite)
     require_amodal(dataset)
     out.parent.mkdir(parents=True, exist_ok=True)
+    with file_output_lock(out, BOP_WRITER):
+        clean_leftovers(out)
+        check_out(out, dataset.folder, overwrite)  # again, now that no other writer runs
+        content = _write_staged(dataset, out, progress)
+    scenes = content["scenes"].values()
+    return {"out": str(out), "objects": len(content["objects"]), "scenes": len(scenes),
+            "images": sum(s["images"] for s in scenes),
+            "annotations": sum(s["annotations"] for s in scenes)}
+
+
+def _write_staged(dataset, out: Path, progress: bool) -> dict:
     stage = out.parent / f".{out.name}.partial{os.getpid()}"
     if stage.exists() or stage.is_symlink():
         raise UserError(f"a staging folder of this process exists already: {stage}")
@@ -363,10 +417,7 @@ def export_bop(dataset_folder: Path, out: Path | None = None, *, overwrite: bool
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
-    scenes = content["scenes"].values()
-    return {"out": str(out), "objects": len(content["objects"]), "scenes": len(scenes),
-            "images": sum(s["images"] for s in scenes),
-            "annotations": sum(s["annotations"] for s in scenes)}
+    return content
 
 
 @export_format("bop", help="BOP 6D pose dataset: models (mm), one scene per sequence, amodal "

@@ -79,7 +79,8 @@ def import_rerun():
 # kind -> (channel counts accepted, numpy dtype name, what the error calls it)
 FRAME_FORMATS = {"rgb": ((3, 4), "uint8", "8-bit colour"),
                  "depth": ((1,), "uint16", "16-bit depth"),
-                 "instance": ((1,), "uint16", "16-bit instance")}
+                 "instance": ((1,), "uint16", "16-bit instance"),
+                 "amodal": ((1,), "uint8", "8-bit grey")}
 FRAME_SLACK_BYTES = 1 << 20  # PNG chunks and deflate's worst case beyond the raw pixels
 
 
