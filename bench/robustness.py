@@ -34,18 +34,19 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from bench import common, robustness_cases, robustness_probes
+from bench import common, robustness_cases, robustness_probes, robustness_wide
 from bench.robustness_core import Result, report_lines, run_probe, select
 
 
 def all_probes() -> list:
-    """Every probe: bench.robustness_probes' table, then bench.robustness_cases'."""
-    return [*robustness_probes.all_probes(), *robustness_cases.probes()]
+    """Every probe: bench.robustness_probes' table, then bench.robustness_cases' and
+    bench.robustness_wide's."""
+    return [*robustness_probes.all_probes(), *robustness_cases.probes(), *robustness_wide.probes()]
 
 
 def shared_needs() -> dict[str, tuple[str, ...]]:
     """Probe name -> the shared datasets it needs beyond the ones every sweep builds."""
-    return {**robustness_probes.NEEDS, **robustness_cases.NEEDS}
+    return {**robustness_probes.NEEDS, **robustness_cases.NEEDS, **robustness_wide.NEEDS}
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:

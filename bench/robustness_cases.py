@@ -22,6 +22,7 @@ from bench.robustness_probes import (
     limit_file_size,
     out_name,
     reader_argv,
+    source_of,
     writer_argv,
     wrote,
 )
@@ -70,7 +71,8 @@ def reid_beside_probe(planted: str, overwrite: bool) -> Probe:
 
 FOREIGN = {"reid": ('meta.json:{"name": "app"}', "meta.json:{}", ".simgen-reid:x", "crops.csv:a,b"),
            "localize": ('results.json:{"rows": []}',), "coco": ("seq_00.json:{}",),
-           "train": ("notes.txt:mine",), "build": ("scene.json:{}",)}
+           "train": ("notes.txt:mine",), "build": ("scene.json:{}",),
+           "evaluate": ('results.json:{"rows": []}',), "bop": ("camera.json:{}",)}
 KEEPS_NAMED = ("reid", "train")  # the file planted must survive too (elsewhere: the src/ tree)
 
 
@@ -343,7 +345,7 @@ def reader_kill_probe(command: str) -> Probe:
     nothing hidden stays beside the output, a ReID set is the uninterrupted one's bytes."""
     def body(ctx: Ctx) -> None:
         out = out_name(command, "R")
-        argv = reader_argv(command, ctx.shared["ds"], out)
+        argv = reader_argv(command, ctx.shared[source_of(command)], out)
         run = ctx.start(*argv)
         ctx.wait_until(lambda: len(names_in(ctx.root) - {".probe-0.err", ".probe-0.out"}) > 0,
                        run, 60, 0.002)
@@ -495,7 +497,8 @@ def too_big_probe(flags: tuple[str, ...]) -> Probe:
 
 
 FULL_DISK = {"build": 150_000, "corpus": 150_000, "reid": 4_000, "localize": 20_000,
-             "view": 100_000, "coco": 20_000, "train": 1_000_000}
+             "view": 100_000, "coco": 20_000, "train": 1_000_000, "evaluate": 2_000,
+             "bop": 20_000}
 
 
 def full_disk_probe(command: str) -> Probe:

@@ -2,8 +2,9 @@
 hostile names, bad files, links, concurrent writers, kills and non-finite flags.
 
 Every probe shares the small datasets `prepare` builds once (SHARED): a one-room scene `ds`, its
-ReID set `R`, a finished 2-step training run `T` and, where a selected probe needs them, a
-3-epoch run `T3` (the uninterrupted reference of the kill probes) and a 2-scene corpus `corpus`.
+ReID set `R`, a finished 2-step training run `T`, the scene again with its amodal masks `dsa`
+(for `export bop`) and, where a selected probe needs them, a 3-epoch run `T3` (the uninterrupted
+reference of the kill probes) and a 2-scene corpus `corpus`.
 A probe copies one before it changes it (Ctx.copy). bench.robustness_cases holds the probes of
 kills, races and the staging folders."""
 
@@ -30,8 +31,9 @@ SHARED = {
     "T": ["train", "{root}/R", "--out", "{root}/T", "--max-steps", "2", *TRAIN],
     "T3": ["train", "{root}/R", "--out", "{root}/T3", "--epochs", "3", *TRAIN],
     "corpus": ["build", *BUILD, "--scenes", "2", "--out", "{root}/corpus"],
+    "dsa": ["build", *BUILD, "--streams", "amodal", "--out", "{root}/dsa"],
 }
-ALWAYS = ("ds", "R", "T")
+ALWAYS = ("ds", "R", "T", "dsa")
 SETUP_SECONDS = 15.0
 
 
@@ -68,12 +70,20 @@ def reader_argv(command: str, dataset, out) -> list:
         "coco": lambda: ["export", "coco", dataset, "--out", out, "--quiet"],
         "view": lambda: ["view", dataset, "--out", out, "--quiet"],
         "stats": lambda: ["stats", dataset],
+        "bop": lambda: ["export", "bop", dataset, "--out", out, "--quiet"],
+        "evaluate": lambda: ["evaluate", dataset, "--out", out, "--embedder", "colorhist", "--quiet"],
     }[command]()
 
 
 READERS = ("reid", "localize", "coco", "view")
 OUTPUT_FILE = {"reid": "meta.json", "localize": "results.json", "coco": "seq_00.json", "view": "",
-               "build": "scene.json", "train": "last.pt"}
+               "build": "scene.json", "train": "last.pt", "evaluate": "results.json",
+               "bop": "camera.json"}
+SOURCE = {"train": "R", "evaluate": "R", "bop": "dsa"}  # the shared input of each reader ("ds")
+
+
+def source_of(command: str) -> str:
+    return SOURCE.get(command, "ds")
 
 
 def out_name(command: str, stem: str | bytes) -> str | bytes:
@@ -101,7 +111,7 @@ def writer_argv(ctx: Ctx, command: str, out) -> list:
     if command == "train":
         return ["train", ctx.shared["R"], "--out", out, "--max-steps", "1", "--eval-every", "0",
                 *TRAIN]
-    return reader_argv(command, ctx.shared["ds"], out)
+    return reader_argv(command, ctx.shared[source_of(command)], out)
 
 
 # --- bad files ------------------------------------------------------------------------------------
@@ -151,6 +161,12 @@ DECODES = {"reid": {"rgb", "depth", "instance"}, "localize": {"rgb", "depth", "i
            "coco": {"instance"}, "view": {"rgb", "depth", "instance"}}
 
 
+def kind_defect(kind: str) -> str:
+    """The defect of issue 33 a bad file of `kind` is a case of."""
+    return {"zero": "12", "truncated": "12", "fifo": "19", "devzero": "19", "sparse": "19",
+            "outside-link": "22"}.get(kind, "-")
+
+
 def bad_frame_probe(command: str, stream: str, kind: str) -> Probe:
     def body(ctx: Ctx) -> None:
         ds = ctx.copy("ds")
@@ -163,9 +179,7 @@ def bad_frame_probe(command: str, stream: str, kind: str) -> Probe:
 
     quick = (command, stream, kind) in {("view", "rgb", "zero"), ("localize", "depth", "fifo"),
                                         ("view", "depth", "devzero"), ("reid", "rgb", "truncated")}
-    defect = {"zero": "12", "truncated": "12", "fifo": "19", "devzero": "19",
-              "outside-link": "22"}.get(kind, "-")
-    return Probe(f"frame-{kind}-{stream}-{command}", defect, "bad-file", body, 2.0, quick)
+    return Probe(f"frame-{kind}-{stream}-{command}", kind_defect(kind), "bad-file", body, 2.0, quick)
 
 
 META_FILES = ("seq_00/camera.json", "seq_00/rgb.txt", "seq_00/depth.txt", "seq_00/groundtruth.txt",
@@ -337,8 +351,7 @@ def hostile_out_probe(command: str, label: str) -> Probe:
 def hostile_input_probe(command: str, label: str) -> Probe:
     def body(ctx: Ctx) -> None:
         name = NAMES[label]
-        source = "R" if command == "train" else "ds"
-        dataset = ctx.copy(source, name)
+        dataset = ctx.copy(source_of(command), name)
         if command == "train":
             argv = ["train", os.fsencode(dataset), "--out", "T", "--max-steps", "1",
                     "--eval-every", "0", *TRAIN]

@@ -135,7 +135,7 @@ def test_the_table_names_each_probe_once_and_a_quick_subset():
     probes = all_probes()
     names = [p.name for p in probes]
     assert len(names) == len(set(names))
-    assert 150 <= len(names) <= 400
+    assert 800 <= len(names) <= 1000
     assert 30 <= sum(p.quick for p in probes) <= 50
     defects = {p.defect for p in probes}
     assert {str(n) for n in range(1, 23)} <= defects and "wording" in defects
