@@ -60,8 +60,12 @@ def __getattr__(name: str):
 
 def run() -> None:
     """The `simgen` command: main(), then exit_now with its code. A Ctrl-C before a command's
-    own handling starts (while its modules import) is the same one line and exit code 130."""
+    own handling starts (while its modules import) is the same one line and exit code 130, and
+    one while any module imports is raised once the import ends (simgen.cli.sigint)."""
     try:
+        from simgen.cli.sigint import install
+
+        install()
         from simgen.cli import main  # through __getattr__: simgen.cli.app's, unless replaced
         from simgen.cli.common import exit_now
 

@@ -1,0 +1,60 @@
+"""A Ctrl-C that lands while a module imports is raised once the import has ended.
+
+Extension modules turn a KeyboardInterrupt raised inside their import into an ImportError
+(pybind11's "initialization failed" for open3d, numpy's "Error importing numpy"), so a Ctrl-C
+at that moment became a traceback and exit 1 instead of simgen's one line and exit 130; and
+every command imports its heavy libraries (torch, open3d, cv2, pyrender) lazily, at any moment
+of its run. `install()` swaps Python's SIGINT handler for one that raises KeyboardInterrupt as
+Python's does, unless the main thread is inside an import (a frame of importlib's bootstrap on
+its stack): then a watcher thread waits for the import to end and interrupts the main thread
+again (`_thread.interrupt_main`), which raises it there.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+
+IMPORT_FRAMES = ("<frozen importlib._bootstrap", "<frozen importlib._bootstrap_external")
+POLL_S = 0.01
+
+
+def in_import(frame) -> bool:
+    """True when `frame` or a frame below it runs importlib's bootstrap: an import under way."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith(IMPORT_FRAMES):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _interrupt_after_import(main_id: int) -> None:
+    while True:
+        frame = sys._current_frames().get(main_id)
+        if frame is None:  # the main thread has ended
+            return
+        if not in_import(frame):
+            import _thread
+
+            _thread.interrupt_main(signal.SIGINT)
+            return
+        time.sleep(POLL_S)
+
+
+def handle_sigint(signum, frame) -> None:
+    """The SIGINT handler `install` sets (module docstring)."""
+    if in_import(frame):
+        watcher = threading.Thread(target=_interrupt_after_import,
+                                   args=(threading.main_thread().ident,), daemon=True)
+        watcher.start()
+        return
+    raise KeyboardInterrupt
+
+
+def install() -> None:
+    """handle_sigint for SIGINT where Python's own handler has it (not where SIGINT is ignored,
+    as in a background job, or handled by the embedding program)."""
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, handle_sigint)

@@ -1,0 +1,63 @@
+"""simgen.cli.sigint: a Ctrl-C inside any import (an extension module's, which would turn it into
+an ImportError) is raised once the import has ended; elsewhere at once, as Python's own."""
+
+import subprocess
+import sys
+
+from simgen.cli.sigint import in_import
+
+# A module whose import swallows a KeyboardInterrupt into an ImportError, as pybind11's open3d
+# and numpy's C extension do, with the Ctrl-C landing inside it.
+SWALLOWING_MODULE = """
+import signal
+try:
+    signal.raise_signal(signal.SIGINT)
+    for _ in range(1000):  # Python code after it: where Python's handler would raise
+        pass
+except BaseException:
+    raise ImportError("initialization failed") from None
+"""
+
+IMPORTER = """
+import signal, sys, time
+sys.path.insert(0, sys.argv[1])
+signal.signal(signal.SIGINT, signal.default_int_handler)  # also where the test runs SIGINT-ignored
+if sys.argv[2] == "install":
+    from simgen.cli.sigint import install
+    install()
+try:
+    import swallowing
+    print("imported", flush=True)
+    for _ in range(600):
+        time.sleep(0.05)
+    print("no interrupt came", flush=True)
+except KeyboardInterrupt:
+    print("interrupted after the import", "swallowing" in sys.modules, flush=True)
+except ImportError as exc:
+    print("import failed:", exc, flush=True)
+"""
+
+
+def _run(tmp_path, mode: str) -> str:
+    (tmp_path / "swallowing.py").write_text(SWALLOWING_MODULE)
+    proc = subprocess.run([sys.executable, "-c", IMPORTER, str(tmp_path), mode],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+def test_a_ctrl_c_inside_an_import_is_raised_when_the_import_ends(tmp_path):
+    assert _run(tmp_path, "install") == "imported\ninterrupted after the import True\n"
+
+
+def test_without_it_the_import_fails(tmp_path):
+    assert _run(tmp_path, "plain") == "import failed: initialization failed\n"
+
+
+def test_in_import_sees_importlib_frames_only():
+    assert not in_import(sys._getframe())
+    seen = []
+    code = compile("import sys\nseen.append(sys._getframe())", "<frozen importlib._bootstrap>",
+                   "exec")
+    exec(code, {"seen": seen})
+    assert in_import(seen[0]) and not in_import(seen[0].f_back)
