@@ -27,7 +27,7 @@ import numpy as np
 
 from simgen.errors import UserError
 from simgen.export.reid_crops import sequence_number
-from simgen.export.reid_format import CropRecord, list_split, read_meta
+from simgen.export.reid_format import CropRecord, list_split, read_crop_image, read_meta
 from simgen_dator.config import DataConfig, TrainConfig
 
 DEFAULT_DEPTH_UNITS_PER_M = 5000.0
@@ -74,14 +74,13 @@ def ray_step(crop_width: int, crop_height: int, focal_px: tuple[float, float], d
     return crop_width / (data.width * fx), crop_height / (data.height * fy)
 
 
-def read_crop(record: CropRecord, height: int, width: int
+def read_crop(record: CropRecord, height: int, width: int, root: Path
               ) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-    """Resized colour (RGB) and depth crops, and the crop's own (width, height)."""
-    bgr = cv2.imread(str(record.rgb_path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise UserError(f"cannot decode colour crop: {record.rgb_path}")
-    depth = cv2.imread(str(record.depth_path), cv2.IMREAD_UNCHANGED)
-    if depth is None or depth.ndim != 2 or depth.dtype != np.uint16:
+    """Resized colour (RGB) and depth crops of the ReID set `root`, and the crop's own (width,
+    height); each file read as simgen.export.reid_format.read_crop_image checks it."""
+    bgr = read_crop_image(record.rgb_path, root, cv2.IMREAD_COLOR)[0]
+    depth = read_crop_image(record.depth_path, root, cv2.IMREAD_UNCHANGED)[0]
+    if depth.ndim != 2 or depth.dtype != np.uint16:
         raise UserError(f"depth crop is not a 16-bit single-channel PNG: {record.depth_path}")
     if depth.shape != bgr.shape[:2]:
         raise UserError(f"depth crop is {depth.shape[1]}x{depth.shape[0]}, its colour crop "
@@ -146,7 +145,7 @@ def load_split(
 
         iterator = tqdm(records, desc=f"load {split}", unit="crop", leave=False)
     for i, record in enumerate(iterator):
-        rgb[i], depth[i], sizes[i] = read_crop(record, data.height, data.width)
+        rgb[i], depth[i], sizes[i] = read_crop(record, data.height, data.width, root)
     pids = np.array([r.key.pid for r in records], dtype=np.int64)
     seqs = np.array([r.key.seq for r in records], dtype=np.int64)
     steps = crop_ray_steps(records, sizes, meta, data, root)

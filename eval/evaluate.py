@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import os
 import sys
 from pathlib import Path
 
@@ -134,14 +135,16 @@ def _embed(embedder, spec: str, crops, log) -> np.ndarray:
 
 def evaluate_set(folder: Path, embedders: dict, tie_seed: int, log) -> dict:
     """One set's entry of results.json: path, digest, sizes and each embedder's figures."""
+    from simgen.io.dataset_paths import TABLE_FILE_LIMIT, read_regular_bytes
     from simgen_dator.metrics import pairwise_distance
     from simgen_eval.evaluate_tables import breakdown
     from simgen_eval.reid_table import read_split
 
     digest = hashlib.sha256()
     for name in ("meta.json", "crops.csv"):
-        if (folder / name).is_file():
-            digest.update(name.encode() + b"\0" + (folder / name).read_bytes())
+        if os.path.lexists(folder / name):  # anything but a regular file inside: refused
+            digest.update(name.encode() + b"\0" + read_regular_bytes(
+                folder / name, TABLE_FILE_LIMIT, name, folder))
     log(f"reading {folder}")
     query, gallery = read_split(folder, QUERY, digest), read_split(folder, GALLERY, digest)
     results = {}

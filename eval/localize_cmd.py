@@ -207,7 +207,8 @@ def check_out(out: Path, overwrite: bool) -> None:
                 raise UserError(f"--out: {parent} is a file, not a folder")
             break
     if (out / "results.json").exists() and not overwrite:
-        raise UserError(f"{out} already holds results (use --overwrite to replace them)")
+        raise UserError(f"output exists: {out} already holds results (use --overwrite to "
+                        f"replace them)")
 
 
 def _check_sequence(ds, name: str):

@@ -15,6 +15,7 @@ way and the table takes the last checkpoint: no epoch is chosen on the test spli
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -68,30 +69,35 @@ def read_crop_table(root: Path) -> dict[str, tuple]:
     """crops.csv of a ReID set: file (relative to R) -> (CropLabels, lighting profile); empty
     when the set has no crops.csv (simgen_dator.toyset's)."""
     import csv
+    import io
 
+    from simgen.io.dataset_paths import TABLE_FILE_LIMIT, read_regular_text
     from simgen_eval.perception import CropLabels
 
     path = Path(root) / "crops.csv"
-    if not path.is_file():
+    if not os.path.lexists(path):  # anything else in its place: the reader says what it is
         return {}
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
-    missing = {"file", "class", "model", "material", "lighting_profile"} - set(rows[0] if rows else ())
-    if rows and missing:
+    text = read_regular_text(path, TABLE_FILE_LIMIT, "crops.csv", root)
+    try:
+        reader = csv.DictReader(io.StringIO(text, newline=""))
+        rows = list(reader)
+    except csv.Error as exc:
+        raise UserError(f"corrupt crops.csv ({exc}): {path}") from None
+    if reader.fieldnames is None:
+        raise UserError(f"crops.csv is empty (no header line): {path}")
+    missing = {"file", "class", "model", "material", "lighting_profile"} - set(reader.fieldnames)
+    if missing:
         raise UserError(f"crops.csv lacks the column(s) {', '.join(sorted(missing))}: {path}")
     return {row["file"]: (CropLabels(row["class"], row["model"], row["material"]),
                           row["lighting_profile"]) for row in rows}
 
 
-def _decode(path: Path, flags: int, digest) -> np.ndarray:
-    import cv2
+def _decode(path: Path, root: Path, flags: int, digest) -> np.ndarray:
+    from simgen.export.reid_format import read_crop_image
 
-    data = path.read_bytes()
+    image, data = read_crop_image(path, root, flags)
     if digest is not None:
         digest.update(path.name.encode() + b"\0" + data)
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
-    if image is None:
-        raise UserError(f"cannot decode ReID crop: {path}")
     return image
 
 
@@ -110,12 +116,15 @@ def read_split(root: Path, split: str, digest=None) -> SplitCrops:
     keys, observations, profiles = [], [], []
     for record in list_split(root, split):
         key = record.key
-        rgb = cv2.cvtColor(_decode(record.rgb_path, cv2.IMREAD_COLOR, digest), cv2.COLOR_BGR2RGB)
-        depth = _decode(record.depth_path, cv2.IMREAD_UNCHANGED, digest).astype(np.float32) / units
+        rgb = cv2.cvtColor(_decode(record.rgb_path, root, cv2.IMREAD_COLOR, digest), cv2.COLOR_BGR2RGB)
+        depth = _decode(record.depth_path, root, cv2.IMREAD_UNCHANGED, digest).astype(np.float32) / units
         mask_path = record.rgb_path.with_name(key.stem() + "_mask.png")
-        mask = (_decode(mask_path, cv2.IMREAD_GRAYSCALE, digest) > 0 if mask_path.is_file()
-                else np.ones(depth.shape, bool))
-        labels, profile = table.get(f"{split}/{record.rgb_path.name}", (None, ""))
+        mask = (_decode(mask_path, root, cv2.IMREAD_GRAYSCALE, digest) > 0
+                if os.path.lexists(mask_path) else np.ones(depth.shape, bool))
+        name = f"{split}/{record.rgb_path.name}"
+        if table and name not in table:
+            raise UserError(f"crops.csv has no row for {name}: {root / 'crops.csv'}")
+        labels, profile = table.get(name, (None, ""))
         height, width = depth.shape
         observations.append(ObjectObservation(
             instance_id=key.pid, frame=key.frame, sequence=f"seq_{key.seq:02d}",

@@ -95,12 +95,31 @@ def list_split(root: Path, split: str) -> list[CropRecord]:
                                 f"in its names): export it again with simgen reid: {root}")
             raise UserError(f"malformed crop name in ReID set: {path}")
         depth_path = path.with_name(key.depth_name())
-        if not depth_path.is_file():
+        if not os.path.lexists(depth_path):  # anything else there: read_crop_image says what
             raise UserError(f"colour crop without its depth crop: {path}")
         records.append(CropRecord(key, path, depth_path))
     return sorted(records, key=lambda r: r.key)
 
 
+def read_crop_image(path: Path, root: Path, flags: int):
+    """A crop PNG of the ReID set `root` decoded with the cv2 imread `flags`, and its bytes. It
+    is read only as a regular file inside the set of at most CROP_FILE_LIMIT bytes
+    (simgen.io.dataset_paths) and decoded only when it is a complete PNG; a one-line UserError
+    naming it otherwise."""
+    import cv2
+    import numpy as np
+
+    from simgen.export.reid_sources import PNG_HEAD_BYTES, parse_png_header
+
+    data = read_regular_bytes(path, CROP_FILE_LIMIT, "ReID crop", root)
+    parse_png_header(data[:PNG_HEAD_BYTES], data[-PNG_HEAD_BYTES:], path, "ReID crop")
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    if image is None:
+        raise UserError(f"cannot decode ReID crop: {path}")
+    return image, data
+
+
+CROP_FILE_LIMIT = JSON_FILE_LIMIT  # a crop PNG holds at most a frame's pixels: far less
 REID_FORMAT = "simgen-reid"  # meta.json's "format" in every set simgen writes
 
 
@@ -137,7 +156,7 @@ def read_meta(root: Path) -> dict:
     path = Path(root) / "meta.json"
     if not os.path.lexists(path):  # anything else in its place: the reader says what it is
         raise UserError(f"not a ReID set (no meta.json): {root}")
-    raw = read_regular_bytes(path, JSON_FILE_LIMIT, "meta.json")
+    raw = read_regular_bytes(path, JSON_FILE_LIMIT, "meta.json", root)
     try:
         meta = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant,
                           parse_float=_finite_float)

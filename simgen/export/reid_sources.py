@@ -121,13 +121,15 @@ def read_png_header(path: Path) -> PngHeader:
     return parse_png_header(head, tail, path)
 
 
-def parse_png_header(head: bytes, tail: bytes, path: Path) -> PngHeader:
+def parse_png_header(head: bytes, tail: bytes, path: Path, what: str = "frame image"
+                     ) -> PngHeader:
     """IHDR of a PNG from its first PNG_HEAD_BYTES and its last bytes (which must be the IEND
-    chunk: a truncated file is refused before any decoder sees it); UserError naming `path`."""
+    chunk: a truncated file is refused before any decoder sees it); UserError naming `path` (a
+    `what`)."""
     if len(head) < PNG_HEAD_BYTES or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
-        raise UserError(f"corrupt frame image (not a PNG): {path}")
+        raise UserError(f"corrupt {what} (not a PNG): {path}")
     if tail[-len(_PNG_IEND):] != _PNG_IEND:
-        raise UserError(f"corrupt frame image (truncated PNG): {path}")
+        raise UserError(f"corrupt {what} (truncated PNG): {path}")
     width, height, bit_depth, colour_type = struct.unpack(">IIBB", head[16:26])
     return PngHeader(width, height, bit_depth, colour_type)
 

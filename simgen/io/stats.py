@@ -95,6 +95,8 @@ def scene_counts(folder: Path, min_pixels: int = MIN_PIXELS,
         if not path.is_file():
             raise UserError(f"missing frames.jsonl in {folder / name}")
         records = read_frames_jsonl(path)
+        if not records:
+            raise UserError(f"frames.jsonl holds no frame record: {path}")
         lengths.append(len(records))
         good += sum(count_visible(r, f"{path} line {k + 1}", min_pixels) >= min_objects
                     for k, r in enumerate(records))
