@@ -11,7 +11,7 @@ CLASSES, the first that applies in this order:
     data-loss      a file the probe planted (a user's file, an earlier output, a checkpoint) is
                    gone or changed
     hang           a process ran past its timeout, used more than MEMORY_CAP_MB of memory, or
-                   a process it started outlived the probe
+                   a process it started still ran LEFTOVER_GRACE_S after the probe's last one
     crash          killed by a signal it was not sent, or an exit code outside {0, 1, 2, 130}
     traceback      "Traceback" in a process's stderr
     wrong-success  exit 0, but the probe's own check of the output fails, or the input should

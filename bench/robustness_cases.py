@@ -235,7 +235,8 @@ def kill(ctx: Ctx, run, sig: int):
         proc.sent_signal = False
         if proc.code not in (0, 130, None):
             ctx.fail(f"Ctrl-C ends it with exit {proc.code}, not 130")
-        elif proc.code == 0 and proc.seconds - run.signalled_at > IGNORED_AFTER_S:
+        elif proc.code == 0 and run.signalled_at is not None \
+                and proc.seconds - run.signalled_at > IGNORED_AFTER_S:  # (None: it had ended)
             ctx.fail(f"Ctrl-C at {run.signalled_at:.1f} s was lost: it ran on to exit 0 at "
                      f"{proc.seconds:.1f} s")
     return proc

@@ -24,6 +24,7 @@ CLASSES = ("ok", "data-loss", "wrong-success", "crash", "traceback", "hang", "ba
 ALLOWED_EXIT = (0, 1, 2, 130)
 TIMEOUT_S = 120.0
 MEMORY_CAP_MB = 4096
+LEFTOVER_GRACE_S = 5.0  # how long a probe's processes may take to end after its last one
 ENV_MARK = "SIMGEN_ROBUSTNESS_PROBE"  # in every probe process's environment: finds its leftovers
 STDERR_KEPT = 300
 
@@ -288,17 +289,36 @@ class Ctx:
         return Outcome(self.procs, lost, problem, leftover_processes(mark))
 
 
-def leftover_processes(mark: str) -> list[str]:
-    """Processes carrying the probe's mark in their environment that still run (then killed)."""
+def marked_running(mark: str) -> list:
+    """The psutil processes carrying the probe's mark in their environment that still run."""
     import psutil
 
     found = []
-    for proc in psutil.process_iter(["pid", "name"]):
+    for proc in psutil.process_iter(["pid", "name", "cmdline"]):
         try:
             if proc.pid != os.getpid() and proc.environ().get(ENV_MARK) == mark \
                     and proc.status() != psutil.STATUS_ZOMBIE:
-                found.append(f"{proc.info['name']} ({proc.pid})")
-                proc.kill()
+                found.append(proc)
+        except (psutil.Error, OSError):
+            continue
+    return found
+
+
+def leftover_processes(mark: str, grace_s: float = LEFTOVER_GRACE_S) -> list[str]:
+    """Processes carrying the probe's mark that still run `grace_s` after the probe's last
+    process ended (then killed). A child that was still starting when its parent died, and
+    exits on its own as it finds the parent gone, is no leftover."""
+    import psutil
+
+    deadline = time.monotonic() + grace_s
+    while (left := marked_running(mark)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    found = []
+    for proc in left:
+        try:
+            line = " ".join(proc.info["cmdline"] or [proc.info["name"]])[:120]
+            found.append(f"{line} ({proc.pid})")
+            proc.kill()
         except (psutil.Error, OSError):
             continue
     return found

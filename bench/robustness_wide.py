@@ -123,7 +123,7 @@ def range_probes() -> list[Probe]:
 
 SET_FILES = ("meta.json", "crops.csv", "bounding_box_train/rgb", "bounding_box_train/depth",
              "query/rgb", "bounding_box_test/depth")
-READS = {"train": {"meta.json", "crops.csv", "bounding_box_train"},
+READS = {"train": {"meta.json", "bounding_box_train"},  # crops.csv: evaluate's labels only
          "evaluate": {"meta.json", "crops.csv", "query", "bounding_box_test"}}
 SET_KINDS = (*FRAME_KINDS, "sparse")
 

@@ -96,9 +96,21 @@ def test_processes_carrying_the_mark_are_found_and_ended():
         deadline = time.monotonic() + 10
         found = []
         while not found and time.monotonic() < deadline:
-            found = robustness.leftover_processes(mark)
-        assert any(str(child.pid) in name for name in found)
+            found = robustness.leftover_processes(mark, grace_s=0)
+        assert any(str(child.pid) in name and "time.sleep(60)" in name for name in found)
         assert child.wait(timeout=10) != 0
+    finally:
+        child.kill()
+        child.wait()
+
+
+def test_a_process_that_ends_on_its_own_within_the_grace_is_no_leftover():
+    mark = "test-mark-ends-soon"
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(0.5)"],
+                             env={**os.environ, robustness.ENV_MARK: mark})
+    try:
+        assert robustness.leftover_processes(mark, grace_s=60) == []
+        assert child.wait(timeout=10) == 0  # it ended by itself, not killed
     finally:
         child.kill()
         child.wait()
