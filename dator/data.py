@@ -141,9 +141,9 @@ def load_split(
     sizes = np.zeros((len(records), 2), dtype=np.int64)
     iterator = records
     if progress:
-        from tqdm import tqdm
+        from simgen.io.progress import progress_bar
 
-        iterator = tqdm(records, desc=f"load {split}", unit="crop", leave=False)
+        iterator = progress_bar(records, desc=f"load {split}", unit="crop", leave=False)
     for i, record in enumerate(iterator):
         rgb[i], depth[i], sizes[i] = read_crop(record, data.height, data.width, root)
     pids = np.array([r.key.pid for r in records], dtype=np.int64)

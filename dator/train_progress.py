@@ -25,10 +25,10 @@ def run_bar(total_steps: int, max_steps: int | None, global_step: int, shown: bo
     stops earlier, from the step the run starts at."""
     if not shown:
         return None
-    from tqdm import tqdm
+    from simgen.io.progress import progress_bar
 
     planned = total_steps if max_steps is None else min(total_steps, max_steps)
-    return tqdm(total=max(planned, global_step), initial=global_step, unit="step", leave=False,
+    return progress_bar(total=max(planned, global_step), initial=global_step, unit="step", leave=False,
                 bar_format=RUN_BAR_FORMAT, file=sys.stderr)
 
 

@@ -352,9 +352,8 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     cdf.png and returns the results document. Bad input raises UserError before any work.
     memory_overrides: MemoryConfig fields to change (ablations, e.g. {"iou_eps": 0.75}).
     device: the torch device of the torch embedders (simgen_eval.embedders.make_embedder)."""
-    from tqdm import tqdm
-
     from simgen.io.dataset import open_scene
+    from simgen.io.progress import progress_bar
     from simgen.threads import one_library_thread
     from simgen_eval.embedders import make_embedder
     from simgen_eval.perception import PerceptionNoise
@@ -374,7 +373,7 @@ def localize_dataset(dataset: Path, options: LocalizeOptions, out: Path, *,
     with output_lock(out):
         check_out(out, overwrite)  # again, under the lock: another writer may have finished
         total = len(embedders) * sum(len(j[4]) for j in jobs)
-        run.bar = tqdm(total=total, desc="localize", unit="query", disable=not progress)
+        run.bar = progress_bar(total=total, desc="localize", unit="query", disable=not progress)
         records, summaries, series = [], [], {}
         # A query's matrix products and OpenCV calls are small: on two threads each library's
         # second thread spin-waits after every call, keeping the other core busy. Same poses to

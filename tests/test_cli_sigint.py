@@ -61,3 +61,23 @@ def test_in_import_sees_importlib_frames_only():
                    "exec")
     exec(code, {"seen": seen})
     assert in_import(seen[0]) and not in_import(seen[0].f_back)
+
+
+# A Ctrl-C while the interpreter ends (here raised by an atexit handler): the command's exit
+# code stands, with nothing printed.
+CTRL_C_AT_EXIT = """
+import atexit, signal, sys
+import simgen.cli
+signal.signal(signal.SIGINT, signal.default_int_handler)  # also where the test runs SIGINT-ignored
+atexit.register(lambda: signal.raise_signal(signal.SIGINT))
+simgen.cli.main = lambda argv=None: int(sys.argv[1])
+simgen.cli.run()
+"""
+
+
+def test_a_ctrl_c_once_the_command_has_ended_leaves_its_exit_code(tmp_path):
+    (tmp_path / "exit_interrupt.py").write_text(CTRL_C_AT_EXIT)
+    for code in (0, 2):
+        proc = subprocess.run([sys.executable, "-m", "exit_interrupt", str(code)],
+                              capture_output=True, text=True, timeout=120, cwd=tmp_path)
+        assert (proc.returncode, proc.stderr) == (code, "")

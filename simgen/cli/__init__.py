@@ -71,6 +71,9 @@ def run() -> None:
 
         code = main()
     except KeyboardInterrupt:
+        from simgen.cli.sigint import ignore_from_now
+
+        ignore_from_now()
         print("simgen: interrupted", file=sys.stderr)
         _forget_keyboard_interrupt()
         sys.exit(130)

@@ -99,6 +99,10 @@ def exit_now(code: int) -> None:
     """Exit with `code`, the heap frozen first (gc.freeze) so that the interpreter's last
     collections skip it (after a build they would walk its scene, meshes and geometries
     once more). Objects still referenced are freed as before, atexit handlers run and
-    the standard streams are flushed; every file of ours is closed by then."""
+    the standard streams are flushed; every file of ours is closed by then. A Ctrl-C from
+    here on is ignored (simgen.cli.sigint.ignore_from_now): the exit code is decided."""
+    from simgen.cli.sigint import ignore_from_now
+
+    ignore_from_now()
     gc.freeze()
     sys.exit(code)

@@ -8,6 +8,10 @@ of its run. `install()` swaps Python's SIGINT handler for one that raises Keyboa
 Python's does, unless the main thread is inside an import (a frame of importlib's bootstrap on
 its stack): then a watcher thread waits for the import to end and interrupts the main thread
 again (`_thread.interrupt_main`), which raises it there.
+
+`ignore_from_now()` is for a command that has ended, its exit code decided: the interpreter's
+finalization puts Python's handlers back to the system default, so a Ctrl-C in its last
+moments killed it by SIGINT (exit -2 after exit 0's work); an ignored SIGINT stays ignored.
 """
 
 from __future__ import annotations
@@ -58,3 +62,9 @@ def install() -> None:
     as in a background job, or handled by the embedding program)."""
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
         signal.signal(signal.SIGINT, handle_sigint)
+
+
+def ignore_from_now() -> None:
+    """SIGINT ignored for the rest of the process (module docstring), from the main thread."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)

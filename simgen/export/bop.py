@@ -239,14 +239,13 @@ def write_image(seq, i: int, scene_dir: Path, obj_of: dict[int, BopObject],
 def write_scene(seq, scene_dir: Path, obj_of: dict[int, BopObject], instances: dict[int, dict],
                 progress: bool) -> dict:
     """One sequence as a BOP scene folder; returns its simgen_ids.json entry."""
-    from tqdm import tqdm
-
     from simgen.io.atomic import write_text_atomic
+    from simgen.io.progress import progress_bar
 
     for sub in ("rgb", "depth", "mask", "mask_visib"):
         (scene_dir / sub).mkdir(parents=True)
     cameras, gts, infos, gt_instances = {}, {}, {}, {}
-    for i in tqdm(range(len(seq)), desc=f"bop {seq.name}", unit="frame", disable=not progress):
+    for i in progress_bar(range(len(seq)), desc=f"bop {seq.name}", unit="frame", disable=not progress):
         im_id, cameras[im_id], gts[im_id], infos[im_id], gt_instances[im_id] = write_image(
             seq, i, scene_dir, obj_of, instances)
     for name, content in (("scene_camera", cameras), ("scene_gt", gts), ("scene_gt_info", infos)):

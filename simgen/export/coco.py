@@ -137,15 +137,14 @@ def categories(scene: dict) -> list[dict]:
 def sequence_coco(dataset, name: str, category_ids: dict[str, int], classes: dict[int, str],
                   cats: list[dict], progress: bool) -> dict:
     """The COCO dict of one sequence; checks every mask against frames.jsonl's pixel counts."""
-    from tqdm import tqdm
-
     from simgen import __version__
     from simgen.export.reid_crops import mask_boxes
+    from simgen.io.progress import progress_bar
 
     inside_dataset(dataset.folder / name, dataset.folder, "sequence folder")
     seq = dataset.sequence(name)
     images, annotations = [], []
-    for i in tqdm(range(len(seq)), desc=f"coco {name}", unit="frame", disable=not progress):
+    for i in progress_bar(range(len(seq)), desc=f"coco {name}", unit="frame", disable=not progress):
         for stream in ("rgb", "depth", "instance"):  # the files the annotations name
             inside_dataset(seq.stream_path(stream, i), dataset.folder)
         record = seq.frames[i] if i < len(seq.frames) else {}

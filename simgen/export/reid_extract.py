@@ -102,7 +102,8 @@ def extract_crops(sources: list[SceneSource], staging: Path, config: ReidExportC
                   progress: bool) -> tuple[list[Crop], Counter]:
     """Cut every kept crop of every sampled frame into `staging`; returns them in source order."""
     import cv2
-    from tqdm import tqdm
+
+    from simgen.io.progress import progress_bar
 
     crops: list[Crop] = []
     dropped: Counter = Counter()
@@ -110,7 +111,7 @@ def extract_crops(sources: list[SceneSource], staging: Path, config: ReidExportC
         pids = {ident.instance_id: ident.pid for ident in src.identities}
         for seq in src.sequences:
             label = f"reid {src.dataset.folder.name}/{seq.name}"
-            for frame in tqdm(seq.frames, desc=label, unit="frame", disable=not progress):
+            for frame in progress_bar(seq.frames, desc=label, unit="frame", disable=not progress):
                 mask = read_image(frame.instance, cv2.IMREAD_UNCHANGED, np.uint16)
                 kept = frame_crops(mask, frame, seq, pids, src.aabbs, config, dropped)
                 if not kept:

@@ -254,7 +254,8 @@ def log_sequence(rec, seq, every: int, progress: bool) -> int:
     """Log one sequence: pinhole, trajectory, and per frame pose, colour, depth and masks."""
     rr = import_rerun()
     import numpy as np
-    from tqdm import tqdm
+
+    from simgen.io.progress import progress_bar
 
     root = f"world/{seq.name}"
     cam = seq.camera
@@ -262,7 +263,7 @@ def log_sequence(rec, seq, every: int, progress: bool) -> int:
     rec.log(f"{root}/camera", rr.Pinhole(image_from_camera=cam.k, resolution=[cam.width, cam.height],
                                          camera_xyz=rr.ViewCoordinates.RDF), static=True)
     frames = range(0, len(seq), every)
-    for i in tqdm(frames, desc=f"view {seq.name}", unit="frame", disable=not progress):
+    for i in progress_bar(frames, desc=f"view {seq.name}", unit="frame", disable=not progress):
         record = seq.frames[i] if i < len(seq.frames) else {}
         rec.set_time("frame", sequence=int(record.get("index", i)))
         rec.set_time("sensor_time", duration=float(seq.timestamps[i]))

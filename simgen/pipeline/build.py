@@ -166,8 +166,7 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
     were rendered, and adds the seconds per FRAME_STEPS to `timings`. Runs in a worker process
     when --workers > 1. `renderers`: the process's RendererCache (None: a renderer of its own);
     `streams`: optional simgen.render.streams to write beside the default ones."""
-    from tqdm import tqdm
-
+    from simgen.io.progress import progress_bar
     from simgen.pipeline.light import frame_lighting
     from simgen.render.streams import stream_needs
     from simgen.sensors.stream import SensorStream, sensor_of_scene
@@ -203,7 +202,7 @@ def render_sequence(scene: dict, seq_index: int, poses: np.ndarray, profile,
             boxes = object_boxes(scene) if "boxes" in needs else None
             queued = ThreadedFrameWriter(writer, steps)
             try:
-                bar = tqdm(todo, desc=folder.name, unit="frame", position=position, leave=True,
+                bar = progress_bar(todo, desc=folder.name, unit="frame", position=position, leave=True,
                            disable=not progress, initial=done, total=len(poses))
                 for i in bar:
                     lighting = frame_lighting(profile, lights, i, len(poses))

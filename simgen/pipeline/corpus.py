@@ -384,8 +384,7 @@ def build_corpus(preset, options, out: Path, scenes: int, *, executor: str = "lo
                  progress: bool = True, log=print, streams: tuple[str, ...] = ()) -> dict:
     """Build (or finish) the corpus of `scenes` seeds from options.seed; returns its summary.
     `streams`: optional per-frame streams every scene writes, as build()'s."""
-    from tqdm import tqdm
-
+    from simgen.io.progress import progress_bar
     from simgen.io.staging import LOCK_NAME, StageLock, is_simgen_build
     from simgen.pipeline.child_processes import sigint_deferred
     from simgen.pipeline.executors import get_executor, run_jobs
@@ -422,7 +421,7 @@ def build_corpus(preset, options, out: Path, scenes: int, *, executor: str = "lo
                 write_text_atomic(out / CORPUS_FILE, json.dumps(request, indent=1) + "\n")
             with _disk_errors(out / MANIFEST, out):
                 write_manifest(out, finished)
-            bars.append(tqdm(total=scenes, initial=kept, unit="scene",
+            bars.append(progress_bar(total=scenes, initial=kept, unit="scene",
                              desc=f"corpus {out.name}", disable=not progress))
 
     def done(job: SceneJob, entry: dict) -> None:
