@@ -197,7 +197,7 @@ def two_writers_probe(command: str, round_: int = 0) -> Probe:
 
 IGNORED_AFTER_S = 5.0  # a process that exits 0 this long after a Ctrl-C has ignored it
 BUILD_MOMENTS = {"staging": 0, "frame1": 1, "half": 12, "last": 22}
-LONG_BUILD = [str(int(a) * 5) if BUILD[i - 1] == "--frames" else a for i, a in enumerate(BUILD)]
+LONG_BUILD = [str(int(a) * 50) if BUILD[i - 1] == "--frames" else a for i, a in enumerate(BUILD)]
 
 
 def build_kill_probe(sig: int, moment: str) -> Probe:
@@ -388,8 +388,9 @@ def reid_during_overwrite_probe(frames: int) -> Probe:
 
 def edited_asset_resume_probe(sig: int, edit: str) -> Probe:
     """Defect 8: an interrupted build whose asset changed is refused on --resume. The build is
-    five times BUILD's length, so that a Ctrl-C at its second frame comes long before its end
-    (BUILD's 12 frames can all be written within the Ctrl-C's way to the writer)."""
+    fifty times BUILD's length (1,200 frames, half a minute), so that a Ctrl-C at its second
+    frame comes long before its end on any machine (five times, 120 frames, were all written
+    before the poll saw two on a quiet one)."""
     def body(ctx: Ctx) -> None:
         folder = asset_folder(ctx)
         stage = ctx.path(".b.partial")
