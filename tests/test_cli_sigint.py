@@ -81,3 +81,33 @@ def test_a_ctrl_c_once_the_command_has_ended_leaves_its_exit_code(tmp_path):
         proc = subprocess.run([sys.executable, "-m", "exit_interrupt", str(code)],
                               capture_output=True, text=True, timeout=120, cwd=tmp_path)
         assert (proc.returncode, proc.stderr) == (code, "")
+
+
+# An object whose constructor the Ctrl-C cuts in half, and whose finalizer then fails (tqdm's
+# bar, scipy's qhull MessageStream).
+HALF_MADE = """
+import signal, sys
+signal.signal(signal.SIGINT, signal.default_int_handler)  # also where the test runs SIGINT-ignored
+if sys.argv[1] == "install":
+    from simgen.cli.sigint import install
+    install()
+class HalfMade:
+    def __init__(self):
+        signal.raise_signal(signal.SIGINT)
+        self.ready = True
+    def __del__(self):
+        self.ready
+try:
+    HalfMade()
+except KeyboardInterrupt:
+    print("interrupted", flush=True)
+"""
+
+
+def test_after_a_ctrl_c_a_half_made_objects_finalizer_prints_nothing():
+    for mode, quiet in (("install", True), ("plain", False)):
+        proc = subprocess.run([sys.executable, "-c", HALF_MADE, mode], capture_output=True,
+                              text=True, timeout=120)
+        assert proc.stdout == "interrupted\n"
+        assert (proc.stderr == "") is quiet, proc.stderr
+        assert quiet or "Exception ignored" in proc.stderr

@@ -9,6 +9,11 @@ Python's does, unless the main thread is inside an import (a frame of importlib'
 its stack): then a watcher thread waits for the import to end and interrupts the main thread
 again (`_thread.interrupt_main`), which raises it there.
 
+Once the Ctrl-C is raised, the finalizers of objects it cut in half (a tqdm bar, scipy's qhull
+MessageStream, interrupted inside their constructors) fail as they are freed, and Python would
+print each failure ("Exception ignored in: ... Traceback") after simgen's "interrupted" line:
+from then on such unraisable exceptions are not printed (`quiet_finalizers`).
+
 `ignore_from_now()` is for a command that has ended, its exit code decided: the interpreter's
 finalization puts Python's handlers back to the system default, so a Ctrl-C in its last
 moments killed it by SIGINT (exit -2 after exit 0's work); an ignored SIGINT stays ignored.
@@ -54,7 +59,12 @@ def handle_sigint(signum, frame) -> None:
                                    args=(threading.main_thread().ident,), daemon=True)
         watcher.start()
         return
+    sys.unraisablehook = quiet_finalizers
     raise KeyboardInterrupt
+
+
+def quiet_finalizers(unraisable) -> None:
+    """sys.unraisablehook once the process is interrupted (module docstring): nothing printed."""
 
 
 def install() -> None:
