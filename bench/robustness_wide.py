@@ -142,7 +142,8 @@ def bad_set_file_probe(command: str, rel: str, kind: str) -> Probe:
         reid_set = ctx.copy("R", "RS")
         path = set_file(reid_set, rel)
         replace_with(path, kind, set_file(ctx.shared["R"], rel))
-        strict = rel.split("/")[0] in READS[command]
+        # a link to a regular file elsewhere is followed: a set may be a view of another's
+        strict = rel.split("/")[0] in READS[command] and kind != "outside-link"
         if command == "train":
             argv = ["train", reid_set, "--out", "T", "--max-steps", "1", "--eval-every", "0",
                     "--device", "cpu", "--quiet"]

@@ -74,12 +74,12 @@ def ray_step(crop_width: int, crop_height: int, focal_px: tuple[float, float], d
     return crop_width / (data.width * fx), crop_height / (data.height * fy)
 
 
-def read_crop(record: CropRecord, height: int, width: int, root: Path
+def read_crop(record: CropRecord, height: int, width: int
               ) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-    """Resized colour (RGB) and depth crops of the ReID set `root`, and the crop's own (width,
-    height); each file read as simgen.export.reid_format.read_crop_image checks it."""
-    bgr = read_crop_image(record.rgb_path, root, cv2.IMREAD_COLOR)[0]
-    depth = read_crop_image(record.depth_path, root, cv2.IMREAD_UNCHANGED)[0]
+    """Resized colour (RGB) and depth crops, and the crop's own (width, height); each file read
+    as simgen.export.reid_format.read_crop_image checks it."""
+    bgr = read_crop_image(record.rgb_path, cv2.IMREAD_COLOR)[0]
+    depth = read_crop_image(record.depth_path, cv2.IMREAD_UNCHANGED)[0]
     if depth.ndim != 2 or depth.dtype != np.uint16:
         raise UserError(f"depth crop is not a 16-bit single-channel PNG: {record.depth_path}")
     if depth.shape != bgr.shape[:2]:
@@ -145,7 +145,7 @@ def load_split(
 
         iterator = progress_bar(records, desc=f"load {split}", unit="crop", leave=False)
     for i, record in enumerate(iterator):
-        rgb[i], depth[i], sizes[i] = read_crop(record, data.height, data.width, root)
+        rgb[i], depth[i], sizes[i] = read_crop(record, data.height, data.width)
     pids = np.array([r.key.pid for r in records], dtype=np.int64)
     seqs = np.array([r.key.seq for r in records], dtype=np.int64)
     steps = crop_ray_steps(records, sizes, meta, data, root)

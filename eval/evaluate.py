@@ -142,9 +142,9 @@ def evaluate_set(folder: Path, embedders: dict, tie_seed: int, log) -> dict:
 
     digest = hashlib.sha256()
     for name in ("meta.json", "crops.csv"):
-        if os.path.lexists(folder / name):  # anything but a regular file inside: refused
+        if os.path.lexists(folder / name):  # anything but a regular file there: refused
             digest.update(name.encode() + b"\0" + read_regular_bytes(
-                folder / name, TABLE_FILE_LIMIT, name, folder))
+                folder / name, TABLE_FILE_LIMIT, name))
     log(f"reading {folder}")
     query, gallery = read_split(folder, QUERY, digest), read_split(folder, GALLERY, digest)
     results = {}

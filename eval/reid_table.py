@@ -77,7 +77,7 @@ def read_crop_table(root: Path) -> dict[str, tuple]:
     path = Path(root) / "crops.csv"
     if not os.path.lexists(path):  # anything else in its place: the reader says what it is
         return {}
-    text = read_regular_text(path, TABLE_FILE_LIMIT, "crops.csv", root)
+    text = read_regular_text(path, TABLE_FILE_LIMIT, "crops.csv")
     try:
         reader = csv.DictReader(io.StringIO(text, newline=""))
         rows = list(reader)
@@ -92,10 +92,10 @@ def read_crop_table(root: Path) -> dict[str, tuple]:
                           row["lighting_profile"]) for row in rows}
 
 
-def _decode(path: Path, root: Path, flags: int, digest) -> np.ndarray:
+def _decode(path: Path, flags: int, digest) -> np.ndarray:
     from simgen.export.reid_format import read_crop_image
 
-    image, data = read_crop_image(path, root, flags)
+    image, data = read_crop_image(path, flags)
     if digest is not None:
         digest.update(path.name.encode() + b"\0" + data)
     return image
@@ -116,10 +116,10 @@ def read_split(root: Path, split: str, digest=None) -> SplitCrops:
     keys, observations, profiles = [], [], []
     for record in list_split(root, split):
         key = record.key
-        rgb = cv2.cvtColor(_decode(record.rgb_path, root, cv2.IMREAD_COLOR, digest), cv2.COLOR_BGR2RGB)
-        depth = _decode(record.depth_path, root, cv2.IMREAD_UNCHANGED, digest).astype(np.float32) / units
+        rgb = cv2.cvtColor(_decode(record.rgb_path, cv2.IMREAD_COLOR, digest), cv2.COLOR_BGR2RGB)
+        depth = _decode(record.depth_path, cv2.IMREAD_UNCHANGED, digest).astype(np.float32) / units
         mask_path = record.rgb_path.with_name(key.stem() + "_mask.png")
-        mask = (_decode(mask_path, root, cv2.IMREAD_GRAYSCALE, digest) > 0
+        mask = (_decode(mask_path, cv2.IMREAD_GRAYSCALE, digest) > 0
                 if os.path.lexists(mask_path) else np.ones(depth.shape, bool))
         name = f"{split}/{record.rgb_path.name}"
         if table and name not in table:

@@ -1,7 +1,8 @@
 """What `simgen train` and `simgen evaluate` read of a ReID set goes through one checked reader:
-a crop, meta.json and crops.csv are read only as regular files inside the set, of bounded size,
-and a crop only decoded when it is a complete PNG; anything else is one line naming the file
-(never a hang on a FIFO, never libpng's own line, never a file outside the set)."""
+a crop, meta.json and crops.csv are read only as regular files of bounded size (a link to one
+is followed: a set may be a view of another's crops), and a crop only decoded when it is a
+complete PNG; anything else is one line naming the file (never a hang on a FIFO, never
+libpng's own line)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,6 @@ import cv2
 import pytest
 from test_reid_export import make_scene
 
-from simgen.errors import UserError
 from simgen.export.reid_format import read_crop_image
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,6 +48,8 @@ def spoil(path: Path, kind: str, outside: Path) -> None:
         os.mkfifo(path)
     elif kind == "outside-link":
         path.symlink_to(outside)
+    elif kind == "devzero":
+        path.symlink_to("/dev/zero")
     elif kind == "directory":
         path.mkdir()
 
@@ -59,16 +61,15 @@ def command(name: str, reid_set: Path, out: Path) -> list[str]:
     return [*cli, "--embedder", "colorhist"]
 
 
-CASES = [("train", "meta.json", "outside-link", "links outside"),
+CASES = [("train", "meta.json", "fifo", "a FIFO, not a regular file"),
          ("train", "bounding_box_train/rgb", "truncated", "truncated PNG"),
          ("train", "bounding_box_train/rgb", "garbage", "not a PNG"),
          ("train", "bounding_box_train/depth", "fifo", "a FIFO, not a regular file"),
-         ("train", "bounding_box_train/depth", "outside-link", "links outside"),
+         ("train", "bounding_box_train/depth", "devzero", "a character device, not a regular file"),
          ("evaluate", "query/rgb", "fifo", "a FIFO, not a regular file"),
          ("evaluate", "bounding_box_test/depth", "directory", "a directory, not a regular file"),
          ("evaluate", "crops.csv", "fifo", "a FIFO, not a regular file"),
-         ("evaluate", "crops.csv", "truncated", "crops.csv has no row for"),
-         ("evaluate", "crops.csv", "outside-link", "links outside")]
+         ("evaluate", "crops.csv", "truncated", "crops.csv has no row for")]
 
 
 @pytest.mark.parametrize("name,rel,kind,match", CASES)
@@ -93,8 +94,29 @@ def test_a_bad_file_in_the_set_is_one_line_naming_it(reid_set, tmp_path, name, r
 
 def test_the_reader_decodes_a_good_crop_and_returns_its_bytes(reid_set):
     path = first_crop(reid_set, "query", "depth")
-    image, data = read_crop_image(path, reid_set, cv2.IMREAD_UNCHANGED)
+    image, data = read_crop_image(path, cv2.IMREAD_UNCHANGED)
     assert data == path.read_bytes()
     assert image.dtype.name == "uint16" and image.ndim == 2
-    with pytest.raises(UserError, match="links outside the dataset"):
-        read_crop_image(path, path.parent.parent / "bounding_box_train", cv2.IMREAD_UNCHANGED)
+
+
+def test_a_set_of_links_to_another_sets_crops_is_read_like_it(reid_set, tmp_path):
+    """A view of a set (its crops links to the set's, as bench.data_scaling makes them) is read
+    as the set itself: a link is followed, to a regular file."""
+    view = tmp_path / "view"
+    for path in sorted(reid_set.rglob("*")):
+        target = view / path.relative_to(reid_set)
+        if path.is_dir():
+            target.mkdir(parents=True, exist_ok=True)
+        else:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            if path.suffix == ".png":
+                target.symlink_to(path)
+            else:
+                shutil.copy(path, target)
+    runs = [subprocess.run(command("evaluate", folder, tmp_path / name), capture_output=True,
+                           text=True, timeout=300, cwd=ROOT) for folder, name in
+            ((reid_set, "E1"), (view, "E2"))]
+    assert [r.returncode for r in runs] == [0, 0], [r.stderr for r in runs]
+    tables = [[line for line in (tmp_path / name / "table.md").read_text().splitlines()
+               if line.startswith("|")] for name in ("E1", "E2")]  # the figures, not the names
+    assert tables[0] == tables[1] and len(tables[0]) > 3

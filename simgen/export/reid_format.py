@@ -101,17 +101,17 @@ def list_split(root: Path, split: str) -> list[CropRecord]:
     return sorted(records, key=lambda r: r.key)
 
 
-def read_crop_image(path: Path, root: Path, flags: int):
-    """A crop PNG of the ReID set `root` decoded with the cv2 imread `flags`, and its bytes. It
-    is read only as a regular file inside the set of at most CROP_FILE_LIMIT bytes
-    (simgen.io.dataset_paths) and decoded only when it is a complete PNG; a one-line UserError
-    naming it otherwise."""
+def read_crop_image(path: Path, flags: int):
+    """A crop PNG of a ReID set decoded with the cv2 imread `flags`, and its bytes. It is read
+    only as a regular file of at most CROP_FILE_LIMIT bytes (simgen.io.dataset_paths; a link is
+    followed: a set may be a view of another's crops) and decoded only when it is a complete
+    PNG; a one-line UserError naming it otherwise."""
     import cv2
     import numpy as np
 
-    from simgen.export.reid_sources import PNG_HEAD_BYTES, parse_png_header
+    from simgen.io.png import PNG_HEAD_BYTES, parse_png_header
 
-    data = read_regular_bytes(path, CROP_FILE_LIMIT, "ReID crop", root)
+    data = read_regular_bytes(path, CROP_FILE_LIMIT, "ReID crop")
     parse_png_header(data[:PNG_HEAD_BYTES], data[-PNG_HEAD_BYTES:], path, "ReID crop")
     image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
     if image is None:
@@ -156,7 +156,7 @@ def read_meta(root: Path) -> dict:
     path = Path(root) / "meta.json"
     if not os.path.lexists(path):  # anything else in its place: the reader says what it is
         raise UserError(f"not a ReID set (no meta.json): {root}")
-    raw = read_regular_bytes(path, JSON_FILE_LIMIT, "meta.json", root)
+    raw = read_regular_bytes(path, JSON_FILE_LIMIT, "meta.json")
     try:
         meta = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant,
                           parse_float=_finite_float)

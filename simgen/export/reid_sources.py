@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import struct
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +22,7 @@ from simgen.export.reid_crops import sequence_number
 from simgen.export.reid_format import MARKET_MAX_CAMERA, MARKET_MAX_PID
 from simgen.io.dataset import SceneDataset, Sequence, open_scene, open_sequence
 from simgen.io.dataset_paths import inside_dataset
+from simgen.io.png import PNG_HEAD_BYTES, PNG_IEND, PngHeader, parse_png_header
 from simgen.io.staging import BUILD_MARKER
 
 MAX_PID = 99_999  # five digits in the crop name
@@ -94,18 +94,7 @@ def parse_aabb(value: object, where: str) -> tuple[np.ndarray, np.ndarray]:
 # ---------------------------------------------------------------------------------------------
 # Input checks that need no decoding
 
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-_PNG_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
 _PNG_GRAY, _PNG_RGB, _PNG_RGBA = 0, 2, 6
-PNG_HEAD_BYTES = 33  # signature and IHDR chunk
-
-
-@dataclass(frozen=True)
-class PngHeader:
-    width: int
-    height: int
-    bit_depth: int
-    colour_type: int
 
 
 def read_png_header(path: Path) -> PngHeader:
@@ -116,22 +105,9 @@ def read_png_header(path: Path) -> PngHeader:
         head = f.read(PNG_HEAD_BYTES)
         f.seek(0, os.SEEK_END)
         size = f.tell()
-        f.seek(max(0, size - len(_PNG_IEND)))
+        f.seek(max(0, size - len(PNG_IEND)))
         tail = f.read()
     return parse_png_header(head, tail, path)
-
-
-def parse_png_header(head: bytes, tail: bytes, path: Path, what: str = "frame image"
-                     ) -> PngHeader:
-    """IHDR of a PNG from its first PNG_HEAD_BYTES and its last bytes (which must be the IEND
-    chunk: a truncated file is refused before any decoder sees it); UserError naming `path` (a
-    `what`)."""
-    if len(head) < PNG_HEAD_BYTES or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
-        raise UserError(f"corrupt {what} (not a PNG): {path}")
-    if tail[-len(_PNG_IEND):] != _PNG_IEND:
-        raise UserError(f"corrupt {what} (truncated PNG): {path}")
-    width, height, bit_depth, colour_type = struct.unpack(">IIBB", head[16:26])
-    return PngHeader(width, height, bit_depth, colour_type)
 
 
 def check_frame_image(path: Path, kind: str, width: int, height: int) -> None:

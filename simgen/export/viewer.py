@@ -43,8 +43,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from simgen.errors import UserError
-from simgen.export.reid_sources import PNG_HEAD_BYTES, parse_png_header
 from simgen.io.dataset_paths import inside_dataset
+from simgen.io.png import PNG_HEAD_BYTES, parse_png_header
 
 MAP_EVERY = 30
 MAP_MIN_PIXELS = 200

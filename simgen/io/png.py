@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import deflate as libdeflate
@@ -19,6 +20,8 @@ from simgen.io.atomic import write_bytes_atomic
 DEPTH_SCALE = 5000.0
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"  # the last chunk of every complete PNG
+PNG_HEAD_BYTES = 33  # signature and IHDR chunk
 _PNG_UP = 2  # the filter type: each byte minus the byte above it
 
 
@@ -108,3 +111,24 @@ def read_uint16(path: Path, what: str) -> np.ndarray:
     if raw.dtype != np.uint16:
         raise UserError(f"{what} is not 16-bit: {path}")
     return raw
+
+
+@dataclass(frozen=True)
+class PngHeader:
+    width: int
+    height: int
+    bit_depth: int
+    colour_type: int
+
+
+def parse_png_header(head: bytes, tail: bytes, path: Path, what: str = "frame image"
+                     ) -> PngHeader:
+    """IHDR of a PNG from its first PNG_HEAD_BYTES and its last bytes (which must be the IEND
+    chunk: a truncated file is refused before any decoder sees it); UserError naming `path` (a
+    `what`)."""
+    if len(head) < PNG_HEAD_BYTES or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        raise UserError(f"corrupt {what} (not a PNG): {path}")
+    if tail[-len(PNG_IEND):] != PNG_IEND:
+        raise UserError(f"corrupt {what} (truncated PNG): {path}")
+    width, height, bit_depth, colour_type = struct.unpack(">IIBB", head[16:26])
+    return PngHeader(width, height, bit_depth, colour_type)
