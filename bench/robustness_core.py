@@ -129,6 +129,17 @@ def digest(path: Path) -> str | None:
     return None
 
 
+def as_from_a_terminal(preexec=None) -> None:
+    """In a probe's process before it runs simgen: SIGINT and SIGTERM at their default, as a
+    command typed in a terminal gets them (a sweep started as a background job has SIGINT
+    ignored, and its children would inherit that, so a Ctrl-C probe would test nothing); then
+    the probe's own `preexec` (a resource limit)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if preexec is not None:
+        preexec()
+
+
 class Running:
     """A started process: its output goes to files in the probe folder (no pipe to fill)."""
 
@@ -143,7 +154,7 @@ class Running:
         with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:
             self.popen = subprocess.Popen(argv, cwd=cwd, env=env, stdout=out, stderr=err,
                                           stdin=subprocess.DEVNULL, start_new_session=True,
-                                          preexec_fn=preexec)
+                                          preexec_fn=lambda: as_from_a_terminal(preexec))
 
     @property
     def pid(self) -> int:

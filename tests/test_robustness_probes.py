@@ -151,3 +151,24 @@ def test_the_table_names_each_probe_once_and_a_quick_subset():
     assert 30 <= sum(p.quick for p in probes) <= 50
     defects = {p.defect for p in probes}
     assert {str(n) for n in range(1, 23)} <= defects and "wording" in defects
+
+
+def test_a_probe_process_gets_sigint_as_from_a_terminal_even_where_the_sweep_ignores_it(tmp_path):
+    """A sweep run as a background job has SIGINT ignored; its probes' processes must not."""
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        run = robustness.Running([sys.executable, "-c", "import signal, time; print(signal.getsignal("
+                                  "signal.SIGINT) is signal.default_int_handler, flush=True); "
+                                  "time.sleep(60)"], tmp_path, dict(os.environ), "t")
+        deadline = time.monotonic() + 60
+        while run.out_path.read_text() == "" and time.monotonic() < deadline:
+            time.sleep(0.02)
+        run.signal(signal.SIGINT)
+        result = run.wait(60)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert result.stdout == "True\n"
+    # Python's handler raised it; uncaught, the interpreter ends itself by SIGINT
+    assert result.code == -signal.SIGINT and "KeyboardInterrupt" in result.stderr
