@@ -1,10 +1,11 @@
 """simgen.cli.sigint: a Ctrl-C inside any import (an extension module's, which would turn it into
-an ImportError) is raised once the import has ended; elsewhere at once, as Python's own."""
+an ImportError) or inside ctypes' conversion of a C call's arguments (which would turn it into an
+ArgumentError) is raised once that has ended; elsewhere at once, as Python's own."""
 
 import subprocess
 import sys
 
-from simgen.cli.sigint import in_import
+from simgen.cli.sigint import in_import, in_swallowing_function
 
 # A module whose import swallows a KeyboardInterrupt into an ImportError, as pybind11's open3d
 # and numpy's C extension do, with the Ctrl-C landing inside it.
@@ -111,3 +112,60 @@ def test_after_a_ctrl_c_a_half_made_objects_finalizer_prints_nothing():
         assert proc.stdout == "interrupted\n"
         assert (proc.stderr == "") is quiet, proc.stderr
         assert quiet or "Exception ignored" in proc.stderr
+
+
+# A C call whose argument ctypes converts by calling Python code from C, as PyOpenGL converts
+# every array it hands a GL call, with the Ctrl-C landing inside the conversion.
+CTYPES_CALL = """
+import ctypes, signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)  # also where the test runs SIGINT-ignored
+if sys.argv[1] == "install":
+    from simgen.cli.sigint import install
+    install()
+class Converted:
+    @classmethod
+    def from_param(cls, value):
+        signal.raise_signal(signal.SIGINT)
+        for _ in range(1000):  # Python code after it: where Python's handler would raise
+            pass
+        return ctypes.c_int(value)
+c_abs = ctypes.CDLL(None).abs
+c_abs.argtypes = [Converted]
+try:
+    print("called", c_abs(-3), flush=True)
+    for _ in range(600):
+        time.sleep(0.05)
+    print("no interrupt came", flush=True)
+except KeyboardInterrupt:
+    print("interrupted after the call", flush=True)
+except ctypes.ArgumentError as exc:
+    print("call failed:", exc, flush=True)
+"""
+
+
+def test_a_ctrl_c_inside_a_ctypes_conversion_is_raised_after_the_call():
+    outputs = {}
+    for mode in ("install", "plain"):
+        proc = subprocess.run([sys.executable, "-c", CTYPES_CALL, mode], capture_output=True,
+                              text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        outputs[mode] = proc.stdout
+    # The Ctrl-C may come before or after the print that follows the call, never inside it.
+    assert outputs["install"] in ("called 3\ninterrupted after the call\n",
+                                  "interrupted after the call\n")
+    assert outputs["plain"] == "call failed: argument 1: KeyboardInterrupt: \n"
+
+
+def test_in_swallowing_function_sees_their_frames_only():
+    seen = []
+
+    def from_param():
+        seen.append(sys._getframe())
+
+    from_param()
+    source = ("import sys\ndef mean_vertex_normals():\n    seen.append(sys._getframe())\n"
+              "mean_vertex_normals()")
+    for path in ("/lib/trimesh/geometry.py", "/lib/mine/geometry.py"):
+        exec(compile(source, path, "exec"), {"seen": seen})
+    assert [in_swallowing_function(f) for f in seen] == [True, True, False]
+    assert not in_swallowing_function(sys._getframe())

@@ -1,4 +1,5 @@
-"""A Ctrl-C that lands while a module imports is raised once the import has ended.
+"""A Ctrl-C that lands while a module imports, or while ctypes converts a C call's arguments,
+is raised once that has ended.
 
 Extension modules turn a KeyboardInterrupt raised inside their import into an ImportError
 (pybind11's "initialization failed" for open3d, numpy's "Error importing numpy"), so a Ctrl-C
@@ -8,6 +9,13 @@ of its run. `install()` swaps Python's SIGINT handler for one that raises Keyboa
 Python's does, unless the main thread is inside an import (a frame of importlib's bootstrap on
 its stack): then a watcher thread waits for the import to end and interrupts the main thread
 again (`_thread.interrupt_main`), which raises it there.
+
+ctypes does the same to a KeyboardInterrupt raised in an argument's `from_param`, which it calls
+from C: it becomes `ArgumentError("argument 3: KeyboardInterrupt: ")`. PyOpenGL converts every
+array it hands a GL call that way, in Python, so a Ctrl-C during a render (pyrender) was a
+traceback and exit 1. trimesh's vertex normals catch BaseException around their sparse sums,
+log the Ctrl-C as a traceback and go on without it. A frame of such a function on the stack
+(SWALLOWING_FUNCTIONS) defers the Ctrl-C in the same way.
 
 Once the Ctrl-C is raised, the finalizers of objects it cut in half (a tqdm bar, scipy's qhull
 MessageStream, interrupted inside their constructors) fail as they are freed, and Python would
@@ -27,6 +35,13 @@ import threading
 import time
 
 IMPORT_FRAMES = ("<frozen importlib._bootstrap", "<frozen importlib._bootstrap_external")
+# (function name, end of its file's path or "" for any file): where a KeyboardInterrupt raised
+# inside becomes another exception or is caught.
+SWALLOWING_FUNCTIONS = (
+    ("from_param", ""),  # ctypes calls it from C on each argument of a foreign call
+    ("mean_vertex_normals", "trimesh/geometry.py"),  # each holds an `except BaseException`
+    ("weighted_vertex_normals", "trimesh/geometry.py"),
+)
 POLL_S = 0.01
 
 
@@ -39,12 +54,28 @@ def in_import(frame) -> bool:
     return False
 
 
-def _interrupt_after_import(main_id: int) -> None:
+def in_swallowing_function(frame) -> bool:
+    """True when `frame` or a frame below it runs one of SWALLOWING_FUNCTIONS."""
+    while frame is not None:
+        code = frame.f_code
+        if any(code.co_name == name and code.co_filename.replace("\\", "/").endswith(path)
+               for name, path in SWALLOWING_FUNCTIONS):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def swallows_interrupts(frame) -> bool:
+    """True where a KeyboardInterrupt raised now would become another exception (docstring)."""
+    return in_import(frame) or in_swallowing_function(frame)
+
+
+def _interrupt_when_safe(main_id: int) -> None:
     while True:
         frame = sys._current_frames().get(main_id)
         if frame is None:  # the main thread has ended
             return
-        if not in_import(frame):
+        if not swallows_interrupts(frame):
             import _thread
 
             _thread.interrupt_main(signal.SIGINT)
@@ -54,8 +85,8 @@ def _interrupt_after_import(main_id: int) -> None:
 
 def handle_sigint(signum, frame) -> None:
     """The SIGINT handler `install` sets (module docstring)."""
-    if in_import(frame):
-        watcher = threading.Thread(target=_interrupt_after_import,
+    if swallows_interrupts(frame):
+        watcher = threading.Thread(target=_interrupt_when_safe,
                                    args=(threading.main_thread().ident,), daemon=True)
         watcher.start()
         return
