@@ -27,6 +27,7 @@ MEMORY_CAP_MB = 4096
 LEFTOVER_GRACE_S = 5.0  # how long a probe's processes may take to end after its last one
 ENV_MARK = "SIMGEN_ROBUSTNESS_PROBE"  # in every probe process's environment: finds its leftovers
 STDERR_KEPT = 300
+STDERR_KEPT_FAILED = 4000  # a probe that is not ok keeps the end of its stderr, tracebacks whole
 
 
 def simgen_command() -> list[str]:
@@ -380,9 +381,10 @@ def run_probe(probe: Probe, sweep_root: Path, shared: dict[str, Path]) -> Result
         cls, detail = "probe-error", traceback.format_exc(limit=3)[-STDERR_KEPT:]
     seconds = time.monotonic() - start
     shutil.rmtree(root, ignore_errors=True)
+    stderr = "\n".join(p.stderr.strip() for p in ctx.procs if p.stderr.strip())
     return Result(probe.name, probe.defect, probe.category,
                   [_show(p.argv) for p in ctx.procs], [p.code for p in ctx.procs], seconds, cls,
-                  detail, "\n".join(p.stderr.strip() for p in ctx.procs if p.stderr.strip())[:STDERR_KEPT])
+                  detail, stderr[:STDERR_KEPT] if cls == "ok" else stderr[-STDERR_KEPT_FAILED:])
 
 
 def select(probes: list[Probe], only: str | None, quick: bool) -> list[Probe]:
