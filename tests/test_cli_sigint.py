@@ -169,3 +169,38 @@ def test_in_swallowing_function_sees_their_frames_only():
         exec(compile(source, path, "exec"), {"seen": seen})
     assert [in_swallowing_function(f) for f in seen] == [True, True, False]
     assert not in_swallowing_function(sys._getframe())
+
+
+# scipy's qhull message stream, whose Cython constructor calls tempfile.mkstemp, with the Ctrl-C
+# landing inside mkstemp.
+QHULL_STREAM = """
+import signal, sys, tempfile, time
+signal.signal(signal.SIGINT, signal.default_int_handler)  # also where the test runs SIGINT-ignored
+if sys.argv[1] == "install":
+    from simgen.cli.sigint import install
+    install()
+real = tempfile._sanitize_params
+def interrupted(*args):
+    signal.raise_signal(signal.SIGINT)
+    for _ in range(1000):
+        pass
+    return real(*args)
+tempfile._sanitize_params = interrupted
+from scipy._lib.messagestream import MessageStream
+try:
+    MessageStream().close()
+    for _ in range(600):
+        time.sleep(0.05)
+    print("no interrupt came", flush=True)
+except KeyboardInterrupt:
+    print("interrupted", flush=True)
+"""
+
+
+def test_a_ctrl_c_inside_a_qhull_streams_constructor_prints_no_traceback():
+    for mode, quiet in (("install", True), ("plain", False)):
+        proc = subprocess.run([sys.executable, "-c", QHULL_STREAM, mode], capture_output=True,
+                              text=True, timeout=120)
+        assert proc.stdout == "interrupted\n"
+        assert (proc.stderr == "") is quiet, proc.stderr
+        assert quiet or "TypeError" in proc.stderr

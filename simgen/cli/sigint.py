@@ -14,8 +14,11 @@ ctypes does the same to a KeyboardInterrupt raised in an argument's `from_param`
 from C: it becomes `ArgumentError("argument 3: KeyboardInterrupt: ")`. PyOpenGL converts every
 array it hands a GL call that way, in Python, so a Ctrl-C during a render (pyrender) was a
 traceback and exit 1. trimesh's vertex normals catch BaseException around their sparse sums,
-log the Ctrl-C as a traceback and go on without it. A frame of such a function on the stack
-(SWALLOWING_FUNCTIONS) defers the Ctrl-C in the same way.
+log the Ctrl-C as a traceback and go on without it. scipy's qhull (ConvexHull, so BOP's model
+diameters and trimesh's convex hulls) makes a MessageStream whose Cython constructor calls
+`tempfile.mkstemp`; cut there, the half-made stream's `__dealloc__` prints a TypeError traceback
+through sys.excepthook. A frame of such a function on the stack (SWALLOWING_FUNCTIONS) defers
+the Ctrl-C in the same way.
 
 Once the Ctrl-C is raised, the finalizers of objects it cut in half (a tqdm bar, scipy's qhull
 MessageStream, interrupted inside their constructors) fail as they are freed, and Python would
@@ -41,6 +44,7 @@ SWALLOWING_FUNCTIONS = (
     ("from_param", ""),  # ctypes calls it from C on each argument of a foreign call
     ("mean_vertex_normals", "trimesh/geometry.py"),  # each holds an `except BaseException`
     ("weighted_vertex_normals", "trimesh/geometry.py"),
+    ("mkstemp", "tempfile.py"),  # scipy's MessageStream constructor calls it from Cython
 )
 POLL_S = 0.01
 
