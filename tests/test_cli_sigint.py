@@ -105,13 +105,21 @@ except KeyboardInterrupt:
 """
 
 
+def _with_and_without_install(script: str) -> dict[str, subprocess.CompletedProcess]:
+    """`script` run with simgen's handler installed and with Python's own."""
+    return {mode: subprocess.run([sys.executable, "-c", script, mode], capture_output=True,
+                                 text=True, timeout=120) for mode in ("install", "plain")}
+
+
+def _interrupted_quietly_only_with_install(script: str, plain_prints: str) -> None:
+    runs = _with_and_without_install(script)
+    assert [p.stdout for p in runs.values()] == ["interrupted\n"] * 2
+    assert runs["install"].stderr == ""
+    assert plain_prints in runs["plain"].stderr
+
+
 def test_after_a_ctrl_c_a_half_made_objects_finalizer_prints_nothing():
-    for mode, quiet in (("install", True), ("plain", False)):
-        proc = subprocess.run([sys.executable, "-c", HALF_MADE, mode], capture_output=True,
-                              text=True, timeout=120)
-        assert proc.stdout == "interrupted\n"
-        assert (proc.stderr == "") is quiet, proc.stderr
-        assert quiet or "Exception ignored" in proc.stderr
+    _interrupted_quietly_only_with_install(HALF_MADE, "Exception ignored")
 
 
 # A C call whose argument ctypes converts by calling Python code from C, as PyOpenGL converts
@@ -144,12 +152,9 @@ except ctypes.ArgumentError as exc:
 
 
 def test_a_ctrl_c_inside_a_ctypes_conversion_is_raised_after_the_call():
-    outputs = {}
-    for mode in ("install", "plain"):
-        proc = subprocess.run([sys.executable, "-c", CTYPES_CALL, mode], capture_output=True,
-                              text=True, timeout=120)
-        assert proc.returncode == 0, proc.stderr
-        outputs[mode] = proc.stdout
+    runs = _with_and_without_install(CTYPES_CALL)
+    assert [p.returncode for p in runs.values()] == [0, 0], runs
+    outputs = {mode: p.stdout for mode, p in runs.items()}
     # The Ctrl-C may come before or after the print that follows the call, never inside it.
     assert outputs["install"] in ("called 3\ninterrupted after the call\n",
                                   "interrupted after the call\n")
@@ -198,9 +203,4 @@ except KeyboardInterrupt:
 
 
 def test_a_ctrl_c_inside_a_qhull_streams_constructor_prints_no_traceback():
-    for mode, quiet in (("install", True), ("plain", False)):
-        proc = subprocess.run([sys.executable, "-c", QHULL_STREAM, mode], capture_output=True,
-                              text=True, timeout=120)
-        assert proc.stdout == "interrupted\n"
-        assert (proc.stderr == "") is quiet, proc.stderr
-        assert quiet or "TypeError" in proc.stderr
+    _interrupted_quietly_only_with_install(QHULL_STREAM, "TypeError: remove")
