@@ -28,14 +28,16 @@ RUNS_PREFIX = "runs_m"
 
 
 def margin_runs(root: Path) -> list[tuple[float, list[dict]]]:
-    """(margin, its run documents by seed) for every ROOT/runs_mM folder, by margin."""
+    """(margin, its run documents by seed) for every ROOT/runs_mM folder, by margin; each
+    document notes its folder as "runs"."""
     found = []
     for folder in root.glob(f"{RUNS_PREFIX}*"):
         try:
             margin = float(folder.name[len(RUNS_PREFIX):])
         except ValueError:
             continue
-        docs = [json.loads(p.read_text()) for p in sorted(folder.glob("*_s*.json"))]
+        docs = [{**json.loads(p.read_text()), "runs": folder.name}
+                for p in sorted(folder.glob("*_s*.json"))]
         if docs:
             found.append((margin, sorted(docs, key=lambda d: d["seed"])))
     if not found:
@@ -90,9 +92,9 @@ def report_lines(groups: list[tuple[float, list[dict]]], root: Path, notes: str)
     if notes:
         lines += [notes.rstrip(), ""]
     lines += ["## Commands", "", "```",
-              *(f"python -m bench.reid_twins train R_m{m:g}_val --variant {d['variant']} "
-                f"--seed {d['seed']} --steps {d['steps']} --runs {root}/{RUNS_PREFIX}{m:g}"
-                for m, runs in groups for d in runs),
+              *(f"python -m bench.reid_twins train R_{d['runs'][len('runs_'):]}_val --variant "
+                f"{d['variant']} --seed {d['seed']} --steps {d['steps']} --runs {root}/{d['runs']}"
+                for _, runs in groups for d in runs),
               f"python -m bench.reid_context report --runs-root {root}", "```"]
     return lines
 

@@ -39,6 +39,8 @@ def test_margins_are_paired_by_seed_against_the_smallest(tmp_path):
     lines = reid_context.report_lines(groups, tmp_path, "")
     assert "| **margin 0.1** | mean | **47.0** | 46.0 | 45.0 | 50.0 | 25.0 | | |" in lines
     assert "| **margin 1** | mean | **30.0** | 29.0 | 28.0 | 50.0 | 25.0 | | |" in lines
+    assert (f"python -m bench.reid_twins train R_m1_val --variant baseline --seed 1 --steps 400 "
+            f"--runs {tmp_path}/runs_m1") in lines
 
 
 def test_a_run_evaluated_on_two_heldout_sets_is_refused(tmp_path):
