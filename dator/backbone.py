@@ -15,11 +15,11 @@ record had a random backbone with ImageNet's statistics, the config's defaults.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from simgen.errors import UserError
+from simgen.io.dataset_paths import file_sha256
 from simgen_dator.config import IMAGENET_MEAN, IMAGENET_STD, DataConfig
 
 
@@ -67,14 +67,6 @@ class BackboneWeights:
     def data_changes(self) -> dict:
         """The data-config fields that make inputs match this backbone."""
         return {"rgb_mean": tuple(self.mean), "rgb_std": tuple(self.std)}
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def describe_backbone(weights: Path | None, family: str | None, data: DataConfig

@@ -27,7 +27,7 @@ import numpy as np
 
 from simgen.errors import UserError
 from simgen.export.reid_crops import sequence_number
-from simgen.export.reid_format import CropRecord, list_split, read_crop_image, read_meta
+from simgen.export.reid_format import CropRecord, list_split, read_crop_pair, read_meta
 from simgen_dator.config import DataConfig, TrainConfig
 
 DEFAULT_DEPTH_UNITS_PER_M = 5000.0
@@ -77,14 +77,8 @@ def ray_step(crop_width: int, crop_height: int, focal_px: tuple[float, float], d
 def read_crop(record: CropRecord, height: int, width: int
               ) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     """Resized colour (RGB) and depth crops, and the crop's own (width, height); each file read
-    as simgen.export.reid_format.read_crop_image checks it."""
-    bgr = read_crop_image(record.rgb_path, cv2.IMREAD_COLOR)[0]
-    depth = read_crop_image(record.depth_path, cv2.IMREAD_UNCHANGED)[0]
-    if depth.ndim != 2 or depth.dtype != np.uint16:
-        raise UserError(f"depth crop is not a 16-bit single-channel PNG: {record.depth_path}")
-    if depth.shape != bgr.shape[:2]:
-        raise UserError(f"depth crop is {depth.shape[1]}x{depth.shape[0]}, its colour crop "
-                        f"{bgr.shape[1]}x{bgr.shape[0]}: {record.depth_path}")
+    as simgen.export.reid_format.read_crop_pair checks it."""
+    bgr, depth = read_crop_pair(record.rgb_path, record.depth_path)
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     size = (rgb.shape[1], rgb.shape[0])
     return resize_rgb(rgb, height, width), resize_depth(depth, height, width), size

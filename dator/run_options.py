@@ -20,8 +20,9 @@ from pathlib import Path
 import torch
 
 from simgen.errors import UserError
+from simgen.io.dataset_paths import file_sha256
 from simgen.io.staging import output_lock
-from simgen_dator.backbone import BackboneWeights, backbone_from_state, describe_backbone, file_sha256
+from simgen_dator.backbone import BackboneWeights, backbone_from_state, describe_backbone
 from simgen_dator.checkpoint import (
     BEST,
     LAST,

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from simgen.errors import UserError
+from simgen.io.dataset_paths import file_sha256
 from simgen_eval.defaults import SEED
 
 EVALUATE_WRITER = "simgen evaluate"
@@ -117,7 +118,7 @@ def embedder_identity(spec: str) -> dict:
     if registered and info.argument == "CKPT" and argument:
         path = Path(argument)
         identity["checkpoint"] = {"path": str(path.resolve()),
-                                  "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+                                  "sha256": file_sha256(path)}
     return identity
 
 

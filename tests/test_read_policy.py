@@ -183,3 +183,16 @@ def test_a_frames_jsonl_that_lost_records_is_refused_by_the_readers(boxds, tmp_p
                                              rf"{len(lines)} frames of groundtruth.txt"):
             open_sequence(broken)
     assert len(open_sequence(seq).frames) == len(lines)
+
+
+def test_file_sha256_reads_in_blocks_to_the_digest_of_the_whole(tmp_path):
+    import hashlib
+
+    from simgen.io.dataset_paths import MIB, file_sha256
+
+    path = tmp_path / "big.bin"
+    data = bytes(range(256)) * (MIB // 128 + 3)  # a little over two blocks
+    path.write_bytes(data)
+    assert file_sha256(path) == hashlib.sha256(data).hexdigest()
+    (tmp_path / "empty").write_bytes(b"")
+    assert file_sha256(tmp_path / "empty") == hashlib.sha256(b"").hexdigest()

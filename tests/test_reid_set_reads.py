@@ -120,3 +120,25 @@ def test_a_set_of_links_to_another_sets_crops_is_read_like_it(reid_set, tmp_path
     tables = [[line for line in (tmp_path / name / "table.md").read_text().splitlines()
                if line.startswith("|")] for name in ("E1", "E2")]  # the figures, not the names
     assert tables[0] == tables[1] and len(tables[0]) > 3
+
+
+@pytest.mark.parametrize("stream,kind,match", [("rgb", "directory", "a directory, not a regular file"),
+                                               ("depth", "truncated", "truncated PNG"),
+                                               ("mask", "garbage", "not a PNG")])
+def test_the_python_apis_dataset_reads_through_the_same_reader(reid_set, tmp_path, stream,
+                                                               kind, match):
+    from simgen.errors import UserError
+    from simgen.io.torch_datasets import ReIDDataset
+
+    copy = tmp_path / "R"
+    shutil.copytree(reid_set, copy, symlinks=True)
+    path = first_crop(copy, "query", stream)
+    dataset = ReIDDataset(copy, "query")
+    index = next(i for i, r in enumerate(dataset.records) if r.rgb_path.name.replace(
+        "_rgb.png", f"_{stream}.png") == path.name)
+    good = dataset[index]
+    assert good["rgb"].dtype.name == "uint8" and good["depth"].dtype.name == "float32"
+    spoil(path, kind, first_crop(reid_set, "query", stream))
+    with pytest.raises(UserError, match=match) as caught:
+        dataset[index]
+    assert str(path) in str(caught.value)

@@ -119,6 +119,22 @@ def read_crop_image(path: Path, flags: int):
     return image, data
 
 
+def read_crop_pair(rgb_path: Path, depth_path: Path):
+    """A crop's colour (BGR, uint8) and depth (uint16, as stored) images, each read by
+    read_crop_image; a UserError unless the depth is 16-bit single-channel of the colour's size."""
+    import cv2
+    import numpy as np
+
+    bgr = read_crop_image(rgb_path, cv2.IMREAD_COLOR)[0]
+    depth = read_crop_image(depth_path, cv2.IMREAD_UNCHANGED)[0]
+    if depth.ndim != 2 or depth.dtype != np.uint16:
+        raise UserError(f"depth crop is not a 16-bit single-channel PNG: {depth_path}")
+    if depth.shape != bgr.shape[:2]:
+        raise UserError(f"depth crop is {depth.shape[1]}x{depth.shape[0]}, its colour crop "
+                        f"{bgr.shape[1]}x{bgr.shape[0]}: {depth_path}")
+    return bgr, depth
+
+
 CROP_FILE_LIMIT = JSON_FILE_LIMIT  # a crop PNG holds at most a frame's pixels: far less
 REID_FORMAT = "simgen-reid"  # meta.json's "format" in every set simgen writes
 

@@ -90,3 +90,14 @@ def read_regular_text(path: Path, limit: int, what: str = "file", root: Path | N
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise UserError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+
+
+def file_sha256(path: Path) -> str:
+    """The sha256 hex digest of a file, read in blocks (a checkpoint may be large)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(MIB), b""):
+            digest.update(block)
+    return digest.hexdigest()

@@ -245,20 +245,20 @@ class ReIDDataset(_MapDataset):
     def __getitem__(self, index: int) -> dict:
         import cv2
 
-        from simgen.io.png import read_image, read_uint16
+        from simgen.export.reid_format import read_crop_image, read_crop_pair
 
         index = _checked_index(index, len(self), "ReIDDataset")
         record = self.records[index]
-        rgb = read_image(record.rgb_path, cv2.IMREAD_COLOR)[..., ::-1]
+        bgr, depth = read_crop_pair(record.rgb_path, record.depth_path)
+        rgb = bgr[..., ::-1]
         if self.size is not None:
             rgb = cv2.resize(rgb, self.size, interpolation=cv2.INTER_AREA)
-        depth = read_uint16(record.depth_path, "depth crop")
         key = record.key
         item = {"rgb": convert_rgb(np.ascontiguousarray(rgb), self.rgb),
                 "depth": self._resized(depth).astype(np.float32) / np.float32(self.depth_scale),
                 "pid": key.pid, "camera": key.cam, "sequence": key.seq, "scene": key.scene,
                 "frame": key.frame, "k": key.k, "index": index}
         if self.masks:
-            mask = read_image(mask_path(record), cv2.IMREAD_UNCHANGED)
+            mask = read_crop_image(mask_path(record), cv2.IMREAD_UNCHANGED)[0]
             item["mask"] = self._resized(mask) > 127
         return item if self.transform is None else self.transform(item)

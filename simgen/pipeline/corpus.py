@@ -24,7 +24,6 @@ same flags and --streams.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 import shutil
@@ -35,7 +34,7 @@ from pathlib import Path
 
 from simgen.errors import UserError
 from simgen.io.atomic import write_text_atomic
-from simgen.io.dataset_paths import JSON_FILE_LIMIT, TABLE_FILE_LIMIT
+from simgen.io.dataset_paths import JSON_FILE_LIMIT, TABLE_FILE_LIMIT, file_sha256
 from simgen.io.staging import recorded_scene
 from simgen.limits import SEED_MAX
 from simgen.pipeline.generate import scene_config
@@ -194,10 +193,6 @@ def read_manifest(path: Path) -> list[dict]:
             raise UserError(f"{path} line {number}: no 'scene' name")
         entries.append(entry)
     return entries
-
-
-def file_sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 # ---------------------------------------------------------------------------------------------
