@@ -5,12 +5,11 @@ of killed runs, a full disk during a save, counters out of range, and the checkp
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+from pids import dead_pid
 
 from simgen.errors import UserError
 from simgen_dator.checkpoint import (
@@ -27,12 +26,6 @@ from simgen_dator.checkpoint import (
     save_atomic,
 )
 from simgen_dator.train import train
-
-
-def dead_pid() -> int:
-    child = subprocess.Popen([sys.executable, "-c", "pass"])
-    child.wait()
-    return child.pid
 
 
 def state(**changes) -> dict:

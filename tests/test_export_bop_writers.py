@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from pids import dead_pid
 from test_export_bop import tiny_build
 from test_reid_export import all_files
 from writer_race import one_line, second_while_first_holds, two_at_once
@@ -40,12 +41,6 @@ def export(built: Path, out: Path, *extra: str) -> list[str]:
 
 def hidden_names(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
-
-
-def dead_pid() -> int:
-    child = subprocess.Popen([sys.executable, "-c", "pass"])
-    child.wait()
-    return child.pid
 
 
 def test_a_second_writer_exits_2_naming_the_one_writing(built, tmp_path):

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from pids import dead_pid
 from test_reid_export import all_files, make_scene
 
 from simgen.errors import UserError
@@ -41,12 +42,6 @@ def one_error_line(result: subprocess.CompletedProcess, match: str) -> str:
     assert len(lines) == 1 and lines[0].startswith("simgen reid: error: "), result.stderr
     assert match in lines[0], lines[0]
     return lines[0]
-
-
-def dead_pid() -> int:
-    child = subprocess.Popen([sys.executable, "-c", "pass"])
-    child.wait()
-    return child.pid
 
 
 def test_quiet_and_hidden_no_progress(scene, tmp_path):

@@ -268,3 +268,25 @@ def test_a_stage_killed_while_writing_its_marker_is_still_simgens(tmp_path):
     (other / LOCK_NAME).write_text("99999\n")
     (other / "notes.txt").write_text("mine")
     assert not _is_simgen_stage(other)
+
+
+def test_dead_writers_leftovers_are_only_dead_pids_of_the_kind_named(tmp_path):
+    import re
+
+    from pids import dead_pid
+
+    from simgen.io.staging import dead_writers_leftovers
+
+    out, dead = tmp_path / "B", dead_pid()
+    pattern = re.compile(r"\.B\.(?:partial|file|link)(?P<pid>[1-9][0-9]*)")
+    for name in (f".B.partial{dead}", f".B.partial{os.getpid()}", f".C.partial{dead}",
+                 f".B.partial{dead}x"):
+        (tmp_path / name).mkdir()
+    (tmp_path / f".B.file{dead}").write_text("a file, not a folder")
+    (tmp_path / f".B.link{dead}").symlink_to(tmp_path / f".C.partial{dead}")
+    found = dead_writers_leftovers(out, pattern, "folder")
+    assert [(p.name, m["pid"]) for p, m in found] == [(f".B.partial{dead}", str(dead))]
+    assert [p.name for p, _ in dead_writers_leftovers(out, pattern, "file")] == [f".B.file{dead}"]
+    assert dead_writers_leftovers(tmp_path / "gone" / "B", pattern, "folder") == []
+    with pytest.raises(ValueError, match="kind"):
+        dead_writers_leftovers(out, pattern, "link")

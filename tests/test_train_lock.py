@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from pids import dead_pid
 
 from simgen.io.staging import LOCK_NAME, StageLock
 from simgen_dator.checkpoint import read_checkpoint
@@ -68,12 +69,6 @@ def _epochs(out: Path) -> list[int]:
     return [json.loads(line)["epoch"] for line in (out / "log.jsonl").read_text().splitlines()]
 
 
-def _dead_pid() -> int:
-    child = subprocess.Popen([sys.executable, "-c", "pass"])
-    child.wait()
-    return child.pid
-
-
 def _one_line(err: str) -> str:
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in err, err
@@ -108,7 +103,7 @@ def test_a_held_lock_refuses_every_second_writer_and_nothing_is_touched(finished
     killed --overwrite run set aside: recovery waits for the lock too."""
     out = tmp_path / "ckpt"
     _copy_run(finished, out)
-    aside = out / f".last.pt.overwritten-{_dead_pid()}"
+    aside = out / f".last.pt.overwritten-{dead_pid()}"
     aside.write_bytes((out / "last.pt").read_bytes())
     holder = StageLock.acquire(out, writer="test")
     try:
@@ -132,7 +127,7 @@ def test_a_lock_file_of_a_dead_writer_is_taken_over(finished, toy_root, tmp_path
     killed run set aside, and removes the lock when it ends."""
     out = tmp_path / "ckpt"
     _copy_run(finished, out)
-    dead = _dead_pid()
+    dead = dead_pid()
     (out / LOCK_NAME).write_text(f"{dead}\n")
     os.replace(out / "best.pt", out / f".best.pt.overwritten-{dead}")
     assert _train(toy_root, "--out", out, "--max-steps", "3", "--resume") == 0

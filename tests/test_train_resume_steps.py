@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from pids import dead_pid
 
 from simgen_dator.checkpoint import (
     BEST,
@@ -66,12 +67,6 @@ def _snapshot(folder: Path) -> dict[str, bytes]:
 
 def _steps(out: Path) -> list[int]:
     return [json.loads(line)["global_step"] for line in (out / LOG).read_text().splitlines()]
-
-
-def _dead_pid() -> int:
-    child = subprocess.Popen([sys.executable, "-c", "pass"])
-    child.wait()
-    return child.pid
 
 
 # --- where a resume stops ------------------------------------------------------------------
@@ -154,7 +149,7 @@ def test_killed_before_its_first_checkpoint_every_file_goes_back(stopped, tmp_pa
     """As the kill during the first save leaves it: all four files set aside, the killed run's
     first log line and a torn temporary. Recovery gives back the old run's folder, byte for byte."""
     out = _copy(stopped, tmp_path / "ckpt")
-    before, pid = _snapshot(out), _dead_pid()
+    before, pid = _snapshot(out), dead_pid()
     _set_aside(out, pid)
     (out / LOG).write_text(json.dumps({"epoch": 1, "global_step": 4, "loss": 9.0}) + "\n")
     (out / f".{LAST}.tmp{pid}").write_bytes(b"PK\x03\x04 cut short")
@@ -170,7 +165,7 @@ def test_killed_while_setting_aside_the_rest_stays(stopped, tmp_path):
     not yet moved are the old run's and stay as they are."""
     out = _copy(stopped, tmp_path / "ckpt")
     before = _snapshot(out)
-    _set_aside(out, _dead_pid(), [LAST])
+    _set_aside(out, dead_pid(), [LAST])
     assert len(recover_checkpoints(out)) == 1 and _snapshot(out) == before
 
 
@@ -180,7 +175,7 @@ def test_killed_after_its_first_checkpoint_the_old_files_go(stopped, tmp_path, c
     (`committed` of them, last.pt's aside last): its own checkpoint and log stand, and the old
     files left are removed."""
     out = _copy(stopped, tmp_path / "ckpt")
-    pid = _dead_pid()
+    pid = dead_pid()
     _set_aside(out, pid)
     for name in [LOSS_PLOT, LOG, BEST][:committed]:  # OverwriteGuard.commit's order
         (out / f".{name}.overwritten-{pid}").unlink()

@@ -362,15 +362,11 @@ def clean_leftovers(out: Path) -> list[Path]:
     `.OUT.partialPID` or `.OUT.oldPID` of a pid that no longer runs, the first holding
     STAGE_MARKER, the second a BOP export simgen wrote. Any other name, a link, or a folder
     without those marks stays. Returns the folders removed or put back."""
-    from simgen.io.staging import process_alive
+    from simgen.io.staging import dead_writers_leftovers
 
-    pattern = re.compile(rf"^\.{re.escape(out.name)}\.(?P<kind>partial|old)(?P<pid>[1-9][0-9]*)$")
+    pattern = re.compile(rf"\.{re.escape(out.name)}\.(?P<kind>partial|old)(?P<pid>[1-9][0-9]*)")
     dealt = []
-    for path in sorted(out.parent.iterdir()):
-        match = pattern.match(path.name)
-        if (match is None or path.is_symlink() or not path.is_dir()
-                or int(match["pid"]) == os.getpid() or process_alive(int(match["pid"]))):
-            continue
+    for path, match in dead_writers_leftovers(out, pattern, "folder"):
         if match["kind"] == "partial" and _has_stage_marker(path):
             shutil.rmtree(path)
         elif match["kind"] == "old" and is_bop_export(path):

@@ -22,7 +22,7 @@ from simgen.errors import UserError
 from simgen.export.reid_format import is_reid_set
 from simgen.io.atomic import write_text_atomic
 from simgen.io.dataset_paths import read_regular_bytes
-from simgen.io.staging import LOCK_NAME, StageLock, process_alive, staging_dir
+from simgen.io.staging import LOCK_NAME, StageLock, dead_writers_leftovers, process_alive, staging_dir
 
 REID_MARKER = ".simgen-reid"  # in every folder a ReID export makes: "simgen made this"
 REID_MARKER_TEXT = "simgen-reid-export/1\n"
@@ -149,17 +149,11 @@ def publish(stage: Path, out: Path) -> None:
     (out / LOCK_NAME).unlink(missing_ok=True)
 
 
-# `.R.old-PID-XXXXXXXX`: tempfile.mkdtemp's eight characters after the prefix publish gives it.
-_BACKUP = re.compile(r"^\.(?P<name>.+)\.old-(?P<pid>\d+)-[a-z0-9_]{8}$")
-# `.R.old-PID`: where exports before the marker moved the old set aside; only ever put back.
-_OLD_BACKUP = re.compile(r"^\.(?P<name>.+)\.old-(?P<pid>\d+)$")
-
-
-def _dead_backup(path: Path, out: Path, pattern: re.Pattern) -> bool:
-    """`path` is a folder of `pattern`'s name for `out`, made by a process no longer running."""
-    m = pattern.match(path.name)
-    return (m is not None and m["name"] == out.name and not path.is_symlink() and path.is_dir()
-            and not process_alive(int(m["pid"])))
+def _backup_pattern(out: Path) -> re.Pattern:
+    """The names of the backups of `out` exports move the old set into: `.R.old-PID-XXXXXXXX`
+    (tempfile.mkdtemp's eight characters after the prefix publish gives it; marked), or
+    `.R.old-PID` (exports before the marker; only ever put back)."""
+    return re.compile(rf"\.{re.escape(out.name)}\.old-(?P<pid>\d+)(?P<unique>-[a-z0-9_]{{8}})?")
 
 
 def _restore_or_remove(trash: Path, out: Path) -> None:
@@ -177,14 +171,11 @@ def clean_stale(out: Path) -> list[Path]:
     deleted otherwise; an unmarked `.R.old-PID` (older simgen) holding a ReID set is put back if
     `out` is missing, never deleted. A killed export's `.R.partial` is emptied by the next export
     that takes its lock (open_stage). Returns the folders restored or removed."""
-    if not out.parent.is_dir():
-        return []
     done = []
-    prefix = f".{out.name}.old-"
-    for path in sorted(p for p in out.parent.iterdir() if p.name.startswith(prefix)):
-        if _dead_backup(path, out, _BACKUP) and has_marker(path):
+    for path, match in dead_writers_leftovers(out, _backup_pattern(out), "folder"):
+        if match["unique"] and has_marker(path):
             _restore_or_remove(path, out)
-        elif (_dead_backup(path, out, _OLD_BACKUP) and not out.exists() and not out.is_symlink()
+        elif (not match["unique"] and not out.exists() and not out.is_symlink()
               and is_reid_set(path)):
             os.replace(path, out)
         else:

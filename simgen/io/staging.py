@@ -340,19 +340,35 @@ def _temporary_pattern(out: Path) -> re.Pattern:
     return re.compile(rf"^\.{stem}\.tmp(?P<pid>[1-9][0-9]*){suffix}$")
 
 
+def dead_writers_leftovers(out: Path, pattern: re.Pattern, kind: str
+                           ) -> list[tuple[Path, re.Match]]:
+    """What writers of `out` that no longer run left beside it, by name: the entries of out's
+    folder whose whole name `pattern` matches (its `pid` group: the writer's pid) and that are
+    of `kind` ("folder" or "file"), with their matches, sorted. A live writer's (this process's
+    included), a link, another kind and any other name are never among them."""
+    if kind not in ("folder", "file"):
+        raise ValueError(f"kind must be 'folder' or 'file', not {kind!r}")
+    if not out.parent.is_dir():
+        return []
+    found = []
+    for path in sorted(out.parent.iterdir()):
+        match = pattern.fullmatch(path.name)
+        if (match is None or path.is_symlink()
+                or not (path.is_dir() if kind == "folder" else path.is_file())):
+            continue
+        pid = int(match["pid"])
+        if pid != os.getpid() and not process_alive(pid):
+            found.append((path, match))
+    return found
+
+
 def remove_dead_temporaries(out: Path) -> list[Path]:
     """Remove the temporaries of the output file `out` that writers killed mid-write left:
-    regular files beside it named as simgen.io.atomic names them, for a pid that no longer
-    runs. A live writer's (this process's included), a link and any other name stay. Returns
-    what was removed."""
+    regular files beside it named as simgen.io.atomic names them (dead_writers_leftovers).
+    Returns what was removed."""
     out = Path(out)
-    pattern = _temporary_pattern(out)
     removed = []
-    for path in sorted(out.parent.iterdir()):
-        match = pattern.match(path.name)
-        if (match is None or int(match["pid"]) == os.getpid() or path.is_symlink()
-                or not path.is_file() or process_alive(int(match["pid"]))):
-            continue
+    for path, _ in dead_writers_leftovers(out, _temporary_pattern(out), "file"):
         path.unlink(missing_ok=True)
         removed.append(path)
     return removed
