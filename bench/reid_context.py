@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
                                                                    notes))
         return 0
 
-    return common.run_main("reid_context", run)
+    return common.run_main("bench/reid_context.py", run)
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ def error_line(capsys, prog: str) -> str:
 
 @pytest.mark.parametrize(("script", "argv", "match"), [
     ("render", ["--size", "abc"], "--size: 'abc' is not WIDTHxHEIGHT"),
+    ("interrupt_render", ["--tries", "0"], "--tries: 0 is outside 1..100000"),
     ("render", ["--frames", "0"], "--frames: 0 is outside 2..100000"),
     ("render", ["--frames", "10000000000"], "--frames: 10000000000 is outside 2..100000"),
     ("render", ["--rooms", "0"], "--rooms: 0 is outside 1..32"),
@@ -651,3 +652,19 @@ def test_localize_settings_compares_query_by_query(tmp_path, monkeypatch, capsys
     assert order == ["a", "b", "c", "c", "b", "a"]  # the order alternates query by query
     assert "| oracle | same | a | 2 |" in capsys.readouterr().out
     assert (tmp_path / "results" / "localize_settings.md").read_text().startswith("Run: `python")
+
+
+def test_interrupt_render_every_try_under_simgens_handler_is_a_keyboard_interrupt(tmp_path):
+    """Ctrl-Cs at random moments of renders: under simgen.cli.sigint's handler each one ends as
+    a KeyboardInterrupt, none turned into ctypes' ArgumentError nor swallowed by trimesh."""
+    import json
+
+    proc = subprocess.run([sys.executable, "-m", "bench.interrupt_render", "--tries", "8",
+                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=600,
+                          cwd=ROOT, env={**os.environ, "PYOPENGL_PLATFORM": "egl"})
+    assert proc.returncode == 0, proc.stderr
+    runs = {r["handler"]: r for r in json.loads((tmp_path / "interrupt_render.json").read_text())
+            ["runs"]}
+    assert runs["simgen"]["outcomes"] == {"KeyboardInterrupt": 8}
+    assert runs["simgen"]["trimesh_log_records"] == 0
+    assert sum(runs["python"]["outcomes"].values()) == 8
