@@ -89,33 +89,48 @@ def confusion_counts(first: np.ndarray, valid: np.ndarray, q_pids, g_pids, q_att
     return {**counts, "queries": int(len(valid))}
 
 
+def split_labels(root: Path, query, gallery) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Query and gallery attributes (class, model, appearance) from root's meta.json, and the
+    queries that have a valid match."""
+    from simgen.export.reid_format import read_meta
+    from simgen_dator.data import identity_attributes
+    from simgen_eval.evaluate_tables import has_valid_match
+
+    both = identity_attributes(read_meta(root), np.concatenate([query.pids, gallery.pids]))
+    valid = np.flatnonzero(has_valid_match(query.pids, query.seqs, gallery.pids, gallery.seqs))
+    return both[: len(query)], both[len(query):], valid
+
+
+def distance_metrics(dist: np.ndarray, query, gallery, labels) -> dict:
+    """mAP, rank-1 (percent) and the rank-1 confusions of a query x gallery distance matrix;
+    labels as split_labels gives them."""
+    from simgen_dator.metrics import evaluate
+    from simgen_eval.evaluate_tables import rank1_items
+
+    q_attr, g_attr, valid = labels
+    metrics = evaluate(dist, query.pids, gallery.pids, query.seqs, gallery.seqs,
+                       tie_seed=TIE_SEED)
+    first = rank1_items(dist[valid], query.pids[valid], gallery.pids, query.seqs[valid],
+                        gallery.seqs, TIE_SEED)
+    return {"mAP": float(metrics["mAP"]), "rank1": float(metrics["rank1"]),
+            "confusions": confusion_counts(first, valid, query.pids, gallery.pids, q_attr,
+                                           g_attr)}
+
+
 def evaluate_checkpoint(root: Path, checkpoint: Path) -> dict:
     """Per mode: mAP, rank-1 (percent) and the rank-1 confusions on root's query vs gallery."""
-    from simgen.export.reid_format import read_meta
-    from simgen_dator.data import identity_attributes, load_split
+    from simgen_dator.data import load_split
     from simgen_dator.embed import embed_crop_set, load
-    from simgen_dator.metrics import evaluate
-    from simgen_eval.evaluate_tables import has_valid_match, rank1_items
 
     embedder = load(checkpoint)
     data = embedder.config.data
     query, gallery = load_split(root, "query", data), load_split(root, "bounding_box_test", data)
-    meta = read_meta(root)
-    both = identity_attributes(meta, np.concatenate([query.pids, gallery.pids]))
-    q_attr, g_attr = both[: len(query)], both[len(query):]
-    valid = np.flatnonzero(has_valid_match(query.pids, query.seqs, gallery.pids, gallery.seqs))
+    labels = split_labels(root, query, gallery)
     out = {}
     for mode in MODES:
         q = embed_crop_set(embedder.model, query, data, mode, embedder.device)
         g = embed_crop_set(embedder.model, gallery, data, mode, embedder.device)
-        dist = 1.0 - q @ g.T
-        metrics = evaluate(dist, query.pids, gallery.pids, query.seqs, gallery.seqs,
-                           tie_seed=TIE_SEED)
-        first = rank1_items(dist[valid], query.pids[valid], gallery.pids, query.seqs[valid],
-                            gallery.seqs, TIE_SEED)
-        out[mode] = {"mAP": float(metrics["mAP"]), "rank1": float(metrics["rank1"]),
-                     "confusions": confusion_counts(first, valid, query.pids, gallery.pids,
-                                                    q_attr, g_attr)}
+        out[mode] = distance_metrics(1.0 - q @ g.T, query, gallery, labels)
     return out
 
 

@@ -7,11 +7,15 @@ Per class, `fraction` of R's training identities are held out: their crops from 
 sequences become R_val/query, the rest R_val/bounding_box_test (an identity seen on one side
 only goes to the gallery whole, as in `simgen reid`). The other training identities form
 R_val/bounding_box_train. Crops are symbolic links to R's files; R's test split is not used.
+R's crops.csv rows go into R_val/crops.csv with each crop's new place, so that the ground-truth
+ceilings (simgen_eval.oracles) can run on the validation split too.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import io
 import json
 import os
 import sys
@@ -76,6 +80,34 @@ def link_crops(out: Path, splits: dict[str, list[CropRecord]]) -> None:
                     os.symlink(source.resolve(), folder / source.name)
 
 
+def crop_table(root: Path, splits: dict[str, list[CropRecord]]) -> str | None:
+    """R's crops.csv with each linked crop's row, its file and split those of R_val; None when R
+    has no crops.csv."""
+    from simgen.io.dataset_paths import TABLE_FILE_LIMIT, read_regular_text
+
+    path = root / "crops.csv"
+    if not os.path.lexists(path):
+        return None
+    reader = csv.DictReader(io.StringIO(read_regular_text(path, TABLE_FILE_LIMIT, "crops.csv"),
+                                        newline=""))
+    rows = {row.get("file"): row for row in reader}
+    if not reader.fieldnames or "file" not in reader.fieldnames:
+        raise UserError(f"crops.csv has no file column: {path}")
+    out = io.StringIO(newline="")
+    writer = csv.DictWriter(out, reader.fieldnames, lineterminator="\n")
+    writer.writeheader()
+    for split, crops in splits.items():
+        for record in crops:
+            name = f"{record.rgb_path.parent.name}/{record.rgb_path.name}"
+            if name not in rows:
+                raise UserError(f"crops.csv has no row for {name}: {path}")
+            row = {**rows[name], "file": f"{split}/{record.rgb_path.name}"}
+            if "split" in row:
+                row["split"] = split
+            writer.writerow(row)
+    return out.getvalue()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("reid_root", type=Path, metavar="R")
@@ -95,7 +127,10 @@ def main(argv: list[str] | None = None) -> int:
         query_seqs = {sequence_number(name) for name in meta["config"]["query_sequences"]}
         held = held_out_pids(records, pid_class, args.fraction, args.seed)
         splits = split_validation(records, held, query_seqs)
+        table = crop_table(args.reid_root, splits)
         link_crops(args.out, splits)
+        if table is not None:
+            (args.out / "crops.csv").write_text(table)
         doc = dict(meta, validation_of=str(args.reid_root.resolve()),
                    validation={"fraction": args.fraction, "seed": args.seed,
                                "counts": {s: len(c) for s, c in splits.items()},

@@ -412,6 +412,15 @@ def test_validation_split_holds_out_training_identities(exported, tmp_path, caps
     assert held and val_train and not held & val_train
     assert {k.seq for k in parts["query"]} <= {1}  # seq_01 is the query sequence
     assert read_meta(val)["validation"]["held_out_pids"] == sorted(held)
+    # crops.csv follows each crop to its new split, with R's labels
+    source = {row["file"]: row for row in csv.DictReader((out / "crops.csv").open())}
+    rows = list(csv.DictReader((val / "crops.csv").open()))
+    assert sorted(row["file"] for row in rows) == sorted(
+        f"{split}/{k.stem()}_rgb.png" for split, keys in parts.items() for k in keys)
+    for row in rows:
+        split, name = row["file"].split("/")
+        assert row["split"] == split
+        assert {**source[f"bounding_box_train/{name}"], "file": row["file"], "split": split} == row
     assert split_script.main([str(out), "--out", str(val)]) == 2  # never overwrites
     assert "output exists" in capsys.readouterr().err
 
