@@ -36,6 +36,10 @@ from simgen.errors import UserError
 RUNS_PREFIX = "runs_m"
 FUSE_WEIGHTS = (0.3, 0.5, 0.7)  # the object model's share of a fused similarity
 FUSE_SETS = {"validation": "R_m{}_val", "held-out": "H_m{}"}
+# Added to the distance of every gallery crop of another class than the query's (cosine distances
+# are at most 2): the ranking within the query's class, as if a tagger named it (the paper's
+# pipeline captions every object; here the class is the ground truth).
+CLASS_GATE = 10.0
 
 
 def margin_runs(root: Path) -> list[tuple[float, list[dict]]]:
@@ -153,10 +157,21 @@ def fused_distance(parts: list[tuple[float, np.ndarray, np.ndarray]]) -> np.ndar
     return 1.0 - sum(w * (q @ g.T) for w, q, g in parts)
 
 
-def fusion_variants(object_margin: str, context_margins: list[str]) -> dict[str, str | None]:
-    """variant -> the margin of its second model (None: the object model alone)."""
-    return {"object": None, "object + object": object_margin,
-            **{f"object + context {m}": m for m in context_margins}}
+def fusion_variants(object_margin: str, context_margins: list[str]
+                    ) -> dict[str, tuple[str | None, bool]]:
+    """variant -> (the margin of its second model, None for the object model alone; whether the
+    query's class is given)."""
+    plain = {"object": None, "object + object": object_margin,
+             **{f"object + context {m}": m for m in context_margins}}
+    return {**{v: (m, False) for v, m in plain.items()},
+            **{f"{v}, class given": (m, True) for v, m in plain.items()}}
+
+
+def class_gate(labels) -> np.ndarray:
+    """CLASS_GATE where a gallery crop's class is not the query's, else 0 (split_labels' labels;
+    column 0 is the class)."""
+    q_attr, g_attr, _ = labels
+    return CLASS_GATE * (q_attr[:, None, 0] != g_attr[None, :, 0])
 
 
 def mean_row(results: list[dict]) -> dict:
@@ -169,7 +184,8 @@ def fusion_study(embeddings, splits, pairs, object_margin: str, variants, weight
     out: dict = {}
     for kind, (query, gallery, labels) in splits.items():
         out[kind] = {}
-        for variant, second in variants.items():
+        gate = class_gate(labels)
+        for variant, (second, gated) in variants.items():
             out[kind][variant] = {}
             for w in ([1.0] if second is None else weights):
                 rows = []
@@ -178,7 +194,8 @@ def fusion_study(embeddings, splits, pairs, object_margin: str, variants, weight
                     parts = [(w, qa, ga)]
                     if second is not None:
                         parts.append((1.0 - w, *embeddings[(second, b, kind)]))
-                    m = reid_twins.distance_metrics(fused_distance(parts), query, gallery, labels)
+                    dist = fused_distance(parts) + (gate if gated else 0.0)
+                    m = reid_twins.distance_metrics(dist, query, gallery, labels)
                     rows.append({"pair": f"{a}+{b}", "mAP": m["mAP"], "rank1": m["rank1"],
                                  "twin": reid_twins.twin_rate(m["confusions"])})
                 out[kind][variant][f"{w:g}"] = rows
@@ -220,7 +237,10 @@ def fusion_lines(doc: dict) -> list[str]:
             f"{doc['object_margin']}, context margins {', '.join(doc['context_margins'])}. "
             "A fused similarity is w x the object model's (seed a) + (1 - w) x the second "
             "model's (seed b), RGB-D embeddings; `object + object` is the control of two object "
-            "models. Paired differences and the weight are taken on the validation split.", "",
+            "models. Paired differences and the weight are taken on the validation split. "
+            "`class given`: every gallery crop of another class than the query's ranked after "
+            "those of its class, the class being the ground truth (where a tagger's caption "
+            "would give it in the paper's pipeline); the class-oracle is that gate alone.", "",
             "## Validation split (chooses the weight)", "",
             ceilings_line(doc["ceilings"]["validation"]), "",
             *fusion_table(results["validation"], every), "",

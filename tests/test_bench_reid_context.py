@@ -98,7 +98,10 @@ def _twin_split():
 def test_a_context_model_that_knows_the_instance_lifts_twins_to_100():
     embeddings, splits = _twin_split()
     variants = reid_context.fusion_variants("0.1", ["1"])
-    assert variants == {"object": None, "object + object": "0.1", "object + context 1": "1"}
+    assert variants == {"object": (None, False), "object + object": ("0.1", False),
+                        "object + context 1": ("1", False), "object, class given": (None, True),
+                        "object + object, class given": ("0.1", True),
+                        "object + context 1, class given": ("1", True)}
     results = reid_context.fusion_study(embeddings, splits, [(0, 1), (1, 0)], "0.1", variants,
                                         [0.3, 0.5])
     for kind in ("validation", "held-out"):
@@ -110,8 +113,31 @@ def test_a_context_model_that_knows_the_instance_lifts_twins_to_100():
         assert all(r["mAP"] < 100.0 and r["twin"] > 0.0 for r in alone)
         # two object models that embed alike rank alike
         assert results[kind]["object + object"]["0.5"] == alone
+    # all four are twins of one class: the class gate changes nothing
+    assert results[kind]["object, class given"] == results[kind]["object"]
     assert reid_context.chosen_weights(results) == {
-        "object": "1", "object + object": "0.3", "object + context 1": "0.3"}
+        "object": "1", "object + object": "0.3", "object + context 1": "0.3",
+        "object, class given": "1", "object + object, class given": "0.3",
+        "object + context 1, class given": "0.3"}
+
+
+def test_the_class_gate_ranks_the_querys_class_first():
+    """Two classes; the object model puts the other class's crop nearest; given the class, the
+    query's own crop is first."""
+    query = SimpleNamespace(pids=np.array([1, 2]), seqs=np.ones(2, np.int64))
+    gallery = SimpleNamespace(pids=np.array([1, 2]), seqs=np.full(2, 2, np.int64))
+    attr = np.array([[0, 0, 0], [1, 1, 1]])
+    labels = (attr, attr, np.arange(2))
+    np.testing.assert_array_equal(reid_context.class_gate(labels),
+                                  [[0, reid_context.CLASS_GATE], [reid_context.CLASS_GATE, 0]])
+    swapped = np.array([[0.0, 1.0], [1.0, 0.0]])  # each query nearest the other's crop
+    embeddings = {("0.1", s, k): (np.eye(2), swapped) for s in (0, 1)
+                  for k in ("validation", "held-out")}
+    splits = {k: (query, gallery, labels) for k in ("validation", "held-out")}
+    variants = {"object": (None, False), "object, class given": (None, True)}
+    results = reid_context.fusion_study(embeddings, splits, [(0, 1)], "0.1", variants, [0.5])
+    assert results["validation"]["object"]["1"][0]["mAP"] == 50.0  # the right crop second
+    assert results["validation"]["object, class given"]["1"][0]["mAP"] == 100.0
 
 
 def test_the_fusion_report_has_each_weight_on_validation_and_the_chosen_one_held_out():
