@@ -38,6 +38,8 @@ VARIANTS = {
     "twins": {"twin_groups": 0.5},
     "labels": {"label_loss_weight": 0.5},
     "both": {"twin_groups": 0.5, "label_loss_weight": 0.5},
+    "labels1": {"label_loss_weight": 1.0},
+    "labels2": {"label_loss_weight": 2.0},
 }
 MODES = ("full", "rgb", "depth")
 DEFAULT_RUNS = Path("/tmp/reid_twins_runs")
