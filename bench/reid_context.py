@@ -268,14 +268,16 @@ def run_fusion(runs_root: Path, sets_root: Path, object_margin: str,
     ckpts = {m: margin_checkpoints(runs_root, m) for m in margins}
     seeds = sorted(set.intersection(*(set(c) for c in ckpts.values())))
     pairs = seed_pairs(seeds)
-    embeddings, splits = {}, {}
+    embeddings, splits, loaded = {}, {}, {}
     for m in margins:
         for seed in seeds:
             embedder = load(ckpts[m][seed])
             data = embedder.config.data
             for kind, root in sets[m].items():
-                query = load_split(root, "query", data)
-                gallery = load_split(root, "bounding_box_test", data)
+                if (root, data) not in loaded:  # each seed's checkpoint reads the set alike
+                    loaded[(root, data)] = (load_split(root, "query", data),
+                                            load_split(root, "bounding_box_test", data))
+                query, gallery = loaded[(root, data)]
                 embeddings[(m, seed, kind)] = tuple(
                     embed_crop_set(embedder.model, crops, data, "full", embedder.device)
                     for crops in (query, gallery))
