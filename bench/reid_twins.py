@@ -40,9 +40,19 @@ VARIANTS = {
     "both": {"twin_groups": 0.5, "label_loss_weight": 0.5},
     "labels1": {"label_loss_weight": 1.0},
     "labels2": {"label_loss_weight": 2.0},
+    # Augmentations (a "data." key is a DataConfig field): each of tiny's off, stronger, and
+    # the scale / resolution jitter tiny does not use.
+    "no_light": {"data.brightness": 0.0, "data.contrast": 0.0, "data.saturation": 0.0,
+                 "data.channel_gain": 0.0, "data.gamma": 0.0},
+    "light_strong": {"data.brightness": 0.6, "data.channel_gain": 0.3, "data.gamma": 0.6},
+    "no_erase": {"data.erase_p": 0.0},
+    "erase_strong": {"data.erase_p": 0.8, "data.erase_area": (0.05, 0.45)},
+    "no_depth_noise": {"data.depth_noise_m": 0.0, "data.depth_holes_p": 0.0},
+    "scale": {"data.scale": 0.25, "data.resolution": 3.0},
 }
 MODES = ("full", "rgb", "depth")
 DEFAULT_RUNS = Path("/tmp/reid_twins_runs")
+TITLE = "DATOR: twin-aware PK sampling and auxiliary label heads"
 TIE_SEED = 0
 
 
@@ -51,8 +61,15 @@ def variant_config(variant: str):
 
     if variant not in VARIANTS:
         raise UserError(f"unknown variant {variant!r} (one of {', '.join(VARIANTS)})")
-    config = get_config("tiny")
-    return config.replace(name=f"tiny[{variant}]", train=VARIANTS[variant])
+    overrides = VARIANTS[variant]
+    train = {k: v for k, v in overrides.items() if "." not in k}
+    data = {k.removeprefix("data."): v for k, v in overrides.items() if k.startswith("data.")}
+    return get_config("tiny").replace(name=f"tiny[{variant}]", train=train, data=data)
+
+
+def override_text(overrides: dict) -> str:
+    return ", ".join(f"{k if '.' in k else 'train.' + k}={x}" for k, x in overrides.items()) \
+        or "tiny as it is"
 
 
 def epochs_for(pids: np.ndarray, groups: np.ndarray | None, config, seed: int,
@@ -207,15 +224,15 @@ def metric_rows(groups: list[tuple[str, list[dict]]], pick) -> list[str]:
     return lines
 
 
-def report_lines(docs: list[dict], runs: Path, notes: str = "") -> list[str]:
+def report_lines(docs: list[dict], runs: Path, notes: str = "", title: str = TITLE
+                 ) -> list[str]:
     groups = _by_variant(docs)
     first = min(docs, key=lambda d: d["date"])
     last = max(docs, key=lambda d: d["date"])
     steps = sorted({d["steps"] for d in docs})
     seeds = sorted({d["seed"] for d in docs})
-    overrides = "; ".join(f"{v}: " + (", ".join(f"train.{k}={x}" for k, x in o.items()) or
-                                      "tiny as it is") for v, o in VARIANTS.items())
-    lines = ["# DATOR: twin-aware PK sampling and auxiliary label heads", "",
+    overrides = "; ".join(f"{v}: {override_text(runs[0]['overrides'])}" for v, runs in groups)
+    lines = [f"# {title}", "",
              f"Runs from {first.get('started', first['date'])} to {last['date']}, "
              f"{os.cpu_count()} CPU cores, one torch "
              f"thread, serial encoder paths. Load average at the first run's start "
@@ -255,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     rep = sub.add_parser("report", help="the table of RUNS/*.json")
     rep.add_argument("--runs", type=Path, default=DEFAULT_RUNS)
     rep.add_argument("--name", default="reid_twins")
+    rep.add_argument("--title", default=TITLE, help="the report's heading")
     rep.add_argument("--notes", type=Path, default=None, help="markdown to add before the "
                                                                "commands")
     common.results_flag(rep)
@@ -276,10 +294,11 @@ def main(argv: list[str] | None = None) -> int:
         docs = [json.loads(p.read_text()) for p in sorted(args.runs.glob("*_s*.json"))]
         if not docs:
             raise UserError(f"no runs in {args.runs}")
-        doc = {"runs": docs, "variants": VARIANTS, "machine": common.machine(),
+        doc = {"runs": docs, "variants": {v: VARIANTS[v] for v, _ in _by_variant(docs)},
+               "machine": common.machine(),
                "commit": common.commit(), "cpus": os.cpu_count()}
         notes = "" if args.notes is None else args.notes.read_text()
-        common.write_report(args.out, args.name, doc, report_lines(docs, args.runs, notes))
+        common.write_report(args.out, args.name, doc, report_lines(docs, args.runs, notes, args.title))
         return 0
 
     return common.run_main("reid_twins", run)

@@ -110,6 +110,12 @@ class DataConfig:
     # curve), on top of the jitter above.
     channel_gain: float = option(0.0, range=PROBABILITY)
     gamma: float = option(0.0, range=PROBABILITY)
+    # Scale, both modalities (0 / 1 = off): a zoom by exp(U(-scale, scale)) about the crop's
+    # centre (the detector's box drawn tighter or looser) and, with probability 0.5, the crop
+    # shrunk by a factor in [1, resolution] and enlarged back (a far object: fewer pixels).
+    # "xyz" depth keeps its metres: the zoom divides the crop's ray step.
+    scale: float = option(0.0, range=PROBABILITY)
+    resolution: float = option(1.0, range=(1.0, 16.0))
     # Colour normalisation before the backbone's mean / std: "imagenet" (none), "exposure" (scale
     # each crop so its mean grey level is 0.45: a brighter or dimmer light cancels) or
     # "grey_world" (scale each channel so its crop mean is 0.45: a colour cast cancels too).

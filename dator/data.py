@@ -447,6 +447,39 @@ def _colour_jitter(rgb01: np.ndarray, data: DataConfig, rng: np.random.Generator
     return out
 
 
+def _scale_jitter(rgb01: np.ndarray, depth_m: np.ndarray, step, data: DataConfig,
+                  rng: np.random.Generator):
+    """DataConfig.scale and .resolution: (rgb01, depth_m, step) at the input size again."""
+    height, width = depth_m.shape
+    if data.scale > 0:
+        zoom = float(np.exp(rng.uniform(-data.scale, data.scale)))
+        h, w = max(1, round(height * zoom)), max(1, round(width * zoom))
+        rgb01 = cv2.resize(rgb01, (w, h), interpolation=cv2.INTER_LINEAR)
+        depth_m = cv2.resize(depth_m, (w, h), interpolation=cv2.INTER_NEAREST)
+        if step is not None:
+            step = (step[0] * width / w, step[1] * height / h)
+        rgb01, depth_m = _centre_fit(rgb01, height, width), _centre_fit(depth_m, height, width)
+    if data.resolution > 1 and rng.random() < 0.5:
+        factor = rng.uniform(1.0, data.resolution)
+        h, w = max(1, round(height / factor)), max(1, round(width / factor))
+        rgb01 = cv2.resize(cv2.resize(rgb01, (w, h), interpolation=cv2.INTER_AREA),
+                           (width, height), interpolation=cv2.INTER_LINEAR)
+        depth_m = resize_depth(resize_depth(depth_m, h, w), height, width)
+    return rgb01, depth_m, step
+
+
+def _centre_fit(image: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Crop or zero-pad `image` about its centre to height x width."""
+    out = np.zeros((height, width, *image.shape[2:]), image.dtype)
+    h, w = image.shape[:2]
+    src_top, dst_top = max(0, (h - height) // 2), max(0, (height - h) // 2)
+    src_left, dst_left = max(0, (w - width) // 2), max(0, (width - w) // 2)
+    rows, cols = min(h, height), min(w, width)
+    out[dst_top : dst_top + rows, dst_left : dst_left + cols] = \
+        image[src_top : src_top + rows, src_left : src_left + cols]
+    return out
+
+
 def _random_box(height: int, width: int, area: tuple[float, float], rng: np.random.Generator):
     """(top, left, h, w) of a rectangle with area fraction in `area`, aspect in [0.3, 3.3]."""
     target = rng.uniform(*area) * height * width
@@ -475,12 +508,15 @@ def augment_sample(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Cached crop (H, W, 3) uint8, (H, W) metres -> normalised (3, H, W), (C, H, W) float32.
 
-    Geometry (flip, pad-crop) is shared by both modalities; colour jitter is colour only; noise
+    Geometry (scale, flip, pad-crop) is shared by both modalities; colour jitter is colour only; noise
     and holes are depth only; random erasing hides the same rectangle in both (an occluder):
     colour gets Gaussian noise there, depth "no reading".
     """
     rgb01 = _colour_jitter(rgb.astype(np.float32) / 255.0, data, rng)
     gains = crop_colour_gains(rgb01, data)  # of the whole crop, before padding
+    if data.scale > 0 or data.resolution > 1:
+        rgb01, depth_m, step = _scale_jitter(rgb01, np.ascontiguousarray(depth_m, np.float32),
+                                             step, data, rng)
     rgb01, depth_m = _flip_and_pad_crop(rgb01, depth_m, data, rng)
     depth_m = _depth_noise_and_holes(np.ascontiguousarray(depth_m, np.float32), data, rng)
     rgb_n = normalize_rgb(rgb01, data, gains=gains)

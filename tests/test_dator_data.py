@@ -13,6 +13,7 @@ from simgen.errors import UserError
 from simgen.export.reid_format import list_split
 from simgen_dator.config import DataConfig, get_config
 from simgen_dator.data import (
+    _scale_jitter,
     augment_sample,
     draw_modality_keep,
     encode_depth,
@@ -246,6 +247,51 @@ def test_xyz_flip_mirrors_the_lateral_channel():
     assert plain.shape == (3, 16, 8)
     assert np.allclose(flipped[0], -plain[0][:, ::-1])  # X changes sign with the mirror image
     assert np.allclose(flipped[1:], plain[1:, :, ::-1])
+
+
+def _marker_crop(height=32, width=16, depth_m=2.0):
+    """A red bar in columns 6-9 in front of a grey wall 1 m behind it."""
+    rgb = np.full((height, width, 3), 120, np.uint8)
+    rgb[:, 6:10] = (220, 20, 20)
+    depth = np.full((height, width), depth_m + 1.0, np.float32)
+    depth[:, 6:10] = depth_m
+    return rgb, depth
+
+
+def test_scale_jitter_zooms_both_modalities_and_keeps_metres():
+    rgb, depth = _marker_crop()
+    rgb01 = rgb.astype(np.float32) / 255.0
+    step = (0.01, 0.01)  # per input pixel and metre of depth: the bar is 4 * 0.01 * 2 = 0.08 m
+    data = _plain(height=32, width=16, scale=0.4)
+    widths = set()
+    for seed in range(8):
+        out_rgb, out_depth, out_step = _scale_jitter(rgb01, depth, step, data,
+                                                     np.random.default_rng(seed))
+        assert out_rgb.shape == (32, 16, 3) and out_depth.shape == (32, 16)
+        red, near = out_rgb[16, :, 0] > 0.7, out_depth[16] == 2.0
+        # Colour and depth share the zoom (linear and nearest resampling differ at an edge).
+        assert np.abs(np.flatnonzero(red)[[0, -1]] - np.flatnonzero(near)[[0, -1]]).max() <= 1
+        width_m = red.sum() * out_step[0] * 2.0
+        assert abs(width_m - 0.08) <= out_step[0] * 2.0 + 1e-9  # within one pixel
+        widths.add(int(red.sum()))
+    assert len(widths) > 1  # the bar's width in pixels changed from draw to draw
+    assert _scale_jitter(rgb01, depth, None, data, np.random.default_rng(0))[2] is None
+
+
+def test_resolution_jitter_blurs_colour_and_keeps_depth_values():
+    rgb01 = np.zeros((32, 16, 3), np.float32)
+    rgb01[::2] = 1.0  # one-pixel stripes: detail a far object's crop does not have
+    depth = np.where(np.arange(32)[:, None] % 2 == 0, 1.0, 3.0).astype(np.float32) * np.ones(
+        (1, 16), np.float32)
+    data = _plain(height=32, width=16, resolution=4.0)
+    outs = [_scale_jitter(rgb01, depth, None, data, np.random.default_rng(seed))
+            for seed in range(8)]
+    contrast = [np.abs(np.diff(r[..., 0], axis=0)).mean() for r, _, _ in outs]
+    assert min(contrast) < 0.5 and max(contrast) == 1.0  # some blurred, some (p = 0.5) not
+    for _, d, _ in outs:  # nearest-neighbour resampling: no depth between the stripes
+        assert set(np.unique(d)) <= {1.0, 3.0}
+    with pytest.raises(UserError, match=r"^data.resolution: 0.5 is outside \[1.0, 16.0\]$"):
+        get_config("tiny").replace(data={"resolution": 0.5})
 
 
 def test_xyz_ray_steps_come_from_meta_cameras(toy_root, tmp_path):
