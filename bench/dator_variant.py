@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
                          progress=False))
         return 0
 
-    return common.run_main("dator_variant", run)
+    return common.run_main("bench/dator_variant.py", run)
 
 
 if __name__ == "__main__":

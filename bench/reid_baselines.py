@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         print(report, end="")
         return 0
 
-    return common.run_main("reid_baselines", run)
+    return common.run_main("bench/reid_baselines.py", run)
 
 
 if __name__ == "__main__":

@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         print(text, end="")
         return 0
 
-    return common.run_main("reid_ties", run)
+    return common.run_main("bench/reid_ties.py", run)
 
 
 if __name__ == "__main__":

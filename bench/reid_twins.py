@@ -301,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
         common.write_report(args.out, args.name, doc, report_lines(docs, args.runs, notes, args.title))
         return 0
 
-    return common.run_main("reid_twins", run)
+    return common.run_main("bench/reid_twins.py", run)
 
 
 if __name__ == "__main__":

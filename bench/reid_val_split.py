@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.out}: " + ", ".join(f"{s} {len(c)} crops" for s, c in splits.items()))
         return 0
 
-    return common.run_main("reid_val_split", run)
+    return common.run_main("bench/reid_val_split.py", run)
 
 
 if __name__ == "__main__":
