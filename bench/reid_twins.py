@@ -40,8 +40,8 @@ VARIANTS = {
     "both": {"twin_groups": 0.5, "label_loss_weight": 0.5},
     "labels1": {"label_loss_weight": 1.0},
     "labels2": {"label_loss_weight": 2.0},
-    # Augmentations (a "data." key is a DataConfig field): each of tiny's off, stronger, and
-    # the scale / resolution jitter tiny does not use.
+    # A key "data.FIELD" or "model.FIELD" is that section's, a bare one train's. Augmentations:
+    # each of tiny's off or stronger, and the scale / resolution jitter tiny does not use.
     "no_light": {"data.brightness": 0.0, "data.contrast": 0.0, "data.saturation": 0.0,
                  "data.channel_gain": 0.0, "data.gamma": 0.0},
     "light_strong": {"data.brightness": 0.6, "data.channel_gain": 0.3, "data.gamma": 0.6},
@@ -49,6 +49,9 @@ VARIANTS = {
     "erase_strong": {"data.erase_p": 0.8, "data.erase_area": (0.05, 0.45)},
     "no_depth_noise": {"data.depth_noise_m": 0.0, "data.depth_holes_p": 0.0},
     "scale": {"data.scale": 0.25, "data.resolution": 3.0},
+    # Capacity: 1.5 x wider, 1.5 x deeper.
+    "wide": {"model.embed_dim": 192, "model.num_heads": 6},
+    "deep": {"model.depth": 6},
 }
 MODES = ("full", "rgb", "depth")
 DEFAULT_RUNS = Path("/tmp/reid_twins_runs")
@@ -61,10 +64,11 @@ def variant_config(variant: str):
 
     if variant not in VARIANTS:
         raise UserError(f"unknown variant {variant!r} (one of {', '.join(VARIANTS)})")
-    overrides = VARIANTS[variant]
-    train = {k: v for k, v in overrides.items() if "." not in k}
-    data = {k.removeprefix("data."): v for k, v in overrides.items() if k.startswith("data.")}
-    return get_config("tiny").replace(name=f"tiny[{variant}]", train=train, data=data)
+    sections: dict[str, dict] = {"train": {}, "data": {}, "model": {}}
+    for key, value in VARIANTS[variant].items():
+        section, field = key.split(".", 1) if "." in key else ("train", key)
+        sections[section][field] = value
+    return get_config("tiny").replace(name=f"tiny[{variant}]", **sections)
 
 
 def override_text(overrides: dict) -> str:

@@ -24,8 +24,8 @@ def test_every_variant_is_a_valid_tiny_with_only_its_fields_changed():
         changed = {f"{s}.{k}" for s in ("train", "data", "model")
                    for k, v in vars(getattr(config, s)).items() if getattr(getattr(tiny, s), k) != v}
         assert changed == {k if "." in k else f"train.{k}" for k in overrides}
-    with pytest.raises(UserError, match=r"^unknown variant 'wide' \(one of baseline, twins, "):
-        reid_twins.variant_config("wide")
+    with pytest.raises(UserError, match=r"^unknown variant 'huge' \(one of baseline, twins, "):
+        reid_twins.variant_config("huge")
 
 
 def _doc(variant: str, seed: int) -> dict:
