@@ -45,18 +45,24 @@ def python_handler(signum, frame):
     raise KeyboardInterrupt
 
 
-def one_try(renderer, delay: float) -> str:
+def _scene():
+    """MESHES trimesh boxes made pyrender meshes, and a camera."""
     import numpy as np
     import pyrender
     import trimesh
 
+    scene = pyrender.Scene()
+    for _ in range(MESHES):
+        scene.add(pyrender.Mesh.from_trimesh(trimesh.creation.box(extents=(1, 1, 1))),
+                  pose=np.eye(4))
+    scene.add(pyrender.PerspectiveCamera(yfov=1.0), pose=np.eye(4))
+    return scene
+
+
+def one_try(renderer, delay: float) -> str:
     signal.setitimer(signal.ITIMER_REAL, delay)
     try:
-        scene = pyrender.Scene()
-        for _ in range(MESHES):
-            scene.add(pyrender.Mesh.from_trimesh(trimesh.creation.box(extents=(1, 1, 1))),
-                      pose=np.eye(4))
-        scene.add(pyrender.PerspectiveCamera(yfov=1.0), pose=np.eye(4))
+        scene = _scene()
         for _ in range(RENDERS):
             renderer.render(scene)
         return "swallowed (no exception)"
@@ -80,14 +86,18 @@ def measure(handler_name: str, tries: int, seed: int) -> dict:
     logged = _CountRecords()
     logging.getLogger("trimesh").addHandler(logged)
     renderer = pyrender.OffscreenRenderer(160, 120)
+    # Rendered once before any timer: pyrender makes its framebuffer and shader programs at the
+    # first render, and an interrupt in the middle of that would leave the renderer itself torn
+    # (what a try measures is the scene's work, not the renderer's set-up).
+    renderer.render(_scene())
     rng = random.Random(seed)
     try:
         outcomes = Counter(one_try(renderer, rng.uniform(FIRST_S, LAST_S)) for _ in range(tries))
     finally:
-        renderer.delete()
         logging.getLogger("trimesh").removeHandler(logged)
         for s, h in previous.items():
             signal.signal(s, h)
+        renderer.delete()
     return {"handler": handler_name, "tries": tries, "outcomes": dict(outcomes),
             "trimesh_log_records": logged.count}
 
