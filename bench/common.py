@@ -17,6 +17,7 @@ import json
 import os
 import platform
 import resource
+import shlex
 import subprocess
 import sys
 import tarfile
@@ -87,7 +88,8 @@ def run_main(prog: str, body: Callable[[], int | None]) -> int:
 
 def command_line(script: str, argv: list[str] | None = None) -> str:
     """The command that ran bench.SCRIPT with `argv` (default: this process's arguments)."""
-    return " ".join([f"python -m bench.{script}", *(sys.argv[1:] if argv is None else argv)])
+    return " ".join([f"python -m bench.{script}",
+                     *map(shlex.quote, sys.argv[1:] if argv is None else argv)])
 
 
 def commit() -> str:

@@ -228,8 +228,8 @@ def metric_rows(groups: list[tuple[str, list[dict]]], pick) -> list[str]:
     return lines
 
 
-def report_lines(docs: list[dict], runs: Path, notes: str = "", title: str = TITLE
-                 ) -> list[str]:
+def report_lines(docs: list[dict], runs: Path, notes: str = "", title: str = TITLE,
+                 report_command: str | None = None) -> list[str]:
     groups = _by_variant(docs)
     first = min(docs, key=lambda d: d["date"])
     last = max(docs, key=lambda d: d["date"])
@@ -257,7 +257,7 @@ def report_lines(docs: list[dict], runs: Path, notes: str = "", title: str = TIT
               *(f"python -m bench.reid_twins train R_val --variant {d['variant']} --seed "
                 f"{d['seed']} --steps {d['steps']} --runs {runs}" for _, r in groups for d in r),
               *(f"python -m bench.reid_twins heldout {name} --runs {runs}" for name in heldout),
-              f"python -m bench.reid_twins report --runs {runs}", "```"]
+              report_command or f"python -m bench.reid_twins report --runs {runs}", "```"]
     return lines
 
 
@@ -302,7 +302,9 @@ def main(argv: list[str] | None = None) -> int:
                "machine": common.machine(),
                "commit": common.commit(), "cpus": os.cpu_count()}
         notes = "" if args.notes is None else args.notes.read_text()
-        common.write_report(args.out, args.name, doc, report_lines(docs, args.runs, notes, args.title))
+        lines = report_lines(docs, args.runs, notes, args.title,
+                             common.command_line("reid_twins", argv))
+        common.write_report(args.out, args.name, doc, lines)
         return 0
 
     return common.run_main("bench/reid_twins.py", run)

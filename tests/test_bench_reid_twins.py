@@ -49,3 +49,10 @@ def test_report_names_only_its_own_variants_and_data_fields():
     assert "| **scale** | mean | **50.5** |" in text  # seeds 0 and 1: 50.0 and 51.0
     assert ("python -m bench.reid_twins train R_val --variant scale --seed 1 --steps 400 "
             "--runs /tmp/runs") in text
+
+
+def test_a_report_command_with_spaces_reads_back_as_one_argument():
+    from bench import common
+
+    assert (common.command_line("reid_twins", ["report", "--title", "DATOR: augmentations"])
+            == "python -m bench.reid_twins report --title 'DATOR: augmentations'")

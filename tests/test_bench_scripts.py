@@ -66,7 +66,7 @@ def test_bad_flags_are_one_line_before_any_work(script, argv, match, tmp_path, m
     module = load_script(script, monkeypatch, tmp_path / "results")
     extra = ["--work", str(tmp_path / "work")] if script == "reid_set" else []
     assert module.main([*argv, *extra]) == 2
-    prog = script if script == "reid_baselines" else f"bench/{script}.py"
+    prog = f"bench/{script}.py"
     line = error_line(capsys, prog)
     assert match in line, line
     assert list(tmp_path.iterdir()) == []
