@@ -40,6 +40,9 @@ VARIANTS = {
     "both": {"twin_groups": 0.5, "label_loss_weight": 0.5},
     "labels1": {"label_loss_weight": 1.0},
     "labels2": {"label_loss_weight": 2.0},
+    # Other classes pushed behind a crop's own instance (tiny's instance margin is 0.3).
+    "class_margin0.6": {"class_margin": 0.6},
+    "class_margin1": {"class_margin": 1.0},
     # A key "data.FIELD" or "model.FIELD" is that section's, a bare one train's. Augmentations:
     # each of tiny's off or stronger, and the scale / resolution jitter tiny does not use.
     "no_light": {"data.brightness": 0.0, "data.contrast": 0.0, "data.saturation": 0.0,

@@ -176,6 +176,11 @@ class TrainConfig:
     # like the path heads they are not used at inference.
     twin_groups: float = option(0.0, range=PROBABILITY, help="fraction of P drawn as twins")
     label_loss_weight: float = option(0.0, range=(0.0, 1000.0))
+    # class_margin (0 = off): a second triplet term on the fused feature, each crop's farthest
+    # crop of its own identity against its nearest crop of another class, hinged at this margin
+    # (simgen_dator.losses.class_margin_loss): other classes ranked behind the crop's own
+    # instance, without pulling twins together.
+    class_margin: float = option(0.0, range=(0.0, 1000.0))
     bf16: bool = option(False, help="bf16 autocast for the forward pass")
     channels_last: bool = option(False, help="channels-last memory format for the "
                                  "convolutions and their inputs")

@@ -179,9 +179,9 @@ def load_attributes(root: Path, pids: np.ndarray) -> np.ndarray:
 
 
 def training_attributes(root: Path, pids: np.ndarray, train: TrainConfig) -> np.ndarray | None:
-    """The training crops' class / model / appearance indices when twin sampling or the label
-    heads use them, else None."""
-    if train.twin_groups <= 0 and train.label_loss_weight <= 0:
+    """The training crops' class / model / appearance indices when twin sampling, the label
+    heads or the class margin use them, else None."""
+    if train.twin_groups <= 0 and train.label_loss_weight <= 0 and train.class_margin <= 0:
         return None
     return load_attributes(root, pids)
 

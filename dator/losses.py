@@ -1,6 +1,6 @@
 """Losses: label-smoothed cross-entropy (through the BNNeck classifier) + batch-hard triplet,
-the optional auxiliary per-path version of both, and the label heads' cross-entropy (see
-simgen_dator.model)."""
+the optional auxiliary per-path version of both, the label heads' cross-entropy (see
+simgen_dator.model) and the class-margin triplet."""
 
 from __future__ import annotations
 
@@ -8,14 +8,18 @@ import torch
 import torch.nn.functional as F
 
 
+def _distances(features: torch.Tensor) -> torch.Tensor:
+    squared = features.pow(2).sum(dim=1)
+    gram = features @ features.t()
+    # Clamped before the sqrt: its gradient at 0 (the diagonal) would be infinite.
+    return (squared[:, None] + squared[None, :] - 2 * gram).clamp_min(1e-12).sqrt()
+
+
 def batch_hard_triplet_loss(
     features: torch.Tensor, labels: torch.Tensor, margin: float
 ) -> torch.Tensor:
     """Hermans et al.: per anchor, the farthest positive and the closest negative (Euclidean)."""
-    squared = features.pow(2).sum(dim=1)
-    gram = features @ features.t()
-    # Clamped before the sqrt: its gradient at 0 (the diagonal) would be infinite.
-    distances = (squared[:, None] + squared[None, :] - 2 * gram).clamp_min(1e-12).sqrt()
+    distances = _distances(features)
     same = labels[:, None] == labels[None, :]
     hardest_positive = (distances * same).amax(dim=1)
     hardest_negative = distances.masked_fill(same, float("inf")).amin(dim=1)
@@ -69,3 +73,19 @@ def label_loss(logits: tuple[torch.Tensor, ...], attributes: torch.Tensor, *,
     """The summed CE of the label heads: logits[i] against column i of attributes (B, heads)."""
     return sum(F.cross_entropy(head.float(), attributes[:, i], label_smoothing=label_smoothing)
                for i, head in enumerate(logits))
+
+
+def class_margin_loss(features: torch.Tensor, labels: torch.Tensor, classes: torch.Tensor,
+                      margin: float) -> torch.Tensor:
+    """Per anchor, its farthest crop of the same identity against its closest crop of another
+    class (Euclidean), hinged at `margin`: other classes ranked behind the anchor's own
+    instance, with no pull between instances of one class (twins stay apart)."""
+    distances = _distances(features)
+    same = labels[:, None] == labels[None, :]
+    other_class = classes[:, None] != classes[None, :]
+    hardest_positive = (distances * same).amax(dim=1)
+    nearest_other = distances.masked_fill(~other_class, float("inf")).amin(dim=1)
+    valid = torch.isfinite(nearest_other)
+    if not valid.any():
+        return features.sum() * 0.0
+    return F.relu(hardest_positive - nearest_other + margin)[valid].mean()

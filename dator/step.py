@@ -31,7 +31,7 @@ import torch
 
 from simgen_dator.config import DatorConfig
 from simgen_dator.data import TrainBatch
-from simgen_dator.losses import label_loss, path_loss, reid_loss
+from simgen_dator.losses import class_margin_loss, label_loss, path_loss, reid_loss
 
 
 def cpu_has_bf16() -> bool:
@@ -72,8 +72,9 @@ def _autocast(config: DatorConfig, device):
 
 
 def total_loss(out, labels, keep_rgb, keep_depth, config: DatorConfig, attributes=None):
-    """(loss, ce, triplet, aux, labelled): CE + batch-hard triplet, plus the auxiliary per-path
-    losses and the label heads' CE (against attributes, (B, 3)), each with its weight."""
+    """(loss, ce, triplet, aux, labelled, classed): CE + batch-hard triplet, plus the auxiliary
+    per-path losses and the label heads' CE (against attributes, (B, 3)), each with its weight,
+    and the class-margin triplet (train.class_margin)."""
     t = config.train
     loss, ce, triplet = reid_loss(
         out.logits, out.feat, labels, label_smoothing=t.label_smoothing, margin=t.triplet_margin
@@ -91,7 +92,13 @@ def total_loss(out, labels, keep_rgb, keep_depth, config: DatorConfig, attribute
             raise ValueError("the label heads need the batch's attributes")
         labelled = label_loss(out.label_logits, attributes, label_smoothing=t.label_smoothing)
         loss = loss + t.label_loss_weight * labelled
-    return loss, ce, triplet, aux, labelled
+    classed = torch.zeros((), device=loss.device)
+    if t.class_margin > 0:
+        if attributes is None:
+            raise ValueError("the class margin needs the batch's attributes")
+        classed = class_margin_loss(out.feat.float(), labels, attributes[:, 0], t.class_margin)
+        loss = loss + classed
+    return loss, ce, triplet, aux, labelled, classed
 
 
 def _cut(features: torch.Tensor) -> torch.Tensor:

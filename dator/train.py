@@ -195,15 +195,17 @@ def _reduce_sums(values: list[float], ctx: DistContext) -> list[float]:
     return tensor.tolist()
 
 
-LOSS_FIELDS = ("loss", "ce", "triplet", "path_loss", "label_loss")
+LOSS_FIELDS = ("loss", "ce", "triplet", "path_loss", "label_loss", "class_margin_loss")
 
 
 def _loss_fields(mean_losses: list[float], config: DatorConfig) -> dict:
     """log.jsonl's loss entries: the total and its parts, averaged over the epoch's steps
-    (label_loss only when the label heads train)."""
+    (label_loss only when the label heads train, class_margin_loss only with a class margin)."""
     fields = dict(zip(LOSS_FIELDS, mean_losses, strict=True))
     if config.train.label_loss_weight <= 0:
         del fields["label_loss"]
+    if config.train.class_margin <= 0:
+        del fields["class_margin_loss"]
     return fields
 
 

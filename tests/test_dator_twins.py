@@ -1,5 +1,6 @@
-"""Twin-aware PK sampling (train.twin_groups) and the auxiliary label heads
-(train.label_loss_weight): both off by default, deterministic, and their checkpoints load."""
+"""Twin-aware PK sampling (train.twin_groups), the auxiliary label heads
+(train.label_loss_weight) and the class-margin triplet (train.class_margin): all off by
+default, deterministic, and their checkpoints load."""
 
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ from simgen_dator.data import (
     pk_epoch_batches,
     twin_picks,
 )
-from simgen_dator.losses import label_loss
+from simgen_dator.losses import class_margin_loss, label_loss
 from simgen_dator.model import build_model
 from simgen_dator.toyset import TOY_FOCAL_PX, make_toy_reid_set, toy_config
 from simgen_dator.train import train
@@ -235,15 +236,53 @@ def test_default_training_logs_no_label_loss(toy_root, tmp_path):
 def test_old_checkpoints_without_the_fields_still_load(toy_root, tmp_path):
     train(toy_root, toy_config(), tmp_path, epochs=1, max_steps=2, eval_every=0, progress=False)
     state = read_checkpoint(tmp_path / "last.pt")
-    for key in ("twin_groups", "label_loss_weight"):
+    for key in ("twin_groups", "label_loss_weight", "class_margin"):
         state["config"]["train"].pop(key)
     torch.save(state, tmp_path / "old.pt")
     old, new = simgen_dator.load(tmp_path / "old.pt"), simgen_dator.load(tmp_path / "last.pt")
     assert old.config == new.config
     assert old.config.train.twin_groups == 0.0 and old.config.train.label_loss_weight == 0.0
+    assert old.config.train.class_margin == 0.0
 
 
 def test_a_set_without_labels_is_one_line_error(tmp_path):
     root = make_toy_reid_set(tmp_path / "plain")
     with pytest.raises(UserError, match=r"^ReID set's meta.json has no pids table"):
         train(root, _label_config(), tmp_path / "out", epochs=1, eval_every=0, progress=False)
+
+
+def test_class_margin_loss_on_a_hand_computed_batch():
+    # Identities 0 and 1 are one class (twins), identity 2 another.
+    features = torch.tensor([[0.0, 0.0], [0.0, 1.0], [3.0, 0.0], [0.0, 2.0]])
+    labels, classes = torch.tensor([0, 0, 1, 2]), torch.tensor([0, 0, 0, 1])
+    # Farthest own crop against nearest other-class crop, + 1.5: anchor 0: 1 - 2 + 1.5 = 0.5;
+    # anchor 1: 1 - 1 + 1.5 = 1.5; anchor 2 (alone): 0 - sqrt(13) + 1.5 < 0 -> 0; anchor 3
+    # (alone): 0 - 1 + 1.5 = 0.5. Mean 0.625 (1e-6: the clamped distance of a crop to itself).
+    loss = class_margin_loss(features, labels, classes, margin=1.5)
+    assert loss.item() == pytest.approx(0.625, abs=1e-5)
+
+
+def test_class_margin_loss_does_not_pull_twins_together():
+    features = torch.tensor([[0.0, 0.0], [0.0, 0.5], [0.3, 0.0], [4.0, 4.0]], requires_grad=True)
+    labels, classes = torch.tensor([0, 0, 1, 2]), torch.tensor([0, 0, 0, 1])
+    loss = class_margin_loss(features, labels, classes, margin=1.0)
+    assert loss.item() == 0.0  # the other class is far: nothing to do, however close the twins
+    loss.backward()
+    assert torch.count_nonzero(features.grad) == 0
+    one_class = class_margin_loss(features.detach(), labels, torch.zeros(4, dtype=torch.long), 1.0)
+    assert one_class.item() == 0.0  # no other class in the batch: no term
+
+
+def test_class_margin_is_off_in_both_presets_and_logged_when_on(toy_root, tmp_path):
+    assert TINY.train.class_margin == 0.0 and PAPER.train.class_margin == 0.0
+    train(toy_root, toy_config(), tmp_path / "off", epochs=1, max_steps=2, eval_every=0,
+          progress=False)
+    record = json.loads((tmp_path / "off" / "log.jsonl").read_text().splitlines()[0])
+    assert "class_margin_loss" not in record
+    config = toy_config().replace(train={"class_margin": 0.6})
+    train(toy_root, config, tmp_path / "on", epochs=2, eval_every=0, progress=False)
+    records = [json.loads(line) for line in (tmp_path / "on" / "log.jsonl").read_text()
+               .splitlines()]
+    assert all(r["class_margin_loss"] >= 0 for r in records)
+    assert any(r["class_margin_loss"] > 0 for r in records)
+    assert simgen_dator.load(tmp_path / "on" / "last.pt").config.train.class_margin == 0.6
