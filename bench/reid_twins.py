@@ -69,13 +69,18 @@ def variant_config(variant: str):
         raise UserError(f"unknown variant {variant!r} (one of {', '.join(VARIANTS)})")
     sections: dict[str, dict] = {"train": {}, "data": {}, "model": {}}
     for key, value in VARIANTS[variant].items():
-        section, field = key.split(".", 1) if "." in key else ("train", key)
+        section, field = override_field(key)
         sections[section][field] = value
     return get_config("tiny").replace(name=f"tiny[{variant}]", **sections)
 
 
+def override_field(key: str) -> tuple[str, str]:
+    """A VARIANTS key as (section, field): "data.FIELD", "model.FIELD", or a bare train field."""
+    return tuple(key.split(".", 1)) if "." in key else ("train", key)
+
+
 def override_text(overrides: dict) -> str:
-    return ", ".join(f"{k if '.' in k else 'train.' + k}={x}" for k, x in overrides.items()) \
+    return ", ".join(".".join(override_field(k)) + f"={x}" for k, x in overrides.items()) \
         or "tiny as it is"
 
 

@@ -455,15 +455,14 @@ def _scale_jitter(rgb01: np.ndarray, depth_m: np.ndarray, step, data: DataConfig
         zoom = float(np.exp(rng.uniform(-data.scale, data.scale)))
         h, w = max(1, round(height * zoom)), max(1, round(width * zoom))
         rgb01 = cv2.resize(rgb01, (w, h), interpolation=cv2.INTER_LINEAR)
-        depth_m = cv2.resize(depth_m, (w, h), interpolation=cv2.INTER_NEAREST)
+        depth_m = resize_depth(depth_m, h, w)
         if step is not None:
             step = (step[0] * width / w, step[1] * height / h)
         rgb01, depth_m = _centre_fit(rgb01, height, width), _centre_fit(depth_m, height, width)
     if data.resolution > 1 and rng.random() < 0.5:
         factor = rng.uniform(1.0, data.resolution)
         h, w = max(1, round(height / factor)), max(1, round(width / factor))
-        rgb01 = cv2.resize(cv2.resize(rgb01, (w, h), interpolation=cv2.INTER_AREA),
-                           (width, height), interpolation=cv2.INTER_LINEAR)
+        rgb01 = resize_rgb(resize_rgb(rgb01, h, w), height, width)
         depth_m = resize_depth(resize_depth(depth_m, h, w), height, width)
     return rgb01, depth_m, step
 

@@ -19,11 +19,18 @@ def batch_hard_triplet_loss(
     features: torch.Tensor, labels: torch.Tensor, margin: float
 ) -> torch.Tensor:
     """Hermans et al.: per anchor, the farthest positive and the closest negative (Euclidean)."""
-    distances = _distances(features)
     same = labels[:, None] == labels[None, :]
-    hardest_positive = (distances * same).amax(dim=1)
-    hardest_negative = distances.masked_fill(same, float("inf")).amin(dim=1)
-    valid = torch.isfinite(hardest_negative)  # an anchor with no negative in the batch adds 0
+    return _hardest_hinge(features, same, ~same, margin)
+
+
+def _hardest_hinge(features: torch.Tensor, positive: torch.Tensor, negative: torch.Tensor,
+                   margin: float) -> torch.Tensor:
+    """Mean over anchors of relu(farthest positive - nearest negative + margin) (Euclidean;
+    (B, B) masks); an anchor with no negative in the batch adds 0."""
+    distances = _distances(features)
+    hardest_positive = (distances * positive).amax(dim=1)
+    hardest_negative = distances.masked_fill(~negative, float("inf")).amin(dim=1)
+    valid = torch.isfinite(hardest_negative)
     if not valid.any():
         return features.sum() * 0.0
     losses = F.relu(hardest_positive - hardest_negative + margin)
@@ -80,12 +87,5 @@ def class_margin_loss(features: torch.Tensor, labels: torch.Tensor, classes: tor
     """Per anchor, its farthest crop of the same identity against its closest crop of another
     class (Euclidean), hinged at `margin`: other classes ranked behind the anchor's own
     instance, with no pull between instances of one class (twins stay apart)."""
-    distances = _distances(features)
-    same = labels[:, None] == labels[None, :]
-    other_class = classes[:, None] != classes[None, :]
-    hardest_positive = (distances * same).amax(dim=1)
-    nearest_other = distances.masked_fill(~other_class, float("inf")).amin(dim=1)
-    valid = torch.isfinite(nearest_other)
-    if not valid.any():
-        return features.sum() * 0.0
-    return F.relu(hardest_positive - nearest_other + margin)[valid].mean()
+    return _hardest_hinge(features, labels[:, None] == labels[None, :],
+                          classes[:, None] != classes[None, :], margin)
