@@ -260,6 +260,27 @@ class MaterialsConfig:
 
 
 @dataclass(frozen=True)
+class RandomiseConfig:
+    """Domain randomisation per scene ([randomise]; simgen.pipeline.randomise): each scene draws
+    its own look of the catalog (a colour shift per model and material, proportions per model)
+    and its own light levels, so a corpus varies in more than its layouts. Twins share their
+    scene's draw, so they stay twins. All 0 = off: nothing is drawn and a scene is as without."""
+
+    palette: float = option(0.0, range=(0.0, 0.5),
+                            help="largest shift per scene of each colour channel of a model's "
+                                 "material (0-1 RGB), drawn per model and material")
+    shape: float = option(0.0, range=(0.0, 0.3),
+                          help="largest change per scene of a model's width, depth and height, "
+                               "as a log-scale factor drawn per model and axis")
+    lighting: float = option(0.0, range=(0.0, 1.0),
+                             help="largest change per scene of the light intensity and the "
+                                  "ambient level, as a log-scale factor drawn for each")
+
+    def active(self) -> bool:
+        return any(v > 0.0 for v in (self.palette, self.shape, self.lighting))
+
+
+@dataclass(frozen=True)
 class Preset:
     name: str = option(help="the preset's name (default: the file name)")
     description: str = option("", help="one line for listings")
@@ -287,6 +308,7 @@ class Preset:
     trajectory: TrajectoryConfig = option(TrajectoryConfig())
     sensor: SensorConfig = option(SensorConfig())
     materials: MaterialsConfig = option(MaterialsConfig())
+    randomise: RandomiseConfig = option(RandomiseConfig())
     assets: str | None = option(None, help="folder of user meshes with an assets.toml manifest "
                                            "(relative to the preset file; docs/assets.md)")
 

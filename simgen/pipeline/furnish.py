@@ -32,6 +32,7 @@ from simgen.pipeline.clutter import (
     wall_reach,
     world_aabb,
 )
+from simgen.pipeline.randomise import SceneLook
 from simgen.pipeline.shelf_rows import (
     UPRIGHT_BOOK,
     RowBook,
@@ -133,10 +134,11 @@ class RoomFurnisher:
     run."""
 
     def __init__(self, room: Room, plan: FloorPlan, preset: Preset, rng: np.random.Generator,
-                 next_id: int):
+                 next_id: int, look: SceneLook | None = None):
         self.room = room
         self.preset = preset
         self.rng = rng
+        self.look = look
         self.next_id = next_id
         self.walls: Rect = room.rect.inset(plan.wall_thickness / 2)
         self.walls_poly = box(self.walls.x0, self.walls.y0, self.walls.x1, self.walls.y1)
@@ -172,9 +174,15 @@ class RoomFurnisher:
             out.append((m, m.materials[int(self.rng.integers(len(m.materials)))].name))
         return out
 
+    def instance_variation(self, model: catalog.ModelSpec, material: str,
+                           rng: np.random.Generator) -> catalog.Variation:
+        """A new instance's variation: its own twin variation, with the scene's look on top."""
+        variation = catalog.sample_variation(rng, self.preset.twin_variation, model)
+        return variation if self.look is None else self.look.vary(model, material, variation)
+
     def make_candidate(self, model: catalog.ModelSpec, material: str
                        ) -> tuple[catalog.Geometry, dict]:
-        variation = catalog.sample_variation(self.rng, self.preset.twin_variation, model)
+        variation = self.instance_variation(model, material, self.rng)
         return catalog.build_geometry(model, material, variation), variation.to_dict()
 
     # --- acceptance -----------------------------------------------------------------------
@@ -424,7 +432,7 @@ class RoomFurnisher:
             return
         model = models[int(rng.integers(len(models)))]
         material = model.materials[int(rng.integers(len(model.materials)))].name
-        variation = catalog.sample_variation(rng, self.preset.twin_variation, model)
+        variation = self.instance_variation(model, material, rng)
         mesh = catalog.build_geometry(model, material, variation)
         surface = surfaces[int(rng.integers(len(surfaces)))]
         poses = arr.get_arrangement("scatter").poses(arr.SurfaceSite(rng, surface.rect, None),
@@ -501,10 +509,11 @@ def _table_slots(x0, x1, y0, y1, n):
 
 def furnish_room(room: Room, program: RoomProgram, plan: FloorPlan, preset: Preset,
                  rng: np.random.Generator, next_id: int,
-                 shortfalls: list[Shortfall] | None = None) -> list[Instance]:
+                 shortfalls: list[Shortfall] | None = None,
+                 look: SceneLook | None = None) -> list[Instance]:
     """The room's furniture and clutter; every rule that placed fewer than its count's minimum
-    is appended to `shortfalls` (when given)."""
-    f = RoomFurnisher(room, plan, preset, rng, next_id)
+    is appended to `shortfalls` (when given). `look`: the scene's domain randomisation."""
+    f = RoomFurnisher(room, plan, preset, rng, next_id, look)
     found: list[Shortfall] = []
     _apply_rules(f, [(rule, 1.0) for rule in program.furniture], found)
     if program.clutter_density > 0:
@@ -576,10 +585,12 @@ def renumber(instances: list[Instance]) -> list[Instance]:
     return instances
 
 
-def furnish_with_shortfalls(plan: FloorPlan, preset: Preset, rng: np.random.Generator
+def furnish_with_shortfalls(plan: FloorPlan, preset: Preset, rng: np.random.Generator,
+                            look: SceneLook | None = None
                             ) -> tuple[list[Instance], list[Shortfall]]:
     """Every room furnished (instances numbered 1..N), and the rules that placed fewer instances
-    than their count's minimum, room by room."""
+    than their count's minimum, room by room; `look` (simgen.pipeline.randomise) on every
+    instance but the upright books of shelf rows, whose sizes the rows fix."""
     from simgen.pipeline.freespace import CELL
 
     programs = {rp.type: rp for rp in preset.room_programs}
@@ -587,7 +598,7 @@ def furnish_with_shortfalls(plan: FloorPlan, preset: Preset, rng: np.random.Gene
     shortfalls: list[Shortfall] = []
     for room in plan.rooms:
         instances += furnish_room(room, programs[room.type], plan, preset, rng,
-                                  next_id=len(instances) + 1, shortfalls=shortfalls)
+                                  next_id=len(instances) + 1, shortfalls=shortfalls, look=look)
     instances = keep_doors_reachable(plan, instances, preset.trajectory.safety_margin + 2 * CELL)
     return renumber(instances), shortfalls
 

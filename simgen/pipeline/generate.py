@@ -13,7 +13,8 @@ from simgen.io.dataset import CameraModel
 from simgen.options import check_options
 from simgen.scene import FloorPlan, Instance, class_table
 
-STAGES = ("layout", "furnish", "light", "trajectory", "lighting")
+# New stages go last: a stage's generator depends only on its place here.
+STAGES = ("layout", "furnish", "light", "trajectory", "lighting", "randomise")
 
 
 @dataclass
@@ -51,14 +52,18 @@ def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
     from simgen.pipeline.furnish import furnish_with_shortfalls
     from simgen.pipeline.layout import make_floor_plan
     from simgen.pipeline.light import make_profile, place_lights
+    from simgen.pipeline.randomise import scene_look
     from simgen.pipeline.settle import settle
     from simgen.pipeline.trajectory import plan_trajectory
 
     rngs = stage_rngs(options.seed)
+    look = scene_look(preset.randomise, rngs["randomise"])
+    lighting = preset.lighting if look is None else look.lighting(preset.lighting)
     plan = make_floor_plan(preset, options.rooms, rngs["layout"])
-    placed, shortfalls = furnish_with_shortfalls(plan, furnishing_preset(preset), rngs["furnish"])
+    placed, shortfalls = furnish_with_shortfalls(plan, furnishing_preset(preset), rngs["furnish"],
+                                                 look=look)
     instances, report = settle(placed)
-    lights = place_lights(plan, preset.lighting)
+    lights = place_lights(plan, lighting)
     grid = clearance_grid(plan, instances)
     sequences, poses, paths = [], [], []
     profiles = list(preset.lighting.profiles)
@@ -74,7 +79,7 @@ def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
                                stride=options.stride, max_frames=options.frames,
                                survey=mapping_run)
         profile = make_profile(profiles[(first + k) % len(profiles)], plan, lights,
-                               preset.lighting, rngs["lighting"])
+                               lighting, rngs["lighting"])
         sequences.append({"name": f"seq_{k:02d}", "start_room": start_room,
                           "mapping_run": mapping_run,
                           "rooms_visited": list(traj.rooms_visited),
