@@ -125,8 +125,11 @@ def heldout_metrics(held: Path, runs: Path) -> None:
 
 
 def set_counts(root: Path) -> dict:
-    splits = json.loads((root / "meta.json").read_text())["counts"]["splits"]
-    return {name: {"identities": c["identities"], "crops": c["crops"]} for name, c in splits.items()}
+    """Crops per split (a validation split's own, where meta.json keeps its source's counts)."""
+    meta = json.loads((root / "meta.json").read_text())
+    if "validation" in meta:
+        return dict(meta["validation"]["counts"])
+    return {name: c["crops"] for name, c in meta["counts"]["splits"].items()}
 
 
 def ceilings(root: Path) -> dict[str, float]:
@@ -167,16 +170,17 @@ def report_lines(results: dict, args: argparse.Namespace, held_ceilings: dict,
              f"0-{args.scenes - 1}, {' '.join(BUILD_FLAGS)}; DATOR tiny, {args.steps} steps, "
              f"seeds {', '.join(map(str, args.seeds))}, on the validation split of each "
              "variant's own scenes. Held out: `reid` as shipped, seeds "
-             f"{HELDOUT_SEEDS[0]} and {HELDOUT_SEEDS[1]}, {held_counts['query']['crops']} "
-             f"queries against {held_counts['bounding_box_test']['crops']} gallery crops.", "",
-             "| variant | training identities / crops | validation RGB-D mAP | held-out RGB-D "
-             "mAP (seeds' range) | held-out colour-only | held-out depth-only | held out: "
-             "another class ranked first (%) | train min |",
+             f"{HELDOUT_SEEDS[0]} and {HELDOUT_SEEDS[1]}, {held_counts['query']} "
+             f"queries against {held_counts['bounding_box_test']} gallery crops.", "",
+             "| variant | validation split: training / query / gallery crops | validation "
+             "RGB-D mAP | held-out RGB-D mAP (seeds' range) | held-out colour-only | "
+             "held-out depth-only | held out: another class ranked first (%) | train min |",
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for variant, r in results.items():
-        s, c = r["summary"], r["train_counts"]["bounding_box_train"]
+        s, c = r["summary"], r["train_counts"]
         lo, hi = s["heldout_spread"]
-        lines.append(f"| {variant} | {c['identities']} / {c['crops']} | "
+        lines.append(f"| {variant} | {c['bounding_box_train']} / {c['query']} / "
+                     f"{c['bounding_box_test']} | "
                      f"{s['validation']['full']:.1f} | {s['heldout']['full']:.1f} "
                      f"({lo:.1f}-{hi:.1f}) | {s['heldout']['rgb']:.1f} | "
                      f"{s['heldout']['depth']:.1f} | {s['heldout_other_class_first']:.1f} | "
