@@ -403,6 +403,25 @@ def load_preset(name_or_path: str) -> Preset:
     return load_options(Preset, data, where=f"preset {path.stem!r}")
 
 
+def same_scene_config(recorded: object, wanted: dict) -> bool:
+    """Whether a scene.json's recorded config (a preset and build options) is `wanted` (JSON
+    form). The recorded one is read with today's defaults, so a build recorded before an option
+    existed still matches when that option's default, which keeps the former behaviour, is
+    what is wanted: --resume and a finished build's check then carry over a new release."""
+    import json
+
+    if recorded == wanted:
+        return True
+    try:
+        preset = load_options(Preset, recorded["preset"])  # type: ignore[index]
+        options = load_options(BuildOptions, {"workers": 1, **recorded["options"]})  # type: ignore[index]
+    except (UserError, KeyError, TypeError):
+        return False
+    normalised = {"preset": options_to_dict(preset),
+                  "options": {k: v for k, v in options_to_dict(options).items() if k != "workers"}}
+    return json.loads(json.dumps(normalised)) == wanted
+
+
 def parse_size(text: str) -> tuple[int, int]:
     """'640x480' -> (640, 480), within BuildOptions' width and height ranges (64x48 to
     4096x4096)."""

@@ -1,6 +1,7 @@
 """Resumes that must not mix two runs: a build whose asset mesh changed, a corpus an --overwrite
 left half replaced, a training run given another ReID set or a log with lines past its
-checkpoint; and a --resume with nothing to do, and a full disk during a corpus build."""
+checkpoint; and a --resume with nothing to do (also of a build an earlier release recorded),
+and a full disk during a corpus build."""
 
 import errno
 import json
@@ -10,7 +11,7 @@ import pytest
 import trimesh
 
 from simgen.catalog import assets
-from simgen.config import BuildOptions, load_preset
+from simgen.config import BuildOptions, load_preset, same_scene_config
 from simgen.errors import UserError
 from simgen.io import staging
 from simgen.io.dataset import SequenceWriter
@@ -18,6 +19,7 @@ from simgen.pipeline import build as build_mod
 from simgen.pipeline import corpus as corpus_mod
 from simgen.pipeline.build import build
 from simgen.pipeline.corpus import build_corpus, scene_folders
+from simgen.pipeline.generate import scene_config
 
 TINY = BuildOptions(rooms=1, seed=0, sequences=1, frames=4, width=64, height=48, workers=1)
 BOX = '''
@@ -86,6 +88,33 @@ def test_resume_of_a_finished_build_has_nothing_to_do(tmp_path):
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
     with pytest.raises(UserError, match="output folder exists: .*pass --overwrite"):
         build(load_preset("default"), replace(TINY, seed=1), out, resume=True, progress=False)
+
+
+def test_a_build_recorded_before_an_option_existed_is_still_finished(tmp_path):
+    """scene.json of an earlier release lacks the preset options added since ([randomise]):
+    read with today's defaults it is the same config, so --resume finds nothing to do."""
+    out = tmp_path / "out"
+    build(load_preset("default"), TINY, out, progress=False, log=lambda s: None)
+    scene = json.loads((out / "scene.json").read_text())
+    del scene["config"]["preset"]["randomise"]
+    (out / "scene.json").write_text(json.dumps(scene, indent=1))
+    lines = []
+    build(load_preset("default"), TINY, out, resume=True, progress=False, log=lines.append)
+    assert lines == [f"nothing to resume: {out} is complete"]
+
+
+def test_same_scene_config_reads_the_recorded_one_with_todays_defaults():
+    wanted = json.loads(json.dumps(scene_config(load_preset("reid"), TINY)))
+    older = json.loads(json.dumps(wanted))
+    del older["preset"]["randomise"]
+    assert same_scene_config(wanted, wanted) and same_scene_config(older, wanted)
+    other = json.loads(json.dumps(wanted))
+    other["preset"]["randomise"]["palette"] = 0.2  # a value, not a default, differs
+    assert not same_scene_config(other, wanted)
+    unknown = json.loads(json.dumps(older))
+    unknown["preset"]["hue"] = 1.0
+    for bad in (unknown, {"preset": wanted["preset"]}, None, [], {"preset": 3, "options": {}}):
+        assert not same_scene_config(bad, wanted)
 
 
 CORPUS = BuildOptions(rooms=2, seed=3, sequences=1, frames=2, width=64, height=48, workers=1)

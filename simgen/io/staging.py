@@ -483,8 +483,10 @@ def prepare_stage(stage: Path, scene: dict, resume: bool, existed: bool) -> None
     """Make the locked staging folder ready: check an interrupted build's options (--resume) or
     clear it (--overwrite), then write simgen's marker and scene.json."""
     if existed and resume:
+        from simgen.config import same_scene_config
+
         old = _staged_scene(stage)
-        if old is not None and old["config"] != scene["config"]:
+        if old is not None and not same_scene_config(old["config"], scene["config"]):
             raise UserError(f"the interrupted build at {stage} used other options or another "
                             "preset: rerun with the same flags, or pass --overwrite")
         # its frames were drawn with the meshes it recorded: finishing it with others would mix

@@ -305,6 +305,7 @@ def finished_build(out: Path, preset: Preset, options: BuildOptions,
     import json
 
     from simgen.catalog.assets import scene_record
+    from simgen.config import same_scene_config
     from simgen.io.staging import is_simgen_build, recorded_scene
     from simgen.pipeline.generate import scene_config
 
@@ -314,7 +315,8 @@ def finished_build(out: Path, preset: Preset, options: BuildOptions,
     scene = recorded_scene(out)
     want = json.loads(json.dumps({"config": scene_config(preset, options),
                                   "assets": scene_record(preset).get("assets")}))
-    if scene is None or {"config": scene.get("config"), "assets": scene.get("assets")} != want:
+    if scene is None or scene.get("assets") != want["assets"] \
+            or not same_scene_config(scene.get("config"), want["config"]):
         return False
     from simgen.render.streams import frame_streams
 
