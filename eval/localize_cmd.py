@@ -69,6 +69,9 @@ class LocalizeOptions:
     # are the same on any count (simgen_eval.registration.feature_loops): only the speed changes
     feature_threads: int | None = option(None, range=(1, 64), flag="--feature-threads",
                                          help="None: the localizer's default", speed_only=True)
+    class_gate: bool = option(False, flag="--class-gate",
+                              help="pair a detection only with map objects of its class (the "
+                                   "ground-truth class, standing in for a tagger's caption)")
     te_threshold: float = option(SUCCESS_TE_M, range=(1e-6, 1000.0), flag="--te-threshold",
                                  help="success: TE below this, metres")
     re_threshold: float = option(SUCCESS_RE_RAD, range=(1e-6, math.pi), flag="--re-threshold",
@@ -152,6 +155,10 @@ def add_localize_arguments(p: argparse.ArgumentParser) -> None:
                 ", at most the CPUs (default: the localizer's, "
                 f"{loc.registration.feature_threads}; 1 where something else keeps the "
                 "other cores busy); the poses are the same on any count")
+    p.add_argument("--class-gate", action="store_true",
+                   help="pair a detection only with map objects of its class: the ground-truth "
+                        "class, standing in for the caption a tagger gives each object (default "
+                        "off, as in the paper's code)")
     _add_ranged(p, "te_threshold", "success: translation error below this, metres")
     _add_ranged(p, "re_threshold", "success: rotation error below this, radians")
     p.add_argument("--out", type=Path, default=None,
@@ -293,7 +300,8 @@ def frame_objects(seq, frame: int, *, world: bool, seed: int, min_pixels: int,
 
 def localizer_config(options: LocalizeOptions, memory_overrides: dict | None = None):
     """The simgen_eval.localizer.LocalizerConfig of a run: the localizer's defaults, with the options'
-    k_best, top_m, feature_threads, min_pixels and map frames, and memory_overrides (checked)."""
+    k_best, top_m, feature_threads, min_pixels, class gate and map frames, and memory_overrides
+    (checked)."""
     from simgen_eval.localizer import LocalizerConfig
     from simgen_eval.memory import MemoryConfig
     from simgen_eval.registration import RegistrationConfig
@@ -302,7 +310,7 @@ def localizer_config(options: LocalizeOptions, memory_overrides: dict | None = N
               if v is not None}
     if options.feature_threads is not None:
         kwargs["registration"] = RegistrationConfig(feature_threads=options.feature_threads)
-    cfg = LocalizerConfig(min_pixels=options.min_pixels,
+    cfg = LocalizerConfig(min_pixels=options.min_pixels, class_gate=options.class_gate,
                           memory=MemoryConfig(every=options.map_every, offset=options.map_offset,
                                               min_pixels=options.min_pixels,
                                               **(memory_overrides or {})), **kwargs)

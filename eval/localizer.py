@@ -10,7 +10,10 @@
    orders exactly as the product. Lower is better; ties prefer larger subsets, then more
    detected pixels (more points to register). Pairs farther apart than max_distance (when
    set; the paper has no such gate) are never used, so a frame whose objects are all unknown
-   to the map ends with status "no_candidates" instead of a forced guess. Assignments are
+   to the map ends with status "no_candidates" instead of a forced guess. With class_gate
+   (off by default, as in the paper's code) a detection pairs only with memory objects of its
+   class: the paper's objects carry a tagger's caption, and here the ground-truth class stands
+   in for it. Assignments are
    enumerated best first (a priority queue over each detection's candidate ranks, across all
    subsets and sizes), lazily, until step 4 has its k_best; at most max_candidates, so a cap
    drops only the worst;
@@ -46,7 +49,7 @@ import numpy as np
 
 from simgen.options import OptionError, check_options, option
 from simgen_eval.defaults import MIN_PIXELS, SEED
-from simgen_eval.memory import Memory, MemoryConfig
+from simgen_eval.memory import Memory, MemoryConfig, observed_class
 from simgen_eval.perception import ObjectObservation
 from simgen_eval.registration import (
     PairMatches,
@@ -94,6 +97,10 @@ class LocalizerConfig:
     # Metres of slack beyond the objects' radii in the centroid-distance check (rigid_consistent)
     # that prunes chosen assignments before registration; None = no check.
     rigid_tolerance: float | None = option(None, range=NON_NEGATIVE)
+    # The paper's objects carry a tagger's caption; with the gate a detection pairs only with
+    # memory objects of its class (here the ground-truth class stands in for the caption).
+    class_gate: bool = option(False, help="pair a detection only with memory objects of its "
+                                          "class; one without a class pairs with any")
     memory: MemoryConfig = field(default_factory=MemoryConfig)
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
 
@@ -181,9 +188,11 @@ def _subsets(dist: np.ndarray, cfg: LocalizerConfig, sizes: np.ndarray | None) -
     m = min(cfg.top_m, n_mem)
     logd = np.log(np.maximum(dist, cfg.distance_floor))
     top = np.argsort(dist, axis=1, kind="stable")[:, :m]  # (n_det, m), nearest first
-    usable = np.full(n_det, m)
-    if cfg.max_distance is not None:  # a prefix of each row: ranks are sorted by distance
-        usable = (np.take_along_axis(dist, top, axis=1) <= cfg.max_distance).sum(axis=1)
+    # a prefix of each row (ranks are sorted by distance): the finite ones (a gated pair is
+    # infinitely far), within max_distance when set
+    nearest = np.take_along_axis(dist, top, axis=1)
+    limit = np.inf if cfg.max_distance is None else cfg.max_distance
+    usable = (np.isfinite(nearest) & (nearest <= limit)).sum(axis=1)
     pix = np.zeros(n_det) if sizes is None else np.asarray(sizes, dtype=float)
     ok = [int(d) for d in dets if usable[d] > 0]
     out = []
@@ -370,6 +379,8 @@ def _localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: 
         return LocalizationResult("too_few_objects", None, num_detections=len(objects),
                                   time_s=time.perf_counter() - t0, timings=clock.seconds)
     dist = memory.distances(emb)
+    if cfg.class_gate:
+        dist = class_gated(dist, objects, memory)
     # Lazily, best first: enumeration stops once k_best assignments are chosen.
     cands = iter_candidates(dist, cfg, np.array([o.pixel_count for o in objects]))
     chosen = select_candidates(cands, cfg.k_best)
@@ -391,6 +402,16 @@ def _localize(objects: list[ObjectObservation], embeddings: np.ndarray, memory: 
                               search.tried, num_correct_pairs=correct_pairs(c, objects, memory),
                               num_pairs=len(c.detections), timings=clock.seconds,
                               num_pruned=num_pruned)
+
+
+def class_gated(dist: np.ndarray, objects: list[ObjectObservation], memory: Memory
+                ) -> np.ndarray:
+    """`dist` with every pair of a detection and a memory object of different known classes
+    infinitely far (never used)."""
+    det = np.array([observed_class(o) for o in objects])
+    mem = np.array([o.object_class for o in memory.objects])
+    other = (det[:, None] != mem[None, :]) & (det[:, None] != "") & (mem[None, :] != "")
+    return np.where(other, np.inf, dist)
 
 
 def _kept_detections(objects: list[ObjectObservation], embeddings: np.ndarray, min_pixels: int

@@ -76,6 +76,9 @@ class MemoryObject:
     embeddings: np.ndarray  # (M, E) unit rows
     instance_ids: tuple[int, ...]  # ground truth of the merged observations (diagnostics only)
     frames: tuple[int, ...]
+    # each merged observation's class ("" where none is known): the caption a tagger gives each
+    # object in the paper's pipeline, here the ground truth; read only by the class gate
+    classes: tuple[str, ...] = ()
 
     @property
     def box(self) -> np.ndarray:
@@ -91,12 +94,27 @@ class MemoryObject:
         ids, counts = np.unique(self.instance_ids, return_counts=True)
         return int(ids[np.argmax(counts)])
 
+    @property
+    def object_class(self) -> str:
+        """The most frequent known class of the merged observations ("" where none is known;
+        ties: the first in alphabetical order)."""
+        known = [c for c in self.classes if c]
+        if not known:
+            return ""
+        names, counts = np.unique(known, return_counts=True)
+        return str(names[np.argmax(counts)])
+
+
+def observed_class(obs: ObjectObservation) -> str:
+    """The observation's class label, "" where it has none."""
+    return obs.labels.object_class if obs.labels is not None else ""
+
 
 def object_from_observation(obs: ObjectObservation, embedding: np.ndarray, voxel: float
                             ) -> MemoryObject:
     pts, cols = voxel_down(obs.points, obs.colors, voxel)
     return MemoryObject(pts, cols, np.asarray(embedding, np.float32).reshape(1, -1),
-                        (obs.instance_id,), (obs.frame,))
+                        (obs.instance_id,), (obs.frame,), (observed_class(obs),))
 
 
 def merge_objects(objs: list[MemoryObject], voxel: float, max_embeddings: int) -> MemoryObject:
@@ -108,7 +126,7 @@ def merge_objects(objs: list[MemoryObject], voxel: float, max_embeddings: int) -
     if len(emb) > max_embeddings:
         emb = emb[np.linspace(0, len(emb) - 1, max_embeddings).round().astype(int)]
     return MemoryObject(pts, cols, emb, sum((o.instance_ids for o in objs), ()),
-                        sum((o.frames for o in objs), ()))
+                        sum((o.frames for o in objs), ()), sum((o.classes for o in objs), ()))
 
 
 def _agglomerative(dist: np.ndarray, eps: float, linkage: str) -> np.ndarray:

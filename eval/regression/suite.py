@@ -375,6 +375,8 @@ class Suite:
                 and not (k in ("families", "heldout", "scaling") and not v)}  # none: as before
         if data.get("dator") and not data["dator"]["seeds"]:  # one seed: as before seeds
             data["dator"] = {k: v for k, v in data["dator"].items() if k != "seeds"}
+        if not data["localize"].get("class_gate", True):  # off: as before the gate existed
+            data["localize"] = {k: v for k, v in data["localize"].items() if k != "class_gate"}
         return digest_of(data)[:16]
 
 
