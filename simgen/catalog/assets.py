@@ -404,12 +404,15 @@ def _largest_room(programs) -> tuple[float, float]:
 
 def check_fit(library: AssetLibrary, preset) -> None:
     """UserError, before any work, for a model no room of `preset` that places its class could
-    hold at its smallest twin scale: a footprint larger than the largest such room allows, or a
-    height above the highest wall (a model that fits only some rooms is a furnishing warning)."""
+    hold at its smallest twin scale (with [randomise]'s smallest shape scale): a footprint larger
+    than the largest such room allows, or a height above the highest wall (a model that fits
+    only some rooms is a furnishing warning)."""
+    import math
+
     from simgen.catalog import MAX_SCALE_CHANGE
     from simgen.pipeline.furnish import footprint_fits
 
-    shrink = 1.0 - MAX_SCALE_CHANGE * preset.twin_variation
+    shrink = (1.0 - MAX_SCALE_CHANGE * preset.twin_variation) * math.exp(-preset.randomise.shape)
     height = preset.wall_height[1]
     path = library.folder / MANIFEST_NAME
     for i, asset in enumerate(library.assets):
