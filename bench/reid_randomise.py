@@ -159,12 +159,16 @@ def summary(docs: list[dict], held: str) -> dict:
 
 
 def report_lines(results: dict, args: argparse.Namespace, held_ceilings: dict,
-                 held_counts: dict, started: str, load_start: str) -> list[str]:
+                 held_counts: dict) -> list[str]:
     knobs = "; ".join(f"`{v}`: " + (", ".join(f"{k} = {x}" for k, x in VARIANTS[v].items())
                                     or "off") for v in results)
+    runs = [d for r in results.values() for d in r["runs"]]  # kept runs: maybe an earlier call's
+    first = min(runs, key=lambda d: d.get("started", d["date"]))
+    last = max(runs, key=lambda d: d["date"])
     lines = [f"# {TITLE}", "",
-             f"Measured {started} to {common.utc_now()} on {os.cpu_count()} CPU cores, load "
-             f"average {load_start} at the start and {common.load_averages()} at the end, "
+             f"Trainings from {first.get('started', first['date'])} to {last['date']} on "
+             f"{os.cpu_count()} CPU cores, load average {first['load_start']} at the first one's "
+             f"start and {last['load_end']} at the last one's end; "
              f"`{common.command_line('reid_randomise', args.argv)}`.", "",
              f"Training scenes: `reid` with each variant's `[randomise]` ({knobs}), seeds "
              f"0-{args.scenes - 1}, {' '.join(BUILD_FLAGS)}; DATOR tiny, {args.steps} steps, "
@@ -193,7 +197,6 @@ def report_lines(results: dict, args: argparse.Namespace, held_ceilings: dict,
 
 
 def measure(args: argparse.Namespace) -> int:
-    started, load_start = common.utc_now(), common.load_averages()
     held = heldout_set(args.work)
     results = {}
     for variant in args.variants:
@@ -210,8 +213,7 @@ def measure(args: argparse.Namespace) -> int:
     doc = {"results": results, "heldout_ceilings": held_ceilings,
            "heldout_counts": set_counts(held), "steps": args.steps, "seeds": args.seeds,
            "scenes": args.scenes, "machine": common.machine(), "commit": common.commit()}
-    lines = report_lines(results, args, held_ceilings, doc["heldout_counts"], started,
-                         load_start)
+    lines = report_lines(results, args, held_ceilings, doc["heldout_counts"])
     common.write_report(args.out, args.name, doc, lines)
     return 0
 
