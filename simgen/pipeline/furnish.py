@@ -32,7 +32,7 @@ from simgen.pipeline.clutter import (
     wall_reach,
     world_aabb,
 )
-from simgen.pipeline.randomise import SceneLook
+from simgen.pipeline.randomise import SceneLook, instance_variation
 from simgen.pipeline.shelf_rows import (
     UPRIGHT_BOOK,
     RowBook,
@@ -174,15 +174,9 @@ class RoomFurnisher:
             out.append((m, m.materials[int(self.rng.integers(len(m.materials)))].name))
         return out
 
-    def instance_variation(self, model: catalog.ModelSpec, material: str,
-                           rng: np.random.Generator) -> catalog.Variation:
-        """A new instance's variation: its own twin variation, with the scene's look on top."""
-        variation = catalog.sample_variation(rng, self.preset.twin_variation, model)
-        return variation if self.look is None else self.look.vary(model, material, variation)
-
     def make_candidate(self, model: catalog.ModelSpec, material: str
                        ) -> tuple[catalog.Geometry, dict]:
-        variation = self.instance_variation(model, material, self.rng)
+        variation = instance_variation(self.look, self.rng, self.preset.twin_variation, model, material)
         return catalog.build_geometry(model, material, variation), variation.to_dict()
 
     # --- acceptance -----------------------------------------------------------------------
@@ -432,7 +426,7 @@ class RoomFurnisher:
             return
         model = models[int(rng.integers(len(models)))]
         material = model.materials[int(rng.integers(len(model.materials)))].name
-        variation = self.instance_variation(model, material, rng)
+        variation = instance_variation(self.look, rng, self.preset.twin_variation, model, material)
         mesh = catalog.build_geometry(model, material, variation)
         surface = surfaces[int(rng.integers(len(surfaces)))]
         poses = arr.get_arrangement("scatter").poses(arr.SurfaceSite(rng, surface.rect, None),
@@ -509,8 +503,8 @@ def _table_slots(x0, x1, y0, y1, n):
 
 def furnish_room(room: Room, program: RoomProgram, plan: FloorPlan, preset: Preset,
                  rng: np.random.Generator, next_id: int,
-                 shortfalls: list[Shortfall] | None = None,
-                 look: SceneLook | None = None) -> list[Instance]:
+                 shortfalls: list[Shortfall] | None = None, look: SceneLook | None = None
+                 ) -> list[Instance]:
     """The room's furniture and clutter; every rule that placed fewer than its count's minimum
     is appended to `shortfalls` (when given). `look`: the scene's domain randomisation."""
     f = RoomFurnisher(room, plan, preset, rng, next_id, look)
@@ -586,11 +580,9 @@ def renumber(instances: list[Instance]) -> list[Instance]:
 
 
 def furnish_with_shortfalls(plan: FloorPlan, preset: Preset, rng: np.random.Generator,
-                            look: SceneLook | None = None
-                            ) -> tuple[list[Instance], list[Shortfall]]:
+                            look: SceneLook | None = None) -> tuple[list[Instance], list[Shortfall]]:
     """Every room furnished (instances numbered 1..N), and the rules that placed fewer instances
-    than their count's minimum, room by room; `look` (simgen.pipeline.randomise) on every
-    instance but the upright books of shelf rows, whose sizes the rows fix."""
+    than their count's minimum, room by room; `look` on all but the books of shelf rows."""
     from simgen.pipeline.freespace import CELL
 
     programs = {rp.type: rp for rp in preset.room_programs}

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from simgen.catalog.model import ModelSpec, Variation
+from simgen.catalog.variation import sample_variation
 from simgen.config import LightingConfig, RandomiseConfig
 
 # Rounded as sample_variation rounds, so scene.json carries the exact values the meshes use.
@@ -71,3 +72,11 @@ def scene_look(config: RandomiseConfig, rng: np.random.Generator) -> SceneLook |
     if not config.active():
         return None
     return SceneLook(config, int(rng.integers(0, 2**63 - 1)))
+
+
+def instance_variation(look: SceneLook | None, rng: np.random.Generator, twin_variation: float,
+                       model: ModelSpec, material: str) -> Variation:
+    """A new instance's variation: its own twin variation, with the scene's look (if any) on
+    top."""
+    variation = sample_variation(rng, twin_variation, model)
+    return variation if look is None else look.vary(model, material, variation)
