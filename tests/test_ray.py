@@ -179,7 +179,7 @@ def _marked(token: str) -> list[int]:
 def _start_marked_build(out: Path, token: str) -> subprocess.Popen:
     env = {**os.environ, MARK: token, "PYOPENGL_PLATFORM": "egl"}
     return subprocess.Popen([sys.executable, "-m", "simgen.cli", "build", "--scenes", "2",
-                             "--rooms", "1", "--frames", "1200", "--size", "64x48",
+                             "--rooms", "1", "--frames", "20000", "--size", "64x48",
                              "--sequences", "2", "--workers", "1", "--quiet", "--executor", "ray",
                              "--out", str(out)], cwd=ROOT, env=env, start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
@@ -198,7 +198,8 @@ def _wait_mid_run(out: Path, proc: subprocess.Popen, token: str, agents_s: float
     """Until a scene has frames on disk and the raylet's agents run among the build's own
     processes (the moment at which they outlived a killed build), or `agents_s` after the first
     frame: a Ray beside this one (another test's) may hold the ports they need. The build is
-    long enough (1,200 frames a sequence) to be running still then, on a fast machine too."""
+    long enough to be running still then on a fast, quiet machine too: 20,000 frames a sequence
+    (the tour repeats), over a minute a scene at 64x48 where 1,200 frames took 5 s."""
     deadline, first_frame = time.monotonic() + 600, None
     while first_frame is None or not (_agents_up(token)
                                       or time.monotonic() > first_frame + agents_s):
