@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from bench import common
+from bench.reid_twins import MODES
 from simgen.config import PRESET_DIR
 from simgen.errors import UserError
 
@@ -43,7 +44,6 @@ VARIANTS = {
 HELDOUT_SEEDS = (100, 101)
 BUILD_FLAGS = ("--rooms", "2", "--sequences", "2", "--size", "320x240")
 EXPORT_FLAGS = ("--frame-step", "2", "--query-seq", "seq_01", "--seed", "0")
-MODES = ("full", "rgb", "depth")
 TITLE = "Domain randomisation in the generator: DATOR tiny on held-out reid scenes"
 
 

@@ -410,6 +410,8 @@ def same_scene_config(recorded: object, wanted: dict) -> bool:
     what is wanted: --resume and a finished build's check then carry over a new release."""
     import json
 
+    from simgen.pipeline.generate import scene_config
+
     if recorded == wanted:
         return True
     try:
@@ -417,9 +419,7 @@ def same_scene_config(recorded: object, wanted: dict) -> bool:
         options = load_options(BuildOptions, {"workers": 1, **recorded["options"]})  # type: ignore[index]
     except (UserError, KeyError, TypeError):
         return False
-    normalised = {"preset": options_to_dict(preset),
-                  "options": {k: v for k, v in options_to_dict(options).items() if k != "workers"}}
-    return json.loads(json.dumps(normalised)) == wanted
+    return json.loads(json.dumps(scene_config(preset, options))) == wanted
 
 
 def parse_size(text: str) -> tuple[int, int]:
