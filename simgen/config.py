@@ -403,14 +403,20 @@ def load_preset(name_or_path: str) -> Preset:
     return load_options(Preset, data, where=f"preset {path.stem!r}")
 
 
+def scene_config(preset: Preset, options: BuildOptions) -> dict:
+    """The "config" object a build records in scene.json: the preset and the options without
+    --workers, which changes how the frames are made, not what they are (so scene.json and
+    --resume do not depend on it)."""
+    return {"preset": to_dict(preset),
+            "options": {k: v for k, v in to_dict(options).items() if k != "workers"}}
+
+
 def same_scene_config(recorded: object, wanted: dict) -> bool:
     """Whether a scene.json's recorded config (a preset and build options) is `wanted` (JSON
     form). The recorded one is read with today's defaults, so a build recorded before an option
     existed still matches when that option's default, which keeps the former behaviour, is
     what is wanted: --resume and a finished build's check then carry over a new release."""
     import json
-
-    from simgen.pipeline.generate import scene_config
 
     if recorded == wanted:
         return True

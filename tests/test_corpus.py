@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from simgen.cli import main
-from simgen.pipeline.corpus import MANIFEST, expand_corpora, read_manifest, scene_config, scene_folders
+from simgen.pipeline.corpus import MANIFEST, expand_corpora, read_manifest, scene_folders
 
 ROOT = Path(__file__).resolve().parents[1]
 # --workers 2 with 2 sequences: each scene renders on 2 CPUs, so the local pool of a 2-core
@@ -74,7 +74,7 @@ def test_corpus_layout_seeds_and_manifest(corpus, tmp_path):
     assert r.returncode == 0, r.stderr
     assert tree(single) == tree(corpus / "scene_0001")
     # the corpus's idea of a scene's config is the one the build records
-    from simgen.config import BuildOptions, load_preset
+    from simgen.config import BuildOptions, load_preset, scene_config
 
     options = BuildOptions(rooms=1, seed=SEED + 1, sequences=2, frames=3, width=64, height=48,
                            workers=2)

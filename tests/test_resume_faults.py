@@ -11,7 +11,7 @@ import pytest
 import trimesh
 
 from simgen.catalog import assets
-from simgen.config import BuildOptions, load_preset, same_scene_config
+from simgen.config import BuildOptions, load_preset, same_scene_config, scene_config
 from simgen.errors import UserError
 from simgen.io import staging
 from simgen.io.dataset import SequenceWriter
@@ -19,7 +19,6 @@ from simgen.pipeline import build as build_mod
 from simgen.pipeline import corpus as corpus_mod
 from simgen.pipeline.build import build
 from simgen.pipeline.corpus import build_corpus, scene_folders
-from simgen.pipeline.generate import scene_config
 
 TINY = BuildOptions(rooms=1, seed=0, sequences=1, frames=4, width=64, height=48, workers=1)
 BOX = '''

@@ -305,9 +305,8 @@ def finished_build(out: Path, preset: Preset, options: BuildOptions,
     import json
 
     from simgen.catalog.assets import scene_record
-    from simgen.config import same_scene_config
+    from simgen.config import same_scene_config, scene_config
     from simgen.io.staging import is_simgen_build, recorded_scene
-    from simgen.pipeline.generate import scene_config
 
     if out.is_symlink() or not out.is_dir() or not is_simgen_build(out) \
             or stage_in_use(staging_dir(out)):

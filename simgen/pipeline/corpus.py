@@ -32,12 +32,12 @@ from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from simgen.config import scene_config
 from simgen.errors import UserError
 from simgen.io.atomic import write_text_atomic
 from simgen.io.dataset_paths import JSON_FILE_LIMIT, TABLE_FILE_LIMIT, file_sha256
 from simgen.io.staging import recorded_scene
 from simgen.limits import SEED_MAX
-from simgen.pipeline.generate import scene_config
 
 MANIFEST = "manifest.jsonl"
 CORPUS_FILE = "corpus.json"

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from simgen import __version__
-from simgen.config import BuildOptions, Preset, to_dict
+from simgen.config import BuildOptions, Preset, scene_config
 from simgen.io.dataset import CameraModel
 from simgen.options import check_options
 from simgen.scene import FloorPlan, Instance, class_table
@@ -93,14 +93,6 @@ def generate_scene(preset: Preset, options: BuildOptions) -> GeneratedScene:
     return GeneratedScene(plan, instances, lights, sequences, poses, paths,
                           {"steps": report.steps, "settled": report.settled,
                            "dropped": list(report.dropped)}, shortfalls)
-
-
-def scene_config(preset: Preset, options: BuildOptions) -> dict:
-    """The "config" object a build records in scene.json: the preset and the options without
-    --workers, which changes how the frames are made, not what they are (so scene.json and
-    --resume do not depend on it)."""
-    return {"preset": to_dict(preset),
-            "options": {k: v for k, v in to_dict(options).items() if k != "workers"}}
 
 
 def scene_to_dict(gen: GeneratedScene, preset: Preset, options: BuildOptions) -> dict:
