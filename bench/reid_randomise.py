@@ -2,17 +2,18 @@
 on scenes it never saw.
 
     python -m bench.reid_randomise [--variants none palette shape lighting all] [--seeds 0 1]
-                                   [--steps 400] [--scenes 2] [--work out/reid_randomise]
+                                   [--steps 400] [--scenes 2 6] [--work out/reid_randomise]
                                    [--out bench/results] [--name reid_randomise]
 
-Per variant, the training scenes are the `reid` preset with that variant's [randomise] (`none`:
-the preset as shipped), seeds 0 .. --scenes - 1, 2 rooms, 2 sequences, 320x240; they are
-exported with `simgen reid` (queries seq_01, no test split) and split by bench.reid_val_split
-(30% of the identities, seed 0) into the validation set each variant is trained and measured
-on. Every variant then trains DATOR tiny for --steps steps per seed (bench.reid_twins train,
-variant baseline, two at a time) and is evaluated on the held-out set: `reid` scenes of seeds
-100 and 101 as shipped, never randomised, queries seq_01 against seq_00. A validation figure
-is each variant's own (its scenes differ); the held-out figure is the one they share.
+Per variant and number of scenes N (each of --scenes), the training scenes are the `reid`
+preset with that variant's [randomise] (`none`: the preset as shipped), seeds 0 .. N - 1, 2
+rooms, 2 sequences, 320x240; they are exported with `simgen reid` (queries seq_01, no test
+split) and split by bench.reid_val_split (30% of the identities, seed 0) into the validation set
+that row is trained and measured on. Every row then trains DATOR tiny for --steps steps per seed
+(bench.reid_twins train, variant baseline, two at a time) and is evaluated on the held-out set:
+`reid` scenes of seeds 100 and 101 as shipped, never randomised, queries seq_01 against seq_00.
+A validation figure is each row's own (its scenes differ); the held-out figure is the one they
+share. A variant's scenes are built once: N = 6 reuses the scenes of N = 2.
 
 A scene, export or run already in WORK is kept, so a stopped study resumes.
 Writes OUT/NAME.md and OUT/NAME.json.
@@ -92,8 +93,9 @@ def validation_set(work: Path, variant: str, n_scenes: int) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     preset = folder / f"reid_{variant}.toml"
     preset.write_text(preset_text(variant))
-    full = export(build_scenes(folder, preset, list(range(n_scenes))), folder / "R", "0")
-    val = folder / "R_val"
+    full = export(build_scenes(folder, preset, list(range(n_scenes))),
+                  folder / f"R_{n_scenes}scenes", "0")
+    val = folder / f"R_{n_scenes}scenes_val"
     if not (val / "meta.json").is_file():
         run([sys.executable, "-m", "bench.reid_val_split", str(full), "--out", str(val)],
             f"validation split of {full}")
@@ -158,10 +160,14 @@ def summary(docs: list[dict], held: str) -> dict:
             "train_minutes": mean(lambda d: d["train_seconds"] / 60)}
 
 
+def row_name(variant: str, n_scenes: int) -> str:
+    return f"{variant}, {n_scenes} scenes"
+
+
 def report_lines(results: dict, args: argparse.Namespace, held_ceilings: dict,
                  held_counts: dict) -> list[str]:
     knobs = "; ".join(f"`{v}`: " + (", ".join(f"{k} = {x}" for k, x in VARIANTS[v].items())
-                                    or "off") for v in results)
+                                    or "off") for v in args.variants)
     runs = [d for r in results.values() for d in r["runs"]]  # kept runs: maybe an earlier call's
     first = min(runs, key=lambda d: d.get("started", d["date"]))
     last = max(runs, key=lambda d: d["date"])
@@ -171,19 +177,20 @@ def report_lines(results: dict, args: argparse.Namespace, held_ceilings: dict,
              f"start and {last['load_end']} at the last one's end; "
              f"`{common.command_line('reid_randomise', args.argv)}`.", "",
              f"Training scenes: `reid` with each variant's `[randomise]` ({knobs}), seeds "
-             f"0-{args.scenes - 1}, {' '.join(BUILD_FLAGS)}; DATOR tiny, {args.steps} steps, "
+             f"0 .. N - 1 for N = {', '.join(map(str, args.scenes))}, {' '.join(BUILD_FLAGS)}; "
+             f"DATOR tiny, {args.steps} steps, "
              f"seeds {', '.join(map(str, args.seeds))}, on the validation split of each "
-             "variant's own scenes. Held out: `reid` as shipped, seeds "
+             "row's own scenes. Held out: `reid` as shipped, seeds "
              f"{HELDOUT_SEEDS[0]} and {HELDOUT_SEEDS[1]}, {held_counts['query']} "
              f"queries against {held_counts['bounding_box_test']} gallery crops.", "",
-             "| variant | validation split: training / query / gallery crops | validation "
+             "| training scenes | validation split: training / query / gallery crops | validation "
              "RGB-D mAP | held-out RGB-D mAP (seeds' range) | held-out colour-only | "
              "held-out depth-only | held out: another class ranked first (%) | train min |",
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    for variant, r in results.items():
+    for name, r in results.items():
         s, c = r["summary"], r["train_counts"]
         lo, hi = s["heldout_spread"]
-        lines.append(f"| {variant} | {c['bounding_box_train']} / {c['query']} / "
+        lines.append(f"| {name} | {c['bounding_box_train']} / {c['query']} / "
                      f"{c['bounding_box_test']} | "
                      f"{s['validation']['full']:.1f} | {s['heldout']['full']:.1f} "
                      f"({lo:.1f}-{hi:.1f}) | {s['heldout']['rgb']:.1f} | "
@@ -191,24 +198,27 @@ def report_lines(results: dict, args: argparse.Namespace, held_ceilings: dict,
                      f"{s['train_minutes']:.1f} |")
     lines += ["", "Ceilings on the held-out set (ground truth, no pixels): " + ", ".join(
         f"{name} {value:.1f}" for name, value in held_ceilings.items()) + ".", "",
-        "A validation figure is measured on each variant's own scenes, so only the held-out "
-        "column compares the variants with each other."]
+        "A validation figure is measured on each row's own scenes, so only the held-out "
+        "column compares the rows with each other."]
     return lines
 
 
 def measure(args: argparse.Namespace) -> int:
     held = heldout_set(args.work)
     results = {}
-    for variant in args.variants:
-        val = validation_set(args.work, variant, args.scenes)
-        runs = args.work / variant / f"runs_{args.steps}steps"
-        train(val, runs, args.seeds, args.steps)
-        heldout_metrics(held, runs)
-        docs = [json.loads((runs / f"baseline_s{s}.json").read_text()) for s in args.seeds]
-        results[variant] = {"randomise": VARIANTS[variant], "train_counts": set_counts(val),
-                            "summary": summary(docs, held.name), "runs": docs}
-        print(f"[reid_randomise] {variant}: held-out RGB-D mAP "
-              f"{results[variant]['summary']['heldout']['full']:.1f}", flush=True)
+    for n_scenes in args.scenes:
+        for variant in args.variants:
+            val = validation_set(args.work, variant, n_scenes)
+            runs = args.work / variant / f"runs_{n_scenes}scenes_{args.steps}steps"
+            train(val, runs, args.seeds, args.steps)
+            heldout_metrics(held, runs)
+            docs = [json.loads((runs / f"baseline_s{s}.json").read_text()) for s in args.seeds]
+            name = row_name(variant, n_scenes)
+            results[name] = {"variant": variant, "scenes": n_scenes,
+                             "randomise": VARIANTS[variant], "train_counts": set_counts(val),
+                             "summary": summary(docs, held.name), "runs": docs}
+            print(f"[reid_randomise] {name}: held-out RGB-D mAP "
+                  f"{results[name]['summary']['heldout']['full']:.1f}", flush=True)
     held_ceilings = ceilings(held)
     doc = {"results": results, "heldout_ceilings": held_ceilings,
            "heldout_counts": set_counts(held), "steps": args.steps, "seeds": args.seeds,
@@ -224,13 +234,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variants", nargs="+", choices=tuple(VARIANTS), default=list(VARIANTS))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--steps", type=int, default=400)
-    ap.add_argument("--scenes", type=int, default=2, help="training scenes per variant")
+    ap.add_argument("--scenes", type=int, nargs="+", default=[2],
+                    help="training scenes per variant: one row per number")
     ap.add_argument("--work", type=Path, default=Path("out/reid_randomise"))
     ap.add_argument("--name", default="reid_randomise")
     common.results_flag(ap)
     args = ap.parse_args(argv)
     args.argv = argv
-    if args.steps < 1 or args.scenes < 1:
+    if args.steps < 1 or min(args.scenes) < 1:
         ap.error("--steps and --scenes must be at least 1")
     return common.run_main("bench/reid_randomise.py", lambda: measure(args))
 

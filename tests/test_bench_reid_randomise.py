@@ -58,3 +58,27 @@ def test_bad_budget_is_a_one_line_error(capsys):
         rr.main(["--steps", "0", "--work", "unused"])
     assert exit_info.value.code == 2
     assert "--steps and --scenes must be at least 1" in capsys.readouterr().err
+
+
+def test_report_has_one_row_per_variant_and_number_of_scenes():
+    import argparse
+
+    def row(variant, n, held):
+        run = {**_run(0, 50.0, held, 4), "date": "2026-12-25 15:00 UTC",
+               "started": "2026-12-25 14:50 UTC", "load_start": "1.0", "load_end": "2.0"}
+        return {"variant": variant, "scenes": n, "runs": [run],
+                "train_counts": {"bounding_box_train": 100 * n, "query": 10, "bounding_box_test": 20},
+                "summary": rr.summary([run], "H")}
+
+    results = {rr.row_name(v, n): row(v, n, held)
+               for v, n, held in (("none", 2, 30.0), ("all", 2, 33.0), ("none", 6, 31.0))}
+    args = argparse.Namespace(variants=["none", "all"], scenes=[2, 6], steps=400, seeds=[0],
+                              argv=["--scenes", "2", "6"])
+    lines = rr.report_lines(results, args, {"appearance-oracle": 29.7},
+                            {"query": 10, "bounding_box_test": 20})
+    text = "\n".join(lines)
+    assert "seeds 0 .. N - 1 for N = 2, 6" in text
+    rows = [line for line in lines if line.startswith("| none, ") or line.startswith("| all, ")]
+    assert [r.split(" | ")[0] for r in rows] == ["| none, 2 scenes", "| all, 2 scenes",
+                                                "| none, 6 scenes"]
+    assert rows[2].split(" | ")[1] == "600 / 10 / 20" and "31.0 (31.0-31.0)" in rows[2]
