@@ -102,13 +102,15 @@ def validation_set(work: Path, variant: str, n_scenes: int) -> Path:
     return val
 
 
-def train(val: Path, runs: Path, seeds: list[int], steps: int) -> None:
-    """bench.reid_twins train per seed not yet in RUNS, two processes at a time."""
+def train(val: Path, runs: Path, seeds: list[int], steps: int, extra: tuple[str, ...] = ()
+          ) -> None:
+    """bench.reid_twins train per seed not yet in RUNS, two processes at a time; extra: more
+    flags of bench.reid_twins train."""
     todo = [s for s in seeds if not (runs / f"baseline_s{s}.json").is_file()]
     for k in range(0, len(todo), 2):
         procs = [subprocess.Popen([sys.executable, "-m", "bench.reid_twins", "train", str(val),
                                    "--variant", "baseline", "--seed", str(s), "--steps",
-                                   str(steps), "--runs", str(runs)],
+                                   str(steps), "--runs", str(runs), *extra],
                                   env=common.module_env(), stdout=subprocess.DEVNULL,
                                   stderr=subprocess.PIPE, text=True)
                  for s in todo[k:k + 2]]
@@ -164,18 +166,23 @@ def row_name(variant: str, n_scenes: int) -> str:
     return f"{variant}, {n_scenes} scenes"
 
 
+def span_line(what: str, rows: dict, script: str, argv: list[str] | None) -> str:
+    """When the rows' runs (kept ones maybe an earlier call's) ran, at what load, and how."""
+    runs = [d for r in rows.values() for d in r["runs"]]
+    first = min(runs, key=lambda d: d.get("started", d["date"]))
+    last = max(runs, key=lambda d: d["date"])
+    return (f"{what} from {first.get('started', first['date'])} to {last['date']} on "
+            f"{os.cpu_count()} CPU cores, load average {first['load_start']} at the first one's "
+            f"start and {last['load_end']} at the last one's end; "
+            f"`{common.command_line(script, argv)}`.")
+
+
 def report_lines(results: dict, args: argparse.Namespace, held_ceilings: dict,
                  held_counts: dict) -> list[str]:
     knobs = "; ".join(f"`{v}`: " + (", ".join(f"{k} = {x}" for k, x in VARIANTS[v].items())
                                     or "off") for v in args.variants)
-    runs = [d for r in results.values() for d in r["runs"]]  # kept runs: maybe an earlier call's
-    first = min(runs, key=lambda d: d.get("started", d["date"]))
-    last = max(runs, key=lambda d: d["date"])
     lines = [f"# {TITLE}", "",
-             f"Trainings from {first.get('started', first['date'])} to {last['date']} on "
-             f"{os.cpu_count()} CPU cores, load average {first['load_start']} at the first one's "
-             f"start and {last['load_end']} at the last one's end; "
-             f"`{common.command_line('reid_randomise', args.argv)}`.", "",
+             span_line("Trainings", results, "reid_randomise", args.argv), "",
              f"Training scenes: `reid` with each variant's `[randomise]` ({knobs}), seeds "
              f"0 .. N - 1 for N = {', '.join(map(str, args.scenes))}, {' '.join(BUILD_FLAGS)}; "
              f"DATOR tiny, {args.steps} steps, "

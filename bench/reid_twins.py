@@ -165,7 +165,8 @@ def evaluate_checkpoint(root: Path, checkpoint: Path) -> dict:
     return out
 
 
-def train_one(root: Path, variant: str, seed: int, steps: int, runs: Path) -> dict:
+def train_one(root: Path, variant: str, seed: int, steps: int, runs: Path,
+              backbone_weights: Path | None = None) -> dict:
     from simgen_dator.data import load_attributes, load_split
     from simgen_dator.train import train
 
@@ -177,7 +178,8 @@ def train_one(root: Path, variant: str, seed: int, steps: int, runs: Path) -> di
     with tempfile.TemporaryDirectory(prefix="reid_twins_") as scratch:
         start = time.perf_counter()
         result = train(root, config, Path(scratch), epochs=epochs, max_steps=steps, seed=seed,
-                       eval_every=0, overwrite=True, progress=False, threads=1, path_threads=1)
+                       eval_every=0, overwrite=True, progress=False, threads=1, path_threads=1,
+                       backbone_weights=backbone_weights)
         seconds = time.perf_counter() - start
         metrics = evaluate_checkpoint(root, Path(scratch) / "last.pt")
         runs.mkdir(parents=True, exist_ok=True)
@@ -186,6 +188,7 @@ def train_one(root: Path, variant: str, seed: int, steps: int, runs: Path) -> di
            "epochs": epochs, "global_step": result["global_step"], "train_seconds": seconds,
            "started": started, "date": common.utc_now(), "load_start": load_start,
            "load_end": common.load_averages(),
+           "backbone_weights": None if backbone_weights is None else str(backbone_weights),
            "metrics": metrics}
     runs.mkdir(parents=True, exist_ok=True)
     (runs / f"{variant}_s{seed}.json").write_text(json.dumps(doc, indent=2) + "\n")
@@ -278,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
     one.add_argument("--seed", type=int, default=0)
     one.add_argument("--steps", type=int, default=500)
     one.add_argument("--runs", type=Path, default=DEFAULT_RUNS)
+    one.add_argument("--backbone-weights", type=Path, default=None,
+                     help="start both backbones from this file (simgen pretrain's, or timm's)")
     held = sub.add_parser("heldout", help="the kept checkpoints on an evaluation set")
     held.add_argument("heldout_root", type=Path, metavar="H")
     held.add_argument("--runs", type=Path, default=DEFAULT_RUNS)
@@ -295,7 +300,8 @@ def main(argv: list[str] | None = None) -> int:
 
     def run() -> int:
         if args.command == "train":
-            doc = train_one(args.reid_root, args.variant, args.seed, args.steps, args.runs)
+            doc = train_one(args.reid_root, args.variant, args.seed, args.steps, args.runs,
+                            args.backbone_weights)
             print(json.dumps({k: doc[k] for k in ("variant", "seed", "global_step",
                                                   "train_seconds")}),
                   {m: round(doc["metrics"][m]["mAP"], 1) for m in MODES})

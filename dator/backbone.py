@@ -3,6 +3,8 @@ family, with the input normalisation that family was trained with.
 
     describe_backbone(None, None, data)             -> random, the config's own mean / std
     describe_backbone(path, "google-vit", data)     -> the file's name, SHA-256, family, mean / std
+    describe_backbone(pretrained, None, data)       -> `simgen pretrain`'s file: the mean / std
+                                                       it recorded (family "simgen-pretrain")
 
 Pretrained ViTs expect the colour statistics they were trained on: Google's ViT weights (timm's
 `vit_*_patch16_224`, AugReg, and `jx_vit_base_p16_224`, the ViT-B/16 TransReID and the paper's
@@ -44,6 +46,12 @@ FAMILIES: dict[str, BackboneFamily] = {
     ),
 }
 RANDOM = "random"
+# `simgen pretrain` (simgen_dator.pretrain) writes one state dict per path and the colour
+# statistics it normalised with: {"format": PRETRAINED_FORMAT, "rgb": ..., "depth": ..., "mean",
+# "std", "pretrain": what made it}.
+PRETRAINED = "simgen-pretrain"
+PRETRAINED_FORMAT = "simgen-dator-backbones/1"
+PATHS = ("rgb", "depth")
 # The family of a weights file given without --backbone-family: the paper's reference
 # configuration (TransReID) starts from Google's ViT-B/16.
 DEFAULT_FAMILY = "google-vit"
@@ -82,6 +90,13 @@ def describe_backbone(weights: Path | None, family: str | None, data: DataConfig
     path = Path(weights)
     if not path.is_file():
         raise UserError(f"backbone weights file not found: {path}")
+    pretrained = read_pretrained(path)
+    if pretrained is not None:
+        if family is not None:
+            raise UserError(f"--backbone-family does not apply to {path.name}: a `simgen "
+                            "pretrain` file records the normalisation it was trained with")
+        return BackboneWeights(PRETRAINED, _rgb_stat(pretrained, "mean", path),
+                               _rgb_stat(pretrained, "std", path), path.name, file_sha256(path))
     name = family or DEFAULT_FAMILY
     known = FAMILIES[name]
     return BackboneWeights(name, known.mean, known.std, path.name, file_sha256(path))
@@ -98,3 +113,56 @@ def backbone_from_state(state: dict, data: DataConfig) -> BackboneWeights:
                                tuple(stored["std"]), stored.get("file"), stored.get("sha256"))
     except (KeyError, TypeError) as exc:
         raise UserError(f"malformed backbone description in checkpoint: {exc}") from None
+
+
+def _load(path: Path) -> object:
+    import torch
+
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # any unreadable file is the user's input error
+        raise UserError(f"cannot read backbone weights {path}: {type(exc).__name__}") from None
+
+
+def read_pretrained(path: Path) -> dict | None:
+    """The contents of a `simgen pretrain` file, None for any other weights file."""
+    obj = _load(path)
+    if not (isinstance(obj, dict) and obj.get("format") == PRETRAINED_FORMAT):
+        return None
+    for name in PATHS:
+        if not isinstance(obj.get(name), dict):
+            raise UserError(f"malformed backbone weights {path}: no {name!r} state dict")
+    return obj
+
+
+def _rgb_stat(obj: dict, key: str, path: Path) -> tuple[float, float, float]:
+    import math
+
+    value = obj.get(key)
+    try:
+        stat = tuple(float(v) for v in value)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        stat = ()
+    if len(stat) != 3 or not all(math.isfinite(v) for v in stat) or (key == "std" and min(stat) <= 0):
+        raise UserError(f"malformed backbone weights {path}: {key!r} is not three finite "
+                        "numbers" + (" above 0" if key == "std" else ""))
+    return stat  # type: ignore[return-value]
+
+
+def backbone_states(path: Path) -> dict[str, object]:
+    """Per path ("rgb", "depth"), what its backbone loads: a `simgen pretrain` file's own state
+    dict, or the one state dict of a timm-style file for both."""
+    pretrained = read_pretrained(path)
+    if pretrained is not None:
+        return {name: pretrained[name] for name in PATHS}
+    state = _load(path)
+    return dict.fromkeys(PATHS, state)
+
+
+def load_backbone_weights(model, path: Path) -> list[list[str]]:
+    """Load `path` (backbone_states) into a Dator's two backbones in place; per path, the ViT
+    keys the weights lacked."""
+    from simgen_dator.vit import load_timm_weights
+
+    states = backbone_states(path)
+    return [load_timm_weights(getattr(model, f"{name}_backbone"), states[name]) for name in PATHS]

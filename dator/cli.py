@@ -1,12 +1,17 @@
-"""Command-line glue for `simgen train`, and `python -m simgen_dator.cli` / `torchrun -m simgen_dator.cli`.
+"""Command-line glue for `simgen train` and `simgen pretrain`, and `python -m simgen_dator.cli` /
+`torchrun -m simgen_dator.cli` (train).
 
     simgen train R --config tiny --out CKPT_DIR [--epochs N] [--max-steps N] [--resume]
                    [--overwrite] [--seed S] [--backbone-weights PATH [--backbone-family F]]
                    [--random-backbone] [--eval-every N] [--device D] [--threads N]
                    [--path-threads 1|2] [--quiet]
+    simgen pretrain R [R ...] --out backbones.pt [--config tiny] [--steps N] [--batch-size N]
+                   [--mask-ratio F] [--lr F] [--weight-decay F] [--warmup-steps N] [--seed S]
+                   [--threads N] [--overwrite] [--quiet]
 
-Kept free of torch imports so that `simgen --help` stays instant. `COMMAND` is what pyproject.toml
-registers as `simgen train` (entry-point group simgen.commands, read by simgen.cli).
+Kept free of torch imports so that `simgen --help` stays instant. `COMMAND` and `PRETRAIN` are
+what pyproject.toml registers as `simgen train` and `simgen pretrain` (entry-point group
+simgen.commands, read by simgen.cli).
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import fields
 from pathlib import Path
 
 from simgen.cli.common import OneLineParser, integer, report_errors
@@ -134,6 +140,62 @@ def main(argv: list[str] | None = None) -> int:
 
 COMMAND = Command(help="train DATOR on a ReID set", add_arguments=add_train_arguments,
                   run=run_train)
+
+
+def add_pretrain_arguments(parser: argparse.ArgumentParser) -> None:
+    from simgen.options import field_help
+    from simgen_dator.config import PretrainOptions
+
+    parser.add_argument("reid_roots", type=Path, nargs="+", metavar="R",
+                        help="ReID set folders whose bounding_box_train/ crops are the corpus "
+                             "(labels are not read)")
+    parser.add_argument("--out", type=Path, required=True, metavar="FILE",
+                        help="the weights file for simgen train --backbone-weights")
+    helps = field_help(PretrainOptions)
+    for f in fields(PretrainOptions):
+        flag = f.metadata["flag"]
+        if f.type == "bool":
+            parser.add_argument(flag, action="store_true", help=helps.get(f.name))
+            continue
+        shown = "" if f.default is None else f" (default {f.default})"
+        metavar = {"int | None": "N", "int": "N", "float": "F"}.get(str(f.type), "NAME")
+        parser.add_argument(flag, default=None, metavar=metavar,
+                            help=f"{helps.get(f.name, '')}{shown}".strip())
+
+
+def run_pretrain(args: argparse.Namespace) -> int:
+    from simgen.options import load_options
+    from simgen_dator.config import PretrainOptions
+
+    given = {f.name: getattr(args, f.name) for f in fields(PretrainOptions)
+             if getattr(args, f.name) not in (None, False)}
+    options = load_options(PretrainOptions, {k: _number(v) for k, v in given.items()},
+                           flags=True)
+    from simgen_dator.pretrain import pretrain
+
+    summary = pretrain(args.reid_roots, args.out, options, progress=not options.quiet)
+    last = summary["losses"][-1]
+    print(json.dumps({"out": str(args.out), "config": summary["config"],
+                      "crops": summary["crops"], "steps": options.steps,
+                      "loss_rgb": round(last["rgb"], 4), "loss_depth": round(last["depth"], 4),
+                      "seconds": summary["seconds"]}))
+    return 0
+
+
+def _number(value):
+    """A flag's text as the options loader reads it: an int or float where it is one."""
+    if not isinstance(value, str):
+        return value
+    for kind in (int, float):
+        try:
+            return kind(value)
+        except ValueError:
+            pass
+    return value
+
+
+PRETRAIN = Command(help="pretrain DATOR's backbones on ReID crops (masked image modelling)",
+                   add_arguments=add_pretrain_arguments, run=run_pretrain)
 
 
 if __name__ == "__main__":

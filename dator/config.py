@@ -354,6 +354,31 @@ class TrainOptions:
     quiet: bool = option(False, flag="--quiet")
 
 
+@dataclass(frozen=True)
+class PretrainOptions:
+    """One `simgen pretrain` run (simgen_dator.pretrain): masked image modelling of both paths'
+    backbones on a corpus's crops, validated like TrainOptions before any work."""
+
+    config: str | None = option(None, choices=config_names, kind="DATOR config", flag="--config",
+                                help=f"whose backbones and inputs (None: {DEFAULT_CONFIG})")
+    steps: int = option(1500, range=(1, MAX_STEPS), flag="--steps", help="optimiser steps")
+    batch_size: int = option(64, range=(1, 4096), flag="--batch-size", help="crops per step")
+    mask_ratio: float = option(0.5, range=(0.05, 0.95), flag="--mask-ratio",
+                               help="share of each crop's patches masked")
+    lr: float = option(1e-3, range=(1e-6, 1.0), flag="--lr", help="AdamW peak learning rate")
+    weight_decay: float = option(0.05, range=(0.0, 1.0), flag="--weight-decay",
+                                 help="AdamW weight decay")
+    warmup_steps: int | None = option(None, range=(0, MAX_STEPS), flag="--warmup-steps",
+                                      help="linear warm-up steps (None: a twentieth of --steps)")
+    seed: int = option(DEFAULT_SEED, range=SEED_RANGE, flag="--seed",
+                       help="initialisation, crop choice, augmentation and masks")
+    threads: int | None = option(None, range=(1, MAX_THREADS), flag="--threads",
+                                 help="torch intra-op CPU threads")
+    overwrite: bool = option(False, flag="--overwrite",
+                             help="replace FILE (kept until the new one is written)")
+    quiet: bool = option(False, flag="--quiet", help="no progress bar")
+
+
 def train_option(name: str, default: Any = dataclasses.MISSING) -> Any:
     """TrainOptions' field `name` (its range, choices and help) for an options dataclass that
     takes some of them, as the bench suites' [dator] section does; optionally another default."""

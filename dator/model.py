@@ -191,7 +191,8 @@ class DatorOutput(NamedTuple):
     label_logits: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
 
-def _make_backbone(config: DatorConfig, in_chans: int) -> VisionTransformer:
+def make_backbone(config: DatorConfig, in_chans: int, lora: bool = True) -> VisionTransformer:
+    """One path's ViT as the config sizes it, with its LoRA adapters unless `lora` is False."""
     m = config.model
     vit = VisionTransformer(
         img_size=(config.data.height, config.data.width),
@@ -202,7 +203,8 @@ def _make_backbone(config: DatorConfig, in_chans: int) -> VisionTransformer:
         num_heads=m.num_heads,
         mlp_ratio=m.mlp_ratio,
     )
-    add_lora(vit, m.lora_blocks, m.lora_rank, m.lora_alpha, m.lora_targets)
+    if lora:
+        add_lora(vit, m.lora_blocks, m.lora_rank, m.lora_alpha, m.lora_targets)
     return vit
 
 
@@ -221,8 +223,8 @@ class Dator(nn.Module):
         self.embed_dim = m.embed_dim
         self.num_classes = num_classes
         self.retrieval_feature = m.retrieval_feature
-        self.rgb_backbone = _make_backbone(config, in_chans=3)
-        self.depth_backbone = _make_backbone(config, in_chans=config.data.depth_channels)
+        self.rgb_backbone = make_backbone(config, in_chans=3)
+        self.depth_backbone = make_backbone(config, in_chans=config.data.depth_channels)
         self.fusion = DualPathFusion(m.embed_dim, m.deform_heads, m.deform_points)
         self.weighing = WeighingNet(m.embed_dim, m.weighing_hidden)
         self.head = BNNeckHead(m.embed_dim, num_classes)

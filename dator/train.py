@@ -41,6 +41,7 @@ import torch.distributed as dist
 
 from simgen.errors import UserError
 from simgen.options import check_options
+from simgen_dator.backbone import load_backbone_weights
 from simgen_dator.checkpoint import (
     BEST,
     LAST,
@@ -87,7 +88,6 @@ from simgen_dator.schedule import nominal_steps_per_epoch as nominal_steps_per_e
 from simgen_dator.schedule import schedule_steps as schedule_steps
 from simgen_dator.step import PathThreads, as_batch, cpu_has_bf16, serial_step, to_memory_format
 from simgen_dator.train_progress import epoch_summary, log_line, run_bar, run_end, run_summary
-from simgen_dator.vit import load_timm_weights
 
 # ---------------------------------------------------------------- distributed context
 
@@ -426,13 +426,11 @@ def _ids_per_batch(run: ResolvedRun, num_classes: int, ctx: DistContext, progres
 def _build_model(config: DatorConfig, num_classes: int, seed: int, weights: Path | None,
                  ctx: DistContext, progress: bool) -> Dator:
     """The seeded model on the run's device; weights: a timm-style state dict for both
-    backbones (None: as built)."""
+    backbones, or a `simgen pretrain` file with one per path (None: as built)."""
     model = build_model(config, num_classes, seed=seed)
-    if weights is not None:
-        for backbone in (model.rgb_backbone, model.depth_backbone):
-            missing = load_timm_weights(backbone, Path(weights))
-            if missing:
-                log_line(f"backbone weights lack {len(missing)} keys: {missing[:4]}", ctx, progress)
+    for missing in [] if weights is None else load_backbone_weights(model, Path(weights)):
+        if missing:
+            log_line(f"backbone weights lack {len(missing)} keys: {missing[:4]}", ctx, progress)
     to_memory_format(model.to(ctx.device), config)
     return model
 

@@ -122,8 +122,14 @@ class VisionTransformer(nn.Module):
 
     def forward_features(self, x: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) -> (B, 1 + N, D): class token first, then patches in row-major order."""
-        grid = (x.shape[-2] // self.patch_size, x.shape[-1] // self.patch_size)
-        tokens = self.patch_embed(x)
+        return self.encode_patches(self.patch_embed(x), self.grid_of(x))
+
+    def grid_of(self, x: torch.Tensor) -> tuple[int, int]:
+        return x.shape[-2] // self.patch_size, x.shape[-1] // self.patch_size
+
+    def encode_patches(self, tokens: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
+        """Patch embeddings (B, N, D) of a `grid` -> (B, 1 + N, D), as forward_features; masked
+        image modelling (simgen_dator.pretrain) swaps some embeddings before this."""
         cls = self.cls_token.expand(tokens.shape[0], -1, -1)
         tokens = torch.cat([cls, tokens], dim=1) + self.pos_embed_for(grid)
         for block in self.blocks:
