@@ -54,10 +54,10 @@ def check_stages(suite: Suite) -> None:
 def build_scene(spec: SceneSpec, seed: int, folder: Path, progress: bool, log,
                 sensor: str | None = None) -> None:
     """One scene of the suite; `sensor` (a family's) replaces the preset's sensor model."""
-    from simgen.config import BuildOptions, SensorConfig, load_preset, parse_size
+    from simgen.config import BuildOptions, SensorConfig, parse_size
     from simgen.pipeline.build import build
 
-    preset = load_preset(spec.preset)
+    preset = scene_preset(spec)
     if sensor is not None:
         preset = dataclasses.replace(preset, sensor=SensorConfig(name=sensor))
     width, height = parse_size(spec.size)
@@ -68,11 +68,22 @@ def build_scene(spec: SceneSpec, seed: int, folder: Path, progress: bool, log,
     build(preset, options, folder, resume=False, overwrite=True, progress=progress, log=log)
 
 
-def scene_stage_config(spec: SceneSpec, seed: int) -> dict:
-    from simgen.config import load_preset, to_dict
+def scene_preset(spec: SceneSpec):
+    """The preset a SceneSpec builds with: its preset, with the spec's [randomise] if it has one."""
+    from simgen.config import load_preset
 
-    config = {k: v for k, v in jsonable(spec).items() if k not in ("seeds", "workers")}
-    return {**config, "seed": seed, "preset_resolved": to_dict(load_preset(spec.preset))}
+    preset = load_preset(spec.preset)
+    if spec.randomise is None:
+        return preset
+    return dataclasses.replace(preset, randomise=spec.randomise)
+
+
+def scene_stage_config(spec: SceneSpec, seed: int) -> dict:
+    from simgen.config import to_dict
+
+    config = {k: v for k, v in jsonable(spec).items() if k not in ("seeds", "workers")
+              and not (k == "randomise" and v is None)}  # the preset's: the key it had before
+    return {**config, "seed": seed, "preset_resolved": to_dict(scene_preset(spec))}
 
 
 def train_dator(spec: DatorSpec, reid_root: Path, folder: Path, progress: bool) -> None:

@@ -18,7 +18,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from simgen.config import read_named_toml
+from simgen.config import RandomiseConfig, read_named_toml
 from simgen.errors import UserError
 from simgen.export.reid import ReidExportConfig
 from simgen.options import OptionError, load_options, option
@@ -68,6 +68,9 @@ class SceneSpec:
     size: str = option("320x240", help="WIDTHxHEIGHT")
     workers: int | None = option(None, range=(1, 256),
                                  help="render processes; not part of the cache key (same output)")
+    randomise: RandomiseConfig | None = option(
+        None, help="the scenes' [randomise] in place of their preset's (simgen.config."
+                   "RandomiseConfig); held-out scenes are built as their preset is")
 
     def check(self) -> None:
         from simgen.config import parse_size
@@ -150,7 +153,7 @@ class HeldoutSpec:
         return dataclasses.replace(
             suite_scenes, seeds=self.seeds,
             preset=suite_scenes.preset if self.preset is None else self.preset,
-            rooms=suite_scenes.rooms if self.rooms is None else self.rooms)
+            rooms=suite_scenes.rooms if self.rooms is None else self.rooms, randomise=None)
 
 
 def _scaling_schedules() -> tuple[str, ...]:
@@ -375,6 +378,8 @@ class Suite:
                 and not (k in ("families", "heldout", "scaling") and not v)}  # none: as before
         if data.get("dator") and not data["dator"]["seeds"]:  # one seed: as before seeds
             data["dator"] = {k: v for k, v in data["dator"].items() if k != "seeds"}
+        if data["scenes"].get("randomise", 0) is None:  # the preset's: as before the option
+            data["scenes"] = {k: v for k, v in data["scenes"].items() if k != "randomise"}
         if not data["localize"].get("class_gate", True):  # off: as before the gate existed
             data["localize"] = {k: v for k, v in data["localize"].items() if k != "class_gate"}
         return digest_of(data)[:16]
