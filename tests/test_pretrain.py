@@ -199,3 +199,10 @@ def test_cli_errors_are_one_line_with_exit_2(toy, tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and message in err, err
     assert not (tmp_path / "w.pt").exists()
+
+
+def test_weights_of_another_config_are_refused_by_name(weights):
+    out, _ = weights
+    other = toy_config().replace(model={"embed_dim": 16, "deform_heads": 2, "num_heads": 2})
+    with pytest.raises(UserError, match="do not fit this model: .* has shape"):
+        _build_model(other, 8, 0, out, DistContext(torch.device("cpu")), progress=False)
