@@ -126,7 +126,10 @@ def _load(path: Path) -> object:
 
 def read_pretrained(path: Path) -> dict | None:
     """The contents of a `simgen pretrain` file, None for any other weights file."""
-    obj = _load(path)
+    return _as_pretrained(_load(path), path)
+
+
+def _as_pretrained(obj: object, path: Path) -> dict | None:
     if not (isinstance(obj, dict) and obj.get("format") == PRETRAINED_FORMAT):
         return None
     for name in PATHS:
@@ -152,10 +155,10 @@ def _rgb_stat(obj: dict, key: str, path: Path) -> tuple[float, float, float]:
 def backbone_states(path: Path) -> dict[str, object]:
     """Per path ("rgb", "depth"), what its backbone loads: a `simgen pretrain` file's own state
     dict, or the one state dict of a timm-style file for both."""
-    pretrained = read_pretrained(path)
+    state = _load(path)  # read once: a timm file is the one state dict itself
+    pretrained = _as_pretrained(state, path)
     if pretrained is not None:
         return {name: pretrained[name] for name in PATHS}
-    state = _load(path)
     return dict.fromkeys(PATHS, state)
 
 
